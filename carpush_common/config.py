@@ -1,0 +1,377 @@
+"""Configuration: scenario files (TOML) and the parameter sets of every component.
+
+All configuration is frozen dataclasses, validated on construction with errors that name the field
+(:class:`~carpush_common.errors.ScenarioError`). Loading a file is the only I/O here and lives in
+:func:`load_scenario`; everything else takes plain dicts.
+
+Frames: world poses ``(x, y, theta)`` in m and rad (counter-clockwise). The object's body frame has
+its origin at the object's centre; with ``size = [0.1, 0.8, 0.1]`` its long faces lie at
+body x = +/-0.05 and pushing broadside moves it along body x.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+from carpush_common.errors import ScenarioError
+
+GRAVITY = 9.81  # m/s^2
+
+T = TypeVar("T")
+
+
+# --------------------------------------------------------------------------------------------
+# validation helpers
+
+
+def _number(
+    where: str, value: Any, lo: float | None = None, hi: float | None = None, lo_open: bool = False
+) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ScenarioError(where, f"expected a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ScenarioError(where, f"must be finite, got {v}")
+    if lo is not None and (v < lo or (lo_open and v == lo)):
+        raise ScenarioError(where, f"must be {'>' if lo_open else '>='} {lo}, got {v}")
+    if hi is not None and v > hi:
+        raise ScenarioError(where, f"must be <= {hi}, got {v}")
+    return v
+
+
+def _vector(where: str, value: Any, n: int) -> tuple[float, ...]:
+    if not isinstance(value, list | tuple) or len(value) != n:
+        raise ScenarioError(where, f"expected a list of {n} numbers, got {value!r}")
+    return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
+
+
+def _from_table(cls: type[T], where: str, table: Mapping[str, Any], base: T | None = None) -> T:
+    """Build dataclass ``cls`` from a TOML table, overriding ``base`` (or the defaults)."""
+    if not isinstance(table, Mapping):
+        raise ScenarioError(where, f"expected a table, got {table!r}")
+    names = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(table) - set(names))
+    if unknown:
+        raise ScenarioError(
+            f"{where}.{unknown[0]}", f"unknown field (allowed: {', '.join(sorted(names))})"
+        )
+    kwargs: dict[str, Any] = {}
+    for key, value in table.items():
+        default = getattr(base, key) if base is not None else names[key].default
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ScenarioError(f"{where}.{key}", f"expected true or false, got {value!r}")
+            kwargs[key] = value
+        elif isinstance(default, int | float):
+            kwargs[key] = _number(f"{where}.{key}", value)
+            if isinstance(default, int):
+                if not float(value).is_integer():
+                    raise ScenarioError(f"{where}.{key}", f"expected an integer, got {value!r}")
+                kwargs[key] = int(value)
+        elif isinstance(default, str):
+            if not isinstance(value, str):
+                raise ScenarioError(f"{where}.{key}", f"expected a string, got {value!r}")
+            kwargs[key] = value
+        elif isinstance(default, tuple):
+            kwargs[key] = _vector(f"{where}.{key}", value, len(default))
+        else:
+            kwargs[key] = value
+    try:
+        if base is not None:
+            return dataclasses.replace(base, **kwargs)  # type: ignore[type-var]
+        return cls(**kwargs)
+    except ScenarioError as err:
+        raise ScenarioError(f"{where}.{err.field}", str(err).split(": ", 1)[-1]) from None
+
+
+def _check(
+    obj: Any, name: str, lo: float | None = None, hi: float | None = None, lo_open: bool = False
+) -> None:
+    _number(name, getattr(obj, name), lo, hi, lo_open)
+
+
+# --------------------------------------------------------------------------------------------
+# the car
+
+
+@dataclass(frozen=True)
+class CarModel:
+    """Geometry and limits of one car-like pusher. Lengths in m, in the car's rear-axle frame
+    (origin at the middle of the rear axle, x forward), unless noted.
+
+    The MuSHR preset follows ../shared/reference/mushr.md (racecar-uw-nano plus a flat bumper).
+    """
+
+    wheelbase: float = 0.29  # m, rear to front axle (the MuSHR software value)
+    track: float = 0.23  # m, between left and right wheel centres
+    wheel_radius: float = 0.0488  # m
+    chassis_front: float = 0.362  # m ahead of the rear axle (0.204 + 0.158)
+    chassis_rear: float = 0.078  # m behind the rear axle (0.44 - 0.362)
+    chassis_width: float = 0.265  # m
+    bumper_front: float = 0.378  # m, bumper contact face ahead of the rear axle (0.22 + 0.158)
+    bumper_width: float = 0.22  # m, length of the flat bumper (line contact)
+    bumper_depth: float = 0.01  # m
+    mass: float = 5.9  # kg, whole car
+    max_speed: float = 0.93  # m/s
+    min_speed: float = 0.0  # m/s, smallest nonzero |speed| the drive accepts (0.26 on current VESC)
+    max_accel: float = 2.5  # m/s^2
+    max_steer: float = 0.38  # rad, steering angle limit
+    max_steer_rate: float = 3.2  # rad/s
+    push_speed: float = 0.3  # m/s, nominal speed of the object's reference point while pushing
+
+    def __post_init__(self) -> None:
+        for name in (
+            "wheelbase",
+            "track",
+            "wheel_radius",
+            "chassis_width",
+            "bumper_width",
+            "bumper_depth",
+            "mass",
+            "max_speed",
+            "max_accel",
+            "max_steer",
+            "max_steer_rate",
+            "push_speed",
+        ):
+            _check(self, name, 0.0, lo_open=True)
+        _check(self, "chassis_rear", 0.0)
+        _check(self, "min_speed", 0.0, self.max_speed)
+        _check(self, "max_steer", 0.0, 1.2, lo_open=True)
+        if self.bumper_front < self.chassis_front:
+            raise ScenarioError("bumper_front", "must be at or ahead of chassis_front")
+        if self.push_speed > self.max_speed:
+            raise ScenarioError("push_speed", f"must be <= max_speed ({self.max_speed})")
+
+    @property
+    def min_turning_radius(self) -> float:
+        """Rear-axle turning radius (m) at the steering limit: L / tan(max_steer)."""
+        return self.wheelbase / math.tan(self.max_steer)
+
+    @property
+    def length(self) -> float:
+        """Overall length (m) from the chassis rear to the bumper face."""
+        return self.chassis_rear + self.bumper_front
+
+
+CAR_PRESETS: dict[str, CarModel] = {"mushr": CarModel()}
+
+
+# --------------------------------------------------------------------------------------------
+# the scenario
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """The pushed box: ``size`` (body x, body y, height) in m, ``mass`` in kg, poses in the world."""
+
+    size: tuple[float, float, float] = (0.1, 0.8, 0.1)
+    mass: float = 1.5
+    mu_ground: float = 0.4
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    goal: tuple[float, float, float] = (4.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        for i, s in enumerate(self.size):
+            _number(f"size[{i}]", s, 0.0, lo_open=True)
+        _check(self, "mass", 0.0, lo_open=True)
+        _check(self, "mu_ground", 0.0, 5.0, lo_open=True)
+
+    @property
+    def normal_force(self) -> float:
+        """Weight on the floor (N)."""
+        return self.mass * GRAVITY
+
+
+@dataclass(frozen=True)
+class RobotsSpec:
+    """The team: ``count`` identical cars of ``car`` model; friction and force limit per car."""
+
+    count: int = 2
+    model: str = "mushr"
+    mu_contact: float = 0.5
+    max_push_force: float = 4.0  # N per car
+    car: CarModel = field(default_factory=CarModel)
+
+    def __post_init__(self) -> None:
+        if self.count < 1:
+            raise ScenarioError("count", f"must be 1 or more, got {self.count}")
+        _check(self, "mu_contact", 0.0, 5.0, lo_open=True)
+        _check(self, "max_push_force", 0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A static obstacle: ``kind`` "box" (``size`` along its own x, y; ``yaw`` rad) or "circle"."""
+
+    kind: str = "box"
+    center: tuple[float, float] = (0.0, 0.0)
+    size: tuple[float, float] = (0.5, 0.5)
+    yaw: float = 0.0
+    radius: float = 0.25
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("box", "circle"):
+            raise ScenarioError("kind", f'must be "box" or "circle", got {self.kind!r}')
+        if self.kind == "box":
+            for i, s in enumerate(self.size):
+                _number(f"size[{i}]", s, 0.0, lo_open=True)
+        else:
+            _check(self, "radius", 0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """Hybrid A* over the object's pose. Lengths in m, angles in rad, times in s."""
+
+    step: float = 0.2  # arc length of one motion primitive (m)
+    xy_resolution: float = 0.1  # closed-set cell size (m)
+    heading_bins: int = 72  # closed-set heading cells
+    turn_penalty: float = 1.05  # cost factor on arc primitives
+    switch_penalty: float = 0.2  # extra cost (m) for changing between straight, left and right
+    analytic_every: int = 5  # try the Dubins shot to the goal every this many expansions
+    goal_tolerance_xy: float = 0.05  # m
+    goal_tolerance_heading: float = 0.05  # rad
+    clearance: float = 0.05  # m, kept between the moving footprint and obstacles
+    max_expansions: int = 50000
+    time_limit: float = 5.0  # s
+    collision_step: float = 0.05  # m, spacing of swept-footprint checks along a path
+
+    def __post_init__(self) -> None:
+        for name in (
+            "step",
+            "xy_resolution",
+            "turn_penalty",
+            "goal_tolerance_xy",
+            "goal_tolerance_heading",
+            "time_limit",
+            "collision_step",
+        ):
+            _check(self, name, 0.0, lo_open=True)
+        _check(self, "clearance", 0.0)
+        _check(self, "switch_penalty", 0.0)
+        if self.heading_bins < 4 or self.max_expansions < 1 or self.analytic_every < 1:
+            raise ScenarioError(
+                "heading_bins", "heading_bins >= 4, max_expansions >= 1, analytic_every >= 1"
+            )
+
+
+@dataclass(frozen=True)
+class AllocationParams:
+    """Force distribution (paper II-B): objective weights and the contact grid."""
+
+    weight_l1: float = 1.0  # weight of sum_i (f_n + |f_t|)
+    weight_linf: float = 1.0  # weight of max_i (f_n)
+    grid_step: float = 0.02  # m, spacing of candidate bumper positions along an edge
+    min_gap: float = 0.02  # m, free space kept between neighbouring bumpers
+    corner_margin: float = 0.0  # m, kept between a bumper end and the face's corner
+    regularisation: float = 1e-6  # QP Hessian diagonal, keeps the LP strictly convex
+
+    def __post_init__(self) -> None:
+        _check(self, "weight_l1", 0.0)
+        _check(self, "weight_linf", 0.0)
+        _check(self, "grid_step", 0.0, lo_open=True)
+        _check(self, "min_gap", 0.0)
+        _check(self, "corner_margin", 0.0)
+        _check(self, "regularisation", 0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything a mission needs: the object, the team, the arena and its obstacles."""
+
+    name: str
+    object: ObjectSpec = field(default_factory=ObjectSpec)
+    robots: RobotsSpec = field(default_factory=RobotsSpec)
+    bounds: tuple[float, float, float, float] = (-1.0, -2.0, 6.0, 2.0)  # xmin, ymin, xmax, ymax
+    obstacles: tuple[Obstacle, ...] = ()
+    planner: PlannerParams = field(default_factory=PlannerParams)
+    allocation: AllocationParams = field(default_factory=AllocationParams)
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            raise ScenarioError("name", "must be a non-empty string")
+        xmin, ymin, xmax, ymax = self.bounds
+        if not (xmin < xmax and ymin < ymax):
+            raise ScenarioError(
+                "arena.bounds", f"need xmin < xmax and ymin < ymax, got {self.bounds}"
+            )
+        for where, pose in (("object.start", self.object.start), ("object.goal", self.object.goal)):
+            if not (xmin <= pose[0] <= xmax and ymin <= pose[1] <= ymax):
+                raise ScenarioError(
+                    where, f"({pose[0]}, {pose[1]}) lies outside arena.bounds {self.bounds}"
+                )
+
+
+def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
+    """Validate a parsed scenario table (see README, "Scenario files") and build a :class:`Scenario`."""
+    allowed = {"name", "object", "robots", "arena", "obstacles", "planner", "allocation"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ScenarioError(unknown[0], f"unknown section (allowed: {', '.join(sorted(allowed))})")
+    name = data.get("name")
+    if not isinstance(name, str) or not name:
+        raise ScenarioError("name", f"expected a non-empty string, got {name!r}")
+    obj = _from_table(ObjectSpec, "object", data.get("object", {}))
+
+    robots_table = dict(data.get("robots", {}))
+    if not isinstance(data.get("robots", {}), Mapping):
+        raise ScenarioError("robots", "expected a table")
+    model = robots_table.pop("model", "mushr")
+    if model not in CAR_PRESETS:
+        raise ScenarioError(
+            "robots.model", f"unknown preset {model!r} (known: {', '.join(CAR_PRESETS)})"
+        )
+    team_fields = {"count", "mu_contact", "max_push_force"}
+    car_table = {k: v for k, v in robots_table.items() if k not in team_fields}
+    car = _from_table(CarModel, "robots", car_table, base=CAR_PRESETS[model])
+    team = _from_table(
+        RobotsSpec, "robots", {k: v for k, v in robots_table.items() if k in team_fields}
+    )
+    team = dataclasses.replace(team, model=model, car=car)
+
+    arena = data.get("arena", {})
+    if not isinstance(arena, Mapping):
+        raise ScenarioError("arena", "expected a table")
+    unknown = sorted(set(arena) - {"bounds"})
+    if unknown:
+        raise ScenarioError(f"arena.{unknown[0]}", "unknown field (allowed: bounds)")
+    bounds = _vector("arena.bounds", arena.get("bounds", [-1.0, -2.0, 6.0, 2.0]), 4)
+
+    raw_obstacles = data.get("obstacles", [])
+    if not isinstance(raw_obstacles, Sequence):
+        raise ScenarioError("obstacles", "expected an array of tables ([[obstacles]])")
+    obstacles = tuple(
+        _from_table(Obstacle, f"obstacles[{i}]", o) for i, o in enumerate(raw_obstacles)
+    )
+    planner = _from_table(PlannerParams, "planner", data.get("planner", {}))
+    allocation = _from_table(AllocationParams, "allocation", data.get("allocation", {}))
+    return Scenario(
+        name=name,
+        object=obj,
+        robots=team,
+        bounds=bounds,  # type: ignore[arg-type]
+        obstacles=obstacles,
+        planner=planner,
+        allocation=allocation,
+    )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as err:
+        raise ScenarioError(str(p), f"cannot read: {err.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(str(p), f"not valid TOML: {err}") from None
+    return scenario_from_dict(data)

@@ -1,0 +1,51 @@
+"""The project's exception hierarchy: one base error, one subclass per kind of failure."""
+
+from __future__ import annotations
+
+
+class CarpushError(Exception):
+    """Base class of every error raised on purpose by carpush."""
+
+
+class ScenarioError(CarpushError):
+    """A scenario or configuration file is malformed; ``field`` names the offending entry."""
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        super().__init__(f"{field}: {message}")
+
+
+class PlanningError(CarpushError):
+    """The object motion planner found no path.
+
+    ``reason`` is one of "start_in_collision", "goal_in_collision", "unreachable",
+    "budget_exhausted", "out_of_bounds".
+    """
+
+    def __init__(self, reason: str, message: str) -> None:
+        self.reason = reason
+        super().__init__(f"{reason}: {message}")
+
+
+class AllocationError(CarpushError):
+    """No contacts and forces realise a twist; ``binding`` names the constraint that fails."""
+
+    def __init__(self, binding: str, message: str) -> None:
+        self.binding = binding
+        super().__init__(f"{binding}: {message}")
+
+
+class ClcbsError(CarpushError):
+    """Multi-car path finding failed; ``reason`` is "no_solution" or "time_limit"."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        self.reason = reason
+        super().__init__(f"{reason}: {message}")
+
+
+class DecodeError(CarpushError):
+    """A message payload failed validation (type, shape, range, finiteness or version)."""
+
+
+class SimulationError(CarpushError):
+    """The simulator was asked something impossible (bad command, NaN state, unknown car)."""

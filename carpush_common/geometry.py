@@ -1,0 +1,125 @@
+"""Planar rigid-body geometry in SE(2).
+
+Poses are ``(x, y, theta)`` with x, y in metres and theta in radians, counter-clockwise from the
+world x axis. Twists are ``(vx, vy, omega)`` in the moving body's own frame (m/s, m/s, rad/s).
+Polygons are ``(n, 2)`` float arrays of vertices in counter-clockwise order.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+Pose = tuple[float, float, float]
+FloatArray = NDArray[np.float64]
+
+
+def wrap_angle(angle: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def compose(a: Sequence[float], b: Sequence[float]) -> Pose:
+    """Pose ``a * b``: ``b`` is expressed in ``a``'s frame; the result is in ``a``'s parent frame."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2]))
+
+
+def inverse(a: Sequence[float]) -> Pose:
+    """Inverse pose: ``compose(a, inverse(a)) == (0, 0, 0)``."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], wrap_angle(-a[2]))
+
+
+def relative(a: Sequence[float], b: Sequence[float]) -> Pose:
+    """Pose of ``b`` expressed in ``a``'s frame."""
+    return compose(inverse(a), b)
+
+
+def transform_points(pose: Sequence[float], points: FloatArray) -> FloatArray:
+    """Points ``(n, 2)`` given in the frame ``pose`` mapped to the parent frame, ``(n, 2)``."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    rot = np.array([[c, -s], [s, c]])
+    return np.asarray(points, dtype=float) @ rot.T + np.array([pose[0], pose[1]])
+
+
+def rectangle(x_min: float, x_max: float, y_min: float, y_max: float) -> FloatArray:
+    """Axis-aligned rectangle in its own frame, ``(4, 2)`` counter-clockwise."""
+    return np.array([[x_min, y_min], [x_max, y_min], [x_max, y_max], [x_min, y_max]], dtype=float)
+
+
+def centered_rectangle(length: float, width: float) -> FloatArray:
+    """Rectangle of extent ``length`` along x and ``width`` along y, centred on the origin."""
+    return rectangle(-length / 2, length / 2, -width / 2, width / 2)
+
+
+def integrate_twist(pose: Sequence[float], twist: Sequence[float], duration: float) -> Pose:
+    """Exact pose after holding the body ``twist`` for ``duration`` seconds (an arc or a line)."""
+    vx, vy, w = twist
+    th = w * duration
+    if abs(th) < 1e-9:
+        dx, dy = vx * duration, vy * duration
+    else:
+        s, c = math.sin(th), math.cos(th)
+        dx = (vx * s - vy * (1.0 - c)) / w
+        dy = (vx * (1.0 - c) + vy * s) / w
+    return compose(pose, (dx, dy, th))
+
+
+def twist_between(
+    a: Sequence[float], b: Sequence[float], duration: float
+) -> tuple[float, float, float]:
+    """The constant body twist that moves pose ``a`` to pose ``b`` in ``duration`` seconds.
+
+    Inverse of :func:`integrate_twist` for rotations below pi in magnitude.
+    """
+    dx, dy, th = relative(a, b)
+    if abs(th) < 1e-9:
+        return (dx / duration, dy / duration, 0.0)
+    s, c = math.sin(th), math.cos(th)
+    # Solve [[s, -(1-c)], [(1-c), s]] [vx, vy] = w [dx, dy] for the body velocity.
+    det = s * s + (1.0 - c) ** 2
+    w = th / duration
+    vx = w * (s * dx + (1.0 - c) * dy) / det
+    vy = w * (-(1.0 - c) * dx + s * dy) / det
+    return (vx, vy, w)
+
+
+def polygons_overlap(a: FloatArray, b: FloatArray, margin: float = 0.0) -> bool:
+    """True when convex polygons ``a`` and ``b`` intersect (separating axis test).
+
+    ``margin`` (m) grows the test: polygons closer than ``margin`` count as overlapping.
+    """
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=0) - poly
+        normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+        norms = np.linalg.norm(normals, axis=1)
+        normals = normals[norms > 0] / norms[norms > 0, None]
+        pa = a @ normals.T
+        pb = b @ normals.T
+        if np.any(
+            (pa.max(axis=0) + margin < pb.min(axis=0)) | (pb.max(axis=0) + margin < pa.min(axis=0))
+        ):
+            return False
+    return True
+
+
+def point_polygon_distance(point: Sequence[float], poly: FloatArray) -> float:
+    """Distance (m) from ``point`` to convex polygon ``poly``; 0 inside."""
+    p = np.asarray(point, dtype=float)
+    a = poly
+    b = np.roll(poly, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
+    closest = a + t[:, None] * ab
+    d = float(np.min(np.linalg.norm(closest - p, axis=1)))
+    cross = ab[:, 0] * (p[1] - a[:, 1]) - ab[:, 1] * (p[0] - a[:, 0])
+    return 0.0 if np.all(cross >= 0) else d
+
+
+def circle_polygon_overlap(center: Sequence[float], radius: float, poly: FloatArray) -> bool:
+    """True when the disc of ``radius`` about ``center`` meets convex polygon ``poly``."""
+    return point_polygon_distance(center, poly) <= radius
