@@ -1,0 +1,1 @@
+"""carpush services: processes and command-line tools, thin shells around ``carpush_common``."""

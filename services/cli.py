@@ -1,0 +1,45 @@
+"""The ``carpush`` command: one entry point, one subcommand per tool or service.
+
+Subcommands are imported lazily so that ``carpush plan`` does not pay for torch, mujoco or zenoh.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+# name -> (module, function, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
+    "plan": ("services.plan_cmd", "main", "plan a scenario: object path, contacts and forces"),
+}
+
+
+def _usage() -> str:
+    width = max(len(n) for n in SUBCOMMANDS)
+    lines = ["usage: carpush <command> [options]", "", "commands:"]
+    lines += [f"  {name:<{width}}  {help_}" for name, (_, _, help_) in SUBCOMMANDS.items()]
+    lines += ["", "Run `carpush <command> --help` for a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else list(argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if args else 2
+    if args[0] == "--version":
+        from carpush_common import __version__
+
+        print(__version__)
+        return 0
+    name = args[0]
+    if name not in SUBCOMMANDS:
+        print(f"carpush: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module_name, func_name, _ = SUBCOMMANDS[name]
+    func = getattr(importlib.import_module(module_name), func_name)
+    return int(func(args[1:]) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
