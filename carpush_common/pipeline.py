@@ -1,0 +1,30 @@
+"""Scenario to checked plan: radii (mechanics), object path (planner), contacts and forces (allocation)."""
+
+from __future__ import annotations
+
+import time
+
+from carpush_common import allocation, mechanics, planner
+from carpush_common.config import Scenario
+from carpush_common.plan import Plan
+
+
+def make_plan(scenario: Scenario) -> Plan:
+    """Plan the object's path from ``scenario.object.start`` to its goal and allocate every segment.
+
+    Raises PlanningError when no path exists and AllocationError when a segment's twist cannot be
+    realised by the team; both name the cause.
+    """
+    t0 = time.perf_counter()
+    r_min_car, r_min_object = mechanics.formation_radii(scenario)
+    path = planner.plan_object_path(scenario, r_min_object)
+    t1 = time.perf_counter()
+    segments = allocation.allocate_segments(path.segments, scenario)
+    t2 = time.perf_counter()
+    return Plan(
+        scenario=scenario.name,
+        r_min_car=r_min_car,
+        r_min_object=r_min_object,
+        segments=tuple(segments),
+        timing={"plan_s": t1 - t0, "allocate_s": t2 - t1},
+    )

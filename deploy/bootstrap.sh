@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Create .venv and install carpush with its test tools. Idempotent: a second run only checks.
+# Usage: bash deploy/bootstrap.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+    echo "bootstrap: creating .venv" >&2
+    "$PY" -m venv .venv
+fi
+stamp=.venv/.carpush-installed
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+    echo "bootstrap: installing carpush and its dependencies into .venv" >&2
+    .venv/bin/python -m pip install --quiet --upgrade pip
+    # Pinned first: an unpinned torch would pull a multi-GB CUDA build.
+    .venv/bin/python -m pip install --quiet torch==2.13.0
+    .venv/bin/python -m pip install --quiet -e '.[dev]'
+    touch "$stamp"
+fi

@@ -1,0 +1,73 @@
+"""``carpush plan SCENARIO.toml --out DIR``: plan.json, plan.png and a table of the segments."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from carpush_common.config import load_scenario
+from carpush_common.errors import CarpushError
+from carpush_common.pipeline import make_plan
+from carpush_common.plan import Plan
+
+
+def format_table(plan: Plan) -> str:
+    """A human-readable table of the plan's segments, contacts and forces."""
+    lines = [
+        f"scenario {plan.scenario}: {len(plan.segments)} segments, path {plan.path_length:.3f} m, "
+        f"R_min car {plan.r_min_car:.3f} m, R_min object {plan.r_min_object:.3f} m",
+        f"{'#':>2} {'kind':<8} {'length':>7} {'radius':>7} {'twist (vx, vy, w)':>22} "
+        f"{'wrench (fx, fy, m)':>22}  contacts (robot: y, f_n, f_t)",
+    ]
+    for i, seg in enumerate(plan.segments):
+        radius = "-" if seg.radius is None else f"{seg.radius:.3f}"
+        twist = "({:.3f}, {:.3f}, {:.3f})".format(*seg.twist)
+        wrench = "-" if seg.wrench is None else "({:.2f}, {:.2f}, {:.3f})".format(*seg.wrench)
+        contacts = "; ".join(
+            f"{c.robot}: {c.point[1]:+.3f}, {c.f_normal:.2f}, {c.f_tangent:+.2f}"
+            for c in seg.contacts
+        )
+        lines.append(
+            f"{i:>2} {seg.kind:<8} {seg.length:>7.3f} {radius:>7} {twist:>22} {wrench:>22}  "
+            f"{contacts}"
+        )
+    timing = ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in plan.timing.items())
+    lines.append(f"timing: {timing}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="carpush plan", description=__doc__)
+    parser.add_argument("scenario", type=Path, help="scenario TOML file")
+    parser.add_argument(
+        "--out", type=Path, required=True, help="output folder (created if missing)"
+    )
+    parser.add_argument("--no-figure", action="store_true", help="skip plan.png")
+    args = parser.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+        plan = make_plan(scenario)
+    except CarpushError as err:
+        print(f"carpush plan: {args.scenario}: {err}", file=sys.stderr)
+        return 1
+    if not all(math.isfinite(v) for s in plan.segments for v in (*s.twist, s.length)):
+        print("carpush plan: internal error: non-finite plan", file=sys.stderr)
+        return 1
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "plan.json").write_text(plan.to_json())
+    print(format_table(plan))
+    if not args.no_figure:
+        from services.figures import save_plan_figure
+
+        save_plan_figure(args.out / "plan.png", scenario, plan)
+    print(
+        f"wrote {args.out / 'plan.json'}"
+        + ("" if args.no_figure else f" and {args.out / 'plan.png'}")
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""Scenario files: validation names the field; presets and overrides apply."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from carpush_common.config import CAR_PRESETS, load_scenario, scenario_from_dict
+from carpush_common.errors import ScenarioError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def minimal(**sections: object) -> dict[str, object]:
+    data: dict[str, object] = {"name": "t"}
+    data.update(sections)
+    return data
+
+
+def test_defaults_and_overrides() -> None:
+    s = scenario_from_dict(minimal(robots={"count": 3, "max_steer": 0.3, "mu_contact": 0.6}))
+    assert s.robots.count == 3
+    assert s.robots.car.max_steer == 0.3
+    assert s.robots.car.wheelbase == CAR_PRESETS["mushr"].wheelbase
+    assert s.robots.mu_contact == 0.6
+    assert s.object.size == (0.1, 0.8, 0.1)
+
+
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        (minimal(robots={"count": 0}), "robots.count"),
+        (minimal(object={"mass": -1.0}), "object.mass"),
+        (minimal(object={"start": [0, 0]}), "object.start"),
+        (minimal(object={"goal": [0, 0, float("nan")]}), "object.goal[2]"),
+        (minimal(robots={"wheelbase": "long"}), "robots.wheelbase"),
+        (minimal(robots={"model": "tank"}), "robots.model"),
+        (minimal(robots={"count": 2.5}), "robots.count"),
+        (minimal(arena={"bounds": [1, 0, 0, 1]}), "arena.bounds"),
+        (minimal(obstacles=[{"kind": "cone"}]), "obstacles[0].kind"),
+        (minimal(obstacles=[{"kind": "circle", "radius": 0}]), "obstacles[0].radius"),
+        (minimal(object={"goal": [50.0, 0.0, 0.0]}), "object.goal"),
+        (minimal(objekt={}), "objekt"),
+        (minimal(object={"colour": "red"}), "object.colour"),
+        (minimal(planner={"step": -0.1}), "planner.step"),
+        ({"object": {}}, "name"),
+    ],
+)
+def test_errors_name_the_field(data: dict[str, object], field: str) -> None:
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(data)
+    assert info.value.field == field, str(info.value)
+
+
+def test_bad_files(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_scenario(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = \n")
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(bad)
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "scenarios").glob("*.toml")), ids=lambda p: p.name)
+def test_bundled_scenarios_load(path: Path) -> None:
+    scenario = load_scenario(path)
+    assert scenario.name == path.stem
