@@ -1,0 +1,413 @@
+"""Quasistatic pushing mechanics: the ellipsoidal limit surface, constant twists as arcs, and
+stable pushing with line contact (Lynch & Mason 1996) for car-like pushers.
+
+Frames and units follow docs/architecture.md: twists ``(vx, vy, omega)`` (m/s, m/s, rad/s) and
+wrenches ``(fx, fy, m)`` (N, N, N m) are in the object's body frame, wrenches about the object's
+centre, which is also its centre of friction (uniform pressure on a rectangular footprint).
+
+Stable pushing is evaluated in a *contact frame*: origin at the middle of the contact segment,
+x along the inward face normal (the push direction), y along the face (the normal rotated +90
+degrees), so the contact runs from ``c_r = (0, -w/2)`` to ``c_l = (0, +w/2)``. A rotation centre
+(ICR) with y > 0 is a left turn, y < 0 a right turn. A car pushing with its bumper rotates about
+a point of its rear-axle line, ``x = -axle_distance`` in that frame.
+
+Choice for the planner (see :func:`r_min_car` and :func:`formation_radii`): ``r_min_car`` is one
+symmetric number, the larger of the left and right minimum stable radii (the worse side), never
+below the steering limit ``L / tan(max_steer)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from carpush_common.config import GRAVITY, ObjectSpec, Scenario
+from carpush_common.geometry import FloatArray, Pose, centered_rectangle, twist_between
+
+_TOL = 1e-9
+
+# --------------------------------------------------------------------------------------------
+# the limit surface
+
+
+def support_mean_distance(a: float, b: float) -> float:
+    """Mean distance c (m) of the points of an ``a`` x ``b`` rectangle from its centre.
+
+    ``c = [2D + (a^2/b) ln((b+D)/a) + (b^2/a) ln((a+D)/b)] / 12`` with ``D = sqrt(a^2 + b^2)``;
+    with uniform pressure, ``m_max = mu_s * N * c``.
+    """
+    if not (a > 0.0 and b > 0.0 and math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"rectangle sides must be positive and finite, got a={a}, b={b}")
+    d = math.hypot(a, b)
+    return (
+        2.0 * d + (a * a / b) * math.log((b + d) / a) + (b * b / a) * math.log((a + d) / b)
+    ) / 12.0
+
+
+@dataclass(frozen=True)
+class LimitSurface:
+    """Ellipsoidal limit surface ``H(w) = (fx/f_max)^2 + (fy/f_max)^2 + (m/m_max)^2 = 1``.
+
+    ``f_max`` (N) is the largest friction force, ``m_max`` (N m) the largest friction moment about
+    the centre of friction (the object's centre).
+    """
+
+    f_max: float
+    m_max: float
+
+    def __post_init__(self) -> None:
+        for name in ("f_max", "m_max"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"LimitSurface.{name} must be positive and finite, got {v}")
+
+    @staticmethod
+    def from_object(obj: ObjectSpec, gravity: float = GRAVITY) -> LimitSurface:
+        """Uniform pressure over the footprint ``size[0] x size[1]``, normal force ``N = M g``."""
+        f_max = obj.mu_ground * obj.mass * gravity
+        return LimitSurface(f_max, f_max * support_mean_distance(obj.size[0], obj.size[1]))
+
+    @property
+    def scale(self) -> FloatArray:
+        """``(f_max, f_max, m_max)``, shape (3,)."""
+        return np.array([self.f_max, self.f_max, self.m_max])
+
+    def value(self, wrench: Sequence[float]) -> float:
+        """``H(w)``: 1 on the surface, < 1 inside (the object does not slide)."""
+        w = np.asarray(wrench, dtype=float) / self.scale
+        return float(w @ w)
+
+    def gradient(self, wrench: Sequence[float]) -> FloatArray:
+        """``dH/dw = 2 (fx/f_max^2, fy/f_max^2, m/m_max^2)``, shape (3,)."""
+        return 2.0 * np.asarray(wrench, dtype=float) / self.scale**2
+
+    def wrench_from_twist(self, twist: Sequence[float]) -> FloatArray:
+        """The unique wrench on the surface whose gradient is parallel to ``twist``, shape (3,).
+
+        Raises ValueError for a zero twist (no motion has no unique wrench).
+        """
+        t = np.asarray(twist, dtype=float)
+        if t.shape != (3,) or not np.all(np.isfinite(t)):
+            raise ValueError(f"twist must be 3 finite numbers, got {twist!r}")
+        s2 = self.scale**2
+        norm = math.sqrt(float(s2 @ (t * t)))
+        if norm <= 0.0:
+            raise ValueError("a zero twist has no limit-surface wrench")
+        return s2 * t / norm
+
+    def twist_direction(self, wrench: Sequence[float]) -> FloatArray:
+        """Unit twist direction ``grad H / |grad H|`` of the motion that ``wrench`` causes, (3,)."""
+        g = self.gradient(wrench)
+        n = float(np.linalg.norm(g))
+        if n <= 0.0:
+            raise ValueError("a zero wrench causes no motion")
+        return g / n
+
+
+# --------------------------------------------------------------------------------------------
+# constant twists and arcs
+
+
+def icr_of_twist(twist: Sequence[float]) -> tuple[float, float] | None:
+    """Instantaneous centre of rotation ``(-vy/omega, vx/omega)`` in the body frame (m).
+
+    None for a pure translation (``omega == 0``).
+    """
+    vx, vy, w = (float(v) for v in twist)
+    if abs(w) < _TOL:
+        return None
+    return (-vy / w, vx / w)
+
+
+def arc_radius(twist: Sequence[float]) -> float | None:
+    """Radius (m) of the circle traced by the body origin, ``|v| / |omega|``; None if straight."""
+    vx, vy, w = (float(v) for v in twist)
+    if abs(w) < _TOL:
+        return None
+    return math.hypot(vx, vy) / abs(w)
+
+
+def twist_of_rotation(icr: Sequence[float], omega: float) -> tuple[float, float, float]:
+    """Body twist of a rotation at ``omega`` (rad/s) about body point ``icr`` (m)."""
+    return (omega * float(icr[1]), -omega * float(icr[0]), float(omega))
+
+
+def arc_length(start: Pose, end: Pose) -> float:
+    """Length (m) of the constant-twist arc (or line) of the body origin from ``start`` to ``end``.
+
+    Valid for rotations below pi in magnitude (see :func:`~carpush_common.geometry.twist_between`).
+    """
+    vx, vy, _ = twist_between(start, end, 1.0)
+    return math.hypot(vx, vy)
+
+
+def twist_for_arc(start: Pose, end: Pose, speed: float) -> tuple[float, float, float]:
+    """Constant body twist that moves ``start`` to ``end`` with the origin moving at ``speed`` (m/s).
+
+    The duration is ``arc_length(start, end) / speed``. Raises ValueError when the poses differ
+    only by a rotation in place (no arc length) or the speed is not positive.
+    """
+    if not speed > 0.0:
+        raise ValueError(f"speed must be positive, got {speed}")
+    vx, vy, w = twist_between(start, end, 1.0)
+    length = math.hypot(vx, vy)
+    if length < _TOL:
+        raise ValueError("start and end differ by a rotation in place; no arc joins them")
+    k = speed / length
+    return (vx * k, vy * k, w * k)
+
+
+# --------------------------------------------------------------------------------------------
+# faces of a rectangular object
+
+
+@dataclass(frozen=True)
+class Face:
+    """One face of the rectangular object, object frame.
+
+    ``middle`` (m) is the face's midpoint, ``normal`` its unit inward normal, ``tangent`` the
+    normal rotated +90 degrees (the direction of positive lateral position and of
+    :attr:`carpush_common.plan.Contact.f_tangent`); ``length`` (m) its extent along ``tangent``.
+    """
+
+    name: str
+    middle: tuple[float, float]
+    normal: tuple[float, float]
+    length: float
+
+    @property
+    def tangent(self) -> tuple[float, float]:
+        return (-self.normal[1], self.normal[0])
+
+    def point(self, position: float) -> tuple[float, float]:
+        """Object-frame point at lateral ``position`` (m) along the face from its middle."""
+        t = self.tangent
+        return (self.middle[0] + position * t[0], self.middle[1] + position * t[1])
+
+
+def object_faces(size: Sequence[float]) -> tuple[Face, ...]:
+    """The four faces of a box of body extents ``size[0]`` x ``size[1]``: rear (pushed towards
+    body +x, the paper's formation), left, front, right."""
+    hx, hy = float(size[0]) / 2.0, float(size[1]) / 2.0
+    return (
+        Face("rear", (-hx, 0.0), (1.0, 0.0), 2 * hy),
+        Face("left", (0.0, hy), (0.0, -1.0), 2 * hx),
+        Face("front", (hx, 0.0), (-1.0, 0.0), 2 * hy),
+        Face("right", (0.0, -hy), (0.0, 1.0), 2 * hx),
+    )
+
+
+def to_contact_frame(face: Face, position: float, points: FloatArray) -> FloatArray:
+    """Object-frame points ``(n, 2)`` expressed in the contact frame at ``position`` on ``face``."""
+    origin = np.array(face.point(position))
+    basis = np.array([face.normal, face.tangent])  # rows: contact x, contact y
+    return (np.asarray(points, dtype=float).reshape(-1, 2) - origin) @ basis.T
+
+
+# --------------------------------------------------------------------------------------------
+# stable pushing with line contact
+
+
+@dataclass(frozen=True)
+class LineContact:
+    """Everything the stability conditions need, in the contact frame (see module docstring).
+
+    ``half_width`` (m): half the contact segment; ``polygon`` ``(n, 2)``: the object's vertices;
+    ``center_of_friction`` (2,); ``support_radius`` (m): largest distance of the support region
+    from the centre of friction; ``mu_c``: pusher-object friction coefficient.
+    """
+
+    half_width: float
+    polygon: FloatArray
+    center_of_friction: tuple[float, float]
+    support_radius: float
+    mu_c: float
+
+    def mirrored(self) -> LineContact:
+        """The same contact seen with y flipped: right turns become left turns."""
+        poly = np.asarray(self.polygon, dtype=float) * np.array([1.0, -1.0])
+        o = self.center_of_friction
+        return LineContact(self.half_width, poly, (o[0], -o[1]), self.support_radius, self.mu_c)
+
+
+def line_contact_on_face(
+    size: Sequence[float], face: Face, position: float, width: float, mu_c: float
+) -> LineContact:
+    """Contact of a flat bumper of ``width`` (m) centred at lateral ``position`` on ``face`` of a
+    box of body extents ``size``; the segment is clipped to the face and the contact frame has its
+    origin at the middle of the clipped segment. Uniform pressure: the centre of friction is the
+    object's centre and the support radius its half-diagonal."""
+    lo = max(position - width / 2.0, -face.length / 2.0)
+    hi = min(position + width / 2.0, face.length / 2.0)
+    if hi - lo <= _TOL:
+        raise ValueError(f"bumper at {position} m does not touch face {face.name!r}")
+    mid = (lo + hi) / 2.0
+    poly = centered_rectangle(float(size[0]), float(size[1]))
+    o = to_contact_frame(face, mid, np.zeros((1, 2)))[0]
+    return LineContact(
+        half_width=(hi - lo) / 2.0,
+        polygon=to_contact_frame(face, mid, poly),
+        center_of_friction=(float(o[0]), float(o[1])),
+        support_radius=0.5 * math.hypot(float(size[0]), float(size[1])),
+        mu_c=mu_c,
+    )
+
+
+def _left_halfplanes(c: LineContact) -> list[tuple[float, float, float]]:
+    """Conditions F, W1, W2 for a left-turn ICR ``P`` as half-planes ``a . P >= b`` -> (ax, ay, b).
+
+    F is ``P_y - q_y >= |P_x - q_x| / mu_c``: two half-planes per vertex q.
+    """
+    rows: list[tuple[float, float, float]] = []
+    mu = c.mu_c
+    for qx, qy in np.asarray(c.polygon, dtype=float):
+        # P_y - q_y >= (P_x - q_x)/mu  and  P_y - q_y >= -(P_x - q_x)/mu
+        rows.append((-1.0 / mu, 1.0, qy - qx / mu))
+        rows.append((1.0 / mu, 1.0, qy + qx / mu))
+    o = np.array(c.center_of_friction, dtype=float)
+    cl = np.array([0.0, c.half_width])
+    cr = np.array([0.0, -c.half_width])
+    # W1: P on c_l's side of the perpendicular bisector of c_l - o.
+    d1 = cl - o
+    rows.append((float(d1[0]), float(d1[1]), float(d1 @ ((cl + o) / 2.0))))
+    # W2: P beyond the line through o + (r^2/p^2)(o - c_r), parallel to bisector(c_r, o).
+    d2 = o - cr
+    p2 = float(d2 @ d2)
+    x2 = o + (c.support_radius**2 / p2) * d2
+    rows.append((float(d2[0]), float(d2[1]), float(d2 @ x2)))
+    return rows
+
+
+def is_stable_icr(icr: Sequence[float], contact: LineContact, tol: float = 1e-9) -> bool:
+    """True when rotating about contact-frame point ``icr`` is a stable push (F, W1 and W2).
+
+    ``icr[1] > 0`` is tested as a left turn, ``< 0`` through the mirror image; ``icr[1] == 0``
+    (rotation about a point on the push line) is never stable.
+    """
+    px, py = float(icr[0]), float(icr[1])
+    if abs(py) <= tol:
+        return False
+    c = contact if py > 0 else contact.mirrored()
+    p = np.array([px, abs(py)])
+    return all(ax * p[0] + ay * p[1] >= b - tol for ax, ay, b in _left_halfplanes(c))
+
+
+@dataclass(frozen=True)
+class StableSet:
+    """Stable ICRs on a line ``x = const`` of the contact frame, as y intervals (m).
+
+    ``left`` is ``(lo, hi)`` with ``0 < lo <= hi`` (``hi`` may be inf) or None when no left turn is
+    stable; ``right`` the same for ``-y`` (magnitudes), i.e. the right-turn ICRs are
+    ``y in [-hi, -lo]``.
+    """
+
+    left: tuple[float, float] | None
+    right: tuple[float, float] | None
+
+    def min_radius(self, y_ref: float = 0.0) -> tuple[float, float]:
+        """Smallest ``|y - y_ref|`` over stable left and right ICRs (inf when a side is empty)."""
+        left = math.inf
+        right = math.inf
+        if self.left is not None:
+            lo, hi = self.left
+            left = 0.0 if lo <= y_ref <= hi else min(abs(lo - y_ref), abs(hi - y_ref))
+        if self.right is not None:
+            lo, hi = -self.right[1], -self.right[0]
+            right = 0.0 if lo <= y_ref <= hi else min(abs(lo - y_ref), abs(hi - y_ref))
+        return float(left), float(right)
+
+
+def _interval_on_line(c: LineContact, x: float) -> tuple[float, float] | None:
+    lo, hi = _TOL, math.inf
+    for ax, ay, b in _left_halfplanes(c):
+        rhs = b - ax * x
+        if abs(ay) < 1e-15:
+            if rhs > 1e-12:
+                return None
+            continue
+        bound = rhs / ay
+        if ay > 0:
+            lo = max(lo, bound)
+        else:
+            hi = min(hi, bound)
+    return (float(lo), float(hi)) if lo <= hi else None
+
+
+def stable_icrs_on_line(contact: LineContact, x: float) -> StableSet:
+    """The stable ICRs on the contact-frame line ``x = const`` (a car's rear-axle line is
+    ``x = -axle_distance``). Each side is one interval because every condition is a half-plane."""
+    return StableSet(_interval_on_line(contact, x), _interval_on_line(contact.mirrored(), x))
+
+
+def stable_turn_radii(contact: LineContact, axle_distance: float) -> tuple[float, float]:
+    """Minimum stable turning radii (m) ``(left, right)`` of a car whose rear axle is
+    ``axle_distance`` behind the contact, measured from the rear-axle middle, which lies on the
+    contact frame's x axis; inf where no turn of that side is stable. No steering limit here."""
+    return stable_icrs_on_line(contact, -axle_distance).min_radius(0.0)
+
+
+def r_min_car(
+    size: Sequence[float],
+    face: Face,
+    position: float,
+    width: float,
+    mu_c: float,
+    axle_distance: float,
+    steering_radius: float = 0.0,
+) -> float:
+    """The car's minimum stable turning radius (m) for a bumper of ``width`` (m) centred at lateral
+    ``position`` (m) on ``face`` of a box of body extents ``size``, rear axle ``axle_distance`` (m)
+    behind the bumper face.
+
+    One symmetric number for the planner: the larger of the left and right minimum radii (the
+    worse side), and never below ``steering_radius`` (``L / tan(max_steer)``). inf when the push
+    is unstable for one of the turn directions (e.g. a lone bumper far off the face's middle).
+    """
+    contact = line_contact_on_face(size, face, position, width, mu_c)
+    left, right = stable_turn_radii(contact, axle_distance)
+    return max(left, right, steering_radius)
+
+
+def r_min_object(r_min_car: float, lateral_offsets: Sequence[float]) -> float:
+    """Paper eq. 2 for N cars on one face: ``r_min_car + max_i |y_i|`` (m), ``y_i`` the bumper
+    middles' lateral offsets (m) from the face middle; both turn directions, so ``|y_i|``."""
+    if len(lateral_offsets) == 0:
+        raise ValueError("need at least one lateral offset")
+    return float(r_min_car) + max(abs(float(y)) for y in lateral_offsets)
+
+
+def max_lateral_offset(
+    face_length: float, bumper_width: float, corner_margin: float = 0.0
+) -> float:
+    """Farthest bumper-middle offset (m) from the face middle with the whole bumper on the face."""
+    return max(0.0, face_length / 2.0 - bumper_width / 2.0 - corner_margin)
+
+
+def formation_radii(scenario: Scenario) -> tuple[float, float]:
+    """``(r_min_car, r_min_object)`` (m) for the paper's formation: all cars on the rear face.
+
+    ``r_min_car`` is the stable radius (worse turn side, steering limit as floor) of one car
+    pushing at the middle of the rear face. A lone car off the middle has a smaller or empty
+    stable set, but in the formation the cars move as one rigid body with the object; eq. 2 then
+    offsets the radius by the farthest possible bumper position on the face, so that cars anywhere
+    on the rear face keep every car's own radius at or above ``r_min_car``. A centred bumper always
+    has a finite stable radius (the conditions hold for ICRs far out on either side).
+    """
+    obj = scenario.object
+    team = scenario.robots
+    car = team.car
+    rear = object_faces(obj.size)[0]
+    r_car = r_min_car(
+        obj.size,
+        rear,
+        0.0,
+        car.bumper_width,
+        team.mu_contact,
+        car.bumper_front,
+        car.min_turning_radius,
+    )
+    offset = max_lateral_offset(rear.length, car.bumper_width, scenario.allocation.corner_margin)
+    return r_car, r_min_object(r_car, [offset])
