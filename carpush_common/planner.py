@@ -1,0 +1,488 @@
+"""Hybrid A* over the pushed object's pose, with analytic Dubins expansion to the goal.
+
+The pushing formation (object plus the cars on its rear face, docs/architecture.md) moves like one
+car whose reference point sits at ``(x_axle, 0)`` in the object frame, ``x_axle = -size_x/2 -
+car.bumper_front``. The search runs over that reference pose ``(x, y, theta)`` (world frame, m and
+rad; theta is also the object's heading) with forward-only primitives: straight, and left and right
+arcs of radius ``r_min_object`` about the reference point. The result is mapped back to object
+poses as :class:`~carpush_common.plan.Segment` objects.
+
+Collisions: the formation's footprint (:func:`formation_footprint`, two rectangles) is tested
+exactly against box and circle obstacles and the arena bounds at poses spaced at most
+``PlannerParams.collision_step`` apart along every primitive and Dubins path, with the footprint
+grown by ``clearance`` plus the largest distance any footprint point can travel between two samples,
+so the continuous sweep is covered, not just its sample poses.
+
+Heuristic: ``max(Dubins length ignoring obstacles, grid cost-to-go)``. The grid cost-to-go is a
+Dijkstra over the arena with cells blocked only where no pose of the formation can have its
+reference point, so an infinite value proves the goal unreachable.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from carpush_common.config import PlannerParams, Scenario
+from carpush_common.dubins import DubinsPath, advance, dubins_all, dubins_distance
+from carpush_common.errors import PlanningError
+from carpush_common.geometry import FloatArray, Pose, compose, rectangle, wrap_angle
+from carpush_common.plan import Segment
+
+_KINDS = ("straight", "left", "right")
+# The grid heuristic never uses more cells than this, whatever the arena size (bounded time).
+_MAX_GRID_CELLS = 250_000
+# Pieces shorter than this (m) are rounding noise of the Dubins closed forms and are dropped.
+_MIN_PIECE = 1e-9
+
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class PathPlan:
+    """The planner's result.
+
+    ``segments``: object-pose segments from start to goal (world frame), same-kind neighbours
+    merged; ``expansions``: hybrid A* nodes expanded; ``elapsed``: wall time (s) of the whole call;
+    ``used_analytic``: True when the path ends with a Dubins shot (it then ends exactly at the goal),
+    False when a search node within the goal tolerances ended it; ``r_min_object``: the reference
+    point's turning radius (m) used.
+    """
+
+    segments: tuple[Segment, ...]
+    expansions: int
+    elapsed: float
+    used_analytic: bool
+    r_min_object: float
+
+    @property
+    def length(self) -> float:
+        """Total arc length (m) travelled by the object's centre."""
+        return sum(s.length for s in self.segments)
+
+
+def reference_offset(scenario: Scenario) -> float:
+    """``x_axle`` (m): body-x of the formation's reference point (the cars' rear-axle line)."""
+    return -scenario.object.size[0] / 2.0 - scenario.robots.car.bumper_front
+
+
+def formation_footprint(scenario: Scenario) -> tuple[FloatArray, FloatArray]:
+    """The region the formation covers, in the object frame: ``(object, cars)``, each ``(4, 2)``.
+
+    ``cars`` is the band behind the rear face (body x = -size_x/2) where the cars sit: depth
+    ``car.length`` (chassis rear to bumper face) and width the larger of the face and the span
+    the chassis can reach when its bumper lies anywhere on the face (a chassis wider than the
+    bumper overhangs the face's ends).
+    """
+    sx, sy = scenario.object.size[0], scenario.object.size[1]
+    car = scenario.robots.car
+    half_w = max(sy, car.chassis_width, sy - car.bumper_width + car.chassis_width) / 2.0
+    obj = rectangle(-sx / 2.0, sx / 2.0, -sy / 2.0, sy / 2.0)
+    cars = rectangle(-sx / 2.0 - car.length, -sx / 2.0, -half_w, half_w)
+    return obj, cars
+
+
+class _Collider:
+    """Exact footprint-versus-obstacle tests for many reference poses at once."""
+
+    def __init__(self, scenario: Scenario, x_axle: float) -> None:
+        rects = []
+        for poly in formation_footprint(scenario):
+            x0, y0 = poly.min(axis=0)
+            x1, y1 = poly.max(axis=0)
+            rects.append(((x0 + x1) / 2.0 - x_axle, (y0 + y1) / 2.0, (x1 - x0) / 2, (y1 - y0) / 2))
+        r = np.array(rects)
+        self.rx, self.ry, self.ra, self.rb = r[:, 0], r[:, 1], r[:, 2], r[:, 3]
+        corners = []
+        for cx, cy, a, b in rects:
+            corners += [(cx - a, cy - b), (cx + a, cy - b), (cx + a, cy + b), (cx - a, cy + b)]
+        self.corners = np.array(corners)
+        # farthest footprint point from the reference point and the largest inscribed distance
+        self.reach = float(np.max(np.hypot(self.corners[:, 0], self.corners[:, 1])))
+        self.inscribed = float(
+            max(min(a - abs(cx), b - abs(cy)) for cx, cy, a, b in rects if abs(cx) <= a)
+        )
+        boxes = [o for o in scenario.obstacles if o.kind == "box"]
+        circles = [o for o in scenario.obstacles if o.kind == "circle"]
+        self.bx = np.array([o.center[0] for o in boxes])
+        self.by = np.array([o.center[1] for o in boxes])
+        self.bc = np.cos([o.yaw for o in boxes])
+        self.bs = np.sin([o.yaw for o in boxes])
+        self.ba = np.array([o.size[0] / 2.0 for o in boxes])
+        self.bb = np.array([o.size[1] / 2.0 for o in boxes])
+        self.cx = np.array([o.center[0] for o in circles])
+        self.cy = np.array([o.center[1] for o in circles])
+        self.cr = np.array([o.radius for o in circles])
+        self.bounds = scenario.bounds
+
+    def out_of_bounds(self, poses: FloatArray, margin: float) -> BoolArray:
+        """``(K,)`` bool: some footprint corner lies outside the arena shrunk by ``margin``."""
+        c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+        px = poses[:, 0:1] + c * self.corners[:, 0] - s * self.corners[:, 1]
+        py = poses[:, 1:2] + s * self.corners[:, 0] + c * self.corners[:, 1]
+        xmin, ymin, xmax, ymax = self.bounds
+        bad = (px < xmin + margin) | (px > xmax - margin) | (py < ymin + margin)
+        bad |= py > ymax - margin
+        return np.asarray(bad.any(axis=1))
+
+    def hits_obstacle(self, poses: FloatArray, margin: float) -> BoolArray:
+        """``(K,)`` bool: the footprint at a reference pose ``(K, 3)`` comes within ``margin`` (m)
+        of an obstacle (separating-axis test for boxes, exact distance for circles)."""
+        k = poses.shape[0]
+        hit = np.zeros(k, dtype=bool)
+        c = np.cos(poses[:, 2])[:, None, None]
+        s = np.sin(poses[:, 2])[:, None, None]
+        # footprint rectangle centres, (K, nr, 1)
+        fx = poses[:, 0, None, None] + c * self.rx[None, :, None] - s * self.ry[None, :, None]
+        fy = poses[:, 1, None, None] + s * self.rx[None, :, None] + c * self.ry[None, :, None]
+        a = self.ra[None, :, None]
+        b = self.rb[None, :, None]
+        if self.bx.size:
+            dx = self.bx - fx
+            dy = self.by - fy
+            cr = np.abs(self.bc * c + self.bs * s)
+            sr = np.abs(self.bs * c - self.bc * s)
+            big_a, big_b = self.ba, self.bb
+            sep = np.abs(dx * c + dy * s) > a + big_a * cr + big_b * sr + margin
+            sep |= np.abs(dy * c - dx * s) > b + big_a * sr + big_b * cr + margin
+            sep |= np.abs(dx * self.bc + dy * self.bs) > big_a + a * cr + b * sr + margin
+            sep |= np.abs(dy * self.bc - dx * self.bs) > big_b + a * sr + b * cr + margin
+            hit |= (~sep).reshape(k, -1).any(axis=1)
+        if self.cx.size:
+            dx = self.cx - fx
+            dy = self.cy - fy
+            qx = np.maximum(np.abs(dx * c + dy * s) - a, 0.0)
+            qy = np.maximum(np.abs(dy * c - dx * s) - b, 0.0)
+            near = qx * qx + qy * qy <= (self.cr + margin) ** 2
+            hit |= near.reshape(k, -1).any(axis=1)
+        return hit
+
+    def collides(self, poses: FloatArray, margin: float) -> BoolArray:
+        """``(K,)`` bool: out of bounds or within ``margin`` of an obstacle."""
+        return self.out_of_bounds(poses, margin) | self.hits_obstacle(poses, margin)
+
+    def clearance(self, points: FloatArray) -> FloatArray:
+        """Signed distance (m) from points ``(N, 2)`` to the nearest obstacle or arena wall."""
+        px, py = points[:, 0:1], points[:, 1:2]
+        xmin, ymin, xmax, ymax = self.bounds
+        d = np.minimum(np.minimum(px - xmin, xmax - px), np.minimum(py - ymin, ymax - py))[:, 0]
+        if self.bx.size:
+            dx, dy = px - self.bx, py - self.by
+            qx = np.abs(dx * self.bc + dy * self.bs) - self.ba
+            qy = np.abs(dy * self.bc - dx * self.bs) - self.bb
+            outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
+            box_d = outside + np.minimum(np.maximum(qx, qy), 0.0)
+            d = np.minimum(d, box_d.min(axis=1))
+        if self.cx.size:
+            circ_d = np.hypot(px - self.cx, py - self.cy) - self.cr
+            d = np.minimum(d, circ_d.min(axis=1))
+        return np.asarray(d)
+
+
+class _GridHeuristic:
+    """Cost-to-go (m) of the reference point to the goal over a grid of the arena.
+
+    A cell is blocked only when every point in it is closer than ``inscribed + clearance`` to an
+    obstacle or wall, so any feasible motion maps to a path of free cells (8-connected).
+    """
+
+    def __init__(
+        self, collider: _Collider, goal_xy: tuple[float, float], resolution: float, clearance: float
+    ) -> None:
+        xmin, ymin, xmax, ymax = collider.bounds
+        area = (xmax - xmin) * (ymax - ymin)
+        h = max(resolution, math.sqrt(area / _MAX_GRID_CELLS))
+        nx = max(1, math.ceil((xmax - xmin) / h))
+        ny = max(1, math.ceil((ymax - ymin) / h))
+        self.h, self.nx, self.ny, self.x0, self.y0 = h, nx, ny, xmin, ymin
+        xs = xmin + (np.arange(nx) + 0.5) * h
+        ys = ymin + (np.arange(ny) + 0.5) * h
+        gx, gy = np.meshgrid(xs, ys)  # (ny, nx)
+        pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+        half_diag = h * math.sqrt(0.5)
+        clear = np.concatenate(
+            [collider.clearance(pts[i : i + 20000]) for i in range(0, len(pts), 20000)]
+        )
+        free = (clear >= collider.inscribed + clearance - half_diag).reshape(ny, nx)
+        idx = np.arange(nx * ny).reshape(ny, nx)
+        rows, cols, weights = [], [], []
+        for di, dj, w in (
+            (0, 1, h),
+            (1, 0, h),
+            (1, 1, h * math.sqrt(2)),
+            (1, -1, h * math.sqrt(2)),
+        ):
+            i0, i1 = max(0, -di), ny - max(0, di)
+            j0, j1 = max(0, -dj), nx - max(0, dj)
+            a = free[i0:i1, j0:j1] & free[i0 + di : i1 + di, j0 + dj : j1 + dj]
+            rows.append(idx[i0:i1, j0:j1][a])
+            cols.append(idx[i0 + di : i1 + di, j0 + dj : j1 + dj][a])
+            weights.append(np.full(int(a.sum()), w))
+        graph = coo_matrix(
+            (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(nx * ny, nx * ny),
+        ).tocsr()
+        goal = self.cell(goal_xy[0], goal_xy[1])
+        self.dist = np.asarray(dijkstra(graph, directed=False, indices=goal))
+        # the true path may cut across cell corners the grid path goes around
+        self.slack = 2.0 * half_diag
+
+    def cell(self, x: float, y: float) -> int:
+        i = min(self.ny - 1, max(0, int((y - self.y0) / self.h)))
+        j = min(self.nx - 1, max(0, int((x - self.x0) / self.h)))
+        return i * self.nx + j
+
+    def __call__(self, x: float, y: float) -> float:
+        d = float(self.dist[self.cell(x, y)])
+        return max(0.0, d - self.slack)
+
+
+@dataclass(frozen=True)
+class _Primitives:
+    """The three motion primitives from a reference pose at the origin: end poses and the poses
+    of the collision samples along each, all relative to the start."""
+
+    ends: FloatArray  # (3, 3)
+    samples: FloatArray  # (3, n, 3), samples[k, -1] == ends[k]
+    curvatures: tuple[float, float, float]
+
+
+def _primitives(step: float, radius: float, collision_step: float) -> _Primitives:
+    n = max(1, math.ceil(step / collision_step - 1e-9))
+    curv = (0.0, 1.0 / radius, -1.0 / radius)
+    s = np.arange(1, n + 1) * (step / n)
+    samples = np.empty((3, n, 3))
+    for k, kappa in enumerate(curv):
+        for i, si in enumerate(s):
+            samples[k, i] = advance((0.0, 0.0, 0.0), kappa, float(si))
+    return _Primitives(samples[:, -1].copy(), samples, curv)
+
+
+def _compose_many(pose: Sequence[float], rel: FloatArray) -> FloatArray:
+    """``compose(pose, rel[i])`` for relative poses ``(..., 3)``; headings not wrapped."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    out = np.empty_like(rel)
+    out[..., 0] = pose[0] + c * rel[..., 0] - s * rel[..., 1]
+    out[..., 1] = pose[1] + s * rel[..., 0] + c * rel[..., 1]
+    out[..., 2] = pose[2] + rel[..., 2]
+    return out
+
+
+def _sample_path(path: DubinsPath, spacing: float) -> FloatArray:
+    n = max(1, math.ceil(path.length / spacing))
+    return path.sample_many(np.linspace(0.0, path.length, n + 1))
+
+
+def _to_segments(
+    pieces: list[tuple[str, float]],
+    start_obj: Pose,
+    goal_obj: Pose | None,
+    x_axle: float,
+    radius: float,
+    speed: float,
+) -> tuple[Segment, ...]:
+    """Reference-point pieces ``(kind, length m)`` in order from the start to object segments."""
+    merged: list[list] = []
+    for kind, length in pieces:
+        if length < _MIN_PIECE:
+            continue
+        if merged and merged[-1][0] == kind:
+            merged[-1][1] += length
+        else:
+            merged.append([kind, length])
+    rho = math.hypot(x_axle, radius)
+    to_obj = (-x_axle, 0.0, 0.0)
+    ref = compose(start_obj, (x_axle, 0.0, 0.0))
+    obj = (start_obj[0], start_obj[1], wrap_angle(start_obj[2]))
+    segments: list[Segment] = []
+    for i, (kind, length) in enumerate(merged):
+        kappa = {"straight": 0.0, "left": 1.0 / radius, "right": -1.0 / radius}[kind]
+        ref = advance(ref, kappa, length)
+        end = compose(ref, to_obj)
+        if i == len(merged) - 1 and goal_obj is not None:
+            end = (goal_obj[0], goal_obj[1], wrap_angle(goal_obj[2]))
+        omega = speed * kappa
+        if kind == "straight":
+            seg = Segment(kind, obj, end, length, None, (speed, 0.0, 0.0))
+        else:
+            seg = Segment(
+                kind, obj, end, length * rho / radius, rho, (speed, -omega * x_axle, omega)
+            )
+        segments.append(seg)
+        obj = end
+    return tuple(segments)
+
+
+def plan_object_path(
+    scenario: Scenario, r_min_object: float, params: PlannerParams | None = None
+) -> PathPlan:
+    """Plan the object's path from ``scenario.object.start`` to ``scenario.object.goal``.
+
+    ``r_min_object``: smallest turning radius (m) of the formation's reference point (paper eq. 2).
+    ``params`` overrides ``scenario.planner``. Segments carry the object's poses (world frame) and
+    body-frame twists at the reference speed ``car.push_speed``; wrenches and contacts are left
+    for allocation. Raises :class:`PlanningError` with reason "out_of_bounds",
+    "start_in_collision", "goal_in_collision", "unreachable" or "budget_exhausted"; the search
+    stops after ``params.max_expansions`` expansions or ``params.time_limit`` seconds.
+    """
+    t0 = time.perf_counter()
+    p = params if params is not None else scenario.planner
+    if not (math.isfinite(r_min_object) and r_min_object > 0.0):
+        raise PlanningError("unreachable", f"r_min_object must be positive, got {r_min_object}")
+    radius = r_min_object
+    x_axle = reference_offset(scenario)
+    speed = scenario.robots.car.push_speed
+    start_obj: Pose = tuple(float(v) for v in scenario.object.start)  # type: ignore[assignment]
+    goal_obj: Pose = tuple(float(v) for v in scenario.object.goal)  # type: ignore[assignment]
+    start = compose(start_obj, (x_axle, 0.0, 0.0))
+    goal = compose(goal_obj, (x_axle, 0.0, 0.0))
+    col = _Collider(scenario, x_axle)
+
+    for name, pose in (("start", start), ("goal", goal)):
+        arr = np.array([pose])
+        if col.out_of_bounds(arr, p.clearance)[0]:
+            raise PlanningError(
+                "out_of_bounds",
+                f"the formation's footprint at the {name} pose {pose} leaves arena.bounds "
+                f"{scenario.bounds} shrunk by clearance {p.clearance} m; move the {name} or "
+                "enlarge the arena",
+            )
+        if col.hits_obstacle(arr, p.clearance)[0]:
+            raise PlanningError(
+                f"{name}_in_collision",
+                f"the formation's footprint at the object {name} pose comes within clearance "
+                f"{p.clearance} m of an obstacle; move the {name} or reduce planner.clearance",
+            )
+
+    # Largest distance a footprint point moves between two samples is spacing * (1 + reach/R);
+    # every point of the sweep is within half of that of a sampled footprint.
+    spacing = p.collision_step
+    margin = p.clearance + 0.5 * spacing * (1.0 + col.reach / radius)
+
+    def shot_free(path: DubinsPath) -> bool:
+        return not bool(col.collides(_sample_path(path, spacing), margin).any())
+
+    def finish(
+        pieces: list[tuple[str, float]], expansions: int, analytic: bool, exact_goal: bool
+    ) -> PathPlan:
+        segs = _to_segments(
+            pieces, start_obj, goal_obj if exact_goal else None, x_axle, radius, speed
+        )
+        return PathPlan(segs, expansions, time.perf_counter() - t0, analytic, radius)
+
+    def dubins_pieces(path: DubinsPath) -> list[tuple[str, float]]:
+        return [(pc.kind, pc.length) for pc in path.pieces(keep_empty=True)]
+
+    # The obstacle-free answer, when it is collision-free, is optimal.
+    first = dubins_all(start, goal, radius)
+    if shot_free(first[0]):
+        return finish(dubins_pieces(first[0]), 0, True, True)
+
+    grid = _GridHeuristic(col, (goal[0], goal[1]), p.xy_resolution, p.clearance)
+    if not math.isfinite(grid(start[0], start[1])):
+        raise PlanningError(
+            "unreachable",
+            "obstacles and arena walls separate the start from the goal: no gap is wide enough "
+            "for even the formation's reference point",
+        )
+
+    prims = _primitives(p.step, radius, spacing)
+    costs = (p.step, p.step * p.turn_penalty, p.step * p.turn_penalty)
+    res, bins = p.xy_resolution, p.heading_bins
+    bin_width = 2.0 * math.pi / bins
+
+    def cell(x: float, y: float, th: float) -> tuple[int, int, int]:
+        return (
+            math.floor(x / res),
+            math.floor(y / res),
+            math.floor((wrap_angle(th) + math.pi) / bin_width) % bins,
+        )
+
+    def heuristic(x: float, y: float, th: float) -> float:
+        return max(dubins_distance((x, y, th), goal, radius), grid(x, y))
+
+    xs, ys, ths = [start[0]], [start[1]], [start[2]]
+    gs, parents, kinds = [0.0], [-1], [-1]
+    best_g: dict[tuple[int, int, int], float] = {cell(*start): 0.0}
+    closed: set[tuple[int, int, int]] = set()
+    heap: list[tuple[float, int]] = [(heuristic(*start), 0)]
+    expansions = 0
+    since_shot = 0
+    close_range = 2.0 * radius
+
+    def chain(node: int) -> list[tuple[str, float]]:
+        out: list[tuple[str, float]] = []
+        while parents[node] >= 0:
+            out.append((_KINDS[kinds[node]], p.step))
+            node = parents[node]
+        out.reverse()
+        return out
+
+    while heap:
+        _, node = heapq.heappop(heap)
+        x, y, th, g = xs[node], ys[node], ths[node], gs[node]
+        key = cell(x, y, th)
+        if key in closed or g > best_g.get(key, math.inf) + 1e-12:
+            continue
+        closed.add(key)
+        if expansions >= p.max_expansions or time.perf_counter() - t0 > p.time_limit:
+            raise PlanningError(
+                "budget_exhausted",
+                f"no path after {expansions} expansions in {time.perf_counter() - t0:.2f} s "
+                f"(max_expansions {p.max_expansions}, time_limit {p.time_limit} s); raise them "
+                "or coarsen planner.xy_resolution / heading_bins",
+            )
+        expansions += 1
+        since_shot += 1
+
+        dist_goal = math.hypot(goal[0] - x, goal[1] - y)
+        if (
+            dist_goal <= p.goal_tolerance_xy
+            and abs(wrap_angle(goal[2] - th)) <= p.goal_tolerance_heading
+        ):
+            return finish(chain(node), expansions, False, False)
+        if since_shot >= p.analytic_every or dist_goal < close_range:
+            since_shot = 0
+            paths = dubins_all((x, y, th), goal, radius)
+            for path in paths[: 6 if dist_goal < close_range else 1]:
+                if shot_free(path):
+                    return finish(chain(node) + dubins_pieces(path), expansions, True, True)
+
+        children = _compose_many((x, y, th), prims.samples)  # (3, n, 3)
+        bad = np.asarray(col.collides(children.reshape(-1, 3), margin).reshape(3, -1).any(axis=1))
+        for k in range(3):
+            if bad[k]:
+                continue
+            cx, cy, cth = children[k, -1]
+            cth = wrap_angle(float(cth))
+            ckey = cell(cx, cy, cth)
+            if ckey in closed:
+                continue
+            cg = g + costs[k] + (p.switch_penalty if kinds[node] not in (-1, k) else 0.0)
+            if cg >= best_g.get(ckey, math.inf):
+                continue
+            h = heuristic(float(cx), float(cy), cth)
+            if not math.isfinite(h):
+                continue
+            best_g[ckey] = cg
+            xs.append(float(cx))
+            ys.append(float(cy))
+            ths.append(cth)
+            gs.append(cg)
+            parents.append(node)
+            kinds.append(k)
+            heapq.heappush(heap, (cg + h, len(xs) - 1))
+
+    raise PlanningError(
+        "unreachable",
+        f"every reachable pose was explored ({expansions} expansions) without reaching the goal: "
+        "it is enclosed by obstacles or walls for a formation of this size and turning radius",
+    )
