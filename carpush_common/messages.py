@@ -1,0 +1,691 @@
+"""Every message the fleet exchanges, with its msgpack encoding and validating decoding.
+
+One frozen dataclass per message. ``encode()`` gives the wire bytes: a msgpack map holding
+``"v"`` (:data:`SCHEMA_VERSION`), ``"type"`` (the message's tag) and the fields. ``decode(data)``
+is the inverse and checks everything a peer could get wrong: payload size, msgpack syntax, the
+version and tag, unknown or missing fields, types, array shapes, finiteness and ranges. Any
+failure raises :class:`~carpush_common.errors.DecodeError` whose message names the field.
+
+Frames and units follow docs/architecture.md: SI units, world poses ``(x, y, theta)`` in m and rad,
+a car's pose is its rear-axle middle, the object's pose is its centre. Times called ``t`` are
+simulation time in seconds since the simulator's last reset (in real-time mode simulation time
+advances with the wall clock); ``tick`` counts the simulator's control periods since that reset.
+
+Large arrays (reference samples, planned paths) travel as raw little-endian float64 bytes with
+their row count implied by the byte length, which keeps a 1000-sample reference at about 32 kB.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, TypeVar
+
+import msgpack
+import numpy as np
+from numpy.typing import NDArray
+
+from carpush_common.errors import DecodeError
+
+SCHEMA_VERSION = 1
+MAX_PAYLOAD_BYTES = 1 << 20  # refuse anything bigger before parsing it
+MAX_CARS = 64  # car ids are 0 .. MAX_CARS - 1
+MAX_SAMPLES = 20_000  # rows in a reference or a planned path
+MAX_TICK = 1 << 53  # ticks stay exact in float64 arithmetic
+MAX_COORD = 1.0e4  # m, bound on |x| and |y| of any pose
+MAX_ANGLE = 4.0 * math.pi  # rad, bound on |theta| (senders wrap, this only rejects garbage)
+MAX_SPEED = 20.0  # m/s, physical bound on any speed; car limits are checked by the consumers
+MAX_STEER = 1.6  # rad
+MAX_TIME = 1.0e7  # s
+MAX_TEXT = 512  # characters in a free-text field (reasons, sources)
+_ID_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+
+FloatArray = NDArray[np.float64]
+Pose = tuple[float, float, float]
+
+CAR_STATES = ("idle", "tracking", "holding", "stopped")
+PHASES = ("position", "push", "reposition", "hold")
+MISSION_STATES = (
+    "accepted",
+    "planning",
+    "positioning",
+    "pushing",
+    "repositioning",
+    "done",
+    "failed",
+)
+CLOCK_MODES = ("lockstep", "realtime")
+
+M = TypeVar("M", bound="Message")
+
+
+# --------------------------------------------------------------------------------------------
+# field validation: each helper takes the message tag and field name for its error message
+
+
+def _where(tag: str, name: str) -> str:
+    return f"{tag}.{name}"
+
+
+def _int(tag: str, name: str, v: Any, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise DecodeError(f"{_where(tag, name)}: expected an integer, got {type(v).__name__}")
+    if not lo <= v <= hi:
+        raise DecodeError(f"{_where(tag, name)}: {v} outside [{lo}, {hi}]")
+    return v
+
+
+def _float(tag: str, name: str, v: Any, lo: float, hi: float) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise DecodeError(f"{_where(tag, name)}: expected a number, got {type(v).__name__}")
+    x = float(v)
+    if not math.isfinite(x):
+        raise DecodeError(f"{_where(tag, name)}: not finite ({x})")
+    if not lo <= x <= hi:
+        raise DecodeError(f"{_where(tag, name)}: {x} outside [{lo}, {hi}]")
+    return x
+
+
+def _bool(tag: str, name: str, v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise DecodeError(f"{_where(tag, name)}: expected true or false, got {type(v).__name__}")
+    return v
+
+
+def _text(tag: str, name: str, v: Any, max_len: int = MAX_TEXT) -> str:
+    if not isinstance(v, str):
+        raise DecodeError(f"{_where(tag, name)}: expected a string, got {type(v).__name__}")
+    if len(v) > max_len:
+        raise DecodeError(f"{_where(tag, name)}: {len(v)} characters, at most {max_len} allowed")
+    if not v.isprintable():
+        raise DecodeError(f"{_where(tag, name)}: contains control characters")
+    return v
+
+
+def _ident(tag: str, name: str, v: Any) -> str:
+    s = _text(tag, name, v, 64)
+    if not _ID_RE.match(s):
+        raise DecodeError(f"{_where(tag, name)}: {s!r} is not 1-64 of [A-Za-z0-9_.-]")
+    return s
+
+
+def _choice(tag: str, name: str, v: Any, allowed: Sequence[str]) -> str:
+    s = _text(tag, name, v, 64)
+    if s not in allowed:
+        raise DecodeError(f"{_where(tag, name)}: {s!r} not one of {', '.join(allowed)}")
+    return s
+
+
+def _pose(tag: str, name: str, v: Any) -> Pose:
+    if not isinstance(v, list | tuple) or len(v) != 3:
+        raise DecodeError(f"{_where(tag, name)}: expected [x, y, theta]")
+    return (
+        _float(tag, f"{name}[0]", v[0], -MAX_COORD, MAX_COORD),
+        _float(tag, f"{name}[1]", v[1], -MAX_COORD, MAX_COORD),
+        _float(tag, f"{name}[2]", v[2], -MAX_ANGLE, MAX_ANGLE),
+    )
+
+
+def _vec(tag: str, name: str, v: Any, n: int, bound: float) -> tuple[float, ...]:
+    if not isinstance(v, list | tuple) or len(v) != n:
+        raise DecodeError(f"{_where(tag, name)}: expected a list of {n} numbers")
+    return tuple(_float(tag, f"{name}[{i}]", x, -bound, bound) for i, x in enumerate(v))
+
+
+def _array(tag: str, name: str, v: Any, cols: int, max_rows: int = MAX_SAMPLES) -> FloatArray:
+    """Raw float64 bytes -> (rows, cols) array (or (rows,) when cols == 1), all finite."""
+    if not isinstance(v, bytes):
+        raise DecodeError(f"{_where(tag, name)}: expected float64 bytes, got {type(v).__name__}")
+    row = 8 * cols
+    if len(v) % row:
+        raise DecodeError(f"{_where(tag, name)}: {len(v)} bytes is not a whole number of rows")
+    rows = len(v) // row
+    if rows > max_rows:
+        raise DecodeError(f"{_where(tag, name)}: {rows} rows, at most {max_rows} allowed")
+    a = np.frombuffer(v, dtype="<f8").astype(np.float64)
+    if not np.all(np.isfinite(a)):
+        raise DecodeError(f"{_where(tag, name)}: contains non-finite numbers")
+    return a if cols == 1 else a.reshape(rows, cols)
+
+
+def _pack_array(a: Any, cols: int) -> bytes:
+    arr = np.ascontiguousarray(np.asarray(a, dtype="<f8"))
+    if cols == 1:
+        arr = arr.reshape(-1)
+    elif arr.size == 0:
+        arr = arr.reshape(0, cols)
+    return arr.tobytes()
+
+
+def _check_poses(tag: str, name: str, a: FloatArray) -> None:
+    if a.size and (np.abs(a[:, :2]).max() > MAX_COORD or np.abs(a[:, 2]).max() > MAX_ANGLE):
+        raise DecodeError(f"{_where(tag, name)}: pose outside the coordinate or angle bounds")
+
+
+# --------------------------------------------------------------------------------------------
+# the base class
+
+
+class Message:
+    """Base of every message: ``TAG`` names it on the wire; subclasses are frozen dataclasses."""
+
+    TAG: ClassVar[str]
+
+    def _to_wire(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}  # type: ignore[arg-type]
+
+    @classmethod
+    def _from_wire(cls: type[M], m: Mapping[str, Any]) -> M:
+        raise NotImplementedError
+
+    def encode(self) -> bytes:
+        """The msgpack wire bytes of this message."""
+        body = {"v": SCHEMA_VERSION, "type": self.TAG, **self._to_wire()}
+        data: bytes = msgpack.packb(body, use_bin_type=True)
+        if len(data) > MAX_PAYLOAD_BYTES:
+            raise DecodeError(
+                f"{self.TAG}: encoded size {len(data)} B exceeds the {MAX_PAYLOAD_BYTES} B cap"
+            )
+        return data
+
+    @classmethod
+    def decode(cls: type[M], data: bytes | bytearray | memoryview) -> M:
+        """Parse and validate wire bytes of this message type; raises DecodeError."""
+        m = _unpack(data)
+        tag = m.get("type")
+        if tag != cls.TAG:
+            raise DecodeError(f"expected a {cls.TAG} message, got type {tag!r}")
+        return cls._validated(m)
+
+    @classmethod
+    def _validated(cls: type[M], m: dict[str, Any]) -> M:
+        names = {f.name for f in fields(cls)}  # type: ignore[arg-type]
+        body = {k: v for k, v in m.items() if k not in ("v", "type")}
+        unknown = sorted(set(body) - names)
+        if unknown:
+            raise DecodeError(f"{cls.TAG}: unknown field {unknown[0]!r}")
+        missing = sorted(names - set(body))
+        if missing:
+            raise DecodeError(f"{cls.TAG}: missing field {missing[0]!r}")
+        return cls._from_wire(body)
+
+
+def _unpack(data: bytes | bytearray | memoryview) -> dict[str, Any]:
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise DecodeError(f"payload must be bytes, got {type(data).__name__}")
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise DecodeError(f"payload of {len(data)} B exceeds the {MAX_PAYLOAD_BYTES} B cap")
+    try:
+        m = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, use_list=True)
+    except (
+        ValueError,
+        TypeError,
+        msgpack.ExtraData,
+        msgpack.FormatError,
+        msgpack.StackError,
+    ) as err:
+        raise DecodeError(f"not valid msgpack: {type(err).__name__}: {err}") from None
+    if not isinstance(m, dict):
+        raise DecodeError(f"expected a msgpack map, got {type(m).__name__}")
+    version = m.get("v")
+    if version != SCHEMA_VERSION:
+        raise DecodeError(f"schema version {version!r}, this build speaks {SCHEMA_VERSION}")
+    return m
+
+
+def decode_any(data: bytes | bytearray | memoryview) -> Message:
+    """Decode a payload of any known message type (dispatch on its ``type`` tag)."""
+    m = _unpack(data)
+    tag = m.get("type")
+    cls = MESSAGE_TYPES.get(tag) if isinstance(tag, str) else None
+    if cls is None:
+        raise DecodeError(f"unknown message type {tag!r}")
+    return cls._validated(m)
+
+
+# --------------------------------------------------------------------------------------------
+# the messages
+
+
+@dataclass(frozen=True)
+class CarState(Message):
+    """One car's measured state at a simulator tick (sim -> all).
+
+    ``pose``: rear-axle world pose (m, m, rad). ``speed``: signed rear-axle speed along the heading
+    (m/s). ``steer``: front steering angle (rad, positive turns left).
+    """
+
+    TAG: ClassVar[str] = "car_state"
+    car: int
+    tick: int
+    t: float
+    pose: Pose
+    speed: float
+    steer: float
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> CarState:
+        g = cls.TAG
+        return cls(
+            car=_int(g, "car", m["car"], 0, MAX_CARS - 1),
+            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
+            t=_float(g, "t", m["t"], 0.0, MAX_TIME),
+            pose=_pose(g, "pose", m["pose"]),
+            speed=_float(g, "speed", m["speed"], -MAX_SPEED, MAX_SPEED),
+            steer=_float(g, "steer", m["steer"], -MAX_STEER, MAX_STEER),
+        )
+
+
+@dataclass(frozen=True)
+class CarCommand(Message):
+    """A car's drive command for one tick (car -> sim or the onboard driver).
+
+    ``speed``: signed rear-axle speed set-point (m/s). ``steer``: steering angle (rad).
+    ``tick``: the state tick it answers. ``compute_s``: wall time the controller took (s).
+    """
+
+    TAG: ClassVar[str] = "car_command"
+    car: int
+    tick: int
+    speed: float
+    steer: float
+    compute_s: float = 0.0
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> CarCommand:
+        g = cls.TAG
+        return cls(
+            car=_int(g, "car", m["car"], 0, MAX_CARS - 1),
+            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
+            speed=_float(g, "speed", m["speed"], -MAX_SPEED, MAX_SPEED),
+            steer=_float(g, "steer", m["steer"], -MAX_STEER, MAX_STEER),
+            compute_s=_float(g, "compute_s", m["compute_s"], 0.0, 3600.0),
+        )
+
+
+@dataclass(frozen=True)
+class ObjectState(Message):
+    """The pushed object's measured state (sim -> all).
+
+    ``pose``: world pose of its centre (m, m, rad). ``twist``: body-frame velocity
+    ``(vx, vy, omega)`` in m/s, m/s, rad/s.
+    """
+
+    TAG: ClassVar[str] = "object_state"
+    tick: int
+    t: float
+    pose: Pose
+    twist: tuple[float, float, float]
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> ObjectState:
+        g = cls.TAG
+        tw = _vec(g, "twist", m["twist"], 3, 100.0)
+        return cls(
+            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
+            t=_float(g, "t", m["t"], 0.0, MAX_TIME),
+            pose=_pose(g, "pose", m["pose"]),
+            twist=(tw[0], tw[1], tw[2]),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class SegmentReference(Message):
+    """A car's timed reference for one phase of the mission (coordinator -> car).
+
+    Sample ``i`` asks for rear-axle world pose ``poses[i]`` (m, m, rad) and signed speed
+    ``speeds[i]`` (m/s) at simulation time ``times[i]`` (s, strictly increasing). Before
+    ``times[0]`` and after ``times[-1]`` the car holds the first or last pose at zero speed.
+    ``ref_id`` grows with every new reference of a mission; ``segment`` is the plan segment index
+    (-1 when the phase has none); ``phase`` is one of :data:`PHASES`.
+    Arrays: ``times`` (K,), ``poses`` (K, 3), ``speeds`` (K,), 1 <= K <= MAX_SAMPLES.
+    """
+
+    TAG: ClassVar[str] = "segment_reference"
+    car: int
+    mission: str
+    ref_id: int
+    phase: str
+    segment: int
+    times: FloatArray
+    poses: FloatArray
+    speeds: FloatArray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "times", np.asarray(self.times, dtype=float).reshape(-1))
+        object.__setattr__(self, "poses", np.asarray(self.poses, dtype=float).reshape(-1, 3))
+        object.__setattr__(self, "speeds", np.asarray(self.speeds, dtype=float).reshape(-1))
+
+    def _to_wire(self) -> dict[str, Any]:
+        return {
+            "car": self.car,
+            "mission": self.mission,
+            "ref_id": self.ref_id,
+            "phase": self.phase,
+            "segment": self.segment,
+            "times": _pack_array(self.times, 1),
+            "poses": _pack_array(self.poses, 3),
+            "speeds": _pack_array(self.speeds, 1),
+        }
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> SegmentReference:
+        g = cls.TAG
+        times = _array(g, "times", m["times"], 1)
+        poses = _array(g, "poses", m["poses"], 3)
+        speeds = _array(g, "speeds", m["speeds"], 1)
+        k = len(times)
+        if k < 1:
+            raise DecodeError(f"{g}.times: needs at least one sample")
+        if len(poses) != k or len(speeds) != k:
+            raise DecodeError(
+                f"{g}: times has {k} rows but poses {len(poses)} and speeds {len(speeds)}"
+            )
+        if np.any(np.diff(times) <= 0.0):
+            raise DecodeError(f"{g}.times: not strictly increasing")
+        if times[0] < 0.0 or times[-1] > MAX_TIME:
+            raise DecodeError(f"{g}.times: outside [0, {MAX_TIME}]")
+        _check_poses(g, "poses", poses)
+        if np.abs(speeds).max() > MAX_SPEED:
+            raise DecodeError(f"{g}.speeds: |speed| above {MAX_SPEED} m/s")
+        return cls(
+            car=_int(g, "car", m["car"], 0, MAX_CARS - 1),
+            mission=_ident(g, "mission", m["mission"]),
+            ref_id=_int(g, "ref_id", m["ref_id"], 0, MAX_TICK),
+            phase=_choice(g, "phase", m["phase"], PHASES),
+            segment=_int(g, "segment", m["segment"], -1, 100_000),
+            times=times,
+            poses=poses,
+            speeds=speeds,
+        )
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, SegmentReference):
+            return NotImplemented
+        return (
+            (self.car, self.mission, self.ref_id, self.phase, self.segment)
+            == (other.car, other.mission, other.ref_id, other.phase, other.segment)
+            and np.array_equal(self.times, other.times)
+            and np.array_equal(self.poses, other.poses)
+            and np.array_equal(self.speeds, other.speeds)
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(frozen=True)
+class CarStatus(Message):
+    """A car service's health and progress (car -> coordinator, about 2 Hz and on changes).
+
+    ``state``: one of :data:`CAR_STATES`. ``ref_id``: the reference it tracks (-1 none).
+    ``tracking_error_m``: distance (m) from its reference pose at the last tick.
+    ``decode_errors``: malformed samples dropped so far.
+    """
+
+    TAG: ClassVar[str] = "car_status"
+    car: int
+    state: str
+    ref_id: int
+    tick: int
+    tracking_error_m: float
+    decode_errors: int
+    commands: int
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> CarStatus:
+        g = cls.TAG
+        return cls(
+            car=_int(g, "car", m["car"], 0, MAX_CARS - 1),
+            state=_choice(g, "state", m["state"], CAR_STATES),
+            ref_id=_int(g, "ref_id", m["ref_id"], -1, MAX_TICK),
+            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
+            tracking_error_m=_float(g, "tracking_error_m", m["tracking_error_m"], 0.0, 1e5),
+            decode_errors=_int(g, "decode_errors", m["decode_errors"], 0, MAX_TICK),
+            commands=_int(g, "commands", m["commands"], 0, MAX_TICK),
+        )
+
+
+@dataclass(frozen=True)
+class MissionRequest(Message):
+    """Start a mission (query to the coordinator).
+
+    ``goal``: the object's goal pose (m, m, rad); None uses the scenario's goal. ``feedback``:
+    replan from the measured object pose when it drifts; None uses the coordinator's default.
+    ``seed``: seeds the cars' controllers for the mission.
+    """
+
+    TAG: ClassVar[str] = "mission_request"
+    mission: str
+    goal: Pose | None = None
+    feedback: bool | None = None
+    seed: int = 0
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> MissionRequest:
+        g = cls.TAG
+        return cls(
+            mission=_ident(g, "mission", m["mission"]),
+            goal=None if m["goal"] is None else _pose(g, "goal", m["goal"]),
+            feedback=None if m["feedback"] is None else _bool(g, "feedback", m["feedback"]),
+            seed=_int(g, "seed", m["seed"], 0, (1 << 32) - 1),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class MissionStatus(Message):
+    """The mission's progress (coordinator -> all; also the reply to a MissionRequest).
+
+    ``state``: one of :data:`MISSION_STATES`; ``reason`` says why it failed (or why a request was
+    refused), empty otherwise. ``segment`` / ``n_segments``: plan progress (-1 / 0 before a plan).
+    ``object_pose``: last measured object pose (m, m, rad). ``planned_path``: (K, 3) object poses
+    of the current plan, sent when the plan is new or replanned, else empty.
+    ``decode_errors``: malformed samples the coordinator dropped so far. ``replans``: feedback
+    replans so far.
+    """
+
+    TAG: ClassVar[str] = "mission_status"
+    mission: str
+    state: str
+    reason: str
+    segment: int
+    n_segments: int
+    tick: int
+    t: float
+    object_pose: Pose
+    planned_path: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    decode_errors: int = 0
+    replans: int = 0
+
+    def __post_init__(self) -> None:
+        path = np.asarray(self.planned_path, dtype=float).reshape(-1, 3)
+        object.__setattr__(self, "planned_path", path)
+
+    @property
+    def finished(self) -> bool:
+        return self.state in ("done", "failed")
+
+    def _to_wire(self) -> dict[str, Any]:
+        d = super()._to_wire()
+        d["planned_path"] = _pack_array(self.planned_path, 3)
+        return d
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> MissionStatus:
+        g = cls.TAG
+        path = _array(g, "planned_path", m["planned_path"], 3)
+        _check_poses(g, "planned_path", path)
+        return cls(
+            mission=_ident(g, "mission", m["mission"]),
+            state=_choice(g, "state", m["state"], MISSION_STATES),
+            reason=_text(g, "reason", m["reason"]),
+            segment=_int(g, "segment", m["segment"], -1, 100_000),
+            n_segments=_int(g, "n_segments", m["n_segments"], 0, 100_000),
+            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
+            t=_float(g, "t", m["t"], 0.0, MAX_TIME),
+            object_pose=_pose(g, "object_pose", m["object_pose"]),
+            planned_path=path,
+            decode_errors=_int(g, "decode_errors", m["decode_errors"], 0, MAX_TICK),
+            replans=_int(g, "replans", m["replans"], 0, MAX_TICK),
+        )
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, MissionStatus):
+            return NotImplemented
+        a = {k: v for k, v in self._to_wire().items()}
+        b = {k: v for k, v in other._to_wire().items()}
+        return a == b
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(frozen=True)
+class ClockTick(Message):
+    """The simulator finished publishing the states of ``tick`` at time ``t`` (sim -> all).
+
+    ``period``: control period (s). ``mode``: "lockstep" or "realtime".
+    """
+
+    TAG: ClassVar[str] = "clock_tick"
+    tick: int
+    t: float
+    period: float
+    mode: str
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> ClockTick:
+        g = cls.TAG
+        return cls(
+            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
+            t=_float(g, "t", m["t"], 0.0, MAX_TIME),
+            period=_float(g, "period", m["period"], 1e-4, 10.0),
+            mode=_choice(g, "mode", m["mode"], CLOCK_MODES),
+        )
+
+
+@dataclass(frozen=True)
+class TickAck(Message):
+    """The coordinator has handled ``tick`` (coordinator -> sim and cars, lockstep only).
+
+    ``ref_ids[i]``: the reference car ``i`` must use for this tick (-1: none, hold still). Cars
+    answer a tick only after this, so that every reference decided at a tick applies at that
+    tick, whatever the network's delivery order.
+    """
+
+    TAG: ClassVar[str] = "tick_ack"
+    tick: int
+    ref_ids: tuple[int, ...]
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> TickAck:
+        g = cls.TAG
+        raw = m["ref_ids"]
+        if not isinstance(raw, list) or len(raw) > MAX_CARS:
+            raise DecodeError(f"{g}.ref_ids: expected a list of at most {MAX_CARS} integers")
+        return cls(
+            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
+            ref_ids=tuple(_int(g, f"ref_ids[{i}]", r, -1, MAX_TICK) for i, r in enumerate(raw)),
+        )
+
+
+@dataclass(frozen=True)
+class EmergencyStop(Message):
+    """Stop every car now (any service -> all). ``engaged`` False releases a previous stop.
+
+    ``source``: the service that sent it; ``reason``: why; ``t``: sim time (s) it was decided.
+    """
+
+    TAG: ClassVar[str] = "emergency_stop"
+    source: str
+    reason: str
+    t: float
+    engaged: bool = True
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> EmergencyStop:
+        g = cls.TAG
+        return cls(
+            source=_text(g, "source", m["source"], 64),
+            reason=_text(g, "reason", m["reason"]),
+            t=_float(g, "t", m["t"], 0.0, MAX_TIME),
+            engaged=_bool(g, "engaged", m["engaged"]),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class ResetRequest(Message):
+    """Reset the simulated world for a trial (query to the sim).
+
+    ``seed``: trial seed; ``perturb``: apply the trial noise (initial poses, friction) for that
+    seed. ``car_poses``: (N, 3) rear-axle start poses (m, m, rad), or empty for the sim's default.
+    """
+
+    TAG: ClassVar[str] = "reset_request"
+    seed: int
+    perturb: bool
+    car_poses: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    def __post_init__(self) -> None:
+        poses = np.asarray(self.car_poses, dtype=float).reshape(-1, 3)
+        object.__setattr__(self, "car_poses", poses)
+
+    def _to_wire(self) -> dict[str, Any]:
+        return {
+            "seed": self.seed,
+            "perturb": self.perturb,
+            "car_poses": _pack_array(self.car_poses, 3),
+        }
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> ResetRequest:
+        g = cls.TAG
+        poses = _array(g, "car_poses", m["car_poses"], 3, MAX_CARS)
+        _check_poses(g, "car_poses", poses)
+        return cls(
+            seed=_int(g, "seed", m["seed"], 0, (1 << 32) - 1),
+            perturb=_bool(g, "perturb", m["perturb"]),
+            car_poses=poses,
+        )
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, ResetRequest):
+            return NotImplemented
+        return (self.seed, self.perturb) == (other.seed, other.perturb) and np.array_equal(
+            self.car_poses, other.car_poses
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(frozen=True)
+class Ack(Message):
+    """A query's reply when there is nothing more to say: ``ok`` and, if not, ``reason``."""
+
+    TAG: ClassVar[str] = "ack"
+    ok: bool
+    reason: str = ""
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> Ack:
+        g = cls.TAG
+        return cls(ok=_bool(g, "ok", m["ok"]), reason=_text(g, "reason", m["reason"]))
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    c.TAG: c
+    for c in (
+        CarState,
+        CarCommand,
+        ObjectState,
+        SegmentReference,
+        CarStatus,
+        MissionRequest,
+        MissionStatus,
+        ClockTick,
+        TickAck,
+        EmergencyStop,
+        ResetRequest,
+        Ack,
+    )
+}

@@ -1,0 +1,272 @@
+"""Zenoh plumbing shared by every service: configuration, the common flags, session helpers.
+
+Defaults (docs/architecture.md, "Fleet"):
+- peer mode on loopback, multicast scouting off, listening on ``tcp/127.0.0.1:0`` (an ephemeral
+  port; gossip tells the other peers where) and connecting to the endpoints given with
+  ``--connect`` (the launcher gives every service its own session's endpoint);
+- client mode against ``carpush router`` for multi-machine fleets (``--mode client --connect
+  tcp/HOST:7447``);
+- a 1 s link lease with 4 keep-alives per lease, so that a hung process's liveliness token goes
+  away in about a second (a killed process's goes at once).
+
+Precedence: these defaults < the ``--zenoh-config`` json5 file < explicit flags.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import signal
+import socket
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from types import FrameType
+from typing import Any, TypeVar
+
+import zenoh
+
+from carpush_common import keys
+from carpush_common.errors import CarpushError, DecodeError
+from carpush_common.messages import Message
+
+log = logging.getLogger("carpush.transport")
+
+MODES = ("peer", "client", "router")
+DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+LEASE_MS = 1000
+KEEP_ALIVE = 4
+
+M = TypeVar("M", bound=Message)
+
+
+def add_transport_args(parser: argparse.ArgumentParser) -> None:
+    """The flags every service shares: --fleet, --mode, --connect, --listen, --zenoh-config."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--fleet", default="default", help="fleet name: keys live under carpush/FLEET")
+    g.add_argument("--mode", choices=MODES, default=None, help="zenoh mode (default: peer)")
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on (repeatable; default tcp/127.0.0.1:0 in peer mode)",
+    )
+    g.add_argument("--zenoh-config", type=Path, default=None, help="json5 file of zenoh settings")
+
+
+def build_config(
+    mode: str | None = None,
+    connect: Iterable[str] = (),
+    listen: Iterable[str] = (),
+    config_file: Path | None = None,
+) -> zenoh.Config:
+    """A zenoh configuration: project defaults, then ``config_file`` (json5), then the flags."""
+    if mode is not None and mode not in MODES:
+        raise CarpushError(f"zenoh mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if config_file is not None:
+        try:
+            cfg = zenoh.Config.from_file(str(config_file))
+        except Exception as err:  # zenoh raises ZError with the parser's message
+            raise CarpushError(f"cannot load zenoh config {config_file}: {err}") from None
+    else:
+        cfg = zenoh.Config()
+    stock = zenoh.Config()
+
+    def default(key: str, value: Any) -> None:
+        # a setting the file changed from zenoh's stock value is the file's to keep
+        if config_file is None or cfg.get_json(key) == stock.get_json(key):
+            cfg.insert_json5(key, json.dumps(value))
+
+    effective_mode = mode or json.loads(cfg.get_json("mode") or '"peer"') or "peer"
+    default("scouting/multicast/enabled", False)
+    default("transport/link/tx/lease", LEASE_MS)
+    default("transport/link/tx/keep_alive", KEEP_ALIVE)
+    if effective_mode == "peer":
+        default("listen/endpoints", ["tcp/127.0.0.1:0"])
+    elif effective_mode == "router":
+        default("listen/endpoints", [DEFAULT_ROUTER_ENDPOINT])
+    else:
+        default("listen/endpoints", [])
+    if mode is not None:
+        cfg.insert_json5("mode", json.dumps(mode))
+    connect, listen = list(connect), list(listen)
+    if connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen:
+        cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    return cfg
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    keys.check_fleet(args.fleet)
+    return build_config(args.mode, args.connect, args.listen, args.zenoh_config)
+
+
+def open_session(args: argparse.Namespace) -> zenoh.Session:
+    """Open the session the flags describe; use it as ``with open_session(args) as session:``."""
+    return zenoh.open(config_from_args(args))
+
+
+def free_tcp_port() -> int:
+    """A currently free TCP port on 127.0.0.1 (for the launcher's hub endpoint)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def payload_bytes(sample: zenoh.Sample) -> bytes:
+    return bytes(sample.payload.to_bytes())
+
+
+class DropCounter:
+    """Counts malformed samples per key expression; thread-safe (callbacks run on zenoh threads)."""
+
+    def __init__(self, logger: logging.Logger) -> None:
+        self._log = logger
+        self._lock = threading.Lock()
+        self._counts: Counter[str] = Counter()
+
+    def decode(self, cls: type[M], sample: zenoh.Sample) -> M | None:
+        """The decoded message, or None after logging key and reason and counting the drop."""
+        key = str(sample.key_expr)
+        try:
+            return cls.decode(payload_bytes(sample))
+        except DecodeError as err:
+            self.drop(key, str(err))
+            return None
+
+    def drop(self, key: str, reason: str) -> None:
+        with self._lock:
+            self._counts[key] += 1
+            n = self._counts[key]
+        # the first few in full, then one line per power of ten so a flood cannot fill the log
+        if n <= 3 or (n & (n - 1)) == 0:
+            self._log.warning("dropped malformed sample #%d on %s: %s", n, key, reason)
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self._counts.values())
+
+    def by_key(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._counts)
+
+
+class LivelinessWatch:
+    """The set of live services of a fleet ("sim", "coordinator", "car/<id>"), kept current.
+
+    ``on_change(service, alive)`` (optional) is called from zenoh's thread on every change.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: str,
+        on_change: Callable[[str, bool], None] | None = None,
+    ) -> None:
+        self._fleet = fleet
+        self._alive: set[str] = set()
+        self._cond = threading.Condition()
+        self._on_change = on_change
+        self._sub = session.liveliness().declare_subscriber(
+            keys.alive_all(fleet), self._callback, history=True
+        )
+
+    def _callback(self, sample: zenoh.Sample) -> None:
+        service = keys.service_of_token(self._fleet, str(sample.key_expr))
+        if service is None:
+            return
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._cond:
+            changed = (service in self._alive) != alive
+            if alive:
+                self._alive.add(service)
+            else:
+                self._alive.discard(service)
+            self._cond.notify_all()
+        if changed and self._on_change is not None:
+            self._on_change(service, alive)
+
+    def alive(self) -> set[str]:
+        with self._cond:
+            return set(self._alive)
+
+    def is_alive(self, service: str) -> bool:
+        with self._cond:
+            return service in self._alive
+
+    def wait_for(self, services: Iterable[str], timeout: float) -> set[str]:
+        """Wait until every one of ``services`` is live or ``timeout`` (s) passed; the missing."""
+        want = set(services)
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                missing = want - self._alive
+                left = deadline - time.monotonic()
+                if not missing or left <= 0:
+                    return missing
+                self._cond.wait(left)
+
+    def close(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._sub.undeclare()
+
+
+def car_services(n_cars: int) -> list[str]:
+    return [f"car/{i}" for i in range(n_cars)]
+
+
+class StopFlag:
+    """Set by SIGINT or SIGTERM; services poll it (or wait on it) in their main loops."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signal: int | None = None
+
+    def install(self) -> StopFlag:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handler)
+        return self
+
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
+        self.signal = signum
+        self.event.set()
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()
+
+
+def setup_logging(name: str, verbose: bool = False) -> logging.Logger:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format=f"%(asctime)s {name} %(levelname)s %(message)s",
+        datefmt="%H:%M:%S",
+    )
+    return logging.getLogger(f"carpush.{name}")
+
+
+def limit_torch_threads() -> None:
+    """One torch (and OpenMP) thread per process: several controllers share two cores."""
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("MKL_NUM_THREADS", "1")
+    try:
+        import torch
+    except ImportError:
+        return
+    torch.set_num_threads(1)

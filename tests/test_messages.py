@@ -1,0 +1,199 @@
+"""Wire messages: round trips, and every kind of malformed payload raises DecodeError."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from carpush_common import messages as msg
+from carpush_common.errors import DecodeError
+
+
+def _reference(k: int = 5) -> msg.SegmentReference:
+    times = np.linspace(1.0, 2.0, k)
+    poses = np.stack([np.linspace(0, 1, k), np.zeros(k), np.full(k, 0.1)], axis=1)
+    return msg.SegmentReference(
+        car=1,
+        mission="m-1",
+        ref_id=3,
+        phase="push",
+        segment=0,
+        times=times,
+        poses=poses,
+        speeds=np.full(k, 0.3),
+    )
+
+
+def _examples() -> list[msg.Message]:
+    return [
+        msg.CarState(car=0, tick=7, t=0.35, pose=(1.0, -2.0, 0.5), speed=0.3, steer=-0.1),
+        msg.CarCommand(car=3, tick=7, speed=-0.2, steer=0.38, compute_s=0.004),
+        msg.ObjectState(tick=7, t=0.35, pose=(0.5, 0.0, math.pi / 2), twist=(0.3, 0.0, 0.01)),
+        _reference(),
+        msg.CarStatus(
+            car=1,
+            state="tracking",
+            ref_id=3,
+            tick=9,
+            tracking_error_m=0.01,
+            decode_errors=0,
+            commands=9,
+        ),
+        msg.MissionRequest(mission="trial-1", goal=(4.0, 0.0, 0.0), feedback=True, seed=5),
+        msg.MissionRequest(mission="trial-2"),
+        msg.MissionStatus(
+            mission="trial-1",
+            state="pushing",
+            reason="",
+            segment=1,
+            n_segments=3,
+            tick=20,
+            t=1.0,
+            object_pose=(1.0, 0.1, 0.0),
+            planned_path=np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]),
+            decode_errors=2,
+            replans=1,
+        ),
+        msg.ClockTick(tick=1, t=0.05, period=0.05, mode="lockstep"),
+        msg.TickAck(tick=1, ref_ids=(3, -1)),
+        msg.EmergencyStop(source="coordinator", reason="car 1 lost", t=2.0),
+        msg.ResetRequest(seed=4, perturb=True, car_poses=np.zeros((2, 3))),
+        msg.Ack(ok=False, reason="busy"),
+    ]
+
+
+@pytest.mark.parametrize("m", _examples(), ids=lambda m: type(m).__name__)
+def test_round_trip(m: msg.Message) -> None:
+    data = m.encode()
+    assert type(m).decode(data) == m
+    assert msg.decode_any(data) == m
+
+
+def test_every_message_type_has_an_example() -> None:
+    assert {type(m) for m in _examples()} == set(msg.MESSAGE_TYPES.values())
+
+
+def _raw(m: msg.Message) -> dict:
+    return msgpack.unpackb(m.encode(), raw=False)
+
+
+def _pack(d: dict) -> bytes:
+    return msgpack.packb(d, use_bin_type=True)
+
+
+def test_wrong_version_and_type_are_rejected() -> None:
+    d = _raw(_examples()[0])
+    with pytest.raises(DecodeError, match="schema version"):
+        msg.CarState.decode(_pack({**d, "v": 99}))
+    with pytest.raises(DecodeError, match="expected a car_state"):
+        msg.CarState.decode(msg.Ack(ok=True).encode())
+    with pytest.raises(DecodeError, match="unknown message type"):
+        msg.decode_any(_pack({**d, "type": "bogus"}))
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "pattern"),
+    [
+        ("car", -1, "outside"),
+        ("car", msg.MAX_CARS, "outside"),
+        ("car", 1.0, "integer"),
+        ("car", True, "integer"),
+        ("tick", -3, "outside"),
+        ("t", float("nan"), "not finite"),
+        ("t", float("inf"), "not finite"),
+        ("pose", [1.0, 2.0], "expected"),
+        ("pose", [1.0, 2.0, "x"], "number"),
+        ("pose", [1e9, 0.0, 0.0], "outside"),
+        ("speed", 1e3, "outside"),
+        ("steer", None, "number"),
+    ],
+)
+def test_car_state_field_validation(field: str, value: object, pattern: str) -> None:
+    d = _raw(_examples()[0])
+    d[field] = value
+    with pytest.raises(DecodeError, match=pattern):
+        msg.CarState.decode(_pack(d))
+
+
+def test_unknown_and_missing_fields_are_rejected() -> None:
+    d = _raw(_examples()[0])
+    with pytest.raises(DecodeError, match="unknown field"):
+        msg.CarState.decode(_pack({**d, "extra": 1}))
+    del d["speed"]
+    with pytest.raises(DecodeError, match="missing field 'speed'"):
+        msg.CarState.decode(_pack(d))
+
+
+def test_reference_shapes_and_order_are_checked() -> None:
+    d = _raw(_reference())
+    bad_rows = {**d, "speeds": np.zeros(4).tobytes()}
+    with pytest.raises(DecodeError, match="rows"):
+        msg.SegmentReference.decode(_pack(bad_rows))
+    ragged = {**d, "poses": d["poses"][:-8]}
+    with pytest.raises(DecodeError, match="whole number of rows"):
+        msg.SegmentReference.decode(_pack(ragged))
+    times = np.linspace(1.0, 2.0, 5)
+    times[3] = times[2]
+    with pytest.raises(DecodeError, match="strictly increasing"):
+        msg.SegmentReference.decode(_pack({**d, "times": times.tobytes()}))
+    speeds = np.full(5, 0.3)
+    speeds[1] = np.nan
+    with pytest.raises(DecodeError, match="non-finite"):
+        msg.SegmentReference.decode(_pack({**d, "speeds": speeds.tobytes()}))
+    with pytest.raises(DecodeError, match="phase"):
+        msg.SegmentReference.decode(_pack({**d, "phase": "fly"}))
+    with pytest.raises(DecodeError, match="mission"):
+        msg.SegmentReference.decode(_pack({**d, "mission": "a/b"}))
+    with pytest.raises(DecodeError, match="at least one sample"):
+        empty = {**d, "times": b"", "poses": b"", "speeds": b""}
+        msg.SegmentReference.decode(_pack(empty))
+
+
+def test_payload_size_cap() -> None:
+    with pytest.raises(DecodeError, match="cap"):
+        msg.decode_any(b"\x00" * (msg.MAX_PAYLOAD_BYTES + 1))
+    big = _reference(msg.MAX_SAMPLES + 1)
+    with pytest.raises(DecodeError, match="rows"):
+        msg.SegmentReference.decode(big.encode())
+
+
+def test_garbage_is_rejected() -> None:
+    for data in (b"", b"\xc1", b"\x93\x01\x02\x03", b"not msgpack at all", _pack({1: 2})):
+        with pytest.raises(DecodeError):
+            msg.decode_any(data)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=200))
+def test_random_bytes_raise_only_decode_error(data: bytes) -> None:
+    with contextlib.suppress(DecodeError):
+        msg.decode_any(data)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.sampled_from(range(len(_examples()))),
+    st.text(max_size=3),
+    st.one_of(
+        st.none(),
+        st.integers(-(2**63), 2**63 - 1),
+        st.floats(),
+        st.text(max_size=5),
+        st.binary(max_size=40),
+    ),
+)
+def test_random_field_values_raise_only_decode_error(i: int, key: str, value: object) -> None:
+    d = _raw(_examples()[i])
+    fields = [k for k in d if k not in ("v", "type")]
+    d[fields[len(key) % len(fields)]] = value
+    try:
+        out = msg.decode_any(_pack(d))
+    except DecodeError:
+        return
+    assert type(out) is type(_examples()[i])
