@@ -272,6 +272,8 @@ class AllocationParams:
     min_gap: float = 0.02  # m, free space kept between neighbouring bumpers
     corner_margin: float = 0.0  # m, kept between a bumper end and the face's corner
     regularisation: float = 1e-6  # QP Hessian diagonal, keeps the LP strictly convex
+    kinematic_tolerance: float = 1e-3  # eq. 6: allowed |lateral| / |speed| of a car's rear axle
+    keep_tolerance: float = 0.2  # keep the previous contact layout if within this relative cost
 
     def __post_init__(self) -> None:
         _check(self, "weight_l1", 0.0)
@@ -280,6 +282,8 @@ class AllocationParams:
         _check(self, "min_gap", 0.0)
         _check(self, "corner_margin", 0.0)
         _check(self, "regularisation", 0.0, lo_open=True)
+        _check(self, "kinematic_tolerance", 0.0, lo_open=True)
+        _check(self, "keep_tolerance", 0.0)
 
 
 @dataclass(frozen=True)

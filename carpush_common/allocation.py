@@ -1,0 +1,523 @@
+"""Force allocation (paper II-B): contacts and pushing forces that realise one object twist.
+
+For a body twist ``(vx, vy, omega)`` the object needs the limit-surface wrench
+``w* = LimitSurface.wrench_from_twist(twist)`` (on the surface, gradient parallel to the twist).
+Each car i pushes with its flat bumper centred at lateral position ``s_i`` on a face (inward normal
+``n``, tangent ``t`` = ``n`` rotated +90 degrees, middle ``m``) with force ``f_n n + f_t t``:
+
+- friction cone ``|f_t| <= mu_c f_n``, ``0 <= f_n <= max_push_force``;
+- ``J F = w*`` exactly (3 equalities);
+- eq. 6: the velocity that the twist induces at the car's rear-axle middle has no lateral
+  component (within ``kinematic_tolerance`` of its speed) and points forward, and the car's turning
+  radius (the axle's distance from the ICR) is at least the face's stable ``r_min_car``
+  (:func:`carpush_common.mechanics.r_min_car` at the face middle, as in ``formation_radii``);
+- whole bumpers on the face (``corner_margin`` from the corners), neighbouring cars at least
+  ``max(bumper_width, chassis_width) + min_gap`` apart (bumper middles), so their bodies do not
+  overlap.
+
+Objective: ``weight_l1 * sum_i (f_n + |f_t|) + weight_linf * max_i f_n``, solved as an LP (with a
+tiny Hessian ``regularisation``) by proxsuite's dense ProxQP, one solver object per team size,
+warm-started.
+
+Contact enumeration. Candidate bumper middles lie on a grid symmetric about each face's middle,
+``{0, +-grid_step, +-2 grid_step, ...}`` within ``+-max_offset`` plus ``+-max_offset`` itself. All
+cars of a layout share one face: on a box, cars on two different faces can never all move along
+their headings and forward under one rigid twist (the ICR would sit where two perpendicular axle
+lines cross, and one car would drive backwards; opposite faces need opposite velocities). Only faces
+that pass eq. 6 for the twist are enumerated, and on a face eq. 6's lateral part does not depend on
+the position. Per face, the layouts (sorted, non-overlapping index tuples) are built once per
+scenario. For each layout the continuous optimum is known in closed form, which ranks all layouts
+at numpy speed; proxsuite then solves the LP of the best layout (and of the ``preferred`` one) for
+the forces. Closed form: with ``F_n = F . n``, ``F_t = F . t`` (``F = (fx, fy)`` of ``w*``) and
+``M' = m x F - m*`` the needed ``sum_i s_i f_n,i``, the L1 part is ``F_n + |F_t|`` for every layout
+(tangential forces proportional to the normal ones), and the smallest possible ``max_i f_n,i`` is
+``q F_n`` with ``q`` the smallest largest share of a distribution over the ``s_i`` whose mean is
+``s* = M' / F_n`` (piecewise linear in the sorted positions). Ties are broken by the widest
+spread, which keeps the most moment authority.
+
+Layout persistence: ``allocate(..., preferred=contacts)`` keeps the preferred layout when it is
+feasible for the new twist and its cost is within ``keep_tolerance`` (relative) of the optimum;
+:func:`allocate_segments` passes each segment's contacts on to the next.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from proxsuite import proxqp
+
+from carpush_common.config import AllocationParams, ObjectSpec, RobotsSpec, Scenario
+from carpush_common.errors import AllocationError
+from carpush_common.geometry import FloatArray
+from carpush_common.mechanics import (
+    Face,
+    LimitSurface,
+    max_lateral_offset,
+    object_faces,
+    r_min_car,
+)
+from carpush_common.plan import Contact, Segment
+
+_EPS = 1e-9
+_INF = 1e20
+
+BINDINGS = ("kinematics", "friction_cone", "contact_space", "car_radius", "force_limit", "solver")
+
+
+@dataclass(frozen=True)
+class Allocation:
+    """The result for one twist.
+
+    ``wrench``: the limit-surface wrench (N, N, N m), object frame about the centre.
+    ``contacts``: one per car, robot ids 0..N-1 in order of lateral position along ``face``'s
+    tangent (on the rear face: ascending body y). ``objective``: the weighted L1 + L-infinity cost
+    (N). ``candidates``: contact layouts evaluated; ``qp_solves``: proxsuite solves.
+    """
+
+    wrench: tuple[float, float, float]
+    contacts: tuple[Contact, ...]
+    face: str
+    objective: float
+    candidates: int
+    qp_solves: int
+
+
+@dataclass
+class _FaceSlots:
+    face: Face
+    positions: FloatArray  # (P,) grid of bumper middles, ascending
+    layouts: NDArray[np.intp]  # (M, N) indices into positions, ascending within a row
+    r_min_car: float
+    max_offset: float
+
+
+class _Context:
+    """Per (object, team, params): surface, faces, grids, layouts and a reusable solver."""
+
+    def __init__(self, obj: ObjectSpec, team: RobotsSpec, params: AllocationParams) -> None:
+        self.obj = obj
+        self.team = team
+        self.params = params
+        self.surface = LimitSurface.from_object(obj)
+        car = team.car
+        self.spacing = max(car.bumper_width, car.chassis_width) + params.min_gap
+        self.faces: list[_FaceSlots] = []
+        for face in object_faces(obj.size):
+            self.faces.append(self._slots(face))
+        self._solver: proxqp.dense.QP | None = None
+        n = team.count
+        self.nvar = 3 * n + 1
+        self.H = params.regularisation * np.eye(self.nvar)
+        self.g = np.concatenate(
+            [
+                np.full(n, params.weight_l1),
+                np.zeros(n),
+                np.full(n, params.weight_l1),
+                np.array([params.weight_linf]),
+            ]
+        )
+        self.C, self.lo, self.hi = self._inequalities()
+
+    def _slots(self, face: Face) -> _FaceSlots:
+        car = self.team.car
+        n = self.team.count
+        if face.length + _EPS < car.bumper_width + 2.0 * self.params.corner_margin:
+            empty = np.zeros((0, n), dtype=np.intp)
+            return _FaceSlots(face, np.zeros(0), empty, math.inf, -1.0)
+        off = round(
+            max_lateral_offset(face.length, car.bumper_width, self.params.corner_margin), 12
+        )
+        step = self.params.grid_step
+        k = math.floor(off / step + 1e-9)
+        grid = set(np.round(np.arange(-k, k + 1) * step, 12).tolist()) | {-off, off}
+        positions = np.array(sorted(grid), dtype=float)
+        layouts = _layouts(positions, n, self.spacing)
+        r_car = r_min_car(
+            self.obj.size,
+            face,
+            0.0,
+            car.bumper_width,
+            self.team.mu_contact,
+            car.bumper_front,
+            car.min_turning_radius,
+        )
+        return _FaceSlots(face, positions, layouts, r_car, off)
+
+    def _inequalities(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        n = self.team.count
+        mu = self.team.mu_contact
+        rows = 6 * n
+        C = np.zeros((rows, self.nvar))
+        lo = np.full(rows, -_INF)
+        hi = np.full(rows, _INF)
+        r = 0
+        for i in range(n):
+            fn, ft, u, s = i, n + i, 2 * n + i, 3 * n
+            C[r, fn] = 1.0
+            lo[r], hi[r] = 0.0, self.team.max_push_force
+            C[r + 1, ft], C[r + 1, fn], hi[r + 1] = 1.0, -mu, 0.0  # f_t <= mu f_n
+            C[r + 2, ft], C[r + 2, fn], lo[r + 2] = 1.0, mu, 0.0  # f_t >= -mu f_n
+            C[r + 3, u], C[r + 3, ft], lo[r + 3] = 1.0, -1.0, 0.0  # u >= f_t
+            C[r + 4, u], C[r + 4, ft], lo[r + 4] = 1.0, 1.0, 0.0  # u >= -f_t
+            C[r + 5, s], C[r + 5, fn], lo[r + 5] = 1.0, -1.0, 0.0  # s >= f_n
+            r += 6
+        return C, lo, hi
+
+    def jacobian(self, face: Face, positions: FloatArray) -> FloatArray:
+        """``J`` (3, 3N+1): wrench of the variables (f_n, f_t, u, s) for cars at ``positions``."""
+        n = self.team.count
+        J = np.zeros((3, self.nvar))
+        nx, ny = face.normal
+        tx, ty = face.tangent
+        for i, s in enumerate(positions):
+            px, py = face.point(float(s))
+            J[:, i] = (nx, ny, px * ny - py * nx)
+            J[:, n + i] = (tx, ty, px * ty - py * tx)
+        return J
+
+    def solve(self, J: FloatArray, wrench: FloatArray) -> FloatArray | None:
+        """LP solution ``x`` (3N+1,) or None when proxsuite finds no solution."""
+        qp = self._solver
+        if qp is None:
+            qp = proxqp.dense.QP(self.nvar, 3, self.C.shape[0])
+            qp.settings.eps_abs = 1e-10
+            qp.settings.eps_rel = 0.0
+            qp.settings.max_iter = 2000
+            qp.init(self.H, self.g, J, wrench, self.C, self.lo, self.hi)
+            qp.solve()
+            # Warm starting before a first solve crashes proxsuite 0.8, so switch after it.
+            qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            self._solver = qp
+        else:
+            qp.update(A=J, b=wrench)
+            qp.solve()
+        if qp.results.info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:
+            return None
+        return np.array(qp.results.x, dtype=float)
+
+
+def _layouts(positions: FloatArray, n: int, spacing: float) -> NDArray[np.intp]:
+    """All ascending index n-tuples into ``positions`` whose neighbours are >= ``spacing`` apart."""
+    p = len(positions)
+    rows = np.arange(p, dtype=np.intp)[:, None]
+    for _ in range(n - 1):
+        last = positions[rows[:, -1]]
+        ok = positions[None, :] >= last[:, None] + spacing - 1e-9  # (rows, p)
+        r_idx, nxt = np.nonzero(ok)
+        rows = np.concatenate([rows[r_idx], nxt[:, None].astype(np.intp)], axis=1)
+    return rows.reshape(-1, n)
+
+
+@functools.lru_cache(maxsize=16)
+def _context(obj: ObjectSpec, team: RobotsSpec, params: AllocationParams) -> _Context:
+    return _Context(obj, team, params)
+
+
+def _axle_velocity(twist: FloatArray, face: Face, s: FloatArray, bumper_front: float) -> FloatArray:
+    """Object-frame velocity (k, 2) of the rear-axle middles of cars at positions ``s`` (k,)."""
+    n = np.array(face.normal)
+    t = np.array(face.tangent)
+    a = np.array(face.middle)[None, :] + s[:, None] * t[None, :] - bumper_front * n[None, :]
+    vx, vy, w = twist
+    return np.stack([vx - w * a[:, 1], vy + w * a[:, 0]], axis=1)
+
+
+def _min_share(sorted_s: FloatArray, target: float) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """For rows of ascending positions (M, N): the smallest largest share q of a distribution on
+    the positions with mean ``target``, and whether any distribution reaches that mean."""
+    m, n = sorted_s.shape
+    feasible = (sorted_s[:, 0] <= target + 1e-12) & (sorted_s[:, -1] >= target - 1e-12)
+    q = np.full(m, 1.0 / n)
+    for sign in (1.0, -1.0):
+        d = (sign * sorted_s)[:, ::-1] if sign > 0 else (sign * sorted_s)  # descending
+        tgt = sign * target
+        top = np.cumsum(d, axis=1)  # T_k, k = 1..N
+        means = top / np.arange(1, n + 1)
+        k = np.sum(means >= tgt - 1e-15, axis=1)  # mu_1..mu_k >= target > mu_{k+1}
+        need = (k >= 1) & (k < n)
+        if np.any(need):
+            rows = np.nonzero(need)[0]
+            kk = k[rows]
+            t_k = top[rows, kk - 1]
+            d_next = d[rows, kk]
+            denom = t_k - kk * d_next
+            q_side = (tgt - d_next) / np.where(denom > 0, denom, 1.0)
+            q[rows] = np.maximum(q[rows], q_side)
+    return np.clip(q, 1.0 / n, 1.0), feasible
+
+
+@dataclass(frozen=True)
+class _Choice:
+    face: _FaceSlots
+    positions: FloatArray
+    cost: float
+
+
+def _match_preferred(
+    ctx: _Context, preferred: Sequence[Contact]
+) -> tuple[_FaceSlots, FloatArray] | None:
+    if len(preferred) != ctx.team.count:
+        return None
+    for slots in ctx.faces:
+        nrm = np.array(slots.face.normal)
+        if all(float(np.dot(c.normal, nrm)) > 1.0 - 1e-9 for c in preferred):
+            mid = np.array(slots.face.middle)
+            t = np.array(slots.face.tangent)
+            s = np.sort([float((np.array(c.point) - mid) @ t) for c in preferred])
+            if np.any(np.abs(s) > slots.max_offset + 1e-9):
+                return None
+            if np.any(np.diff(s) < ctx.spacing - 1e-9):
+                return None
+            return slots, s
+    return None
+
+
+def allocate(
+    twist: Sequence[float],
+    scenario: Scenario,
+    params: AllocationParams | None = None,
+    preferred: Sequence[Contact] | None = None,
+) -> Allocation:
+    """Contacts and forces that realise the object body ``twist`` (m/s, m/s, rad/s).
+
+    ``params`` defaults to ``scenario.allocation``. ``preferred``: the previous segment's contacts;
+    kept when feasible and within ``keep_tolerance`` of the optimal cost. Raises
+    :class:`~carpush_common.errors.AllocationError` whose ``binding`` is one of
+    "kinematics", "friction_cone", "contact_space", "car_radius", "force_limit" (checked in this
+    order) or "solver", and ValueError for a zero or non-finite twist.
+    """
+    p = scenario.allocation if params is None else params
+    ctx = _context(scenario.object, scenario.robots, p)
+    tw = np.asarray(twist, dtype=float)
+    wrench = ctx.surface.wrench_from_twist(twist)  # validates the twist
+    team = ctx.team
+    car = team.car
+    n_cars = team.count
+    mu = team.mu_contact
+    force = wrench[:2]
+
+    kinematic: list[_FaceSlots] = []
+    for slots in ctx.faces:
+        mid_v = _axle_velocity(tw, slots.face, np.zeros(1), car.bumper_front)[0]
+        lateral = float(mid_v @ np.array(slots.face.tangent))
+        speed = float(np.hypot(*mid_v))
+        if abs(lateral) <= p.kinematic_tolerance * max(speed, 1e-12) and speed > 0.0:
+            kinematic.append(slots)
+    if not kinematic:
+        raise AllocationError(
+            "kinematics",
+            f"no face of the object lets every car drive along its heading for twist {tuple(tw)} "
+            "(eq. 6): the ICR must lie on the rear-axle line of the pushing cars",
+        )
+
+    pushable: list[tuple[_FaceSlots, float, float]] = []
+    worst_ratio = math.inf
+    for slots in kinematic:
+        f_n = float(force @ np.array(slots.face.normal))
+        f_t = float(force @ np.array(slots.face.tangent))
+        ratio = abs(f_t) / f_n if f_n > 0 else math.inf
+        worst_ratio = min(worst_ratio, ratio)
+        if f_n > 0 and abs(f_t) <= mu * f_n * (1 + 1e-9) + 1e-12:
+            pushable.append((slots, f_n, f_t))
+    if not pushable:
+        raise AllocationError(
+            "friction_cone",
+            f"the wrench {tuple(np.round(wrench, 4))} needs |f_t| / f_n = {worst_ratio:.3f} on the "
+            f"pushed face, more than mu_contact {mu}; turn wider or raise robots.mu_contact",
+        )
+
+    candidates = 0
+    any_layout = False
+    any_forward = False
+    any_radius = False
+    any_moment = False
+    best_share = math.inf
+    ranked: list[tuple[FloatArray, FloatArray, _FaceSlots, FloatArray]] = []
+    for slots, f_n, f_t in pushable:
+        if len(slots.layouts) == 0:
+            continue
+        any_layout = True
+        vel = _axle_velocity(tw, slots.face, slots.positions, car.bumper_front)
+        forward = vel @ np.array(slots.face.normal) > 0.0
+        if abs(tw[2]) > _EPS:
+            radius_ok = np.hypot(vel[:, 0], vel[:, 1]) / abs(tw[2]) >= slots.r_min_car - 1e-9
+        else:
+            radius_ok = np.ones(len(slots.positions), dtype=bool)
+        fw_layouts = np.all(forward[slots.layouts], axis=1)
+        any_forward |= bool(np.any(fw_layouts))
+        ok = fw_layouts & np.all(radius_ok[slots.layouts], axis=1)
+        if not np.any(ok):
+            continue
+        any_radius = True
+        layouts = slots.layouts[ok]
+        s = slots.positions[layouts]
+        candidates += len(layouts)
+        m_face = slots.face.middle
+        moment = m_face[0] * force[1] - m_face[1] * force[0] - wrench[2]
+        share, reach = _min_share(s, moment / f_n)
+        if not np.any(reach):
+            continue
+        any_moment = True
+        best_share = min(best_share, float(np.min(share[reach])) * f_n)
+        fits = reach & (share * f_n <= team.max_push_force * (1 + 1e-9))
+        cost = p.weight_l1 * (f_n + abs(f_t)) + p.weight_linf * share * f_n
+        if np.any(fits):
+            ranked.append((cost[fits], s[fits, -1] - s[fits, 0], slots, s[fits]))
+
+    if not any_layout:
+        raise AllocationError(
+            "contact_space",
+            f"{n_cars} bumpers of {car.bumper_width} m, {ctx.spacing:.3f} m apart, do not fit on "
+            f"the pushable face of a {scenario.object.size[:2]} m object; use a longer object or "
+            "fewer cars",
+        )
+    if not any_forward:
+        raise AllocationError(
+            "kinematics",
+            f"for twist {tuple(tw)} some car would have to drive backwards in every contact layout",
+        )
+    if not any_radius:
+        r_need = min(sl.r_min_car for sl, _, _ in pushable)
+        raise AllocationError(
+            "car_radius",
+            f"twist {tuple(tw)} turns some car tighter than its stable radius {r_need:.3f} m in every "
+            "contact layout; plan with a larger radius (r_min_object)",
+        )
+    if not any_moment:
+        raise AllocationError(
+            "contact_space",
+            f"the moment of wrench {tuple(np.round(wrench, 4))} needs a centre of pressure outside "
+            "the positions the bumpers can reach",
+        )
+    if not ranked:
+        raise AllocationError(
+            "force_limit",
+            f"the best layout needs {best_share:.3f} N from one car, more than max_push_force "
+            f"{team.max_push_force} N; add cars or raise robots.max_push_force",
+        )
+
+    costs = np.concatenate([r[0] for r in ranked])
+    spreads = np.concatenate([r[1] for r in ranked])
+    owner = np.concatenate([np.full(len(r[0]), k) for k, r in enumerate(ranked)])
+    row = np.concatenate([np.arange(len(r[0])) for r in ranked])
+    best_cost = float(costs.min())
+    top = np.lexsort((-spreads, np.round(costs, 9)))[:8]
+    order: list[_Choice] = []
+    if preferred is not None:
+        matched = _match_preferred(ctx, preferred)
+        if matched is not None:
+            pref = _evaluate(ctx, tw, wrench, matched[0], matched[1], p)
+            if pref is not None and pref <= best_cost * (1.0 + p.keep_tolerance) + 1e-9:
+                order.append(_Choice(matched[0], matched[1], pref))
+    for j in top:
+        face_slots, rows = ranked[owner[j]][2], ranked[owner[j]][3]
+        order.append(_Choice(face_slots, rows[row[j]], float(costs[j])))
+
+    solves = 0
+    for choice in order:
+        J = ctx.jacobian(choice.face.face, choice.positions)
+        x = ctx.solve(J, wrench)
+        solves += 1
+        if x is None or float(np.max(np.abs(J @ x - wrench))) > 1e-7:
+            continue
+        return _result(ctx, choice, x, wrench, candidates, solves)
+    raise AllocationError(
+        "solver",
+        f"proxsuite found no solution for the {len(order)} best layouts of twist {tuple(tw)}",
+    )
+
+
+def _evaluate(
+    ctx: _Context,
+    tw: FloatArray,
+    wrench: FloatArray,
+    slots: _FaceSlots,
+    s: FloatArray,
+    p: AllocationParams,
+) -> float | None:
+    """Closed-form cost of cars at positions ``s`` on ``slots``' face, None if infeasible."""
+    car = ctx.team.car
+    face = slots.face
+    vel = _axle_velocity(tw, face, s, car.bumper_front)
+    n = np.array(face.normal)
+    t = np.array(face.tangent)
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    if np.any(np.abs(vel @ t) > p.kinematic_tolerance * np.maximum(speed, 1e-12)):
+        return None
+    if np.any(vel @ n <= 0.0):
+        return None
+    if abs(tw[2]) > _EPS and np.any(speed / abs(tw[2]) < slots.r_min_car - 1e-9):
+        return None
+    f_n = float(wrench[:2] @ n)
+    f_t = float(wrench[:2] @ t)
+    if f_n <= 0 or abs(f_t) > ctx.team.mu_contact * f_n * (1 + 1e-9) + 1e-12:
+        return None
+    moment = face.middle[0] * wrench[1] - face.middle[1] * wrench[0] - wrench[2]
+    share, reach = _min_share(s[None, :], moment / f_n)
+    if not reach[0] or share[0] * f_n > ctx.team.max_push_force * (1 + 1e-9):
+        return None
+    return float(p.weight_l1 * (f_n + abs(f_t)) + p.weight_linf * share[0] * f_n)
+
+
+def _result(
+    ctx: _Context, choice: _Choice, x: FloatArray, wrench: FloatArray, candidates: int, solves: int
+) -> Allocation:
+    n = ctx.team.count
+    p = ctx.params
+    fmax = ctx.team.max_push_force
+    mu = ctx.team.mu_contact
+    f_n = np.clip(x[:n], 0.0, fmax)
+    f_t = np.clip(x[n : 2 * n], -mu * f_n, mu * f_n)
+    face = choice.face.face
+    contacts = tuple(
+        Contact(
+            robot=i,
+            point=face.point(float(choice.positions[i])),
+            normal=face.normal,
+            f_normal=float(f_n[i]),
+            f_tangent=float(f_t[i]),
+        )
+        for i in range(n)
+    )
+    objective = float(p.weight_l1 * (np.sum(f_n) + np.sum(np.abs(f_t))) + p.weight_linf * f_n.max())
+    w = (float(wrench[0]), float(wrench[1]), float(wrench[2]))
+    return Allocation(w, contacts, face.name, objective, candidates, solves)
+
+
+def contact_wrench(contacts: Sequence[Contact]) -> tuple[float, float, float]:
+    """Total wrench ``J F`` (N, N, N m) of ``contacts``, object frame about the centre."""
+    fx = fy = m = 0.0
+    for c in contacts:
+        nx, ny = c.normal
+        tx, ty = -ny, nx
+        f = (c.f_normal * nx + c.f_tangent * tx, c.f_normal * ny + c.f_tangent * ty)
+        fx += f[0]
+        fy += f[1]
+        m += c.point[0] * f[1] - c.point[1] * f[0]
+    return fx, fy, m
+
+
+def allocate_segments(
+    segments: Sequence[Segment], scenario: Scenario, params: AllocationParams | None = None
+) -> tuple[Segment, ...]:
+    """Copies of ``segments`` with ``wrench`` and ``contacts`` filled in; each segment prefers the
+    previous segment's contact layout (fewer repositionings). Raises AllocationError naming the
+    segment that fails."""
+    out: list[Segment] = []
+    previous: tuple[Contact, ...] | None = None
+    for i, seg in enumerate(segments):
+        try:
+            a = allocate(seg.twist, scenario, params, preferred=previous)
+        except AllocationError as err:
+            raise AllocationError(
+                err.binding, f"segment {i} ({seg.kind}): {str(err).split(': ', 1)[-1]}"
+            ) from err
+        previous = a.contacts
+        out.append(dataclasses.replace(seg, wrench=a.wrench, contacts=a.contacts))
+    return tuple(out)
