@@ -287,6 +287,68 @@ class AllocationParams:
 
 
 @dataclass(frozen=True)
+class MppiParams:
+    """Per-car MPPI controller (paper II-C), see ``carpush_common/control``.
+
+    Controls are (speed m/s, steering rad); the prediction model is the rear-axle kinematic bicycle
+    (paper eq. 1) with the car's acceleration and steering-rate limits. Costs are summed over the
+    ``horizon`` steps of ``dt`` seconds; weights are per step. Position errors in m, headings in rad,
+    speeds in m/s, steering rate in rad/s.
+    """
+
+    num_samples: int = 1024  # K, sampled control sequences per iteration
+    horizon: int = 30  # T, steps; horizon * dt = 1.5 s
+    dt: float = 0.05  # s, model step; call command() every dt seconds
+    temperature: float = 1.0  # lambda of the softmax over sample costs
+    control_cost: float = 0.0  # pytorch_mppi's pull of controls to zero, times lambda; biases steering
+    noise_speed: float = 0.1  # m/s, std of the speed perturbation
+    noise_steer: float = 0.1  # rad, std of the steering perturbation
+    noise_knots: int = 6  # perturbations interpolated between this many knots; 0: white per step
+    iterations: int = 1  # MPPI updates per command
+    weight_position: float = 50.0  # per m^2, distance to the timed reference
+    weight_heading: float = 5.0  # per rad^2 (as 2 (1 - cos) of the heading error)
+    weight_speed: float = 5.0  # per (m/s)^2, speed minus reference speed
+    weight_formation_position: float = 100.0  # per m^2 per other car, pose relative to that car
+    weight_formation_heading: float = 10.0  # per rad^2 per other car
+    weight_steer_rate: float = 0.01  # per (rad/s)^2, steering rate of the predicted steering
+    weight_accel: float = 0.001  # per (m/s^2)^2
+    terminal_factor: float = 5.0  # the last step's pose costs count (1 + terminal_factor) times
+    model_rate_limits: bool = True  # predict the acceleration and steering-rate limits
+    allow_reverse: bool = True  # sample negative speeds; False clamps speed to >= 0
+
+    def __post_init__(self) -> None:
+        if self.noise_knots != 0 and not 2 <= self.noise_knots <= self.horizon:
+            raise ScenarioError(
+                "noise_knots", f"must be 0 or 2..horizon ({self.horizon}), got {self.noise_knots}"
+            )
+        if self.num_samples < 2 or self.horizon < 2 or self.iterations < 1:
+            raise ScenarioError(
+                "num_samples",
+                f"need num_samples >= 2, horizon >= 2, iterations >= 1; got "
+                f"{self.num_samples}, {self.horizon}, {self.iterations}",
+            )
+        for name in ("dt", "temperature", "noise_speed", "noise_steer"):
+            _check(self, name, 0.0, lo_open=True)
+        for name in (
+            "weight_position",
+            "weight_heading",
+            "weight_speed",
+            "weight_formation_position",
+            "weight_formation_heading",
+            "weight_steer_rate",
+            "weight_accel",
+            "terminal_factor",
+            "control_cost",
+        ):
+            _check(self, name, 0.0)
+
+    @property
+    def horizon_time(self) -> float:
+        """Prediction horizon (s)."""
+        return self.horizon * self.dt
+
+
+@dataclass(frozen=True)
 class Scenario:
     """Everything a mission needs: the object, the team, the arena and its obstacles."""
 

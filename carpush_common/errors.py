@@ -49,3 +49,7 @@ class DecodeError(CarpushError):
 
 class SimulationError(CarpushError):
     """The simulator was asked something impossible (bad command, NaN state, unknown car)."""
+
+
+class ControlError(CarpushError):
+    """A controller was given something unusable (malformed reference, non-finite state, no reference)."""

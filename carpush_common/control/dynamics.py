@@ -1,0 +1,119 @@
+"""Batched rear-axle kinematic bicycle (paper eq. 1) in torch, with actuator limits.
+
+State ``(x, y, theta, speed, steer)``: rear-axle middle in the world (m, m, rad), the car's actual
+speed (m/s) and steering angle (rad). Control ``(speed, steer)``: the commanded values, clamped to
+the car's limits; the actual values follow them at most ``max_accel`` (m/s^2) and
+``max_steer_rate`` (rad/s), as the simulator and the real drive do. Within one step of ``dt``
+seconds speed and steering are held, so the car drives an exact arc.
+
+Shapes: states ``(K, 5)``, controls ``(K, 2)``, control sequences ``(K, T, 2)``, trajectories
+``(K, T, 5)`` (the state after each of the T steps). Tensors are float32 unless the caller says.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from carpush_common.config import CarModel
+from carpush_common.errors import ControlError
+
+STATE_DIM = 5
+CONTROL_DIM = 2
+X, Y, THETA, SPEED, STEER = range(STATE_DIM)
+
+
+class BicycleModel:
+    """Kinematic bicycle of ``car`` stepped at ``dt`` seconds.
+
+    ``rate_limits``: model the acceleration and steering-rate limits (else the commands act at once).
+    ``allow_reverse``: the lowest speed command is ``-max_speed`` (else 0).
+    """
+
+    def __init__(
+        self,
+        car: CarModel,
+        dt: float,
+        rate_limits: bool = True,
+        allow_reverse: bool = True,
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ControlError(f"dt must be a positive number of seconds, got {dt}")
+        self.car = car
+        self.dt = float(dt)
+        self.rate_limits = rate_limits
+        self.dtype = dtype
+        self.inv_wheelbase = 1.0 / car.wheelbase
+        lo_speed = -car.max_speed if allow_reverse else 0.0
+        self.u_min = torch.tensor([lo_speed, -car.max_steer], dtype=dtype)
+        self.u_max = torch.tensor([car.max_speed, car.max_steer], dtype=dtype)
+        self.rate = torch.tensor([car.max_accel * dt, car.max_steer_rate * dt], dtype=dtype)
+
+    def clamp_controls(self, u: Tensor) -> Tensor:
+        """Controls (..., 2) clamped to the speed and steering limits."""
+        return torch.clamp(u, self.u_min, self.u_max)
+
+    def step(self, state: Tensor, u: Tensor) -> Tensor:
+        """One step: states (K, 5) and commands (K, 2) to the next states (K, 5)."""
+        u = self.clamp_controls(u)
+        actual = state[:, SPEED : STEER + 1]
+        actual = actual + torch.clamp(u - actual, -self.rate, self.rate) if self.rate_limits else u
+        v, phi = actual[:, 0], actual[:, 1]
+        ds = v * self.dt
+        dth = ds * torch.tan(phi) * self.inv_wheelbase
+        half = 0.5 * dth
+        chord = ds * torch.sinc(half / math.pi)
+        heading = state[:, THETA] + half
+        return torch.stack(
+            [
+                state[:, X] + chord * torch.cos(heading),
+                state[:, Y] + chord * torch.sin(heading),
+                state[:, THETA] + dth,
+                v,
+                phi,
+            ],
+            dim=1,
+        )
+
+    def actual_controls(self, state: Tensor, u: Tensor) -> Tensor:
+        """The speed and steering (K, T, 2) the car actually has in each step of command
+        sequences ``u`` (K, T, 2), starting from ``state`` (5,) or (K, 5)."""
+        u = self.clamp_controls(u)
+        if not self.rate_limits:
+            return u
+        k, t_steps, _ = u.shape
+        current = state[..., SPEED : STEER + 1].expand(k, 2)
+        out = torch.empty_like(u)
+        lo, hi = -self.rate, self.rate
+        # The limiter is a recursion over time; it is the only loop of the rollout and runs on
+        # (K, 2) tensors, so it costs a few microseconds per step.
+        for i in range(t_steps):
+            current = current + torch.clamp(u[:, i] - current, lo, hi)
+            out[:, i] = current
+        return out
+
+    def rollout_components(
+        self, state: Tensor, u: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Trajectories of command sequences ``u`` (K, T, 2) from ``state`` (5,) or (K, 5), as
+        the five state components x, y, theta, speed, steer, each (K, T), without a Python loop
+        over the horizon for the kinematics (cumulative sums of exact arcs)."""
+        actual = self.actual_controls(state, u)
+        v = actual[..., 0]
+        phi = actual[..., 1]
+        ds = v * self.dt
+        dth = ds * torch.tan(phi) * self.inv_wheelbase
+        theta = torch.cumsum(dth, dim=1).add_(state[..., THETA : THETA + 1])
+        half = 0.5 * dth
+        chord = ds * torch.sinc(half / math.pi)
+        mid = theta - half
+        x = torch.cumsum(chord * torch.cos(mid), dim=1).add_(state[..., X : X + 1])
+        y = torch.cumsum(chord * torch.sin(mid), dim=1).add_(state[..., Y : Y + 1])
+        return x, y, theta, v, phi
+
+    def rollout(self, state: Tensor, u: Tensor) -> Tensor:
+        """Trajectories (K, T, 5) of command sequences ``u`` (K, T, 2) from ``state`` (5,) or (K, 5)."""
+        return torch.stack(self.rollout_components(state, u), dim=-1)

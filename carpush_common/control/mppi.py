@@ -1,0 +1,307 @@
+"""Per-car MPPI controller (paper II-C) on pytorch_mppi, with a rollout vectorised over the horizon.
+
+Usage, one controller per car, called every ``params.dt`` seconds::
+
+    torch.set_num_threads(1)  # the caller's job: once per process, before any torch work
+    ctl = CarController(car, MppiParams())
+    ctl.set_reference(SegmentReference(segment, contact, car), formation_offsets(contacts, car, i))
+    speed, steer = ctl.command(pose, t, {j: pose_j})
+
+Several controllers in one process, or one per process on a shared machine, each need a single
+torch thread (``torch.set_num_threads(1)``, ``OMP_NUM_THREADS=1``): with torch's default thread
+pool they contend for the cores and miss their deadlines.
+
+The stock pytorch_mppi rollout calls the dynamics and running cost once per horizon step; here
+:class:`HorizonMPPI` overrides the rollout with one call over the whole horizon
+(:meth:`BicycleModel.rollout_components`, :func:`tracking_cost`, :func:`smoothness_cost`), which
+is what makes K = 1024 samples over T = 30 steps fit in a few milliseconds on one core.
+``stock_rollout=True`` keeps pytorch_mppi's own loop with the same model and cost, for comparison.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from pytorch_mppi import MPPI
+from torch import Tensor
+
+from carpush_common.config import CarModel, MppiParams
+from carpush_common.control.cost import (
+    CostTargets,
+    build_targets,
+    smoothness_cost,
+    tracking_cost,
+)
+from carpush_common.control.dynamics import SPEED, STATE_DIM, STEER, BicycleModel
+from carpush_common.control.reference import Reference
+from carpush_common.errors import ControlError
+from carpush_common.geometry import Pose
+
+DTYPE = torch.float32
+
+HorizonCost = Callable[[Tensor, Tensor], tuple[Tensor, Tensor]]
+
+
+def interpolation_basis(steps: int, knots: int) -> Tensor | None:
+    """Linear interpolation (steps, knots) from ``knots`` evenly spaced support points spanning the
+    horizon (the first at step 0, the last at step ``steps - 1``); None for ``knots`` 0 (white)."""
+    if knots == 0:
+        return None
+    if knots < 2 or knots > steps:
+        raise ControlError(f"noise_knots must be 0 or 2..{steps}, got {knots}")
+    pos = np.linspace(0.0, knots - 1.0, steps)
+    basis = np.maximum(0.0, 1.0 - np.abs(pos[:, None] - np.arange(knots)[None, :]))
+    return torch.from_numpy(basis.astype(np.float32))
+
+
+class HorizonMPPI(MPPI):
+    """pytorch_mppi's MPPI with these changes: the rollout is one call ``horizon_cost(state (nx,),
+    actions (K, T, nu)) -> (cost (K,), states (K, T, nx))`` over the whole horizon (when given), and
+    the noise comes from its own seeded ``generator``, so controllers in one process do not share
+    (or perturb) torch's global random stream; with ``noise_basis`` (T, n) the perturbations are
+    white noise on n knots interpolated over the horizon (smooth controls, as in KMPPI); its
+    control cost is scaled by ``control_cost``."""
+
+    def __init__(
+        self,
+        *args: Any,
+        generator: torch.Generator,
+        horizon_cost: HorizonCost | None = None,
+        noise_basis: Tensor | None = None,
+        control_cost: float = 1.0,
+        **kwargs: Any,
+    ) -> None:
+        self._generator = generator
+        self._horizon_cost = horizon_cost
+        self._noise_basis = noise_basis
+        self._control_cost = control_cost
+        super().__init__(*args, **kwargs)
+
+    def _setup_action_cost_fn(self) -> None:
+        # pytorch_mppi weights its control cost U^T Sigma^-1 noise by lambda; here by
+        # control_cost * lambda, so the softmax temperature and the pull to zero are set apart.
+        super()._setup_action_cost_fn()
+        inner: Callable[[Tensor], Tensor] = getattr(self, "_compute_action_cost")  # noqa: B009
+        factor = self._control_cost
+        setattr(self, "_compute_action_cost", lambda noise: factor * inner(noise))  # noqa: B010
+
+    def _sample_noise(self, shape: tuple[int, ...]) -> Tensor:
+        basis = self._noise_basis
+        if basis is not None and len(shape) == 2 and shape[1] == basis.shape[0]:
+            # Smooth perturbations: white noise on knots, linearly interpolated over the horizon.
+            knots = torch.randn(
+                shape[0], basis.shape[1], self.nu, dtype=self.dtype, generator=self._generator
+            )
+            z = torch.matmul(basis, knots)
+        else:
+            z = torch.randn(*shape, self.nu, dtype=self.dtype, generator=self._generator)
+        if self._diagonal_sigma:
+            return z * self._noise_sigma_sqrt_diag + self.noise_mu
+        return z @ self._noise_sigma_chol.T + self.noise_mu
+
+    def _compute_rollout_costs(
+        self, perturbed_actions: Tensor
+    ) -> tuple[Tensor, Tensor | None, Tensor | None]:
+        if self._horizon_cost is None:
+            return super()._compute_rollout_costs(perturbed_actions)
+        cost, states = self._horizon_cost(self.state, perturbed_actions)
+        return cost, states.unsqueeze(0), perturbed_actions.unsqueeze(0)
+
+
+class CarController:
+    """MPPI tracking of a timed reference for one car, keeping formation with the other cars.
+
+    ``command`` must be called about every ``params.dt`` seconds on the caller's clock ``t``; the
+    nominal control sequence is shifted by the elapsed number of steps. Controls are (speed m/s,
+    steering rad) within the car's limits. ``seed`` fixes the sampling noise (deterministic).
+    ``stock_rollout`` uses pytorch_mppi's per-step rollout with the same model and cost (slower;
+    for benchmarks and checks).
+    """
+
+    def __init__(
+        self,
+        car: CarModel,
+        params: MppiParams | None = None,
+        seed: int = 0,
+        stock_rollout: bool = False,
+    ) -> None:
+        self.car = car
+        self.params = params if params is not None else MppiParams()
+        p = self.params
+        self.model = BicycleModel(
+            car, p.dt, rate_limits=p.model_rate_limits, allow_reverse=p.allow_reverse, dtype=DTYPE
+        )
+        self._generator = torch.Generator().manual_seed(seed)
+        sigma = torch.diag(torch.tensor([p.noise_speed**2, p.noise_steer**2], dtype=DTYPE))
+        common: dict[str, Any] = {
+            "nx": STATE_DIM,
+            "noise_sigma": sigma,
+            "num_samples": p.num_samples,
+            "horizon": p.horizon,
+            "lambda_": p.temperature,
+            "u_min": self.model.u_min,
+            "u_max": self.model.u_max,
+            "U_init": torch.zeros(p.horizon, 2, dtype=DTYPE),
+            "generator": self._generator,
+            "noise_basis": interpolation_basis(p.horizon, p.noise_knots),
+            "control_cost": p.control_cost,
+        }
+        if stock_rollout:
+            self._mppi = HorizonMPPI(
+                dynamics=lambda s, u, t: self.model.step(s, u),
+                running_cost=self._step_cost,
+                terminal_state_cost=self._stock_terminal_cost,
+                step_dependent_dynamics=True,
+                **common,
+            )
+        else:
+            self._mppi = HorizonMPPI(
+                dynamics=self.model.step,
+                running_cost=lambda s, u: torch.zeros(s.shape[0], dtype=DTYPE),
+                horizon_cost=self._horizon_cost,
+                **common,
+            )
+        self._reference: Reference | None = None
+        self._formation: dict[int, Pose] = {}
+        self._targets: CostTargets | None = None
+        self._state0 = torch.zeros(STATE_DIM, dtype=DTYPE)
+        self._t_last: float | None = None
+        self._u_last = np.zeros(2)
+        self._actual = np.zeros(2)  # estimated actual (speed, steer) at the last command
+
+    # ---------------------------------------------------------------------------------------
+    # configuration
+
+    def set_reference(
+        self, reference: Reference, formation: Mapping[int, Sequence[float]] | None = None
+    ) -> None:
+        """Track ``reference`` from now on; ``formation`` maps another car's id to the desired pose
+        of this car in that car's rear-axle frame (see :func:`formation_offsets`); empty or None
+        for no formation term. The nominal controls are re-seeded on the next command."""
+        offsets: dict[int, Pose] = {}
+        for j, off in (formation or {}).items():
+            o = tuple(float(v) for v in off)
+            if len(o) != 3 or not all(math.isfinite(v) for v in o):
+                raise ControlError(
+                    f"formation[{j}] must be a finite pose (x, y, theta), got {off!r}"
+                )
+            offsets[int(j)] = (o[0], o[1], o[2])
+        self._reference = reference
+        self._formation = offsets
+        self._t_last = None
+
+    def reset(self) -> None:
+        """Forget the nominal controls and the actuator estimate (the car is at rest)."""
+        self._t_last = None
+        self._u_last = np.zeros(2)
+        self._actual = np.zeros(2)
+
+    # ---------------------------------------------------------------------------------------
+    # control
+
+    def command(
+        self,
+        state: Sequence[float],
+        t: float,
+        other_car_poses: Mapping[int, Sequence[float]] | None = None,
+    ) -> tuple[float, float]:
+        """The (speed m/s, steering rad) to apply now.
+
+        ``state``: this car's world rear-axle pose (x, y, theta), or (x, y, theta, speed, steer)
+        when the actual speed and steering are measured; otherwise they are estimated from the
+        previous commands and the car's rate limits. ``t``: time (s) on the reference's clock.
+        ``other_car_poses``: latest world poses of the other cars by id (missing ones are skipped).
+        """
+        if self._reference is None:
+            raise ControlError("command() before set_reference(): no reference to track")
+        s = np.asarray(state, dtype=float).reshape(-1)
+        if s.shape not in ((3,), (5,)) or not np.all(np.isfinite(s)):
+            raise ControlError(f"state must be 3 or 5 finite numbers, got {state!r}")
+        if not math.isfinite(t):
+            raise ControlError(f"t must be finite, got {t}")
+        p = self.params
+        if self._t_last is None:
+            self._seed_nominal(t)
+        else:
+            elapsed = t - self._t_last
+            if elapsed < -1e-9:
+                raise ControlError(f"time went backwards: t = {t} after {self._t_last}")
+            self._shift_nominal(t, round(elapsed / p.dt))
+            limit = np.array([self.car.max_accel, self.car.max_steer_rate]) * max(elapsed, 0.0)
+            self._actual = self._actual + np.clip(self._u_last - self._actual, -limit, limit)
+        if s.shape == (5,):
+            self._actual = s[3:5].copy()
+        x0 = np.concatenate([s[:3], self._actual])
+        self._state0 = torch.from_numpy(x0.astype(np.float32))
+        self._targets = build_targets(
+            p, self._reference, t, self._formation, other_car_poses or {}, dtype=DTYPE
+        )
+        for _ in range(p.iterations):
+            self._mppi.command(self._state0, shift_nominal_trajectory=False)
+        u = self._mppi.U[0].tolist()
+        self._t_last = t
+        self._u_last = np.array(u, dtype=float)
+        return float(u[0]), float(u[1])
+
+    def nominal_controls(self) -> np.ndarray:
+        """The current nominal command sequence (T, 2): (speed, steer) per step from now."""
+        return np.asarray(self._mppi.U.detach().numpy(), dtype=float).copy()
+
+    def predicted_trajectory(self) -> np.ndarray:
+        """Predicted states (T, 5) under the nominal sequence from the last command's state."""
+        states = self.model.rollout(self._state0, self._mppi.U.unsqueeze(0))[0]
+        return np.asarray(states.numpy(), dtype=float)
+
+    # ---------------------------------------------------------------------------------------
+    # internals
+
+    def _feedforward(self, times: np.ndarray) -> Tensor:
+        """Reference (speed, steer) at ``times`` (n,): speed and atan(L * curvature)."""
+        if self._reference is None:
+            raise ControlError("no reference")
+        sample = self._reference.sample(times)
+        steer = np.clip(
+            np.arctan(self.car.wheelbase * sample.curvatures),
+            -self.car.max_steer,
+            self.car.max_steer,
+        )
+        ff = np.stack([sample.speeds, steer], axis=-1)
+        return self.model.clamp_controls(torch.from_numpy(ff.astype(np.float32)))
+
+    def _seed_nominal(self, t: float) -> None:
+        times = t + self.params.dt * np.arange(self.params.horizon)
+        self._mppi.U = self._feedforward(times)
+
+    def _shift_nominal(self, t: float, steps: int) -> None:
+        horizon = self.params.horizon
+        if steps <= 0:
+            return
+        if steps >= horizon:
+            self._seed_nominal(t)
+            return
+        tail = self._feedforward(t + self.params.dt * np.arange(horizon - steps, horizon))
+        self._mppi.U = torch.cat([self._mppi.U[steps:], tail], dim=0)
+
+    def _horizon_cost(self, state: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
+        targets = self._targets
+        if targets is None:
+            raise ControlError("no cost targets")
+        x, y, theta, v, phi = self.model.rollout_components(state, actions)
+        cost = tracking_cost(x, y, theta, v, targets)
+        cost.add_(smoothness_cost(v, phi, state[SPEED], state[STEER], self.params))
+        return cost, torch.stack([x, y, theta, v, phi], dim=-1)
+
+    def _step_cost(self, state: Tensor, u: Tensor, step: int) -> Tensor:
+        targets = self._targets
+        if targets is None:
+            raise ControlError("no cost targets")
+        return tracking_cost(state[:, 0], state[:, 1], state[:, 2], state[:, 3], targets, step)
+
+    def _stock_terminal_cost(self, states: Tensor, actions: Tensor) -> Tensor:
+        s = states[0]
+        x0 = self._state0
+        return smoothness_cost(s[..., SPEED], s[..., STEER], x0[SPEED], x0[STEER], self.params)

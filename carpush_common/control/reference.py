@@ -1,0 +1,258 @@
+"""Timed references for one car: rear-axle pose, speed and path curvature as functions of time.
+
+Poses are world ``(x, y, theta)`` of the car's rear-axle middle (m, rad); speeds are the signed
+rear-axle speed along the car's heading (m/s); curvature is ``dtheta/ds`` (1/m, positive turning
+left). Times are seconds on the reference's own clock. Everything here is numpy.
+
+Outside its time span a reference holds its first / last pose with zero speed and zero curvature.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from carpush_common.config import CarModel
+from carpush_common.errors import ControlError
+from carpush_common.geometry import FloatArray, Pose, relative
+from carpush_common.plan import Contact, Segment
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    """A reference sampled at ``n`` times: ``poses`` (n, 3), ``speeds`` (n,), ``curvatures`` (n,)."""
+
+    poses: FloatArray
+    speeds: FloatArray
+    curvatures: FloatArray
+
+
+class Reference(Protocol):
+    """What the controller needs from a reference."""
+
+    @property
+    def start_time(self) -> float:
+        """First time (s) of the reference."""
+        ...
+
+    @property
+    def end_time(self) -> float:
+        """Last time (s); later times hold the end pose with zero speed."""
+        ...
+
+    def sample(self, times: FloatArray) -> ReferenceSample:
+        """The reference at ``times`` (n,), s."""
+        ...
+
+
+def _wrap(a: FloatArray) -> FloatArray:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def compose_many(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise :func:`carpush_common.geometry.compose` of poses ``a`` and ``b``, (n, 3) or (3,)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    return np.stack(
+        [
+            a[..., 0] + c * b[..., 0] - s * b[..., 1],
+            a[..., 1] + s * b[..., 0] + c * b[..., 1],
+            _wrap(a[..., 2] + b[..., 2]),
+        ],
+        axis=-1,
+    )
+
+
+def inverse_many(a: FloatArray) -> FloatArray:
+    """Row-wise :func:`carpush_common.geometry.inverse`, (n, 3) or (3,)."""
+    a = np.asarray(a, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    return np.stack(
+        [-c * a[..., 0] - s * a[..., 1], s * a[..., 0] - c * a[..., 1], _wrap(-a[..., 2])], axis=-1
+    )
+
+
+def integrate_twist_many(
+    pose: Sequence[float], twist: Sequence[float], durations: FloatArray
+) -> FloatArray:
+    """:func:`carpush_common.geometry.integrate_twist` for many ``durations`` (n,), poses (n, 3)."""
+    vx, vy, w = (float(v) for v in twist)
+    d = np.asarray(durations, dtype=float)
+    th = w * d
+    if abs(w) < 1e-12:
+        dx, dy = vx * d, vy * d
+    else:
+        s, c = np.sin(th), np.cos(th)
+        dx = (vx * s - vy * (1.0 - c)) / w
+        dy = (vx * (1.0 - c) + vy * s) / w
+    return compose_many(np.asarray(pose, dtype=float), np.stack([dx, dy, th], axis=-1))
+
+
+@dataclass(frozen=True)
+class TimedReference:
+    """A reference given at sample ``times`` (T,) s, strictly increasing, with ``poses`` (T, 3),
+    ``speeds`` (T,) m/s and optional ``curvatures`` (T,) 1/m; linear interpolation in between
+    (headings along the shorter way). Without curvatures they are estimated from the poses.
+    """
+
+    times: FloatArray
+    poses: FloatArray
+    speeds: FloatArray
+    curvatures: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        times = np.asarray(self.times, dtype=float)
+        poses = np.asarray(self.poses, dtype=float)
+        speeds = np.asarray(self.speeds, dtype=float)
+        n = times.shape[0] if times.ndim == 1 else -1
+        if n < 2:
+            raise ControlError(
+                f"times: need a 1-D array of 2 or more times, got shape {times.shape}"
+            )
+        if poses.shape != (n, 3) or speeds.shape != (n,):
+            raise ControlError(
+                f"poses must be ({n}, 3) and speeds ({n},), got {poses.shape} and {speeds.shape}"
+            )
+        if not (np.all(np.isfinite(times)) and np.all(np.isfinite(poses))):
+            raise ControlError("times and poses must be finite")
+        if not np.all(np.isfinite(speeds)):
+            raise ControlError("speeds must be finite")
+        if np.any(np.diff(times) <= 0.0):
+            raise ControlError("times must be strictly increasing")
+        headings = np.unwrap(poses[:, 2])
+        if self.curvatures is None:
+            steps = np.hypot(np.diff(poses[:, 0]), np.diff(poses[:, 1]))
+            dth = np.diff(headings)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                k_mid = np.where(steps > 1e-9, dth / np.maximum(steps, 1e-12), 0.0)
+            curv = np.empty(n)
+            curv[0], curv[-1] = k_mid[0], k_mid[-1]
+            curv[1:-1] = 0.5 * (k_mid[1:] + k_mid[:-1])
+        else:
+            curv = np.asarray(self.curvatures, dtype=float)
+            if curv.shape != (n,) or not np.all(np.isfinite(curv)):
+                raise ControlError(f"curvatures must be finite with shape ({n},), got {curv.shape}")
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "poses", poses)
+        object.__setattr__(self, "speeds", speeds)
+        object.__setattr__(self, "curvatures", curv)
+        object.__setattr__(self, "_headings", headings)
+
+    @property
+    def start_time(self) -> float:
+        return float(self.times[0])
+
+    @property
+    def end_time(self) -> float:
+        return float(self.times[-1])
+
+    def sample(self, times: FloatArray) -> ReferenceSample:
+        t = np.asarray(times, dtype=float)
+        headings: FloatArray = self._headings  # type: ignore[attr-defined]
+        poses = np.stack(
+            [
+                np.interp(t, self.times, self.poses[:, 0]),
+                np.interp(t, self.times, self.poses[:, 1]),
+                _wrap(np.interp(t, self.times, headings)),
+            ],
+            axis=-1,
+        )
+        inside = (t >= self.times[0]) & (t <= self.times[-1])
+        speeds = np.where(inside, np.interp(t, self.times, self.speeds), 0.0)
+        curv = np.asarray(self.curvatures, dtype=float)  # always set by __post_init__
+        curvatures = np.where(inside, np.interp(t, self.times, curv), 0.0)
+        return ReferenceSample(poses, speeds, curvatures)
+
+
+def circle_reference(
+    center: Sequence[float],
+    radius: float,
+    speed: float,
+    duration: float,
+    start_angle: float = 0.0,
+    left: bool = True,
+    step: float = 0.01,
+) -> TimedReference:
+    """A car driving a circle of ``radius`` (m) about ``center`` at constant ``speed`` (m/s, > 0)
+    for ``duration`` s, starting at polar angle ``start_angle`` (rad); counter-clockwise when
+    ``left``. Sampled every ``step`` s with exact curvature ``+/-1/radius``.
+    """
+    if radius <= 0.0 or speed <= 0.0 or duration <= 0.0 or step <= 0.0:
+        raise ControlError(
+            f"radius, speed, duration and step must be > 0, got {radius}, {speed}, {duration}, {step}"
+        )
+    n = max(2, math.ceil(duration / step) + 1)
+    times = np.linspace(0.0, duration, n)
+    sign = 1.0 if left else -1.0
+    angle = start_angle + sign * speed / radius * times
+    poses = np.stack(
+        [
+            center[0] + radius * np.cos(angle),
+            center[1] + radius * np.sin(angle),
+            _wrap(angle + sign * math.pi / 2),
+        ],
+        axis=-1,
+    )
+    return TimedReference(times, poses, np.full(n, speed), np.full(n, sign / radius))
+
+
+class SegmentReference:
+    """One car's reference while the team pushes the object along a plan ``segment``.
+
+    The car's rear axle rides rigidly with the object: ``pose(t) = object_pose(t) *
+    contact.car_pose_in_object(car)`` with ``object_pose(t) = integrate_twist(segment.start_pose,
+    segment.twist, t - t0)``. ``t0`` (s) is the time the segment starts on the caller's clock.
+    Speed is the rear-axle velocity along the car's heading; curvature the object's yaw rate over it.
+    """
+
+    def __init__(self, segment: Segment, contact: Contact, car: CarModel, t0: float = 0.0) -> None:
+        if not math.isfinite(t0):
+            raise ControlError(f"t0 must be finite, got {t0}")
+        self.segment = segment
+        self.contact = contact
+        self.car = car
+        self.t0 = float(t0)
+        self.car_in_object: Pose = contact.car_pose_in_object(car)
+        vx, vy, w = segment.twist
+        px, py, pth = self.car_in_object
+        # Velocity of the rear-axle point in the object frame, projected on the car's heading.
+        ux, uy = vx - w * py, vy + w * px
+        self.car_speed = ux * math.cos(pth) + uy * math.sin(pth)
+        self.car_curvature = w / self.car_speed if abs(self.car_speed) > 1e-9 else 0.0
+        self._duration = segment.duration
+
+    @property
+    def start_time(self) -> float:
+        return self.t0
+
+    @property
+    def end_time(self) -> float:
+        return self.t0 + self._duration
+
+    def object_poses(self, times: FloatArray) -> FloatArray:
+        """Planned object poses (n, 3) at ``times`` (n,), held at the segment's ends outside it."""
+        tau = np.clip(np.asarray(times, dtype=float) - self.t0, 0.0, self._duration)
+        return integrate_twist_many(self.segment.start_pose, self.segment.twist, tau)
+
+    def sample(self, times: FloatArray) -> ReferenceSample:
+        t = np.asarray(times, dtype=float)
+        poses = compose_many(self.object_poses(t), np.asarray(self.car_in_object))
+        inside = (t >= self.t0) & (t <= self.t0 + self._duration)
+        speeds = np.where(inside, self.car_speed, 0.0)
+        curvatures = np.where(inside, self.car_curvature, 0.0)
+        return ReferenceSample(poses, speeds, curvatures)
+
+
+def formation_offsets(contacts: Sequence[Contact], car: CarModel, robot: int) -> dict[int, Pose]:
+    """Desired pose of car ``robot`` in each other car's rear-axle frame, from the contacts
+    (all in the object frame): ``{j: relative(pose_j, pose_robot)}`` for every other contact ``j``.
+    """
+    poses: Mapping[int, Pose] = {c.robot: c.car_pose_in_object(car) for c in contacts}
+    if robot not in poses:
+        raise ControlError(f"no contact for robot {robot} (contacts for {sorted(poses)})")
+    return {j: relative(p, poses[robot]) for j, p in poses.items() if j != robot}
