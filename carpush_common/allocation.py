@@ -182,13 +182,24 @@ class _Context:
         return J
 
     def solve(self, J: FloatArray, wrench: FloatArray) -> FloatArray | None:
-        """LP solution ``x`` (3N+1,) or None when proxsuite finds no solution."""
+        """LP solution ``x`` (3N+1,) or None when proxsuite finds no solution.
+
+        Warm-starts from the previous solve; a failed warm start (e.g. after an infeasible
+        problem) is retried once from a fresh solver.
+        """
+        x = self._solve(J, wrench)
+        if x is None and self._solver is not None:
+            self._solver = None
+            x = self._solve(J, wrench)
+        return x
+
+    def _solve(self, J: FloatArray, wrench: FloatArray) -> FloatArray | None:
         qp = self._solver
         if qp is None:
             qp = proxqp.dense.QP(self.nvar, 3, self.C.shape[0])
             qp.settings.eps_abs = 1e-10
             qp.settings.eps_rel = 0.0
-            qp.settings.max_iter = 2000
+            qp.settings.max_iter = 500
             qp.init(self.H, self.g, J, wrench, self.C, self.lo, self.hi)
             qp.solve()
             # Warm starting before a first solve crashes proxsuite 0.8, so switch after it.
