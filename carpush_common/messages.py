@@ -338,8 +338,11 @@ class SegmentReference(Message):
     Sample ``i`` asks for rear-axle world pose ``poses[i]`` (m, m, rad) and signed speed
     ``speeds[i]`` (m/s) at simulation time ``times[i]`` (s, strictly increasing). Before
     ``times[0]`` and after ``times[-1]`` the car holds the first or last pose at zero speed.
+    ``curvatures`` (K,): path curvature dtheta/ds (1/m, positive left) at each sample.
     ``ref_id`` grows with every new reference of a mission; ``segment`` is the plan segment index
     (-1 when the phase has none); ``phase`` is one of :data:`PHASES`.
+    ``formation`` (M, 4): rows ``(other_car, x, y, theta)``, the desired pose of this car in that
+    car's rear-axle frame while pushing (m, m, rad); empty when the phase keeps no formation.
     Arrays: ``times`` (K,), ``poses`` (K, 3), ``speeds`` (K,), 1 <= K <= MAX_SAMPLES.
     """
 
@@ -352,11 +355,21 @@ class SegmentReference(Message):
     times: FloatArray
     poses: FloatArray
     speeds: FloatArray
+    curvatures: FloatArray
+    formation: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "times", np.asarray(self.times, dtype=float).reshape(-1))
         object.__setattr__(self, "poses", np.asarray(self.poses, dtype=float).reshape(-1, 3))
         object.__setattr__(self, "speeds", np.asarray(self.speeds, dtype=float).reshape(-1))
+        object.__setattr__(self, "curvatures", np.asarray(self.curvatures, dtype=float).reshape(-1))
+        object.__setattr__(
+            self, "formation", np.asarray(self.formation, dtype=float).reshape(-1, 4)
+        )
+
+    def formation_offsets(self) -> dict[int, Pose]:
+        """``formation`` as ``{other_car: (x, y, theta)}``."""
+        return {int(r[0]): (float(r[1]), float(r[2]), float(r[3])) for r in self.formation}
 
     def _to_wire(self) -> dict[str, Any]:
         return {
@@ -368,6 +381,8 @@ class SegmentReference(Message):
             "times": _pack_array(self.times, 1),
             "poses": _pack_array(self.poses, 3),
             "speeds": _pack_array(self.speeds, 1),
+            "curvatures": _pack_array(self.curvatures, 1),
+            "formation": _pack_array(self.formation, 4),
         }
 
     @classmethod
@@ -376,13 +391,26 @@ class SegmentReference(Message):
         times = _array(g, "times", m["times"], 1)
         poses = _array(g, "poses", m["poses"], 3)
         speeds = _array(g, "speeds", m["speeds"], 1)
+        curvatures = _array(g, "curvatures", m["curvatures"], 1)
+        formation = _array(g, "formation", m["formation"], 4, MAX_CARS)
         k = len(times)
         if k < 1:
             raise DecodeError(f"{g}.times: needs at least one sample")
-        if len(poses) != k or len(speeds) != k:
+        if len(poses) != k or len(speeds) != k or len(curvatures) != k:
             raise DecodeError(
-                f"{g}: times has {k} rows but poses {len(poses)} and speeds {len(speeds)}"
+                f"{g}: times has {k} rows but poses {len(poses)}, speeds {len(speeds)} "
+                f"and curvatures {len(curvatures)}"
             )
+        if np.abs(curvatures).max() > 1e3:
+            raise DecodeError(f"{g}.curvatures: |curvature| above 1000 1/m")
+        if formation.size and (
+            np.any(formation[:, 0] != np.round(formation[:, 0]))
+            or formation[:, 0].min() < 0
+            or formation[:, 0].max() > MAX_CARS - 1
+            or np.abs(formation[:, 1:3]).max() > MAX_COORD
+            or np.abs(formation[:, 3]).max() > MAX_ANGLE
+        ):
+            raise DecodeError(f"{g}.formation: car ids or offsets out of range")
         if np.any(np.diff(times) <= 0.0):
             raise DecodeError(f"{g}.times: not strictly increasing")
         if times[0] < 0.0 or times[-1] > MAX_TIME:
@@ -399,6 +427,8 @@ class SegmentReference(Message):
             times=times,
             poses=poses,
             speeds=speeds,
+            curvatures=curvatures,
+            formation=formation,
         )
 
     def __eq__(self, other: object) -> bool:
@@ -410,6 +440,8 @@ class SegmentReference(Message):
             and np.array_equal(self.times, other.times)
             and np.array_equal(self.poses, other.poses)
             and np.array_equal(self.speeds, other.speeds)
+            and np.array_equal(self.curvatures, other.curvatures)
+            and np.array_equal(self.formation, other.formation)
         )
 
     __hash__ = None  # type: ignore[assignment]

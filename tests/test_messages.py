@@ -27,6 +27,8 @@ def _reference(k: int = 5) -> msg.SegmentReference:
         times=times,
         poses=poses,
         speeds=np.full(k, 0.3),
+        curvatures=np.zeros(k),
+        formation=np.array([[0.0, 0.0, -0.3, 0.0]]),
     )
 
 
@@ -146,12 +148,15 @@ def test_reference_shapes_and_order_are_checked() -> None:
     speeds[1] = np.nan
     with pytest.raises(DecodeError, match="non-finite"):
         msg.SegmentReference.decode(_pack({**d, "speeds": speeds.tobytes()}))
+    bad_formation = {**d, "formation": np.array([[0.5, 0.0, 0.0, 0.0]]).tobytes()}
+    with pytest.raises(DecodeError, match="formation"):
+        msg.SegmentReference.decode(_pack(bad_formation))
     with pytest.raises(DecodeError, match="phase"):
         msg.SegmentReference.decode(_pack({**d, "phase": "fly"}))
     with pytest.raises(DecodeError, match="mission"):
         msg.SegmentReference.decode(_pack({**d, "mission": "a/b"}))
     with pytest.raises(DecodeError, match="at least one sample"):
-        empty = {**d, "times": b"", "poses": b"", "speeds": b""}
+        empty = {**d, "times": b"", "poses": b"", "speeds": b"", "curvatures": b""}
         msg.SegmentReference.decode(_pack(empty))
 
 

@@ -1,0 +1,695 @@
+"""The coordinator's mission as a pure state machine: plan in, per-car timed references out.
+
+A mission runs the plan's segments as *legs*: maximal runs of consecutive segments with the same
+contacts. For each leg the cars first get to their contact poses (``positioning`` for the first
+leg, ``repositioning`` between legs: back away, drive to a pre-contact pose with the repositioning
+planner (CL-CBS), approach straight), then push (``pushing``: every car's reference is its rear
+axle riding rigidly with the object along the leg's planned path). After the last leg and a
+settling time the mission is ``done``; anything that goes wrong makes it ``failed`` with a reason.
+
+Two ways to drive a leg:
+- open loop (the paper): references follow the plan's object poses; the measured object pose is
+  only watched (deviation and contact loss fail the mission).
+- feedback: the object's measured pose closes the loop. The formation is a car whose reference
+  point is ``(x_axle, 0)`` in the object frame (docs/architecture.md); its path is re-generated
+  from the measured pose by pure pursuit of the planned path (curvature limited to
+  ``1 / r_min_object``, the contacts kept), whenever the measured pose drifts from the plan,
+  at most every ``feedback_interval`` seconds; the next leg's contacts are placed around the
+  measured pose.
+
+Everything is sim time (s) and world poses (m, m, rad). No I/O: :meth:`Mission.update` takes one
+:class:`Observation` per tick and returns the references to send; the caller encodes, publishes,
+and sends an emergency stop when :attr:`Mission.estop_reason` becomes set.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from carpush_common.config import CarModel, Scenario
+from carpush_common.errors import CarpushError, ScenarioError
+from carpush_common.geometry import (
+    FloatArray,
+    Pose,
+    compose,
+    integrate_twist,
+    relative,
+    wrap_angle,
+)
+from carpush_common.plan import Contact, Plan, Segment
+
+# a repositioning planner: (object pose, starts (N, 3), goals (N, 3)) -> per car
+# (times (K,) from 0, poses (K, 3), signed speeds (K,)); raises CarpushError when it cannot
+RepositionFn = Callable[
+    [Pose, FloatArray, FloatArray], list[tuple[FloatArray, FloatArray, FloatArray]]
+]
+
+
+@dataclass(frozen=True)
+class MissionParams:
+    """How the coordinator runs a mission. Times in s (sim time), lengths in m, angles in rad."""
+
+    dt: float = 0.05  # spacing of reference samples
+    lead_time: float = 0.0  # a new reference starts this long after the tick that made it
+    approach_speed: float = 0.15  # m/s, backing away and the straight approach to a contact
+    standoff: float = 0.12  # pre-contact poses lie this far behind the contact poses
+    position_tolerance: float = 0.04  # a car is at its contact pose within this distance
+    heading_tolerance: float = 0.08  # ... and this heading error
+    approach_lateral_max: float = 0.06  # straight approach allowed up to this lateral offset
+    approach_heading_max: float = 0.2  # ... this heading error
+    approach_distance_max: float = 0.6  # ... and this distance behind the contact pose
+    settle_wait: float = 0.5  # after a positioning reference ends, wait this long for the cars
+    phase_grace: float = 4.0  # fail a positioning phase this long after its reference ended
+    settle_time: float = 0.5  # after the last push, before done
+    deviation_limit: float = 0.35  # object this far from its planned pose: fail
+    contact_gap_limit: float = 0.1  # bumper this far from its face ...
+    contact_loss_time: float = 1.5  # ... for this long: fail (contact lost)
+    feedback_interval: float = 0.5  # at most one feedback correction per this long
+    feedback_threshold: float = 0.01  # correct when lateral (m) + heading (rad) error exceeds this
+    feedback_lookahead: float = 0.6  # pure pursuit lookahead of the formation reference point
+
+    def __post_init__(self) -> None:
+        for name in (
+            "dt",
+            "approach_speed",
+            "standoff",
+            "position_tolerance",
+            "heading_tolerance",
+            "approach_distance_max",
+            "deviation_limit",
+            "contact_gap_limit",
+            "feedback_interval",
+            "feedback_threshold",
+            "feedback_lookahead",
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ScenarioError(name, f"must be a finite number > 0, got {v!r}")
+        for name in (
+            "lead_time",
+            "approach_lateral_max",
+            "approach_heading_max",
+            "settle_wait",
+            "phase_grace",
+            "settle_time",
+            "contact_loss_time",
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ScenarioError(name, f"must be a finite number >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the coordinator knows at a tick: ``car_poses`` (N, 3) rear-axle world poses,
+    ``car_speeds`` (N,) m/s, ``object_pose`` the object's centre (m, m, rad)."""
+
+    tick: int
+    t: float
+    car_poses: FloatArray
+    car_speeds: FloatArray
+    object_pose: Pose
+
+
+@dataclass(frozen=True, eq=False)
+class CarReference:
+    """A reference to send to car ``car``: ``times`` (K,) s, ``poses`` (K, 3), ``speeds`` (K,)
+    m/s, ``curvatures`` (K,) 1/m, ``formation`` (M, 4) rows (other car, x, y, theta)."""
+
+    car: int
+    ref_id: int
+    phase: str
+    segment: int
+    times: FloatArray
+    poses: FloatArray
+    speeds: FloatArray
+    curvatures: FloatArray
+    formation: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
+
+
+@dataclass(frozen=True)
+class Leg:
+    """Consecutive plan segments ``first .. first + len(segments) - 1`` sharing ``contacts``."""
+
+    first: int
+    segments: tuple[Segment, ...]
+    contacts: tuple[Contact, ...]
+
+    @property
+    def duration(self) -> float:
+        return sum(s.duration for s in self.segments)
+
+
+def _same_contacts(a: Sequence[Contact], b: Sequence[Contact], tol: float = 1e-6) -> bool:
+    if len(a) != len(b):
+        return False
+    ka = sorted(a, key=lambda c: c.robot)
+    kb = sorted(b, key=lambda c: c.robot)
+    return all(
+        x.robot == y.robot
+        and math.dist(x.point, y.point) <= tol
+        and math.dist(x.normal, y.normal) <= tol
+        for x, y in zip(ka, kb, strict=True)
+    )
+
+
+def split_legs(plan: Plan) -> list[Leg]:
+    """The plan's segments grouped into legs of unchanged contacts; raises CarpushError when a
+    segment has no contacts (the plan was not allocated)."""
+    legs: list[Leg] = []
+    for i, seg in enumerate(plan.segments):
+        if not seg.contacts:
+            raise CarpushError(f"segment {i} has no contacts: the plan was not allocated")
+        if legs and _same_contacts(legs[-1].contacts, seg.contacts):
+            last = legs[-1]
+            legs[-1] = Leg(last.first, (*last.segments, seg), last.contacts)
+        else:
+            legs.append(Leg(i, (seg,), tuple(sorted(seg.contacts, key=lambda c: c.robot))))
+    return legs
+
+
+def sample_plan_path(plan: Plan, step: float = 0.05) -> FloatArray:
+    """The planned object poses (K, 3) along every segment, about every ``step`` m of path."""
+    out: list[Pose] = []
+    for seg in plan.segments:
+        n = max(1, math.ceil(seg.length / step))
+        dur = seg.duration
+        for k in range(n):
+            out.append(integrate_twist(seg.start_pose, seg.twist, dur * k / n))
+    if plan.segments:
+        out.append(plan.segments[-1].end_pose)
+    return np.array(out, dtype=float).reshape(-1, 3)
+
+
+def initial_car_poses(plan: Plan, car: CarModel, gap: float = 0.02) -> FloatArray:
+    """Rear-axle start poses (N, 3): each car ``gap`` m behind its first contact (bumper not
+    touching), for the object at the plan's start."""
+    legs = split_legs(plan)
+    first = legs[0]
+    start = first.segments[0].start_pose
+    out = np.empty((len(first.contacts), 3))
+    for c in first.contacts:
+        x, y, th = c.car_pose(start, car)
+        out[c.robot] = (x - gap * math.cos(th), y - gap * math.sin(th), th)
+    return out
+
+
+def sample_reference(
+    times: FloatArray, poses: FloatArray, speeds: FloatArray, t: float
+) -> tuple[Pose, float]:
+    """A timed reference at time ``t``: linearly interpolated pose and speed; outside its span,
+    the first or last pose at zero speed."""
+    if t <= times[0]:
+        p = poses[0]
+        return (float(p[0]), float(p[1]), float(p[2])), 0.0
+    if t >= times[-1]:
+        p = poses[-1]
+        return (float(p[0]), float(p[1]), float(p[2])), 0.0
+    j = int(np.searchsorted(times, t)) - 1
+    a = (t - times[j]) / (times[j + 1] - times[j])
+    p0, p1 = poses[j], poses[j + 1]
+    th = p0[2] + a * wrap_angle(float(p1[2] - p0[2]))
+    pose = (
+        float(p0[0] + a * (p1[0] - p0[0])),
+        float(p0[1] + a * (p1[1] - p0[1])),
+        wrap_angle(float(th)),
+    )
+    return pose, float(speeds[j] + a * (speeds[j + 1] - speeds[j]))
+
+
+def path_curvatures(poses: FloatArray) -> FloatArray:
+    """Curvature dtheta/ds (1/m) at each pose of a sampled path (K, 3), ds unsigned."""
+    n = len(poses)
+    if n < 2:
+        return np.zeros(n)
+    steps = np.hypot(np.diff(poses[:, 0]), np.diff(poses[:, 1]))
+    dth = np.diff(np.unwrap(poses[:, 2]))
+    k_mid = np.where(steps > 1e-9, dth / np.maximum(steps, 1e-12), 0.0)
+    curv = np.empty(n)
+    curv[0], curv[-1] = k_mid[0], k_mid[-1]
+    curv[1:-1] = 0.5 * (k_mid[1:] + k_mid[:-1])
+    return curv
+
+
+def _car_speed(twist: Sequence[float], car_in_object: Pose) -> float:
+    """Rear-axle speed along the car's heading for a car riding rigidly with the object."""
+    vx, vy, w = twist
+    px, py, pth = car_in_object
+    return (vx - w * py) * math.cos(pth) + (vy + w * px) * math.sin(pth)
+
+
+def straight_reference(
+    start: Pose, goal: Pose, speed: float, t0: float, dt: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """From ``start`` to ``goal`` along the straight line at ``|speed|`` (signed by ``speed``),
+    pose and heading interpolated linearly: times (K,), poses (K, 3), speeds (K,)."""
+    dist = math.dist(start[:2], goal[:2])
+    duration = max(dist / abs(speed), dt)
+    n = max(2, math.ceil(duration / dt) + 1)
+    a = np.linspace(0.0, 1.0, n)
+    dth = wrap_angle(goal[2] - start[2])
+    poses = np.stack(
+        [
+            start[0] + a * (goal[0] - start[0]),
+            start[1] + a * (goal[1] - start[1]),
+            (start[2] + a * dth + math.pi) % (2 * math.pi) - math.pi,
+        ],
+        axis=1,
+    )
+    speeds = np.full(n, speed if dist > 1e-9 else 0.0)
+    speeds[-1] = 0.0
+    return t0 + a * duration, poses, speeds
+
+
+class Mission:
+    """One mission's state machine (see the module docstring).
+
+    ``plan``: allocated plan from the object's measured start pose. ``reposition``: the
+    repositioning planner (CL-CBS in the coordinator; a fake in tests). ``feedback``: close the
+    loop on the object's measured pose.
+    """
+
+    def __init__(
+        self,
+        mission_id: str,
+        scenario: Scenario,
+        plan: Plan,
+        reposition: RepositionFn,
+        params: MissionParams | None = None,
+        feedback: bool = False,
+    ) -> None:
+        self.mission_id = mission_id
+        self.scenario = scenario
+        self.plan = plan
+        self.car: CarModel = scenario.robots.car
+        self.n_cars = scenario.robots.count
+        self.params = params or MissionParams()
+        self.feedback = feedback
+        self.legs = split_legs(plan)
+        for leg in self.legs:
+            if sorted(c.robot for c in leg.contacts) != list(range(self.n_cars)):
+                raise CarpushError(
+                    f"segment {leg.first}: contacts name robots "
+                    f"{sorted(c.robot for c in leg.contacts)}, the team is 0..{self.n_cars - 1}"
+                )
+        self._reposition = reposition
+        self.planned_path = sample_plan_path(plan)
+        self.x_axle = -scenario.object.size[0] / 2 - self.car.bumper_front
+        self.state = "positioning"
+        self.reason = ""
+        self.estop_reason: str | None = None
+        self.replans = 0
+        self.ref_ids: list[int] = [-1] * self.n_cars
+        self._next_ref = 0
+        self._leg = 0
+        self._phase_started = False
+        self._phase_end = 0.0  # sim time the current phase's references end
+        self._targets = np.zeros((self.n_cars, 3))
+        self._push_t0 = 0.0
+        self._push_times = np.zeros(0)
+        self._push_object = np.zeros((0, 3))  # object poses the current push reference implies
+        self._last_feedback = -math.inf
+        self._gap_since: list[float | None] = [None] * self.n_cars
+        self._t = 0.0
+        self.last_object_pose: Pose = plan.segments[0].start_pose
+        self.max_deviation = 0.0
+
+    # ---------------------------------------------------------------------------------------
+    # status
+
+    @property
+    def finished(self) -> bool:
+        return self.state in ("done", "failed")
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.plan.segments)
+
+    @property
+    def segment(self) -> int:
+        """Plan segment in progress (the next leg's first while positioning)."""
+        if self._leg >= len(self.legs):
+            return self.n_segments - 1
+        leg = self.legs[self._leg]
+        if self.state != "pushing":
+            return leg.first
+        tau = self._t - self._push_t0
+        for i, seg in enumerate(leg.segments):
+            if tau < seg.duration or i == len(leg.segments) - 1:
+                return leg.first + i
+            tau -= seg.duration
+        return leg.first
+
+    def fail(self, reason: str) -> None:
+        """End the mission as failed; the caller must stop the fleet (``estop_reason``)."""
+        if self.finished:
+            return
+        self.state = "failed"
+        self.reason = reason
+        self.estop_reason = reason
+
+    # ---------------------------------------------------------------------------------------
+    # the tick
+
+    def update(self, obs: Observation) -> list[CarReference]:
+        """Advance the state machine with one observation; the references to send now."""
+        if self.finished:
+            return []
+        self._t = obs.t
+        self.last_object_pose = obs.object_pose
+        cars = np.asarray(obs.car_poses, dtype=float).reshape(self.n_cars, 3)
+        try:
+            if self.state in ("positioning", "repositioning"):
+                return self._update_positioning(obs, cars)
+            return self._update_pushing(obs, cars)
+        except CarpushError as err:
+            self.fail(f"{self.state}_failed: {err}")
+            return []
+
+    def _new_ref(
+        self,
+        car: int,
+        phase: str,
+        times: FloatArray,
+        poses: FloatArray,
+        speeds: FloatArray,
+        formation: FloatArray | None = None,
+    ) -> CarReference:
+        ref_id = self._next_ref
+        self._next_ref += 1
+        self.ref_ids[car] = ref_id
+        return CarReference(
+            car=car,
+            ref_id=ref_id,
+            phase=phase,
+            segment=self.segment,
+            times=np.asarray(times, dtype=float),
+            poses=np.asarray(poses, dtype=float),
+            speeds=np.asarray(speeds, dtype=float),
+            curvatures=path_curvatures(np.asarray(poses, dtype=float)),
+            formation=np.zeros((0, 4)) if formation is None else formation,
+        )
+
+    # ---------------------------------------------------------------------------------------
+    # positioning and repositioning
+
+    def _leg_anchor(self, obs: Observation) -> Pose:
+        """Object pose around which the current leg's contacts are placed."""
+        leg = self.legs[self._leg]
+        if self.feedback or self._leg == 0:
+            return obs.object_pose
+        return leg.segments[0].start_pose
+
+    def _start_positioning(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
+        p = self.params
+        leg = self.legs[self._leg]
+        anchor = self._leg_anchor(obs)
+        t0 = obs.t + p.lead_time
+        targets = np.array([c.car_pose(anchor, self.car) for c in leg.contacts])
+        self._targets = targets
+        phase = "position" if self._leg == 0 else "reposition"
+        approachable = all(
+            self._approachable(tuple(cars[i]), tuple(targets[i])) for i in range(self.n_cars)
+        )
+        refs: list[CarReference] = []
+        if approachable:
+            for i in range(self.n_cars):
+                times, poses, speeds = straight_reference(
+                    tuple(cars[i]), tuple(targets[i]), p.approach_speed, t0, p.dt
+                )
+                refs.append(self._new_ref(i, phase, times, poses, speeds))
+        else:
+            refs = self._planned_reposition(obs, cars, targets, t0, phase)
+        self._phase_end = max(float(r.times[-1]) for r in refs)
+        self._phase_started = True
+        return refs
+
+    def _approachable(self, car: Pose, target: Pose) -> bool:
+        """True when ``car`` can reach ``target`` by a straight forward approach."""
+        p = self.params
+        dx, dy, dth = relative(target, car)
+        return (
+            -p.approach_distance_max <= dx <= p.position_tolerance
+            and abs(dy) <= p.approach_lateral_max
+            and abs(dth) <= p.approach_heading_max
+        )
+
+    def _planned_reposition(
+        self, obs: Observation, cars: FloatArray, targets: FloatArray, t0: float, phase: str
+    ) -> list[CarReference]:
+        """Back away, the repositioning planner's paths to pre-contact poses, approach."""
+        p = self.params
+        backed = np.empty_like(cars)
+        pre = np.empty_like(targets)
+        for i in range(self.n_cars):
+            x, y, th = cars[i]
+            backed[i] = (x - p.standoff * math.cos(th), y - p.standoff * math.sin(th), th)
+            gx, gy, gth = targets[i]
+            pre[i] = (gx - p.standoff * math.cos(gth), gy - p.standoff * math.sin(gth), gth)
+        paths = self._reposition(obs.object_pose, backed, pre)
+        if len(paths) != self.n_cars:
+            raise CarpushError(f"repositioning returned {len(paths)} paths for {self.n_cars} cars")
+        # everyone backs away together, then the planner's paths start together, then approach
+        back = [
+            straight_reference(tuple(cars[i]), tuple(backed[i]), -p.approach_speed, t0, p.dt)
+            for i in range(self.n_cars)
+        ]
+        t1 = max(b[0][-1] for b in back) + p.dt
+        t2 = t1 + max(float(path[0][-1]) for path in paths) + p.dt
+        refs = []
+        for i in range(self.n_cars):
+            times_p, poses_p, speeds_p = (np.asarray(a, dtype=float) for a in paths[i])
+            app = straight_reference(tuple(pre[i]), tuple(targets[i]), p.approach_speed, t2, p.dt)
+            times = np.concatenate([back[i][0], t1 + times_p, app[0][1:]])
+            poses = np.concatenate([back[i][1], poses_p.reshape(-1, 3), app[1][1:]])
+            speeds = np.concatenate([back[i][2], speeds_p, app[2][1:]])
+            keep = np.concatenate([[True], np.diff(times) > 1e-9])
+            refs.append(self._new_ref(i, phase, times[keep], poses[keep], speeds[keep]))
+        return refs
+
+    def _update_positioning(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
+        if not self._phase_started:
+            return self._start_positioning(obs, cars)
+        p = self.params
+        errors = [
+            self._pose_error(tuple(cars[i]), tuple(self._targets[i])) for i in range(self.n_cars)
+        ]
+        at_goal = all(d <= p.position_tolerance and h <= p.heading_tolerance for d, h in errors)
+        near = all(
+            d <= 3 * p.position_tolerance and h <= 3 * p.heading_tolerance for d, h in errors
+        )
+        ended = obs.t >= self._phase_end
+        if (at_goal and ended) or (near and obs.t >= self._phase_end + p.settle_wait):
+            return self._start_push(obs)
+        if obs.t >= self._phase_end + p.phase_grace:
+            worst = int(np.argmax([d + h for d, h in errors]))
+            d, h = errors[worst]
+            self.fail(
+                f"{self.state}_timeout: car {worst} is {d:.3f} m and {h:.3f} rad from its "
+                f"contact pose {p.phase_grace:.1f} s after its reference ended"
+            )
+        return []
+
+    @staticmethod
+    def _pose_error(a: Pose, b: Pose) -> tuple[float, float]:
+        return math.dist(a[:2], b[:2]), abs(wrap_angle(a[2] - b[2]))
+
+    # ---------------------------------------------------------------------------------------
+    # pushing
+
+    def _start_push(self, obs: Observation) -> list[CarReference]:
+        self.state = "pushing"
+        self._push_t0 = obs.t + self.params.lead_time
+        self._gap_since = [None] * self.n_cars
+        if self.feedback:
+            self._last_feedback = obs.t
+            return self._pursuit_refs(obs.object_pose, self._push_t0)
+        return self._open_loop_refs(self._push_t0)
+
+    def _open_loop_refs(self, t0: float) -> list[CarReference]:
+        """Every car rides with the object along the leg's planned segments from ``t0``."""
+        leg = self.legs[self._leg]
+        dt = self.params.dt
+        times_l: list[float] = []
+        obj_l: list[Pose] = []
+        twists: list[tuple[float, float, float]] = []
+        tau0 = 0.0
+        for k, seg in enumerate(leg.segments):
+            n = max(1, math.ceil(seg.duration / dt))
+            last = k == len(leg.segments) - 1
+            for j in range(n + 1 if last else n):
+                tau = seg.duration * j / n
+                times_l.append(t0 + tau0 + tau)
+                obj_l.append(integrate_twist(seg.start_pose, seg.twist, tau))
+                twists.append(seg.twist)
+            tau0 += seg.duration
+        return self._push_refs(np.array(times_l), np.array(obj_l), twists)
+
+    def _push_refs(
+        self, times: FloatArray, objects: FloatArray, twists: Sequence[Sequence[float]]
+    ) -> list[CarReference]:
+        leg = self.legs[self._leg]
+        self._push_times = times
+        self._push_object = objects
+        refs = []
+        for c in leg.contacts:
+            in_obj = c.car_pose_in_object(self.car)
+            poses = np.array([compose(o, in_obj) for o in objects])
+            speeds = np.array([_car_speed(tw, in_obj) for tw in twists])
+            speeds[-1] = 0.0
+            formation = []
+            for other in leg.contacts:
+                if other.robot != c.robot:
+                    off = relative(other.car_pose_in_object(self.car), in_obj)
+                    formation.append((float(other.robot), *off))
+            refs.append(
+                self._new_ref(
+                    c.robot, "push", times, poses, speeds, np.array(formation).reshape(-1, 4)
+                )
+            )
+        return refs
+
+    def _leg_planned_reference_path(self) -> tuple[FloatArray, FloatArray]:
+        """The leg's planned path of the formation reference point, every ~1 cm: poses (M, 3)
+        and the object's body speed vx (M,) at each."""
+        leg = self.legs[self._leg]
+        pts: list[Pose] = []
+        vxs: list[float] = []
+        ref = (self.x_axle, 0.0, 0.0)
+        for seg in leg.segments:
+            n = max(2, math.ceil(seg.length / 0.01))
+            for j in range(n):
+                o = integrate_twist(seg.start_pose, seg.twist, seg.duration * j / n)
+                pts.append(compose(o, ref))
+                vxs.append(seg.twist[0])
+        pts.append(compose(leg.segments[-1].end_pose, ref))
+        vxs.append(leg.segments[-1].twist[0])
+        return np.array(pts), np.array(vxs)
+
+    def _pursuit_refs(self, object_pose: Pose, t0: float) -> list[CarReference]:
+        """References from pure pursuit of the leg's planned path, starting at ``object_pose``."""
+        p = self.params
+        path, vxs = self._leg_planned_reference_path()
+        seg_len = np.hypot(np.diff(path[:, 0]), np.diff(path[:, 1]))
+        s = np.concatenate([[0.0], np.cumsum(seg_len)])
+        total = float(s[-1])
+        end = tuple(path[-1])
+        kappa_max = 1.0 / self.plan.r_min_object if self.plan.r_min_object > 0 else 10.0
+        ref_in_obj = (self.x_axle, 0.0, 0.0)
+        to_obj = (-self.x_axle, 0.0, 0.0)
+        f = compose(object_pose, ref_in_obj)
+        j = int(np.argmin(np.hypot(path[:, 0] - f[0], path[:, 1] - f[1])))
+        times = [t0]
+        objects = [compose(f, to_obj)]
+        twists: list[tuple[float, float, float]] = []
+        speed = float(np.median(vxs)) if len(vxs) else self.car.push_speed
+        max_steps = int(3 * total / max(abs(speed) * p.dt, 1e-6)) + 100
+        for _ in range(max_steps):
+            if relative(end, f)[0] >= 0.0:
+                break
+            lo, hi = j, min(len(path), j + 200)
+            j = lo + int(np.argmin(np.hypot(path[lo:hi, 0] - f[0], path[lo:hi, 1] - f[1])))
+            v = float(vxs[j])
+            target_s = s[j] + p.feedback_lookahead
+            if target_s <= total:
+                k = int(np.searchsorted(s, target_s))
+                tx, ty = path[min(k, len(path) - 1), :2]
+            else:
+                extra = target_s - total
+                tx = end[0] + extra * math.cos(end[2])
+                ty = end[1] + extra * math.sin(end[2])
+            dx, dy, _ = relative(f, (tx, ty, 0.0))
+            kappa = 2.0 * dy / max(dx * dx + dy * dy, 1e-9)
+            kappa = max(-kappa_max, min(kappa_max, kappa))
+            twist_f = (v, 0.0, kappa * v)
+            twists.append(self._object_twist(twist_f))
+            f = integrate_twist(f, twist_f, p.dt)
+            times.append(times[-1] + p.dt)
+            objects.append(compose(f, to_obj))
+        twists.append(twists[-1] if twists else (speed, 0.0, 0.0))
+        return self._push_refs(np.array(times), np.array(objects), twists)
+
+    def _object_twist(self, twist_f: tuple[float, float, float]) -> tuple[float, float, float]:
+        """Object body twist whose reference point (x_axle, 0) moves with body twist ``twist_f``."""
+        v, _, w = twist_f
+        return (v, -w * self.x_axle, w)
+
+    def _planned_object_at(self, t: float) -> Pose:
+        times, objects = self._push_times, self._push_object
+        if t <= times[0]:
+            o = objects[0]
+        elif t >= times[-1]:
+            o = objects[-1]
+        else:
+            pose, _ = sample_reference(times, objects, np.zeros(len(times)), t)
+            return pose
+        return (float(o[0]), float(o[1]), float(o[2]))
+
+    def _update_pushing(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
+        p = self.params
+        leg = self.legs[self._leg]
+        # deviation from the path the current references imply
+        planned = self._planned_object_at(obs.t)
+        deviation = math.dist(planned[:2], obs.object_pose[:2])
+        self.max_deviation = max(self.max_deviation, deviation)
+        if deviation > p.deviation_limit:
+            self.fail(
+                f"object_deviation: object {deviation:.3f} m from its planned pose at "
+                f"t = {obs.t:.2f} s (limit {p.deviation_limit} m)"
+            )
+            return []
+        end = float(self._push_times[-1])
+        if obs.t < end:
+            for c in leg.contacts:
+                gap = self._contact_gap(c, tuple(cars[c.robot]), obs.object_pose)
+                if gap > p.contact_gap_limit:
+                    since = self._gap_since[c.robot]
+                    if since is None:
+                        self._gap_since[c.robot] = obs.t
+                    elif obs.t - since >= p.contact_loss_time:
+                        self.fail(
+                            f"contact_lost: car {c.robot} bumper {gap:.3f} m off the object "
+                            f"for {obs.t - since:.1f} s"
+                        )
+                        return []
+                else:
+                    self._gap_since[c.robot] = None
+        if obs.t >= end:
+            if self._leg == len(self.legs) - 1:
+                if obs.t >= end + p.settle_time:
+                    self.state = "done"
+                return []
+            self._leg += 1
+            self.state = "repositioning"
+            self._phase_started = False
+            return self._start_positioning(obs, cars)
+        if (
+            self.feedback
+            and obs.t - self._last_feedback >= p.feedback_interval
+            and self._path_error(obs.object_pose) > p.feedback_threshold
+        ):
+            self._last_feedback = obs.t
+            self.replans += 1
+            return self._pursuit_refs(obs.object_pose, obs.t + p.lead_time)
+        return []
+
+    def _path_error(self, object_pose: Pose) -> float:
+        """Lateral distance (m) plus heading error (rad) of the object from the leg's planned path."""
+        path, _ = self._leg_planned_reference_path()
+        f = compose(object_pose, (self.x_axle, 0.0, 0.0))
+        j = int(np.argmin(np.hypot(path[:, 0] - f[0], path[:, 1] - f[1])))
+        _, dy, dth = relative(tuple(path[j]), f)
+        return abs(dy) + abs(dth)
+
+    def _contact_gap(self, contact: Contact, car_pose: Pose, object_pose: Pose) -> float:
+        """Distance (m) from the car's bumper face to its contact face along the face normal
+        (positive: the bumper is off the face)."""
+        q = relative(object_pose, car_pose)
+        bx = q[0] + self.car.bumper_front * math.cos(q[2])
+        by = q[1] + self.car.bumper_front * math.sin(q[2])
+        nx, ny = contact.normal
+        return (contact.point[0] - bx) * nx + (contact.point[1] - by) * ny

@@ -1,0 +1,274 @@
+"""The mission state machine against a fake world (no network, no physics engine).
+
+The fake world moves the cars exactly along their latest references while positioning, and
+while pushing moves the object by the motion its references imply, plus an optional yaw-rate
+bias (a slipping object), with the cars riding rigidly on it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from carpush_common.config import Scenario
+from carpush_common.errors import CarpushError, ClcbsError
+from carpush_common.geometry import compose, integrate_twist, inverse, relative
+from carpush_common.mission import (
+    CarReference,
+    Mission,
+    MissionParams,
+    Observation,
+    initial_car_poses,
+    sample_reference,
+    split_legs,
+    straight_reference,
+)
+from carpush_common.plan import Contact, Plan, Segment
+
+SCENARIO = Scenario(name="fake")
+CAR = SCENARIO.robots.car
+X_AXLE = -SCENARIO.object.size[0] / 2 - CAR.bumper_front
+V = 0.3
+
+
+def _contacts(y0: float, y1: float) -> tuple[Contact, ...]:
+    return tuple(
+        Contact(robot=i, point=(-0.05, y), normal=(1.0, 0.0), f_normal=2.0, f_tangent=0.0)
+        for i, y in enumerate((y0, y1))
+    )
+
+
+def _straight(start, length: float, contacts) -> Segment:
+    twist = (V, 0.0, 0.0)
+    end = integrate_twist(start, twist, length / V)
+    return Segment("straight", tuple(start), end, length, None, twist, (1.0, 0.0, 0.0), contacts)
+
+
+def _left(start, angle: float, radius_ref: float, contacts) -> Segment:
+    w = V / radius_ref
+    twist = (V, -w * X_AXLE, w)
+    duration = angle / w
+    end = integrate_twist(start, twist, duration)
+    centre_radius = math.hypot(radius_ref, X_AXLE)
+    length = centre_radius * angle
+    return Segment(
+        "left", tuple(start), end, length, centre_radius, twist, (1.0, 0.1, 0.1), contacts
+    )
+
+
+def _plan(two_legs: bool = True) -> Plan:
+    a = _straight((0.0, 0.0, 0.0), 1.0, _contacts(0.2, -0.2))
+    segs = [a, _straight(a.end_pose, 0.5, _contacts(0.2, -0.2))]
+    if two_legs:
+        segs.append(_left(segs[-1].end_pose, 0.5, 1.5, _contacts(0.1, -0.3)))
+    return Plan("fake", 0.8, 1.2, tuple(segs))
+
+
+def _fake_reposition(calls: list):
+    def reposition(obj, starts, goals):
+        calls.append((obj, starts.copy(), goals.copy()))
+        out = []
+        for s, g in zip(starts, goals, strict=True):
+            t, p, v = straight_reference(tuple(s), tuple(g), 0.3, 0.0, 0.05)
+            out.append((t, p, v))
+        return out
+
+    return reposition
+
+
+class FakeWorld:
+    def __init__(self, plan: Plan, yaw_bias: float = 0.0, frozen_car: int | None = None):
+        self.t = 0.0
+        self.tick = 0
+        self.dt = 0.05
+        self.object = plan.segments[0].start_pose
+        self.cars = initial_car_poses(plan, CAR, gap=0.02)
+        self.refs: dict[int, CarReference] = {}
+        self.yaw_bias = yaw_bias
+        self.frozen_car = frozen_car
+        self._in_obj: dict[int, tuple] = {}
+
+    def obs(self) -> Observation:
+        return Observation(
+            self.tick, self.t, self.cars.copy(), np.zeros(len(self.cars)), self.object
+        )
+
+    def apply(self, refs: list[CarReference]) -> None:
+        for r in refs:
+            self.refs[r.car] = r
+
+    def step(self) -> None:
+        t1 = self.t + self.dt
+        pushing = len(self.refs) == len(self.cars) and all(
+            r.phase == "push" for r in self.refs.values()
+        )
+        if pushing:
+            if not self._in_obj:
+                self._in_obj = {i: relative(self.object, tuple(self.cars[i])) for i in self.refs}
+            r0 = self.refs[0]
+            inv0 = inverse(self._in_obj[0])
+            o0 = compose(sample_reference(r0.times, r0.poses, r0.speeds, self.t)[0], inv0)
+            o1 = compose(sample_reference(r0.times, r0.poses, r0.speeds, t1)[0], inv0)
+            delta = relative(o0, o1)
+            self.object = compose(
+                self.object, (delta[0], delta[1], delta[2] + self.yaw_bias * self.dt)
+            )
+            for i in range(len(self.cars)):
+                if i != self.frozen_car:
+                    self.cars[i] = compose(self.object, self._in_obj[i])
+        else:
+            self._in_obj = {}
+            for i, r in self.refs.items():
+                self.cars[i] = sample_reference(r.times, r.poses, r.speeds, t1)[0]
+        self.t = t1
+        self.tick += 1
+
+
+def _run(mission: Mission, world: FakeWorld, max_ticks: int = 4000) -> list[str]:
+    states = [mission.state]
+    for _ in range(max_ticks):
+        world.apply(mission.update(world.obs()))
+        if states[-1] != mission.state:
+            states.append(mission.state)
+        if mission.finished:
+            break
+        world.step()
+    return states
+
+
+def test_legs_group_segments_with_unchanged_contacts() -> None:
+    legs = split_legs(_plan())
+    assert [(leg.first, len(leg.segments)) for leg in legs] == [(0, 2), (2, 1)]
+    bare = Plan("x", 0.8, 1.2, (Segment("straight", (0, 0, 0), (1, 0, 0), 1.0, None, (V, 0, 0)),))
+    with pytest.raises(CarpushError, match="no contacts"):
+        split_legs(bare)
+
+
+def test_two_leg_mission_open_loop_reaches_the_goal() -> None:
+    plan = _plan()
+    calls: list = []
+    mission = Mission("m1", SCENARIO, plan, _fake_reposition(calls))
+    world = FakeWorld(plan)
+    states = _run(mission, world)
+    assert states == ["positioning", "pushing", "repositioning", "pushing", "done"]
+    assert mission.reason == "" and mission.estop_reason is None
+    end = plan.segments[-1].end_pose
+    assert math.dist(world.object[:2], end[:2]) < 0.01
+    assert abs(world.object[2] - end[2]) < 0.01
+    # one repositioning between the legs, from backed-off poses to pre-contact poses
+    assert len(calls) == 1
+    _, _, goals = calls[0]
+    target = np.array([c.car_pose(plan.segments[2].start_pose, CAR) for c in _contacts(0.1, -0.3)])
+    assert np.allclose(goals[:, 2], target[:, 2])
+    assert np.allclose(np.hypot(*(goals[:, :2] - target[:, :2]).T), MissionParams().standoff)
+    assert mission.ref_ids[0] >= 0 and mission.ref_ids[0] != mission.ref_ids[1]
+
+
+def test_push_references_ride_with_the_object_and_keep_formation() -> None:
+    plan = _plan(two_legs=False)
+    mission = Mission("m2", SCENARIO, plan, _fake_reposition([]))
+    world = FakeWorld(plan)
+    for _ in range(2000):
+        refs = mission.update(world.obs())
+        world.apply(refs)
+        if any(r.phase == "push" for r in refs):
+            break
+        world.step()
+    push = {r.car: r for r in refs}
+    assert set(push) == {0, 1}
+    in_obj = _contacts(0.2, -0.2)[0].car_pose_in_object(CAR)
+    expected_end = compose(plan.segments[-1].end_pose, in_obj)
+    assert np.allclose(push[0].poses[-1], expected_end, atol=1e-9)
+    assert push[0].speeds[0] == pytest.approx(V) and push[0].speeds[-1] == 0.0
+    assert push[0].times[-1] - push[0].times[0] == pytest.approx(1.5 / V)
+    # car 0 sits 0.4 m left of car 1
+    assert np.allclose(push[0].formation, [[1.0, 0.0, 0.4, 0.0]])
+
+
+def test_feedback_corrects_a_slipping_object_and_open_loop_does_not() -> None:
+    plan = _plan(two_legs=False)
+    errors = {}
+    for feedback in (False, True):
+        mission = Mission("m3", SCENARIO, plan, _fake_reposition([]), feedback=feedback)
+        world = FakeWorld(plan, yaw_bias=0.02)
+        states = _run(mission, world)
+        assert states[-1] == "done"
+        end = plan.segments[-1].end_pose
+        errors[feedback] = abs(relative(end, world.object)[1])
+        if feedback:
+            assert mission.replans > 0
+    assert errors[False] > 0.015
+    assert errors[True] < errors[False] / 3
+
+
+def test_frozen_car_loses_contact_and_fails() -> None:
+    plan = _plan(two_legs=False)
+    mission = Mission("m4", SCENARIO, plan, _fake_reposition([]))
+    world = FakeWorld(plan, frozen_car=1)
+    states = _run(mission, world)
+    assert states[-1] == "failed"
+    assert mission.reason.startswith("contact_lost: car 1")
+    assert mission.estop_reason == mission.reason
+
+
+def test_object_far_from_plan_fails_with_deviation() -> None:
+    plan = _plan(two_legs=False)
+    mission = Mission("m5", SCENARIO, plan, _fake_reposition([]))
+    world = FakeWorld(plan)
+    for _ in range(3000):
+        world.apply(mission.update(world.obs()))
+        if mission.state == "pushing" and world.t > 2.0:
+            world.object = compose(world.object, (0.0, 0.5, 0.0))
+        if mission.finished:
+            break
+        world.step()
+    assert mission.state == "failed"
+    assert mission.reason.startswith("object_deviation")
+
+
+def test_cars_that_never_move_time_out_while_positioning() -> None:
+    plan = _plan(two_legs=False)
+    mission = Mission("m6", SCENARIO, plan, _fake_reposition([]))
+    world = FakeWorld(plan)
+    world.cars[:, 0] -= 0.3  # 0.3 m back: a straight approach, never driven
+    for _ in range(3000):
+        mission.update(world.obs())
+        if mission.finished:
+            break
+        world.t += world.dt
+    assert mission.state == "failed"
+    assert mission.reason.startswith("positioning_timeout: car")
+
+
+def test_far_start_uses_the_repositioning_planner_and_its_failure_fails_the_mission() -> None:
+    plan = _plan(two_legs=False)
+    calls: list = []
+    mission = Mission("m7", SCENARIO, plan, _fake_reposition(calls))
+    world = FakeWorld(plan)
+    world.cars[0] = (-1.0, 1.0, 1.0)
+    assert _run(mission, world)[-1] == "done"
+    assert len(calls) == 1
+
+    def broken(obj, starts, goals):
+        raise ClcbsError("no_solution", "boxed in")
+
+    mission = Mission("m8", SCENARIO, plan, broken)
+    world = FakeWorld(plan)
+    world.cars[0] = (-1.0, 1.0, 1.0)
+    _run(mission, world)
+    assert mission.state == "failed"
+    assert "no_solution: boxed in" in mission.reason
+
+
+def test_external_failure_requests_an_emergency_stop_once() -> None:
+    plan = _plan(two_legs=False)
+    mission = Mission("m9", SCENARIO, plan, _fake_reposition([]))
+    world = FakeWorld(plan)
+    world.apply(mission.update(world.obs()))
+    mission.fail("car_lost: car 1 liveliness token disappeared")
+    assert mission.state == "failed" and mission.estop_reason.startswith("car_lost")
+    mission.fail("something else")
+    assert mission.reason.startswith("car_lost")
+    assert mission.update(world.obs()) == []
