@@ -441,3 +441,101 @@ def load_scenario(path: str | Path) -> Scenario:
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(str(p), f"not valid TOML: {err}") from None
     return scenario_from_dict(data)
+
+
+# --------------------------------------------------------------------------------------------
+# the MuJoCo simulator (carpush_common/sim)
+
+
+@dataclass(frozen=True)
+class TrialNoise:
+    """Random perturbations of one simulated trial, drawn from the seed given to ``reset``.
+
+    ``object_pose_std`` (m, m, rad): Gaussian offset of the object's start pose; the cars move with
+    it rigidly, so the team starts off the planned pose without the bumpers entering the object.
+    ``car_pose_std`` (m, m, rad): Gaussian offset of each car in its own rear-axle frame, relative
+    to the object; the longitudinal part is folded backwards (-|dx|) so a bumper never starts
+    inside the object. ``mu_ground_rel`` and ``mu_contact_rel``: friction scaled by a uniform
+    factor in [1 - rel, 1 + rel] (ground once per trial, bumper-object per car).
+    """
+
+    object_pose_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    car_pose_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mu_ground_rel: float = 0.0
+    mu_contact_rel: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("object_pose_std", "car_pose_std"):
+            for i, s in enumerate(getattr(self, name)):
+                _number(f"{name}[{i}]", s, 0.0)
+        _check(self, "mu_ground_rel", 0.0, 0.9)
+        _check(self, "mu_contact_rel", 0.0, 0.9)
+
+    @property
+    def enabled(self) -> bool:
+        """True when any perturbation is nonzero."""
+        return bool(
+            any(self.object_pose_std)
+            or any(self.car_pose_std)
+            or self.mu_ground_rel
+            or self.mu_contact_rel
+        )
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """MuJoCo world settings (``carpush_common.sim``). Times in s, friction coefficients unitless.
+
+    ``timestep`` is the physics step; ``control_period`` (a whole multiple of it) is how long one
+    ``Simulator.step`` holds a command. ``drive`` is "rwd" (rear wheels) or "4wd" (all four, open
+    differentials). ``latency_steps`` delays every command by that many control periods.
+    ``min_speed_clamp`` raises nonzero |speed| commands below ``CarModel.min_speed`` to it (the
+    current VESC driver's behaviour). ``planar_cars`` replaces the wheeled cars by a faster planar
+    kinematic-bicycle model (slide x/y + yaw driven by velocity actuators); wheeled is the default.
+    ``support_spacing`` (m) is the spacing of the grid of small spheres that carries the object
+    (uniform pressure, as the planner assumes). ``settle_time`` runs with zero commands inside
+    ``reset`` so contacts settle; ``time`` restarts at 0 after it.
+    """
+
+    timestep: float = 0.005
+    control_period: float = 0.05
+    drive: str = "rwd"
+    latency_steps: int = 0
+    min_speed_clamp: bool = False
+    planar_cars: bool = False
+    mu_wheel: float = 1.0  # tyre-floor friction
+    drive_kv: float = 1000.0  # N/(m/s), velocity servo gain of the drive
+    drive_force_limit: float = 30.0  # N, largest traction force the drive can apply
+    support_spacing: float = 0.05
+    support_max_per_axis: int = 16
+    walls: bool = False
+    settle_time: float = 0.1
+    noise: TrialNoise = field(default_factory=TrialNoise)
+
+    def __post_init__(self) -> None:
+        _check(self, "timestep", 1e-4, 0.02)
+        _check(self, "control_period", 0.0, 1.0, lo_open=True)
+        ratio = self.control_period / self.timestep
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise ScenarioError(
+                "control_period",
+                f"must be a whole multiple of timestep ({self.timestep}), got {self.control_period}",
+            )
+        if self.drive not in ("rwd", "4wd"):
+            raise ScenarioError("drive", f'must be "rwd" or "4wd", got {self.drive!r}')
+        if self.latency_steps < 0:
+            raise ScenarioError("latency_steps", f"must be >= 0, got {self.latency_steps}")
+        _check(self, "mu_wheel", 0.0, 5.0, lo_open=True)
+        _check(self, "drive_kv", 0.0, lo_open=True)
+        _check(self, "drive_force_limit", 0.0, lo_open=True)
+        _check(self, "support_spacing", 0.001, lo_open=True)
+        if self.support_max_per_axis < 2:
+            raise ScenarioError(
+                "support_max_per_axis", f"must be >= 2, got {self.support_max_per_axis}"
+            )
+        _check(self, "settle_time", 0.0, 5.0)
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control period."""
+        return round(self.control_period / self.timestep)

@@ -1,0 +1,401 @@
+"""The simulated world: N cars and the object in MuJoCo, stepped at the control period.
+
+Frames and units: world poses ``(x, y, theta)`` (m, m, rad); a car's pose is its rear-axle middle
+and heading (``docs/architecture.md``); the object's pose is its centre. Commands per car are
+``(speed m/s, steering rad)``: speed of the rear-axle middle along the heading, steering angle of
+the kinematic bicycle (positive = left).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from carpush_common.config import CarModel, Scenario, SimParams
+from carpush_common.errors import ScenarioError, SimulationError
+from carpush_common.geometry import compose, relative, wrap_angle
+from carpush_common.plan import Contact
+from carpush_common.sim.mjcf import WorldNames, build_model
+
+FloatArray = NDArray[np.float64]
+
+_RANGE_TOL = 1e-9  # commands this far beyond a limit still count as on it
+
+
+def car_poses_for_contacts(
+    contacts: Sequence[Contact], object_pose: Sequence[float], car: CarModel, gap: float = 0.0
+) -> FloatArray:
+    """Rear-axle world poses ``(N, 3)`` that put each car's bumper on its contact.
+
+    Row ``i`` is the car of the contact with ``robot == i`` (robots must be 0..N-1). ``gap`` (m)
+    leaves that much space between bumper and face (0: just touching).
+    """
+    by_robot = sorted(contacts, key=lambda c: c.robot)
+    if [c.robot for c in by_robot] != list(range(len(by_robot))):
+        raise SimulationError(
+            f"contacts must name robots 0..{len(by_robot) - 1} once each, "
+            f"got {[c.robot for c in contacts]}"
+        )
+    out = np.empty((len(by_robot), 3))
+    for i, c in enumerate(by_robot):
+        x, y, th = c.car_pose(object_pose, car)
+        out[i] = (x - gap * math.cos(th), y - gap * math.sin(th), th)
+    return out
+
+
+def rear_face_contacts(scenario: Scenario, offsets: Sequence[float]) -> tuple[Contact, ...]:
+    """Contacts of the pushing formation (paper Fig. 3-A): bumper middles on the object's rear face
+    (body x = -size_x / 2) at lateral ``offsets`` (m, body y), pushing along body +x.
+
+    Forces are zero: these describe placement only.
+    """
+    half_x = scenario.object.size[0] / 2
+    return tuple(
+        Contact(robot=i, point=(-half_x, float(y)), normal=(1.0, 0.0), f_normal=0.0, f_tangent=0.0)
+        for i, y in enumerate(offsets)
+    )
+
+
+def _yaw_from_quat(q: FloatArray) -> FloatArray:
+    """Yaw (rad) of quaternions ``(..., 4)`` in MuJoCo's (w, x, y, z) order."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class Simulator:
+    """MuJoCo simulation of a scenario's cars and object.
+
+    Usage: ``sim = Simulator(scenario, SimParams()); sim.reset(seed, car_poses); sim.step(cmds)``.
+    Each :meth:`step` holds one command per car for ``params.control_period`` seconds, applying
+    the car's limits like the real drive: commands beyond ``max_speed`` or ``max_steer`` are errors;
+    the speed set-point slews at ``max_accel`` and the steering at ``max_steer_rate``; with
+    ``min_speed_clamp`` a nonzero |speed| below ``car.min_speed`` is raised to it; with
+    ``latency_steps = k`` a command takes effect k steps after it was given. Runs are
+    deterministic for a given seed (single-threaded MuJoCo).
+    """
+
+    def __init__(self, scenario: Scenario, params: SimParams | None = None) -> None:
+        self.scenario = scenario
+        self.params = params if params is not None else SimParams()
+        self.car = scenario.robots.car
+        self.n_cars = scenario.robots.count
+        if self.params.min_speed_clamp and self.car.min_speed <= 0.0:
+            raise ScenarioError(
+                "sim.min_speed_clamp", "needs robots.min_speed > 0 (0.26 m/s on the current VESC)"
+            )
+        model, names = build_model(scenario, self.params)
+        self._model: mujoco.MjModel = model
+        self._data: mujoco.MjData = mujoco.MjData(model)
+        self._names: WorldNames = names
+        m = model
+
+        def body(name: str) -> int:
+            return int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name))
+
+        def act(name: str) -> int:
+            return int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name))
+
+        def pair(name: str) -> int:
+            return int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_PAIR, name))
+
+        def geom(name: str) -> int:
+            return int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name))
+
+        self._car_body = np.array([body(b) for b in names.car_bodies])
+        car_jnt = m.body_jntadr[self._car_body]
+        self._car_qpos = m.jnt_qposadr[car_jnt].astype(int)
+        self._car_qvel = m.jnt_dofadr[car_jnt].astype(int)
+        self._obj_body = body(names.object_body)
+        obj_jnt = m.body_jntadr[self._obj_body]  # slide x, y, z, hinge yaw
+        self._obj_qpos = int(m.jnt_qposadr[obj_jnt])
+        self._obj_qvel = int(m.jnt_dofadr[obj_jnt])
+        self._planar = self.params.planar_cars
+        if self._planar:
+            self._act_planar = np.array([[act(a) for a in t] for t in names.planar_actuators])
+        else:
+            self._act_steer = np.array([[act(a) for a in t] for t in names.steer_actuators])
+            self._act_drive = np.array([act(a) for a in names.drive_actuators])
+        self._bumper_pair = np.array([pair(p) for p in names.bumper_pairs])
+        self._support_pair = np.array([pair(p) for p in names.support_pairs])
+        self._bumper_geom = np.array([geom(f"car{i}_bumper") for i in range(self.n_cars)])
+        self._object_geom = geom("object_box")
+        self._base_pair_friction = m.pair_friction.copy()
+
+        self._speed_set = np.zeros(self.n_cars)
+        self._steer_set = np.zeros(self.n_cars)
+        self._pending: deque[FloatArray] = deque()
+        self._t0 = 0.0
+        self._is_reset = False
+        self._force = np.zeros(6)
+
+    # ----------------------------------------------------------------------------------------
+    # setup
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The compiled MuJoCo model (for rendering and inspection)."""
+        return self._model
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """The live MuJoCo data (for rendering and inspection; do not step it directly)."""
+        return self._data
+
+    @property
+    def mu_ground(self) -> float:
+        """Object-floor friction of the current trial (after noise)."""
+        return float(self._model.pair_friction[self._support_pair[0], 0])
+
+    @property
+    def mu_contact(self) -> FloatArray:
+        """Bumper-object friction per car ``(N,)`` of the current trial (after noise)."""
+        return np.array(self._model.pair_friction[self._bumper_pair, 0])
+
+    def reset(
+        self,
+        seed: int,
+        car_poses: ArrayLike,
+        object_pose: Sequence[float] | None = None,
+    ) -> None:
+        """Start a trial: cars at ``car_poses`` ``(N, 3)`` (rear-axle world poses), the object at
+        ``object_pose`` (default: the scenario's start), all at rest, zero steering.
+
+        ``seed`` draws the trial noise of ``params.noise`` (none by default). Contacts then
+        settle for ``params.settle_time`` with zero commands; :attr:`time` restarts at 0.
+        """
+        poses = np.array(car_poses, dtype=float)
+        if poses.shape != (self.n_cars, 3) or not np.all(np.isfinite(poses)):
+            raise SimulationError(
+                f"car_poses must be a finite ({self.n_cars}, 3) array of (x, y, theta), "
+                f"got shape {poses.shape}"
+            )
+        obj = np.array(
+            self.scenario.object.start if object_pose is None else object_pose, dtype=float
+        )
+        if obj.shape != (3,) or not np.all(np.isfinite(obj)):
+            raise SimulationError(f"object_pose must be finite (x, y, theta), got {object_pose!r}")
+
+        noise = self.params.noise
+        rng = np.random.default_rng(seed)
+        friction = self._base_pair_friction.copy()
+        if noise.enabled:
+            d_obj = rng.normal(0.0, 1.0, 3) * np.array(noise.object_pose_std)
+            d_car = rng.normal(0.0, 1.0, (self.n_cars, 3)) * np.array(noise.car_pose_std)
+            d_car[:, 0] = -np.abs(d_car[:, 0])
+            g = 1.0 + rng.uniform(-noise.mu_ground_rel, noise.mu_ground_rel)
+            c = 1.0 + rng.uniform(-noise.mu_contact_rel, noise.mu_contact_rel, self.n_cars)
+            friction[self._support_pair, :2] *= g
+            friction[self._bumper_pair, :2] *= c[:, None]
+            # Move the whole team rigidly about the object's centre, then each car on its own.
+            old_obj = (float(obj[0]), float(obj[1]), float(obj[2]))
+            new_obj = compose(old_obj, d_obj.tolist())
+            for i in range(self.n_cars):
+                in_obj = relative(old_obj, poses[i].tolist())
+                poses[i] = compose(compose(new_obj, in_obj), d_car[i].tolist())
+            obj = np.array(new_obj)
+        self._model.pair_friction[:] = friction
+
+        m, d = self._model, self._data
+        mujoco.mj_resetData(m, d)
+        d.qpos[self._obj_qpos : self._obj_qpos + 4] = (obj[0], obj[1], 0.0, obj[2])
+        r = self.car.wheel_radius
+        for i in range(self.n_cars):
+            a = self._car_qpos[i]
+            x, y, th = poses[i]
+            if self._planar:
+                d.qpos[a : a + 3] = (x, y, th)
+            else:
+                d.qpos[a : a + 7] = (x, y, r, *_quat_yaw(th))
+        self._force[:] = 0.0
+        d.xfrc_applied[:] = 0.0
+        self._speed_set[:] = 0.0
+        self._steer_set[:] = 0.0
+        self._pending = deque(np.zeros((self.n_cars, 2)) for _ in range(self.params.latency_steps))
+        self._is_reset = True
+        self._t0 = 0.0
+        mujoco.mj_forward(m, d)
+        for _ in range(round(self.params.settle_time / self.params.timestep)):
+            self._substep(np.zeros(self.n_cars), np.zeros(self.n_cars))
+        self._check_state()
+        self._t0 = float(d.time)
+
+    # ----------------------------------------------------------------------------------------
+    # stepping
+
+    def step(self, commands: ArrayLike) -> None:
+        """Advance one control period with ``commands`` ``(N, 2)``: (speed m/s, steering rad).
+
+        Raises :class:`SimulationError` for a wrong shape, a non-finite value, |speed| above
+        ``max_speed`` or |steering| above ``max_steer``, or an unstable physics state.
+        """
+        if not self._is_reset:
+            raise SimulationError("call reset() before step()")
+        cmd = np.array(commands, dtype=float)
+        if cmd.shape != (self.n_cars, 2):
+            raise SimulationError(
+                f"commands must have shape ({self.n_cars}, 2) (speed, steering), got {cmd.shape}"
+            )
+        if not np.all(np.isfinite(cmd)):
+            bad = int(np.argwhere(~np.isfinite(cmd))[0, 0])
+            raise SimulationError(f"car {bad}: command {cmd[bad].tolist()} is not finite")
+        car = self.car
+        for col, limit, what in ((0, car.max_speed, "speed"), (1, car.max_steer, "steering")):
+            over = np.abs(cmd[:, col]) > limit + _RANGE_TOL
+            if np.any(over):
+                i = int(np.argmax(over))
+                raise SimulationError(
+                    f"car {i}: {what} command {cmd[i, col]:.6g} is beyond the limit +/-{limit:.6g}"
+                )
+        cmd[:, 0] = np.clip(cmd[:, 0], -car.max_speed, car.max_speed)
+        cmd[:, 1] = np.clip(cmd[:, 1], -car.max_steer, car.max_steer)
+        if self.params.min_speed_clamp:
+            v = cmd[:, 0]
+            small = (v != 0.0) & (np.abs(v) < car.min_speed)
+            cmd[small, 0] = np.sign(v[small]) * car.min_speed
+        self._pending.append(cmd)
+        applied = self._pending.popleft()
+        for _ in range(self.params.substeps):
+            self._substep(applied[:, 0], applied[:, 1])
+        self._check_state()
+
+    def _substep(self, speed: FloatArray, steer: FloatArray) -> None:
+        dt = self.params.timestep
+        car = self.car
+        dv = car.max_accel * dt
+        ds = car.max_steer_rate * dt
+        self._speed_set += np.clip(speed - self._speed_set, -dv, dv)
+        self._steer_set += np.clip(steer - self._steer_set, -ds, ds)
+        d = self._data
+        v, delta = self._speed_set, self._steer_set
+        if self._planar:
+            th = d.qpos[self._car_qpos + 2]
+            d.ctrl[self._act_planar[:, 0]] = v * np.cos(th)
+            d.ctrl[self._act_planar[:, 1]] = v * np.sin(th)
+            d.ctrl[self._act_planar[:, 2]] = v * np.tan(delta) / car.wheelbase
+        else:
+            left, right, factor = _ackermann(delta, car.wheelbase, car.track)
+            d.ctrl[self._act_steer[:, 0]] = left
+            d.ctrl[self._act_steer[:, 1]] = right
+            d.ctrl[self._act_drive] = v * (factor if self.params.drive == "4wd" else 1.0)
+        mujoco.mj_step(self._model, d)
+
+    def _check_state(self) -> None:
+        d = self._data
+        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0 or not np.all(
+            np.isfinite(d.qpos)
+        ):
+            raise SimulationError(
+                f"physics became unstable at t = {self.time:.3f} s (non-finite acceleration); "
+                "check for cars started inside the object or each other, or reduce timestep"
+            )
+
+    # ----------------------------------------------------------------------------------------
+    # perturbations (tests, disturbance trials)
+
+    def set_object_wrench(self, wrench: Sequence[float]) -> None:
+        """Hold an external world-frame force and yaw moment ``(fx N, fy N, mz N m)`` on the
+        object's centre until changed (zero to remove)."""
+        w = np.asarray(wrench, dtype=float)
+        if w.shape != (3,) or not np.all(np.isfinite(w)):
+            raise SimulationError(f"wrench must be finite (fx, fy, mz), got {wrench!r}")
+        self._data.xfrc_applied[self._obj_body] = (w[0], w[1], 0.0, 0.0, 0.0, w[2])
+
+    def set_object_twist(self, twist: Sequence[float]) -> None:
+        """Set the object's body-frame velocity ``(vx m/s, vy m/s, omega rad/s)`` instantly."""
+        tw = np.asarray(twist, dtype=float)
+        if tw.shape != (3,) or not np.all(np.isfinite(tw)):
+            raise SimulationError(f"twist must be finite (vx, vy, omega), got {twist!r}")
+        th = self.object_pose()[2]
+        c, s = math.cos(th), math.sin(th)
+        a = self._obj_qvel
+        self._data.qvel[a : a + 4] = (c * tw[0] - s * tw[1], s * tw[0] + c * tw[1], 0.0, tw[2])
+
+    # ----------------------------------------------------------------------------------------
+    # readers
+
+    @property
+    def time(self) -> float:
+        """Seconds since the end of the last reset."""
+        return float(self._data.time) - self._t0
+
+    def car_poses(self) -> FloatArray:
+        """Rear-axle world poses ``(N, 3)``: x m, y m, heading rad in [-pi, pi)."""
+        q = self._data.qpos
+        out = np.empty((self.n_cars, 3))
+        for i, a in enumerate(self._car_qpos):
+            if self._planar:
+                out[i] = (q[a], q[a + 1], wrap_angle(float(q[a + 2])))
+            else:
+                out[i] = (q[a], q[a + 1], float(_yaw_from_quat(q[a + 3 : a + 7])))
+        return out
+
+    def car_speeds(self) -> FloatArray:
+        """Forward speed (m/s) of each car's rear-axle middle ``(N,)``."""
+        qv = self._data.qvel
+        th = self.car_poses()[:, 2]
+        vx = np.array([qv[a] for a in self._car_qvel])
+        vy = np.array([qv[a + 1] for a in self._car_qvel])
+        return vx * np.cos(th) + vy * np.sin(th)
+
+    def car_steering(self) -> FloatArray:
+        """Steering set-point (rad) of each car after rate limiting and latency ``(N,)``."""
+        return self._steer_set.copy()
+
+    def object_pose(self) -> FloatArray:
+        """The object's world pose ``(3,)``: centre x m, y m, heading rad."""
+        q = self._data.qpos
+        a = self._obj_qpos
+        return np.array([q[a], q[a + 1], wrap_angle(float(q[a + 3]))])
+
+    def object_twist(self) -> FloatArray:
+        """The object's body-frame velocity ``(3,)``: vx m/s, vy m/s, omega rad/s."""
+        qv = self._data.qvel
+        a = self._obj_qvel
+        th = self.object_pose()[2]
+        c, s = math.cos(th), math.sin(th)
+        vx, vy = qv[a], qv[a + 1]
+        return np.array([c * vx + s * vy, -s * vx + c * vy, qv[a + 3]])
+
+    def bumper_forces(self) -> FloatArray:
+        """Total normal force (N) between each car's bumper and the object ``(N,)``."""
+        d = self._data
+        out = np.zeros(self.n_cars)
+        f6 = np.zeros(6)
+        for k in range(d.ncon):
+            con = d.contact[k]
+            if con.geom2 != self._object_geom and con.geom1 != self._object_geom:
+                continue
+            other = con.geom1 if con.geom2 == self._object_geom else con.geom2
+            hit = np.nonzero(self._bumper_geom == other)[0]
+            if hit.size:
+                mujoco.mj_contactForce(self._model, d, k, f6)
+                out[hit[0]] += f6[0]
+        return out
+
+
+def _quat_yaw(theta: float) -> tuple[float, float, float, float]:
+    return (math.cos(theta / 2), 0.0, 0.0, math.sin(theta / 2))
+
+
+def _ackermann(
+    delta: FloatArray, wheelbase: float, track: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Per-wheel steering angles (left, right) for bicycle angles ``delta`` and, for 4WD, the
+    ratio of the four wheels' mean ground speed to the rear-axle speed (open differentials)."""
+    left = np.zeros_like(delta)
+    right = np.zeros_like(delta)
+    factor = np.ones_like(delta)
+    turning = np.abs(delta) > 1e-9
+    if np.any(turning):
+        r = wheelbase / np.tan(delta[turning])  # signed rear-axle radius, + = left
+        h = track / 2
+        left[turning] = np.arctan(wheelbase / (r - h))
+        right[turning] = np.arctan(wheelbase / (r + h))
+        front = (np.hypot(r - h, wheelbase) + np.hypot(r + h, wheelbase)) / 2
+        factor[turning] = (np.abs(r) + front) / (2 * np.abs(r))
+    return left, right, factor
