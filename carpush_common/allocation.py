@@ -302,6 +302,9 @@ def allocate(
     :class:`~carpush_common.errors.AllocationError` whose ``binding`` is one of
     "kinematics", "friction_cone", "contact_space", "car_radius", "force_limit" (checked in this
     order) or "solver", and ValueError for a zero or non-finite twist.
+
+    The contact grid, layouts and proxsuite solver are cached per (object, team, params) and the
+    solver is reused, so calls for the same scenario must not run concurrently from threads.
     """
     p = scenario.allocation if params is None else params
     ctx = _context(scenario.object, scenario.robots, p)

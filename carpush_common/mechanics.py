@@ -395,6 +395,10 @@ def formation_radii(scenario: Scenario) -> tuple[float, float]:
     offsets the radius by the farthest possible bumper position on the face, so that cars anywhere
     on the rear face keep every car's own radius at or above ``r_min_car``. A centred bumper always
     has a finite stable radius (the conditions hold for ICRs far out on either side).
+
+    This is conservative, and more so for long objects: (W2) with the support radius of the whole
+    face binds for one short bumper (defaults: 1.672 m for 0.8 m, 3.49 m for a 1.2 m face), while a
+    line contact spanning the whole face would give ``w/2 + (d_ax + D)/mu_c`` (1.356 m for 0.8 m).
     """
     obj = scenario.object
     team = scenario.robots

@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from proxsuite import proxqp
 
 from carpush_common.allocation import (
     Allocation,
     _context,
+    _min_share,
     allocate,
     allocate_segments,
     contact_wrench,
@@ -305,3 +307,32 @@ def test_allocation_params_validation():
         AllocationParams(kinematic_tolerance=0.0)
     with pytest.raises(ScenarioError, match="keep_tolerance"):
         AllocationParams(keep_tolerance=-0.1)
+
+
+def test_min_share_closed_form_matches_an_lp():
+    """The closed-form ranking's core: smallest largest share of a distribution with a given mean."""
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 4, 5):
+        rows = np.sort(rng.uniform(-0.7, 0.7, size=(30, n)), axis=1)
+        for s in rows:
+            target = float(rng.uniform(s[0] - 0.05, s[-1] + 0.05))
+            q, ok = _min_share(s[None, :], target)
+            reachable = s[0] <= target <= s[-1]
+            assert bool(ok[0]) == reachable
+            if not reachable:
+                continue
+            # variables (p_1..p_n, t): min t, sum p = 1, p . s = target, 0 <= p <= t
+            qp = proxqp.dense.QP(n + 1, 2, 2 * n)
+            A = np.zeros((2, n + 1))
+            A[0, :n], A[1, :n] = 1.0, s
+            C = np.zeros((2 * n, n + 1))
+            C[:n, :n] = np.eye(n)
+            C[n:, :n], C[n:, n] = -np.eye(n), 1.0
+            lo = np.zeros(2 * n)
+            hi = np.full(2 * n, 1e20)
+            g = np.zeros(n + 1)
+            g[n] = 1.0
+            qp.settings.eps_abs = 1e-10
+            qp.init(1e-9 * np.eye(n + 1), g, A, np.array([1.0, target]), C, lo, hi)
+            qp.solve()
+            assert q[0] == pytest.approx(qp.results.x[n], abs=1e-6)
