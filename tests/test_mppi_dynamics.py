@@ -139,9 +139,12 @@ def test_stock_rollout_computes_the_same_cost() -> None:
         c.set_reference(ref, {1: (0.0, -0.3, 0.0)})
         c.command((*pose, 0.2, 0.1), 0.0, {1: (1.0, -0.3, 1.6)})
     u = random_controls(32, 15, seed=5)
-    cost_vec, states_vec, _ = vec._mppi._compute_rollout_costs(u)
+    u = vec.model.clamp_controls(u)
+    cost_vec, _, _ = vec._mppi._compute_rollout_costs(u)
     cost_stock, states_stock, _ = stock._mppi._compute_rollout_costs(u)
-    torch.testing.assert_close(states_vec, states_stock, atol=2e-5, rtol=1e-5)
+    torch.testing.assert_close(
+        vec.model.rollout(vec._state0, u), states_stock[0], atol=2e-5, rtol=1e-5
+    )
     torch.testing.assert_close(cost_vec, cost_stock, rtol=1e-4, atol=1e-3)
 
 

@@ -78,30 +78,37 @@ class BicycleModel:
             dim=1,
         )
 
-    def actual_controls(self, state: Tensor, u: Tensor) -> Tensor:
+    def actual_controls(self, state: Tensor, u: Tensor, clamped: bool = False) -> Tensor:
         """The speed and steering (K, T, 2) the car actually has in each step of command
-        sequences ``u`` (K, T, 2), starting from ``state`` (5,) or (K, 5)."""
-        u = self.clamp_controls(u)
+        sequences ``u`` (K, T, 2), starting from ``state`` (5,) or (K, 5). ``clamped``: ``u`` is
+        already within the limits (skips the clamp)."""
+        if not clamped:
+            u = self.clamp_controls(u)
         if not self.rate_limits:
             return u
-        k, t_steps, _ = u.shape
-        current = state[..., SPEED : STEER + 1].expand(k, 2)
-        out = torch.empty_like(u)
-        lo, hi = -self.rate, self.rate
-        # The limiter is a recursion over time; it is the only loop of the rollout and runs on
-        # (K, 2) tensors, so it costs a few microseconds per step.
-        for i in range(t_steps):
-            current = current + torch.clamp(u[:, i] - current, lo, hi)
-            out[:, i] = current
-        return out
+        k = u.shape[0]
+        # The limiter is a recursion over time, the rollout's only loop. It runs in units of the
+        # per-step limit (scalar clamp bounds) on a (T, 2, K) buffer, so each step is three
+        # in-place ops on contiguous rows.
+        scaled = (u / self.rate).permute(1, 2, 0).contiguous()
+        out = torch.empty_like(scaled)
+        prev = (state[..., SPEED : STEER + 1] / self.rate).reshape(-1, 2).T.expand(2, k)
+        for i in range(scaled.shape[0]):
+            row = out[i]
+            torch.sub(scaled[i], prev, out=row)
+            row.clamp_(-1.0, 1.0)
+            row.add_(prev)
+            prev = row
+        return out.permute(2, 0, 1) * self.rate
 
     def rollout_components(
-        self, state: Tensor, u: Tensor
+        self, state: Tensor, u: Tensor, clamped: bool = False
     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """Trajectories of command sequences ``u`` (K, T, 2) from ``state`` (5,) or (K, 5), as
         the five state components x, y, theta, speed, steer, each (K, T), without a Python loop
-        over the horizon for the kinematics (cumulative sums of exact arcs)."""
-        actual = self.actual_controls(state, u)
+        over the horizon for the kinematics (cumulative sums of exact arcs). ``clamped``: ``u``
+        is already within the limits."""
+        actual = self.actual_controls(state, u, clamped)
         v = actual[..., 0]
         phi = actual[..., 1]
         ds = v * self.dt

@@ -43,7 +43,7 @@ from carpush_common.geometry import Pose
 
 DTYPE = torch.float32
 
-HorizonCost = Callable[[Tensor, Tensor], tuple[Tensor, Tensor]]
+HorizonCost = Callable[[Tensor, Tensor], Tensor]
 
 
 def interpolation_basis(steps: int, knots: int) -> Tensor | None:
@@ -60,7 +60,8 @@ def interpolation_basis(steps: int, knots: int) -> Tensor | None:
 
 class HorizonMPPI(MPPI):
     """pytorch_mppi's MPPI with these changes: the rollout is one call ``horizon_cost(state (nx,),
-    actions (K, T, nu)) -> (cost (K,), states (K, T, nx))`` over the whole horizon (when given), and
+    actions (K, T, nu)) -> cost (K,)`` over the whole horizon (when given; the sampled states
+    are then not kept, ``self.states`` is None), and
     the noise comes from its own seeded ``generator``, so controllers in one process do not share
     (or perturb) torch's global random stream; with ``noise_basis`` (T, n) the perturbations are
     white noise on n knots interpolated over the horizon (smooth controls, as in KMPPI); its
@@ -92,11 +93,12 @@ class HorizonMPPI(MPPI):
     def _sample_noise(self, shape: tuple[int, ...]) -> Tensor:
         basis = self._noise_basis
         if basis is not None and len(shape) == 2 and shape[1] == basis.shape[0]:
-            # Smooth perturbations: white noise on knots, linearly interpolated over the horizon.
+            # Smooth perturbations: white noise on knots, linearly interpolated over the horizon
+            # (one (K nu, knots) x (knots, T) product; a batched matmul is ten times slower).
             knots = torch.randn(
-                shape[0], basis.shape[1], self.nu, dtype=self.dtype, generator=self._generator
+                shape[0] * self.nu, basis.shape[1], dtype=self.dtype, generator=self._generator
             )
-            z = torch.matmul(basis, knots)
+            z = (knots @ basis.T).view(shape[0], self.nu, shape[1]).transpose(1, 2)
         else:
             z = torch.randn(*shape, self.nu, dtype=self.dtype, generator=self._generator)
         if self._diagonal_sigma:
@@ -108,8 +110,7 @@ class HorizonMPPI(MPPI):
     ) -> tuple[Tensor, Tensor | None, Tensor | None]:
         if self._horizon_cost is None:
             return super()._compute_rollout_costs(perturbed_actions)
-        cost, states = self._horizon_cost(self.state, perturbed_actions)
-        return cost, states.unsqueeze(0), perturbed_actions.unsqueeze(0)
+        return self._horizon_cost(self.state, perturbed_actions), None, None
 
 
 class CarController:
@@ -286,14 +287,14 @@ class CarController:
         tail = self._feedforward(t + self.params.dt * np.arange(horizon - steps, horizon))
         self._mppi.U = torch.cat([self._mppi.U[steps:], tail], dim=0)
 
-    def _horizon_cost(self, state: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
+    def _horizon_cost(self, state: Tensor, actions: Tensor) -> Tensor:
+        """Cost (K,) of command sequences (K, T, 2), already clamped by pytorch_mppi."""
         targets = self._targets
         if targets is None:
             raise ControlError("no cost targets")
-        x, y, theta, v, phi = self.model.rollout_components(state, actions)
+        x, y, theta, v, phi = self.model.rollout_components(state, actions, clamped=True)
         cost = tracking_cost(x, y, theta, v, targets)
-        cost.add_(smoothness_cost(v, phi, state[SPEED], state[STEER], self.params))
-        return cost, torch.stack([x, y, theta, v, phi], dim=-1)
+        return cost.add_(smoothness_cost(v, phi, state[SPEED], state[STEER], self.params))
 
     def _step_cost(self, state: Tensor, u: Tensor, step: int) -> Tensor:
         targets = self._targets

@@ -141,7 +141,9 @@ class TimedReference:
         object.__setattr__(self, "poses", poses)
         object.__setattr__(self, "speeds", speeds)
         object.__setattr__(self, "curvatures", curv)
-        object.__setattr__(self, "_headings", headings)
+        # Columns x, y, unwrapped heading, speed, curvature, interpolated together.
+        table = np.column_stack([poses[:, 0], poses[:, 1], headings, speeds, curv])
+        object.__setattr__(self, "_table", table)
 
     @property
     def start_time(self) -> float:
@@ -153,19 +155,16 @@ class TimedReference:
 
     def sample(self, times: FloatArray) -> ReferenceSample:
         t = np.asarray(times, dtype=float)
-        headings: FloatArray = self._headings  # type: ignore[attr-defined]
-        poses = np.stack(
-            [
-                np.interp(t, self.times, self.poses[:, 0]),
-                np.interp(t, self.times, self.poses[:, 1]),
-                _wrap(np.interp(t, self.times, headings)),
-            ],
-            axis=-1,
-        )
+        table: FloatArray = self._table  # type: ignore[attr-defined]
+        # Binary search, not np.interp: long references are sampled every control step.
+        i = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, self.times.shape[0] - 2)
+        t0, t1 = self.times[i], self.times[i + 1]
+        frac = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)[..., None]
+        row = table[i] + frac * (table[i + 1] - table[i])
         inside = (t >= self.times[0]) & (t <= self.times[-1])
-        speeds = np.where(inside, np.interp(t, self.times, self.speeds), 0.0)
-        curv = np.asarray(self.curvatures, dtype=float)  # always set by __post_init__
-        curvatures = np.where(inside, np.interp(t, self.times, curv), 0.0)
+        poses = np.stack([row[..., 0], row[..., 1], _wrap(row[..., 2])], axis=-1)
+        speeds = np.where(inside, row[..., 3], 0.0)
+        curvatures = np.where(inside, row[..., 4], 0.0)
         return ReferenceSample(poses, speeds, curvatures)
 
 
