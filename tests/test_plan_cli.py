@@ -1,0 +1,80 @@
+"""`carpush plan` end to end: real planner, real proxsuite, files on disk."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from carpush_common.config import load_scenario
+from carpush_common.geometry import integrate_twist
+from carpush_common.pipeline import make_plan
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_LENGTHS = {"case1": 4.00, "case2": 3.92, "case3": 9.84, "case4": 7.84}
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_plan_command_writes_json_and_figure(tmp_path: Path) -> None:
+    proc = run_cli("plan", str(ROOT / "scenarios" / "case2.toml"), "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((tmp_path / "plan.json").read_text())
+    assert data["scenario"] == "case2"
+    assert (tmp_path / "plan.png").stat().st_size > 10_000
+    assert "left" in proc.stdout or "right" in proc.stdout
+    for seg in data["segments"]:
+        assert len(seg["contacts"]) == 2
+        for c in seg["contacts"]:
+            assert 0.0 <= c["f_normal"] <= 4.0 + 1e-6
+
+
+def test_plan_command_reports_bad_scenario(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\n[robots]\ncount = 0\n')
+    proc = run_cli("plan", str(bad), "--out", str(tmp_path / "out"))
+    assert proc.returncode == 1
+    assert "robots.count" in proc.stderr
+    assert not (tmp_path / "out" / "plan.json").exists()
+
+
+@pytest.mark.parametrize("case", sorted(PAPER_LENGTHS))
+def test_paper_cases_match_lengths_and_chain(case: str) -> None:
+    scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
+    plan = make_plan(scenario)
+    assert abs(plan.path_length - PAPER_LENGTHS[case]) <= 0.03 * PAPER_LENGTHS[case]
+    pose = scenario.object.start
+    for seg in plan.segments:
+        assert math.dist(seg.start_pose[:2], pose[:2]) < 1e-6
+        pose = integrate_twist(seg.start_pose, seg.twist, seg.duration)
+        assert math.dist(pose[:2], seg.end_pose[:2]) < 1e-6
+    goal = scenario.object.goal
+    assert math.dist(pose[:2], goal[:2]) < scenario.planner.goal_tolerance_xy + 1e-6
+    kinds = [s.kind for s in plan.segments]
+    if case == "case1":
+        assert kinds == ["straight"]
+    if case == "case3":
+        assert "left" in kinds and "right" in kinds
+
+
+def test_core_imports_neither_mujoco_nor_zenoh() -> None:
+    code = (
+        "import sys, carpush_common.pipeline, carpush_common.plan, carpush_common.config;"
+        "bad = [m for m in ('mujoco', 'zenoh') if m in sys.modules]; print(bad); sys.exit(bool(bad))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
