@@ -1,0 +1,189 @@
+"""Independent check of a CL-CBS solution: legal motions, starts, goals, bounds and collisions.
+
+Works on bare pose sequences (as read from a solution file, e.g. the reference implementation's):
+each step's motion is reconstructed as the constant-curvature arc (or line, or wait) that joins two
+consecutive poses, and must be one a car can drive in one step: no sideways slip, curvature at most
+``1 / turning_radius``, length at most ``step``, forwards only when reversing is not allowed.
+Collisions are then checked on the swept motion of every step (cars against obstacles, the bounds,
+and each other, parked cars included), finding any penetration deeper than ``tol`` m.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from carpush_common.clcbs.collision import Footprint, MotionTuple, Obstacles, motion_overlap
+from carpush_common.clcbs.config import ClcbsCarConfig
+from carpush_common.clcbs.lowlevel import CONTACT_TOLERANCE
+from carpush_common.clcbs.model import Instance
+from carpush_common.geometry import Pose, relative, wrap_angle
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One problem: ``agent`` (name), ``step`` (the motion into pose ``step``; 0 for the start),
+    ``kind`` ("start", "goal", "time", "motion", "bounds", "obstacle", "collision", "missing"),
+    and a human-readable ``detail``."""
+
+    agent: str
+    step: int
+    kind: str
+    detail: str
+
+    def __str__(self) -> str:
+        return f"{self.agent} step {self.step}: {self.kind}: {self.detail}"
+
+
+def reconstruct_motion(a: Pose, b: Pose) -> tuple[float, float, float]:
+    """The arc joining pose ``a`` to ``b``: ``(curvature, signed length, slip)``; ``slip`` (m)
+    is how far ``b`` lies off every arc tangent to ``a``'s heading (0 for a drivable step)."""
+    dx, dy, dth = relative(a, b)
+    chord = math.hypot(dx, dy)
+    if chord < 1e-9:
+        return (0.0, 0.0, abs(dth))  # a wait, or a turn on the spot (slip = its angle)
+    half = 0.5 * dth
+    slip = abs(dy * math.cos(half) - dx * math.sin(half))
+    forward = dx * math.cos(half) + dy * math.sin(half)
+    sign = 1.0 if forward >= 0.0 else -1.0
+    length = sign * chord * (half / math.sin(half) if abs(half) > 1e-12 else 1.0)
+    kappa = dth / length
+    return (kappa, length, slip)
+
+
+def _footprint(car: ClcbsCarConfig) -> Footprint:
+    return Footprint(car.length_front, car.length_back, car.width)
+
+
+def validate_paths(
+    instance: Instance,
+    car: ClcbsCarConfig,
+    paths: Sequence[Sequence[Pose]],
+    times: Sequence[Sequence[int]] | None = None,
+    *,
+    tol: float = 1e-3,
+    pose_tol: float = 1e-3,
+) -> list[Violation]:
+    """Every violation of the solution ``paths`` (one pose sequence per instance car, in order).
+
+    ``times``: the steps listed in the file per pose (must be 0, 1, 2, ...); ``pose_tol`` (m and
+    rad) is allowed at the start, at the goal and as slip, to absorb the rounding of the files.
+    """
+    fp = _footprint(car)
+    names = instance.names
+    out: list[Violation] = []
+    if len(paths) != instance.n_agents:
+        out.append(
+            Violation("-", 0, "missing", f"{len(paths)} paths for {instance.n_agents} agents")
+        )
+    n = min(len(paths), instance.n_agents)
+    motions: list[list[MotionTuple]] = []
+    kmax = 1.0 / car.turning_radius
+    for i in range(n):
+        name = names[i]
+        ps = [(float(p[0]), float(p[1]), float(p[2])) for p in paths[i]]
+        if not ps:
+            out.append(Violation(name, 0, "missing", "empty path"))
+            motions.append([])
+            continue
+        if times is not None:
+            ts = list(times[i])
+            if ts != list(range(len(ts))):
+                out.append(
+                    Violation(name, 0, "time", f"steps must be 0, 1, 2, ...; got {ts[:6]}...")
+                )
+        for label, p, q, k in (
+            ("start", ps[0], instance.starts[i], 0),
+            ("goal", ps[-1], instance.goals[i], len(ps) - 1),
+        ):
+            err = math.hypot(p[0] - q[0], p[1] - q[1])
+            herr = abs(wrap_angle(p[2] - q[2]))
+            if err > pose_tol or herr > pose_tol:
+                out.append(
+                    Violation(
+                        name,
+                        k,
+                        label,
+                        f"pose {_fmt(p)} is {err:.4f} m / {herr:.4f} rad from {_fmt(q)}",
+                    )
+                )
+        ms: list[MotionTuple] = []
+        for k in range(1, len(ps)):
+            kappa, length, slip = reconstruct_motion(ps[k - 1], ps[k])
+            problems = []
+            if slip > pose_tol:
+                problems.append(f"slides {slip:.4f} off any arc")
+            if abs(kappa) > kmax * (1.0 + 1e-3) + 1e-4:
+                problems.append(f"radius {1.0 / abs(kappa):.3f} m below {car.turning_radius:.3f} m")
+            if abs(length) > car.step * (1.0 + 1e-3) + pose_tol:
+                problems.append(f"length {abs(length):.4f} m over one step ({car.step:.4f} m)")
+            if length < 0 and not car.allow_reverse:
+                problems.append("drives backwards")
+            if problems:
+                out.append(Violation(name, k, "motion", "; ".join(problems)))
+            ms.append((ps[k - 1], kappa, length))
+        motions.append(ms)
+
+    # static world, swept
+    tb = instance.touchable
+    box_margin = np.where(tb, -CONTACT_TOLERANCE, 0.0) if tb.shape[0] else None
+    static = Obstacles(
+        instance.discs, instance.boxes, box_margin, (), instance.bounds, car.bounds_mode
+    )
+    for i in range(n):
+        for k, m in enumerate(motions[i], start=1):
+            hit = motion_overlap(fp, m, static, tol=tol)
+            if hit is not None:
+                kind = "bounds" if hit.kind == "bounds" else "obstacle"
+                out.append(
+                    Violation(
+                        names[i],
+                        k,
+                        kind,
+                        f"{hit.kind} {hit.index} penetrated {hit.depth:.4f} m at {hit.tau:.2f} of the step",
+                    )
+                )
+
+    # cars against each other, parked cars included
+    horizon = max(1, max((len(m) for m in motions), default=0))
+    reach = fp.reach
+
+    def motion_at(i: int, k: int) -> MotionTuple:
+        ms = motions[i]
+        if k <= len(ms):
+            return ms[k - 1]
+        last = paths[i][-1]
+        return ((float(last[0]), float(last[1]), float(last[2])), 0.0, 0.0)
+
+    for k in range(1, horizon + 1):
+        for i in range(n):
+            if not motions[i] and not paths[i]:
+                continue
+            mi = motion_at(i, k)
+            for j in range(i + 1, n):
+                if not paths[j]:
+                    continue
+                mj = motion_at(j, k)
+                gap = math.hypot(mi[0][0] - mj[0][0], mi[0][1] - mj[0][1])
+                if gap > abs(mi[2]) + abs(mj[2]) + 2.0 * reach:
+                    continue
+                hit = motion_overlap(
+                    fp, mi, Obstacles(np.zeros((0, 3)), np.zeros((0, 5)), None, [mj]), tol=tol
+                )
+                if hit is not None:
+                    out.append(
+                        Violation(
+                            names[i],
+                            k,
+                            "collision",
+                            f"with {names[j]}: {hit.depth:.4f} m deep at {hit.tau:.2f} of the step",
+                        )
+                    )
+    return out
+
+
+def _fmt(p: Sequence[float]) -> str:
+    return f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f})"
