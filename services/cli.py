@@ -11,6 +11,8 @@ import sys
 # name -> (module, function, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "plan": ("services.plan_cmd", "main", "plan a scenario: object path, contacts and forces"),
+    "clcbs": ("services.clcbs_cli", "clcbs_main", "solve a CL-CBS benchmark instance (YAML)"),
+    "clcbs-check": ("services.clcbs_cli", "check_main", "validate a CL-CBS solution file"),
 }
 
 
