@@ -125,6 +125,13 @@ def test_timed_reference_interpolates_across_the_heading_wrap() -> None:
     assert after.speeds[0] == 0.0 and after.poses[0][0] == pytest.approx(1.0)
 
 
+def test_single_sample_reference_holds_its_pose() -> None:
+    ref = TimedReference(np.array([2.0]), np.array([[1.0, 2.0, 0.5]]), np.array([0.3]))
+    s = ref.sample(np.array([0.0, 2.0, 5.0]))
+    np.testing.assert_allclose(s.poses, np.tile([1.0, 2.0, 0.5], (3, 1)))
+    np.testing.assert_array_equal(s.speeds, 0.0)
+
+
 def test_circle_reference_is_on_the_circle_with_tangent_heading() -> None:
     ref = circle_reference((1.0, -1.0), 0.8, 0.4, 10.0, start_angle=0.3, left=False)
     s = ref.sample(np.linspace(0.0, 10.0, 37))
@@ -158,7 +165,7 @@ def test_formation_offsets_are_relative_poses() -> None:
 @pytest.mark.parametrize(
     ("times", "poses", "speeds", "match"),
     [
-        ([0.0], [[0, 0, 0]], [0.0], "2 or more"),
+        ([], np.zeros((0, 3)), [], "1 or more"),
         ([0.0, 1.0], [[0, 0, 0]], [0.0, 0.0], "poses must be"),
         ([0.0, 0.0], [[0, 0, 0], [1, 0, 0]], [0.0, 0.0], "strictly increasing"),
         ([0.0, 1.0], [[0, 0, 0], [np.nan, 0, 0]], [0.0, 0.0], "finite"),

@@ -166,6 +166,8 @@ class CarController:
                 horizon_cost=self._horizon_cost,
                 **common,
             )
+        self._u_lo = np.array([-car.max_speed if p.allow_reverse else 0.0, -car.max_steer])
+        self._u_hi = np.array([car.max_speed, car.max_steer])
         self._reference: Reference | None = None
         self._formation: dict[int, Pose] = {}
         self._targets: CostTargets | None = None
@@ -243,9 +245,10 @@ class CarController:
         )
         for _ in range(p.iterations):
             self._mppi.command(self._state0, shift_nominal_trajectory=False)
-        u = self._mppi.U[0].tolist()
+        # float32 limits can round above the float64 ones (0.93 -> 0.9300000072): clip in float64.
+        u = np.clip(np.array(self._mppi.U[0].tolist()), self._u_lo, self._u_hi)
         self._t_last = t
-        self._u_last = np.array(u, dtype=float)
+        self._u_last = u
         return float(u[0]), float(u[1])
 
     def nominal_controls(self) -> np.ndarray:

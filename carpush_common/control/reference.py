@@ -98,6 +98,8 @@ class TimedReference:
     """A reference given at sample ``times`` (T,) s, strictly increasing, with ``poses`` (T, 3),
     ``speeds`` (T,) m/s and optional ``curvatures`` (T,) 1/m; linear interpolation in between
     (headings along the shorter way). Without curvatures they are estimated from the poses.
+    A single sample is a pose to hold (zero speed). The fields match the wire message
+    ``carpush_common.messages.SegmentReference``.
     """
 
     times: FloatArray
@@ -110,9 +112,9 @@ class TimedReference:
         poses = np.asarray(self.poses, dtype=float)
         speeds = np.asarray(self.speeds, dtype=float)
         n = times.shape[0] if times.ndim == 1 else -1
-        if n < 2:
+        if n < 1:
             raise ControlError(
-                f"times: need a 1-D array of 2 or more times, got shape {times.shape}"
+                f"times: need a 1-D array of 1 or more times, got shape {times.shape}"
             )
         if poses.shape != (n, 3) or speeds.shape != (n,):
             raise ControlError(
@@ -125,7 +127,15 @@ class TimedReference:
         if np.any(np.diff(times) <= 0.0):
             raise ControlError("times must be strictly increasing")
         headings = np.unwrap(poses[:, 2])
-        if self.curvatures is None:
+        if n == 1:
+            # One sample: a pose to hold. Duplicated so interpolation needs no special case.
+            times = np.array([times[0], times[0] + 1.0])
+            poses = np.repeat(poses, 2, axis=0)
+            speeds = np.zeros(2)
+            headings = np.repeat(headings, 2)
+            n = 2
+            curv = np.zeros(2)
+        elif self.curvatures is None:
             steps = np.hypot(np.diff(poses[:, 0]), np.diff(poses[:, 1]))
             dth = np.diff(headings)
             with np.errstate(divide="ignore", invalid="ignore"):
