@@ -3,7 +3,11 @@
 One torch thread (as every controller process runs), float32, the default MppiParams except the
 sample count; horizon 30 steps of 0.05 s = 1.5 s. Each step is one ``CarController.command`` call
 while tracking a circle (reference sampling, cost targets and the MPPI update included) with a
-formation partner. Prints median and p90 per K and the stock / vectorised ratio of the medians.
+formation partner. Prints median and p90 per K and the ratio of each median to the vectorised one.
+
+Rows: "vectorised" (the controller's default), "stock" (pytorch_mppi's per-step rollout loop,
+same model, cost and smooth noise), "stock-white" (the same with pytorch_mppi's white noise
+per step, noise_knots = 0: the closest to an unmodified pytorch_mppi).
 
     python benchmarks/bench_mppi.py [--samples 512 1024 2048] [--steps 200]
 """
@@ -63,11 +67,11 @@ def main(argv: list[str] | None = None) -> int:
         params = dataclasses.replace(base, num_samples=k)
         vec = time_steps(params, stock=False, steps=args.steps)
         stock = time_steps(params, stock=True, steps=args.steps)
-        ratio = np.median(stock) / np.median(vec)
-        for name, t in (("vectorised", vec), ("stock", stock)):
+        white = time_steps(dataclasses.replace(params, noise_knots=0), stock=True, steps=args.steps)
+        for name, t in (("vectorised", vec), ("stock", stock), ("stock-white", white)):
             print(
                 f"{k:>6} {name:>11} {np.median(t) * 1e3:>10.2f} {np.percentile(t, 90) * 1e3:>8.2f} "
-                f"{ratio if name == 'stock' else 1.0:>7.2f}"
+                f"{np.median(t) / np.median(vec):>7.2f}"
             )
     return 0
 

@@ -1,0 +1,155 @@
+"""Render a simulated push of one plan segment, both cars driven by MPPI controllers in one process.
+
+    python -m services.render_push [--scenario scenarios/case1.toml] [--out push.mp4]
+
+Plans the scenario (``carpush_common.pipeline.make_plan``), puts the cars on the chosen segment's
+contacts, and drives each car with its own :class:`~carpush_common.control.CarController`
+(reference: its contact riding on the planned object motion; formation: the other cars' poses)
+for the segment's duration plus ``--settle`` seconds, rendering the MuJoCo world offscreen.
+Prints the final object error against the segment's end pose. Exit status 0 on a finished run,
+1 when the object ends more than ``--tolerance`` metres from its planned end pose, 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="carpush render-push",
+        description="Render a two-car MPPI push of one plan segment to a video.",
+    )
+    p.add_argument("--scenario", default="scenarios/case1.toml", help="scenario TOML file")
+    p.add_argument("--segment", type=int, default=0, help="plan segment index (default 0)")
+    p.add_argument("--out", default="push.mp4", help="video file (.mp4 or .gif)")
+    p.add_argument("--no-video", action="store_true", help="simulate and report only")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--settle", type=float, default=0.5, help="s simulated after the segment ends")
+    p.add_argument("--seed", type=int, default=0, help="simulator and controller seed")
+    p.add_argument("--samples", type=int, default=None, help="MPPI samples (default MppiParams)")
+    p.add_argument(
+        "--tolerance", type=float, default=0.1, help="m, final object error counted as success"
+    )
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+
+    import dataclasses
+
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(1)
+
+    from carpush_common.config import MppiParams, SimParams, load_scenario
+    from carpush_common.control import CarController, SegmentReference, formation_offsets
+    from carpush_common.errors import CarpushError
+    from carpush_common.geometry import relative
+    from carpush_common.pipeline import make_plan
+    from carpush_common.sim import Simulator, car_poses_for_contacts
+
+    try:
+        scenario = load_scenario(args.scenario)
+        plan = make_plan(scenario)
+    except CarpushError as err:
+        print(f"render-push: {err}", file=sys.stderr)
+        return 2
+    if not 0 <= args.segment < len(plan.segments):
+        print(
+            f"render-push: --segment {args.segment} out of range (plan has "
+            f"{len(plan.segments)} segments)",
+            file=sys.stderr,
+        )
+        return 2
+    seg = plan.segments[args.segment]
+    car = scenario.robots.car
+    n = scenario.robots.count
+    contacts = sorted(seg.contacts, key=lambda c: c.robot)
+    if len(contacts) != n:
+        print(f"render-push: segment has {len(contacts)} contacts for {n} cars", file=sys.stderr)
+        return 2
+
+    params = MppiParams()
+    if args.samples is not None:
+        params = dataclasses.replace(params, num_samples=args.samples)
+    sim_params = SimParams()
+    if abs(sim_params.control_period - params.dt) > 1e-9:
+        params = dataclasses.replace(params, dt=sim_params.control_period)
+    sim = Simulator(scenario, sim_params)
+    sim.reset(args.seed, car_poses_for_contacts(contacts, seg.start_pose, car), seg.start_pose)
+    refs = [SegmentReference(seg, c, car) for c in contacts]
+    ctls = [CarController(car, params, seed=args.seed * 1000 + i) for i in range(n)]
+    for i, ctl in enumerate(ctls):
+        ctl.set_reference(refs[i], formation_offsets(contacts, car, i))
+
+    video = None if args.no_video else _open_video(sim, Path(args.out), args)
+    control_s: list[float] = []
+    max_gap = 0.0
+    try:
+        while sim.time < seg.duration + args.settle:
+            t = sim.time
+            poses = sim.car_poses()
+            others = {j: tuple(poses[j]) for j in range(n)}
+            cmds = []
+            for i, ctl in enumerate(ctls):
+                t0 = time.perf_counter()
+                cmds.append(ctl.command(poses[i], t, {j: p for j, p in others.items() if j != i}))
+                control_s.append(time.perf_counter() - t0)
+            sim.step(cmds)
+            obj = sim.object_pose()
+            poses = sim.car_poses()
+            if sim.time <= seg.duration:
+                for i, c in enumerate(contacts):
+                    gap = relative(obj, poses[i])[0] - c.car_pose_in_object(car)[0]
+                    max_gap = max(max_gap, abs(gap))
+            if video is not None:
+                video.add_frame()
+    finally:
+        if video is not None:
+            video.close()
+
+    obj = sim.object_pose()
+    end = seg.end_pose
+    err_xy = math.hypot(obj[0] - end[0], obj[1] - end[1])
+    err_th = abs(math.remainder(obj[2] - end[2], 2 * math.pi))
+    print(
+        f"{scenario.name} segment {args.segment} ({seg.kind}, {seg.length:.2f} m, "
+        f"{seg.duration:.1f} s): final object error {err_xy * 100:.1f} cm, "
+        f"{math.degrees(err_th):.2f} deg; largest bumper gap {max_gap * 1000:.1f} mm; "
+        f"MPPI {params.num_samples} samples, median {np.median(control_s) * 1e3:.2f} ms per car step"
+    )
+    if video is not None:
+        print(f"video: {args.out}")
+    return 0 if err_xy <= args.tolerance else 1
+
+
+def _open_video(sim: object, path: Path, args: argparse.Namespace) -> _Video:
+    return _Video(sim, path, args.width, args.height)
+
+
+class _Video:
+    """Frames of the simulator's offscreen renderer written to ``path`` (placeholder adapter)."""
+
+    def __init__(self, sim: object, path: Path, width: int, height: int) -> None:
+        raise NotImplementedError("the simulator's renderer is not available yet")
+
+    def add_frame(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+
+if __name__ == "__main__":
+    sys.exit(main())
