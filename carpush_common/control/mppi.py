@@ -59,13 +59,17 @@ def interpolation_basis(steps: int, knots: int) -> Tensor | None:
 
 
 class HorizonMPPI(MPPI):
-    """pytorch_mppi's MPPI with these changes: the rollout is one call ``horizon_cost(state (nx,),
-    actions (K, T, nu)) -> cost (K,)`` over the whole horizon (when given; the sampled states
-    are then not kept, ``self.states`` is None), and
-    the noise comes from its own seeded ``generator``, so controllers in one process do not share
-    (or perturb) torch's global random stream; with ``noise_basis`` (T, n) the perturbations are
-    white noise on n knots interpolated over the horizon (smooth controls, as in KMPPI); its
-    control cost is scaled by ``control_cost``."""
+    """pytorch_mppi's MPPI with four changes.
+
+    - ``horizon_cost(state (nx,), actions (K, T, nu)) -> cost (K,)``, when given, replaces the
+      per-step rollout loop with one call over the whole horizon (the sampled states are then not
+      kept: ``self.states`` is None).
+    - The noise comes from its own seeded ``generator``, so controllers in one process neither
+      share nor perturb torch's global random stream.
+    - With ``noise_basis`` (T, n) the perturbations are white noise on n knots, linearly
+      interpolated over the horizon: smooth control sequences, as in KMPPI.
+    - Its control cost ``lambda U^T Sigma^-1 noise`` is scaled by ``control_cost``.
+    """
 
     def __init__(
         self,
