@@ -17,6 +17,7 @@ and a token query never matches data. Strings only: nothing here imports zenoh.
 | ``carpush/<fleet>/mission`` | MissionRequest (query) / MissionStatus (reply) | coordinator |
 | ``carpush/<fleet>/mission/status`` | MissionStatus | coordinator |
 | ``carpush/<fleet>/sim/reset`` | ResetRequest (query) / Ack (reply) | sim |
+| ``carpush/<fleet>/sim/stats`` | query / SimStats (reply) | sim |
 | ``carpush-alive/<fleet>/car/<id>``, ``.../sim``, ``.../coordinator`` | liveliness | each |
 """
 
@@ -107,6 +108,10 @@ def mission_status(fleet: str) -> str:
 
 def sim_reset(fleet: str) -> str:
     return f"{fleet_root(fleet)}/sim/reset"
+
+
+def sim_stats(fleet: str) -> str:
+    return f"{fleet_root(fleet)}/sim/stats"
 
 
 def alive_root(fleet: str) -> str:

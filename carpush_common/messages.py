@@ -485,7 +485,8 @@ class MissionRequest(Message):
 
     ``goal``: the object's goal pose (m, m, rad); None uses the scenario's goal. ``feedback``:
     replan from the measured object pose when it drifts; None uses the coordinator's default.
-    ``seed``: seeds the cars' controllers for the mission.
+    ``seed``: seeds the cars' controllers for the mission. ``epoch``: the coordinator waits
+    until it sees the simulator's clock at this reset count or later (after a trial's reset).
     """
 
     TAG: ClassVar[str] = "mission_request"
@@ -493,6 +494,7 @@ class MissionRequest(Message):
     goal: Pose | None = None
     feedback: bool | None = None
     seed: int = 0
+    epoch: int = 0
 
     @classmethod
     def _from_wire(cls, m: Mapping[str, Any]) -> MissionRequest:
@@ -502,6 +504,7 @@ class MissionRequest(Message):
             goal=None if m["goal"] is None else _pose(g, "goal", m["goal"]),
             feedback=None if m["feedback"] is None else _bool(g, "feedback", m["feedback"]),
             seed=_int(g, "seed", m["seed"], 0, (1 << 32) - 1),
+            epoch=_int(g, "epoch", m["epoch"], 0, MAX_TICK),
         )
 
 
@@ -576,7 +579,9 @@ class MissionStatus(Message):
 class ClockTick(Message):
     """The simulator finished publishing the states of ``tick`` at time ``t`` (sim -> all).
 
-    ``period``: control period (s). ``mode``: "lockstep" or "realtime".
+    ``period``: control period (s). ``mode``: "lockstep" or "realtime". ``epoch``: how many
+    resets the sim has served (0 before the first), so that a state can be told apart from a
+    previous trial's.
     """
 
     TAG: ClassVar[str] = "clock_tick"
@@ -584,6 +589,7 @@ class ClockTick(Message):
     t: float
     period: float
     mode: str
+    epoch: int = 0
 
     @classmethod
     def _from_wire(cls, m: Mapping[str, Any]) -> ClockTick:
@@ -593,6 +599,7 @@ class ClockTick(Message):
             t=_float(g, "t", m["t"], 0.0, MAX_TIME),
             period=_float(g, "period", m["period"], 1e-4, 10.0),
             mode=_choice(g, "mode", m["mode"], CLOCK_MODES),
+            epoch=_int(g, "epoch", m["epoch"], 0, MAX_TICK),
         )
 
 
@@ -649,13 +656,12 @@ class EmergencyStop(Message):
 class ResetRequest(Message):
     """Reset the simulated world for a trial (query to the sim).
 
-    ``seed``: trial seed; ``perturb``: apply the trial noise (initial poses, friction) for that
-    seed. ``car_poses``: (N, 3) rear-axle start poses (m, m, rad), or empty for the sim's default.
+    ``seed``: trial seed; it draws the sim's configured trial noise (initial poses, friction).
+    ``car_poses``: (N, 3) rear-axle start poses (m, m, rad), or empty for the sim's default.
     """
 
     TAG: ClassVar[str] = "reset_request"
     seed: int
-    perturb: bool
     car_poses: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def __post_init__(self) -> None:
@@ -663,31 +669,67 @@ class ResetRequest(Message):
         object.__setattr__(self, "car_poses", poses)
 
     def _to_wire(self) -> dict[str, Any]:
-        return {
-            "seed": self.seed,
-            "perturb": self.perturb,
-            "car_poses": _pack_array(self.car_poses, 3),
-        }
+        return {"seed": self.seed, "car_poses": _pack_array(self.car_poses, 3)}
 
     @classmethod
     def _from_wire(cls, m: Mapping[str, Any]) -> ResetRequest:
         g = cls.TAG
         poses = _array(g, "car_poses", m["car_poses"], 3, MAX_CARS)
         _check_poses(g, "car_poses", poses)
-        return cls(
-            seed=_int(g, "seed", m["seed"], 0, (1 << 32) - 1),
-            perturb=_bool(g, "perturb", m["perturb"]),
-            car_poses=poses,
-        )
+        return cls(seed=_int(g, "seed", m["seed"], 0, (1 << 32) - 1), car_poses=poses)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, ResetRequest):
             return NotImplemented
-        return (self.seed, self.perturb) == (other.seed, other.perturb) and np.array_equal(
-            self.car_poses, other.car_poses
-        )
+        return self.seed == other.seed and np.array_equal(self.car_poses, other.car_poses)
 
     __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(frozen=True)
+class SimStats(Message):
+    """The simulator's timing since its last reset (reply to a query on ``sim/stats``).
+
+    ``steps``: control periods stepped; ``sim_s`` / ``wall_s``: simulated and wall time (s) spent
+    stepping since the first step; ``on_time``: car commands that answered their tick before the
+    next step; ``missed``: live cars' ticks stepped without that tick's command (lockstep: after
+    the timeout; real time: at the deadline); ``stale_steps``: car-steps driven at zero speed by
+    the watchdog; ``latency_*_ms``: state publication to command arrival (ms); ``overruns``: real-time
+    periods that started late by more than one period; ``mu_ground``: the trial's object-floor
+    friction after noise.
+    """
+
+    TAG: ClassVar[str] = "sim_stats"
+    mode: str
+    steps: int
+    sim_s: float
+    wall_s: float
+    on_time: int
+    missed: int
+    stale_steps: int
+    latency_p50_ms: float
+    latency_p99_ms: float
+    latency_max_ms: float
+    overruns: int
+    mu_ground: float
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> SimStats:
+        g = cls.TAG
+        return cls(
+            mode=_choice(g, "mode", m["mode"], CLOCK_MODES),
+            steps=_int(g, "steps", m["steps"], 0, MAX_TICK),
+            sim_s=_float(g, "sim_s", m["sim_s"], 0.0, MAX_TIME),
+            wall_s=_float(g, "wall_s", m["wall_s"], 0.0, MAX_TIME),
+            on_time=_int(g, "on_time", m["on_time"], 0, MAX_TICK),
+            missed=_int(g, "missed", m["missed"], 0, MAX_TICK),
+            stale_steps=_int(g, "stale_steps", m["stale_steps"], 0, MAX_TICK),
+            latency_p50_ms=_float(g, "latency_p50_ms", m["latency_p50_ms"], 0.0, 1e7),
+            latency_p99_ms=_float(g, "latency_p99_ms", m["latency_p99_ms"], 0.0, 1e7),
+            latency_max_ms=_float(g, "latency_max_ms", m["latency_max_ms"], 0.0, 1e7),
+            overruns=_int(g, "overruns", m["overruns"], 0, MAX_TICK),
+            mu_ground=_float(g, "mu_ground", m["mu_ground"], 0.0, 100.0),
+        )
 
 
 @dataclass(frozen=True)
@@ -718,6 +760,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         TickAck,
         EmergencyStop,
         ResetRequest,
+        SimStats,
         Ack,
     )
 }

@@ -2,8 +2,9 @@
 
 A mission runs the plan's segments as *legs*: maximal runs of consecutive segments with the same
 contacts. For each leg the cars first get to their contact poses (``positioning`` for the first
-leg, ``repositioning`` between legs: back away, drive to a pre-contact pose with the repositioning
-planner (CL-CBS), approach straight), then push (``pushing``: every car's reference is its rear
+leg, ``repositioning`` between legs: the repositioning planner (CL-CBS) backs the cars away,
+drives them to their new contacts and straight in; a car close behind its contact just drives
+straight in), then push (``pushing``: every car's reference is its rear
 axle riding rigidly with the object along the leg's planned path). After the last leg and a
 settling time the mission is ``done``; anything that goes wrong makes it ``failed`` with a reason.
 
@@ -42,8 +43,9 @@ from carpush_common.geometry import (
 )
 from carpush_common.plan import Contact, Plan, Segment
 
-# a repositioning planner: (object pose, starts (N, 3), goals (N, 3)) -> per car
-# (times (K,) from 0, poses (K, 3), signed speeds (K,)); raises CarpushError when it cannot
+# a repositioning planner: (object pose, starts (N, 3), contact goals (N, 3)) -> per car
+# (times (K,) from 0, poses (K, 3) ending at the goal, signed speeds (K,) of the motion from each
+# sample to the next); raises CarpushError when it cannot
 RepositionFn = Callable[
     [Pose, FloatArray, FloatArray], list[tuple[FloatArray, FloatArray, FloatArray]]
 ]
@@ -56,7 +58,6 @@ class MissionParams:
     dt: float = 0.05  # spacing of reference samples
     lead_time: float = 0.0  # a new reference starts this long after the tick that made it
     approach_speed: float = 0.15  # m/s, backing away and the straight approach to a contact
-    standoff: float = 0.12  # pre-contact poses lie this far behind the contact poses
     position_tolerance: float = 0.04  # a car is at its contact pose within this distance
     heading_tolerance: float = 0.08  # ... and this heading error
     approach_lateral_max: float = 0.06  # straight approach allowed up to this lateral offset
@@ -76,7 +77,6 @@ class MissionParams:
         for name in (
             "dt",
             "approach_speed",
-            "standoff",
             "position_tolerance",
             "heading_tolerance",
             "approach_distance_max",
@@ -221,14 +221,19 @@ def sample_reference(
     return pose, float(speeds[j] + a * (speeds[j + 1] - speeds[j]))
 
 
-def path_curvatures(poses: FloatArray) -> FloatArray:
-    """Curvature dtheta/ds (1/m) at each pose of a sampled path (K, 3), ds unsigned."""
+def path_curvatures(poses: FloatArray, speeds: FloatArray | None = None) -> FloatArray:
+    """Curvature dtheta/ds (1/m, positive turning left when driving forwards) at each pose of a
+    sampled path (K, 3). ``ds`` is signed by the sign of ``speeds`` (K,) when given, so that a
+    car reversing along the path steers with ``atan(wheelbase * curvature)`` as well."""
     n = len(poses)
     if n < 2:
         return np.zeros(n)
     steps = np.hypot(np.diff(poses[:, 0]), np.diff(poses[:, 1]))
+    if speeds is not None:
+        sign = np.where(np.asarray(speeds, dtype=float)[:-1] < 0.0, -1.0, 1.0)
+        steps = steps * sign
     dth = np.diff(np.unwrap(poses[:, 2]))
-    k_mid = np.where(steps > 1e-9, dth / np.maximum(steps, 1e-12), 0.0)
+    k_mid = np.where(np.abs(steps) > 1e-9, dth / np.where(np.abs(steps) > 1e-9, steps, 1.0), 0.0)
     curv = np.empty(n)
     curv[0], curv[-1] = k_mid[0], k_mid[-1]
     curv[1:-1] = 0.5 * (k_mid[1:] + k_mid[:-1])
@@ -390,7 +395,7 @@ class Mission:
             times=np.asarray(times, dtype=float),
             poses=np.asarray(poses, dtype=float),
             speeds=np.asarray(speeds, dtype=float),
-            curvatures=path_curvatures(np.asarray(poses, dtype=float)),
+            curvatures=path_curvatures(np.asarray(poses, dtype=float), np.asarray(speeds)),
             formation=np.zeros((0, 4)) if formation is None else formation,
         )
 
@@ -441,34 +446,21 @@ class Mission:
     def _planned_reposition(
         self, obs: Observation, cars: FloatArray, targets: FloatArray, t0: float, phase: str
     ) -> list[CarReference]:
-        """Back away, the repositioning planner's paths to pre-contact poses, approach."""
-        p = self.params
-        backed = np.empty_like(cars)
-        pre = np.empty_like(targets)
-        for i in range(self.n_cars):
-            x, y, th = cars[i]
-            backed[i] = (x - p.standoff * math.cos(th), y - p.standoff * math.sin(th), th)
-            gx, gy, gth = targets[i]
-            pre[i] = (gx - p.standoff * math.cos(gth), gy - p.standoff * math.sin(gth), gth)
-        paths = self._reposition(obs.object_pose, backed, pre)
+        """The repositioning planner's paths from the cars' poses to their contact poses (it
+        backs cars out of contact and drives them straight in itself)."""
+        paths = self._reposition(obs.object_pose, cars.copy(), targets.copy())
         if len(paths) != self.n_cars:
             raise CarpushError(f"repositioning returned {len(paths)} paths for {self.n_cars} cars")
-        # everyone backs away together, then the planner's paths start together, then approach
-        back = [
-            straight_reference(tuple(cars[i]), tuple(backed[i]), -p.approach_speed, t0, p.dt)
-            for i in range(self.n_cars)
-        ]
-        t1 = max(b[0][-1] for b in back) + p.dt
-        t2 = t1 + max(float(path[0][-1]) for path in paths) + p.dt
         refs = []
         for i in range(self.n_cars):
-            times_p, poses_p, speeds_p = (np.asarray(a, dtype=float) for a in paths[i])
-            app = straight_reference(tuple(pre[i]), tuple(targets[i]), p.approach_speed, t2, p.dt)
-            times = np.concatenate([back[i][0], t1 + times_p, app[0][1:]])
-            poses = np.concatenate([back[i][1], poses_p.reshape(-1, 3), app[1][1:]])
-            speeds = np.concatenate([back[i][2], speeds_p, app[2][1:]])
-            keep = np.concatenate([[True], np.diff(times) > 1e-9])
-            refs.append(self._new_ref(i, phase, times[keep], poses[keep], speeds[keep]))
+            times, poses, speeds = (np.asarray(a, dtype=float) for a in paths[i])
+            poses = poses.reshape(-1, 3)
+            if len(times) < 1 or len(poses) != len(times) or len(speeds) != len(times):
+                raise CarpushError(f"repositioning path {i} has inconsistent shapes")
+            end = poses[-1]
+            if self._pose_error(tuple(end), tuple(targets[i]))[0] > self.params.position_tolerance:
+                raise CarpushError(f"repositioning path {i} does not end at its contact pose")
+            refs.append(self._new_ref(i, phase, t0 + times - times[0], poses, speeds))
         return refs
 
     def _update_positioning(self, obs: Observation, cars: FloatArray) -> list[CarReference]:

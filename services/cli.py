@@ -13,6 +13,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "plan": ("services.plan_cmd", "main", "plan a scenario: object path, contacts and forces"),
     "clcbs": ("services.clcbs_cli", "clcbs_main", "solve a CL-CBS benchmark instance (YAML)"),
     "clcbs-check": ("services.clcbs_cli", "check_main", "validate a CL-CBS solution file"),
+    "run": ("services.run", "main", "run a simulated push over Zenoh: all services, trials"),
+    "sim": ("services.sim_service", "main", "fleet service: the MuJoCo world"),
+    "car": ("services.car_service", "main", "fleet service: one car's MPPI controller"),
+    "coordinator": ("services.coordinator", "main", "fleet service: missions, plans, references"),
+    "router": ("services.router", "main", "a Zenoh router for multi-machine fleets"),
 }
 
 

@@ -18,7 +18,6 @@ from carpush_common.geometry import compose, integrate_twist, inverse, relative
 from carpush_common.mission import (
     CarReference,
     Mission,
-    MissionParams,
     Observation,
     initial_car_poses,
     sample_reference,
@@ -157,12 +156,13 @@ def test_two_leg_mission_open_loop_reaches_the_goal() -> None:
     end = plan.segments[-1].end_pose
     assert math.dist(world.object[:2], end[:2]) < 0.01
     assert abs(world.object[2] - end[2]) < 0.01
-    # one repositioning between the legs, from backed-off poses to pre-contact poses
+    # one repositioning between the legs, from the cars' poses to the next contact poses
     assert len(calls) == 1
-    _, _, goals = calls[0]
+    _, starts, goals = calls[0]
     target = np.array([c.car_pose(plan.segments[2].start_pose, CAR) for c in _contacts(0.1, -0.3)])
-    assert np.allclose(goals[:, 2], target[:, 2])
-    assert np.allclose(np.hypot(*(goals[:, :2] - target[:, :2]).T), MissionParams().standoff)
+    assert np.allclose(goals, target)
+    before = np.array([c.car_pose(plan.segments[1].end_pose, CAR) for c in _contacts(0.2, -0.2)])
+    assert np.allclose(starts, before, atol=1e-6)
     assert mission.ref_ids[0] >= 0 and mission.ref_ids[0] != mission.ref_ids[1]
 
 

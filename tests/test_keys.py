@@ -33,6 +33,7 @@ def test_all_keys_are_distinct_and_under_their_roots() -> None:
         keys.mission(fleet),
         keys.mission_status(fleet),
         keys.sim_reset(fleet),
+        keys.sim_stats(fleet),
     ]
     alive = [keys.alive_car(fleet, 1), keys.alive_sim(fleet), keys.alive_coordinator(fleet)]
     assert len(set(data + alive)) == len(data) + len(alive)

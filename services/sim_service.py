@@ -1,0 +1,490 @@
+"""``carpush sim SCENARIO.toml``: the MuJoCo world as a fleet service.
+
+Publishes every car's state, the object's state and a clock tick each control period; applies
+the cars' commands. Two modes:
+
+- lockstep (default): after publishing tick k the sim waits for the coordinator's TickAck for k
+  (so no sim time passes while nobody runs a mission, or while the coordinator plans), then for
+  the tick-k command of every live car (liveliness tokens), at most ``--command-timeout`` wall
+  seconds; a car without one is driven at zero speed for that step. Deterministic for a seed and
+  faster than real time.
+- real time (``--realtime``): one step every period on ``time.monotonic()``, the latest command
+  of each car wins; a command older than ``--watchdog`` seconds means zero speed.
+
+An emergency stop zeroes every command until a reset or a release; in lockstep the sim then
+keeps stepping on its own until every car has stopped. Resets and statistics are served as
+queries (``carpush/<fleet>/sim/reset``, ``.../sim/stats``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from carpush_common import keys
+from carpush_common import messages as msg
+from carpush_common.config import Scenario, SimParams, TrialNoise, load_scenario
+from carpush_common.errors import CarpushError, DecodeError
+from carpush_common.mission import initial_car_poses
+from services import transport
+
+STOPPED_SPEED = 0.02  # m/s: below this every car counts as stopped after an emergency stop
+
+
+@dataclass
+class _Latest:
+    cmd: msg.CarCommand
+    received: float  # time.monotonic()
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    parts = [float(v) for v in text.split(",")]
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers, got {text!r}")
+    return (parts[0], parts[1], parts[2])
+
+
+def add_noise_args(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("trial noise (drawn from the reset seed)")
+    g.add_argument("--noise-object", type=_triple, default=(0.0, 0.0, 0.0), metavar="DX,DY,DTH")
+    g.add_argument("--noise-car", type=_triple, default=(0.0, 0.0, 0.0), metavar="DX,DY,DTH")
+    g.add_argument("--noise-mu-ground", type=float, default=0.0, metavar="REL")
+    g.add_argument("--noise-mu-contact", type=float, default=0.0, metavar="REL")
+
+
+def noise_from_args(args: argparse.Namespace) -> TrialNoise:
+    return TrialNoise(
+        object_pose_std=args.noise_object,
+        car_pose_std=args.noise_car,
+        mu_ground_rel=args.noise_mu_ground,
+        mu_contact_rel=args.noise_mu_contact,
+    )
+
+
+class SimService:
+    """The simulator's zenoh shell; :meth:`run` is the main loop."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: str,
+        scenario: Scenario,
+        params: SimParams,
+        realtime: bool,
+        command_timeout: float,
+        watchdog: float,
+        seed: int,
+        log: logging.Logger,
+    ) -> None:
+        from carpush_common.pipeline import make_plan
+        from carpush_common.sim import Simulator
+
+        self.session = session
+        self.fleet = fleet
+        self.scenario = scenario
+        self.n = scenario.robots.count
+        self.realtime = realtime
+        self.mode = "realtime" if realtime else "lockstep"
+        self.command_timeout = command_timeout
+        self.watchdog = watchdog
+        self.log = log
+        self.sim = Simulator(scenario, params)
+        self.period = params.control_period
+        self.default_poses = initial_car_poses(make_plan(scenario), scenario.robots.car)
+        self.drops = transport.DropCounter(log)
+        self._cv = threading.Condition()
+        self._latest: dict[int, _Latest] = {}
+        self._ack_tick = -1
+        self._estop: msg.EmergencyStop | None = None
+        self.tick = 0
+        self.epoch = -1  # the startup reset makes it 0
+        self._published_at: dict[int, float] = {}
+        self._reset_stats()
+        self.watch = transport.LivelinessWatch(session, fleet, self._on_liveliness)
+        self._pub_state = [
+            session.declare_publisher(keys.car_state(fleet, i)) for i in range(self.n)
+        ]
+        self._pub_object = session.declare_publisher(keys.object_state(fleet))
+        self._pub_clock = session.declare_publisher(
+            keys.clock(fleet), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        self._subs = [
+            session.declare_subscriber(keys.car_cmd_all(fleet), self._on_command),
+            session.declare_subscriber(keys.clock_ack(fleet), self._on_ack),
+            session.declare_subscriber(keys.estop(fleet), self._on_estop),
+        ]
+        self._reset_q = session.declare_queryable(
+            keys.sim_reset(fleet), zenoh.handlers.FifoChannel(16)
+        )
+        self._stats_q = session.declare_queryable(
+            keys.sim_stats(fleet), zenoh.handlers.FifoChannel(16)
+        )
+        self.reset(seed, self.default_poses)
+        self._token = session.liveliness().declare_token(keys.alive_sim(fleet))
+
+    # ---------------------------------------------------------------------------------------
+    # callbacks (zenoh threads)
+
+    def _on_liveliness(self, service: str, alive: bool) -> None:
+        with self._cv:
+            self._cv.notify_all()
+
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        car = keys.car_id_of(self.fleet, str(sample.key_expr))
+        m = self.drops.decode(msg.CarCommand, sample)
+        if m is None:
+            return
+        if car is None or m.car != car or car >= self.n:
+            self.drops.drop(str(sample.key_expr), f"car id {m.car} does not match the key")
+            return
+        now = time.monotonic()
+        with self._cv:
+            self._latest[car] = _Latest(m, now)
+            sent = self._published_at.get(m.tick)
+            if sent is not None and m.tick == self.tick:
+                self._latencies.append(now - sent)
+            self._cv.notify_all()
+
+    def _on_ack(self, sample: zenoh.Sample) -> None:
+        m = self.drops.decode(msg.TickAck, sample)
+        if m is None:
+            return
+        with self._cv:
+            self._ack_tick = max(self._ack_tick, m.tick)
+            self._cv.notify_all()
+
+    def _on_estop(self, sample: zenoh.Sample) -> None:
+        m = self.drops.decode(msg.EmergencyStop, sample)
+        if m is None:
+            return
+        with self._cv:
+            self._estop = m if m.engaged else None
+            self._cv.notify_all()
+        self.log.warning(
+            "emergency stop %s by %s: %s",
+            "engaged" if m.engaged else "released",
+            m.source,
+            m.reason,
+        )
+
+    # ---------------------------------------------------------------------------------------
+    # world
+
+    def reset(self, seed: int, car_poses: np.ndarray) -> None:
+        self.sim.reset(seed, car_poses)
+        with self._cv:
+            self.tick = 0
+            self.epoch += 1
+            self._latest.clear()
+            self._ack_tick = -1
+            self._estop = None
+            self._published_at.clear()
+        self._reset_stats()
+        self.publish()
+
+    def _reset_stats(self) -> None:
+        self._latencies: list[float] = []
+        self._steps = 0
+        self._on_time = 0
+        self._missed = 0
+        self._stale = 0
+        self._overruns = 0
+        self._wall0: float | None = None
+        self._wall_last = 0.0
+
+    def publish(self) -> None:
+        """Publish every state of the current tick, then its clock tick."""
+        t = self.sim.time
+        poses = self.sim.car_poses()
+        speeds = self.sim.car_speeds()
+        steer = self.sim.car_steering()
+        for i in range(self.n):
+            state = msg.CarState(
+                car=i,
+                tick=self.tick,
+                t=t,
+                pose=(float(poses[i, 0]), float(poses[i, 1]), float(poses[i, 2])),
+                speed=float(speeds[i]),
+                steer=float(np.clip(steer[i], -msg.MAX_STEER, msg.MAX_STEER)),
+            )
+            self._pub_state[i].put(state.encode())
+        o = self.sim.object_pose()
+        tw = self.sim.object_twist()
+        self._pub_object.put(
+            msg.ObjectState(
+                tick=self.tick,
+                t=t,
+                pose=(float(o[0]), float(o[1]), float(o[2])),
+                twist=(float(tw[0]), float(tw[1]), float(tw[2])),
+            ).encode()
+        )
+        with self._cv:
+            self._published_at[self.tick] = time.monotonic()
+            self._published_at.pop(self.tick - 50, None)
+        self._pub_clock.put(self.clock_msg(t).encode())
+
+    def clock_msg(self, t: float | None = None) -> msg.ClockTick:
+        return msg.ClockTick(
+            tick=self.tick,
+            t=self.sim.time if t is None else t,
+            period=self.period,
+            mode=self.mode,
+            epoch=self.epoch,
+        )
+
+    def _live_cars(self) -> list[int]:
+        alive = self.watch.alive()
+        return [i for i in range(self.n) if f"car/{i}" in alive]
+
+    def _commands(self, require_tick: int | None) -> np.ndarray:
+        """(N, 2) commands to apply now; zero for stopped, stale or missing ones."""
+        cmds = np.zeros((self.n, 2))
+        now = time.monotonic()
+        car = self.scenario.robots.car
+        with self._cv:
+            if self._estop is not None:
+                return cmds
+            live = set(self._live_cars())
+            for i in range(self.n):
+                latest = self._latest.get(i)
+                fresh = latest is not None and (
+                    latest.cmd.tick == require_tick
+                    if require_tick is not None
+                    else now - latest.received <= self.watchdog
+                )
+                if latest is not None and fresh:
+                    cmds[i] = (
+                        np.clip(latest.cmd.speed, -car.max_speed, car.max_speed),
+                        np.clip(latest.cmd.steer, -car.max_steer, car.max_steer),
+                    )
+                else:
+                    self._stale += 1
+                if i in live:
+                    answered = latest is not None and latest.cmd.tick == self.tick
+                    if answered:
+                        self._on_time += 1
+                    else:
+                        self._missed += 1
+        return cmds
+
+    def step(self, cmds: np.ndarray) -> None:
+        now = time.monotonic()
+        if self._wall0 is None:
+            self._wall0 = now
+        self.sim.step(cmds)
+        self._steps += 1
+        self.tick += 1
+        self.publish()
+        self._wall_last = time.monotonic()
+
+    def stats(self) -> msg.SimStats:
+        with self._cv:
+            lat = np.array(self._latencies) * 1000.0
+        wall = 0.0 if self._wall0 is None else self._wall_last - self._wall0
+        return msg.SimStats(
+            mode=self.mode,
+            steps=self._steps,
+            sim_s=self._steps * self.period,
+            wall_s=wall,
+            on_time=self._on_time,
+            missed=self._missed,
+            stale_steps=self._stale,
+            latency_p50_ms=float(np.percentile(lat, 50)) if lat.size else 0.0,
+            latency_p99_ms=float(np.percentile(lat, 99)) if lat.size else 0.0,
+            latency_max_ms=float(lat.max()) if lat.size else 0.0,
+            overruns=self._overruns,
+            mu_ground=float(self.sim.mu_ground),
+        )
+
+    # ---------------------------------------------------------------------------------------
+    # queries
+
+    def _serve_queries(self) -> None:
+        while True:
+            q = self._reset_q.try_recv()
+            if q is None:
+                break
+            self._serve_reset(q)
+        while True:
+            q = self._stats_q.try_recv()
+            if q is None:
+                break
+            q.reply(keys.sim_stats(self.fleet), self.stats().encode())
+
+    def _serve_reset(self, q: zenoh.Query) -> None:
+        key = keys.sim_reset(self.fleet)
+        try:
+            payload = b"" if q.payload is None else bytes(q.payload.to_bytes())
+            req = msg.ResetRequest.decode(payload)
+            poses = req.car_poses if len(req.car_poses) else self.default_poses
+            self.reset(req.seed, poses)
+        except DecodeError as err:
+            self.drops.drop(key, str(err))
+            q.reply(key, msg.Ack(ok=False, reason=f"malformed reset: {err}").encode())
+            return
+        except CarpushError as err:
+            q.reply(key, msg.Ack(ok=False, reason=f"reset failed: {err}").encode())
+            return
+        self.log.info("reset %d: seed %d, mu_ground %.3f", self.epoch, req.seed, self.sim.mu_ground)
+        q.reply(key, self.clock_msg().encode())
+
+    # ---------------------------------------------------------------------------------------
+    # main loops
+
+    def run(self, stop: transport.StopFlag) -> None:
+        print("READY", flush=True)
+        if self.realtime:
+            self._run_realtime(stop)
+        else:
+            self._run_lockstep(stop)
+
+    def _all_stopped(self) -> bool:
+        return bool(np.all(np.abs(self.sim.car_speeds()) < STOPPED_SPEED))
+
+    def _run_lockstep(self, stop: transport.StopFlag) -> None:
+        republish = time.monotonic() + 0.2
+        while not stop:
+            self._serve_queries()
+            with self._cv:
+                estopped = self._estop is not None
+                acked = self._ack_tick >= self.tick
+            if estopped:
+                if not self._all_stopped():
+                    self.step(np.zeros((self.n, 2)))
+                    continue
+            elif acked:
+                self._wait_commands()
+                self.step(self._commands(require_tick=self.tick))
+                continue
+            # idle: nobody runs a mission; re-announce the tick for late joiners
+            if time.monotonic() >= republish:
+                self.publish()
+                republish = time.monotonic() + 0.2
+            with self._cv:
+                self._cv.wait_for(
+                    lambda: self._ack_tick >= self.tick or self._estop is not None, timeout=0.02
+                )
+
+    def _wait_commands(self) -> None:
+        deadline = time.monotonic() + self.command_timeout
+
+        def answered() -> bool:
+            live = self._live_cars()
+            return self._estop is not None or all(
+                (c := self._latest.get(i)) is not None and c.cmd.tick == self.tick for i in live
+            )
+
+        with self._cv:
+            while not answered():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    live = self._live_cars()
+                    late = [
+                        i
+                        for i in live
+                        if (c := self._latest.get(i)) is None or c.cmd.tick != self.tick
+                    ]
+                    self.log.warning("tick %d: no command from cars %s in time", self.tick, late)
+                    return
+                self._cv.wait(left)
+
+    def _run_realtime(self, stop: transport.StopFlag) -> None:
+        next_t = time.monotonic() + self.period
+        while not stop:
+            self._serve_queries()
+            now = time.monotonic()
+            if now < next_t:
+                stop.event.wait(min(next_t - now, 0.01))
+                continue
+            if now - next_t > self.period:
+                self._overruns += 1
+                next_t = now
+            self.step(self._commands(require_tick=None))
+            next_t += self.period
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self._reset_q.undeclare()
+        self._stats_q.undeclare()
+        self._token.undeclare()
+        self.watch.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="carpush sim", description=__doc__.split("\n\n")[0])
+    parser.add_argument("scenario", type=Path)
+    parser.add_argument("--realtime", action="store_true", help="fixed-rate real-time mode")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first reset")
+    parser.add_argument(
+        "--command-timeout", type=float, default=1.0, help="lockstep wait per tick (wall s)"
+    )
+    parser.add_argument(
+        "--watchdog", type=float, default=0.15, help="real time: older commands mean zero speed (s)"
+    )
+    parser.add_argument("--period", type=float, default=None, help="control period (s)")
+    parser.add_argument("--planar-cars", action="store_true", help="kinematic planar car model")
+    add_noise_args(parser)
+    transport.add_transport_args(parser)
+    parser.add_argument("--verbose", action="store_true")
+    args = parser.parse_args(argv)
+    log = transport.setup_logging("sim", args.verbose)
+    stop = transport.StopFlag().install()
+    try:
+        scenario = load_scenario(args.scenario)
+        params = SimParams(noise=noise_from_args(args), planar_cars=args.planar_cars)
+        if args.period is not None:
+            params = SimParams(
+                noise=params.noise, planar_cars=args.planar_cars, control_period=args.period
+            )
+        cfg = transport.config_from_args(args)
+    except CarpushError as err:
+        log.error("%s", err)
+        return 2
+    with zenoh.open(cfg) as session:
+        try:
+            service = SimService(
+                session,
+                args.fleet,
+                scenario,
+                params,
+                args.realtime,
+                args.command_timeout,
+                args.watchdog,
+                args.seed,
+                log,
+            )
+        except CarpushError as err:
+            log.error("cannot start the simulator: %s", err)
+            return 1
+        try:
+            service.run(stop)
+        except CarpushError as err:
+            log.error("simulation failed: %s", err)
+            return 1
+        finally:
+            st = service.stats()
+            log.info(
+                "%d steps, %.1f sim s in %.1f wall s (%.1fx), missed %d, latency p50 %.2f ms",
+                st.steps,
+                st.sim_s,
+                st.wall_s,
+                st.sim_s / st.wall_s if st.wall_s > 0 else math.nan,
+                st.missed,
+                st.latency_p50_ms,
+            )
+            service.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
