@@ -18,10 +18,24 @@ support spheres collide only through the explicit pairs.
 
 The object rests on a grid of small spheres rather than on its box, because a box on a plane
 touches at its four bottom corners: that support resists rotation about twice as much as the
-uniform pressure the planner assumes (``../shared/reference/mechanics.md``). Its joints are slide
-x, y, z and a yaw hinge: it cannot pitch or roll, so all spheres sink equally and carry equal
-load. (A free box rocks between the sphere rows when pushed at bumper height at this time step;
-the real box, pushed at 0.06 m with mu_ground * 0.06 < half its depth, does not tip.)
+uniform pressure the planner assumes (``../shared/reference/mechanics.md``). Each sphere sits on
+its own light "foot" body, a vertical slide joint with a stiff, heavily damped spring (static
+deflection 2 mm). The springs fix each sphere's share of the weight. Without them, MuJoCo's
+constraint solver shifts the normal load of parallel contacts on one rigid body towards the
+fastest-sliding ones (measured: all load on the four outermost spheres when the object spins,
+1.85 m_max instead of m_max), because the solver is free to split the load between redundant
+contacts. The object's joints are slide x, y, z and a yaw hinge: it cannot pitch or roll (the
+real box, pushed at about 0.06 m height with mu_ground * 0.06 < half its depth, does not tip).
+
+The support friction rows use a weak reference damping (``solreffriction = (-0.01, -10)``, i.e.
+10 1/s instead of about 100 1/s from the default solref). With the default, sliding makes
+MuJoCo's soft elliptic cone push the contacts apart (the normal reference grows with
+mu * damping * slip speed): the spheres hop, the friction force chatters by about +/-5 m/s^2 on
+the object, the bumpers lose contact for 2 of every 7 steps and slide along the face (measured:
+about 5 mm/s of lateral slip at a tangential load of a tenth of the friction limit). The weak
+damping makes sliding smooth; the price is a slower stop from low speeds (a box released at
+0.3 m/s slides about 2.7 cm instead of 1.1 cm) and a slow creep below the friction limit (about
+3 mm/s at 0.9 f_max).
 """
 
 from __future__ import annotations
@@ -45,6 +59,10 @@ _STEER_KV = 0.5  # N m s/rad, steering servo damping
 _STEER_ARMATURE = 0.01  # kg m^2, reflected servo inertia
 _WHEEL_ARMATURE = 1e-4  # kg m^2
 _SUPPORT_RADIUS = 0.005  # m
+_FOOT_MASS_FRACTION = 0.4  # share of the object's mass carried by the support feet
+_FOOT_DEFLECTION = 0.002  # m, static compression of each foot spring
+_FOOT_DAMPING_RATIO = 10.0  # foot spring damping, relative to critical for its load
+_SUPPORT_FRICTION_DAMPING = 10.0  # 1/s, reference damping of the support friction rows
 _OBSTACLE_HEIGHT = 0.3  # m
 _WALL_THICKNESS = 0.05  # m
 _WALL_HEIGHT = 0.2  # m
@@ -234,12 +252,19 @@ def build_mjcf(scenario: Scenario, params: SimParams) -> tuple[str, WorldNames]:
         tendons.extend(t)
 
     grid = support_grid(sx, sy, params)
-    ixx = obj.mass * (sy**2 + sz**2) / 12
-    iyy = obj.mass * (sx**2 + sz**2) / 12
-    izz = obj.mass * (sx**2 + sy**2) / 12
+    n_feet = len(grid)
+    foot_mass = _FOOT_MASS_FRACTION * obj.mass / n_feet
+    body_mass = obj.mass - n_feet * foot_mass
+    spring = (body_mass * GRAVITY / n_feet) / _FOOT_DEFLECTION
+    damping = _FOOT_DAMPING_RATIO * 2.0 * math.sqrt(spring * body_mass / n_feet)
+    # Yaw inertia of the whole object is the box's; the feet carry their point-mass share.
+    izz = obj.mass * (sx**2 + sy**2) / 12 - foot_mass * sum(x * x + y * y for x, y in grid)
     support = "".join(
+        f'<body name="foot{k}" pos="{_vec(x, y, -sz / 2 + _SUPPORT_RADIUS)}">'
+        f'<joint name="foot{k}_z" type="slide" axis="0 0 1" stiffness="{_f(spring)}" '
+        f'damping="{_f(damping)}" springref="{_f(-_FOOT_DEFLECTION)}"/>'
         f'<geom name="support{k}" type="sphere" size="{_f(_SUPPORT_RADIUS)}" '
-        f'pos="{_vec(x, y, -sz / 2 + _SUPPORT_RADIUS)}" mass="0" {_NO_COLLIDE} group="3"/>'
+        f'mass="{_f(foot_mass)}" {_NO_COLLIDE} group="3"/></body>'
         for k, (x, y) in enumerate(grid)
     )
     obj_body = f"""
@@ -248,7 +273,7 @@ def build_mjcf(scenario: Scenario, params: SimParams) -> tuple[str, WorldNames]:
       <joint name="object_y" type="slide" axis="0 1 0"/>
       <joint name="object_z" type="slide" axis="0 0 1"/>
       <joint name="object_yaw" type="hinge" axis="0 0 1"/>
-      <inertial pos="0 0 0" mass="{_f(obj.mass)}" diaginertia="{_vec(ixx, iyy, izz)}"/>
+      <inertial pos="0 0 0" mass="{_f(body_mass)}" diaginertia="{_vec(izz, izz, izz)}"/>
       <geom name="object_box" type="box" size="{_vec(sx / 2, sy / 2, sz / 2)}" mass="0"
             {_COLLIDE} rgba="0.85 0.75 0.55 1"/>
       {support}
@@ -291,6 +316,7 @@ def build_mjcf(scenario: Scenario, params: SimParams) -> tuple[str, WorldNames]:
         support_pairs.append(f"support_floor{k}")
         pairs.append(
             f'<pair name="support_floor{k}" geom1="support{k}" geom2="floor" condim="3" '
+            f'solreffriction="{_vec(-0.01, -_SUPPORT_FRICTION_DAMPING)}" '
             f'friction="{_friction(mu_g)}"/>'
         )
     bumper_pairs = []
@@ -312,15 +338,19 @@ def build_mjcf(scenario: Scenario, params: SimParams) -> tuple[str, WorldNames]:
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{_f(params.timestep)}" integrator="implicitfast" cone="elliptic"
           impratio="10" gravity="0 0 {_f(-GRAVITY)}"/>
-  <visual><global offwidth="1920" offheight="1080"/></visual>
+  <visual>
+    <global offwidth="1920" offheight="1080"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.35 0.35 0.35" specular="0 0 0"/>
+  </visual>
   <default><geom friction="0.5 0.005 0.0001"/></default>
   <asset>
-    <texture name="grid" type="2d" builtin="checker" rgb1="0.92 0.92 0.92" rgb2="0.82 0.82 0.82"
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.9 0.9 0.9" rgb2="0.75 0.75 0.75"
              width="256" height="256"/>
     <material name="grid" texture="grid" texrepeat="{_vec(span / 0.5, span / 0.5)}"/>
   </asset>
   <worldbody>
-    <light pos="{_vec((xmin + xmax) / 2, (ymin + ymax) / 2, 6)}" dir="0 0 -1" directional="true"/>
+    <light pos="{_vec((xmin + xmax) / 2, (ymin + ymax) / 2, 6)}" dir="0 0 -1" directional="true"
+           diffuse="0.4 0.4 0.4" specular="0 0 0" castshadow="false"/>
     <geom name="floor" type="plane" size="{_vec(span, span, 0.1)}"
           pos="{_vec((xmin + xmax) / 2, (ymin + ymax) / 2, 0)}" material="grid" {_NO_COLLIDE}/>
     {"".join(statics)}

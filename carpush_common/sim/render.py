@@ -1,0 +1,237 @@
+"""Pictures of a :class:`~carpush_common.sim.world.Simulator`: offscreen PNG and video, and the
+interactive MuJoCo viewer.
+
+Offscreen rendering needs an OpenGL backend without a display: ``MUJOCO_GL=egl`` (Mesa's
+llvmpipe through libEGL, picked by default when there is no display, see ``carpush_common.sim``)
+or ``MUJOCO_GL=osmesa`` (Debian's libosmesa6). Video files (.mp4, .gif) need the optional
+``video`` extra (imageio, imageio-ffmpeg); without it, :class:`VideoWriter` can still write
+numbered PNG frames into a folder.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from carpush_common.errors import SimulationError
+from carpush_common.sim.world import Simulator
+
+_FOVY_DEG = 45.0  # MuJoCo's default free-camera field of view
+
+
+class SimRenderer:
+    """Offscreen top-down camera over a simulator, world x to the right and y up in the image.
+
+    ``view_size`` (m) is the height of the visible floor patch; with ``follow_object`` the camera
+    centres on the object every frame, otherwise on ``center`` (world x, y). Use as a context
+    manager or call :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        sim: Simulator,
+        width: int = 640,
+        height: int = 480,
+        view_size: float = 4.0,
+        follow_object: bool = True,
+        center: tuple[float, float] | None = None,
+    ) -> None:
+        if width < 16 or height < 16 or width > 1920 or height > 1080:
+            raise SimulationError(
+                f"image size must be within 16..1920 x 16..1080, got {width}x{height}"
+            )
+        if not (view_size > 0 and math.isfinite(view_size)):
+            raise SimulationError(f"view_size must be positive, got {view_size}")
+        self.sim = sim
+        self.follow_object = follow_object
+        xmin, ymin, xmax, ymax = sim.scenario.bounds
+        self.center = center if center is not None else ((xmin + xmax) / 2, (ymin + ymax) / 2)
+        try:
+            self._renderer = mujoco.Renderer(sim.model, height=height, width=width)
+        except Exception as err:  # GL setup failures come as several exception types
+            raise SimulationError(
+                f"cannot create an offscreen OpenGL context (MUJOCO_GL="
+                f"{os.environ.get('MUJOCO_GL', '')!r}): {err}. Headless: set MUJOCO_GL=egl "
+                "(needs libegl1) or MUJOCO_GL=osmesa (apt-get install libosmesa6) before "
+                "importing carpush_common.sim"
+            ) from err
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        self._camera.elevation = -90.0
+        self._camera.azimuth = 90.0
+        self._camera.distance = view_size / (2.0 * math.tan(math.radians(_FOVY_DEG) / 2))
+        self._closed = False
+
+    def frame(self) -> NDArray[np.uint8]:
+        """The current view, ``(height, width, 3)`` RGB."""
+        if self._closed:
+            raise SimulationError("renderer is closed")
+        if self.follow_object:
+            x, y, _ = self.sim.object_pose()
+        else:
+            x, y = self.center
+        self._camera.lookat[:] = (x, y, 0.0)
+        self._renderer.update_scene(self.sim.data, camera=self._camera)
+        return np.asarray(self._renderer.render(), dtype=np.uint8)
+
+    def save_png(self, path: str | Path) -> Path:
+        """Write the current view to a PNG file and return its path."""
+        return write_png(self.frame(), path)
+
+    def close(self) -> None:
+        """Free the GL context; safe to call twice."""
+        if not self._closed:
+            self._renderer.close()
+            self._closed = True
+
+    def __enter__(self) -> SimRenderer:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def write_png(image: NDArray[np.uint8], path: str | Path) -> Path:
+    """Write an ``(H, W, 3)`` RGB image as PNG (Pillow, which matplotlib already requires)."""
+    from PIL import Image
+
+    p = Path(path)
+    Image.fromarray(np.asarray(image, dtype=np.uint8)).save(p, format="PNG")
+    return p
+
+
+class VideoWriter:
+    """Frames to a video file: ``.mp4`` (H.264 through imageio-ffmpeg) or ``.gif`` (imageio),
+    or, for a path without suffix, numbered PNGs ``frame_00000.png ...`` in that folder.
+
+    ``fps`` is the playback rate (frames per second). Use as a context manager or call
+    :meth:`close`; close is safe to call twice.
+    """
+
+    def __init__(self, path: str | Path, fps: float = 20.0) -> None:
+        if not (fps > 0 and math.isfinite(fps)):
+            raise SimulationError(f"fps must be positive, got {fps}")
+        self.path = Path(path)
+        self.fps = fps
+        self.frames = 0
+        self._writer: Any = None
+        suffix = self.path.suffix.lower()
+        if suffix in (".mp4", ".gif"):
+            try:
+                import imageio.v2 as imageio
+            except ImportError as err:
+                raise SimulationError(
+                    f"writing {suffix} needs imageio (pip install 'carpush[video]'); "
+                    "or give a folder path to write PNG frames"
+                ) from err
+            if suffix == ".mp4":
+                # macro_block_size 1 keeps odd frame sizes; yuv420p plays everywhere.
+                self._writer = imageio.get_writer(
+                    self.path, fps=fps, codec="libx264", macro_block_size=1, pixelformat="yuv420p"
+                )
+            else:
+                self._writer = imageio.get_writer(
+                    self.path, mode="I", duration=1000.0 / fps, loop=0
+                )
+        elif suffix == "":
+            self.path.mkdir(parents=True, exist_ok=True)
+        else:
+            raise SimulationError(f"unsupported video type {suffix!r} (use .mp4, .gif or a folder)")
+        self._closed = False
+
+    def add(self, frame: NDArray[np.uint8]) -> None:
+        """Append one ``(H, W, 3)`` RGB frame."""
+        if self._closed:
+            raise SimulationError("video writer is closed")
+        if self._writer is not None:
+            self._writer.append_data(np.asarray(frame, dtype=np.uint8))
+        else:
+            write_png(frame, self.path / f"frame_{self.frames:05d}.png")
+        self.frames += 1
+
+    def close(self) -> None:
+        if not self._closed:
+            if self._writer is not None:
+                self._writer.close()
+            self._closed = True
+
+    def __enter__(self) -> VideoWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def record_video(
+    sim: Simulator,
+    path: str | Path,
+    controller: Callable[[Simulator], ArrayLike],
+    duration: float,
+    fps: float = 20.0,
+    width: int = 640,
+    height: int = 480,
+    view_size: float = 4.0,
+) -> int:
+    """Run ``sim`` for ``duration`` seconds, asking ``controller(sim)`` for the ``(N, 2)`` commands
+    every control period, and write a top-down video following the object. Returns the number of
+    frames written. The simulator must have been reset.
+    """
+    period = sim.params.control_period
+    every = max(1, round(1.0 / (fps * period)))
+    steps = round(duration / period)
+    with (
+        SimRenderer(sim, width, height, view_size) as renderer,
+        VideoWriter(path, fps=1.0 / (every * period)) as video,
+    ):
+        video.add(renderer.frame())
+        for k in range(1, steps + 1):
+            sim.step(controller(sim))
+            if k % every == 0:
+                video.add(renderer.frame())
+        return video.frames
+
+
+def display_available() -> bool:
+    """True when an X11 or Wayland display is set (needed by the interactive viewer)."""
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def view(sim: Simulator, controller: Callable[[Simulator], ArrayLike] | None = None) -> None:
+    """Open MuJoCo's interactive viewer on ``sim`` and, with a ``controller``, run it in real time
+    until the window is closed. Raises :class:`SimulationError` without a display."""
+    if not display_available():
+        raise SimulationError(
+            "no display: the interactive viewer needs DISPLAY or WAYLAND_DISPLAY; "
+            "use SimRenderer or record_video for headless pictures"
+        )
+    import time
+
+    import mujoco.viewer
+
+    with mujoco.viewer.launch_passive(sim.model, sim.data) as handle:
+        period = sim.params.control_period
+        next_t = time.monotonic()
+        while handle.is_running():
+            if controller is not None:
+                sim.step(controller(sim))
+            handle.sync()
+            next_t += period
+            time.sleep(max(0.0, next_t - time.monotonic()))
