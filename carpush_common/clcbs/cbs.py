@@ -26,8 +26,10 @@ import numpy as np
 from carpush_common.clcbs.collision import (
     Footprint,
     Obstacles,
+    first_hit,
     footprint_boxes,
     motion_free,
+    motion_pose,
     swept_cover,
 )
 from carpush_common.clcbs.config import ClcbsCarConfig, ClcbsSearchParams
@@ -63,9 +65,10 @@ class _Node:
 
 def find_conflict(
     fp: Footprint, paths: Sequence[TimedPath], margin: float
-) -> tuple[int, int, int] | None:
+) -> tuple[int, int, int, float] | None:
     """The first step ``k`` and cars ``(i, j)`` whose swept footprints come within ``margin``
-    (overlap when 0) during step k; None when the paths are conflict-free."""
+    (overlap when 0) during step k, with the fraction of the step up to which they are certified
+    clear; None when the paths are conflict-free."""
     n = len(paths)
     horizon = max((p.arrival for p in paths), default=0)
     reach = 2.0 * fp.reach + margin
@@ -81,8 +84,9 @@ def find_conflict(
                 ):
                     continue
                 obs = Obstacles(np.zeros((0, 3)), np.zeros((0, 5)), None, [mj])
-                if not motion_free(fp, mi, obs, margin):
-                    return (k, i, j)
+                tau = first_hit(fp, mi, obs, margin)
+                if tau is not None:
+                    return (k, i, j, tau)
     return None
 
 
@@ -138,16 +142,19 @@ def check_solvable(
         contact_g = t.standoff_goal is not None
         if not smap.pose_free(t.start, contact_s):
             raise ClcbsError(
-                "no_solution", f"{names[i]}: start {t.start} is in collision with the map"
+                "no_solution",
+                f"{names[i]}: start {t.start} is in collision with the map or out of its bounds",
             )
         if not smap.pose_free(t.goal, contact_g):
             raise ClcbsError(
-                "no_solution", f"{names[i]}: goal {t.goal} is in collision with the map"
+                "no_solution",
+                f"{names[i]}: goal {t.goal} is in collision with the map or out of its bounds",
             )
         for label, p in (("standoff start", t.standoff_start), ("standoff goal", t.standoff_goal)):
             if p is not None and not smap.pose_free(p):
                 raise ClcbsError(
-                    "no_solution", f"{names[i]}: {label} {p} is in collision with the map"
+                    "no_solution",
+                    f"{names[i]}: {label} {p} is in collision with the map or out of its bounds",
                 )
     for label, poses in (("starts", [t.start for t in tasks]), ("goals", [t.goal for t in tasks])):
         boxes = footprint_boxes(fp, np.array(poses))
@@ -283,10 +290,13 @@ def _cbs(
         conflict = find_conflict(fp, node.paths, car.agent_margin)
         if conflict is None:
             return node.paths
-        k, i, j = conflict
+        k, i, j, tau = conflict
         for a, other in ((i, j), (j, i)):
-            region = swept_cover(fp, node.paths[other].motion(k))
-            con = Constraint(a, k, k + car.constraint_extra_steps, region)
+            # the other car's footprints from the moment of contact to the end of the step
+            m = node.paths[other].motion(k)
+            rest = (motion_pose(m, tau), m[1], m[2] * (1.0 - tau))
+            region = swept_cover(fp, rest)
+            con = Constraint(a, k, k + car.constraint_extra_steps, region, tau)
             cons = [list(c) for c in node.constraints]
             cons[a].append(con)
             r = low(a, cons[a])

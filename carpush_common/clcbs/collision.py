@@ -89,16 +89,13 @@ def motion_poses(motion: MotionTuple, taus: FloatArray) -> FloatArray:
     """Poses ``(n, 3)`` of a motion at fractions ``taus`` ``(n,)`` (heading not wrapped)."""
     (x0, y0, th0), kappa, length = motion
     s = np.asarray(taus, dtype=float) * length
+    half = 0.5 * kappa * s
+    # chord form: stable for any curvature, including tiny ones from reconstructed motions
+    chord = s * np.sinc(half / math.pi)
     out = np.empty((s.shape[0], 3))
-    if kappa == 0.0 or length == 0.0:
-        out[:, 0] = x0 + s * math.cos(th0)
-        out[:, 1] = y0 + s * math.sin(th0)
-        out[:, 2] = th0
-    else:
-        th = th0 + kappa * s
-        out[:, 0] = x0 + (np.sin(th) - math.sin(th0)) / kappa
-        out[:, 1] = y0 - (np.cos(th) - math.cos(th0)) / kappa
-        out[:, 2] = th
+    out[:, 0] = x0 + chord * np.cos(th0 + half)
+    out[:, 1] = y0 + chord * np.sin(th0 + half)
+    out[:, 2] = th0 + 2.0 * half
     return out
 
 
@@ -106,14 +103,9 @@ def motion_pose(motion: MotionTuple, tau: float) -> Pose:
     """Pose of a motion at fraction ``tau``."""
     (x0, y0, th0), kappa, length = motion
     s = tau * length
-    if kappa == 0.0 or length == 0.0:
-        return (x0 + s * math.cos(th0), y0 + s * math.sin(th0), th0)
-    th = th0 + kappa * s
-    return (
-        x0 + (math.sin(th) - math.sin(th0)) / kappa,
-        y0 - (math.cos(th) - math.cos(th0)) / kappa,
-        th,
-    )
+    half = 0.5 * kappa * s
+    chord = s * (math.sin(half) / half if abs(half) > 1e-12 else 1.0)
+    return (x0 + chord * math.cos(th0 + half), y0 + chord * math.sin(th0 + half), th0 + 2.0 * half)
 
 
 def motion_speed(fp: Footprint, motion: MotionTuple) -> float:
@@ -345,6 +337,59 @@ def motion_free(
     return True
 
 
+def first_hit(
+    fp: Footprint,
+    motion: MotionTuple,
+    obs: Obstacles,
+    margin: float = 0.0,
+    tol: float = 1e-3,
+    spacing: float = 0.25,
+) -> float | None:
+    """The fraction of the motion up to which it is certified clear of ``obs`` (by more than
+    ``margin``) before the first contact; None when :func:`motion_free` would accept it."""
+    cols = _Columns(fp, motion, obs, margin, margin + float(obs.discs[:, 2].max(initial=0.0)))
+    if cols.n == 0:
+        return None
+    v_max = float(cols.v.max())
+    k = _samples(v_max, spacing) if v_max > 0 else 1
+    taus = np.linspace(0.0, 1.0, k + 1)
+    c = cols.matrix(taus) - cols.margin[None, :]
+    if np.any(c[0] <= 0.0):
+        return 0.0
+    best: float | None = None
+    for i in range(k):
+        if best is not None and taus[i] >= best:
+            break
+        for j in range(cols.n):
+            a, b, ca, cb = taus[i], taus[i + 1], c[i, j], c[i + 1, j]
+            hit = _first_in(cols, j, a, b, ca, cb, tol)
+            if hit is not None and (best is None or hit < best):
+                best = hit
+    return best
+
+
+def _first_in(
+    cols: _Columns, j: int, a: float, b: float, ca: float, cb: float, tol: float
+) -> float | None:
+    """Left-most point of [a, b] from which column ``j`` is no longer certified clear."""
+    v = cols.v[j]
+    m = cols.margin[j]
+    stack = [(a, b, ca, cb)]
+    while stack:
+        a, b, ca, cb = stack.pop()
+        if ca <= 0.0:
+            return a
+        if ca + cb > v * (b - a):
+            continue
+        if v * (b - a) < tol:
+            return a
+        mid = 0.5 * (a + b)
+        cm = cols.value(mid, j) - m
+        stack.append((mid, b, cm, cb))  # the right half after the left one
+        stack.append((a, mid, ca, cm))
+    return None
+
+
 def _refine(cols: _Columns, j: int, a: float, b: float, ca: float, cb: float, tol: float) -> bool:
     v = cols.v[j]
     m = cols.margin[j]
@@ -471,6 +516,7 @@ __all__ = [
     "box_bounds_clearance",
     "box_box_clearance",
     "box_disc_clearance",
+    "first_hit",
     "footprint_boxes",
     "motion_free",
     "motion_overlap",

@@ -32,6 +32,7 @@ from carpush_common.clcbs.collision import (
     box_disc_clearance,
     footprint_boxes,
     motion_free,
+    motion_pose,
     motion_poses,
     point_bounds_clearance,
 )
@@ -41,6 +42,7 @@ from carpush_common.clcbs.reeds_shepp import reeds_shepp_shortest
 from carpush_common.dubins import dubins_shortest
 from carpush_common.geometry import Pose, compose, wrap_angle
 
+_NO_DISCS = np.zeros((0, 3))
 _SAMPLES = 8  # samples per primitive for the vectorised first pass of the swept check
 CONTACT_TOLERANCE = 0.005  # m a bumper may press into a touchable box at the ends of a path
 
@@ -251,34 +253,141 @@ class DynamicContext:
         last_c = max((c.last for c in self.constraints), default=0)
         last_o = max((p.arrival for p in self.others), default=0)
         self.horizon = max(last_c, last_o)
-        self._cache: dict[int, Obstacles | None] = {}
+        self._cache: dict[int, tuple[Obstacles, list[tuple[float, float, float]]] | None] = {}
+        self._partial: dict[int, list[Constraint]] = {}
+        for c in self.constraints:
+            if c.tau > 0.0:
+                self._partial.setdefault(c.first, []).append(c)
         self.empty = not self.constraints and not self.others
 
     def obstacles(self, k: int) -> Obstacles | None:
         """What step ``k`` (motion from step k-1 to k) must keep clear of; None if nothing."""
+        entry = self._step(k)
+        return entry[0] if entry is not None else None
+
+    def _step(self, k: int) -> tuple[Obstacles, list[tuple[float, float, float]]] | None:
         kk = min(k, self.horizon + 1)
         if kk in self._cache:
             return self._cache[kk]
-        boxes = [c.boxes for c in self.constraints if c.first <= kk <= c.last]
+        boxes = [
+            c.boxes
+            for c in self.constraints
+            if (c.first < kk <= c.last) or (c.first == kk and c.tau <= 0.0)
+        ]
         movers = []
         for p in self.others:
             if p.arrival < kk:
                 boxes.append(footprint_boxes(self.fp, np.array([p.poses[-1]])))
             else:
                 movers.append(p.motion(kk))
+        entry: tuple[Obstacles, list[tuple[float, float, float]]] | None
         if not boxes and not movers:
-            obs = None
+            entry = None
         else:
             allb = np.concatenate(boxes, axis=0) if boxes else np.zeros((0, 5))
-            obs = Obstacles(np.zeros((0, 3)), allb, None, movers, None)
-        self._cache[kk] = obs
-        return obs
+            # bounding circles (centre, radius) of everything, for a quick distance test
+            circles = [(float(b[0]), float(b[1]), math.hypot(b[3], b[4])) for b in allb]
+            circles += [(m[0][0], m[0][1], abs(m[2]) + self.fp.reach) for m in movers]
+            entry = (Obstacles(np.zeros((0, 3)), allb, None, movers, None), circles)
+        self._cache[kk] = entry
+        return entry
+
+    def _step_all(self, k: int) -> tuple[Obstacles, list[tuple[float, float, float]]] | None:
+        """:meth:`_step` with the constraints that start within step ``k`` counted for the
+        whole step (a superset, for the vectorised first pass)."""
+        partial = self._partial.get(k)
+        if not partial:
+            return self._step(k)
+        key = -k
+        if key in self._cache:
+            return self._cache[key]
+        base = self._step(k)
+        extra = np.concatenate([c.boxes for c in partial], axis=0)
+        circles = [(float(b[0]), float(b[1]), math.hypot(b[3], b[4])) for b in extra]
+        if base is None:
+            obs = Obstacles(np.zeros((0, 3)), extra, None, (), None)
+            entry = (obs, circles)
+        else:
+            o, c0 = base
+            obs = Obstacles(
+                np.zeros((0, 3)), np.concatenate([o.boxes, extra]), None, o.movers, None
+            )
+            entry = (obs, c0 + circles)
+        self._cache[key] = entry
+        return entry
 
     def free(self, motion: MotionTuple, k: int) -> bool:
-        obs = self.obstacles(k)
-        if obs is None:
+        x, y = motion[0][0], motion[0][1]
+        reach = abs(motion[2]) + self.fp.reach + self.margin
+        for c in self._partial.get(k, ()):
+            # a constraint that starts within the step: only the rest of the motion counts
+            rest = (motion_pose(motion, c.tau), motion[1], motion[2] * (1.0 - c.tau))
+            if not motion_free(self.fp, rest, Obstacles(_NO_DISCS, c.boxes), self.margin, self.tol):
+                return False
+        entry = self._step(k)
+        if entry is None:
             return True
-        return motion_free(self.fp, motion, obs, self.margin, self.tol)
+        obs, circles = entry
+        for cx, cy, r in circles:
+            if (cx - x) ** 2 + (cy - y) ** 2 <= (reach + r) ** 2:
+                return motion_free(self.fp, motion, obs, self.margin, self.tol)
+        return True
+
+    def free_all(
+        self,
+        pose: Pose,
+        k: int,
+        motions: Sequence[tuple[float, float]],
+        local: np.ndarray,
+        v: np.ndarray,
+    ) -> list[bool]:
+        """:meth:`free` for several motions from one ``pose`` at step ``k`` at once.
+
+        ``local`` ``(P, K+1, 3)``: the motions' poses at ``K+1`` evenly spaced fractions in the
+        frame of their start; ``v`` ``(P,)`` their Lipschitz constants. A first vectorised pass
+        certifies most motions; the others go through :meth:`free`."""
+        entry = self._step_all(k)
+        if entry is None:
+            return [True] * len(motions)
+        obs, circles = entry
+        x, y = pose[0], pose[1]
+        reach = float(np.max(np.abs([ll for _, ll in motions]))) + self.fp.reach + self.margin
+        if not any((cx - x) ** 2 + (cy - y) ** 2 <= (reach + r) ** 2 for cx, cy, r in circles):
+            return [True] * len(motions)
+        c, s_ = math.cos(pose[2]), math.sin(pose[2])
+        world = np.empty_like(local)
+        world[..., 0] = x + c * local[..., 0] - s_ * local[..., 1]
+        world[..., 1] = y + s_ * local[..., 0] + c * local[..., 1]
+        world[..., 2] = pose[2] + local[..., 2]
+        own = footprint_boxes(self.fp, world)  # (P, K+1, 5)
+        n_s = local.shape[1]
+        taus = np.linspace(0.0, 1.0, n_s)
+        parts = []
+        vs = []
+        if obs.boxes.shape[0]:
+            parts.append(box_box_clearance(own[..., None, :], obs.boxes))
+            vs.append(np.broadcast_to(v[:, None], (len(motions), obs.boxes.shape[0])))
+        if obs.movers:
+            mb = np.stack(
+                [footprint_boxes(self.fp, motion_poses(m, taus)) for m in obs.movers], axis=1
+            )
+            parts.append(box_box_clearance(own[..., None, :], mb[None]))
+            vm = np.array([abs(m[2]) * self.fp.speed_factor(m[1]) for m in obs.movers])
+            vs.append(v[:, None] + vm[None, :])
+        cl = np.concatenate(parts, axis=2) - self.margin  # (P, K+1, M)
+        vv = np.concatenate(vs, axis=1)  # (P, M)
+        ok = np.all(cl > 0.0, axis=(1, 2))
+        sure = np.all(cl[:, :-1] + cl[:, 1:] > (vv / (n_s - 1))[:, None, :], axis=(1, 2))
+        out = []
+        exact_fail = k not in self._partial  # with partial constraints a hit is not conclusive
+        for i, (kk, ll) in enumerate(motions):
+            if not ok[i] and exact_fail:
+                out.append(False)
+            elif ok[i] and sure[i]:
+                out.append(True)
+            else:
+                out.append(self.free((pose, kk, ll), k))
+        return out
 
     def goal_ready(self, goal: Pose) -> int | None:
         """First step from which the car may park at ``goal`` for ever; None if never."""
@@ -350,6 +459,8 @@ class LowLevelPlanner:
         self._b.setY(self.search_goal[1])
         self._b.setYaw(self.search_goal[2])
         self._h: dict[Pose, float] = {}
+        self._shots: dict[Pose, list[tuple[float, float]] | None] = {}
+        self._arrival_ok: bool | None = None
 
     def unreachable(self) -> bool:
         """True when the 2D grid proves that no rear-axle path joins start and goal."""
@@ -410,6 +521,10 @@ class LowLevelPlanner:
         goal = self.search_goal
         prims = smap.primitives
         deltas = smap.deltas
+        moves = [*prims, (0.0, 0.0)]
+        local = np.concatenate([smap._local, np.zeros((1, smap._local.shape[1], 3))])
+        vmoves = np.concatenate([smap._v, [0.0]])
+        all_free = [True] * len(moves)
 
         # node arrays
         poses: list[Pose] = [self.task.start]
@@ -495,15 +610,14 @@ class LowLevelPlanner:
                         self._build(n, found, poses, parents, motions, gs), "ok", expanded
                     )
             free = smap.primitives_free(pose)
+            dfree = all_free if dyn.empty else dyn.free_all(pose, t + 1, moves, local, vmoves)
             for i, (kk, ll) in enumerate(prims):
-                if not free[i]:
+                if not free[i] or not dfree[i]:
                     continue
                 nxt = compose(pose, deltas[i])
-                if not dyn.empty and not dyn.free((pose, kk, ll), t + 1):
-                    continue
                 c, d = self._cost(kk, ll, dirs[n])
                 push(n, nxt, t + 1, g + c, (kk, ll), d, 1)
-            if t < horizon and (dyn.empty or dyn.free((pose, 0.0, 0.0), t + 1)):
+            if t < horizon and dfree[-1]:
                 push(n, pose, t + 1, g + car.wait_cost, (0.0, 0.0), dirs[n], 1)
         return LowLevelResult(None, "exhausted", expanded)
 
@@ -516,13 +630,16 @@ class LowLevelPlanner:
         d: int,
         steps: Sequence[tuple[float, float]],
         dyn: DynamicContext,
-        contact: bool,
+        contact: bool | None,
     ) -> list[tuple[Pose, int, float, tuple[float, float], int]] | None:
-        """Drive ``steps`` from ``pose`` at step ``t``; None when one of them collides."""
+        """Drive ``steps`` from ``pose`` at step ``t``; None when one of them collides
+        (``contact`` None: the static map was checked already)."""
         out = []
         for kk, ll in steps:
             m = (pose, kk, ll)
-            if not self.smap.motion_free(m, contact) or not dyn.free(m, t + 1):
+            if contact is not None and not self.smap.motion_free(m, contact):
+                return None
+            if not dyn.free(m, t + 1):
                 return None
             c, d = self._cost(kk, ll, d)
             pose = _advance(pose, kk, ll)
@@ -531,9 +648,11 @@ class LowLevelPlanner:
             out.append((pose, t, g, (kk, ll), d))
         return out
 
-    def _shot(
-        self, n: int, pose: Pose, t: int, g: float, d: int, dyn: DynamicContext, ready: int
-    ) -> list[tuple[Pose, int, float, tuple[float, float], int]] | None:
+    def _shot_steps(self, pose: Pose) -> list[tuple[float, float]] | None:
+        """The analytic path from ``pose`` to the search goal cut into steps, if it is clear of
+        the static map (cached per pose: it does not depend on time)."""
+        if pose in self._shots:
+            return self._shots[pose]
         car = self.car
         goal = self.search_goal
         if (
@@ -551,29 +670,57 @@ class LowLevelPlanner:
                 (p.curvature, p.length)
                 for p in dubins_shortest(pose, goal, car.turning_radius).pieces()
             ]
-        steps: list[tuple[float, float]] = []
+        steps: list[tuple[float, float]] | None = []
+        q = pose
         for kk, ll in pieces:
-            steps += split_motion(kk, ll, car.step)
-        if t + len(steps) + len(self.arrival) < ready:
+            for st in split_motion(kk, ll, car.step):
+                if not self.smap.motion_free((q, st[0], st[1])):
+                    steps = None
+                    break
+                steps.append(st)  # type: ignore[union-attr]
+                q = _advance(q, st[0], st[1])
+            if steps is None:
+                break
+        self._shots[pose] = steps
+        return steps
+
+    def _shot(
+        self, n: int, pose: Pose, t: int, g: float, d: int, dyn: DynamicContext, ready: int
+    ) -> list[tuple[Pose, int, float, tuple[float, float], int]] | None:
+        steps = self._shot_steps(pose)
+        if steps is None or t + len(steps) + len(self.arrival) < ready:
             return None
-        out = self._chain(n, pose, t, g, d, steps, dyn, False) if steps else []
+        if self._arrival_ok is None:
+            self._arrival_ok = self._chain_static(self.search_goal, self.arrival, True)
+        if not self._arrival_ok:
+            return None
+        out = self._chain(n, pose, t, g, d, steps, dyn, None) if steps else []
         if out is None:
             return None
         if out:
             # land exactly on the goal despite rounding in the piecewise integration
             _, tt, gg, m, dd = out[-1]
-            out[-1] = (goal, tt, gg, m, dd)
+            out[-1] = (self.search_goal, tt, gg, m, dd)
         if self.arrival:
             p0, t0, g0, d0 = (
                 (out[-1][0], out[-1][1], out[-1][2], out[-1][4]) if out else (pose, t, g, d)
             )
-            tail = self._chain(n, p0, t0, g0, d0, self.arrival, dyn, True)
+            tail = self._chain(n, p0, t0, g0, d0, self.arrival, dyn, None)
             if tail is None:
                 return None
             _p, tt, gg, m, dd = tail[-1]
             tail[-1] = (self.task.goal, tt, gg, m, dd)
             out += tail
         return out
+
+    def _chain_static(
+        self, pose: Pose, steps: Sequence[tuple[float, float]], contact: bool
+    ) -> bool:
+        for kk, ll in steps:
+            if not self.smap.motion_free((pose, kk, ll), contact):
+                return False
+            pose = _advance(pose, kk, ll)
+        return True
 
     def _build(
         self,

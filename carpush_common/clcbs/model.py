@@ -101,13 +101,14 @@ class TimedPath:
 
 @dataclass(frozen=True)
 class Constraint:
-    """Agent ``agent`` must keep its footprint clear of ``boxes`` ``(n, 5)`` during steps
-    ``first`` to ``last`` (inclusive; step k is the motion into pose k)."""
+    """Agent ``agent`` must keep its footprint clear of ``boxes`` ``(n, 5)`` from fraction
+    ``tau`` of step ``first`` to the end of step ``last`` (step k is the motion into pose k)."""
 
     agent: int
     first: int
     last: int
     boxes: FloatArray
+    tau: float = 0.0
 
 
 @dataclass(frozen=True)
