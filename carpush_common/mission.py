@@ -38,6 +38,7 @@ from carpush_common.geometry import (
     Pose,
     compose,
     integrate_twist,
+    inverse,
     relative,
     wrap_angle,
 )
@@ -72,6 +73,9 @@ class MissionParams:
     feedback_interval: float = 0.5  # at most one feedback correction per this long
     feedback_threshold: float = 0.01  # correct when lateral (m) + heading (rad) error exceeds this
     feedback_lookahead: float = 0.6  # pure pursuit lookahead of the formation reference point
+    # feedback may turn the formation this many times tighter than 1 / r_min_object: the plan's
+    # turns sit at that limit, and an object sliding out of a turn needs room to be pulled back
+    feedback_curvature_factor: float = 1.5
 
     def __post_init__(self) -> None:
         for name in (
@@ -85,6 +89,7 @@ class MissionParams:
             "feedback_interval",
             "feedback_threshold",
             "feedback_lookahead",
+            "feedback_curvature_factor",
         ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -337,7 +342,7 @@ class Mission:
     @property
     def segment(self) -> int:
         """Plan segment in progress (the next leg's first while positioning)."""
-        if self._leg >= len(self.legs):
+        if self._leg >= len(self.legs) or self.state == "done":
             return self.n_segments - 1
         leg = self.legs[self._leg]
         if self.state != "pushing":
@@ -499,7 +504,7 @@ class Mission:
         self._gap_since = [None] * self.n_cars
         if self.feedback:
             self._last_feedback = obs.t
-            return self._pursuit_refs(obs.object_pose, self._push_t0)
+            return self._pursuit_refs(obs, self._push_t0)
         return self._open_loop_refs(self._push_t0)
 
     def _open_loop_refs(self, t0: float) -> list[CarReference]:
@@ -522,11 +527,19 @@ class Mission:
         return self._push_refs(np.array(times_l), np.array(obj_l), twists)
 
     def _push_refs(
-        self, times: FloatArray, objects: FloatArray, twists: Sequence[Sequence[float]]
+        self,
+        times: FloatArray,
+        objects: FloatArray,
+        twists: Sequence[Sequence[float]],
+        slip: Pose = (0.0, 0.0, 0.0),
     ) -> list[CarReference]:
+        """Car references riding with the formation's object poses ``objects`` (K, 3); the
+        object itself is expected at ``objects[k] * slip``."""
         leg = self.legs[self._leg]
         self._push_times = times
-        self._push_object = objects
+        self._push_object = (
+            objects if slip == (0.0, 0.0, 0.0) else np.array([compose(o, slip) for o in objects])
+        )
         refs = []
         for c in leg.contacts:
             in_obj = c.car_pose_in_object(self.car)
@@ -545,13 +558,16 @@ class Mission:
             )
         return refs
 
-    def _leg_planned_reference_path(self) -> tuple[FloatArray, FloatArray]:
-        """The leg's planned path of the formation reference point, every ~1 cm: poses (M, 3)
-        and the object's body speed vx (M,) at each."""
+    def _leg_planned_reference_path(
+        self, slip: Pose = (0.0, 0.0, 0.0)
+    ) -> tuple[FloatArray, FloatArray]:
+        """The path the formation's reference point must follow for the object, slipped by
+        ``slip`` (its pose in the frame the cars' contacts imply), to follow the leg's planned
+        path, every ~1 cm: poses (M, 3) and the object's body speed vx (M,) at each."""
         leg = self.legs[self._leg]
         pts: list[Pose] = []
         vxs: list[float] = []
-        ref = (self.x_axle, 0.0, 0.0)
+        ref = compose(inverse(slip), (self.x_axle, 0.0, 0.0))
         for seg in leg.segments:
             n = max(2, math.ceil(seg.length / 0.01))
             for j in range(n):
@@ -562,18 +578,37 @@ class Mission:
         vxs.append(leg.segments[-1].twist[0])
         return np.array(pts), np.array(vxs)
 
-    def _pursuit_refs(self, object_pose: Pose, t0: float) -> list[CarReference]:
-        """References from pure pursuit of the leg's planned path, starting at ``object_pose``."""
+    def formation_object_pose(self, cars: FloatArray) -> Pose:
+        """Where the object would be if every car's bumper sat exactly on its contact: the mean
+        over cars of ``car_pose * inverse(car_pose_in_object)``."""
+        leg = self.legs[min(self._leg, len(self.legs) - 1)]
+        implied = np.array(
+            [
+                compose(tuple(cars[c.robot]), inverse(c.car_pose_in_object(self.car)))
+                for c in leg.contacts
+            ]
+        )
+        th = math.atan2(float(np.sin(implied[:, 2]).mean()), float(np.cos(implied[:, 2]).mean()))
+        return (float(implied[:, 0].mean()), float(implied[:, 1].mean()), th)
+
+    def _pursuit_refs(self, obs: Observation, t0: float) -> list[CarReference]:
+        """Feedback references: pure pursuit for the formation (from where the cars are) of the
+        planned path, corrected for the object's measured slip relative to the formation, so
+        that the *object* converges to its planned path."""
         p = self.params
-        path, vxs = self._leg_planned_reference_path()
+        cars = np.asarray(obs.car_poses, dtype=float).reshape(self.n_cars, 3)
+        formation = self.formation_object_pose(cars)
+        slip = relative(formation, obs.object_pose)
+        path, vxs = self._leg_planned_reference_path(slip)
         seg_len = np.hypot(np.diff(path[:, 0]), np.diff(path[:, 1]))
         s = np.concatenate([[0.0], np.cumsum(seg_len)])
         total = float(s[-1])
         end = tuple(path[-1])
-        kappa_max = 1.0 / self.plan.r_min_object if self.plan.r_min_object > 0 else 10.0
+        r_min = self.plan.r_min_object if self.plan.r_min_object > 0 else 0.1
+        kappa_max = p.feedback_curvature_factor / r_min
         ref_in_obj = (self.x_axle, 0.0, 0.0)
         to_obj = (-self.x_axle, 0.0, 0.0)
-        f = compose(object_pose, ref_in_obj)
+        f = compose(formation, ref_in_obj)
         j = int(np.argmin(np.hypot(path[:, 0] - f[0], path[:, 1] - f[1])))
         times = [t0]
         objects = [compose(f, to_obj)]
@@ -603,7 +638,7 @@ class Mission:
             times.append(times[-1] + p.dt)
             objects.append(compose(f, to_obj))
         twists.append(twists[-1] if twists else (speed, 0.0, 0.0))
-        return self._push_refs(np.array(times), np.array(objects), twists)
+        return self._push_refs(np.array(times), np.array(objects), twists, slip)
 
     def _object_twist(self, twist_f: tuple[float, float, float]) -> tuple[float, float, float]:
         """Object body twist whose reference point (x_axle, 0) moves with body twist ``twist_f``."""
@@ -666,7 +701,7 @@ class Mission:
         ):
             self._last_feedback = obs.t
             self.replans += 1
-            return self._pursuit_refs(obs.object_pose, obs.t + p.lead_time)
+            return self._pursuit_refs(obs, obs.t + p.lead_time)
         return []
 
     def _path_error(self, object_pose: Pose) -> float:

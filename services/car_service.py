@@ -152,15 +152,26 @@ class CarService:
         with self._cv:
             return bool(self._cv.wait_for(predicate, timeout))
 
+    def _states_ready(self, mode: str, tick: int) -> bool:
+        """Lockstep: every car's state of ``tick`` (the formation term reads them all, which
+        keeps a run deterministic); real time: this car's state of ``tick`` or later."""
+        if mode == "lockstep":
+            return all(
+                (s := self._states.get(i)) is not None and s.tick == tick
+                for i in range(self.scenario.robots.count)
+            )
+        own = self._states.get(self.id)
+        return own is not None and own.tick >= tick
+
     def handle(self, mode: str, tick: int, ref_ids: tuple[int, ...]) -> None:
         if tick == self._last_tick:
             return  # a repeated tick
         t_start = time.perf_counter()
-        if not self._wait_for(
-            lambda: (s := self._states.get(self.id)) is not None and s.tick >= tick, STATE_WAIT
-        ):
-            self.log.warning("tick %d: own state did not arrive; skipping", tick)
-            return
+        if not self._wait_for(lambda: self._states_ready(mode, tick), STATE_WAIT):
+            own = self._states.get(self.id)
+            if own is None or (mode == "lockstep" and own.tick != tick):
+                self.log.warning("tick %d: states did not arrive; skipping", tick)
+                return
         if mode == "lockstep":
             want = ref_ids[self.id] if self.id < len(ref_ids) else -1
             if want >= 0 and not self._wait_for(lambda: want in self._refs, STATE_WAIT):

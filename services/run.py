@@ -390,6 +390,20 @@ def summarise(trials: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def save_paths(folder: Path, records: list[TrialRecord]) -> None:
+    """DIR/paths/seed-<s>.npz per trial: ``object`` (K, 4) rows (t, x, y, theta), ``planned``
+    (M, 3), ``car<i>`` (K, 3) rear-axle poses."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for rec in records:
+        arrays = {
+            "object": np.array(rec.object_path, dtype=float).reshape(-1, 4),
+            "planned": np.asarray(rec.planned_path, dtype=float).reshape(-1, 3),
+        }
+        for car, path in rec.car_paths.items():
+            arrays[f"car{car}"] = np.array(path, dtype=float).reshape(-1, 3)
+        np.savez_compressed(folder / f"seed-{rec.seed}.npz", **arrays)  # type: ignore[arg-type]
+
+
 def draw_figure(scenario: Scenario, records: list[TrialRecord], path: Path) -> None:
     import matplotlib
 
@@ -578,6 +592,7 @@ def main(argv: list[str] | None = None) -> int:
         "wall_time_s": time.monotonic() - t_start,
     }
     (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
+    save_paths(out / "paths", [records[s] for s in seeds if s in records])
     if trials:
         draw_figure(scenario, [records[s] for s in seeds if s in records], out / "paths.png")
     summ = result["summary"]
