@@ -29,10 +29,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--scenario", default="scenarios/case1.toml", help="scenario TOML file")
     p.add_argument("--segment", type=int, default=0, help="plan segment index (default 0)")
-    p.add_argument("--out", default="push.mp4", help="video file (.mp4 or .gif)")
+    p.add_argument(
+        "--out", default="push.mp4", help="video: .mp4, .gif, or a folder for PNG frames"
+    )
     p.add_argument("--no-video", action="store_true", help="simulate and report only")
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
+    p.add_argument("--view", type=float, default=3.0, help="m of floor shown, image height")
     p.add_argument("--settle", type=float, default=0.5, help="s simulated after the segment ends")
     p.add_argument("--seed", type=int, default=0, help="simulator and controller seed")
     p.add_argument("--samples", type=int, default=None, help="MPPI samples (default MppiParams)")
@@ -93,7 +96,19 @@ def main(argv: list[str] | None = None) -> int:
     for i, ctl in enumerate(ctls):
         ctl.set_reference(refs[i], formation_offsets(contacts, car, i))
 
-    video = None if args.no_video else _open_video(sim, Path(args.out), args)
+    renderer = video = None
+    if not args.no_video:
+        from carpush_common.sim.render import SimRenderer, VideoWriter
+
+        try:
+            renderer = SimRenderer(sim, args.width, args.height, view_size=args.view)
+            video = VideoWriter(Path(args.out), fps=1.0 / sim_params.control_period)
+        except CarpushError as err:
+            if renderer is not None:
+                renderer.close()
+            print(f"render-push: {err}", file=sys.stderr)
+            return 2
+        video.add(renderer.frame())
     control_s: list[float] = []
     max_gap = 0.0
     try:
@@ -113,11 +128,13 @@ def main(argv: list[str] | None = None) -> int:
                 for i, c in enumerate(contacts):
                     gap = relative(obj, poses[i])[0] - c.car_pose_in_object(car)[0]
                     max_gap = max(max_gap, abs(gap))
-            if video is not None:
-                video.add_frame()
+            if video is not None and renderer is not None:
+                video.add(renderer.frame())
     finally:
         if video is not None:
             video.close()
+        if renderer is not None:
+            renderer.close()
 
     obj = sim.object_pose()
     end = seg.end_pose
@@ -130,25 +147,8 @@ def main(argv: list[str] | None = None) -> int:
         f"MPPI {params.num_samples} samples, median {np.median(control_s) * 1e3:.2f} ms per car step"
     )
     if video is not None:
-        print(f"video: {args.out}")
+        print(f"video: {args.out} ({video.frames} frames at {video.fps:g} fps)")
     return 0 if err_xy <= args.tolerance else 1
-
-
-def _open_video(sim: object, path: Path, args: argparse.Namespace) -> _Video:
-    return _Video(sim, path, args.width, args.height)
-
-
-class _Video:
-    """Frames of the simulator's offscreen renderer written to ``path`` (placeholder adapter)."""
-
-    def __init__(self, sim: object, path: Path, width: int, height: int) -> None:
-        raise NotImplementedError("the simulator's renderer is not available yet")
-
-    def add_frame(self) -> None:
-        raise NotImplementedError
-
-    def close(self) -> None:
-        raise NotImplementedError
 
 
 if __name__ == "__main__":

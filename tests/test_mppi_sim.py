@@ -24,8 +24,10 @@ torch.set_num_threads(1)
 
 # Lateral slip of a bumper along the face (object frame) accepted over one 2 m arc at the planned
 # radius. The controllers hold formation within millimetres; the simulated object creeps sideways
-# along the bumpers (5-7 cm measured at r_min_object, 2-3 cm at 5 m, under 1 cm straight).
-ARC_SLIP_TOLERANCE = 0.10  # m
+# along the bumpers (3-4 cm measured at r_min_object, under 1 cm straight).
+ARC_SLIP_TOLERANCE = 0.06  # m
+# Largest bumper-face gap (m) while pushing: 2-4 mm measured.
+CONTACT_GAP_TOLERANCE = 0.01
 
 
 def push_scenario() -> Scenario:
@@ -129,7 +131,7 @@ def test_two_cars_push_straight_keeping_contact() -> None:
     out = run_push(scenario, seg)
     gap = out["in_object"]
     push = slice(10, round(seg.duration / 0.05))
-    assert np.abs(gap[push, :, 0]).max() < 0.01, "a bumper left the face"
+    assert np.abs(gap[push, :, 0]).max() < CONTACT_GAP_TOLERANCE, "a bumper left the face"
     assert np.abs(gap[push, :, 1]).max() < 0.02
     assert out["forces"][push].mean(axis=0).min() > 1.0, "both cars push"
     assert out["object_err"][:, 0].max() < 0.03
@@ -145,7 +147,7 @@ def test_two_cars_push_an_arc_at_the_planned_radius_keeping_contact(kind: str) -
     out = run_push(scenario, seg)
     gap = out["in_object"]
     push = slice(10, round(seg.duration / 0.05))
-    assert np.abs(gap[push, :, 0]).max() < 0.015, "a bumper left the face"
+    assert np.abs(gap[push, :, 0]).max() < CONTACT_GAP_TOLERANCE, "a bumper left the face"
     assert np.abs(gap[push, :, 1]).max() < ARC_SLIP_TOLERANCE
     assert np.abs(gap[push, :, 2]).max() < 0.05
     assert out["forces"][push].mean(axis=0).min() > 1.0, "both cars push"
