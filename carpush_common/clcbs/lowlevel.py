@@ -673,6 +673,8 @@ class LowLevelPlanner:
         steps: list[tuple[float, float]] | None = []
         q = pose
         for kk, ll in pieces:
+            if abs(ll) < 1e-6:  # rounding residue of the analytic solution: not worth a step
+                continue
             for st in split_motion(kk, ll, car.step):
                 if not self.smap.motion_free((q, st[0], st[1])):
                     steps = None

@@ -1,0 +1,234 @@
+"""Benchmark file formats, the validator on good and bad solutions (ours and reference-style),
+car configuration files, and the two commands' exit codes (real subprocesses)."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from carpush_common.clcbs import (
+    BENCHMARK,
+    ClcbsSearchParams,
+    car_config_from_dict,
+    solve,
+    validate_paths,
+)
+from carpush_common.clcbs.collision import Footprint, Obstacles, pose_clearance
+from carpush_common.clcbs.formats import (
+    instance_from_dict,
+    schedule_from_dict,
+    solution_to_text,
+    theta_to_yaw,
+    yaw_to_theta,
+)
+from carpush_common.clcbs.model import Instance
+from carpush_common.clcbs.validate import reconstruct_motion
+from carpush_common.errors import ScenarioError
+
+FP = Footprint(2.0, 1.0, 2.0)
+INSTANCE = {
+    "agents": [
+        {"start": [5, 10, 0], "name": "agent0", "goal": [25, 10, 0]},
+        {"start": [25, 20, 3.14159265], "name": "agent1", "goal": [5, 20, 3.14159265]},
+        {"start": [15, 3, -1.5707963], "name": "agent2", "goal": [15, 27, -1.5707963]},
+    ],
+    "map": {"dimensions": [30, 30], "obstacles": [[-1, -1], [10.0, 15.0]]},
+}
+
+
+def _write(tmp: Path, name: str, data: object) -> Path:
+    p = tmp / name
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def test_yaw_is_clockwise_positive_in_files() -> None:
+    inst = instance_from_dict(INSTANCE, BENCHMARK)
+    # file yaw -pi/2 points along +y: heading vector (cos(-yaw), sin(-yaw)) = (0, 1)
+    th = inst.starts[2][2]
+    assert (math.cos(th), math.sin(th)) == pytest.approx((0.0, 1.0), abs=1e-6)
+    assert yaw_to_theta(theta_to_yaw(0.7)) == pytest.approx(0.7)
+    assert 0.0 <= theta_to_yaw(0.7) < 2 * math.pi and theta_to_yaw(0.7) == pytest.approx(
+        2 * math.pi - 0.7
+    )
+    assert inst.discs.shape == (2, 3) and inst.discs[1, 2] == BENCHMARK.obstacle_radius
+    assert inst.bounds == (0.0, 0.0, 30.0, 30.0)
+
+
+def test_solution_round_trips_through_the_file_format() -> None:
+    inst = instance_from_dict(INSTANCE, BENCHMARK)
+    sol = solve(inst, BENCHMARK, ClcbsSearchParams(time_limit=20))
+    data = yaml.safe_load(solution_to_text(sol, inst, BENCHMARK))
+    assert set(data["statistics"]) == {"cost", "makespan", "flowtime", "runtime"}
+    assert data["statistics"]["cost"] == pytest.approx(sol.cost)
+    poses, times, _ = schedule_from_dict(data, inst)
+    for got, path in zip(poses, sol.paths, strict=True):
+        assert len(got) == len(path.poses)
+        for a, b in zip(got, path.poses, strict=True):
+            assert a[:2] == pytest.approx(b[:2], abs=1e-12)
+            assert math.remainder(a[2] - b[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+    assert all(t == list(range(len(t))) for t in times)
+    assert validate_paths(inst, BENCHMARK, poses, times) == []
+
+
+def _reference_style(sol_text: str) -> dict:
+    """Our solution printed the way the reference's C++ does: 6 significant digits."""
+    data = yaml.safe_load(sol_text)
+    for states in data["schedule"].values():
+        for s in states:
+            for k in ("x", "y", "yaw"):
+                s[k] = float(f"{s[k]:.6g}")
+    return data
+
+
+def test_validator_accepts_reference_style_rounding_and_partial_steps() -> None:
+    inst = instance_from_dict(INSTANCE, BENCHMARK)
+    sol = solve(inst, BENCHMARK, ClcbsSearchParams(time_limit=20))
+    data = _reference_style(solution_to_text(sol, inst, BENCHMARK))
+    poses, times, _ = schedule_from_dict(data, inst)
+    assert validate_paths(inst, BENCHMARK, poses, times) == []
+    # the reference cuts an analytic segment into full steps and a shorter remainder
+    start = (5.0, 10.0, 0.0)
+    path = [start]
+    for length in (2.118, 2.118, 0.764, *([2.118] * 7), 0.174):
+        x, y, th = path[-1]
+        path.append((x + length, y, th))
+    assert path[-1][0] == pytest.approx(25.0)
+    one = instance_from_dict({**INSTANCE, "agents": INSTANCE["agents"][:1]}, BENCHMARK)
+    assert validate_paths(one, BENCHMARK, [path]) == []
+
+
+def test_validator_reports_every_kind_of_violation() -> None:
+    inst = instance_from_dict(INSTANCE, BENCHMARK)
+    sol = solve(inst, BENCHMARK, ClcbsSearchParams(time_limit=20))
+    good = [list(p.poses) for p in sol.paths]
+
+    def kinds(paths: list) -> set[str]:
+        return {v.kind for v in validate_paths(inst, BENCHMARK, paths)}
+
+    jump = [list(p) for p in good]
+    jump[0][2] = (jump[0][2][0] + 1.5, jump[0][2][1] + 0.7, jump[0][2][2])  # slides sideways
+    assert "motion" in kinds(jump)
+    late = [list(p) for p in good]
+    late[1] = late[1][:-1]  # stops short of its goal
+    assert "goal" in kinds(late)
+    crash = [list(p) for p in good]
+    crash[2] = [crash[0][0]] * 2  # sits on agent0's start: a collision (and wrong start/goal)
+    ks = kinds(crash)
+    assert {"collision", "start", "goal"} <= ks
+    # one left turn whose listed poses both clear a disc that the body cuts mid-step (the
+    # reference's step-only check passes such paths)
+    start = (5.0, 10.0, 0.0)
+    k = 1 / 3
+    end_pose = (5.0 + math.sin(2.118 * k) / k, 10.0 + (1 - math.cos(2.118 * k)) / k, 2.118 * k)
+    one = Instance(
+        starts=(start,),
+        goals=(end_pose,),
+        bounds=(0.0, 0.0, 30.0, 30.0),
+        discs=np.array([[8.15, 9.35, 0.8]]),
+    )
+    obs = Obstacles(one.discs, np.zeros((0, 5)))
+    assert min(pose_clearance(FP, p, obs) for p in (start, end_pose)) > 0.02
+    bad = validate_paths(one, BENCHMARK, [[start, end_pose]])
+    assert [(v.kind, v.step) for v in bad] == [("obstacle", 1)]
+    depth = float(bad[0].detail.split("penetrated ")[1].split(" m")[0])
+    assert depth == pytest.approx(0.45, abs=5e-3)
+
+
+def test_reconstruct_motion_inverts_arcs() -> None:
+    for kappa, length in ((1 / 3, 2.118), (-1 / 3, -2.118), (0.0, -1.0), (1 / 3, 0.5)):
+        th1 = 0.3 + kappa * length
+        a = (1.0, 2.0, 0.3)
+        b = (
+            1.0 + (math.sin(th1) - math.sin(0.3)) / kappa
+            if kappa
+            else 1.0 + length * math.cos(0.3),
+            2.0 - (math.cos(th1) - math.cos(0.3)) / kappa
+            if kappa
+            else 2.0 + length * math.sin(0.3),
+            th1,
+        )
+        k, ll, slip = reconstruct_motion(a, b)
+        assert (k, ll) == pytest.approx((kappa, length), abs=1e-9) and slip < 1e-9
+
+
+def test_car_config_reads_our_fields_and_the_references_keys() -> None:
+    ref = car_config_from_dict(
+        {
+            "r": 3,
+            "deltat": 0.706,
+            "LF": 2.0,
+            "LB": 1.0,
+            "carWidth": 2.0,
+            "obsRadius": 0.8,
+            "constraintWaitTime": 2,
+            "mapResolution": 2.0,
+        }
+    )
+    assert ref.step == pytest.approx(2.118) and ref.constraint_extra_steps == 2
+    ours = car_config_from_dict({"turning_radius": 1.0, "step": 0.5, "allow_reverse": False})
+    assert ours.turning_radius == 1.0 and not ours.allow_reverse
+    with pytest.raises(ScenarioError, match="unknown"):
+        car_config_from_dict({"wheels": 4})
+    with pytest.raises(ScenarioError, match="turning_radius"):
+        car_config_from_dict({"turning_radius": -1.0})
+    with pytest.raises(ScenarioError, match="bounds_mode"):
+        car_config_from_dict({"bounds_mode": "walls"})
+
+
+def _carpush(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_cli_exit_codes(tmp_path: Path) -> None:
+    inst = _write(tmp_path, "inst.yaml", INSTANCE)
+    out = tmp_path / "sol.yaml"
+    r = _carpush("clcbs", str(inst), "-o", str(out), "--time-limit", "20")
+    assert r.returncode == 0, r.stderr
+    assert _carpush("clcbs-check", str(inst), str(out)).returncode == 0
+    # tamper with the solution: the validator says why and exits 1
+    data = yaml.safe_load(out.read_text())
+    data["schedule"]["agent0"][1]["x"] += 1.0
+    bad = _write(tmp_path, "bad.yaml", data)
+    r = _carpush("clcbs-check", str(inst), str(bad))
+    assert r.returncode == 1 and "agent0 step 1" in r.stdout
+    # a goal inside an obstacle: no solution (2), reported at once
+    blocked = {**INSTANCE, "map": {"dimensions": [30, 30], "obstacles": [[25.5, 10.0]]}}
+    r = _carpush("clcbs", str(_write(tmp_path, "b.yaml", blocked)), "-o", str(tmp_path / "x.yaml"))
+    assert r.returncode == 2 and "goal" in r.stderr and not (tmp_path / "x.yaml").exists()
+    # a solvable instance with no time to solve it: time limit (3)
+    rng = np.random.default_rng(0)
+    many = {
+        "agents": [
+            {
+                "start": [3 + 5 * i, 3, -1.5707963],
+                "name": f"agent{i}",
+                "goal": [23 - 5 * i, 27, -1.5707963],
+            }
+            for i in range(5)
+        ],
+        "map": {
+            "dimensions": [30, 30],
+            "obstacles": [[float(x), float(y)] for x, y in rng.uniform(8, 22, (4, 2))],
+        },
+    }
+    r = _carpush(
+        "clcbs",
+        str(_write(tmp_path, "m.yaml", many)),
+        "-o",
+        str(tmp_path / "m_sol.yaml"),
+        "--time-limit",
+        "0.01",
+    )
+    assert r.returncode == 3, (r.returncode, r.stderr)
+    # bad input
+    assert _carpush("clcbs", str(tmp_path / "missing.yaml"), "-o", str(out)).returncode == 1
+    assert _carpush("clcbs", str(inst)).returncode == 1  # -o is required
