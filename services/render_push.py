@@ -6,8 +6,9 @@ Plans the scenario (``carpush_common.pipeline.make_plan``), puts the cars on the
 contacts, and drives each car with its own :class:`~carpush_common.control.CarController`
 (reference: its contact riding on the planned object motion; formation: the other cars' poses)
 for the segment's duration plus ``--settle`` seconds, rendering the MuJoCo world offscreen.
-Prints the final object error against the segment's end pose. Exit status 0 on a finished run,
-1 when the object ends more than ``--tolerance`` metres from its planned end pose, 2 on bad input.
+Prints the final object error against the planned object pose (the segment's end pose once the
+segment is over). Exit status 0 on a finished run, 1 when that error exceeds ``--tolerance``
+metres, 2 on bad input.
 """
 
 from __future__ import annotations
@@ -37,6 +38,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--view", type=float, default=3.0, help="m of floor shown, image height")
     p.add_argument("--settle", type=float, default=0.5, help="s simulated after the segment ends")
+    p.add_argument(
+        "--max-time", type=float, default=None, help="s, stop the run early (short clips, tests)"
+    )
     p.add_argument("--seed", type=int, default=0, help="simulator and controller seed")
     p.add_argument("--samples", type=int, default=None, help="MPPI samples (default MppiParams)")
     p.add_argument(
@@ -111,8 +115,11 @@ def main(argv: list[str] | None = None) -> int:
         video.add(renderer.frame())
     control_s: list[float] = []
     max_gap = 0.0
+    stop = seg.duration + args.settle
+    if args.max_time is not None:
+        stop = min(stop, args.max_time)
     try:
-        while sim.time < seg.duration + args.settle:
+        while sim.time < stop - 1e-9:
             t = sim.time
             poses = sim.car_poses()
             others = {j: tuple(poses[j]) for j in range(n)}
@@ -137,12 +144,13 @@ def main(argv: list[str] | None = None) -> int:
             renderer.close()
 
     obj = sim.object_pose()
-    end = seg.end_pose
+    end = refs[0].object_poses(np.array([sim.time]))[0]  # the segment's end pose after it ends
     err_xy = math.hypot(obj[0] - end[0], obj[1] - end[1])
     err_th = abs(math.remainder(obj[2] - end[2], 2 * math.pi))
     print(
         f"{scenario.name} segment {args.segment} ({seg.kind}, {seg.length:.2f} m, "
-        f"{seg.duration:.1f} s): final object error {err_xy * 100:.1f} cm, "
+        f"{seg.duration:.1f} s), {sim.time:.1f} s simulated: object error against the plan "
+        f"{err_xy * 100:.1f} cm, "
         f"{math.degrees(err_th):.2f} deg; largest bumper gap {max_gap * 1000:.1f} mm; "
         f"MPPI {params.num_samples} samples, median {np.median(control_s) * 1e3:.2f} ms per car step"
     )
