@@ -696,7 +696,7 @@ class SimStats(Message):
     the timeout; real time: at the deadline); ``stale_steps``: car-steps driven at zero speed by
     the watchdog; ``latency_*_ms``: state publication to command arrival (ms); ``overruns``: real-time
     periods that started late by more than one period; ``mu_ground``: the trial's object-floor
-    friction after noise.
+    friction after noise; ``decode_errors``: malformed samples dropped since the sim started.
     """
 
     TAG: ClassVar[str] = "sim_stats"
@@ -712,6 +712,7 @@ class SimStats(Message):
     latency_max_ms: float
     overruns: int
     mu_ground: float
+    decode_errors: int = 0
 
     @classmethod
     def _from_wire(cls, m: Mapping[str, Any]) -> SimStats:
@@ -729,6 +730,7 @@ class SimStats(Message):
             latency_max_ms=_float(g, "latency_max_ms", m["latency_max_ms"], 0.0, 1e7),
             overruns=_int(g, "overruns", m["overruns"], 0, MAX_TICK),
             mu_ground=_float(g, "mu_ground", m["mu_ground"], 0.0, 100.0),
+            decode_errors=_int(g, "decode_errors", m["decode_errors"], 0, MAX_TICK),
         )
 
 

@@ -303,6 +303,7 @@ class SimService:
             latency_max_ms=float(lat.max()) if lat.size else 0.0,
             overruns=self._overruns,
             mu_ground=float(self.sim.mu_ground),
+            decode_errors=self.drops.total,
         )
 
     # ---------------------------------------------------------------------------------------

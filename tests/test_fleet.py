@@ -1,0 +1,357 @@
+"""End-to-end fleet tests: real processes, real zenoh on 127.0.0.1 (multicast off), real MuJoCo
+and MPPI. Every wait has a deadline; nothing sleeps a fixed time to let things happen."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from carpush_common import keys
+from carpush_common import messages as msg
+from carpush_common.config import load_scenario
+from services import transport
+from services.run import Fleet
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE1 = ROOT / "scenarios" / "case1.toml"
+RESULT_TRIAL_FIELDS = {
+    "seed",
+    "success",
+    "reason",
+    "final_object_pose",
+    "final_error_m",
+    "lateral_error_m",
+    "heading_error_rad",
+    "path_length_m",
+    "sim_time_s",
+    "wall_time_s",
+}
+RESULT_SUMMARY_FIELDS = {
+    "success_rate",
+    "mean_error_m",
+    "std_error_m",
+    "mean_lateral_error_m",
+    "mean_path_length_m",
+}
+
+
+def _wait(predicate: Callable[[], bool], timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.01)
+
+
+def _fleet_processes(tag: str) -> list[int]:
+    """Pids of live processes whose command line contains ``tag``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().split(")")[-1].split()[0]
+        except OSError:
+            continue
+        if tag in cmd and state != "Z":
+            out.append(int(d.name))
+    return out
+
+
+def _args(realtime: bool = False) -> argparse.Namespace:
+    return argparse.Namespace(
+        realtime=realtime, no_noise=True, feedback=False, samples=None, video=False
+    )
+
+
+@pytest.fixture
+def hub() -> Iterator[tuple[zenoh.Session, str]]:
+    endpoint = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
+    with zenoh.open(transport.build_config(listen=[endpoint])) as session:
+        yield session, endpoint
+
+
+def _start_fleet(
+    hub: tuple[zenoh.Session, str], tmp_path: Path, name: str, realtime: bool = False
+) -> Fleet:
+    session, endpoint = hub
+    fleet = Fleet(
+        session, name, endpoint, CASE1, load_scenario(CASE1), _args(realtime), tmp_path / name
+    )
+    fleet.start()
+    try:
+        fleet.wait_ready(threading.Event())
+    except BaseException:
+        fleet.stop()
+        raise
+    return fleet
+
+
+def _mission(fleet: Fleet, mission: str, epoch: int) -> msg.MissionStatus:
+    req = msg.MissionRequest(mission=mission, epoch=epoch)
+    reply = fleet._query(keys.mission(fleet.name), req.encode(), 30.0)
+    assert isinstance(reply, msg.MissionStatus)
+    return reply
+
+
+def _reset(fleet: Fleet, seed: int = 0) -> int:
+    reply = fleet._query(keys.sim_reset(fleet.name), msg.ResetRequest(seed=seed).encode(), 30.0)
+    assert isinstance(reply, msg.ClockTick)
+    return reply.epoch
+
+
+class StatusWatch:
+    """The latest mission status and car statuses of a fleet, seen from the test's session."""
+
+    def __init__(self, session: zenoh.Session, fleet: str) -> None:
+        self.mission: msg.MissionStatus | None = None
+        self.cars: dict[int, msg.CarStatus] = {}
+        self.speeds: dict[int, list[tuple[float, float]]] = {}
+        self._subs = [
+            session.declare_subscriber(keys.mission_status(fleet), self._on_mission),
+            session.declare_subscriber(keys.car_status_all(fleet), self._on_car),
+            session.declare_subscriber(keys.car_state_all(fleet), self._on_state),
+        ]
+
+    def _on_mission(self, s: zenoh.Sample) -> None:
+        self.mission = msg.MissionStatus.decode(s.payload.to_bytes())
+
+    def _on_car(self, s: zenoh.Sample) -> None:
+        m = msg.CarStatus.decode(s.payload.to_bytes())
+        self.cars[m.car] = m
+
+    def _on_state(self, s: zenoh.Sample) -> None:
+        m = msg.CarState.decode(s.payload.to_bytes())
+        self.speeds.setdefault(m.car, []).append((time.monotonic(), m.speed))
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+
+
+def test_carpush_run_case1_succeeds_and_writes_result(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "services.cli", "run", str(CASE1), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = json.loads((out / "result.json").read_text())
+    assert result["scenario"] == "case1" and result["mode"] == "lockstep"
+    assert result["feedback"] is False
+    assert set(result["summary"]) >= RESULT_SUMMARY_FIELDS
+    (trial,) = result["trials"]
+    assert set(trial) >= RESULT_TRIAL_FIELDS
+    assert trial["success"] is True and trial["reason"] == ""
+    goal = (4.0, 0.0, 0.0)
+    assert trial["final_error_m"] == pytest.approx(
+        math.dist(trial["final_object_pose"][:2], goal[:2])
+    )
+    assert trial["final_error_m"] < 0.05
+    assert 3.8 < trial["path_length_m"] < 4.2
+    assert trial["sim_stats"]["missed_commands"] == 0
+    assert (out / "paths.png").stat().st_size > 10_000
+    assert "trial 1/1 (seed 0): success" in proc.stdout
+
+
+def test_ctrl_c_tears_the_fleet_down(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.run", str(CASE1), "--out", str(out), "--trials", "3"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=ROOT,
+        start_new_session=True,
+    )
+    tag = f"run{proc.pid}j0"
+    try:
+        assert proc.stdout is not None
+        deadline = time.monotonic() + 120
+        for line in proc.stdout:
+            if "pushing" in line:
+                break
+            assert time.monotonic() < deadline, "no push started"
+        assert len(_fleet_processes(tag)) == 4  # sim, two cars, coordinator
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(30) == 130
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+    assert _fleet_processes(tag) == []
+    result = json.loads((out / "result.json").read_text())
+    assert result["interrupted"] is True and result["complete"] is False
+
+
+def _inject_garbage(session: zenoh.Session, fleet: str, n_cars: int, stop: threading.Event) -> int:
+    """Malformed samples on every key a service subscribes to, until ``stop``; returns how many."""
+    bad_payloads = [
+        b"\xff\x00garbage",
+        msg.Ack(ok=True).encode(),  # valid msgpack, wrong message type
+        b"\x85\xa1v\x01\xa4type\xa9car_state\xa3car\x00\xa4tick\x01\xa1t\xcb\x7f\xf8\x00\x00\x00\x00\x00\x00",
+    ]
+    key_list = [
+        keys.object_state(fleet),
+        keys.clock(fleet),
+        keys.clock_ack(fleet),
+        keys.estop(fleet),
+    ]
+    for i in range(n_cars):
+        key_list += [
+            keys.car_state(fleet, i),
+            keys.car_cmd(fleet, i),
+            keys.car_reference(fleet, i),
+            keys.car_status(fleet, i),
+        ]
+    sent = 0
+    while not stop.is_set():
+        for key in key_list:
+            for p in bad_payloads:
+                session.put(key, p)
+                sent += 1
+        stop.wait(0.05)
+    return sent
+
+
+def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
+    hub: tuple[zenoh.Session, str], tmp_path: Path
+) -> None:
+    session, _ = hub
+    fleet = _start_fleet(hub, tmp_path, f"fleetbad{os.getpid()}")
+    watch = StatusWatch(session, fleet.name)
+    try:
+        epoch = _reset(fleet)
+        # malformed queries are answered with a refusal, not a crash
+        bad = list(session.get(keys.mission(fleet.name), payload=b"\x01\x02", timeout=10))
+        refusal = msg.MissionStatus.decode(bad[0].ok.payload.to_bytes())
+        assert refusal.state == "failed" and "malformed mission request" in refusal.reason
+        bad = list(session.get(keys.sim_reset(fleet.name), payload=b"\xc1", timeout=10))
+        assert msg.Ack.decode(bad[0].ok.payload.to_bytes()).ok is False
+
+        stop = threading.Event()
+        sent: list[int] = []
+        injector = threading.Thread(
+            target=lambda: sent.append(_inject_garbage(session, fleet.name, 2, stop))
+        )
+        reply = _mission(fleet, "garbage-1", epoch)
+        assert reply.state == "accepted", reply.reason
+        injector.start()
+        _wait(
+            lambda: watch.mission is not None and watch.mission.state == "pushing",
+            60,
+            "pushing",
+        )
+        _wait(lambda: watch.mission is not None and watch.mission.t > 3.0, 60, "3 s of push")
+        stop.set()
+        injector.join(10)
+        _wait(lambda: watch.mission is not None and watch.mission.finished, 120, "mission end")
+        final = watch.mission
+        assert final is not None
+        assert final.state == "done", final.reason
+        assert math.dist(final.object_pose[:2], (4.0, 0.0)) < 0.05
+        assert sent and sent[0] > 0
+        # every service counted drops: coordinator (status), cars (their statuses), sim (stats)
+        assert final.decode_errors > 0
+        _wait(
+            lambda: all(watch.cars.get(i) and watch.cars[i].decode_errors > 0 for i in (0, 1)),
+            10,
+            "car statuses with drops",
+        )
+        stats = fleet.stats()
+        assert stats is not None and stats.decode_errors > 0
+        for log in ("sim", "car0", "car1", "coordinator"):
+            text = (fleet.log_dir / f"{log}.log").read_text()
+            assert "dropped malformed sample" in text, log
+            assert "Traceback" not in text, log
+        coord_log = (fleet.log_dir / "coordinator.log").read_text()
+        assert keys.object_state(fleet.name) in coord_log
+        assert keys.car_cmd(fleet.name, 0) in (fleet.log_dir / "sim.log").read_text()
+        assert keys.car_reference(fleet.name, 1) in (fleet.log_dir / "car1.log").read_text()
+        assert all(p.poll() is None for p in fleet.procs.values())
+
+        # without all cars the coordinator refuses a mission
+        fleet.procs["car/0"].kill()
+        _wait(lambda: not fleet.watch.is_alive("car/0"), 5, "car 0 token to go")
+        refused = _mission(fleet, "garbage-2", _reset(fleet))
+        assert refused.state == "failed" and "missing services: car/0" in refused.reason
+    finally:
+        watch.close()
+        fleet.stop()
+    assert _fleet_processes(fleet.name) == []
+
+
+@pytest.mark.parametrize("realtime", [True, False], ids=["realtime", "lockstep"])
+def test_killing_a_car_mid_push_stops_the_others_and_fails_the_mission(
+    hub: tuple[zenoh.Session, str], tmp_path: Path, realtime: bool
+) -> None:
+    session, _ = hub
+    fleet = _start_fleet(
+        hub, tmp_path, f"fleetkill{int(realtime)}x{os.getpid()}", realtime=realtime
+    )
+    watch = StatusWatch(session, fleet.name)
+    estops: list[msg.EmergencyStop] = []
+    sub = session.declare_subscriber(
+        keys.estop(fleet.name),
+        lambda s: estops.append(msg.EmergencyStop.decode(s.payload.to_bytes())),
+    )
+    try:
+        reply = _mission(fleet, "kill-1", _reset(fleet))
+        assert reply.state == "accepted", reply.reason
+        _wait(lambda: watch.mission is not None and watch.mission.state == "pushing", 60, "push")
+        _wait(
+            lambda: (
+                watch.mission is not None
+                and watch.mission.t > 2.5
+                and bool(watch.speeds.get(0))
+                and watch.speeds[0][-1][1] > 0.2
+            ),
+            60,
+            "car 0 pushing at speed",
+        )
+        t_kill = time.monotonic()
+        fleet.procs["car/1"].kill()
+        _wait(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
+        final = watch.mission
+        assert final is not None and final.state == "failed"
+        assert "car/1" in final.reason and "lost" in final.reason
+        _wait(lambda: bool(estops), 5, "emergency stop")
+        assert estops[0].engaged and estops[0].source == "coordinator"
+
+        def stopped_at() -> float | None:
+            after = [(t, v) for t, v in watch.speeds[0] if t > t_kill]
+            for k, (t, _v) in enumerate(after):
+                if all(abs(w) < 0.02 for _, w in after[k:]):
+                    return t
+            return None
+
+        _wait(lambda: stopped_at() is not None and len(watch.speeds[0]) > 0, 5, "car 0 stop")
+        # the stopped state is the last one published: hold on until it stays that way
+        t_stop = stopped_at()
+        assert t_stop is not None
+        assert t_stop - t_kill < 0.5, f"car 0 stopped {t_stop - t_kill:.3f} s after the kill"
+        assert fleet.procs["car/0"].poll() is None and fleet.procs["sim"].poll() is None
+        before = [v for t, v in watch.speeds[0] if t < t_kill]
+        assert np.max(np.abs(before)) > 0.2
+    finally:
+        sub.undeclare()
+        watch.close()
+        fleet.stop()
+    assert _fleet_processes(fleet.name) == []
