@@ -506,6 +506,7 @@ class SimParams:
     mu_wheel: float = 1.0  # tyre-floor friction
     drive_kv: float = 1000.0  # N/(m/s), velocity servo gain of the drive
     drive_force_limit: float = 30.0  # N, largest traction force the drive can apply
+    drive_ki: float = 5.0  # 1/s, integral gain of the speed loop (the VESC holds speed under load)
     support_spacing: float = 0.05
     support_max_per_axis: int = 16
     walls: bool = False
@@ -528,6 +529,7 @@ class SimParams:
         _check(self, "mu_wheel", 0.0, 5.0, lo_open=True)
         _check(self, "drive_kv", 0.0, lo_open=True)
         _check(self, "drive_force_limit", 0.0, lo_open=True)
+        _check(self, "drive_ki", 0.0)
         _check(self, "support_spacing", 0.001, lo_open=True)
         if self.support_max_per_axis < 2:
             raise ScenarioError(

@@ -10,7 +10,9 @@ MuJoCo's "larger of the two geoms" rule:
 
 - object support spheres - floor: ``mu_ground``;
 - bumper - object: ``mu_contact``;
-- wheels - floor: ``SimParams.mu_wheel``.
+- wheels - floor: ``SimParams.mu_wheel``, with a stiffer contact (time constant 0.01 s, twice
+  the default time step) so the wheels roll without the creep that let the car run up to 0.03 m/s
+  ahead of its wheels while accelerating.
 
 All other geoms that may touch (chassis, object box, obstacles, walls) collide through the
 contype/conaffinity bit 2 with the default friction; the floor, the wheels, the bumpers and the
@@ -329,7 +331,7 @@ def build_mjcf(scenario: Scenario, params: SimParams) -> tuple[str, WorldNames]:
         if not params.planar_cars:
             for tag in _WHEELS:
                 pairs.append(
-                    f'<pair geom1="car{i}_wheel_{tag}" geom2="floor" condim="3" '
+                    f'<pair geom1="car{i}_wheel_{tag}" geom2="floor" condim="3" solref="0.01 1" '
                     f'friction="{_friction(params.mu_wheel)}"/>'
                 )
 

@@ -25,6 +25,7 @@ from carpush_common.sim.mjcf import WorldNames, build_model
 FloatArray = NDArray[np.float64]
 
 _RANGE_TOL = 1e-9  # commands this far beyond a limit still count as on it
+_DRIVE_INT_LIMIT = 0.1  # m/s, anti-windup bound of the speed loop's integral term
 
 
 def car_poses_for_contacts(
@@ -128,6 +129,7 @@ class Simulator:
 
         self._speed_set = np.zeros(self.n_cars)
         self._steer_set = np.zeros(self.n_cars)
+        self._drive_int = np.zeros(self.n_cars)  # m/s, integral correction of the speed loop
         self._pending: deque[FloatArray] = deque()
         self._t0 = 0.0
         self._is_reset = False
@@ -215,6 +217,7 @@ class Simulator:
         d.xfrc_applied[:] = 0.0
         self._speed_set[:] = 0.0
         self._steer_set[:] = 0.0
+        self._drive_int[:] = 0.0
         self._pending = deque(np.zeros((self.n_cars, 2)) for _ in range(self.params.latency_steps))
         self._is_reset = True
         self._t0 = 0.0
@@ -281,7 +284,14 @@ class Simulator:
             left, right, factor = _ackermann(delta, car.wheelbase, car.track)
             d.ctrl[self._act_steer[:, 0]] = left
             d.ctrl[self._act_steer[:, 1]] = right
-            d.ctrl[self._act_drive] = v * (factor if self.params.drive == "4wd" else 1.0)
+            target = v * (factor if self.params.drive == "4wd" else 1.0)
+            # Speed loop like the VESC's: a velocity servo (kv) plus an integral term, so the
+            # wheels hold their speed under the pushing load instead of drooping by F / kv.
+            wheel_speed = d.actuator_velocity[self._act_drive]
+            ki = self.params.drive_ki
+            self._drive_int += ki * dt * (target - wheel_speed)
+            np.clip(self._drive_int, -_DRIVE_INT_LIMIT, _DRIVE_INT_LIMIT, out=self._drive_int)
+            d.ctrl[self._act_drive] = target + self._drive_int
         mujoco.mj_step(self._model, d)
 
     def _check_state(self) -> None:
