@@ -51,6 +51,7 @@ class BicycleModel:
         self.u_min = torch.tensor([lo_speed, -car.max_steer], dtype=dtype)
         self.u_max = torch.tensor([car.max_speed, car.max_steer], dtype=dtype)
         self.rate = torch.tensor([car.max_accel * dt, car.max_steer_rate * dt], dtype=dtype)
+        self._inv_rate = (1.0 / self.rate).view(1, 2, 1)
 
     def clamp_controls(self, u: Tensor) -> Tensor:
         """Controls (..., 2) clamped to the speed and steering limits."""
@@ -82,24 +83,31 @@ class BicycleModel:
         """The speed and steering (K, T, 2) the car actually has in each step of command
         sequences ``u`` (K, T, 2), starting from ``state`` (5,) or (K, 5). ``clamped``: ``u`` is
         already within the limits (skips the clamp)."""
+        return torch.stack(self._actual(state, u, clamped), dim=-1)
+
+    def _actual(self, state: Tensor, u: Tensor, clamped: bool) -> tuple[Tensor, Tensor]:
+        """Actual speed and steering, each (K, T) (views of a (T, K) buffer)."""
         if not clamped:
             u = self.clamp_controls(u)
         if not self.rate_limits:
-            return u
-        k = u.shape[0]
+            return u[..., 0], u[..., 1]
+        k, steps, _ = u.shape
         # The limiter is a recursion over time, the rollout's only loop. It runs in units of the
         # per-step limit (scalar clamp bounds) on a (T, 2, K) buffer, so each step is three
         # in-place ops on contiguous rows.
-        scaled = (u / self.rate).permute(1, 2, 0).contiguous()
+        scaled = torch.empty(steps, 2, k, dtype=u.dtype)
+        torch.mul(u.permute(1, 2, 0), self._inv_rate, out=scaled)
         out = torch.empty_like(scaled)
         prev = (state[..., SPEED : STEER + 1] / self.rate).reshape(-1, 2).T.expand(2, k)
-        for i in range(scaled.shape[0]):
+        for i in range(steps):
             row = out[i]
             torch.sub(scaled[i], prev, out=row)
             row.clamp_(-1.0, 1.0)
             row.add_(prev)
             prev = row
-        return out.permute(2, 0, 1) * self.rate
+        v = out[:, 0].mul(self.rate[0]).T
+        phi = out[:, 1].mul(self.rate[1]).T
+        return v, phi
 
     def rollout_components(
         self, state: Tensor, u: Tensor, clamped: bool = False
@@ -108,17 +116,15 @@ class BicycleModel:
         the five state components x, y, theta, speed, steer, each (K, T), without a Python loop
         over the horizon for the kinematics (cumulative sums of exact arcs). ``clamped``: ``u``
         is already within the limits."""
-        actual = self.actual_controls(state, u, clamped)
-        v = actual[..., 0]
-        phi = actual[..., 1]
+        v, phi = self._actual(state, u, clamped)
         ds = v * self.dt
-        dth = ds * torch.tan(phi) * self.inv_wheelbase
+        dth = torch.tan(phi).mul_(ds).mul_(self.inv_wheelbase)
         theta = torch.cumsum(dth, dim=1).add_(state[..., THETA : THETA + 1])
-        half = 0.5 * dth
-        chord = ds * torch.sinc(half / math.pi)
+        half = dth * 0.5
+        chord = torch.sinc(half * (1.0 / math.pi)).mul_(ds)
         mid = theta - half
-        x = torch.cumsum(chord * torch.cos(mid), dim=1).add_(state[..., X : X + 1])
-        y = torch.cumsum(chord * torch.sin(mid), dim=1).add_(state[..., Y : Y + 1])
+        x = torch.cumsum(torch.cos(mid).mul_(chord), dim=1).add_(state[..., X : X + 1])
+        y = torch.cumsum(torch.sin(mid).mul_(chord), dim=1).add_(state[..., Y : Y + 1])
         return x, y, theta, v, phi
 
     def rollout(self, state: Tensor, u: Tensor) -> Tensor:
