@@ -72,10 +72,11 @@ class MissionParams:
     contact_loss_time: float = 1.5  # ... for this long: fail (contact lost)
     feedback_interval: float = 0.5  # at most one feedback correction per this long
     feedback_threshold: float = 0.01  # correct when lateral (m) + heading (rad) error exceeds this
-    feedback_lookahead: float = 0.6  # pure pursuit lookahead of the formation reference point
+    feedback_lookahead: float = 0.5  # m, length scale L of the feedback steering law
     # feedback may turn the formation this many times tighter than 1 / r_min_object: the plan's
     # turns sit at that limit, and an object sliding out of a turn needs room to be pulled back
     feedback_curvature_factor: float = 1.5
+    stop_decel: float = 1.0  # m/s^2, feedback references brake into the end of a leg at this
 
     def __post_init__(self) -> None:
         for name in (
@@ -90,6 +91,7 @@ class MissionParams:
             "feedback_threshold",
             "feedback_lookahead",
             "feedback_curvature_factor",
+            "stop_decel",
         ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -560,23 +562,28 @@ class Mission:
 
     def _leg_planned_reference_path(
         self, slip: Pose = (0.0, 0.0, 0.0)
-    ) -> tuple[FloatArray, FloatArray]:
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The path the formation's reference point must follow for the object, slipped by
         ``slip`` (its pose in the frame the cars' contacts imply), to follow the leg's planned
-        path, every ~1 cm: poses (M, 3) and the object's body speed vx (M,) at each."""
+        path, every ~1 cm: poses (M, 3), the object's body speed vx (M,) and the path's
+        curvature (M,) 1/m at each."""
         leg = self.legs[self._leg]
         pts: list[Pose] = []
         vxs: list[float] = []
+        kappas: list[float] = []
         ref = compose(inverse(slip), (self.x_axle, 0.0, 0.0))
         for seg in leg.segments:
             n = max(2, math.ceil(seg.length / 0.01))
+            kappa = seg.twist[2] / seg.twist[0] if abs(seg.twist[0]) > 1e-9 else 0.0
             for j in range(n):
                 o = integrate_twist(seg.start_pose, seg.twist, seg.duration * j / n)
                 pts.append(compose(o, ref))
                 vxs.append(seg.twist[0])
+                kappas.append(kappa)
         pts.append(compose(leg.segments[-1].end_pose, ref))
-        vxs.append(leg.segments[-1].twist[0])
-        return np.array(pts), np.array(vxs)
+        vxs.append(vxs[-1])
+        kappas.append(kappas[-1])
+        return np.array(pts), np.array(vxs), np.array(kappas)
 
     def formation_object_pose(self, cars: FloatArray) -> Pose:
         """Where the object would be if every car's bumper sat exactly on its contact: the mean
@@ -592,20 +599,20 @@ class Mission:
         return (float(implied[:, 0].mean()), float(implied[:, 1].mean()), th)
 
     def _pursuit_refs(self, obs: Observation, t0: float) -> list[CarReference]:
-        """Feedback references: pure pursuit for the formation (from where the cars are) of the
-        planned path, corrected for the object's measured slip relative to the formation, so
-        that the *object* converges to its planned path."""
+        """Feedback references: the formation (from where the cars are) follows the planned
+        path, corrected for the object's measured slip relative to the formation so that the
+        *object* converges to its planned path. Steering law on the reference point's path:
+        curvature = planned curvature - 2 e_y / L^2 - 2 e_theta / L (lateral and heading error
+        e_y, e_theta; L the lookahead), damping ratio 0.7 about the path."""
         p = self.params
         cars = np.asarray(obs.car_poses, dtype=float).reshape(self.n_cars, 3)
         formation = self.formation_object_pose(cars)
         slip = relative(formation, obs.object_pose)
-        path, vxs = self._leg_planned_reference_path(slip)
-        seg_len = np.hypot(np.diff(path[:, 0]), np.diff(path[:, 1]))
-        s = np.concatenate([[0.0], np.cumsum(seg_len)])
-        total = float(s[-1])
+        path, vxs, kappas = self._leg_planned_reference_path(slip)
         end = tuple(path[-1])
         r_min = self.plan.r_min_object if self.plan.r_min_object > 0 else 0.1
         kappa_max = p.feedback_curvature_factor / r_min
+        lookahead = p.feedback_lookahead
         ref_in_obj = (self.x_axle, 0.0, 0.0)
         to_obj = (-self.x_axle, 0.0, 0.0)
         f = compose(formation, ref_in_obj)
@@ -614,28 +621,25 @@ class Mission:
         objects = [compose(f, to_obj)]
         twists: list[tuple[float, float, float]] = []
         speed = float(np.median(vxs)) if len(vxs) else self.car.push_speed
+        total = float(np.sum(np.hypot(np.diff(path[:, 0]), np.diff(path[:, 1]))))
         max_steps = int(3 * total / max(abs(speed) * p.dt, 1e-6)) + 100
         for _ in range(max_steps):
-            if relative(end, f)[0] >= 0.0:
+            remaining = -relative(end, f)[0]  # along the end pose's heading
+            if remaining <= 1e-4:
                 break
             lo, hi = j, min(len(path), j + 200)
             j = lo + int(np.argmin(np.hypot(path[lo:hi, 0] - f[0], path[lo:hi, 1] - f[1])))
-            v = float(vxs[j])
-            target_s = s[j] + p.feedback_lookahead
-            if target_s <= total:
-                k = int(np.searchsorted(s, target_s))
-                tx, ty = path[min(k, len(path) - 1), :2]
-            else:
-                extra = target_s - total
-                tx = end[0] + extra * math.cos(end[2])
-                ty = end[1] + extra * math.sin(end[2])
-            dx, dy, _ = relative(f, (tx, ty, 0.0))
-            kappa = 2.0 * dy / max(dx * dx + dy * dy, 1e-9)
+            _, e_y, e_th = relative(tuple(path[j]), f)
+            kappa = kappas[j] - 2.0 * e_y / lookahead**2 - 2.0 * e_th / lookahead
             kappa = max(-kappa_max, min(kappa_max, kappa))
+            # brake into the end (rather than stop dead and let the object coast on)
+            v = float(vxs[j])
+            v = math.copysign(min(abs(v), max(0.02, math.sqrt(2.0 * p.stop_decel * remaining))), v)
+            dt = min(p.dt, remaining / abs(v)) if j >= len(path) - 200 else p.dt
             twist_f = (v, 0.0, kappa * v)
             twists.append(self._object_twist(twist_f))
-            f = integrate_twist(f, twist_f, p.dt)
-            times.append(times[-1] + p.dt)
+            f = integrate_twist(f, twist_f, dt)
+            times.append(times[-1] + max(dt, 1e-3))
             objects.append(compose(f, to_obj))
         twists.append(twists[-1] if twists else (speed, 0.0, 0.0))
         return self._push_refs(np.array(times), np.array(objects), twists, slip)
@@ -706,7 +710,7 @@ class Mission:
 
     def _path_error(self, object_pose: Pose) -> float:
         """Lateral distance (m) plus heading error (rad) of the object from the leg's planned path."""
-        path, _ = self._leg_planned_reference_path()
+        path, _, _ = self._leg_planned_reference_path()
         f = compose(object_pose, (self.x_axle, 0.0, 0.0))
         j = int(np.argmin(np.hypot(path[:, 0] - f[0], path[:, 1] - f[1])))
         _, dy, dth = relative(tuple(path[j]), f)
