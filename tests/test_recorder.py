@@ -1,0 +1,131 @@
+"""MCAP recording and replay over real zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import zenoh
+
+from carpush_common import keys
+from carpush_common.messages import CarCommand
+from services import transport
+from services.recorder import read_recording, record_fleet, replay, retarget
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def wait_until(predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+def hub_and_peer() -> tuple[zenoh.Session, zenoh.Session]:
+    port = transport.free_tcp_port()
+    hub = zenoh.open(transport.build_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    peer = zenoh.open(transport.build_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    return hub, peer
+
+
+def test_record_keeps_wire_bytes_and_replay_republishes_them(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    payloads = [CarCommand(car=i % 2, tick=i, speed=0.1 * i, steer=0.0).encode() for i in range(20)]
+    payloads.insert(5, b"\xc1 not msgpack")
+    hub, peer = hub_and_peer()
+    try:
+        with record_fleet(hub, "rec", path, {"scenario": "test"}, decoded_json=True) as rec:
+            token = peer.liveliness().declare_token(keys.alive_car("rec", 0))
+            pubs = {k: peer.declare_publisher(keys.car_cmd("rec", k)) for k in (0, 1)}
+            # Wait for the route to exist, then publish the real sequence.
+            probe = peer.declare_publisher(keys.estop("rec"))
+            assert wait_until(lambda: (probe.put(b"probe"), rec.counts["messages"] > 0)[1])
+            sent_at = rec.counts["messages"]
+            for i, data in enumerate(payloads):
+                pubs[0 if i % 2 == 0 else 1].put(data)
+            assert wait_until(lambda: rec.counts["messages"] >= sent_at + len(payloads))
+            token.undeclare()
+            time.sleep(0.2)
+    finally:
+        peer.close()
+        hub.close()
+
+    metadata, messages = read_recording(path)
+    assert metadata["carpush"]["fleet"] == "rec" and metadata["carpush"]["scenario"] == "test"
+    cmd_topics = {keys.car_cmd("rec", 0), keys.car_cmd("rec", 1)}
+    recorded = [m.data for m in messages if m.topic in cmd_topics and m.encoding == "msgpack"]
+    assert recorded == payloads
+    decoded = [
+        json.loads(m.data) for m in messages if m.encoding == "json" and m.topic.endswith("#json")
+    ]
+    assert [d["tick"] for d in decoded if d["type"] == "CarCommand"] == list(range(20))
+    tokens = [json.loads(m.data)["alive"] for m in messages if m.topic == keys.alive_car("rec", 0)]
+    assert tokens == [True, False]
+
+    # Replay onto another fleet name; a subscriber there sees the same bytes in the same order.
+    received: list[bytes] = []
+    hub, peer = hub_and_peer()
+    try:
+        sub = hub.declare_subscriber(
+            keys.car_cmd_all("copy"), lambda s: received.append(transport.payload_bytes(s))
+        )
+        probe = peer.declare_publisher(keys.car_cmd("copy", 9))
+        assert wait_until(lambda: (probe.put(b"probe"), bool(received))[1])
+        received.clear()
+        sent = replay(peer, [m for m in messages if m.topic in cmd_topics], "rec", "copy", rate=0.0)
+        assert sent == len(payloads)
+        assert wait_until(lambda: len(received) >= len(payloads))
+        assert received == payloads
+        sub.undeclare()
+    finally:
+        peer.close()
+        hub.close()
+
+
+def test_retarget_moves_only_the_fleet_root() -> None:
+    assert retarget("carpush/a/car/0/cmd", "a", "b") == "carpush/b/car/0/cmd"
+    assert retarget("carpush/ab/car/0/cmd", "a", "b") == "carpush/ab/car/0/cmd"
+    assert retarget("carpush-alive/a/sim", "a", "b") == "carpush-alive/a/sim"
+
+
+def test_replay_cli_rejects_a_damaged_file(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    proc = subprocess.run(
+        [sys.executable, "-m", "services.cli", "replay", str(bad), "--info"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 1
+    assert "not a readable MCAP file" in proc.stderr
+
+
+def test_replay_info_lists_channels(tmp_path: Path) -> None:
+    path = tmp_path / "one.mcap"
+    hub, peer = hub_and_peer()
+    try:
+        with record_fleet(hub, "info", path) as rec:
+            pub = peer.declare_publisher(keys.car_cmd("info", 3))
+            data = CarCommand(car=3, tick=1, speed=0.2, steer=0.1).encode()
+            assert wait_until(lambda: (pub.put(data), rec.counts["messages"] > 2)[1])
+    finally:
+        peer.close()
+        hub.close()
+    proc = subprocess.run(
+        [sys.executable, "-m", "services.cli", "replay", str(path), "--info"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert keys.car_cmd("info", 3) in proc.stdout
