@@ -507,7 +507,7 @@ class SimParams:
     drive_kv: float = 1000.0  # N/(m/s), velocity servo gain of the drive
     drive_force_limit: float = 30.0  # N, largest traction force the drive can apply
     drive_ki: float = 5.0  # 1/s, integral gain of the speed loop (the VESC holds speed under load)
-    support_spacing: float = 0.05
+    support_spacing: float = 0.1
     support_max_per_axis: int = 16
     walls: bool = False
     settle_time: float = 0.1

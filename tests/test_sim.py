@@ -159,7 +159,7 @@ def test_per_pair_friction_is_set_from_the_scenario() -> None:
     xml, names = build_mjcf(sc, sim.params)
     assert sim.mu_ground == pytest.approx(0.35)
     np.testing.assert_allclose(sim.mu_contact, [0.7, 0.7])
-    assert len(names.support_pairs) == len(support_grid(0.1, 0.8, sim.params)) == 2 * 16
+    assert len(names.support_pairs) == len(support_grid(0.1, 0.8, sim.params)) == 2 * 8
     assert 'friction="0.7 0.7' in xml and 'friction="0.35 0.35' in xml
 
 

@@ -29,6 +29,9 @@ fastest-sliding ones (measured: all load on the four outermost spheres when the 
 contacts. The object's joints are slide x, y, z and a yaw hinge: it cannot pitch or roll (the
 real box, pushed at about 0.06 m height with mu_ground * 0.06 < half its depth, does not tip).
 
+The Jacobian is forced sparse: with "auto", models under 60 degrees of freedom (the planar cars)
+get the dense one, which measured 5x slower here.
+
 The support friction rows use a weak reference damping (``solreffriction = (-0.01, -10)``, i.e.
 10 1/s instead of about 100 1/s from the default solref). With the default, sliding makes
 MuJoCo's soft elliptic cone push the contacts apart (the normal reference grows with
@@ -338,7 +341,7 @@ def build_mjcf(scenario: Scenario, params: SimParams) -> tuple[str, WorldNames]:
     span = max(xmax - xmin, ymax - ymin) + 4.0
     xml = f"""<mujoco model={quoteattr("carpush_" + scenario.name)}>
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{_f(params.timestep)}" integrator="implicitfast" cone="elliptic"
+  <option timestep="{_f(params.timestep)}" integrator="implicitfast" cone="elliptic" jacobian="sparse"
           impratio="10" gravity="0 0 {_f(-GRAVITY)}"/>
   <visual>
     <global offwidth="1920" offheight="1080"/>
