@@ -98,6 +98,14 @@ def test_bad_commands_raise_simulation_error(command: list) -> None:
         sim.step(command)
 
 
+def test_float32_commands_at_the_limits_are_accepted() -> None:
+    sim = Simulator(_scenario(1))
+    sim.reset(0, _apart(1))
+    car = sim.car
+    sim.step(np.array([[car.max_speed, -car.max_steer]], dtype=np.float32))
+    assert float(np.float32(car.max_speed)) > car.max_speed  # the rounding this test is about
+
+
 def test_step_before_reset_and_bad_reset_poses_raise() -> None:
     sim = Simulator(_scenario(2))
     with pytest.raises(SimulationError, match="reset"):

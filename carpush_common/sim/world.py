@@ -24,7 +24,7 @@ from carpush_common.sim.mjcf import WorldNames, build_model
 
 FloatArray = NDArray[np.float64]
 
-_RANGE_TOL = 1e-9  # commands this far beyond a limit still count as on it
+_RANGE_TOL = 1e-6  # beyond a limit by this much still counts as on it (float32 rounding)
 _DRIVE_INT_LIMIT = 0.1  # m/s, anti-windup bound of the speed loop's integral term
 
 
