@@ -76,7 +76,9 @@ class Simulator:
     the car's limits like the real drive: commands beyond ``max_speed`` or ``max_steer`` are errors;
     the speed set-point slews at ``max_accel`` and the steering at ``max_steer_rate``; with
     ``min_speed_clamp`` a nonzero |speed| below ``car.min_speed`` is raised to it; with
-    ``latency_steps = k`` a command takes effect k steps after it was given. Runs are
+    ``latency_steps = k`` a command takes effect k steps after it was given. The wheeled drive
+    is a velocity servo on the driven wheels' mean speed (``drive_kv``) with an integral term
+    (``drive_ki``), like the VESC's speed loop; steering is per-wheel Ackermann. Runs are
     deterministic for a given seed (single-threaded MuJoCo).
     """
 
@@ -133,7 +135,6 @@ class Simulator:
         self._pending: deque[FloatArray] = deque()
         self._t0 = 0.0
         self._is_reset = False
-        self._force = np.zeros(6)
 
     # ----------------------------------------------------------------------------------------
     # setup
@@ -213,7 +214,6 @@ class Simulator:
                 d.qpos[a : a + 3] = (x, y, th)
             else:
                 d.qpos[a : a + 7] = (x, y, r, *_quat_yaw(th))
-        self._force[:] = 0.0
         d.xfrc_applied[:] = 0.0
         self._speed_set[:] = 0.0
         self._steer_set[:] = 0.0
