@@ -166,3 +166,17 @@ def test_params_validation_names_the_field() -> None:
     with pytest.raises(ScenarioError, match="weight_speed"):
         MppiParams(weight_speed=-1.0)
     assert MppiParams().horizon_time == pytest.approx(1.5)
+
+
+def test_minimum_speed_is_modelled_like_the_drive() -> None:
+    vesc = dataclasses.replace(CAR, min_speed=0.26)
+    model = BicycleModel(vesc, 0.05, rate_limits=False)
+    v = torch.tensor([0.0, 0.1, -0.12, 0.14, -0.2, 0.3, -0.5])
+    torch.testing.assert_close(
+        model.snap_speed(v), torch.tensor([0.0, 0.0, 0.0, 0.26, -0.26, 0.3, -0.5])
+    )
+    # A small command leaves the car where it is; the stock model without the limit moves.
+    creep = torch.tensor([0.1, 0.0]).expand(1, 10, 2)
+    assert float(model.rollout(torch.zeros(5), creep)[0, -1, 0]) == 0.0
+    plain = BicycleModel(CAR, 0.05, rate_limits=False)
+    assert float(plain.rollout(torch.zeros(5), creep)[0, -1, 0]) == pytest.approx(0.05)

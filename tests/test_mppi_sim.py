@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,7 +10,14 @@ import pytest
 import torch
 
 from carpush_common import mechanics
-from carpush_common.config import MppiParams, ObjectSpec, RobotsSpec, Scenario, SimParams
+from carpush_common.config import (
+    MppiParams,
+    ObjectSpec,
+    RobotsSpec,
+    Scenario,
+    SimParams,
+    TrialNoise,
+)
 from carpush_common.control import (
     CarController,
     SegmentReference,
@@ -63,20 +71,34 @@ def push_segment(scenario: Scenario, kind: str, length: float, radius: float = 0
     )
 
 
-def run_push(scenario: Scenario, seg: Segment) -> dict[str, np.ndarray]:
-    """Both cars under MPPI, each given the other's simulated pose, for the segment plus 0.5 s."""
+def run_push(
+    scenario: Scenario,
+    seg: Segment,
+    sim_params: SimParams | None = None,
+    seed: int = 0,
+    after: float = 0.5,
+) -> dict[str, np.ndarray]:
+    """Both cars under MPPI, each given the other's simulated pose, for the segment plus
+    ``after`` seconds."""
     car = scenario.robots.car
-    sim = Simulator(scenario, SimParams())
-    sim.reset(0, car_poses_for_contacts(seg.contacts, seg.start_pose, car))
+    sim = Simulator(scenario, sim_params or SimParams())
+    sim.reset(seed, car_poses_for_contacts(seg.contacts, seg.start_pose, car))
     refs = [SegmentReference(seg, c, car) for c in seg.contacts]
     ctls = [CarController(car, MppiParams(), seed=i) for i in range(2)]
     for i, ctl in enumerate(ctls):
         ctl.set_reference(refs[i], formation_offsets(seg.contacts, car, i))
-    in_object, forces, object_err = [], [], []
-    while sim.time < seg.duration + 0.5:
+    in_object, forces, object_err, commands = [], [], [], []
+    obj = sim.object_pose()
+    start = [
+        np.subtract(relative(obj, p), c.car_pose_in_object(car))
+        for p, c in zip(sim.car_poses(), seg.contacts, strict=True)
+    ]
+    while sim.time < seg.duration + after:
         t = sim.time
         poses = sim.car_poses()
-        sim.step([ctl.command(poses[i], t, {1 - i: poses[1 - i]}) for i, ctl in enumerate(ctls)])
+        cmds = [ctl.command(poses[i], t, {1 - i: poses[1 - i]}) for i, ctl in enumerate(ctls)]
+        commands.append(cmds)
+        sim.step(cmds)
         obj = sim.object_pose()
         planned = refs[0].object_poses(np.array([sim.time]))[0]
         object_err.append(
@@ -94,6 +116,8 @@ def run_push(scenario: Scenario, seg: Segment) -> dict[str, np.ndarray]:
         )
         forces.append(sim.bumper_forces())
     return {
+        "start_in_object": np.array(start),  # (2, 3) at the start, after the trial noise
+        "commands": np.array(commands),  # (steps, 2, 2): speed, steering per car
         "in_object": np.array(in_object),  # (steps, 2, 3): car pose in object minus planned
         "forces": np.array(forces),  # (steps, 2) N
         "object_err": np.array(object_err),  # (steps, 2): m, rad
@@ -157,3 +181,32 @@ def test_two_cars_push_an_arc_at_the_planned_radius_keeping_contact(kind: str) -
     assert abs(planned) > 0.25
     assert turned == pytest.approx(planned, abs=0.03)
     assert out["object_err"][:, 0].max() < ARC_SLIP_TOLERANCE
+
+
+def test_cars_started_off_their_contacts_close_the_gap_and_push() -> None:
+    """Trial noise puts the cars centimetres behind and beside their contacts (seeded): within
+    1 s both bumpers are on the face and the push goes on as planned."""
+    scenario = push_scenario()
+    noise = TrialNoise(car_pose_std=(0.02, 0.02, 0.03), mu_ground_rel=0.2, mu_contact_rel=0.2)
+    seg = push_segment(scenario, "straight", 2.0)
+    out = run_push(scenario, seg, SimParams(noise=noise), seed=2)
+    assert np.abs(out["start_in_object"][:, :2]).max() > 0.03  # really started off
+    gap = out["in_object"]
+    push = slice(20, round(seg.duration / 0.05))
+    assert np.abs(gap[push, :, 0]).max() < CONTACT_GAP_TOLERANCE
+    assert out["forces"][push].mean(axis=0).min() > 1.0
+    np.testing.assert_allclose(out["object_final"][:2], seg.end_pose[:2], atol=0.04)
+
+
+def test_minimum_speed_drive_stops_cleanly_at_the_end() -> None:
+    """With the VESC's minimum speed (0.26 m/s) in the simulator, commands are 0 or at least that,
+    and the team stops at the segment's end instead of lurching back and forth."""
+    base = push_scenario()
+    car = dataclasses.replace(base.robots.car, min_speed=0.26)
+    scenario = dataclasses.replace(base, robots=dataclasses.replace(base.robots, car=car))
+    seg = push_segment(scenario, "straight", 1.0)
+    out = run_push(scenario, seg, SimParams(min_speed_clamp=True), after=2.0)
+    speeds = np.abs(out["commands"][..., 0])
+    assert np.all((speeds == 0.0) | (speeds >= 0.26 - 1e-9))
+    np.testing.assert_allclose(out["object_final"][:2], seg.end_pose[:2], atol=0.02)
+    assert np.all(out["commands"][-20:, :, 0] == 0.0)  # at rest for the last second

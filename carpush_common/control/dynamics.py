@@ -6,6 +6,9 @@ the car's limits; the actual values follow them at most ``max_accel`` (m/s^2) an
 ``max_steer_rate`` (rad/s), as the simulator and the real drive do. Within one step of ``dt``
 seconds speed and steering are held, so the car drives an exact arc.
 
+A nonzero ``car.min_speed`` (the drive raises smaller |speed| commands to it) is modelled by
+:meth:`BicycleModel.snap_speed`.
+
 Shapes: states ``(K, 5)``, controls ``(K, 2)``, control sequences ``(K, T, 2)``, trajectories
 ``(K, T, 5)`` (the state after each of the T steps). Tensors are float32 unless the caller says.
 """
@@ -57,9 +60,21 @@ class BicycleModel:
         """Controls (..., 2) clamped to the speed and steering limits."""
         return torch.clamp(u, self.u_min, self.u_max)
 
+    def snap_speed(self, v: Tensor) -> Tensor:
+        """Speed commands as a drive with a minimum nonzero speed ``car.min_speed`` runs them:
+        |v| below half of it becomes 0, the rest below it becomes +/-min_speed. Identity when
+        ``min_speed`` is 0."""
+        m = self.car.min_speed
+        if m <= 0.0:
+            return v
+        mag = v.abs()
+        return torch.where(mag < 0.5 * m, 0.0, torch.where(mag < m, torch.sign(v) * m, v))
+
     def step(self, state: Tensor, u: Tensor) -> Tensor:
         """One step: states (K, 5) and commands (K, 2) to the next states (K, 5)."""
         u = self.clamp_controls(u)
+        if self.car.min_speed > 0.0:
+            u = torch.stack([self.snap_speed(u[:, 0]), u[:, 1]], dim=1)
         actual = state[:, SPEED : STEER + 1]
         actual = actual + torch.clamp(u - actual, -self.rate, self.rate) if self.rate_limits else u
         v, phi = actual[:, 0], actual[:, 1]
@@ -89,6 +104,8 @@ class BicycleModel:
         """Actual speed and steering, each (K, T) (views of a (T, K) buffer)."""
         if not clamped:
             u = self.clamp_controls(u)
+        if self.car.min_speed > 0.0:
+            u = torch.stack([self.snap_speed(u[..., 0]), u[..., 1]], dim=-1)
         if not self.rate_limits:
             return u[..., 0], u[..., 1]
         k, steps, _ = u.shape

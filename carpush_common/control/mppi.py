@@ -222,6 +222,8 @@ class CarController:
         when the actual speed and steering are measured; otherwise they are estimated from the
         previous commands and the car's rate limits. ``t``: time (s) on the reference's clock.
         ``other_car_poses``: latest world poses of the other cars by id (missing ones are skipped).
+        With a nonzero ``car.min_speed`` the speed is 0 or at least that (see
+        :meth:`BicycleModel.snap_speed`).
         """
         if self._reference is None:
             raise ControlError("command() before set_reference(): no reference to track")
@@ -251,6 +253,7 @@ class CarController:
             self._mppi.command(self._state0, shift_nominal_trajectory=False)
         # float32 limits can round above the float64 ones (0.93 -> 0.9300000072): clip in float64.
         u = np.clip(np.array(self._mppi.U[0].tolist()), self._u_lo, self._u_hi)
+        u[0] = float(self.model.snap_speed(torch.tensor(u[0])))
         self._t_last = t
         self._u_last = u
         return float(u[0]), float(u[1])
