@@ -81,8 +81,9 @@ def test_record_keeps_wire_bytes_and_replay_republishes_them(tmp_path: Path) -> 
         received.clear()
         sent = replay(peer, [m for m in messages if m.topic in cmd_topics], "rec", "copy", rate=0.0)
         assert sent == len(payloads)
-        assert wait_until(lambda: len(received) >= len(payloads))
-        assert received == payloads
+        replayed = lambda: [r for r in received if r != b"probe"]  # noqa: E731
+        assert wait_until(lambda: len(replayed()) >= len(payloads))
+        assert replayed() == payloads
         sub.undeclare()
     finally:
         peer.close()
