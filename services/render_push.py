@@ -133,7 +133,9 @@ def main(argv: list[str] | None = None) -> int:
             poses = sim.car_poses()
             if sim.time <= seg.duration:
                 for i, c in enumerate(contacts):
-                    gap = relative(obj, poses[i])[0] - c.car_pose_in_object(car)[0]
+                    gap = (
+                        relative(obj.tolist(), poses[i].tolist())[0] - c.car_pose_in_object(car)[0]
+                    )
                     max_gap = max(max_gap, abs(gap))
             if video is not None and renderer is not None:
                 video.add(renderer.frame())
