@@ -492,6 +492,8 @@ class SimParams:
     ``min_speed_clamp`` raises nonzero |speed| commands below ``CarModel.min_speed`` to it (the
     current VESC driver's behaviour). ``planar_cars`` replaces the wheeled cars by a faster planar
     kinematic-bicycle model (slide x/y + yaw driven by velocity actuators); wheeled is the default.
+    Planar cars do not comply, so several of them in one rigid formation make the bumpers creep
+    along the face (measured 2 mm/s on the planned arc, against a bounded 8 mm for wheeled cars).
     ``support_spacing`` (m) is the spacing of the grid of small spheres that carries the object
     (uniform pressure, as the planner assumes). ``settle_time`` runs with zero commands inside
     ``reset`` so contacts settle; ``time`` restarts at 0 after it.

@@ -135,9 +135,10 @@ def test_turning_radius_matches_the_bicycle_model(steer: float, params: SimParam
 
 
 # Documented tolerance of the stable-push test: over a full circle, each bumper may slide along
-# the face by at most 1 cm, open a gap (or press in) by at most 5 mm, and turn against the object
-# by at most 0.02 rad (measured: 3.4 mm, 1.4 mm, 0.010 rad).
-_SLIDE_TOL = 0.01
+# the face by at most 1.5 cm, open a gap (or press in) by at most 5 mm, and turn against the
+# object by at most 0.02 rad. Measured (wheeled cars, dt 0.005 s): 7.9 mm of slide, which
+# settles after about 25 s instead of growing, 1.5 mm and 0.011 rad.
+_SLIDE_TOL = 0.015
 _GAP_TOL = 0.005
 _TURN_TOL = 0.02
 

@@ -201,6 +201,7 @@ def _planar_car(i: int, car: CarModel, params: SimParams) -> tuple[str, list[str
     """Planar car ``i``: slide x, slide y and yaw hinge, each driven by a velocity actuator.
 
     The simulator sets the actuators to the kinematic bicycle's world velocity every physics step.
+    Rigid in velocity: in a multi-car formation nothing complies, so bumpers creep along the face.
     """
     del params
     p = f"car{i}"
