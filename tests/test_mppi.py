@@ -98,9 +98,10 @@ def test_tracks_a_circle_within_a_few_centimetres() -> None:
 
 
 def test_recovers_from_an_initial_offset() -> None:
-    errors, _ = track_circle(MppiParams(), 8.0, offset=(-0.1, 0.15, 0.2))
+    errors, _ = track_circle(MppiParams(), 10.0, offset=(-0.1, 0.15, 0.2))
     assert errors[0] > 0.1
-    assert errors[-40:].max() < 0.03, f"error after recovery {errors[-40:].max():.3f} m"
+    # One overshoot (about 4 cm at 4-5 s, near the steering limit), then settled.
+    assert errors[-20:].max() < 0.01, f"error after recovery {errors[-20:].max():.3f} m"
 
 
 def test_same_seed_same_commands() -> None:
