@@ -607,14 +607,15 @@ class ClockTick(Message):
 class TickAck(Message):
     """The coordinator has handled ``tick`` (coordinator -> sim and cars, lockstep only).
 
-    ``ref_ids[i]``: the reference car ``i`` must use for this tick (-1: none, hold still). Cars
-    answer a tick only after this, so that every reference decided at a tick applies at that
-    tick, whatever the network's delivery order.
+    ``ref_ids[i]``: the reference of ``mission`` car ``i`` must use for this tick (-1: none,
+    hold still). Cars answer a tick only after this, so that every reference decided at a tick
+    applies at that tick, whatever the network's delivery order.
     """
 
     TAG: ClassVar[str] = "tick_ack"
     tick: int
     ref_ids: tuple[int, ...]
+    mission: str = "none"
 
     @classmethod
     def _from_wire(cls, m: Mapping[str, Any]) -> TickAck:
@@ -625,6 +626,7 @@ class TickAck(Message):
         return cls(
             tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
             ref_ids=tuple(_int(g, f"ref_ids[{i}]", r, -1, MAX_TICK) for i, r in enumerate(raw)),
+            mission=_ident(g, "mission", m["mission"]),
         )
 
 

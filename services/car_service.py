@@ -30,7 +30,7 @@ import zenoh
 from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import MppiParams, Scenario, load_scenario
-from carpush_common.errors import CarpushError
+from carpush_common.errors import CarpushError, ControlError
 from carpush_common.mission import sample_reference
 from services import transport
 
@@ -68,10 +68,12 @@ class CarService:
         self.drops = transport.DropCounter(log)
         self._cv = threading.Condition()
         self._states: dict[int, msg.CarState] = {}
+        # references of the newest mission by ref_id, and the one received last
         self._refs: dict[int, msg.SegmentReference] = {}
-        self._latest_ref = -1
+        self._refs_mission = ""
+        self._latest: msg.SegmentReference | None = None
         self._estop = False
-        self._triggers: queue.Queue[tuple[str, int, tuple[int, ...]]] = queue.Queue()
+        self._triggers: queue.Queue[tuple[str, int, tuple[int, ...], str]] = queue.Queue()
         self._controller: Any = None
         self._mission = ""
         self._active_ref = -1
@@ -79,6 +81,7 @@ class CarService:
         self._commands = 0
         self._tracking_error = 0.0
         self._last_tick = -1
+        self._t_last = 0.0
         self._last_status = 0.0
         self.compute_times: list[float] = []
         self._pub_cmd = session.declare_publisher(
@@ -117,21 +120,24 @@ class CarService:
             self.drops.drop(str(sample.key_expr), f"reference for car {m.car} on car {self.id}")
             return
         with self._cv:
+            if m.mission != self._refs_mission:
+                self._refs.clear()
+                self._refs_mission = m.mission
             self._refs[m.ref_id] = m
             for old in [r for r in self._refs if r < m.ref_id - 8]:
                 del self._refs[old]
-            self._latest_ref = max(self._latest_ref, m.ref_id)
+            self._latest = m
             self._cv.notify_all()
 
     def _on_clock(self, sample: zenoh.Sample) -> None:
         m = self.drops.decode(msg.ClockTick, sample)
         if m is not None and m.mode == "realtime":
-            self._triggers.put(("realtime", m.tick, ()))
+            self._triggers.put(("realtime", m.tick, (), ""))
 
     def _on_ack(self, sample: zenoh.Sample) -> None:
         m = self.drops.decode(msg.TickAck, sample)
         if m is not None:
-            self._triggers.put(("lockstep", m.tick, m.ref_ids))
+            self._triggers.put(("lockstep", m.tick, m.ref_ids, m.mission))
 
     def _on_estop(self, sample: zenoh.Sample) -> None:
         m = self.drops.decode(msg.EmergencyStop, sample)
@@ -163,7 +169,7 @@ class CarService:
         own = self._states.get(self.id)
         return own is not None and own.tick >= tick
 
-    def handle(self, mode: str, tick: int, ref_ids: tuple[int, ...]) -> None:
+    def handle(self, mode: str, tick: int, ref_ids: tuple[int, ...], mission: str = "") -> None:
         if tick == self._last_tick:
             return  # a repeated tick
         t_start = time.perf_counter()
@@ -172,21 +178,33 @@ class CarService:
             if own is None or (mode == "lockstep" and own.tick != tick):
                 self.log.warning("tick %d: states did not arrive; skipping", tick)
                 return
+        ref: msg.SegmentReference | None = None
         if mode == "lockstep":
             want = ref_ids[self.id] if self.id < len(ref_ids) else -1
-            if want >= 0 and not self._wait_for(lambda: want in self._refs, STATE_WAIT):
+
+            def named() -> bool:
+                return self._refs_mission == mission and want in self._refs
+
+            if want >= 0 and not self._wait_for(named, STATE_WAIT):
                 self.log.warning("tick %d: reference %d did not arrive; holding", tick, want)
                 want = -1
-        else:
-            want = self._latest_ref
         with self._cv:
             state = self._states[self.id]
             others = {
                 i: s.pose for i, s in self._states.items() if i != self.id and s.tick == state.tick
             }
-            ref = self._refs.get(want) if want >= 0 else None
+            if mode == "lockstep":
+                ref = self._refs.get(want) if want >= 0 else None
+            else:
+                ref = self._latest
             estop = self._estop
-        speed, steer = self._control(state, ref, others, estop)
+        try:
+            speed, steer = self._control(state, ref, others, estop)
+        except ControlError as err:
+            # never die on a controller complaint: stop this car, start afresh next tick
+            self.log.error("tick %d: controller error, commanding zero: %s", tick, err)
+            self._mission = ""
+            speed, steer = 0.0, 0.0
         compute = time.perf_counter() - t_start
         self.compute_times.append(compute)
         self._pub_cmd.put(
@@ -211,7 +229,7 @@ class CarService:
         if ref is None:
             self._state_name = "idle"
             return 0.0, 0.0
-        if ref.mission != self._mission:
+        if ref.mission != self._mission or state.t < self._t_last:
             seed = zlib.crc32(f"{ref.mission}/{self.id}".encode())
             self._controller = self._controller_cls(self.car, self.params, seed=seed)
             self._mission = ref.mission
@@ -230,6 +248,7 @@ class CarService:
             )
             self._active_ref = ref.ref_id
         t = state.t
+        self._t_last = t
         target, _ = sample_reference(ref.times, ref.poses, ref.speeds, t)
         self._tracking_error = float(np.hypot(target[0] - state.pose[0], target[1] - state.pose[1]))
         if t < ref.times[0] - self.params.dt or t > ref.times[-1] + self.hold_after:
@@ -261,17 +280,17 @@ class CarService:
         print("READY", flush=True)
         while not stop:
             try:
-                mode, tick, ref_ids = self._triggers.get(timeout=0.05)
+                mode, tick, ref_ids, mission = self._triggers.get(timeout=0.05)
             except queue.Empty:
                 continue
             if mode == "realtime":
                 # behind: answer only the newest tick
                 while True:
                     try:
-                        mode, tick, ref_ids = self._triggers.get_nowait()
+                        mode, tick, ref_ids, mission = self._triggers.get_nowait()
                     except queue.Empty:
                         break
-            self.handle(mode, tick, ref_ids)
+            self.handle(mode, tick, ref_ids, mission)
 
     def close(self) -> None:
         for s in self._subs:

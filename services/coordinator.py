@@ -433,7 +433,8 @@ class CoordinatorService:
                 self._finish_if_needed()
                 continue
             if clock.mode == "lockstep":
-                self._pub_ack.put(msg.TickAck(tick=clock.tick, ref_ids=tuple(m.ref_ids)).encode())
+                ack = msg.TickAck(tick=clock.tick, ref_ids=tuple(m.ref_ids), mission=m.mission_id)
+                self._pub_ack.put(ack.encode())
             if m.state != self._last_state or clock.t - self._last_status_t >= STATUS_EVERY:
                 if m.state != self._last_state:
                     self.log.info("mission %s: %s at t = %.2f s", m.mission_id, m.state, clock.t)

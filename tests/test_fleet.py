@@ -355,3 +355,32 @@ def test_killing_a_car_mid_push_stops_the_others_and_fails_the_mission(
         watch.close()
         fleet.stop()
     assert _fleet_processes(fleet.name) == []
+
+
+@pytest.mark.slow
+def test_realtime_consecutive_trials_both_succeed(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.run",
+            str(CASE1),
+            "--out",
+            str(out),
+            "--realtime",
+            "--trials",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = json.loads((out / "result.json").read_text())
+    assert result["mode"] == "realtime"
+    assert [t["success"] for t in result["trials"]] == [True, True]
+    for t in result["trials"]:
+        assert t["sim_stats"]["missed_commands"] <= 0.01 * t["sim_stats"]["on_time_commands"]
+        assert 0.8 < t["sim_time_s"] / t["wall_time_s"] < 1.2

@@ -63,7 +63,7 @@ def _examples() -> list[msg.Message]:
             replans=1,
         ),
         msg.ClockTick(tick=1, t=0.05, period=0.05, mode="lockstep", epoch=2),
-        msg.TickAck(tick=1, ref_ids=(3, -1)),
+        msg.TickAck(tick=1, ref_ids=(3, -1), mission="trial-1"),
         msg.EmergencyStop(source="coordinator", reason="car 1 lost", t=2.0),
         msg.ResetRequest(seed=4, car_poses=np.zeros((2, 3))),
         msg.SimStats(
