@@ -242,8 +242,15 @@ class PlannerParams:
     max_expansions: int = 50000
     time_limit: float = 5.0  # s
     collision_step: float = 0.05  # m, spacing of swept-footprint checks along a path
+    heuristic_weight: float = 1.5  # f = g + weight * h; 1 keeps the search closest to optimal
+    narrow_penalty: float = 2.0  # extra grid-heuristic cost factor in gaps narrower than the team
+    expansion_batch: int = 8  # nodes expanded per vectorised collision check
 
     def __post_init__(self) -> None:
+        _check(self, "heuristic_weight", 1.0)
+        _check(self, "narrow_penalty", 0.0)
+        if self.expansion_batch < 1:
+            raise ScenarioError("expansion_batch", f"must be 1 or more, got {self.expansion_batch}")
         for name in (
             "step",
             "xy_resolution",

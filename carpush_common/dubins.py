@@ -23,6 +23,8 @@ _TWO_PI = 2.0 * math.pi
 # Candidate solutions must land on the goal within this (m and rad); rejects the branches of the
 # closed forms that are degenerate in floating point (e.g. acos at exactly +/-1).
 _ENDPOINT_TOL = 1e-6
+_ROUND = 1e-10
+_DEGENERATE = 1e-20
 
 
 def _mod2pi(a: float) -> float:
@@ -144,6 +146,17 @@ def advance_many(pose: Sequence[float], curvature: float, s: FloatArray) -> Floa
     return out
 
 
+def _clamp_zero(v: float) -> float:
+    # a tangent of exactly zero length comes out as -1e-16 in floating point
+    return 0.0 if -_ROUND < v < 0.0 else v
+
+
+def _clamp_unit(v: float) -> float:
+    if 1.0 < abs(v) < 1.0 + _ROUND:
+        return math.copysign(1.0, v)
+    return v
+
+
 def _normalised_words(
     alpha: float, beta: float, d: float
 ) -> list[tuple[str, tuple[float, float, float]]]:
@@ -154,35 +167,41 @@ def _normalised_words(
     cab = math.cos(alpha - beta)
     out: list[tuple[str, tuple[float, float, float]]] = []
 
-    p2 = 2.0 + d * d - 2.0 * cab + 2.0 * d * (sa - sb)
+    p2 = _clamp_zero(2.0 + d * d - 2.0 * cab + 2.0 * d * (sa - sb))
     if p2 >= 0.0:
         tmp = math.atan2(cb - ca, d + sa - sb)
-        out.append(("LSL", (_mod2pi(tmp - alpha), math.sqrt(p2), _mod2pi(beta - tmp))))
+        if p2 < _DEGENERATE:  # both left circles coincide: one arc, and tmp is atan2(0, 0)
+            out.append(("LSL", (_mod2pi(beta - alpha), 0.0, 0.0)))
+        else:
+            out.append(("LSL", (_mod2pi(tmp - alpha), math.sqrt(p2), _mod2pi(beta - tmp))))
 
-    p2 = 2.0 + d * d - 2.0 * cab + 2.0 * d * (sb - sa)
+    p2 = _clamp_zero(2.0 + d * d - 2.0 * cab + 2.0 * d * (sb - sa))
     if p2 >= 0.0:
         tmp = math.atan2(ca - cb, d - sa + sb)
-        out.append(("RSR", (_mod2pi(alpha - tmp), math.sqrt(p2), _mod2pi(tmp - beta))))
+        if p2 < _DEGENERATE:
+            out.append(("RSR", (_mod2pi(alpha - beta), 0.0, 0.0)))
+        else:
+            out.append(("RSR", (_mod2pi(alpha - tmp), math.sqrt(p2), _mod2pi(tmp - beta))))
 
-    p2 = -2.0 + d * d + 2.0 * cab + 2.0 * d * (sa + sb)
+    p2 = _clamp_zero(-2.0 + d * d + 2.0 * cab + 2.0 * d * (sa + sb))
     if p2 >= 0.0:
         p = math.sqrt(p2)
         tmp = math.atan2(-ca - cb, d + sa + sb) - math.atan2(-2.0, p)
         out.append(("LSR", (_mod2pi(tmp - alpha), p, _mod2pi(tmp - beta))))
 
-    p2 = -2.0 + d * d + 2.0 * cab - 2.0 * d * (sa + sb)
+    p2 = _clamp_zero(-2.0 + d * d + 2.0 * cab - 2.0 * d * (sa + sb))
     if p2 >= 0.0:
         p = math.sqrt(p2)
         tmp = math.atan2(ca + cb, d - sa - sb) - math.atan2(2.0, p)
         out.append(("RSL", (_mod2pi(alpha - tmp), p, _mod2pi(beta - tmp))))
 
-    c = (6.0 - d * d + 2.0 * cab + 2.0 * d * (sa - sb)) / 8.0
+    c = _clamp_unit((6.0 - d * d + 2.0 * cab + 2.0 * d * (sa - sb)) / 8.0)
     if abs(c) <= 1.0:
         p = _mod2pi(_TWO_PI - math.acos(c))
         t = _mod2pi(alpha - math.atan2(ca - cb, d - sa + sb) + p / 2.0)
         out.append(("RLR", (t, p, _mod2pi(alpha - beta - t + p))))
 
-    c = (6.0 - d * d + 2.0 * cab + 2.0 * d * (sb - sa)) / 8.0
+    c = _clamp_unit((6.0 - d * d + 2.0 * cab + 2.0 * d * (sb - sa)) / 8.0)
     if abs(c) <= 1.0:
         p = _mod2pi(_TWO_PI - math.acos(c))
         t = _mod2pi(-alpha + math.atan2(-ca + cb, d + sa - sb) + p / 2.0)

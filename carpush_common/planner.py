@@ -23,7 +23,6 @@ from __future__ import annotations
 import heapq
 import math
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +41,9 @@ _KINDS = ("straight", "left", "right")
 _MAX_GRID_CELLS = 250_000
 # Pieces shorter than this (m) are rounding noise of the Dubins closed forms and are dropped.
 _MIN_PIECE = 1e-9
+# Broad phase: signed-distance grid spacing (m) and the footprint's covering-disc cell size (m).
+_SDF_RESOLUTION = 0.05
+_DISC_CELL = 0.2
 
 BoolArray = NDArray[np.bool_]
 
@@ -105,11 +107,22 @@ class _Collider:
         for cx, cy, a, b in rects:
             corners += [(cx - a, cy - b), (cx + a, cy - b), (cx + a, cy + b), (cx - a, cy + b)]
         self.corners = np.array(corners)
-        # farthest footprint point from the reference point and the largest inscribed distance
+        # farthest footprint point from the reference point
         self.reach = float(np.max(np.hypot(self.corners[:, 0], self.corners[:, 1])))
-        self.inscribed = float(
-            max(min(a - abs(cx), b - abs(cy)) for cx, cy, a, b in rects if abs(cx) <= a)
-        )
+        # the largest disc inside the footprint, ``(x, y, radius)`` in the reference frame: the
+        # object and car rectangles abut along x, so their x-union over their common y-range is
+        # also inside
+        candidates = list(rects)
+        (ax, ay, aa, ab), (bx, by, ba, bb) = rects
+        y_lo, y_hi = max(ay - ab, by - bb), min(ay + ab, by + bb)
+        if abs(abs(ax - bx) - (aa + ba)) < 1e-9 and y_hi > y_lo:
+            x_lo, x_hi = min(ax - aa, bx - ba), max(ax + aa, bx + ba)
+            candidates.append(
+                ((x_lo + x_hi) / 2, (y_lo + y_hi) / 2, (x_hi - x_lo) / 2, (y_hi - y_lo) / 2)
+            )
+        cx_, cy_, a_, b_ = max(candidates, key=lambda c: min(c[2], c[3]))
+        self.core = (cx_, cy_, min(a_, b_))
+        self.half_width = float(max(abs(cy) + b for _, cy, _, b in rects))
         boxes = [o for o in scenario.obstacles if o.kind == "box"]
         circles = [o for o in scenario.obstacles if o.kind == "circle"]
         self.bx = np.array([o.center[0] for o in boxes])
@@ -122,6 +135,55 @@ class _Collider:
         self.cy = np.array([o.center[1] for o in circles])
         self.cr = np.array([o.radius for o in circles])
         self.bounds = scenario.bounds
+        self._build_broad_phase(rects)
+
+    def _build_broad_phase(self, rects: list[tuple[float, float, float, float]]) -> None:
+        # Discs covering the footprint's bounding box, and a signed-distance grid of obstacles and
+        # walls. A pose whose discs all clear the grid is free, and one with a disc centre (inside
+        # the footprint) within the margin of an obstacle collides, without the exact test.
+        x0 = min(cx - a for cx, _, a, _ in rects)
+        x1 = max(cx + a for cx, _, a, _ in rects)
+        y0 = min(cy - b for _, cy, _, b in rects)
+        y1 = max(cy + b for _, cy, _, b in rects)
+        nx = max(1, math.ceil((x1 - x0) / _DISC_CELL))
+        ny = max(1, math.ceil((y1 - y0) / _DISC_CELL))
+        dx, dy = (x1 - x0) / nx, (y1 - y0) / ny
+        gx, gy = np.meshgrid(x0 + (np.arange(nx) + 0.5) * dx, y0 + (np.arange(ny) + 0.5) * dy)
+        self.disc_z = gx.ravel() + 1j * gy.ravel()
+        self.disc_r = 0.5 * math.hypot(dx, dy)
+        inside = np.zeros(self.disc_z.shape, dtype=bool)
+        for cx, cy, a, b in rects:
+            inside |= (np.abs(gx.ravel() - cx) <= a) & (np.abs(gy.ravel() - cy) <= b)
+        self.disc_inside = inside
+        xmin, ymin, xmax, ymax = self.bounds
+        h = max(_SDF_RESOLUTION, math.sqrt((xmax - xmin) * (ymax - ymin) / _MAX_GRID_CELLS))
+        self.sdf_inv_h = 1.0 / h
+        self.sdf_nx = max(1, math.ceil((xmax - xmin) / h))
+        self.sdf_ny = max(1, math.ceil((ymax - ymin) / h))
+        mx, my = np.meshgrid(
+            xmin + (np.arange(self.sdf_nx) + 0.5) * h, ymin + (np.arange(self.sdf_ny) + 0.5) * h
+        )
+        pts = np.stack([mx.ravel(), my.ravel()], axis=1)
+        sdf = np.concatenate([self.clearance(pts[i : i + 8192]) for i in range(0, len(pts), 8192)])
+        self.sdf = sdf  # flat, row-major (y, x)
+        # a nearest-cell lookup is off by at most half a cell diagonal (the SDF is 1-Lipschitz)
+        self.sdf_err = h * math.sqrt(0.5)
+
+    def classify(self, poses: FloatArray, margin: float) -> tuple[BoolArray, BoolArray]:
+        """Broad phase for reference poses ``(K, 3)``: ``(free, hit)``, each ``(K,)`` bool, True
+        where the grid proves the pose free, respectively in collision; neither: undecided."""
+        z = (poses[:, 0] + 1j * poses[:, 1])[:, None] + np.exp(1j * poses[:, 2])[:, None] * (
+            self.disc_z
+        )
+        xmin, ymin, _, _ = self.bounds
+        j = ((z.real - xmin) * self.sdf_inv_h).astype(np.intp)
+        i = ((z.imag - ymin) * self.sdf_inv_h).astype(np.intp)
+        np.clip(j, 0, self.sdf_nx - 1, out=j)
+        np.clip(i, 0, self.sdf_ny - 1, out=i)
+        d = self.sdf[i * self.sdf_nx + j]
+        free = (d >= self.disc_r + margin + self.sdf_err).all(axis=1)
+        hit = (d[:, self.disc_inside] < margin - self.sdf_err).any(axis=1)
+        return free, hit
 
     def out_of_bounds(self, poses: FloatArray, margin: float) -> BoolArray:
         """``(K,)`` bool: some footprint corner lies outside the arena shrunk by ``margin``."""
@@ -167,7 +229,12 @@ class _Collider:
 
     def collides(self, poses: FloatArray, margin: float) -> BoolArray:
         """``(K,)`` bool: out of bounds or within ``margin`` of an obstacle."""
-        return self.out_of_bounds(poses, margin) | self.hits_obstacle(poses, margin)
+        free, hit = self.classify(poses, margin)
+        unsure = ~(free | hit)
+        if unsure.any():
+            rest = poses[unsure]
+            hit[unsure] = self.out_of_bounds(rest, margin) | self.hits_obstacle(rest, margin)
+        return hit
 
     def clearance(self, points: FloatArray) -> FloatArray:
         """Signed distance (m) from points ``(N, 2)`` to the nearest obstacle or arena wall."""
@@ -188,14 +255,24 @@ class _Collider:
 
 
 class _GridHeuristic:
-    """Cost-to-go (m) of the reference point to the goal over a grid of the arena.
+    """Cost-to-go (m) to the goal over a grid of the arena, for the centre of the largest disc
+    inside the footprint (``_Collider.core``).
 
-    A cell is blocked only when every point in it is closer than ``inscribed + clearance`` to an
-    obstacle or wall, so any feasible motion maps to a path of free cells (8-connected).
+    A cell is blocked only when every point in it is closer than the disc's radius plus the
+    clearance to an obstacle or wall, so any feasible motion maps to a path of free cells
+    (8-connected) and an infinite cost-to-go proves the goal unreachable. The disc centre's path
+    is at most ``1 + |core| / radius`` times the reference point's, so the cost-to-go is divided
+    by that factor.
     """
 
     def __init__(
-        self, collider: _Collider, goal_xy: tuple[float, float], resolution: float, clearance: float
+        self,
+        collider: _Collider,
+        goal: Pose,
+        resolution: float,
+        clearance: float,
+        radius: float,
+        narrow_penalty: float,
     ) -> None:
         xmin, ymin, xmax, ymax = collider.bounds
         area = (xmax - xmin) * (ymax - ymin)
@@ -203,6 +280,8 @@ class _GridHeuristic:
         nx = max(1, math.ceil((xmax - xmin) / h))
         ny = max(1, math.ceil((ymax - ymin) / h))
         self.h, self.nx, self.ny, self.x0, self.y0 = h, nx, ny, xmin, ymin
+        self.cx, self.cy, core_r = collider.core
+        self.scale = 1.0 / (1.0 + math.hypot(self.cx, self.cy) / radius)
         xs = xmin + (np.arange(nx) + 0.5) * h
         ys = ymin + (np.arange(ny) + 0.5) * h
         gx, gy = np.meshgrid(xs, ys)  # (ny, nx)
@@ -211,7 +290,11 @@ class _GridHeuristic:
         clear = np.concatenate(
             [collider.clearance(pts[i : i + 20000]) for i in range(0, len(pts), 20000)]
         )
-        free = (clear >= collider.inscribed + clearance - half_diag).reshape(ny, nx)
+        free = (clear >= core_r + clearance - half_diag).reshape(ny, nx)
+        # Cells where the footprint's lateral half-width does not fit cost more to cross: a
+        # forward-moving formation sweeps a band that wide, so such gaps are rarely passable.
+        narrow = (clear < collider.half_width + clearance).reshape(ny, nx)
+        cost = np.where(narrow, 1.0 + narrow_penalty, 1.0)
         idx = np.arange(nx * ny).reshape(ny, nx)
         rows, cols, weights = [], [], []
         for di, dj, w in (
@@ -225,24 +308,28 @@ class _GridHeuristic:
             a = free[i0:i1, j0:j1] & free[i0 + di : i1 + di, j0 + dj : j1 + dj]
             rows.append(idx[i0:i1, j0:j1][a])
             cols.append(idx[i0 + di : i1 + di, j0 + dj : j1 + dj][a])
-            weights.append(np.full(int(a.sum()), w))
+            c = 0.5 * (cost[i0:i1, j0:j1] + cost[i0 + di : i1 + di, j0 + dj : j1 + dj])
+            weights.append(w * c[a])
         graph = coo_matrix(
             (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
             shape=(nx * ny, nx * ny),
         ).tocsr()
-        goal = self.cell(goal_xy[0], goal_xy[1])
-        self.dist = np.asarray(dijkstra(graph, directed=False, indices=goal))
+        self.dist = np.asarray(dijkstra(graph, directed=False, indices=self._cell(*goal)))
         # the true path may cut across cell corners the grid path goes around
         self.slack = 2.0 * half_diag
 
-    def cell(self, x: float, y: float) -> int:
-        i = min(self.ny - 1, max(0, int((y - self.y0) / self.h)))
-        j = min(self.nx - 1, max(0, int((x - self.x0) / self.h)))
+    def _cell(self, x: float, y: float, th: float) -> int:
+        c, s = math.cos(th), math.sin(th)
+        px = x + c * self.cx - s * self.cy
+        py = y + s * self.cx + c * self.cy
+        i = min(self.ny - 1, max(0, int((py - self.y0) / self.h)))
+        j = min(self.nx - 1, max(0, int((px - self.x0) / self.h)))
         return i * self.nx + j
 
-    def __call__(self, x: float, y: float) -> float:
-        d = float(self.dist[self.cell(x, y)])
-        return max(0.0, d - self.slack)
+    def __call__(self, x: float, y: float, th: float) -> float:
+        """Lower estimate of the reference point's path length (m) from pose ``(x, y, th)``."""
+        d = float(self.dist[self._cell(x, y, th)])
+        return max(0.0, d - self.slack) * self.scale
 
 
 @dataclass(frozen=True)
@@ -266,13 +353,18 @@ def _primitives(step: float, radius: float, collision_step: float) -> _Primitive
     return _Primitives(samples[:, -1].copy(), samples, curv)
 
 
-def _compose_many(pose: Sequence[float], rel: FloatArray) -> FloatArray:
-    """``compose(pose, rel[i])`` for relative poses ``(..., 3)``; headings not wrapped."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    out = np.empty_like(rel)
-    out[..., 0] = pose[0] + c * rel[..., 0] - s * rel[..., 1]
-    out[..., 1] = pose[1] + s * rel[..., 0] + c * rel[..., 1]
-    out[..., 2] = pose[2] + rel[..., 2]
+def _compose_batch(poses: FloatArray, rel: FloatArray) -> FloatArray:
+    """``compose(poses[b], rel[...])`` for poses ``(B, 3)`` and relative poses ``(..., 3)``:
+    ``(B, ..., 3)``; headings not wrapped."""
+    extra = (1,) * (rel.ndim - 1)
+    x = poses[:, 0].reshape(-1, *extra)
+    y = poses[:, 1].reshape(-1, *extra)
+    th = poses[:, 2].reshape(-1, *extra)
+    c, s = np.cos(th), np.sin(th)
+    out = np.empty((poses.shape[0], *rel.shape))
+    out[..., 0] = x + c * rel[..., 0] - s * rel[..., 1]
+    out[..., 1] = y + s * rel[..., 0] + c * rel[..., 1]
+    out[..., 2] = th + rel[..., 2]
     return out
 
 
@@ -368,7 +460,14 @@ def plan_object_path(
     margin = p.clearance + 0.5 * spacing * (1.0 + col.reach / radius)
 
     def shot_free(path: DubinsPath) -> bool:
-        return not bool(col.collides(_sample_path(path, spacing), margin).any())
+        poses = _sample_path(path, spacing)
+        # most blocked shots are blocked early: test a short prefix before the rest
+        lo = 0
+        for hi in (16, 64, len(poses)):
+            if hi > lo and col.collides(poses[lo:hi], margin).any():
+                return False
+            lo = max(lo, hi)
+        return True
 
     def finish(
         pieces: list[tuple[str, float]], expansions: int, analytic: bool, exact_goal: bool
@@ -386,8 +485,8 @@ def plan_object_path(
     if shot_free(first[0]):
         return finish(dubins_pieces(first[0]), 0, True, True)
 
-    grid = _GridHeuristic(col, (goal[0], goal[1]), p.xy_resolution, p.clearance)
-    if not math.isfinite(grid(start[0], start[1])):
+    grid = _GridHeuristic(col, goal, p.xy_resolution, p.clearance, radius, p.narrow_penalty)
+    if not math.isfinite(grid(*start)):
         raise PlanningError(
             "unreachable",
             "obstacles and arena walls separate the start from the goal: no gap is wide enough "
@@ -407,7 +506,7 @@ def plan_object_path(
         )
 
     def heuristic(x: float, y: float, th: float) -> float:
-        return max(dubins_distance((x, y, th), goal, radius), grid(x, y))
+        return max(dubins_distance((x, y, th), goal, radius), grid(x, y, th))
 
     xs, ys, ths = [start[0]], [start[1]], [start[2]]
     gs, parents, kinds = [0.0], [-1], [-1]
@@ -416,7 +515,7 @@ def plan_object_path(
     heap: list[tuple[float, int]] = [(heuristic(*start), 0)]
     expansions = 0
     since_shot = 0
-    close_range = 2.0 * radius
+    close_range = 4.0 * radius
 
     def chain(node: int) -> list[tuple[str, float]]:
         out: list[tuple[str, float]] = []
@@ -426,60 +525,75 @@ def plan_object_path(
         out.reverse()
         return out
 
+    weight = p.heuristic_weight
     while heap:
-        _, node = heapq.heappop(heap)
-        x, y, th, g = xs[node], ys[node], ths[node], gs[node]
-        key = cell(x, y, th)
-        if key in closed or g > best_g.get(key, math.inf) + 1e-12:
-            continue
-        closed.add(key)
-        if expansions >= p.max_expansions or time.perf_counter() - t0 > p.time_limit:
-            raise PlanningError(
-                "budget_exhausted",
-                f"no path after {expansions} expansions in {time.perf_counter() - t0:.2f} s "
-                f"(max_expansions {p.max_expansions}, time_limit {p.time_limit} s); raise them "
-                "or coarsen planner.xy_resolution / heading_bins",
-            )
-        expansions += 1
-        since_shot += 1
+        # Pop the best few nodes and check all their primitives in one vectorised call; the
+        # order within a batch barely matters to hybrid A*, the numpy call overhead does.
+        batch: list[int] = []
+        while heap and len(batch) < p.expansion_batch:
+            _, node = heapq.heappop(heap)
+            x, y, th, g = xs[node], ys[node], ths[node], gs[node]
+            key = cell(x, y, th)
+            if key in closed or g > best_g.get(key, math.inf) + 1e-12:
+                continue
+            closed.add(key)
+            if expansions >= p.max_expansions or time.perf_counter() - t0 > p.time_limit:
+                raise PlanningError(
+                    "budget_exhausted",
+                    f"no path after {expansions} expansions in {time.perf_counter() - t0:.2f} s "
+                    f"(max_expansions {p.max_expansions}, time_limit {p.time_limit} s); raise "
+                    "them, raise planner.heuristic_weight or coarsen planner.xy_resolution",
+                )
+            expansions += 1
+            since_shot += 1
+            dist_goal = math.hypot(goal[0] - x, goal[1] - y)
+            if (
+                dist_goal <= p.goal_tolerance_xy
+                and abs(wrap_angle(goal[2] - th)) <= p.goal_tolerance_heading
+            ):
+                return finish(chain(node), expansions, False, False)
+            # shots get more frequent near the goal, where they are likelier to succeed
+            every = max(1, round(p.analytic_every * min(1.0, dist_goal / close_range)))
+            if since_shot >= every:
+                since_shot = 0
+                paths = dubins_all((x, y, th), goal, radius)
+                for path in paths[: 2 if dist_goal < close_range else 1]:
+                    if shot_free(path):
+                        return finish(chain(node) + dubins_pieces(path), expansions, True, True)
+            batch.append(node)
+        if not batch:
+            break
 
-        dist_goal = math.hypot(goal[0] - x, goal[1] - y)
-        if (
-            dist_goal <= p.goal_tolerance_xy
-            and abs(wrap_angle(goal[2] - th)) <= p.goal_tolerance_heading
-        ):
-            return finish(chain(node), expansions, False, False)
-        if since_shot >= p.analytic_every or dist_goal < close_range:
-            since_shot = 0
-            paths = dubins_all((x, y, th), goal, radius)
-            for path in paths[: 6 if dist_goal < close_range else 1]:
-                if shot_free(path):
-                    return finish(chain(node) + dubins_pieces(path), expansions, True, True)
-
-        children = _compose_many((x, y, th), prims.samples)  # (3, n, 3)
-        bad = np.asarray(col.collides(children.reshape(-1, 3), margin).reshape(3, -1).any(axis=1))
-        for k in range(3):
-            if bad[k]:
-                continue
-            cx, cy, cth = children[k, -1]
-            cth = wrap_angle(float(cth))
-            ckey = cell(cx, cy, cth)
-            if ckey in closed:
-                continue
-            cg = g + costs[k] + (p.switch_penalty if kinds[node] not in (-1, k) else 0.0)
-            if cg >= best_g.get(ckey, math.inf):
-                continue
-            h = heuristic(float(cx), float(cy), cth)
-            if not math.isfinite(h):
-                continue
-            best_g[ckey] = cg
-            xs.append(float(cx))
-            ys.append(float(cy))
-            ths.append(cth)
-            gs.append(cg)
-            parents.append(node)
-            kinds.append(k)
-            heapq.heappush(heap, (cg + h, len(xs) - 1))
+        parents_arr = np.array([(xs[n], ys[n], ths[n]) for n in batch])
+        children = _compose_batch(parents_arr, prims.samples)  # (b, 3, n, 3)
+        bad = col.collides(children.reshape(-1, 3), margin).reshape(len(batch), 3, -1).any(axis=2)
+        ends = children[:, :, -1, :].tolist()
+        bad_list: list[list[bool]] = np.asarray(bad).tolist()
+        for bi, node in enumerate(batch):
+            g = gs[node]
+            parent_kind = kinds[node]
+            for k in range(3):
+                if bad_list[bi][k]:
+                    continue
+                cx, cy, cth = ends[bi][k]
+                cth = wrap_angle(cth)
+                ckey = cell(cx, cy, cth)
+                if ckey in closed:
+                    continue
+                cg = g + costs[k] + (p.switch_penalty if parent_kind not in (-1, k) else 0.0)
+                if cg >= best_g.get(ckey, math.inf):
+                    continue
+                h = heuristic(cx, cy, cth)
+                if not math.isfinite(h):
+                    continue
+                best_g[ckey] = cg
+                xs.append(cx)
+                ys.append(cy)
+                ths.append(cth)
+                gs.append(cg)
+                parents.append(node)
+                kinds.append(k)
+                heapq.heappush(heap, (cg + weight * h, len(xs) - 1))
 
     raise PlanningError(
         "unreachable",
