@@ -25,7 +25,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="carpush render-push",
+        prog="carpush render",
         description="Render a two-car MPPI push of one plan segment to a video.",
     )
     p.add_argument("--scenario", default="scenarios/case1.toml", help="scenario TOML file")
