@@ -550,3 +550,32 @@ class SimParams:
     def substeps(self) -> int:
         """Physics steps per control period."""
         return round(self.control_period / self.timestep)
+
+
+# --------------------------------------------------------------------------------------------
+# the onboard adapter (real cars)
+
+
+@dataclass(frozen=True)
+class OnboardParams:
+    """Parameters of the onboard adapter between the fleet and one real MuSHR car
+    (``carpush_common.onboard``, ``carpush mushr``).
+
+    ``command_timeout``: s after which the last fleet command is stale and the car gets zero speed
+    (0.2 s, like the MuSHR command mux's input timeout). ``output_rate``: Hz at which drive
+    commands go to the car; at least 20 (the mux drops an input it has not heard from for 0.2 s,
+    so 10 Hz is its floor). ``rear_axle_offset``: m along the heading from the pose topic's frame
+    (MuSHR ``base_link``) to the rear-axle middle the fleet uses (-0.158 on racecar-uw-nano).
+    ``pose_timeout``: s after which the last pose is too old to report as the car's state.
+    """
+
+    command_timeout: float = 0.2
+    output_rate: float = 50.0
+    rear_axle_offset: float = -0.158
+    pose_timeout: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check(self, "command_timeout", 0.01, 5.0)
+        _check(self, "output_rate", 20.0, 1000.0)
+        _check(self, "rear_axle_offset", -1.0, 1.0)
+        _check(self, "pose_timeout", 0.01, 60.0)
