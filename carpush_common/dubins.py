@@ -25,6 +25,7 @@ _TWO_PI = 2.0 * math.pi
 _ENDPOINT_TOL = 1e-6
 _ROUND = 1e-10
 _DEGENERATE = 1e-20
+_CURVATURE = {"L": 1.0, "R": -1.0, "S": 0.0}  # times 1 / radius
 
 
 def _mod2pi(a: float) -> float:
@@ -229,14 +230,16 @@ def dubins_all(start: Sequence[float], goal: Sequence[float], radius: float) -> 
     beta = _mod2pi(float(goal[2]) - phi)
     paths: list[DubinsPath] = []
     for word, (t, p, q) in _normalised_words(alpha, beta, d):
-        path = DubinsPath(s, word, (t * radius, p * radius, q * radius), radius)
-        e = path.end
+        lengths = (t * radius, p * radius, q * radius)
+        e = s
+        for letter, length in zip(word, lengths, strict=True):
+            e = advance(e, _CURVATURE[letter] / radius, length)
         if (
             abs(e[0] - goal[0]) <= _ENDPOINT_TOL * max(1.0, radius)
             and abs(e[1] - goal[1]) <= _ENDPOINT_TOL * max(1.0, radius)
             and abs(wrap_angle(e[2] - float(goal[2]))) <= _ENDPOINT_TOL
         ):
-            paths.append(path)
+            paths.append(DubinsPath(s, word, lengths, radius))
     paths.sort(key=lambda p: p.length)
     return paths
 

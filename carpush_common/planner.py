@@ -44,6 +44,8 @@ _MIN_PIECE = 1e-9
 # Broad phase: signed-distance grid spacing (m) and the footprint's covering-disc cell size (m).
 _SDF_RESOLUTION = 0.05
 _DISC_CELL = 0.2
+# Spacing (m) of the coarse first look along a Dubins shot, before the dense check.
+_SHOT_SCREEN_STEP = 0.25
 
 BoolArray = NDArray[np.bool_]
 
@@ -334,23 +336,30 @@ class _GridHeuristic:
 
 @dataclass(frozen=True)
 class _Primitives:
-    """The three motion primitives from a reference pose at the origin: end poses and the poses
-    of the collision samples along each, all relative to the start."""
+    """The three motion primitives (straight, left, right) from a reference pose at the origin:
+    their lengths (m) and the poses of the collision samples along each, relative to the start;
+    ``samples[k, -1]`` is primitive k's end pose."""
 
-    ends: FloatArray  # (3, 3)
-    samples: FloatArray  # (3, n, 3), samples[k, -1] == ends[k]
-    curvatures: tuple[float, float, float]
+    lengths: tuple[float, float, float]
+    samples: FloatArray  # (3, n, 3)
 
 
-def _primitives(step: float, radius: float, collision_step: float) -> _Primitives:
-    n = max(1, math.ceil(step / collision_step - 1e-9))
-    curv = (0.0, 1.0 / radius, -1.0 / radius)
-    s = np.arange(1, n + 1) * (step / n)
+def _primitives(
+    step: float, radius: float, collision_step: float, resolution: float, bin_width: float
+) -> _Primitives:
+    # A child must leave its parent's cell, and an arc must leave its parent's heading bin, or
+    # the closed set would prune every turn; lengthen the primitives where the grid is coarse.
+    straight = max(step, 1.01 * math.sqrt(2.0) * resolution)
+    arc = max(straight, 1.01 * radius * bin_width)
+    lengths = (straight, arc, arc)
+    n = max(1, math.ceil(arc / collision_step - 1e-9))
     samples = np.empty((3, n, 3))
-    for k, kappa in enumerate(curv):
-        for i, si in enumerate(s):
-            samples[k, i] = advance((0.0, 0.0, 0.0), kappa, float(si))
-    return _Primitives(samples[:, -1].copy(), samples, curv)
+    for k, (kappa, length) in enumerate(
+        zip((0.0, 1.0 / radius, -1.0 / radius), lengths, strict=True)
+    ):
+        for i in range(n):
+            samples[k, i] = advance((0.0, 0.0, 0.0), kappa, length * (i + 1) / n)
+    return _Primitives(lengths, samples)
 
 
 def _compose_batch(poses: FloatArray, rel: FloatArray) -> FloatArray:
@@ -366,11 +375,6 @@ def _compose_batch(poses: FloatArray, rel: FloatArray) -> FloatArray:
     out[..., 1] = y + s * rel[..., 0] + c * rel[..., 1]
     out[..., 2] = th + rel[..., 2]
     return out
-
-
-def _sample_path(path: DubinsPath, spacing: float) -> FloatArray:
-    n = max(1, math.ceil(path.length / spacing))
-    return path.sample_many(np.linspace(0.0, path.length, n + 1))
 
 
 def _to_segments(
@@ -460,11 +464,16 @@ def plan_object_path(
     margin = p.clearance + 0.5 * spacing * (1.0 + col.reach / radius)
 
     def shot_free(path: DubinsPath) -> bool:
-        poses = _sample_path(path, spacing)
+        # cheap screen: coarse samples that the broad phase alone proves in collision
+        coarse = path.sample_many(np.arange(0.0, path.length, _SHOT_SCREEN_STEP))
+        if col.classify(coarse, margin)[1].any():
+            return False
+        n = max(1, math.ceil(path.length / spacing))
+        s = np.linspace(0.0, path.length, n + 1)
         # most blocked shots are blocked early: test a short prefix before the rest
         lo = 0
-        for hi in (16, 64, len(poses)):
-            if hi > lo and col.collides(poses[lo:hi], margin).any():
+        for hi in (16, 64, n + 1):
+            if hi > lo and col.collides(path.sample_many(s[lo:hi]), margin).any():
                 return False
             lo = max(lo, hi)
         return True
@@ -493,10 +502,11 @@ def plan_object_path(
             "for even the formation's reference point",
         )
 
-    prims = _primitives(p.step, radius, spacing)
-    costs = (p.step, p.step * p.turn_penalty, p.step * p.turn_penalty)
     res, bins = p.xy_resolution, p.heading_bins
     bin_width = 2.0 * math.pi / bins
+    prims = _primitives(p.step, radius, spacing, res, bin_width)
+    lengths = prims.lengths
+    costs = (lengths[0], lengths[1] * p.turn_penalty, lengths[2] * p.turn_penalty)
 
     def cell(x: float, y: float, th: float) -> tuple[int, int, int]:
         return (
@@ -515,12 +525,12 @@ def plan_object_path(
     heap: list[tuple[float, int]] = [(heuristic(*start), 0)]
     expansions = 0
     since_shot = 0
-    close_range = 4.0 * radius
+    close_range = radius
 
     def chain(node: int) -> list[tuple[str, float]]:
         out: list[tuple[str, float]] = []
         while parents[node] >= 0:
-            out.append((_KINDS[kinds[node]], p.step))
+            out.append((_KINDS[kinds[node]], lengths[kinds[node]]))
             node = parents[node]
         out.reverse()
         return out
@@ -557,7 +567,7 @@ def plan_object_path(
             if since_shot >= every:
                 since_shot = 0
                 paths = dubins_all((x, y, th), goal, radius)
-                for path in paths[: 2 if dist_goal < close_range else 1]:
+                for path in paths[: 2 if dist_goal < 0.5 * radius else 1]:
                     if shot_free(path):
                         return finish(chain(node) + dubins_pieces(path), expansions, True, True)
             batch.append(node)
@@ -597,6 +607,7 @@ def plan_object_path(
 
     raise PlanningError(
         "unreachable",
-        f"every reachable pose was explored ({expansions} expansions) without reaching the goal: "
-        "it is enclosed by obstacles or walls for a formation of this size and turning radius",
+        f"the search ran out of poses after {expansions} expansions without reaching the goal: "
+        "at the planner's resolution it is enclosed by obstacles or walls for a formation of "
+        "this size and turning radius (a finer planner.xy_resolution or heading_bins may help)",
     )
