@@ -118,6 +118,8 @@ class Fleet:
                     "--noise-mu-contact",
                     str(DEFAULT_NOISE["mu_contact"]),
                 ]
+            if a.video and self.log_dir.name == "job0":
+                cmd += ["--video", str(self.log_dir.parent.parent / "video.mp4")]
             return cmd
         if service == "coordinator":
             cmd = [sys.executable, "-m", "services.coordinator", scen, *common]
@@ -472,7 +474,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="first trial's seed")
     parser.add_argument("--jobs", type=int, default=1, help="fleets run side by side")
     parser.add_argument("--realtime", action="store_true", help="real-time mode (20 Hz)")
-    parser.add_argument("--video", action="store_true", help="render the first trial to video")
+    parser.add_argument(
+        "--video", action="store_true", help="render the first trial to DIR/video.mp4 (slower)"
+    )
     parser.add_argument("--feedback", action="store_true", help="close the loop on the object")
     parser.add_argument("--no-noise", action="store_true", help="no trial perturbations")
     parser.add_argument("--samples", type=int, default=None, help="MPPI samples per car")

@@ -26,6 +26,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -84,6 +85,7 @@ class SimService:
         watchdog: float,
         seed: int,
         log: logging.Logger,
+        video: Path | None = None,
     ) -> None:
         from carpush_common.pipeline import make_plan
         from carpush_common.sim import Simulator
@@ -101,6 +103,9 @@ class SimService:
         self.period = params.control_period
         self.default_poses = initial_car_poses(make_plan(scenario), scenario.robots.car)
         self.drops = transport.DropCounter(log)
+        self.video_path = video
+        self._video: Any = None
+        self._renderer: Any = None
         self._cv = threading.Condition()
         self._latest: dict[int, _Latest] = {}
         self._ack_tick = -1
@@ -180,6 +185,7 @@ class SimService:
     # world
 
     def reset(self, seed: int, car_poses: np.ndarray) -> None:
+        self._close_video()
         self.sim.reset(seed, car_poses)
         with self._cv:
             self.tick = 0
@@ -189,7 +195,34 @@ class SimService:
             self._estop = None
             self._published_at.clear()
         self._reset_stats()
+        if self.video_path is not None and self.epoch == 1:
+            self._open_video()
         self.publish()
+
+    def _open_video(self) -> None:
+        """Record the first trial (the first reset request) to ``video_path``."""
+        from carpush_common.sim.render import SimRenderer, VideoWriter
+
+        if self.video_path is None:
+            return
+        try:
+            self._renderer = SimRenderer(self.sim)
+            self._video = VideoWriter(self.video_path, fps=1.0 / self.period)
+            self._video.add(self._renderer.frame())
+        except CarpushError as err:
+            self.log.error("no video: %s", err)
+            self._close_video()
+            self.video_path = None
+
+    def _close_video(self) -> None:
+        if self._video is not None:
+            self._video.close()
+            self.log.info("wrote %d video frames to %s", self._video.frames, self.video_path)
+            self.video_path = None
+        if self._renderer is not None:
+            self._renderer.close()
+        self._video = None
+        self._renderer = None
 
     def _reset_stats(self) -> None:
         self._latencies: list[float] = []
@@ -284,6 +317,8 @@ class SimService:
         self._steps += 1
         self.tick += 1
         self.publish()
+        if self._video is not None:
+            self._video.add(self._renderer.frame())
         self._wall_last = time.monotonic()
 
     def stats(self) -> msg.SimStats:
@@ -419,6 +454,7 @@ class SimService:
         self._stats_q.undeclare()
         self._token.undeclare()
         self.watch.close()
+        self._close_video()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -434,6 +470,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--period", type=float, default=None, help="control period (s)")
     parser.add_argument("--planar-cars", action="store_true", help="kinematic planar car model")
+    parser.add_argument(
+        "--video", type=Path, default=None, help="record the first trial (.mp4, .gif or a folder)"
+    )
     add_noise_args(parser)
     transport.add_transport_args(parser)
     parser.add_argument("--verbose", action="store_true")
@@ -463,6 +502,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.watchdog,
                 args.seed,
                 log,
+                args.video,
             )
         except CarpushError as err:
             log.error("cannot start the simulator: %s", err)
