@@ -1,0 +1,299 @@
+"""The logic of the onboard adapter between the fleet and one real MuSHR car (no ROS, no zenoh).
+
+:class:`OnboardDriver` sits between the car's fleet command (``CarCommand``, from ``carpush car``)
+and the car's command mux. Every ``1 / OnboardParams.output_rate`` s the adapter asks it for the
+drive command to publish (:meth:`OnboardDriver.output`):
+
+- the last accepted fleet command, clamped to the :class:`~carpush_common.config.CarModel` limits
+  (speed, steering, and a nonzero ``min_speed``: |speed| below half of it becomes 0, the rest
+  below it becomes +/-min_speed, as the VESC driver would run it; the MPPI models the same snap);
+- zero speed (steering held) once that command is older than ``command_timeout`` (0.2 s, like the
+  mux), or before any command arrived;
+- zeros, flagged for the mux's *safety* input, from an emergency stop until an explicit
+  :meth:`~OnboardDriver.release_estop` (or a restart); a command from before the release is never
+  driven again.
+
+It also turns the car's measured pose into the fleet's :class:`~carpush_common.messages.CarState`.
+The MuSHR pose topics (particle filter, motion capture) give ``base_link``; the fleet's car pose is
+the rear-axle middle, ``rear_axle_offset`` (-0.158 m) along the heading from it. Non-finite or
+out-of-range inputs (commands, poses, speeds) are rejected and counted, never driven.
+
+:class:`ObjectTracker` does the same for the pushed object's pose from motion capture
+(``ObjectState``, twist from successive poses).
+
+Times ``now`` are ``time.monotonic()`` seconds supplied by the caller, so the logic is testable
+without waiting. Thread-safe: the adapter calls it from transport, ROS and timer threads.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from carpush_common import messages as msg
+from carpush_common.config import CarModel, OnboardParams
+from carpush_common.errors import DecodeError, ScenarioError
+from carpush_common.geometry import Pose, twist_between, wrap_angle
+
+DRIVE_REASONS = ("command", "idle", "stale", "estop")
+
+
+@dataclass(frozen=True)
+class DriveOutput:
+    """One drive command for the car. ``speed`` m/s (rear axle, signed), ``steer`` rad (positive
+    turns left). ``reason``: "command" (a fresh fleet command), "idle" (none received yet, or none
+    since a release), "stale" (older than the timeout) or "estop" (latched emergency stop).
+    ``safety``: publish it on the mux's safety input (outranks teleop and navigation)."""
+
+    speed: float
+    steer: float
+    reason: str
+
+    @property
+    def safety(self) -> bool:
+        return self.reason == "estop"
+
+
+@dataclass(frozen=True)
+class OnboardCounters:
+    """What the driver has seen since it was made (counts)."""
+
+    commands: int = 0  # accepted fleet commands
+    rejected_commands: int = 0  # non-finite fleet commands
+    poses: int = 0  # accepted pose measurements
+    rejected_poses: int = 0  # non-finite, out-of-range or degenerate poses
+    rejected_speeds: int = 0  # non-finite speed measurements
+    outputs: int = 0  # drive commands handed out
+    stale_outputs: int = 0  # ... of which zero speed because the command was stale
+    estop_outputs: int = 0  # ... of which zeros because of the emergency stop
+    estops: int = 0  # emergency stops engaged
+
+
+def yaw_of_quaternion(qx: float, qy: float, qz: float, qw: float) -> float:
+    """Heading (rad, about world z, in [-pi, pi)) of a unit quaternion ``(x, y, z, w)``
+    (ROS order). The quaternion is normalised first; raises DecodeError when it is non-finite or
+    has (near) zero norm."""
+    q = (qx, qy, qz, qw)
+    if not all(math.isfinite(v) for v in q):
+        raise DecodeError(f"orientation {q} is not finite")
+    n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if n < 1e-6:
+        raise DecodeError(f"orientation {q} has zero norm")
+    qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
+    return wrap_angle(math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))
+
+
+def planar_pose(
+    position: Sequence[float], orientation: Sequence[float], offset: float = 0.0
+) -> Pose:
+    """World pose ``(x, y, theta)`` (m, m, rad) of the point ``offset`` m along the heading from
+    a 3-D pose given as ``position (x, y, z)`` and ``orientation (x, y, z, w)`` (a ROS
+    ``geometry_msgs/Pose``); z is ignored. Raises DecodeError for non-finite values, a zero
+    quaternion or |x|, |y| beyond the fleet's coordinate bound."""
+    if len(position) != 3 or len(orientation) != 4:
+        raise DecodeError("a pose needs a position (x, y, z) and an orientation (x, y, z, w)")
+    x, y = float(position[0]), float(position[1])
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise DecodeError(f"position ({x}, {y}) is not finite")
+    th = yaw_of_quaternion(*(float(v) for v in orientation))
+    x, y = x + offset * math.cos(th), y + offset * math.sin(th)
+    if abs(x) > msg.MAX_COORD or abs(y) > msg.MAX_COORD:
+        raise DecodeError(f"position ({x:.1f}, {y:.1f}) beyond +/-{msg.MAX_COORD} m")
+    return (x, y, th)
+
+
+def clamp_command(speed: float, steer: float, car: CarModel) -> tuple[float, float]:
+    """``(speed, steer)`` within the car's limits: |speed| <= max_speed, |steer| <= max_steer,
+    and with a nonzero ``min_speed`` the drive's snap (below half of it: 0; below it:
+    +/-min_speed). Inputs must be finite."""
+    v = min(max(speed, -car.max_speed), car.max_speed)
+    m = car.min_speed
+    if m > 0.0 and abs(v) < m:
+        v = 0.0 if abs(v) < 0.5 * m else math.copysign(m, v)
+    return v, min(max(steer, -car.max_steer), car.max_steer)
+
+
+class OnboardDriver:
+    """Watchdog, emergency-stop latch, limits and state conversion for one car (see the module
+    docstring). ``car``: the car's limits; ``params``: timeouts, rate and the rear-axle offset."""
+
+    def __init__(self, car: CarModel, params: OnboardParams | None = None) -> None:
+        self.car = car
+        self.params = params if params is not None else OnboardParams()
+        self._lock = threading.Lock()
+        self._cmd: tuple[float, float] | None = None  # clamped (speed, steer)
+        self._cmd_at = -math.inf
+        self._estop = False
+        self._estop_reason = ""
+        self._steer = 0.0  # last steering handed out (rad): the servo's set-point
+        self._speed_out = 0.0
+        self._pose: Pose | None = None
+        self._pose_at = -math.inf
+        self._speed: float | None = None
+        self._speed_at = -math.inf
+        self._c = {name: 0 for name in OnboardCounters.__dataclass_fields__}
+
+    @property
+    def period(self) -> float:
+        """Seconds between two drive outputs (1 / output_rate)."""
+        return 1.0 / self.params.output_rate
+
+    @property
+    def counters(self) -> OnboardCounters:
+        with self._lock:
+            return OnboardCounters(**self._c)
+
+    @property
+    def estopped(self) -> bool:
+        with self._lock:
+            return self._estop
+
+    @property
+    def estop_reason(self) -> str:
+        with self._lock:
+            return self._estop_reason
+
+    # inputs
+
+    def command(self, speed: float, steer: float, now: float) -> bool:
+        """A fleet command (m/s, rad) received at ``now``; False (and counted) if not finite."""
+        if not (math.isfinite(speed) and math.isfinite(steer)):
+            with self._lock:
+                self._c["rejected_commands"] += 1
+            return False
+        clamped = clamp_command(speed, steer, self.car)
+        with self._lock:
+            self._cmd = clamped
+            self._cmd_at = now
+            self._c["commands"] += 1
+        return True
+
+    def engage_estop(self, reason: str = "") -> None:
+        """Latch the emergency stop: zeros on the safety input until :meth:`release_estop`."""
+        with self._lock:
+            if not self._estop:
+                self._c["estops"] += 1
+            self._estop = True
+            self._estop_reason = reason
+            self._cmd = None
+
+    def release_estop(self) -> None:
+        """Release the latch; the car stays at zero until a command newer than the release."""
+        with self._lock:
+            self._estop = False
+            self._estop_reason = ""
+            self._cmd = None
+
+    def pose(self, position: Sequence[float], orientation: Sequence[float], now: float) -> bool:
+        """A ``base_link`` pose measurement (ROS Pose fields) at ``now``; False if rejected."""
+        try:
+            p = planar_pose(position, orientation, self.params.rear_axle_offset)
+        except DecodeError:
+            with self._lock:
+                self._c["rejected_poses"] += 1
+            return False
+        with self._lock:
+            self._pose = p
+            self._pose_at = now
+            self._c["poses"] += 1
+        return True
+
+    def measured_speed(self, speed: float, now: float) -> bool:
+        """A measured forward speed (m/s, e.g. the VESC odometry) at ``now``; False if rejected."""
+        if not math.isfinite(speed) or abs(speed) > msg.MAX_SPEED:
+            with self._lock:
+                self._c["rejected_speeds"] += 1
+            return False
+        with self._lock:
+            self._speed = speed
+            self._speed_at = now
+        return True
+
+    # outputs
+
+    def output(self, now: float) -> DriveOutput:
+        """The drive command to publish at ``now`` (call every :attr:`period` s)."""
+        with self._lock:
+            self._c["outputs"] += 1
+            if self._estop:
+                self._c["estop_outputs"] += 1
+                out = DriveOutput(0.0, 0.0, "estop")
+            elif self._cmd is None:
+                out = DriveOutput(0.0, self._steer, "idle")
+            elif now - self._cmd_at > self.params.command_timeout:
+                self._c["stale_outputs"] += 1
+                out = DriveOutput(0.0, self._steer, "stale")
+            else:
+                out = DriveOutput(self._cmd[0], self._cmd[1], "command")
+            self._steer = out.steer
+            self._speed_out = out.speed
+            return out
+
+    def state(self, car: int, tick: int, t: float, now: float) -> msg.CarState | None:
+        """The car's state for the fleet at clock ``tick`` / time ``t`` (s), or None when no pose
+        is younger than ``pose_timeout``. ``speed``: the measured speed if one is younger than
+        ``pose_timeout``, else the speed last handed out (the VESC tracks it closely);
+        ``steer``: the steering last handed out (there is no steering sensor)."""
+        with self._lock:
+            if self._pose is None or now - self._pose_at > self.params.pose_timeout:
+                return None
+            fresh = self._speed is not None and now - self._speed_at <= self.params.pose_timeout
+            speed = self._speed if fresh and self._speed is not None else self._speed_out
+            return msg.CarState(
+                car=car,
+                tick=tick,
+                t=t,
+                pose=self._pose,
+                speed=speed,
+                steer=min(max(self._steer, -msg.MAX_STEER), msg.MAX_STEER),
+            )
+
+
+class ObjectTracker:
+    """The pushed object's state from motion-capture poses of its centre.
+
+    ``offset``: m along the object's heading from the tracked frame to its centre (0 when the
+    marker set's origin is the centre). ``pose_timeout``: s after which the last pose is too old.
+    ``twist_window``: s of pose history the body twist is taken over (finite difference).
+    """
+
+    def __init__(
+        self, offset: float = 0.0, pose_timeout: float = 0.5, twist_window: float = 0.1
+    ) -> None:
+        if not (math.isfinite(pose_timeout) and pose_timeout > 0.0):
+            raise ScenarioError("pose_timeout", f"must be > 0 s, got {pose_timeout}")
+        if not (math.isfinite(twist_window) and twist_window > 0.0):
+            raise ScenarioError("twist_window", f"must be > 0 s, got {twist_window}")
+        self.offset = offset
+        self.pose_timeout = pose_timeout
+        self.twist_window = twist_window
+        self._lock = threading.Lock()
+        self._history: list[tuple[float, Pose]] = []
+        self.rejected = 0
+
+    def pose(self, position: Sequence[float], orientation: Sequence[float], now: float) -> bool:
+        """A pose measurement at ``now`` (monotonic s); False (and counted) if rejected."""
+        try:
+            p = planar_pose(position, orientation, self.offset)
+        except DecodeError:
+            with self._lock:
+                self.rejected += 1
+            return False
+        with self._lock:
+            self._history.append((now, p))
+            while len(self._history) > 2 and now - self._history[1][0] >= self.twist_window:
+                self._history.pop(0)
+        return True
+
+    def state(self, tick: int, t: float, now: float) -> msg.ObjectState | None:
+        """The object's state at clock ``tick`` / time ``t``, or None without a fresh pose."""
+        with self._lock:
+            if not self._history or now - self._history[-1][0] > self.pose_timeout:
+                return None
+            t1, p1 = self._history[-1]
+            t0, p0 = self._history[0]
+        twist = twist_between(p0, p1, t1 - t0) if t1 - t0 > 1e-4 else (0.0, 0.0, 0.0)
+        bounded = tuple(min(max(v, -100.0), 100.0) for v in twist)
+        return msg.ObjectState(tick=tick, t=t, pose=p1, twist=(bounded[0], bounded[1], bounded[2]))
