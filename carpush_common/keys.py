@@ -16,7 +16,7 @@ and a token query never matches data. Strings only: nothing here imports zenoh.
 | ``carpush/<fleet>/estop`` | EmergencyStop | anyone |
 | ``carpush/<fleet>/mission`` | MissionRequest (query) / MissionStatus (reply) | coordinator |
 | ``carpush/<fleet>/mission/status`` | MissionStatus | coordinator |
-| ``carpush/<fleet>/sim/reset`` | ResetRequest (query) / Ack (reply) | sim |
+| ``carpush/<fleet>/sim/reset`` | ResetRequest (query) / ClockTick of the new state, or Ack refusing (reply) | sim |
 | ``carpush/<fleet>/sim/stats`` | query / SimStats (reply) | sim |
 | ``carpush-alive/<fleet>/car/<id>``, ``.../sim``, ``.../coordinator`` | liveliness | each |
 """

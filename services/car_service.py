@@ -325,6 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     except CarpushError as err:
         log.error("%s", err)
         return 2
+    log.info("%s", transport.describe(cfg))
     with zenoh.open(cfg) as session:
         try:
             service = CarService(

@@ -480,6 +480,7 @@ def main(argv: list[str] | None = None) -> int:
     except CarpushError as err:
         log.error("%s", err)
         return 2
+    log.info("%s", transport.describe(cfg))
     with zenoh.open(cfg) as session:
         service = CoordinatorService(
             session, args.fleet, scenario, params, args.feedback, log, args.clcbs_time_limit

@@ -102,6 +102,8 @@ class Fleet:
     def _command(self, service: str) -> list[str]:
         a = self.args
         common = ["--fleet", self.name, "--connect", self.hub]
+        if getattr(a, "router", None):
+            common += ["--mode", "client"]
         scen = str(self.scenario_path)
         if service == "sim":
             cmd = [sys.executable, "-m", "services.sim_service", scen, *common]
@@ -480,6 +482,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--feedback", action="store_true", help="close the loop on the object")
     parser.add_argument("--no-noise", action="store_true", help="no trial perturbations")
     parser.add_argument("--samples", type=int, default=None, help="MPPI samples per car")
+    parser.add_argument(
+        "--router",
+        default=None,
+        metavar="ENDPOINT",
+        help="connect everything in client mode to this router (carpush router) instead of "
+        "the launcher's own peer endpoint",
+    )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     if args.trials < 1 or args.jobs < 1:
@@ -512,11 +521,15 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[int, dict[str, Any]] = {}
     records: dict[int, TrialRecord] = {}
     errors: list[str] = []
-    port = transport.free_tcp_port()
-    hub = f"tcp/127.0.0.1:{port}"
+    if args.router:
+        hub = args.router
+        cfg = transport.build_config("client", connect=[hub])
+    else:
+        hub = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
+        cfg = transport.build_config(listen=[hub])
     t_start = time.monotonic()
     fleets: list[Fleet] = []
-    with zenoh.open(transport.build_config(listen=[hub])) as session:
+    with zenoh.open(cfg) as session:
         try:
             for j in range(jobs):
                 fleet = Fleet(

@@ -114,6 +114,14 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
     return build_config(args.mode, args.connect, args.listen, args.zenoh_config)
 
 
+def describe(cfg: zenoh.Config) -> str:
+    """One line for the logs: mode, connect and listen endpoints."""
+    return (
+        f"zenoh mode {cfg.get_json('mode')}, connect {cfg.get_json('connect/endpoints')}, "
+        f"listen {cfg.get_json('listen/endpoints')}"
+    )
+
+
 def open_session(args: argparse.Namespace) -> zenoh.Session:
     """Open the session the flags describe; use it as ``with open_session(args) as session:``."""
     return zenoh.open(config_from_args(args))

@@ -384,3 +384,43 @@ def test_realtime_consecutive_trials_both_succeed(tmp_path: Path) -> None:
     for t in result["trials"]:
         assert t["sim_stats"]["missed_commands"] <= 0.01 * t["sim_stats"]["on_time_commands"]
         assert 0.8 < t["sim_time_s"] / t["wall_time_s"] < 1.2
+
+
+def test_client_mode_through_carpush_router(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
+    router = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "router", "--listen", endpoint],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        start_new_session=True,
+    )
+    try:
+        assert router.stdout is not None and router.stdout.readline().strip() == "READY"
+        out = tmp_path / "out"
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "services.run",
+                str(CASE1),
+                "--out",
+                str(out),
+                "--router",
+                endpoint,
+                "--no-noise",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=240,
+            cwd=ROOT,
+        )
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        (trial,) = json.loads((out / "result.json").read_text())["trials"]
+        assert trial["success"] and trial["final_error_m"] < 0.05
+        for log in ("sim", "car0", "car1", "coordinator"):
+            text = (out / "logs" / "job0" / f"{log}.log").read_text()
+            assert f'zenoh mode "client", connect ["{endpoint}"]' in text, log
+    finally:
+        os.killpg(router.pid, signal.SIGINT)
+        assert router.wait(10) == 0
