@@ -424,3 +424,29 @@ def test_client_mode_through_carpush_router(tmp_path: Path) -> None:
     finally:
         os.killpg(router.pid, signal.SIGINT)
         assert router.wait(10) == 0
+
+
+@pytest.mark.slow
+def test_a_hung_car_is_noticed_by_its_lease_and_stops_the_fleet(
+    hub: tuple[zenoh.Session, str], tmp_path: Path
+) -> None:
+    session, _ = hub
+    fleet = _start_fleet(hub, tmp_path, f"fleethung{os.getpid()}", realtime=True)
+    watch = StatusWatch(session, fleet.name)
+    car1 = fleet.procs["car/1"]
+    try:
+        assert _mission(fleet, "hung-1", _reset(fleet)).state == "accepted"
+        _wait(lambda: watch.mission is not None and watch.mission.t > 2.5, 60, "push")
+        t_stop = time.monotonic()
+        os.kill(car1.pid, signal.SIGSTOP)
+        _wait(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
+        t_fail = time.monotonic() - t_stop
+        assert watch.mission.state == "failed" and "car/1" in watch.mission.reason
+        assert t_fail < 3.0, f"noticed after {t_fail:.2f} s"
+        _wait(lambda: abs(watch.speeds[0][-1][1]) < 0.02, 2, "car 0 stopped")
+    finally:
+        if car1.poll() is None:
+            os.kill(car1.pid, signal.SIGCONT)
+        watch.close()
+        fleet.stop()
+    assert _fleet_processes(fleet.name) == []
