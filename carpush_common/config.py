@@ -579,3 +579,62 @@ class OnboardParams:
         _check(self, "output_rate", 20.0, 1000.0)
         _check(self, "rear_axle_offset", -1.0, 1.0)
         _check(self, "pose_timeout", 0.01, 60.0)
+
+
+# --------------------------------------------------------------------------------------------
+# the coordinator's mission (carpush_common/mission.py)
+
+
+@dataclass(frozen=True)
+class MissionParams:
+    """How the coordinator runs a mission (``carpush_common.mission``). Times in s (sim time),
+    lengths in m, angles in rad."""
+
+    dt: float = 0.05  # spacing of reference samples
+    lead_time: float = 0.0  # a new reference starts this long after the tick that made it
+    approach_speed: float = 0.15  # m/s, backing away and the straight approach to a contact
+    position_tolerance: float = 0.04  # a car is at its contact pose within this distance
+    heading_tolerance: float = 0.08  # ... and this heading error
+    approach_lateral_max: float = 0.06  # straight approach allowed up to this lateral offset
+    approach_heading_max: float = 0.2  # ... this heading error
+    approach_distance_max: float = 0.6  # ... and this distance behind the contact pose
+    settle_wait: float = 0.5  # after a positioning reference ends, wait this long for the cars
+    phase_grace: float = 4.0  # fail a positioning phase this long after its reference ended
+    settle_time: float = 0.5  # after the last push, before done
+    deviation_limit: float = 0.35  # object this far from its planned pose: fail
+    contact_gap_limit: float = 0.1  # bumper this far from its face ...
+    contact_loss_time: float = 1.5  # ... for this long: fail (contact lost)
+    feedback_interval: float = 0.5  # at most one feedback correction per this long
+    feedback_threshold: float = 0.01  # correct when lateral (m) + heading (rad) error exceeds this
+    feedback_lookahead: float = 0.5  # m, length scale L of the feedback steering law
+    # feedback may turn the formation this many times tighter than 1 / r_min_object: the plan's
+    # turns sit at that limit, and an object sliding out of a turn needs room to be pulled back
+    feedback_curvature_factor: float = 1.5
+    stop_decel: float = 1.0  # m/s^2, feedback references brake into the end of a leg at this
+
+    def __post_init__(self) -> None:
+        for name in (
+            "dt",
+            "approach_speed",
+            "position_tolerance",
+            "heading_tolerance",
+            "approach_distance_max",
+            "deviation_limit",
+            "contact_gap_limit",
+            "feedback_interval",
+            "feedback_threshold",
+            "feedback_lookahead",
+            "feedback_curvature_factor",
+            "stop_decel",
+        ):
+            _check(self, name, 0.0, lo_open=True)
+        for name in (
+            "lead_time",
+            "approach_lateral_max",
+            "approach_heading_max",
+            "settle_wait",
+            "phase_grace",
+            "settle_time",
+            "contact_loss_time",
+        ):
+            _check(self, name, 0.0)
