@@ -111,6 +111,7 @@ class CoordinatorService:
         self._clock: msg.ClockTick | None = None
         self._status: dict[int, msg.CarStatus] = {}
         self._lost: list[str] = []
+        self._external_stop: msg.EmergencyStop | None = None
         self.mission: Mission | None = None
         self._last_tick = -1
         self._last_status_t = -1e9
@@ -137,6 +138,7 @@ class CoordinatorService:
             session.declare_subscriber(keys.object_state(fleet), self._on_object),
             session.declare_subscriber(keys.clock(fleet), self._on_clock),
             session.declare_subscriber(keys.car_status_all(fleet), self._on_status),
+            session.declare_subscriber(keys.estop(fleet), self._on_estop),
         ]
         self._mission_q = session.declare_queryable(
             keys.mission(fleet), zenoh.handlers.FifoChannel(8)
@@ -177,6 +179,14 @@ class CoordinatorService:
             with self._cv:
                 self._clock = m
                 self._cv.notify_all()
+
+    def _on_estop(self, sample: zenoh.Sample) -> None:
+        m = self.drops.decode(msg.EmergencyStop, sample)
+        if m is None or not m.engaged or m.source == "coordinator":
+            return
+        with self._cv:
+            self._external_stop = m
+            self._cv.notify_all()
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         m = self.drops.decode(msg.CarStatus, sample)
@@ -305,6 +315,14 @@ class CoordinatorService:
             time.perf_counter() - t0,
             feedback,
         )
+        # a new mission releases any earlier emergency stop (the sim also clears it on reset)
+        self._pub_estop.put(
+            msg.EmergencyStop(
+                source="coordinator", reason=f"mission {req.mission} starts", t=0.0, engaged=False
+            ).encode()
+        )
+        with self._cv:
+            self._external_stop = None
         self._planned_sent = False
         st = self._status_msg("accepted")
         q.reply(keys.mission(self.fleet), st.encode())
@@ -360,12 +378,19 @@ class CoordinatorService:
         )
 
     def _handle_lost(self) -> None:
+        """Fail the mission on a lost liveliness token or someone else's emergency stop."""
         with self._cv:
             lost, self._lost = self._lost, []
+            stop, self._external_stop = self._external_stop, None
         m = self.mission
-        if not lost or m is None or m.finished:
+        if m is None or m.finished:
             return
-        m.fail(f"{lost[0].replace('/', '_')}_lost: {', '.join(lost)} liveliness token disappeared")
+        if lost:
+            m.fail(
+                f"{lost[0].replace('/', '_')}_lost: {', '.join(lost)} liveliness token disappeared"
+            )
+        elif stop is not None:
+            m.fail(f"emergency_stop: by {stop.source}: {stop.reason}")
 
     def _finish_if_needed(self) -> None:
         m = self.mission

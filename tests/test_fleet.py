@@ -357,6 +357,38 @@ def test_killing_a_car_mid_push_stops_the_others_and_fails_the_mission(
     assert _fleet_processes(fleet.name) == []
 
 
+def test_operator_emergency_stop_fails_the_mission_and_the_next_one_succeeds(
+    hub: tuple[zenoh.Session, str], tmp_path: Path
+) -> None:
+    session, _ = hub
+    fleet = _start_fleet(hub, tmp_path, f"fleetstop{os.getpid()}")
+    watch = StatusWatch(session, fleet.name)
+    try:
+        assert _mission(fleet, "stop-1", _reset(fleet)).state == "accepted"
+        _wait(lambda: watch.mission is not None and watch.mission.t > 2.0, 60, "push")
+        stop = msg.EmergencyStop(source="operator", reason="test stop", t=0.0)
+        session.put(keys.estop(fleet.name), stop.encode())
+        _wait(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
+        assert watch.mission.state == "failed"
+        assert watch.mission.reason == "emergency_stop: by operator: test stop"
+        _wait(lambda: all(abs(watch.speeds[i][-1][1]) < 0.02 for i in (0, 1)), 5, "cars stopped")
+        # the next trial is not poisoned by the earlier stop
+        assert _mission(fleet, "stop-2", _reset(fleet, seed=1)).state == "accepted"
+        _wait(
+            lambda: (
+                watch.mission is not None
+                and watch.mission.mission == "stop-2"
+                and watch.mission.finished
+            ),
+            120,
+            "second mission",
+        )
+        assert watch.mission.state == "done", watch.mission.reason
+    finally:
+        watch.close()
+        fleet.stop()
+
+
 @pytest.mark.slow
 def test_realtime_consecutive_trials_both_succeed(tmp_path: Path) -> None:
     out = tmp_path / "out"
