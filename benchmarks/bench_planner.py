@@ -118,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     total = 0.0
+    failed = 0
     for path in args.scenarios:
         sc = load_scenario(path)
         r = radius_for(sc, args.r_min)
@@ -125,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
             median, plan = bench(sc, r, args.repeats)
         except PlanningError as err:
             print(f"{sc.name:28s} FAILED: {err}")
-            return 1
+            failed += 1
+            continue
         total += median
         report(f"{sc.name} (R={r:.3f})", median, plan)
     if args.scenarios:
@@ -147,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print("no solvable arena found in 20 seeds")
             return 1
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -99,15 +99,29 @@ class DubinsPath:
     def sample_many(self, s: FloatArray) -> FloatArray:
         """Poses ``(n, 3)`` at arc lengths ``s`` ``(n,)`` (m), each clipped to [0, length]."""
         s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
-        out = np.empty((s.shape[0], 3))
+        r = self.radius
+        # start pose, signed curvature and start arc length of each piece
+        x, y, th = self.start
+        starts = []
         offset = 0.0
-        pieces = self.pieces(keep_empty=True)
-        for i, piece in enumerate(pieces):
-            last = i == len(pieces) - 1
-            mask = (s >= offset) & ((s < offset + piece.length) | last)
-            if np.any(mask):
-                out[mask] = advance_many(piece.start, piece.curvature, s[mask] - offset)
-            offset += piece.length
+        for letter, length in zip(self.word, self.lengths, strict=True):
+            kappa = _CURVATURE[letter] / r
+            starts.append((x, y, th, kappa, offset))
+            x, y, th = advance((x, y, th), kappa, length)
+            offset += length
+        table = np.array(starts)
+        idx = np.searchsorted(table[:, 4], s, side="right") - 1
+        idx = np.maximum(idx, 0)
+        x0, y0, th0, kappa, s0 = table[idx].T
+        ds = s - s0
+        dth = kappa * ds
+        # chord of length 2 sin(dth/2) / kappa at heading th0 + dth/2 (ds when straight)
+        half = 0.5 * dth
+        chord = np.where(kappa != 0.0, 2.0 * np.sin(half) / np.where(kappa != 0.0, kappa, 1.0), ds)
+        out = np.empty((s.shape[0], 3))
+        out[:, 0] = x0 + chord * np.cos(th0 + half)
+        out[:, 1] = y0 + chord * np.sin(th0 + half)
+        out[:, 2] = (th0 + dth + math.pi) % _TWO_PI - math.pi
         return out
 
 
@@ -218,9 +232,12 @@ def _check_inputs(start: Sequence[float], goal: Sequence[float], radius: float) 
             raise CarpushError(f"Dubins {name} must be three finite numbers (x, y, theta): {pose}")
 
 
-def dubins_all(start: Sequence[float], goal: Sequence[float], radius: float) -> list[DubinsPath]:
+def dubins_all(
+    start: Sequence[float], goal: Sequence[float], radius: float, limit: int | None = None
+) -> list[DubinsPath]:
     """Every Dubins word that joins ``start`` to ``goal`` with turning ``radius`` (m), shortest
-    first. Each returned path ends at ``goal`` to within 1e-6 m and rad."""
+    first, or only the ``limit`` shortest. Each returned path ends at ``goal`` to within 1e-6 m
+    and rad."""
     _check_inputs(start, goal, radius)
     s = (float(start[0]), float(start[1]), wrap_angle(float(start[2])))
     dx, dy = float(goal[0]) - s[0], float(goal[1]) - s[1]
@@ -228,8 +245,11 @@ def dubins_all(start: Sequence[float], goal: Sequence[float], radius: float) -> 
     phi = math.atan2(dy, dx) if d > 0.0 else 0.0
     alpha = _mod2pi(s[2] - phi)
     beta = _mod2pi(float(goal[2]) - phi)
+    words = sorted(_normalised_words(alpha, beta, d), key=lambda w: w[1][0] + w[1][1] + w[1][2])
     paths: list[DubinsPath] = []
-    for word, (t, p, q) in _normalised_words(alpha, beta, d):
+    for word, (t, p, q) in words:
+        if limit is not None and len(paths) >= limit:
+            break
         lengths = (t * radius, p * radius, q * radius)
         e = s
         for letter, length in zip(word, lengths, strict=True):
@@ -240,7 +260,6 @@ def dubins_all(start: Sequence[float], goal: Sequence[float], radius: float) -> 
             and abs(wrap_angle(e[2] - float(goal[2]))) <= _ENDPOINT_TOL
         ):
             paths.append(DubinsPath(s, word, lengths, radius))
-    paths.sort(key=lambda p: p.length)
     return paths
 
 

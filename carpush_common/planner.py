@@ -180,8 +180,8 @@ class _Collider:
         xmin, ymin, _, _ = self.bounds
         j = ((z.real - xmin) * self.sdf_inv_h).astype(np.intp)
         i = ((z.imag - ymin) * self.sdf_inv_h).astype(np.intp)
-        np.clip(j, 0, self.sdf_nx - 1, out=j)
-        np.clip(i, 0, self.sdf_ny - 1, out=i)
+        np.minimum(np.maximum(j, 0, out=j), self.sdf_nx - 1, out=j)
+        np.minimum(np.maximum(i, 0, out=i), self.sdf_ny - 1, out=i)
         d = self.sdf[i * self.sdf_nx + j]
         free = (d >= self.disc_r + margin + self.sdf_err).all(axis=1)
         hit = (d[:, self.disc_inside] < margin - self.sdf_err).any(axis=1)
@@ -490,7 +490,7 @@ def plan_object_path(
         return [(pc.kind, pc.length) for pc in path.pieces(keep_empty=True)]
 
     # The obstacle-free answer, when it is collision-free, is optimal.
-    first = dubins_all(start, goal, radius)
+    first = dubins_all(start, goal, radius, limit=1)
     if shot_free(first[0]):
         return finish(dubins_pieces(first[0]), 0, True, True)
 
@@ -557,8 +557,12 @@ def plan_object_path(
             expansions += 1
             since_shot += 1
             dist_goal = math.hypot(goal[0] - x, goal[1] - y)
+            # the tolerances apply to the object's centre, x_axle behind which the search runs
+            obj_err = math.hypot(
+                goal_obj[0] - (x - x_axle * math.cos(th)), goal_obj[1] - (y - x_axle * math.sin(th))
+            )
             if (
-                dist_goal <= p.goal_tolerance_xy
+                obj_err <= p.goal_tolerance_xy
                 and abs(wrap_angle(goal[2] - th)) <= p.goal_tolerance_heading
             ):
                 return finish(chain(node), expansions, False, False)
@@ -566,8 +570,8 @@ def plan_object_path(
             every = max(1, round(p.analytic_every * min(1.0, dist_goal / close_range)))
             if since_shot >= every:
                 since_shot = 0
-                paths = dubins_all((x, y, th), goal, radius)
-                for path in paths[: 2 if dist_goal < 0.5 * radius else 1]:
+                words = 2 if dist_goal < 0.5 * radius else 1
+                for path in dubins_all((x, y, th), goal, radius, limit=words):
                     if shot_free(path):
                         return finish(chain(node) + dubins_pieces(path), expansions, True, True)
             batch.append(node)

@@ -238,6 +238,22 @@ def test_formation_footprint_covers_object_and_cars() -> None:
     assert cars.min(axis=0)[0] <= reference_offset(sc) <= cars.max(axis=0)[0]
 
 
+def test_search_can_end_within_the_goal_tolerances() -> None:
+    # with (practically) no Dubins shots the search itself has to reach the goal region
+    sc = make(
+        goal=(4.0, 1.5, 0.0),
+        bounds=(-1.0, -2.5, 7.0, 3.0),
+        obstacles=[circle(2.5, 0.8, 0.2)],
+        analytic_every=10**6,
+        goal_tolerance_xy=0.15,
+        goal_tolerance_heading=0.1,
+    )
+    plan = plan_object_path(sc, R)
+    assert not plan.used_analytic and plan.expansions > 0
+    assert_consistent(sc, plan, exact_goal=False)
+    assert_swept_footprint_free(sc, plan)
+
+
 def test_goal_inside_an_obstacle() -> None:
     sc = make(obstacles=[box(4.0, 0.0, 0.5, 0.5)])
     with pytest.raises(PlanningError) as err:
