@@ -46,11 +46,15 @@ TARGET_FOLDERS = [
 ]
 
 
-def run_one(job: tuple[str, str, float, int, float, str | None]) -> dict[str, Any]:
-    path, folder, time_limit, batch, weight, car_path = job
+def run_one(
+    job: tuple[str, str, float, int, float, str | None, dict[str, float]],
+) -> dict[str, Any]:
+    path, folder, time_limit, batch, weight, car_path, extra = job
     car = load_car_config(car_path) if car_path else BENCHMARK
     inst = instance_from_dict(load_yaml(path), car)
-    params = ClcbsSearchParams(batch_size=batch, time_limit=time_limit, heuristic_weight=weight)
+    params = ClcbsSearchParams(
+        batch_size=batch, time_limit=time_limit, heuristic_weight=weight, **extra
+    )
     rec: dict[str, Any] = {"file": Path(path).name, "folder": folder, "agents": inst.n_agents}
     t0 = time.monotonic()
     try:
@@ -123,7 +127,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--car", default=None, help="car configuration YAML")
     p.add_argument("--jobs", type=int, default=1, help="parallel processes")
     p.add_argument("--jsonl", default=None, help="append one JSON record per instance here")
+    p.add_argument(
+        "--param", action="append", default=[], help="search parameter override, NAME=VALUE"
+    )
     args = p.parse_args(argv)
+    extra: dict[str, float] = {}
+    for item in args.param:
+        name, _, value = item.partition("=")
+        extra[name] = int(value) if value.isdigit() else float(value)
     root = Path(args.data)
     jobs = []
     for f in args.folders:
@@ -134,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.first:
             files = files[: args.first]
         jobs += [
-            (str(q), f, args.time_limit, args.batch_size, args.weight, args.car) for q in files
+            (str(q), f, args.time_limit, args.batch_size, args.weight, args.car, extra)
+            for q in files
         ]
     records: list[dict[str, Any]] = []
     out = open(args.jsonl, "a") if args.jsonl else None  # noqa: SIM115

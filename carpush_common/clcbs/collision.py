@@ -136,8 +136,8 @@ def box_box_clearance(a: FloatArray, b: FloatArray) -> FloatArray:
     dy = b[..., 1] - a[..., 1]
     ca, sa = np.cos(a[..., 2]), np.sin(a[..., 2])
     cb, sb = np.cos(b[..., 2]), np.sin(b[..., 2])
-    rel = b[..., 2] - a[..., 2]
-    c, s = np.abs(np.cos(rel)), np.abs(np.sin(rel))
+    c = np.abs(ca * cb + sa * sb)  # |cos(b - a)|
+    s = np.abs(sa * cb - ca * sb)  # |sin(b - a)|
     hax, hay, hbx, hby = a[..., 3], a[..., 4], b[..., 3], b[..., 4]
     g1 = np.abs(dx * ca + dy * sa) - hax - (hbx * c + hby * s)
     g2 = np.abs(-dx * sa + dy * ca) - hay - (hbx * s + hby * c)
@@ -305,6 +305,16 @@ def _samples(v_max: float, spacing: float) -> int:
     return max(2, min(64, math.ceil(v_max / spacing)))
 
 
+_TAUS: dict[int, FloatArray] = {}
+
+
+def _taus(k: int) -> FloatArray:
+    t = _TAUS.get(k)
+    if t is None:
+        t = _TAUS[k] = np.linspace(0.0, 1.0, k + 1)
+    return t
+
+
 def motion_free(
     fp: Footprint,
     motion: MotionTuple,
@@ -321,7 +331,7 @@ def motion_free(
         return True
     v_max = float(cols.v.max())
     k = _samples(v_max, spacing) if v_max > 0 else 1
-    taus = np.linspace(0.0, 1.0, k + 1)
+    taus = _taus(k)
     c = cols.matrix(taus) - cols.margin[None, :]
     if np.any(c <= 0.0):
         return False
@@ -352,7 +362,7 @@ def first_hit(
         return None
     v_max = float(cols.v.max())
     k = _samples(v_max, spacing) if v_max > 0 else 1
-    taus = np.linspace(0.0, 1.0, k + 1)
+    taus = _taus(k)
     c = cols.matrix(taus) - cols.margin[None, :]
     if np.any(c[0] <= 0.0):
         return 0.0
@@ -439,7 +449,7 @@ def motion_overlap(
     allow = np.maximum(-np.minimum(cols.margin, 0.0), touch)
     v_max = float(cols.v.max())
     k = _samples(v_max, spacing) if v_max > 0 else 1
-    taus = np.linspace(0.0, 1.0, k + 1)
+    taus = _taus(k)
     c = cols.matrix(taus)
     worst: Overlap | None = None
 
