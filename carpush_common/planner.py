@@ -8,14 +8,25 @@ arcs of radius ``r_min_object`` about the reference point. The result is mapped 
 poses as :class:`~carpush_common.plan.Segment` objects.
 
 Collisions: the formation's footprint (:func:`formation_footprint`, two rectangles) is tested
-exactly against box and circle obstacles and the arena bounds at poses spaced at most
+against box and circle obstacles and the arena bounds at poses spaced at most
 ``PlannerParams.collision_step`` apart along every primitive and Dubins path, with the footprint
 grown by ``clearance`` plus the largest distance any footprint point can travel between two samples,
-so the continuous sweep is covered, not just its sample poses.
+so the continuous sweep is covered, not just its sample poses. (Between the start pose, checked
+with ``clearance`` alone, and the first sample the kept distance may shrink by that travel,
+``collision_step / 2 * (1 + reach / r_min_object)``, about 3 cm.) A broad phase decides most poses
+from a signed-distance grid of the obstacles and discs covering the footprint; the rest get the
+exact test (separating axes for boxes, which errs towards collision within the margin near
+corners; exact distances for circles).
 
-Heuristic: ``max(Dubins length ignoring obstacles, grid cost-to-go)``. The grid cost-to-go is a
-Dijkstra over the arena with cells blocked only where no pose of the formation can have its
-reference point, so an infinite value proves the goal unreachable.
+Heuristic: ``max(Dubins length ignoring obstacles, grid cost-to-go)``, weighted by
+``heuristic_weight`` (above 1 the path may be longer than the best at this resolution, by at most
+that factor, in exchange for far fewer expansions). The grid cost-to-go is a Dijkstra over the
+arena for the centre of the largest disc inside the footprint, with cells blocked only where that
+disc cannot be, so an infinite value proves the goal unreachable; cells where the formation's
+lateral half-width does not fit cost ``1 + narrow_penalty`` times more.
+
+Like every hybrid A*, the search keeps one pose per (cell, heading bin) and so is resolution
+complete only: "unreachable" after the open set runs dry means no path at this resolution.
 """
 
 from __future__ import annotations
@@ -97,7 +108,8 @@ def formation_footprint(scenario: Scenario) -> tuple[FloatArray, FloatArray]:
 class _Collider:
     """Exact footprint-versus-obstacle tests for many reference poses at once."""
 
-    def __init__(self, scenario: Scenario, x_axle: float) -> None:
+    def __init__(self, scenario: Scenario, x_axle: float, deadline: float = math.inf) -> None:
+        self.deadline = deadline  # time.perf_counter() value after which set-up gives up
         rects = []
         for poly in formation_footprint(scenario):
             x0, y0 = poly.min(axis=0)
@@ -166,7 +178,7 @@ class _Collider:
             xmin + (np.arange(self.sdf_nx) + 0.5) * h, ymin + (np.arange(self.sdf_ny) + 0.5) * h
         )
         pts = np.stack([mx.ravel(), my.ravel()], axis=1)
-        sdf = np.concatenate([self.clearance(pts[i : i + 8192]) for i in range(0, len(pts), 8192)])
+        sdf = self.clearance_chunked(pts)
         self.sdf = sdf  # flat, row-major (y, x)
         # a nearest-cell lookup is off by at most half a cell diagonal (the SDF is 1-Lipschitz)
         self.sdf_err = h * math.sqrt(0.5)
@@ -238,6 +250,21 @@ class _Collider:
             hit[unsure] = self.out_of_bounds(rest, margin) | self.hits_obstacle(rest, margin)
         return hit
 
+    def clearance_chunked(self, points: FloatArray) -> FloatArray:
+        """:meth:`clearance` in chunks, raising "budget_exhausted" past ``self.deadline``."""
+        out = []
+        # about a million point-obstacle pairs per chunk keeps the deadline checks frequent
+        chunk = max(64, 1_000_000 // max(1, len(self.bx) + len(self.cx)))
+        for i in range(0, len(points), chunk):
+            if time.perf_counter() > self.deadline:
+                raise PlanningError(
+                    "budget_exhausted",
+                    f"the time limit ran out while mapping {len(self.bx) + len(self.cx)} "
+                    f"obstacles over arena {self.bounds}; raise planner.time_limit",
+                )
+            out.append(self.clearance(points[i : i + chunk]))
+        return np.concatenate(out)
+
     def clearance(self, points: FloatArray) -> FloatArray:
         """Signed distance (m) from points ``(N, 2)`` to the nearest obstacle or arena wall."""
         px, py = points[:, 0:1], points[:, 1:2]
@@ -289,9 +316,7 @@ class _GridHeuristic:
         gx, gy = np.meshgrid(xs, ys)  # (ny, nx)
         pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
         half_diag = h * math.sqrt(0.5)
-        clear = np.concatenate(
-            [collider.clearance(pts[i : i + 20000]) for i in range(0, len(pts), 20000)]
-        )
+        clear = collider.clearance_chunked(pts)
         free = (clear >= core_r + clearance - half_diag).reshape(ny, nx)
         # Cells where the footprint's lateral half-width does not fit cost more to cross: a
         # forward-moving formation sweeps a band that wide, so such gaps are rarely passable.
@@ -440,7 +465,7 @@ def plan_object_path(
     goal_obj: Pose = tuple(float(v) for v in scenario.object.goal)  # type: ignore[assignment]
     start = compose(start_obj, (x_axle, 0.0, 0.0))
     goal = compose(goal_obj, (x_axle, 0.0, 0.0))
-    col = _Collider(scenario, x_axle)
+    col = _Collider(scenario, x_axle, t0 + p.time_limit)
 
     for name, pose in (("start", start), ("goal", goal)):
         arr = np.array([pose])

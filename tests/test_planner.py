@@ -319,6 +319,23 @@ def test_time_limit_is_honoured() -> None:
     assert time.perf_counter() - t0 < 0.5
 
 
+def test_time_limit_bounds_the_set_up_of_a_huge_map() -> None:
+    rng = np.random.default_rng(5)
+    posts = [circle(float(x), float(y), 0.05) for x, y in rng.uniform(10.0, 60.0, (3000, 2))]
+    sc = make(bounds=(-1.0, -2.0, 60.0, 60.0), obstacles=posts, time_limit=0.05)
+    t0 = time.perf_counter()
+    with pytest.raises(PlanningError) as err:
+        plan_object_path(sc, R)
+    assert err.value.reason == "budget_exhausted"
+    assert time.perf_counter() - t0 < 1.0
+
+
+def test_start_equal_to_goal_is_an_empty_plan() -> None:
+    sc = make(goal=(0.0, 0.0, 0.0))
+    plan = plan_object_path(sc, R)
+    assert plan.segments == () and plan.length == 0.0
+
+
 def test_params_argument_overrides_the_scenario() -> None:
     sc = wall_scenario()
     with pytest.raises(PlanningError):
