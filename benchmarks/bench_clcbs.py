@@ -2,8 +2,8 @@
 
 Per folder (e.g. map50by50/agents10/obstacle): success rate over the instances not proved
 unsolvable, how many were proved unsolvable (start or goal in collision, overlapping starts or
-goals, an enclosed goal), timeouts, median runtime of the solved ones, mean sum of costs, mean
-makespan, and the validator's violations (each solution is written in the benchmark format, read
+goals, an enclosed goal), timeouts, median wall-clock and CPU runtime of the solved ones (CPU
+time shows the cost when the machine is shared), mean sum of costs, mean makespan, and the validator's violations (each solution is written in the benchmark format, read
 back and checked by the independent validator).
 
     python benchmarks/bench_clcbs.py --folders map50by50/agents5/empty map50by50/agents10/obstacle \
@@ -57,6 +57,7 @@ def run_one(
     )
     rec: dict[str, Any] = {"file": Path(path).name, "folder": folder, "agents": inst.n_agents}
     t0 = time.monotonic()
+    c0 = time.process_time()
     try:
         check_solvable(inst, car, params)
     except ClcbsError as err:
@@ -69,12 +70,14 @@ def run_one(
         rec.update(status=status, runtime=time.monotonic() - t0, reason=str(err))
         return rec
     runtime = time.monotonic() - t0
+    cpu = time.process_time() - c0
     text = solution_to_text(sol, inst, car)
     poses, times, _ = schedule_from_dict(yaml.safe_load(text), inst)
     bad = validate_paths(inst, car, poses, times)
     rec.update(
         status="solved",
         runtime=runtime,
+        cpu=cpu,
         cost=sol.cost,
         makespan=sol.makespan(car.step),
         flowtime=sol.flowtime(car.step),
@@ -88,9 +91,9 @@ def run_one(
 def summarise(records: list[dict[str, Any]], folders: list[str]) -> str:
     head = (
         "| folder | n | solved | proved unsolvable | no solution | timeout | success | "
-        "median s | mean SoC | mean makespan | violations |"
+        "median s | median CPU s | mean SoC | mean makespan | violations |"
     )
-    lines = [head, "|" + "---|" * 11]
+    lines = [head, "|" + "---|" * 12]
     for f in folders:
         rs = [r for r in records if r["folder"] == f]
         if not rs:
@@ -102,12 +105,13 @@ def summarise(records: list[dict[str, Any]], folders: list[str]) -> str:
         denom = len(rs) - proved
         rate = f"{100.0 * len(solved) / denom:.1f} %" if denom else "-"
         med = f"{statistics.median(r['runtime'] for r in solved):.3f}" if solved else "-"
+        cpu = f"{statistics.median(r['cpu'] for r in solved):.3f}" if solved else "-"
         soc = f"{statistics.mean(r['cost'] for r in solved):.1f}" if solved else "-"
         mk = f"{statistics.mean(r['makespan'] for r in solved):.1f}" if solved else "-"
         viol = sum(r.get("violations", 0) for r in solved)
         lines.append(
             f"| {f} | {len(rs)} | {len(solved)} | {proved} | {nosol} | {tout} | {rate} | "
-            f"{med} | {soc} | {mk} | {viol} |"
+            f"{med} | {cpu} | {soc} | {mk} | {viol} |"
         )
     return "\n".join(lines)
 
