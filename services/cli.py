@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "car": ("services.car_service", "main", "fleet service: one car's MPPI controller"),
     "coordinator": ("services.coordinator", "main", "fleet service: missions, plans, references"),
     "router": ("services.router", "main", "a Zenoh router for multi-machine fleets"),
+    "mushr": ("services.mushr_adapter", "main", "onboard adapter for a real MuSHR car (or --world)"),
     "render": ("services.render_push", "main", "render a push to video, all controllers in one process"),
     "record": ("services.recorder", "record_main", "record a fleet's traffic to an MCAP file"),
     "replay": ("services.recorder", "replay_main", "replay an MCAP recording over Zenoh (or --info)"),
