@@ -19,14 +19,17 @@ exact test (separating axes for boxes, which errs towards collision within the m
 corners; exact distances for circles).
 
 Heuristic: ``max(Dubins length ignoring obstacles, grid cost-to-go)``, weighted by
-``heuristic_weight`` (above 1 the path may be longer than the best at this resolution, by at most
-that factor, in exchange for far fewer expansions). The grid cost-to-go is a Dijkstra over the
+``heuristic_weight`` (above 1 the path may be longer than the best at this resolution, a few per
+cent in the benchmarks, in exchange for far fewer expansions; with the narrow-gap penalty the
+heuristic is not admissible anyway). The grid cost-to-go is a Dijkstra over the
 arena for the centre of the largest disc inside the footprint, with cells blocked only where that
 disc cannot be, so an infinite value proves the goal unreachable; cells where the formation's
 lateral half-width does not fit cost ``1 + narrow_penalty`` times more.
 
-Like every hybrid A*, the search keeps one pose per (cell, heading bin) and so is resolution
-complete only: "unreachable" after the open set runs dry means no path at this resolution.
+Like every hybrid A*, the search keeps one pose per (cell, heading bin), so it can miss a path that
+needs a pose it pruned: "unreachable" after the open set runs dry means no path was found at this
+resolution (a finer one may find one), while "unreachable" from the grid before the search is a
+proof.
 """
 
 from __future__ import annotations
