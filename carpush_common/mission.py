@@ -12,11 +12,15 @@ Two ways to drive a leg:
 - open loop (the paper): references follow the plan's object poses; the measured object pose is
   only watched (deviation and contact loss fail the mission).
 - feedback: the object's measured pose closes the loop. The formation is a car whose reference
-  point is ``(x_axle, 0)`` in the object frame (docs/architecture.md); its path is re-generated
-  from the measured pose by pure pursuit of the planned path (curvature limited to
-  ``1 / r_min_object``, the contacts kept), whenever the measured pose drifts from the plan,
-  at most every ``feedback_interval`` seconds; the next leg's contacts are placed around the
-  measured pose.
+  point is ``(x_axle, 0)`` in the object frame (docs/architecture.md). Whenever the object is
+  off its planned path (at most every ``feedback_interval`` seconds) the formation's path is
+  re-generated from where the cars are, towards the planned path shifted by the object's
+  measured slip relative to the formation (so that the *object* converges), steering with the
+  planned curvature ``- 2 e_y / L^2 - 2 e_theta / L`` (clipped at
+  ``feedback_curvature_factor / r_min_object``) and braking into the leg's end; the contacts
+  are kept.
+
+In both modes the cars position (and reposition) around the object's *measured* pose.
 
 Everything is sim time (s) and world poses (m, m, rad). No I/O: :meth:`Mission.update` takes one
 :class:`Observation` per tick and returns the references to send; the caller encodes, publishes,
@@ -50,6 +54,9 @@ from carpush_common.plan import Contact, Plan, Segment
 RepositionFn = Callable[
     [Pose, FloatArray, FloatArray], list[tuple[FloatArray, FloatArray, FloatArray]]
 ]
+
+
+MIN_SEGMENT_DURATION = 1e-3  # s; shorter plan segments are skipped
 
 
 @dataclass(frozen=True)
@@ -87,6 +94,7 @@ class Leg:
     first: int
     segments: tuple[Segment, ...]
     contacts: tuple[Contact, ...]
+    indices: tuple[int, ...] = ()  # plan index of each of ``segments``
 
     @property
     def duration(self) -> float:
@@ -113,11 +121,14 @@ def split_legs(plan: Plan) -> list[Leg]:
     for i, seg in enumerate(plan.segments):
         if not seg.contacts:
             raise CarpushError(f"segment {i} has no contacts: the plan was not allocated")
+        if seg.duration < MIN_SEGMENT_DURATION and len(plan.segments) > 1:
+            continue  # a zero-length piece of a Dubins word: nothing to push
         if legs and _same_contacts(legs[-1].contacts, seg.contacts):
             last = legs[-1]
-            legs[-1] = Leg(last.first, (*last.segments, seg), last.contacts)
+            legs[-1] = Leg(last.first, (*last.segments, seg), last.contacts, (*last.indices, i))
         else:
-            legs.append(Leg(i, (seg,), tuple(sorted(seg.contacts, key=lambda c: c.robot))))
+            contacts = tuple(sorted(seg.contacts, key=lambda c: c.robot))
+            legs.append(Leg(i, (seg,), contacts, (i,)))
     return legs
 
 
@@ -294,7 +305,7 @@ class Mission:
         tau = self._t - self._push_t0
         for i, seg in enumerate(leg.segments):
             if tau < seg.duration or i == len(leg.segments) - 1:
-                return leg.first + i
+                return leg.indices[i]
             tau -= seg.duration
         return leg.first
 
@@ -352,11 +363,10 @@ class Mission:
     # positioning and repositioning
 
     def _leg_anchor(self, obs: Observation) -> Pose:
-        """Object pose around which the current leg's contacts are placed."""
-        leg = self.legs[self._leg]
-        if self.feedback or self._leg == 0:
-            return obs.object_pose
-        return leg.segments[0].start_pose
+        """Object pose around which the current leg's contacts are placed: the measured one,
+        in both modes (a car cannot drive into the object). Open loop, the push references
+        still follow the planned poses."""
+        return obs.object_pose
 
     def _start_positioning(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
         p = self.params

@@ -47,6 +47,7 @@ DEFAULT_NOISE = {
 }
 START_TIMEOUT = 90.0  # s for every service to declare its liveliness token
 GRACE = 5.0  # s between SIGINT and SIGKILL at teardown
+CAR_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
 
 
 class RunError(CarpushError):
@@ -452,7 +453,7 @@ def draw_figure(scenario: Scenario, records: list[TrialRecord], path: Path) -> N
                 c[:, 1],
                 lw=0.8,
                 alpha=0.6 * alpha,
-                color=f"C{2 + car}",
+                color=CAR_COLOURS[car % len(CAR_COLOURS)],
                 label=f"car {car}" if k == 0 else None,
             )
     xmin, ymin, xmax, ymax = scenario.bounds

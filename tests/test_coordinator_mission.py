@@ -140,6 +140,12 @@ def _run(mission: Mission, world: FakeWorld, max_ticks: int = 4000) -> list[str]
 def test_legs_group_segments_with_unchanged_contacts() -> None:
     legs = split_legs(_plan())
     assert [(leg.first, len(leg.segments)) for leg in legs] == [(0, 2), (2, 1)]
+    # a zero-length piece (a degenerate Dubins word) is skipped, indices stay the plan's
+    plan = _plan()
+    empty = _left(plan.segments[0].start_pose, 0.0, 1.5, _contacts(0.0, -0.35))
+    padded = Plan("fake", 0.8, 1.2, (empty, *plan.segments))
+    legs = split_legs(padded)
+    assert [leg.indices for leg in legs] == [(1, 2), (3,)]
     bare = Plan("x", 0.8, 1.2, (Segment("straight", (0, 0, 0), (1, 0, 0), 1.0, None, (V, 0, 0)),))
     with pytest.raises(CarpushError, match="no contacts"):
         split_legs(bare)
