@@ -105,6 +105,8 @@ class Fleet:
         common = ["--fleet", self.name, "--connect", self.hub]
         if getattr(a, "router", None):
             common += ["--mode", "client"]
+        if getattr(a, "zenoh_config", None):
+            common += ["--zenoh-config", str(Path(a.zenoh_config).resolve())]
         scen = str(self.scenario_path)
         if service == "sim":
             cmd = [sys.executable, "-m", "services.sim_service", scen, *common]
@@ -490,6 +492,9 @@ def main(argv: list[str] | None = None) -> int:
         help="connect everything in client mode to this router (carpush router) instead of "
         "the launcher's own peer endpoint",
     )
+    parser.add_argument(
+        "--zenoh-config", type=Path, default=None, help="json5 zenoh settings for every process"
+    )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     if args.trials < 1 or args.jobs < 1:
@@ -522,12 +527,16 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[int, dict[str, Any]] = {}
     records: dict[int, TrialRecord] = {}
     errors: list[str] = []
-    if args.router:
-        hub = args.router
-        cfg = transport.build_config("client", connect=[hub])
-    else:
-        hub = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
-        cfg = transport.build_config(listen=[hub])
+    try:
+        if args.router:
+            hub = args.router
+            cfg = transport.build_config("client", [hub], (), args.zenoh_config)
+        else:
+            hub = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
+            cfg = transport.build_config("peer", (), [hub], args.zenoh_config)
+    except CarpushError as err:
+        print(f"carpush run: {err}", file=sys.stderr)
+        return 2
     t_start = time.monotonic()
     fleets: list[Fleet] = []
     with zenoh.open(cfg) as session:
