@@ -116,8 +116,10 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
 
 def describe(cfg: zenoh.Config) -> str:
     """One line for the logs: mode, connect and listen endpoints."""
+    mode = cfg.get_json("mode")
     return (
-        f"zenoh mode {cfg.get_json('mode')}, connect {cfg.get_json('connect/endpoints')}, "
+        f"zenoh mode {mode if mode != 'null' else '(default) peer'}, "
+        f"connect {cfg.get_json('connect/endpoints')}, "
         f"listen {cfg.get_json('listen/endpoints')}"
     )
 
