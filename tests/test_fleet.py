@@ -332,8 +332,9 @@ def test_killing_a_car_mid_push_stops_the_others_and_fails_the_mission(
         final = watch.mission
         assert final is not None and final.state == "failed"
         assert "car/1" in final.reason and "lost" in final.reason
-        _wait(lambda: bool(estops), 5, "emergency stop")
-        assert estops[0].engaged and estops[0].source == "coordinator"
+        _wait(lambda: any(e.engaged for e in estops), 5, "emergency stop")
+        engaged = [e for e in estops if e.engaged]
+        assert engaged[0].source == "coordinator" and "car/1" in engaged[0].reason
 
         def stopped_at() -> float | None:
             after = [(t, v) for t, v in watch.speeds[0] if t > t_kill]
