@@ -136,6 +136,29 @@ def test_samples_move_continuously_along_the_path() -> None:
     assert _pose_close(path.sample(half), advance(first.start, first.curvature, half), 1e-12)
 
 
+def test_sample_many_matches_advancing_piece_by_piece() -> None:
+    rng = np.random.default_rng(11)
+    for start, goal in _random_pairs(50, seed=12):
+        for path in dubins_all(start, goal, 1.3):
+            s = rng.uniform(0.0, path.length, 20)
+            got = path.sample_many(s)
+            for si, pose in zip(s, got, strict=True):
+                offset = 0.0
+                for pc in path.pieces(keep_empty=True):
+                    if si <= offset + pc.length:
+                        expected = advance(pc.start, pc.curvature, si - offset)
+                        break
+                    offset += pc.length
+                assert _pose_close(tuple(pose), expected, 1e-9)
+
+
+def test_limit_returns_the_shortest_words() -> None:
+    start, goal = (0.0, 0.0, 0.0), (1.0, 0.5, 2.0)
+    every = dubins_all(start, goal, 1.0)
+    assert dubins_all(start, goal, 1.0, limit=2) == every[:2]
+    assert dubins_all(start, goal, 1.0, limit=1)[0] == dubins_shortest(start, goal, 1.0)
+
+
 def test_same_pose_is_length_zero() -> None:
     assert dubins_shortest((1.0, 2.0, 0.5), (1.0, 2.0, 0.5), 1.8).length == pytest.approx(0.0)
 
