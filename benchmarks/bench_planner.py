@@ -89,22 +89,25 @@ def radius_for(scenario: Scenario, fixed: float | None) -> float:
     return DEFAULT_R
 
 
-def bench(scenario: Scenario, radius: float, repeats: int) -> tuple[float, PathPlan]:
-    times = []
+def bench(scenario: Scenario, radius: float, repeats: int) -> tuple[float, float, PathPlan]:
+    """Median wall and CPU (process) time in s over ``repeats`` runs, and the last plan."""
+    times, cpu = [], []
     plan = None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         plan = plan_object_path(scenario, radius)
         times.append(time.perf_counter() - t0)
-    assert plan is not None
-    return statistics.median(times), plan
+        cpu.append(time.process_time() - c0)
+    if plan is None:
+        raise ValueError("repeats must be 1 or more")
+    return statistics.median(times), statistics.median(cpu), plan
 
 
-def report(name: str, median: float, plan: PathPlan) -> None:
+def report(name: str, median: float, cpu: float, plan: PathPlan) -> None:
     kinds = "".join(s.kind[0].upper() for s in plan.segments)
     print(
-        f"{name:28s} median {median * 1e3:8.1f} ms  expansions {plan.expansions:6d}  "
-        f"length {plan.length:6.2f} m  segments {kinds}  analytic {plan.used_analytic}"
+        f"{name:28s} median {median * 1e3:8.1f} ms (cpu {cpu * 1e3:7.1f} ms)  "
+        f"expansions {plan.expansions:6d}  length {plan.length:6.2f} m  segments {kinds}"
     )
 
 
@@ -123,13 +126,13 @@ def main(argv: list[str] | None = None) -> int:
         sc = load_scenario(path)
         r = radius_for(sc, args.r_min)
         try:
-            median, plan = bench(sc, r, args.repeats)
+            median, cpu, plan = bench(sc, r, args.repeats)
         except PlanningError as err:
             print(f"{sc.name:28s} FAILED: {err}")
             failed += 1
             continue
         total += median
-        report(f"{sc.name} (R={r:.3f})", median, plan)
+        report(f"{sc.name} (R={r:.3f})", median, cpu, plan)
     if args.scenarios:
         print(f"{'scenario files together':28s} median sum {total * 1e3:8.1f} ms")
 
@@ -139,12 +142,12 @@ def main(argv: list[str] | None = None) -> int:
             sc = obstacle_arena(seed)
             r = args.r_min if args.r_min is not None else DEFAULT_R
             try:
-                median, plan = bench(sc, r, args.repeats)
+                median, cpu, plan = bench(sc, r, args.repeats)
             except PlanningError as err:
                 print(f"arena seed {seed}: no path ({err.reason}), trying seed {seed + 1}")
                 seed += 1
                 continue
-            report(f"{sc.name} ({len(sc.obstacles)} obst.)", median, plan)
+            report(f"{sc.name} ({len(sc.obstacles)} obst.)", median, cpu, plan)
             break
         else:
             print("no solvable arena found in 20 seeds")
