@@ -60,6 +60,9 @@ _SDF_RESOLUTION = 0.05
 _DISC_CELL = 0.2
 # Spacing (m) of the coarse first look along a Dubins shot, before the dense check.
 _SHOT_SCREEN_STEP = 0.25
+# Coarse cell (m) and heading bin (rad) within which one blocked Dubins shot stands for all.
+_SHOT_CELL = 0.4
+_SHOT_BIN = 2.0 * math.pi / 16
 
 BoolArray = NDArray[np.bool_]
 
@@ -564,6 +567,7 @@ def plan_object_path(
         return out
 
     weight = p.heuristic_weight
+    blocked_shots: set[tuple[int, int, int, int]] = set()
     while heap:
         # Pop the best few nodes and check all their primitives in one vectorised call; the
         # order within a batch barely matters to hybrid A*, the numpy call overhead does.
@@ -596,12 +600,22 @@ def plan_object_path(
                 return finish(chain(node), expansions, False, False)
             # shots get more frequent near the goal, where they are likelier to succeed
             every = max(1, round(p.analytic_every * min(1.0, dist_goal / close_range)))
-            if since_shot >= every:
+            # A blocked shot from one pose is usually blocked from its neighbours too: shoot once
+            # per coarse cell (finer near the goal, where the shot changes faster with the pose).
+            near = dist_goal < 0.5 * radius
+            scale = 0.5 if near else 1.0
+            coarse = (
+                math.floor(x / (_SHOT_CELL * scale)),
+                math.floor(y / (_SHOT_CELL * scale)),
+                math.floor((th + math.pi) / (_SHOT_BIN * scale)),
+                int(near),
+            )
+            if since_shot >= every and coarse not in blocked_shots:
                 since_shot = 0
-                words = 2 if dist_goal < 0.5 * radius else 1
-                for path in dubins_all((x, y, th), goal, radius, limit=words):
+                for path in dubins_all((x, y, th), goal, radius, limit=2 if near else 1):
                     if shot_free(path):
                         return finish(chain(node) + dubins_pieces(path), expansions, True, True)
+                blocked_shots.add(coarse)
             batch.append(node)
         if not batch:
             break
