@@ -45,7 +45,9 @@ def wait_for(predicate: Callable[[], bool], timeout: float) -> bool:
 
 
 @pytest.mark.slow
-def test_real_fleet_with_loopback_cars_pushes_and_stops_on_the_coordinators_estop(tmp_path: Path) -> None:
+def test_real_fleet_with_loopback_cars_pushes_and_stops_on_the_coordinators_estop(
+    tmp_path: Path,
+) -> None:
     scenario = load_scenario(SCENARIO)
     n = scenario.robots.count
     starts = initial_car_poses(make_plan(scenario), scenario.robots.car)
