@@ -6,7 +6,8 @@ Reports, per mode:
 - real time: control rate (steps per wall second), missed deadlines (a live car's command for
   tick k not there when tick k + 1 is stepped) and periods started late;
 - both: state-to-command latency, from the sim publishing a tick's states to the car's command
-  for that tick arriving at the sim (one clock, the sim's), median and p99.
+  for that tick arriving at the sim (one clock, the sim's), median and p99;
+- both: wall time from killing car 1 mid-push until car 0 reports under 0.02 m/s for good.
 
 Usage: python benchmarks/bench_fleet.py [--trials N] [--json OUT.json]
 """
@@ -17,6 +18,7 @@ import argparse
 import json
 import sys
 import threading
+import time
 from pathlib import Path
 from tempfile import TemporaryDirectory
 
@@ -26,6 +28,8 @@ import zenoh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from carpush_common import keys  # noqa: E402
+from carpush_common import messages as msg  # noqa: E402
 from carpush_common.config import load_scenario  # noqa: E402
 from services import transport  # noqa: E402
 from services.run import Fleet  # noqa: E402
@@ -87,6 +91,63 @@ def run_mode(realtime: bool, trials: int, logs: Path) -> dict:
     }
 
 
+def kill_to_stop(realtime: bool, logs: Path) -> dict:
+    """Kill car 1 mid-push; wall time until car 0's reported speed stays under 0.02 m/s, and
+    until the mission reports the failure (seen from the launcher's session)."""
+    endpoint = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
+    args = argparse.Namespace(
+        realtime=realtime, no_noise=True, feedback=False, samples=None, video=False
+    )
+    scenario = load_scenario(CASE1)
+    speeds: list[tuple[float, float]] = []
+    status: list[tuple[float, msg.MissionStatus]] = []
+    name = f"benchkill{int(realtime)}"
+    with zenoh.open(transport.build_config(listen=[endpoint])) as session:
+        fleet = Fleet(session, name, endpoint, CASE1, scenario, args, logs)
+        subs = [
+            session.declare_subscriber(
+                keys.car_state(name, 0),
+                lambda s: speeds.append(
+                    (time.monotonic(), msg.CarState.decode(s.payload.to_bytes()).speed)
+                ),
+            ),
+            session.declare_subscriber(
+                keys.mission_status(name),
+                lambda s: status.append(
+                    (time.monotonic(), msg.MissionStatus.decode(s.payload.to_bytes()))
+                ),
+            ),
+        ]
+        fleet.start()
+        try:
+            fleet.wait_ready(threading.Event())
+            reset = fleet._query(keys.sim_reset(name), msg.ResetRequest(seed=0).encode(), 30.0)
+            req = msg.MissionRequest(mission="kill", epoch=reset.epoch)  # type: ignore[attr-defined]
+            fleet._query(keys.mission(name), req.encode(), 30.0)
+            deadline = time.monotonic() + 60
+            while not (status and status[-1][1].t > 3.0 and speeds and speeds[-1][1] > 0.2):
+                if time.monotonic() > deadline:
+                    raise RuntimeError("no push")
+                time.sleep(0.01)
+            t_kill = time.monotonic()
+            fleet.procs["car/1"].kill()
+            time.sleep(1.5)
+        finally:
+            for sub in subs:
+                sub.undeclare()
+            fleet.stop()
+    after = [(t, v) for t, v in speeds if t > t_kill]
+    t_stop = next(
+        (t for k, (t, _) in enumerate(after) if all(abs(w) < 0.02 for _, w in after[k:])), None
+    )
+    t_fail = next((t for t, st in status if t > t_kill and st.state == "failed"), None)
+    return {
+        "mode": "realtime" if realtime else "lockstep",
+        "stop_s": None if t_stop is None else t_stop - t_kill,
+        "failed_status_s": None if t_fail is None else t_fail - t_kill,
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--trials", type=int, default=3)
@@ -108,8 +169,15 @@ def main() -> int:
             f"state-to-command latency p50 {r['latency_p50_ms']:.2f} ms, "
             f"p99 {r['latency_p99_ms']:.2f} ms, max {r['latency_max_ms']:.2f} ms"
         )
+    with TemporaryDirectory() as tmp:
+        kills = [kill_to_stop(rt, Path(tmp) / f"kill{int(rt)}") for rt in (True, False)]
+    for k in kills:
+        print(
+            f"{k['mode']:>9}: car 1 killed mid-push -> car 0 stopped after "
+            f"{k['stop_s']:.3f} s, mission reported failed after {k['failed_status_s']:.3f} s"
+        )
     if args.json is not None:
-        args.json.write_text(json.dumps(out, indent=2) + "\n")
+        args.json.write_text(json.dumps({"modes": out, "kill": kills}, indent=2) + "\n")
     return 0
 
 

@@ -611,6 +611,7 @@ class MissionParams:
     # turns sit at that limit, and an object sliding out of a turn needs room to be pulled back
     feedback_curvature_factor: float = 1.5
     stop_decel: float = 1.0  # m/s^2, feedback references brake into the end of a leg at this
+    goal_tolerance: float = 0.25  # m; a push ending farther from the goal fails (goal_missed)
 
     def __post_init__(self) -> None:
         for name in (
@@ -626,6 +627,7 @@ class MissionParams:
             "feedback_lookahead",
             "feedback_curvature_factor",
             "stop_decel",
+            "goal_tolerance",
         ):
             _check(self, name, 0.0, lo_open=True)
         for name in (

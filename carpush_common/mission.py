@@ -57,6 +57,7 @@ RepositionFn = Callable[
 
 
 MIN_SEGMENT_DURATION = 1e-3  # s; shorter plan segments are skipped
+END_ZONE = 0.5  # m of path left: feedback references finish on the end pose's half-plane
 
 
 @dataclass(frozen=True)
@@ -575,19 +576,23 @@ class Mission:
         speed = float(np.median(vxs)) if len(vxs) else self.car.push_speed
         total = float(np.sum(np.hypot(np.diff(path[:, 0]), np.diff(path[:, 1]))))
         max_steps = int(3 * total / max(abs(speed) * p.dt, 1e-6)) + 100
+        arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(path[:, 0]), np.diff(path[:, 1])))])
         for _ in range(max_steps):
-            remaining = -relative(end, f)[0]  # along the end pose's heading
-            if remaining <= 1e-4:
-                break
             lo, hi = j, min(len(path), j + 200)
             j = lo + int(np.argmin(np.hypot(path[lo:hi, 0] - f[0], path[lo:hi, 1] - f[1])))
+            # the end pose's half-plane decides the end, once the path is nearly used up (a path
+            # may pass behind its own end pose earlier, e.g. in a U-turn)
+            near_end = total - arc[j] < END_ZONE
+            remaining = -relative(end, f)[0] if near_end else total - arc[j]
+            if near_end and remaining <= 1e-4:
+                break
             _, e_y, e_th = relative(tuple(path[j]), f)
             kappa = kappas[j] - 2.0 * e_y / lookahead**2 - 2.0 * e_th / lookahead
             kappa = max(-kappa_max, min(kappa_max, kappa))
             # brake into the end (rather than stop dead and let the object coast on)
             v = float(vxs[j])
             v = math.copysign(min(abs(v), max(0.02, math.sqrt(2.0 * p.stop_decel * remaining))), v)
-            dt = min(p.dt, remaining / abs(v)) if j >= len(path) - 200 else p.dt
+            dt = min(p.dt, remaining / abs(v)) if near_end else p.dt
             twist_f = (v, 0.0, kappa * v)
             twists.append(self._object_twist(twist_f))
             f = integrate_twist(f, twist_f, dt)
@@ -644,7 +649,15 @@ class Mission:
         if obs.t >= end:
             if self._leg == len(self.legs) - 1:
                 if obs.t >= end + p.settle_time:
-                    self.state = "done"
+                    goal = self.plan.segments[-1].end_pose
+                    miss = math.dist(goal[:2], obs.object_pose[:2])
+                    if miss > p.goal_tolerance:
+                        self.fail(
+                            f"goal_missed: the push ended with the object {miss:.3f} m from "
+                            f"its goal (tolerance {p.goal_tolerance} m)"
+                        )
+                    else:
+                        self.state = "done"
                 return []
             self._leg += 1
             self.state = "repositioning"

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from carpush_common.config import Scenario
+from carpush_common.config import MissionParams, Scenario
 from carpush_common.errors import CarpushError, ClcbsError
 from carpush_common.geometry import compose, integrate_twist, inverse, relative
 from carpush_common.mission import (
@@ -78,7 +78,14 @@ def _fake_reposition(calls: list):
 
 
 class FakeWorld:
-    def __init__(self, plan: Plan, yaw_bias: float = 0.0, frozen_car: int | None = None):
+    def __init__(
+        self,
+        plan: Plan,
+        yaw_bias: float = 0.0,
+        frozen_car: int | None = None,
+        stuck_object: bool = False,
+    ):
+        self.stuck_object = stuck_object
         self.t = 0.0
         self.tick = 0
         self.dt = 0.05
@@ -111,11 +118,16 @@ class FakeWorld:
             o0 = compose(sample_reference(r0.times, r0.poses, r0.speeds, self.t)[0], inv0)
             o1 = compose(sample_reference(r0.times, r0.poses, r0.speeds, t1)[0], inv0)
             delta = relative(o0, o1)
+            if self.stuck_object:
+                delta = (0.0, 0.0, -self.yaw_bias * self.dt)
             self.object = compose(
                 self.object, (delta[0], delta[1], delta[2] + self.yaw_bias * self.dt)
             )
             for i in range(len(self.cars)):
-                if i != self.frozen_car:
+                if self.stuck_object:
+                    r = self.refs[i]
+                    self.cars[i] = sample_reference(r.times, r.poses, r.speeds, t1)[0]
+                elif i != self.frozen_car:
                     self.cars[i] = compose(self.object, self._in_obj[i])
         else:
             self._in_obj = {}
@@ -278,3 +290,33 @@ def test_external_failure_requests_an_emergency_stop_once() -> None:
     mission.fail("something else")
     assert mission.reason.startswith("car_lost")
     assert mission.update(world.obs()) == []
+
+
+def _u_turn_plan() -> Plan:
+    c = _contacts(0.2, -0.2)
+    a = _left((0.0, 0.0, 0.0), math.pi / 2, 1.5, c)
+    b = _straight(a.end_pose, 1.0, c)
+    d = _left(b.end_pose, math.pi / 2, 1.5, c)
+    return Plan("uturn", 0.8, 1.5, (a, b, d))
+
+
+@pytest.mark.parametrize("feedback", [False, True])
+def test_u_turn_runs_to_its_end_in_both_modes(feedback: bool) -> None:
+    # the path passes behind its own end pose: the end must be decided by progress, not by the
+    # end pose's half-plane alone
+    plan = _u_turn_plan()
+    mission = Mission("u1", SCENARIO, plan, _fake_reposition([]), feedback=feedback)
+    world = FakeWorld(plan, yaw_bias=0.01 if feedback else 0.002)
+    assert _run(mission, world)[-1] == "done", mission.reason
+    end = plan.segments[-1].end_pose
+    assert math.dist(world.object[:2], end[:2]) < (0.03 if feedback else 0.2)
+    assert world.t > plan.path_length / V
+
+
+def test_a_push_that_ends_far_from_the_goal_fails() -> None:
+    plan = _plan(two_legs=False)
+    params = MissionParams(deviation_limit=100.0, contact_gap_limit=100.0)
+    mission = Mission("m10", SCENARIO, plan, _fake_reposition([]), params)
+    world = FakeWorld(plan, stuck_object=True)
+    assert _run(mission, world)[-1] == "failed"
+    assert mission.reason.startswith("goal_missed: the push ended with the object 1.500 m")
