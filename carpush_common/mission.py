@@ -279,6 +279,7 @@ class Mission:
         self._push_times = np.zeros(0)
         self._push_object = np.zeros((0, 3))  # object poses the current push reference implies
         self._last_feedback = -math.inf
+        self._progress = 0  # index along the leg's dense planned path reached so far
         self._gap_since: list[float | None] = [None] * self.n_cars
         self._t = 0.0
         self.last_object_pose: Pose = plan.segments[0].start_pose
@@ -455,6 +456,7 @@ class Mission:
 
     def _start_push(self, obs: Observation) -> list[CarReference]:
         self.state = "pushing"
+        self._progress = 0
         self._push_t0 = obs.t + self.params.lead_time
         self._gap_since = [None] * self.n_cars
         if self.feedback:
@@ -569,7 +571,8 @@ class Mission:
         ref_in_obj = (self.x_axle, 0.0, 0.0)
         to_obj = (-self.x_axle, 0.0, 0.0)
         f = compose(formation, ref_in_obj)
-        j = int(np.argmin(np.hypot(path[:, 0] - f[0], path[:, 1] - f[1])))
+        j = self._nearest(path, f)
+        self._progress = j
         times = [t0]
         objects = [compose(f, to_obj)]
         twists: list[tuple[float, float, float]] = []
@@ -600,6 +603,14 @@ class Mission:
             objects.append(compose(f, to_obj))
         twists.append(twists[-1] if twists else (speed, 0.0, 0.0))
         return self._push_refs(np.array(times), np.array(objects), twists, slip)
+
+    def _nearest(self, path: FloatArray, f: Pose) -> int:
+        """Index of the point of ``path`` (M, 3) nearest to ``f`` within a window around the
+        progress so far (a path that passes near itself must not make progress jump)."""
+        lo = max(0, self._progress - 100)
+        hi = min(len(path), self._progress + 600)
+        d = np.hypot(path[lo:hi, 0] - f[0], path[lo:hi, 1] - f[1])
+        return lo + int(np.argmin(d))
 
     def _object_twist(self, twist_f: tuple[float, float, float]) -> tuple[float, float, float]:
         """Object body twist whose reference point (x_axle, 0) moves with body twist ``twist_f``."""
@@ -677,7 +688,8 @@ class Mission:
         """Lateral distance (m) plus heading error (rad) of the object from the leg's planned path."""
         path, _, _ = self._leg_planned_reference_path()
         f = compose(object_pose, (self.x_axle, 0.0, 0.0))
-        j = int(np.argmin(np.hypot(path[:, 0] - f[0], path[:, 1] - f[1])))
+        j = self._nearest(path, f)
+        self._progress = j
         _, dy, dth = relative(tuple(path[j]), f)
         return abs(dy) + abs(dth)
 
