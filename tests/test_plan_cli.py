@@ -78,3 +78,27 @@ def test_core_imports_neither_mujoco_nor_zenoh() -> None:
         [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("case", ["obstacles", "three_cars", "four_cars"])
+def test_obstacle_and_larger_team_scenarios_plan(case: str, tmp_path: Path) -> None:
+    proc = run_cli("plan", str(ROOT / "scenarios" / f"{case}.toml"), "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
+    data = json.loads((tmp_path / "plan.json").read_text())
+    half_face = scenario.object.size[1] / 2
+    half_bumper = scenario.robots.car.bumper_width / 2
+    for seg in data["segments"]:
+        contacts = seg["contacts"]
+        assert sorted(c["robot"] for c in contacts) == list(range(scenario.robots.count))
+        ys = sorted(c["point"][1] for c in contacts)
+        assert all(abs(y) <= half_face - half_bumper + 1e-9 for y in ys)
+        assert all(b - a >= 2 * half_bumper for a, b in zip(ys, ys[1:], strict=False))
+        for c in contacts:
+            assert 0.0 <= c["f_normal"] <= scenario.robots.max_push_force + 1e-6
+            assert abs(c["f_tangent"]) <= scenario.robots.mu_contact * c["f_normal"] + 1e-6
+        # The contact forces add up to the segment's limit-surface wrench.
+        fx = sum(c["normal"][0] * c["f_normal"] - c["normal"][1] * c["f_tangent"] for c in contacts)
+        fy = sum(c["normal"][1] * c["f_normal"] + c["normal"][0] * c["f_tangent"] for c in contacts)
+        assert math.isclose(fx, seg["wrench"][0], abs_tol=1e-4)
+        assert math.isclose(fy, seg["wrench"][1], abs_tol=1e-4)
