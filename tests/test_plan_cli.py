@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import subprocess
@@ -93,7 +94,7 @@ def test_obstacle_and_larger_team_scenarios_plan(case: str, tmp_path: Path) -> N
         assert sorted(c["robot"] for c in contacts) == list(range(scenario.robots.count))
         ys = sorted(c["point"][1] for c in contacts)
         assert all(abs(y) <= half_face - half_bumper + 1e-9 for y in ys)
-        assert all(b - a >= 2 * half_bumper for a, b in zip(ys, ys[1:], strict=False))
+        assert all(b - a >= 2 * half_bumper for a, b in itertools.pairwise(ys))
         for c in contacts:
             assert 0.0 <= c["f_normal"] <= scenario.robots.max_push_force + 1e-6
             assert abs(c["f_tangent"]) <= scenario.robots.mu_contact * c["f_normal"] + 1e-6
