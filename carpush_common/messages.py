@@ -104,6 +104,12 @@ def _text(tag: str, name: str, v: Any, max_len: int = MAX_TEXT) -> str:
     return v
 
 
+def clean_text(text: str, max_len: int = MAX_TEXT) -> str:
+    """``text`` made fit for a free-text field: control characters become spaces, cut to
+    ``max_len`` characters (senders use this; decoders reject what does not fit)."""
+    return "".join(c if c.isprintable() else " " for c in text)[:max_len]
+
+
 def _ident(tag: str, name: str, v: Any) -> str:
     s = _text(tag, name, v, 64)
     if not _ID_RE.match(s):

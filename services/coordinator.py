@@ -213,7 +213,7 @@ class CoordinatorService:
             return msg.MissionStatus(
                 mission="none",
                 state=state or "failed",
-                reason=reason or "",
+                reason=msg.clean_text(reason or ""),
                 segment=-1,
                 n_segments=0,
                 tick=tick,
@@ -225,7 +225,7 @@ class CoordinatorService:
         return msg.MissionStatus(
             mission=m.mission_id,
             state=state or m.state,
-            reason=(reason if reason is not None else m.reason)[: msg.MAX_TEXT],
+            reason=msg.clean_text(reason if reason is not None else m.reason),
             segment=m.segment,
             n_segments=m.n_segments,
             tick=tick,
@@ -400,7 +400,7 @@ class CoordinatorService:
             self._pub_estop.put(
                 msg.EmergencyStop(
                     source="coordinator",
-                    reason=m.estop_reason[: msg.MAX_TEXT],
+                    reason=msg.clean_text(m.estop_reason),
                     t=self._clock.t if self._clock is not None else 0.0,
                 ).encode()
             )

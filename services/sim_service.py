@@ -365,10 +365,12 @@ class SimService:
             self.reset(req.seed, poses)
         except DecodeError as err:
             self.drops.drop(key, str(err))
-            q.reply(key, msg.Ack(ok=False, reason=f"malformed reset: {err}").encode())
+            q.reply(
+                key, msg.Ack(ok=False, reason=msg.clean_text(f"malformed reset: {err}")).encode()
+            )
             return
         except CarpushError as err:
-            q.reply(key, msg.Ack(ok=False, reason=f"reset failed: {err}").encode())
+            q.reply(key, msg.Ack(ok=False, reason=msg.clean_text(f"reset failed: {err}")).encode())
             return
         self.log.info("reset %d: seed %d, mu_ground %.3f", self.epoch, req.seed, self.sim.mu_ground)
         q.reply(key, self.clock_msg().encode())

@@ -216,3 +216,10 @@ def test_random_field_values_raise_only_decode_error(i: int, key: str, value: ob
     except DecodeError:
         return
     assert type(out) is type(_examples()[i])
+
+
+def test_clean_text_makes_any_reason_decodable() -> None:
+    reason = msg.clean_text("line one\nline two\t" + "x" * 2000)
+    assert "\n" not in reason and len(reason) == msg.MAX_TEXT
+    m = msg.EmergencyStop(source="coordinator", reason=reason, t=1.0)
+    assert msg.EmergencyStop.decode(m.encode()) == m
