@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--time-limit", type=float, default=60.0)
     p.add_argument("--batch-size", type=int, default=0)
-    p.add_argument("--weight", type=float, default=1.0, help="heuristic weight")
+    p.add_argument("--weight", type=float, default=1.1, help="heuristic weight (default 1.1)")
     p.add_argument("--car", default=None, help="car configuration YAML")
     p.add_argument("--jobs", type=int, default=1, help="parallel processes")
     p.add_argument("--jsonl", default=None, help="append one JSON record per instance here")

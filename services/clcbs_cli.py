@@ -58,7 +58,7 @@ def clcbs_main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--car", help="car configuration YAML (our fields or the reference's config.yaml)"
     )
-    p.add_argument("--weight", type=float, default=1.0, help="heuristic weight >= 1 (default 1)")
+    p.add_argument("--weight", type=float, default=1.1, help="heuristic weight >= 1 (default 1.1)")
     try:
         args = p.parse_args(argv)
     except _UsageError as err:
