@@ -203,3 +203,31 @@ def test_random_solved_instances_pass_the_validator() -> None:
         for p, s, g in zip(sol.paths, inst.starts, inst.goals, strict=True):
             assert p.poses[0] == s and p.poses[-1] == g
     assert solved >= 4
+
+
+def test_closed_set_keys_separate_every_cell_and_merge_within_one() -> None:
+    from carpush_common.clcbs.lowlevel import closed_set_key
+
+    rng = np.random.default_rng(9)
+    seen: dict[tuple, tuple] = {}
+    for _ in range(5000):
+        cell = (
+            int(rng.integers(-5, 300)),
+            int(rng.integers(-5, 300)),
+            int(rng.integers(0, 36)),
+            int(rng.integers(0, 40)),
+        )
+        # a state anywhere inside the cell
+        pose = (
+            (cell[0] + rng.uniform(0.01, 0.99)) * 1.0,
+            (cell[1] + rng.uniform(0.01, 0.99)) * 1.0,
+            (cell[2] + rng.uniform(0.01, 0.99)) * 2 * math.pi / 36
+            - 2 * math.pi * int(rng.integers(0, 2)),
+        )
+        k = closed_set_key(pose, cell[3], 1, 1.0, 36, 1000)
+        assert k[:4] == cell
+        assert seen.setdefault(k, cell) == cell
+    # steps beyond the cap share a key: nothing changes in time after it
+    assert closed_set_key((1.5, 2.5, 0.1), 50, 1, 1.0, 36, 12) == closed_set_key(
+        (1.5, 2.5, 0.1), 13, 1, 1.0, 36, 12
+    )

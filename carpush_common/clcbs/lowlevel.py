@@ -65,6 +65,22 @@ def split_motion(kappa: float, length: float, step: float) -> list[tuple[float, 
     return [(kappa, length / n)] * n
 
 
+def closed_set_key(
+    pose: Sequence[float], t: int, phase: int, res: float, hbins: int, t_cap: int
+) -> tuple[int, int, int, int, int]:
+    """The closed-set cell of a search state: integer x and y cells of ``res`` m, heading bin
+    (``hbins`` per turn), step capped at ``t_cap`` (nothing changes after it) and phase (1 once
+    the car has left its start contact). A tuple of integers: distinct cells never share a key,
+    unlike a packed integer whose fields can overflow into each other."""
+    return (
+        math.floor(pose[0] / res),
+        math.floor(pose[1] / res),
+        math.floor((pose[2] % (2.0 * math.pi)) * (hbins / (2.0 * math.pi))) % hbins,
+        min(t, t_cap),
+        phase,
+    )
+
+
 class StaticMap:
     """Static obstacles, bounds and the heuristic grids of one instance, for one footprint.
 
@@ -516,7 +532,6 @@ class LowLevelPlanner:
         t_cap = horizon + 1
         res = self.params.xy_resolution
         hbins = self.params.heading_bins
-        hscale = hbins / (2.0 * math.pi)
         radius = self.params.analytic_radius
         goal = self.search_goal
         prims = smap.primitives
@@ -540,13 +555,7 @@ class LowLevelPlanner:
         heap: list[tuple[float, int, int]] = []
 
         def key(pose: Pose, t: int, phase: int) -> tuple[int, int, int, int, int]:
-            return (
-                math.floor(pose[0] / res),
-                math.floor(pose[1] / res),
-                math.floor((pose[2] % (2.0 * math.pi)) * hscale) % hbins,
-                min(t, t_cap),
-                phase,
-            )
+            return closed_set_key(pose, t, phase, res, hbins, t_cap)
 
         def push(
             parent: int, pose: Pose, t: int, g: float, m: tuple[float, float], d: int, ph: int
