@@ -42,7 +42,7 @@ from carpush_common.clcbs.lowlevel import (
 )
 from carpush_common.clcbs.model import Constraint, Instance, Solution, TimedPath
 from carpush_common.clcbs.validate import validate_paths
-from carpush_common.errors import ClcbsError
+from carpush_common.errors import CarpushError, ClcbsError
 
 
 @dataclass
@@ -240,9 +240,8 @@ def solve(
     if validate:
         bad = validate_paths(instance, car, [p.poses for p in sol.paths])
         if bad:  # a bug: the planner's own checks are stricter than the validator's
-            raise ClcbsError(
-                "no_solution",
-                "internal: planned paths failed validation: " + "; ".join(map(str, bad[:5])),
+            raise CarpushError(
+                "internal error: planned paths failed validation: " + "; ".join(map(str, bad[:5]))
             )
     return sol
 

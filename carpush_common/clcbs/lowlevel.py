@@ -440,8 +440,7 @@ def _straight(a: Pose, b: Pose, step: float) -> list[tuple[float, float]]:
 @dataclass
 class LowLevelResult:
     """``path`` when found; else ``reason``: "exhausted" (no path at this resolution),
-    "budget" (expansion or time bound), "goal_blocked" (something parks on the goal for ever),
-    "start_blocked" (the start is in collision at step 1 or later)."""
+    "budget" (expansion or time bound), "goal_blocked" (something parks on the goal for ever)."""
 
     path: TimedPath | None
     reason: str
