@@ -320,3 +320,20 @@ def test_a_push_that_ends_far_from_the_goal_fails() -> None:
     world = FakeWorld(plan, stuck_object=True)
     assert _run(mission, world)[-1] == "failed"
     assert mission.reason.startswith("goal_missed: the push ended with the object 1.500 m")
+
+
+def test_clcbs_paths_become_signed_speed_references() -> None:
+    from services.coordinator import clcbs_path_to_reference
+
+    r = 1.0
+    times = np.array([0.0, 0.5, 1.0, 1.5])
+    # forward 0.2 m straight, then reverse along a left arc of radius 1 (0.2 rad), then wait
+    p1 = (0.2, 0.0, 0.0)
+    p2 = (0.2 - r * math.sin(0.2), r * (1 - math.cos(0.2)), -0.2)
+    poses = np.array([(0.0, 0.0, 0.0), p1, p2, p2])
+    direction = np.array([0.0, 1.0, -1.0, 0.0])
+    t, p, v = clcbs_path_to_reference(times, poses, direction)
+    assert np.allclose(t, times) and p is poses
+    assert v[0] == pytest.approx(0.2 / 0.5)
+    assert v[1] == pytest.approx(-0.2 * r / 0.5)  # arc length, not chord
+    assert v[2] == 0.0 and v[3] == 0.0
