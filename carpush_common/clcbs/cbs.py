@@ -64,7 +64,7 @@ class _Node:
 
 
 def find_conflict(
-    fp: Footprint, paths: Sequence[TimedPath], margin: float
+    fp: Footprint, paths: Sequence[TimedPath], margin: float, spacing: float = 0.25
 ) -> tuple[int, int, int, float] | None:
     """The first step ``k`` and cars ``(i, j)`` whose swept footprints come within ``margin``
     (overlap when 0) during step k, with the fraction of the step up to which they are certified
@@ -84,7 +84,7 @@ def find_conflict(
                 ):
                     continue
                 obs = Obstacles(np.zeros((0, 3)), np.zeros((0, 5)), None, [mj])
-                tau = first_hit(fp, mi, obs, margin)
+                tau = first_hit(fp, mi, obs, margin, spacing=spacing)
                 if tau is not None:
                     return (k, i, j, tau)
     return None
@@ -260,7 +260,9 @@ def _cbs(
     planners = [LowLevelPlanner(smap, t) for t in tasks]
 
     def low(i: int, cons: list[Constraint]) -> LowLevelResult:
-        dyn = DynamicContext(fp, cons, earlier, car.agent_margin, params.collision_tolerance)
+        dyn = DynamicContext(
+            fp, cons, earlier, car.agent_margin, params.collision_tolerance, smap.spacing
+        )
         lim = min(deadline, time.monotonic() + params.low_level_time_limit)
         r = planners[i].plan(dyn, lim)
         stats.low_level_calls += 1
@@ -286,7 +288,7 @@ def _cbs(
             raise ClcbsError("time_limit", "high-level bound reached")
         node = heapq.heappop(heap)
         stats.high_level_expanded += 1
-        conflict = find_conflict(fp, node.paths, car.agent_margin)
+        conflict = find_conflict(fp, node.paths, car.agent_margin, smap.spacing)
         if conflict is None:
             return node.paths
         k, i, j, tau = conflict

@@ -341,9 +341,38 @@ def motion_free(
     bad = (c[:-1] + c[1:]) <= (cols.v * dtau)[None, :]
     if not bad.any():
         return True
-    for i, j in zip(*np.nonzero(bad), strict=True):
-        if not _refine(cols, int(j), taus[i], taus[i + 1], c[i, j], c[i + 1, j], tol):
+    ii, jj = np.nonzero(bad)
+    return _refine_all(cols, taus[ii], taus[ii + 1], c[ii, jj], c[ii + 1, jj], jj, tol)
+
+
+def _refine_all(
+    cols: _Columns,
+    a: FloatArray,
+    b: FloatArray,
+    ca: FloatArray,
+    cb: FloatArray,
+    j: np.ndarray,
+    tol: float,
+) -> bool:
+    """Bisect all uncertified intervals ``[a, b]`` of columns ``j`` together, one vectorised
+    clearance evaluation per level, until each is certified clear (True) or one fails (False)."""
+    v = cols.v[j]
+    m = cols.margin[j]
+    while a.shape[0]:
+        if np.any(v * (b - a) < tol):
             return False
+        mid = 0.5 * (a + b)
+        uniq, inv = np.unique(mid, return_inverse=True)
+        cm = cols.matrix(uniq)[inv, j] - m
+        if np.any(cm <= 0.0):
+            return False
+        a = np.concatenate([a, mid])
+        b = np.concatenate([mid, b])
+        ca, cb = np.concatenate([ca, cm]), np.concatenate([cm, cb])
+        j = np.concatenate([j, j])
+        v, m = np.concatenate([v, v]), np.concatenate([m, m])
+        keep = ca + cb <= v * (b - a)
+        a, b, ca, cb, j, v, m = a[keep], b[keep], ca[keep], cb[keep], j[keep], v[keep], m[keep]
     return True
 
 
@@ -398,25 +427,6 @@ def _first_in(
         stack.append((mid, b, cm, cb))  # the right half after the left one
         stack.append((a, mid, ca, cm))
     return None
-
-
-def _refine(cols: _Columns, j: int, a: float, b: float, ca: float, cb: float, tol: float) -> bool:
-    v = cols.v[j]
-    m = cols.margin[j]
-    stack = [(a, b, ca, cb)]
-    while stack:
-        a, b, ca, cb = stack.pop()
-        if ca + cb > v * (b - a):
-            continue
-        if v * (b - a) < tol:
-            return False
-        mid = 0.5 * (a + b)
-        cm = cols.value(mid, j) - m
-        if cm <= 0.0:
-            return False
-        stack.append((a, mid, ca, cm))
-        stack.append((mid, b, cm, cb))
-    return True
 
 
 @dataclass(frozen=True)

@@ -129,17 +129,19 @@ class StaticMap:
         self._cache: dict[Pose, np.ndarray] = {}
         self._grids: dict[Pose, np.ndarray] = {}
         self.tol = params.collision_tolerance
+        self.spacing = car.step / 8.0  # first-pass sample spacing of the swept checks (m)
 
     # -- static collision checks --------------------------------------------------------------
 
     def pose_free(self, pose: Sequence[float], contact: bool = False) -> bool:
         """True when the footprint at ``pose`` is clear of the static map."""
         obs = self.contact_obstacles if contact else self.obstacles
-        return motion_free(self.fp, (tuple(pose), 0.0, 0.0), obs, self.margin, self.tol)  # type: ignore[arg-type]
+        still: MotionTuple = ((float(pose[0]), float(pose[1]), float(pose[2])), 0.0, 0.0)
+        return motion_free(self.fp, still, obs, self.margin, self.tol, self.spacing)
 
     def motion_free(self, motion: MotionTuple, contact: bool = False) -> bool:
         obs = self.contact_obstacles if contact else self.obstacles
-        return motion_free(self.fp, motion, obs, self.margin, self.tol)
+        return motion_free(self.fp, motion, obs, self.margin, self.tol, self.spacing)
 
     def primitives_free(self, pose: Pose) -> np.ndarray:
         """Per primitive: is its swept motion from ``pose`` clear of the static map (cached)."""
@@ -260,8 +262,10 @@ class DynamicContext:
         others: Sequence[TimedPath],
         margin: float,
         tol: float,
+        spacing: float = 0.25,
     ) -> None:
         self.fp = fp
+        self.spacing = spacing
         self.constraints = list(constraints)
         self.others = list(others)
         self.margin = margin
@@ -338,7 +342,9 @@ class DynamicContext:
         for c in self._partial.get(k, ()):
             # a constraint that starts within the step: only the rest of the motion counts
             rest = (motion_pose(motion, c.tau), motion[1], motion[2] * (1.0 - c.tau))
-            if not motion_free(self.fp, rest, Obstacles(_NO_DISCS, c.boxes), self.margin, self.tol):
+            if not motion_free(
+                self.fp, rest, Obstacles(_NO_DISCS, c.boxes), self.margin, self.tol, self.spacing
+            ):
                 return False
         entry = self._step(k)
         if entry is None:
@@ -346,7 +352,7 @@ class DynamicContext:
         obs, circles = entry
         for cx, cy, r in circles:
             if (cx - x) ** 2 + (cy - y) ** 2 <= (reach + r) ** 2:
-                return motion_free(self.fp, motion, obs, self.margin, self.tol)
+                return motion_free(self.fp, motion, obs, self.margin, self.tol, self.spacing)
         return True
 
     def free_all(
