@@ -121,6 +121,10 @@ def _tasks_for(instance: Instance, tasks: Sequence[AgentTask] | None) -> list[Ag
     return [AgentTask(s, g) for s, g in zip(instance.starts, instance.goals, strict=True)]
 
 
+def _fmt(pose: Sequence[float]) -> str:
+    return f"(x {pose[0]:.3f}, y {pose[1]:.3f}, heading {pose[2]:.3f} rad counter-clockwise)"
+
+
 def check_solvable(
     instance: Instance,
     car: ClcbsCarConfig,
@@ -143,18 +147,18 @@ def check_solvable(
         if not smap.pose_free(t.start, contact_s):
             raise ClcbsError(
                 "no_solution",
-                f"{names[i]}: start {t.start} is in collision with the map or out of its bounds",
+                f"{names[i]}: start {_fmt(t.start)} is in collision with the map or out of its bounds",
             )
         if not smap.pose_free(t.goal, contact_g):
             raise ClcbsError(
                 "no_solution",
-                f"{names[i]}: goal {t.goal} is in collision with the map or out of its bounds",
+                f"{names[i]}: goal {_fmt(t.goal)} is in collision with the map or out of its bounds",
             )
         for label, p in (("standoff start", t.standoff_start), ("standoff goal", t.standoff_goal)):
             if p is not None and not smap.pose_free(p):
                 raise ClcbsError(
                     "no_solution",
-                    f"{names[i]}: {label} {p} is in collision with the map or out of its bounds",
+                    f"{names[i]}: {label} {_fmt(p)} is in collision with the map or out of its bounds",
                 )
     for label, poses in (("starts", [t.start for t in tasks]), ("goals", [t.goal for t in tasks])):
         boxes = footprint_boxes(fp, np.array(poses))
