@@ -681,7 +681,9 @@ class Mission:
         ):
             self._last_feedback = obs.t
             self.replans += 1
-            return self._pursuit_refs(obs, obs.t + p.lead_time)
+            # starts at the observation's time, not after the lead: the cars are moving, and a
+            # reference that starts later would hold them back by the lead's worth of path
+            return self._pursuit_refs(obs, obs.t)
         return []
 
     def _path_error(self, object_pose: Pose) -> float:
