@@ -6,6 +6,7 @@ Subcommands are imported lazily so that ``carpush plan`` does not pay for torch,
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 
 # name -> (module, function, one-line help)
@@ -18,10 +19,22 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "car": ("services.car_service", "main", "fleet service: one car's MPPI controller"),
     "coordinator": ("services.coordinator", "main", "fleet service: missions, plans, references"),
     "router": ("services.router", "main", "a Zenoh router for multi-machine fleets"),
-    "mushr": ("services.mushr_adapter", "main", "onboard adapter for a real MuSHR car (or --world)"),
-    "render": ("services.render_push", "main", "render a push to video, all controllers in one process"),
+    "mushr": (
+        "services.mushr_adapter",
+        "main",
+        "onboard adapter for a real MuSHR car (or --world)",
+    ),
+    "render": (
+        "services.render_push",
+        "main",
+        "render a push to video, all controllers in one process",
+    ),
     "record": ("services.recorder", "record_main", "record a fleet's traffic to an MCAP file"),
-    "replay": ("services.recorder", "replay_main", "replay an MCAP recording over Zenoh (or --info)"),
+    "replay": (
+        "services.recorder",
+        "replay_main",
+        "replay an MCAP recording over Zenoh (or --info)",
+    ),
 }
 
 
@@ -49,7 +62,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     module_name, func_name, _ = SUBCOMMANDS[name]
     func = getattr(importlib.import_module(module_name), func_name)
-    return int(func(args[1:]) or 0)
+    try:
+        return int(func(args[1:]) or 0)
+    except BrokenPipeError:
+        # Output piped into `head` and the like: stop quietly, as other command-line tools do.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

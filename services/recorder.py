@@ -30,7 +30,7 @@ from mcap.writer import Writer
 
 from carpush_common import __version__, keys
 from carpush_common.errors import CarpushError, DecodeError
-from carpush_common.messages import decode_any
+from carpush_common.messages import CarState, ObjectState, decode_any
 from services import transport
 
 log = logging.getLogger("carpush.recorder")
@@ -223,9 +223,66 @@ def replay(
     return sent
 
 
+def driven_paths(messages: list[RecordedMessage]) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+    """Object poses ``(n, 3)`` and each car's poses ``(m, 3)`` decoded from a recording's states."""
+    obj: list[tuple[float, float, float]] = []
+    cars: dict[int, list[tuple[float, float, float]]] = {}
+    for m in messages:
+        if m.encoding != "msgpack":
+            continue
+        try:
+            decoded = decode_any(m.data)
+        except DecodeError:
+            continue
+        if isinstance(decoded, ObjectState):
+            obj.append(decoded.pose)
+        elif isinstance(decoded, CarState):
+            cars.setdefault(decoded.car, []).append(decoded.pose)
+    return np.array(obj).reshape(-1, 3), {k: np.array(v) for k, v in sorted(cars.items())}
+
+
+def save_replay_figure(
+    path: Path, metadata: dict[str, dict[str, str]], messages: list[RecordedMessage]
+) -> None:
+    """Driven object and car paths from a recording, over the recorded scenario's arena."""
+    from services.figures import draw_arena, object_polygon, plt
+
+    obj, cars = driven_paths(messages)
+    if len(obj) == 0:
+        raise CarpushError("the recording holds no object states to plot")
+    fig, ax = plt.subplots(figsize=(8, 6), dpi=120)
+    toml_text = metadata.get("carpush", {}).get("scenario_toml")
+    if toml_text:
+        import tomllib
+
+        from carpush_common.config import scenario_from_dict
+
+        scenario = scenario_from_dict(tomllib.loads(toml_text))
+        draw_arena(ax, scenario)
+        for pose, colour in (
+            (scenario.object.start, "tab:blue"),
+            (scenario.object.goal, "tab:green"),
+        ):
+            ax.add_patch(plt.Polygon(object_polygon(scenario, pose), color=colour, alpha=0.6))
+    else:
+        ax.set_aspect("equal")
+    ax.plot(obj[:, 0], obj[:, 1], color="tab:red", lw=1.5, label="object")
+    for car, poses in cars.items():
+        ax.plot(poses[:, 0], poses[:, 1], lw=0.8, label=f"car {car}")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(f"recorded run: {len(obj)} object states")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def summary(metadata: dict[str, dict[str, str]], messages: list[RecordedMessage]) -> str:
     """A readable table of the recording's channels."""
-    lines = [f"metadata: {json.dumps(metadata)}"]
+    shown = {
+        name: {k: (v if len(v) <= 60 else v[:57] + "...") for k, v in rec.items()}
+        for name, rec in metadata.items()
+    }
+    lines = [f"metadata: {json.dumps(shown)}"]
     if messages:
         span = (messages[-1].log_time_ns - messages[0].log_time_ns) * 1e-9
         lines.append(f"{len(messages)} messages over {span:.2f} s")
@@ -278,6 +335,9 @@ def replay_main(argv: list[str] | None = None) -> int:
         "--rate", type=float, default=1.0, help="speed factor (0: as fast as possible)"
     )
     parser.add_argument("--info", action="store_true", help="print the channels and exit")
+    parser.add_argument(
+        "--plot", type=Path, default=None, help="draw the driven paths to this PNG and exit"
+    )
     parser.add_argument("--to-fleet", default=None, help="republish under this fleet name instead")
     transport.add_transport_args(parser)
     args = parser.parse_args(argv)
@@ -286,8 +346,16 @@ def replay_main(argv: list[str] | None = None) -> int:
     except CarpushError as err:
         print(f"carpush replay: {err}", file=sys.stderr)
         return 1
-    if args.info:
-        print(summary(metadata, messages))
+    if args.info or args.plot:
+        if args.info:
+            print(summary(metadata, messages))
+        if args.plot:
+            try:
+                save_replay_figure(args.plot, metadata, messages)
+            except CarpushError as err:
+                print(f"carpush replay: {err}", file=sys.stderr)
+                return 1
+            print(f"wrote {args.plot}")
         return 0
     transport.setup_logging("replay")
     stop = transport.StopFlag().install()

@@ -38,6 +38,7 @@ from carpush_common.config import Scenario, load_scenario
 from carpush_common.errors import CarpushError
 from carpush_common.geometry import relative, wrap_angle
 from services import transport
+from services.recorder import record_fleet
 
 DEFAULT_NOISE = {
     "object": "0.01,0.01,0.02",  # m, m, rad
@@ -495,6 +496,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--zenoh-config", type=Path, default=None, help="json5 zenoh settings for every process"
     )
+    parser.add_argument(
+        "--no-record",
+        action="store_true",
+        help="do not record the fleet's traffic to DIR/run*.mcap",
+    )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     if args.trials < 1 or args.jobs < 1:
@@ -539,7 +545,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     t_start = time.monotonic()
     fleets: list[Fleet] = []
-    with zenoh.open(cfg) as session:
+    with zenoh.open(cfg) as session, contextlib.ExitStack() as recordings:
         try:
             for j in range(jobs):
                 fleet = Fleet(
@@ -552,6 +558,10 @@ def main(argv: list[str] | None = None) -> int:
                     out / "logs" / f"job{j}",
                 )
                 fleets.append(fleet)
+                if not args.no_record:
+                    mcap_path = out / ("run.mcap" if jobs == 1 else f"run-job{j}.mcap")
+                    meta = {"scenario": scenario.name, "scenario_toml": args.scenario.read_text()}
+                    recordings.enter_context(record_fleet(session, fleet.name, mcap_path, meta))
                 fleet.start()
             say(
                 f"starting {jobs} fleet(s) of {scenario.robots.count} cars for {scenario.name} "

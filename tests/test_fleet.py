@@ -23,6 +23,7 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import load_scenario
 from services import transport
+from services.recorder import driven_paths, read_recording
 from services.run import Fleet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -169,6 +170,12 @@ def test_carpush_run_case1_succeeds_and_writes_result(tmp_path: Path) -> None:
     assert trial["sim_stats"]["missed_commands"] == 0
     assert (out / "paths.png").stat().st_size > 10_000
     assert "trial 1/1 (seed 0): success" in proc.stdout
+    # The run was recorded: the last recorded object state is the reported final pose.
+    metadata, messages = read_recording(out / "run.mcap")
+    assert metadata["carpush"]["scenario"] == "case1"
+    object_poses, car_poses = driven_paths(messages)
+    assert sorted(car_poses) == [0, 1]
+    assert math.dist(object_poses[-1][:2], trial["final_object_pose"][:2]) < 0.02
 
 
 def test_ctrl_c_tears_the_fleet_down(tmp_path: Path) -> None:
