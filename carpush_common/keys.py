@@ -19,6 +19,9 @@ and a token query never matches data. Strings only: nothing here imports zenoh.
 | ``carpush/<fleet>/sim/reset`` | ResetRequest (query) / ClockTick of the new state, or Ack refusing (reply) | sim |
 | ``carpush/<fleet>/sim/stats`` | query / SimStats (reply) | sim |
 | ``carpush-alive/<fleet>/car/<id>``, ``.../sim``, ``.../coordinator`` | liveliness | each |
+| ``carpush-alive/<fleet>/driver/<id>`` | liveliness | ``carpush mushr`` on a real car |
+
+``.../sim`` is declared by the simulator, or on a real fleet by ``carpush mushr --world``.
 """
 
 from __future__ import annotations
@@ -127,6 +130,11 @@ def alive_car(fleet: str, car: int) -> str:
     return f"{alive_root(fleet)}/car/{_car(car)}"
 
 
+def alive_driver(fleet: str, car: int) -> str:
+    """Token of car ``car``'s onboard adapter (``carpush mushr``) on a real fleet."""
+    return f"{alive_root(fleet)}/driver/{_car(car)}"
+
+
 def alive_sim(fleet: str) -> str:
     return f"{alive_root(fleet)}/sim"
 
@@ -146,12 +154,17 @@ def car_id_of(fleet: str, key: str) -> int | None:
 
 
 def service_of_token(fleet: str, key: str) -> str | None:
-    """ "sim", "coordinator" or "car/<id>" for a liveliness token of ``fleet``; None otherwise."""
+    """ "sim", "coordinator", "car/<id>" or "driver/<id>" for a token of ``fleet``; else None."""
     root = alive_root(fleet) + "/"
     if not key.startswith(root):
         return None
     rest = key[len(root) :]
     if rest in ("sim", "coordinator"):
         return rest
+    if rest.startswith("driver/"):
+        part = rest[len("driver/") :]
+        if part.isdigit() and (part == "0" or not part.startswith("0")):
+            return rest
+        return None
     car = car_id_of(fleet, key)
     return f"car/{car}" if car is not None and rest == f"car/{car}" else None

@@ -96,6 +96,7 @@ class CoordinatorService:
         feedback: bool,
         log: logging.Logger,
         clcbs_time_limit: float = 10.0,
+        real_world: bool = False,
     ) -> None:
         self.session = session
         self.fleet = fleet
@@ -103,6 +104,7 @@ class CoordinatorService:
         self.n = scenario.robots.count
         self.params = params
         self.feedback_default = feedback
+        self.real_world = real_world
         self.log = log
         self.drops = transport.DropCounter(log)
         self._cv = threading.Condition()
@@ -263,6 +265,8 @@ class CoordinatorService:
             self._refuse(q, req.mission, f"busy with mission {self.mission.mission_id}")
             return
         need = ["sim", *transport.car_services(self.n)]
+        if self.real_world:
+            need += transport.driver_services(self.n)
         missing = sorted(set(need) - self.watch.alive())
         if missing:
             self._refuse(q, req.mission, f"missing services: {', '.join(missing)}")
@@ -491,6 +495,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--clcbs-time-limit", type=float, default=10.0, help="wall s per repositioning search"
     )
+    parser.add_argument(
+        "--world",
+        choices=("sim", "real"),
+        default="sim",
+        help="real: also require every car's onboard adapter (carpush mushr) to be alive",
+    )
     transport.add_transport_args(parser)
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
@@ -508,7 +518,14 @@ def main(argv: list[str] | None = None) -> int:
     log.info("%s", transport.describe(cfg))
     with zenoh.open(cfg) as session:
         service = CoordinatorService(
-            session, args.fleet, scenario, params, args.feedback, log, args.clcbs_time_limit
+            session,
+            args.fleet,
+            scenario,
+            params,
+            args.feedback,
+            log,
+            args.clcbs_time_limit,
+            real_world=args.world == "real",
         )
         try:
             service.run(stop)

@@ -59,16 +59,6 @@ PoseCallback = Callable[[Sequence[float], Sequence[float]], None]  # position xy
 SpeedCallback = Callable[[float], None]
 
 
-def alive_driver(fleet: str, car: int) -> str:
-    """Liveliness token of car ``car``'s onboard adapter.
-
-    Built on :func:`keys.alive_root`; it belongs in carpush_common/keys.py (with
-    ``service_of_token`` answering "driver/<id>") once that module's owner adds it.
-    """
-    keys.car_state(fleet, car)  # validates the fleet name and the car id
-    return f"{keys.alive_root(fleet)}/driver/{car}"
-
-
 # --------------------------------------------------------------------------------------------
 # backends: the car's side (pose and speed in, drive commands out)
 
@@ -396,7 +386,7 @@ class MushrAdapter:
             session.declare_subscriber(keys.clock(fleet), self._on_clock),
         ]
         backend.start(self._on_pose, self._on_speed)
-        self._token = session.liveliness().declare_token(alive_driver(fleet, car_id))
+        self._token = session.liveliness().declare_token(keys.alive_driver(fleet, car_id))
         self._closed = False
 
     # callbacks (zenoh and ROS threads)

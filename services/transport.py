@@ -240,6 +240,11 @@ def car_services(n_cars: int) -> list[str]:
     return [f"car/{i}" for i in range(n_cars)]
 
 
+def driver_services(n_cars: int) -> list[str]:
+    """The onboard adapters' services ("driver/<id>") a real fleet needs."""
+    return [f"driver/{i}" for i in range(n_cars)]
+
+
 class StopFlag:
     """Set by SIGINT or SIGTERM; services poll it (or wait on it) in their main loops."""
 

@@ -64,3 +64,6 @@ def test_parse_car_ids_and_tokens() -> None:
     assert keys.service_of_token("f", keys.alive_coordinator("f")) == "coordinator"
     assert keys.service_of_token("f", keys.car_cmd("f", 4)) is None
     assert keys.service_of_token("f", "carpush-alive/f/car/4/extra") is None
+    assert keys.service_of_token("f", keys.alive_driver("f", 3)) == "driver/3"
+    assert keys.service_of_token("f", "carpush-alive/f/driver/03") is None
+    assert keys.service_of_token("f", "carpush-alive/f/driver/x") is None

@@ -19,7 +19,6 @@ import zenoh
 from carpush_common import keys
 from carpush_common import messages as msg
 from services import transport
-from services.mushr_adapter import alive_driver
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "deploy" / "onboard.sh"
@@ -72,7 +71,7 @@ def test_onboard_script_restarts_the_adapter_and_stops_on_sigterm(tmp_path: Path
         changed = threading.Condition()
 
         def on_token(sample: zenoh.Sample) -> None:
-            if str(sample.key_expr) == alive_driver(FLEET, 1):
+            if str(sample.key_expr) == keys.alive_driver(FLEET, 1):
                 with changed:
                     events.append((time.monotonic(), sample.kind == zenoh.SampleKind.PUT))
                     changed.notify_all()

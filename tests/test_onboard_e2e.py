@@ -28,7 +28,6 @@ from carpush_common.config import load_scenario
 from carpush_common.mission import initial_car_poses
 from carpush_common.pipeline import make_plan
 from services import transport
-from services.mushr_adapter import alive_driver
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "case1.toml"
@@ -63,7 +62,7 @@ def test_real_fleet_with_loopback_cars_pushes_and_stops_on_the_coordinators_esto
             "loopback",
             "--object-pose=" + ",".join(map(str, obj)),
         ],
-        "coordinator": ["coordinator", str(SCENARIO), "--lead-time", "0.1"],
+        "coordinator": ["coordinator", str(SCENARIO), "--world", "real", "--lead-time", "0.1"],
     }
     for i in range(n):
         pose = ",".join(f"{v:.6f}" for v in starts[i])
@@ -137,7 +136,7 @@ def test_real_fleet_with_loopback_cars_pushes_and_stops_on_the_coordinators_esto
             need = ["sim", "coordinator", *transport.car_services(n)]
             missing = watch.wait_for(need, 120.0)
             assert not missing, missing
-            assert all(alive_driver(FLEET, i) in drivers for i in range(n))
+            assert all(keys.alive_driver(FLEET, i) in drivers for i in range(n))
             replies = list(
                 router.get(
                     keys.mission(FLEET),
