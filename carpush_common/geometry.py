@@ -88,6 +88,52 @@ def twist_between(
     return (vx, vy, w)
 
 
+def wrap_angles(a: FloatArray) -> FloatArray:
+    """Element-wise :func:`wrap_angle` of an array of angles (rad)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def compose_many(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise :func:`compose` of poses ``a`` and ``b``, (n, 3) or (3,)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    return np.stack(
+        [
+            a[..., 0] + c * b[..., 0] - s * b[..., 1],
+            a[..., 1] + s * b[..., 0] + c * b[..., 1],
+            wrap_angles(a[..., 2] + b[..., 2]),
+        ],
+        axis=-1,
+    )
+
+
+def inverse_many(a: FloatArray) -> FloatArray:
+    """Row-wise :func:`inverse`, (n, 3) or (3,)."""
+    a = np.asarray(a, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    return np.stack(
+        [-c * a[..., 0] - s * a[..., 1], s * a[..., 0] - c * a[..., 1], wrap_angles(-a[..., 2])],
+        axis=-1,
+    )
+
+
+def integrate_twist_many(
+    pose: Sequence[float], twist: Sequence[float], durations: FloatArray
+) -> FloatArray:
+    """:func:`integrate_twist` for many ``durations`` (n,), poses (n, 3)."""
+    vx, vy, w = (float(v) for v in twist)
+    d = np.asarray(durations, dtype=float)
+    th = w * d
+    if abs(w) < 1e-12:
+        dx, dy = vx * d, vy * d
+    else:
+        s, c = np.sin(th), np.cos(th)
+        dx = (vx * s - vy * (1.0 - c)) / w
+        dy = (vx * (1.0 - c) + vy * s) / w
+    return compose_many(np.asarray(pose, dtype=float), np.stack([dx, dy, th], axis=-1))
+
+
 def polygons_overlap(a: FloatArray, b: FloatArray, margin: float = 0.0) -> bool:
     """True when convex polygons ``a`` and ``b`` intersect (separating axis test).
 

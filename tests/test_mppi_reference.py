@@ -12,13 +12,19 @@ from carpush_common.control.reference import (
     SegmentReference,
     TimedReference,
     circle_reference,
-    compose_many,
     formation_offsets,
-    integrate_twist_many,
-    inverse_many,
 )
 from carpush_common.errors import ControlError
-from carpush_common.geometry import compose, integrate_twist, inverse, relative, wrap_angle
+from carpush_common.geometry import (
+    compose,
+    compose_many,
+    integrate_twist,
+    integrate_twist_many,
+    inverse,
+    inverse_many,
+    relative,
+    wrap_angle,
+)
 from carpush_common.plan import Contact, Segment
 
 CAR = CarModel()

@@ -28,8 +28,8 @@ import torch
 from torch import Tensor
 
 from carpush_common.config import MppiParams
-from carpush_common.control.reference import Reference, compose_many, inverse_many
-from carpush_common.geometry import FloatArray, Pose
+from carpush_common.control.reference import Reference
+from carpush_common.geometry import FloatArray, Pose, compose_many, inverse_many
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,14 @@ import numpy as np
 
 from carpush_common.config import CarModel
 from carpush_common.errors import ControlError
-from carpush_common.geometry import FloatArray, Pose, relative
+from carpush_common.geometry import (
+    FloatArray,
+    Pose,
+    compose_many,
+    integrate_twist_many,
+    relative,
+    wrap_angles,
+)
 from carpush_common.plan import Contact, Segment
 
 
@@ -47,50 +54,6 @@ class Reference(Protocol):
     def sample(self, times: FloatArray) -> ReferenceSample:
         """The reference at ``times`` (n,), s."""
         ...
-
-
-def _wrap(a: FloatArray) -> FloatArray:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def compose_many(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Row-wise :func:`carpush_common.geometry.compose` of poses ``a`` and ``b``, (n, 3) or (3,)."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    return np.stack(
-        [
-            a[..., 0] + c * b[..., 0] - s * b[..., 1],
-            a[..., 1] + s * b[..., 0] + c * b[..., 1],
-            _wrap(a[..., 2] + b[..., 2]),
-        ],
-        axis=-1,
-    )
-
-
-def inverse_many(a: FloatArray) -> FloatArray:
-    """Row-wise :func:`carpush_common.geometry.inverse`, (n, 3) or (3,)."""
-    a = np.asarray(a, dtype=float)
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    return np.stack(
-        [-c * a[..., 0] - s * a[..., 1], s * a[..., 0] - c * a[..., 1], _wrap(-a[..., 2])], axis=-1
-    )
-
-
-def integrate_twist_many(
-    pose: Sequence[float], twist: Sequence[float], durations: FloatArray
-) -> FloatArray:
-    """:func:`carpush_common.geometry.integrate_twist` for many ``durations`` (n,), poses (n, 3)."""
-    vx, vy, w = (float(v) for v in twist)
-    d = np.asarray(durations, dtype=float)
-    th = w * d
-    if abs(w) < 1e-12:
-        dx, dy = vx * d, vy * d
-    else:
-        s, c = np.sin(th), np.cos(th)
-        dx = (vx * s - vy * (1.0 - c)) / w
-        dy = (vx * (1.0 - c) + vy * s) / w
-    return compose_many(np.asarray(pose, dtype=float), np.stack([dx, dy, th], axis=-1))
 
 
 @dataclass(frozen=True)
@@ -172,7 +135,7 @@ class TimedReference:
         frac = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)[..., None]
         row = table[i] + frac * (table[i + 1] - table[i])
         inside = (t >= self.times[0]) & (t <= self.times[-1])
-        poses = np.stack([row[..., 0], row[..., 1], _wrap(row[..., 2])], axis=-1)
+        poses = np.stack([row[..., 0], row[..., 1], wrap_angles(row[..., 2])], axis=-1)
         speeds = np.where(inside, row[..., 3], 0.0)
         curvatures = np.where(inside, row[..., 4], 0.0)
         return ReferenceSample(poses, speeds, curvatures)
@@ -203,7 +166,7 @@ def circle_reference(
         [
             center[0] + radius * np.cos(angle),
             center[1] + radius * np.sin(angle),
-            _wrap(angle + sign * math.pi / 2),
+            wrap_angles(angle + sign * math.pi / 2),
         ],
         axis=-1,
     )
