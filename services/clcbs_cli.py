@@ -54,7 +54,12 @@ def clcbs_main(argv: list[str] | None = None) -> int:
     p.add_argument("instance", help="instance YAML (benchmark format)")
     p.add_argument("-o", "--output", required=True, help="solution YAML to write")
     p.add_argument("--time-limit", type=float, default=60.0, help="seconds (default 60)")
-    p.add_argument("--batch-size", type=int, default=0, help="cars per batch (0: all at once)")
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=0,
+        help="cars per batch (0: all at once, then batches of 10 after a quarter of the time limit)",
+    )
     p.add_argument(
         "--car", help="car configuration YAML (our fields or the reference's config.yaml)"
     )

@@ -199,9 +199,50 @@ def solve(
     )
     check_solvable(instance, car, params, tasks, base)
     n = instance.n_agents
-    b = params.batch_size if params.batch_size > 0 else n
-    fp = base.fp
     stats = SearchStats()
+    fallback = params.fallback_batch_size
+    if params.batch_size == 0 and 0 < fallback < n:
+        # all cars at once first; on running out of time, batches of `fallback` cars
+        first_deadline = t0 + params.fallback_after * limit
+        try:
+            solved = _batches(instance, car, params, tasks, base, n, first_deadline, stats, limit)
+        except ClcbsError as err:
+            if err.reason != "time_limit":
+                raise
+            stats.budget_hit = False
+            solved = _batches(instance, car, params, tasks, base, fallback, deadline, stats, limit)
+    else:
+        b = params.batch_size if params.batch_size > 0 else n
+        solved = _batches(instance, car, params, tasks, base, b, deadline, stats, limit)
+    sol = Solution(
+        paths=tuple(solved),
+        runtime=time.monotonic() - t0,
+        high_level_expanded=stats.high_level_expanded,
+        low_level_expanded=stats.low_level_expanded,
+    )
+    if validate:
+        bad = validate_paths(instance, car, [p.poses for p in sol.paths])
+        if bad:  # a bug: the planner's own checks are stricter than the validator's
+            raise CarpushError(
+                "internal error: planned paths failed validation: " + "; ".join(map(str, bad[:5]))
+            )
+    return sol
+
+
+def _batches(
+    instance: Instance,
+    car: ClcbsCarConfig,
+    params: ClcbsSearchParams,
+    tasks: Sequence[AgentTask],
+    base: StaticMap,
+    b: int,
+    deadline: float,
+    stats: SearchStats,
+    limit: float,
+) -> list[TimedPath]:
+    """Solve the cars in batches of ``b`` in index order (one batch when ``b`` >= the count)."""
+    n = instance.n_agents
+    fp = base.fp
     solved: list[TimedPath] = []
     for first in range(0, n, b):
         ids = list(range(first, min(first + b, n)))
@@ -235,19 +276,7 @@ def solve(
                 + (" given the earlier batches" if first else ""),
             )
         solved.extend(result)
-    sol = Solution(
-        paths=tuple(solved),
-        runtime=time.monotonic() - t0,
-        high_level_expanded=stats.high_level_expanded,
-        low_level_expanded=stats.low_level_expanded,
-    )
-    if validate:
-        bad = validate_paths(instance, car, [p.poses for p in sol.paths])
-        if bad:  # a bug: the planner's own checks are stricter than the validator's
-            raise CarpushError(
-                "internal error: planned paths failed validation: " + "; ".join(map(str, bad[:5]))
-            )
-    return sol
+    return solved
 
 
 def _cbs(

@@ -117,7 +117,9 @@ class ClcbsSearchParams:
     ``heuristic_weight`` >= 1 trades optimality for speed (1.1 took a third less CPU than 1.0 on
     the 50x50 benchmark with 10 cars, at the same mean sum of costs). Swept collision checks are
     exact up to ``collision_tolerance`` m (never missed; a motion closer than that to touching
-    counts as a collision for the planner).
+    counts as a collision for the planner). With ``batch_size`` 0 and more than
+    ``fallback_batch_size`` cars (0: never), all cars are searched together for ``fallback_after``
+    of the time limit, then, if that ran out of time, in batches of ``fallback_batch_size``.
     """
 
     xy_resolution: float = 1.0
@@ -130,7 +132,9 @@ class ClcbsSearchParams:
     low_level_time_limit: float = 20.0
     high_level_max_nodes: int = 20_000
     time_limit: float = 60.0
-    batch_size: int = 0  # 0: all robots in one batch
+    batch_size: int = 0  # 0: all robots in one batch (see fallback_batch_size)
+    fallback_batch_size: int = 10  # with batch_size 0 and more cars: batches after a timeout
+    fallback_after: float = 0.25  # fraction of the time limit given to all cars at once
 
     def __post_init__(self) -> None:
         for name in (
@@ -143,11 +147,13 @@ class ClcbsSearchParams:
         ):
             _number(name, getattr(self, name), 0.0, lo_open=True)
         _number("heuristic_weight", self.heuristic_weight, 1.0, 100.0)
+        _number("fallback_after", self.fallback_after, 0.0, 1.0, lo_open=True)
         for name, lo in (
             ("heading_bins", 4),
             ("low_level_max_expansions", 1),
             ("high_level_max_nodes", 1),
             ("batch_size", 0),
+            ("fallback_batch_size", 0),
         ):
             v = getattr(self, name)
             if not isinstance(v, int) or v < lo:
