@@ -231,3 +231,17 @@ def test_closed_set_keys_separate_every_cell_and_merge_within_one() -> None:
     assert closed_set_key((1.5, 2.5, 0.1), 50, 1, 1.0, 36, 12) == closed_set_key(
         (1.5, 2.5, 0.1), 13, 1, 1.0, 36, 12
     )
+
+
+def test_many_cars_fall_back_to_batches_when_all_at_once_runs_out() -> None:
+    # head-on pair: all at once needs a second high-level node, which the bound forbids; the
+    # fallback plans the cars one by one (the second around the first) and succeeds
+    starts = [(4.0, 15.0, 0.0), (26.0, 15.0, math.pi)]
+    goals = [(26.0, 15.0, 0.0), (4.0, 15.0, math.pi)]
+    inst = _inst(starts, goals)
+    strict = dataclasses.replace(PARAMS, high_level_max_nodes=1, fallback_batch_size=0)
+    with pytest.raises(ClcbsError) as err:
+        solve(inst, BENCHMARK, strict)
+    assert err.value.reason == "time_limit"
+    sol = solve(inst, BENCHMARK, dataclasses.replace(strict, fallback_batch_size=1))
+    assert validate_paths(inst, BENCHMARK, [p.poses for p in sol.paths]) == []

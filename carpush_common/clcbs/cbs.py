@@ -315,11 +315,13 @@ def _cbs(
     order = 0
     root = _Node(sum(p.cost for p in paths), order, paths, [[] for _ in range(n)])
     heap = [root]
+    expanded = 0  # this batch's high-level nodes (the bound is per batch)
     while heap:
-        if time.monotonic() > deadline or stats.high_level_expanded >= params.high_level_max_nodes:
+        if time.monotonic() > deadline or expanded >= params.high_level_max_nodes:
             stats.budget_hit = True
             raise ClcbsError("time_limit", "high-level bound reached")
         node = heapq.heappop(heap)
+        expanded += 1
         stats.high_level_expanded += 1
         conflict = find_conflict(fp, node.paths, car.agent_margin, smap.spacing)
         if conflict is None:
