@@ -34,6 +34,11 @@ def _parser() -> argparse.ArgumentParser:
         "--out", default="push.mp4", help="video: .mp4, .gif, or a folder for PNG frames"
     )
     p.add_argument("--no-video", action="store_true", help="simulate and report only")
+    p.add_argument(
+        "--viewer",
+        action="store_true",
+        help="drive the push live in MuJoCo's interactive viewer (needs a display)",
+    )
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--view", type=float, default=3.0, help="m of floor shown, image height")
@@ -70,11 +75,11 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         plan = make_plan(scenario)
     except CarpushError as err:
-        print(f"render-push: {err}", file=sys.stderr)
+        print(f"carpush render: {err}", file=sys.stderr)
         return 2
     if not 0 <= args.segment < len(plan.segments):
         print(
-            f"render-push: --segment {args.segment} out of range (plan has "
+            f"carpush render: --segment {args.segment} out of range (plan has "
             f"{len(plan.segments)} segments)",
             file=sys.stderr,
         )
@@ -84,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     n = scenario.robots.count
     contacts = sorted(seg.contacts, key=lambda c: c.robot)
     if len(contacts) != n:
-        print(f"render-push: segment has {len(contacts)} contacts for {n} cars", file=sys.stderr)
+        print(f"carpush render: segment has {len(contacts)} contacts for {n} cars", file=sys.stderr)
         return 2
 
     params = MppiParams()
@@ -100,6 +105,23 @@ def main(argv: list[str] | None = None) -> int:
     for i, ctl in enumerate(ctls):
         ctl.set_reference(refs[i], formation_offsets(contacts, car, i))
 
+    if args.viewer:
+        from carpush_common.sim.render import view
+
+        def drive(world: Simulator) -> list[tuple[float, float]]:
+            poses = world.car_poses()
+            return [
+                ctl.command(poses[i], world.time, {j: tuple(poses[j]) for j in range(n) if j != i})
+                for i, ctl in enumerate(ctls)
+            ]
+
+        try:
+            view(sim, drive)
+        except CarpushError as err:
+            print(f"carpush render: {err}", file=sys.stderr)
+            return 2
+        return 0
+
     renderer = video = None
     if not args.no_video:
         from carpush_common.sim.render import SimRenderer, VideoWriter
@@ -110,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         except CarpushError as err:
             if renderer is not None:
                 renderer.close()
-            print(f"render-push: {err}", file=sys.stderr)
+            print(f"carpush render: {err}", file=sys.stderr)
             return 2
         video.add(renderer.frame())
     control_s: list[float] = []

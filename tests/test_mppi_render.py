@@ -65,3 +65,12 @@ def test_full_case1_push_ends_at_the_goal(
     error_cm, gap_mm = _report(out)
     assert error_cm < 5.0 and gap_mm < 10.0
     assert (tmp_path / "push.mp4").stat().st_size > 10_000
+
+
+def test_viewer_without_a_display_is_a_clear_error(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["--scenario", CASE1, "--viewer", "--samples", "64"]) == 2
+    assert "no display" in capsys.readouterr().err
