@@ -307,7 +307,8 @@ class MppiParams:
     horizon: int = 30  # T, steps; horizon * dt = 1.5 s
     dt: float = 0.05  # s, model step; call command() every dt seconds
     temperature: float = 1.0  # lambda of the softmax over sample costs
-    control_cost: float = 0.0  # pytorch_mppi's pull of controls to zero, times lambda; biases steering
+    # pytorch_mppi's pull of controls to zero, times lambda; it biases steering, so off by default
+    control_cost: float = 0.0
     noise_speed: float = 0.1  # m/s, std of the speed perturbation
     noise_steer: float = 0.1  # rad, std of the steering perturbation
     noise_knots: int = 6  # perturbations interpolated between this many knots; 0: white per step
