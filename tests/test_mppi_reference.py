@@ -156,6 +156,15 @@ def test_estimated_curvature_of_a_sampled_circle() -> None:
     np.testing.assert_allclose(ref.sample(np.array([1.0, 2.5])).curvatures, 1.0 / 1.2, rtol=1e-3)
 
 
+def test_estimated_curvature_of_a_reversing_car_has_the_steering_sign() -> None:
+    # Backing along the left circle (heading kept, motion reversed): theta falls while the car
+    # steers left, and the feedforward atan(L curvature) must still steer left.
+    exact = circle_reference((0.0, 0.0), 1.2, 0.3, 5.0)
+    rev = TimedReference(exact.times, exact.poses[::-1].copy(), -exact.speeds)
+    k = rev.sample(np.array([1.0, 2.5])).curvatures
+    np.testing.assert_allclose(k, 1.0 / 1.2, rtol=1e-3)
+
+
 def test_formation_offsets_are_relative_poses() -> None:
     cs = contacts((0.25, -0.15, 0.0))
     off = formation_offsets(cs, CAR, 0)

@@ -60,7 +60,8 @@ class Reference(Protocol):
 class TimedReference:
     """A reference given at sample ``times`` (T,) s, strictly increasing, with ``poses`` (T, 3),
     ``speeds`` (T,) m/s and optional ``curvatures`` (T,) 1/m; linear interpolation in between
-    (headings along the shorter way). Without curvatures they are estimated from the poses.
+    (headings along the shorter way). Without curvatures they are estimated from the poses
+    (``dtheta / ds``, ``ds`` negative where the speed is).
     A single sample is a pose to hold (zero speed). The fields match the wire message
     ``carpush_common.messages.SegmentReference``.
     """
@@ -99,10 +100,12 @@ class TimedReference:
             n = 2
             curv = np.zeros(2)
         elif self.curvatures is None:
+            # ds signed by the speed, so that a reversing car steers atan(L curvature) too.
             steps = np.hypot(np.diff(poses[:, 0]), np.diff(poses[:, 1]))
+            steps = np.where(speeds[:-1] < 0.0, -steps, steps)
             dth = np.diff(headings)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                k_mid = np.where(steps > 1e-9, dth / np.maximum(steps, 1e-12), 0.0)
+            moved = np.abs(steps) > 1e-9
+            k_mid = np.where(moved, dth / np.where(moved, steps, 1.0), 0.0)
             curv = np.empty(n)
             curv[0], curv[-1] = k_mid[0], k_mid[-1]
             curv[1:-1] = 0.5 * (k_mid[1:] + k_mid[:-1])
