@@ -99,7 +99,7 @@ def planar_pose(
         raise DecodeError(f"position ({x}, {y}) is not finite")
     th = yaw_of_quaternion(*(float(v) for v in orientation))
     x, y = x + offset * math.cos(th), y + offset * math.sin(th)
-    if abs(x) > msg.MAX_COORD or abs(y) > msg.MAX_COORD:
+    if not (abs(x) <= msg.MAX_COORD and abs(y) <= msg.MAX_COORD):
         raise DecodeError(f"position ({x:.1f}, {y:.1f}) beyond +/-{msg.MAX_COORD} m")
     return (x, y, th)
 
@@ -256,7 +256,8 @@ class ObjectTracker:
 
     ``offset``: m along the object's heading from the tracked frame to its centre (0 when the
     marker set's origin is the centre). ``pose_timeout``: s after which the last pose is too old.
-    ``twist_window``: s of pose history the body twist is taken over (finite difference).
+    ``twist_window``: s of pose history the body twist is taken over (finite difference); a
+    pose after a gap longer than ``pose_timeout`` starts the history afresh (zero twist).
     """
 
     def __init__(
@@ -266,6 +267,8 @@ class ObjectTracker:
             raise ScenarioError("pose_timeout", f"must be > 0 s, got {pose_timeout}")
         if not (math.isfinite(twist_window) and twist_window > 0.0):
             raise ScenarioError("twist_window", f"must be > 0 s, got {twist_window}")
+        if not math.isfinite(offset):
+            raise ScenarioError("offset", f"must be a finite distance (m), got {offset}")
         self.offset = offset
         self.pose_timeout = pose_timeout
         self.twist_window = twist_window
@@ -282,6 +285,8 @@ class ObjectTracker:
                 self.rejected += 1
             return False
         with self._lock:
+            if self._history and now - self._history[-1][0] > self.pose_timeout:
+                self._history.clear()
             self._history.append((now, p))
             while len(self._history) > 2 and now - self._history[1][0] >= self.twist_window:
                 self._history.pop(0)

@@ -253,6 +253,21 @@ def test_object_tracker_twist_from_successive_poses() -> None:
     assert tr.state(6, 1.0, now=1.0) is None  # stale
     with pytest.raises(ScenarioError):
         ObjectTracker(pose_timeout=0.0)
+    with pytest.raises(ScenarioError, match="offset"):
+        ObjectTracker(offset=math.nan)
+
+
+def test_object_tracker_twist_restarts_after_a_gap() -> None:
+    tr = ObjectTracker(pose_timeout=0.5, twist_window=0.1)
+    tr.pose((0.0, 0.0, 0.0), quat(0.0), now=0.0)
+    # 10 s later the object is back, 1 m away and turned: no twist over the gap
+    tr.pose((1.0, 0.0, 0.0), quat(2.0), now=10.0)
+    s = tr.state(1, 10.0, now=10.0)
+    assert s is not None and s.twist == (0.0, 0.0, 0.0)
+    tr.pose((1.02, 0.0, 0.0), quat(2.0), now=10.1)
+    s = tr.state(2, 10.1, now=10.1)
+    assert s is not None and s.twist[2] == pytest.approx(0.0, abs=1e-9)
+    assert math.hypot(s.twist[0], s.twist[1]) == pytest.approx(0.2, rel=1e-6)
 
 
 def test_planar_pose_errors_name_the_problem() -> None:
