@@ -236,3 +236,11 @@ def test_contacts_helper_orders_cars_and_rejects_gaps_in_robot_ids() -> None:
     assert gap[0, 0] == pytest.approx(-0.05 - 0.378 - 0.01)
     with pytest.raises(SimulationError, match="robots"):
         car_poses_for_contacts(contacts[:1] + contacts[:1], (0.0, 0.0, 0.0), sc.robots.car)
+
+
+def test_quaternion_yaw_is_wrapped_to_the_documented_range() -> None:
+    from carpush_common.sim.world import _yaw_from_quat
+
+    # (w, x, y, z) = (0, 0, 0, 1) is a half turn: arctan2 gives +pi, the readers promise [-pi, pi)
+    q = np.array([[0.0, 0.0, 0.0, 1.0], [math.cos(0.4), 0.0, 0.0, math.sin(0.4)]])
+    np.testing.assert_allclose(_yaw_from_quat(q), [-math.pi, 0.8])

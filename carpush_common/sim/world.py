@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from carpush_common.config import CarModel, Scenario, SimParams
 from carpush_common.errors import ScenarioError, SimulationError
-from carpush_common.geometry import compose, relative, wrap_angle
+from carpush_common.geometry import compose, relative, wrap_angle, wrap_angles
 from carpush_common.plan import Contact
 from carpush_common.sim.mjcf import WorldNames, build_model
 
@@ -63,9 +63,9 @@ def rear_face_contacts(scenario: Scenario, offsets: Sequence[float]) -> tuple[Co
 
 
 def _yaw_from_quat(q: FloatArray) -> FloatArray:
-    """Yaw (rad) of quaternions ``(..., 4)`` in MuJoCo's (w, x, y, z) order."""
+    """Yaw (rad, in [-pi, pi)) of quaternions ``(..., 4)`` in MuJoCo's (w, x, y, z) order."""
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return wrap_angles(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
 
 
 class Simulator:
