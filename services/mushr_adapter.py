@@ -43,6 +43,7 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import CarModel, MppiParams, OnboardParams, load_scenario
 from carpush_common.errors import CarpushError, DecodeError
+from carpush_common.geometry import wrap_angle
 from carpush_common.onboard import DriveOutput, ObjectTracker, OnboardDriver
 from services import transport
 
@@ -155,7 +156,7 @@ class LoopbackCar(Backend):
                 self._x += self._v * math.cos(self._th) * self.dt
                 self._y += self._v * math.sin(self._th) * self.dt
                 self._th += self._v * math.tan(self._steer) / car.wheelbase * self.dt
-                self._th = math.atan2(math.sin(self._th), math.cos(self._th))
+                self._th = wrap_angle(self._th)
                 self.applied.append((now, v_cmd, s_cmd, source))
                 bx = self._x - self.offset * math.cos(self._th)
                 by = self._y - self.offset * math.sin(self._th)
@@ -661,6 +662,9 @@ def main(argv: list[str] | None = None) -> int:
         elif args.backend == "loopback":
             backend = LoopbackCar(car, args.start, params.rear_axle_offset)
         else:
+            if not (args.cmd_topic and args.safety_topic):
+                # without either mux input the first drive (or e-stop) command has nowhere to go
+                raise CarpushError("--cmd-topic and --safety-topic must both name a topic")
             topics = Topics(
                 args.pose_topic, args.odom_topic or None, args.cmd_topic, args.safety_topic
             )

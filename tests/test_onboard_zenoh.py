@@ -25,7 +25,7 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import CarModel, OnboardParams
 from carpush_common.onboard import ObjectTracker
-from services import transport
+from services import mushr_adapter, transport
 from services.mushr_adapter import LoopbackCar, MushrAdapter, StaticPose, WorldBridge
 
 FLEET = "onboard-test"
@@ -275,3 +275,13 @@ def test_world_bridge_clock_object_state_resets_and_tokens() -> None:
                 s.undeclare()
         assert wait_for(lambda: not watch.is_alive("sim"), 2.0)
         watch.close()
+
+
+@pytest.mark.parametrize("flag", ["--cmd-topic", "--safety-topic"])
+def test_a_car_without_a_mux_input_topic_is_refused_before_any_backend(
+    flag: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    with caplog.at_level(logging.ERROR):
+        rc = mushr_adapter.main(["--id", "0", "--backend", "ros1", flag, ""])
+    assert rc == 2
+    assert "must both name a topic" in caplog.text
