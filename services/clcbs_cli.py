@@ -83,7 +83,11 @@ def clcbs_main(argv: list[str] | None = None) -> int:
     except ClcbsError as err:
         print(f"carpush clcbs: {err}", file=sys.stderr)
         return EXIT_TIME_LIMIT if err.reason == "time_limit" else EXIT_NO_SOLUTION
-    Path(args.output).write_text(solution_to_text(sol, instance, car))
+    try:
+        Path(args.output).write_text(solution_to_text(sol, instance, car))
+    except OSError as err:
+        print(f"carpush clcbs: cannot write {args.output}: {err.strerror}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     print(
         f"solved {instance.n_agents} agents in {sol.runtime:.3f} s: cost {sol.cost:.3f}, "
         f"makespan {sol.makespan(car.step):.3f}, high-level nodes {sol.high_level_expanded}"

@@ -30,6 +30,7 @@ from carpush_common.clcbs.formats import (
 from carpush_common.clcbs.model import Instance
 from carpush_common.clcbs.validate import reconstruct_motion
 from carpush_common.errors import ScenarioError
+from services.clcbs_cli import clcbs_main
 
 FP = Footprint(2.0, 1.0, 2.0)
 INSTANCE = {
@@ -232,3 +233,12 @@ def test_cli_exit_codes(tmp_path: Path) -> None:
     # bad input
     assert _carpush("clcbs", str(tmp_path / "missing.yaml"), "-o", str(out)).returncode == 1
     assert _carpush("clcbs", str(inst)).returncode == 1  # -o is required
+
+
+def test_cli_unwritable_output_is_bad_input(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    inst = _write(tmp_path, "inst.yaml", INSTANCE)
+    out = tmp_path / "no-such-dir" / "sol.yaml"
+    assert clcbs_main([str(inst), "-o", str(out), "--time-limit", "20"]) == 1
+    assert "cannot write" in capsys.readouterr().err and not out.exists()
