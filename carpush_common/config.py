@@ -263,10 +263,9 @@ class PlannerParams:
             _check(self, name, 0.0, lo_open=True)
         _check(self, "clearance", 0.0)
         _check(self, "switch_penalty", 0.0)
-        if self.heading_bins < 4 or self.max_expansions < 1 or self.analytic_every < 1:
-            raise ScenarioError(
-                "heading_bins", "heading_bins >= 4, max_expansions >= 1, analytic_every >= 1"
-            )
+        for name, least in (("heading_bins", 4), ("max_expansions", 1), ("analytic_every", 1)):
+            if getattr(self, name) < least:
+                raise ScenarioError(name, f"must be {least} or more, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -325,15 +324,12 @@ class MppiParams:
     allow_reverse: bool = True  # sample negative speeds; False clamps speed to >= 0
 
     def __post_init__(self) -> None:
+        for name, least in (("num_samples", 2), ("horizon", 2), ("iterations", 1)):
+            if getattr(self, name) < least:
+                raise ScenarioError(name, f"must be {least} or more, got {getattr(self, name)}")
         if self.noise_knots != 0 and not 2 <= self.noise_knots <= self.horizon:
             raise ScenarioError(
                 "noise_knots", f"must be 0 or 2..horizon ({self.horizon}), got {self.noise_knots}"
-            )
-        if self.num_samples < 2 or self.horizon < 2 or self.iterations < 1:
-            raise ScenarioError(
-                "num_samples",
-                f"need num_samples >= 2, horizon >= 2, iterations >= 1; got "
-                f"{self.num_samples}, {self.horizon}, {self.iterations}",
             )
         for name in ("dt", "temperature", "noise_speed", "noise_steer"):
             _check(self, name, 0.0, lo_open=True)
@@ -394,11 +390,12 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
         raise ScenarioError("name", f"expected a non-empty string, got {name!r}")
     obj = _from_table(ObjectSpec, "object", data.get("object", {}))
 
-    robots_table = dict(data.get("robots", {}))
-    if not isinstance(data.get("robots", {}), Mapping):
-        raise ScenarioError("robots", "expected a table")
+    raw_robots = data.get("robots", {})
+    if not isinstance(raw_robots, Mapping):
+        raise ScenarioError("robots", f"expected a table, got {raw_robots!r}")
+    robots_table = dict(raw_robots)
     model = robots_table.pop("model", "mushr")
-    if model not in CAR_PRESETS:
+    if not isinstance(model, str) or model not in CAR_PRESETS:
         raise ScenarioError(
             "robots.model", f"unknown preset {model!r} (known: {', '.join(CAR_PRESETS)})"
         )
@@ -419,8 +416,10 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
     bounds = _vector("arena.bounds", arena.get("bounds", [-1.0, -2.0, 6.0, 2.0]), 4)
 
     raw_obstacles = data.get("obstacles", [])
-    if not isinstance(raw_obstacles, Sequence):
-        raise ScenarioError("obstacles", "expected an array of tables ([[obstacles]])")
+    if isinstance(raw_obstacles, str) or not isinstance(raw_obstacles, Sequence):
+        raise ScenarioError(
+            "obstacles", f"expected an array of tables ([[obstacles]]), got {raw_obstacles!r}"
+        )
     obstacles = tuple(
         _from_table(Obstacle, f"obstacles[{i}]", o) for i, o in enumerate(raw_obstacles)
     )

@@ -45,6 +45,11 @@ def test_defaults_and_overrides() -> None:
         (minimal(object={"colour": "red"}), "object.colour"),
         (minimal(planner={"step": -0.1}), "planner.step"),
         ({"object": {}}, "name"),
+        (minimal(robots=3), "robots"),
+        (minimal(robots={"model": ["mushr"]}), "robots.model"),
+        (minimal(obstacles="box"), "obstacles"),
+        (minimal(planner={"max_expansions": 0}), "planner.max_expansions"),
+        (minimal(planner={"analytic_every": 0}), "planner.analytic_every"),
     ],
 )
 def test_errors_name_the_field(data: dict[str, object], field: str) -> None:
