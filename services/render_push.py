@@ -1,4 +1,4 @@
-"""Render a simulated push of one plan segment, both cars driven by MPPI controllers in one process.
+"""Render a simulated push of one plan segment, every car driven by MPPI controllers in one process.
 
     python -m services.render_push [--scenario scenarios/case1.toml] [--out push.mp4]
 
@@ -26,7 +26,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="carpush render",
-        description="Render a two-car MPPI push of one plan segment to a video.",
+        description="Render an MPPI push of one plan segment to a video.",
     )
     p.add_argument("--scenario", default="scenarios/case1.toml", help="scenario TOML file")
     p.add_argument("--segment", type=int, default=0, help="plan segment index (default 0)")
@@ -92,18 +92,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"carpush render: segment has {len(contacts)} contacts for {n} cars", file=sys.stderr)
         return 2
 
-    params = MppiParams()
-    if args.samples is not None:
-        params = dataclasses.replace(params, num_samples=args.samples)
-    sim_params = SimParams()
-    if abs(sim_params.control_period - params.dt) > 1e-9:
-        params = dataclasses.replace(params, dt=sim_params.control_period)
-    sim = Simulator(scenario, sim_params)
-    sim.reset(args.seed, car_poses_for_contacts(contacts, seg.start_pose, car), seg.start_pose)
-    refs = [SegmentReference(seg, c, car) for c in contacts]
-    ctls = [CarController(car, params, seed=args.seed * 1000 + i) for i in range(n)]
-    for i, ctl in enumerate(ctls):
-        ctl.set_reference(refs[i], formation_offsets(contacts, car, i))
+    try:
+        params = MppiParams()
+        if args.samples is not None:
+            params = dataclasses.replace(params, num_samples=args.samples)
+        sim_params = SimParams()
+        if abs(sim_params.control_period - params.dt) > 1e-9:
+            params = dataclasses.replace(params, dt=sim_params.control_period)
+        sim = Simulator(scenario, sim_params)
+        sim.reset(args.seed, car_poses_for_contacts(contacts, seg.start_pose, car), seg.start_pose)
+        refs = [SegmentReference(seg, c, car) for c in contacts]
+        ctls = [CarController(car, params, seed=args.seed * 1000 + i) for i in range(n)]
+        for i, ctl in enumerate(ctls):
+            ctl.set_reference(refs[i], formation_offsets(contacts, car, i))
+    except CarpushError as err:
+        print(f"carpush render: {err}", file=sys.stderr)
+        return 2
 
     if args.viewer:
         from carpush_common.sim.render import view
@@ -176,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{seg.duration:.1f} s), {sim.time:.1f} s simulated: object error against the plan "
         f"{err_xy * 100:.1f} cm, "
         f"{math.degrees(err_th):.2f} deg; largest bumper gap {max_gap * 1000:.1f} mm; "
-        f"MPPI {params.num_samples} samples, median {np.median(control_s) * 1e3:.2f} ms per car step"
+        f"MPPI {params.num_samples} samples, median {np.median(control_s or [math.nan]) * 1e3:.2f} ms per car step"
     )
     if video is not None:
         print(f"video: {args.out} ({video.frames} frames at {video.fps:g} fps)")

@@ -55,6 +55,11 @@ def test_rejects_a_missing_segment(capsys: pytest.CaptureFixture[str]) -> None:
     assert "out of range" in capsys.readouterr().err
 
 
+def test_rejects_bad_controller_settings(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--scenario", CASE1, "--samples", "0", "--no-video"]) == 2
+    assert "num_samples" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_full_case1_push_ends_at_the_goal(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
