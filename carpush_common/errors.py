@@ -19,7 +19,7 @@ class PlanningError(CarpushError):
     """The object motion planner found no path.
 
     ``reason`` is one of "start_in_collision", "goal_in_collision", "unreachable",
-    "budget_exhausted", "out_of_bounds".
+    "budget_exhausted", "out_of_bounds", "at_goal".
     """
 
     def __init__(self, reason: str, message: str) -> None:

@@ -6,18 +6,26 @@ import time
 
 from carpush_common import allocation, mechanics, planner
 from carpush_common.config import Scenario
+from carpush_common.errors import PlanningError
 from carpush_common.plan import Plan
 
 
 def make_plan(scenario: Scenario) -> Plan:
     """Plan the object's path from ``scenario.object.start`` to its goal and allocate every segment.
 
-    Raises PlanningError when no path exists and AllocationError when a segment's twist cannot be
-    realised by the team; both name the cause.
+    Raises PlanningError when no path exists (reason "at_goal" when the start already lies at the
+    goal, since a plan has at least one segment) and AllocationError when a segment's twist cannot
+    be realised by the team; both name the cause.
     """
     t0 = time.perf_counter()
     r_min_car, r_min_object = mechanics.formation_radii(scenario)
     path = planner.plan_object_path(scenario, r_min_object)
+    if not path.segments:
+        obj = scenario.object
+        raise PlanningError(
+            "at_goal",
+            f"object.start {obj.start} already lies at object.goal {obj.goal}: nothing to push",
+        )
     t1 = time.perf_counter()
     segments = allocation.allocate_segments(path.segments, scenario)
     t2 = time.perf_counter()

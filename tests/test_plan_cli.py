@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -12,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from carpush_common.config import load_scenario
+from carpush_common.errors import PlanningError
 from carpush_common.geometry import integrate_twist
 from carpush_common.pipeline import make_plan
 
@@ -68,6 +70,22 @@ def test_paper_cases_match_lengths_and_chain(case: str) -> None:
         assert kinds == ["straight"]
     if case == "case3":
         assert "left" in kinds and "right" in kinds
+
+
+def test_start_at_the_goal_is_a_clear_planning_error(tmp_path: Path) -> None:
+    # the mission needs at least one segment: an empty plan used to crash it with an IndexError
+    scenario = load_scenario(ROOT / "scenarios" / "case1.toml")
+    at_goal = dataclasses.replace(
+        scenario, object=dataclasses.replace(scenario.object, goal=scenario.object.start)
+    )
+    with pytest.raises(PlanningError) as err:
+        make_plan(at_goal)
+    assert err.value.reason == "at_goal"
+    toml = tmp_path / "at_goal.toml"
+    toml.write_text('name = "g"\n[object]\nstart = [1.0, 0.0, 0.0]\ngoal = [1.0, 0.0, 0.0]\n')
+    proc = run_cli("plan", str(toml), "--out", str(tmp_path / "out"))
+    assert proc.returncode == 1 and "at_goal" in proc.stderr, proc.stderr
+    assert not (tmp_path / "out" / "plan.json").exists()
 
 
 def test_core_imports_neither_mujoco_nor_zenoh() -> None:
