@@ -235,6 +235,10 @@ def _unpack(data: bytes | bytearray | memoryview) -> dict[str, Any]:
         raise DecodeError(f"not valid msgpack: {type(err).__name__}: {err}") from None
     if not isinstance(m, dict):
         raise DecodeError(f"expected a msgpack map, got {type(m).__name__}")
+    # msgpack also allows binary keys; a mix of the two would not even sort for the error message
+    bad_key = next((k for k in m if not isinstance(k, str)), None)
+    if bad_key is not None:
+        raise DecodeError(f"field name {bad_key!r} is not a string")
     version = m.get("v")
     if version != SCHEMA_VERSION:
         raise DecodeError(f"schema version {version!r}, this build speaks {SCHEMA_VERSION}")

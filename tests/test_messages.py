@@ -188,6 +188,17 @@ def test_garbage_is_rejected() -> None:
             msg.decode_any(data)
 
 
+def test_binary_field_names_are_rejected() -> None:
+    # msgpack keys may be bytes; mixed with string keys they once raised TypeError (unsortable)
+    d = _raw(msg.Ack(ok=True))
+    for extra in ({b"x": 1, "y": 2}, {b"reason": ""}):
+        body = {k: v for k, v in d.items() if k not in extra}
+        with pytest.raises(DecodeError, match="not a string"):
+            msg.decode_any(_pack({**body, **extra}))
+        with pytest.raises(DecodeError, match="not a string"):
+            msg.Ack.decode(_pack({**body, **extra}))
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=200))
 def test_random_bytes_raise_only_decode_error(data: bytes) -> None:
