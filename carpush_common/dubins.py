@@ -143,24 +143,6 @@ def advance(pose: Sequence[float], curvature: float, s: float) -> Pose:
     )
 
 
-def advance_many(pose: Sequence[float], curvature: float, s: FloatArray) -> FloatArray:
-    """Vectorised :func:`advance`: poses ``(n, 3)`` after arc lengths ``s`` ``(n,)``."""
-    x, y, th = pose[0], pose[1], pose[2]
-    s = np.asarray(s, dtype=float)
-    out = np.empty((s.shape[0], 3))
-    if curvature == 0.0:
-        out[:, 0] = x + s * math.cos(th)
-        out[:, 1] = y + s * math.sin(th)
-        out[:, 2] = th
-    else:
-        r = 1.0 / curvature
-        a = th + curvature * s
-        out[:, 0] = x + r * (np.sin(a) - math.sin(th))
-        out[:, 1] = y - r * (np.cos(a) - math.cos(th))
-        out[:, 2] = (a + math.pi) % _TWO_PI - math.pi
-    return out
-
-
 def _clamp_zero(v: float) -> float:
     # a tangent of exactly zero length comes out as -1e-16 in floating point
     return 0.0 if -_ROUND < v < 0.0 else v
@@ -224,6 +206,16 @@ def _normalised_words(
     return out
 
 
+def _words(
+    start: Sequence[float], goal: Sequence[float], radius: float
+) -> list[tuple[str, tuple[float, float, float]]]:
+    """:func:`_normalised_words` for world poses: rotate so that the goal lies on the x axis."""
+    dx, dy = float(goal[0]) - float(start[0]), float(goal[1]) - float(start[1])
+    d = math.hypot(dx, dy) / radius
+    phi = math.atan2(dy, dx) if d > 0.0 else 0.0
+    return _normalised_words(_mod2pi(float(start[2]) - phi), _mod2pi(float(goal[2]) - phi), d)
+
+
 def _check_inputs(start: Sequence[float], goal: Sequence[float], radius: float) -> None:
     if not (math.isfinite(radius) and radius > 0.0):
         raise CarpushError(f"Dubins radius must be a positive finite number, got {radius}")
@@ -240,12 +232,7 @@ def dubins_all(
     and rad."""
     _check_inputs(start, goal, radius)
     s = (float(start[0]), float(start[1]), wrap_angle(float(start[2])))
-    dx, dy = float(goal[0]) - s[0], float(goal[1]) - s[1]
-    d = math.hypot(dx, dy) / radius
-    phi = math.atan2(dy, dx) if d > 0.0 else 0.0
-    alpha = _mod2pi(s[2] - phi)
-    beta = _mod2pi(float(goal[2]) - phi)
-    words = sorted(_normalised_words(alpha, beta, d), key=lambda w: w[1][0] + w[1][1] + w[1][2])
+    words = sorted(_words(s, goal, radius), key=lambda w: w[1][0] + w[1][1] + w[1][2])
     paths: list[DubinsPath] = []
     for word, (t, p, q) in words:
         if limit is not None and len(paths) >= limit:
@@ -273,12 +260,7 @@ def dubins_shortest(start: Sequence[float], goal: Sequence[float], radius: float
 
 def dubins_distance(start: Sequence[float], goal: Sequence[float], radius: float) -> float:
     """Length (m) of the shortest Dubins path, without building the path (for heuristics)."""
-    dx, dy = goal[0] - start[0], goal[1] - start[1]
-    d = math.hypot(dx, dy) / radius
-    phi = math.atan2(dy, dx) if d > 0.0 else 0.0
-    alpha = _mod2pi(start[2] - phi)
-    beta = _mod2pi(goal[2] - phi)
     best = math.inf
-    for _, (t, p, q) in _normalised_words(alpha, beta, d):
+    for _, (t, p, q) in _words(start, goal, radius):
         best = min(best, t + p + q)
     return best * radius
