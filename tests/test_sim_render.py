@@ -82,6 +82,12 @@ def test_unsupported_video_type_and_viewer_without_display_raise(
 ) -> None:
     with pytest.raises(SimulationError, match="unsupported"):
         VideoWriter(tmp_path / "x.avi")
+    for name in ("v.mp4", "v.gif"):
+        with pytest.raises(SimulationError, match="cannot write"):
+            VideoWriter(tmp_path / "no-such-dir" / name)
+    (tmp_path / "file").write_text("")
+    with pytest.raises(SimulationError, match="cannot make"):
+        VideoWriter(tmp_path / "file" / "frames")
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(SimulationError, match="no display"):

@@ -137,17 +137,27 @@ class VideoWriter:
                     f"writing {suffix} needs imageio (pip install 'carpush[video]'); "
                     "or give a folder path to write PNG frames"
                 ) from err
-            if suffix == ".mp4":
-                # macro_block_size 1 keeps odd frame sizes; yuv420p plays everywhere.
-                self._writer = imageio.get_writer(
-                    self.path, fps=fps, codec="libx264", macro_block_size=1, pixelformat="yuv420p"
-                )
-            else:
-                self._writer = imageio.get_writer(
-                    self.path, mode="I", duration=1000.0 / fps, loop=0
-                )
+            try:
+                if suffix == ".mp4":
+                    # macro_block_size 1 keeps odd frame sizes; yuv420p plays everywhere.
+                    self._writer = imageio.get_writer(
+                        self.path,
+                        fps=fps,
+                        codec="libx264",
+                        macro_block_size=1,
+                        pixelformat="yuv420p",
+                    )
+                else:
+                    self._writer = imageio.get_writer(
+                        self.path, mode="I", duration=1000.0 / fps, loop=0
+                    )
+            except OSError as err:
+                raise SimulationError(f"cannot write {self.path}: {err.strerror or err}") from err
         elif suffix == "":
-            self.path.mkdir(parents=True, exist_ok=True)
+            try:
+                self.path.mkdir(parents=True, exist_ok=True)
+            except OSError as err:
+                raise SimulationError(f"cannot make {self.path}: {err.strerror or err}") from err
         else:
             raise SimulationError(f"unsupported video type {suffix!r} (use .mp4, .gif or a folder)")
         self._closed = False
