@@ -55,8 +55,12 @@ def main(argv: list[str] | None = None) -> int:
     if not all(math.isfinite(v) for s in plan.segments for v in (*s.twist, s.length)):
         print("carpush plan: internal error: non-finite plan", file=sys.stderr)
         return 1
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "plan.json").write_text(plan.to_json())
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "plan.json").write_text(plan.to_json())
+    except OSError as err:
+        print(f"carpush plan: cannot write to {args.out}: {err.strerror}", file=sys.stderr)
+        return 1
     print(format_table(plan))
     if not args.no_figure:
         from services.figures import save_plan_figure

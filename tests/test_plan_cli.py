@@ -53,6 +53,14 @@ def test_plan_command_reports_bad_scenario(tmp_path: Path) -> None:
     assert not (tmp_path / "out" / "plan.json").exists()
 
 
+def test_plan_command_reports_an_unwritable_output(tmp_path: Path) -> None:
+    taken = tmp_path / "taken"
+    taken.write_text("a file, not a folder")
+    proc = run_cli("plan", str(ROOT / "scenarios" / "case1.toml"), "--out", str(taken))
+    assert proc.returncode == 1
+    assert "cannot write" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
 @pytest.mark.parametrize("case", sorted(PAPER_LENGTHS))
 def test_paper_cases_match_lengths_and_chain(case: str) -> None:
     scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
