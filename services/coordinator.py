@@ -292,12 +292,13 @@ class CoordinatorService:
             or abs(wrap_angle(start[2] - obj.pose[2])) > REPLAN_START_HEADING
         ):
             start = obj.pose
-        scenario = dataclasses.replace(
-            self.scenario,
-            object=dataclasses.replace(self.scenario.object, start=start, goal=goal),
-        )
         t0 = time.perf_counter()
         try:
+            # the goal (or the measured start) may lie outside the arena: a ScenarioError here
+            scenario = dataclasses.replace(
+                self.scenario,
+                object=dataclasses.replace(self.scenario.object, start=start, goal=goal),
+            )
             plan = self._plans.get((start, goal))
             if plan is None:
                 plan = make_plan(scenario)

@@ -252,6 +252,11 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
         assert refusal.state == "failed" and "malformed mission request" in refusal.reason
         bad = list(session.get(keys.sim_reset(fleet.name), payload=b"\xc1", timeout=10))
         assert msg.Ack.decode(bad[0].ok.payload.to_bytes()).ok is False
+        # a well-formed request for a goal outside the arena is refused, not a crash
+        far = msg.MissionRequest(mission="far-goal", goal=(9000.0, 0.0, 0.0), epoch=epoch)
+        refusal = fleet._query(keys.mission(fleet.name), far.encode(), 30.0)
+        assert isinstance(refusal, msg.MissionStatus) and refusal.state == "failed"
+        assert "planning_failed" in refusal.reason and "arena.bounds" in refusal.reason
 
         stop = threading.Event()
         sent: list[int] = []
