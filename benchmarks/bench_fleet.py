@@ -172,9 +172,13 @@ def main() -> int:
     with TemporaryDirectory() as tmp:
         kills = [kill_to_stop(rt, Path(tmp) / f"kill{int(rt)}") for rt in (True, False)]
     for k in kills:
+        stopped, failed = (
+            "never" if v is None else f"after {v:.3f} s"
+            for v in (k["stop_s"], k["failed_status_s"])
+        )
         print(
-            f"{k['mode']:>9}: car 1 killed mid-push -> car 0 stopped after "
-            f"{k['stop_s']:.3f} s, mission reported failed after {k['failed_status_s']:.3f} s"
+            f"{k['mode']:>9}: car 1 killed mid-push -> car 0 stopped {stopped}, "
+            f"mission reported failed {failed}"
         )
     if args.json is not None:
         args.json.write_text(json.dumps({"modes": out, "kill": kills}, indent=2) + "\n")
