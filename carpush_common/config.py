@@ -440,9 +440,11 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file."""
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_bytes().decode("utf-8")  # TOML files are UTF-8 whatever the locale
     except OSError as err:
         raise ScenarioError(str(p), f"cannot read: {err.strerror}") from None
+    except UnicodeDecodeError as err:
+        raise ScenarioError(str(p), f"not valid TOML (not UTF-8): {err}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:

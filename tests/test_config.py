@@ -65,6 +65,9 @@ def test_bad_files(tmp_path: Path) -> None:
     bad.write_text("name = \n")
     with pytest.raises(ScenarioError, match="not valid TOML"):
         load_scenario(bad)
+    bad.write_bytes(b'name = "\xff"\n')
+    with pytest.raises(ScenarioError, match="not UTF-8"):
+        load_scenario(bad)
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "scenarios").glob("*.toml")), ids=lambda p: p.name)
