@@ -587,9 +587,11 @@ def main(argv: list[str] | None = None) -> int:
 
                     try:
                         res, rec = fleet.trial(seed, stop, progress)
-                    except CarpushError as err:
+                    except Exception as err:
+                        # anything unexpected fails the run too (a dead worker would let it end 0)
                         if not stop.is_set():
-                            errors.append(str(err))
+                            known = isinstance(err, CarpushError)
+                            errors.append(str(err) if known else f"{type(err).__name__}: {err}")
                             stop.set()
                         return
                     results[seed] = res
@@ -643,7 +645,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"carpush run: {e}", file=sys.stderr)
     if interrupted["flag"]:
         return 130
-    if errors:
+    if errors or not result["complete"]:
         return 1
     return 0 if all(t["success"] for t in trials) else 3
 
