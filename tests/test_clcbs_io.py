@@ -4,6 +4,7 @@ car configuration files, and the two commands' exit codes (real subprocesses).""
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -242,3 +243,25 @@ def test_cli_unwritable_output_is_bad_input(
     out = tmp_path / "no-such-dir" / "sol.yaml"
     assert clcbs_main([str(inst), "-o", str(out), "--time-limit", "20"]) == 1
     assert "cannot write" in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("where", "mp"),
+    [
+        ("map.dimensions", {"dimensions": ["thirty", 30], "obstacles": []}),
+        ("map.dimensions", {"dimensions": [float("inf"), 30], "obstacles": []}),
+        ("map.obstacles[1]", {"dimensions": [30, 30], "obstacles": [[1, 1], [float("nan"), 2]]}),
+        ("map.obstacles[0]", {"dimensions": [30, 30], "obstacles": [[None, 1]]}),
+    ],
+)
+def test_instance_numbers_must_be_finite(where: str, mp: dict) -> None:
+    with pytest.raises(ScenarioError, match=re.escape(where)):
+        instance_from_dict({**INSTANCE, "map": mp}, BENCHMARK)
+
+
+def test_schedule_numbers_must_be_finite() -> None:
+    inst = instance_from_dict(INSTANCE, BENCHMARK)
+    good = {"x": 5.0, "y": 10.0, "yaw": 0.0, "t": 0}
+    for bad in ({**good, "x": float("nan")}, {**good, "yaw": "north"}, {**good, "t": None}):
+        with pytest.raises(ScenarioError, match=re.escape("schedule.agent0[1]")):
+            schedule_from_dict({"schedule": {"agent0": [good, bad]}}, inst)

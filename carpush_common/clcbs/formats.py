@@ -33,6 +33,17 @@ def theta_to_yaw(theta: float) -> float:
     return 0.0 if y >= 2.0 * math.pi - 1e-12 else y
 
 
+def _finite(where: str, v: Any) -> float:
+    """``v`` as a finite float; ScenarioError naming ``where`` otherwise."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise ScenarioError(where, f"expected a number, got {v!r}") from None
+    if not math.isfinite(f):
+        raise ScenarioError(where, f"must be finite, got {v!r}")
+    return f
+
+
 def _pose(where: str, v: Any) -> Pose:
     if not isinstance(v, Sequence) or isinstance(v, str) or len(v) != 3:
         raise ScenarioError(where, f"expected [x, y, yaw], got {v!r}")
@@ -58,7 +69,7 @@ def instance_from_dict(data: Mapping[str, Any], car: ClcbsCarConfig) -> Instance
     dims = mp.get("dimensions")
     if not isinstance(dims, list) or len(dims) != 2:
         raise ScenarioError("map.dimensions", f"expected [dimx, dimy], got {dims!r}")
-    dx, dy = (float(d) for d in dims)
+    dx, dy = (_finite("map.dimensions", d) for d in dims)
     if not (dx > 0 and dy > 0):
         raise ScenarioError("map.dimensions", f"must be positive, got {dims!r}")
     starts, goals, names = [], [], []
@@ -77,7 +88,8 @@ def instance_from_dict(data: Mapping[str, Any], car: ClcbsCarConfig) -> Instance
     for i, o in enumerate(obs):
         if not isinstance(o, list) or len(o) != 2:
             raise ScenarioError(f"map.obstacles[{i}]", f"expected [x, y], got {o!r}")
-        discs.append((float(o[0]), float(o[1]), car.obstacle_radius))
+        where = f"map.obstacles[{i}]"
+        discs.append((_finite(where, o[0]), _finite(where, o[1]), car.obstacle_radius))
     return Instance(
         starts=tuple(starts),
         goals=tuple(goals),
@@ -128,13 +140,13 @@ def schedule_from_dict(
             raise ScenarioError(f"schedule.{name}", "expected a list of states")
         ps, ts = [], []
         for k, s in enumerate(states):
+            where = f"schedule.{name}[{k}]"
             try:
-                ps.append((float(s["x"]), float(s["y"]), yaw_to_theta(float(s["yaw"]))))
-                ts.append(int(s["t"]))
-            except (KeyError, TypeError, ValueError):
-                raise ScenarioError(
-                    f"schedule.{name}[{k}]", f"expected x, y, yaw, t; got {s!r}"
-                ) from None
+                x, y, yaw, t = (s[c] for c in ("x", "y", "yaw", "t"))
+                ts.append(int(t))
+            except (KeyError, TypeError, ValueError, OverflowError):
+                raise ScenarioError(where, f"expected x, y, yaw, t; got {s!r}") from None
+            ps.append((_finite(where, x), _finite(where, y), yaw_to_theta(_finite(where, yaw))))
         poses.append(ps)
         times.append(ts)
     stats = data.get("statistics") or {}
