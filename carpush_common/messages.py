@@ -459,7 +459,8 @@ class SegmentReference(Message):
 
 @dataclass(frozen=True)
 class CarStatus(Message):
-    """A car service's health and progress (car -> coordinator, about 2 Hz and on changes).
+    """A car service's health and progress (car -> operators, tests and recordings; sent
+    after a command, at most about twice a second).
 
     ``state``: one of :data:`CAR_STATES`. ``ref_id``: the reference it tracks (-1 none).
     ``tracking_error_m``: distance (m) from its reference pose at the last tick.

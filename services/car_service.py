@@ -259,9 +259,9 @@ class CarService:
         speed, steer = self._controller.command(x, t, others)
         return float(speed), float(steer)
 
-    def _publish_status(self, tick: int, force: bool = False) -> None:
+    def _publish_status(self, tick: int) -> None:
         now = time.monotonic()
-        if not force and now - self._last_status < 0.5:
+        if now - self._last_status < 0.5:
             return
         self._last_status = now
         self._pub_status.put(

@@ -111,7 +111,6 @@ class CoordinatorService:
         self._cars: dict[int, msg.CarState] = {}
         self._object: msg.ObjectState | None = None
         self._clock: msg.ClockTick | None = None
-        self._status: dict[int, msg.CarStatus] = {}
         self._lost: list[str] = []
         self._external_stop: msg.EmergencyStop | None = None
         self.mission: Mission | None = None
@@ -139,7 +138,6 @@ class CoordinatorService:
             session.declare_subscriber(keys.car_state_all(fleet), self._on_car),
             session.declare_subscriber(keys.object_state(fleet), self._on_object),
             session.declare_subscriber(keys.clock(fleet), self._on_clock),
-            session.declare_subscriber(keys.car_status_all(fleet), self._on_status),
             session.declare_subscriber(keys.estop(fleet), self._on_estop),
         ]
         self._mission_q = session.declare_queryable(
@@ -189,16 +187,6 @@ class CoordinatorService:
         with self._cv:
             self._external_stop = m
             self._cv.notify_all()
-
-    def _on_status(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.CarStatus, sample)
-        if m is None:
-            return
-        if keys.car_id_of(self.fleet, str(sample.key_expr)) != m.car:
-            self.drops.drop(str(sample.key_expr), f"car id {m.car} does not match the key")
-            return
-        with self._cv:
-            self._status[m.car] = m
 
     # ---------------------------------------------------------------------------------------
     # missions
