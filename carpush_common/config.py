@@ -400,6 +400,12 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
             "robots.model", f"unknown preset {model!r} (known: {', '.join(CAR_PRESETS)})"
         )
     team_fields = {"count", "mu_contact", "max_push_force"}
+    allowed_robots = team_fields | {"model"} | {f.name for f in dataclasses.fields(CarModel)}
+    unknown = sorted(set(raw_robots) - allowed_robots)
+    if unknown:
+        raise ScenarioError(
+            f"robots.{unknown[0]}", f"unknown field (allowed: {', '.join(sorted(allowed_robots))})"
+        )
     car_table = {k: v for k, v in robots_table.items() if k not in team_fields}
     car = _from_table(CarModel, "robots", car_table, base=CAR_PRESETS[model])
     team = _from_table(

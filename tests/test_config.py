@@ -58,6 +58,14 @@ def test_errors_name_the_field(data: dict[str, object], field: str) -> None:
     assert info.value.field == field, str(info.value)
 
 
+def test_unknown_robots_field_lists_the_team_fields_too() -> None:
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(minimal(robots={"cuont": 3}))
+    assert info.value.field == "robots.cuont"
+    for name in ("count", "model", "mu_contact", "max_push_force", "wheelbase"):
+        assert name in str(info.value)
+
+
 def test_bad_files(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError, match="cannot read"):
         load_scenario(tmp_path / "missing.toml")
