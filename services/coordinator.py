@@ -430,7 +430,14 @@ class CoordinatorService:
                 continue
             if clock is None:
                 continue
-            refs = m.update(self._observation(clock))
+            try:
+                refs = m.update(self._observation(clock))
+            except Exception as err:
+                # a bug must still stop the fleet (in real time the cars would drive on): fail
+                # the mission, which sends the emergency stop, and keep the traceback in the log
+                self.log.exception("tick %d: the mission update raised", clock.tick)
+                m.fail(f"internal_error: {type(err).__name__}: {err}")
+                refs = []
             for r in refs:
                 self._pub_ref[r.car].put(
                     msg.SegmentReference(
