@@ -463,7 +463,9 @@ def plan_object_path(
     t0 = time.perf_counter()
     p = params if params is not None else scenario.planner
     if not (math.isfinite(r_min_object) and r_min_object > 0.0):
-        raise PlanningError("unreachable", f"r_min_object must be positive, got {r_min_object}")
+        raise PlanningError(
+            "unreachable", f"r_min_object must be positive and finite, got {r_min_object}"
+        )
     radius = r_min_object
     x_axle = reference_offset(scenario)
     speed = scenario.robots.car.push_speed
