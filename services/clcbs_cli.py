@@ -80,6 +80,9 @@ def clcbs_main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     try:
         sol = solve(instance, car, params, time_limit=args.time_limit)
+    except ScenarioError as err:  # the instance is too large for the search's resolution
+        print(f"carpush clcbs: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except ClcbsError as err:
         print(f"carpush clcbs: {err}", file=sys.stderr)
         return EXIT_TIME_LIMIT if err.reason == "time_limit" else EXIT_NO_SOLUTION

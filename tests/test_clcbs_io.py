@@ -28,6 +28,7 @@ from carpush_common.clcbs.formats import (
     theta_to_yaw,
     yaw_to_theta,
 )
+from carpush_common.clcbs.lowlevel import StaticMap
 from carpush_common.clcbs.model import Instance
 from carpush_common.clcbs.validate import reconstruct_motion
 from carpush_common.errors import ScenarioError
@@ -265,3 +266,18 @@ def test_schedule_numbers_must_be_finite() -> None:
     for bad in ({**good, "x": float("nan")}, {**good, "yaw": "north"}, {**good, "t": None}):
         with pytest.raises(ScenarioError, match=re.escape("schedule.agent0[1]")):
             schedule_from_dict({"schedule": {"agent0": [good, bad]}}, inst)
+
+
+def test_cli_map_too_large_for_the_grid_is_bad_input(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    huge = {**INSTANCE, "map": {"dimensions": [100_000, 100_000], "obstacles": []}}
+    inst = _write(tmp_path, "huge.yaml", huge)
+    assert clcbs_main([str(inst), "-o", str(tmp_path / "s.yaml"), "--time-limit", "5"]) == 1
+    assert "grid cells" in capsys.readouterr().err
+
+
+def test_static_map_rejects_degenerate_bounds() -> None:
+    for bounds in ((0.0, 0.0, 0.0, 5.0), (0.0, 0.0, float("nan"), 5.0)):
+        with pytest.raises(ScenarioError, match="bounds"):
+            StaticMap(BENCHMARK, ClcbsSearchParams(), bounds, np.zeros((0, 3)), np.zeros((0, 5)))

@@ -40,11 +40,13 @@ from carpush_common.clcbs.config import ClcbsCarConfig, ClcbsSearchParams
 from carpush_common.clcbs.model import Constraint, TimedPath
 from carpush_common.clcbs.reeds_shepp import reeds_shepp_shortest
 from carpush_common.dubins import dubins_shortest
+from carpush_common.errors import ScenarioError
 from carpush_common.geometry import Pose, compose, wrap_angle
 
 _NO_DISCS = np.zeros((0, 3))
 _SAMPLES = 8  # samples per primitive for the vectorised first pass of the swept check
 CONTACT_TOLERANCE = 0.005  # m a bumper may press into a touchable box at the ends of a path
+MAX_GRID_CELLS = 20_000_000  # heuristic grid cells (160 MB of float64): bounds the memory
 
 
 def _advance(pose: Sequence[float], kappa: float, length: float) -> Pose:
@@ -101,6 +103,16 @@ class StaticMap:
         self.params = params
         self.fp = Footprint(car.length_front, car.length_back, car.width)
         self.bounds = bounds
+        xmin, ymin, xmax, ymax = bounds
+        if not (all(math.isfinite(v) for v in bounds) and xmin < xmax and ymin < ymax):
+            raise ScenarioError("bounds", f"need finite xmin < xmax and ymin < ymax, got {bounds}")
+        nx, ny = self.grid_shape()
+        if nx * ny > MAX_GRID_CELLS:
+            raise ScenarioError(
+                "grid_resolution",
+                f"the map {bounds} at {params.grid_resolution} m needs {nx} x {ny} heuristic "
+                f"grid cells, more than {MAX_GRID_CELLS}: use a coarser grid or a smaller map",
+            )
         self.margin = car.safety_margin
         self.discs = np.asarray(discs, dtype=float).reshape(-1, 3)
         self.boxes = np.asarray(boxes, dtype=float).reshape(-1, 5)
