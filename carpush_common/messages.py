@@ -496,8 +496,9 @@ class MissionRequest(Message):
 
     ``goal``: the object's goal pose (m, m, rad); None uses the scenario's goal. ``feedback``:
     replan from the measured object pose when it drifts; None uses the coordinator's default.
-    ``seed``: seeds the cars' controllers for the mission. ``epoch``: the coordinator waits
-    until it sees the simulator's clock at this reset count or later (after a trial's reset).
+    ``seed``: the trial's seed, for the record only (the sim's reset draws the trial noise; each
+    car seeds its controller from the mission id and its own id). ``epoch``: the coordinator
+    waits until it sees the simulator's clock at this reset count or later (after a reset).
     """
 
     TAG: ClassVar[str] = "mission_request"
