@@ -162,7 +162,7 @@ class DropCounter:
         with self._lock:
             self._counts[key] += 1
             n = self._counts[key]
-        # the first few in full, then one line per power of ten so a flood cannot fill the log
+        # the first few in full, then only at every power of two so a flood cannot fill the log
         if n <= 3 or (n & (n - 1)) == 0:
             self._log.warning("dropped malformed sample #%d on %s: %s", n, key, reason)
 
