@@ -17,6 +17,7 @@ from carpush_common.clcbs.collision import (
 from carpush_common.clcbs.model import Instance
 from carpush_common.clcbs.validate import reconstruct_motion
 from carpush_common.config import CarModel, Obstacle
+from carpush_common.errors import ClcbsError
 from carpush_common.plan import Contact
 
 CAR = CarModel()
@@ -75,3 +76,13 @@ def test_two_cars_move_from_the_rear_face_to_new_contacts() -> None:
         touchable=np.array([True, False]),
     )
     assert validate_paths(inst, cfg, [[tuple(p) for p in path.poses] for path in plan.paths]) == []
+
+
+def test_non_finite_inputs_are_refused_before_the_search() -> None:
+    starts = [_contact((-0.05, 0.2), (1.0, 0.0))]
+    goals = [_contact((-0.05, -0.2), (1.0, 0.0))]
+    bad_start = [(math.nan, 0.0, 0.0)]
+    with pytest.raises(ClcbsError, match="car_starts must be finite"):
+        plan_repositioning(OBJ, SIZE, (), BOUNDS, bad_start, goals, CAR, time_limit=2.0)
+    with pytest.raises(ClcbsError, match="object_pose must be finite"):
+        plan_repositioning((2.0, math.inf, 0.0), SIZE, (), BOUNDS, starts, goals, CAR)

@@ -88,7 +88,8 @@ def plan_repositioning(
     poses ``car_goals`` ``(N, 3)`` around the object at ``object_pose`` (its centre, world) of
     ``object_size`` (body x, body y[, height]) m, among ``obstacles`` within ``bounds``
     (xmin, ymin, xmax, ymax). A start or goal counts as a contact pose when its footprint is
-    within ``safety_margin`` of the object. Raises ``ClcbsError`` ("no_solution" or "time_limit").
+    within ``safety_margin`` of the object. Raises ``ClcbsError`` ("no_solution", also for
+    non-finite inputs, or "time_limit").
     """
     config = config if config is not None else mushr_config(car)
     params = params if params is not None else mushr_search_params(time_limit)
@@ -96,6 +97,16 @@ def plan_repositioning(
     goals = np.asarray(car_goals, dtype=float).reshape(-1, 3)
     if starts.shape != goals.shape:
         raise ClcbsError("no_solution", f"{starts.shape[0]} starts but {goals.shape[0]} goals")
+    for what, values in (
+        ("car_starts", starts),
+        ("car_goals", goals),
+        ("object_pose", object_pose),
+        ("object_size", object_size),
+        ("bounds", bounds),
+    ):
+        # NaN compares false everywhere: a NaN pose would look collision-free to the search
+        if not np.all(np.isfinite(np.asarray(values, dtype=float))):
+            raise ClcbsError("no_solution", f"{what} must be finite, got {np.asarray(values)!r}")
     if standoff <= config.safety_margin:
         raise ClcbsError(
             "no_solution",
