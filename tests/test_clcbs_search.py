@@ -85,6 +85,7 @@ def test_head_on_cars_are_separated_and_the_paths_validate() -> None:
         ([(5.0, 5.0, 0.0), (6.0, 5.5, 0.3)], [(20.0, 5.0, 0.0), (20.0, 20.0, 0.0)], [], "starts"),
         ([(5.0, 5.0, 0.0), (5.0, 20.0, 0.0)], [(20.0, 20.0, 0.0), (21.0, 20.5, 0.0)], [], "goals"),
         ([(5.0, 5.0, 0.0)], [(35.0, 20.0, 0.0)], [], "goal"),  # goal out of the map (pose bounds)
+        ([(5.0, 5.0, 0.0)], [(20.0, float("nan"), 0.0)], [], "finite"),  # NaN looks collision-free
     ],
 )
 def test_unsolvable_starts_and_goals_are_reported_at_once(starts, goals, discs, what) -> None:

@@ -133,8 +133,8 @@ def check_solvable(
     smap: StaticMap | None = None,
 ) -> None:
     """Raise ``ClcbsError("no_solution")`` when the instance provably has no solution: a start or
-    goal in collision (with the map, out of bounds, or overlapping another car's), or a goal whose
-    grid cell the start's cannot reach."""
+    goal not finite or in collision (with the map, out of bounds, or overlapping another car's),
+    or a goal whose grid cell the start's cannot reach."""
     tasks = _tasks_for(instance, tasks)
     smap = smap or StaticMap(
         car, params, instance.bounds, instance.discs, instance.boxes, instance.touchable
@@ -142,6 +142,11 @@ def check_solvable(
     fp = smap.fp
     names = instance.names
     for i, t in enumerate(tasks):
+        if not all(math.isfinite(v) for v in (*t.start, *t.goal)):
+            # NaN compares false: such a pose would pass every collision check
+            raise ClcbsError(
+                "no_solution", f"{names[i]}: start {t.start} and goal {t.goal} must be finite"
+            )
         contact_s = t.standoff_start is not None
         contact_g = t.standoff_goal is not None
         if not smap.pose_free(t.start, contact_s):
