@@ -6,7 +6,8 @@ all in one process group of their own, connected in peer mode to this launcher's
 perturbs the initial poses and friction), asks the coordinator for the mission, follows the
 mission status, and records the driven paths. Writes DIR/result.json and DIR/paths.png; service
 logs go to DIR/logs/. Success, failure and Ctrl-C all tear the fleet down (SIGINT, then SIGKILL
-for anything still running after a grace period): no stray processes.
+for anything still running after a grace period): no stray processes. Should the launcher
+itself be killed outright, each service sees its parent gone (``$CARPUSH_PARENT_PID``) and stops.
 
 ``--jobs J`` runs J fleets side by side (trials are shared between them); results do not
 depend on J: each trial is reset and seeded on its own.
@@ -141,7 +142,13 @@ class Fleet:
         return cmd
 
     def start(self) -> None:
-        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        env = dict(
+            os.environ,
+            OMP_NUM_THREADS="1",
+            MKL_NUM_THREADS="1",
+            PYTHONUNBUFFERED="1",
+            **{transport.PARENT_ENV: str(os.getpid())},
+        )
         self.log_dir.mkdir(parents=True, exist_ok=True)
         for service in ["sim", *transport.car_services(self.n), "coordinator"]:
             f = open(self.log_dir / f"{service.replace('/', '')}.log", "wb")  # noqa: SIM115

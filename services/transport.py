@@ -18,6 +18,7 @@ import argparse
 import contextlib
 import json
 import logging
+import os
 import signal
 import socket
 import threading
@@ -40,6 +41,7 @@ MODES = ("peer", "client", "router")
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 LEASE_MS = 1000
 KEEP_ALIVE = 4
+PARENT_ENV = "CARPUSH_PARENT_PID"  # a service stops once this process is no longer its parent
 
 M = TypeVar("M", bound=Message)
 
@@ -246,7 +248,9 @@ def driver_services(n_cars: int) -> list[str]:
 
 
 class StopFlag:
-    """Set by SIGINT or SIGTERM; services poll it (or wait on it) in their main loops."""
+    """Set by SIGINT or SIGTERM, or once the launcher named by ``$CARPUSH_PARENT_PID`` is gone
+    (``carpush run`` sets it, so that a launcher killed outright leaves no fleet behind);
+    services poll it (or wait on it) in their main loops."""
 
     def __init__(self) -> None:
         self.event = threading.Event()
@@ -255,7 +259,18 @@ class StopFlag:
     def install(self) -> StopFlag:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handler)
+        parent = os.environ.get(PARENT_ENV, "")
+        if parent.isdigit():
+            threading.Thread(
+                target=self._watch_parent, args=(int(parent),), name="parent-watch", daemon=True
+            ).start()
         return self
+
+    def _watch_parent(self, pid: int) -> None:
+        # an orphan is re-parented (to init or a subreaper): its parent pid changes
+        while not self.event.wait(0.5):
+            if os.getppid() != pid:
+                self.event.set()
 
     def _handler(self, signum: int, frame: FrameType | None) -> None:
         self.signal = signum
@@ -276,8 +291,6 @@ def setup_logging(name: str, verbose: bool = False) -> logging.Logger:
 
 def limit_torch_threads() -> None:
     """One torch (and OpenMP) thread per process: several controllers share two cores."""
-    import os
-
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MKL_NUM_THREADS", "1")
     try:

@@ -4,6 +4,7 @@ and MPPI. Every wait has a deadline; nothing sleeps a fixed time to let things h
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -206,6 +207,33 @@ def test_ctrl_c_tears_the_fleet_down(tmp_path: Path) -> None:
     assert _fleet_processes(tag) == []
     result = json.loads((out / "result.json").read_text())
     assert result["interrupted"] is True and result["complete"] is False
+
+
+def test_a_launcher_killed_outright_leaves_no_fleet_behind(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.run", str(CASE1), "--out", str(tmp_path / "out")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=ROOT,
+        start_new_session=True,
+    )
+    tag = f"run{proc.pid}j0"
+    try:
+        assert proc.stdout is not None
+        deadline = time.monotonic() + 120
+        for line in proc.stdout:
+            if "pushing" in line:
+                break
+            assert time.monotonic() < deadline, "no push started"
+        assert len(_fleet_processes(tag)) == 4
+        proc.kill()  # SIGKILL: no teardown by the launcher; its services watch their parent
+        proc.wait(10)
+        _wait(lambda: _fleet_processes(tag) == [], 15, "the orphaned services to exit")
+    finally:
+        for pid in _fleet_processes(tag):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
 
 
 def _inject_garbage(session: zenoh.Session, fleet: str, n_cars: int, stop: threading.Event) -> int:
