@@ -191,3 +191,17 @@ def test_rejects_bad_calls() -> None:
         ctl.command((1.0, 0.0, math.pi / 2), 0.5)
     with pytest.raises(ControlError, match=r"formation\[1\]"):
         ctl.set_reference(circle_reference((0.0, 0.0), 1.0, 0.3, 5.0), {1: (0.0, math.inf, 0.0)})
+
+
+def test_a_non_finite_partner_pose_is_skipped_like_a_missing_one() -> None:
+    seg = push_segment("straight", 2.0)
+    ref = SegmentReference(seg, seg.contacts[0], CAR)
+    params = MppiParams(num_samples=64)
+    pose = ref.sample(np.array([0.0])).poses[0]
+    out = []
+    for others in ({1: (math.nan, 0.0, 0.0)}, {}):
+        ctl = CarController(CAR, params, seed=3)
+        ctl.set_reference(ref, formation_offsets(seg.contacts, CAR, 0))
+        out.append(ctl.command(pose, 0.0, others))
+    assert all(math.isfinite(v) for v in out[0])
+    assert out[0] == out[1]

@@ -221,7 +221,8 @@ class CarController:
         ``state``: this car's world rear-axle pose (x, y, theta), or (x, y, theta, speed, steer)
         when the actual speed and steering are measured; otherwise they are estimated from the
         previous commands and the car's rate limits. ``t``: time (s) on the reference's clock.
-        ``other_car_poses``: latest world poses of the other cars by id (missing ones are skipped).
+        ``other_car_poses``: latest world poses of the other cars by id (missing or non-finite
+        ones are skipped: one NaN would turn every sample's cost, and the command, into NaN).
         With a nonzero ``car.min_speed`` the speed is 0 or at least that (see
         :meth:`BicycleModel.snap_speed`).
         """
@@ -246,9 +247,12 @@ class CarController:
             self._actual = s[3:5].copy()
         x0 = np.concatenate([s[:3], self._actual])
         self._state0 = torch.from_numpy(x0.astype(np.float32))
-        self._targets = build_targets(
-            p, self._reference, t, self._formation, other_car_poses or {}, dtype=DTYPE
-        )
+        others = {
+            j: pose
+            for j, pose in (other_car_poses or {}).items()
+            if np.all(np.isfinite(np.asarray(pose, dtype=float)))
+        }
+        self._targets = build_targets(p, self._reference, t, self._formation, others, dtype=DTYPE)
         for _ in range(p.iterations):
             self._mppi.command(self._state0, shift_nominal_trajectory=False)
         # float32 limits can round above the float64 ones (0.93 -> 0.9300000072): clip in float64.
