@@ -357,11 +357,16 @@ def replay_main(argv: list[str] | None = None) -> int:
                 return 1
             print(f"wrote {args.plot}")
         return 0
+    try:
+        old_fleet = keys.check_fleet(metadata.get("carpush", {}).get("fleet", args.fleet))
+        new_fleet = keys.check_fleet(args.to_fleet or old_fleet)
+        cfg = transport.config_from_args(args)
+    except CarpushError as err:
+        print(f"carpush replay: {err}", file=sys.stderr)
+        return 2
     transport.setup_logging("replay")
     stop = transport.StopFlag().install()
-    old_fleet = metadata.get("carpush", {}).get("fleet", args.fleet)
-    new_fleet = keys.check_fleet(args.to_fleet or old_fleet)
-    with zenoh.open(transport.config_from_args(args)) as session:
+    with zenoh.open(cfg) as session:
         sent = replay(session, messages, old_fleet, new_fleet, args.rate, stop.event)
     log.info("replayed %d messages from %s on fleet %s", sent, args.recording, new_fleet)
     return 0

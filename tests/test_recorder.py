@@ -130,3 +130,12 @@ def test_replay_info_lists_channels(tmp_path: Path) -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert keys.car_cmd("info", 3) in proc.stdout
+    bad_fleet = subprocess.run(
+        [sys.executable, "-m", "services.cli", "replay", str(path), "--to-fleet", "no such"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad_fleet.returncode == 2, bad_fleet.stderr
+    assert "fleet name 'no such'" in bad_fleet.stderr and "Traceback" not in bad_fleet.stderr
