@@ -8,6 +8,7 @@ Exit status of ``clcbs-check``: 0 valid, 1 invalid, 2 bad input.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -110,6 +111,9 @@ def check_main(argv: list[str] | None = None) -> int:
     )
     try:
         args = p.parse_args(argv)
+        for flag, v in (("--tolerance", args.tolerance), ("--pose-tolerance", args.pose_tolerance)):
+            if not (math.isfinite(v) and v >= 0.0):  # NaN would make every check pass
+                raise _UsageError(f"{flag} must be a finite number >= 0, got {v}")
         car = _car(args.car)
         instance = instance_from_dict(load_yaml(args.instance), car)
         poses, times, _ = schedule_from_dict(load_yaml(args.solution), instance)

@@ -32,7 +32,7 @@ from carpush_common.clcbs.lowlevel import StaticMap
 from carpush_common.clcbs.model import Instance
 from carpush_common.clcbs.validate import reconstruct_motion
 from carpush_common.errors import ScenarioError
-from services.clcbs_cli import clcbs_main
+from services.clcbs_cli import check_main, clcbs_main
 
 FP = Footprint(2.0, 1.0, 2.0)
 INSTANCE = {
@@ -281,3 +281,14 @@ def test_static_map_rejects_degenerate_bounds() -> None:
     for bounds in ((0.0, 0.0, 0.0, 5.0), (0.0, 0.0, float("nan"), 5.0)):
         with pytest.raises(ScenarioError, match="bounds"):
             StaticMap(BENCHMARK, ClcbsSearchParams(), bounds, np.zeros((0, 3)), np.zeros((0, 5)))
+
+
+def test_check_refuses_a_nan_tolerance(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    inst = _write(tmp_path, "inst.yaml", INSTANCE)
+    # far from every goal: invalid under any finite tolerance
+    sol = {"schedule": {"agent0": [{"x": 5.0, "y": 10.0, "yaw": 0.0, "t": 0}]}}
+    path = _write(tmp_path, "sol.yaml", sol)
+    assert check_main([str(inst), str(path)]) == 1
+    for flag in ("--tolerance", "--pose-tolerance"):
+        assert check_main([str(inst), str(path), flag, "nan"]) == 2
+        assert f"{flag} must be a finite number" in capsys.readouterr().err
