@@ -189,3 +189,11 @@ def test_formation_offsets_are_relative_poses() -> None:
 def test_timed_reference_rejects_malformed_input(times, poses, speeds, match) -> None:
     with pytest.raises(ControlError, match=match):
         TimedReference(np.array(times), np.array(poses, dtype=float), np.array(speeds))
+
+
+@pytest.mark.parametrize(
+    ("radius", "duration"), [(0.0, 1.0), (math.nan, 1.0), (1.0, math.inf), (1.0, -2.0)]
+)
+def test_circle_reference_rejects_bad_sizes(radius: float, duration: float) -> None:
+    with pytest.raises(ControlError, match="finite and > 0"):
+        circle_reference((0.0, 0.0), radius, 0.3, duration)

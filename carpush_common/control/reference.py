@@ -157,9 +157,10 @@ def circle_reference(
     for ``duration`` s, starting at polar angle ``start_angle`` (rad); counter-clockwise when
     ``left``. Sampled every ``step`` s with exact curvature ``+/-1/radius``.
     """
-    if radius <= 0.0 or speed <= 0.0 or duration <= 0.0 or step <= 0.0:
+    if not all(math.isfinite(v) and v > 0.0 for v in (radius, speed, duration, step)):
         raise ControlError(
-            f"radius, speed, duration and step must be > 0, got {radius}, {speed}, {duration}, {step}"
+            "radius, speed, duration and step must be finite and > 0, "
+            f"got {radius}, {speed}, {duration}, {step}"
         )
     n = max(2, math.ceil(duration / step) + 1)
     times = np.linspace(0.0, duration, n)
