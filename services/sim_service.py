@@ -115,10 +115,16 @@ class SimService:
         self._published_at: dict[int, float] = {}
         self._reset_stats()
         self.watch = transport.LivelinessWatch(session, fleet, self._on_liveliness)
+        # lockstep: a state dropped under congestion would make a run depend on timing (the
+        # clock tick already blocks); real time: a late state is worth less than the next one
+        states_cc = zenoh.CongestionControl.DROP if realtime else zenoh.CongestionControl.BLOCK
         self._pub_state = [
-            session.declare_publisher(keys.car_state(fleet, i)) for i in range(self.n)
+            session.declare_publisher(keys.car_state(fleet, i), congestion_control=states_cc)
+            for i in range(self.n)
         ]
-        self._pub_object = session.declare_publisher(keys.object_state(fleet))
+        self._pub_object = session.declare_publisher(
+            keys.object_state(fleet), congestion_control=states_cc
+        )
         self._pub_clock = session.declare_publisher(
             keys.clock(fleet), congestion_control=zenoh.CongestionControl.BLOCK
         )
