@@ -81,6 +81,7 @@ class CarService:
         self._commands = 0
         self._tracking_error = 0.0
         self._last_tick = -1
+        self._last_handled: tuple[str, int] = ("", -1)  # (mission, tick) answered last
         self._t_last = 0.0
         self._last_status = 0.0
         self.compute_times: list[float] = []
@@ -170,8 +171,8 @@ class CarService:
         return own is not None and own.tick >= tick
 
     def handle(self, mode: str, tick: int, ref_ids: tuple[int, ...], mission: str = "") -> None:
-        if tick == self._last_tick:
-            return  # a repeated tick
+        if (mission, tick) == self._last_handled:
+            return  # repeated (ticks restart after a reset; the mission tells trials apart)
         t_start = time.perf_counter()
         if not self._wait_for(lambda: self._states_ready(mode, tick), STATE_WAIT):
             own = self._states.get(self.id)
@@ -214,6 +215,7 @@ class CarService:
         )
         self._commands += 1
         self._last_tick = tick
+        self._last_handled = (mission, tick)
         self._publish_status(tick)
 
     def _control(
