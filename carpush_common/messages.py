@@ -580,9 +580,7 @@ class MissionStatus(Message):
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, MissionStatus):
             return NotImplemented
-        a = {k: v for k, v in self._to_wire().items()}
-        b = {k: v for k, v in other._to_wire().items()}
-        return a == b
+        return self._to_wire() == other._to_wire()
 
     __hash__ = None  # type: ignore[assignment]
 

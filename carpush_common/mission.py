@@ -234,9 +234,10 @@ def straight_reference(
 class Mission:
     """One mission's state machine (see the module docstring).
 
-    ``plan``: allocated plan from the object's measured start pose. ``reposition``: the
-    repositioning planner (CL-CBS in the coordinator; a fake in tests). ``feedback``: close the
-    loop on the object's measured pose.
+    ``plan``: allocated plan from the object's start pose (the coordinator plans from the
+    scenario's start, or from the measured pose when the object lies far from it).
+    ``reposition``: the repositioning planner (CL-CBS in the coordinator; a fake in tests).
+    ``feedback``: close the loop on the object's measured pose.
     """
 
     def __init__(
