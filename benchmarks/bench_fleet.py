@@ -4,7 +4,7 @@ Reports, per mode:
 - lockstep: simulated seconds per wall second while stepping (sim's own clock, from its first to
   its last step of a trial) and end to end (mission request to "done", planning included);
 - real time: control rate (steps per wall second), missed deadlines (a live car's command for
-  tick k not there when tick k + 1 is stepped) and periods started late;
+  tick k not there when the sim steps from tick k to k + 1) and periods started late;
 - both: state-to-command latency, from the sim publishing a tick's states to the car's command
   for that tick arriving at the sim (one clock, the sim's), median and p99;
 - both: wall time from killing car 1 mid-push until car 0 reports under 0.02 m/s for good.
