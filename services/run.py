@@ -420,25 +420,15 @@ def save_paths(folder: Path, records: list[TrialRecord]) -> None:
 
 
 def draw_figure(scenario: Scenario, records: list[TrialRecord], path: Path) -> None:
-    import matplotlib
+    from matplotlib.patches import Polygon
 
-    matplotlib.use("Agg")
-    import matplotlib.patches as mpatches
-    import matplotlib.pyplot as plt
-
-    from carpush_common.geometry import centered_rectangle, transform_points
+    from services.figures import draw_arena, object_polygon, plt
 
     fig, ax = plt.subplots(figsize=(8, 6))
-    for o in scenario.obstacles:
-        if o.kind == "circle":
-            ax.add_patch(mpatches.Circle(o.center, o.radius, color="0.6"))
-        else:
-            poly = transform_points((*o.center, o.yaw), centered_rectangle(*o.size))
-            ax.add_patch(mpatches.Polygon(poly, color="0.6"))
-    size = scenario.object.size
+    draw_arena(ax, scenario)
     for pose, colour in ((scenario.object.start, "tab:blue"), (scenario.object.goal, "tab:green")):
-        poly = transform_points(pose, centered_rectangle(size[0], size[1]))
-        ax.add_patch(mpatches.Polygon(poly, fill=False, edgecolor=colour, lw=2))
+        poly = object_polygon(scenario, pose)
+        ax.add_patch(Polygon(poly, fill=False, edgecolor=colour, lw=2))
     planned_done = False
     for k, rec in enumerate(records):
         alpha = 1.0 if k == 0 else 0.35
@@ -466,12 +456,6 @@ def draw_figure(scenario: Scenario, records: list[TrialRecord], path: Path) -> N
                 color=CAR_COLOURS[car % len(CAR_COLOURS)],
                 label=f"car {car}" if k == 0 else None,
             )
-    xmin, ymin, xmax, ymax = scenario.bounds
-    ax.set_xlim(xmin, xmax)
-    ax.set_ylim(ymin, ymax)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
     ax.set_title(f"{scenario.name}: planned and driven paths ({len(records)} trials)")
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
