@@ -489,11 +489,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = transport.StopFlag().install()
     try:
         scenario = load_scenario(args.scenario)
-        params = SimParams(noise=noise_from_args(args), planar_cars=args.planar_cars)
-        if args.period is not None:
-            params = SimParams(
-                noise=params.noise, planar_cars=args.planar_cars, control_period=args.period
-            )
+        period = {} if args.period is None else {"control_period": args.period}
+        params = SimParams(noise=noise_from_args(args), planar_cars=args.planar_cars, **period)
         cfg = transport.config_from_args(args)
     except CarpushError as err:
         log.error("%s", err)
