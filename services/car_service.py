@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import queue
 import sys
 import threading
@@ -258,8 +259,11 @@ class CarService:
             return 0.0, 0.0
         self._state_name = "tracking"
         x = (*state.pose, state.speed, state.steer)
-        speed, steer = self._controller.command(x, t, others)
-        return float(speed), float(steer)
+        speed, steer = (float(v) for v in self._controller.command(x, t, others))
+        if not (math.isfinite(speed) and math.isfinite(steer)):
+            # the sim would drop the command as malformed and wait out its timeout every tick
+            raise ControlError(f"the controller returned a non-finite command ({speed}, {steer})")
+        return speed, steer
 
     def _publish_status(self, tick: int) -> None:
         now = time.monotonic()
