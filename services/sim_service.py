@@ -11,9 +11,10 @@ the cars' commands. Two modes:
 - real time (``--realtime``): one step every period on ``time.monotonic()``, the latest command
   of each car wins; a command older than ``--watchdog`` seconds means zero speed.
 
-An emergency stop zeroes every command until a reset or a release; in lockstep the sim then
-keeps stepping on its own until every car has stopped. Resets and statistics are served as
-queries (``carpush/<fleet>/sim/reset``, ``.../sim/stats``).
+An emergency stop, or the coordinator's liveliness token going away, zeroes every command until
+a reset or a release; in lockstep the sim then keeps stepping on its own until every car has
+stopped. Resets and statistics are served as queries (``carpush/<fleet>/sim/reset``,
+``.../sim/stats``).
 """
 
 from __future__ import annotations
@@ -146,8 +147,16 @@ class SimService:
     # callbacks (zenoh threads)
 
     def _on_liveliness(self, service: str, alive: bool) -> None:
+        lost_coordinator = service == "coordinator" and not alive
         with self._cv:
+            if lost_coordinator and self._estop is None:
+                # nobody watches the mission any more (in real time the cars would drive on)
+                self._estop = msg.EmergencyStop(
+                    source="sim", reason="coordinator lost", t=self.sim.time
+                )
             self._cv.notify_all()
+        if lost_coordinator:
+            self.log.warning("coordinator lost: every command is zero until a reset or a release")
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         car = keys.car_id_of(self.fleet, str(sample.key_expr))

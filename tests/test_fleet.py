@@ -398,6 +398,45 @@ def test_killing_a_car_mid_push_stops_the_others_and_fails_the_mission(
     assert _fleet_processes(fleet.name) == []
 
 
+def test_killing_the_coordinator_mid_push_stops_the_cars_in_real_time(
+    hub: tuple[zenoh.Session, str], tmp_path: Path
+) -> None:
+    session, _ = hub
+    fleet = _start_fleet(hub, tmp_path, f"fleetcoord{os.getpid()}", realtime=True)
+    watch = StatusWatch(session, fleet.name)
+    try:
+        assert _mission(fleet, "coord-1", _reset(fleet)).state == "accepted"
+        _wait(
+            lambda: (
+                watch.mission is not None
+                and watch.mission.state == "pushing"
+                and bool(watch.speeds.get(0))
+                and watch.speeds[0][-1][1] > 0.2
+            ),
+            60,
+            "car 0 pushing at speed",
+        )
+        t_kill = time.monotonic()
+        fleet.procs["coordinator"].kill()  # its references run on for seconds yet
+
+        def stopped_at() -> float | None:
+            after = [(t, v) for t, v in watch.speeds[0] if t > t_kill]
+            for k, (t, _v) in enumerate(after):
+                if all(abs(w) < 0.02 for _, w in after[k:]) and len(after) - k >= 10:
+                    return t
+            return None
+
+        _wait(lambda: stopped_at() is not None, 5, "car 0 to stop")
+        t_stop = stopped_at()
+        assert t_stop is not None and t_stop - t_kill < 1.0, "car 0 drove on"
+        assert fleet.procs["sim"].poll() is None and fleet.procs["car/0"].poll() is None
+        assert "coordinator lost" in (fleet.log_dir / "sim.log").read_text()
+    finally:
+        watch.close()
+        fleet.stop()
+    assert _fleet_processes(fleet.name) == []
+
+
 def test_operator_emergency_stop_fails_the_mission_and_the_next_one_succeeds(
     hub: tuple[zenoh.Session, str], tmp_path: Path
 ) -> None:
