@@ -422,9 +422,13 @@ class SimService:
             if time.monotonic() >= republish:
                 self.publish()
                 republish = time.monotonic() + 0.2
+            # wake on an ack or a change of the stop (stopped cars under a stop: only its release)
             with self._cv:
                 self._cv.wait_for(
-                    lambda: self._ack_tick >= self.tick or self._estop is not None, timeout=0.02
+                    lambda e=estopped: (
+                        (self._estop is not None) != e or (not e and self._ack_tick >= self.tick)
+                    ),
+                    timeout=0.02,
                 )
 
     def _wait_commands(self) -> None:

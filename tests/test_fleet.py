@@ -74,6 +74,12 @@ def _fleet_processes(tag: str) -> list[int]:
     return out
 
 
+def _cpu_seconds(pid: int) -> float:
+    """User plus system CPU time (s) process ``pid`` has used so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _args(realtime: bool = False) -> argparse.Namespace:
     return argparse.Namespace(
         realtime=realtime, no_noise=True, feedback=False, samples=None, video=False
@@ -452,6 +458,11 @@ def test_operator_emergency_stop_fails_the_mission_and_the_next_one_succeeds(
         assert watch.mission.state == "failed"
         assert watch.mission.reason == "emergency_stop: by operator: test stop"
         _wait(lambda: all(abs(watch.speeds[i][-1][1]) < 0.02 for i in (0, 1)), 5, "cars stopped")
+        # stopped cars under a stop: the sim waits for a release or reset, it does not spin
+        cpu0, wall0 = _cpu_seconds(fleet.procs["sim"].pid), time.monotonic()
+        time.sleep(2.0)
+        cpu = _cpu_seconds(fleet.procs["sim"].pid) - cpu0
+        assert cpu < 0.25 * (time.monotonic() - wall0), f"idle sim used {cpu:.2f} s of CPU"
         # the next trial is not poisoned by the earlier stop
         assert _mission(fleet, "stop-2", _reset(fleet, seed=1)).state == "accepted"
         _wait(
