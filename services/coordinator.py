@@ -343,7 +343,7 @@ class CoordinatorService:
             if clock is None or clock.tick == self._last_tick:
                 return None
             # states for this tick precede its clock tick on the same link; allow a straggler
-            self._cv.wait_for(
+            fresh = self._cv.wait_for(
                 lambda: (
                     all(
                         (c := self._cars.get(i)) is not None and c.tick >= clock.tick
@@ -354,6 +354,9 @@ class CoordinatorService:
                 ),
                 0.2,
             )
+            if not fresh and clock.mode == "lockstep":
+                # a lockstep run is then no longer reproducible: say so
+                self.log.warning("tick %d: not every state of this tick arrived", clock.tick)
             return clock
 
     def _observation(self, clock: msg.ClockTick) -> Observation:
