@@ -189,7 +189,8 @@ class SimService:
         with self._cv:
             self._estop = m if m.engaged else None
             self._cv.notify_all()
-        self.log.warning(
+        self.log.log(
+            logging.WARNING if m.engaged else logging.INFO,  # every mission starts with a release
             "emergency stop %s by %s: %s",
             "engaged" if m.engaged else "released",
             m.source,
