@@ -13,8 +13,8 @@ the cars' commands. Two modes:
 
 An emergency stop, or the coordinator's liveliness token going away, zeroes every command until
 a reset or a release; in lockstep the sim then keeps stepping on its own until every car has
-stopped. Resets and statistics are served as queries (``carpush/<fleet>/sim/reset``,
-``.../sim/stats``).
+stopped (for at most ``ESTOP_SETTLE_S`` of sim time). Resets and statistics are served as
+queries (``carpush/<fleet>/sim/reset``, ``.../sim/stats``).
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from carpush_common.mission import initial_car_poses
 from services import transport
 
 STOPPED_SPEED = 0.02  # m/s: below this every car counts as stopped after an emergency stop
+ESTOP_SETTLE_S = 10.0  # s of sim time a lockstep sim steps on its own after a stop, at most
 
 
 @dataclass
@@ -406,19 +407,31 @@ class SimService:
 
     def _run_lockstep(self, stop: transport.StopFlag) -> None:
         republish = time.monotonic() + 0.2
+        estop_since: float | None = None  # sim time the current stop was first seen
+        gave_up = False  # the cars did not come to rest within ESTOP_SETTLE_S of the stop
         while not stop:
             self._serve_queries()
             with self._cv:
                 estopped = self._estop is not None
                 acked = self._ack_tick >= self.tick
             if estopped:
-                if not self._all_stopped():
+                if estop_since is None:
+                    estop_since = self.sim.time
+                moving = not self._all_stopped()
+                if moving and self.sim.time - estop_since < ESTOP_SETTLE_S:
                     self.step(np.zeros((self.n, 2)))
                     continue
-            elif acked:
-                self._wait_commands()
-                self.step(self._commands(require_tick=self.tick))
-                continue
+                if moving and not gave_up:
+                    gave_up = True
+                    self.log.warning(
+                        "cars still moving %.0f s after the stop: no more steps", ESTOP_SETTLE_S
+                    )
+            else:
+                estop_since, gave_up = None, False
+                if acked:
+                    self._wait_commands()
+                    self.step(self._commands(require_tick=self.tick))
+                    continue
             # idle: nobody runs a mission; re-announce the tick for late joiners
             if time.monotonic() >= republish:
                 self.publish()
