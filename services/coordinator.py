@@ -300,6 +300,12 @@ class CoordinatorService:
             return
         with self._cv:
             self._lost.clear()
+        # a token lost while planning: cleared above, so look again (later losses land in _lost)
+        missing = sorted(set(need) - self.watch.alive())
+        if missing:
+            self.mission = None
+            self._refuse(q, req.mission, f"missing services: {', '.join(missing)}")
+            return
         self.log.info(
             "mission %s accepted: %d segments, %.2f m, planned in %.3f s, feedback %s",
             req.mission,
