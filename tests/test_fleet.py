@@ -185,24 +185,31 @@ def test_carpush_run_case1_succeeds_and_writes_result(tmp_path: Path) -> None:
     assert math.dist(object_poses[-1][:2], trial["final_object_pose"][:2]) < 0.02
 
 
-def test_ctrl_c_tears_the_fleet_down(tmp_path: Path) -> None:
-    out = tmp_path / "out"
+def _launch_until_pushing(out: Path, *extra: str) -> tuple[subprocess.Popen[str], str]:
+    """Start `carpush run` on case 1 in its own process group; return once a push has started."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.run", str(CASE1), "--out", str(out), "--trials", "3"],
+        [sys.executable, "-m", "services.run", str(CASE1), "--out", str(out), *extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
         cwd=ROOT,
         start_new_session=True,
     )
-    tag = f"run{proc.pid}j0"
+    assert proc.stdout is not None
+    deadline = time.monotonic() + 120
+    for line in proc.stdout:
+        if "pushing" in line:
+            break
+        if time.monotonic() > deadline:
+            os.killpg(proc.pid, signal.SIGKILL)
+            raise AssertionError("no push started")
+    return proc, f"run{proc.pid}j0"
+
+
+def test_ctrl_c_tears_the_fleet_down(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    proc, tag = _launch_until_pushing(out, "--trials", "3")
     try:
-        assert proc.stdout is not None
-        deadline = time.monotonic() + 120
-        for line in proc.stdout:
-            if "pushing" in line:
-                break
-            assert time.monotonic() < deadline, "no push started"
         assert len(_fleet_processes(tag)) == 4  # sim, two cars, coordinator
         os.killpg(proc.pid, signal.SIGINT)
         assert proc.wait(30) == 130
@@ -216,22 +223,8 @@ def test_ctrl_c_tears_the_fleet_down(tmp_path: Path) -> None:
 
 
 def test_a_launcher_killed_outright_leaves_no_fleet_behind(tmp_path: Path) -> None:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "services.run", str(CASE1), "--out", str(tmp_path / "out")],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        cwd=ROOT,
-        start_new_session=True,
-    )
-    tag = f"run{proc.pid}j0"
+    proc, tag = _launch_until_pushing(tmp_path / "out")
     try:
-        assert proc.stdout is not None
-        deadline = time.monotonic() + 120
-        for line in proc.stdout:
-            if "pushing" in line:
-                break
-            assert time.monotonic() < deadline, "no push started"
         assert len(_fleet_processes(tag)) == 4
         proc.kill()  # SIGKILL: no teardown by the launcher; its services watch their parent
         proc.wait(10)
