@@ -70,7 +70,8 @@ class McapRecorder:
         self._channels: dict[tuple[str, str], int] = {}
         self._queue: queue.SimpleQueue[tuple[str, str, bytes, int] | None] = queue.SimpleQueue()
         self._sequence = 0
-        self.counts = {"messages": 0, "undecodable": 0}
+        self.counts = {"messages": 0, "undecodable": 0, "write_errors": 0}
+        self.failed: str | None = None  # the last write error, if any
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
         self._closed = False
         self._thread.start()
@@ -99,7 +100,19 @@ class McapRecorder:
     def _drain(self) -> None:
         while (item := self._queue.get()) is not None:
             topic, encoding, data, t_ns = item
-            self._write(topic, encoding, data, t_ns)
+            try:
+                self._write(topic, encoding, data, t_ns)
+            except OSError as err:
+                # A full disk must not stop the fleet: count what could not be written, say so once.
+                self.counts["write_errors"] += 1
+                self.failed = str(err)
+                if self.counts["write_errors"] == 1:
+                    log.error(
+                        "cannot write %s: %s; later messages are counted, not written",
+                        self.path,
+                        err,
+                    )
+                continue
             if self._decoded and encoding == "msgpack":
                 try:
                     self._write(topic + JSON_SUFFIX, "json", message_json(data), t_ns)
@@ -112,8 +125,14 @@ class McapRecorder:
         self._closed = True
         self._queue.put(None)
         self._thread.join()
-        self._writer.finish()
-        self._stream.close()
+        try:
+            self._writer.finish()
+        except OSError as err:
+            self.failed = str(err)
+            log.error("cannot finish %s: %s", self.path, err)
+        finally:
+            with contextlib.suppress(OSError):  # the error was logged; the descriptor closes anyway
+                self._stream.close()
 
     def __enter__(self) -> McapRecorder:
         return self

@@ -139,3 +139,17 @@ def test_replay_info_lists_channels(tmp_path: Path) -> None:
     )
     assert bad_fleet.returncode == 2, bad_fleet.stderr
     assert "fleet name 'no such'" in bad_fleet.stderr and "Traceback" not in bad_fleet.stderr
+
+
+def test_a_full_disk_is_counted_not_fatal() -> None:
+    from services.recorder import McapRecorder
+
+    # /dev/full accepts the open and fails every flushed write with ENOSPC, like a full disk.
+    rec = McapRecorder(Path("/dev/full"), {"fleet": "x"})
+    for i in range(3000):  # 3 MB: more than one MCAP chunk, so writes fail mid-recording
+        rec.put("carpush/x/clock", "msgpack", bytes(1000) + i.to_bytes(4, "little"))
+    rec.close()
+    rec.close()  # safe twice
+    assert rec.failed is not None and "No space left" in rec.failed
+    assert rec.counts["write_errors"] > 0
+    assert rec.counts["messages"] + rec.counts["write_errors"] == 3000
