@@ -15,8 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from carpush_common import kinematics
 from carpush_common.errors import CarpushError
 from carpush_common.geometry import FloatArray, Pose, wrap_angle
+from carpush_common.kinematics import mod2pi
 
 WORDS = ("LSL", "RSR", "LSR", "RSL", "RLR", "LRL")
 _TWO_PI = 2.0 * math.pi
@@ -26,14 +28,6 @@ _ENDPOINT_TOL = 1e-6
 _ROUND = 1e-10
 _DEGENERATE = 1e-20
 _CURVATURE = {"L": 1.0, "R": -1.0, "S": 0.0}  # times 1 / radius
-
-
-def _mod2pi(a: float) -> float:
-    r = math.fmod(a, _TWO_PI)
-    if r < 0.0:
-        r += _TWO_PI
-    # fmod can return 2*pi - eps for tiny negative inputs: treat it as zero turning
-    return 0.0 if r > _TWO_PI - 1e-12 else r
 
 
 @dataclass(frozen=True)
@@ -131,16 +125,7 @@ def _pose_tuple(a: FloatArray) -> Pose:
 
 def advance(pose: Sequence[float], curvature: float, s: float) -> Pose:
     """Pose after moving ``s`` m forward from ``pose`` along a path of signed ``curvature`` (1/m)."""
-    x, y, th = pose[0], pose[1], pose[2]
-    dth = curvature * s
-    if abs(dth) < 1e-12:
-        return (x + s * math.cos(th), y + s * math.sin(th), wrap_angle(th + dth))
-    r = 1.0 / curvature
-    return (
-        x + r * (math.sin(th + dth) - math.sin(th)),
-        y - r * (math.cos(th + dth) - math.cos(th)),
-        wrap_angle(th + dth),
-    )
+    return kinematics.advance(pose, curvature, s)
 
 
 def _clamp_zero(v: float) -> float:
@@ -168,41 +153,41 @@ def _normalised_words(
     if p2 >= 0.0:
         tmp = math.atan2(cb - ca, d + sa - sb)
         if p2 < _DEGENERATE:  # both left circles coincide: one arc, and tmp is atan2(0, 0)
-            out.append(("LSL", (_mod2pi(beta - alpha), 0.0, 0.0)))
+            out.append(("LSL", (mod2pi(beta - alpha), 0.0, 0.0)))
         else:
-            out.append(("LSL", (_mod2pi(tmp - alpha), math.sqrt(p2), _mod2pi(beta - tmp))))
+            out.append(("LSL", (mod2pi(tmp - alpha), math.sqrt(p2), mod2pi(beta - tmp))))
 
     p2 = _clamp_zero(2.0 + d * d - 2.0 * cab + 2.0 * d * (sb - sa))
     if p2 >= 0.0:
         tmp = math.atan2(ca - cb, d - sa + sb)
         if p2 < _DEGENERATE:
-            out.append(("RSR", (_mod2pi(alpha - beta), 0.0, 0.0)))
+            out.append(("RSR", (mod2pi(alpha - beta), 0.0, 0.0)))
         else:
-            out.append(("RSR", (_mod2pi(alpha - tmp), math.sqrt(p2), _mod2pi(tmp - beta))))
+            out.append(("RSR", (mod2pi(alpha - tmp), math.sqrt(p2), mod2pi(tmp - beta))))
 
     p2 = _clamp_zero(-2.0 + d * d + 2.0 * cab + 2.0 * d * (sa + sb))
     if p2 >= 0.0:
         p = math.sqrt(p2)
         tmp = math.atan2(-ca - cb, d + sa + sb) - math.atan2(-2.0, p)
-        out.append(("LSR", (_mod2pi(tmp - alpha), p, _mod2pi(tmp - beta))))
+        out.append(("LSR", (mod2pi(tmp - alpha), p, mod2pi(tmp - beta))))
 
     p2 = _clamp_zero(-2.0 + d * d + 2.0 * cab - 2.0 * d * (sa + sb))
     if p2 >= 0.0:
         p = math.sqrt(p2)
         tmp = math.atan2(ca + cb, d - sa - sb) - math.atan2(2.0, p)
-        out.append(("RSL", (_mod2pi(alpha - tmp), p, _mod2pi(beta - tmp))))
+        out.append(("RSL", (mod2pi(alpha - tmp), p, mod2pi(beta - tmp))))
 
     c = _clamp_unit((6.0 - d * d + 2.0 * cab + 2.0 * d * (sa - sb)) / 8.0)
     if abs(c) <= 1.0:
-        p = _mod2pi(_TWO_PI - math.acos(c))
-        t = _mod2pi(alpha - math.atan2(ca - cb, d - sa + sb) + p / 2.0)
-        out.append(("RLR", (t, p, _mod2pi(alpha - beta - t + p))))
+        p = mod2pi(_TWO_PI - math.acos(c))
+        t = mod2pi(alpha - math.atan2(ca - cb, d - sa + sb) + p / 2.0)
+        out.append(("RLR", (t, p, mod2pi(alpha - beta - t + p))))
 
     c = _clamp_unit((6.0 - d * d + 2.0 * cab + 2.0 * d * (sb - sa)) / 8.0)
     if abs(c) <= 1.0:
-        p = _mod2pi(_TWO_PI - math.acos(c))
-        t = _mod2pi(-alpha + math.atan2(-ca + cb, d + sa - sb) + p / 2.0)
-        out.append(("LRL", (t, p, _mod2pi(beta - alpha - t + p))))
+        p = mod2pi(_TWO_PI - math.acos(c))
+        t = mod2pi(-alpha + math.atan2(-ca + cb, d + sa - sb) + p / 2.0)
+        out.append(("LRL", (t, p, mod2pi(beta - alpha - t + p))))
     return out
 
 
@@ -213,7 +198,7 @@ def _words(
     dx, dy = float(goal[0]) - float(start[0]), float(goal[1]) - float(start[1])
     d = math.hypot(dx, dy) / radius
     phi = math.atan2(dy, dx) if d > 0.0 else 0.0
-    return _normalised_words(_mod2pi(float(start[2]) - phi), _mod2pi(float(goal[2]) - phi), d)
+    return _normalised_words(mod2pi(float(start[2]) - phi), mod2pi(float(goal[2]) - phi), d)
 
 
 def _check_inputs(start: Sequence[float], goal: Sequence[float], radius: float) -> None:

@@ -13,7 +13,9 @@ and a token query never matches data. Strings only: nothing here imports zenoh.
 | ``carpush/<fleet>/object/state`` | ObjectState | sim |
 | ``carpush/<fleet>/clock`` | ClockTick | sim |
 | ``carpush/<fleet>/clock/ack`` | TickAck | coordinator |
-| ``carpush/<fleet>/estop`` | EmergencyStop | anyone |
+| ``carpush/<fleet>/estop`` | EmergencyStop (engage) | coordinator, adapters, operator (``carpush estop``) |
+| ``carpush/<fleet>/estop/release`` | EmergencyStop release | coordinator only, when it starts a mission |
+| ``carpush/<fleet>/mission/heartbeat`` | MissionHeartbeat (names the live mission) | coordinator |
 | ``carpush/<fleet>/mission`` | MissionRequest (query) / MissionStatus (reply) | coordinator |
 | ``carpush/<fleet>/mission/status`` | MissionStatus | coordinator |
 | ``carpush/<fleet>/sim/reset`` | ResetRequest (query) / ClockTick of the new state, or Ack refusing (reply) | sim |
@@ -99,6 +101,16 @@ def clock_ack(fleet: str) -> str:
 
 def estop(fleet: str) -> str:
     return f"{fleet_root(fleet)}/estop"
+
+
+def estop_release(fleet: str) -> str:
+    """Releases of the latched emergency stop: only the coordinator publishes here."""
+    return f"{fleet_root(fleet)}/estop/release"
+
+
+def mission_heartbeat(fleet: str) -> str:
+    """The coordinator's heartbeat naming the live mission (the cars' mission lease)."""
+    return f"{fleet_root(fleet)}/mission/heartbeat"
 
 
 def mission(fleet: str) -> str:

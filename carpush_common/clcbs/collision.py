@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from carpush_common.geometry import FloatArray, Pose
+from carpush_common.kinematics import advance, advance_many
 
 MotionTuple = tuple[tuple[float, float, float], float, float]  # (start, curvature, length)
 
@@ -87,25 +88,15 @@ class Footprint:
 
 def motion_poses(motion: MotionTuple, taus: FloatArray) -> FloatArray:
     """Poses ``(n, 3)`` of a motion at fractions ``taus`` ``(n,)`` (heading not wrapped)."""
-    (x0, y0, th0), kappa, length = motion
+    start, kappa, length = motion
     s = np.asarray(taus, dtype=float) * length
-    half = 0.5 * kappa * s
-    # chord form: stable for any curvature, including tiny ones from reconstructed motions
-    chord = s * np.sinc(half / math.pi)
-    out = np.empty((s.shape[0], 3))
-    out[:, 0] = x0 + chord * np.cos(th0 + half)
-    out[:, 1] = y0 + chord * np.sin(th0 + half)
-    out[:, 2] = th0 + 2.0 * half
-    return out
+    return advance_many(np.asarray(start, dtype=float), kappa, s, wrap=False)
 
 
 def motion_pose(motion: MotionTuple, tau: float) -> Pose:
-    """Pose of a motion at fraction ``tau``."""
-    (x0, y0, th0), kappa, length = motion
-    s = tau * length
-    half = 0.5 * kappa * s
-    chord = s * (math.sin(half) / half if abs(half) > 1e-12 else 1.0)
-    return (x0 + chord * math.cos(th0 + half), y0 + chord * math.sin(th0 + half), th0 + 2.0 * half)
+    """Pose of a motion at fraction ``tau`` (heading not wrapped)."""
+    start, kappa, length = motion
+    return advance(start, kappa, tau * length, wrap=False)
 
 
 def motion_speed(fp: Footprint, motion: MotionTuple) -> float:

@@ -42,23 +42,12 @@ from carpush_common.clcbs.reeds_shepp import reeds_shepp_shortest
 from carpush_common.dubins import dubins_shortest
 from carpush_common.errors import ScenarioError
 from carpush_common.geometry import Pose, compose, wrap_angle
+from carpush_common.kinematics import advance
 
 _NO_DISCS = np.zeros((0, 3))
 _SAMPLES = 8  # samples per primitive for the vectorised first pass of the swept check
 CONTACT_TOLERANCE = 0.005  # m a bumper may press into a touchable box at the ends of a path
 MAX_GRID_CELLS = 20_000_000  # heuristic grid cells (160 MB of float64): bounds the memory
-
-
-def _advance(pose: Sequence[float], kappa: float, length: float) -> Pose:
-    x, y, th = pose[0], pose[1], pose[2]
-    if kappa == 0.0 or length == 0.0:
-        return (x + length * math.cos(th), y + length * math.sin(th), th)
-    th1 = th + kappa * length
-    return (
-        x + (math.sin(th1) - math.sin(th)) / kappa,
-        y - (math.cos(th1) - math.cos(th)) / kappa,
-        wrap_angle(th1),
-    )
 
 
 def split_motion(kappa: float, length: float, step: float) -> list[tuple[float, float]]:
@@ -133,7 +122,7 @@ class StaticMap:
             prims += [(k, -s), (0.0, -s), (-k, -s)]
         self.primitives: list[tuple[float, float]] = prims
         origin = (0.0, 0.0, 0.0)
-        self.deltas = [_advance(origin, kk, ll) for kk, ll in prims]
+        self.deltas = [advance(origin, kk, ll) for kk, ll in prims]
         taus = np.linspace(0.0, 1.0, _SAMPLES + 1)
         self._local = np.stack([motion_poses((origin, kk, ll), taus) for kk, ll in prims])
         self._v = np.array([abs(ll) * self.fp.speed_factor(kk) for kk, ll in prims])
@@ -480,7 +469,7 @@ class LowLevelPlanner:
         self.arrival = _straight(task.standoff_goal, task.goal, step) if task.standoff_goal else []
         pose = task.start
         for kk, ll in self.departure:
-            pose = _advance(pose, kk, ll)
+            pose = advance(pose, kk, ll)
         self.search_start = pose
         self.search_goal = task.standoff_goal if task.standoff_goal else task.goal
         self.grid = smap.holonomic(self.search_goal)
@@ -668,7 +657,7 @@ class LowLevelPlanner:
             if not dyn.free(m, t + 1):
                 return None
             c, d = self._cost(kk, ll, d)
-            pose = _advance(pose, kk, ll)
+            pose = advance(pose, kk, ll)
             t += 1
             g += c
             out.append((pose, t, g, (kk, ll), d))
@@ -706,7 +695,7 @@ class LowLevelPlanner:
                     steps = None
                     break
                 steps.append(st)  # type: ignore[union-attr]
-                q = _advance(q, st[0], st[1])
+                q = advance(q, st[0], st[1])
             if steps is None:
                 break
         self._shots[pose] = steps
@@ -747,7 +736,7 @@ class LowLevelPlanner:
         for kk, ll in steps:
             if not self.smap.motion_free((pose, kk, ll), contact):
                 return False
-            pose = _advance(pose, kk, ll)
+            pose = advance(pose, kk, ll)
         return True
 
     def _build(

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
+from carpush_common import kinematics
 from carpush_common.errors import CarpushError
 from carpush_common.geometry import Pose, relative, wrap_angle
 
@@ -26,23 +27,18 @@ _ENDPOINT_TOL = 1e-6
 _EPS = 1e-10
 
 
-def _mod2pi(a: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (a + _PI) % (2.0 * _PI) - _PI
-
-
 def _polar(x: float, y: float) -> tuple[float, float]:
     return math.hypot(x, y), math.atan2(y, x)
 
 
 def _tau_omega(u: float, v: float, xi: float, eta: float, phi: float) -> tuple[float, float]:
-    delta = _mod2pi(u - v)
+    delta = wrap_angle(u - v)
     a = math.sin(u) - math.sin(delta)
     b = math.cos(u) - math.cos(delta) - 1.0
     t1 = math.atan2(eta * a - xi * b, xi * a + eta * b)
     t2 = 2.0 * (math.cos(delta) - math.cos(v) - math.cos(u)) + 3.0
-    tau = _mod2pi(t1 + _PI) if t2 < 0 else _mod2pi(t1)
-    omega = _mod2pi(tau - u + v - phi)
+    tau = wrap_angle(t1 + _PI) if t2 < 0 else wrap_angle(t1)
+    omega = wrap_angle(tau - u + v - phi)
     return tau, omega
 
 
@@ -52,7 +48,7 @@ def _tau_omega(u: float, v: float, xi: float, eta: float, phi: float) -> tuple[f
 def _lsl(x: float, y: float, phi: float) -> tuple[float, ...] | None:
     u, t = _polar(x - math.sin(phi), y - 1.0 + math.cos(phi))
     if t >= -_EPS:
-        v = _mod2pi(phi - t)
+        v = wrap_angle(phi - t)
         if v >= -_EPS:
             return (t, u, v)
     return None
@@ -64,8 +60,8 @@ def _lsr(x: float, y: float, phi: float) -> tuple[float, ...] | None:
     if u1 >= 4.0:
         u = math.sqrt(u1 - 4.0)
         theta = math.atan2(2.0, u)
-        t = _mod2pi(t1 + theta)
-        v = _mod2pi(t - phi)
+        t = wrap_angle(t1 + theta)
+        v = wrap_angle(t - phi)
         if t >= -_EPS and v >= -_EPS:
             return (t, u, v)
     return None
@@ -75,8 +71,8 @@ def _lrl(x: float, y: float, phi: float) -> tuple[float, ...] | None:
     u1, theta = _polar(x - math.sin(phi), y - 1.0 + math.cos(phi))
     if u1 <= 4.0:
         u = -2.0 * math.asin(0.25 * u1)
-        t = _mod2pi(theta + 0.5 * u + _PI)
-        v = _mod2pi(phi - t + u)
+        t = wrap_angle(theta + 0.5 * u + _PI)
+        v = wrap_angle(phi - t + u)
         if t >= -_EPS and u <= _EPS:
             return (t, u, v)
     return None
@@ -111,8 +107,8 @@ def _lrsl(x: float, y: float, phi: float) -> tuple[float, ...] | None:
     if rho >= 2.0:
         r = math.sqrt(rho * rho - 4.0)
         u = 2.0 - r
-        t = _mod2pi(theta + math.atan2(r, -2.0))
-        v = _mod2pi(phi - _HALF_PI - t)
+        t = wrap_angle(theta + math.atan2(r, -2.0))
+        v = wrap_angle(phi - _HALF_PI - t)
         if t >= -_EPS and u <= _EPS and v <= _EPS:
             return (t, -_HALF_PI, u, v)
     return None
@@ -124,7 +120,7 @@ def _lrsr(x: float, y: float, phi: float) -> tuple[float, ...] | None:
     if rho >= 2.0:
         t = theta
         u = 2.0 - rho
-        v = _mod2pi(t + _HALF_PI - phi)
+        v = wrap_angle(t + _HALF_PI - phi)
         if t >= -_EPS and u <= _EPS and v <= _EPS:
             return (t, -_HALF_PI, u, v)
     return None
@@ -136,8 +132,8 @@ def _lrslr(x: float, y: float, phi: float) -> tuple[float, ...] | None:
     if rho >= 2.0:
         u = 4.0 - math.sqrt(rho * rho - 4.0)
         if u <= _EPS:
-            t = _mod2pi(math.atan2((4.0 - u) * xi - 2.0 * eta, -2.0 * xi + (u - 4.0) * eta))
-            v = _mod2pi(t - phi)
+            t = wrap_angle(math.atan2((4.0 - u) * xi - 2.0 * eta, -2.0 * xi + (u - 4.0) * eta))
+            v = wrap_angle(t - phi)
             if t >= -_EPS and v >= -_EPS:
                 return (t, -_HALF_PI, u, -_HALF_PI, v)
     return None
@@ -199,16 +195,7 @@ def _candidates(x: float, y: float, phi: float) -> list[list[Piece]]:
 
 def advance(pose: Sequence[float], steer: int, length: float, radius: float) -> Pose:
     """Pose after driving signed arc ``length`` (m) from ``pose`` with ``steer`` (+1, 0, -1)."""
-    x, y, th = pose[0], pose[1], pose[2]
-    if steer == 0:
-        return (x + length * math.cos(th), y + length * math.sin(th), wrap_angle(th))
-    dth = steer * length / radius
-    r = steer * radius
-    return (
-        x + r * (math.sin(th + dth) - math.sin(th)),
-        y - r * (math.cos(th + dth) - math.cos(th)),
-        wrap_angle(th + dth),
-    )
+    return kinematics.advance(pose, steer / radius, length)
 
 
 def path_end(start: Sequence[float], pieces: Sequence[Piece], radius: float) -> Pose:
