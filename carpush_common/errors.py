@@ -53,3 +53,8 @@ class SimulationError(CarpushError):
 
 class ControlError(CarpushError):
     """A controller was given something unusable (malformed reference, non-finite state, no reference)."""
+
+
+class MembershipError(CarpushError):
+    """A sample or query does not prove it comes from a declared member of the fleet allowed to
+    send it (no seal, a bad one, a replay, an undeclared role, or a role that may not send there)."""

@@ -212,6 +212,12 @@ class Message:
         unknown = sorted(set(body) - names)
         if unknown:
             raise DecodeError(f"{cls.TAG}: unknown field {unknown[0]!r}")
+        # a field added later with a scalar default may be absent (older senders, recordings)
+        for f in fields(cls):  # type: ignore[arg-type]
+            if f.name not in body and (
+                f.default is None or isinstance(f.default, bool | int | float | str)
+            ):
+                body[f.name] = f.default
         missing = sorted(names - set(body))
         if missing:
             raise DecodeError(f"{cls.TAG}: missing field {missing[0]!r}")
@@ -464,7 +470,11 @@ class CarStatus(Message):
 
     ``state``: one of :data:`CAR_STATES`. ``ref_id``: the reference it tracks (-1 none).
     ``tracking_error_m``: distance (m) from its reference pose at the last tick.
-    ``decode_errors``: malformed samples dropped so far.
+    ``decode_errors``: malformed samples dropped so far. ``strangers``: samples from outside the
+    fleet's declared members ignored so far (docs/safety.md, membership).
+
+    Published every ``SafetyParams.member_period`` (0.05 s) from the controller's main loop: it is
+    also the car's heartbeat, by which the coordinator tells a hung controller from a live one.
     """
 
     TAG: ClassVar[str] = "car_status"
@@ -475,6 +485,7 @@ class CarStatus(Message):
     tracking_error_m: float
     decode_errors: int
     commands: int
+    strangers: int = 0
 
     @classmethod
     def _from_wire(cls, m: Mapping[str, Any]) -> CarStatus:
@@ -487,6 +498,7 @@ class CarStatus(Message):
             tracking_error_m=_float(g, "tracking_error_m", m["tracking_error_m"], 0.0, 1e5),
             decode_errors=_int(g, "decode_errors", m["decode_errors"], 0, MAX_TICK),
             commands=_int(g, "commands", m["commands"], 0, MAX_TICK),
+            strangers=_int(g, "strangers", m["strangers"], 0, MAX_TICK),
         )
 
 
@@ -529,7 +541,11 @@ class MissionStatus(Message):
     ``object_pose``: last measured object pose (m, m, rad). ``planned_path``: (K, 3) object poses
     of the current plan, sent when the plan is new or replanned, else empty.
     ``decode_errors``: malformed samples the coordinator dropped so far. ``replans``: feedback
-    replans so far.
+    replans so far. ``strangers``: samples, tokens and queries from outside the fleet's declared
+    members the coordinator ignored so far.
+
+    A finished mission's status is re-published every ``SafetyParams.status_repeat`` s until the
+    next mission starts, and the latest is the reply to a query on ``mission/status``.
     """
 
     TAG: ClassVar[str] = "mission_status"
@@ -544,6 +560,7 @@ class MissionStatus(Message):
     planned_path: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
     decode_errors: int = 0
     replans: int = 0
+    strangers: int = 0
 
     def __post_init__(self) -> None:
         path = np.asarray(self.planned_path, dtype=float).reshape(-1, 3)
@@ -575,6 +592,7 @@ class MissionStatus(Message):
             planned_path=path,
             decode_errors=_int(g, "decode_errors", m["decode_errors"], 0, MAX_TICK),
             replans=_int(g, "replans", m["replans"], 0, MAX_TICK),
+            strangers=_int(g, "strangers", m["strangers"], 0, MAX_TICK),
         )
 
     def __eq__(self, other: object) -> bool:
@@ -642,9 +660,14 @@ class TickAck(Message):
 
 @dataclass(frozen=True)
 class EmergencyStop(Message):
-    """Stop every car now (any service -> all). ``engaged`` False releases a previous stop.
+    """Stop every car now, latched until released (docs/safety.md).
 
-    ``source``: the service that sent it; ``reason``: why; ``t``: sim time (s) it was decided.
+    On ``estop`` (anyone, ``engaged`` true) it engages the latch of every simulator, adapter and
+    controller; on ``estop/release`` (the coordinator only, ``engaged`` false, as it starts a new
+    mission) it releases them. ``source``: the service that sent it; ``reason``: why; ``t``: sim
+    time (s) it was decided. ``lease``: the mission lease it is about (an engage: the lease that
+    failed or lapsed, 0 for the whole fleet whatever runs; a release: the new mission's lease).
+    An engage about a lease that has already ended where it arrives is stale and ignored.
     """
 
     TAG: ClassVar[str] = "emergency_stop"
@@ -652,6 +675,7 @@ class EmergencyStop(Message):
     reason: str
     t: float
     engaged: bool = True
+    lease: int = 0
 
     @classmethod
     def _from_wire(cls, m: Mapping[str, Any]) -> EmergencyStop:
@@ -661,6 +685,36 @@ class EmergencyStop(Message):
             reason=_text(g, "reason", m["reason"]),
             t=_float(g, "t", m["t"], 0.0, MAX_TIME),
             engaged=_bool(g, "engaged", m["engaged"]),
+            lease=_int(g, "lease", m["lease"], 0, MAX_TICK),
+        )
+
+
+@dataclass(frozen=True)
+class MissionHeartbeat(Message):
+    """The coordinator's mission lease (coordinator -> all, every ``SafetyParams.heartbeat_period``
+    s, 20 Hz, while ``mission`` runs).
+
+    ``lease``: the id the coordinator gave this run of the mission (ids only grow, so an old
+    lease is never mistaken for a new one; > 0). ``seq``: heartbeats of this lease so far.
+    ``live``: false in the few heartbeats that end the lease cleanly when the mission finishes.
+    A car, adapter or simulator drives only while it holds a live lease: without a heartbeat
+    for ``SafetyParams.lease_timeout`` s the lease lapses there, for good.
+    """
+
+    TAG: ClassVar[str] = "mission_heartbeat"
+    mission: str
+    lease: int
+    seq: int
+    live: bool = True
+
+    @classmethod
+    def _from_wire(cls, m: Mapping[str, Any]) -> MissionHeartbeat:
+        g = cls.TAG
+        return cls(
+            mission=_ident(g, "mission", m["mission"]),
+            lease=_int(g, "lease", m["lease"], 1, MAX_TICK),
+            seq=_int(g, "seq", m["seq"], 0, MAX_TICK),
+            live=_bool(g, "live", m["live"]),
         )
 
 
@@ -708,7 +762,8 @@ class SimStats(Message):
     the timeout; real time: at the deadline); ``stale_steps``: car-steps driven at zero speed by
     the watchdog; ``latency_*_ms``: state publication to command arrival (ms); ``overruns``: real-time
     periods that started late by more than one period; ``mu_ground``: the trial's object-floor
-    friction after noise; ``decode_errors``: malformed samples dropped since the sim started.
+    friction after noise; ``decode_errors``: malformed samples dropped since the sim started;
+    ``strangers``: samples and queries from outside the fleet's declared members ignored since then.
     """
 
     TAG: ClassVar[str] = "sim_stats"
@@ -725,6 +780,7 @@ class SimStats(Message):
     overruns: int
     mu_ground: float
     decode_errors: int = 0
+    strangers: int = 0
 
     @classmethod
     def _from_wire(cls, m: Mapping[str, Any]) -> SimStats:
@@ -743,6 +799,7 @@ class SimStats(Message):
             overruns=_int(g, "overruns", m["overruns"], 0, MAX_TICK),
             mu_ground=_float(g, "mu_ground", m["mu_ground"], 0.0, 100.0),
             decode_errors=_int(g, "decode_errors", m["decode_errors"], 0, MAX_TICK),
+            strangers=_int(g, "strangers", m["strangers"], 0, MAX_TICK),
         )
 
 
@@ -773,6 +830,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         ClockTick,
         TickAck,
         EmergencyStop,
+        MissionHeartbeat,
         ResetRequest,
         SimStats,
         Ack,

@@ -9,9 +9,14 @@ drive command to publish (:meth:`OnboardDriver.output`):
   below it becomes +/-min_speed, as the VESC driver would run it; the MPPI models the same snap);
 - zero speed (steering held) once that command is older than ``command_timeout`` (0.2 s, like the
   mux), or before any command arrived;
-- zeros, flagged for the mux's *safety* input, from an emergency stop until an explicit
-  :meth:`~OnboardDriver.release_estop` (or a restart); a command from before the release is never
-  driven again.
+- zero speed (steering held) without a live mission lease: the coordinator's heartbeat
+  (:meth:`~OnboardDriver.heartbeat`) at most ``SafetyParams.lease_timeout`` (0.2 s) old. A lease
+  that lapsed (or whose coordinator's liveliness token went away) is over for good: nothing
+  resumes until a new mission's lease, and a command from before that lease is never driven
+  (docs/safety.md);
+- zeros, flagged for the mux's *safety* input, from an emergency stop until the coordinator's
+  release for a new mission (:meth:`~OnboardDriver.release_estop`) or a restart; a command from
+  before the release is never driven again.
 
 It also turns the car's measured pose into the fleet's :class:`~carpush_common.messages.CarState`.
 The MuSHR pose topics (particle filter, motion capture) give ``base_link``; the fleet's car pose is
@@ -23,6 +28,7 @@ out-of-range inputs (commands, poses, speeds) are rejected and counted, never dr
 
 Times ``now`` are ``time.monotonic()`` seconds supplied by the caller, so the logic is testable
 without waiting. Thread-safe: the adapter calls it from transport, ROS and timer threads.
+Python 3.8 compatible (the adapter runs on the car's ROS 1 Noetic Python).
 """
 
 from __future__ import annotations
@@ -36,15 +42,17 @@ from carpush_common import messages as msg
 from carpush_common.config import CarModel, OnboardParams
 from carpush_common.errors import DecodeError, ScenarioError
 from carpush_common.geometry import Pose, twist_between, wrap_angle
+from carpush_common.safety import DriveGate, Lapse, SafetyParams
 
-DRIVE_REASONS = ("command", "idle", "stale", "estop")
+DRIVE_REASONS = ("command", "idle", "stale", "no_mission", "estop")
 
 
 @dataclass(frozen=True)
 class DriveOutput:
     """One drive command for the car. ``speed`` m/s (rear axle, signed), ``steer`` rad (positive
     turns left). ``reason``: "command" (a fresh fleet command), "idle" (none received yet, or none
-    since a release), "stale" (older than the timeout) or "estop" (latched emergency stop).
+    since a release or the lease started), "stale" (older than the timeout), "no_mission" (no
+    live mission lease) or "estop" (latched emergency stop).
     ``safety``: publish it on the mux's safety input (outranks teleop and navigation)."""
 
     speed: float
@@ -67,8 +75,11 @@ class OnboardCounters:
     rejected_speeds: int = 0  # non-finite speed measurements
     outputs: int = 0  # drive commands handed out
     stale_outputs: int = 0  # ... of which zero speed because the command was stale
+    no_mission_outputs: int = 0  # ... of which zero speed for want of a live mission lease
     estop_outputs: int = 0  # ... of which zeros because of the emergency stop
     estops: int = 0  # emergency stops engaged
+    lapses: int = 0  # mission leases that lapsed here
+    stale_stops: int = 0  # e-stops and releases about a lease already over here (ignored)
 
 
 def yaw_of_quaternion(qx: float, qy: float, qz: float, qw: float) -> float:
@@ -116,17 +127,23 @@ def clamp_command(speed: float, steer: float, car: CarModel) -> tuple[float, flo
 
 
 class OnboardDriver:
-    """Watchdog, emergency-stop latch, limits and state conversion for one car (see the module
-    docstring). ``car``: the car's limits; ``params``: timeouts, rate and the rear-axle offset."""
+    """Watchdog, mission lease, emergency-stop latch, limits and state conversion for one car (see
+    the module docstring). ``car``: the car's limits; ``params``: timeouts, rate and the rear-axle
+    offset; ``safety``: the lease's periods."""
 
-    def __init__(self, car: CarModel, params: OnboardParams | None = None) -> None:
+    def __init__(
+        self,
+        car: CarModel,
+        params: OnboardParams | None = None,
+        safety: SafetyParams | None = None,
+    ) -> None:
         self.car = car
         self.params = params if params is not None else OnboardParams()
         self._lock = threading.Lock()
         self._cmd: tuple[float, float] | None = None  # clamped (speed, steer)
         self._cmd_at = -math.inf
-        self._estop = False
-        self._estop_reason = ""
+        self._gate = DriveGate(safety)
+        self._lapses: list[Lapse] = []  # lapses not yet taken by the adapter (to tell the fleet)
         self._steer = 0.0  # last steering handed out (rad): the servo's set-point
         self._speed_out = 0.0
         self._pose: Pose | None = None
@@ -148,12 +165,19 @@ class OnboardDriver:
     @property
     def estopped(self) -> bool:
         with self._lock:
-            return self._estop
+            return self._gate.stop is not None
 
     @property
     def estop_reason(self) -> str:
         with self._lock:
-            return self._estop_reason
+            stop = self._gate.stop
+            return stop.reason if stop is not None else ""
+
+    @property
+    def mission(self) -> str:
+        """The mission whose lease is live here ("" none)."""
+        with self._lock:
+            return self._gate.lease.mission
 
     # inputs
 
@@ -170,21 +194,53 @@ class OnboardDriver:
             self._c["commands"] += 1
         return True
 
-    def engage_estop(self, reason: str = "") -> None:
-        """Latch the emergency stop: zeros on the safety input until :meth:`release_estop`."""
+    def engage_estop(self, reason: str = "", lease: int = 0, now: float = 0.0) -> bool:
+        """Latch the emergency stop: zeros on the safety input until :meth:`release_estop`.
+        ``lease``: the lease it is about (0: the whole fleet); False (ignored, counted) when
+        that lease is already over here."""
         with self._lock:
-            if not self._estop:
+            verdict = self._gate.engage("fleet", reason, lease, now)
+            if verdict == "stale":
+                self._c["stale_stops"] += 1
+                return False
+            if verdict == "engaged":
                 self._c["estops"] += 1
-            self._estop = True
-            self._estop_reason = reason
             self._cmd = None
+            return True
 
-    def release_estop(self) -> None:
-        """Release the latch; the car stays at zero until a command newer than the release."""
+    def release_estop(self, lease: int, now: float = 0.0) -> bool:
+        """The coordinator's release for the new lease ``lease``; the car stays at zero until a
+        command newer than the release (and a live lease). False (counted) when stale."""
         with self._lock:
-            self._estop = False
-            self._estop_reason = ""
+            if not self._gate.release(lease, now):
+                self._c["stale_stops"] += 1
+                return False
             self._cmd = None
+            return True
+
+    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> str:
+        """The coordinator's mission heartbeat received at ``now``: "started", "renewed",
+        "ended" or "stale" (a lease already over here; the adapter re-asserts its lapse)."""
+        with self._lock:
+            verdict = self._gate.heartbeat(mission, lease, live, now)
+            if verdict in ("started", "ended"):
+                self._cmd = None  # a command from before the lease is never driven
+            return verdict
+
+    def coordinator_lost(self, now: float) -> None:
+        """The coordinator's liveliness token went away: the lease lapses at once."""
+        with self._lock:
+            lapse = self._gate.lease.lapse_now()
+            if lapse is not None:
+                self._c["lapses"] += 1
+                self._lapses.append(lapse)
+                self._cmd = None
+
+    def take_lapses(self) -> list[Lapse]:
+        """Leases that lapsed since the last call (the adapter tells the fleet about each)."""
+        with self._lock:
+            out, self._lapses = self._lapses, []
+            return out
 
     def pose(self, position: Sequence[float], orientation: Sequence[float], now: float) -> bool:
         """A ``base_link`` pose measurement (ROS Pose fields) at ``now``; False if rejected."""
@@ -214,12 +270,21 @@ class OnboardDriver:
     # outputs
 
     def output(self, now: float) -> DriveOutput:
-        """The drive command to publish at ``now`` (call every :attr:`period` s)."""
+        """The drive command to publish at ``now`` (call every :attr:`period` s). It also checks
+        the mission lease: a lapse found here is kept for :meth:`take_lapses`."""
         with self._lock:
             self._c["outputs"] += 1
-            if self._estop:
+            lapse = self._gate.check(now)
+            if lapse is not None:
+                self._c["lapses"] += 1
+                self._lapses.append(lapse)
+                self._cmd = None
+            if self._gate.stop is not None:
                 self._c["estop_outputs"] += 1
                 out = DriveOutput(0.0, 0.0, "estop")
+            elif not self._gate.lease.live:
+                self._c["no_mission_outputs"] += 1
+                out = DriveOutput(0.0, self._steer, "no_mission")
             elif self._cmd is None:
                 out = DriveOutput(0.0, self._steer, "idle")
             elif now - self._cmd_at > self.params.command_timeout:

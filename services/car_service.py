@@ -1,27 +1,30 @@
 """``carpush car --id N SCENARIO.toml``: one car's MPPI controller as a fleet service.
 
 Subscribes to every car's state (its own, and the others' for the formation term), its
-reference, the clock, the coordinator's tick acks and the emergency stop; publishes one command
-per tick and a status about twice a second.
+reference, the clock, the coordinator's tick acks, the mission heartbeat and the emergency stop
+and its release; publishes one command per tick and its status every 0.05 s (its heartbeat).
+The policy is :class:`carpush_common.car_agent.CarAgent`:
 
 - lockstep: it answers tick k after the coordinator's TickAck for k, with the reference the ack
   names (so a reference decided at tick k applies at tick k whatever the delivery order);
-- real time: it answers every clock tick with its latest reference.
+- real time: it answers every clock tick with the live mission's newest reference.
 
-Before its reference starts and once it has ended (plus ``--hold-after`` s) it commands zero
-speed (holding position); after an emergency stop it commands zero until released.
+It drives only while the mission's lease is live (docs/safety.md): without a heartbeat for
+0.2 s it commands zero, drops the mission's references and tells the fleet (an e-stop about
+that lease); nothing resumes until a new mission. Before its reference starts and once it has
+ended (plus ``--hold-after`` s) it commands zero speed (holding position); after an emergency
+stop it commands zero until the coordinator releases it for a new mission.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import math
 import queue
 import sys
 import threading
 import time
-import zlib
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -30,16 +33,26 @@ import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
+from carpush_common.car_agent import CarAgent, CarDecision
 from carpush_common.config import MppiParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError, ControlError
-from carpush_common.mission import sample_reference
+from carpush_common.membership import Members
+from carpush_common.safety import Lapse, LapseNotice, SafetyParams
 from services import transport
+from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
 
 STATE_WAIT = 0.5  # s of wall time to wait for this tick's own state or named reference
+REFERENCE_LANE_BYTES = 8 * msg.MAX_PAYLOAD_BYTES  # references queued before the agent takes them
 
 
 class CarService:
-    """The controller's zenoh shell; :meth:`run` is the main loop."""
+    """The controller's zenoh shell around a :class:`CarAgent`; :meth:`run` is the main loop.
+
+    Everything received is verified and decoded on the fleet link's worker thread; the main loop
+    answers ticks and, every ``SafetyParams.member_period`` s, checks the mission lease and
+    publishes the car's status (its heartbeat: the coordinator declares a car whose status stops
+    for ``lost_after`` s lost).
+    """
 
     def __init__(
         self,
@@ -50,6 +63,8 @@ class CarService:
         params: MppiParams,
         hold_after: float,
         log: logging.Logger,
+        secret: bytes | None = None,
+        safety: SafetyParams | None = None,
     ) -> None:
         from carpush_common.control import CarController
 
@@ -57,108 +72,184 @@ class CarService:
             raise CarpushError(
                 f"--id {car_id} is not a car of this scenario (0..{scenario.robots.count - 1})"
             )
-        self._controller_cls = CarController
         self.session = session
         self.fleet = fleet
         self.id = car_id
+        self.role = f"car/{car_id}"
         self.scenario = scenario
         self.car = scenario.robots.car
         self.params = params
-        self.hold_after = hold_after
+        self.safety = safety if safety is not None else SafetyParams()
         self.log = log
         self.drops = transport.DropCounter(log)
         self._cv = threading.Condition()
         self._states: dict[int, msg.CarState] = {}
-        # references of the newest mission by ref_id, and the one received last
-        self._refs: dict[int, msg.SegmentReference] = {}
-        self._refs_mission = ""
-        self._latest: msg.SegmentReference | None = None
-        self._estop = False
-        self._triggers: queue.Queue[tuple[str, int, tuple[int, ...], str]] = queue.Queue()
-        self._controller: Any = None
-        self._mission = ""
-        self._active_ref = -1
-        self._state_name = "idle"
+        self.agent = CarAgent(
+            car_id,
+            lambda seed: CarController(self.car, params, seed=seed),
+            params.dt,
+            hold_after,
+            self.safety,
+        )
+        self._notice = LapseNotice(self.safety)
+        self._triggers: queue.Queue[tuple[str, int, tuple[int, ...], str]] = queue.Queue(256)
+        self._decision = CarDecision(0.0, 0.0, "idle")
         self._commands = 0
-        self._tracking_error = 0.0
         self._last_tick = -1
         self._last_handled: tuple[str, int] = ("", -1)  # (mission, tick) answered last
-        self._t_last = 0.0
-        self._last_status = 0.0
-        self.compute_times: list[float] = []
-        self._pub_cmd = session.declare_publisher(
+        self._last_status = -1e9
+        self._last_status_tick = 0
+        self.compute_times: deque[float] = deque(maxlen=20_000)
+        members = Members(scenario.robots.count, drivers=True)
+        self.link = FleetLink(session, fleet, self.role, secret, members, log, self.drops)
+        self._pub_cmd = self.link.publisher(
             keys.car_cmd(fleet, car_id), congestion_control=zenoh.CongestionControl.BLOCK
         )
-        self._pub_status = session.declare_publisher(keys.car_status(fleet, car_id))
-        self._subs = [
-            session.declare_subscriber(keys.car_state_all(fleet), self._on_state),
-            session.declare_subscriber(keys.car_reference(fleet, car_id), self._on_reference),
-            session.declare_subscriber(keys.clock(fleet), self._on_clock),
-            session.declare_subscriber(keys.clock_ack(fleet), self._on_ack),
-            session.declare_subscriber(keys.estop(fleet), self._on_estop),
-        ]
+        self._pub_status = self.link.publisher(keys.car_status(fleet, car_id))
+        self._pub_estop = self.link.publisher(
+            keys.estop(fleet), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        link = self.link
+        link.subscribe(keys.car_state_all(fleet), self._on_state, capacity=128)
+        link.subscribe(
+            keys.car_reference(fleet, car_id),
+            self._on_reference,
+            capacity=16,
+            max_bytes=REFERENCE_LANE_BYTES,
+        )
+        link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
+        link.subscribe(keys.clock_ack(fleet), self._on_ack, capacity=64)
+        link.subscribe(keys.mission_heartbeat(fleet), self._on_heartbeat, capacity=64)
+        link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
+        link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
+        link.start()
         self._token = session.liveliness().declare_token(keys.alive_car(fleet, car_id))
 
     # ---------------------------------------------------------------------------------------
-    # callbacks (zenoh threads)
+    # handlers (the fleet link's worker thread)
 
-    def _on_state(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.CarState, sample)
+    def _on_state(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.CarState, rx.key, rx.payload)
         if m is None:
             return
-        car = keys.car_id_of(self.fleet, str(sample.key_expr))
-        if car != m.car:
-            self.drops.drop(str(sample.key_expr), f"car id {m.car} does not match the key")
+        car = keys.car_id_of(self.fleet, rx.key)
+        if car != m.car or m.car >= self.scenario.robots.count:
+            self.drops.drop(rx.key, f"car id {m.car} does not match the key")
             return
         with self._cv:
             self._states[m.car] = m
             self._cv.notify_all()
 
-    def _on_reference(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.SegmentReference, sample)
+    def _on_reference(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.SegmentReference, rx.key, rx.payload)
         if m is None:
             return
         if m.car != self.id:
-            self.drops.drop(str(sample.key_expr), f"reference for car {m.car} on car {self.id}")
+            self.drops.drop(rx.key, f"reference for car {m.car} on car {self.id}")
             return
         with self._cv:
-            if m.mission != self._refs_mission:
-                self._refs.clear()
-                self._refs_mission = m.mission
-            self._refs[m.ref_id] = m
-            for old in [r for r in self._refs if r < m.ref_id - 8]:
-                del self._refs[old]
-            self._latest = m
+            verdict = self.agent.reference(m)
             self._cv.notify_all()
+        if verdict in ("not_live", "too_old"):
+            self.drops.drop(rx.key, f"reference {m.ref_id} of mission {m.mission}: {verdict}")
 
-    def _on_clock(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.ClockTick, sample)
+    def _on_clock(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.ClockTick, rx.key, rx.payload)
         if m is not None and m.mode == "realtime":
-            self._triggers.put(("realtime", m.tick, (), ""))
+            self._trigger(("realtime", m.tick, (), ""))
 
-    def _on_ack(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.TickAck, sample)
+    def _on_ack(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.TickAck, rx.key, rx.payload)
         if m is not None:
-            self._triggers.put(("lockstep", m.tick, m.ref_ids, m.mission))
+            self._trigger(("lockstep", m.tick, m.ref_ids, m.mission))
 
-    def _on_estop(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.EmergencyStop, sample)
+    def _trigger(self, item: tuple[str, int, tuple[int, ...], str]) -> None:
+        try:
+            self._triggers.put_nowait(item)
+        except queue.Full:
+            self.drops.drop(keys.clock(self.fleet), "more ticks queued than the car can answer")
+
+    def _on_heartbeat(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.MissionHeartbeat, rx.key, rx.payload)
         if m is None:
             return
         with self._cv:
-            self._estop = m.engaged
-        if m.engaged:
+            verdict = self.agent.heartbeat(m.mission, m.lease, m.live, rx.at)
+            again = self._notice.stale_heartbeat(m.lease, rx.at) if verdict == "stale" else None
+            self._cv.notify_all()
+        if verdict == "started":
+            self.log.info("mission %s (lease %d) is live", m.mission, m.lease)
+        elif verdict == "ended":
+            self.log.info("mission %s (lease %d) ended", m.mission, m.lease)
+        if again is not None:
+            self._report_lapse(again)
+
+    def _on_estop(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        if m is None:
+            return
+        if not m.engaged:
+            self.drops.drop(rx.key, "a release on the engage key (releases go on estop/release)")
+            return
+        with self._cv:
+            verdict = self.agent.engage(m.source, m.reason, m.lease, rx.at)
+        if verdict == "engaged":
             # answer at once: the sim zeroes commands too, this makes the car's own view agree
             tick = max(self._last_tick, 0)
             self._pub_cmd.put(msg.CarCommand(car=self.id, tick=tick, speed=0.0, steer=0.0).encode())
             self.log.warning("emergency stop from %s: %s", m.source, m.reason)
 
+    def _on_release(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        if m is None:
+            return
+        if m.engaged:
+            self.drops.drop(rx.key, "an engage on the release key")
+            return
+        with self._cv:
+            was = self.agent.gate.stop is not None
+            released = self.agent.release(m.lease, rx.at)
+        if released and was:
+            self.log.info("emergency stop released for lease %d", m.lease)
+
     # ---------------------------------------------------------------------------------------
-    # the tick
+    # the lease, the heartbeat
+
+    def _report_lapse(self, lapse: Lapse) -> None:
+        self.log.warning("%s: commanding zero, references dropped", lapse.describe())
+        self._pub_estop.put(
+            msg.EmergencyStop(
+                source=self.role, reason=msg.clean_text(lapse.describe()), t=0.0, lease=lapse.lease
+            ).encode()
+        )
+
+    def beat(self) -> None:
+        """Check the lease and publish the status when due (at least every member period)."""
+        now = time.monotonic()
+        with self._cv:
+            lapse = self.agent.check(now)
+            if lapse is not None:
+                self._notice.lapsed(lapse, now)
+        if lapse is not None:
+            self._report_lapse(lapse)
+        if now - self._last_status >= self.safety.member_period:
+            self._last_status = now
+            self._publish_status()
 
     def _wait_for(self, predicate: Any, timeout: float) -> bool:
-        with self._cv:
-            return bool(self._cv.wait_for(predicate, timeout))
+        """Wait for ``predicate`` (under the lock) at most ``timeout`` s, beating meanwhile."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._cv:
+                left = deadline - time.monotonic()
+                if self._cv.wait_for(predicate, min(max(left, 0.0), self.safety.member_period)):
+                    return True
+            if left <= 0:
+                return False
+            self.beat()
+
+    # ---------------------------------------------------------------------------------------
+    # the tick
 
     def _states_ready(self, mode: str, tick: int) -> bool:
         """Lockstep: every car's state of ``tick`` (the formation term reads them all, which
@@ -180,113 +271,71 @@ class CarService:
             if own is None or (mode == "lockstep" and own.tick != tick):
                 self.log.warning("tick %d: states did not arrive; skipping", tick)
                 return
-        ref: msg.SegmentReference | None = None
-        if mode == "lockstep":
-            want = ref_ids[self.id] if self.id < len(ref_ids) else -1
-
-            def named() -> bool:
-                return self._refs_mission == mission and want in self._refs
-
-            if want >= 0 and not self._wait_for(named, STATE_WAIT):
-                self.log.warning("tick %d: reference %d did not arrive; holding", tick, want)
-                want = -1
+        lockstep = mode == "lockstep"
+        want = (ref_ids[self.id] if self.id < len(ref_ids) else -1) if lockstep else -1
+        if (
+            lockstep
+            and want >= 0
+            and not self._wait_for(lambda: self.agent.has(mission, want), STATE_WAIT)
+        ):
+            self.log.warning("tick %d: reference %d did not arrive; holding", tick, want)
+            want = -1
         with self._cv:
             state = self._states[self.id]
             others = {
                 i: s.pose for i, s in self._states.items() if i != self.id and s.tick == state.tick
             }
-            if mode == "lockstep":
-                ref = self._refs.get(want) if want >= 0 else None
-            else:
-                ref = self._latest
-            estop = self._estop
-        try:
-            speed, steer = self._control(state, ref, others, estop)
-        except ControlError as err:
-            # never die on a controller complaint: stop this car, start afresh next tick
-            self.log.error("tick %d: controller error, commanding zero: %s", tick, err)
-            self._mission = ""
-            speed, steer = 0.0, 0.0
+            try:
+                d = self.agent.decide(
+                    state.pose,
+                    state.speed,
+                    state.steer,
+                    state.t,
+                    others,
+                    mission if lockstep else None,
+                    want if lockstep else None,
+                )
+            except ControlError as err:
+                # never die on a controller complaint: stop this car, start afresh next tick
+                self.log.error("tick %d: controller error, commanding zero: %s", tick, err)
+                self.agent.fault()
+                d = CarDecision(0.0, 0.0, "idle")
+        self._decision = d
         compute = time.perf_counter() - t_start
         self.compute_times.append(compute)
         self._pub_cmd.put(
             msg.CarCommand(
-                car=self.id, tick=tick, speed=speed, steer=steer, compute_s=compute
+                car=self.id, tick=tick, speed=d.speed, steer=d.steer, compute_s=compute
             ).encode()
         )
         self._commands += 1
         self._last_tick = tick
+        self._last_status_tick = tick
         self._last_handled = (mission, tick)
-        self._publish_status(tick)
 
-    def _control(
-        self,
-        state: msg.CarState,
-        ref: msg.SegmentReference | None,
-        others: dict[int, tuple[float, float, float]],
-        estop: bool,
-    ) -> tuple[float, float]:
-        if estop:
-            self._state_name = "stopped"
-            return 0.0, 0.0
-        if ref is None:
-            self._state_name = "idle"
-            return 0.0, 0.0
-        if ref.mission != self._mission or state.t < self._t_last:
-            seed = zlib.crc32(f"{ref.mission}/{self.id}".encode())
-            self._controller = self._controller_cls(self.car, self.params, seed=seed)
-            self._mission = ref.mission
-            self._active_ref = -1
-        if ref.ref_id != self._active_ref:
-            from carpush_common.control import TimedReference
-
-            times, poses, speeds, curv = ref.times, ref.poses, ref.speeds, ref.curvatures
-            if len(times) == 1:
-                times = np.array([times[0], times[0] + 1e-3])
-                poses = np.repeat(poses, 2, axis=0)
-                speeds = np.zeros(2)
-                curv = np.zeros(2)
-            self._controller.set_reference(
-                TimedReference(times, poses, speeds, curv), ref.formation_offsets()
-            )
-            self._active_ref = ref.ref_id
-        t = state.t
-        self._t_last = t
-        target, _ = sample_reference(ref.times, ref.poses, ref.speeds, t)
-        self._tracking_error = float(np.hypot(target[0] - state.pose[0], target[1] - state.pose[1]))
-        if t < ref.times[0] - self.params.dt or t > ref.times[-1] + self.hold_after:
-            self._state_name = "holding"
-            return 0.0, 0.0
-        self._state_name = "tracking"
-        x = (*state.pose, state.speed, state.steer)
-        speed, steer = (float(v) for v in self._controller.command(x, t, others))
-        if not (math.isfinite(speed) and math.isfinite(steer)):
-            # the sim would drop the command as malformed and wait out its timeout every tick
-            raise ControlError(f"the controller returned a non-finite command ({speed}, {steer})")
-        return speed, steer
-
-    def _publish_status(self, tick: int) -> None:
-        now = time.monotonic()
-        if now - self._last_status < 0.5:
-            return
-        self._last_status = now
+    def _publish_status(self) -> None:
+        d = self._decision
         self._pub_status.put(
             msg.CarStatus(
                 car=self.id,
-                state=self._state_name,
-                ref_id=self._active_ref,
-                tick=max(tick, 0),
-                tracking_error_m=min(self._tracking_error, 1e5),
+                state=self.agent.state,
+                ref_id=d.ref_id,
+                tick=max(self._last_status_tick, 0),
+                tracking_error_m=min(d.tracking_error, 1e5),
                 decode_errors=self.drops.total,
                 commands=self._commands,
+                strangers=self.link.strangers.total,
             ).encode()
         )
 
     def run(self, stop: transport.StopFlag) -> None:
         print("READY", flush=True)
         while not stop:
+            self.beat()
             try:
-                mode, tick, ref_ids, mission = self._triggers.get(timeout=0.05)
+                mode, tick, ref_ids, mission = self._triggers.get(
+                    timeout=self.safety.member_period / 2
+                )
             except queue.Empty:
                 continue
             if mode == "realtime":
@@ -299,8 +348,7 @@ class CarService:
             self.handle(mode, tick, ref_ids, mission)
 
     def close(self) -> None:
-        for s in self._subs:
-            s.undeclare()
+        self.link.close()
         self._token.undeclare()
 
 
@@ -314,6 +362,7 @@ def main(argv: list[str] | None = None) -> int:
         "--hold-after", type=float, default=0.5, help="s after the reference ends: zero speed"
     )
     transport.add_transport_args(parser)
+    add_membership_args(parser)
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
     log = transport.setup_logging(f"car{args.id}", args.verbose)
@@ -328,6 +377,7 @@ def main(argv: list[str] | None = None) -> int:
             over["horizon"] = args.horizon
         params = MppiParams(**over)  # type: ignore[arg-type]
         cfg = transport.config_from_args(args)
+        secret = load_secret(args.fleet_secret_file)
     except CarpushError as err:
         log.error("%s", err)
         return 2
@@ -335,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     with zenoh.open(cfg) as session:
         try:
             service = CarService(
-                session, args.fleet, args.id, scenario, params, args.hold_after, log
+                session, args.fleet, args.id, scenario, params, args.hold_after, log, secret
             )
         except CarpushError as err:
             log.error("cannot start car %d: %s", args.id, err)
@@ -346,11 +396,14 @@ def main(argv: list[str] | None = None) -> int:
             ct = np.array(service.compute_times) * 1000.0
             if ct.size:
                 log.info(
-                    "%d commands, compute p50 %.2f ms p99 %.2f ms, dropped %d malformed",
-                    ct.size,
+                    "%d commands, compute p50 %.2f ms p99 %.2f ms (last %d), dropped %d malformed, "
+                    "ignored %d from strangers",
+                    service._commands,
                     float(np.percentile(ct, 50)),
                     float(np.percentile(ct, 99)),
+                    ct.size,
                     service.drops.total,
+                    service.link.strangers.total,
                 )
             service.close()
     return 0

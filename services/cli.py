@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "car": ("services.car_service", "main", "fleet service: one car's MPPI controller"),
     "coordinator": ("services.coordinator", "main", "fleet service: missions, plans, references"),
     "router": ("services.router", "main", "a Zenoh router for multi-machine fleets"),
+    "estop": ("services.estop_cmd", "main", "engage the fleet's emergency stop (operators)"),
     "mushr": (
         "services.mushr_adapter",
         "main",

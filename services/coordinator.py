@@ -7,9 +7,16 @@ the cars, push, reposition with CL-CBS when the contacts change, done or failed.
 references to the cars, publishes the mission status, and in lockstep acknowledges every tick
 (the simulator only steps after the ack).
 
-Refuses a mission unless the simulator and every car hold their liveliness tokens; a token that
-disappears mid-mission stops the whole fleet (emergency stop) and fails the mission. Malformed
-samples on any subscribed key are logged with their key, counted and dropped.
+Safety (docs/safety.md, pure rules in :mod:`carpush_common.safety`): while a mission runs a
+second thread sends its heartbeat (20 Hz, naming the mission's lease; every car, adapter and the
+simulator stops within 0.3 s of the last one), re-asserts the fleet's emergency stop every 0.2 s
+once it is engaged, and re-publishes a finished mission's status every 0.5 s (also the reply to
+a query on ``mission/status``). It refuses a mission unless the simulator and every car (and on
+a real fleet every adapter) hold their liveliness tokens and every car controller (adapter) is
+heard; a member whose token disappears or whose heartbeat (a car's status, an adapter's state)
+stops for 0.25 s stops the whole fleet at once (emergency stop) and fails the mission, with
+"link_lost" when every member went at once. Only the fleet's declared members count: anything
+else, and anything malformed, is logged with its key, counted and dropped.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import math
 import sys
 import threading
 import time
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -31,15 +39,21 @@ from carpush_common import messages as msg
 from carpush_common.config import Scenario, load_scenario
 from carpush_common.errors import CarpushError
 from carpush_common.geometry import FloatArray, Pose, wrap_angle
+from carpush_common.membership import Members
 from carpush_common.mission import Mission, MissionParams, Observation, RepositionFn
 from carpush_common.plan import Plan
+from carpush_common.safety import Due, MemberMonitor, MissionBeacon, SafetyParams
 from services import transport
+from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
 
 STATUS_EVERY = 0.5  # s of sim time between periodic status messages
 # the object's measured start within this of the scenario's start (m, rad): plan from the
 # scenario's start (the same plan for every trial, as in the paper); farther: from the measurement
 REPLAN_START_DISTANCE = 0.1
 REPLAN_START_HEADING = 0.2
+PLAN_CACHE = 16  # plans kept, by (start, goal)
+SAFETY_PERIOD = 0.01  # s between two rounds of the safety thread
+URGENT = zenoh.Priority.INTERACTIVE_HIGH  # heartbeats and stops overtake references
 
 
 def clcbs_path_to_reference(
@@ -97,6 +111,8 @@ class CoordinatorService:
         log: logging.Logger,
         clcbs_time_limit: float = 10.0,
         real_world: bool = False,
+        secret: bytes | None = None,
+        safety: SafetyParams | None = None,
     ) -> None:
         self.session = session
         self.fleet = fleet
@@ -105,88 +121,211 @@ class CoordinatorService:
         self.params = params
         self.feedback_default = feedback
         self.real_world = real_world
+        self.safety = safety if safety is not None else SafetyParams()
         self.log = log
         self.drops = transport.DropCounter(log)
         self._cv = threading.Condition()
         self._cars: dict[int, msg.CarState] = {}
         self._object: msg.ObjectState | None = None
         self._clock: msg.ClockTick | None = None
-        self._lost: list[str] = []
-        self._external_stop: msg.EmergencyStop | None = None
+        self._loss: str | None = None  # why the watched members failed the mission
+        self._external_stop: tuple[msg.EmergencyStop, bool] | None = None  # (stop, unverified)
         self.mission: Mission | None = None
         self._last_tick = -1
         self._last_status_t = -1e9
         self._last_state = ""
         self._planned_sent = False
+        self._last_status = b""  # the latest status published (the reply on mission/status)
         self.reposition = make_repositioner(scenario, clcbs_time_limit)
-        self._plans: dict[tuple[Pose, Pose], Plan] = {}
-        self.watch = transport.LivelinessWatch(session, fleet, self._on_liveliness)
+        self._plans: OrderedDict[tuple[Pose, Pose], Plan] = OrderedDict()
+        self.members = Members(self.n, drivers=real_world)
+        self.monitor = MemberMonitor(self.members.token_holders(), self.safety)
+        # lease ids above wall-clock milliseconds: a restarted coordinator's are above its own
+        self.beacon = MissionBeacon(int(time.time() * 1000) * 1000, self.safety)
+        self.link = FleetLink(session, fleet, "coordinator", secret, self.members, log, self.drops)
+        link = self.link
+        self.watch = transport.LivelinessWatch(
+            session, fleet, self._on_liveliness, self.members, link.strangers
+        )
+        block = zenoh.CongestionControl.BLOCK
         self._pub_ref = [
-            session.declare_publisher(
-                keys.car_reference(fleet, i), congestion_control=zenoh.CongestionControl.BLOCK
-            )
+            link.publisher(keys.car_reference(fleet, i), congestion_control=block)
             for i in range(self.n)
         ]
-        self._pub_ack = session.declare_publisher(
-            keys.clock_ack(fleet), congestion_control=zenoh.CongestionControl.BLOCK
+        self._pub_ack = link.publisher(keys.clock_ack(fleet), congestion_control=block)
+        self._pub_status = link.publisher(keys.mission_status(fleet))
+        self._pub_estop = link.publisher(
+            keys.estop(fleet), congestion_control=block, priority=URGENT
         )
-        self._pub_status = session.declare_publisher(keys.mission_status(fleet))
-        self._pub_estop = session.declare_publisher(
-            keys.estop(fleet), congestion_control=zenoh.CongestionControl.BLOCK
+        self._pub_release = link.publisher(
+            keys.estop_release(fleet), congestion_control=block, priority=URGENT
         )
-        self._subs = [
-            session.declare_subscriber(keys.car_state_all(fleet), self._on_car),
-            session.declare_subscriber(keys.object_state(fleet), self._on_object),
-            session.declare_subscriber(keys.clock(fleet), self._on_clock),
-            session.declare_subscriber(keys.estop(fleet), self._on_estop),
-        ]
+        self._pub_heartbeat = link.publisher(keys.mission_heartbeat(fleet), priority=URGENT)
+        link.subscribe(keys.car_state_all(fleet), self._on_car, capacity=32 * self.n)
+        link.subscribe(keys.object_state(fleet), self._on_object, capacity=32)
+        link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
+        link.subscribe(keys.car_status_all(fleet), self._on_car_status, capacity=32 * self.n)
+        link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
+        link.start()
         self._mission_q = session.declare_queryable(
             keys.mission(fleet), zenoh.handlers.FifoChannel(8)
         )
+        self._status_q = session.declare_queryable(
+            keys.mission_status(fleet), zenoh.handlers.FifoChannel(16)
+        )
         self._token = session.liveliness().declare_token(keys.alive_coordinator(fleet))
+        self._safety_stop = threading.Event()
+        self._safety_thread: threading.Thread | None = None
 
     # ---------------------------------------------------------------------------------------
-    # callbacks
+    # handlers (the fleet link's worker thread; liveliness on zenoh's)
 
     def _on_liveliness(self, service: str, alive: bool) -> None:
-        if alive or service == "coordinator":
+        if service == "coordinator":
             return
         with self._cv:
-            self._lost.append(service)
+            self.monitor.token(service, alive, time.monotonic())
             self._cv.notify_all()
 
-    def _on_car(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.CarState, sample)
+    def _on_car(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.CarState, rx.key, rx.payload)
         if m is None:
             return
-        if keys.car_id_of(self.fleet, str(sample.key_expr)) != m.car or m.car >= self.n:
-            self.drops.drop(str(sample.key_expr), f"car id {m.car} does not match the key")
+        if keys.car_id_of(self.fleet, rx.key) != m.car or m.car >= self.n:
+            self.drops.drop(rx.key, f"car id {m.car} does not match the key")
             return
         with self._cv:
             self._cars[m.car] = m
+            if self.real_world:
+                # an adapter's state is its heartbeat (unverified fleets: trust the key)
+                self.monitor.heard(rx.role or f"driver/{m.car}", rx.at)
             self._cv.notify_all()
 
-    def _on_object(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.ObjectState, sample)
+    def _on_object(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.ObjectState, rx.key, rx.payload)
         if m is not None:
             with self._cv:
                 self._object = m
                 self._cv.notify_all()
 
-    def _on_clock(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.ClockTick, sample)
+    def _on_clock(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.ClockTick, rx.key, rx.payload)
         if m is not None:
             with self._cv:
                 self._clock = m
+                if m.mode == "realtime":
+                    self.monitor.heard("sim", rx.at)  # a real-time clock ticks every period
                 self._cv.notify_all()
 
-    def _on_estop(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.EmergencyStop, sample)
-        if m is None or not m.engaged or m.source == "coordinator":
+    def _on_car_status(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.CarStatus, rx.key, rx.payload)
+        if m is None:
+            return
+        if keys.car_id_of(self.fleet, rx.key) != m.car or m.car >= self.n:
+            self.drops.drop(rx.key, f"car id {m.car} does not match the key")
             return
         with self._cv:
-            self._external_stop = m
-            self._cv.notify_all()
+            self.monitor.heard(f"car/{m.car}", rx.at)  # a controller's status is its heartbeat
+
+    def _on_estop(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        if m is None or not m.engaged:
+            return
+        if rx.role == "coordinator" or (
+            rx.role is None and not rx.stranger and m.source == "coordinator"
+        ):
+            return  # our own
+        with self._cv:
+            live = self.beacon.lease
+            if m.lease and m.lease != live:
+                stale = True
+            else:
+                stale = False
+                self._external_stop = (m, rx.stranger)
+                if not live:
+                    # no mission to fail: hold the fleet stopped until the next one
+                    self.beacon.engage(m.source, f"by {m.source}: {m.reason}", time.monotonic())
+                self._cv.notify_all()
+        if stale:
+            self.log.info(
+                "ignored an emergency stop from %s about lease %d, which is over: %s",
+                m.source,
+                m.lease,
+                m.reason,
+            )
+
+    # ---------------------------------------------------------------------------------------
+    # the safety thread: heartbeats, member losses, e-stop and status re-publication
+
+    def _publish_due(self, due: Due) -> None:
+        if due.kind == "beat" and due.beat is not None:
+            b = due.beat
+            self._pub_heartbeat.put(
+                msg.MissionHeartbeat(
+                    mission=b.mission, lease=b.lease, seq=b.seq, live=b.live
+                ).encode()
+            )
+        elif due.kind == "release":
+            self._pub_release.put(self._release_msg(due.lease).encode())
+        elif due.kind == "estop":
+            self._pub_estop.put(
+                msg.EmergencyStop(
+                    source="coordinator",
+                    reason=msg.clean_text(due.reason),
+                    t=self._clock.t if self._clock is not None else 0.0,
+                    lease=due.lease,
+                ).encode()
+            )
+        elif due.kind == "status" and self._last_status:
+            self._pub_status.put(self._last_status)
+
+    def _release_msg(self, lease: int) -> msg.EmergencyStop:
+        return msg.EmergencyStop(
+            source="coordinator",
+            reason=msg.clean_text(f"mission {self.beacon.mission} starts"),
+            t=0.0,
+            engaged=False,
+            lease=lease,
+        )
+
+    def safety_round(self) -> None:
+        """One round of the safety thread (every SAFETY_PERIOD s)."""
+        now = time.monotonic()
+        with self._cv:
+            losses = self.monitor.check(now) if self.monitor.watching else []
+            reason = self.monitor.reason(losses, now) if losses else ""
+            if reason and self._loss is None:
+                self._loss = reason
+                self.beacon.engage("coordinator", reason, now)
+                self._cv.notify_all()
+            dues = self.beacon.due(now)
+        if reason:
+            self.log.warning("stopping the fleet: %s", reason)
+        for due in dues:
+            self._publish_due(due)
+        key = keys.mission_status(self.fleet)
+        while (q := self._status_q.try_recv()) is not None:
+            _, verdict = self.link.verify_query(q, key)
+            if not verdict.ok:
+                self.link.refused(key, f"query: {verdict.reason}")
+                continue
+            self.link.reply(
+                q, key, self._last_status or self._status_msg("failed", "no mission yet").encode()
+            )
+
+    def _safety_loop(self) -> None:
+        while not self._safety_stop.wait(SAFETY_PERIOD):
+            try:
+                self.safety_round()
+            except zenoh.ZError as err:  # a closing session
+                self.log.debug("safety round: %s", err)
+
+    def start_safety(self) -> None:
+        if self._safety_thread is None:
+            self._safety_thread = threading.Thread(
+                target=self._safety_loop, name="safety", daemon=True
+            )
+            self._safety_thread.start()
 
     # ---------------------------------------------------------------------------------------
     # missions
@@ -210,6 +349,7 @@ class CoordinatorService:
                 t=t,
                 object_pose=pose,
                 decode_errors=self.drops.total,
+                strangers=self.link.strangers.total,
             )
         path = m.planned_path if not self._planned_sent else np.zeros((0, 3))
         return msg.MissionStatus(
@@ -224,12 +364,13 @@ class CoordinatorService:
             planned_path=path,
             decode_errors=self.drops.total,
             replans=m.replans,
+            strangers=self.link.strangers.total,
         )
 
     def _refuse(self, q: zenoh.Query, mission_id: str, reason: str) -> None:
         self.log.warning("mission %s refused: %s", mission_id, reason)
         st = dataclasses.replace(self._status_msg("failed", reason), mission=mission_id)
-        q.reply(keys.mission(self.fleet), st.encode())
+        self.link.reply(q, keys.mission(self.fleet), st.encode())
 
     def _serve_mission_queries(self) -> None:
         while True:
@@ -237,8 +378,12 @@ class CoordinatorService:
             if q is None:
                 return
             key = keys.mission(self.fleet)
+            payload, verdict = self.link.verify_query(q, key)
+            if not verdict.ok:
+                self.link.refused(key, f"mission request: {verdict.reason}")
+                self._refuse(q, "invalid", f"refused: {verdict.reason}")
+                continue
             try:
-                payload = b"" if q.payload is None else bytes(q.payload.to_bytes())
                 req = msg.MissionRequest.decode(payload)
             except CarpushError as err:
                 self.drops.drop(key, str(err))
@@ -246,18 +391,51 @@ class CoordinatorService:
                 continue
             self._start_mission(q, req)
 
+    def _required(self) -> tuple[list[str], list[str]]:
+        """The members a mission needs: by token, and (a subset) by heartbeat."""
+        cars = transport.car_services(self.n)
+        need = ["sim", *cars]
+        heard = list(cars)
+        if self.real_world:
+            drivers = transport.driver_services(self.n)
+            need += drivers
+            heard += drivers
+        with self._cv:
+            if self._clock is not None and self._clock.mode == "realtime":
+                heard.append("sim")
+        return need, heard
+
+    def _missing(self, need: list[str], heard: list[str]) -> str:
+        """Why a mission cannot start now ("" when it can)."""
+        with self._cv:
+            tokens = self.monitor.alive_tokens()
+            missing = self.monitor.missing(need, time.monotonic(), heard)
+        gone = [m for m in missing if m not in tokens]
+        silent = [m for m in missing if m in tokens]
+        parts = []
+        if gone:
+            parts.append(f"missing services: {', '.join(gone)}")
+        if silent:
+            parts.append(
+                f"no heartbeat within {self.safety.lost_after} s from: {', '.join(silent)}"
+            )
+        return "; ".join(parts)
+
+    def _publish_status(self, st: msg.MissionStatus) -> None:
+        data = st.encode()
+        self._last_status = data
+        self._pub_status.put(data)
+
     def _start_mission(self, q: zenoh.Query, req: msg.MissionRequest) -> None:
         from carpush_common.pipeline import make_plan
 
         if self.mission is not None and not self.mission.finished:
             self._refuse(q, req.mission, f"busy with mission {self.mission.mission_id}")
             return
-        need = ["sim", *transport.car_services(self.n)]
-        if self.real_world:
-            need += transport.driver_services(self.n)
-        missing = sorted(set(need) - self.watch.alive())
+        need, heard = self._required()
+        missing = self._missing(need, heard)
         if missing:
-            self._refuse(q, req.mission, f"missing services: {', '.join(missing)}")
+            self._refuse(q, req.mission, missing)
             return
         with self._cv:
             got = self._cv.wait_for(
@@ -291,6 +469,8 @@ class CoordinatorService:
             if plan is None:
                 plan = make_plan(scenario)
                 self._plans[(start, goal)] = plan
+                while len(self._plans) > PLAN_CACHE:
+                    self._plans.popitem(last=False)
             feedback = self.feedback_default if req.feedback is None else req.feedback
             self.mission = Mission(
                 req.mission, scenario, plan, self.reposition, self.params, feedback=feedback
@@ -298,13 +478,12 @@ class CoordinatorService:
         except CarpushError as err:
             self._refuse(q, req.mission, f"planning_failed: {err}")
             return
-        with self._cv:
-            self._lost.clear()
-        # a token lost while planning: cleared above, so look again (later losses land in _lost)
-        missing = sorted(set(need) - self.watch.alive())
+        # a member lost while planning: look again (later losses are the monitor's)
+        need, heard = self._required()
+        missing = self._missing(need, heard)
         if missing:
             self.mission = None
-            self._refuse(q, req.mission, f"missing services: {', '.join(missing)}")
+            self._refuse(q, req.mission, missing)
             return
         self.log.info(
             "mission %s accepted: %d segments, %.2f m, planned in %.3f s, feedback %s",
@@ -314,18 +493,21 @@ class CoordinatorService:
             time.perf_counter() - t0,
             feedback,
         )
-        # a new mission releases any earlier emergency stop (the sim also clears it on reset)
-        self._pub_estop.put(
-            msg.EmergencyStop(
-                source="coordinator", reason=f"mission {req.mission} starts", t=0.0, engaged=False
-            ).encode()
-        )
+        # the new mission's lease: the release of any earlier stop and the first heartbeat go
+        # out before the reply, its first reference and its first tick ack
+        now = time.monotonic()
         with self._cv:
+            lease, beat = self.beacon.start(req.mission, now)
+            self.monitor.watch(need, heard, now)
+            self._loss = None
             self._external_stop = None
+        self._pub_release.put(self._release_msg(lease).encode())
+        self._publish_due(Due("beat", beat))
+        self.log.info("mission %s has lease %d", req.mission, lease)
         self._planned_sent = False
         st = self._status_msg("accepted")
-        q.reply(keys.mission(self.fleet), st.encode())
-        self._pub_status.put(st.encode())
+        self.link.reply(q, keys.mission(self.fleet), st.encode())
+        self._publish_status(st)
         self._planned_sent = True
         self._last_state = ""
         self._last_status_t = -1e9
@@ -341,7 +523,8 @@ class CoordinatorService:
             self._cv.wait_for(
                 lambda: (
                     (self._clock is not None and self._clock.tick != self._last_tick)
-                    or bool(self._lost)
+                    or self._loss is not None
+                    or self._external_stop is not None
                 ),
                 timeout,
             )
@@ -380,46 +563,57 @@ class CoordinatorService:
         )
 
     def _handle_lost(self) -> None:
-        """Fail the mission on a lost liveliness token or someone else's emergency stop."""
+        """Fail the mission on a lost member or someone else's emergency stop."""
         with self._cv:
-            lost, self._lost = self._lost, []
+            loss, self._loss = self._loss, None
             stop, self._external_stop = self._external_stop, None
         m = self.mission
         if m is None or m.finished:
             return
-        if lost:
-            m.fail(
-                f"{lost[0].replace('/', '_')}_lost: {', '.join(lost)} liveliness token disappeared"
-            )
+        if loss:
+            m.fail(loss)
         elif stop is not None:
-            m.fail(f"emergency_stop: by {stop.source}: {stop.reason}")
+            e, unverified = stop
+            who = f"{e.source} (unverified)" if unverified else e.source
+            m.fail(f"emergency_stop: by {who}: {e.reason}")
 
     def _finish_if_needed(self) -> None:
         m = self.mission
         if m is None or not m.finished:
             return
+        now = time.monotonic()
         if m.estop_reason is not None:
+            with self._cv:
+                lease = self.beacon.lease
+                self.beacon.engage("coordinator", m.estop_reason, now)
             self._pub_estop.put(
                 msg.EmergencyStop(
                     source="coordinator",
                     reason=msg.clean_text(m.estop_reason),
                     t=self._clock.t if self._clock is not None else 0.0,
+                    lease=lease,
                 ).encode()
             )
             self.log.warning("emergency stop: %s", m.estop_reason)
         st = self._status_msg()
-        self._pub_status.put(st.encode())
+        with self._cv:
+            self.beacon.finish(now)
+            self.monitor.unwatch()
+        self._publish_status(st)
         self.log.info(
-            "mission %s %s%s (object at %.3f, %.3f, %.3f; %d malformed samples dropped)",
+            "mission %s %s%s (object at %.3f, %.3f, %.3f; %d malformed samples dropped, "
+            "%d from strangers ignored)",
             m.mission_id,
             m.state,
             f": {m.reason}" if m.reason else "",
             *st.object_pose,
             self.drops.total,
+            self.link.strangers.total,
         )
         self.mission = None
 
     def run(self, stop: transport.StopFlag) -> None:
+        self.start_safety()
         print("READY", flush=True)
         while not stop:
             self._serve_mission_queries()
@@ -474,12 +668,15 @@ class CoordinatorService:
                     self.log.info("mission %s: %s at t = %.2f s", m.mission_id, m.state, clock.t)
                 self._last_state = m.state
                 self._last_status_t = clock.t
-                self._pub_status.put(self._status_msg().encode())
+                self._publish_status(self._status_msg())
 
     def close(self) -> None:
-        for s in self._subs:
-            s.undeclare()
+        self._safety_stop.set()
+        if self._safety_thread is not None:
+            self._safety_thread.join(timeout=2.0)
+        self.link.close()
         self._mission_q.undeclare()
+        self._status_q.undeclare()
         self._token.undeclare()
         self.watch.close()
 
@@ -507,6 +704,7 @@ def main(argv: list[str] | None = None) -> int:
         help="real: also require every car's onboard adapter (carpush mushr) to be alive",
     )
     transport.add_transport_args(parser)
+    add_membership_args(parser)
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
     log = transport.setup_logging("coordinator", args.verbose)
@@ -517,6 +715,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.lead_time is not None:
             params = dataclasses.replace(params, lead_time=args.lead_time)
         cfg = transport.config_from_args(args)
+        secret = load_secret(args.fleet_secret_file)
     except CarpushError as err:
         log.error("%s", err)
         return 2
@@ -531,6 +730,7 @@ def main(argv: list[str] | None = None) -> int:
             log,
             args.clcbs_time_limit,
             real_world=args.world == "real",
+            secret=secret,
         )
         try:
             service.run(stop)

@@ -3,11 +3,13 @@
 It takes the sim's place for its car, so that ``carpush car --id N`` cannot tell a real car from a
 simulated one:
 
-- subscribes to the car's command key and to the fleet's emergency stop;
+- subscribes to the car's command key, the coordinator's mission heartbeat and the fleet's
+  emergency stop and its release (only the fleet's members count: docs/safety.md);
 - drives the car through its command mux every ``1 / --rate`` s (50 Hz; the mux times an input
   out after 0.2 s): the latest command, clamped to the car's limits, zero speed once it is older
-  than ``--command-timeout`` (0.2 s), and zeros on the mux's *safety* input (it outranks teleop
-  and navigation) from an emergency stop until the fleet releases it;
+  than ``--command-timeout`` (0.2 s) or without a live mission lease (a heartbeat at most 0.2 s
+  old; a lapse is over for good and told to the fleet), and zeros on the mux's *safety* input (it
+  outranks teleop and navigation) from an emergency stop until the coordinator releases it;
 - answers every fleet clock tick with the car's ``CarState`` at the sim's key: the pose topic's
   ``base_link`` pose moved to the rear axle (``--rear-axle-offset``, -0.158 m along the heading),
   the VESC odometry's speed, the steering last commanded; no state while the pose is stale;
@@ -44,8 +46,11 @@ from carpush_common import messages as msg
 from carpush_common.config import CarModel, MppiParams, OnboardParams, load_scenario
 from carpush_common.errors import CarpushError, DecodeError
 from carpush_common.geometry import wrap_angle
+from carpush_common.membership import Members
 from carpush_common.onboard import DriveOutput, ObjectTracker, OnboardDriver
+from carpush_common.safety import Lapse, LapseNotice
 from services import transport
+from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
 
 BACKENDS = ("loopback", "ros1", "ros2")
 DEFAULT_POSE_TOPIC = "/car/car_pose"  # motion capture; the particle filter's is below
@@ -366,12 +371,15 @@ class MushrAdapter:
         params: OnboardParams,
         backend: Backend,
         log: logging.Logger,
+        secret: bytes | None = None,
+        n_cars: int | None = None,
     ) -> None:
         if not 0 <= car_id < msg.MAX_CARS:
             raise CarpushError(f"--id {car_id} is not a car id (0..{msg.MAX_CARS - 1})")
         self.session = session
         self.fleet = fleet
         self.id = car_id
+        self.role = f"driver/{car_id}"
         self.driver = OnboardDriver(car, params)
         self.backend = backend
         self.log = log
@@ -380,41 +388,84 @@ class MushrAdapter:
         self.states_missing = 0  # clock ticks answered with no state (no fresh pose)
         self._wake = threading.Event()
         self._last_reason = ""
-        self._pub_state = session.declare_publisher(keys.car_state(fleet, car_id))
-        self._subs = [
-            session.declare_subscriber(keys.car_cmd(fleet, car_id), self._on_command),
-            session.declare_subscriber(keys.estop(fleet), self._on_estop),
-            session.declare_subscriber(keys.clock(fleet), self._on_clock),
-        ]
+        self._notice = LapseNotice()
+        members = Members(max(n_cars or 0, car_id + 1), drivers=True)
+        self.link = link = FleetLink(session, fleet, self.role, secret, members, log, self.drops)
+        self._pub_state = link.publisher(keys.car_state(fleet, car_id))
+        self._pub_estop = link.publisher(
+            keys.estop(fleet), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        link.subscribe(keys.car_cmd(fleet, car_id), self._on_command, capacity=32)
+        link.subscribe(keys.mission_heartbeat(fleet), self._on_heartbeat, capacity=64)
+        link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
+        link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
+        link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
+        link.start()
+        self.watch = transport.LivelinessWatch(
+            session, fleet, self._on_liveliness, members, link.strangers
+        )
         backend.start(self._on_pose, self._on_speed)
         self._token = session.liveliness().declare_token(keys.alive_driver(fleet, car_id))
         self._closed = False
 
     # callbacks (zenoh and ROS threads)
 
-    def _on_command(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.CarCommand, sample)
+    def _on_command(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.CarCommand, rx.key, rx.payload)
         if m is None:
             return
         if m.car != self.id:
-            self.drops.drop(str(sample.key_expr), f"command for car {m.car} on car {self.id}")
+            self.drops.drop(rx.key, f"command for car {m.car} on car {self.id}")
             return
-        self.driver.command(m.speed, m.steer, time.monotonic())
+        self.driver.command(m.speed, m.steer, rx.at)
 
-    def _on_estop(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.EmergencyStop, sample)
+    def _on_heartbeat(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.MissionHeartbeat, rx.key, rx.payload)
         if m is None:
             return
-        if m.engaged:
-            self.driver.engage_estop(f"{m.source}: {m.reason}")
+        verdict = self.driver.heartbeat(m.mission, m.lease, m.live, rx.at)
+        if verdict == "stale":
+            again = self._notice.stale_heartbeat(m.lease, rx.at)
+            if again is not None:
+                self._tell_lapse(again)
+        elif verdict != "renewed":
+            self.log.info("mission %s (lease %d) %s", m.mission, m.lease, verdict)
+
+    def _on_liveliness(self, service: str, alive: bool) -> None:
+        if service == "coordinator" and not alive:
+            self.driver.coordinator_lost(time.monotonic())
+            self._wake.set()  # zero now, not at the next period
+
+    def _on_estop(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        if m is None:
+            return
+        if not m.engaged:
+            self.drops.drop(rx.key, "a release on the engage key (releases go on estop/release)")
+            return
+        was = self.driver.estopped
+        if self.driver.engage_estop(f"{m.source}: {m.reason}", m.lease, rx.at) and not was:
             self._wake.set()  # zeros now, not at the next period
             self.log.warning("emergency stop from %s: %s", m.source, m.reason)
-        elif self.driver.estopped:
-            self.driver.release_estop()
-            self.log.warning("emergency stop released by %s", m.source)
 
-    def _on_clock(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.ClockTick, sample)
+    def _on_release(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        if m is None or m.engaged:
+            return
+        was = self.driver.estopped
+        if self.driver.release_estop(m.lease, rx.at) and was:
+            self.log.warning("emergency stop released by %s (lease %d)", m.source, m.lease)
+
+    def _tell_lapse(self, lapse: Lapse) -> None:
+        self.log.warning("%s: zero speed at %.3f (monotonic)", lapse.describe(), time.monotonic())
+        self._pub_estop.put(
+            msg.EmergencyStop(
+                source=self.role, reason=msg.clean_text(lapse.describe()), t=0.0, lease=lapse.lease
+            ).encode()
+        )
+
+    def _on_clock(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.ClockTick, rx.key, rx.payload)
         if m is None:
             return
         state = self.driver.state(self.id, m.tick, m.t, time.monotonic())
@@ -439,12 +490,15 @@ class MushrAdapter:
     # main loop
 
     def step(self) -> DriveOutput:
-        """Hand one drive command to the car now."""
-        out = self.driver.output(time.monotonic())
+        """Hand one drive command to the car now (and tell the fleet of a lapsed lease)."""
+        now = time.monotonic()
+        out = self.driver.output(now)
         self.backend.drive(out)
         if out.reason != self._last_reason:
-            self.log.info("drive: %s", out.reason)
+            self.log.info("drive: %s at %.3f (monotonic)", out.reason, now)
             self._last_reason = out.reason
+        for lapse in self.driver.take_lapses():
+            self._tell_lapse(self._notice.lapsed(lapse, now))
         return out
 
     def run(self, stop: transport.StopFlag) -> None:
@@ -464,8 +518,8 @@ class MushrAdapter:
         if self._closed:
             return
         self._closed = True
-        for s in self._subs:
-            s.undeclare()
+        self.link.close()
+        self.watch.close()
         self._token.undeclare()
         self.backend.close()
 
@@ -485,6 +539,8 @@ class WorldBridge:
         tracker: ObjectTracker,
         source: Backend,
         log: logging.Logger,
+        secret: bytes | None = None,
+        n_cars: int | None = None,
     ) -> None:
         if not (math.isfinite(period) and 0.005 <= period <= 1.0):
             raise CarpushError(f"--period must be in [0.005, 1] s, got {period}")
@@ -499,8 +555,10 @@ class WorldBridge:
         self.tick = 0
         self._t0 = time.monotonic()
         self.objects_missing = 0
-        self._pub_object = session.declare_publisher(keys.object_state(fleet))
-        self._pub_clock = session.declare_publisher(
+        members = Members(n_cars or msg.MAX_CARS, drivers=True)
+        self.link = FleetLink(session, fleet, "sim", secret, members, log, self.drops)
+        self._pub_object = self.link.publisher(keys.object_state(fleet))
+        self._pub_clock = self.link.publisher(
             keys.clock(fleet), congestion_control=zenoh.CongestionControl.BLOCK
         )
         self._reset_q = session.declare_queryable(
@@ -539,12 +597,22 @@ class WorldBridge:
     def _serve_resets(self) -> None:
         key = keys.sim_reset(self.fleet)
         while (q := self._reset_q.try_recv()) is not None:
+            payload, verdict = self.link.verify_query(q, key)
+            if not verdict.ok:
+                self.link.refused(key, f"query: {verdict.reason}")
+                self.link.reply(
+                    q, key, msg.Ack(ok=False, reason=f"refused: {verdict.reason}").encode()
+                )
+                continue
             try:
-                payload = b"" if q.payload is None else bytes(q.payload.to_bytes())
                 req = msg.ResetRequest.decode(payload)
             except DecodeError as err:
                 self.drops.drop(key, str(err))
-                q.reply(key, msg.Ack(ok=False, reason=f"malformed reset: {err}").encode())
+                self.link.reply(
+                    q,
+                    key,
+                    msg.Ack(ok=False, reason=msg.clean_text(f"malformed reset: {err}")).encode(),
+                )
                 continue
             if len(req.car_poses):
                 self.log.warning("reset: real cars are not moved; drive them to their starts")
@@ -554,7 +622,7 @@ class WorldBridge:
             self.log.info(
                 "reset %d (seed %d ignored: the real world draws no noise)", self.epoch, req.seed
             )
-            q.reply(key, self._clock().encode())
+            self.link.reply(q, key, self._clock().encode())
 
     def run(self, stop: transport.StopFlag) -> None:
         print("READY", flush=True)
@@ -573,6 +641,7 @@ class WorldBridge:
         if self._closed:
             return
         self._closed = True
+        self.link.close()
         self._reset_q.undeclare()
         self._token.undeclare()
         self.source.close()
@@ -626,6 +695,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--object-pose", type=_triple, default=None, metavar="X,Y,TH", help="loopback object"
     )
     transport.add_transport_args(p)
+    add_membership_args(p)
     p.add_argument("--verbose", action="store_true")
     return p
 
@@ -642,7 +712,10 @@ def main(argv: list[str] | None = None) -> int:
     log = transport.setup_logging(name, args.verbose)
     stop = transport.StopFlag().install()
     try:
-        car = load_scenario(args.scenario).robots.car if args.scenario else CarModel()
+        scenario = load_scenario(args.scenario) if args.scenario else None
+        car = scenario.robots.car if scenario is not None else CarModel()
+        n_cars = scenario.robots.count if scenario is not None else None
+        secret = load_secret(args.fleet_secret_file)
         if args.min_speed is not None:
             car = dataclasses.replace(car, min_speed=args.min_speed)
         params = OnboardParams(
@@ -676,9 +749,13 @@ def main(argv: list[str] | None = None) -> int:
         try:
             if args.world:
                 tracker = ObjectTracker(args.object_offset, params.pose_timeout)
-                world = WorldBridge(session, args.fleet, args.period, tracker, backend, log)
+                world = WorldBridge(
+                    session, args.fleet, args.period, tracker, backend, log, secret, n_cars
+                )
             else:
-                adapter = MushrAdapter(session, args.fleet, args.id, car, params, backend, log)
+                adapter = MushrAdapter(
+                    session, args.fleet, args.id, car, params, backend, log, secret, n_cars
+                )
         except CarpushError as err:
             log.error("cannot start: %s", err)
             backend.close()
@@ -701,18 +778,22 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             c = adapter.driver.counters
             # leave the car stopped: zeros on the safety input (the mux holds them 0.2 s)
-            adapter.driver.engage_estop("adapter stopped")
+            adapter.driver.engage_estop("adapter stopped", 0, time.monotonic())
             adapter.step()
             log.info(
                 "%d commands, %d states sent, %d ticks without a pose, %d stale outputs, "
-                "%d e-stop outputs, %d poses rejected, dropped %d malformed",
+                "%d without a mission, %d e-stop outputs, %d lapses, %d poses rejected, "
+                "dropped %d malformed, ignored %d from strangers",
                 c.commands,
                 adapter.states_sent,
                 adapter.states_missing,
                 c.stale_outputs,
+                c.no_mission_outputs,
                 c.estop_outputs,
+                c.lapses,
                 c.rejected_poses,
                 adapter.drops.total,
+                adapter.link.strangers.total,
             )
             adapter.close()
     return 0

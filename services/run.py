@@ -20,6 +20,7 @@ import contextlib
 import json
 import math
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -38,7 +39,9 @@ from carpush_common import messages as msg
 from carpush_common.config import Scenario, load_scenario
 from carpush_common.errors import CarpushError
 from carpush_common.geometry import relative, wrap_angle
+from carpush_common.membership import Members
 from services import transport
+from services.fleet_link import FleetLink, Received
 from services.recorder import record_fleet
 
 DEFAULT_NOISE = {
@@ -49,6 +52,7 @@ DEFAULT_NOISE = {
 }
 START_TIMEOUT = 90.0  # s for every service to declare its liveliness token
 GRACE = 5.0  # s between SIGINT and SIGKILL at teardown
+STATUS_QUERY_AFTER = 1.0  # s without a mission status before the launcher asks for it
 CAR_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
 
 
@@ -92,19 +96,23 @@ class Fleet:
         self._cv = threading.Condition()
         self._record: TrialRecord | None = None
         self._status: msg.MissionStatus | None = None
-        self.watch = transport.LivelinessWatch(session, name)
-        self._subs = [
-            session.declare_subscriber(keys.object_state(name), self._on_object),
-            session.declare_subscriber(keys.car_state_all(name), self._on_car),
-            session.declare_subscriber(keys.mission_status(name), self._on_status),
-        ]
+        self._heard_status: msg.MissionStatus | None = None
+        # a fresh secret per run: only this run's services count as the fleet (docs/safety.md)
+        self.secret = secrets.token_bytes(32)
+        members = Members(self.n)
+        self.link = FleetLink(session, name, "operator", self.secret, members, transport.log)
+        self.watch = transport.LivelinessWatch(session, name, None, members, self.link.strangers)
+        self.link.subscribe(keys.object_state(name), self._on_object, capacity=256)
+        self.link.subscribe(keys.car_state_all(name), self._on_car, capacity=256 * self.n)
+        self.link.subscribe(keys.mission_status(name), self._on_status, capacity=64)
+        self.link.start()
 
     # ---------------------------------------------------------------------------------------
     # processes
 
     def _command(self, service: str) -> list[str]:
         a = self.args
-        common = ["--fleet", self.name, "--connect", self.hub]
+        common = ["--fleet", self.name, "--connect", self.hub, "--fleet-secret-file", "-"]
         if getattr(a, "router", None):
             common += ["--mode", "client"]
         if getattr(a, "zenoh_config", None):
@@ -158,10 +166,14 @@ class Fleet:
                 self._command(service),
                 stdout=f,
                 stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
+                stdin=subprocess.PIPE,
                 env=env,
                 process_group=0 if self.pgid is None else self.pgid,
             )
+            # the secret travels on a pipe, not in argv or the environment (both readable)
+            if p.stdin is not None:
+                p.stdin.write(self.secret.hex().encode() + b"\n")
+                p.stdin.close()
             if self.pgid is None:
                 self.pgid = p.pid
             self.procs[service] = p
@@ -212,37 +224,33 @@ class Fleet:
             p.wait()
         for f in self._files:
             f.close()
-        for s in self._subs:
-            s.undeclare()
+        self.link.close()
         self.watch.close()
 
     # ---------------------------------------------------------------------------------------
     # recording
 
-    def _on_object(self, sample: zenoh.Sample) -> None:
-        try:
-            m = msg.ObjectState.decode(sample.payload.to_bytes())
-        except CarpushError:
+    def _on_object(self, rx: Received) -> None:
+        m = self.link.drops.decode_payload(msg.ObjectState, rx.key, rx.payload)
+        if m is None:
             return
         with self._cv:
             rec = self._record
             if rec is not None and (not rec.object_path or rec.object_path[-1][0] < m.t):
                 rec.object_path.append((m.t, *m.pose))
 
-    def _on_car(self, sample: zenoh.Sample) -> None:
-        try:
-            m = msg.CarState.decode(sample.payload.to_bytes())
-        except CarpushError:
+    def _on_car(self, rx: Received) -> None:
+        m = self.link.drops.decode_payload(msg.CarState, rx.key, rx.payload)
+        if m is None:
             return
         with self._cv:
             rec = self._record
             if rec is not None:
                 rec.car_paths.setdefault(m.car, []).append(m.pose)
 
-    def _on_status(self, sample: zenoh.Sample) -> None:
-        try:
-            m = msg.MissionStatus.decode(sample.payload.to_bytes())
-        except CarpushError:
+    def _on_status(self, rx: Received) -> None:
+        m = self.link.drops.decode_payload(msg.MissionStatus, rx.key, rx.payload)
+        if m is None:
             return
         with self._cv:
             self._status = m
@@ -254,10 +262,8 @@ class Fleet:
     # one trial
 
     def _query(self, key: str, payload: bytes, timeout: float) -> msg.Message:
-        replies = list(self.session.get(key, payload=payload, timeout=timeout))
-        for r in replies:
-            if r.ok is not None:
-                return msg.decode_any(r.ok.payload.to_bytes())
+        for r in self.link.query(key, payload, timeout):
+            return msg.decode_any(r.payload)
         raise RunError(f"fleet {self.name}: no answer on {key} within {timeout} s")
 
     def stats(self) -> msg.SimStats | None:
@@ -308,6 +314,7 @@ class Fleet:
         self, mission_id: str, deadline: float, stop: threading.Event, progress: Any
     ) -> msg.MissionStatus:
         last = ""
+        heard = time.monotonic()
         while True:
             if stop.is_set():
                 raise RunError("interrupted")
@@ -315,6 +322,16 @@ class Fleet:
             with self._cv:
                 self._cv.wait(0.2)
                 st = self._status
+            if st is not None and st.mission == mission_id and st is not self._heard_status:
+                self._heard_status, heard = st, time.monotonic()
+            elif time.monotonic() - heard > STATUS_QUERY_AFTER:
+                # nothing heard for a while (a link down?): ask for the latest status
+                heard = time.monotonic()
+                with contextlib.suppress(CarpushError):
+                    asked = self._query(keys.mission_status(self.name), b"", 1.0)
+                    if isinstance(asked, msg.MissionStatus) and asked.mission == mission_id:
+                        with self._cv:
+                            self._status = st = asked
             if st is not None and st.mission == mission_id:
                 line = f"{st.state} segment {st.segment + 1}/{st.n_segments}"
                 if line != last:

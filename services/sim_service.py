@@ -11,10 +11,14 @@ the cars' commands. Two modes:
 - real time (``--realtime``): one step every period on ``time.monotonic()``, the latest command
   of each car wins; a command older than ``--watchdog`` seconds means zero speed.
 
-An emergency stop, or the coordinator's liveliness token going away, zeroes every command until
-a reset or a release; in lockstep the sim then keeps stepping on its own until every car has
-stopped (for at most ``ESTOP_SETTLE_S`` of sim time). Resets and statistics are served as
-queries (``carpush/<fleet>/sim/reset``, ``.../sim/stats``).
+Every command is zero unless the coordinator's mission lease is live (its heartbeat, at most
+0.2 s old; docs/safety.md) and the e-stop latch is released. The latch engages on an emergency
+stop from anyone or when the coordinator's liveliness token goes away, and only the coordinator
+releases it, as it starts a new mission (a reset does not). A lapsed lease is over for good and
+the sim tells the fleet (an e-stop about that lease). After any stop a lockstep sim keeps
+stepping on its own until every car has stopped (for at most 10 s of sim time:
+:class:`carpush_common.lockstep.SettleRule`). Resets and statistics are served as queries
+(``carpush/<fleet>/sim/reset``, ``.../sim/stats``) to members of the fleet only.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import math
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -36,17 +40,14 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import Scenario, SimParams, TrialNoise, load_scenario
 from carpush_common.errors import CarpushError, DecodeError
+from carpush_common.lockstep import SETTLE_LIMIT_S, CommandGate, SettleRule
+from carpush_common.membership import Members
 from carpush_common.mission import initial_car_poses
+from carpush_common.safety import DriveGate, Lapse, LapseNotice, SafetyParams
 from services import transport
+from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
 
-STOPPED_SPEED = 0.02  # m/s: below this every car counts as stopped after an emergency stop
-ESTOP_SETTLE_S = 10.0  # s of sim time a lockstep sim steps on its own after a stop, at most
-
-
-@dataclass
-class _Latest:
-    cmd: msg.CarCommand
-    received: float  # time.monotonic()
+MAX_LATENCIES = 100_000  # command latencies kept for the statistics (the newest)
 
 
 def _triple(text: str) -> tuple[float, float, float]:
@@ -88,6 +89,8 @@ class SimService:
         seed: int,
         log: logging.Logger,
         video: Path | None = None,
+        secret: bytes | None = None,
+        safety: SafetyParams | None = None,
     ) -> None:
         from carpush_common.pipeline import make_plan
         from carpush_common.sim import Simulator
@@ -109,32 +112,42 @@ class SimService:
         self._video: Any = None
         self._renderer: Any = None
         self._cv = threading.Condition()
-        self._latest: dict[int, _Latest] = {}
+        self.safety = safety if safety is not None else SafetyParams()
+        self.gate = CommandGate(self.n, scenario.robots.car, watchdog)
+        self.drive = DriveGate(self.safety)
+        self.settle = SettleRule()
+        self._notice = LapseNotice(self.safety)
         self._ack_tick = -1
-        self._estop: msg.EmergencyStop | None = None
         self.tick = 0
         self.epoch = -1  # the startup reset makes it 0
         self._published_at: dict[int, float] = {}
         self._reset_stats()
-        self.watch = transport.LivelinessWatch(session, fleet, self._on_liveliness)
+        members = Members(self.n)
+        self.link = FleetLink(session, fleet, "sim", secret, members, log, self.drops)
+        self.watch = transport.LivelinessWatch(
+            session, fleet, self._on_liveliness, members, self.link.strangers
+        )
         # lockstep: a state dropped under congestion would make a run depend on timing (the
         # clock tick already blocks); real time: a late state is worth less than the next one
         states_cc = zenoh.CongestionControl.DROP if realtime else zenoh.CongestionControl.BLOCK
+        link = self.link
         self._pub_state = [
-            session.declare_publisher(keys.car_state(fleet, i), congestion_control=states_cc)
+            link.publisher(keys.car_state(fleet, i), congestion_control=states_cc)
             for i in range(self.n)
         ]
-        self._pub_object = session.declare_publisher(
-            keys.object_state(fleet), congestion_control=states_cc
-        )
-        self._pub_clock = session.declare_publisher(
+        self._pub_object = link.publisher(keys.object_state(fleet), congestion_control=states_cc)
+        self._pub_clock = link.publisher(
             keys.clock(fleet), congestion_control=zenoh.CongestionControl.BLOCK
         )
-        self._subs = [
-            session.declare_subscriber(keys.car_cmd_all(fleet), self._on_command),
-            session.declare_subscriber(keys.clock_ack(fleet), self._on_ack),
-            session.declare_subscriber(keys.estop(fleet), self._on_estop),
-        ]
+        self._pub_estop = link.publisher(
+            keys.estop(fleet), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        link.subscribe(keys.car_cmd_all(fleet), self._on_command, capacity=16 * self.n)
+        link.subscribe(keys.clock_ack(fleet), self._on_ack, capacity=64)
+        link.subscribe(keys.mission_heartbeat(fleet), self._on_heartbeat, capacity=64)
+        link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
+        link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
+        link.start()
         self._reset_q = session.declare_queryable(
             keys.sim_reset(fleet), zenoh.handlers.FifoChannel(16)
         )
@@ -145,58 +158,97 @@ class SimService:
         self._token = session.liveliness().declare_token(keys.alive_sim(fleet))
 
     # ---------------------------------------------------------------------------------------
-    # callbacks (zenoh threads)
+    # handlers (the fleet link's worker thread; liveliness on zenoh's)
 
     def _on_liveliness(self, service: str, alive: bool) -> None:
-        lost_coordinator = service == "coordinator" and not alive
+        if service != "coordinator" or alive:
+            with self._cv:
+                self._cv.notify_all()
+            return
+        # nobody watches the mission any more (in real time the cars would drive on)
         with self._cv:
-            if lost_coordinator and self._estop is None:
-                # nobody watches the mission any more (in real time the cars would drive on)
-                self._estop = msg.EmergencyStop(
-                    source="sim", reason="coordinator lost", t=self.sim.time
-                )
+            lapse = self.drive.coordinator_lost("sim", time.monotonic())
             self._cv.notify_all()
-        if lost_coordinator:
-            self.log.warning("coordinator lost: every command is zero until a reset or a release")
+        self.log.warning("coordinator lost: every command is zero until a new mission's release")
+        if lapse is not None:
+            self._report_lapse(lapse)
 
-    def _on_command(self, sample: zenoh.Sample) -> None:
-        car = keys.car_id_of(self.fleet, str(sample.key_expr))
-        m = self.drops.decode(msg.CarCommand, sample)
+    def _report_lapse(self, lapse: Lapse) -> None:
+        with self._cv:
+            self._notice.lapsed(lapse, time.monotonic())
+        self.log.warning("%s: every command is zero", lapse.describe())
+        self._pub_estop.put(
+            msg.EmergencyStop(
+                source="sim",
+                reason=msg.clean_text(lapse.describe()),
+                t=self.sim.time,
+                lease=lapse.lease,
+            ).encode()
+        )
+
+    def _on_command(self, rx: Received) -> None:
+        car = keys.car_id_of(self.fleet, rx.key)
+        m = self.drops.decode_payload(msg.CarCommand, rx.key, rx.payload)
         if m is None:
             return
         if car is None or m.car != car or car >= self.n:
-            self.drops.drop(str(sample.key_expr), f"car id {m.car} does not match the key")
+            self.drops.drop(rx.key, f"car id {m.car} does not match the key")
             return
-        now = time.monotonic()
         with self._cv:
-            self._latest[car] = _Latest(m, now)
+            self.gate.command(car, m.tick, m.speed, m.steer, rx.at)
             sent = self._published_at.get(m.tick)
             if sent is not None and m.tick == self.tick:
-                self._latencies.append(now - sent)
+                self._latencies.append(rx.at - sent)
             self._cv.notify_all()
 
-    def _on_ack(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.TickAck, sample)
+    def _on_ack(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.TickAck, rx.key, rx.payload)
         if m is None:
             return
         with self._cv:
             self._ack_tick = max(self._ack_tick, m.tick)
             self._cv.notify_all()
 
-    def _on_estop(self, sample: zenoh.Sample) -> None:
-        m = self.drops.decode(msg.EmergencyStop, sample)
+    def _on_heartbeat(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.MissionHeartbeat, rx.key, rx.payload)
         if m is None:
             return
         with self._cv:
-            self._estop = m if m.engaged else None
+            verdict = self.drive.heartbeat(m.mission, m.lease, m.live, rx.at)
+            again = self._notice.stale_heartbeat(m.lease, rx.at) if verdict == "stale" else None
             self._cv.notify_all()
-        self.log.log(
-            logging.WARNING if m.engaged else logging.INFO,  # every mission starts with a release
-            "emergency stop %s by %s: %s",
-            "engaged" if m.engaged else "released",
-            m.source,
-            m.reason,
-        )
+        if verdict in ("started", "ended"):
+            self.log.info("mission %s (lease %d) %s", m.mission, m.lease, verdict)
+        if again is not None:
+            self._report_lapse(again)
+
+    def _on_estop(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        if m is None:
+            return
+        if not m.engaged:
+            self.drops.drop(rx.key, "a release on the engage key (releases go on estop/release)")
+            return
+        with self._cv:
+            verdict = self.drive.engage(m.source, m.reason, m.lease, rx.at)
+            self._cv.notify_all()
+        if verdict == "engaged":
+            self.log.warning("emergency stop engaged by %s: %s", m.source, m.reason)
+
+    def _on_release(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        if m is None:
+            return
+        if m.engaged:
+            self.drops.drop(rx.key, "an engage on the release key")
+            return
+        with self._cv:
+            was = self.drive.stop is not None
+            released = self.drive.release(m.lease, rx.at)
+            self._cv.notify_all()
+        if released and was:
+            # every mission starts with one
+            self.log.info("emergency stop released by %s: %s", m.source, m.reason)
 
     # ---------------------------------------------------------------------------------------
     # world
@@ -207,9 +259,8 @@ class SimService:
         with self._cv:
             self.tick = 0
             self.epoch += 1
-            self._latest.clear()
+            self.gate.clear()
             self._ack_tick = -1
-            self._estop = None
             self._published_at.clear()
         self._reset_stats()
         if self.video_path is not None and self.epoch == 1:
@@ -242,7 +293,7 @@ class SimService:
         self._renderer = None
 
     def _reset_stats(self) -> None:
-        self._latencies: list[float] = []
+        self._latencies: deque[float] = deque(maxlen=MAX_LATENCIES)
         self._steps = 0
         self._on_time = 0
         self._missed = 0
@@ -295,35 +346,16 @@ class SimService:
         alive = self.watch.alive()
         return [i for i in range(self.n) if f"car/{i}" in alive]
 
-    def _commands(self, require_tick: int | None) -> np.ndarray:
+    def _commands(self, lockstep: bool) -> np.ndarray:
         """(N, 2) commands to apply now; zero for stopped, stale or missing ones."""
-        cmds = np.zeros((self.n, 2))
         now = time.monotonic()
-        car = self.scenario.robots.car
         with self._cv:
-            if self._estop is not None:
-                return cmds
-            live = set(self._live_cars())
-            for i in range(self.n):
-                latest = self._latest.get(i)
-                fresh = latest is not None and (
-                    latest.cmd.tick == require_tick
-                    if require_tick is not None
-                    else now - latest.received <= self.watchdog
-                )
-                if latest is not None and fresh:
-                    cmds[i] = (
-                        np.clip(latest.cmd.speed, -car.max_speed, car.max_speed),
-                        np.clip(latest.cmd.steer, -car.max_steer, car.max_steer),
-                    )
-                else:
-                    self._stale += 1
-                if i in live:
-                    answered = latest is not None and latest.cmd.tick == self.tick
-                    if answered:
-                        self._on_time += 1
-                    else:
-                        self._missed += 1
+            cmds, seen = self.gate.commands(
+                self.tick, now, self._live_cars(), self.drive.may_drive, lockstep
+            )
+            self._on_time += seen.on_time
+            self._missed += seen.missed
+            self._stale += seen.stale
         return cmds
 
     def step(self, cmds: np.ndarray) -> None:
@@ -356,6 +388,7 @@ class SimService:
             overruns=self._overruns,
             mu_ground=float(self.sim.mu_ground),
             decode_errors=self.drops.total,
+            strangers=self.link.strangers.total,
         )
 
     # ---------------------------------------------------------------------------------------
@@ -367,30 +400,42 @@ class SimService:
             if q is None:
                 break
             self._serve_reset(q)
+        key = keys.sim_stats(self.fleet)
         while True:
             q = self._stats_q.try_recv()
             if q is None:
                 break
-            q.reply(keys.sim_stats(self.fleet), self.stats().encode())
+            _, verdict = self.link.verify_query(q, key)
+            if not verdict.ok:
+                self.link.refused(key, f"query: {verdict.reason}")
+                self.link.reply(q, key, msg.Ack(ok=False, reason=verdict.reason).encode())
+                continue
+            self.link.reply(q, key, self.stats().encode())
 
     def _serve_reset(self, q: zenoh.Query) -> None:
         key = keys.sim_reset(self.fleet)
+        payload, verdict = self.link.verify_query(q, key)
+        if not verdict.ok:
+            self.link.refused(key, f"query: {verdict.reason}")
+            self.link.reply(q, key, msg.Ack(ok=False, reason=f"refused: {verdict.reason}").encode())
+            return
         try:
-            payload = b"" if q.payload is None else bytes(q.payload.to_bytes())
             req = msg.ResetRequest.decode(payload)
             poses = req.car_poses if len(req.car_poses) else self.default_poses
             self.reset(req.seed, poses)
         except DecodeError as err:
             self.drops.drop(key, str(err))
-            q.reply(
-                key, msg.Ack(ok=False, reason=msg.clean_text(f"malformed reset: {err}")).encode()
+            self.link.reply(
+                q, key, msg.Ack(ok=False, reason=msg.clean_text(f"malformed reset: {err}")).encode()
             )
             return
         except CarpushError as err:
-            q.reply(key, msg.Ack(ok=False, reason=msg.clean_text(f"reset failed: {err}")).encode())
+            self.link.reply(
+                q, key, msg.Ack(ok=False, reason=msg.clean_text(f"reset failed: {err}")).encode()
+            )
             return
         self.log.info("reset %d: seed %d, mu_ground %.3f", self.epoch, req.seed, self.sim.mu_ground)
-        q.reply(key, self.clock_msg().encode())
+        self.link.reply(q, key, self.clock_msg().encode())
 
     # ---------------------------------------------------------------------------------------
     # main loops
@@ -402,76 +447,70 @@ class SimService:
         else:
             self._run_lockstep(stop)
 
-    def _all_stopped(self) -> bool:
-        return bool(np.all(np.abs(self.sim.car_speeds()) < STOPPED_SPEED))
+    def check_lease(self) -> None:
+        """Lapse the mission lease if its heartbeat went silent (and tell the fleet)."""
+        with self._cv:
+            lapse = self.drive.check(time.monotonic())
+        if lapse is not None:
+            self._report_lapse(lapse)
 
     def _run_lockstep(self, stop: transport.StopFlag) -> None:
         republish = time.monotonic() + 0.2
-        estop_since: float | None = None  # sim time the current stop was first seen
-        gave_up = False  # the cars did not come to rest within ESTOP_SETTLE_S of the stop
         while not stop:
             self._serve_queries()
+            self.check_lease()
             with self._cv:
-                estopped = self._estop is not None
+                stopped = not self.drive.may_drive
                 acked = self._ack_tick >= self.tick
-            if estopped:
-                if estop_since is None:
-                    estop_since = self.sim.time
-                moving = not self._all_stopped()
-                if moving and self.sim.time - estop_since < ESTOP_SETTLE_S:
-                    self.step(np.zeros((self.n, 2)))
-                    continue
-                if moving and not gave_up:
-                    gave_up = True
-                    self.log.warning(
-                        "cars still moving %.0f s after the stop: no more steps", ESTOP_SETTLE_S
-                    )
-            else:
-                estop_since, gave_up = None, False
-                if acked:
-                    self._wait_commands()
-                    self.step(self._commands(require_tick=self.tick))
-                    continue
+            was_gave_up = self.settle.gave_up
+            decision = self.settle.decide(stopped, self.sim.time, self.sim.car_speeds())
+            if decision == "settle":
+                self.step(np.zeros((self.n, 2)))
+                continue
+            if self.settle.gave_up and not was_gave_up:
+                self.log.warning(
+                    "cars still moving %.0f s after the stop: no more steps", SETTLE_LIMIT_S
+                )
+            if decision == "run" and acked:
+                self._wait_commands()
+                self.step(self._commands(lockstep=True))
+                continue
             # idle: nobody runs a mission; re-announce the tick for late joiners
             if time.monotonic() >= republish:
                 self.publish()
                 republish = time.monotonic() + 0.2
-            # wake on an ack or a change of the stop (stopped cars under a stop: only its release)
+
+            # wake on an ack or a change of the gate (stopped cars under a stop: its release)
+            def woken(was: bool = stopped) -> bool:
+                stopped_now = not self.drive.may_drive
+                return stopped_now != was or (not was and self._ack_tick >= self.tick)
+
             with self._cv:
-                self._cv.wait_for(
-                    lambda e=estopped: (
-                        (self._estop is not None) != e or (not e and self._ack_tick >= self.tick)
-                    ),
-                    timeout=0.02,
-                )
+                self._cv.wait_for(woken, timeout=0.02)
 
     def _wait_commands(self) -> None:
         deadline = time.monotonic() + self.command_timeout
 
         def answered() -> bool:
-            live = self._live_cars()
-            return self._estop is not None or all(
-                (c := self._latest.get(i)) is not None and c.cmd.tick == self.tick for i in live
-            )
+            return not self.drive.may_drive or self.gate.answered(self.tick, self._live_cars())
 
-        with self._cv:
-            while not answered():
+        while True:
+            with self._cv:
+                if answered():
+                    return
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    live = self._live_cars()
-                    late = [
-                        i
-                        for i in live
-                        if (c := self._latest.get(i)) is None or c.cmd.tick != self.tick
-                    ]
+                    late = self.gate.late(self.tick, self._live_cars())
                     self.log.warning("tick %d: no command from cars %s in time", self.tick, late)
                     return
-                self._cv.wait(left)
+                self._cv.wait(min(left, 0.02))
+            self.check_lease()  # the lease may lapse while a car keeps the sim waiting
 
     def _run_realtime(self, stop: transport.StopFlag) -> None:
         next_t = time.monotonic() + self.period
         while not stop:
             self._serve_queries()
+            self.check_lease()
             now = time.monotonic()
             if now < next_t:
                 stop.event.wait(min(next_t - now, 0.01))
@@ -479,12 +518,11 @@ class SimService:
             if now - next_t > self.period:
                 self._overruns += 1
                 next_t = now
-            self.step(self._commands(require_tick=None))
+            self.step(self._commands(lockstep=False))
             next_t += self.period
 
     def close(self) -> None:
-        for s in self._subs:
-            s.undeclare()
+        self.link.close()
         self._reset_q.undeclare()
         self._stats_q.undeclare()
         self._token.undeclare()
@@ -510,6 +548,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_noise_args(parser)
     transport.add_transport_args(parser)
+    add_membership_args(parser)
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
     log = transport.setup_logging("sim", args.verbose)
@@ -519,6 +558,7 @@ def main(argv: list[str] | None = None) -> int:
         period = {} if args.period is None else {"control_period": args.period}
         params = SimParams(noise=noise_from_args(args), planar_cars=args.planar_cars, **period)
         cfg = transport.config_from_args(args)
+        secret = load_secret(args.fleet_secret_file)
     except CarpushError as err:
         log.error("%s", err)
         return 2
@@ -536,6 +576,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.seed,
                 log,
                 args.video,
+                secret,
             )
         except CarpushError as err:
             log.error("cannot start the simulator: %s", err)

@@ -24,7 +24,7 @@ import socket
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Container, Iterable
 from pathlib import Path
 from types import FrameType
 from typing import Any, TypeVar
@@ -41,7 +41,12 @@ MODES = ("peer", "client", "router")
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 LEASE_MS = 1000
 KEEP_ALIVE = 4
-PARENT_ENV = "CARPUSH_PARENT_PID"  # a service stops once this process is no longer its parent
+PARENT_ENV = "CARPUSH_PARENT_PID"
+RECONNECT = {
+    "period_init_ms": 100,
+    "period_max_ms": 1000,
+    "period_increase_factor": 2,
+}  # a service stops once this process is no longer its parent
 
 M = TypeVar("M", bound=Message)
 
@@ -95,6 +100,9 @@ def build_config(
     default("scouting/multicast/enabled", False)
     default("transport/link/tx/lease", LEASE_MS)
     default("transport/link/tx/keep_alive", KEEP_ALIVE)
+    # a client retries its router at least every second (zenoh's stock backoff grows to 4 s): a
+    # restarted router's fleet hears a finished mission's status within 2 s (docs/safety.md)
+    default("connect/retry", RECONNECT)
     if effective_mode == "peer":
         default("listen/endpoints", ["tcp/127.0.0.1:0"])
     elif effective_mode == "router":
@@ -144,29 +152,42 @@ def payload_bytes(sample: zenoh.Sample) -> bytes:
 
 
 class DropCounter:
-    """Counts malformed samples per key expression; thread-safe (callbacks run on zenoh threads)."""
+    """Counts dropped samples per key expression; thread-safe (callbacks run on zenoh threads).
 
-    def __init__(self, logger: logging.Logger) -> None:
+    ``what`` names them in the log ("malformed sample", "sample from a stranger", ...). At most
+    ``MAX_KEYS`` keys are counted apart (a wildcard subscription can see any number of keys);
+    the rest share the entry "(other keys)".
+    """
+
+    MAX_KEYS = 64
+
+    def __init__(self, logger: logging.Logger, what: str = "malformed sample") -> None:
         self._log = logger
+        self._what = what
         self._lock = threading.Lock()
         self._counts: Counter[str] = Counter()
 
     def decode(self, cls: type[M], sample: zenoh.Sample) -> M | None:
         """The decoded message, or None after logging key and reason and counting the drop."""
-        key = str(sample.key_expr)
+        return self.decode_payload(cls, str(sample.key_expr), payload_bytes(sample))
+
+    def decode_payload(self, cls: type[M], key: str, data: bytes) -> M | None:
+        """``decode`` for a payload already taken off its sample."""
         try:
-            return cls.decode(payload_bytes(sample))
+            return cls.decode(data)
         except DecodeError as err:
             self.drop(key, str(err))
             return None
 
     def drop(self, key: str, reason: str) -> None:
         with self._lock:
+            if key not in self._counts and len(self._counts) >= self.MAX_KEYS:
+                key = "(other keys)"
             self._counts[key] += 1
             n = self._counts[key]
         # the first few in full, then only at every power of two so a flood cannot fill the log
         if n <= 3 or (n & (n - 1)) == 0:
-            self._log.warning("dropped malformed sample #%d on %s: %s", n, key, reason)
+            self._log.warning("dropped %s #%d on %s: %s", self._what, n, key, reason)
 
     @property
     def total(self) -> int:
@@ -182,6 +203,8 @@ class LivelinessWatch:
     """The set of live services of a fleet ("sim", "coordinator", "car/<id>"), kept current.
 
     ``on_change(service, alive)`` (optional) is called from zenoh's thread on every change.
+    ``members`` (optional): the declared members; a token of anything else is ignored and
+    counted in ``strangers`` (a token for a car that does not exist must not fail a mission).
     """
 
     def __init__(
@@ -189,18 +212,23 @@ class LivelinessWatch:
         session: zenoh.Session,
         fleet: str,
         on_change: Callable[[str, bool], None] | None = None,
+        members: Container[str] | None = None,
+        strangers: DropCounter | None = None,
     ) -> None:
         self._fleet = fleet
         self._alive: set[str] = set()
         self._cond = threading.Condition()
         self._on_change = on_change
+        self._members = members
+        self.strangers = strangers if strangers is not None else DropCounter(log, "stranger token")
         self._sub = session.liveliness().declare_subscriber(
             keys.alive_all(fleet), self._callback, history=True
         )
 
     def _callback(self, sample: zenoh.Sample) -> None:
         service = keys.service_of_token(self._fleet, str(sample.key_expr))
-        if service is None:
+        if service is None or (self._members is not None and service not in self._members):
+            self.strangers.drop(str(sample.key_expr), "not a token of a declared member")
             return
         alive = sample.kind == zenoh.SampleKind.PUT
         with self._cond:

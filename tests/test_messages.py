@@ -65,6 +65,9 @@ def _examples() -> list[msg.Message]:
         msg.ClockTick(tick=1, t=0.05, period=0.05, mode="lockstep", epoch=2),
         msg.TickAck(tick=1, ref_ids=(3, -1), mission="trial-1"),
         msg.EmergencyStop(source="coordinator", reason="car 1 lost", t=2.0),
+        msg.EmergencyStop(source="coordinator", reason="go", t=0.0, engaged=False, lease=7),
+        msg.MissionHeartbeat(mission="trial-1", lease=1797409473423001, seq=12),
+        msg.MissionHeartbeat(mission="trial-1", lease=3, seq=13, live=False),
         msg.ResetRequest(seed=4, car_poses=np.zeros((2, 3))),
         msg.SimStats(
             mode="lockstep",
@@ -144,6 +147,33 @@ def test_unknown_and_missing_fields_are_rejected() -> None:
     del d["speed"]
     with pytest.raises(DecodeError, match="missing field 'speed'"):
         msg.CarState.decode(_pack(d))
+
+
+def test_fields_added_with_a_scalar_default_may_be_absent_others_not() -> None:
+    # an older sender (or recording) without the later fields still decodes, with the defaults
+    stop = _raw(msg.EmergencyStop(source="operator", reason="x", t=1.0, lease=5))
+    del stop["lease"]
+    assert msg.EmergencyStop.decode(_pack(stop)).lease == 0
+    status = _raw(_examples()[4])
+    del status["strangers"]
+    assert msg.CarStatus.decode(_pack(status)).strangers == 0
+    # a field without a default stays required, and so does one with an array default
+    hb = _raw(msg.MissionHeartbeat(mission="m", lease=1, seq=0))
+    del hb["lease"]
+    with pytest.raises(DecodeError, match="missing field 'lease'"):
+        msg.MissionHeartbeat.decode(_pack(hb))
+    st = _raw(_examples()[7])
+    del st["planned_path"]
+    with pytest.raises(DecodeError, match="missing field 'planned_path'"):
+        msg.MissionStatus.decode(_pack(st))
+
+
+def test_heartbeat_lease_must_be_positive() -> None:
+    hb = _raw(msg.MissionHeartbeat(mission="m", lease=1, seq=0))
+    with pytest.raises(DecodeError, match="lease"):
+        msg.MissionHeartbeat.decode(_pack({**hb, "lease": 0}))
+    with pytest.raises(DecodeError, match="live"):
+        msg.MissionHeartbeat.decode(_pack({**hb, "live": 1}))
 
 
 def test_reference_shapes_and_order_are_checked() -> None:

@@ -18,6 +18,7 @@ from carpush_common.onboard import (
     planar_pose,
     yaw_of_quaternion,
 )
+from carpush_common.safety import SafetyParams
 
 MUSHR = CarModel()
 VESC = CarModel(min_speed=0.26)
@@ -27,8 +28,16 @@ def quat(yaw: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
 
 
+# a lease that never lapses on its own, for the tests of everything else
+FOREVER = SafetyParams(lease_timeout=1e6, stall_threshold=1e6)
+LEASE = 1000
+
+
 def driver(car: CarModel = MUSHR, **kw: float) -> OnboardDriver:
-    return OnboardDriver(car, OnboardParams(**kw))
+    """A driver holding a live mission lease (LEASE) that does not lapse."""
+    d = OnboardDriver(car, OnboardParams(**kw), FOREVER)
+    assert d.heartbeat("m", LEASE, True, now=-1.0) == "started"
+    return d
 
 
 # --------------------------------------------------------------------------------------------
@@ -92,13 +101,88 @@ def test_estop_latches_until_release_and_old_commands_stay_dead() -> None:
     assert d.output(0.03).safety
     d.engage_estop("again")
     assert d.counters.estops == 1  # latched once
-    d.release_estop()
+    assert d.release_estop(LEASE + 1, now=0.035)  # the coordinator's, for a new mission
     assert not d.estopped
+    assert d.output(0.04).reason == "no_mission"  # the release passed the old lease
+    assert d.heartbeat("m2", LEASE + 1, True, now=0.04) == "started"
     after = d.output(0.04)
     assert after.speed == 0.0 and after.reason == "idle"  # the pre-release command is gone
     d.command(0.3, 0.0, now=0.05)
     assert d.output(0.06).speed == 0.3
     assert d.counters.estop_outputs == 2
+
+
+def test_a_stale_release_or_stop_about_an_ended_lease_changes_nothing() -> None:
+    d = driver()
+    assert d.heartbeat("m", LEASE, False, now=0.0) == "ended"
+    assert not d.release_estop(LEASE, now=0.1)  # a release for a lease that is over
+    assert not d.engage_estop("late re-assertion", LEASE, now=0.1)
+    assert not d.estopped and d.counters.stale_stops == 2
+    assert d.engage_estop("operator", 0, now=0.2)  # about the whole fleet: always latches
+    assert d.estopped
+
+
+# --------------------------------------------------------------------------------------------
+# mission lease
+
+
+def run_outputs(d: OnboardDriver, t0: float, t1: float, speed: float = 0.5) -> list[tuple]:
+    """Command ``speed`` and take an output every 0.02 s (the adapter's 50 Hz) in [t0, t1)."""
+    out = []
+    for k in range(round((t1 - t0) / 0.02)):
+        t = t0 + 0.02 * k
+        d.command(speed, 0.1, now=t)
+        o = d.output(t)
+        out.append((round(t, 3), o.speed, o.reason))
+    return out
+
+
+def test_no_mission_lease_no_motion_and_a_lapse_is_for_good() -> None:
+    d = OnboardDriver(MUSHR)  # default lease: 0.2 s
+    assert {r for _, _, r in run_outputs(d, 0.0, 0.1)} == {"no_mission"}
+    assert d.heartbeat("m", 7, True, now=0.1) == "started"
+    for k in range(1, 5):  # heartbeats every 0.05 s keep it alive
+        assert {v for _, v, _ in run_outputs(d, 0.1 + 0.05 * (k - 1), 0.1 + 0.05 * k)} == {0.5}
+        assert d.heartbeat("m", 7, True, now=0.1 + 0.05 * k) == "renewed"
+    # the coordinator goes silent after its beat at 0.3 s: zero at the first output past 0.5 s
+    outs = run_outputs(d, 0.3, 0.7)
+    first_zero = next(t for t, v, _ in outs if v == 0.0)
+    assert 0.5 < first_zero <= 0.52
+    assert all(r == "no_mission" for t, _, r in outs if t >= first_zero)
+    (lapse,) = d.take_lapses()
+    assert (lapse.mission, lapse.lease) == ("m", 7) and lapse.silent_s > 0.2
+    assert d.take_lapses() == []
+    # its heartbeats come back (a healed partition): stale, nothing resumes
+    assert d.heartbeat("m", 7, True, now=0.7) == "stale"
+    assert {v for _, v, _ in run_outputs(d, 0.7, 0.8)} == {0.0}
+    # a new mission's lease: only a command newer than it is driven
+    assert d.heartbeat("m2", 8, True, now=0.8) == "started"
+    assert d.output(0.8).reason == "idle"
+    d.command(0.3, 0.0, now=0.81)
+    assert d.output(0.82).speed == 0.3
+    assert d.counters.lapses == 1
+
+
+def test_the_coordinators_token_going_away_lapses_the_lease_at_once() -> None:
+    d = OnboardDriver(MUSHR)
+    d.heartbeat("m", 3, True, now=0.0)
+    d.command(0.4, 0.0, now=0.0)
+    assert d.output(0.01).speed == 0.4
+    d.coordinator_lost(now=0.02)
+    assert d.output(0.02).reason == "no_mission"
+    assert [x.cause for x in d.take_lapses()] == ["coordinator_lost"]
+
+
+def test_a_starved_adapter_gets_a_grace_before_it_judges_the_lease() -> None:
+    d = OnboardDriver(MUSHR)
+    d.heartbeat("m", 3, True, now=0.0)
+    run_outputs(d, 0.0, 0.04)
+    # the adapter itself did not run for 0.5 s: it waits 0.05 s for what arrived meanwhile
+    assert d.output(0.54).reason != "no_mission"
+    d.heartbeat("m", 3, True, now=0.55)  # delivered after the stall
+    assert d.output(0.56).reason != "no_mission" and d.mission == "m"
+    # a real silence still lapses it
+    assert run_outputs(d, 0.58, 0.9)[-1][2] == "no_mission"
 
 
 # --------------------------------------------------------------------------------------------

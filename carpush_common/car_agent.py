@@ -1,0 +1,240 @@
+"""One car controller's policy as a pure object: which reference it tracks, when it holds, when
+it stops. ``services/car_service.py`` is its zenoh shell; times ``now`` are ``time.monotonic()``
+seconds, ``t`` simulation time, both given by the caller.
+
+The car drives only while it holds the live mission's lease and its e-stop latch is released
+(:class:`carpush_common.safety.DriveGate`). References belong to one mission: a reference of any
+mission but the live one is refused, and the lease's end or lapse drops every reference
+(:class:`ReferenceStore`, bounded). Its states (``messages.CAR_STATES``):
+
+- ``stopped``: the e-stop is latched, or the last lease lapsed (until a new mission's lease);
+- ``idle``: no live mission, or no reference of it to track yet;
+- ``holding``: before its reference starts or after it ended (plus ``hold_after``): zero speed;
+- ``tracking``: the MPPI controller's command.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from carpush_common.control.reference import TimedReference
+from carpush_common.errors import ControlError
+from carpush_common.messages import SegmentReference
+from carpush_common.mission import sample_reference
+from carpush_common.safety import DriveGate, Lapse, SafetyParams
+
+STORE_VERDICTS = ("stored", "not_live", "too_old", "known")
+
+
+class ReferenceStore:
+    """The references of one mission by ``ref_id``: at most ``capacity``, the highest ids (a
+    sender whose ids go down cannot grow it). Memory: ``capacity`` times the largest payload
+    (``messages.MAX_PAYLOAD_BYTES``)."""
+
+    def __init__(self, capacity: int = 16) -> None:
+        if capacity < 1:
+            raise ControlError(f"a reference store holds at least one reference, got {capacity}")
+        self.capacity = capacity
+        self.mission = ""
+        self._refs: dict[int, SegmentReference] = {}
+        self.refused = 0
+
+    def add(self, ref: SegmentReference, live_mission: str) -> str:
+        """Keep ``ref`` if it belongs to ``live_mission``: one of :data:`STORE_VERDICTS`."""
+        if not live_mission or ref.mission != live_mission:
+            self.refused += 1
+            return "not_live"
+        if ref.mission != self.mission:
+            self._refs.clear()
+            self.mission = ref.mission
+        if ref.ref_id in self._refs:
+            self._refs[ref.ref_id] = ref
+            return "known"
+        if len(self._refs) >= self.capacity:
+            lowest = min(self._refs)
+            if ref.ref_id < lowest:
+                self.refused += 1
+                return "too_old"
+            del self._refs[lowest]
+        self._refs[ref.ref_id] = ref
+        return "stored"
+
+    def get(self, ref_id: int, mission: str) -> SegmentReference | None:
+        return self._refs.get(ref_id) if mission == self.mission else None
+
+    def latest(self) -> SegmentReference | None:
+        """The reference with the highest id (the newest of the mission)."""
+        return self._refs[max(self._refs)] if self._refs else None
+
+    def clear(self) -> None:
+        self._refs.clear()
+        self.mission = ""
+
+    def __len__(self) -> int:
+        return len(self._refs)
+
+
+class Controller(Protocol):
+    """What the agent needs of a controller (``carpush_common.control.CarController``)."""
+
+    def set_reference(
+        self, reference: TimedReference, formation: Mapping[int, Sequence[float]] | None = None
+    ) -> None: ...
+
+    def command(
+        self,
+        state: Sequence[float],
+        t: float,
+        other_car_poses: Mapping[int, Sequence[float]] | None = None,
+    ) -> tuple[float, float]: ...
+
+
+@dataclass(frozen=True)
+class CarDecision:
+    """The command for one tick: ``speed`` m/s, ``steer`` rad, the car's ``state`` (one of
+    ``messages.CAR_STATES``), the reference tracked (``ref_id``, -1 none) and the distance
+    ``tracking_error`` (m) from that reference's pose now."""
+
+    speed: float
+    steer: float
+    state: str
+    ref_id: int = -1
+    tracking_error: float = 0.0
+
+
+class CarAgent:
+    """Car ``car_id``'s policy. ``make_controller(seed)`` builds a fresh controller (one per
+    mission, seeded from the mission id and the car id); ``dt`` the controller's step (s);
+    ``hold_after`` s of zero speed after a reference ends before the car reports holding."""
+
+    def __init__(
+        self,
+        car_id: int,
+        make_controller: Callable[[int], Controller],
+        dt: float,
+        hold_after: float,
+        params: SafetyParams | None = None,
+        capacity: int = 16,
+    ) -> None:
+        self.id = car_id
+        self._make = make_controller
+        self.dt = dt
+        self.hold_after = hold_after
+        self.gate = DriveGate(params)
+        self.refs = ReferenceStore(capacity)
+        self.lapsed = False
+        self._controller: Controller | None = None
+        self._mission = ""
+        self._active_ref = -1
+        self._t_last = -math.inf
+        self.state = "idle"
+
+    # inputs ---------------------------------------------------------------------------------
+
+    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> str:
+        verdict = self.gate.heartbeat(mission, lease, live, now)
+        if verdict == "started":
+            self.lapsed = False
+            if self.refs.mission != mission:
+                self.refs.clear()
+        elif verdict == "ended":
+            self.refs.clear()
+        return verdict
+
+    def reference(self, ref: SegmentReference) -> str:
+        if ref.car != self.id:
+            raise ControlError(f"a reference for car {ref.car} given to car {self.id}")
+        return self.refs.add(ref, self.gate.lease.mission)
+
+    def engage(self, source: str, reason: str, lease: int, now: float) -> str:
+        return self.gate.engage(source, reason, lease, now)
+
+    def release(self, lease: int, now: float) -> bool:
+        return self.gate.release(lease, now)
+
+    def check(self, now: float) -> Lapse | None:
+        """The lease's lapse, if it lapsed now: every reference is dropped, the car stops."""
+        lapse = self.gate.check(now)
+        if lapse is not None:
+            self.lapsed = True
+            self.refs.clear()
+        if not self.gate.lease.live and len(self.refs):
+            self.refs.clear()  # ended or passed by a release: no reference outlives its mission
+        return lapse
+
+    def fault(self) -> None:
+        """The controller failed (ControlError): start afresh at the next tick."""
+        self._mission = ""
+        self._controller = None
+
+    def has(self, mission: str, ref_id: int) -> bool:
+        """Lockstep: is reference ``ref_id`` of ``mission`` here (or none is wanted)?"""
+        return ref_id < 0 or self.refs.get(ref_id, mission) is not None
+
+    # the tick -------------------------------------------------------------------------------
+
+    def decide(
+        self,
+        pose: Sequence[float],
+        speed: float,
+        steer: float,
+        t: float,
+        others: Mapping[int, Sequence[float]],
+        mission: str | None = None,
+        ref_id: int | None = None,
+    ) -> CarDecision:
+        """The command at sim time ``t`` for this car's measured ``pose`` (rear axle, m, m,
+        rad), ``speed`` (m/s) and ``steer`` (rad); ``others`` the other cars' poses by id.
+        Lockstep names the ``mission`` and ``ref_id`` its tick acknowledgement gave (-1: hold
+        still); real time (both None) tracks the live mission's newest reference."""
+        if self.gate.stop is not None or self.lapsed:
+            return self._say(CarDecision(0.0, 0.0, "stopped"))
+        live = self.gate.lease.mission if self.gate.lease.live else ""
+        if not live:
+            return self._say(CarDecision(0.0, 0.0, "idle"))
+        if mission is None:
+            ref = self.refs.latest()
+        elif mission != live or ref_id is None or ref_id < 0:
+            ref = None
+        else:
+            ref = self.refs.get(ref_id, mission)
+        if ref is None:
+            return self._say(CarDecision(0.0, 0.0, "idle"))
+        if ref.mission != self._mission or self._controller is None or t < self._t_last:
+            seed = zlib.crc32(f"{ref.mission}/{self.id}".encode())
+            self._controller = self._make(seed)
+            self._mission = ref.mission
+            self._active_ref = -1
+        controller = self._controller
+        if ref.ref_id != self._active_ref:
+            times, poses, speeds, curv = ref.times, ref.poses, ref.speeds, ref.curvatures
+            if len(times) == 1:
+                times = np.array([times[0], times[0] + 1e-3])
+                poses = np.repeat(poses, 2, axis=0)
+                speeds = np.zeros(2)
+                curv = np.zeros(2)
+            controller.set_reference(
+                TimedReference(times, poses, speeds, curv), ref.formation_offsets()
+            )
+            self._active_ref = ref.ref_id
+        self._t_last = t
+        target, _ = sample_reference(ref.times, ref.poses, ref.speeds, t)
+        error = float(np.hypot(target[0] - pose[0], target[1] - pose[1]))
+        if t < ref.times[0] - self.dt or t > ref.times[-1] + self.hold_after:
+            return self._say(CarDecision(0.0, 0.0, "holding", ref.ref_id, error))
+        x = (pose[0], pose[1], pose[2], speed, steer)
+        v, s = (float(u) for u in controller.command(x, t, others))
+        if not (math.isfinite(v) and math.isfinite(s)):
+            # the sim would drop the command as malformed and wait out its timeout every tick
+            raise ControlError(f"the controller returned a non-finite command ({v}, {s})")
+        return self._say(CarDecision(v, s, "tracking", ref.ref_id, error))
+
+    def _say(self, d: CarDecision) -> CarDecision:
+        self.state = d.state
+        return d

@@ -1,0 +1,304 @@
+"""One service's message plumbing: sealed sending, verified receiving, bounded lanes decoded off
+zenoh's threads (docs/safety.md: membership and bounded resources).
+
+- Sending: every ``put``, query and reply carries the service's seal
+  (:class:`carpush_common.membership.Sealer`) when the fleet has a secret.
+- Receiving: zenoh's callback thread only checks the seal (a stranger's sample is counted and
+  dropped there: one HMAC, a few microseconds) and appends the payload to the subscription's
+  *lane*, a queue bounded in samples and bytes (a full lane drops the newest, counted). One worker
+  thread takes the samples of every lane in their arrival order and runs the service's handler on
+  it, so that a slow decoder never stalls zenoh and a flood on one key fills only its own lane.
+- Queries: :meth:`FleetLink.verify_query` checks a query's seal before the service acts on it;
+  :meth:`FleetLink.query` keeps only replies sealed by a role that may answer.
+
+Memory held here is at most the sum of the lanes' ``max_bytes`` (a payload above
+``messages.MAX_PAYLOAD_BYTES`` is dropped before it is copied). Python 3.8 compatible (the
+onboard adapter uses it).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from carpush_common import membership
+from carpush_common.errors import CarpushError, MembershipError
+from carpush_common.membership import Members, Sealer, Verdict, Verifier
+from carpush_common.messages import MAX_PAYLOAD_BYTES
+from services import transport
+
+SECRET_ENV = "CARPUSH_FLEET_SECRET_FILE"
+
+
+@dataclass(frozen=True)
+class Received:
+    """A sample taken off zenoh: its key, payload, the sender's verified role (None when the
+    fleet has no secret, or for a stranger on an open lane), ``stranger`` (its seal failed) and
+    ``at``, the ``time.monotonic()`` it arrived."""
+
+    key: str
+    payload: bytes
+    role: str | None
+    at: float
+    stranger: bool = False
+
+
+class _Lane:
+    def __init__(
+        self,
+        name: str,
+        handler: Callable[[Received], None],
+        capacity: int,
+        max_bytes: int,
+        open_: bool,
+    ):
+        self.name = name
+        self.handler = handler
+        self.capacity = capacity
+        self.max_bytes = max_bytes
+        self.open = open_
+        self.items: deque[tuple[int, Received]] = deque()
+        self.bytes = 0
+        self.dropped = 0
+        self.high_water = 0
+
+
+def add_membership_args(parser: Any) -> None:
+    """``--fleet-secret-file``: the fleet's shared secret (hex), or "-" to read it from stdin."""
+    parser.add_argument(
+        "--fleet-secret-file",
+        default=None,
+        metavar="PATH",
+        help=f"the fleet's shared secret (hex; '-' reads one line from stdin; default "
+        f"${SECRET_ENV}); without one nothing is verified (docs/safety.md)",
+    )
+
+
+def load_secret(path: str | None) -> bytes | None:
+    """The secret named by ``--fleet-secret-file`` (or ``$CARPUSH_FLEET_SECRET_FILE``); None
+    when neither is set. Raises MembershipError for an unreadable or malformed secret."""
+    import os
+    import sys
+
+    path = path or os.environ.get(SECRET_ENV) or None
+    if path is None:
+        return None
+    try:
+        text = sys.stdin.readline() if path == "-" else Path(path).read_text()
+    except OSError as err:
+        raise MembershipError(f"cannot read the fleet secret {path}: {err}") from None
+    return membership.parse_secret(text)
+
+
+class FleetLink:
+    """Sealed publishers, verified lanes and queries for one service of ``fleet``.
+
+    ``role``: this service's role ("car/0", "coordinator", ...). ``secret``: the fleet's secret,
+    or None to verify nothing (a warning is logged). ``members``: the declared members.
+    Call :meth:`start` once every subscription is declared, :meth:`close` at the end.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: str,
+        role: str,
+        secret: bytes | None,
+        members: Members,
+        log: logging.Logger,
+        drops: transport.DropCounter | None = None,
+    ) -> None:
+        self.session = session
+        self.fleet = fleet
+        self.role = role
+        self.members = members
+        self.log = log
+        self.drops = drops if drops is not None else transport.DropCounter(log)
+        self.strangers = transport.DropCounter(log, "sample from a stranger")
+        self.lane_drops = transport.DropCounter(log, "sample (lane full)")
+        self._sealer = Sealer(secret, role) if secret is not None else None
+        self._verifier = Verifier(secret, members)
+        self._verify_lock = threading.Lock()
+        self._cv = threading.Condition()
+        self._lanes: list[_Lane] = []
+        self._subs: list[Any] = []
+        self._stamp = 0
+        self._closed = False
+        self._thread: threading.Thread | None = None
+        if secret is None:
+            log.warning(
+                "no fleet secret: samples are not verified, any process on the network can pose "
+                "as a member (give --fleet-secret-file; docs/safety.md)"
+            )
+
+    @property
+    def sealed(self) -> bool:
+        return self._sealer is not None
+
+    # ---------------------------------------------------------------------------------------
+    # sending
+
+    def seal(self, key: str, payload: bytes) -> bytes | None:
+        return self._sealer.seal(key, payload) if self._sealer is not None else None
+
+    def put(self, publisher: zenoh.Publisher, key: str, payload: bytes) -> None:
+        publisher.put(payload, attachment=self.seal(key, payload))
+
+    def publisher(self, key: str, **qos: Any) -> SealedPublisher:
+        return SealedPublisher(self, key, self.session.declare_publisher(key, **qos))
+
+    def reply(self, query: zenoh.Query, key: str, payload: bytes) -> None:
+        query.reply(key, payload, attachment=self.seal(key, payload))
+
+    def query(self, key: str, payload: bytes, timeout: float) -> list[Received]:
+        """Query ``key``; the replies sealed by a role that may answer (all when unverified)."""
+        att = self.seal(key, payload)
+        roles = membership.allowed(self.fleet, key, "reply")
+        out = []
+        for r in self.session.get(key, payload=payload, attachment=att, timeout=timeout):
+            if r.ok is None:
+                continue
+            data = bytes(r.ok.payload.to_bytes())
+            verdict = self._verify(key, data, r.ok.attachment, roles)
+            if verdict.ok:
+                out.append(Received(key, data, verdict.role, time.monotonic()))
+            else:
+                self.strangers.drop(key, f"reply: {verdict.reason}")
+        return out
+
+    # ---------------------------------------------------------------------------------------
+    # receiving
+
+    def _verify(
+        self, key: str, data: bytes, attachment: zenoh.ZBytes | None, roles: Iterable[str]
+    ) -> Verdict:
+        att = None if attachment is None else bytes(attachment.to_bytes())
+        with self._verify_lock:
+            return self._verifier.verify(key, data, att, roles)
+
+    def verify_query(self, query: zenoh.Query, key: str) -> tuple[bytes, Verdict]:
+        """A query's payload and what its seal proves (the caller refuses it when not ok and
+        counts it: :meth:`refused`)."""
+        data = b"" if query.payload is None else bytes(query.payload.to_bytes())
+        roles = membership.allowed(self.fleet, key, "query")
+        return data, self._verify(key, data, query.attachment, roles)
+
+    def refused(self, key: str, reason: str) -> None:
+        self.strangers.drop(key, reason)
+
+    def subscribe(
+        self,
+        key: str,
+        handler: Callable[[Received], None],
+        capacity: int = 64,
+        max_bytes: int = 2 * MAX_PAYLOAD_BYTES,
+        open_to_strangers: bool = False,
+    ) -> None:
+        """Run ``handler`` on the worker thread for every sample on ``key`` (a key expression)
+        from a role that may send there. ``open_to_strangers``: a stranger's sample is counted
+        but still handled, with ``stranger`` set (the e-stop: stopping is always honoured)."""
+        lane = _Lane(key, handler, capacity, max_bytes, open_to_strangers)
+        self._lanes.append(lane)
+        self._subs.append(self.session.declare_subscriber(key, self._callback(lane)))
+
+    def _callback(self, lane: _Lane) -> Callable[[zenoh.Sample], None]:
+        fleet = self.fleet
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            at = time.monotonic()
+            key = str(sample.key_expr)
+            data = bytes(sample.payload.to_bytes())
+            if len(data) > MAX_PAYLOAD_BYTES:
+                self.drops.drop(key, f"payload of {len(data)} B above {MAX_PAYLOAD_BYTES} B")
+                return
+            verdict = self._verify(key, data, sample.attachment, membership.allowed(fleet, key))
+            if not verdict.ok:
+                self.strangers.drop(key, verdict.reason)
+                if not lane.open:
+                    return
+            self._push(lane, Received(key, data, verdict.role, at, not verdict.ok))
+
+        return on_sample
+
+    def _push(self, lane: _Lane, rx: Received) -> None:
+        with self._cv:
+            if len(lane.items) >= lane.capacity or lane.bytes + len(rx.payload) > lane.max_bytes:
+                lane.dropped += 1
+                full = True
+            else:
+                self._stamp += 1
+                lane.items.append((self._stamp, rx))
+                lane.bytes += len(rx.payload)
+                lane.high_water = max(lane.high_water, len(lane.items))
+                self._cv.notify()
+                full = False
+        if full:
+            self.lane_drops.drop(rx.key, f"lane {lane.name} full ({lane.capacity} samples)")
+
+    def start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._work, name="fleet-link", daemon=True)
+            self._thread.start()
+
+    def _next(self) -> tuple[_Lane, Received] | None:
+        with self._cv:
+            while not self._closed:
+                heads = [lane for lane in self._lanes if lane.items]
+                if heads:
+                    lane = min(heads, key=lambda ln: ln.items[0][0])
+                    _, rx = lane.items.popleft()
+                    lane.bytes -= len(rx.payload)
+                    return lane, rx
+                self._cv.wait(0.5)
+        return None
+
+    def _work(self) -> None:
+        while (item := self._next()) is not None:
+            lane, rx = item
+            try:
+                lane.handler(rx)
+            except CarpushError as err:
+                self.drops.drop(rx.key, str(err))
+            except Exception:  # a handler bug must not end the service's reception
+                self.log.exception("handler for %s failed", rx.key)
+
+    def lanes(self) -> dict[str, tuple[int, int, int]]:
+        """Per lane: (samples queued, highest queued, dropped as full)."""
+        with self._cv:
+            return {ln.name: (len(ln.items), ln.high_water, ln.dropped) for ln in self._lanes}
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+        for s in self._subs:
+            with contextlib.suppress(zenoh.ZError):
+                s.undeclare()
+        self._subs.clear()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+
+
+class SealedPublisher:
+    """A zenoh publisher whose every put carries its link's seal."""
+
+    def __init__(self, link: FleetLink, key: str, publisher: zenoh.Publisher) -> None:
+        self.link = link
+        self.key = key
+        self._pub = publisher
+
+    def put(self, payload: bytes) -> None:
+        self._pub.put(payload, attachment=self.link.seal(self.key, payload))
+
+    def undeclare(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._pub.undeclare()
