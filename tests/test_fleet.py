@@ -23,6 +23,7 @@ import zenoh
 from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import load_scenario
+from carpush_common.membership import ANY_MEMBER, Sealer, allowed
 from services import transport
 from services.recorder import driven_paths, read_recording
 from services.run import Fleet
@@ -235,8 +236,16 @@ def test_a_launcher_killed_outright_leaves_no_fleet_behind(tmp_path: Path) -> No
                 os.kill(pid, signal.SIGKILL)
 
 
-def _inject_garbage(session: zenoh.Session, fleet: str, n_cars: int, stop: threading.Event) -> int:
-    """Malformed samples on every key a service subscribes to, until ``stop``; returns how many."""
+def _inject_garbage(
+    session: zenoh.Session,
+    fleet: str,
+    n_cars: int,
+    stop: threading.Event,
+    secret: bytes | None = None,
+) -> int:
+    """Malformed samples on every key a service subscribes to, until ``stop``; returns how many.
+    With the fleet's ``secret`` each is sealed by a role allowed on its key (a member gone bad:
+    counted as malformed), without it they come from a stranger (counted as such)."""
     bad_payloads = [
         b"\xff\x00garbage",
         msg.Ack(ok=True).encode(),  # valid msgpack, wrong message type
@@ -247,6 +256,8 @@ def _inject_garbage(session: zenoh.Session, fleet: str, n_cars: int, stop: threa
         keys.clock(fleet),
         keys.clock_ack(fleet),
         keys.estop(fleet),
+        keys.estop_release(fleet),
+        keys.mission_heartbeat(fleet),
     ]
     for i in range(n_cars):
         key_list += [
@@ -255,11 +266,17 @@ def _inject_garbage(session: zenoh.Session, fleet: str, n_cars: int, stop: threa
             keys.car_reference(fleet, i),
             keys.car_status(fleet, i),
         ]
+    sealers = {}
+    if secret is not None:
+        for key in key_list:
+            role = sorted(r for r in allowed(fleet, key) if r != ANY_MEMBER) or ["operator"]
+            sealers[key] = Sealer(secret, role[0])
     sent = 0
     while not stop.is_set():
         for key in key_list:
             for p in bad_payloads:
-                session.put(key, p)
+                att = sealers[key].seal(key, p) if key in sealers else None
+                session.put(key, p, attachment=att)
                 sent += 1
         stop.wait(0.05)
     return sent
@@ -273,12 +290,16 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
     watch = StatusWatch(session, fleet.name)
     try:
         epoch = _reset(fleet)
-        # malformed queries are answered with a refusal, not a crash
-        bad = list(session.get(keys.mission(fleet.name), payload=b"\x01\x02", timeout=10))
-        refusal = msg.MissionStatus.decode(bad[0].ok.payload.to_bytes())
+        # malformed queries are answered with a refusal, not a crash; so are strangers'
+        (bad,) = fleet.link.query(keys.mission(fleet.name), b"\x01\x02", 10)
+        refusal = msg.MissionStatus.decode(bad.payload)
         assert refusal.state == "failed" and "malformed mission request" in refusal.reason
-        bad = list(session.get(keys.sim_reset(fleet.name), payload=b"\xc1", timeout=10))
-        assert msg.Ack.decode(bad[0].ok.payload.to_bytes()).ok is False
+        (bad,) = fleet.link.query(keys.sim_reset(fleet.name), b"\xc1", 10)
+        assert msg.Ack.decode(bad.payload).ok is False
+        req = msg.MissionRequest(mission="stranger", epoch=epoch).encode()
+        stranger = list(session.get(keys.mission(fleet.name), payload=req, timeout=10))
+        refusal = msg.MissionStatus.decode(stranger[0].ok.payload.to_bytes())
+        assert refusal.state == "failed" and "not a member" in refusal.reason
         # a well-formed request for a goal outside the arena is refused, not a crash
         far = msg.MissionRequest(mission="far-goal", goal=(9000.0, 0.0, 0.0), epoch=epoch)
         refusal = fleet._query(keys.mission(fleet.name), far.encode(), 30.0)
@@ -287,12 +308,18 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
 
         stop = threading.Event()
         sent: list[int] = []
-        injector = threading.Thread(
-            target=lambda: sent.append(_inject_garbage(session, fleet.name, 2, stop))
-        )
+        injectors = [
+            threading.Thread(
+                target=lambda s=secret: sent.append(
+                    _inject_garbage(session, fleet.name, 2, stop, s)
+                )
+            )
+            for secret in (None, fleet.secret)
+        ]
         reply = _mission(fleet, "garbage-1", epoch)
         assert reply.state == "accepted", reply.reason
-        injector.start()
+        for injector in injectors:
+            injector.start()
         _wait(
             lambda: watch.mission is not None and watch.mission.state == "pushing",
             60,
@@ -300,25 +327,33 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
         )
         _wait(lambda: watch.mission is not None and watch.mission.t > 3.0, 60, "3 s of push")
         stop.set()
-        injector.join(10)
+        for injector in injectors:
+            injector.join(10)
         _wait(lambda: watch.mission is not None and watch.mission.finished, 120, "mission end")
         final = watch.mission
         assert final is not None
         assert final.state == "done", final.reason
         assert math.dist(final.object_pose[:2], (4.0, 0.0)) < 0.05
-        assert sent and sent[0] > 0
-        # every service counted drops: coordinator (status), cars (their statuses), sim (stats)
-        assert final.decode_errors > 0
+        assert len(sent) == 2 and min(sent) > 0
+        # every service counted drops: coordinator (status), cars (their statuses), sim (stats),
+        # the stranger's apart from the member's
+        assert final.decode_errors > 0 and final.strangers > 0
         _wait(
-            lambda: all(watch.cars.get(i) and watch.cars[i].decode_errors > 0 for i in (0, 1)),
+            lambda: all(
+                watch.cars.get(i)
+                and watch.cars[i].decode_errors > 0
+                and watch.cars[i].strangers > 0
+                for i in (0, 1)
+            ),
             10,
             "car statuses with drops",
         )
         stats = fleet.stats()
-        assert stats is not None and stats.decode_errors > 0
+        assert stats is not None and stats.decode_errors > 0 and stats.strangers > 0
         for log in ("sim", "car0", "car1", "coordinator"):
             text = (fleet.log_dir / f"{log}.log").read_text()
             assert "dropped malformed sample" in text, log
+            assert "dropped sample from a stranger" in text, log
             assert "Traceback" not in text, log
         coord_log = (fleet.log_dir / "coordinator.log").read_text()
         assert keys.object_state(fleet.name) in coord_log
@@ -449,7 +484,8 @@ def test_operator_emergency_stop_fails_the_mission_and_the_next_one_succeeds(
         session.put(keys.estop(fleet.name), stop.encode())
         _wait(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
         assert watch.mission.state == "failed"
-        assert watch.mission.reason == "emergency_stop: by operator: test stop"
+        # the test's session holds no seal: a stranger's stop is honoured, and said to be one
+        assert watch.mission.reason == "emergency_stop: by operator (unverified): test stop"
         _wait(lambda: all(abs(watch.speeds[i][-1][1]) < 0.02 for i in (0, 1)), 5, "cars stopped")
         # stopped cars under a stop: the sim waits for a release or reset, it does not spin
         cpu0, wall0 = _cpu_seconds(fleet.procs["sim"].pid), time.monotonic()

@@ -120,7 +120,12 @@ def test_onboard_script_restarts_the_adapter_and_stops_on_sigterm(tmp_path: Path
             assert wait_for(lambda: len(states) >= 3, 10.0), (tmp_path / "world.log").read_text()
             router.put(keys.car_cmd(FLEET, 1), b"not msgpack")
             end = time.monotonic() + 0.8
+            seq = 0
             while time.monotonic() < end:
+                # the router's session plays the coordinator (mission heartbeat) and controller
+                hb = msg.MissionHeartbeat(mission="deploy", lease=1, seq=seq)
+                router.put(keys.mission_heartbeat(FLEET), hb.encode())
+                seq += 1
                 cmd = msg.CarCommand(car=1, tick=0, speed=0.3, steer=0.0)
                 router.put(keys.car_cmd(FLEET, 1), cmd.encode())
                 time.sleep(0.05)

@@ -1,8 +1,9 @@
 """The onboard adapter over real zenoh (127.0.0.1, multicast off) with the loopback car.
 
+The test session plays the coordinator (a 20 Hz mission heartbeat) and the controller.
 Commands in -> states out, stale commands -> zero speed within the timeout, e-stop -> zeros on
-the safety input until released, malformed payloads dropped and counted while the adapter runs,
-the world bridge's clock, object state and resets. The ``carpush mushr`` processes and
+the safety input until the coordinator's release, malformed payloads dropped and counted while
+the adapter runs, the world bridge's clock, object state and resets. The ``carpush mushr`` processes and
 deploy/onboard.sh are tested in test_onboard_deploy.py.
 """
 
@@ -52,6 +53,15 @@ class Bench:
     car: LoopbackCar
     states: list[msg.CarState] = field(default_factory=list)
     tick: int = 0
+    lease: int = 1  # the mission lease the test's heartbeat names (0: no heartbeat)
+
+    def heartbeat_loop(self, stop: threading.Event) -> None:
+        seq = 0
+        while not stop.wait(0.05):
+            if self.lease:
+                hb = msg.MissionHeartbeat(mission="bench", lease=self.lease, seq=seq)
+                self.test.put(keys.mission_heartbeat(FLEET), hb.encode())
+                seq += 1
 
     def clock(self) -> None:
         self.test.put(
@@ -69,10 +79,16 @@ class Bench:
         )
 
     def estop(self, engaged: bool) -> None:
-        self.test.put(
-            keys.estop(FLEET),
-            msg.EmergencyStop(source="test", reason="bench", t=0.0, engaged=engaged).encode(),
+        """Engage (anyone), or release as the coordinator does: for a new mission's lease."""
+        if engaged:
+            stop = msg.EmergencyStop(source="test", reason="bench", t=0.0)
+            self.test.put(keys.estop(FLEET), stop.encode())
+            return
+        self.lease += 1
+        release = msg.EmergencyStop(
+            source="coordinator", reason="bench", t=0.0, engaged=False, lease=self.lease
         )
+        self.test.put(keys.estop_release(FLEET), release.encode())
 
     def drive(self, speed: float, seconds: float, steer: float = 0.0) -> float:
         """Clock and command at 20 Hz for ``seconds``; the monotonic time of the last command."""
@@ -110,6 +126,9 @@ def bench() -> Iterator[Bench]:
         stop = transport.StopFlag()
         thread = threading.Thread(target=adapter.run, args=(stop,), daemon=True)
         thread.start()
+        beating = threading.Thread(target=b.heartbeat_loop, args=(stop.event,), daemon=True)
+        beating.start()
+        assert wait_for(lambda: adapter.driver.mission == "bench", 5.0)
         # discovery: wait until a clock tick comes back as a state (no fixed sleep)
         assert wait_for(lambda: (b.clock(), bool(b.states))[1], 5.0)
         try:
@@ -117,6 +136,7 @@ def bench() -> Iterator[Bench]:
         finally:
             stop.event.set()
             thread.join(timeout=2.0)
+            beating.join(timeout=2.0)
             sub.undeclare()
             adapter.close()
 
@@ -168,6 +188,7 @@ def test_estop_zeros_on_the_safety_input_until_released(bench: Bench) -> None:
     assert wait_for(lambda: bench.car.speed() == 0.0, 1.0)
     bench.estop(False)
     assert wait_for(lambda: not bench.adapter.driver.estopped, 1.0)
+    assert wait_for(lambda: bench.adapter.driver.mission == "bench", 1.0)  # the new lease
     t_release = time.monotonic()
     bench.drive(0.3, 0.5)
     assert bench.car.speed() == pytest.approx(0.3, abs=0.02)

@@ -1,0 +1,187 @@
+"""The car controller's policy without a network (carpush_common/car_agent.py): the bounded
+reference store, the idle/holding/tracking/stopped machine, the lease and the latch. A recording
+fake stands beside the real MPPI controller (last test) to see what the agent asks of it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from carpush_common.car_agent import CarAgent, ReferenceStore
+from carpush_common.config import CarModel, MppiParams
+from carpush_common.errors import ControlError
+from carpush_common.messages import SegmentReference
+
+
+def ref(ref_id: int, mission: str = "m", t0: float = 0.0, car: int = 0) -> SegmentReference:
+    times = t0 + np.linspace(0.0, 2.0, 41)
+    poses = np.stack([0.3 * (times - t0), np.zeros(41), np.zeros(41)], axis=1)
+    return SegmentReference(
+        car=car,
+        mission=mission,
+        ref_id=ref_id,
+        phase="push",
+        segment=0,
+        times=times,
+        poses=poses,
+        speeds=np.full(41, 0.3),
+        curvatures=np.zeros(41),
+    )
+
+
+class FakeController:
+    """Records what it is given; commands (0.3, 0.01) or what ``out`` says."""
+
+    def __init__(self, seed: int) -> None:
+        self.seed = seed
+        self.references: list[tuple[float, dict]] = []
+        self.calls = 0
+        self.out = (0.3, 0.01)
+
+    def set_reference(self, reference, formation=None) -> None:  # type: ignore[no-untyped-def]
+        self.references.append((float(reference.times[0]), dict(formation or {})))
+
+    def command(self, state, t, other_car_poses=None) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+        self.calls += 1
+        return self.out
+
+
+def agent() -> tuple[CarAgent, list[FakeController]]:
+    made: list[FakeController] = []
+
+    def make(seed: int) -> FakeController:
+        made.append(FakeController(seed))
+        return made[-1]
+
+    return CarAgent(0, make, dt=0.05, hold_after=0.5), made
+
+
+def test_the_store_keeps_one_mission_and_the_highest_ids() -> None:
+    s = ReferenceStore(capacity=4)
+    assert s.add(ref(0), "") == "not_live"
+    assert s.add(ref(0, "other"), "m") == "not_live"
+    for i in range(6):
+        assert s.add(ref(i), "m") == "stored"
+    assert len(s) == 4 and s.get(5, "m") is not None and s.get(1, "m") is None
+    assert s.latest().ref_id == 5
+    assert s.add(ref(5), "m") == "known"
+    # a sender whose ids go down cannot grow it (issue 8: 302 -> 775 MB in 5 s)
+    down = ReferenceStore(capacity=4)
+    verdicts = [down.add(ref(i), "m") for i in range(1000, -1, -1)]
+    assert len(down) == 4 and verdicts.count("too_old") == 997
+    assert sorted(down._refs) == [997, 998, 999, 1000]
+    # another live mission replaces them all
+    assert s.add(ref(0, "n"), "n") == "stored" and len(s) == 1 and s.get(5, "m") is None
+    with pytest.raises(ControlError):
+        ReferenceStore(0)
+
+
+def test_no_lease_no_motion_and_references_of_other_missions_are_refused() -> None:
+    a, made = agent()
+    assert a.reference(ref(0)) == "not_live"
+    d = a.decide((0, 0, 0), 0.0, 0.0, 0.0, {}, "m", 0)
+    assert (d.speed, d.steer, d.state) == (0.0, 0.0, "idle") and not made
+    assert a.heartbeat("m", 5, True, 0.0) == "started"
+    assert a.reference(ref(0, "old")) == "not_live"
+    assert a.reference(ref(0)) == "stored"
+    d = a.decide((0, 0, 0), 0.0, 0.0, 0.5, {1: (0, -0.3, 0)}, "m", 0)
+    assert (d.speed, d.state, d.ref_id) == (0.3, "tracking", 0)
+    assert len(made) == 1 and made[0].references[0][0] == 0.0
+    # lockstep: an ack of another mission, or no reference named: hold still
+    assert a.decide((0, 0, 0), 0.0, 0.0, 0.55, {}, "other", 0).speed == 0.0
+    assert a.decide((0, 0, 0), 0.0, 0.0, 0.6, {}, "m", -1).state == "idle"
+
+
+def test_holding_before_and_after_the_reference_and_a_new_reference_is_set_once() -> None:
+    a, made = agent()
+    a.heartbeat("m", 5, True, 0.0)
+    a.reference(ref(0, t0=1.0))
+    assert a.decide((0, 0, 0), 0.0, 0.0, 0.5, {}).state == "holding"  # starts at 1.0
+    assert a.decide((0, 0, 0), 0.0, 0.0, 1.5, {}).state == "tracking"
+    assert a.decide((0, 0, 0), 0.0, 0.0, 3.4, {}).state == "tracking"  # ended at 3 + 0.5
+    assert a.decide((0, 0, 0), 0.0, 0.0, 3.6, {}).state == "holding"
+    a.reference(ref(1, t0=3.6))
+    a.decide((0, 0, 0), 0.0, 0.0, 3.7, {})
+    a.decide((0, 0, 0), 0.0, 0.0, 3.75, {})
+    assert [t for t, _ in made[0].references] == [1.0, 3.6]  # set once each, same controller
+    # time going back (a reset) means a fresh controller
+    a.decide((0, 0, 0), 0.0, 0.0, 0.1, {})
+    assert len(made) == 2
+
+
+def test_a_lapse_stops_the_car_drops_the_references_and_nothing_resumes() -> None:
+    a, _ = agent()
+    a.heartbeat("m", 5, True, 0.0)
+    a.reference(ref(0))
+    for k in range(1, 8):
+        a.heartbeat("m", 5, True, 0.05 * k)
+        assert a.check(0.05 * k + 0.01) is None
+    assert a.decide((0, 0, 0), 0.0, 0.0, 0.5, {}).speed == 0.3
+    # silent from 0.35: lapsed after 0.2 s
+    lapse = None
+    t = 0.36
+    while lapse is None and t < 1.0:
+        lapse = a.check(t)
+        t += 0.02
+    assert lapse is not None and 0.55 < t <= 0.6
+    assert len(a.refs) == 0
+    d = a.decide((0, 0, 0), 0.0, 0.0, 0.6, {})
+    assert (d.speed, d.state) == (0.0, "stopped")
+    assert a.heartbeat("m", 5, True, 0.7) == "stale"
+    assert a.reference(ref(1)) == "not_live"
+    assert a.decide((0, 0, 0), 0.0, 0.0, 0.8, {}).state == "stopped"
+    # a new mission: the car answers again, with the new mission's references only
+    assert a.heartbeat("n", 6, True, 1.0) == "started"
+    assert a.decide((0, 0, 0), 0.0, 0.0, 1.0, {}).state == "idle"
+    a.reference(ref(0, "n"))
+    assert a.decide((0, 0, 0), 0.0, 0.0, 1.1, {}).state == "tracking"
+
+
+def test_the_estop_latches_until_the_coordinators_release_for_a_new_lease() -> None:
+    a, _ = agent()
+    a.heartbeat("m", 5, True, 0.0)
+    a.reference(ref(0))
+    assert a.engage("operator", "stop", 0, 0.1) == "engaged"
+    assert a.decide((0, 0, 0), 0.0, 0.0, 0.5, {}).state == "stopped"
+    assert a.release(6, 0.2)
+    a.check(0.2)
+    assert len(a.refs) == 0  # the release passed mission m: its references are gone
+    assert a.decide((0, 0, 0), 0.0, 0.0, 0.5, {}).state == "idle"
+
+
+def test_the_mission_ending_drops_its_references() -> None:
+    a, _ = agent()
+    a.heartbeat("m", 5, True, 0.0)
+    a.reference(ref(0))
+    assert a.heartbeat("m", 5, False, 0.1) == "ended"
+    assert len(a.refs) == 0
+    assert a.decide((0, 0, 0), 0.0, 0.0, 0.5, {}).state == "idle"
+
+
+def test_a_non_finite_command_is_a_control_error_and_a_fault_starts_afresh() -> None:
+    a, made = agent()
+    a.heartbeat("m", 5, True, 0.0)
+    a.reference(ref(0))
+    a.decide((0, 0, 0), 0.0, 0.0, 0.5, {})
+    made[0].out = (math.nan, 0.0)
+    with pytest.raises(ControlError, match="non-finite"):
+        a.decide((0, 0, 0), 0.0, 0.0, 0.55, {})
+    a.fault()
+    a.decide((0, 0, 0), 0.0, 0.0, 0.6, {})
+    assert len(made) == 2
+    with pytest.raises(ControlError):
+        a.reference(ref(0, car=1))
+
+
+def test_with_the_real_mppi_controller() -> None:
+    from carpush_common.control import CarController
+
+    car = CarModel()
+    params = MppiParams(num_samples=128, horizon=10)
+    a = CarAgent(0, lambda seed: CarController(car, params, seed=seed), 0.05, 0.5)
+    a.heartbeat("m", 5, True, 0.0)
+    a.reference(ref(0))
+    d = a.decide((0.0, 0.0, 0.0), 0.0, 0.0, 0.1, {})
+    assert d.state == "tracking" and math.isfinite(d.speed) and 0.0 < d.speed <= car.max_speed
