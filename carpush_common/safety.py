@@ -53,7 +53,7 @@ class SafetyParams:
     heartbeat_period: float = 0.05
     lease_timeout: float = 0.2
     member_period: float = 0.05
-    lost_after: float = 0.25
+    lost_after: float = 0.2
     estop_repeat: float = 0.2
     status_repeat: float = 0.5
     end_beats: int = 3

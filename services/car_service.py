@@ -19,6 +19,7 @@ stop it commands zero until the coordinator releases it for a new mission.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import queue
 import sys
@@ -42,6 +43,9 @@ from services import transport
 from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
 
 STATE_WAIT = 0.5  # s of wall time to wait for this tick's own state or named reference
+# the heartbeat is withheld once the main loop made no progress for this long (a deadlock);
+# a main loop only slowed by its controller (CPU load) stays a live member
+MAIN_LOOP_STALL = 2 * STATE_WAIT + 0.5
 REFERENCE_LANE_BYTES = 8 * msg.MAX_PAYLOAD_BYTES  # references queued before the agent takes them
 
 
@@ -49,9 +53,9 @@ class CarService:
     """The controller's zenoh shell around a :class:`CarAgent`; :meth:`run` is the main loop.
 
     Everything received is verified and decoded on the fleet link's worker thread; the main loop
-    answers ticks and, every ``SafetyParams.member_period`` s, checks the mission lease and
-    publishes the car's status (its heartbeat: the coordinator declares a car whose status stops
-    for ``lost_after`` s lost).
+    answers ticks and checks the mission lease; a heartbeat thread publishes the car's status
+    every ``SafetyParams.member_period`` s (the coordinator declares a car whose status stops for
+    ``lost_after`` s lost) while the main loop shows progress.
     """
 
     def __init__(
@@ -97,8 +101,10 @@ class CarService:
         self._commands = 0
         self._last_tick = -1
         self._last_handled: tuple[str, int] = ("", -1)  # (mission, tick) answered last
-        self._last_status = -1e9
+        self._progress = time.monotonic()  # the main loop's last sign of life
         self._last_status_tick = 0
+        self._hb_stop = threading.Event()
+        self._hb_thread: threading.Thread | None = None
         self.compute_times: deque[float] = deque(maxlen=20_000)
         members = Members(scenario.robots.count, drivers=True)
         self.link = FleetLink(session, fleet, self.role, secret, members, log, self.drops)
@@ -224,7 +230,7 @@ class CarService:
         )
 
     def beat(self) -> None:
-        """Check the lease and publish the status when due (at least every member period)."""
+        """The main loop's round: check the lease, show progress to the heartbeat thread."""
         now = time.monotonic()
         with self._cv:
             lapse = self.agent.check(now)
@@ -232,9 +238,25 @@ class CarService:
                 self._notice.lapsed(lapse, now)
         if lapse is not None:
             self._report_lapse(lapse)
-        if now - self._last_status >= self.safety.member_period:
-            self._last_status = now
-            self._publish_status()
+        self._progress = now
+
+    def _heartbeat_loop(self) -> None:
+        withheld = False
+        while not self._hb_stop.wait(self.safety.member_period):
+            stalled = time.monotonic() - self._progress > MAIN_LOOP_STALL
+            if stalled and not withheld:
+                self.log.error("main loop stalled for %.1f s: heartbeat withheld", MAIN_LOOP_STALL)
+            withheld = stalled
+            if not stalled:
+                with contextlib.suppress(zenoh.ZError):
+                    self._publish_status()
+
+    def start_heartbeat(self) -> None:
+        if self._hb_thread is None:
+            self._hb_thread = threading.Thread(
+                target=self._heartbeat_loop, name="heartbeat", daemon=True
+            )
+            self._hb_thread.start()
 
     def _wait_for(self, predicate: Any, timeout: float) -> bool:
         """Wait for ``predicate`` (under the lock) at most ``timeout`` s, beating meanwhile."""
@@ -329,6 +351,7 @@ class CarService:
         )
 
     def run(self, stop: transport.StopFlag) -> None:
+        self.start_heartbeat()
         print("READY", flush=True)
         while not stop:
             self.beat()
@@ -348,6 +371,9 @@ class CarService:
             self.handle(mode, tick, ref_ids, mission)
 
     def close(self) -> None:
+        self._hb_stop.set()
+        if self._hb_thread is not None:
+            self._hb_thread.join(timeout=2.0)
         self.link.close()
         self._token.undeclare()
 

@@ -176,6 +176,11 @@ class CoordinatorService:
         self._token = session.liveliness().declare_token(keys.alive_coordinator(fleet))
         self._safety_stop = threading.Event()
         self._safety_thread: threading.Thread | None = None
+        # heartbeats are withheld once the main loop made no progress for this long (longer
+        # than any planning it does mid-mission): a wedged coordinator lets the leases lapse
+        self.main_loop_limit = clcbs_time_limit + 5.0
+        self._progress = time.monotonic()
+        self._withheld = False
 
     # ---------------------------------------------------------------------------------------
     # handlers (the fleet link's worker thread; liveliness on zenoh's)
@@ -299,6 +304,15 @@ class CoordinatorService:
                 self.beacon.engage("coordinator", reason, now)
                 self._cv.notify_all()
             dues = self.beacon.due(now)
+        stalled = self.mission is not None and now - self._progress > self.main_loop_limit
+        if stalled != self._withheld:
+            self._withheld = stalled
+            if stalled:
+                self.log.error(
+                    "main loop stalled for %.1f s: heartbeats withheld", self.main_loop_limit
+                )
+        if stalled:
+            dues = [d for d in dues if d.kind != "beat"]
         if reason:
             self.log.warning("stopping the fleet: %s", reason)
         for due in dues:
@@ -616,6 +630,7 @@ class CoordinatorService:
         self.start_safety()
         print("READY", flush=True)
         while not stop:
+            self._progress = time.monotonic()
             self._serve_mission_queries()
             m = self.mission
             if m is None:

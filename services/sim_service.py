@@ -169,14 +169,20 @@ class SimService:
         with self._cv:
             lapse = self.drive.coordinator_lost("sim", time.monotonic())
             self._cv.notify_all()
-        self.log.warning("coordinator lost: every command is zero until a new mission's release")
+        self.log.warning(
+            "coordinator lost: every command is zero at %.3f (monotonic) until a new mission's "
+            "release",
+            time.monotonic(),
+        )
         if lapse is not None:
             self._report_lapse(lapse)
 
     def _report_lapse(self, lapse: Lapse) -> None:
         with self._cv:
             self._notice.lapsed(lapse, time.monotonic())
-        self.log.warning("%s: every command is zero", lapse.describe())
+        self.log.warning(
+            "%s: every command is zero at %.3f (monotonic)", lapse.describe(), time.monotonic()
+        )
         self._pub_estop.put(
             msg.EmergencyStop(
                 source="sim",
@@ -233,7 +239,12 @@ class SimService:
             verdict = self.drive.engage(m.source, m.reason, m.lease, rx.at)
             self._cv.notify_all()
         if verdict == "engaged":
-            self.log.warning("emergency stop engaged by %s: %s", m.source, m.reason)
+            self.log.warning(
+                "emergency stop engaged by %s: %s; every command is zero at %.3f (monotonic)",
+                m.source,
+                m.reason,
+                rx.at,
+            )
 
     def _on_release(self, rx: Received) -> None:
         m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)

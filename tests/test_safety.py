@@ -39,7 +39,7 @@ def test_params_are_validated_and_state_their_margins() -> None:
     assert P.heartbeat_period <= 0.1  # 10 Hz or more
     assert P.lease_timeout + 0.05 <= 0.3  # zero within 0.3 s of the last heartbeat
     assert P.coordinator_stall_margin == pytest.approx(0.15)
-    assert P.member_stall_margin == pytest.approx(0.2)
+    assert P.member_stall_margin == pytest.approx(0.15)
     with pytest.raises(ScenarioError, match="lease_timeout"):
         SafetyParams(lease_timeout=0.05)
     with pytest.raises(ScenarioError, match="lost_after"):
@@ -301,10 +301,10 @@ def run(m: MemberMonitor, t0: float, t1: float, heard=("car/0", "car/1"), dt=0.0
 def test_a_silent_car_is_lost_within_the_timeout_and_a_short_stall_is_not() -> None:
     m = watched()
     assert run(m, 0.0, 1.0) == []
-    # car 1 stalls for 0.2 s (the margin): not lost
-    assert run(m, 1.0, 1.2, heard=("car/0",)) == []
-    assert run(m, 1.2, 2.0) == []
-    # car 1 stops for good: lost 0.25 s after its last heartbeat, once
+    # car 1 stalls for 0.1 s (under the 0.15 s margin): not lost
+    assert run(m, 1.0, 1.1, heard=("car/0",)) == []
+    assert run(m, 1.1, 2.0) == []
+    # car 1 stops for good: lost 0.2 s after its last heartbeat, once
     losses = run(m, 2.0, 3.0, heard=("car/0",))
     assert len(losses) == 1
     t, loss = losses[0]
