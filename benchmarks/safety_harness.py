@@ -250,7 +250,9 @@ class SimFleet:
     """``carpush run``'s fleet on case 1 in real time, with an observer on the hub session (or,
     with ``router``, on a client session of that router)."""
 
-    def __init__(self, logs: Path, name: str, router: str | None = None) -> None:
+    def __init__(
+        self, logs: Path, name: str, router: str | None = None, samples: int | None = None
+    ) -> None:
         self.scenario = load_scenario(CASE1)
         self.n = self.scenario.robots.count
         self.router = router
@@ -265,7 +267,7 @@ class SimFleet:
             realtime=True,
             no_noise=True,
             feedback=False,
-            samples=None,
+            samples=samples,
             video=False,
             router=router,
         )
@@ -627,7 +629,7 @@ def car_starve(f: SimFleet, stall: float) -> FaultFigures:
     fig = figures(f.obs, f"car controller SIGSTOP {stall} s", "sim", t, mission)
     fin = f.obs.final(mission)
     fig.extra["state"] = fin[1].state if fin else None
-    fig.extra["lost"] = "car/1" in fig.reason
+    fig.extra["lost"] = fig.reason.startswith("car_1_lost")
     return fig
 
 

@@ -43,7 +43,8 @@ class SafetyParams:
 
     ``heartbeat_period``: the coordinator's mission heartbeat (20 Hz). ``lease_timeout``: without
     a heartbeat for this long a receiver's lease lapses (it zeroes its commands at its next
-    check: the simulator every 0.05 s, an adapter every 0.02 s). ``member_period``: each car
+    check, within 0.02 s in an adapter, the simulator and a controller: within 0.3 s of the
+    last heartbeat; the simulator's physics sees it at its next 0.05 s step). ``member_period``: each car
     controller's own heartbeat (its status). ``lost_after``: a member unheard for this long is
     lost. ``estop_repeat``: an engaged e-stop is re-asserted this often. ``status_repeat``: a
     finished mission's status is re-published this often. ``end_beats``: heartbeats that end a
@@ -51,14 +52,14 @@ class SafetyParams:
     """
 
     heartbeat_period: float = 0.05
-    lease_timeout: float = 0.2
+    lease_timeout: float = 0.25
     member_period: float = 0.05
-    lost_after: float = 0.2
+    lost_after: float = 0.25
     estop_repeat: float = 0.2
     status_repeat: float = 0.5
     end_beats: int = 3
     stall_threshold: float = 0.1
-    stall_grace: float = 0.05
+    stall_grace: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):

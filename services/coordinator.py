@@ -181,6 +181,7 @@ class CoordinatorService:
         self.main_loop_limit = clcbs_time_limit + 5.0
         self._progress = time.monotonic()
         self._withheld = False
+        self.late_rounds = 0
 
     # ---------------------------------------------------------------------------------------
     # handlers (the fleet link's worker thread; liveliness on zenoh's)
@@ -328,7 +329,16 @@ class CoordinatorService:
             )
 
     def _safety_loop(self) -> None:
+        last = time.monotonic()
         while not self._safety_stop.wait(SAFETY_PERIOD):
+            now = time.monotonic()
+            if now - last > self.safety.coordinator_stall_margin / 2:
+                # the heartbeats were late by as much: the process was starved (CPU, GIL)
+                self.late_rounds += 1
+                n = self.late_rounds
+                if n <= 3 or (n & (n - 1)) == 0:
+                    self.log.warning("safety thread ran %.3f s late (#%d)", now - last, n)
+            last = now
             try:
                 self.safety_round()
             except zenoh.ZError as err:  # a closing session

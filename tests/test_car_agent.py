@@ -119,13 +119,13 @@ def test_a_lapse_stops_the_car_drops_the_references_and_nothing_resumes() -> Non
         a.heartbeat("m", 5, True, 0.05 * k)
         assert a.check(0.05 * k + 0.01) is None
     assert a.decide((0, 0, 0), 0.0, 0.0, 0.5, {}).speed == 0.3
-    # silent from 0.35: lapsed after 0.2 s
+    # silent from 0.35: lapsed after 0.25 s
     lapse = None
     t = 0.36
     while lapse is None and t < 1.0:
         lapse = a.check(t)
         t += 0.02
-    assert lapse is not None and 0.55 < t <= 0.6
+    assert lapse is not None and 0.6 < t <= 0.65
     assert len(a.refs) == 0
     d = a.decide((0, 0, 0), 0.0, 0.0, 0.6, {})
     assert (d.speed, d.state) == (0.0, "stopped")

@@ -144,13 +144,13 @@ def test_no_mission_lease_no_motion_and_a_lapse_is_for_good() -> None:
     for k in range(1, 5):  # heartbeats every 0.05 s keep it alive
         assert {v for _, v, _ in run_outputs(d, 0.1 + 0.05 * (k - 1), 0.1 + 0.05 * k)} == {0.5}
         assert d.heartbeat("m", 7, True, now=0.1 + 0.05 * k) == "renewed"
-    # the coordinator goes silent after its beat at 0.3 s: zero at the first output past 0.5 s
+    # the coordinator goes silent after its beat at 0.3 s: zero at the first output past 0.55 s
     outs = run_outputs(d, 0.3, 0.7)
     first_zero = next(t for t, v, _ in outs if v == 0.0)
-    assert 0.5 < first_zero <= 0.52
+    assert 0.55 < first_zero <= 0.57
     assert all(r == "no_mission" for t, _, r in outs if t >= first_zero)
     (lapse,) = d.take_lapses()
-    assert (lapse.mission, lapse.lease) == ("m", 7) and lapse.silent_s > 0.2
+    assert (lapse.mission, lapse.lease) == ("m", 7) and lapse.silent_s > 0.25
     assert d.take_lapses() == []
     # its heartbeats come back (a healed partition): stale, nothing resumes
     assert d.heartbeat("m", 7, True, now=0.7) == "stale"
@@ -177,12 +177,12 @@ def test_a_starved_adapter_gets_a_grace_before_it_judges_the_lease() -> None:
     d = OnboardDriver(MUSHR)
     d.heartbeat("m", 3, True, now=0.0)
     run_outputs(d, 0.0, 0.04)
-    # the adapter itself did not run for 0.5 s: it waits 0.05 s for what arrived meanwhile
+    # the adapter itself did not run for 0.5 s: it waits 0.1 s for what arrived meanwhile
     assert d.output(0.54).reason != "no_mission"
-    d.heartbeat("m", 3, True, now=0.55)  # delivered after the stall
-    assert d.output(0.56).reason != "no_mission" and d.mission == "m"
+    d.heartbeat("m", 3, True, now=0.6)  # delivered after the stall
+    assert d.output(0.62).reason != "no_mission" and d.mission == "m"
     # a real silence still lapses it
-    assert run_outputs(d, 0.58, 0.9)[-1][2] == "no_mission"
+    assert run_outputs(d, 0.64, 1.0)[-1][2] == "no_mission"
 
 
 # --------------------------------------------------------------------------------------------

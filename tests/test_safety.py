@@ -37,9 +37,9 @@ def beats(lease: MissionLease, mission: str, lid: int, t0: float, t1: float, dt:
 
 def test_params_are_validated_and_state_their_margins() -> None:
     assert P.heartbeat_period <= 0.1  # 10 Hz or more
-    assert P.lease_timeout + 0.05 <= 0.3  # zero within 0.3 s of the last heartbeat
-    assert P.coordinator_stall_margin == pytest.approx(0.15)
-    assert P.member_stall_margin == pytest.approx(0.15)
+    assert P.lease_timeout + 0.02 <= 0.3  # zero within 0.3 s of the last heartbeat
+    assert P.coordinator_stall_margin == pytest.approx(0.2)
+    assert P.member_stall_margin == pytest.approx(0.2)
     with pytest.raises(ScenarioError, match="lease_timeout"):
         SafetyParams(lease_timeout=0.05)
     with pytest.raises(ScenarioError, match="lost_after"):
@@ -58,13 +58,13 @@ def test_a_lease_lives_on_heartbeats_and_lapses_for_good_after_the_timeout() -> 
     assert lease.heartbeat("m", 5, True, 0.0) == "started"
     beats(lease, "m", 5, 0.05, 1.0)
     assert lease.live and lease.mission == "m"
-    # last heartbeat at 0.95: live until 1.15, lapsed at the first check after
-    for t in (1.0, 1.05, 1.1, 1.15):
+    # last heartbeat at 0.95: live until 1.2, lapsed at the first check after
+    for t in (1.0, 1.05, 1.1, 1.15, 1.2):
         assert lease.check(t) is None
-    lapse = lease.check(1.16)
+    lapse = lease.check(1.21)
     assert lapse is not None and (lapse.mission, lapse.lease) == ("m", 5)
-    assert lapse.silent_s == pytest.approx(0.21)
-    assert "no heartbeat for 0.21 s" in lapse.describe()
+    assert lapse.silent_s == pytest.approx(0.26)
+    assert "no heartbeat for 0.26 s" in lapse.describe()
     assert not lease.live and lease.lapses == 1
     # the same lease again (a partition heals): stale, it never resumes
     assert lease.heartbeat("m", 5, True, 1.2) == "stale"
@@ -103,8 +103,8 @@ def test_a_starved_receiver_waits_a_grace_before_judging() -> None:
     lease2.heartbeat("m", 1, True, 0.0)
     lease2.check(0.02)
     assert lease2.check(0.6) is None
-    assert lease2.check(0.64) is None
-    assert lease2.check(0.66) is not None
+    assert lease2.check(0.69) is None  # the 0.1 s grace
+    assert lease2.check(0.71) is not None
 
 
 @given(
@@ -190,14 +190,14 @@ def test_lapse_notices_repeat_while_the_lapsed_lease_still_beats() -> None:
     lease = MissionLease()
     notice = LapseNotice()
     lease.heartbeat("m", 1, True, 0.0)
-    for t in (0.05, 0.1, 0.15, 0.2):
+    for t in (0.05, 0.1, 0.15, 0.2, 0.25):
         assert lease.check(t) is None
-    lapse = lease.check(0.25)
+    lapse = lease.check(0.3)
     assert lapse is not None
-    notice.lapsed(lapse, 0.25)
-    assert notice.stale_heartbeat(1, 0.3) is None  # told 0.05 s ago
-    assert notice.stale_heartbeat(1, 0.46) == lapse
-    assert notice.stale_heartbeat(1, 0.5) is None
+    notice.lapsed(lapse, 0.3)
+    assert notice.stale_heartbeat(1, 0.35) is None  # told 0.05 s ago
+    assert notice.stale_heartbeat(1, 0.51) == lapse
+    assert notice.stale_heartbeat(1, 0.55) is None
     assert notice.stale_heartbeat(2, 0.9) is None  # another lease: nothing to tell
 
 
@@ -301,16 +301,17 @@ def run(m: MemberMonitor, t0: float, t1: float, heard=("car/0", "car/1"), dt=0.0
 def test_a_silent_car_is_lost_within_the_timeout_and_a_short_stall_is_not() -> None:
     m = watched()
     assert run(m, 0.0, 1.0) == []
-    # car 1 stalls for 0.1 s (under the 0.15 s margin): not lost
-    assert run(m, 1.0, 1.1, heard=("car/0",)) == []
-    assert run(m, 1.1, 2.0) == []
-    # car 1 stops for good: lost 0.2 s after its last heartbeat, once
+    # car 1 stalls for 0.2 s (the margin): not lost
+    assert run(m, 1.0, 1.2, heard=("car/0",)) == []
+    assert run(m, 1.2, 2.0) == []
+    # car 1 stops for good: lost 0.25 s after its last heartbeat, once
     losses = run(m, 2.0, 3.0, heard=("car/0",))
     assert len(losses) == 1
     t, loss = losses[0]
     assert loss.member == "car/1" and loss.kind == "silent"
     assert 2.0 - 0.05 + P.lost_after < t <= 2.0 - 0.05 + P.lost_after + 0.011
     assert m.reason([loss], t).startswith("car_1_lost: car/1 silent for 0.2")
+    assert loss.silent_s > P.lost_after
 
 
 def test_a_token_going_away_is_lost_at_the_next_check_and_all_at_once_is_a_link_loss() -> None:
@@ -348,7 +349,7 @@ def test_a_starved_coordinator_does_not_declare_everyone_lost() -> None:
     assert m.check(1.6) == []
     m.heard("car/0", 1.61)
     m.heard("car/1", 1.61)  # delivered once it runs again
-    assert m.check(1.62) == [] and m.check(1.66) == []
+    assert m.check(1.62) == [] and m.check(1.66) == [] and m.check(1.69) == []
 
 
 def test_the_onboard_safety_modules_parse_as_python_3_8() -> None:
