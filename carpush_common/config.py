@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +32,7 @@ T = TypeVar("T")
 def _number(
     where: str, value: Any, lo: float | None = None, hi: float | None = None, lo_open: bool = False
 ) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(where, f"expected a number, got {value!r}")
     v = float(value)
     if not math.isfinite(v):
@@ -46,7 +45,7 @@ def _number(
 
 
 def _vector(where: str, value: Any, n: int) -> tuple[float, ...]:
-    if not isinstance(value, list | tuple) or len(value) != n:
+    if not isinstance(value, (list, tuple)) or len(value) != n:
         raise ScenarioError(where, f"expected a list of {n} numbers, got {value!r}")
     return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
 
@@ -68,7 +67,7 @@ def _from_table(cls: type[T], where: str, table: Mapping[str, Any], base: T | No
             if not isinstance(value, bool):
                 raise ScenarioError(f"{where}.{key}", f"expected true or false, got {value!r}")
             kwargs[key] = value
-        elif isinstance(default, int | float):
+        elif isinstance(default, (int, float)):
             kwargs[key] = _number(f"{where}.{key}", value)
             if isinstance(default, int):
                 if not float(value).is_integer():
@@ -451,11 +450,31 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(str(p), f"cannot read: {err.strerror}") from None
     except UnicodeDecodeError as err:
         raise ScenarioError(str(p), f"not valid TOML (not UTF-8): {err}") from None
+    toml = _toml_reader(p)
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
+        data = toml.loads(text)
+    except toml.TOMLDecodeError as err:
         raise ScenarioError(str(p), f"not valid TOML: {err}") from None
     return scenario_from_dict(data)
+
+
+def _toml_reader(path: Path) -> Any:
+    """tomllib (Python 3.11+), else tomli, its backport (the onboard adapter on a car's Python
+    3.8 or 3.10: deploy/onboard-requirements.txt installs it there)."""
+    try:
+        import tomllib
+
+        return tomllib
+    except ModuleNotFoundError:
+        pass
+    try:
+        import tomli
+
+        return tomli
+    except ModuleNotFoundError:
+        raise ScenarioError(
+            str(path), "reading TOML on Python < 3.11 needs tomli (pip install tomli)"
+        ) from None
 
 
 # --------------------------------------------------------------------------------------------

@@ -13,30 +13,16 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-Pose = tuple[float, float, float]
+# the scalar SE(2) functions live in se2 (pure Python, for the onboard adapter); re-exported here
+from carpush_common.se2 import Pose as Pose
+from carpush_common.se2 import compose as compose
+from carpush_common.se2 import integrate_twist as integrate_twist
+from carpush_common.se2 import inverse as inverse
+from carpush_common.se2 import relative as relative
+from carpush_common.se2 import twist_between as twist_between
+from carpush_common.se2 import wrap_angle as wrap_angle
+
 FloatArray = NDArray[np.float64]
-
-
-def wrap_angle(angle: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def compose(a: Sequence[float], b: Sequence[float]) -> Pose:
-    """Pose ``a * b``: ``b`` is expressed in ``a``'s frame; the result is in ``a``'s parent frame."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2]))
-
-
-def inverse(a: Sequence[float]) -> Pose:
-    """Inverse pose: ``compose(a, inverse(a)) == (0, 0, 0)``."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], wrap_angle(-a[2]))
-
-
-def relative(a: Sequence[float], b: Sequence[float]) -> Pose:
-    """Pose of ``b`` expressed in ``a``'s frame."""
-    return compose(inverse(a), b)
 
 
 def transform_points(pose: Sequence[float], points: FloatArray) -> FloatArray:
@@ -54,38 +40,6 @@ def rectangle(x_min: float, x_max: float, y_min: float, y_max: float) -> FloatAr
 def centered_rectangle(length: float, width: float) -> FloatArray:
     """Rectangle of extent ``length`` along x and ``width`` along y, centred on the origin."""
     return rectangle(-length / 2, length / 2, -width / 2, width / 2)
-
-
-def integrate_twist(pose: Sequence[float], twist: Sequence[float], duration: float) -> Pose:
-    """Exact pose after holding the body ``twist`` for ``duration`` seconds (an arc or a line)."""
-    vx, vy, w = twist
-    th = w * duration
-    if abs(th) < 1e-9:
-        dx, dy = vx * duration, vy * duration
-    else:
-        s, c = math.sin(th), math.cos(th)
-        dx = (vx * s - vy * (1.0 - c)) / w
-        dy = (vx * (1.0 - c) + vy * s) / w
-    return compose(pose, (dx, dy, th))
-
-
-def twist_between(
-    a: Sequence[float], b: Sequence[float], duration: float
-) -> tuple[float, float, float]:
-    """The constant body twist that moves pose ``a`` to pose ``b`` in ``duration`` seconds.
-
-    Inverse of :func:`integrate_twist` for rotations below pi in magnitude.
-    """
-    dx, dy, th = relative(a, b)
-    if abs(th) < 1e-9:
-        return (dx / duration, dy / duration, 0.0)
-    s, c = math.sin(th), math.cos(th)
-    # Solve [[s, -(1-c)], [(1-c), s]] [vx, vy] = w [dx, dy] for the body velocity.
-    det = s * s + (1.0 - c) ** 2
-    w = th / duration
-    vx = w * (s * dx + (1.0 - c) * dy) / det
-    vy = w * (-(1.0 - c) * dx + s * dy) / det
-    return (vx, vy, w)
 
 
 def wrap_angles(a: FloatArray) -> FloatArray:

@@ -21,13 +21,30 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Tuple, TypeVar
 
 import msgpack
-import numpy as np
-from numpy.typing import NDArray
 
 from carpush_common.errors import DecodeError
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    FloatArray = NDArray[np.float64]
+else:
+
+    class _Numpy:
+        """numpy, imported at its first use. The messages the onboard adapter exchanges (commands,
+        states, clock, e-stop) are scalar and decode on a car's ROS Python without numpy; only the
+        array messages (references, plans, resets) need it."""
+
+        def __getattr__(self, name: str) -> Any:
+            import numpy
+
+            return getattr(numpy, name)
+
+    np = _Numpy()
 
 SCHEMA_VERSION = 1
 MAX_PAYLOAD_BYTES = 1 << 20  # refuse anything bigger before parsing it
@@ -42,8 +59,7 @@ MAX_TIME = 1.0e7  # s
 MAX_TEXT = 512  # characters in a free-text field (reasons, sources)
 _ID_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 
-FloatArray = NDArray[np.float64]
-Pose = tuple[float, float, float]
+Pose = Tuple[float, float, float]  # typing.Tuple: a runtime alias, Python 3.8 has no tuple[...]
 
 CAR_STATES = ("idle", "tracking", "holding", "stopped")
 PHASES = ("position", "push", "reposition", "hold")
@@ -78,7 +94,7 @@ def _int(tag: str, name: str, v: Any, lo: int, hi: int) -> int:
 
 
 def _float(tag: str, name: str, v: Any, lo: float, hi: float) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise DecodeError(f"{_where(tag, name)}: expected a number, got {type(v).__name__}")
     x = float(v)
     if not math.isfinite(x):
@@ -125,7 +141,7 @@ def _choice(tag: str, name: str, v: Any, allowed: Sequence[str]) -> str:
 
 
 def _pose(tag: str, name: str, v: Any) -> Pose:
-    if not isinstance(v, list | tuple) or len(v) != 3:
+    if not isinstance(v, (list, tuple)) or len(v) != 3:
         raise DecodeError(f"{_where(tag, name)}: expected [x, y, theta]")
     return (
         _float(tag, f"{name}[0]", v[0], -MAX_COORD, MAX_COORD),
@@ -135,7 +151,7 @@ def _pose(tag: str, name: str, v: Any) -> Pose:
 
 
 def _vec(tag: str, name: str, v: Any, n: int, bound: float) -> tuple[float, ...]:
-    if not isinstance(v, list | tuple) or len(v) != n:
+    if not isinstance(v, (list, tuple)) or len(v) != n:
         raise DecodeError(f"{_where(tag, name)}: expected a list of {n} numbers")
     return tuple(_float(tag, f"{name}[{i}]", x, -bound, bound) for i, x in enumerate(v))
 
@@ -219,7 +235,7 @@ class Message:
 
 
 def _unpack(data: bytes | bytearray | memoryview) -> dict[str, Any]:
-    if not isinstance(data, bytes | bytearray | memoryview):
+    if not isinstance(data, (bytes, bytearray, memoryview)):
         raise DecodeError(f"payload must be bytes, got {type(data).__name__}")
     if len(data) > MAX_PAYLOAD_BYTES:
         raise DecodeError(f"payload of {len(data)} B exceeds the {MAX_PAYLOAD_BYTES} B cap")

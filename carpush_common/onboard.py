@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from carpush_common import messages as msg
 from carpush_common.config import CarModel, OnboardParams
 from carpush_common.errors import DecodeError, ScenarioError
-from carpush_common.geometry import Pose, twist_between, wrap_angle
+from carpush_common.se2 import Pose, twist_between, wrap_angle
 
 DRIVE_REASONS = ("command", "idle", "stale", "estop")
 

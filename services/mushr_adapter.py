@@ -32,10 +32,8 @@ import math
 import sys
 import threading
 import time
-from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import zenoh
 
@@ -43,311 +41,21 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import CarModel, MppiParams, OnboardParams, load_scenario
 from carpush_common.errors import CarpushError, DecodeError
-from carpush_common.geometry import wrap_angle
 from carpush_common.onboard import DriveOutput, ObjectTracker, OnboardDriver
 from services import transport
+from services.mushr_ros import (
+    CAR_NAME,
+    NAVIGATION_TOPIC,
+    OBJECT_TOPIC,
+    ODOM_TOPIC,
+    POSE_TOPIC,
+    SAFETY_TOPIC,
+    Backend,
+    Topics,
+    make_backend,
+)
 
 BACKENDS = ("loopback", "ros1", "ros2")
-DEFAULT_POSE_TOPIC = "/car/car_pose"  # motion capture; the particle filter's is below
-PARTICLE_FILTER_POSE_TOPIC = "/car/particle_filter/inferred_pose"
-DEFAULT_ODOM_TOPIC = "/car/vesc/odom"
-DEFAULT_CMD_TOPIC = "/car/mux/ackermann_cmd_mux/input/navigation"
-DEFAULT_SAFETY_TOPIC = "/car/mux/ackermann_cmd_mux/input/safety"
-DEFAULT_OBJECT_TOPIC = "/mocap/object/pose"
-MUX_TIMEOUT = 0.2  # s, every MuSHR mux input times out after this
-
-PoseCallback = Callable[[Sequence[float], Sequence[float]], None]  # position xyz, quaternion xyzw
-SpeedCallback = Callable[[float], None]
-
-
-# --------------------------------------------------------------------------------------------
-# backends: the car's side (pose and speed in, drive commands out)
-
-
-class Backend:
-    """A car (or a motion-capture feed): ``start`` registers the measurement callbacks,
-    ``drive`` sends one drive command (thread-safe), ``close`` is safe to call twice."""
-
-    name = "base"
-
-    def start(self, on_pose: PoseCallback, on_speed: SpeedCallback | None = None) -> None:
-        raise NotImplementedError
-
-    def drive(self, out: DriveOutput) -> None:
-        raise NotImplementedError
-
-    def close(self) -> None:
-        pass
-
-
-class LoopbackCar(Backend):
-    """An in-process MuSHR stand-in: a kinematic bicycle (rear-axle reference, wheelbase
-    ``car.wheelbase``) with the car's acceleration and steering-rate limits, stepped every
-    ``dt`` s on its own thread, behind a mux with the real one's safety-over-navigation priority
-    and 0.2 s input timeout. It reports ``base_link`` poses (``-rear_axle_offset`` ahead of the
-    rear axle) and its speed, like the particle filter (or motion capture) and the VESC odometry.
-
-    ``applied`` keeps the last few thousand ``(monotonic s, speed, steer, input)`` it drove
-    (input "navigation", "safety" or "none") for tests and bench checks.
-    """
-
-    name = "loopback"
-
-    def __init__(
-        self,
-        car: CarModel,
-        start: tuple[float, float, float] = (0.0, 0.0, 0.0),
-        rear_axle_offset: float = -0.158,
-        dt: float = 0.01,
-    ) -> None:
-        self.car = car
-        self.offset = rear_axle_offset
-        self.dt = dt
-        self._lock = threading.Lock()
-        self._x, self._y, self._th = start
-        self._v = 0.0
-        self._steer = 0.0
-        self._inputs: dict[str, tuple[float, float, float]] = {}  # input -> (t, speed, steer)
-        self.applied: deque[tuple[float, float, float, str]] = deque(maxlen=5000)
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._on_pose: PoseCallback | None = None
-        self._on_speed: SpeedCallback | None = None
-
-    def start(self, on_pose: PoseCallback, on_speed: SpeedCallback | None = None) -> None:
-        self._on_pose, self._on_speed = on_pose, on_speed
-        self._thread = threading.Thread(target=self._loop, name="loopback-car", daemon=True)
-        self._thread.start()
-
-    def drive(self, out: DriveOutput) -> None:
-        with self._lock:
-            self._inputs["safety" if out.safety else "navigation"] = (
-                time.monotonic(),
-                out.speed,
-                out.steer,
-            )
-
-    def pose(self) -> tuple[float, float, float]:
-        """The rear-axle pose (m, m, rad) now."""
-        with self._lock:
-            return (self._x, self._y, self._th)
-
-    def speed(self) -> float:
-        with self._lock:
-            return self._v
-
-    def _mux(self, now: float) -> tuple[float, float, str]:
-        for name in ("safety", "navigation"):
-            got = self._inputs.get(name)
-            if got is not None and now - got[0] <= MUX_TIMEOUT:
-                return got[1], got[2], name
-        return 0.0, self._steer, "none"
-
-    def _loop(self) -> None:
-        car = self.car
-        nxt = time.monotonic()
-        while not self._stop.is_set():
-            now = time.monotonic()
-            with self._lock:
-                v_cmd, s_cmd, source = self._mux(now)
-                dv, ds = car.max_accel * self.dt, car.max_steer_rate * self.dt
-                self._v += min(max(v_cmd - self._v, -dv), dv)
-                self._steer += min(max(s_cmd - self._steer, -ds), ds)
-                self._x += self._v * math.cos(self._th) * self.dt
-                self._y += self._v * math.sin(self._th) * self.dt
-                self._th += self._v * math.tan(self._steer) / car.wheelbase * self.dt
-                self._th = wrap_angle(self._th)
-                self.applied.append((now, v_cmd, s_cmd, source))
-                bx = self._x - self.offset * math.cos(self._th)
-                by = self._y - self.offset * math.sin(self._th)
-                th, v = self._th, self._v
-            if self._on_pose is not None:
-                self._on_pose((bx, by, 0.0), (0.0, 0.0, math.sin(th / 2), math.cos(th / 2)))
-            if self._on_speed is not None:
-                self._on_speed(v)
-            nxt += self.dt
-            self._stop.wait(max(0.0, nxt - time.monotonic()))
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
-
-
-class StaticPose(Backend):
-    """A motion-capture stand-in for ``--world --backend loopback``: one fixed pose, reported
-    every ``dt`` s on its own thread."""
-
-    name = "loopback"
-
-    def __init__(self, pose: tuple[float, float, float], dt: float = 0.02) -> None:
-        self._pose = pose
-        self.dt = dt
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    def start(self, on_pose: PoseCallback, on_speed: SpeedCallback | None = None) -> None:
-        x, y, th = self._pose
-        q = (0.0, 0.0, math.sin(th / 2), math.cos(th / 2))
-
-        def loop() -> None:
-            while not self._stop.is_set():
-                on_pose((x, y, 0.0), q)
-                self._stop.wait(self.dt)
-
-        self._thread = threading.Thread(target=loop, name="static-pose", daemon=True)
-        self._thread.start()
-
-    def drive(self, out: DriveOutput) -> None:
-        raise CarpushError("a motion-capture feed drives nothing")
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
-
-
-@dataclasses.dataclass(frozen=True)
-class Topics:
-    """ROS topics of one car (or of the object, with no command topics)."""
-
-    pose: str
-    odom: str | None = None
-    cmd: str | None = None
-    safety: str | None = None
-
-
-def _pose_fields(pose_stamped: Any) -> tuple[tuple[float, float, float], tuple[float, ...]]:
-    p, q = pose_stamped.pose.position, pose_stamped.pose.orientation
-    return (p.x, p.y, p.z), (q.x, q.y, q.z, q.w)
-
-
-class Ros1Backend(Backend):
-    """ROS 1 (Noetic): PoseStamped and Odometry in, AckermannDriveStamped out. Untested here
-    (no ROS on the build machine): a thin shell over rospy."""
-
-    name = "ros1"
-
-    def __init__(self, node_name: str, topics: Topics) -> None:
-        try:
-            import rospy
-            from ackermann_msgs.msg import AckermannDriveStamped
-            from geometry_msgs.msg import PoseStamped
-            from nav_msgs.msg import Odometry
-        except ImportError as err:
-            raise CarpushError(
-                f"--backend ros1 needs rospy, ackermann_msgs, geometry_msgs and nav_msgs "
-                f"(source /opt/ros/noetic/setup.bash on the car): {err}"
-            ) from None
-        self._rospy, self._drive_msg = rospy, AckermannDriveStamped
-        self._pose_msg, self._odom_msg = PoseStamped, Odometry
-        self.node_name, self.topics = node_name, topics
-        self._pubs: dict[str, Any] = {}
-        self._subs: list[Any] = []
-
-    def start(self, on_pose: PoseCallback, on_speed: SpeedCallback | None = None) -> None:
-        rospy, t = self._rospy, self.topics
-        # carpush's StopFlag owns SIGINT/SIGTERM
-        rospy.init_node(self.node_name, anonymous=False, disable_signals=True)
-        self._subs.append(
-            rospy.Subscriber(t.pose, self._pose_msg, lambda m: on_pose(*_pose_fields(m)))
-        )
-        if t.odom and on_speed is not None:
-            self._subs.append(
-                rospy.Subscriber(t.odom, self._odom_msg, lambda m: on_speed(m.twist.twist.linear.x))
-            )
-        for name, topic in (("navigation", t.cmd), ("safety", t.safety)):
-            if topic:
-                self._pubs[name] = rospy.Publisher(topic, self._drive_msg, queue_size=1)
-
-    def drive(self, out: DriveOutput) -> None:
-        m = self._drive_msg()
-        m.header.stamp = self._rospy.Time.now()
-        m.drive.speed = out.speed
-        m.drive.steering_angle = out.steer
-        self._pubs["safety" if out.safety else "navigation"].publish(m)
-
-    def close(self) -> None:
-        for s in self._subs:
-            s.unregister()
-        self._subs.clear()
-        if self._pubs:
-            self._rospy.signal_shutdown("carpush mushr stopped")
-            self._pubs.clear()
-
-
-class Ros2Backend(Backend):
-    """ROS 2 (the MuSHR Humble port): the same topics through rclpy, spun on its own thread.
-    Untested here (no ROS on the build machine)."""
-
-    name = "ros2"
-
-    def __init__(self, node_name: str, topics: Topics) -> None:
-        try:
-            import rclpy
-            from ackermann_msgs.msg import AckermannDriveStamped
-            from geometry_msgs.msg import PoseStamped
-            from nav_msgs.msg import Odometry
-            from rclpy.executors import SingleThreadedExecutor
-        except ImportError as err:
-            raise CarpushError(
-                f"--backend ros2 needs rclpy, ackermann_msgs, geometry_msgs and nav_msgs "
-                f"(source /opt/ros/humble/setup.bash on the car): {err}"
-            ) from None
-        self._rclpy, self._drive_msg = rclpy, AckermannDriveStamped
-        self._pose_msg, self._odom_msg = PoseStamped, Odometry
-        self._executor_cls = SingleThreadedExecutor
-        self.node_name, self.topics = node_name, topics
-        self._node: Any = None
-        self._executor: Any = None
-        self._thread: threading.Thread | None = None
-        self._pubs: dict[str, Any] = {}
-
-    def start(self, on_pose: PoseCallback, on_speed: SpeedCallback | None = None) -> None:
-        rclpy, t = self._rclpy, self.topics
-        rclpy.init(args=None, signal_handler_options=rclpy.SignalHandlerOptions.NO)
-        node = rclpy.create_node(self.node_name)
-        node.create_subscription(self._pose_msg, t.pose, lambda m: on_pose(*_pose_fields(m)), 10)
-        if t.odom and on_speed is not None:
-            node.create_subscription(
-                self._odom_msg, t.odom, lambda m: on_speed(m.twist.twist.linear.x), 10
-            )
-        for name, topic in (("navigation", t.cmd), ("safety", t.safety)):
-            if topic:
-                self._pubs[name] = node.create_publisher(self._drive_msg, topic, 1)
-        self._node = node
-        self._executor = self._executor_cls()
-        self._executor.add_node(node)
-        self._thread = threading.Thread(target=self._executor.spin, name="rclpy", daemon=True)
-        self._thread.start()
-
-    def drive(self, out: DriveOutput) -> None:
-        m = self._drive_msg()
-        m.header.stamp = self._node.get_clock().now().to_msg()
-        m.drive.speed = float(out.speed)
-        m.drive.steering_angle = float(out.steer)
-        self._pubs["safety" if out.safety else "navigation"].publish(m)
-
-    def close(self) -> None:
-        if self._node is None:
-            return
-        self._executor.shutdown()
-        self._node.destroy_node()
-        self._node = None
-        self._rclpy.try_shutdown()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-
-
-def make_backend(name: str, node_name: str, topics: Topics) -> Backend:
-    """A ROS backend by name (the loopback ones are built directly)."""
-    if name == "ros1":
-        return Ros1Backend(node_name, topics)
-    if name == "ros2":
-        return Ros2Backend(node_name, topics)
-    raise CarpushError(f"backend must be one of {', '.join(BACKENDS)}, got {name!r}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -388,6 +96,12 @@ class MushrAdapter:
         ]
         backend.start(self._on_pose, self._on_speed)
         self._token = session.liveliness().declare_token(keys.alive_driver(fleet, car_id))
+        # a coordinator seen and then gone (killed, crashed, link lost) latches the e-stop until
+        # a coordinator releases it, like the sim does: nobody is watching the mission any more
+        self._coordinator_seen = False
+        self._coordinator_sub = session.liveliness().declare_subscriber(
+            keys.alive_coordinator(fleet), self._on_coordinator, history=True
+        )
         self._closed = False
 
     # callbacks (zenoh and ROS threads)
@@ -412,6 +126,15 @@ class MushrAdapter:
         elif self.driver.estopped:
             self.driver.release_estop()
             self.log.warning("emergency stop released by %s", m.source)
+
+    def _on_coordinator(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._coordinator_seen = True
+            self.log.info("coordinator alive")
+        elif self._coordinator_seen:
+            self.driver.engage_estop("coordinator lost")
+            self._wake.set()
+            self.log.warning("coordinator lost: zeros on the safety input until a release")
 
     def _on_clock(self, sample: zenoh.Sample) -> None:
         m = self.drops.decode(msg.ClockTick, sample)
@@ -466,6 +189,7 @@ class MushrAdapter:
         self._closed = True
         for s in self._subs:
             s.undeclare()
+        self._coordinator_sub.undeclare()
         self._token.undeclare()
         self.backend.close()
 
@@ -592,6 +316,28 @@ def _triple(text: str) -> tuple[float, float, float]:
     return (parts[0], parts[1], parts[2])
 
 
+def car_topics(args: argparse.Namespace) -> Topics:
+    """The car's ROS topics: MuSHR's in the namespace ``--car-name``, unless a flag names one."""
+    d = Topics.for_car(args.car_name)
+
+    def pick(flag: str | None, default: str | None) -> str | None:
+        return default if flag is None else (flag or None)
+
+    topics = dataclasses.replace(
+        d,
+        pose=pick(args.pose_topic, d.pose) or "",
+        odom=pick(args.odom_topic, d.odom),
+        cmd=pick(args.cmd_topic, d.cmd),
+        safety=pick(args.safety_topic, d.safety),
+    )
+    if not topics.pose:
+        raise CarpushError("--pose-topic must name a topic")
+    if not (topics.cmd and topics.safety):
+        # without either mux input the first drive (or e-stop) command has nowhere to go
+        raise CarpushError("--cmd-topic and --safety-topic must both name a topic")
+    return topics
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="carpush mushr", description=__doc__.split("\n\n")[0])
     p.add_argument(
@@ -600,11 +346,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--id", type=int, default=None, help="car id, 0..N-1 (the car adapter)")
     p.add_argument("--world", action="store_true", help="run the base station's world bridge")
     p.add_argument("--backend", choices=BACKENDS, default="ros1")
-    g = p.add_argument_group("ROS topics")
-    g.add_argument("--pose-topic", default=DEFAULT_POSE_TOPIC, help="geometry_msgs/PoseStamped")
-    g.add_argument("--odom-topic", default=DEFAULT_ODOM_TOPIC, help="nav_msgs/Odometry ('' off)")
-    g.add_argument("--cmd-topic", default=DEFAULT_CMD_TOPIC, help="AckermannDriveStamped")
-    g.add_argument("--safety-topic", default=DEFAULT_SAFETY_TOPIC, help="... for e-stop zeros")
+    g = p.add_argument_group("ROS topics (defaults: MuSHR's, in the namespace --car-name)")
+    g.add_argument(
+        "--car-name",
+        default=CAR_NAME,
+        help="the car's ROS namespace (car; car0, car1... when several cars share a ROS master)",
+    )
+    g.add_argument("--pose-topic", default=None, help=f"PoseStamped ({POSE_TOPIC})")
+    g.add_argument("--odom-topic", default=None, help=f"Odometry ({ODOM_TOPIC}; '' off)")
+    g.add_argument("--cmd-topic", default=None, help=f"AckermannDriveStamped ({NAVIGATION_TOPIC})")
+    g.add_argument("--safety-topic", default=None, help=f"e-stop zeros ({SAFETY_TOPIC})")
     g.add_argument("--node-name", default=None, help="ROS node name (default carpush_mushr_ID)")
     d = OnboardParams()
     a = p.add_argument_group("adapter")
@@ -620,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     w = p.add_argument_group("world bridge (--world)")
     w.add_argument("--period", type=float, default=MppiParams().dt, metavar="S")
-    w.add_argument("--object-topic", default=DEFAULT_OBJECT_TOPIC, help="PoseStamped of the box")
+    w.add_argument("--object-topic", default=OBJECT_TOPIC, help="PoseStamped of the box")
     w.add_argument("--object-offset", type=float, default=0.0, metavar="M")
     w.add_argument(
         "--object-pose", type=_triple, default=None, metavar="X,Y,TH", help="loopback object"
@@ -654,21 +405,18 @@ def main(argv: list[str] | None = None) -> int:
         cfg = transport.config_from_args(args)
         node = args.node_name or ("carpush_world" if args.world else f"carpush_mushr_{args.id}")
         backend: Backend
-        if args.world:
-            if args.backend == "loopback":
+        if args.backend == "loopback":
+            # imported here: the in-process car needs numpy, the ROS path does not
+            from services.mushr_loopback import LoopbackCar, StaticPose
+
+            if args.world:
                 backend = StaticPose(args.object_pose or (0.0, 0.0, 0.0))
             else:
-                backend = make_backend(args.backend, node, Topics(pose=args.object_topic))
-        elif args.backend == "loopback":
-            backend = LoopbackCar(car, args.start, params.rear_axle_offset)
+                backend = LoopbackCar(car, args.start, params.rear_axle_offset)
+        elif args.world:
+            backend = make_backend(args.backend, node, Topics(pose=args.object_topic))
         else:
-            if not (args.cmd_topic and args.safety_topic):
-                # without either mux input the first drive (or e-stop) command has nowhere to go
-                raise CarpushError("--cmd-topic and --safety-topic must both name a topic")
-            topics = Topics(
-                args.pose_topic, args.odom_topic or None, args.cmd_topic, args.safety_topic
-            )
-            backend = make_backend(args.backend, node, topics)
+            backend = make_backend(args.backend, node, car_topics(args))
     except CarpushError as err:
         log.error("%s", err)
         return 2

@@ -26,7 +26,8 @@ from carpush_common import messages as msg
 from carpush_common.config import CarModel, OnboardParams
 from carpush_common.onboard import ObjectTracker
 from services import mushr_adapter, transport
-from services.mushr_adapter import LoopbackCar, MushrAdapter, StaticPose, WorldBridge
+from services.mushr_adapter import MushrAdapter, WorldBridge
+from services.mushr_loopback import LoopbackCar, StaticPose
 
 FLEET = "onboard-test"
 ROOT = Path(__file__).resolve().parents[1]
