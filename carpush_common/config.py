@@ -462,7 +462,7 @@ def _toml_reader(path: Path) -> Any:
     """tomllib (Python 3.11+), else tomli, its backport (the onboard adapter on a car's Python
     3.8 or 3.10: deploy/onboard-requirements.txt installs it there)."""
     try:
-        import tomllib
+        import tomllib  # novermin (guarded: Python < 3.11 falls back to tomli)
 
         return tomllib
     except ModuleNotFoundError:

@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 import threading
-from collections.abc import Sequence
-from typing import Any, Callable, Tuple
+from typing import Any, Callable, Sequence, Tuple
 
 from carpush_common.errors import CarpushError
 from carpush_common.onboard import DriveOutput
 
-# typing.Callable: a runtime alias, and Python 3.8 cannot subscript collections.abc.Callable
+# typing's Callable and Sequence: runtime aliases, Python 3.8 cannot subscript collections.abc
 PoseCallback = Callable[[Sequence[float], Sequence[float]], None]  # position xyz, quaternion xyzw
 SpeedCallback = Callable[[float], None]
 Peers = Tuple[Tuple[str, ...], Tuple[str, ...]]  # (publishing nodes, subscribing nodes)

@@ -1,0 +1,149 @@
+"""The onboard adapter runs on a car's ROS Python: Noetic's 3.8, Humble's 3.10.
+
+- Statically: vermin finds no construct newer than Python 3.8 in the files pyproject.toml lists
+  under ``[tool.ruff.per-file-target-version]`` as "py38" (the same list keeps ruff from asking for
+  newer syntax there).
+- Its import closure: importing the entry point and the ROS backends pulls in no numpy, torch,
+  mujoco or scipy, and no carpush module outside that list.
+- For real, where this machine has those Pythons (deploy/onboard-pythons.sh makes their onboard
+  venvs with only zenoh, msgpack and tomli): the adapter on Python 3.8 / 3.10, with its zenoh
+  (1.5.1 on 3.8), against a router of this .venv's zenoh: states out, commands in, e-stop.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from carpush_common import keys
+from carpush_common import messages as msg
+from services import transport
+
+ROOT = Path(__file__).resolve().parents[1]
+ENTRY_POINTS = ("services.mushr_adapter", "services.mushr_ros")
+HEAVY = ("numpy", "torch", "mujoco", "scipy", "proxsuite", "matplotlib")
+
+
+def py38_files() -> list[str]:
+    table = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["ruff"]
+    return sorted(f for f, v in table["per-file-target-version"].items() if v == "py38")
+
+
+def test_onboard_files_need_no_python_newer_than_3_8() -> None:
+    files = py38_files()
+    assert "services/mushr_adapter.py" in files and "carpush_common/onboard.py" in files
+    vermin = Path(sys.executable).with_name("vermin")
+    if not vermin.exists():
+        pytest.fail("vermin is missing from .venv: pip install -e '.[dev]'")
+    r = subprocess.run(
+        [str(vermin), "--no-tips", "--violations", "-t=3.8-", *files],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_onboard_import_closure_is_light_and_listed() -> None:
+    code = (
+        "import sys, json\n"
+        f"for m in {ENTRY_POINTS!r}: __import__(m)\n"
+        "print(json.dumps(sorted(k for k in sys.modules if k.split('.')[0] in "
+        f"('carpush_common', 'services') or k in {HEAVY!r})))\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+    )
+    assert r.returncode == 0, r.stderr
+    loaded = json.loads(r.stdout)
+    assert not [m for m in loaded if m in HEAVY], loaded
+    listed = {f.removesuffix(".py").replace("/", ".") for f in py38_files()}
+    packages = {"carpush_common", "services"}
+    unlisted = [m for m in loaded if m not in HEAVY and m not in listed | packages]
+    assert not unlisted, f"on the onboard path but not kept Python 3.8 compatible: {unlisted}"
+
+
+@pytest.mark.parametrize("version", ["3.8", "3.10"])
+def test_adapter_runs_on_the_cars_python(version: str, tmp_path: Path) -> None:
+    python = ROOT / f".venv-onboard{version}" / "bin" / "python"
+    if not python.exists():
+        pytest.skip(f"no Python {version} onboard venv here (bash deploy/onboard-pythons.sh)")
+    fleet = "old-python"
+    port = transport.free_tcp_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    base_link = (1.0, 2.0, 0.5)
+    with zenoh.open(transport.build_config("router", listen=[ep])) as session:
+        states: list[msg.CarState] = []
+        lock = threading.Lock()
+
+        def on_state(sample: zenoh.Sample) -> None:
+            with lock:
+                states.append(msg.CarState.decode(transport.payload_bytes(sample)))
+
+        sub = session.declare_subscriber(keys.car_state(fleet, 0), on_state)
+        proc = subprocess.Popen(
+            [str(python), "tests/onboard_old_python.py", ep, fleet, ",".join(map(str, base_link))],
+            cwd=ROOT,
+            env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            assert proc.stdout is not None
+            assert proc.stdout.readline().strip() == "READY", proc.stderr.read()  # type: ignore[union-attr]
+            tick = 0
+            deadline = time.monotonic() + 20.0
+            while time.monotonic() < deadline:
+                session.put(
+                    keys.clock(fleet),
+                    msg.ClockTick(tick=tick, t=0.05 * tick, period=0.05, mode="realtime").encode(),
+                )
+                session.put(
+                    keys.car_cmd(fleet, 0),
+                    msg.CarCommand(car=0, tick=tick, speed=0.3, steer=0.1).encode(),
+                )
+                tick += 1
+                time.sleep(0.05)
+                with lock:
+                    if len(states) >= 10:
+                        break
+            session.put(
+                keys.estop(fleet),
+                msg.EmergencyStop(source="test", reason="old python", t=0.0).encode(),
+            )
+            time.sleep(0.3)
+            proc.send_signal(signal.SIGINT)
+            out, err = proc.communicate(timeout=20.0)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            sub.undeclare()
+    assert proc.returncode == 0, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["python"][:2] == [int(v) for v in version.split(".")], summary
+    assert summary["heavy_modules"] == [], summary
+    assert summary["reasons"].get("command", 0) > 0 and summary["reasons"].get("estop", 0) > 0
+    assert summary["last_command"][1:3] == [0.3, 0.1] and summary["estop_on_safety"], summary
+    with lock:
+        s = states[-1]
+    rear = (base_link[0] - 0.158 * math.cos(0.5), base_link[1] - 0.158 * math.sin(0.5))
+    assert math.dist(s.pose[:2], rear) < 1e-6 and s.pose[2] == pytest.approx(0.5), s
+    print(f"Python {version}: zenoh {summary['zenoh']}, {summary['states_sent']} states")
