@@ -216,10 +216,10 @@ def run_object(args: argparse.Namespace) -> int:
 
 def _fields(m: Any) -> Any:
     """A ROS message as plain JSON data (nested slots; times as float seconds)."""
+    if hasattr(m, "to_sec"):  # rospy.Time, rospy.Duration
+        return m.to_sec()
     if hasattr(m, "__slots__") and hasattr(m, "_slot_types"):
         return {k: _fields(getattr(m, k)) for k in m.__slots__}
-    if hasattr(m, "to_sec"):
-        return m.to_sec()
     if isinstance(m, (list, tuple)):
         return [_fields(v) for v in m]
     return m
