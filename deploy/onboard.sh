@@ -14,11 +14,14 @@
 #   CARPUSH_CAR_ARGS       extra flags for carpush car
 #   CARPUSH_NO_CONTROLLER  1: run only the adapter (the controller runs on the base station)
 #   CARPUSH_RESTART_DELAY  s between an exit and the restart (default 2)
-#   CARPUSH                the carpush command (default: carpush next to this script's .venv)
+#   CARPUSH                the carpush command for the controller (default: .venv/bin/carpush)
+#   CARPUSH_ONBOARD_PYTHON the car's ROS Python that runs the adapter (default: .venv-onboard's,
+#                          made by deploy/onboard-venv.sh; the loopback backend needs numpy)
+#   CARPUSH_SKIP_CHECK     1: start without the dry run (`carpush mushr --check`) first
 set -euo pipefail
 
 if [ $# -lt 2 ]; then
-    sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//' >&2
+    sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//' >&2
     exit 2
 fi
 ID=$1
@@ -29,6 +32,7 @@ BACKEND=${CARPUSH_BACKEND:-ros1}
 DELAY=${CARPUSH_RESTART_DELAY:-2}
 HERE=$(cd "$(dirname "$0")/.." && pwd)
 CARPUSH=${CARPUSH:-$HERE/.venv/bin/carpush}
+ONBOARD_PY=${CARPUSH_ONBOARD_PYTHON:-$HERE/.venv-onboard/bin/python}
 
 case $ID in '' | *[!0-9]*) echo "onboard: ID must be a car number, got '$ID'" >&2; exit 2 ;; esac
 [ -f "$SCENARIO" ] || { echo "onboard: no scenario file $SCENARIO" >&2; exit 2; }
@@ -60,9 +64,19 @@ supervise() {
     done
 }
 
+# the adapter runs on the car's ROS Python (rospy / rclpy live there), from this checkout
+adapter=(env PYTHONPATH="$HERE" "$ONBOARD_PY" -m services.mushr_adapter)
+if [ "$BACKEND" != "loopback" ] && [ "${CARPUSH_SKIP_CHECK:-0}" != "1" ]; then
+    # shellcheck disable=SC2086
+    if ! "${adapter[@]}" "$SCENARIO" --id "$ID" --backend "$BACKEND" "${common[@]}" --check ${CARPUSH_ADAPTER_ARGS:-}; then
+        echo "onboard: the dry run failed: car $ID does not start (CARPUSH_SKIP_CHECK=1 overrides)" >&2
+        exit 1
+    fi
+fi
+
 pids=()
 # shellcheck disable=SC2086  # the *_ARGS variables are word lists on purpose
-supervise "mushr$ID" "$CARPUSH" mushr "$SCENARIO" --id "$ID" --backend "$BACKEND" "${common[@]}" ${CARPUSH_ADAPTER_ARGS:-} &
+supervise "mushr$ID" "${adapter[@]}" "$SCENARIO" --id "$ID" --backend "$BACKEND" "${common[@]}" ${CARPUSH_ADAPTER_ARGS:-} &
 pids+=($!)
 if [ "${CARPUSH_NO_CONTROLLER:-0}" != "1" ]; then
     # shellcheck disable=SC2086

@@ -42,6 +42,7 @@ from carpush_common import messages as msg
 from carpush_common.config import CarModel, MppiParams, OnboardParams, load_scenario
 from carpush_common.errors import CarpushError, DecodeError
 from carpush_common.onboard import DriveOutput, ObjectTracker, OnboardDriver
+from carpush_common.preflight import passed, report
 from services import transport
 from services.mushr_ros import (
     CAR_NAME,
@@ -369,6 +370,13 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument(
         "--start", type=_triple, default=(0.0, 0.0, 0.0), metavar="X,Y,TH", help="loopback car"
     )
+    c = p.add_argument_group("dry run (--id N --check: before the car may move)")
+    c.add_argument(
+        "--check",
+        action="store_true",
+        help="check the ROS topics and the fleet, drive nothing but safety zeros, exit 0 if fit",
+    )
+    c.add_argument("--check-seconds", type=float, default=2.0, metavar="S")
     w = p.add_argument_group("world bridge (--world)")
     w.add_argument("--period", type=float, default=MppiParams().dt, metavar="S")
     w.add_argument("--object-topic", default=OBJECT_TOPIC, help="PoseStamped of the box")
@@ -417,9 +425,21 @@ def main(argv: list[str] | None = None) -> int:
             backend = make_backend(args.backend, node, Topics(pose=args.object_topic))
         else:
             backend = make_backend(args.backend, node, car_topics(args))
+        if args.check and (args.world or args.backend == "loopback"):
+            raise CarpushError("--check is the dry run of a ROS car: --id N --backend ros1|ros2")
     except CarpushError as err:
         log.error("%s", err)
         return 2
+    if args.check:
+        from services.mushr_check import dry_run
+        from services.mushr_ros import RosBackend
+
+        assert isinstance(backend, RosBackend)  # the loopback ones were refused above
+        checks = dry_run(
+            cfg, args.fleet, args.id, car, params, backend, log, window=args.check_seconds
+        )
+        print(report(checks), flush=True)
+        return 0 if passed(checks) else 1
     with zenoh.open(cfg) as session:
         try:
             if args.world:

@@ -179,6 +179,10 @@ class Ros1Backend(RosBackend):
         self._opened = False
 
     def _open(self) -> None:
+        import rosgraph
+
+        if not rosgraph.is_master_online():  # init_node would wait for it for ever
+            raise CarpushError(f"no ROS master at {rosgraph.get_master_uri()}: start roscore")
         # carpush's StopFlag owns SIGINT/SIGTERM
         self._rospy.init_node(self.node_name, anonymous=False, disable_signals=True)
         self._opened = True
@@ -193,7 +197,9 @@ class Ros1Backend(RosBackend):
         return self._rospy.Time.now()
 
     def peers(self, topic: str) -> Peers:
-        pubs, subs, _ = self._rospy.get_master().getSystemState()
+        import rosgraph
+
+        pubs, subs, _ = rosgraph.Master("/" + self.node_name).getSystemState()
         return (
             tuple(n for t, nodes in pubs if t == topic for n in nodes),
             tuple(n for t, nodes in subs if t == topic for n in nodes),

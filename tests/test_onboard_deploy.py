@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -94,6 +95,7 @@ def test_onboard_script_restarts_the_adapter_and_stops_on_sigterm(tmp_path: Path
             CARPUSH_NO_CONTROLLER="1",
             CARPUSH_RESTART_DELAY="0.2",
             CARPUSH=str(CARPUSH),
+            CARPUSH_ONBOARD_PYTHON=sys.executable,  # the loopback car needs numpy
         )
         log = open(tmp_path / "onboard.log", "wb")  # noqa: SIM115
         proc = subprocess.Popen(
@@ -127,12 +129,12 @@ def test_onboard_script_restarts_the_adapter_and_stops_on_sigterm(tmp_path: Path
             s = states[-1]
             assert s.speed == pytest.approx(0.3, abs=0.03) and s.pose[0] > 0.1
             assert abs(s.pose[1]) < 1e-6 and abs(s.pose[2]) < 1e-6  # straight along +x
-            adapters = [p for p in descendants(proc.pid) if " mushr " in cmdline(p)]
+            adapters = [p for p in descendants(proc.pid) if "services.mushr_adapter" in cmdline(p)]
             assert len(adapters) == 1, [cmdline(p) for p in descendants(proc.pid)]
             os.kill(adapters[0], signal.SIGKILL)
             assert wait_events(3, 20.0), (tmp_path / "onboard.log").read_text()
             assert [alive for _, alive in events[:3]] == [True, False, True]
-            restarted = [p for p in descendants(proc.pid) if " mushr " in cmdline(p)]
+            restarted = [p for p in descendants(proc.pid) if "services.mushr_adapter" in cmdline(p)]
             assert restarted and restarted[0] != adapters[0]
             proc.send_signal(signal.SIGTERM)
             world.send_signal(signal.SIGINT)
