@@ -14,6 +14,7 @@ backends (an in-process car, a fixed object pose) are in ``services/mushr_loopba
 from __future__ import annotations
 
 import dataclasses
+import logging
 import threading
 from typing import Any, Callable, Sequence, Tuple
 
@@ -183,8 +184,16 @@ class Ros1Backend(RosBackend):
 
         if not rosgraph.is_master_online():  # init_node would wait for it for ever
             raise CarpushError(f"no ROS master at {rosgraph.get_master_uri()}: start roscore")
+        # rospy's logging setup gives the root logger its own handlers (the ROS log file): keep
+        # ours beside them, or every carpush log line would go to ~/.ros/log only
+        root = logging.getLogger()
+        handlers, level = list(root.handlers), root.level
         # carpush's StopFlag owns SIGINT/SIGTERM
         self._rospy.init_node(self.node_name, anonymous=False, disable_signals=True)
+        for h in handlers:
+            if h not in root.handlers:
+                root.addHandler(h)
+        root.setLevel(level)
         self._opened = True
 
     def _subscribe(self, topic: str, msg_type: Any, callback: Callable[[Any], None]) -> None:

@@ -16,6 +16,8 @@ import contextlib
 import json
 import math
 import signal
+import statistics
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -192,3 +194,80 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
         f"adapter killed: mux timed out after {t_none - t_kill:.3f} s, car at rest after "
         f"{t_rest - t_kill:.3f} s"
     )
+
+
+COORDINATOR_STAND_IN = """
+import sys, time, zenoh
+from carpush_common import keys
+from services import transport
+cfg = transport.build_config("client", connect=[sys.argv[1]])
+with zenoh.open(cfg) as s:
+    token = s.liveliness().declare_token(keys.alive_coordinator(sys.argv[2]))
+    print("READY", flush=True)
+    while True:
+        time.sleep(1.0)
+"""
+
+
+def drive_for(fleet: Fleet, seconds: float, speed: float = 0.4) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        fleet.clock_and_command(speed, 0.0)
+        time.sleep(0.05)
+
+
+@pytest.mark.slow
+def test_safety_chain_through_ros_over_trials(car_graph: tuple[RosGraph, Fleet, Path]) -> None:
+    """Adapter killed -> the mux's timeout stops the car; coordinator lost -> zeros on safety.
+    Five trials each at 0.4 m/s; times from the SIGKILL (monotonic clock, shared by the
+    processes) to the stand-in's first step without navigation / with safety, and to rest."""
+    graph, fleet, log = car_graph
+    trials = 5
+    adapter_killed: list[tuple[float, float]] = []
+    for k in range(trials):
+        start_adapter(graph, fleet, f"adapter{k}")
+        drive_for(fleet, 1.0)
+        assert steps(log)[-1]["source"] == "navigation"
+        t_kill = time.monotonic()
+        graph.stop(f"adapter{k}", signal.SIGKILL)
+        assert wait_for(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
+        after = [r for r in steps(log) if float(r["t"]) > t_kill]
+        t_none = next(float(r["t"]) for r in after if r["source"] == "none")
+        t_rest = next(float(r["t"]) for r in after if float(r["v"]) == 0.0)
+        adapter_killed.append((t_none - t_kill, t_rest - t_kill))
+
+    start_adapter(graph, fleet, "adapter")
+    coordinator_lost: list[tuple[float, float]] = []
+    for k in range(trials):
+        name = f"coordinator{k}"
+        graph.spawn(
+            name, [sys.executable, "-c", COORDINATOR_STAND_IN, fleet.endpoint, FLEET], python=False
+        )
+        assert graph.wait_log(name, "READY")
+        assert graph.wait_log("adapter", "coordinator alive", 10.0)
+        fleet.estop(False)  # what a coordinator sends when its mission starts
+        drive_for(fleet, 1.0)
+        assert steps(log)[-1]["source"] == "navigation", steps(log)[-1]
+        t_kill = time.monotonic()
+        graph.stop(name, signal.SIGKILL)
+        assert wait_for(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
+        for _ in range(4):  # the controller would keep commanding: the latch holds
+            fleet.clock_and_command(0.4, 0.0)
+            time.sleep(0.05)
+        after = [r for r in steps(log) if float(r["t"]) > t_kill]
+        t_safety = next(float(r["t"]) for r in after if r["source"] == "safety")
+        t_rest = next(float(r["t"]) for r in after if float(r["v"]) == 0.0)
+        assert after[-1]["source"] == "safety" and float(after[-1]["v"]) == 0.0
+        coordinator_lost.append((t_safety - t_kill, t_rest - t_kill))
+
+    def summary(rows: list[tuple[float, float]]) -> str:
+        a, b = zip(*rows, strict=True)
+        return (
+            f"{statistics.median(a) * 1e3:.0f} ms median, {max(a) * 1e3:.0f} ms max; at rest "
+            f"{statistics.median(b) * 1e3:.0f} ms median, {max(b) * 1e3:.0f} ms max"
+        )
+
+    print(f"\nadapter SIGKILL -> mux input timed out: {summary(adapter_killed)} ({trials} trials)")
+    print(f"coordinator SIGKILL -> safety zeros: {summary(coordinator_lost)} ({trials} trials)")
+    assert all(0.1 < a < 0.35 for a, _ in adapter_killed), adapter_killed
+    assert all(a < 0.3 for a, _ in coordinator_lost), coordinator_lost
