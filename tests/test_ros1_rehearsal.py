@@ -8,20 +8,24 @@ navigation, only zeros on safety.
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import zenoh
-from ros1_graph import ROOT, ROS1_PYTHON, RosGraph, ros_graph
+from ros1_graph import ROOT, ROS1_PYTHON, RosGraph, ros_graph, wait_for
 
+from carpush_common import keys
+from carpush_common import messages as msg
 from services import transport
 
 FLEET = "rehearsal"
 
 
-def rehearse(graph: RosGraph, endpoint: str, tmp: Path) -> subprocess.CompletedProcess[str]:
+def rehearsal_env(graph: RosGraph) -> dict[str, str]:
     env = dict(
         graph.env,
         CARPUSH_FLEET=FLEET,
@@ -30,10 +34,14 @@ def rehearse(graph: RosGraph, endpoint: str, tmp: Path) -> subprocess.CompletedP
         CARPUSH_NO_CONTROLLER="1",
     )
     env.pop("CARPUSH_ZENOH_CONFIG", None)
+    return env
+
+
+def rehearse(graph: RosGraph, endpoint: str, tmp: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         ["bash", "deploy/rehearse-car.sh", "0", "scenarios/case1.toml", endpoint],
         cwd=ROOT,
-        env=env,
+        env=rehearsal_env(graph),
         capture_output=True,
         text=True,
         timeout=120,
@@ -46,7 +54,7 @@ def test_rehearsal_passes_with_the_standin_car_and_fails_without_it(tmp_path: Pa
     ep = f"tcp/127.0.0.1:{port}"
     with (
         ros_graph(tmp_path) as graph,
-        zenoh.open(transport.build_config("router", listen=[ep])),
+        zenoh.open(transport.build_config("router", listen=[ep])) as router,
     ):
         log = tmp_path / "car.jsonl"
         graph.spawn("car", ["-m", "services.mushr_standin", "car", "--log", str(log)])
@@ -90,6 +98,31 @@ def test_rehearsal_passes_with_the_standin_car_and_fails_without_it(tmp_path: Pa
         steps = [json.loads(x) for x in log.read_text().splitlines() if x.strip()]
         assert {s["source"] for s in steps} <= {"none", "safety"}  # never navigation
         assert any(s["source"] == "safety" for s in steps) and max(abs(s["v"]) for s in steps) == 0
+
+        # deploy/onboard.sh: the dry run passes, the adapter starts on the ROS Python and reports
+        states: list[msg.CarState] = []
+        sub = router.declare_subscriber(
+            keys.car_state(FLEET, 0),
+            lambda s: states.append(msg.CarState.decode(transport.payload_bytes(s))),
+        )
+        onboard = subprocess.Popen(
+            ["bash", "deploy/onboard.sh", "0", "scenarios/case1.toml", ep],
+            cwd=ROOT,
+            env=dict(rehearsal_env(graph), CARPUSH_RESTART_DELAY="0.2"),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        try:
+            assert wait_for(lambda: len(states) >= 3, 30.0), onboard.poll()
+            assert max(abs(v) for v in states[-1].pose) < 1e-3  # the stand-in starts at 0, 0, 0
+        finally:
+            os.killpg(onboard.pid, signal.SIGTERM)
+            _, err = onboard.communicate(timeout=20.0)
+            sub.undeclare()
+        assert onboard.returncode == 0, err
+        assert "dry run passed" not in err and "onboard: stopped" in err, err
 
         # the car's ROS stack goes down: the pose and the mux are missing
         graph.stop("car")
