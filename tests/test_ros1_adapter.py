@@ -151,7 +151,7 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
     assert math.dist(s0.pose[:2], START[:2]) < 1e-3 and abs(s0.pose[2] - START[2]) < 1e-3, s0
 
     # commands -> the mux passes navigation -> the car moves along its heading at the speed
-    t_end = time.monotonic() + 1.5
+    t_end = time.monotonic() + 1.0
     while time.monotonic() < t_end:
         fleet.clock_and_command(0.4, 0.0)
         time.sleep(0.05)
@@ -160,7 +160,7 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
     moved = (s1.pose[0] - s0.pose[0]) * math.cos(START[2]) + (s1.pose[1] - s0.pose[1]) * math.sin(
         START[2]
     )
-    assert 0.35 < moved < 0.65, (s0, s1)
+    assert 0.25 < moved < 0.45, (s0, s1)
     rows = steps(log)
     assert any(r["source"] == "navigation" and r["cmd"] == pytest.approx(0.4) for r in rows)
 
@@ -177,7 +177,7 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
     fleet.estop(False)
 
     # driving again, then the adapter dies: the mux's 0.2 s input timeout stops the car
-    t_end = time.monotonic() + 0.8
+    t_end = time.monotonic() + 0.5
     while time.monotonic() < t_end:
         fleet.clock_and_command(0.3, 0.0)
         time.sleep(0.05)
