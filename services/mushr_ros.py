@@ -240,12 +240,14 @@ class Ros2Backend(RosBackend):
             from geometry_msgs.msg import PoseStamped
             from nav_msgs.msg import Odometry
             from rclpy.executors import SingleThreadedExecutor
+            from rclpy.signals import SignalHandlerOptions
         except ImportError as err:
             raise CarpushError(
                 f"--backend ros2 needs rclpy, ackermann_msgs, geometry_msgs and nav_msgs "
                 f"(source /opt/ros/humble/setup.bash on the car): {err}"
             ) from None
         self._rclpy, self._executor_cls = rclpy, SingleThreadedExecutor
+        self._no_signals = SignalHandlerOptions.NO  # carpush's StopFlag owns SIGINT/SIGTERM
         self.pose_msg, self.odom_msg, self.drive_msg = PoseStamped, Odometry, AckermannDriveStamped
         self._node: Any = None
         self._executor: Any = None
@@ -253,7 +255,7 @@ class Ros2Backend(RosBackend):
 
     def _open(self) -> None:
         rclpy = self._rclpy
-        rclpy.init(args=None, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+        rclpy.init(args=None, signal_handler_options=self._no_signals)
         self._node = rclpy.create_node(self.node_name)
         self._executor = self._executor_cls()
         self._executor.add_node(self._node)
