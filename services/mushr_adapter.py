@@ -11,16 +11,23 @@ simulated one:
 - answers every fleet clock tick with the car's ``CarState`` at the sim's key: the pose topic's
   ``base_link`` pose moved to the rear axle (``--rear-axle-offset``, -0.158 m along the heading),
   the VESC odometry's speed, the steering last commanded; no state while the pose is stale;
-- declares the liveliness token ``carpush-alive/<fleet>/driver/<id>``.
+- declares the liveliness token ``carpush-alive/<fleet>/driver/<id>``, and latches the emergency
+  stop when the coordinator's token, once seen, goes away.
 
 A real fleet has no simulator, so ``carpush mushr --world`` runs the sim's other duties on the
 base station: the fleet clock (``ClockTick``, mode "realtime", every ``--period`` s), the object's
 state from motion capture (``--object-topic``), resets (a new epoch; real cars are not moved)
 and the ``sim`` liveliness token the coordinator waits for.
 
-Backends: ``ros1`` (rospy, ackermann_msgs), ``ros2`` (rclpy, ackermann_msgs), both imported only
-when chosen, and ``loopback``: an in-process kinematic bicycle car behind a two-input mux, for tests
-and for bench runs without a car. Malformed samples are logged, counted and dropped.
+``--check`` is the dry run of a car before it may move (services/mushr_check.py).
+
+Backends: ``ros1`` (rospy) and ``ros2`` (rclpy), services/mushr_ros.py, imported only when
+chosen, and ``loopback`` (services/mushr_loopback.py): the stand-in MuSHR car in process, for
+tests and bench runs without a car. Malformed samples are logged, counted and dropped.
+
+This entry point runs on a car's ROS Python, 3.8 or newer, with only zenoh and msgpack besides the
+ROS client (docs/real-cars.md): run it as ``python -m services.mushr_adapter``; keep it and what
+it imports Python 3.8 compatible and free of numpy (tests/test_onboard_python.py checks).
 """
 
 from __future__ import annotations
