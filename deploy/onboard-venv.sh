@@ -7,6 +7,7 @@
 # Usage: deploy/onboard-venv.sh [PYTHON] [VENV]
 #   PYTHON  the ROS Python (default /usr/bin/python3, where rospy / rclpy live)
 #   VENV    where to make it (default .venv-onboard in the checkout)
+# On Debian or Ubuntu the Python needs its venv module first: apt-get install python3-venv.
 # Source the ROS setup first (/opt/ros/noetic/setup.bash) if its packages are not on the default
 # path; the venv then still needs it sourced at run time (deploy/onboard.sh does).
 set -euo pipefail
