@@ -278,6 +278,10 @@ class WorldBridge:
                 self.drops.drop(key, str(err))
                 q.reply(key, msg.Ack(ok=False, reason=f"malformed reset: {err}").encode())
                 continue
+            except ImportError as err:  # a reset's car poses are an array: numpy
+                self.log.error("cannot decode a reset without numpy (%s): refused", err)
+                q.reply(key, msg.Ack(ok=False, reason="world bridge without numpy").encode())
+                continue
             if len(req.car_poses):
                 self.log.warning("reset: real cars are not moved; drive them to their starts")
             self.epoch += 1
