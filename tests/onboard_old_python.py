@@ -4,7 +4,10 @@ with a scripted car beside it (a fixed ``base_link`` pose, every drive command r
 that Python has no ROS here. Prints READY, then on SIGINT one JSON line: the drive commands seen
 and which heavy modules got imported.
 
-Usage: python tests/onboard_old_python.py ENDPOINT FLEET X,Y,THETA
+``--world``: the world bridge instead (:class:`services.mushr_adapter.WorldBridge`) with the
+scripted pose as the object's motion capture.
+
+Usage: python tests/onboard_old_python.py ENDPOINT FLEET X,Y,THETA [--world]
 """
 
 import importlib.metadata
@@ -17,9 +20,9 @@ import threading
 import zenoh
 
 from carpush_common.config import CarModel, OnboardParams
-from carpush_common.onboard import DriveOutput
+from carpush_common.onboard import DriveOutput, ObjectTracker
 from services import transport
-from services.mushr_adapter import MushrAdapter
+from services.mushr_adapter import MushrAdapter, WorldBridge
 from services.mushr_ros import Backend
 
 
@@ -55,6 +58,16 @@ def main():
     stop = transport.StopFlag().install()
     car = ScriptedCar(base_link)
     cfg = transport.build_config("client", connect=[endpoint])
+    if sys.argv[4:] == ["--world"]:
+        with zenoh.open(cfg) as session:
+            world = WorldBridge(session, fleet, 0.05, ObjectTracker(), car, log)
+            try:
+                world.run(stop)  # prints READY
+            finally:
+                world.close()
+        heavy = sorted(m for m in ("numpy", "torch", "mujoco", "scipy") if m in sys.modules)
+        print(json.dumps({"ticks": world.tick, "epoch": world.epoch, "heavy_modules": heavy}))
+        return
     with zenoh.open(cfg) as session:
         adapter = MushrAdapter(session, fleet, 0, CarModel(), OnboardParams(), car, log)
         try:

@@ -147,3 +147,53 @@ def test_adapter_runs_on_the_cars_python(version: str, tmp_path: Path) -> None:
     rear = (base_link[0] - 0.158 * math.cos(0.5), base_link[1] - 0.158 * math.sin(0.5))
     assert math.dist(s.pose[:2], rear) < 1e-6 and s.pose[2] == pytest.approx(0.5), s
     print(f"Python {version}: zenoh {summary['zenoh']}, {summary['states_sent']} states")
+
+
+@pytest.mark.parametrize("version", ["3.8"])
+def test_world_bridge_runs_on_the_cars_python(version: str) -> None:
+    """The base station's world bridge on Python 3.8 without numpy: clock and object state out;
+    a reset (its car poses are an array, which needs numpy) is refused with a reason, and the
+    bridge keeps ticking."""
+    python = ROOT / f".venv-onboard{version}" / "bin" / "python"
+    if not python.exists():
+        pytest.skip(f"no Python {version} onboard venv here (bash deploy/onboard-pythons.sh)")
+    fleet = "old-python-world"
+    ep = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
+    with zenoh.open(transport.build_config("router", listen=[ep])) as session:
+        objects: list[msg.ObjectState] = []
+        sub = session.declare_subscriber(
+            keys.object_state(fleet),
+            lambda s: objects.append(msg.ObjectState.decode(transport.payload_bytes(s))),
+        )
+        proc = subprocess.Popen(
+            [str(python), "tests/onboard_old_python.py", ep, fleet, "2.0,1.0,0.25", "--world"],
+            cwd=ROOT,
+            env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            assert proc.stdout is not None
+            assert proc.stdout.readline().strip() == "READY"
+            deadline = time.monotonic() + 20.0
+            while len(objects) < 5 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            replies = list(
+                session.get(keys.sim_reset(fleet), payload=msg.ResetRequest(seed=1).encode())
+            )
+            n = len(objects)
+            time.sleep(0.3)
+            assert len(objects) > n  # still ticking
+            proc.send_signal(signal.SIGINT)
+            out, err = proc.communicate(timeout=20.0)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            sub.undeclare()
+    assert proc.returncode == 0, err
+    assert objects[-1].pose == pytest.approx((2.0, 1.0, 0.25))
+    ack = msg.Ack.decode(bytes(replies[0].ok.payload.to_bytes()))
+    assert not ack.ok and "numpy" in ack.reason, ack
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["epoch"] == 0 and summary["heavy_modules"] == [], summary
