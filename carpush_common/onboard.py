@@ -41,8 +41,8 @@ from dataclasses import dataclass
 from carpush_common import messages as msg
 from carpush_common.config import CarModel, OnboardParams
 from carpush_common.errors import DecodeError, ScenarioError
-from carpush_common.geometry import Pose, twist_between, wrap_angle
 from carpush_common.safety import DriveGate, Lapse, SafetyParams
+from carpush_common.se2 import Pose, twist_between, wrap_angle
 
 DRIVE_REASONS = ("command", "idle", "stale", "no_mission", "estop")
 
@@ -228,13 +228,17 @@ class OnboardDriver:
             return verdict
 
     def coordinator_lost(self, now: float) -> None:
-        """The coordinator's liveliness token went away: the lease lapses at once."""
+        """The coordinator's liveliness token went away: the lease lapses at once and the
+        emergency stop latches (zeros on the safety input until a new mission's release)."""
         with self._lock:
-            lapse = self._gate.lease.lapse_now()
+            was = self._gate.stop is not None
+            lapse = self._gate.coordinator_lost("coordinator lost", now)
+            if not was:
+                self._c["estops"] += 1
             if lapse is not None:
                 self._c["lapses"] += 1
                 self._lapses.append(lapse)
-                self._cmd = None
+            self._cmd = None
 
     def take_lapses(self) -> list[Lapse]:
         """Leases that lapsed since the last call (the adapter tells the fleet about each)."""

@@ -163,14 +163,18 @@ def test_no_mission_lease_no_motion_and_a_lapse_is_for_good() -> None:
     assert d.counters.lapses == 1
 
 
-def test_the_coordinators_token_going_away_lapses_the_lease_at_once() -> None:
+def test_the_coordinators_token_going_away_lapses_the_lease_and_latches_at_once() -> None:
     d = OnboardDriver(MUSHR)
     d.heartbeat("m", 3, True, now=0.0)
     d.command(0.4, 0.0, now=0.0)
     assert d.output(0.01).speed == 0.4
     d.coordinator_lost(now=0.02)
-    assert d.output(0.02).reason == "no_mission"
+    out = d.output(0.02)
+    assert out.reason == "estop" and out.safety and d.estop_reason == "coordinator lost"
     assert [x.cause for x in d.take_lapses()] == ["coordinator_lost"]
+    assert d.heartbeat("m", 3, True, now=0.05) == "stale"  # the lost coordinator's lease is over
+    assert d.release_estop(4, now=1.0)  # a (new) coordinator's release for a new mission
+    assert d.output(1.0).reason == "no_mission"
 
 
 def test_a_starved_adapter_gets_a_grace_before_it_judges_the_lease() -> None:
