@@ -17,7 +17,7 @@ and a token query never matches data. Strings only: nothing here imports zenoh.
 | ``carpush/<fleet>/estop/release`` | EmergencyStop release | coordinator only, when it starts a mission |
 | ``carpush/<fleet>/mission/heartbeat`` | MissionHeartbeat (names the live mission) | coordinator |
 | ``carpush/<fleet>/mission`` | MissionRequest (query) / MissionStatus (reply) | coordinator |
-| ``carpush/<fleet>/mission/status`` | MissionStatus | coordinator |
+| ``carpush/<fleet>/mission/status`` | MissionStatus (also the reply to a query there) | coordinator |
 | ``carpush/<fleet>/sim/reset`` | ResetRequest (query) / ClockTick of the new state, or Ack refusing (reply) | sim |
 | ``carpush/<fleet>/sim/stats`` | query / SimStats (reply) | sim |
 | ``carpush-alive/<fleet>/car/<id>``, ``.../sim``, ``.../coordinator`` | liveliness | each |

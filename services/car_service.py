@@ -125,14 +125,14 @@ class CarService:
         )
         link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
         link.subscribe(keys.clock_ack(fleet), self._on_ack, capacity=64)
-        link.subscribe(keys.mission_heartbeat(fleet), self._on_heartbeat, capacity=64)
+        self._heartbeats = link.channel(keys.mission_heartbeat(fleet))
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
         link.start()
         self._token = session.liveliness().declare_token(keys.alive_car(fleet, car_id))
 
     # ---------------------------------------------------------------------------------------
-    # handlers (the fleet link's worker thread)
+    # handlers (the fleet link's worker thread; heartbeats: the main loop's beat)
 
     def _on_state(self, rx: Received) -> None:
         m = self.drops.decode_payload(msg.CarState, rx.key, rx.payload)
@@ -232,6 +232,8 @@ class CarService:
     def beat(self) -> None:
         """The main loop's round: check the lease, show progress to the heartbeat thread."""
         now = time.monotonic()
+        for rx in self._heartbeats.take(now):  # what arrived, before judging the lease
+            self._on_heartbeat(rx)
         with self._cv:
             lapse = self.agent.check(now)
             if lapse is not None:

@@ -164,7 +164,12 @@ class CoordinatorService:
         link.subscribe(keys.car_state_all(fleet), self._on_car, capacity=32 * self.n)
         link.subscribe(keys.object_state(fleet), self._on_object, capacity=32)
         link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
-        link.subscribe(keys.car_status_all(fleet), self._on_car_status, capacity=32 * self.n)
+        # the members' heartbeats, judged by the safety thread (fleet_link: Polled)
+        self._hb_status = link.channel(keys.car_status_all(fleet), capacity=32 * self.n)
+        self._hb_state = (
+            link.channel(keys.car_state_all(fleet), capacity=32 * self.n) if real_world else None
+        )
+        self._hb_clock = link.channel(keys.clock(fleet), capacity=32)
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.start()
         self._mission_q = session.declare_queryable(
@@ -202,9 +207,6 @@ class CoordinatorService:
             return
         with self._cv:
             self._cars[m.car] = m
-            if self.real_world:
-                # an adapter's state is its heartbeat (unverified fleets: trust the key)
-                self.monitor.heard(rx.role or f"driver/{m.car}", rx.at)
             self._cv.notify_all()
 
     def _on_object(self, rx: Received) -> None:
@@ -219,19 +221,25 @@ class CoordinatorService:
         if m is not None:
             with self._cv:
                 self._clock = m
-                if m.mode == "realtime":
-                    self.monitor.heard("sim", rx.at)  # a real-time clock ticks every period
                 self._cv.notify_all()
 
-    def _on_car_status(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.CarStatus, rx.key, rx.payload)
-        if m is None:
-            return
-        if keys.car_id_of(self.fleet, rx.key) != m.car or m.car >= self.n:
-            self.drops.drop(rx.key, f"car id {m.car} does not match the key")
-            return
-        with self._cv:
-            self.monitor.heard(f"car/{m.car}", rx.at)  # a controller's status is its heartbeat
+    def _hear(self, now: float) -> None:
+        """The members' heartbeats that arrived (taken from zenoh's buffers just before the
+        monitor judges): a controller's status, an adapter's state, a real-time clock tick.
+        Without a secret the key stands for the sender."""
+        for rx in self._hb_status.take(now):
+            car = keys.car_id_of(self.fleet, rx.key)
+            if car is not None:
+                self.monitor.heard(rx.role or f"car/{car}", rx.at)
+        if self._hb_state is not None:
+            for rx in self._hb_state.take(now):
+                car = keys.car_id_of(self.fleet, rx.key)
+                if car is not None:
+                    self.monitor.heard(rx.role or f"driver/{car}", rx.at)
+        ticks = self._hb_clock.take(now)
+        clock = self._clock
+        if ticks and clock is not None and clock.mode == "realtime":
+            self.monitor.heard("sim", ticks[-1].at)
 
     def _on_estop(self, rx: Received) -> None:
         m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
@@ -298,6 +306,7 @@ class CoordinatorService:
         """One round of the safety thread (every SAFETY_PERIOD s)."""
         now = time.monotonic()
         with self._cv:
+            self._hear(now)
             losses = self.monitor.check(now) if self.monitor.watching else []
             reason = self.monitor.reason(losses, now) if losses else ""
             if reason and self._loss is None:

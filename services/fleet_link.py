@@ -8,6 +8,11 @@ zenoh's threads (docs/safety.md: membership and bounded resources).
   *lane*, a queue bounded in samples and bytes (a full lane drops the newest, counted). One worker
   thread takes the samples of every lane in their arrival order and runs the service's handler on
   it, so that a slow decoder never stalls zenoh and a flood on one key fills only its own lane.
+- Heartbeats: :meth:`FleetLink.channel` keeps a key's samples in zenoh's own ring buffer (no
+  Python runs when they arrive) for a checker to take (:meth:`Polled.take`) just before it judges
+  a lease or a member: a process whose Python threads are starved (CPU, the GIL) then never
+  mistakes a heartbeat still waiting for a callback for a silent sender. A sample taken is
+  dated the previous take (it arrived after that; the early end, the safe side).
 - Queries: :meth:`FleetLink.verify_query` checks a query's seal before the service acts on it;
   :meth:`FleetLink.query` keeps only replies sealed by a role that may answer.
 
@@ -125,6 +130,7 @@ class FleetLink:
         self.drops = drops if drops is not None else transport.DropCounter(log)
         self.strangers = transport.DropCounter(log, "sample from a stranger")
         self.lane_drops = transport.DropCounter(log, "sample (lane full)")
+        self._secret = secret
         self._sealer = Sealer(secret, role) if secret is not None else None
         self._verifier = Verifier(secret, members)
         self._verify_lock = threading.Lock()
@@ -179,11 +185,21 @@ class FleetLink:
     # receiving
 
     def _verify(
-        self, key: str, data: bytes, attachment: zenoh.ZBytes | None, roles: Iterable[str]
+        self,
+        key: str,
+        data: bytes,
+        attachment: zenoh.ZBytes | None,
+        roles: Iterable[str],
+        verifier: Verifier | None = None,
     ) -> Verdict:
         att = None if attachment is None else bytes(attachment.to_bytes())
         with self._verify_lock:
-            return self._verifier.verify(key, data, att, roles)
+            return (verifier or self._verifier).verify(key, data, att, roles)
+
+    def verifier(self) -> Verifier:
+        """A verifier of its own (its own replay windows) for a subscription that may see the
+        same samples as another one."""
+        return Verifier(self._secret, self.members)
 
     def verify_query(self, query: zenoh.Query, key: str) -> tuple[bytes, Verdict]:
         """A query's payload and what its seal proves (the caller refuses it when not ok and
@@ -194,6 +210,13 @@ class FleetLink:
 
     def refused(self, key: str, reason: str) -> None:
         self.strangers.drop(key, reason)
+
+    def channel(self, key: str, capacity: int = 64) -> Polled:
+        """A polled subscription to ``key`` (module docstring): the newest ``capacity`` samples
+        wait in zenoh's ring buffer until :meth:`Polled.take`."""
+        polled = Polled(self, key, capacity)
+        self._subs.append(polled.sub)
+        return polled
 
     def subscribe(
         self,
@@ -302,3 +325,37 @@ class SealedPublisher:
     def undeclare(self) -> None:
         with contextlib.suppress(zenoh.ZError):
             self._pub.undeclare()
+
+
+class Polled:
+    """A subscription whose samples wait in zenoh's ring buffer (see :meth:`FleetLink.channel`)."""
+
+    def __init__(self, link: FleetLink, key: str, capacity: int) -> None:
+        self.link = link
+        self.key = key
+        self.sub = link.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+        self._verifier = link.verifier()  # a lane may hear the same samples
+        self._last = time.monotonic()
+        self._lock = threading.Lock()
+
+    def take(self, now: float) -> list[Received]:
+        """Every sample that arrived since the last take, verified (strangers are counted and
+        left out, unless an open lane would keep them: not here), each dated the last take."""
+        with self._lock:
+            at, self._last = self._last, now
+            out: list[Received] = []
+            while True:
+                sample = self.sub.try_recv()
+                if sample is None:
+                    return out
+                key = str(sample.key_expr)
+                data = bytes(sample.payload.to_bytes())
+                if len(data) > MAX_PAYLOAD_BYTES:
+                    self.link.drops.drop(key, f"payload of {len(data)} B above the cap")
+                    continue
+                roles = membership.allowed(self.link.fleet, key)
+                verdict = self.link._verify(key, data, sample.attachment, roles, self._verifier)
+                if not verdict.ok:
+                    self.link.strangers.drop(key, verdict.reason)
+                    continue
+                out.append(Received(key, data, verdict.role, at))

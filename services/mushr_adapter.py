@@ -113,7 +113,7 @@ class MushrAdapter:
             keys.estop(fleet), congestion_control=zenoh.CongestionControl.BLOCK
         )
         link.subscribe(keys.car_cmd(fleet, car_id), self._on_command, capacity=32)
-        link.subscribe(keys.mission_heartbeat(fleet), self._on_heartbeat, capacity=64)
+        self._heartbeats = link.channel(keys.mission_heartbeat(fleet))
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
         link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
@@ -221,6 +221,8 @@ class MushrAdapter:
     def step(self) -> DriveOutput:
         """Hand one drive command to the car now (and tell the fleet of a lapsed lease)."""
         now = time.monotonic()
+        for rx in self._heartbeats.take(now):  # what arrived, before the lease is judged
+            self._on_heartbeat(rx)
         out = self.driver.output(now)
         self.backend.drive(out)
         if out.reason != self._last_reason:

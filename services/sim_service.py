@@ -144,7 +144,7 @@ class SimService:
         )
         link.subscribe(keys.car_cmd_all(fleet), self._on_command, capacity=16 * self.n)
         link.subscribe(keys.clock_ack(fleet), self._on_ack, capacity=64)
-        link.subscribe(keys.mission_heartbeat(fleet), self._on_heartbeat, capacity=64)
+        self._heartbeats = link.channel(keys.mission_heartbeat(fleet))
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
         link.start()
@@ -459,9 +459,13 @@ class SimService:
             self._run_lockstep(stop)
 
     def check_lease(self) -> None:
-        """Lapse the mission lease if its heartbeat went silent (and tell the fleet)."""
+        """Take the heartbeats that arrived, then lapse the mission lease if it went silent
+        (and tell the fleet)."""
+        now = time.monotonic()
+        for rx in self._heartbeats.take(now):
+            self._on_heartbeat(rx)
         with self._cv:
-            lapse = self.drive.check(time.monotonic())
+            lapse = self.drive.check(now)
         if lapse is not None:
             self._report_lapse(lapse)
 
