@@ -120,6 +120,10 @@ def floods(logs: Path) -> list[dict]:
 
 
 def show(fig: h.FaultFigures) -> None:
+    if "state" in fig.extra:  # not a stop: the mission was to go on
+        extra = ", ".join(f"{k} {v}" for k, v in fig.extra.items())
+        print(f"  [{fig.path}] {fig.fault}: mission {extra}; reason {fig.reason[:100]!r}")
+        return
     rest = fig.worst_rest_s
     rest_text = "not at rest" if rest is None else f"{rest:.3f} s"
     extra = ", ".join(f"{k} {v}" for k, v in fig.extra.items())

@@ -391,18 +391,10 @@ class RealFleet:
             p.stdin.close()
         return p
 
-    def start_router(self) -> None:
+    def start_router(self) -> float:
+        """Start the router; the monotonic time it first accepted a connection."""
         self.procs["router"] = self._popen("router", ["router", "--listen", self.endpoint])
-        # the router is up once it accepts a connection
-        deadline = time.monotonic() + 20
-        host, port = self.endpoint.removeprefix("tcp/").split(":")
-        import socket
-
-        while time.monotonic() < deadline:
-            with contextlib.suppress(OSError), socket.create_connection((host, int(port)), 0.2):
-                return
-            time.sleep(0.05)
-        raise RuntimeError("the router did not come up")
+        return wait_listening(self.endpoint)
 
     def start(self, service: str) -> None:
         self.procs[service] = self._popen(service, self.commands[service])
@@ -452,6 +444,34 @@ class RealFleet:
 
 
 MONO_RE = re.compile(r"at (\d+\.\d+) \(monotonic\)")
+REST_RE = re.compile(
+    r"at rest (\d+\.\d+) s after .* zero(?: at (\d+\.\d+) \(monotonic\))?.* (\d+\.\d+) m"
+)
+
+
+def rest_reports(text: str) -> list[tuple[float, float | None, float]]:
+    """(seconds to rest, monotonic time commands went to zero or None, metres driven since)
+    of every stop a sim's or adapter's log reports."""
+    out = []
+    for line in text.splitlines():
+        m = REST_RE.search(line)
+        if m:
+            zero = float(m.group(2)) if m.group(2) else None
+            out.append((float(m.group(1)), zero, float(m.group(3))))
+    return out
+
+
+def wait_listening(endpoint: str, timeout: float = 20.0) -> float:
+    """The monotonic time a TCP endpoint first accepted a connection."""
+    import socket
+
+    host, port = endpoint.removeprefix("tcp/").split(":")
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError), socket.create_connection((host, int(port)), 0.2):
+            return time.monotonic()
+        time.sleep(0.01)
+    raise RuntimeError(f"nothing listens on {endpoint}")
 
 
 def zero_times(text: str, kind: str = "no_mission") -> list[float]:
@@ -650,7 +670,7 @@ def operator_estop(f: SimFleet) -> FaultFigures:
     _settle(f.obs, t)
     fig = figures(f.obs, "carpush estop", "sim", t, "estop")
     fig.extra["exit"] = proc.returncode
-    fig.extra["output"] = (proc.stdout + proc.stderr).strip().splitlines()[-1]
+    fig.extra["output"] = (proc.stdout.strip() or proc.stderr.strip()).splitlines()[-1][:120]
     return fig
 
 
@@ -746,14 +766,14 @@ def _displacement(obs: Observer, before: float, after: float) -> list[float]:
 
 
 def real_router_restart(f: RealFleet, outage: float = 2.0) -> FaultFigures:
-    """Kill the router mid-push and start it again ``outage`` s later."""
+    """Kill the router mid-push and start it again ``outage`` s later. The states cannot come
+    through meanwhile: the times and distances are the adapters' own account (their logs)."""
     f.push("router")
     t = time.monotonic()
     f.procs["router"].kill()
     f.procs["router"].wait()
     time.sleep(outage)
-    f.start_router()
-    t_back = time.monotonic()
+    t_back = f.start_router()
     with contextlib.suppress(TimeoutError):
         wait_for(lambda: f.obs.final("router") is not None, 15, "the final status")
     fin = f.obs.final("router")
@@ -761,40 +781,46 @@ def real_router_restart(f: RealFleet, outage: float = 2.0) -> FaultFigures:
         wait_for(
             lambda: all(f.obs.last_state_at(c) > t_back + 1.0 for c in range(f.n)), 10, "states"
         )
-    zero = [_zero_logged(f.log_text(f"mushr{i}"), t) for i in range(f.n)]
+    rest: list[float | None] = []
+    driven: list[float] = []
+    for i in range(f.n):
+        text = f.log_text(f"mushr{i}")
+        zero = _zero_logged(text, t)
+        reports = rest_reports(text)
+        last = reports[-1] if reports and zero is not None else None
+        rest.append(None if last is None or zero is None else zero - t + last[0])
+        driven.append(last[2] if last is not None else math.nan)
     fig = FaultFigures(
         f"router SIGKILL, back after {outage:g} s",
         "real",
-        [None if z is None else z - t for z in zero],
-        _displacement(f.obs, t, t_back),
+        rest,
+        driven,
         fin[1].reason if fin else "",
     )
     fig.extra["status_after_link_s"] = None if fin is None else fin[0] - t_back
-    fig.extra["rest_is_zero_command_time"] = True
+    fig.extra["moved_across_outage_m"] = max(_displacement(f.obs, t, t_back))
     fig.extra["resumed"] = _resumed(f.obs, t_back)
     return fig
 
 
 def run_router_restart(logs: Path, outage: float = 2.0) -> FaultFigures:
     """``carpush run --router --realtime``: kill the router mid-push, start it again ``outage`` s
-    later; when does ``carpush run`` report the failure?"""
+    later; when does ``carpush run`` report the failure? The sim's log tells when it zeroed the
+    commands and how the cars came to rest (nothing comes through meanwhile)."""
     endpoint = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
     logs.mkdir(parents=True, exist_ok=True)
 
-    def router() -> subprocess.Popen[str]:
-        p = subprocess.Popen(
+    def router() -> subprocess.Popen[bytes]:
+        return subprocess.Popen(
             [sys.executable, "-m", "services.cli", "router", "--listen", endpoint],
             cwd=ROOT,
-            stdout=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
-            text=True,
             start_new_session=True,
         )
-        if p.stdout is not None:
-            p.stdout.readline()
-        return p
 
     r = router()
+    wait_listening(endpoint)
     run = subprocess.Popen(
         [
             sys.executable,
@@ -826,8 +852,7 @@ def run_router_restart(logs: Path, outage: float = 2.0) -> FaultFigures:
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
     session = zenoh.open(transport.build_config("client", [endpoint]))
-    name = f"run{run.pid}j0"
-    obs = Observer(session, name, 2, None)
+    obs = Observer(session, f"run{run.pid}j0", 2, None)
     try:
         wait_for(lambda: any("pushing" in x for _, x in lines), 180, "the push")
         wait_for(lambda: obs.speed(0) > 0.2, 30, "car 0 at speed")
@@ -837,27 +862,25 @@ def run_router_restart(logs: Path, outage: float = 2.0) -> FaultFigures:
         r.wait()
         time.sleep(outage)
         r = router()
-        t_back = time.monotonic()
+        t_back = wait_listening(endpoint)
         wait_for(lambda: any("FAILED" in x for _, x in lines), 30, "carpush run's report")
         t_report = next(tt for tt, x in lines if "FAILED" in x)
-        with contextlib.suppress(TimeoutError):
-            wait_for(
-                lambda: all(obs.last_state_at(c) > t_back + 1.0 for c in range(2)), 10, "states"
-            )
         rc = run.wait(60)
         sim_log = (logs / "out" / "logs" / "job0" / "sim.log").read_text()
         zero = _zero_logged(sim_log, t)
+        reports = [x for x in rest_reports(sim_log) if x[1] is not None and x[1] >= t - 0.1]
         report = next(x for _, x in lines if "FAILED" in x)
+        rest = None if zero is None or not reports else zero - t + reports[0][0]
         fig = FaultFigures(
             f"router SIGKILL, back after {outage:g} s",
             "sim (carpush run --router)",
-            [None if zero is None else zero - t] * 2,
-            _displacement(obs, t, t_back),
+            [rest] * 2,
+            [reports[0][2] if reports else math.nan] * 2,
             report.split("FAILED", 1)[1].strip(),
         )
         fig.extra["report_after_link_s"] = t_report - t_back
         fig.extra["exit"] = rc
-        fig.extra["rest_is_zero_command_time"] = True
+        fig.extra["zero_commands_after_s"] = None if zero is None else zero - t
         fig.extra["resumed"] = _resumed(obs, t_back)
         return fig
     finally:

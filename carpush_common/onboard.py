@@ -300,6 +300,16 @@ class OnboardDriver:
             self._speed_out = out.speed
             return out
 
+    def measured(self, now: float) -> tuple[tuple[float, float], float] | None:
+        """The car's last measured position (m, m, rear axle) and speed (m/s, measured, else
+        the speed last handed out), None without a pose younger than ``pose_timeout``."""
+        with self._lock:
+            if self._pose is None or now - self._pose_at > self.params.pose_timeout:
+                return None
+            fresh = self._speed is not None and now - self._speed_at <= self.params.pose_timeout
+            speed = self._speed if fresh and self._speed is not None else self._speed_out
+            return (self._pose[0], self._pose[1]), speed
+
     def state(self, car: int, tick: int, t: float, now: float) -> msg.CarState | None:
         """The car's state for the fleet at clock ``tick`` / time ``t`` (s), or None when no pose
         is younger than ``pose_timeout``. ``speed``: the measured speed if one is younger than

@@ -28,7 +28,7 @@ standard-library calls. Not thread-safe: callers hold their own lock.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
 
 from carpush_common.errors import ScenarioError
@@ -46,7 +46,8 @@ class SafetyParams:
     check, within 0.02 s in an adapter, the simulator and a controller: within 0.3 s of the
     last heartbeat; the simulator's physics sees it at its next 0.05 s step). ``member_period``: each car
     controller's own heartbeat (its status). ``lost_after``: a member unheard for this long is
-    lost. ``estop_repeat``: an engaged e-stop is re-asserted this often. ``status_repeat``: a
+    lost; ``lost_after_lockstep`` in lockstep, where nothing moves until every live car answered
+    its tick or the sim's 1 s command timeout passed, so that a stall cannot move anything first. ``estop_repeat``: an engaged e-stop is re-asserted this often. ``status_repeat``: a
     finished mission's status is re-published this often. ``end_beats``: heartbeats that end a
     lease cleanly. ``stall_threshold`` / ``stall_grace``: see the module docstring.
     """
@@ -55,6 +56,7 @@ class SafetyParams:
     lease_timeout: float = 0.25
     member_period: float = 0.05
     lost_after: float = 0.25
+    lost_after_lockstep: float = 0.8
     estop_repeat: float = 0.2
     status_repeat: float = 0.5
     end_beats: int = 3
@@ -75,6 +77,11 @@ class SafetyParams:
             raise ScenarioError(
                 "safety.lost_after",
                 f"{self.lost_after} s is under two member periods ({self.member_period} s)",
+            )
+        if self.lost_after_lockstep < self.lost_after:
+            raise ScenarioError(
+                "safety.lost_after_lockstep",
+                f"{self.lost_after_lockstep} s is under lost_after ({self.lost_after} s)",
             )
 
     @property
@@ -434,6 +441,7 @@ class MemberMonitor:
         self._by_heartbeat: set[str] = set()
         self._hb_members: set[str] = set()
         self.watched_count = 0
+        self._lost_after = self.params.lost_after
         self._stall = _StallGuard(self.params.stall_threshold, self.params.stall_grace)
 
     def heard(self, member: str, now: float) -> bool:
@@ -469,9 +477,17 @@ class MemberMonitor:
         out |= {m for m in heartbeats if self.silent_for(m, now) > self.params.lost_after}
         return sorted(out)
 
-    def watch(self, required: Iterable[str], heartbeats: Iterable[str], now: float) -> None:
+    def watch(
+        self,
+        required: Iterable[str],
+        heartbeats: Iterable[str],
+        now: float,
+        lost_after: float | None = None,
+    ) -> None:
         """Start judging ``required`` by their tokens and, those also in ``heartbeats``, by
-        silence (from ``now`` at the earliest). Replaces any earlier watch."""
+        silence (from ``now`` at the earliest) longer than ``lost_after`` (default the params').
+        Replaces any earlier watch."""
+        self._lost_after = self.params.lost_after if lost_after is None else lost_after
         self._watched = {m: now for m in required}
         self._by_heartbeat = set(heartbeats) & set(self._watched)
         self._hb_members = set(self._by_heartbeat)
@@ -498,7 +514,7 @@ class MemberMonitor:
         if judge:
             for m in sorted(self._by_heartbeat):
                 silent = now - max(self._heard.get(m, -math.inf), self._watched[m])
-                if silent > self.params.lost_after:
+                if silent > self._lost_after:
                     losses.append(Loss(m, "silent", silent))
         for loss in losses:
             self._by_heartbeat.discard(loss.member)
@@ -553,3 +569,38 @@ class LapseNotice:
             return None
         self._sent = now
         return lapse
+
+
+class StopReport:
+    """How a stop went, for the log: from the moment commands went to zero (``stopped``) until
+    every car was at rest (all speeds under ``at_rest`` m/s), the seconds it took and the largest
+    distance (m) a car drove meanwhile (rear-axle path length). Feed it every step."""
+
+    def __init__(self, at_rest: float = 0.02) -> None:
+        self.at_rest = at_rest
+        self._since: float | None = None
+        self._last: list[tuple[float, float]] = []
+        self._driven: list[float] = []
+
+    def stopped(self, now: float, positions: Sequence[tuple[float, float]]) -> None:
+        """Commands went to zero at ``now`` with the cars at ``positions`` (m, m)."""
+        if self._since is None:
+            self._since = now
+            self._last = [(float(x), float(y)) for x, y in positions]
+            self._driven = [0.0] * len(self._last)
+
+    def step(
+        self, now: float, positions: Sequence[tuple[float, float]], speeds: Sequence[float]
+    ) -> tuple[float, float] | None:
+        """(seconds to rest, metres driven) once every car is at rest, else None."""
+        if self._since is None:
+            return None
+        for i, (x, y) in enumerate(positions):
+            px, py = self._last[i]
+            self._driven[i] += math.hypot(float(x) - px, float(y) - py)
+            self._last[i] = (float(x), float(y))
+        if any(abs(float(v)) >= self.at_rest for v in speeds):
+            return None
+        report = (now - self._since, max(self._driven, default=0.0))
+        self._since = None
+        return report

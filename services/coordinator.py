@@ -531,7 +531,9 @@ class CoordinatorService:
         now = time.monotonic()
         with self._cv:
             lease, beat = self.beacon.start(req.mission, now)
-            self.monitor.watch(need, heard, now)
+            lockstep = self._clock is not None and self._clock.mode == "lockstep"
+            lost_after = self.safety.lost_after_lockstep if lockstep else self.safety.lost_after
+            self.monitor.watch(need, heard, now, lost_after)
             self._loss = None
             self._external_stop = None
         self._pub_release.put(self._release_msg(lease).encode())

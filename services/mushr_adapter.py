@@ -54,7 +54,7 @@ from carpush_common.errors import CarpushError, DecodeError
 from carpush_common.membership import Members
 from carpush_common.onboard import DriveOutput, ObjectTracker, OnboardDriver
 from carpush_common.preflight import passed, report
-from carpush_common.safety import Lapse, LapseNotice
+from carpush_common.safety import Lapse, LapseNotice, StopReport
 from services import transport
 from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
 from services.mushr_ros import (
@@ -106,6 +106,7 @@ class MushrAdapter:
         self._wake = threading.Event()
         self._last_reason = ""
         self._notice = LapseNotice()
+        self._stop = StopReport()
         members = Members(max(n_cars or 0, car_id + 1), drivers=True)
         self.link = link = FleetLink(session, fleet, self.role, secret, members, log, self.drops)
         self._pub_state = link.publisher(keys.car_state(fleet, car_id))
@@ -225,9 +226,16 @@ class MushrAdapter:
             self._on_heartbeat(rx)
         out = self.driver.output(now)
         self.backend.drive(out)
+        seen = self.driver.measured(now)
         if out.reason != self._last_reason:
             self.log.info("drive: %s at %.3f (monotonic)", out.reason, now)
+            if self._last_reason == "command" and seen is not None:
+                self._stop.stopped(now, [seen[0]])
             self._last_reason = out.reason
+        if seen is not None and (rest := self._stop.step(now, [seen[0]], [seen[1]])):
+            self.log.info(
+                "car at rest %.3f s after its drive went to zero, %.3f m driven since", *rest
+            )
         for lapse in self.driver.take_lapses():
             if lapse.cause == "timeout":  # a lost coordinator's token was logged already
                 self._tell_lapse(self._notice.lapsed(lapse, now))

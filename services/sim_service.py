@@ -43,7 +43,7 @@ from carpush_common.errors import CarpushError, DecodeError
 from carpush_common.lockstep import SETTLE_LIMIT_S, CommandGate, SettleRule
 from carpush_common.membership import Members
 from carpush_common.mission import initial_car_poses
-from carpush_common.safety import DriveGate, Lapse, LapseNotice, SafetyParams
+from carpush_common.safety import DriveGate, Lapse, LapseNotice, SafetyParams, StopReport
 from services import transport
 from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
 
@@ -116,6 +116,9 @@ class SimService:
         self.gate = CommandGate(self.n, scenario.robots.car, watchdog)
         self.drive = DriveGate(self.safety)
         self.settle = SettleRule()
+        self._stop = StopReport()
+        self._driving = False
+        self._stopped_at = 0.0
         self._notice = LapseNotice(self.safety)
         self._ack_tick = -1
         self.tick = 0
@@ -373,7 +376,27 @@ class SimService:
         now = time.monotonic()
         if self._wall0 is None:
             self._wall0 = now
+        with self._cv:
+            driving = self.drive.may_drive
+        clock = now if self.realtime else self.sim.time  # lockstep: sim seconds
+        if self._driving and not driving:
+            self._stop.stopped(clock, self.sim.car_poses()[:, :2].tolist())
+            self._stopped_at = now
+        self._driving = driving
         self.sim.step(cmds)
+        rest = self._stop.step(
+            clock + (0.0 if self.realtime else self.period),
+            self.sim.car_poses()[:, :2].tolist(),
+            self.sim.car_speeds().tolist(),
+        )
+        if rest is not None:
+            self.log.info(
+                "every car at rest %.3f s after their commands went to zero at %.3f "
+                "(monotonic), the farthest having driven %.3f m since",
+                rest[0],
+                self._stopped_at,
+                rest[1],
+            )
         self._steps += 1
         self.tick += 1
         self.publish()

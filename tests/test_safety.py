@@ -19,6 +19,7 @@ from carpush_common.safety import (
     MissionBeacon,
     MissionLease,
     SafetyParams,
+    StopReport,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -371,3 +372,13 @@ def test_the_onboard_safety_modules_parse_as_python_3_8() -> None:
                 ), rel
             if isinstance(node, ast.Attribute):
                 assert node.attr not in ("removeprefix", "removesuffix"), rel
+
+
+def test_stop_report_times_the_stop_and_sums_the_distance() -> None:
+    r = StopReport(at_rest=0.02)
+    assert r.step(0.0, [(0.0, 0.0)], [0.3]) is None  # no stop yet
+    r.stopped(1.0, [(0.0, 0.0), (0.0, 1.0)])
+    assert r.step(1.05, [(0.015, 0.0), (0.0, 1.0)], [0.2, 0.0]) is None
+    rest = r.step(1.1, [(0.02, 0.0), (0.0, 1.0)], [0.0, 0.01])
+    assert rest is not None and rest[0] == pytest.approx(0.1) and rest[1] == pytest.approx(0.02)
+    assert r.step(1.2, [(0.03, 0.0), (0.0, 1.0)], [0.0, 0.0]) is None  # reported once
