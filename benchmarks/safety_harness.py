@@ -375,8 +375,9 @@ class RealFleet:
         f = open(self.logs / f"{name}.log", "ab")  # noqa: SIM115
         self._files.append(f)
         env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        nice = ["nice", "-n", "5"] if name.startswith("car") else []  # as carpush run does
         p = subprocess.Popen(
-            [sys.executable, "-m", "services.cli", *args],
+            [*nice, sys.executable, "-m", "services.cli", *args],
             cwd=ROOT,
             stdout=f,
             stderr=subprocess.STDOUT,
@@ -665,6 +666,12 @@ def operator_estop(f: SimFleet) -> FaultFigures:
         text=True,
         timeout=60,
     )
+    with contextlib.suppress(TimeoutError):
+        wait_for(
+            lambda: any(e[1].source == "operator" for e in f.obs.estops_since(t_cmd)),
+            5,
+            "the operator's stop",
+        )
     stops = [e for e in f.obs.estops_since(t_cmd) if e[1].source == "operator"]
     t = stops[0][0] if stops else t_cmd
     _settle(f.obs, t)

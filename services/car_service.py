@@ -153,6 +153,8 @@ class CarService:
         if m.car != self.id:
             self.drops.drop(rx.key, f"reference for car {m.car} on car {self.id}")
             return
+        # the mission's first heartbeat went out before its first reference: take it first
+        self._take_heartbeats(time.monotonic())
         with self._cv:
             verdict = self.agent.reference(m)
             self._cv.notify_all()
@@ -189,6 +191,10 @@ class CarService:
             self.log.info("mission %s (lease %d) ended", m.mission, m.lease)
         if again is not None:
             self._report_lapse(again)
+
+    def _take_heartbeats(self, now: float) -> None:
+        for rx in self._heartbeats.take(now):
+            self._on_heartbeat(rx)
 
     def _on_estop(self, rx: Received) -> None:
         m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
@@ -232,8 +238,7 @@ class CarService:
     def beat(self) -> None:
         """The main loop's round: check the lease, show progress to the heartbeat thread."""
         now = time.monotonic()
-        for rx in self._heartbeats.take(now):  # what arrived, before judging the lease
-            self._on_heartbeat(rx)
+        self._take_heartbeats(now)  # what arrived, before judging the lease
         with self._cv:
             lapse = self.agent.check(now)
             if lapse is not None:

@@ -138,6 +138,9 @@ class MushrAdapter:
         if m.car != self.id:
             self.drops.drop(rx.key, f"command for car {m.car} on car {self.id}")
             return
+        # a lease that starts drops the commands from before it: take its heartbeat first
+        for hb in self._heartbeats.take(time.monotonic()):
+            self._on_heartbeat(hb)
         self.driver.command(m.speed, m.steer, rx.at)
 
     def _on_heartbeat(self, rx: Received) -> None:
