@@ -87,19 +87,24 @@ def floods(logs: Path) -> list[dict]:
         keys.estop_release(b.name),
     ]
     ref_key = [keys.car_reference(b.name, 0)]
+    elsewhere = [f"carpush/{b.name}-nobody/car/0/reference"]
     kinds = {
         "none": None,
+        # the flooder's own CPU on these 2 cores, on a key nobody hears: the baseline
+        "the same flood on a key nobody hears": lambda: h.flooder(
+            b.hub, "peer", elsewhere, garbage, RATE, FLOOD_S
+        ),
         "stranger garbage, reference key": lambda: h.flooder(
-            b.hub, "peer", ref_key, garbage, RATE, FLOOD_S + 5
+            b.hub, "peer", ref_key, garbage, RATE, FLOOD_S
         ),
         "stranger garbage, every key the car hears": lambda: h.flooder(
-            b.hub, "peer", car_keys, garbage, RATE, FLOOD_S + 5
+            b.hub, "peer", car_keys, garbage, RATE, FLOOD_S
         ),
         "member garbage (sealed), reference key": lambda: h.flooder(
-            b.hub, "peer", ref_key, garbage, RATE, FLOOD_S + 5, b.secret
+            b.hub, "peer", ref_key, garbage, RATE, FLOOD_S, b.secret
         ),
         "member references, ids going down, 1 kHz": lambda: h.flooder(
-            b.hub, "peer", ref_key, [], 1000, FLOOD_S + 5, b.secret, decreasing_refs="bench"
+            b.hub, "peer", ref_key, [], 1000, FLOOD_S, b.secret, decreasing_refs="bench"
         ),
     }
     rows = []

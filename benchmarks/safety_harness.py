@@ -90,7 +90,9 @@ class Observer:
         self.link.subscribe(keys.car_state_all(fleet), self._on_state, capacity=4096)
         self.link.subscribe(keys.car_cmd_all(fleet), self._on_cmd, capacity=4096)
         self.link.subscribe(keys.mission_status(fleet), self._on_mission, capacity=256)
-        self.link.subscribe(keys.estop(fleet), self._on_estop, capacity=1024)
+        self.link.subscribe(
+            keys.estop(fleet), self._on_estop, capacity=1024, open_to_strangers=True
+        )
         self.link.subscribe(keys.car_status_all(fleet), self._on_car_status, capacity=1024)
         self.link.start()
 
@@ -375,9 +377,8 @@ class RealFleet:
         f = open(self.logs / f"{name}.log", "ab")  # noqa: SIM115
         self._files.append(f)
         env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-        nice = ["nice", "-n", "5"] if name.startswith("car") else []  # as carpush run does
         p = subprocess.Popen(
-            [*nice, sys.executable, "-m", "services.cli", *args],
+            [sys.executable, "-m", "services.cli", *args],
             cwd=ROOT,
             stdout=f,
             stderr=subprocess.STDOUT,
@@ -1017,9 +1018,13 @@ class CarBench:
         rate, gap = self.obs.command_rate(0, t0, t1)
         sent = ""
         if p is not None:
-            p.terminate()
-            out, _ = p.communicate(timeout=30)
-            sent = out.strip()
+            try:
+                out, _ = p.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                out, _ = p.communicate()
+            n, secs = ([*out.split(), "0", "1"])[:2]
+            sent = f"{float(n) / max(float(secs), 1e-9):.0f} samples/s sent"
         return {
             "rate_hz": rate,
             "min_1s_rate_hz": min(windows) if windows else 0.0,

@@ -6,7 +6,8 @@ zenoh's threads (docs/safety.md: membership and bounded resources).
 - Receiving: zenoh's callback thread only checks the seal (a stranger's sample is counted and
   dropped there: one HMAC, a few microseconds) and appends the payload to the subscription's
   *lane*, a queue bounded in samples and bytes (a full lane drops the newest, counted). One worker
-  thread takes the samples of every lane in their arrival order and runs the service's handler on
+  thread takes the samples of every lane, each lane in its order and the lanes by arrival (zenoh
+  itself does not order samples of different subscriptions), and runs the service's handler on
   it, so that a slow decoder never stalls zenoh and a flood on one key fills only its own lane.
 - Heartbeats: :meth:`FleetLink.channel` keeps a key's samples in zenoh's own ring buffer (no
   Python runs when they arrive) for a checker to take (:meth:`Polled.take`) just before it judges

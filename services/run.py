@@ -21,7 +21,6 @@ import json
 import math
 import os
 import secrets
-import shutil
 import signal
 import subprocess
 import sys
@@ -54,7 +53,6 @@ DEFAULT_NOISE = {
 START_TIMEOUT = 90.0  # s for every service to declare its liveliness token
 GRACE = 5.0  # s between SIGINT and SIGKILL at teardown
 STATUS_QUERY_AFTER = 1.0  # s without a mission status before the launcher asks for it
-CAR_NICE = 5  # the controllers' niceness relative to the sim and the coordinator
 CAR_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
 
 
@@ -147,11 +145,6 @@ class Fleet:
             return cmd
         car = int(service.split("/")[1])
         cmd = [sys.executable, "-m", "services.car_service", scen, "--id", str(car), *common]
-        if shutil.which("nice"):
-            # on a loaded machine the controllers' compute yields to the services that keep
-            # time and watch the mission (the sim, the coordinator): their heartbeats and checks
-            # must run on time (docs/safety.md)
-            cmd = ["nice", "-n", str(CAR_NICE), *cmd]
         if a.samples is not None:
             cmd += ["--samples", str(a.samples)]
         return cmd

@@ -1,0 +1,175 @@
+"""The fleet link in process over real zenoh (127.0.0.1, multicast off): seals on the way out,
+strangers counted and dropped on zenoh's thread, bounded lanes decoded by one worker in arrival
+order, polled heartbeats, sealed queries and replies (services/fleet_link.py)."""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+import zenoh
+
+from carpush_common import keys
+from carpush_common import messages as msg
+from carpush_common.membership import Members
+from services import transport
+from services.fleet_link import FleetLink, Received
+
+FLEET = "link-test"
+LOG = logging.getLogger("test_fleet_link")
+SECRET = secrets.token_bytes(32)
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return predicate()
+
+
+@pytest.fixture
+def sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
+    hub = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
+    with (
+        zenoh.open(transport.build_config(listen=[hub])) as a,
+        zenoh.open(transport.build_config(connect=[hub])) as b,
+    ):
+        yield a, b
+
+
+def link(session: zenoh.Session, role: str, secret: bytes | None = SECRET) -> FleetLink:
+    return FleetLink(session, FLEET, role, secret, Members(2), LOG)
+
+
+def test_members_pass_strangers_are_counted_on_zenohs_thread(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    a, b = sessions
+    sim = link(a, "sim")
+    got: list[Received] = []
+    sim.subscribe(keys.car_cmd_all(FLEET), got.append)
+    sim.start()
+    car0, stranger, impostor = link(b, "car/0"), link(b, "car/0", None), link(b, "car/1")
+    pub = car0.publisher(keys.car_cmd(FLEET, 0))
+    cmd = msg.CarCommand(car=0, tick=1, speed=0.3, steer=0.0).encode()
+    try:
+        assert wait_for(lambda: (pub.put(cmd), bool(got))[1])
+        assert got[0].role == "car/0" and got[0].payload == cmd and not got[0].stranger
+        n = len(got)
+        stranger.publisher(keys.car_cmd(FLEET, 0)).put(cmd)  # no seal
+        impostor.publisher(keys.car_cmd(FLEET, 0)).put(cmd)  # car 1 on car 0's key
+        b.put(keys.car_cmd(FLEET, 0), cmd, attachment=car0.seal(keys.car_cmd(FLEET, 1), cmd))
+        assert wait_for(lambda: sim.strangers.total == 3)
+        pub.put(cmd)
+        assert wait_for(lambda: len(got) == n + 1)  # the member still gets through
+        assert all(r.role == "car/0" for r in got)
+    finally:
+        for x in (sim, car0, stranger, impostor):
+            x.close()
+
+
+def test_a_full_lane_drops_the_newest_counted_and_spares_the_other_lanes(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    a, b = sessions
+    rx = link(a, "car/0")
+    release = threading.Event()
+    seen: list[tuple[str, bytes]] = []
+
+    def slow(r: Received) -> None:
+        release.wait(5)
+        seen.append((r.key, r.payload))
+
+    rx.subscribe(keys.car_reference(FLEET, 0), slow, capacity=4, max_bytes=1 << 20)
+    rx.subscribe(keys.clock(FLEET), lambda r: seen.append((r.key, r.payload)), capacity=64)
+    rx.start()
+    coord, sim = link(b, "coordinator"), link(b, "sim")
+    refs = coord.publisher(keys.car_reference(FLEET, 0))
+    clock = sim.publisher(keys.clock(FLEET))
+    try:
+        time.sleep(0.3)  # discovery (the first samples would otherwise go nowhere)
+        for k in range(20):
+            refs.put(b"ref%d" % k)
+        clock.put(b"tick")
+        assert wait_for(lambda: rx.lane_drops.total >= 15)
+        _, high, dropped = rx.lanes()[keys.car_reference(FLEET, 0)]
+        assert high <= 4 and dropped == rx.lane_drops.total
+        release.set()
+        assert wait_for(lambda: len(seen) >= 1 + (20 - dropped))
+        # a lane keeps its order (zenoh does not order samples of different keys)
+        kept = [p for k, p in seen if k != keys.clock(FLEET)]
+        assert kept == sorted(kept, key=lambda p: int(p[3:])) and len(kept) <= 5
+        assert (keys.clock(FLEET), b"tick") in seen  # the other lane was not crowded out
+    finally:
+        release.set()
+        for x in (rx, coord, sim):
+            x.close()
+
+
+def test_polled_heartbeats_wait_in_zenoh_and_are_dated_the_previous_take(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    a, b = sessions
+    rx = link(a, "sim")
+    beats = rx.channel(keys.mission_heartbeat(FLEET), capacity=8)
+    coord, stranger = link(b, "coordinator"), link(b, "coordinator", None)
+    pub = coord.publisher(keys.mission_heartbeat(FLEET))
+    try:
+        hb = msg.MissionHeartbeat(mission="m", lease=1, seq=0).encode()
+        assert wait_for(lambda: (pub.put(hb), bool(beats.take(time.monotonic())))[1])
+        t0 = time.monotonic()
+        assert beats.take(t0) == []
+        for _ in range(20):  # more than the ring holds
+            pub.put(hb)
+        stranger.publisher(keys.mission_heartbeat(FLEET)).put(hb)
+        time.sleep(0.3)
+        got = beats.take(time.monotonic())
+        assert 1 <= len(got) <= 8 and all(r.role == "coordinator" and r.at == t0 for r in got)
+    finally:
+        for x in (rx, coord, stranger):
+            x.close()
+
+
+def test_queries_and_replies_are_sealed_and_checked(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    a, b = sessions
+    sim = link(a, "sim")
+    key = keys.sim_stats(FLEET)
+    q = a.declare_queryable(key, zenoh.handlers.FifoChannel(8))
+    verdicts: list[str] = []
+    stop = threading.Event()
+
+    def serve() -> None:
+        while not stop.is_set():
+            query = q.try_recv()
+            if query is None:
+                time.sleep(0.005)
+                continue
+            _, verdict = sim.verify_query(query, key)
+            verdicts.append(verdict.role or verdict.reason)
+            sim.reply(query, key, msg.Ack(ok=verdict.ok).encode())
+
+    server = threading.Thread(target=serve, daemon=True)
+    server.start()
+    operator, stranger = link(b, "operator"), link(b, "operator", None)
+    try:
+        time.sleep(0.3)
+        (reply,) = operator.query(key, b"", 5.0)
+        assert reply.role == "sim" and msg.Ack.decode(reply.payload).ok
+        # a stranger's query is refused; and its unsealed reply would be left out
+        (refusal,) = stranger.query(key, b"", 5.0)
+        assert not msg.Ack.decode(refusal.payload).ok
+        assert verdicts[0] == "operator" and "no seal" in verdicts[1]
+    finally:
+        stop.set()
+        server.join(2)
+        q.undeclare()
+        for x in (sim, operator, stranger):
+            x.close()
