@@ -652,6 +652,7 @@ def car_starve(f: SimFleet, stall: float) -> FaultFigures:
     fin = f.obs.final(mission)
     fig.extra["state"] = fin[1].state if fin else None
     fig.extra["lost"] = fig.reason.startswith("car_1_lost")
+    fig.extra["longest_member_silences"] = longest_silences(f)
     return fig
 
 
@@ -740,7 +741,18 @@ def strangers(f: SimFleet | RealFleet, path: str, seconds: float = 2.0) -> Fault
             if t <= tt <= t + seconds
         ]
     fig.extra["max_speed_during"] = max(spoof_window) if spoof_window else None
+    fig.extra["longest_member_silences"] = longest_silences(f)
     return fig
+
+
+SILENCE_RE = re.compile(r"longest member silences: (.*) \(lost after")
+
+
+def longest_silences(f: SimFleet | RealFleet) -> str:
+    """The coordinator's account of its last mission: each member's longest silence."""
+    path = f.fleet.log_dir if isinstance(f, SimFleet) else f.logs
+    found = SILENCE_RE.findall((path / "coordinator.log").read_text(errors="replace"))
+    return found[-1] if found else ""
 
 
 # --------------------------------------------------------------------------------------------

@@ -151,6 +151,7 @@ class MissionLease:
         self._stall = _StallGuard(self.params.stall_threshold, self.params.stall_grace)
         self.lapses = 0
         self.stale = 0
+        self.longest_gap = 0.0  # s, the longest between two heartbeats of the current lease
 
     @property
     def live(self) -> bool:
@@ -173,10 +174,12 @@ class MissionLease:
                 self.floor = max(self.floor, lease)
                 return "ended"
             self.mission, self.lease, self._last = mission, lease, now
+            self.longest_gap = 0.0
             return "started"
         if not live:
             self._end()
             return "ended"
+        self.longest_gap = max(self.longest_gap, now - self._last)
         self._last = max(self._last, now)
         return "renewed"
 
@@ -442,12 +445,17 @@ class MemberMonitor:
         self._hb_members: set[str] = set()
         self.watched_count = 0
         self._lost_after = self.params.lost_after
+        self.longest_silence: dict[str, float] = {}  # per member judged by heartbeat, this watch
         self._stall = _StallGuard(self.params.stall_threshold, self.params.stall_grace)
 
     def heard(self, member: str, now: float) -> bool:
         if member not in self.members:
             return False
-        self._heard[member] = max(self._heard.get(member, -math.inf), now)
+        last = self._heard.get(member, -math.inf)
+        if member in self._by_heartbeat:
+            since = max(last, self._watched[member])
+            self.longest_silence[member] = max(self.longest_silence.get(member, 0.0), now - since)
+        self._heard[member] = max(last, now)
         return True
 
     def token(self, member: str, alive: bool, now: float) -> bool:
@@ -491,6 +499,7 @@ class MemberMonitor:
         self._watched = {m: now for m in required}
         self._by_heartbeat = set(heartbeats) & set(self._watched)
         self._hb_members = set(self._by_heartbeat)
+        self.longest_silence = {}
         self.watched_count = len(self._watched)
         self._gone = [m for m in self._watched if m not in self._tokens]
 

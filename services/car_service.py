@@ -188,7 +188,12 @@ class CarService:
         if verdict == "started":
             self.log.info("mission %s (lease %d) is live", m.mission, m.lease)
         elif verdict == "ended":
-            self.log.info("mission %s (lease %d) ended", m.mission, m.lease)
+            self.log.info(
+                "mission %s (lease %d) ended; longest heartbeat gap %.3f s",
+                m.mission,
+                m.lease,
+                self.agent.gate.lease.longest_gap,
+            )
         if again is not None:
             self._report_lapse(again)
 

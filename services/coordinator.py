@@ -633,7 +633,15 @@ class CoordinatorService:
         st = self._status_msg()
         with self._cv:
             self.beacon.finish(now)
+            silences = dict(self.monitor.longest_silence)
             self.monitor.unwatch()
+        if silences:
+            # how close the members came to being lost (the margin: docs/safety.md)
+            self.log.info(
+                "longest member silences: %s (lost after %.2f s)",
+                ", ".join(f"{k} {v:.3f} s" for k, v in sorted(silences.items())),
+                self.safety.lost_after,
+            )
         self._publish_status(st)
         self.log.info(
             "mission %s %s%s (object at %.3f, %.3f, %.3f; %d malformed samples dropped, "

@@ -227,7 +227,13 @@ class SimService:
             again = self._notice.stale_heartbeat(m.lease, rx.at) if verdict == "stale" else None
             self._cv.notify_all()
         if verdict in ("started", "ended"):
-            self.log.info("mission %s (lease %d) %s", m.mission, m.lease, verdict)
+            self.log.info(
+                "mission %s (lease %d) %s; longest heartbeat gap %.3f s",
+                m.mission,
+                m.lease,
+                verdict,
+                self.drive.lease.longest_gap,
+            )
         if again is not None:
             self._report_lapse(again)
 

@@ -59,6 +59,7 @@ def test_a_lease_lives_on_heartbeats_and_lapses_for_good_after_the_timeout() -> 
     assert lease.heartbeat("m", 5, True, 0.0) == "started"
     beats(lease, "m", 5, 0.05, 1.0)
     assert lease.live and lease.mission == "m"
+    assert lease.longest_gap == pytest.approx(0.05)
     # last heartbeat at 0.95: live until 1.2, lapsed at the first check after
     for t in (1.0, 1.05, 1.1, 1.15, 1.2):
         assert lease.check(t) is None
@@ -313,6 +314,9 @@ def test_a_silent_car_is_lost_within_the_timeout_and_a_short_stall_is_not() -> N
     assert 2.0 - 0.05 + P.lost_after < t <= 2.0 - 0.05 + P.lost_after + 0.011
     assert m.reason([loss], t).startswith("car_1_lost: car/1 silent for 0.2")
     assert loss.silent_s > P.lost_after
+    # how close the stall came: car 1's longest silence while watched (the 0.2 s stall + 0.05)
+    assert m.longest_silence["car/1"] == pytest.approx(0.25, abs=0.011)
+    assert m.longest_silence["car/0"] == pytest.approx(0.05, abs=0.011)
 
 
 def test_a_token_going_away_is_lost_at_the_next_check_and_all_at_once_is_a_link_loss() -> None:
