@@ -680,6 +680,8 @@ def operator_estop(f: SimFleet) -> FaultFigures:
     fig = figures(f.obs, "carpush estop", "sim", t, "estop")
     fig.extra["exit"] = proc.returncode
     fig.extra["output"] = (proc.stdout.strip() or proc.stderr.strip()).splitlines()[-1][:120]
+    rest = [r for r in fig.rest_s if r is not None]
+    fig.extra["resumed"] = _resumed(f.obs, t + (max(rest) if rest else 0.0))
     return fig
 
 

@@ -84,6 +84,27 @@ class SafetyParams:
                 f"{self.lost_after_lockstep} s is under lost_after ({self.lost_after} s)",
             )
 
+    @classmethod
+    def parse(cls, text: str) -> SafetyParams:
+        """Params from ``"name=value,name=value"`` (the rest at their defaults); "" gives the
+        defaults. Raises ScenarioError naming a bad entry."""
+        known = {f.name: f.type for f in fields(cls)}
+        values: dict[str, float | int] = {}
+        for part in (p.strip() for p in text.split(",")):
+            if not part:
+                continue
+            name, sep, value = part.partition("=")
+            name = name.strip()
+            if not sep or name not in known:
+                raise ScenarioError(
+                    "safety", f"{part!r}: expected name=value with a name of {', '.join(known)}"
+                )
+            try:
+                values[name] = int(value) if name == "end_beats" else float(value)
+            except ValueError:
+                raise ScenarioError(f"safety.{name}", f"not a number: {value!r}") from None
+        return cls(**values)  # type: ignore[arg-type]
+
     @property
     def coordinator_stall_margin(self) -> float:
         """The longest the coordinator may stall without any lease lapsing (s)."""

@@ -40,7 +40,13 @@ from carpush_common.errors import CarpushError, ControlError
 from carpush_common.membership import Members
 from carpush_common.safety import Lapse, LapseNotice, SafetyParams
 from services import transport
-from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
+from services.fleet_link import (
+    FleetLink,
+    Received,
+    add_membership_args,
+    load_secret,
+    safety_from_env,
+)
 
 STATE_WAIT = 0.5  # s of wall time to wait for this tick's own state or named reference
 # the heartbeat is withheld once the main loop made no progress for this long (a deadlock);
@@ -416,6 +422,7 @@ def main(argv: list[str] | None = None) -> int:
         params = MppiParams(**over)  # type: ignore[arg-type]
         cfg = transport.config_from_args(args)
         secret = load_secret(args.fleet_secret_file)
+        safety = safety_from_env()
     except CarpushError as err:
         log.error("%s", err)
         return 2
@@ -423,7 +430,15 @@ def main(argv: list[str] | None = None) -> int:
     with zenoh.open(cfg) as session:
         try:
             service = CarService(
-                session, args.fleet, args.id, scenario, params, args.hold_after, log, secret
+                session,
+                args.fleet,
+                args.id,
+                scenario,
+                params,
+                args.hold_after,
+                log,
+                secret,
+                safety,
             )
         except CarpushError as err:
             log.error("cannot start car %d: %s", args.id, err)

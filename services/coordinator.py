@@ -44,7 +44,13 @@ from carpush_common.mission import Mission, MissionParams, Observation, Repositi
 from carpush_common.plan import Plan
 from carpush_common.safety import Due, MemberMonitor, MissionBeacon, SafetyParams
 from services import transport
-from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
+from services.fleet_link import (
+    FleetLink,
+    Received,
+    add_membership_args,
+    load_secret,
+    safety_from_env,
+)
 
 STATUS_EVERY = 0.5  # s of sim time between periodic status messages
 # the object's measured start within this of the scenario's start (m, rad): plan from the
@@ -760,6 +766,7 @@ def main(argv: list[str] | None = None) -> int:
             params = dataclasses.replace(params, lead_time=args.lead_time)
         cfg = transport.config_from_args(args)
         secret = load_secret(args.fleet_secret_file)
+        safety = safety_from_env()
     except CarpushError as err:
         log.error("%s", err)
         return 2
@@ -775,6 +782,7 @@ def main(argv: list[str] | None = None) -> int:
             args.clcbs_time_limit,
             real_world=args.world == "real",
             secret=secret,
+            safety=safety,
         )
         try:
             service.run(stop)

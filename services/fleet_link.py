@@ -40,9 +40,11 @@ from carpush_common import membership
 from carpush_common.errors import CarpushError, MembershipError
 from carpush_common.membership import Members, Sealer, Verdict, Verifier
 from carpush_common.messages import MAX_PAYLOAD_BYTES
+from carpush_common.safety import SafetyParams
 from services import transport
 
 SECRET_ENV = "CARPUSH_FLEET_SECRET_FILE"
+SAFETY_ENV = "CARPUSH_SAFETY"
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,15 @@ def add_membership_args(parser: Any) -> None:
         help=f"the fleet's shared secret (hex; '-' reads one line from stdin; default "
         f"${SECRET_ENV}); without one nothing is verified (docs/safety.md)",
     )
+
+
+def safety_from_env() -> SafetyParams:
+    """The fleet's safety periods: the defaults, or ``$CARPUSH_SAFETY`` ("lease_timeout=0.4,
+    lost_after=0.4"): it must be the same for every process of a fleet, like carpush.env.
+    Raises ScenarioError for a bad entry."""
+    import os
+
+    return SafetyParams.parse(os.environ.get(SAFETY_ENV, ""))
 
 
 def load_secret(path: str | None) -> bytes | None:

@@ -54,9 +54,15 @@ from carpush_common.errors import CarpushError, DecodeError
 from carpush_common.membership import Members
 from carpush_common.onboard import DriveOutput, ObjectTracker, OnboardDriver
 from carpush_common.preflight import passed, report
-from carpush_common.safety import Lapse, LapseNotice, StopReport
+from carpush_common.safety import Lapse, LapseNotice, SafetyParams, StopReport
 from services import transport
-from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
+from services.fleet_link import (
+    FleetLink,
+    Received,
+    add_membership_args,
+    load_secret,
+    safety_from_env,
+)
 from services.mushr_ros import (
     CAR_NAME,
     NAVIGATION_TOPIC,
@@ -90,6 +96,7 @@ class MushrAdapter:
         log: logging.Logger,
         secret: bytes | None = None,
         n_cars: int | None = None,
+        safety: SafetyParams | None = None,
     ) -> None:
         if not 0 <= car_id < msg.MAX_CARS:
             raise CarpushError(f"--id {car_id} is not a car id (0..{msg.MAX_CARS - 1})")
@@ -97,7 +104,7 @@ class MushrAdapter:
         self.fleet = fleet
         self.id = car_id
         self.role = f"driver/{car_id}"
-        self.driver = OnboardDriver(car, params)
+        self.driver = OnboardDriver(car, params, safety)
         self.backend = backend
         self.log = log
         self.drops = transport.DropCounter(log)
@@ -105,7 +112,7 @@ class MushrAdapter:
         self.states_missing = 0  # clock ticks answered with no state (no fresh pose)
         self._wake = threading.Event()
         self._last_reason = ""
-        self._notice = LapseNotice()
+        self._notice = LapseNotice(safety)
         self._stop = StopReport()
         members = Members(max(n_cars or 0, car_id + 1), drivers=True)
         self.link = link = FleetLink(session, fleet, self.role, secret, members, log, self.drops)
@@ -494,6 +501,7 @@ def main(argv: list[str] | None = None) -> int:
         car = scenario.robots.car if scenario is not None else CarModel()
         n_cars = scenario.robots.count if scenario is not None else None
         secret = load_secret(args.fleet_secret_file)
+        safety = safety_from_env()
         if args.min_speed is not None:
             car = dataclasses.replace(car, min_speed=args.min_speed)
         params = OnboardParams(
@@ -541,7 +549,7 @@ def main(argv: list[str] | None = None) -> int:
                 )
             else:
                 adapter = MushrAdapter(
-                    session, args.fleet, args.id, car, params, backend, log, secret, n_cars
+                    session, args.fleet, args.id, car, params, backend, log, secret, n_cars, safety
                 )
         except CarpushError as err:
             log.error("cannot start: %s", err)

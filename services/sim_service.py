@@ -45,7 +45,13 @@ from carpush_common.membership import Members
 from carpush_common.mission import initial_car_poses
 from carpush_common.safety import DriveGate, Lapse, LapseNotice, SafetyParams, StopReport
 from services import transport
-from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
+from services.fleet_link import (
+    FleetLink,
+    Received,
+    add_membership_args,
+    load_secret,
+    safety_from_env,
+)
 
 MAX_LATENCIES = 100_000  # command latencies kept for the statistics (the newest)
 
@@ -603,6 +609,7 @@ def main(argv: list[str] | None = None) -> int:
         params = SimParams(noise=noise_from_args(args), planar_cars=args.planar_cars, **period)
         cfg = transport.config_from_args(args)
         secret = load_secret(args.fleet_secret_file)
+        safety = safety_from_env()
     except CarpushError as err:
         log.error("%s", err)
         return 2
@@ -621,6 +628,7 @@ def main(argv: list[str] | None = None) -> int:
                 log,
                 args.video,
                 secret,
+                safety,
             )
         except CarpushError as err:
             log.error("cannot start the simulator: %s", err)

@@ -49,6 +49,18 @@ def test_params_are_validated_and_state_their_margins() -> None:
         SafetyParams(heartbeat_period=float("nan"))
 
 
+def test_params_from_text_as_carpush_safety_gives_them() -> None:
+    assert SafetyParams.parse("") == P
+    p = SafetyParams.parse(" lease_timeout=0.4, lost_after = 0.4 ,end_beats=5")
+    assert (p.lease_timeout, p.lost_after, p.end_beats, p.heartbeat_period) == (0.4, 0.4, 5, 0.05)
+    with pytest.raises(ScenarioError, match="expected name=value"):
+        SafetyParams.parse("lease=1")
+    with pytest.raises(ScenarioError, match=r"safety\.lost_after: not a number"):
+        SafetyParams.parse("lost_after=soon")
+    with pytest.raises(ScenarioError, match="lease_timeout"):
+        SafetyParams.parse("lease_timeout=0.01")
+
+
 # --------------------------------------------------------------------------------------------
 # the receiver's lease
 
