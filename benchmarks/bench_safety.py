@@ -140,6 +140,49 @@ def show(fig: h.FaultFigures) -> None:
     )
 
 
+def markdown(result: dict[str, list]) -> str:
+    """The figures as the tables of docs/safety.md."""
+    lines = [
+        "| path | fault | at rest after (s) | driven after (m) | first e-stop (s) | outcome |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for part in ("sim", "real"):
+        for f in result.get(part, []):
+            fig = h.FaultFigures(**f)
+            ex = fig.extra
+            if "state" in ex:
+                rest, driven = "-", "-"
+                outcome = f"mission {ex['state']}" + (f": {fig.reason[:60]}" if fig.reason else "")
+                for k in ("queries_refused", "strangers_counted", "max_speed_during", "lost"):
+                    if k in ex:
+                        v = ex[k]
+                        outcome += f"; {k} {v:.2f}" if isinstance(v, float) else f"; {k} {v}"
+            else:
+                r = fig.worst_rest_s
+                rest = "-" if r is None else f"{r:.2f}"
+                driven = f"{fig.worst_driven_m:.3f}"
+                outcome = fig.reason[:70] or "(the coordinator is gone)"
+                for k in ("report_after_link_s", "status_after_link_s", "resumed", "exit"):
+                    if k in ex and ex[k] is not None:
+                        v = ex[k]
+                        outcome += f"; {k} {v:.2f}" if isinstance(v, float) else f"; {k} {v}"
+            stop = "-" if fig.estop_s is None else f"{fig.estop_s:.2f}"
+            lines.append(f"| {fig.path} | {fig.fault} | {rest} | {driven} | {stop} | {outcome} |")
+    if result.get("flood"):
+        lines += [
+            "",
+            "| flood | control rate (Hz) | lowest 1 s (Hz) | longest gap (ms) | RSS before -> peak (MB) |",
+            "| --- | --- | --- | --- | --- |",
+        ]
+        for r in result["flood"]:
+            lines.append(
+                f"| {r['flood']} ({r['flood_sent'] or 'none'}) | {r['rate_hz']:.1f} | "
+                f"{r['min_1s_rate_hz']:.1f} | {r['max_gap_s'] * 1000:.0f} | "
+                f"{r['rss_before_mb']:.0f} -> {r['rss_peak_mb']:.0f} |"
+            )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--only", action="append", choices=("sim", "real", "flood"), default=None)
@@ -167,6 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             result["flood"] = floods(logs)
     if args.json:
         args.json.write_text(json.dumps(result, indent=2, default=str) + "\n")
+    print(markdown(result))
     return 0
 
 
