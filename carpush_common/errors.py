@@ -53,3 +53,13 @@ class SimulationError(CarpushError):
 
 class ControlError(CarpushError):
     """A controller was given something unusable (malformed reference, non-finite state, no reference)."""
+
+
+class SecurityError(CarpushError):
+    """A zenoh configuration is not secure enough for what was asked (``problems`` says why,
+    each with what to do), or a credential or certificate file is unusable."""
+
+    def __init__(self, message: str, problems: tuple[str, ...] = ()) -> None:
+        self.problems = problems
+        lines = [message, *(f"  - {p}" for p in problems)]
+        super().__init__("\n".join(lines))

@@ -19,6 +19,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "car": ("services.car_service", "main", "fleet service: one car's MPPI controller"),
     "coordinator": ("services.coordinator", "main", "fleet service: missions, plans, references"),
     "router": ("services.router", "main", "a Zenoh router for multi-machine fleets"),
+    "zenoh-config": (
+        "services.zenoh_config",
+        "main",
+        "write a real fleet's zenoh configurations (mutual TLS, access control)",
+    ),
     "mushr": (
         "services.mushr_adapter",
         "main",

@@ -507,6 +507,7 @@ def main(argv: list[str] | None = None) -> int:
         help="real: also require every car's onboard adapter (carpush mushr) to be alive",
     )
     transport.add_transport_args(parser)
+    transport.add_insecure_arg(parser)
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
     log = transport.setup_logging("coordinator", args.verbose)
@@ -517,6 +518,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.lead_time is not None:
             params = dataclasses.replace(params, lead_time=args.lead_time)
         cfg = transport.config_from_args(args)
+        if args.world == "real":  # real cars: mutual TLS and access control, or --insecure
+            transport.require_secure(cfg, "carpush coordinator --world real", args.insecure, log)
     except CarpushError as err:
         log.error("%s", err)
         return 2

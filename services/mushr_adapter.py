@@ -626,6 +626,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--object-pose", type=_triple, default=None, metavar="X,Y,TH", help="loopback object"
     )
     transport.add_transport_args(p)
+    transport.add_insecure_arg(p)
     p.add_argument("--verbose", action="store_true")
     return p
 
@@ -652,6 +653,8 @@ def main(argv: list[str] | None = None) -> int:
             pose_timeout=args.pose_timeout,
         )
         cfg = transport.config_from_args(args)
+        if transport.talks_off_machine(cfg):  # on a lab network: mutual TLS, or --insecure
+            transport.require_secure(cfg, f"carpush mushr ({name})", args.insecure, log)
         node = args.node_name or ("carpush_world" if args.world else f"carpush_mushr_{args.id}")
         backend: Backend
         if args.world:

@@ -1,8 +1,9 @@
 """``carpush router``: a Zenoh router in Python for fleets spread over several machines.
 
 Services on other machines then run with ``--mode client --connect tcp/ROUTER_HOST:7447``.
-Listens on tcp/127.0.0.1:7447 unless told otherwise (``--listen tcp/0.0.0.0:7447`` to accept
-other machines; secure it with a json5 file, see ../shared/reference/runtime.md).
+Listens on tcp/127.0.0.1:7447 unless told otherwise. A router that listens or connects beyond
+this machine's loopback refuses to start without a secure configuration (TLS listeners, mutual
+TLS, access control: ``carpush zenoh-config``, docs/security.md) unless ``--insecure`` is given.
 """
 
 from __future__ import annotations
@@ -12,17 +13,27 @@ import sys
 
 import zenoh
 
+from carpush_common.errors import CarpushError
 from services import transport
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="carpush router", description=__doc__)
     transport.add_transport_args(parser)
+    transport.add_insecure_arg(parser)
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
     log = transport.setup_logging("router", args.verbose)
     stop = transport.StopFlag().install()
-    cfg = transport.build_config("router", args.connect, args.listen, args.zenoh_config)
+    try:
+        cfg = transport.build_config(
+            "router", args.connect, args.listen, args.zenoh_config, args.credentials
+        )
+        if transport.talks_off_machine(cfg):
+            transport.require_secure(cfg, "carpush router", args.insecure, log)
+    except CarpushError as err:
+        log.error("%s", err)
+        return 2
     try:
         session = zenoh.open(cfg)
     except zenoh.ZError as err:

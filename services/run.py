@@ -40,6 +40,7 @@ from carpush_common.errors import CarpushError
 from carpush_common.geometry import relative, wrap_angle
 from services import transport
 from services.recorder import record_fleet
+from services.run_credentials import RunCredentials, run_credentials
 
 DEFAULT_NOISE = {
     "object": "0.01,0.01,0.02",  # m, m, rad
@@ -77,8 +78,10 @@ class Fleet:
         scenario: Scenario,
         args: argparse.Namespace,
         log_dir: Path,
+        credentials: RunCredentials | None = None,
     ) -> None:
         self.session = session
+        self.credentials = credentials
         self.name = name
         self.hub = hub
         self.scenario_path = scenario_path
@@ -105,6 +108,8 @@ class Fleet:
     def _command(self, service: str) -> list[str]:
         a = self.args
         common = ["--fleet", self.name, "--connect", self.hub]
+        if self.credentials is not None:  # this run's own password: strangers cannot join
+            common += self.credentials.args()
         if getattr(a, "router", None):
             common += ["--mode", "client"]
         if getattr(a, "zenoh_config", None):
@@ -524,19 +529,25 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[int, dict[str, Any]] = {}
     records: dict[int, TrialRecord] = {}
     errors: list[str] = []
+    # a peer fleet of our own gets a fresh credential (with --router the router's config rules)
+    run_creds = contextlib.ExitStack()
+    creds = None if args.router else run_creds.enter_context(run_credentials())
     try:
         if args.router:
             hub = args.router
             cfg = transport.build_config("client", [hub], (), args.zenoh_config)
         else:
             hub = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
-            cfg = transport.build_config("peer", (), [hub], args.zenoh_config)
+            cfg = transport.build_config(
+                "peer", (), [hub], args.zenoh_config, creds.credentials if creds else None
+            )
     except CarpushError as err:
+        run_creds.close()
         print(f"carpush run: {err}", file=sys.stderr)
         return 2
     t_start = time.monotonic()
     fleets: list[Fleet] = []
-    with zenoh.open(cfg) as session, contextlib.ExitStack() as recordings:
+    with run_creds, zenoh.open(cfg) as session, contextlib.ExitStack() as recordings:
         try:
             for j in range(jobs):
                 fleet = Fleet(
@@ -547,6 +558,7 @@ def main(argv: list[str] | None = None) -> int:
                     scenario,
                     args,
                     out / "logs" / f"job{j}",
+                    creds,
                 )
                 fleets.append(fleet)
                 if not args.no_record:

@@ -9,7 +9,13 @@ Defaults (docs/architecture.md, "Fleet"):
 - a 1 s link lease with 4 keep-alives per lease, so that a hung process's liveliness token goes
   away in about a second (a killed process's goes at once).
 
-Precedence: these defaults < the ``--zenoh-config`` json5 file < explicit flags.
+Precedence: these defaults < the ``--zenoh-config`` json5 file < ``--credentials`` < explicit
+flags.
+
+Security (docs/security.md): ``--credentials FILE`` adds zenoh's user/password authentication
+(``carpush run`` writes a fresh one per run, so no other process can join its fleet);
+:func:`require_secure` is the gate of the real-car services (mutual TLS, access control at the
+router, or ``--insecure`` with a loud warning).
 """
 
 from __future__ import annotations
@@ -31,8 +37,8 @@ from typing import Any, TypeVar
 
 import zenoh
 
-from carpush_common import keys
-from carpush_common.errors import CarpushError, DecodeError
+from carpush_common import keys, security
+from carpush_common.errors import CarpushError, DecodeError, SecurityError
 from carpush_common.messages import Message
 
 log = logging.getLogger("carpush.transport")
@@ -66,6 +72,46 @@ def add_transport_args(parser: argparse.ArgumentParser) -> None:
         help="endpoint to listen on (repeatable; default tcp/127.0.0.1:0 in peer mode)",
     )
     g.add_argument("--zenoh-config", type=Path, default=None, help="json5 file of zenoh settings")
+    g.add_argument(
+        "--credentials",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="JSON file {user, password, dictionary_file} for zenoh's user/password "
+        "authentication (carpush run writes one per run; mode 0600)",
+    )
+
+
+def add_insecure_arg(parser: argparse.ArgumentParser) -> None:
+    """``--insecure``: run a real-car service without mutual TLS and access control."""
+    parser.add_argument(
+        "--insecure",
+        action="store_true",
+        help="run without mutual TLS and access control (anyone who reaches the fleet can "
+        "drive the cars); see docs/security.md",
+    )
+
+
+def load_credentials(path: Path) -> security.Credentials:
+    """The credentials in ``path``, which must be a regular file readable by its owner only."""
+    try:
+        st = path.stat()
+        text = path.read_text()
+    except OSError as err:
+        raise SecurityError(f"cannot read credentials {path}: {err.strerror}") from None
+    if st.st_mode & 0o077:
+        raise SecurityError(
+            f"credentials {path} are readable by others (mode {st.st_mode & 0o777:o}): "
+            f"chmod 600 {path}"
+        )
+    try:
+        doc = json.loads(text)
+    except ValueError as err:
+        raise SecurityError(f"credentials {path} are not JSON: {err}") from None
+    try:
+        return security.Credentials.from_dict(doc)
+    except CarpushError as err:
+        raise SecurityError(f"credentials {path}: {err}") from None
 
 
 def build_config(
@@ -73,8 +119,10 @@ def build_config(
     connect: Iterable[str] = (),
     listen: Iterable[str] = (),
     config_file: Path | None = None,
+    credentials: security.Credentials | Path | None = None,
 ) -> zenoh.Config:
-    """A zenoh configuration: project defaults, then ``config_file`` (json5), then the flags."""
+    """A zenoh configuration: project defaults, then ``config_file`` (json5), then
+    ``credentials`` (user/password authentication, or a file of them), then the flags."""
     if mode is not None and mode not in MODES:
         raise CarpushError(f"zenoh mode must be one of {', '.join(MODES)}, got {mode!r}")
     if config_file is not None:
@@ -101,6 +149,10 @@ def build_config(
         default("listen/endpoints", [DEFAULT_ROUTER_ENDPOINT])
     else:
         default("listen/endpoints", [])
+    if isinstance(credentials, Path):
+        credentials = load_credentials(credentials)
+    if credentials is not None:
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps(credentials.usrpwd()))
     if mode is not None:
         cfg.insert_json5("mode", json.dumps(mode))
     connect, listen = list(connect), list(listen)
@@ -113,7 +165,92 @@ def build_config(
 
 def config_from_args(args: argparse.Namespace) -> zenoh.Config:
     keys.check_fleet(args.fleet)
-    return build_config(args.mode, args.connect, args.listen, args.zenoh_config)
+    return build_config(
+        args.mode, args.connect, args.listen, args.zenoh_config, getattr(args, "credentials", None)
+    )
+
+
+_SECURITY_PATHS = (
+    "mode",
+    "connect/endpoints",
+    "listen/endpoints",
+    "scouting/multicast/enabled",
+    "access_control/enabled",
+    "access_control/default_permission",
+    *(
+        f"transport/link/tls/{k}"
+        for k in (
+            "root_ca_certificate",
+            "listen_certificate",
+            "listen_private_key",
+            "connect_certificate",
+            "connect_private_key",
+            "enable_mtls",
+            "verify_name_on_connect",
+        )
+    ),
+)
+
+
+def link_security(cfg: zenoh.Config) -> security.LinkSecurity:
+    """The settings of ``cfg`` that :func:`carpush_common.security.secure_problems` judges."""
+    values: dict[str, Any] = {}
+    for path in _SECURITY_PATHS:
+        try:
+            values[path] = json.loads(cfg.get_json(path))
+        except (zenoh.ZError, ValueError):
+            values[path] = None
+    return security.LinkSecurity.from_settings(values)
+
+
+def _file_problems(s: security.LinkSecurity) -> list[str]:
+    problems = []
+    for path in (s.root_ca, s.listen_certificate, s.connect_certificate, *s.private_keys()):
+        if path is not None and not Path(path).is_file():
+            problems.append(f"{path} does not exist (or is not a file)")
+    for path in s.private_keys():
+        p = Path(path)
+        if p.is_file() and p.stat().st_mode & 0o077:
+            problems.append(f"private key {path} is readable by others: chmod 600 {path}")
+    return problems
+
+
+def security_problems(cfg: zenoh.Config) -> list[str]:
+    """What keeps ``cfg`` from being a secure real-car configuration (settings and files)."""
+    s = link_security(cfg)
+    return security.secure_problems(s) + _file_problems(s)
+
+
+def talks_off_machine(cfg: zenoh.Config) -> bool:
+    """True if ``cfg`` connects to or listens on anything but this machine's loopback."""
+    s = link_security(cfg)
+    return any(not security.is_loopback_endpoint(e) for e in (*s.connect, *s.listen))
+
+
+def require_secure(cfg: zenoh.Config, what: str, insecure: bool, logger: logging.Logger) -> None:
+    """Refuse (SecurityError) to run ``what`` with ``cfg`` unless it is secure (see
+    :func:`carpush_common.security.secure_problems`); with ``insecure`` warn loudly instead."""
+    problems = security_problems(cfg)
+    if not problems:
+        logger.info("%s: mutual TLS on (%s)", what, describe(cfg))
+        return
+    if not insecure:
+        raise SecurityError(
+            f"{what} refuses to start: its zenoh configuration is not secure. Give it a "
+            f"--zenoh-config with mutual TLS ({security.HOW}), or --insecure to run anyway "
+            "on a network you trust. Problems:",
+            tuple(problems),
+        )
+    banner = "!" * 78
+    logger.warning(banner)
+    logger.warning(
+        "INSECURE: %s runs without mutual TLS and access control (--insecure): any process "
+        "that reaches the fleet can join it, drive the cars and release the e-stop.",
+        what,
+    )
+    for p in problems:
+        logger.warning("  - %s", p)
+    logger.warning(banner)
 
 
 def describe(cfg: zenoh.Config) -> str:

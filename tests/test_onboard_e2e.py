@@ -62,7 +62,15 @@ def test_real_fleet_with_loopback_cars_pushes_and_stops_on_the_coordinators_esto
             "loopback",
             "--object-pose=" + ",".join(map(str, obj)),
         ],
-        "coordinator": ["coordinator", str(SCENARIO), "--world", "real", "--lead-time", "0.1"],
+        "coordinator": [
+            "coordinator",
+            str(SCENARIO),
+            "--world",
+            "real",
+            "--lead-time",
+            "0.1",
+            "--insecure",
+        ],
     }
     for i in range(n):
         pose = ",".join(f"{v:.6f}" for v in starts[i])
