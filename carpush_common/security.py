@@ -344,7 +344,10 @@ def _protocol(endpoint: str) -> str:
     return endpoint.split("/", 1)[0].lower() if "/" in endpoint else ""
 
 
-HOW = "make certificates with deploy/make-certs.sh and configurations with `carpush zenoh-config` (docs/security.md)"
+HOW = (
+    "make the certificates with deploy/make-certs.sh and the configurations with "
+    "`carpush zenoh-config`, docs/security.md"
+)
 
 
 def secure_problems(s: LinkSecurity) -> list[str]:

@@ -653,8 +653,9 @@ def main(argv: list[str] | None = None) -> int:
             pose_timeout=args.pose_timeout,
         )
         cfg = transport.config_from_args(args)
-        if transport.talks_off_machine(cfg):  # on a lab network: mutual TLS, or --insecure
-            transport.require_secure(cfg, f"carpush mushr ({name})", args.insecure, log)
+        # on a lab network: mutual TLS, or --insecure
+        off_machine = transport.talks_off_machine(cfg)
+        transport.require_secure(cfg, f"carpush mushr ({name})", args.insecure, log, off_machine)
         node = args.node_name or ("carpush_world" if args.world else f"carpush_mushr_{args.id}")
         backend: Backend
         if args.world:

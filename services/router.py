@@ -29,8 +29,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = transport.build_config(
             "router", args.connect, args.listen, args.zenoh_config, args.credentials
         )
-        if transport.talks_off_machine(cfg):
-            transport.require_secure(cfg, "carpush router", args.insecure, log)
+        off_machine = transport.talks_off_machine(cfg)
+        transport.require_secure(cfg, "carpush router", args.insecure, log, off_machine)
     except CarpushError as err:
         log.error("%s", err)
         return 2

@@ -227,18 +227,28 @@ def talks_off_machine(cfg: zenoh.Config) -> bool:
     return any(not security.is_loopback_endpoint(e) for e in (*s.connect, *s.listen))
 
 
-def require_secure(cfg: zenoh.Config, what: str, insecure: bool, logger: logging.Logger) -> None:
+def require_secure(
+    cfg: zenoh.Config,
+    what: str,
+    insecure: bool,
+    logger: logging.Logger,
+    required: bool = True,
+) -> None:
     """Refuse (SecurityError) to run ``what`` with ``cfg`` unless it is secure (see
-    :func:`carpush_common.security.secure_problems`); with ``insecure`` warn loudly instead."""
+    :func:`carpush_common.security.secure_problems`); with ``insecure`` warn loudly instead.
+    With ``required`` false (a service on this machine's loopback only) just log which it is."""
     problems = security_problems(cfg)
     if not problems:
         logger.info("%s: mutual TLS on (%s)", what, describe(cfg))
         return
+    if not required:
+        logger.info("%s: on this machine's loopback only, without mutual TLS", what)
+        return
     if not insecure:
         raise SecurityError(
             f"{what} refuses to start: its zenoh configuration is not secure. Give it a "
-            f"--zenoh-config with mutual TLS ({security.HOW}), or --insecure to run anyway "
-            "on a network you trust. Problems:",
+            f"--zenoh-config with mutual TLS ({security.HOW}); or add --insecure to run "
+            "anyway on a network you trust. Problems:",
             tuple(problems),
         )
     banner = "!" * 78
