@@ -8,7 +8,9 @@
 # Environment (all optional):
 #   CARPUSH_FLEET          fleet name (default "default")
 #   CARPUSH_BACKEND        ros1 | ros2 | loopback (default ros1)
-#   CARPUSH_ZENOH_CONFIG   json5 zenoh settings for both (see deploy/zenoh/client.json5)
+#   CARPUSH_ZENOH_DIR      per-role zenoh settings: carID-adapter.json5, carID-controller.json5
+#                          (carpush zenoh-config; mutual TLS, docs/security.md)
+#   CARPUSH_ZENOH_CONFIG   else one json5 file of zenoh settings for both
 #   CARPUSH_ROS_SETUP      a setup.bash to source first (e.g. the car's catkin workspace)
 #   CARPUSH_ADAPTER_ARGS   extra flags for carpush mushr (e.g. "--min-speed 0.26")
 #   CARPUSH_CAR_ARGS       extra flags for carpush car
@@ -18,7 +20,7 @@
 set -euo pipefail
 
 if [ $# -lt 2 ]; then
-    sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//' >&2
+    sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//' >&2
     exit 2
 fi
 ID=$1
@@ -38,8 +40,14 @@ if [ -n "${CARPUSH_ROS_SETUP:-}" ]; then
 fi
 
 common=(--fleet "$FLEET" --mode client --connect "$ROUTER")
-if [ -n "${CARPUSH_ZENOH_CONFIG:-}" ]; then
-    common+=(--zenoh-config "$CARPUSH_ZENOH_CONFIG")
+adapter_cfg=()
+car_cfg=()
+if [ -n "${CARPUSH_ZENOH_DIR:-}" ]; then
+    adapter_cfg=(--zenoh-config "$CARPUSH_ZENOH_DIR/car$ID-adapter.json5")
+    car_cfg=(--zenoh-config "$CARPUSH_ZENOH_DIR/car$ID-controller.json5")
+elif [ -n "${CARPUSH_ZENOH_CONFIG:-}" ]; then
+    adapter_cfg=(--zenoh-config "$CARPUSH_ZENOH_CONFIG")
+    car_cfg=(--zenoh-config "$CARPUSH_ZENOH_CONFIG")
 fi
 
 # supervise NAME CMD...: run CMD, restart it DELAY s after it exits, until told to stop.
@@ -62,11 +70,11 @@ supervise() {
 
 pids=()
 # shellcheck disable=SC2086  # the *_ARGS variables are word lists on purpose
-supervise "mushr$ID" "$CARPUSH" mushr "$SCENARIO" --id "$ID" --backend "$BACKEND" "${common[@]}" ${CARPUSH_ADAPTER_ARGS:-} &
+supervise "mushr$ID" "$CARPUSH" mushr "$SCENARIO" --id "$ID" --backend "$BACKEND" "${common[@]}" "${adapter_cfg[@]}" ${CARPUSH_ADAPTER_ARGS:-} &
 pids+=($!)
 if [ "${CARPUSH_NO_CONTROLLER:-0}" != "1" ]; then
     # shellcheck disable=SC2086
-    supervise "car$ID" "$CARPUSH" car "$SCENARIO" --id "$ID" "${common[@]}" ${CARPUSH_CAR_ARGS:-} &
+    supervise "car$ID" "$CARPUSH" car "$SCENARIO" --id "$ID" "${common[@]}" "${car_cfg[@]}" ${CARPUSH_CAR_ARGS:-} &
     pids+=($!)
 fi
 echo "onboard: car $ID of fleet $FLEET via $ROUTER (backend $BACKEND), supervisors ${pids[*]}" >&2

@@ -314,3 +314,16 @@ def test_zenoh_config_writes_every_role(tmp_path: Path, capsys: pytest.CaptureFi
 def test_docs_show_the_generated_permission_table() -> None:
     docs = (ROOT / "docs" / "security.md").read_text()
     assert permission_table(F, N) in docs, "regenerate: carpush zenoh-config --table"
+
+
+def test_the_systemd_units_and_onboard_script_name_generated_role_files() -> None:
+    used = []
+    for unit in (ROOT / "deploy" / "systemd").glob("*.service"):
+        used += re.findall(r"CARPUSH_ZENOH_DIR\}?/([\w%-]+)\.json5", unit.read_text())
+    used += re.findall(
+        r"CARPUSH_ZENOH_DIR/([\w$-]+)\.json5", (ROOT / "deploy" / "onboard.sh").read_text()
+    )
+    assert len(used) == 7, used  # router, coordinator, world, car@, mushr@, onboard x2
+    roles = set(security.roles(1))
+    for name in used:
+        assert name.replace("%i", "0").replace("$ID", "0") in roles, name

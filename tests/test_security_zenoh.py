@@ -197,6 +197,16 @@ def test_anonymous_and_foreign_clients_are_refused(fleet: Fleet, tmp_path: Path)
     fleet.barrier(security.OPERATOR)
 
 
+def test_a_router_reached_at_an_address_its_certificate_lacks_is_refused(tmp_path: Path) -> None:
+    make_certs(tmp_path, "--router-host", "base.lab")  # not localhost, not 127.0.0.1
+    port = transport.free_tcp_port()
+    cfg = security.router_config(FLEET, N_CARS, str(tmp_path), [f"tls/127.0.0.1:{port}"])
+    with open_json(cfg):
+        client = security.client_config(security.OPERATOR, str(tmp_path), [f"tls/127.0.0.1:{port}"])
+        with pytest.raises(zenoh.ZError):
+            open_json(client)
+
+
 def test_a_car_may_publish_only_its_own_command_status_and_state(fleet: Fleet) -> None:
     adapter0 = fleet.subscribe(security.adapter_role(0), keys.car_cmd(FLEET, 0))
     car1 = fleet.sessions[security.controller_role(1)]
