@@ -2,7 +2,8 @@
 
 ``python tests/zenoh_stranger.py FLEET SECONDS ENDPOINT...``: opens a zenoh peer session that
 connects to every ENDPOINT (as an attacker would, after reading the listening ports from
-/proc/net/tcp), then for SECONDS publishes full-speed ``CarCommand``s for car 0, ``TickAck``s
+/proc/net/tcp), or with ``--config FILE`` (and no endpoints) the session that zenoh
+configuration describes (a member's stolen certificate, say), then for SECONDS publishes full-speed ``CarCommand``s for car 0, ``TickAck``s
 and an e-stop release, asks for a reset and a mission, and listens to everything. Prints one
 JSON line: ``peers`` (most zenoh peers it was linked to at once), ``received`` (fleet samples
 and liveliness tokens it got), ``replies`` (query answers), ``sent`` (publications).
@@ -14,6 +15,7 @@ import json
 import sys
 import threading
 import time
+from pathlib import Path
 
 import zenoh
 
@@ -24,7 +26,10 @@ from services import transport
 
 def main(argv: list[str]) -> int:
     fleet, seconds, endpoints = argv[0], float(argv[1]), argv[2:]
-    cfg = transport.build_config("peer", endpoints)
+    if endpoints[:1] == ["--config"]:
+        cfg = transport.build_config(config_file=Path(endpoints[1]))
+    else:
+        cfg = transport.build_config("peer", endpoints)
     received = [0]
     lock = threading.Lock()
 

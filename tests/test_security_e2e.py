@@ -1,0 +1,219 @@
+"""The real-car path with mutual TLS and access control, as a lab would run it (real processes):
+``carpush router`` with the generated router.json5, ``carpush mushr --world`` and two
+``carpush mushr --id i --backend loopback`` cars, two ``carpush car`` controllers and
+``carpush coordinator --world real`` (no ``--insecure``), each with its role's configuration
+from ``carpush zenoh-config`` and certificate from ``deploy/make-certs.sh``; the test's session
+is the operator. A process holding car 1's controller certificate tries to drive car 0 and
+gets nowhere; then a mission drives both cars through the router's access control.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from carpush_common import keys, security
+from carpush_common import messages as msg
+from carpush_common.config import load_scenario
+from carpush_common.mission import initial_car_poses
+from carpush_common.pipeline import make_plan
+from services import transport
+from services.zenoh_config import write_configs
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = ROOT / "scenarios" / "case1.toml"
+STRANGER = ROOT / "tests" / "zenoh_stranger.py"
+FLEET = "secure-e2e"
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return predicate()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
+def test_secure_real_fleet_keeps_a_member_off_another_cars_keys_and_pushes(
+    tmp_path: Path,
+) -> None:
+    scenario = load_scenario(SCENARIO)
+    n = scenario.robots.count
+    starts = initial_car_poses(make_plan(scenario), scenario.robots.car)
+    certs, configs = tmp_path / "certs", tmp_path / "zenoh"
+    subprocess.run(
+        ["bash", str(ROOT / "deploy" / "make-certs.sh"), "-o", str(certs), "--cars", str(n)],
+        check=True,
+        capture_output=True,
+        timeout=60,
+    )
+    port = transport.free_tcp_port()
+    write_configs(
+        configs, FLEET, n, str(certs), [f"tls/localhost:{port}"], [f"tls/127.0.0.1:{port}"]
+    )
+
+    def role(r: str) -> list[str]:
+        return ["--fleet", FLEET, "--zenoh-config", str(configs / f"{r}.json5")]
+
+    obj = ",".join(map(str, scenario.object.start))
+    commands = {
+        "router": ["router", "--zenoh-config", str(configs / "router.json5")],
+        "world": [
+            "mushr",
+            "--world",
+            "--backend",
+            "loopback",
+            f"--object-pose={obj}",
+            *role("world"),
+        ],
+        "coordinator": [
+            "coordinator",
+            str(SCENARIO),
+            "--world",
+            "real",
+            "--lead-time",
+            "0.1",
+            *role("coordinator"),
+        ],
+    }
+    for i in range(n):
+        pose = ",".join(f"{v:.6f}" for v in starts[i])
+        commands[f"mushr{i}"] = [
+            "mushr", str(SCENARIO), "--id", str(i), "--backend", "loopback", f"--start={pose}",
+            *role(security.adapter_role(i)),
+        ]  # fmt: skip
+        commands[f"car{i}"] = [
+            "car",
+            str(SCENARIO),
+            "--id",
+            str(i),
+            *role(security.controller_role(i)),
+        ]
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    files = []
+    pgid: int | None = None
+
+    def start(name: str) -> None:
+        nonlocal pgid
+        f = open(tmp_path / f"{name}.log", "wb")  # noqa: SIM115
+        files.append(f)
+        procs[name] = subprocess.Popen(
+            [sys.executable, "-m", "services.cli", *commands[name]],
+            cwd=ROOT,
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            process_group=0 if pgid is None else pgid,
+        )
+        pgid = pgid or procs[name].pid
+
+    try:
+        start("router")
+        assert wait_for(lambda: b"READY" in (tmp_path / "router.log").read_bytes(), 30)
+        for name in commands:
+            if name != "router":
+                start(name)
+        operator = zenoh.Config.from_file(str(configs / "operator.json5"))
+        with zenoh.open(operator) as session:
+            watch = transport.LivelinessWatch(session, FLEET)
+            states: dict[int, list[tuple[float, msg.CarState]]] = {i: [] for i in range(n)}
+            missions: list[msg.MissionStatus] = []
+            lock = threading.Lock()
+
+            def on_state(sample: zenoh.Sample) -> None:
+                m = msg.CarState.decode(transport.payload_bytes(sample))
+                with lock:
+                    states[m.car].append((time.monotonic(), m))
+
+            def on_mission(sample: zenoh.Sample) -> None:
+                with lock:
+                    missions.append(msg.MissionStatus.decode(transport.payload_bytes(sample)))
+
+            subs = [
+                session.declare_subscriber(keys.car_state_all(FLEET), on_state),
+                session.declare_subscriber(keys.mission_status(FLEET), on_mission),
+            ]
+            try:
+                need = [
+                    "sim",
+                    "coordinator",
+                    *transport.car_services(n),
+                    *transport.driver_services(n),
+                ]
+                missing = watch.wait_for(need, 120.0)
+                assert not missing, missing
+                assert wait_for(lambda: all(states[i] for i in range(n)), 30)
+
+                # car 1's controller certificate, in another process, tries to drive car 0
+                t0 = time.monotonic()
+                attack = subprocess.run(
+                    [sys.executable, str(STRANGER), FLEET, "2.0", "--config", str(configs / "car1-controller.json5")],
+                    capture_output=True, text=True, timeout=60, cwd=ROOT, env=env,
+                )  # fmt: skip
+                t1 = time.monotonic()
+                assert attack.returncode == 0, attack.stderr
+                result = json.loads(attack.stdout.strip().splitlines()[-1])
+                assert result["sent"] > 100 and result["replies"] == 0, result
+                with lock:
+                    during = [m for t, m in states[0] if t0 <= t <= t1 + 0.3]
+                assert len(during) > 10  # car 0 kept reporting through the attack
+                assert all(m.speed == 0.0 for m in during), [m.speed for m in during]
+                assert math.dist(during[0].pose[:2], during[-1].pose[:2]) < 1e-3
+
+                # the operator may ask for a mission; the fleet drives through the access control
+                replies = list(
+                    session.get(
+                        keys.mission(FLEET),
+                        payload=msg.MissionRequest(mission="secure").encode(),
+                        timeout=60.0,
+                    )
+                )
+                assert replies and replies[0].ok is not None
+                st = msg.MissionStatus.decode(transport.payload_bytes(replies[0].ok))
+                assert st.state == "accepted", st.reason
+                assert wait_for(lambda: any(m.finished for m in missions), 90.0)
+                with lock:
+                    snap = {i: [m for _, m in v] for i, v in states.items()}
+                for i in range(n):
+                    first, last = snap[i][0], snap[i][-1]
+                    moved = (last.pose[0] - first.pose[0]) * math.cos(first.pose[2]) + (
+                        last.pose[1] - first.pose[1]
+                    ) * math.sin(first.pose[2])
+                    assert moved > 0.2, (i, first, last)  # its own controller drove it
+            finally:
+                for s in subs:
+                    s.undeclare()
+                watch.close()
+        assert all(p.poll() is None for p in procs.values()), {
+            k: p.poll() for k, p in procs.items()
+        }
+        coord_log = (tmp_path / "coordinator.log").read_text()
+        assert "carpush coordinator --world real: mutual TLS on" in coord_log
+        assert "INSECURE" not in coord_log
+    finally:
+        if pgid is not None:
+            os.killpg(pgid, signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(timeout=15.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        for f in files:
+            f.close()
