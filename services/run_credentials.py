@@ -52,9 +52,10 @@ def _write_private(path: Path, text: str) -> None:
 def run_credentials() -> Iterator[RunCredentials]:
     """A fresh credential in a private directory, removed on exit (also after an error)."""
     base = os.environ.get("XDG_RUNTIME_DIR")
-    folder = Path(
-        tempfile.mkdtemp(prefix="carpush-run-", dir=base if base and os.path.isdir(base) else None)
-    )
+    try:
+        folder = Path(tempfile.mkdtemp(prefix="carpush-run-", dir=base or None))
+    except OSError:  # an unusable $XDG_RUNTIME_DIR: the system's temporary directory
+        folder = Path(tempfile.mkdtemp(prefix="carpush-run-"))
     try:
         os.chmod(folder, 0o700)
         password = secrets.token_hex(32)

@@ -84,6 +84,17 @@ def test_the_credential_is_fresh_private_and_removed() -> None:
     assert not c.path.parent.exists()
 
 
+def test_an_unusable_runtime_dir_falls_back_to_the_temporary_directory(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path / "missing"))
+    with run_credentials() as creds:
+        assert creds.path.is_file() and tmp_path not in creds.path.parents
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    with run_credentials() as creds:
+        assert creds.path.parent.parent == tmp_path
+
+
 def test_a_stranger_cannot_link_to_the_launcher_or_a_service() -> None:
     hub = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
     own = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
