@@ -380,3 +380,35 @@ def test_a_certificate_of_the_ca_for_an_unknown_role_gets_nothing(
         sub.undeclare()
     finally:
         stranger.close()
+
+
+OLD_PYTHONS = sorted((ROOT).glob(".venv-onboard3.*/bin/python"))
+
+
+@pytest.mark.skipif(not OLD_PYTHONS, reason="no onboard venv (deploy/onboard-pythons.sh)")
+@pytest.mark.parametrize("python", OLD_PYTHONS, ids=lambda p: p.parts[-3])
+def test_a_cars_old_python_and_zenoh_use_the_generated_configuration(
+    fleet: Fleet, tmp_path: Path, python: Path
+) -> None:
+    # the adapter runs on the car's ROS Python with an older zenoh (1.5.1 on 3.8)
+    cfg = tmp_path / "car0-adapter.json5"
+    client = security.client_config(security.adapter_role(0), str(fleet.certs), [fleet.endpoint])
+    cfg.write_text(json.dumps(client))
+    script = (
+        "import sys, zenoh\n"
+        "s = zenoh.open(zenoh.Config.from_file(sys.argv[1]))\n"
+        "assert s.info.routers_zid()\n"
+        "for k in sys.argv[2:]:\n"
+        "    s.put(k, b'from the old python')\n"
+        "list(s.liveliness().get(sys.argv[-1].replace('carpush/', 'carpush-alive/', 1), timeout=5))\n"
+        "s.close()\n"
+    )
+    out = subprocess.run(
+        [str(python), "-c", script, str(cfg), keys.car_cmd(FLEET, 1), keys.car_state(FLEET, 0)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    got = fleet.seen.wait_for((keys.car_state(FLEET, 0), b"from the old python"))
+    assert (keys.car_cmd(FLEET, 1), b"from the old python") not in got
