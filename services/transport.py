@@ -49,6 +49,8 @@ LEASE_MS = 1000
 KEEP_ALIVE = 4
 PARENT_ENV = "CARPUSH_PARENT_PID"  # a service stops once this process is no longer its parent
 
+GOSSIP_STRATEGY = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
+
 M = TypeVar("M", bound=Message)
 
 
@@ -153,6 +155,9 @@ def build_config(
         credentials = load_credentials(credentials)
     if credentials is not None:
         cfg.insert_json5("transport/auth/usrpwd", json.dumps(credentials.usrpwd()))
+        # two authenticated peers that gossip finds dialling each other at once could lose both
+        # links and stay apart (seen with zenoh 1.10.2): only the greater zid dials
+        default("scouting/gossip/autoconnect_strategy", GOSSIP_STRATEGY)
     if mode is not None:
         cfg.insert_json5("mode", json.dumps(mode))
     connect, listen = list(connect), list(listen)

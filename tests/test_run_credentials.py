@@ -236,3 +236,52 @@ def test_a_stranger_process_cannot_join_a_carpush_run_fleet(tmp_path: Path) -> N
     assert trial["decode_errors"] == 0
     text = (out / "logs" / "job0" / "sim.log").read_text()
     assert "stranger" not in text
+
+
+MESH_MEMBER = """
+import sys, threading
+from pathlib import Path
+import zenoh
+from carpush_common import keys
+from services import transport
+hub, i, n, creds = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), Path(sys.argv[4])
+with zenoh.open(transport.build_config("peer", [hub], [], None, creds)) as s:
+    watch = transport.LivelinessWatch(s, "mesh")
+    token = s.liveliness().declare_token(keys.alive_car("mesh", i))
+    missing = watch.wait_for(transport.car_services(n), 20)
+    print("missing", sorted(missing), flush=True)
+    # stay until every member has seen the others (the parent closes stdin)
+    sys.stdin.read()
+    token.undeclare()
+    watch.close()
+"""
+
+
+@pytest.mark.slow
+def test_authenticated_peers_started_at_once_all_find_each_other() -> None:
+    # separate processes dialling each other through gossip at the same moment: with zenoh
+    # 1.10.2 and user/password authentication both links could be lost (one run of four
+    # in two to four); only the greater zid dials now (transport.GOSSIP_STRATEGY)
+    n = 4
+    for _ in range(5):
+        hub = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
+        with run_credentials() as creds:
+            cfg = transport.build_config("peer", (), [hub], None, creds.credentials)
+            with zenoh.open(cfg):
+                procs = [
+                    subprocess.Popen(
+                        [sys.executable, "-c", MESH_MEMBER, hub, str(i), str(n), str(creds.path)],
+                        stdin=subprocess.PIPE,
+                        stdout=subprocess.PIPE,
+                        text=True,
+                        cwd=ROOT,
+                    )
+                    for i in range(n)
+                ]
+                lines = []
+                for p in procs:
+                    assert p.stdout is not None
+                    lines.append(p.stdout.readline().strip())
+                for p in procs:
+                    p.communicate("", timeout=30)
+        assert lines == ["missing []"] * n, lines

@@ -323,7 +323,8 @@ def test_the_systemd_units_and_onboard_script_name_generated_role_files() -> Non
     used += re.findall(
         r"CARPUSH_ZENOH_DIR/([\w$-]+)\.json5", (ROOT / "deploy" / "onboard.sh").read_text()
     )
-    assert len(used) == 7, used  # router, coordinator, world, car@, mushr@, onboard x2
+    # router, coordinator, world, car@, mushr@ (its dry run and the adapter), onboard.sh x2
+    assert len(used) == 8, used
     roles = set(security.roles(1))
     for name in used:
         assert name.replace("%i", "0").replace("$ID", "0") in roles, name
