@@ -345,6 +345,7 @@ class RealFleet:
                 "real",
                 "--lead-time",
                 "0.1",
+                "--insecure",  # loopback and no certificates: membership seals only
             ],
         }
         for i in range(self.n):

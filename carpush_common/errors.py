@@ -58,3 +58,13 @@ class ControlError(CarpushError):
 class MembershipError(CarpushError):
     """A sample or query does not prove it comes from a declared member of the fleet allowed to
     send it (no seal, a bad one, a replay, an undeclared role, or a role that may not send there)."""
+
+
+class SecurityError(CarpushError):
+    """A zenoh configuration is not secure enough for what was asked (``problems`` says why,
+    each with what to do), or a credential or certificate file is unusable."""
+
+    def __init__(self, message: str, problems: tuple[str, ...] = ()) -> None:
+        self.problems = problems
+        lines = [message, *(f"  - {p}" for p in problems)]
+        super().__init__("\n".join(lines))

@@ -20,6 +20,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "coordinator": ("services.coordinator", "main", "fleet service: missions, plans, references"),
     "router": ("services.router", "main", "a Zenoh router for multi-machine fleets"),
     "estop": ("services.estop_cmd", "main", "engage the fleet's emergency stop (operators)"),
+    "zenoh-config": (
+        "services.zenoh_config",
+        "main",
+        "write a real fleet's zenoh configurations (mutual TLS, access control)",
+    ),
     "mushr": (
         "services.mushr_adapter",
         "main",

@@ -755,6 +755,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     transport.add_transport_args(parser)
     add_membership_args(parser)
+    transport.add_insecure_arg(parser)
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
     log = transport.setup_logging("coordinator", args.verbose)
@@ -767,6 +768,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = transport.config_from_args(args)
         secret = load_secret(args.fleet_secret_file)
         safety = safety_from_env()
+        if args.world == "real":  # real cars: mutual TLS and access control, or --insecure
+            transport.require_secure(cfg, "carpush coordinator --world real", args.insecure, log)
     except CarpushError as err:
         log.error("%s", err)
         return 2
