@@ -140,6 +140,8 @@ def allowed(fleet: str, key: str, action: str = "put") -> frozenset[str]:
         return frozenset()
     rest = "/".join(parts)
     if action == "query":
+        if rest in ("sim/reset", "sim/stats"):  # carpush run's launcher, or the coordinator
+            return frozenset({"operator", "coordinator"})
         return frozenset({"operator"}) if rest in _QUERYABLES else frozenset()
     if action == "reply":
         return frozenset({_QUERYABLES[rest]}) if rest in _QUERYABLES else frozenset()

@@ -87,6 +87,7 @@ def test_the_access_plan_by_key() -> None:
     assert allowed(FLEET, keys.clock(FLEET)) == {"sim"}
     assert allowed(FLEET, keys.estop(FLEET)) == {ANY_MEMBER}
     assert allowed(FLEET, keys.mission(FLEET), "query") == {"operator"}
+    assert allowed(FLEET, keys.sim_reset(FLEET), "query") == {"operator", "coordinator"}
     assert allowed(FLEET, keys.mission(FLEET), "reply") == {"coordinator"}
     assert allowed(FLEET, keys.sim_reset(FLEET), "reply") == {"sim"}
     assert allowed(FLEET, keys.sim_reset(FLEET)) == frozenset()  # a put there: nobody
