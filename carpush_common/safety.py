@@ -50,6 +50,8 @@ class SafetyParams:
     its tick or the sim's 1 s command timeout passed, so that a stall cannot move anything first. ``estop_repeat``: an engaged e-stop is re-asserted this often. ``status_repeat``: a
     finished mission's status is re-published this often. ``end_beats``: heartbeats that end a
     lease cleanly. ``stall_threshold`` / ``stall_grace``: see the module docstring.
+    ``loss_window``: after a first lost member (every car stops at once) the coordinator waits
+    this long for more before it names the failure (all at once: the link).
     """
 
     heartbeat_period: float = 0.05
@@ -62,6 +64,7 @@ class SafetyParams:
     end_beats: int = 3
     stall_threshold: float = 0.1
     stall_grace: float = 0.1
+    loss_window: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -42,7 +42,7 @@ from carpush_common.geometry import FloatArray, Pose, wrap_angle
 from carpush_common.membership import Members
 from carpush_common.mission import Mission, MissionParams, Observation, RepositionFn
 from carpush_common.plan import Plan
-from carpush_common.safety import Due, MemberMonitor, MissionBeacon, SafetyParams
+from carpush_common.safety import Due, Loss, MemberMonitor, MissionBeacon, SafetyParams
 from services import transport
 from services.fleet_link import (
     FleetLink,
@@ -135,6 +135,8 @@ class CoordinatorService:
         self._object: msg.ObjectState | None = None
         self._clock: msg.ClockTick | None = None
         self._loss: str | None = None  # why the watched members failed the mission
+        self._losses: list[Loss] = []  # the members lost since the first loss of this mission
+        self._losses_since: float | None = None
         self._external_stop: tuple[msg.EmergencyStop, bool] | None = None  # (stop, unverified)
         self.mission: Mission | None = None
         self._last_tick = -1
@@ -175,7 +177,6 @@ class CoordinatorService:
         self._hb_state = (
             link.channel(keys.car_state_all(fleet), capacity=32 * self.n) if real_world else None
         )
-        self._hb_clock = link.channel(keys.clock(fleet), capacity=32)
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.start()
         self._mission_q = session.declare_queryable(
@@ -231,8 +232,9 @@ class CoordinatorService:
 
     def _hear(self, now: float) -> None:
         """The members' heartbeats that arrived (taken from zenoh's buffers just before the
-        monitor judges): a controller's status, an adapter's state, a real-time clock tick.
-        Without a secret the key stands for the sender."""
+        monitor judges): a controller's status, an adapter's state. Without a secret the key
+        stands for the sender. (The simulator or world bridge is watched by its token only: its
+        stall moves nothing, the world or the clock stops with it.)"""
         for rx in self._hb_status.take(now):
             car = keys.car_id_of(self.fleet, rx.key)
             if car is not None:
@@ -242,10 +244,6 @@ class CoordinatorService:
                 car = keys.car_id_of(self.fleet, rx.key)
                 if car is not None:
                     self.monitor.heard(rx.role or f"driver/{car}", rx.at)
-        ticks = self._hb_clock.take(now)
-        clock = self._clock
-        if ticks and clock is not None and clock.mode == "realtime":
-            self.monitor.heard("sim", ticks[-1].at)
 
     def _on_estop(self, rx: Received) -> None:
         m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
@@ -311,13 +309,25 @@ class CoordinatorService:
     def safety_round(self) -> None:
         """One round of the safety thread (every SAFETY_PERIOD s)."""
         now = time.monotonic()
+        first = ""
         with self._cv:
             self._hear(now)
             losses = self.monitor.check(now) if self.monitor.watching else []
-            reason = self.monitor.reason(losses, now) if losses else ""
-            if reason and self._loss is None:
-                self._loss = reason
-                self.beacon.engage("coordinator", reason, now)
+            if losses and self._loss is None:
+                if self._losses_since is None:
+                    # stop every car now; name the failure once the losses of the next
+                    # loss_window are in (members that go at once: the link, not a car)
+                    self._losses_since = now
+                    first = "; ".join(loss.describe() for loss in losses)
+                    self.beacon.engage("coordinator", f"member lost: {first}", now)
+                self._losses += losses
+            reason = ""
+            if (
+                self._losses_since is not None
+                and self._loss is None
+                and now - self._losses_since >= self.safety.loss_window
+            ):
+                reason = self._loss = self.monitor.reason(self._losses, now)
                 self._cv.notify_all()
             dues = self.beacon.due(now)
         stalled = self.mission is not None and now - self._progress > self.main_loop_limit
@@ -329,8 +339,10 @@ class CoordinatorService:
                 )
         if stalled:
             dues = [d for d in dues if d.kind != "beat"]
+        if first:
+            self.log.warning("stopping the fleet: %s", first)
         if reason:
-            self.log.warning("stopping the fleet: %s", reason)
+            self.log.warning("the mission fails: %s", reason)
         for due in dues:
             self._publish_due(due)
         key = keys.mission_status(self.fleet)
@@ -439,9 +451,6 @@ class CoordinatorService:
             drivers = transport.driver_services(self.n)
             need += drivers
             heard += drivers
-        with self._cv:
-            if self._clock is not None and self._clock.mode == "realtime":
-                heard.append("sim")
         return need, heard
 
     def _missing(self, need: list[str], heard: list[str]) -> str:
@@ -541,6 +550,7 @@ class CoordinatorService:
             lost_after = self.safety.lost_after_lockstep if lockstep else self.safety.lost_after
             self.monitor.watch(need, heard, now, lost_after)
             self._loss = None
+            self._losses, self._losses_since = [], None
             self._external_stop = None
         self._pub_release.put(self._release_msg(lease).encode())
         self._publish_due(Due("beat", beat))
