@@ -32,16 +32,15 @@ from carpush_common import keys  # noqa: E402
 from carpush_common import messages as msg  # noqa: E402
 from carpush_common.config import load_scenario  # noqa: E402
 from services import transport  # noqa: E402
-from services.run import Fleet  # noqa: E402
+from services.launcher import Fleet, FleetOptions  # noqa: E402
+from services.trial import TrialProtocol  # noqa: E402
 
 CASE1 = ROOT / "scenarios" / "case1.toml"
 
 
 def run_mode(realtime: bool, trials: int, logs: Path) -> dict:
     endpoint = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
-    args = argparse.Namespace(
-        realtime=realtime, no_noise=False, feedback=False, samples=None, video=False
-    )
+    args = FleetOptions(realtime=realtime)
     scenario = load_scenario(CASE1)
     rows = []
     with zenoh.open(transport.build_config(listen=[endpoint])) as session:
@@ -49,8 +48,9 @@ def run_mode(realtime: bool, trials: int, logs: Path) -> dict:
         fleet.start()
         try:
             fleet.wait_ready(threading.Event())
+            protocol = TrialProtocol(fleet)
             for seed in range(trials):
-                res, _ = fleet.trial(seed, threading.Event(), lambda text: None)
+                res, _ = protocol.run(seed, threading.Event(), lambda text: None)
                 st = fleet.stats()
                 if st is None:
                     raise RuntimeError("no sim stats")
@@ -95,9 +95,7 @@ def kill_to_stop(realtime: bool, logs: Path) -> dict:
     """Kill car 1 mid-push; wall time until car 0's reported speed stays under 0.02 m/s, and
     until the mission reports the failure (seen from the launcher's session)."""
     endpoint = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
-    args = argparse.Namespace(
-        realtime=realtime, no_noise=True, feedback=False, samples=None, video=False
-    )
+    args = FleetOptions(realtime=realtime, noise=None)
     scenario = load_scenario(CASE1)
     speeds: list[tuple[float, float]] = []
     status: list[tuple[float, msg.MissionStatus]] = []
@@ -121,9 +119,9 @@ def kill_to_stop(realtime: bool, logs: Path) -> dict:
         fleet.start()
         try:
             fleet.wait_ready(threading.Event())
-            reset = fleet._query(keys.sim_reset(name), msg.ResetRequest(seed=0).encode(), 30.0)
+            reset = fleet.query(keys.sim_reset(name), msg.ResetRequest(seed=0).encode(), 30.0)
             req = msg.MissionRequest(mission="kill", epoch=reset.epoch)  # type: ignore[attr-defined]
-            fleet._query(keys.mission(name), req.encode(), 30.0)
+            fleet.query(keys.mission(name), req.encode(), 30.0)
             deadline = time.monotonic() + 60
             while not (status and status[-1][1].t > 3.0 and speeds and speeds[-1][1] > 0.2):
                 if time.monotonic() > deadline:

@@ -15,6 +15,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "clcbs": ("services.clcbs_cli", "clcbs_main", "solve a CL-CBS benchmark instance (YAML)"),
     "clcbs-check": ("services.clcbs_cli", "check_main", "validate a CL-CBS solution file"),
     "run": ("services.run", "main", "run a simulated push over Zenoh: all services, trials"),
+    "bench": (
+        "services.bench",
+        "main",
+        "the paper's experiment: trials of every case, Table I, figures",
+    ),
     "sim": ("services.sim_service", "main", "fleet service: the MuJoCo world"),
     "car": ("services.car_service", "main", "fleet service: one car's MPPI controller"),
     "coordinator": ("services.coordinator", "main", "fleet service: missions, plans, references"),

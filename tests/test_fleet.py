@@ -3,7 +3,6 @@ and MPPI. Every wait has a deadline; nothing sleeps a fixed time to let things h
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import math
@@ -24,8 +23,8 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import load_scenario
 from services import transport
+from services.launcher import Fleet, FleetOptions
 from services.recorder import driven_paths, read_recording
-from services.run import Fleet
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE1 = ROOT / "scenarios" / "case1.toml"
@@ -80,10 +79,8 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _args(realtime: bool = False) -> argparse.Namespace:
-    return argparse.Namespace(
-        realtime=realtime, no_noise=True, feedback=False, samples=None, video=False
-    )
+def _args(realtime: bool = False) -> FleetOptions:
+    return FleetOptions(realtime=realtime, noise=None)
 
 
 @pytest.fixture
@@ -111,13 +108,13 @@ def _start_fleet(
 
 def _mission(fleet: Fleet, mission: str, epoch: int) -> msg.MissionStatus:
     req = msg.MissionRequest(mission=mission, epoch=epoch)
-    reply = fleet._query(keys.mission(fleet.name), req.encode(), 30.0)
+    reply = fleet.query(keys.mission(fleet.name), req.encode(), 30.0)
     assert isinstance(reply, msg.MissionStatus)
     return reply
 
 
 def _reset(fleet: Fleet, seed: int = 0) -> int:
-    reply = fleet._query(keys.sim_reset(fleet.name), msg.ResetRequest(seed=seed).encode(), 30.0)
+    reply = fleet.query(keys.sim_reset(fleet.name), msg.ResetRequest(seed=seed).encode(), 30.0)
     assert isinstance(reply, msg.ClockTick)
     return reply.epoch
 
@@ -281,7 +278,7 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
         assert msg.Ack.decode(bad[0].ok.payload.to_bytes()).ok is False
         # a well-formed request for a goal outside the arena is refused, not a crash
         far = msg.MissionRequest(mission="far-goal", goal=(9000.0, 0.0, 0.0), epoch=epoch)
-        refusal = fleet._query(keys.mission(fleet.name), far.encode(), 30.0)
+        refusal = fleet.query(keys.mission(fleet.name), far.encode(), 30.0)
         assert isinstance(refusal, msg.MissionStatus) and refusal.state == "failed"
         assert "planning_failed" in refusal.reason and "arena.bounds" in refusal.reason
 

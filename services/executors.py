@@ -1,0 +1,284 @@
+"""Where trials run: fleets kept alive across the trials they run, on this machine or on Ray.
+
+A :class:`FleetWorker` opens its own zenoh session (the hub its fleet's services connect to),
+starts one fleet, optionally records its traffic, and then runs trials one after the other with
+:class:`services.trial.TrialProtocol`. An executor holds several workers and hands each trial
+to a free one, yielding outcomes as they finish:
+
+- :class:`LocalExecutor`: the workers live in this process, driven by a
+  ``concurrent.futures.ThreadPoolExecutor`` (one thread per fleet);
+- :class:`RayExecutor`: each worker is a Ray actor, so its fleet runs on the node that hosts the
+  actor; results come back as they finish (``ray.util.ActorPool.map_unordered``).
+
+Results do not depend on the executor or on the number of fleets: each trial is reset and
+seeded on its own.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import logging
+import queue
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from carpush_common.config import load_scenario
+from carpush_common.errors import CarpushError
+from services import transport
+from services.launcher import Fleet, FleetOptions, RunError
+from services.trial import Progress, TrialProtocol, TrialRecord
+
+log = logging.getLogger("carpush.run")
+
+
+@dataclass(frozen=True)
+class FleetSpec:
+    """Everything a worker needs to start one fleet (picklable, so Ray can ship it).
+
+    ``scenario_toml`` is the scenario's text (a remote node need not have the file); the worker
+    writes it to ``log_dir/scenario.toml`` for its services. ``record``: MCAP file for the
+    fleet's traffic, None for none."""
+
+    name: str
+    scenario_toml: str
+    options: FleetOptions
+    log_dir: Path
+    record: Path | None = None
+    metadata: Mapping[str, str] = field(default_factory=dict)
+    foxglove_port: int | None = None
+
+
+@dataclass(frozen=True)
+class TrialOutcome:
+    seed: int
+    result: dict[str, Any]
+    record: TrialRecord
+    fleet: str
+
+
+def hub_config(options: FleetOptions) -> tuple[str, zenoh.Config]:
+    """The endpoint the services connect to and the launcher session's configuration."""
+    if options.router:
+        cfg = transport.build_config("client", [options.router], (), options.zenoh_config)
+        return options.router, cfg
+    hub = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
+    return hub, transport.build_config("peer", (), [hub], options.zenoh_config)
+
+
+class FleetWorker:
+    """One fleet and its launcher-side session; :meth:`start`, then :meth:`trial` many times,
+    then :meth:`close` (safe twice, and after a failed start)."""
+
+    def __init__(self, spec: FleetSpec) -> None:
+        self.spec = spec
+        self.fleet: Fleet | None = None
+        self.hub = ""
+        self._stack = contextlib.ExitStack()
+        self._protocol: TrialProtocol | None = None
+
+    def start(self, stop: threading.Event) -> None:
+        spec = self.spec
+        scenario_path = spec.log_dir / "scenario.toml"
+        spec.log_dir.mkdir(parents=True, exist_ok=True)
+        scenario_path.write_text(spec.scenario_toml)
+        scenario = load_scenario(scenario_path)
+        self.hub, cfg = hub_config(spec.options)
+        session = self._stack.enter_context(zenoh.open(cfg))
+        if spec.record is not None:
+            from services.recorder import record_fleet
+
+            self._stack.enter_context(
+                record_fleet(session, spec.name, spec.record, dict(spec.metadata))
+            )
+        if spec.foxglove_port is not None:
+            from services.foxglove_view import serve_fleet
+
+            self._stack.enter_context(serve_fleet(session, spec.name, spec.foxglove_port, scenario))
+        self.fleet = Fleet(
+            session, spec.name, self.hub, scenario_path, scenario, spec.options, spec.log_dir
+        )
+        # torn down before the session closes (ExitStack unwinds in reverse)
+        self._stack.callback(self.fleet.stop)
+        self.fleet.start()
+        self.fleet.wait_ready(stop)
+        self._protocol = TrialProtocol(self.fleet)
+        self._stack.callback(self._protocol.close)
+
+    def trial(self, seed: int, stop: threading.Event, progress: Progress) -> TrialOutcome:
+        if self._protocol is None:
+            raise RunError(f"fleet {self.spec.name} is not started")
+        result, record = self._protocol.run(seed, stop, progress)
+        return TrialOutcome(seed, result, record, self.spec.name)
+
+    def close(self) -> None:
+        self._stack.close()
+
+
+# (seed, text) -> None: a line about a trial in progress
+TrialProgress = Callable[[int, str], None]
+
+
+class LocalExecutor:
+    """Runs every fleet in this process, one thread per fleet."""
+
+    def __init__(self) -> None:
+        self.errors: list[str] = []
+
+    def run(
+        self,
+        specs: Sequence[FleetSpec],
+        seeds: Sequence[int],
+        stop: threading.Event,
+        progress: TrialProgress,
+        on_ready: Callable[[list[FleetWorker]], None] | None = None,
+    ) -> Iterator[TrialOutcome]:
+        """Start one fleet per spec, run every seed on whichever fleet is free, yield each
+        outcome as it finishes. The first error (also recorded in :attr:`errors`) sets
+        ``stop``; the fleets are torn down before this returns, whatever happens."""
+        workers = [FleetWorker(s) for s in specs]
+        free: queue.Queue[FleetWorker] = queue.Queue()
+
+        def fail(err: BaseException) -> None:
+            if not stop.is_set():
+                known = isinstance(err, CarpushError)
+                self.errors.append(str(err) if known else f"{type(err).__name__}: {err}")
+                stop.set()
+
+        def one(seed: int) -> TrialOutcome | None:
+            if stop.is_set():
+                return None
+            worker = free.get()
+            try:
+                return worker.trial(seed, stop, lambda text: progress(seed, text))
+            except Exception as err:
+                # anything unexpected fails the run too (a lost trial must not let it end 0)
+                fail(err)
+                return None
+            finally:
+                free.put(worker)
+
+        with cf.ThreadPoolExecutor(max_workers=max(1, len(workers))) as pool:
+            futures: list[cf.Future[TrialOutcome | None]] = []
+            try:
+                starts = [pool.submit(w.start, stop) for w in workers]
+                for started in cf.as_completed(starts):
+                    if (err := started.exception()) is not None:
+                        fail(err)
+                if stop.is_set():
+                    return
+                if on_ready is not None:
+                    on_ready(workers)
+                for w in workers:
+                    free.put(w)
+                futures = [pool.submit(one, s) for s in seeds]
+                for f in cf.as_completed(futures):
+                    outcome = f.result()
+                    if outcome is not None:
+                        yield outcome
+            finally:
+                if any(not f.done() for f in futures):
+                    stop.set()  # the caller stopped listening: end the trials still running
+                for f in futures:
+                    f.cancel()
+                list(pool.map(lambda w: w.close(), workers))
+
+
+class RayExecutor:
+    """Runs each fleet inside a Ray actor (so on the node that hosts it).
+
+    ``address`` None starts a local Ray instance with one CPU per fleet; otherwise connects to
+    that cluster (``ray://HOST:10001`` or ``auto``). Fleets' logs and recordings are written
+    on the actors' nodes, at the paths the specs name."""
+
+    def __init__(self, address: str | None = None) -> None:
+        self.address = address
+        self.errors: list[str] = []
+
+    def run(
+        self,
+        specs: Sequence[FleetSpec],
+        seeds: Sequence[int],
+        stop: threading.Event,
+        progress: TrialProgress,
+        on_ready: Callable[[list[Any]], None] | None = None,
+    ) -> Iterator[TrialOutcome]:
+        try:
+            import ray
+            from ray.util import ActorPool
+        except ImportError:
+            raise CarpushError(
+                "--executor ray needs Ray: pip install 'carpush[ray]' (or 'ray')"
+            ) from None
+        started_here = not ray.is_initialized()
+        if started_here:
+            if self.address is None:
+                ray.init(num_cpus=max(1, len(specs)), include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(address=self.address, log_to_driver=False)
+        actor_cls: Any = ray.remote(num_cpus=1)(_RayFleet)
+        actors: list[Any] = [actor_cls.remote(s) for s in specs]
+        try:
+            try:
+                ray.get([a.ready.remote() for a in actors])
+            except Exception as err:
+                self.errors.append(_ray_reason(err))
+                stop.set()
+                return
+            if on_ready is not None:
+                on_ready(actors)
+            pool = ActorPool(actors)
+            results = pool.map_unordered(lambda a, s: a.trial.remote(s), list(seeds))
+            while True:
+                if stop.is_set():
+                    return
+                try:
+                    outcome = next(results)
+                except StopIteration:
+                    return
+                except Exception as err:
+                    self.errors.append(_ray_reason(err))
+                    stop.set()
+                    return
+                yield outcome
+        finally:
+            with contextlib.suppress(Exception):
+                ray.get([a.close.remote() for a in actors], timeout=30)
+            for a in actors:
+                with contextlib.suppress(Exception):
+                    ray.kill(a)
+            if started_here:
+                ray.shutdown()
+
+
+def _ray_reason(err: BaseException) -> str:
+    cause = getattr(err, "cause", None)
+    return str(cause) if isinstance(cause, CarpushError) else f"{type(err).__name__}: {err}"
+
+
+class _RayFleet:
+    """A Ray actor around one :class:`FleetWorker` (its fleet starts with the actor)."""
+
+    def __init__(self, spec: FleetSpec) -> None:
+        transport.setup_logging("ray-fleet")
+        self._stop = threading.Event()
+        self._worker = FleetWorker(spec)
+        try:
+            self._worker.start(self._stop)
+        except BaseException:
+            self._worker.close()
+            raise
+
+    def ready(self) -> str:
+        return self._worker.spec.name
+
+    def trial(self, seed: int) -> TrialOutcome:
+        return self._worker.trial(seed, self._stop, lambda text: None)
+
+    def close(self) -> None:
+        self._worker.close()

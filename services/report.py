@@ -1,0 +1,185 @@
+"""What ``carpush run`` writes: the trial entries and summary of result.json, the per-trial
+paths (DIR/paths/seed-N.npz) and the paths figure (DIR/paths.png)."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from carpush_common import messages as msg
+from carpush_common.config import Scenario
+from carpush_common.geometry import relative, wrap_angle
+
+if TYPE_CHECKING:
+    from services.trial import TrialRecord
+
+CAR_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
+
+
+def path_length(poses: np.ndarray | Sequence[Sequence[float]]) -> float:
+    """Length (m) of the polyline through the (x, y, ...) rows of ``poses``."""
+    p = np.asarray(poses, dtype=float)
+    if len(p) < 2:
+        return 0.0
+    return float(np.sum(np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))))
+
+
+def trial_result(
+    scenario: Scenario,
+    seed: int,
+    st: msg.MissionStatus,
+    rec: TrialRecord,
+    wall: float,
+    stats: msg.SimStats | None,
+) -> dict[str, Any]:
+    """One entry of result.json's ``trials`` (README, "Results of carpush run")."""
+    goal = scenario.object.goal
+    final = st.object_pose
+    dx, dy, _ = relative(goal, final)
+    driven = np.array([p[1:] for p in rec.object_path]) if rec.object_path else np.zeros((0, 3))
+    out: dict[str, Any] = {
+        "seed": seed,
+        "success": st.state == "done",
+        "reason": st.reason,
+        "final_object_pose": [float(v) for v in final],
+        "final_error_m": math.hypot(final[0] - goal[0], final[1] - goal[1]),
+        "lateral_error_m": float(dy),
+        "heading_error_rad": wrap_angle(final[2] - goal[2]),
+        "path_length_m": path_length(driven[:, :2]) if len(driven) else 0.0,
+        "sim_time_s": st.t,
+        "wall_time_s": wall,
+        "longitudinal_error_m": float(dx),
+        "planned_path_length_m": path_length(rec.planned_path),
+        "segments": st.n_segments,
+        "replans": st.replans,
+        "decode_errors": st.decode_errors,
+    }
+    if stats is not None:
+        out["sim_stats"] = {
+            "steps": stats.steps,
+            "speed_sim_per_wall": stats.sim_s / stats.wall_s if stats.wall_s > 0 else None,
+            "missed_commands": stats.missed,
+            "on_time_commands": stats.on_time,
+            "stale_car_steps": stats.stale_steps,
+            "latency_p50_ms": stats.latency_p50_ms,
+            "latency_p99_ms": stats.latency_p99_ms,
+            "overruns": stats.overruns,
+            "mu_ground": stats.mu_ground,
+        }
+    return out
+
+
+def summarise(trials: list[dict[str, Any]]) -> dict[str, Any]:
+    """result.json's ``summary`` over ``trials`` (``std_error_m``: standard error of the mean)."""
+    n = len(trials)
+    if n == 0:
+        return {
+            "success_rate": 0.0,
+            "mean_error_m": None,
+            "std_error_m": None,
+            "mean_lateral_error_m": None,
+            "mean_path_length_m": None,
+            "trials": 0,
+        }
+    err = np.array([t["final_error_m"] for t in trials])
+    lat = np.array([t["lateral_error_m"] for t in trials])
+    length = np.array([t["path_length_m"] for t in trials])
+    sem = float(err.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0
+    lat_sem = float(lat.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0
+    return {
+        "success_rate": float(np.mean([t["success"] for t in trials])),
+        "mean_error_m": float(err.mean()),
+        "std_error_m": sem,
+        "mean_lateral_error_m": float(lat.mean()),
+        "mean_path_length_m": float(length.mean()),
+        "trials": n,
+        "std_lateral_error_m": lat_sem,
+        "mean_abs_heading_error_rad": float(np.mean([abs(t["heading_error_rad"]) for t in trials])),
+    }
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` as indented JSON, whole or not at all (a temporary file, then a rename)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def save_paths(folder: Path, records: list[TrialRecord]) -> None:
+    """DIR/paths/seed-<s>.npz per trial: ``object`` (K, 4) rows (t, x, y, theta), ``planned``
+    (M, 3), ``car<i>`` (K, 3) rear-axle poses."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for rec in records:
+        np.savez_compressed(folder / f"seed-{rec.seed}.npz", **path_arrays(rec))  # type: ignore[arg-type]
+
+
+def path_arrays(rec: TrialRecord) -> dict[str, np.ndarray]:
+    arrays = {
+        "object": np.array(rec.object_path, dtype=float).reshape(-1, 4),
+        "planned": np.asarray(rec.planned_path, dtype=float).reshape(-1, 3),
+    }
+    for car, path in rec.car_paths.items():
+        arrays[f"car{car}"] = np.array(path, dtype=float).reshape(-1, 3)
+    return arrays
+
+
+def draw_figure(scenario: Scenario, records: list[TrialRecord], path: Path) -> None:
+    from matplotlib.patches import Polygon
+
+    from services.figures import draw_arena, object_polygon, plt
+
+    fig, ax = plt.subplots(figsize=(8, 6))
+    draw_arena(ax, scenario)
+    for pose, colour in ((scenario.object.start, "tab:blue"), (scenario.object.goal, "tab:green")):
+        poly = object_polygon(scenario, pose)
+        ax.add_patch(Polygon(poly, fill=False, edgecolor=colour, lw=2))
+    planned_done = False
+    for k, rec in enumerate(records):
+        alpha = 1.0 if k == 0 else 0.35
+        if len(rec.planned_path) and not planned_done:
+            pp = rec.planned_path
+            ax.plot(pp[:, 0], pp[:, 1], "k--", lw=1.5, label="planned object path")
+            planned_done = True
+        if rec.object_path:
+            op = np.array(rec.object_path)
+            ax.plot(
+                op[:, 1],
+                op[:, 2],
+                color="tab:red",
+                lw=1.2,
+                alpha=alpha,
+                label="driven object path" if k == 0 else None,
+            )
+        for car, cp in sorted(rec.car_paths.items()):
+            c = np.array(cp)
+            ax.plot(
+                c[:, 0],
+                c[:, 1],
+                lw=0.8,
+                alpha=0.6 * alpha,
+                color=CAR_COLOURS[car % len(CAR_COLOURS)],
+                label=f"car {car}" if k == 0 else None,
+            )
+    ax.set_title(f"{scenario.name}: planned and driven paths ({len(records)} trials)")
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_run(
+    out: Path, scenario: Scenario, result: dict[str, Any], records: list[TrialRecord]
+) -> list[Path]:
+    """DIR/result.json, DIR/paths/seed-N.npz and (with any trial) DIR/paths.png; the paths."""
+    write_json(out / "result.json", result)
+    save_paths(out / "paths", records)
+    wrote = [out / "result.json", out / "paths"]
+    if records:
+        draw_figure(scenario, records, out / "paths.png")
+        wrote.append(out / "paths.png")
+    return wrote

@@ -1,0 +1,163 @@
+"""The trial protocol of ``carpush run`` and ``carpush bench``, on one started fleet.
+
+One trial: reset the simulator with the trial's seed (which perturbs the initial poses and the
+frictions), ask the coordinator for the mission, follow the mission status until it has
+finished, and keep the driven paths (object and car states) and the planned path on the way.
+Results do not depend on which fleet runs a trial: each trial is reset and seeded on its own.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from carpush_common import keys
+from carpush_common import messages as msg
+from services import report, transport
+from services.launcher import Fleet, RunError
+
+WALL_MARGIN = 60.0  # s of wall time a trial may take beyond its sim-time budget
+SIM_MARGIN = 60.0  # s of sim time a trial may take beyond its planned length at push speed
+
+
+@dataclass
+class TrialRecord:
+    """What the launcher saw of one trial: ``object_path`` rows (t s, x m, y m, theta rad),
+    each car's rear-axle poses (x, y, theta), the planned object path ``(M, 3)`` and the last
+    mission status."""
+
+    seed: int
+    object_path: list[tuple[float, float, float, float]] = field(default_factory=list)
+    car_paths: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)
+    planned_path: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    status: msg.MissionStatus | None = None
+
+
+Progress = Callable[[str], None]
+
+
+class TrialProtocol:
+    """Runs trials one after the other on ``fleet`` (already started and ready).
+
+    Subscribes to the object's and the cars' states and to the mission status from the fleet's
+    session; a malformed sample is logged, counted (``drops``) and dropped. Call :meth:`close`.
+    """
+
+    def __init__(self, fleet: Fleet, log: logging.Logger | None = None) -> None:
+        self.fleet = fleet
+        self.drops = transport.DropCounter(log or logging.getLogger("carpush.run"))
+        self._cv = threading.Condition()
+        self._record: TrialRecord | None = None
+        self._status: msg.MissionStatus | None = None
+        session = fleet.session
+        self._subs = [
+            session.declare_subscriber(keys.object_state(fleet.name), self._on_object),
+            session.declare_subscriber(keys.car_state_all(fleet.name), self._on_car),
+            session.declare_subscriber(keys.mission_status(fleet.name), self._on_status),
+        ]
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self._subs = []
+
+    # ---------------------------------------------------------------------------------------
+    # samples (zenoh threads)
+
+    def _on_object(self, sample: zenoh.Sample) -> None:
+        m = self.drops.decode(msg.ObjectState, sample)
+        if m is None:
+            return
+        with self._cv:
+            rec = self._record
+            if rec is not None and (not rec.object_path or rec.object_path[-1][0] < m.t):
+                rec.object_path.append((m.t, *m.pose))
+
+    def _on_car(self, sample: zenoh.Sample) -> None:
+        m = self.drops.decode(msg.CarState, sample)
+        if m is None:
+            return
+        with self._cv:
+            rec = self._record
+            if rec is not None:
+                rec.car_paths.setdefault(m.car, []).append(m.pose)
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        m = self.drops.decode(msg.MissionStatus, sample)
+        if m is None:
+            return
+        with self._cv:
+            self._status = m
+            if self._record is not None and len(m.planned_path):
+                self._record.planned_path = m.planned_path
+            self._cv.notify_all()
+
+    # ---------------------------------------------------------------------------------------
+    # one trial
+
+    def run(
+        self, seed: int, stop: threading.Event, progress: Progress
+    ) -> tuple[dict[str, object], TrialRecord]:
+        """Run the trial of ``seed``; its result.json entry and what was recorded of it."""
+        fleet = self.fleet
+        reply = fleet.query(keys.sim_reset(fleet.name), msg.ResetRequest(seed=seed).encode(), 30.0)
+        if not isinstance(reply, msg.ClockTick):
+            reason = reply.reason if isinstance(reply, msg.Ack) else type(reply).__name__
+            raise RunError(f"fleet {fleet.name}: reset refused: {reason}")
+        rec = TrialRecord(seed)
+        mission_id = f"trial-{seed}"
+        with self._cv:
+            self._record = rec
+            self._status = None
+        wall0 = time.monotonic()
+        req = msg.MissionRequest(
+            mission=mission_id, feedback=fleet.options.feedback, seed=seed, epoch=reply.epoch
+        )
+        st = fleet.query(keys.mission(fleet.name), req.encode(), 60.0)
+        if not isinstance(st, msg.MissionStatus):
+            raise RunError(f"fleet {fleet.name}: mission reply was a {type(st).__name__}")
+        if len(st.planned_path):
+            rec.planned_path = st.planned_path
+        if st.state == "failed":
+            final = st
+        else:
+            planned_len = report.path_length(rec.planned_path)
+            car = fleet.scenario.robots.car
+            sim_budget = planned_len / car.push_speed + SIM_MARGIN
+            wall_budget = (1.5 if fleet.options.realtime else 1.0) * sim_budget + WALL_MARGIN
+            final = self._follow(mission_id, wall0 + wall_budget, stop, progress)
+        wall = time.monotonic() - wall0
+        with self._cv:
+            self._record = None
+        rec.status = final
+        stats = fleet.stats()
+        return report.trial_result(fleet.scenario, seed, final, rec, wall, stats), rec
+
+    def _follow(
+        self, mission_id: str, deadline: float, stop: threading.Event, progress: Progress
+    ) -> msg.MissionStatus:
+        last = ""
+        while True:
+            if stop.is_set():
+                raise RunError("interrupted")
+            self.fleet.check_alive()
+            with self._cv:
+                self._cv.wait(0.2)
+                st = self._status
+            if st is not None and st.mission == mission_id:
+                line = f"{st.state} segment {st.segment + 1}/{st.n_segments}"
+                if line != last:
+                    progress(f"{line} at t = {st.t:.1f} s")
+                    last = line
+                if st.finished:
+                    return st
+            if time.monotonic() > deadline:
+                raise RunError(
+                    f"fleet {self.fleet.name}: mission {mission_id} did not finish in time"
+                )
