@@ -1,11 +1,20 @@
-"""Record a fleet's traffic to MCAP and replay it: ``carpush record`` and ``carpush replay``.
+"""Record a fleet's traffic to MCAP and replay it: ``carpush record``, ``carpush replay`` and
+``carpush recover``.
 
 A recording keeps the wire bytes: one MCAP channel per key expression, message encoding
 ``msgpack`` (schemaless), log time = receipt time (ns since the epoch), so a replay republishes
 exactly what was said, when it was said. Liveliness changes are recorded beside the data on
-channels named after the token, encoding ``json`` (``{"alive": true|false}``). ``--json`` adds a
-decoded twin of every data channel (``<key>#json``) so that tools without msgpack support
-(Foxglove) can open the file.
+channels named after the token, encoding ``json`` (``{"alive": true|false}``).
+
+Beside them every recording carries decoded channels Foxglove can show
+(``services.foxglove_channels``: JSON with JSON schemas per message, ``/scene`` and ``/tf``;
+their log time is the fleet's sim time, trials laid end to end). ``--json`` also adds the
+older schemaless twin of every data channel (``<key>#json``).
+
+Crash safety: the writer finishes its chunk and flushes the file every ``FLUSH_EVERY_S``
+seconds, so after a SIGKILL everything up to then is on disk. Such a file lacks its summary and
+footer; :func:`load_recording` reads it anyway (up to the last complete chunk) and marks it
+``truncated``, and ``carpush recover FILE`` rewrites it as a complete MCAP file.
 """
 
 from __future__ import annotations
@@ -19,6 +28,7 @@ import queue
 import sys
 import threading
 import time
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -26,70 +36,80 @@ from typing import Any, BinaryIO
 import numpy as np
 import zenoh
 from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata
+from mcap.records import Schema as SchemaRecord
+from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from carpush_common import __version__, keys
+from carpush_common.config import Scenario, scenario_from_dict
 from carpush_common.errors import CarpushError, DecodeError
-from carpush_common.messages import CarState, ObjectState, decode_any
+from carpush_common.messages import CarState, MissionStatus, ObjectState, decode_any
 from services import transport
+from services.foxglove_channels import FoxgloveConverter, Schema, message_json
 
 log = logging.getLogger("carpush.recorder")
 PROFILE = "carpush"
 JSON_SUFFIX = "#json"
-
-
-def message_json(data: bytes) -> bytes:
-    """The decoded message as JSON bytes (arrays as nested lists); raises DecodeError."""
-    msg = decode_any(data)
-
-    def plain(v: Any) -> Any:
-        if isinstance(v, np.ndarray):
-            return v.tolist()
-        if isinstance(v, tuple | list):
-            return [plain(x) for x in v]
-        return v
-
-    body = {f.name: plain(getattr(msg, f.name)) for f in dataclasses.fields(msg)}
-    body["type"] = type(msg).__name__
-    return json.dumps(body).encode()
+FLUSH_EVERY_S = 0.5  # s between chunk flushes: what a crash can lose at most
 
 
 class McapRecorder:
     """Writes samples to an MCAP file from a background thread (zenoh callbacks only enqueue).
 
-    Use as a context manager; ``close()`` drains the queue, finishes the file and is safe twice.
+    ``foxglove``: converter for the decoded channels (None: wire bytes only); ``decoded_json``:
+    also the schemaless ``<key>#json`` twins. Use as a context manager; ``close()`` drains the
+    queue, finishes the file and is safe twice.
     """
 
-    def __init__(self, path: Path, metadata: dict[str, str], decoded_json: bool = False) -> None:
+    def __init__(
+        self,
+        path: Path,
+        metadata: dict[str, str],
+        decoded_json: bool = False,
+        foxglove: FoxgloveConverter | None = None,
+    ) -> None:
         self.path = path
         self._decoded = decoded_json
+        self._foxglove = foxglove
         self._stream: BinaryIO = path.open("wb")
         self._writer = Writer(self._stream)
         self._writer.start(profile=PROFILE, library=f"carpush {__version__}")
         self._writer.add_metadata("carpush", metadata)
         self._channels: dict[tuple[str, str], int] = {}
+        self._schemas: dict[str, int] = {}
         self._queue: queue.SimpleQueue[tuple[str, str, bytes, int] | None] = queue.SimpleQueue()
         self._sequence = 0
-        self.counts = {"messages": 0, "undecodable": 0, "write_errors": 0}
+        self.counts = {"messages": 0, "undecodable": 0, "write_errors": 0, "flush_errors": 0}
         self.failed: str | None = None  # the last write error, if any
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
         self._closed = False
+        self._next_flush = time.monotonic()
         self._thread.start()
 
     def put(self, topic: str, encoding: str, data: bytes, log_time_ns: int | None = None) -> None:
         """Queue one message; callable from any thread."""
         self._queue.put((topic, encoding, data, log_time_ns or time.time_ns()))
 
-    def _channel(self, topic: str, encoding: str) -> int:
+    def _channel(self, topic: str, encoding: str, schema: Schema | None = None) -> int:
         key = (topic, encoding)
         if key not in self._channels:
-            self._channels[key] = self._writer.register_channel(topic, encoding, schema_id=0)
+            schema_id = 0
+            if schema is not None:
+                if schema.name not in self._schemas:
+                    self._schemas[schema.name] = self._writer.register_schema(
+                        schema.name, schema.encoding, schema.data
+                    )
+                schema_id = self._schemas[schema.name]
+            self._channels[key] = self._writer.register_channel(topic, encoding, schema_id)
         return self._channels[key]
 
-    def _write(self, topic: str, encoding: str, data: bytes, t_ns: int) -> None:
+    def _write(
+        self, topic: str, encoding: str, data: bytes, t_ns: int, schema: Schema | None = None
+    ) -> None:
         self._sequence += 1
         self._writer.add_message(
-            self._channel(topic, encoding),
+            self._channel(topic, encoding, schema),
             log_time=t_ns,
             data=data,
             publish_time=t_ns,
@@ -97,27 +117,59 @@ class McapRecorder:
         )
         self.counts["messages"] += 1
 
+    def _write_error(self, err: OSError) -> None:
+        # A full disk must not stop the fleet: count what could not be written, say so once.
+        self.counts["write_errors"] += 1
+        self.failed = str(err)
+        if self.counts["write_errors"] == 1:
+            log.error(
+                "cannot write %s: %s; later messages are counted, not written", self.path, err
+            )
+
+    def _flush(self) -> None:
+        self._next_flush = time.monotonic() + FLUSH_EVERY_S
+        try:
+            self._writer.flush()
+        except OSError as err:
+            self.counts["flush_errors"] += 1
+            self.failed = str(err)
+
     def _drain(self) -> None:
-        while (item := self._queue.get()) is not None:
+        while True:
+            try:
+                item = self._queue.get(timeout=max(0.0, self._next_flush - time.monotonic()))
+            except queue.Empty:
+                self._flush()
+                continue
+            if item is None:
+                return
             topic, encoding, data, t_ns = item
             try:
                 self._write(topic, encoding, data, t_ns)
             except OSError as err:
-                # A full disk must not stop the fleet: count what could not be written, say so once.
-                self.counts["write_errors"] += 1
-                self.failed = str(err)
-                if self.counts["write_errors"] == 1:
-                    log.error(
-                        "cannot write %s: %s; later messages are counted, not written",
-                        self.path,
-                        err,
-                    )
+                self._write_error(err)
                 continue
-            if self._decoded and encoding == "msgpack":
-                try:
-                    self._write(topic + JSON_SUFFIX, "json", message_json(data), t_ns)
-                except DecodeError:
-                    self.counts["undecodable"] += 1
+            if encoding == "msgpack":
+                self._write_decoded(topic, data, t_ns)
+            if time.monotonic() >= self._next_flush:
+                self._flush()
+
+    def _write_decoded(self, topic: str, data: bytes, t_ns: int) -> None:
+        try:
+            decoded = [] if self._foxglove is None else self._foxglove.convert(topic, data)
+            if self._decoded:
+                self._write(topic + JSON_SUFFIX, "json", message_json(data), t_ns)
+        except DecodeError:
+            self.counts["undecodable"] += 1
+            return
+        except OSError as err:
+            self._write_error(err)
+            return
+        for d in decoded:
+            try:
+                self._write(d.topic, d.encoding, d.data, d.log_time_ns, d.schema)
+            except OSError as err:
+                self._write_error(err)
 
     def close(self) -> None:
         if self._closed:
@@ -141,6 +193,17 @@ class McapRecorder:
         self.close()
 
 
+def scenario_of(metadata: dict[str, str]) -> Scenario | None:
+    """The scenario a recording's metadata carries (``scenario_toml``), if any and valid."""
+    text = metadata.get("scenario_toml")
+    if not text:
+        return None
+    try:
+        return scenario_from_dict(tomllib.loads(text))
+    except (CarpushError, tomllib.TOMLDecodeError):
+        return None
+
+
 @contextlib.contextmanager
 def record_fleet(
     session: zenoh.Session,
@@ -148,10 +211,14 @@ def record_fleet(
     path: Path,
     metadata: dict[str, str] | None = None,
     decoded_json: bool = False,
+    foxglove: bool = True,
 ) -> Iterator[McapRecorder]:
-    """Record every sample under ``carpush/<fleet>/**`` and every liveliness change to ``path``."""
-    meta = {"fleet": fleet, "started_unix_ns": str(time.time_ns()), **(metadata or {})}
-    with McapRecorder(path, meta, decoded_json) as rec:
+    """Record every sample under ``carpush/<fleet>/**`` and every liveliness change to ``path``
+    (with the decoded Foxglove channels unless ``foxglove`` is False)."""
+    t0 = time.time_ns()
+    meta = {"fleet": fleet, "started_unix_ns": str(t0), **(metadata or {})}
+    converter = FoxgloveConverter(fleet, scenario_of(meta), t0) if foxglove else None
+    with McapRecorder(path, meta, decoded_json, converter) as rec:
 
         def on_data(sample: zenoh.Sample) -> None:
             rec.put(str(sample.key_expr), "msgpack", transport.payload_bytes(sample))
@@ -180,21 +247,110 @@ class RecordedMessage:
     data: bytes
 
 
-def read_recording(path: Path) -> tuple[dict[str, dict[str, str]], list[RecordedMessage]]:
-    """Metadata records and every message of a recording, in log-time order."""
+@dataclasses.dataclass(frozen=True)
+class Recording:
+    """What a recording holds: its metadata records, every message in log-time order, each
+    channel's schema (None when schemaless), and whether the file ended early (no summary)."""
+
+    metadata: dict[str, dict[str, str]]
+    messages: list[RecordedMessage]
+    schemas: dict[str, Schema | None]
+    truncated: bool = False
+
+
+def load_recording(path: Path) -> Recording:
+    """Read a recording, also one cut short by a crash (then up to its last whole chunk)."""
     try:
         with path.open("rb") as stream:
-            reader = make_reader(stream)
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            messages = [
-                RecordedMessage(ch.topic, ch.message_encoding, msg.log_time, bytes(msg.data))
-                for _, ch, msg in reader.iter_messages(log_time_order=True)
-            ]
+            try:
+                return _read_complete(stream)
+            except Exception:  # the mcap reader raises several types for a damaged file
+                stream.seek(0)
+                return _read_truncated(stream, path)
     except OSError as err:
         raise CarpushError(f"cannot read recording {path}: {err.strerror}") from None
-    except Exception as err:  # the mcap reader raises several types for a damaged file
-        raise CarpushError(f"{path} is not a readable MCAP file: {err}") from None
-    return metadata, messages
+
+
+def _schema(s: Any) -> Schema | None:
+    return None if s is None or s.id == 0 else Schema(s.name, s.encoding, bytes(s.data))
+
+
+def _read_complete(stream: BinaryIO) -> Recording:
+    reader = make_reader(stream)
+    metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    messages: list[RecordedMessage] = []
+    schemas: dict[str, Schema | None] = {}
+    for sc, ch, m in reader.iter_messages(log_time_order=True):
+        messages.append(RecordedMessage(ch.topic, ch.message_encoding, m.log_time, bytes(m.data)))
+        schemas.setdefault(ch.topic, _schema(sc))
+    return Recording(metadata, messages, schemas, truncated=False)
+
+
+def _read_truncated(stream: BinaryIO, path: Path) -> Recording:
+    records_schemas: dict[int, SchemaRecord] = {}
+    channels: dict[int, Channel] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    messages: list[RecordedMessage] = []
+    try:
+        for record in StreamReader(stream, skip_magic=False).records:
+            if isinstance(record, SchemaRecord):
+                records_schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Metadata):
+                metadata[record.name] = dict(record.metadata)
+            elif isinstance(record, Message) and record.channel_id in channels:
+                ch = channels[record.channel_id]
+                messages.append(
+                    RecordedMessage(
+                        ch.topic, ch.message_encoding, record.log_time, bytes(record.data)
+                    )
+                )
+    except Exception as err:  # the end of what was written: a record cut short
+        if not channels and not metadata:
+            raise CarpushError(f"{path} is not a readable MCAP file: {err}") from None
+    messages.sort(key=lambda m: m.log_time_ns)
+    schemas = {ch.topic: _schema(records_schemas.get(ch.schema_id)) for ch in channels.values()}
+    return Recording(metadata, messages, schemas, truncated=True)
+
+
+def read_recording(path: Path) -> tuple[dict[str, dict[str, str]], list[RecordedMessage]]:
+    """Metadata records and every message of a recording, in log-time order."""
+    rec = load_recording(path)
+    return rec.metadata, rec.messages
+
+
+def recover(src: Path, dst: Path) -> Recording:
+    """Rewrite what ``src`` holds (complete or cut short) as a complete MCAP file ``dst``."""
+    rec = load_recording(src)
+    with dst.open("wb") as stream:
+        w = Writer(stream)
+        w.start(profile=PROFILE, library=f"carpush {__version__} (recovered)")
+        for name, data in rec.metadata.items():
+            w.add_metadata(name, data)
+        schema_ids: dict[str, int] = {}
+        channel_ids: dict[tuple[str, str], int] = {}
+        for seq, m in enumerate(rec.messages, start=1):
+            key = (m.topic, m.encoding)
+            if key not in channel_ids:
+                schema = rec.schemas.get(m.topic)
+                sid = 0
+                if schema is not None:
+                    if schema.name not in schema_ids:
+                        schema_ids[schema.name] = w.register_schema(
+                            schema.name, schema.encoding, schema.data
+                        )
+                    sid = schema_ids[schema.name]
+                channel_ids[key] = w.register_channel(m.topic, m.encoding, sid)
+            w.add_message(
+                channel_ids[key],
+                log_time=m.log_time_ns,
+                data=m.data,
+                publish_time=m.log_time_ns,
+                sequence=seq,
+            )
+        w.finish()
+    return rec
 
 
 def retarget(topic: str, old_fleet: str, new_fleet: str) -> str:
@@ -260,82 +416,147 @@ def driven_paths(messages: list[RecordedMessage]) -> tuple[np.ndarray, dict[int,
     return np.array(obj).reshape(-1, 3), {k: np.array(v) for k, v in sorted(cars.items())}
 
 
+def recorded_trials(messages: list[RecordedMessage]) -> list[Any]:
+    """The trials of a recording, in order, as :class:`services.trial.TrialRecord` objects
+    (``seed``: the number of ``trial-N`` missions, else the trial's index). A trial starts where
+    the simulator's clock goes back (a reset); each keeps the planned path announced in it."""
+    from services.trial import TrialRecord
+
+    trials: list[TrialRecord] = []
+    last_t = -1.0
+    for m in messages:
+        if m.encoding != "msgpack":
+            continue
+        try:
+            decoded = decode_any(m.data)
+        except DecodeError:
+            continue
+        if isinstance(decoded, ObjectState):
+            if not trials or decoded.t < last_t - 1e-6:
+                trials.append(TrialRecord(seed=len(trials)))
+            last_t = decoded.t
+            rec = trials[-1]
+            if not rec.object_path or rec.object_path[-1][0] < decoded.t:
+                rec.object_path.append((decoded.t, *decoded.pose))
+        elif not trials:
+            continue
+        elif isinstance(decoded, CarState):
+            trials[-1].car_paths.setdefault(decoded.car, []).append(decoded.pose)
+        elif isinstance(decoded, MissionStatus):
+            rec = trials[-1]
+            if len(decoded.planned_path):
+                rec.planned_path = np.asarray(decoded.planned_path)
+            rec.status = decoded
+            head, _, number = decoded.mission.rpartition("-")
+            if head == "trial" and number.isdigit():
+                rec.seed = int(number)
+    # idle republishing before the first mission can open a trial with no mission: drop those
+    # that never moved when there are others
+    moving = [t for t in trials if t.status is not None or _moved(t)]
+    return moving or trials
+
+
+def _moved(rec: Any) -> bool:
+    p = np.array([q[1:3] for q in rec.object_path])
+    return len(p) > 1 and float(np.max(np.hypot(*(p - p[0]).T))) > 1e-3
+
+
 def save_replay_figure(
     path: Path, metadata: dict[str, dict[str, str]], messages: list[RecordedMessage]
 ) -> None:
-    """Driven object and car paths from a recording, over the recorded scenario's arena."""
-    from services.figures import draw_arena, object_polygon, plt
+    """Driven object and car paths of each recorded trial (its own colour), the planned path,
+    over the recorded scenario's arena."""
+    from services.report import draw_figure
 
-    obj, cars = driven_paths(messages)
-    if len(obj) == 0:
+    trials = recorded_trials(messages)
+    if not any(t.object_path for t in trials):
         raise CarpushError("the recording holds no object states to plot")
-    fig, ax = plt.subplots(figsize=(8, 6), dpi=120)
-    toml_text = metadata.get("carpush", {}).get("scenario_toml")
-    if toml_text:
-        import tomllib
-
-        from carpush_common.config import scenario_from_dict
-
-        scenario = scenario_from_dict(tomllib.loads(toml_text))
-        draw_arena(ax, scenario)
-        for pose, colour in (
-            (scenario.object.start, "tab:blue"),
-            (scenario.object.goal, "tab:green"),
-        ):
-            ax.add_patch(plt.Polygon(object_polygon(scenario, pose), color=colour, alpha=0.6))
-    else:
-        ax.set_aspect("equal")
-    ax.plot(obj[:, 0], obj[:, 1], color="tab:red", lw=1.5, label="object")
-    for car, poses in cars.items():
-        ax.plot(poses[:, 0], poses[:, 1], lw=0.8, label=f"car {car}")
-    ax.legend(loc="best", fontsize=8)
-    ax.set_title(f"recorded run: {len(obj)} object states")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    meta = metadata.get("carpush", {})
+    scenario = scenario_of(meta)
+    name = meta.get("scenario") or (scenario.name if scenario is not None else "recorded run")
+    draw_figure(scenario, trials, path, title=f"{name} (recording, fleet {meta.get('fleet', '?')})")
 
 
-def summary(metadata: dict[str, dict[str, str]], messages: list[RecordedMessage]) -> str:
+def summary(rec: Recording) -> str:
     """A readable table of the recording's channels."""
     shown = {
-        name: {k: (v if len(v) <= 60 else v[:57] + "...") for k, v in rec.items()}
-        for name, rec in metadata.items()
+        name: {k: (v if len(v) <= 60 else v[:57] + "...") for k, v in meta.items()}
+        for name, meta in rec.metadata.items()
     }
     lines = [f"metadata: {json.dumps(shown)}"]
-    if messages:
-        span = (messages[-1].log_time_ns - messages[0].log_time_ns) * 1e-9
-        lines.append(f"{len(messages)} messages over {span:.2f} s")
+    messages = rec.messages
+    if rec.truncated:
+        lines.append(
+            "truncated: the file ends early (its writer was killed); read up to its last whole "
+            "chunk. `carpush recover FILE` rewrites it as a complete file"
+        )
+    wire = [m for m in messages if m.encoding == "msgpack"]
+    if wire:
+        span = (wire[-1].log_time_ns - wire[0].log_time_ns) * 1e-9
+        lines.append(f"{len(messages)} messages, wire messages over {span:.2f} s")
     per_topic: dict[tuple[str, str], int] = {}
     for m in messages:
         per_topic[(m.topic, m.encoding)] = per_topic.get((m.topic, m.encoding), 0) + 1
     for (topic, enc), n in sorted(per_topic.items()):
-        lines.append(f"  {n:>7}  {enc:<8} {topic}")
+        schema = rec.schemas.get(topic)
+        lines.append(f"  {n:>7}  {enc:<8} {topic}" + (f"  [{schema.name}]" if schema else ""))
     return "\n".join(lines)
 
 
 def record_main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="carpush record", description="Record a fleet's traffic to MCAP."
+        prog="carpush record",
+        description="Record a fleet's traffic to MCAP (carpush run prints its fleet's name). "
+        "The file is flushed every half second: after a crash, `carpush recover` completes it.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("--out", type=Path, required=True, help="MCAP file to write")
     parser.add_argument(
         "--duration", type=float, default=0.0, help="stop after S seconds (0: Ctrl-C)"
     )
     parser.add_argument(
-        "--json", action="store_true", help="add decoded JSON channels (for Foxglove)"
+        "--scenario",
+        type=Path,
+        default=None,
+        help="the fleet's scenario TOML: adds the arena, obstacles and contacts to the scene",
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="also add schemaless <key>#json twins of every channel"
+    )
+    parser.add_argument(
+        "--wire-only", action="store_true", help="no decoded (Foxglove) channels, wire bytes only"
     )
     transport.add_transport_args(parser)
     args = parser.parse_args(argv)
     transport.setup_logging("record")
     stop = transport.StopFlag().install()
+    meta: dict[str, str] = {}
     try:
         cfg = transport.config_from_args(args)
+        if args.scenario is not None:
+            from carpush_common.config import load_scenario
+
+            scenario = load_scenario(args.scenario)
+            meta = {"scenario": scenario.name, "scenario_toml": args.scenario.read_text()}
     except CarpushError as err:
         print(f"carpush record: {err}", file=sys.stderr)
         return 2
+    try:
+        out = args.out.open("wb")
+        out.close()
+    except OSError as err:
+        print(f"carpush record: cannot write {args.out}: {err.strerror}", file=sys.stderr)
+        return 2
     with (
         zenoh.open(cfg) as session,
-        record_fleet(session, args.fleet, args.out, decoded_json=args.json) as rec,
+        record_fleet(
+            session,
+            args.fleet,
+            args.out,
+            meta,
+            decoded_json=args.json,
+            foxglove=not args.wire_only,
+        ) as rec,
     ):
         log.info("recording fleet %s to %s", args.fleet, args.out)
         stop.event.wait(args.duration if args.duration > 0 else None)
@@ -345,7 +566,11 @@ def record_main(argv: list[str] | None = None) -> int:
 
 def replay_main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="carpush replay", description="Replay an MCAP recording over zenoh."
+        prog="carpush replay",
+        description="Replay an MCAP recording over zenoh, or look at it: --info, --plot, "
+        "--video, --viewer (these rebuild the scene from the recorded states, no simulation). "
+        "Files cut short by a crash are read up to their last whole chunk.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument(
         "recording", type=Path, help="MCAP file written by carpush record or carpush run"
@@ -357,24 +582,42 @@ def replay_main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--plot", type=Path, default=None, help="draw the driven paths to this PNG and exit"
     )
+    parser.add_argument(
+        "--video",
+        type=Path,
+        default=None,
+        metavar="OUT.mp4",
+        help="render the recorded states in MuJoCo to a video (.mp4, .gif or a folder) and exit",
+    )
+    parser.add_argument(
+        "--viewer", action="store_true", help="play the recorded states in MuJoCo's viewer"
+    )
+    parser.add_argument("--trial", type=int, default=None, help="--video/--viewer: only trial K")
     parser.add_argument("--to-fleet", default=None, help="republish under this fleet name instead")
     transport.add_transport_args(parser)
     args = parser.parse_args(argv)
     try:
-        metadata, messages = read_recording(args.recording)
+        rec = load_recording(args.recording)
     except CarpushError as err:
         print(f"carpush replay: {err}", file=sys.stderr)
         return 1
-    if args.info or args.plot:
+    metadata, messages = rec.metadata, rec.messages
+    if args.info or args.plot or args.video or args.viewer:
         if args.info:
-            print(summary(metadata, messages))
-        if args.plot:
-            try:
+            print(summary(rec))
+        try:
+            if args.plot:
                 save_replay_figure(args.plot, metadata, messages)
-            except CarpushError as err:
-                print(f"carpush replay: {err}", file=sys.stderr)
-                return 1
-            print(f"wrote {args.plot}")
+                print(f"wrote {args.plot}")
+            if args.video or args.viewer:
+                from services.replay_view import play
+
+                wrote = play(rec, video=args.video, viewer=args.viewer, trial=args.trial)
+                if wrote is not None:
+                    print(f"wrote {wrote}")
+        except CarpushError as err:
+            print(f"carpush replay: {err}", file=sys.stderr)
+            return 1
         return 0
     try:
         old_fleet = keys.check_fleet(metadata.get("carpush", {}).get("fleet", args.fleet))
@@ -388,4 +631,29 @@ def replay_main(argv: list[str] | None = None) -> int:
     with zenoh.open(cfg) as session:
         sent = replay(session, messages, old_fleet, new_fleet, args.rate, stop.event)
     log.info("replayed %d messages from %s on fleet %s", sent, args.recording, new_fleet)
+    return 0
+
+
+def recover_main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="carpush recover",
+        description="Rewrite a recording cut short by a crash (no summary, no footer) as a "
+        "complete MCAP file, keeping everything up to its last whole chunk.",
+    )
+    parser.add_argument("recording", type=Path, help="the damaged MCAP file")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="where to write (default: FILE.recovered.mcap)"
+    )
+    args = parser.parse_args(argv)
+    dst = args.out or args.recording.with_suffix(".recovered.mcap")
+    try:
+        rec = recover(args.recording, dst)
+    except CarpushError as err:
+        print(f"carpush recover: {err}", file=sys.stderr)
+        return 1
+    except OSError as err:
+        print(f"carpush recover: cannot write {dst}: {err.strerror}", file=sys.stderr)
+        return 1
+    state = "was cut short" if rec.truncated else "was complete"
+    print(f"carpush recover: {args.recording} {state}; wrote {len(rec.messages)} messages to {dst}")
     return 0

@@ -18,7 +18,8 @@ from carpush_common.geometry import relative, wrap_angle
 if TYPE_CHECKING:
     from services.trial import TrialRecord
 
-CAR_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
+# car colours: none of them the start (blue) or goal (green) outline
+CAR_COLOURS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
 
 
 def path_length(poses: np.ndarray | Sequence[Sequence[float]]) -> float:
@@ -128,45 +129,90 @@ def path_arrays(rec: TrialRecord) -> dict[str, np.ndarray]:
     return arrays
 
 
-def draw_figure(scenario: Scenario, records: list[TrialRecord], path: Path) -> None:
-    from matplotlib.patches import Polygon
+def draw_figure(
+    scenario: Scenario | None, records: list[TrialRecord], path: Path, title: str | None = None
+) -> None:
+    """The planned object path and, per trial, the driven object path (one colour per trial),
+    its final outline and the cars' rear-axle paths, over the arena; the view is cropped to
+    what was driven. The box gives each trial's final error."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, Polygon
 
-    from services.figures import draw_arena, object_polygon, plt
+    from services.figures import GOAL_COLOR, START_COLOR, draw_arena, object_polygon, plt
 
+    cmap = plt.get_cmap("autumn" if len(records) > 1 else "Reds_r")
+    trial_colour = [cmap(0.75 * k / max(1, len(records) - 1)) for k in range(len(records))]
+    points: list[np.ndarray] = []
     fig, ax = plt.subplots(figsize=(8, 6))
-    draw_arena(ax, scenario)
-    for pose, colour in ((scenario.object.start, "tab:blue"), (scenario.object.goal, "tab:green")):
-        poly = object_polygon(scenario, pose)
-        ax.add_patch(Polygon(poly, fill=False, edgecolor=colour, lw=2))
-    planned_done = False
+    handles: list[Any] = []
+    if scenario is not None:
+        draw_arena(ax, scenario)
+        handles.append(Patch(fill=False, edgecolor="black", label="arena"))
+        if scenario.obstacles:
+            handles.append(Patch(color="0.55", label="obstacle"))
+        for pose, outline, label in (
+            (scenario.object.start, START_COLOR, "start"),
+            (scenario.object.goal, GOAL_COLOR, "goal"),
+        ):
+            poly = object_polygon(scenario, pose)
+            points.append(poly)
+            ax.add_patch(Polygon(poly, fill=False, edgecolor=outline, lw=2, ls="--"))
+            handles.append(Patch(fill=False, edgecolor=outline, lw=2, ls="--", label=label))
+    else:
+        ax.set_aspect("equal")
+    planned = next((r.planned_path for r in records if len(r.planned_path)), None)
+    if planned is not None:
+        ax.plot(planned[:, 0], planned[:, 1], "k--", lw=1.5, zorder=4)
+        points.append(np.asarray(planned)[:, :2])
+        handles.append(Line2D([], [], color="k", ls="--", lw=1.5, label="planned object path"))
+    lines: list[str] = []
     for k, rec in enumerate(records):
-        alpha = 1.0 if k == 0 else 0.35
-        if len(rec.planned_path) and not planned_done:
-            pp = rec.planned_path
-            ax.plot(pp[:, 0], pp[:, 1], "k--", lw=1.5, label="planned object path")
-            planned_done = True
-        if rec.object_path:
-            op = np.array(rec.object_path)
-            ax.plot(
-                op[:, 1],
-                op[:, 2],
-                color="tab:red",
-                lw=1.2,
-                alpha=alpha,
-                label="driven object path" if k == 0 else None,
-            )
+        colour = trial_colour[k]
         for car, cp in sorted(rec.car_paths.items()):
             c = np.array(cp)
-            ax.plot(
-                c[:, 0],
-                c[:, 1],
-                lw=0.8,
-                alpha=0.6 * alpha,
-                color=CAR_COLOURS[car % len(CAR_COLOURS)],
-                label=f"car {car}" if k == 0 else None,
-            )
-    ax.set_title(f"{scenario.name}: planned and driven paths ({len(records)} trials)")
-    ax.legend(loc="best", fontsize=8)
+            ax.plot(c[:, 0], c[:, 1], lw=0.7, alpha=0.5, color=CAR_COLOURS[car % len(CAR_COLOURS)])
+            points.append(c[:, :2])
+        if not rec.object_path:
+            continue
+        op = np.array(rec.object_path)
+        ax.plot(op[:, 1], op[:, 2], color=colour, lw=1.3, zorder=5)
+        points.append(op[:, 1:3])
+        final = tuple(op[-1, 1:4])
+        if scenario is not None:
+            ax.add_patch(Polygon(object_polygon(scenario, final), fill=False, ec=colour, lw=1))
+            gx, gy, _ = scenario.object.goal
+            lines.append(f"seed {rec.seed}: {math.hypot(final[0] - gx, final[1] - gy):.3f} m")
+    if records:
+        label = "driven object path, final outline"
+        if len(records) > 1:
+            label += f" ({len(records)} trials, one colour each)"
+        handles.append(Line2D([], [], color=trial_colour[0], lw=1.3, label=label))
+    cars = sorted({c for r in records for c in r.car_paths})
+    for car in cars:
+        handles.append(
+            Line2D([], [], color=CAR_COLOURS[car % len(CAR_COLOURS)], lw=0.9, label=f"car {car}")
+        )
+    if lines:
+        shown = lines if len(lines) <= 6 else [*lines[:5], f"... ({len(lines)} trials)"]
+        ax.text(
+            0.01,
+            0.99,
+            "final error\n" + "\n".join(shown),
+            transform=ax.transAxes,
+            va="top",
+            fontsize=7,
+            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"},
+        )
+    if points:
+        allp = np.vstack(points)
+        lo, hi = allp.min(axis=0) - 0.4, allp.max(axis=0) + 0.4
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        span = hi - lo
+        fig.set_size_inches(8, float(np.clip(8 * span[1] / span[0], 3.5, 10)) + 0.8)
+    name = scenario.name if scenario is not None else "run"
+    ax.set_title(title or f"{name}: planned and driven paths ({len(records)} trials)")
+    ax.legend(handles=handles, loc="lower right", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -10,9 +10,11 @@ numbered PNG frames into a folder.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -25,6 +27,67 @@ from carpush_common.errors import SimulationError
 from carpush_common.sim.world import Simulator
 
 _FOVY_DEG = 45.0  # MuJoCo's default free-camera field of view
+
+
+@dataclass(frozen=True)
+class Overlay:
+    """Markers drawn into a rendered scene (no physics): the goal outline of the object
+    (``goal`` world pose x, y, theta, ``goal_size`` its x and y extent, m) and a path
+    (``path`` ``(K, 2)`` world points, m) drawn as thin segments."""
+
+    goal: tuple[float, float, float] | None = None
+    goal_size: tuple[float, float] = (0.1, 0.8)
+    path: NDArray[np.float64] | None = None
+    goal_rgba: tuple[float, float, float, float] = (0.2, 0.8, 0.2, 0.45)
+    path_rgba: tuple[float, float, float, float] = (0.05, 0.05, 0.05, 1.0)
+
+    def add_to(self, scene: mujoco.MjvScene) -> None:
+        """Append the markers to ``scene`` (as many as it has room for)."""
+
+        def new_geom() -> Any:
+            if scene.ngeom >= scene.maxgeom:
+                return None
+            g = scene.geoms[scene.ngeom]
+            scene.ngeom += 1
+            return g
+
+        if self.goal is not None:
+            g = new_geom()
+            if g is not None:
+                x, y, th = self.goal
+                c, s = math.cos(th), math.sin(th)
+                mat = np.array([c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0])
+                mujoco.mjv_initGeom(
+                    g,
+                    mujoco.mjtGeom.mjGEOM_BOX,
+                    np.array([self.goal_size[0] / 2, self.goal_size[1] / 2, 0.003]),
+                    np.array([x, y, 0.004]),
+                    mat,
+                    np.array(self.goal_rgba, dtype=np.float32),
+                )
+        if self.path is not None and len(self.path) >= 2:
+            pts = np.asarray(self.path, dtype=float)
+            step = max(1, len(pts) // 200)
+            pts = np.vstack([pts[::step], pts[-1:]])
+            for a, b in itertools.pairwise(pts):
+                g = new_geom()
+                if g is None:
+                    break
+                mujoco.mjv_initGeom(
+                    g,
+                    mujoco.mjtGeom.mjGEOM_CAPSULE,
+                    np.zeros(3),
+                    np.zeros(3),
+                    np.eye(3).ravel(),
+                    np.array(self.path_rgba, dtype=np.float32),
+                )
+                mujoco.mjv_connector(
+                    g,
+                    mujoco.mjtGeom.mjGEOM_CAPSULE,
+                    0.008,
+                    np.array([a[0], a[1], 0.01]),
+                    np.array([b[0], b[1], 0.01]),
+                )
 
 
 class SimRenderer:
@@ -70,8 +133,8 @@ class SimRenderer:
         self._camera.distance = view_size / (2.0 * math.tan(math.radians(_FOVY_DEG) / 2))
         self._closed = False
 
-    def frame(self) -> NDArray[np.uint8]:
-        """The current view, ``(height, width, 3)`` RGB."""
+    def frame(self, overlay: Overlay | None = None) -> NDArray[np.uint8]:
+        """The current view, ``(height, width, 3)`` RGB, with ``overlay``'s markers drawn in."""
         if self._closed:
             raise SimulationError("renderer is closed")
         if self.follow_object:
@@ -80,6 +143,8 @@ class SimRenderer:
             x, y = self.center
         self._camera.lookat[:] = (x, y, 0.0)
         self._renderer.update_scene(self.sim.data, camera=self._camera)
+        if overlay is not None:
+            overlay.add_to(self._renderer.scene)
         return np.asarray(self._renderer.render(), dtype=np.uint8)
 
     def save_png(self, path: str | Path) -> Path:
@@ -242,6 +307,40 @@ def view(sim: Simulator, controller: Callable[[Simulator], ArrayLike] | None = N
         while handle.is_running():
             if controller is not None:
                 sim.step(controller(sim))
+            handle.sync()
+            next_t += period
+            time.sleep(max(0.0, next_t - time.monotonic()))
+
+
+def view_states(
+    sim: Simulator,
+    states: Sequence[tuple[ArrayLike, Sequence[float]]],
+    period: float,
+    overlay: Overlay | None = None,
+) -> None:
+    """Play recorded ``states`` (car poses ``(N, 3)``, object pose) in MuJoCo's interactive
+    viewer, one every ``period`` seconds, until the end or until the window is closed; raises
+    :class:`SimulationError` without a display."""
+    if not display_available():
+        raise SimulationError(
+            "no display: the interactive viewer needs DISPLAY or WAYLAND_DISPLAY; "
+            "use --video for a headless picture"
+        )
+    import time
+
+    import mujoco.viewer
+
+    with mujoco.viewer.launch_passive(sim.model, sim.data) as handle:
+        if overlay is not None:
+            with handle.lock():
+                handle.user_scn.ngeom = 0
+                overlay.add_to(handle.user_scn)
+        next_t = time.monotonic()
+        for cars, obj in states:
+            if not handle.is_running():
+                break
+            with handle.lock():
+                sim.show_state(cars, obj)
             handle.sync()
             next_t += period
             time.sleep(max(0.0, next_t - time.monotonic()))

@@ -227,6 +227,31 @@ class Simulator:
         self._check_state()
         self._t0 = float(d.time)
 
+    def show_state(self, car_poses: ArrayLike, object_pose: Sequence[float]) -> None:
+        """Place the cars (rear-axle world poses ``(N, 3)``) and the object (x, y, theta) at rest,
+        without stepping the physics: to show a recorded state. The next :meth:`step` needs a
+        :meth:`reset` first."""
+        poses = np.array(car_poses, dtype=float).reshape(-1, 3)
+        obj = np.array(object_pose, dtype=float)
+        if poses.shape != (self.n_cars, 3) or obj.shape != (3,):
+            raise SimulationError(
+                f"show_state needs ({self.n_cars}, 3) car poses and one object pose, got "
+                f"{poses.shape} and {obj.shape}"
+            )
+        m, d = self._model, self._data
+        d.qpos[self._obj_qpos : self._obj_qpos + 4] = (obj[0], obj[1], 0.0, obj[2])
+        r = self.car.wheel_radius
+        for i in range(self.n_cars):
+            a = self._car_qpos[i]
+            x, y, th = poses[i]
+            if self._planar:
+                d.qpos[a : a + 3] = (x, y, th)
+            else:
+                d.qpos[a : a + 7] = (x, y, r, *_quat_yaw(th))
+        d.qvel[:] = 0.0
+        self._is_reset = False
+        mujoco.mj_forward(m, d)
+
     # ----------------------------------------------------------------------------------------
     # stepping
 
