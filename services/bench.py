@@ -37,7 +37,7 @@ from typing import Any
 from carpush_common import __version__
 from carpush_common.config import Scenario, scenario_from_dict
 from carpush_common.errors import CarpushError
-from services import report
+from services import report, transport
 from services.executors import FleetSpec, LocalExecutor, RayExecutor, TrialOutcome
 from services.launcher import FleetOptions
 from services.run import (
@@ -46,7 +46,6 @@ from services.run import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_TRIALS_FAILED,
-    HelpFormatter,
     InterruptFlag,
     add_fleet_args,
     fleet_options,
@@ -161,9 +160,8 @@ def _bool(key: str, text: str) -> bool:
 
 def make_cells(opts: BenchOptions) -> list[Cell]:
     """Every case at every grid point, each scenario checked (loaded and planned) up front."""
-    import tomli_w
-
     from carpush_common.pipeline import make_plan
+    from services.config_cmd import dump_toml
 
     keys = [k for k, _ in opts.grid]
     cells = []
@@ -197,7 +195,7 @@ def make_cells(opts: BenchOptions) -> list[Cell]:
             cells.append(
                 Cell(
                     case=scenario.name,
-                    scenario_toml=tomli_w.dumps(data),
+                    scenario_toml=dump_toml(data),
                     scenario=scenario,
                     point=tuple(zip(keys, values, strict=True)),
                     options=options,
@@ -540,9 +538,7 @@ def run_bench(opts: BenchOptions) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="carpush bench", description=__doc__, formatter_class=HelpFormatter
-    )
+    p = transport.cli_parser("carpush bench", __doc__, full=True)
     p.add_argument("--out", type=Path, required=True, help="bench folder (resumed if it exists)")
     p.add_argument(
         "--cases",

@@ -14,7 +14,6 @@ speed (holding position); after an emergency stop it commands zero until release
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import queue
@@ -305,8 +304,8 @@ class CarService:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="carpush car", description=__doc__.split("\n\n")[0])
-    parser.add_argument("scenario", type=Path)
+    parser = transport.cli_parser("carpush car", __doc__)
+    parser.add_argument("scenario", type=Path, help="scenario TOML file")
     parser.add_argument("--id", type=int, required=True, help="car id, 0..N-1")
     parser.add_argument("--samples", type=int, default=None, help="MPPI samples")
     parser.add_argument("--horizon", type=int, default=None, help="MPPI horizon (steps)")
@@ -314,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
         "--hold-after", type=float, default=0.5, help="s after the reference ends: zero speed"
     )
     transport.add_transport_args(parser)
-    parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)
     log = transport.setup_logging(f"car{args.id}", args.verbose)
     stop = transport.StopFlag().install()

@@ -11,6 +11,7 @@ import argparse
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 from carpush_common.clcbs.cbs import solve
 from carpush_common.clcbs.config import (
@@ -35,7 +36,11 @@ EXIT_TIME_LIMIT = 3
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse that raises instead of exiting, so that usage errors get our own status."""
+    """argparse that raises instead of exiting, so that usage errors get our own status; shows
+    every option's default."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(formatter_class=argparse.ArgumentDefaultsHelpFormatter, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise _UsageError(message)
@@ -102,8 +107,8 @@ def clcbs_main(argv: list[str] | None = None) -> int:
 def check_main(argv: list[str] | None = None) -> int:
     """``carpush clcbs-check INSTANCE.yaml SOLUTION.yaml [--car C] [--tolerance M]``"""
     p = _Parser(prog="carpush clcbs-check", description="Validate a CL-CBS solution file.")
-    p.add_argument("instance")
-    p.add_argument("solution")
+    p.add_argument("instance", help="instance YAML (benchmark format)")
+    p.add_argument("solution", help="solution YAML to check")
     p.add_argument("--car", help="car configuration YAML (default: the benchmark preset)")
     p.add_argument("--tolerance", type=float, default=1e-3, help="penetration (m) reported (1e-3)")
     p.add_argument(

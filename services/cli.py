@@ -38,7 +38,18 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "replay": (
         "services.recorder",
         "replay_main",
-        "replay an MCAP recording over Zenoh (or --info)",
+        "replay an MCAP recording over Zenoh, or --info, --plot, --video, --viewer",
+    ),
+    "recover": (
+        "services.recorder",
+        "recover_main",
+        "complete a recording cut short by a crash",
+    ),
+    "view": ("services.foxglove_view", "main", "live Foxglove WebSocket view of a fleet"),
+    "config": (
+        "services.config_cmd",
+        "main",
+        "print a scenario with every default filled in, and every parameter set",
     ),
 }
 

@@ -14,7 +14,6 @@ samples on any subscribed key are logged with their key, counted and dropped.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import logging
 import math
@@ -485,10 +484,8 @@ class CoordinatorService:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="carpush coordinator", description=__doc__.split("\n\n")[0]
-    )
-    parser.add_argument("scenario", type=Path)
+    parser = transport.cli_parser("carpush coordinator", __doc__)
+    parser.add_argument("scenario", type=Path, help="scenario TOML file")
     parser.add_argument(
         "--feedback",
         action="store_true",
@@ -507,7 +504,7 @@ def main(argv: list[str] | None = None) -> int:
         help="real: also require every car's onboard adapter (carpush mushr) to be alive",
     )
     transport.add_transport_args(parser)
-    parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)
     log = transport.setup_logging("coordinator", args.verbose)
     stop = transport.StopFlag().install()

@@ -593,13 +593,15 @@ def _triple(text: str) -> tuple[float, float, float]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="carpush mushr", description=__doc__.split("\n\n")[0])
+    p = transport.cli_parser("carpush mushr", __doc__)
     p.add_argument(
         "scenario", type=Path, nargs="?", default=None, help="scenario TOML (car limits)"
     )
     p.add_argument("--id", type=int, default=None, help="car id, 0..N-1 (the car adapter)")
     p.add_argument("--world", action="store_true", help="run the base station's world bridge")
-    p.add_argument("--backend", choices=BACKENDS, default="ros1")
+    p.add_argument(
+        "--backend", choices=BACKENDS, default="ros1", help="how to reach the car (loopback: none)"
+    )
     g = p.add_argument_group("ROS topics")
     g.add_argument("--pose-topic", default=DEFAULT_POSE_TOPIC, help="geometry_msgs/PoseStamped")
     g.add_argument("--odom-topic", default=DEFAULT_ODOM_TOPIC, help="nav_msgs/Odometry ('' off)")
@@ -608,10 +610,28 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--node-name", default=None, help="ROS node name (default carpush_mushr_ID)")
     d = OnboardParams()
     a = p.add_argument_group("adapter")
-    a.add_argument("--command-timeout", type=float, default=d.command_timeout, metavar="S")
+    a.add_argument(
+        "--command-timeout",
+        type=float,
+        default=d.command_timeout,
+        metavar="S",
+        help="older commands mean zero speed",
+    )
     a.add_argument("--rate", type=float, default=d.output_rate, metavar="HZ", help=">= 20")
-    a.add_argument("--rear-axle-offset", type=float, default=d.rear_axle_offset, metavar="M")
-    a.add_argument("--pose-timeout", type=float, default=d.pose_timeout, metavar="S")
+    a.add_argument(
+        "--rear-axle-offset",
+        type=float,
+        default=d.rear_axle_offset,
+        metavar="M",
+        help="rear axle behind the tracked pose",
+    )
+    a.add_argument(
+        "--pose-timeout",
+        type=float,
+        default=d.pose_timeout,
+        metavar="S",
+        help="older poses stop the car",
+    )
     a.add_argument(
         "--min-speed", type=float, default=None, metavar="MPS", help="0.26 on the current VESC"
     )
@@ -619,14 +639,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--start", type=_triple, default=(0.0, 0.0, 0.0), metavar="X,Y,TH", help="loopback car"
     )
     w = p.add_argument_group("world bridge (--world)")
-    w.add_argument("--period", type=float, default=MppiParams().dt, metavar="S")
+    w.add_argument(
+        "--period", type=float, default=MppiParams().dt, metavar="S", help="clock tick period"
+    )
     w.add_argument("--object-topic", default=DEFAULT_OBJECT_TOPIC, help="PoseStamped of the box")
-    w.add_argument("--object-offset", type=float, default=0.0, metavar="M")
+    w.add_argument(
+        "--object-offset",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="object centre ahead of its tracked pose",
+    )
     w.add_argument(
         "--object-pose", type=_triple, default=None, metavar="X,Y,TH", help="loopback object"
     )
     transport.add_transport_args(p)
-    p.add_argument("--verbose", action="store_true")
+    p.add_argument("--verbose", action="store_true", help="log at debug level")
     return p
 
 

@@ -1,8 +1,11 @@
-"""``carpush plan SCENARIO.toml --out DIR``: plan.json, plan.png and a table of the segments."""
+"""carpush plan SCENARIO.toml --out DIR: plan.json, plan.png and a table of the segments.
+
+Exit status: 0 planned; 2 bad input (a scenario that cannot be loaded or planned, an output
+folder that cannot be written), the same code as carpush run and carpush render; 1 otherwise.
+"""
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from pathlib import Path
@@ -11,6 +14,9 @@ from carpush_common.config import load_scenario
 from carpush_common.errors import CarpushError
 from carpush_common.pipeline import make_plan
 from carpush_common.plan import Plan
+from services import transport
+
+EXIT_BAD_INPUT = 2  # as carpush run and carpush render
 
 
 def format_table(plan: Plan) -> str:
@@ -39,7 +45,7 @@ def format_table(plan: Plan) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="carpush plan", description=__doc__)
+    parser = transport.cli_parser("carpush plan", __doc__, full=True)
     parser.add_argument("scenario", type=Path, help="scenario TOML file")
     parser.add_argument(
         "--out", type=Path, required=True, help="output folder (created if missing)"
@@ -51,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         plan = make_plan(scenario)
     except CarpushError as err:
         print(f"carpush plan: {args.scenario}: {err}", file=sys.stderr)
-        return 1
+        return EXIT_BAD_INPUT
     if not all(math.isfinite(v) for s in plan.segments for v in (*s.twist, s.length)):
         print("carpush plan: internal error: non-finite plan", file=sys.stderr)
         return 1
@@ -60,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         (args.out / "plan.json").write_text(plan.to_json())
     except OSError as err:
         print(f"carpush plan: cannot write to {args.out}: {err.strerror}", file=sys.stderr)
-        return 1
+        return EXIT_BAD_INPUT
     print(format_table(plan))
     if not args.no_figure:
         from services.figures import save_plan_figure

@@ -1,6 +1,6 @@
 """Render a simulated push of one plan segment, every car driven by MPPI controllers in one process.
 
-    python -m services.render_push [--scenario scenarios/case1.toml] [--out push.mp4]
+    carpush render SCENARIO.toml [--out push.mp4]
 
 Plans the scenario (``carpush_common.pipeline.make_plan``), puts the cars on the chosen segment's
 contacts, and drives each car with its own :class:`~carpush_common.control.CarController`
@@ -8,7 +8,8 @@ contacts, and drives each car with its own :class:`~carpush_common.control.CarCo
 for the segment's duration plus ``--settle`` seconds, rendering the MuJoCo world offscreen.
 Prints the final object error against the planned object pose (the segment's end pose once the
 segment is over). Exit status 0 on a finished run, 1 when that error exceeds ``--tolerance``
-metres, 2 on bad input.
+metres, 2 on bad input (as carpush plan and carpush run: a scenario that cannot be loaded or
+planned, an output that cannot be written).
 """
 
 from __future__ import annotations
@@ -23,12 +24,29 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+def _unwritable(out: Path) -> str | None:
+    """Why a video cannot be written to ``out`` (a file, or a folder of frames), or None; checked
+    before simulating, not after."""
+    folder = out if out.suffix == "" else out.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".carpush-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        return e.strerror or str(e)
+    return None
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="carpush render",
         description="Render an MPPI push of one plan segment to a video.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--scenario", default="scenarios/case1.toml", help="scenario TOML file")
+    p.add_argument("scenario", nargs="?", default=None, help="scenario TOML file")
+    # the older spelling; the positional is the same as in carpush plan and carpush run
+    p.add_argument("--scenario", dest="scenario_flag", default=None, help=argparse.SUPPRESS)
     p.add_argument("--segment", type=int, default=0, help="plan segment index (default 0)")
     p.add_argument(
         "--out", default="push.mp4", help="video: .mp4, .gif, or a folder for PNG frames"
@@ -39,8 +57,8 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="drive the push live in MuJoCo's interactive viewer (needs a display)",
     )
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--width", type=int, default=640, help="video width (pixels)")
+    p.add_argument("--height", type=int, default=480, help="video height (pixels)")
     p.add_argument("--view", type=float, default=3.0, help="m of floor shown, image height")
     p.add_argument("--settle", type=float, default=0.5, help="s simulated after the segment ends")
     p.add_argument(
@@ -55,7 +73,16 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    args.scenario = args.scenario or args.scenario_flag
+    if args.scenario is None:
+        parser.error("the scenario is required (e.g. carpush render scenarios/case1.toml)")
+    if not args.no_video and not args.viewer:
+        err = _unwritable(Path(args.out))
+        if err is not None:
+            print(f"carpush render: cannot write {args.out}: {err}", file=sys.stderr)
+            return 2
 
     import dataclasses
 

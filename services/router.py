@@ -2,12 +2,11 @@
 
 Services on other machines then run with ``--mode client --connect tcp/ROUTER_HOST:7447``.
 Listens on tcp/127.0.0.1:7447 unless told otherwise (``--listen tcp/0.0.0.0:7447`` to accept
-other machines; secure it with a json5 file, see ../shared/reference/runtime.md).
+other machines; secure it with a json5 file, see docs/real-cars.md and deploy/zenoh/).
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import zenoh
@@ -16,9 +15,9 @@ from services import transport
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="carpush router", description=__doc__)
+    parser = transport.cli_parser("carpush router", __doc__, full=True)
     transport.add_transport_args(parser)
-    parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)
     log = transport.setup_logging("router", args.verbose)
     stop = transport.StopFlag().install()

@@ -24,7 +24,7 @@ from typing import Any
 
 from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
-from services import report
+from services import report, transport
 from services.executors import FleetSpec, LocalExecutor, TrialOutcome
 from services.launcher import FleetOptions, TrialNoiseSpec
 
@@ -55,11 +55,7 @@ class RunOptions:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="carpush run",
-        description=__doc__,
-        formatter_class=HelpFormatter,
-    )
+    p = transport.cli_parser("carpush run", __doc__, full=True)
     p.add_argument("scenario", type=Path, help="scenario TOML file (e.g. scenarios/case1.toml)")
     p.add_argument("--out", type=Path, required=True, help="output folder (created if missing)")
     p.add_argument("--trials", type=int, default=1, help="number of trials")
@@ -83,10 +79,6 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return p
-
-
-class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    """Keeps the description's line breaks and shows every option's default."""
 
 
 def add_fleet_args(p: argparse.ArgumentParser) -> None:

@@ -58,10 +58,34 @@ def _triple(text: str) -> tuple[float, float, float]:
 
 def add_noise_args(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("trial noise (drawn from the reset seed)")
-    g.add_argument("--noise-object", type=_triple, default=(0.0, 0.0, 0.0), metavar="DX,DY,DTH")
-    g.add_argument("--noise-car", type=_triple, default=(0.0, 0.0, 0.0), metavar="DX,DY,DTH")
-    g.add_argument("--noise-mu-ground", type=float, default=0.0, metavar="REL")
-    g.add_argument("--noise-mu-contact", type=float, default=0.0, metavar="REL")
+    g.add_argument(
+        "--noise-object",
+        type=_triple,
+        default=(0.0, 0.0, 0.0),
+        metavar="DX,DY,DTH",
+        help="std of the object's start pose (m, m, rad)",
+    )
+    g.add_argument(
+        "--noise-car",
+        type=_triple,
+        default=(0.0, 0.0, 0.0),
+        metavar="DX,DY,DTH",
+        help="std of each car's start pose (m, m, rad)",
+    )
+    g.add_argument(
+        "--noise-mu-ground",
+        type=float,
+        default=0.0,
+        metavar="REL",
+        help="object-floor friction varies by up to this fraction",
+    )
+    g.add_argument(
+        "--noise-mu-contact",
+        type=float,
+        default=0.0,
+        metavar="REL",
+        help="bumper-object friction varies by up to this fraction",
+    )
 
 
 def noise_from_args(args: argparse.Namespace) -> TrialNoise:
@@ -493,8 +517,8 @@ class SimService:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="carpush sim", description=__doc__.split("\n\n")[0])
-    parser.add_argument("scenario", type=Path)
+    parser = transport.cli_parser("carpush sim", __doc__)
+    parser.add_argument("scenario", type=Path, help="scenario TOML file")
     parser.add_argument("--realtime", action="store_true", help="fixed-rate real-time mode")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first reset")
     parser.add_argument(
@@ -510,7 +534,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_noise_args(parser)
     transport.add_transport_args(parser)
-    parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)
     log = transport.setup_logging("sim", args.verbose)
     stop = transport.StopFlag().install()

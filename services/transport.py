@@ -19,6 +19,7 @@ import contextlib
 import json
 import logging
 import os
+import re
 import signal
 import socket
 import threading
@@ -66,6 +67,27 @@ def add_transport_args(parser: argparse.ArgumentParser) -> None:
         help="endpoint to listen on (repeatable; default tcp/127.0.0.1:0 in peer mode)",
     )
     g.add_argument("--zenoh-config", type=Path, default=None, help="json5 file of zenoh settings")
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Keeps a description's line breaks and shows every option's default."""
+
+
+def plain_text(doc: str) -> str:
+    """A docstring made fit for ``--help``: reStructuredText roles and literals as plain text."""
+    text = re.sub(r":[a-z]+:`~?([^`]+)`", lambda m: m.group(1).rsplit(".", 1)[-1], doc)
+    return text.replace("``", "")
+
+
+def cli_parser(prog: str, doc: str | None, full: bool = False) -> argparse.ArgumentParser:
+    """The parser of a ``carpush`` subcommand: its docstring's first paragraph (all of it with
+    ``full``) as plain text, and every default shown."""
+    text = (doc or "").strip()
+    return argparse.ArgumentParser(
+        prog=prog,
+        description=plain_text(text if full else text.split("\n\n")[0]),
+        formatter_class=HelpFormatter,
+    )
 
 
 def build_config(

@@ -48,7 +48,7 @@ def test_plan_command_reports_bad_scenario(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\n[robots]\ncount = 0\n')
     proc = run_cli("plan", str(bad), "--out", str(tmp_path / "out"))
-    assert proc.returncode == 1
+    assert proc.returncode == 2  # bad input, as for carpush run and carpush render
     assert "robots.count" in proc.stderr
     assert not (tmp_path / "out" / "plan.json").exists()
 
@@ -57,7 +57,7 @@ def test_plan_command_reports_an_unwritable_output(tmp_path: Path) -> None:
     taken = tmp_path / "taken"
     taken.write_text("a file, not a folder")
     proc = run_cli("plan", str(ROOT / "scenarios" / "case1.toml"), "--out", str(taken))
-    assert proc.returncode == 1
+    assert proc.returncode == 2
     assert "cannot write" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
 
 

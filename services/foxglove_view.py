@@ -1,0 +1,164 @@
+"""``carpush view --fleet NAME``: a live Foxglove WebSocket view of a running fleet.
+
+Subscribes to the fleet's data keys and serves the same decoded channels a recording carries
+(``services.foxglove_channels``: JSON per message, ``/scene``, ``/tf``) on a Foxglove WebSocket
+server (foxglove-sdk). Open Foxglove, "Open connection", ``ws://127.0.0.1:8765``, and load the
+layout ``deploy/foxglove/carpush-layout.json``. ``carpush run --foxglove [PORT]`` starts the same
+view for its fleet. Decoding runs on one worker thread fed by a bounded queue (a flood is
+dropped and counted, never queued without bound).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import queue
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from carpush_common import keys
+from carpush_common.config import Scenario, load_scenario
+from carpush_common.errors import CarpushError, DecodeError
+from services import transport
+from services.foxglove_channels import FoxgloveConverter
+
+log = logging.getLogger("carpush.view")
+QUEUE_SIZE = 4096  # samples waiting to be decoded, at most
+
+
+class FoxgloveView:
+    """A Foxglove WebSocket server showing fleet ``fleet``; feed it wire samples with
+    :meth:`put` (any thread). ``port`` 0 picks a free port (see :attr:`port`)."""
+
+    def __init__(self, fleet: str, scenario: Scenario | None, port: int, host: str = "127.0.0.1"):
+        import foxglove
+
+        self._foxglove = foxglove
+        self.context = foxglove.Context()
+        self.server = foxglove.start_server(
+            name=f"carpush fleet {fleet}", host=host, port=port, context=self.context
+        )
+        self.port: int = self.server.port
+        self.converter = FoxgloveConverter(fleet, scenario, time.time_ns())
+        self._channels: dict[str, Any] = {}
+        self._queue: queue.Queue[tuple[str, bytes] | None] = queue.Queue(QUEUE_SIZE)
+        self.counts = {"sent": 0, "undecodable": 0, "dropped": 0}
+        self._thread = threading.Thread(target=self._run, name="foxglove-view", daemon=True)
+        self._thread.start()
+        self._closed = False
+
+    def put(self, key: str, data: bytes) -> None:
+        try:
+            self._queue.put_nowait((key, data))
+        except queue.Full:
+            self.counts["dropped"] += 1
+
+    def _channel(self, topic: str, schema: Any, encoding: str) -> Any:
+        ch = self._channels.get(topic)
+        if ch is None:
+            fg = self._foxglove
+            ch = fg.Channel(
+                topic,
+                schema=fg.Schema(name=schema.name, encoding=schema.encoding, data=schema.data),
+                message_encoding=encoding,
+                context=self.context,
+            )
+            self._channels[topic] = ch
+        return ch
+
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            key, data = item
+            try:
+                decoded = self.converter.convert(key, data)
+            except DecodeError:
+                self.counts["undecodable"] += 1
+                continue
+            for d in decoded:
+                self._channel(d.topic, d.schema, d.encoding).log(d.data, log_time=d.log_time_ns)
+                self.counts["sent"] += 1
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._queue.put(None)
+        self._thread.join(5)
+        self.server.stop()
+
+    def __enter__(self) -> FoxgloveView:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@contextlib.contextmanager
+def serve_fleet(
+    session: zenoh.Session, fleet: str, port: int, scenario: Scenario | None = None
+) -> Iterator[FoxgloveView]:
+    """Serve fleet ``fleet`` (seen from ``session``) on a Foxglove WebSocket at ``port``."""
+    try:
+        view = FoxgloveView(fleet, scenario, port)
+    except Exception as err:  # the SDK raises its own error type when the port is taken
+        raise CarpushError(f"cannot serve Foxglove on port {port}: {err}") from None
+    with view:
+        sub = session.declare_subscriber(
+            keys.fleet_all(fleet),
+            lambda s: view.put(str(s.key_expr), transport.payload_bytes(s)),
+        )
+        try:
+            yield view
+        finally:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="carpush view",
+        description="Serve a live Foxglove WebSocket view of a running fleet (carpush run "
+        "prints its fleet's name and endpoint). Open ws://127.0.0.1:PORT in Foxglove.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--port", type=int, default=8765, help="WebSocket port (0: any free)")
+    parser.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        help="the fleet's scenario TOML: adds the arena, obstacles and contacts to the scene",
+    )
+    parser.add_argument(
+        "--duration", type=float, default=0.0, help="stop after S seconds (0: Ctrl-C)"
+    )
+    transport.add_transport_args(parser)
+    args = parser.parse_args(argv)
+    transport.setup_logging("view")
+    stop = transport.StopFlag().install()
+    try:
+        cfg = transport.config_from_args(args)
+        scenario = load_scenario(args.scenario) if args.scenario is not None else None
+    except CarpushError as err:
+        print(f"carpush view: {err}", file=sys.stderr)
+        return 2
+    with zenoh.open(cfg) as session:
+        try:
+            with serve_fleet(session, args.fleet, args.port, scenario) as view:
+                print(f"serving fleet {args.fleet} on ws://127.0.0.1:{view.port}", flush=True)
+                stop.event.wait(args.duration if args.duration > 0 else None)
+                log.info("sent %d messages", view.counts["sent"])
+        except CarpushError as err:
+            print(f"carpush view: {err}", file=sys.stderr)
+            return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
