@@ -92,7 +92,7 @@ def test_start_at_the_goal_is_a_clear_planning_error(tmp_path: Path) -> None:
     toml = tmp_path / "at_goal.toml"
     toml.write_text('name = "g"\n[object]\nstart = [1.0, 0.0, 0.0]\ngoal = [1.0, 0.0, 0.0]\n')
     proc = run_cli("plan", str(toml), "--out", str(tmp_path / "out"))
-    assert proc.returncode == 1 and "at_goal" in proc.stderr, proc.stderr
+    assert proc.returncode == 2 and "at_goal" in proc.stderr, proc.stderr
     assert not (tmp_path / "out" / "plan.json").exists()
 
 
