@@ -80,7 +80,13 @@ class McapRecorder:
         self._schemas: dict[str, int] = {}
         self._queue: queue.SimpleQueue[tuple[str, str, bytes, int] | None] = queue.SimpleQueue()
         self._sequence = 0
-        self.counts = {"messages": 0, "undecodable": 0, "write_errors": 0, "flush_errors": 0}
+        self.counts = {
+            "messages": 0,
+            "undecodable": 0,
+            "write_errors": 0,
+            "flushes": 0,
+            "flush_errors": 0,
+        }
         self.failed: str | None = None  # the last write error, if any
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
         self._closed = False
@@ -130,6 +136,7 @@ class McapRecorder:
         self._next_flush = time.monotonic() + FLUSH_EVERY_S
         try:
             self._writer.flush()
+            self.counts["flushes"] += 1
         except OSError as err:
             self.counts["flush_errors"] += 1
             self.failed = str(err)

@@ -1,0 +1,169 @@
+"""carpush bench: grid cells, the table, resuming (units here; the fleet runs are slow-marked)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from carpush_common.errors import CarpushError
+from services import bench
+from services.launcher import FleetOptions
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _opts(tmp_path: Path, **kw: object) -> bench.BenchOptions:
+    base: dict[str, object] = {"cases": (bench.case_path("1"),), "out": tmp_path, "trials": 2}
+    base.update(kw)
+    return bench.BenchOptions(**base)  # type: ignore[arg-type]
+
+
+def test_a_grid_makes_one_cell_per_combination_with_the_scenario_changed(tmp_path: Path) -> None:
+    grid = bench.parse_grid(["object.mass=1.0,2.0", "feedback=false,true"])
+    cells = bench.make_cells(
+        _opts(tmp_path, cases=(bench.case_path("1"), bench.case_path("2")), grid=grid)
+    )
+    assert len(cells) == 8
+    assert len({c.id for c in cells}) == 8
+    masses = {(c.case, c.scenario.object.mass, c.options.feedback) for c in cells}
+    assert ("case2", 2.0, True) in masses and ("case1", 1.0, False) in masses
+    # the cell's scenario text is what its fleet loads
+    heavy = next(c for c in cells if c.scenario.object.mass == 2.0)
+    assert "mass = 2.0" in heavy.scenario_toml
+
+
+@pytest.mark.parametrize(
+    ("item", "message"),
+    [("object.mass", "KEY=V1,V2"), ("mass=1,2", "section.field"), ("object.mass=", "KEY=V1")],
+)
+def test_a_malformed_grid_is_refused(item: str, message: str) -> None:
+    with pytest.raises(CarpushError, match=message):
+        bench.parse_grid([item])
+
+
+def test_a_grid_value_the_scenario_rejects_names_the_cell(tmp_path: Path) -> None:
+    with pytest.raises(CarpushError, match=r"object.mass=-1.*object.mass"):
+        bench.make_cells(_opts(tmp_path, grid=bench.parse_grid(["object.mass=-1"])))
+
+
+def test_resuming_with_other_settings_is_refused(tmp_path: Path) -> None:
+    first = bench.settings(_opts(tmp_path))
+    (tmp_path / "settings.json").write_text(json.dumps(first))
+    bench.check_settings(tmp_path, bench.settings(_opts(tmp_path, trials=10)))  # more trials: ok
+    other = bench.settings(_opts(tmp_path, fleet=FleetOptions(feedback=True)))
+    with pytest.raises(CarpushError, match="feedback"):
+        bench.check_settings(tmp_path, other)
+
+
+def _trial(seed: int, err: float, lat: float, ok: bool = True) -> dict[str, object]:
+    return {
+        "seed": seed,
+        "success": ok,
+        "reason": "" if ok else "goal_missed",
+        "final_error_m": err,
+        "lateral_error_m": lat,
+        "heading_error_rad": 0.0,
+        "path_length_m": 4.0,
+        "planned_path_length_m": 4.0,
+        "wall_time_s": 1.0,
+    }
+
+
+def test_table_has_table_i_columns_and_the_papers_figures(tmp_path: Path) -> None:
+    cells = bench.make_cells(_opts(tmp_path))
+    trials = {cells[0].id: [_trial(0, 0.01, -0.01), _trial(1, 0.03, 0.02, ok=False)]}
+    rows = bench.table_rows(cells, trials)
+    bench.write_tables(tmp_path, rows, bench.settings(_opts(tmp_path)), wall=12.0)
+    md = (tmp_path / "table.md").read_text()
+    assert "| case | trials | success | mean error (m) | std error (m)" in md
+    assert "| case1 | 2 | 0.50 | 0.0200 | 0.0100 |" in md  # std error of the mean of 0.01, 0.03
+    assert "0.004" in md and "0.0016" in md  # the paper's case 1 beside ours
+    assert "## Settings" in md and '"noise"' not in md.split("## Settings")[0]
+    (row,) = list(csv.DictReader((tmp_path / "table.csv").open()))
+    assert row["case"] == "case1" and float(row["mean_error_m"]) == pytest.approx(0.02)
+    assert float(row["paper_path_length_m"]) == pytest.approx(4.0)
+
+
+def test_damaged_trial_files_count_as_not_run(tmp_path: Path) -> None:
+    (cell,) = bench.make_cells(_opts(tmp_path))
+    folder = bench.cell_dir(tmp_path, cell) / "trials"
+    folder.mkdir(parents=True)
+    (folder / "seed-0.json").write_text(json.dumps(_trial(0, 0.01, 0.0)))
+    (folder / "seed-1.json").write_text('{"seed": 1, "succ')  # cut short
+    assert sorted(bench.load_done(tmp_path, cell)) == [0]
+
+
+def _bench(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", "bench", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+
+
+@pytest.mark.slow
+def test_bench_runs_a_grid_and_resumes_without_rerunning(tmp_path: Path) -> None:
+    out = tmp_path / "bench"
+    common = [
+        "--cases",
+        "1",
+        "--grid",
+        "object.mass=1.5,2.0",
+        "--out",
+        str(out),
+        "--samples",
+        "128",
+    ]
+    first = _bench(*common, "--trials", "1")
+    assert first.returncode in (0, 3), first.stdout + first.stderr
+    assert "2/2 trials" in first.stdout
+    log_lines = (out / "bench.log").read_text().splitlines()
+    assert len(log_lines) == 2
+    second = _bench(*common, "--trials", "2")
+    assert second.returncode in (0, 3), second.stdout + second.stderr
+    assert "resuming" in second.stdout and "2 of 4 trials already there" in second.stdout
+    lines = (out / "bench.log").read_text().splitlines()
+    assert len(lines) == 4 and all("seed 1:" in line for line in lines[2:])  # only the new seed
+    rows = list(csv.DictReader((out / "table.csv").open()))
+    assert [(r["object.mass"], r["trials"]) for r in rows] == [("1.5", "2"), ("2.0", "2")]
+    for name in ("table.md", "paths.png", "errors.png", "settings.json"):
+        assert (out / name).stat().st_size > 0
+    # a third call with other settings is refused, and changes nothing
+    third = _bench(*common, "--trials", "2", "--feedback")
+    assert third.returncode == 2 and "feedback" in third.stderr
+
+
+@pytest.mark.slow
+def test_bench_on_a_local_ray_instance(tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    out = tmp_path / "ray"
+    proc = _bench(
+        "--cases",
+        "1",
+        "--trials",
+        "2",
+        "--jobs",
+        "2",
+        "--executor",
+        "ray",
+        "--samples",
+        "128",
+        "--out",
+        str(out),
+    )
+    assert proc.returncode in (0, 3), proc.stdout + proc.stderr
+    trials = sorted((out / "cells" / "case1" / "trials").glob("seed-*.json"))
+    assert [p.name for p in trials] == ["seed-0.json", "seed-1.json"]
+    results = [json.loads(p.read_text()) for p in trials]
+    assert all(r["final_error_m"] < 0.2 for r in results)
+    # two fleets, one per Ray actor: each left its own logs
+    assert {p.name for p in (out / "cells" / "case1" / "logs").iterdir()} == {"job0", "job1"}

@@ -1,0 +1,209 @@
+"""Decoded channels Foxglove can show: in recordings (decoded with the schema library), in the
+live WebSocket view, and the replay video rebuilt from recorded states."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+import zenoh
+
+from carpush_common import keys
+from carpush_common import messages as msg
+from carpush_common.config import load_scenario
+from carpush_common.pipeline import make_plan
+from services import transport
+from services.foxglove_channels import TRIAL_GAP_S, FoxgloveConverter, decode_scene
+from services.recorder import load_recording, record_fleet
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE1 = ROOT / "scenarios" / "case1.toml"
+SCENARIO = load_scenario(CASE1)
+PLAN = make_plan(SCENARIO)
+
+
+def wait_until(predicate: Callable[[], bool], timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.01)
+
+
+def trial_messages(fleet: str, steps: int, x0: float = 0.0) -> Iterator[tuple[str, bytes]]:
+    """What a sim and coordinator say in a short push: the accepted status with the planned
+    path, then per tick both cars' states and the object's."""
+    path = np.array([[x, 0.0, 0.0] for x in np.linspace(0.0, 4.0, 41)])
+    yield (
+        keys.mission_status(fleet),
+        msg.MissionStatus(
+            mission="trial-3",
+            state="pushing",
+            reason="",
+            segment=0,
+            n_segments=1,
+            tick=0,
+            t=0.0,
+            object_pose=(x0, 0.0, 0.0),
+            planned_path=path,
+        ).encode(),
+    )
+    for k in range(steps):
+        t, x = 0.05 * k, x0 + 0.015 * k
+        for i, y in enumerate((-0.25, 0.25)):
+            yield (
+                keys.car_state(fleet, i),
+                msg.CarState(
+                    car=i, tick=k, t=t, pose=(x - 0.5, y, 0.0), speed=0.3, steer=0.0
+                ).encode(),
+            )
+        yield (
+            keys.object_state(fleet),
+            msg.ObjectState(tick=k, t=t, pose=(x, 0.0, 0.0), twist=(0.3, 0.0, 0.0)).encode(),
+        )
+
+
+def test_scene_and_transforms_decode_with_their_schemas_and_json_fits_its_schema() -> None:
+    conv = FoxgloveConverter("fx", SCENARIO, t0_ns=10**18)
+    out = [d for key, data in trial_messages("fx", 3) for d in conv.convert(key, data)]
+    scenes = [d for d in out if d.topic == "/scene"]
+    assert len(scenes) == 3 and scenes[0].schema.name == "foxglove.SceneUpdate"
+    first = decode_scene(scenes[0].schema, scenes[0].data)
+    ids = {e["id"] for e in first["entities"]}
+    assert {"arena", "planned_path", "object", "cars", "forces"} <= ids
+    ents = {e["id"]: e for e in first["entities"]}
+    assert len(ents["cars"]["cubes"]) == 2
+    assert len(ents["planned_path"]["lines"][0]["points"]) == 41
+    # one force arrow per planned contact of segment 0, pointing along +x like the push
+    contacts = PLAN.segments[0].contacts
+    arrows = ents["forces"]["arrows"]
+    assert len(arrows) == len(contacts)
+    assert all(abs(a["pose"]["orientation"].get("z", 0.0)) < 0.05 for a in arrows)
+    tf = decode_scene(
+        next(d for d in out if d.topic == "/tf").schema,
+        out[3].data if False else next(d for d in out if d.topic == "/tf").data,
+    )
+    assert {t["childFrameId"] for t in tf["transforms"]} == {"object", "car0", "car1"}
+    # the JSON twins validate against the JSON schema recorded with them
+    for d in out:
+        if d.encoding == "json":
+            jsonschema.validate(json.loads(d.data), json.loads(d.schema.data))
+    states = [json.loads(d.data) for d in out if d.topic == "/car/1/state"]
+    assert [s["tick"] for s in states] == [0, 1, 2] and states[0]["pose"][1] == pytest.approx(0.25)
+
+
+def test_log_time_is_sim_time_with_trials_laid_end_to_end() -> None:
+    t0 = 10**18
+    conv = FoxgloveConverter("fx", None, t0_ns=t0)
+    times = []
+    for trial in range(2):
+        for key, data in trial_messages("fx", 5, x0=float(trial)):
+            times += [d.log_time_ns for d in conv.convert(key, data) if d.topic == "/object/state"]
+    first, second = times[:5], times[5:]
+    assert first == [t0 + round(0.05e9 * k) for k in range(5)]
+    gap = (second[0] - first[-1]) * 1e-9
+    assert gap == pytest.approx(TRIAL_GAP_S)
+    assert times == sorted(times)
+
+
+def _hub() -> tuple[zenoh.Session, str]:
+    endpoint = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
+    return zenoh.open(transport.build_config(listen=[endpoint])), endpoint
+
+
+def _record(path: Path, fleet: str, trials: int) -> None:
+    hub, endpoint = _hub()
+    peer = zenoh.open(transport.build_config(connect=[endpoint]))
+    try:
+        meta = {"scenario": "case1", "scenario_toml": CASE1.read_text()}
+        with record_fleet(hub, fleet, path, meta) as rec:
+            probe = peer.declare_publisher(keys.clock_ack(fleet))
+            wait_until(lambda: (probe.put(b"probe"), rec.counts["messages"] > 0)[1])
+            pubs: dict[str, zenoh.Publisher] = {}
+            n = 0
+            for trial in range(trials):
+                for key, data in trial_messages(fleet, 20, x0=0.3 * trial):
+                    pubs.setdefault(key, peer.declare_publisher(key)).put(data)
+                    n += 1
+            wait_until(lambda: rec.counts["messages"] >= 2 * n)
+    finally:
+        peer.close()
+        hub.close()
+
+
+def test_a_recording_carries_a_scene_channel_that_decodes(tmp_path: Path) -> None:
+    path = tmp_path / "fox.mcap"
+    _record(path, "foxrec", trials=1)
+    rec = load_recording(path)
+    assert not rec.truncated
+    scenes = [m for m in rec.messages if m.topic == "/scene"]
+    assert len(scenes) == 20
+    schema = rec.schemas["/scene"]
+    assert schema is not None and schema.encoding == "protobuf"
+    last = decode_scene(schema, scenes[-1].data)
+    obj = next(e for e in last["entities"] if e["id"] == "object")
+    assert obj["cubes"][0]["pose"]["position"]["x"] == pytest.approx(0.015 * 19)
+    # the wire bytes are there too, on their own channels
+    assert sum(m.topic == keys.object_state("foxrec") for m in rec.messages) == 20
+
+
+def test_replay_video_rebuilds_the_recorded_states(tmp_path: Path) -> None:
+    import imageio.v2 as imageio
+
+    from services.recorder import replay_main
+
+    path = tmp_path / "two.mcap"
+    _record(path, "foxvid", trials=2)
+    video = tmp_path / "replay.mp4"
+    assert replay_main([str(path), "--video", str(video)]) == 0
+    frames = [f for f in imageio.get_reader(video)]
+    assert len(frames) == 40  # every recorded object state of both trials, nothing simulated
+    assert frames[0].std() > 5  # a picture, not a blank frame
+    assert not np.array_equal(frames[0], frames[19])  # the object moved
+    assert replay_main([str(path), "--video", str(tmp_path / "one.mp4"), "--trial", "1"]) == 0
+    assert sum(1 for _ in imageio.get_reader(tmp_path / "one.mp4")) == 20
+
+
+def test_live_view_serves_the_scene_over_websocket() -> None:
+    from websockets.sync.client import connect
+
+    from services.foxglove_view import serve_fleet
+
+    hub, endpoint = _hub()
+    peer = zenoh.open(transport.build_config(connect=[endpoint]))
+    try:
+        with (
+            serve_fleet(hub, "foxlive", 0, SCENARIO) as view,
+            connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1"]) as ws,
+        ):
+            pubs: dict[str, zenoh.Publisher] = {}
+            channels: dict[str, dict[str, object]] = {}
+            binary: list[bytes] = []
+            deadline = time.monotonic() + 20
+            while not binary:
+                assert time.monotonic() < deadline, (
+                    f"no scene message (channels {sorted(channels)})"
+                )
+                for key, data in trial_messages("foxlive", 2):
+                    pubs.setdefault(key, peer.declare_publisher(key)).put(data)
+                try:
+                    frame = ws.recv(timeout=0.2)
+                except TimeoutError:
+                    continue
+                if isinstance(frame, str):
+                    for c in json.loads(frame).get("channels", []):
+                        channels[c["topic"]] = c
+                        if c["topic"] == "/scene":
+                            sub = {"id": 1, "channelId": c["id"]}
+                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
+                elif frame[0] == 1:  # message data
+                    binary.append(frame)
+            assert channels["/scene"]["schemaName"] == "foxglove.SceneUpdate"
+            assert channels["/object/state"]["schemaName"] == "carpush.ObjectState"
+    finally:
+        peer.close()
+        hub.close()

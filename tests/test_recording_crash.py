@@ -1,0 +1,186 @@
+"""Recordings survive a crash: SIGKILL `carpush record` (and, slow, `carpush run`) mid-recording;
+everything up to the last second before the kill is readable, `carpush replay --info` reads the
+file, and `carpush recover` completes it. Real processes, real zenoh on 127.0.0.1."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+from carpush_common import keys
+from carpush_common import messages as msg
+from services import transport
+from services.recorder import load_recording
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE1 = ROOT / "scenarios" / "case1.toml"
+
+
+def _carpush(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def _wire_times(path: Path, topic: str) -> list[int]:
+    try:
+        rec = load_recording(path)
+    except Exception:  # not even a header yet
+        return []
+    return [m.log_time_ns for m in rec.messages if m.topic == topic and m.encoding == "msgpack"]
+
+
+def _check_recoverable(path: Path, topic: str, killed_ns: int) -> None:
+    rec = load_recording(path)
+    assert rec.truncated
+    times = [m.log_time_ns for m in rec.messages if m.topic == topic and m.encoding == "msgpack"]
+    assert times, "nothing readable"
+    lost = (killed_ns - max(times)) * 1e-9
+    assert lost < 1.0, f"the last {lost:.2f} s before the kill were lost"
+    info = _carpush("replay", str(path), "--info")
+    assert info.returncode == 0, info.stderr
+    assert "truncated" in info.stdout and topic in info.stdout
+    fixed = path.with_name("fixed.mcap")
+    rec_proc = _carpush("recover", str(path), "--out", str(fixed))
+    assert rec_proc.returncode == 0, rec_proc.stderr
+    with fixed.open("rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None  # complete: summary and footer
+        n = sum(1 for _ in reader.iter_messages())
+    assert n == len(rec.messages)
+    again = load_recording(fixed)
+    assert not again.truncated and again.schemas.get("/scene") == rec.schemas.get("/scene")
+
+
+@pytest.mark.slow
+def test_sigkill_of_carpush_record_keeps_all_but_the_last_second(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
+    path = tmp_path / "rec.mcap"
+    fleet = f"crash{os.getpid()}"
+    topic = keys.object_state(fleet)
+    with zenoh.open(transport.build_config(listen=[endpoint])) as session:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "services.cli",
+                "record",
+                "--fleet",
+                fleet,
+                "--connect",
+                endpoint,
+                "--scenario",
+                str(CASE1),
+                "--out",
+                str(path),
+            ],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+        try:
+            pub = session.declare_publisher(topic)
+            tick = 0
+            seen_at: float | None = None
+            deadline = time.monotonic() + 60
+            # publish 100 Hz until the recording has held our states for 2 s
+            while seen_at is None or time.monotonic() < seen_at + 2.0:
+                state = msg.ObjectState(
+                    tick=tick, t=0.01 * tick, pose=(0.001 * tick, 0.0, 0.0), twist=(0.1, 0, 0)
+                )
+                pub.put(state.encode())
+                tick += 1
+                time.sleep(0.01)
+                if seen_at is None and tick % 20 == 0 and _wire_times(path, topic):
+                    seen_at = time.monotonic()
+                assert time.monotonic() < deadline, "the recording never held a state"
+            killed_ns = time.time_ns()
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(10)
+    _check_recoverable(path, topic, killed_ns)
+    # the decoded channels were flushed too
+    rec = load_recording(path)
+    assert any(m.topic == "/scene" for m in rec.messages)
+
+
+@pytest.mark.slow
+def test_sigkill_of_carpush_run_keeps_its_recording(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "run", str(CASE1), "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=ROOT,
+        start_new_session=True,
+    )
+    assert proc.stdout is not None
+    fleet = None
+    try:
+        deadline = time.monotonic() + 120
+        for line in proc.stdout:
+            m = re.search(r"fleet (run\d+j0) on", line)
+            if m:
+                fleet = m.group(1)
+            if "pushing" in line:
+                break
+            assert time.monotonic() < deadline, "no push started"
+        assert fleet is not None
+        time.sleep(2.0)  # mid-push, the states keep coming
+        killed_ns = time.time_ns()
+        proc.kill()  # the launcher, which records, only: its services see it go and stop
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+    _check_recoverable(out / "run.mcap", keys.object_state(fleet), killed_ns)
+
+
+def test_a_file_cut_anywhere_reads_up_to_its_last_flushed_chunk(tmp_path: Path) -> None:
+    """In process: the writer's flushed bytes, cut at any point (what a kill leaves), read back
+    as the messages of every whole chunk before the cut, in order."""
+    from services.recorder import FLUSH_EVERY_S, McapRecorder
+
+    path = tmp_path / "live.mcap"
+    rec = McapRecorder(path, {"fleet": "cut"})
+    sizes: list[tuple[int, int]] = []  # (file size, messages put before it) after each flush
+    for k in range(3):
+        for i in range(50):
+            rec.put("carpush/cut/clock", "msgpack", bytes([k, i]), log_time_ns=(k * 50 + i) + 1)
+        deadline = time.monotonic() + 20 * FLUSH_EVERY_S
+        while rec.counts["messages"] < (k + 1) * 50:
+            assert time.monotonic() < deadline, "not written"
+            time.sleep(0.005)
+        flushes = rec.counts["flushes"]
+        while rec.counts["flushes"] < flushes + 1:  # the writer flushes on its own, twice a second
+            assert time.monotonic() < deadline, "no flush"
+            time.sleep(0.005)
+        sizes.append((path.stat().st_size, (k + 1) * 50))
+    data = path.read_bytes()
+    rec.close()
+    for size, n in sizes:
+        for cut in (size, size + 7):
+            part = tmp_path / f"cut{cut}.mcap"
+            part.write_bytes(data[:cut])
+            got = load_recording(part)
+            assert got.truncated
+            assert [m.data for m in got.messages] == [bytes([j // 50, j % 50]) for j in range(n)]
