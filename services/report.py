@@ -132,6 +132,17 @@ def path_arrays(rec: TrialRecord) -> dict[str, np.ndarray]:
 def draw_figure(
     scenario: Scenario | None, records: list[TrialRecord], path: Path, title: str | None = None
 ) -> None:
+    """:func:`paths_figure` saved as a PNG to ``path``."""
+    from services.figures import plt
+
+    fig = paths_figure(scenario, records, title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def paths_figure(
+    scenario: Scenario | None, records: list[TrialRecord], title: str | None = None
+) -> Any:
     """The planned object path and, per trial, the driven object path (one colour per trial),
     its final outline and the cars' rear-axle paths, over the arena; the view is cropped to
     what was driven. The box gives each trial's final error."""
@@ -214,8 +225,7 @@ def draw_figure(
     ax.set_title(title or f"{name}: planned and driven paths ({len(records)} trials)")
     ax.legend(handles=handles, loc="lower right", fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
 
 
 def write_run(

@@ -196,6 +196,21 @@ def fleet_specs(opts: RunOptions, scenario_toml: str, scenario_name: str) -> lis
     return specs
 
 
+def trial_line(res: dict[str, Any]) -> str:
+    """One line about a finished trial; missed commands (real time) are said, not only stored."""
+    line = (
+        f"{'success' if res['success'] else 'FAILED ' + res['reason']}, "
+        f"error {res['final_error_m']:.3f} m, lateral {res['lateral_error_m']:+.3f} m, "
+        f"{res['sim_time_s']:.1f} sim s in {res['wall_time_s']:.1f} wall s"
+    )
+    stats = res.get("sim_stats") or {}
+    missed = stats.get("missed_commands", 0)
+    if missed:
+        answered = missed + stats.get("on_time_commands", 0)
+        line += f"; {missed} of {answered} car commands missed their tick"
+    return line
+
+
 def run(opts: RunOptions) -> int:
     """Run ``opts`` and write its results; the exit status (module docstring of services.cli)."""
     say = Printer(opts.quiet)
@@ -234,13 +249,7 @@ def run(opts: RunOptions) -> int:
         try:
             for outcome in executor.run(specs, seeds, flag.stop, progress, ready):
                 outcomes[outcome.seed] = outcome
-                res = outcome.result
-                progress(
-                    outcome.seed,
-                    f"{'success' if res['success'] else 'FAILED ' + res['reason']}, "
-                    f"error {res['final_error_m']:.3f} m, lateral {res['lateral_error_m']:+.3f} m, "
-                    f"{res['sim_time_s']:.1f} sim s in {res['wall_time_s']:.1f} wall s",
-                )
+                progress(outcome.seed, trial_line(outcome.result))
         except CarpushError as err:
             executor.errors.append(str(err))
     done = [outcomes[s] for s in seeds if s in outcomes]

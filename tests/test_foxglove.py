@@ -35,23 +35,10 @@ def wait_until(predicate: Callable[[], bool], timeout: float = 10.0) -> None:
 
 
 def trial_messages(fleet: str, steps: int, x0: float = 0.0) -> Iterator[tuple[str, bytes]]:
-    """What a sim and coordinator say in a short push: the accepted status with the planned
-    path, then per tick both cars' states and the object's."""
+    """What a sim and coordinator say in a short push, in their order: per tick both cars'
+    states and then the object's; after the first tick (the reset's), the accepted mission's
+    status with the planned path."""
     path = np.array([[x, 0.0, 0.0] for x in np.linspace(0.0, 4.0, 41)])
-    yield (
-        keys.mission_status(fleet),
-        msg.MissionStatus(
-            mission="trial-3",
-            state="pushing",
-            reason="",
-            segment=0,
-            n_segments=1,
-            tick=0,
-            t=0.0,
-            object_pose=(x0, 0.0, 0.0),
-            planned_path=path,
-        ).encode(),
-    )
     for k in range(steps):
         t, x = 0.05 * k, x0 + 0.015 * k
         for i, y in enumerate((-0.25, 0.25)):
@@ -65,6 +52,21 @@ def trial_messages(fleet: str, steps: int, x0: float = 0.0) -> Iterator[tuple[st
             keys.object_state(fleet),
             msg.ObjectState(tick=k, t=t, pose=(x, 0.0, 0.0), twist=(0.3, 0.0, 0.0)).encode(),
         )
+        if k == 0:
+            yield (
+                keys.mission_status(fleet),
+                msg.MissionStatus(
+                    mission="trial-3",
+                    state="pushing",
+                    reason="",
+                    segment=0,
+                    n_segments=1,
+                    tick=0,
+                    t=0.0,
+                    object_pose=(x0, 0.0, 0.0),
+                    planned_path=path,
+                ).encode(),
+            )
 
 
 def test_scene_and_transforms_decode_with_their_schemas_and_json_fits_its_schema() -> None:
@@ -72,7 +74,7 @@ def test_scene_and_transforms_decode_with_their_schemas_and_json_fits_its_schema
     out = [d for key, data in trial_messages("fx", 3) for d in conv.convert(key, data)]
     scenes = [d for d in out if d.topic == "/scene"]
     assert len(scenes) == 3 and scenes[0].schema.name == "foxglove.SceneUpdate"
-    first = decode_scene(scenes[0].schema, scenes[0].data)
+    first = decode_scene(scenes[1].schema, scenes[1].data)  # after the status with the plan
     ids = {e["id"] for e in first["entities"]}
     assert {"arena", "planned_path", "object", "cars", "forces"} <= ids
     ents = {e["id"]: e for e in first["entities"]}
@@ -115,7 +117,7 @@ def _hub() -> tuple[zenoh.Session, str]:
     return zenoh.open(transport.build_config(listen=[endpoint])), endpoint
 
 
-def _record(path: Path, fleet: str, trials: int) -> None:
+def _record(path: Path, fleet: str, trials: int, steps: int = 20) -> None:
     hub, endpoint = _hub()
     peer = zenoh.open(transport.build_config(connect=[endpoint]))
     try:
@@ -126,7 +128,7 @@ def _record(path: Path, fleet: str, trials: int) -> None:
             pubs: dict[str, zenoh.Publisher] = {}
             n = 0
             for trial in range(trials):
-                for key, data in trial_messages(fleet, 20, x0=0.3 * trial):
+                for key, data in trial_messages(fleet, steps, x0=0.3 * trial):
                     pubs.setdefault(key, peer.declare_publisher(key)).put(data)
                     n += 1
             wait_until(lambda: rec.counts["messages"] >= 2 * n)
@@ -157,15 +159,15 @@ def test_replay_video_rebuilds_the_recorded_states(tmp_path: Path) -> None:
     from services.recorder import replay_main
 
     path = tmp_path / "two.mcap"
-    _record(path, "foxvid", trials=2)
+    _record(path, "foxvid", trials=2, steps=8)
     video = tmp_path / "replay.mp4"
     assert replay_main([str(path), "--video", str(video)]) == 0
     frames = [f for f in imageio.get_reader(video)]
-    assert len(frames) == 40  # every recorded object state of both trials, nothing simulated
+    assert len(frames) == 16  # every recorded object state of both trials, nothing simulated
     assert frames[0].std() > 5  # a picture, not a blank frame
-    assert not np.array_equal(frames[0], frames[19])  # the object moved
+    assert not np.array_equal(frames[0], frames[7])  # the object moved
     assert replay_main([str(path), "--video", str(tmp_path / "one.mp4"), "--trial", "1"]) == 0
-    assert sum(1 for _ in imageio.get_reader(tmp_path / "one.mp4")) == 20
+    assert sum(1 for _ in imageio.get_reader(tmp_path / "one.mp4")) == 8
 
 
 def test_live_view_serves_the_scene_over_websocket() -> None:
@@ -184,12 +186,18 @@ def test_live_view_serves_the_scene_over_websocket() -> None:
             channels: dict[str, dict[str, object]] = {}
             binary: list[bytes] = []
             deadline = time.monotonic() + 20
+            subscribed_at = -1.0
+            subscriptions = 0
             while not binary:
-                assert time.monotonic() < deadline, (
-                    f"no scene message (channels {sorted(channels)})"
-                )
+                assert time.monotonic() < deadline, f"no scene message ({sorted(channels)})"
                 for key, data in trial_messages("foxlive", 2):
                     pubs.setdefault(key, peer.declare_publisher(key)).put(data)
+                if "/scene" in channels and time.monotonic() > subscribed_at + 1.0:
+                    # again after a second: a subscription racing the advertisement is lost
+                    subscriptions += 1
+                    sub = {"id": subscriptions, "channelId": channels["/scene"]["id"]}
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
+                    subscribed_at = time.monotonic()
                 try:
                     frame = ws.recv(timeout=0.2)
                 except TimeoutError:
@@ -197,9 +205,6 @@ def test_live_view_serves_the_scene_over_websocket() -> None:
                 if isinstance(frame, str):
                     for c in json.loads(frame).get("channels", []):
                         channels[c["topic"]] = c
-                        if c["topic"] == "/scene":
-                            sub = {"id": 1, "channelId": c["id"]}
-                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
                 elif frame[0] == 1:  # message data
                     binary.append(frame)
             assert channels["/scene"]["schemaName"] == "foxglove.SceneUpdate"

@@ -1,0 +1,74 @@
+"""What carpush run and carpush replay --plot tell a user: the trial line and the paths figure."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from carpush_common.config import load_scenario
+from services.figures import GOAL_COLOR, START_COLOR, plt
+from services.recorder import RecordedMessage, recorded_trials
+from services.report import CAR_COLOURS, paths_figure
+from services.run import trial_line
+from services.trial import TrialRecord
+from tests.test_foxglove import CASE1, trial_messages
+
+
+def _record(seed: int, dy: float) -> TrialRecord:
+    rec = TrialRecord(seed)
+    rec.object_path = [(0.1 * k, 0.4 * k, dy * k, 0.0) for k in range(11)]
+    rec.car_paths = {
+        i: [(0.4 * k - 0.4, y, 0.0) for k in range(11)] for i, y in ((0, -0.3), (1, 0.3))
+    }
+    rec.planned_path = np.array([[x, 0.0, 0.0] for x in np.linspace(0, 4, 9)])
+    return rec
+
+
+def test_paths_figure_tells_trials_apart_and_labels_everything() -> None:
+    from matplotlib.colors import to_rgba
+
+    scenario = load_scenario(CASE1)
+    fig = paths_figure(scenario, [_record(0, 0.001), _record(1, -0.002)])
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    for want in ("arena", "start", "goal", "planned object path", "car 0", "car 1"):
+        assert want in labels
+    assert any("2 trials" in label for label in labels)
+    object_lines = [ln for ln in ax.get_lines() if ln.get_linewidth() == 1.3]
+    assert len({ln.get_color() for ln in object_lines}) == 2  # one colour per trial
+    cars = {to_rgba(c) for c in CAR_COLOURS}
+    assert to_rgba(START_COLOR) not in cars and to_rgba(GOAL_COLOR) not in cars
+    box = " ".join(t.get_text() for t in ax.texts)
+    assert "seed 0" in box and "seed 1" in box and "final error" in box
+    # cropped to what was driven (x from -0.4 to 4 m), not the whole 7 m arena
+    x0, x1 = ax.get_xlim()
+    assert x0 > -1.0 and x1 < 5.0
+    plt.close(fig)
+
+
+def test_a_multi_trial_recording_splits_into_its_trials() -> None:
+    messages = []
+    for trial in range(3):
+        for key, data in trial_messages("rt", 10, x0=0.2 * trial):
+            messages.append(RecordedMessage(key, "msgpack", len(messages), data))
+    trials = recorded_trials(messages)
+    assert len(trials) == 3
+    assert [len(t.object_path) for t in trials] == [10, 10, 10]
+    assert all(len(t.planned_path) == 41 for t in trials)
+    assert [t.seed for t in trials] == [3, 3, 3]  # named by the mission "trial-3"
+    # no straight line from one trial's end back to the next start
+    assert trials[1].object_path[0][1] == 0.2
+
+
+def test_trial_line_says_missed_commands() -> None:
+    res = {
+        "success": True,
+        "reason": "",
+        "final_error_m": 0.01,
+        "lateral_error_m": 0.0,
+        "sim_time_s": 14.0,
+        "wall_time_s": 14.1,
+        "sim_stats": {"missed_commands": 3, "on_time_commands": 557},
+    }
+    assert "3 of 560 car commands missed their tick" in trial_line(res)
+    res["sim_stats"] = {"missed_commands": 0, "on_time_commands": 560}
+    assert "missed" not in trial_line(res)
