@@ -12,7 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
-from matplotlib.patches import Circle, Polygon
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Patch, Polygon
 
 from carpush_common.config import CarModel, Obstacle, Scenario
 from carpush_common.geometry import (
@@ -21,8 +22,10 @@ from carpush_common.geometry import (
     rectangle,
     transform_points,
 )
+from carpush_common.mission import split_legs
 from carpush_common.plan import Plan, Segment
 
+FORCE_ARROW_M = 0.4  # m of arrow for a car's largest pushing force
 START_COLOR = "tab:blue"
 GOAL_COLOR = "tab:green"
 
@@ -75,16 +78,23 @@ def draw_plan(ax: Axes, scenario: Scenario, plan: Plan, footprint_spacing: float
     """Object path, footprints along it, cars at each segment's contacts and their force arrows."""
     car = scenario.robots.car
     colors = {"straight": "0.2", "left": "tab:orange", "right": "tab:purple"}
-    for seg in plan.segments:
+    # cars only where a leg (segments of unchanged contacts) starts: the same formation drawn
+    # again at every join of a chain of segments overlapped itself
+    leg_starts = {leg.first for leg in split_legs(plan)}
+    for index, seg in enumerate(plan.segments):
         poses = segment_poses(seg, 0.02)
         xy = np.array([p[:2] for p in poses])
         ax.plot(xy[:, 0], xy[:, 1], color=colors.get(seg.kind, "black"), lw=1.5)
         for pose in segment_poses(seg, footprint_spacing)[1:-1]:
             ax.add_patch(Polygon(object_polygon(scenario, pose), fill=False, ec="0.6", lw=0.5))
         max_force = max(scenario.robots.max_push_force, 1e-9)
+        show_cars = index in leg_starts
         for contact in seg.contacts:
             pose = contact.car_pose(seg.start_pose, car)
-            ax.add_patch(Polygon(car_polygon(car, pose), fill=False, ec="tab:red", lw=0.7))
+            if show_cars:
+                ax.add_patch(
+                    Polygon(car_polygon(car, pose), fill=False, ec="tab:red", lw=0.7, label="car")
+                )
             start = transform_points(seg.start_pose, np.array([contact.point]))[0]
             nx, ny = contact.normal
             f_obj = np.array(
@@ -95,7 +105,7 @@ def draw_plan(ax: Axes, scenario: Scenario, plan: Plan, footprint_spacing: float
             )
             c, s = math.cos(seg.start_pose[2]), math.sin(seg.start_pose[2])
             f_world = np.array([c * f_obj[0] - s * f_obj[1], s * f_obj[0] + c * f_obj[1]])
-            arrow = 0.4 * f_world / max_force
+            arrow = FORCE_ARROW_M * f_world / max_force
             ax.arrow(
                 start[0] - arrow[0],
                 start[1] - arrow[1],
@@ -111,6 +121,25 @@ def draw_plan(ax: Axes, scenario: Scenario, plan: Plan, footprint_spacing: float
     ax.add_patch(
         Polygon(object_polygon(scenario, scenario.object.goal), color=GOAL_COLOR, alpha=0.8)
     )
+    kinds = [k for k in colors if any(seg.kind == k for seg in plan.segments)]
+    f_max = scenario.robots.max_push_force
+    handles = [Line2D([], [], color=colors[k], lw=1.5, label=f"{k} segment") for k in kinds]
+    handles += [
+        Patch(color=START_COLOR, alpha=0.8, label="start"),
+        Patch(color=GOAL_COLOR, alpha=0.8, label="goal"),
+        Patch(fill=False, ec="0.6", lw=0.5, label="object along the path"),
+        Patch(fill=False, ec="tab:red", lw=0.7, label="cars where contacts change"),
+        Line2D(
+            [],
+            [],
+            color="tab:red",
+            marker=r"$\rightarrow$",
+            ls="",
+            markersize=12,
+            label=f"pushing force ({FORCE_ARROW_M:g} m of arrow = {f_max:g} N, the car's limit)",
+        ),
+    ]
+    ax.legend(handles=handles, loc="best", fontsize=7)
 
 
 def save_plan_figure(path: Path, scenario: Scenario, plan: Plan) -> None:

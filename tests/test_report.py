@@ -72,3 +72,23 @@ def test_trial_line_says_missed_commands() -> None:
     assert "3 of 560 car commands missed their tick" in trial_line(res)
     res["sim_stats"] = {"missed_commands": 0, "on_time_commands": 560}
     assert "missed" not in trial_line(res)
+
+
+def test_plan_figure_has_a_legend_a_force_scale_and_cars_only_where_contacts_change() -> None:
+    from carpush_common.mission import split_legs
+    from carpush_common.pipeline import make_plan
+    from services.figures import draw_arena, draw_plan
+
+    scenario = load_scenario(CASE1.with_name("case3.toml"))
+    plan = make_plan(scenario)
+    fig, ax = plt.subplots()
+    draw_arena(ax, scenario)
+    draw_plan(ax, scenario, plan)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    for kind in ("straight", "left", "right"):
+        assert f"{kind} segment" in labels
+    assert any("m of arrow = 4 N" in label for label in labels)
+    cars = [p for p in ax.patches if p.get_label() == "car"]
+    assert len(plan.segments) == 3
+    assert len(cars) == scenario.robots.count * len(split_legs(plan))  # not once per segment
+    plt.close(fig)
