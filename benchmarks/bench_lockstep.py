@@ -1,0 +1,254 @@
+"""Lockstep fleet against the same trial in one process: what the fleet's messaging costs.
+
+For each seed, one after the other on the same machine state:
+- in process: the simulator (carpush_common.sim), the coordinator's mission state machine
+  (carpush_common.mission.Mission, CL-CBS repositioning included) and every car's controller
+  exactly as the car service runs it (``CarService._control`` on a session that sends nothing),
+  stepped in one loop, no zenoh;
+- the fleet: the same trial on a running fleet (separate processes, zenoh on 127.0.0.1),
+  the way ``carpush run`` and ``carpush bench`` run it (the fleet is started once, before the
+  first seed, and kept).
+
+Prints, per seed and as medians: sim seconds per wall second of each, their ratio (target:
+fleet >= 60 % of in process), the wall time per tick and the fleet's per-tick overhead (its
+wall time per tick minus its critical path: sim step + mission update + the slowest car, timed
+in process), and both trials' final errors (the same seed and
+the same code: they agree closely; lockstep is deterministic, in-process is too).
+
+Usage: python benchmarks/bench_lockstep.py [--trials 3] [--scenario scenarios/case1.toml]
+       [--samples K] [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
+from tempfile import TemporaryDirectory
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from carpush_common import messages as msg  # noqa: E402
+from carpush_common.config import MppiParams, SimParams, TrialNoise, load_scenario  # noqa: E402
+from carpush_common.mission import (  # noqa: E402
+    Mission,
+    MissionParams,
+    Observation,
+    initial_car_poses,
+)
+from carpush_common.pipeline import make_plan  # noqa: E402
+from services.executors import FleetSpec, FleetWorker  # noqa: E402
+from services.launcher import DEFAULT_NOISE, FleetOptions  # noqa: E402
+
+
+class _Silent:
+    """A zenoh stand-in for the in-process car: publishers and subscribers that do nothing."""
+
+    def put(self, *a: Any, **k: Any) -> None: ...
+
+    def undeclare(self) -> None: ...
+
+    def declare_publisher(self, *a: Any, **k: Any) -> _Silent:
+        return self
+
+    def declare_subscriber(self, *a: Any, **k: Any) -> _Silent:
+        return self
+
+    def liveliness(self) -> _Silent:
+        return self
+
+    def declare_token(self, *a: Any, **k: Any) -> _Silent:
+        return self
+
+
+def in_process_trial(scenario_path: Path, seed: int, samples: int | None) -> dict[str, float]:
+    """One lockstep trial in this process; sim time, wall time (reset to done), ticks, error."""
+    from carpush_common.sim import Simulator
+    from services.car_service import CarService
+    from services.coordinator import make_repositioner
+
+    scenario = load_scenario(scenario_path)
+    noise = TrialNoise(
+        DEFAULT_NOISE.object_pose,
+        DEFAULT_NOISE.car_pose,
+        DEFAULT_NOISE.mu_ground,
+        DEFAULT_NOISE.mu_contact,
+    )
+    plan = make_plan(scenario)
+    sim = Simulator(scenario, SimParams(noise=noise))
+    over = {} if samples is None else {"num_samples": samples}
+    log = logging.getLogger("bench.inproc")
+    cars = [
+        CarService(_Silent(), "inproc", i, scenario, MppiParams(**over), 0.5, log)  # type: ignore[arg-type]
+        for i in range(scenario.robots.count)
+    ]
+    wall0 = time.perf_counter()
+    sim.reset(seed, initial_car_poses(plan, scenario.robots.car))
+    mission = Mission(
+        f"trial-{seed}", scenario, plan, make_repositioner(scenario, 10.0), MissionParams()
+    )
+    refs: dict[int, dict[int, msg.SegmentReference]] = {i: {} for i in range(len(cars))}
+    tick = 0
+    stepping = planning = 0.0
+    control = np.zeros(len(cars))  # s of controller time per car
+    while not mission.finished:
+        poses, speeds = sim.car_poses(), sim.car_speeds()
+        steer = sim.car_steering()
+        obj = sim.object_pose()
+        obs = Observation(tick, sim.time, poses.copy(), speeds.copy(), tuple(obj))
+        t0 = time.perf_counter()
+        new_refs = mission.update(obs)
+        planning += time.perf_counter() - t0
+        for r in new_refs:
+            refs[r.car][r.ref_id] = msg.SegmentReference(
+                car=r.car,
+                mission=mission.mission_id,
+                ref_id=r.ref_id,
+                phase=r.phase,
+                segment=r.segment,
+                times=r.times,
+                poses=r.poses,
+                speeds=r.speeds,
+                curvatures=r.curvatures,
+                formation=r.formation,
+            )
+        if mission.finished:
+            break
+        cmds = np.zeros((len(cars), 2))
+        for i, car in enumerate(cars):
+            state = msg.CarState(
+                car=i,
+                tick=tick,
+                t=sim.time,
+                pose=tuple(float(v) for v in poses[i]),  # type: ignore[arg-type]
+                speed=float(speeds[i]),
+                steer=float(np.clip(steer[i], -msg.MAX_STEER, msg.MAX_STEER)),
+            )
+            others = {j: tuple(poses[j]) for j in range(len(cars)) if j != i}
+            ref = refs[i].get(mission.ref_ids[i])
+            t0 = time.perf_counter()
+            speed, st = car._control(state, ref, others, False)  # type: ignore[arg-type]
+            control[i] += time.perf_counter() - t0
+            car_model = scenario.robots.car
+            cmds[i] = (
+                np.clip(speed, -car_model.max_speed, car_model.max_speed),
+                np.clip(st, -car_model.max_steer, car_model.max_steer),
+            )
+        t0 = time.perf_counter()
+        sim.step(cmds)
+        stepping += time.perf_counter() - t0
+        tick += 1
+        if sim.time > 600:
+            raise RuntimeError("in-process trial did not finish")
+    wall = time.perf_counter() - wall0
+    goal = scenario.object.goal
+    final = sim.object_pose()
+    return {
+        "sim_s": sim.time,
+        "wall_s": wall,
+        "ticks": tick,
+        "error_m": math.hypot(final[0] - goal[0], final[1] - goal[1]),
+        "state": mission.state,
+        # the fleet runs the cars side by side: its least possible wall time per tick
+        "critical_path_ms_per_tick": 1e3 * (stepping + planning + float(control.max())) / tick,
+        "sim_ms_per_tick": 1e3 * stepping / tick,
+        "mission_ms_per_tick": 1e3 * planning / tick,
+        "car_ms_per_tick": [1e3 * c / tick for c in control],
+    }
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--trials", type=int, default=3)
+    p.add_argument("--scenario", type=Path, default=ROOT / "scenarios" / "case1.toml")
+    p.add_argument("--samples", type=int, default=None, help="MPPI samples per car")
+    p.add_argument("--json", type=Path, default=None)
+    args = p.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    rows = []
+    with TemporaryDirectory() as tmp:
+        spec = FleetSpec(
+            name="benchlockstep",
+            scenario_toml=args.scenario.read_text(),
+            options=FleetOptions(samples=args.samples),
+            log_dir=Path(tmp) / "fleet",
+        )
+        worker = FleetWorker(spec)
+        t0 = time.monotonic()
+        try:
+            worker.start(threading.Event())
+            print(f"fleet started in {time.monotonic() - t0:.1f} s", flush=True)
+            for seed in range(args.trials):
+                inproc = in_process_trial(args.scenario, seed, args.samples)
+                outcome = worker.trial(seed, threading.Event(), lambda text: None)
+                res = outcome.result
+                ticks = res["sim_stats"]["steps"] if "sim_stats" in res else inproc["ticks"]
+                fleet = {
+                    "sim_s": res["sim_time_s"],
+                    "wall_s": res["wall_time_s"],
+                    "ticks": ticks,
+                    "error_m": res["final_error_m"],
+                    "state": "done" if res["success"] else res["reason"],
+                }
+                row = {
+                    "seed": seed,
+                    "in_process": inproc,
+                    "fleet": fleet,
+                    "ratio": (fleet["sim_s"] / fleet["wall_s"])
+                    / (inproc["sim_s"] / inproc["wall_s"]),
+                    "in_process_ms_per_tick": 1e3 * inproc["wall_s"] / inproc["ticks"],
+                    "fleet_ms_per_tick": 1e3 * fleet["wall_s"] / max(1, fleet["ticks"]),
+                }
+                row["messaging_ms_per_tick"] = (
+                    row["fleet_ms_per_tick"] - inproc["critical_path_ms_per_tick"]
+                )
+                rows.append(row)
+                print(
+                    f"seed {seed}: in process {inproc['sim_s'] / inproc['wall_s']:.2f} sim s/wall s "
+                    f"({row['in_process_ms_per_tick']:.1f} ms/tick, error {inproc['error_m']:.4f} m,"
+                    f" {inproc['state']}); fleet {fleet['sim_s'] / fleet['wall_s']:.2f} "
+                    f"({row['fleet_ms_per_tick']:.1f} ms/tick, error {fleet['error_m']:.4f} m, "
+                    f"{fleet['state']}); fleet/in process {row['ratio']:.2f}; in process per tick: "
+                    f"sim {inproc['sim_ms_per_tick']:.1f} ms, mission "
+                    f"{inproc['mission_ms_per_tick']:.1f} ms, cars "
+                    + ", ".join(f"{c:.1f}" for c in inproc["car_ms_per_tick"])  # type: ignore[attr-defined]
+                    + f" ms; fleet messaging {row['messaging_ms_per_tick']:+.1f} ms per tick",
+                    flush=True,
+                )
+        finally:
+            worker.close()
+    med = statistics.median
+    summary = {
+        "scenario": str(args.scenario.name),
+        "trials": len(rows),
+        "median_ratio_fleet_over_in_process": med(r["ratio"] for r in rows),
+        "median_in_process_ms_per_tick": med(r["in_process_ms_per_tick"] for r in rows),
+        "median_fleet_ms_per_tick": med(r["fleet_ms_per_tick"] for r in rows),
+    }
+    summary["median_messaging_ms_per_tick"] = med(r["messaging_ms_per_tick"] for r in rows)
+    print(
+        f"median over {len(rows)} trials: fleet at {100 * summary['median_ratio_fleet_over_in_process']:.0f} % "
+        f"of the in-process speed; {summary['median_fleet_ms_per_tick']:.1f} ms per tick against "
+        f"{summary['median_in_process_ms_per_tick']:.1f} ms; the fleet's messaging costs "
+        f"{summary['median_messaging_ms_per_tick']:+.1f} ms per tick beyond its critical path "
+        "(sim step + mission update + the slowest car, the cars running side by side)"
+    )
+    if args.json is not None:
+        args.json.write_text(json.dumps({"rows": rows, "summary": summary}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
