@@ -212,3 +212,39 @@ def test_live_view_serves_the_scene_over_websocket() -> None:
     finally:
         peer.close()
         hub.close()
+
+
+def test_the_shipped_layout_is_current_and_names_fields_the_channels_have() -> None:
+    import importlib.util
+    import re
+
+    from services.foxglove_channels import json_schema
+
+    shipped = ROOT / "deploy" / "foxglove" / "carpush-layout.json"
+    spec = importlib.util.spec_from_file_location(
+        "make_layout", shipped.with_name("make_layout.py")
+    )
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert json.loads(shipped.read_text()) == json.loads(module.layout().to_json())
+    types = {
+        "/object/state": msg.ObjectState,
+        "/car/0/state": msg.CarState,
+        "/car/1/state": msg.CarState,
+        "/car/0/cmd": msg.CarCommand,
+        "/car/1/cmd": msg.CarCommand,
+        "/car/0/status": msg.CarStatus,
+        "/car/1/status": msg.CarStatus,
+        "/mission/status": msg.MissionStatus,
+        "/estop": msg.EmergencyStop,
+    }
+    text = shipped.read_text()
+    paths = set(re.findall(r'"(/[a-z0-9/]+)(?:\.([a-z_]+))?', text))
+    assert ("/scene", "") in paths
+    for topic, field in paths:
+        if topic == "/scene":
+            continue
+        assert topic in types, topic
+        if field:
+            assert field in json_schema(types[topic])["properties"], (topic, field)
