@@ -174,6 +174,11 @@ def test_carpush_run_case1_succeeds_and_writes_result(tmp_path: Path) -> None:
     assert trial["sim_stats"]["missed_commands"] == 0
     assert (out / "paths.png").stat().st_size > 10_000
     assert "trial 1/1 (seed 0): success" in proc.stdout
+    # the console says where everything went and how to record the fleet from outside
+    assert f"logs in {out / 'logs'}" in proc.stdout and str(out / "run.mcap") in proc.stdout
+    assert "carpush record --fleet run" in proc.stdout
+    # a normal run ends without warnings: the sim stops before the coordinator it watches
+    assert "coordinator lost" not in (out / "logs" / "job0" / "sim.log").read_text()
     # The run was recorded: the last recorded object state is the reported final pose.
     metadata, messages = read_recording(out / "run.mcap")
     assert metadata["carpush"]["scenario"] == "case1"
