@@ -25,6 +25,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import statistics
 import sys
 import threading
@@ -49,6 +50,12 @@ from carpush_common.mission import (  # noqa: E402
 from carpush_common.pipeline import make_plan  # noqa: E402
 from services.executors import FleetSpec, FleetWorker  # noqa: E402
 from services.launcher import DEFAULT_NOISE, FleetOptions  # noqa: E402
+
+
+def _cpu_s(pid: int) -> float:
+    """User plus system CPU time (s) process ``pid`` has used so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 class _Silent:
@@ -192,7 +199,12 @@ def main() -> int:
             print(f"fleet started in {time.monotonic() - t0:.1f} s", flush=True)
             for seed in range(args.trials):
                 inproc = in_process_trial(args.scenario, seed, args.samples)
+                assert worker.fleet is not None
+                pids = {name: p.pid for name, p in worker.fleet.procs.items()}
+                pids["launcher"] = os.getpid()
+                cpu0 = {name: _cpu_s(pid) for name, pid in pids.items()}
                 outcome = worker.trial(seed, threading.Event(), lambda text: None)
+                cpu = {name: _cpu_s(pid) - cpu0[name] for name, pid in pids.items()}
                 res = outcome.result
                 ticks = res["sim_stats"]["steps"] if "sim_stats" in res else inproc["ticks"]
                 fleet = {
@@ -214,6 +226,11 @@ def main() -> int:
                 row["messaging_ms_per_tick"] = (
                     row["fleet_ms_per_tick"] - inproc["critical_path_ms_per_tick"]
                 )
+                # CPU each fleet process spent per tick (computing and messaging), and in total
+                row["fleet_cpu_ms_per_tick"] = {
+                    k: 1e3 * v / max(1, fleet["ticks"]) for k, v in cpu.items()
+                }
+                row["in_process_cpu_ms_per_tick"] = 1e3 * inproc["wall_s"] / inproc["ticks"]
                 rows.append(row)
                 print(
                     f"seed {seed}: in process {inproc['sim_s'] / inproc['wall_s']:.2f} sim s/wall s "
@@ -224,7 +241,10 @@ def main() -> int:
                     f"sim {inproc['sim_ms_per_tick']:.1f} ms, mission "
                     f"{inproc['mission_ms_per_tick']:.1f} ms, cars "
                     + ", ".join(f"{c:.1f}" for c in inproc["car_ms_per_tick"])  # type: ignore[attr-defined]
-                    + f" ms; fleet messaging {row['messaging_ms_per_tick']:+.1f} ms per tick",
+                    + f" ms; fleet messaging {row['messaging_ms_per_tick']:+.1f} ms per tick; fleet CPU "
+                    "per tick: "
+                    + ", ".join(f"{k} {v:.1f}" for k, v in row["fleet_cpu_ms_per_tick"].items())
+                    + f" ms (total {sum(row['fleet_cpu_ms_per_tick'].values()):.1f})",
                     flush=True,
                 )
         finally:
@@ -238,12 +258,17 @@ def main() -> int:
         "median_fleet_ms_per_tick": med(r["fleet_ms_per_tick"] for r in rows),
     }
     summary["median_messaging_ms_per_tick"] = med(r["messaging_ms_per_tick"] for r in rows)
+    summary["median_fleet_cpu_ms_per_tick"] = med(
+        sum(r["fleet_cpu_ms_per_tick"].values()) for r in rows
+    )
     print(
         f"median over {len(rows)} trials: fleet at {100 * summary['median_ratio_fleet_over_in_process']:.0f} % "
         f"of the in-process speed; {summary['median_fleet_ms_per_tick']:.1f} ms per tick against "
         f"{summary['median_in_process_ms_per_tick']:.1f} ms; the fleet's messaging costs "
         f"{summary['median_messaging_ms_per_tick']:+.1f} ms per tick beyond its critical path "
-        "(sim step + mission update + the slowest car, the cars running side by side)"
+        "(sim step + mission update + the slowest car, the cars running side by side); "
+        f"the fleet's processes use {summary['median_fleet_cpu_ms_per_tick']:.1f} ms of CPU per "
+        f"tick against {summary['median_in_process_ms_per_tick']:.1f} ms in one process"
     )
     if args.json is not None:
         args.json.write_text(json.dumps({"rows": rows, "summary": summary}, indent=2) + "\n")
