@@ -11,6 +11,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
@@ -123,7 +124,9 @@ def draw_plan(ax: Axes, scenario: Scenario, plan: Plan, footprint_spacing: float
     )
     kinds = [k for k in colors if any(seg.kind == k for seg in plan.segments)]
     f_max = scenario.robots.max_push_force
-    handles = [Line2D([], [], color=colors[k], lw=1.5, label=f"{k} segment") for k in kinds]
+    handles: list[Artist] = [
+        Line2D([], [], color=colors[k], lw=1.5, label=f"{k} segment") for k in kinds
+    ]
     handles += [
         Patch(color=START_COLOR, alpha=0.8, label="start"),
         Patch(color=GOAL_COLOR, alpha=0.8, label="goal"),

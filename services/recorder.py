@@ -424,12 +424,18 @@ def driven_paths(messages: list[RecordedMessage]) -> tuple[np.ndarray, dict[int,
 
 
 def recorded_trials(messages: list[RecordedMessage]) -> list[Any]:
-    """The trials of a recording, in order, as :class:`services.trial.TrialRecord` objects
-    (``seed``: the number of ``trial-N`` missions, else the trial's index). A trial starts where
-    the simulator's clock goes back (a reset); each keeps the planned path announced in it."""
+    """The trials of a recording, in order, as :class:`services.trial.TrialRecord` objects.
+
+    A trial starts where the simulator's clock goes back (a reset). Its ``object_path`` has one
+    row per new object state and each car's path one pose per row of it (the car's latest state
+    then: the sim publishes a tick's car states before the object's), so row k is one recorded
+    instant. ``seed``: the number of the trial's ``trial-N`` mission, else its index; the planned
+    path is the one the trial's mission status announced. Trials before any mission in which
+    nothing moved (the sim republishing while idle) are left out when there are others."""
     from services.trial import TrialRecord
 
     trials: list[TrialRecord] = []
+    cars: dict[int, tuple[float, float, float]] = {}
     last_t = -1.0
     for m in messages:
         if m.encoding != "msgpack":
@@ -438,18 +444,18 @@ def recorded_trials(messages: list[RecordedMessage]) -> list[Any]:
             decoded = decode_any(m.data)
         except DecodeError:
             continue
-        if isinstance(decoded, ObjectState):
+        if isinstance(decoded, CarState):
+            cars[decoded.car] = decoded.pose
+        elif isinstance(decoded, ObjectState):
             if not trials or decoded.t < last_t - 1e-6:
                 trials.append(TrialRecord(seed=len(trials)))
-            last_t = decoded.t
             rec = trials[-1]
-            if not rec.object_path or rec.object_path[-1][0] < decoded.t:
+            if not rec.object_path or decoded.t > last_t:
                 rec.object_path.append((decoded.t, *decoded.pose))
-        elif not trials:
-            continue
-        elif isinstance(decoded, CarState):
-            trials[-1].car_paths.setdefault(decoded.car, []).append(decoded.pose)
-        elif isinstance(decoded, MissionStatus):
+                for car, pose in cars.items():
+                    rec.car_paths.setdefault(car, []).append(pose)
+            last_t = decoded.t
+        elif isinstance(decoded, MissionStatus) and trials:
             rec = trials[-1]
             if len(decoded.planned_path):
                 rec.planned_path = np.asarray(decoded.planned_path)
@@ -457,8 +463,6 @@ def recorded_trials(messages: list[RecordedMessage]) -> list[Any]:
             head, _, number = decoded.mission.rpartition("-")
             if head == "trial" and number.isdigit():
                 rec.seed = int(number)
-    # idle republishing before the first mission can open a trial with no mission: drop those
-    # that never moved when there are others
     moving = [t for t in trials if t.status is not None or _moved(t)]
     return moving or trials
 

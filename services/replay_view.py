@@ -9,56 +9,23 @@ the scene, and the trial, sim time and current error to the goal in the picture.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from carpush_common.errors import CarpushError, DecodeError
-from carpush_common.messages import CarState, MissionStatus, ObjectState, decode_any
-from services.recorder import RecordedMessage, Recording, scenario_of
+from carpush_common.errors import CarpushError
+from services.recorder import Recording, recorded_trials, scenario_of
 
 
-@dataclass
-class _Trial:
-    seed: int
-    planned: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    frames: list[tuple[float, np.ndarray, tuple[float, float, float]]] = field(default_factory=list)
-
-
-def recorded_frames(messages: list[RecordedMessage], n_cars: int) -> list[_Trial]:
-    """Per recorded trial: (t, car poses (N, 3), object pose) at every new object state, the
-    cars at their latest state before it (the sim publishes a tick's car states first)."""
-    trials: list[_Trial] = []
-    cars = np.zeros((n_cars, 3))
-    last_t = -1.0
-    for m in messages:
-        if m.encoding != "msgpack":
-            continue
-        try:
-            d = decode_any(m.data)
-        except DecodeError:
-            continue
-        if isinstance(d, CarState) and d.car < n_cars:
-            cars[d.car] = d.pose
-        elif isinstance(d, ObjectState):
-            if not trials or d.t < last_t - 1e-6:
-                trials.append(_Trial(seed=len(trials)))
-            if d.t > last_t or not trials[-1].frames:
-                trials[-1].frames.append((d.t, cars.copy(), d.pose))
-            last_t = d.t
-        elif isinstance(d, MissionStatus) and trials:
-            if len(d.planned_path):
-                trials[-1].planned = np.asarray(d.planned_path)
-            head, _, number = d.mission.rpartition("-")
-            if head == "trial" and number.isdigit():
-                trials[-1].seed = int(number)
-    moving = [t for t in trials if len(t.planned) or _moved(t)]
-    return moving or trials
-
-
-def _moved(t: _Trial) -> bool:
-    return len(t.frames) > 1 and math.dist(t.frames[0][2][:2], t.frames[-1][2][:2]) > 1e-3
+def _frames(rec: Any, n_cars: int) -> list[tuple[float, np.ndarray, tuple[float, float, float]]]:
+    """(t, car poses (N, 3), object pose) per recorded instant of one trial."""
+    cars = [rec.car_paths.get(i, []) for i in range(n_cars)]
+    out = []
+    for k, (t, x, y, th) in enumerate(rec.object_path):
+        poses = np.array([c[min(k, len(c) - 1)] if c else (0.0, 0.0, 0.0) for c in cars])
+        out.append((float(t), poses, (float(x), float(y), float(th))))
+    return out
 
 
 def _annotate(frame: np.ndarray, lines: list[str]) -> np.ndarray:
@@ -93,7 +60,7 @@ def play(
             "the recording carries no scenario (carpush run adds it; carpush record --scenario)"
         )
     n = scenario.robots.count
-    trials = [t for t in recorded_frames(rec.messages, n) if t.frames]
+    trials = [t for t in recorded_trials(rec.messages) if t.object_path]
     if trial is not None:
         if not 0 <= trial < len(trials):
             raise CarpushError(f"--trial {trial}: the recording holds trials 0..{len(trials) - 1}")
@@ -113,8 +80,8 @@ def play(
                 VideoWriter(video, fps=1.0 / params.control_period) as writer,
             ):
                 for k, tr in enumerate(trials):
-                    overlay = Overlay(goal=goal, goal_size=size, path=tr.planned[:, :2])
-                    for t, cars, obj in tr.frames:
+                    overlay = Overlay(goal=goal, goal_size=size, path=tr.planned_path[:, :2])
+                    for t, cars, obj in _frames(tr, n):
                         sim.show_state(cars, obj)
                         err = math.hypot(obj[0] - goal[0], obj[1] - goal[1])
                         frame = renderer.frame(overlay)
@@ -132,11 +99,11 @@ def play(
         except OSError as err:
             raise CarpushError(f"cannot write {video}: {err.strerror or err}") from None
     if viewer:
-        states = [(cars, obj) for tr in trials for _, cars, obj in tr.frames]
+        states = [(cars, obj) for tr in trials for _, cars, obj in _frames(tr, n)]
         view_states(
             sim,
             states,
             params.control_period,
-            Overlay(goal=goal, goal_size=size, path=trials[0].planned[:, :2]),
+            Overlay(goal=goal, goal_size=size, path=trials[0].planned_path[:, :2]),
         )
     return video

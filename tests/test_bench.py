@@ -126,6 +126,7 @@ def test_bench_runs_a_grid_and_resumes_without_rerunning(tmp_path: Path) -> None
     first = _bench(*common, "--trials", "1")
     assert first.returncode in (0, 3), first.stdout + first.stderr
     assert "2/2 trials" in first.stdout
+    assert "trial/s" not in first.stderr and "%|" not in first.stderr  # no bar off a terminal
     log_lines = (out / "bench.log").read_text().splitlines()
     assert len(log_lines) == 2
     second = _bench(*common, "--trials", "2")

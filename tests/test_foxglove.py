@@ -153,7 +153,9 @@ def test_a_recording_carries_a_scene_channel_that_decodes(tmp_path: Path) -> Non
     assert sum(m.topic == keys.object_state("foxrec") for m in rec.messages) == 20
 
 
-def test_replay_video_rebuilds_the_recorded_states(tmp_path: Path) -> None:
+def test_replay_video_rebuilds_the_recorded_states(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     import imageio.v2 as imageio
 
     from services.recorder import replay_main
@@ -168,6 +170,11 @@ def test_replay_video_rebuilds_the_recorded_states(tmp_path: Path) -> None:
     assert not np.array_equal(frames[0], frames[7])  # the object moved
     assert replay_main([str(path), "--video", str(tmp_path / "one.mp4"), "--trial", "1"]) == 0
     assert sum(1 for _ in imageio.get_reader(tmp_path / "one.mp4")) == 8
+    # the viewer needs a display: without one, a clear error rather than a crash
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert replay_main([str(path), "--viewer"]) == 1
+    assert "no display" in capsys.readouterr().err
 
 
 def test_live_view_serves_the_scene_over_websocket() -> None:
