@@ -79,6 +79,7 @@ class FleetWorker:
         self.spec = spec
         self.fleet: Fleet | None = None
         self.hub = ""
+        self.foxglove_port: int | None = None  # the live view's port, once serving
         self._stack = contextlib.ExitStack()
         self._protocol: TrialProtocol | None = None
 
@@ -99,7 +100,10 @@ class FleetWorker:
         if spec.foxglove_port is not None:
             from services.foxglove_view import serve_fleet
 
-            self._stack.enter_context(serve_fleet(session, spec.name, spec.foxglove_port, scenario))
+            view = self._stack.enter_context(
+                serve_fleet(session, spec.name, spec.foxglove_port, scenario)
+            )
+            self.foxglove_port = view.port
         self.fleet = Fleet(
             session, spec.name, self.hub, scenario_path, scenario, spec.options, spec.log_dir
         )

@@ -75,7 +75,7 @@ def parser() -> argparse.ArgumentParser:
         const=8765,
         default=None,
         metavar="PORT",
-        help="serve a live Foxglove WebSocket view of the (first) fleet on this port",
+        help="serve a live Foxglove WebSocket view of the (first) fleet on this port (0: any)",
     )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return p
@@ -239,8 +239,8 @@ def run(opts: RunOptions) -> int:
                 f"  fleet {w.spec.name} on {w.hub}: record it with `carpush record --fleet "
                 f"{w.spec.name} --connect {w.hub} --out FILE.mcap`"
             )
-        if opts.foxglove_port is not None:
-            say(f"  live Foxglove view: ws://127.0.0.1:{opts.foxglove_port}")
+            if w.foxglove_port is not None:
+                say(f"  live Foxglove view of {w.spec.name}: ws://127.0.0.1:{w.foxglove_port}")
 
     def progress(seed: int, text: str) -> None:
         say(f"  trial {seeds.index(seed) + 1}/{len(seeds)} (seed {seed}): {text}")

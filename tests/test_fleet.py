@@ -568,3 +568,45 @@ def test_a_hung_car_is_noticed_by_its_lease_and_stops_the_fleet(
         watch.close()
         fleet.stop()
     assert _fleet_processes(fleet.name) == []
+
+
+@pytest.mark.slow
+def test_carpush_run_serves_a_live_foxglove_view(tmp_path: Path) -> None:
+    import re
+
+    from websockets.sync.client import connect
+
+    proc = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "services.cli", "run", str(CASE1)),
+            *("--out", str(tmp_path / "o"), "--foxglove", "0", "--no-record"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=ROOT,
+        start_new_session=True,
+    )
+    assert proc.stdout is not None
+    try:
+        port = None
+        for line in proc.stdout:
+            m = re.search(r"live Foxglove view of run\d+j0: ws://127.0.0.1:(\d+)", line)
+            if m:
+                port = int(m.group(1))
+                break
+        assert port is not None
+        topics: set[str] = set()
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+            deadline = time.monotonic() + 60
+            while "/scene" not in topics:
+                assert time.monotonic() < deadline, f"no scene channel: {sorted(topics)}"
+                frame = ws.recv(timeout=60)
+                if isinstance(frame, str):
+                    topics |= {c["topic"] for c in json.loads(frame).get("channels", [])}
+        assert "/car/0/state" in topics
+        assert proc.wait(240) == 0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
