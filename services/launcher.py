@@ -123,6 +123,8 @@ def service_command(
             cmd += options.noise.sim_args()
         if options.video is not None:
             cmd += ["--video", str(options.video)]
+        if options.sensing is not None:
+            cmd += ["--sensing", options.sensing]
         return cmd
     if service == "coordinator":
         cmd = [sys.executable, "-m", "services.coordinator", scen, *common]
