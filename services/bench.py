@@ -19,6 +19,7 @@ A sweep is one call: --grid KEY=V1,V2 (repeatable) runs every case at every comb
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import itertools
 import json
@@ -479,7 +480,8 @@ def run_bench(opts: BenchOptions) -> int:
     errors: list[str] = []
     bar = Bar(total, total - todo)
     log_path = opts.out / "bench.log"
-    with InterruptFlag() as flag, log_path.open("a") as log:
+    executor = RayExecutor(opts.address) if opts.executor == "ray" else LocalExecutor()
+    with InterruptFlag() as flag, log_path.open("a") as log, contextlib.closing(executor):
         for k, cell in enumerate(cells):
             if flag.stop.is_set() or not pending[cell.id]:
                 continue
@@ -496,7 +498,7 @@ def run_bench(opts: BenchOptions) -> int:
                 )
                 for j in range(jobs)
             ]
-            executor = RayExecutor(opts.address) if opts.executor == "ray" else LocalExecutor()
+            executor.errors.clear()
             got: dict[int, dict[str, Any]] = {t["seed"]: t for t in trials[cell.id]}
             try:
                 for outcome in executor.run(specs, pending[cell.id], flag.stop, lambda s, t: None):

@@ -134,6 +134,9 @@ class LocalExecutor:
     def __init__(self) -> None:
         self.errors: list[str] = []
 
+    def close(self) -> None:
+        """Nothing to release: each run's fleets are torn down when it ends."""
+
     def run(
         self,
         specs: Sequence[FleetSpec],
@@ -203,6 +206,7 @@ class RayExecutor:
     def __init__(self, address: str | None = None) -> None:
         self.address = address
         self.errors: list[str] = []
+        self._started_ray = False
 
     def run(
         self,
@@ -219,8 +223,8 @@ class RayExecutor:
             raise CarpushError(
                 "--executor ray needs Ray: pip install 'carpush[ray]' (or 'ray')"
             ) from None
-        started_here = not ray.is_initialized()
-        if started_here:
+        if not ray.is_initialized():
+            self._started_ray = True
             if self.address is None:
                 ray.init(num_cpus=max(1, len(specs)), include_dashboard=False, log_to_driver=False)
             else:
@@ -256,8 +260,14 @@ class RayExecutor:
             for a in actors:
                 with contextlib.suppress(Exception):
                     ray.kill(a)
-            if started_here:
-                ray.shutdown()
+
+    def close(self) -> None:
+        """Shut down the Ray instance this executor started (none it only connected to)."""
+        if self._started_ray:
+            import ray
+
+            ray.shutdown()
+            self._started_ray = False
 
 
 def _ray_reason(err: BaseException) -> str:

@@ -148,23 +148,14 @@ def test_bench_on_a_local_ray_instance(tmp_path: Path) -> None:
     pytest.importorskip("ray")
     out = tmp_path / "ray"
     proc = _bench(
-        "--cases",
-        "1",
-        "--trials",
-        "2",
-        "--jobs",
-        "2",
-        "--executor",
-        "ray",
-        "--samples",
-        "128",
-        "--out",
-        str(out),
+        *("--cases", "1,2", "--trials", "2", "--jobs", "2", "--executor", "ray"),
+        *("--samples", "128", "--out", str(out)),
     )
     assert proc.returncode in (0, 3), proc.stdout + proc.stderr
-    trials = sorted((out / "cells" / "case1" / "trials").glob("seed-*.json"))
-    assert [p.name for p in trials] == ["seed-0.json", "seed-1.json"]
-    results = [json.loads(p.read_text()) for p in trials]
-    assert all(r["final_error_m"] < 0.2 for r in results)
-    # two fleets, one per Ray actor: each left its own logs
-    assert {p.name for p in (out / "cells" / "case1" / "logs").iterdir()} == {"job0", "job1"}
+    for case in ("case1", "case2"):  # two cells, one Ray instance
+        trials = sorted((out / "cells" / case / "trials").glob("seed-*.json"))
+        assert [p.name for p in trials] == ["seed-0.json", "seed-1.json"]
+        results = [json.loads(p.read_text()) for p in trials]
+        assert all(r["final_error_m"] < 0.2 for r in results)
+        # two fleets, one per Ray actor: each left its own logs
+        assert {p.name for p in (out / "cells" / case / "logs").iterdir()} == {"job0", "job1"}
