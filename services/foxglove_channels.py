@@ -100,11 +100,17 @@ def _json_type(hint: Any) -> dict[str, Any]:
 def json_schema(cls: type[msg.Message]) -> dict[str, Any]:
     """A JSON schema (draft 2020-12) of ``cls``'s decoded JSON (its dataclass fields, plus
     ``type``), with each field's description taken from the class docstring."""
-    hints = typing.get_type_hints(cls, vars(msg))
+    # messages.py names its array type only for type checkers (its runtime has no numpy)
+    namespace = {**vars(msg), "FloatArray": np.ndarray, "NDArray": np.ndarray, "np": np}
     props: dict[str, Any] = {"type": {"const": cls.__name__}}
-    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
-    for name in names:
-        props[name] = _json_type(hints[name])
+    fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+    names = [f.name for f in fields]
+    for f in fields:
+        try:
+            hint = eval(f.type, namespace) if isinstance(f.type, str) else f.type
+        except Exception:  # an annotation this module cannot evaluate: any JSON value
+            hint = None
+        props[f.name] = _json_type(hint)
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": f"carpush.{cls.__name__}",

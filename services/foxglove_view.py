@@ -49,7 +49,7 @@ class FoxgloveView:
         self.converter = FoxgloveConverter(fleet, scenario, time.time_ns())
         self._channels: dict[str, Any] = {}
         self._queue: queue.Queue[tuple[str, bytes] | None] = queue.Queue(QUEUE_SIZE)
-        self.counts = {"sent": 0, "undecodable": 0, "dropped": 0}
+        self.counts = {"sent": 0, "undecodable": 0, "dropped": 0, "convert_errors": 0}
         self._thread = threading.Thread(target=self._run, name="foxglove-view", daemon=True)
         self._thread.start()
         self._closed = False
@@ -80,6 +80,12 @@ class FoxgloveView:
                 decoded = self.converter.convert(key, data)
             except DecodeError:
                 self.counts["undecodable"] += 1
+                continue
+            except Exception:
+                # a bug in the conversion must not end the view
+                self.counts["convert_errors"] += 1
+                if self.counts["convert_errors"] == 1:
+                    log.exception("cannot convert %s; later errors are counted", key)
                 continue
             for d in decoded:
                 self._channel(d.topic, d.schema, d.encoding).log(d.data, log_time=d.log_time_ns)

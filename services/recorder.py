@@ -86,6 +86,7 @@ class McapRecorder:
             "write_errors": 0,
             "flushes": 0,
             "flush_errors": 0,
+            "convert_errors": 0,
         }
         self.failed: str | None = None  # the last write error, if any
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
@@ -171,6 +172,12 @@ class McapRecorder:
             return
         except OSError as err:
             self._write_error(err)
+            return
+        except Exception:
+            # a bug in the decoded channels must not stop the recording of the wire bytes
+            self.counts["convert_errors"] += 1
+            if self.counts["convert_errors"] == 1:
+                log.exception("cannot decode %s for Foxglove; later errors are counted", topic)
             return
         for d in decoded:
             try:

@@ -236,8 +236,8 @@ def run(opts: RunOptions) -> int:
         say(f"fleet ready after {time.monotonic() - t_start:.1f} s")
         for w in workers:
             say(
-                f"  fleet {w.spec.name} on {w.hub}: record it with `carpush record --fleet "
-                f"{w.spec.name} --connect {w.hub} --out FILE.mcap`"
+                f"  fleet {w.spec.name} at {w.hub} (record it with `carpush record --fleet "
+                f"{w.spec.name} --connect {w.hub} --out FILE.mcap`)"
             )
             if w.foxglove_port is not None:
                 say(f"  live Foxglove view of {w.spec.name}: ws://127.0.0.1:{w.foxglove_port}")

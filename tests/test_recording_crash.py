@@ -123,6 +123,8 @@ def test_sigkill_of_carpush_record_keeps_all_but_the_last_second(tmp_path: Path)
 
 @pytest.mark.slow
 def test_sigkill_of_carpush_run_keeps_its_recording(tmp_path: Path) -> None:
+    """An observer beside the launcher notes when it saw each object state; after the kill the
+    file holds every state the observer saw more than a second before it."""
     out = tmp_path / "out"
     proc = subprocess.Popen(
         [sys.executable, "-m", "services.cli", "run", str(CASE1), "--out", str(out)],
@@ -133,26 +135,55 @@ def test_sigkill_of_carpush_run_keeps_its_recording(tmp_path: Path) -> None:
         start_new_session=True,
     )
     assert proc.stdout is not None
-    fleet = None
+    seen: list[tuple[int, int]] = []  # (receipt time ns, tick) of each object state
     try:
+        fleet = hub = None
         deadline = time.monotonic() + 120
         for line in proc.stdout:
-            m = re.search(r"fleet (run\d+j0) on", line)
+            m = re.search(r"fleet (run\d+j0) at (tcp/[0-9.]+:\d+)", line)
             if m:
-                fleet = m.group(1)
-            if "pushing" in line:
+                fleet, hub = m.group(1), m.group(2)
                 break
-            assert time.monotonic() < deadline, "no push started"
-        assert fleet is not None
-        time.sleep(2.0)  # mid-push, the states keep coming
-        killed_ns = time.time_ns()
-        proc.kill()  # the launcher, which records, only: its services see it go and stop
-        proc.wait(10)
+            assert time.monotonic() < deadline, "no fleet name"
+        assert fleet is not None and hub is not None
+        with zenoh.open(transport.build_config(connect=[hub])) as observer:
+            observer.declare_subscriber(
+                keys.object_state(fleet),
+                lambda s: seen.append(
+                    (time.time_ns(), msg.ObjectState.decode(s.payload.to_bytes()).tick)
+                ),
+            )
+            for line in proc.stdout:
+                if "pushing" in line:
+                    break
+                assert time.monotonic() < deadline, "no push started"
+            # mid-push, until the observer has seen two seconds of states
+            while not seen or (seen[-1][0] - seen[0][0]) < 2e9:
+                assert time.monotonic() < deadline + 60, "no states"
+                time.sleep(0.05)
+            killed_ns = time.time_ns()
+            proc.kill()  # the launcher, which records, only: its services see it go and stop
+            proc.wait(10)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(10)
-    _check_recoverable(out / "run.mcap", keys.object_state(fleet), killed_ns)
+    path = out / "run.mcap"
+    rec = load_recording(path)
+    assert rec.truncated
+    recorded = {
+        msg.ObjectState.decode(m.data).tick
+        for m in rec.messages
+        if m.topic == keys.object_state(fleet) and m.encoding == "msgpack"
+    }
+    due = {tick for t, tick in seen if t < killed_ns - 1_000_000_000}
+    assert due, "the observer saw nothing a second before the kill"
+    assert due <= recorded, f"lost {len(due - recorded)} of {len(due)} states seen before"
+    info = _carpush("replay", str(path), "--info")
+    assert info.returncode == 0 and "truncated" in info.stdout, info.stderr
+    fixed = tmp_path / "fixed.mcap"
+    assert _carpush("recover", str(path), "--out", str(fixed)).returncode == 0
+    assert not load_recording(fixed).truncated
 
 
 def test_a_file_cut_anywhere_reads_up_to_its_last_flushed_chunk(tmp_path: Path) -> None:
@@ -184,3 +215,21 @@ def test_a_file_cut_anywhere_reads_up_to_its_last_flushed_chunk(tmp_path: Path) 
             got = load_recording(part)
             assert got.truncated
             assert [m.data for m in got.messages] == [bytes([j // 50, j % 50]) for j in range(n)]
+
+
+def test_a_failing_decoded_channel_never_stops_the_wire_recording(tmp_path: Path) -> None:
+    from services.recorder import McapRecorder
+
+    class Broken:
+        def convert(self, key: str, data: bytes) -> list[object]:
+            raise RuntimeError("a bug in the Foxglove conversion")
+
+    path = tmp_path / "wire.mcap"
+    rec = McapRecorder(path, {"fleet": "b"}, foxglove=Broken())  # type: ignore[arg-type]
+    state = msg.ObjectState(tick=1, t=0.05, pose=(0.0, 0.0, 0.0), twist=(0.0, 0.0, 0.0))
+    for _ in range(5):
+        rec.put(keys.object_state("b"), "msgpack", state.encode())
+    rec.close()
+    assert rec.counts["convert_errors"] == 5
+    got = load_recording(path)
+    assert [m.topic for m in got.messages] == [keys.object_state("b")] * 5
