@@ -157,6 +157,9 @@ class McapRecorder:
             except OSError as err:
                 self._write_error(err)
                 continue
+            except Exception as err:  # a bug here must not end the writer: count, say once
+                self._write_error(OSError(f"{type(err).__name__}: {err}"))
+                continue
             if encoding == "msgpack":
                 self._write_decoded(topic, data, t_ns)
             if time.monotonic() >= self._next_flush:
