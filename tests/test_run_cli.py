@@ -70,18 +70,21 @@ def test_run_checks_the_plan_before_starting_a_fleet(
     assert "starting" not in run.stdout
 
 
-def test_a_bad_scenario_is_exit_2_for_plan_run_render_and_config(tmp_path: Path) -> None:
+def test_a_bad_scenario_is_exit_2_for_plan_run_render_and_config(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from services import config_cmd, plan_cmd, render_push, run
+
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\n[robots]\ncount = 0\n')
-    for args in (
-        ("plan", str(bad), "--out", str(tmp_path / "p")),
-        ("run", str(bad), "--out", str(tmp_path / "r")),
-        ("render", str(bad), "--no-video"),
-        ("config", str(bad)),
+    for main, args in (
+        (plan_cmd.main, [str(bad), "--out", str(tmp_path / "p")]),
+        (run.main, [str(bad), "--out", str(tmp_path / "r")]),
+        (render_push.main, [str(bad), "--no-video"]),
+        (config_cmd.main, [str(bad)]),
     ):
-        proc = carpush(*args)
-        assert proc.returncode == 2, (args, proc.stderr)
-        assert "robots.count" in proc.stderr and "Traceback" not in proc.stderr
+        assert main(args) == 2, main.__module__
+        assert "robots.count" in capsys.readouterr().err, main.__module__
 
 
 @pytest.mark.parametrize("where", ["below-a-file", "proc"])
