@@ -50,7 +50,6 @@ from services.run import (
     InterruptFlag,
     add_fleet_args,
     fleet_options,
-    prepare_out,
 )
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
@@ -459,7 +458,7 @@ def run_bench(opts: BenchOptions) -> int:
     t0 = time.monotonic()
     try:
         cells = make_cells(opts)
-        prepare_out(opts.out)
+        report.ensure_writable(opts.out)
         sett = settings(opts)
         check_settings(opts.out, sett)
     except CarpushError as err:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import types
 import typing
@@ -38,6 +39,7 @@ from carpush_common import messages as msg
 from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError, DecodeError
 
+log = logging.getLogger("carpush.foxglove")
 SCENE_TOPIC = "/scene"
 TF_TOPIC = "/tf"
 TRIAL_GAP_S = 1.0  # s of log time between the trials of a run
@@ -58,7 +60,7 @@ class Decoded:
     """One message on a decoded channel."""
 
     topic: str
-    schema: Schema
+    schema: Schema | None  # None: schemaless
     encoding: str  # message encoding: "json" or "protobuf"
     data: bytes
     log_time_ns: int
@@ -213,6 +215,7 @@ class FoxgloveConverter:
         self.root = keys.fleet_root(fleet)
         self.scenario = scenario
         self.timeline = SimTimeline(t0_ns)
+        self.counts = {"undecodable": 0, "convert_errors": 0}
         self._cars: dict[int, msg.CarState] = {}
         self._planned = np.zeros((0, 3))
         self._segment = -1
@@ -222,6 +225,20 @@ class FoxgloveConverter:
 
         self._scene_schema = _foxglove_schema(SceneUpdate)
         self._tf_schema = _foxglove_schema(FrameTransforms)
+
+    def convert_counted(self, key: str, data: bytes) -> list[Decoded]:
+        """:meth:`convert` that never raises: a malformed sample counts in
+        ``counts["undecodable"]``, any other failure (a bug) in ``counts["convert_errors"]``,
+        logged with its traceback the first time, so that the recording or view goes on."""
+        try:
+            return self.convert(key, data)
+        except DecodeError:
+            self.counts["undecodable"] += 1
+        except Exception:
+            self.counts["convert_errors"] += 1
+            if self.counts["convert_errors"] == 1:
+                log.exception("cannot decode %s for Foxglove; later errors are counted", key)
+        return []
 
     def topic(self, key: str) -> str | None:
         """The decoded channel of wire key ``key`` ("/car/0/state"); None if not this fleet's."""

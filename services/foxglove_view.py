@@ -25,7 +25,7 @@ import zenoh
 
 from carpush_common import keys
 from carpush_common.config import Scenario, load_scenario
-from carpush_common.errors import CarpushError, DecodeError
+from carpush_common.errors import CarpushError
 from services import transport
 from services.foxglove_channels import FoxgloveConverter
 
@@ -49,7 +49,7 @@ class FoxgloveView:
         self.converter = FoxgloveConverter(fleet, scenario, time.time_ns())
         self._channels: dict[str, Any] = {}
         self._queue: queue.Queue[tuple[str, bytes] | None] = queue.Queue(QUEUE_SIZE)
-        self.counts = {"sent": 0, "undecodable": 0, "dropped": 0, "convert_errors": 0}
+        self.counts = {"sent": 0, "dropped": 0}  # decoding failures: converter.counts
         self._thread = threading.Thread(target=self._run, name="foxglove-view", daemon=True)
         self._thread.start()
         self._closed = False
@@ -76,17 +76,7 @@ class FoxgloveView:
     def _run(self) -> None:
         while (item := self._queue.get()) is not None:
             key, data = item
-            try:
-                decoded = self.converter.convert(key, data)
-            except DecodeError:
-                self.counts["undecodable"] += 1
-                continue
-            except Exception:
-                # a bug in the conversion must not end the view
-                self.counts["convert_errors"] += 1
-                if self.counts["convert_errors"] == 1:
-                    log.exception("cannot convert %s; later errors are counted", key)
-                continue
+            decoded = self.converter.convert_counted(key, data)
             for d in decoded:
                 self._channel(d.topic, d.schema, d.encoding).log(d.data, log_time=d.log_time_ns)
                 self.counts["sent"] += 1

@@ -46,7 +46,7 @@ from carpush_common.config import Scenario, scenario_from_dict
 from carpush_common.errors import CarpushError, DecodeError
 from carpush_common.messages import CarState, MissionStatus, ObjectState, decode_any
 from services import transport
-from services.foxglove_channels import FoxgloveConverter, Schema, message_json
+from services.foxglove_channels import Decoded, FoxgloveConverter, Schema, message_json
 
 log = logging.getLogger("carpush.recorder")
 PROFILE = "carpush"
@@ -57,7 +57,8 @@ FLUSH_EVERY_S = 0.5  # s between chunk flushes: what a crash can lose at most
 class McapRecorder:
     """Writes samples to an MCAP file from a background thread (zenoh callbacks only enqueue).
 
-    ``foxglove``: converter for the decoded channels (None: wire bytes only); ``decoded_json``:
+    ``foxglove``: converter for the decoded channels (None: wire bytes only; it counts what it
+    could not decode in its own ``counts``); ``decoded_json``:
     also the schemaless ``<key>#json`` twins. Use as a context manager; ``close()`` drains the
     queue, finishes the file and is safe twice.
     """
@@ -86,7 +87,6 @@ class McapRecorder:
             "write_errors": 0,
             "flushes": 0,
             "flush_errors": 0,
-            "convert_errors": 0,
         }
         self.failed: str | None = None  # the last write error, if any
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
@@ -166,22 +166,12 @@ class McapRecorder:
                 self._flush()
 
     def _write_decoded(self, topic: str, data: bytes, t_ns: int) -> None:
-        try:
-            decoded = [] if self._foxglove is None else self._foxglove.convert(topic, data)
-            if self._decoded:
-                self._write(topic + JSON_SUFFIX, "json", message_json(data), t_ns)
-        except DecodeError:
-            self.counts["undecodable"] += 1
-            return
-        except OSError as err:
-            self._write_error(err)
-            return
-        except Exception:
-            # a bug in the decoded channels must not stop the recording of the wire bytes
-            self.counts["convert_errors"] += 1
-            if self.counts["convert_errors"] == 1:
-                log.exception("cannot decode %s for Foxglove; later errors are counted", topic)
-            return
+        decoded = [] if self._foxglove is None else self._foxglove.convert_counted(topic, data)
+        if self._decoded:
+            try:
+                decoded.append(Decoded(topic + JSON_SUFFIX, None, "json", message_json(data), t_ns))
+            except DecodeError:
+                self.counts["undecodable"] += 1
         for d in decoded:
             try:
                 self._write(d.topic, d.encoding, d.data, d.log_time_ns, d.schema)
@@ -416,20 +406,14 @@ def replay(
 
 
 def driven_paths(messages: list[RecordedMessage]) -> tuple[np.ndarray, dict[int, np.ndarray]]:
-    """Object poses ``(n, 3)`` and each car's poses ``(m, 3)`` decoded from a recording's states."""
-    obj: list[tuple[float, float, float]] = []
+    """Object poses ``(n, 3)`` and each car's poses ``(n, 3)`` of a recording, its trials one
+    after the other (see :func:`recorded_trials`)."""
+    trials = recorded_trials(messages)
+    obj = [p[1:] for t in trials for p in t.object_path]
     cars: dict[int, list[tuple[float, float, float]]] = {}
-    for m in messages:
-        if m.encoding != "msgpack":
-            continue
-        try:
-            decoded = decode_any(m.data)
-        except DecodeError:
-            continue
-        if isinstance(decoded, ObjectState):
-            obj.append(decoded.pose)
-        elif isinstance(decoded, CarState):
-            cars.setdefault(decoded.car, []).append(decoded.pose)
+    for t in trials:
+        for car, poses in t.car_paths.items():
+            cars.setdefault(car, []).extend(poses)
     return np.array(obj).reshape(-1, 3), {k: np.array(v) for k, v in sorted(cars.items())}
 
 

@@ -24,20 +24,6 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def _unwritable(out: Path) -> str | None:
-    """Why a video cannot be written to ``out`` (a file, or a folder of frames), or None; checked
-    before simulating, not after."""
-    folder = out if out.suffix == "" else out.parent
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".carpush-write-test-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as e:
-        return e.strerror or str(e)
-    return None
-
-
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="carpush render",
@@ -79,9 +65,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.scenario is None:
         parser.error("the scenario is required (e.g. carpush render scenarios/case1.toml)")
     if not args.no_video and not args.viewer:
-        err = _unwritable(Path(args.out))
-        if err is not None:
-            print(f"carpush render: cannot write {args.out}: {err}", file=sys.stderr)
+        from carpush_common.errors import CarpushError
+        from services.report import ensure_writable
+
+        out = Path(args.out)
+        try:  # before simulating, not after
+            ensure_writable(out if out.suffix == "" else out.parent)
+        except CarpushError as err:
+            print(f"carpush render: {err}", file=sys.stderr)
             return 2
 
     import dataclasses

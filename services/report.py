@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -13,6 +14,7 @@ import numpy as np
 
 from carpush_common import messages as msg
 from carpush_common.config import Scenario
+from carpush_common.errors import CarpushError
 from carpush_common.geometry import relative, wrap_angle
 
 if TYPE_CHECKING:
@@ -102,6 +104,20 @@ def summarise(trials: list[dict[str, Any]]) -> dict[str, Any]:
         "std_lateral_error_m": lat_sem,
         "mean_abs_heading_error_rad": float(np.mean([abs(t["heading_error_rad"]) for t in trials])),
     }
+
+
+def ensure_writable(folder: Path) -> None:
+    """Create ``folder`` and write a file in it, so that output that cannot be written fails
+    before the work, not after; CarpushError with the reason otherwise."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".carpush-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise CarpushError(
+            f"cannot write to output folder {folder}: {err.strerror or err}"
+        ) from None
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:

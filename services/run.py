@@ -141,17 +141,6 @@ def check_scenario(path: Path) -> tuple[Scenario, str]:
     return scenario, path.read_text()
 
 
-def prepare_out(out: Path) -> None:
-    """Create ``out`` and make sure files can be written in it; CarpushError otherwise."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / f".carpush-write-test-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as err:
-        raise CarpushError(f"cannot write to output folder {out}: {err.strerror or err}") from None
-
-
 class InterruptFlag:
     """SIGINT and SIGTERM set ``stop`` (the trials end, the fleets are torn down)."""
 
@@ -216,7 +205,7 @@ def run(opts: RunOptions) -> int:
     say = Printer(opts.quiet)
     try:
         scenario, toml_text = check_scenario(opts.scenario_path)
-        prepare_out(opts.out)
+        report.ensure_writable(opts.out)
     except CarpushError as err:
         print(f"carpush run: {opts.scenario_path}: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -218,18 +218,21 @@ def test_a_file_cut_anywhere_reads_up_to_its_last_flushed_chunk(tmp_path: Path) 
 
 
 def test_a_failing_decoded_channel_never_stops_the_wire_recording(tmp_path: Path) -> None:
+    from services.foxglove_channels import Decoded, FoxgloveConverter
     from services.recorder import McapRecorder
 
-    class Broken:
-        def convert(self, key: str, data: bytes) -> list[object]:
+    class Broken(FoxgloveConverter):
+        def convert(self, key: str, data: bytes) -> list[Decoded]:
             raise RuntimeError("a bug in the Foxglove conversion")
 
     path = tmp_path / "wire.mcap"
-    rec = McapRecorder(path, {"fleet": "b"}, foxglove=Broken())  # type: ignore[arg-type]
+    converter = Broken("b", None, 0)
+    rec = McapRecorder(path, {"fleet": "b"}, foxglove=converter)
     state = msg.ObjectState(tick=1, t=0.05, pose=(0.0, 0.0, 0.0), twist=(0.0, 0.0, 0.0))
     for _ in range(5):
         rec.put(keys.object_state("b"), "msgpack", state.encode())
+    rec.put(keys.object_state("b"), "msgpack", b"\xc1 not msgpack")
     rec.close()
-    assert rec.counts["convert_errors"] == 5
+    assert converter.counts == {"undecodable": 0, "convert_errors": 6}
     got = load_recording(path)
-    assert [m.topic for m in got.messages] == [keys.object_state("b")] * 5
+    assert [m.topic for m in got.messages] == [keys.object_state("b")] * 6

@@ -205,15 +205,7 @@ class Simulator:
 
         m, d = self._model, self._data
         mujoco.mj_resetData(m, d)
-        d.qpos[self._obj_qpos : self._obj_qpos + 4] = (obj[0], obj[1], 0.0, obj[2])
-        r = self.car.wheel_radius
-        for i in range(self.n_cars):
-            a = self._car_qpos[i]
-            x, y, th = poses[i]
-            if self._planar:
-                d.qpos[a : a + 3] = (x, y, th)
-            else:
-                d.qpos[a : a + 7] = (x, y, r, *_quat_yaw(th))
+        self._place(poses, obj)
         d.xfrc_applied[:] = 0.0
         self._speed_set[:] = 0.0
         self._steer_set[:] = 0.0
@@ -238,19 +230,24 @@ class Simulator:
                 f"show_state needs ({self.n_cars}, 3) car poses and one object pose, got "
                 f"{poses.shape} and {obj.shape}"
             )
-        m, d = self._model, self._data
-        d.qpos[self._obj_qpos : self._obj_qpos + 4] = (obj[0], obj[1], 0.0, obj[2])
+        self._place(poses, obj)
+        self._data.qvel[:] = 0.0
+        self._is_reset = False
+        mujoco.mj_forward(self._model, self._data)
+
+    def _place(self, car_poses: FloatArray, object_pose: FloatArray) -> None:
+        """Joint positions of the object and of every car's base for these world poses."""
+        d = self._data
+        x, y, th = object_pose
+        d.qpos[self._obj_qpos : self._obj_qpos + 4] = (x, y, 0.0, th)
         r = self.car.wheel_radius
         for i in range(self.n_cars):
             a = self._car_qpos[i]
-            x, y, th = poses[i]
+            cx, cy, cth = car_poses[i]
             if self._planar:
-                d.qpos[a : a + 3] = (x, y, th)
+                d.qpos[a : a + 3] = (cx, cy, cth)
             else:
-                d.qpos[a : a + 7] = (x, y, r, *_quat_yaw(th))
-        d.qvel[:] = 0.0
-        self._is_reset = False
-        mujoco.mj_forward(m, d)
+                d.qpos[a : a + 7] = (cx, cy, r, *_quat_yaw(cth))
 
     # ----------------------------------------------------------------------------------------
     # stepping
