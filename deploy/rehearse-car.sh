@@ -2,7 +2,8 @@
 # Rehearse one MuSHR car for a lab, step by step, before it may move (docs/real-cars.md):
 #   1. install   the adapter's venv on the car's ROS Python (deploy/onboard-venv.sh) and, unless
 #                the controller runs on the base station, carpush's .venv (deploy/bootstrap.sh);
-#   2. certificates  the zenoh settings (CARPUSH_ZENOH_CONFIG) load, and every certificate and key
+#   2. certificates  the zenoh settings (CARPUSH_ZENOH_DIR/carID-adapter.json5, else
+#                CARPUSH_ZENOH_CONFIG) load, and every certificate and key
 #                file they name exists and is readable (the security script issues them per car);
 #   3. systemd   the units carpush-mushr@ID and carpush-car@ID, checked with systemd-analyze when
 #                it is there; with --install copied to /etc/systemd/system (not enabled);
@@ -13,11 +14,11 @@
 # Usage: deploy/rehearse-car.sh ID SCENARIO.toml ROUTER_ENDPOINT [--install]
 # Environment: as deploy/onboard.sh (CARPUSH_FLEET, CARPUSH_BACKEND, CARPUSH_ROS_SETUP,
 #   CARPUSH_ONBOARD_PYTHON, CARPUSH_ROS_PYTHON (the Python the onboard venv is made from, default
-#   /usr/bin/python3), CARPUSH_ZENOH_CONFIG, CARPUSH_ADAPTER_ARGS, CARPUSH_NO_CONTROLLER).
+#   /usr/bin/python3), CARPUSH_ZENOH_DIR, CARPUSH_ZENOH_CONFIG, CARPUSH_ADAPTER_ARGS, CARPUSH_NO_CONTROLLER).
 set -euo pipefail
 
 if [ $# -lt 3 ]; then
-    sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//' >&2
+    sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//' >&2
     exit 2
 fi
 ID=$1
@@ -28,6 +29,9 @@ HERE=$(cd "$(dirname "$0")/.." && pwd)
 FLEET=${CARPUSH_FLEET:-default}
 BACKEND=${CARPUSH_BACKEND:-ros1}
 ONBOARD_PY=${CARPUSH_ONBOARD_PYTHON:-$HERE/.venv-onboard/bin/python}
+# the adapter's zenoh settings: its role's file (docs/security.md), else CARPUSH_ZENOH_CONFIG
+ZCFG=${CARPUSH_ZENOH_CONFIG:-}
+[ -z "${CARPUSH_ZENOH_DIR:-}" ] || ZCFG=$CARPUSH_ZENOH_DIR/car$ID-adapter.json5
 case $ID in '' | *[!0-9]*) echo "rehearse: ID must be a car number, got '$ID'" >&2; exit 2 ;; esac
 [ -f "$SCENARIO" ] || { echo "rehearse: no scenario file $SCENARIO" >&2; exit 2; }
 if [ -n "${CARPUSH_ROS_SETUP:-}" ]; then
@@ -56,8 +60,8 @@ else
 fi
 
 step "2. certificates"
-if [ -n "${CARPUSH_ZENOH_CONFIG:-}" ]; then
-    PYTHONPATH=$HERE "$ONBOARD_PY" - "$CARPUSH_ZENOH_CONFIG" << 'PY'
+if [ -n "$ZCFG" ]; then
+    PYTHONPATH=$HERE "$ONBOARD_PY" - "$ZCFG" << 'PY'
 import json, os, sys
 import zenoh
 path = sys.argv[1]
@@ -70,7 +74,7 @@ if bad:
 print(f"{path}: loads; TLS files: {', '.join(sorted(files)) or 'none (no TLS configured)'}")
 PY
 else
-    echo "no CARPUSH_ZENOH_CONFIG: plain TCP (only on a closed lab network; docs/security.md)"
+    echo "no CARPUSH_ZENOH_DIR or CARPUSH_ZENOH_CONFIG: plain TCP (only on a closed lab network; docs/security.md)"
 fi
 
 step "3. systemd units"
@@ -91,7 +95,7 @@ done
 
 step "4. dry run"
 common=(--fleet "$FLEET" --mode client --connect "$ROUTER")
-[ -z "${CARPUSH_ZENOH_CONFIG:-}" ] || common+=(--zenoh-config "$CARPUSH_ZENOH_CONFIG")
+[ -z "$ZCFG" ] || common+=(--zenoh-config "$ZCFG")
 rc=0
 # shellcheck disable=SC2086
 PYTHONPATH=$HERE "$ONBOARD_PY" -m services.mushr_adapter "$SCENARIO" --id "$ID" --backend "$BACKEND" \

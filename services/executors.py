@@ -32,6 +32,7 @@ from carpush_common.config import load_scenario
 from carpush_common.errors import CarpushError
 from services import transport
 from services.launcher import Fleet, FleetOptions, RunError
+from services.run_credentials import RunCredentials, run_credentials
 from services.trial import Progress, TrialProtocol, TrialRecord
 
 log = logging.getLogger("carpush.run")
@@ -62,13 +63,16 @@ class TrialOutcome:
     fleet: str
 
 
-def hub_config(options: FleetOptions) -> tuple[str, zenoh.Config]:
+def hub_config(
+    options: FleetOptions, credentials: RunCredentials | None
+) -> tuple[str, zenoh.Config]:
     """The endpoint the services connect to and the launcher session's configuration."""
     if options.router:
         cfg = transport.build_config("client", [options.router], (), options.zenoh_config)
         return options.router, cfg
     hub = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
-    return hub, transport.build_config("peer", (), [hub], options.zenoh_config)
+    creds = None if credentials is None else credentials.credentials
+    return hub, transport.build_config("peer", (), [hub], options.zenoh_config, creds)
 
 
 class FleetWorker:
@@ -79,6 +83,7 @@ class FleetWorker:
         self.spec = spec
         self.fleet: Fleet | None = None
         self.hub = ""
+        self.credentials: RunCredentials | None = None
         self.foxglove_port: int | None = None  # the live view's port, once serving
         self._stack = contextlib.ExitStack()
         self._protocol: TrialProtocol | None = None
@@ -89,7 +94,11 @@ class FleetWorker:
         spec.log_dir.mkdir(parents=True, exist_ok=True)
         scenario_path.write_text(spec.scenario_toml)
         scenario = load_scenario(scenario_path)
-        self.hub, cfg = hub_config(spec.options)
+        # a peer fleet of our own gets a fresh credential (with --router the router's config
+        # rules); its files go when the worker closes, after the session
+        if not spec.options.router:
+            self.credentials = self._stack.enter_context(run_credentials())
+        self.hub, cfg = hub_config(spec.options, self.credentials)
         session = self._stack.enter_context(zenoh.open(cfg))
         if spec.record is not None:
             from services.recorder import record_fleet
@@ -105,7 +114,14 @@ class FleetWorker:
             )
             self.foxglove_port = view.port
         self.fleet = Fleet(
-            session, spec.name, self.hub, scenario_path, scenario, spec.options, spec.log_dir
+            session,
+            spec.name,
+            self.hub,
+            scenario_path,
+            scenario,
+            spec.options,
+            spec.log_dir,
+            self.credentials,
         )
         # torn down before the session closes (ExitStack unwinds in reverse)
         self._stack.callback(self.fleet.stop)

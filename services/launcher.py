@@ -6,7 +6,8 @@ all in one process group of their own, connected in peer mode to the launcher's 
 their liveliness tokens, notices a service that exits, and stops them all: SIGINT to the group,
 then SIGKILL for anything still running after ``GRACE`` seconds; every child is reaped. Should
 the launcher itself be killed outright, each service sees its parent gone
-(``$CARPUSH_PARENT_PID``) and stops.
+(``$CARPUSH_PARENT_PID``) and stops. A peer fleet authenticates every link with its run's own
+credential (``services.run_credentials``), so no other process can join it.
 
 How the services are started is a :class:`FleetOptions` (frozen); what a trial does with them is
 ``services.trial``.
@@ -33,6 +34,7 @@ from carpush_common import messages as msg
 from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
 from services import transport
+from services.run_credentials import RunCredentials
 
 START_TIMEOUT = 90.0  # s for every service to declare its liveliness token
 GRACE = 5.0  # s between SIGINT and SIGKILL at teardown
@@ -106,10 +108,17 @@ class FleetOptions:
 
 
 def service_command(
-    service: str, fleet: str, hub: str, scenario_path: Path, options: FleetOptions
+    service: str,
+    fleet: str,
+    hub: str,
+    scenario_path: Path,
+    options: FleetOptions,
+    credentials: RunCredentials | None = None,
 ) -> list[str]:
     """The command line of one service ("sim", "coordinator" or "car/<id>") of fleet ``fleet``."""
     common = ["--fleet", fleet, "--connect", hub]
+    if credentials is not None:  # this run's own password: strangers cannot join
+        common += credentials.args()
     if options.router:
         common += ["--mode", "client"]
     if options.zenoh_config is not None:
@@ -157,8 +166,10 @@ class Fleet:
         scenario: Scenario,
         options: FleetOptions,
         log_dir: Path,
+        credentials: RunCredentials | None = None,
     ) -> None:
         self.session = session
+        self.credentials = credentials
         self.name = keys.check_fleet(name)
         self.hub = hub
         self.scenario_path = scenario_path
@@ -190,7 +201,14 @@ class Fleet:
             self._files.append(f)
             # fork+exec in C (no Python runs in the child before exec), safe with zenoh open
             p = subprocess.Popen(
-                service_command(service, self.name, self.hub, self.scenario_path, self.options),
+                service_command(
+                    service,
+                    self.name,
+                    self.hub,
+                    self.scenario_path,
+                    self.options,
+                    self.credentials,
+                ),
                 stdout=f,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
