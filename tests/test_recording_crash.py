@@ -137,16 +137,18 @@ def test_sigkill_of_carpush_run_keeps_its_recording(tmp_path: Path) -> None:
     assert proc.stdout is not None
     seen: list[tuple[int, int]] = []  # (receipt time ns, tick) of each object state
     try:
-        fleet = hub = None
+        fleet = hub = creds = None
         deadline = time.monotonic() + 120
         for line in proc.stdout:
-            m = re.search(r"fleet (run\d+j0) at (tcp/[0-9.]+:\d+)", line)
+            # the run's hint: `carpush record --fleet F --connect HUB --credentials FILE ...`
+            m = re.search(r"--fleet (run\d+j0) --connect (\S+) --credentials (\S+)", line)
             if m:
-                fleet, hub = m.group(1), m.group(2)
+                fleet, hub, creds = m.group(1), m.group(2), Path(m.group(3))
                 break
             assert time.monotonic() < deadline, "no fleet name"
-        assert fleet is not None and hub is not None
-        with zenoh.open(transport.build_config(connect=[hub])) as observer:
+        assert fleet is not None and hub is not None and creds is not None
+        cfg = transport.build_config("peer", [hub], [], None, creds)
+        with zenoh.open(cfg) as observer:
             observer.declare_subscriber(
                 keys.object_state(fleet),
                 lambda s: seen.append(
