@@ -16,7 +16,6 @@ holds it; a stranger is any session without it.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import itertools
 import math
@@ -47,7 +46,7 @@ from carpush_common.mission import initial_car_poses  # noqa: E402
 from carpush_common.pipeline import make_plan  # noqa: E402
 from services import transport  # noqa: E402
 from services.fleet_link import FleetLink, Received  # noqa: E402
-from services.run import Fleet  # noqa: E402
+from services.launcher import Fleet, FleetOptions  # noqa: E402
 
 CASE1 = ROOT / "scenarios" / "case1.toml"
 AT_REST = 0.02  # m/s
@@ -265,15 +264,8 @@ class SimFleet:
             else transport.build_config(listen=[self.hub])
         )
         self.session = zenoh.open(cfg)
-        args = argparse.Namespace(
-            realtime=True,
-            no_noise=True,
-            feedback=False,
-            samples=samples,
-            video=False,
-            router=router,
-        )
-        self.fleet = Fleet(self.session, name, self.hub, CASE1, self.scenario, args, logs)
+        options = FleetOptions(realtime=True, noise=None, samples=samples, router=router)
+        self.fleet = Fleet(self.session, name, self.hub, CASE1, self.scenario, options, logs)
         self.name = name
         self.obs = Observer(self.session, name, self.n, self.fleet.secret)
         self.fleet.start()
@@ -281,7 +273,7 @@ class SimFleet:
         self.procs = self.fleet.procs
 
     def reset(self, seed: int = 0) -> int:
-        reply = self.fleet._query(
+        reply = self.fleet.query(
             keys.sim_reset(self.name), msg.ResetRequest(seed=seed).encode(), 30
         )
         if not isinstance(reply, msg.ClockTick):
@@ -290,7 +282,7 @@ class SimFleet:
 
     def mission(self, mission: str, epoch: int) -> msg.MissionStatus:
         req = msg.MissionRequest(mission=mission, epoch=epoch)
-        reply = self.fleet._query(keys.mission(self.name), req.encode(), 60)
+        reply = self.fleet.query(keys.mission(self.name), req.encode(), 60)
         if not isinstance(reply, msg.MissionStatus):
             raise RuntimeError(f"mission reply {reply}")
         return reply

@@ -18,7 +18,6 @@ stop it commands zero until the coordinator releases it for a new mission.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import logging
 import queue
@@ -397,8 +396,8 @@ class CarService:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="carpush car", description=__doc__.split("\n\n")[0])
-    parser.add_argument("scenario", type=Path)
+    parser = transport.cli_parser("carpush car", __doc__)
+    parser.add_argument("scenario", type=Path, help="scenario TOML file")
     parser.add_argument("--id", type=int, required=True, help="car id, 0..N-1")
     parser.add_argument("--samples", type=int, default=None, help="MPPI samples")
     parser.add_argument("--horizon", type=int, default=None, help="MPPI horizon (steps)")
@@ -407,7 +406,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     transport.add_transport_args(parser)
     add_membership_args(parser)
-    parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)
     log = transport.setup_logging(f"car{args.id}", args.verbose)
     stop = transport.StopFlag().install()

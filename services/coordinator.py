@@ -21,7 +21,6 @@ else, and anything malformed, is logged with its key, counted and dropped.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import logging
 import math
@@ -742,10 +741,8 @@ class CoordinatorService:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="carpush coordinator", description=__doc__.split("\n\n")[0]
-    )
-    parser.add_argument("scenario", type=Path)
+    parser = transport.cli_parser("carpush coordinator", __doc__)
+    parser.add_argument("scenario", type=Path, help="scenario TOML file")
     parser.add_argument(
         "--feedback",
         action="store_true",
@@ -766,7 +763,7 @@ def main(argv: list[str] | None = None) -> int:
     transport.add_transport_args(parser)
     add_membership_args(parser)
     transport.add_insecure_arg(parser)
-    parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)
     log = transport.setup_logging("coordinator", args.verbose)
     stop = transport.StopFlag().install()

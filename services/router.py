@@ -8,7 +8,6 @@ TLS, access control: ``carpush zenoh-config``, docs/security.md) unless ``--inse
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import zenoh
@@ -18,10 +17,10 @@ from services import transport
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="carpush router", description=__doc__)
+    parser = transport.cli_parser("carpush router", __doc__, full=True)
     transport.add_transport_args(parser)
     transport.add_insecure_arg(parser)
-    parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)
     log = transport.setup_logging("router", args.verbose)
     stop = transport.StopFlag().install()

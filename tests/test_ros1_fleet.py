@@ -203,6 +203,7 @@ def test_two_car_mission_over_ros1_completes_and_the_coordinators_loss_stops_the
                     "real",
                     "--lead-time",
                     "0.1",
+                    "--insecure",  # a loopback router without certificates (docs/security.md)
                     *zflags,
                 ],
                 python=False,
