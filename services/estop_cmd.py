@@ -13,7 +13,6 @@ in time (the latches hold it anyway, if the stop arrived: check the fleet name a
 
 from __future__ import annotations
 
-import argparse
 import sys
 import threading
 import time
@@ -32,7 +31,7 @@ REPEAT = 0.1  # s between two of our stops while waiting for the confirmation
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="carpush estop", description=__doc__.split("\n\n")[0])
+    parser = transport.cli_parser("carpush estop", __doc__, full=True)
     parser.add_argument(
         "--reason", default="operator stop", help="why (shown in the mission's failure)"
     )

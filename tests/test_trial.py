@@ -10,6 +10,7 @@ import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
+from carpush_common.membership import Members
 from services import transport
 from services.trial import TrialProtocol, TrialRecord
 
@@ -20,7 +21,9 @@ def test_malformed_samples_are_counted_and_good_ones_recorded() -> None:
         zenoh.open(transport.build_config(listen=[endpoint])) as hub,
         zenoh.open(transport.build_config(connect=[endpoint])) as peer,
     ):
-        protocol = TrialProtocol(SimpleNamespace(session=hub, name="tp"))  # type: ignore[arg-type]
+        # a fleet without a membership secret: the protocol verifies nothing (docs/safety.md)
+        fleet = SimpleNamespace(session=hub, name="tp", n=1, secret=None, members=Members(1))
+        protocol = TrialProtocol(fleet)  # type: ignore[arg-type]
         try:
             rec = TrialRecord(seed=0)
             protocol._record = rec  # as run() does while a trial is on
