@@ -58,6 +58,7 @@ REPLAN_START_DISTANCE = 0.1
 REPLAN_START_HEADING = 0.2
 PLAN_CACHE = 16  # plans kept, by (start, goal)
 SAFETY_PERIOD = 0.01  # s between two rounds of the safety thread
+MEMBER_WAIT = 2.0  # s a mission request waits for every member to be heard before refusing
 URGENT = zenoh.Priority.INTERACTIVE_HIGH  # heartbeats and stops overtake references
 
 
@@ -480,7 +481,10 @@ class CoordinatorService:
             self._refuse(q, req.mission, f"busy with mission {self.mission.mission_id}")
             return
         need, heard = self._required()
-        missing = self._missing(need, heard)
+        # a fleet that just came up: its members' first heartbeats may still be on their way
+        deadline = time.monotonic() + MEMBER_WAIT
+        while (missing := self._missing(need, heard)) and time.monotonic() < deadline:
+            time.sleep(self.safety.member_period)
         if missing:
             self._refuse(q, req.mission, missing)
             return
