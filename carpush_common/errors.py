@@ -36,11 +36,18 @@ class AllocationError(CarpushError):
 
 
 class ClcbsError(CarpushError):
-    """Multi-car path finding failed; ``reason`` is "no_solution" or "time_limit"."""
+    """Multi-car path finding failed. ``reason`` is one of :data:`CLCBS_REASONS`:
+    "no_solution" (proved: no schedule exists), "time_limit" (the time limit was reached),
+    "budget" (another bound ran out first: high-level nodes, low-level expansions or the time
+    of one low-level search), "exhausted" (every branch failed at the search's resolution, which
+    is not a proof that no schedule exists)."""
 
     def __init__(self, reason: str, message: str) -> None:
         self.reason = reason
         super().__init__(f"{reason}: {message}")
+
+
+CLCBS_REASONS = ("no_solution", "time_limit", "budget", "exhausted")
 
 
 class DecodeError(CarpushError):

@@ -1,7 +1,9 @@
 """``carpush clcbs`` (solve a CL-CBS benchmark instance) and ``carpush clcbs-check`` (validate a
 solution, ours or the reference implementation's). Thin shells: parse, call the core, write.
 
-Exit status of ``clcbs``: 0 solved, 2 no solution exists, 3 time limit reached, 1 bad input.
+Exit status of ``clcbs``: 0 solved, 1 bad input, 2 no solution exists (proved), 3 time limit
+reached, 4 another search bound reached first (high-level nodes, low-level expansions or the time
+of one low-level search), 5 every branch of the search failed at its resolution (not a proof).
 Exit status of ``clcbs-check``: 0 valid, 1 invalid, 2 bad input.
 """
 
@@ -32,6 +34,14 @@ EXIT_SOLVED = 0
 EXIT_BAD_INPUT = 1
 EXIT_NO_SOLUTION = 2
 EXIT_TIME_LIMIT = 3
+EXIT_BUDGET = 4
+EXIT_EXHAUSTED = 5
+EXIT_FOR_REASON = {
+    "no_solution": EXIT_NO_SOLUTION,
+    "time_limit": EXIT_TIME_LIMIT,
+    "budget": EXIT_BUDGET,
+    "exhausted": EXIT_EXHAUSTED,
+}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,7 +60,8 @@ def _car(path: str | None) -> ClcbsCarConfig:
 
 
 def clcbs_main(argv: list[str] | None = None) -> int:
-    """``carpush clcbs INSTANCE.yaml -o SOLUTION.yaml [--time-limit S] [--batch-size B] [--car C]``"""
+    """``carpush clcbs INSTANCE.yaml -o SOLUTION.yaml [--time-limit S] [--batch-size B] [--car C]
+    [--weight W] [--focal-weight W]``"""
     p = _Parser(prog="carpush clcbs", description="Solve a CL-CBS benchmark instance.")
     p.add_argument("instance", help="instance YAML (benchmark format)")
     p.add_argument("-o", "--output", required=True, help="solution YAML to write")
@@ -65,6 +76,20 @@ def clcbs_main(argv: list[str] | None = None) -> int:
         "--car", help="car configuration YAML (our fields or the reference's config.yaml)"
     )
     p.add_argument("--weight", type=float, default=1.1, help="heuristic weight >= 1 (default 1.1)")
+    p.add_argument(
+        "--focal-weight",
+        type=float,
+        default=ClcbsSearchParams().focal_weight,
+        help="high-level suboptimality bound >= 1: the sum of costs is at most this times the "
+        f"lowest open node's (default {ClcbsSearchParams().focal_weight})",
+    )
+    p.add_argument(
+        "--max-nodes",
+        type=int,
+        default=ClcbsSearchParams().high_level_max_nodes,
+        help="high-level nodes per batch before giving up with exit status 4 "
+        f"(default {ClcbsSearchParams().high_level_max_nodes})",
+    )
     try:
         args = p.parse_args(argv)
     except _UsageError as err:
@@ -73,7 +98,11 @@ def clcbs_main(argv: list[str] | None = None) -> int:
     try:
         car = _car(args.car)
         params = ClcbsSearchParams(
-            batch_size=args.batch_size, time_limit=args.time_limit, heuristic_weight=args.weight
+            batch_size=args.batch_size,
+            time_limit=args.time_limit,
+            heuristic_weight=args.weight,
+            focal_weight=args.focal_weight,
+            high_level_max_nodes=args.max_nodes,
         )
         instance = instance_from_dict(load_yaml(args.instance), car)
     except ScenarioError as err:
@@ -86,7 +115,7 @@ def clcbs_main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except ClcbsError as err:
         print(f"carpush clcbs: {err}", file=sys.stderr)
-        return EXIT_TIME_LIMIT if err.reason == "time_limit" else EXIT_NO_SOLUTION
+        return EXIT_FOR_REASON[err.reason]
     try:
         Path(args.output).write_text(solution_to_text(sol, instance, car))
     except OSError as err:
@@ -94,7 +123,8 @@ def clcbs_main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     print(
         f"solved {instance.n_agents} agents in {sol.runtime:.3f} s: cost {sol.cost:.3f}, "
-        f"makespan {sol.makespan(car.step):.3f}, high-level nodes {sol.high_level_expanded}"
+        f"makespan {sol.makespan(car.step):.3f}, high-level nodes {sol.high_level_expanded}, "
+        f"cost <= {sol.focal_weight:g} x lower bound {sol.lower_bound:.3f}"
     )
     return EXIT_SOLVED
 

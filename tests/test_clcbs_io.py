@@ -68,7 +68,19 @@ def test_solution_round_trips_through_the_file_format() -> None:
     inst = instance_from_dict(INSTANCE, BENCHMARK)
     sol = solve(inst, BENCHMARK, ClcbsSearchParams(time_limit=20))
     data = yaml.safe_load(solution_to_text(sol, inst, BENCHMARK))
-    assert set(data["statistics"]) == {"cost", "makespan", "flowtime", "runtime"}
+    assert set(data["statistics"]) == {
+        "cost",
+        "makespan",
+        "flowtime",
+        "runtime",
+        "lower_bound",
+        "focal_weight",
+        "high_level_expanded",
+    }
+    stats = data["statistics"]
+    assert (
+        stats["lower_bound"] <= stats["cost"] <= stats["focal_weight"] * stats["lower_bound"] + 1e-6
+    )
     assert data["statistics"]["cost"] == pytest.approx(sol.cost)
     poses, times, _ = schedule_from_dict(data, inst)
     for got, path in zip(poses, sol.paths, strict=True):
@@ -232,6 +244,31 @@ def test_cli_exit_codes(tmp_path: Path) -> None:
         "0.01",
     )
     assert r.returncode == 3, (r.returncode, r.stderr)
+    assert "time_limit" in r.stderr
+    # another bound first (one high-level node, while the head-on pair needs more): 4
+    head_on = {
+        "agents": [
+            {"start": [4, 15, 0], "name": "a", "goal": [26, 15, 0]},
+            {"start": [26, 15, 3.1415927], "name": "b", "goal": [4, 15, 3.1415927]},
+        ],
+        "map": {"dimensions": [30, 30], "obstacles": [[-1, -1]]},
+    }
+    r = _carpush(
+        "clcbs", str(_write(tmp_path, "h.yaml", head_on)), "-o", str(out), "--max-nodes", "1"
+    )
+    assert r.returncode == 4 and "budget" in r.stderr, (r.returncode, r.stderr)
+    # a car boxed in by a ring of discs with a gap it cannot turn into: the search runs out of
+    # states (5), which is not claimed as a proof
+    ring = [
+        [15 + 4.5 * math.cos(a), 15 + 4.5 * math.sin(a)]
+        for a in np.linspace(0, 2 * math.pi, 16, endpoint=False)
+    ][2:]
+    boxed = {
+        "agents": [{"start": [15, 15, 0], "name": "a", "goal": [25, 25, 0]}],
+        "map": {"dimensions": [30, 30], "obstacles": ring},
+    }
+    r = _carpush("clcbs", str(_write(tmp_path, "r.yaml", boxed)), "-o", str(out))
+    assert r.returncode == 5 and "not a proof" in r.stderr, (r.returncode, r.stderr)
     # bad input
     assert _carpush("clcbs", str(tmp_path / "missing.yaml"), "-o", str(out)).returncode == 1
     assert _carpush("clcbs", str(inst)).returncode == 1  # -o is required

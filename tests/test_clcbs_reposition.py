@@ -47,7 +47,8 @@ def test_two_cars_move_from_the_rear_face_to_new_contacts() -> None:
         assert np.allclose(np.diff(path.times), plan.dt)
         assert np.allclose(path.poses[0], s) and np.allclose(path.poses[-1][:2], g[:2])
         assert abs(math.remainder(path.poses[-1][2] - g[2], 2 * math.pi)) < 1e-9
-        assert path.direction[1] == -1  # backs away from the object first
+        moves = path.direction[path.direction != 0]
+        assert moves[0] == -1  # backs away from the object first (maybe after waiting there)
         assert set(np.unique(path.direction)) <= {-1.0, 0.0, 1.0}
         # independent dense check: never into the object by more than 5 mm, never into the
         # obstacle, and away from the two contact moves at least the 3 cm safety margin

@@ -243,6 +243,6 @@ def test_many_cars_fall_back_to_batches_when_all_at_once_runs_out() -> None:
     strict = dataclasses.replace(PARAMS, high_level_max_nodes=1, fallback_batch_size=0)
     with pytest.raises(ClcbsError) as err:
         solve(inst, BENCHMARK, strict)
-    assert err.value.reason == "time_limit"
+    assert err.value.reason == "budget"  # the node bound, not the time limit
     sol = solve(inst, BENCHMARK, dataclasses.replace(strict, fallback_batch_size=1))
     assert validate_paths(inst, BENCHMARK, [p.poses for p in sol.paths]) == []

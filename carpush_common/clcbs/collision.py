@@ -137,6 +137,56 @@ def box_box_clearance(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.maximum(np.maximum(g1, g2), np.maximum(g3, g4))
 
 
+def rect_rect_gap(
+    ax: FloatArray,
+    ay: FloatArray,
+    ca: FloatArray,
+    sa: FloatArray,
+    bx: FloatArray,
+    by: FloatArray,
+    cb: FloatArray,
+    sb: FloatArray,
+    hx: float,
+    hy: float,
+) -> FloatArray:
+    """:func:`box_box_clearance` of rectangles with the same half extents ``hx``, ``hy``, given
+    their centres and the cosines and sines of their headings (broadcasting arrays): the same
+    separating-axis gap, without trigonometry."""
+    dx = bx - ax
+    dy = by - ay
+    c = np.abs(ca * cb + sa * sb)
+    s = np.abs(sa * cb - ca * sb)
+    ex = hx + hx * c + hy * s
+    ey = hy + hx * s + hy * c
+    g1 = np.abs(dx * ca + dy * sa) - ex
+    g2 = np.abs(dy * ca - dx * sa) - ey
+    g3 = np.abs(dx * cb + dy * sb) - ex
+    g4 = np.abs(dy * cb - dx * sb) - ey
+    return np.maximum(np.maximum(g1, g2), np.maximum(g3, g4))
+
+
+def rect_disc_gap(
+    ax: FloatArray,
+    ay: FloatArray,
+    ca: FloatArray,
+    sa: FloatArray,
+    hx: float,
+    hy: float,
+    dx: FloatArray,
+    dy: FloatArray,
+    r: FloatArray,
+) -> FloatArray:
+    """:func:`box_disc_clearance` of rectangles (centres, heading cosines and sines, half
+    extents ``hx``, ``hy``) and discs (centres, radii), broadcasting: exact signed distance."""
+    px = dx - ax
+    py = dy - ay
+    qx = np.abs(px * ca + py * sa) - hx
+    qy = np.abs(py * ca - px * sa) - hy
+    outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
+    inside = np.minimum(np.maximum(qx, qy), 0.0)
+    return outside + inside - r
+
+
 def box_disc_clearance(a: FloatArray, d: FloatArray) -> FloatArray:
     """Signed distance (m) between oriented rectangles ``a`` ``(..., 5)`` and discs ``d``
     ``(..., 3)`` (x, y, r): exact, negative when they overlap."""
@@ -536,5 +586,7 @@ __all__ = [
     "motion_speed",
     "point_bounds_clearance",
     "pose_clearance",
+    "rect_disc_gap",
+    "rect_rect_gap",
     "swept_cover",
 ]

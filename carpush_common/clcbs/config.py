@@ -111,7 +111,11 @@ class ClcbsSearchParams:
     """Bounds and resolutions of the two search levels.
 
     The low level's closed set has cells of ``xy_resolution`` m and ``heading_bins`` headings per
-    turn, per time step up to the last time any constraint or moving obstacle matters. The 2D
+    turn, per time step up to the last time any constraint or moving obstacle matters (the
+    defaults, one step's length and about one step's turn, are the reference's cells). A search
+    that runs out of states at that resolution is repeated with ``fine_xy_resolution`` and
+    ``fine_heading_bins`` (equal to the first: never), so narrow passages are not lost to coarse
+    cells. The 2D
     heuristic runs Dijkstra on a grid of ``grid_resolution`` m. The analytic Reeds-Shepp (Dubins)
     shot to the goal is tried from every expanded node within ``analytic_radius`` m of the goal.
     ``heuristic_weight`` >= 1 trades optimality for speed (1.1 took a third less CPU than 1.0 on
@@ -119,11 +123,19 @@ class ClcbsSearchParams:
     exact up to ``collision_tolerance`` m (never missed; a motion closer than that to touching
     counts as a collision for the planner). With ``batch_size`` 0 and more than
     ``fallback_batch_size`` cars (0: never), all cars are searched together for ``fallback_after``
-    of the time limit, then, if that ran out of time, in batches of ``fallback_batch_size``.
+    of the time limit, then, if that failed, in batches of ``fallback_batch_size``.
+
+    The high level is a focal search (as in ECBS): among the open nodes whose sum of costs is
+    within ``focal_weight`` (>= 1) of the lowest, it expands the one with the fewest conflicting
+    pairs of cars; a solution therefore costs at most ``focal_weight`` times the lowest sum of
+    costs of any open node (1: best first on the sum of costs, as CBS). ``bypass`` adopts a
+    child's path in its parent when it costs no more and removes conflicts (improved CBS).
     """
 
-    xy_resolution: float = 1.0
-    heading_bins: int = 36
+    xy_resolution: float = 2.118
+    heading_bins: int = 9
+    fine_xy_resolution: float = 1.0
+    fine_heading_bins: int = 36
     grid_resolution: float = 1.0
     analytic_radius: float = 9.0
     heuristic_weight: float = 1.1
@@ -135,10 +147,13 @@ class ClcbsSearchParams:
     batch_size: int = 0  # 0: all robots in one batch (see fallback_batch_size)
     fallback_batch_size: int = 10  # with batch_size 0 and more cars: batches after a timeout
     fallback_after: float = 0.25  # fraction of the time limit given to all cars at once
+    focal_weight: float = 1.0
+    bypass: bool = True
 
     def __post_init__(self) -> None:
         for name in (
             "xy_resolution",
+            "fine_xy_resolution",
             "grid_resolution",
             "analytic_radius",
             "collision_tolerance",
@@ -148,8 +163,12 @@ class ClcbsSearchParams:
             _number(name, getattr(self, name), 0.0, lo_open=True)
         _number("heuristic_weight", self.heuristic_weight, 1.0, 100.0)
         _number("fallback_after", self.fallback_after, 0.0, 1.0, lo_open=True)
+        _number("focal_weight", self.focal_weight, 1.0, 100.0)
+        if not isinstance(self.bypass, bool):
+            raise ScenarioError("bypass", f"expected true or false, got {self.bypass!r}")
         for name, lo in (
             ("heading_bins", 4),
+            ("fine_heading_bins", 4),
             ("low_level_max_expansions", 1),
             ("high_level_max_nodes", 1),
             ("batch_size", 0),
@@ -269,6 +288,8 @@ def mushr_search_params(time_limit: float = 10.0) -> ClcbsSearchParams:
     return ClcbsSearchParams(
         xy_resolution=0.1,
         heading_bins=36,
+        fine_xy_resolution=0.1,
+        fine_heading_bins=36,
         grid_resolution=0.1,
         analytic_radius=1.5,
         time_limit=time_limit,

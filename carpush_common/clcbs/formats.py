@@ -100,13 +100,20 @@ def instance_from_dict(data: Mapping[str, Any], car: ClcbsCarConfig) -> Instance
 
 
 def solution_to_text(solution: Solution, instance: Instance, car: ClcbsCarConfig) -> str:
-    """The solution file's text: statistics and one schedule per agent (full float precision)."""
+    """The solution file's text: statistics and one schedule per agent (full float precision).
+
+    The statistics are the reference's four (cost, makespan, flowtime, runtime) and carpush's
+    own: ``lower_bound`` and ``focal_weight`` (the high level's guarantee ``cost <= focal_weight
+    * lower_bound``) and ``high_level_expanded``."""
     lines = [
         "statistics:",
         f"  cost: {solution.cost!r}",
         f"  makespan: {solution.makespan(car.step)!r}",
         f"  flowtime: {solution.flowtime(car.step)!r}",
         f"  runtime: {solution.runtime!r}",
+        f"  lower_bound: {solution.lower_bound!r}",
+        f"  focal_weight: {solution.focal_weight!r}",
+        f"  high_level_expanded: {solution.high_level_expanded}",
         "schedule:",
     ]
     for name, path in zip(instance.names, solution.paths, strict=True):

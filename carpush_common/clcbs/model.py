@@ -100,25 +100,66 @@ class TimedPath:
 
 
 @dataclass(frozen=True)
-class Constraint:
-    """Agent ``agent`` must keep its footprint clear of ``boxes`` ``(n, 5)`` from fraction
-    ``tau`` of step ``first`` to the end of step ``last`` (step k is the motion into pose k)."""
+class AvoidConstraint:
+    """Car ``agent`` must keep its footprint clear of another car's ``motions``, one per step
+    from step ``first`` on, at every instant (both motions parametrised by the same fraction of
+    the step). With ``forever`` the last motion (a parked car) repeats for every later step."""
 
     agent: int
     first: int
-    last: int
-    boxes: FloatArray
-    tau: float = 0.0
+    motions: tuple[MotionTuple, ...]
+    forever: bool = False
+
+    @property
+    def last(self) -> int:
+        """Last step of ``motions``."""
+        return self.first + len(self.motions) - 1
+
+
+@dataclass(frozen=True)
+class ForbidConstraint:
+    """Car ``agent`` must not be at exactly ``poses`` at the steps ``first``, ``first + 1``, ...
+    (``len(poses)`` >= 2): it may not drive that sequence of motions. After its last pose a car
+    counts as parked there, so a path that arrives early at a goal equal to the trailing poses
+    also follows them."""
+
+    agent: int
+    first: int
+    poses: tuple[Pose, ...]
+
+    @property
+    def last(self) -> int:
+        return self.first + len(self.poses) - 1
+
+
+@dataclass(frozen=True)
+class ArrivalConstraint:
+    """Car ``agent`` must not be parked at its goal before step ``earliest``: its last motion
+    ends at step ``earliest`` or later."""
+
+    agent: int
+    earliest: int
+
+
+Constraint = AvoidConstraint | ForbidConstraint | ArrivalConstraint
+"""One high-level constraint on one car's timed path."""
 
 
 @dataclass(frozen=True)
 class Solution:
-    """A solved instance: one path per car, in the instance's order, and statistics."""
+    """A solved instance: one path per car, in the instance's order, and statistics.
+
+    ``lower_bound``: the sum over batches of the lowest sum of costs of any open high-level node
+    when the batch was solved (a lower bound of the batch's optimum at the low level's
+    resolution, were the low level exact); the high level guarantees ``cost <= focal_weight *
+    lower_bound`` (the low level's own ``heuristic_weight`` comes on top)."""
 
     paths: tuple[TimedPath, ...]
     runtime: float
     high_level_expanded: int = 0
     low_level_expanded: int = 0
+    lower_bound: float = 0.0
+    focal_weight: float = 1.0
 
     @property
     def cost(self) -> float:
