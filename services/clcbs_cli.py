@@ -25,6 +25,7 @@ from carpush_common.clcbs.formats import (
     instance_from_dict,
     load_yaml,
     schedule_from_dict,
+    significant_digit_rounding,
     solution_to_text,
 )
 from carpush_common.clcbs.validate import validate_paths
@@ -130,7 +131,8 @@ def clcbs_main(argv: list[str] | None = None) -> int:
 
 
 def check_main(argv: list[str] | None = None) -> int:
-    """``carpush clcbs-check INSTANCE.yaml SOLUTION.yaml [--car C] [--tolerance M]``"""
+    """``carpush clcbs-check INSTANCE.yaml SOLUTION.yaml [--car C] [--tolerance M]
+    [--pose-tolerance M] [--significant-digits N]``"""
     p = _Parser(prog="carpush clcbs-check", description="Validate a CL-CBS solution file.")
     p.add_argument("instance")
     p.add_argument("solution")
@@ -139,8 +141,17 @@ def check_main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--pose-tolerance", type=float, default=1e-3, help="m/rad at starts, goals, slip"
     )
+    p.add_argument(
+        "--significant-digits",
+        type=int,
+        default=None,
+        help="the solution's numbers were written with N significant digits (the reference "
+        "writes 6): the tolerances grow by what that rounding can cause (see validate_paths)",
+    )
     try:
         args = p.parse_args(argv)
+        if args.significant_digits is not None and args.significant_digits < 1:
+            raise _UsageError(f"--significant-digits must be >= 1, got {args.significant_digits}")
         for flag, v in (("--tolerance", args.tolerance), ("--pose-tolerance", args.pose_tolerance)):
             if not (math.isfinite(v) and v >= 0.0):  # NaN would make every check pass
                 raise _UsageError(f"{flag} must be a finite number >= 0, got {v}")
@@ -150,8 +161,18 @@ def check_main(argv: list[str] | None = None) -> int:
     except (_UsageError, ScenarioError) as err:
         print(f"carpush clcbs-check: {err}", file=sys.stderr)
         return 2
+    rounding = heading_rounding = 0.0
+    if args.significant_digits is not None:
+        rounding, heading_rounding = significant_digit_rounding(poses, args.significant_digits)
     bad = validate_paths(
-        instance, car, poses, times, tol=args.tolerance, pose_tol=args.pose_tolerance
+        instance,
+        car,
+        poses,
+        times,
+        tol=args.tolerance,
+        pose_tol=args.pose_tolerance,
+        rounding=rounding,
+        heading_rounding=heading_rounding,
     )
     for v in bad:
         print(v)

@@ -106,6 +106,22 @@ class ClcbsCarConfig:
         return self.step / self.speed
 
 
+def step_cost(car: ClcbsCarConfig, kappa: float, length: float, last_dir: int) -> tuple[float, int]:
+    """Cost (m) of one step of curvature ``kappa`` and signed ``length`` after a move in
+    direction ``last_dir`` (+1, -1, 0 none yet), and the direction after it (a wait keeps it)."""
+    if length == 0.0:
+        return car.wait_cost, last_dir
+    c = abs(length)
+    if kappa != 0.0:
+        c *= car.penalty_turning
+    d = 1 if length > 0 else -1
+    if d < 0:
+        c *= car.penalty_reversing
+    if last_dir != 0 and d != last_dir:
+        c *= car.penalty_direction_change
+    return c, d
+
+
 @dataclass(frozen=True)
 class ClcbsSearchParams:
     """Bounds and resolutions of the two search levels.

@@ -160,6 +160,15 @@ def schedule_from_dict(
     return poses, times, dict(stats) if isinstance(stats, Mapping) else {}
 
 
+def significant_digit_rounding(paths: Sequence[Sequence[Pose]], digits: int) -> tuple[float, float]:
+    """The largest rounding error (m, rad) of positions and file yaws written with ``digits``
+    significant digits: half a unit in the last digit of the largest coordinate in ``paths``
+    (e.g. 5e-4 m for 6 digits and coordinates of 100-999 m), and of a yaw in [0, 2 pi)."""
+    largest = max((max(abs(p[0]), abs(p[1])) for ps in paths for p in ps), default=0.0)
+    lead = math.floor(math.log10(largest)) + 1 if largest >= 1.0 else 1
+    return 0.5 * 10.0 ** (lead - digits), 0.5 * 10.0 ** (1 - digits)
+
+
 def load_yaml(path: str | Path) -> Any:
     """Parse a YAML file; errors name the file."""
     p = Path(path)

@@ -45,7 +45,7 @@ from carpush_common.clcbs.collision import (
     rect_disc_gap,
     rect_rect_gap,
 )
-from carpush_common.clcbs.config import ClcbsCarConfig, ClcbsSearchParams
+from carpush_common.clcbs.config import ClcbsCarConfig, ClcbsSearchParams, step_cost
 from carpush_common.clcbs.model import (
     ArrivalConstraint,
     AvoidConstraint,
@@ -61,6 +61,7 @@ from carpush_common.kinematics import advance, advance_many
 
 _NO_DISCS = np.zeros((0, 3))
 _NO_BOXES = np.zeros((0, 5))
+_EMPTY_IDX = np.zeros(0, dtype=int)
 _SAMPLES = 8  # samples per primitive for the vectorised first pass of the swept check
 _TAUS = np.linspace(0.0, 1.0, _SAMPLES + 1)
 CONTACT_TOLERANCE = 0.005  # m a bumper may press into a touchable box at the ends of a path
@@ -155,6 +156,8 @@ class StaticMap:
         if not (all(math.isfinite(v) for v in bounds) and xmin < xmax and ymin < ymax):
             raise ScenarioError("bounds", f"need finite xmin < xmax and ymin < ymax, got {bounds}")
         nx, ny = self.grid_shape()
+        self._shape = (nx, ny)
+        self._inv_res = 1.0 / params.grid_resolution
         if nx * ny > MAX_GRID_CELLS:
             raise ScenarioError(
                 "grid_resolution",
@@ -185,6 +188,7 @@ class StaticMap:
             prims += [(k, -s), (0.0, -s), (-k, -s)]
         self.primitives: list[tuple[float, float]] = prims
         self.moves: list[tuple[float, float]] = [*prims, (0.0, 0.0)]  # the primitives and wait
+        self.deltas = [advance((0.0, 0.0, 0.0), kk, ll) for kk, ll in prims]
         self.move_kappa = np.array([m[0] for m in self.moves])
         self.move_length = np.array([m[1] for m in self.moves])
         self.move_v = np.array([abs(ll) * self.fp.speed_factor(kk) for kk, ll in self.moves])
@@ -204,22 +208,54 @@ class StaticMap:
         self._reach = s + self.fp.reach + self.margin
         self._disc_reach = float(self.discs[:, 2].max(initial=0.0))
         self._box_rad = np.hypot(self.boxes[:, 3], self.boxes[:, 4])
+        # buckets of the obstacles within reach of any primitive from a pose in the bucket
+        self._inv_bucket = 1.0 / max(self._reach, 0.5)
+        self._disc_buckets = self._buckets(self.discs[:, :2], self.discs[:, 2])
+        self._box_buckets = self._buckets(self.boxes[:, :2], self._box_rad)
         self._cache: dict[Pose, np.ndarray] = {}
         self.tol = params.collision_tolerance
         self.spacing = car.step / 8.0  # first-pass sample spacing of the swept checks (m)
         self._blocked: np.ndarray | None
         self._graph: object | None
         self._grids: dict[tuple[int, int], np.ndarray]
+        self._grid_rows: dict[tuple[int, int], list[list[float]]]
         if base is not None:
             if base.bounds != bounds or base.params.grid_resolution != params.grid_resolution:
                 raise ValueError("a map shares heuristic tables only with one of the same grid")
+            base.blocked_cells()
+            base._grid_graph()
             self._blocked = base._blocked
             self._graph = base._graph
             self._grids = base._grids
+            self._grid_rows = base._grid_rows
         else:
             self._blocked = None
             self._graph = None
             self._grids = {}
+            self._grid_rows = {}
+
+    def _buckets(self, centres: np.ndarray, radii: np.ndarray) -> dict[tuple[int, int], np.ndarray]:
+        """Per bucket of side ``1 / _inv_bucket``, the indices of the shapes (centres, radii)
+        that a primitive from a pose in that bucket can reach."""
+        size = 1.0 / self._inv_bucket
+        lists: dict[tuple[int, int], list[int]] = {}
+        for k, ((x, y), r) in enumerate(zip(centres.tolist(), radii.tolist(), strict=True)):
+            grow = self._reach + r
+            i0 = math.floor((x - grow - self.bounds[0]) / size)
+            i1 = math.floor((x + grow - self.bounds[0]) / size)
+            j0 = math.floor((y - grow - self.bounds[1]) / size)
+            j1 = math.floor((y + grow - self.bounds[1]) / size)
+            for i in range(i0, i1 + 1):
+                for j in range(j0, j1 + 1):
+                    lists.setdefault((i, j), []).append(k)
+        return {key: np.array(v, dtype=int) for key, v in lists.items()}
+
+    def _bounds_far(self, pose: Sequence[float]) -> bool:
+        """True when no primitive from ``pose`` can reach the map's bounds."""
+        xmin, ymin, xmax, ymax = self.bounds
+        d = self.car.step if self.car.bounds_mode == "pose" else self.car.step + self.fp.reach
+        x, y = pose[0], pose[1]
+        return x - xmin > d and xmax - x > d and y - ymin > d and ymax - y > d
 
     # -- static collision checks --------------------------------------------------------------
 
@@ -258,10 +294,13 @@ class StaticMap:
         x0: float,
         y0: float,
         reach: float,
+        near_discs: np.ndarray | None = None,
+        near_boxes: np.ndarray | None = None,
     ) -> FloatArray:
         """Clearances ``(n, S, M)`` (margin subtracted) of footprints (centres, cosines and
         sines ``(n, S)``; ``axle``: their rear-axle points, for the "pose" bounds) to the bounds
-        and to the obstacles within ``reach`` of ``(x0, y0)``."""
+        and to the obstacles within ``reach`` of ``(x0, y0)`` (among ``near_discs`` and
+        ``near_boxes`` when given: indices of candidates)."""
         xmin, ymin, xmax, ymax = self.bounds
         hx, hy = self._hx, self._hy
         if axle is not None:
@@ -275,8 +314,8 @@ class StaticMap:
                 np.minimum(cy - ey - ymin, ymax - cy - ey),
             )
         parts = [bound[..., None]]
-        if self.discs.shape[0]:
-            d = self.discs
+        d = self.discs if near_discs is None else self.discs[near_discs]
+        if d.shape[0]:
             near = (d[:, 0] - x0) ** 2 + (d[:, 1] - y0) ** 2 <= (reach + d[:, 2]) ** 2
             if near.any():
                 dn = d[near]
@@ -294,9 +333,10 @@ class StaticMap:
                     )
                     - self.margin
                 )
-        if self.boxes.shape[0]:
-            b = self.boxes
-            near = (b[:, 0] - x0) ** 2 + (b[:, 1] - y0) ** 2 <= (reach + self._box_rad) ** 2
+        b = self.boxes if near_boxes is None else self.boxes[near_boxes]
+        if b.shape[0]:
+            rad = self._box_rad if near_boxes is None else self._box_rad[near_boxes]
+            near = (b[:, 0] - x0) ** 2 + (b[:, 1] - y0) ** 2 <= (reach + rad) ** 2
             if near.any():
                 own = np.stack(
                     [cx, cy, np.arctan2(sa, ca), np.full_like(cx, hx), np.full_like(cx, hy)],
@@ -311,6 +351,16 @@ class StaticMap:
         if hit is not None:
             return hit
         n = len(self.primitives)
+        bkey = (
+            math.floor((pose[0] - self.bounds[0]) * self._inv_bucket),
+            math.floor((pose[1] - self.bounds[1]) * self._inv_bucket),
+        )
+        near_d = self._disc_buckets.get(bkey)
+        near_b = self._box_buckets.get(bkey)
+        if near_d is None and near_b is None and self._bounds_far(pose):
+            out = np.ones(n, dtype=bool)  # nothing within reach of any primitive from here
+            self._cache[pose] = out
+            return out
         sl = slice(0, n)
         cx, cy, ca, sa = self.own_samples(pose, sl)
         axle = None
@@ -318,7 +368,18 @@ class StaticMap:
             c, s = math.cos(pose[2]), math.sin(pose[2])
             lx, ly = self._lx[sl], self._ly[sl]
             axle = (pose[0] + c * lx - s * ly, pose[1] + s * lx + c * ly)
-        cl = self._gaps(cx, cy, ca, sa, axle, pose[0], pose[1], self._reach)
+        cl = self._gaps(
+            cx,
+            cy,
+            ca,
+            sa,
+            axle,
+            pose[0],
+            pose[1],
+            self._reach,
+            _EMPTY_IDX if near_d is None else near_d,
+            _EMPTY_IDX if near_b is None else near_b,
+        )
         v = np.broadcast_to(self._v[:, None], (n, cl.shape[2])).copy()
         if axle is not None:
             v[:, 0] = np.abs(self.move_length[:n])  # the rear-axle point moves at arc speed
@@ -427,11 +488,21 @@ class StaticMap:
         return graph
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
-        res = self.params.grid_resolution
-        nx, ny = self.grid_shape()
-        i = min(max(int((x - self.bounds[0]) / res), 0), nx - 1)
-        j = min(max(int((y - self.bounds[1]) / res), 0), ny - 1)
-        return i, j
+        """The heuristic grid cell of a point (clamped to the grid)."""
+        i = int((x - self.bounds[0]) * self._inv_res)
+        j = int((y - self.bounds[1]) * self._inv_res)
+        nx, ny = self._shape
+        return (i if 0 <= i < nx else (0 if i < 0 else nx - 1)), (
+            j if 0 <= j < ny else (0 if j < 0 else ny - 1)
+        )
+
+    def holonomic_rows(self, goal: Pose) -> list[list[float]]:
+        """:meth:`holonomic` as nested lists (fast to index from Python), shared per goal cell."""
+        key = self.cell(goal[0], goal[1])
+        rows = self._grid_rows.get(key)
+        if rows is None:
+            rows = self._grid_rows[key] = self.holonomic(goal).tolist()
+        return rows
 
     def holonomic(self, goal: Pose) -> np.ndarray:
         """Dijkstra distance (m) from each grid cell ``(nx, ny)`` to the goal's cell over free
@@ -483,6 +554,10 @@ class _Step:
         self.bx = world[..., 0].T + fp.offset * c
         self.by = world[..., 1].T + fp.offset * s
         self.bc, self.bs = c, s
+
+
+_STEPS: dict[tuple[Footprint, float, tuple[MotionTuple, ...]], _Step] = {}
+_MAX_STEPS = 20_000  # cached steps of moving obstacles (a few kB each)
 
 
 class DynamicContext:
@@ -547,7 +622,15 @@ class DynamicContext:
             return self._cache[kk]
         motions = list(self._timed.get(kk, ()))
         motions += [m for s, m in self._forever if s <= kk]
-        entry = _Step(self.fp, motions, self.margin) if motions else None
+        entry = None
+        if motions:
+            # searches under related constraints meet the same steps again: share them
+            key = (self.fp, self.margin, tuple(motions))
+            entry = _STEPS.get(key)
+            if entry is None:
+                if len(_STEPS) > _MAX_STEPS:
+                    _STEPS.clear()
+                entry = _STEPS[key] = _Step(self.fp, motions, self.margin)
         self._cache[kk] = entry
         return entry
 
@@ -754,7 +837,7 @@ class LowLevelPlanner:
         self.search_goal = task.standoff_goal if task.standoff_goal else task.goal
         grid = smap.holonomic(self.search_goal)
         self.grid = grid
-        self._grid_rows = grid.tolist()
+        self._grid_rows = smap.holonomic_rows(self.search_goal)
         self._grid_offset = self.params.grid_resolution * math.sqrt(2.0)
         space = ob.ReedsSheppStateSpace if self.car.allow_reverse else ob.DubinsStateSpace
         self._space = space(self.car.turning_radius)
@@ -805,30 +888,20 @@ class LowLevelPlanner:
         if hit is not None:
             return hit
         smap = self.smap
-        free = smap.primitives_free(pose)
-        idx = np.flatnonzero(free)
+        free = smap.primitives_free(pose).tolist()
         out: list[tuple[int, Pose, float]] = []
-        if idx.shape[0]:
-            ends = advance_many(np.asarray(pose), smap.move_kappa[idx], smap.move_length[idx])
-            for i, e in zip(idx.tolist(), ends.tolist(), strict=True):
-                q = (e[0], e[1], e[2])
+        x, y, th = pose
+        c, s = math.cos(th), math.sin(th)
+        for i, (dx, dy, dth) in enumerate(smap.deltas):
+            if free[i]:
+                # the primitive's end pose (kinematics.advance from the origin, moved to `pose`)
+                q = (x + c * dx - s * dy, y + s * dx + c * dy, wrap_angle(th + dth))
                 out.append((i, q, self.heuristic(q)))
         self._succ[pose] = out
         return out
 
     def _cost(self, kappa: float, length: float, last_dir: int) -> tuple[float, int]:
-        car = self.car
-        if length == 0.0:
-            return car.wait_cost, last_dir
-        c = abs(length)
-        if kappa != 0.0:
-            c *= car.penalty_turning
-        d = 1 if length > 0 else -1
-        if d < 0:
-            c *= car.penalty_reversing
-        if last_dir != 0 and d != last_dir:
-            c *= car.penalty_direction_change
-        return c, d
+        return step_cost(self.car, kappa, length, last_dir)
 
     def plan(
         self,
@@ -878,6 +951,9 @@ class LowLevelPlanner:
         n_prims = len(smap.primitives)
         wait_idx = n_prims
         wait_cost = car.wait_cost
+        # the least cost of one step (analytic steps can be shorter: not admissible there, as
+        # the weighted spatial heuristic is not)
+        step_floor = min(wait_cost, car.step) * self.params.heuristic_weight
         penalty_cod = car.penalty_direction_change
         prim_cost = self._prim_cost
         empty = dyn.empty
@@ -938,6 +1014,8 @@ class LowLevelPlanner:
             phases.append(ph)
             tracks.append(track)
             counter += 1
+            if t < ready:  # it cannot park at the goal before `ready`: that many steps remain
+                h = max(h, (ready - t) * step_floor)
             heapq.heappush(heap, (g + h, counter, len(poses) - 1))
 
         heapq.heappush(heap, (self.heuristic(self.search_start), 0, 0))

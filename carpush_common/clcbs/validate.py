@@ -10,6 +10,7 @@ and each other, parked cars included), finding any penetration deeper than ``tol
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from carpush_common.clcbs.collision import Footprint, MotionTuple, Obstacles, motion_overlap
-from carpush_common.clcbs.config import ClcbsCarConfig
+from carpush_common.clcbs.config import ClcbsCarConfig, step_cost
 from carpush_common.clcbs.lowlevel import CONTACT_TOLERANCE
 from carpush_common.clcbs.model import Instance
 from carpush_common.geometry import Pose, relative, wrap_angle
@@ -54,6 +55,20 @@ def reconstruct_motion(a: Pose, b: Pose) -> tuple[float, float, float]:
     return (kappa, length, slip)
 
 
+def path_cost(car: ClcbsCarConfig, poses: Sequence[Pose]) -> float:
+    """The cost (m) of a pose sequence under ``car``'s penalties (:func:`step_cost`), each step's
+    motion reconstructed from its two poses: the same measure for any solver's schedule."""
+    total = 0.0
+    last = 0
+    for a, b in itertools.pairwise(poses):
+        kappa, length, _slip = reconstruct_motion(a, b)
+        if abs(kappa) < 1e-4:  # straight (its heading change is rounding)
+            kappa = 0.0
+        c, last = step_cost(car, kappa, length, last)
+        total += c
+    return total
+
+
 def _footprint(car: ClcbsCarConfig) -> Footprint:
     return Footprint(car.length_front, car.length_back, car.width)
 
@@ -66,13 +81,27 @@ def validate_paths(
     *,
     tol: float = 1e-3,
     pose_tol: float = 1e-3,
+    rounding: float = 0.0,
+    heading_rounding: float = 0.0,
 ) -> list[Violation]:
     """Every violation of the solution ``paths`` (one pose sequence per instance car, in order).
 
     ``times``: the steps listed in the file per pose (must be 0, 1, 2, ...); ``pose_tol`` (m and
     rad) is allowed at the start, at the goal and as slip, to absorb the rounding of the files.
+
+    ``rounding`` (m) and ``heading_rounding`` (rad): how far each written coordinate and heading
+    may be from the planned one (half a unit in the last written digit; e.g. 5e-4 m and 5e-6 rad
+    for 6 significant digits on a 300 m map). Each pose then lies within ``r = sqrt(2) *
+    rounding`` of its planned position, so the tolerances grow by what that can cause and no
+    more: ``2 r`` on slip, step length, start and goal; ``2 r / turning_radius + 2 *
+    heading_rounding`` on the turn of a step (the arc's heading change beyond what its length
+    allows); ``2 (r + reach * heading_rounding)`` on penetration depths.
     """
     fp = _footprint(car)
+    r_pos = math.sqrt(2.0) * rounding
+    pose_tol = pose_tol + 2.0 * r_pos
+    turn_tol = 2.0 * r_pos / car.turning_radius + 2.0 * heading_rounding
+    tol = tol + 2.0 * (r_pos + fp.reach * heading_rounding)
     names = instance.names
     out: list[Violation] = []
     if len(paths) != instance.n_agents:
@@ -116,7 +145,7 @@ def validate_paths(
             problems = []
             if slip > pose_tol:
                 problems.append(f"slides {slip:.4f} off any arc")
-            if abs(kappa) > kmax * (1.0 + 1e-3) + 1e-4:
+            if abs(kappa * length) > (kmax * (1.0 + 1e-3) + 1e-4) * abs(length) + turn_tol:
                 problems.append(f"radius {1.0 / abs(kappa):.3f} m below {car.turning_radius:.3f} m")
             if abs(length) > car.step * (1.0 + 1e-3) + pose_tol:
                 problems.append(f"length {abs(length):.4f} m over one step ({car.step:.4f} m)")
