@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -54,6 +55,18 @@ class _Parser(argparse.ArgumentParser):
 
 class _UsageError(Exception):
     pass
+
+
+def _process_age() -> float:
+    """Seconds since this process started (Linux; 0 elsewhere)."""
+    try:
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
+        return max(0.0, uptime - int(fields[19]) / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return 0.0
 
 
 def _car(path: str | None) -> ClcbsCarConfig:
@@ -110,7 +123,10 @@ def clcbs_main(argv: list[str] | None = None) -> int:
         print(f"carpush clcbs: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        sol = solve(instance, car, params, time_limit=args.time_limit)
+        # run as `carpush clcbs ...`: the interpreter's start-up counts against the limit
+        startup = _process_age() if sys.argv[1:2] == ["clcbs"] else 0.0
+        remaining = max(0.05, args.time_limit - startup)
+        sol = solve(instance, car, params, time_limit=remaining)
     except ScenarioError as err:  # the instance is too large for the search's resolution
         print(f"carpush clcbs: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

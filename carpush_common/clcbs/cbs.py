@@ -323,10 +323,17 @@ def check_solvable(
     params: ClcbsSearchParams,
     tasks: Sequence[AgentTask] | None = None,
     smap: StaticMap | None = None,
+    deadline: float = math.inf,
 ) -> None:
     """Raise ``ClcbsError("no_solution")`` when the instance provably has no solution: a start or
     goal not finite or in collision (with the map, out of bounds, or overlapping another car's),
-    or a goal whose grid cell the start's cannot reach."""
+    or a goal whose grid cell the start's cannot reach. ``ClcbsError("time_limit")`` when
+    ``deadline`` (``time.monotonic()``) passes first."""
+
+    def on_time() -> None:
+        if time.monotonic() > deadline:
+            raise ClcbsError("time_limit", "the time limit was reached while checking the instance")
+
     tasks = _tasks_for(instance, tasks)
     names = instance.names
     for i, t in enumerate(tasks):
@@ -340,6 +347,7 @@ def check_solvable(
     )
     fp = smap.fp
     for i, t in enumerate(tasks):
+        on_time()
         contact_s = t.standoff_start is not None
         contact_g = t.standoff_goal is not None
         if not smap.pose_free(t.start, contact_s):
@@ -369,6 +377,7 @@ def check_solvable(
                 if not motion_free(fp, (poses[i], 0.0, 0.0), obs, 0.0):
                     raise ClcbsError("no_solution", f"{label} of {names[i]} and {names[j]} overlap")
     for i, t in enumerate(tasks):
+        on_time()  # (each goal's heuristic table is computed here, once)
         if LowLevelPlanner(smap, t).unreachable():
             raise ClcbsError(
                 "no_solution",
@@ -385,7 +394,8 @@ def solve(
     time_limit: float | None = None,
     validate: bool = True,
 ) -> Solution:
-    """Collision-free timed paths for every car of ``instance``.
+    """Collision-free timed paths for every car of ``instance``, found within ``time_limit`` s
+    (default ``params.time_limit``), the final validation (``validate``) included.
 
     Raises ``ClcbsError`` with reason "no_solution" (proved), "time_limit" (the time limit was
     reached), "budget" (another search bound was reached first) or "exhausted" (every branch of
@@ -394,12 +404,13 @@ def solve(
     params = params or ClcbsSearchParams()
     limit = params.time_limit if time_limit is None else time_limit
     t0 = time.monotonic()
-    deadline = t0 + limit
+    # the final validation runs after the search: keep a little of the limit for it
+    deadline = t0 + limit - (min(0.5, 0.05 * limit) if validate else 0.0)
     tasks = _tasks_for(instance, tasks)
     base = StaticMap(
         car, params, instance.bounds, instance.discs, instance.boxes, instance.touchable
     )
-    check_solvable(instance, car, params, tasks, base)
+    check_solvable(instance, car, params, tasks, base, deadline)
     n = instance.n_agents
     stats = SearchStats()
     fallback = params.fallback_batch_size
@@ -581,7 +592,8 @@ def _cbs(
         stats.high_level_expanded += 1
         while True:  # expand `node`; a bypass replaces its paths and expands it again
             if not node.conflicts:
-                stats.lower_bound += lowest if lowest is not None else node.cost
+                # (a bypass may have made the node cheaper than the lowest open cost was)
+                stats.lower_bound += min(node.cost, lowest if lowest is not None else node.cost)
                 return node.paths
             k, i, j = node.first_conflict()
             _pi, avoid_i, keep_i = _window(node.paths[i], k, extra)

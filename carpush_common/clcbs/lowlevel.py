@@ -62,7 +62,7 @@ from carpush_common.kinematics import advance, advance_many
 _NO_DISCS = np.zeros((0, 3))
 _NO_BOXES = np.zeros((0, 5))
 _EMPTY_IDX = np.zeros(0, dtype=int)
-_SAMPLES = 8  # samples per primitive for the vectorised first pass of the swept check
+_SAMPLES = 16  # samples per primitive for the vectorised first pass of the swept check
 _TAUS = np.linspace(0.0, 1.0, _SAMPLES + 1)
 CONTACT_TOLERANCE = 0.005  # m a bumper may press into a touchable box at the ends of a path
 MAX_GRID_CELLS = 20_000_000  # heuristic grid cells (160 MB of float64): bounds the memory

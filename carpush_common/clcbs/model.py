@@ -149,6 +149,9 @@ Constraint = AvoidConstraint | ForbidConstraint | ArrivalConstraint
 class Solution:
     """A solved instance: one path per car, in the instance's order, and statistics.
 
+    ``runtime``: seconds of the search (proofs, heuristic tables, both levels), without the
+    final validation, as the reference counts its runtime.
+
     ``lower_bound``: the sum over batches of the lowest sum of costs of any open high-level node
     when the batch was solved (a lower bound of the batch's optimum at the low level's
     resolution, were the low level exact); the high level guarantees ``cost <= focal_weight *
