@@ -159,14 +159,15 @@ def _median(values: Sequence[float]) -> str:
 def summarise(records: list[dict[str, Any]], folders: Sequence[str], with_ref: bool) -> str:
     """One table row per folder and solver. "both": the instances on which both solvers returned
     a schedule (valid or not), the same instances for both rows: runtime (the solver's own
-    statistic) and process CPU medians, mean sum of costs (one cost model for both, see
-    :func:`_measures`) and makespan in steps."""
+    statistic) and process CPU medians, the search's CPU (carpush's ``cpu_time`` statistic,
+    without the interpreter's start-up and the final validation; the reference's process CPU),
+    mean sum of costs (one cost model for both, see :func:`_measures`) and makespan in steps."""
     head = (
         "| folder | solver | n | solved | valid | no solution (false) | time limit | other | "
         "median runtime s | both | median runtime s (both) | median CPU s (both) | "
-        "mean SoC (both) | mean makespan steps (both) |"
+        "median search CPU s (both) | mean SoC (both) | mean makespan steps (both) |"
     )
-    lines = [head, "|" + "---|" * 14]
+    lines = [head, "|" + "---|" * 15]
     solvers = ["reference", "carpush"] if with_ref else ["carpush"]
     for f in folders:
         rs = [r for r in records if r["folder"] == f]
@@ -189,7 +190,8 @@ def summarise(records: list[dict[str, Any]], folders: Sequence[str], with_ref: b
                 f"| {f} | {s} | {len(mine)} | {len(solved)} | {len(valid)} | {nosol}{false_txt} | "
                 f"{tl} | {other} | {_median([m['stats']['runtime'] for m in solved])} | "
                 f"{len(both)} | {_median([m['stats']['runtime'] for m in bm])} | "
-                f"{_median([m['cpu'] for m in bm])} | {soc} | {mk} |"
+                f"{_median([m['cpu'] for m in bm])} | "
+                f"{_median([m['stats'].get('cpu_time', m['cpu']) for m in bm])} | {soc} | {mk} |"
             )
     return "\n".join(lines)
 

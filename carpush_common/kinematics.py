@@ -67,3 +67,18 @@ def advance_many(poses: ArrayLike, kappa: ArrayLike, s: ArrayLike, wrap: bool = 
     if wrap:
         th = (th + math.pi) % TWO_PI - math.pi
     return np.stack(np.broadcast_arrays(x, y, th), axis=-1)
+
+
+def advance_samples(
+    starts: ArrayLike, kappa: ArrayLike, s: ArrayLike, fractions: ArrayLike, wrap: bool = False
+) -> FloatArray:
+    """Poses ``(n, m, 3)`` of ``n`` arcs (starts ``(n, 3)`` or one ``(3,)``, curvatures and
+    signed lengths ``(n,)``) at ``m`` fractions of their lengths: :func:`advance_many` of
+    ``fractions * s``. Headings are not wrapped by default (a motion's heading is continuous)."""
+    p = np.asarray(starts, dtype=float)
+    k = np.asarray(kappa, dtype=float).reshape(-1)
+    d = np.asarray(s, dtype=float).reshape(-1)
+    f = np.asarray(fractions, dtype=float).reshape(-1)
+    if p.ndim == 1:
+        p = np.broadcast_to(p, (k.shape[0], 3))
+    return advance_many(p[:, None, :], k[:, None], d[:, None] * f[None, :], wrap=wrap)

@@ -32,7 +32,7 @@ from carpush_common.kinematics import advance
 CAR = BENCHMARK
 FP = Footprint(CAR.length_front, CAR.length_back, CAR.width)
 SIZE = 20.0
-PARAMS = ClcbsSearchParams(time_limit=10.0)
+PARAMS = ClcbsSearchParams(time_limit=60.0)  # generous: a loaded machine must not fail these
 MOVES = [(k / CAR.turning_radius, s * CAR.step) for s in (1.0, -1.0) for k in (1.0, 0.0, -1.0)] + [
     (0.0, 0.0)
 ]

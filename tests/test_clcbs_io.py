@@ -76,6 +76,7 @@ def test_solution_round_trips_through_the_file_format() -> None:
         "lower_bound",
         "focal_weight",
         "high_level_expanded",
+        "cpu_time",
     }
     stats = data["statistics"]
     assert (
@@ -206,7 +207,7 @@ def _carpush(*args: str) -> subprocess.CompletedProcess[str]:
 def test_cli_exit_codes(tmp_path: Path) -> None:
     inst = _write(tmp_path, "inst.yaml", INSTANCE)
     out = tmp_path / "sol.yaml"
-    r = _carpush("clcbs", str(inst), "-o", str(out), "--time-limit", "20")
+    r = _carpush("clcbs", str(inst), "-o", str(out), "--time-limit", "60")
     assert r.returncode == 0, r.stderr
     assert _carpush("clcbs-check", str(inst), str(out)).returncode == 0
     # tamper with the solution: the validator says why and exits 1

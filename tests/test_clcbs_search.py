@@ -226,7 +226,7 @@ def test_closed_set_keys_separate_every_cell_and_merge_within_one() -> None:
             - 2 * math.pi * int(rng.integers(0, 2)),
         )
         k = closed_set_key(pose, cell[3], 1, 1.0, 36, 1000)
-        assert k[:4] == cell
+        assert k[:4] == cell and k[4:] == (1, 0)
         assert seen.setdefault(k, cell) == cell
     # steps beyond the cap share a key: nothing changes in time after it
     assert closed_set_key((1.5, 2.5, 0.1), 50, 1, 1.0, 36, 12) == closed_set_key(
@@ -246,3 +246,26 @@ def test_many_cars_fall_back_to_batches_when_all_at_once_runs_out() -> None:
     assert err.value.reason == "budget"  # the node bound, not the time limit
     sol = solve(inst, BENCHMARK, dataclasses.replace(strict, fallback_batch_size=1))
     assert validate_paths(inst, BENCHMARK, [p.poses for p in sol.paths]) == []
+
+
+def test_a_search_that_runs_out_of_coarse_cells_is_repeated_at_the_fine_resolution() -> None:
+    # seed 339: 20 discs on a 20 m square; with the reference's 2.118 m cells the closed set
+    # merges away the only poses that get through, the 1 m / 36-heading retry finds a path
+    rng = np.random.default_rng(339)
+    n = int(rng.integers(20, 60))
+    discs = np.column_stack([rng.uniform(0, 20, n), rng.uniform(0, 20, n), np.full(n, 0.8)])
+    start = (float(rng.uniform(2, 18)), float(rng.uniform(2, 18)), float(rng.uniform(-3, 3)))
+    goal = (float(rng.uniform(2, 18)), float(rng.uniform(2, 18)), float(rng.uniform(-3, 3)))
+    inst = _inst([start], [goal], discs, (0.0, 0.0, 20.0, 20.0))
+    free_ctx = DynamicContext(FP, [], [], 0.0, 1e-3)
+    coarse_only = dataclasses.replace(PARAMS, fine_xy_resolution=2.118, fine_heading_bins=9)
+    results = []
+    for params in (coarse_only, PARAMS):
+        smap = StaticMap(BENCHMARK, params, inst.bounds, inst.discs, inst.boxes)
+        planner = LowLevelPlanner(smap, AgentTask(start, goal))
+        assert not planner.unreachable()
+        results.append(planner.plan(free_ctx, time.monotonic() + 10))
+    assert results[0].path is None and results[0].reason == "exhausted"
+    path = results[1].path
+    assert path is not None and results[1].expanded > results[0].expanded
+    assert validate_paths(inst, BENCHMARK, [path.poses]) == []

@@ -241,9 +241,6 @@ class _FocalOpen:
         self._focal: list[tuple[int, float, int, _Node]] = []
         self._threshold = -math.inf
 
-    def __len__(self) -> int:
-        return sum(1 for c in self._sorted[self._head :] if not c[2].done)
-
     def push(self, node: _Node) -> None:
         bisect.insort(self._sorted, (node.cost, node.order, node), lo=self._head)
         if node.cost <= self._threshold:
@@ -404,6 +401,7 @@ def solve(
     params = params or ClcbsSearchParams()
     limit = params.time_limit if time_limit is None else time_limit
     t0 = time.monotonic()
+    c0 = time.process_time()
     # the final validation runs after the search: keep a little of the limit for it
     deadline = t0 + limit - (min(0.5, 0.05 * limit) if validate else 0.0)
     tasks = _tasks_for(instance, tasks)
@@ -435,6 +433,7 @@ def solve(
         low_level_expanded=stats.low_level_expanded,
         lower_bound=stats.lower_bound,
         focal_weight=params.focal_weight,
+        cpu_time=time.process_time() - c0,
     )
     if validate:
         bad = validate_paths(instance, car, [p.poses for p in sol.paths])

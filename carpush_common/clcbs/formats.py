@@ -104,7 +104,7 @@ def solution_to_text(solution: Solution, instance: Instance, car: ClcbsCarConfig
 
     The statistics are the reference's four (cost, makespan, flowtime, runtime) and carpush's
     own: ``lower_bound`` and ``focal_weight`` (the high level's guarantee ``cost <= focal_weight
-    * lower_bound``) and ``high_level_expanded``."""
+    * lower_bound``), ``high_level_expanded`` and ``cpu_time`` (CPU seconds of the search)."""
     lines = [
         "statistics:",
         f"  cost: {solution.cost!r}",
@@ -114,6 +114,7 @@ def solution_to_text(solution: Solution, instance: Instance, car: ClcbsCarConfig
         f"  lower_bound: {solution.lower_bound!r}",
         f"  focal_weight: {solution.focal_weight!r}",
         f"  high_level_expanded: {solution.high_level_expanded}",
+        f"  cpu_time: {solution.cpu_time!r}",
         "schedule:",
     ]
     for name, path in zip(instance.names, solution.paths, strict=True):

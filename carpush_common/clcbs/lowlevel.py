@@ -57,7 +57,7 @@ from carpush_common.clcbs.reeds_shepp import reeds_shepp_shortest
 from carpush_common.dubins import dubins_shortest
 from carpush_common.errors import ScenarioError
 from carpush_common.geometry import FloatArray, Pose, wrap_angle
-from carpush_common.kinematics import advance, advance_many
+from carpush_common.kinematics import advance, advance_many, advance_samples
 
 _NO_DISCS = np.zeros((0, 3))
 _NO_BOXES = np.zeros((0, 5))
@@ -66,6 +66,7 @@ _SAMPLES = 16  # samples per primitive for the vectorised first pass of the swep
 _TAUS = np.linspace(0.0, 1.0, _SAMPLES + 1)
 CONTACT_TOLERANCE = 0.005  # m a bumper may press into a touchable box at the ends of a path
 MAX_GRID_CELLS = 20_000_000  # heuristic grid cells (160 MB of float64): bounds the memory
+_TWO_PI = 2.0 * math.pi
 SAME_POSE = 1e-9  # m and rad: two poses this close are the same (forbidden sequences)
 
 
@@ -76,18 +77,26 @@ def split_motion(kappa: float, length: float, step: float) -> list[tuple[float, 
 
 
 def closed_set_key(
-    pose: Sequence[float], t: int, phase: int, res: float, hbins: int, t_cap: int
-) -> tuple[int, int, int, int, int]:
+    pose: Sequence[float],
+    t: int,
+    phase: int,
+    res: float,
+    hbins: int,
+    t_cap: int,
+    track: int = 0,
+) -> tuple[int, int, int, int, int, int]:
     """The closed-set cell of a search state: integer x and y cells of ``res`` m, heading bin
-    (``hbins`` per turn), step capped at ``t_cap`` (nothing changes after it) and phase (1 once
-    the car has left its start contact). A tuple of integers: distinct cells never share a key,
-    unlike a packed integer whose fields can overflow into each other."""
+    (``hbins`` per turn), step capped at ``t_cap`` (nothing changes after it), phase (1 once
+    the car has left its start contact) and ``track`` (the forbidden sequences it still
+    follows). A tuple of integers: distinct cells never share a key, unlike a packed integer
+    whose fields can overflow into each other."""
     return (
         math.floor(pose[0] / res),
         math.floor(pose[1] / res),
-        math.floor((pose[2] % (2.0 * math.pi)) * (hbins / (2.0 * math.pi))) % hbins,
-        min(t, t_cap),
+        math.floor((pose[2] % _TWO_PI) * (hbins / _TWO_PI)) % hbins,
+        t if t < t_cap else t_cap,
         phase,
+        track,
     )
 
 
@@ -103,17 +112,9 @@ def same_pose(a: Sequence[float], b: Sequence[float]) -> bool:
 def sample_motions(
     starts: FloatArray, kappas: FloatArray, lengths: FloatArray, taus: FloatArray = _TAUS
 ) -> FloatArray:
-    """Poses ``(n, len(taus), 3)`` of ``n`` motions (starts ``(n, 3)`` or ``(3,)``, curvatures
-    and signed lengths ``(n,)``) at the fractions ``taus`` (headings not wrapped)."""
-    starts = np.asarray(starts, dtype=float)
-    if starts.ndim == 1:
-        starts = np.broadcast_to(starts, (len(kappas), 3))
-    return advance_many(
-        starts[:, None, :],
-        np.asarray(kappas, dtype=float)[:, None],
-        np.asarray(lengths, dtype=float)[:, None] * taus[None, :],
-        wrap=False,
-    )
+    """Poses ``(n, len(taus), 3)`` of ``n`` motions at the fractions ``taus`` of the step
+    (:func:`carpush_common.kinematics.advance_samples`; headings not wrapped)."""
+    return advance_samples(starts, kappas, lengths, taus)
 
 
 def _certify(cl: FloatArray, v: FloatArray) -> tuple[np.ndarray, np.ndarray]:
@@ -634,11 +635,6 @@ class DynamicContext:
         self._cache[kk] = entry
         return entry
 
-    def movers(self, k: int) -> list[MotionTuple]:
-        """The other cars' motions in step ``k`` that the car must keep clear of."""
-        entry = self._step(k)
-        return list(entry.motions) if entry is not None else []
-
     def _decide(
         self,
         entry: _Step,
@@ -945,7 +941,6 @@ class LowLevelPlanner:
         tracker = _Tracker(dyn.forbids)
         horizon = max(dyn.horizon, ready, tracker.last)
         t_cap = horizon + 1
-        hscale = hbins / (2.0 * math.pi)
         radius2 = self.params.analytic_radius**2
         goal = self.search_goal
         n_prims = len(smap.primitives)
@@ -973,18 +968,6 @@ class LowLevelPlanner:
         closed: set[tuple[int, ...]] = set()
         counter = 0
         heap: list[tuple[float, int, int]] = []
-        floor = math.floor
-        two_pi = 2.0 * math.pi
-
-        def key(pose: Pose, t: int, phase: int, track: int) -> tuple[int, ...]:
-            return (
-                floor(pose[0] / res),
-                floor(pose[1] / res),
-                floor((pose[2] % two_pi) * hscale) % hbins,
-                t if t < t_cap else t_cap,
-                phase,
-                track,
-            )
 
         def add(
             parent: int,
@@ -998,7 +981,7 @@ class LowLevelPlanner:
             h: float,
         ) -> None:
             nonlocal counter
-            k = key(pose, t, ph, track)
+            k = closed_set_key(pose, t, ph, res, hbins, t_cap, track)
             if k in closed:
                 return
             old = best.get(k)
@@ -1023,7 +1006,7 @@ class LowLevelPlanner:
         while heap:
             _, _, n = heapq.heappop(heap)
             pose, t, ph, tr = poses[n], times[n], phases[n], tracks[n]
-            k = key(pose, t, ph, tr)
+            k = closed_set_key(pose, t, ph, res, hbins, t_cap, tr)
             if k in closed:
                 continue
             closed.add(k)

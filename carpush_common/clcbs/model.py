@@ -150,7 +150,7 @@ class Solution:
     """A solved instance: one path per car, in the instance's order, and statistics.
 
     ``runtime``: seconds of the search (proofs, heuristic tables, both levels), without the
-    final validation, as the reference counts its runtime.
+    final validation, as the reference counts its runtime; ``cpu_time``: the CPU seconds of it.
 
     ``lower_bound``: the sum over batches of the lowest sum of costs of any open high-level node
     when the batch was solved (a lower bound of the batch's optimum at the low level's
@@ -163,6 +163,7 @@ class Solution:
     low_level_expanded: int = 0
     lower_bound: float = 0.0
     focal_weight: float = 1.0
+    cpu_time: float = 0.0
 
     @property
     def cost(self) -> float:
