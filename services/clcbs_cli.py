@@ -89,20 +89,26 @@ def clcbs_main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--car", help="car configuration YAML (our fields or the reference's config.yaml)"
     )
-    p.add_argument("--weight", type=float, default=1.1, help="heuristic weight >= 1 (default 1.1)")
+    default = ClcbsSearchParams()
+    p.add_argument(
+        "--weight",
+        type=float,
+        default=default.heuristic_weight,
+        help=f"low-level heuristic weight >= 1 (default {default.heuristic_weight})",
+    )
     p.add_argument(
         "--focal-weight",
         type=float,
-        default=ClcbsSearchParams().focal_weight,
+        default=default.focal_weight,
         help="high-level suboptimality bound >= 1: the sum of costs is at most this times the "
-        f"lowest open node's (default {ClcbsSearchParams().focal_weight})",
+        f"lowest open node's (default {default.focal_weight})",
     )
     p.add_argument(
         "--max-nodes",
         type=int,
-        default=ClcbsSearchParams().high_level_max_nodes,
+        default=default.high_level_max_nodes,
         help="high-level nodes per batch before giving up with exit status 4 "
-        f"(default {ClcbsSearchParams().high_level_max_nodes})",
+        f"(default {default.high_level_max_nodes})",
     )
     try:
         args = p.parse_args(argv)

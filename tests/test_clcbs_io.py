@@ -246,6 +246,15 @@ def test_cli_exit_codes(tmp_path: Path) -> None:
     )
     assert r.returncode == 3, (r.returncode, r.stderr)
     assert "time_limit" in r.stderr
+    # bad input
+    assert _carpush("clcbs", str(tmp_path / "missing.yaml"), "-o", str(out)).returncode == 1
+    assert _carpush("clcbs", str(inst)).returncode == 1  # -o is required
+
+
+def test_cli_exit_codes_for_other_bounds_and_exhausted_searches(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "sol.yaml"
     # another bound first (one high-level node, while the head-on pair needs more): 4
     head_on = {
         "agents": [
@@ -254,10 +263,9 @@ def test_cli_exit_codes(tmp_path: Path) -> None:
         ],
         "map": {"dimensions": [30, 30], "obstacles": [[-1, -1]]},
     }
-    r = _carpush(
-        "clcbs", str(_write(tmp_path, "h.yaml", head_on)), "-o", str(out), "--max-nodes", "1"
-    )
-    assert r.returncode == 4 and "budget" in r.stderr, (r.returncode, r.stderr)
+    inst = _write(tmp_path, "h.yaml", head_on)
+    assert clcbs_main([str(inst), "-o", str(out), "--max-nodes", "1"]) == 4
+    assert "budget" in capsys.readouterr().err and not out.exists()
     # a car boxed in by a ring of discs with a gap it cannot turn into: the search runs out of
     # states (5), which is not claimed as a proof
     ring = [
@@ -268,11 +276,8 @@ def test_cli_exit_codes(tmp_path: Path) -> None:
         "agents": [{"start": [15, 15, 0], "name": "a", "goal": [25, 25, 0]}],
         "map": {"dimensions": [30, 30], "obstacles": ring},
     }
-    r = _carpush("clcbs", str(_write(tmp_path, "r.yaml", boxed)), "-o", str(out))
-    assert r.returncode == 5 and "not a proof" in r.stderr, (r.returncode, r.stderr)
-    # bad input
-    assert _carpush("clcbs", str(tmp_path / "missing.yaml"), "-o", str(out)).returncode == 1
-    assert _carpush("clcbs", str(inst)).returncode == 1  # -o is required
+    assert clcbs_main([str(_write(tmp_path, "r.yaml", boxed)), "-o", str(out)]) == 5
+    assert "not a proof" in capsys.readouterr().err and not out.exists()
 
 
 def test_cli_unwritable_output_is_bad_input(

@@ -135,7 +135,8 @@ class ClcbsSearchParams:
     heuristic runs Dijkstra on a grid of ``grid_resolution`` m. The analytic Reeds-Shepp (Dubins)
     shot to the goal is tried from every expanded node within ``analytic_radius`` m of the goal.
     ``heuristic_weight`` >= 1 trades optimality for speed (1.1 took a third less CPU than 1.0 on
-    the 50x50 benchmark with 10 cars, at the same mean sum of costs). Swept collision checks are
+    the 50x50 benchmark with 10 cars, at the same mean sum of costs; 1.3 took 29 % less CPU than
+    1.1 on five 100x100 / 20-car instances, for 0.7 % more cost). Swept collision checks are
     exact up to ``collision_tolerance`` m (never missed; a motion closer than that to touching
     counts as a collision for the planner). With ``batch_size`` 0 and more than
     ``fallback_batch_size`` cars (0: never), all cars are searched together for ``fallback_after``
@@ -155,7 +156,7 @@ class ClcbsSearchParams:
     fine_heading_bins: int = 36
     grid_resolution: float = 1.0
     analytic_radius: float = 9.0
-    heuristic_weight: float = 1.1
+    heuristic_weight: float = 1.3
     collision_tolerance: float = 1e-3
     low_level_max_expansions: int = 50_000
     low_level_time_limit: float = 20.0
@@ -303,6 +304,7 @@ def load_car_config(path: str | Path, base: ClcbsCarConfig = BENCHMARK) -> Clcbs
 def mushr_search_params(time_limit: float = 10.0) -> ClcbsSearchParams:
     """Search resolutions for MuSHR-scale repositioning (steps of about 0.15 m)."""
     return ClcbsSearchParams(
+        heuristic_weight=1.1,
         xy_resolution=0.1,
         heading_bins=36,
         fine_xy_resolution=0.1,
