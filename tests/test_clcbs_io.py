@@ -138,6 +138,17 @@ def test_validator_reports_every_kind_of_violation() -> None:
     crash[2] = [crash[0][0]] * 2  # sits on agent0's start: a collision (and wrong start/goal)
     ks = kinds(crash)
     assert {"collision", "start", "goal"} <= ks
+    # a car that drives out of the map (its rear axle crosses x = 0 mid-step), and one that stops
+    # just inside it
+    edge = Instance(
+        starts=((1.5, 10.0, math.pi), (1.5, 20.0, math.pi)),
+        goals=((-0.5, 10.0, math.pi), (0.2, 20.0, math.pi)),
+        bounds=(0.0, 0.0, 30.0, 30.0),
+    )
+    bad = validate_paths(
+        edge, BENCHMARK, [list(edge.starts[i : i + 1]) + [edge.goals[i]] for i in (0, 1)]
+    )
+    assert [(v.agent, v.kind) for v in bad] == [("agent0", "bounds")]
     # one left turn whose listed poses both clear a disc that the body cuts mid-step (the
     # reference's step-only check passes such paths)
     start = (5.0, 10.0, 0.0)

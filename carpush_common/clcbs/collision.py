@@ -284,7 +284,13 @@ class _Columns:
         self.discs = discs
         self.boxes = boxes
         self.movers = movers
-        n_b = 1 if self.bounds is not None else 0
+        n_b = 0
+        if self.bounds is not None:
+            # the rear axle stays within |length| of its start, the footprint within reach more
+            far = abs(length) + (fp.reach if self.bounds_mode != "pose" else 0.0)
+            xmin, ymin, xmax, ymax = self.bounds
+            if min(x0 - xmin, xmax - x0, y0 - ymin, ymax - y0) <= far:
+                n_b = 1
         self.n_bounds = n_b
         self.n = n_b + discs.shape[0] + boxes.shape[0] + len(movers)
         v = np.full(self.n, v_self)

@@ -187,30 +187,29 @@ def validate_paths(
         last = paths[i][-1]
         return ((float(last[0]), float(last[1]), float(last[2])), 0.0, 0.0)
 
+    present = np.array([bool(paths[i]) for i in range(n)])
     for k in range(1, horizon + 1):
-        for i in range(n):
-            if not motions[i] and not paths[i]:
-                continue
-            mi = motion_at(i, k)
-            for j in range(i + 1, n):
-                if not paths[j]:
-                    continue
-                mj = motion_at(j, k)
-                gap = math.hypot(mi[0][0] - mj[0][0], mi[0][1] - mj[0][1])
-                if gap > abs(mi[2]) + abs(mj[2]) + 2.0 * reach:
-                    continue
-                hit = motion_overlap(
-                    fp, mi, Obstacles(np.zeros((0, 3)), np.zeros((0, 5)), None, [mj]), tol=tol
-                )
-                if hit is not None:
-                    out.append(
-                        Violation(
-                            names[i],
-                            k,
-                            "collision",
-                            f"with {names[j]}: {hit.depth:.4f} m deep at {hit.tau:.2f} of the step",
-                        )
+        ms_k = [motion_at(i, k) if present[i] else ((0.0, 0.0, 0.0), 0.0, 0.0) for i in range(n)]
+        # two footprints can only meet when their starts are within both lengths and reaches
+        xy = np.array([m[0][:2] for m in ms_k]).reshape(-1, 2)
+        lens = np.array([abs(m[2]) for m in ms_k])
+        d2 = np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, axis=-1)
+        lim = lens[:, None] + lens[None, :] + 2.0 * reach
+        near = np.triu((d2 <= lim**2) & present[:, None] & present[None, :], k=1)
+        for i, j in zip(*np.nonzero(near), strict=True):
+            mi, mj = ms_k[int(i)], ms_k[int(j)]
+            hit = motion_overlap(
+                fp, mi, Obstacles(np.zeros((0, 3)), np.zeros((0, 5)), None, [mj]), tol=tol
+            )
+            if hit is not None:
+                out.append(
+                    Violation(
+                        names[int(i)],
+                        k,
+                        "collision",
+                        f"with {names[int(j)]}: {hit.depth:.4f} m deep at {hit.tau:.2f} of the step",
                     )
+                )
     return out
 
 
