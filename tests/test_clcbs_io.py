@@ -145,9 +145,7 @@ def test_validator_reports_every_kind_of_violation() -> None:
         goals=((-0.5, 10.0, math.pi), (0.2, 20.0, math.pi)),
         bounds=(0.0, 0.0, 30.0, 30.0),
     )
-    bad = validate_paths(
-        edge, BENCHMARK, [list(edge.starts[i : i + 1]) + [edge.goals[i]] for i in (0, 1)]
-    )
+    bad = validate_paths(edge, BENCHMARK, [[edge.starts[i], edge.goals[i]] for i in (0, 1)])
     assert [(v.agent, v.kind) for v in bad] == [("agent0", "bounds")]
     # one left turn whose listed poses both clear a disc that the body cuts mid-step (the
     # reference's step-only check passes such paths)
