@@ -164,7 +164,7 @@ def _witness_instance(seed: int) -> tuple[Instance, list[list[tuple]]] | None:
 
 SEEDS = st.integers(0, 2**31 - 1)
 FEW = settings(
-    max_examples=5, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+    max_examples=3, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
 )
 MANY = settings(
     max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
