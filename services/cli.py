@@ -15,10 +15,20 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "clcbs": ("services.clcbs_cli", "clcbs_main", "solve a CL-CBS benchmark instance (YAML)"),
     "clcbs-check": ("services.clcbs_cli", "check_main", "validate a CL-CBS solution file"),
     "run": ("services.run", "main", "run a simulated push over Zenoh: all services, trials"),
+    "bench": (
+        "services.bench",
+        "main",
+        "the paper's experiment: trials of every case, Table I, figures",
+    ),
     "sim": ("services.sim_service", "main", "fleet service: the MuJoCo world"),
     "car": ("services.car_service", "main", "fleet service: one car's MPPI controller"),
     "coordinator": ("services.coordinator", "main", "fleet service: missions, plans, references"),
     "router": ("services.router", "main", "a Zenoh router for multi-machine fleets"),
+    "zenoh-config": (
+        "services.zenoh_config",
+        "main",
+        "write a real fleet's zenoh configurations (mutual TLS, access control)",
+    ),
     "mushr": (
         "services.mushr_adapter",
         "main",
@@ -33,7 +43,18 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "replay": (
         "services.recorder",
         "replay_main",
-        "replay an MCAP recording over Zenoh (or --info)",
+        "replay an MCAP recording over Zenoh, or --info, --plot, --video, --viewer",
+    ),
+    "recover": (
+        "services.recorder",
+        "recover_main",
+        "complete a recording cut short by a crash",
+    ),
+    "view": ("services.foxglove_view", "main", "live Foxglove WebSocket view of a fleet"),
+    "config": (
+        "services.config_cmd",
+        "main",
+        "print a scenario with every default filled in, and every parameter set",
     ),
 }
 

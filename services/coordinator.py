@@ -14,7 +14,6 @@ samples on any subscribed key are logged with their key, counted and dropped.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import logging
 import math
@@ -485,10 +484,8 @@ class CoordinatorService:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="carpush coordinator", description=__doc__.split("\n\n")[0]
-    )
-    parser.add_argument("scenario", type=Path)
+    parser = transport.cli_parser("carpush coordinator", __doc__)
+    parser.add_argument("scenario", type=Path, help="scenario TOML file")
     parser.add_argument(
         "--feedback",
         action="store_true",
@@ -507,7 +504,8 @@ def main(argv: list[str] | None = None) -> int:
         help="real: also require every car's onboard adapter (carpush mushr) to be alive",
     )
     transport.add_transport_args(parser)
-    parser.add_argument("--verbose", action="store_true")
+    transport.add_insecure_arg(parser)
+    parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)
     log = transport.setup_logging("coordinator", args.verbose)
     stop = transport.StopFlag().install()
@@ -517,6 +515,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.lead_time is not None:
             params = dataclasses.replace(params, lead_time=args.lead_time)
         cfg = transport.config_from_args(args)
+        if args.world == "real":  # real cars: mutual TLS and access control, or --insecure
+            transport.require_secure(cfg, "carpush coordinator --world real", args.insecure, log)
     except CarpushError as err:
         log.error("%s", err)
         return 2

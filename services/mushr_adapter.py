@@ -351,13 +351,15 @@ def car_topics(args: argparse.Namespace) -> Topics:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="carpush mushr", description=__doc__.split("\n\n")[0])
+    p = transport.cli_parser("carpush mushr", __doc__)
     p.add_argument(
         "scenario", type=Path, nargs="?", default=None, help="scenario TOML (car limits)"
     )
     p.add_argument("--id", type=int, default=None, help="car id, 0..N-1 (the car adapter)")
     p.add_argument("--world", action="store_true", help="run the base station's world bridge")
-    p.add_argument("--backend", choices=BACKENDS, default="ros1")
+    p.add_argument(
+        "--backend", choices=BACKENDS, default="ros1", help="how to reach the car (loopback: none)"
+    )
     g = p.add_argument_group("ROS topics (defaults: MuSHR's, in the namespace --car-name)")
     g.add_argument(
         "--car-name",
@@ -371,10 +373,28 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--node-name", default=None, help="ROS node name (default carpush_mushr_ID)")
     d = OnboardParams()
     a = p.add_argument_group("adapter")
-    a.add_argument("--command-timeout", type=float, default=d.command_timeout, metavar="S")
+    a.add_argument(
+        "--command-timeout",
+        type=float,
+        default=d.command_timeout,
+        metavar="S",
+        help="older commands mean zero speed",
+    )
     a.add_argument("--rate", type=float, default=d.output_rate, metavar="HZ", help=">= 20")
-    a.add_argument("--rear-axle-offset", type=float, default=d.rear_axle_offset, metavar="M")
-    a.add_argument("--pose-timeout", type=float, default=d.pose_timeout, metavar="S")
+    a.add_argument(
+        "--rear-axle-offset",
+        type=float,
+        default=d.rear_axle_offset,
+        metavar="M",
+        help="rear axle ahead of the tracked pose, along the heading",
+    )
+    a.add_argument(
+        "--pose-timeout",
+        type=float,
+        default=d.pose_timeout,
+        metavar="S",
+        help="older poses stop the car",
+    )
     a.add_argument(
         "--min-speed", type=float, default=None, metavar="MPS", help="0.26 on the current VESC"
     )
@@ -387,16 +407,27 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="check the ROS topics and the fleet, drive nothing but safety zeros, exit 0 if fit",
     )
-    c.add_argument("--check-seconds", type=float, default=2.0, metavar="S")
+    c.add_argument(
+        "--check-seconds", type=float, default=2.0, metavar="S", help="how long the dry run lasts"
+    )
     w = p.add_argument_group("world bridge (--world)")
-    w.add_argument("--period", type=float, default=MppiParams().dt, metavar="S")
+    w.add_argument(
+        "--period", type=float, default=MppiParams().dt, metavar="S", help="clock tick period"
+    )
     w.add_argument("--object-topic", default=OBJECT_TOPIC, help="PoseStamped of the box")
-    w.add_argument("--object-offset", type=float, default=0.0, metavar="M")
+    w.add_argument(
+        "--object-offset",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="object centre ahead of its tracked pose",
+    )
     w.add_argument(
         "--object-pose", type=_triple, default=None, metavar="X,Y,TH", help="loopback object"
     )
     transport.add_transport_args(p)
-    p.add_argument("--verbose", action="store_true")
+    transport.add_insecure_arg(p)
+    p.add_argument("--verbose", action="store_true", help="log at debug level")
     return p
 
 
@@ -422,6 +453,9 @@ def main(argv: list[str] | None = None) -> int:
             pose_timeout=args.pose_timeout,
         )
         cfg = transport.config_from_args(args)
+        # on a lab network: mutual TLS, or --insecure
+        off_machine = transport.talks_off_machine(cfg)
+        transport.require_secure(cfg, f"carpush mushr ({name})", args.insecure, log, off_machine)
         node = args.node_name or ("carpush_world" if args.world else f"carpush_mushr_{args.id}")
         backend: Backend
         if args.backend == "loopback":

@@ -1,28 +1,38 @@
 """``carpush router``: a Zenoh router in Python for fleets spread over several machines.
 
 Services on other machines then run with ``--mode client --connect tcp/ROUTER_HOST:7447``.
-Listens on tcp/127.0.0.1:7447 unless told otherwise (``--listen tcp/0.0.0.0:7447`` to accept
-other machines; secure it with a json5 file, see ../shared/reference/runtime.md).
+Listens on tcp/127.0.0.1:7447 unless told otherwise. A router that listens or connects beyond
+this machine's loopback refuses to start without a secure configuration (TLS listeners, mutual
+TLS, access control: ``carpush zenoh-config``, docs/security.md) unless ``--insecure`` is given.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import zenoh
 
+from carpush_common.errors import CarpushError
 from services import transport
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="carpush router", description=__doc__)
+    parser = transport.cli_parser("carpush router", __doc__, full=True)
     transport.add_transport_args(parser)
-    parser.add_argument("--verbose", action="store_true")
+    transport.add_insecure_arg(parser)
+    parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)
     log = transport.setup_logging("router", args.verbose)
     stop = transport.StopFlag().install()
-    cfg = transport.build_config("router", args.connect, args.listen, args.zenoh_config)
+    try:
+        cfg = transport.build_config(
+            "router", args.connect, args.listen, args.zenoh_config, args.credentials
+        )
+        off_machine = transport.talks_off_machine(cfg)
+        transport.require_secure(cfg, "carpush router", args.insecure, log, off_machine)
+    except CarpushError as err:
+        log.error("%s", err)
+        return 2
     try:
         session = zenoh.open(cfg)
     except zenoh.ZError as err:

@@ -1,0 +1,257 @@
+"""What ``carpush run`` writes: the trial entries and summary of result.json, the per-trial
+paths (DIR/paths/seed-N.npz) and the paths figure (DIR/paths.png)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from carpush_common import messages as msg
+from carpush_common.config import Scenario
+from carpush_common.errors import CarpushError
+from carpush_common.geometry import relative, wrap_angle
+
+if TYPE_CHECKING:
+    from services.trial import TrialRecord
+
+# car colours: none of them the start (blue) or goal (green) outline
+CAR_COLOURS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
+
+
+def path_length(poses: np.ndarray | Sequence[Sequence[float]]) -> float:
+    """Length (m) of the polyline through the (x, y, ...) rows of ``poses``."""
+    p = np.asarray(poses, dtype=float)
+    if len(p) < 2:
+        return 0.0
+    return float(np.sum(np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))))
+
+
+def trial_result(
+    scenario: Scenario,
+    seed: int,
+    st: msg.MissionStatus,
+    rec: TrialRecord,
+    wall: float,
+    stats: msg.SimStats | None,
+) -> dict[str, Any]:
+    """One entry of result.json's ``trials`` (README, "Results of carpush run")."""
+    goal = scenario.object.goal
+    final = st.object_pose
+    dx, dy, _ = relative(goal, final)
+    driven = np.array([p[1:] for p in rec.object_path]) if rec.object_path else np.zeros((0, 3))
+    out: dict[str, Any] = {
+        "seed": seed,
+        "success": st.state == "done",
+        "reason": st.reason,
+        "final_object_pose": [float(v) for v in final],
+        "final_error_m": math.hypot(final[0] - goal[0], final[1] - goal[1]),
+        "lateral_error_m": float(dy),
+        "heading_error_rad": wrap_angle(final[2] - goal[2]),
+        "path_length_m": path_length(driven[:, :2]) if len(driven) else 0.0,
+        "sim_time_s": st.t,
+        "wall_time_s": wall,
+        "longitudinal_error_m": float(dx),
+        "planned_path_length_m": path_length(rec.planned_path),
+        "segments": st.n_segments,
+        "replans": st.replans,
+        "decode_errors": st.decode_errors,
+    }
+    if stats is not None:
+        out["sim_stats"] = {
+            "steps": stats.steps,
+            "speed_sim_per_wall": stats.sim_s / stats.wall_s if stats.wall_s > 0 else None,
+            "missed_commands": stats.missed,
+            "on_time_commands": stats.on_time,
+            "stale_car_steps": stats.stale_steps,
+            "latency_p50_ms": stats.latency_p50_ms,
+            "latency_p99_ms": stats.latency_p99_ms,
+            "overruns": stats.overruns,
+            "mu_ground": stats.mu_ground,
+        }
+    return out
+
+
+def summarise(trials: list[dict[str, Any]]) -> dict[str, Any]:
+    """result.json's ``summary`` over ``trials`` (``std_error_m``: standard error of the mean)."""
+    n = len(trials)
+    if n == 0:
+        return {
+            "success_rate": 0.0,
+            "mean_error_m": None,
+            "std_error_m": None,
+            "mean_lateral_error_m": None,
+            "mean_path_length_m": None,
+            "trials": 0,
+        }
+    err = np.array([t["final_error_m"] for t in trials])
+    lat = np.array([t["lateral_error_m"] for t in trials])
+    length = np.array([t["path_length_m"] for t in trials])
+    sem = float(err.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0
+    lat_sem = float(lat.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0
+    return {
+        "success_rate": float(np.mean([t["success"] for t in trials])),
+        "mean_error_m": float(err.mean()),
+        "std_error_m": sem,
+        "mean_lateral_error_m": float(lat.mean()),
+        "mean_path_length_m": float(length.mean()),
+        "trials": n,
+        "std_lateral_error_m": lat_sem,
+        "mean_abs_heading_error_rad": float(np.mean([abs(t["heading_error_rad"]) for t in trials])),
+    }
+
+
+def ensure_writable(folder: Path) -> None:
+    """Create ``folder`` and write a file in it, so that output that cannot be written fails
+    before the work, not after; CarpushError with the reason otherwise."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".carpush-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise CarpushError(
+            f"cannot write to output folder {folder}: {err.strerror or err}"
+        ) from None
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` as indented JSON, whole or not at all (a temporary file, then a rename)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def save_paths(folder: Path, records: list[TrialRecord]) -> None:
+    """DIR/paths/seed-<s>.npz per trial: ``object`` (K, 4) rows (t, x, y, theta), ``planned``
+    (M, 3), ``car<i>`` (K, 3) rear-axle poses."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for rec in records:
+        np.savez_compressed(folder / f"seed-{rec.seed}.npz", **path_arrays(rec))  # type: ignore[arg-type]
+
+
+def path_arrays(rec: TrialRecord) -> dict[str, np.ndarray]:
+    arrays = {
+        "object": np.array(rec.object_path, dtype=float).reshape(-1, 4),
+        "planned": np.asarray(rec.planned_path, dtype=float).reshape(-1, 3),
+    }
+    for car, path in rec.car_paths.items():
+        arrays[f"car{car}"] = np.array(path, dtype=float).reshape(-1, 3)
+    return arrays
+
+
+def draw_figure(
+    scenario: Scenario | None, records: list[TrialRecord], path: Path, title: str | None = None
+) -> None:
+    """:func:`paths_figure` saved as a PNG to ``path``."""
+    from services.figures import plt
+
+    fig = paths_figure(scenario, records, title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def paths_figure(
+    scenario: Scenario | None, records: list[TrialRecord], title: str | None = None
+) -> Any:
+    """The planned object path and, per trial, the driven object path (one colour per trial),
+    its final outline and the cars' rear-axle paths, over the arena; the view is cropped to
+    what was driven. The box gives each trial's final error."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, Polygon
+
+    from services.figures import GOAL_COLOR, START_COLOR, draw_arena, object_polygon, plt
+
+    cmap = plt.get_cmap("autumn" if len(records) > 1 else "Reds_r")
+    trial_colour = [cmap(0.75 * k / max(1, len(records) - 1)) for k in range(len(records))]
+    points: list[np.ndarray] = []
+    fig, ax = plt.subplots(figsize=(8, 6))
+    handles: list[Any] = []
+    if scenario is not None:
+        draw_arena(ax, scenario)
+        handles.append(Patch(fill=False, edgecolor="black", label="arena"))
+        if scenario.obstacles:
+            handles.append(Patch(color="0.55", label="obstacle"))
+        for pose, outline, label in (
+            (scenario.object.start, START_COLOR, "start"),
+            (scenario.object.goal, GOAL_COLOR, "goal"),
+        ):
+            poly = object_polygon(scenario, pose)
+            points.append(poly)
+            ax.add_patch(Polygon(poly, fill=False, edgecolor=outline, lw=2, ls="--"))
+            handles.append(Patch(fill=False, edgecolor=outline, lw=2, ls="--", label=label))
+    else:
+        ax.set_aspect("equal")
+    planned = next((r.planned_path for r in records if len(r.planned_path)), None)
+    if planned is not None:
+        ax.plot(planned[:, 0], planned[:, 1], "k--", lw=1.5, zorder=4)
+        points.append(np.asarray(planned)[:, :2])
+        handles.append(Line2D([], [], color="k", ls="--", lw=1.5, label="planned object path"))
+    lines: list[str] = []
+    for k, rec in enumerate(records):
+        colour = trial_colour[k]
+        for car, cp in sorted(rec.car_paths.items()):
+            c = np.array(cp)
+            ax.plot(c[:, 0], c[:, 1], lw=0.7, alpha=0.5, color=CAR_COLOURS[car % len(CAR_COLOURS)])
+            points.append(c[:, :2])
+        if not rec.object_path:
+            continue
+        op = np.array(rec.object_path)
+        ax.plot(op[:, 1], op[:, 2], color=colour, lw=1.3, zorder=5)
+        points.append(op[:, 1:3])
+        final = tuple(op[-1, 1:4])
+        if scenario is not None:
+            ax.add_patch(Polygon(object_polygon(scenario, final), fill=False, ec=colour, lw=1))
+            gx, gy, _ = scenario.object.goal
+            lines.append(f"seed {rec.seed}: {math.hypot(final[0] - gx, final[1] - gy):.3f} m")
+    if records:
+        label = "driven object path, final outline"
+        if len(records) > 1:
+            label += f" ({len(records)} trials, one colour each)"
+        handles.append(Line2D([], [], color=trial_colour[0], lw=1.3, label=label))
+    cars = sorted({c for r in records for c in r.car_paths})
+    for car in cars:
+        handles.append(
+            Line2D([], [], color=CAR_COLOURS[car % len(CAR_COLOURS)], lw=0.9, label=f"car {car}")
+        )
+    if lines:
+        shown = lines if len(lines) <= 6 else [*lines[:5], f"... ({len(lines)} trials)"]
+        ax.text(
+            0.01,
+            0.99,
+            "final error\n" + "\n".join(shown),
+            transform=ax.transAxes,
+            va="top",
+            fontsize=7,
+            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"},
+        )
+    if points:
+        allp = np.vstack(points)
+        lo, hi = allp.min(axis=0) - 0.4, allp.max(axis=0) + 0.4
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        span = hi - lo
+        fig.set_size_inches(8, float(np.clip(8 * span[1] / span[0], 3.5, 10)) + 0.8)
+    name = scenario.name if scenario is not None else "run"
+    ax.set_title(title or f"{name}: planned and driven paths ({len(records)} trials)")
+    ax.legend(handles=handles, loc="lower right", fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def write_run(
+    out: Path, scenario: Scenario, result: dict[str, Any], records: list[TrialRecord]
+) -> list[Path]:
+    """DIR/result.json, DIR/paths/seed-N.npz and (with any trial) DIR/paths.png; the paths."""
+    write_json(out / "result.json", result)
+    save_paths(out / "paths", records)
+    wrote = [out / "result.json", out / "paths"]
+    if records:
+        draw_figure(scenario, records, out / "paths.png")
+        wrote.append(out / "paths.png")
+    return wrote
