@@ -84,12 +84,18 @@ def clcbs_main(argv: list[str] | None = None) -> int:
     p = _Parser(prog="carpush clcbs", description="Solve a CL-CBS benchmark instance.")
     p.add_argument("instance", help="instance YAML (benchmark format)")
     p.add_argument("-o", "--output", required=True, help="solution YAML to write")
-    p.add_argument("--time-limit", type=float, default=60.0, help="seconds (default 60)")
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=60.0,
+        help="seconds, the interpreter's start-up and the final validation included",
+    )
     p.add_argument(
         "--batch-size",
         type=int,
         default=0,
-        help="cars per batch (0: all at once, then batches of 10 after a quarter of the time limit)",
+        help="cars per batch (0: all at once for up to a quarter of the time limit, then, if "
+        "that fails, batches of 10)",
     )
     p.add_argument(
         "--car", help="car configuration YAML (our fields or the reference's config.yaml)"
@@ -99,21 +105,20 @@ def clcbs_main(argv: list[str] | None = None) -> int:
         "--weight",
         type=float,
         default=default.heuristic_weight,
-        help=f"low-level heuristic weight >= 1 (default {default.heuristic_weight})",
+        help="low-level heuristic weight >= 1",
     )
     p.add_argument(
         "--focal-weight",
         type=float,
         default=default.focal_weight,
         help="high-level suboptimality bound >= 1: the sum of costs is at most this times the "
-        f"lowest open node's (default {default.focal_weight})",
+        "lowest open node's",
     )
     p.add_argument(
         "--max-nodes",
         type=int,
         default=default.high_level_max_nodes,
-        help="high-level nodes per batch before giving up with exit status 4 "
-        f"(default {default.high_level_max_nodes})",
+        help="high-level nodes per batch before giving up with exit status 4",
     )
     try:
         args = p.parse_args(argv)
@@ -164,7 +169,7 @@ def check_main(argv: list[str] | None = None) -> int:
     p.add_argument("instance", help="instance YAML (benchmark format)")
     p.add_argument("solution", help="solution YAML to check")
     p.add_argument("--car", help="car configuration YAML (default: the benchmark preset)")
-    p.add_argument("--tolerance", type=float, default=1e-3, help="penetration (m) reported (1e-3)")
+    p.add_argument("--tolerance", type=float, default=1e-3, help="penetration (m) reported")
     p.add_argument(
         "--pose-tolerance", type=float, default=1e-3, help="m/rad at starts, goals, slip"
     )
