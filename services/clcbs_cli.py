@@ -1,7 +1,9 @@
 """``carpush clcbs`` (solve a CL-CBS benchmark instance) and ``carpush clcbs-check`` (validate a
 solution, ours or the reference implementation's). Thin shells: parse, call the core, write.
 
-Exit status of ``clcbs``: 0 solved, 2 no solution exists, 3 time limit reached, 1 bad input.
+Exit status of ``clcbs``: 0 solved, 1 bad input, 2 no solution exists (proved), 3 time limit
+reached, 4 another search bound reached first (high-level nodes, low-level expansions or the time
+of one low-level search), 5 every branch of the search failed at its resolution (not a proof).
 Exit status of ``clcbs-check``: 0 valid, 1 invalid, 2 bad input.
 """
 
@@ -9,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -24,6 +27,7 @@ from carpush_common.clcbs.formats import (
     instance_from_dict,
     load_yaml,
     schedule_from_dict,
+    significant_digit_rounding,
     solution_to_text,
 )
 from carpush_common.clcbs.validate import validate_paths
@@ -33,6 +37,14 @@ EXIT_SOLVED = 0
 EXIT_BAD_INPUT = 1
 EXIT_NO_SOLUTION = 2
 EXIT_TIME_LIMIT = 3
+EXIT_BUDGET = 4
+EXIT_EXHAUSTED = 5
+EXIT_FOR_REASON = {
+    "no_solution": EXIT_NO_SOLUTION,
+    "time_limit": EXIT_TIME_LIMIT,
+    "budget": EXIT_BUDGET,
+    "exhausted": EXIT_EXHAUSTED,
+}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,26 +62,64 @@ class _UsageError(Exception):
     pass
 
 
+def _process_age() -> float:
+    """Seconds since this process started (Linux; 0 elsewhere)."""
+    try:
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
+        return max(0.0, uptime - int(fields[19]) / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
 def _car(path: str | None) -> ClcbsCarConfig:
     return load_car_config(path) if path else BENCHMARK
 
 
 def clcbs_main(argv: list[str] | None = None) -> int:
-    """``carpush clcbs INSTANCE.yaml -o SOLUTION.yaml [--time-limit S] [--batch-size B] [--car C]``"""
+    """``carpush clcbs INSTANCE.yaml -o SOLUTION.yaml [--time-limit S] [--batch-size B] [--car C]
+    [--weight W] [--focal-weight W]``"""
     p = _Parser(prog="carpush clcbs", description="Solve a CL-CBS benchmark instance.")
     p.add_argument("instance", help="instance YAML (benchmark format)")
     p.add_argument("-o", "--output", required=True, help="solution YAML to write")
-    p.add_argument("--time-limit", type=float, default=60.0, help="seconds (default 60)")
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=60.0,
+        help="seconds, the interpreter's start-up and the final validation included",
+    )
     p.add_argument(
         "--batch-size",
         type=int,
         default=0,
-        help="cars per batch (0: all at once, then batches of 10 after a quarter of the time limit)",
+        help="cars per batch (0: all at once for up to a quarter of the time limit, then, if "
+        "that fails, batches of 10)",
     )
     p.add_argument(
         "--car", help="car configuration YAML (our fields or the reference's config.yaml)"
     )
-    p.add_argument("--weight", type=float, default=1.1, help="heuristic weight >= 1 (default 1.1)")
+    default = ClcbsSearchParams()
+    p.add_argument(
+        "--weight",
+        type=float,
+        default=default.heuristic_weight,
+        help="low-level heuristic weight >= 1",
+    )
+    p.add_argument(
+        "--focal-weight",
+        type=float,
+        default=default.focal_weight,
+        help="high-level suboptimality bound >= 1: the sum of costs is at most this times the "
+        "lowest open node's",
+    )
+    p.add_argument(
+        "--max-nodes",
+        type=int,
+        default=default.high_level_max_nodes,
+        help="high-level nodes per batch before giving up with exit status 4",
+    )
     try:
         args = p.parse_args(argv)
     except _UsageError as err:
@@ -78,20 +128,27 @@ def clcbs_main(argv: list[str] | None = None) -> int:
     try:
         car = _car(args.car)
         params = ClcbsSearchParams(
-            batch_size=args.batch_size, time_limit=args.time_limit, heuristic_weight=args.weight
+            batch_size=args.batch_size,
+            time_limit=args.time_limit,
+            heuristic_weight=args.weight,
+            focal_weight=args.focal_weight,
+            high_level_max_nodes=args.max_nodes,
         )
         instance = instance_from_dict(load_yaml(args.instance), car)
     except ScenarioError as err:
         print(f"carpush clcbs: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        sol = solve(instance, car, params, time_limit=args.time_limit)
+        # run as `carpush clcbs ...`: the interpreter's start-up counts against the limit
+        startup = _process_age() if sys.argv[1:2] == ["clcbs"] else 0.0
+        remaining = max(0.05, args.time_limit - startup)
+        sol = solve(instance, car, params, time_limit=remaining)
     except ScenarioError as err:  # the instance is too large for the search's resolution
         print(f"carpush clcbs: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except ClcbsError as err:
         print(f"carpush clcbs: {err}", file=sys.stderr)
-        return EXIT_TIME_LIMIT if err.reason == "time_limit" else EXIT_NO_SOLUTION
+        return EXIT_FOR_REASON[err.reason]
     try:
         Path(args.output).write_text(solution_to_text(sol, instance, car))
     except OSError as err:
@@ -99,23 +156,34 @@ def clcbs_main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     print(
         f"solved {instance.n_agents} agents in {sol.runtime:.3f} s: cost {sol.cost:.3f}, "
-        f"makespan {sol.makespan(car.step):.3f}, high-level nodes {sol.high_level_expanded}"
+        f"makespan {sol.makespan(car.step):.3f}, high-level nodes {sol.high_level_expanded}, "
+        f"cost <= {sol.focal_weight:g} x lower bound {sol.lower_bound:.3f}"
     )
     return EXIT_SOLVED
 
 
 def check_main(argv: list[str] | None = None) -> int:
-    """``carpush clcbs-check INSTANCE.yaml SOLUTION.yaml [--car C] [--tolerance M]``"""
+    """``carpush clcbs-check INSTANCE.yaml SOLUTION.yaml [--car C] [--tolerance M]
+    [--pose-tolerance M] [--significant-digits N]``"""
     p = _Parser(prog="carpush clcbs-check", description="Validate a CL-CBS solution file.")
     p.add_argument("instance", help="instance YAML (benchmark format)")
     p.add_argument("solution", help="solution YAML to check")
     p.add_argument("--car", help="car configuration YAML (default: the benchmark preset)")
-    p.add_argument("--tolerance", type=float, default=1e-3, help="penetration (m) reported (1e-3)")
+    p.add_argument("--tolerance", type=float, default=1e-3, help="penetration (m) reported")
     p.add_argument(
         "--pose-tolerance", type=float, default=1e-3, help="m/rad at starts, goals, slip"
     )
+    p.add_argument(
+        "--significant-digits",
+        type=int,
+        default=None,
+        help="the solution's numbers were written with N significant digits (the reference "
+        "writes 6): the tolerances grow by what that rounding can cause (see validate_paths)",
+    )
     try:
         args = p.parse_args(argv)
+        if args.significant_digits is not None and args.significant_digits < 1:
+            raise _UsageError(f"--significant-digits must be >= 1, got {args.significant_digits}")
         for flag, v in (("--tolerance", args.tolerance), ("--pose-tolerance", args.pose_tolerance)):
             if not (math.isfinite(v) and v >= 0.0):  # NaN would make every check pass
                 raise _UsageError(f"{flag} must be a finite number >= 0, got {v}")
@@ -125,8 +193,18 @@ def check_main(argv: list[str] | None = None) -> int:
     except (_UsageError, ScenarioError) as err:
         print(f"carpush clcbs-check: {err}", file=sys.stderr)
         return 2
+    rounding = heading_rounding = 0.0
+    if args.significant_digits is not None:
+        rounding, heading_rounding = significant_digit_rounding(poses, args.significant_digits)
     bad = validate_paths(
-        instance, car, poses, times, tol=args.tolerance, pose_tol=args.pose_tolerance
+        instance,
+        car,
+        poses,
+        times,
+        tol=args.tolerance,
+        pose_tol=args.pose_tolerance,
+        rounding=rounding,
+        heading_rounding=heading_rounding,
     )
     for v in bad:
         print(v)

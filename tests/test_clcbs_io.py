@@ -68,7 +68,20 @@ def test_solution_round_trips_through_the_file_format() -> None:
     inst = instance_from_dict(INSTANCE, BENCHMARK)
     sol = solve(inst, BENCHMARK, ClcbsSearchParams(time_limit=20))
     data = yaml.safe_load(solution_to_text(sol, inst, BENCHMARK))
-    assert set(data["statistics"]) == {"cost", "makespan", "flowtime", "runtime"}
+    assert set(data["statistics"]) == {
+        "cost",
+        "makespan",
+        "flowtime",
+        "runtime",
+        "lower_bound",
+        "focal_weight",
+        "high_level_expanded",
+        "cpu_time",
+    }
+    stats = data["statistics"]
+    assert (
+        stats["lower_bound"] <= stats["cost"] <= stats["focal_weight"] * stats["lower_bound"] + 1e-6
+    )
     assert data["statistics"]["cost"] == pytest.approx(sol.cost)
     poses, times, _ = schedule_from_dict(data, inst)
     for got, path in zip(poses, sol.paths, strict=True):
@@ -125,6 +138,15 @@ def test_validator_reports_every_kind_of_violation() -> None:
     crash[2] = [crash[0][0]] * 2  # sits on agent0's start: a collision (and wrong start/goal)
     ks = kinds(crash)
     assert {"collision", "start", "goal"} <= ks
+    # a car that drives out of the map (its rear axle crosses x = 0 mid-step), and one that stops
+    # just inside it
+    edge = Instance(
+        starts=((1.5, 10.0, math.pi), (1.5, 20.0, math.pi)),
+        goals=((-0.5, 10.0, math.pi), (0.2, 20.0, math.pi)),
+        bounds=(0.0, 0.0, 30.0, 30.0),
+    )
+    bad = validate_paths(edge, BENCHMARK, [[edge.starts[i], edge.goals[i]] for i in (0, 1)])
+    assert [(v.agent, v.kind) for v in bad] == [("agent0", "bounds")]
     # one left turn whose listed poses both clear a disc that the body cuts mid-step (the
     # reference's step-only check passes such paths)
     start = (5.0, 10.0, 0.0)
@@ -194,7 +216,7 @@ def _carpush(*args: str) -> subprocess.CompletedProcess[str]:
 def test_cli_exit_codes(tmp_path: Path) -> None:
     inst = _write(tmp_path, "inst.yaml", INSTANCE)
     out = tmp_path / "sol.yaml"
-    r = _carpush("clcbs", str(inst), "-o", str(out), "--time-limit", "20")
+    r = _carpush("clcbs", str(inst), "-o", str(out), "--time-limit", "60")
     assert r.returncode == 0, r.stderr
     assert _carpush("clcbs-check", str(inst), str(out)).returncode == 0
     # tamper with the solution: the validator says why and exits 1
@@ -232,9 +254,39 @@ def test_cli_exit_codes(tmp_path: Path) -> None:
         "0.01",
     )
     assert r.returncode == 3, (r.returncode, r.stderr)
+    assert "time_limit" in r.stderr
     # bad input
     assert _carpush("clcbs", str(tmp_path / "missing.yaml"), "-o", str(out)).returncode == 1
     assert _carpush("clcbs", str(inst)).returncode == 1  # -o is required
+
+
+def test_cli_exit_codes_for_other_bounds_and_exhausted_searches(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "sol.yaml"
+    # another bound first (one high-level node, while the head-on pair needs more): 4
+    head_on = {
+        "agents": [
+            {"start": [4, 15, 0], "name": "a", "goal": [26, 15, 0]},
+            {"start": [26, 15, 3.1415927], "name": "b", "goal": [4, 15, 3.1415927]},
+        ],
+        "map": {"dimensions": [30, 30], "obstacles": [[-1, -1]]},
+    }
+    inst = _write(tmp_path, "h.yaml", head_on)
+    assert clcbs_main([str(inst), "-o", str(out), "--max-nodes", "1"]) == 4
+    assert "budget" in capsys.readouterr().err and not out.exists()
+    # a car boxed in by a ring of discs with a gap it cannot turn into: the search runs out of
+    # states (5), which is not claimed as a proof
+    ring = [
+        [15 + 4.5 * math.cos(a), 15 + 4.5 * math.sin(a)]
+        for a in np.linspace(0, 2 * math.pi, 16, endpoint=False)
+    ][2:]
+    boxed = {
+        "agents": [{"start": [15, 15, 0], "name": "a", "goal": [25, 25, 0]}],
+        "map": {"dimensions": [30, 30], "obstacles": ring},
+    }
+    assert clcbs_main([str(_write(tmp_path, "r.yaml", boxed)), "-o", str(out)]) == 5
+    assert "not a proof" in capsys.readouterr().err and not out.exists()
 
 
 def test_cli_unwritable_output_is_bad_input(

@@ -137,6 +137,56 @@ def box_box_clearance(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.maximum(np.maximum(g1, g2), np.maximum(g3, g4))
 
 
+def rect_rect_gap(
+    ax: FloatArray,
+    ay: FloatArray,
+    ca: FloatArray,
+    sa: FloatArray,
+    bx: FloatArray,
+    by: FloatArray,
+    cb: FloatArray,
+    sb: FloatArray,
+    hx: float,
+    hy: float,
+) -> FloatArray:
+    """:func:`box_box_clearance` of rectangles with the same half extents ``hx``, ``hy``, given
+    their centres and the cosines and sines of their headings (broadcasting arrays): the same
+    separating-axis gap, without trigonometry."""
+    dx = bx - ax
+    dy = by - ay
+    c = np.abs(ca * cb + sa * sb)
+    s = np.abs(sa * cb - ca * sb)
+    ex = hx + hx * c + hy * s
+    ey = hy + hx * s + hy * c
+    g1 = np.abs(dx * ca + dy * sa) - ex
+    g2 = np.abs(dy * ca - dx * sa) - ey
+    g3 = np.abs(dx * cb + dy * sb) - ex
+    g4 = np.abs(dy * cb - dx * sb) - ey
+    return np.maximum(np.maximum(g1, g2), np.maximum(g3, g4))
+
+
+def rect_disc_gap(
+    ax: FloatArray,
+    ay: FloatArray,
+    ca: FloatArray,
+    sa: FloatArray,
+    hx: float,
+    hy: float,
+    dx: FloatArray,
+    dy: FloatArray,
+    r: FloatArray,
+) -> FloatArray:
+    """:func:`box_disc_clearance` of rectangles (centres, heading cosines and sines, half
+    extents ``hx``, ``hy``) and discs (centres, radii), broadcasting: exact signed distance."""
+    px = dx - ax
+    py = dy - ay
+    qx = np.abs(px * ca + py * sa) - hx
+    qy = np.abs(py * ca - px * sa) - hy
+    outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
+    inside = np.minimum(np.maximum(qx, qy), 0.0)
+    return outside + inside - r
+
+
 def box_disc_clearance(a: FloatArray, d: FloatArray) -> FloatArray:
     """Signed distance (m) between oriented rectangles ``a`` ``(..., 5)`` and discs ``d``
     ``(..., 3)`` (x, y, r): exact, negative when they overlap."""
@@ -234,7 +284,13 @@ class _Columns:
         self.discs = discs
         self.boxes = boxes
         self.movers = movers
-        n_b = 1 if self.bounds is not None else 0
+        n_b = 0
+        if self.bounds is not None:
+            # the rear axle stays within |length| of its start, the footprint within reach more
+            far = abs(length) + (fp.reach if self.bounds_mode != "pose" else 0.0)
+            xmin, ymin, xmax, ymax = self.bounds
+            if min(x0 - xmin, xmax - x0, y0 - ymin, ymax - y0) <= far:
+                n_b = 1
         self.n_bounds = n_b
         self.n = n_b + discs.shape[0] + boxes.shape[0] + len(movers)
         v = np.full(self.n, v_self)
@@ -536,5 +592,7 @@ __all__ = [
     "motion_speed",
     "point_bounds_clearance",
     "pose_clearance",
+    "rect_disc_gap",
+    "rect_rect_gap",
     "swept_cover",
 ]

@@ -100,13 +100,21 @@ def instance_from_dict(data: Mapping[str, Any], car: ClcbsCarConfig) -> Instance
 
 
 def solution_to_text(solution: Solution, instance: Instance, car: ClcbsCarConfig) -> str:
-    """The solution file's text: statistics and one schedule per agent (full float precision)."""
+    """The solution file's text: statistics and one schedule per agent (full float precision).
+
+    The statistics are the reference's four (cost, makespan, flowtime, runtime) and carpush's
+    own: ``lower_bound`` and ``focal_weight`` (the high level's guarantee ``cost <= focal_weight
+    * lower_bound``), ``high_level_expanded`` and ``cpu_time`` (CPU seconds of the search)."""
     lines = [
         "statistics:",
         f"  cost: {solution.cost!r}",
         f"  makespan: {solution.makespan(car.step)!r}",
         f"  flowtime: {solution.flowtime(car.step)!r}",
         f"  runtime: {solution.runtime!r}",
+        f"  lower_bound: {solution.lower_bound!r}",
+        f"  focal_weight: {solution.focal_weight!r}",
+        f"  high_level_expanded: {solution.high_level_expanded}",
+        f"  cpu_time: {solution.cpu_time!r}",
         "schedule:",
     ]
     for name, path in zip(instance.names, solution.paths, strict=True):
@@ -151,6 +159,15 @@ def schedule_from_dict(
         times.append(ts)
     stats = data.get("statistics") or {}
     return poses, times, dict(stats) if isinstance(stats, Mapping) else {}
+
+
+def significant_digit_rounding(paths: Sequence[Sequence[Pose]], digits: int) -> tuple[float, float]:
+    """The largest rounding error (m, rad) of positions and file yaws written with ``digits``
+    significant digits: half a unit in the last digit of the largest coordinate in ``paths``
+    (e.g. 5e-4 m for 6 digits and coordinates of 100-999 m), and of a yaw in [0, 2 pi)."""
+    largest = max((max(abs(p[0]), abs(p[1])) for ps in paths for p in ps), default=0.0)
+    lead = math.floor(math.log10(largest)) + 1 if largest >= 1.0 else 1
+    return 0.5 * 10.0 ** (lead - digits), 0.5 * 10.0 ** (1 - digits)
 
 
 def load_yaml(path: str | Path) -> Any:
