@@ -8,9 +8,13 @@ Each car i pushes with its flat bumper centred at lateral position ``s_i`` on a 
 - friction cone ``|f_t| <= mu_c f_n``, ``0 <= f_n <= max_push_force``;
 - ``J F = w*`` exactly (3 equalities);
 - eq. 6: the velocity that the twist induces at the car's rear-axle middle has no lateral
-  component (within ``kinematic_tolerance`` of its speed) and points forward, and the car's turning
-  radius (the axle's distance from the ICR) is at least the face's stable ``r_min_car``
-  (:func:`carpush_common.mechanics.r_min_car` at the face middle, as in ``formation_radii``);
+  component (within ``kinematic_tolerance`` of its speed) and points forward;
+- stability, one of two rules (``stability``): "per_car" (the paper): every car's turning radius
+  (its axle's distance from the ICR) is at least the face's stable ``r_min_car``
+  (:func:`carpush_common.mechanics.r_min_car` at the face middle); "composite": the ICR lies in the
+  stable set of the layout's composite contact (from the outermost bumper edge to the other,
+  :func:`carpush_common.mechanics.composite_intervals`), and every car's turning radius is at least
+  its steering limit ``L / tan(max_steer)``;
 - whole bumpers on the face (``corner_margin`` from the corners), neighbouring cars at least
   ``max(bumper_width, chassis_width) + min_gap`` apart (bumper middles), so their bodies do not
   overlap.
@@ -52,12 +56,20 @@ import numpy as np
 from numpy.typing import NDArray
 from proxsuite import proxqp
 
-from carpush_common.config import AllocationParams, ObjectSpec, RobotsSpec, Scenario
+from carpush_common.config import (
+    STABILITY_MODES,
+    AllocationParams,
+    ObjectSpec,
+    RobotsSpec,
+    Scenario,
+)
 from carpush_common.errors import AllocationError
 from carpush_common.geometry import FloatArray
 from carpush_common.mechanics import (
     Face,
+    FaceIntervals,
     LimitSurface,
+    composite_intervals,
     max_lateral_offset,
     object_faces,
     r_min_car,
@@ -95,6 +107,9 @@ class _FaceSlots:
     layouts: NDArray[np.intp]  # (M, N) indices into positions, ascending within a row
     r_min_car: float
     max_offset: float
+    # composite-contact stable sets of the spans from bumper i's outer edge to bumper j's, for
+    # every pair of positions, flat index i * P + j (None when the face has no slots)
+    spans: FaceIntervals | None = None
 
 
 class _Context:
@@ -129,7 +144,7 @@ class _Context:
         n = self.team.count
         if face.length + _EPS < car.bumper_width + 2.0 * self.params.corner_margin:
             empty = np.zeros((0, n), dtype=np.intp)
-            return _FaceSlots(face, np.zeros(0), empty, math.inf, -1.0)
+            return _FaceSlots(face, np.zeros(0), empty, math.inf, -1.0, None)
         off = round(
             max_lateral_offset(face.length, car.bumper_width, self.params.corner_margin), 12
         )
@@ -147,7 +162,16 @@ class _Context:
             car.bumper_front,
             car.min_turning_radius,
         )
-        return _FaceSlots(face, positions, layouts, r_car, off)
+        first, last = np.meshgrid(positions, positions, indexing="ij")
+        spans = composite_intervals(
+            self.obj.size,
+            face,
+            first.ravel() - car.bumper_width / 2.0,
+            np.maximum(first, last).ravel() + car.bumper_width / 2.0,  # i > j: never used
+            self.team.mu_contact,
+            -car.bumper_front,
+        )
+        return _FaceSlots(face, positions, layouts, r_car, off, spans)
 
     def _inequalities(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         n = self.team.count
@@ -239,6 +263,33 @@ def _axle_velocity(twist: FloatArray, face: Face, s: FloatArray, bumper_front: f
     return np.stack([vx - w * a[:, 1], vy + w * a[:, 0]], axis=1)
 
 
+def _icr_lateral(tw: FloatArray, face: Face) -> float:
+    """Lateral position (m, face frame) of the rotation centre of twist ``tw`` (omega != 0)."""
+    vx, vy, w = (float(v) for v in tw)
+    icr = np.array([-vy / w, vx / w]) - np.array(face.middle)
+    return float(icr @ np.array(face.tangent))
+
+
+def _stable_layouts(
+    ctx: _Context, slots: _FaceSlots, tw: FloatArray, vel: FloatArray, mode: str
+) -> NDArray[np.bool_]:
+    """(M,) bool: the layouts of ``slots`` that push twist ``tw`` stably under ``mode``;
+    ``vel`` (P, 2) are the rear-axle velocities of cars at every grid position."""
+    m = len(slots.layouts)
+    if abs(tw[2]) <= _EPS:
+        return np.ones(m, dtype=bool)
+    radius = np.hypot(vel[:, 0], vel[:, 1]) / abs(tw[2])
+    if mode == "per_car":
+        return np.all((radius >= slots.r_min_car - 1e-9)[slots.layouts], axis=1)
+    drivable = np.all((radius >= ctx.team.car.min_turning_radius - 1e-9)[slots.layouts], axis=1)
+    if slots.spans is None:
+        return np.zeros(m, dtype=bool)
+    n_pos = len(slots.positions)
+    pair = slots.layouts[:, 0] * n_pos + slots.layouts[:, -1]
+    stable = slots.spans.contains(_icr_lateral(tw, slots.face))
+    return np.asarray(drivable & stable[pair])
+
+
 def _min_share(sorted_s: FloatArray, target: float) -> tuple[FloatArray, NDArray[np.bool_]]:
     """For rows of ascending positions (M, N): the smallest largest share q of a distribution on
     the positions with mean ``target``, and whether any distribution reaches that mean."""
@@ -294,11 +345,14 @@ def allocate(
     scenario: Scenario,
     params: AllocationParams | None = None,
     preferred: Sequence[Contact] | None = None,
+    stability: str | None = None,
 ) -> Allocation:
     """Contacts and forces that realise the object body ``twist`` (m/s, m/s, rad/s).
 
     ``params`` defaults to ``scenario.allocation``. ``preferred``: the previous segment's contacts;
-    kept when feasible and within ``keep_tolerance`` of the optimal cost. Raises
+    kept when feasible and within ``keep_tolerance`` of the optimal cost. ``stability``: "per_car"
+    or "composite" (module docstring), default ``scenario.planner.stability``; pass the mode the
+    path was planned with (:class:`~carpush_common.mechanics.FormationRadii`). Raises
     :class:`~carpush_common.errors.AllocationError` whose ``binding`` is one of
     "kinematics", "friction_cone", "contact_space", "car_radius", "force_limit" (checked in this
     order) or "solver", and ValueError for a zero or non-finite twist.
@@ -307,6 +361,9 @@ def allocate(
     solver is reused, so calls for the same scenario must not run concurrently from threads.
     """
     p = scenario.allocation if params is None else params
+    mode = scenario.planner.stability if stability is None else stability
+    if mode not in STABILITY_MODES:
+        raise ValueError(f"stability must be one of {STABILITY_MODES}, got {mode!r}")
     ctx = _context(scenario.object, scenario.robots, p)
     tw = np.asarray(twist, dtype=float)
     wrench = ctx.surface.wrench_from_twist(twist)  # validates the twist
@@ -359,13 +416,9 @@ def allocate(
         any_layout = True
         vel = _axle_velocity(tw, slots.face, slots.positions, car.bumper_front)
         forward = vel @ np.array(slots.face.normal) > 0.0
-        if abs(tw[2]) > _EPS:
-            radius_ok = np.hypot(vel[:, 0], vel[:, 1]) / abs(tw[2]) >= slots.r_min_car - 1e-9
-        else:
-            radius_ok = np.ones(len(slots.positions), dtype=bool)
         fw_layouts = np.all(forward[slots.layouts], axis=1)
         any_forward |= bool(np.any(fw_layouts))
-        ok = fw_layouts & np.all(radius_ok[slots.layouts], axis=1)
+        ok = fw_layouts & _stable_layouts(ctx, slots, tw, vel, mode)
         if not np.any(ok):
             continue
         any_radius = True
@@ -397,6 +450,13 @@ def allocate(
             f"for twist {tuple(tw)} some car would have to drive backwards in every contact layout",
         )
     if not any_radius:
+        if mode == "composite":
+            raise AllocationError(
+                "car_radius",
+                f"twist {tuple(tw)} has its rotation centre outside the stable set of every contact "
+                "layout's composite contact (or turns a car tighter than it can steer); plan with a "
+                "larger radius (r_min_object)",
+            )
         r_need = min(sl.r_min_car for sl, _, _ in pushable)
         raise AllocationError(
             "car_radius",
@@ -426,7 +486,7 @@ def allocate(
     if preferred is not None:
         matched = _match_preferred(ctx, preferred)
         if matched is not None:
-            pref = _evaluate(ctx, tw, wrench, matched[0], matched[1], p)
+            pref = _evaluate(ctx, tw, wrench, matched[0], matched[1], p, mode)
             if pref is not None and pref <= best_cost * (1.0 + p.keep_tolerance) + 1e-9:
                 order.append(_Choice(matched[0], matched[1], pref))
     for j in top:
@@ -454,6 +514,7 @@ def _evaluate(
     slots: _FaceSlots,
     s: FloatArray,
     p: AllocationParams,
+    mode: str,
 ) -> float | None:
     """Closed-form cost of cars at positions ``s`` on ``slots``' face, None if infeasible."""
     car = ctx.team.car
@@ -466,8 +527,24 @@ def _evaluate(
         return None
     if np.any(vel @ n <= 0.0):
         return None
-    if abs(tw[2]) > _EPS and np.any(speed / abs(tw[2]) < slots.r_min_car - 1e-9):
-        return None
+    if abs(tw[2]) > _EPS:
+        radius = speed / abs(tw[2])
+        if mode == "per_car" and np.any(radius < slots.r_min_car - 1e-9):
+            return None
+        if mode == "composite":
+            if np.any(radius < car.min_turning_radius - 1e-9):
+                return None
+            bw = car.bumper_width
+            spans = composite_intervals(
+                ctx.obj.size,
+                face,
+                [s[0] - bw / 2],
+                [s[-1] + bw / 2],
+                ctx.team.mu_contact,
+                -car.bumper_front,
+            )
+            if not spans.contains(_icr_lateral(tw, face))[0]:
+                return None
     f_n = float(wrench[:2] @ n)
     f_t = float(wrench[:2] @ t)
     if f_n <= 0 or abs(f_t) > ctx.team.mu_contact * f_n * (1 + 1e-9) + 1e-12:
@@ -517,21 +594,51 @@ def contact_wrench(contacts: Sequence[Contact]) -> tuple[float, float, float]:
     return fx, fy, m
 
 
+def renumber_like(previous: Sequence[Contact], contacts: Sequence[Contact]) -> tuple[Contact, ...]:
+    """``contacts`` with their robot ids reassigned so that the cars keep their order across a
+    change of face: sorted by position along ``previous``'s face tangent, the k-th new contact
+    gets the robot of the k-th previous one. Each car then goes round the object's nearer end,
+    and no two cars cross (the cheapest repositioning, docs/architecture.md)."""
+    if len(previous) != len(contacts) or not previous:
+        return tuple(contacts)
+    tx, ty = -previous[0].normal[1], previous[0].normal[0]
+    old = sorted(previous, key=lambda c: c.point[0] * tx + c.point[1] * ty)
+    new = sorted(contacts, key=lambda c: c.point[0] * tx + c.point[1] * ty)
+    out = [dataclasses.replace(c, robot=o.robot) for o, c in zip(old, new, strict=True)]
+    return tuple(sorted(out, key=lambda c: c.robot))
+
+
 def allocate_segments(
-    segments: Sequence[Segment], scenario: Scenario, params: AllocationParams | None = None
+    segments: Sequence[Segment],
+    scenario: Scenario,
+    params: AllocationParams | None = None,
+    stability: str | None = None,
 ) -> tuple[Segment, ...]:
     """Copies of ``segments`` with ``wrench`` and ``contacts`` filled in; each segment prefers the
-    previous segment's contact layout (fewer repositionings). Raises AllocationError naming the
-    segment that fails."""
+    previous segment's contact layout (fewer repositionings), and after a change of face the cars
+    keep their order (:func:`renumber_like`). ``stability`` as for :func:`allocate`. Raises
+    AllocationError naming the segment that fails, also when a segment's twist is not pushed from
+    the face the planner gave it (``Segment.face``)."""
     out: list[Segment] = []
     previous: tuple[Contact, ...] | None = None
+    previous_face = ""
     for i, seg in enumerate(segments):
         try:
-            a = allocate(seg.twist, scenario, params, preferred=previous)
+            a = allocate(seg.twist, scenario, params, preferred=previous, stability=stability)
         except AllocationError as err:
             raise AllocationError(
                 err.binding, f"segment {i} ({seg.kind}): {str(err).split(': ', 1)[-1]}"
             ) from err
-        previous = a.contacts
-        out.append(dataclasses.replace(seg, wrench=a.wrench, contacts=a.contacts))
+        if a.face != seg.face:
+            raise AllocationError(
+                "kinematics",
+                f"segment {i} ({seg.kind}): planned from the {seg.face} face, but its twist "
+                f"{seg.twist} is pushed from the {a.face} face",
+            )
+        contacts = a.contacts
+        if previous is not None and a.face != previous_face:
+            contacts = renumber_like(previous, contacts)
+        previous = contacts
+        previous_face = a.face
+        out.append(dataclasses.replace(seg, wrench=a.wrench, contacts=contacts))
     return tuple(out)

@@ -226,6 +226,9 @@ class Obstacle:
             _check(self, "radius", 0.0, lo_open=True)
 
 
+STABILITY_MODES = ("composite", "per_car")
+
+
 @dataclass(frozen=True)
 class PlannerParams:
     """Hybrid A* over the object's pose. Lengths in m, angles in rad, times in s."""
@@ -245,8 +248,31 @@ class PlannerParams:
     heuristic_weight: float = 1.5  # f = g + weight * h; 1 keeps the search closest to optimal
     narrow_penalty: float = 2.0  # extra grid-heuristic cost factor in gaps narrower than the team
     expansion_batch: int = 8  # nodes expanded per vectorised collision check
+    # Formation turning radius: "composite" (the bumpers on one face act as one line contact,
+    # mechanics.composite_radius) or "per_car" (the paper's eq. 2: one bumper's radius plus the
+    # farthest contact offset). Composite falls back to per_car where it does not hold.
+    stability: str = "composite"
+    # m added to the composite radius: its sticking condition (F) binds at the bare radius, so a
+    # car placed this much nearer the turn's centre than planned would leave the stable set
+    composite_margin: float = 0.03
+    face_changes: bool = True  # search pushes from either long face (a face change is a cusp)
+    # m of free floor kept around the object (each side) where the cars change face
+    face_change_room: float = 1.4
+    # a face change costs (m) this times the lower bound on its repositioning time (s) times
+    # car.push_speed (a second of repositioning weighs like a second of pushing); CL-CBS's waves
+    # measured 1.34-1.37 times the bound for 2-4 cars (benchmarks/bench_face_change.py)
+    face_change_weight: float = 1.3
 
     def __post_init__(self) -> None:
+        if self.stability not in STABILITY_MODES:
+            raise ScenarioError(
+                "stability",
+                f"must be one of {', '.join(repr(m) for m in STABILITY_MODES)}, got "
+                f"{self.stability!r}",
+            )
+        _check(self, "composite_margin", 0.0, 1.0)
+        _check(self, "face_change_room", 0.0)
+        _check(self, "face_change_weight", 0.0)
         _check(self, "heuristic_weight", 1.0)
         _check(self, "narrow_penalty", 0.0)
         if self.expansion_batch < 1:

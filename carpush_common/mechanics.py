@@ -14,6 +14,17 @@ a point of its rear-axle line, ``x = -axle_distance`` in that frame.
 Choice for the planner (see :func:`r_min_car` and :func:`formation_radii`): ``r_min_car`` is one
 symmetric number, the larger of the left and right minimum stable radii (the worse side), never
 below the steering limit ``L / tan(max_steer)``.
+
+Composite contact (:func:`composite_contact`, :func:`composite_intervals`): while the cars hold
+formation they and the object move as one rigid body, and the bumpers on one face push together.
+The wrenches that several coplanar line contacts can apply are the convex hull of their friction
+cones, which is spanned by the cones at the two outermost contact points: exactly the wrench set of
+one line contact from the outermost bumper edge to the other. So the Lynch & Mason conditions apply
+to that segment unchanged, and its stable set contains every single bumper's.
+
+Face frame: for a face, lateral positions ``y`` along its tangent from its middle, and ``x`` along
+its inward normal from the face (a car's rear-axle line is ``x = -bumper_front``); the contact
+frame of a contact spanning ``[lo, hi]`` is the face frame shifted by ``(lo + hi) / 2`` in ``y``.
 """
 
 from __future__ import annotations
@@ -386,23 +397,208 @@ def max_lateral_offset(
     return max(0.0, face_length / 2.0 - bumper_width / 2.0 - corner_margin)
 
 
-def formation_radii(scenario: Scenario) -> tuple[float, float]:
-    """``(r_min_car, r_min_object)`` (m) for the paper's formation: all cars on the rear face.
+# --------------------------------------------------------------------------------------------
+# composite contact: the bumpers of a formation on one face as one line contact
 
-    ``r_min_car`` is the stable radius (worse turn side, steering limit as floor) of one car
-    pushing at the middle of the rear face. A lone car off the middle has a smaller or empty
-    stable set, but in the formation the cars move as one rigid body with the object; eq. 2 then
-    offsets the radius by the farthest possible bumper position on the face, so that cars anywhere
-    on the rear face keep every car's own radius at or above ``r_min_car``. A centred bumper always
-    has a finite stable radius (the conditions hold for ICRs far out on either side).
 
-    This is conservative, and more so for long objects: (W2) with the support radius of the whole
-    face binds for one short bumper (defaults: 1.672 m for 0.8 m, 3.49 m for a 1.2 m face), while a
-    line contact spanning the whole face would give ``w/2 + (d_ax + D)/mu_c`` (1.356 m for 0.8 m).
+def composite_contact(
+    size: Sequence[float],
+    face: Face,
+    positions: Sequence[float] | FloatArray,
+    bumper_width: float,
+    mu_c: float,
+) -> LineContact:
+    """The line contact of bumpers of ``bumper_width`` (m) centred at lateral ``positions`` (m) on
+    ``face``, pushing together: from the outermost bumper edge to the other, clipped to the face
+    (contact frame at the middle of that span, see the module docstring)."""
+    if len(positions) == 0:
+        raise ValueError("need at least one bumper position")
+    lo = min(float(v) for v in positions) - bumper_width / 2.0
+    hi = max(float(v) for v in positions) + bumper_width / 2.0
+    return line_contact_on_face(size, face, (lo + hi) / 2.0, hi - lo, mu_c)
+
+
+@dataclass(frozen=True)
+class FaceIntervals:
+    """Stable ICRs on a face-frame line ``x = const`` for K contact spans, as y intervals (m,
+    face frame: from the face middle along the tangent), arrays of shape (K,).
+
+    Left turns (ICR beyond the span's middle on the +y side): ``left_lo <= y <= left_hi``; right
+    turns: ``right_lo <= y <= right_hi`` (all y values, so ``right_hi < middle``). An empty side
+    has ``lo > hi``. ``middle`` (K,): the spans' middles.
+    """
+
+    middle: FloatArray
+    left_lo: FloatArray
+    left_hi: FloatArray
+    right_lo: FloatArray
+    right_hi: FloatArray
+
+    def contains(self, y: FloatArray | float, tol: float = 1e-9) -> FloatArray:
+        """(K,) bool: the ICR at face-frame ``y`` (scalar or (K,)) is stable for each span."""
+        yy = np.asarray(y, dtype=float)
+        left = (yy > self.middle + _TOL) & (yy >= self.left_lo - tol) & (yy <= self.left_hi + tol)
+        right = (yy < self.middle - _TOL) & (yy >= self.right_lo - tol)
+        right &= yy <= self.right_hi + tol
+        return np.asarray(left | right)
+
+
+def _left_interval_many(
+    polygon: FloatArray,
+    cof: FloatArray,
+    support_radius: float,
+    mu: float,
+    lo: FloatArray,
+    hi: FloatArray,
+    x: float,
+) -> tuple[FloatArray, FloatArray]:
+    """Left-turn stable y interval on the line ``x`` for K spans ``[lo, hi]`` (K,), everything in
+    one frame: ``polygon`` (K, n, 2) or (n, 2) and ``cof`` (K, 2) or (2,). The same half-planes as
+    :func:`_left_halfplanes` (F, W1, W2), with the left-side condition ``y > (lo + hi) / 2``."""
+    poly = np.broadcast_to(np.asarray(polygon, dtype=float), (len(lo), *np.shape(polygon)[-2:]))
+    o = np.broadcast_to(np.asarray(cof, dtype=float), (len(lo), 2))
+    mid = 0.5 * (lo + hi)
+    # F: P_y >= q_y + |x - q_x| / mu for every vertex q (a_y = 1 on both half-planes)
+    f_lo = np.max(poly[:, :, 1] + np.abs(x - poly[:, :, 0]) / mu, axis=1)
+    y_lo = np.maximum(mid + _TOL, f_lo)
+    y_hi = np.full(len(lo), math.inf)
+    rows = []
+    # W1: (c_l - o) . P >= (c_l - o) . (c_l + o) / 2, with c_l = (0, hi)
+    d1x, d1y = -o[:, 0], hi - o[:, 1]
+    rows.append((d1x, d1y, d1x * (0.5 * o[:, 0]) + d1y * (0.5 * (hi + o[:, 1]))))
+    # W2: (o - c_r) . P >= (o - c_r) . (o + (r^2 / p^2)(o - c_r)), with c_r = (0, lo)
+    d2x, d2y = o[:, 0], o[:, 1] - lo
+    p2 = d2x * d2x + d2y * d2y
+    k = support_radius**2 / p2
+    rows.append((d2x, d2y, d2x * (o[:, 0] + k * d2x) + d2y * (o[:, 1] + k * d2y)))
+    for ax, ay, b in rows:
+        rhs = b - ax * x
+        pos = ay > 1e-15
+        neg = ay < -1e-15
+        flat = ~(pos | neg)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = rhs / np.where(flat, 1.0, ay)
+        y_lo = np.where(pos, np.maximum(y_lo, bound), y_lo)
+        y_hi = np.where(neg, np.minimum(y_hi, bound), y_hi)
+        # a flat row either always holds (rhs <= 0) or never
+        y_hi = np.where(flat & (rhs > 1e-12), -math.inf, y_hi)
+    return y_lo, y_hi
+
+
+def composite_intervals(
+    size: Sequence[float],
+    face: Face,
+    lo: Sequence[float] | FloatArray,
+    hi: Sequence[float] | FloatArray,
+    mu_c: float,
+    x: float,
+) -> FaceIntervals:
+    """Stable ICRs on the face-frame line ``x`` (a rear-axle line: ``x = -bumper_front``) for K
+    line contacts spanning face-frame ``[lo[k], hi[k]]`` (m, clipped to the face), vectorised.
+
+    Agrees with :func:`stable_icrs_on_line` of :func:`line_contact_on_face` shifted by each span's
+    middle. Uniform pressure: centre of friction at the object's centre, support radius its
+    half-diagonal."""
+    lo_a = np.maximum(np.asarray(lo, dtype=float), -face.length / 2.0)
+    hi_a = np.minimum(np.asarray(hi, dtype=float), face.length / 2.0)
+    if np.any(hi_a - lo_a <= _TOL):
+        raise ValueError("a contact span does not overlap the face")
+    poly = to_contact_frame(face, 0.0, centered_rectangle(float(size[0]), float(size[1])))
+    o = to_contact_frame(face, 0.0, np.zeros((1, 2)))[0]
+    r = 0.5 * math.hypot(float(size[0]), float(size[1]))
+    mid = 0.5 * (lo_a + hi_a)
+    left_lo, left_hi = _left_interval_many(poly, o, r, mu_c, lo_a, hi_a, x)
+    # right turns: mirror y about each span's middle (y' = 2 mid - y), the span maps onto itself
+    k = len(lo_a)
+    poly_m = np.broadcast_to(poly, (k, *poly.shape)).copy()
+    poly_m[:, :, 1] = 2.0 * mid[:, None] - poly_m[:, :, 1]
+    o_m = np.stack([np.full(k, o[0]), 2.0 * mid - o[1]], axis=1)
+    m_lo, m_hi = _left_interval_many(poly_m, o_m, r, mu_c, lo_a, hi_a, x)
+    return FaceIntervals(mid, left_lo, left_hi, 2.0 * mid - m_hi, 2.0 * mid - m_lo)
+
+
+def composite_radius(
+    size: Sequence[float],
+    face: Face,
+    positions: Sequence[float] | FloatArray,
+    bumper_width: float,
+    mu_c: float,
+    axle_distance: float,
+    y_ref: float = 0.0,
+) -> tuple[float, float]:
+    """Minimum stable turning radii ``(left, right)`` (m) of bumpers at ``positions`` on ``face``
+    acting as one composite contact, for ICRs on the rear-axle line ``axle_distance`` behind the
+    face, measured from the lateral position ``y_ref`` (m, face frame; 0: the face middle, the
+    formation's reference point); inf where no turn of that side is stable."""
+    lo = min(float(v) for v in positions) - bumper_width / 2.0
+    hi = max(float(v) for v in positions) + bumper_width / 2.0
+    iv = composite_intervals(size, face, [lo], [hi], mu_c, -axle_distance)
+    out = []
+    for side_lo, side_hi, sign in (
+        (iv.left_lo[0], iv.left_hi[0], 1.0),
+        (iv.right_lo[0], iv.right_hi[0], -1.0),
+    ):
+        if side_lo > side_hi:
+            out.append(math.inf)
+            continue
+        # the nearest stable ICR on this side of y_ref (the turn's own side)
+        lo_side = float(side_lo) if sign > 0 else -float(side_hi)
+        hi_side = float(side_hi) if sign > 0 else -float(side_lo)
+        ref = sign * y_ref
+        if hi_side <= ref:
+            out.append(math.inf)
+        else:
+            out.append(max(0.0, lo_side - ref))
+    return out[0], out[1]
+
+
+def spread_positions(
+    face_length: float, count: int, bumper_width: float, offset: float
+) -> FloatArray:
+    """Bumper middles (count,) spread evenly over ``[-offset, +offset]`` on a face (one car: the
+    middle). The widest layout: its composite contact spans the whole reachable face."""
+    if count <= 1:
+        return np.zeros(max(count, 0))
+    return np.linspace(-offset, offset, count)
+
+
+@dataclass(frozen=True)
+class FormationRadii:
+    """Turning radii (m) of the pushing formation, from its reference point (the cars' rear-axle
+    line at the face middle) unless noted.
+
+    ``r_min_car``: one car pushing at the middle of the face alone (worse side, steering floor).
+    ``r_min_per_car``: the paper's eq. 2, ``r_min_car`` plus the farthest bumper offset.
+    ``r_min_composite``: the composite contact of the widest layout, plus ``composite_margin``,
+    and at least the farthest offset plus the steering radius (every car's own radius drivable);
+    inf where it does not exist. ``r_min_object``: the radius the planner uses; ``stability``:
+    which bound that is ("composite" or "per_car"); ``note``: why the composite bound is not used
+    when it was asked for ("" otherwise).
+    """
+
+    r_min_car: float
+    r_min_per_car: float
+    r_min_composite: float
+    r_min_object: float
+    stability: str
+    note: str = ""
+
+
+def team_radii(scenario: Scenario, stability: str | None = None) -> FormationRadii:
+    """The formation's radii for ``scenario`` (every car on one long face, the paper's
+    configuration A) with ``stability`` ("composite" or "per_car"; default
+    ``scenario.planner.stability``).
+
+    Composite: the widest layout (bumpers spread evenly to the face's reachable ends) has the
+    widest composite contact, whose stable set contains every narrower one's; its radius is the
+    smallest any layout can have. It is used when it is finite, below the per-car bound, and every
+    car of that layout can drive its own arc (its rear axle at least ``L / tan(max_steer)`` from
+    the ICR); otherwise the per-car bound is used and ``note`` says why.
     """
     obj = scenario.object
     team = scenario.robots
     car = team.car
+    mode = scenario.planner.stability if stability is None else stability
     rear = object_faces(obj.size)[0]
     r_car = r_min_car(
         obj.size,
@@ -414,4 +610,33 @@ def formation_radii(scenario: Scenario) -> tuple[float, float]:
         car.min_turning_radius,
     )
     offset = max_lateral_offset(rear.length, car.bumper_width, scenario.allocation.corner_margin)
-    return r_car, r_min_object(r_car, [offset])
+    r_per_car = r_min_object(r_car, [offset])
+    positions = spread_positions(rear.length, team.count, car.bumper_width, offset)
+    left, right = composite_radius(
+        obj.size, rear, positions, car.bumper_width, team.mu_contact, car.bumper_front
+    )
+    r_comp = max(left, right) + scenario.planner.composite_margin
+    # eq. 6: the innermost car turns at r - offset about the same ICR
+    r_comp = max(r_comp, offset + car.min_turning_radius, car.min_turning_radius)
+    if mode == "per_car":
+        return FormationRadii(r_car, r_per_car, r_comp, r_per_car, "per_car")
+    if not math.isfinite(r_comp):
+        note = "the composite contact has no stable turn of one side"
+    elif r_comp >= r_per_car:
+        note = f"the composite radius {r_comp:.3f} m is no smaller than the per-car bound"
+    else:
+        return FormationRadii(r_car, r_per_car, r_comp, r_comp, "composite")
+    return FormationRadii(r_car, r_per_car, r_comp, r_per_car, "per_car", note)
+
+
+def formation_radii(scenario: Scenario) -> tuple[float, float]:
+    """``(r_min_car, r_min_object)`` (m) the planner uses for ``scenario`` (see
+    :func:`team_radii`; with ``planner.stability = "per_car"`` the paper's eq. 2).
+
+    The per-car bound is conservative, and more so for long objects: (W2) with the support radius
+    of the whole face binds for one short bumper (defaults: 1.672 m for 0.8 m, 3.49 m for a 1.2 m
+    face), while the composite contact of the cars spread over the face has (F) binding,
+    ``w/2 + (d_ax + D)/mu_c`` (1.356 m for 0.8 m) before the margin.
+    """
+    r = team_radii(scenario)
+    return r.r_min_car, r.r_min_object

@@ -12,7 +12,9 @@ Two ways to drive a leg:
 - open loop (the paper): references follow the plan's object poses; the measured object pose is
   only watched (deviation and contact loss fail the mission).
 - feedback: the object's measured pose closes the loop. The formation is a car whose reference
-  point is ``(x_axle, 0)`` in the object frame (docs/architecture.md). Whenever the object is
+  point is the middle of the cars' rear-axle line behind the pushed face, heading along the
+  push: ``(x_axle, 0, 0)`` in the object frame for the rear face, ``(-x_axle, 0, pi)`` for the
+  front face (:func:`formation_frame`, docs/architecture.md). Whenever the object is
   off its planned path (at most every ``feedback_interval`` seconds) the formation's path is
   re-generated from where the cars are, towards the planned path shifted by the object's
   measured slip relative to the formation (so that the *object* converges), steering with the
@@ -20,7 +22,9 @@ Two ways to drive a leg:
   ``feedback_curvature_factor / r_min_object``) and braking into the leg's end; the contacts
   are kept.
 
-In both modes the cars position (and reposition) around the object's *measured* pose.
+In both modes the cars position (and reposition) around the object's *measured* pose. A change
+of pushed face is a leg boundary like any other: the repositioning planner takes the cars round
+the object (the coordinator's plans it in waves, carpush_common.repositioning).
 
 Everything is sim time (s) and world poses (m, m, rad). No I/O: :meth:`Mission.update` takes one
 :class:`Observation` per tick and returns the references to send; the caller encodes, publishes,
@@ -100,6 +104,24 @@ class Leg:
     @property
     def duration(self) -> float:
         return sum(s.duration for s in self.segments)
+
+
+def formation_frame(contacts: Sequence[Contact], size: Sequence[float], car: CarModel) -> Pose:
+    """The formation's reference pose in the object frame for cars pushing with ``contacts`` (all
+    on one face of a box of body extents ``size``): the middle of their rear-axle line behind the
+    face, heading along the face's inward normal. ``(x_axle, 0, 0)`` on the rear face."""
+    nx, ny = contacts[0].normal
+    # the face middle lies on the object's boundary along -normal from its centre
+    depth = 0.5 * (abs(nx) * float(size[0]) + abs(ny) * float(size[1])) + car.bumper_front
+    return (-depth * nx, -depth * ny, math.atan2(ny, nx))
+
+
+def formation_speed(twist: Sequence[float], frame: Pose) -> float:
+    """Speed (m/s) of the formation's reference point ``frame`` (object frame) along its heading
+    for the object's body ``twist``: positive when the cars drive forwards."""
+    vx, vy, w = (float(v) for v in twist)
+    px, py, th = frame
+    return (vx - w * py) * math.cos(th) + (vy + w * px) * math.sin(th)
 
 
 def _same_contacts(a: Sequence[Contact], b: Sequence[Contact], tol: float = 1e-6) -> bool:
@@ -522,19 +544,22 @@ class Mission:
         """The path the formation's reference point must follow for the object, slipped by
         ``slip`` (its pose in the frame the cars' contacts imply), to follow the leg's planned
         path, every ~1 cm: poses (M, 3), the object's body speed vx (M,) and the path's
-        curvature (M,) 1/m at each."""
+        curvature (M,) 1/m at each; the speed is the formation frame's forward speed (the body
+        speed vx on the rear face)."""
         leg = self.legs[self._leg]
         pts: list[Pose] = []
         vxs: list[float] = []
         kappas: list[float] = []
-        ref = compose(inverse(slip), (self.x_axle, 0.0, 0.0))
+        frame = formation_frame(leg.contacts, self.scenario.object.size, self.car)
+        ref = compose(inverse(slip), frame)
         for seg in leg.segments:
             n = max(2, math.ceil(seg.length / 0.01))
-            kappa = seg.twist[2] / seg.twist[0] if abs(seg.twist[0]) > 1e-9 else 0.0
+            v = formation_speed(seg.twist, frame)
+            kappa = seg.twist[2] / v if abs(v) > 1e-9 else 0.0
             for j in range(n):
                 o = integrate_twist(seg.start_pose, seg.twist, seg.duration * j / n)
                 pts.append(compose(o, ref))
-                vxs.append(seg.twist[0])
+                vxs.append(v)
                 kappas.append(kappa)
         pts.append(compose(leg.segments[-1].end_pose, ref))
         vxs.append(vxs[-1])
@@ -565,12 +590,13 @@ class Mission:
         formation = self.formation_object_pose(cars)
         slip = relative(formation, obs.object_pose)
         path, vxs, kappas = self._leg_planned_reference_path(slip)
+        frame = self._frame()
         end = tuple(path[-1])
         r_min = self.plan.r_min_object if self.plan.r_min_object > 0 else 0.1
         kappa_max = p.feedback_curvature_factor / r_min
         lookahead = p.feedback_lookahead
-        ref_in_obj = (self.x_axle, 0.0, 0.0)
-        to_obj = (-self.x_axle, 0.0, 0.0)
+        ref_in_obj = frame
+        to_obj = inverse(frame)
         f = compose(formation, ref_in_obj)
         j = self._nearest(path, f)
         self._progress = j
@@ -613,10 +639,21 @@ class Mission:
         d = np.hypot(path[lo:hi, 0] - f[0], path[lo:hi, 1] - f[1])
         return lo + int(np.argmin(d))
 
+    def _frame(self) -> Pose:
+        """The current leg's formation frame (object frame, :func:`formation_frame`)."""
+        leg = self.legs[min(self._leg, len(self.legs) - 1)]
+        return formation_frame(leg.contacts, self.scenario.object.size, self.car)
+
     def _object_twist(self, twist_f: tuple[float, float, float]) -> tuple[float, float, float]:
-        """Object body twist whose reference point (x_axle, 0) moves with body twist ``twist_f``."""
+        """Object body twist whose formation frame (``(x_axle, 0, 0)`` on the rear face) moves
+        with body twist ``twist_f = (v, 0, w)``."""
         v, _, w = twist_f
-        return (v, -w * self.x_axle, w)
+        fx, fy, fth = self._frame()
+        # the object's centre seen from the formation frame, and its velocity there
+        px, py, _ = inverse((fx, fy, fth))
+        ux, uy = v - w * py, w * px
+        c, s = math.cos(fth), math.sin(fth)
+        return (c * ux - s * uy, s * ux + c * uy, w)
 
     def _planned_object_at(self, t: float) -> Pose:
         times, objects = self._push_times, self._push_object
@@ -690,7 +727,7 @@ class Mission:
     def _path_error(self, object_pose: Pose) -> float:
         """Lateral distance (m) plus heading error (rad) of the object from the leg's planned path."""
         path, _, _ = self._leg_planned_reference_path()
-        f = compose(object_pose, (self.x_axle, 0.0, 0.0))
+        f = compose(object_pose, self._frame())
         j = self._nearest(path, f)
         self._progress = j
         _, dy, dth = relative(tuple(path[j]), f)

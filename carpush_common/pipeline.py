@@ -13,13 +13,16 @@ from carpush_common.plan import Plan
 def make_plan(scenario: Scenario) -> Plan:
     """Plan the object's path from ``scenario.object.start`` to its goal and allocate every segment.
 
-    Raises PlanningError when no path exists (reason "at_goal" when the start already lies at the
-    goal, since a plan has at least one segment) and AllocationError when a segment's twist cannot
-    be realised by the team; both name the cause.
+    The formation's radius comes from ``planner.stability`` (:func:`mechanics.team_radii`: the
+    composite contact, or the paper's per-car bound, which is also the fallback where the
+    composite one does not hold; the plan says which). Raises PlanningError when no path exists
+    (reason "at_goal" when the start already lies at the goal, since a plan has at least one
+    segment) and AllocationError when a segment's twist cannot be realised by the team; both name
+    the cause.
     """
     t0 = time.perf_counter()
-    r_min_car, r_min_object = mechanics.formation_radii(scenario)
-    path = planner.plan_object_path(scenario, r_min_object)
+    radii = mechanics.team_radii(scenario)
+    path = planner.plan_object_path(scenario, radii.r_min_object)
     if not path.segments:
         obj = scenario.object
         raise PlanningError(
@@ -27,12 +30,17 @@ def make_plan(scenario: Scenario) -> Plan:
             f"object.start {obj.start} already lies at object.goal {obj.goal}: nothing to push",
         )
     t1 = time.perf_counter()
-    segments = allocation.allocate_segments(path.segments, scenario)
+    segments = allocation.allocate_segments(path.segments, scenario, stability=radii.stability)
     t2 = time.perf_counter()
     return Plan(
         scenario=scenario.name,
-        r_min_car=r_min_car,
-        r_min_object=r_min_object,
+        r_min_car=radii.r_min_car,
+        r_min_object=radii.r_min_object,
         segments=tuple(segments),
         timing={"plan_s": t1 - t0, "allocate_s": t2 - t1},
+        stability=radii.stability,
+        stability_note=radii.note,
+        r_min_per_car=radii.r_min_per_car,
+        r_min_composite=radii.r_min_composite,
+        face_changes=path.face_changes,
     )

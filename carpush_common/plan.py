@@ -17,6 +17,8 @@ from carpush_common.config import CarModel
 from carpush_common.geometry import Pose, compose
 
 SEGMENT_KINDS = ("straight", "left", "right")
+# the long faces the planner pushes from (carpush_common.mechanics.object_faces names)
+PUSHED_FACES = ("rear", "front")
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,9 @@ class Segment:
     from the rotation centre (m), None for straight segments. ``twist``: object body-frame velocity
     (m/s, m/s, rad/s) at the nominal push speed. ``wrench``: the limit-surface wrench (N, N, N m)
     that realises the twist; None until allocated. ``contacts``: one per car; empty until allocated.
+    ``face``: the face the cars push ("rear": the object moves along body +x, the paper's
+    formation; "front": along body -x). ``kind`` is the turn of the object's heading (left:
+    counter-clockwise), whichever face pushes.
     """
 
     kind: str
@@ -85,6 +90,7 @@ class Segment:
     twist: tuple[float, float, float]
     wrench: tuple[float, float, float] | None = None
     contacts: tuple[Contact, ...] = ()
+    face: str = "rear"
 
     @property
     def duration(self) -> float:
@@ -102,6 +108,7 @@ class Segment:
             "twist": list(self.twist),
             "wrench": None if self.wrench is None else list(self.wrench),
             "contacts": [c.to_dict() for c in self.contacts],
+            "face": self.face,
         }
 
     @staticmethod
@@ -118,18 +125,65 @@ class Segment:
             twist=pose(d["twist"]),
             wrench=None if d.get("wrench") is None else pose(d["wrench"]),
             contacts=tuple(Contact.from_dict(c) for c in d.get("contacts", [])),
+            face=str(d.get("face", "rear")),
+        )
+
+
+@dataclass(frozen=True)
+class FaceChange:
+    """A change of pushed face: a cusp in the object's path where the cars reposition round the
+    object (CL-CBS) between segment ``after_segment`` and the next. ``object_pose``: where the
+    object waits (world). ``estimated_duration``: the repositioning time (s) the planner charged
+    (``planner.face_change_weight`` times the lower bound of
+    :func:`carpush_common.repositioning.face_change_time_bound`)."""
+
+    after_segment: int
+    object_pose: Pose
+    from_face: str
+    to_face: str
+    estimated_duration: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "after_segment": self.after_segment,
+            "object_pose": list(self.object_pose),
+            "from_face": self.from_face,
+            "to_face": self.to_face,
+            "estimated_duration_s": self.estimated_duration,
+        }
+
+    @staticmethod
+    def from_dict(d: Mapping[str, Any]) -> FaceChange:
+        p = d["object_pose"]
+        return FaceChange(
+            after_segment=int(d["after_segment"]),
+            object_pose=(float(p[0]), float(p[1]), float(p[2])),
+            from_face=str(d["from_face"]),
+            to_face=str(d["to_face"]),
+            estimated_duration=float(d["estimated_duration_s"]),
         )
 
 
 @dataclass(frozen=True)
 class Plan:
-    """The full offline result for a scenario: radii, segments, and how long each stage took."""
+    """The full offline result for a scenario: radii, segments, and how long each stage took.
+
+    ``stability``: which bound ``r_min_object`` is ("composite" or "per_car", see
+    :class:`carpush_common.mechanics.FormationRadii`), ``stability_note`` why the composite bound
+    was not used when it was asked for; ``r_min_per_car`` and ``r_min_composite`` (m) both bounds
+    (None when unknown). ``face_changes``: the changes of pushed face between segments.
+    """
 
     scenario: str
     r_min_car: float
     r_min_object: float
     segments: tuple[Segment, ...]
     timing: Mapping[str, float] = field(default_factory=dict)
+    stability: str = "per_car"
+    stability_note: str = ""
+    r_min_per_car: float | None = None
+    r_min_composite: float | None = None
+    face_changes: tuple[FaceChange, ...] = ()
 
     @property
     def path_length(self) -> float:
@@ -144,6 +198,11 @@ class Plan:
             "path_length": self.path_length,
             "segments": [s.to_dict() for s in self.segments],
             "timing": dict(self.timing),
+            "stability": self.stability,
+            "stability_note": self.stability_note,
+            "r_min_per_car": self.r_min_per_car,
+            "r_min_composite": _finite_or_none(self.r_min_composite),
+            "face_changes": [f.to_dict() for f in self.face_changes],
         }
 
     def to_json(self) -> str:
@@ -157,4 +216,18 @@ class Plan:
             r_min_object=float(d["r_min_object"]),
             segments=tuple(Segment.from_dict(s) for s in d["segments"]),
             timing={k: float(v) for k, v in d.get("timing", {}).items()},
+            stability=str(d.get("stability", "per_car")),
+            stability_note=str(d.get("stability_note", "")),
+            r_min_per_car=_float_or_none(d.get("r_min_per_car")),
+            r_min_composite=_float_or_none(d.get("r_min_composite")),
+            face_changes=tuple(FaceChange.from_dict(f) for f in d.get("face_changes", [])),
         )
+
+
+def _float_or_none(v: Any) -> float | None:
+    return None if v is None else float(v)
+
+
+def _finite_or_none(v: float | None) -> float | None:
+    """JSON has no infinity: an infinite radius (no composite bound) is written as null."""
+    return None if v is None or not math.isfinite(v) else v

@@ -48,9 +48,10 @@ from carpush_common.config import PlannerParams, Scenario
 from carpush_common.dubins import DubinsPath, advance, dubins_all, dubins_distance
 from carpush_common.errors import PlanningError
 from carpush_common.geometry import FloatArray, Pose, compose, rectangle, wrap_angle
-from carpush_common.plan import Segment
+from carpush_common.plan import PUSHED_FACES, FaceChange, Segment
 
 _KINDS = ("straight", "left", "right")
+_FLIP = 3  # node kind: a change of pushed face (rear <-> front) in place
 # The grid heuristic never uses more cells than this, whatever the arena size (bounded time).
 _MAX_GRID_CELLS = 250_000
 # Pieces shorter than this (m) are rounding noise of the Dubins closed forms and are dropped.
@@ -75,7 +76,8 @@ class PathPlan:
     merged; ``expansions``: hybrid A* nodes expanded; ``elapsed``: wall time (s) of the whole call;
     ``used_analytic``: True when the path ends with a Dubins shot (it then ends exactly at the goal),
     False when a search node within the goal tolerances ended it; ``r_min_object``: the reference
-    point's turning radius (m) used.
+    point's turning radius (m) used; ``face_changes``: the cusps where the cars change face (each
+    segment's ``face`` says which face pushes it).
     """
 
     segments: tuple[Segment, ...]
@@ -83,6 +85,7 @@ class PathPlan:
     elapsed: float
     used_analytic: bool
     r_min_object: float
+    face_changes: tuple[FaceChange, ...] = ()
 
     @property
     def length(self) -> float:
@@ -114,10 +117,18 @@ def formation_footprint(scenario: Scenario) -> tuple[FloatArray, FloatArray]:
 class _Collider:
     """Exact footprint-versus-obstacle tests for many reference poses at once."""
 
-    def __init__(self, scenario: Scenario, x_axle: float, deadline: float = math.inf) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        x_axle: float,
+        deadline: float = math.inf,
+        footprint: tuple[FloatArray, ...] | None = None,
+        broad_phase: bool = True,
+    ) -> None:
         self.deadline = deadline  # time.perf_counter() value after which set-up gives up
         rects = []
-        for poly in formation_footprint(scenario):
+        polys = formation_footprint(scenario) if footprint is None else footprint
+        for poly in polys:
             x0, y0 = poly.min(axis=0)
             x1, y1 = poly.max(axis=0)
             rects.append(((x0 + x1) / 2.0 - x_axle, (y0 + y1) / 2.0, (x1 - x0) / 2, (y1 - y0) / 2))
@@ -133,13 +144,14 @@ class _Collider:
         # object and car rectangles abut along x, so their x-union over their common y-range is
         # also inside
         candidates = list(rects)
-        (ax, ay, aa, ab), (bx, by, ba, bb) = rects
-        y_lo, y_hi = max(ay - ab, by - bb), min(ay + ab, by + bb)
-        if abs(abs(ax - bx) - (aa + ba)) < 1e-9 and y_hi > y_lo:
-            x_lo, x_hi = min(ax - aa, bx - ba), max(ax + aa, bx + ba)
-            candidates.append(
-                ((x_lo + x_hi) / 2, (y_lo + y_hi) / 2, (x_hi - x_lo) / 2, (y_hi - y_lo) / 2)
-            )
+        if len(rects) == 2:
+            (ax, ay, aa, ab), (bx, by, ba, bb) = rects
+            y_lo, y_hi = max(ay - ab, by - bb), min(ay + ab, by + bb)
+            if abs(abs(ax - bx) - (aa + ba)) < 1e-9 and y_hi > y_lo:
+                x_lo, x_hi = min(ax - aa, bx - ba), max(ax + aa, bx + ba)
+                candidates.append(
+                    ((x_lo + x_hi) / 2, (y_lo + y_hi) / 2, (x_hi - x_lo) / 2, (y_hi - y_lo) / 2)
+                )
         cx_, cy_, a_, b_ = max(candidates, key=lambda c: min(c[2], c[3]))
         self.core = (cx_, cy_, min(a_, b_))
         self.half_width = float(max(abs(cy) + b for _, cy, _, b in rects))
@@ -155,7 +167,9 @@ class _Collider:
         self.cy = np.array([o.center[1] for o in circles])
         self.cr = np.array([o.radius for o in circles])
         self.bounds = scenario.bounds
-        self._build_broad_phase(rects)
+        self.broad = broad_phase
+        if broad_phase:
+            self._build_broad_phase(rects)
 
     def _build_broad_phase(self, rects: list[tuple[float, float, float, float]]) -> None:
         # Discs covering the footprint's bounding box, and a signed-distance grid of obstacles and
@@ -249,6 +263,8 @@ class _Collider:
 
     def collides(self, poses: FloatArray, margin: float) -> BoolArray:
         """``(K,)`` bool: out of bounds or within ``margin`` of an obstacle."""
+        if not self.broad:
+            return self.out_of_bounds(poses, margin) | self.hits_obstacle(poses, margin)
         free, hit = self.classify(poses, margin)
         unsure = ~(free | hit)
         if unsure.any():
@@ -408,55 +424,158 @@ def _compose_batch(poses: FloatArray, rel: FloatArray) -> FloatArray:
     return out
 
 
+def face_reference(object_pose: Pose, face: int, x_axle: float) -> Pose:
+    """The formation's reference pose (world) for the object at ``object_pose`` pushed from
+    ``face`` (0 rear, 1 front): the rear formation of the object turned by ``face * pi``, since a
+    box is symmetric under that turn (the front formation is the rear one seen from behind)."""
+    turned = compose(object_pose, (0.0, 0.0, math.pi * face))
+    ref = compose(turned, (x_axle, 0.0, 0.0))
+    return (ref[0], ref[1], wrap_angle(ref[2]))
+
+
+def _object_of(ref: Pose, face: int, x_axle: float) -> Pose:
+    """Inverse of :func:`face_reference`: the object's pose for a reference pose and face."""
+    o = compose(ref, (-x_axle, 0.0, math.pi * face))
+    return (o[0], o[1], wrap_angle(o[2]))
+
+
+def _flip_offset(x_axle: float) -> Pose:
+    """Reference pose after a change of face, relative to the one before: ``(-2 x_axle, 0, pi)``."""
+    return (-2.0 * x_axle, 0.0, math.pi)
+
+
+def footprint_fits(scenario: Scenario, object_pose: Pose, faces: tuple[int, ...] = (0, 1)) -> bool:
+    """True when the formation's footprint for at least one of ``faces`` (0 rear, 1 front) at
+    ``object_pose`` keeps ``planner.clearance`` from the arena walls and every obstacle, i.e. the
+    object can be pushed there at all."""
+    x_axle = reference_offset(scenario)
+    col = _Collider(scenario, x_axle, broad_phase=False)
+    poses = np.array([face_reference(object_pose, f, x_axle) for f in faces])
+    return bool(np.any(~col.collides(poses, scenario.planner.clearance)))
+
+
 def _to_segments(
     pieces: list[tuple[str, float]],
     start_obj: Pose,
+    start_face: int,
     goal_obj: Pose | None,
     x_axle: float,
     radius: float,
     speed: float,
-) -> tuple[Segment, ...]:
-    """Reference-point pieces ``(kind, length m)`` in order from the start to object segments."""
+    flip_duration: float,
+) -> tuple[tuple[Segment, ...], tuple[FaceChange, ...]]:
+    """Reference-point pieces ``(kind, length m)`` in order from the start, "flip" for a change of
+    face, to object segments and the face changes between them."""
     merged: list[list] = []
     for kind, length in pieces:
-        if length < _MIN_PIECE:
+        if kind != "flip" and length < _MIN_PIECE:
             continue
-        if merged and merged[-1][0] == kind:
+        if merged and merged[-1][0] == kind and kind != "flip":
             merged[-1][1] += length
         else:
             merged.append([kind, length])
+    while merged and merged[-1][0] == "flip":
+        merged.pop()  # a change of face at the goal pushes nothing
     rho = math.hypot(x_axle, radius)
-    to_obj = (-x_axle, 0.0, 0.0)
-    ref = compose(start_obj, (x_axle, 0.0, 0.0))
+    face = start_face
+    ref = face_reference(start_obj, face, x_axle)
     obj = (start_obj[0], start_obj[1], wrap_angle(start_obj[2]))
+    last = max((i for i, (k, _) in enumerate(merged) if k != "flip"), default=-1)
     segments: list[Segment] = []
+    changes: list[FaceChange] = []
     for i, (kind, length) in enumerate(merged):
+        if kind == "flip":
+            changes.append(
+                FaceChange(
+                    len(segments) - 1,
+                    obj,
+                    PUSHED_FACES[face],
+                    PUSHED_FACES[1 - face],
+                    flip_duration,
+                )
+            )
+            face = 1 - face
+            ref = face_reference(obj, face, x_axle)
+            continue
         kappa = {"straight": 0.0, "left": 1.0 / radius, "right": -1.0 / radius}[kind]
         ref = advance(ref, kappa, length)
-        end = compose(ref, to_obj)
-        if i == len(merged) - 1 and goal_obj is not None:
+        end = _object_of(ref, face, x_axle)
+        if i == last and goal_obj is not None:
             end = (goal_obj[0], goal_obj[1], wrap_angle(goal_obj[2]))
         omega = speed * kappa
+        # rear: the object's body twist is the formation's, moved to its centre; front: the same
+        # seen from the object turned by pi (the body velocity changes sign, omega does not)
+        sign = 1.0 if face == 0 else -1.0
         if kind == "straight":
-            seg = Segment(kind, obj, end, length, None, (speed, 0.0, 0.0))
+            seg = Segment(
+                kind, obj, end, length, None, (sign * speed, 0.0, 0.0), face=PUSHED_FACES[face]
+            )
         else:
             seg = Segment(
-                kind, obj, end, length * rho / radius, rho, (speed, -omega * x_axle, omega)
+                kind,
+                obj,
+                end,
+                length * rho / radius,
+                rho,
+                (sign * speed, -sign * omega * x_axle, omega),
+                face=PUSHED_FACES[face],
             )
         segments.append(seg)
         obj = end
-    return tuple(segments)
+    return tuple(segments), tuple(changes)
+
+
+def face_change_cost(scenario: Scenario) -> tuple[float, float]:
+    """``(cost m, estimated duration s)`` the search charges for one change of face:
+    ``planner.face_change_weight`` times the lower bound of
+    :func:`carpush_common.repositioning.face_change_time_bound` for the cars spread over the face,
+    as metres of pushing at ``car.push_speed`` that take as long."""
+    from carpush_common.mechanics import max_lateral_offset, spread_positions
+    from carpush_common.repositioning import face_change_time_bound
+
+    obj = scenario.object
+    car = scenario.robots.car
+    off = max_lateral_offset(obj.size[1], car.bumper_width, scenario.allocation.corner_margin)
+    lateral = spread_positions(obj.size[1], scenario.robots.count, car.bumper_width, off)
+    duration = scenario.planner.face_change_weight * face_change_time_bound(obj.size, lateral, car)
+    return duration * car.push_speed, duration
+
+
+def _pieces_cost(pieces: list[tuple[str, float]], p: PlannerParams, flip_cost: float) -> float:
+    """Search cost of a piece list: arcs times ``turn_penalty``, ``switch_penalty`` per change of
+    kind, ``flip_cost`` per change of face."""
+    cost = 0.0
+    prev = None
+    for kind, length in pieces:
+        if kind == "flip":
+            cost += flip_cost
+            prev = None
+            continue
+        if length < _MIN_PIECE:
+            continue
+        cost += length * (1.0 if kind == "straight" else p.turn_penalty)
+        if prev is not None and prev != kind:
+            cost += p.switch_penalty
+        prev = kind
+    return cost
 
 
 def plan_object_path(
-    scenario: Scenario, r_min_object: float, params: PlannerParams | None = None
+    scenario: Scenario,
+    r_min_object: float,
+    params: PlannerParams | None = None,
+    flip: tuple[float, float] | None = None,
 ) -> PathPlan:
     """Plan the object's path from ``scenario.object.start`` to ``scenario.object.goal``.
 
-    ``r_min_object``: smallest turning radius (m) of the formation's reference point (paper eq. 2).
-    ``params`` overrides ``scenario.planner``. Segments carry the object's poses (world frame) and
-    body-frame twists at the reference speed ``car.push_speed``; wrenches and contacts are left
-    for allocation. Raises :class:`PlanningError` with reason "out_of_bounds",
+    ``r_min_object``: smallest turning radius (m) of the formation's reference point (paper eq. 2,
+    or the composite bound). ``params`` overrides ``scenario.planner``. With
+    ``params.face_changes`` the search pushes from either long face: it may start on either, and
+    change face in place (a cusp of the object's path, where the cars go round the object) where
+    the object's footprint grown by ``face_change_room`` is free, for ``flip = (cost m, duration
+    s)`` each (default :func:`face_change_cost`). Segments carry the object's poses (world frame),
+    the pushed face and body-frame twists at the reference speed ``car.push_speed``; wrenches and
+    contacts are left for allocation. Raises :class:`PlanningError` with reason "out_of_bounds",
     "start_in_collision", "goal_in_collision", "unreachable" or "budget_exhausted"; the search
     stops after ``params.max_expansions`` expansions or ``params.time_limit`` seconds.
     """
@@ -471,25 +590,52 @@ def plan_object_path(
     speed = scenario.robots.car.push_speed
     start_obj: Pose = tuple(float(v) for v in scenario.object.start)  # type: ignore[assignment]
     goal_obj: Pose = tuple(float(v) for v in scenario.object.goal)  # type: ignore[assignment]
-    start = compose(start_obj, (x_axle, 0.0, 0.0))
-    goal = compose(goal_obj, (x_axle, 0.0, 0.0))
+    flips_on = p.face_changes
+    faces = (0, 1) if flips_on else (0,)
+    if flips_on:
+        flip_cost, flip_duration = face_change_cost(scenario) if flip is None else flip
+    else:
+        flip_cost, flip_duration = math.inf, 0.0
+    flip_rel = _flip_offset(x_axle)
+    starts = {f: face_reference(start_obj, f, x_axle) for f in faces}
+    goals = {f: face_reference(goal_obj, f, x_axle) for f in faces}
     col = _Collider(scenario, x_axle, t0 + p.time_limit)
+    room_col = None
+    if flips_on:
+        sx, sy = scenario.object.size[0], scenario.object.size[1]
+        g = p.face_change_room
+        room = rectangle(-sx / 2 - g, sx / 2 + g, -sy / 2 - g, sy / 2 + g)
+        room_col = _Collider(scenario, x_axle, footprint=(room,), broad_phase=False)
 
-    for name, pose in (("start", start), ("goal", goal)):
-        arr = np.array([pose])
-        if col.out_of_bounds(arr, p.clearance)[0]:
-            raise PlanningError(
-                "out_of_bounds",
-                f"the formation's footprint at the {name} pose {pose} leaves arena.bounds "
-                f"{scenario.bounds} shrunk by clearance {p.clearance} m; move the {name} or "
-                "enlarge the arena",
-            )
-        if col.hits_obstacle(arr, p.clearance)[0]:
-            raise PlanningError(
-                f"{name}_in_collision",
-                f"the formation's footprint at the object {name} pose comes within clearance "
-                f"{p.clearance} m of an obstacle; move the {name} or reduce planner.clearance",
-            )
+    def check_end(name: str, poses: dict[int, Pose]) -> tuple[int, ...]:
+        """Faces whose formation fits at the start (goal); the first face's error when none."""
+        ok = []
+        first: PlanningError | None = None
+        for f, pose in poses.items():
+            arr = np.array([pose])
+            if col.out_of_bounds(arr, p.clearance)[0]:
+                err = PlanningError(
+                    "out_of_bounds",
+                    f"the formation's footprint at the {name} pose {pose} leaves arena.bounds "
+                    f"{scenario.bounds} shrunk by clearance {p.clearance} m; move the {name} or "
+                    "enlarge the arena",
+                )
+            elif col.hits_obstacle(arr, p.clearance)[0]:
+                err = PlanningError(
+                    f"{name}_in_collision",
+                    f"the formation's footprint at the object {name} pose comes within clearance "
+                    f"{p.clearance} m of an obstacle; move the {name} or reduce planner.clearance",
+                )
+            else:
+                ok.append(f)
+                continue
+            first = first or err
+        if not ok and first is not None:
+            raise first
+        return tuple(ok)
+
+    start_faces = check_end("start", starts)
+    goal_faces = check_end("goal", goals)
 
     # Largest distance a footprint point moves between two samples is spacing * (1 + reach/R);
     # every point of the sweep is within half of that of a sampled footprint.
@@ -512,23 +658,55 @@ def plan_object_path(
         return True
 
     def finish(
-        pieces: list[tuple[str, float]], expansions: int, analytic: bool, exact_goal: bool
+        pieces: list[tuple[str, float]],
+        start_face: int,
+        expansions: int,
+        analytic: bool,
+        exact_goal: bool,
     ) -> PathPlan:
-        segs = _to_segments(
-            pieces, start_obj, goal_obj if exact_goal else None, x_axle, radius, speed
+        segs, changes = _to_segments(
+            pieces,
+            start_obj,
+            start_face,
+            goal_obj if exact_goal else None,
+            x_axle,
+            radius,
+            speed,
+            flip_duration,
         )
-        return PathPlan(segs, expansions, time.perf_counter() - t0, analytic, radius)
+        return PathPlan(segs, expansions, time.perf_counter() - t0, analytic, radius, changes)
 
     def dubins_pieces(path: DubinsPath) -> list[tuple[str, float]]:
         return [(pc.kind, pc.length) for pc in path.pieces(keep_empty=True)]
 
-    # The obstacle-free answer, when it is collision-free, is optimal.
-    first = dubins_all(start, goal, radius, limit=1)
-    if shot_free(first[0]):
-        return finish(dubins_pieces(first[0]), 0, True, True)
+    # The obstacle-free answer (each face pushing the whole way), when collision-free, is the
+    # best path without a change of face; with changes of face it is the incumbent a search must
+    # beat, and the answer outright when it costs no more than one change of face.
+    direct = sorted(
+        (
+            (_pieces_cost(dubins_pieces(path), p, flip_cost), f, path)
+            for f in start_faces
+            if f in goal_faces
+            for path in dubins_all(starts[f], goals[f], radius, limit=1)
+        ),
+        key=lambda c: c[0],
+    )
+    incumbent: tuple[float, list[tuple[str, float]], int] | None = None
+    if direct and shot_free(direct[0][2]):
+        cost0, f0, path0 = direct[0]
+        if not flips_on or cost0 <= flip_cost:
+            return finish(dubins_pieces(path0), f0, 0, True, True)
+        incumbent = (cost0, dubins_pieces(path0), f0)
 
-    grid = _GridHeuristic(col, goal, p.xy_resolution, p.clearance, radius, p.narrow_penalty)
-    if not math.isfinite(grid(*start)):
+    grids = {
+        f: _GridHeuristic(col, goals[f], p.xy_resolution, p.clearance, radius, p.narrow_penalty)
+        for f in goal_faces
+    }
+    if all(
+        not math.isfinite(grids[g](*(compose(starts[f], flip_rel) if g != f else starts[f])))
+        for f in start_faces
+        for g in goal_faces
+    ):
         raise PlanningError(
             "unreachable",
             "obstacles and arena walls separate the start from the goal: no gap is wide enough "
@@ -541,47 +719,87 @@ def plan_object_path(
     lengths = prims.lengths
     costs = (lengths[0], lengths[1] * p.turn_penalty, lengths[2] * p.turn_penalty)
 
-    def cell(x: float, y: float, th: float) -> tuple[int, int, int]:
+    def cell(x: float, y: float, th: float, f: int) -> tuple[int, int, int, int]:
         return (
             math.floor(x / res),
             math.floor(y / res),
             math.floor((wrap_angle(th) + math.pi) / bin_width) % bins,
+            f,
         )
 
-    def heuristic(x: float, y: float, th: float) -> float:
-        return max(dubins_distance((x, y, th), goal, radius), grid(x, y, th))
+    def face_h(x: float, y: float, th: float, f: int) -> float:
+        if f not in grids:
+            return math.inf
+        return max(dubins_distance((x, y, th), goals[f], radius), grids[f](x, y, th))
 
-    xs, ys, ths = [start[0]], [start[1]], [start[2]]
-    gs, parents, kinds = [0.0], [-1], [-1]
-    best_g: dict[tuple[int, int, int], float] = {cell(*start): 0.0}
-    closed: set[tuple[int, int, int]] = set()
-    heap: list[tuple[float, int]] = [(heuristic(*start), 0)]
+    def heuristic(x: float, y: float, th: float, f: int) -> float:
+        h = face_h(x, y, th, f)
+        if flips_on:
+            fx, fy, fth = compose((x, y, th), flip_rel)
+            h = min(h, flip_cost + face_h(fx, fy, fth, 1 - f))
+        return h
+
+    xs: list[float] = []
+    ys: list[float] = []
+    ths: list[float] = []
+    gs: list[float] = []
+    parents: list[int] = []
+    kinds: list[int] = []
+    node_faces: list[int] = []
+    best_g: dict[tuple[int, int, int, int], float] = {}
+    closed: set[tuple[int, int, int, int]] = set()
+    heap: list[tuple[float, int]] = []
+    for f in start_faces:
+        sx_, sy_, sth_ = starts[f]
+        h0 = heuristic(sx_, sy_, sth_, f)
+        if not math.isfinite(h0):
+            continue
+        xs.append(sx_)
+        ys.append(sy_)
+        ths.append(sth_)
+        gs.append(0.0)
+        parents.append(-1)
+        kinds.append(-1)
+        node_faces.append(f)
+        best_g[cell(sx_, sy_, sth_, f)] = 0.0
+        heapq.heappush(heap, (p.heuristic_weight * h0, len(xs) - 1))
     expansions = 0
     since_shot = 0
     close_range = radius
 
-    def chain(node: int) -> list[tuple[str, float]]:
+    def chain(node: int) -> tuple[list[tuple[str, float]], int]:
         out: list[tuple[str, float]] = []
         while parents[node] >= 0:
-            out.append((_KINDS[kinds[node]], lengths[kinds[node]]))
+            k = kinds[node]
+            out.append(("flip", 0.0) if k == _FLIP else (_KINDS[k], lengths[k]))
             node = parents[node]
         out.reverse()
-        return out
+        return out, node_faces[node]
+
+    def best_of(cost: float, pieces: list[tuple[str, float]], face0: int) -> PathPlan:
+        if incumbent is not None and incumbent[0] < cost:
+            return finish(incumbent[1], incumbent[2], expansions, True, True)
+        return finish(pieces, face0, expansions, True, True)
 
     weight = p.heuristic_weight
-    blocked_shots: set[tuple[int, int, int, int]] = set()
+    blocked_shots: set[tuple[int, int, int, int, int]] = set()
     while heap:
         # Pop the best few nodes and check all their primitives in one vectorised call; the
         # order within a batch barely matters to hybrid A*, the numpy call overhead does.
         batch: list[int] = []
         while heap and len(batch) < p.expansion_batch:
-            _, node = heapq.heappop(heap)
-            x, y, th, g = xs[node], ys[node], ths[node], gs[node]
-            key = cell(x, y, th)
+            key_f, node = heapq.heappop(heap)
+            x, y, th, g, fc = xs[node], ys[node], ths[node], gs[node], node_faces[node]
+            key = cell(x, y, th, fc)
             if key in closed or g > best_g.get(key, math.inf) + 1e-12:
                 continue
+            if incumbent is not None and key_f >= incumbent[0]:
+                # every open node's f is at least this: the incumbent is within the weight
+                return finish(incumbent[1], incumbent[2], expansions, True, True)
             closed.add(key)
             if expansions >= p.max_expansions or time.perf_counter() - t0 > p.time_limit:
+                if incumbent is not None:
+                    return finish(incumbent[1], incumbent[2], expansions, True, True)
                 raise PlanningError(
                     "budget_exhausted",
                     f"no path after {expansions} expansions in {time.perf_counter() - t0:.2f} s "
@@ -590,34 +808,44 @@ def plan_object_path(
                 )
             expansions += 1
             since_shot += 1
-            dist_goal = math.hypot(goal[0] - x, goal[1] - y)
-            # the tolerances apply to the object's centre, x_axle behind which the search runs
-            obj_err = math.hypot(
-                goal_obj[0] - (x - x_axle * math.cos(th)), goal_obj[1] - (y - x_axle * math.sin(th))
-            )
-            if (
-                obj_err <= p.goal_tolerance_xy
-                and abs(wrap_angle(goal[2] - th)) <= p.goal_tolerance_heading
-            ):
-                return finish(chain(node), expansions, False, False)
-            # shots get more frequent near the goal, where they are likelier to succeed
-            every = max(1, round(p.analytic_every * min(1.0, dist_goal / close_range)))
-            # A blocked shot from one pose is usually blocked from its neighbours too: shoot once
-            # per coarse cell (finer near the goal, where the shot changes faster with the pose).
-            near = dist_goal < 0.5 * radius
-            scale = 0.5 if near else 1.0
-            coarse = (
-                math.floor(x / (_SHOT_CELL * scale)),
-                math.floor(y / (_SHOT_CELL * scale)),
-                math.floor((th + math.pi) / (_SHOT_BIN * scale)),
-                int(near),
-            )
-            if since_shot >= every and coarse not in blocked_shots:
-                since_shot = 0
-                for path in dubins_all((x, y, th), goal, radius, limit=2 if near else 1):
-                    if shot_free(path):
-                        return finish(chain(node) + dubins_pieces(path), expansions, True, True)
-                blocked_shots.add(coarse)
+            goal = goals.get(fc)
+            if goal is not None:
+                dist_goal = math.hypot(goal[0] - x, goal[1] - y)
+                # the tolerances apply to the object's centre, x_axle behind which the search runs
+                obj_err = math.hypot(
+                    goal_obj[0] - (x - x_axle * math.cos(th)),
+                    goal_obj[1] - (y - x_axle * math.sin(th)),
+                )
+                if (
+                    obj_err <= p.goal_tolerance_xy
+                    and abs(wrap_angle(goal[2] - th)) <= p.goal_tolerance_heading
+                ):
+                    pieces, face0 = chain(node)
+                    if incumbent is not None and incumbent[0] < g:
+                        return finish(incumbent[1], incumbent[2], expansions, True, True)
+                    return finish(pieces, face0, expansions, False, False)
+                # shots get more frequent near the goal, where they are likelier to succeed
+                every = max(1, round(p.analytic_every * min(1.0, dist_goal / close_range)))
+                # A blocked shot from one pose is usually blocked from its neighbours too: shoot
+                # once per coarse cell (finer near the goal, where the shot changes faster).
+                near = dist_goal < 0.5 * radius
+                scale = 0.5 if near else 1.0
+                coarse = (
+                    math.floor(x / (_SHOT_CELL * scale)),
+                    math.floor(y / (_SHOT_CELL * scale)),
+                    math.floor((th + math.pi) / (_SHOT_BIN * scale)),
+                    int(near),
+                    fc,
+                )
+                if since_shot >= every and coarse not in blocked_shots:
+                    since_shot = 0
+                    for path in dubins_all((x, y, th), goal, radius, limit=2 if near else 1):
+                        if shot_free(path):
+                            pieces, face0 = chain(node)
+                            shot = dubins_pieces(path)
+                            total = g + _pieces_cost(shot, p, flip_cost)
+                            return best_of(total, pieces + shot, face0)
+                    blocked_shots.add(coarse)
             batch.append(node)
         if not batch:
             break
@@ -627,21 +855,41 @@ def plan_object_path(
         bad = col.collides(children.reshape(-1, 3), margin).reshape(len(batch), 3, -1).any(axis=2)
         ends = children[:, :, -1, :].tolist()
         bad_list: list[list[bool]] = np.asarray(bad).tolist()
+        flip_ok: list[bool] = [False] * len(batch)
+        flip_to: list[list[float]] = []
+        if room_col is not None:
+            flipped = _compose_batch(parents_arr, np.array([flip_rel]))[:, 0, :]
+            blocked = room_col.collides(parents_arr, p.clearance) | col.collides(flipped, margin)
+            can = [kinds[n] not in (_FLIP, -1) for n in batch]
+            flip_ok = [
+                bool(c and not b) for c, b in zip(can, np.asarray(blocked).tolist(), strict=True)
+            ]
+            flip_to = flipped.tolist()
         for bi, node in enumerate(batch):
             g = gs[node]
             parent_kind = kinds[node]
+            fc = node_faces[node]
+            options: list[tuple[int, float, float, float, int, float]] = []
             for k in range(3):
                 if bad_list[bi][k]:
                     continue
                 cx, cy, cth = ends[bi][k]
+                step_cost = costs[k]
+                if parent_kind not in (-1, k, _FLIP):
+                    step_cost += p.switch_penalty
+                options.append((k, cx, cy, cth, fc, step_cost))
+            if flip_ok[bi]:
+                cx, cy, cth = flip_to[bi]
+                options.append((_FLIP, cx, cy, cth, 1 - fc, flip_cost))
+            for k, cx, cy, cth, cf, step_cost in options:
                 cth = wrap_angle(cth)
-                ckey = cell(cx, cy, cth)
+                ckey = cell(cx, cy, cth, cf)
                 if ckey in closed:
                     continue
-                cg = g + costs[k] + (p.switch_penalty if parent_kind not in (-1, k) else 0.0)
+                cg = g + step_cost
                 if cg >= best_g.get(ckey, math.inf):
                     continue
-                h = heuristic(cx, cy, cth)
+                h = heuristic(cx, cy, cth, cf)
                 if not math.isfinite(h):
                     continue
                 best_g[ckey] = cg
@@ -651,8 +899,11 @@ def plan_object_path(
                 gs.append(cg)
                 parents.append(node)
                 kinds.append(k)
+                node_faces.append(cf)
                 heapq.heappush(heap, (cg + weight * h, len(xs) - 1))
 
+    if incumbent is not None:
+        return finish(incumbent[1], incumbent[2], expansions, True, True)
     raise PlanningError(
         "unreachable",
         f"the search ran out of poses after {expansions} expansions without reaching the goal: "

@@ -58,13 +58,14 @@ def clcbs_path_to_reference(
 
 
 def make_repositioner(scenario: Scenario, time_limit: float) -> RepositionFn:
-    """The CL-CBS repositioning call the mission uses (carpush_common.clcbs)."""
-    from carpush_common.clcbs import plan_repositioning
+    """The CL-CBS repositioning call the mission uses: one CL-CBS problem within a face, waves of
+    them for a change of face (carpush_common.repositioning; ``time_limit`` s per problem)."""
+    from carpush_common.repositioning import plan_team_repositioning
 
     def reposition(
         object_pose: Pose, starts: FloatArray, goals: FloatArray
     ) -> list[tuple[FloatArray, FloatArray, FloatArray]]:
-        plan = plan_repositioning(
+        plan = plan_team_repositioning(
             object_pose,
             scenario.object.size,
             scenario.obstacles,

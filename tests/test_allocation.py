@@ -22,7 +22,15 @@ from carpush_common.allocation import (
 from carpush_common.config import AllocationParams, ObjectSpec, RobotsSpec, Scenario
 from carpush_common.errors import AllocationError, ScenarioError
 from carpush_common.geometry import integrate_twist
-from carpush_common.mechanics import LimitSurface, formation_radii, object_faces
+from carpush_common.mechanics import (
+    LimitSurface,
+    composite_contact,
+    composite_intervals,
+    formation_radii,
+    is_stable_icr,
+    object_faces,
+    team_radii,
+)
 from carpush_common.plan import Contact, Segment
 
 SPEED = 0.3
@@ -59,8 +67,18 @@ def check_allocation(sc: Scenario, twist, a: Allocation) -> None:
     gap = max(car.bumper_width, car.chassis_width) + sc.allocation.min_gap
     assert np.all(np.diff(pos) >= gap - 1e-9)
     assert max(abs(p) for p in pos) <= face.length / 2 - car.bumper_width / 2 + 1e-9
-    r_car = formation_radii(sc)[0]
+    r_car = team_radii(sc).r_min_car
+    composite = team_radii(sc).stability == "composite"
     vx, vy, w = twist
+    if composite and abs(w) > 1e-12:
+        # the rotation centre lies in the stable set of the contacts' composite line contact
+        lo = min(pos) - car.bumper_width / 2
+        hi = max(pos) + car.bumper_width / 2
+        spans = composite_intervals(
+            sc.object.size, face, [lo], [hi], team.mu_contact, -car.bumper_front
+        )
+        icr = np.array([-vy / w, vx / w]) - np.array(face.middle)
+        assert spans.contains(float(icr @ np.array(face.tangent)))[0]
     for c in a.contacts:
         assert c.normal == face.normal
         assert -1e-9 <= c.f_normal <= team.max_push_force + 1e-9
@@ -72,7 +90,8 @@ def check_allocation(sc: Scenario, twist, a: Allocation) -> None:
         assert abs(v @ lateral) <= 1e-3 * np.linalg.norm(v)
         assert v @ heading > 0
         if abs(w) > 1e-12:
-            assert np.linalg.norm(v) / abs(w) >= r_car - 1e-9
+            drivable = car.min_turning_radius if composite else r_car
+            assert np.linalg.norm(v) / abs(w) >= drivable - 1e-9
     fn = np.array([c.f_normal for c in a.contacts])
     ft = np.array([c.f_tangent for c in a.contacts])
     p = sc.allocation
@@ -175,24 +194,40 @@ def test_bad_twist_is_a_value_error():
         allocate((0.0, 0.0, 0.0), make_scenario())
 
 
-def test_closed_form_ranking_matches_brute_force_lp():
-    """The layout the enumeration picks costs what the best LP over every layout costs."""
-    sc = make_scenario()
+@pytest.mark.parametrize("stability", ["per_car", "composite"])
+def test_closed_form_ranking_matches_brute_force_lp(stability: str):
+    """The layout the enumeration picks costs what the best LP over every layout costs, the
+    layouts filtered by the stability rule evaluated independently (per car: |R_ref - s| >=
+    r_car; composite: the scalar Lynch & Mason test of the layout's composite contact)."""
+    sc = dataclasses.replace(
+        make_scenario(), planner=dataclasses.replace(make_scenario().planner, stability=stability)
+    )
     ctx = _context(sc.object, sc.robots, sc.allocation)
     rear = ctx.faces[0]
     ls = LimitSurface.from_object(sc.object)
     r_obj = formation_radii(sc)[1]
+    car = sc.robots.car
+    r_car = team_radii(sc).r_min_car
     for radius in (None, r_obj, -1.3 * r_obj, 4.0):
         twist = arc_twist(sc, radius)
         a = allocate(twist, sc)
         wrench = ls.wrench_from_twist(twist)
         best = math.inf
-        r_car = formation_radii(sc)[0]
         for idx in rear.layouts:
             s = rear.positions[idx]
-            # the car radius constraint: |R_ref - s| >= r_car
-            if radius is not None and np.any(np.abs(radius - s) < r_car - 1e-9):
-                continue
+            if radius is not None and stability == "per_car":
+                if np.any(np.abs(radius - s) < r_car - 1e-9):
+                    continue
+            elif radius is not None:
+                if np.any(np.abs(radius - s) < car.min_turning_radius - 1e-9):
+                    continue
+                contact = composite_contact(
+                    sc.object.size, rear.face, s, car.bumper_width, sc.robots.mu_contact
+                )
+                half, bw = rear.face.length / 2, car.bumper_width / 2
+                mid = (max(s.min() - bw, -half) + min(s.max() + bw, half)) / 2  # contact frame
+                if not is_stable_icr((-car.bumper_front, radius - mid), contact):
+                    continue
             x = ctx.solve(ctx.jacobian(rear.face, s), wrench)
             if x is None or np.max(np.abs(ctx.jacobian(rear.face, s) @ x - wrench)) > 1e-7:
                 continue

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from carpush_common.config import CarModel, ObjectSpec, RobotsSpec, Scenario
+from carpush_common.config import CarModel, ObjectSpec, PlannerParams, RobotsSpec, Scenario
 from carpush_common.geometry import integrate_twist
 from carpush_common.mechanics import (
     LimitSurface,
@@ -278,7 +278,7 @@ def test_r_min_object_reference():
 
 
 def test_formation_radii_default():
-    sc = Scenario("default")
+    sc = Scenario("default", planner=PlannerParams(stability="per_car"))
     r_car, r_obj = formation_radii(sc)
     car = sc.robots.car
     contact = line_contact_on_face(sc.object.size, rear(sc.object.size), 0.0, car.bumper_width, 0.5)

@@ -63,9 +63,18 @@ def test_plan_command_reports_an_unwritable_output(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("case", sorted(PAPER_LENGTHS))
 def test_paper_cases_match_lengths_and_chain(case: str) -> None:
-    scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
+    """With the paper's per-car bound the cases plan to the paper's lengths; under the default
+    (composite-contact bound, either face) they are never longer."""
+    default = load_scenario(ROOT / "scenarios" / f"{case}.toml")
+    scenario = dataclasses.replace(
+        default, planner=dataclasses.replace(default.planner, stability="per_car")
+    )
     plan = make_plan(scenario)
+    assert plan.stability == "per_car" and plan.face_changes == ()
     assert abs(plan.path_length - PAPER_LENGTHS[case]) <= 0.03 * PAPER_LENGTHS[case]
+    new = make_plan(default)
+    assert new.stability == "composite" and new.r_min_object < plan.r_min_object
+    assert new.path_length <= plan.path_length + 1e-6
     pose = scenario.object.start
     for seg in plan.segments:
         assert math.dist(seg.start_pose[:2], pose[:2]) < 1e-6

@@ -38,6 +38,9 @@ def make(
     obstacles=(),
     **planner,
 ) -> Scenario:
+    """A two-car scenario; forward-only pushes from the rear face unless ``face_changes=True``
+    (tests/test_face_changes.py covers both faces)."""
+    planner.setdefault("face_changes", False)
     return Scenario(
         name="t",
         object=ObjectSpec(start=start, goal=goal),
@@ -303,7 +306,9 @@ def test_dead_end_exhausts_the_open_set() -> None:
 
 
 def test_tiny_expansion_budget_is_exhausted() -> None:
-    sc = dataclasses.replace(wall_scenario(), planner=PlannerParams(max_expansions=3))
+    sc = dataclasses.replace(
+        wall_scenario(), planner=PlannerParams(max_expansions=3, face_changes=False)
+    )
     with pytest.raises(PlanningError) as err:
         plan_object_path(sc, R)
     assert err.value.reason == "budget_exhausted"
@@ -311,7 +316,9 @@ def test_tiny_expansion_budget_is_exhausted() -> None:
 
 
 def test_time_limit_is_honoured() -> None:
-    sc = dataclasses.replace(wall_scenario(), planner=PlannerParams(time_limit=0.01))
+    sc = dataclasses.replace(
+        wall_scenario(), planner=PlannerParams(time_limit=0.01, face_changes=False)
+    )
     t0 = time.perf_counter()
     with pytest.raises(PlanningError) as err:
         plan_object_path(sc, R)
@@ -339,7 +346,7 @@ def test_start_equal_to_goal_is_an_empty_plan() -> None:
 def test_params_argument_overrides_the_scenario() -> None:
     sc = wall_scenario()
     with pytest.raises(PlanningError):
-        plan_object_path(sc, R, PlannerParams(max_expansions=2))
+        plan_object_path(sc, R, PlannerParams(max_expansions=2, face_changes=False))
     assert plan_object_path(sc, R).segments
 
 

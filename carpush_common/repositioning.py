@@ -1,0 +1,337 @@
+"""Repositioning the whole team between two legs of a push, including a change of pushed face.
+
+Between legs whose contacts differ, every car drives from its pose (bumper on the object) to its
+next contact pose with CL-CBS (:func:`carpush_common.clcbs.plan_repositioning`). Within one face
+that is one joint CL-CBS problem. A change of face (the cars go round the object from one long face
+to the opposite one) is planned in *waves*: the two outermost cars that change face go first, each
+round its own end of the object, then the next two, and so on; the cars that wait in a wave are
+static boxes for that wave's CL-CBS problem. Each wave is a small problem CL-CBS solves in about
+0.2 s (two outer cars) to 5 s (two inner cars, between parked neighbours) where all cars at once
+took more than 30 s for three or four cars (measured on 1.2 m and 1.8 m objects). The waves run
+one after the other, so a face change takes the sum of their makespans.
+
+:func:`face_change_time_bound` is the planner's cheap estimate of that time: for each wave the
+longest of its cars' lower bounds (the Reeds-Shepp length at the CL-CBS turning radius, and the
+shortest way of its rear-axle point round the object, over the CL-CBS speed). It is a lower bound
+on the makespan of the waves CL-CBS plans (tests/test_repositioning.py checks it against them).
+
+Frames: world poses (m, m, rad), rear-axle poses for cars, the object's centre for the object.
+No I/O.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from carpush_common.clcbs import (
+    CarTimedPath,
+    ClcbsCarConfig,
+    RepositioningPlan,
+    mushr_config,
+    plan_repositioning,
+)
+from carpush_common.clcbs.reeds_shepp import path_length, reeds_shepp_shortest
+from carpush_common.config import CarModel, Obstacle
+from carpush_common.geometry import FloatArray, Pose, compose, relative
+
+# m taken off each side of a waiting car's box: a neighbour may park 2 cm away (allocation's
+# min_gap), closer than CL-CBS's 3 cm safety margin; the mover still keeps 1.5 cm from it
+PARKED_SHRINK = 0.015
+# m beyond the car's length that a car backs out of its slot (and starts its straight drive into
+# the new one) in a face change: clear of every parked neighbour's body
+SLOT_CLEARANCE = 0.1
+
+
+@dataclass(frozen=True)
+class Waves:
+    """Which cars move when: ``waves[k]`` lists the car indices moving in wave k, in order."""
+
+    waves: tuple[tuple[int, ...], ...]
+
+    @property
+    def count(self) -> int:
+        return len(self.waves)
+
+
+def _pose(p: Sequence[float] | FloatArray) -> Pose:
+    return (float(p[0]), float(p[1]), float(p[2]))
+
+
+def _side(object_pose: Sequence[float], pose: Sequence[float] | FloatArray) -> float:
+    """Sign of the car's body-x in the object frame: -1 behind the rear face, +1 the front."""
+    return math.copysign(1.0, relative(object_pose, _pose(pose))[0])
+
+
+def face_change_waves(object_pose: Sequence[float], starts: FloatArray, goals: FloatArray) -> Waves:
+    """The waves for cars from ``starts`` (N, 3) to ``goals`` (N, 3) round the object at
+    ``object_pose``: one wave with every car when none changes side (body x sign); otherwise the
+    cars that change side, outermost first along the object's body y, two per wave (one per end),
+    with the others in the first wave."""
+    n = len(starts)
+    changing = [
+        i for i in range(n) if _side(object_pose, starts[i]) != _side(object_pose, goals[i])
+    ]
+    if not changing:
+        return Waves((tuple(range(n)),))
+    staying = [i for i in range(n) if i not in changing]
+    order = sorted(changing, key=lambda i: relative(object_pose, _pose(starts[i]))[1])
+    waves: list[tuple[int, ...]] = []
+    lo, hi = 0, len(order) - 1
+    while lo <= hi:
+        waves.append((order[lo],) if lo == hi else (order[lo], order[hi]))
+        lo, hi = lo + 1, hi - 1
+    waves[0] = tuple(sorted((*waves[0], *staying)))
+    return Waves(tuple(waves))
+
+
+def _segment_crosses_box(a: FloatArray, b: FloatArray, hx: float, hy: float) -> bool:
+    """True when segment a-b (object frame) passes through the open box |x| < hx, |y| < hy."""
+    d = b - a
+    t0, t1 = 0.0, 1.0
+    for k, h in ((0, hx), (1, hy)):
+        if abs(d[k]) < 1e-12:
+            if not -h < a[k] < h:
+                return False
+            continue
+        u0, u1 = (-h - a[k]) / d[k], (h - a[k]) / d[k]
+        if u0 > u1:
+            u0, u1 = u1, u0
+        t0, t1 = max(t0, u0), min(t1, u1)
+        if t0 >= t1 - 1e-12:
+            return False
+    return True
+
+
+def around_object_length(
+    start: Sequence[float], goal: Sequence[float], half: tuple[float, float]
+) -> float:
+    """Shortest length (m) of a path for a point from ``start`` to ``goal`` (object-frame x, y)
+    outside the box of half extents ``half`` about the origin (a visibility graph over its four
+    corners); the straight distance when nothing is in the way."""
+    hx, hy = half
+    pts = [np.asarray(start[:2], dtype=float), np.asarray(goal[:2], dtype=float)]
+    pts += [np.array([sx * hx, sy * hy]) for sx in (-1.0, 1.0) for sy in (-1.0, 1.0)]
+    n = len(pts)
+    # corners are shrunk by a hair for the crossing test so that edges along the box count free
+    eps = 1e-9
+    dist = [math.inf] * n
+    dist[0] = 0.0
+    heap = [(0.0, 0)]
+    while heap:
+        d, i = heapq.heappop(heap)
+        if d > dist[i]:
+            continue
+        if i == 1:
+            return d
+        for j in range(n):
+            if j == i or _segment_crosses_box(pts[i], pts[j], hx - eps, hy - eps):
+                continue
+            nd = d + float(np.hypot(*(pts[j] - pts[i])))
+            if nd < dist[j]:
+                dist[j] = nd
+                heapq.heappush(heap, (nd, j))
+    return dist[1]
+
+
+def car_move_bound(
+    object_pose: Sequence[float],
+    object_size: Sequence[float],
+    start: Sequence[float] | FloatArray,
+    goal: Sequence[float] | FloatArray,
+    car: CarModel,
+    config: ClcbsCarConfig,
+) -> float:
+    """Lower bound (m) on the path length of a car from ``start`` to ``goal`` (rear-axle world
+    poses) that never overlaps the object: the Reeds-Shepp length at ``config``'s turning radius,
+    and the shortest way round the object of its rear-axle point, which stays at least
+    ``min(chassis_rear, chassis_width / 2)`` outside the object."""
+    rs = path_length(reeds_shepp_shortest(_pose(start), _pose(goal), config.turning_radius))
+    keep = min(car.chassis_rear, car.chassis_width / 2.0)
+    half = (object_size[0] / 2.0 + keep, object_size[1] / 2.0 + keep)
+    s = relative(object_pose, _pose(start))
+    g = relative(object_pose, _pose(goal))
+    return max(rs, around_object_length(s, g, half))
+
+
+def repositioning_time_bound(
+    object_pose: Sequence[float],
+    object_size: Sequence[float],
+    starts: FloatArray,
+    goals: FloatArray,
+    car: CarModel,
+    config: ClcbsCarConfig | None = None,
+) -> float:
+    """Lower bound (s) on the makespan of :func:`plan_team_repositioning` for these cars, at the
+    CL-CBS speed: one wave, the longest :func:`car_move_bound` of the cars; several (a change of
+    face), per wave the straight moves out of and into the slots plus the longest bound between
+    their ends, summed over the waves."""
+    cfg = config if config is not None else mushr_config(car)
+    s = np.asarray(starts, dtype=float).reshape(-1, 3)
+    g = np.asarray(goals, dtype=float).reshape(-1, 3)
+    waves = face_change_waves(object_pose, s, g)
+    if waves.count == 1:
+        longest = max(
+            car_move_bound(object_pose, object_size, s[i], g[i], car, cfg) for i in range(len(s))
+        )
+        return longest / cfg.speed
+    out_dist = car.length + SLOT_CLEARANCE
+    total = 0.0
+    for wave in waves.waves:
+        longest = max(
+            car_move_bound(
+                object_pose, object_size, _back(s[i], out_dist), _back(g[i], out_dist), car, cfg
+            )
+            for i in wave
+        )
+        total += (longest + 2.0 * out_dist) / cfg.speed
+    return total
+
+
+def face_change_time_bound(
+    object_size: Sequence[float], lateral: Sequence[float] | FloatArray, car: CarModel
+) -> float:
+    """:func:`repositioning_time_bound` (s) of a change from the rear face to the front face for
+    bumpers at body-y ``lateral`` (m) on both faces (each car keeps its side): the estimate the
+    planner charges per face change, the same at every object pose."""
+    hx = object_size[0] / 2.0
+    obj: Pose = (0.0, 0.0, 0.0)
+    starts = np.array([compose(obj, (-hx - car.bumper_front, y, 0.0)) for y in lateral])
+    goals = np.array([compose(obj, (hx + car.bumper_front, y, math.pi)) for y in lateral])
+    return repositioning_time_bound(obj, object_size, starts, goals, car)
+
+
+def _parked_box(pose: Sequence[float], car: CarModel) -> Obstacle:
+    """A waiting car's chassis as a box obstacle, shrunk by :data:`PARKED_SHRINK` per side."""
+    length = car.chassis_rear + car.bumper_front - 2.0 * PARKED_SHRINK
+    centre = compose(pose, ((car.bumper_front - car.chassis_rear) / 2.0, 0.0, 0.0))
+    return Obstacle(
+        kind="box",
+        center=(centre[0], centre[1]),
+        size=(length, car.chassis_width - 2.0 * PARKED_SHRINK),
+        yaw=centre[2],
+    )
+
+
+def _straight(
+    a: FloatArray, b: FloatArray, step: float, direction: float
+) -> list[tuple[FloatArray, float]]:
+    """Poses from ``a`` (excluded) to ``b`` (included) along the straight line, at most ``step``
+    m apart, each with ``direction`` (+1 forward, -1 backward)."""
+    dist = float(np.hypot(*(b[:2] - a[:2])))
+    k = max(1, math.ceil(dist / step - 1e-9))
+    return [(a + (b - a) * (j / k), direction) for j in range(1, k + 1)]
+
+
+def plan_team_repositioning(
+    object_pose: Sequence[float],
+    object_size: Sequence[float],
+    obstacles: Sequence[Obstacle],
+    bounds: Sequence[float],
+    starts: FloatArray,
+    goals: FloatArray,
+    car: CarModel,
+    time_limit: float = 10.0,
+) -> RepositioningPlan:
+    """Timed paths for every car from ``starts`` (N, 3) to ``goals`` (N, 3) round the object at
+    ``object_pose`` (static).
+
+    Without a change of side this is one :func:`~carpush_common.clcbs.plan_repositioning` call.
+    With one, the cars move in the waves of :func:`face_change_waves`. In a wave its cars back
+    straight out of their slots by :data:`SLOT_CLEARANCE` beyond the car length, CL-CBS
+    (``time_limit`` s per wave) takes them from there to the same distance in front of their new
+    slots, with the waiting cars as boxes, and they drive straight in: CL-CBS then never has to
+    thread a car into a slot between parked neighbours, which took it tens of seconds. Each car's
+    path waits in place (direction 0) while it is not moving; straight moves run at the CL-CBS
+    speed. Raises ``ClcbsError`` as ``plan_repositioning`` does.
+    """
+    cur = np.asarray(starts, dtype=float).reshape(-1, 3).copy()
+    target = np.asarray(goals, dtype=float).reshape(-1, 3)
+    n = len(cur)
+    waves = face_change_waves(object_pose, cur, target)
+    if waves.count == 1:
+        return plan_repositioning(
+            object_pose,
+            object_size,
+            obstacles,
+            bounds,
+            cur,
+            target,
+            car=car,
+            time_limit=time_limit,
+        )
+    cfg = mushr_config(car)
+    out_dist = car.length + SLOT_CLEARANCE
+    times: list[list[float]] = [[0.0] for _ in range(n)]
+    poses: list[list[FloatArray]] = [[cur[i].copy()] for i in range(n)]
+    dirs: list[list[float]] = [[0.0] for _ in range(n)]
+    t = 0.0
+    cost = runtime = 0.0
+    dt = cfg.dt
+
+    def hold_all(until: float) -> None:
+        for i in range(n):
+            if times[i][-1] < until - 1e-9:
+                times[i].append(until)
+                poses[i].append(poses[i][-1].copy())
+                dirs[i].append(0.0)
+
+    def drive(i: int, moves: list[tuple[FloatArray, float]], t0: float) -> float:
+        clock = t0
+        for pose, direction in moves:
+            clock += float(np.hypot(*(pose[:2] - poses[i][-1][:2]))) / cfg.speed
+            times[i].append(clock)
+            poses[i].append(pose)
+            dirs[i].append(direction)
+        return clock
+
+    for wave in waves.waves:
+        ids = list(wave)
+        outs = np.array([_back(cur[i], out_dist) for i in ids])
+        ins = np.array([_back(target[i], out_dist) for i in ids])
+        end = t
+        for k, i in enumerate(ids):
+            end = max(end, drive(i, _straight(cur[i], outs[k], cfg.step, -1.0), t))
+        hold_all(end)
+        t = end
+        parked = [_parked_box(cur[i], car) for i in range(n) if i not in ids]
+        plan = plan_repositioning(
+            object_pose,
+            object_size,
+            (*obstacles, *parked),
+            bounds,
+            outs,
+            ins,
+            car=car,
+            time_limit=time_limit,
+        )
+        cost += plan.cost
+        runtime += plan.runtime
+        for k, i in enumerate(ids):
+            p = plan.paths[k]
+            for j in range(1, len(p.times)):
+                times[i].append(t + float(p.times[j]))
+                poses[i].append(np.asarray(p.poses[j], dtype=float))
+                dirs[i].append(float(p.direction[j]))
+        t += plan.duration
+        hold_all(t)
+        end = t
+        for k, i in enumerate(ids):
+            end = max(end, drive(i, _straight(ins[k], target[i], cfg.step, 1.0), t))
+            cur[i] = target[i]
+        hold_all(end)
+        t = end
+    paths = tuple(
+        CarTimedPath(np.array(times[i]), np.array(poses[i]).reshape(-1, 3), np.array(dirs[i]))
+        for i in range(n)
+    )
+    return RepositioningPlan(paths, dt, cost, runtime)
+
+
+def _back(pose: Sequence[float], d: float) -> FloatArray:
+    """``pose`` moved ``d`` m backwards along its heading."""
+    return np.array([pose[0] - d * math.cos(pose[2]), pose[1] - d * math.sin(pose[2]), pose[2]])
