@@ -263,6 +263,51 @@ def _axle_velocity(twist: FloatArray, face: Face, s: FloatArray, bumper_front: f
     return np.stack([vx - w * a[:, 1], vy + w * a[:, 0]], axis=1)
 
 
+@dataclass(frozen=True)
+class _FaceCosts:
+    """Closed-form costs (M,) of every layout of one face for one twist (inf: infeasible), and
+    which constraint stopped them (for the error message)."""
+
+    cost: FloatArray
+    any_forward: bool
+    any_stable: bool
+    any_moment: bool
+    best_share: float  # N, the smallest largest normal force among layouts that reach the moment
+    candidates: int  # layouts that pass kinematics and stability
+
+
+def _face_costs(
+    ctx: _Context,
+    tw: FloatArray,
+    wrench: FloatArray,
+    slots: _FaceSlots,
+    f_n: float,
+    f_t: float,
+    mode: str,
+    p: AllocationParams,
+) -> _FaceCosts:
+    car = ctx.team.car
+    m = len(slots.layouts)
+    cost = np.full(m, math.inf)
+    vel = _axle_velocity(tw, slots.face, slots.positions, car.bumper_front)
+    forward = vel @ np.array(slots.face.normal) > 0.0
+    fw_layouts = np.all(forward[slots.layouts], axis=1)
+    ok = fw_layouts & _stable_layouts(ctx, slots, tw, vel, mode)
+    if not np.any(ok):
+        return _FaceCosts(cost, bool(np.any(fw_layouts)), False, False, math.inf, 0)
+    s = slots.positions[slots.layouts[ok]]
+    m_face = slots.face.middle
+    moment = m_face[0] * wrench[1] - m_face[1] * wrench[0] - wrench[2]
+    share, reach = _min_share(s, moment / f_n)
+    if not np.any(reach):
+        return _FaceCosts(cost, True, True, False, math.inf, len(s))
+    fits = reach & (share * f_n <= ctx.team.max_push_force * (1 + 1e-9))
+    layout_cost = p.weight_l1 * (f_n + abs(f_t)) + p.weight_linf * share * f_n
+    rows = np.nonzero(ok)[0]
+    cost[rows[fits]] = layout_cost[fits]
+    return _FaceCosts(cost, True, True, True, float(np.min(share[reach])) * f_n, len(s))
+
+
 def _icr_lateral(tw: FloatArray, face: Face) -> float:
     """Lateral position (m, face frame) of the rotation centre of twist ``tw`` (omega != 0)."""
     vx, vy, w = (float(v) for v in tw)
@@ -414,28 +459,16 @@ def allocate(
         if len(slots.layouts) == 0:
             continue
         any_layout = True
-        vel = _axle_velocity(tw, slots.face, slots.positions, car.bumper_front)
-        forward = vel @ np.array(slots.face.normal) > 0.0
-        fw_layouts = np.all(forward[slots.layouts], axis=1)
-        any_forward |= bool(np.any(fw_layouts))
-        ok = fw_layouts & _stable_layouts(ctx, slots, tw, vel, mode)
-        if not np.any(ok):
-            continue
-        any_radius = True
-        layouts = slots.layouts[ok]
-        s = slots.positions[layouts]
-        candidates += len(layouts)
-        m_face = slots.face.middle
-        moment = m_face[0] * force[1] - m_face[1] * force[0] - wrench[2]
-        share, reach = _min_share(s, moment / f_n)
-        if not np.any(reach):
-            continue
-        any_moment = True
-        best_share = min(best_share, float(np.min(share[reach])) * f_n)
-        fits = reach & (share * f_n <= team.max_push_force * (1 + 1e-9))
-        cost = p.weight_l1 * (f_n + abs(f_t)) + p.weight_linf * share * f_n
+        fc = _face_costs(ctx, tw, wrench, slots, f_n, f_t, mode, p)
+        any_forward |= fc.any_forward
+        any_radius |= fc.any_stable
+        any_moment |= fc.any_moment
+        best_share = min(best_share, fc.best_share)
+        candidates += fc.candidates
+        fits = np.isfinite(fc.cost)
         if np.any(fits):
-            ranked.append((cost[fits], s[fits, -1] - s[fits, 0], slots, s[fits]))
+            s = slots.positions[slots.layouts[fits]]
+            ranked.append((fc.cost[fits], s[:, -1] - s[:, 0], slots, s))
 
     if not any_layout:
         raise AllocationError(
@@ -594,9 +627,44 @@ def contact_wrench(contacts: Sequence[Contact]) -> tuple[float, float, float]:
     return fx, fy, m
 
 
+def _run_layout(
+    ctx: _Context, twists: Sequence[Sequence[float]], face: str, p: AllocationParams, mode: str
+) -> tuple[Contact, ...] | None:
+    """One contact layout on ``face`` for every twist of a run of segments, each within
+    ``keep_tolerance`` of its own best cost: the one with the least summed relative cost (ties:
+    the widest); None when there is none. Placement only (forces zero)."""
+    slots = next((sl for sl in ctx.faces if sl.face.name == face), None)
+    if slots is None or len(slots.layouts) == 0:
+        return None
+    mu = ctx.team.mu_contact
+    total = np.zeros(len(slots.layouts))
+    for twist in twists:
+        tw = np.asarray(twist, dtype=float)
+        wrench = ctx.surface.wrench_from_twist(twist)
+        f_n = float(wrench[:2] @ np.array(slots.face.normal))
+        f_t = float(wrench[:2] @ np.array(slots.face.tangent))
+        if f_n <= 0 or abs(f_t) > mu * f_n * (1 + 1e-9) + 1e-12:
+            return None
+        cost = _face_costs(ctx, tw, wrench, slots, f_n, f_t, mode, p).cost
+        best = float(np.min(cost))
+        if not math.isfinite(best):
+            return None
+        rel = cost / best
+        total += np.where(rel <= 1.0 + p.keep_tolerance + 1e-9, rel, math.inf)
+    if not np.any(np.isfinite(total)):
+        return None
+    s = slots.positions[slots.layouts]
+    pick = int(np.lexsort((-(s[:, -1] - s[:, 0]), np.round(total, 9)))[0])
+    face_obj = slots.face
+    return tuple(
+        Contact(i, face_obj.point(float(v)), face_obj.normal, 0.0, 0.0)
+        for i, v in enumerate(s[pick])
+    )
+
+
 def renumber_like(previous: Sequence[Contact], contacts: Sequence[Contact]) -> tuple[Contact, ...]:
-    """``contacts`` with their robot ids reassigned so that the cars keep their order across a
-    change of face: sorted by position along ``previous``'s face tangent, the k-th new contact
+    """``contacts`` with their robot ids reassigned so that the cars keep their order, also across
+    a change of face: sorted by position along ``previous``'s face tangent, the k-th new contact
     gets the robot of the k-th previous one. Each car then goes round the object's nearer end,
     and no two cars cross (the cheapest repositioning, docs/architecture.md)."""
     if len(previous) != len(contacts) or not previous:
@@ -614,17 +682,31 @@ def allocate_segments(
     params: AllocationParams | None = None,
     stability: str | None = None,
 ) -> tuple[Segment, ...]:
-    """Copies of ``segments`` with ``wrench`` and ``contacts`` filled in; each segment prefers the
-    previous segment's contact layout (fewer repositionings), and after a change of face the cars
-    keep their order (:func:`renumber_like`). ``stability`` as for :func:`allocate`. Raises
-    AllocationError naming the segment that fails, also when a segment's twist is not pushed from
-    the face the planner gave it (``Segment.face``)."""
+    """Copies of ``segments`` with ``wrench`` and ``contacts`` filled in, with as few layout
+    changes (repositionings) as the costs allow: each run of segments on one face keeps one layout
+    when one is within ``keep_tolerance`` of every segment's best; otherwise each segment prefers
+    the previous segment's layout. The cars keep their order throughout, also across a change of
+    face (:func:`renumber_like`). ``stability`` as for :func:`allocate`. Raises AllocationError
+    naming the segment that fails, also when a segment's twist is not pushed from the face the
+    planner gave it (``Segment.face``)."""
+    p = scenario.allocation if params is None else params
+    mode = scenario.planner.stability if stability is None else stability
+    ctx = _context(scenario.object, scenario.robots, p)
     out: list[Segment] = []
     previous: tuple[Contact, ...] | None = None
-    previous_face = ""
+    run_layout: tuple[Contact, ...] | None = None
     for i, seg in enumerate(segments):
+        if i == 0 or seg.face != segments[i - 1].face:
+            j = i
+            while j < len(segments) and segments[j].face == seg.face:
+                j += 1
+            try:
+                run_layout = _run_layout(ctx, [s.twist for s in segments[i:j]], seg.face, p, mode)
+            except ValueError:
+                run_layout = None  # a bad twist: allocate names it below
+        preferred = run_layout if run_layout is not None else previous
         try:
-            a = allocate(seg.twist, scenario, params, preferred=previous, stability=stability)
+            a = allocate(seg.twist, scenario, params, preferred=preferred, stability=stability)
         except AllocationError as err:
             raise AllocationError(
                 err.binding, f"segment {i} ({seg.kind}): {str(err).split(': ', 1)[-1]}"
@@ -636,9 +718,8 @@ def allocate_segments(
                 f"{seg.twist} is pushed from the {a.face} face",
             )
         contacts = a.contacts
-        if previous is not None and a.face != previous_face:
+        if previous is not None:
             contacts = renumber_like(previous, contacts)
         previous = contacts
-        previous_face = a.face
         out.append(dataclasses.replace(seg, wrench=a.wrench, contacts=contacts))
     return tuple(out)
