@@ -1,19 +1,22 @@
 """Repositioning the whole team between two legs of a push, including a change of pushed face.
 
 Between legs whose contacts differ, every car drives from its pose (bumper on the object) to its
-next contact pose with CL-CBS (:func:`carpush_common.clcbs.plan_repositioning`). Within one face
-that is one joint CL-CBS problem. A change of face (the cars go round the object from one long face
-to the opposite one) is planned in *waves*: the two outermost cars that change face go first, each
-round its own end of the object, then the next two, and so on; the cars that wait in a wave are
-static boxes for that wave's CL-CBS problem. Each wave is a small problem CL-CBS solves in about
-0.2 s (two outer cars) to 5 s (two inner cars, between parked neighbours) where all cars at once
-took more than 30 s for three or four cars (measured on 1.2 m and 1.8 m objects). The waves run
-one after the other, so a face change takes the sum of their makespans.
+next contact pose with CL-CBS (:func:`carpush_common.clcbs.plan_repositioning`). For two moving
+cars that is one joint CL-CBS problem. With more, all at once took CL-CBS more than 30 s for three
+or four cars round 1.2 m and 1.8 m objects, so they move in *waves* (:func:`repositioning_waves`):
+for a change of face (the cars go round the object from one long face to the opposite one) the two
+outermost cars go first, each round its own end of the object, then the next two; within a face
+one car at a time. In a wave its cars back straight out of their slots, CL-CBS takes them to just
+in front of their new slots, with the waiting cars as static boxes, and they drive straight in.
+Each wave is a small problem (measured 0.2-5 s); the waves run one after the other, so the
+repositioning takes the sum of their makespans.
 
 :func:`face_change_time_bound` is the planner's cheap estimate of that time: for each wave the
 longest of its cars' lower bounds (the Reeds-Shepp length at the CL-CBS turning radius, and the
-shortest way of its rear-axle point round the object, over the CL-CBS speed). It is a lower bound
-on the makespan of the waves CL-CBS plans (tests/test_repositioning.py checks it against them).
+shortest way of its rear-axle point round the object, over the CL-CBS speed, plus the straight
+moves). It is a lower bound on the makespan of the waves CL-CBS plans
+(tests/test_repositioning.py checks it against them; the planner charges
+``planner.face_change_weight`` times it).
 
 Frames: world poses (m, m, rad), rear-axle poses for cars, the object's centre for the object.
 No I/O.
@@ -45,13 +48,22 @@ PARKED_SHRINK = 0.015
 # m beyond the car's length that a car backs out of its slot (and starts its straight drive into
 # the new one) in a face change: clear of every parked neighbour's body
 SLOT_CLEARANCE = 0.1
+# m: a car whose bumper is this close to a long face, heading into it, rests in a slot there
+SLOT_TOLERANCE = 0.05
+# (m, rad): a car this close to its goal stays where it is (the mission's straight approach and
+# the push's formation control take up the rest; its position tolerance is 4 cm)
+STAY_TOLERANCE = (0.03, 0.05)
 
 
 @dataclass(frozen=True)
 class Waves:
-    """Which cars move when: ``waves[k]`` lists the car indices moving in wave k, in order."""
+    """Which cars move when. ``joint``: every car in one CL-CBS problem from its start to its
+    goal (``waves`` is then that one group). Otherwise ``waves[k]`` lists the cars moving in wave
+    k, each backing out of its slot, driven by CL-CBS and driving into its new slot; cars in no
+    wave stay where they are (within :data:`STAY_TOLERANCE` of their goal)."""
 
     waves: tuple[tuple[int, ...], ...]
+    joint: bool = False
 
     @property
     def count(self) -> int:
@@ -62,31 +74,71 @@ def _pose(p: Sequence[float] | FloatArray) -> Pose:
     return (float(p[0]), float(p[1]), float(p[2]))
 
 
-def _side(object_pose: Sequence[float], pose: Sequence[float] | FloatArray) -> float:
-    """Sign of the car's body-x in the object frame: -1 behind the rear face, +1 the front."""
-    return math.copysign(1.0, relative(object_pose, _pose(pose))[0])
+def _slot(
+    object_pose: Sequence[float],
+    object_size: Sequence[float],
+    car: CarModel,
+    pose: Sequence[float] | FloatArray,
+) -> tuple[int, float] | None:
+    """``(side, lateral)`` of a car whose bumper rests on a long face (side -1: the rear face,
+    +1: the front face; lateral: its bumper middle's body y, m), None when it is elsewhere."""
+    x, y, th = relative(object_pose, _pose(pose))
+    bx, by = x + car.bumper_front * math.cos(th), y + car.bumper_front * math.sin(th)
+    hx, hy = object_size[0] / 2.0, object_size[1] / 2.0
+    for side in (-1, 1):
+        facing = math.cos(th) * -side  # +1 when the car heads into the face
+        if abs(bx - side * hx) <= SLOT_TOLERANCE and facing >= 0.99 and abs(by) <= hy:
+            return side, by
+    return None
 
 
-def face_change_waves(object_pose: Sequence[float], starts: FloatArray, goals: FloatArray) -> Waves:
-    """The waves for cars from ``starts`` (N, 3) to ``goals`` (N, 3) round the object at
-    ``object_pose``: one wave with every car when none changes side (body x sign); otherwise the
-    cars that change side, outermost first along the object's body y, two per wave (one per end),
-    with the others in the first wave."""
+def repositioning_waves(
+    object_pose: Sequence[float],
+    object_size: Sequence[float],
+    car: CarModel,
+    starts: FloatArray,
+    goals: FloatArray,
+) -> Waves:
+    """Which cars move when, from ``starts`` (N, 3) to ``goals`` (N, 3) round the object at
+    ``object_pose``.
+
+    One joint CL-CBS problem for teams of up to two cars, and whenever a car starts or ends away
+    from a long face. Otherwise the cars within :data:`STAY_TOLERANCE` of their goal stay, and the
+    others move in waves: when some change face, those outermost first along the object's body
+    y, two per wave (one round each end of the object), the others in the first wave; within one
+    face, two movers together, more one at a time: those moving towards +y from the +y end first,
+    then those moving towards -y from the -y end (each finds its new slot already free: the cars
+    keep their order)."""
     n = len(starts)
-    changing = [
-        i for i in range(n) if _side(object_pose, starts[i]) != _side(object_pose, goals[i])
+    joint = Waves((tuple(range(n)),), joint=True)
+    maybe_from = [_slot(object_pose, object_size, car, p) for p in starts]
+    maybe_to = [_slot(object_pose, object_size, car, p) for p in goals]
+    slots = [v for v in maybe_from if v is not None]
+    ends = [v for v in maybe_to if v is not None]
+    if n <= 2 or len(slots) < n or len(ends) < n:
+        return joint
+    moving = [
+        i
+        for i in range(n)
+        if math.dist(starts[i][:2], goals[i][:2]) > STAY_TOLERANCE[0]
+        or abs(math.remainder(float(starts[i][2] - goals[i][2]), 2 * math.pi)) > STAY_TOLERANCE[1]
     ]
-    if not changing:
-        return Waves((tuple(range(n)),))
-    staying = [i for i in range(n) if i not in changing]
-    order = sorted(changing, key=lambda i: relative(object_pose, _pose(starts[i]))[1])
-    waves: list[tuple[int, ...]] = []
-    lo, hi = 0, len(order) - 1
-    while lo <= hi:
-        waves.append((order[lo],) if lo == hi else (order[lo], order[hi]))
-        lo, hi = lo + 1, hi - 1
-    waves[0] = tuple(sorted((*waves[0], *staying)))
-    return Waves(tuple(waves))
+    changing = [i for i in moving if slots[i][0] != ends[i][0]]
+    if changing:
+        staying = [i for i in moving if i not in changing]
+        order = sorted(changing, key=lambda i: slots[i][1])
+        waves: list[tuple[int, ...]] = []
+        lo, hi = 0, len(order) - 1
+        while lo <= hi:
+            waves.append((order[lo],) if lo == hi else (order[lo], order[hi]))
+            lo, hi = lo + 1, hi - 1
+        waves[0] = tuple(sorted((*waves[0], *staying)))
+        return Waves(tuple(waves))
+    if len(moving) <= 2:
+        return Waves((tuple(moving),) if moving else ())
+    up = sorted((i for i in moving if ends[i][1] >= slots[i][1]), key=lambda i: -slots[i][1])
+    down = sorted((i for i in moving if ends[i][1] < slots[i][1]), key=lambda i: slots[i][1])
+    return Waves(tuple((i,) for i in (*up, *down)))
 
 
 def _segment_crosses_box(a: FloatArray, b: FloatArray, hx: float, hy: float) -> bool:
@@ -167,14 +219,14 @@ def repositioning_time_bound(
     config: ClcbsCarConfig | None = None,
 ) -> float:
     """Lower bound (s) on the makespan of :func:`plan_team_repositioning` for these cars, at the
-    CL-CBS speed: one wave, the longest :func:`car_move_bound` of the cars; several (a change of
-    face), per wave the straight moves out of and into the slots plus the longest bound between
-    their ends, summed over the waves."""
+    CL-CBS speed: one joint problem, the longest :func:`car_move_bound` of the cars; waves, per
+    wave the straight moves out of and into the slots plus the longest bound between their ends,
+    summed over the waves."""
     cfg = config if config is not None else mushr_config(car)
     s = np.asarray(starts, dtype=float).reshape(-1, 3)
     g = np.asarray(goals, dtype=float).reshape(-1, 3)
-    waves = face_change_waves(object_pose, s, g)
-    if waves.count == 1:
+    waves = repositioning_waves(object_pose, object_size, car, s, g)
+    if waves.joint:
         longest = max(
             car_move_bound(object_pose, object_size, s[i], g[i], car, cfg) for i in range(len(s))
         )
@@ -240,8 +292,9 @@ def plan_team_repositioning(
     """Timed paths for every car from ``starts`` (N, 3) to ``goals`` (N, 3) round the object at
     ``object_pose`` (static).
 
-    Without a change of side this is one :func:`~carpush_common.clcbs.plan_repositioning` call.
-    With one, the cars move in the waves of :func:`face_change_waves`. In a wave its cars back
+    For a joint problem (two cars, or cars away from the object) this is one
+    :func:`~carpush_common.clcbs.plan_repositioning` call.
+    Otherwise the cars move in the waves of :func:`repositioning_waves`. In a wave its cars back
     straight out of their slots by :data:`SLOT_CLEARANCE` beyond the car length, CL-CBS
     (``time_limit`` s per wave) takes them from there to the same distance in front of their new
     slots, with the waiting cars as boxes, and they drive straight in: CL-CBS then never has to
@@ -252,8 +305,8 @@ def plan_team_repositioning(
     cur = np.asarray(starts, dtype=float).reshape(-1, 3).copy()
     target = np.asarray(goals, dtype=float).reshape(-1, 3)
     n = len(cur)
-    waves = face_change_waves(object_pose, cur, target)
-    if waves.count == 1:
+    waves = repositioning_waves(object_pose, object_size, car, cur, target)
+    if waves.joint:
         return plan_repositioning(
             object_pose,
             object_size,
