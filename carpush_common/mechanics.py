@@ -552,6 +552,37 @@ def composite_radius(
     return out[0], out[1]
 
 
+def composite_holds(
+    size: Sequence[float],
+    face: Face,
+    positions: Sequence[float] | FloatArray,
+    bumper_width: float,
+    mu_c: float,
+    axle_distance: float,
+    icr_lateral: float | None,
+) -> bool:
+    """True when bumpers whose middles are at lateral ``positions`` (m, face frame) still push as
+    a stable composite contact about the ICR at lateral ``icr_lateral`` (None: a straight push)
+    on the rear-axle line ``axle_distance`` behind the face: every bumper middle lies on the face
+    (at least half of each bumper presses on it) and the ICR is in the stable set of the contact
+    from the outermost bumper edge to the other (clipped to the face). The bound on the slip of
+    the bumpers along the face while pushing (tests/test_composite_push.py)."""
+    pos = np.asarray(positions, dtype=float)
+    if np.any(np.abs(pos) > face.length / 2.0 + _TOL):
+        return False
+    if icr_lateral is None:
+        return True
+    spans = composite_intervals(
+        size,
+        face,
+        [float(pos.min()) - bumper_width / 2.0],
+        [float(pos.max()) + bumper_width / 2.0],
+        mu_c,
+        -axle_distance,
+    )
+    return bool(spans.contains(icr_lateral)[0])
+
+
 def spread_positions(
     face_length: float, count: int, bumper_width: float, offset: float
 ) -> FloatArray:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from carpush_common.config import CarModel
-from carpush_common.geometry import Pose, compose
+from carpush_common.geometry import Pose, compose, relative
 
 SEGMENT_KINDS = ("straight", "left", "right")
 # the long faces the planner pushes from (carpush_common.mechanics.object_faces names)
@@ -48,6 +48,20 @@ class Contact:
     def car_pose(self, object_pose: Sequence[float], car: CarModel) -> Pose:
         """The car's rear-axle pose in the world for the object at ``object_pose``."""
         return compose(object_pose, self.car_pose_in_object(car))
+
+    def bumper_offset(
+        self, object_pose: Sequence[float], car_pose: Sequence[float], car: CarModel
+    ) -> tuple[float, float]:
+        """Where the car's bumper middle is against this contact, for the object at
+        ``object_pose`` and the car at ``car_pose`` (world): ``(slip, gap)`` in m, ``slip``
+        along the face (the normal rotated +90 degrees, as ``f_tangent``) from ``point``, ``gap``
+        off the face along the normal (positive: not touching)."""
+        q = relative(object_pose, car_pose)
+        bx = q[0] + car.bumper_front * math.cos(q[2])
+        by = q[1] + car.bumper_front * math.sin(q[2])
+        nx, ny = self.normal
+        dx, dy = bx - self.point[0], by - self.point[1]
+        return (-ny * dx + nx * dy, -(nx * dx + ny * dy))
 
     def to_dict(self) -> dict[str, Any]:
         return {
