@@ -299,8 +299,9 @@ def plan_team_repositioning(
     (``time_limit`` s per wave) takes them from there to the same distance in front of their new
     slots, with the waiting cars as boxes, and they drive straight in: CL-CBS then never has to
     thread a car into a slot between parked neighbours, which took it tens of seconds. Each car's
-    path waits in place (direction 0) while it is not moving; straight moves run at the CL-CBS
-    speed. Raises ``ClcbsError`` as ``plan_repositioning`` does.
+    path waits in place (direction 0) while it is not moving; a straight move takes one CL-CBS
+    time step per ``step`` of length (at most the CL-CBS speed), so every time lies on its ``dt``
+    grid (:func:`steps_of`). Raises ``ClcbsError`` as ``plan_repositioning`` does.
     """
     cur = np.asarray(starts, dtype=float).reshape(-1, 3).copy()
     target = np.asarray(goals, dtype=float).reshape(-1, 3)
@@ -334,9 +335,10 @@ def plan_team_repositioning(
                 dirs[i].append(0.0)
 
     def drive(i: int, moves: list[tuple[FloatArray, float]], t0: float) -> float:
+        # one CL-CBS time step per move (at most one step long): every time is on the dt grid
         clock = t0
         for pose, direction in moves:
-            clock += float(np.hypot(*(pose[:2] - poses[i][-1][:2]))) / cfg.speed
+            clock += dt
             times[i].append(clock)
             poses[i].append(pose)
             dirs[i].append(direction)
@@ -388,3 +390,23 @@ def plan_team_repositioning(
 def _back(pose: Sequence[float], d: float) -> FloatArray:
     """``pose`` moved ``d`` m backwards along its heading."""
     return np.array([pose[0] - d * math.cos(pose[2]), pose[1] - d * math.sin(pose[2]), pose[2]])
+
+
+def steps_of(plan: RepositioningPlan) -> list[FloatArray]:
+    """Each car's poses at every time step ``k * plan.dt`` up to the plan's duration, ``(T + 1,
+    3)`` each (a car holds its pose while waiting and after it arrives): the form CL-CBS's
+    validator (:func:`carpush_common.clcbs.validate_paths`) checks."""
+    if plan.dt <= 0.0:
+        raise ValueError(f"plan.dt must be positive, got {plan.dt}")
+    steps = round(plan.duration / plan.dt)
+    out = []
+    for p in plan.paths:
+        k = np.rint(np.asarray(p.times) / plan.dt).astype(int)
+        poses = np.empty((steps + 1, 3))
+        j = 0
+        for step in range(steps + 1):
+            while j + 1 < len(k) and k[j + 1] <= step:
+                j += 1
+            poses[step] = p.poses[j]
+        out.append(poses)
+    return out

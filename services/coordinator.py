@@ -499,7 +499,10 @@ def main(argv: list[str] | None = None) -> int:
         "--lead-time", type=float, default=None, help="s between a decision and its reference"
     )
     parser.add_argument(
-        "--clcbs-time-limit", type=float, default=10.0, help="wall s per repositioning search"
+        "--clcbs-time-limit",
+        type=float,
+        default=30.0,
+        help="wall s per CL-CBS problem (a face change of 3-4 cars is 2 problems, 0.2-8 s each)",
     )
     parser.add_argument(
         "--world",

@@ -1,0 +1,226 @@
+"""Contact of every bumper while pushing at the composite-contact radius (issue 12), in MuJoCo.
+
+    python benchmarks/bench_composite_push.py [--seeds 3] [--fleet] [--teams 2,3,4]
+
+Part 1, in process (``carpush_common.sim.pushes``): 2, 3 and 4 cars (0.8 m bar of 1.5 kg,
+1.2 m plank of 2.5 kg, 1.8 m beam of 4 kg) push left and right arcs of 90 and 180 degrees at
+the composite ``r_min_object`` and, for comparison, at the paper's per-car bound, each car under
+its own MPPI controller as in ``carpush run``, with ``carpush run``'s default trial noise for the
+seeds 0..N-1. Part 2 (``--fleet``): ``carpush run --feedback`` of the bundled team scenarios over
+Zenoh, the bumpers measured from the recording (run.mcap) against the plan's contacts.
+
+Printed per row: the outward slip of the bumpers along the face at the end and its largest
+magnitude (m), slip per metre of arc, the largest gap (m) and the longest time any bumper stayed
+more than 5 mm off its face, the share of ticks at which the composite contact held
+(``mechanics.composite_holds``: every bumper middle on the face and the rotation centre in the
+stable set of the slipped composite contact), and the smallest mean bumper force (N).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+ROOT = Path(__file__).resolve().parents[1]
+TEAMS = {2: ((0.1, 0.8, 0.1), 1.5), 3: ((0.12, 1.2, 0.1), 2.5), 4: ((0.2, 1.8, 0.1), 4.0)}
+FLEET_SCENARIOS = ("case2", "three_cars_turn", "four_cars_turn", "face_change")
+ON_FACE = 0.005  # m
+
+
+def in_process(teams: list[int], seeds: int) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    from carpush_common.config import ObjectSpec, RobotsSpec, Scenario, SimParams, TrialNoise
+    from carpush_common.mechanics import team_radii
+    from carpush_common.sim.pushes import arc_segment, push_segment
+
+    noise = TrialNoise((0.01, 0.01, 0.02), (0.02, 0.01, 0.03), 0.1, 0.1)  # carpush run's default
+    dt = SimParams().control_period
+    print(
+        "| cars | bound | radius (m) | turn | seeds | slip end (m) | largest slip (m) | slip per m "
+        "of arc | largest gap (m) | longest > 5 mm (s) | composite held | least mean force (N) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for count in teams:
+        size, mass = TEAMS[count]
+        base = Scenario(
+            name=f"bench-{count}",
+            object=ObjectSpec(size=size, mass=mass, start=(0.0, 0.0, 0.0), goal=(1.0, 0.0, 0.0)),
+            robots=RobotsSpec(count=count),
+            bounds=(-12.0, -12.0, 12.0, 12.0),
+        )
+        radii = team_radii(base)
+        for bound, radius in (
+            ("composite", radii.r_min_composite),
+            ("per_car", radii.r_min_per_car),
+        ):
+            sc = dataclasses.replace(
+                base, planner=dataclasses.replace(base.planner, stability=bound)
+            )
+            for turn_deg in (90, 180):
+                for sign, side in ((1.0, "left"), (-1.0, "right")):
+                    seg = arc_segment(sc, radius, sign, math.radians(turn_deg))
+                    ends, largest, rates, gaps, runs, held, force = [], [], [], [], [], [], []
+                    for seed in range(seeds):
+                        trace = push_segment(sc, seg, seed, SimParams(noise=noise))
+                        outward = trace.slip[-1] * sign  # +: the object slid out of the turn
+                        ends.append(float(outward.mean()))
+                        largest.append(float(np.abs(trace.slip).max()))
+                        rates.append(float(outward.mean()) / max(trace.arc[-1], 1e-9))
+                        gaps.append(float(trace.gap.max()))
+                        runs.append(trace.longest_gap_run(ON_FACE, dt))
+                        held.append(float(trace.holds.mean()))
+                        force.append(float(trace.forces.mean(axis=0).min()))
+                    print(
+                        f"| {count} | {bound} | {radius:.3f} | {turn_deg} {side} | {seeds} | "
+                        f"{np.mean(ends):+.3f} | {max(largest):.3f} | {np.mean(rates):.3f} | "
+                        f"{max(gaps):.4f} | {max(runs):.2f} | {100 * min(held):.0f} % | "
+                        f"{min(force):.2f} |",
+                        flush=True,
+                    )
+
+
+def fleet(seeds: int) -> None:
+    from carpush_common.config import load_scenario
+    from carpush_common.mechanics import composite_holds, object_faces
+    from carpush_common.messages import (
+        CarState,
+        MissionStatus,
+        ObjectState,
+        SegmentReference,
+        decode_any,
+    )
+    from carpush_common.pipeline import make_plan
+    from services.recorder import read_recording
+
+    print(
+        "\n| scenario | seed | success | final error (m) | largest slip (m) | largest gap (m) | "
+        "longest > 5 mm (s) | composite held | pushing ticks |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for name in FLEET_SCENARIOS:
+        path = ROOT / "scenarios" / f"{name}.toml"
+        scenario = load_scenario(path)
+        plan = make_plan(scenario)
+        car = scenario.robots.car
+        faces = {f.normal: f for f in object_faces(scenario.object.size)}
+        for seed in range(seeds):
+            with tempfile.TemporaryDirectory() as tmp:
+                out = Path(tmp) / "out"
+                proc = subprocess.run(
+                    [
+                        sys.executable,
+                        "-m",
+                        "services.cli",
+                        "run",
+                        str(path),
+                        "--out",
+                        str(out),
+                        "--feedback",
+                        "--seed",
+                        str(seed),
+                    ],
+                    capture_output=True,
+                    text=True,
+                    cwd=ROOT,
+                    timeout=1800,
+                )
+                if proc.returncode not in (0, 3):
+                    print(f"| {name} | {seed} | run failed: {proc.stderr[-300:]!r} |")
+                    continue
+                trial = json.loads((out / "result.json").read_text())["trials"][0]
+                _, recorded = read_recording(out / "run.mcap")
+            decoded = [decode_any(m.data) for m in recorded if m.encoding == "msgpack"]
+            cars: dict[int, dict[int, tuple[float, float, float]]] = {}
+            objects: dict[int, tuple[float, float, float]] = {}
+            times: dict[int, float] = {}
+            pushes: list[SegmentReference] = []
+            segment_at: list[tuple[float, int]] = []
+            for m in decoded:
+                if isinstance(m, CarState):
+                    cars.setdefault(m.tick, {})[m.car] = m.pose
+                    times[m.tick] = m.t
+                elif isinstance(m, ObjectState):
+                    objects[m.tick] = m.pose
+                elif isinstance(m, SegmentReference) and m.phase == "push":
+                    pushes.append(m)
+                elif isinstance(m, MissionStatus) and m.state == "pushing":
+                    segment_at.append((m.t, m.segment))
+            slips, gaps, held = [], [], []
+            gap_rows = []
+            for tick in sorted(objects):
+                t = times.get(tick)
+                if t is None or len(cars.get(tick, {})) < scenario.robots.count:
+                    continue
+                active = [r for r in pushes if r.times[0] + 0.5 <= t <= r.times[-1]]
+                if not active:
+                    continue
+                seg_index = max(active, key=lambda r: r.ref_id).segment
+                now = [s for tt, s in segment_at if tt <= t]
+                seg = plan.segments[now[-1] if now else seg_index]
+                contacts = sorted(plan.segments[seg_index].contacts, key=lambda c: c.robot)
+                face = faces[contacts[0].normal]
+                tangent = np.array(face.tangent)
+                obj = objects[tick]
+                off = np.array([c.bumper_offset(obj, cars[tick][c.robot], car) for c in contacts])
+                lateral = np.array([np.subtract(c.point, face.middle) @ tangent for c in contacts])
+                vx, vy, w = seg.twist
+                icr = None
+                if abs(w) > 1e-12 and seg.face == face.name:
+                    icr = float((np.array([-vy / w, vx / w]) - np.array(face.middle)) @ tangent)
+                    icr += float(off[:, 0].mean())
+                held.append(
+                    composite_holds(
+                        scenario.object.size,
+                        face,
+                        lateral + off[:, 0],
+                        car.bumper_width,
+                        scenario.robots.mu_contact,
+                        car.bumper_front,
+                        icr,
+                    )
+                )
+                slips.append(np.abs(off[:, 0]).max())
+                gaps.append(off[:, 1].max())
+                gap_rows.append(off[:, 1] > ON_FACE)
+            run = best = 0
+            for row in gap_rows:
+                run = run + 1 if row.any() else 0
+                best = max(best, run)
+            print(
+                f"| {name} | {seed} | {trial['success']} | {trial['final_error_m']:.4f} | "
+                f"{max(slips, default=math.nan):.3f} | {max(gaps, default=math.nan):.4f} | "
+                f"{best * 0.05:.2f} | {100 * float(np.mean(held)) if held else math.nan:.0f} % | "
+                f"{len(held)} |",
+                flush=True,
+            )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--teams", default="2,3,4", help="team sizes for part 1, e.g. 2,4")
+    ap.add_argument("--fleet", action="store_true", help="also run part 2 (carpush run, slow)")
+    ap.add_argument("--fleet-only", action="store_true", help="only part 2")
+    args = ap.parse_args(argv)
+    if not args.fleet_only:
+        in_process([int(c) for c in args.teams.split(",")], args.seeds)
+    if args.fleet or args.fleet_only:
+        fleet(args.seeds)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
