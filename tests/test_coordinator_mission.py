@@ -337,3 +337,64 @@ def test_clcbs_paths_become_signed_speed_references() -> None:
     assert v[0] == pytest.approx(0.2 / 0.5)
     assert v[1] == pytest.approx(-0.2 * r / 0.5)  # arc length, not chord
     assert v[2] == 0.0 and v[3] == 0.0
+
+
+def _front_contacts(y0: float, y1: float) -> tuple[Contact, ...]:
+    """Bumpers on the front face (body x = +0.05), pushing the object along body -x."""
+    return tuple(
+        Contact(robot=i, point=(0.05, y), normal=(-1.0, 0.0), f_normal=2.0, f_tangent=0.0)
+        for i, y in enumerate((y0, y1))
+    )
+
+
+def _front_segment(start, length: float, contacts, radius_ref: float | None = None) -> Segment:
+    """A front-face push: the formation (behind the front face, heading -x of the object) drives
+    straight, or left on ``radius_ref``; the object's body twist is (-V, w x_axle, w)."""
+    if radius_ref is None:
+        twist = (-V, 0.0, 0.0)
+        end = integrate_twist(start, twist, length / V)
+        return Segment("straight", tuple(start), end, length, None, twist, None, contacts, "front")
+    w = V / radius_ref
+    twist = (-V, w * X_AXLE, w)
+    duration = length / math.hypot(twist[0], twist[1])
+    end = integrate_twist(start, twist, duration)
+    radius = math.hypot(twist[0], twist[1]) / w
+    return Segment("left", tuple(start), end, length, radius, twist, None, contacts, "front")
+
+
+def _face_change_plan() -> Plan:
+    a = _straight((0.0, 0.0, 0.0), 1.0, _contacts(-0.2, 0.2))
+    b = _front_segment(a.end_pose, 0.8, _front_contacts(-0.2, 0.2), radius_ref=1.5)
+    return Plan("faces", 0.8, 1.5, (a, b))
+
+
+@pytest.mark.parametrize("feedback", [False, True])
+def test_a_change_of_face_repositions_the_cars_and_pushes_back(feedback: bool) -> None:
+    plan = _face_change_plan()
+    calls: list = []
+    mission = Mission("f1", SCENARIO, plan, _fake_reposition(calls), feedback=feedback)
+    world = FakeWorld(plan, yaw_bias=0.01 if feedback else 0.0)
+    states = _run(mission, world)
+    assert states == ["positioning", "pushing", "repositioning", "pushing", "done"], mission.reason
+    # the repositioning takes every car from the rear face round to its front-face contact
+    ((obj, starts, goals),) = calls
+    assert np.allclose(goals, [c.car_pose(obj, CAR) for c in _front_contacts(-0.2, 0.2)], atol=1e-9)
+    for s, g in zip(starts, goals, strict=True):
+        assert relative(obj, tuple(s))[0] < 0.0 < relative(obj, tuple(g))[0]
+    end = plan.segments[-1].end_pose
+    assert math.dist(world.object[:2], end[:2]) < 0.03
+    # the object went forwards, then backwards along body x
+    assert world.object[0] < plan.segments[0].end_pose[0]
+
+
+def test_feedback_on_the_front_face_corrects_a_slipping_object() -> None:
+    seg = _front_segment((0.0, 0.0, 0.0), 1.5, _front_contacts(-0.2, 0.2))
+    plan = Plan("front", 0.8, 1.5, (seg,))
+    errors = {}
+    for feedback in (False, True):
+        mission = Mission("f2", SCENARIO, plan, _fake_reposition([]), feedback=feedback)
+        world = FakeWorld(plan, yaw_bias=0.02)
+        assert _run(mission, world)[-1] == "done", mission.reason
+        errors[feedback] = abs(relative(seg.end_pose, world.object)[1])
+    assert errors[False] > 0.015
+    assert errors[True] < errors[False] / 3
