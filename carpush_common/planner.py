@@ -61,6 +61,10 @@ _SDF_RESOLUTION = 0.05
 _DISC_CELL = 0.2
 # Spacing (m) of the coarse first look along a Dubins shot, before the dense check.
 _SHOT_SCREEN_STEP = 0.25
+# Shot samples near an obstacle are checked again this many times finer (a smaller margin),
+# at most this many times over.
+_FINE = 5
+_REFINE_LEVELS = 2
 # Coarse cell (m) and heading bin (rad) within which one blocked Dubins shot stands for all.
 _SHOT_CELL = 0.4
 _SHOT_BIN = 2.0 * math.pi / 16
@@ -642,18 +646,39 @@ def plan_object_path(
     spacing = p.collision_step
     margin = p.clearance + 0.5 * spacing * (1.0 + col.reach / radius)
 
+    # Shots may end by a wall (a goal's footprint need only keep the clearance): samples that
+    # fail at ``margin`` are checked again with the sweep about them sampled _FINE times finer,
+    # and those that fail that, _FINE times finer again (margins shrink towards the clearance).
+    def margin_at(step: float) -> float:
+        return p.clearance + 0.5 * step * (1.0 + col.reach / radius)
+
+    def sweep_free(path: DubinsPath, s: FloatArray, bad: NDArray[np.intp], step: float) -> bool:
+        """The sweep about the flagged samples ``bad`` of ``s`` (spacing ``step``), refined."""
+        for _ in range(_REFINE_LEVELS):
+            step /= _FINE
+            windows = [
+                np.linspace(s[max(k - 1, 0)], s[min(k + 1, len(s) - 1)], 2 * _FINE + 1) for k in bad
+            ]
+            s = np.unique(np.concatenate(windows))
+            bad = np.nonzero(col.collides(path.sample_many(s), margin_at(step)))[0]
+            if bad.size == 0:
+                return True
+        return False
+
     def shot_free(path: DubinsPath) -> bool:
         # cheap screen: coarse samples that the broad phase alone proves in collision
         coarse = path.sample_many(np.arange(0.0, path.length, _SHOT_SCREEN_STEP))
-        if col.classify(coarse, margin)[1].any():
+        if col.classify(coarse, p.clearance)[1].any():
             return False
         n = max(1, math.ceil(path.length / spacing))
         s = np.linspace(0.0, path.length, n + 1)
         # most blocked shots are blocked early: test a short prefix before the rest
         lo = 0
         for hi in (16, 64, n + 1):
-            if hi > lo and col.collides(path.sample_many(s[lo:hi]), margin).any():
-                return False
+            if hi > lo:
+                bad = np.nonzero(col.collides(path.sample_many(s[lo:hi]), margin))[0] + lo
+                if bad.size and not sweep_free(path, s, bad, spacing):
+                    return False
             lo = max(lo, hi)
         return True
 

@@ -36,6 +36,13 @@ from carpush_common.planner import (
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def bundled_face_change() -> Scenario:
+    """scenarios/face_change.toml with a budget in expansions only (about 3000 needed; the
+    wall-clock limit would make the test depend on the machine's load)."""
+    sc = bundled_face_change()
+    return dataclasses.replace(sc, planner=dataclasses.replace(sc.planner, time_limit=120.0))
+
+
 def three_cars(start, goal, bounds=(-6.0, -6.0, 6.0, 6.0), **planner) -> Scenario:
     return Scenario(
         name="faces",
@@ -117,7 +124,7 @@ def test_a_goal_behind_the_object_is_pushed_from_its_front_face() -> None:
 
 
 def test_the_bundled_face_change_plans_a_cusp_and_allocates_both_faces() -> None:
-    sc = load_scenario(ROOT / "scenarios" / "face_change.toml")
+    sc = bundled_face_change()
     path = plan_object_path(sc, team_radii(sc).r_min_object)
     assert len(path.face_changes) == 1
     check_chain(sc, path.segments, path.face_changes)
@@ -181,7 +188,7 @@ def test_footprint_fits_either_face() -> None:
 
 
 def test_allocation_rejects_a_segment_on_the_wrong_face() -> None:
-    sc = load_scenario(ROOT / "scenarios" / "face_change.toml")
+    sc = bundled_face_change()
     path = plan_object_path(sc, team_radii(sc).r_min_object)
     wrong = dataclasses.replace(
         path.segments[0], face="rear" if path.segments[0].face == "front" else "front"
@@ -210,7 +217,7 @@ def test_front_face_twist_uses_the_front_face() -> None:
 def test_plan_json_marks_faces_and_changes_and_reads_older_files(tmp_path: Path) -> None:
     from carpush_common.pipeline import make_plan
 
-    sc = load_scenario(ROOT / "scenarios" / "face_change.toml")
+    sc = bundled_face_change()
     plan = make_plan(sc)
     d = json.loads(plan.to_json())
     assert d["stability"] == "composite" and d["r_min_composite"] == pytest.approx(
