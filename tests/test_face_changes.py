@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from carpush_common.allocation import allocate, allocate_segments, renumber_like
-from carpush_common.config import ObjectSpec, PlannerParams, RobotsSpec, Scenario, load_scenario
+from carpush_common.config import ObjectSpec, PlannerParams, RobotsSpec, Scenario
 from carpush_common.errors import AllocationError, PlanningError
 from carpush_common.geometry import (
     compose,
