@@ -94,14 +94,8 @@ def in_process(teams: list[int], seeds: int) -> None:
 
 def fleet(seeds: int) -> None:
     from carpush_common.config import load_scenario
-    from carpush_common.mechanics import composite_holds, object_faces
-    from carpush_common.messages import (
-        CarState,
-        MissionStatus,
-        ObjectState,
-        SegmentReference,
-        decode_any,
-    )
+    from carpush_common.contact_audit import audit_contacts
+    from carpush_common.messages import decode_any
     from carpush_common.pipeline import make_plan
     from services.recorder import read_recording
 
@@ -114,96 +108,24 @@ def fleet(seeds: int) -> None:
         path = ROOT / "scenarios" / f"{name}.toml"
         scenario = load_scenario(path)
         plan = make_plan(scenario)
-        car = scenario.robots.car
-        faces = {f.normal: f for f in object_faces(scenario.object.size)}
         for seed in range(seeds):
             with tempfile.TemporaryDirectory() as tmp:
                 out = Path(tmp) / "out"
-                proc = subprocess.run(
-                    [
-                        sys.executable,
-                        "-m",
-                        "services.cli",
-                        "run",
-                        str(path),
-                        "--out",
-                        str(out),
-                        "--feedback",
-                        "--seed",
-                        str(seed),
-                    ],
-                    capture_output=True,
-                    text=True,
-                    cwd=ROOT,
-                    timeout=1800,
-                )
+                cmd = [sys.executable, "-m", "services.cli", "run", str(path), "--out", str(out)]
+                cmd += ["--feedback", "--seed", str(seed)]
+                proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=1800)
                 if proc.returncode not in (0, 3):
                     print(f"| {name} | {seed} | run failed: {proc.stderr[-300:]!r} |")
                     continue
                 trial = json.loads((out / "result.json").read_text())["trials"][0]
                 _, recorded = read_recording(out / "run.mcap")
             decoded = [decode_any(m.data) for m in recorded if m.encoding == "msgpack"]
-            cars: dict[int, dict[int, tuple[float, float, float]]] = {}
-            objects: dict[int, tuple[float, float, float]] = {}
-            times: dict[int, float] = {}
-            pushes: list[SegmentReference] = []
-            segment_at: list[tuple[float, int]] = []
-            for m in decoded:
-                if isinstance(m, CarState):
-                    cars.setdefault(m.tick, {})[m.car] = m.pose
-                    times[m.tick] = m.t
-                elif isinstance(m, ObjectState):
-                    objects[m.tick] = m.pose
-                elif isinstance(m, SegmentReference) and m.phase == "push":
-                    pushes.append(m)
-                elif isinstance(m, MissionStatus) and m.state == "pushing":
-                    segment_at.append((m.t, m.segment))
-            slips, gaps, held = [], [], []
-            gap_rows = []
-            for tick in sorted(objects):
-                t = times.get(tick)
-                if t is None or len(cars.get(tick, {})) < scenario.robots.count:
-                    continue
-                active = [r for r in pushes if r.times[0] + 0.5 <= t <= r.times[-1]]
-                if not active:
-                    continue
-                seg_index = max(active, key=lambda r: r.ref_id).segment
-                now = [s for tt, s in segment_at if tt <= t]
-                seg = plan.segments[now[-1] if now else seg_index]
-                contacts = sorted(plan.segments[seg_index].contacts, key=lambda c: c.robot)
-                face = faces[contacts[0].normal]
-                tangent = np.array(face.tangent)
-                obj = objects[tick]
-                off = np.array([c.bumper_offset(obj, cars[tick][c.robot], car) for c in contacts])
-                lateral = np.array([np.subtract(c.point, face.middle) @ tangent for c in contacts])
-                vx, vy, w = seg.twist
-                icr = None
-                if abs(w) > 1e-12 and seg.face == face.name:
-                    icr = float((np.array([-vy / w, vx / w]) - np.array(face.middle)) @ tangent)
-                    icr += float(off[:, 0].mean())
-                held.append(
-                    composite_holds(
-                        scenario.object.size,
-                        face,
-                        lateral + off[:, 0],
-                        car.bumper_width,
-                        scenario.robots.mu_contact,
-                        car.bumper_front,
-                        icr,
-                    )
-                )
-                slips.append(np.abs(off[:, 0]).max())
-                gaps.append(off[:, 1].max())
-                gap_rows.append(off[:, 1] > ON_FACE)
-            run = best = 0
-            for row in gap_rows:
-                run = run + 1 if row.any() else 0
-                best = max(best, run)
+            audit = audit_contacts(scenario, plan, decoded)
             print(
                 f"| {name} | {seed} | {trial['success']} | {trial['final_error_m']:.4f} | "
-                f"{max(slips, default=math.nan):.3f} | {max(gaps, default=math.nan):.4f} | "
-                f"{best * 0.05:.2f} | {100 * float(np.mean(held)) if held else math.nan:.0f} % | "
-                f"{len(held)} |",
+                f"{np.abs(audit.slip).max():.3f} | {audit.gap.max():.4f} | "
+                f"{audit.longest_gap_run(ON_FACE):.2f} | {100 * audit.holds.mean():.0f} % | "
+                f"{len(audit.t)} |",
                 flush=True,
             )
 

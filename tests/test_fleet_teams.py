@@ -1,0 +1,137 @@
+"""Teams of 3 and 4 cars end to end over Zenoh with object feedback (issue 12): the bundled
+scenarios that turn the object by 90 degrees in 12 x 12 and 16 x 16 m rooms, one with a change of
+face, succeed; every bumper stays on its face while pushing (measured from the recording with the
+bounds of tests/test_composite_push.py); during the change of face no car touches another car or
+the object."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from carpush_common.config import load_scenario
+from carpush_common.contact_audit import audit_contacts
+from carpush_common.geometry import (
+    centered_rectangle,
+    polygons_overlap,
+    rectangle,
+    transform_points,
+)
+from carpush_common.messages import (
+    CarState,
+    MissionStatus,
+    ObjectState,
+    SegmentReference,
+    decode_any,
+)
+from carpush_common.pipeline import make_plan
+from services.recorder import read_recording
+
+ROOT = Path(__file__).resolve().parents[1]
+GAP_BOUND = 0.015  # m (tests/test_composite_push.py)
+GAP_ON_FACE = 0.005  # m
+GAP_RUN_BOUND = 0.5  # s
+
+
+def run_feedback(name: str, tmp_path: Path) -> tuple[dict, list]:
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "run",
+            str(ROOT / "scenarios" / f"{name}.toml"),
+            "--out",
+            str(out),
+            "--feedback",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=1500,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    (trial,) = json.loads((out / "result.json").read_text())["trials"]
+    _, recorded = read_recording(out / "run.mcap")
+    return trial, [decode_any(m.data) for m in recorded if m.encoding == "msgpack"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["three_cars_turn", "four_cars_turn", "face_change"])
+def test_team_turns_the_object_with_every_bumper_on_its_face(name: str, tmp_path: Path) -> None:
+    scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+    plan = make_plan(scenario)
+    turn = math.remainder(scenario.object.goal[2] - scenario.object.start[2], 2 * math.pi)
+    assert abs(turn) >= math.pi / 2 - 1e-6
+    trial, decoded = run_feedback(name, tmp_path)
+    assert trial["success"] is True, trial["reason"]
+    assert trial["final_error_m"] < 0.05
+    # lockstep waits at most 1 s of wall time for each car's command: on a loaded machine a
+    # car can miss a tick (2 of 3200 seen with 15 busy processes on 2 cores)
+    stats = trial["sim_stats"]
+    assert stats["missed_commands"] <= 0.002 * stats["on_time_commands"]
+    audit = audit_contacts(scenario, plan, decoded)
+    assert len(audit.t) > 100
+    assert audit.holds.all()
+    assert audit.gap.max() <= GAP_BOUND
+    assert audit.longest_gap_run(GAP_ON_FACE) <= GAP_RUN_BOUND
+    if name == "face_change":
+        assert len(plan.face_changes) == 1
+        check_face_change(scenario, plan, decoded)
+
+
+def check_face_change(scenario, plan, decoded) -> None:
+    """The cars went round the object (CL-CBS, in waves) without touching each other or it,
+    and pushed the next leg from the other face."""
+    states = [m.state for m in decoded if isinstance(m, MissionStatus)]
+    assert "repositioning" in states and states[-1] == "done"
+    moves = [m for m in decoded if isinstance(m, SegmentReference) and m.phase == "reposition"]
+    assert {m.car for m in moves} == set(range(scenario.robots.count))
+    after = plan.face_changes[0].after_segment + 1
+    front = [m for m in decoded if isinstance(m, SegmentReference) and m.phase == "push"]
+    assert any(m.segment == after for m in front)
+    car = scenario.robots.car
+    body = rectangle(
+        -car.chassis_rear, car.bumper_front, -car.chassis_width / 2, car.chassis_width / 2
+    )
+    # bumpers may touch the object at the ends of the moves: trim 1 cm off the front for that
+    trimmed = rectangle(
+        -car.chassis_rear, car.bumper_front - 0.01, -car.chassis_width / 2, car.chassis_width / 2
+    )
+    obj = centered_rectangle(scenario.object.size[0], scenario.object.size[1])
+    t_start = min(float(m.times[0]) for m in moves)
+    t_end = max(float(m.times[-1]) for m in moves)
+    by_tick: dict[int, dict[int, tuple[float, float, float]]] = {}
+    object_at: dict[int, tuple[float, float, float]] = {}
+    for m in decoded:
+        if isinstance(m, CarState) and t_start + 0.2 < m.t < t_end - 0.2:
+            by_tick.setdefault(m.tick, {})[m.car] = m.pose
+        elif isinstance(m, ObjectState):
+            object_at[m.tick] = m.pose
+    checked = 0
+    n = scenario.robots.count
+    for tick, poses in by_tick.items():
+        if len(poses) != n or tick not in object_at:
+            continue
+        bodies = [transform_points(poses[i], body) for i in range(n)]
+        for a, b in itertools.combinations(range(n), 2):
+            assert not polygons_overlap(bodies[a], bodies[b]), f"cars {a}, {b} at tick {tick}"
+        o = transform_points(object_at[tick], obj)
+        for i in range(n):
+            assert not polygons_overlap(transform_points(poses[i], trimmed), o), (i, tick)
+        checked += 1
+    assert checked > 100
+    # every car ended the repositioning behind the face the next leg pushes
+    last = max(by_tick)
+    obj_pose = np.array(object_at[last])
+    heading = np.array([math.cos(obj_pose[2]), math.sin(obj_pose[2])])
+    sides = {np.sign((np.array(p[:2]) - obj_pose[:2]) @ heading) for p in by_tick[last].values()}
+    assert sides == {-1.0 if plan.segments[after].face == "rear" else 1.0}
