@@ -285,6 +285,7 @@ def _face_costs(
     f_t: float,
     mode: str,
     p: AllocationParams,
+    room: tuple[float, float] = (0.0, 0.0),
 ) -> _FaceCosts:
     car = ctx.team.car
     m = len(slots.layouts)
@@ -293,6 +294,13 @@ def _face_costs(
     forward = vel @ np.array(slots.face.normal) > 0.0
     fw_layouts = np.all(forward[slots.layouts], axis=1)
     ok = fw_layouts & _stable_layouts(ctx, slots, tw, vel, mode)
+    if room != (0.0, 0.0):
+        # every bumper middle stays on the face when the bumpers slide by room[0] towards -y
+        # (face frame) or room[1] towards +y
+        half = slots.face.length / 2.0 + 1e-9
+        first = slots.positions[slots.layouts[:, 0]]
+        last = slots.positions[slots.layouts[:, -1]]
+        ok &= (first - room[0] >= -half) & (last + room[1] <= half)
     if not np.any(ok):
         return _FaceCosts(cost, bool(np.any(fw_layouts)), False, False, math.inf, 0)
     s = slots.positions[slots.layouts[ok]]
@@ -391,13 +399,16 @@ def allocate(
     params: AllocationParams | None = None,
     preferred: Sequence[Contact] | None = None,
     stability: str | None = None,
+    room: tuple[float, float] = (0.0, 0.0),
 ) -> Allocation:
     """Contacts and forces that realise the object body ``twist`` (m/s, m/s, rad/s).
 
     ``params`` defaults to ``scenario.allocation``. ``preferred``: the previous segment's contacts;
     kept when feasible and within ``keep_tolerance`` of the optimal cost. ``stability``: "per_car"
     or "composite" (module docstring), default ``scenario.planner.stability``; pass the mode the
-    path was planned with (:class:`~carpush_common.mechanics.FormationRadii`). Raises
+    path was planned with (:class:`~carpush_common.mechanics.FormationRadii`). ``room``: m the
+    bumpers must be able to slide towards -y and +y of the face frame (face tangent) with every
+    bumper middle still on the face (:func:`allocate_segments` leaves room for the creep). Raises
     :class:`~carpush_common.errors.AllocationError` whose ``binding`` is one of
     "kinematics", "friction_cone", "contact_space", "car_radius", "force_limit" (checked in this
     order) or "solver", and ValueError for a zero or non-finite twist.
@@ -459,7 +470,7 @@ def allocate(
         if len(slots.layouts) == 0:
             continue
         any_layout = True
-        fc = _face_costs(ctx, tw, wrench, slots, f_n, f_t, mode, p)
+        fc = _face_costs(ctx, tw, wrench, slots, f_n, f_t, mode, p, room)
         any_forward |= fc.any_forward
         any_radius |= fc.any_stable
         any_moment |= fc.any_moment
@@ -519,7 +530,7 @@ def allocate(
     if preferred is not None:
         matched = _match_preferred(ctx, preferred)
         if matched is not None:
-            pref = _evaluate(ctx, tw, wrench, matched[0], matched[1], p, mode)
+            pref = _evaluate(ctx, tw, wrench, matched[0], matched[1], p, mode, room)
             if pref is not None and pref <= best_cost * (1.0 + p.keep_tolerance) + 1e-9:
                 order.append(_Choice(matched[0], matched[1], pref))
     for j in top:
@@ -548,6 +559,7 @@ def _evaluate(
     s: FloatArray,
     p: AllocationParams,
     mode: str,
+    room: tuple[float, float] = (0.0, 0.0),
 ) -> float | None:
     """Closed-form cost of cars at positions ``s`` on ``slots``' face, None if infeasible."""
     car = ctx.team.car
@@ -578,6 +590,9 @@ def _evaluate(
             )
             if not spans.contains(_icr_lateral(tw, face))[0]:
                 return None
+    half = face.length / 2.0 + 1e-9
+    if s[0] - room[0] < -half or s[-1] + room[1] > half:
+        return None
     f_n = float(wrench[:2] @ n)
     f_t = float(wrench[:2] @ t)
     if f_n <= 0 or abs(f_t) > ctx.team.mu_contact * f_n * (1 + 1e-9) + 1e-12:
@@ -628,11 +643,17 @@ def contact_wrench(contacts: Sequence[Contact]) -> tuple[float, float, float]:
 
 
 def _run_layout(
-    ctx: _Context, twists: Sequence[Sequence[float]], face: str, p: AllocationParams, mode: str
+    ctx: _Context,
+    twists: Sequence[Sequence[float]],
+    face: str,
+    p: AllocationParams,
+    mode: str,
+    room: tuple[float, float],
 ) -> tuple[Contact, ...] | None:
     """One contact layout on ``face`` for every twist of a run of segments, each within
-    ``keep_tolerance`` of its own best cost: the one with the least summed relative cost (ties:
-    the widest); None when there is none. Placement only (forces zero)."""
+    ``keep_tolerance`` of its own best cost, leaving ``room`` for the creep: the one with the
+    least summed relative cost (ties: the widest); None when there is none. Placement only
+    (forces zero)."""
     slots = next((sl for sl in ctx.faces if sl.face.name == face), None)
     if slots is None or len(slots.layouts) == 0:
         return None
@@ -645,8 +666,8 @@ def _run_layout(
         f_t = float(wrench[:2] @ np.array(slots.face.tangent))
         if f_n <= 0 or abs(f_t) > mu * f_n * (1 + 1e-9) + 1e-12:
             return None
-        cost = _face_costs(ctx, tw, wrench, slots, f_n, f_t, mode, p).cost
-        best = float(np.min(cost))
+        best = float(np.min(_face_costs(ctx, tw, wrench, slots, f_n, f_t, mode, p).cost))
+        cost = _face_costs(ctx, tw, wrench, slots, f_n, f_t, mode, p, room).cost
         if not math.isfinite(best):
             return None
         rel = cost / best
@@ -660,6 +681,31 @@ def _run_layout(
         Contact(i, face_obj.point(float(v)), face_obj.normal, 0.0, 0.0)
         for i, v in enumerate(s[pick])
     )
+
+
+def creep_room(
+    segments: Sequence[Segment], scenario: Scenario, params: AllocationParams | None = None
+) -> tuple[float, float]:
+    """Room (m) the bumpers need towards -y and +y of the face frame for the object's outward
+    creep along them over ``segments`` (one run on one face, composite stability): in each turn
+    the cars drift towards the turn's centre relative to the object, ``creep`` m per m that the
+    formation's reference point travels on the arc; the drifts add up along the run."""
+    p = scenario.allocation if params is None else params
+    if not segments:
+        return (0.0, 0.0)
+    face = next(
+        f
+        for f in _context(scenario.object, scenario.robots, p).faces
+        if f.face.name == segments[0].face
+    ).face
+    drift = lo = hi = 0.0
+    speed = scenario.robots.car.push_speed
+    for seg in segments:
+        if abs(seg.twist[2]) > _EPS:
+            side = math.copysign(1.0, _icr_lateral(np.asarray(seg.twist, dtype=float), face))
+            drift += side * p.creep * seg.duration * speed
+            lo, hi = min(lo, drift), max(hi, drift)
+    return (max(0.0, -lo), max(0.0, hi))
 
 
 def renumber_like(previous: Sequence[Contact], contacts: Sequence[Contact]) -> tuple[Contact, ...]:
@@ -685,7 +731,8 @@ def allocate_segments(
     """Copies of ``segments`` with ``wrench`` and ``contacts`` filled in, with as few layout
     changes (repositionings) as the costs allow: each run of segments on one face keeps one layout
     when one is within ``keep_tolerance`` of every segment's best; otherwise each segment prefers
-    the previous segment's layout. The cars keep their order throughout, also across a change of
+    the previous segment's layout. With composite stability the layouts leave room for the
+    object's outward creep along the bumpers (:func:`creep_room`), where some layout can. The cars keep their order throughout, also across a change of
     face (:func:`renumber_like`). ``stability`` as for :func:`allocate`. Raises AllocationError
     naming the segment that fails, also when a segment's twist is not pushed from the face the
     planner gave it (``Segment.face``)."""
@@ -695,18 +742,36 @@ def allocate_segments(
     out: list[Segment] = []
     previous: tuple[Contact, ...] | None = None
     run_layout: tuple[Contact, ...] | None = None
+    room = (0.0, 0.0)
     for i, seg in enumerate(segments):
         if i == 0 or seg.face != segments[i - 1].face:
             j = i
             while j < len(segments) and segments[j].face == seg.face:
                 j += 1
+            run = segments[i:j]
             try:
-                run_layout = _run_layout(ctx, [s.twist for s in segments[i:j]], seg.face, p, mode)
+                room = creep_room(run, scenario, p) if mode == "composite" else (0.0, 0.0)
+                run_layout = _run_layout(ctx, [s.twist for s in run], seg.face, p, mode, room)
+                if run_layout is None and room != (0.0, 0.0):
+                    room = (0.0, 0.0)
+                    run_layout = _run_layout(ctx, [s.twist for s in run], seg.face, p, mode, room)
             except ValueError:
                 run_layout = None  # a bad twist: allocate names it below
         preferred = run_layout if run_layout is not None else previous
+        own = creep_room([seg], scenario, p) if mode == "composite" else (0.0, 0.0)
         try:
-            a = allocate(seg.twist, scenario, params, preferred=preferred, stability=stability)
+            try:
+                a = allocate(
+                    seg.twist,
+                    scenario,
+                    params,
+                    preferred=preferred,
+                    stability=stability,
+                    room=room if run_layout is not None else own,
+                )
+            except AllocationError:
+                # no layout leaves the room: the best one without it
+                a = allocate(seg.twist, scenario, params, preferred=preferred, stability=stability)
         except AllocationError as err:
             raise AllocationError(
                 err.binding, f"segment {i} ({seg.kind}): {str(err).split(': ', 1)[-1]}"

@@ -306,6 +306,10 @@ class AllocationParams:
     regularisation: float = 1e-6  # QP Hessian diagonal, keeps the LP strictly convex
     kinematic_tolerance: float = 1e-3  # eq. 6: allowed |lateral| / |speed| of a car's rear axle
     keep_tolerance: float = 0.2  # keep the previous contact layout if within this relative cost
+    # composite stability: m the object creeps outwards along the bumpers per m the formation's
+    # reference point travels on an arc; layouts leave room for it (MuJoCo measured 0.025-0.031
+    # at the composite radius, benchmarks/bench_composite_push.py)
+    creep: float = 0.035
 
     def __post_init__(self) -> None:
         _check(self, "weight_l1", 0.0)
@@ -316,6 +320,7 @@ class AllocationParams:
         _check(self, "regularisation", 0.0, lo_open=True)
         _check(self, "kinematic_tolerance", 0.0, lo_open=True)
         _check(self, "keep_tolerance", 0.0)
+        _check(self, "creep", 0.0, 1.0)
 
 
 @dataclass(frozen=True)

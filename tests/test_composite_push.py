@@ -9,8 +9,9 @@ the composite bound, with the contacts allocation picks for it. The bounds, per 
   presses on it), and the rotation centre, which rides with the cars, stays in the stable set of
   the composite contact of the bumpers where they actually are
   (:func:`carpush_common.mechanics.composite_holds`). Measured: the object creeps outwards along
-  the bumpers, about 3 cm per metre of arc (its inner end towards the centre of the turn, so
-  condition F gains margin), 6.6 cm over this arc for 2 cars;
+  the bumpers, 2.5-3.1 cm per metre of arc (its inner end towards the centre of the turn, so
+  condition F gains margin), 6.6 cm over a quarter turn for 2 cars; allocation leaves room for
+  it (``AllocationParams.creep``);
 - gap: a bumper is on its face when its middle is within 5 mm of it (MuJoCo's soft contact
   leaves 1-2 mm, and a car 0.02 rad off the face's normal, the most measured, 0.11 * 0.02 = 2 mm
   at its middle with a corner touching). It may bounce off for at most 0.5 s (a third of the
@@ -56,14 +57,25 @@ def team_scenario(count: int) -> Scenario:
 
 
 @pytest.mark.parametrize(
-    "count", [2, pytest.param(3, marks=pytest.mark.slow), pytest.param(4, marks=pytest.mark.slow)]
+    ("count", "turn"),
+    [
+        (2, 90),
+        pytest.param(3, 90, marks=pytest.mark.slow),
+        pytest.param(4, 90, marks=pytest.mark.slow),
+        pytest.param(4, 180, marks=pytest.mark.slow),
+    ],
 )
-def test_a_quarter_turn_at_the_composite_radius_keeps_every_bumper_on_its_face(count: int) -> None:
+def test_a_turn_at_the_composite_radius_keeps_every_bumper_on_its_face(
+    count: int, turn: int
+) -> None:
+    """A quarter turn; and a half turn of four cars, whose layout must leave room for 23 cm of
+    creep (``AllocationParams.creep``: with the outermost bumper at the face's end, its middle
+    left the face after about 105 degrees)."""
     scenario = team_scenario(count)
     radii = team_radii(scenario)
     assert radii.stability == "composite"
     assert radii.r_min_object < radii.r_min_per_car  # the composite bound is the smaller one
-    seg = arc_segment(scenario, radii.r_min_object, 1.0, math.pi / 2)
+    seg = arc_segment(scenario, radii.r_min_object, 1.0, math.radians(turn))
     out = push_segment(scenario, seg)
     assert out.holds.all(), f"composite contact broken at tick {int(np.argmin(out.holds))}"
     assert out.gap.max() <= GAP_BOUND, f"largest gap {out.gap.max():.4f} m"
@@ -74,4 +86,5 @@ def test_a_quarter_turn_at_the_composite_radius_keeps_every_bumper_on_its_face(c
     # of a left turn the cars move to +y along it), it does not slip inwards
     assert out.slip[-1].min() > 0.0
     turned = math.remainder(float(out.object_final[2] - seg.start_pose[2]), 2 * math.pi)
-    assert turned == pytest.approx(math.pi / 2, abs=0.05)
+    planned = math.remainder(math.radians(turn), 2 * math.pi)
+    assert abs(math.remainder(turned - planned, 2 * math.pi)) < 0.05

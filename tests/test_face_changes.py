@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from carpush_common.allocation import allocate, allocate_segments, renumber_like
-from carpush_common.config import ObjectSpec, PlannerParams, RobotsSpec, Scenario
+from carpush_common.config import ObjectSpec, PlannerParams, RobotsSpec, Scenario, load_scenario
 from carpush_common.errors import AllocationError, PlanningError
 from carpush_common.geometry import (
     compose,
@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def bundled_face_change() -> Scenario:
     """scenarios/face_change.toml with a budget in expansions only (about 3000 needed; the
     wall-clock limit would make the test depend on the machine's load)."""
-    sc = bundled_face_change()
+    sc = load_scenario(ROOT / "scenarios" / "face_change.toml")
     return dataclasses.replace(sc, planner=dataclasses.replace(sc.planner, time_limit=120.0))
 
 
