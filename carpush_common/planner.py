@@ -48,7 +48,9 @@ from carpush_common.config import PlannerParams, Scenario
 from carpush_common.dubins import DubinsPath, advance, dubins_all, dubins_distance
 from carpush_common.errors import PlanningError
 from carpush_common.geometry import FloatArray, Pose, compose, rectangle, wrap_angle
+from carpush_common.mechanics import max_lateral_offset, spread_positions
 from carpush_common.plan import PUSHED_FACES, FaceChange, Segment
+from carpush_common.repositioning import face_change_time_bound
 
 _KINDS = ("straight", "left", "right")
 _FLIP = 3  # node kind: a change of pushed face (rear <-> front) in place
@@ -534,9 +536,6 @@ def face_change_cost(scenario: Scenario) -> tuple[float, float]:
     ``planner.face_change_weight`` times the lower bound of
     :func:`carpush_common.repositioning.face_change_time_bound` for the cars spread over the face,
     as metres of pushing at ``car.push_speed`` that take as long."""
-    from carpush_common.mechanics import max_lateral_offset, spread_positions
-    from carpush_common.repositioning import face_change_time_bound
-
     obj = scenario.object
     car = scenario.robots.car
     off = max_lateral_offset(obj.size[1], car.bumper_width, scenario.allocation.corner_margin)
@@ -652,14 +651,18 @@ def plan_object_path(
     def margin_at(step: float) -> float:
         return p.clearance + 0.5 * step * (1.0 + col.reach / radius)
 
+    unit = np.linspace(0.0, 1.0, 2 * _FINE + 1)
+
     def sweep_free(path: DubinsPath, s: FloatArray, bad: NDArray[np.intp], step: float) -> bool:
-        """The sweep about the flagged samples ``bad`` of ``s`` (spacing ``step``), refined."""
+        """The sweep about the flagged samples ``bad`` of ``s`` (spacing ``step``), refined; a
+        flagged sample that itself breaks the clearance ends it at once."""
         for _ in range(_REFINE_LEVELS):
+            if col.collides(path.sample_many(s[bad]), p.clearance).any():
+                return False
             step /= _FINE
-            windows = [
-                np.linspace(s[max(k - 1, 0)], s[min(k + 1, len(s) - 1)], 2 * _FINE + 1) for k in bad
-            ]
-            s = np.unique(np.concatenate(windows))
+            lo = s[np.maximum(bad - 1, 0)]
+            hi = s[np.minimum(bad + 1, len(s) - 1)]
+            s = np.unique((lo[:, None] + (hi - lo)[:, None] * unit[None, :]).ravel())
             bad = np.nonzero(col.collides(path.sample_many(s), margin_at(step)))[0]
             if bad.size == 0:
                 return True

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from carpush_common.allocation import allocate
+from carpush_common.allocation import allocate_segments
 from carpush_common.config import MppiParams, Scenario, SimParams
 from carpush_common.control import CarController, SegmentReference, formation_offsets
 from carpush_common.errors import SimulationError
@@ -29,26 +29,25 @@ SETTLE = 0.5  # s at the start while the bumpers settle onto the face, not measu
 def arc_segment(scenario: Scenario, radius: float, sign: float, turn: float) -> Segment:
     """A rear-face arc of the formation's reference point at ``radius`` (m) turning the object by
     ``turn`` rad (left for ``sign`` > 0) from ``scenario.object.start`` at ``car.push_speed``, with
-    the contacts and forces allocation picks for its twist (``scenario.planner.stability``)."""
+    the contacts and forces allocation picks for it as a one-segment plan
+    (:func:`~carpush_common.allocation.allocate_segments`, ``scenario.planner.stability``)."""
     car = scenario.robots.car
     x_axle = -scenario.object.size[0] / 2 - car.bumper_front
     v = car.push_speed
     w = math.copysign(v / radius, sign)
     twist = (v, -w * x_axle, w)
     duration = turn / abs(w)
-    a = allocate(twist, scenario)
     start = scenario.object.start
     speed = math.hypot(twist[0], twist[1])
-    return Segment(
+    seg = Segment(
         "left" if sign > 0 else "right",
         start,
         integrate_twist(start, twist, duration),
         speed * duration,
         speed / abs(w),
         twist,
-        a.wrench,
-        a.contacts,
     )
+    return allocate_segments((seg,), scenario)[0]
 
 
 @dataclass(frozen=True)
