@@ -7,6 +7,13 @@ rad; theta is also the object's heading) with forward-only primitives: straight,
 arcs of radius ``r_min_object`` about the reference point. The result is mapped back to object
 poses as :class:`~carpush_common.plan.Segment` objects.
 
+Either long face (``PlannerParams.face_changes``): a box is symmetric under a turn by pi, so the
+formation pushing its front face is the rear formation of the object turned by pi
+(:func:`face_reference`); nodes carry the pushed face, the search may start on either, and a change
+of face in place jumps the reference pose by ``(-2 x_axle, 0, pi)`` where the object's footprint
+grown by ``face_change_room`` is free, at the cost of :func:`face_change_cost` (docs/architecture.md,
+"Teams of 3 and 4 cars").
+
 Collisions: the formation's footprint (:func:`formation_footprint`, two rectangles) is tested
 against box and circle obstacles and the arena bounds at poses spaced at most
 ``PlannerParams.collision_step`` apart along every primitive and Dubins path, with the footprint
