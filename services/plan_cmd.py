@@ -17,10 +17,14 @@ def format_table(plan: Plan) -> str:
     """A human-readable table of the plan's segments, contacts and forces."""
     lines = [
         f"scenario {plan.scenario}: {len(plan.segments)} segments, path {plan.path_length:.3f} m, "
-        f"R_min car {plan.r_min_car:.3f} m, R_min object {plan.r_min_object:.3f} m",
-        f"{'#':>2} {'kind':<8} {'length':>7} {'radius':>7} {'twist (vx, vy, w)':>22} "
+        f"R_min car {plan.r_min_car:.3f} m, R_min object {plan.r_min_object:.3f} m "
+        f"({plan.stability.replace('_', '-')} bound)",
+        f"{'#':>2} {'kind':<8} {'face':<5} {'length':>7} {'radius':>7} {'twist (vx, vy, w)':>22} "
         f"{'wrench (fx, fy, m)':>22}  contacts (robot: y, f_n, f_t)",
     ]
+    if plan.stability_note:
+        lines.insert(1, f"per-car bound used: {plan.stability_note}")
+    changes = {f.after_segment: f for f in plan.face_changes}
     for i, seg in enumerate(plan.segments):
         radius = "-" if seg.radius is None else f"{seg.radius:.3f}"
         twist = "({:.3f}, {:.3f}, {:.3f})".format(*seg.twist)
@@ -30,9 +34,15 @@ def format_table(plan: Plan) -> str:
             for c in seg.contacts
         )
         lines.append(
-            f"{i:>2} {seg.kind:<8} {seg.length:>7.3f} {radius:>7} {twist:>22} {wrench:>22}  "
-            f"{contacts}"
+            f"{i:>2} {seg.kind:<8} {seg.face:<5} {seg.length:>7.3f} {radius:>7} {twist:>22} "
+            f"{wrench:>22}  {contacts}"
         )
+        if i in changes:
+            fc = changes[i]
+            lines.append(
+                f"   change of face {fc.from_face} -> {fc.to_face}: the cars go round the object "
+                f"(about {fc.estimated_duration:.0f} s)"
+            )
     timing = ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in plan.timing.items())
     lines.append(f"timing: {timing}")
     return "\n".join(lines)
