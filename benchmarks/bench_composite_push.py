@@ -6,8 +6,9 @@ Part 1, in process (``carpush_common.sim.pushes``): 2, 3 and 4 cars (0.8 m bar o
 1.2 m plank of 2.5 kg, 1.8 m beam of 4 kg) push left and right arcs of 90 and 180 degrees at
 the composite ``r_min_object`` and, for comparison, at the paper's per-car bound, each car under
 its own MPPI controller as in ``carpush run``, with ``carpush run``'s default trial noise for the
-seeds 0..N-1. Part 2 (``--fleet``): ``carpush run --feedback`` of the bundled team scenarios over
-Zenoh, the bumpers measured from the recording (run.mcap) against the plan's contacts.
+seeds 0..N-1. Part 2 (``--fleet``): ``carpush run --feedback --trials N`` of the bundled team
+scenarios over Zenoh, the bumpers measured from the recording (run.mcap) against the plan's contacts
+(``carpush_common.contact_audit``); ``--audit RUN_DIR...`` audits existing ``carpush run`` outputs.
 
 Printed per row: the outward slip of the bumpers along the face at the end and its largest
 magnitude (m), slip per metre of arc, the largest gap (m) and the longest time any bumper stayed
@@ -92,42 +93,68 @@ def in_process(teams: list[int], seeds: int) -> None:
                     )
 
 
-def fleet(seeds: int) -> None:
+def split_trials(decoded: list) -> list[list]:
+    """A recording of several trials as one message list per trial: each starts at its mission's
+    "accepted" status (states and references before the first belong to no trial)."""
+    from carpush_common.messages import MissionStatus
+
+    trials: list[list] = []
+    for m in decoded:
+        if isinstance(m, MissionStatus) and m.state == "accepted":
+            trials.append([])
+        if trials:
+            trials[-1].append(m)
+    return trials
+
+
+def audit_run(out: Path, name: str | None = None) -> None:
+    """Print the contact audit of every trial of a ``carpush run`` output folder."""
     from carpush_common.config import load_scenario
     from carpush_common.contact_audit import audit_contacts
     from carpush_common.messages import decode_any
     from carpush_common.pipeline import make_plan
     from services.recorder import read_recording
 
-    print(
-        "\n| scenario | seed | success | final error (m) | largest slip (m) | largest gap (m) | "
-        "longest > 5 mm (s) | composite held | pushing ticks |"
-    )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    result = json.loads((out / "result.json").read_text())
+    name = name or result["scenario"]
+    scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+    plan = make_plan(scenario)
+    _, recorded = read_recording(out / "run.mcap")
+    decoded = [decode_any(m.data) for m in recorded if m.encoding == "msgpack"]
+    for trial, messages in zip(result["trials"], split_trials(decoded), strict=False):
+        audit = audit_contacts(scenario, plan, messages)
+        if len(audit.t) == 0:
+            print(f"| {name} | {trial['seed']} | {trial['success']} | no pushing ticks |")
+            continue
+        print(
+            f"| {name} | {trial['seed']} | {trial['success']} | {trial['final_error_m']:.4f} | "
+            f"{np.abs(audit.slip).max():.3f} | {audit.gap.max():.4f} | "
+            f"{audit.longest_gap_run(ON_FACE):.2f} | {100 * audit.holds.mean():.0f} % | "
+            f"{len(audit.t)} |",
+            flush=True,
+        )
+
+
+FLEET_HEADER = (
+    "\n| scenario | seed | success | final error (m) | largest slip (m) | largest gap (m) | "
+    "longest > 5 mm (s) | composite held | pushing ticks |\n"
+    "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def fleet(seeds: int) -> None:
+    print(FLEET_HEADER)
     for name in FLEET_SCENARIOS:
         path = ROOT / "scenarios" / f"{name}.toml"
-        scenario = load_scenario(path)
-        plan = make_plan(scenario)
-        for seed in range(seeds):
-            with tempfile.TemporaryDirectory() as tmp:
-                out = Path(tmp) / "out"
-                cmd = [sys.executable, "-m", "services.cli", "run", str(path), "--out", str(out)]
-                cmd += ["--feedback", "--seed", str(seed)]
-                proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=1800)
-                if proc.returncode not in (0, 3):
-                    print(f"| {name} | {seed} | run failed: {proc.stderr[-300:]!r} |")
-                    continue
-                trial = json.loads((out / "result.json").read_text())["trials"][0]
-                _, recorded = read_recording(out / "run.mcap")
-            decoded = [decode_any(m.data) for m in recorded if m.encoding == "msgpack"]
-            audit = audit_contacts(scenario, plan, decoded)
-            print(
-                f"| {name} | {seed} | {trial['success']} | {trial['final_error_m']:.4f} | "
-                f"{np.abs(audit.slip).max():.3f} | {audit.gap.max():.4f} | "
-                f"{audit.longest_gap_run(ON_FACE):.2f} | {100 * audit.holds.mean():.0f} % | "
-                f"{len(audit.t)} |",
-                flush=True,
-            )
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "out"
+            cmd = [sys.executable, "-m", "services.cli", "run", str(path), "--out", str(out)]
+            cmd += ["--feedback", "--trials", str(seeds)]
+            proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=7200)
+            if proc.returncode not in (0, 3):
+                print(f"| {name} | - | run failed: {proc.stderr[-300:]!r} |")
+                continue
+            audit_run(out, name)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,7 +163,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--teams", default="2,3,4", help="team sizes for part 1, e.g. 2,4")
     ap.add_argument("--fleet", action="store_true", help="also run part 2 (carpush run, slow)")
     ap.add_argument("--fleet-only", action="store_true", help="only part 2")
+    ap.add_argument(
+        "--audit",
+        type=Path,
+        nargs="*",
+        default=[],
+        metavar="RUN_DIR",
+        help="only audit these carpush run output folders (result.json and run.mcap)",
+    )
     args = ap.parse_args(argv)
+    if args.audit:
+        print(FLEET_HEADER)
+        for out in args.audit:
+            audit_run(out)
+        return 0
     if not args.fleet_only:
         in_process([int(c) for c in args.teams.split(",")], args.seeds)
     if args.fleet or args.fleet_only:

@@ -75,8 +75,14 @@ def main(argv: list[str] | None = None) -> int:
         violations = 0
         for _ in range(args.poses):
             obj = random_pose(rng, size, room)
-            rear = [Contact(i, (-size[0] / 2, float(y)), (1.0, 0.0), 0.0, 0.0) for i, y in enumerate(lateral)]
-            front = [Contact(i, (size[0] / 2, float(y)), (-1.0, 0.0), 0.0, 0.0) for i, y in enumerate(lateral)]
+            rear = [
+                Contact(i, (-size[0] / 2, float(y)), (1.0, 0.0), 0.0, 0.0)
+                for i, y in enumerate(lateral)
+            ]
+            front = [
+                Contact(i, (size[0] / 2, float(y)), (-1.0, 0.0), 0.0, 0.0)
+                for i, y in enumerate(lateral)
+            ]
             starts = np.array([c.car_pose(obj, car) for c in rear])
             goals = np.array([c.car_pose(obj, car) for c in front])
             bound = repositioning_time_bound(obj, size, starts, goals, car)
@@ -101,7 +107,9 @@ def main(argv: list[str] | None = None) -> int:
                 boxes=boxes,
                 touchable=np.array([True]),
             )
-            violations += len(validate_paths(inst, cfg, [[tuple(p) for p in s] for s in steps_of(plan)]))
+            violations += len(
+                validate_paths(inst, cfg, [[tuple(p) for p in s] for s in steps_of(plan)])
+            )
         if not spans:
             print(f"| {count} | 0/{args.poses} | | | | | |")
             continue
