@@ -251,9 +251,13 @@ class PlannerParams:
     # mechanics.composite_radius) or "per_car" (the paper's eq. 2: one bumper's radius plus the
     # farthest contact offset). Composite falls back to per_car where it does not hold.
     stability: str = "composite"
-    # m added to the composite radius: its sticking condition (F) binds at the bare radius, so a
-    # car placed this much nearer the turn's centre than planned would leave the stable set
-    composite_margin: float = 0.03
+    # The composite radius R keeps condition F (which binds at the bare radius R_F) with the
+    # formation shifted towards the turn's centre relative to the object by composite_margin m
+    # (the cars' placement) plus the creep of a turn of composite_creep_turn rad in the opposite
+    # direction just before (allocation.creep m per m of arc):
+    # R = (R_F + composite_margin) / (1 - creep * composite_creep_turn)
+    composite_margin: float = 0.02
+    composite_creep_turn: float = 1.5707963267948966
     face_changes: bool = True  # search pushes from either long face (a face change is a cusp)
     # m of free floor kept around the object (each side) where the cars change face
     face_change_room: float = 1.4
@@ -270,6 +274,7 @@ class PlannerParams:
                 f"{self.stability!r}",
             )
         _check(self, "composite_margin", 0.0, 1.0)
+        _check(self, "composite_creep_turn", 0.0, 2.0 * math.pi)
         _check(self, "face_change_room", 0.0)
         _check(self, "face_change_weight", 0.0)
         _check(self, "heuristic_weight", 1.0)

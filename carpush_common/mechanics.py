@@ -600,8 +600,10 @@ class FormationRadii:
 
     ``r_min_car``: one car pushing at the middle of the face alone (worse side, steering floor).
     ``r_min_per_car``: the paper's eq. 2, ``r_min_car`` plus the farthest bumper offset.
-    ``r_min_composite``: the composite contact of the widest layout, plus ``composite_margin``,
-    and at least the farthest offset plus the steering radius (every car's own radius drivable);
+    ``r_min_composite``: the composite contact of the widest layout, with room for the cars'
+    placement and the creep of the turn before (``planner.composite_margin`` and
+    ``composite_creep_turn``, ``allocation.creep``), and at least the farthest offset plus the
+    steering radius (every car's own radius drivable);
     inf where it does not exist. ``r_min_object``: the radius the planner uses; ``stability``:
     which bound that is ("composite" or "per_car"); ``note``: why the composite bound is not used
     when it was asked for ("" otherwise).
@@ -646,7 +648,9 @@ def team_radii(scenario: Scenario, stability: str | None = None) -> FormationRad
     left, right = composite_radius(
         obj.size, rear, positions, car.bumper_width, team.mu_contact, car.bumper_front
     )
-    r_comp = max(left, right) + scenario.planner.composite_margin
+    # F holds with the formation shifted by the margin plus the creep of the turn before
+    creep = scenario.allocation.creep * scenario.planner.composite_creep_turn
+    r_comp = (max(left, right) + scenario.planner.composite_margin) / max(1.0 - creep, 1e-9)
     # eq. 6: the innermost car turns at r - offset about the same ICR
     r_comp = max(r_comp, offset + car.min_turning_radius, car.min_turning_radius)
     if mode == "per_car":

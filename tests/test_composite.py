@@ -58,17 +58,20 @@ def test_the_widest_layout_turns_at_the_closed_form_radius(size, count) -> None:
     )
     radii = team_radii(sc)
     assert radii.stability == "composite" and radii.note == ""
-    assert radii.r_min_object == pytest.approx(expected + sc.planner.composite_margin)
+    # F still holds with the formation shifted by the placement margin plus a quarter turn's creep
+    p = sc.planner
+    creep = sc.allocation.creep * p.composite_creep_turn * radii.r_min_object
+    assert radii.r_min_object - creep - p.composite_margin == pytest.approx(expected)
     assert radii.r_min_per_car == pytest.approx(radii.r_min_car + off)
     assert radii.r_min_object < radii.r_min_per_car
 
 
 def test_the_issues_teams() -> None:
-    """3 cars, 1.2 x 0.12 m: 4.03 m per car (the issue) -> 1.63 m; 4 cars, 1.8 x 0.2 m: 8.68 m ->
-    2.09 m."""
+    """3 cars, 1.2 x 0.12 m: 4.03 m per car (the issue) -> 1.71 m; 4 cars, 1.8 x 0.2 m: 8.68 m ->
+    2.20 m."""
     for size, count, per_car, composite in (
-        ((0.12, 1.2, 0.1), 3, 4.034, 1.626),
-        ((0.2, 1.8, 0.1), 4, 8.679, 2.086),
+        ((0.12, 1.2, 0.1), 3, 4.034, 1.710),
+        ((0.2, 1.8, 0.1), 4, 8.679, 2.197),
     ):
         sc = Scenario("t", object=ObjectSpec(size=size), robots=RobotsSpec(count=count))
         radii = team_radii(sc)
@@ -187,7 +190,11 @@ def test_composite_allocation_rejects_a_contact_too_narrow_for_the_turn() -> Non
     w = 0.3 / r
     twist = (0.3, -w * x_axle, w)
     assert len(allocate(twist, three, stability="composite").contacts) == 3
+    face = object_faces(obj.size)[0]
+    assert not composite_holds(obj.size, face, [0.0], 0.22, 0.5, CAR.bumper_front, r)
     with pytest.raises(AllocationError) as err:
         allocate(twist, one, stability="composite")
-    assert err.value.binding == "car_radius"
+    # off the middle towards the turn's centre a lone bumper can be stable, but then it cannot
+    # put the centre of pressure where the turn needs it
+    assert err.value.binding in ("car_radius", "contact_space")
     assert math.isfinite(r)
