@@ -225,6 +225,9 @@ class Obstacle:
             _check(self, "radius", 0.0, lo_open=True)
 
 
+STABILITY_MODES = ("composite", "per_car")
+
+
 @dataclass(frozen=True)
 class PlannerParams:
     """Hybrid A* over the object's pose. Lengths in m, angles in rad, times in s."""
@@ -244,8 +247,36 @@ class PlannerParams:
     heuristic_weight: float = 1.5  # f = g + weight * h; 1 keeps the search closest to optimal
     narrow_penalty: float = 2.0  # extra grid-heuristic cost factor in gaps narrower than the team
     expansion_batch: int = 8  # nodes expanded per vectorised collision check
+    # Formation turning radius: "composite" (the bumpers on one face act as one line contact,
+    # mechanics.composite_radius) or "per_car" (the paper's eq. 2: one bumper's radius plus the
+    # farthest contact offset). Composite falls back to per_car where it does not hold.
+    stability: str = "composite"
+    # The composite radius R keeps condition F (which binds at the bare radius R_F) with the
+    # formation shifted towards the turn's centre relative to the object by composite_margin m
+    # (the cars' placement) plus the creep of a turn of composite_creep_turn rad in the opposite
+    # direction just before (allocation.creep m per m of arc):
+    # R = (R_F + composite_margin) / (1 - creep * composite_creep_turn)
+    composite_margin: float = 0.02
+    composite_creep_turn: float = 1.5707963267948966
+    face_changes: bool = True  # search pushes from either long face (a face change is a cusp)
+    # m of free floor kept around the object (each side) where the cars change face
+    face_change_room: float = 1.4
+    # a face change costs (m) this times the lower bound on its repositioning time (s) times
+    # car.push_speed (a second of repositioning weighs like a second of pushing); CL-CBS's waves
+    # measured 1.34-1.37 times the bound for 2-4 cars (benchmarks/bench_face_change.py)
+    face_change_weight: float = 1.3
 
     def __post_init__(self) -> None:
+        if self.stability not in STABILITY_MODES:
+            raise ScenarioError(
+                "stability",
+                f"must be one of {', '.join(repr(m) for m in STABILITY_MODES)}, got "
+                f"{self.stability!r}",
+            )
+        _check(self, "composite_margin", 0.0, 1.0)
+        _check(self, "composite_creep_turn", 0.0, 2.0 * math.pi)
+        _check(self, "face_change_room", 0.0)
+        _check(self, "face_change_weight", 0.0)
         _check(self, "heuristic_weight", 1.0)
         _check(self, "narrow_penalty", 0.0)
         if self.expansion_batch < 1:
@@ -279,6 +310,10 @@ class AllocationParams:
     regularisation: float = 1e-6  # QP Hessian diagonal, keeps the LP strictly convex
     kinematic_tolerance: float = 1e-3  # eq. 6: allowed |lateral| / |speed| of a car's rear axle
     keep_tolerance: float = 0.2  # keep the previous contact layout if within this relative cost
+    # composite stability: m the object creeps outwards along the bumpers per m the formation's
+    # reference point travels on an arc; layouts leave room for it (MuJoCo measured 0.025-0.031
+    # at the composite radius, benchmarks/bench_composite_push.py)
+    creep: float = 0.035
 
     def __post_init__(self) -> None:
         _check(self, "weight_l1", 0.0)
@@ -289,6 +324,7 @@ class AllocationParams:
         _check(self, "regularisation", 0.0, lo_open=True)
         _check(self, "kinematic_tolerance", 0.0, lo_open=True)
         _check(self, "keep_tolerance", 0.0)
+        _check(self, "creep", 0.0, 1.0)
 
 
 @dataclass(frozen=True)
