@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from carpush_common.errors import ScenarioError
+from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
 
 GRAVITY = 9.81  # m/s^2
 
@@ -504,21 +505,27 @@ class SimParams:
     ``timestep`` is the physics step; ``control_period`` (a whole multiple of it) is how long one
     ``Simulator.step`` holds a command. ``drive`` is "rwd" (rear wheels) or "4wd" (all four, open
     differentials). ``latency_steps`` delays every command by that many control periods.
-    ``min_speed_clamp`` raises nonzero |speed| commands below ``CarModel.min_speed`` to it (the
-    current VESC driver's behaviour). ``planar_cars`` replaces the wheeled cars by a faster planar
+    The drive raises nonzero |speed| commands below ``CarModel.min_speed`` to it (the current VESC
+    driver, ``carpush_common.kinematics``): a scenario with ``robots.min_speed = 0.26`` simulates
+    that driver, one with 0 the older one. ``planar_cars`` replaces the wheeled cars by a faster planar
     kinematic-bicycle model (slide x/y + yaw driven by velocity actuators); wheeled is the default.
     Planar cars do not comply, so several of them in one rigid formation make the bumpers creep
     along the face (measured 2 mm/s on the planned arc, against a bounded 8 mm for wheeled cars).
     ``support_spacing`` (m) is the spacing of the grid of small spheres that carries the object
     (uniform pressure, as the planner assumes). ``settle_time`` runs with zero commands inside
     ``reset`` so contacts settle; ``time`` restarts at 0 after it.
+
+    Model mismatch (the simulated world differs from what the planner and controllers assume):
+    ``object_mass_scale``, ``mu_ground_scale`` and ``mu_contact_scale`` multiply the scenario's
+    object mass, object-floor and bumper-object friction in the simulator only;
+    ``speed_scale[i]`` is the fraction of its commanded speed car ``i`` really drives (cars beyond
+    the tuple drive at 1.0), e.g. ``(0.8,)``: car 0 is 20 % slower than modelled.
     """
 
     timestep: float = 0.005
     control_period: float = 0.05
     drive: str = "rwd"
     latency_steps: int = 0
-    min_speed_clamp: bool = False
     planar_cars: bool = False
     mu_wheel: float = 1.0  # tyre-floor friction
     drive_kv: float = 1000.0  # N/(m/s), velocity servo gain of the drive
@@ -529,9 +536,17 @@ class SimParams:
     walls: bool = False
     settle_time: float = 0.1
     noise: TrialNoise = field(default_factory=TrialNoise)
+    object_mass_scale: float = 1.0
+    mu_ground_scale: float = 1.0
+    mu_contact_scale: float = 1.0
+    speed_scale: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         _check(self, "timestep", 1e-4, 0.02)
+        for name in ("object_mass_scale", "mu_ground_scale", "mu_contact_scale"):
+            _check(self, name, 0.01, 100.0)
+        for i, k in enumerate(self.speed_scale):
+            _number(f"speed_scale[{i}]", k, 0.0, 2.0, lo_open=True)
         _check(self, "control_period", 0.0, 1.0, lo_open=True)
         ratio = self.control_period / self.timestep
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
@@ -577,7 +592,7 @@ class OnboardParams:
     ``pose_timeout``: s after which the last pose is too old to report as the car's state.
     """
 
-    command_timeout: float = 0.2
+    command_timeout: float = STALE_COMMAND_TIMEOUT
     output_rate: float = 50.0
     rear_axle_offset: float = -0.158
     pose_timeout: float = 0.5

@@ -1,18 +1,38 @@
-"""Planar car kinematics: moving a pose along an arc of constant curvature.
+"""Planar car kinematics and actuation: the one motion model of a car-like pusher.
 
-The one definition of "drive ``s`` metres along curvature ``kappa``" that Dubins and Reeds-Shepp
-paths, CL-CBS primitives and swept checks, the cars' models and the loopback car share.
-Poses are ``(x, y, theta)`` (m, m, rad, counter-clockwise); ``kappa`` is signed curvature
+Arc motion. The one definition of "drive ``s`` metres along curvature ``kappa``" that Dubins and
+Reeds-Shepp paths, CL-CBS primitives and swept checks, the cars' models and the loopback car
+share. Poses are ``(x, y, theta)`` (m, m, rad, counter-clockwise); ``kappa`` is signed curvature
 (1/m, positive turns left); ``s`` is the signed arc length (m, negative drives backwards).
-
 The chord form ``p1 = p0 + s * sinc(kappa s / 2) * (cos, sin)(theta + kappa s / 2)`` is exact and
 numerically stable for every curvature, zero and tiny ones included.
+
+Actuation (the MuSHR drive, ../shared/reference/mushr.md). A drive command is
+``(speed m/s, steer rad)``: the rear-axle speed along the heading and the bicycle steering angle
+(positive turns left). What the car does with it, in this order:
+
+1. :func:`clamp_command`: |speed| <= ``max_speed``, |steer| <= ``max_steer``; then the current
+   VESC driver's minimum speed: a *nonzero* |speed| below ``min_speed`` is raised to
+   ``min_speed`` (sign kept), zero stays zero (``min_speed = 0``: no minimum, the older driver).
+2. :func:`rate_limit`: the actual speed and steering follow the clamped command at most
+   ``max_accel`` (m/s^2) and ``max_steer_rate`` (rad/s).
+3. :func:`drive_step`: within one step the actual values are held, so the rear axle drives the
+   exact arc of curvature ``tan(steer) / wheelbase`` (paper eq. 1).
+
+A command older than :data:`STALE_COMMAND_TIMEOUT` means zero speed (the MuSHR command mux drops
+an input after 0.2 s; the simulator's real-time watchdog and the onboard adapter use the same).
+The simulator's driver model, the MPPI prediction (torch, through :func:`raise_to_min_speed`),
+the onboard adapter's clamp and the loopback car all call these functions.
+
+This module is kept importable without torch or mujoco; its syntax stays Python 3.8-clean for the
+onboard adapter.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -21,6 +41,9 @@ from carpush_common.geometry import Pose, wrap_angle
 
 FloatArray = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
+STALE_COMMAND_TIMEOUT = 0.2  # s: an older drive command means zero speed (the MuSHR mux timeout)
+
+ArrayT = TypeVar("ArrayT")
 
 
 def mod2pi(angle: float) -> float:
@@ -67,3 +90,88 @@ def advance_many(poses: ArrayLike, kappa: ArrayLike, s: ArrayLike, wrap: bool = 
     if wrap:
         th = (th + math.pi) % TWO_PI - math.pi
     return np.stack(np.broadcast_arrays(x, y, th), axis=-1)
+
+
+# --------------------------------------------------------------------------------------------
+# actuation
+
+
+class DriveLimits(Protocol):
+    """The limits a drive command meets (``carpush_common.config.CarModel`` has them all)."""
+
+    @property
+    def wheelbase(self) -> float: ...  # m
+
+    @property
+    def max_speed(self) -> float: ...  # m/s
+
+    @property
+    def min_speed(self) -> float: ...  # m/s, smallest nonzero |speed| (0: none)
+
+    @property
+    def max_accel(self) -> float: ...  # m/s^2
+
+    @property
+    def max_steer(self) -> float: ...  # rad
+
+    @property
+    def max_steer_rate(self) -> float: ...  # rad/s
+
+
+def raise_to_min_speed(speed: ArrayT, min_speed: float) -> ArrayT:
+    """The VESC driver's minimum speed on an array of speed commands (numpy or torch, any
+    shape): nonzero |speed| below ``min_speed`` becomes ``+/-min_speed``, zero and faster speeds
+    are unchanged; identity when ``min_speed`` is 0. Exact (no rounding) in every branch."""
+    if min_speed <= 0.0:
+        return speed
+    v: Any = speed
+    unit = abs(v) * 0.0 + 1.0  # ones in v's dtype (a bool times a float would be float32 in torch)
+    pos = (v > 0.0) * unit
+    neg = (v < 0.0) * unit
+    slow = (abs(v) < min_speed) * (pos + neg)
+    out: ArrayT = v * (unit - slow) + slow * (pos - neg) * min_speed
+    return out
+
+
+def clamp_command(speed: float, steer: float, car: DriveLimits) -> tuple[float, float]:
+    """``(speed, steer)`` as the car's drive runs it: clipped to +/-``max_speed`` and
+    +/-``max_steer``, then a nonzero |speed| below ``min_speed`` raised to it. Inputs must be
+    finite."""
+    v = min(max(float(speed), -car.max_speed), car.max_speed)
+    m = car.min_speed
+    if m > 0.0 and v != 0.0 and abs(v) < m:
+        v = math.copysign(m, v)
+    return v, min(max(float(steer), -car.max_steer), car.max_steer)
+
+
+def clamp_commands(commands: ArrayLike, car: DriveLimits) -> FloatArray:
+    """Vectorised :func:`clamp_command` of commands ``(..., 2)`` (speed, steer); a new array."""
+    c = np.array(commands, dtype=float)
+    c[..., 0] = raise_to_min_speed(np.clip(c[..., 0], -car.max_speed, car.max_speed), car.min_speed)
+    c[..., 1] = np.clip(c[..., 1], -car.max_steer, car.max_steer)
+    return c
+
+
+def rate_limit(actual: ArrayLike, target: ArrayLike, max_step: ArrayLike) -> FloatArray:
+    """``actual`` moved towards ``target`` by at most ``max_step`` (a slew-rate limiter), for
+    floats or arrays (broadcast)."""
+    a = np.asarray(actual, dtype=float)
+    step = np.asarray(max_step, dtype=float)
+    return a + np.clip(np.asarray(target, dtype=float) - a, -step, step)
+
+
+def drive_step(
+    pose: Sequence[float],
+    speed: float,
+    steer: float,
+    command: tuple[float, float],
+    car: DriveLimits,
+    dt: float,
+) -> tuple[Pose, float, float]:
+    """One step of ``dt`` s of the car's actuation and kinematics: the drive's clamp of
+    ``command`` (speed, steer), the rate limits from the actual ``speed`` (m/s) and ``steer``
+    (rad), then the exact arc at the new actual values. Returns ``(pose, speed, steer)``."""
+    v_cmd, s_cmd = clamp_command(command[0], command[1], car)
+    v = float(rate_limit(speed, v_cmd, car.max_accel * dt))
+    phi = float(rate_limit(steer, s_cmd, car.max_steer_rate * dt))
+    return advance(pose, math.tan(phi) / car.wheelbase, v * dt), v, phi

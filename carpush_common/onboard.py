@@ -5,10 +5,11 @@ and the car's command mux. Every ``1 / OnboardParams.output_rate`` s the adapter
 drive command to publish (:meth:`OnboardDriver.output`):
 
 - the last accepted fleet command, clamped to the :class:`~carpush_common.config.CarModel` limits
-  (speed, steering, and a nonzero ``min_speed``: |speed| below half of it becomes 0, the rest
-  below it becomes +/-min_speed, as the VESC driver would run it; the MPPI models the same snap);
-- zero speed (steering held) once that command is older than ``command_timeout`` (0.2 s, like the
-  mux), or before any command arrived;
+  as the car's drive runs it (:func:`carpush_common.kinematics.clamp_command`, the one actuation
+  model the simulator and the MPPI use too: speed and steering limits, and a nonzero |speed|
+  below ``min_speed`` raised to it like the current VESC driver);
+- zero speed (steering held) once that command is older than ``command_timeout``
+  (``kinematics.STALE_COMMAND_TIMEOUT``, 0.2 s, like the mux), or before any command arrived;
 - zeros, flagged for the mux's *safety* input, from an emergency stop until an explicit
   :meth:`~OnboardDriver.release_estop` (or a restart); a command from before the release is never
   driven again.
@@ -36,6 +37,7 @@ from carpush_common import messages as msg
 from carpush_common.config import CarModel, OnboardParams
 from carpush_common.errors import DecodeError, ScenarioError
 from carpush_common.geometry import Pose, twist_between, wrap_angle
+from carpush_common.kinematics import clamp_command
 
 DRIVE_REASONS = ("command", "idle", "stale", "estop")
 
@@ -102,17 +104,6 @@ def planar_pose(
     if not (abs(x) <= msg.MAX_COORD and abs(y) <= msg.MAX_COORD):
         raise DecodeError(f"position ({x:.1f}, {y:.1f}) beyond +/-{msg.MAX_COORD} m")
     return (x, y, th)
-
-
-def clamp_command(speed: float, steer: float, car: CarModel) -> tuple[float, float]:
-    """``(speed, steer)`` within the car's limits: |speed| <= max_speed, |steer| <= max_steer,
-    and with a nonzero ``min_speed`` the drive's snap (below half of it: 0; below it:
-    +/-min_speed). Inputs must be finite."""
-    v = min(max(speed, -car.max_speed), car.max_speed)
-    m = car.min_speed
-    if m > 0.0 and abs(v) < m:
-        v = 0.0 if abs(v) < 0.5 * m else math.copysign(m, v)
-    return v, min(max(steer, -car.max_steer), car.max_steer)
 
 
 class OnboardDriver:

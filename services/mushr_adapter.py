@@ -43,7 +43,7 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import CarModel, MppiParams, OnboardParams, load_scenario
 from carpush_common.errors import CarpushError, DecodeError
-from carpush_common.geometry import wrap_angle
+from carpush_common.kinematics import STALE_COMMAND_TIMEOUT, drive_step
 from carpush_common.onboard import DriveOutput, ObjectTracker, OnboardDriver
 from services import transport
 
@@ -54,7 +54,7 @@ DEFAULT_ODOM_TOPIC = "/car/vesc/odom"
 DEFAULT_CMD_TOPIC = "/car/mux/ackermann_cmd_mux/input/navigation"
 DEFAULT_SAFETY_TOPIC = "/car/mux/ackermann_cmd_mux/input/safety"
 DEFAULT_OBJECT_TOPIC = "/mocap/object/pose"
-MUX_TIMEOUT = 0.2  # s, every MuSHR mux input times out after this
+MUX_TIMEOUT = STALE_COMMAND_TIMEOUT  # s, every MuSHR mux input times out after this
 
 PoseCallback = Callable[[Sequence[float], Sequence[float]], None]  # position xyz, quaternion xyzw
 SpeedCallback = Callable[[float], None]
@@ -81,8 +81,9 @@ class Backend:
 
 
 class LoopbackCar(Backend):
-    """An in-process MuSHR stand-in: a kinematic bicycle (rear-axle reference, wheelbase
-    ``car.wheelbase``) with the car's acceleration and steering-rate limits, stepped every
+    """An in-process MuSHR stand-in: the actuation and arc kinematics of
+    ``carpush_common.kinematics`` (``drive_step``: the drive's clamp, minimum speed included,
+    the acceleration and steering-rate limits, rear-axle arcs), stepped every
     ``dt`` s on its own thread, behind a mux with the real one's safety-over-navigation priority
     and 0.2 s input timeout. It reports ``base_link`` poses (``-rear_axle_offset`` ahead of the
     rear axle) and its speed, like the particle filter (or motion capture) and the VESC odometry.
@@ -150,13 +151,10 @@ class LoopbackCar(Backend):
             now = time.monotonic()
             with self._lock:
                 v_cmd, s_cmd, source = self._mux(now)
-                dv, ds = car.max_accel * self.dt, car.max_steer_rate * self.dt
-                self._v += min(max(v_cmd - self._v, -dv), dv)
-                self._steer += min(max(s_cmd - self._steer, -ds), ds)
-                self._x += self._v * math.cos(self._th) * self.dt
-                self._y += self._v * math.sin(self._th) * self.dt
-                self._th += self._v * math.tan(self._steer) / car.wheelbase * self.dt
-                self._th = wrap_angle(self._th)
+                pose, self._v, self._steer = drive_step(
+                    (self._x, self._y, self._th), self._v, self._steer, (v_cmd, s_cmd), car, self.dt
+                )
+                self._x, self._y, self._th = pose
                 self.applied.append((now, v_cmd, s_cmd, source))
                 bx = self._x - self.offset * math.cos(self._th)
                 by = self._y - self.offset * math.sin(self._th)

@@ -36,6 +36,7 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import Scenario, SimParams, TrialNoise, load_scenario
 from carpush_common.errors import CarpushError, DecodeError
+from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
 from carpush_common.mission import initial_car_poses
 from services import transport
 
@@ -501,7 +502,10 @@ def main(argv: list[str] | None = None) -> int:
         "--command-timeout", type=float, default=1.0, help="lockstep wait per tick (wall s)"
     )
     parser.add_argument(
-        "--watchdog", type=float, default=0.15, help="real time: older commands mean zero speed (s)"
+        "--watchdog",
+        type=float,
+        default=STALE_COMMAND_TIMEOUT,
+        help="real time: older commands mean zero speed (s)",
     )
     parser.add_argument("--period", type=float, default=None, help="control period (s)")
     parser.add_argument("--planar-cars", action="store_true", help="kinematic planar car model")

@@ -205,7 +205,7 @@ def test_minimum_speed_drive_stops_cleanly_at_the_end() -> None:
     car = dataclasses.replace(base.robots.car, min_speed=0.26)
     scenario = dataclasses.replace(base, robots=dataclasses.replace(base.robots, car=car))
     seg = push_segment(scenario, "straight", 1.0)
-    out = run_push(scenario, seg, SimParams(min_speed_clamp=True), after=2.0)
+    out = run_push(scenario, seg, SimParams(), after=2.0)
     speeds = np.abs(out["commands"][..., 0])
     assert np.all((speeds == 0.0) | (speeds >= 0.26 - 1e-9))
     np.testing.assert_allclose(out["object_final"][:2], seg.end_pose[:2], atol=0.02)

@@ -113,9 +113,18 @@ def test_clamp_to_speed_and_steer_limits() -> None:
 
 @pytest.mark.parametrize(
     ("v", "expected"),
-    [(0.0, 0.0), (0.1, 0.0), (0.129, 0.0), (0.13, 0.26), (0.2, 0.26), (-0.2, -0.26), (0.5, 0.5)],
+    [
+        (0.0, 0.0),
+        (0.01, 0.26),
+        (0.129, 0.26),
+        (-0.13, -0.26),
+        (0.2, 0.26),
+        (0.26, 0.26),
+        (0.5, 0.5),
+    ],
 )
-def test_min_speed_snap(v: float, expected: float) -> None:
+def test_min_speed_is_the_vesc_drivers(v: float, expected: float) -> None:
+    """The current VESC driver raises any nonzero |speed| below min_speed to it (mushr.md)."""
     assert clamp_command(v, 0.0, VESC)[0] == pytest.approx(expected)
 
 
@@ -131,7 +140,9 @@ def test_driver_applies_limits() -> None:
     d = driver(VESC)
     d.command(0.1, 0.9, now=0.0)
     out = d.output(0.0)
-    assert out.speed == 0.0 and out.steer == VESC.max_steer
+    assert out.speed == VESC.min_speed and out.steer == VESC.max_steer
+    d.command(0.0, 0.0, now=0.0)
+    assert d.output(0.0).speed == 0.0
 
 
 # --------------------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ from carpush_common.errors import SimulationError
 from carpush_common.geometry import relative
 from carpush_common.sim import Simulator, car_poses_for_contacts, rear_face_contacts
 from carpush_common.sim.mjcf import build_mjcf, support_grid
+from carpush_common.sim.world import physical_scenario
 
 
 def _scenario(count: int = 2, **car: float) -> Scenario:
@@ -128,22 +129,40 @@ def test_latency_delays_commands_by_whole_control_periods() -> None:
     assert sim.car_steering()[0] > 0.1
 
 
-def test_min_speed_clamp_raises_small_nonzero_commands() -> None:
-    sc = _scenario(1, min_speed=0.26)
-    clamped = Simulator(sc, SimParams(min_speed_clamp=True))
-    free = Simulator(sc)
-    for sim in (clamped, free):
+def test_min_speed_of_the_car_raises_small_nonzero_commands() -> None:
+    """The simulator's drive is the car's: with robots.min_speed = 0.26 (the current VESC driver)
+    a nonzero command below it drives at 0.26; with 0 (the older driver) at what was asked."""
+    vesc = Simulator(_scenario(1, min_speed=0.26))
+    free = Simulator(_scenario(1))
+    for sim in (vesc, free):
         sim.reset(0, _apart(1))
         for _ in range(20):
             sim.step([[0.1, 0.0]])
-    assert clamped.car_speeds()[0] == pytest.approx(0.26, rel=0.03)
+    assert vesc.car_speeds()[0] == pytest.approx(0.26, rel=0.03)
     assert free.car_speeds()[0] == pytest.approx(0.1, rel=0.03)
-    clamped.step([[0.0, 0.0]])  # zero stays zero: the clamp only touches nonzero commands
     for _ in range(10):
-        clamped.step([[0.0, 0.0]])
-    assert abs(clamped.car_speeds()[0]) < 0.01
-    with pytest.raises(ScenarioError, match="min_speed"):
-        Simulator(_scenario(1), SimParams(min_speed_clamp=True))
+        vesc.step([[0.0, 0.0]])  # zero stays zero: the clamp only touches nonzero commands
+    assert abs(vesc.car_speeds()[0]) < 0.01
+
+
+def test_a_car_slower_than_modelled_drives_its_fraction_of_the_command() -> None:
+    sim = Simulator(_scenario(2), SimParams(speed_scale=(0.8,)))
+    sim.reset(0, _apart(2))
+    for _ in range(20):
+        sim.step([[0.3, 0.0], [0.3, 0.0]])
+    assert sim.car_speeds() == pytest.approx([0.24, 0.3], rel=0.03)
+
+
+def test_model_mismatch_scales_the_simulated_object_only() -> None:
+    sc = _scenario(1)
+    sim = Simulator(sc, SimParams(mu_ground_scale=1.3, mu_contact_scale=0.7))
+    assert sim.mu_ground == pytest.approx(1.3 * sc.object.mu_ground)
+    assert sim.mu_contact == pytest.approx([0.7 * sc.robots.mu_contact])
+    assert sim.scenario is sc  # what the planner sees is unchanged
+    heavy = physical_scenario(sc, SimParams(object_mass_scale=1.3))
+    assert heavy.object.mass == pytest.approx(1.3 * sc.object.mass)
+    with pytest.raises(ScenarioError, match="speed_scale"):
+        SimParams(speed_scale=(0.0,))
 
 
 def test_sim_params_validation_names_the_field() -> None:

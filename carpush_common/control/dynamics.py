@@ -6,8 +6,11 @@ the car's limits; the actual values follow them at most ``max_accel`` (m/s^2) an
 ``max_steer_rate`` (rad/s), as the simulator and the real drive do. Within one step of ``dt``
 seconds speed and steering are held, so the car drives an exact arc.
 
-A nonzero ``car.min_speed`` (the drive raises smaller |speed| commands to it) is modelled by
-:meth:`BicycleModel.snap_speed`.
+The drive is ``carpush_common.kinematics``'s actuation model (the one the simulator, the onboard
+adapter and the loopback car use): the clamp to the limits, the VESC driver's minimum speed
+(a nonzero |speed| below ``car.min_speed`` is raised to it) and the rate limits. The controller
+itself never sends a speed below half of ``min_speed`` (it sends 0 instead: a creep the drive would
+turn into a lurch); :meth:`BicycleModel.snap_speed` predicts both.
 
 Shapes: states ``(K, 5)``, controls ``(K, 2)``, control sequences ``(K, T, 2)``, trajectories
 ``(K, T, 5)`` (the state after each of the T steps). Tensors are float32 unless the caller says.
@@ -22,6 +25,11 @@ from torch import Tensor
 
 from carpush_common.config import CarModel
 from carpush_common.errors import ControlError
+from carpush_common.kinematics import raise_to_min_speed
+
+# the controller sends 0 for |speed| below this fraction of car.min_speed (the drive would raise
+# anything nonzero to min_speed)
+STOP_FRACTION = 0.5
 
 STATE_DIM = 5
 CONTROL_DIM = 2
@@ -61,14 +69,15 @@ class BicycleModel:
         return torch.clamp(u, self.u_min, self.u_max)
 
     def snap_speed(self, v: Tensor) -> Tensor:
-        """Speed commands as a drive with a minimum nonzero speed ``car.min_speed`` runs them:
-        |v| below half of it becomes 0, the rest below it becomes +/-min_speed. Identity when
-        ``min_speed`` is 0."""
+        """Speeds the car drives for the controller's speed commands ``v`` (any shape) with a
+        minimum speed ``car.min_speed``: the controller sends 0 below ``STOP_FRACTION`` of it,
+        and the drive raises the rest below it to +/-min_speed
+        (:func:`~carpush_common.kinematics.raise_to_min_speed`). Identity when ``min_speed`` is
+        0."""
         m = self.car.min_speed
         if m <= 0.0:
             return v
-        mag = v.abs()
-        return torch.where(mag < 0.5 * m, 0.0, torch.where(mag < m, torch.sign(v) * m, v))
+        return raise_to_min_speed(torch.where(v.abs() < STOP_FRACTION * m, 0.0, v), m)
 
     def step(self, state: Tensor, u: Tensor) -> Tensor:
         """One step: states (K, 5) and commands (K, 2) to the next states (K, 5)."""

@@ -8,6 +8,7 @@ the kinematic bicycle (positive = left).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -17,8 +18,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from carpush_common.config import CarModel, Scenario, SimParams
-from carpush_common.errors import ScenarioError, SimulationError
+from carpush_common.errors import SimulationError
 from carpush_common.geometry import compose, relative, wrap_angle, wrap_angles
+from carpush_common.kinematics import clamp_commands, rate_limit
 from carpush_common.plan import Contact
 from carpush_common.sim.mjcf import WorldNames, build_model
 
@@ -62,6 +64,22 @@ def rear_face_contacts(scenario: Scenario, offsets: Sequence[float]) -> tuple[Co
     )
 
 
+def physical_scenario(scenario: Scenario, params: SimParams) -> Scenario:
+    """The scenario as the simulator builds it: the object's mass and frictions scaled by the
+    model-mismatch factors of ``params`` (the scenario itself when they are all 1)."""
+    if (params.object_mass_scale, params.mu_ground_scale, params.mu_contact_scale) == (1, 1, 1):
+        return scenario
+    obj = dataclasses.replace(
+        scenario.object,
+        mass=scenario.object.mass * params.object_mass_scale,
+        mu_ground=scenario.object.mu_ground * params.mu_ground_scale,
+    )
+    robots = dataclasses.replace(
+        scenario.robots, mu_contact=scenario.robots.mu_contact * params.mu_contact_scale
+    )
+    return dataclasses.replace(scenario, object=obj, robots=robots)
+
+
 def _yaw_from_quat(q: FloatArray) -> FloatArray:
     """Yaw (rad, in [-pi, pi)) of quaternions ``(..., 4)`` in MuJoCo's (w, x, y, z) order."""
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
@@ -73,10 +91,13 @@ class Simulator:
 
     Usage: ``sim = Simulator(scenario, SimParams()); sim.reset(seed, car_poses); sim.step(cmds)``.
     Each :meth:`step` holds one command per car for ``params.control_period`` seconds, applying
-    the car's limits like the real drive: commands beyond ``max_speed`` or ``max_steer`` are errors;
-    the speed set-point slews at ``max_accel`` and the steering at ``max_steer_rate``; with
-    ``min_speed_clamp`` a nonzero |speed| below ``car.min_speed`` is raised to it; with
-    ``latency_steps = k`` a command takes effect k steps after it was given. The wheeled drive
+    the car's limits like the real drive (the actuation model of ``carpush_common.kinematics``):
+    commands beyond ``max_speed`` or ``max_steer`` are errors; a nonzero |speed| below
+    ``car.min_speed`` is raised to it (the VESC driver; no minimum when it is 0); the speed
+    set-point slews at ``max_accel`` and the steering at ``max_steer_rate``; with
+    ``latency_steps = k`` a command takes effect k steps after it was given; with
+    ``params.speed_scale`` a car drives that fraction of the speed it is commanded (a car slower
+    than modelled). The wheeled drive
     is a velocity servo on the driven wheels' mean speed (``drive_kv``) with an integral term
     (``drive_ki``), like the VESC's speed loop; steering is per-wheel Ackermann. Runs are
     deterministic for a given seed (single-threaded MuJoCo).
@@ -87,11 +108,7 @@ class Simulator:
         self.params = params if params is not None else SimParams()
         self.car = scenario.robots.car
         self.n_cars = scenario.robots.count
-        if self.params.min_speed_clamp and self.car.min_speed <= 0.0:
-            raise ScenarioError(
-                "sim.min_speed_clamp", "needs robots.min_speed > 0 (0.26 m/s on the current VESC)"
-            )
-        model, names = build_model(scenario, self.params)
+        model, names = build_model(physical_scenario(scenario, self.params), self.params)
         self._model: mujoco.MjModel = model
         self._data: mujoco.MjData = mujoco.MjData(model)
         self._names: WorldNames = names
@@ -129,6 +146,10 @@ class Simulator:
         self._object_geom = geom("object_box")
         self._base_pair_friction = m.pair_friction.copy()
 
+        scale = np.ones(self.n_cars)
+        given = np.asarray(self.params.speed_scale[: self.n_cars], dtype=float)
+        scale[: len(given)] = given
+        self._speed_scale = scale  # (N,) actual / commanded speed
         self._speed_set = np.zeros(self.n_cars)
         self._steer_set = np.zeros(self.n_cars)
         self._drive_int = np.zeros(self.n_cars)  # m/s, integral correction of the speed loop
@@ -254,13 +275,7 @@ class Simulator:
                 raise SimulationError(
                     f"car {i}: {what} command {cmd[i, col]:.6g} is beyond the limit +/-{limit:.6g}"
                 )
-        cmd[:, 0] = np.clip(cmd[:, 0], -car.max_speed, car.max_speed)
-        cmd[:, 1] = np.clip(cmd[:, 1], -car.max_steer, car.max_steer)
-        if self.params.min_speed_clamp:
-            v = cmd[:, 0]
-            small = (v != 0.0) & (np.abs(v) < car.min_speed)
-            cmd[small, 0] = np.sign(v[small]) * car.min_speed
-        self._pending.append(cmd)
+        self._pending.append(clamp_commands(cmd, car))
         applied = self._pending.popleft()
         for _ in range(self.params.substeps):
             self._substep(applied[:, 0], applied[:, 1])
@@ -269,12 +284,10 @@ class Simulator:
     def _substep(self, speed: FloatArray, steer: FloatArray) -> None:
         dt = self.params.timestep
         car = self.car
-        dv = car.max_accel * dt
-        ds = car.max_steer_rate * dt
-        self._speed_set += np.clip(speed - self._speed_set, -dv, dv)
-        self._steer_set += np.clip(steer - self._steer_set, -ds, ds)
+        self._speed_set = rate_limit(self._speed_set, speed, car.max_accel * dt)
+        self._steer_set = rate_limit(self._steer_set, steer, car.max_steer_rate * dt)
         d = self._data
-        v, delta = self._speed_set, self._steer_set
+        v, delta = self._speed_set * self._speed_scale, self._steer_set
         if self._planar:
             th = d.qpos[self._car_qpos + 2]
             d.ctrl[self._act_planar[:, 0]] = v * np.cos(th)
