@@ -460,6 +460,24 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 # --------------------------------------------------------------------------------------------
+# scoring a trial (carpush_common/metrics.py)
+
+
+@dataclass(frozen=True)
+class SuccessTolerance:
+    """A trial succeeds when its mission finished and the object's final centre lies within
+    ``position`` (m) of the goal's and its heading within ``heading`` (rad). 5 cm is an eighth of
+    the 0.8 m object's half length; 0.1 rad turns its ends by 4 cm."""
+
+    position: float = 0.05
+    heading: float = 0.1
+
+    def __post_init__(self) -> None:
+        _check(self, "position", 0.0, lo_open=True)
+        _check(self, "heading", 0.0, math.pi, lo_open=True)
+
+
+# --------------------------------------------------------------------------------------------
 # the MuJoCo simulator (carpush_common/sim)
 
 
