@@ -165,6 +165,79 @@ CAR_PRESETS: dict[str, CarModel] = {"mushr": CarModel()}
 
 
 # --------------------------------------------------------------------------------------------
+# sensing: how the fleet measures poses (carpush_common/sensing.py)
+
+
+@dataclass(frozen=True)
+class SensingParams:
+    """A pose sensor between the world and everything that consumes poses (coordinator, cars).
+
+    Every ``1 / rate`` s (sim time; ``rate = 0``: at every query) each tracked body is measured:
+    its true pose at the sample time plus Gaussian noise of ``position_std`` (m, per axis) and
+    ``heading_std`` (rad), lost with probability ``dropout`` (the consumer keeps the previous
+    measurement). A measurement reaches the consumer ``latency`` s after its sample time. With
+    ``correlation_time`` > 0 (s) the noise is a first-order Gauss-Markov process of that time
+    constant (a filter's slowly wandering error) instead of white. ``preset`` names the preset it
+    was built from (see :data:`SENSING_PRESETS`).
+    """
+
+    preset: str = "custom"
+    position_std: float = 0.0
+    heading_std: float = 0.0
+    latency: float = 0.0
+    rate: float = 0.0
+    dropout: float = 0.0
+    correlation_time: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(self, "position_std", 0.0, 1.0)
+        _check(self, "heading_std", 0.0, 1.0)
+        _check(self, "latency", 0.0, 5.0)
+        _check(self, "rate", 0.0, 10000.0)
+        _check(self, "dropout", 0.0, 0.99)
+        _check(self, "correlation_time", 0.0, 60.0)
+
+    @property
+    def period(self) -> float:
+        """Seconds between samples (0: continuous)."""
+        return 1.0 / self.rate if self.rate > 0.0 else 0.0
+
+
+# ``ideal``: the simulator's exact pose, at once (the loop carpush ran before sensing existed).
+# ``mocap``: a motion-capture system (Vicon/OptiTrack class): about 1 mm and 0.005 rad, 10 ms,
+# 100 Hz, 1 % of samples lost. ``vision``: onboard vision or a particle filter: about 2 cm and
+# 0.03 rad, 50 ms, 30 Hz, 5 % lost.
+SENSING_PRESETS: dict[str, SensingParams] = {
+    "ideal": SensingParams(preset="ideal"),
+    "mocap": SensingParams(
+        preset="mocap",
+        position_std=0.001,
+        heading_std=0.005,
+        latency=0.01,
+        rate=100.0,
+        dropout=0.01,
+    ),
+    "vision": SensingParams(
+        preset="vision", position_std=0.02, heading_std=0.03, latency=0.05, rate=30.0, dropout=0.05
+    ),
+}
+DEFAULT_SENSING = "mocap"
+
+
+def sensing_preset(name: str, **overrides: float) -> SensingParams:
+    """Preset ``name`` of :data:`SENSING_PRESETS` with fields overridden (e.g. ``latency=0.1``);
+    raises ScenarioError naming the preset or the field."""
+    if name not in SENSING_PRESETS:
+        raise ScenarioError(
+            "sensing", f"unknown preset {name!r} (known: {', '.join(SENSING_PRESETS)})"
+        )
+    base = SENSING_PRESETS[name]
+    if not overrides:
+        return base
+    return _from_table(SensingParams, "sensing", dict(overrides), base=base)
+
+
+# --------------------------------------------------------------------------------------------
 # the scenario
 
 
@@ -364,6 +437,8 @@ class Scenario:
     obstacles: tuple[Obstacle, ...] = ()
     planner: PlannerParams = field(default_factory=PlannerParams)
     allocation: AllocationParams = field(default_factory=AllocationParams)
+    # how the simulated fleet measures poses (the simulator only; a real fleet has real sensors)
+    sensing: SensingParams = field(default_factory=lambda: SENSING_PRESETS[DEFAULT_SENSING])
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -382,7 +457,7 @@ class Scenario:
 
 def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
     """Validate a parsed scenario table (see README, "Scenario files") and build a :class:`Scenario`."""
-    allowed = {"name", "object", "robots", "arena", "obstacles", "planner", "allocation"}
+    allowed = {"name", "object", "robots", "arena", "obstacles", "planner", "allocation", "sensing"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ScenarioError(unknown[0], f"unknown section (allowed: {', '.join(sorted(allowed))})")
@@ -432,6 +507,18 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
     )
     planner = _from_table(PlannerParams, "planner", data.get("planner", {}))
     allocation = _from_table(AllocationParams, "allocation", data.get("allocation", {}))
+    raw_sensing = data.get("sensing", {})
+    if not isinstance(raw_sensing, Mapping):
+        raise ScenarioError("sensing", f"expected a table, got {raw_sensing!r}")
+    sensing_table = dict(raw_sensing)
+    preset = sensing_table.pop("preset", DEFAULT_SENSING)
+    if not isinstance(preset, str):
+        raise ScenarioError("sensing.preset", f"expected a string, got {preset!r}")
+    if preset not in SENSING_PRESETS:
+        raise ScenarioError(
+            "sensing.preset", f"unknown preset {preset!r} (known: {', '.join(SENSING_PRESETS)})"
+        )
+    sensing = _from_table(SensingParams, "sensing", sensing_table, base=SENSING_PRESETS[preset])
     return Scenario(
         name=name,
         object=obj,
@@ -440,6 +527,7 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
         obstacles=obstacles,
         planner=planner,
         allocation=allocation,
+        sensing=sensing,
     )
 
 

@@ -1,0 +1,161 @@
+"""A pose sensor: what the fleet measures of the simulated world (noise, latency, rate, dropouts).
+
+The simulator knows the exact poses; a real fleet measures them with motion capture, onboard vision
+or a particle filter. :class:`PoseSensor` sits between the two: the simulator feeds it the true
+poses of every tracked body (the cars' rear axles and the object's centre) at its own times, and it
+answers with what a consumer has at that time:
+
+- samples are taken every ``params.period`` s of sim time, on a fixed grid ``k * period``
+  (``rate = 0``: one sample at every query), of the true pose at the sample time (linear
+  interpolation between the poses fed in; before the first one the world is taken as at rest);
+- each sample gets Gaussian noise (``position_std`` per axis, ``heading_std``), white or, with a
+  ``correlation_time``, a first-order Gauss-Markov process of that time constant with the same
+  standard deviation;
+- each body's sample is lost with probability ``dropout`` (its consumer keeps the last one);
+- a sample reaches the consumer ``latency`` s after its sample time: :meth:`PoseSensor.observe` at
+  time ``t`` returns, per body, the newest sample taken at or before ``t - latency``.
+
+All times are the simulator's (sim time), so latency holds in lockstep exactly as in real time.
+Deterministic for a seed and a sequence of observation times. Pure: no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from carpush_common.config import SensingParams
+from carpush_common.errors import CarpushError
+from carpush_common.geometry import FloatArray, twist_between, wrap_angles
+
+_HISTORY_MARGIN = 0.2  # s of true poses kept beyond the oldest one a sample may still need
+
+
+class SensingError(CarpushError):
+    """Bad input to the sensor (wrong shape, non-finite pose, time going backwards)."""
+
+
+class PoseSensor:
+    """Measurements of ``n_bodies`` planar poses ``(x m, y m, theta rad)`` from ground truth.
+
+    Usage: ``s = PoseSensor(params, n); s.reset(seed); measured = s.observe(t, truth)`` with
+    ``truth`` ``(n, 3)`` at non-decreasing sim times ``t`` (s); call :meth:`reset` again at the
+    start of every trial (the first observation after it defines the world's state before it).
+    """
+
+    def __init__(self, params: SensingParams, n_bodies: int, seed: int = 0) -> None:
+        if n_bodies < 1:
+            raise SensingError(f"need at least one body to measure, got {n_bodies}")
+        self.params = params
+        self.n = n_bodies
+        self.reset(seed)
+
+    def reset(self, seed: int) -> None:
+        """Forget every pose and sample; draw the noise from ``seed`` from now on."""
+        self._rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x5E5])
+        self._truth: deque[tuple[float, FloatArray]] = deque()
+        self._next_k: int | None = None
+        self._last_t = -math.inf
+        self._noise = np.zeros((self.n, 3))  # the correlated noise state
+        self._noise_t: float | None = None
+        self._held: FloatArray | None = None  # (n, 3) the newest delivered sample per body
+        self._held_t = np.full(self.n, -math.inf)  # its sample time per body
+        self._delivered: list[deque[tuple[float, FloatArray]]] = [
+            deque(maxlen=64) for _ in range(self.n)
+        ]
+        self.samples = 0  # samples taken (each of n bodies)
+        self.dropped = 0  # body samples lost
+
+    # ---------------------------------------------------------------------------------------
+
+    def observe(self, t: float, truth: ArrayLike) -> FloatArray:
+        """Feed the true poses ``truth`` ``(n, 3)`` at sim time ``t``; returns the measured poses
+        ``(n, 3)`` a consumer has at ``t`` (headings wrapped to [-pi, pi))."""
+        poses = np.array(truth, dtype=float).reshape(-1, 3) if np.size(truth) else np.zeros((0, 3))
+        if poses.shape != (self.n, 3) or not np.all(np.isfinite(poses)):
+            raise SensingError(f"truth must be a finite ({self.n}, 3) array, got {poses.shape}")
+        if not math.isfinite(t) or t < self._last_t:
+            raise SensingError(f"observation time {t} is not finite or before {self._last_t}")
+        self._last_t = t
+        if self._truth:
+            last = self._truth[-1][1]
+            poses[:, 2] = last[:, 2] + wrap_angles(poses[:, 2] - last[:, 2])  # continuous
+        self._truth.append((t, poses))
+        p = self.params
+        due = t - p.latency
+        if p.rate <= 0.0:
+            self._sample(due)
+        else:
+            if self._next_k is None:
+                self._next_k = math.floor(due * p.rate + 1e-9)
+            while self._next_k / p.rate <= due + 1e-9:
+                self._sample(self._next_k / p.rate)
+                self._next_k += 1
+        self._prune(due)
+        if self._held is None:  # nothing delivered yet (cannot happen: the first sample is due)
+            raise SensingError("no measurement delivered")
+        out = self._held.copy()
+        out[:, 2] = wrap_angles(out[:, 2])
+        return out
+
+    def twist(self, body: int, window: float = 0.1) -> tuple[float, float, float]:
+        """Body twist ``(vx m/s, vy m/s, omega rad/s)`` of ``body`` from its delivered samples:
+        the finite difference between the newest one and the newest that is at least ``window``
+        s older (zero before there are two)."""
+        hist = self._delivered[body]
+        if len(hist) < 2:
+            return (0.0, 0.0, 0.0)
+        t1, p1 = hist[-1]
+        older = [(t, p) for t, p in hist if t <= t1 - window + 1e-9]
+        t0, p0 = older[-1] if older else hist[0]
+        if t1 - t0 <= 1e-6:
+            return (0.0, 0.0, 0.0)
+        return twist_between(tuple(p0), tuple(p1), t1 - t0)
+
+    # ---------------------------------------------------------------------------------------
+
+    def _true_at(self, ts: float) -> FloatArray:
+        """True poses (n, 3) at sample time ``ts``, interpolated (headings continuous)."""
+        first_t, first = self._truth[0]
+        if ts <= first_t:
+            return first.copy()
+        for (ta, pa), (tb, pb) in zip(self._truth, list(self._truth)[1:], strict=False):
+            if ta <= ts <= tb:
+                a = (ts - ta) / (tb - ta) if tb > ta else 1.0
+                return pa + a * (pb - pa)
+        return self._truth[-1][1].copy()
+
+    def _draw_noise(self, ts: float) -> FloatArray:
+        p = self.params
+        std = np.array([p.position_std, p.position_std, p.heading_std])
+        white = self._rng.standard_normal((self.n, 3)) * std
+        if p.correlation_time <= 0.0:
+            return white
+        if self._noise_t is None:
+            self._noise = white  # start in the stationary distribution
+        else:
+            rho = math.exp(-max(ts - self._noise_t, 0.0) / p.correlation_time)
+            self._noise = rho * self._noise + math.sqrt(1.0 - rho * rho) * white
+        self._noise_t = ts
+        return self._noise
+
+    def _sample(self, ts: float) -> None:
+        measured = self._true_at(ts) + self._draw_noise(ts)
+        lost = self._rng.random(self.n) < self.params.dropout
+        self.samples += self.n
+        if self._held is None:
+            lost[:] = False  # the sensor was running before: something has always arrived
+            self._held = measured.copy()
+        self.dropped += int(np.count_nonzero(lost))
+        for b in np.nonzero(~lost)[0]:
+            self._held[b] = measured[b]
+            self._held_t[b] = ts
+            self._delivered[b].append((ts, measured[b].copy()))
+
+    def _prune(self, due: float) -> None:
+        keep_from = due - self.params.period - _HISTORY_MARGIN
+        while len(self._truth) > 2 and self._truth[1][0] <= keep_from:
+            self._truth.popleft()

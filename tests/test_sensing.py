@@ -1,0 +1,149 @@
+"""The pose sensor between the simulator and the fleet: noise, latency, rate, dropouts, presets."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from carpush_common.config import (
+    SENSING_PRESETS,
+    ScenarioError,
+    SensingParams,
+    scenario_from_dict,
+    sensing_preset,
+)
+from carpush_common.sensing import PoseSensor, SensingError
+
+SPEED = 0.3  # m/s along x, the push speed
+
+
+def _moving(t: float) -> np.ndarray:
+    """Two bodies: one driving along x at SPEED, one turning at 0.5 rad/s in place."""
+    return np.array([[SPEED * t, 1.0, 0.0], [0.0, 0.0, 0.5 * t]])
+
+
+def _run(params: SensingParams, seed: int = 0, period: float = 0.05, steps: int = 200):
+    s = PoseSensor(params, 2, seed)
+    times = np.arange(steps) * period
+    return times, np.array([s.observe(float(t), _moving(float(t))) for t in times]), s
+
+
+def test_ideal_is_the_truth() -> None:
+    times, out, _ = _run(SENSING_PRESETS["ideal"])
+    truth = np.array([_moving(t) for t in times])
+    truth[..., 2] = (truth[..., 2] + math.pi) % (2 * math.pi) - math.pi
+    np.testing.assert_allclose(out, truth, atol=1e-12)
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.05, 0.1, 0.13])
+def test_latency_in_sim_time(latency: float) -> None:
+    times, out, _ = _run(SensingParams(latency=latency, rate=100.0))
+    # the newest 100 Hz sample at or before t - latency, of a pose moving at SPEED
+    sample_t = np.maximum(np.floor((times - latency) * 100.0 + 1e-9) / 100.0, 0.0)
+    np.testing.assert_allclose(out[:, 0, 0], SPEED * sample_t, atol=1e-9)
+
+
+def test_rate_holds_samples_between_ticks() -> None:
+    times, out, _ = _run(SensingParams(rate=30.0), period=0.01, steps=100)
+    sample_t = np.floor(times * 30.0 + 1e-9) / 30.0
+    np.testing.assert_allclose(out[:, 0, 0], SPEED * sample_t, atol=1e-9)
+    assert len(np.unique(out[:, 0, 0])) == len(np.unique(sample_t))
+
+
+def test_noise_has_the_configured_spread_and_no_bias() -> None:
+    p = SensingParams(position_std=0.02, heading_std=0.03, rate=0.0)
+    s = PoseSensor(p, 1, seed=3)
+    err = np.array([s.observe(0.05 * k, np.zeros((1, 3)))[0] for k in range(4000)])
+    assert np.std(err[:, 0]) == pytest.approx(0.02, rel=0.05)
+    assert np.std(err[:, 1]) == pytest.approx(0.02, rel=0.05)
+    assert np.std(err[:, 2]) == pytest.approx(0.03, rel=0.05)
+    assert np.abs(err.mean(axis=0)).max() < 0.002
+    # white: successive samples uncorrelated
+    assert abs(np.corrcoef(err[:-1, 0], err[1:, 0])[0, 1]) < 0.06
+
+
+def test_correlated_noise_wanders_slowly_with_the_same_spread() -> None:
+    p = SensingParams(position_std=0.02, rate=0.0, correlation_time=0.5)
+    s = PoseSensor(p, 1, seed=4)
+    err = np.array([s.observe(0.05 * k, np.zeros((1, 3)))[0, 0] for k in range(20000)])
+    assert np.std(err) == pytest.approx(0.02, rel=0.1)
+    assert np.corrcoef(err[:-1], err[1:])[0, 1] == pytest.approx(math.exp(-0.05 / 0.5), abs=0.02)
+
+
+def test_dropouts_hold_the_last_measurement() -> None:
+    p = SensingParams(position_std=0.001, rate=0.0, dropout=0.3)
+    _, out, s = _run(p, steps=2000)
+    assert s.dropped / s.samples == pytest.approx(0.3, abs=0.03)
+    repeats = np.mean(np.all(out[1:, 0] == out[:-1, 0], axis=1))
+    assert repeats == pytest.approx(0.3, abs=0.04)  # a lost sample repeats the previous one
+
+
+def test_same_seed_same_measurements_and_seeds_differ() -> None:
+    p = SENSING_PRESETS["vision"]
+    a = _run(p, seed=7)[1]
+    b = _run(p, seed=7)[1]
+    c = _run(p, seed=8)[1]
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    s = PoseSensor(p, 2, 7)
+    s.observe(0.0, _moving(0.0))
+    s.reset(7)  # a reset starts over exactly
+    np.testing.assert_array_equal(
+        np.array([s.observe(0.05 * k, _moving(0.05 * k)) for k in range(200)]), a
+    )
+
+
+def test_twist_from_delivered_samples() -> None:
+    s = PoseSensor(SensingParams(rate=100.0, latency=0.01), 2)
+    for k in range(40):
+        s.observe(0.05 * k, _moving(0.05 * k))
+    assert s.twist(0) == pytest.approx((SPEED, 0.0, 0.0), abs=1e-9)
+    assert s.twist(1) == pytest.approx((0.0, 0.0, 0.5), abs=1e-9)
+
+
+def test_headings_interpolate_the_short_way_across_pi() -> None:
+    s = PoseSensor(SensingParams(rate=100.0, latency=0.025), 1)
+    s.observe(0.0, [[0.0, 0.0, math.pi - 0.01]])
+    out = s.observe(0.05, [[0.0, 0.0, -math.pi + 0.01]])  # turned by +0.02 rad across pi
+    # the sample at 0.02 s, 40 % of the way: pi - 0.002, not a swing through zero
+    assert out[0, 2] == pytest.approx(math.pi - 0.002, abs=1e-9)
+
+
+def test_bad_input_is_a_sensing_error() -> None:
+    s = PoseSensor(SENSING_PRESETS["mocap"], 2)
+    with pytest.raises(SensingError, match="finite"):
+        s.observe(0.0, [[math.nan, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    with pytest.raises(SensingError, match=r"\(2, 3\)"):
+        s.observe(0.0, [[0.0, 0.0, 0.0]])
+    s.observe(1.0, _moving(1.0))
+    with pytest.raises(SensingError, match="before"):
+        s.observe(0.5, _moving(0.5))
+
+
+def test_presets_and_scenario_table() -> None:
+    mocap, vision = SENSING_PRESETS["mocap"], SENSING_PRESETS["vision"]
+    assert (mocap.position_std, mocap.heading_std, mocap.latency, mocap.rate) == (
+        0.001,
+        0.005,
+        0.01,
+        100.0,
+    )
+    assert (vision.position_std, vision.heading_std, vision.latency, vision.rate) == (
+        0.02,
+        0.03,
+        0.05,
+        30.0,
+    )
+    assert scenario_from_dict({"name": "x"}).sensing == mocap  # the default
+    sc = scenario_from_dict({"name": "x", "sensing": {"preset": "vision", "latency": 0.1}})
+    assert sc.sensing.preset == "vision" and sc.sensing.latency == 0.1
+    assert sc.sensing.position_std == 0.02
+    assert sensing_preset("mocap", latency=0.05).latency == 0.05
+    with pytest.raises(ScenarioError, match=r"sensing\.preset"):
+        scenario_from_dict({"name": "x", "sensing": {"preset": "lidar"}})
+    with pytest.raises(ScenarioError, match=r"sensing\.dropout"):
+        scenario_from_dict({"name": "x", "sensing": {"dropout": 1.5}})
+    with pytest.raises(ScenarioError, match=r"sensing\.colour"):
+        scenario_from_dict({"name": "x", "sensing": {"colour": 1}})
