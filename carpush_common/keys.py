@@ -20,8 +20,15 @@ and a token query never matches data. Strings only: nothing here imports zenoh.
 | ``carpush/<fleet>/mission/status`` | MissionStatus | coordinator |
 | ``carpush/<fleet>/sim/reset`` | ResetRequest (query) / ClockTick of the new state, or Ack refusing (reply) | sim |
 | ``carpush/<fleet>/sim/stats`` | query / SimStats (reply) | sim |
+| ``carpush/<fleet>/sim/truth/car/<id>`` | CarState, the simulator's exact state (scoring only) | sim |
+| ``carpush/<fleet>/sim/truth/object`` | ObjectState, the simulator's exact state (scoring only) | sim |
 | ``carpush-alive/<fleet>/car/<id>``, ``.../sim``, ``.../coordinator`` | liveliness | each |
 | ``carpush-alive/<fleet>/driver/<id>`` | liveliness | ``carpush mushr`` on a real car |
+
+The car and object states on ``car/<id>/state`` and ``object/state`` are what the fleet *measures*
+(the simulator passes its exact poses through ``carpush_common.sensing``); the exact ones go to
+``sim/truth/...`` for the launcher and recorder to score with. No controller or coordinator reads
+them.
 
 ``.../sim`` is declared by the simulator, or on a real fleet by ``carpush mushr --world``.
 """
@@ -127,6 +134,20 @@ def sim_reset(fleet: str) -> str:
 
 def sim_stats(fleet: str) -> str:
     return f"{fleet_root(fleet)}/sim/stats"
+
+
+def sim_truth_car(fleet: str, car: int) -> str:
+    """The simulator's exact state of car ``car`` (ground truth, for scoring only)."""
+    return f"{fleet_root(fleet)}/sim/truth/car/{_car(car)}"
+
+
+def sim_truth_car_all(fleet: str) -> str:
+    return f"{fleet_root(fleet)}/sim/truth/car/*"
+
+
+def sim_truth_object(fleet: str) -> str:
+    """The simulator's exact object state (ground truth, for scoring only)."""
+    return f"{fleet_root(fleet)}/sim/truth/object"
 
 
 def alive_root(fleet: str) -> str:

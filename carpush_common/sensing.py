@@ -16,7 +16,8 @@ answers with what a consumer has at that time:
   time ``t`` returns, per body, the newest sample taken at or before ``t - latency``.
 
 All times are the simulator's (sim time), so latency holds in lockstep exactly as in real time.
-Deterministic for a seed and a sequence of observation times. Pure: no I/O.
+Deterministic for a seed and a sequence of observation times (asking again at the same time gives
+the same answer and draws nothing). Pure: no I/O.
 """
 
 from __future__ import annotations
@@ -79,6 +80,11 @@ class PoseSensor:
             raise SensingError(f"truth must be a finite ({self.n}, 3) array, got {poses.shape}")
         if not math.isfinite(t) or t < self._last_t:
             raise SensingError(f"observation time {t} is not finite or before {self._last_t}")
+        if t == self._last_t and self._held is not None:
+            # the same instant again (a re-announced tick): the same answer, no new noise drawn
+            out = self._held.copy()
+            out[:, 2] = wrap_angles(out[:, 2])
+            return out
         self._last_t = t
         if self._truth:
             last = self._truth[-1][1]

@@ -243,11 +243,14 @@ def replay(
 
 
 def driven_paths(messages: list[RecordedMessage]) -> tuple[np.ndarray, dict[int, np.ndarray]]:
-    """Object poses ``(n, 3)`` and each car's poses ``(m, 3)`` decoded from a recording's states."""
+    """Object poses ``(n, 3)`` and each car's poses ``(m, 3)`` decoded from a recording's states:
+    the simulator's exact ones (``.../sim/truth/...``) when the recording has them, else the
+    states the fleet measured."""
     obj: list[tuple[float, float, float]] = []
     cars: dict[int, list[tuple[float, float, float]]] = {}
+    has_truth = any("/sim/truth/" in m.topic for m in messages)
     for m in messages:
-        if m.encoding != "msgpack":
+        if m.encoding != "msgpack" or has_truth != ("/sim/truth/" in m.topic):
             continue
         try:
             decoded = decode_any(m.data)

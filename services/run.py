@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -33,13 +34,13 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from carpush_common import keys
+from carpush_common import keys, metrics
 from carpush_common import messages as msg
-from carpush_common.config import Scenario, load_scenario
+from carpush_common.config import Scenario, SimParams, SuccessTolerance, load_scenario
 from carpush_common.errors import CarpushError
-from carpush_common.geometry import relative, wrap_angle
 from services import transport
 from services.recorder import record_fleet
+from services.sim_service import add_world_args, mismatch_from_args, sensing_from_args
 
 DEFAULT_NOISE = {
     "object": "0.01,0.01,0.02",  # m, m, rad
@@ -94,8 +95,9 @@ class Fleet:
         self._status: msg.MissionStatus | None = None
         self.watch = transport.LivelinessWatch(session, name)
         self._subs = [
-            session.declare_subscriber(keys.object_state(name), self._on_object),
-            session.declare_subscriber(keys.car_state_all(name), self._on_car),
+            # the driven paths and the final pose are scored on the simulator's exact states
+            session.declare_subscriber(keys.sim_truth_object(name), self._on_object),
+            session.declare_subscriber(keys.sim_truth_car_all(name), self._on_car),
             session.declare_subscriber(keys.mission_status(name), self._on_status),
         ]
 
@@ -125,6 +127,7 @@ class Fleet:
                     "--noise-mu-contact",
                     str(DEFAULT_NOISE["mu_contact"]),
                 ]
+            cmd += world_args(a)
             if a.video and self.log_dir.name == "job0":
                 cmd += ["--video", str(self.log_dir.parent.parent / "video.mp4")]
             return cmd
@@ -302,7 +305,8 @@ class Fleet:
             self._record = None
         rec.status = final
         stats = self.stats()
-        return _trial_result(self.scenario, seed, final, rec, wall, stats), rec
+        tolerance = SuccessTolerance(a.success_tolerance, a.success_heading_tolerance)
+        return _trial_result(self.scenario, seed, final, rec, wall, stats, tolerance), rec
 
     def _follow(
         self, mission_id: str, deadline: float, stop: threading.Event, progress: Any
@@ -326,6 +330,25 @@ class Fleet:
                 raise RunError(f"fleet {self.name}: mission {mission_id} did not finish in time")
 
 
+def world_args(a: argparse.Namespace) -> list[str]:
+    """The simulator's flags for the sensing and model-mismatch options of ``carpush run``."""
+    out: list[str] = []
+    if a.sensing is not None:
+        out += ["--sensing", a.sensing]
+    if a.sensing_latency is not None:
+        out += ["--sensing-latency", str(a.sensing_latency)]
+    for flag, value in (
+        ("--mass-scale", a.mass_scale),
+        ("--mu-ground-scale", a.mu_ground_scale),
+        ("--mu-contact-scale", a.mu_contact_scale),
+    ):
+        if value != 1.0:
+            out += [flag, str(value)]
+    if a.speed_scale:
+        out += ["--speed-scale", a.speed_scale]
+    return out
+
+
 def _path_length(poses: np.ndarray | Sequence[Sequence[float]]) -> float:
     p = np.asarray(poses, dtype=float)
     if len(p) < 2:
@@ -340,23 +363,30 @@ def _trial_result(
     rec: TrialRecord,
     wall: float,
     stats: msg.SimStats | None,
+    tolerance: SuccessTolerance,
 ) -> dict[str, Any]:
     goal = scenario.object.goal
-    final = st.object_pose
-    dx, dy, _ = relative(goal, final)
+    # the exact object pose at the tick the mission ended (the status carries the measured one)
+    truth = [p for p in rec.object_path if p[0] <= st.t + 1e-9]
+    final = truth[-1][1:] if truth else st.object_pose
+    score = metrics.score_trial(final, goal, st.state == "done", tolerance)
+    err = score.error
     driven = np.array([p[1:] for p in rec.object_path]) if rec.object_path else np.zeros((0, 3))
     out: dict[str, Any] = {
         "seed": seed,
-        "success": st.state == "done",
+        "success": score.success,
         "reason": st.reason,
         "final_object_pose": [float(v) for v in final],
-        "final_error_m": math.hypot(final[0] - goal[0], final[1] - goal[1]),
-        "lateral_error_m": float(dy),
-        "heading_error_rad": wrap_angle(final[2] - goal[2]),
+        "final_error_m": err.distance_m,
+        "lateral_error_m": err.lateral_m,
+        "heading_error_rad": err.heading_rad,
         "path_length_m": _path_length(driven[:, :2]) if len(driven) else 0.0,
         "sim_time_s": st.t,
         "wall_time_s": wall,
-        "longitudinal_error_m": float(dx),
+        "mission_finished": score.finished,
+        "scored_on": "truth" if truth else "measured",
+        "measured_final_object_pose": [float(v) for v in st.object_pose],
+        "longitudinal_error_m": err.along_m,
         "planned_path_length_m": _path_length(rec.planned_path),
         "segments": st.n_segments,
         "replans": st.replans,
@@ -377,7 +407,24 @@ def _trial_result(
     return out
 
 
-def summarise(trials: list[dict[str, Any]]) -> dict[str, Any]:
+def summarise(
+    trials: list[dict[str, Any]], tolerance: SuccessTolerance | None = None
+) -> dict[str, Any]:
+    tol = SuccessTolerance() if tolerance is None else tolerance
+    outcomes = [
+        metrics.TrialOutcome(
+            metrics.GoalError(
+                t["longitudinal_error_m"],
+                t["lateral_error_m"],
+                t["heading_error_rad"],
+                t["final_error_m"],
+            ),
+            t["mission_finished"],
+            t["success"],
+        )
+        for t in trials
+    ]
+    signed = metrics.summarise(outcomes, tol).to_dict()
     n = len(trials)
     if n == 0:
         return {
@@ -387,6 +434,7 @@ def summarise(trials: list[dict[str, Any]]) -> dict[str, Any]:
             "mean_lateral_error_m": None,
             "mean_path_length_m": None,
             "trials": 0,
+            **signed,
         }
     err = np.array([t["final_error_m"] for t in trials])
     lat = np.array([t["lateral_error_m"] for t in trials])
@@ -402,6 +450,8 @@ def summarise(trials: list[dict[str, Any]]) -> dict[str, Any]:
         "trials": n,
         "std_lateral_error_m": lat_sem,
         "mean_abs_heading_error_rad": float(np.mean([abs(t["heading_error_rad"]) for t in trials])),
+        "mean_planned_path_length_m": float(np.mean([t["planned_path_length_m"] for t in trials])),
+        **signed,
     }
 
 
@@ -492,6 +542,21 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="do not record the fleet's traffic to DIR/run*.mcap",
     )
+    parser.add_argument(
+        "--success-tolerance",
+        type=float,
+        default=SuccessTolerance().position,
+        metavar="M",
+        help="a trial succeeds when its mission finished with the object this close to the goal",
+    )
+    parser.add_argument(
+        "--success-heading-tolerance",
+        type=float,
+        default=SuccessTolerance().heading,
+        metavar="RAD",
+        help="... and its heading this close to the goal's",
+    )
+    add_world_args(parser)
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     if args.trials < 1 or args.jobs < 1:
@@ -499,6 +564,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         scenario = load_scenario(args.scenario)
+        tolerance = SuccessTolerance(args.success_tolerance, args.success_heading_tolerance)
+        sensing = sensing_from_args(args, scenario)
+        mismatch = mismatch_from_args(args)
+        SimParams(**mismatch)  # validates the factors before the fleet starts
     except CarpushError as err:
         print(f"carpush run: {err}", file=sys.stderr)
         return 2
@@ -587,10 +656,16 @@ def main(argv: list[str] | None = None) -> int:
                         return
                     results[seed] = res
                     records[seed] = rec
+                    if res["success"]:
+                        verdict = "success"
+                    elif res["mission_finished"]:
+                        verdict = "MISSED the goal tolerance"
+                    else:
+                        verdict = "FAILED " + res["reason"]
                     say(
-                        f"  trial {k}/{len(seeds)} (seed {seed}): "
-                        f"{'success' if res['success'] else 'FAILED ' + res['reason']}, "
-                        f"error {res['final_error_m']:.3f} m, lateral {res['lateral_error_m']:+.3f} m, "
+                        f"  trial {k}/{len(seeds)} (seed {seed}): {verdict}, "
+                        f"error {res['final_error_m']:.3f} m, along "
+                        f"{res['longitudinal_error_m']:+.3f} m, lateral {res['lateral_error_m']:+.3f} m, "
                         f"{res['sim_time_s']:.1f} sim s in {res['wall_time_s']:.1f} wall s"
                     )
 
@@ -613,13 +688,16 @@ def main(argv: list[str] | None = None) -> int:
         "mode": "realtime" if args.realtime else "lockstep",
         "feedback": bool(args.feedback),
         "trials": trials,
-        "summary": summarise(trials),
+        "summary": summarise(trials, tolerance),
         "complete": len(trials) == len(seeds),
         "interrupted": interrupted["flag"],
         "errors": errors,
         "noise": None if args.no_noise else DEFAULT_NOISE,
         "jobs": jobs,
         "wall_time_s": time.monotonic() - t_start,
+        "sensing": dataclasses.asdict(sensing),
+        "mismatch": {k: list(v) if isinstance(v, tuple) else v for k, v in mismatch.items()},
+        "success_tolerance": {"position_m": tolerance.position, "heading_rad": tolerance.heading},
     }
     (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
     save_paths(out / "paths", [records[s] for s in seeds if s in records])
@@ -628,9 +706,13 @@ def main(argv: list[str] | None = None) -> int:
     summ = result["summary"]
     if trials:
         say(
-            f"{len(trials)} trial(s): success rate {summ['success_rate']:.2f}, mean error "
-            f"{summ['mean_error_m']:.4f} m (s.e. {summ['std_error_m']:.4f}), mean lateral "
-            f"{summ['mean_lateral_error_m']:+.4f} m; wrote {out / 'result.json'}"
+            f"{len(trials)} trial(s): success rate {summ['success_rate']:.2f} (within "
+            f"{tolerance.position} m, {tolerance.heading} rad; missions finished "
+            f"{summ['mission_finished_rate']:.2f}); signed errors along "
+            f"{summ['mean_along_error_m']:+.4f} m (s.e. {summ['sem_along_error_m']:.4f}), lateral "
+            f"{summ['mean_lateral_error_m']:+.4f} m (s.e. {summ['sem_lateral_error_m']:.4f}), "
+            f"heading {summ['mean_heading_error_rad']:+.4f} rad; distance "
+            f"{summ['mean_error_m']:.4f} m; wrote {out / 'result.json'}"
         )
     for e in errors:
         print(f"carpush run: {e}", file=sys.stderr)

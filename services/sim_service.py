@@ -20,6 +20,7 @@ queries (``carpush/<fleet>/sim/reset``, ``.../sim/stats``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import sys
@@ -34,10 +35,18 @@ import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
-from carpush_common.config import Scenario, SimParams, TrialNoise, load_scenario
-from carpush_common.errors import CarpushError, DecodeError
+from carpush_common.config import (
+    Scenario,
+    SensingParams,
+    SimParams,
+    TrialNoise,
+    load_scenario,
+    sensing_preset,
+)
+from carpush_common.errors import CarpushError, DecodeError, ScenarioError
 from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
 from carpush_common.mission import initial_car_poses
+from carpush_common.sensing import PoseSensor
 from services import transport
 
 STOPPED_SPEED = 0.02  # m/s: below this every car counts as stopped after an emergency stop
@@ -65,6 +74,59 @@ def add_noise_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--noise-mu-contact", type=float, default=0.0, metavar="REL")
 
 
+def add_world_args(parser: argparse.ArgumentParser) -> None:
+    """Sensing and model-mismatch options (``carpush run`` passes them through)."""
+    g = parser.add_argument_group("sensing and model mismatch")
+    g.add_argument(
+        "--sensing",
+        default=None,
+        metavar="PRESET",
+        help="how the fleet measures poses: ideal, mocap or vision (default: the scenario's "
+        "[sensing] table, else mocap)",
+    )
+    g.add_argument(
+        "--sensing-latency", type=float, default=None, metavar="S", help="override the latency"
+    )
+    g.add_argument("--mass-scale", type=float, default=1.0, help="simulated object mass factor")
+    g.add_argument("--mu-ground-scale", type=float, default=1.0, help="simulated mu_ground factor")
+    g.add_argument(
+        "--mu-contact-scale", type=float, default=1.0, help="simulated mu_contact factor"
+    )
+    g.add_argument(
+        "--speed-scale",
+        default="",
+        metavar="K0,K1,..",
+        help="per car, the fraction of its commanded speed it really drives (e.g. 0.8: car 0 is "
+        "20 %% slower than modelled)",
+    )
+
+
+def sensing_from_args(args: argparse.Namespace, scenario: Scenario) -> SensingParams:
+    """The scenario's sensing, or ``--sensing``'s preset, with ``--sensing-latency`` on top."""
+    overrides = {} if args.sensing_latency is None else {"latency": args.sensing_latency}
+    if args.sensing is not None:
+        return sensing_preset(args.sensing, **overrides)
+    if overrides:
+        return dataclasses.replace(scenario.sensing, **overrides)
+    return scenario.sensing
+
+
+def mismatch_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """SimParams fields of the model-mismatch options."""
+    try:
+        speed = tuple(float(v) for v in args.speed_scale.split(",") if v.strip())
+    except ValueError:
+        raise ScenarioError(
+            "--speed-scale", f"expected comma-separated numbers, got {args.speed_scale!r}"
+        ) from None
+    return {
+        "object_mass_scale": args.mass_scale,
+        "mu_ground_scale": args.mu_ground_scale,
+        "mu_contact_scale": args.mu_contact_scale,
+        "speed_scale": speed,
+    }
+
+
 def noise_from_args(args: argparse.Namespace) -> TrialNoise:
     return TrialNoise(
         object_pose_std=args.noise_object,
@@ -89,6 +151,7 @@ class SimService:
         seed: int,
         log: logging.Logger,
         video: Path | None = None,
+        sensing: SensingParams | None = None,
     ) -> None:
         from carpush_common.pipeline import make_plan
         from carpush_common.sim import Simulator
@@ -102,7 +165,10 @@ class SimService:
         self.command_timeout = command_timeout
         self.watchdog = watchdog
         self.log = log
+        sensing = scenario.sensing if sensing is None else sensing
         self.sim = Simulator(scenario, params)
+        # what the fleet measures: every car, then the object (carpush_common.sensing)
+        self.sensor = PoseSensor(sensing, self.n + 1, seed)
         self.period = params.control_period
         self.default_poses = initial_car_poses(make_plan(scenario), scenario.robots.car)
         self.drops = transport.DropCounter(log)
@@ -127,6 +193,13 @@ class SimService:
         ]
         self._pub_object = session.declare_publisher(
             keys.object_state(fleet), congestion_control=states_cc
+        )
+        self._pub_truth = [
+            session.declare_publisher(keys.sim_truth_car(fleet, i), congestion_control=states_cc)
+            for i in range(self.n)
+        ]
+        self._pub_truth_object = session.declare_publisher(
+            keys.sim_truth_object(fleet), congestion_control=states_cc
         )
         self._pub_clock = session.declare_publisher(
             keys.clock(fleet), congestion_control=zenoh.CongestionControl.BLOCK
@@ -205,6 +278,7 @@ class SimService:
     def reset(self, seed: int, car_poses: np.ndarray) -> None:
         self._close_video()
         self.sim.reset(seed, car_poses)
+        self.sensor.reset(seed)
         with self._cv:
             self.tick = 0
             self.epoch += 1
@@ -253,31 +327,38 @@ class SimService:
         self._wall_last = 0.0
 
     def publish(self) -> None:
-        """Publish every state of the current tick, then its clock tick."""
+        """Publish every state of the current tick, then its clock tick: the measured states
+        (through the sensor) for the fleet, the exact ones on the truth keys for scoring."""
         t = self.sim.time
         poses = self.sim.car_poses()
-        speeds = self.sim.car_speeds()
-        steer = self.sim.car_steering()
-        for i in range(self.n):
-            state = msg.CarState(
-                car=i,
-                tick=self.tick,
-                t=t,
-                pose=(float(poses[i, 0]), float(poses[i, 1]), float(poses[i, 2])),
-                speed=float(speeds[i]),
-                steer=float(np.clip(steer[i], -msg.MAX_STEER, msg.MAX_STEER)),
+        obj = self.sim.object_pose()
+        measured = self.sensor.observe(t, np.vstack([poses, obj[None]]))
+        speeds = self.sim.car_speeds()  # odometry and the steering set-point: not measured poses
+        steer = np.clip(self.sim.car_steering(), -msg.MAX_STEER, msg.MAX_STEER)
+        for pubs, car_poses in ((self._pub_state, measured), (self._pub_truth, poses)):
+            for i in range(self.n):
+                state = msg.CarState(
+                    car=i,
+                    tick=self.tick,
+                    t=t,
+                    pose=(float(car_poses[i, 0]), float(car_poses[i, 1]), float(car_poses[i, 2])),
+                    speed=float(speeds[i]),
+                    steer=float(steer[i]),
+                )
+                pubs[i].put(state.encode())
+        for pub, o, tw in (
+            (self._pub_object, measured[self.n], self.sensor.twist(self.n)),
+            (self._pub_truth_object, obj, self.sim.object_twist()),
+        ):
+            twist = tuple(float(np.clip(v, -100.0, 100.0)) for v in tw)
+            pub.put(
+                msg.ObjectState(
+                    tick=self.tick,
+                    t=t,
+                    pose=(float(o[0]), float(o[1]), float(o[2])),
+                    twist=(twist[0], twist[1], twist[2]),
+                ).encode()
             )
-            self._pub_state[i].put(state.encode())
-        o = self.sim.object_pose()
-        tw = self.sim.object_twist()
-        self._pub_object.put(
-            msg.ObjectState(
-                tick=self.tick,
-                t=t,
-                pose=(float(o[0]), float(o[1]), float(o[2])),
-                twist=(float(tw[0]), float(tw[1]), float(tw[2])),
-            ).encode()
-        )
         with self._cv:
             self._published_at[self.tick] = time.monotonic()
             self._published_at.pop(self.tick - 50, None)
@@ -513,6 +594,7 @@ def main(argv: list[str] | None = None) -> int:
         "--video", type=Path, default=None, help="record the first trial (.mp4, .gif or a folder)"
     )
     add_noise_args(parser)
+    add_world_args(parser)
     transport.add_transport_args(parser)
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
@@ -521,12 +603,19 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scenario = load_scenario(args.scenario)
         period = {} if args.period is None else {"control_period": args.period}
-        params = SimParams(noise=noise_from_args(args), planar_cars=args.planar_cars, **period)
+        params = SimParams(
+            noise=noise_from_args(args),
+            planar_cars=args.planar_cars,
+            **period,
+            **mismatch_from_args(args),
+        )
+        sensing = sensing_from_args(args, scenario)
         cfg = transport.config_from_args(args)
     except CarpushError as err:
         log.error("%s", err)
         return 2
     log.info("%s", transport.describe(cfg))
+    log.info("sensing: %s", sensing)
     with zenoh.open(cfg) as session:
         try:
             service = SimService(
@@ -540,6 +629,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.seed,
                 log,
                 args.video,
+                sensing,
             )
         except CarpushError as err:
             log.error("cannot start the simulator: %s", err)

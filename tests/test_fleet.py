@@ -168,6 +168,13 @@ def test_carpush_run_case1_succeeds_and_writes_result(tmp_path: Path) -> None:
     (trial,) = result["trials"]
     assert set(trial) >= RESULT_TRIAL_FIELDS
     assert trial["success"] is True and trial["reason"] == ""
+    assert trial["mission_finished"] is True and trial["scored_on"] == "truth"
+    assert result["sensing"]["preset"] == "mocap"  # the fleet measured, the score is exact
+    assert trial["measured_final_object_pose"] != trial["final_object_pose"]
+    assert math.dist(trial["measured_final_object_pose"][:2], trial["final_object_pose"][:2]) < 0.01
+    assert {"mean_along_error_m", "sem_lateral_error_m", "mission_finished_rate"} <= set(
+        result["summary"]
+    )
     goal = (4.0, 0.0, 0.0)
     assert trial["final_error_m"] == pytest.approx(
         math.dist(trial["final_object_pose"][:2], goal[:2])

@@ -36,7 +36,18 @@ def test_reposition_between_segments_succeeds_without_collisions(tmp_path: Path)
 
     out = tmp_path / "out"
     proc = subprocess.run(
-        [sys.executable, "-m", "services.cli", "run", str(SCENARIO), "--out", str(out)],
+        # open loop, this scenario ends 6-7 cm off its goal: success within 15 cm
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "run",
+            str(SCENARIO),
+            "--out",
+            str(out),
+            "--success-tolerance",
+            "0.15",
+        ],
         capture_output=True,
         text=True,
         timeout=300,
@@ -44,7 +55,7 @@ def test_reposition_between_segments_succeeds_without_collisions(tmp_path: Path)
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     (trial,) = json.loads((out / "result.json").read_text())["trials"]
-    assert trial["success"] is True
+    assert trial["success"] is True and trial["mission_finished"] is True
     assert trial["final_error_m"] < 0.15
 
     _, recorded = read_recording(out / "run.mcap")

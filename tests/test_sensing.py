@@ -87,6 +87,9 @@ def test_same_seed_same_measurements_and_seeds_differ() -> None:
     c = _run(p, seed=8)[1]
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
+    s = PoseSensor(SensingParams(position_std=0.01, rate=0.0), 1, 7)
+    first = s.observe(0.5, np.zeros((1, 3)))
+    np.testing.assert_array_equal(s.observe(0.5, np.zeros((1, 3))), first)  # asked again
     s = PoseSensor(p, 2, 7)
     s.observe(0.0, _moving(0.0))
     s.reset(7)  # a reset starts over exactly
