@@ -394,6 +394,10 @@ class MppiParams:
     weight_steer_rate: float = 0.01  # per (rad/s)^2, steering rate of the predicted steering
     weight_accel: float = 0.001  # per (m/s^2)^2
     terminal_factor: float = 5.0  # the last step's pose costs count (1 + terminal_factor) times
+    # the sampling noise while pushing, as a fraction of noise_speed / noise_steer: the command's
+    # jitter makes the bumper forces chatter between the cars, and the object stick-slips along
+    # the bumpers (measured over case 2's turn: 5.4 cm of slip at 1, 1.5 cm at 1/2, 0.9 cm at 1/3)
+    push_noise_scale: float = 1 / 3
     model_rate_limits: bool = True  # predict the acceleration and steering-rate limits
     allow_reverse: bool = True  # sample negative speeds; False clamps speed to >= 0
 
@@ -407,6 +411,7 @@ class MppiParams:
             )
         for name in ("dt", "temperature", "noise_speed", "noise_steer"):
             _check(self, name, 0.0, lo_open=True)
+        _check(self, "push_noise_scale", 0.0, 1.0, lo_open=True)
         for name in (
             "weight_position",
             "weight_heading",
@@ -736,9 +741,9 @@ class MissionParams:
     feedback_interval: float = 0.5  # at most one feedback correction per this long
     feedback_threshold: float = 0.01  # correct when lateral (m) + heading (rad) error exceeds this
     feedback_lookahead: float = 0.5  # m, length scale L of the feedback steering law
-    # feedback may turn the formation this many times tighter than 1 / r_min_object: the plan's
-    # turns sit at that limit, and an object sliding out of a turn needs room to be pulled back
-    feedback_curvature_factor: float = 1.5
+    # feedback turns the formation at most this fraction of 1 / r_min_object: at most 1, so that
+    # no car is ever asked to turn tighter than its stable-push radius r_min_car (paper eq. 2)
+    feedback_curvature_factor: float = 1.0
     stop_decel: float = 1.0  # m/s^2, feedback references brake into the end of a leg at this
     goal_tolerance: float = 0.25  # m; a push ending farther from the goal fails (goal_missed)
 
@@ -759,6 +764,7 @@ class MissionParams:
             "goal_tolerance",
         ):
             _check(self, name, 0.0, lo_open=True)
+        _check(self, "feedback_curvature_factor", 0.0, 1.0, lo_open=True)
         for name in (
             "lead_time",
             "approach_lateral_max",

@@ -16,9 +16,12 @@ Two ways to drive a leg:
   off its planned path (at most every ``feedback_interval`` seconds) the formation's path is
   re-generated from where the cars are, towards the planned path shifted by the object's
   measured slip relative to the formation (so that the *object* converges), steering with the
-  planned curvature ``- 2 e_y / L^2 - 2 e_theta / L`` (clipped at
-  ``feedback_curvature_factor / r_min_object``) and braking into the leg's end; the contacts
-  are kept.
+  planned curvature ``- 2 e_y / L^2 - 2 e_theta / L``, clipped at
+  ``feedback_curvature_factor / r_min_object`` (factor at most 1: the formation never turns
+  tighter than r_min_object, so no car tighter than its stable-push radius r_min_car, paper
+  eq. 2), and braking into the leg's end; the contacts are kept. Where the plan turns at the
+  limit, the feedback can only loosen the turn: an object sliding outwards there is not pulled
+  back until the path turns less (see docs/results.md, "Feedback inside the stable-push limits").
 
 In both modes the cars position (and reposition) around the object's *measured* pose.
 
@@ -199,6 +202,20 @@ def path_curvatures(poses: FloatArray, speeds: FloatArray | None = None) -> Floa
     curv[0], curv[-1] = k_mid[0], k_mid[-1]
     curv[1:-1] = 0.5 * (k_mid[1:] + k_mid[:-1])
     return curv
+
+
+def push_curvatures(
+    poses: FloatArray, speeds: FloatArray, car_in_object: Pose, point_in_object: Pose
+) -> tuple[FloatArray, FloatArray]:
+    """Curvatures (1/m) a push reference asks for: of the car's own rear-axle path ``poses``
+    (K, 3) (signed speeds (K,)), and of the path of the formation's point ``point_in_object``
+    (the reference point ``(x_axle, 0, 0)`` in the object frame) that rides rigidly with the car
+    at ``car_in_object``. Both (K,), from the sampled poses (``path_curvatures``), so they check
+    what is sent, whatever law made it."""
+    p = np.asarray(poses, dtype=float).reshape(-1, 3)
+    offset = relative(car_in_object, point_in_object)
+    point = np.array([compose(tuple(q), offset) for q in p]).reshape(-1, 3)
+    return path_curvatures(p, speeds), path_curvatures(point, speeds)
 
 
 def _car_speed(twist: Sequence[float], car_in_object: Pose) -> float:
@@ -563,7 +580,7 @@ class Mission:
         p = self.params
         cars = np.asarray(obs.car_poses, dtype=float).reshape(self.n_cars, 3)
         formation = self.formation_object_pose(cars)
-        slip = relative(formation, obs.object_pose)
+        slip = relative(formation, obs.object_pose)  # the object's measured slip on the bumpers
         path, vxs, kappas = self._leg_planned_reference_path(slip)
         end = tuple(path[-1])
         r_min = self.plan.r_min_object if self.plan.r_min_object > 0 else 0.1

@@ -247,7 +247,9 @@ class CarService:
                 speeds = np.zeros(2)
                 curv = np.zeros(2)
             self._controller.set_reference(
-                TimedReference(times, poses, speeds, curv), ref.formation_offsets()
+                TimedReference(times, poses, speeds, curv),
+                ref.formation_offsets(),
+                noise_scale=self.params.push_noise_scale if ref.phase == "push" else 1.0,
             )
             self._active_ref = ref.ref_id
         t = state.t

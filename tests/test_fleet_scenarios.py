@@ -8,9 +8,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from carpush_common.config import load_scenario
+from carpush_common.config import Scenario, load_scenario
+from carpush_common.messages import SegmentReference, decode_any
+from carpush_common.mission import push_curvatures
+from carpush_common.pipeline import make_plan
+from services.recorder import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,3 +47,44 @@ def test_scenario_runs_end_to_end_with_feedback(case: str, tmp_path: Path) -> No
         trial["final_error_m"]
     )
     assert trial["sim_stats"]["missed_commands"] == 0
+    assert_push_references_within_limits(scenario, out / "run.mcap")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["case2", "case4"])
+def test_paper_turns_at_the_limit_keep_feedback_inside_it(case: str, tmp_path: Path) -> None:
+    """The paper's cases 2 and 4 turn at r_min_object: the feedback may only loosen the turns."""
+    path = ROOT / "scenarios" / f"{case}.toml"
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "services.cli", "run", str(path), "--out", str(out), "--feedback"],
+        capture_output=True,
+        text=True,
+        timeout=400,
+        cwd=ROOT,
+    )
+    (trial,) = json.loads((out / "result.json").read_text())["trials"]
+    assert trial["mission_finished"], proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert_push_references_within_limits(load_scenario(path), out / "run.mcap")
+
+
+def assert_push_references_within_limits(scenario: Scenario, recording: Path) -> None:
+    """Every push reference the coordinator sent over Zenoh (as recorded) keeps every car at or
+    above r_min_car and the formation at or above r_min_object (feedback inside the physics)."""
+    plan = make_plan(scenario)
+    car = scenario.robots.car
+    point = (-scenario.object.size[0] / 2 - car.bumper_front, 0.0, 0.0)
+    _, recorded = read_recording(recording)
+    refs = [
+        m
+        for m in (decode_any(r.data) for r in recorded if r.encoding == "msgpack")
+        if isinstance(m, SegmentReference) and m.phase == "push"
+    ]
+    assert refs
+    for r in refs:
+        contact = next(c for c in plan.segments[r.segment].contacts if c.robot == r.car)
+        k_car, k_formation = push_curvatures(
+            r.poses, r.speeds, contact.car_pose_in_object(car), point
+        )
+        assert np.max(np.abs(k_car)) <= 1.001 / plan.r_min_car
+        assert np.max(np.abs(k_formation)) <= 1.001 / plan.r_min_object

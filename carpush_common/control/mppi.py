@@ -81,6 +81,7 @@ class HorizonMPPI(MPPI):
         **kwargs: Any,
     ) -> None:
         self._generator = generator
+        self.noise_scale = 1.0  # factor on the sampled perturbations (see set_reference)
         self._horizon_cost = horizon_cost
         self._noise_basis = noise_basis
         self._control_cost = control_cost
@@ -105,6 +106,8 @@ class HorizonMPPI(MPPI):
             z = (knots @ basis.T).view(shape[0], self.nu, shape[1]).transpose(1, 2)
         else:
             z = torch.randn(*shape, self.nu, dtype=self.dtype, generator=self._generator)
+        if self.noise_scale != 1.0:
+            z = z * self.noise_scale
         if self._diagonal_sigma:
             return z * self._noise_sigma_sqrt_diag + self.noise_mu
         return z @ self._noise_sigma_chol.T + self.noise_mu
@@ -184,11 +187,19 @@ class CarController:
     # configuration
 
     def set_reference(
-        self, reference: Reference, formation: Mapping[int, Sequence[float]] | None = None
+        self,
+        reference: Reference,
+        formation: Mapping[int, Sequence[float]] | None = None,
+        noise_scale: float = 1.0,
     ) -> None:
         """Track ``reference`` from now on; ``formation`` maps another car's id to the desired pose
         of this car in that car's rear-axle frame (see :func:`formation_offsets`); empty or None
-        for no formation term. The nominal controls are re-seeded on the next command."""
+        for no formation term. ``noise_scale`` scales the sampling noise while this reference is
+        tracked (``MppiParams.push_noise_scale`` while pushing). The nominal controls are
+        re-seeded on the next command."""
+        if not (math.isfinite(noise_scale) and noise_scale > 0.0):
+            raise ControlError(f"noise_scale must be a positive number, got {noise_scale}")
+        self._mppi.noise_scale = float(noise_scale)
         offsets: dict[int, Pose] = {}
         for j, off in (formation or {}).items():
             o = tuple(float(v) for v in off)
