@@ -1,7 +1,9 @@
 """Force allocation (paper II-B): contacts and pushing forces that realise one object twist.
 
 For a body twist ``(vx, vy, omega)`` the object needs the limit-surface wrench
-``w* = LimitSurface.wrench_from_twist(twist)`` (on the surface, gradient parallel to the twist).
+``w* = surface.wrench_from_twist(twist)``: by default the exact limit surface of the uniformly
+supported footprint (``RectangleLimitSurface``, ``AllocationParams.limit_surface = "rectangle"``),
+or the paper's ellipsoid (``LimitSurface``, gradient parallel to the twist, "ellipsoid").
 Each car i pushes with its flat bumper centred at lateral position ``s_i`` on a face (inward normal
 ``n``, tangent ``t`` = ``n`` rotated +90 degrees, middle ``m``) with force ``f_n n + f_t t``:
 
@@ -57,7 +59,7 @@ from carpush_common.errors import AllocationError
 from carpush_common.geometry import FloatArray
 from carpush_common.mechanics import (
     Face,
-    LimitSurface,
+    limit_surface,
     max_lateral_offset,
     object_faces,
     r_min_car,
@@ -104,7 +106,7 @@ class _Context:
         self.obj = obj
         self.team = team
         self.params = params
-        self.surface = LimitSurface.from_object(obj)
+        self.surface = limit_surface(obj, params.limit_surface)
         car = team.car
         self.spacing = max(car.bumper_width, car.chassis_width) + params.min_gap
         self.faces: list[_FaceSlots] = []

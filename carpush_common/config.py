@@ -354,8 +354,15 @@ class AllocationParams:
     regularisation: float = 1e-6  # QP Hessian diagonal, keeps the LP strictly convex
     kinematic_tolerance: float = 1e-3  # eq. 6: allowed |lateral| / |speed| of a car's rear axle
     keep_tolerance: float = 0.2  # keep the previous contact layout if within this relative cost
+    # the object's friction model: "rectangle" (the exact limit surface of uniform pressure,
+    # computed numerically) or "ellipsoid" (the paper's approximation, eq. 4)
+    limit_surface: str = "rectangle"
 
     def __post_init__(self) -> None:
+        if self.limit_surface not in ("rectangle", "ellipsoid"):
+            raise ScenarioError(
+                "limit_surface", f'must be "rectangle" or "ellipsoid", got {self.limit_surface!r}'
+            )
         _check(self, "weight_l1", 0.0)
         _check(self, "weight_linf", 0.0)
         _check(self, "grid_step", 0.0, lo_open=True)

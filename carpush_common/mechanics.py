@@ -108,6 +108,79 @@ class LimitSurface:
 
 
 # --------------------------------------------------------------------------------------------
+# the exact limit surface of a uniformly supported rectangle
+
+
+class RectangleLimitSurface:
+    """The exact friction wrench of a rectangle ``size_x`` x ``size_y`` (m) under uniform
+    pressure with total friction ``f_max`` (N), computed numerically.
+
+    A body twist ``(vx, vy, omega)`` moves the footprint point ``r = (x, y)`` at
+    ``v(r) = (vx - omega y, vy + omega x)``; Coulomb friction there opposes ``v(r)`` with
+    ``f_max / A`` per unit area. The wrench the pushers must apply, about the centre, is
+    ``(f_max / A) * integral(v_hat, x v_hat_y - y v_hat_x) dA``: midpoint rule on a grid of
+    ``cells`` (nx, ny) cells (the rotation centre, if inside, is an integrable singularity).
+    The result lies on the true limit surface; the ellipsoid of :class:`LimitSurface` only agrees
+    with it for pure translations and pure rotations. For the arcs the planner uses (rotation
+    centre about 2 m from a 0.8 m object) the ellipsoid asks for about ten times the moment
+    uniform friction needs (0.121 against 0.011 N m for case 2's left turn).
+    """
+
+    def __init__(
+        self, size_x: float, size_y: float, f_max: float, cells: tuple[int, int] | None = None
+    ) -> None:
+        for name, v in (("size_x", size_x), ("size_y", size_y), ("f_max", f_max)):
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"RectangleLimitSurface.{name} must be positive, got {v}")
+        if cells is None:  # square cells, about 5000 of them
+            n = math.sqrt(5000.0 * size_x / size_y)
+            cells = (max(8, round(n)), max(8, round(5000.0 / max(n, 1.0))))
+        nx, ny = cells
+        if nx < 1 or ny < 1:
+            raise ValueError(f"cells must be positive, got {cells}")
+        xs = (np.arange(nx) + 0.5) * size_x / nx - size_x / 2
+        ys = (np.arange(ny) + 0.5) * size_y / ny - size_y / 2
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        self._x = gx.ravel()
+        self._y = gy.ravel()
+        self.size = (float(size_x), float(size_y))
+        self.f_max = float(f_max)
+        self.m_max = self.f_max * float(np.mean(np.hypot(self._x, self._y)))
+
+    @staticmethod
+    def from_object(obj: ObjectSpec, gravity: float = GRAVITY) -> RectangleLimitSurface:
+        """The object's footprint ``size[0] x size[1]``, normal force ``N = M g``."""
+        return RectangleLimitSurface(obj.size[0], obj.size[1], obj.mu_ground * obj.mass * gravity)
+
+    def wrench_from_twist(self, twist: Sequence[float]) -> FloatArray:
+        """The friction wrench ``(fx N, fy N, m N m)`` the object meets moving with body
+        ``twist``, shape (3,); raises ValueError for a zero or non-finite twist."""
+        t = np.asarray(twist, dtype=float)
+        if t.shape != (3,) or not np.all(np.isfinite(t)):
+            raise ValueError(f"twist must be 3 finite numbers, got {twist!r}")
+        vx = t[0] - t[2] * self._y
+        vy = t[1] + t[2] * self._x
+        speed = np.hypot(vx, vy)
+        if float(np.max(speed)) <= 0.0:
+            raise ValueError("a zero twist has no limit-surface wrench")
+        moving = speed > 1e-12 * float(np.max(speed))
+        ux = np.where(moving, vx / np.where(moving, speed, 1.0), 0.0)
+        uy = np.where(moving, vy / np.where(moving, speed, 1.0), 0.0)
+        per_cell = self.f_max / self._x.size
+        return per_cell * np.array([ux.sum(), uy.sum(), float(np.sum(self._x * uy - self._y * ux))])
+
+
+def limit_surface(obj: ObjectSpec, model: str) -> LimitSurface | RectangleLimitSurface:
+    """The object's friction model by name: "ellipsoid" (the paper's, :class:`LimitSurface`) or
+    "rectangle" (the exact one of uniform pressure, :class:`RectangleLimitSurface`)."""
+    if model == "ellipsoid":
+        return LimitSurface.from_object(obj)
+    if model == "rectangle":
+        return RectangleLimitSurface.from_object(obj)
+    raise ValueError(f'limit surface model must be "ellipsoid" or "rectangle", got {model!r}')
+
+
+# --------------------------------------------------------------------------------------------
 # constant twists and arcs
 
 

@@ -22,7 +22,7 @@ from carpush_common.allocation import (
 from carpush_common.config import AllocationParams, ObjectSpec, RobotsSpec, Scenario
 from carpush_common.errors import AllocationError, ScenarioError
 from carpush_common.geometry import integrate_twist
-from carpush_common.mechanics import LimitSurface, formation_radii, object_faces
+from carpush_common.mechanics import formation_radii, limit_surface, object_faces
 from carpush_common.plan import Contact, Segment
 
 SPEED = 0.3
@@ -49,7 +49,7 @@ def arc_twist(sc: Scenario, radius: float | None, speed: float = SPEED) -> tuple
 def check_allocation(sc: Scenario, twist, a: Allocation) -> None:
     """Every constraint of paper II-B, evaluated from the returned contacts."""
     team, car = sc.robots, sc.robots.car
-    ls = LimitSurface.from_object(sc.object)
+    ls = limit_surface(sc.object, sc.allocation.limit_surface)
     np.testing.assert_allclose(a.wrench, ls.wrench_from_twist(twist), atol=1e-12)
     np.testing.assert_allclose(contact_wrench(a.contacts), a.wrench, atol=1e-6)
     assert [c.robot for c in a.contacts] == list(range(team.count))
@@ -180,7 +180,7 @@ def test_closed_form_ranking_matches_brute_force_lp():
     sc = make_scenario()
     ctx = _context(sc.object, sc.robots, sc.allocation)
     rear = ctx.faces[0]
-    ls = LimitSurface.from_object(sc.object)
+    ls = limit_surface(sc.object, sc.allocation.limit_surface)
     r_obj = formation_radii(sc)[1]
     for radius in (None, r_obj, -1.3 * r_obj, 4.0):
         twist = arc_twist(sc, radius)

@@ -384,6 +384,37 @@ class Simulator:
         vx, vy = qv[a], qv[a + 1]
         return np.array([c * vx + s * vy, -s * vx + c * vy, qv[a + 3]])
 
+    def bumper_wrenches(self) -> FloatArray:
+        """What each car's bumper exerts on the object now ``(N, 3)``: force ``(fx, fy)`` (N) in
+        the object's body frame and moment ``m`` (N m) about the object's centre, summed over
+        the bumper's contacts (normal and friction)."""
+        d = self._data
+        out = np.zeros((self.n_cars, 3))
+        f6 = np.zeros(6)
+        centre = d.xpos[self._obj_body]
+        th = self.object_pose()[2]
+        c, s = math.cos(th), math.sin(th)
+        for k in range(d.ncon):
+            con = d.contact[k]
+            if self._object_geom not in (con.geom1, con.geom2):
+                continue
+            other = con.geom1 if con.geom2 == self._object_geom else con.geom2
+            hit = np.nonzero(self._bumper_geom == other)[0]
+            if not hit.size:
+                continue
+            mujoco.mj_contactForce(self._model, d, k, f6)
+            # contact frame rows: normal (geom1 -> geom2), two tangents; the force acts on geom2
+            world = con.frame.reshape(3, 3).T @ f6[:3]
+            if con.geom1 == self._object_geom:
+                world = -world
+            rx, ry = con.pos[0] - centre[0], con.pos[1] - centre[1]
+            out[hit[0]] += (
+                c * world[0] + s * world[1],
+                -s * world[0] + c * world[1],
+                rx * world[1] - ry * world[0],
+            )
+        return out
+
     def bumper_forces(self) -> FloatArray:
         """Total normal force (N) between each car's bumper and the object ``(N,)``."""
         d = self._data
