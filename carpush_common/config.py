@@ -751,7 +751,10 @@ class MissionParams:
     # feedback turns the formation at most this fraction of 1 / r_min_object: at most 1, so that
     # no car is ever asked to turn tighter than its stable-push radius r_min_car (paper eq. 2)
     feedback_curvature_factor: float = 1.0
-    stop_decel: float = 1.0  # m/s^2, feedback references brake into the end of a leg at this
+    # m/s^2, push references brake into the end of a leg at this; harder, and the object slides
+    # on off the bumpers once its floor friction decelerates it less (measured: 0.9 cm past the
+    # goal braking at 1.0, a stop from the push speed at once 1.8 cm)
+    stop_decel: float = 0.3
     goal_tolerance: float = 0.25  # m; a push ending farther from the goal fails (goal_missed)
 
     def __post_init__(self) -> None:

@@ -61,6 +61,7 @@ RepositionFn = Callable[
 
 MIN_SEGMENT_DURATION = 1e-3  # s; shorter plan segments are skipped
 END_ZONE = 0.5  # m of path left: feedback references finish on the end pose's half-plane
+STOP_CREEP = 0.02  # m/s, the slowest speed a braking push reference asks for before its end
 
 
 @dataclass(frozen=True)
@@ -483,10 +484,12 @@ class Mission:
         return self._open_loop_refs(self._push_t0)
 
     def _open_loop_refs(self, t0: float) -> list[CarReference]:
-        """Every car rides with the object along the leg's planned segments from ``t0``."""
+        """Every car rides with the object along the leg's planned segments from ``t0``, braking
+        into the leg's end at ``stop_decel`` (the planned path, re-timed: a dead stop from the
+        push speed leaves the object coasting on, off the bumpers)."""
         leg = self.legs[self._leg]
         dt = self.params.dt
-        times_l: list[float] = []
+        taus: list[float] = []
         obj_l: list[Pose] = []
         twists: list[tuple[float, float, float]] = []
         tau0 = 0.0
@@ -495,11 +498,26 @@ class Mission:
             last = k == len(leg.segments) - 1
             for j in range(n + 1 if last else n):
                 tau = seg.duration * j / n
-                times_l.append(t0 + tau0 + tau)
+                taus.append(tau0 + tau)
                 obj_l.append(integrate_twist(seg.start_pose, seg.twist, tau))
                 twists.append(seg.twist)
             tau0 += seg.duration
-        return self._push_refs(np.array(times_l), np.array(obj_l), twists)
+        # the formation's reference point moves at |vx| along the leg: brake on what is left
+        tau_k = np.array(taus)
+        v_ref = np.array([abs(tw[0]) for tw in twists])
+        remaining = np.concatenate([np.cumsum((np.diff(tau_k) * v_ref[:-1])[::-1])[::-1], [0.0]])
+        factor = np.clip(
+            np.sqrt(2.0 * self.params.stop_decel * remaining) / np.maximum(v_ref, 1e-9),
+            np.minimum(1.0, STOP_CREEP / np.maximum(v_ref, 1e-9)),
+            1.0,
+        )
+        step = np.diff(tau_k) * 2.0 / (factor[:-1] + factor[1:])
+        times = t0 + np.concatenate([[0.0], np.cumsum(step)])
+        scaled = [
+            (float(f) * tw[0], float(f) * tw[1], float(f) * tw[2])
+            for f, tw in zip(factor, twists, strict=True)
+        ]
+        return self._push_refs(times, np.array(obj_l), scaled)
 
     def _push_refs(
         self,
@@ -612,7 +630,9 @@ class Mission:
             kappa = max(-kappa_max, min(kappa_max, kappa))
             # brake into the end (rather than stop dead and let the object coast on)
             v = float(vxs[j])
-            v = math.copysign(min(abs(v), max(0.02, math.sqrt(2.0 * p.stop_decel * remaining))), v)
+            v = math.copysign(
+                min(abs(v), max(STOP_CREEP, math.sqrt(2.0 * p.stop_decel * remaining))), v
+            )
             dt = min(p.dt, remaining / abs(v)) if near_end else p.dt
             twist_f = (v, 0.0, kappa * v)
             twists.append(self._object_twist(twist_f))

@@ -200,7 +200,12 @@ def test_push_references_ride_with_the_object_and_keep_formation() -> None:
     expected_end = compose(plan.segments[-1].end_pose, in_obj)
     assert np.allclose(push[0].poses[-1], expected_end, atol=1e-9)
     assert push[0].speeds[0] == pytest.approx(V) and push[0].speeds[-1] == 0.0
-    assert push[0].times[-1] - push[0].times[0] == pytest.approx(1.5 / V)
+    # the planned 1.5 m at V, braking into the end at stop_decel: v / (2 a) longer
+    decel = MissionParams().stop_decel
+    duration = push[0].times[-1] - push[0].times[0]
+    assert duration == pytest.approx(1.5 / V + V / (2 * decel), abs=0.06)
+    ref_speed = np.hypot(*np.diff(push[0].poses[:, :2], axis=0).T) / np.diff(push[0].times)
+    assert np.max(-np.diff(ref_speed) / np.diff(push[0].times)[1:]) <= 1.5 * decel
     # car 0 sits 0.4 m left of car 1
     assert np.allclose(push[0].formation, [[1.0, 0.0, 0.4, 0.0]])
 
