@@ -305,7 +305,10 @@ class Fleet:
             self._record = None
         rec.status = final
         stats = self.stats()
-        tolerance = SuccessTolerance(a.success_tolerance, a.success_heading_tolerance)
+        tolerance = SuccessTolerance(
+            getattr(a, "success_tolerance", SuccessTolerance().position),
+            getattr(a, "success_heading_tolerance", SuccessTolerance().heading),
+        )
         return _trial_result(self.scenario, seed, final, rec, wall, stats, tolerance), rec
 
     def _follow(
@@ -333,18 +336,21 @@ class Fleet:
 def world_args(a: argparse.Namespace) -> list[str]:
     """The simulator's flags for the sensing and model-mismatch options of ``carpush run``."""
     out: list[str] = []
-    if a.sensing is not None:
-        out += ["--sensing", a.sensing]
-    if a.sensing_latency is not None:
-        out += ["--sensing-latency", str(a.sensing_latency)]
-    for flag, value in (
-        ("--mass-scale", a.mass_scale),
-        ("--mu-ground-scale", a.mu_ground_scale),
-        ("--mu-contact-scale", a.mu_contact_scale),
+    sensing = getattr(a, "sensing", None)
+    latency = getattr(a, "sensing_latency", None)
+    if sensing is not None:
+        out += ["--sensing", sensing]
+    if latency is not None:
+        out += ["--sensing-latency", str(latency)]
+    for flag, name in (
+        ("--mass-scale", "mass_scale"),
+        ("--mu-ground-scale", "mu_ground_scale"),
+        ("--mu-contact-scale", "mu_contact_scale"),
     ):
+        value = getattr(a, name, 1.0)
         if value != 1.0:
             out += [flag, str(value)]
-    if a.speed_scale:
+    if getattr(a, "speed_scale", ""):
         out += ["--speed-scale", a.speed_scale]
     return out
 
