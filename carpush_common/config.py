@@ -203,6 +203,49 @@ class SensingParams:
         return 1.0 / self.rate if self.rate > 0.0 else 0.0
 
 
+@dataclass(frozen=True)
+class EstimatorParams:
+    """A car's pose estimate from its measured poses and its odometry
+    (``carpush_common.estimation``): the pose is predicted along the arc of the measured speed and
+    steering, then corrected by ``position_gain`` / ``heading_gain`` times the innovation (1: take
+    the measurement as it is). The innovation compares each measurement with the estimate
+    ``latency`` s ago, so a delayed sensor does not leave the car a latency behind.
+    """
+
+    position_gain: float = 1.0
+    heading_gain: float = 1.0
+    latency: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(self, "position_gain", 0.0, 1.0, lo_open=True)
+        _check(self, "heading_gain", 0.0, 1.0, lo_open=True)
+        _check(self, "latency", 0.0, 5.0)
+
+    @staticmethod
+    def for_sensing(
+        sensing: SensingParams,
+        odometry_position_std: float = 0.0005,
+        odometry_heading_std: float = 0.002,
+    ) -> EstimatorParams:
+        """Steady-state Kalman gains for measurements with ``sensing``'s noise and odometry that
+        drifts by the given standard deviations (m, rad) per update (one control period): the
+        gain of a random walk of variance q observed with variance r is
+        (sqrt(q^2 + 4 q r) - q) / (2 r). Motion capture gives about 0.39 and 0.33, vision 0.025
+        and 0.065; exact poses 1. The latency to correct for is the sensor's plus half its sample
+        period (the mean age of a held sample)."""
+
+        def gain(q_std: float, r_std: float) -> float:
+            q, r = q_std**2, r_std**2
+            return 1.0 if r <= 0.0 else min(1.0, (math.sqrt(q * q + 4.0 * q * r) - q) / (2.0 * r))
+
+        return EstimatorParams(
+            position_gain=gain(odometry_position_std, sensing.position_std),
+            heading_gain=gain(odometry_heading_std, sensing.heading_std),
+            # a sample is latency old when it arrives and held until the next: half a period more
+            latency=sensing.latency + sensing.period / 2.0,
+        )
+
+
 # ``ideal``: the simulator's exact pose, at once (the loop carpush ran before sensing existed).
 # ``mocap``: a motion-capture system (Vicon/OptiTrack class): about 1 mm and 0.005 rad, 10 ms,
 # 100 Hz, 1 % of samples lost. ``vision``: onboard vision or a particle filter: about 2 cm and
@@ -751,6 +794,10 @@ class MissionParams:
     # feedback turns the formation at most this fraction of 1 / r_min_object: at most 1, so that
     # no car is ever asked to turn tighter than its stable-push radius r_min_car (paper eq. 2)
     feedback_curvature_factor: float = 1.0
+    feedback_slip_time: float = 0.5  # s, time constant of the filter on the measured slip
+    # s, how old the object's measured pose is when it arrives (the sensor's latency plus half its
+    # sample period): the feedback compares it with the formation as it was then
+    object_latency: float = 0.0
     # m/s^2, push references brake into the end of a leg at this; harder, and the object slides
     # on off the bumpers once its floor friction decelerates it less (measured: 0.9 cm past the
     # goal braking at 1.0, a stop from the push speed at once 1.8 cm)
@@ -770,6 +817,7 @@ class MissionParams:
             "feedback_threshold",
             "feedback_lookahead",
             "feedback_curvature_factor",
+            "feedback_slip_time",
             "stop_decel",
             "goal_tolerance",
         ):
@@ -783,5 +831,6 @@ class MissionParams:
             "phase_grace",
             "settle_time",
             "contact_loss_time",
+            "object_latency",
         ):
             _check(self, name, 0.0)

@@ -297,6 +297,10 @@ class Mission:
         self._push_t0 = 0.0
         self._push_times = np.zeros(0)
         self._push_object = np.zeros((0, 3))  # object poses the current push reference implies
+        self._push_formation = np.zeros((0, 3))  # ... and the formation's (its cars' contacts)
+        self._slip: Pose | None = None  # filtered object pose in the commanded formation's frame
+        self._slip_rate = np.zeros(3)  # ... and its rate (per s)
+        self._slip_t = 0.0
         self._last_feedback = -math.inf
         self._progress = 0  # index along the leg's dense planned path reached so far
         self._gap_since: list[float | None] = [None] * self.n_cars
@@ -478,6 +482,8 @@ class Mission:
         self._progress = 0
         self._push_t0 = obs.t + self.params.lead_time
         self._gap_since = [None] * self.n_cars
+        self._push_times = np.zeros(0)
+        self._slip = None
         if self.feedback:
             self._last_feedback = obs.t
             return self._pursuit_refs(obs, self._push_t0)
@@ -530,6 +536,7 @@ class Mission:
         object itself is expected at ``objects[k] * slip``."""
         leg = self.legs[self._leg]
         self._push_times = times
+        self._push_formation = np.asarray(objects, dtype=float)
         self._push_object = (
             objects if slip == (0.0, 0.0, 0.0) else np.array([compose(o, slip) for o in objects])
         )
@@ -589,16 +596,69 @@ class Mission:
         th = math.atan2(float(np.sin(implied[:, 2]).mean()), float(np.cos(implied[:, 2]).mean()))
         return (float(implied[:, 0].mean()), float(implied[:, 1].mean()), th)
 
+    def _commanded_formation(self, t: float) -> Pose | None:
+        """Where the current push reference has the formation's object pose at ``t`` (None
+        outside it)."""
+        times = self._push_times
+        if len(times) == 0 or not times[0] <= t <= times[-1]:
+            return None
+        pose, _ = sample_reference(times, self._push_formation, np.zeros(len(times)), t)
+        return pose
+
+    def _track_slip(self, obs: Observation) -> None:
+        """Filter of the object's measured pose in the commanded formation's frame: the slip the
+        feedback corrects, with the measurement noise averaged out. A critically damped g-h
+        (alpha-beta) filter with time constant ``feedback_slip_time`` per component: it follows a
+        steadily growing slip (an object sliding out of a turn) without lag."""
+        # the measurement is object_latency old: compare it with the formation of that time
+        formation = self._commanded_formation(obs.t - self.params.object_latency)
+        if formation is None:
+            return
+        measured = np.array(relative(formation, obs.object_pose))
+        if self._slip is None:
+            self._slip = (float(measured[0]), float(measured[1]), float(measured[2]))
+            self._slip_t = obs.t
+            self._slip_rate = np.zeros(3)
+            return
+        dt = max(obs.t - self._slip_t, 0.0)
+        theta = math.exp(-dt / self.params.feedback_slip_time)
+        g, h = 1.0 - theta * theta, (1.0 - theta) ** 2
+        predicted = np.array(self._slip) + self._slip_rate * dt
+        residual = measured - predicted
+        residual[2] = wrap_angle(float(residual[2]))
+        estimate = predicted + g * residual
+        if dt > 0.0:
+            self._slip_rate = self._slip_rate + (h / dt) * residual
+        self._slip = (float(estimate[0]), float(estimate[1]), wrap_angle(float(estimate[2])))
+        self._slip_t = obs.t
+
+    def _estimated_object(self, obs: Observation) -> Pose:
+        """The object's pose for the feedback: the commanded formation with the filtered slip
+        (the measured pose before there is one)."""
+        formation = self._commanded_formation(obs.t)
+        if formation is None or self._slip is None:
+            return obs.object_pose
+        return compose(formation, self._slip)
+
     def _pursuit_refs(self, obs: Observation, t0: float) -> list[CarReference]:
-        """Feedback references: the formation (from where the cars are) follows the planned
-        path, corrected for the object's measured slip relative to the formation so that the
-        *object* converges to its planned path. Steering law on the reference point's path:
-        curvature = planned curvature - 2 e_y / L^2 - 2 e_theta / L (lateral and heading error
-        e_y, e_theta; L the lookahead), damping ratio 0.7 about the path."""
+        """Feedback references: the formation follows the planned path, corrected for the
+        object's slip relative to the formation so that the *object* converges to its planned
+        path. A new reference continues the current one (from where it has the formation now,
+        not from where the cars are measured: replanning from the cars every interval would add
+        their tracking lag and the measurement noise to the path each time, and where the plan
+        turns at the curvature limit none of that can be steered back); the slip is the object's
+        filtered pose in that commanded formation, so it also holds the cars' tracking errors.
+        The first reference of a leg starts from the cars. Steering law on the reference point's
+        path: curvature = planned curvature - 2 e_y / L^2 - 2 e_theta / L (lateral and heading
+        error e_y, e_theta; L the lookahead), damping ratio 0.7 about the path."""
         p = self.params
-        cars = np.asarray(obs.car_poses, dtype=float).reshape(self.n_cars, 3)
-        formation = self.formation_object_pose(cars)
-        slip = relative(formation, obs.object_pose)  # the object's measured slip on the bumpers
+        commanded = self._commanded_formation(obs.t)
+        if commanded is None or self._slip is None:
+            cars = np.asarray(obs.car_poses, dtype=float).reshape(self.n_cars, 3)
+            formation = self.formation_object_pose(cars)
+            slip = relative(formation, obs.object_pose)
+        else:
+            formation, slip = commanded, self._slip
         path, vxs, kappas = self._leg_planned_reference_path(slip)
         end = tuple(path[-1])
         r_min = self.plan.r_min_object if self.plan.r_min_object > 0 else 0.1
@@ -712,10 +772,12 @@ class Mission:
             self.state = "repositioning"
             self._phase_started = False
             return self._start_positioning(obs, cars)
+        if self.feedback:
+            self._track_slip(obs)
         if (
             self.feedback
             and obs.t - self._last_feedback >= p.feedback_interval
-            and self._path_error(obs.object_pose) > p.feedback_threshold
+            and self._path_error(self._estimated_object(obs)) > p.feedback_threshold
         ):
             self._last_feedback = obs.t
             self.replans += 1

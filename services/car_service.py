@@ -15,6 +15,7 @@ speed (holding position); after an emergency stop it commands zero until release
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import queue
@@ -30,10 +31,12 @@ import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
-from carpush_common.config import MppiParams, Scenario, load_scenario
+from carpush_common.config import EstimatorParams, MppiParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError, ControlError
+from carpush_common.estimation import FleetPoseFilter
 from carpush_common.mission import sample_reference
 from services import transport
+from services.sim_service import add_sensing_args, sensing_from_args
 
 STATE_WAIT = 0.5  # s of wall time to wait for this tick's own state or named reference
 
@@ -50,6 +53,7 @@ class CarService:
         params: MppiParams,
         hold_after: float,
         log: logging.Logger,
+        estimator: EstimatorParams | None = None,
     ) -> None:
         from carpush_common.control import CarController
 
@@ -67,6 +71,8 @@ class CarService:
         self.hold_after = hold_after
         self.log = log
         self.drops = transport.DropCounter(log)
+        # every car's pose estimate from its measured pose and odometry (own and formation)
+        self._estimator = FleetPoseFilter(estimator or EstimatorParams(), self.car.wheelbase)
         self._cv = threading.Condition()
         self._states: dict[int, msg.CarState] = {}
         # references of the newest mission by ref_id, and the one received last
@@ -192,9 +198,12 @@ class CarService:
                 want = -1
         with self._cv:
             state = self._states[self.id]
-            others = {
-                i: s.pose for i, s in self._states.items() if i != self.id and s.tick == state.tick
-            }
+            now = {i: s for i, s in self._states.items() if s.tick == state.tick}
+            estimates = self._estimator.update(
+                {i: (s.t, s.pose, s.speed, s.steer) for i, s in now.items()}
+            )
+            state = dataclasses.replace(state, pose=estimates[self.id])
+            others = {i: estimates[i] for i in now if i != self.id}
             if mode == "lockstep":
                 ref = self._refs.get(want) if want >= 0 else None
             else:
@@ -315,6 +324,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--hold-after", type=float, default=0.5, help="s after the reference ends: zero speed"
     )
+    add_sensing_args(parser)
     transport.add_transport_args(parser)
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
@@ -329,15 +339,17 @@ def main(argv: list[str] | None = None) -> int:
         if args.horizon is not None:
             over["horizon"] = args.horizon
         params = MppiParams(**over)  # type: ignore[arg-type]
+        estimator = EstimatorParams.for_sensing(sensing_from_args(args, scenario))
         cfg = transport.config_from_args(args)
     except CarpushError as err:
         log.error("%s", err)
         return 2
     log.info("%s", transport.describe(cfg))
+    log.info("pose estimator: %s", estimator)
     with zenoh.open(cfg) as session:
         try:
             service = CarService(
-                session, args.fleet, args.id, scenario, params, args.hold_after, log
+                session, args.fleet, args.id, scenario, params, args.hold_after, log, estimator
             )
         except CarpushError as err:
             log.error("cannot start car %d: %s", args.id, err)

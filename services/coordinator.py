@@ -28,12 +28,13 @@ import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
-from carpush_common.config import Scenario, load_scenario
+from carpush_common.config import EstimatorParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError
 from carpush_common.geometry import FloatArray, Pose, wrap_angle
 from carpush_common.mission import Mission, MissionParams, Observation, RepositionFn
 from carpush_common.plan import Plan
 from services import transport
+from services.sim_service import add_sensing_args, sensing_from_args
 
 STATUS_EVERY = 0.5  # s of sim time between periodic status messages
 # the object's measured start within this of the scenario's start (m, rad): plan from the
@@ -506,6 +507,7 @@ def main(argv: list[str] | None = None) -> int:
         default="sim",
         help="real: also require every car's onboard adapter (carpush mushr) to be alive",
     )
+    add_sensing_args(parser)
     transport.add_transport_args(parser)
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
@@ -513,7 +515,9 @@ def main(argv: list[str] | None = None) -> int:
     stop = transport.StopFlag().install()
     try:
         scenario = load_scenario(args.scenario)
-        params = MissionParams()
+        # the feedback compares the measured object with the formation as it was when measured
+        sensing = sensing_from_args(args, scenario)
+        params = MissionParams(object_latency=EstimatorParams.for_sensing(sensing).latency)
         if args.lead_time is not None:
             params = dataclasses.replace(params, lead_time=args.lead_time)
         cfg = transport.config_from_args(args)

@@ -140,6 +140,7 @@ class Fleet:
             return cmd
         car = int(service.split("/")[1])
         cmd = [sys.executable, "-m", "services.car_service", scen, "--id", str(car), *common]
+        cmd += sensing_args(a)
         if a.samples is not None:
             cmd += ["--samples", str(a.samples)]
         return cmd
@@ -333,8 +334,8 @@ class Fleet:
                 raise RunError(f"fleet {self.name}: mission {mission_id} did not finish in time")
 
 
-def world_args(a: argparse.Namespace) -> list[str]:
-    """The simulator's flags for the sensing and model-mismatch options of ``carpush run``."""
+def sensing_args(a: argparse.Namespace) -> list[str]:
+    """The ``--sensing`` flags of ``carpush run`` for the simulator and the cars."""
     out: list[str] = []
     sensing = getattr(a, "sensing", None)
     latency = getattr(a, "sensing_latency", None)
@@ -342,6 +343,12 @@ def world_args(a: argparse.Namespace) -> list[str]:
         out += ["--sensing", sensing]
     if latency is not None:
         out += ["--sensing-latency", str(latency)]
+    return out
+
+
+def world_args(a: argparse.Namespace) -> list[str]:
+    """The simulator's flags for the sensing and model-mismatch options of ``carpush run``."""
+    out = sensing_args(a)
     for flag, name in (
         ("--mass-scale", "mass_scale"),
         ("--mu-ground-scale", "mu_ground_scale"),

@@ -74,9 +74,10 @@ def add_noise_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--noise-mu-contact", type=float, default=0.0, metavar="REL")
 
 
-def add_world_args(parser: argparse.ArgumentParser) -> None:
-    """Sensing and model-mismatch options (``carpush run`` passes them through)."""
-    g = parser.add_argument_group("sensing and model mismatch")
+def add_sensing_args(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
+    """``--sensing PRESET`` and ``--sensing-latency S`` (the simulator measures with them, the
+    cars tune their pose estimators to them)."""
+    g = parser.add_argument_group("sensing")
     g.add_argument(
         "--sensing",
         default=None,
@@ -87,6 +88,12 @@ def add_world_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--sensing-latency", type=float, default=None, metavar="S", help="override the latency"
     )
+    return g
+
+
+def add_world_args(parser: argparse.ArgumentParser) -> None:
+    """Sensing and model-mismatch options (``carpush run`` passes them through)."""
+    g = add_sensing_args(parser)
     g.add_argument("--mass-scale", type=float, default=1.0, help="simulated object mass factor")
     g.add_argument("--mu-ground-scale", type=float, default=1.0, help="simulated mu_ground factor")
     g.add_argument(
