@@ -24,22 +24,24 @@ an input after 0.2 s; the simulator's real-time watchdog and the onboard adapter
 The simulator's driver model, the MPPI prediction (torch, through :func:`raise_to_min_speed`),
 the onboard adapter's clamp and the loopback car all call these functions.
 
-This module is kept importable without torch or mujoco; its syntax stays Python 3.8-clean for the
-onboard adapter.
+The onboard adapter imports this module on a car's ROS Python: it stays Python 3.8 compatible and
+imports numpy only inside the functions that take arrays.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from carpush_common.se2 import Pose, wrap_angle
 
-from carpush_common.geometry import Pose, wrap_angle
+if TYPE_CHECKING:  # numpy is imported where arrays are: the onboard path runs without it
+    import numpy as np
+    from numpy.typing import ArrayLike, NDArray
 
-FloatArray = NDArray[np.float64]
+    FloatArray = NDArray[np.float64]
+
 TWO_PI = 2.0 * math.pi
 STALE_COMMAND_TIMEOUT = 0.2  # s: an older drive command means zero speed (the MuSHR mux timeout)
 
@@ -78,6 +80,8 @@ def advance(pose: Sequence[float], kappa: float, s: float, wrap: bool = True) ->
 def advance_many(poses: ArrayLike, kappa: ArrayLike, s: ArrayLike, wrap: bool = True) -> FloatArray:
     """Vectorised :func:`advance`: ``poses (..., 3)``, ``kappa`` and ``s`` broadcast against
     ``poses[..., 0]``; returns ``(..., 3)`` in the broadcast shape."""
+    import numpy as np
+
     p = np.asarray(poses, dtype=float)
     k = np.asarray(kappa, dtype=float)
     d = np.asarray(s, dtype=float)
@@ -146,6 +150,8 @@ def clamp_command(speed: float, steer: float, car: DriveLimits) -> tuple[float, 
 
 def clamp_commands(commands: ArrayLike, car: DriveLimits) -> FloatArray:
     """Vectorised :func:`clamp_command` of commands ``(..., 2)`` (speed, steer); a new array."""
+    import numpy as np
+
     c = np.array(commands, dtype=float)
     c[..., 0] = raise_to_min_speed(np.clip(c[..., 0], -car.max_speed, car.max_speed), car.min_speed)
     c[..., 1] = np.clip(c[..., 1], -car.max_steer, car.max_steer)
@@ -155,6 +161,8 @@ def clamp_commands(commands: ArrayLike, car: DriveLimits) -> FloatArray:
 def rate_limit(actual: ArrayLike, target: ArrayLike, max_step: ArrayLike) -> FloatArray:
     """``actual`` moved towards ``target`` by at most ``max_step`` (a slew-rate limiter), for
     floats or arrays (broadcast)."""
+    import numpy as np
+
     a = np.asarray(actual, dtype=float)
     step = np.asarray(max_step, dtype=float)
     return a + np.clip(np.asarray(target, dtype=float) - a, -step, step)
@@ -172,6 +180,7 @@ def drive_step(
     ``command`` (speed, steer), the rate limits from the actual ``speed`` (m/s) and ``steer``
     (rad), then the exact arc at the new actual values. Returns ``(pose, speed, steer)``."""
     v_cmd, s_cmd = clamp_command(command[0], command[1], car)
-    v = float(rate_limit(speed, v_cmd, car.max_accel * dt))
-    phi = float(rate_limit(steer, s_cmd, car.max_steer_rate * dt))
+    dv, ds = car.max_accel * dt, car.max_steer_rate * dt
+    v = speed + min(max(v_cmd - speed, -dv), dv)  # rate_limit in pure Python (the onboard path)
+    phi = steer + min(max(s_cmd - steer, -ds), ds)
     return advance(pose, math.tan(phi) / car.wheelbase, v * dt), v, phi

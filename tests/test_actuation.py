@@ -68,7 +68,7 @@ def test_minimum_speed_raises_and_zero_stays_zero_in_numpy_and_torch() -> None:
 
 def test_the_stale_command_timeout_is_one_constant() -> None:
     assert OnboardParams().command_timeout == STALE_COMMAND_TIMEOUT == 0.2
-    from services.mushr_adapter import MUX_TIMEOUT
+    from carpush_common.standin import MUX_TIMEOUT
 
     assert MUX_TIMEOUT == STALE_COMMAND_TIMEOUT
 
