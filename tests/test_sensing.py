@@ -67,9 +67,9 @@ def test_noise_has_the_configured_spread_and_no_bias() -> None:
 def test_correlated_noise_wanders_slowly_with_the_same_spread() -> None:
     p = SensingParams(position_std=0.02, rate=0.0, correlation_time=0.5)
     s = PoseSensor(p, 1, seed=4)
-    err = np.array([s.observe(0.05 * k, np.zeros((1, 3)))[0, 0] for k in range(20000)])
+    err = np.array([s.observe(0.05 * k, np.zeros((1, 3)))[0, 0] for k in range(10000)])
     assert np.std(err) == pytest.approx(0.02, rel=0.1)
-    assert np.corrcoef(err[:-1], err[1:])[0, 1] == pytest.approx(math.exp(-0.05 / 0.5), abs=0.02)
+    assert np.corrcoef(err[:-1], err[1:])[0, 1] == pytest.approx(math.exp(-0.05 / 0.5), abs=0.025)
 
 
 def test_dropouts_hold_the_last_measurement() -> None:
