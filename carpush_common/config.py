@@ -822,6 +822,7 @@ class MissionParams:
     # goal braking at 1.0, a stop from the push speed at once 1.8 cm)
     stop_decel: float = 0.3
     goal_tolerance: float = 0.25  # m; a push ending farther from the goal fails (goal_missed)
+    push_hold: float = 1.0  # s a push reference holds its end pose (the cars catch up on it)
 
     def __post_init__(self) -> None:
         for name in (
@@ -851,5 +852,6 @@ class MissionParams:
             "settle_time",
             "contact_loss_time",
             "object_latency",
+            "push_hold",
         ):
             _check(self, name, 0.0)

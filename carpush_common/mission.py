@@ -298,6 +298,7 @@ class Mission:
         self._push_times = np.zeros(0)
         self._push_object = np.zeros((0, 3))  # object poses the current push reference implies
         self._push_formation = np.zeros((0, 3))  # ... and the formation's (its cars' contacts)
+        self._push_motion_end = 0.0  # sim time the current push reference stops moving
         self._slip: Pose | None = None  # filtered object pose in the commanded formation's frame
         self._slip_rate = np.zeros(3)  # ... and its rate (per s)
         self._slip_t = 0.0
@@ -533,7 +534,15 @@ class Mission:
         slip: Pose = (0.0, 0.0, 0.0),
     ) -> list[CarReference]:
         """Car references riding with the formation's object poses ``objects`` (K, 3); the
-        object itself is expected at ``objects[k] * slip``."""
+        object itself is expected at ``objects[k] * slip``. The last pose is held for
+        ``push_hold`` s more: the cars lag their reference a little while braking (about 1 cm
+        measured) and catch up on the held pose before the leg ends."""
+        hold = self.params.push_hold
+        self._push_motion_end = float(times[-1]) if len(times) else 0.0
+        if hold > 0.0 and len(times):
+            times = np.append(times, times[-1] + hold)
+            objects = np.vstack([objects, np.asarray(objects)[-1:]])
+            twists = [*twists, (0.0, 0.0, 0.0)]
         leg = self.legs[self._leg]
         self._push_times = times
         self._push_formation = np.asarray(objects, dtype=float)
@@ -545,7 +554,7 @@ class Mission:
             in_obj = c.car_pose_in_object(self.car)
             poses = np.array([compose(o, in_obj) for o in objects])
             speeds = np.array([_car_speed(tw, in_obj) for tw in twists])
-            speeds[-1] = 0.0
+            speeds[-2 if hold > 0.0 and len(speeds) > 1 else -1 :] = 0.0
             formation = []
             for other in leg.contacts:
                 if other.robot != c.robot:
@@ -776,6 +785,7 @@ class Mission:
             self._track_slip(obs)
         if (
             self.feedback
+            and obs.t < self._push_motion_end  # not while the cars catch up on the end pose
             and obs.t - self._last_feedback >= p.feedback_interval
             and self._path_error(self._estimated_object(obs)) > p.feedback_threshold
         ):

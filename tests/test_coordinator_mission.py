@@ -203,9 +203,14 @@ def test_push_references_ride_with_the_object_and_keep_formation() -> None:
     # the planned 1.5 m at V, braking into the end at stop_decel: v / (2 a) longer
     decel = MissionParams().stop_decel
     duration = push[0].times[-1] - push[0].times[0]
-    assert duration == pytest.approx(1.5 / V + V / (2 * decel), abs=0.06)
-    ref_speed = np.hypot(*np.diff(push[0].poses[:, :2], axis=0).T) / np.diff(push[0].times)
-    assert np.max(-np.diff(ref_speed) / np.diff(push[0].times)[1:]) <= 1.5 * decel
+    hold = MissionParams().push_hold  # and the end pose held that long
+    assert duration == pytest.approx(1.5 / V + V / (2 * decel) + hold, abs=0.06)
+    assert np.allclose(push[0].poses[-2], push[0].poses[-1]) and push[0].speeds[-2] == 0.0
+    moving = slice(0, len(push[0].times) - 1)
+    ref_speed = np.hypot(*np.diff(push[0].poses[moving, :2], axis=0).T) / np.diff(
+        push[0].times[moving]
+    )
+    assert np.max(-np.diff(ref_speed) / np.diff(push[0].times[moving])[1:]) <= 1.5 * decel
     # car 0 sits 0.4 m left of car 1
     assert np.allclose(push[0].formation, [[1.0, 0.0, 0.4, 0.0]])
 
