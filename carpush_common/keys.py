@@ -145,6 +145,11 @@ def sim_truth_car_all(fleet: str) -> str:
     return f"{fleet_root(fleet)}/sim/truth/car/*"
 
 
+def sim_truth_all(fleet: str) -> str:
+    """Every exact state a simulator publishes (``sim/truth/**``)."""
+    return f"{fleet_root(fleet)}/sim/truth/**"
+
+
 def sim_truth_object(fleet: str) -> str:
     """The simulator's exact object state (ground truth, for scoring only)."""
     return f"{fleet_root(fleet)}/sim/truth/object"

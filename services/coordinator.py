@@ -509,6 +509,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_sensing_args(parser)
     transport.add_transport_args(parser)
+    transport.add_insecure_arg(parser)
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
     log = transport.setup_logging("coordinator", args.verbose)
@@ -521,6 +522,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.lead_time is not None:
             params = dataclasses.replace(params, lead_time=args.lead_time)
         cfg = transport.config_from_args(args)
+        if args.world == "real":  # real cars: mutual TLS and access control, or --insecure
+            transport.require_secure(cfg, "carpush coordinator --world real", args.insecure, log)
     except CarpushError as err:
         log.error("%s", err)
         return 2
