@@ -6,7 +6,9 @@ sensing noise and latency, model mismatch and a slow car.
 
 Every cell is one ``carpush run SCENARIO --trials N --seed 0 [--feedback] FLAGS`` (lockstep, the
 default trial noise) into ``OUT/case<k>-<mode>-<condition>/``; a cell whose result.json already
-holds the trials asked for is skipped, so an interrupted table resumes. Conditions (the flags
+holds the trials asked for is skipped, so an interrupted table resumes; a cell where the fleet
+itself failed (a service's liveliness lease lost on an overloaded machine, then every later
+mission refused) runs again, twice at most, and is left out of the table if it fails again. Conditions (the flags
 ``carpush run`` gets):
 
 | condition | flags |
@@ -28,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -35,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
+RETRIES = 2  # runs of a cell again after a failure of the fleet itself
 CONDITIONS: dict[str, list[str]] = {
     "ideal": ["--sensing", "ideal"],
     "mocap": ["--sensing", "mocap"],
@@ -62,12 +66,25 @@ def cell_dir(out: Path, case: int, mode: str, condition: str) -> Path:
     return out / f"case{case}-{mode}-{condition}"
 
 
+# a trial that failed for the fleet's own sake (a service's liveliness lease lost on a machine
+# too loaded to keep it, then every later mission refused), not the push's: the cell runs again
+INFRASTRUCTURE = re.compile(r"missing services|_lost:|no state from the simulator|busy with")
+
+
+def infrastructure_failures(result: dict[str, Any]) -> int:
+    return sum(bool(INFRASTRUCTURE.search(t.get("reason", ""))) for t in result.get("trials", []))
+
+
 def done(folder: Path, trials: int) -> bool:
     try:
         result = json.loads((folder / "result.json").read_text())
     except (OSError, ValueError):
         return False
-    return bool(result.get("complete")) and len(result.get("trials", [])) >= trials
+    return (
+        bool(result.get("complete"))
+        and len(result.get("trials", [])) >= trials
+        and infrastructure_failures(result) == 0
+    )
 
 
 def run_cell(
@@ -125,8 +142,8 @@ def table(out: Path, cases: list[int], modes: list[str], conditions: list[str]) 
                 except (OSError, ValueError):
                     continue
                 s = r["summary"]
-                if not s.get("trials"):
-                    continue
+                if not s.get("trials") or infrastructure_failures(r):
+                    continue  # not a measurement of the push (see INFRASTRUCTURE)
                 heading = s.get("mean_heading_error_rad")
                 lines.append(
                     f"| {case} | {LABELS[condition]} | {mode} | {s['trials']} | "
@@ -168,9 +185,12 @@ def main(argv: list[str] | None = None) -> int:
             log.write(f"--- {time.ctime()} PYTHONPATH={env_note}\n")
             for k, (case, mode, condition) in enumerate(todo):
                 start = time.monotonic()
-                log.write(f"--- case {case} {mode} {condition}\n")
-                log.flush()
-                rc = run_cell(args.out, case, mode, condition, args.trials, args.jobs, log)
+                for attempt in range(1 + RETRIES):
+                    log.write(f"--- case {case} {mode} {condition} (attempt {attempt + 1})\n")
+                    log.flush()
+                    rc = run_cell(args.out, case, mode, condition, args.trials, args.jobs, log)
+                    if done(cell_dir(args.out, case, mode, condition), args.trials):
+                        break
                 elapsed = time.monotonic() - t0
                 left = elapsed / (k + 1) * (len(todo) - k - 1)
                 print(
