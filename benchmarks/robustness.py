@@ -37,6 +37,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from carpush_common.metrics import mean_and_sem
+
 ROOT = Path(__file__).resolve().parents[1]
 RETRIES = 2  # runs of a cell again after a failure of the fleet itself
 CONDITIONS: dict[str, list[str]] = {
@@ -123,9 +125,9 @@ def _pm(mean: float | None, sem: float | None, scale: float = 100.0) -> str:
 
 def table(out: Path, cases: list[int], modes: list[str], conditions: list[str]) -> str:
     lines = [
-        "Signed errors of the final object pose in the goal frame, cm (mean ± standard error); "
-        "heading in mrad; success within 5 cm and 0.1 rad; finished: missions that ended "
-        "'done'. Paper (lateral, Table I): "
+        "Signed errors of the final object pose in the goal frame, cm (mean ± standard error over "
+        "the missions that finished); heading in mrad; success within 5 cm and 0.1 rad (over all "
+        "trials); finished: missions that ended 'done'. Paper (lateral, Table I): "
         + ", ".join(f"case {c} {m * 100:+.1f} ± {s * 100:.2f}" for c, (m, s) in PAPER.items())
         + ".",
         "",
@@ -144,13 +146,17 @@ def table(out: Path, cases: list[int], modes: list[str], conditions: list[str]) 
                 s = r["summary"]
                 if not s.get("trials") or infrastructure_failures(r):
                     continue  # not a measurement of the push (see INFRASTRUCTURE)
-                heading = s.get("mean_heading_error_rad")
+                # errors over the missions that finished (a failed one, e.g. a positioning that
+                # found no path, leaves the object where it was: its "error" is the whole path)
+                ok = [t for t in r["trials"] if t.get("mission_finished")]
+                along = mean_and_sem([t["longitudinal_error_m"] for t in ok])
+                lateral = mean_and_sem([t["lateral_error_m"] for t in ok])
+                heading = mean_and_sem([t["heading_error_rad"] for t in ok])[0]
                 lines.append(
                     f"| {case} | {LABELS[condition]} | {mode} | {s['trials']} | "
-                    f"{_pm(s.get('mean_along_error_m'), s.get('sem_along_error_m'))} | "
-                    f"{_pm(s.get('mean_lateral_error_m'), s.get('sem_lateral_error_m'))} | "
+                    f"{_pm(*along)} | {_pm(*lateral)} | "
                     f"{'-' if heading is None else f'{heading * 1000:+.1f}'} | "
-                    f"{s['success_rate']:.2f} | {s.get('mission_finished_rate', float('nan')):.2f} |"
+                    f"{s['success_rate']:.2f} | {len(ok)} |"
                 )
     return "\n".join(lines) + "\n"
 
