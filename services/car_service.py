@@ -14,7 +14,6 @@ speed (holding position); after an emergency stop it commands zero until release
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import logging
 import math
@@ -316,8 +315,8 @@ class CarService:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="carpush car", description=__doc__.split("\n\n")[0])
-    parser.add_argument("scenario", type=Path)
+    parser = transport.cli_parser("carpush car", __doc__)
+    parser.add_argument("scenario", type=Path, help="scenario TOML file")
     parser.add_argument("--id", type=int, required=True, help="car id, 0..N-1")
     parser.add_argument("--samples", type=int, default=None, help="MPPI samples")
     parser.add_argument("--horizon", type=int, default=None, help="MPPI horizon (steps)")
@@ -326,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_sensing_args(parser)
     transport.add_transport_args(parser)
-    parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)
     log = transport.setup_logging(f"car{args.id}", args.verbose)
     stop = transport.StopFlag().install()

@@ -3,7 +3,6 @@ and MPPI. Every wait has a deadline; nothing sleeps a fixed time to let things h
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import math
@@ -24,8 +23,8 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import load_scenario
 from services import transport
+from services.launcher import Fleet, FleetOptions
 from services.recorder import driven_paths, read_recording
-from services.run import Fleet
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE1 = ROOT / "scenarios" / "case1.toml"
@@ -80,10 +79,8 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _args(realtime: bool = False) -> argparse.Namespace:
-    return argparse.Namespace(
-        realtime=realtime, no_noise=True, feedback=False, samples=None, video=False
-    )
+def _args(realtime: bool = False) -> FleetOptions:
+    return FleetOptions(realtime=realtime, noise=None)
 
 
 @pytest.fixture
@@ -111,13 +108,13 @@ def _start_fleet(
 
 def _mission(fleet: Fleet, mission: str, epoch: int) -> msg.MissionStatus:
     req = msg.MissionRequest(mission=mission, epoch=epoch)
-    reply = fleet._query(keys.mission(fleet.name), req.encode(), 30.0)
+    reply = fleet.query(keys.mission(fleet.name), req.encode(), 30.0)
     assert isinstance(reply, msg.MissionStatus)
     return reply
 
 
 def _reset(fleet: Fleet, seed: int = 0) -> int:
-    reply = fleet._query(keys.sim_reset(fleet.name), msg.ResetRequest(seed=seed).encode(), 30.0)
+    reply = fleet.query(keys.sim_reset(fleet.name), msg.ResetRequest(seed=seed).encode(), 30.0)
     assert isinstance(reply, msg.ClockTick)
     return reply.epoch
 
@@ -184,6 +181,11 @@ def test_carpush_run_case1_succeeds_and_writes_result(tmp_path: Path) -> None:
     assert trial["sim_stats"]["missed_commands"] == 0
     assert (out / "paths.png").stat().st_size > 10_000
     assert "trial 1/1 (seed 0): success" in proc.stdout
+    # the console says where everything went and how to record the fleet from outside
+    assert f"logs in {out / 'logs'}" in proc.stdout and str(out / "run.mcap") in proc.stdout
+    assert "carpush record --fleet run" in proc.stdout
+    # a normal run ends without warnings: the sim stops before the coordinator it watches
+    assert "coordinator lost" not in (out / "logs" / "job0" / "sim.log").read_text()
     # The run was recorded: the last recorded object state is the reported final pose.
     metadata, messages = read_recording(out / "run.mcap")
     assert metadata["carpush"]["scenario"] == "case1"
@@ -288,7 +290,7 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
         assert msg.Ack.decode(bad[0].ok.payload.to_bytes()).ok is False
         # a well-formed request for a goal outside the arena is refused, not a crash
         far = msg.MissionRequest(mission="far-goal", goal=(9000.0, 0.0, 0.0), epoch=epoch)
-        refusal = fleet._query(keys.mission(fleet.name), far.encode(), 30.0)
+        refusal = fleet.query(keys.mission(fleet.name), far.encode(), 30.0)
         assert isinstance(refusal, msg.MissionStatus) and refusal.state == "failed"
         assert "planning_failed" in refusal.reason and "arena.bounds" in refusal.reason
 
@@ -573,3 +575,45 @@ def test_a_hung_car_is_noticed_by_its_lease_and_stops_the_fleet(
         watch.close()
         fleet.stop()
     assert _fleet_processes(fleet.name) == []
+
+
+@pytest.mark.slow
+def test_carpush_run_serves_a_live_foxglove_view(tmp_path: Path) -> None:
+    import re
+
+    from websockets.sync.client import connect
+
+    proc = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "services.cli", "run", str(CASE1)),
+            *("--out", str(tmp_path / "o"), "--foxglove", "0", "--no-record"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=ROOT,
+        start_new_session=True,
+    )
+    assert proc.stdout is not None
+    try:
+        port = None
+        for line in proc.stdout:
+            m = re.search(r"live Foxglove view of run\d+j0: ws://127.0.0.1:(\d+)", line)
+            if m:
+                port = int(m.group(1))
+                break
+        assert port is not None
+        topics: set[str] = set()
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+            deadline = time.monotonic() + 60
+            while "/scene" not in topics:
+                assert time.monotonic() < deadline, f"no scene channel: {sorted(topics)}"
+                frame = ws.recv(timeout=60)
+                if isinstance(frame, str):
+                    topics |= {c["topic"] for c in json.loads(frame).get("channels", [])}
+        assert "/car/0/state" in topics
+        assert proc.wait(240) == 0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
