@@ -292,6 +292,9 @@ def table_rows(cells: list[Cell], trials: dict[str, list[dict[str, Any]]]) -> li
                 "mean_error_m": s["mean_error_m"],
                 "std_error_m": s["std_error_m"],
                 "mean_lateral_error_m": s["mean_lateral_error_m"],
+                "sem_lateral_error_m": s["sem_lateral_error_m"],
+                "mean_along_error_m": s["mean_along_error_m"],
+                "mission_finished_rate": s["mission_finished_rate"],
                 "path_length_m": s["mean_path_length_m"],
                 "planned_length_m": (
                     sum(t.get("planned_path_length_m", 0.0) for t in got) / len(got)
@@ -324,14 +327,17 @@ def write_tables(out: Path, rows: list[dict[str, Any]], sett: dict[str, Any], wa
             w.writerow({k: ("" if v is None else v) for k, v in r.items()})
     grid_cols = sett["grid_keys"]
     head = ["case", *grid_cols, "trials", "success", "mean error (m)", "std error (m)"]
-    head += ["lateral (m)", "path length (m)", "paper: mean error", "std error", "path length"]
+    head += ["lateral (m)", "lateral s.e. (m)", "along (m)", "path length (m)"]
+    head += ["paper: mean error", "std error", "path length"]
     lines = [
         "# carpush bench: Table I",
         "",
         "Mean error: mean distance from the object's final centre to the goal's; std error: its "
-        "standard error of the mean; lateral: mean signed offset left of the goal heading; "
-        "path length: mean driven length of the object's centre. The paper's figures "
-        "(100 trials per case) are signed errors.",
+        "standard error of the mean; lateral: mean signed offset left of the goal heading, the "
+        "paper's sign convention (compare the paper's mean error with it, and its std error "
+        "with the lateral s.e.); along: mean signed offset along the goal heading; success: "
+        "finished within 0.05 m and 0.1 rad; path length: mean driven length of the object's "
+        "centre. The paper's figures (100 trials per case) are signed errors.",
         "",
         "| " + " | ".join(head) + " |",
         "| " + " | ".join("---" for _ in head) + " |",
@@ -343,6 +349,8 @@ def write_tables(out: Path, rows: list[dict[str, Any]], sett: dict[str, Any], wa
             _fmt(r["mean_error_m"]),
             _fmt(r["std_error_m"]),
             _fmt(r["mean_lateral_error_m"]),
+            _fmt(r["sem_lateral_error_m"]),
+            _fmt(r["mean_along_error_m"]),
             _fmt(r["path_length_m"], 2),
             _fmt(r["paper_mean_error_m"], 3),
             _fmt(r["paper_std_error_m"]),
