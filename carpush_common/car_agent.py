@@ -84,7 +84,10 @@ class Controller(Protocol):
     """What the agent needs of a controller (``carpush_common.control.CarController``)."""
 
     def set_reference(
-        self, reference: TimedReference, formation: Mapping[int, Sequence[float]] | None = None
+        self,
+        reference: TimedReference,
+        formation: Mapping[int, Sequence[float]] | None = None,
+        noise_scale: float = 1.0,
     ) -> None: ...
 
     def command(
@@ -121,8 +124,10 @@ class CarAgent:
         hold_after: float,
         params: SafetyParams | None = None,
         capacity: int = 16,
+        push_noise_scale: float = 1.0,
     ) -> None:
         self.id = car_id
+        self.push_noise_scale = push_noise_scale  # the controller's sampling noise while pushing
         self._make = make_controller
         self.dt = dt
         self.hold_after = hold_after
@@ -220,7 +225,9 @@ class CarAgent:
                 speeds = np.zeros(2)
                 curv = np.zeros(2)
             controller.set_reference(
-                TimedReference(times, poses, speeds, curv), ref.formation_offsets()
+                TimedReference(times, poses, speeds, curv),
+                ref.formation_offsets(),
+                noise_scale=self.push_noise_scale if ref.phase == "push" else 1.0,
             )
             self._active_ref = ref.ref_id
         self._t_last = t

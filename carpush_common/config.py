@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from carpush_common.errors import ScenarioError
+from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
 
 GRAVITY = 9.81  # m/s^2
 
@@ -160,6 +161,122 @@ class CarModel:
 
 
 CAR_PRESETS: dict[str, CarModel] = {"mushr": CarModel()}
+
+
+# --------------------------------------------------------------------------------------------
+# sensing: how the fleet measures poses (carpush_common/sensing.py)
+
+
+@dataclass(frozen=True)
+class SensingParams:
+    """A pose sensor between the world and everything that consumes poses (coordinator, cars).
+
+    Every ``1 / rate`` s (sim time; ``rate = 0``: at every query) each tracked body is measured:
+    its true pose at the sample time plus Gaussian noise of ``position_std`` (m, per axis) and
+    ``heading_std`` (rad), lost with probability ``dropout`` (the consumer keeps the previous
+    measurement). A measurement reaches the consumer ``latency`` s after its sample time. With
+    ``correlation_time`` > 0 (s) the noise is a first-order Gauss-Markov process of that time
+    constant (a filter's slowly wandering error) instead of white. ``preset`` names the preset it
+    was built from (see :data:`SENSING_PRESETS`).
+    """
+
+    preset: str = "custom"
+    position_std: float = 0.0
+    heading_std: float = 0.0
+    latency: float = 0.0
+    rate: float = 0.0
+    dropout: float = 0.0
+    correlation_time: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(self, "position_std", 0.0, 1.0)
+        _check(self, "heading_std", 0.0, 1.0)
+        _check(self, "latency", 0.0, 5.0)
+        _check(self, "rate", 0.0, 10000.0)
+        _check(self, "dropout", 0.0, 0.99)
+        _check(self, "correlation_time", 0.0, 60.0)
+
+    @property
+    def period(self) -> float:
+        """Seconds between samples (0: continuous)."""
+        return 1.0 / self.rate if self.rate > 0.0 else 0.0
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    """A car's pose estimate from its measured poses and its odometry
+    (``carpush_common.estimation``): the pose is predicted along the arc of the measured speed and
+    steering, then corrected by ``position_gain`` / ``heading_gain`` times the innovation (1: take
+    the measurement as it is). The innovation compares each measurement with the estimate
+    ``latency`` s ago, so a delayed sensor does not leave the car a latency behind.
+    """
+
+    position_gain: float = 1.0
+    heading_gain: float = 1.0
+    latency: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(self, "position_gain", 0.0, 1.0, lo_open=True)
+        _check(self, "heading_gain", 0.0, 1.0, lo_open=True)
+        _check(self, "latency", 0.0, 5.0)
+
+    @staticmethod
+    def for_sensing(
+        sensing: SensingParams,
+        odometry_position_std: float = 0.0005,
+        odometry_heading_std: float = 0.002,
+    ) -> EstimatorParams:
+        """Steady-state Kalman gains for measurements with ``sensing``'s noise and odometry that
+        drifts by the given standard deviations (m, rad) per update (one control period): the
+        gain of a random walk of variance q observed with variance r is
+        (sqrt(q^2 + 4 q r) - q) / (2 r). Motion capture gives about 0.39 and 0.33, vision 0.025
+        and 0.065; exact poses 1. The latency to correct for is the sensor's plus half its sample
+        period (the mean age of a held sample)."""
+
+        def gain(q_std: float, r_std: float) -> float:
+            q, r = q_std**2, r_std**2
+            return 1.0 if r <= 0.0 else min(1.0, (math.sqrt(q * q + 4.0 * q * r) - q) / (2.0 * r))
+
+        return EstimatorParams(
+            position_gain=gain(odometry_position_std, sensing.position_std),
+            heading_gain=gain(odometry_heading_std, sensing.heading_std),
+            # a sample is latency old when it arrives and held until the next: half a period more
+            latency=sensing.latency + sensing.period / 2.0,
+        )
+
+
+# ``ideal``: the simulator's exact pose, at once (the loop carpush ran before sensing existed).
+# ``mocap``: a motion-capture system (Vicon/OptiTrack class): about 1 mm and 0.005 rad, 10 ms,
+# 100 Hz, 1 % of samples lost. ``vision``: onboard vision or a particle filter: about 2 cm and
+# 0.03 rad, 50 ms, 30 Hz, 5 % lost.
+SENSING_PRESETS: dict[str, SensingParams] = {
+    "ideal": SensingParams(preset="ideal"),
+    "mocap": SensingParams(
+        preset="mocap",
+        position_std=0.001,
+        heading_std=0.005,
+        latency=0.01,
+        rate=100.0,
+        dropout=0.01,
+    ),
+    "vision": SensingParams(
+        preset="vision", position_std=0.02, heading_std=0.03, latency=0.05, rate=30.0, dropout=0.05
+    ),
+}
+DEFAULT_SENSING = "mocap"
+
+
+def sensing_preset(name: str, **overrides: float) -> SensingParams:
+    """Preset ``name`` of :data:`SENSING_PRESETS` with fields overridden (e.g. ``latency=0.1``);
+    raises ScenarioError naming the preset or the field."""
+    if name not in SENSING_PRESETS:
+        raise ScenarioError(
+            "sensing", f"unknown preset {name!r} (known: {', '.join(SENSING_PRESETS)})"
+        )
+    base = SENSING_PRESETS[name]
+    if not overrides:
+        return base
+    return _from_table(SensingParams, "sensing", dict(overrides), base=base)
 
 
 # --------------------------------------------------------------------------------------------
@@ -314,8 +431,15 @@ class AllocationParams:
     # reference point travels on an arc; layouts leave room for it (MuJoCo measured 0.025-0.031
     # at the composite radius, benchmarks/bench_composite_push.py)
     creep: float = 0.035
+    # the object's friction model: "rectangle" (the exact limit surface of uniform pressure,
+    # computed numerically) or "ellipsoid" (the paper's approximation, eq. 4)
+    limit_surface: str = "rectangle"
 
     def __post_init__(self) -> None:
+        if self.limit_surface not in ("rectangle", "ellipsoid"):
+            raise ScenarioError(
+                "limit_surface", f'must be "rectangle" or "ellipsoid", got {self.limit_surface!r}'
+            )
         _check(self, "weight_l1", 0.0)
         _check(self, "weight_linf", 0.0)
         _check(self, "grid_step", 0.0, lo_open=True)
@@ -355,6 +479,10 @@ class MppiParams:
     weight_steer_rate: float = 0.01  # per (rad/s)^2, steering rate of the predicted steering
     weight_accel: float = 0.001  # per (m/s^2)^2
     terminal_factor: float = 5.0  # the last step's pose costs count (1 + terminal_factor) times
+    # the sampling noise while pushing, as a fraction of noise_speed / noise_steer: the command's
+    # jitter makes the bumper forces chatter between the cars, and the object stick-slips along
+    # the bumpers (measured over case 2's turn: 5.4 cm of slip at 1, 1.5 cm at 1/2, 0.9 cm at 1/3)
+    push_noise_scale: float = 1 / 3
     model_rate_limits: bool = True  # predict the acceleration and steering-rate limits
     allow_reverse: bool = True  # sample negative speeds; False clamps speed to >= 0
 
@@ -368,6 +496,7 @@ class MppiParams:
             )
         for name in ("dt", "temperature", "noise_speed", "noise_steer"):
             _check(self, name, 0.0, lo_open=True)
+        _check(self, "push_noise_scale", 0.0, 1.0, lo_open=True)
         for name in (
             "weight_position",
             "weight_heading",
@@ -398,6 +527,8 @@ class Scenario:
     obstacles: tuple[Obstacle, ...] = ()
     planner: PlannerParams = field(default_factory=PlannerParams)
     allocation: AllocationParams = field(default_factory=AllocationParams)
+    # how the simulated fleet measures poses (the simulator only; a real fleet has real sensors)
+    sensing: SensingParams = field(default_factory=lambda: SENSING_PRESETS[DEFAULT_SENSING])
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -416,7 +547,7 @@ class Scenario:
 
 def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
     """Validate a parsed scenario table (see README, "Scenario files") and build a :class:`Scenario`."""
-    allowed = {"name", "object", "robots", "arena", "obstacles", "planner", "allocation"}
+    allowed = {"name", "object", "robots", "arena", "obstacles", "planner", "allocation", "sensing"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ScenarioError(unknown[0], f"unknown section (allowed: {', '.join(sorted(allowed))})")
@@ -466,6 +597,18 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
     )
     planner = _from_table(PlannerParams, "planner", data.get("planner", {}))
     allocation = _from_table(AllocationParams, "allocation", data.get("allocation", {}))
+    raw_sensing = data.get("sensing", {})
+    if not isinstance(raw_sensing, Mapping):
+        raise ScenarioError("sensing", f"expected a table, got {raw_sensing!r}")
+    sensing_table = dict(raw_sensing)
+    preset = sensing_table.pop("preset", DEFAULT_SENSING)
+    if not isinstance(preset, str):
+        raise ScenarioError("sensing.preset", f"expected a string, got {preset!r}")
+    if preset not in SENSING_PRESETS:
+        raise ScenarioError(
+            "sensing.preset", f"unknown preset {preset!r} (known: {', '.join(SENSING_PRESETS)})"
+        )
+    sensing = _from_table(SensingParams, "sensing", sensing_table, base=SENSING_PRESETS[preset])
     return Scenario(
         name=name,
         object=obj,
@@ -474,6 +617,7 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
         obstacles=obstacles,
         planner=planner,
         allocation=allocation,
+        sensing=sensing,
     )
 
 
@@ -511,6 +655,24 @@ def _toml_reader(path: Path) -> Any:
         raise ScenarioError(
             str(path), "reading TOML on Python < 3.11 needs tomli (pip install tomli)"
         ) from None
+
+
+# --------------------------------------------------------------------------------------------
+# scoring a trial (carpush_common/metrics.py)
+
+
+@dataclass(frozen=True)
+class SuccessTolerance:
+    """A trial succeeds when its mission finished and the object's final centre lies within
+    ``position`` (m) of the goal's and its heading within ``heading`` (rad). 5 cm is an eighth of
+    the 0.8 m object's half length; 0.1 rad turns its ends by 4 cm."""
+
+    position: float = 0.05
+    heading: float = 0.1
+
+    def __post_init__(self) -> None:
+        _check(self, "position", 0.0, lo_open=True)
+        _check(self, "heading", 0.0, math.pi, lo_open=True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -559,21 +721,27 @@ class SimParams:
     ``timestep`` is the physics step; ``control_period`` (a whole multiple of it) is how long one
     ``Simulator.step`` holds a command. ``drive`` is "rwd" (rear wheels) or "4wd" (all four, open
     differentials). ``latency_steps`` delays every command by that many control periods.
-    ``min_speed_clamp`` raises nonzero |speed| commands below ``CarModel.min_speed`` to it (the
-    current VESC driver's behaviour). ``planar_cars`` replaces the wheeled cars by a faster planar
+    The drive raises nonzero |speed| commands below ``CarModel.min_speed`` to it (the current VESC
+    driver, ``carpush_common.kinematics``): a scenario with ``robots.min_speed = 0.26`` simulates
+    that driver, one with 0 the older one. ``planar_cars`` replaces the wheeled cars by a faster planar
     kinematic-bicycle model (slide x/y + yaw driven by velocity actuators); wheeled is the default.
     Planar cars do not comply, so several of them in one rigid formation make the bumpers creep
     along the face (measured 2 mm/s on the planned arc, against a bounded 8 mm for wheeled cars).
     ``support_spacing`` (m) is the spacing of the grid of small spheres that carries the object
     (uniform pressure, as the planner assumes). ``settle_time`` runs with zero commands inside
     ``reset`` so contacts settle; ``time`` restarts at 0 after it.
+
+    Model mismatch (the simulated world differs from what the planner and controllers assume):
+    ``object_mass_scale``, ``mu_ground_scale`` and ``mu_contact_scale`` multiply the scenario's
+    object mass, object-floor and bumper-object friction in the simulator only;
+    ``speed_scale[i]`` is the fraction of its commanded speed car ``i`` really drives (cars beyond
+    the tuple drive at 1.0), e.g. ``(0.8,)``: car 0 is 20 % slower than modelled.
     """
 
     timestep: float = 0.005
     control_period: float = 0.05
     drive: str = "rwd"
     latency_steps: int = 0
-    min_speed_clamp: bool = False
     planar_cars: bool = False
     mu_wheel: float = 1.0  # tyre-floor friction
     drive_kv: float = 1000.0  # N/(m/s), velocity servo gain of the drive
@@ -584,9 +752,17 @@ class SimParams:
     walls: bool = False
     settle_time: float = 0.1
     noise: TrialNoise = field(default_factory=TrialNoise)
+    object_mass_scale: float = 1.0
+    mu_ground_scale: float = 1.0
+    mu_contact_scale: float = 1.0
+    speed_scale: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         _check(self, "timestep", 1e-4, 0.02)
+        for name in ("object_mass_scale", "mu_ground_scale", "mu_contact_scale"):
+            _check(self, name, 0.01, 100.0)
+        for i, k in enumerate(self.speed_scale):
+            _number(f"speed_scale[{i}]", k, 0.0, 2.0, lo_open=True)
         _check(self, "control_period", 0.0, 1.0, lo_open=True)
         ratio = self.control_period / self.timestep
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
@@ -632,7 +808,7 @@ class OnboardParams:
     ``pose_timeout``: s after which the last pose is too old to report as the car's state.
     """
 
-    command_timeout: float = 0.2
+    command_timeout: float = STALE_COMMAND_TIMEOUT
     output_rate: float = 50.0
     rear_axle_offset: float = -0.158
     pose_timeout: float = 0.5
@@ -670,11 +846,19 @@ class MissionParams:
     feedback_interval: float = 0.5  # at most one feedback correction per this long
     feedback_threshold: float = 0.01  # correct when lateral (m) + heading (rad) error exceeds this
     feedback_lookahead: float = 0.5  # m, length scale L of the feedback steering law
-    # feedback may turn the formation this many times tighter than 1 / r_min_object: the plan's
-    # turns sit at that limit, and an object sliding out of a turn needs room to be pulled back
-    feedback_curvature_factor: float = 1.5
-    stop_decel: float = 1.0  # m/s^2, feedback references brake into the end of a leg at this
+    # feedback turns the formation at most this fraction of 1 / r_min_object: at most 1, so that
+    # no car is ever asked to turn tighter than its stable-push radius r_min_car (paper eq. 2)
+    feedback_curvature_factor: float = 1.0
+    feedback_slip_time: float = 0.5  # s, time constant of the filter on the measured slip
+    # s, how old the object's measured pose is when it arrives (the sensor's latency plus half its
+    # sample period): the feedback compares it with the formation as it was then
+    object_latency: float = 0.0
+    # m/s^2, push references brake into the end of a leg at this; harder, and the object slides
+    # on off the bumpers once its floor friction decelerates it less (measured: 0.9 cm past the
+    # goal braking at 1.0, a stop from the push speed at once 1.8 cm)
+    stop_decel: float = 0.3
     goal_tolerance: float = 0.25  # m; a push ending farther from the goal fails (goal_missed)
+    push_hold: float = 1.0  # s a push reference holds its end pose (the cars catch up on it)
 
     def __post_init__(self) -> None:
         for name in (
@@ -689,10 +873,12 @@ class MissionParams:
             "feedback_threshold",
             "feedback_lookahead",
             "feedback_curvature_factor",
+            "feedback_slip_time",
             "stop_decel",
             "goal_tolerance",
         ):
             _check(self, name, 0.0, lo_open=True)
+        _check(self, "feedback_curvature_factor", 0.0, 1.0, lo_open=True)
         for name in (
             "lead_time",
             "approach_lateral_max",
@@ -701,5 +887,7 @@ class MissionParams:
             "phase_grace",
             "settle_time",
             "contact_loss_time",
+            "object_latency",
+            "push_hold",
         ):
             _check(self, name, 0.0)

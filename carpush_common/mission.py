@@ -18,9 +18,12 @@ Two ways to drive a leg:
   off its planned path (at most every ``feedback_interval`` seconds) the formation's path is
   re-generated from where the cars are, towards the planned path shifted by the object's
   measured slip relative to the formation (so that the *object* converges), steering with the
-  planned curvature ``- 2 e_y / L^2 - 2 e_theta / L`` (clipped at
-  ``feedback_curvature_factor / r_min_object``) and braking into the leg's end; the contacts
-  are kept.
+  planned curvature ``- 2 e_y / L^2 - 2 e_theta / L``, clipped at
+  ``feedback_curvature_factor / r_min_object`` (factor at most 1: the formation never turns
+  tighter than r_min_object, so no car tighter than its stable-push radius r_min_car, paper
+  eq. 2), and braking into the leg's end; the contacts are kept. Where the plan turns at the
+  limit, the feedback can only loosen the turn: an object sliding outwards there is not pulled
+  back until the path turns less (see docs/results.md, "Feedback inside the stable-push limits").
 
 In both modes the cars position (and reposition) around the object's *measured* pose. A change
 of pushed face is a leg boundary like any other: the repositioning planner takes the cars round
@@ -62,6 +65,7 @@ RepositionFn = Callable[
 
 MIN_SEGMENT_DURATION = 1e-3  # s; shorter plan segments are skipped
 END_ZONE = 0.5  # m of path left: feedback references finish on the end pose's half-plane
+STOP_CREEP = 0.02  # m/s, the slowest speed a braking push reference asks for before its end
 
 
 @dataclass(frozen=True)
@@ -223,6 +227,20 @@ def path_curvatures(poses: FloatArray, speeds: FloatArray | None = None) -> Floa
     return curv
 
 
+def push_curvatures(
+    poses: FloatArray, speeds: FloatArray, car_in_object: Pose, point_in_object: Pose
+) -> tuple[FloatArray, FloatArray]:
+    """Curvatures (1/m) a push reference asks for: of the car's own rear-axle path ``poses``
+    (K, 3) (signed speeds (K,)), and of the path of the formation's point ``point_in_object``
+    (the reference point ``(x_axle, 0, 0)`` in the object frame) that rides rigidly with the car
+    at ``car_in_object``. Both (K,), from the sampled poses (``path_curvatures``), so they check
+    what is sent, whatever law made it."""
+    p = np.asarray(poses, dtype=float).reshape(-1, 3)
+    offset = relative(car_in_object, point_in_object)
+    point = np.array([compose(tuple(q), offset) for q in p]).reshape(-1, 3)
+    return path_curvatures(p, speeds), path_curvatures(point, speeds)
+
+
 def _car_speed(twist: Sequence[float], car_in_object: Pose) -> float:
     """Rear-axle speed along the car's heading for a car riding rigidly with the object."""
     vx, vy, w = twist
@@ -301,6 +319,11 @@ class Mission:
         self._push_t0 = 0.0
         self._push_times = np.zeros(0)
         self._push_object = np.zeros((0, 3))  # object poses the current push reference implies
+        self._push_formation = np.zeros((0, 3))  # ... and the formation's (its cars' contacts)
+        self._push_motion_end = 0.0  # sim time the current push reference stops moving
+        self._slip: Pose | None = None  # filtered object pose in the commanded formation's frame
+        self._slip_rate = np.zeros(3)  # ... and its rate (per s)
+        self._slip_t = 0.0
         self._last_feedback = -math.inf
         self._progress = 0  # index along the leg's dense planned path reached so far
         self._gap_since: list[float | None] = [None] * self.n_cars
@@ -482,16 +505,20 @@ class Mission:
         self._progress = 0
         self._push_t0 = obs.t + self.params.lead_time
         self._gap_since = [None] * self.n_cars
+        self._push_times = np.zeros(0)
+        self._slip = None
         if self.feedback:
             self._last_feedback = obs.t
             return self._pursuit_refs(obs, self._push_t0)
         return self._open_loop_refs(self._push_t0)
 
     def _open_loop_refs(self, t0: float) -> list[CarReference]:
-        """Every car rides with the object along the leg's planned segments from ``t0``."""
+        """Every car rides with the object along the leg's planned segments from ``t0``, braking
+        into the leg's end at ``stop_decel`` (the planned path, re-timed: a dead stop from the
+        push speed leaves the object coasting on, off the bumpers)."""
         leg = self.legs[self._leg]
         dt = self.params.dt
-        times_l: list[float] = []
+        taus: list[float] = []
         obj_l: list[Pose] = []
         twists: list[tuple[float, float, float]] = []
         tau0 = 0.0
@@ -500,11 +527,26 @@ class Mission:
             last = k == len(leg.segments) - 1
             for j in range(n + 1 if last else n):
                 tau = seg.duration * j / n
-                times_l.append(t0 + tau0 + tau)
+                taus.append(tau0 + tau)
                 obj_l.append(integrate_twist(seg.start_pose, seg.twist, tau))
                 twists.append(seg.twist)
             tau0 += seg.duration
-        return self._push_refs(np.array(times_l), np.array(obj_l), twists)
+        # the formation's reference point moves at |vx| along the leg: brake on what is left
+        tau_k = np.array(taus)
+        v_ref = np.array([abs(tw[0]) for tw in twists])
+        remaining = np.concatenate([np.cumsum((np.diff(tau_k) * v_ref[:-1])[::-1])[::-1], [0.0]])
+        factor = np.clip(
+            np.sqrt(2.0 * self.params.stop_decel * remaining) / np.maximum(v_ref, 1e-9),
+            np.minimum(1.0, STOP_CREEP / np.maximum(v_ref, 1e-9)),
+            1.0,
+        )
+        step = np.diff(tau_k) * 2.0 / (factor[:-1] + factor[1:])
+        times = t0 + np.concatenate([[0.0], np.cumsum(step)])
+        scaled = [
+            (float(f) * tw[0], float(f) * tw[1], float(f) * tw[2])
+            for f, tw in zip(factor, twists, strict=True)
+        ]
+        return self._push_refs(times, np.array(obj_l), scaled)
 
     def _push_refs(
         self,
@@ -514,9 +556,18 @@ class Mission:
         slip: Pose = (0.0, 0.0, 0.0),
     ) -> list[CarReference]:
         """Car references riding with the formation's object poses ``objects`` (K, 3); the
-        object itself is expected at ``objects[k] * slip``."""
+        object itself is expected at ``objects[k] * slip``. The last pose is held for
+        ``push_hold`` s more: the cars lag their reference a little while braking (about 1 cm
+        measured) and catch up on the held pose before the leg ends."""
+        hold = self.params.push_hold
+        self._push_motion_end = float(times[-1]) if len(times) else 0.0
+        if hold > 0.0 and len(times):
+            times = np.append(times, times[-1] + hold)
+            objects = np.vstack([objects, np.asarray(objects)[-1:]])
+            twists = [*twists, (0.0, 0.0, 0.0)]
         leg = self.legs[self._leg]
         self._push_times = times
+        self._push_formation = np.asarray(objects, dtype=float)
         self._push_object = (
             objects if slip == (0.0, 0.0, 0.0) else np.array([compose(o, slip) for o in objects])
         )
@@ -525,7 +576,7 @@ class Mission:
             in_obj = c.car_pose_in_object(self.car)
             poses = np.array([compose(o, in_obj) for o in objects])
             speeds = np.array([_car_speed(tw, in_obj) for tw in twists])
-            speeds[-1] = 0.0
+            speeds[-2 if hold > 0.0 and len(speeds) > 1 else -1 :] = 0.0
             formation = []
             for other in leg.contacts:
                 if other.robot != c.robot:
@@ -579,16 +630,69 @@ class Mission:
         th = math.atan2(float(np.sin(implied[:, 2]).mean()), float(np.cos(implied[:, 2]).mean()))
         return (float(implied[:, 0].mean()), float(implied[:, 1].mean()), th)
 
+    def _commanded_formation(self, t: float) -> Pose | None:
+        """Where the current push reference has the formation's object pose at ``t`` (None
+        outside it)."""
+        times = self._push_times
+        if len(times) == 0 or not times[0] <= t <= times[-1]:
+            return None
+        pose, _ = sample_reference(times, self._push_formation, np.zeros(len(times)), t)
+        return pose
+
+    def _track_slip(self, obs: Observation) -> None:
+        """Filter of the object's measured pose in the commanded formation's frame: the slip the
+        feedback corrects, with the measurement noise averaged out. A critically damped g-h
+        (alpha-beta) filter with time constant ``feedback_slip_time`` per component: it follows a
+        steadily growing slip (an object sliding out of a turn) without lag."""
+        # the measurement is object_latency old: compare it with the formation of that time
+        formation = self._commanded_formation(obs.t - self.params.object_latency)
+        if formation is None:
+            return
+        measured = np.array(relative(formation, obs.object_pose))
+        if self._slip is None:
+            self._slip = (float(measured[0]), float(measured[1]), float(measured[2]))
+            self._slip_t = obs.t
+            self._slip_rate = np.zeros(3)
+            return
+        dt = max(obs.t - self._slip_t, 0.0)
+        theta = math.exp(-dt / self.params.feedback_slip_time)
+        g, h = 1.0 - theta * theta, (1.0 - theta) ** 2
+        predicted = np.array(self._slip) + self._slip_rate * dt
+        residual = measured - predicted
+        residual[2] = wrap_angle(float(residual[2]))
+        estimate = predicted + g * residual
+        if dt > 0.0:
+            self._slip_rate = self._slip_rate + (h / dt) * residual
+        self._slip = (float(estimate[0]), float(estimate[1]), wrap_angle(float(estimate[2])))
+        self._slip_t = obs.t
+
+    def _estimated_object(self, obs: Observation) -> Pose:
+        """The object's pose for the feedback: the commanded formation with the filtered slip
+        (the measured pose before there is one)."""
+        formation = self._commanded_formation(obs.t)
+        if formation is None or self._slip is None:
+            return obs.object_pose
+        return compose(formation, self._slip)
+
     def _pursuit_refs(self, obs: Observation, t0: float) -> list[CarReference]:
-        """Feedback references: the formation (from where the cars are) follows the planned
-        path, corrected for the object's measured slip relative to the formation so that the
-        *object* converges to its planned path. Steering law on the reference point's path:
-        curvature = planned curvature - 2 e_y / L^2 - 2 e_theta / L (lateral and heading error
-        e_y, e_theta; L the lookahead), damping ratio 0.7 about the path."""
+        """Feedback references: the formation follows the planned path, corrected for the
+        object's slip relative to the formation so that the *object* converges to its planned
+        path. A new reference continues the current one (from where it has the formation now,
+        not from where the cars are measured: replanning from the cars every interval would add
+        their tracking lag and the measurement noise to the path each time, and where the plan
+        turns at the curvature limit none of that can be steered back); the slip is the object's
+        filtered pose in that commanded formation, so it also holds the cars' tracking errors.
+        The first reference of a leg starts from the cars. Steering law on the reference point's
+        path: curvature = planned curvature - 2 e_y / L^2 - 2 e_theta / L (lateral and heading
+        error e_y, e_theta; L the lookahead), damping ratio 0.7 about the path."""
         p = self.params
-        cars = np.asarray(obs.car_poses, dtype=float).reshape(self.n_cars, 3)
-        formation = self.formation_object_pose(cars)
-        slip = relative(formation, obs.object_pose)
+        commanded = self._commanded_formation(obs.t)
+        if commanded is None or self._slip is None:
+            cars = np.asarray(obs.car_poses, dtype=float).reshape(self.n_cars, 3)
+            formation = self.formation_object_pose(cars)
+            slip = relative(formation, obs.object_pose)
+        else:
+            formation, slip = commanded, self._slip
         path, vxs, kappas = self._leg_planned_reference_path(slip)
         frame = self._frame()
         end = tuple(path[-1])
@@ -621,7 +725,9 @@ class Mission:
             kappa = max(-kappa_max, min(kappa_max, kappa))
             # brake into the end (rather than stop dead and let the object coast on)
             v = float(vxs[j])
-            v = math.copysign(min(abs(v), max(0.02, math.sqrt(2.0 * p.stop_decel * remaining))), v)
+            v = math.copysign(
+                min(abs(v), max(STOP_CREEP, math.sqrt(2.0 * p.stop_decel * remaining))), v
+            )
             dt = min(p.dt, remaining / abs(v)) if near_end else p.dt
             twist_f = (v, 0.0, kappa * v)
             twists.append(self._object_twist(twist_f))
@@ -712,10 +818,13 @@ class Mission:
             self.state = "repositioning"
             self._phase_started = False
             return self._start_positioning(obs, cars)
+        if self.feedback:
+            self._track_slip(obs)
         if (
             self.feedback
+            and obs.t < self._push_motion_end  # not while the cars catch up on the end pose
             and obs.t - self._last_feedback >= p.feedback_interval
-            and self._path_error(obs.object_pose) > p.feedback_threshold
+            and self._path_error(self._estimated_object(obs)) > p.feedback_threshold
         ):
             self._last_feedback = obs.t
             self.replans += 1

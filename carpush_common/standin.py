@@ -19,17 +19,18 @@ Times ``now`` are seconds on any monotonic clock, supplied by the caller.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 from carpush_common.config import CarModel
 from carpush_common.errors import CarpushError
-from carpush_common.kinematics import advance
+from carpush_common.kinematics import STALE_COMMAND_TIMEOUT, clamp_command, drive_step
 from carpush_common.se2 import Pose, compose, relative
 
 MUX_INPUTS = (("safety", 10), ("teleop", 5), ("navigation", 1), ("default", 0))
-MUX_TIMEOUT = 0.2  # s, every MuSHR mux input times out after this
+MUX_TIMEOUT = STALE_COMMAND_TIMEOUT  # s, every MuSHR mux input times out after this (0.2)
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,8 @@ class KinematicCar:
             raise CarpushError(f"vesc_min_speed must be in [0, {car.max_speed}] m/s")
         self.car = car
         self.vesc_min_speed = vesc_min_speed
+        # the one actuation model (carpush_common.kinematics) with this VESC's minimum speed
+        self._drive = dataclasses.replace(car, min_speed=vesc_min_speed)
         self.pose: Pose = (float(pose[0]), float(pose[1]), float(pose[2]))
         self.speed = 0.0  # m/s, signed, rear axle
         self.steer = 0.0  # rad
@@ -93,21 +96,14 @@ class KinematicCar:
     def drive_target(self, speed: float) -> float:
         """The speed the VESC runs for a commanded ``speed``: within +/-max_speed, and a nonzero
         command below ``vesc_min_speed`` raised to it."""
-        v = min(max(speed, -self.car.max_speed), self.car.max_speed)
-        m = self.vesc_min_speed
-        if m > 0.0 and v != 0.0 and abs(v) < m:
-            v = math.copysign(m, v)
-        return v
+        return clamp_command(speed, 0.0, self._drive)[0]
 
     def step(self, speed: float, steer: float, dt: float) -> None:
-        """Drive ``dt`` s toward the commanded ``speed`` (m/s) and ``steer`` (rad)."""
-        c = self.car
-        dv, ds = c.max_accel * dt, c.max_steer_rate * dt
-        target = self.drive_target(speed)
-        steer_target = min(max(steer, -c.max_steer), c.max_steer)
-        self.speed += min(max(target - self.speed, -dv), dv)
-        self.steer += min(max(steer_target - self.steer, -ds), ds)
-        self.pose = advance(self.pose, math.tan(self.steer) / c.wheelbase, self.speed * dt)
+        """Drive ``dt`` s toward the commanded ``speed`` (m/s) and ``steer`` (rad)
+        (``kinematics.drive_step``: clamp, rate limits, the exact arc)."""
+        self.pose, self.speed, self.steer = drive_step(
+            self.pose, self.speed, self.steer, (speed, steer), self._drive, dt
+        )
 
     def base_link(self, rear_axle_offset: float = -0.158) -> Pose:
         """The ``base_link`` pose the car's pose topic reports: ``-rear_axle_offset`` m ahead of

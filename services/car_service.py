@@ -34,8 +34,9 @@ import zenoh
 from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.car_agent import CarAgent, CarDecision
-from carpush_common.config import MppiParams, Scenario, load_scenario
+from carpush_common.config import EstimatorParams, MppiParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError, ControlError
+from carpush_common.estimation import FleetPoseFilter
 from carpush_common.membership import Members
 from carpush_common.safety import Lapse, LapseNotice, SafetyParams
 from services import transport
@@ -46,6 +47,7 @@ from services.fleet_link import (
     load_secret,
     safety_from_env,
 )
+from services.sim_service import add_sensing_args, sensing_from_args
 
 STATE_WAIT = 0.5  # s of wall time to wait for this tick's own state or named reference
 # the heartbeat is withheld once the main loop made no progress for this long (a deadlock);
@@ -74,6 +76,7 @@ class CarService:
         log: logging.Logger,
         secret: bytes | None = None,
         safety: SafetyParams | None = None,
+        estimator: EstimatorParams | None = None,
     ) -> None:
         from carpush_common.control import CarController
 
@@ -91,6 +94,8 @@ class CarService:
         self.safety = safety if safety is not None else SafetyParams()
         self.log = log
         self.drops = transport.DropCounter(log)
+        # every car's pose estimate from its measured pose and odometry (own and formation)
+        self._estimator = FleetPoseFilter(estimator or EstimatorParams(), self.car.wheelbase)
         self._cv = threading.Condition()
         self._states: dict[int, msg.CarState] = {}
         self.agent = CarAgent(
@@ -99,6 +104,7 @@ class CarService:
             params.dt,
             hold_after,
             self.safety,
+            push_noise_scale=params.push_noise_scale,
         )
         self._notice = LapseNotice(self.safety)
         self._triggers: queue.Queue[tuple[str, int, tuple[int, ...], str]] = queue.Queue(256)
@@ -321,12 +327,14 @@ class CarService:
             want = -1
         with self._cv:
             state = self._states[self.id]
-            others = {
-                i: s.pose for i, s in self._states.items() if i != self.id and s.tick == state.tick
-            }
+            now = {i: s for i, s in self._states.items() if s.tick == state.tick}
+            estimates = self._estimator.update(
+                {i: (s.t, s.pose, s.speed, s.steer) for i, s in now.items()}
+            )
+            others = {i: estimates[i] for i in now if i != self.id}
             try:
                 d = self.agent.decide(
-                    state.pose,
+                    estimates[self.id],
                     state.speed,
                     state.steer,
                     state.t,
@@ -404,6 +412,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--hold-after", type=float, default=0.5, help="s after the reference ends: zero speed"
     )
+    add_sensing_args(parser)
     transport.add_transport_args(parser)
     add_membership_args(parser)
     parser.add_argument("--verbose", action="store_true", help="log at debug level")
@@ -419,6 +428,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.horizon is not None:
             over["horizon"] = args.horizon
         params = MppiParams(**over)  # type: ignore[arg-type]
+        estimator = EstimatorParams.for_sensing(sensing_from_args(args, scenario))
         cfg = transport.config_from_args(args)
         secret = load_secret(args.fleet_secret_file)
         safety = safety_from_env()
@@ -426,6 +436,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", err)
         return 2
     log.info("%s", transport.describe(cfg))
+    log.info("pose estimator: %s", estimator)
     with zenoh.open(cfg) as session:
         try:
             service = CarService(
@@ -438,6 +449,7 @@ def main(argv: list[str] | None = None) -> int:
                 log,
                 secret,
                 safety,
+                estimator,
             )
         except CarpushError as err:
             log.error("cannot start car %d: %s", args.id, err)

@@ -35,7 +35,7 @@ import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
-from carpush_common.config import Scenario
+from carpush_common.config import SENSING_PRESETS, Scenario, SimParams, SuccessTolerance
 from carpush_common.errors import CarpushError
 from carpush_common.membership import Members
 from services import transport
@@ -93,7 +93,12 @@ class FleetOptions:
     ``noise`` None runs every trial unperturbed; ``video`` renders the fleet's first trial to
     that file; ``router`` connects everything in client mode to that endpoint instead of the
     launcher's own peer endpoint; ``sensing`` is a sensing preset name handed to the services
-    (see ``carpush bench --sensing``); ``samples`` overrides the MPPI sample count.
+    (the simulator measures with it, the cars and the coordinator tune their estimators to it;
+    None: the scenario's ``[sensing]``, else ``mocap``) and ``sensing_latency`` overrides its
+    latency (s); ``samples`` overrides the MPPI sample count. Model mismatch, in the simulator
+    only: ``mass_scale``, ``mu_ground_scale``, ``mu_contact_scale`` multiply the object's mass
+    and frictions, ``speed_scale`` ("0.8" or "1,0.8") is each car's fraction of its commanded
+    speed. ``tolerance``: the success tolerance the trials are scored with.
     """
 
     realtime: bool = False
@@ -104,10 +109,59 @@ class FleetOptions:
     router: str | None = None
     zenoh_config: Path | None = None
     sensing: str | None = None
+    sensing_latency: float | None = None
+    mass_scale: float = 1.0
+    mu_ground_scale: float = 1.0
+    mu_contact_scale: float = 1.0
+    speed_scale: str = ""
+    tolerance: SuccessTolerance = dataclasses.field(default_factory=SuccessTolerance)
 
     def __post_init__(self) -> None:
         if self.samples is not None and self.samples < 1:
             raise CarpushError(f"--samples must be 1 or more, got {self.samples}")
+        if self.sensing is not None and self.sensing not in SENSING_PRESETS:
+            raise CarpushError(
+                f"--sensing: unknown preset {self.sensing!r} (known: {', '.join(SENSING_PRESETS)})"
+            )
+        SimParams(**self.mismatch())  # validates the factors (ScenarioError names the field)
+
+    def mismatch(self) -> dict[str, object]:
+        """The SimParams fields of the model-mismatch options."""
+        try:
+            speed = tuple(float(v) for v in self.speed_scale.split(",") if v.strip())
+        except ValueError:
+            raise CarpushError(
+                f"--speed-scale: expected comma-separated numbers, got {self.speed_scale!r}"
+            ) from None
+        return {
+            "object_mass_scale": self.mass_scale,
+            "mu_ground_scale": self.mu_ground_scale,
+            "mu_contact_scale": self.mu_contact_scale,
+            "speed_scale": speed,
+        }
+
+    def sensing_args(self) -> list[str]:
+        """The ``--sensing`` flags of the simulator, the cars and the coordinator."""
+        out: list[str] = []
+        if self.sensing is not None:
+            out += ["--sensing", self.sensing]
+        if self.sensing_latency is not None:
+            out += ["--sensing-latency", repr(self.sensing_latency)]
+        return out
+
+    def mismatch_args(self) -> list[str]:
+        """The simulator's model-mismatch flags."""
+        out: list[str] = []
+        for flag, value in (
+            ("--mass-scale", self.mass_scale),
+            ("--mu-ground-scale", self.mu_ground_scale),
+            ("--mu-contact-scale", self.mu_contact_scale),
+        ):
+            if value != 1.0:
+                out += [flag, repr(value)]
+        if self.speed_scale:
+            out += ["--speed-scale", self.speed_scale]
+        return out
 
     def replace(self, **changes: object) -> FleetOptions:
         return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
@@ -139,11 +193,9 @@ def service_command(
             cmd += options.noise.sim_args()
         if options.video is not None:
             cmd += ["--video", str(options.video)]
-        if options.sensing is not None:
-            cmd += ["--sensing", options.sensing]
-        return cmd
+        return cmd + options.sensing_args() + options.mismatch_args()
     if service == "coordinator":
-        cmd = [sys.executable, "-m", "services.coordinator", scen, *common]
+        cmd = [sys.executable, "-m", "services.coordinator", scen, *common, *options.sensing_args()]
         if options.feedback:
             cmd.append("--feedback")
         if options.realtime:
@@ -151,6 +203,7 @@ def service_command(
         return cmd
     car = int(service.split("/")[1])
     cmd = [sys.executable, "-m", "services.car_service", scen, "--id", str(car), *common]
+    cmd += options.sensing_args()
     if options.samples is not None:
         cmd += ["--samples", str(options.samples)]
     return cmd

@@ -425,12 +425,15 @@ def recorded_trials(messages: list[RecordedMessage]) -> list[Any]:
     then: the sim publishes a tick's car states before the object's), so row k is one recorded
     instant. ``seed``: the number of the trial's ``trial-N`` mission, else its index; the planned
     path is the one the trial's mission status announced. Trials before any mission in which
-    nothing moved (the sim republishing while idle) are left out when there are others."""
+    nothing moved (the sim republishing while idle) are left out when there are others. The
+    states are the simulator's exact ones (``.../sim/truth/...``) when the recording has them,
+    else those the fleet measured."""
     from services.trial import TrialRecord
 
     trials: list[TrialRecord] = []
     cars: dict[int, tuple[float, float, float]] = {}
     last_t = -1.0
+    has_truth = any("/sim/truth/" in m.topic for m in messages)
     for m in messages:
         if m.encoding != "msgpack":
             continue
@@ -438,6 +441,8 @@ def recorded_trials(messages: list[RecordedMessage]) -> list[Any]:
             decoded = decode_any(m.data)
         except DecodeError:
             continue
+        if isinstance(decoded, CarState | ObjectState) and has_truth != ("/sim/truth/" in m.topic):
+            continue  # the other stream of the same states
         if isinstance(decoded, CarState):
             cars[decoded.car] = decoded.pose
         elif isinstance(decoded, ObjectState):

@@ -13,9 +13,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from carpush_common import messages as msg
-from carpush_common.config import Scenario
+from carpush_common import metrics
+from carpush_common.config import Scenario, SuccessTolerance
 from carpush_common.errors import CarpushError
-from carpush_common.geometry import relative, wrap_angle
 
 if TYPE_CHECKING:
     from services.trial import TrialRecord
@@ -39,24 +39,33 @@ def trial_result(
     rec: TrialRecord,
     wall: float,
     stats: msg.SimStats | None,
+    tolerance: SuccessTolerance | None = None,
 ) -> dict[str, Any]:
-    """One entry of result.json's ``trials`` (README, "Results of carpush run")."""
+    """One entry of result.json's ``trials`` (README, "Results of carpush run"), scored by
+    ``carpush_common.metrics`` on the simulator's exact object pose at the tick the mission
+    ended (``rec.object_path`` holds the exact states; the status carries the measured pose)."""
+    tol = SuccessTolerance() if tolerance is None else tolerance
     goal = scenario.object.goal
-    final = st.object_pose
-    dx, dy, _ = relative(goal, final)
+    truth = [p for p in rec.object_path if p[0] <= st.t + 1e-9]
+    final = truth[-1][1:] if truth else st.object_pose
+    score = metrics.score_trial(final, goal, st.state == "done", tol)
+    err = score.error
     driven = np.array([p[1:] for p in rec.object_path]) if rec.object_path else np.zeros((0, 3))
     out: dict[str, Any] = {
         "seed": seed,
-        "success": st.state == "done",
+        "success": score.success,
         "reason": st.reason,
         "final_object_pose": [float(v) for v in final],
-        "final_error_m": math.hypot(final[0] - goal[0], final[1] - goal[1]),
-        "lateral_error_m": float(dy),
-        "heading_error_rad": wrap_angle(final[2] - goal[2]),
+        "final_error_m": err.distance_m,
+        "lateral_error_m": err.lateral_m,
+        "heading_error_rad": err.heading_rad,
         "path_length_m": path_length(driven[:, :2]) if len(driven) else 0.0,
         "sim_time_s": st.t,
         "wall_time_s": wall,
-        "longitudinal_error_m": float(dx),
+        "mission_finished": score.finished,
+        "scored_on": "truth" if truth else "measured",
+        "measured_final_object_pose": [float(v) for v in st.object_pose],
+        "longitudinal_error_m": err.along_m,
         "planned_path_length_m": path_length(rec.planned_path),
         "segments": st.n_segments,
         "replans": st.replans,
@@ -77,8 +86,26 @@ def trial_result(
     return out
 
 
-def summarise(trials: list[dict[str, Any]]) -> dict[str, Any]:
-    """result.json's ``summary`` over ``trials`` (``std_error_m``: standard error of the mean)."""
+def summarise(
+    trials: list[dict[str, Any]], tolerance: SuccessTolerance | None = None
+) -> dict[str, Any]:
+    """result.json's ``summary`` over ``trials`` (``std_error_m``: standard error of the mean),
+    with the signed goal-frame errors of ``carpush_common.metrics`` beside the older fields."""
+    tol = SuccessTolerance() if tolerance is None else tolerance
+    outcomes = [
+        metrics.TrialOutcome(
+            metrics.GoalError(
+                t.get("longitudinal_error_m", 0.0),
+                t["lateral_error_m"],
+                t["heading_error_rad"],
+                t["final_error_m"],
+            ),
+            bool(t.get("mission_finished", t["success"])),
+            bool(t["success"]),
+        )
+        for t in trials
+    ]
+    signed = metrics.summarise(outcomes, tol).to_dict()
     n = len(trials)
     if n == 0:
         return {
@@ -88,12 +115,14 @@ def summarise(trials: list[dict[str, Any]]) -> dict[str, Any]:
             "mean_lateral_error_m": None,
             "mean_path_length_m": None,
             "trials": 0,
+            **signed,
         }
     err = np.array([t["final_error_m"] for t in trials])
     lat = np.array([t["lateral_error_m"] for t in trials])
     length = np.array([t["path_length_m"] for t in trials])
     sem = float(err.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0
     lat_sem = float(lat.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0
+    planned = [t["planned_path_length_m"] for t in trials if "planned_path_length_m" in t]
     return {
         "success_rate": float(np.mean([t["success"] for t in trials])),
         "mean_error_m": float(err.mean()),
@@ -103,6 +132,8 @@ def summarise(trials: list[dict[str, Any]]) -> dict[str, Any]:
         "trials": n,
         "std_lateral_error_m": lat_sem,
         "mean_abs_heading_error_rad": float(np.mean([abs(t["heading_error_rad"]) for t in trials])),
+        "mean_planned_path_length_m": float(np.mean(planned)) if planned else None,
+        **signed,
     }
 
 

@@ -13,6 +13,7 @@ service logs go to DIR/logs/. Success, failure and Ctrl-C all tear the fleet dow
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import signal
 import sys
@@ -22,11 +23,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from carpush_common.config import Scenario
+from carpush_common.config import Scenario, SensingParams, SuccessTolerance, sensing_preset
 from carpush_common.errors import CarpushError
 from services import report, transport
 from services.executors import FleetSpec, LocalExecutor, TrialOutcome
 from services.launcher import FleetOptions, TrialNoiseSpec
+from services.sim_service import add_sensing_args
 
 EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_TRIALS_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -99,6 +101,34 @@ def add_fleet_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--zenoh-config", type=Path, default=None, help="json5 zenoh settings for every process"
     )
+    p.add_argument(
+        "--success-tolerance",
+        type=float,
+        default=SuccessTolerance().position,
+        metavar="M",
+        help="a trial succeeds when its mission finished with the object this close to the goal",
+    )
+    p.add_argument(
+        "--success-heading-tolerance",
+        type=float,
+        default=SuccessTolerance().heading,
+        metavar="RAD",
+        help="... and its heading this close to the goal's",
+    )
+    add_sensing_args(p)
+    g = p.add_argument_group("model mismatch (the simulator only)")
+    g.add_argument("--mass-scale", type=float, default=1.0, help="simulated object mass factor")
+    g.add_argument("--mu-ground-scale", type=float, default=1.0, help="simulated mu_ground factor")
+    g.add_argument(
+        "--mu-contact-scale", type=float, default=1.0, help="simulated mu_contact factor"
+    )
+    g.add_argument(
+        "--speed-scale",
+        default="",
+        metavar="K0,K1,..",
+        help="per car, the fraction of its commanded speed it really drives (e.g. 0.8: car 0 is "
+        "20 %% slower than modelled)",
+    )
 
 
 def fleet_options(args: argparse.Namespace) -> FleetOptions:
@@ -110,6 +140,15 @@ def fleet_options(args: argparse.Namespace) -> FleetOptions:
         router=args.router,
         zenoh_config=args.zenoh_config,
         sensing=getattr(args, "sensing", None),
+        sensing_latency=getattr(args, "sensing_latency", None),
+        mass_scale=getattr(args, "mass_scale", 1.0),
+        mu_ground_scale=getattr(args, "mu_ground_scale", 1.0),
+        mu_contact_scale=getattr(args, "mu_contact_scale", 1.0),
+        speed_scale=getattr(args, "speed_scale", ""),
+        tolerance=SuccessTolerance(
+            getattr(args, "success_tolerance", SuccessTolerance().position),
+            getattr(args, "success_heading_tolerance", SuccessTolerance().heading),
+        ),
     )
 
 
@@ -128,6 +167,14 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         quiet=args.quiet,
         foxglove_port=args.foxglove,
     )
+
+
+def sensing_of(fleet: FleetOptions, scenario: Scenario) -> SensingParams:
+    """The sensing the fleet's simulator measures with (as ``carpush sim`` decides it)."""
+    base = scenario.sensing if fleet.sensing is None else sensing_preset(fleet.sensing)
+    if fleet.sensing_latency is None:
+        return base
+    return dataclasses.replace(base, latency=fleet.sensing_latency)
 
 
 def check_scenario(path: Path) -> tuple[Scenario, str]:
@@ -187,9 +234,15 @@ def fleet_specs(opts: RunOptions, scenario_toml: str, scenario_name: str) -> lis
 
 def trial_line(res: dict[str, Any]) -> str:
     """One line about a finished trial; missed commands (real time) are said, not only stored."""
+    if res["success"]:
+        verdict = "success"
+    elif res.get("mission_finished"):
+        verdict = "MISSED the goal tolerance"
+    else:
+        verdict = "FAILED " + res["reason"]
     line = (
-        f"{'success' if res['success'] else 'FAILED ' + res['reason']}, "
-        f"error {res['final_error_m']:.3f} m, lateral {res['lateral_error_m']:+.3f} m, "
+        f"{verdict}, error {res['final_error_m']:.3f} m, along "
+        f"{res.get('longitudinal_error_m', 0.0):+.3f} m, lateral {res['lateral_error_m']:+.3f} m, "
         f"{res['sim_time_s']:.1f} sim s in {res['wall_time_s']:.1f} wall s"
     )
     stats = res.get("sim_stats") or {}
@@ -206,6 +259,7 @@ def run(opts: RunOptions) -> int:
     try:
         scenario, toml_text = check_scenario(opts.scenario_path)
         report.ensure_writable(opts.out)
+        sensing = sensing_of(opts.fleet, scenario)
     except CarpushError as err:
         print(f"carpush run: {opts.scenario_path}: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -249,21 +303,32 @@ def run(opts: RunOptions) -> int:
         "mode": "realtime" if fo.realtime else "lockstep",
         "feedback": bool(fo.feedback),
         "trials": trials,
-        "summary": report.summarise(trials),
+        "summary": report.summarise(trials, fo.tolerance),
         "complete": len(trials) == len(seeds),
         "interrupted": flag.interrupted,
         "errors": executor.errors,
         "noise": None if fo.noise is None else fo.noise.as_dict(),
         "jobs": len(specs),
         "wall_time_s": time.monotonic() - t_start,
+        "sensing": dataclasses.asdict(sensing),
+        "mismatch": {k: list(v) if isinstance(v, tuple) else v for k, v in fo.mismatch().items()},
+        "success_tolerance": {
+            "position_m": fo.tolerance.position,
+            "heading_rad": fo.tolerance.heading,
+        },
     }
     wrote = report.write_run(opts.out, scenario, result, [o.record for o in done])
     summ = result["summary"]
     if trials:
+        tol = fo.tolerance
         say(
-            f"{len(trials)} trial(s): success rate {summ['success_rate']:.2f}, mean error "
-            f"{summ['mean_error_m']:.4f} m (s.e. {summ['std_error_m']:.4f}), mean lateral "
-            f"{summ['mean_lateral_error_m']:+.4f} m"
+            f"{len(trials)} trial(s): success rate {summ['success_rate']:.2f} (within "
+            f"{tol.position} m, {tol.heading} rad; missions finished "
+            f"{summ['mission_finished_rate']:.2f}); signed errors along "
+            f"{summ['mean_along_error_m']:+.4f} m (s.e. {summ['sem_along_error_m']:.4f}), lateral "
+            f"{summ['mean_lateral_error_m']:+.4f} m (s.e. {summ['sem_lateral_error_m']:.4f}), "
+            f"heading {summ['mean_heading_error_rad']:+.4f} rad; distance "
+            f"{summ['mean_error_m']:.4f} m"
         )
     recordings = [s.record for s in specs if s.record is not None]
     say(

@@ -48,9 +48,10 @@ Progress = Callable[[str], None]
 class TrialProtocol:
     """Runs trials one after the other on ``fleet`` (already started and ready).
 
-    Subscribes to the object's and the cars' states and to the mission status from the fleet's
-    session, sealed by the fleet's members only (a stranger's is counted and dropped); a
-    malformed sample is logged, counted (``drops``) and dropped. Call :meth:`close`.
+    Subscribes to the simulator's exact object and car states (``sim/truth``: the fleet itself
+    sees measured ones) and to the mission status from the fleet's session, sealed by the fleet's
+    members only (a stranger's is counted and dropped); a malformed sample is logged, counted
+    (``drops``) and dropped. Call :meth:`close`.
     """
 
     def __init__(self, fleet: Fleet, log: logging.Logger | None = None) -> None:
@@ -65,8 +66,9 @@ class TrialProtocol:
         self.link = FleetLink(
             fleet.session, name, "operator", fleet.secret, fleet.members, logger, self.drops
         )
-        self.link.subscribe(keys.object_state(name), self._on_object, capacity=256)
-        self.link.subscribe(keys.car_state_all(name), self._on_car, capacity=256 * fleet.n)
+        # the driven paths and the final pose are scored on the simulator's exact states
+        self.link.subscribe(keys.sim_truth_object(name), self._on_object, capacity=256)
+        self.link.subscribe(keys.sim_truth_car_all(name), self._on_car, capacity=256 * fleet.n)
         self.link.subscribe(keys.mission_status(name), self._on_status, capacity=64)
         self.link.start()
 
@@ -143,7 +145,10 @@ class TrialProtocol:
             self._record = None
         rec.status = final
         stats = fleet.stats()
-        return report.trial_result(fleet.scenario, seed, final, rec, wall, stats), rec
+        result = report.trial_result(
+            fleet.scenario, seed, final, rec, wall, stats, fleet.options.tolerance
+        )
+        return result, rec
 
     def _follow(
         self, mission_id: str, deadline: float, stop: threading.Event, progress: Progress

@@ -23,11 +23,11 @@ from carpush_common.config import AllocationParams, ObjectSpec, RobotsSpec, Scen
 from carpush_common.errors import AllocationError, ScenarioError
 from carpush_common.geometry import integrate_twist
 from carpush_common.mechanics import (
-    LimitSurface,
     composite_contact,
     composite_intervals,
     formation_radii,
     is_stable_icr,
+    limit_surface,
     object_faces,
     team_radii,
 )
@@ -57,7 +57,7 @@ def arc_twist(sc: Scenario, radius: float | None, speed: float = SPEED) -> tuple
 def check_allocation(sc: Scenario, twist, a: Allocation) -> None:
     """Every constraint of paper II-B, evaluated from the returned contacts."""
     team, car = sc.robots, sc.robots.car
-    ls = LimitSurface.from_object(sc.object)
+    ls = limit_surface(sc.object, sc.allocation.limit_surface)
     np.testing.assert_allclose(a.wrench, ls.wrench_from_twist(twist), atol=1e-12)
     np.testing.assert_allclose(contact_wrench(a.contacts), a.wrench, atol=1e-6)
     assert [c.robot for c in a.contacts] == list(range(team.count))
@@ -204,7 +204,7 @@ def test_closed_form_ranking_matches_brute_force_lp(stability: str):
     )
     ctx = _context(sc.object, sc.robots, sc.allocation)
     rear = ctx.faces[0]
-    ls = LimitSurface.from_object(sc.object)
+    ls = limit_surface(sc.object, sc.allocation.limit_surface)
     r_obj = formation_radii(sc)[1]
     car = sc.robots.car
     r_car = team_radii(sc).r_min_car

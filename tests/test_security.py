@@ -59,6 +59,11 @@ PLAN: dict[str, set[str]] = {
     keys.estop_release(F): {"coordinator"},
     keys.mission_heartbeat(F): {"coordinator"},
     keys.mission_status(F): {"coordinator"},
+    # a simulator's exact states (scoring): a real fleet has none, and a simulated one runs on
+    # carpush run's per-run credential rather than this access control
+    keys.sim_truth_car(F, 0): set(),
+    keys.sim_truth_car(F, 1): set(),
+    keys.sim_truth_object(F): set(),
     # queried, not put: nobody publishes on them
     keys.mission(F): set(),
     keys.sim_reset(F): set(),

@@ -31,15 +31,16 @@ def test_malformed_samples_are_counted_and_good_ones_recorded() -> None:
             deadline = time.monotonic() + 10
             while not rec.object_path or protocol.drops.total < 3:
                 assert time.monotonic() < deadline, "nothing arrived"
-                peer.put(keys.object_state("tp"), b"\xc1 not msgpack")
-                peer.put(keys.car_state("tp", 0), msg.Ack(ok=True).encode())  # wrong type
+                # the launcher scores on the simulator's exact states (sim/truth)
+                peer.put(keys.sim_truth_object("tp"), b"\xc1 not msgpack")
+                peer.put(keys.sim_truth_car("tp", 0), msg.Ack(ok=True).encode())  # wrong type
                 peer.put(keys.mission_status("tp"), b"")
-                peer.put(keys.object_state("tp"), good.encode())
+                peer.put(keys.sim_truth_object("tp"), good.encode())
                 time.sleep(0.02)
             assert rec.object_path[0] == (0.05, 0.1, 0.0, 0.0)
             by_key = protocol.drops.by_key()
-            assert by_key.get(keys.object_state("tp"), 0) > 0
-            assert by_key.get(keys.car_state("tp", 0), 0) > 0
+            assert by_key.get(keys.sim_truth_object("tp"), 0) > 0
+            assert by_key.get(keys.sim_truth_car("tp", 0), 0) > 0
             assert by_key.get(keys.mission_status("tp"), 0) > 0
         finally:
             protocol.close()
