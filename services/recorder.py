@@ -82,6 +82,7 @@ class McapRecorder:
         self._queue: queue.SimpleQueue[tuple[str, str, bytes, int] | None] = queue.SimpleQueue()
         self._sequence = 0
         self.counts = {
+            "samples": 0,  # fleet samples handled by the writer (each written with its decodings)
             "messages": 0,
             "undecodable": 0,
             "write_errors": 0,
@@ -152,6 +153,7 @@ class McapRecorder:
             if item is None:
                 return
             topic, encoding, data, t_ns = item
+            self.counts["samples"] += 1
             try:
                 self._write(topic, encoding, data, t_ns)
             except OSError as err:

@@ -124,14 +124,23 @@ def _record(path: Path, fleet: str, trials: int, steps: int = 20) -> None:
         meta = {"scenario": "case1", "scenario_toml": CASE1.read_text()}
         with record_fleet(hub, fleet, path, meta) as rec:
             probe = peer.declare_publisher(keys.clock_ack(fleet))
-            wait_until(lambda: (probe.put(b"probe"), rec.counts["messages"] > 0)[1])
+            probes = 0
+
+            def heard_probe() -> bool:
+                nonlocal probes
+                probe.put(b"probe")
+                probes += 1
+                return rec.counts["samples"] > 0
+
+            wait_until(heard_probe)
             pubs: dict[str, zenoh.Publisher] = {}
             n = 0
             for trial in range(trials):
                 for key, data in trial_messages(fleet, steps, x0=0.3 * trial):
                     pubs.setdefault(key, peer.declare_publisher(key)).put(data)
                     n += 1
-            wait_until(lambda: rec.counts["messages"] >= 2 * n)
+            # every sample written with its decodings (a sample gives several decoded messages)
+            wait_until(lambda: rec.counts["samples"] >= probes + n)
     finally:
         peer.close()
         hub.close()

@@ -46,11 +46,19 @@ def test_record_keeps_wire_bytes_and_replay_republishes_them(tmp_path: Path) -> 
             pubs = {k: peer.declare_publisher(keys.car_cmd("rec", k)) for k in (0, 1)}
             # Wait for the route to exist, then publish the real sequence.
             probe = peer.declare_publisher(keys.estop("rec"))
-            assert wait_until(lambda: (probe.put(b"probe"), rec.counts["messages"] > 0)[1])
-            sent_at = rec.counts["messages"]
+            probes = 0
+
+            def heard_probe() -> bool:
+                nonlocal probes
+                probe.put(b"probe")
+                probes += 1
+                return rec.counts["samples"] > 0
+
+            assert wait_until(heard_probe)
             for i, data in enumerate(payloads):
                 pubs[0 if i % 2 == 0 else 1].put(data)
-            assert wait_until(lambda: rec.counts["messages"] >= sent_at + len(payloads))
+            # samples, not messages: each sample is written with its decodings
+            assert wait_until(lambda: rec.counts["samples"] >= probes + len(payloads))
             token.undeclare()
             time.sleep(0.2)
     finally:
