@@ -15,14 +15,16 @@ from carpush_common.errors import ControlError
 from carpush_common.messages import SegmentReference
 
 
-def ref(ref_id: int, mission: str = "m", t0: float = 0.0, car: int = 0) -> SegmentReference:
+def ref(
+    ref_id: int, mission: str = "m", t0: float = 0.0, car: int = 0, phase: str = "push"
+) -> SegmentReference:
     times = t0 + np.linspace(0.0, 2.0, 41)
     poses = np.stack([0.3 * (times - t0), np.zeros(41), np.zeros(41)], axis=1)
     return SegmentReference(
         car=car,
         mission=mission,
         ref_id=ref_id,
-        phase="push",
+        phase=phase,
         segment=0,
         times=times,
         poses=poses,
@@ -37,25 +39,27 @@ class FakeController:
     def __init__(self, seed: int) -> None:
         self.seed = seed
         self.references: list[tuple[float, dict]] = []
+        self.noise_scales: list[float] = []
         self.calls = 0
         self.out = (0.3, 0.01)
 
-    def set_reference(self, reference, formation=None) -> None:  # type: ignore[no-untyped-def]
+    def set_reference(self, reference, formation=None, noise_scale=1.0) -> None:  # type: ignore[no-untyped-def]
         self.references.append((float(reference.times[0]), dict(formation or {})))
+        self.noise_scales.append(noise_scale)
 
     def command(self, state, t, other_car_poses=None) -> tuple[float, float]:  # type: ignore[no-untyped-def]
         self.calls += 1
         return self.out
 
 
-def agent() -> tuple[CarAgent, list[FakeController]]:
+def agent(push_noise_scale: float = 1.0) -> tuple[CarAgent, list[FakeController]]:
     made: list[FakeController] = []
 
     def make(seed: int) -> FakeController:
         made.append(FakeController(seed))
         return made[-1]
 
-    return CarAgent(0, make, dt=0.05, hold_after=0.5), made
+    return CarAgent(0, make, dt=0.05, hold_after=0.5, push_noise_scale=push_noise_scale), made
 
 
 def test_the_store_keeps_one_mission_and_the_highest_ids() -> None:
@@ -92,6 +96,16 @@ def test_no_lease_no_motion_and_references_of_other_missions_are_refused() -> No
     # lockstep: an ack of another mission, or no reference named: hold still
     assert a.decide((0, 0, 0), 0.0, 0.0, 0.55, {}, "other", 0).speed == 0.0
     assert a.decide((0, 0, 0), 0.0, 0.0, 0.6, {}, "m", -1).state == "idle"
+
+
+def test_pushing_samples_with_the_push_noise_scale_other_phases_with_full_noise() -> None:
+    a, made = agent(push_noise_scale=1 / 3)
+    a.heartbeat("m", 5, True, 0.0)
+    a.reference(ref(0, phase="position"))
+    a.decide((0, 0, 0), 0.0, 0.0, 0.5, {})
+    a.reference(ref(1, t0=0.6))
+    a.decide((0, 0, 0), 0.0, 0.0, 0.7, {})
+    assert made[0].noise_scales == [1.0, pytest.approx(1 / 3)]
 
 
 def test_holding_before_and_after_the_reference_and_a_new_reference_is_set_once() -> None:
