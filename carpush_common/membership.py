@@ -135,6 +135,8 @@ def allowed(fleet: str, key: str, action: str = "put") -> frozenset[str]:
             return frozenset({ANY_MEMBER})
         if rest in ("object/state", "clock"):
             return frozenset({"sim"})
+        if len(parts) >= 3 and parts[:2] == ["sim", "truth"]:  # a simulator's exact states
+            return frozenset({"sim"})
         if rest in ("clock/ack", "estop/release", "mission/heartbeat", "mission/status"):
             return frozenset({"coordinator"})
         return frozenset()

@@ -241,6 +241,16 @@ def push_curvatures(
     return path_curvatures(p, speeds), path_curvatures(point, speeds)
 
 
+def push_radius_limits(plan: Plan, car: CarModel) -> tuple[float, float]:
+    """The tightest radii (m) a push reference may ask for: ``(car, formation)``. The formation's
+    is ``plan.r_min_object``. A car's own is its stable radius pushing alone (``plan.r_min_car``)
+    under the paper's per-car bound; under the composite bound the bumpers push as one contact,
+    so only the car's steering limits it (``wheelbase / tan(max_steer)``, eq. 6)."""
+    if plan.stability == "per_car":
+        return plan.r_min_car, plan.r_min_object
+    return car.wheelbase / math.tan(car.max_steer), plan.r_min_object
+
+
 def _car_speed(twist: Sequence[float], car_in_object: Pose) -> float:
     """Rear-axle speed along the car's heading for a car riding rigidly with the object."""
     vx, vy, w = twist

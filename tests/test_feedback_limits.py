@@ -20,6 +20,7 @@ from carpush_common.mission import (
     Observation,
     initial_car_poses,
     push_curvatures,
+    push_radius_limits,
     sample_reference,
     straight_reference,
 )
@@ -91,6 +92,7 @@ def test_push_references_stay_inside_the_stable_push_limits(name: str) -> None:
         assert pushes and mission.replans > 0, mission.reason
         contacts = {c.robot: c for leg in mission.legs for c in leg.contacts}
         point = (mission.x_axle, 0.0, 0.0)
+        car_limit, _ = push_radius_limits(plan, car)
         for r in pushes:
             leg = next(leg for leg in mission.legs if r.segment in leg.indices)
             contact = next(c for c in leg.contacts if c.robot == r.car)
@@ -98,7 +100,7 @@ def test_push_references_stay_inside_the_stable_push_limits(name: str) -> None:
             kappa_car, kappa_formation = push_curvatures(
                 r.poses, r.speeds, contact.car_pose_in_object(car), point
             )
-            assert np.max(np.abs(kappa_car)) <= (1 + TOL) / plan.r_min_car, (r.car, r.ref_id)
+            assert np.max(np.abs(kappa_car)) <= (1 + TOL) / car_limit, (r.car, r.ref_id)
             assert np.max(np.abs(kappa_formation)) <= (1 + TOL) / plan.r_min_object
             worst_formation = max(worst_formation, float(np.max(np.abs(kappa_formation))))
     turns = any(s.kind != "straight" for s in mission.plan.segments)

@@ -13,7 +13,7 @@ import pytest
 
 from carpush_common.config import Scenario, load_scenario
 from carpush_common.messages import SegmentReference, decode_any
-from carpush_common.mission import push_curvatures
+from carpush_common.mission import push_curvatures, push_radius_limits
 from carpush_common.pipeline import make_plan
 from services.recorder import read_recording
 
@@ -70,9 +70,10 @@ def test_paper_turns_at_the_limit_keep_feedback_inside_it(case: str, tmp_path: P
 
 def assert_push_references_within_limits(scenario: Scenario, recording: Path) -> None:
     """Every push reference the coordinator sent over Zenoh (as recorded) keeps every car at or
-    above r_min_car and the formation at or above r_min_object (feedback inside the physics)."""
+    above its limit and the formation at or above r_min_object (feedback inside the physics)."""
     plan = make_plan(scenario)
     car = scenario.robots.car
+    r_car, r_formation = push_radius_limits(plan, car)
     point = (-scenario.object.size[0] / 2 - car.bumper_front, 0.0, 0.0)
     _, recorded = read_recording(recording)
     refs = [
@@ -86,5 +87,5 @@ def assert_push_references_within_limits(scenario: Scenario, recording: Path) ->
         k_car, k_formation = push_curvatures(
             r.poses, r.speeds, contact.car_pose_in_object(car), point
         )
-        assert np.max(np.abs(k_car)) <= 1.001 / plan.r_min_car
-        assert np.max(np.abs(k_formation)) <= 1.001 / plan.r_min_object
+        assert np.max(np.abs(k_car)) <= 1.001 / r_car
+        assert np.max(np.abs(k_formation)) <= 1.001 / r_formation

@@ -85,6 +85,9 @@ def test_the_access_plan_by_key() -> None:
     for k in (keys.clock_ack, keys.mission_heartbeat, keys.estop_release, keys.mission_status):
         assert allowed(FLEET, k(FLEET)) == {"coordinator"}
     assert allowed(FLEET, keys.clock(FLEET)) == {"sim"}
+    assert allowed(FLEET, keys.sim_truth_car(FLEET, 1)) == {"sim"}
+    assert allowed(FLEET, keys.sim_truth_object(FLEET)) == {"sim"}
+    assert allowed(FLEET, keys.fleet_root(FLEET) + "/sim/truth") == frozenset()
     assert allowed(FLEET, keys.estop(FLEET)) == {ANY_MEMBER}
     assert allowed(FLEET, keys.mission(FLEET), "query") == {"operator"}
     assert allowed(FLEET, keys.sim_reset(FLEET), "query") == {"operator", "coordinator"}

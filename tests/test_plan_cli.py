@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from carpush_common.config import load_scenario
+from carpush_common.config import PlannerParams, load_scenario
 from carpush_common.errors import PlanningError
 from carpush_common.geometry import integrate_twist
 from carpush_common.pipeline import make_plan
@@ -63,15 +63,14 @@ def test_plan_command_reports_an_unwritable_output(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("case", sorted(PAPER_LENGTHS))
 def test_paper_cases_match_lengths_and_chain(case: str) -> None:
-    """With the paper's per-car bound the cases plan to the paper's lengths; under the default
-    (composite-contact bound, either face) they are never longer."""
-    default = load_scenario(ROOT / "scenarios" / f"{case}.toml")
-    scenario = dataclasses.replace(
-        default, planner=dataclasses.replace(default.planner, stability="per_car")
-    )
+    """The case files pin the paper's planner (per-car bound, rear face only) and plan to the
+    paper's lengths; under the project's default (composite-contact bound, either face) they are
+    never longer."""
+    scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
     plan = make_plan(scenario)
     assert plan.stability == "per_car" and plan.face_changes == ()
     assert abs(plan.path_length - PAPER_LENGTHS[case]) <= 0.03 * PAPER_LENGTHS[case]
+    default = dataclasses.replace(scenario, planner=PlannerParams())
     new = make_plan(default)
     assert new.stability == "composite" and new.r_min_object < plan.r_min_object
     assert new.path_length <= plan.path_length + 1e-6

@@ -35,7 +35,19 @@ def test_lockstep_states_are_measured_with_latency_in_sim_time_and_truth_is_exac
     cv = threading.Condition()
     with zenoh.open(cfg) as session:
         token = session.liveliness().declare_token(keys.alive_car(FLEET, 0))
+        coordinator = session.liveliness().declare_token(keys.alive_coordinator(FLEET))
         ack = session.declare_publisher(keys.clock_ack(FLEET))
+        heartbeat = session.declare_publisher(keys.mission_heartbeat(FLEET))
+        beating = threading.Event()
+
+        def beat() -> None:  # the coordinator's mission lease: without it no command is driven
+            seq = 0
+            while not beating.wait(0.05):
+                heartbeat.put(msg.MissionHeartbeat(mission="sensing", lease=1, seq=seq).encode())
+                seq += 1
+
+        beater = threading.Thread(target=beat, daemon=True)
+        beater.start()
         cmd = session.declare_publisher(keys.car_cmd(FLEET, 0))
 
         def on_state(store: dict[int, tuple[float, float]]):
@@ -91,9 +103,12 @@ def test_lockstep_states_are_measured_with_latency_in_sim_time_and_truth_is_exac
         finally:
             os.killpg(sim.pid, signal.SIGINT)
             out, _ = sim.communicate(timeout=20)
+            beating.set()
+            beater.join()
             for s in subs:
                 s.undeclare()
             token.undeclare()
+            coordinator.undeclare()
         assert done, out[-2000:]
     assert "preset='mocap'" in out and f"latency={LATENCY}" in out
     steady = [k for k in range(20, TICKS) if k in got_m and k in got_t]
