@@ -20,6 +20,11 @@ mission refused) runs again, twice at most, and is left out of the table if it f
 | mismatch | ``--mass-scale 1.3 --mu-ground-scale 1.3 --mu-contact-scale 0.7`` (each 30 % off what the planner assumed, the harmful way) |
 | slowcar | ``--speed-scale 0.8`` (car 0 drives 80 % of the speed it is commanded) |
 
+Every cell runs with the fleet's safety margins widened (``$CARPUSH_SAFETY``, default
+``SAFETY_MARGINS``: a 1 s lease): lockstep results do not depend on wall time, and on a machine
+loaded far beyond its cores the default 0.25 s lease lapses and stops the fleet (a trial so
+stopped, like any failure of the fleet itself, makes the cell run again).
+
 Writes OUT/table.md (and prints it): per cell the signed errors of the final object pose in the
 goal frame (along, lateral: mean +/- standard error; heading: mean), the success rate within the
 success tolerance (0.05 m, 0.1 rad) and the rate of finished missions. Progress goes to stderr.
@@ -70,7 +75,13 @@ def cell_dir(out: Path, case: int, mode: str, condition: str) -> Path:
 
 # a trial that failed for the fleet's own sake (a service's liveliness lease lost on a machine
 # too loaded to keep it, then every later mission refused), not the push's: the cell runs again
-INFRASTRUCTURE = re.compile(r"missing services|_lost:|no state from the simulator|busy with")
+INFRASTRUCTURE = re.compile(
+    r"missing services|_lost:|no state from the simulator|busy with|lease lapsed|no answer on"
+)
+# a lockstep trial's outcome does not depend on wall time; the fleet's safety margins (wall time)
+# only decide whether a process starved on a loaded machine stops the fleet: wider ones, unless
+# $CARPUSH_SAFETY says otherwise (docs/safety.md)
+SAFETY_MARGINS = "lease_timeout=1.0,lost_after=1.0,lost_after_lockstep=2.0"
 
 
 def infrastructure_failures(result: dict[str, Any]) -> int:
@@ -113,7 +124,9 @@ def run_cell(
     ]
     if mode == "feedback":
         cmd.append("--feedback")
-    proc = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, check=False)
+    env = dict(os.environ)
+    env.setdefault("CARPUSH_SAFETY", SAFETY_MARGINS)
+    proc = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, check=False, env=env)
     return proc.returncode
 
 

@@ -849,6 +849,11 @@ class MissionParams:
     # feedback turns the formation at most this fraction of 1 / r_min_object: at most 1, so that
     # no car is ever asked to turn tighter than its stable-push radius r_min_car (paper eq. 2)
     feedback_curvature_factor: float = 1.0
+    # the radius the feedback's curvature is clipped at (mission.push_radius_limits): "composite"
+    # (the composite contact's stable radius of the leg's contacts where it is tighter than the
+    # plan's r_min_object: a per-car plan's turn at its limit can still be tightened) or "plan"
+    # (the plan's r_min_object)
+    feedback_stability: str = "composite"
     feedback_slip_time: float = 0.5  # s, time constant of the filter on the measured slip
     # s, how old the object's measured pose is when it arrives (the sensor's latency plus half its
     # sample period): the feedback compares it with the formation as it was then
@@ -879,6 +884,11 @@ class MissionParams:
         ):
             _check(self, name, 0.0, lo_open=True)
         _check(self, "feedback_curvature_factor", 0.0, 1.0, lo_open=True)
+        if self.feedback_stability not in ("composite", "plan"):
+            raise ScenarioError(
+                "feedback_stability",
+                f"expected 'composite' or 'plan', got {self.feedback_stability!r}",
+            )
         for name in (
             "lead_time",
             "approach_lateral_max",

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from carpush_common.config import GRAVITY, ObjectSpec, Scenario
+from carpush_common.errors import CarpushError
 from carpush_common.geometry import FloatArray, Pose, centered_rectangle, twist_between
 
 _TOL = 1e-9
@@ -666,6 +667,40 @@ def spread_positions(
     return np.linspace(-offset, offset, count)
 
 
+def planned_composite_radius(
+    scenario: Scenario, face: Face, positions: Sequence[float] | FloatArray
+) -> float:
+    """The composite radius (m, from the face middle on the cars' rear-axle line) a formation
+    whose bumper middles sit at lateral ``positions`` (m, face frame) on ``face`` may be planned
+    or steered at: the worse side's bare bound R_F (:func:`composite_radius`) with the room the
+    planner keeps for the cars' placement and the creep of the turn before,
+    ``(R_F + planner.composite_margin) / (1 - allocation.creep * planner.composite_creep_turn)``,
+    and at least the farthest bumper's offset plus the car's steering radius (eq. 6: the
+    innermost car turns at ``r - offset`` about the same ICR); inf where a side has no stable
+    turn."""
+    car = scenario.robots.car
+    left, right = composite_radius(
+        scenario.object.size,
+        face,
+        positions,
+        car.bumper_width,
+        scenario.robots.mu_contact,
+        car.bumper_front,
+    )
+    creep = scenario.allocation.creep * scenario.planner.composite_creep_turn
+    r_comp = (max(left, right) + scenario.planner.composite_margin) / max(1.0 - creep, 1e-9)
+    offset = max((abs(float(v)) for v in positions), default=0.0)
+    return max(r_comp, offset + car.min_turning_radius, car.min_turning_radius)
+
+
+def contacts_face(size: Sequence[float], normal: Sequence[float]) -> Face:
+    """The face of a box of body extents ``size`` whose inward normal is ``normal``."""
+    for face in object_faces(size):
+        if math.dist(face.normal, normal) < 1e-6:
+            return face
+    raise CarpushError(f"no face of the object has the inward normal {tuple(normal)}")
+
+
 @dataclass(frozen=True)
 class FormationRadii:
     """Turning radii (m) of the pushing formation, from its reference point (the cars' rear-axle
@@ -718,14 +753,7 @@ def team_radii(scenario: Scenario, stability: str | None = None) -> FormationRad
     offset = max_lateral_offset(rear.length, car.bumper_width, scenario.allocation.corner_margin)
     r_per_car = r_min_object(r_car, [offset])
     positions = spread_positions(rear.length, team.count, car.bumper_width, offset)
-    left, right = composite_radius(
-        obj.size, rear, positions, car.bumper_width, team.mu_contact, car.bumper_front
-    )
-    # F holds with the formation shifted by the margin plus the creep of the turn before
-    creep = scenario.allocation.creep * scenario.planner.composite_creep_turn
-    r_comp = (max(left, right) + scenario.planner.composite_margin) / max(1.0 - creep, 1e-9)
-    # eq. 6: the innermost car turns at r - offset about the same ICR
-    r_comp = max(r_comp, offset + car.min_turning_radius, car.min_turning_radius)
+    r_comp = planned_composite_radius(scenario, rear, positions)
     if mode == "per_car":
         return FormationRadii(r_car, r_per_car, r_comp, r_per_car, "per_car")
     if not math.isfinite(r_comp):

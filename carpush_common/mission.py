@@ -19,11 +19,15 @@ Two ways to drive a leg:
   re-generated from where the cars are, towards the planned path shifted by the object's
   measured slip relative to the formation (so that the *object* converges), steering with the
   planned curvature ``- 2 e_y / L^2 - 2 e_theta / L``, clipped at
-  ``feedback_curvature_factor / r_min_object`` (factor at most 1: the formation never turns
-  tighter than r_min_object, so no car tighter than its stable-push radius r_min_car, paper
-  eq. 2), and braking into the leg's end; the contacts are kept. Where the plan turns at the
-  limit, the feedback can only loosen the turn: an object sliding outwards there is not pulled
-  back until the path turns less (see docs/results.md, "Feedback inside the stable-push limits").
+  ``feedback_curvature_factor / r`` (factor at most 1) with ``r`` the leg's formation limit of
+  :func:`push_radius_limits`: by default the composite contact's stable radius of the leg's
+  contacts (``MissionParams.feedback_stability = "composite"``), so where the paper's per-car
+  plan turns at its own limit (1.962 m on its cases) the feedback may still tighten the turn
+  down to the composite bound (1.456 m) to pull back an object sliding outwards; with
+  ``"plan"`` it never turns tighter than the plan's r_min_object (no car tighter than its
+  stable-push radius r_min_car, paper eq. 2) and can only loosen a turn planned at the limit.
+  It brakes into the leg's end; the contacts are kept (see docs/results.md, "Feedback inside
+  the stable-push limits").
 
 In both modes the cars position (and reposition) around the object's *measured* pose. A change
 of pushed face is a leg boundary like any other: the repositioning planner takes the cars round
@@ -53,6 +57,7 @@ from carpush_common.geometry import (
     relative,
     wrap_angle,
 )
+from carpush_common.mechanics import contacts_face, planned_composite_radius
 from carpush_common.plan import Contact, Plan, Segment
 
 # a repositioning planner: (object pose, starts (N, 3), contact goals (N, 3)) -> per car
@@ -241,14 +246,39 @@ def push_curvatures(
     return path_curvatures(p, speeds), path_curvatures(point, speeds)
 
 
-def push_radius_limits(plan: Plan, car: CarModel) -> tuple[float, float]:
-    """The tightest radii (m) a push reference may ask for: ``(car, formation)``. The formation's
-    is ``plan.r_min_object``. A car's own is its stable radius pushing alone (``plan.r_min_car``)
-    under the paper's per-car bound; under the composite bound the bumpers push as one contact,
-    so only the car's steering limits it (``wheelbase / tan(max_steer)``, eq. 6)."""
+def push_radius_limits(
+    scenario: Scenario,
+    plan: Plan,
+    contacts: Sequence[Contact],
+    feedback_stability: str = "composite",
+) -> tuple[float, float]:
+    """The tightest radii (m) a push reference of a leg with ``contacts`` may ask for:
+    ``(car, formation)``, the formation's from its reference point (:func:`formation_frame`).
+
+    With ``feedback_stability = "composite"`` (``MissionParams``) the formation's is the composite
+    contact's radius of these contacts (``mechanics.planned_composite_radius``: the bound the
+    composite planner uses, proved in MuJoCo by benchmarks/bench_composite_push.py) where that is
+    tighter than ``plan.r_min_object``, so a feedback push may tighten a turn the paper's per-car
+    plan makes at its limit; otherwise, and with ``"plan"``, it is ``plan.r_min_object``. A car's
+    own is its stable radius pushing alone (``plan.r_min_car``) where the formation's bound is
+    the paper's per-car one; under a composite bound the bumpers push as one contact, so only the
+    car's steering limits it (``wheelbase / tan(max_steer)``, eq. 6; the composite radius keeps
+    the innermost car at or above it)."""
+    car = scenario.robots.car
+    steering = car.wheelbase / math.tan(car.max_steer)
+    if feedback_stability == "composite":
+        face = contacts_face(scenario.object.size, contacts[0].normal)
+        tangent = face.tangent
+        positions = [
+            (c.point[0] - face.middle[0]) * tangent[0] + (c.point[1] - face.middle[1]) * tangent[1]
+            for c in contacts
+        ]
+        r_composite = planned_composite_radius(scenario, face, positions)
+        if r_composite < plan.r_min_object:
+            return steering, r_composite
     if plan.stability == "per_car":
         return plan.r_min_car, plan.r_min_object
-    return car.wheelbase / math.tan(car.max_steer), plan.r_min_object
+    return steering, plan.r_min_object
 
 
 def _car_speed(twist: Sequence[float], car_in_object: Pose) -> float:
@@ -313,6 +343,11 @@ class Mission:
                     f"segment {leg.first}: contacts name robots "
                     f"{sorted(c.robot for c in leg.contacts)}, the team is 0..{self.n_cars - 1}"
                 )
+        # per leg: the tightest radii (car, formation) the feedback may steer at
+        self.radius_limits = [
+            push_radius_limits(scenario, plan, leg.contacts, self.params.feedback_stability)
+            for leg in self.legs
+        ]
         self._reposition = reposition
         self.planned_path = sample_plan_path(plan)
         self.x_axle = -scenario.object.size[0] / 2 - self.car.bumper_front
@@ -706,8 +741,8 @@ class Mission:
         path, vxs, kappas = self._leg_planned_reference_path(slip)
         frame = self._frame()
         end = tuple(path[-1])
-        r_min = self.plan.r_min_object if self.plan.r_min_object > 0 else 0.1
-        kappa_max = p.feedback_curvature_factor / r_min
+        r_min = self.radius_limits[self._leg][1]
+        kappa_max = p.feedback_curvature_factor / (r_min if r_min > 0 else 0.1)
         lookahead = p.feedback_lookahead
         ref_in_obj = frame
         to_obj = inverse(frame)

@@ -1,5 +1,8 @@
 """Feedback inside the physics: whatever the feedback law makes of a disturbed push, no car's
-reference turns tighter than r_min_car and the formation's no tighter than r_min_object (paper
+reference turns tighter than its limit and the formation's no tighter than the bound of the
+stability notion the feedback uses (``mission.push_radius_limits``): by default the composite
+contact's radius of the leg's contacts (every car then within its steering limit, eq. 6), with
+``feedback_stability = "plan"`` the plan's r_min_object (and r_min_car per car under the paper's
 eq. 2), on every bundled scenario. The references are recorded from the real Mission driving a
 kinematic fake world whose object slips (no network, no physics engine); the fleet tests check
 the same on the references recorded over Zenoh (tests/test_fleet_scenarios.py)."""
@@ -12,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from carpush_common.config import load_scenario
+from carpush_common.config import MissionParams, load_scenario
 from carpush_common.geometry import compose, inverse, relative
 from carpush_common.mission import (
     CarReference,
@@ -22,6 +25,7 @@ from carpush_common.mission import (
     push_curvatures,
     push_radius_limits,
     sample_reference,
+    split_legs,
     straight_reference,
 )
 from carpush_common.pipeline import make_plan
@@ -39,13 +43,16 @@ def _reposition(obj, starts, goals):
     ]
 
 
-def _record(name: str, yaw_bias: float, slide: float) -> tuple[Mission, list[CarReference]]:
+def _record(
+    name: str, yaw_bias: float, slide: float, stability: str = "composite"
+) -> tuple[Mission, list[CarReference]]:
     """Run a feedback mission of scenario ``name`` in a fake world: cars follow their references
     exactly; while pushing, the object moves as the references imply plus a yaw-rate bias
     (rad/s) and a sideways slide along the bumpers (m/s, object frame), the cars riding on it."""
     scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml")
     plan = make_plan(scenario)
-    mission = Mission("limits", scenario, plan, _reposition, feedback=True)
+    params = MissionParams(feedback_stability=stability)
+    mission = Mission("limits", scenario, plan, _reposition, params, feedback=True)
     car = scenario.robots.car
     cars = initial_car_poses(plan, car, gap=0.02)
     obj = plan.segments[0].start_pose
@@ -80,32 +87,69 @@ def _record(name: str, yaw_bias: float, slide: float) -> tuple[Mission, list[Car
     return mission, recorded
 
 
-@pytest.mark.parametrize(
-    "name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in SCENARIOS]
-)
-def test_push_references_stay_inside_the_stable_push_limits(name: str) -> None:
-    worst_formation = 0.0
+def _worst_formation_curvature(name: str, stability: str) -> tuple[Mission, float]:
+    """Record feedback missions of ``name`` with slips of both signs and check every push
+    reference against its leg's limits; returns the mission and the largest |curvature| of the
+    formation's reference point over them, relative to its leg's limit (1: at the limit)."""
+    worst = 0.0
     for yaw_bias, slide in ((0.03, -0.01), (-0.03, 0.01)):
-        mission, refs = _record(name, yaw_bias, slide)
+        mission, refs = _record(name, yaw_bias, slide, stability)
         plan, car = mission.plan, mission.car
         pushes = [r for r in refs if r.phase == "push"]
         assert pushes and mission.replans > 0, mission.reason
-        contacts = {c.robot: c for leg in mission.legs for c in leg.contacts}
         point = (mission.x_axle, 0.0, 0.0)
-        car_limit, _ = push_radius_limits(plan, car)
         for r in pushes:
-            leg = next(leg for leg in mission.legs if r.segment in leg.indices)
+            k = next(k for k, leg in enumerate(mission.legs) if r.segment in leg.indices)
+            leg = mission.legs[k]
             contact = next(c for c in leg.contacts if c.robot == r.car)
-            assert contacts  # every push reference belongs to a leg of the plan
+            car_limit, formation_limit = push_radius_limits(
+                mission.scenario, plan, leg.contacts, stability
+            )
+            assert (car_limit, formation_limit) == mission.radius_limits[k]
+            # never looser than what the plan itself may turn at, never tighter than eq. 6
+            assert formation_limit <= plan.r_min_object + 1e-9
+            assert car_limit >= car.wheelbase / math.tan(car.max_steer) - 1e-9
             kappa_car, kappa_formation = push_curvatures(
                 r.poses, r.speeds, contact.car_pose_in_object(car), point
             )
             assert np.max(np.abs(kappa_car)) <= (1 + TOL) / car_limit, (r.car, r.ref_id)
-            assert np.max(np.abs(kappa_formation)) <= (1 + TOL) / plan.r_min_object
-            worst_formation = max(worst_formation, float(np.max(np.abs(kappa_formation))))
+            assert np.max(np.abs(kappa_formation)) <= (1 + TOL) / formation_limit
+            worst = max(worst, float(np.max(np.abs(kappa_formation))) * formation_limit)
+    return mission, worst
+
+
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in SCENARIOS]
+)
+def test_push_references_stay_inside_the_stable_push_limits(name: str) -> None:
+    mission, worst = _worst_formation_curvature(name, "composite")
     turns = any(s.kind != "straight" for s in mission.plan.segments)
     if turns:  # the limit is reached (the check is not vacuous) but never passed
-        assert worst_formation > 0.98 / mission.plan.r_min_object
+        assert worst > 0.98
+
+
+def test_feedback_tightens_a_per_car_plan_only_to_the_composite_bound() -> None:
+    # case 2 is planned with the paper's per-car bound (1.962 m) and ends in a turn at it; the
+    # feedback may tighten that turn down to its contacts' composite radius (1.456 m) and no
+    # further; with feedback_stability = "plan" it never passes the plan's own bound
+    scenario = load_scenario(ROOT / "scenarios" / "case2.toml")
+    plan = make_plan(scenario)
+    (leg,) = split_legs(plan)
+    car = scenario.robots.car
+    r_car, r_formation = push_radius_limits(scenario, plan, leg.contacts)
+    assert plan.stability == "per_car" and plan.r_min_object == pytest.approx(1.962, abs=1e-3)
+    assert r_formation == pytest.approx(1.456, abs=1e-3)
+    # the innermost car (0.29 m off the middle) still turns wider than it can steer
+    assert r_formation - 0.29 > car.wheelbase / math.tan(car.max_steer) == pytest.approx(r_car)
+    assert push_radius_limits(scenario, plan, leg.contacts, "plan") == (
+        plan.r_min_car,
+        plan.r_min_object,
+    )
+    _, worst_plan = _worst_formation_curvature("case2", "plan")
+    assert 0.98 < worst_plan <= 1 + TOL  # at the plan's bound, never past it
+    _, worst = _worst_formation_curvature("case2", "composite")
+    # past the plan's bound (the turn is tightened), at most to the composite one
+    assert worst * plan.r_min_object / r_formation > 1.0 + 0.02
 
 
 def test_curvatures_of_a_reference_are_those_of_its_arcs() -> None:

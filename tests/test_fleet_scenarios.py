@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from carpush_common.config import Scenario, load_scenario
+from carpush_common.config import MissionParams, Scenario, load_scenario
 from carpush_common.messages import SegmentReference, decode_any
-from carpush_common.mission import push_curvatures, push_radius_limits
+from carpush_common.mission import formation_frame, push_curvatures, push_radius_limits
 from carpush_common.pipeline import make_plan
 from services.recorder import read_recording
 
@@ -53,7 +53,8 @@ def test_scenario_runs_end_to_end_with_feedback(case: str, tmp_path: Path) -> No
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["case2", "case4"])
 def test_paper_turns_at_the_limit_keep_feedback_inside_it(case: str, tmp_path: Path) -> None:
-    """The paper's cases 2 and 4 turn at r_min_object: the feedback may only loosen the turns."""
+    """The paper's cases 2 and 4 turn at their per-car r_min_object: the feedback may tighten
+    the turns, to the composite contact's radius at most."""
     path = ROOT / "scenarios" / f"{case}.toml"
     out = tmp_path / "out"
     proc = subprocess.run(
@@ -70,11 +71,11 @@ def test_paper_turns_at_the_limit_keep_feedback_inside_it(case: str, tmp_path: P
 
 def assert_push_references_within_limits(scenario: Scenario, recording: Path) -> None:
     """Every push reference the coordinator sent over Zenoh (as recorded) keeps every car at or
-    above its limit and the formation at or above r_min_object (feedback inside the physics)."""
+    above its limit and the formation at or above its leg's bound (``push_radius_limits`` with
+    the coordinator's default ``MissionParams``: feedback inside the physics)."""
     plan = make_plan(scenario)
     car = scenario.robots.car
-    r_car, r_formation = push_radius_limits(plan, car)
-    point = (-scenario.object.size[0] / 2 - car.bumper_front, 0.0, 0.0)
+    stability = MissionParams().feedback_stability
     _, recorded = read_recording(recording)
     refs = [
         m
@@ -83,7 +84,10 @@ def assert_push_references_within_limits(scenario: Scenario, recording: Path) ->
     ]
     assert refs
     for r in refs:
-        contact = next(c for c in plan.segments[r.segment].contacts if c.robot == r.car)
+        contacts = plan.segments[r.segment].contacts
+        contact = next(c for c in contacts if c.robot == r.car)
+        r_car, r_formation = push_radius_limits(scenario, plan, contacts, stability)
+        point = formation_frame(contacts, scenario.object.size, car)
         k_car, k_formation = push_curvatures(
             r.poses, r.speeds, contact.car_pose_in_object(car), point
         )
