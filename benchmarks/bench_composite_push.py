@@ -93,17 +93,19 @@ def in_process(teams: list[int], seeds: int) -> None:
                     )
 
 
-def split_trials(decoded: list) -> list[list]:
-    """A recording of several trials as one message list per trial: each starts at its mission's
-    "accepted" status (states and references before the first belong to no trial)."""
+def split_trials(decoded: list) -> dict[str, list]:
+    """A recording of several trials as one message list per trial, by mission id: each starts
+    at its mission's "accepted" status (states and references before the first belong to no
+    trial)."""
     from carpush_common.messages import MissionStatus
 
-    trials: list[list] = []
+    trials: dict[str, list] = {}
+    current: list | None = None
     for m in decoded:
         if isinstance(m, MissionStatus) and m.state == "accepted":
-            trials.append([])
-        if trials:
-            trials[-1].append(m)
+            current = trials.setdefault(m.mission, [])
+        if current is not None:
+            current.append(m)
     return trials
 
 
@@ -119,9 +121,17 @@ def audit_run(out: Path, name: str | None = None) -> None:
     name = name or result["scenario"]
     scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml")
     plan = make_plan(scenario)
-    _, recorded = read_recording(out / "run.mcap")
-    decoded = [decode_any(m.data) for m in recorded if m.encoding == "msgpack"]
-    for trial, messages in zip(result["trials"], split_trials(decoded), strict=False):
+    by_mission: dict[str, list] = {}
+    # one recording per fleet: run.mcap (--jobs 1) or run-jobN.mcap
+    for recording in sorted(out.glob("run*.mcap")):
+        _, recorded = read_recording(recording)
+        decoded = [decode_any(m.data) for m in recorded if m.encoding == "msgpack"]
+        by_mission.update(split_trials(decoded))
+    for trial in result["trials"]:
+        messages = by_mission.get(f"trial-{trial['seed']}")
+        if messages is None:
+            print(f"| {name} | {trial['seed']} | {trial['success']} | not in the recordings |")
+            continue
         audit = audit_contacts(scenario, plan, messages)
         if len(audit.t) == 0:
             print(f"| {name} | {trial['seed']} | {trial['success']} | no pushing ticks |")
