@@ -7,6 +7,7 @@ and solver it records the outcome, whether the schedule is valid, the solver's o
 ``runtime`` statistic both write: the search, without start-up and file reading), the process's
 wall-clock and CPU time, the sum of costs and the makespan.
 
+    bash benchmarks/build_clcbs_reference.sh PATH/TO/CHECKOUT   # prints the binary's path
     python benchmarks/bench_clcbs.py --reference PATH/TO/CL-CBS \\
         --folders map100by100/agents20/obstacle map300by300/agents50/obstacle \\
         --first 10 --time-limit 60 --jsonl clcbs.jsonl
