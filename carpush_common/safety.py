@@ -47,7 +47,10 @@ class SafetyParams:
     last heartbeat; the simulator's physics sees it at its next 0.05 s step). ``member_period``: each car
     controller's own heartbeat (its status). ``lost_after``: a member unheard for this long is
     lost; ``lost_after_lockstep`` in lockstep, where nothing moves until every live car answered
-    its tick or the sim's 1 s command timeout passed, so that a stall cannot move anything first. ``estop_repeat``: an engaged e-stop is re-asserted this often. ``status_repeat``: a
+    its tick or the sim's 1 s command timeout passed, so that a stall cannot move anything first.
+    ``lease_timeout_lockstep``: the lease's timeout in lockstep, where the simulator steps only on
+    the coordinator's tick acknowledgement, so a hung coordinator moves nothing anyway (at most
+    the one step it acknowledged) and a loaded machine's stall must not end a trial. ``estop_repeat``: an engaged e-stop is re-asserted this often. ``status_repeat``: a
     finished mission's status is re-published this often. ``end_beats``: heartbeats that end a
     lease cleanly. ``stall_threshold`` / ``stall_grace``: see the module docstring.
     ``loss_window``: after a first lost member (every car stops at once) the coordinator waits
@@ -59,6 +62,7 @@ class SafetyParams:
     member_period: float = 0.05
     lost_after: float = 0.25
     lost_after_lockstep: float = 0.8
+    lease_timeout_lockstep: float = 0.8
     estop_repeat: float = 0.2
     status_repeat: float = 0.5
     end_beats: int = 3
@@ -80,6 +84,11 @@ class SafetyParams:
             raise ScenarioError(
                 "safety.lost_after",
                 f"{self.lost_after} s is under two member periods ({self.member_period} s)",
+            )
+        if self.lease_timeout_lockstep < self.lease_timeout:
+            raise ScenarioError(
+                "safety.lease_timeout_lockstep",
+                f"{self.lease_timeout_lockstep} s is under lease_timeout ({self.lease_timeout} s)",
             )
         if self.lost_after_lockstep < self.lost_after:
             raise ScenarioError(
@@ -172,6 +181,7 @@ class MissionLease:
         self.lease = 0
         self.floor = 0
         self._last = -math.inf
+        self.lockstep = False  # which timeout applies: lease_timeout_lockstep in lockstep
         self._stall = _StallGuard(self.params.stall_threshold, self.params.stall_grace)
         self.lapses = 0
         self.stale = 0
@@ -207,13 +217,19 @@ class MissionLease:
         self._last = max(self._last, now)
         return "renewed"
 
+    @property
+    def timeout(self) -> float:
+        """The silence (s) after which the live lease lapses, for the current clock mode."""
+        p = self.params
+        return p.lease_timeout_lockstep if self.lockstep else p.lease_timeout
+
     def check(self, now: float) -> Lapse | None:
-        """The lapse, if the live lease went silent for longer than ``lease_timeout``."""
+        """The lapse, if the live lease went silent for longer than :attr:`timeout`."""
         judge = self._stall.may_judge(now)
         if not self.lease or not judge:
             return None
         silent = now - self._last
-        if silent <= self.params.lease_timeout:
+        if silent <= self.timeout:
             return None
         lapse = Lapse(self.mission, self.lease, silent)
         self._end()
@@ -284,6 +300,10 @@ class DriveGate:
 
     def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> str:
         return self.lease.heartbeat(mission, lease, live, now)
+
+    def set_lockstep(self, lockstep: bool) -> None:
+        """The fleet's clock mode: in lockstep the lease lapses after ``lease_timeout_lockstep``."""
+        self.lease.lockstep = lockstep
 
     def check(self, now: float) -> Lapse | None:
         return self.lease.check(now)

@@ -174,7 +174,10 @@ class CarService:
 
     def _on_clock(self, rx: Received) -> None:
         m = self.drops.decode_payload(msg.ClockTick, rx.key, rx.payload)
-        if m is not None and m.mode == "realtime":
+        if m is None:
+            return
+        self.agent.gate.set_lockstep(m.mode == "lockstep")
+        if m.mode == "realtime":
             self._trigger(("realtime", m.tick, (), ""))
 
     def _on_ack(self, rx: Received) -> None:

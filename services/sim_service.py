@@ -219,6 +219,7 @@ class SimService:
         self.safety = safety if safety is not None else SafetyParams()
         self.gate = CommandGate(self.n, scenario.robots.car, watchdog)
         self.drive = DriveGate(self.safety)
+        self.drive.set_lockstep(not realtime)
         self.settle = SettleRule()
         self._stop = StopReport()
         self._driving = False

@@ -88,6 +88,27 @@ def test_a_lease_lives_on_heartbeats_and_lapses_for_good_after_the_timeout() -> 
     assert lease.heartbeat("m", 6, True, 1.3) == "started"
 
 
+def test_in_lockstep_the_lease_waits_lease_timeout_lockstep() -> None:
+    # lockstep: the sim steps only on the coordinator's acks, so a loaded machine's 0.3 s stall of
+    # the coordinator must not end the trial; a silence past 0.8 s still does
+    gate = DriveGate()
+    gate.set_lockstep(True)
+    assert gate.heartbeat("m", 5, True, 0.0) == "started"
+    for k in range(1, 17):  # checked every 0.05 s (a checker that runs)
+        assert gate.check(0.05 * k) is None
+    assert gate.may_drive
+    lapse = gate.check(0.85)
+    assert lapse is not None and not gate.may_drive
+    # real time again: the short timeout
+    gate.set_lockstep(False)
+    assert gate.heartbeat("m", 6, True, 1.0) == "started"
+    for k in range(1, 6):
+        assert gate.check(1.0 + 0.05 * k) is None
+    assert gate.check(1.3) is not None
+    with pytest.raises(ScenarioError, match="lease_timeout_lockstep"):
+        SafetyParams(lease_timeout_lockstep=0.1)
+
+
 def test_a_lease_ends_cleanly_and_a_newer_one_passes_the_live_one() -> None:
     lease = MissionLease()
     lease.heartbeat("a", 10, True, 0.0)
