@@ -135,3 +135,15 @@ class SettleRule:
         if moving:
             self.gave_up = True
         return "idle"
+
+
+def states_are_current(
+    clock_epoch: int, clock_tick: int, epoch: int, state_ticks: Iterable[int], n_states: int
+) -> bool:
+    """Are the latest states (their ticks ``state_ticks``, ``n_states`` expected: the object's
+    and every car's) from the simulator's ``epoch`` (its resets so far) or later, given its clock
+    at ``clock_epoch`` / ``clock_tick``? Ticks restart at a reset, so a state whose tick is past
+    the clock's is from before it: a trial ended by a stop leaves its last states behind, and the
+    next mission must not plan from them."""
+    ticks = list(state_ticks)
+    return clock_epoch >= epoch and len(ticks) == n_states and all(t <= clock_tick for t in ticks)

@@ -38,6 +38,7 @@ from carpush_common import messages as msg
 from carpush_common.config import EstimatorParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError
 from carpush_common.geometry import FloatArray, Pose, wrap_angle
+from carpush_common.lockstep import states_are_current
 from carpush_common.membership import Members
 from carpush_common.mission import Mission, MissionParams, Observation, RepositionFn
 from carpush_common.plan import Plan
@@ -224,6 +225,13 @@ class CoordinatorService:
             with self._cv:
                 self._object = m
                 self._cv.notify_all()
+
+    def _states_of_epoch(self, epoch: int) -> bool:
+        clock, obj = self._clock, self._object
+        if clock is None or obj is None:
+            return False
+        ticks = [obj.tick] + [c.tick for c in self._cars.values()]
+        return states_are_current(clock.epoch, clock.tick, epoch, ticks, self.n + 1)
 
     def _on_clock(self, rx: Received) -> None:
         m = self.drops.decode_payload(msg.ClockTick, rx.key, rx.payload)
@@ -491,15 +499,7 @@ class CoordinatorService:
             self._refuse(q, req.mission, missing)
             return
         with self._cv:
-            got = self._cv.wait_for(
-                lambda: (
-                    self._object is not None
-                    and self._clock is not None
-                    and self._clock.epoch >= req.epoch
-                    and len(self._cars) == self.n
-                ),
-                timeout=2.0,
-            )
+            got = self._cv.wait_for(lambda: self._states_of_epoch(req.epoch), timeout=2.0)
             obj = self._object
         if not got or obj is None:
             self._refuse(q, req.mission, f"no state from the simulator (epoch {req.epoch}) yet")

@@ -6,7 +6,7 @@ import pytest
 
 from carpush_common.config import CarModel
 from carpush_common.errors import SimulationError
-from carpush_common.lockstep import CommandGate, SettleRule
+from carpush_common.lockstep import CommandGate, SettleRule, states_are_current
 
 CAR = CarModel()
 
@@ -51,3 +51,13 @@ def test_after_a_stop_the_sim_settles_the_cars_then_idles() -> None:
     assert r.decide(True, 5.0, [0.5]) == "settle"
     assert r.decide(True, 11.0, [0.5]) == "idle" and r.gave_up
     assert r.decide(False, 12.0, [0.5]) == "run" and not r.gave_up
+
+
+def test_states_from_before_a_reset_are_not_current() -> None:
+    # a trial ended by a stop at tick 480 left its states behind; the reset (epoch 2) restarts
+    # the ticks: the clock says tick 0 while the object's last state says 480
+    assert not states_are_current(2, 0, 2, [480, 480, 480], 3)
+    assert states_are_current(2, 0, 2, [0, 0, 0], 3)
+    assert not states_are_current(1, 0, 2, [0, 0, 0], 3)  # the clock from before the reset
+    assert not states_are_current(2, 3, 2, [3, 3], 3)  # a car's state missing
+    assert states_are_current(2, 5, 2, [4, 5, 5], 3)  # one tick behind is current
