@@ -501,8 +501,13 @@ def test_operator_emergency_stop_fails_the_mission_and_the_next_one_succeeds(
         time.sleep(2.0)
         cpu = _cpu_seconds(fleet.procs["sim"].pid) - cpu0
         assert cpu < 0.25 * (time.monotonic() - wall0), f"idle sim used {cpu:.2f} s of CPU"
-        # the next trial is not poisoned by the earlier stop
-        assert _mission(fleet, "stop-2", _reset(fleet, seed=1)).state == "accepted"
+        # the next trial is not poisoned by the earlier stop: it plans from the reset pose, not
+        # from the stopped trial's last object state (a bug seen in Table I's case 1)
+        accepted = _mission(fleet, "stop-2", _reset(fleet, seed=1))
+        assert accepted.state == "accepted"
+        start = load_scenario(CASE1).object.start
+        assert accepted.n_segments == 1 and len(accepted.planned_path)
+        assert math.dist(accepted.planned_path[0][:2], start[:2]) < 0.1
         _wait(
             lambda: (
                 watch.mission is not None
