@@ -53,8 +53,9 @@ NONCE_BYTES = 8
 MAC_BYTES = 16
 MIN_SECRET_BYTES = 16
 MAX_ROLE_BYTES = 32
-REPLAY_WINDOW = 64  # seals of one sender that may arrive out of order
+REPLAY_WINDOW = 64  # seals of one sender on one key that may arrive out of order
 INCARNATIONS = 8  # sender incarnations (process starts) remembered per role
+KEYS_PER_SENDER = 64  # keys one sender incarnation sends on, remembered per role
 ANY_MEMBER = "*"
 
 SINGLE_ROLES = ("sim", "coordinator", "operator")
@@ -241,7 +242,10 @@ class Verifier:
             raise MembershipError(f"the fleet secret needs at least {MIN_SECRET_BYTES} bytes")
         self._secret = secret
         self.members = members
-        self._seen: dict[str, OrderedDict[bytes, _Window]] = {}
+        # windows per role, by (incarnation nonce, key): the seal covers the key, so a replay on
+        # another key fails its MAC; one window per key keeps the lanes of different keys, which
+        # deliver in their own order, from pushing each other's seals out of a shared window
+        self._seen: dict[str, OrderedDict[tuple[bytes, str], _Window]] = {}
 
     @property
     def verifying(self) -> bool:
@@ -277,13 +281,13 @@ class Verifier:
         if ANY_MEMBER not in wanted and role not in wanted:
             return Verdict(None, f"{role} may not send on this key")
         seen = self._seen.setdefault(role, OrderedDict())
-        window = seen.get(nonce)
+        window = seen.get((nonce, key))
         if window is None:
-            window = seen[nonce] = _Window()
-            while len(seen) > INCARNATIONS:
+            window = seen[(nonce, key)] = _Window()
+            while len(seen) > INCARNATIONS * KEYS_PER_SENDER:
                 seen.popitem(last=False)
         else:
-            seen.move_to_end(nonce)
+            seen.move_to_end((nonce, key))
         why = window.accept(seq)
         if why:
             return Verdict(None, f"{role}: seal {seq} {why}")

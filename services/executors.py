@@ -75,6 +75,9 @@ def hub_config(
     return hub, transport.build_config("peer", (), [hub], options.zenoh_config, creds)
 
 
+FLEET_RESTARTS = 2  # times a local fleet that stopped answering is started afresh, per trial
+
+
 class FleetWorker:
     """One fleet and its launcher-side session; :meth:`start`, then :meth:`trial` many times,
     then :meth:`close` (safe twice, and after a failed start)."""
@@ -178,7 +181,20 @@ class LocalExecutor:
                 return None
             worker = free.get()
             try:
-                return worker.trial(seed, stop, lambda text: progress(seed, text))
+                for attempt in range(FLEET_RESTARTS + 1):
+                    try:
+                        return worker.trial(seed, stop, lambda text: progress(seed, text))
+                    except CarpushError as err:
+                        # a fleet that stopped answering (an overloaded machine) is started
+                        # afresh and the trial run again; a recording is never overwritten
+                        if stop.is_set() or attempt == FLEET_RESTARTS or worker.spec.record:
+                            raise
+                        progress(seed, f"fleet {worker.spec.name} failed ({err}); restarting it")
+                        worker.close()
+                        worker = FleetWorker(worker.spec)
+                        workers.append(worker)  # closed with the others at the end
+                        worker.start(stop)
+                return None
             except Exception as err:
                 # anything unexpected fails the run too (a lost trial must not let it end 0)
                 fail(err)

@@ -61,6 +61,24 @@ def test_replays_are_refused_and_reordering_within_the_window_is_not() -> None:
     assert verify(v, key, b"hb", s2.seal(key, b"hb"))[1] == ""
 
 
+def test_each_key_has_its_own_window() -> None:
+    # one sender's seals on two keys, delivered by two lanes: one lane 100 seals behind the other
+    # (a loaded receiver) is not a replay; a seal replayed on its own key still is
+    s = Sealer(SECRET, "sim")
+    v = Verifier(SECRET, MEMBERS)
+    a, b = keys.clock(FLEET), keys.sim_truth_object(FLEET)
+    seals = [(k, s.seal(k, b"x")) for _ in range(100) for k in (a, b)]
+    for k, seal in seals:
+        if k == a:
+            assert verify(v, k, b"x", seal)[1] == ""
+    for k, seal in seals:
+        if k == b:
+            assert verify(v, k, b"x", seal)[1] == ""
+    assert "replayed" in verify(v, b, b"x", seals[-1][1])[1]
+    # a seal made for one key does not pass on another
+    assert "bad seal" in verify(v, a, b"x", seals[-1][1])[1]
+
+
 def test_roles_must_be_declared_and_allowed_on_the_key() -> None:
     v = Verifier(SECRET, MEMBERS)
     # car 1 may not command car 0, car 7 is not a member of a 2-car fleet
