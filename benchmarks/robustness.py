@@ -21,8 +21,8 @@ mission refused) runs again, twice at most, and is left out of the table if it f
 | slowcar | ``--speed-scale 0.8`` (car 0 drives 80 % of the speed it is commanded) |
 
 Every cell runs with the fleet's safety margins widened (``$CARPUSH_SAFETY``, default
-``SAFETY_MARGINS``: a 1 s lease): lockstep results do not depend on wall time, and on a machine
-loaded far beyond its cores the default 0.25 s lease lapses and stops the fleet (a trial so
+``SAFETY_MARGINS``: a 2 s lease in lockstep): lockstep results do not depend on wall time, and on a machine
+loaded far beyond its cores the default 0.8 s lockstep lease lapses and stops the fleet (a trial so
 stopped, like any failure of the fleet itself, makes the cell run again).
 
 Writes OUT/table.md (and prints it): per cell the signed errors of the final object pose in the
@@ -81,7 +81,7 @@ INFRASTRUCTURE = re.compile(
 # a lockstep trial's outcome does not depend on wall time; the fleet's safety margins (wall time)
 # only decide whether a process starved on a loaded machine stops the fleet: wider ones, unless
 # $CARPUSH_SAFETY says otherwise (docs/safety.md)
-SAFETY_MARGINS = "lease_timeout=1.0,lost_after=1.0,lost_after_lockstep=2.0"
+SAFETY_MARGINS = "lease_timeout_lockstep=2.0,lost_after_lockstep=2.0"
 
 
 def infrastructure_failures(result: dict[str, Any]) -> int:
