@@ -1,10 +1,13 @@
 """Every message the fleet exchanges, with its msgpack encoding and validating decoding.
 
-One frozen dataclass per message. ``encode()`` gives the wire bytes: a msgpack map holding
-``"v"`` (:data:`SCHEMA_VERSION`), ``"type"`` (the message's tag) and the fields. ``decode(data)``
-is the inverse and checks everything a peer could get wrong: payload size, msgpack syntax, the
-version and tag, unknown or missing fields, types, array shapes, finiteness and ranges. Any
-failure raises :class:`~carpush_common.errors.DecodeError` whose message names the field.
+One frozen :class:`msgspec.Struct` per message, each field declared once with its constraints
+(ranges, lengths, patterns, allowed values) in its annotation. ``encode()`` gives the wire bytes:
+a msgpack map holding ``"v"`` (:data:`SCHEMA_VERSION`), ``"type"`` (the message's tag) and the
+fields. ``decode(data)`` is the inverse and checks everything a peer could get wrong: payload
+size, msgpack syntax, the version and tag, unknown or missing fields, types, array shapes,
+finiteness and ranges (a float range also rejects NaN and infinities). Any failure raises
+:class:`~carpush_common.errors.DecodeError` whose message names the field. Constructing a
+message checks nothing (as before): a receiver's ``decode`` is where a peer's mistakes are caught.
 
 Frames and units follow docs/architecture.md: SI units, world poses ``(x, y, theta)`` in m and rad,
 a car's pose is its rear-axle middle, the object's pose is its centre. Times called ``t`` are
@@ -13,19 +16,27 @@ advances with the wall clock); ``tick`` counts the simulator's control periods s
 
 Large arrays (reference samples, planned paths) travel as raw little-endian float64 bytes with
 their row count implied by the byte length, which keeps a 1000-sample reference at about 32 kB.
+In Python they are float64 numpy arrays. This module runs on the onboard adapter's Python 3.8
+without numpy (its messages are scalar): numpy is imported at the first array message.
 """
 
 from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
-from typing import TYPE_CHECKING, Any, ClassVar, Tuple, TypeVar
+import sys
+from typing import TYPE_CHECKING, Any, ClassVar, Dict, Literal, Optional, Tuple, TypeVar
 
-import msgpack
+import msgspec
+from msgspec import Meta
 
 from carpush_common.errors import DecodeError
+
+if sys.version_info >= (3, 9):
+    from typing import Annotated, get_args  # novermin (guarded: 3.8 uses typing_extensions)
+else:  # Python 3.8, the onboard adapter on ROS Noetic (deploy/onboard-requirements.txt); its
+    # typing.Literal stays: msgspec 0.18 does not take typing_extensions' copy of it
+    from typing_extensions import Annotated, get_args
 
 if TYPE_CHECKING:
     import numpy as np
@@ -57,67 +68,139 @@ MAX_SPEED = 20.0  # m/s, physical bound on any speed; car limits are checked by 
 MAX_STEER = 1.6  # rad
 MAX_TIME = 1.0e7  # s
 MAX_TEXT = 512  # characters in a free-text field (reasons, sources)
-_ID_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+MAX_CURVATURE = 1.0e3  # 1/m
+MAX_SEGMENTS = 100_000
 
 Pose = Tuple[float, float, float]  # typing.Tuple: a runtime alias, Python 3.8 has no tuple[...]
 
-CAR_STATES = ("idle", "tracking", "holding", "stopped")
-PHASES = ("position", "push", "reposition", "hold")
-MISSION_STATES = (
-    "accepted",
-    "planning",
-    "positioning",
-    "pushing",
-    "repositioning",
-    "done",
-    "failed",
-)
-CLOCK_MODES = ("lockstep", "realtime")
+CarStateName = Literal["idle", "tracking", "holding", "stopped"]
+Phase = Literal["position", "push", "reposition", "hold"]
+MissionState = Literal[
+    "accepted", "planning", "positioning", "pushing", "repositioning", "done", "failed"
+]
+ClockMode = Literal["lockstep", "realtime"]
+CAR_STATES: tuple[str, ...] = get_args(CarStateName)
+PHASES: tuple[str, ...] = get_args(Phase)
+MISSION_STATES: tuple[str, ...] = get_args(MissionState)
+CLOCK_MODES: tuple[str, ...] = get_args(ClockMode)
 
 M = TypeVar("M", bound="Message")
 
 
 # --------------------------------------------------------------------------------------------
-# field validation: each helper takes the message tag and field name for its error message
+# field types: each range, length and pattern is declared here once and checked by decode
 
 
-def _where(tag: str, name: str) -> str:
-    return f"{tag}.{name}"
+def _between(lo: float, hi: float) -> Meta:
+    return Meta(ge=lo, le=hi)
 
 
-def _int(tag: str, name: str, v: Any, lo: int, hi: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise DecodeError(f"{_where(tag, name)}: expected an integer, got {type(v).__name__}")
-    if not lo <= v <= hi:
-        raise DecodeError(f"{_where(tag, name)}: {v} outside [{lo}, {hi}]")
-    return v
+CarId = Annotated[int, _between(0, MAX_CARS - 1)]
+Count = Annotated[int, _between(0, MAX_TICK)]  # ticks, counters
+RefId = Annotated[int, _between(-1, MAX_TICK)]  # -1: none
+Lease = Annotated[int, _between(1, MAX_TICK)]
+Seed = Annotated[int, _between(0, (1 << 32) - 1)]
+SegmentIndex = Annotated[int, _between(-1, MAX_SEGMENTS)]  # -1: none
+Time = Annotated[float, _between(0.0, MAX_TIME)]  # s
+Coord = Annotated[float, _between(-MAX_COORD, MAX_COORD)]  # m
+Angle = Annotated[float, _between(-MAX_ANGLE, MAX_ANGLE)]  # rad
+Speed = Annotated[float, _between(-MAX_SPEED, MAX_SPEED)]  # m/s
+Steer = Annotated[float, _between(-MAX_STEER, MAX_STEER)]  # rad
+Rate = Annotated[float, _between(-100.0, 100.0)]  # a twist component, m/s or rad/s
+Millis = Annotated[float, _between(0.0, 1e7)]  # ms
+# Field types are aliases: msgspec evaluates a Struct's annotations at run time, where Python 3.8
+# knows neither tuple[...] nor X | None
+WirePose = Tuple[Coord, Coord, Angle]
+Twist = Tuple[Rate, Rate, Rate]
+MaybePose = Optional[WirePose]
+MaybeBool = Optional[bool]
+# free text: printable (checked after decoding, str.isprintable), at most MAX_TEXT characters
+Text = Annotated[str, Meta(max_length=MAX_TEXT)]
+Source = Annotated[str, Meta(max_length=64)]
+Ident = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-]{1,64}$")]
+RefIds = Annotated[Tuple[RefId, ...], Meta(max_length=MAX_CARS)]
 
 
-def _float(tag: str, name: str, v: Any, lo: float, hi: float) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise DecodeError(f"{_where(tag, name)}: expected a number, got {type(v).__name__}")
-    x = float(v)
-    if not math.isfinite(x):
-        raise DecodeError(f"{_where(tag, name)}: not finite ({x})")
-    if not lo <= x <= hi:
-        raise DecodeError(f"{_where(tag, name)}: {x} outside [{lo}, {hi}]")
-    return x
+class _Rows:
+    """How an array field travels and what it may hold: float64 bytes on the wire, in Python a
+    float64 numpy array of ``cols`` columns ((rows,) when 1) and at most ``max_rows`` rows, every
+    entry finite, ``abs(column j) <= bounds[j]`` and ``column j >= lower[j]`` where given;
+    ``whole_first``: the first column holds whole numbers (car ids)."""
+
+    def __init__(
+        self,
+        what: str,
+        bounds: tuple[float, ...],
+        max_rows: int = MAX_SAMPLES,
+        lower: tuple[float, ...] | None = None,
+        whole_first: bool = False,
+    ) -> None:
+        self.what = what
+        self.cols = len(bounds)
+        self.bounds = bounds
+        self.max_rows = max_rows
+        self.lower = lower
+        self.whole_first = whole_first
+
+    def from_wire(self, raw: bytes) -> FloatArray:
+        """Wire bytes -> the checked array; raises ValueError saying what is wrong."""
+        import numpy  # here, not at the top: the onboard adapter decodes without numpy
+
+        row = 8 * self.cols
+        if len(raw) % row:
+            raise ValueError(f"{len(raw)} bytes is not a whole number of rows")
+        rows = len(raw) // row
+        if rows > self.max_rows:
+            raise ValueError(f"{rows} rows, at most {self.max_rows} allowed")
+        table = numpy.frombuffer(raw, dtype="<f8").astype(numpy.float64).reshape(rows, self.cols)
+        if rows:
+            # one pass finds both: NaN fails every comparison, and every bound is finite
+            if not (numpy.abs(table).max(axis=0) <= self.bounds).all():
+                if not numpy.isfinite(table).all():
+                    raise ValueError("contains non-finite numbers")
+                raise ValueError(f"{self.what} outside the bounds {self.bounds}")
+            if self.lower is not None and not (table.min(axis=0) >= self.lower).all():
+                raise ValueError(f"{self.what} below the lower bounds {self.lower}")
+            if self.whole_first and not (table[:, 0] == numpy.round(table[:, 0])).all():
+                raise ValueError(f"{self.what}: not whole numbers")
+        return table.reshape(-1) if self.cols == 1 else table
+
+    def shaped(self, value: Any) -> FloatArray:
+        """``value`` (an array, a list or wire bytes) as this field's array."""
+        if isinstance(value, bytes):
+            return self.from_wire(value)
+        a = np.asarray(value, dtype=float)
+        return a.reshape(-1) if self.cols == 1 else a.reshape(-1, self.cols)
 
 
-def _bool(tag: str, name: str, v: Any) -> bool:
-    if not isinstance(v, bool):
-        raise DecodeError(f"{_where(tag, name)}: expected true or false, got {type(v).__name__}")
-    return v
+def _array(rows: _Rows) -> Any:
+    # bytes for msgspec; rows checks them in __post_init__ (msgspec ignores that annotation)
+    return Annotated[bytes, rows]
 
 
-def _text(tag: str, name: str, v: Any, max_len: int = MAX_TEXT) -> str:
-    if not isinstance(v, str):
-        raise DecodeError(f"{_where(tag, name)}: expected a string, got {type(v).__name__}")
-    if len(v) > max_len:
-        raise DecodeError(f"{_where(tag, name)}: {len(v)} characters, at most {max_len} allowed")
-    if not v.isprintable():
-        raise DecodeError(f"{_where(tag, name)}: contains control characters")
-    return v
+_POSE_BOUNDS = (MAX_COORD, MAX_COORD, MAX_ANGLE)
+if TYPE_CHECKING:
+    Times = FloatArray
+    Speeds = FloatArray
+    Curvatures = FloatArray
+    Poses = FloatArray
+    CarPoses = FloatArray
+    Formation = FloatArray
+else:
+    Times = _array(_Rows("time", (MAX_TIME,), lower=(0.0,)))
+    Speeds = _array(_Rows("|speed|", (MAX_SPEED,)))
+    Curvatures = _array(_Rows("|curvature|", (MAX_CURVATURE,)))
+    Poses = _array(_Rows("pose", _POSE_BOUNDS))
+    CarPoses = _array(_Rows("pose", _POSE_BOUNDS, max_rows=MAX_CARS))
+    Formation = _array(
+        _Rows(
+            "car id or offset",
+            (MAX_CARS - 1, *_POSE_BOUNDS),
+            max_rows=MAX_CARS,
+            lower=(0.0, -math.inf, -math.inf, -math.inf),
+            whole_first=True,
+        )
+    )
 
 
 def clean_text(text: str, max_len: int = MAX_TEXT) -> str:
@@ -126,86 +209,35 @@ def clean_text(text: str, max_len: int = MAX_TEXT) -> str:
     return "".join(c if c.isprintable() else " " for c in text)[:max_len]
 
 
-def _ident(tag: str, name: str, v: Any) -> str:
-    s = _text(tag, name, v, 64)
-    if not _ID_RE.match(s):
-        raise DecodeError(f"{_where(tag, name)}: {s!r} is not 1-64 of [A-Za-z0-9_.-]")
-    return s
+def _snake(name: str) -> str:
+    """The wire tag of message class ``name``: CarState -> car_state."""
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
 
 
-def _choice(tag: str, name: str, v: Any, allowed: Sequence[str]) -> str:
-    s = _text(tag, name, v, 64)
-    if s not in allowed:
-        raise DecodeError(f"{_where(tag, name)}: {s!r} not one of {', '.join(allowed)}")
-    return s
-
-
-def _pose(tag: str, name: str, v: Any) -> Pose:
-    if not isinstance(v, (list, tuple)) or len(v) != 3:
-        raise DecodeError(f"{_where(tag, name)}: expected [x, y, theta]")
-    return (
-        _float(tag, f"{name}[0]", v[0], -MAX_COORD, MAX_COORD),
-        _float(tag, f"{name}[1]", v[1], -MAX_COORD, MAX_COORD),
-        _float(tag, f"{name}[2]", v[2], -MAX_ANGLE, MAX_ANGLE),
-    )
-
-
-def _vec(tag: str, name: str, v: Any, n: int, bound: float) -> tuple[float, ...]:
-    if not isinstance(v, (list, tuple)) or len(v) != n:
-        raise DecodeError(f"{_where(tag, name)}: expected a list of {n} numbers")
-    return tuple(_float(tag, f"{name}[{i}]", x, -bound, bound) for i, x in enumerate(v))
-
-
-def _array(tag: str, name: str, v: Any, cols: int, max_rows: int = MAX_SAMPLES) -> FloatArray:
-    """Raw float64 bytes -> (rows, cols) array (or (rows,) when cols == 1), all finite."""
-    if not isinstance(v, bytes):
-        raise DecodeError(f"{_where(tag, name)}: expected float64 bytes, got {type(v).__name__}")
-    row = 8 * cols
-    if len(v) % row:
-        raise DecodeError(f"{_where(tag, name)}: {len(v)} bytes is not a whole number of rows")
-    rows = len(v) // row
-    if rows > max_rows:
-        raise DecodeError(f"{_where(tag, name)}: {rows} rows, at most {max_rows} allowed")
-    a = np.frombuffer(v, dtype="<f8").astype(np.float64)
-    if not np.all(np.isfinite(a)):
-        raise DecodeError(f"{_where(tag, name)}: contains non-finite numbers")
-    return a if cols == 1 else a.reshape(rows, cols)
-
-
-def _pack_array(a: Any, cols: int) -> bytes:
-    arr = np.ascontiguousarray(np.asarray(a, dtype="<f8"))
-    if cols == 1:
-        arr = arr.reshape(-1)
-    elif arr.size == 0:
-        arr = arr.reshape(0, cols)
-    return arr.tobytes()
-
-
-def _check_poses(tag: str, name: str, a: FloatArray) -> None:
-    if a.size and (np.abs(a[:, :2]).max() > MAX_COORD or np.abs(a[:, 2]).max() > MAX_ANGLE):
-        raise DecodeError(f"{_where(tag, name)}: pose outside the coordinate or angle bounds")
+def _enc_hook(value: Any) -> Any:
+    if type(value).__module__ == "numpy":
+        if getattr(value, "ndim", 0):  # an array field
+            return np.ascontiguousarray(value, dtype="<f8").tobytes()
+        return value.item()  # a numpy scalar where a number goes
+    raise NotImplementedError(f"cannot encode {type(value).__name__}")
 
 
 # --------------------------------------------------------------------------------------------
 # the base class
 
 
-class Message:
-    """Base of every message: ``TAG`` names it on the wire; subclasses are frozen dataclasses."""
+class Message(
+    msgspec.Struct, frozen=True, forbid_unknown_fields=True, tag_field="type", tag=_snake
+):
+    """Base of every message: ``TAG`` names it on the wire (``type``); subclasses are frozen
+    msgspec Structs whose annotations declare each field's constraints."""
 
     TAG: ClassVar[str]
 
-    def _to_wire(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}  # type: ignore[arg-type]
-
-    @classmethod
-    def _from_wire(cls: type[M], m: Mapping[str, Any]) -> M:
-        raise NotImplementedError
-
     def encode(self) -> bytes:
         """The msgpack wire bytes of this message."""
-        body = {"v": SCHEMA_VERSION, "type": self.TAG, **self._to_wire()}
-        data: bytes = msgpack.packb(body, use_bin_type=True)
+        body = {"v": SCHEMA_VERSION, "type": self.TAG, **msgspec.structs.asdict(self)}
+        data = _ENCODER.encode(body)
         if len(data) > MAX_PAYLOAD_BYTES:
             raise DecodeError(
                 f"{self.TAG}: encoded size {len(data)} B exceeds the {MAX_PAYLOAD_BYTES} B cap"
@@ -223,21 +255,77 @@ class Message:
 
     @classmethod
     def _validated(cls: type[M], m: dict[str, Any]) -> M:
-        names = {f.name for f in fields(cls)}  # type: ignore[arg-type]
-        body = {k: v for k, v in m.items() if k not in ("v", "type")}
-        unknown = sorted(set(body) - names)
-        if unknown:
-            raise DecodeError(f"{cls.TAG}: unknown field {unknown[0]!r}")
-        # a field added later with a scalar default may be absent (older senders, recordings)
-        for f in fields(cls):  # type: ignore[arg-type]
-            if f.name not in body and (
-                f.default is None or isinstance(f.default, bool | int | float | str)
-            ):
-                body[f.name] = f.default
-        missing = sorted(names - set(body))
-        if missing:
-            raise DecodeError(f"{cls.TAG}: missing field {missing[0]!r}")
-        return cls._from_wire(body)
+        for name in _WIRE_REQUIRED[cls]:
+            if name not in m:
+                raise DecodeError(f"{cls.TAG}: missing field {name!r}")
+        try:
+            out = msgspec.convert(m, cls)
+        except msgspec.ValidationError as err:
+            raise DecodeError(_explain(cls.TAG, str(err))) from None
+        for name in _TEXT_FIELDS[cls]:
+            if not getattr(out, name).isprintable():
+                raise DecodeError(f"{cls.TAG}.{name}: contains control characters")
+        out._check()
+        return out
+
+    def _check(self) -> None:
+        """Checks across fields after decoding (none by default); raises DecodeError."""
+
+    def _post_arrays(self) -> None:
+        """Array fields as float64 arrays of their declared shape: from the wire's bytes (checked)
+        when decoding, from arrays or lists when constructed."""
+        for name, rows in _ARRAY_FIELDS[type(self)]:
+            try:
+                value = rows.shaped(getattr(self, name))
+            except ValueError as err:
+                raise ValueError(f"{name}: {err}") from None
+            msgspec.structs.force_setattr(self, name, value)
+
+    def _equal(self, other: object) -> bool:
+        """Field-wise equality that compares array fields by value."""
+        if type(other) is not type(self):
+            return NotImplemented
+        for name in self.__struct_fields__:
+            a, b = getattr(self, name), getattr(other, name)
+            if hasattr(a, "shape") or hasattr(b, "shape"):
+                if not np.array_equal(a, b):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
+_ENVELOPE = msgspec.msgpack.Decoder(Dict[str, Any])
+_EXPECTED = {
+    "int": "an integer",
+    "float": "a number",
+    "str": "a string",
+    "bool": "true or false",
+    "array": "a list",
+    "object": "a map",
+}
+_MSGSPEC_ERROR = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
+
+
+def _explain(tag: str, error: str) -> str:
+    """msgspec's validation error as ``tag.field: what is wrong``."""
+    match = _MSGSPEC_ERROR.match(error)
+    what, path = (match["what"], match["path"] or "") if match else (error, "")
+    unknown = re.match(r"Object contains unknown field `(.*)`", what)
+    if unknown:
+        return f"{tag}: unknown field {unknown[1]!r}"
+    missing = re.match(r"Object missing required field `(.*)`", what)
+    if missing:
+        return f"{tag}: missing field {missing[1]!r}"
+    bound = re.match(r"Expected `(int|float)` (>=|<=) (\S+)$", what)
+    if bound:
+        side = "below" if bound[2] == ">=" else "above"
+        what = f"outside the allowed range ({side} {bound[3]}), or not finite"
+    else:
+        what = re.sub(r"Expected `(\w+)`", lambda e: "expected " + _EXPECTED.get(e[1], e[1]), what)
+        what = re.sub(r"got `(\w+)`", r"got \1", what)
+    return f"{tag}{'.' if path[:1] not in ('', '[') else ''}{path.lstrip('.')}: {what}"
 
 
 def _unpack(data: bytes | bytearray | memoryview) -> dict[str, Any]:
@@ -246,23 +334,16 @@ def _unpack(data: bytes | bytearray | memoryview) -> dict[str, Any]:
     if len(data) > MAX_PAYLOAD_BYTES:
         raise DecodeError(f"payload of {len(data)} B exceeds the {MAX_PAYLOAD_BYTES} B cap")
     try:
-        m = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, use_list=True)
-    except (
-        ValueError,
-        TypeError,
-        msgpack.ExtraData,
-        msgpack.FormatError,
-        msgpack.StackError,
-    ) as err:
-        raise DecodeError(f"not valid msgpack: {type(err).__name__}: {err}") from None
-    if not isinstance(m, dict):
-        raise DecodeError(f"expected a msgpack map, got {type(m).__name__}")
-    # msgpack also allows binary keys; a mix of the two would not even sort for the error message
-    bad_key = next((k for k in m if not isinstance(k, str)), None)
-    if bad_key is not None:
-        raise DecodeError(f"field name {bad_key!r} is not a string")
-    version = m.get("v")
-    if version != SCHEMA_VERSION:
+        m: dict[str, Any] = _ENVELOPE.decode(data)
+    except msgspec.ValidationError as err:
+        text = str(err)
+        if "at `key`" in text:  # msgpack also allows binary or integer keys
+            raise DecodeError(f"a field name is not a string ({text})") from None
+        raise DecodeError(f"expected a msgpack map ({text})") from None
+    except msgspec.DecodeError as err:
+        raise DecodeError(f"not valid msgpack: {err}") from None
+    version = m.pop("v", None)
+    if type(version) is not int or version != SCHEMA_VERSION:
         raise DecodeError(f"schema version {version!r}, this build speaks {SCHEMA_VERSION}")
     return m
 
@@ -277,94 +358,68 @@ def decode_any(data: bytes | bytearray | memoryview) -> Message:
     return cls._validated(m)
 
 
+def replace(message: M, **changes: Any) -> M:
+    """A copy of ``message`` with ``changes`` (``dataclasses.replace`` for messages)."""
+    return msgspec.structs.replace(message, **changes)
+
+
+def field_names(cls: type[Message]) -> tuple[str, ...]:
+    """The field names of message type ``cls``, in wire order after ``v`` and ``type``."""
+    return cls.__struct_fields__
+
+
+def array_field_names(cls: type[Message]) -> tuple[str, ...]:
+    """The fields of ``cls`` that hold numpy arrays (float64 bytes on the wire)."""
+    return tuple(name for name, _ in _ARRAY_FIELDS[cls])
+
+
 # --------------------------------------------------------------------------------------------
 # the messages
 
 
-@dataclass(frozen=True)
-class CarState(Message):
+class CarState(Message, frozen=True):
     """One car's measured state at a simulator tick (sim -> all).
 
     ``pose``: rear-axle world pose (m, m, rad). ``speed``: signed rear-axle speed along the heading
     (m/s). ``steer``: front steering angle (rad, positive turns left).
     """
 
-    TAG: ClassVar[str] = "car_state"
-    car: int
-    tick: int
-    t: float
-    pose: Pose
-    speed: float
-    steer: float
-
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> CarState:
-        g = cls.TAG
-        return cls(
-            car=_int(g, "car", m["car"], 0, MAX_CARS - 1),
-            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
-            t=_float(g, "t", m["t"], 0.0, MAX_TIME),
-            pose=_pose(g, "pose", m["pose"]),
-            speed=_float(g, "speed", m["speed"], -MAX_SPEED, MAX_SPEED),
-            steer=_float(g, "steer", m["steer"], -MAX_STEER, MAX_STEER),
-        )
+    car: CarId
+    tick: Count
+    t: Time
+    pose: WirePose
+    speed: Speed
+    steer: Steer
 
 
-@dataclass(frozen=True)
-class CarCommand(Message):
+class CarCommand(Message, frozen=True):
     """A car's drive command for one tick (car -> sim or the onboard driver).
 
     ``speed``: signed rear-axle speed set-point (m/s). ``steer``: steering angle (rad).
     ``tick``: the state tick it answers. ``compute_s``: wall time the controller took (s).
     """
 
-    TAG: ClassVar[str] = "car_command"
-    car: int
-    tick: int
-    speed: float
-    steer: float
-    compute_s: float = 0.0
-
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> CarCommand:
-        g = cls.TAG
-        return cls(
-            car=_int(g, "car", m["car"], 0, MAX_CARS - 1),
-            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
-            speed=_float(g, "speed", m["speed"], -MAX_SPEED, MAX_SPEED),
-            steer=_float(g, "steer", m["steer"], -MAX_STEER, MAX_STEER),
-            compute_s=_float(g, "compute_s", m["compute_s"], 0.0, 3600.0),
-        )
+    car: CarId
+    tick: Count
+    speed: Speed
+    steer: Steer
+    compute_s: Annotated[float, _between(0.0, 3600.0)] = 0.0
 
 
-@dataclass(frozen=True)
-class ObjectState(Message):
+class ObjectState(Message, frozen=True):
     """The pushed object's measured state (sim -> all).
 
     ``pose``: world pose of its centre (m, m, rad). ``twist``: body-frame velocity
     ``(vx, vy, omega)`` in m/s, m/s, rad/s.
     """
 
-    TAG: ClassVar[str] = "object_state"
-    tick: int
-    t: float
-    pose: Pose
-    twist: tuple[float, float, float]
-
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> ObjectState:
-        g = cls.TAG
-        tw = _vec(g, "twist", m["twist"], 3, 100.0)
-        return cls(
-            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
-            t=_float(g, "t", m["t"], 0.0, MAX_TIME),
-            pose=_pose(g, "pose", m["pose"]),
-            twist=(tw[0], tw[1], tw[2]),
-        )
+    tick: Count
+    t: Time
+    pose: WirePose
+    twist: Twist
 
 
-@dataclass(frozen=True, eq=False)
-class SegmentReference(Message):
+class SegmentReference(Message, frozen=True):
     """A car's timed reference for one phase of the mission (coordinator -> car).
 
     Sample ``i`` asks for rear-axle world pose ``poses[i]`` (m, m, rad) and signed speed
@@ -378,109 +433,42 @@ class SegmentReference(Message):
     Arrays: ``times`` (K,), ``poses`` (K, 3), ``speeds`` (K,), 1 <= K <= MAX_SAMPLES.
     """
 
-    TAG: ClassVar[str] = "segment_reference"
-    car: int
-    mission: str
-    ref_id: int
-    phase: str
-    segment: int
-    times: FloatArray
-    poses: FloatArray
-    speeds: FloatArray
-    curvatures: FloatArray
-    formation: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
+    car: CarId
+    mission: Ident
+    ref_id: Annotated[int, _between(0, MAX_TICK)]
+    phase: Phase
+    segment: SegmentIndex
+    times: Times
+    poses: Poses
+    speeds: Speeds
+    curvatures: Curvatures
+    formation: Formation = msgspec.field(default_factory=lambda: np.zeros((0, 4)))
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "times", np.asarray(self.times, dtype=float).reshape(-1))
-        object.__setattr__(self, "poses", np.asarray(self.poses, dtype=float).reshape(-1, 3))
-        object.__setattr__(self, "speeds", np.asarray(self.speeds, dtype=float).reshape(-1))
-        object.__setattr__(self, "curvatures", np.asarray(self.curvatures, dtype=float).reshape(-1))
-        object.__setattr__(
-            self, "formation", np.asarray(self.formation, dtype=float).reshape(-1, 4)
-        )
+        self._post_arrays()
+
+    def __eq__(self, other: object) -> bool:
+        return self._equal(other)
+
+    def _check(self) -> None:
+        g = self.TAG
+        k = len(self.times)
+        if k < 1:
+            raise DecodeError(f"{g}.times: needs at least one sample")
+        if len(self.poses) != k or len(self.speeds) != k or len(self.curvatures) != k:
+            raise DecodeError(
+                f"{g}: times has {k} rows but poses {len(self.poses)}, speeds "
+                f"{len(self.speeds)} and curvatures {len(self.curvatures)}"
+            )
+        if np.any(np.diff(self.times) <= 0.0):
+            raise DecodeError(f"{g}.times: not strictly increasing")
 
     def formation_offsets(self) -> dict[int, Pose]:
         """``formation`` as ``{other_car: (x, y, theta)}``."""
         return {int(r[0]): (float(r[1]), float(r[2]), float(r[3])) for r in self.formation}
 
-    def _to_wire(self) -> dict[str, Any]:
-        return {
-            "car": self.car,
-            "mission": self.mission,
-            "ref_id": self.ref_id,
-            "phase": self.phase,
-            "segment": self.segment,
-            "times": _pack_array(self.times, 1),
-            "poses": _pack_array(self.poses, 3),
-            "speeds": _pack_array(self.speeds, 1),
-            "curvatures": _pack_array(self.curvatures, 1),
-            "formation": _pack_array(self.formation, 4),
-        }
 
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> SegmentReference:
-        g = cls.TAG
-        times = _array(g, "times", m["times"], 1)
-        poses = _array(g, "poses", m["poses"], 3)
-        speeds = _array(g, "speeds", m["speeds"], 1)
-        curvatures = _array(g, "curvatures", m["curvatures"], 1)
-        formation = _array(g, "formation", m["formation"], 4, MAX_CARS)
-        k = len(times)
-        if k < 1:
-            raise DecodeError(f"{g}.times: needs at least one sample")
-        if len(poses) != k or len(speeds) != k or len(curvatures) != k:
-            raise DecodeError(
-                f"{g}: times has {k} rows but poses {len(poses)}, speeds {len(speeds)} "
-                f"and curvatures {len(curvatures)}"
-            )
-        if np.abs(curvatures).max() > 1e3:
-            raise DecodeError(f"{g}.curvatures: |curvature| above 1000 1/m")
-        if formation.size and (
-            np.any(formation[:, 0] != np.round(formation[:, 0]))
-            or formation[:, 0].min() < 0
-            or formation[:, 0].max() > MAX_CARS - 1
-            or np.abs(formation[:, 1:3]).max() > MAX_COORD
-            or np.abs(formation[:, 3]).max() > MAX_ANGLE
-        ):
-            raise DecodeError(f"{g}.formation: car ids or offsets out of range")
-        if np.any(np.diff(times) <= 0.0):
-            raise DecodeError(f"{g}.times: not strictly increasing")
-        if times[0] < 0.0 or times[-1] > MAX_TIME:
-            raise DecodeError(f"{g}.times: outside [0, {MAX_TIME}]")
-        _check_poses(g, "poses", poses)
-        if np.abs(speeds).max() > MAX_SPEED:
-            raise DecodeError(f"{g}.speeds: |speed| above {MAX_SPEED} m/s")
-        return cls(
-            car=_int(g, "car", m["car"], 0, MAX_CARS - 1),
-            mission=_ident(g, "mission", m["mission"]),
-            ref_id=_int(g, "ref_id", m["ref_id"], 0, MAX_TICK),
-            phase=_choice(g, "phase", m["phase"], PHASES),
-            segment=_int(g, "segment", m["segment"], -1, 100_000),
-            times=times,
-            poses=poses,
-            speeds=speeds,
-            curvatures=curvatures,
-            formation=formation,
-        )
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, SegmentReference):
-            return NotImplemented
-        return (
-            (self.car, self.mission, self.ref_id, self.phase, self.segment)
-            == (other.car, other.mission, other.ref_id, other.phase, other.segment)
-            and np.array_equal(self.times, other.times)
-            and np.array_equal(self.poses, other.poses)
-            and np.array_equal(self.speeds, other.speeds)
-            and np.array_equal(self.curvatures, other.curvatures)
-            and np.array_equal(self.formation, other.formation)
-        )
-
-    __hash__ = None  # type: ignore[assignment]
-
-
-@dataclass(frozen=True)
-class CarStatus(Message):
+class CarStatus(Message, frozen=True):
     """A car service's health and progress (car -> operators, tests and recordings; sent
     after a command, at most about twice a second).
 
@@ -493,33 +481,17 @@ class CarStatus(Message):
     also the car's heartbeat, by which the coordinator tells a hung controller from a live one.
     """
 
-    TAG: ClassVar[str] = "car_status"
-    car: int
-    state: str
-    ref_id: int
-    tick: int
-    tracking_error_m: float
-    decode_errors: int
-    commands: int
-    strangers: int = 0
-
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> CarStatus:
-        g = cls.TAG
-        return cls(
-            car=_int(g, "car", m["car"], 0, MAX_CARS - 1),
-            state=_choice(g, "state", m["state"], CAR_STATES),
-            ref_id=_int(g, "ref_id", m["ref_id"], -1, MAX_TICK),
-            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
-            tracking_error_m=_float(g, "tracking_error_m", m["tracking_error_m"], 0.0, 1e5),
-            decode_errors=_int(g, "decode_errors", m["decode_errors"], 0, MAX_TICK),
-            commands=_int(g, "commands", m["commands"], 0, MAX_TICK),
-            strangers=_int(g, "strangers", m["strangers"], 0, MAX_TICK),
-        )
+    car: CarId
+    state: CarStateName
+    ref_id: RefId
+    tick: Count
+    tracking_error_m: Annotated[float, _between(0.0, 1e5)]
+    decode_errors: Count
+    commands: Count
+    strangers: Count = 0
 
 
-@dataclass(frozen=True)
-class MissionRequest(Message):
+class MissionRequest(Message, frozen=True):
     """Start a mission (query to the coordinator).
 
     ``goal``: the object's goal pose (m, m, rad); None uses the scenario's goal. ``feedback``:
@@ -529,27 +501,14 @@ class MissionRequest(Message):
     waits until it sees the simulator's clock at this reset count or later (after a reset).
     """
 
-    TAG: ClassVar[str] = "mission_request"
-    mission: str
-    goal: Pose | None = None
-    feedback: bool | None = None
-    seed: int = 0
-    epoch: int = 0
-
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> MissionRequest:
-        g = cls.TAG
-        return cls(
-            mission=_ident(g, "mission", m["mission"]),
-            goal=None if m["goal"] is None else _pose(g, "goal", m["goal"]),
-            feedback=None if m["feedback"] is None else _bool(g, "feedback", m["feedback"]),
-            seed=_int(g, "seed", m["seed"], 0, (1 << 32) - 1),
-            epoch=_int(g, "epoch", m["epoch"], 0, MAX_TICK),
-        )
+    mission: Ident
+    goal: MaybePose = None
+    feedback: MaybeBool = None
+    seed: Seed = 0
+    epoch: Count = 0
 
 
-@dataclass(frozen=True, eq=False)
-class MissionStatus(Message):
+class MissionStatus(Message, frozen=True):
     """The mission's progress (coordinator -> all; also the reply to a MissionRequest).
 
     ``state``: one of :data:`MISSION_STATES`; ``reason`` says why it failed (or why a request was
@@ -564,63 +523,31 @@ class MissionStatus(Message):
     next mission starts, and the latest is the reply to a query on ``mission/status``.
     """
 
-    TAG: ClassVar[str] = "mission_status"
-    mission: str
-    state: str
-    reason: str
-    segment: int
-    n_segments: int
-    tick: int
-    t: float
-    object_pose: Pose
-    planned_path: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
-    decode_errors: int = 0
-    replans: int = 0
-    strangers: int = 0
+    mission: Ident
+    state: MissionState
+    reason: Text
+    segment: SegmentIndex
+    n_segments: Annotated[int, _between(0, MAX_SEGMENTS)]
+    tick: Count
+    t: Time
+    object_pose: WirePose
+    planned_path: Poses = msgspec.field(default_factory=lambda: np.zeros((0, 3)))
+    decode_errors: Count = 0
+    replans: Count = 0
+    strangers: Count = 0
 
     def __post_init__(self) -> None:
-        path = np.asarray(self.planned_path, dtype=float).reshape(-1, 3)
-        object.__setattr__(self, "planned_path", path)
+        self._post_arrays()
+
+    def __eq__(self, other: object) -> bool:
+        return self._equal(other)
 
     @property
     def finished(self) -> bool:
         return self.state in ("done", "failed")
 
-    def _to_wire(self) -> dict[str, Any]:
-        d = super()._to_wire()
-        d["planned_path"] = _pack_array(self.planned_path, 3)
-        return d
 
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> MissionStatus:
-        g = cls.TAG
-        path = _array(g, "planned_path", m["planned_path"], 3)
-        _check_poses(g, "planned_path", path)
-        return cls(
-            mission=_ident(g, "mission", m["mission"]),
-            state=_choice(g, "state", m["state"], MISSION_STATES),
-            reason=_text(g, "reason", m["reason"]),
-            segment=_int(g, "segment", m["segment"], -1, 100_000),
-            n_segments=_int(g, "n_segments", m["n_segments"], 0, 100_000),
-            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
-            t=_float(g, "t", m["t"], 0.0, MAX_TIME),
-            object_pose=_pose(g, "object_pose", m["object_pose"]),
-            planned_path=path,
-            decode_errors=_int(g, "decode_errors", m["decode_errors"], 0, MAX_TICK),
-            replans=_int(g, "replans", m["replans"], 0, MAX_TICK),
-            strangers=_int(g, "strangers", m["strangers"], 0, MAX_TICK),
-        )
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, MissionStatus):
-            return NotImplemented
-        return self._to_wire() == other._to_wire()
-
-    __hash__ = None  # type: ignore[assignment]
-
-
-@dataclass(frozen=True)
-class ClockTick(Message):
+class ClockTick(Message, frozen=True):
     """The simulator finished publishing the states of ``tick`` at time ``t`` (sim -> all).
 
     ``period``: control period (s). ``mode``: "lockstep" or "realtime". ``epoch``: how many
@@ -628,27 +555,14 @@ class ClockTick(Message):
     previous trial's.
     """
 
-    TAG: ClassVar[str] = "clock_tick"
-    tick: int
-    t: float
-    period: float
-    mode: str
-    epoch: int = 0
-
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> ClockTick:
-        g = cls.TAG
-        return cls(
-            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
-            t=_float(g, "t", m["t"], 0.0, MAX_TIME),
-            period=_float(g, "period", m["period"], 1e-4, 10.0),
-            mode=_choice(g, "mode", m["mode"], CLOCK_MODES),
-            epoch=_int(g, "epoch", m["epoch"], 0, MAX_TICK),
-        )
+    tick: Count
+    t: Time
+    period: Annotated[float, _between(1e-4, 10.0)]
+    mode: ClockMode
+    epoch: Count = 0
 
 
-@dataclass(frozen=True)
-class TickAck(Message):
+class TickAck(Message, frozen=True):
     """The coordinator has handled ``tick`` (coordinator -> sim and cars, lockstep only).
 
     ``ref_ids[i]``: the reference of ``mission`` car ``i`` must use for this tick (-1: none,
@@ -656,26 +570,12 @@ class TickAck(Message):
     applies at that tick, whatever the network's delivery order.
     """
 
-    TAG: ClassVar[str] = "tick_ack"
-    tick: int
-    ref_ids: tuple[int, ...]
-    mission: str = "none"
-
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> TickAck:
-        g = cls.TAG
-        raw = m["ref_ids"]
-        if not isinstance(raw, list) or len(raw) > MAX_CARS:
-            raise DecodeError(f"{g}.ref_ids: expected a list of at most {MAX_CARS} integers")
-        return cls(
-            tick=_int(g, "tick", m["tick"], 0, MAX_TICK),
-            ref_ids=tuple(_int(g, f"ref_ids[{i}]", r, -1, MAX_TICK) for i, r in enumerate(raw)),
-            mission=_ident(g, "mission", m["mission"]),
-        )
+    tick: Count
+    ref_ids: RefIds
+    mission: Ident = "none"
 
 
-@dataclass(frozen=True)
-class EmergencyStop(Message):
+class EmergencyStop(Message, frozen=True):
     """Stop every car now, latched until released (docs/safety.md).
 
     On ``estop`` (anyone, ``engaged`` true) it engages the latch of every simulator, adapter and
@@ -686,27 +586,14 @@ class EmergencyStop(Message):
     An engage about a lease that has already ended where it arrives is stale and ignored.
     """
 
-    TAG: ClassVar[str] = "emergency_stop"
-    source: str
-    reason: str
-    t: float
+    source: Source
+    reason: Text
+    t: Time
     engaged: bool = True
-    lease: int = 0
-
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> EmergencyStop:
-        g = cls.TAG
-        return cls(
-            source=_text(g, "source", m["source"], 64),
-            reason=_text(g, "reason", m["reason"]),
-            t=_float(g, "t", m["t"], 0.0, MAX_TIME),
-            engaged=_bool(g, "engaged", m["engaged"]),
-            lease=_int(g, "lease", m["lease"], 0, MAX_TICK),
-        )
+    lease: Count = 0
 
 
-@dataclass(frozen=True)
-class MissionHeartbeat(Message):
+class MissionHeartbeat(Message, frozen=True):
     """The coordinator's mission lease (coordinator -> all, every ``SafetyParams.heartbeat_period``
     s, 20 Hz, while ``mission`` runs).
 
@@ -717,59 +604,30 @@ class MissionHeartbeat(Message):
     for ``SafetyParams.lease_timeout`` s the lease lapses there, for good.
     """
 
-    TAG: ClassVar[str] = "mission_heartbeat"
-    mission: str
-    lease: int
-    seq: int
+    mission: Ident
+    lease: Lease
+    seq: Count
     live: bool = True
 
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> MissionHeartbeat:
-        g = cls.TAG
-        return cls(
-            mission=_ident(g, "mission", m["mission"]),
-            lease=_int(g, "lease", m["lease"], 1, MAX_TICK),
-            seq=_int(g, "seq", m["seq"], 0, MAX_TICK),
-            live=_bool(g, "live", m["live"]),
-        )
 
-
-@dataclass(frozen=True, eq=False)
-class ResetRequest(Message):
+class ResetRequest(Message, frozen=True):
     """Reset the simulated world for a trial (query to the sim).
 
     ``seed``: trial seed; it draws the sim's configured trial noise (initial poses, friction).
     ``car_poses``: (N, 3) rear-axle start poses (m, m, rad), or empty for the sim's default.
     """
 
-    TAG: ClassVar[str] = "reset_request"
-    seed: int
-    car_poses: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    seed: Seed
+    car_poses: CarPoses = msgspec.field(default_factory=lambda: np.zeros((0, 3)))
 
     def __post_init__(self) -> None:
-        poses = np.asarray(self.car_poses, dtype=float).reshape(-1, 3)
-        object.__setattr__(self, "car_poses", poses)
-
-    def _to_wire(self) -> dict[str, Any]:
-        return {"seed": self.seed, "car_poses": _pack_array(self.car_poses, 3)}
-
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> ResetRequest:
-        g = cls.TAG
-        poses = _array(g, "car_poses", m["car_poses"], 3, MAX_CARS)
-        _check_poses(g, "car_poses", poses)
-        return cls(seed=_int(g, "seed", m["seed"], 0, (1 << 32) - 1), car_poses=poses)
+        self._post_arrays()
 
     def __eq__(self, other: object) -> bool:
-        if not isinstance(other, ResetRequest):
-            return NotImplemented
-        return self.seed == other.seed and np.array_equal(self.car_poses, other.car_poses)
-
-    __hash__ = None  # type: ignore[assignment]
+        return self._equal(other)
 
 
-@dataclass(frozen=True)
-class SimStats(Message):
+class SimStats(Message, frozen=True):
     """The simulator's timing since its last reset (reply to a query on ``sim/stats``).
 
     ``steps``: control periods stepped; ``sim_s`` / ``wall_s``: simulated and wall time (s) spent
@@ -782,73 +640,60 @@ class SimStats(Message):
     ``strangers``: samples and queries from outside the fleet's declared members ignored since then.
     """
 
-    TAG: ClassVar[str] = "sim_stats"
-    mode: str
-    steps: int
-    sim_s: float
-    wall_s: float
-    on_time: int
-    missed: int
-    stale_steps: int
-    latency_p50_ms: float
-    latency_p99_ms: float
-    latency_max_ms: float
-    overruns: int
-    mu_ground: float
-    decode_errors: int = 0
-    strangers: int = 0
-
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> SimStats:
-        g = cls.TAG
-        return cls(
-            mode=_choice(g, "mode", m["mode"], CLOCK_MODES),
-            steps=_int(g, "steps", m["steps"], 0, MAX_TICK),
-            sim_s=_float(g, "sim_s", m["sim_s"], 0.0, MAX_TIME),
-            wall_s=_float(g, "wall_s", m["wall_s"], 0.0, MAX_TIME),
-            on_time=_int(g, "on_time", m["on_time"], 0, MAX_TICK),
-            missed=_int(g, "missed", m["missed"], 0, MAX_TICK),
-            stale_steps=_int(g, "stale_steps", m["stale_steps"], 0, MAX_TICK),
-            latency_p50_ms=_float(g, "latency_p50_ms", m["latency_p50_ms"], 0.0, 1e7),
-            latency_p99_ms=_float(g, "latency_p99_ms", m["latency_p99_ms"], 0.0, 1e7),
-            latency_max_ms=_float(g, "latency_max_ms", m["latency_max_ms"], 0.0, 1e7),
-            overruns=_int(g, "overruns", m["overruns"], 0, MAX_TICK),
-            mu_ground=_float(g, "mu_ground", m["mu_ground"], 0.0, 100.0),
-            decode_errors=_int(g, "decode_errors", m["decode_errors"], 0, MAX_TICK),
-            strangers=_int(g, "strangers", m["strangers"], 0, MAX_TICK),
-        )
+    mode: ClockMode
+    steps: Count
+    sim_s: Time
+    wall_s: Time
+    on_time: Count
+    missed: Count
+    stale_steps: Count
+    latency_p50_ms: Millis
+    latency_p99_ms: Millis
+    latency_max_ms: Millis
+    overruns: Count
+    mu_ground: Annotated[float, _between(0.0, 100.0)]
+    decode_errors: Count = 0
+    strangers: Count = 0
 
 
-@dataclass(frozen=True)
-class Ack(Message):
+class Ack(Message, frozen=True):
     """A query's reply when there is nothing more to say: ``ok`` and, if not, ``reason``."""
 
-    TAG: ClassVar[str] = "ack"
     ok: bool
-    reason: str = ""
-
-    @classmethod
-    def _from_wire(cls, m: Mapping[str, Any]) -> Ack:
-        g = cls.TAG
-        return cls(ok=_bool(g, "ok", m["ok"]), reason=_text(g, "reason", m["reason"]))
+    reason: Text = ""
 
 
-MESSAGE_TYPES: dict[str, type[Message]] = {
-    c.TAG: c
-    for c in (
-        CarState,
-        CarCommand,
-        ObjectState,
-        SegmentReference,
-        CarStatus,
-        MissionRequest,
-        MissionStatus,
-        ClockTick,
-        TickAck,
-        EmergencyStop,
-        MissionHeartbeat,
-        ResetRequest,
-        SimStats,
-        Ack,
+MESSAGE_TYPES: dict[str, type[Message]] = {}
+# per type, resolved once from the annotations: the fields a decoder must see (those whose
+# default is built, like an empty array: a sender that leaves them out is broken, whereas a
+# scalar default may be absent from an older sender or recording), the free-text fields, and the
+# array fields with their marker type
+_WIRE_REQUIRED: dict[type[Message], tuple[str, ...]] = {}
+_TEXT_FIELDS: dict[type[Message], tuple[str, ...]] = {}
+_ARRAY_FIELDS: dict[type[Message], tuple[tuple[str, _Rows], ...]] = {}
+for _cls in (
+    CarState,
+    CarCommand,
+    ObjectState,
+    SegmentReference,
+    CarStatus,
+    MissionRequest,
+    MissionStatus,
+    ClockTick,
+    TickAck,
+    EmergencyStop,
+    MissionHeartbeat,
+    ResetRequest,
+    SimStats,
+    Ack,
+):
+    _cls.TAG = str(_cls.__struct_config__.tag)
+    MESSAGE_TYPES[_cls.TAG] = _cls
+    _fields = msgspec.structs.fields(_cls)
+    _WIRE_REQUIRED[_cls] = tuple(
+        f.name for f in _fields if f.default_factory is not msgspec.NODEFAULT
     )
-}
+    _TEXT_FIELDS[_cls] = tuple(f.name for f in _fields if f.type in (Text, Source, Ident))
+    _ARRAY_FIELDS[_cls] = tuple(
+        (f.name, spec) for f in _fields for spec in get_args(f.type) if isinstance(spec, _Rows)
+    )

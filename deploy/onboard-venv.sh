@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Make the onboard adapter's venv on a car: the car's own ROS Python (3.8 on Noetic, 3.10 on
-# Humble) with the ROS packages visible (--system-site-packages) plus eclipse-zenoh and msgpack
+# Humble) with the ROS packages visible (--system-site-packages) plus eclipse-zenoh, msgpack and msgspec
 # (deploy/onboard-requirements.txt). Nothing else: the adapter imports neither numpy, torch nor
 # mujoco (tests/test_onboard_python.py checks). Idempotent: a second run only checks.
 #
@@ -27,5 +27,5 @@ if [ ! -f "$stamp" ] || [ "$REQ" -nt "$stamp" ]; then
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --prefer-binary -r "$REQ"
     touch "$stamp"
 fi
-"$VENV/bin/python" -c 'import zenoh, msgpack' || { echo "onboard-venv: zenoh or msgpack missing" >&2; exit 1; }
+"$VENV/bin/python" -c 'import zenoh, msgpack, msgspec' || { echo "onboard-venv: zenoh, msgpack or msgspec missing" >&2; exit 1; }
 echo "onboard-venv: $VENV ready ($("$VENV/bin/python" --version 2>&1))" >&2

@@ -422,7 +422,7 @@ class CoordinatorService:
 
     def _refuse(self, q: zenoh.Query, mission_id: str, reason: str) -> None:
         self.log.warning("mission %s refused: %s", mission_id, reason)
-        st = dataclasses.replace(self._status_msg("failed", reason), mission=mission_id)
+        st = msg.replace(self._status_msg("failed", reason), mission=mission_id)
         self.link.reply(q, keys.mission(self.fleet), st.encode())
 
     def _serve_mission_queries(self) -> None:

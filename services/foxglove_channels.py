@@ -22,7 +22,6 @@ channels keep their receipt time. No zenoh here: bytes in, bytes out.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import math
@@ -32,6 +31,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Union
 
+import msgspec
 import numpy as np
 
 from carpush_common import keys
@@ -67,11 +67,15 @@ class Decoded:
 
 
 # ------------------------------------------------------------------------------------------------
-# JSON schemas from the message dataclasses
+# JSON schemas from the message types
 
 
 def _json_type(hint: Any) -> dict[str, Any]:
     origin = typing.get_origin(hint)
+    if origin is typing.Annotated:  # msgspec's constraints on a message field
+        return _json_type(typing.get_args(hint)[0])
+    if origin is typing.Literal:
+        return {"enum": list(typing.get_args(hint))}
     if hint is float:
         return {"type": "number"}
     if hint is bool:
@@ -100,19 +104,13 @@ def _json_type(hint: Any) -> dict[str, Any]:
 
 
 def json_schema(cls: type[msg.Message]) -> dict[str, Any]:
-    """A JSON schema (draft 2020-12) of ``cls``'s decoded JSON (its dataclass fields, plus
-    ``type``), with each field's description taken from the class docstring."""
-    # messages.py names its array type only for type checkers (its runtime has no numpy)
-    namespace = {**vars(msg), "FloatArray": np.ndarray, "NDArray": np.ndarray, "np": np}
+    """A JSON schema (draft 2020-12) of ``cls``'s decoded JSON (its fields, plus ``type``),
+    with each field's description taken from the class docstring."""
     props: dict[str, Any] = {"type": {"const": cls.__name__}}
-    fields = dataclasses.fields(cls)  # type: ignore[arg-type]
-    names = [f.name for f in fields]
-    for f in fields:
-        try:
-            hint = eval(f.type, namespace) if isinstance(f.type, str) else f.type
-        except Exception:  # an annotation this module cannot evaluate: any JSON value
-            hint = None
-        props[f.name] = _json_type(hint)
+    arrays = msg.array_field_names(cls)  # bytes on the wire, numpy arrays once decoded
+    names = list(msg.field_names(cls))
+    for f in msgspec.structs.fields(cls):
+        props[f.name] = _json_type(np.ndarray if f.name in arrays else f.type)
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": f"carpush.{cls.__name__}",
@@ -132,7 +130,7 @@ def _plain(v: Any) -> Any:
 
 
 def message_dict(m: msg.Message) -> dict[str, Any]:
-    body = {f.name: _plain(getattr(m, f.name)) for f in dataclasses.fields(m)}  # type: ignore[arg-type]
+    body = {name: _plain(getattr(m, name)) for name in msg.field_names(type(m))}
     body["type"] = type(m).__name__
     return body
 
