@@ -16,84 +16,16 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 from carpush_common.errors import ScenarioError
 from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
+from carpush_common.params import ParamSet, from_table, number, param, vector
 
 GRAVITY = 9.81  # m/s^2
 
-T = TypeVar("T")
 
-
-# --------------------------------------------------------------------------------------------
-# validation helpers
-
-
-def _number(
-    where: str, value: Any, lo: float | None = None, hi: float | None = None, lo_open: bool = False
-) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(where, f"expected a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ScenarioError(where, f"must be finite, got {v}")
-    if lo is not None and (v < lo or (lo_open and v == lo)):
-        raise ScenarioError(where, f"must be {'>' if lo_open else '>='} {lo}, got {v}")
-    if hi is not None and v > hi:
-        raise ScenarioError(where, f"must be <= {hi}, got {v}")
-    return v
-
-
-def _vector(where: str, value: Any, n: int) -> tuple[float, ...]:
-    if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise ScenarioError(where, f"expected a list of {n} numbers, got {value!r}")
-    return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
-
-
-def _from_table(cls: type[T], where: str, table: Mapping[str, Any], base: T | None = None) -> T:
-    """Build dataclass ``cls`` from a TOML table, overriding ``base`` (or the defaults)."""
-    if not isinstance(table, Mapping):
-        raise ScenarioError(where, f"expected a table, got {table!r}")
-    names = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(table) - set(names))
-    if unknown:
-        raise ScenarioError(
-            f"{where}.{unknown[0]}", f"unknown field (allowed: {', '.join(sorted(names))})"
-        )
-    kwargs: dict[str, Any] = {}
-    for key, value in table.items():
-        default = getattr(base, key) if base is not None else names[key].default
-        if isinstance(default, bool):
-            if not isinstance(value, bool):
-                raise ScenarioError(f"{where}.{key}", f"expected true or false, got {value!r}")
-            kwargs[key] = value
-        elif isinstance(default, (int, float)):
-            kwargs[key] = _number(f"{where}.{key}", value)
-            if isinstance(default, int):
-                if not float(value).is_integer():
-                    raise ScenarioError(f"{where}.{key}", f"expected an integer, got {value!r}")
-                kwargs[key] = int(value)
-        elif isinstance(default, str):
-            if not isinstance(value, str):
-                raise ScenarioError(f"{where}.{key}", f"expected a string, got {value!r}")
-            kwargs[key] = value
-        elif isinstance(default, tuple):
-            kwargs[key] = _vector(f"{where}.{key}", value, len(default))
-        else:
-            kwargs[key] = value
-    try:
-        if base is not None:
-            return dataclasses.replace(base, **kwargs)  # type: ignore[type-var]
-        return cls(**kwargs)
-    except ScenarioError as err:
-        raise ScenarioError(f"{where}.{err.field}", str(err).split(": ", 1)[-1]) from None
-
-
-def _check(
-    obj: Any, name: str, lo: float | None = None, hi: float | None = None, lo_open: bool = False
-) -> None:
-    _number(name, getattr(obj, name), lo, hi, lo_open)
+_number = number  # the name carpush_common/clcbs/config.py imports
 
 
 # --------------------------------------------------------------------------------------------
@@ -101,49 +33,34 @@ def _check(
 
 
 @dataclass(frozen=True)
-class CarModel:
+class CarModel(ParamSet):
     """Geometry and limits of one car-like pusher. Lengths in m, in the car's rear-axle frame
     (origin at the middle of the rear axle, x forward), unless noted.
 
     The MuSHR preset follows ../shared/reference/mushr.md (racecar-uw-nano plus a flat bumper).
     """
 
-    wheelbase: float = 0.29  # m, rear to front axle (the MuSHR software value)
-    track: float = 0.23  # m, between left and right wheel centres
-    wheel_radius: float = 0.0488  # m
+    wheelbase: float = param(0.29, gt=0.0)  # m, rear to front axle (the MuSHR software value)
+    track: float = param(0.23, gt=0.0)  # m, between left and right wheel centres
+    wheel_radius: float = param(0.0488, gt=0.0)  # m
     chassis_front: float = 0.362  # m ahead of the rear axle (0.204 + 0.158)
-    chassis_rear: float = 0.078  # m behind the rear axle (0.44 - 0.362)
-    chassis_width: float = 0.265  # m
+    chassis_rear: float = param(0.078, ge=0.0)  # m behind the rear axle (0.44 - 0.362)
+    chassis_width: float = param(0.265, gt=0.0)  # m
     bumper_front: float = 0.378  # m, bumper contact face ahead of the rear axle (0.22 + 0.158)
-    bumper_width: float = 0.22  # m, length of the flat bumper (line contact)
-    bumper_depth: float = 0.01  # m
-    mass: float = 5.9  # kg, whole car
-    max_speed: float = 0.93  # m/s
-    min_speed: float = 0.0  # m/s, smallest nonzero |speed| the drive accepts (0.26 on current VESC)
-    max_accel: float = 2.5  # m/s^2
-    max_steer: float = 0.38  # rad, steering angle limit
-    max_steer_rate: float = 3.2  # rad/s
-    push_speed: float = 0.3  # m/s, nominal speed of the object's reference point while pushing
+    bumper_width: float = param(0.22, gt=0.0)  # m, length of the flat bumper (line contact)
+    bumper_depth: float = param(0.01, gt=0.0)  # m
+    mass: float = param(5.9, gt=0.0)  # kg, whole car
+    max_speed: float = param(0.93, gt=0.0)  # m/s
+    # m/s, smallest nonzero |speed| the drive accepts (0.26 on current VESC)
+    min_speed: float = param(0.0, ge=0.0)
+    max_accel: float = param(2.5, gt=0.0)  # m/s^2
+    max_steer: float = param(0.38, gt=0.0, le=1.2)  # rad, steering angle limit
+    max_steer_rate: float = param(3.2, gt=0.0)  # rad/s
+    # m/s, nominal speed of the object's reference point while pushing
+    push_speed: float = param(0.3, gt=0.0)
 
-    def __post_init__(self) -> None:
-        for name in (
-            "wheelbase",
-            "track",
-            "wheel_radius",
-            "chassis_width",
-            "bumper_width",
-            "bumper_depth",
-            "mass",
-            "max_speed",
-            "max_accel",
-            "max_steer",
-            "max_steer_rate",
-            "push_speed",
-        ):
-            _check(self, name, 0.0, lo_open=True)
-        _check(self, "chassis_rear", 0.0)
-        _check(self, "min_speed", 0.0, self.max_speed)
-        _check(self, "max_steer", 0.0, 1.2, lo_open=True)
+    def validate(self) -> None:
+        number("min_speed", self.min_speed, hi=self.max_speed)
         if self.bumper_front < self.chassis_front:
             raise ScenarioError("bumper_front", "must be at or ahead of chassis_front")
         if self.push_speed > self.max_speed:
@@ -168,7 +85,7 @@ CAR_PRESETS: dict[str, CarModel] = {"mushr": CarModel()}
 
 
 @dataclass(frozen=True)
-class SensingParams:
+class SensingParams(ParamSet):
     """A pose sensor between the world and everything that consumes poses (coordinator, cars).
 
     Every ``1 / rate`` s (sim time; ``rate = 0``: at every query) each tracked body is measured:
@@ -181,20 +98,12 @@ class SensingParams:
     """
 
     preset: str = "custom"
-    position_std: float = 0.0
-    heading_std: float = 0.0
-    latency: float = 0.0
-    rate: float = 0.0
-    dropout: float = 0.0
-    correlation_time: float = 0.0
-
-    def __post_init__(self) -> None:
-        _check(self, "position_std", 0.0, 1.0)
-        _check(self, "heading_std", 0.0, 1.0)
-        _check(self, "latency", 0.0, 5.0)
-        _check(self, "rate", 0.0, 10000.0)
-        _check(self, "dropout", 0.0, 0.99)
-        _check(self, "correlation_time", 0.0, 60.0)
+    position_std: float = param(0.0, ge=0.0, le=1.0)
+    heading_std: float = param(0.0, ge=0.0, le=1.0)
+    latency: float = param(0.0, ge=0.0, le=5.0)
+    rate: float = param(0.0, ge=0.0, le=10000.0)
+    dropout: float = param(0.0, ge=0.0, le=0.99)
+    correlation_time: float = param(0.0, ge=0.0, le=60.0)
 
     @property
     def period(self) -> float:
@@ -203,7 +112,7 @@ class SensingParams:
 
 
 @dataclass(frozen=True)
-class EstimatorParams:
+class EstimatorParams(ParamSet):
     """A car's pose estimate from its measured poses and its odometry
     (``carpush_common.estimation``): the pose is predicted along the arc of the measured speed and
     steering, then corrected by ``position_gain`` / ``heading_gain`` times the innovation (1: take
@@ -211,14 +120,9 @@ class EstimatorParams:
     ``latency`` s ago, so a delayed sensor does not leave the car a latency behind.
     """
 
-    position_gain: float = 1.0
-    heading_gain: float = 1.0
-    latency: float = 0.0
-
-    def __post_init__(self) -> None:
-        _check(self, "position_gain", 0.0, 1.0, lo_open=True)
-        _check(self, "heading_gain", 0.0, 1.0, lo_open=True)
-        _check(self, "latency", 0.0, 5.0)
+    position_gain: float = param(1.0, gt=0.0, le=1.0)
+    heading_gain: float = param(1.0, gt=0.0, le=1.0)
+    latency: float = param(0.0, ge=0.0, le=5.0)
 
     @staticmethod
     def for_sensing(
@@ -276,7 +180,7 @@ def sensing_preset(name: str, **overrides: float) -> SensingParams:
     base = SENSING_PRESETS[name]
     if not overrides:
         return base
-    return _from_table(SensingParams, "sensing", dict(overrides), base=base)
+    return from_table(SensingParams, "sensing", dict(overrides), base=base)
 
 
 # --------------------------------------------------------------------------------------------
@@ -284,20 +188,14 @@ def sensing_preset(name: str, **overrides: float) -> SensingParams:
 
 
 @dataclass(frozen=True)
-class ObjectSpec:
+class ObjectSpec(ParamSet):
     """The pushed box: ``size`` (body x, body y, height) in m, ``mass`` in kg, poses in the world."""
 
-    size: tuple[float, float, float] = (0.1, 0.8, 0.1)
-    mass: float = 1.5
-    mu_ground: float = 0.4
+    size: tuple[float, float, float] = param((0.1, 0.8, 0.1), gt=0.0)
+    mass: float = param(1.5, gt=0.0)
+    mu_ground: float = param(0.4, gt=0.0, le=5.0)
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     goal: tuple[float, float, float] = (4.0, 0.0, 0.0)
-
-    def __post_init__(self) -> None:
-        for i, s in enumerate(self.size):
-            _number(f"size[{i}]", s, 0.0, lo_open=True)
-        _check(self, "mass", 0.0, lo_open=True)
-        _check(self, "mu_ground", 0.0, 5.0, lo_open=True)
 
     @property
     def normal_force(self) -> float:
@@ -306,24 +204,18 @@ class ObjectSpec:
 
 
 @dataclass(frozen=True)
-class RobotsSpec:
+class RobotsSpec(ParamSet):
     """The team: ``count`` identical cars of ``car`` model; friction and force limit per car."""
 
-    count: int = 2
+    count: int = param(2, least=1)
     model: str = "mushr"
-    mu_contact: float = 0.5
-    max_push_force: float = 4.0  # N per car
+    mu_contact: float = param(0.5, gt=0.0, le=5.0)
+    max_push_force: float = param(4.0, gt=0.0)  # N per car
     car: CarModel = field(default_factory=CarModel)
-
-    def __post_init__(self) -> None:
-        if self.count < 1:
-            raise ScenarioError("count", f"must be 1 or more, got {self.count}")
-        _check(self, "mu_contact", 0.0, 5.0, lo_open=True)
-        _check(self, "max_push_force", 0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
-class Obstacle:
+class Obstacle(ParamSet):
     """A static obstacle: ``kind`` "box" (``size`` along its own x, y; ``yaw`` rad) or "circle"."""
 
     kind: str = "box"
@@ -332,38 +224,42 @@ class Obstacle:
     yaw: float = 0.0
     radius: float = 0.25
 
-    def __post_init__(self) -> None:
+    def validate(self) -> None:
         if self.kind not in ("box", "circle"):
             raise ScenarioError("kind", f'must be "box" or "circle", got {self.kind!r}')
         if self.kind == "box":
             for i, s in enumerate(self.size):
-                _number(f"size[{i}]", s, 0.0, lo_open=True)
+                number(f"size[{i}]", s, 0.0, lo_open=True)
         else:
-            _check(self, "radius", 0.0, lo_open=True)
+            number("radius", self.radius, 0.0, lo_open=True)
 
 
 STABILITY_MODES = ("composite", "per_car")
 
 
 @dataclass(frozen=True)
-class PlannerParams:
+class PlannerParams(ParamSet):
     """Hybrid A* over the object's pose. Lengths in m, angles in rad, times in s."""
 
-    step: float = 0.2  # arc length of one motion primitive (m)
-    xy_resolution: float = 0.1  # closed-set cell size (m)
-    heading_bins: int = 72  # closed-set heading cells
-    turn_penalty: float = 1.05  # cost factor on arc primitives
-    switch_penalty: float = 0.2  # extra cost (m) for changing between straight, left and right
-    analytic_every: int = 5  # try the Dubins shot to the goal every this many expansions
-    goal_tolerance_xy: float = 0.05  # m
-    goal_tolerance_heading: float = 0.05  # rad
-    clearance: float = 0.05  # m, kept between the moving footprint and obstacles
-    max_expansions: int = 50000
-    time_limit: float = 5.0  # s
-    collision_step: float = 0.05  # m, spacing of swept-footprint checks along a path
-    heuristic_weight: float = 1.5  # f = g + weight * h; 1 keeps the search closest to optimal
-    narrow_penalty: float = 2.0  # extra grid-heuristic cost factor in gaps narrower than the team
-    expansion_batch: int = 8  # nodes expanded per vectorised collision check
+    step: float = param(0.2, gt=0.0)  # arc length of one motion primitive (m)
+    xy_resolution: float = param(0.1, gt=0.0)  # closed-set cell size (m)
+    heading_bins: int = param(72, least=4)  # closed-set heading cells
+    turn_penalty: float = param(1.05, gt=0.0)  # cost factor on arc primitives
+    # extra cost (m) for changing between straight, left and right
+    switch_penalty: float = param(0.2, ge=0.0)
+    # try the Dubins shot to the goal every this many expansions
+    analytic_every: int = param(5, least=1)
+    goal_tolerance_xy: float = param(0.05, gt=0.0)  # m
+    goal_tolerance_heading: float = param(0.05, gt=0.0)  # rad
+    clearance: float = param(0.05, ge=0.0)  # m, kept between the moving footprint and obstacles
+    max_expansions: int = param(50000, least=1)
+    time_limit: float = param(5.0, gt=0.0)  # s
+    collision_step: float = param(0.05, gt=0.0)  # m, spacing of swept-footprint checks along a path
+    # f = g + weight * h; 1 keeps the search closest to optimal
+    heuristic_weight: float = param(1.5, ge=1.0)
+    # extra grid-heuristic cost factor in gaps narrower than the team
+    narrow_penalty: float = param(2.0, ge=0.0)
+    expansion_batch: int = param(8, least=1)  # nodes expanded per vectorised collision check
     # Formation turning radius: "composite" (the bumpers on one face act as one line contact,
     # mechanics.composite_radius) or "per_car" (the paper's eq. 2: one bumper's radius plus the
     # farthest contact offset). Composite falls back to per_car where it does not hold.
@@ -373,86 +269,56 @@ class PlannerParams:
     # (the cars' placement) plus the creep of a turn of composite_creep_turn rad in the opposite
     # direction just before (allocation.creep m per m of arc):
     # R = (R_F + composite_margin) / (1 - creep * composite_creep_turn)
-    composite_margin: float = 0.02
-    composite_creep_turn: float = 1.5707963267948966
+    composite_margin: float = param(0.02, ge=0.0, le=1.0)
+    composite_creep_turn: float = param(1.5707963267948966, ge=0.0, le=2.0 * math.pi)
     face_changes: bool = True  # search pushes from either long face (a face change is a cusp)
     # m of free floor kept around the object (each side) where the cars change face
-    face_change_room: float = 1.4
+    face_change_room: float = param(1.4, ge=0.0)
     # a face change costs (m) this times the lower bound on its repositioning time (s) times
     # car.push_speed (a second of repositioning weighs like a second of pushing); CL-CBS's waves
     # measured 1.34-1.37 times the bound for 2-4 cars (benchmarks/bench_face_change.py)
-    face_change_weight: float = 1.3
+    face_change_weight: float = param(1.3, ge=0.0)
 
-    def __post_init__(self) -> None:
+    def validate(self) -> None:
         if self.stability not in STABILITY_MODES:
             raise ScenarioError(
                 "stability",
                 f"must be one of {', '.join(repr(m) for m in STABILITY_MODES)}, got "
                 f"{self.stability!r}",
             )
-        _check(self, "composite_margin", 0.0, 1.0)
-        _check(self, "composite_creep_turn", 0.0, 2.0 * math.pi)
-        _check(self, "face_change_room", 0.0)
-        _check(self, "face_change_weight", 0.0)
-        _check(self, "heuristic_weight", 1.0)
-        _check(self, "narrow_penalty", 0.0)
-        if self.expansion_batch < 1:
-            raise ScenarioError("expansion_batch", f"must be 1 or more, got {self.expansion_batch}")
-        for name in (
-            "step",
-            "xy_resolution",
-            "turn_penalty",
-            "goal_tolerance_xy",
-            "goal_tolerance_heading",
-            "time_limit",
-            "collision_step",
-        ):
-            _check(self, name, 0.0, lo_open=True)
-        _check(self, "clearance", 0.0)
-        _check(self, "switch_penalty", 0.0)
-        for name, least in (("heading_bins", 4), ("max_expansions", 1), ("analytic_every", 1)):
-            if getattr(self, name) < least:
-                raise ScenarioError(name, f"must be {least} or more, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
-class AllocationParams:
+class AllocationParams(ParamSet):
     """Force distribution (paper II-B): objective weights and the contact grid."""
 
-    weight_l1: float = 1.0  # weight of sum_i (f_n + |f_t|)
-    weight_linf: float = 1.0  # weight of max_i (f_n)
-    grid_step: float = 0.02  # m, spacing of candidate bumper positions along an edge
-    min_gap: float = 0.02  # m, free space kept between neighbouring bumpers
-    corner_margin: float = 0.0  # m, kept between a bumper end and the face's corner
-    regularisation: float = 1e-6  # QP Hessian diagonal, keeps the LP strictly convex
-    kinematic_tolerance: float = 1e-3  # eq. 6: allowed |lateral| / |speed| of a car's rear axle
-    keep_tolerance: float = 0.2  # keep the previous contact layout if within this relative cost
+    weight_l1: float = param(1.0, ge=0.0)  # weight of sum_i (f_n + |f_t|)
+    weight_linf: float = param(1.0, ge=0.0)  # weight of max_i (f_n)
+    grid_step: float = param(0.02, gt=0.0)  # m, spacing of candidate bumper positions along an edge
+    min_gap: float = param(0.02, ge=0.0)  # m, free space kept between neighbouring bumpers
+    corner_margin: float = param(0.0, ge=0.0)  # m, kept between a bumper end and the face's corner
+    regularisation: float = param(1e-6, gt=0.0)  # QP Hessian diagonal, keeps the LP strictly convex
+    # eq. 6: allowed |lateral| / |speed| of a car's rear axle
+    kinematic_tolerance: float = param(1e-3, gt=0.0)
+    # keep the previous contact layout if within this relative cost
+    keep_tolerance: float = param(0.2, ge=0.0)
     # composite stability: m the object creeps outwards along the bumpers per m the formation's
     # reference point travels on an arc; layouts leave room for it (MuJoCo measured 0.025-0.031
     # at the composite radius, benchmarks/bench_composite_push.py)
-    creep: float = 0.035
+    creep: float = param(0.035, ge=0.0, le=1.0)
     # the object's friction model: "rectangle" (the exact limit surface of uniform pressure,
     # computed numerically) or "ellipsoid" (the paper's approximation, eq. 4)
     limit_surface: str = "rectangle"
 
-    def __post_init__(self) -> None:
+    def validate(self) -> None:
         if self.limit_surface not in ("rectangle", "ellipsoid"):
             raise ScenarioError(
                 "limit_surface", f'must be "rectangle" or "ellipsoid", got {self.limit_surface!r}'
             )
-        _check(self, "weight_l1", 0.0)
-        _check(self, "weight_linf", 0.0)
-        _check(self, "grid_step", 0.0, lo_open=True)
-        _check(self, "min_gap", 0.0)
-        _check(self, "corner_margin", 0.0)
-        _check(self, "regularisation", 0.0, lo_open=True)
-        _check(self, "kinematic_tolerance", 0.0, lo_open=True)
-        _check(self, "keep_tolerance", 0.0)
-        _check(self, "creep", 0.0, 1.0)
 
 
 @dataclass(frozen=True)
-class MppiParams:
+class MppiParams(ParamSet):
     """Per-car MPPI controller (paper II-C), see ``carpush_common/control``.
 
     Controls are (speed m/s, steering rad); the prediction model is the rear-axle kinematic bicycle
@@ -461,54 +327,39 @@ class MppiParams:
     speeds in m/s, steering rate in rad/s.
     """
 
-    num_samples: int = 1024  # K, sampled control sequences per iteration
-    horizon: int = 30  # T, steps; horizon * dt = 1.5 s
-    dt: float = 0.05  # s, model step; call command() every dt seconds
-    temperature: float = 1.0  # lambda of the softmax over sample costs
+    num_samples: int = param(1024, least=2)  # K, sampled control sequences per iteration
+    horizon: int = param(30, least=2)  # T, steps; horizon * dt = 1.5 s
+    dt: float = param(0.05, gt=0.0)  # s, model step; call command() every dt seconds
+    temperature: float = param(1.0, gt=0.0)  # lambda of the softmax over sample costs
     # pytorch_mppi's pull of controls to zero, times lambda; it biases steering, so off by default
-    control_cost: float = 0.0
-    noise_speed: float = 0.1  # m/s, std of the speed perturbation
-    noise_steer: float = 0.1  # rad, std of the steering perturbation
+    control_cost: float = param(0.0, ge=0.0)
+    noise_speed: float = param(0.1, gt=0.0)  # m/s, std of the speed perturbation
+    noise_steer: float = param(0.1, gt=0.0)  # rad, std of the steering perturbation
     noise_knots: int = 6  # perturbations interpolated between this many knots; 0: white per step
-    iterations: int = 1  # MPPI updates per command
-    weight_position: float = 50.0  # per m^2, distance to the timed reference
-    weight_heading: float = 5.0  # per rad^2 (as 2 (1 - cos) of the heading error)
-    weight_speed: float = 5.0  # per (m/s)^2, speed minus reference speed
-    weight_formation_position: float = 100.0  # per m^2 per other car, pose relative to that car
-    weight_formation_heading: float = 10.0  # per rad^2 per other car
-    weight_steer_rate: float = 0.01  # per (rad/s)^2, steering rate of the predicted steering
-    weight_accel: float = 0.001  # per (m/s^2)^2
-    terminal_factor: float = 5.0  # the last step's pose costs count (1 + terminal_factor) times
+    iterations: int = param(1, least=1)  # MPPI updates per command
+    weight_position: float = param(50.0, ge=0.0)  # per m^2, distance to the timed reference
+    weight_heading: float = param(5.0, ge=0.0)  # per rad^2 (as 2 (1 - cos) of the heading error)
+    weight_speed: float = param(5.0, ge=0.0)  # per (m/s)^2, speed minus reference speed
+    # per m^2 per other car, pose relative to that car
+    weight_formation_position: float = param(100.0, ge=0.0)
+    weight_formation_heading: float = param(10.0, ge=0.0)  # per rad^2 per other car
+    # per (rad/s)^2, steering rate of the predicted steering
+    weight_steer_rate: float = param(0.01, ge=0.0)
+    weight_accel: float = param(0.001, ge=0.0)  # per (m/s^2)^2
+    # the last step's pose costs count (1 + terminal_factor) times
+    terminal_factor: float = param(5.0, ge=0.0)
     # the sampling noise while pushing, as a fraction of noise_speed / noise_steer: the command's
     # jitter makes the bumper forces chatter between the cars, and the object stick-slips along
     # the bumpers (measured over case 2's turn: 5.4 cm of slip at 1, 1.5 cm at 1/2, 0.9 cm at 1/3)
-    push_noise_scale: float = 1 / 3
+    push_noise_scale: float = param(1 / 3, gt=0.0, le=1.0)
     model_rate_limits: bool = True  # predict the acceleration and steering-rate limits
     allow_reverse: bool = True  # sample negative speeds; False clamps speed to >= 0
 
-    def __post_init__(self) -> None:
-        for name, least in (("num_samples", 2), ("horizon", 2), ("iterations", 1)):
-            if getattr(self, name) < least:
-                raise ScenarioError(name, f"must be {least} or more, got {getattr(self, name)}")
+    def validate(self) -> None:
         if self.noise_knots != 0 and not 2 <= self.noise_knots <= self.horizon:
             raise ScenarioError(
                 "noise_knots", f"must be 0 or 2..horizon ({self.horizon}), got {self.noise_knots}"
             )
-        for name in ("dt", "temperature", "noise_speed", "noise_steer"):
-            _check(self, name, 0.0, lo_open=True)
-        _check(self, "push_noise_scale", 0.0, 1.0, lo_open=True)
-        for name in (
-            "weight_position",
-            "weight_heading",
-            "weight_speed",
-            "weight_formation_position",
-            "weight_formation_heading",
-            "weight_steer_rate",
-            "weight_accel",
-            "terminal_factor",
-            "control_cost",
-        ):
-            _check(self, name, 0.0)
 
     @property
     def horizon_time(self) -> float:
@@ -554,7 +405,7 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
     name = data.get("name")
     if not isinstance(name, str) or not name:
         raise ScenarioError("name", f"expected a non-empty string, got {name!r}")
-    obj = _from_table(ObjectSpec, "object", data.get("object", {}))
+    obj = from_table(ObjectSpec, "object", data.get("object", {}))
 
     raw_robots = data.get("robots", {})
     if not isinstance(raw_robots, Mapping):
@@ -573,8 +424,8 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
             f"robots.{unknown[0]}", f"unknown field (allowed: {', '.join(sorted(allowed_robots))})"
         )
     car_table = {k: v for k, v in robots_table.items() if k not in team_fields}
-    car = _from_table(CarModel, "robots", car_table, base=CAR_PRESETS[model])
-    team = _from_table(
+    car = from_table(CarModel, "robots", car_table, base=CAR_PRESETS[model])
+    team = from_table(
         RobotsSpec, "robots", {k: v for k, v in robots_table.items() if k in team_fields}
     )
     team = dataclasses.replace(team, model=model, car=car)
@@ -585,7 +436,7 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
     unknown = sorted(set(arena) - {"bounds"})
     if unknown:
         raise ScenarioError(f"arena.{unknown[0]}", "unknown field (allowed: bounds)")
-    bounds = _vector("arena.bounds", arena.get("bounds", [-1.0, -2.0, 6.0, 2.0]), 4)
+    bounds = vector("arena.bounds", arena.get("bounds", [-1.0, -2.0, 6.0, 2.0]), 4)
 
     raw_obstacles = data.get("obstacles", [])
     if isinstance(raw_obstacles, str) or not isinstance(raw_obstacles, Sequence):
@@ -593,10 +444,10 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
             "obstacles", f"expected an array of tables ([[obstacles]]), got {raw_obstacles!r}"
         )
     obstacles = tuple(
-        _from_table(Obstacle, f"obstacles[{i}]", o) for i, o in enumerate(raw_obstacles)
+        from_table(Obstacle, f"obstacles[{i}]", o) for i, o in enumerate(raw_obstacles)
     )
-    planner = _from_table(PlannerParams, "planner", data.get("planner", {}))
-    allocation = _from_table(AllocationParams, "allocation", data.get("allocation", {}))
+    planner = from_table(PlannerParams, "planner", data.get("planner", {}))
+    allocation = from_table(AllocationParams, "allocation", data.get("allocation", {}))
     raw_sensing = data.get("sensing", {})
     if not isinstance(raw_sensing, Mapping):
         raise ScenarioError("sensing", f"expected a table, got {raw_sensing!r}")
@@ -608,7 +459,7 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
         raise ScenarioError(
             "sensing.preset", f"unknown preset {preset!r} (known: {', '.join(SENSING_PRESETS)})"
         )
-    sensing = _from_table(SensingParams, "sensing", sensing_table, base=SENSING_PRESETS[preset])
+    sensing = from_table(SensingParams, "sensing", sensing_table, base=SENSING_PRESETS[preset])
     return Scenario(
         name=name,
         object=obj,
@@ -662,17 +513,13 @@ def _toml_reader(path: Path) -> Any:
 
 
 @dataclass(frozen=True)
-class SuccessTolerance:
+class SuccessTolerance(ParamSet):
     """A trial succeeds when its mission finished and the object's final centre lies within
     ``position`` (m) of the goal's and its heading within ``heading`` (rad). 5 cm is an eighth of
     the 0.8 m object's half length; 0.1 rad turns its ends by 4 cm."""
 
-    position: float = 0.05
-    heading: float = 0.1
-
-    def __post_init__(self) -> None:
-        _check(self, "position", 0.0, lo_open=True)
-        _check(self, "heading", 0.0, math.pi, lo_open=True)
+    position: float = param(0.05, gt=0.0)
+    heading: float = param(0.1, gt=0.0, le=math.pi)
 
 
 # --------------------------------------------------------------------------------------------
@@ -680,7 +527,7 @@ class SuccessTolerance:
 
 
 @dataclass(frozen=True)
-class TrialNoise:
+class TrialNoise(ParamSet):
     """Random perturbations of one simulated trial, drawn from the seed given to ``reset``.
 
     ``object_pose_std`` (m, m, rad): Gaussian offset of the object's start pose; the cars move with
@@ -691,17 +538,10 @@ class TrialNoise:
     factor in [1 - rel, 1 + rel] (ground once per trial, bumper-object per car).
     """
 
-    object_pose_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    car_pose_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    mu_ground_rel: float = 0.0
-    mu_contact_rel: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("object_pose_std", "car_pose_std"):
-            for i, s in enumerate(getattr(self, name)):
-                _number(f"{name}[{i}]", s, 0.0)
-        _check(self, "mu_ground_rel", 0.0, 0.9)
-        _check(self, "mu_contact_rel", 0.0, 0.9)
+    object_pose_std: tuple[float, float, float] = param((0.0, 0.0, 0.0), ge=0.0)
+    car_pose_std: tuple[float, float, float] = param((0.0, 0.0, 0.0), ge=0.0)
+    mu_ground_rel: float = param(0.0, ge=0.0, le=0.9)
+    mu_contact_rel: float = param(0.0, ge=0.0, le=0.9)
 
     @property
     def enabled(self) -> bool:
@@ -715,7 +555,7 @@ class TrialNoise:
 
 
 @dataclass(frozen=True)
-class SimParams:
+class SimParams(ParamSet):
     """MuJoCo world settings (``carpush_common.sim``). Times in s, friction coefficients unitless.
 
     ``timestep`` is the physics step; ``control_period`` (a whole multiple of it) is how long one
@@ -738,32 +578,27 @@ class SimParams:
     the tuple drive at 1.0), e.g. ``(0.8,)``: car 0 is 20 % slower than modelled.
     """
 
-    timestep: float = 0.005
-    control_period: float = 0.05
+    timestep: float = param(0.005, ge=1e-4, le=0.02)
+    control_period: float = param(0.05, gt=0.0, le=1.0)
     drive: str = "rwd"
-    latency_steps: int = 0
+    latency_steps: int = param(0, ge=0)
     planar_cars: bool = False
-    mu_wheel: float = 1.0  # tyre-floor friction
-    drive_kv: float = 1000.0  # N/(m/s), velocity servo gain of the drive
-    drive_force_limit: float = 30.0  # N, largest traction force the drive can apply
-    drive_ki: float = 5.0  # 1/s, integral gain of the speed loop (the VESC holds speed under load)
-    support_spacing: float = 0.1
-    support_max_per_axis: int = 16
+    mu_wheel: float = param(1.0, gt=0.0, le=5.0)  # tyre-floor friction
+    drive_kv: float = param(1000.0, gt=0.0)  # N/(m/s), velocity servo gain of the drive
+    drive_force_limit: float = param(30.0, gt=0.0)  # N, largest traction force the drive can apply
+    # 1/s, integral gain of the speed loop (the VESC holds speed under load)
+    drive_ki: float = param(5.0, ge=0.0)
+    support_spacing: float = param(0.1, gt=0.001)
+    support_max_per_axis: int = param(16, ge=2)
     walls: bool = False
-    settle_time: float = 0.1
+    settle_time: float = param(0.1, ge=0.0, le=5.0)
     noise: TrialNoise = field(default_factory=TrialNoise)
-    object_mass_scale: float = 1.0
-    mu_ground_scale: float = 1.0
-    mu_contact_scale: float = 1.0
-    speed_scale: tuple[float, ...] = ()
+    object_mass_scale: float = param(1.0, ge=0.01, le=100.0)
+    mu_ground_scale: float = param(1.0, ge=0.01, le=100.0)
+    mu_contact_scale: float = param(1.0, ge=0.01, le=100.0)
+    speed_scale: tuple[float, ...] = param((), gt=0.0, le=2.0)
 
-    def __post_init__(self) -> None:
-        _check(self, "timestep", 1e-4, 0.02)
-        for name in ("object_mass_scale", "mu_ground_scale", "mu_contact_scale"):
-            _check(self, name, 0.01, 100.0)
-        for i, k in enumerate(self.speed_scale):
-            _number(f"speed_scale[{i}]", k, 0.0, 2.0, lo_open=True)
-        _check(self, "control_period", 0.0, 1.0, lo_open=True)
+    def validate(self) -> None:
         ratio = self.control_period / self.timestep
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ScenarioError(
@@ -772,18 +607,6 @@ class SimParams:
             )
         if self.drive not in ("rwd", "4wd"):
             raise ScenarioError("drive", f'must be "rwd" or "4wd", got {self.drive!r}')
-        if self.latency_steps < 0:
-            raise ScenarioError("latency_steps", f"must be >= 0, got {self.latency_steps}")
-        _check(self, "mu_wheel", 0.0, 5.0, lo_open=True)
-        _check(self, "drive_kv", 0.0, lo_open=True)
-        _check(self, "drive_force_limit", 0.0, lo_open=True)
-        _check(self, "drive_ki", 0.0)
-        _check(self, "support_spacing", 0.001, lo_open=True)
-        if self.support_max_per_axis < 2:
-            raise ScenarioError(
-                "support_max_per_axis", f"must be >= 2, got {self.support_max_per_axis}"
-            )
-        _check(self, "settle_time", 0.0, 5.0)
 
     @property
     def substeps(self) -> int:
@@ -796,7 +619,7 @@ class SimParams:
 
 
 @dataclass(frozen=True)
-class OnboardParams:
+class OnboardParams(ParamSet):
     """Parameters of the onboard adapter between the fleet and one real MuSHR car
     (``carpush_common.onboard``, ``carpush mushr``).
 
@@ -808,16 +631,10 @@ class OnboardParams:
     ``pose_timeout``: s after which the last pose is too old to report as the car's state.
     """
 
-    command_timeout: float = STALE_COMMAND_TIMEOUT
-    output_rate: float = 50.0
-    rear_axle_offset: float = -0.158
-    pose_timeout: float = 0.5
-
-    def __post_init__(self) -> None:
-        _check(self, "command_timeout", 0.01, 5.0)
-        _check(self, "output_rate", 20.0, 1000.0)
-        _check(self, "rear_axle_offset", -1.0, 1.0)
-        _check(self, "pose_timeout", 0.01, 60.0)
+    command_timeout: float = param(STALE_COMMAND_TIMEOUT, ge=0.01, le=5.0)
+    output_rate: float = param(50.0, ge=20.0, le=1000.0)
+    rear_axle_offset: float = param(-0.158, ge=-1.0, le=1.0)
+    pose_timeout: float = param(0.5, ge=0.01, le=60.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -825,69 +642,48 @@ class OnboardParams:
 
 
 @dataclass(frozen=True)
-class MissionParams:
+class MissionParams(ParamSet):
     """How the coordinator runs a mission (``carpush_common.mission``). Times in s (sim time),
     lengths in m, angles in rad."""
 
-    dt: float = 0.05  # spacing of reference samples
-    lead_time: float = 0.0  # a new reference starts this long after the tick that made it
-    approach_speed: float = 0.15  # m/s, backing away and the straight approach to a contact
-    position_tolerance: float = 0.04  # a car is at its contact pose within this distance
-    heading_tolerance: float = 0.08  # ... and this heading error
-    approach_lateral_max: float = 0.06  # straight approach allowed up to this lateral offset
-    approach_heading_max: float = 0.2  # ... this heading error
-    approach_distance_max: float = 0.6  # ... and this distance behind the contact pose
-    settle_wait: float = 0.5  # after a positioning reference ends, wait this long for the cars
-    phase_grace: float = 4.0  # fail a positioning phase this long after its reference ended
-    settle_time: float = 0.5  # after the last push, before done
-    deviation_limit: float = 0.35  # object this far from its planned pose: fail
-    contact_gap_limit: float = 0.1  # bumper this far from its face ...
-    contact_loss_time: float = 1.5  # ... for this long: fail (contact lost)
-    feedback_interval: float = 0.5  # at most one feedback correction per this long
-    feedback_threshold: float = 0.01  # correct when lateral (m) + heading (rad) error exceeds this
-    feedback_lookahead: float = 0.5  # m, length scale L of the feedback steering law
+    dt: float = param(0.05, gt=0.0)  # spacing of reference samples
+    # a new reference starts this long after the tick that made it
+    lead_time: float = param(0.0, ge=0.0)
+    # m/s, backing away and the straight approach to a contact
+    approach_speed: float = param(0.15, gt=0.0)
+    # a car is at its contact pose within this distance
+    position_tolerance: float = param(0.04, gt=0.0)
+    heading_tolerance: float = param(0.08, gt=0.0)  # ... and this heading error
+    # straight approach allowed up to this lateral offset
+    approach_lateral_max: float = param(0.06, ge=0.0)
+    approach_heading_max: float = param(0.2, ge=0.0)  # ... this heading error
+    # ... and this distance behind the contact pose
+    approach_distance_max: float = param(0.6, gt=0.0)
+    # after a positioning reference ends, wait this long for the cars
+    settle_wait: float = param(0.5, ge=0.0)
+    # fail a positioning phase this long after its reference ended
+    phase_grace: float = param(4.0, ge=0.0)
+    settle_time: float = param(0.5, ge=0.0)  # after the last push, before done
+    deviation_limit: float = param(0.35, gt=0.0)  # object this far from its planned pose: fail
+    contact_gap_limit: float = param(0.1, gt=0.0)  # bumper this far from its face ...
+    contact_loss_time: float = param(1.5, ge=0.0)  # ... for this long: fail (contact lost)
+    feedback_interval: float = param(0.5, gt=0.0)  # at most one feedback correction per this long
+    # correct when lateral (m) + heading (rad) error exceeds this
+    feedback_threshold: float = param(0.01, gt=0.0)
+    feedback_lookahead: float = param(0.5, gt=0.0)  # m, length scale L of the feedback steering law
     # feedback turns the formation at most this fraction of 1 / r_min_object: at most 1, so that
     # no car is ever asked to turn tighter than its stable-push radius r_min_car (paper eq. 2)
-    feedback_curvature_factor: float = 1.0
-    feedback_slip_time: float = 0.5  # s, time constant of the filter on the measured slip
+    feedback_curvature_factor: float = param(1.0, gt=0.0, le=1.0)
+    # s, time constant of the filter on the measured slip
+    feedback_slip_time: float = param(0.5, gt=0.0)
     # s, how old the object's measured pose is when it arrives (the sensor's latency plus half its
     # sample period): the feedback compares it with the formation as it was then
-    object_latency: float = 0.0
+    object_latency: float = param(0.0, ge=0.0)
     # m/s^2, push references brake into the end of a leg at this; harder, and the object slides
     # on off the bumpers once its floor friction decelerates it less (measured: 0.9 cm past the
     # goal braking at 1.0, a stop from the push speed at once 1.8 cm)
-    stop_decel: float = 0.3
-    goal_tolerance: float = 0.25  # m; a push ending farther from the goal fails (goal_missed)
-    push_hold: float = 1.0  # s a push reference holds its end pose (the cars catch up on it)
-
-    def __post_init__(self) -> None:
-        for name in (
-            "dt",
-            "approach_speed",
-            "position_tolerance",
-            "heading_tolerance",
-            "approach_distance_max",
-            "deviation_limit",
-            "contact_gap_limit",
-            "feedback_interval",
-            "feedback_threshold",
-            "feedback_lookahead",
-            "feedback_curvature_factor",
-            "feedback_slip_time",
-            "stop_decel",
-            "goal_tolerance",
-        ):
-            _check(self, name, 0.0, lo_open=True)
-        _check(self, "feedback_curvature_factor", 0.0, 1.0, lo_open=True)
-        for name in (
-            "lead_time",
-            "approach_lateral_max",
-            "approach_heading_max",
-            "settle_wait",
-            "phase_grace",
-            "settle_time",
-            "contact_loss_time",
-            "object_latency",
-            "push_hold",
-        ):
-            _check(self, name, 0.0)
+    stop_decel: float = param(0.3, gt=0.0)
+    # m; a push ending farther from the goal fails (goal_missed)
+    goal_tolerance: float = param(0.25, gt=0.0)
+    # s a push reference holds its end pose (the cars catch up on it)
+    push_hold: float = param(1.0, ge=0.0)

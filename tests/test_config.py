@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -82,3 +83,48 @@ def test_bad_files(tmp_path: Path) -> None:
 def test_bundled_scenarios_load(path: Path) -> None:
     scenario = load_scenario(path)
     assert scenario.name == path.stem
+
+
+def _param_sets() -> list[type]:
+    import dataclasses
+
+    from carpush_common import config
+    from carpush_common.params import ParamSet
+
+    return [
+        c
+        for c in vars(config).values()
+        if isinstance(c, type) and issubclass(c, ParamSet) and dataclasses.is_dataclass(c)
+    ]
+
+
+@pytest.mark.parametrize("cls", _param_sets(), ids=lambda c: c.__name__)
+def test_every_declared_bound_is_checked_on_construction(cls: type) -> None:
+    import dataclasses
+
+    bounded = [f for f in dataclasses.fields(cls) if "bound" in f.metadata]
+    for f in bounded:
+        default = f.default
+        bad = (math.nan,) * max(1, len(default)) if isinstance(default, tuple) else math.nan
+        if isinstance(default, int) and not isinstance(default, bool):
+            bad = -(10**9)
+        with pytest.raises(ScenarioError) as info:
+            cls(**{f.name: bad})
+        assert info.value.field.split("[")[0] == f.name, str(info.value)
+
+
+def test_table_values_are_checked_by_the_annotation_not_the_default() -> None:
+    # the loader once took a field's type from its default: a tuple[float, ...] defaulting to ()
+    # accepted only empty lists, and a nested parameter set was passed on as a raw dict
+    from carpush_common.config import SimParams, TrialNoise
+    from carpush_common.params import from_table
+
+    sim = from_table(SimParams, "sim", {"speed_scale": [0.8, 1], "noise": {"mu_ground_rel": 0.1}})
+    assert sim.speed_scale == (0.8, 1.0)
+    assert isinstance(sim.noise, TrialNoise) and sim.noise.mu_ground_rel == 0.1
+    with pytest.raises(ScenarioError) as info:
+        from_table(SimParams, "sim", {"noise": {"mu_ground_rel": 2.0}})
+    assert info.value.field == "sim.noise.mu_ground_rel"
+    with pytest.raises(ScenarioError) as info:
+        from_table(SimParams, "sim", {"speed_scale": [0.8, "x"]})
+    assert info.value.field == "sim.speed_scale[1]"

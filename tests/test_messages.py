@@ -264,3 +264,45 @@ def test_clean_text_makes_any_reason_decodable() -> None:
     assert "\n" not in reason and len(reason) == msg.MAX_TEXT
     m = msg.EmergencyStop(source="coordinator", reason=reason, t=1.0)
     assert msg.EmergencyStop.decode(m.encode()) == m
+
+
+@pytest.mark.parametrize("m", _examples(), ids=lambda m: type(m).__name__)
+def test_wire_bytes_are_plain_msgpack_of_the_same_map(m: msg.Message) -> None:
+    # recordings and peers that read or write with plain msgpack (older builds, converters)
+    # see the same bytes: "v" first, then "type", then the fields in declaration order
+    data = m.encode()
+    wire = msgpack.unpackb(data, raw=False)
+    assert list(wire)[:2] == ["v", "type"] and wire["v"] == msg.SCHEMA_VERSION
+    assert tuple(wire)[2:] == msg.field_names(type(m))
+    assert _pack(wire) == data
+
+
+@pytest.mark.parametrize("m", _examples(), ids=lambda m: type(m).__name__)
+def test_every_number_field_rejects_nan_and_infinity(m: msg.Message) -> None:
+    # each range is declared once, with the field; a range also excludes NaN and +/-inf
+    d = _raw(m)
+    for key, value in d.items():
+        if isinstance(value, float) or (
+            isinstance(value, list) and value and isinstance(value[0], float)
+        ):
+            for bad in (math.nan, math.inf, -math.inf):
+                broken = bad if isinstance(value, float) else [bad, *value[1:]]
+                with pytest.raises(DecodeError, match=key):
+                    type(m).decode(_pack({**d, key: broken}))
+
+
+def test_states_and_modes_are_the_literal_types() -> None:
+    assert msg.CAR_STATES == ("idle", "tracking", "holding", "stopped")
+    assert msg.CLOCK_MODES == ("lockstep", "realtime")
+    assert "repositioning" in msg.MISSION_STATES and "reposition" in msg.PHASES
+    d = _raw(msg.ClockTick(tick=1, t=0.05, period=0.05, mode="lockstep"))
+    with pytest.raises(DecodeError, match="mode"):
+        msg.ClockTick.decode(_pack({**d, "mode": "turbo"}))
+
+
+def test_replace_copies_a_message() -> None:
+    st = _examples()[7]
+    assert isinstance(st, msg.MissionStatus)
+    other = msg.replace(st, mission="trial-9")
+    assert other.mission == "trial-9" and np.array_equal(other.planned_path, st.planned_path)
+    assert st.mission == "trial-1"
