@@ -12,20 +12,51 @@ body x = +/-0.05 and pushing broadside moves it along body x.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from carpush_common.errors import ScenarioError
-from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
 from carpush_common.params import ParamSet, from_table, number, param, vector
+
+if TYPE_CHECKING:  # the re-exports below, for type checkers ("X as X": re-exported on purpose)
+    from carpush_common.control.params import MppiParams as MppiParams
+    from carpush_common.estimation import EstimatorParams as EstimatorParams
+    from carpush_common.metrics import SuccessTolerance as SuccessTolerance
+    from carpush_common.mission import MissionParams as MissionParams
+    from carpush_common.onboard import OnboardParams as OnboardParams
+    from carpush_common.sim.params import SimParams as SimParams
+    from carpush_common.sim.params import TrialNoise as TrialNoise
 
 GRAVITY = 9.81  # m/s^2
 
 
 _number = number  # the name carpush_common/clcbs/config.py imports
+
+# The parameter sets of the components live beside them and are re-exported here, imported at
+# their first use (``from carpush_common.config import MppiParams`` keeps working): most of those
+# modules need numpy, which the onboard adapter's Python does not have. The scenario file's own
+# sections (car, object, team, obstacles, planner, allocation, sensing) stay in this module: the
+# adapter loads scenarios there too.
+PARAMETER_SETS = {
+    "MppiParams": "carpush_common.control.params",
+    "SimParams": "carpush_common.sim.params",
+    "TrialNoise": "carpush_common.sim.params",
+    "MissionParams": "carpush_common.mission",
+    "OnboardParams": "carpush_common.onboard",
+    "SuccessTolerance": "carpush_common.metrics",
+    "EstimatorParams": "carpush_common.estimation",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = PARAMETER_SETS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)
 
 
 # --------------------------------------------------------------------------------------------
@@ -109,44 +140,6 @@ class SensingParams(ParamSet):
     def period(self) -> float:
         """Seconds between samples (0: continuous)."""
         return 1.0 / self.rate if self.rate > 0.0 else 0.0
-
-
-@dataclass(frozen=True)
-class EstimatorParams(ParamSet):
-    """A car's pose estimate from its measured poses and its odometry
-    (``carpush_common.estimation``): the pose is predicted along the arc of the measured speed and
-    steering, then corrected by ``position_gain`` / ``heading_gain`` times the innovation (1: take
-    the measurement as it is). The innovation compares each measurement with the estimate
-    ``latency`` s ago, so a delayed sensor does not leave the car a latency behind.
-    """
-
-    position_gain: float = param(1.0, gt=0.0, le=1.0)
-    heading_gain: float = param(1.0, gt=0.0, le=1.0)
-    latency: float = param(0.0, ge=0.0, le=5.0)
-
-    @staticmethod
-    def for_sensing(
-        sensing: SensingParams,
-        odometry_position_std: float = 0.0005,
-        odometry_heading_std: float = 0.002,
-    ) -> EstimatorParams:
-        """Steady-state Kalman gains for measurements with ``sensing``'s noise and odometry that
-        drifts by the given standard deviations (m, rad) per update (one control period): the
-        gain of a random walk of variance q observed with variance r is
-        (sqrt(q^2 + 4 q r) - q) / (2 r). Motion capture gives about 0.39 and 0.33, vision 0.025
-        and 0.065; exact poses 1. The latency to correct for is the sensor's plus half its sample
-        period (the mean age of a held sample)."""
-
-        def gain(q_std: float, r_std: float) -> float:
-            q, r = q_std**2, r_std**2
-            return 1.0 if r <= 0.0 else min(1.0, (math.sqrt(q * q + 4.0 * q * r) - q) / (2.0 * r))
-
-        return EstimatorParams(
-            position_gain=gain(odometry_position_std, sensing.position_std),
-            heading_gain=gain(odometry_heading_std, sensing.heading_std),
-            # a sample is latency old when it arrives and held until the next: half a period more
-            latency=sensing.latency + sensing.period / 2.0,
-        )
 
 
 # ``ideal``: the simulator's exact pose, at once (the loop carpush ran before sensing existed).
@@ -318,56 +311,6 @@ class AllocationParams(ParamSet):
 
 
 @dataclass(frozen=True)
-class MppiParams(ParamSet):
-    """Per-car MPPI controller (paper II-C), see ``carpush_common/control``.
-
-    Controls are (speed m/s, steering rad); the prediction model is the rear-axle kinematic bicycle
-    (paper eq. 1) with the car's acceleration and steering-rate limits. Costs are summed over the
-    ``horizon`` steps of ``dt`` seconds; weights are per step. Position errors in m, headings in rad,
-    speeds in m/s, steering rate in rad/s.
-    """
-
-    num_samples: int = param(1024, least=2)  # K, sampled control sequences per iteration
-    horizon: int = param(30, least=2)  # T, steps; horizon * dt = 1.5 s
-    dt: float = param(0.05, gt=0.0)  # s, model step; call command() every dt seconds
-    temperature: float = param(1.0, gt=0.0)  # lambda of the softmax over sample costs
-    # pytorch_mppi's pull of controls to zero, times lambda; it biases steering, so off by default
-    control_cost: float = param(0.0, ge=0.0)
-    noise_speed: float = param(0.1, gt=0.0)  # m/s, std of the speed perturbation
-    noise_steer: float = param(0.1, gt=0.0)  # rad, std of the steering perturbation
-    noise_knots: int = 6  # perturbations interpolated between this many knots; 0: white per step
-    iterations: int = param(1, least=1)  # MPPI updates per command
-    weight_position: float = param(50.0, ge=0.0)  # per m^2, distance to the timed reference
-    weight_heading: float = param(5.0, ge=0.0)  # per rad^2 (as 2 (1 - cos) of the heading error)
-    weight_speed: float = param(5.0, ge=0.0)  # per (m/s)^2, speed minus reference speed
-    # per m^2 per other car, pose relative to that car
-    weight_formation_position: float = param(100.0, ge=0.0)
-    weight_formation_heading: float = param(10.0, ge=0.0)  # per rad^2 per other car
-    # per (rad/s)^2, steering rate of the predicted steering
-    weight_steer_rate: float = param(0.01, ge=0.0)
-    weight_accel: float = param(0.001, ge=0.0)  # per (m/s^2)^2
-    # the last step's pose costs count (1 + terminal_factor) times
-    terminal_factor: float = param(5.0, ge=0.0)
-    # the sampling noise while pushing, as a fraction of noise_speed / noise_steer: the command's
-    # jitter makes the bumper forces chatter between the cars, and the object stick-slips along
-    # the bumpers (measured over case 2's turn: 5.4 cm of slip at 1, 1.5 cm at 1/2, 0.9 cm at 1/3)
-    push_noise_scale: float = param(1 / 3, gt=0.0, le=1.0)
-    model_rate_limits: bool = True  # predict the acceleration and steering-rate limits
-    allow_reverse: bool = True  # sample negative speeds; False clamps speed to >= 0
-
-    def validate(self) -> None:
-        if self.noise_knots != 0 and not 2 <= self.noise_knots <= self.horizon:
-            raise ScenarioError(
-                "noise_knots", f"must be 0 or 2..horizon ({self.horizon}), got {self.noise_knots}"
-            )
-
-    @property
-    def horizon_time(self) -> float:
-        """Prediction horizon (s)."""
-        return self.horizon * self.dt
-
-
-@dataclass(frozen=True)
 class Scenario:
     """Everything a mission needs: the object, the team, the arena and its obstacles."""
 
@@ -506,184 +449,3 @@ def _toml_reader(path: Path) -> Any:
         raise ScenarioError(
             str(path), "reading TOML on Python < 3.11 needs tomli (pip install tomli)"
         ) from None
-
-
-# --------------------------------------------------------------------------------------------
-# scoring a trial (carpush_common/metrics.py)
-
-
-@dataclass(frozen=True)
-class SuccessTolerance(ParamSet):
-    """A trial succeeds when its mission finished and the object's final centre lies within
-    ``position`` (m) of the goal's and its heading within ``heading`` (rad). 5 cm is an eighth of
-    the 0.8 m object's half length; 0.1 rad turns its ends by 4 cm."""
-
-    position: float = param(0.05, gt=0.0)
-    heading: float = param(0.1, gt=0.0, le=math.pi)
-
-
-# --------------------------------------------------------------------------------------------
-# the MuJoCo simulator (carpush_common/sim)
-
-
-@dataclass(frozen=True)
-class TrialNoise(ParamSet):
-    """Random perturbations of one simulated trial, drawn from the seed given to ``reset``.
-
-    ``object_pose_std`` (m, m, rad): Gaussian offset of the object's start pose; the cars move with
-    it rigidly, so the team starts off the planned pose without the bumpers entering the object.
-    ``car_pose_std`` (m, m, rad): Gaussian offset of each car in its own rear-axle frame, relative
-    to the object; the longitudinal part is folded backwards (-|dx|) so a bumper never starts
-    inside the object. ``mu_ground_rel`` and ``mu_contact_rel``: friction scaled by a uniform
-    factor in [1 - rel, 1 + rel] (ground once per trial, bumper-object per car).
-    """
-
-    object_pose_std: tuple[float, float, float] = param((0.0, 0.0, 0.0), ge=0.0)
-    car_pose_std: tuple[float, float, float] = param((0.0, 0.0, 0.0), ge=0.0)
-    mu_ground_rel: float = param(0.0, ge=0.0, le=0.9)
-    mu_contact_rel: float = param(0.0, ge=0.0, le=0.9)
-
-    @property
-    def enabled(self) -> bool:
-        """True when any perturbation is nonzero."""
-        return bool(
-            any(self.object_pose_std)
-            or any(self.car_pose_std)
-            or self.mu_ground_rel
-            or self.mu_contact_rel
-        )
-
-
-@dataclass(frozen=True)
-class SimParams(ParamSet):
-    """MuJoCo world settings (``carpush_common.sim``). Times in s, friction coefficients unitless.
-
-    ``timestep`` is the physics step; ``control_period`` (a whole multiple of it) is how long one
-    ``Simulator.step`` holds a command. ``drive`` is "rwd" (rear wheels) or "4wd" (all four, open
-    differentials). ``latency_steps`` delays every command by that many control periods.
-    The drive raises nonzero |speed| commands below ``CarModel.min_speed`` to it (the current VESC
-    driver, ``carpush_common.kinematics``): a scenario with ``robots.min_speed = 0.26`` simulates
-    that driver, one with 0 the older one. ``planar_cars`` replaces the wheeled cars by a faster planar
-    kinematic-bicycle model (slide x/y + yaw driven by velocity actuators); wheeled is the default.
-    Planar cars do not comply, so several of them in one rigid formation make the bumpers creep
-    along the face (measured 2 mm/s on the planned arc, against a bounded 8 mm for wheeled cars).
-    ``support_spacing`` (m) is the spacing of the grid of small spheres that carries the object
-    (uniform pressure, as the planner assumes). ``settle_time`` runs with zero commands inside
-    ``reset`` so contacts settle; ``time`` restarts at 0 after it.
-
-    Model mismatch (the simulated world differs from what the planner and controllers assume):
-    ``object_mass_scale``, ``mu_ground_scale`` and ``mu_contact_scale`` multiply the scenario's
-    object mass, object-floor and bumper-object friction in the simulator only;
-    ``speed_scale[i]`` is the fraction of its commanded speed car ``i`` really drives (cars beyond
-    the tuple drive at 1.0), e.g. ``(0.8,)``: car 0 is 20 % slower than modelled.
-    """
-
-    timestep: float = param(0.005, ge=1e-4, le=0.02)
-    control_period: float = param(0.05, gt=0.0, le=1.0)
-    drive: str = "rwd"
-    latency_steps: int = param(0, ge=0)
-    planar_cars: bool = False
-    mu_wheel: float = param(1.0, gt=0.0, le=5.0)  # tyre-floor friction
-    drive_kv: float = param(1000.0, gt=0.0)  # N/(m/s), velocity servo gain of the drive
-    drive_force_limit: float = param(30.0, gt=0.0)  # N, largest traction force the drive can apply
-    # 1/s, integral gain of the speed loop (the VESC holds speed under load)
-    drive_ki: float = param(5.0, ge=0.0)
-    support_spacing: float = param(0.1, gt=0.001)
-    support_max_per_axis: int = param(16, ge=2)
-    walls: bool = False
-    settle_time: float = param(0.1, ge=0.0, le=5.0)
-    noise: TrialNoise = field(default_factory=TrialNoise)
-    object_mass_scale: float = param(1.0, ge=0.01, le=100.0)
-    mu_ground_scale: float = param(1.0, ge=0.01, le=100.0)
-    mu_contact_scale: float = param(1.0, ge=0.01, le=100.0)
-    speed_scale: tuple[float, ...] = param((), gt=0.0, le=2.0)
-
-    def validate(self) -> None:
-        ratio = self.control_period / self.timestep
-        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-            raise ScenarioError(
-                "control_period",
-                f"must be a whole multiple of timestep ({self.timestep}), got {self.control_period}",
-            )
-        if self.drive not in ("rwd", "4wd"):
-            raise ScenarioError("drive", f'must be "rwd" or "4wd", got {self.drive!r}')
-
-    @property
-    def substeps(self) -> int:
-        """Physics steps per control period."""
-        return round(self.control_period / self.timestep)
-
-
-# --------------------------------------------------------------------------------------------
-# the onboard adapter (real cars)
-
-
-@dataclass(frozen=True)
-class OnboardParams(ParamSet):
-    """Parameters of the onboard adapter between the fleet and one real MuSHR car
-    (``carpush_common.onboard``, ``carpush mushr``).
-
-    ``command_timeout``: s after which the last fleet command is stale and the car gets zero speed
-    (0.2 s, like the MuSHR command mux's input timeout). ``output_rate``: Hz at which drive
-    commands go to the car; at least 20 (the mux drops an input it has not heard from for 0.2 s,
-    so 10 Hz is its floor). ``rear_axle_offset``: m along the heading from the pose topic's frame
-    (MuSHR ``base_link``) to the rear-axle middle the fleet uses (-0.158 on racecar-uw-nano).
-    ``pose_timeout``: s after which the last pose is too old to report as the car's state.
-    """
-
-    command_timeout: float = param(STALE_COMMAND_TIMEOUT, ge=0.01, le=5.0)
-    output_rate: float = param(50.0, ge=20.0, le=1000.0)
-    rear_axle_offset: float = param(-0.158, ge=-1.0, le=1.0)
-    pose_timeout: float = param(0.5, ge=0.01, le=60.0)
-
-
-# --------------------------------------------------------------------------------------------
-# the coordinator's mission (carpush_common/mission.py)
-
-
-@dataclass(frozen=True)
-class MissionParams(ParamSet):
-    """How the coordinator runs a mission (``carpush_common.mission``). Times in s (sim time),
-    lengths in m, angles in rad."""
-
-    dt: float = param(0.05, gt=0.0)  # spacing of reference samples
-    # a new reference starts this long after the tick that made it
-    lead_time: float = param(0.0, ge=0.0)
-    # m/s, backing away and the straight approach to a contact
-    approach_speed: float = param(0.15, gt=0.0)
-    # a car is at its contact pose within this distance
-    position_tolerance: float = param(0.04, gt=0.0)
-    heading_tolerance: float = param(0.08, gt=0.0)  # ... and this heading error
-    # straight approach allowed up to this lateral offset
-    approach_lateral_max: float = param(0.06, ge=0.0)
-    approach_heading_max: float = param(0.2, ge=0.0)  # ... this heading error
-    # ... and this distance behind the contact pose
-    approach_distance_max: float = param(0.6, gt=0.0)
-    # after a positioning reference ends, wait this long for the cars
-    settle_wait: float = param(0.5, ge=0.0)
-    # fail a positioning phase this long after its reference ended
-    phase_grace: float = param(4.0, ge=0.0)
-    settle_time: float = param(0.5, ge=0.0)  # after the last push, before done
-    deviation_limit: float = param(0.35, gt=0.0)  # object this far from its planned pose: fail
-    contact_gap_limit: float = param(0.1, gt=0.0)  # bumper this far from its face ...
-    contact_loss_time: float = param(1.5, ge=0.0)  # ... for this long: fail (contact lost)
-    feedback_interval: float = param(0.5, gt=0.0)  # at most one feedback correction per this long
-    # correct when lateral (m) + heading (rad) error exceeds this
-    feedback_threshold: float = param(0.01, gt=0.0)
-    feedback_lookahead: float = param(0.5, gt=0.0)  # m, length scale L of the feedback steering law
-    # feedback turns the formation at most this fraction of 1 / r_min_object: at most 1, so that
-    # no car is ever asked to turn tighter than its stable-push radius r_min_car (paper eq. 2)
-    feedback_curvature_factor: float = param(1.0, gt=0.0, le=1.0)
-    # s, time constant of the filter on the measured slip
-    feedback_slip_time: float = param(0.5, gt=0.0)
-    # s, how old the object's measured pose is when it arrives (the sensor's latency plus half its
-    # sample period): the feedback compares it with the formation as it was then
-    object_latency: float = param(0.0, ge=0.0)
-    # m/s^2, push references brake into the end of a leg at this; harder, and the object slides
-    # on off the bumpers once its floor friction decelerates it less (measured: 0.9 cm past the
-    # goal braking at 1.0, a stop from the push speed at once 1.8 cm)
-    stop_decel: float = param(0.3, gt=0.0)
-    # m; a push ending farther from the goal fails (goal_missed)
-    goal_tolerance: float = param(0.25, gt=0.0)
-    # s a push reference holds its end pose (the cars catch up on it)
-    push_hold: float = param(1.0, ge=0.0)

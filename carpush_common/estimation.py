@@ -17,13 +17,53 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
-from carpush_common.config import EstimatorParams
+from carpush_common.config import SensingParams
 from carpush_common.geometry import Pose, wrap_angle
 from carpush_common.kinematics import advance
+from carpush_common.params import ParamSet, param
 
 _RESTART_GAP = 1.0  # s without an update (or time going backwards): start from the measurement
 _HISTORY_MARGIN = 0.3  # s of estimates kept beyond the latency
+
+
+@dataclass(frozen=True)
+class EstimatorParams(ParamSet):
+    """A car's pose estimate from its measured poses and its odometry
+    (``carpush_common.estimation``): the pose is predicted along the arc of the measured speed and
+    steering, then corrected by ``position_gain`` / ``heading_gain`` times the innovation (1: take
+    the measurement as it is). The innovation compares each measurement with the estimate
+    ``latency`` s ago, so a delayed sensor does not leave the car a latency behind.
+    """
+
+    position_gain: float = param(1.0, gt=0.0, le=1.0)
+    heading_gain: float = param(1.0, gt=0.0, le=1.0)
+    latency: float = param(0.0, ge=0.0, le=5.0)
+
+    @staticmethod
+    def for_sensing(
+        sensing: SensingParams,
+        odometry_position_std: float = 0.0005,
+        odometry_heading_std: float = 0.002,
+    ) -> EstimatorParams:
+        """Steady-state Kalman gains for measurements with ``sensing``'s noise and odometry that
+        drifts by the given standard deviations (m, rad) per update (one control period): the
+        gain of a random walk of variance q observed with variance r is
+        (sqrt(q^2 + 4 q r) - q) / (2 r). Motion capture gives about 0.39 and 0.33, vision 0.025
+        and 0.065; exact poses 1. The latency to correct for is the sensor's plus half its sample
+        period (the mean age of a held sample)."""
+
+        def gain(q_std: float, r_std: float) -> float:
+            q, r = q_std**2, r_std**2
+            return 1.0 if r <= 0.0 else min(1.0, (math.sqrt(q * q + 4.0 * q * r) - q) / (2.0 * r))
+
+        return EstimatorParams(
+            position_gain=gain(odometry_position_std, sensing.position_std),
+            heading_gain=gain(odometry_heading_std, sensing.heading_std),
+            # a sample is latency old when it arrives and held until the next: half a period more
+            latency=sensing.latency + sensing.period / 2.0,
+        )
 
 
 class CarPoseFilter:

@@ -35,8 +35,18 @@ from typing import Any
 
 import numpy as np
 
-from carpush_common.config import SuccessTolerance
 from carpush_common.geometry import relative, wrap_angle
+from carpush_common.params import ParamSet, param
+
+
+@dataclass(frozen=True)
+class SuccessTolerance(ParamSet):
+    """A trial succeeds when its mission finished and the object's final centre lies within
+    ``position`` (m) of the goal's and its heading within ``heading`` (rad). 5 cm is an eighth of
+    the 0.8 m object's half length; 0.1 rad turns its ends by 4 cm."""
+
+    position: float = param(0.05, gt=0.0)
+    heading: float = param(0.1, gt=0.0, le=math.pi)
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from carpush_common.config import CarModel, MissionParams, Scenario
+from carpush_common.config import CarModel, Scenario
 from carpush_common.errors import CarpushError
 from carpush_common.geometry import (
     FloatArray,
@@ -53,6 +53,7 @@ from carpush_common.geometry import (
     relative,
     wrap_angle,
 )
+from carpush_common.params import ParamSet, param
 from carpush_common.plan import Contact, Plan, Segment
 
 # a repositioning planner: (object pose, starts (N, 3), contact goals (N, 3)) -> per car
@@ -66,6 +67,54 @@ RepositionFn = Callable[
 MIN_SEGMENT_DURATION = 1e-3  # s; shorter plan segments are skipped
 END_ZONE = 0.5  # m of path left: feedback references finish on the end pose's half-plane
 STOP_CREEP = 0.02  # m/s, the slowest speed a braking push reference asks for before its end
+
+
+@dataclass(frozen=True)
+class MissionParams(ParamSet):
+    """How the coordinator runs a mission (``carpush_common.mission``). Times in s (sim time),
+    lengths in m, angles in rad."""
+
+    dt: float = param(0.05, gt=0.0)  # spacing of reference samples
+    # a new reference starts this long after the tick that made it
+    lead_time: float = param(0.0, ge=0.0)
+    # m/s, backing away and the straight approach to a contact
+    approach_speed: float = param(0.15, gt=0.0)
+    # a car is at its contact pose within this distance
+    position_tolerance: float = param(0.04, gt=0.0)
+    heading_tolerance: float = param(0.08, gt=0.0)  # ... and this heading error
+    # straight approach allowed up to this lateral offset
+    approach_lateral_max: float = param(0.06, ge=0.0)
+    approach_heading_max: float = param(0.2, ge=0.0)  # ... this heading error
+    # ... and this distance behind the contact pose
+    approach_distance_max: float = param(0.6, gt=0.0)
+    # after a positioning reference ends, wait this long for the cars
+    settle_wait: float = param(0.5, ge=0.0)
+    # fail a positioning phase this long after its reference ended
+    phase_grace: float = param(4.0, ge=0.0)
+    settle_time: float = param(0.5, ge=0.0)  # after the last push, before done
+    deviation_limit: float = param(0.35, gt=0.0)  # object this far from its planned pose: fail
+    contact_gap_limit: float = param(0.1, gt=0.0)  # bumper this far from its face ...
+    contact_loss_time: float = param(1.5, ge=0.0)  # ... for this long: fail (contact lost)
+    feedback_interval: float = param(0.5, gt=0.0)  # at most one feedback correction per this long
+    # correct when lateral (m) + heading (rad) error exceeds this
+    feedback_threshold: float = param(0.01, gt=0.0)
+    feedback_lookahead: float = param(0.5, gt=0.0)  # m, length scale L of the feedback steering law
+    # feedback turns the formation at most this fraction of 1 / r_min_object: at most 1, so that
+    # no car is ever asked to turn tighter than its stable-push radius r_min_car (paper eq. 2)
+    feedback_curvature_factor: float = param(1.0, gt=0.0, le=1.0)
+    # s, time constant of the filter on the measured slip
+    feedback_slip_time: float = param(0.5, gt=0.0)
+    # s, how old the object's measured pose is when it arrives (the sensor's latency plus half its
+    # sample period): the feedback compares it with the formation as it was then
+    object_latency: float = param(0.0, ge=0.0)
+    # m/s^2, push references brake into the end of a leg at this; harder, and the object slides
+    # on off the bumpers once its floor friction decelerates it less (measured: 0.9 cm past the
+    # goal braking at 1.0, a stop from the push speed at once 1.8 cm)
+    stop_decel: float = param(0.3, gt=0.0)
+    # m; a push ending farther from the goal fails (goal_missed)
+    goal_tolerance: float = param(0.25, gt=0.0)
+    # s a push reference holds its end pose (the cars catch up on it)
+    push_hold: float = param(1.0, ge=0.0)
 
 
 @dataclass(frozen=True)

@@ -40,11 +40,32 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from carpush_common import messages as msg
-from carpush_common.config import CarModel, OnboardParams
+from carpush_common.config import CarModel
 from carpush_common.errors import DecodeError, ScenarioError
-from carpush_common.kinematics import clamp_command
+from carpush_common.kinematics import STALE_COMMAND_TIMEOUT, clamp_command
+from carpush_common.params import ParamSet, param
 from carpush_common.safety import DriveGate, Lapse, SafetyParams
 from carpush_common.se2 import Pose, twist_between, wrap_angle
+
+
+@dataclass(frozen=True)
+class OnboardParams(ParamSet):
+    """Parameters of the onboard adapter between the fleet and one real MuSHR car
+    (``carpush_common.onboard``, ``carpush mushr``).
+
+    ``command_timeout``: s after which the last fleet command is stale and the car gets zero speed
+    (0.2 s, like the MuSHR command mux's input timeout). ``output_rate``: Hz at which drive
+    commands go to the car; at least 20 (the mux drops an input it has not heard from for 0.2 s,
+    so 10 Hz is its floor). ``rear_axle_offset``: m along the heading from the pose topic's frame
+    (MuSHR ``base_link``) to the rear-axle middle the fleet uses (-0.158 on racecar-uw-nano).
+    ``pose_timeout``: s after which the last pose is too old to report as the car's state.
+    """
+
+    command_timeout: float = param(STALE_COMMAND_TIMEOUT, ge=0.01, le=5.0)
+    output_rate: float = param(50.0, ge=20.0, le=1000.0)
+    rear_axle_offset: float = param(-0.158, ge=-1.0, le=1.0)
+    pose_timeout: float = param(0.5, ge=0.01, le=60.0)
+
 
 DRIVE_REASONS = ("command", "idle", "stale", "no_mission", "estop")
 

@@ -91,11 +91,15 @@ def _param_sets() -> list[type]:
     from carpush_common import config
     from carpush_common.params import ParamSet
 
-    return [
+    # the scenario's sections live in config.py, the components' sets beside their components
+    here = [
         c
         for c in vars(config).values()
-        if isinstance(c, type) and issubclass(c, ParamSet) and dataclasses.is_dataclass(c)
+        if isinstance(c, type) and issubclass(c, ParamSet) and c is not ParamSet
     ]
+    elsewhere = [getattr(config, name) for name in config.PARAMETER_SETS]
+    assert all(dataclasses.is_dataclass(c) for c in here + elsewhere)
+    return sorted(set(here + elsewhere), key=lambda c: c.__name__)
 
 
 @pytest.mark.parametrize("cls", _param_sets(), ids=lambda c: c.__name__)
@@ -111,6 +115,18 @@ def test_every_declared_bound_is_checked_on_construction(cls: type) -> None:
         with pytest.raises(ScenarioError) as info:
             cls(**{f.name: bad})
         assert info.value.field.split("[")[0] == f.name, str(info.value)
+
+
+def test_parameter_sets_live_beside_their_components() -> None:
+    from carpush_common import config
+    from carpush_common.control.params import MppiParams
+    from carpush_common.sim.params import SimParams
+
+    assert config.MppiParams is MppiParams and config.SimParams is SimParams
+    for name, module in config.PARAMETER_SETS.items():
+        assert getattr(config, name).__module__ == module
+    with pytest.raises(AttributeError):
+        _ = config.NoSuchParams  # type: ignore[attr-defined]
 
 
 def test_table_values_are_checked_by_the_annotation_not_the_default() -> None:

@@ -74,7 +74,9 @@ def test_onboard_import_closure_is_light_and_listed() -> None:
     assert r.returncode == 0, r.stderr
     loaded = json.loads(r.stdout)
     assert not [m for m in loaded if m in HEAVY], loaded
-    listed = {f.removesuffix(".py").replace("/", ".") for f in py38_files()}
+    listed = {
+        f.removesuffix(".py").removesuffix("/__init__").replace("/", ".") for f in py38_files()
+    }
     packages = {"carpush_common", "services"}
     unlisted = [m for m in loaded if m not in HEAVY and m not in listed | packages]
     assert not unlisted, f"on the onboard path but not kept Python 3.8 compatible: {unlisted}"
