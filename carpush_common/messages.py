@@ -261,7 +261,7 @@ class Message(
         try:
             out = msgspec.convert(m, cls)
         except msgspec.ValidationError as err:
-            raise DecodeError(_explain(cls.TAG, str(err))) from None
+            raise DecodeError(_explain(cls.TAG, str(err), m)) from None
         for name in _TEXT_FIELDS[cls]:
             if not getattr(out, name).isprintable():
                 raise DecodeError(f"{cls.TAG}.{name}: contains control characters")
@@ -308,8 +308,18 @@ _EXPECTED = {
 _MSGSPEC_ERROR = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
 
 
-def _explain(tag: str, error: str) -> str:
-    """msgspec's validation error as ``tag.field: what is wrong``."""
+def _value_at(m: Any, path: str) -> Any:
+    """The value at a msgspec error path (``.pose[1]``) in the decoded map ``m``, else None."""
+    for name, index in re.findall(r"\.(\w+)|\[(\d+)\]", path):
+        try:
+            m = m[name] if name else m[int(index)]
+        except (KeyError, IndexError, TypeError):
+            return None
+    return m
+
+
+def _explain(tag: str, error: str, m: dict[str, Any]) -> str:
+    """msgspec's validation error about map ``m`` as ``tag.field: what is wrong``."""
     match = _MSGSPEC_ERROR.match(error)
     what, path = (match["what"], match["path"] or "") if match else (error, "")
     unknown = re.match(r"Object contains unknown field `(.*)`", what)
@@ -318,10 +328,19 @@ def _explain(tag: str, error: str) -> str:
     missing = re.match(r"Object missing required field `(.*)`", what)
     if missing:
         return f"{tag}: missing field {missing[1]!r}"
+    inner = re.match(r"(\w+): (.*)$", what, re.S)
+    if not path and inner and inner[1] in m:  # an array field's check (__post_init__)
+        path, what = f".{inner[1]}", inner[2]
     bound = re.match(r"Expected `(int|float)` (>=|<=) (\S+)$", what)
-    if bound:
-        side = "below" if bound[2] == ">=" else "above"
-        what = f"outside the allowed range ({side} {bound[3]}), or not finite"
+    choice = re.match(r"Invalid enum value (.*)$", what)
+    if choice and path[1:] in _CHOICES.get(tag, {}):
+        what = f"{choice[1]} not one of {', '.join(_CHOICES[tag][path[1:]])}"
+    elif bound:
+        value = _value_at(m, path)
+        if isinstance(value, float) and not math.isfinite(value):
+            what = f"not finite ({value})"
+        else:
+            what = f"{value!r} outside the allowed range (must be {bound[2]} {bound[3]})"
     else:
         what = re.sub(r"Expected `(\w+)`", lambda e: "expected " + _EXPECTED.get(e[1], e[1]), what)
         what = re.sub(r"got `(\w+)`", r"got \1", what)
@@ -671,6 +690,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {}
 _WIRE_REQUIRED: dict[type[Message], tuple[str, ...]] = {}
 _TEXT_FIELDS: dict[type[Message], tuple[str, ...]] = {}
 _ARRAY_FIELDS: dict[type[Message], tuple[tuple[str, _Rows], ...]] = {}
+_CHOICES: dict[str, dict[str, tuple[str, ...]]] = {}  # tag -> field -> allowed values
 for _cls in (
     CarState,
     CarCommand,
@@ -694,6 +714,9 @@ for _cls in (
         f.name for f in _fields if f.default_factory is not msgspec.NODEFAULT
     )
     _TEXT_FIELDS[_cls] = tuple(f.name for f in _fields if f.type in (Text, Source, Ident))
+    _CHOICES[_cls.TAG] = {
+        f.name: get_args(f.type) for f in _fields if getattr(f.type, "__origin__", None) is Literal
+    }
     _ARRAY_FIELDS[_cls] = tuple(
         (f.name, spec) for f in _fields for spec in get_args(f.type) if isinstance(spec, _Rows)
     )
