@@ -14,9 +14,8 @@ import os
 import shutil
 import signal
 import subprocess
-import time
 import xmlrpc.client
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -24,6 +23,7 @@ from typing import IO, Any
 import pytest
 
 from services import transport
+from tests.support import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 ROS1_PYTHON = Path(os.environ.get("CARPUSH_ROS1_PYTHON", ROOT / ".venv-ros1" / "bin" / "python"))
@@ -37,15 +37,6 @@ def ros1_missing() -> str | None:
     if not ROS1_PYTHON.exists():
         return f"no ROS Python at {ROS1_PYTHON}: run `bash deploy/ros1-debian.sh`"
     return None
-
-
-def wait_for(predicate: Callable[[], bool], timeout: float, step: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step)
-    return predicate()
 
 
 @dataclass
@@ -94,8 +85,13 @@ class RosGraph:
     def log(self, name: str) -> str:
         return (self.logs / f"{name}.log").read_text(errors="replace")
 
-    def wait_log(self, name: str, text: str, timeout: float = 20.0) -> bool:
-        return wait_for(lambda: text in self.log(name), timeout, 0.05)
+    def wait_log(self, name: str, text: str, timeout: float = 20.0) -> str:
+        """Wait until ``text`` is in ``name``'s log; the log (AssertionError with it after
+        ``timeout`` s)."""
+        wait_until(
+            lambda: text in self.log(name), timeout, lambda: f"{text!r}: {self.log(name)}", 0.05
+        )
+        return self.log(name)
 
     def stop(self, name: str, sig: int = signal.SIGINT, timeout: float = 10.0) -> int | None:
         p = self.procs[name]
@@ -149,8 +145,7 @@ def ros_graph(tmp: Path, extra_env: dict[str, Any] | None = None) -> Iterator[Ro
             return master.poll() is None and False
 
     try:
-        if not wait_for(up, 20.0, 0.05):
-            raise RuntimeError(f"rosmaster did not come up: {graph.log('rosmaster')}")
+        wait_until(up, 20.0, lambda: f"rosmaster: {graph.log('rosmaster')}", 0.05)
         yield graph
     finally:
         graph.close()

@@ -213,22 +213,26 @@ def _carpush(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-def test_cli_exit_codes(tmp_path: Path) -> None:
+def test_cli_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The real entry point once (``carpush clcbs``), then the same mains in process (each
+    subprocess costs seconds of imports on a 2-core machine)."""
     inst = _write(tmp_path, "inst.yaml", INSTANCE)
     out = tmp_path / "sol.yaml"
     r = _carpush("clcbs", str(inst), "-o", str(out), "--time-limit", "60")
     assert r.returncode == 0, r.stderr
-    assert _carpush("clcbs-check", str(inst), str(out)).returncode == 0
+    assert check_main([str(inst), str(out)]) == 0
     # tamper with the solution: the validator says why and exits 1
     data = yaml.safe_load(out.read_text())
     data["schedule"]["agent0"][1]["x"] += 1.0
     bad = _write(tmp_path, "bad.yaml", data)
-    r = _carpush("clcbs-check", str(inst), str(bad))
-    assert r.returncode == 1 and "agent0 step 1" in r.stdout
+    capsys.readouterr()
+    assert check_main([str(inst), str(bad)]) == 1
+    assert "agent0 step 1" in capsys.readouterr().out
     # a goal inside an obstacle: no solution (2), reported at once
     blocked = {**INSTANCE, "map": {"dimensions": [30, 30], "obstacles": [[25.5, 10.0]]}}
-    r = _carpush("clcbs", str(_write(tmp_path, "b.yaml", blocked)), "-o", str(tmp_path / "x.yaml"))
-    assert r.returncode == 2 and "goal" in r.stderr and not (tmp_path / "x.yaml").exists()
+    argv = [str(_write(tmp_path, "b.yaml", blocked)), "-o", str(tmp_path / "x.yaml")]
+    assert clcbs_main(argv) == 2
+    assert "goal" in capsys.readouterr().err and not (tmp_path / "x.yaml").exists()
     # a solvable instance with no time to solve it: time limit (3)
     rng = np.random.default_rng(0)
     many = {
@@ -245,19 +249,12 @@ def test_cli_exit_codes(tmp_path: Path) -> None:
             "obstacles": [[float(x), float(y)] for x, y in rng.uniform(8, 22, (4, 2))],
         },
     }
-    r = _carpush(
-        "clcbs",
-        str(_write(tmp_path, "m.yaml", many)),
-        "-o",
-        str(tmp_path / "m_sol.yaml"),
-        "--time-limit",
-        "0.01",
-    )
-    assert r.returncode == 3, (r.returncode, r.stderr)
-    assert "time_limit" in r.stderr
+    argv = [str(_write(tmp_path, "m.yaml", many)), "-o", str(tmp_path / "m_sol.yaml")]
+    assert clcbs_main([*argv, "--time-limit", "0.01"]) == 3
+    assert "time_limit" in capsys.readouterr().err
     # bad input
-    assert _carpush("clcbs", str(tmp_path / "missing.yaml"), "-o", str(out)).returncode == 1
-    assert _carpush("clcbs", str(inst)).returncode == 1  # -o is required
+    assert clcbs_main([str(tmp_path / "missing.yaml"), "-o", str(out)]) == 1
+    assert clcbs_main([str(inst)]) == 1  # -o is required
 
 
 def test_cli_exit_codes_for_other_bounds_and_exhausted_searches(

@@ -59,7 +59,7 @@ def team_scenario(count: int) -> Scenario:
 @pytest.mark.parametrize(
     ("count", "turn"),
     [
-        (2, 90),
+        pytest.param(2, 90, marks=pytest.mark.slow),  # about 10 s of MuJoCo on 2 cores
         pytest.param(3, 90, marks=pytest.mark.slow),
         pytest.param(4, 90, marks=pytest.mark.slow),
         pytest.param(4, 180, marks=pytest.mark.slow),

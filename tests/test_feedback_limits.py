@@ -28,7 +28,17 @@ from carpush_common.pipeline import make_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted(p.stem for p in (ROOT / "scenarios").glob("*.toml"))
-SLOW = {"four_cars", "obstacles", "three_cars", "reposition", "case3"}
+# e2e tier: seconds each on 2 cores (planning, allocation and a mission for each bias)
+SLOW = {
+    "four_cars",
+    "obstacles",
+    "three_cars",
+    "reposition",
+    "case3",
+    "face_change",
+    "four_cars_turn",
+    "three_cars_turn",
+}
 TOL = 1e-3  # relative: finite differences of sampled arcs
 
 

@@ -12,7 +12,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +25,10 @@ from carpush_common.membership import ANY_MEMBER, Sealer, allowed
 from services import transport
 from services.launcher import Fleet, FleetOptions
 from services.recorder import driven_paths, read_recording
+from tests.support import wait_until
+
+# whole fleets (coordinator, cars, simulator as processes): the end-to-end tier
+pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE1 = ROOT / "scenarios" / "case1.toml"
@@ -48,14 +51,6 @@ RESULT_SUMMARY_FIELDS = {
     "mean_lateral_error_m",
     "mean_path_length_m",
 }
-
-
-def _wait(predicate: Callable[[], bool], timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.01)
 
 
 def _fleet_processes(tag: str) -> list[int]:
@@ -82,13 +77,6 @@ def _cpu_seconds(pid: int) -> float:
 
 def _args(realtime: bool = False) -> FleetOptions:
     return FleetOptions(realtime=realtime, noise=None)
-
-
-@pytest.fixture
-def hub() -> Iterator[tuple[zenoh.Session, str]]:
-    endpoint = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
-    with zenoh.open(transport.build_config(listen=[endpoint])) as session:
-        yield session, endpoint
 
 
 def _start_fleet(
@@ -238,7 +226,7 @@ def test_a_launcher_killed_outright_leaves_no_fleet_behind(tmp_path: Path) -> No
         assert len(_fleet_processes(tag)) == 4
         proc.kill()  # SIGKILL: no teardown by the launcher; its services watch their parent
         proc.wait(10)
-        _wait(lambda: _fleet_processes(tag) == [], 15, "the orphaned services to exit")
+        wait_until(lambda: _fleet_processes(tag) == [], 15, "the orphaned services to exit")
     finally:
         for pid in _fleet_processes(tag):
             with contextlib.suppress(ProcessLookupError):
@@ -329,16 +317,16 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
         assert reply.state == "accepted", reply.reason
         for injector in injectors:
             injector.start()
-        _wait(
+        wait_until(
             lambda: watch.mission is not None and watch.mission.state == "pushing",
             60,
             "pushing",
         )
-        _wait(lambda: watch.mission is not None and watch.mission.t > 3.0, 60, "3 s of push")
+        wait_until(lambda: watch.mission is not None and watch.mission.t > 3.0, 60, "3 s of push")
         stop.set()
         for injector in injectors:
             injector.join(10)
-        _wait(lambda: watch.mission is not None and watch.mission.finished, 120, "mission end")
+        wait_until(lambda: watch.mission is not None and watch.mission.finished, 120, "mission end")
         final = watch.mission
         assert final is not None
         assert final.state == "done", final.reason
@@ -347,7 +335,7 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
         # every service counted drops: coordinator (status), cars (their statuses), sim (stats),
         # the stranger's apart from the member's
         assert final.decode_errors > 0 and final.strangers > 0
-        _wait(
+        wait_until(
             lambda: all(
                 watch.cars.get(i)
                 and watch.cars[i].decode_errors > 0
@@ -372,7 +360,7 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
 
         # without all cars the coordinator refuses a mission
         fleet.procs["car/0"].kill()
-        _wait(lambda: not fleet.watch.is_alive("car/0"), 5, "car 0 token to go")
+        wait_until(lambda: not fleet.watch.is_alive("car/0"), 5, "car 0 token to go")
         refused = _mission(fleet, "garbage-2", _reset(fleet))
         assert refused.state == "failed" and "missing services: car/0" in refused.reason
     finally:
@@ -398,8 +386,10 @@ def test_killing_a_car_mid_push_stops_the_others_and_fails_the_mission(
     try:
         reply = _mission(fleet, "kill-1", _reset(fleet))
         assert reply.state == "accepted", reply.reason
-        _wait(lambda: watch.mission is not None and watch.mission.state == "pushing", 60, "push")
-        _wait(
+        wait_until(
+            lambda: watch.mission is not None and watch.mission.state == "pushing", 60, "push"
+        )
+        wait_until(
             lambda: (
                 watch.mission is not None
                 and watch.mission.t > 2.5
@@ -411,11 +401,11 @@ def test_killing_a_car_mid_push_stops_the_others_and_fails_the_mission(
         )
         t_kill = time.monotonic()
         fleet.procs["car/1"].kill()
-        _wait(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
+        wait_until(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
         final = watch.mission
         assert final is not None and final.state == "failed"
         assert "car/1" in final.reason and "lost" in final.reason
-        _wait(lambda: any(e.engaged for e in estops), 5, "emergency stop")
+        wait_until(lambda: any(e.engaged for e in estops), 5, "emergency stop")
         engaged = [e for e in estops if e.engaged]
         assert engaged[0].source == "coordinator" and "car/1" in engaged[0].reason
 
@@ -426,7 +416,7 @@ def test_killing_a_car_mid_push_stops_the_others_and_fails_the_mission(
                     return t
             return None
 
-        _wait(lambda: stopped_at() is not None and len(watch.speeds[0]) > 0, 5, "car 0 stop")
+        wait_until(lambda: stopped_at() is not None and len(watch.speeds[0]) > 0, 5, "car 0 stop")
         # the stopped state is the last one published: hold on until it stays that way
         t_stop = stopped_at()
         assert t_stop is not None
@@ -449,7 +439,7 @@ def test_killing_the_coordinator_mid_push_stops_the_cars_in_real_time(
     watch = StatusWatch(session, fleet.name)
     try:
         assert _mission(fleet, "coord-1", _reset(fleet)).state == "accepted"
-        _wait(
+        wait_until(
             lambda: (
                 watch.mission is not None
                 and watch.mission.state == "pushing"
@@ -469,7 +459,7 @@ def test_killing_the_coordinator_mid_push_stops_the_cars_in_real_time(
                     return t
             return None
 
-        _wait(lambda: stopped_at() is not None, 5, "car 0 to stop")
+        wait_until(lambda: stopped_at() is not None, 5, "car 0 to stop")
         t_stop = stopped_at()
         assert t_stop is not None and t_stop - t_kill < 1.0, "car 0 drove on"
         assert fleet.procs["sim"].poll() is None and fleet.procs["car/0"].poll() is None
@@ -488,14 +478,16 @@ def test_operator_emergency_stop_fails_the_mission_and_the_next_one_succeeds(
     watch = StatusWatch(session, fleet.name)
     try:
         assert _mission(fleet, "stop-1", _reset(fleet)).state == "accepted"
-        _wait(lambda: watch.mission is not None and watch.mission.t > 2.0, 60, "push")
+        wait_until(lambda: watch.mission is not None and watch.mission.t > 2.0, 60, "push")
         stop = msg.EmergencyStop(source="operator", reason="test stop", t=0.0)
         session.put(keys.estop(fleet.name), stop.encode())
-        _wait(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
+        wait_until(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
         assert watch.mission.state == "failed"
         # the test's session holds no seal: a stranger's stop is honoured, and said to be one
         assert watch.mission.reason == "emergency_stop: by operator (unverified): test stop"
-        _wait(lambda: all(abs(watch.speeds[i][-1][1]) < 0.02 for i in (0, 1)), 5, "cars stopped")
+        wait_until(
+            lambda: all(abs(watch.speeds[i][-1][1]) < 0.02 for i in (0, 1)), 5, "cars stopped"
+        )
         # stopped cars under a stop: the sim waits for a release or reset, it does not spin
         cpu0, wall0 = _cpu_seconds(fleet.procs["sim"].pid), time.monotonic()
         time.sleep(2.0)
@@ -503,7 +495,7 @@ def test_operator_emergency_stop_fails_the_mission_and_the_next_one_succeeds(
         assert cpu < 0.25 * (time.monotonic() - wall0), f"idle sim used {cpu:.2f} s of CPU"
         # the next trial is not poisoned by the earlier stop
         assert _mission(fleet, "stop-2", _reset(fleet, seed=1)).state == "accepted"
-        _wait(
+        wait_until(
             lambda: (
                 watch.mission is not None
                 and watch.mission.mission == "stop-2"
@@ -597,14 +589,14 @@ def test_a_hung_car_is_noticed_by_its_lease_and_stops_the_fleet(
     car1 = fleet.procs["car/1"]
     try:
         assert _mission(fleet, "hung-1", _reset(fleet)).state == "accepted"
-        _wait(lambda: watch.mission is not None and watch.mission.t > 2.5, 60, "push")
+        wait_until(lambda: watch.mission is not None and watch.mission.t > 2.5, 60, "push")
         t_stop = time.monotonic()
         os.kill(car1.pid, signal.SIGSTOP)
-        _wait(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
+        wait_until(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
         t_fail = time.monotonic() - t_stop
         assert watch.mission.state == "failed" and "car/1" in watch.mission.reason
         assert t_fail < 3.0, f"noticed after {t_fail:.2f} s"
-        _wait(lambda: abs(watch.speeds[0][-1][1]) < 0.02, 2, "car 0 stopped")
+        wait_until(lambda: abs(watch.speeds[0][-1][1]) < 0.02, 2, "car 0 stopped")
     finally:
         if car1.poll() is None:
             os.kill(car1.pid, signal.SIGCONT)

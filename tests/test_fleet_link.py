@@ -8,39 +8,18 @@ import logging
 import secrets
 import threading
 import time
-from collections.abc import Callable, Iterator
 
-import pytest
 import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.membership import Members
-from services import transport
 from services.fleet_link import FleetLink, Received
+from tests.support import wait_until
 
 FLEET = "link-test"
 LOG = logging.getLogger("test_fleet_link")
 SECRET = secrets.token_bytes(32)
-
-
-def wait_for(predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return predicate()
-
-
-@pytest.fixture
-def sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
-    hub = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
-    with (
-        zenoh.open(transport.build_config(listen=[hub])) as a,
-        zenoh.open(transport.build_config(connect=[hub])) as b,
-    ):
-        yield a, b
 
 
 def link(session: zenoh.Session, role: str, secret: bytes | None = SECRET) -> FleetLink:
@@ -48,9 +27,9 @@ def link(session: zenoh.Session, role: str, secret: bytes | None = SECRET) -> Fl
 
 
 def test_members_pass_strangers_are_counted_on_zenohs_thread(
-    sessions: tuple[zenoh.Session, zenoh.Session],
+    hub_and_peer: tuple[zenoh.Session, zenoh.Session],
 ) -> None:
-    a, b = sessions
+    a, b = hub_and_peer
     sim = link(a, "sim")
     got: list[Received] = []
     sim.subscribe(keys.car_cmd_all(FLEET), got.append)
@@ -59,15 +38,15 @@ def test_members_pass_strangers_are_counted_on_zenohs_thread(
     pub = car0.publisher(keys.car_cmd(FLEET, 0))
     cmd = msg.CarCommand(car=0, tick=1, speed=0.3, steer=0.0).encode()
     try:
-        assert wait_for(lambda: (pub.put(cmd), bool(got))[1])
+        wait_until(lambda: (pub.put(cmd), bool(got))[1])
         assert got[0].role == "car/0" and got[0].payload == cmd and not got[0].stranger
         n = len(got)
         stranger.publisher(keys.car_cmd(FLEET, 0)).put(cmd)  # no seal
         impostor.publisher(keys.car_cmd(FLEET, 0)).put(cmd)  # car 1 on car 0's key
         b.put(keys.car_cmd(FLEET, 0), cmd, attachment=car0.seal(keys.car_cmd(FLEET, 1), cmd))
-        assert wait_for(lambda: sim.strangers.total == 3)
+        wait_until(lambda: sim.strangers.total == 3)
         pub.put(cmd)
-        assert wait_for(lambda: len(got) == n + 1)  # the member still gets through
+        wait_until(lambda: len(got) == n + 1)  # the member still gets through
         assert all(r.role == "car/0" for r in got)
     finally:
         for x in (sim, car0, stranger, impostor):
@@ -75,9 +54,9 @@ def test_members_pass_strangers_are_counted_on_zenohs_thread(
 
 
 def test_a_full_lane_drops_the_newest_counted_and_spares_the_other_lanes(
-    sessions: tuple[zenoh.Session, zenoh.Session],
+    hub_and_peer: tuple[zenoh.Session, zenoh.Session],
 ) -> None:
-    a, b = sessions
+    a, b = hub_and_peer
     rx = link(a, "car/0")
     release = threading.Event()
     seen: list[tuple[str, bytes]] = []
@@ -97,11 +76,11 @@ def test_a_full_lane_drops_the_newest_counted_and_spares_the_other_lanes(
         for k in range(20):
             refs.put(b"ref%d" % k)
         clock.put(b"tick")
-        assert wait_for(lambda: rx.lane_drops.total >= 15)
+        wait_until(lambda: rx.lane_drops.total >= 15)
         _, high, dropped = rx.lanes()[keys.car_reference(FLEET, 0)]
         assert high <= 4 and dropped == rx.lane_drops.total
         release.set()
-        assert wait_for(lambda: len(seen) >= 1 + (20 - dropped))
+        wait_until(lambda: len(seen) >= 1 + (20 - dropped))
         # a lane keeps its order (zenoh does not order samples of different keys)
         kept = [p for k, p in seen if k != keys.clock(FLEET)]
         assert kept == sorted(kept, key=lambda p: int(p[3:])) and len(kept) <= 5
@@ -113,16 +92,16 @@ def test_a_full_lane_drops_the_newest_counted_and_spares_the_other_lanes(
 
 
 def test_polled_heartbeats_wait_in_zenoh_and_are_dated_the_previous_take(
-    sessions: tuple[zenoh.Session, zenoh.Session],
+    hub_and_peer: tuple[zenoh.Session, zenoh.Session],
 ) -> None:
-    a, b = sessions
+    a, b = hub_and_peer
     rx = link(a, "sim")
     beats = rx.channel(keys.mission_heartbeat(FLEET), capacity=8)
     coord, stranger = link(b, "coordinator"), link(b, "coordinator", None)
     pub = coord.publisher(keys.mission_heartbeat(FLEET))
     try:
         hb = msg.MissionHeartbeat(mission="m", lease=1, seq=0).encode()
-        assert wait_for(lambda: (pub.put(hb), bool(beats.take(time.monotonic())))[1])
+        wait_until(lambda: (pub.put(hb), bool(beats.take(time.monotonic())))[1])
         t0 = time.monotonic()
         assert beats.take(t0) == []
         for _ in range(20):  # more than the ring holds
@@ -137,9 +116,9 @@ def test_polled_heartbeats_wait_in_zenoh_and_are_dated_the_previous_take(
 
 
 def test_queries_and_replies_are_sealed_and_checked(
-    sessions: tuple[zenoh.Session, zenoh.Session],
+    hub_and_peer: tuple[zenoh.Session, zenoh.Session],
 ) -> None:
-    a, b = sessions
+    a, b = hub_and_peer
     sim = link(a, "sim")
     key = keys.sim_stats(FLEET)
     q = a.declare_queryable(key, zenoh.handlers.FifoChannel(8))

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from carpush_common.config import load_scenario
 from carpush_common.geometry import (
     centered_rectangle,
@@ -23,6 +25,9 @@ from carpush_common.messages import (
 )
 from carpush_common.pipeline import make_plan
 from services.recorder import read_recording
+
+# whole fleets (`carpush run`): the end-to-end tier
+pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "reposition.toml"

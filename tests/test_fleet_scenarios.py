@@ -17,6 +17,9 @@ from carpush_common.mission import push_curvatures, push_radius_limits
 from carpush_common.pipeline import make_plan
 from services.recorder import read_recording
 
+# whole fleets (`carpush run`): the end-to-end tier
+pytestmark = pytest.mark.e2e
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

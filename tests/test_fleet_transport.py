@@ -18,15 +18,7 @@ import zenoh
 from carpush_common import keys
 from carpush_common import messages as msg
 from services import transport
-
-
-def _wait(predicate, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return predicate()
+from tests.support import wait_until
 
 
 def test_defaults_are_loopback_peer_without_multicast() -> None:
@@ -84,11 +76,11 @@ def test_two_peers_behind_a_hub_exchange_messages_and_drops_are_counted(caplog) 
         sub = b.declare_subscriber(keys.car_cmd_all("t1"), on_cmd)
         good = msg.CarCommand(car=1, tick=3, speed=0.2, steer=0.0)
         # discovery is asynchronous: repeat until the first sample arrives, bounded
-        assert _wait(lambda: (a.put(keys.car_cmd("t1", 1), good.encode()), bool(got))[1])
+        wait_until(lambda: (a.put(keys.car_cmd("t1", 1), good.encode()), bool(got))[1])
         with caplog.at_level(logging.WARNING):
             a.put(keys.car_cmd("t1", 2), b"\x81\xa1v\x63")
             a.put(keys.car_cmd("t1", 2), msg.Ack(ok=True).encode())
-            assert _wait(lambda: drops.total == 2)
+            wait_until(lambda: drops.total == 2)
         assert drops.by_key() == {keys.car_cmd("t1", 2): 2}
         assert got[0] == good
         assert "carpush/t1/car/2/cmd" in caplog.text
@@ -160,7 +152,7 @@ def test_router_command_relays_between_clients() -> None:
             got: list[bytes] = []
             sub = b.declare_subscriber(keys.clock("t3"), lambda s: got.append(s.payload.to_bytes()))
             tick = msg.ClockTick(tick=1, t=0.05, period=0.05, mode="realtime").encode()
-            assert _wait(lambda: (a.put(keys.clock("t3"), tick), bool(got))[1])
+            wait_until(lambda: (a.put(keys.clock("t3"), tick), bool(got))[1])
             assert msg.ClockTick.decode(got[0]).tick == 1
             sub.undeclare()
         os.killpg(router.pid, signal.SIGINT)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import jsonschema
@@ -17,21 +17,14 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import load_scenario
 from carpush_common.pipeline import make_plan
-from services import transport
 from services.foxglove_channels import TRIAL_GAP_S, FoxgloveConverter, decode_scene
 from services.recorder import load_recording, record_fleet
+from tests.support import open_hub, open_peer, wait_routed, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE1 = ROOT / "scenarios" / "case1.toml"
 SCENARIO = load_scenario(CASE1)
 PLAN = make_plan(SCENARIO)
-
-
-def wait_until(predicate: Callable[[], bool], timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.01)
 
 
 def trial_messages(fleet: str, steps: int, x0: float = 0.0) -> Iterator[tuple[str, bytes]]:
@@ -112,27 +105,13 @@ def test_log_time_is_sim_time_with_trials_laid_end_to_end() -> None:
     assert times == sorted(times)
 
 
-def _hub() -> tuple[zenoh.Session, str]:
-    endpoint = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
-    return zenoh.open(transport.build_config(listen=[endpoint])), endpoint
-
-
 def _record(path: Path, fleet: str, trials: int, steps: int = 20) -> None:
-    hub, endpoint = _hub()
-    peer = zenoh.open(transport.build_config(connect=[endpoint]))
+    hub, endpoint = open_hub()
+    peer = open_peer(endpoint)
     try:
         meta = {"scenario": "case1", "scenario_toml": CASE1.read_text()}
         with record_fleet(hub, fleet, path, meta) as rec:
-            probe = peer.declare_publisher(keys.clock_ack(fleet))
-            probes = 0
-
-            def heard_probe() -> bool:
-                nonlocal probes
-                probe.put(b"probe")
-                probes += 1
-                return rec.counts["samples"] > 0
-
-            wait_until(heard_probe)
+            wait_routed(hub, peer)  # the recorder's subscription is known to the peer
             pubs: dict[str, zenoh.Publisher] = {}
             n = 0
             for trial in range(trials):
@@ -140,7 +119,7 @@ def _record(path: Path, fleet: str, trials: int, steps: int = 20) -> None:
                     pubs.setdefault(key, peer.declare_publisher(key)).put(data)
                     n += 1
             # every sample written with its decodings (a sample gives several decoded messages)
-            wait_until(lambda: rec.counts["samples"] >= probes + n)
+            wait_until(lambda: rec.counts["samples"] >= n)
     finally:
         peer.close()
         hub.close()
@@ -162,6 +141,7 @@ def test_a_recording_carries_a_scene_channel_that_decodes(tmp_path: Path) -> Non
     assert sum(m.topic == keys.object_state("foxrec") for m in rec.messages) == 20
 
 
+@pytest.mark.e2e  # seconds on 2 cores: recording and rendering a video (docs/testing.md)
 def test_replay_video_rebuilds_the_recorded_states(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -191,8 +171,8 @@ def test_live_view_serves_the_scene_over_websocket() -> None:
 
     from services.foxglove_view import serve_fleet
 
-    hub, endpoint = _hub()
-    peer = zenoh.open(transport.build_config(connect=[endpoint]))
+    hub, endpoint = open_hub()
+    peer = open_peer(endpoint)
     try:
         with (
             serve_fleet(hub, "foxlive", 0, SCENARIO) as view,

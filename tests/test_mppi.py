@@ -85,6 +85,7 @@ def track_circle(params: MppiParams, seconds: float, offset=(0.0, 0.0, 0.0), see
     return np.array(errors), np.array(commands)
 
 
+@pytest.mark.e2e  # seconds of closed-loop work on 2 cores (docs/testing.md)
 def test_tracks_a_circle_within_a_few_centimetres() -> None:
     errors, commands = track_circle(MppiParams(), 12.0)
     settled = errors[40:]
@@ -97,6 +98,7 @@ def test_tracks_a_circle_within_a_few_centimetres() -> None:
     assert np.std(np.diff(commands[40:, 1])) < 0.05
 
 
+@pytest.mark.e2e  # seconds of closed-loop work on 2 cores (docs/testing.md)
 def test_recovers_from_an_initial_offset() -> None:
     errors, _ = track_circle(MppiParams(), 10.0, offset=(-0.1, 0.15, 0.2))
     assert errors[0] > 0.1
@@ -112,6 +114,7 @@ def test_same_seed_same_commands() -> None:
     assert not np.array_equal(a, c)
 
 
+@pytest.mark.e2e  # seconds of closed-loop work on 2 cores (docs/testing.md)
 @pytest.mark.parametrize("kind", ["straight", "left"])
 def test_two_cars_restore_their_formation(kind: str) -> None:
     seg = push_segment(kind, 2.0)

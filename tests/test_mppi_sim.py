@@ -149,6 +149,7 @@ def test_one_car_tracks_a_circle_in_the_simulator() -> None:
     assert len(errors) * 0.05 * 0.3 > math.pi * 1.0
 
 
+@pytest.mark.e2e  # seconds of closed-loop work on 2 cores (docs/testing.md)
 def test_two_cars_push_straight_keeping_contact() -> None:
     scenario = push_scenario()
     seg = push_segment(scenario, "straight", 2.0)
@@ -163,6 +164,7 @@ def test_two_cars_push_straight_keeping_contact() -> None:
     np.testing.assert_allclose(out["object_final"][:2], seg.end_pose[:2], atol=0.03)
 
 
+@pytest.mark.e2e  # seconds of closed-loop work on 2 cores (docs/testing.md)
 @pytest.mark.parametrize("kind", ["left", "right"])
 def test_two_cars_push_an_arc_at_the_planned_radius_keeping_contact(kind: str) -> None:
     scenario = push_scenario()
@@ -183,6 +185,7 @@ def test_two_cars_push_an_arc_at_the_planned_radius_keeping_contact(kind: str) -
     assert out["object_err"][:, 0].max() < ARC_SLIP_TOLERANCE
 
 
+@pytest.mark.e2e  # seconds of closed-loop work on 2 cores (docs/testing.md)
 def test_cars_started_off_their_contacts_close_the_gap_and_push() -> None:
     """Trial noise puts the cars centimetres behind and beside their contacts (seeded): within
     1 s both bumpers are on the face and the push goes on as planned."""
@@ -198,6 +201,7 @@ def test_cars_started_off_their_contacts_close_the_gap_and_push() -> None:
     np.testing.assert_allclose(out["object_final"][:2], seg.end_pose[:2], atol=0.04)
 
 
+@pytest.mark.e2e  # seconds of closed-loop work on 2 cores (docs/testing.md)
 def test_minimum_speed_drive_stops_cleanly_at_the_end() -> None:
     """With the VESC's minimum speed (0.26 m/s) in the simulator, commands are 0 or at least that,
     and the team stops at the segment's end instead of lurching back and forth."""

@@ -11,7 +11,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -20,20 +19,12 @@ import zenoh
 from carpush_common import keys
 from carpush_common import messages as msg
 from services import transport
+from tests.support import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "deploy" / "onboard.sh"
 CARPUSH = ROOT / ".venv" / "bin" / "carpush"
 FLEET = "deploy-test"
-
-
-def wait_for(predicate: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 def descendants(pid: int) -> list[int]:
@@ -119,7 +110,9 @@ def test_onboard_script_restarts_the_adapter_and_stops_on_sigterm(tmp_path: Path
             assert wait_events(1, 20.0), (tmp_path / "onboard.log").read_text()
             assert events[0][1]
             # the world's clock makes the adapter report; commands make the loopback car move
-            assert wait_for(lambda: len(states) >= 3, 10.0), (tmp_path / "world.log").read_text()
+            wait_until(
+                lambda: len(states) >= 3, 10.0, what=lambda: (tmp_path / "world.log").read_text()
+            )
             router.put(keys.car_cmd(FLEET, 1), b"not msgpack")
             end = time.monotonic() + 0.8
             seq = 0

@@ -16,7 +16,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -28,19 +27,11 @@ from carpush_common.config import load_scenario
 from carpush_common.mission import initial_car_poses
 from carpush_common.pipeline import make_plan
 from services import transport
+from tests.support import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "case1.toml"
 FLEET = "real-e2e"
-
-
-def wait_for(predicate: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return predicate()
 
 
 @pytest.mark.slow
@@ -158,7 +149,7 @@ def test_real_fleet_with_loopback_cars_pushes_and_stops_on_the_coordinators_esto
             t_accept = time.monotonic()
             # the controllers drive the cars into the push; the stand-in object cannot move, so
             # the coordinator's deviation monitor stops the fleet and the adapters latch it
-            assert wait_for(lambda: any(m.finished for m in missions), 60.0)
+            wait_until(lambda: any(m.finished for m in missions), 60.0)
             final = [m for m in missions if m.finished][-1]
             assert final.state == "failed" and "object_deviation" in final.reason, final.reason
             assert stops and stops[-1].engaged and stops[-1].source == "coordinator"

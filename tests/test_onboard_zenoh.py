@@ -14,7 +14,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,19 +29,11 @@ from carpush_common.onboard import ObjectTracker
 from services import mushr_adapter, transport
 from services.mushr_adapter import MushrAdapter, WorldBridge
 from services.mushr_loopback import LoopbackCar, StaticPose
+from tests.support import open_hub, open_peer, wait_until
 
 FLEET = "onboard-test"
 ROOT = Path(__file__).resolve().parents[1]
 LOG = logging.getLogger("test_onboard_zenoh")
-
-
-def wait_for(predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return predicate()
 
 
 @dataclass
@@ -108,13 +100,8 @@ class Bench:
 
 @pytest.fixture
 def bench() -> Iterator[Bench]:
-    port = transport.free_tcp_port()
-    hub_ep = f"tcp/127.0.0.1:{port}"
-    with (
-        zenoh.open(transport.build_config(listen=[hub_ep])),
-        zenoh.open(transport.build_config(connect=[hub_ep])) as a_session,
-        zenoh.open(transport.build_config(connect=[hub_ep])) as test,
-    ):
+    hub, hub_ep = open_hub()
+    with hub, open_peer(hub_ep) as a_session, open_peer(hub_ep) as test:
         car_model = CarModel()
         car = LoopbackCar(car_model, start=(1.0, 0.5, 0.0))
         adapter = MushrAdapter(a_session, FLEET, 0, car_model, OnboardParams(), car, LOG)
@@ -129,9 +116,9 @@ def bench() -> Iterator[Bench]:
         thread.start()
         beating = threading.Thread(target=b.heartbeat_loop, args=(stop.event,), daemon=True)
         beating.start()
-        assert wait_for(lambda: adapter.driver.mission == "bench", 5.0)
+        wait_until(lambda: adapter.driver.mission == "bench", 5.0)
         # discovery: wait until a clock tick comes back as a state (no fixed sleep)
-        assert wait_for(lambda: (b.clock(), bool(b.states))[1], 5.0)
+        wait_until(lambda: (b.clock(), bool(b.states))[1], 5.0)
         try:
             yield b
         finally:
@@ -145,7 +132,7 @@ def bench() -> Iterator[Bench]:
 def test_commands_in_states_out_at_the_rear_axle(bench: Bench) -> None:
     bench.states.clear()
     bench.drive(0.4, 1.0)
-    assert wait_for(lambda: len(bench.states) >= 15, 2.0)
+    wait_until(lambda: len(bench.states) >= 15, 2.0)
     s = bench.states[-1]
     assert s.car == 0 and s.tick >= 15
     assert s.speed == pytest.approx(0.4, abs=0.02)  # the loopback's odometry
@@ -163,8 +150,8 @@ def test_commands_in_states_out_at_the_rear_axle(bench: Bench) -> None:
 def test_stale_commands_mean_zero_speed_within_the_timeout(bench: Bench) -> None:
     last = bench.drive(0.5, 0.6)
     timeout = bench.adapter.driver.params.command_timeout
-    assert wait_for(lambda: bench.adapter.driver.counters.stale_outputs > 0, 1.0)
-    assert wait_for(lambda: bench.car.speed() == 0.0, 2.0)
+    wait_until(lambda: bench.adapter.driver.counters.stale_outputs > 0, 1.0)
+    wait_until(lambda: bench.car.speed() == 0.0, 2.0)
     zeros = [a for a in bench.applied_since(last) if a[3] == "navigation" and a[1] == 0.0]
     assert zeros, "the adapter never commanded zero speed"
     delay = zeros[0][0] - last
@@ -178,7 +165,7 @@ def test_estop_zeros_on_the_safety_input_until_released(bench: Bench) -> None:
     bench.drive(0.5, 0.4)
     t_stop = time.monotonic()
     bench.estop(True)
-    assert wait_for(lambda: bench.adapter.driver.estopped, 1.0)
+    wait_until(lambda: bench.adapter.driver.estopped, 1.0)
     t_keep = bench.drive(0.5, 0.5)  # a controller that keeps commanding
     safety = [a for a in bench.applied_since(t_stop) if a[3] == "safety"]
     # zenoh hop, wake-up and the car's 10 ms step; generous for two loaded cores (0.13 s seen)
@@ -186,10 +173,10 @@ def test_estop_zeros_on_the_safety_input_until_released(bench: Bench) -> None:
     assert all(a[1] == 0.0 and a[2] == 0.0 for a in safety)
     after = [a for a in bench.applied_since(safety[0][0]) if a[0] <= t_keep]
     assert all(a[3] == "safety" and a[1] == 0.0 for a in after)  # safety outranks navigation
-    assert wait_for(lambda: bench.car.speed() == 0.0, 1.0)
+    wait_until(lambda: bench.car.speed() == 0.0, 1.0)
     bench.estop(False)
-    assert wait_for(lambda: not bench.adapter.driver.estopped, 1.0)
-    assert wait_for(lambda: bench.adapter.driver.mission == "bench", 1.0)  # the new lease
+    wait_until(lambda: not bench.adapter.driver.estopped, 1.0)
+    wait_until(lambda: bench.adapter.driver.mission == "bench", 1.0)  # the new lease
     t_release = time.monotonic()
     bench.drive(0.3, 0.5)
     assert bench.car.speed() == pytest.approx(0.3, abs=0.02)
@@ -225,8 +212,10 @@ def test_malformed_payloads_are_dropped_counted_and_the_adapter_keeps_running(
     for key, payload in bad:
         t.put(key, payload)
     bench.command(0.4, car=3)  # valid message, wrong car for this key
-    assert wait_for(lambda: bench.adapter.drops.total == len(bad) + 1, 2.0), (
-        bench.adapter.drops.by_key()
+    wait_until(
+        lambda: bench.adapter.drops.total == len(bad) + 1,
+        2.0,
+        what=lambda: bench.adapter.drops.by_key(),
     )
     assert bench.adapter.drops.by_key()[keys.car_cmd(FLEET, 0)] == 4
     assert bench.adapter.driver.counters.commands == 0  # none of them reached the car
@@ -237,12 +226,8 @@ def test_malformed_payloads_are_dropped_counted_and_the_adapter_keeps_running(
 
 
 def test_world_bridge_clock_object_state_resets_and_tokens() -> None:
-    port = transport.free_tcp_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    with (
-        zenoh.open(transport.build_config(listen=[ep])) as test,
-        zenoh.open(transport.build_config(connect=[ep])) as w_session,
-    ):
+    test, ep = open_hub()
+    with test, open_peer(ep) as w_session:
         watch = transport.LivelinessWatch(test, FLEET)
         ticks: list[msg.ClockTick] = []
         objects: list[msg.ObjectState] = []
@@ -264,10 +249,10 @@ def test_world_bridge_clock_object_state_resets_and_tokens() -> None:
         thread.start()
         try:
             assert not watch.wait_for(["sim"], 5.0)  # the coordinator's requirement
-            assert wait_for(lambda: len(ticks) >= 12, 5.0)
+            wait_until(lambda: len(ticks) >= 12, 5.0)
             t0 = time.monotonic()
             n0 = len(ticks)
-            assert wait_for(lambda: len(ticks) >= n0 + 20, 3.0)
+            wait_until(lambda: len(ticks) >= n0 + 20, 3.0)
             rate = 20 / (time.monotonic() - t0)
             assert 15.0 < rate < 25.0, rate  # 20 Hz
             recent = ticks[-10:]
@@ -284,7 +269,7 @@ def test_world_bridge_clock_object_state_resets_and_tokens() -> None:
             assert replies and replies[0].ok is not None
             clock = msg.ClockTick.decode(bytes(replies[0].ok.payload.to_bytes()))
             assert clock.epoch == 1 and clock.tick == 0
-            assert wait_for(lambda: ticks[-1].epoch == 1, 2.0)
+            wait_until(lambda: ticks[-1].epoch == 1, 2.0)
             bad = list(test.get(keys.sim_reset(FLEET), payload=b"nonsense", timeout=5.0))
             ack = msg.Ack.decode(bytes(bad[0].ok.payload.to_bytes()))
             assert not ack.ok and "malformed" in ack.reason
@@ -295,7 +280,7 @@ def test_world_bridge_clock_object_state_resets_and_tokens() -> None:
             world.close()
             for s in subs:
                 s.undeclare()
-        assert wait_for(lambda: not watch.is_alive("sim"), 2.0)
+        wait_until(lambda: not watch.is_alive("sim"), 2.0)
         watch.close()
 
 

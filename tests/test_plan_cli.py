@@ -31,6 +31,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+@pytest.mark.e2e  # seconds each on 2 cores: `carpush` subprocesses that plan (docs/testing.md)
 def test_plan_command_writes_json_and_figure(tmp_path: Path) -> None:
     proc = run_cli("plan", str(ROOT / "scenarios" / "case2.toml"), "--out", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
@@ -115,6 +116,7 @@ def test_core_imports_neither_mujoco_nor_zenoh() -> None:
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
+@pytest.mark.e2e  # seconds each on 2 cores: `carpush` subprocesses that plan (docs/testing.md)
 @pytest.mark.parametrize("case", ["obstacles", "three_cars", "four_cars"])
 def test_obstacle_and_larger_team_scenarios_plan(case: str, tmp_path: Path) -> None:
     proc = run_cli("plan", str(ROOT / "scenarios" / f"{case}.toml"), "--out", str(tmp_path))

@@ -5,8 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import zenoh
@@ -15,24 +13,14 @@ from carpush_common import keys
 from carpush_common.messages import CarCommand
 from services import transport
 from services.recorder import read_recording, record_fleet, replay, retarget
+from tests.support import open_hub, open_peer, wait_routed, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def wait_until(predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
-
-
 def hub_and_peer() -> tuple[zenoh.Session, zenoh.Session]:
-    port = transport.free_tcp_port()
-    hub = zenoh.open(transport.build_config(listen=[f"tcp/127.0.0.1:{port}"]))
-    peer = zenoh.open(transport.build_config(connect=[f"tcp/127.0.0.1:{port}"]))
-    return hub, peer
+    hub, endpoint = open_hub()
+    return hub, open_peer(endpoint)
 
 
 def test_record_keeps_wire_bytes_and_replay_republishes_them(tmp_path: Path) -> None:
@@ -45,22 +33,14 @@ def test_record_keeps_wire_bytes_and_replay_republishes_them(tmp_path: Path) -> 
             token = peer.liveliness().declare_token(keys.alive_car("rec", 0))
             pubs = {k: peer.declare_publisher(keys.car_cmd("rec", k)) for k in (0, 1)}
             # Wait for the route to exist, then publish the real sequence.
-            probe = peer.declare_publisher(keys.estop("rec"))
-            probes = 0
-
-            def heard_probe() -> bool:
-                nonlocal probes
-                probe.put(b"probe")
-                probes += 1
-                return rec.counts["samples"] > 0
-
-            assert wait_until(heard_probe)
+            wait_routed(hub, peer)
             for i, data in enumerate(payloads):
                 pubs[0 if i % 2 == 0 else 1].put(data)
             # samples, not messages: each sample is written with its decodings
-            assert wait_until(lambda: rec.counts["samples"] >= probes + len(payloads))
+            # and the token's appearance (a liveliness sample), then its end
+            wait_until(lambda: rec.counts["samples"] >= len(payloads) + 1)
             token.undeclare()
-            time.sleep(0.2)
+            wait_until(lambda: rec.counts["samples"] >= len(payloads) + 2)
     finally:
         peer.close()
         hub.close()
@@ -85,12 +65,12 @@ def test_record_keeps_wire_bytes_and_replay_republishes_them(tmp_path: Path) -> 
             keys.car_cmd_all("copy"), lambda s: received.append(transport.payload_bytes(s))
         )
         probe = peer.declare_publisher(keys.car_cmd("copy", 9))
-        assert wait_until(lambda: (probe.put(b"probe"), bool(received))[1])
+        wait_until(lambda: (probe.put(b"probe"), bool(received))[1])
         received.clear()
         sent = replay(peer, [m for m in messages if m.topic in cmd_topics], "rec", "copy", rate=0.0)
         assert sent == len(payloads)
         replayed = lambda: [r for r in received if r != b"probe"]  # noqa: E731
-        assert wait_until(lambda: len(replayed()) >= len(payloads))
+        wait_until(lambda: len(replayed()) >= len(payloads))
         assert replayed() == payloads
         sub.undeclare()
     finally:
@@ -125,7 +105,7 @@ def test_replay_info_lists_channels(tmp_path: Path) -> None:
         with record_fleet(hub, "info", path) as rec:
             pub = peer.declare_publisher(keys.car_cmd("info", 3))
             data = CarCommand(car=3, tick=1, speed=0.2, steer=0.1).encode()
-            assert wait_until(lambda: (pub.put(data), rec.counts["messages"] > 2)[1])
+            wait_until(lambda: (pub.put(data), rec.counts["messages"] > 2)[1])
     finally:
         peer.close()
         hub.close()

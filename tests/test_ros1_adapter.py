@@ -26,11 +26,12 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from ros1_graph import RosGraph, ros_graph, wait_for
+from ros1_graph import RosGraph, ros_graph
 
 from carpush_common import keys
 from carpush_common import messages as msg
 from services import transport
+from tests.support import wait_until
 
 FLEET = "ros1-test"
 START = (0.5, -0.25, 0.3)  # the stand-in car's rear-axle start pose (m, m, rad)
@@ -156,7 +157,7 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
     assert types[nav] == types[safety] == "ackermann_msgs/AckermannDriveStamped", types
 
     # at rest: the state is the stand-in's rear axle (base_link moved back 0.158 m)
-    assert wait_for(lambda: (fleet.clock_and_command(0.0), fleet.last_state())[1] is not None, 10)
+    wait_until(lambda: (fleet.clock_and_command(0.0), fleet.last_state())[1] is not None, 10)
     s0 = fleet.last_state()
     assert s0 is not None
     assert math.dist(s0.pose[:2], START[:2]) < 1e-3 and abs(s0.pose[2] - START[2]) < 1e-3, s0
@@ -241,7 +242,7 @@ def test_safety_chain_through_ros_over_trials(car_graph: tuple[RosGraph, Fleet, 
         assert steps(log)[-1]["source"] == "navigation"
         t_kill = time.monotonic()
         graph.stop(f"adapter{k}", signal.SIGKILL)
-        assert wait_for(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
+        wait_until(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
         after = [r for r in steps(log) if float(r["t"]) > t_kill]
         t_none = next(float(r["t"]) for r in after if r["source"] == "none")
         t_rest = next(float(r["t"]) for r in after if float(r["v"]) == 0.0)
@@ -261,7 +262,7 @@ def test_safety_chain_through_ros_over_trials(car_graph: tuple[RosGraph, Fleet, 
         assert steps(log)[-1]["source"] == "navigation", steps(log)[-1]
         t_kill = time.monotonic()
         graph.stop(name, signal.SIGKILL)
-        assert wait_for(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
+        wait_until(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
         for _ in range(4):  # the controller would keep commanding: the latch holds
             fleet.clock_and_command(0.4, 0.0)
             time.sleep(0.05)

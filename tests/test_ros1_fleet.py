@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from ros1_graph import ROOT, ROS1_PYTHON, RosGraph, ros_graph, wait_for
+from ros1_graph import ROOT, ROS1_PYTHON, RosGraph, ros_graph
 
 from carpush_common import keys
 from carpush_common import messages as msg
@@ -34,6 +34,7 @@ from carpush_common.config import load_scenario
 from carpush_common.mission import initial_car_poses
 from carpush_common.pipeline import make_plan
 from services import transport
+from tests.support import wait_until
 
 SCENARIO = ROOT / "scenarios" / "case1.toml"
 FLEET = "ros1-fleet"
@@ -211,7 +212,7 @@ def test_two_car_mission_over_ros1_completes_and_the_coordinators_loss_stops_the
             need = ["sim", "coordinator", *transport.car_services(n)]
             missing = watch.wait_for(need, 180.0)
             assert not missing, (missing, {k: graph.log(k)[-2000:] for k in graph.procs})
-            assert wait_for(lambda: len(objects) > 5 and all(states.values()), 30.0)
+            wait_until(lambda: len(objects) > 5 and all(states.values()), 30.0)
 
             replies = list(
                 router.get(
@@ -224,7 +225,7 @@ def test_two_car_mission_over_ros1_completes_and_the_coordinators_loss_stops_the
             st = msg.MissionStatus.decode(bytes(replies[0].ok.payload.to_bytes()))
             assert st.state == "accepted", st.reason
             t_accept = time.monotonic()
-            assert wait_for(lambda: any(m.finished for m in missions), 240.0), missions[-1:]
+            wait_until(lambda: any(m.finished for m in missions), 240.0, what=lambda: missions[-1:])
             t_done = time.monotonic()
             final = [m for m in missions if m.finished][-1]
             assert final.state == "done", (final.state, final.reason)

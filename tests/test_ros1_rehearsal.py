@@ -16,11 +16,12 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from ros1_graph import ROOT, ROS1_PYTHON, RosGraph, ros_graph, wait_for
+from ros1_graph import ROOT, ROS1_PYTHON, RosGraph, ros_graph
 
 from carpush_common import keys
 from carpush_common import messages as msg
 from services import transport
+from tests.support import wait_until
 
 FLEET = "rehearsal"
 
@@ -115,7 +116,7 @@ def test_rehearsal_passes_with_the_standin_car_and_fails_without_it(tmp_path: Pa
             start_new_session=True,
         )
         try:
-            assert wait_for(lambda: len(states) >= 3, 30.0), onboard.poll()
+            wait_until(lambda: len(states) >= 3, 30.0, what=lambda: onboard.poll())
             assert max(abs(v) for v in states[-1].pose) < 1e-3  # the stand-in starts at 0, 0, 0
         finally:
             os.killpg(onboard.pid, signal.SIGTERM)

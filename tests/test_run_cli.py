@@ -50,6 +50,7 @@ def carpush(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]
     )
 
 
+@pytest.mark.e2e  # seconds each on 2 cores: `carpush` subprocesses that plan (docs/testing.md)
 @pytest.mark.parametrize(
     ("text", "reason"),
     [(GOAL_IN_OBSTACLE, "goal_in_collision"), (WALLED_GOAL, "unreachable")],

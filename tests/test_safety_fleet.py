@@ -16,31 +16,21 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.membership import Members
 from services import transport
 from services.fleet_link import FleetLink, Received
+from tests.support import open_hub, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 LOG = transport.setup_logging("test_safety_fleet")
-
-
-def wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> float:
-    """Wait until ``predicate``; the monotonic time it became true."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.01)
-    return time.monotonic()
 
 
 @dataclass
@@ -56,9 +46,9 @@ class Play:
 def adapter(tmp_path: Path) -> Iterator[tuple[dict[str, FleetLink], Play, list, list, Path]]:
     fleet = f"lease{os.getpid()}"
     secret = secrets.token_bytes(32)
-    hub = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
     log_path = tmp_path / "mushr0.log"
-    with zenoh.open(transport.build_config(listen=[hub])) as session:
+    session, hub = open_hub()
+    with session:
         members = Members(1, drivers=True)
         links = {
             r: FleetLink(session, fleet, r, secret, members, LOG)
@@ -154,12 +144,12 @@ def test_no_car_moves_without_a_live_mission_and_nothing_resumes_after_a_lapse(
     links, play, states, stops, log_path = adapter
     fleet = links["sim"].fleet
     # commands but no mission: the car does not move
-    t0 = wait_for(lambda: len(states) >= 5, 10, "states")
+    t0 = wait_until(lambda: len(states) >= 5, 10, "states")
     time.sleep(0.4)
     assert speed_since(states, t0) and max(speed_since(states, t0)) == 0.0
     # a live mission's lease: it drives
     play.lease = 10
-    wait_for(lambda: states[-1][1].speed > 0.25, 5, "the car at speed")
+    wait_until(lambda: states[-1][1].speed > 0.25, 5, "the car at speed")
     # a stranger commands it faster, starts its own lease and releases: nothing changes
     t_spoof = time.monotonic()
     stranger = links["sim"].session  # the hub's own puts carry no seal: a stranger's
@@ -183,9 +173,9 @@ def test_no_car_moves_without_a_live_mission_and_nothing_resumes_after_a_lapse(
     # the coordinator goes silent (its commands go on): the car stops within the lease
     play.lease = 0
     t_silent = time.monotonic()
-    t_zero = wait_for(lambda: states[-1][1].speed == 0.0, 3, "the car to stop")
+    t_zero = wait_until(lambda: states[-1][1].speed == 0.0, 3, "the car to stop")
     assert t_zero - t_silent < 1.5  # 0.2 s lease + deceleration + delivery; measured in bench
-    lapse = wait_for(
+    lapse = wait_until(
         lambda: any(role == "driver/0" and e.lease == 10 for _, e, role in stops),
         2,
         "the adapter's word of the lapse",
@@ -205,7 +195,7 @@ def test_no_car_moves_without_a_live_mission_and_nothing_resumes_after_a_lapse(
     release = msg.EmergencyStop(source="coordinator", reason="go", t=0.0, engaged=False, lease=11)
     links["coordinator"].publisher(keys.estop_release(fleet)).put(release.encode())
     play.lease = 11
-    wait_for(lambda: states[-1][1].speed > 0.25, 5, "the car at speed again")
+    wait_until(lambda: states[-1][1].speed > 0.25, 5, "the car at speed again")
     play.speed = 0.0
     time.sleep(0.2)
 
@@ -219,8 +209,8 @@ def test_carpush_estop_arguments_and_a_fleet_that_does_not_answer() -> None:
         timeout=60,
     )
     assert bad.returncode == 2 and "--timeout" in bad.stderr
-    hub = f"tcp/127.0.0.1:{transport.free_tcp_port()}"
-    with zenoh.open(transport.build_config(listen=[hub])) as session:
+    session, hub = open_hub()
+    with session:
         got: list[msg.EmergencyStop] = []
         sub = session.declare_subscriber(
             keys.estop("nobody"),

@@ -18,7 +18,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -31,20 +30,12 @@ from carpush_common.mission import initial_car_poses
 from carpush_common.pipeline import make_plan
 from services import transport
 from services.zenoh_config import write_configs
+from tests.support import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "case1.toml"
 STRANGER = ROOT / "tests" / "zenoh_stranger.py"
 FLEET = "secure-e2e"
-
-
-def wait_for(predicate: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return predicate()
 
 
 @pytest.mark.slow
@@ -126,7 +117,7 @@ def test_secure_real_fleet_keeps_a_member_off_another_cars_keys_and_pushes(
 
     try:
         start("router")
-        assert wait_for(lambda: b"READY" in (tmp_path / "router.log").read_bytes(), 30)
+        wait_until(lambda: b"READY" in (tmp_path / "router.log").read_bytes(), 30)
         for name in commands:
             if name != "router":
                 start(name)
@@ -159,7 +150,7 @@ def test_secure_real_fleet_keeps_a_member_off_another_cars_keys_and_pushes(
                 ]
                 missing = watch.wait_for(need, 120.0)
                 assert not missing, missing
-                assert wait_for(lambda: all(states[i] for i in range(n)), 30)
+                wait_until(lambda: all(states[i] for i in range(n)), 30)
 
                 # car 1's controller certificate, in another process, tries to drive car 0
                 t0 = time.monotonic()
@@ -188,7 +179,7 @@ def test_secure_real_fleet_keeps_a_member_off_another_cars_keys_and_pushes(
                 assert replies and replies[0].ok is not None
                 st = msg.MissionStatus.decode(transport.payload_bytes(replies[0].ok))
                 assert st.state == "accepted", st.reason
-                assert wait_for(lambda: any(m.finished for m in missions), 90.0)
+                wait_until(lambda: any(m.finished for m in missions), 90.0)
                 with lock:
                     snap = {i: [m for _, m in v] for i, v in states.items()}
                 for i in range(n):

@@ -5,12 +5,9 @@ configuration from ``carpush zenoh-config`` and ``deploy/make-certs.sh`` is acce
 
 from __future__ import annotations
 
-import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -18,6 +15,7 @@ import zenoh
 
 from services import transport
 from services.zenoh_config import write_configs
+from tests.support import start_service, stop_process, wait_log
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE1 = ROOT / "scenarios" / "case1.toml"
@@ -83,36 +81,7 @@ def test_an_insecure_configuration_is_refused_with_what_to_do(argv: list[str]) -
 
 
 def _start(argv: list[str], tmp_path: Path, name: str) -> subprocess.Popen[bytes]:
-    log = open(tmp_path / f"{name}.log", "wb")  # noqa: SIM115
-    return subprocess.Popen(
-        [sys.executable, "-m", "services.cli", *argv],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-        cwd=ROOT,
-        start_new_session=True,
-        env=dict(os.environ, PYTHONUNBUFFERED="1"),
-    )
-
-
-def _wait_log(path: Path, text: str, proc: subprocess.Popen[bytes], timeout: float) -> str:
-    deadline = time.monotonic() + timeout
-    while True:
-        content = path.read_text(errors="replace") if path.exists() else ""
-        if text in content:
-            return content
-        assert proc.poll() is None, content
-        assert time.monotonic() < deadline, f"{text!r} not in {path}:\n{content}"
-        time.sleep(0.05)
-
-
-def _stop(proc: subprocess.Popen[bytes]) -> int:
-    os.killpg(proc.pid, signal.SIGINT)
-    try:
-        return proc.wait(15)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        return proc.wait(5)
+    return start_service(argv, tmp_path / f"{name}.log")
 
 
 def test_insecure_runs_anyway_with_a_loud_warning(tmp_path: Path) -> None:
@@ -122,9 +91,9 @@ def test_insecure_runs_anyway_with_a_loud_warning(tmp_path: Path) -> None:
         "router",
     )
     try:
-        text = _wait_log(tmp_path / "router.log", "listening on", router, 30)
+        text = wait_log(tmp_path / "router.log", "listening on", router, 30)
     finally:
-        assert _stop(router) == 0
+        assert stop_process(router) == 0
     assert "INSECURE: carpush router runs without mutual TLS and access control" in text
     assert "!" * 78 in text and "WARNING" in text
     # on this machine's loopback only, an insecure router or adapter is not refused
@@ -132,11 +101,11 @@ def test_insecure_runs_anyway_with_a_loud_warning(tmp_path: Path) -> None:
         ["router", "--listen", f"tcp/127.0.0.1:{transport.free_tcp_port()}"], tmp_path, "local"
     )
     try:
-        text = _wait_log(tmp_path / "local.log", "listening on", router, 30)
+        text = wait_log(tmp_path / "local.log", "listening on", router, 30)
         assert "INSECURE" not in text
         assert "on this machine's loopback only, without mutual TLS" in text
     finally:
-        assert _stop(router) == 0
+        assert stop_process(router) == 0
 
 
 @pytest.mark.slow
@@ -157,7 +126,7 @@ def test_a_generated_configuration_is_accepted_and_connects(tmp_path: Path) -> N
     router = _start(["router", "--zenoh-config", str(configs / "router.json5")], tmp_path, "router")
     procs = [router]
     try:
-        _wait_log(tmp_path / "router.log", "listening on", router, 30)
+        wait_log(tmp_path / "router.log", "listening on", router, 30)
         world = _start(
             [
                 "mushr",
@@ -180,10 +149,10 @@ def test_a_generated_configuration_is_accepted_and_connects(tmp_path: Path) -> N
                 assert watch.wait_for(["sim"], 60) == set()
             finally:
                 watch.close()
-        text = _wait_log(tmp_path / "world.log", "mutual TLS on", world, 10)
+        text = wait_log(tmp_path / "world.log", "mutual TLS on", world, 10)
         assert "INSECURE" not in text
         router_text = (tmp_path / "router.log").read_text()
         assert "INSECURE" not in router_text and "mutual TLS on" in router_text
     finally:
         for p in reversed(procs):
-            assert _stop(p) == 0
+            assert stop_process(p) == 0

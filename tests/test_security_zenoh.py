@@ -15,7 +15,7 @@ import shutil
 import subprocess
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +24,7 @@ import zenoh
 
 from carpush_common import keys, security
 from services import transport
+from tests.support import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 MAKE_CERTS = ROOT / "deploy" / "make-certs.sh"
@@ -70,14 +71,6 @@ class Inbox:
                     raise AssertionError(f"{item} never arrived; got {self.got}")
                 self.cond.wait(left)
             return self.got[: self.got.index(item) + 1]
-
-
-def wait_until(predicate: Callable[[], bool], timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.01)
 
 
 class Fleet:
