@@ -34,7 +34,7 @@ from services.car_service import CarService
 from services.coordinator import CoordinatorService
 from services.sim_service import SimService
 from tests.fake_zenoh import FakeSession
-from tests.support import open_hub, open_peer, wait_until
+from tests.support import open_hub, open_peer, wait_routed, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE1 = ROOT / "scenarios" / "case1.toml"
@@ -43,7 +43,9 @@ SECRET = bytes(range(32))
 LOG = logging.getLogger("test_services_inprocess")
 # the fleet's periods, with the leases and loss margins widened: the test's players run on a
 # loaded 2-core machine, where a 0.05 s beat can be late by more than the 0.25 s default lease
-SAFETY = SafetyParams(lease_timeout=1.0, lost_after=1.0, lost_after_lockstep=1.5)
+SAFETY = SafetyParams(
+    lease_timeout=1.0, lease_timeout_lockstep=1.0, lost_after=1.0, lost_after_lockstep=1.5
+)
 
 
 def sealed_by(attachment: bytes | None) -> str | None:
@@ -94,6 +96,10 @@ class Bus:
 
     def decoded(self, cls: type[Any], key: str, role: str) -> list[Any]:
         return [cls.decode(d) for d in self.published(key, role)]
+
+    def routed(self) -> None:
+        """Wait until the test's side knows every subscription and queryable the service
+        declared (a real network only)."""
 
     def close(self) -> None:
         for t in self._tokens:
@@ -163,6 +169,9 @@ class ZenohBus(Bus):
             if r.ok is not None
         ]
 
+    def routed(self) -> None:
+        wait_routed(self.session, self.hub)
+
     def close(self) -> None:
         super().close()
         self._sub.undeclare()
@@ -194,16 +203,19 @@ def bus(request: pytest.FixtureRequest) -> Iterator[Bus]:
 
 
 @contextlib.contextmanager
-def running(service: Any) -> Iterator[transport.StopFlag]:
-    """``service.run`` on a thread of its own; stopped and closed on exit."""
+def running(service: Any, bus: Bus) -> Iterator[transport.StopFlag]:
+    """``service.run`` on a thread of its own, once ``bus`` is routed to it; stopped and closed
+    on exit."""
     stop = transport.StopFlag()
     thread = threading.Thread(target=service.run, args=(stop,), name="service", daemon=True)
-    thread.start()
     try:
+        bus.routed()
+        thread.start()
         yield stop
     finally:
         stop.event.set()
-        thread.join(10.0)
+        if thread.is_alive():
+            thread.join(10.0)
         service.close()
     assert not thread.is_alive(), "the service's main loop did not stop"
 
@@ -268,7 +280,7 @@ def test_coordinator_refuses_requests_it_cannot_serve_and_says_why(bus: Bus) -> 
     bus.token(keys.alive_sim(FLEET))  # the cars are missing
     service = coordinator(bus)
     key = keys.mission(FLEET)
-    with running(service):
+    with running(service, bus):
         request = msg.MissionRequest(mission="m-missing").encode()
         (reply,) = bus.query("operator", key, request, 20.0)
         status = msg.MissionStatus.decode(reply)
@@ -324,7 +336,7 @@ def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bu
         tick[0] = min(tick[0] + 1, 10)
 
     service = coordinator(bus)
-    with Player(fleet_round), running(service):
+    with Player(fleet_round), running(service, bus):
         (reply,) = bus.query("operator", keys.mission(FLEET), msg.MissionRequest("m1").encode(), 30)
         accepted = msg.MissionStatus.decode(reply)
         assert accepted.state == "accepted", accepted.reason
@@ -385,7 +397,7 @@ def car(bus: Bus, car_id: int = 0) -> CarService:
 def test_car_answers_an_emergency_stop_at_once_even_from_a_stranger(bus: Bus) -> None:
     """An e-stop is always honoured: the car commands zero at once and counts the stranger."""
     service = car(bus)
-    with running(service):
+    with running(service, bus):
         wait_until(lambda: bus.published(keys.car_status(FLEET, 0), "car/0"), 10, "a status")
         stop = msg.EmergencyStop(source="someone", reason="test", t=0.0).encode()
 
@@ -406,7 +418,7 @@ def test_car_answers_a_lockstep_tick_without_a_mission_with_zero(fake_bus: Bus) 
     are counted, not fatal."""
     bus = fake_bus
     service = car(bus)
-    with running(service):
+    with running(service, bus):
         bus.put("sim", keys.car_state(FLEET, 0), b"\xc1 not msgpack")
         bus.put("sim", keys.car_state(FLEET, 1), car_state(0, 3))  # car 0's state on car 1's key
         for c in (0, 1):
@@ -448,7 +460,7 @@ def test_car_lapses_a_silent_lease_and_tells_the_fleet(fake_bus: Bus) -> None:
             seq[0] += 1
             bus.put("coordinator", keys.mission_heartbeat(FLEET), heartbeat("m7", 7, seq[0]))
 
-    with Player(coordinator_round), running(service):
+    with Player(coordinator_round), running(service, bus):
         wait_until(lambda: service.agent.gate.lease.live, 10, "the lease to be live")
         assert not bus.published(keys.estop(FLEET), "car/0")
         beating[0] = False
@@ -483,7 +495,7 @@ def test_sim_resets_for_members_only_and_refuses_malformed_requests(bus: Bus) ->
     and a stranger's are refused with a reason, counted, and change nothing."""
     service = sim(bus)
     key = keys.sim_reset(FLEET)
-    with running(service):
+    with running(service, bus):
         (reply,) = bus.query("operator", key, msg.ResetRequest(seed=3).encode(), 20.0)
         tick = msg.ClockTick.decode(reply)
         assert (tick.tick, tick.epoch, tick.mode) == (0, 1, "lockstep")
@@ -529,7 +541,7 @@ def test_sim_steps_on_acked_commands_while_the_lease_is_live_and_stops_on_an_est
         return bus.decoded(msg.CarState, keys.car_state(FLEET, car), "sim")
 
     release = msg.EmergencyStop(source="coordinator", reason="m1", t=0.0, engaged=False, lease=5)
-    with Player(coordinator_round), running(service):
+    with Player(coordinator_round), running(service, bus):
         bus.put("coordinator", keys.estop_release(FLEET), release.encode())
         wait_until(lambda: service.drive.may_drive, 10, "the sim to drive")
         for k in range(8):
