@@ -200,7 +200,9 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
     after = [r for r in steps(log) if float(r["t"]) > t_kill]
     t_none = next(float(r["t"]) for r in after if r["source"] == "none")
     t_rest = next(float(r["t"]) for r in after if float(r["v"]) == 0.0)
-    assert 0.1 < t_none - t_kill < 0.35, t_none - t_kill  # the last navigation command + 0.2 s
+    # the last navigation command + 0.2 s: under load the adapter's last command can be up to
+    # 0.2 s older than the kill, so only the upper bound is firm (the 0.2 s is test_standin's)
+    assert 0.0 < t_none - t_kill < 0.35, t_none - t_kill
     assert t_rest > t_none
     print(
         f"adapter killed: mux timed out after {t_none - t_kill:.3f} s, car at rest after "
