@@ -3,8 +3,8 @@
 For each seed, one after the other on the same machine state:
 - in process: the simulator (carpush_common.sim), the coordinator's mission state machine
   (carpush_common.mission.Mission, CL-CBS repositioning included) and every car's controller
-  exactly as the car service runs it (``CarService._control`` on a session that sends nothing),
-  stepped in one loop, no zenoh;
+  exactly as the car service runs it (``carpush_common.car_agent.CarAgent`` with a live lease
+  around the MPPI controller), stepped in one loop, no zenoh, exact poses;
 - the fleet: the same trial on a running fleet (separate processes, zenoh on 127.0.0.1),
   the way ``carpush run`` and ``carpush bench`` run it (the fleet is started once, before the
   first seed, and kept).
@@ -12,8 +12,9 @@ For each seed, one after the other on the same machine state:
 Prints, per seed and as medians: sim seconds per wall second of each, their ratio (target:
 fleet >= 60 % of in process), the wall time per tick and the fleet's per-tick overhead (its
 wall time per tick minus its critical path: sim step + mission update + the slowest car, timed
-in process), and both trials' final errors (the same seed and
-the same code: they agree closely; lockstep is deterministic, in-process is too).
+in process), and both trials' final errors (the same seed: they agree closely, though the fleet's
+simulator measures poses through its sensor model, motion capture by default, and the cars filter
+them, where the in-process loop uses the exact poses).
 
 Usage: python benchmarks/bench_lockstep.py [--trials 3] [--scenario scenarios/case1.toml]
        [--samples K] [--json OUT.json]
@@ -23,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import math
 import os
 import statistics
@@ -32,7 +32,6 @@ import threading
 import time
 from pathlib import Path
 from tempfile import TemporaryDirectory
-from typing import Any
 
 import numpy as np
 
@@ -58,30 +57,11 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-class _Silent:
-    """A zenoh stand-in for the in-process car: publishers and subscribers that do nothing."""
-
-    def put(self, *a: Any, **k: Any) -> None: ...
-
-    def undeclare(self) -> None: ...
-
-    def declare_publisher(self, *a: Any, **k: Any) -> _Silent:
-        return self
-
-    def declare_subscriber(self, *a: Any, **k: Any) -> _Silent:
-        return self
-
-    def liveliness(self) -> _Silent:
-        return self
-
-    def declare_token(self, *a: Any, **k: Any) -> _Silent:
-        return self
-
-
 def in_process_trial(scenario_path: Path, seed: int, samples: int | None) -> dict[str, float]:
     """One lockstep trial in this process; sim time, wall time (reset to done), ticks, error."""
+    from carpush_common.car_agent import CarAgent
+    from carpush_common.control import CarController
     from carpush_common.sim import Simulator
-    from services.car_service import CarService
     from services.coordinator import make_repositioner
 
     scenario = load_scenario(scenario_path)
@@ -94,11 +74,20 @@ def in_process_trial(scenario_path: Path, seed: int, samples: int | None) -> dic
     plan = make_plan(scenario)
     sim = Simulator(scenario, SimParams(noise=noise))
     over = {} if samples is None else {"num_samples": samples}
-    log = logging.getLogger("bench.inproc")
+    params = MppiParams(**over)
+    # the car services' own policy (carpush_common.car_agent) around the same MPPI controller
     cars = [
-        CarService(_Silent(), "inproc", i, scenario, MppiParams(**over), 0.5, log)  # type: ignore[arg-type]
+        CarAgent(
+            i,
+            lambda seed: CarController(scenario.robots.car, params, seed=seed),
+            params.dt,
+            0.5,
+            push_noise_scale=params.push_noise_scale,
+        )
         for i in range(scenario.robots.count)
     ]
+    for car in cars:  # the coordinator's mission lease, live for the whole trial
+        car.heartbeat(f"trial-{seed}", 1, True, 0.0)
     wall0 = time.perf_counter()
     sim.reset(seed, initial_car_poses(plan, scenario.robots.car))
     mission = Mission(
@@ -117,7 +106,7 @@ def in_process_trial(scenario_path: Path, seed: int, samples: int | None) -> dic
         new_refs = mission.update(obs)
         planning += time.perf_counter() - t0
         for r in new_refs:
-            refs[r.car][r.ref_id] = msg.SegmentReference(
+            refs[r.car][r.ref_id] = ref = msg.SegmentReference(
                 car=r.car,
                 mission=mission.mission_id,
                 ref_id=r.ref_id,
@@ -129,22 +118,24 @@ def in_process_trial(scenario_path: Path, seed: int, samples: int | None) -> dic
                 curvatures=r.curvatures,
                 formation=r.formation,
             )
+            cars[r.car].reference(ref)
         if mission.finished:
             break
         cmds = np.zeros((len(cars), 2))
         for i, car in enumerate(cars):
-            state = msg.CarState(
-                car=i,
-                tick=tick,
-                t=sim.time,
-                pose=tuple(float(v) for v in poses[i]),  # type: ignore[arg-type]
-                speed=float(speeds[i]),
-                steer=float(np.clip(steer[i], -msg.MAX_STEER, msg.MAX_STEER)),
-            )
+            car.heartbeat(mission.mission_id, 1, True, 0.0)
             others = {j: tuple(poses[j]) for j in range(len(cars)) if j != i}
-            ref = refs[i].get(mission.ref_ids[i])
             t0 = time.perf_counter()
-            speed, st = car._control(state, ref, others, False)  # type: ignore[arg-type]
+            d = car.decide(
+                tuple(float(v) for v in poses[i]),
+                float(speeds[i]),
+                float(steer[i]),
+                sim.time,
+                others,
+                mission.mission_id,
+                mission.ref_ids[i],
+            )
+            speed, st = d.speed, d.steer
             control[i] += time.perf_counter() - t0
             car_model = scenario.robots.car
             cmds[i] = (
