@@ -5,7 +5,7 @@ seconds, ``t`` simulation time, both given by the caller.
 The car drives only while it holds the live mission's lease and its e-stop latch is released
 (:class:`carpush_common.safety.DriveGate`). References belong to one mission: a reference of any
 mission but the live one is refused, and the lease's end or lapse drops every reference
-(:class:`ReferenceStore`, bounded). Its states (``messages.CAR_STATES``):
+(:class:`ReferenceStore`, bounded). Its states (``states.CAR_STATES``):
 
 - ``stopped``: the e-stop is latched, or the last lease lapsed (until a new mission's lease);
 - ``idle``: no live mission, or no reference of it to track yet;
@@ -19,7 +19,7 @@ import math
 import zlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol, get_args
 
 import numpy as np
 
@@ -27,9 +27,17 @@ from carpush_common.control.reference import TimedReference
 from carpush_common.errors import ControlError
 from carpush_common.messages import SegmentReference
 from carpush_common.mission import sample_reference
-from carpush_common.safety import DriveGate, Lapse, SafetyParams
+from carpush_common.safety import (
+    DriveGate,
+    EngageVerdict,
+    HeartbeatVerdict,
+    Lapse,
+    SafetyParams,
+)
+from carpush_common.states import CarStateName
 
-STORE_VERDICTS = ("stored", "not_live", "too_old", "known")
+StoreVerdict = Literal["stored", "not_live", "too_old", "known"]
+STORE_VERDICTS: tuple[StoreVerdict, ...] = get_args(StoreVerdict)
 
 
 class ReferenceStore:
@@ -45,7 +53,7 @@ class ReferenceStore:
         self._refs: dict[int, SegmentReference] = {}
         self.refused = 0
 
-    def add(self, ref: SegmentReference, live_mission: str) -> str:
+    def add(self, ref: SegmentReference, live_mission: str) -> StoreVerdict:
         """Keep ``ref`` if it belongs to ``live_mission``: one of :data:`STORE_VERDICTS`."""
         if not live_mission or ref.mission != live_mission:
             self.refused += 1
@@ -101,12 +109,12 @@ class Controller(Protocol):
 @dataclass(frozen=True)
 class CarDecision:
     """The command for one tick: ``speed`` m/s, ``steer`` rad, the car's ``state`` (one of
-    ``messages.CAR_STATES``), the reference tracked (``ref_id``, -1 none) and the distance
+    ``states.CAR_STATES``), the reference tracked (``ref_id``, -1 none) and the distance
     ``tracking_error`` (m) from that reference's pose now."""
 
     speed: float
     steer: float
-    state: str
+    state: CarStateName
     ref_id: int = -1
     tracking_error: float = 0.0
 
@@ -142,7 +150,7 @@ class CarAgent:
 
     # inputs ---------------------------------------------------------------------------------
 
-    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> str:
+    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> HeartbeatVerdict:
         verdict = self.gate.heartbeat(mission, lease, live, now)
         if verdict == "started":
             self.lapsed = False
@@ -152,12 +160,12 @@ class CarAgent:
             self.refs.clear()
         return verdict
 
-    def reference(self, ref: SegmentReference) -> str:
+    def reference(self, ref: SegmentReference) -> StoreVerdict:
         if ref.car != self.id:
             raise ControlError(f"a reference for car {ref.car} given to car {self.id}")
         return self.refs.add(ref, self.gate.lease.mission)
 
-    def engage(self, source: str, reason: str, lease: int, now: float) -> str:
+    def engage(self, source: str, reason: str, lease: int, now: float) -> EngageVerdict:
         return self.gate.engage(source, reason, lease, now)
 
     def release(self, lease: int, now: float) -> bool:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal, get_args
+
 
 class CarpushError(Exception):
     """Base class of every error raised on purpose by carpush."""
@@ -35,6 +37,10 @@ class AllocationError(CarpushError):
         super().__init__(f"{binding}: {message}")
 
 
+ClcbsReason = Literal["no_solution", "time_limit", "budget", "exhausted"]
+CLCBS_REASONS: tuple[ClcbsReason, ...] = get_args(ClcbsReason)
+
+
 class ClcbsError(CarpushError):
     """Multi-car path finding failed. ``reason`` is one of :data:`CLCBS_REASONS`:
     "no_solution" (proved: no schedule exists), "time_limit" (the time limit was reached),
@@ -42,12 +48,9 @@ class ClcbsError(CarpushError):
     of one low-level search), "exhausted" (every branch failed at the search's resolution, which
     is not a proof that no schedule exists)."""
 
-    def __init__(self, reason: str, message: str) -> None:
-        self.reason = reason
+    def __init__(self, reason: ClcbsReason, message: str) -> None:
+        self.reason: ClcbsReason = reason
         super().__init__(f"{reason}: {message}")
-
-
-CLCBS_REASONS = ("no_solution", "time_limit", "budget", "exhausted")
 
 
 class DecodeError(CarpushError):

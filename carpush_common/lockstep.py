@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 from numpy.typing import NDArray
@@ -109,7 +110,8 @@ class CommandGate:
         return cmds, StepCount(on_time, missed, stale)
 
 
-SETTLE_DECISIONS = ("run", "settle", "idle")
+SettleDecision = Literal["run", "settle", "idle"]
+SETTLE_DECISIONS: tuple[SettleDecision, ...] = get_args(SettleDecision)
 
 
 class SettleRule:
@@ -121,7 +123,7 @@ class SettleRule:
         self._since: float | None = None  # sim time the current stop was first seen
         self.gave_up = False  # the cars did not come to rest within ``limit`` of the stop
 
-    def decide(self, stopped: bool, sim_time: float, speeds: Iterable[float]) -> str:
+    def decide(self, stopped: bool, sim_time: float, speeds: Iterable[float]) -> SettleDecision:
         """One of :data:`SETTLE_DECISIONS`: "run" (no stop: step on acknowledged ticks),
         "settle" (step once with zero commands) or "idle" (wait)."""
         if not stopped:

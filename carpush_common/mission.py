@@ -54,6 +54,7 @@ from carpush_common.geometry import (
     wrap_angle,
 )
 from carpush_common.plan import Contact, Plan, Segment
+from carpush_common.states import FINISHED_STATES, MissionState, Phase
 
 # a repositioning planner: (object pose, starts (N, 3), contact goals (N, 3)) -> per car
 # (times (K,) from 0, poses (K, 3) ending at the goal, signed speeds (K,) of the motion from each
@@ -87,7 +88,7 @@ class CarReference:
 
     car: int
     ref_id: int
-    phase: str
+    phase: Phase
     segment: int
     times: FloatArray
     poses: FloatArray
@@ -316,7 +317,7 @@ class Mission:
         self._reposition = reposition
         self.planned_path = sample_plan_path(plan)
         self.x_axle = -scenario.object.size[0] / 2 - self.car.bumper_front
-        self.state = "positioning"
+        self.state: MissionState = "positioning"
         self.reason = ""
         self.estop_reason: str | None = None
         self.replans = 0
@@ -346,7 +347,7 @@ class Mission:
 
     @property
     def finished(self) -> bool:
-        return self.state in ("done", "failed")
+        return self.state in FINISHED_STATES
 
     @property
     def n_segments(self) -> int:
@@ -396,7 +397,7 @@ class Mission:
     def _new_ref(
         self,
         car: int,
-        phase: str,
+        phase: Phase,
         times: FloatArray,
         poses: FloatArray,
         speeds: FloatArray,
@@ -433,7 +434,7 @@ class Mission:
         t0 = obs.t + p.lead_time
         targets = np.array([c.car_pose(anchor, self.car) for c in leg.contacts])
         self._targets = targets
-        phase = "position" if self._leg == 0 else "reposition"
+        phase: Phase = "position" if self._leg == 0 else "reposition"
         approachable = all(
             self._approachable(tuple(cars[i]), tuple(targets[i])) for i in range(self.n_cars)
         )
@@ -461,7 +462,7 @@ class Mission:
         )
 
     def _planned_reposition(
-        self, obs: Observation, cars: FloatArray, targets: FloatArray, t0: float, phase: str
+        self, obs: Observation, cars: FloatArray, targets: FloatArray, t0: float, phase: Phase
     ) -> list[CarReference]:
         """The repositioning planner's paths from the cars' poses to their contact poses (it
         backs cars out of contact and drives them straight in itself)."""

@@ -38,15 +38,17 @@ import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 from carpush_common import messages as msg
 from carpush_common.config import CarModel, OnboardParams
 from carpush_common.errors import DecodeError, ScenarioError
 from carpush_common.kinematics import clamp_command
-from carpush_common.safety import DriveGate, Lapse, SafetyParams
+from carpush_common.safety import DriveGate, HeartbeatVerdict, Lapse, SafetyParams
 from carpush_common.se2 import Pose, twist_between, wrap_angle
 
-DRIVE_REASONS = ("command", "idle", "stale", "no_mission", "estop")
+DriveReason = Literal["command", "idle", "stale", "no_mission", "estop"]
+DRIVE_REASONS: tuple[DriveReason, ...] = get_args(DriveReason)
 
 
 @dataclass(frozen=True)
@@ -59,7 +61,7 @@ class DriveOutput:
 
     speed: float
     steer: float
-    reason: str
+    reason: DriveReason
 
     @property
     def safety(self) -> bool:
@@ -209,7 +211,7 @@ class OnboardDriver:
             self._cmd = None
             return True
 
-    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> str:
+    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> HeartbeatVerdict:
         """The coordinator's mission heartbeat received at ``now``: "started", "renewed",
         "ended" or "stale" (a lease already over here; the adapter re-asserts its lapse)."""
         with self._lock:

@@ -30,11 +30,14 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
+from typing import Literal, get_args
 
 from carpush_common.errors import ScenarioError
 
-GATE_STATES = ("drive", "estop", "no_mission")
-LOSS_KINDS = ("token", "silent")
+GateState = Literal["drive", "estop", "no_mission"]
+GATE_STATES: tuple[GateState, ...] = get_args(GateState)
+LossKind = Literal["token", "silent"]
+LOSS_KINDS: tuple[LossKind, ...] = get_args(LossKind)
 
 
 @dataclass(frozen=True)
@@ -156,7 +159,8 @@ class Lapse:
         return f"mission {self.mission} lease lapsed: the coordinator's liveliness token went away"
 
 
-HEARTBEAT_VERDICTS = ("started", "renewed", "ended", "stale")
+HeartbeatVerdict = Literal["started", "renewed", "ended", "stale"]
+HEARTBEAT_VERDICTS: tuple[HeartbeatVerdict, ...] = get_args(HeartbeatVerdict)
 
 
 class MissionLease:
@@ -185,7 +189,7 @@ class MissionLease:
         """True when ``lease`` (> 0) is over here."""
         return 0 < lease <= self.floor and lease != self.lease
 
-    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> str:
+    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> HeartbeatVerdict:
         """A heartbeat received at ``now``: one of :data:`HEARTBEAT_VERDICTS`. "stale": the lease
         is over here (the caller re-asserts its e-stop about it, so the coordinator learns)."""
         if lease <= 0 or self.is_stale(lease) or (self.lease and lease < self.lease):
@@ -250,7 +254,8 @@ class StopRecord:
     since: float
 
 
-ENGAGE_VERDICTS = ("engaged", "again", "stale")
+EngageVerdict = Literal["engaged", "again", "stale"]
+ENGAGE_VERDICTS: tuple[EngageVerdict, ...] = get_args(EngageVerdict)
 
 
 class DriveGate:
@@ -272,7 +277,7 @@ class DriveGate:
         return self.lease.params
 
     @property
-    def state(self) -> str:
+    def state(self) -> GateState:
         """One of :data:`GATE_STATES`."""
         if self.stop is not None:
             return "estop"
@@ -282,7 +287,7 @@ class DriveGate:
     def may_drive(self) -> bool:
         return self.state == "drive"
 
-    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> str:
+    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> HeartbeatVerdict:
         return self.lease.heartbeat(mission, lease, live, now)
 
     def check(self, now: float) -> Lapse | None:
@@ -295,7 +300,7 @@ class DriveGate:
         self.engage(source, "coordinator lost", 0, now)
         return lapse
 
-    def engage(self, source: str, reason: str, lease: int, now: float) -> str:
+    def engage(self, source: str, reason: str, lease: int, now: float) -> EngageVerdict:
         """An e-stop: one of :data:`ENGAGE_VERDICTS` ("again": it was engaged already)."""
         if self.lease.is_stale(lease):
             return "stale"
@@ -329,13 +334,16 @@ class Beat:
     live: bool
 
 
+DueKind = Literal["beat", "release", "estop", "status"]
+
+
 @dataclass(frozen=True)
 class Due:
     """What the coordinator must publish now: ``beat`` (a heartbeat), ``release`` (the stop's
     release for the new lease ``lease``, repeated a few times), ``estop`` (re-assert the fleet's
     stop, ``reason`` / ``lease``) or ``status`` (re-publish the last mission status)."""
 
-    kind: str
+    kind: DueKind
     beat: Beat | None = None
     reason: str = ""
     lease: int = 0
@@ -439,7 +447,7 @@ class Loss:
     ``silent_s`` since it was last heard)."""
 
     member: str
-    kind: str
+    kind: LossKind
     silent_s: float = 0.0
 
     def describe(self) -> str:

@@ -39,6 +39,7 @@ from carpush_common.errors import CarpushError, ControlError
 from carpush_common.estimation import FleetPoseFilter
 from carpush_common.membership import Members
 from carpush_common.safety import Lapse, LapseNotice, SafetyParams
+from carpush_common.states import ClockMode
 from services import transport
 from services.fleet_link import (
     FleetLink,
@@ -107,7 +108,7 @@ class CarService:
             push_noise_scale=params.push_noise_scale,
         )
         self._notice = LapseNotice(self.safety)
-        self._triggers: queue.Queue[tuple[str, int, tuple[int, ...], str]] = queue.Queue(256)
+        self._triggers: queue.Queue[tuple[ClockMode, int, tuple[int, ...], str]] = queue.Queue(256)
         self._decision = CarDecision(0.0, 0.0, "idle")
         self._commands = 0
         self._last_tick = -1
@@ -182,7 +183,7 @@ class CarService:
         if m is not None:
             self._trigger(("lockstep", m.tick, m.ref_ids, m.mission))
 
-    def _trigger(self, item: tuple[str, int, tuple[int, ...], str]) -> None:
+    def _trigger(self, item: tuple[ClockMode, int, tuple[int, ...], str]) -> None:
         try:
             self._triggers.put_nowait(item)
         except queue.Full:
@@ -296,7 +297,7 @@ class CarService:
     # ---------------------------------------------------------------------------------------
     # the tick
 
-    def _states_ready(self, mode: str, tick: int) -> bool:
+    def _states_ready(self, mode: ClockMode, tick: int) -> bool:
         """Lockstep: every car's state of ``tick`` (the formation term reads them all, which
         keeps a run deterministic); real time: this car's state of ``tick`` or later."""
         if mode == "lockstep":
@@ -307,7 +308,9 @@ class CarService:
         own = self._states.get(self.id)
         return own is not None and own.tick >= tick
 
-    def handle(self, mode: str, tick: int, ref_ids: tuple[int, ...], mission: str = "") -> None:
+    def handle(
+        self, mode: ClockMode, tick: int, ref_ids: tuple[int, ...], mission: str = ""
+    ) -> None:
         if (mission, tick) == self._last_handled:
             return  # repeated (ticks restart after a reset; the mission tells trials apart)
         t_start = time.perf_counter()

@@ -42,6 +42,7 @@ from carpush_common.membership import Members
 from carpush_common.mission import Mission, MissionParams, Observation, RepositionFn
 from carpush_common.plan import Plan
 from carpush_common.safety import Due, Loss, MemberMonitor, MissionBeacon, SafetyParams
+from carpush_common.states import MissionState
 from services import transport
 from services.fleet_link import (
     FleetLink,
@@ -383,7 +384,9 @@ class CoordinatorService:
     # ---------------------------------------------------------------------------------------
     # missions
 
-    def _status_msg(self, state: str | None = None, reason: str | None = None) -> msg.MissionStatus:
+    def _status_msg(
+        self, state: MissionState | None = None, reason: str | None = None
+    ) -> msg.MissionStatus:
         m = self.mission
         with self._cv:
             clock = self._clock

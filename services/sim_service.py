@@ -54,6 +54,7 @@ from carpush_common.membership import Members
 from carpush_common.mission import initial_car_poses
 from carpush_common.safety import DriveGate, Lapse, LapseNotice, SafetyParams, StopReport
 from carpush_common.sensing import PoseSensor
+from carpush_common.states import ClockMode
 from services import transport
 from services.fleet_link import (
     FleetLink,
@@ -201,7 +202,7 @@ class SimService:
         self.scenario = scenario
         self.n = scenario.robots.count
         self.realtime = realtime
-        self.mode = "realtime" if realtime else "lockstep"
+        self.mode: ClockMode = "realtime" if realtime else "lockstep"
         self.command_timeout = command_timeout
         self.watchdog = watchdog
         self.log = log

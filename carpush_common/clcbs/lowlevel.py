@@ -29,6 +29,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import ompl.base as ob
@@ -754,14 +755,17 @@ def _straight(a: Pose, b: Pose, step: float) -> list[tuple[float, float]]:
     return split_motion(0.0, d, step)
 
 
+LowLevelReason = Literal["ok", "exhausted", "expansions", "time", "goal_blocked"]
+
+
 @dataclass
 class LowLevelResult:
-    """``path`` when found; else ``reason``: "exhausted" (no path at this resolution),
+    """``path`` when found (``reason`` "ok"); else ``reason``: "exhausted" (no path at this resolution),
     "expansions" (the expansion bound), "time" (the deadline), "goal_blocked" (something parks
     on the goal for ever)."""
 
     path: TimedPath | None
-    reason: str
+    reason: LowLevelReason
     expanded: int
 
 
