@@ -335,7 +335,7 @@ def _stable_layouts(
         return np.ones(m, dtype=bool)
     radius = np.hypot(vel[:, 0], vel[:, 1]) / abs(tw[2])
     if mode == "per_car":
-        return np.all((radius >= slots.r_min_car - 1e-9)[slots.layouts], axis=1)
+        return np.asarray(np.all((radius >= slots.r_min_car - 1e-9)[slots.layouts], axis=1))
     drivable = np.all((radius >= ctx.team.car.min_turning_radius - 1e-9)[slots.layouts], axis=1)
     if slots.spans is None:
         return np.zeros(m, dtype=bool)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,14 +23,18 @@ from carpush_common.se2 import relative as relative
 from carpush_common.se2 import twist_between as twist_between
 from carpush_common.se2 import wrap_angle as wrap_angle
 
+if TYPE_CHECKING:
+    from carpush_common.se2 import Vector
+
 FloatArray = NDArray[np.float64]
 
 
-def transform_points(pose: Sequence[float], points: FloatArray) -> FloatArray:
+def transform_points(pose: Vector, points: FloatArray) -> FloatArray:
     """Points ``(n, 2)`` given in the frame ``pose`` mapped to the parent frame, ``(n, 2)``."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
     rot = np.array([[c, -s], [s, c]])
-    return np.asarray(points, dtype=float) @ rot.T + np.array([pose[0], pose[1]])
+    out: FloatArray = np.asarray(points, dtype=float) @ rot.T + np.array([pose[0], pose[1]])
+    return out
 
 
 def rectangle(x_min: float, x_max: float, y_min: float, y_max: float) -> FloatArray:
@@ -107,7 +112,7 @@ def polygons_overlap(a: FloatArray, b: FloatArray, margin: float = 0.0) -> bool:
     return True
 
 
-def point_polygon_distance(point: Sequence[float], poly: FloatArray) -> float:
+def point_polygon_distance(point: Vector, poly: FloatArray) -> float:
     """Distance (m) from ``point`` to convex polygon ``poly``; 0 inside."""
     p = np.asarray(point, dtype=float)
     a = poly
@@ -120,6 +125,6 @@ def point_polygon_distance(point: Sequence[float], poly: FloatArray) -> float:
     return 0.0 if np.all(cross >= 0) else d
 
 
-def circle_polygon_overlap(center: Sequence[float], radius: float, poly: FloatArray) -> bool:
+def circle_polygon_overlap(center: Vector, radius: float, poly: FloatArray) -> bool:
     """True when the disc of ``radius`` about ``center`` meets convex polygon ``poly``."""
     return point_polygon_distance(center, poly) <= radius

@@ -182,7 +182,8 @@ def rate_limit(actual: ArrayLike, target: ArrayLike, max_step: ArrayLike) -> Flo
 
     a = np.asarray(actual, dtype=float)
     step = np.asarray(max_step, dtype=float)
-    return a + np.clip(np.asarray(target, dtype=float) - a, -step, step)
+    out: FloatArray = a + np.clip(np.asarray(target, dtype=float) - a, -step, step)
+    return out
 
 
 def drive_step(

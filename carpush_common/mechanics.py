@@ -32,11 +32,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from carpush_common.config import GRAVITY, ObjectSpec, Scenario
 from carpush_common.geometry import FloatArray, Pose, centered_rectangle, twist_between
+
+if TYPE_CHECKING:
+    from carpush_common.se2 import Vector
 
 _TOL = 1e-9
 
@@ -86,16 +90,16 @@ class LimitSurface:
         """``(f_max, f_max, m_max)``, shape (3,)."""
         return np.array([self.f_max, self.f_max, self.m_max])
 
-    def value(self, wrench: Sequence[float]) -> float:
+    def value(self, wrench: Vector) -> float:
         """``H(w)``: 1 on the surface, < 1 inside (the object does not slide)."""
         w = np.asarray(wrench, dtype=float) / self.scale
         return float(w @ w)
 
-    def gradient(self, wrench: Sequence[float]) -> FloatArray:
+    def gradient(self, wrench: Vector) -> FloatArray:
         """``dH/dw = 2 (fx/f_max^2, fy/f_max^2, m/m_max^2)``, shape (3,)."""
         return 2.0 * np.asarray(wrench, dtype=float) / self.scale**2
 
-    def wrench_from_twist(self, twist: Sequence[float]) -> FloatArray:
+    def wrench_from_twist(self, twist: Vector) -> FloatArray:
         """The unique wrench on the surface whose gradient is parallel to ``twist``, shape (3,).
 
         Raises ValueError for a zero twist (no motion has no unique wrench).
@@ -107,9 +111,10 @@ class LimitSurface:
         norm = math.sqrt(float(s2 @ (t * t)))
         if norm <= 0.0:
             raise ValueError("a zero twist has no limit-surface wrench")
-        return s2 * t / norm
+        wrench: FloatArray = s2 * t / norm
+        return wrench
 
-    def twist_direction(self, wrench: Sequence[float]) -> FloatArray:
+    def twist_direction(self, wrench: Vector) -> FloatArray:
         """Unit twist direction ``grad H / |grad H|`` of the motion that ``wrench`` causes, (3,)."""
         g = self.gradient(wrench)
         n = float(np.linalg.norm(g))
@@ -163,7 +168,7 @@ class RectangleLimitSurface:
         """The object's footprint ``size[0] x size[1]``, normal force ``N = M g``."""
         return RectangleLimitSurface(obj.size[0], obj.size[1], obj.mu_ground * obj.mass * gravity)
 
-    def wrench_from_twist(self, twist: Sequence[float]) -> FloatArray:
+    def wrench_from_twist(self, twist: Vector) -> FloatArray:
         """The friction wrench ``(fx N, fy N, m N m)`` the object meets moving with body
         ``twist``, shape (3,); raises ValueError for a zero or non-finite twist."""
         t = np.asarray(twist, dtype=float)
@@ -288,7 +293,8 @@ def to_contact_frame(face: Face, position: float, points: FloatArray) -> FloatAr
     """Object-frame points ``(n, 2)`` expressed in the contact frame at ``position`` on ``face``."""
     origin = np.array(face.point(position))
     basis = np.array([face.normal, face.tangent])  # rows: contact x, contact y
-    return (np.asarray(points, dtype=float).reshape(-1, 2) - origin) @ basis.T
+    local: FloatArray = (np.asarray(points, dtype=float).reshape(-1, 2) - origin) @ basis.T
+    return local
 
 
 # --------------------------------------------------------------------------------------------

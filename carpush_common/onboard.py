@@ -43,7 +43,7 @@ from typing import Literal, get_args
 from carpush_common import messages as msg
 from carpush_common.config import CarModel, OnboardParams
 from carpush_common.errors import DecodeError, ScenarioError
-from carpush_common.kinematics import clamp_command
+from carpush_common.kinematics import clamp_command as clamp_command  # the adapter's, re-exported
 from carpush_common.safety import DriveGate, HeartbeatVerdict, Lapse, SafetyParams
 from carpush_common.se2 import Pose, twist_between, wrap_angle
 

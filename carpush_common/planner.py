@@ -479,14 +479,14 @@ def _to_segments(
 ) -> tuple[tuple[Segment, ...], tuple[FaceChange, ...]]:
     """Reference-point pieces ``(kind, length m)`` in order from the start, "flip" for a change of
     face, to object segments and the face changes between them."""
-    merged: list[list] = []
+    merged: list[tuple[str, float]] = []
     for kind, length in pieces:
         if kind != "flip" and length < _MIN_PIECE:
             continue
         if merged and merged[-1][0] == kind and kind != "flip":
-            merged[-1][1] += length
+            merged[-1] = (kind, merged[-1][1] + length)
         else:
-            merged.append([kind, length])
+            merged.append((kind, length))
     while merged and merged[-1][0] == "flip":
         merged.pop()  # a change of face at the goal pushes nothing
     rho = math.hypot(x_axle, radius)

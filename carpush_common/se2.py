@@ -10,9 +10,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Tuple
+from typing import TYPE_CHECKING, Any, Tuple, Union
 
 Pose = Tuple[float, float, float]  # typing.Tuple: a runtime alias, and Python 3.8 has no tuple[...]
+
+if TYPE_CHECKING:  # numpy is not needed to run this module, only to name what it accepts
+    import numpy as np
+    from numpy.typing import NDArray
+
+    # a pose, twist or point given as a sequence of floats or as a numpy row
+    Vector = Union[Sequence[float], NDArray[np.floating[Any]]]
 
 
 def wrap_angle(angle: float) -> float:
@@ -20,24 +27,24 @@ def wrap_angle(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def compose(a: Sequence[float], b: Sequence[float]) -> Pose:
+def compose(a: Vector, b: Vector) -> Pose:
     """Pose ``a * b``: ``b`` is expressed in ``a``'s frame; the result is in ``a``'s parent frame."""
     c, s = math.cos(a[2]), math.sin(a[2])
     return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2]))
 
 
-def inverse(a: Sequence[float]) -> Pose:
+def inverse(a: Vector) -> Pose:
     """Inverse pose: ``compose(a, inverse(a)) == (0, 0, 0)``."""
     c, s = math.cos(a[2]), math.sin(a[2])
     return (-c * a[0] - s * a[1], s * a[0] - c * a[1], wrap_angle(-a[2]))
 
 
-def relative(a: Sequence[float], b: Sequence[float]) -> Pose:
+def relative(a: Vector, b: Vector) -> Pose:
     """Pose of ``b`` expressed in ``a``'s frame."""
     return compose(inverse(a), b)
 
 
-def integrate_twist(pose: Sequence[float], twist: Sequence[float], duration: float) -> Pose:
+def integrate_twist(pose: Vector, twist: Vector, duration: float) -> Pose:
     """Exact pose after holding the body ``twist`` for ``duration`` seconds (an arc or a line)."""
     vx, vy, w = twist
     th = w * duration
@@ -50,9 +57,7 @@ def integrate_twist(pose: Sequence[float], twist: Sequence[float], duration: flo
     return compose(pose, (dx, dy, th))
 
 
-def twist_between(
-    a: Sequence[float], b: Sequence[float], duration: float
-) -> tuple[float, float, float]:
+def twist_between(a: Vector, b: Vector, duration: float) -> tuple[float, float, float]:
     """The constant body twist that moves pose ``a`` to pose ``b`` in ``duration`` seconds.
 
     Inverse of :func:`integrate_twist` for rotations below pi in magnitude.

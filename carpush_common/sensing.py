@@ -137,7 +137,7 @@ class PoseSensor:
     def _draw_noise(self, ts: float) -> FloatArray:
         p = self.params
         std = np.array([p.position_std, p.position_std, p.heading_std])
-        white = self._rng.standard_normal((self.n, 3)) * std
+        white: FloatArray = self._rng.standard_normal((self.n, 3)) * std
         if p.correlation_time <= 0.0:
             return white
         if self._noise_t is None:

@@ -48,6 +48,7 @@ from services.fleet_link import (
     load_secret,
     safety_from_env,
 )
+from services.service_main import serve
 from services.sim_service import add_sensing_args, sensing_from_args
 
 STATE_WAIT = 0.5  # s of wall time to wait for this tick's own state or named reference
@@ -438,42 +439,41 @@ def main(argv: list[str] | None = None) -> int:
     except CarpushError as err:
         log.error("%s", err)
         return 2
-    log.info("%s", transport.describe(cfg))
     log.info("pose estimator: %s", estimator)
-    with zenoh.open(cfg) as session:
-        try:
-            service = CarService(
-                session,
-                args.fleet,
-                args.id,
-                scenario,
-                params,
-                args.hold_after,
-                log,
-                secret,
-                safety,
-                estimator,
+
+    def summary(service: CarService) -> None:
+        ct = np.array(service.compute_times) * 1000.0
+        if ct.size:
+            log.info(
+                "%d commands, compute p50 %.2f ms p99 %.2f ms (last %d), dropped %d malformed, "
+                "ignored %d from strangers",
+                service._commands,
+                float(np.percentile(ct, 50)),
+                float(np.percentile(ct, 99)),
+                ct.size,
+                service.drops.total,
+                service.link.strangers.total,
             )
-        except CarpushError as err:
-            log.error("cannot start car %d: %s", args.id, err)
-            return 1
-        try:
-            service.run(stop)
-        finally:
-            ct = np.array(service.compute_times) * 1000.0
-            if ct.size:
-                log.info(
-                    "%d commands, compute p50 %.2f ms p99 %.2f ms (last %d), dropped %d malformed, "
-                    "ignored %d from strangers",
-                    service._commands,
-                    float(np.percentile(ct, 50)),
-                    float(np.percentile(ct, 99)),
-                    ct.size,
-                    service.drops.total,
-                    service.link.strangers.total,
-                )
-            service.close()
-    return 0
+
+    return serve(
+        cfg,
+        stop,
+        log,
+        f"car {args.id}",
+        lambda session: CarService(
+            session,
+            args.fleet,
+            args.id,
+            scenario,
+            params,
+            args.hold_after,
+            log,
+            secret,
+            safety,
+            estimator,
+        ),
+        summary,
+    )
 
 
 if __name__ == "__main__":

@@ -35,11 +35,11 @@ import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
-from carpush_common.config import EstimatorParams, Scenario, load_scenario
+from carpush_common.config import EstimatorParams, MissionParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError
 from carpush_common.geometry import FloatArray, Pose, wrap_angle
 from carpush_common.membership import Members
-from carpush_common.mission import Mission, MissionParams, Observation, RepositionFn
+from carpush_common.mission import Mission, Observation, RepositionFn
 from carpush_common.plan import Plan
 from carpush_common.safety import Due, Loss, MemberMonitor, MissionBeacon, SafetyParams
 from carpush_common.states import MissionState
@@ -51,6 +51,7 @@ from services.fleet_link import (
     load_secret,
     safety_from_env,
 )
+from services.service_main import serve
 from services.sim_service import add_sensing_args, sensing_from_args
 
 STATUS_EVERY = 0.5  # s of sim time between periodic status messages
@@ -795,9 +796,19 @@ def main(argv: list[str] | None = None) -> int:
     except CarpushError as err:
         log.error("%s", err)
         return 2
-    log.info("%s", transport.describe(cfg))
-    with zenoh.open(cfg) as session:
-        service = CoordinatorService(
+
+    def finish(service: CoordinatorService) -> None:
+        m = service.mission
+        if m is not None and not m.finished:
+            m.fail("coordinator_stopped: the coordinator was shut down mid-mission")
+            service._finish_if_needed()
+
+    return serve(
+        cfg,
+        stop,
+        log,
+        "the coordinator",
+        lambda session: CoordinatorService(
             session,
             args.fleet,
             scenario,
@@ -808,16 +819,9 @@ def main(argv: list[str] | None = None) -> int:
             real_world=args.world == "real",
             secret=secret,
             safety=safety,
-        )
-        try:
-            service.run(stop)
-        finally:
-            m = service.mission
-            if m is not None and not m.finished:
-                m.fail("coordinator_stopped: the coordinator was shut down mid-mission")
-                service._finish_if_needed()
-            service.close()
-    return 0
+        ),
+        finish,
+    )
 
 
 if __name__ == "__main__":

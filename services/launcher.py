@@ -29,7 +29,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, TypedDict
 
 import zenoh
 
@@ -86,6 +86,15 @@ class TrialNoiseSpec:
 DEFAULT_NOISE = TrialNoiseSpec()
 
 
+class Mismatch(TypedDict):
+    """The model-mismatch fields of :class:`SimParams` the run options set."""
+
+    object_mass_scale: float
+    mu_ground_scale: float
+    mu_contact_scale: float
+    speed_scale: tuple[float, ...]
+
+
 @dataclass(frozen=True)
 class FleetOptions:
     """How a fleet's services are started (the same for every trial it runs).
@@ -125,7 +134,7 @@ class FleetOptions:
             )
         SimParams(**self.mismatch())  # validates the factors (ScenarioError names the field)
 
-    def mismatch(self) -> dict[str, object]:
+    def mismatch(self) -> Mismatch:
         """The SimParams fields of the model-mismatch options."""
         try:
             speed = tuple(float(v) for v in self.speed_scale.split(",") if v.strip())

@@ -42,7 +42,7 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import zenoh
@@ -74,6 +74,7 @@ from services.mushr_ros import (
     Topics,
     make_backend,
 )
+from services.service_main import S, serve
 
 BACKENDS = ("loopback", "ros1", "ros2")
 
@@ -574,58 +575,79 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(report(checks), flush=True)
         return 0 if passed(checks) else 1
-    with zenoh.open(cfg) as session:
-        try:
-            if args.world:
-                tracker = ObjectTracker(args.object_offset, params.pose_timeout)
-                world = WorldBridge(
-                    session, args.fleet, args.period, tracker, backend, log, secret, n_cars
-                )
-            else:
-                adapter = MushrAdapter(
-                    session, args.fleet, args.id, car, params, backend, log, secret, n_cars, safety
-                )
-        except CarpushError as err:
-            log.error("cannot start: %s", err)
-            backend.close()
-            return 1
-        if args.world:
-            try:
-                world.run(stop)
-            finally:
-                log.info(
-                    "%d ticks, %d without an object pose, %d poses rejected, %d malformed dropped",
-                    world.tick,
-                    world.objects_missing,
-                    tracker.rejected,
-                    world.drops.total,
-                )
-                world.close()
-            return 0
-        try:
-            adapter.run(stop)
-        finally:
-            c = adapter.driver.counters
-            # leave the car stopped: zeros on the safety input (the mux holds them 0.2 s)
-            adapter.driver.engage_estop("adapter stopped", 0, time.monotonic())
-            adapter.step()
+    if args.world:
+        tracker = ObjectTracker(args.object_offset, params.pose_timeout)
+
+        def world_summary(world: WorldBridge) -> None:
             log.info(
-                "%d commands, %d states sent, %d ticks without a pose, %d stale outputs, "
-                "%d without a mission, %d e-stop outputs, %d lapses, %d poses rejected, "
-                "dropped %d malformed, ignored %d from strangers",
-                c.commands,
-                adapter.states_sent,
-                adapter.states_missing,
-                c.stale_outputs,
-                c.no_mission_outputs,
-                c.estop_outputs,
-                c.lapses,
-                c.rejected_poses,
-                adapter.drops.total,
-                adapter.link.strangers.total,
+                "%d ticks, %d without an object pose, %d poses rejected, %d malformed dropped",
+                world.tick,
+                world.objects_missing,
+                tracker.rejected,
+                world.drops.total,
             )
-            adapter.close()
-    return 0
+
+        return serve(
+            cfg,
+            stop,
+            log,
+            "the world bridge",
+            owning(
+                backend,
+                lambda session: WorldBridge(
+                    session, args.fleet, args.period, tracker, backend, log, secret, n_cars
+                ),
+            ),
+            world_summary,
+        )
+
+    def adapter_summary(adapter: MushrAdapter) -> None:
+        c = adapter.driver.counters
+        # leave the car stopped: zeros on the safety input (the mux holds them 0.2 s)
+        adapter.driver.engage_estop("adapter stopped", 0, time.monotonic())
+        adapter.step()
+        log.info(
+            "%d commands, %d states sent, %d ticks without a pose, %d stale outputs, "
+            "%d without a mission, %d e-stop outputs, %d lapses, %d poses rejected, "
+            "dropped %d malformed, ignored %d from strangers",
+            c.commands,
+            adapter.states_sent,
+            adapter.states_missing,
+            c.stale_outputs,
+            c.no_mission_outputs,
+            c.estop_outputs,
+            c.lapses,
+            c.rejected_poses,
+            adapter.drops.total,
+            adapter.link.strangers.total,
+        )
+
+    return serve(
+        cfg,
+        stop,
+        log,
+        f"car {args.id}'s adapter",
+        owning(
+            backend,
+            lambda session: MushrAdapter(
+                session, args.fleet, args.id, car, params, backend, log, secret, n_cars, safety
+            ),
+        ),
+        adapter_summary,
+    )
+
+
+def owning(backend: Backend, build: Callable[[zenoh.Session], S]) -> Callable[[zenoh.Session], S]:
+    """``build``, closing ``backend`` when it fails (once built, the service closes it)."""
+
+    def built(session: zenoh.Session) -> S:
+        try:
+            return build(session)
+        except CarpushError:
+            backend.close()
+            raise
+
+    return built
 
 
 if __name__ == "__main__":

@@ -63,6 +63,7 @@ from services.fleet_link import (
     load_secret,
     safety_from_env,
 )
+from services.service_main import serve
 
 MAX_LATENCIES = 100_000  # command latencies kept for the statistics (the newest)
 
@@ -737,46 +738,42 @@ def main(argv: list[str] | None = None) -> int:
     except CarpushError as err:
         log.error("%s", err)
         return 2
-    log.info("%s", transport.describe(cfg))
     log.info("sensing: %s", sensing)
-    with zenoh.open(cfg) as session:
-        try:
-            service = SimService(
-                session,
-                args.fleet,
-                scenario,
-                params,
-                args.realtime,
-                args.command_timeout,
-                args.watchdog,
-                args.seed,
-                log,
-                args.video,
-                secret,
-                safety,
-                sensing,
-            )
-        except CarpushError as err:
-            log.error("cannot start the simulator: %s", err)
-            return 1
-        try:
-            service.run(stop)
-        except CarpushError as err:
-            log.error("simulation failed: %s", err)
-            return 1
-        finally:
-            st = service.stats()
-            log.info(
-                "%d steps, %.1f sim s in %.1f wall s (%.1fx), missed %d, latency p50 %.2f ms",
-                st.steps,
-                st.sim_s,
-                st.wall_s,
-                st.sim_s / st.wall_s if st.wall_s > 0 else math.nan,
-                st.missed,
-                st.latency_p50_ms,
-            )
-            service.close()
-    return 0
+
+    def summary(service: SimService) -> None:
+        st = service.stats()
+        log.info(
+            "%d steps, %.1f sim s in %.1f wall s (%.1fx), missed %d, latency p50 %.2f ms",
+            st.steps,
+            st.sim_s,
+            st.wall_s,
+            st.sim_s / st.wall_s if st.wall_s > 0 else math.nan,
+            st.missed,
+            st.latency_p50_ms,
+        )
+
+    return serve(
+        cfg,
+        stop,
+        log,
+        "the simulator",
+        lambda session: SimService(
+            session,
+            args.fleet,
+            scenario,
+            params,
+            args.realtime,
+            args.command_timeout,
+            args.watchdog,
+            args.seed,
+            log,
+            args.video,
+            secret,
+            safety,
+            sensing,
+        ),
+        summary,
+    )
 
 
 if __name__ == "__main__":

@@ -74,7 +74,7 @@ def main():
             adapter.run(stop)  # prints READY
         finally:
             adapter.close()
-    reasons = {}
+    reasons = {}  # type: dict[str, int]
     for reason, _, _, _ in car.drives:
         reasons[reason] = reasons.get(reason, 0) + 1
     commanded = [d for d in car.drives if d[0] == "command"]

@@ -60,13 +60,16 @@ class RosGraph:
 
     def state(self) -> tuple[dict[str, list[str]], dict[str, list[str]]]:
         """``(publishers, subscribers)``: topic -> node names, from the master."""
-        code, status, (pubs, subs, _) = xmlrpc.client.ServerProxy(self.uri).getSystemState("/t")
+        # XML-RPC replies are untyped data: (code, status message, value)
+        reply: Any = xmlrpc.client.ServerProxy(self.uri).getSystemState("/t")
+        code, status, (pubs, subs, _) = reply
         if code != 1:
             raise RuntimeError(f"rosmaster: {status}")
         return ({t: list(n) for t, n in pubs}, {t: list(n) for t, n in subs})
 
     def topic_types(self) -> dict[str, str]:
-        code, status, types = xmlrpc.client.ServerProxy(self.uri).getTopicTypes("/t")
+        reply: Any = xmlrpc.client.ServerProxy(self.uri).getTopicTypes("/t")
+        code, status, types = reply
         if code != 1:
             raise RuntimeError(f"rosmaster: {status}")
         return {t: ty for t, ty in types}

@@ -46,7 +46,9 @@ def x_axle(sc: Scenario) -> float:
     return -sc.object.size[0] / 2 - sc.robots.car.bumper_front
 
 
-def arc_twist(sc: Scenario, radius: float | None, speed: float = SPEED) -> tuple[float, ...]:
+def arc_twist(
+    sc: Scenario, radius: float | None, speed: float = SPEED
+) -> tuple[float, float, float]:
     """Twist of the formation reference point moving at ``speed`` on a signed ``radius`` (left > 0)."""
     if radius is None:
         return (speed, 0.0, 0.0)
@@ -276,7 +278,10 @@ def test_allocate_segments_keeps_the_layout_when_cheap_enough():
     assert len(layouts) == 1  # no repositioning needed
     for seg, done in zip(segs, out, strict=True):
         assert done.twist == seg.twist and done.start_pose == seg.start_pose
-        np.testing.assert_allclose(contact_wrench(done.contacts), done.wrench, atol=1e-6)
+        assert done.wrench is not None
+        np.testing.assert_allclose(
+            np.asarray(contact_wrench(done.contacts)), np.asarray(done.wrench), atol=1e-6
+        )
     # with no slack the turns take their own optimal layouts
     strict = dataclasses.replace(sc, allocation=AllocationParams(keep_tolerance=0.0))
     out = allocate_segments(segs, strict)

@@ -5,12 +5,14 @@ fake stands beside the real MPPI controller (last test) to see what the agent as
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pytest
 
 from carpush_common.car_agent import CarAgent, ReferenceStore
 from carpush_common.config import CarModel, MppiParams
+from carpush_common.control.reference import TimedReference
 from carpush_common.errors import ControlError
 from carpush_common.messages import SegmentReference
 
@@ -38,16 +40,26 @@ class FakeController:
 
     def __init__(self, seed: int) -> None:
         self.seed = seed
-        self.references: list[tuple[float, dict]] = []
+        self.references: list[tuple[float, dict[int, Sequence[float]]]] = []
         self.noise_scales: list[float] = []
         self.calls = 0
         self.out = (0.3, 0.01)
 
-    def set_reference(self, reference, formation=None, noise_scale=1.0) -> None:  # type: ignore[no-untyped-def]
+    def set_reference(
+        self,
+        reference: TimedReference,
+        formation: Mapping[int, Sequence[float]] | None = None,
+        noise_scale: float = 1.0,
+    ) -> None:
         self.references.append((float(reference.times[0]), dict(formation or {})))
         self.noise_scales.append(noise_scale)
 
-    def command(self, state, t, other_car_poses=None) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    def command(
+        self,
+        state: Sequence[float],
+        t: float,
+        other_car_poses: Mapping[int, Sequence[float]] | None = None,
+    ) -> tuple[float, float]:
         self.calls += 1
         return self.out
 
@@ -69,7 +81,8 @@ def test_the_store_keeps_one_mission_and_the_highest_ids() -> None:
     for i in range(6):
         assert s.add(ref(i), "m") == "stored"
     assert len(s) == 4 and s.get(5, "m") is not None and s.get(1, "m") is None
-    assert s.latest().ref_id == 5
+    latest = s.latest()
+    assert latest is not None and latest.ref_id == 5
     assert s.add(ref(5), "m") == "known"
     # a sender whose ids go down cannot grow it (issue 8: 302 -> 775 MB in 5 s)
     down = ReferenceStore(capacity=4)

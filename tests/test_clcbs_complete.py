@@ -25,7 +25,7 @@ from carpush_common.clcbs import BENCHMARK, ClcbsSearchParams, Instance, solve, 
 from carpush_common.clcbs.cbs import _window, find_conflict
 from carpush_common.clcbs.collision import Footprint, Obstacles, motion_free, swept_cover
 from carpush_common.clcbs.lowlevel import AgentTask, DynamicContext, LowLevelPlanner, StaticMap
-from carpush_common.clcbs.model import AvoidConstraint, TimedPath
+from carpush_common.clcbs.model import AvoidConstraint, ForbidConstraint, TimedPath
 from carpush_common.errors import ClcbsError
 from carpush_common.kinematics import advance
 
@@ -90,6 +90,7 @@ def test_constraints_never_exclude_a_cars_start() -> None:
         assert not dyn.free((start, 0.0, 0.0), 1)  # waiting at the start is not enough
         region = swept_cover(FP, ahead[other].motion(1))
         assert not motion_free(FP, (start, 0.0, 0.0), Obstacles(np.zeros((0, 3)), region))
+        assert isinstance(keep, ForbidConstraint)
         assert keep.first == 0 and keep.poses[0] == inst.starts[other]
 
 

@@ -70,7 +70,7 @@ def test_reeds_shepp_matches_ompl_and_reaches_the_goal() -> None:
 
 def test_reeds_shepp_of_a_pure_reverse_is_straight_back() -> None:
     path = reeds_shepp_all((0.0, 0.0, 0.0), (-4.0, 0.0, 0.0), 3.0)[0]
-    assert path == [(0, pytest.approx(-4.0))]
+    assert len(path) == 1 and path[0][0] == 0 and path[0][1] == pytest.approx(-4.0)
 
 
 def test_dubins_used_for_forward_only_cars_matches_ompl() -> None:

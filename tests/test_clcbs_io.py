@@ -8,6 +8,7 @@ import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -35,7 +36,7 @@ from carpush_common.errors import ScenarioError
 from services.clcbs_cli import check_main, clcbs_main
 
 FP = Footprint(2.0, 1.0, 2.0)
-INSTANCE = {
+INSTANCE: dict[str, Any] = {  # the YAML instance format: nested plain data
     "agents": [
         {"start": [5, 10, 0], "name": "agent0", "goal": [25, 10, 0]},
         {"start": [25, 20, 3.14159265], "name": "agent1", "goal": [5, 20, 3.14159265]},

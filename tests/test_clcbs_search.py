@@ -69,12 +69,14 @@ def test_head_on_cars_are_separated_and_the_paths_validate() -> None:
         .path
         for s, g in zip(starts, goals, strict=True)
     ]
-    assert find_conflict(FP, alone, 0.0) is not None  # straight lines meet in the middle
+    found = [p for p in alone if p is not None]
+    assert len(found) == len(alone)
+    assert find_conflict(FP, found, 0.0) is not None  # straight lines meet in the middle
     sol = solve(inst, BENCHMARK, PARAMS)
     assert sol.high_level_expanded > 1
     assert find_conflict(FP, list(sol.paths), 0.0) is None
     assert validate_paths(inst, BENCHMARK, [p.poses for p in sol.paths]) == []
-    assert sol.cost > sum(p.cost for p in alone)
+    assert sol.cost > sum(p.cost for p in found)
 
 
 @pytest.mark.parametrize(

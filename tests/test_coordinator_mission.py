@@ -25,6 +25,7 @@ from carpush_common.mission import (
     straight_reference,
 )
 from carpush_common.plan import Contact, Plan, Segment
+from carpush_common.states import MissionState
 
 SCENARIO = Scenario(name="fake")
 CAR = SCENARIO.robots.car
@@ -137,7 +138,7 @@ class FakeWorld:
         self.tick += 1
 
 
-def _run(mission: Mission, world: FakeWorld, max_ticks: int = 4000) -> list[str]:
+def _run(mission: Mission, world: FakeWorld, max_ticks: int = 4000) -> list[MissionState]:
     states = [mission.state]
     for _ in range(max_ticks):
         world.apply(mission.update(world.obs()))
@@ -296,7 +297,8 @@ def test_external_failure_requests_an_emergency_stop_once() -> None:
     world = FakeWorld(plan)
     world.apply(mission.update(world.obs()))
     mission.fail("car_lost: car 1 liveliness token disappeared")
-    assert mission.state == "failed" and mission.estop_reason.startswith("car_lost")
+    assert mission.state == "failed"
+    assert mission.estop_reason is not None and mission.estop_reason.startswith("car_lost")
     mission.fail("something else")
     assert mission.reason.startswith("car_lost")
     assert mission.update(world.obs()) == []

@@ -16,22 +16,23 @@ from carpush_common.dubins import (
     dubins_shortest,
 )
 from carpush_common.errors import CarpushError
-from carpush_common.geometry import wrap_angle
+from carpush_common.geometry import Pose, wrap_angle
 
 
-def _random_pairs(n: int, seed: int) -> list[tuple[tuple[float, float, float], ...]]:
+def _random_pairs(n: int, seed: int) -> list[tuple[Pose, Pose]]:
     rng = np.random.default_rng(seed)
     pairs = []
     for i in range(n):
-        start = (*rng.uniform(-5.0, 5.0, 2), rng.uniform(-math.pi, math.pi))
+        x, y = rng.uniform(-5.0, 5.0, 2)
+        start = (float(x), float(y), float(rng.uniform(-math.pi, math.pi)))
         # a third of the goals close to the start, where the CCC words (RLR, LRL) win
         spread = 1.0 if i % 3 == 0 else 5.0
         goal = (
-            start[0] + rng.uniform(-spread, spread),
-            start[1] + rng.uniform(-spread, spread),
-            rng.uniform(-math.pi, math.pi),
+            start[0] + float(rng.uniform(-spread, spread)),
+            start[1] + float(rng.uniform(-spread, spread)),
+            float(rng.uniform(-math.pi, math.pi)),
         )
-        pairs.append((tuple(map(float, start)), tuple(map(float, goal))))
+        pairs.append((start, goal))
     return pairs
 
 

@@ -307,13 +307,15 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
         assert msg.Ack.decode(bad.payload).ok is False
         req = msg.MissionRequest(mission="stranger", epoch=epoch).encode()
         stranger = list(session.get(keys.mission(fleet.name), payload=req, timeout=10))
-        refusal = msg.MissionStatus.decode(stranger[0].ok.payload.to_bytes())
+        reply = stranger[0].ok
+        assert reply is not None
+        refusal = msg.MissionStatus.decode(reply.payload.to_bytes())
         assert refusal.state == "failed" and "not a member" in refusal.reason
         # a well-formed request for a goal outside the arena is refused, not a crash
         far = msg.MissionRequest(mission="far-goal", goal=(9000.0, 0.0, 0.0), epoch=epoch)
-        refusal = fleet.query(keys.mission(fleet.name), far.encode(), 30.0)
-        assert isinstance(refusal, msg.MissionStatus) and refusal.state == "failed"
-        assert "planning_failed" in refusal.reason and "arena.bounds" in refusal.reason
+        answer = fleet.query(keys.mission(fleet.name), far.encode(), 30.0)
+        assert isinstance(answer, msg.MissionStatus) and answer.state == "failed"
+        assert "planning_failed" in answer.reason and "arena.bounds" in answer.reason
 
         stop = threading.Event()
         sent: list[int] = []
@@ -325,8 +327,8 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
             )
             for secret in (None, fleet.secret)
         ]
-        reply = _mission(fleet, "garbage-1", epoch)
-        assert reply.state == "accepted", reply.reason
+        accepted = _mission(fleet, "garbage-1", epoch)
+        assert accepted.state == "accepted", accepted.reason
         for injector in injectors:
             injector.start()
         _wait(
@@ -492,7 +494,7 @@ def test_operator_emergency_stop_fails_the_mission_and_the_next_one_succeeds(
         stop = msg.EmergencyStop(source="operator", reason="test stop", t=0.0)
         session.put(keys.estop(fleet.name), stop.encode())
         _wait(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
-        assert watch.mission.state == "failed"
+        assert watch.mission is not None and watch.mission.state == "failed"
         # the test's session holds no seal: a stranger's stop is honoured, and said to be one
         assert watch.mission.reason == "emergency_stop: by operator (unverified): test stop"
         _wait(lambda: all(abs(watch.speeds[i][-1][1]) < 0.02 for i in (0, 1)), 5, "cars stopped")
@@ -512,7 +514,7 @@ def test_operator_emergency_stop_fails_the_mission_and_the_next_one_succeeds(
             120,
             "second mission",
         )
-        assert watch.mission.state == "done", watch.mission.reason
+        assert watch.mission is not None and watch.mission.state == "done", watch.mission
     finally:
         watch.close()
         fleet.stop()
@@ -602,6 +604,7 @@ def test_a_hung_car_is_noticed_by_its_lease_and_stops_the_fleet(
         os.kill(car1.pid, signal.SIGSTOP)
         _wait(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
         t_fail = time.monotonic() - t_stop
+        assert watch.mission is not None
         assert watch.mission.state == "failed" and "car/1" in watch.mission.reason
         assert t_fail < 3.0, f"noticed after {t_fail:.2f} s"
         _wait(lambda: abs(watch.speeds[0][-1][1]) < 0.02, 2, "car 0 stopped")
@@ -618,6 +621,7 @@ def test_carpush_run_serves_a_live_foxglove_view(tmp_path: Path) -> None:
     import re
 
     from websockets.sync.client import connect
+    from websockets.typing import Subprotocol
 
     proc = subprocess.Popen(
         [
@@ -640,7 +644,7 @@ def test_carpush_run_serves_a_live_foxglove_view(tmp_path: Path) -> None:
                 break
         assert port is not None
         topics: set[str] = set()
-        with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol("foxglove.sdk.v1")]) as ws:
             deadline = time.monotonic() + 60
             while "/scene" not in topics:
                 assert time.monotonic() < deadline, f"no scene channel: {sorted(topics)}"

@@ -59,7 +59,12 @@ def test_members_pass_strangers_are_counted_on_zenohs_thread(
     pub = car0.publisher(keys.car_cmd(FLEET, 0))
     cmd = msg.CarCommand(car=0, tick=1, speed=0.3, steer=0.0).encode()
     try:
-        assert wait_for(lambda: (pub.put(cmd), bool(got))[1])
+
+        def delivered() -> bool:
+            pub.put(cmd)
+            return bool(got)
+
+        assert wait_for(delivered)
         assert got[0].role == "car/0" and got[0].payload == cmd and not got[0].stranger
         n = len(got)
         stranger.publisher(keys.car_cmd(FLEET, 0)).put(cmd)  # no seal
@@ -122,7 +127,12 @@ def test_polled_heartbeats_wait_in_zenoh_and_are_dated_the_previous_take(
     pub = coord.publisher(keys.mission_heartbeat(FLEET))
     try:
         hb = msg.MissionHeartbeat(mission="m", lease=1, seq=0).encode()
-        assert wait_for(lambda: (pub.put(hb), bool(beats.take(time.monotonic())))[1])
+
+        def beat_delivered() -> bool:
+            pub.put(hb)
+            return bool(beats.take(time.monotonic()))
+
+        assert wait_for(beat_delivered)
         t0 = time.monotonic()
         assert beats.take(t0) == []
         for _ in range(20):  # more than the ring holds

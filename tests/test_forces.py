@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from carpush_common.allocation import allocate
-from carpush_common.config import AllocationParams, ObjectSpec, Scenario, ScenarioError
+from carpush_common.config import AllocationParams, ObjectSpec, Scenario
+from carpush_common.errors import ScenarioError
 from carpush_common.mechanics import (
     LimitSurface,
     RectangleLimitSurface,

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import Any, cast
 
 import jsonschema
 import numpy as np
@@ -18,7 +19,13 @@ from carpush_common import messages as msg
 from carpush_common.config import load_scenario
 from carpush_common.pipeline import make_plan
 from services import transport
-from services.foxglove_channels import TRIAL_GAP_S, FoxgloveConverter, decode_scene
+from services.foxglove_channels import (
+    TRIAL_GAP_S,
+    Decoded,
+    FoxgloveConverter,
+    Schema,
+    decode_scene,
+)
 from services.recorder import load_recording, record_fleet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,12 +76,23 @@ def trial_messages(fleet: str, steps: int, x0: float = 0.0) -> Iterator[tuple[st
             )
 
 
+def schema_of(d: Decoded) -> Schema:
+    """The schema a converted message was recorded with (every one has one)."""
+    assert d.schema is not None
+    return d.schema
+
+
+def _frames(reader: object) -> Iterable[Any]:
+    """The frames of an imageio reader (it iterates them; its annotations say otherwise)."""
+    return cast(Iterable[Any], reader)
+
+
 def test_scene_and_transforms_decode_with_their_schemas_and_json_fits_its_schema() -> None:
     conv = FoxgloveConverter("fx", SCENARIO, t0_ns=10**18)
     out = [d for key, data in trial_messages("fx", 3) for d in conv.convert(key, data)]
     scenes = [d for d in out if d.topic == "/scene"]
-    assert len(scenes) == 3 and scenes[0].schema.name == "foxglove.SceneUpdate"
-    first = decode_scene(scenes[1].schema, scenes[1].data)  # after the status with the plan
+    assert len(scenes) == 3 and schema_of(scenes[0]).name == "foxglove.SceneUpdate"
+    first = decode_scene(schema_of(scenes[1]), scenes[1].data)  # after the status with the plan
     ids = {e["id"] for e in first["entities"]}
     assert {"arena", "planned_path", "object", "cars", "forces"} <= ids
     ents = {e["id"]: e for e in first["entities"]}
@@ -86,14 +104,14 @@ def test_scene_and_transforms_decode_with_their_schemas_and_json_fits_its_schema
     assert len(arrows) == len(contacts)
     assert all(abs(a["pose"]["orientation"].get("z", 0.0)) < 0.05 for a in arrows)
     tf = decode_scene(
-        next(d for d in out if d.topic == "/tf").schema,
+        schema_of(next(d for d in out if d.topic == "/tf")),
         out[3].data if False else next(d for d in out if d.topic == "/tf").data,
     )
     assert {t["childFrameId"] for t in tf["transforms"]} == {"object", "car0", "car1"}
     # the JSON twins validate against the JSON schema recorded with them
     for d in out:
         if d.encoding == "json":
-            jsonschema.validate(json.loads(d.data), json.loads(d.schema.data))
+            jsonschema.validate(json.loads(d.data), json.loads(schema_of(d).data))
     states = [json.loads(d.data) for d in out if d.topic == "/car/1/state"]
     assert [s["tick"] for s in states] == [0, 1, 2] and states[0]["pose"][1] == pytest.approx(0.25)
 
@@ -173,12 +191,13 @@ def test_replay_video_rebuilds_the_recorded_states(
     _record(path, "foxvid", trials=2, steps=8)
     video = tmp_path / "replay.mp4"
     assert replay_main([str(path), "--video", str(video)]) == 0
-    frames = [f for f in imageio.get_reader(video)]
+    # a comprehension, not list(): list() asks the reader for its length, which is inf
+    frames = [f for f in _frames(imageio.get_reader(video))]
     assert len(frames) == 16  # every recorded object state of both trials, nothing simulated
     assert frames[0].std() > 5  # a picture, not a blank frame
     assert not np.array_equal(frames[0], frames[7])  # the object moved
     assert replay_main([str(path), "--video", str(tmp_path / "one.mp4"), "--trial", "1"]) == 0
-    assert sum(1 for _ in imageio.get_reader(tmp_path / "one.mp4")) == 8
+    assert sum(1 for _ in _frames(imageio.get_reader(tmp_path / "one.mp4"))) == 8
     # the viewer needs a display: without one, a clear error rather than a crash
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
@@ -188,6 +207,7 @@ def test_replay_video_rebuilds_the_recorded_states(
 
 def test_live_view_serves_the_scene_over_websocket() -> None:
     from websockets.sync.client import connect
+    from websockets.typing import Subprotocol
 
     from services.foxglove_view import serve_fleet
 
@@ -196,7 +216,9 @@ def test_live_view_serves_the_scene_over_websocket() -> None:
     try:
         with (
             serve_fleet(hub, "foxlive", 0, SCENARIO) as view,
-            connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1"]) as ws,
+            connect(
+                f"ws://127.0.0.1:{view.port}", subprotocols=[Subprotocol("foxglove.sdk.v1")]
+            ) as ws,
         ):
             pubs: dict[str, zenoh.Publisher] = {}
             channels: dict[str, dict[str, object]] = {}

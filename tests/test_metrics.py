@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from carpush_common.config import ScenarioError, SuccessTolerance
+from carpush_common.config import SuccessTolerance
+from carpush_common.errors import ScenarioError
 from carpush_common.geometry import compose
 from carpush_common.metrics import goal_error, mean_and_sem, score_trial, summarise
 

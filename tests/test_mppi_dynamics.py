@@ -92,7 +92,7 @@ def test_folded_targets_equal_the_sum_of_reference_and_formation_costs() -> None
     as_double = {f: getattr(targets, f).double() for f in fields}
     folded = tracking_cost(x, y, th, v, dataclasses.replace(targets, **as_double))
 
-    times = t + params.dt * np.arange(21)
+    times = np.asarray(t + params.dt * np.arange(21), dtype=float)
     sample = ref.sample(times)
     r0 = sample.poses[0]
     scale = np.ones(20)
@@ -142,6 +142,7 @@ def test_stock_rollout_computes_the_same_cost() -> None:
     u = vec.model.clamp_controls(u)
     cost_vec, _, _ = vec._mppi._compute_rollout_costs(u)
     cost_stock, states_stock, _ = stock._mppi._compute_rollout_costs(u)
+    assert states_stock is not None
     torch.testing.assert_close(
         vec.model.rollout(vec._state0, u), states_stock[0], atol=2e-5, rtol=1e-5
     )

@@ -198,7 +198,9 @@ def test_world_bridge_runs_on_the_cars_python(version: str) -> None:
             sub.undeclare()
     assert proc.returncode == 0, err
     assert objects[-1].pose == pytest.approx((2.0, 1.0, 0.25))
-    ack = msg.Ack.decode(bytes(replies[0].ok.payload.to_bytes()))
+    reply = replies[0].ok
+    assert reply is not None
+    ack = msg.Ack.decode(bytes(reply.payload.to_bytes()))
     assert not ack.ok and "numpy" in ack.reason, ack
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["epoch"] == 0 and summary["heavy_modules"] == [], summary

@@ -130,8 +130,13 @@ def bench() -> Iterator[Bench]:
         beating = threading.Thread(target=b.heartbeat_loop, args=(stop.event,), daemon=True)
         beating.start()
         assert wait_for(lambda: adapter.driver.mission == "bench", 5.0)
+
         # discovery: wait until a clock tick comes back as a state (no fixed sleep)
-        assert wait_for(lambda: (b.clock(), bool(b.states))[1], 5.0)
+        def answered() -> bool:
+            b.clock()
+            return bool(b.states)
+
+        assert wait_for(answered, 5.0)
         try:
             yield b
         finally:
@@ -286,7 +291,9 @@ def test_world_bridge_clock_object_state_resets_and_tokens() -> None:
             assert clock.epoch == 1 and clock.tick == 0
             assert wait_for(lambda: ticks[-1].epoch == 1, 2.0)
             bad = list(test.get(keys.sim_reset(FLEET), payload=b"nonsense", timeout=5.0))
-            ack = msg.Ack.decode(bytes(bad[0].ok.payload.to_bytes()))
+            reply = bad[0].ok
+            assert reply is not None
+            ack = msg.Ack.decode(bytes(reply.payload.to_bytes()))
             assert not ack.ok and "malformed" in ack.reason
             assert world.drops.total == 1
         finally:

@@ -13,6 +13,7 @@ import pytest
 from carpush_common.config import ObjectSpec, Obstacle, PlannerParams, Scenario
 from carpush_common.errors import PlanningError
 from carpush_common.geometry import (
+    FloatArray,
     centered_rectangle,
     circle_polygon_overlap,
     integrate_twist,
@@ -80,7 +81,7 @@ def sampled_object_poses(plan: PathPlan, step: float) -> list[tuple[float, float
 def assert_swept_footprint_free(scenario: Scenario, plan: PathPlan, step: float = 0.01) -> None:
     """Independent check with geometry's polygon tests at fine spacing of the reference point."""
     footprint = formation_footprint(scenario)
-    obstacles = []
+    obstacles: list[FloatArray | tuple[tuple[float, float], float]] = []
     for o in scenario.obstacles:
         if o.kind == "box":
             obstacles.append(transform_points((*o.center, o.yaw), centered_rectangle(*o.size)))
@@ -196,10 +197,13 @@ def test_path_respects_the_clearance() -> None:
 
 def test_collider_agrees_with_polygon_overlap() -> None:
     rng = np.random.default_rng(3)
-    obstacles = [
-        box(*rng.uniform(-2, 2, 2), *rng.uniform(0.1, 1.0, 2), rng.uniform(-3, 3)) for _ in range(4)
-    ]
-    obstacles += [circle(*rng.uniform(-2, 2, 2), rng.uniform(0.05, 0.5)) for _ in range(3)]
+    obstacles = []
+    for _ in range(4):
+        (x, y), (sx, sy) = rng.uniform(-2, 2, 2), rng.uniform(0.1, 1.0, 2)
+        obstacles.append(box(x, y, sx, sy, rng.uniform(-3, 3)))
+    for _ in range(3):
+        x, y = rng.uniform(-2, 2, 2)
+        obstacles.append(circle(x, y, rng.uniform(0.05, 0.5)))
     sc = make(bounds=(-10, -10, 10, 10), goal=(1.0, 0.0, 0.0), obstacles=[])
     sc = dataclasses.replace(sc, obstacles=tuple(obstacles))
     x_axle = reference_offset(sc)

@@ -29,7 +29,9 @@ def test_paths_figure_tells_trials_apart_and_labels_everything() -> None:
     scenario = load_scenario(CASE1)
     fig = paths_figure(scenario, [_record(0, 0.001), _record(1, -0.002)])
     ax = fig.axes[0]
-    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    legend = ax.get_legend()
+    assert legend is not None
+    labels = [t.get_text() for t in legend.get_texts()]
     for want in ("arena", "start", "goal", "planned object path", "car 0", "car 1"):
         assert want in labels
     assert any("2 trials" in label for label in labels)
@@ -46,7 +48,7 @@ def test_paths_figure_tells_trials_apart_and_labels_everything() -> None:
 
 
 def test_a_multi_trial_recording_splits_into_its_trials() -> None:
-    messages = []
+    messages: list[RecordedMessage] = []
     for trial in range(3):
         for key, data in trial_messages("rt", 10, x0=0.2 * trial):
             messages.append(RecordedMessage(key, "msgpack", len(messages), data))
@@ -84,7 +86,9 @@ def test_plan_figure_has_a_legend_a_force_scale_and_cars_only_where_contacts_cha
     fig, ax = plt.subplots()
     draw_arena(ax, scenario)
     draw_plan(ax, scenario, plan)
-    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    legend = ax.get_legend()
+    assert legend is not None
+    labels = [t.get_text() for t in legend.get_texts()]
     for kind in ("straight", "left", "right"):
         assert f"{kind} segment" in labels
     assert any("m of arrow = 4 N" in label for label in labels)

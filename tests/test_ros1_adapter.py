@@ -156,7 +156,11 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
     assert types[nav] == types[safety] == "ackermann_msgs/AckermannDriveStamped", types
 
     # at rest: the state is the stand-in's rear axle (base_link moved back 0.158 m)
-    assert wait_for(lambda: (fleet.clock_and_command(0.0), fleet.last_state())[1] is not None, 10)
+    def answered() -> bool:
+        fleet.clock_and_command(0.0)
+        return fleet.last_state() is not None
+
+    assert wait_for(answered, 10)
     s0 = fleet.last_state()
     assert s0 is not None
     assert math.dist(s0.pose[:2], START[:2]) < 1e-3 and abs(s0.pose[2] - START[2]) < 1e-3, s0

@@ -22,7 +22,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 import zenoh
@@ -100,7 +102,9 @@ def test_two_car_mission_over_ros1_completes_and_the_coordinators_loss_stops_the
         objects: list[msg.ObjectState] = []
         missions: list[msg.MissionStatus] = []
 
-        def collect(kind: type[msg.Message], into: list | dict) -> object:
+        def collect(
+            kind: type[msg.Message], into: list[Any] | dict[int, list[Any]]
+        ) -> Callable[[zenoh.Sample], None]:
             def cb(sample: zenoh.Sample) -> None:
                 m = kind.decode(transport.payload_bytes(sample))
                 with lock:

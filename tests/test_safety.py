@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from carpush_common.errors import ScenarioError
 from carpush_common.safety import (
     DriveGate,
+    GateState,
     LapseNotice,
     MemberMonitor,
     MissionBeacon,
@@ -165,7 +166,7 @@ def test_the_gate_drives_only_with_a_live_lease_and_the_latch_released() -> None
     g.heartbeat("m", 5, True, 0.0)
     assert g.may_drive
     assert g.engage("operator", "stop", 0, 0.01) == "engaged"
-    assert g.state == "estop" and not g.may_drive
+    assert state_of(g) == "estop" and not g.may_drive
     assert g.engage("operator", "stop", 0, 0.02) == "again"
     # a release for the same mission would be a replayed start: it must name a new lease
     assert g.release(6, 0.1)
@@ -197,7 +198,7 @@ def test_the_coordinator_lost_lapses_and_latches() -> None:
     assert lapse is not None and lapse.cause == "coordinator_lost"
     assert g.state == "estop" and g.stop is not None and g.stop.reason == "coordinator lost"
     assert g.heartbeat("m", 5, True, 0.06) == "stale"
-    assert g.release(6, 1.0) and g.state == "no_mission"
+    assert g.release(6, 1.0) and state_of(g) == "no_mission"
 
 
 def test_lapse_notices_repeat_while_the_lapsed_lease_still_beats() -> None:
@@ -219,6 +220,12 @@ def test_lapse_notices_repeat_while_the_lapsed_lease_still_beats() -> None:
 # the coordinator's beacon
 
 
+def state_of(g: DriveGate) -> GateState:
+    """The gate's state, read through a call: mypy keeps a narrowed ``g.state`` across the gate's
+    own transitions (engage, release), which would make the next comparison look impossible."""
+    return g.state
+
+
 def kinds(dues) -> list[str]:
     return [d.kind for d in dues]
 
@@ -236,7 +243,7 @@ def test_beacon_heartbeats_at_20_hz_then_ends_the_lease_and_repeats_the_status()
         t += 0.01
     beat_times = [t for t, d in sent if d.kind == "beat"]
     assert len(beat_times) == 19 and all(
-        d.beat.live for _, d in sent if d.kind == "beat"
+        d.beat is not None and d.beat.live for _, d in sent if d.kind == "beat"
     )  # + first
     gaps = [b2 - b1 for b1, b2 in itertools.pairwise(beat_times)]
     assert max(gaps) <= 0.05 + 0.01 + 1e-6  # one period plus one poll
@@ -245,7 +252,7 @@ def test_beacon_heartbeats_at_20_hz_then_ends_the_lease_and_repeats_the_status()
     ends = []
     for k in range(105):
         ends += [d for d in b.due(1.0 + 0.01 * k)]
-    assert [d.beat.live for d in ends if d.kind == "beat"] == [False, False, False]
+    assert [d.beat is not None and d.beat.live for d in ends if d.kind == "beat"] == [False] * 3
     assert kinds(ends).count("status") == 2  # at 1.5 and 2.0 s: every 0.5 s until the next one
     # the next mission gets a higher lease and stops the status repetition
     lease2, _ = b.start("n", 2.0)

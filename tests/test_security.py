@@ -258,6 +258,7 @@ def test_talks_off_machine() -> None:
 def test_credentials_are_validated() -> None:
     c = security.Credentials.from_dict({"user": "u", "password": "p", "dictionary_file": "/d"})
     assert c.usrpwd() == {"user": "u", "password": "p", "dictionary_file": "/d"}
+    bad: object
     for bad in (
         [],
         {"user": "u", "password": "p"},

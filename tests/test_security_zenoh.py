@@ -130,10 +130,10 @@ class Fleet:
                     raise
 
     def close(self) -> None:
-        for s in self._subs:
-            s.undeclare()
-        for s in self.sessions.values():
-            s.close()
+        for sub in self._subs:
+            sub.undeclare()
+        for session in self.sessions.values():
+            session.close()
         self.router.close()
 
 

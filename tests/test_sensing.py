@@ -9,11 +9,11 @@ import pytest
 
 from carpush_common.config import (
     SENSING_PRESETS,
-    ScenarioError,
     SensingParams,
     scenario_from_dict,
     sensing_preset,
 )
+from carpush_common.errors import ScenarioError
 from carpush_common.sensing import PoseSensor, SensingError
 
 SPEED = 0.3  # m/s along x, the push speed

@@ -87,7 +87,7 @@ def test_box_moves_only_with_a_car_pushing_it_and_keeps_its_grip() -> None:
     assert (x, y, th) == pytest.approx((0.5, 0.0, 0.0))
     # stopping lets go; backing away leaves the box where it is
     box.update([(0, pushed, 0.0)], model.bumper_front)
-    assert box.pushers == ()
+    assert not box.pushers
     assert box.update([(0, (0.0, 0.2, 0.0), -0.3)], model.bumper_front) == pytest.approx(
         (0.5, 0.0, 0.0)
     )

@@ -83,7 +83,8 @@ class Footprint:
                 [-self.back, 0.5 * self.width],
             ]
         )
-        return local @ np.array([[c, s], [-s, c]]) + np.array([pose[0], pose[1]])
+        out: FloatArray = local @ np.array([[c, s], [-s, c]]) + np.array([pose[0], pose[1]])
+        return out
 
 
 def motion_poses(motion: MotionTuple, taus: FloatArray) -> FloatArray:
@@ -134,7 +135,8 @@ def box_box_clearance(a: FloatArray, b: FloatArray) -> FloatArray:
     g2 = np.abs(-dx * sa + dy * ca) - hay - (hbx * s + hby * c)
     g3 = np.abs(dx * cb + dy * sb) - hbx - (hax * c + hay * s)
     g4 = np.abs(-dx * sb + dy * cb) - hby - (hax * s + hay * c)
-    return np.maximum(np.maximum(g1, g2), np.maximum(g3, g4))
+    gap: FloatArray = np.maximum(np.maximum(g1, g2), np.maximum(g3, g4))
+    return gap
 
 
 def rect_rect_gap(

@@ -877,7 +877,7 @@ class LowLevelPlanner:
         eucl = math.hypot(pose[0] - g[0], pose[1] - g[1])
         i, j = self.smap.cell(pose[0], pose[1])
         grid = self._grid_rows[i][j] - self._grid_offset
-        h = max(curve, eucl, grid) * self.params.heuristic_weight
+        h = float(max(curve, eucl, grid)) * self.params.heuristic_weight
         self._h[pose] = h
         return h
 

@@ -58,7 +58,8 @@ def interpolation_basis(steps: int, knots: int) -> Tensor | None:
     return torch.from_numpy(basis.astype(np.float32))
 
 
-class HorizonMPPI(MPPI):
+# pytorch_mppi ships no type information: its MPPI is Any to mypy
+class HorizonMPPI(MPPI):  # type: ignore[misc]
     """pytorch_mppi's MPPI with four changes.
 
     - ``horizon_cost(state (nx,), actions (K, T, nu)) -> cost (K,)``, when given, replaces the
@@ -108,15 +109,20 @@ class HorizonMPPI(MPPI):
             z = torch.randn(*shape, self.nu, dtype=self.dtype, generator=self._generator)
         if self.noise_scale != 1.0:
             z = z * self.noise_scale
+        noise: Tensor
         if self._diagonal_sigma:
-            return z * self._noise_sigma_sqrt_diag + self.noise_mu
-        return z @ self._noise_sigma_chol.T + self.noise_mu
+            noise = z * self._noise_sigma_sqrt_diag + self.noise_mu
+        else:
+            noise = z @ self._noise_sigma_chol.T + self.noise_mu
+        return noise
 
     def _compute_rollout_costs(
         self, perturbed_actions: Tensor
     ) -> tuple[Tensor, Tensor | None, Tensor | None]:
         if self._horizon_cost is None:
-            return super()._compute_rollout_costs(perturbed_actions)
+            costs: tuple[Tensor, Tensor | None, Tensor | None]
+            costs = super()._compute_rollout_costs(perturbed_actions)
+            return costs
         return self._horizon_cost(self.state, perturbed_actions), None, None
 
 

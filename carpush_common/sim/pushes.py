@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -110,7 +111,7 @@ def push_segment(
             SegmentReference(seg, contacts[i], car), formation_offsets(contacts, car, i)
         )
     speed = car.push_speed
-    rows: dict[str, list] = {k: [] for k in ("t", "slip", "gap", "holds", "forces", "arc")}
+    rows: dict[str, list[Any]] = {k: [] for k in ("t", "slip", "gap", "holds", "forces", "arc")}
     while sim.time < seg.duration - 1e-9:
         t = sim.time
         poses = sim.car_poses()

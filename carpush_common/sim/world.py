@@ -385,7 +385,8 @@ class Simulator:
         th = self.car_poses()[:, 2]
         vx = np.array([qv[a] for a in self._car_qvel])
         vy = np.array([qv[a + 1] for a in self._car_qvel])
-        return vx * np.cos(th) + vy * np.sin(th)
+        speeds: FloatArray = vx * np.cos(th) + vy * np.sin(th)
+        return speeds
 
     def car_steering(self) -> FloatArray:
         """Steering set-point (rad) of each car after rate limiting and latency ``(N,)``."""
