@@ -80,9 +80,9 @@ class _Silent:
 
 def in_process_trial(scenario_path: Path, seed: int, samples: int | None) -> dict[str, float]:
     """One lockstep trial in this process; sim time, wall time (reset to done), ticks, error."""
+    from carpush_common.mission_setup import make_repositioner
     from carpush_common.sim import Simulator
     from services.car_service import CarService
-    from services.coordinator import make_repositioner
 
     scenario = load_scenario(scenario_path)
     noise = TrialNoise(

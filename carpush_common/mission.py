@@ -30,15 +30,16 @@ of pushed face is a leg boundary like any other: the repositioning planner takes
 the object (the coordinator's plans it in waves, carpush_common.repositioning).
 
 Everything is sim time (s) and world poses (m, m, rad). No I/O: :meth:`Mission.update` takes one
-:class:`Observation` per tick and returns the references to send; the caller encodes, publishes,
-and sends an emergency stop when :attr:`Mission.estop_reason` becomes set.
+:class:`Observation` per tick and returns the references to send (``messages.SegmentReference``:
+one type on both sides of the wire); the caller encodes, publishes, and sends an emergency stop
+when :attr:`Mission.estop_reason` becomes set.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -53,6 +54,7 @@ from carpush_common.geometry import (
     relative,
     wrap_angle,
 )
+from carpush_common.messages import SegmentReference
 from carpush_common.plan import Contact, Plan, Segment
 from carpush_common.states import FINISHED_STATES, MissionState, Phase
 
@@ -79,22 +81,6 @@ class Observation:
     car_poses: FloatArray
     car_speeds: FloatArray
     object_pose: Pose
-
-
-@dataclass(frozen=True, eq=False)
-class CarReference:
-    """A reference to send to car ``car``: ``times`` (K,) s, ``poses`` (K, 3), ``speeds`` (K,)
-    m/s, ``curvatures`` (K,) 1/m, ``formation`` (M, 4) rows (other car, x, y, theta)."""
-
-    car: int
-    ref_id: int
-    phase: Phase
-    segment: int
-    times: FloatArray
-    poses: FloatArray
-    speeds: FloatArray
-    curvatures: FloatArray
-    formation: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
 
 
 @dataclass(frozen=True)
@@ -379,7 +365,7 @@ class Mission:
     # ---------------------------------------------------------------------------------------
     # the tick
 
-    def update(self, obs: Observation) -> list[CarReference]:
+    def update(self, obs: Observation) -> list[SegmentReference]:
         """Advance the state machine with one observation; the references to send now."""
         if self.finished:
             return []
@@ -402,12 +388,13 @@ class Mission:
         poses: FloatArray,
         speeds: FloatArray,
         formation: FloatArray | None = None,
-    ) -> CarReference:
+    ) -> SegmentReference:
         ref_id = self._next_ref
         self._next_ref += 1
         self.ref_ids[car] = ref_id
-        return CarReference(
+        return SegmentReference(
             car=car,
+            mission=self.mission_id,
             ref_id=ref_id,
             phase=phase,
             segment=self.segment,
@@ -427,7 +414,7 @@ class Mission:
         still follow the planned poses."""
         return obs.object_pose
 
-    def _start_positioning(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
+    def _start_positioning(self, obs: Observation, cars: FloatArray) -> list[SegmentReference]:
         p = self.params
         leg = self.legs[self._leg]
         anchor = self._leg_anchor(obs)
@@ -438,7 +425,7 @@ class Mission:
         approachable = all(
             self._approachable(tuple(cars[i]), tuple(targets[i])) for i in range(self.n_cars)
         )
-        refs: list[CarReference] = []
+        refs: list[SegmentReference] = []
         if approachable:
             for i in range(self.n_cars):
                 times, poses, speeds = straight_reference(
@@ -463,7 +450,7 @@ class Mission:
 
     def _planned_reposition(
         self, obs: Observation, cars: FloatArray, targets: FloatArray, t0: float, phase: Phase
-    ) -> list[CarReference]:
+    ) -> list[SegmentReference]:
         """The repositioning planner's paths from the cars' poses to their contact poses (it
         backs cars out of contact and drives them straight in itself)."""
         paths = self._reposition(obs.object_pose, cars.copy(), targets.copy())
@@ -481,7 +468,7 @@ class Mission:
             refs.append(self._new_ref(i, phase, t0 + times - times[0], poses, speeds))
         return refs
 
-    def _update_positioning(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
+    def _update_positioning(self, obs: Observation, cars: FloatArray) -> list[SegmentReference]:
         if not self._phase_started:
             return self._start_positioning(obs, cars)
         p = self.params
@@ -511,7 +498,7 @@ class Mission:
     # ---------------------------------------------------------------------------------------
     # pushing
 
-    def _start_push(self, obs: Observation) -> list[CarReference]:
+    def _start_push(self, obs: Observation) -> list[SegmentReference]:
         self.state = "pushing"
         self._progress = 0
         self._push_t0 = obs.t + self.params.lead_time
@@ -523,7 +510,7 @@ class Mission:
             return self._pursuit_refs(obs, self._push_t0)
         return self._open_loop_refs(self._push_t0)
 
-    def _open_loop_refs(self, t0: float) -> list[CarReference]:
+    def _open_loop_refs(self, t0: float) -> list[SegmentReference]:
         """Every car rides with the object along the leg's planned segments from ``t0``, braking
         into the leg's end at ``stop_decel`` (the planned path, re-timed: a dead stop from the
         push speed leaves the object coasting on, off the bumpers)."""
@@ -565,7 +552,7 @@ class Mission:
         objects: FloatArray,
         twists: Sequence[Sequence[float]],
         slip: Pose = (0.0, 0.0, 0.0),
-    ) -> list[CarReference]:
+    ) -> list[SegmentReference]:
         """Car references riding with the formation's object poses ``objects`` (K, 3); the
         object itself is expected at ``objects[k] * slip``. The last pose is held for
         ``push_hold`` s more: the cars lag their reference a little while braking (about 1 cm
@@ -685,7 +672,7 @@ class Mission:
             return obs.object_pose
         return compose(formation, self._slip)
 
-    def _pursuit_refs(self, obs: Observation, t0: float) -> list[CarReference]:
+    def _pursuit_refs(self, obs: Observation, t0: float) -> list[SegmentReference]:
         """Feedback references: the formation follows the planned path, corrected for the
         object's slip relative to the formation so that the *object* converges to its planned
         path. A new reference continues the current one (from where it has the formation now,
@@ -783,7 +770,7 @@ class Mission:
             return pose
         return (float(o[0]), float(o[1]), float(o[2]))
 
-    def _update_pushing(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
+    def _update_pushing(self, obs: Observation, cars: FloatArray) -> list[SegmentReference]:
         p = self.params
         leg = self.legs[self._leg]
         # deviation from the path the current references imply

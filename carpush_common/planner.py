@@ -784,20 +784,35 @@ def plan_object_path(
     best_g: dict[tuple[int, int, int, int], float] = {}
     closed: set[tuple[int, int, int, int]] = set()
     heap: list[tuple[float, int]] = []
+
+    def push(
+        key: tuple[int, int, int, int],
+        x: float,
+        y: float,
+        th: float,
+        face: int,
+        g: float,
+        h: float,
+        parent: int,
+        kind: int,
+    ) -> None:
+        """Open a node in cell ``key`` reached at cost ``g`` (heuristic ``h``) from ``parent``
+        by primitive ``kind`` (-1: a start)."""
+        best_g[key] = g
+        xs.append(x)
+        ys.append(y)
+        ths.append(th)
+        gs.append(g)
+        parents.append(parent)
+        kinds.append(kind)
+        node_faces.append(face)
+        heapq.heappush(heap, (g + p.heuristic_weight * h, len(xs) - 1))
+
     for f in start_faces:
         sx_, sy_, sth_ = starts[f]
         h0 = heuristic(sx_, sy_, sth_, f)
-        if not math.isfinite(h0):
-            continue
-        xs.append(sx_)
-        ys.append(sy_)
-        ths.append(sth_)
-        gs.append(0.0)
-        parents.append(-1)
-        kinds.append(-1)
-        node_faces.append(f)
-        best_g[cell(sx_, sy_, sth_, f)] = 0.0
-        heapq.heappush(heap, (p.heuristic_weight * h0, len(xs) - 1))
+        if math.isfinite(h0):
+            push(cell(sx_, sy_, sth_, f), sx_, sy_, sth_, f, 0.0, h0, -1, -1)
     expansions = 0
     since_shot = 0
     close_range = radius
@@ -816,7 +831,6 @@ def plan_object_path(
             return finish(incumbent[1], incumbent[2], expansions, True, True)
         return finish(pieces, face0, expansions, True, True)
 
-    weight = p.heuristic_weight
     blocked_shots: set[tuple[int, int, int, int, int]] = set()
     while heap:
         # Pop the best few nodes and check all their primitives in one vectorised call; the
@@ -925,17 +939,8 @@ def plan_object_path(
                 if cg >= best_g.get(ckey, math.inf):
                     continue
                 h = heuristic(cx, cy, cth, cf)
-                if not math.isfinite(h):
-                    continue
-                best_g[ckey] = cg
-                xs.append(cx)
-                ys.append(cy)
-                ths.append(cth)
-                gs.append(cg)
-                parents.append(node)
-                kinds.append(k)
-                node_faces.append(cf)
-                heapq.heappush(heap, (cg + weight * h, len(xs) - 1))
+                if math.isfinite(h):
+                    push(ckey, cx, cy, cth, cf, cg, h, node, k)
 
     if incumbent is not None:
         return finish(incumbent[1], incumbent[2], expansions, True, True)

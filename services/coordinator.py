@@ -23,11 +23,9 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import sys
 import threading
 import time
-from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -37,9 +35,9 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import EstimatorParams, MissionParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError
-from carpush_common.geometry import FloatArray, Pose, wrap_angle
 from carpush_common.membership import Members
-from carpush_common.mission import Mission, Observation, RepositionFn
+from carpush_common.mission import Mission, Observation
+from carpush_common.mission_setup import MissionPlanner, make_repositioner
 from carpush_common.plan import Plan
 from carpush_common.safety import Due, Loss, MemberMonitor, MissionBeacon, SafetyParams
 from carpush_common.states import MissionState
@@ -55,59 +53,15 @@ from services.service_main import serve
 from services.sim_service import add_sensing_args, sensing_from_args
 
 STATUS_EVERY = 0.5  # s of sim time between periodic status messages
-# the object's measured start within this of the scenario's start (m, rad): plan from the
-# scenario's start (the same plan for every trial, as in the paper); farther: from the measurement
-REPLAN_START_DISTANCE = 0.1
-REPLAN_START_HEADING = 0.2
-PLAN_CACHE = 16  # plans kept, by (start, goal)
 SAFETY_PERIOD = 0.01  # s between two rounds of the safety thread
 MEMBER_WAIT = 2.0  # s a mission request waits for every member to be heard before refusing
 URGENT = zenoh.Priority.INTERACTIVE_HIGH  # heartbeats and stops overtake references
 
 
-def clcbs_path_to_reference(
-    times: FloatArray, poses: FloatArray, direction: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """A CL-CBS timed path as (times, poses, signed speeds): the speed at sample k is that of
-    the constant-curvature arc from pose k to pose k + 1 (zero at the end and while waiting)."""
-    n = len(times)
-    speeds = np.zeros(n)
-    for k in range(n - 1):
-        chord = float(np.hypot(*(poses[k + 1, :2] - poses[k, :2])))
-        dth = abs(wrap_angle(float(poses[k + 1, 2] - poses[k, 2])))
-        arc = chord if dth < 1e-9 else chord * (dth / 2) / math.sin(dth / 2)
-        speeds[k] = float(direction[k + 1]) * arc / float(times[k + 1] - times[k])
-    return times - times[0], poses, speeds
+def _make_plan(scenario: Scenario) -> Plan:
+    from carpush_common.pipeline import make_plan  # imported on the first mission: a fast start
 
-
-def make_repositioner(scenario: Scenario, time_limit: float) -> RepositionFn:
-    """The CL-CBS repositioning call the mission uses: one CL-CBS problem within a face, waves of
-    them for a change of face (carpush_common.repositioning; ``time_limit`` s per problem)."""
-    from carpush_common.repositioning import plan_team_repositioning
-
-    def reposition(
-        object_pose: Pose, starts: FloatArray, goals: FloatArray
-    ) -> list[tuple[FloatArray, FloatArray, FloatArray]]:
-        plan = plan_team_repositioning(
-            object_pose,
-            scenario.object.size,
-            scenario.obstacles,
-            scenario.bounds,
-            starts,
-            goals,
-            car=scenario.robots.car,
-            time_limit=time_limit,
-        )
-        return [
-            clcbs_path_to_reference(
-                np.asarray(p.times, dtype=float),
-                np.asarray(p.poses, dtype=float),
-                np.asarray(p.direction, dtype=float),
-            )
-            for p in plan.paths
-        ]
-
-    return reposition
+    return make_plan(scenario)
 
 
 class CoordinatorService:
@@ -149,7 +103,7 @@ class CoordinatorService:
         self._planned_sent = False
         self._last_status = b""  # the latest status published (the reply on mission/status)
         self.reposition = make_repositioner(scenario, clcbs_time_limit)
-        self._plans: OrderedDict[tuple[Pose, Pose], Plan] = OrderedDict()
+        self.planner = MissionPlanner(scenario, _make_plan)
         self.members = Members(self.n, drivers=real_world)
         self.monitor = MemberMonitor(self.members.token_holders(), self.safety)
         # lease ids above wall-clock milliseconds: a restarted coordinator's are above its own
@@ -481,8 +435,6 @@ class CoordinatorService:
         self._pub_status.put(data)
 
     def _start_mission(self, q: zenoh.Query, req: msg.MissionRequest) -> None:
-        from carpush_common.pipeline import make_plan
-
         if self.mission is not None and not self.mission.finished:
             self._refuse(q, req.mission, f"busy with mission {self.mission.mission_id}")
             return
@@ -508,26 +460,10 @@ class CoordinatorService:
         if not got or obj is None:
             self._refuse(q, req.mission, f"no state from the simulator (epoch {req.epoch}) yet")
             return
-        goal = req.goal if req.goal is not None else self.scenario.object.goal
-        start = self.scenario.object.start
-        if (
-            math.dist(start[:2], obj.pose[:2]) > REPLAN_START_DISTANCE
-            or abs(wrap_angle(start[2] - obj.pose[2])) > REPLAN_START_HEADING
-        ):
-            start = obj.pose
         t0 = time.perf_counter()
         try:
             # the goal (or the measured start) may lie outside the arena: a ScenarioError here
-            scenario = dataclasses.replace(
-                self.scenario,
-                object=dataclasses.replace(self.scenario.object, start=start, goal=goal),
-            )
-            plan = self._plans.get((start, goal))
-            if plan is None:
-                plan = make_plan(scenario)
-                self._plans[(start, goal)] = plan
-                while len(self._plans) > PLAN_CACHE:
-                    self._plans.popitem(last=False)
+            scenario, plan = self.planner.plan(obj.pose, req.goal)
             feedback = self.feedback_default if req.feedback is None else req.feedback
             self.mission = Mission(
                 req.mission, scenario, plan, self.reposition, self.params, feedback=feedback
@@ -711,20 +647,7 @@ class CoordinatorService:
                 m.fail(f"internal_error: {type(err).__name__}: {err}")
                 refs = []
             for r in refs:
-                self._pub_ref[r.car].put(
-                    msg.SegmentReference(
-                        car=r.car,
-                        mission=m.mission_id,
-                        ref_id=r.ref_id,
-                        phase=r.phase,
-                        segment=r.segment,
-                        times=r.times,
-                        poses=r.poses,
-                        speeds=r.speeds,
-                        curvatures=r.curvatures,
-                        formation=r.formation,
-                    ).encode()
-                )
+                self._pub_ref[r.car].put(r.encode())
             self._last_tick = clock.tick
             if m.finished:
                 self._finish_if_needed()

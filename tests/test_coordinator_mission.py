@@ -15,8 +15,8 @@ import pytest
 from carpush_common.config import MissionParams, Scenario
 from carpush_common.errors import CarpushError, ClcbsError
 from carpush_common.geometry import compose, integrate_twist, inverse, relative
+from carpush_common.messages import SegmentReference
 from carpush_common.mission import (
-    CarReference,
     Mission,
     Observation,
     initial_car_poses,
@@ -92,7 +92,7 @@ class FakeWorld:
         self.dt = 0.05
         self.object = plan.segments[0].start_pose
         self.cars = initial_car_poses(plan, CAR, gap=0.02)
-        self.refs: dict[int, CarReference] = {}
+        self.refs: dict[int, SegmentReference] = {}
         self.yaw_bias = yaw_bias
         self.frozen_car = frozen_car
         self._in_obj: dict[int, tuple] = {}
@@ -102,7 +102,7 @@ class FakeWorld:
             self.tick, self.t, self.cars.copy(), np.zeros(len(self.cars)), self.object
         )
 
-    def apply(self, refs: list[CarReference]) -> None:
+    def apply(self, refs: list[SegmentReference]) -> None:
         for r in refs:
             self.refs[r.car] = r
 
@@ -335,7 +335,7 @@ def test_a_push_that_ends_far_from_the_goal_fails() -> None:
 
 
 def test_clcbs_paths_become_signed_speed_references() -> None:
-    from services.coordinator import clcbs_path_to_reference
+    from carpush_common.mission_setup import clcbs_path_to_reference
 
     r = 1.0
     times = np.array([0.0, 0.5, 1.0, 1.5])

@@ -14,8 +14,8 @@ import pytest
 
 from carpush_common.config import load_scenario
 from carpush_common.geometry import compose, inverse, relative
+from carpush_common.messages import SegmentReference
 from carpush_common.mission import (
-    CarReference,
     Mission,
     Observation,
     initial_car_poses,
@@ -39,7 +39,7 @@ def _reposition(obj, starts, goals):
     ]
 
 
-def _record(name: str, yaw_bias: float, slide: float) -> tuple[Mission, list[CarReference]]:
+def _record(name: str, yaw_bias: float, slide: float) -> tuple[Mission, list[SegmentReference]]:
     """Run a feedback mission of scenario ``name`` in a fake world: cars follow their references
     exactly; while pushing, the object moves as the references imply plus a yaw-rate bias
     (rad/s) and a sideways slide along the bumpers (m/s, object frame), the cars riding on it."""
@@ -49,8 +49,8 @@ def _record(name: str, yaw_bias: float, slide: float) -> tuple[Mission, list[Car
     car = scenario.robots.car
     cars = initial_car_poses(plan, car, gap=0.02)
     obj = plan.segments[0].start_pose
-    refs: dict[int, CarReference] = {}
-    recorded: list[CarReference] = []
+    refs: dict[int, SegmentReference] = {}
+    recorded: list[SegmentReference] = []
     in_obj: dict[int, tuple[float, float, float]] = {}
     t, dt = 0.0, 0.05
     for tick in range(int(3 * plan.path_length / car.push_speed / dt) + 4000):
