@@ -47,6 +47,7 @@ from services.fleet_link import (
     add_membership_args,
     load_secret,
     safety_from_env,
+    stop_message,
 )
 from services.service_main import serve
 from services.sim_service import add_sensing_args, sensing_from_args
@@ -215,11 +216,8 @@ class CarService:
             self._on_heartbeat(rx)
 
     def _on_estop(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        m = stop_message(self.drops, rx, engage=True)
         if m is None:
-            return
-        if not m.engaged:
-            self.drops.drop(rx.key, "a release on the engage key (releases go on estop/release)")
             return
         with self._cv:
             verdict = self.agent.engage(m.source, m.reason, m.lease, rx.at)
@@ -230,11 +228,8 @@ class CarService:
             self.log.warning("emergency stop from %s: %s", m.source, m.reason)
 
     def _on_release(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        m = stop_message(self.drops, rx, engage=False)
         if m is None:
-            return
-        if m.engaged:
-            self.drops.drop(rx.key, "an engage on the release key")
             return
         with self._cv:
             was = self.agent.gate.stop is not None

@@ -37,6 +37,7 @@ from typing import Any
 import zenoh
 
 from carpush_common import membership
+from carpush_common import messages as msg
 from carpush_common.errors import CarpushError, MembershipError
 from carpush_common.membership import Members, Sealer, Verdict, Verifier
 from carpush_common.messages import MAX_PAYLOAD_BYTES
@@ -58,6 +59,26 @@ class Received:
     role: str | None
     at: float
     stranger: bool = False
+
+
+def stop_message(
+    drops: transport.DropCounter, rx: Received, engage: bool
+) -> msg.EmergencyStop | None:
+    """The EmergencyStop in ``rx``: an engage on the ``estop`` key (``engage``), a release on
+    ``estop/release``; anything else there (malformed, or the other kind) is a logged, counted
+    drop and gives None. Every member that obeys stops reads its stops through this."""
+    m = drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+    if m is None:
+        return None
+    if m.engaged != engage:
+        why = (
+            "a release on the engage key (releases go on estop/release)"
+            if engage
+            else "an engage on the release key"
+        )
+        drops.drop(rx.key, why)
+        return None
+    return m
 
 
 class _Lane:

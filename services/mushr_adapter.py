@@ -62,6 +62,7 @@ from services.fleet_link import (
     add_membership_args,
     load_secret,
     safety_from_env,
+    stop_message,
 )
 from services.mushr_ros import (
     CAR_NAME,
@@ -164,11 +165,8 @@ class MushrAdapter:
             self.log.info("mission %s (lease %d) %s", m.mission, m.lease, verdict)
 
     def _on_estop(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        m = stop_message(self.drops, rx, engage=True)
         if m is None:
-            return
-        if not m.engaged:
-            self.drops.drop(rx.key, "a release on the engage key (releases go on estop/release)")
             return
         was = self.driver.estopped
         if self.driver.engage_estop(f"{m.source}: {m.reason}", m.lease, rx.at) and not was:
@@ -176,8 +174,8 @@ class MushrAdapter:
             self.log.warning("emergency stop from %s: %s", m.source, m.reason)
 
     def _on_release(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
-        if m is None or m.engaged:
+        m = stop_message(self.drops, rx, engage=False)
+        if m is None:
             return
         was = self.driver.estopped
         if self.driver.release_estop(m.lease, rx.at) and was:

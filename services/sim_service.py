@@ -62,6 +62,7 @@ from services.fleet_link import (
     add_membership_args,
     load_secret,
     safety_from_env,
+    stop_message,
 )
 from services.service_main import serve
 
@@ -351,11 +352,8 @@ class SimService:
             self._report_lapse(again)
 
     def _on_estop(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        m = stop_message(self.drops, rx, engage=True)
         if m is None:
-            return
-        if not m.engaged:
-            self.drops.drop(rx.key, "a release on the engage key (releases go on estop/release)")
             return
         with self._cv:
             verdict = self.drive.engage(m.source, m.reason, m.lease, rx.at)
@@ -369,11 +367,8 @@ class SimService:
             )
 
     def _on_release(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        m = stop_message(self.drops, rx, engage=False)
         if m is None:
-            return
-        if m.engaged:
-            self.drops.drop(rx.key, "an engage on the release key")
             return
         with self._cv:
             was = self.drive.stop is not None
