@@ -106,6 +106,16 @@ class Members:
             return False
         return i < self.n_cars
 
+    def mission_needs(self) -> tuple[list[str], list[str]]:
+        """The members a mission needs, ``(by liveliness token, by heartbeat)``: the simulator,
+        every car controller and (a real fleet) every onboard adapter hold tokens; the
+        controllers and adapters are also heard (their status and state streams). The
+        coordinator refuses a mission while any is missing, and fails it when one goes."""
+        heard = [f"car/{i}" for i in range(self.n_cars)]
+        if self.drivers:
+            heard += [f"driver/{i}" for i in range(self.n_cars)]
+        return ["sim", *heard], heard
+
     def token_holders(self) -> list[str]:
         """The members that hold a liveliness token (every declared one but ``operator``)."""
         out = ["sim", "coordinator"] + [f"car/{i}" for i in range(self.n_cars)]

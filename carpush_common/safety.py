@@ -517,6 +517,21 @@ class MemberMonitor:
         out |= {m for m in heartbeats if self.silent_for(m, now) > self.params.lost_after}
         return sorted(out)
 
+    def refusal(self, required: Iterable[str], now: float, heartbeats: Iterable[str] = ()) -> str:
+        """Why a mission cannot start at ``now`` for :meth:`missing` members ("" when it can):
+        the services without a token, then those with one but silent for ``lost_after`` s."""
+        missing = self.missing(required, now, heartbeats)
+        gone = [m for m in missing if m not in self._tokens]
+        silent = [m for m in missing if m in self._tokens]
+        parts = []
+        if gone:
+            parts.append(f"missing services: {', '.join(gone)}")
+        if silent:
+            parts.append(
+                f"no heartbeat within {self.params.lost_after} s from: {', '.join(silent)}"
+            )
+        return "; ".join(parts)
+
     def watch(
         self,
         required: Iterable[str],

@@ -402,32 +402,10 @@ class CoordinatorService:
                 continue
             self._start_mission(q, req)
 
-    def _required(self) -> tuple[list[str], list[str]]:
-        """The members a mission needs: by token, and (a subset) by heartbeat."""
-        cars = transport.car_services(self.n)
-        need = ["sim", *cars]
-        heard = list(cars)
-        if self.real_world:
-            drivers = transport.driver_services(self.n)
-            need += drivers
-            heard += drivers
-        return need, heard
-
     def _missing(self, need: list[str], heard: list[str]) -> str:
         """Why a mission cannot start now ("" when it can)."""
         with self._cv:
-            tokens = self.monitor.alive_tokens()
-            missing = self.monitor.missing(need, time.monotonic(), heard)
-        gone = [m for m in missing if m not in tokens]
-        silent = [m for m in missing if m in tokens]
-        parts = []
-        if gone:
-            parts.append(f"missing services: {', '.join(gone)}")
-        if silent:
-            parts.append(
-                f"no heartbeat within {self.safety.lost_after} s from: {', '.join(silent)}"
-            )
-        return "; ".join(parts)
+            return self.monitor.refusal(need, time.monotonic(), heard)
 
     def _publish_status(self, st: msg.MissionStatus) -> None:
         data = st.encode()
@@ -438,7 +416,7 @@ class CoordinatorService:
         if self.mission is not None and not self.mission.finished:
             self._refuse(q, req.mission, f"busy with mission {self.mission.mission_id}")
             return
-        need, heard = self._required()
+        need, heard = self.members.mission_needs()
         # a fleet that just came up: its members' first heartbeats may still be on their way
         deadline = time.monotonic() + MEMBER_WAIT
         while (missing := self._missing(need, heard)) and time.monotonic() < deadline:
@@ -472,7 +450,7 @@ class CoordinatorService:
             self._refuse(q, req.mission, f"planning_failed: {err}")
             return
         # a member lost while planning: look again (later losses are the monitor's)
-        need, heard = self._required()
+        need, heard = self.members.mission_needs()
         missing = self._missing(need, heard)
         if missing:
             self.mission = None

@@ -1,5 +1,6 @@
-"""The coordinator's mission setup without a network: where a plan starts, the plan cache, and
-CL-CBS paths as references (carpush_common/mission_setup.py)."""
+"""The coordinator's mission setup without a network: where a plan starts, the plan cache,
+CL-CBS paths as references (carpush_common/mission_setup.py), and which members a mission needs
+(membership.Members.mission_needs, safety.MemberMonitor.refusal)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import pytest
 
 from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError, PlanningError, ScenarioError
+from carpush_common.membership import Members
 from carpush_common.mission_setup import (
     START_DISTANCE,
     START_HEADING,
@@ -17,6 +19,7 @@ from carpush_common.mission_setup import (
     clcbs_path_to_reference,
 )
 from carpush_common.plan import Plan, Segment
+from carpush_common.safety import MemberMonitor, SafetyParams
 
 SCENARIO = Scenario(name="fake")
 START = SCENARIO.object.start
@@ -88,3 +91,28 @@ def test_clcbs_paths_with_times_that_do_not_increase_are_refused() -> None:
     poses = np.zeros((3, 3))
     with pytest.raises(CarpushError, match=r"sample 2 at 0\.5 s is not after 0\.5 s"):
         clcbs_path_to_reference(np.array([0.0, 0.5, 0.5]), poses, np.zeros(3))
+
+
+@pytest.mark.parametrize("real", [False, True])
+def test_a_mission_needs_the_sim_every_car_and_on_real_cars_every_adapter(real: bool) -> None:
+    need, heard = Members(2, drivers=real).mission_needs()
+    drivers = ["driver/0", "driver/1"] if real else []
+    assert heard == ["car/0", "car/1", *drivers]
+    assert need == ["sim", *heard]
+
+
+def test_a_refusal_names_the_missing_and_the_silent_members() -> None:
+    need, heard = Members(2).mission_needs()
+    m = MemberMonitor(Members(2).token_holders(), SafetyParams())
+    assert m.refusal(need, 0.0, heard) == "missing services: car/0, car/1, sim"
+    for s in ("sim", "car/0", "car/1"):
+        m.token(s, True, 0.0)
+    m.heard("car/0", 0.0)
+    later = SafetyParams().lost_after + 0.01
+    assert m.refusal(need, 0.0, heard) == "no heartbeat within 0.25 s from: car/1"
+    m.heard("car/1", 0.0)
+    assert m.refusal(need, 0.0, heard) == ""
+    m.token("car/0", False, later)
+    assert m.refusal(need, later, heard) == (
+        "missing services: car/0; no heartbeat within 0.25 s from: car/1"
+    )
