@@ -29,7 +29,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, TypedDict
+from typing import IO
 
 import zenoh
 
@@ -41,6 +41,7 @@ from carpush_common.membership import Members
 from services import transport
 from services.fleet_link import FleetLink
 from services.run_credentials import RunCredentials
+from services.world_args import Mismatch, parse_mismatch
 
 START_TIMEOUT = 90.0  # s for every service to declare its liveliness token
 GRACE = 5.0  # s between SIGINT and SIGKILL at teardown
@@ -86,15 +87,6 @@ class TrialNoiseSpec:
 DEFAULT_NOISE = TrialNoiseSpec()
 
 
-class Mismatch(TypedDict):
-    """The model-mismatch fields of :class:`SimParams` the run options set."""
-
-    object_mass_scale: float
-    mu_ground_scale: float
-    mu_contact_scale: float
-    speed_scale: tuple[float, ...]
-
-
 @dataclass(frozen=True)
 class FleetOptions:
     """How a fleet's services are started (the same for every trial it runs).
@@ -136,18 +128,9 @@ class FleetOptions:
 
     def mismatch(self) -> Mismatch:
         """The SimParams fields of the model-mismatch options."""
-        try:
-            speed = tuple(float(v) for v in self.speed_scale.split(",") if v.strip())
-        except ValueError:
-            raise CarpushError(
-                f"--speed-scale: expected comma-separated numbers, got {self.speed_scale!r}"
-            ) from None
-        return {
-            "object_mass_scale": self.mass_scale,
-            "mu_ground_scale": self.mu_ground_scale,
-            "mu_contact_scale": self.mu_contact_scale,
-            "speed_scale": speed,
-        }
+        return parse_mismatch(
+            self.mass_scale, self.mu_ground_scale, self.mu_contact_scale, self.speed_scale
+        )
 
     def sensing_args(self) -> list[str]:
         """The ``--sensing`` flags of the simulator, the cars and the coordinator."""

@@ -29,6 +29,7 @@ from services import report, transport
 from services.executors import FleetSpec, LocalExecutor, TrialOutcome
 from services.launcher import FleetOptions, TrialNoiseSpec
 from services.sim_service import add_sensing_args
+from services.world_args import add_mismatch_args
 
 EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_TRIALS_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -116,19 +117,7 @@ def add_fleet_args(p: argparse.ArgumentParser) -> None:
         help="... and its heading this close to the goal's",
     )
     add_sensing_args(p)
-    g = p.add_argument_group("model mismatch (the simulator only)")
-    g.add_argument("--mass-scale", type=float, default=1.0, help="simulated object mass factor")
-    g.add_argument("--mu-ground-scale", type=float, default=1.0, help="simulated mu_ground factor")
-    g.add_argument(
-        "--mu-contact-scale", type=float, default=1.0, help="simulated mu_contact factor"
-    )
-    g.add_argument(
-        "--speed-scale",
-        default="",
-        metavar="K0,K1,..",
-        help="per car, the fraction of its commanded speed it really drives (e.g. 0.8: car 0 is "
-        "20 %% slower than modelled)",
-    )
+    add_mismatch_args(p)
 
 
 def fleet_options(args: argparse.Namespace) -> FleetOptions:

@@ -47,7 +47,7 @@ from carpush_common.config import (
     load_scenario,
     sensing_preset,
 )
-from carpush_common.errors import CarpushError, DecodeError, ScenarioError
+from carpush_common.errors import CarpushError, DecodeError
 from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
 from carpush_common.lockstep import SETTLE_LIMIT_S, CommandGate, SettleRule
 from carpush_common.membership import Members
@@ -65,6 +65,7 @@ from services.fleet_link import (
     stop_message,
 )
 from services.service_main import serve
+from services.world_args import Mismatch, add_mismatch_args, parse_mismatch
 
 MAX_LATENCIES = 100_000  # command latencies kept for the statistics (the newest)
 
@@ -127,19 +128,8 @@ def add_sensing_args(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup
 
 def add_world_args(parser: argparse.ArgumentParser) -> None:
     """Sensing and model-mismatch options (``carpush run`` passes them through)."""
-    g = add_sensing_args(parser)
-    g.add_argument("--mass-scale", type=float, default=1.0, help="simulated object mass factor")
-    g.add_argument("--mu-ground-scale", type=float, default=1.0, help="simulated mu_ground factor")
-    g.add_argument(
-        "--mu-contact-scale", type=float, default=1.0, help="simulated mu_contact factor"
-    )
-    g.add_argument(
-        "--speed-scale",
-        default="",
-        metavar="K0,K1,..",
-        help="per car, the fraction of its commanded speed it really drives (e.g. 0.8: car 0 is "
-        "20 %% slower than modelled)",
-    )
+    add_sensing_args(parser)
+    add_mismatch_args(parser)
 
 
 def sensing_from_args(args: argparse.Namespace, scenario: Scenario) -> SensingParams:
@@ -152,20 +142,11 @@ def sensing_from_args(args: argparse.Namespace, scenario: Scenario) -> SensingPa
     return scenario.sensing
 
 
-def mismatch_from_args(args: argparse.Namespace) -> dict[str, Any]:
+def mismatch_from_args(args: argparse.Namespace) -> Mismatch:
     """SimParams fields of the model-mismatch options."""
-    try:
-        speed = tuple(float(v) for v in args.speed_scale.split(",") if v.strip())
-    except ValueError:
-        raise ScenarioError(
-            "--speed-scale", f"expected comma-separated numbers, got {args.speed_scale!r}"
-        ) from None
-    return {
-        "object_mass_scale": args.mass_scale,
-        "mu_ground_scale": args.mu_ground_scale,
-        "mu_contact_scale": args.mu_contact_scale,
-        "speed_scale": speed,
-    }
+    return parse_mismatch(
+        args.mass_scale, args.mu_ground_scale, args.mu_contact_scale, args.speed_scale
+    )
 
 
 def noise_from_args(args: argparse.Namespace) -> TrialNoise:
