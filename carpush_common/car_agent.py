@@ -5,7 +5,7 @@ seconds, ``t`` simulation time, both given by the caller.
 The car drives only while it holds the live mission's lease and its e-stop latch is released
 (:class:`carpush_common.safety.DriveGate`). References belong to one mission: a reference of any
 mission but the live one is refused, and the lease's end or lapse drops every reference
-(:class:`ReferenceStore`, bounded). Its states (``states.CAR_STATES``):
+(:class:`ReferenceStore`, bounded). Its states (``messages.CAR_STATES``):
 
 - ``stopped``: the e-stop is latched, or the last lease lapsed (until a new mission's lease);
 - ``idle``: no live mission, or no reference of it to track yet;
@@ -25,7 +25,7 @@ import numpy as np
 
 from carpush_common.control.reference import TimedReference
 from carpush_common.errors import ControlError
-from carpush_common.messages import SegmentReference
+from carpush_common.messages import CarStateName, SegmentReference
 from carpush_common.mission import sample_reference
 from carpush_common.safety import (
     DriveGate,
@@ -34,7 +34,6 @@ from carpush_common.safety import (
     Lapse,
     SafetyParams,
 )
-from carpush_common.states import CarStateName
 
 StoreVerdict = Literal["stored", "not_live", "too_old", "known"]
 STORE_VERDICTS: tuple[StoreVerdict, ...] = get_args(StoreVerdict)
@@ -109,7 +108,7 @@ class Controller(Protocol):
 @dataclass(frozen=True)
 class CarDecision:
     """The command for one tick: ``speed`` m/s, ``steer`` rad, the car's ``state`` (one of
-    ``states.CAR_STATES``), the reference tracked (``ref_id``, -1 none) and the distance
+    ``messages.CAR_STATES``), the reference tracked (``ref_id``, -1 none) and the distance
     ``tracking_error`` (m) from that reference's pose now."""
 
     speed: float
@@ -146,7 +145,7 @@ class CarAgent:
         self._mission = ""
         self._active_ref = -1
         self._t_last = -math.inf
-        self.state = "idle"
+        self.state: CarStateName = "idle"
 
     # inputs ---------------------------------------------------------------------------------
 

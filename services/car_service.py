@@ -39,7 +39,6 @@ from carpush_common.errors import CarpushError, ControlError
 from carpush_common.estimation import FleetPoseFilter
 from carpush_common.membership import Members
 from carpush_common.safety import Lapse, LapseNotice, SafetyParams
-from carpush_common.states import ClockMode
 from services import transport
 from services.fleet_link import (
     FleetLink,
@@ -110,7 +109,9 @@ class CarService:
             push_noise_scale=params.push_noise_scale,
         )
         self._notice = LapseNotice(self.safety)
-        self._triggers: queue.Queue[tuple[ClockMode, int, tuple[int, ...], str]] = queue.Queue(256)
+        self._triggers: queue.Queue[tuple[msg.ClockMode, int, tuple[int, ...], str]] = queue.Queue(
+            256
+        )
         self._decision = CarDecision(0.0, 0.0, "idle")
         self._commands = 0
         self._last_tick = -1
@@ -188,7 +189,7 @@ class CarService:
         if m is not None:
             self._trigger(("lockstep", m.tick, m.ref_ids, m.mission))
 
-    def _trigger(self, item: tuple[ClockMode, int, tuple[int, ...], str]) -> None:
+    def _trigger(self, item: tuple[msg.ClockMode, int, tuple[int, ...], str]) -> None:
         try:
             self._triggers.put_nowait(item)
         except queue.Full:
@@ -296,7 +297,7 @@ class CarService:
     # ---------------------------------------------------------------------------------------
     # the tick
 
-    def _states_ready(self, mode: ClockMode, tick: int) -> bool:
+    def _states_ready(self, mode: msg.ClockMode, tick: int) -> bool:
         """Lockstep: every car's state of ``tick`` (the formation term reads them all, which
         keeps a run deterministic); real time: this car's state of ``tick`` or later."""
         if mode == "lockstep":
@@ -308,7 +309,7 @@ class CarService:
         return own is not None and own.tick >= tick
 
     def handle(
-        self, mode: ClockMode, tick: int, ref_ids: tuple[int, ...], mission: str = ""
+        self, mode: msg.ClockMode, tick: int, ref_ids: tuple[int, ...], mission: str = ""
     ) -> None:
         if (mission, tick) == self._last_handled:
             return  # repeated (ticks restart after a reset; the mission tells trials apart)

@@ -41,7 +41,6 @@ from carpush_common.mission import Mission, Observation
 from carpush_common.mission_setup import MissionPlanner, make_repositioner
 from carpush_common.plan import Plan
 from carpush_common.safety import Due, Loss, MemberMonitor, MissionBeacon, SafetyParams
-from carpush_common.states import MissionState
 from services import transport
 from services.fleet_link import (
     FleetLink,
@@ -348,7 +347,7 @@ class CoordinatorService:
     # missions
 
     def _status_msg(
-        self, state: MissionState | None = None, reason: str | None = None
+        self, state: msg.MissionState | None = None, reason: str | None = None
     ) -> msg.MissionStatus:
         m = self.mission
         with self._cv:
@@ -388,7 +387,7 @@ class CoordinatorService:
 
     def _refuse(self, q: zenoh.Query, mission_id: str, reason: str) -> None:
         self.log.warning("mission %s refused: %s", mission_id, reason)
-        st = dataclasses.replace(self._status_msg("failed", reason), mission=mission_id)
+        st = msg.replace(self._status_msg("failed", reason), mission=mission_id)
         self.link.reply(q, keys.mission(self.fleet), st.encode())
 
     def _serve_mission_queries(self) -> None:

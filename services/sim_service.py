@@ -54,7 +54,6 @@ from carpush_common.membership import Members
 from carpush_common.mission import initial_car_poses
 from carpush_common.safety import DriveGate, Lapse, LapseNotice, SafetyParams, StopReport
 from carpush_common.sensing import PoseSensor
-from carpush_common.states import ClockMode
 from services import transport
 from services.fleet_link import (
     FleetLink,
@@ -185,7 +184,7 @@ class SimService:
         self.scenario = scenario
         self.n = scenario.robots.count
         self.realtime = realtime
-        self.mode: ClockMode = "realtime" if realtime else "lockstep"
+        self.mode: msg.ClockMode = "realtime" if realtime else "lockstep"
         self.command_timeout = command_timeout
         self.watchdog = watchdog
         self.log = log

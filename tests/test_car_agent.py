@@ -14,11 +14,11 @@ from carpush_common.car_agent import CarAgent, ReferenceStore
 from carpush_common.config import CarModel, MppiParams
 from carpush_common.control.reference import TimedReference
 from carpush_common.errors import ControlError
-from carpush_common.messages import SegmentReference
+from carpush_common.messages import Phase, SegmentReference
 
 
 def ref(
-    ref_id: int, mission: str = "m", t0: float = 0.0, car: int = 0, phase: str = "push"
+    ref_id: int, mission: str = "m", t0: float = 0.0, car: int = 0, phase: Phase = "push"
 ) -> SegmentReference:
     times = t0 + np.linspace(0.0, 2.0, 41)
     poses = np.stack([0.3 * (times - t0), np.zeros(41), np.zeros(41)], axis=1)

@@ -15,7 +15,7 @@ import pytest
 from carpush_common.config import MissionParams, Scenario
 from carpush_common.errors import CarpushError, ClcbsError
 from carpush_common.geometry import compose, integrate_twist, inverse, relative
-from carpush_common.messages import SegmentReference
+from carpush_common.messages import MissionState, SegmentReference
 from carpush_common.mission import (
     Mission,
     Observation,
@@ -25,7 +25,6 @@ from carpush_common.mission import (
     straight_reference,
 )
 from carpush_common.plan import Contact, Plan, Segment
-from carpush_common.states import MissionState
 
 SCENARIO = Scenario(name="fake")
 CAR = SCENARIO.robots.car

@@ -26,11 +26,12 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from ros1_graph import RosGraph, ros_graph, wait_for
+from ros1_graph import RosGraph, ros_graph
 
 from carpush_common import keys
 from carpush_common import messages as msg
 from services import transport
+from tests.support import wait_until
 
 FLEET = "ros1-test"
 START = (0.5, -0.25, 0.3)  # the stand-in car's rear-axle start pose (m, m, rad)
@@ -160,7 +161,7 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
         fleet.clock_and_command(0.0)
         return fleet.last_state() is not None
 
-    assert wait_for(answered, 10)
+    wait_until(answered, 10)
     s0 = fleet.last_state()
     assert s0 is not None
     assert math.dist(s0.pose[:2], START[:2]) < 1e-3 and abs(s0.pose[2] - START[2]) < 1e-3, s0
@@ -203,7 +204,9 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
     after = [r for r in steps(log) if float(r["t"]) > t_kill]
     t_none = next(float(r["t"]) for r in after if r["source"] == "none")
     t_rest = next(float(r["t"]) for r in after if float(r["v"]) == 0.0)
-    assert 0.1 < t_none - t_kill < 0.35, t_none - t_kill  # the last navigation command + 0.2 s
+    # the last navigation command + 0.2 s: under load the adapter's last command can be up to
+    # 0.2 s older than the kill, so only the upper bound is firm (the 0.2 s is test_standin's)
+    assert 0.0 < t_none - t_kill < 0.35, t_none - t_kill
     assert t_rest > t_none
     print(
         f"adapter killed: mux timed out after {t_none - t_kill:.3f} s, car at rest after "
@@ -245,7 +248,7 @@ def test_safety_chain_through_ros_over_trials(car_graph: tuple[RosGraph, Fleet, 
         assert steps(log)[-1]["source"] == "navigation"
         t_kill = time.monotonic()
         graph.stop(f"adapter{k}", signal.SIGKILL)
-        assert wait_for(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
+        wait_until(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
         after = [r for r in steps(log) if float(r["t"]) > t_kill]
         t_none = next(float(r["t"]) for r in after if r["source"] == "none")
         t_rest = next(float(r["t"]) for r in after if float(r["v"]) == 0.0)
@@ -265,7 +268,7 @@ def test_safety_chain_through_ros_over_trials(car_graph: tuple[RosGraph, Fleet, 
         assert steps(log)[-1]["source"] == "navigation", steps(log)[-1]
         t_kill = time.monotonic()
         graph.stop(name, signal.SIGKILL)
-        assert wait_for(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
+        wait_until(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
         for _ in range(4):  # the controller would keep commanding: the latch holds
             fleet.clock_and_command(0.4, 0.0)
             time.sleep(0.05)
