@@ -38,7 +38,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from carpush_common import messages as msg  # noqa: E402
 from carpush_common.config import MppiParams, SimParams, TrialNoise, load_scenario  # noqa: E402
 from carpush_common.mission import (  # noqa: E402
     Mission,
@@ -61,8 +60,8 @@ def in_process_trial(scenario_path: Path, seed: int, samples: int | None) -> dic
     """One lockstep trial in this process; sim time, wall time (reset to done), ticks, error."""
     from carpush_common.car_agent import CarAgent
     from carpush_common.control import CarController
+    from carpush_common.mission_setup import make_repositioner
     from carpush_common.sim import Simulator
-    from services.coordinator import make_repositioner
 
     scenario = load_scenario(scenario_path)
     noise = TrialNoise(
@@ -93,7 +92,6 @@ def in_process_trial(scenario_path: Path, seed: int, samples: int | None) -> dic
     mission = Mission(
         f"trial-{seed}", scenario, plan, make_repositioner(scenario, 10.0), MissionParams()
     )
-    refs: dict[int, dict[int, msg.SegmentReference]] = {i: {} for i in range(len(cars))}
     tick = 0
     stepping = planning = 0.0
     control = np.zeros(len(cars))  # s of controller time per car
@@ -105,20 +103,8 @@ def in_process_trial(scenario_path: Path, seed: int, samples: int | None) -> dic
         t0 = time.perf_counter()
         new_refs = mission.update(obs)
         planning += time.perf_counter() - t0
-        for r in new_refs:
-            refs[r.car][r.ref_id] = ref = msg.SegmentReference(
-                car=r.car,
-                mission=mission.mission_id,
-                ref_id=r.ref_id,
-                phase=r.phase,
-                segment=r.segment,
-                times=r.times,
-                poses=r.poses,
-                speeds=r.speeds,
-                curvatures=r.curvatures,
-                formation=r.formation,
-            )
-            cars[r.car].reference(ref)
+        for r in new_refs:  # the mission names each reference by its mission already
+            cars[r.car].reference(r)
         if mission.finished:
             break
         cmds = np.zeros((len(cars), 2))

@@ -19,17 +19,24 @@ import math
 import zlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol, get_args
 
 import numpy as np
 
 from carpush_common.control.reference import TimedReference
 from carpush_common.errors import ControlError
-from carpush_common.messages import SegmentReference
+from carpush_common.messages import CarStateName, SegmentReference
 from carpush_common.mission import sample_reference
-from carpush_common.safety import DriveGate, Lapse, SafetyParams
+from carpush_common.safety import (
+    DriveGate,
+    EngageVerdict,
+    HeartbeatVerdict,
+    Lapse,
+    SafetyParams,
+)
 
-STORE_VERDICTS = ("stored", "not_live", "too_old", "known")
+StoreVerdict = Literal["stored", "not_live", "too_old", "known"]
+STORE_VERDICTS: tuple[StoreVerdict, ...] = get_args(StoreVerdict)
 
 
 class ReferenceStore:
@@ -45,7 +52,7 @@ class ReferenceStore:
         self._refs: dict[int, SegmentReference] = {}
         self.refused = 0
 
-    def add(self, ref: SegmentReference, live_mission: str) -> str:
+    def add(self, ref: SegmentReference, live_mission: str) -> StoreVerdict:
         """Keep ``ref`` if it belongs to ``live_mission``: one of :data:`STORE_VERDICTS`."""
         if not live_mission or ref.mission != live_mission:
             self.refused += 1
@@ -106,7 +113,7 @@ class CarDecision:
 
     speed: float
     steer: float
-    state: str
+    state: CarStateName
     ref_id: int = -1
     tracking_error: float = 0.0
 
@@ -138,11 +145,11 @@ class CarAgent:
         self._mission = ""
         self._active_ref = -1
         self._t_last = -math.inf
-        self.state = "idle"
+        self.state: CarStateName = "idle"
 
     # inputs ---------------------------------------------------------------------------------
 
-    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> str:
+    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> HeartbeatVerdict:
         verdict = self.gate.heartbeat(mission, lease, live, now)
         if verdict == "started":
             self.lapsed = False
@@ -152,12 +159,12 @@ class CarAgent:
             self.refs.clear()
         return verdict
 
-    def reference(self, ref: SegmentReference) -> str:
+    def reference(self, ref: SegmentReference) -> StoreVerdict:
         if ref.car != self.id:
             raise ControlError(f"a reference for car {ref.car} given to car {self.id}")
         return self.refs.add(ref, self.gate.lease.mission)
 
-    def engage(self, source: str, reason: str, lease: int, now: float) -> str:
+    def engage(self, source: str, reason: str, lease: int, now: float) -> EngageVerdict:
         return self.gate.engage(source, reason, lease, now)
 
     def release(self, lease: int, now: float) -> bool:

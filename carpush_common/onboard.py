@@ -38,13 +38,15 @@ import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 from carpush_common import messages as msg
 from carpush_common.config import CarModel
 from carpush_common.errors import DecodeError, ScenarioError
-from carpush_common.kinematics import STALE_COMMAND_TIMEOUT, clamp_command
+from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
+from carpush_common.kinematics import clamp_command as clamp_command  # the adapter's, re-exported
 from carpush_common.params import ParamSet, param
-from carpush_common.safety import DriveGate, Lapse, SafetyParams
+from carpush_common.safety import DriveGate, HeartbeatVerdict, Lapse, SafetyParams
 from carpush_common.se2 import Pose, twist_between, wrap_angle
 
 
@@ -67,7 +69,8 @@ class OnboardParams(ParamSet):
     pose_timeout: float = param(0.5, ge=0.01, le=60.0)
 
 
-DRIVE_REASONS = ("command", "idle", "stale", "no_mission", "estop")
+DriveReason = Literal["command", "idle", "stale", "no_mission", "estop"]
+DRIVE_REASONS: tuple[DriveReason, ...] = get_args(DriveReason)
 
 
 @dataclass(frozen=True)
@@ -80,7 +83,7 @@ class DriveOutput:
 
     speed: float
     steer: float
-    reason: str
+    reason: DriveReason
 
     @property
     def safety(self) -> bool:
@@ -230,7 +233,7 @@ class OnboardDriver:
             self._cmd = None
             return True
 
-    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> str:
+    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> HeartbeatVerdict:
         """The coordinator's mission heartbeat received at ``now``: "started", "renewed",
         "ended" or "stale" (a lease already over here; the adapter re-asserts its lapse)."""
         with self._lock:

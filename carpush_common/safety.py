@@ -30,11 +30,14 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
+from typing import Literal, get_args
 
 from carpush_common.errors import ScenarioError
 
-GATE_STATES = ("drive", "estop", "no_mission")
-LOSS_KINDS = ("token", "silent")
+GateState = Literal["drive", "estop", "no_mission"]
+GATE_STATES: tuple[GateState, ...] = get_args(GateState)
+LossKind = Literal["token", "silent"]
+LOSS_KINDS: tuple[LossKind, ...] = get_args(LossKind)
 
 
 @dataclass(frozen=True)
@@ -165,7 +168,8 @@ class Lapse:
         return f"mission {self.mission} lease lapsed: the coordinator's liveliness token went away"
 
 
-HEARTBEAT_VERDICTS = ("started", "renewed", "ended", "stale")
+HeartbeatVerdict = Literal["started", "renewed", "ended", "stale"]
+HEARTBEAT_VERDICTS: tuple[HeartbeatVerdict, ...] = get_args(HeartbeatVerdict)
 
 
 class MissionLease:
@@ -195,7 +199,7 @@ class MissionLease:
         """True when ``lease`` (> 0) is over here."""
         return 0 < lease <= self.floor and lease != self.lease
 
-    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> str:
+    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> HeartbeatVerdict:
         """A heartbeat received at ``now``: one of :data:`HEARTBEAT_VERDICTS`. "stale": the lease
         is over here (the caller re-asserts its e-stop about it, so the coordinator learns)."""
         if lease <= 0 or self.is_stale(lease) or (self.lease and lease < self.lease):
@@ -266,7 +270,8 @@ class StopRecord:
     since: float
 
 
-ENGAGE_VERDICTS = ("engaged", "again", "stale")
+EngageVerdict = Literal["engaged", "again", "stale"]
+ENGAGE_VERDICTS: tuple[EngageVerdict, ...] = get_args(EngageVerdict)
 
 
 class DriveGate:
@@ -288,7 +293,7 @@ class DriveGate:
         return self.lease.params
 
     @property
-    def state(self) -> str:
+    def state(self) -> GateState:
         """One of :data:`GATE_STATES`."""
         if self.stop is not None:
             return "estop"
@@ -298,7 +303,7 @@ class DriveGate:
     def may_drive(self) -> bool:
         return self.state == "drive"
 
-    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> str:
+    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> HeartbeatVerdict:
         return self.lease.heartbeat(mission, lease, live, now)
 
     def set_lockstep(self, lockstep: bool) -> None:
@@ -315,7 +320,7 @@ class DriveGate:
         self.engage(source, "coordinator lost", 0, now)
         return lapse
 
-    def engage(self, source: str, reason: str, lease: int, now: float) -> str:
+    def engage(self, source: str, reason: str, lease: int, now: float) -> EngageVerdict:
         """An e-stop: one of :data:`ENGAGE_VERDICTS` ("again": it was engaged already)."""
         if self.lease.is_stale(lease):
             return "stale"
@@ -349,13 +354,16 @@ class Beat:
     live: bool
 
 
+DueKind = Literal["beat", "release", "estop", "status"]
+
+
 @dataclass(frozen=True)
 class Due:
     """What the coordinator must publish now: ``beat`` (a heartbeat), ``release`` (the stop's
     release for the new lease ``lease``, repeated a few times), ``estop`` (re-assert the fleet's
     stop, ``reason`` / ``lease``) or ``status`` (re-publish the last mission status)."""
 
-    kind: str
+    kind: DueKind
     beat: Beat | None = None
     reason: str = ""
     lease: int = 0
@@ -459,7 +467,7 @@ class Loss:
     ``silent_s`` since it was last heard)."""
 
     member: str
-    kind: str
+    kind: LossKind
     silent_s: float = 0.0
 
     def describe(self) -> str:
@@ -528,6 +536,21 @@ class MemberMonitor:
         out = {m for m in required if m not in self._tokens}
         out |= {m for m in heartbeats if self.silent_for(m, now) > self.params.lost_after}
         return sorted(out)
+
+    def refusal(self, required: Iterable[str], now: float, heartbeats: Iterable[str] = ()) -> str:
+        """Why a mission cannot start at ``now`` for :meth:`missing` members ("" when it can):
+        the services without a token, then those with one but silent for ``lost_after`` s."""
+        missing = self.missing(required, now, heartbeats)
+        gone = [m for m in missing if m not in self._tokens]
+        silent = [m for m in missing if m in self._tokens]
+        parts = []
+        if gone:
+            parts.append(f"missing services: {', '.join(gone)}")
+        if silent:
+            parts.append(
+                f"no heartbeat within {self.params.lost_after} s from: {', '.join(silent)}"
+            )
+        return "; ".join(parts)
 
     def watch(
         self,

@@ -549,7 +549,11 @@ def test_sim_steps_on_acked_commands_while_the_lease_is_live_and_stops_on_an_est
             for c in (0, 1):
                 cmd = msg.CarCommand(car=c, tick=k, speed=0.5, steer=0.0).encode()
                 bus.put(f"car/{c}", keys.car_cmd(FLEET, c), cmd)
-            wait_until(lambda k=k: clocks()[-1].tick == k + 1, 20, f"tick {k + 1}")
+
+            def ticked(k: int = k) -> bool:
+                return clocks()[-1].tick == k + 1
+
+            wait_until(ticked, 20, f"tick {k + 1}")
         assert states(0)[-1].speed > 0.05 and states(1)[-1].speed > 0.05
         moved = np.hypot(*(np.subtract(states(0)[-1].pose[:2], states(0)[0].pose[:2])))
         assert moved > 0.005
