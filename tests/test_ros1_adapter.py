@@ -189,7 +189,11 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
     rows = [r for r in steps(log) if float(r["t"]) > t_stop]
     first_safety = next(r for r in rows if r["source"] == "safety")
     assert float(first_safety["cmd"]) == 0.0
-    assert rows[-1]["source"] == "safety" and float(rows[-1]["v"]) == 0.0, rows[-1]
+    # from then on the navigation commands never reach the car (a starved adapter may let the
+    # safety input time out too: "none", still zero)
+    after = rows[rows.index(first_safety) :]
+    assert all(r["source"] != "navigation" for r in after), after
+    assert float(rows[-1]["v"]) == 0.0, rows[-1]
     fleet.estop(False)
 
     # driving again, then the adapter dies: the mux's 0.2 s input timeout stops the car
