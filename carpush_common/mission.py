@@ -34,20 +34,21 @@ of pushed face is a leg boundary like any other: the repositioning planner takes
 the object (the coordinator's plans it in waves, carpush_common.repositioning).
 
 Everything is sim time (s) and world poses (m, m, rad). No I/O: :meth:`Mission.update` takes one
-:class:`Observation` per tick and returns the references to send; the caller encodes, publishes,
-and sends an emergency stop when :attr:`Mission.estop_reason` becomes set.
+:class:`Observation` per tick and returns the references to send (``messages.SegmentReference``:
+one type on both sides of the wire); the caller encodes, publishes, and sends an emergency stop
+when :attr:`Mission.estop_reason` becomes set.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from carpush_common.config import CarModel, MissionParams, Scenario
-from carpush_common.errors import CarpushError
+from carpush_common.config import CarModel, Scenario
+from carpush_common.errors import CarpushError, ScenarioError
 from carpush_common.geometry import (
     FloatArray,
     Pose,
@@ -58,6 +59,8 @@ from carpush_common.geometry import (
     wrap_angle,
 )
 from carpush_common.mechanics import contacts_face, planned_composite_radius
+from carpush_common.messages import MissionState, Phase, SegmentReference
+from carpush_common.params import ParamSet, param
 from carpush_common.plan import Contact, Plan, Segment
 
 # a repositioning planner: (object pose, starts (N, 3), contact goals (N, 3)) -> per car
@@ -68,9 +71,70 @@ RepositionFn = Callable[
 ]
 
 
+FINISHED: tuple[MissionState, ...] = ("done", "failed")  # nothing happens after these
 MIN_SEGMENT_DURATION = 1e-3  # s; shorter plan segments are skipped
 END_ZONE = 0.5  # m of path left: feedback references finish on the end pose's half-plane
 STOP_CREEP = 0.02  # m/s, the slowest speed a braking push reference asks for before its end
+
+
+@dataclass(frozen=True)
+class MissionParams(ParamSet):
+    """How the coordinator runs a mission (``carpush_common.mission``). Times in s (sim time),
+    lengths in m, angles in rad."""
+
+    dt: float = param(0.05, gt=0.0)  # spacing of reference samples
+    # a new reference starts this long after the tick that made it
+    lead_time: float = param(0.0, ge=0.0)
+    # m/s, backing away and the straight approach to a contact
+    approach_speed: float = param(0.15, gt=0.0)
+    # a car is at its contact pose within this distance
+    position_tolerance: float = param(0.04, gt=0.0)
+    heading_tolerance: float = param(0.08, gt=0.0)  # ... and this heading error
+    # straight approach allowed up to this lateral offset
+    approach_lateral_max: float = param(0.06, ge=0.0)
+    approach_heading_max: float = param(0.2, ge=0.0)  # ... this heading error
+    # ... and this distance behind the contact pose
+    approach_distance_max: float = param(0.6, gt=0.0)
+    # after a positioning reference ends, wait this long for the cars
+    settle_wait: float = param(0.5, ge=0.0)
+    # fail a positioning phase this long after its reference ended
+    phase_grace: float = param(4.0, ge=0.0)
+    settle_time: float = param(0.5, ge=0.0)  # after the last push, before done
+    deviation_limit: float = param(0.35, gt=0.0)  # object this far from its planned pose: fail
+    contact_gap_limit: float = param(0.1, gt=0.0)  # bumper this far from its face ...
+    contact_loss_time: float = param(1.5, ge=0.0)  # ... for this long: fail (contact lost)
+    feedback_interval: float = param(0.5, gt=0.0)  # at most one feedback correction per this long
+    # correct when lateral (m) + heading (rad) error exceeds this
+    feedback_threshold: float = param(0.01, gt=0.0)
+    feedback_lookahead: float = param(0.5, gt=0.0)  # m, length scale L of the feedback steering law
+    # feedback turns the formation at most this fraction of 1 / r (r: the leg's bound, below): at
+    # most 1, so that no car is ever asked to turn tighter than the stability notion allows
+    feedback_curvature_factor: float = param(1.0, gt=0.0, le=1.0)
+    # the radius the feedback's curvature is clipped at (push_radius_limits): "composite" (the
+    # composite contact's stable radius of the leg's contacts where it is tighter than the plan's
+    # r_min_object: a per-car plan's turn at its limit can still be tightened) or "plan" (the
+    # plan's r_min_object)
+    feedback_stability: str = "composite"
+    # s, time constant of the filter on the measured slip
+    feedback_slip_time: float = param(0.5, gt=0.0)
+    # s, how old the object's measured pose is when it arrives (the sensor's latency plus half its
+    # sample period): the feedback compares it with the formation as it was then
+    object_latency: float = param(0.0, ge=0.0)
+    # m/s^2, push references brake into the end of a leg at this; harder, and the object slides
+    # on off the bumpers once its floor friction decelerates it less (measured: 0.9 cm past the
+    # goal braking at 1.0, a stop from the push speed at once 1.8 cm)
+    stop_decel: float = param(0.3, gt=0.0)
+    # m; a push ending farther from the goal fails (goal_missed)
+    goal_tolerance: float = param(0.25, gt=0.0)
+    # s a push reference holds its end pose (the cars catch up on it)
+    push_hold: float = param(1.0, ge=0.0)
+
+    def validate(self) -> None:
+        if self.feedback_stability not in ("composite", "plan"):
+            raise ScenarioError(
+                "feedback_stability",
+                f"expected 'composite' or 'plan', got {self.feedback_stability!r}",
+            )
 
 
 @dataclass(frozen=True)
@@ -83,22 +147,6 @@ class Observation:
     car_poses: FloatArray
     car_speeds: FloatArray
     object_pose: Pose
-
-
-@dataclass(frozen=True, eq=False)
-class CarReference:
-    """A reference to send to car ``car``: ``times`` (K,) s, ``poses`` (K, 3), ``speeds`` (K,)
-    m/s, ``curvatures`` (K,) 1/m, ``formation`` (M, 4) rows (other car, x, y, theta)."""
-
-    car: int
-    ref_id: int
-    phase: str
-    segment: int
-    times: FloatArray
-    poses: FloatArray
-    speeds: FloatArray
-    curvatures: FloatArray
-    formation: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
 
 
 @dataclass(frozen=True)
@@ -351,7 +399,7 @@ class Mission:
         self._reposition = reposition
         self.planned_path = sample_plan_path(plan)
         self.x_axle = -scenario.object.size[0] / 2 - self.car.bumper_front
-        self.state = "positioning"
+        self.state: MissionState = "positioning"
         self.reason = ""
         self.estop_reason: str | None = None
         self.replans = 0
@@ -381,7 +429,7 @@ class Mission:
 
     @property
     def finished(self) -> bool:
-        return self.state in ("done", "failed")
+        return self.state in FINISHED
 
     @property
     def n_segments(self) -> int:
@@ -413,7 +461,7 @@ class Mission:
     # ---------------------------------------------------------------------------------------
     # the tick
 
-    def update(self, obs: Observation) -> list[CarReference]:
+    def update(self, obs: Observation) -> list[SegmentReference]:
         """Advance the state machine with one observation; the references to send now."""
         if self.finished:
             return []
@@ -431,17 +479,18 @@ class Mission:
     def _new_ref(
         self,
         car: int,
-        phase: str,
+        phase: Phase,
         times: FloatArray,
         poses: FloatArray,
         speeds: FloatArray,
         formation: FloatArray | None = None,
-    ) -> CarReference:
+    ) -> SegmentReference:
         ref_id = self._next_ref
         self._next_ref += 1
         self.ref_ids[car] = ref_id
-        return CarReference(
+        return SegmentReference(
             car=car,
+            mission=self.mission_id,
             ref_id=ref_id,
             phase=phase,
             segment=self.segment,
@@ -461,18 +510,18 @@ class Mission:
         still follow the planned poses."""
         return obs.object_pose
 
-    def _start_positioning(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
+    def _start_positioning(self, obs: Observation, cars: FloatArray) -> list[SegmentReference]:
         p = self.params
         leg = self.legs[self._leg]
         anchor = self._leg_anchor(obs)
         t0 = obs.t + p.lead_time
         targets = np.array([c.car_pose(anchor, self.car) for c in leg.contacts])
         self._targets = targets
-        phase = "position" if self._leg == 0 else "reposition"
+        phase: Phase = "position" if self._leg == 0 else "reposition"
         approachable = all(
             self._approachable(tuple(cars[i]), tuple(targets[i])) for i in range(self.n_cars)
         )
-        refs: list[CarReference] = []
+        refs: list[SegmentReference] = []
         if approachable:
             for i in range(self.n_cars):
                 times, poses, speeds = straight_reference(
@@ -496,8 +545,8 @@ class Mission:
         )
 
     def _planned_reposition(
-        self, obs: Observation, cars: FloatArray, targets: FloatArray, t0: float, phase: str
-    ) -> list[CarReference]:
+        self, obs: Observation, cars: FloatArray, targets: FloatArray, t0: float, phase: Phase
+    ) -> list[SegmentReference]:
         """The repositioning planner's paths from the cars' poses to their contact poses (it
         backs cars out of contact and drives them straight in itself)."""
         paths = self._reposition(obs.object_pose, cars.copy(), targets.copy())
@@ -515,7 +564,7 @@ class Mission:
             refs.append(self._new_ref(i, phase, t0 + times - times[0], poses, speeds))
         return refs
 
-    def _update_positioning(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
+    def _update_positioning(self, obs: Observation, cars: FloatArray) -> list[SegmentReference]:
         if not self._phase_started:
             return self._start_positioning(obs, cars)
         p = self.params
@@ -545,7 +594,7 @@ class Mission:
     # ---------------------------------------------------------------------------------------
     # pushing
 
-    def _start_push(self, obs: Observation) -> list[CarReference]:
+    def _start_push(self, obs: Observation) -> list[SegmentReference]:
         self.state = "pushing"
         self._progress = 0
         self._push_t0 = obs.t + self.params.lead_time
@@ -557,7 +606,7 @@ class Mission:
             return self._pursuit_refs(obs, self._push_t0)
         return self._open_loop_refs(self._push_t0)
 
-    def _open_loop_refs(self, t0: float) -> list[CarReference]:
+    def _open_loop_refs(self, t0: float) -> list[SegmentReference]:
         """Every car rides with the object along the leg's planned segments from ``t0``, braking
         into the leg's end at ``stop_decel`` (the planned path, re-timed: a dead stop from the
         push speed leaves the object coasting on, off the bumpers)."""
@@ -599,7 +648,7 @@ class Mission:
         objects: FloatArray,
         twists: Sequence[Sequence[float]],
         slip: Pose = (0.0, 0.0, 0.0),
-    ) -> list[CarReference]:
+    ) -> list[SegmentReference]:
         """Car references riding with the formation's object poses ``objects`` (K, 3); the
         object itself is expected at ``objects[k] * slip``. The last pose is held for
         ``push_hold`` s more: the cars lag their reference a little while braking (about 1 cm
@@ -719,7 +768,7 @@ class Mission:
             return obs.object_pose
         return compose(formation, self._slip)
 
-    def _pursuit_refs(self, obs: Observation, t0: float) -> list[CarReference]:
+    def _pursuit_refs(self, obs: Observation, t0: float) -> list[SegmentReference]:
         """Feedback references: the formation follows the planned path, corrected for the
         object's slip relative to the formation so that the *object* converges to its planned
         path. A new reference continues the current one (from where it has the formation now,
@@ -817,7 +866,7 @@ class Mission:
             return pose
         return (float(o[0]), float(o[1]), float(o[2]))
 
-    def _update_pushing(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
+    def _update_pushing(self, obs: Observation, cars: FloatArray) -> list[SegmentReference]:
         p = self.params
         leg = self.legs[self._leg]
         # deviation from the path the current references imply

@@ -15,8 +15,8 @@ import pytest
 from carpush_common.config import MissionParams, Scenario
 from carpush_common.errors import CarpushError, ClcbsError
 from carpush_common.geometry import compose, integrate_twist, inverse, relative
+from carpush_common.messages import MissionState, SegmentReference
 from carpush_common.mission import (
-    CarReference,
     Mission,
     Observation,
     initial_car_poses,
@@ -91,7 +91,7 @@ class FakeWorld:
         self.dt = 0.05
         self.object = plan.segments[0].start_pose
         self.cars = initial_car_poses(plan, CAR, gap=0.02)
-        self.refs: dict[int, CarReference] = {}
+        self.refs: dict[int, SegmentReference] = {}
         self.yaw_bias = yaw_bias
         self.frozen_car = frozen_car
         self._in_obj: dict[int, tuple] = {}
@@ -101,7 +101,7 @@ class FakeWorld:
             self.tick, self.t, self.cars.copy(), np.zeros(len(self.cars)), self.object
         )
 
-    def apply(self, refs: list[CarReference]) -> None:
+    def apply(self, refs: list[SegmentReference]) -> None:
         for r in refs:
             self.refs[r.car] = r
 
@@ -137,7 +137,7 @@ class FakeWorld:
         self.tick += 1
 
 
-def _run(mission: Mission, world: FakeWorld, max_ticks: int = 4000) -> list[str]:
+def _run(mission: Mission, world: FakeWorld, max_ticks: int = 4000) -> list[MissionState]:
     states = [mission.state]
     for _ in range(max_ticks):
         world.apply(mission.update(world.obs()))
@@ -296,7 +296,8 @@ def test_external_failure_requests_an_emergency_stop_once() -> None:
     world = FakeWorld(plan)
     world.apply(mission.update(world.obs()))
     mission.fail("car_lost: car 1 liveliness token disappeared")
-    assert mission.state == "failed" and mission.estop_reason.startswith("car_lost")
+    assert mission.state == "failed"
+    assert mission.estop_reason is not None and mission.estop_reason.startswith("car_lost")
     mission.fail("something else")
     assert mission.reason.startswith("car_lost")
     assert mission.update(world.obs()) == []
@@ -333,7 +334,7 @@ def test_a_push_that_ends_far_from_the_goal_fails() -> None:
 
 
 def test_clcbs_paths_become_signed_speed_references() -> None:
-    from services.coordinator import clcbs_path_to_reference
+    from carpush_common.mission_setup import clcbs_path_to_reference
 
     r = 1.0
     times = np.array([0.0, 0.5, 1.0, 1.5])

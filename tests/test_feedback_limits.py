@@ -15,11 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from carpush_common.config import MissionParams, load_scenario
+from carpush_common.config import load_scenario
 from carpush_common.geometry import compose, inverse, relative
+from carpush_common.messages import SegmentReference
 from carpush_common.mission import (
-    CarReference,
     Mission,
+    MissionParams,
     Observation,
     initial_car_poses,
     push_curvatures,
@@ -32,7 +33,17 @@ from carpush_common.pipeline import make_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted(p.stem for p in (ROOT / "scenarios").glob("*.toml"))
-SLOW = {"four_cars", "obstacles", "three_cars", "reposition", "case3"}
+# e2e tier: seconds each on 2 cores (planning, allocation and a mission for each bias)
+SLOW = {
+    "four_cars",
+    "obstacles",
+    "three_cars",
+    "reposition",
+    "case3",
+    "face_change",
+    "four_cars_turn",
+    "three_cars_turn",
+}
 TOL = 1e-3  # relative: finite differences of sampled arcs
 
 
@@ -45,7 +56,7 @@ def _reposition(obj, starts, goals):
 
 def _record(
     name: str, yaw_bias: float, slide: float, stability: str = "composite"
-) -> tuple[Mission, list[CarReference]]:
+) -> tuple[Mission, list[SegmentReference]]:
     """Run a feedback mission of scenario ``name`` in a fake world: cars follow their references
     exactly; while pushing, the object moves as the references imply plus a yaw-rate bias
     (rad/s) and a sideways slide along the bumpers (m/s, object frame), the cars riding on it."""
@@ -56,8 +67,8 @@ def _record(
     car = scenario.robots.car
     cars = initial_car_poses(plan, car, gap=0.02)
     obj = plan.segments[0].start_pose
-    refs: dict[int, CarReference] = {}
-    recorded: list[CarReference] = []
+    refs: dict[int, SegmentReference] = {}
+    recorded: list[SegmentReference] = []
     in_obj: dict[int, tuple[float, float, float]] = {}
     t, dt = 0.0, 0.05
     for tick in range(int(3 * plan.path_length / car.push_speed / dt) + 4000):

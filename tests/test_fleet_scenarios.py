@@ -11,11 +11,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from carpush_common.config import MissionParams, Scenario, load_scenario
+from carpush_common.config import Scenario, load_scenario
 from carpush_common.messages import SegmentReference, decode_any
-from carpush_common.mission import formation_frame, push_curvatures, push_radius_limits
+from carpush_common.mission import (
+    MissionParams,
+    formation_frame,
+    push_curvatures,
+    push_radius_limits,
+)
 from carpush_common.pipeline import make_plan
 from services.recorder import read_recording
+
+# whole fleets (`carpush run`): the end-to-end tier
+pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parents[1]
 

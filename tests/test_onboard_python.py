@@ -74,7 +74,9 @@ def test_onboard_import_closure_is_light_and_listed() -> None:
     assert r.returncode == 0, r.stderr
     loaded = json.loads(r.stdout)
     assert not [m for m in loaded if m in HEAVY], loaded
-    listed = {f.removesuffix(".py").replace("/", ".") for f in py38_files()}
+    listed = {
+        f.removesuffix(".py").removesuffix("/__init__").replace("/", ".") for f in py38_files()
+    }
     packages = {"carpush_common", "services"}
     unlisted = [m for m in loaded if m not in HEAVY and m not in listed | packages]
     assert not unlisted, f"on the onboard path but not kept Python 3.8 compatible: {unlisted}"
@@ -198,7 +200,9 @@ def test_world_bridge_runs_on_the_cars_python(version: str) -> None:
             sub.undeclare()
     assert proc.returncode == 0, err
     assert objects[-1].pose == pytest.approx((2.0, 1.0, 0.25))
-    ack = msg.Ack.decode(bytes(replies[0].ok.payload.to_bytes()))
+    reply = replies[0].ok
+    assert reply is not None
+    ack = msg.Ack.decode(bytes(reply.payload.to_bytes()))
     assert not ack.ok and "numpy" in ack.reason, ack
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["epoch"] == 0 and summary["heavy_modules"] == [], summary

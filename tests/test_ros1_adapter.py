@@ -26,11 +26,12 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from ros1_graph import RosGraph, ros_graph, wait_for
+from ros1_graph import RosGraph, ros_graph
 
 from carpush_common import keys
 from carpush_common import messages as msg
 from services import transport
+from tests.support import wait_until
 
 FLEET = "ros1-test"
 START = (0.5, -0.25, 0.3)  # the stand-in car's rear-axle start pose (m, m, rad)
@@ -156,7 +157,11 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
     assert types[nav] == types[safety] == "ackermann_msgs/AckermannDriveStamped", types
 
     # at rest: the state is the stand-in's rear axle (base_link moved back 0.158 m)
-    assert wait_for(lambda: (fleet.clock_and_command(0.0), fleet.last_state())[1] is not None, 10)
+    def answered() -> bool:
+        fleet.clock_and_command(0.0)
+        return fleet.last_state() is not None
+
+    wait_until(answered, 10)
     s0 = fleet.last_state()
     assert s0 is not None
     assert math.dist(s0.pose[:2], START[:2]) < 1e-3 and abs(s0.pose[2] - START[2]) < 1e-3, s0
@@ -184,7 +189,11 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
     rows = [r for r in steps(log) if float(r["t"]) > t_stop]
     first_safety = next(r for r in rows if r["source"] == "safety")
     assert float(first_safety["cmd"]) == 0.0
-    assert rows[-1]["source"] == "safety" and float(rows[-1]["v"]) == 0.0, rows[-1]
+    # from then on the navigation commands never reach the car (a starved adapter may let the
+    # safety input time out too: "none", still zero)
+    after = rows[rows.index(first_safety) :]
+    assert all(r["source"] != "navigation" for r in after), after
+    assert float(rows[-1]["v"]) == 0.0, rows[-1]
     fleet.estop(False)
 
     # driving again, then the adapter dies: the mux's 0.2 s input timeout stops the car
@@ -199,7 +208,9 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
     after = [r for r in steps(log) if float(r["t"]) > t_kill]
     t_none = next(float(r["t"]) for r in after if r["source"] == "none")
     t_rest = next(float(r["t"]) for r in after if float(r["v"]) == 0.0)
-    assert 0.1 < t_none - t_kill < 0.35, t_none - t_kill  # the last navigation command + 0.2 s
+    # the last navigation command + 0.2 s: under load the adapter's last command can be up to
+    # 0.2 s older than the kill, so only the upper bound is firm (the 0.2 s is test_standin's)
+    assert 0.0 < t_none - t_kill < 0.35, t_none - t_kill
     assert t_rest > t_none
     print(
         f"adapter killed: mux timed out after {t_none - t_kill:.3f} s, car at rest after "
@@ -241,7 +252,7 @@ def test_safety_chain_through_ros_over_trials(car_graph: tuple[RosGraph, Fleet, 
         assert steps(log)[-1]["source"] == "navigation"
         t_kill = time.monotonic()
         graph.stop(f"adapter{k}", signal.SIGKILL)
-        assert wait_for(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
+        wait_until(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
         after = [r for r in steps(log) if float(r["t"]) > t_kill]
         t_none = next(float(r["t"]) for r in after if r["source"] == "none")
         t_rest = next(float(r["t"]) for r in after if float(r["v"]) == 0.0)
@@ -261,7 +272,7 @@ def test_safety_chain_through_ros_over_trials(car_graph: tuple[RosGraph, Fleet, 
         assert steps(log)[-1]["source"] == "navigation", steps(log)[-1]
         t_kill = time.monotonic()
         graph.stop(name, signal.SIGKILL)
-        assert wait_for(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
+        wait_until(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
         for _ in range(4):  # the controller would keep commanding: the latch holds
             fleet.clock_and_command(0.4, 0.0)
             time.sleep(0.05)
