@@ -18,6 +18,7 @@ uses a fixture below that opens a session, and ``unit`` otherwise. The default r
 
 from __future__ import annotations
 
+import os
 import subprocess
 import types
 from collections.abc import Iterator
@@ -30,9 +31,12 @@ from tests.fake_zenoh import FakeSession
 from tests.support import open_hub, open_peer
 
 # a property test's example may take longer than hypothesis's 200 ms deadline when other work
-# shares the 2 cores: DeadlineExceeded is then noise, not a finding (no timing assertions)
-settings.register_profile("carpush", deadline=None)
-settings.load_profile("carpush")
+# shares the 2 cores: DeadlineExceeded is then noise, not a finding (no timing assertions).
+# Derandomized: every run (CI's included) tries the same examples, so a run's verdict is the
+# code's, not the draw's; HYPOTHESIS_PROFILE=explore draws fresh examples to hunt for new cases
+settings.register_profile("carpush", deadline=None, derandomize=True)
+settings.register_profile("explore", deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "carpush"))
 
 TIERS = ("unit", "integration", "e2e")
 # a module that imports one of these (or anything from them) talks to processes or the world
