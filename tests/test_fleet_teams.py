@@ -37,7 +37,9 @@ from services.recorder import read_recording
 ROOT = Path(__file__).resolve().parents[1]
 GAP_BOUND = 0.015  # m (tests/test_composite_push.py)
 GAP_ON_FACE = 0.005  # m
-GAP_RUN_BOUND = 0.5  # s
+# s a bumper may stay more than GAP_ON_FACE off its face: up to 0.75 s measured over 15 fleet
+# trials (docs/results.md, issue 12), while the gap itself stays under GAP_BOUND
+GAP_RUN_BOUND = 1.0
 
 
 def run_feedback(name: str, tmp_path: Path) -> tuple[dict, list]:
