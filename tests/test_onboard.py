@@ -29,7 +29,7 @@ def quat(yaw: float) -> tuple[float, float, float, float]:
 
 
 # a lease that never lapses on its own, for the tests of everything else
-FOREVER = SafetyParams(lease_timeout=1e6, stall_threshold=1e6)
+FOREVER = SafetyParams(lease_timeout=1e6, lease_timeout_lockstep=1e6, stall_threshold=1e6)
 LEASE = 1000
 
 
