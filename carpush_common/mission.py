@@ -30,15 +30,16 @@ of pushed face is a leg boundary like any other: the repositioning planner takes
 the object (the coordinator's plans it in waves, carpush_common.repositioning).
 
 Everything is sim time (s) and world poses (m, m, rad). No I/O: :meth:`Mission.update` takes one
-:class:`Observation` per tick and returns the references to send; the caller encodes, publishes,
-and sends an emergency stop when :attr:`Mission.estop_reason` becomes set.
+:class:`Observation` per tick and returns the references to send (``messages.SegmentReference``:
+one type on both sides of the wire); the caller encodes, publishes, and sends an emergency stop
+when :attr:`Mission.estop_reason` becomes set.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -53,6 +54,7 @@ from carpush_common.geometry import (
     relative,
     wrap_angle,
 )
+from carpush_common.messages import MissionState, Phase, SegmentReference
 from carpush_common.params import ParamSet, param
 from carpush_common.plan import Contact, Plan, Segment
 
@@ -64,6 +66,7 @@ RepositionFn = Callable[
 ]
 
 
+FINISHED: tuple[MissionState, ...] = ("done", "failed")  # nothing happens after these
 MIN_SEGMENT_DURATION = 1e-3  # s; shorter plan segments are skipped
 END_ZONE = 0.5  # m of path left: feedback references finish on the end pose's half-plane
 STOP_CREEP = 0.02  # m/s, the slowest speed a braking push reference asks for before its end
@@ -127,22 +130,6 @@ class Observation:
     car_poses: FloatArray
     car_speeds: FloatArray
     object_pose: Pose
-
-
-@dataclass(frozen=True, eq=False)
-class CarReference:
-    """A reference to send to car ``car``: ``times`` (K,) s, ``poses`` (K, 3), ``speeds`` (K,)
-    m/s, ``curvatures`` (K,) 1/m, ``formation`` (M, 4) rows (other car, x, y, theta)."""
-
-    car: int
-    ref_id: int
-    phase: str
-    segment: int
-    times: FloatArray
-    poses: FloatArray
-    speeds: FloatArray
-    curvatures: FloatArray
-    formation: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
 
 
 @dataclass(frozen=True)
@@ -365,7 +352,7 @@ class Mission:
         self._reposition = reposition
         self.planned_path = sample_plan_path(plan)
         self.x_axle = -scenario.object.size[0] / 2 - self.car.bumper_front
-        self.state = "positioning"
+        self.state: MissionState = "positioning"
         self.reason = ""
         self.estop_reason: str | None = None
         self.replans = 0
@@ -395,7 +382,7 @@ class Mission:
 
     @property
     def finished(self) -> bool:
-        return self.state in ("done", "failed")
+        return self.state in FINISHED
 
     @property
     def n_segments(self) -> int:
@@ -427,7 +414,7 @@ class Mission:
     # ---------------------------------------------------------------------------------------
     # the tick
 
-    def update(self, obs: Observation) -> list[CarReference]:
+    def update(self, obs: Observation) -> list[SegmentReference]:
         """Advance the state machine with one observation; the references to send now."""
         if self.finished:
             return []
@@ -445,17 +432,18 @@ class Mission:
     def _new_ref(
         self,
         car: int,
-        phase: str,
+        phase: Phase,
         times: FloatArray,
         poses: FloatArray,
         speeds: FloatArray,
         formation: FloatArray | None = None,
-    ) -> CarReference:
+    ) -> SegmentReference:
         ref_id = self._next_ref
         self._next_ref += 1
         self.ref_ids[car] = ref_id
-        return CarReference(
+        return SegmentReference(
             car=car,
+            mission=self.mission_id,
             ref_id=ref_id,
             phase=phase,
             segment=self.segment,
@@ -475,18 +463,18 @@ class Mission:
         still follow the planned poses."""
         return obs.object_pose
 
-    def _start_positioning(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
+    def _start_positioning(self, obs: Observation, cars: FloatArray) -> list[SegmentReference]:
         p = self.params
         leg = self.legs[self._leg]
         anchor = self._leg_anchor(obs)
         t0 = obs.t + p.lead_time
         targets = np.array([c.car_pose(anchor, self.car) for c in leg.contacts])
         self._targets = targets
-        phase = "position" if self._leg == 0 else "reposition"
+        phase: Phase = "position" if self._leg == 0 else "reposition"
         approachable = all(
             self._approachable(tuple(cars[i]), tuple(targets[i])) for i in range(self.n_cars)
         )
-        refs: list[CarReference] = []
+        refs: list[SegmentReference] = []
         if approachable:
             for i in range(self.n_cars):
                 times, poses, speeds = straight_reference(
@@ -510,8 +498,8 @@ class Mission:
         )
 
     def _planned_reposition(
-        self, obs: Observation, cars: FloatArray, targets: FloatArray, t0: float, phase: str
-    ) -> list[CarReference]:
+        self, obs: Observation, cars: FloatArray, targets: FloatArray, t0: float, phase: Phase
+    ) -> list[SegmentReference]:
         """The repositioning planner's paths from the cars' poses to their contact poses (it
         backs cars out of contact and drives them straight in itself)."""
         paths = self._reposition(obs.object_pose, cars.copy(), targets.copy())
@@ -529,7 +517,7 @@ class Mission:
             refs.append(self._new_ref(i, phase, t0 + times - times[0], poses, speeds))
         return refs
 
-    def _update_positioning(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
+    def _update_positioning(self, obs: Observation, cars: FloatArray) -> list[SegmentReference]:
         if not self._phase_started:
             return self._start_positioning(obs, cars)
         p = self.params
@@ -559,7 +547,7 @@ class Mission:
     # ---------------------------------------------------------------------------------------
     # pushing
 
-    def _start_push(self, obs: Observation) -> list[CarReference]:
+    def _start_push(self, obs: Observation) -> list[SegmentReference]:
         self.state = "pushing"
         self._progress = 0
         self._push_t0 = obs.t + self.params.lead_time
@@ -571,7 +559,7 @@ class Mission:
             return self._pursuit_refs(obs, self._push_t0)
         return self._open_loop_refs(self._push_t0)
 
-    def _open_loop_refs(self, t0: float) -> list[CarReference]:
+    def _open_loop_refs(self, t0: float) -> list[SegmentReference]:
         """Every car rides with the object along the leg's planned segments from ``t0``, braking
         into the leg's end at ``stop_decel`` (the planned path, re-timed: a dead stop from the
         push speed leaves the object coasting on, off the bumpers)."""
@@ -613,7 +601,7 @@ class Mission:
         objects: FloatArray,
         twists: Sequence[Sequence[float]],
         slip: Pose = (0.0, 0.0, 0.0),
-    ) -> list[CarReference]:
+    ) -> list[SegmentReference]:
         """Car references riding with the formation's object poses ``objects`` (K, 3); the
         object itself is expected at ``objects[k] * slip``. The last pose is held for
         ``push_hold`` s more: the cars lag their reference a little while braking (about 1 cm
@@ -733,7 +721,7 @@ class Mission:
             return obs.object_pose
         return compose(formation, self._slip)
 
-    def _pursuit_refs(self, obs: Observation, t0: float) -> list[CarReference]:
+    def _pursuit_refs(self, obs: Observation, t0: float) -> list[SegmentReference]:
         """Feedback references: the formation follows the planned path, corrected for the
         object's slip relative to the formation so that the *object* converges to its planned
         path. A new reference continues the current one (from where it has the formation now,
@@ -831,7 +819,7 @@ class Mission:
             return pose
         return (float(o[0]), float(o[1]), float(o[2]))
 
-    def _update_pushing(self, obs: Observation, cars: FloatArray) -> list[CarReference]:
+    def _update_pushing(self, obs: Observation, cars: FloatArray) -> list[SegmentReference]:
         p = self.params
         leg = self.legs[self._leg]
         # deviation from the path the current references imply

@@ -46,7 +46,9 @@ from services.fleet_link import (
     add_membership_args,
     load_secret,
     safety_from_env,
+    stop_message,
 )
+from services.service_main import serve
 from services.sim_service import add_sensing_args, sensing_from_args
 
 STATE_WAIT = 0.5  # s of wall time to wait for this tick's own state or named reference
@@ -107,7 +109,9 @@ class CarService:
             push_noise_scale=params.push_noise_scale,
         )
         self._notice = LapseNotice(self.safety)
-        self._triggers: queue.Queue[tuple[str, int, tuple[int, ...], str]] = queue.Queue(256)
+        self._triggers: queue.Queue[tuple[msg.ClockMode, int, tuple[int, ...], str]] = queue.Queue(
+            256
+        )
         self._decision = CarDecision(0.0, 0.0, "idle")
         self._commands = 0
         self._last_tick = -1
@@ -185,7 +189,7 @@ class CarService:
         if m is not None:
             self._trigger(("lockstep", m.tick, m.ref_ids, m.mission))
 
-    def _trigger(self, item: tuple[str, int, tuple[int, ...], str]) -> None:
+    def _trigger(self, item: tuple[msg.ClockMode, int, tuple[int, ...], str]) -> None:
         try:
             self._triggers.put_nowait(item)
         except queue.Full:
@@ -216,11 +220,8 @@ class CarService:
             self._on_heartbeat(rx)
 
     def _on_estop(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        m = stop_message(self.drops, rx, engage=True)
         if m is None:
-            return
-        if not m.engaged:
-            self.drops.drop(rx.key, "a release on the engage key (releases go on estop/release)")
             return
         with self._cv:
             verdict = self.agent.engage(m.source, m.reason, m.lease, rx.at)
@@ -231,11 +232,8 @@ class CarService:
             self.log.warning("emergency stop from %s: %s", m.source, m.reason)
 
     def _on_release(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        m = stop_message(self.drops, rx, engage=False)
         if m is None:
-            return
-        if m.engaged:
-            self.drops.drop(rx.key, "an engage on the release key")
             return
         with self._cv:
             was = self.agent.gate.stop is not None
@@ -299,7 +297,7 @@ class CarService:
     # ---------------------------------------------------------------------------------------
     # the tick
 
-    def _states_ready(self, mode: str, tick: int) -> bool:
+    def _states_ready(self, mode: msg.ClockMode, tick: int) -> bool:
         """Lockstep: every car's state of ``tick`` (the formation term reads them all, which
         keeps a run deterministic); real time: this car's state of ``tick`` or later."""
         if mode == "lockstep":
@@ -310,7 +308,9 @@ class CarService:
         own = self._states.get(self.id)
         return own is not None and own.tick >= tick
 
-    def handle(self, mode: str, tick: int, ref_ids: tuple[int, ...], mission: str = "") -> None:
+    def handle(
+        self, mode: msg.ClockMode, tick: int, ref_ids: tuple[int, ...], mission: str = ""
+    ) -> None:
         if (mission, tick) == self._last_handled:
             return  # repeated (ticks restart after a reset; the mission tells trials apart)
         t_start = time.perf_counter()
@@ -438,42 +438,41 @@ def main(argv: list[str] | None = None) -> int:
     except CarpushError as err:
         log.error("%s", err)
         return 2
-    log.info("%s", transport.describe(cfg))
     log.info("pose estimator: %s", estimator)
-    with zenoh.open(cfg) as session:
-        try:
-            service = CarService(
-                session,
-                args.fleet,
-                args.id,
-                scenario,
-                params,
-                args.hold_after,
-                log,
-                secret,
-                safety,
-                estimator,
+
+    def summary(service: CarService) -> None:
+        ct = np.array(service.compute_times) * 1000.0
+        if ct.size:
+            log.info(
+                "%d commands, compute p50 %.2f ms p99 %.2f ms (last %d), dropped %d malformed, "
+                "ignored %d from strangers",
+                service._commands,
+                float(np.percentile(ct, 50)),
+                float(np.percentile(ct, 99)),
+                ct.size,
+                service.drops.total,
+                service.link.strangers.total,
             )
-        except CarpushError as err:
-            log.error("cannot start car %d: %s", args.id, err)
-            return 1
-        try:
-            service.run(stop)
-        finally:
-            ct = np.array(service.compute_times) * 1000.0
-            if ct.size:
-                log.info(
-                    "%d commands, compute p50 %.2f ms p99 %.2f ms (last %d), dropped %d malformed, "
-                    "ignored %d from strangers",
-                    service._commands,
-                    float(np.percentile(ct, 50)),
-                    float(np.percentile(ct, 99)),
-                    ct.size,
-                    service.drops.total,
-                    service.link.strangers.total,
-                )
-            service.close()
-    return 0
+
+    return serve(
+        cfg,
+        stop,
+        log,
+        f"car {args.id}",
+        lambda session: CarService(
+            session,
+            args.fleet,
+            args.id,
+            scenario,
+            params,
+            args.hold_after,
+            log,
+            secret,
+            safety,
+            estimator,
+        ),
+        summary,
+    )
 
 
 if __name__ == "__main__":

@@ -23,11 +23,9 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import sys
 import threading
 import time
-from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -35,12 +33,12 @@ import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
-from carpush_common.config import EstimatorParams, Scenario, load_scenario
+from carpush_common.config import EstimatorParams, MissionParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError
-from carpush_common.geometry import FloatArray, Pose, wrap_angle
 from carpush_common.lockstep import states_are_current
 from carpush_common.membership import Members
-from carpush_common.mission import Mission, MissionParams, Observation, RepositionFn
+from carpush_common.mission import Mission, Observation
+from carpush_common.mission_setup import MissionPlanner, make_repositioner
 from carpush_common.plan import Plan
 from carpush_common.safety import Due, Loss, MemberMonitor, MissionBeacon, SafetyParams
 from services import transport
@@ -51,62 +49,19 @@ from services.fleet_link import (
     load_secret,
     safety_from_env,
 )
+from services.service_main import serve
 from services.sim_service import add_sensing_args, sensing_from_args
 
 STATUS_EVERY = 0.5  # s of sim time between periodic status messages
-# the object's measured start within this of the scenario's start (m, rad): plan from the
-# scenario's start (the same plan for every trial, as in the paper); farther: from the measurement
-REPLAN_START_DISTANCE = 0.1
-REPLAN_START_HEADING = 0.2
-PLAN_CACHE = 16  # plans kept, by (start, goal)
 SAFETY_PERIOD = 0.01  # s between two rounds of the safety thread
 MEMBER_WAIT = 2.0  # s a mission request waits for every member to be heard before refusing
 URGENT = zenoh.Priority.INTERACTIVE_HIGH  # heartbeats and stops overtake references
 
 
-def clcbs_path_to_reference(
-    times: FloatArray, poses: FloatArray, direction: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """A CL-CBS timed path as (times, poses, signed speeds): the speed at sample k is that of
-    the constant-curvature arc from pose k to pose k + 1 (zero at the end and while waiting)."""
-    n = len(times)
-    speeds = np.zeros(n)
-    for k in range(n - 1):
-        chord = float(np.hypot(*(poses[k + 1, :2] - poses[k, :2])))
-        dth = abs(wrap_angle(float(poses[k + 1, 2] - poses[k, 2])))
-        arc = chord if dth < 1e-9 else chord * (dth / 2) / math.sin(dth / 2)
-        speeds[k] = float(direction[k + 1]) * arc / float(times[k + 1] - times[k])
-    return times - times[0], poses, speeds
+def _make_plan(scenario: Scenario) -> Plan:
+    from carpush_common.pipeline import make_plan  # imported on the first mission: a fast start
 
-
-def make_repositioner(scenario: Scenario, time_limit: float) -> RepositionFn:
-    """The CL-CBS repositioning call the mission uses: one CL-CBS problem within a face, waves of
-    them for a change of face (carpush_common.repositioning; ``time_limit`` s per problem)."""
-    from carpush_common.repositioning import plan_team_repositioning
-
-    def reposition(
-        object_pose: Pose, starts: FloatArray, goals: FloatArray
-    ) -> list[tuple[FloatArray, FloatArray, FloatArray]]:
-        plan = plan_team_repositioning(
-            object_pose,
-            scenario.object.size,
-            scenario.obstacles,
-            scenario.bounds,
-            starts,
-            goals,
-            car=scenario.robots.car,
-            time_limit=time_limit,
-        )
-        return [
-            clcbs_path_to_reference(
-                np.asarray(p.times, dtype=float),
-                np.asarray(p.poses, dtype=float),
-                np.asarray(p.direction, dtype=float),
-            )
-            for p in plan.paths
-        ]
-
-    return reposition
+    return make_plan(scenario)
 
 
 class CoordinatorService:
@@ -148,7 +103,7 @@ class CoordinatorService:
         self._planned_sent = False
         self._last_status = b""  # the latest status published (the reply on mission/status)
         self.reposition = make_repositioner(scenario, clcbs_time_limit)
-        self._plans: OrderedDict[tuple[Pose, Pose], Plan] = OrderedDict()
+        self.planner = MissionPlanner(scenario, _make_plan)
         self.members = Members(self.n, drivers=real_world)
         self.monitor = MemberMonitor(self.members.token_holders(), self.safety)
         # lease ids above wall-clock milliseconds: a restarted coordinator's are above its own
@@ -391,7 +346,9 @@ class CoordinatorService:
     # ---------------------------------------------------------------------------------------
     # missions
 
-    def _status_msg(self, state: str | None = None, reason: str | None = None) -> msg.MissionStatus:
+    def _status_msg(
+        self, state: msg.MissionState | None = None, reason: str | None = None
+    ) -> msg.MissionStatus:
         m = self.mission
         with self._cv:
             clock = self._clock
@@ -452,32 +409,10 @@ class CoordinatorService:
                 continue
             self._start_mission(q, req)
 
-    def _required(self) -> tuple[list[str], list[str]]:
-        """The members a mission needs: by token, and (a subset) by heartbeat."""
-        cars = transport.car_services(self.n)
-        need = ["sim", *cars]
-        heard = list(cars)
-        if self.real_world:
-            drivers = transport.driver_services(self.n)
-            need += drivers
-            heard += drivers
-        return need, heard
-
     def _missing(self, need: list[str], heard: list[str]) -> str:
         """Why a mission cannot start now ("" when it can)."""
         with self._cv:
-            tokens = self.monitor.alive_tokens()
-            missing = self.monitor.missing(need, time.monotonic(), heard)
-        gone = [m for m in missing if m not in tokens]
-        silent = [m for m in missing if m in tokens]
-        parts = []
-        if gone:
-            parts.append(f"missing services: {', '.join(gone)}")
-        if silent:
-            parts.append(
-                f"no heartbeat within {self.safety.lost_after} s from: {', '.join(silent)}"
-            )
-        return "; ".join(parts)
+            return self.monitor.refusal(need, time.monotonic(), heard)
 
     def _publish_status(self, st: msg.MissionStatus) -> None:
         data = st.encode()
@@ -485,12 +420,10 @@ class CoordinatorService:
         self._pub_status.put(data)
 
     def _start_mission(self, q: zenoh.Query, req: msg.MissionRequest) -> None:
-        from carpush_common.pipeline import make_plan
-
         if self.mission is not None and not self.mission.finished:
             self._refuse(q, req.mission, f"busy with mission {self.mission.mission_id}")
             return
-        need, heard = self._required()
+        need, heard = self.members.mission_needs()
         # a fleet that just came up: its members' first heartbeats may still be on their way
         deadline = time.monotonic() + MEMBER_WAIT
         while (missing := self._missing(need, heard)) and time.monotonic() < deadline:
@@ -504,26 +437,10 @@ class CoordinatorService:
         if not got or obj is None:
             self._refuse(q, req.mission, f"no state from the simulator (epoch {req.epoch}) yet")
             return
-        goal = req.goal if req.goal is not None else self.scenario.object.goal
-        start = self.scenario.object.start
-        if (
-            math.dist(start[:2], obj.pose[:2]) > REPLAN_START_DISTANCE
-            or abs(wrap_angle(start[2] - obj.pose[2])) > REPLAN_START_HEADING
-        ):
-            start = obj.pose
         t0 = time.perf_counter()
         try:
             # the goal (or the measured start) may lie outside the arena: a ScenarioError here
-            scenario = dataclasses.replace(
-                self.scenario,
-                object=dataclasses.replace(self.scenario.object, start=start, goal=goal),
-            )
-            plan = self._plans.get((start, goal))
-            if plan is None:
-                plan = make_plan(scenario)
-                self._plans[(start, goal)] = plan
-                while len(self._plans) > PLAN_CACHE:
-                    self._plans.popitem(last=False)
+            scenario, plan = self.planner.plan(obj.pose, req.goal)
             feedback = self.feedback_default if req.feedback is None else req.feedback
             self.mission = Mission(
                 req.mission, scenario, plan, self.reposition, self.params, feedback=feedback
@@ -532,7 +449,7 @@ class CoordinatorService:
             self._refuse(q, req.mission, f"planning_failed: {err}")
             return
         # a member lost while planning: look again (later losses are the monitor's)
-        need, heard = self._required()
+        need, heard = self.members.mission_needs()
         missing = self._missing(need, heard)
         if missing:
             self.mission = None
@@ -707,20 +624,7 @@ class CoordinatorService:
                 m.fail(f"internal_error: {type(err).__name__}: {err}")
                 refs = []
             for r in refs:
-                self._pub_ref[r.car].put(
-                    msg.SegmentReference(
-                        car=r.car,
-                        mission=m.mission_id,
-                        ref_id=r.ref_id,
-                        phase=r.phase,
-                        segment=r.segment,
-                        times=r.times,
-                        poses=r.poses,
-                        speeds=r.speeds,
-                        curvatures=r.curvatures,
-                        formation=r.formation,
-                    ).encode()
-                )
+                self._pub_ref[r.car].put(r.encode())
             self._last_tick = clock.tick
             if m.finished:
                 self._finish_if_needed()
@@ -792,9 +696,19 @@ def main(argv: list[str] | None = None) -> int:
     except CarpushError as err:
         log.error("%s", err)
         return 2
-    log.info("%s", transport.describe(cfg))
-    with zenoh.open(cfg) as session:
-        service = CoordinatorService(
+
+    def finish(service: CoordinatorService) -> None:
+        m = service.mission
+        if m is not None and not m.finished:
+            m.fail("coordinator_stopped: the coordinator was shut down mid-mission")
+            service._finish_if_needed()
+
+    return serve(
+        cfg,
+        stop,
+        log,
+        "the coordinator",
+        lambda session: CoordinatorService(
             session,
             args.fleet,
             scenario,
@@ -805,16 +719,9 @@ def main(argv: list[str] | None = None) -> int:
             real_world=args.world == "real",
             secret=secret,
             safety=safety,
-        )
-        try:
-            service.run(stop)
-        finally:
-            m = service.mission
-            if m is not None and not m.finished:
-                m.fail("coordinator_stopped: the coordinator was shut down mid-mission")
-                service._finish_if_needed()
-            service.close()
-    return 0
+        ),
+        finish,
+    )
 
 
 if __name__ == "__main__":

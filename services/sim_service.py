@@ -47,7 +47,7 @@ from carpush_common.config import (
     load_scenario,
     sensing_preset,
 )
-from carpush_common.errors import CarpushError, DecodeError, ScenarioError
+from carpush_common.errors import CarpushError, DecodeError
 from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
 from carpush_common.lockstep import SETTLE_LIMIT_S, CommandGate, SettleRule
 from carpush_common.membership import Members
@@ -61,7 +61,10 @@ from services.fleet_link import (
     add_membership_args,
     load_secret,
     safety_from_env,
+    stop_message,
 )
+from services.service_main import serve
+from services.world_args import Mismatch, add_mismatch_args, parse_mismatch
 
 MAX_LATENCIES = 100_000  # command latencies kept for the statistics (the newest)
 
@@ -124,19 +127,8 @@ def add_sensing_args(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup
 
 def add_world_args(parser: argparse.ArgumentParser) -> None:
     """Sensing and model-mismatch options (``carpush run`` passes them through)."""
-    g = add_sensing_args(parser)
-    g.add_argument("--mass-scale", type=float, default=1.0, help="simulated object mass factor")
-    g.add_argument("--mu-ground-scale", type=float, default=1.0, help="simulated mu_ground factor")
-    g.add_argument(
-        "--mu-contact-scale", type=float, default=1.0, help="simulated mu_contact factor"
-    )
-    g.add_argument(
-        "--speed-scale",
-        default="",
-        metavar="K0,K1,..",
-        help="per car, the fraction of its commanded speed it really drives (e.g. 0.8: car 0 is "
-        "20 %% slower than modelled)",
-    )
+    add_sensing_args(parser)
+    add_mismatch_args(parser)
 
 
 def sensing_from_args(args: argparse.Namespace, scenario: Scenario) -> SensingParams:
@@ -149,20 +141,11 @@ def sensing_from_args(args: argparse.Namespace, scenario: Scenario) -> SensingPa
     return scenario.sensing
 
 
-def mismatch_from_args(args: argparse.Namespace) -> dict[str, Any]:
+def mismatch_from_args(args: argparse.Namespace) -> Mismatch:
     """SimParams fields of the model-mismatch options."""
-    try:
-        speed = tuple(float(v) for v in args.speed_scale.split(",") if v.strip())
-    except ValueError:
-        raise ScenarioError(
-            "--speed-scale", f"expected comma-separated numbers, got {args.speed_scale!r}"
-        ) from None
-    return {
-        "object_mass_scale": args.mass_scale,
-        "mu_ground_scale": args.mu_ground_scale,
-        "mu_contact_scale": args.mu_contact_scale,
-        "speed_scale": speed,
-    }
+    return parse_mismatch(
+        args.mass_scale, args.mu_ground_scale, args.mu_contact_scale, args.speed_scale
+    )
 
 
 def noise_from_args(args: argparse.Namespace) -> TrialNoise:
@@ -201,7 +184,7 @@ class SimService:
         self.scenario = scenario
         self.n = scenario.robots.count
         self.realtime = realtime
-        self.mode = "realtime" if realtime else "lockstep"
+        self.mode: msg.ClockMode = "realtime" if realtime else "lockstep"
         self.command_timeout = command_timeout
         self.watchdog = watchdog
         self.log = log
@@ -350,11 +333,8 @@ class SimService:
             self._report_lapse(again)
 
     def _on_estop(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        m = stop_message(self.drops, rx, engage=True)
         if m is None:
-            return
-        if not m.engaged:
-            self.drops.drop(rx.key, "a release on the engage key (releases go on estop/release)")
             return
         with self._cv:
             verdict = self.drive.engage(m.source, m.reason, m.lease, rx.at)
@@ -368,11 +348,8 @@ class SimService:
             )
 
     def _on_release(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.EmergencyStop, rx.key, rx.payload)
+        m = stop_message(self.drops, rx, engage=False)
         if m is None:
-            return
-        if m.engaged:
-            self.drops.drop(rx.key, "an engage on the release key")
             return
         with self._cv:
             was = self.drive.stop is not None
@@ -737,46 +714,42 @@ def main(argv: list[str] | None = None) -> int:
     except CarpushError as err:
         log.error("%s", err)
         return 2
-    log.info("%s", transport.describe(cfg))
     log.info("sensing: %s", sensing)
-    with zenoh.open(cfg) as session:
-        try:
-            service = SimService(
-                session,
-                args.fleet,
-                scenario,
-                params,
-                args.realtime,
-                args.command_timeout,
-                args.watchdog,
-                args.seed,
-                log,
-                args.video,
-                secret,
-                safety,
-                sensing,
-            )
-        except CarpushError as err:
-            log.error("cannot start the simulator: %s", err)
-            return 1
-        try:
-            service.run(stop)
-        except CarpushError as err:
-            log.error("simulation failed: %s", err)
-            return 1
-        finally:
-            st = service.stats()
-            log.info(
-                "%d steps, %.1f sim s in %.1f wall s (%.1fx), missed %d, latency p50 %.2f ms",
-                st.steps,
-                st.sim_s,
-                st.wall_s,
-                st.sim_s / st.wall_s if st.wall_s > 0 else math.nan,
-                st.missed,
-                st.latency_p50_ms,
-            )
-            service.close()
-    return 0
+
+    def summary(service: SimService) -> None:
+        st = service.stats()
+        log.info(
+            "%d steps, %.1f sim s in %.1f wall s (%.1fx), missed %d, latency p50 %.2f ms",
+            st.steps,
+            st.sim_s,
+            st.wall_s,
+            st.sim_s / st.wall_s if st.wall_s > 0 else math.nan,
+            st.missed,
+            st.latency_p50_ms,
+        )
+
+    return serve(
+        cfg,
+        stop,
+        log,
+        "the simulator",
+        lambda session: SimService(
+            session,
+            args.fleet,
+            scenario,
+            params,
+            args.realtime,
+            args.command_timeout,
+            args.watchdog,
+            args.seed,
+            log,
+            args.video,
+            secret,
+            safety,
+            sensing,
+        ),
+        summary,
+    )
 
 
 if __name__ == "__main__":

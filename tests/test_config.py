@@ -126,7 +126,7 @@ def test_parameter_sets_live_beside_their_components() -> None:
     for name, module in config.PARAMETER_SETS.items():
         assert getattr(config, name).__module__ == module
     with pytest.raises(AttributeError):
-        _ = config.NoSuchParams  # type: ignore[attr-defined]
+        _ = config.NoSuchParams
 
 
 def test_table_values_are_checked_by_the_annotation_not_the_default() -> None:
