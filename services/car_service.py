@@ -44,8 +44,7 @@ from services.fleet_link import (
     FleetLink,
     Received,
     add_membership_args,
-    load_secret,
-    safety_from_env,
+    member_settings,
     stop_message,
 )
 from services.service_main import serve
@@ -432,9 +431,7 @@ def main(argv: list[str] | None = None) -> int:
             over["horizon"] = args.horizon
         params = MppiParams(**over)  # type: ignore[arg-type]
         estimator = EstimatorParams.for_sensing(sensing_from_args(args, scenario))
-        cfg = transport.config_from_args(args)
-        secret = load_secret(args.fleet_secret_file)
-        safety = safety_from_env()
+        cfg, secret, safety = member_settings(args)
     except CarpushError as err:
         log.error("%s", err)
         return 2

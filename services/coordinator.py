@@ -46,8 +46,7 @@ from services.fleet_link import (
     FleetLink,
     Received,
     add_membership_args,
-    load_secret,
-    safety_from_env,
+    member_settings,
 )
 from services.service_main import serve
 from services.sim_service import add_sensing_args, sensing_from_args
@@ -688,9 +687,7 @@ def main(argv: list[str] | None = None) -> int:
         params = MissionParams(object_latency=EstimatorParams.for_sensing(sensing).latency)
         if args.lead_time is not None:
             params = dataclasses.replace(params, lead_time=args.lead_time)
-        cfg = transport.config_from_args(args)
-        secret = load_secret(args.fleet_secret_file)
-        safety = safety_from_env()
+        cfg, secret, safety = member_settings(args)
         if args.world == "real":  # real cars: mutual TLS and access control, or --insecure
             transport.require_secure(cfg, "carpush coordinator --world real", args.insecure, log)
     except CarpushError as err:

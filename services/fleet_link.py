@@ -24,6 +24,7 @@ onboard adapter uses it).
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import logging
 import threading
@@ -119,6 +120,13 @@ def safety_from_env() -> SafetyParams:
     import os
 
     return SafetyParams.parse(os.environ.get(SAFETY_ENV, ""))
+
+
+def member_settings(args: argparse.Namespace) -> tuple[zenoh.Config, bytes | None, SafetyParams]:
+    """A fleet member's zenoh configuration (its transport flags), fleet secret
+    (``--fleet-secret-file``) and safety periods (``$CARPUSH_SAFETY``). Raises CarpushError for
+    a bad one: the service's main exits 2."""
+    return transport.config_from_args(args), load_secret(args.fleet_secret_file), safety_from_env()
 
 
 def load_secret(path: str | None) -> bytes | None:
