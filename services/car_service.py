@@ -44,6 +44,7 @@ from services.fleet_link import (
     FleetLink,
     Received,
     add_membership_args,
+    hear_heartbeat,
     member_settings,
     stop_message,
 )
@@ -195,24 +196,22 @@ class CarService:
             self.drops.drop(keys.clock(self.fleet), "more ticks queued than the car can answer")
 
     def _on_heartbeat(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.MissionHeartbeat, rx.key, rx.payload)
-        if m is None:
-            return
         with self._cv:
-            verdict = self.agent.heartbeat(m.mission, m.lease, m.live, rx.at)
-            again = self._notice.stale_heartbeat(m.lease, rx.at) if verdict == "stale" else None
+            heard = hear_heartbeat(self.drops, rx, self.agent.heartbeat, self._notice)
             self._cv.notify_all()
-        if verdict == "started":
-            self.log.info("mission %s (lease %d) is live", m.mission, m.lease)
-        elif verdict == "ended":
+        if heard is None:
+            return
+        m = heard.message
+        if heard.verdict in ("started", "ended"):
             self.log.info(
-                "mission %s (lease %d) ended; longest heartbeat gap %.3f s",
+                "mission %s (lease %d) %s; longest heartbeat gap %.3f s",
                 m.mission,
                 m.lease,
+                heard.verdict,
                 self.agent.gate.lease.longest_gap,
             )
-        if again is not None:
-            self._report_lapse(again)
+        if heard.again is not None:
+            self._report_lapse(heard.again)
 
     def _take_heartbeats(self, now: float) -> None:
         for rx in self._heartbeats.take(now):

@@ -42,7 +42,7 @@ from carpush_common import messages as msg
 from carpush_common.errors import CarpushError, MembershipError
 from carpush_common.membership import Members, Sealer, Verdict, Verifier
 from carpush_common.messages import MAX_PAYLOAD_BYTES
-from carpush_common.safety import SafetyParams
+from carpush_common.safety import HeartbeatVerdict, Lapse, LapseNotice, SafetyParams
 from services import transport
 
 SECRET_ENV = "CARPUSH_FLEET_SECRET_FILE"
@@ -80,6 +80,33 @@ def stop_message(
         drops.drop(rx.key, why)
         return None
     return m
+
+
+@dataclass(frozen=True)
+class HeardBeat:
+    """A mission heartbeat as a receiver's lease took it: the message, the lease's verdict, and
+    ``again``: for a stale one, the lapse to tell the coordinator again (or None)."""
+
+    message: msg.MissionHeartbeat
+    verdict: HeartbeatVerdict
+    again: Lapse | None
+
+
+def hear_heartbeat(
+    drops: transport.DropCounter,
+    rx: Received,
+    heartbeat: Callable[[str, int, bool, float], HeartbeatVerdict],
+    notice: LapseNotice,
+) -> HeardBeat | None:
+    """The MissionHeartbeat in ``rx`` handed to the receiver's lease (``heartbeat``: a
+    ``DriveGate``'s, a car agent's or an onboard driver's) at its arrival time; a malformed one is
+    a logged, counted drop (None). Every member that holds a lease hears heartbeats through this."""
+    m = drops.decode_payload(msg.MissionHeartbeat, rx.key, rx.payload)
+    if m is None:
+        return None
+    verdict = heartbeat(m.mission, m.lease, m.live, rx.at)
+    again = notice.stale_heartbeat(m.lease, rx.at) if verdict == "stale" else None
+    return HeardBeat(m, verdict, again)
 
 
 class _Lane:

@@ -60,6 +60,7 @@ from services.fleet_link import (
     FleetLink,
     Received,
     add_membership_args,
+    hear_heartbeat,
     load_secret,
     safety_from_env,
     stop_message,
@@ -153,16 +154,14 @@ class MushrAdapter:
         self.driver.command(m.speed, m.steer, rx.at)
 
     def _on_heartbeat(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.MissionHeartbeat, rx.key, rx.payload)
-        if m is None:
+        heard = hear_heartbeat(self.drops, rx, self.driver.heartbeat, self._notice)
+        if heard is None:
             return
-        verdict = self.driver.heartbeat(m.mission, m.lease, m.live, rx.at)
-        if verdict == "stale":
-            again = self._notice.stale_heartbeat(m.lease, rx.at)
-            if again is not None:
-                self._tell_lapse(again)
-        elif verdict != "renewed":
-            self.log.info("mission %s (lease %d) %s", m.mission, m.lease, verdict)
+        if heard.again is not None:
+            self._tell_lapse(heard.again)
+        elif heard.verdict in ("started", "ended"):
+            m = heard.message
+            self.log.info("mission %s (lease %d) %s", m.mission, m.lease, heard.verdict)
 
     def _on_estop(self, rx: Received) -> None:
         m = stop_message(self.drops, rx, engage=True)

@@ -59,6 +59,7 @@ from services.fleet_link import (
     FleetLink,
     Received,
     add_membership_args,
+    hear_heartbeat,
     member_settings,
     stop_message,
 )
@@ -313,23 +314,22 @@ class SimService:
             self._cv.notify_all()
 
     def _on_heartbeat(self, rx: Received) -> None:
-        m = self.drops.decode_payload(msg.MissionHeartbeat, rx.key, rx.payload)
-        if m is None:
-            return
         with self._cv:
-            verdict = self.drive.heartbeat(m.mission, m.lease, m.live, rx.at)
-            again = self._notice.stale_heartbeat(m.lease, rx.at) if verdict == "stale" else None
+            heard = hear_heartbeat(self.drops, rx, self.drive.heartbeat, self._notice)
             self._cv.notify_all()
-        if verdict in ("started", "ended"):
+        if heard is None:
+            return
+        m = heard.message
+        if heard.verdict in ("started", "ended"):
             self.log.info(
                 "mission %s (lease %d) %s; longest heartbeat gap %.3f s",
                 m.mission,
                 m.lease,
-                verdict,
+                heard.verdict,
                 self.drive.lease.longest_gap,
             )
-        if again is not None:
-            self._report_lapse(again)
+        if heard.again is not None:
+            self._report_lapse(heard.again)
 
     def _on_estop(self, rx: Received) -> None:
         m = stop_message(self.drops, rx, engage=True)
