@@ -96,10 +96,8 @@ def test_scene_and_transforms_decode_with_their_schemas_and_json_fits_its_schema
     arrows = ents["forces"]["arrows"]
     assert len(arrows) == len(contacts)
     assert all(abs(a["pose"]["orientation"].get("z", 0.0)) < 0.05 for a in arrows)
-    tf = decode_scene(
-        schema_of(next(d for d in out if d.topic == "/tf")),
-        out[3].data if False else next(d for d in out if d.topic == "/tf").data,
-    )
+    tf_msg = next(d for d in out if d.topic == "/tf")
+    tf = decode_scene(schema_of(tf_msg), tf_msg.data)
     assert {t["childFrameId"] for t in tf["transforms"]} == {"object", "car0", "car1"}
     # the JSON twins validate against the JSON schema recorded with them
     for d in out:
