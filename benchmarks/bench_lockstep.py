@@ -33,21 +33,14 @@ import time
 from pathlib import Path
 from tempfile import TemporaryDirectory
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from carpush_common.config import MppiParams, SimParams, TrialNoise, load_scenario  # noqa: E402
-from carpush_common.mission import (  # noqa: E402
-    Mission,
-    MissionParams,
-    Observation,
-    initial_car_poses,
-)
-from carpush_common.pipeline import make_plan  # noqa: E402
+import inprocess  # noqa: E402
+
+from carpush_common.config import MppiParams, load_scenario  # noqa: E402
 from services.executors import FleetSpec, FleetWorker  # noqa: E402
-from services.launcher import DEFAULT_NOISE, FleetOptions  # noqa: E402
+from services.launcher import FleetOptions  # noqa: E402
 
 
 def _cpu_s(pid: int) -> float:
@@ -58,96 +51,25 @@ def _cpu_s(pid: int) -> float:
 
 def in_process_trial(scenario_path: Path, seed: int, samples: int | None) -> dict[str, float]:
     """One lockstep trial in this process; sim time, wall time (reset to done), ticks, error."""
-    from carpush_common.car_agent import CarAgent
-    from carpush_common.control import CarController
-    from carpush_common.mission_setup import make_repositioner
-    from carpush_common.sim import Simulator
-
-    scenario = load_scenario(scenario_path)
-    noise = TrialNoise(
-        DEFAULT_NOISE.object_pose,
-        DEFAULT_NOISE.car_pose,
-        DEFAULT_NOISE.mu_ground,
-        DEFAULT_NOISE.mu_contact,
-    )
-    plan = make_plan(scenario)
-    sim = Simulator(scenario, SimParams(noise=noise))
     over = {} if samples is None else {"num_samples": samples}
-    params = MppiParams(**over)
-    # the car services' own policy (carpush_common.car_agent) around the same MPPI controller
-    cars = [
-        CarAgent(
-            i,
-            lambda seed: CarController(scenario.robots.car, params, seed=seed),
-            params.dt,
-            0.5,
-            push_noise_scale=params.push_noise_scale,
-        )
-        for i in range(scenario.robots.count)
-    ]
-    for car in cars:  # the coordinator's mission lease, live for the whole trial
-        car.heartbeat(f"trial-{seed}", 1, True, 0.0)
-    wall0 = time.perf_counter()
-    sim.reset(seed, initial_car_poses(plan, scenario.robots.car))
-    mission = Mission(
-        f"trial-{seed}", scenario, plan, make_repositioner(scenario, 10.0), MissionParams()
-    )
-    tick = 0
-    stepping = planning = 0.0
-    control = np.zeros(len(cars))  # s of controller time per car
-    while not mission.finished:
-        poses, speeds = sim.car_poses(), sim.car_speeds()
-        steer = sim.car_steering()
-        obj = sim.object_pose()
-        obs = Observation(tick, sim.time, poses.copy(), speeds.copy(), tuple(obj))
-        t0 = time.perf_counter()
-        new_refs = mission.update(obs)
-        planning += time.perf_counter() - t0
-        for r in new_refs:  # the mission names each reference by its mission already
-            cars[r.car].reference(r)
-        if mission.finished:
-            break
-        cmds = np.zeros((len(cars), 2))
-        for i, car in enumerate(cars):
-            car.heartbeat(mission.mission_id, 1, True, 0.0)
-            others = {j: tuple(poses[j]) for j in range(len(cars)) if j != i}
-            t0 = time.perf_counter()
-            d = car.decide(
-                tuple(float(v) for v in poses[i]),
-                float(speeds[i]),
-                float(steer[i]),
-                sim.time,
-                others,
-                mission.mission_id,
-                mission.ref_ids[i],
-            )
-            speed, st = d.speed, d.steer
-            control[i] += time.perf_counter() - t0
-            car_model = scenario.robots.car
-            cmds[i] = (
-                np.clip(speed, -car_model.max_speed, car_model.max_speed),
-                np.clip(st, -car_model.max_steer, car_model.max_steer),
-            )
-        t0 = time.perf_counter()
-        sim.step(cmds)
-        stepping += time.perf_counter() - t0
-        tick += 1
-        if sim.time > 600:
-            raise RuntimeError("in-process trial did not finish")
-    wall = time.perf_counter() - wall0
-    goal = scenario.object.goal
-    final = sim.object_pose()
+    r = inprocess.run_trial(scenario_path, seed, mppi=MppiParams(**over))
+    if not r.mission.finished:
+        raise RuntimeError("in-process trial did not finish")
+    goal = load_scenario(scenario_path).object.goal
+    final = r.final_object_pose
     return {
-        "sim_s": sim.time,
-        "wall_s": wall,
-        "ticks": tick,
+        "sim_s": r.sim_s,
+        "wall_s": r.wall_s,
+        "ticks": r.ticks,
         "error_m": math.hypot(final[0] - goal[0], final[1] - goal[1]),
-        "state": mission.state,
+        "state": r.mission.state,
         # the fleet runs the cars side by side: its least possible wall time per tick
-        "critical_path_ms_per_tick": 1e3 * (stepping + planning + float(control.max())) / tick,
-        "sim_ms_per_tick": 1e3 * stepping / tick,
-        "mission_ms_per_tick": 1e3 * planning / tick,
-        "car_ms_per_tick": [1e3 * c / tick for c in control],
+        "critical_path_ms_per_tick": 1e3
+        * (r.stepping_s + r.planning_s + float(r.control_s.max()))
+        / r.ticks,
+        "sim_ms_per_tick": 1e3 * r.stepping_s / r.ticks,
+        "mission_ms_per_tick": 1e3 * r.planning_s / r.ticks,
+        "car_ms_per_tick": [1e3 * c / r.ticks for c in r.control_s],
     }
 
 

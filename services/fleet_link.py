@@ -91,6 +91,14 @@ class HeardBeat:
     verdict: HeartbeatVerdict
     again: Lapse | None
 
+    def log_change(self, log: logging.Logger, longest_gap: float | None = None) -> None:
+        """Log a mission's start or end, with the lease's longest heartbeat gap (s) if given."""
+        if self.verdict not in ("started", "ended"):
+            return
+        m = self.message
+        gap = "" if longest_gap is None else f"; longest heartbeat gap {longest_gap:.3f} s"
+        log.info("mission %s (lease %d) %s%s", m.mission, m.lease, self.verdict, gap)
+
 
 def hear_heartbeat(
     drops: transport.DropCounter,

@@ -157,11 +157,9 @@ class MushrAdapter:
         heard = hear_heartbeat(self.drops, rx, self.driver.heartbeat, self._notice)
         if heard is None:
             return
+        heard.log_change(self.log)
         if heard.again is not None:
             self._tell_lapse(heard.again)
-        elif heard.verdict in ("started", "ended"):
-            m = heard.message
-            self.log.info("mission %s (lease %d) %s", m.mission, m.lease, heard.verdict)
 
     def _on_estop(self, rx: Received) -> None:
         m = stop_message(self.drops, rx, engage=True)

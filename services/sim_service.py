@@ -319,15 +319,7 @@ class SimService:
             self._cv.notify_all()
         if heard is None:
             return
-        m = heard.message
-        if heard.verdict in ("started", "ended"):
-            self.log.info(
-                "mission %s (lease %d) %s; longest heartbeat gap %.3f s",
-                m.mission,
-                m.lease,
-                heard.verdict,
-                self.drive.lease.longest_gap,
-            )
+        heard.log_change(self.log, self.drive.lease.longest_gap)
         if heard.again is not None:
             self._report_lapse(heard.again)
 

@@ -61,7 +61,8 @@ class Bus:
     (sealed) or a stranger (``role`` None), declares tokens, queries, and reads what a role
     published."""
 
-    session: Any
+    session: Any  # the service's
+    sender: Any  # the session the test puts, declares and queries from
 
     def __init__(self) -> None:
         self._sealers: dict[str, Sealer] = {}
@@ -74,16 +75,23 @@ class Bus:
         return sealer.seal(key, payload)
 
     def put(self, role: str | None, key: str, payload: bytes) -> None:
-        raise NotImplementedError
+        self.sender.put(key, payload, attachment=self.seal(role, key, payload))
 
     def records(self) -> list[tuple[str, bytes, bytes | None]]:
         raise NotImplementedError
 
     def token(self, key: str) -> Any:
-        raise NotImplementedError
+        t = self.sender.liveliness().declare_token(key)
+        self._tokens.append(t)
+        return t
 
     def query(self, role: str | None, key: str, payload: bytes, timeout: float) -> list[bytes]:
-        raise NotImplementedError
+        att = self.seal(role, key, payload)
+        return [
+            bytes(r.ok.payload.to_bytes())
+            for r in self.sender.get(key, payload=payload, attachment=att, timeout=timeout)
+            if r.ok is not None
+        ]
 
     def published(self, key: str, role: str) -> list[bytes]:
         """What ``role`` put on keys matching ``key``, in order."""
@@ -111,25 +119,10 @@ class FakeBus(Bus):
     def __init__(self, session: FakeSession) -> None:
         super().__init__()
         self.session = session
-
-    def put(self, role: str | None, key: str, payload: bytes) -> None:
-        self.session.put(key, payload, attachment=self.seal(role, key, payload))
+        self.sender = session
 
     def records(self) -> list[tuple[str, bytes, bytes | None]]:
         return [(p.key, p.payload, p.attachment) for p in list(self.session.puts)]
-
-    def token(self, key: str) -> Any:
-        t = self.session.liveliness().declare_token(key)
-        self._tokens.append(t)
-        return t
-
-    def query(self, role: str | None, key: str, payload: bytes, timeout: float) -> list[bytes]:
-        att = self.seal(role, key, payload)
-        return [
-            bytes(r.ok.payload.to_bytes())
-            for r in self.session.get(key, payload=payload, attachment=att, timeout=timeout)
-            if r.ok is not None
-        ]
 
 
 class ZenohBus(Bus):
@@ -139,6 +132,7 @@ class ZenohBus(Bus):
     def __init__(self, hub: zenoh.Session, service_session: zenoh.Session) -> None:
         super().__init__()
         self.hub = hub
+        self.sender = hub
         self.session = service_session
         self._lock = threading.Lock()
         self._records: list[tuple[str, bytes, bytes | None]] = []
@@ -149,25 +143,9 @@ class ZenohBus(Bus):
         with self._lock:
             self._records.append((str(sample.key_expr), transport.payload_bytes(sample), att))
 
-    def put(self, role: str | None, key: str, payload: bytes) -> None:
-        self.hub.put(key, payload, attachment=self.seal(role, key, payload))
-
     def records(self) -> list[tuple[str, bytes, bytes | None]]:
         with self._lock:
             return list(self._records)
-
-    def token(self, key: str) -> Any:
-        t = self.hub.liveliness().declare_token(key)
-        self._tokens.append(t)
-        return t
-
-    def query(self, role: str | None, key: str, payload: bytes, timeout: float) -> list[bytes]:
-        att = self.seal(role, key, payload)
-        return [
-            bytes(r.ok.payload.to_bytes())
-            for r in self.hub.get(key, payload=payload, attachment=att, timeout=timeout)
-            if r.ok is not None
-        ]
 
     def routed(self) -> None:
         wait_routed(self.session, self.hub)

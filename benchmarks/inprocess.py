@@ -1,0 +1,145 @@
+"""One lockstep trial in one process, no zenoh: the simulator (carpush_common.sim, ``carpush
+run``'s default trial noise for the seed), the coordinator's mission state machine
+(carpush_common.mission.Mission, CL-CBS repositioning included) and every car's controller as
+the car service runs it (``carpush_common.car_agent.CarAgent`` around the MPPI controller, its
+mission lease kept live), stepped in turn on the simulator's exact poses. The benchmarks that set
+a fleet or a variant of the mission against this loop share it.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from carpush_common.config import MppiParams, SimParams, TrialNoise, load_scenario  # noqa: E402
+from carpush_common.mission import (  # noqa: E402
+    Mission,
+    MissionParams,
+    Observation,
+    initial_car_poses,
+)
+from carpush_common.pipeline import make_plan  # noqa: E402
+
+HOLD_AFTER = 0.5  # s, the car service's hold after a reference ends
+
+
+@dataclass(frozen=True)
+class InProcessTrial:
+    """What one in-process trial did. Times in s; ``final_object_pose`` (x m, y m, theta rad) in
+    the world frame; ``control_s`` has one entry per car."""
+
+    mission: Mission
+    final_object_pose: tuple[float, float, float]
+    sim_s: float
+    wall_s: float
+    ticks: int
+    stepping_s: float
+    planning_s: float
+    control_s: np.ndarray
+
+
+def run_trial(
+    scenario_path: Path,
+    seed: int,
+    *,
+    feedback: bool = False,
+    mission_params: MissionParams | None = None,
+    mppi: MppiParams | None = None,
+    max_sim_s: float = 600.0,
+) -> InProcessTrial:
+    """Run mission ``trial-<seed>`` of the scenario until it finishes or ``max_sim_s`` of sim
+    time has passed (then ``mission.finished`` is False)."""
+    from carpush_common.car_agent import CarAgent
+    from carpush_common.control import CarController
+    from carpush_common.mission_setup import make_repositioner
+    from carpush_common.sim import Simulator
+    from services.launcher import DEFAULT_NOISE
+
+    scenario = load_scenario(scenario_path)
+    car_model = scenario.robots.car
+    mppi = mppi or MppiParams()
+    noise = TrialNoise(
+        DEFAULT_NOISE.object_pose,
+        DEFAULT_NOISE.car_pose,
+        DEFAULT_NOISE.mu_ground,
+        DEFAULT_NOISE.mu_contact,
+    )
+    plan = make_plan(scenario)
+    sim = Simulator(scenario, SimParams(noise=noise))
+    mission_id = f"trial-{seed}"
+    cars = [
+        CarAgent(
+            i,
+            lambda s: CarController(car_model, mppi, seed=s),
+            mppi.dt,
+            HOLD_AFTER,
+            push_noise_scale=mppi.push_noise_scale,
+        )
+        for i in range(scenario.robots.count)
+    ]
+    for car in cars:  # the coordinator's mission lease, live for the whole trial
+        car.heartbeat(mission_id, 1, True, 0.0)
+    wall0 = time.perf_counter()
+    sim.reset(seed, initial_car_poses(plan, car_model))
+    mission = Mission(
+        mission_id,
+        scenario,
+        plan,
+        make_repositioner(scenario, 10.0),
+        mission_params or MissionParams(),
+        feedback=feedback,
+    )
+    tick = 0
+    stepping = planning = 0.0
+    control = np.zeros(len(cars))
+    while not mission.finished and sim.time <= max_sim_s:
+        poses, speeds, steer = sim.car_poses(), sim.car_speeds(), sim.car_steering()
+        obs = Observation(tick, sim.time, poses.copy(), speeds.copy(), tuple(sim.object_pose()))
+        t0 = time.perf_counter()
+        new_refs = mission.update(obs)
+        planning += time.perf_counter() - t0
+        for r in new_refs:  # the mission names each reference by its mission already
+            cars[r.car].reference(r)
+        if mission.finished:
+            break
+        cmds = np.zeros((len(cars), 2))
+        for i, car in enumerate(cars):
+            car.heartbeat(mission_id, 1, True, 0.0)
+            others = {j: tuple(poses[j]) for j in range(len(cars)) if j != i}
+            t0 = time.perf_counter()
+            d = car.decide(
+                tuple(float(v) for v in poses[i]),
+                float(speeds[i]),
+                float(steer[i]),
+                sim.time,
+                others,
+                mission_id,
+                mission.ref_ids[i],
+            )
+            control[i] += time.perf_counter() - t0
+            cmds[i] = (
+                np.clip(d.speed, -car_model.max_speed, car_model.max_speed),
+                np.clip(d.steer, -car_model.max_steer, car_model.max_steer),
+            )
+        t0 = time.perf_counter()
+        sim.step(cmds)
+        stepping += time.perf_counter() - t0
+        tick += 1
+    final = sim.object_pose()
+    return InProcessTrial(
+        mission=mission,
+        final_object_pose=(float(final[0]), float(final[1]), float(final[2])),
+        sim_s=sim.time,
+        wall_s=time.perf_counter() - wall0,
+        ticks=tick,
+        stepping_s=stepping,
+        planning_s=planning,
+        control_s=control,
+    )
