@@ -3,12 +3,16 @@
 - :func:`wait_until`: poll a condition with a deadline (never a fixed sleep);
 - :func:`hub_endpoint`, :func:`open_hub`, :func:`open_peer`: real zenoh sessions on 127.0.0.1
   (multicast off: ``services.transport.build_config``);
-- :func:`start_service`, :func:`stop_process`: a service as a subprocess, logging to a file.
+- :func:`start_service`, :func:`stop_process`: a service as a subprocess, logging to a file;
+  :class:`ServiceGroup`: a whole fleet of them in one process group;
+- :func:`real_fleet_commands`, :func:`request_mission`, :func:`forward_travel`: a "real" fleet of
+  loopback cars, asking it for a mission, how far a car drove.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import signal
 import subprocess
@@ -20,6 +24,11 @@ from pathlib import Path
 
 import zenoh
 
+from carpush_common import keys
+from carpush_common import messages as msg
+from carpush_common.config import load_scenario
+from carpush_common.mission import initial_car_poses
+from carpush_common.pipeline import make_plan
 from services import transport
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -138,3 +147,116 @@ def stop_process(proc: subprocess.Popen[bytes], timeout: float = 15.0) -> int:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)
     return proc.wait(10)
+
+
+class ServiceGroup:
+    """Services started as ``carpush ARGV...`` in one process group (stopped together, as a
+    fleet is), each logging to ``log_dir/NAME.log``; ``extra`` flags go to every service."""
+
+    def __init__(
+        self, log_dir: Path, env: dict[str, str] | None = None, extra: Sequence[str] = ()
+    ) -> None:
+        self.log_dir = log_dir
+        self.env = {
+            **os.environ,
+            "OMP_NUM_THREADS": "1",
+            "MKL_NUM_THREADS": "1",
+            "PYTHONUNBUFFERED": "1",
+            **(env or {}),
+        }
+        self.extra = list(extra)
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._pgid: int | None = None
+
+    def start(self, name: str, argv: Sequence[str]) -> subprocess.Popen[bytes]:
+        with open(self.log_dir / f"{name}.log", "wb") as out:
+            p = subprocess.Popen(
+                [sys.executable, "-m", "services.cli", *argv, *self.extra],
+                cwd=ROOT,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=self.env,
+                process_group=0 if self._pgid is None else self._pgid,
+            )
+        self._pgid = self._pgid or p.pid
+        self.procs[name] = p
+        return p
+
+    def log(self, name: str) -> str:
+        return (self.log_dir / f"{name}.log").read_text(errors="replace")
+
+    def running(self) -> dict[str, int | None]:
+        """Each service's exit status so far (None: running)."""
+        return {k: p.poll() for k, p in self.procs.items()}
+
+    def stop(self, timeout: float = 15.0) -> dict[str, int]:
+        """SIGINT to the group, SIGKILL to whoever outlives ``timeout`` s; the exit statuses."""
+        if self._pgid is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self._pgid, signal.SIGINT)
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(10)
+        return {k: p.returncode for k, p in self.procs.items()}
+
+    def __enter__(self) -> ServiceGroup:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def real_fleet_commands(
+    scenario_path: Path, role_flags: Callable[[str], list[str]] = lambda role: []
+) -> dict[str, list[str]]:
+    """The ``carpush`` arguments of a "real" fleet of loopback cars for the scenario: ``world``
+    (``mushr --world`` with the object standing still at its start), ``coordinator --world real``
+    and, per car i, ``mushr<i>`` (a loopback car at its planned start) and ``car<i>`` (its
+    controller). ``role_flags(role)`` adds each role's own flags (the roles of
+    ``carpush_common.security``: world, coordinator, car<i>-adapter, car<i>-controller)."""
+    from carpush_common import security
+
+    scenario = load_scenario(scenario_path)
+    starts = initial_car_poses(make_plan(scenario), scenario.robots.car)
+    obj = ",".join(map(str, scenario.object.start))
+    commands = {
+        "world": ["mushr", "--world", "--backend", "loopback", f"--object-pose={obj}"],
+        "coordinator": ["coordinator", str(scenario_path), "--world", "real", "--lead-time", "0.1"],
+    }
+    roles = {"world": "world", "coordinator": "coordinator"}
+    for i, start in enumerate(starts):
+        pose = ",".join(f"{v:.6f}" for v in start)
+        commands[f"mushr{i}"] = [
+            "mushr", str(scenario_path), "--id", str(i), "--backend", "loopback", f"--start={pose}",
+        ]  # fmt: skip
+        commands[f"car{i}"] = ["car", str(scenario_path), "--id", str(i)]
+        roles[f"mushr{i}"] = security.adapter_role(i)
+        roles[f"car{i}"] = security.controller_role(i)
+    return {name: [*argv, *role_flags(roles[name])] for name, argv in commands.items()}
+
+
+def request_mission(
+    session: zenoh.Session, fleet: str, mission: str, timeout: float = 60.0
+) -> msg.MissionStatus:
+    """Ask the fleet's coordinator for ``mission``; its first reply, which must accept it."""
+    replies = list(
+        session.get(
+            keys.mission(fleet),
+            payload=msg.MissionRequest(mission=mission).encode(),
+            timeout=timeout,
+        )
+    )
+    assert replies and replies[0].ok is not None, "no answer to the mission request"
+    status = msg.MissionStatus.decode(transport.payload_bytes(replies[0].ok))
+    assert status.state == "accepted", status.reason
+    return status
+
+
+def forward_travel(first: msg.CarState, last: msg.CarState) -> float:
+    """How far (m) a car went from ``first`` to ``last`` along its heading at ``first``."""
+    (x0, y0, th0), (x1, y1, _) = first.pose, last.pose
+    return (x1 - x0) * math.cos(th0) + (y1 - y0) * math.sin(th0)

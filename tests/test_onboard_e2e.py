@@ -9,11 +9,6 @@ and the adapters hold the cars at zero. This checks the plumbing and the stop ch
 
 from __future__ import annotations
 
-import math
-import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -24,10 +19,14 @@ import zenoh
 from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import load_scenario
-from carpush_common.mission import initial_car_poses
-from carpush_common.pipeline import make_plan
 from services import transport
-from tests.support import wait_until
+from tests.support import (
+    ServiceGroup,
+    forward_travel,
+    real_fleet_commands,
+    request_mission,
+    wait_until,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "case1.toml"
@@ -38,44 +37,12 @@ FLEET = "real-e2e"
 def test_real_fleet_with_loopback_cars_pushes_and_stops_on_the_coordinators_estop(
     tmp_path: Path,
 ) -> None:
-    scenario = load_scenario(SCENARIO)
-    n = scenario.robots.count
-    starts = initial_car_poses(make_plan(scenario), scenario.robots.car)
+    n = load_scenario(SCENARIO).robots.count
     port = transport.free_tcp_port()
     ep = f"tcp/127.0.0.1:{port}"
-    client = ["--fleet", FLEET, "--mode", "client", "--connect", ep]
-    obj = scenario.object.start
-    commands = {
-        "world": [
-            "mushr",
-            "--world",
-            "--backend",
-            "loopback",
-            "--object-pose=" + ",".join(map(str, obj)),
-        ],
-        "coordinator": [
-            "coordinator",
-            str(SCENARIO),
-            "--world",
-            "real",
-            "--lead-time",
-            "0.1",
-            "--insecure",
-        ],
-    }
-    for i in range(n):
-        pose = ",".join(f"{v:.6f}" for v in starts[i])
-        commands[f"mushr{i}"] = [
-            "mushr",
-            str(SCENARIO),
-            "--id",
-            str(i),
-            "--backend",
-            "loopback",
-            f"--start={pose}",
-        ]
-        commands[f"car{i}"] = ["car", str(SCENARIO), "--id", str(i)]
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    commands = real_fleet_commands(
+        SCENARIO, lambda role: ["--insecure"] if role == "coordinator" else []
+    )
     with zenoh.open(transport.build_config("router", listen=[ep])) as router:
         watch = transport.LivelinessWatch(router, FLEET)
         drivers: set[str] = set()
@@ -114,38 +81,17 @@ def test_real_fleet_with_loopback_cars_pushes_and_stops_on_the_coordinators_esto
             router.declare_subscriber(keys.car_state_all(FLEET), on_state),
             router.declare_subscriber(keys.car_status_all(FLEET), on_status),
         ]
-        procs: dict[str, subprocess.Popen[bytes]] = {}
-        files = []
-        pgid: int | None = None
+        fleet = ServiceGroup(
+            tmp_path, extra=["--fleet", FLEET, "--mode", "client", "--connect", ep]
+        )
         try:
             for name, args in commands.items():
-                f = open(tmp_path / f"{name}.log", "wb")  # noqa: SIM115
-                files.append(f)
-                p = subprocess.Popen(
-                    [sys.executable, "-m", "services.cli", *args, *client],
-                    cwd=ROOT,
-                    stdout=f,
-                    stderr=subprocess.STDOUT,
-                    stdin=subprocess.DEVNULL,
-                    env=env,
-                    process_group=0 if pgid is None else pgid,
-                )
-                pgid = pgid or p.pid
-                procs[name] = p
+                fleet.start(name, args)
             need = ["sim", "coordinator", *transport.car_services(n)]
             missing = watch.wait_for(need, 120.0)
             assert not missing, missing
             assert all(keys.alive_driver(FLEET, i) in drivers for i in range(n))
-            replies = list(
-                router.get(
-                    keys.mission(FLEET),
-                    payload=msg.MissionRequest(mission="bench").encode(),
-                    timeout=60.0,
-                )
-            )
-            assert replies and replies[0].ok is not None
-            st = msg.MissionStatus.decode(bytes(replies[0].ok.payload.to_bytes()))
-            assert st.state == "accepted", st.reason
+            request_mission(router, FLEET, "bench")
             t_accept = time.monotonic()
             # the controllers drive the cars into the push; the stand-in object cannot move, so
             # the coordinator's deviation monitor stops the fleet and the adapters latch it
@@ -161,29 +107,14 @@ def test_real_fleet_with_loopback_cars_pushes_and_stops_on_the_coordinators_esto
             assert tracking, "no controller reported tracking"
             for i in range(n):
                 first, last = snap[i][0], snap[i][-1]
-                moved = (last.pose[0] - first.pose[0]) * math.cos(first.pose[2]) + (
-                    last.pose[1] - first.pose[1]
-                ) * math.sin(first.pose[2])
-                assert moved > 0.2, (i, first, last)  # pushed forward along its heading
+                assert forward_travel(first, last) > 0.2, (i, first, last)  # pushed ahead
                 assert last.speed == 0.0 and last.steer == 0.0, last  # stopped by the e-stop
-            assert all(p.poll() is None for p in procs.values()), {
-                k: p.poll() for k, p in procs.items()
-            }
+            assert all(code is None for code in fleet.running().values()), fleet.running()
             print(f"e-stop {t_stop - t_accept:.1f} s after the mission was accepted")
         finally:
-            if pgid is not None:
-                os.killpg(pgid, signal.SIGINT)
-            for p in procs.values():
-                try:
-                    p.wait(timeout=15.0)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-            for f in files:
-                f.close()
+            codes = fleet.stop()
             for s in subs:
                 s.undeclare()
             tok.undeclare()
             watch.close()
-        assert all(p.returncode == 0 for p in procs.values()), {
-            k: p.returncode for k, p in procs.items()
-        }
+        assert all(code == 0 for code in codes.values()), codes

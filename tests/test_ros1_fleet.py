@@ -36,7 +36,7 @@ from carpush_common.config import load_scenario
 from carpush_common.mission import initial_car_poses
 from carpush_common.pipeline import make_plan
 from services import transport
-from tests.support import wait_until
+from tests.support import request_mission, wait_until
 
 SCENARIO = ROOT / "scenarios" / "case1.toml"
 FLEET = "ros1-fleet"
@@ -218,16 +218,7 @@ def test_two_car_mission_over_ros1_completes_and_the_coordinators_loss_stops_the
             assert not missing, (missing, {k: graph.log(k)[-2000:] for k in graph.procs})
             wait_until(lambda: len(objects) > 5 and all(states.values()), 30.0)
 
-            replies = list(
-                router.get(
-                    keys.mission(FLEET),
-                    payload=msg.MissionRequest(mission="ros1").encode(),
-                    timeout=120.0,
-                )
-            )
-            assert replies and replies[0].ok is not None
-            st = msg.MissionStatus.decode(bytes(replies[0].ok.payload.to_bytes()))
-            assert st.state == "accepted", st.reason
+            request_mission(router, FLEET, "ros1", timeout=120.0)
             t_accept = time.monotonic()
             wait_until(lambda: any(m.finished for m in missions), 240.0, what=lambda: missions[-1:])
             t_done = time.monotonic()

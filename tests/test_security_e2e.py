@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -23,14 +21,18 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from carpush_common import keys, security
+from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import load_scenario
-from carpush_common.mission import initial_car_poses
-from carpush_common.pipeline import make_plan
 from services import transport
 from services.zenoh_config import write_configs
-from tests.support import wait_until
+from tests.support import (
+    ServiceGroup,
+    forward_travel,
+    real_fleet_commands,
+    request_mission,
+    wait_until,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "case1.toml"
@@ -45,7 +47,6 @@ def test_secure_real_fleet_keeps_a_member_off_another_cars_keys_and_pushes(
 ) -> None:
     scenario = load_scenario(SCENARIO)
     n = scenario.robots.count
-    starts = initial_car_poses(make_plan(scenario), scenario.robots.car)
     certs, configs = tmp_path / "certs", tmp_path / "zenoh"
     subprocess.run(
         ["bash", str(ROOT / "deploy" / "make-certs.sh"), "-o", str(certs), "--cars", str(n)],
@@ -61,66 +62,13 @@ def test_secure_real_fleet_keeps_a_member_off_another_cars_keys_and_pushes(
     def role(r: str) -> list[str]:
         return ["--fleet", FLEET, "--zenoh-config", str(configs / f"{r}.json5")]
 
-    obj = ",".join(map(str, scenario.object.start))
-    commands = {
-        "router": ["router", "--zenoh-config", str(configs / "router.json5")],
-        "world": [
-            "mushr",
-            "--world",
-            "--backend",
-            "loopback",
-            f"--object-pose={obj}",
-            *role("world"),
-        ],
-        "coordinator": [
-            "coordinator",
-            str(SCENARIO),
-            "--world",
-            "real",
-            "--lead-time",
-            "0.1",
-            *role("coordinator"),
-        ],
-    }
-    for i in range(n):
-        pose = ",".join(f"{v:.6f}" for v in starts[i])
-        commands[f"mushr{i}"] = [
-            "mushr", str(SCENARIO), "--id", str(i), "--backend", "loopback", f"--start={pose}",
-            *role(security.adapter_role(i)),
-        ]  # fmt: skip
-        commands[f"car{i}"] = [
-            "car",
-            str(SCENARIO),
-            "--id",
-            str(i),
-            *role(security.controller_role(i)),
-        ]
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-    procs: dict[str, subprocess.Popen[bytes]] = {}
-    files = []
-    pgid: int | None = None
-
-    def start(name: str) -> None:
-        nonlocal pgid
-        f = open(tmp_path / f"{name}.log", "wb")  # noqa: SIM115
-        files.append(f)
-        procs[name] = subprocess.Popen(
-            [sys.executable, "-m", "services.cli", *commands[name]],
-            cwd=ROOT,
-            stdout=f,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            env=env,
-            process_group=0 if pgid is None else pgid,
-        )
-        pgid = pgid or procs[name].pid
-
+    commands = real_fleet_commands(SCENARIO, role)
+    fleet = ServiceGroup(tmp_path)
     try:
-        start("router")
-        wait_until(lambda: b"READY" in (tmp_path / "router.log").read_bytes(), 30)
-        for name in commands:
-            if name != "router":
-                start(name)
+        fleet.start("router", ["router", "--zenoh-config", str(configs / "router.json5")])
+        wait_until(lambda: "READY" in fleet.log("router"), 30)
+        for name, args in commands.items():
+            fleet.start(name, args)
         operator = zenoh.Config.from_file(str(configs / "operator.json5"))
         with zenoh.open(operator) as session:
             watch = transport.LivelinessWatch(session, FLEET)
@@ -156,7 +104,7 @@ def test_secure_real_fleet_keeps_a_member_off_another_cars_keys_and_pushes(
                 t0 = time.monotonic()
                 attack = subprocess.run(
                     [sys.executable, str(STRANGER), FLEET, "2.0", "--config", str(configs / "car1-controller.json5")],
-                    capture_output=True, text=True, timeout=60, cwd=ROOT, env=env,
+                    capture_output=True, text=True, timeout=60, cwd=ROOT, env=fleet.env,
                 )  # fmt: skip
                 t1 = time.monotonic()
                 assert attack.returncode == 0, attack.stderr
@@ -169,42 +117,21 @@ def test_secure_real_fleet_keeps_a_member_off_another_cars_keys_and_pushes(
                 assert math.dist(during[0].pose[:2], during[-1].pose[:2]) < 1e-3
 
                 # the operator may ask for a mission; the fleet drives through the access control
-                replies = list(
-                    session.get(
-                        keys.mission(FLEET),
-                        payload=msg.MissionRequest(mission="secure").encode(),
-                        timeout=60.0,
-                    )
-                )
-                assert replies and replies[0].ok is not None
-                st = msg.MissionStatus.decode(transport.payload_bytes(replies[0].ok))
-                assert st.state == "accepted", st.reason
+                request_mission(session, FLEET, "secure")
                 wait_until(lambda: any(m.finished for m in missions), 90.0)
                 with lock:
                     snap = {i: [m for _, m in v] for i, v in states.items()}
                 for i in range(n):
                     first, last = snap[i][0], snap[i][-1]
-                    moved = (last.pose[0] - first.pose[0]) * math.cos(first.pose[2]) + (
-                        last.pose[1] - first.pose[1]
-                    ) * math.sin(first.pose[2])
-                    assert moved > 0.2, (i, first, last)  # its own controller drove it
+                    # its own controller drove it
+                    assert forward_travel(first, last) > 0.2, (i, first, last)
             finally:
                 for s in subs:
                     s.undeclare()
                 watch.close()
-        assert all(p.poll() is None for p in procs.values()), {
-            k: p.poll() for k, p in procs.items()
-        }
-        coord_log = (tmp_path / "coordinator.log").read_text()
+        assert all(code is None for code in fleet.running().values()), fleet.running()
+        coord_log = fleet.log("coordinator")
         assert "carpush coordinator --world real: mutual TLS on" in coord_log
         assert "INSECURE" not in coord_log
     finally:
-        if pgid is not None:
-            os.killpg(pgid, signal.SIGINT)
-        for p in procs.values():
-            try:
-                p.wait(timeout=15.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        for f in files:
-            f.close()
+        fleet.stop()
