@@ -23,12 +23,10 @@ import statistics
 import sys
 import time
 
-import numpy as np
-
 from carpush_common.config import ObjectSpec, PlannerParams, RobotsSpec, Scenario
 from carpush_common.errors import PlanningError
 from carpush_common.mechanics import team_radii
-from carpush_common.planner import footprint_fits, plan_object_path
+from carpush_common.planner import plan_object_path, random_goals
 
 SETUPS = {
     "3 cars, 1.2 m, 12 x 12 m": ((0.12, 1.2, 0.1), 2.5, 3, 6.0),
@@ -51,22 +49,6 @@ def team_scenario(
         robots=RobotsSpec(count=count),
         bounds=(-half, -half, half, half),
     )
-
-
-def random_goals(scenario: Scenario, n: int, seed: int) -> list[tuple[float, float, float]]:
-    """``n`` goals whose footprint fits (seeded), uniform over the arena and headings."""
-    rng = np.random.default_rng(seed)
-    xmin, ymin, xmax, ymax = scenario.bounds
-    out: list[tuple[float, float, float]] = []
-    while len(out) < n:
-        g = (
-            float(rng.uniform(xmin, xmax)),
-            float(rng.uniform(ymin, ymax)),
-            float(rng.uniform(-math.pi, math.pi)),
-        )
-        if math.dist(g[:2], scenario.object.start[:2]) > 0.3 and footprint_fits(scenario, g):
-            out.append(g)
-    return out
 
 
 def plan_length(

@@ -1,5 +1,6 @@
 """The bumpers' contact during a recorded mission: slip along the face, gap, and whether the
-composite contact held, from the fleet's own messages (a ``carpush run`` recording, decoded).
+composite contact held, from the fleet's own messages (a ``carpush run`` recording, decoded);
+and the clearance of the cars' bodies while they reposition (:func:`audit_repositioning`).
 
 For every tick inside a leg's pushing window (from its first push reference's start to its last
 one's end, less ``settle`` s at both ends: the bumpers settle onto the face, and the object slides
@@ -11,13 +12,20 @@ so it lags a segment boundary by up to that). Pure: no I/O.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from carpush_common.config import Scenario
-from carpush_common.geometry import FloatArray
+from carpush_common.geometry import (
+    FloatArray,
+    centered_rectangle,
+    polygons_overlap,
+    rectangle,
+    transform_points,
+)
 from carpush_common.mechanics import composite_holds, object_faces
 from carpush_common.messages import (
     CarState,
@@ -123,3 +131,62 @@ def audit_contacts(
         holds=np.array(rows_holds, dtype=bool),
         dt=dt,
     )
+
+
+@dataclass(frozen=True)
+class RepositionAudit:
+    """The cars' bodies during a mission's repositioning moves: ``checked`` ticks where every
+    car's and the object's pose were known; ``car_overlaps`` (tick, car a, car b) where two
+    bodies overlapped; ``object_overlaps`` (tick, car) where a body (its bumper's front 1 cm
+    trimmed: a bumper may touch the object as it arrives) overlapped the object; ``final_poses``
+    the cars' poses (rear axle, m, m, rad, by car id) and the object's at the last checked tick."""
+
+    checked: int
+    car_overlaps: list[tuple[int, int, int]]
+    object_overlaps: list[tuple[int, int]]
+    final_poses: dict[int, tuple[float, float, float]]
+    final_object_pose: tuple[float, float, float] | None
+
+
+def audit_repositioning(
+    scenario: Scenario, messages: Sequence[Message], settle: float = 0.2
+) -> RepositionAudit:
+    """Whether the cars' bodies kept clear of each other and of the object on every tick of the
+    repositioning moves in one mission's decoded ``messages``, from the first move's start to the
+    last one's end, less ``settle`` s at both ends."""
+    car = scenario.robots.car
+    n = scenario.robots.count
+    half = car.chassis_width / 2
+    body = rectangle(-car.chassis_rear, car.bumper_front, -half, half)
+    trimmed = rectangle(-car.chassis_rear, car.bumper_front - 0.01, -half, half)
+    obj = centered_rectangle(scenario.object.size[0], scenario.object.size[1])
+    moves = [m for m in messages if isinstance(m, SegmentReference) and m.phase == "reposition"]
+    empty = RepositionAudit(0, [], [], {}, None)
+    if not moves:
+        return empty
+    t_start = min(float(m.times[0]) for m in moves) + settle
+    t_end = max(float(m.times[-1]) for m in moves) - settle
+    cars: dict[int, dict[int, tuple[float, float, float]]] = {}
+    objects: dict[int, tuple[float, float, float]] = {}
+    for m in messages:
+        if isinstance(m, CarState) and t_start < m.t < t_end:
+            cars.setdefault(m.tick, {})[m.car] = m.pose
+        elif isinstance(m, ObjectState):
+            objects[m.tick] = m.pose
+    ticks = sorted(t for t, poses in cars.items() if len(poses) == n and t in objects)
+    car_overlaps: list[tuple[int, int, int]] = []
+    object_overlaps: list[tuple[int, int]] = []
+    for tick in ticks:
+        poses = cars[tick]
+        bodies = [transform_points(poses[i], body) for i in range(n)]
+        for a, b in itertools.combinations(range(n), 2):
+            if polygons_overlap(bodies[a], bodies[b]):
+                car_overlaps.append((tick, a, b))
+        o = transform_points(objects[tick], obj)
+        for i in range(n):
+            if polygons_overlap(transform_points(poses[i], trimmed), o):
+                object_overlaps.append((tick, i))
+    if not ticks:
+        return empty
+    last = ticks[-1]
+    return RepositionAudit(len(ticks), car_overlaps, object_overlaps, cars[last], objects[last])

@@ -467,6 +467,37 @@ def footprint_fits(scenario: Scenario, object_pose: Pose, faces: tuple[int, ...]
     return bool(np.any(~col.collides(poses, scenario.planner.clearance)))
 
 
+def random_goals(
+    scenario: Scenario, n: int, seed: int, min_distance: float = 0.3, max_draws: int = 100_000
+) -> list[Pose]:
+    """``n`` object goals (x m, y m, theta rad; world frame) drawn uniformly over the arena and
+    headings (``numpy.random.default_rng(seed)``), kept where :func:`footprint_fits` and at least
+    ``min_distance`` m from the object's start. Raises :class:`PlanningError` when ``max_draws``
+    draws found fewer."""
+    rng = np.random.default_rng(seed)
+    xmin, ymin, xmax, ymax = scenario.bounds
+    out: list[Pose] = []
+    for _ in range(max_draws):
+        if len(out) == n:
+            break
+        g = (
+            float(rng.uniform(xmin, xmax)),
+            float(rng.uniform(ymin, ymax)),
+            float(rng.uniform(-math.pi, math.pi)),
+        )
+        if math.dist(g[:2], scenario.object.start[:2]) > min_distance and footprint_fits(
+            scenario, g
+        ):
+            out.append(g)
+    if len(out) < n:
+        raise PlanningError(
+            "goal_in_collision",
+            f"{max_draws} random goals found {len(out)} of {n} where the formation fits in "
+            f"{scenario.name}'s arena"
+        )
+    return out
+
+
 def _to_segments(
     pieces: list[tuple[str, float]],
     start_obj: Pose,

@@ -30,6 +30,7 @@ from carpush_common.planner import (
     footprint_fits,
     formation_footprint,
     plan_object_path,
+    random_goals,
     reference_offset,
 )
 
@@ -185,6 +186,21 @@ def test_footprint_fits_either_face() -> None:
     assert footprint_fits(sc, pose)
     assert not footprint_fits(sc, pose, faces=(0,))
     assert not footprint_fits(sc, (6.5, 0.0, 0.0))
+
+
+def test_random_goals_fit_are_seeded_and_fail_clearly_where_nothing_fits() -> None:
+    sc = three_cars((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
+    goals = random_goals(sc, 20, seed=3)
+    assert goals == random_goals(sc, 20, seed=3) != random_goals(sc, 20, seed=4)
+    xmin, ymin, xmax, ymax = sc.bounds
+    for g in goals:
+        assert footprint_fits(sc, g) and math.dist(g[:2], sc.object.start[:2]) > 0.3
+        assert xmin <= g[0] <= xmax and ymin <= g[1] <= ymax and -math.pi <= g[2] <= math.pi
+    tiny = dataclasses.replace(
+        three_cars((0.0, 0.0, 0.0), (0.1, 0.0, 0.0)), bounds=(-0.5, -0.5, 0.5, 0.5)
+    )
+    with pytest.raises(PlanningError, match="found 0 of 2"):
+        random_goals(tiny, 2, seed=0, max_draws=200)
 
 
 def test_allocation_rejects_a_segment_on_the_wrong_face() -> None:

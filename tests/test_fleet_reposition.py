@@ -10,19 +10,8 @@ from pathlib import Path
 import pytest
 
 from carpush_common.config import load_scenario
-from carpush_common.geometry import (
-    centered_rectangle,
-    polygons_overlap,
-    rectangle,
-    transform_points,
-)
-from carpush_common.messages import (
-    CarState,
-    MissionStatus,
-    ObjectState,
-    SegmentReference,
-    decode_any,
-)
+from carpush_common.contact_audit import audit_repositioning
+from carpush_common.messages import MissionStatus, SegmentReference, decode_any
 from carpush_common.pipeline import make_plan
 from services.recorder import read_recording
 
@@ -71,37 +60,6 @@ def test_reposition_between_segments_succeeds_without_collisions(tmp_path: Path)
     assert {m.car for m in moves} == {0, 1}
 
     # While repositioning the cars' bodies never overlap each other or the object.
-    car = scenario.robots.car
-    body = rectangle(
-        -car.chassis_rear, car.bumper_front, -car.chassis_width / 2, car.chassis_width / 2
-    )
-    obj = centered_rectangle(scenario.object.size[0], scenario.object.size[1])
-    t_start = min(float(m.times[0]) for m in moves)
-    t_end = max(float(m.times[-1]) for m in moves)
-    by_tick: dict[int, dict[int, tuple[float, float, float]]] = {}
-    object_at: dict[int, tuple[float, float, float]] = {}
-    for m in decoded:
-        if isinstance(m, CarState) and t_start + 0.2 < m.t < t_end - 0.2:
-            by_tick.setdefault(m.tick, {})[m.car] = m.pose
-        elif isinstance(m, ObjectState):
-            object_at[m.tick] = m.pose
-    checked = 0
-    for tick, poses in by_tick.items():
-        if len(poses) != 2 or tick not in object_at:
-            continue
-        a, b = (transform_points(poses[i], body) for i in (0, 1))
-        # Bumpers may touch the object: shrink the car bodies' fronts by 1 cm for that test.
-        front_trimmed = rectangle(
-            -car.chassis_rear,
-            car.bumper_front - 0.01,
-            -car.chassis_width / 2,
-            car.chassis_width / 2,
-        )
-        o = transform_points(object_at[tick], obj)
-        assert not polygons_overlap(a, b), f"cars overlap at tick {tick}"
-        for i in (0, 1):
-            assert not polygons_overlap(transform_points(poses[i], front_trimmed), o), (
-                f"car {i} inside the object at tick {tick}"
-            )
-        checked += 1
-    assert checked > 10
+    audit = audit_repositioning(scenario, decoded)
+    assert not audit.car_overlaps and not audit.object_overlaps, audit
+    assert audit.checked > 10

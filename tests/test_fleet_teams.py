@@ -6,7 +6,6 @@ the object."""
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import subprocess
@@ -17,20 +16,8 @@ import numpy as np
 import pytest
 
 from carpush_common.config import load_scenario
-from carpush_common.contact_audit import audit_contacts
-from carpush_common.geometry import (
-    centered_rectangle,
-    polygons_overlap,
-    rectangle,
-    transform_points,
-)
-from carpush_common.messages import (
-    CarState,
-    MissionStatus,
-    ObjectState,
-    SegmentReference,
-    decode_any,
-)
+from carpush_common.contact_audit import audit_contacts, audit_repositioning
+from carpush_common.messages import MissionStatus, SegmentReference, decode_any
 from carpush_common.pipeline import make_plan
 from services.recorder import read_recording
 
@@ -100,40 +87,14 @@ def check_face_change(scenario, plan, decoded) -> None:
     after = plan.face_changes[0].after_segment + 1
     front = [m for m in decoded if isinstance(m, SegmentReference) and m.phase == "push"]
     assert any(m.segment == after for m in front)
-    car = scenario.robots.car
-    body = rectangle(
-        -car.chassis_rear, car.bumper_front, -car.chassis_width / 2, car.chassis_width / 2
-    )
-    # bumpers may touch the object at the ends of the moves: trim 1 cm off the front for that
-    trimmed = rectangle(
-        -car.chassis_rear, car.bumper_front - 0.01, -car.chassis_width / 2, car.chassis_width / 2
-    )
-    obj = centered_rectangle(scenario.object.size[0], scenario.object.size[1])
-    t_start = min(float(m.times[0]) for m in moves)
-    t_end = max(float(m.times[-1]) for m in moves)
-    by_tick: dict[int, dict[int, tuple[float, float, float]]] = {}
-    object_at: dict[int, tuple[float, float, float]] = {}
-    for m in decoded:
-        if isinstance(m, CarState) and t_start + 0.2 < m.t < t_end - 0.2:
-            by_tick.setdefault(m.tick, {})[m.car] = m.pose
-        elif isinstance(m, ObjectState):
-            object_at[m.tick] = m.pose
-    checked = 0
-    n = scenario.robots.count
-    for tick, poses in by_tick.items():
-        if len(poses) != n or tick not in object_at:
-            continue
-        bodies = [transform_points(poses[i], body) for i in range(n)]
-        for a, b in itertools.combinations(range(n), 2):
-            assert not polygons_overlap(bodies[a], bodies[b]), f"cars {a}, {b} at tick {tick}"
-        o = transform_points(object_at[tick], obj)
-        for i in range(n):
-            assert not polygons_overlap(transform_points(poses[i], trimmed), o), (i, tick)
-        checked += 1
-    assert checked > 100
+    audit = audit_repositioning(scenario, decoded)
+    assert not audit.car_overlaps and not audit.object_overlaps, audit
+    assert audit.checked > 100
     # every car ended the repositioning behind the face the next leg pushes
-    last = max(by_tick)
-    obj_pose = np.array(object_at[last])
+    assert audit.final_object_pose is not None
+    obj_pose = np.array(audit.final_object_pose)
     heading = np.array([math.cos(obj_pose[2]), math.sin(obj_pose[2])])
-    sides = {np.sign((np.array(p[:2]) - obj_pose[:2]) @ heading) for p in by_tick[last].values()}
+    sides = {
+        np.sign((np.array(p[:2]) - obj_pose[:2]) @ heading) for p in audit.final_poses.values()
+    }
     assert sides == {-1.0 if plan.segments[after].face == "rear" else 1.0}

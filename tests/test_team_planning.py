@@ -14,13 +14,12 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import numpy as np
 import pytest
 
 from carpush_common.config import ObjectSpec, RobotsSpec, Scenario
 from carpush_common.errors import PlanningError
 from carpush_common.mechanics import team_radii
-from carpush_common.planner import footprint_fits, plan_object_path
+from carpush_common.planner import plan_object_path, random_goals
 
 SETUPS = {3: ((0.12, 1.2, 0.1), 2.5, 6.0), 4: ((0.2, 1.8, 0.1), 4.0, 8.0)}
 BUDGET = 3000  # expansions
@@ -35,21 +34,6 @@ def room(count: int) -> Scenario:
         robots=RobotsSpec(count=count),
         bounds=(-half, -half, half, half),
     )
-
-
-def random_goals(scenario: Scenario, n: int, seed: int) -> list[tuple[float, float, float]]:
-    rng = np.random.default_rng(seed)
-    xmin, ymin, xmax, ymax = scenario.bounds
-    out: list[tuple[float, float, float]] = []
-    while len(out) < n:
-        g = (
-            float(rng.uniform(xmin, xmax)),
-            float(rng.uniform(ymin, ymax)),
-            float(rng.uniform(-math.pi, math.pi)),
-        )
-        if math.dist(g[:2], (0.0, 0.0)) > 0.3 and footprint_fits(scenario, g):
-            out.append(g)
-    return out
 
 
 def planned_share(count: int, n: int, seed: int) -> tuple[float, list[float]]:
