@@ -34,6 +34,7 @@ from carpush_common.messages import (
     ObjectState,
     SegmentReference,
 )
+from carpush_common.metrics import longest_run_above
 from carpush_common.plan import Plan
 
 
@@ -51,13 +52,7 @@ class ContactAudit:
 
     def longest_gap_run(self, threshold: float) -> float:
         """Longest time (s) any bumper stayed more than ``threshold`` m off its face."""
-        best = 0
-        for i in range(self.gap.shape[1]):
-            run = 0
-            for g in self.gap[:, i]:
-                run = run + 1 if g > threshold else 0
-                best = max(best, run)
-        return best * self.dt
+        return longest_run_above(self.gap, threshold, self.dt)
 
 
 def audit_contacts(

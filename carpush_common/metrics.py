@@ -101,6 +101,22 @@ def score_trial(
     return TrialOutcome(err, bool(finished), bool(finished) and err.within(tolerance))
 
 
+def longest_run_above(values: Any, threshold: float, dt: float) -> float:
+    """Longest time (s) any column of ``values`` ((K, N): K samples ``dt`` s apart, e.g. each
+    bumper's gap to its face, m) stayed above ``threshold``."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return 0.0
+    above = v.reshape(len(v), -1) > threshold
+    best = 0
+    for column in above.T:
+        run = 0
+        for a in column:
+            run = run + 1 if a else 0
+            best = max(best, run)
+    return best * dt
+
+
 def mean_and_sem(values: Sequence[float]) -> tuple[float | None, float | None]:
     """Mean and standard error of the mean (sample standard deviation / sqrt(n)); the standard
     error is 0 for one value, and both are None for none."""

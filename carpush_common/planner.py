@@ -493,7 +493,7 @@ def random_goals(
         raise PlanningError(
             "goal_in_collision",
             f"{max_draws} random goals found {len(out)} of {n} where the formation fits in "
-            f"{scenario.name}'s arena"
+            f"{scenario.name}'s arena",
         )
     return out
 

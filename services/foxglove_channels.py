@@ -29,6 +29,7 @@ import types
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Union
 
 import msgspec
@@ -501,3 +502,17 @@ def decode_scene(schema: Schema, data: bytes) -> Mapping[str, Any]:
         return json_format.MessageToDict(cls.FromString(data))
     except Exception as err:  # protobuf's DecodeError and friends
         raise DecodeError(f"{schema.name}: {err}") from None
+
+
+def add_scene_args(parser: Any) -> None:
+    """``--scenario`` and ``--duration``: the options of the tools that watch a live fleet and
+    draw its scene (``carpush view``, ``carpush record``)."""
+    parser.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        help="the fleet's scenario TOML: adds the arena, obstacles and contacts to the scene",
+    )
+    parser.add_argument(
+        "--duration", type=float, default=0.0, help="stop after S seconds (0: Ctrl-C)"
+    )

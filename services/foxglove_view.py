@@ -18,7 +18,6 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -27,7 +26,7 @@ from carpush_common import keys
 from carpush_common.config import Scenario, load_scenario
 from carpush_common.errors import CarpushError
 from services import transport
-from services.foxglove_channels import FoxgloveConverter
+from services.foxglove_channels import FoxgloveConverter, add_scene_args
 
 log = logging.getLogger("carpush.view")
 QUEUE_SIZE = 4096  # samples waiting to be decoded, at most
@@ -125,15 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("--port", type=int, default=8765, help="WebSocket port (0: any free)")
-    parser.add_argument(
-        "--scenario",
-        type=Path,
-        default=None,
-        help="the fleet's scenario TOML: adds the arena, obstacles and contacts to the scene",
-    )
-    parser.add_argument(
-        "--duration", type=float, default=0.0, help="stop after S seconds (0: Ctrl-C)"
-    )
+    add_scene_args(parser)
     transport.add_transport_args(parser)
     args = parser.parse_args(argv)
     transport.setup_logging("view")

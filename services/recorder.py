@@ -46,7 +46,13 @@ from carpush_common.config import Scenario, scenario_from_dict
 from carpush_common.errors import CarpushError, DecodeError
 from carpush_common.messages import CarState, MissionStatus, ObjectState, decode_any
 from services import transport
-from services.foxglove_channels import Decoded, FoxgloveConverter, Schema, message_json
+from services.foxglove_channels import (
+    Decoded,
+    FoxgloveConverter,
+    Schema,
+    add_scene_args,
+    message_json,
+)
 
 log = logging.getLogger("carpush.recorder")
 PROFILE = "carpush"
@@ -523,15 +529,7 @@ def record_main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("--out", type=Path, required=True, help="MCAP file to write")
-    parser.add_argument(
-        "--duration", type=float, default=0.0, help="stop after S seconds (0: Ctrl-C)"
-    )
-    parser.add_argument(
-        "--scenario",
-        type=Path,
-        default=None,
-        help="the fleet's scenario TOML: adds the arena, obstacles and contacts to the scene",
-    )
+    add_scene_args(parser)
     parser.add_argument(
         "--json", action="store_true", help="also add schemaless <key>#json twins of every channel"
     )

@@ -136,6 +136,15 @@ class StatusWatch:
         m = msg.CarState.decode(s.payload.to_bytes())
         self.speeds.setdefault(m.car, []).append((time.monotonic(), m.speed))
 
+    def stopped_at(self, car: int, since: float, states: int = 1) -> float | None:
+        """When (monotonic s) ``car`` came to rest after ``since`` and stayed there, for at least
+        ``states`` of its published states; None while it has not."""
+        after = [(t, v) for t, v in list(self.speeds.get(car, [])) if t > since]
+        for k, (t, _v) in enumerate(after):
+            if all(abs(w) < 0.02 for _, w in after[k:]) and len(after) - k >= states:
+                return t
+        return None
+
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
@@ -415,16 +424,8 @@ def test_killing_a_car_mid_push_stops_the_others_and_fails_the_mission(
         engaged = [e for e in estops if e.engaged]
         assert engaged[0].source == "coordinator" and "car/1" in engaged[0].reason
 
-        def stopped_at() -> float | None:
-            after = [(t, v) for t, v in watch.speeds[0] if t > t_kill]
-            for k, (t, _v) in enumerate(after):
-                if all(abs(w) < 0.02 for _, w in after[k:]):
-                    return t
-            return None
-
-        wait_until(lambda: stopped_at() is not None and len(watch.speeds[0]) > 0, 5, "car 0 stop")
-        # the stopped state is the last one published: hold on until it stays that way
-        t_stop = stopped_at()
+        wait_until(lambda: watch.stopped_at(0, t_kill) is not None, 5, "car 0 stop")
+        t_stop = watch.stopped_at(0, t_kill)
         assert t_stop is not None
         assert t_stop - t_kill < 0.5, f"car 0 stopped {t_stop - t_kill:.3f} s after the kill"
         assert fleet.procs["car/0"].poll() is None and fleet.procs["sim"].poll() is None
@@ -458,15 +459,8 @@ def test_killing_the_coordinator_mid_push_stops_the_cars_in_real_time(
         t_kill = time.monotonic()
         fleet.procs["coordinator"].kill()  # its references run on for seconds yet
 
-        def stopped_at() -> float | None:
-            after = [(t, v) for t, v in watch.speeds[0] if t > t_kill]
-            for k, (t, _v) in enumerate(after):
-                if all(abs(w) < 0.02 for _, w in after[k:]) and len(after) - k >= 10:
-                    return t
-            return None
-
-        wait_until(lambda: stopped_at() is not None, 5, "car 0 to stop")
-        t_stop = stopped_at()
+        wait_until(lambda: watch.stopped_at(0, t_kill, states=10) is not None, 5, "car 0 to stop")
+        t_stop = watch.stopped_at(0, t_kill, states=10)
         assert t_stop is not None and t_stop - t_kill < 1.0, "car 0 drove on"
         assert fleet.procs["sim"].poll() is None and fleet.procs["car/0"].poll() is None
         assert "coordinator lost" in (fleet.log_dir / "sim.log").read_text()

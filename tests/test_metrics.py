@@ -12,7 +12,13 @@ from hypothesis import strategies as st
 from carpush_common.config import SuccessTolerance
 from carpush_common.errors import ScenarioError
 from carpush_common.geometry import compose
-from carpush_common.metrics import goal_error, mean_and_sem, score_trial, summarise
+from carpush_common.metrics import (
+    goal_error,
+    longest_run_above,
+    mean_and_sem,
+    score_trial,
+    summarise,
+)
 
 TOL = SuccessTolerance(position=0.05, heading=0.1)
 
@@ -82,3 +88,12 @@ def test_empty_and_single_and_bad_input() -> None:
         goal_error((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0))
     with pytest.raises(ScenarioError, match="position"):
         SuccessTolerance(position=0.0)
+
+
+def test_longest_run_above_counts_the_longest_streak_of_any_column() -> None:
+    gap = np.array([[0.0, 0.01], [0.02, 0.01], [0.02, 0.0], [0.02, 0.01], [0.0, 0.01]])
+    assert longest_run_above(gap, 0.005, 0.05) == pytest.approx(0.15)  # column 0, rows 1-3
+    assert longest_run_above(gap, 0.015, 0.05) == pytest.approx(0.15)
+    assert longest_run_above(gap, 0.05, 0.05) == 0.0
+    assert longest_run_above(gap[:, 1], 0.005, 0.1) == pytest.approx(0.2)  # one column
+    assert longest_run_above(np.zeros((0, 2)), 0.0, 0.05) == 0.0

@@ -21,6 +21,7 @@ from carpush_common.control import CarController, SegmentReference, formation_of
 from carpush_common.errors import SimulationError
 from carpush_common.geometry import FloatArray, integrate_twist
 from carpush_common.mechanics import composite_holds, object_faces
+from carpush_common.metrics import longest_run_above
 from carpush_common.plan import Segment
 from carpush_common.sim.world import Simulator, car_poses_for_contacts
 
@@ -71,13 +72,7 @@ class PushTrace:
 
     def longest_gap_run(self, threshold: float, dt: float) -> float:
         """Longest time (s) any bumper stayed more than ``threshold`` m off its face."""
-        best = 0
-        for i in range(self.gap.shape[1]):
-            run = 0
-            for g in self.gap[:, i]:
-                run = run + 1 if g > threshold else 0
-                best = max(best, run)
-        return best * dt
+        return longest_run_above(self.gap, threshold, dt)
 
 
 def push_segment(
