@@ -84,6 +84,19 @@ def test_the_issues_teams() -> None:
 
 
 spans = st.tuples(st.floats(-0.45, 0.3), st.floats(0.05, 0.9))
+# stable radii compared as curvatures (1/m): where a span's edge lies within 1e-12 m of the face's
+# middle the stable radii on one side start near 1e11-1e14 m, a straight push only, and the scalar
+# and vectorised conditions, both ill-conditioned there, disagree on that radius in its fifth
+# digit or on whether the side is empty at all (a fresh Hypothesis draw found it)
+CURVATURE_TOL = 1e-9
+
+
+def curvatures(radii: tuple[float, float] | None) -> tuple[float, float]:
+    """The curvatures (1/m) of a stable radius interval (lo, hi) m; (0, 0) when it is empty."""
+    if radii is None or radii[0] > radii[1]:
+        return (0.0, 0.0)
+    lo, hi = radii
+    return (1.0 / hi if hi > 0 else math.inf, 1.0 / lo if lo > 0 else math.inf)
 
 
 @settings(max_examples=150, deadline=None)
@@ -104,10 +117,7 @@ def test_vectorised_intervals_match_the_scalar_conditions(span, mu, axle) -> Non
         (ref.left, (iv.left_lo[0] - mid, iv.left_hi[0] - mid)),
         (ref.right, (mid - iv.right_hi[0], mid - iv.right_lo[0])),
     ):
-        if side is None:
-            assert got[0] > got[1]
-        else:
-            assert got == pytest.approx(side)
+        assert curvatures(got) == pytest.approx(curvatures(side), abs=CURVATURE_TOL)
     # and membership agrees with the scalar test at sampled ICRs
     for y in np.linspace(-6.0, 6.0, 41):
         assert bool(iv.contains(y)[0]) == is_stable_icr((-axle, y - mid), contact, tol=1e-9) or (
