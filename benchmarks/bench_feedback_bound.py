@@ -26,10 +26,10 @@ import inprocess  # noqa: E402
 
 from carpush_common.config import load_scenario  # noqa: E402
 from carpush_common.metrics import GoalError, goal_error  # noqa: E402
-from carpush_common.mission import MissionParams  # noqa: E402
+from carpush_common.mission import FeedbackStability, MissionParams  # noqa: E402
 
 
-def trial(case: int, seed: int, stability: str) -> tuple[str, GoalError, int]:
+def trial(case: int, seed: int, stability: FeedbackStability) -> tuple[str, GoalError, int]:
     """One in-process feedback trial of paper case ``case``: (end state, final error,
     feedback corrections)."""
     path = ROOT / "scenarios" / f"case{case}.toml"

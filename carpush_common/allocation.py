@@ -64,6 +64,7 @@ from carpush_common.config import (
     ObjectSpec,
     RobotsSpec,
     Scenario,
+    StabilityMode,
 )
 from carpush_common.errors import AllocationError
 from carpush_common.geometry import FloatArray
@@ -400,7 +401,7 @@ def allocate(
     scenario: Scenario,
     params: AllocationParams | None = None,
     preferred: Sequence[Contact] | None = None,
-    stability: str | None = None,
+    stability: StabilityMode | None = None,
     room: tuple[float, float] = (0.0, 0.0),
 ) -> Allocation:
     """Contacts and forces that realise the object body ``twist`` (m/s, m/s, rad/s).
@@ -728,7 +729,7 @@ def allocate_segments(
     segments: Sequence[Segment],
     scenario: Scenario,
     params: AllocationParams | None = None,
-    stability: str | None = None,
+    stability: StabilityMode | None = None,
 ) -> tuple[Segment, ...]:
     """Copies of ``segments`` with ``wrench`` and ``contacts`` filled in, with as few layout
     changes (repositionings) as the costs allow: each run of segments on one face keeps one layout

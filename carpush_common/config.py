@@ -17,7 +17,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from carpush_common.errors import ScenarioError
 from carpush_common.params import ParamSet, from_table, number, param, vector
@@ -207,27 +207,32 @@ class RobotsSpec(ParamSet):
     car: CarModel = field(default_factory=CarModel)
 
 
+ObstacleKind = Literal["box", "circle"]
+StabilityMode = Literal["composite", "per_car"]
+LimitSurfaceModel = Literal["rectangle", "ellipsoid"]
+OBSTACLE_KINDS: tuple[ObstacleKind, ...] = get_args(ObstacleKind)
+STABILITY_MODES: tuple[StabilityMode, ...] = get_args(StabilityMode)
+LIMIT_SURFACE_MODELS: tuple[LimitSurfaceModel, ...] = get_args(LimitSurfaceModel)
+
+
 @dataclass(frozen=True)
 class Obstacle(ParamSet):
     """A static obstacle: ``kind`` "box" (``size`` along its own x, y; ``yaw`` rad) or "circle"."""
 
-    kind: str = "box"
+    kind: ObstacleKind = "box"
     center: tuple[float, float] = (0.0, 0.0)
     size: tuple[float, float] = (0.5, 0.5)
     yaw: float = 0.0
     radius: float = 0.25
 
     def validate(self) -> None:
-        if self.kind not in ("box", "circle"):
+        if self.kind not in OBSTACLE_KINDS:
             raise ScenarioError("kind", f'must be "box" or "circle", got {self.kind!r}')
         if self.kind == "box":
             for i, s in enumerate(self.size):
                 number(f"size[{i}]", s, 0.0, lo_open=True)
         else:
             number("radius", self.radius, 0.0, lo_open=True)
-
-
-STABILITY_MODES = ("composite", "per_car")
 
 
 @dataclass(frozen=True)
@@ -256,7 +261,7 @@ class PlannerParams(ParamSet):
     # Formation turning radius: "composite" (the bumpers on one face act as one line contact,
     # mechanics.composite_radius) or "per_car" (the paper's eq. 2: one bumper's radius plus the
     # farthest contact offset). Composite falls back to per_car where it does not hold.
-    stability: str = "composite"
+    stability: StabilityMode = "composite"
     # The composite radius R keeps condition F (which binds at the bare radius R_F) with the
     # formation shifted towards the turn's centre relative to the object by composite_margin m
     # (the cars' placement) plus the creep of a turn of composite_creep_turn rad in the opposite
@@ -301,10 +306,10 @@ class AllocationParams(ParamSet):
     creep: float = param(0.035, ge=0.0, le=1.0)
     # the object's friction model: "rectangle" (the exact limit surface of uniform pressure,
     # computed numerically) or "ellipsoid" (the paper's approximation, eq. 4)
-    limit_surface: str = "rectangle"
+    limit_surface: LimitSurfaceModel = "rectangle"
 
     def validate(self) -> None:
-        if self.limit_surface not in ("rectangle", "ellipsoid"):
+        if self.limit_surface not in LIMIT_SURFACE_MODELS:
             raise ScenarioError(
                 "limit_surface", f'must be "rectangle" or "ellipsoid", got {self.limit_surface!r}'
             )

@@ -36,7 +36,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from carpush_common.config import GRAVITY, ObjectSpec, Scenario
+from carpush_common.config import (
+    GRAVITY,
+    LimitSurfaceModel,
+    ObjectSpec,
+    Scenario,
+    StabilityMode,
+)
 from carpush_common.errors import CarpushError
 from carpush_common.geometry import FloatArray, Pose, centered_rectangle, twist_between
 
@@ -187,7 +193,9 @@ class RectangleLimitSurface:
         return per_cell * np.array([ux.sum(), uy.sum(), float(np.sum(self._x * uy - self._y * ux))])
 
 
-def limit_surface(obj: ObjectSpec, model: str) -> LimitSurface | RectangleLimitSurface:
+def limit_surface(
+    obj: ObjectSpec, model: LimitSurfaceModel
+) -> LimitSurface | RectangleLimitSurface:
     """The object's friction model by name: "ellipsoid" (the paper's, :class:`LimitSurface`) or
     "rectangle" (the exact one of uniform pressure, :class:`RectangleLimitSurface`)."""
     if model == "ellipsoid":
@@ -727,11 +735,11 @@ class FormationRadii:
     r_min_per_car: float
     r_min_composite: float
     r_min_object: float
-    stability: str
+    stability: StabilityMode
     note: str = ""
 
 
-def team_radii(scenario: Scenario, stability: str | None = None) -> FormationRadii:
+def team_radii(scenario: Scenario, stability: StabilityMode | None = None) -> FormationRadii:
     """The formation's radii for ``scenario`` (every car on one long face, the paper's
     configuration A) with ``stability`` ("composite" or "per_car"; default
     ``scenario.planner.stability``).

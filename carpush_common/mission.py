@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -71,6 +72,8 @@ RepositionFn = Callable[
 ]
 
 
+# the radius the feedback's curvature is clipped at (MissionParams.feedback_stability)
+FeedbackStability = Literal["composite", "plan"]
 FINISHED: tuple[MissionState, ...] = ("done", "failed")  # nothing happens after these
 MIN_SEGMENT_DURATION = 1e-3  # s; shorter plan segments are skipped
 END_ZONE = 0.5  # m of path left: feedback references finish on the end pose's half-plane
@@ -114,7 +117,7 @@ class MissionParams(ParamSet):
     # composite contact's stable radius of the leg's contacts where it is tighter than the plan's
     # r_min_object: a per-car plan's turn at its limit can still be tightened) or "plan" (the
     # plan's r_min_object)
-    feedback_stability: str = "composite"
+    feedback_stability: FeedbackStability = "composite"
     # s, time constant of the filter on the measured slip
     feedback_slip_time: float = param(0.5, gt=0.0)
     # s, how old the object's measured pose is when it arrives (the sensor's latency plus half its
@@ -130,7 +133,7 @@ class MissionParams(ParamSet):
     push_hold: float = param(1.0, ge=0.0)
 
     def validate(self) -> None:
-        if self.feedback_stability not in ("composite", "plan"):
+        if self.feedback_stability not in get_args(FeedbackStability):
             raise ScenarioError(
                 "feedback_stability",
                 f"expected 'composite' or 'plan', got {self.feedback_stability!r}",
@@ -298,7 +301,7 @@ def push_radius_limits(
     scenario: Scenario,
     plan: Plan,
     contacts: Sequence[Contact],
-    feedback_stability: str = "composite",
+    feedback_stability: FeedbackStability = "composite",
 ) -> tuple[float, float]:
     """The tightest radii (m) a push reference of a leg with ``contacts`` may ask for:
     ``(car, formation)``, the formation's from its reference point (:func:`formation_frame`).

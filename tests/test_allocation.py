@@ -19,7 +19,13 @@ from carpush_common.allocation import (
     allocate_segments,
     contact_wrench,
 )
-from carpush_common.config import AllocationParams, ObjectSpec, RobotsSpec, Scenario
+from carpush_common.config import (
+    AllocationParams,
+    ObjectSpec,
+    RobotsSpec,
+    Scenario,
+    StabilityMode,
+)
 from carpush_common.errors import AllocationError, ScenarioError
 from carpush_common.geometry import integrate_twist
 from carpush_common.mechanics import (
@@ -197,7 +203,7 @@ def test_bad_twist_is_a_value_error():
 
 
 @pytest.mark.parametrize("stability", ["per_car", "composite"])
-def test_closed_form_ranking_matches_brute_force_lp(stability: str):
+def test_closed_form_ranking_matches_brute_force_lp(stability: StabilityMode):
     """The layout the enumeration picks costs what the best LP over every layout costs, the
     layouts filtered by the stability rule evaluated independently (per car: |R_ref - s| >=
     r_car; composite: the scalar Lynch & Mason test of the layout's composite contact)."""

@@ -51,6 +51,9 @@ def test_defaults_and_overrides() -> None:
         (minimal(obstacles="box"), "obstacles"),
         (minimal(planner={"max_expansions": 0}), "planner.max_expansions"),
         (minimal(planner={"analytic_every": 0}), "planner.analytic_every"),
+        (minimal(planner={"stability": "tight"}), "planner.stability"),
+        (minimal(planner={"stability": 1}), "planner.stability"),
+        (minimal(allocation={"limit_surface": "sphere"}), "allocation.limit_surface"),
     ],
 )
 def test_errors_name_the_field(data: dict[str, object], field: str) -> None:

@@ -19,6 +19,7 @@ from carpush_common.config import load_scenario
 from carpush_common.geometry import compose, inverse, relative
 from carpush_common.messages import SegmentReference
 from carpush_common.mission import (
+    FeedbackStability,
     Mission,
     MissionParams,
     Observation,
@@ -55,7 +56,7 @@ def _reposition(obj, starts, goals):
 
 
 def _record(
-    name: str, yaw_bias: float, slide: float, stability: str = "composite"
+    name: str, yaw_bias: float, slide: float, stability: FeedbackStability = "composite"
 ) -> tuple[Mission, list[SegmentReference]]:
     """Run a feedback mission of scenario ``name`` in a fake world: cars follow their references
     exactly; while pushing, the object moves as the references imply plus a yaw-rate bias
@@ -98,7 +99,7 @@ def _record(
     return mission, recorded
 
 
-def _worst_formation_curvature(name: str, stability: str) -> tuple[Mission, float]:
+def _worst_formation_curvature(name: str, stability: FeedbackStability) -> tuple[Mission, float]:
     """Record feedback missions of ``name`` with slips of both signs and check every push
     reference against its leg's limits; returns the mission and the largest |curvature| of the
     formation's reference point over them, relative to its leg's limit (1: at the limit)."""

@@ -81,7 +81,7 @@ def test_allocation_uses_the_chosen_model() -> None:
     assert ellipse.wrench[2] == pytest.approx(0.121, abs=0.001)
     assert isinstance(limit_surface(BAR, "rectangle"), RectangleLimitSurface)
     with pytest.raises(ScenarioError, match="limit_surface"):
-        AllocationParams(limit_surface="sphere")
+        AllocationParams(limit_surface="sphere")  # type: ignore[arg-type]  # a bad TOML value
 
 
 def test_simulator_reads_the_bumper_wrenches_of_a_straight_push() -> None:
