@@ -58,6 +58,8 @@ def _talks_to_the_world(module: types.ModuleType | None) -> bool:
                 continue
         if name.split(".")[0] in INTEGRATION_ROOTS or name.startswith(INTEGRATION_PREFIXES):
             return True
+        if getattr(value, "talks_to_the_world", False) is True:  # tests.support's helpers
+            return True
     return False
 
 

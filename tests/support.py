@@ -3,6 +3,7 @@
 - :func:`wait_until`: poll a condition with a deadline (never a fixed sleep);
 - :func:`hub_endpoint`, :func:`open_hub`, :func:`open_peer`: real zenoh sessions on 127.0.0.1
   (multicast off: ``services.transport.build_config``);
+- :func:`carpush`: one ``carpush ...`` command run to its end, its output captured;
 - :func:`start_service`, :func:`stop_process`: a service as a subprocess, logging to a file;
   :class:`ServiceGroup`: a whole fleet of them in one process group;
 - :func:`real_fleet_commands`, :func:`request_mission`, :func:`forward_travel`: a "real" fleet of
@@ -21,6 +22,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TypeVar
 
 import zenoh
 
@@ -32,6 +34,14 @@ from carpush_common.pipeline import make_plan
 from services import transport
 
 ROOT = Path(__file__).resolve().parents[1]
+T = TypeVar("T")
+
+
+def talks_to_the_world(helper: T) -> T:
+    """Marks a helper that opens sessions or starts processes: a test module that imports it is
+    an integration test (tests/conftest.py)."""
+    helper.talks_to_the_world = True  # type: ignore[attr-defined]
+    return helper
 
 
 def wait_until(
@@ -62,12 +72,14 @@ def hub_endpoint() -> str:
     return f"tcp/127.0.0.1:{transport.free_tcp_port()}"
 
 
+@talks_to_the_world
 def open_hub(endpoint: str | None = None) -> tuple[zenoh.Session, str]:
     """A zenoh peer session listening on ``endpoint`` (a free port when None), and the endpoint."""
     endpoint = endpoint or hub_endpoint()
     return zenoh.open(transport.build_config(listen=[endpoint])), endpoint
 
 
+@talks_to_the_world
 def open_peer(endpoint: str) -> zenoh.Session:
     """A zenoh peer session connected to ``endpoint``."""
     return zenoh.open(transport.build_config(connect=[endpoint]))
@@ -95,6 +107,20 @@ def wait_routed(receiver: zenoh.Session, sender: zenoh.Session, timeout: float =
         sub.undeclare()
 
 
+@talks_to_the_world
+def carpush(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    """``python -m services.cli ARGS...`` (``carpush ARGS...``) from the repository root, run to
+    its end (at most ``timeout`` s); stdout and stderr captured as text."""
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@talks_to_the_world
 def start_service(
     argv: Sequence[str],
     log_path: Path,
@@ -149,6 +175,7 @@ def stop_process(proc: subprocess.Popen[bytes], timeout: float = 15.0) -> int:
     return proc.wait(10)
 
 
+@talks_to_the_world
 class ServiceGroup:
     """Services started as ``carpush ARGV...`` in one process group (stopped together, as a
     fleet is), each logging to ``log_dir/NAME.log``; ``extra`` flags go to every service."""

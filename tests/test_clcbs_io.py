@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import math
 import re
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +32,7 @@ from carpush_common.clcbs.model import Instance
 from carpush_common.clcbs.validate import reconstruct_motion
 from carpush_common.errors import ScenarioError
 from services.clcbs_cli import check_main, clcbs_main
+from tests.support import carpush
 
 FP = Footprint(2.0, 1.0, 2.0)
 INSTANCE: dict[str, Any] = {  # the YAML instance format: nested plain data
@@ -208,18 +207,12 @@ def test_car_config_reads_our_fields_and_the_references_keys() -> None:
         car_config_from_dict({"bounds_mode": "walls"})
 
 
-def _carpush(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args], capture_output=True, text=True, timeout=120
-    )
-
-
 def test_cli_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The real entry point once (``carpush clcbs``), then the same mains in process (each
     subprocess costs seconds of imports on a 2-core machine)."""
     inst = _write(tmp_path, "inst.yaml", INSTANCE)
     out = tmp_path / "sol.yaml"
-    r = _carpush("clcbs", str(inst), "-o", str(out), "--time-limit", "60")
+    r = carpush("clcbs", str(inst), "-o", str(out), "--time-limit", "60")
     assert r.returncode == 0, r.stderr
     assert check_main([str(inst), str(out)]) == 0
     # tamper with the solution: the validator says why and exits 1

@@ -16,24 +16,15 @@ from carpush_common.config import PlannerParams, load_scenario
 from carpush_common.errors import PlanningError
 from carpush_common.geometry import integrate_twist
 from carpush_common.pipeline import make_plan
+from tests.support import carpush
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_LENGTHS = {"case1": 4.00, "case2": 3.92, "case3": 9.84, "case4": 7.84}
 
 
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-
-
 @pytest.mark.e2e  # seconds each on 2 cores: `carpush` subprocesses that plan (docs/testing.md)
 def test_plan_command_writes_json_and_figure(tmp_path: Path) -> None:
-    proc = run_cli("plan", str(ROOT / "scenarios" / "case2.toml"), "--out", str(tmp_path))
+    proc = carpush("plan", str(ROOT / "scenarios" / "case2.toml"), "--out", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     data = json.loads((tmp_path / "plan.json").read_text())
     assert data["scenario"] == "case2"
@@ -48,7 +39,7 @@ def test_plan_command_writes_json_and_figure(tmp_path: Path) -> None:
 def test_plan_command_reports_bad_scenario(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\n[robots]\ncount = 0\n')
-    proc = run_cli("plan", str(bad), "--out", str(tmp_path / "out"))
+    proc = carpush("plan", str(bad), "--out", str(tmp_path / "out"))
     assert proc.returncode == 2  # bad input, as for carpush run and carpush render
     assert "robots.count" in proc.stderr
     assert not (tmp_path / "out" / "plan.json").exists()
@@ -57,7 +48,7 @@ def test_plan_command_reports_bad_scenario(tmp_path: Path) -> None:
 def test_plan_command_reports_an_unwritable_output(tmp_path: Path) -> None:
     taken = tmp_path / "taken"
     taken.write_text("a file, not a folder")
-    proc = run_cli("plan", str(ROOT / "scenarios" / "case1.toml"), "--out", str(taken))
+    proc = carpush("plan", str(ROOT / "scenarios" / "case1.toml"), "--out", str(taken))
     assert proc.returncode == 2
     assert "cannot write" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
 
@@ -100,7 +91,7 @@ def test_start_at_the_goal_is_a_clear_planning_error(tmp_path: Path) -> None:
     assert err.value.reason == "at_goal"
     toml = tmp_path / "at_goal.toml"
     toml.write_text('name = "g"\n[object]\nstart = [1.0, 0.0, 0.0]\ngoal = [1.0, 0.0, 0.0]\n')
-    proc = run_cli("plan", str(toml), "--out", str(tmp_path / "out"))
+    proc = carpush("plan", str(toml), "--out", str(tmp_path / "out"))
     assert proc.returncode == 2 and "at_goal" in proc.stderr, proc.stderr
     assert not (tmp_path / "out" / "plan.json").exists()
 
@@ -119,7 +110,7 @@ def test_core_imports_neither_mujoco_nor_zenoh() -> None:
 @pytest.mark.e2e  # seconds each on 2 cores: `carpush` subprocesses that plan (docs/testing.md)
 @pytest.mark.parametrize("case", ["obstacles", "three_cars", "four_cars"])
 def test_obstacle_and_larger_team_scenarios_plan(case: str, tmp_path: Path) -> None:
-    proc = run_cli("plan", str(ROOT / "scenarios" / f"{case}.toml"), "--out", str(tmp_path))
+    proc = carpush("plan", str(ROOT / "scenarios" / f"{case}.toml"), "--out", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
     data = json.loads((tmp_path / "plan.json").read_text())

@@ -20,19 +20,10 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from services import transport
 from services.recorder import load_recording
+from tests.support import carpush
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE1 = ROOT / "scenarios" / "case1.toml"
-
-
-def _carpush(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
 
 
 def _wire_times(path: Path, topic: str) -> list[int]:
@@ -50,11 +41,11 @@ def _check_recoverable(path: Path, topic: str, killed_ns: int) -> None:
     assert times, "nothing readable"
     lost = (killed_ns - max(times)) * 1e-9
     assert lost < 1.0, f"the last {lost:.2f} s before the kill were lost"
-    info = _carpush("replay", str(path), "--info")
+    info = carpush("replay", str(path), "--info")
     assert info.returncode == 0, info.stderr
     assert "truncated" in info.stdout and topic in info.stdout
     fixed = path.with_name("fixed.mcap")
-    rec_proc = _carpush("recover", str(path), "--out", str(fixed))
+    rec_proc = carpush("recover", str(path), "--out", str(fixed))
     assert rec_proc.returncode == 0, rec_proc.stderr
     with fixed.open("rb") as f:
         reader = make_reader(f)
@@ -181,10 +172,10 @@ def test_sigkill_of_carpush_run_keeps_its_recording(tmp_path: Path) -> None:
     due = {tick for t, tick in seen if t < killed_ns - 1_000_000_000}
     assert due, "the observer saw nothing a second before the kill"
     assert due <= recorded, f"lost {len(due - recorded)} of {len(due)} states seen before"
-    info = _carpush("replay", str(path), "--info")
+    info = carpush("replay", str(path), "--info")
     assert info.returncode == 0 and "truncated" in info.stdout, info.stderr
     fixed = tmp_path / "fixed.mcap"
-    assert _carpush("recover", str(path), "--out", str(fixed)).returncode == 0
+    assert carpush("recover", str(path), "--out", str(fixed)).returncode == 0
     assert not load_recording(fixed).truncated
 
 

@@ -3,14 +3,13 @@ starts or anything is simulated (real processes, no fleet needed)."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
 import pytest
 
 from carpush_common.config import load_scenario, scenario_from_dict
+from tests.support import carpush
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE1 = ROOT / "scenarios" / "case1.toml"
@@ -38,16 +37,6 @@ goal = [4.0, 0.0, 0.0]
 center = [4.0, 0.0]
 size = [0.6, 0.6]
 """
-
-
-def carpush(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
 
 
 @pytest.mark.e2e  # seconds each on 2 cores: `carpush` subprocesses that plan (docs/testing.md)
