@@ -27,7 +27,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -59,6 +59,14 @@ def wait_for(predicate: Callable[[], bool], timeout: float, what: str = "") -> N
         if time.monotonic() > deadline:
             raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
         time.sleep(0.01)
+
+
+def resume_all(procs: Iterable[subprocess.Popen[bytes]]) -> None:
+    """SIGCONT to every live process (a fault may have left one stopped)."""
+    for p in procs:
+        if p.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p.pid, signal.SIGCONT)
 
 
 @dataclass
@@ -299,10 +307,7 @@ class SimFleet:
         time.sleep(after_s)
 
     def close(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(p.pid, signal.SIGCONT)
+        resume_all(self.procs.values())
         self.obs.close()
         self.fleet.stop()
         self.session.close()
@@ -418,10 +423,7 @@ class RealFleet:
         return (self.logs / f"{service}.log").read_text(errors="replace")
 
     def close(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(p.pid, signal.SIGCONT)
+        resume_all(self.procs.values())
         self.obs.close()
         self.watch.close()
         self.session.close()

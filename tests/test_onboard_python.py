@@ -82,6 +82,19 @@ def test_onboard_import_closure_is_light_and_listed() -> None:
     assert not unlisted, f"on the onboard path but not kept Python 3.8 compatible: {unlisted}"
 
 
+def _old_python_adapter(python: Path, *args: str) -> subprocess.Popen[str]:
+    """tests/onboard_old_python.py (the onboard adapter on a car's old Python) with ``args``;
+    it prints READY once its session is open."""
+    return subprocess.Popen(
+        [str(python), "tests/onboard_old_python.py", *args],
+        cwd=ROOT,
+        env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
 @pytest.mark.parametrize("version", ["3.8", "3.10"])
 def test_adapter_runs_on_the_cars_python(version: str, tmp_path: Path) -> None:
     python = ROOT / f".venv-onboard{version}" / "bin" / "python"
@@ -100,14 +113,7 @@ def test_adapter_runs_on_the_cars_python(version: str, tmp_path: Path) -> None:
                 states.append(msg.CarState.decode(transport.payload_bytes(sample)))
 
         sub = session.declare_subscriber(keys.car_state(fleet, 0), on_state)
-        proc = subprocess.Popen(
-            [str(python), "tests/onboard_old_python.py", ep, fleet, ",".join(map(str, base_link))],
-            cwd=ROOT,
-            env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1"),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
+        proc = _old_python_adapter(python, ep, fleet, ",".join(map(str, base_link)))
         try:
             assert proc.stdout is not None
             assert proc.stdout.readline().strip() == "READY", proc.stderr.read()  # type: ignore[union-attr]
@@ -172,14 +178,7 @@ def test_world_bridge_runs_on_the_cars_python(version: str) -> None:
             keys.object_state(fleet),
             lambda s: objects.append(msg.ObjectState.decode(transport.payload_bytes(s))),
         )
-        proc = subprocess.Popen(
-            [str(python), "tests/onboard_old_python.py", ep, fleet, "2.0,1.0,0.25", "--world"],
-            cwd=ROOT,
-            env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1"),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
+        proc = _old_python_adapter(python, ep, fleet, "2.0,1.0,0.25", "--world")
         try:
             assert proc.stdout is not None
             assert proc.stdout.readline().strip() == "READY"
