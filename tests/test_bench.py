@@ -99,6 +99,12 @@ def test_damaged_trial_files_count_as_not_run(tmp_path: Path) -> None:
     assert sorted(bench.load_done(tmp_path, cell)) == [0]
 
 
+# these tests are about the bench, not the safety margins: two lockstep fleets side by side on
+# 2 loaded cores once lapsed the 0.8 s lockstep lease (a trial stopped safely, 3.3 m off); wider
+# margins, as benchmarks/robustness.py uses (lockstep results do not depend on wall time)
+BENCH_SAFETY = "lease_timeout_lockstep=2.0,lost_after_lockstep=2.0"
+
+
 def _bench(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "services.cli", "bench", *args],
@@ -106,7 +112,7 @@ def _bench(*args: str) -> subprocess.CompletedProcess[str]:
         capture_output=True,
         text=True,
         timeout=600,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        env={**os.environ, "PYTHONPATH": str(ROOT), "CARPUSH_SAFETY": BENCH_SAFETY},
     )
 
 
