@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -14,6 +12,7 @@ from carpush_common.contact_audit import audit_repositioning
 from carpush_common.messages import MissionStatus, SegmentReference, decode_any
 from carpush_common.pipeline import make_plan
 from services.recorder import read_recording
+from tests.support import carpush
 
 # whole fleets (`carpush run`): the end-to-end tier
 pytestmark = pytest.mark.e2e
@@ -29,23 +28,9 @@ def test_reposition_between_segments_succeeds_without_collisions(tmp_path: Path)
     assert first != second, "the scenario must need a repositioning"
 
     out = tmp_path / "out"
-    proc = subprocess.run(
-        # open loop, this scenario ends 6-7 cm off its goal: success within 15 cm
-        [
-            sys.executable,
-            "-m",
-            "services.cli",
-            "run",
-            str(SCENARIO),
-            "--out",
-            str(out),
-            "--success-tolerance",
-            "0.15",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=ROOT,
+    # open loop, this scenario ends 6-7 cm off its goal: success within 15 cm
+    proc = carpush(
+        "run", str(SCENARIO), "--out", str(out), "--success-tolerance", "0.15", timeout=300
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     (trial,) = json.loads((out / "result.json").read_text())["trials"]

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +18,7 @@ from carpush_common.contact_audit import audit_contacts, audit_repositioning
 from carpush_common.messages import MissionStatus, SegmentReference, decode_any
 from carpush_common.pipeline import make_plan
 from services.recorder import read_recording
+from tests.support import carpush
 
 ROOT = Path(__file__).resolve().parents[1]
 GAP_BOUND = 0.015  # m (tests/test_composite_push.py)
@@ -31,22 +30,8 @@ GAP_RUN_BOUND = 1.0
 
 def run_feedback(name: str, tmp_path: Path) -> tuple[dict, list]:
     out = tmp_path / "out"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "services.cli",
-            "run",
-            str(ROOT / "scenarios" / f"{name}.toml"),
-            "--out",
-            str(out),
-            "--feedback",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=1500,
-        cwd=ROOT,
-    )
+    scenario = str(ROOT / "scenarios" / f"{name}.toml")
+    proc = carpush("run", scenario, "--out", str(out), "--feedback", timeout=1500)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     (trial,) = json.loads((out / "result.json").read_text())["trials"]
     _, recorded = read_recording(out / "run.mcap")
