@@ -1,7 +1,7 @@
 """Which radius the feedback may steer at (issue 10): the plan's r_min_object against the composite
 contact's radius of the leg's contacts, on the same seeds, in one process.
 
-    python benchmarks/bench_feedback_bound.py [--cases 2,4] [--seeds 6]
+    python benchmarks/bench_feedback_bound.py [--cases 2,4] [--seeds 6] [--speed-scale 0.8]
 
 Each trial: the paper's case (planned with its pinned per-car bound), the simulator
 (carpush_common.sim, ``carpush run``'s default trial noise for the seed), the coordinator's
@@ -29,12 +29,18 @@ from carpush_common.metrics import GoalError, goal_error  # noqa: E402
 from carpush_common.mission import FeedbackStability, MissionParams  # noqa: E402
 
 
-def trial(case: int, seed: int, stability: FeedbackStability) -> tuple[str, GoalError, int]:
+def trial(
+    case: int, seed: int, stability: FeedbackStability, speed_scale: tuple[float, ...] = ()
+) -> tuple[str, GoalError, int]:
     """One in-process feedback trial of paper case ``case``: (end state, final error,
-    feedback corrections)."""
+    feedback corrections). ``speed_scale``: SimParams.speed_scale (slower cars)."""
     path = ROOT / "scenarios" / f"case{case}.toml"
     r = inprocess.run_trial(
-        path, seed, feedback=True, mission_params=MissionParams(feedback_stability=stability)
+        path,
+        seed,
+        feedback=True,
+        mission_params=MissionParams(feedback_stability=stability),
+        sim_overrides={"speed_scale": speed_scale},
     )
     goal = load_scenario(path).object.goal
     return r.mission.state, goal_error(r.final_object_pose, goal), r.mission.replans
@@ -44,7 +50,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", default="2,4")
     ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument(
+        "--speed-scale",
+        default="",
+        help="K0,K1,...: car i drives K_i of its commanded speed (as carpush run --speed-scale)",
+    )
     args = ap.parse_args(argv)
+    speed_scale = tuple(float(v) for v in args.speed_scale.split(",") if v.strip())
     import torch
 
     torch.set_num_threads(1)
@@ -53,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     for case in (int(c) for c in args.cases.split(",")):
         for seed in range(args.seeds):
             for stability in variants:
-                state, e, corrections = trial(case, seed, stability)
+                state, e, corrections = trial(case, seed, stability, speed_scale)
                 lateral.setdefault((case, stability), []).append(e.lateral_m)
                 print(
                     f"case {case} seed {seed} {stability:9s}: {state}, along {e.along_m * 100:+.2f}"

@@ -12,6 +12,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -53,9 +54,11 @@ def run_trial(
     mission_params: MissionParams | None = None,
     mppi: MppiParams | None = None,
     max_sim_s: float = 600.0,
+    sim_overrides: dict[str, Any] | None = None,
 ) -> InProcessTrial:
     """Run mission ``trial-<seed>`` of the scenario until it finishes or ``max_sim_s`` of sim
-    time has passed (then ``mission.finished`` is False)."""
+    time has passed (then ``mission.finished`` is False). ``sim_overrides``: SimParams fields
+    (a model mismatch such as ``speed_scale``)."""
     from carpush_common.car_agent import CarAgent
     from carpush_common.control import CarController
     from carpush_common.mission_setup import make_repositioner
@@ -72,7 +75,7 @@ def run_trial(
         DEFAULT_NOISE.mu_contact,
     )
     plan = make_plan(scenario)
-    sim = Simulator(scenario, SimParams(noise=noise))
+    sim = Simulator(scenario, SimParams(noise=noise, **(sim_overrides or {})))
     mission_id = f"trial-{seed}"
     cars = [
         CarAgent(
