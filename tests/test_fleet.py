@@ -12,6 +12,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -119,11 +120,16 @@ class StatusWatch:
         self.mission: msg.MissionStatus | None = None
         self.cars: dict[int, msg.CarStatus] = {}
         self.speeds: dict[int, list[tuple[float, float]]] = {}
+        self.estops: list[msg.EmergencyStop] = []
         self._subs = [
+            session.declare_subscriber(keys.estop(fleet), self._on_estop),
             session.declare_subscriber(keys.mission_status(fleet), self._on_mission),
             session.declare_subscriber(keys.car_status_all(fleet), self._on_car),
             session.declare_subscriber(keys.car_state_all(fleet), self._on_state),
         ]
+
+    def _on_estop(self, s: zenoh.Sample) -> None:
+        self.estops.append(msg.EmergencyStop.decode(s.payload.to_bytes()))
 
     def _on_mission(self, s: zenoh.Sample) -> None:
         self.mission = msg.MissionStatus.decode(s.payload.to_bytes())
@@ -145,9 +151,37 @@ class StatusWatch:
                 return t
         return None
 
+    def pushing(self, car: int, speed: float, after_s: float = 0.0) -> bool:
+        """The mission has pushed for ``after_s`` s and ``car`` drives faster than ``speed`` m/s."""
+        m = self.mission
+        speeds = self.speeds.get(car)
+        return bool(
+            m is not None
+            and m.state == "pushing"
+            and m.t > after_s
+            and speeds
+            and speeds[-1][1] > speed
+        )
+
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
+
+
+@contextlib.contextmanager
+def watched_fleet(
+    hub: tuple[zenoh.Session, str], tmp_path: Path, name: str, realtime: bool = False
+) -> Iterator[tuple[Fleet, StatusWatch]]:
+    """A started fleet on case 1 and a watch on it; both closed at the end, and no process of
+    the fleet may outlive it."""
+    fleet = _start_fleet(hub, tmp_path, name, realtime)
+    watch = StatusWatch(hub[0], fleet.name)
+    try:
+        yield fleet, watch
+    finally:
+        watch.close()
+        fleet.stop()
+    assert _fleet_processes(fleet.name) == []
 
 
 def test_carpush_run_case1_succeeds_and_writes_result(tmp_path: Path) -> None:
@@ -296,9 +330,7 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
     hub: tuple[zenoh.Session, str], tmp_path: Path
 ) -> None:
     session, _ = hub
-    fleet = _start_fleet(hub, tmp_path, f"fleetbad{os.getpid()}")
-    watch = StatusWatch(session, fleet.name)
-    try:
+    with watched_fleet(hub, tmp_path, f"fleetbad{os.getpid()}") as (fleet, watch):
         epoch = _reset(fleet)
         # malformed queries are answered with a refusal, not a crash; so are strangers'
         (bad,) = fleet.link.query(keys.mission(fleet.name), b"\x01\x02", 10)
@@ -378,50 +410,25 @@ def test_malformed_samples_on_every_key_are_dropped_and_the_mission_succeeds(
         wait_until(lambda: not fleet.watch.is_alive("car/0"), 5, "car 0 token to go")
         refused = _mission(fleet, "garbage-2", _reset(fleet))
         assert refused.state == "failed" and "missing services: car/0" in refused.reason
-    finally:
-        watch.close()
-        fleet.stop()
-    assert _fleet_processes(fleet.name) == []
 
 
 @pytest.mark.parametrize("realtime", [True, False], ids=["realtime", "lockstep"])
 def test_killing_a_car_mid_push_stops_the_others_and_fails_the_mission(
     hub: tuple[zenoh.Session, str], tmp_path: Path, realtime: bool
 ) -> None:
-    session, _ = hub
-    fleet = _start_fleet(
-        hub, tmp_path, f"fleetkill{int(realtime)}x{os.getpid()}", realtime=realtime
-    )
-    watch = StatusWatch(session, fleet.name)
-    estops: list[msg.EmergencyStop] = []
-    sub = session.declare_subscriber(
-        keys.estop(fleet.name),
-        lambda s: estops.append(msg.EmergencyStop.decode(s.payload.to_bytes())),
-    )
-    try:
+    name = f"fleetkill{int(realtime)}x{os.getpid()}"
+    with watched_fleet(hub, tmp_path, name, realtime) as (fleet, watch):
         reply = _mission(fleet, "kill-1", _reset(fleet))
         assert reply.state == "accepted", reply.reason
-        wait_until(
-            lambda: watch.mission is not None and watch.mission.state == "pushing", 60, "push"
-        )
-        wait_until(
-            lambda: (
-                watch.mission is not None
-                and watch.mission.t > 2.5
-                and bool(watch.speeds.get(0))
-                and watch.speeds[0][-1][1] > 0.2
-            ),
-            60,
-            "car 0 pushing at speed",
-        )
+        wait_until(lambda: watch.pushing(0, 0.2, after_s=2.5), 60, "car 0 pushing at speed")
         t_kill = time.monotonic()
         fleet.procs["car/1"].kill()
         wait_until(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
         final = watch.mission
         assert final is not None and final.state == "failed"
         assert "car/1" in final.reason and "lost" in final.reason
-        wait_until(lambda: any(e.engaged for e in estops), 5, "emergency stop")
-        engaged = [e for e in estops if e.engaged]
+        wait_until(lambda: any(e.engaged for e in watch.estops), 5, "emergency stop")
+        engaged = [e for e in watch.estops if e.engaged]
         assert engaged[0].source == "coordinator" and "car/1" in engaged[0].reason
 
         wait_until(lambda: watch.stopped_at(0, t_kill) is not None, 5, "car 0 stop")
@@ -431,31 +438,14 @@ def test_killing_a_car_mid_push_stops_the_others_and_fails_the_mission(
         assert fleet.procs["car/0"].poll() is None and fleet.procs["sim"].poll() is None
         before = [v for t, v in watch.speeds[0] if t < t_kill]
         assert np.max(np.abs(before)) > 0.2
-    finally:
-        sub.undeclare()
-        watch.close()
-        fleet.stop()
-    assert _fleet_processes(fleet.name) == []
 
 
 def test_killing_the_coordinator_mid_push_stops_the_cars_in_real_time(
     hub: tuple[zenoh.Session, str], tmp_path: Path
 ) -> None:
-    session, _ = hub
-    fleet = _start_fleet(hub, tmp_path, f"fleetcoord{os.getpid()}", realtime=True)
-    watch = StatusWatch(session, fleet.name)
-    try:
+    with watched_fleet(hub, tmp_path, f"fleetcoord{os.getpid()}", True) as (fleet, watch):
         assert _mission(fleet, "coord-1", _reset(fleet)).state == "accepted"
-        wait_until(
-            lambda: (
-                watch.mission is not None
-                and watch.mission.state == "pushing"
-                and bool(watch.speeds.get(0))
-                and watch.speeds[0][-1][1] > 0.2
-            ),
-            60,
-            "car 0 pushing at speed",
-        )
+        wait_until(lambda: watch.pushing(0, 0.2), 60, "car 0 pushing at speed")
         t_kill = time.monotonic()
         fleet.procs["coordinator"].kill()  # its references run on for seconds yet
 
@@ -464,19 +454,13 @@ def test_killing_the_coordinator_mid_push_stops_the_cars_in_real_time(
         assert t_stop is not None and t_stop - t_kill < 1.0, "car 0 drove on"
         assert fleet.procs["sim"].poll() is None and fleet.procs["car/0"].poll() is None
         assert "coordinator lost" in (fleet.log_dir / "sim.log").read_text()
-    finally:
-        watch.close()
-        fleet.stop()
-    assert _fleet_processes(fleet.name) == []
 
 
 def test_operator_emergency_stop_fails_the_mission_and_the_next_one_succeeds(
     hub: tuple[zenoh.Session, str], tmp_path: Path
 ) -> None:
     session, _ = hub
-    fleet = _start_fleet(hub, tmp_path, f"fleetstop{os.getpid()}")
-    watch = StatusWatch(session, fleet.name)
-    try:
+    with watched_fleet(hub, tmp_path, f"fleetstop{os.getpid()}") as (fleet, watch):
         assert _mission(fleet, "stop-1", _reset(fleet)).state == "accepted"
         wait_until(lambda: watch.mission is not None and watch.mission.t > 2.0, 60, "push")
         stop = msg.EmergencyStop(source="operator", reason="test stop", t=0.0)
@@ -511,9 +495,6 @@ def test_operator_emergency_stop_fails_the_mission_and_the_next_one_succeeds(
         )
         second = watch.mission  # a new mission: its own state, not the first one's
         assert second is not None and second.state == "done", second
-    finally:
-        watch.close()
-        fleet.stop()
 
 
 @pytest.mark.slow
@@ -595,27 +576,24 @@ def test_client_mode_through_carpush_router(tmp_path: Path) -> None:
 def test_a_hung_car_is_noticed_by_its_lease_and_stops_the_fleet(
     hub: tuple[zenoh.Session, str], tmp_path: Path
 ) -> None:
-    session, _ = hub
-    fleet = _start_fleet(hub, tmp_path, f"fleethung{os.getpid()}", realtime=True)
-    watch = StatusWatch(session, fleet.name)
-    car1 = fleet.procs["car/1"]
-    try:
-        assert _mission(fleet, "hung-1", _reset(fleet)).state == "accepted"
-        wait_until(lambda: watch.mission is not None and watch.mission.t > 2.5, 60, "push")
-        t_stop = time.monotonic()
-        os.kill(car1.pid, signal.SIGSTOP)
-        wait_until(lambda: watch.mission is not None and watch.mission.finished, 10, "mission end")
-        t_fail = time.monotonic() - t_stop
-        assert watch.mission is not None
-        assert watch.mission.state == "failed" and "car/1" in watch.mission.reason
-        assert t_fail < 3.0, f"noticed after {t_fail:.2f} s"
-        wait_until(lambda: abs(watch.speeds[0][-1][1]) < 0.02, 2, "car 0 stopped")
-    finally:
-        if car1.poll() is None:
-            os.kill(car1.pid, signal.SIGCONT)
-        watch.close()
-        fleet.stop()
-    assert _fleet_processes(fleet.name) == []
+    with watched_fleet(hub, tmp_path, f"fleethung{os.getpid()}", True) as (fleet, watch):
+        car1 = fleet.procs["car/1"]
+        try:
+            assert _mission(fleet, "hung-1", _reset(fleet)).state == "accepted"
+            wait_until(lambda: watch.mission is not None and watch.mission.t > 2.5, 60, "push")
+            t_stop = time.monotonic()
+            os.kill(car1.pid, signal.SIGSTOP)
+            wait_until(
+                lambda: watch.mission is not None and watch.mission.finished, 10, "mission end"
+            )
+            t_fail = time.monotonic() - t_stop
+            assert watch.mission is not None
+            assert watch.mission.state == "failed" and "car/1" in watch.mission.reason
+            assert t_fail < 3.0, f"noticed after {t_fail:.2f} s"
+            wait_until(lambda: abs(watch.speeds[0][-1][1]) < 0.02, 2, "car 0 stopped")
+        finally:
+            if car1.poll() is None:
+                os.kill(car1.pid, signal.SIGCONT)
 
 
 @pytest.mark.slow
