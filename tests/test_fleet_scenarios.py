@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +19,7 @@ from carpush_common.mission import (
 )
 from carpush_common.pipeline import make_plan
 from services.recorder import read_recording
+from tests.support import carpush
 
 # whole fleets (`carpush run`): the end-to-end tier
 pytestmark = pytest.mark.e2e
@@ -40,13 +39,7 @@ def test_scenario_runs_end_to_end_with_feedback(case: str, tmp_path: Path) -> No
     path = ROOT / "scenarios" / f"{case}.toml"
     scenario = load_scenario(path)
     out = tmp_path / "out"
-    proc = subprocess.run(
-        [sys.executable, "-m", "services.cli", "run", str(path), "--out", str(out), "--feedback"],
-        capture_output=True,
-        text=True,
-        timeout=400,
-        cwd=ROOT,
-    )
+    proc = carpush("run", str(path), "--out", str(out), "--feedback", timeout=400)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     (trial,) = json.loads((out / "result.json").read_text())["trials"]
     assert trial["success"] is True
@@ -65,13 +58,7 @@ def test_paper_turns_at_the_limit_keep_feedback_inside_it(case: str, tmp_path: P
     the turns, to the composite contact's radius at most."""
     path = ROOT / "scenarios" / f"{case}.toml"
     out = tmp_path / "out"
-    proc = subprocess.run(
-        [sys.executable, "-m", "services.cli", "run", str(path), "--out", str(out), "--feedback"],
-        capture_output=True,
-        text=True,
-        timeout=400,
-        cwd=ROOT,
-    )
+    proc = carpush("run", str(path), "--out", str(out), "--feedback", timeout=400)
     (trial,) = json.loads((out / "result.json").read_text())["trials"]
     assert trial["mission_finished"], proc.stdout[-2000:] + proc.stderr[-2000:]
     assert_push_references_within_limits(load_scenario(path), out / "run.mcap")
