@@ -104,7 +104,7 @@ class LimitSurface:
 
     def gradient(self, wrench: Vector) -> FloatArray:
         """``dH/dw = 2 (fx/f_max^2, fy/f_max^2, m/m_max^2)``, shape (3,)."""
-        return 2.0 * np.asarray(wrench, dtype=float) / self.scale**2
+        return np.asarray(2.0 * np.asarray(wrench, dtype=float) / self.scale**2, dtype=float)
 
     def wrench_from_twist(self, twist: Vector) -> FloatArray:
         """The unique wrench on the surface whose gradient is parallel to ``twist``, shape (3,).
@@ -190,7 +190,8 @@ class RectangleLimitSurface:
         ux = np.where(moving, vx / np.where(moving, speed, 1.0), 0.0)
         uy = np.where(moving, vy / np.where(moving, speed, 1.0), 0.0)
         per_cell = self.f_max / self._x.size
-        return per_cell * np.array([ux.sum(), uy.sum(), float(np.sum(self._x * uy - self._y * ux))])
+        wrench = [ux.sum(), uy.sum(), float(np.sum(self._x * uy - self._y * ux))]
+        return np.asarray(per_cell * np.array(wrench), dtype=float)
 
 
 def limit_surface(

@@ -18,7 +18,7 @@ if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi
 stamp=.venv/.carpush-installed
-if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ deploy/dev-constraints.txt -nt "$stamp" ]; then
     # Several minutes on a fresh machine: say what runs, and let pip show each package it gets.
     start=$SECONDS
     echo "bootstrap: [1/3] upgrading pip" >&2
@@ -27,7 +27,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     echo "bootstrap: [2/3] installing torch 2.13.0 (CPU, about 200 MB)" >&2
     .venv/bin/python -m pip install --progress-bar off torch==2.13.0 2>&1 | sed -nE '/^(Collecting|Successfully|ERROR)/p' >&2
     echo "bootstrap: [3/3] installing carpush and its dependencies (mujoco, zenoh, ray, ...)" >&2
-    .venv/bin/python -m pip install --progress-bar off -e '.[dev,video,ray]' 2>&1 | sed -nE '/^(Collecting|Successfully|ERROR)/p' >&2
+    .venv/bin/python -m pip install --progress-bar off -c deploy/dev-constraints.txt -e '.[dev,video,ray]' 2>&1 | sed -nE '/^(Collecting|Successfully|ERROR)/p' >&2
     .venv/bin/python -c 'import carpush_common, services.cli' || { echo "bootstrap: install failed" >&2; exit 1; }
     echo "bootstrap: done in $((SECONDS - start)) s" >&2
     touch "$stamp"

@@ -22,6 +22,9 @@ exit 0
 def test_bootstrap_reports_progress_then_only_checks(tmp_path: Path) -> None:
     (tmp_path / "deploy").mkdir()
     shutil.copy(ROOT / "deploy" / "bootstrap.sh", tmp_path / "deploy" / "bootstrap.sh")
+    shutil.copy(
+        ROOT / "deploy" / "dev-constraints.txt", tmp_path / "deploy" / "dev-constraints.txt"
+    )
     shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
     venv = tmp_path / ".venv" / "bin"
     venv.mkdir(parents=True)
@@ -36,6 +39,7 @@ def test_bootstrap_reports_progress_then_only_checks(tmp_path: Path) -> None:
     assert "Successfully installed something" in first.stderr  # pip's own lines come through
     calls = (venv / "calls.log").read_text()
     assert "torch==2.13.0" in calls and "-e .[dev,video,ray]" in calls
+    assert "-c deploy/dev-constraints.txt" in calls  # the pinned toolchain
     second = subprocess.run(
         ["bash", "deploy/bootstrap.sh"], cwd=tmp_path, capture_output=True, text=True, timeout=60
     )

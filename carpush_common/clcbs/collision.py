@@ -186,7 +186,7 @@ def rect_disc_gap(
     qy = np.abs(py * ca - px * sa) - hy
     outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
     inside = np.minimum(np.maximum(qx, qy), 0.0)
-    return outside + inside - r
+    return np.asarray(outside + inside - r, dtype=float)
 
 
 def box_disc_clearance(a: FloatArray, d: FloatArray) -> FloatArray:
@@ -199,7 +199,7 @@ def box_disc_clearance(a: FloatArray, d: FloatArray) -> FloatArray:
     qy = np.abs(-dx * sa + dy * ca) - a[..., 4]
     outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
     inside = np.minimum(np.maximum(qx, qy), 0.0)
-    return outside + inside - d[..., 2]
+    return np.asarray(outside + inside - d[..., 2], dtype=float)
 
 
 def box_bounds_clearance(a: FloatArray, bounds: Sequence[float]) -> FloatArray:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -109,20 +109,18 @@ class HorizonMPPI(MPPI):  # type: ignore[misc]
             z = torch.randn(*shape, self.nu, dtype=self.dtype, generator=self._generator)
         if self.noise_scale != 1.0:
             z = z * self.noise_scale
-        noise: Tensor
         if self._diagonal_sigma:
-            noise = z * self._noise_sigma_sqrt_diag + self.noise_mu
-        else:
-            noise = z @ self._noise_sigma_chol.T + self.noise_mu
-        return noise
+            return cast(Tensor, z * self._noise_sigma_sqrt_diag + self.noise_mu)
+        return cast(Tensor, z @ self._noise_sigma_chol.T + self.noise_mu)
 
     def _compute_rollout_costs(
         self, perturbed_actions: Tensor
     ) -> tuple[Tensor, Tensor | None, Tensor | None]:
         if self._horizon_cost is None:
-            costs: tuple[Tensor, Tensor | None, Tensor | None]
-            costs = super()._compute_rollout_costs(perturbed_actions)
-            return costs
+            return cast(
+                "tuple[Tensor, Tensor | None, Tensor | None]",
+                super()._compute_rollout_costs(perturbed_actions),
+            )
         return self._horizon_cost(self.state, perturbed_actions), None, None
 
 
