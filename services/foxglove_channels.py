@@ -25,9 +25,10 @@ from __future__ import annotations
 import json
 import logging
 import math
+import time
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Union
@@ -505,8 +506,14 @@ def decode_scene(schema: Schema, data: bytes) -> Mapping[str, Any]:
 
 
 def add_scene_args(parser: Any) -> None:
-    """``--scenario`` and ``--duration``: the options of the tools that watch a live fleet and
-    draw its scene (``carpush view``, ``carpush record``)."""
+    """``--scenario``, ``--duration`` and ``--allow-empty``: the options of the tools that watch
+    a live fleet and draw its scene (``carpush view``, ``carpush record``)."""
+    parser.add_argument(
+        "--allow-empty",
+        action="store_true",
+        help="exit 0 even when nothing of the fleet arrived (default: exit 1, a wrong --fleet "
+        "or missing credentials look like that)",
+    )
     parser.add_argument(
         "--scenario",
         type=Path,
@@ -516,3 +523,30 @@ def add_scene_args(parser: Any) -> None:
     parser.add_argument(
         "--duration", type=float, default=0.0, help="stop after S seconds (0: Ctrl-C)"
     )
+
+
+NOTHING_ARRIVED_WARNING_S = 5.0  # s without a single sample before the watch tools warn
+
+
+def watch_fleet_traffic(
+    stop: Any, duration: float, received: Callable[[], int], tool: str, fleet: str
+) -> None:
+    """Wait until ``stop`` (a ``threading.Event``) is set or ``duration`` s passed (0: no
+    limit), warning once on the log when ``received()`` is still 0 after
+    :data:`NOTHING_ARRIVED_WARNING_S`: a wrong fleet name or missing credentials are silent."""
+    start = time.monotonic()
+    warned = False
+    while not stop.is_set():
+        elapsed = time.monotonic() - start
+        if not warned and elapsed >= NOTHING_ARRIVED_WARNING_S and received() == 0:
+            warned = True
+            log.warning(
+                "%s: nothing from fleet %r in %.0f s: is the fleet running, is --fleet its name "
+                "(carpush run prints it), and are --credentials or --config those of the fleet?",
+                tool,
+                fleet,
+                NOTHING_ARRIVED_WARNING_S,
+            )
+        if duration > 0 and elapsed >= duration:
+            return
+        stop.wait(min(0.1, duration - elapsed) if duration > 0 else 0.1)

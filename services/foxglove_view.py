@@ -26,7 +26,7 @@ from carpush_common import keys
 from carpush_common.config import Scenario, load_scenario
 from carpush_common.errors import CarpushError
 from services import transport
-from services.foxglove_channels import FoxgloveConverter, add_scene_args
+from services.foxglove_channels import FoxgloveConverter, add_scene_args, watch_fleet_traffic
 
 log = logging.getLogger("carpush.view")
 QUEUE_SIZE = 4096  # samples waiting to be decoded, at most
@@ -49,11 +49,13 @@ class FoxgloveView:
         self._channels: dict[str, Any] = {}
         self._queue: queue.Queue[tuple[str, bytes] | None] = queue.Queue(QUEUE_SIZE)
         self.counts = {"sent": 0, "dropped": 0}  # decoding failures: converter.counts
+        self.received = 0  # samples of the fleet handed to put, sent or not
         self._thread = threading.Thread(target=self._run, name="foxglove-view", daemon=True)
         self._thread.start()
         self._closed = False
 
     def put(self, key: str, data: bytes) -> None:
+        self.received += 1
         try:
             self._queue.put_nowait((key, data))
         except queue.Full:
@@ -139,11 +141,20 @@ def main(argv: list[str] | None = None) -> int:
         try:
             with serve_fleet(session, args.fleet, args.port, scenario) as view:
                 print(f"serving fleet {args.fleet} on ws://127.0.0.1:{view.port}", flush=True)
-                stop.event.wait(args.duration if args.duration > 0 else None)
+                watch_fleet_traffic(
+                    stop.event, args.duration, lambda: view.received, "view", args.fleet
+                )
                 log.info("sent %d messages", view.counts["sent"])
         except CarpushError as err:
             print(f"carpush view: {err}", file=sys.stderr)
             return 1
+    if view.received == 0 and not args.allow_empty:
+        print(
+            f"carpush view: nothing of fleet {args.fleet!r} arrived (check --fleet and the "
+            "credentials; --allow-empty exits 0 all the same)",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 

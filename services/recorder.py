@@ -52,6 +52,7 @@ from services.foxglove_channels import (
     Schema,
     add_scene_args,
     message_json,
+    watch_fleet_traffic,
 )
 
 log = logging.getLogger("carpush.recorder")
@@ -569,8 +570,17 @@ def record_main(argv: list[str] | None = None) -> int:
         ) as rec,
     ):
         log.info("recording fleet %s to %s", args.fleet, args.out)
-        stop.event.wait(args.duration if args.duration > 0 else None)
+        watch_fleet_traffic(
+            stop.event, args.duration, lambda: rec.counts["messages"], "record", args.fleet
+        )
     log.info("wrote %d messages to %s", rec.counts["messages"], args.out)
+    if rec.counts["messages"] == 0 and not args.allow_empty:
+        print(
+            f"carpush record: nothing of fleet {args.fleet!r} arrived: {args.out} is empty "
+            "(check --fleet and the credentials; --allow-empty accepts an empty recording)",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 

@@ -3,17 +3,20 @@
 from __future__ import annotations
 
 import json
+import logging
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
+import pytest
 import zenoh
 
 from carpush_common import keys
 from carpush_common.messages import CarCommand
-from services import transport
+from services import foxglove_channels, transport
 from services.recorder import read_recording, record_fleet, replay, retarget
-from tests.support import open_hub, open_peer, wait_routed, wait_until
+from tests.support import carpush, open_hub, open_peer, wait_routed, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -141,3 +144,34 @@ def test_a_full_disk_is_counted_not_fatal() -> None:
     assert rec.failed is not None and "No space left" in rec.failed
     assert rec.counts["write_errors"] > 0
     assert rec.counts["messages"] + rec.counts["write_errors"] == 3000
+
+
+def test_record_and_view_of_a_silent_fleet_exit_1_unless_empty_is_allowed(tmp_path: Path) -> None:
+    hub, endpoint = open_hub()
+    try:
+        common = ["--fleet", "nobody-here", "--connect", endpoint, "--duration", "0.5"]
+        for tool, extra in (
+            ("record", ["--out", str(tmp_path / "empty.mcap")]),
+            ("view", ["--port", "0"]),
+        ):
+            refused = carpush(tool, *common, *extra, timeout=60)
+            assert refused.returncode == 1, refused.stderr
+            assert "nothing of fleet 'nobody-here' arrived" in refused.stderr
+            allowed = carpush(tool, *common, *extra, "--allow-empty", timeout=60)
+            assert allowed.returncode == 0, allowed.stderr
+    finally:
+        hub.close()
+
+
+def test_the_watch_tools_warn_when_nothing_arrives(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    monkeypatch.setattr(foxglove_channels, "NOTHING_ARRIVED_WARNING_S", 0.05)
+    stop = threading.Event()
+    with caplog.at_level(logging.WARNING):
+        foxglove_channels.watch_fleet_traffic(stop, 0.3, lambda: 0, "record", "f")
+    assert [r.getMessage() for r in caplog.records if "nothing from fleet 'f'" in r.getMessage()]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        foxglove_channels.watch_fleet_traffic(stop, 0.3, lambda: 3, "record", "f")
+    assert not caplog.records  # traffic arrived: no warning
