@@ -335,3 +335,17 @@ def test_check_refuses_a_nan_tolerance(tmp_path: Path, capsys: pytest.CaptureFix
     for flag in ("--tolerance", "--pose-tolerance"):
         assert check_main([str(inst), str(path), flag, "nan"]) == 2
         assert f"{flag} must be a finite number" in capsys.readouterr().err
+
+
+def test_an_agent_outside_the_map_is_bad_input_for_both_commands(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    agents = [dict(INSTANCE["agents"][0]), *INSTANCE["agents"][1:]]
+    agents[0]["goal"] = [35, 10, 0]  # the map is 30 x 30
+    inst = _write(tmp_path, "outside.yaml", {**INSTANCE, "agents": agents})
+    assert clcbs_main([str(inst), "-o", str(tmp_path / "s.yaml")]) == 1  # not "no solution" (2)
+    err = capsys.readouterr().err
+    assert "agents[0].goal" in err and "outside the map" in err
+    solution = _write(tmp_path, "s.yaml", {"schedule": {}})
+    assert check_main([str(inst), str(solution)]) == 2  # bad input, not "INVALID"
+    assert "outside the map" in capsys.readouterr().err

@@ -76,8 +76,16 @@ def instance_from_dict(data: Mapping[str, Any], car: ClcbsCarConfig) -> Instance
     for i, a in enumerate(agents):
         if not isinstance(a, Mapping):
             raise ScenarioError(f"agents[{i}]", "expected a mapping with start, goal, name")
-        starts.append(_pose(f"agents[{i}].start", a.get("start")))
-        goals.append(_pose(f"agents[{i}].goal", a.get("goal")))
+        for kind, poses in (("start", starts), ("goal", goals)):
+            where = f"agents[{i}].{kind}"
+            pose = _pose(where, a.get(kind))
+            if not (0.0 <= pose[0] <= dx and 0.0 <= pose[1] <= dy):
+                # bad input, not an instance without a solution: the map does not hold the car
+                raise ScenarioError(
+                    where,
+                    f"({pose[0]:g}, {pose[1]:g}) lies outside the map [0, {dx:g}] x [0, {dy:g}]",
+                )
+            poses.append(pose)
         names.append(str(a.get("name", f"agent{i}")))
     if len(set(names)) != len(names):
         raise ScenarioError("agents", "agent names must be unique")
