@@ -133,7 +133,9 @@ def run_cell(
 def _pm(mean: float | None, sem: float | None, scale: float = 100.0) -> str:
     if mean is None:
         return "-"
-    return f"{mean * scale:+.2f} ± {(sem or 0.0) * scale:.2f}"
+    if sem is None:  # one trial: no standard error
+        return f"{mean * scale:+.2f}"
+    return f"{mean * scale:+.2f} ± {sem * scale:.2f}"
 
 
 def table(out: Path, cases: list[int], modes: list[str], conditions: list[str]) -> str:

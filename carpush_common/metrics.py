@@ -119,11 +119,11 @@ def longest_run_above(values: Any, threshold: float, dt: float) -> float:
 
 def mean_and_sem(values: Sequence[float]) -> tuple[float | None, float | None]:
     """Mean and standard error of the mean (sample standard deviation / sqrt(n)); the standard
-    error is 0 for one value, and both are None for none."""
+    error is None for one value (one trial says nothing of the spread), both None for none."""
     v = np.asarray(values, dtype=float)
     if v.size == 0:
         return None, None
-    sem = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else 0.0
+    sem = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else None
     return float(v.mean()), sem
 
 

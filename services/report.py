@@ -120,8 +120,9 @@ def summarise(
     err = np.array([t["final_error_m"] for t in trials])
     lat = np.array([t["lateral_error_m"] for t in trials])
     length = np.array([t["path_length_m"] for t in trials])
-    sem = float(err.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0
-    lat_sem = float(lat.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0
+    # one trial has no standard error (None in result.json, "n/a" on the console)
+    sem = float(err.std(ddof=1) / math.sqrt(n)) if n > 1 else None
+    lat_sem = float(lat.std(ddof=1) / math.sqrt(n)) if n > 1 else None
     planned = [t["planned_path_length_m"] for t in trials if "planned_path_length_m" in t]
     return {
         "success_rate": float(np.mean([t["success"] for t in trials])),

@@ -221,6 +221,11 @@ def fleet_specs(opts: RunOptions, scenario_toml: str, scenario_name: str) -> lis
     return specs
 
 
+def _sem(value: float | None) -> str:
+    """A standard error for the console: "n/a" where there is none (one trial)."""
+    return "n/a" if value is None else f"{value:.4f}"
+
+
 def trial_line(res: dict[str, Any]) -> str:
     """One line about a finished trial; missed commands (real time) are said, not only stored."""
     if res["success"]:
@@ -314,8 +319,8 @@ def run(opts: RunOptions) -> int:
             f"{len(trials)} trial(s): success rate {summ['success_rate']:.2f} (within "
             f"{tol.position} m, {tol.heading} rad; missions finished "
             f"{summ['mission_finished_rate']:.2f}); signed errors along "
-            f"{summ['mean_along_error_m']:+.4f} m (s.e. {summ['sem_along_error_m']:.4f}), lateral "
-            f"{summ['mean_lateral_error_m']:+.4f} m (s.e. {summ['sem_lateral_error_m']:.4f}), "
+            f"{summ['mean_along_error_m']:+.4f} m (s.e. {_sem(summ['sem_along_error_m'])}), lateral "
+            f"{summ['mean_lateral_error_m']:+.4f} m (s.e. {_sem(summ['sem_lateral_error_m'])}), "
             f"heading {summ['mean_heading_error_rad']:+.4f} rad; distance "
             f"{summ['mean_error_m']:.4f} m"
         )

@@ -81,7 +81,7 @@ def test_summary_means_and_standard_errors() -> None:
 
 def test_empty_and_single_and_bad_input() -> None:
     assert mean_and_sem([]) == (None, None)
-    assert mean_and_sem([0.3]) == (0.3, 0.0)
+    assert mean_and_sem([0.3]) == (0.3, None)  # one trial: no standard error
     s = summarise([], TOL)
     assert s.trials == 0 and s.mean_lateral_m is None and s.success_rate == 0.0
     with pytest.raises(ValueError, match="finite"):
