@@ -618,9 +618,9 @@ def replay_main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         rec = load_recording(args.recording)
-    except CarpushError as err:
+    except CarpushError as err:  # missing, unreadable or not MCAP: bad input
         print(f"carpush replay: {err}", file=sys.stderr)
-        return 1
+        return 2
     metadata, messages = rec.metadata, rec.messages
     if args.info or args.plot or args.video or args.viewer:
         if args.info:
@@ -668,9 +668,9 @@ def recover_main(argv: list[str] | None = None) -> int:
     dst = args.out or args.recording.with_suffix(".recovered.mcap")
     try:
         rec = recover(args.recording, dst)
-    except CarpushError as err:
+    except CarpushError as err:  # the recording could not be read: bad input
         print(f"carpush recover: {err}", file=sys.stderr)
-        return 1
+        return 2
     except OSError as err:
         print(f"carpush recover: cannot write {dst}: {err.strerror}", file=sys.stderr)
         return 1

@@ -97,7 +97,11 @@ def test_replay_cli_rejects_a_damaged_file(tmp_path: Path) -> None:
         text=True,
         timeout=60,
     )
-    assert proc.returncode == 1
+    assert proc.returncode == 2  # bad input
+    for tool in ("replay", "recover"):
+        missing = carpush(tool, str(tmp_path / "missing.mcap"))
+        assert missing.returncode == 2, missing.stderr
+        assert missing.stderr.count(str(tmp_path / "missing.mcap")) == 1  # the path once
     assert "not a readable MCAP file" in proc.stderr
 
 
