@@ -543,6 +543,7 @@ def run_bench(opts: BenchOptions) -> int:
     for e in errors:
         print(f"carpush bench: {e}", file=sys.stderr)
     if flag.interrupted:
+        print(f"carpush bench: interrupted after {done_n} of {total} trials", file=sys.stderr)
         return EXIT_INTERRUPTED
     if errors or done_n < total:
         return EXIT_ERROR

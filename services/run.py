@@ -191,6 +191,13 @@ class InterruptFlag:
         return self
 
     def _handler(self, signum: int, frame: Any) -> None:
+        if not self.interrupted:
+            print(
+                f"interrupted ({signal.Signals(signum).name}): stopping the trials, tearing the "
+                "fleets down and writing what finished",
+                file=sys.stderr,
+                flush=True,
+            )
         self.interrupted = True
         self.stop.set()
 
@@ -325,6 +332,8 @@ def run(opts: RunOptions) -> int:
             f"{summ['mean_error_m']:.4f} m"
         )
     recordings = [s.record for s in specs if s.record is not None]
+    if fo.video is not None and fo.video.exists():
+        recordings.append(fo.video)
     say(
         "wrote "
         + ", ".join(str(p) for p in [*wrote, *recordings])
@@ -333,6 +342,10 @@ def run(opts: RunOptions) -> int:
     for e in executor.errors:
         print(f"carpush run: {e}", file=sys.stderr)
     if flag.interrupted:
+        print(
+            f"carpush run: interrupted after {len(trials)} of {len(seeds)} trials",
+            file=sys.stderr,
+        )
         return EXIT_INTERRUPTED
     if executor.errors or not result["complete"]:
         return EXIT_ERROR

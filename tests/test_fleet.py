@@ -257,7 +257,9 @@ def test_ctrl_c_tears_the_fleet_down(tmp_path: Path) -> None:
     try:
         assert len(_fleet_processes(tag)) == 4  # sim, two cars, coordinator
         os.killpg(proc.pid, signal.SIGINT)
-        assert proc.wait(30) == 130
+        said, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 130
+        assert "interrupted (SIGINT)" in said and "interrupted after" in said  # says so
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
