@@ -26,8 +26,8 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ deploy/dev-constrai
     # Pinned first: an unpinned torch would pull a multi-GB CUDA build.
     echo "bootstrap: [2/3] installing torch 2.13.0 (CPU, about 200 MB)" >&2
     .venv/bin/python -m pip install --progress-bar off torch==2.13.0 2>&1 | sed -nE '/^(Collecting|Successfully|ERROR)/p' >&2
-    echo "bootstrap: [3/3] installing carpush and its dependencies (mujoco, zenoh, ray, ...)" >&2
-    .venv/bin/python -m pip install --progress-bar off -c deploy/dev-constraints.txt -e '.[dev,video,ray]' 2>&1 | sed -nE '/^(Collecting|Successfully|ERROR)/p' >&2
+    echo "bootstrap: [3/3] installing carpush and its dependencies (mujoco, zenoh, torch, ...)" >&2
+    .venv/bin/python -m pip install --progress-bar off -c deploy/dev-constraints.txt -e '.[dev,video]' 2>&1 | sed -nE '/^(Collecting|Successfully|ERROR)/p' >&2
     .venv/bin/python -c 'import carpush_common, services.cli' || { echo "bootstrap: install failed" >&2; exit 1; }
     echo "bootstrap: done in $((SECONDS - start)) s" >&2
     touch "$stamp"

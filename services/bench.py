@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import importlib.util
 import itertools
 import json
 import math
@@ -101,6 +102,10 @@ class BenchOptions:
             raise CarpushError(f"--executor must be local or ray, got {self.executor!r}")
         if self.address is not None and self.executor != "ray":
             raise CarpushError("--address needs --executor ray")
+        if self.executor == "ray" and importlib.util.find_spec("ray") is None:
+            raise CarpushError(
+                "--executor ray needs Ray, an optional extra: .venv/bin/pip install -e '.[ray]'"
+            )
 
     @property
     def seeds(self) -> list[int]:

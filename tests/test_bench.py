@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import os
 import subprocess
@@ -50,6 +51,18 @@ def test_a_malformed_grid_is_refused(item: str, message: str) -> None:
 def test_a_grid_value_the_scenario_rejects_names_the_cell(tmp_path: Path) -> None:
     with pytest.raises(CarpushError, match=r"object.mass=-1.*object.mass"):
         bench.make_cells(_opts(tmp_path, grid=bench.parse_grid(["object.mass=-1"])))
+
+
+def test_the_ray_executor_without_ray_says_how_to_install_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "ray" else real(name, *a)
+    )
+    with pytest.raises(CarpushError, match=r"optional extra: .*pip install -e '\.\[ray\]'"):
+        _opts(tmp_path, executor="ray")
+    _opts(tmp_path)  # the local executor needs nothing more
 
 
 def test_resuming_with_other_settings_is_refused(tmp_path: Path) -> None:

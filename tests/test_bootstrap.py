@@ -38,7 +38,7 @@ def test_bootstrap_reports_progress_then_only_checks(tmp_path: Path) -> None:
         assert step in first.stderr, first.stderr
     assert "Successfully installed something" in first.stderr  # pip's own lines come through
     calls = (venv / "calls.log").read_text()
-    assert "torch==2.13.0" in calls and "-e .[dev,video,ray]" in calls
+    assert "torch==2.13.0" in calls and "-e .[dev,video]" in calls
     assert "-c deploy/dev-constraints.txt" in calls  # the pinned toolchain
     second = subprocess.run(
         ["bash", "deploy/bootstrap.sh"], cwd=tmp_path, capture_output=True, text=True, timeout=60
