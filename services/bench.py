@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import csv
 import importlib.util
 import itertools
@@ -37,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from carpush_common import __version__
-from carpush_common.config import Scenario, scenario_from_dict
+from carpush_common.config import Scenario, load_scenario, scenario_from_dict
 from carpush_common.errors import CarpushError
 from services import report, transport
 from services.executors import FleetSpec, LocalExecutor, RayExecutor, TrialOutcome
@@ -51,6 +52,7 @@ from services.run import (
     InterruptFlag,
     add_fleet_args,
     fleet_options,
+    sensing_of,
 )
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
@@ -226,7 +228,12 @@ def settings(opts: BenchOptions) -> dict[str, Any]:
         "samples": fo.samples,
         "seed": opts.seed,
         "trials": opts.trials,
-        "cases": [str(p) for p in opts.cases],
+        "cases": [report.shown_path(p) for p in opts.cases],
+        # what each case's simulator measures with: the --sensing preset or the scenario's own
+        "sensing_model": {
+            p.stem: dataclasses.asdict(sensing_of(fo, load_scenario(p))) for p in opts.cases
+        },
+        "code": report.code_version(),
         "grid": {k: list(v) for k, v in opts.grid},
         "grid_keys": [k for k, _ in opts.grid],
         "jobs": opts.jobs,

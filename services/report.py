@@ -6,12 +6,14 @@ from __future__ import annotations
 import json
 import math
 import os
+import subprocess
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from carpush_common import __version__
 from carpush_common import messages as msg
 from carpush_common import metrics
 from carpush_common.config import Scenario, SuccessTolerance
@@ -136,6 +138,44 @@ def summarise(
         "mean_planned_path_length_m": float(np.mean(planned)) if planned else None,
         **signed,
     }
+
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def code_version() -> dict[str, Any]:
+    """Which code made a result: carpush's version, the git commit of its checkout and whether
+    tracked files differed from it (both None outside a git checkout)."""
+    commit: str | None = None
+    dirty: bool | None = None
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+        if head.returncode == 0:
+            commit = head.stdout.strip()
+            status = subprocess.run(
+                ["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--untracked-files=no"],
+                capture_output=True,
+                text=True,
+                timeout=10,
+            )
+            dirty = bool(status.stdout.strip()) if status.returncode == 0 else None
+    except (OSError, subprocess.TimeoutExpired):
+        pass
+    return {"carpush": __version__, "commit": commit, "dirty": dirty}
+
+
+def shown_path(path: Path) -> str:
+    """``path`` relative to the repository when it lies inside it (a bundled scenario), as
+    given otherwise: results name files the same on every machine."""
+    try:
+        return str(path.resolve().relative_to(REPO_ROOT))
+    except ValueError:
+        return str(path)
 
 
 def ensure_writable(folder: Path) -> None:

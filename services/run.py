@@ -303,6 +303,7 @@ def run(opts: RunOptions) -> int:
         "scenario": scenario.name,
         "mode": "realtime" if fo.realtime else "lockstep",
         "feedback": bool(fo.feedback),
+        "code": report.code_version(),
         "trials": trials,
         "summary": report.summarise(trials, fo.tolerance),
         "complete": len(trials) == len(seeds),

@@ -65,6 +65,16 @@ def test_the_ray_executor_without_ray_says_how_to_install_it(
     _opts(tmp_path)  # the local executor needs nothing more
 
 
+def test_settings_are_complete_and_portable(tmp_path: Path) -> None:
+    sett = bench.settings(_opts(tmp_path))
+    assert sett["cases"] == ["scenarios/case1.toml"]  # no machine's absolute path
+    assert sett["sensing"] is None  # no --sensing: the scenario's own sensing, written out
+    assert sett["sensing_model"]["case1"]["preset"] == "mocap"
+    assert sett["sensing_model"]["case1"]["rate"] > 0
+    assert sett["code"]["carpush"] and len(sett["code"]["commit"] or "x" * 40) == 40
+    json.dumps(sett)  # it is written as JSON
+
+
 def test_resuming_with_other_settings_is_refused(tmp_path: Path) -> None:
     first = bench.settings(_opts(tmp_path))
     (tmp_path / "settings.json").write_text(json.dumps(first))
