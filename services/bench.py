@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import csv
+import dataclasses
 import importlib.util
 import itertools
 import json

@@ -13,9 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from carpush_common import __version__
+from carpush_common import __version__, metrics
 from carpush_common import messages as msg
-from carpush_common import metrics
 from carpush_common.config import Scenario, SuccessTolerance
 from carpush_common.errors import CarpushError
 

@@ -25,7 +25,7 @@ from typing import Any
 
 from carpush_common.config import Scenario, SensingParams, SuccessTolerance, sensing_preset
 from carpush_common.errors import CarpushError
-from services import report, transport
+from services import foxglove_layout, report, transport
 from services.executors import FleetSpec, LocalExecutor, TrialOutcome
 from services.launcher import FleetOptions, TrialNoiseSpec
 from services.sim_service import add_sensing_args
@@ -320,6 +320,13 @@ def run(opts: RunOptions) -> int:
         },
     }
     wrote = report.write_run(opts.out, scenario, result, [o.record for o in done])
+    if any(s.record is not None for s in specs):  # a layout for the recording, every car plotted
+        layout_path = opts.out / "foxglove-layout.json"
+        try:
+            report.write_json(layout_path, foxglove_layout.layout(scenario.robots.count))
+            wrote.append(layout_path)
+        except OSError as err:
+            print(f"carpush run: cannot write {layout_path}: {err.strerror}", file=sys.stderr)
     summ = result["summary"]
     if trials:
         tol = fo.tolerance

@@ -220,6 +220,12 @@ def test_carpush_run_case1_succeeds_and_writes_result(tmp_path: Path) -> None:
     # the console says where everything went and how to record the fleet from outside
     assert f"logs in {out / 'logs'}" in proc.stdout and str(out / "run.mcap") in proc.stdout
     assert "carpush record --fleet run" in proc.stdout
+    layout = json.loads((out / "foxglove-layout.json").read_text())  # this fleet's two cars
+    assert str(out / "foxglove-layout.json") in proc.stdout
+    assert [p["value"] for p in layout["configById"]["Plot!tracking"]["paths"]] == [
+        "/car/0/status.tracking_error_m",
+        "/car/1/status.tracking_error_m",
+    ]
     # a normal run ends without warnings: the sim stops before the coordinator it watches
     assert "coordinator lost" not in (out / "logs" / "job0" / "sim.log").read_text()
     # The run was recorded: the last recorded object state is the reported final pose.

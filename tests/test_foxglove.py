@@ -230,37 +230,89 @@ def test_live_view_serves_the_scene_over_websocket() -> None:
         hub.close()
 
 
-def test_the_shipped_layout_is_current_and_names_fields_the_channels_have() -> None:
-    import importlib.util
-    import re
+# The Foxglove app's layout file ("Export layout" / "Import layout"), as far as carpush uses it.
+LAYOUT_FILE_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "required": ["configById", "layout", "globalVariables", "userNodes", "playbackConfig"],
+    "properties": {
+        "configById": {
+            "type": "object",
+            "propertyNames": {"pattern": "^(3D|Plot|StateTransitions|RawMessages)![A-Za-z0-9]+$"},
+            "additionalProperties": {"type": "object"},
+        },
+        "layout": {"$ref": "#/$defs/tree"},
+        "globalVariables": {"type": "object"},
+        "userNodes": {"type": "object"},
+        "playbackConfig": {
+            "type": "object",
+            "required": ["speed"],
+            "properties": {"speed": {"type": "number"}},
+        },
+    },
+    "$defs": {
+        "tree": {
+            "oneOf": [
+                {"type": "string"},
+                {
+                    "type": "object",
+                    "required": ["first", "second", "direction"],
+                    "properties": {
+                        "first": {"$ref": "#/$defs/tree"},
+                        "second": {"$ref": "#/$defs/tree"},
+                        "direction": {"enum": ["row", "column"]},
+                        "splitPercentage": {"type": "number", "minimum": 0, "maximum": 100},
+                    },
+                },
+            ]
+        }
+    },
+}
 
-    from services.foxglove_channels import json_schema
 
-    shipped = ROOT / "deploy" / "foxglove" / "carpush-layout.json"
-    spec = importlib.util.spec_from_file_location(
-        "make_layout", shipped.with_name("make_layout.py")
-    )
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    assert json.loads(shipped.read_text()) == json.loads(module.layout().to_json())
+def _topic_types(cars: int) -> dict[str, type[msg.Message]]:
     types: dict[str, type[msg.Message]] = {
         "/object/state": msg.ObjectState,
-        "/car/0/state": msg.CarState,
-        "/car/1/state": msg.CarState,
-        "/car/0/cmd": msg.CarCommand,
-        "/car/1/cmd": msg.CarCommand,
-        "/car/0/status": msg.CarStatus,
-        "/car/1/status": msg.CarStatus,
         "/mission/status": msg.MissionStatus,
         "/estop": msg.EmergencyStop,
     }
-    text = shipped.read_text()
-    paths = set(re.findall(r'"(/[a-z0-9/]+)(?:\.([a-z_]+))?', text))
-    assert ("/scene", "") in paths
-    for topic, field in paths:
-        if topic == "/scene":
-            continue
-        assert topic in types, topic
+    for i in range(cars):
+        types |= {
+            f"/car/{i}/state": msg.CarState,
+            f"/car/{i}/cmd": msg.CarCommand,
+            f"/car/{i}/status": msg.CarStatus,
+        }
+    return types
+
+
+@pytest.mark.parametrize("cars", [1, 2, 4])
+def test_the_layout_is_in_the_apps_format_and_plots_every_car(cars: int) -> None:
+    from services.foxglove_channels import json_schema
+    from services.foxglove_layout import layout, panel_ids
+
+    lay = layout(cars)
+    jsonschema.validate(lay, LAYOUT_FILE_SCHEMA)
+    assert sorted(panel_ids(lay["layout"])) == sorted(lay["configById"])  # no orphan, no gap
+    values = [p["value"] for cfg in lay["configById"].values() for p in cfg.get("paths", [])] + [
+        cfg["topicPath"] for cfg in lay["configById"].values() if "topicPath" in cfg
+    ]
+    types = _topic_types(cars)
+    for value in values:
+        topic, _, field = value.partition(".")
+        assert topic in types, value
         if field:
-            assert field in json_schema(types[topic])["properties"], (topic, field)
+            name = field.split("[", 1)[0]
+            assert name in json_schema(types[topic])["properties"], value
+    for i in range(cars):  # every car's speed, command and tracking error is plotted
+        for path in (
+            f"/car/{i}/state.speed",
+            f"/car/{i}/cmd.speed",
+            f"/car/{i}/status.tracking_error_m",
+        ):
+            assert path in values, path
+
+
+def test_the_shipped_layout_is_current() -> None:
+    from services.foxglove_layout import layout
+
+    shipped = ROOT / "deploy" / "foxglove" / "carpush-layout.json"
+    assert json.loads(shipped.read_text()) == layout(4), "run deploy/foxglove/make_layout.py"

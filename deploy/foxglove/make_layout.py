@@ -1,107 +1,30 @@
-"""Write deploy/foxglove/carpush-layout.json, the Foxglove layout for carpush recordings and the
-live view (built with foxglove-sdk's layout types, so it follows Foxglove's own format).
+"""Write deploy/foxglove/carpush-layout.json: the Foxglove layout (the app's export format, see
+services/foxglove_layout.py) for fleets of up to 4 cars; `carpush run` writes one for its own
+scenario's cars into its output folder.
 
-Usage: python deploy/foxglove/make_layout.py [OUT.json]
+Usage: .venv/bin/python deploy/foxglove/make_layout.py [OUT.json] [--cars N]
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
 
-import foxglove.layouts as fl
+from services.foxglove_layout import layout
 
 OUT = Path(__file__).with_name("carpush-layout.json")
-
-
-def layout() -> fl.Layout:
-    scene = fl.ThreeDeePanel(
-        title="scene: arena, object, cars, planned path, contact forces",
-        config=fl.ThreeDeeConfig(
-            fixed_frame="world",
-            follow_tf="world",
-            follow_mode="follow-none",
-            topics={
-                "/scene": fl.BaseRendererSceneUpdateTopicSettings(visible=True),
-            },
-        ),
-    )
-    object_plot = fl.PlotPanel(
-        title="object pose (m, rad)",
-        config=fl.PlotConfig(
-            paths=[
-                fl.PlotSeries(value="/object/state.pose[0]", label="x"),
-                fl.PlotSeries(value="/object/state.pose[1]", label="y"),
-                fl.PlotSeries(value="/object/state.pose[2]", label="theta"),
-            ]
-        ),
-    )
-    speeds = fl.PlotPanel(
-        title="car speed: measured and commanded (m/s)",
-        config=fl.PlotConfig(
-            paths=[
-                fl.PlotSeries(value="/car/0/state.speed", label="car 0"),
-                fl.PlotSeries(value="/car/1/state.speed", label="car 1"),
-                fl.PlotSeries(value="/car/0/cmd.speed", label="car 0 command"),
-                fl.PlotSeries(value="/car/1/cmd.speed", label="car 1 command"),
-            ]
-        ),
-    )
-    tracking = fl.PlotPanel(
-        title="car tracking error (m)",
-        config=fl.PlotConfig(
-            paths=[
-                fl.PlotSeries(value="/car/0/status.tracking_error_m", label="car 0"),
-                fl.PlotSeries(value="/car/1/status.tracking_error_m", label="car 1"),
-            ]
-        ),
-    )
-    mission = fl.StateTransitionsPanel(
-        title="mission state",
-        config=fl.StateTransitionsConfig(
-            paths=[fl.StateTransitionsSeries(value="/mission/status.state", label="mission")]
-        ),
-    )
-    status = fl.RawMessagesPanel(
-        title="mission status", config=fl.RawMessagesConfig(topic_path="/mission/status")
-    )
-    estop = fl.RawMessagesPanel(title="e-stops", config=fl.RawMessagesConfig(topic_path="/estop"))
-    return fl.Layout(
-        content=fl.SplitContainer(
-            direction="row",
-            items=[
-                fl.SplitItem(proportion=3, content=scene),
-                fl.SplitItem(
-                    proportion=2,
-                    content=fl.SplitContainer(
-                        direction="column",
-                        items=[
-                            fl.SplitItem(content=object_plot),
-                            fl.SplitItem(content=speeds),
-                            fl.SplitItem(content=tracking),
-                            fl.SplitItem(content=mission),
-                            fl.SplitItem(
-                                content=fl.SplitContainer(
-                                    direction="row",
-                                    items=[
-                                        fl.SplitItem(content=status),
-                                        fl.SplitItem(content=estop),
-                                    ],
-                                )
-                            ),
-                        ],
-                    ),
-                ),
-            ],
-        )
-    )
+SHIPPED_CARS = 4
 
 
 def main() -> int:
-    out = Path(sys.argv[1]) if len(sys.argv) > 1 else OUT
-    out.write_text(json.dumps(json.loads(layout().to_json()), indent=2) + "\n")
-    print(f"wrote {out}")
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("out", nargs="?", type=Path, default=OUT)
+    p.add_argument("--cars", type=int, default=SHIPPED_CARS)
+    args = p.parse_args()
+    args.out.write_text(json.dumps(layout(args.cars), indent=2) + "\n")
+    print(f"wrote {args.out}")
     return 0
 
 
