@@ -661,6 +661,12 @@ def plan_object_path(
                     f"{scenario.bounds} shrunk by clearance {p.clearance} m; move the {name} or "
                     "enlarge the arena",
                 )
+            elif col.hits_obstacle(arr, 0.0)[0]:
+                err = PlanningError(
+                    f"{name}_in_collision",
+                    f"the formation's footprint at the object {name} pose overlaps an obstacle; "
+                    f"move the {name}",
+                )
             elif col.hits_obstacle(arr, p.clearance)[0]:
                 err = PlanningError(
                     f"{name}_in_collision",

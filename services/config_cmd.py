@@ -22,6 +22,7 @@ from carpush_common.config import (
     load_scenario,
 )
 from carpush_common.errors import CarpushError
+from carpush_common.pipeline import make_plan
 from services import transport
 from services.launcher import DEFAULT_NOISE
 
@@ -61,6 +62,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         "planner": _plain(s.planner),
         "allocation": _plain(s.allocation),
     }
+    out["sensing"] = _plain(s.sensing)
     if s.obstacles:
         out["obstacles"] = [_obstacle(o) for o in s.obstacles]
     return out
@@ -115,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         scenario = load_scenario(args.scenario)
+        make_plan(scenario)  # a goal inside an obstacle or walled in: the same error as run's
     except CarpushError as err:
         print(f"carpush config: {args.scenario}: {err}", file=sys.stderr)
         return 2

@@ -53,8 +53,12 @@ def test_run_checks_the_plan_before_starting_a_fleet(
     out = tmp_path / "out"
     run = carpush("run", str(scenario), "--out", str(out))
     plan = carpush("plan", str(scenario), "--out", str(tmp_path / "plan"))
-    assert run.returncode == plan.returncode == 2, run.stderr
-    assert reason in run.stderr and reason in plan.stderr
+    config = carpush("config", str(scenario))
+    assert run.returncode == plan.returncode == config.returncode == 2, run.stderr
+    assert reason in run.stderr and reason in plan.stderr and reason in config.stderr
+    if reason == "goal_in_collision":  # inside the box: no advice about the clearance
+        assert "overlaps an obstacle; move the goal" in run.stderr
+        assert "clearance" not in run.stderr
     assert "Traceback" not in run.stderr
     assert not (out / "logs").exists()  # no fleet was started
     assert "starting" not in run.stdout
@@ -113,6 +117,7 @@ def test_config_prints_a_loadable_scenario_with_every_default(tmp_path: Path) ->
     assert scenario_from_dict(data) == load_scenario(source)
     # defaults the file leaves out are there, and so are the other parameter sets, as comments
     assert data["robots"]["wheelbase"] == pytest.approx(0.29)
+    assert data["sensing"]["preset"] == "mocap" and data["sensing"]["rate"] > 0  # the sensor too
     assert "heuristic_weight" in data["planner"] and "grid_step" in data["allocation"]
     for table in ("# [mppi]", "# [sim]", "# [mission]", "# [trial_noise]"):
         assert table in proc.stdout
