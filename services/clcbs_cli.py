@@ -16,6 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from carpush_common.clcbs.cbs import solve
 from carpush_common.clcbs.config import (
     BENCHMARK,
@@ -30,6 +32,7 @@ from carpush_common.clcbs.formats import (
     significant_digit_rounding,
     solution_to_text,
 )
+from carpush_common.clcbs.generate import random_instance
 from carpush_common.clcbs.validate import validate_paths
 from carpush_common.errors import ClcbsError, ScenarioError
 
@@ -216,8 +219,47 @@ def check_main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def generate_main(argv: list[str] | None = None) -> int:
+    """``carpush clcbs-generate -o INSTANCE.yaml [--size W,H] [--agents N] [--obstacles K]
+    [--seed S] [--car C]``"""
+    p = _Parser(
+        prog="carpush clcbs-generate",
+        description="Write a seeded CL-CBS instance in the benchmark's format (collision-free "
+        "starts and goals; point obstacles).",
+    )
+    p.add_argument("-o", "--output", required=True, help="instance YAML to write")
+    p.add_argument("--size", default="50,50", help="map width,height (m, integers)")
+    p.add_argument("--agents", type=int, default=10, help="number of cars")
+    p.add_argument("--obstacles", type=int, default=25, help="number of point obstacles")
+    p.add_argument("--seed", type=int, default=0, help="the same seed writes the same instance")
+    p.add_argument("--car", help="car configuration YAML (default: the benchmark preset)")
+    try:
+        args = p.parse_args(argv)
+        try:
+            width, height = (int(v) for v in args.size.split(","))
+        except ValueError:
+            raise _UsageError(f"--size must be W,H (integers), got {args.size!r}") from None
+        data = random_instance(
+            args.seed, width, height, args.agents, args.obstacles, _car(args.car)
+        )
+    except (_UsageError, ScenarioError) as err:
+        print(f"carpush clcbs-generate: {err}", file=sys.stderr)
+        return 2
+    try:
+        Path(args.output).write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
+    except OSError as err:
+        print(
+            f"carpush clcbs-generate: cannot write {args.output}: {err.strerror}", file=sys.stderr
+        )
+        return 1
+    print(
+        f"wrote {args.output}: {args.agents} agents, {args.obstacles} obstacles, {width} x {height} m"
+    )
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     return clcbs_main(argv)
 
 
-__all__ = ["check_main", "clcbs_main"]
+__all__ = ["check_main", "clcbs_main", "generate_main"]

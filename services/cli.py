@@ -14,6 +14,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "plan": ("services.plan_cmd", "main", "plan a scenario: object path, contacts and forces"),
     "clcbs": ("services.clcbs_cli", "clcbs_main", "solve a CL-CBS benchmark instance (YAML)"),
     "clcbs-check": ("services.clcbs_cli", "check_main", "validate a CL-CBS solution file"),
+    "clcbs-generate": ("services.clcbs_cli", "generate_main", "write a seeded CL-CBS instance"),
     "run": ("services.run", "main", "run a simulated push over Zenoh: all services, trials"),
     "bench": (
         "services.bench",

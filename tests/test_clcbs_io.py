@@ -34,6 +34,7 @@ from carpush_common.errors import ScenarioError
 from services.clcbs_cli import check_main, clcbs_main
 from tests.support import carpush
 
+ROOT = Path(__file__).resolve().parents[1]
 FP = Footprint(2.0, 1.0, 2.0)
 INSTANCE: dict[str, Any] = {  # the YAML instance format: nested plain data
     "agents": [
@@ -349,3 +350,42 @@ def test_an_agent_outside_the_map_is_bad_input_for_both_commands(
     solution = _write(tmp_path, "s.yaml", {"schedule": {}})
     assert check_main([str(inst), str(solution)]) == 2  # bad input, not "INVALID"
     assert "outside the map" in capsys.readouterr().err
+
+
+def test_generated_instances_are_seeded_and_pass_the_solvability_checks() -> None:
+    from carpush_common.clcbs.cbs import check_solvable
+    from carpush_common.clcbs.generate import random_instance
+
+    first = random_instance(7, 50, 50, 10, 25, BENCHMARK)
+    assert first == random_instance(7, 50, 50, 10, 25, BENCHMARK)
+    assert first != random_instance(8, 50, 50, 10, 25, BENCHMARK)
+    for seed in range(5):
+        data = random_instance(seed, 50, 50, 10, 25, BENCHMARK)
+        assert len(data["agents"]) == 10 and len(data["map"]["obstacles"]) == 25
+        check_solvable(instance_from_dict(data, BENCHMARK), BENCHMARK, ClcbsSearchParams())
+    with pytest.raises(ScenarioError, match="no free pose"):
+        random_instance(0, 12, 12, 40, 0, BENCHMARK)
+
+
+def test_the_shipped_examples_are_the_generators_and_the_smallest_solves(tmp_path: Path) -> None:
+    from carpush_common.clcbs.generate import random_instance
+
+    shipped = sorted((ROOT / "scenarios" / "clcbs").glob("*.yaml"))
+    assert len(shipped) >= 3
+    for path in shipped:
+        m = re.fullmatch(r"map(\d+)x(\d+)_agents(\d+)_obst(\d+)_seed(\d+)\.yaml", path.name)
+        assert m, path.name
+        w, h, n, k, seed = (int(g) for g in m.groups())
+        assert yaml.safe_load(path.read_text()) == random_instance(seed, w, h, n, k, BENCHMARK)
+    small = ROOT / "scenarios" / "clcbs" / "map50x50_agents5_obst10_seed1.yaml"
+    assert clcbs_main([str(small), "-o", str(tmp_path / "s.yaml")]) == 0
+    assert check_main([str(small), str(tmp_path / "s.yaml")]) == 0
+
+
+def test_clcbs_generate_cli(tmp_path: Path) -> None:
+    from services.clcbs_cli import generate_main
+
+    out = tmp_path / "i.yaml"
+    assert generate_main(["-o", str(out), "--size", "30,30", "--agents", "3", "--seed", "4"]) == 0
+    assert len(yaml.safe_load(out.read_text())["agents"]) == 3
+    assert generate_main(["-o", str(out), "--size", "30"]) == 2
