@@ -146,7 +146,23 @@ def main(argv: list[str] | None = None) -> int:
 
     renderer = video = None
     if not args.no_video:
-        from carpush_common.sim.render import SimRenderer, VideoWriter
+        from carpush_common.mission import sample_plan_path
+        from carpush_common.sim.render import (
+            SimRenderer,
+            VideoWriter,
+            annotate,
+            push_caption,
+            scenario_overlay,
+        )
+
+        goal = scenario.object.goal
+        overlay = scenario_overlay(goal, scenario.object.size, sample_plan_path(plan))
+        title = f"{scenario.name}  segment {args.segment + 1}/{len(plan.segments)}"
+
+        def frame() -> np.ndarray:
+            return annotate(
+                renderer.frame(overlay), push_caption(title, sim.time, sim.object_pose(), goal)
+            )
 
         try:
             renderer = SimRenderer(sim, args.width, args.height, view_size=args.view)
@@ -156,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
                 renderer.close()
             print(f"carpush render: {err}", file=sys.stderr)
             return 2
-        video.add(renderer.frame())
+        video.add(frame())
     control_s: list[float] = []
     max_gap = 0.0
     stop = seg.duration + args.settle
@@ -182,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
                     )
                     max_gap = max(max_gap, abs(gap))
             if video is not None and renderer is not None:
-                video.add(renderer.frame())
+                video.add(frame())
     finally:
         if video is not None:
             video.close()

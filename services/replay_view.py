@@ -8,7 +8,6 @@ the scene, and the trial, sim time and current error to the goal in the picture.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
@@ -28,17 +27,6 @@ def _frames(rec: Any, n_cars: int) -> list[tuple[float, np.ndarray, tuple[float,
     return out
 
 
-def _annotate(frame: np.ndarray, lines: list[str]) -> np.ndarray:
-    from PIL import Image, ImageDraw
-
-    img = Image.fromarray(frame)
-    draw = ImageDraw.Draw(img)
-    draw.rectangle((4, 4, 250, 8 + 14 * len(lines)), fill=(255, 255, 255))
-    for k, text in enumerate(lines):
-        draw.text((8, 6 + 14 * k), text, fill=(0, 0, 0))
-    return np.asarray(img)
-
-
 def play(
     rec: Recording,
     video: Path | None = None,
@@ -52,7 +40,14 @@ def play(
     scenario or no states."""
     from carpush_common.config import SimParams
     from carpush_common.sim import Simulator
-    from carpush_common.sim.render import Overlay, SimRenderer, VideoWriter, view_states
+    from carpush_common.sim.render import (
+        SimRenderer,
+        VideoWriter,
+        annotate,
+        push_caption,
+        scenario_overlay,
+        view_states,
+    )
 
     scenario = scenario_of(rec.metadata.get("carpush", {}))
     if scenario is None:
@@ -80,20 +75,12 @@ def play(
                 VideoWriter(video, fps=1.0 / params.control_period) as writer,
             ):
                 for k, tr in enumerate(trials):
-                    overlay = Overlay(goal=goal, goal_size=size, path=tr.planned_path[:, :2])
+                    overlay = scenario_overlay(goal, size, tr.planned_path)
+                    title = f"{scenario.name}  trial {k + 1}/{len(trials)} (seed {tr.seed})"
                     for t, cars, obj in _frames(tr, n):
                         sim.show_state(cars, obj)
-                        err = math.hypot(obj[0] - goal[0], obj[1] - goal[1])
                         frame = renderer.frame(overlay)
-                        writer.add(
-                            _annotate(
-                                frame,
-                                [
-                                    f"{scenario.name}  trial {k + 1}/{len(trials)} (seed {tr.seed})",
-                                    f"t = {t:6.2f} s   error to goal {err:.3f} m",
-                                ],
-                            )
-                        )
+                        writer.add(annotate(frame, push_caption(title, t, obj, goal)))
         except CarpushError:
             raise
         except OSError as err:
@@ -104,6 +91,6 @@ def play(
             sim,
             states,
             params.control_period,
-            Overlay(goal=goal, goal_size=size, path=trials[0].planned_path[:, :2]),
+            scenario_overlay(goal, size, trials[0].planned_path),
         )
     return video

@@ -51,7 +51,7 @@ from carpush_common.errors import CarpushError, DecodeError
 from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
 from carpush_common.lockstep import SETTLE_LIMIT_S, CommandGate, SettleRule
 from carpush_common.membership import Members
-from carpush_common.mission import initial_car_poses
+from carpush_common.mission import initial_car_poses, sample_plan_path
 from carpush_common.safety import DriveGate, Lapse, LapseNotice, SafetyParams, StopReport
 from carpush_common.sensing import PoseSensor
 from services import transport
@@ -193,7 +193,9 @@ class SimService:
         # what the fleet measures: every car, then the object (carpush_common.sensing)
         self.sensor = PoseSensor(sensing, self.n + 1, seed)
         self.period = params.control_period
-        self.default_poses = initial_car_poses(make_plan(scenario), scenario.robots.car)
+        plan = make_plan(scenario)
+        self.default_poses = initial_car_poses(plan, scenario.robots.car)
+        self._planned_path = sample_plan_path(plan)  # drawn into the video
         self.drops = transport.DropCounter(log)
         self.video_path = video
         self._video: Any = None
@@ -368,6 +370,17 @@ class SimService:
             self._open_video()
         self.publish()
 
+    def _add_frame(self) -> None:
+        """One video frame: the world, the goal and planned path drawn in, time and error."""
+        from carpush_common.sim.render import annotate, push_caption, scenario_overlay
+
+        goal = self.scenario.object.goal
+        overlay = scenario_overlay(goal, self.scenario.object.size, self._planned_path)
+        caption = push_caption(
+            f"{self.scenario.name}  fleet {self.fleet}", self.sim.time, self.sim.object_pose(), goal
+        )
+        self._video.add(annotate(self._renderer.frame(overlay), caption))
+
     def _open_video(self) -> None:
         """Record the first trial (the first reset request) to ``video_path``."""
         from carpush_common.sim.render import SimRenderer, VideoWriter
@@ -377,7 +390,7 @@ class SimService:
         try:
             self._renderer = SimRenderer(self.sim)
             self._video = VideoWriter(self.video_path, fps=1.0 / self.period)
-            self._video.add(self._renderer.frame())
+            self._add_frame()
         except CarpushError as err:
             self.log.error("no video: %s", err)
             self._close_video()
@@ -495,7 +508,7 @@ class SimService:
         self.tick += 1
         self.publish()
         if self._video is not None:
-            self._video.add(self._renderer.frame())
+            self._add_frame()
         self._wall_last = time.monotonic()
 
     def stats(self) -> msg.SimStats:

@@ -92,3 +92,52 @@ def test_unsupported_video_type_and_viewer_without_display_raise(
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(SimulationError, match="no display"):
         view(_sim())
+
+
+def _captioned(image: np.ndarray) -> bool:
+    """The caption box: white top left with dark text in it."""
+    box = image[6:30, 6:240].astype(int)
+    white = np.all(box > 245, axis=2).mean()
+    dark = np.all(box < 80, axis=2).mean()
+    return bool(white > 0.6 and dark > 0.01)
+
+
+def test_every_push_video_draws_the_goal_path_and_a_caption(tmp_path: Path) -> None:
+    from carpush_common.sim.render import annotate, push_caption, scenario_overlay
+
+    sim = _sim()
+    goal = (1.0, 0.0, 0.0)
+    path = np.array([[x, 0.0, 0.0] for x in np.linspace(0.0, 1.0, 21)])
+    with SimRenderer(sim, width=320, height=240, view_size=3.0, follow_object=False) as renderer:
+        bare = renderer.frame()
+        drawn = renderer.frame(scenario_overlay(goal, (0.1, 0.8), path))
+    greenish = lambda im: (im[..., 1].astype(int) - im[..., 0] > 40).sum()  # noqa: E731
+    assert greenish(drawn) > greenish(bare) + 200  # the goal outline
+    caption = push_caption("case1", 1.5, (0.4, 0.0, 0.0), goal)
+    assert caption[1] == "t =   1.50 s   error to goal 0.600 m"
+    assert not _captioned(bare) and _captioned(annotate(drawn, caption))
+
+
+def test_carpush_render_frames_carry_the_caption(tmp_path: Path) -> None:
+    from PIL import Image
+
+    from tests.support import carpush
+
+    out = tmp_path / "frames"
+    proc = carpush(
+        "render",
+        "scenarios/case1.toml",
+        "--out",
+        str(out),
+        "--max-time",
+        "0.2",
+        "--samples",
+        "64",
+        "--width",
+        "320",
+        "--height",
+        "240",
+    )
+    assert proc.returncode == 0, proc.stderr
+    frames = sorted(out.glob("*.png"))
+    assert frames and _captioned(np.asarray(Image.open(frames[-1]).convert("RGB")))

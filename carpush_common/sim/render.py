@@ -90,6 +90,40 @@ class Overlay:
                 )
 
 
+def annotate(frame: NDArray[np.uint8], lines: Sequence[str]) -> NDArray[np.uint8]:
+    """``frame`` ``(height, width, 3)`` RGB with ``lines`` of text in a white box, top left."""
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(frame)
+    draw = ImageDraw.Draw(img)
+    width = 8 + 6 * max((len(t) for t in lines), default=0)
+    draw.rectangle((4, 4, max(250, width), 8 + 14 * len(lines)), fill=(255, 255, 255))
+    for k, text in enumerate(lines):
+        draw.text((8, 6 + 14 * k), text, fill=(0, 0, 0))
+    return np.asarray(img, dtype=np.uint8)
+
+
+def scenario_overlay(
+    goal: Sequence[float], size: Sequence[float], path: NDArray[np.float64] | None
+) -> Overlay:
+    """The goal outline (object pose ``goal``, extents ``size`` m) and the planned path
+    ``(K, >=2)`` world poses: what every video of a push draws."""
+    return Overlay(
+        goal=(float(goal[0]), float(goal[1]), float(goal[2])),
+        goal_size=(float(size[0]), float(size[1])),
+        path=None if path is None else np.asarray(path, dtype=float)[:, :2],
+    )
+
+
+def push_caption(
+    title: str, t: float, object_pose: Sequence[float], goal: Sequence[float]
+) -> list[str]:
+    """The caption of a push video's frame: its title, the time (s) and the object's distance
+    to the goal (m)."""
+    err = math.hypot(object_pose[0] - goal[0], object_pose[1] - goal[1])
+    return [title, f"t = {t:6.2f} s   error to goal {err:.3f} m"]
+
+
 class SimRenderer:
     """Offscreen top-down camera over a simulator, world x to the right and y up in the image.
 
