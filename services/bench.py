@@ -407,18 +407,25 @@ def draw_figures(out: Path, cells: list[Cell], trials: dict[str, list[dict[str, 
                 continue
             with np.load(p) as z:
                 if not planned_drawn and len(z["planned"]):
-                    ax.plot(*z["planned"][:, :2].T, "k--", lw=1.2, label="planned", zorder=3)
+                    ax.plot(*z["planned"][:, :2].T, "--", color="0.35", lw=1.0, label="planned")
                     planned_drawn = True
-                if len(z["object"]):
+                if len(z["object"]):  # over the plan: the driven paths are what is looked at
                     ax.plot(
-                        z["object"][:, 1], z["object"][:, 2], color="tab:red", lw=0.6, alpha=0.3
+                        z["object"][:, 1],
+                        z["object"][:, 2],
+                        color="tab:red",
+                        lw=0.8,
+                        alpha=0.5,
+                        zorder=3,
                     )
         for pose, colour, label in (
             (sc.object.start, "tab:blue", "start"),
             (sc.object.goal, "tab:green", "goal"),
         ):
             ax.add_patch(
-                plt.Polygon(object_polygon(sc, pose), color=colour, alpha=0.6, label=label)
+                plt.Polygon(
+                    object_polygon(sc, pose), fill=False, ec=colour, lw=1.5, label=label, zorder=4
+                )
             )
         ax.plot([], [], color="tab:red", lw=1, label=f"driven ({len(trials[cell.id])} trials)")
         ax.set_title(cell.id, fontsize=9)

@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         make_plan(scenario)  # a goal inside an obstacle or walled in: the same error as run's
     except CarpushError as err:
-        print(f"carpush config: {args.scenario}: {err}", file=sys.stderr)
+        print(f"carpush config: {transport.about_file(args.scenario, err)}", file=sys.stderr)
         return 2
     print(render(scenario))
     return 0

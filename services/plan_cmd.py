@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         plan = make_plan(scenario)
     except CarpushError as err:
-        print(f"carpush plan: {args.scenario}: {err}", file=sys.stderr)
+        print(f"carpush plan: {transport.about_file(args.scenario, err)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if not all(math.isfinite(v) for s in plan.segments for v in (*s.twist, s.length)):
         print("carpush plan: internal error: non-finite plan", file=sys.stderr)

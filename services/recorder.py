@@ -630,7 +630,14 @@ def replay_main(argv: list[str] | None = None) -> int:
                 save_replay_figure(args.plot, metadata, messages)
                 print(f"wrote {args.plot}")
             if args.video or args.viewer:
+                from carpush_common.sim.render import display_available
                 from services.replay_view import play
+
+                if args.viewer and not display_available():
+                    raise CarpushError(
+                        "no display: the interactive viewer needs DISPLAY or WAYLAND_DISPLAY; "
+                        f"write a video instead: carpush replay {args.recording} --video out.mp4"
+                    )
 
                 wrote = play(rec, video=args.video, viewer=args.viewer, trial=args.trial)
                 if wrote is not None:

@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     if args.viewer:
-        from carpush_common.sim.render import view
+        from carpush_common.sim.render import display_available, view
 
         def drive(world: Simulator) -> list[tuple[float, float]]:
             poses = world.car_poses()
@@ -137,6 +137,14 @@ def main(argv: list[str] | None = None) -> int:
                 for i, ctl in enumerate(ctls)
             ]
 
+        if not display_available():
+            print(
+                "carpush render: no display: the interactive viewer needs DISPLAY or "
+                f"WAYLAND_DISPLAY; write a video instead: carpush render {args.scenario} "
+                "--out push.mp4",
+                file=sys.stderr,
+            )
+            return 2
         try:
             view(sim, drive)
         except CarpushError as err:

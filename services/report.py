@@ -216,6 +216,9 @@ def path_arrays(rec: TrialRecord) -> dict[str, np.ndarray]:
     return arrays
 
 
+TRIALS_KEYED = 8  # trials named one by one (colour, seed, final error) in the paths legend
+
+
 def draw_figure(
     scenario: Scenario | None, records: list[TrialRecord], path: Path, title: str | None = None
 ) -> None:
@@ -279,8 +282,11 @@ def paths_figure(
         if scenario is not None:
             ax.add_patch(Polygon(object_polygon(scenario, final), fill=False, ec=colour, lw=1))
             gx, gy, _ = scenario.object.goal
-            lines.append(f"seed {rec.seed}: {math.hypot(final[0] - gx, final[1] - gy):.3f} m")
-    if records:
+            err = math.hypot(final[0] - gx, final[1] - gy)
+            lines.append(f"seed {rec.seed}: {err:.3f} m")
+            if k < TRIALS_KEYED:  # each trial's colour keyed to its seed, with its final error
+                handles.append(Line2D([], [], color=colour, lw=1.3, label=lines[-1]))
+    if records and (scenario is None or len(records) > TRIALS_KEYED):
         label = "driven object path, final outline"
         if len(records) > 1:
             label += f" ({len(records)} trials, one colour each)"
@@ -290,27 +296,24 @@ def paths_figure(
         handles.append(
             Line2D([], [], color=CAR_COLOURS[car % len(CAR_COLOURS)], lw=0.9, label=f"car {car}")
         )
-    if lines:
-        shown = lines if len(lines) <= 6 else [*lines[:5], f"... ({len(lines)} trials)"]
-        ax.text(
-            0.01,
-            0.99,
-            "final error\n" + "\n".join(shown),
-            transform=ax.transAxes,
-            va="top",
-            fontsize=7,
-            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"},
-        )
     if points:
         allp = np.vstack(points)
         lo, hi = allp.min(axis=0) - 0.4, allp.max(axis=0) + 0.4
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
         span = hi - lo
-        fig.set_size_inches(8, float(np.clip(8 * span[1] / span[0], 3.5, 10)) + 0.8)
+        fig.set_size_inches(10, float(np.clip(8 * span[1] / span[0], 3.5, 10)) + 0.8)
     name = scenario.name if scenario is not None else "run"
     ax.set_title(title or f"{name}: planned and driven paths ({len(records)} trials)")
-    ax.legend(handles=handles, loc="lower right", fontsize=7)
+    # beside the axes, never over the goal or a path; the trials' lines give their final errors
+    ax.legend(
+        handles=handles,
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        fontsize=7,
+        title="final error to the goal" if lines else None,
+        title_fontsize=7,
+    )
     fig.tight_layout()
     return fig
 

@@ -262,7 +262,7 @@ def run(opts: RunOptions) -> int:
         report.ensure_writable(opts.out)
         sensing = sensing_of(opts.fleet, scenario)
     except CarpushError as err:
-        print(f"carpush run: {opts.scenario_path}: {err}", file=sys.stderr)
+        print(f"carpush run: {transport.about_file(opts.scenario_path, err)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     seeds = opts.seeds
     specs = fleet_specs(opts, toml_text, scenario.name)

@@ -449,6 +449,13 @@ def driver_services(n_cars: int) -> list[str]:
     return [f"driver/{i}" for i in range(n_cars)]
 
 
+def about_file(path: object, err: object) -> str:
+    """``err`` about the file ``path``, naming the file once: ``PATH: ERR`` unless the error's
+    text already starts with it."""
+    text = str(err)
+    return text if text.startswith(str(path)) else f"{path}: {text}"
+
+
 class StopFlag:
     """Set by SIGINT or SIGTERM, or once the launcher named by ``$CARPUSH_PARENT_PID`` is gone
     (``carpush run`` sets it, so that a launcher killed outright leaves no fleet behind);

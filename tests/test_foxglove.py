@@ -180,7 +180,8 @@ def test_replay_video_rebuilds_the_recorded_states(
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert replay_main([str(path), "--viewer"]) == 1
-    assert "no display" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "no display" in err and "--video out.mp4" in err and "SimRenderer" not in err
 
 
 def test_live_view_serves_the_scene_over_websocket() -> None:

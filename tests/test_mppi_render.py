@@ -78,4 +78,6 @@ def test_viewer_without_a_display_is_a_clear_error(
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert main(["--scenario", CASE1, "--viewer", "--samples", "64"]) == 2
-    assert "no display" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "no display" in err and "--out push.mp4" in err  # a command, not Python names
+    assert "SimRenderer" not in err

@@ -328,8 +328,8 @@ def view(sim: Simulator, controller: Callable[[Simulator], ArrayLike] | None = N
     until the window is closed. Raises :class:`SimulationError` without a display."""
     if not display_available():
         raise SimulationError(
-            "no display: the interactive viewer needs DISPLAY or WAYLAND_DISPLAY; "
-            "use SimRenderer or record_video for headless pictures"
+            "no display: the interactive viewer needs DISPLAY or WAYLAND_DISPLAY; without one, "
+            "render offscreen to a video file (SimRenderer, record_video)"
         )
     import time
 
