@@ -226,7 +226,7 @@ def draw_figure(
     from services.figures import plt
 
     fig = paths_figure(scenario, records, title)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")  # the legend beside the axes included
     plt.close(fig)
 
 
@@ -266,7 +266,6 @@ def paths_figure(
         ax.plot(planned[:, 0], planned[:, 1], "k--", lw=1.5, zorder=4)
         points.append(np.asarray(planned)[:, :2])
         handles.append(Line2D([], [], color="k", ls="--", lw=1.5, label="planned object path"))
-    lines: list[str] = []
     for k, rec in enumerate(records):
         colour = trial_colour[k]
         for car, cp in sorted(rec.car_paths.items()):
@@ -283,9 +282,12 @@ def paths_figure(
             ax.add_patch(Polygon(object_polygon(scenario, final), fill=False, ec=colour, lw=1))
             gx, gy, _ = scenario.object.goal
             err = math.hypot(final[0] - gx, final[1] - gy)
-            lines.append(f"seed {rec.seed}: {err:.3f} m")
             if k < TRIALS_KEYED:  # each trial's colour keyed to its seed, with its final error
-                handles.append(Line2D([], [], color=colour, lw=1.3, label=lines[-1]))
+                handles.append(
+                    Line2D(
+                        [], [], color=colour, lw=1.3, label=f"seed {rec.seed}: error {err:.3f} m"
+                    )
+                )
     if records and (scenario is None or len(records) > TRIALS_KEYED):
         label = "driven object path, final outline"
         if len(records) > 1:
@@ -311,8 +313,6 @@ def paths_figure(
         loc="upper left",
         bbox_to_anchor=(1.01, 1.0),
         fontsize=7,
-        title="final error to the goal" if lines else None,
-        title_fontsize=7,
     )
     fig.tight_layout()
     return fig
