@@ -34,13 +34,26 @@ def test_paths_figure_tells_trials_apart_and_labels_everything() -> None:
     labels = [t.get_text() for t in legend.get_texts()]
     for want in ("arena", "start", "goal", "planned object path", "car 0", "car 1"):
         assert want in labels
-    assert any("2 trials" in label for label in labels)
     object_lines = [ln for ln in ax.get_lines() if ln.get_linewidth() == 1.3]
     assert len({ln.get_color() for ln in object_lines}) == 2  # one colour per trial
+    # each trial's colour is keyed to its seed and final error in the legend
+    keyed = {
+        t.get_text(): h.get_color()
+        for t, h in zip(legend.get_texts(), legend.legend_handles, strict=True)
+        if t.get_text().startswith("seed ")
+    }
+    drawn = {ln.get_color() for ln in object_lines}
+    for seed in (0, 1):
+        label = next(k for k in keyed if k.startswith(f"seed {seed}: error "))
+        assert keyed[label] in drawn
+    assert (
+        keyed[next(k for k in keyed if k.startswith("seed 0"))]
+        != keyed[next(k for k in keyed if k.startswith("seed 1"))]
+    )
+    # the legend stands beside the axes, where it covers neither goal nor paths
+    assert legend.get_bbox_to_anchor().x0 >= ax.get_window_extent().x1 - 1
     cars = {to_rgba(c) for c in CAR_COLOURS}
     assert to_rgba(START_COLOR) not in cars and to_rgba(GOAL_COLOR) not in cars
-    box = " ".join(t.get_text() for t in ax.texts)
-    assert "seed 0" in box and "seed 1" in box and "final error" in box
     # cropped to what was driven (x from -0.4 to 4 m), not the whole 7 m arena
     x0, x1 = ax.get_xlim()
     assert x0 > -1.0 and x1 < 5.0
