@@ -345,7 +345,7 @@ class Scenario:
 
 
 def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
-    """Validate a parsed scenario table (see README, "Scenario files") and build a :class:`Scenario`."""
+    """Validate a parsed scenario table (see docs/scenarios.md) and build a :class:`Scenario`."""
     allowed = {"name", "object", "robots", "arena", "obstacles", "planner", "allocation", "sensing"}
     unknown = sorted(set(data) - allowed)
     if unknown:

@@ -145,7 +145,7 @@ class AccuracySummary:
     tolerance: SuccessTolerance
 
     def to_dict(self) -> dict[str, Any]:
-        """The summary fields of result.json (README, "Results of carpush run") that come from
+        """The summary fields of result.json (docs/running.md, "`carpush run`: its output and result.json") that come from
         here; the older names (``mean_error_m``, ``std_error_m``, ...) are kept by the caller."""
         return {
             "success_rate": self.success_rate,

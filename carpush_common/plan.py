@@ -1,6 +1,6 @@
 """The plan: constant-twist segments of the object's path with their contacts and forces.
 
-This is the data model behind ``plan.json`` (README, "plan.json"). Frames: poses in the world;
+This is the data model behind ``plan.json`` (docs/scenarios.md, "plan.json"). Frames: poses in the world;
 ``twist`` and ``wrench`` in the object's body frame (wrench about the object's centre); contact
 ``point`` and ``normal`` in the object's body frame, the normal pointing into the object.
 """

@@ -42,7 +42,7 @@ def trial_result(
     stats: msg.SimStats | None,
     tolerance: SuccessTolerance | None = None,
 ) -> dict[str, Any]:
-    """One entry of result.json's ``trials`` (README, "Results of carpush run"), scored by
+    """One entry of result.json's ``trials`` (docs/running.md, "`carpush run`: its output and result.json"), scored by
     ``carpush_common.metrics`` on the simulator's exact object pose at the tick the mission
     ended (``rec.object_path`` holds the exact states; the status carries the measured pose)."""
     tol = SuccessTolerance() if tolerance is None else tolerance

@@ -1,4 +1,4 @@
-"""The defaults the README and docs quote are the code's: each quoted value is compared with the
+"""The defaults the docs quote are the code's: each quoted value is compared with the
 parameter set's default, to the digits it is written with."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 from carpush_common.config import AllocationParams, CarModel, PlannerParams
 
 ROOT = Path(__file__).resolve().parents[1]
-README = (ROOT / "README.md").read_text()
+SCENARIOS_DOC = (ROOT / "docs" / "scenarios.md").read_text()
 
 
 def _same(quoted: str, value: Any) -> bool:
@@ -26,9 +26,9 @@ def _same(quoted: str, value: Any) -> bool:
 
 
 def _readme_blocks() -> list[tuple[str, str, str]]:
-    """(table, field, quoted value) of the README's indented TOML examples that give defaults."""
+    """(table, field, quoted value) of docs/scenarios.md's indented TOML examples that give defaults."""
     found = []
-    for block in re.findall(r"\(issue 12, defaults shown\):\n\n((?:    .*\n)+)", README):
+    for block in re.findall(r"\(defaults shown\):\n\n((?:    .*\n)+)", SCENARIOS_DOC):
         table = ""
         for line in block.splitlines():
             head = re.match(r"\s+\[(\w+)\]", line)
@@ -44,20 +44,20 @@ QUOTED = _readme_blocks()
 OWNERS = {"planner": PlannerParams(), "allocation": AllocationParams()}
 
 
-def test_the_readme_quotes_defaults() -> None:
+def test_the_scenario_doc_quotes_defaults() -> None:
     assert len(QUOTED) >= 6  # the pattern still finds the block
 
 
 @pytest.mark.parametrize(("table", "field", "quoted"), QUOTED)
-def test_readme_planner_and_allocation_defaults_are_the_codes(
+def test_documented_planner_and_allocation_defaults_are_the_codes(
     table: str, field: str, quoted: str
 ) -> None:
     default = getattr(OWNERS[table], field)
-    assert _same(quoted, default), f"README: [{table}] {field} = {quoted}, code: {default}"
+    assert _same(quoted, default), f"docs/scenarios.md: [{table}] {field} = {quoted}, code: {default}"
 
 
-def test_readme_car_fields_are_the_mushr_presets() -> None:
-    paragraph = README.split("Car fields that `[robots]` may override", 1)[1].split("\n\n", 1)[0]
+def test_documented_car_fields_are_the_mushr_presets() -> None:
+    paragraph = SCENARIOS_DOC.split("Car fields that `[robots]` may override", 1)[1].split("\n\n", 1)[0]
     pairs = re.findall(r"`(\w+)` (-?[0-9]+(?:\.[0-9]+)?)", paragraph)
     assert len(pairs) >= 15
     car = CarModel()
