@@ -35,6 +35,7 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import EstimatorParams, MissionParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError
+from carpush_common.following import FollowCheck
 from carpush_common.lockstep import states_are_current
 from carpush_common.membership import Members
 from carpush_common.mission import Mission, Observation
@@ -105,6 +106,9 @@ class CoordinatorService:
         self.planner = MissionPlanner(scenario, _make_plan)
         self.members = Members(self.n, drivers=real_world)
         self.monitor = MemberMonitor(self.members.token_holders(), self.safety)
+        # real cars can be held by something outside carpush (the joystick's deadman):
+        # commanded against measured speed (carpush_common/following.py)
+        self.following = FollowCheck(self.n) if real_world else None
         # lease ids above wall-clock milliseconds: a restarted coordinator's are above its own
         self.beacon = MissionBeacon(int(time.time() * 1000) * 1000, self.safety)
         self.link = FleetLink(session, fleet, "coordinator", secret, self.members, log, self.drops)
@@ -128,6 +132,8 @@ class CoordinatorService:
         self._pub_heartbeat = link.publisher(keys.mission_heartbeat(fleet), priority=URGENT)
         link.subscribe(keys.car_state_all(fleet), self._on_car, capacity=32 * self.n)
         link.subscribe(keys.object_state(fleet), self._on_object, capacity=32)
+        if self.following is not None:
+            link.subscribe(keys.car_cmd_all(fleet), self._on_command, capacity=32 * self.n)
         link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
         # the members' heartbeats, judged by the safety thread (fleet_link: Polled)
         self._hb_status = link.channel(keys.car_status_all(fleet), capacity=32 * self.n)
@@ -171,7 +177,19 @@ class CoordinatorService:
             return
         with self._cv:
             self._cars[m.car] = m
+            if self.following is not None:
+                self.following.measured(m.car, m.speed, rx.at)
             self._cv.notify_all()
+
+    def _on_command(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.CarCommand, rx.key, rx.payload)
+        if m is None or self.following is None:
+            return
+        if keys.car_id_of(self.fleet, rx.key) != m.car or m.car >= self.n:
+            self.drops.drop(rx.key, f"car id {m.car} does not match the key")
+            return
+        with self._cv:
+            self.following.commanded(m.car, m.speed, rx.at)
 
     def _on_object(self, rx: Received) -> None:
         m = self.drops.decode_payload(msg.ObjectState, rx.key, rx.payload)
@@ -473,6 +491,8 @@ class CoordinatorService:
             self._loss = None
             self._losses, self._losses_since = [], None
             self._external_stop = None
+            if self.following is not None:
+                self.following.reset()
         self._pub_release.put(self._release_msg(lease).encode())
         self._publish_due(Due("beat", beat))
         self.log.info("mission %s has lease %d", req.mission, lease)
@@ -549,6 +569,16 @@ class CoordinatorService:
             who = f"{e.source} (unverified)" if unverified else e.source
             m.fail(f"emergency_stop: by {who}: {e.reason}")
 
+    def _check_following(self) -> None:
+        """Fail the mission when a car does not follow its commands (real cars only)."""
+        m = self.mission
+        if self.following is None or m is None or m.finished:
+            return
+        with self._cv:
+            reason = self.following.verdict(time.monotonic())
+        if reason is not None:
+            m.fail(reason)
+
     def _finish_if_needed(self) -> None:
         m = self.mission
         if m is None or not m.finished:
@@ -609,6 +639,7 @@ class CoordinatorService:
                 continue
             clock = self._next_tick(0.05)
             self._handle_lost()
+            self._check_following()
             if m.finished:
                 self._finish_if_needed()
                 continue
