@@ -174,7 +174,7 @@ def run_object(args: argparse.Namespace) -> int:
     def on_pose(i: int) -> Any:
         def cb(m: Any) -> None:
             p, q = m.pose.position, m.pose.orientation
-            pose = planar_pose((p.x, p.y, p.z), (q.x, q.y, q.z, q.w), REAR_AXLE_OFFSET)
+            pose = planar_pose((p.x, p.y, p.z), (q.x, q.y, q.z, q.w), args.rear_axle_offset)
             with lock:
                 poses[i] = pose
 
@@ -258,6 +258,13 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--topic", default=OBJECT_TOPIC)
     o.add_argument("--rate", type=float, default=100.0, metavar="HZ")
     o.add_argument("--frame", default="map")
+    o.add_argument(
+        "--rear-axle-offset",
+        type=float,
+        default=REAR_AXLE_OFFSET,
+        metavar="M",
+        help="the cars' pose topics' point to the rear axle (0: racecar_state's car_pose)",
+    )
     d = sub.add_parser("dump-bag", help="a rosbag as JSON lines")
     d.add_argument("bag", type=Path)
     return p

@@ -28,6 +28,8 @@ from tests.support import wait_until
 ROOT = Path(__file__).resolve().parents[1]
 ROS1_PYTHON = Path(os.environ.get("CARPUSH_ROS1_PYTHON", ROOT / ".venv-ros1" / "bin" / "python"))
 ROSMASTER = shutil.which("rosmaster")
+# MuSHR's own car software, built by deploy/ros1-mushr.sh (its default workspace)
+MUSHR_WS = Path(os.environ.get("CARPUSH_MUSHR_WS", Path.home() / ".cache" / "carpush" / "mushr-ws"))
 
 
 def ros1_missing() -> str | None:
@@ -37,6 +39,32 @@ def ros1_missing() -> str | None:
     if not ROS1_PYTHON.exists():
         return f"no ROS Python at {ROS1_PYTHON}: run `bash deploy/ros1-debian.sh`"
     return None
+
+
+def mushr_missing() -> str | None:
+    """Why MuSHR's real chain cannot run here, or None when it can."""
+    missing = ros1_missing()
+    if missing:
+        return missing
+    if not (MUSHR_WS / "devel" / "setup.bash").exists() or shutil.which("roslaunch") is None:
+        return f"MuSHR's chain is not built at {MUSHR_WS}: run `bash deploy/ros1-mushr.sh` as root"
+    return None
+
+
+def mushr_env(base: dict[str, str]) -> dict[str, str]:
+    """``base`` with MuSHR's workspace sourced (``devel/setup.bash``) and Debian's Python first
+    on PATH (MuSHR's scripts run ``#!/usr/bin/env python``)."""
+    clean = {k: v for k, v in base.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    clean["PATH"] = "/usr/bin:/bin:" + base.get("PATH", "")
+    r = subprocess.run(
+        ["bash", "-c", f"source {MUSHR_WS}/devel/setup.bash && env -0"],
+        env=clean,
+        capture_output=True,
+        check=True,
+        timeout=30,
+    )
+    pairs = (kv.split("=", 1) for kv in r.stdout.decode().split("\0") if "=" in kv)
+    return dict(pairs)
 
 
 @dataclass
