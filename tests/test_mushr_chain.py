@@ -117,6 +117,7 @@ class Chain:
     missions: list[msg.MissionStatus] = field(default_factory=list)
     objects: list[msg.ObjectState] = field(default_factory=list)
     commands: list[msg.CarCommand] = field(default_factory=list)
+    estops: list[tuple[float, msg.EmergencyStop]] = field(default_factory=list)  # (arrival, stop)
     gen: int = 0
     count: int = 0
 
@@ -287,7 +288,14 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Chain]:
 
             return cb
 
+        def on_estop(sample: zenoh.Sample) -> None:
+            with lock:
+                c.estops.append(
+                    (time.monotonic(), msg.EmergencyStop.decode(transport.payload_bytes(sample)))
+                )
+
         subs = [
+            router.declare_subscriber(keys.estop(FLEET), on_estop),
             router.declare_subscriber(
                 keys.mission_status(FLEET), collect(msg.MissionStatus, c.missions)
             ),
@@ -424,6 +432,8 @@ def test_a_fault_mid_push_brings_every_car_to_rest(chain: Chain, fault: str) -> 
             "test",
         )
         assert r.returncode == 0, r.stderr
+        # the fault is the operator's stop reaching the router (not the CLI's start-up)
+        t_fault = next(t for t, e in chain.estops if t > t_fault and e.source != "coordinator")
     elif fault == "coordinator_kill":
         chain.graph.stop("coordinator", signal.SIGKILL)
     elif fault == "adapter_kill":
