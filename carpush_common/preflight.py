@@ -6,7 +6,10 @@ and outranks the joystick) and nothing on navigation. Required checks: the ROS g
 fresh, valid poses at ``min_pose_rate`` Hz or more; the mux subscribes to the navigation and safety
 inputs; nobody else publishes on navigation; the car stands still; the mux's output carries our
 safety zeros (when the output topic has a publisher); the router answers; the fleet clock ticks
-(the world bridge runs); no other adapter holds this car's driver token. Advisory: odometry (the
+(the world bridge runs); no other adapter holds this car's driver token; the joystick does not
+block navigation (nothing arrived on the mux's teleop input, priority 5 over navigation's 1, within
+its 0.2 s timeout before the end: MuSHR's joy_teleop sends zeros there at 20 Hz while no button is
+held, and stops only while RB, its autonomous-control deadman, is held). Advisory: odometry (the
 state falls back to the speed last commanded) and a coordinator being alive.
 
 Python 3.8 compatible (the onboard adapter's path).
@@ -38,6 +41,9 @@ class PreflightObservation:
     clock_rate: float
     driver_token_taken: bool
     coordinator_alive: bool
+    teleop_rate: float = 0.0  # messages on the mux's teleop input
+    teleop_age: float | None = None  # since the last of them at the end, None: none at all
+    teleop_publishers: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -56,9 +62,12 @@ def preflight_checks(
     min_pose_rate: float = 10.0,
     min_clock_rate: float = 10.0,
     max_rest_speed: float = 0.05,
+    mux_timeout: float = 0.2,
 ) -> list[Check]:
     """The dry run's verdicts for ``obs`` (see the module)."""
     age = obs.pose_age
+    teleop_live = obs.teleop_age is not None and obs.teleop_age <= mux_timeout
+    who = ", ".join(obs.teleop_publishers) or "a publisher"
     fresh = age is not None and math.isfinite(age) and age <= pose_timeout
     checks = [
         Check("ROS", obs.ros is None, obs.ros or "the graph answers"),
@@ -105,6 +114,20 @@ def preflight_checks(
             "car id free",
             not obs.driver_token_taken,
             "another adapter is alive with this id" if obs.driver_token_taken else "free",
+        ),
+        Check(
+            "joystick",
+            not teleop_live,
+            (
+                f"{who} sends {obs.teleop_rate:.0f} Hz on the mux's teleop input, which outranks "
+                "navigation: the joystick blocks navigation (hold RB, the deadman, to drive)"
+            )
+            if teleop_live
+            else (
+                "nothing on the teleop input: navigation passes"
+                if obs.teleop_age is None
+                else f"teleop input quiet for {obs.teleop_age:.2f} s: navigation passes"
+            ),
         ),
         Check(
             "odometry",

@@ -72,6 +72,7 @@ from services.mushr_ros import (
     ODOM_TOPIC,
     POSE_TOPIC,
     SAFETY_TOPIC,
+    TELEOP_TOPIC,
     Backend,
     Topics,
     make_backend,
@@ -421,6 +422,7 @@ def car_topics(args: argparse.Namespace) -> Topics:
         odom=pick(args.odom_topic, d.odom),
         cmd=pick(args.cmd_topic, d.cmd),
         safety=pick(args.safety_topic, d.safety),
+        teleop=pick(args.teleop_topic, d.teleop),
     )
     if not topics.pose:
         raise CarpushError("--pose-topic must name a topic")
@@ -450,6 +452,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--odom-topic", default=None, help=f"Odometry ({ODOM_TOPIC}; '' off)")
     g.add_argument("--cmd-topic", default=None, help=f"AckermannDriveStamped ({NAVIGATION_TOPIC})")
     g.add_argument("--safety-topic", default=None, help=f"e-stop zeros ({SAFETY_TOPIC})")
+    g.add_argument(
+        "--teleop-topic", default=None, help=f"the joystick, watched by --check ({TELEOP_TOPIC})"
+    )
     g.add_argument("--node-name", default=None, help="ROS node name (default carpush_mushr_ID)")
     d = OnboardParams()
     a = p.add_argument_group("adapter")

@@ -40,6 +40,7 @@ def dry_run(
     odom_times: list[float] = []
     speeds: list[float] = []
     mux_out: list[float] = []
+    teleop_times: list[float] = []
     clock_times: list[float] = []
 
     def on_pose(position: Any, orientation: Any) -> None:
@@ -79,6 +80,13 @@ def dry_run(
 
         if watch_mux and topics.mux_output:
             backend.subscribe_drive(topics.mux_output, on_mux)
+
+        def on_teleop(m: Any) -> None:
+            with lock:
+                teleop_times.append(time.monotonic())
+
+        if alive and topics.teleop:
+            backend.subscribe_drive(topics.teleop, on_teleop)
         subs = []
         tokens: list[str] = []
         if session is not None:
@@ -99,6 +107,7 @@ def dry_run(
         now = time.monotonic()
         nav_pubs, nav_subs = backend.peers(topics.cmd or "") if alive else ((), ())
         _, safety_subs = backend.peers(topics.safety or "") if alive else ((), ())
+        teleop_pubs = backend.peers(topics.teleop)[0] if alive and topics.teleop else ()
         for s in subs:
             s.undeclare()
         with lock:
@@ -118,6 +127,9 @@ def dry_run(
                 clock_rate=len(clock_times) / window,
                 driver_token_taken=keys.alive_driver(fleet, car_id) in tokens,
                 coordinator_alive=keys.alive_coordinator(fleet) in tokens,
+                teleop_rate=len(teleop_times) / window,
+                teleop_age=(now - teleop_times[-1]) if teleop_times else None,
+                teleop_publishers=tuple(teleop_pubs),
             )
     finally:
         backend.close()

@@ -32,6 +32,7 @@ PARTICLE_FILTER_POSE_TOPIC = "/{car}/particle_filter/inferred_pose"
 ODOM_TOPIC = "/{car}/vesc/odom"
 NAVIGATION_TOPIC = "/{car}/mux/ackermann_cmd_mux/input/navigation"
 SAFETY_TOPIC = "/{car}/mux/ackermann_cmd_mux/input/safety"
+TELEOP_TOPIC = "/{car}/mux/ackermann_cmd_mux/input/teleop"  # the joystick (joy_teleop)
 MUX_OUTPUT_TOPIC = "/{car}/mux/ackermann_cmd_mux/output"
 OBJECT_TOPIC = "/mocap/object/pose"
 DRIVE_FRAME = "base_link"  # the frame of a drive command: the car's own
@@ -60,13 +61,15 @@ class Backend:
 @dataclasses.dataclass(frozen=True)
 class Topics:
     """ROS topics of one car (or of the object, with no command topics). ``mux_output``: the
-    mux's output, which the dry run watches for its zeros (None: not checked)."""
+    mux's output, which the dry run watches for its zeros (None: not checked). ``teleop``: the
+    mux's joystick input, which the dry run watches for a joystick blocking navigation."""
 
     pose: str
     odom: str | None = None
     cmd: str | None = None
     safety: str | None = None
     mux_output: str | None = None
+    teleop: str | None = None
 
     @classmethod
     def for_car(cls, car: str = CAR_NAME) -> Topics:
@@ -77,6 +80,7 @@ class Topics:
             cmd=NAVIGATION_TOPIC.format(car=car),
             safety=SAFETY_TOPIC.format(car=car),
             mux_output=MUX_OUTPUT_TOPIC.format(car=car),
+            teleop=TELEOP_TOPIC.format(car=car),
         )
 
 

@@ -40,7 +40,7 @@ def test_a_car_standing_still_under_a_command_is_named_after_the_hold() -> None:
     t = drive(check, 1, 0.3, 0.0, 1.05, 1.05 + p.hold + 0.05)
     reason = check.verdict(t)
     assert reason is not None and reason.startswith("car_not_following: car/1 ")
-    assert "0.30 m/s" in reason and check.verdict(first + p.hold) is not None
+    assert "0.30 m/s" in reason and check.verdict(first + p.hold + 1e-6) is not None
 
 
 def test_start_from_rest_at_the_cars_acceleration_is_not_a_fault() -> None:

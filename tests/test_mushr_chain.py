@@ -24,6 +24,7 @@ import json
 import math
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -34,7 +35,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from ros1_graph import ROOT, RosGraph, mushr_env, mushr_missing, ros_graph
+from ros1_graph import ROOT, ROS1_PYTHON, RosGraph, mushr_env, mushr_missing, ros_graph
 
 from carpush_common import keys
 from carpush_common import messages as msg
@@ -228,6 +229,7 @@ class Chain:
         return time.monotonic()
 
     def wait_pushing(self, after: float = 1.0) -> None:
+        """Until the mission has pushed for ``after`` s and both cars drive at push speed."""
         wait_until(
             lambda: (
                 any(m.state == "pushing" for m in self.missions)
@@ -236,8 +238,14 @@ class Chain:
             120.0,
             lambda: self.missions[-1:],
         )
-        assert not any(m.finished for m in self.missions), self.missions[-1]
-        time.sleep(after)  # into the push at push speed
+        t = time.monotonic() + after
+
+        def moving() -> bool:
+            assert not any(m.finished for m in self.missions), self.missions[-1]
+            last = [self.rows("odom", name, after=time.monotonic() - 0.2) for name in self.names]
+            return time.monotonic() > t and all(r and r[-1]["v"] > 0.2 for r in last)
+
+        wait_until(moving, 30.0, "both cars pushing at speed")
 
     def after_fault(self, t_fault: float, settle: float = 2.0) -> dict[str, tuple[float, float]]:
         """Per car: (time from ``t_fault`` to rest on its odometry, s; distance its car_pose
@@ -496,3 +504,43 @@ def test_the_deadman_released_on_one_car_stops_the_whole_team(chain: Chain) -> N
         f.write(json.dumps({"fault": "deadman", **{k: list(v) for k, v in figures.items()}}) + "\n")
     for t, d in figures.values():
         assert t < 1.0 and d < 0.3, figures
+
+
+def test_the_dry_run_says_when_the_joystick_blocks_navigation(chain: Chain) -> None:
+    def dry_run() -> str:
+        r = subprocess.run(
+            [
+                str(ROS1_PYTHON),
+                "-m",
+                "services.mushr_adapter",
+                str(SCENARIO),
+                "--id",
+                "0",
+                "--backend",
+                "ros1",
+                "--car-name",
+                "car0",
+                "--rear-axle-offset",
+                "0",
+                "--check",
+                "--node-name",
+                "carpush_check_0",
+                *chain.zflags(),
+            ],
+            cwd=ROOT,
+            env=chain.graph.env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        return r.stdout + r.stderr
+
+    for buttons, verdict in (([], "FAIL  joystick"), ([RB], "PASS  joystick")):
+        chain.control({"car0": buttons, "car1": [RB]})
+        wait_until(lambda b=buttons: chain.rows("joy", "car0")[-1]["buttons"] == b, 5.0)
+        out = dry_run()
+        line = next((x for x in out.splitlines() if "joystick" in x), out)
+        assert line.startswith(verdict), out
+        if not buttons:
+            assert "/car0/teleop/joy_teleop sends" in line and "blocks navigation" in line, line
+        print(f"dry run, car0 buttons {buttons}: {line}")

@@ -153,6 +153,10 @@ def test_preflight_passes_a_fit_car_and_warns_without_a_coordinator() -> None:
         ({"router": "cannot open a zenoh session"}, "router"),
         ({"clock_rate": 0.0}, "fleet clock"),
         ({"driver_token_taken": True}, "car id free"),
+        (
+            {"teleop_rate": 20.0, "teleop_age": 0.04, "teleop_publishers": ("/car/teleop/joy",)},
+            "joystick",
+        ),
     ],
 )
 def test_preflight_fails_what_is_missing(change: dict[str, object], failing: str) -> None:
@@ -160,3 +164,18 @@ def test_preflight_fails_what_is_missing(change: dict[str, object], failing: str
     assert not passed(checks)
     assert [c.name for c in checks if not c.ok and c.required] == [failing]
     assert "FAIL  " + failing in report(checks) and report(checks).endswith("dry run FAILED")
+
+
+def test_preflight_says_when_the_joystick_blocks_navigation() -> None:
+    blocked = dataclasses.replace(
+        OK, teleop_rate=20.0, teleop_age=0.05, teleop_publishers=("/car0/teleop/joy_teleop",)
+    )
+    line = next(c for c in preflight_checks(blocked) if c.name == "joystick")
+    assert not line.ok and line.required
+    assert (
+        "/car0/teleop/joy_teleop sends 20 Hz" in line.detail and "blocks navigation" in line.detail
+    )
+    # RB held for the last second: joy_teleop went quiet, the mux's 0.2 s timeout passed
+    held = dataclasses.replace(blocked, teleop_rate=10.0, teleop_age=1.0)
+    assert passed(preflight_checks(held))
+    assert passed(preflight_checks(dataclasses.replace(blocked, teleop_age=None, teleop_rate=0.0)))
