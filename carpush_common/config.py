@@ -115,6 +115,9 @@ CAR_PRESETS: dict[str, CarModel] = {"mushr": CarModel()}
 # sensing: how the fleet measures poses (carpush_common/sensing.py)
 
 
+PAUSE_TARGETS = ("any", "object", "car", "all")  # which bodies a sensing pause hits
+
+
 @dataclass(frozen=True)
 class SensingParams(ParamSet):
     """A pose sensor between the world and everything that consumes poses (coordinator, cars).
@@ -126,6 +129,15 @@ class SensingParams(ParamSet):
     ``correlation_time`` > 0 (s) the noise is a first-order Gauss-Markov process of that time
     constant (a filter's slowly wandering error) instead of white. ``preset`` names the preset it
     was built from (see :data:`SENSING_PRESETS`).
+
+    Faults of a real stream, drawn per trial from its seed in the sim-time window
+    [``events_from``, ``events_until``] s: *pauses* (no sample at all of the bodies it hits, as
+    when motion capture loses them), ``pause_count`` per trial plus a Poisson process of
+    ``pause_rate`` per s, each lasting a uniform draw in [``pause_min``, ``pause_max``] s and
+    hitting ``pause_target``: "any" (one body drawn uniformly), "object", "car" (one car drawn
+    uniformly) or "all"; *jumps* (``jump_rate`` per s per body: the body's measurements are off
+    by ``jump_size`` m in a random direction for ``jump_duration`` s, at least one sample);
+    *swaps* (``swap_rate`` per s: two cars' measurements exchanged for ``swap_duration`` s).
     """
 
     preset: str = "custom"
@@ -135,6 +147,33 @@ class SensingParams(ParamSet):
     rate: float = param(0.0, ge=0.0, le=10000.0)
     dropout: float = param(0.0, ge=0.0, le=0.99)
     correlation_time: float = param(0.0, ge=0.0, le=60.0)
+    events_from: float = param(2.0, ge=0.0, le=1e5)
+    events_until: float = param(60.0, ge=0.0, le=1e5)
+    pause_count: int = param(0, least=0)
+    pause_rate: float = param(0.0, ge=0.0, le=10.0)
+    pause_min: float = param(3.4, ge=0.0, le=600.0)
+    pause_max: float = param(6.4, ge=0.0, le=600.0)
+    pause_target: str = "any"
+    jump_rate: float = param(0.0, ge=0.0, le=10.0)
+    jump_size: float = param(0.3, ge=0.0, le=100.0)
+    jump_duration: float = param(0.0, ge=0.0, le=600.0)
+    swap_rate: float = param(0.0, ge=0.0, le=10.0)
+    swap_duration: float = param(1.0, ge=0.0, le=600.0)
+
+    def validate(self) -> None:
+        if self.pause_target not in PAUSE_TARGETS:
+            raise ScenarioError(
+                "sensing.pause_target",
+                f"expected one of {', '.join(PAUSE_TARGETS)}, got {self.pause_target!r}",
+            )
+        if self.pause_max < self.pause_min:
+            raise ScenarioError(
+                "sensing.pause_max", f"{self.pause_max} is below pause_min {self.pause_min}"
+            )
+        if self.events_until < self.events_from:
+            raise ScenarioError(
+                "sensing.events_until", f"{self.events_until} is before events_from"
+            )
 
     @property
     def period(self) -> float:
@@ -158,6 +197,21 @@ SENSING_PRESETS: dict[str, SensingParams] = {
     ),
     "vision": SensingParams(
         preset="vision", position_std=0.02, heading_std=0.03, latency=0.05, rate=30.0, dropout=0.05
+    ),
+    # ``mocap``, paused as the lab's motion capture was with real MuSHR cars (issue 18: 15 pauses
+    # in 55 minutes, 3.4-6.4 s each, of one body at a time). Jumps and swapped identities were
+    # seen there too but not counted: their rates stay 0 here, set jump_rate / swap_rate to add
+    # them.
+    "mocap-lab": SensingParams(
+        preset="mocap-lab",
+        position_std=0.001,
+        heading_std=0.005,
+        latency=0.01,
+        rate=100.0,
+        dropout=0.01,
+        pause_rate=15.0 / (55.0 * 60.0),
+        pause_min=3.4,
+        pause_max=6.4,
     ),
 }
 DEFAULT_SENSING = "mocap"

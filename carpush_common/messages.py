@@ -114,6 +114,7 @@ WirePose = Tuple[Coord, Coord, Angle]
 Twist = Tuple[Rate, Rate, Rate]
 MaybePose = Optional[WirePose]
 MaybeBool = Optional[bool]
+MaybeTime = Optional[Time]
 # free text: printable (checked after decoding, str.isprintable), at most MAX_TEXT characters
 Text = Annotated[str, Meta(max_length=MAX_TEXT)]
 Source = Annotated[str, Meta(max_length=64)]
@@ -400,7 +401,9 @@ class CarState(Message, frozen=True):
     """One car's measured state at a simulator tick (sim -> all).
 
     ``pose``: rear-axle world pose (m, m, rad). ``speed``: signed rear-axle speed along the heading
-    (m/s). ``steer``: front steering angle (rad, positive turns left).
+    (m/s). ``steer``: front steering angle (rad, positive turns left). ``pose_t``: the fleet time
+    (s) at which ``pose`` was measured (its stamp; ``t - pose_t`` is its age, which grows while
+    the pose stream is paused or frozen); None (older senders): taken as ``t``.
     """
 
     car: CarId
@@ -409,6 +412,7 @@ class CarState(Message, frozen=True):
     pose: WirePose
     speed: Speed
     steer: Steer
+    pose_t: MaybeTime = None
 
 
 class CarCommand(Message, frozen=True):
@@ -429,13 +433,15 @@ class ObjectState(Message, frozen=True):
     """The pushed object's measured state (sim -> all).
 
     ``pose``: world pose of its centre (m, m, rad). ``twist``: body-frame velocity
-    ``(vx, vy, omega)`` in m/s, m/s, rad/s.
+    ``(vx, vy, omega)`` in m/s, m/s, rad/s. ``pose_t``: when ``pose`` was measured (s, as in
+    :class:`CarState`); None: taken as ``t``.
     """
 
     tick: Count
     t: Time
     pose: WirePose
     twist: Twist
+    pose_t: MaybeTime = None
 
 
 class SegmentReference(Message, frozen=True):

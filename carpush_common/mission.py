@@ -29,6 +29,14 @@ Two ways to drive a leg:
   It brakes into the leg's end; the contacts are kept (see docs/results.md, "Feedback inside
   the stable-push limits").
 
+Stale and contradicted poses (``carpush_common.pose_watch``): while any pose is older than
+``stale_after`` the mission holds (no new reference, timers frozen, ``reason`` says
+``holding: object pose stale``); when the poses return it re-sends the references it held on,
+shifted by the hold, or, if the object moved more than ``resume_tolerance`` meanwhile,
+re-plans the push from the measured poses (positioning: the phase from the measured poses);
+after ``stale_limit`` s it fails (``pose_stale``). A pose that jumps, or two cars that swap
+identities, fail it at once (``pose_jump``, ``pose_swap``), naming the car.
+
 In both modes the cars position (and reposition) around the object's *measured* pose. A change
 of pushed face is a leg boundary like any other: the repositioning planner takes the cars round
 the object (the coordinator's plans it in waves, carpush_common.repositioning).
@@ -63,6 +71,13 @@ from carpush_common.mechanics import contacts_face, planned_composite_radius
 from carpush_common.messages import MissionState, Phase, SegmentReference
 from carpush_common.params import ParamSet, param
 from carpush_common.plan import Contact, Plan, Segment
+from carpush_common.pose_watch import (
+    PoseGate,
+    PoseWatchParams,
+    describe_stale,
+    pose_age,
+    stale_poses,
+)
 
 # a repositioning planner: (object pose, starts (N, 3), contact goals (N, 3)) -> per car
 # (times (K,) from 0, poses (K, 3) ending at the goal, signed speeds (K,) of the motion from each
@@ -143,13 +158,16 @@ class MissionParams(ParamSet):
 @dataclass(frozen=True)
 class Observation:
     """What the coordinator knows at a tick: ``car_poses`` (N, 3) rear-axle world poses,
-    ``car_speeds`` (N,) m/s, ``object_pose`` the object's centre (m, m, rad)."""
+    ``car_speeds`` (N,) m/s, ``object_pose`` the object's centre (m, m, rad); the times (s) they
+    were measured ``car_pose_t`` (N,) and ``object_pose_t`` (None: at ``t``)."""
 
     tick: int
     t: float
     car_poses: FloatArray
     car_speeds: FloatArray
     object_pose: Pose
+    car_pose_t: Sequence[float | None] | None = None
+    object_pose_t: float | None = None
 
 
 @dataclass(frozen=True)
@@ -379,6 +397,7 @@ class Mission:
         reposition: RepositionFn,
         params: MissionParams | None = None,
         feedback: bool = False,
+        pose_watch: PoseWatchParams | None = None,
     ) -> None:
         self.mission_id = mission_id
         self.scenario = scenario
@@ -426,6 +445,13 @@ class Mission:
         self._t = 0.0
         self.last_object_pose: Pose = plan.segments[0].start_pose
         self.max_deviation = 0.0
+        self.pose_watch = pose_watch or PoseWatchParams()
+        self.gate = PoseGate(self.pose_watch)
+        self.holding = ""  # which poses are stale while the mission holds ("" when it does not)
+        self.holds = 0  # holds so far
+        self._hold_since: float | None = None
+        self._hold_object: Pose = self.last_object_pose
+        self._last_refs: dict[int, SegmentReference] = {}
 
     # ---------------------------------------------------------------------------------------
     # status
@@ -469,15 +495,95 @@ class Mission:
         if self.finished:
             return []
         self._t = obs.t
-        self.last_object_pose = obs.object_pose
         cars = np.asarray(obs.car_poses, dtype=float).reshape(self.n_cars, 3)
+        if not self._poses_usable(obs, cars):
+            return []
+        self.last_object_pose = obs.object_pose
         try:
+            if self._hold_since is not None:
+                resumed = self._resume(obs, cars)
+                if resumed is not None:
+                    return resumed
             if self.state in ("positioning", "repositioning"):
                 return self._update_positioning(obs, cars)
             return self._update_pushing(obs, cars)
         except CarpushError as err:
             self.fail(f"{self.state}_failed: {err}")
             return []
+
+    # ---------------------------------------------------------------------------------------
+    # stale and contradicted poses
+
+    def _poses_usable(self, obs: Observation, cars: FloatArray) -> bool:
+        """Judge the observation's poses: False (hold, or fail) when the mission must not act."""
+        w = self.pose_watch
+        stamps = (
+            [obs.t] * self.n_cars
+            if obs.car_pose_t is None
+            else [obs.t if s is None else float(s) for s in obs.car_pose_t]
+        )
+        object_t = obs.t if obs.object_pose_t is None else obs.object_pose_t
+        fault = self.gate.check(cars, stamps, obs.object_pose, object_t)
+        if fault is not None:
+            self.fail(fault.describe())
+            return False
+        stale = stale_poses([pose_age(obs.t, s) for s in stamps], pose_age(obs.t, object_t), w)
+        if not stale:
+            return True
+        if self._hold_since is None:
+            self._hold_since = obs.t
+            self._hold_object = obs.object_pose
+            if self.state == "pushing" and len(self._push_times):
+                # where the object should be once the cars hold: pushed on from where it was last
+                # seen, along the current reference, until now
+                seen = relative(self._planned_object_at(object_t), obs.object_pose)
+                self._hold_object = compose(self._planned_object_at(obs.t), seen)
+            self.holds += 1
+        self.holding = describe_stale(stale)
+        self.reason = f"holding: {self.holding}"
+        held = obs.t - self._hold_since
+        if held >= w.stale_limit:
+            self.fail(
+                f"pose_stale: {self.holding} for {held:.1f} s (the limit is {w.stale_limit:g} s)"
+            )
+        return False
+
+    def _resume(self, obs: Observation, cars: FloatArray) -> list[SegmentReference] | None:
+        """Poses are back after a hold: the references to send now, None to go on as usual."""
+        assert self._hold_since is not None
+        shift = obs.t - self._hold_since
+        moved = math.dist(self._hold_object[:2], obs.object_pose[:2])
+        self._hold_since = None
+        self.holding = ""
+        self.reason = ""
+        off_plan = moved > self.pose_watch.resume_tolerance
+        if self.state in ("positioning", "repositioning"):
+            if not self._phase_started:
+                return None
+            if off_plan:
+                return self._start_positioning(obs, cars)
+            self._phase_end += shift
+            return self._shifted_refs(shift)
+        self._push_t0 += shift
+        self._push_times = self._push_times + shift
+        self._push_motion_end += shift
+        self._slip_t += shift
+        self._last_feedback += shift
+        self._gap_since = [None] * self.n_cars
+        if off_plan:
+            # from where the cars and the object are now, back onto the leg's planned path
+            self.replans += 1
+            self._slip = None
+            self._last_feedback = obs.t
+            return self._pursuit_refs(obs, obs.t)
+        return self._shifted_refs(shift)
+
+    def _shifted_refs(self, shift: float) -> list[SegmentReference]:
+        """Every car's last reference again, ``shift`` s later (new ids)."""
+        return [
+            self._new_ref(car, r.phase, r.times + shift, r.poses, r.speeds, r.formation)
+            for car, r in sorted(self._last_refs.items())
+        ]
 
     def _new_ref(
         self,
@@ -491,7 +597,7 @@ class Mission:
         ref_id = self._next_ref
         self._next_ref += 1
         self.ref_ids[car] = ref_id
-        return SegmentReference(
+        ref = SegmentReference(
             car=car,
             mission=self.mission_id,
             ref_id=ref_id,
@@ -503,6 +609,8 @@ class Mission:
             curvatures=path_curvatures(np.asarray(poses, dtype=float), np.asarray(speeds)),
             formation=np.zeros((0, 4)) if formation is None else formation,
         )
+        self._last_refs[car] = ref
+        return ref
 
     # ---------------------------------------------------------------------------------------
     # positioning and repositioning

@@ -15,6 +15,12 @@ answers with what a consumer has at that time:
 - a sample reaches the consumer ``latency`` s after its sample time: :meth:`PoseSensor.observe` at
   time ``t`` returns, per body, the newest sample taken at or before ``t - latency``.
 
+- faults of a real stream (``SensingParams``: pauses, jumps, swapped identities) are drawn per
+  trial at :meth:`PoseSensor.reset` from its seed (a separate stream: the noise of a trial is the
+  same with or without them) and listed in :attr:`PoseSensor.events`; the bodies are the cars
+  ``0 .. n-2`` and the object last (the simulator's order). A paused body gets no sample (its
+  consumer keeps the last one, whose stamp, :meth:`PoseSensor.stamps`, stops advancing).
+
 All times are the simulator's (sim time), so latency holds in lockstep exactly as in real time.
 Deterministic for a seed and a sequence of observation times (asking again at the same time gives
 the same answer and draws nothing). Pure: no I/O.
@@ -24,6 +30,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -37,6 +44,56 @@ _HISTORY_MARGIN = 0.2  # s of true poses kept beyond the oldest one a sample may
 
 class SensingError(CarpushError):
     """Bad input to the sensor (wrong shape, non-finite pose, time going backwards)."""
+
+
+@dataclass(frozen=True)
+class SensingEvent:
+    """One fault of a trial's pose stream: ``kind`` "pause", "jump" or "swap" over the sample
+    times [``start``, ``end``) s, of ``bodies``; a jump's ``offset`` (dx, dy) m."""
+
+    kind: str
+    start: float
+    end: float
+    bodies: tuple[int, ...]
+    offset: tuple[float, float] = (0.0, 0.0)
+
+
+def draw_events(params: SensingParams, n_bodies: int, seed: int) -> tuple[SensingEvent, ...]:
+    """The faults of one trial (see the module docstring), sorted by start; pure in ``seed``."""
+    p = params
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xFA17])
+    lo, hi = p.events_from, p.events_until
+    span = hi - lo
+    n_cars = max(n_bodies - 1, 1)
+    events: list[SensingEvent] = []
+
+    def starts(rate: float, count: int = 0) -> list[float]:
+        out = [float(v) for v in rng.uniform(lo, hi, count)] if span > 0 else [lo] * count
+        n = int(rng.poisson(rate * span)) if rate > 0.0 and span > 0 else 0
+        return out + [float(v) for v in rng.uniform(lo, hi, n)]
+
+    for t0 in starts(p.pause_rate, p.pause_count):
+        duration = float(rng.uniform(p.pause_min, p.pause_max))
+        if p.pause_target == "all":
+            bodies = tuple(range(n_bodies))
+        elif p.pause_target == "object":
+            bodies = (n_bodies - 1,)
+        elif p.pause_target == "car":
+            bodies = (int(rng.integers(n_cars)),)
+        else:
+            bodies = (int(rng.integers(n_bodies)),)
+        events.append(SensingEvent("pause", t0, t0 + duration, bodies))
+    for body in range(n_bodies):
+        for t0 in starts(p.jump_rate):
+            a = float(rng.uniform(-math.pi, math.pi))
+            off = (p.jump_size * math.cos(a), p.jump_size * math.sin(a))
+            end = t0 + max(p.jump_duration, p.period, 1e-6)
+            events.append(SensingEvent("jump", t0, end, (body,), off))
+    if n_bodies >= 3:
+        for t0 in starts(p.swap_rate):
+            i, j = (int(v) for v in rng.choice(n_bodies - 1, 2, replace=False))
+            events.append(SensingEvent("swap", t0, t0 + max(p.swap_duration, 1e-6), (i, j)))
+    return tuple(sorted(events, key=lambda e: e.start))
 
 
 class PoseSensor:
@@ -69,6 +126,8 @@ class PoseSensor:
         ]
         self.samples = 0  # samples taken (each of n bodies)
         self.dropped = 0  # body samples lost
+        self.events = draw_events(self.params, self.n, seed)
+        self.paused = 0  # body samples lost to a pause
 
     # ---------------------------------------------------------------------------------------
 
@@ -106,6 +165,11 @@ class PoseSensor:
         out = self._held.copy()
         out[:, 2] = wrap_angles(out[:, 2])
         return out
+
+    def stamps(self) -> FloatArray:
+        """``(n,)`` sample time (s, sim time) of each body's pose the last :meth:`observe`
+        returned: it stops advancing while the body's stream is paused."""
+        return self._held_t.copy()
 
     def twist(self, body: int, window: float = 0.1) -> tuple[float, float, float]:
         """Body twist ``(vx m/s, vy m/s, omega rad/s)`` of ``body`` from its delivered samples:
@@ -152,9 +216,26 @@ class PoseSensor:
         measured = self._true_at(ts) + self._draw_noise(ts)
         lost = self._rng.random(self.n) < self.params.dropout
         self.samples += self.n
+        paused = np.zeros(self.n, dtype=bool)
+        for e in self.events:
+            if e.start > ts:
+                break
+            if ts >= e.end:
+                continue
+            if e.kind == "pause":
+                paused[list(e.bodies)] = True
+            elif e.kind == "jump":
+                measured[e.bodies[0], :2] += e.offset
+            else:
+                i, j = e.bodies
+                measured[[i, j]] = measured[[j, i]]
         if self._held is None:
-            lost[:] = False  # the sensor was running before: something has always arrived
+            # the sensor was running before: something has always arrived
+            lost[:] = False
+            paused[:] = False
             self._held = measured.copy()
+        self.paused += int(np.count_nonzero(paused & ~lost))
+        lost |= paused
         self.dropped += int(np.count_nonzero(lost))
         for b in np.nonzero(~lost)[0]:
             self._held[b] = measured[b]

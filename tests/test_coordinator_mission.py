@@ -248,7 +248,8 @@ def test_object_far_from_plan_fails_with_deviation() -> None:
     for _ in range(3000):
         world.apply(mission.update(world.obs()))
         if mission.state == "pushing" and world.t > 2.0:
-            world.object = compose(world.object, (0.0, 0.5, 0.0))
+            # drifting off sideways at 0.2 m/s (a teleport would be a pose jump)
+            world.object = compose(world.object, (0.0, 0.01, 0.0))
         if mission.finished:
             break
         world.step()
@@ -409,3 +410,119 @@ def test_feedback_on_the_front_face_corrects_a_slipping_object() -> None:
         errors[feedback] = abs(relative(seg.end_pose, world.object)[1])
     assert errors[False] > 0.015
     assert errors[True] < errors[False] / 3
+
+
+# ---------------------------------------------------------------------------------------------
+# stale and contradicted poses (carpush_common.pose_watch)
+
+
+def _push_until(mission: Mission, world: FakeWorld, t: float) -> None:
+    for _ in range(4000):
+        world.apply(mission.update(world.obs()))
+        if mission.state == "pushing" and world.t >= t:
+            return
+        world.step()
+    raise AssertionError("never got to push")
+
+
+def _pause(mission: Mission, world: FakeWorld, seconds: float, which: str = "object"):
+    """``seconds`` of a frozen pose stream (the pose and its stamp held at the pause's start):
+    the cars drive on blind until the mission holds, then hold. Returns every reference the
+    mission sent meanwhile and the reasons it gave."""
+    t0, frozen = world.t, world.obs()
+    sent, reasons = [], set()
+    while world.t < t0 + seconds - 1e-9:
+        if mission.holding:
+            world.t += world.dt
+            world.tick += 1
+        else:
+            world.step()
+        o = world.obs()
+        if which == "object":
+            o = Observation(o.tick, o.t, o.car_poses, o.car_speeds, frozen.object_pose, None, t0)
+        else:
+            cars, stamps = o.car_poses.copy(), [o.t] * len(world.cars)
+            cars[int(which)], stamps[int(which)] = frozen.car_poses[int(which)], t0
+            o = Observation(o.tick, o.t, cars, o.car_speeds, o.object_pose, stamps)
+        sent += mission.update(o)
+        reasons.add(mission.reason)
+        if mission.finished:
+            break
+    return sent, reasons
+
+
+@pytest.mark.parametrize("feedback", [False, True])
+def test_a_pose_pause_mid_push_holds_then_resumes_shifted_and_finishes(feedback: bool) -> None:
+    plan = _plan()
+    mission = Mission("mp", SCENARIO, plan, _fake_reposition([]), feedback=feedback)
+    world = FakeWorld(plan)
+    _push_until(mission, world, 2.0)
+    before = {r.car: r for r in world.refs.values()}
+    sent, reasons = _pause(mission, world, 4.0)
+    # held from the first tick the pose is older than stale_after (0.15 s)
+    assert sent == [] and reasons == {"", "holding: object pose stale"}
+    assert mission.state == "pushing" and mission.holds == 1
+    refs = mission.update(world.obs())
+    assert mission.reason == "" and len(refs) == 2
+    for r in refs:  # the held references again, as much later as the cars held
+        old = before[r.car]
+        assert r.ref_id > old.ref_id
+        # the cars drove on their reference until the pose was stale, then held
+        held = 4.0 - mission.pose_watch.stale_after
+        assert r.times[0] - old.times[0] == pytest.approx(held, abs=0.06)
+        assert np.allclose(r.poses, old.poses)
+    world.apply(refs)
+    world.step()
+    states = _run(mission, world)
+    assert states[-1] == "done", mission.reason
+    end = plan.segments[-1].end_pose
+    assert math.dist(world.object[:2], end[:2]) < 0.02
+
+
+def test_an_object_moved_during_a_pause_is_replanned_from_its_measured_pose() -> None:
+    plan = _plan(two_legs=False)
+    mission = Mission("mr", SCENARIO, plan, _fake_reposition([]))
+    world = FakeWorld(plan)
+    _push_until(mission, world, 2.0)
+    _pause(mission, world, 1.0)
+    world.object = compose(world.object, (0.0, 0.08, 0.0))  # pushed aside while unseen
+    replans = mission.replans
+    refs = mission.update(world.obs())
+    assert len(refs) == 2 and mission.replans == replans + 1
+    # the new references start where the cars are (not on the old path 8 cm away)
+    for r in refs:
+        assert math.dist(r.poses[0][:2], world.cars[r.car][:2]) < 0.02
+
+
+def test_poses_stale_past_the_limit_fail_the_mission_naming_the_pose() -> None:
+    plan = _plan(two_legs=False)
+    mission = Mission("ms", SCENARIO, plan, _fake_reposition([]))
+    world = FakeWorld(plan)
+    _push_until(mission, world, 1.0)
+    _, reasons = _pause(mission, world, 10.5, which="1")
+    assert "holding: car 1 pose stale" in reasons
+    assert mission.state == "failed"
+    assert mission.reason.startswith("pose_stale: car 1 pose stale for 10.0 s")
+    assert mission.estop_reason == mission.reason
+
+
+def test_a_jumping_pose_and_swapped_cars_stop_the_mission_naming_the_car() -> None:
+    plan = _plan(two_legs=False)
+    for kind in ("jump", "swap"):
+        mission = Mission("mj", SCENARIO, plan, _fake_reposition([]))
+        world = FakeWorld(plan)
+        _push_until(mission, world, 1.0)
+        world.step()
+        o = world.obs()
+        cars = o.car_poses.copy()
+        if kind == "jump":
+            cars[1, 1] += 0.4
+        else:
+            cars[[0, 1]] = cars[[1, 0]]
+        mission.update(Observation(o.tick, o.t, cars, o.car_speeds, o.object_pose))
+        assert mission.state == "failed"
+        if kind == "jump":
+            assert mission.reason.startswith("pose_jump: car 1 pose jumped 0.4")
+        else:
+            assert mission.reason.startswith("pose_swap: car 0 and car 1 swapped identities")
+        assert mission.estop_reason == mission.reason
