@@ -9,7 +9,10 @@ mission but the live one is refused, and the lease's end or lapse drops every re
 
 - ``stopped``: the e-stop is latched, or the last lease lapsed (until a new mission's lease);
 - ``idle``: no live mission, or no reference of it to track yet;
-- ``holding``: before its reference starts or after it ended (plus ``hold_after``): zero speed;
+- ``holding``: before its reference starts or after it ended (plus ``hold_after``), or while a
+  pose it drives by is stale (``carpush_common.pose_watch``): zero speed. After a stale hold of
+  more than ``PoseWatchParams.resume_hold`` s it drives again only on a newer reference (the
+  coordinator re-sends it shifted by the hold: the old one ran on in time meanwhile);
 - ``tracking``: the MPPI controller's command.
 """
 
@@ -27,6 +30,7 @@ from carpush_common.control.reference import TimedReference
 from carpush_common.errors import ControlError
 from carpush_common.messages import CarStateName, SegmentReference
 from carpush_common.mission import sample_reference
+from carpush_common.pose_watch import PoseWatchParams
 from carpush_common.safety import (
     DriveGate,
     EngageVerdict,
@@ -132,8 +136,13 @@ class CarAgent:
         params: SafetyParams | None = None,
         capacity: int = 16,
         push_noise_scale: float = 1.0,
+        pose_watch: PoseWatchParams | None = None,
     ) -> None:
         self.id = car_id
+        self.pose_watch = pose_watch or PoseWatchParams()
+        self.stale: tuple[str, ...] = ()  # the stale poses it holds for (() when none)
+        self._stale_since: float | None = None
+        self._wait_past = -1  # after a long stale hold: drive only on a reference above this
         self.push_noise_scale = push_noise_scale  # the controller's sampling noise while pushing
         self._make = make_controller
         self.dt = dt
@@ -153,6 +162,7 @@ class CarAgent:
         verdict = self.gate.heartbeat(mission, lease, live, now)
         if verdict == "started":
             self.lapsed = False
+            self._wait_past, self._stale_since = -1, None  # reference ids start afresh
             if self.refs.mission != mission:
                 self.refs.clear()
         elif verdict == "ended":
@@ -200,11 +210,13 @@ class CarAgent:
         others: Mapping[int, Sequence[float]],
         mission: str | None = None,
         ref_id: int | None = None,
+        stale: Sequence[str] = (),
     ) -> CarDecision:
         """The command at sim time ``t`` for this car's measured ``pose`` (rear axle, m, m,
         rad), ``speed`` (m/s) and ``steer`` (rad); ``others`` the other cars' poses by id.
         Lockstep names the ``mission`` and ``ref_id`` its tick acknowledgement gave (-1: hold
-        still); real time (both None) tracks the live mission's newest reference."""
+        still); real time (both None) tracks the live mission's newest reference. ``stale``:
+        the poses it drives by that are stale (``pose_watch.stale_poses``): it holds."""
         if self.gate.stop is not None or self.lapsed:
             return self._say(CarDecision(0.0, 0.0, "stopped"))
         live = self.gate.lease.mission if self.gate.lease.live else ""
@@ -218,6 +230,10 @@ class CarAgent:
             ref = self.refs.get(ref_id, mission)
         if ref is None:
             return self._say(CarDecision(0.0, 0.0, "idle"))
+        if self._stale_hold(tuple(stale), t, ref.ref_id):
+            target, _ = sample_reference(ref.times, ref.poses, ref.speeds, t)
+            error = float(np.hypot(target[0] - pose[0], target[1] - pose[1]))
+            return self._say(CarDecision(0.0, 0.0, "holding", ref.ref_id, error))
         if ref.mission != self._mission or self._controller is None or t < self._t_last:
             seed = zlib.crc32(f"{ref.mission}/{self.id}".encode())
             self._controller = self._make(seed)
@@ -248,6 +264,19 @@ class CarAgent:
             # the sim would drop the command as malformed and wait out its timeout every tick
             raise ControlError(f"the controller returned a non-finite command ({v}, {s})")
         return self._say(CarDecision(v, s, "tracking", ref.ref_id, error))
+
+    def _stale_hold(self, stale: tuple[str, ...], t: float, ref_id: int) -> bool:
+        """Hold for stale poses (and, after a long hold, until a newer reference than
+        ``ref_id``, the one it held on)?"""
+        self.stale = stale
+        if stale:
+            if self._stale_since is None:
+                self._stale_since = t
+            if t - self._stale_since > self.pose_watch.resume_hold:
+                self._wait_past = max(self._wait_past, ref_id)
+            return True
+        self._stale_since = None
+        return ref_id <= self._wait_past
 
     def _say(self, d: CarDecision) -> CarDecision:
         self.state = d.state

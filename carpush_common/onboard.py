@@ -60,16 +60,19 @@ class OnboardParams(ParamSet):
     commands go to the car; at least 20 (the mux drops an input it has not heard from for 0.2 s,
     so 10 Hz is its floor). ``rear_axle_offset``: m along the heading from the pose topic's frame
     (MuSHR ``base_link``) to the rear-axle middle the fleet uses (-0.158 on racecar-uw-nano).
-    ``pose_timeout``: s after which the last pose is too old to report as the car's state.
+    ``pose_timeout``: s after which the last pose is stale: the car is held at zero speed (its
+    motion capture paused or froze while car and adapter stay alive). Its state still goes to the
+    fleet, stamped with the pose's age (``CarState.pose_t``), so that the fleet holds for a stale
+    pose (``carpush_common.pose_watch``) rather than taking the adapter for lost.
     """
 
     command_timeout: float = param(STALE_COMMAND_TIMEOUT, ge=0.01, le=5.0)
     output_rate: float = param(50.0, ge=20.0, le=1000.0)
     rear_axle_offset: float = param(-0.158, ge=-1.0, le=1.0)
-    pose_timeout: float = param(0.5, ge=0.01, le=60.0)
+    pose_timeout: float = param(0.25, ge=0.01, le=60.0)
 
 
-DriveReason = Literal["command", "idle", "stale", "no_mission", "estop"]
+DriveReason = Literal["command", "idle", "stale", "pose_stale", "no_mission", "estop"]
 DRIVE_REASONS: tuple[DriveReason, ...] = get_args(DriveReason)
 
 
@@ -77,7 +80,8 @@ DRIVE_REASONS: tuple[DriveReason, ...] = get_args(DriveReason)
 class DriveOutput:
     """One drive command for the car. ``speed`` m/s (rear axle, signed), ``steer`` rad (positive
     turns left). ``reason``: "command" (a fresh fleet command), "idle" (none received yet, or none
-    since a release or the lease started), "stale" (older than the timeout), "no_mission" (no
+    since a release or the lease started), "stale" (older than the timeout), "pose_stale" (the
+    car's last pose is older than ``pose_timeout``: it drives blind), "no_mission" (no
     live mission lease) or "estop" (latched emergency stop).
     ``safety``: publish it on the mux's safety input (outranks teleop and navigation)."""
 
@@ -101,6 +105,7 @@ class OnboardCounters:
     rejected_speeds: int = 0  # non-finite speed measurements
     outputs: int = 0  # drive commands handed out
     stale_outputs: int = 0  # ... of which zero speed because the command was stale
+    pose_stale_outputs: int = 0  # ... of which zero speed because the car's pose was stale
     no_mission_outputs: int = 0  # ... of which zero speed for want of a live mission lease
     estop_outputs: int = 0  # ... of which zeros because of the emergency stop
     estops: int = 0  # emergency stops engaged
@@ -309,6 +314,9 @@ class OnboardDriver:
             elif now - self._cmd_at > self.params.command_timeout:
                 self._c["stale_outputs"] += 1
                 out = DriveOutput(0.0, self._steer, "stale")
+            elif self._pose is not None and now - self._pose_at > self.params.pose_timeout:
+                self._c["pose_stale_outputs"] += 1
+                out = DriveOutput(0.0, self._steer, "pose_stale")
             else:
                 out = DriveOutput(self._cmd[0], self._cmd[1], "command")
             self._steer = out.steer
@@ -326,12 +334,13 @@ class OnboardDriver:
             return (self._pose[0], self._pose[1]), speed
 
     def state(self, car: int, tick: int, t: float, now: float) -> msg.CarState | None:
-        """The car's state for the fleet at clock ``tick`` / time ``t`` (s), or None when no pose
-        is younger than ``pose_timeout``. ``speed``: the measured speed if one is younger than
+        """The car's state for the fleet at clock ``tick`` / time ``t`` (s), None before its
+        first pose. ``pose_t``: ``t`` less the pose's age (a stale pose keeps its stamp: the
+        fleet judges it). ``speed``: the measured speed if one is younger than
         ``pose_timeout``, else the speed last handed out (the VESC tracks it closely);
         ``steer``: the steering last handed out (there is no steering sensor)."""
         with self._lock:
-            if self._pose is None or now - self._pose_at > self.params.pose_timeout:
+            if self._pose is None:
                 return None
             fresh = self._speed is not None and now - self._speed_at <= self.params.pose_timeout
             speed = self._speed if fresh and self._speed is not None else self._speed_out
@@ -342,6 +351,7 @@ class OnboardDriver:
                 pose=self._pose,
                 speed=speed,
                 steer=min(max(self._steer, -msg.MAX_STEER), msg.MAX_STEER),
+                pose_t=max(0.0, t - max(0.0, now - self._pose_at)),
             )
 
 
@@ -387,12 +397,22 @@ class ObjectTracker:
         return True
 
     def state(self, tick: int, t: float, now: float) -> msg.ObjectState | None:
-        """The object's state at clock ``tick`` / time ``t``, or None without a fresh pose."""
+        """The object's state at clock ``tick`` / time ``t``, None before its first pose. A pose
+        older than ``pose_timeout`` is still reported, with its stamp ``pose_t`` (``t`` less its
+        age) and zero twist: the fleet judges its age (``carpush_common.pose_watch``)."""
         with self._lock:
-            if not self._history or now - self._history[-1][0] > self.pose_timeout:
+            if not self._history:
                 return None
             t1, p1 = self._history[-1]
             t0, p0 = self._history[0]
-        twist = twist_between(p0, p1, t1 - t0) if t1 - t0 > 1e-4 else (0.0, 0.0, 0.0)
+        age = max(0.0, now - t1)
+        fresh = age <= self.pose_timeout and t1 - t0 > 1e-4
+        twist = twist_between(p0, p1, t1 - t0) if fresh else (0.0, 0.0, 0.0)
         bounded = tuple(min(max(v, -100.0), 100.0) for v in twist)
-        return msg.ObjectState(tick=tick, t=t, pose=p1, twist=(bounded[0], bounded[1], bounded[2]))
+        return msg.ObjectState(
+            tick=tick,
+            t=t,
+            pose=p1,
+            twist=(bounded[0], bounded[1], bounded[2]),
+            pose_t=max(0.0, t - age),
+        )

@@ -128,6 +128,7 @@ def grants(fleet: str, n_cars: int) -> dict[str, Grant]:
             publish=(keys.car_cmd(f, i), keys.car_status(f, i), keys.estop(f)),
             subscribe=(
                 keys.car_state_all(f),
+                keys.object_state(f),  # a stale object pose holds the car (pose_watch)
                 keys.car_reference(f, i),
                 keys.clock(f),
                 keys.clock_ack(f),

@@ -38,6 +38,7 @@ from carpush_common.config import EstimatorParams, MppiParams, Scenario, load_sc
 from carpush_common.errors import CarpushError, ControlError
 from carpush_common.estimation import FleetPoseFilter
 from carpush_common.membership import Members
+from carpush_common.pose_watch import describe_stale, pose_age, stale_poses
 from carpush_common.safety import Lapse, LapseNotice, SafetyParams
 from services import transport
 from services.fleet_link import (
@@ -100,6 +101,8 @@ class CarService:
         self._estimator = FleetPoseFilter(estimator or EstimatorParams(), self.car.wheelbase)
         self._cv = threading.Condition()
         self._states: dict[int, msg.CarState] = {}
+        self._object: msg.ObjectState | None = None
+        self._logged_stale: tuple[str, ...] = ()
         self.agent = CarAgent(
             car_id,
             lambda seed: CarController(self.car, params, seed=seed),
@@ -132,6 +135,7 @@ class CarService:
         )
         link = self.link
         link.subscribe(keys.car_state_all(fleet), self._on_state, capacity=128)
+        link.subscribe(keys.object_state(fleet), self._on_object, capacity=16)
         link.subscribe(
             keys.car_reference(fleet, car_id),
             self._on_reference,
@@ -160,6 +164,25 @@ class CarService:
         with self._cv:
             self._states[m.car] = m
             self._cv.notify_all()
+
+    def _on_object(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.ObjectState, rx.key, rx.payload)
+        if m is not None:
+            with self._cv:
+                self._object = m
+
+    def _stale(self, t: float) -> tuple[str, ...]:
+        """The stale poses at fleet time ``t`` (the car's state's), by their own stamps: every
+        car's (the formation) and the object's, once one was heard."""
+        cars = [
+            0.0
+            if (s := self._states.get(i)) is None
+            else pose_age(t, s.t if s.pose_t is None else s.pose_t)
+            for i in range(self.scenario.robots.count)
+        ]
+        o = self._object
+        obj = None if o is None else pose_age(t, o.t if o.pose_t is None else o.pose_t)
+        return stale_poses(cars, obj, self.agent.pose_watch)
 
     def _on_reference(self, rx: Received) -> None:
         m = self.drops.decode_payload(msg.SegmentReference, rx.key, rx.payload)
@@ -334,12 +357,19 @@ class CarService:
                     others,
                     mission if lockstep else None,
                     want if lockstep else None,
+                    stale=self._stale(state.t),
                 )
             except ControlError as err:
                 # never die on a controller complaint: stop this car, start afresh next tick
                 self.log.error("tick %d: controller error, commanding zero: %s", tick, err)
                 self.agent.fault()
                 d = CarDecision(0.0, 0.0, "idle")
+        if self.agent.stale != self._logged_stale:
+            self._logged_stale = self.agent.stale
+            if self.agent.stale:
+                self.log.warning("tick %d: holding: %s", tick, describe_stale(self.agent.stale))
+            else:
+                self.log.info("tick %d: poses fresh again", tick)
         self._decision = d
         compute = time.perf_counter() - t_start
         self.compute_times.append(compute)

@@ -99,6 +99,7 @@ class CoordinatorService:
         self._last_tick = -1
         self._last_status_t = -1e9
         self._last_state = ""
+        self._last_holding = ""
         self._planned_sent = False
         self._last_status = b""  # the latest status published (the reply on mission/status)
         self.reposition = make_repositioner(scenario, clcbs_time_limit)
@@ -482,6 +483,7 @@ class CoordinatorService:
         self._publish_status(st)
         self._planned_sent = True
         self._last_state = ""
+        self._last_holding = ""
         self._last_status_t = -1e9
         with self._cv:
             self._last_tick = (self._clock.tick - 1) if self._clock is not None else -1
@@ -532,6 +534,9 @@ class CoordinatorService:
             car_poses=np.array([c.pose for c in cars]),
             car_speeds=np.array([c.speed for c in cars]),
             object_pose=obj.pose,
+            # stamps (a sender without them: the state's time, so a stream that stopped ages)
+            car_pose_t=[c.t if c.pose_t is None else c.pose_t for c in cars],
+            object_pose_t=obj.t if obj.pose_t is None else obj.pose_t,
         )
 
     def _handle_lost(self) -> None:
@@ -631,7 +636,14 @@ class CoordinatorService:
             if clock.mode == "lockstep":
                 ack = msg.TickAck(tick=clock.tick, ref_ids=tuple(m.ref_ids), mission=m.mission_id)
                 self._pub_ack.put(ack.encode())
-            if m.state != self._last_state or clock.t - self._last_status_t >= STATUS_EVERY:
+            if m.holding != self._last_holding:
+                if m.holding:
+                    self.log.warning("tick %d: holding: %s", clock.tick, m.holding)
+                else:
+                    self.log.info("tick %d: poses fresh again, the mission goes on", clock.tick)
+            changed = m.state != self._last_state or m.holding != self._last_holding
+            self._last_holding = m.holding
+            if changed or clock.t - self._last_status_t >= STATUS_EVERY:
                 if m.state != self._last_state:
                     self.log.info("mission %s: %s at t = %.2f s", m.mission_id, m.state, clock.t)
                 self._last_state = m.state

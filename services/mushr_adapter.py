@@ -13,7 +13,9 @@ simulated one:
   a new mission;
 - answers every fleet clock tick with the car's ``CarState`` at the sim's key: the pose topic's
   ``base_link`` pose moved to the rear axle (``--rear-axle-offset``, -0.158 m along the heading),
-  the VESC odometry's speed, the steering last commanded; no state while the pose is stale;
+  the VESC odometry's speed, the steering last commanded, and the pose's stamp (``pose_t``: a
+  pose that stopped updating keeps its stamp, so the fleet holds for a stale pose rather than
+  taking the adapter for lost); zero speed once the pose is older than ``--pose-timeout``;
 - declares the liveliness token ``carpush-alive/<fleet>/driver/<id>``, and latches the emergency
   stop (and ends the mission's lease) when the coordinator's token, once seen, goes away.
 
@@ -39,6 +41,7 @@ import argparse
 import dataclasses
 import logging
 import math
+import signal
 import sys
 import threading
 import time
@@ -112,7 +115,7 @@ class MushrAdapter:
         self.log = log
         self.drops = transport.DropCounter(log)
         self.states_sent = 0
-        self.states_missing = 0  # clock ticks answered with no state (no fresh pose)
+        self.states_missing = 0  # clock ticks answered with no state (no pose yet)
         self._wake = threading.Event()
         self._last_reason = ""
         self._notice = LapseNotice(safety)
@@ -209,7 +212,7 @@ class MushrAdapter:
             self.states_missing += 1
             n = self.states_missing
             if n <= 3 or (n & (n - 1)) == 0:
-                self.log.warning("tick %d: no fresh pose, no state sent (%d so far)", m.tick, n)
+                self.log.warning("tick %d: no pose yet, no state sent (%d so far)", m.tick, n)
             return
         self._pub_state.put(state.encode())
         self.states_sent += 1
@@ -335,7 +338,7 @@ class WorldBridge:
             self.objects_missing += 1
             n = self.objects_missing
             if n <= 3 or (n & (n - 1)) == 0:
-                self.log.warning("tick %d: no fresh object pose (%d so far)", clock.tick, n)
+                self.log.warning("tick %d: no object pose yet (%d so far)", clock.tick, n)
         else:
             self._pub_object.put(obj.encode())
         self._pub_clock.put(clock.encode())
@@ -473,7 +476,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=d.pose_timeout,
         metavar="S",
-        help="older poses stop the car",
+        help="older poses hold the car at zero speed (its state goes on, stamped)",
+    )
+    a.add_argument(
+        "--loopback-pose-pause",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="loopback: SIGUSR1 pauses its pose feed for S s (a motion-capture loss)",
     )
     a.add_argument(
         "--min-speed", type=float, default=None, metavar="MPS", help="0.26 on the current VESC"
@@ -547,10 +557,20 @@ def main(argv: list[str] | None = None) -> int:
             # imported here: the in-process car needs numpy, the ROS path does not
             from services.mushr_loopback import LoopbackCar, StaticPose
 
+            loopback: LoopbackCar | StaticPose
             if args.world:
-                backend = StaticPose(args.object_pose or (0.0, 0.0, 0.0))
+                loopback = StaticPose(args.object_pose or (0.0, 0.0, 0.0))
             else:
-                backend = LoopbackCar(car, args.start, params.rear_axle_offset)
+                loopback = LoopbackCar(car, args.start, params.rear_axle_offset)
+            backend = loopback
+            if args.loopback_pose_pause > 0.0:
+                pause = args.loopback_pose_pause
+
+                def on_usr1(signum: int, frame: object) -> None:
+                    loopback.pause_poses(pause)
+                    log.warning("loopback: pose feed paused for %.2f s (SIGUSR1)", pause)
+
+                signal.signal(signal.SIGUSR1, on_usr1)
         elif args.world:
             backend = make_backend(args.backend, node, Topics(pose=args.object_topic))
         else:

@@ -51,6 +51,11 @@ class LoopbackCar(Backend):
         self._thread: threading.Thread | None = None
         self._on_pose: PoseCallback | None = None
         self._on_speed: SpeedCallback | None = None
+        self._paused_until = -math.inf
+
+    def pause_poses(self, seconds: float) -> None:
+        """Report no pose for ``seconds`` from now (motion capture lost; the car drives on)."""
+        self._paused_until = time.monotonic() + seconds
 
     def start(self, on_pose: PoseCallback, on_speed: SpeedCallback | None = None) -> None:
         self._on_pose, self._on_speed = on_pose, on_speed
@@ -81,7 +86,7 @@ class LoopbackCar(Backend):
                 self.applied.append((now, cmd.speed, cmd.steer, cmd.source))
                 bx, by, th = self._car.base_link(self.offset)
                 v = self._car.speed
-            if self._on_pose is not None:
+            if self._on_pose is not None and now >= self._paused_until:
                 self._on_pose((bx, by, 0.0), (0.0, 0.0, math.sin(th / 2), math.cos(th / 2)))
             if self._on_speed is not None:
                 self._on_speed(v)
@@ -106,6 +111,11 @@ class StaticPose(Backend):
         self.dt = dt
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._paused_until = -math.inf
+
+    def pause_poses(self, seconds: float) -> None:
+        """Report no pose for ``seconds`` from now (motion capture lost)."""
+        self._paused_until = time.monotonic() + seconds
 
     def start(self, on_pose: PoseCallback, on_speed: SpeedCallback | None = None) -> None:
         x, y, th = self._pose
@@ -113,7 +123,8 @@ class StaticPose(Backend):
 
         def loop() -> None:
             while not self._stop.is_set():
-                on_pose((x, y, 0.0), q)
+                if time.monotonic() >= self._paused_until:
+                    on_pose((x, y, 0.0), q)
                 self._stop.wait(self.dt)
 
         self._thread = threading.Thread(target=loop, name="static-pose", daemon=True)

@@ -357,6 +357,14 @@ class SimService:
         self._close_video()
         self.sim.reset(seed, car_poses)
         self.sensor.reset(seed)
+        for e in self.sensor.events:
+            self.log.info(
+                "sensing %s of bodies %s (the last is the object) at %.2f-%.2f s",
+                e.kind,
+                ",".join(map(str, e.bodies)),
+                e.start,
+                e.end,
+            )
         with self._cv:
             self.tick = 0
             self.epoch += 1
@@ -410,9 +418,13 @@ class SimService:
         poses = self.sim.car_poses()
         obj = self.sim.object_pose()
         measured = self.sensor.observe(t, np.vstack([poses, obj[None]]))
+        stamps = np.clip(self.sensor.stamps(), 0.0, t)  # when each measured pose was taken
         speeds = self.sim.car_speeds()  # odometry and the steering set-point: not measured poses
         steer = np.clip(self.sim.car_steering(), -msg.MAX_STEER, msg.MAX_STEER)
-        for pubs, car_poses in ((self._pub_state, measured), (self._pub_truth, poses)):
+        for pubs, car_poses, at in (
+            (self._pub_state, measured, stamps),
+            (self._pub_truth, poses, None),
+        ):
             for i in range(self.n):
                 state = msg.CarState(
                     car=i,
@@ -421,11 +433,12 @@ class SimService:
                     pose=(float(car_poses[i, 0]), float(car_poses[i, 1]), float(car_poses[i, 2])),
                     speed=float(speeds[i]),
                     steer=float(steer[i]),
+                    pose_t=None if at is None else float(at[i]),
                 )
                 pubs[i].put(state.encode())
-        for pub, o, tw in (
-            (self._pub_object, measured[self.n], self.sensor.twist(self.n)),
-            (self._pub_truth_object, obj, self.sim.object_twist()),
+        for pub, o, tw, o_at in (
+            (self._pub_object, measured[self.n], self.sensor.twist(self.n), float(stamps[self.n])),
+            (self._pub_truth_object, obj, self.sim.object_twist(), None),
         ):
             twist = tuple(float(np.clip(v, -100.0, 100.0)) for v in tw)
             pub.put(
@@ -434,6 +447,7 @@ class SimService:
                     t=t,
                     pose=(float(o[0]), float(o[1]), float(o[2])),
                     twist=(twist[0], twist[1], twist[2]),
+                    pose_t=o_at,
                 ).encode()
             )
         with self._cv:

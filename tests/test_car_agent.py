@@ -138,6 +138,34 @@ def test_holding_before_and_after_the_reference_and_a_new_reference_is_set_once(
     assert len(made) == 2
 
 
+def test_a_stale_pose_holds_and_a_long_hold_waits_for_the_shifted_reference() -> None:
+    a, _ = agent()
+    a.heartbeat("m", 5, True, 0.0)
+    a.reference(ref(0, t0=0.0))
+    assert a.decide((0, 0, 0), 0.3, 0.0, 0.5, {}).state == "tracking"
+    d = a.decide((0, 0, 0), 0.3, 0.0, 0.55, {}, stale=("object",))
+    assert (d.speed, d.state, a.stale) == (0.0, "holding", ("object",))
+    # a short hold (under resume_hold 0.5 s): drives on with the same reference
+    assert a.decide((0, 0, 0), 0.0, 0.0, 0.8, {}).state == "tracking"
+    # a long one: holds after the poses return, until a newer reference arrives
+    for k in range(12):
+        a.decide((0, 0, 0), 0.0, 0.0, 0.85 + 0.05 * k, {}, stale=("car 1",))
+    assert a.decide((0, 0, 0), 0.0, 0.0, 1.5, {}).state == "holding"
+    a.reference(ref(1, t0=0.6))
+    assert a.decide((0, 0, 0), 0.0, 0.0, 1.55, {}).state == "tracking"
+    # lockstep names the reference: the held one is still refused, the new one drives
+    a.decide((0, 0, 0), 0.0, 0.0, 1.6, {}, "m", 1, stale=("object",))
+    for k in range(12):
+        a.decide((0, 0, 0), 0.0, 0.0, 1.65 + 0.05 * k, {}, "m", 1, stale=("object",))
+    assert a.decide((0, 0, 0), 0.0, 0.0, 2.3, {}, "m", 1).state == "holding"
+    a.reference(ref(2, t0=1.5))
+    assert a.decide((0, 0, 0), 0.0, 0.0, 2.35, {}, "m", 2).state == "tracking"
+    # a new mission's ids start again at 0: nothing is held over
+    a.heartbeat("m2", 6, True, 3.0)
+    a.reference(ref(0, mission="m2", t0=2.0))
+    assert a.decide((0, 0, 0), 0.0, 0.0, 2.4, {}).state == "tracking"
+
+
 def test_a_lapse_stops_the_car_drops_the_references_and_nothing_resumes() -> None:
     a, _ = agent()
     a.heartbeat("m", 5, True, 0.0)

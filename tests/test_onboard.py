@@ -327,7 +327,10 @@ def test_state_from_pose_speed_and_steer() -> None:
     s2 = d.state(3, 8, 0.4, now=1.2)
     assert s2 is not None and s2.speed == 0.37
     assert msg.CarState.decode(s2.encode()) == s2  # a valid wire message
-    assert d.state(3, 9, 0.45, now=1.61) is None  # pose older than the timeout
+    assert s2.pose_t == pytest.approx(0.4 - 0.2)  # the pose is 0.2 s old
+    # a pose older than the timeout: still reported, with its stamp (the fleet judges it)
+    s3 = d.state(3, 9, 5.0, now=1.61)
+    assert s3 is not None and s3.pose == s2.pose and s3.pose_t == pytest.approx(5.0 - 0.61)
 
 
 # --------------------------------------------------------------------------------------------
@@ -349,7 +352,8 @@ def test_object_tracker_twist_from_successive_poses() -> None:
     assert math.hypot(s.twist[0], s.twist[1]) == pytest.approx(0.2, rel=0.05)
     assert not tr.pose((math.nan, 0.0, 0.0), quat(0.0), now=0.3)
     assert tr.rejected == 1
-    assert tr.state(6, 1.0, now=1.0) is None  # stale
+    stale = tr.state(6, 1.0, now=1.0)  # stale: the last pose with its stamp, no twist
+    assert stale is not None and stale.pose_t == pytest.approx(0.29) and stale.twist == (0, 0, 0)
     with pytest.raises(ScenarioError):
         ObjectTracker(pose_timeout=0.0)
     with pytest.raises(ScenarioError, match="offset"):
