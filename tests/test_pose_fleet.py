@@ -188,13 +188,17 @@ def _scenario_with(tmp_path: Path, sensing: str) -> Path:
 
 
 def _truth(out: Path) -> dict[int, list[msg.CarState]]:
+    """Each car's exact states of the recording's last trial."""
     _, messages = read_recording(out / "run.mcap")
     cars: dict[int, list[msg.CarState]] = {}
     for m in messages:
-        if "/sim/truth/car/" in m.topic:
+        if m.encoding == "msgpack" and "/sim/truth/car/" in m.topic:
             s = decode_any(m.data)
             assert isinstance(s, msg.CarState)
-            cars.setdefault(s.car, []).append(s)
+            mine = cars.setdefault(s.car, [])
+            if mine and s.t < mine[-1].t:
+                mine.clear()  # a reset: the trial's states start here
+            mine.append(s)
     return cars
 
 

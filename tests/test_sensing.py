@@ -150,3 +150,99 @@ def test_presets_and_scenario_table() -> None:
         scenario_from_dict({"name": "x", "sensing": {"dropout": 1.5}})
     with pytest.raises(ScenarioError, match=r"sensing\.colour"):
         scenario_from_dict({"name": "x", "sensing": {"colour": 1}})
+
+
+# ---------------------------------------------------------------------------------------------
+# faults of a real stream: pauses, jumps, swapped identities
+
+
+def _three(t: float) -> np.ndarray:
+    """Two cars driving along x (1 m apart) and the object between them."""
+    return np.array([[SPEED * t, 0.5, 0.0], [SPEED * t, -0.5, 0.0], [SPEED * t + 0.4, 0.0, 0.0]])
+
+
+def _observe(params: SensingParams, seed: int = 3, steps: int = 300, period: float = 0.05):
+    s = PoseSensor(params, 3, seed)
+    times = np.arange(steps) * period
+    out, stamps = [], []
+    for t in times:
+        out.append(s.observe(float(t), _three(float(t))))
+        stamps.append(s.stamps())
+    return times, np.array(out), np.array(stamps), s
+
+
+def test_pauses_per_trial_hold_the_pose_and_its_stamp_and_are_reproducible() -> None:
+    p = SensingParams(rate=20.0, pause_count=2, pause_min=1.0, pause_max=2.0, events_until=12.0)
+    times, out, stamps, s = _observe(p)
+    pauses = [e for e in s.events if e.kind == "pause"]
+    assert len(pauses) == 2
+    for e in pauses:
+        assert 2.0 <= e.start <= 12.0 and 1.0 <= e.end - e.start <= 2.0
+        (b,) = e.bodies
+        inside = (times > e.start + 0.05) & (times < e.end)
+        # the stamp stops at the pause's start, the pose with it (the stream froze)
+        assert np.all(stamps[inside, b] <= e.start)
+        assert np.all(out[inside, b] == out[np.argmax(inside), b])
+        after = times > max(f.end for f in pauses if f.bodies == e.bodies) + 0.05
+        assert np.all(times[after] - stamps[after, b] < 0.06)  # fresh again
+    assert s.paused > 0
+    # the same seed draws the same faults, and the noise of a trial does not change with them
+    assert _observe(p)[3].events == s.events
+    noisy = SensingParams(rate=20.0, position_std=0.01)
+    a = _observe(noisy)[1]
+    b = _observe(dataclasses_replace(noisy, pause_count=2, events_from=30.0, events_until=30.0))[1]
+    np.testing.assert_array_equal(a, b)  # pauses drawn after the run: nothing else differs
+
+
+def dataclasses_replace(p: SensingParams, **kw: object) -> SensingParams:
+    import dataclasses
+
+    return dataclasses.replace(p, **kw)
+
+
+@pytest.mark.parametrize("target", ["object", "car", "all"])
+def test_a_pause_hits_the_bodies_its_target_names(target: str) -> None:
+    p = SensingParams(pause_count=5, pause_target=target, events_until=10.0)
+    s = PoseSensor(p, 3, 1)
+    expected = {"object": {(2,)}, "all": {(0, 1, 2)}, "car": {(0,), (1,)}}[target]
+    assert {e.bodies for e in s.events} <= expected and len(s.events) == 5
+
+
+def test_the_mocap_lab_preset_pauses_at_the_measured_rate() -> None:
+    p = SENSING_PRESETS["mocap-lab"]
+    assert p.pause_rate * 55 * 60 == pytest.approx(15.0)
+    assert (p.pause_min, p.pause_max) == (3.4, 6.4)
+    long = dataclasses_replace(p, events_from=0.0, events_until=55 * 60 * 20.0)
+    n = len(PoseSensor(long, 3, 0).events)
+    assert 15 * 20 * 0.8 < n < 15 * 20 * 1.2  # 300 expected in 20 x 55 minutes
+
+
+def test_jumps_and_swaps_offset_and_exchange_the_measurements() -> None:
+    p = SensingParams(jump_rate=0.2, jump_size=0.4, jump_duration=0.2, events_until=20.0)
+    times, out, _, s = _observe(p)
+    jumps = [e for e in s.events if e.kind == "jump"]
+    assert jumps
+    e = jumps[0]
+    k = int(np.argmax(times >= e.start + 1e-9))
+    (b,) = e.bodies
+    truth = _three(float(times[k]))
+    assert math.dist(out[k, b, :2], truth[b, :2]) == pytest.approx(0.4, abs=1e-9)
+    swaps = SensingParams(swap_rate=0.3, swap_duration=1.0, events_until=20.0)
+    times, out, _, s = _observe(swaps)
+    e = next(e for e in s.events if e.kind == "swap")
+    k = int(np.argmax(times >= e.start + 1e-9))
+    i, j = e.bodies
+    assert 2 not in e.bodies  # the object is never swapped with a car
+    truth = _three(float(times[k]))
+    np.testing.assert_allclose(out[k, i], truth[j], atol=1e-9)
+
+
+def test_fault_parameters_are_checked_naming_the_field() -> None:
+    with pytest.raises(ScenarioError, match="pause_target"):
+        SensingParams(pause_target="cars")
+    with pytest.raises(ScenarioError, match="pause_max"):
+        SensingParams(pause_min=3.0, pause_max=2.0)
+    with pytest.raises(ScenarioError, match="pause_count"):
+        scenario_from_dict({"name": "x", "sensing": {"pause_count": 1.5}})
+    sc = scenario_from_dict({"name": "x", "sensing": {"preset": "mocap-lab", "pause_count": 2}})
+    assert sc.sensing.pause_count == 2 and sc.sensing.preset == "mocap-lab"
