@@ -149,8 +149,15 @@ class CarAgent:
 
     # inputs ---------------------------------------------------------------------------------
 
-    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> HeartbeatVerdict:
-        verdict = self.gate.heartbeat(mission, lease, live, now)
+    def heartbeat(
+        self,
+        mission: str,
+        lease: int,
+        live: bool,
+        now: float,
+        epochs: Sequence[tuple[str, bytes]] | None = None,
+    ) -> HeartbeatVerdict:
+        verdict = self.gate.heartbeat(mission, lease, live, now, epochs)
         if verdict == "started":
             self.lapsed = False
             if self.refs.mission != mission:
@@ -167,8 +174,10 @@ class CarAgent:
     def engage(self, source: str, reason: str, lease: int, now: float) -> EngageVerdict:
         return self.gate.engage(source, reason, lease, now)
 
-    def release(self, lease: int, now: float) -> bool:
-        return self.gate.release(lease, now)
+    def release(
+        self, lease: int, now: float, epochs: Sequence[tuple[str, bytes]] | None = None
+    ) -> bool:
+        return self.gate.release(lease, now, epochs)
 
     def check(self, now: float) -> Lapse | None:
         """The lease's lapse, if it lapsed now: every reference is dropped, the car stops."""

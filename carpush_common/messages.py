@@ -119,6 +119,11 @@ Text = Annotated[str, Meta(max_length=MAX_TEXT)]
 Source = Annotated[str, Meta(max_length=64)]
 Ident = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-]{1,64}$")]
 RefIds = Annotated[Tuple[RefId, ...], Meta(max_length=MAX_CARS)]
+# a member's incarnation: the random nonce of its seals (membership.NONCE_BYTES), by role
+RoleName = Annotated[str, Meta(pattern=r"^[a-z]{1,16}(/[0-9]{1,3})?$")]
+Nonce = Annotated[bytes, Meta(min_length=8, max_length=8)]
+Epochs = Annotated[Tuple[Tuple[RoleName, Nonce], ...], Meta(max_length=2 * MAX_CARS + 1)]
+WallTime = Annotated[float, _between(0.0, 1.0e11)]  # s since the Unix epoch (0: not given)
 
 
 class _Rows:
@@ -400,7 +405,10 @@ class CarState(Message, frozen=True):
     """One car's measured state at a simulator tick (sim -> all).
 
     ``pose``: rear-axle world pose (m, m, rad). ``speed``: signed rear-axle speed along the heading
-    (m/s). ``steer``: front steering angle (rad, positive turns left).
+    (m/s). ``steer``: front steering angle (rad, positive turns left). ``lease_floor``: the
+    highest mission lease the sender (a simulator or onboard adapter) has seen, so that a new
+    coordinator starts its leases above it whatever its clock says. ``wall``: the sender's wall
+    clock (s since the Unix epoch) when it sent this, only to report clock differences.
     """
 
     car: CarId
@@ -409,6 +417,8 @@ class CarState(Message, frozen=True):
     pose: WirePose
     speed: Speed
     steer: Steer
+    lease_floor: Count = 0
+    wall: WallTime = 0.0
 
 
 class CarCommand(Message, frozen=True):
@@ -498,6 +508,7 @@ class CarStatus(Message, frozen=True):
 
     Published every ``SafetyParams.member_period`` (0.05 s) from the controller's main loop: it is
     also the car's heartbeat, by which the coordinator tells a hung controller from a live one.
+    ``lease_floor`` and ``wall``: as in :class:`CarState` (the controller's).
     """
 
     car: CarId
@@ -508,6 +519,8 @@ class CarStatus(Message, frozen=True):
     decode_errors: Count
     commands: Count
     strangers: Count = 0
+    lease_floor: Count = 0
+    wall: WallTime = 0.0
 
 
 class MissionRequest(Message, frozen=True):
@@ -603,6 +616,9 @@ class EmergencyStop(Message, frozen=True):
     time (s) it was decided. ``lease``: the mission lease it is about (an engage: the lease that
     failed or lapsed, 0 for the whole fleet whatever runs; a release: the new mission's lease).
     An engage about a lease that has already ended where it arrives is stale and ignored.
+    ``epochs``: a release's members, each with the incarnation (seal nonce) the coordinator heard
+    from it: a member releases only a release that names its own incarnation, so that none
+    captured from the wire releases a member started since (docs/safety.md, freshness).
     """
 
     source: Source
@@ -610,6 +626,11 @@ class EmergencyStop(Message, frozen=True):
     t: Time
     engaged: bool = True
     lease: Count = 0
+    epochs: Epochs = ()
+
+    def epoch_of(self, role: str) -> bytes | None:
+        """The incarnation this message names for ``role`` (None: not named)."""
+        return _epoch_of(self.epochs, role)
 
 
 class MissionHeartbeat(Message, frozen=True):
@@ -621,12 +642,27 @@ class MissionHeartbeat(Message, frozen=True):
     ``live``: false in the few heartbeats that end the lease cleanly when the mission finishes.
     A car, adapter or simulator drives only while it holds a live lease: without a heartbeat
     for ``SafetyParams.lease_timeout`` s the lease lapses there, for good.
+    ``epochs``: the mission's members, each with the incarnation (seal nonce) the coordinator
+    heard from it as the mission started: a member takes only a heartbeat that names its own
+    incarnation, so that none captured from the wire drives a member started since.
     """
 
     mission: Ident
     lease: Lease
     seq: Count
     live: bool = True
+    epochs: Epochs = ()
+
+    def epoch_of(self, role: str) -> bytes | None:
+        """The incarnation this heartbeat names for ``role`` (None: not named)."""
+        return _epoch_of(self.epochs, role)
+
+
+def _epoch_of(epochs: tuple[tuple[str, bytes], ...], role: str) -> bytes | None:
+    for name, nonce in epochs:
+        if name == role:
+            return nonce
+    return None
 
 
 class ResetRequest(Message, frozen=True):

@@ -223,21 +223,43 @@ class OnboardDriver:
             self._cmd = None
             return True
 
-    def release_estop(self, lease: int, now: float = 0.0) -> bool:
-        """The coordinator's release for the new lease ``lease``; the car stays at zero until a
-        command newer than the release (and a live lease). False (counted) when stale."""
+    def bind(self, role: str, epoch: bytes | None) -> None:
+        """Take only heartbeats and releases naming this incarnation (``DriveGate.bind``)."""
         with self._lock:
-            if not self._gate.release(lease, now):
+            self._gate.bind(role, epoch)
+
+    @property
+    def lease_floor(self) -> int:
+        """The highest mission lease seen here (reported in the car's state)."""
+        with self._lock:
+            return self._gate.lease.highest
+
+    def release_estop(
+        self, lease: int, now: float = 0.0, epochs: Sequence[tuple[str, bytes]] | None = None
+    ) -> bool:
+        """The coordinator's release for the new lease ``lease`` naming the incarnations
+        ``epochs``; the car stays at zero until a command newer than the release (and a live
+        lease). False (counted) when stale or foreign."""
+        with self._lock:
+            if not self._gate.release(lease, now, epochs):
                 self._c["stale_stops"] += 1
                 return False
             self._cmd = None
             return True
 
-    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> HeartbeatVerdict:
+    def heartbeat(
+        self,
+        mission: str,
+        lease: int,
+        live: bool,
+        now: float,
+        epochs: Sequence[tuple[str, bytes]] | None = None,
+    ) -> HeartbeatVerdict:
         """The coordinator's mission heartbeat received at ``now``: "started", "renewed",
-        "ended" or "stale" (a lease already over here; the adapter re-asserts its lapse)."""
+        "ended", "stale" (a lease already over here; the adapter re-asserts its lapse) or
+        "foreign" (naming another incarnation of this adapter: ignored)."""
         with self._lock:
-            verdict = self._gate.heartbeat(mission, lease, live, now)
+            verdict = self._gate.heartbeat(mission, lease, live, now, epochs)
             if verdict in ("started", "ended"):
                 self._cmd = None  # a command from before the lease is never driven
             return verdict
@@ -342,6 +364,7 @@ class OnboardDriver:
                 pose=self._pose,
                 speed=speed,
                 steer=min(max(self._steer, -msg.MAX_STEER), msg.MAX_STEER),
+                lease_floor=self._gate.lease.highest,
             )
 
 

@@ -168,7 +168,7 @@ class Lapse:
         return f"mission {self.mission} lease lapsed: the coordinator's liveliness token went away"
 
 
-HeartbeatVerdict = Literal["started", "renewed", "ended", "stale"]
+HeartbeatVerdict = Literal["started", "renewed", "ended", "stale", "foreign"]
 HEARTBEAT_VERDICTS: tuple[HeartbeatVerdict, ...] = get_args(HeartbeatVerdict)
 
 
@@ -194,6 +194,12 @@ class MissionLease:
     @property
     def live(self) -> bool:
         return self.lease != 0
+
+    @property
+    def highest(self) -> int:
+        """The highest lease id seen here (0: none): a coordinator starts its leases above the
+        members' (``lease_floor`` in their status), so that ids grow whatever its clock says."""
+        return max(self.floor, self.lease)
 
     def is_stale(self, lease: int) -> bool:
         """True when ``lease`` (> 0) is over here."""
@@ -279,7 +285,14 @@ class DriveGate:
 
     It may drive only with a live lease and the latch released. A release comes from the
     coordinator only (the shell checks the sender), for the new mission's lease; it also passes
-    every older lease. An engage about a lease that is over here is stale and ignored.
+    every older lease, and releases once: a release of the lease released already changes
+    nothing (a copy replayed after a later stop does not undo it). An engage about a lease that
+    is over here is stale and ignored.
+
+    Bound to its member's incarnation (:meth:`bind`: the role and the random nonce of its seals),
+    it takes only heartbeats and releases that name that incarnation ("foreign" otherwise,
+    counted): whatever was captured from the wire before this process started names another
+    one, so no replay drives or releases it. Unbound (a fleet without a secret), it checks none.
     """
 
     def __init__(self, params: SafetyParams | None = None) -> None:
@@ -287,6 +300,21 @@ class DriveGate:
         self.stop: StopRecord | None = None
         self.released_lease = 0
         self.engages = 0
+        self.role = ""
+        self.epoch: bytes | None = None
+        self.foreign = 0  # heartbeats and releases that named another incarnation (or none)
+
+    def bind(self, role: str, epoch: bytes | None) -> None:
+        """Take only heartbeats and releases naming ``role``'s incarnation ``epoch`` (None: any)."""
+        self.role, self.epoch = role, epoch
+
+    def _mine(self, epochs: Sequence[tuple[str, bytes]] | None) -> bool:
+        if self.epoch is None:
+            return True
+        for role, nonce in epochs or ():
+            if role == self.role:
+                return nonce == self.epoch
+        return False
 
     @property
     def params(self) -> SafetyParams:
@@ -303,7 +331,19 @@ class DriveGate:
     def may_drive(self) -> bool:
         return self.state == "drive"
 
-    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> HeartbeatVerdict:
+    def heartbeat(
+        self,
+        mission: str,
+        lease: int,
+        live: bool,
+        now: float,
+        epochs: Sequence[tuple[str, bytes]] | None = None,
+    ) -> HeartbeatVerdict:
+        """A mission heartbeat naming the incarnations ``epochs``: "foreign" (ignored) when
+        bound and they do not name this one, else the lease's verdict."""
+        if not self._mine(epochs):
+            self.foreign += 1
+            return "foreign"
         return self.lease.heartbeat(mission, lease, live, now)
 
     def set_lockstep(self, lockstep: bool) -> None:
@@ -330,9 +370,16 @@ class DriveGate:
         self.engages += 1
         return "engaged"
 
-    def release(self, lease: int, now: float) -> bool:
-        """The coordinator's release for new lease ``lease``; False if stale (already over)."""
-        if lease <= 0 or self.lease.is_stale(lease):
+    def release(
+        self, lease: int, now: float, epochs: Sequence[tuple[str, bytes]] | None = None
+    ) -> bool:
+        """The coordinator's release for new lease ``lease`` naming the incarnations ``epochs``;
+        False if stale (already over, or released already) or foreign (bound, not naming
+        this incarnation)."""
+        if not self._mine(epochs):
+            self.foreign += 1
+            return False
+        if lease <= 0 or self.lease.is_stale(lease) or lease <= self.released_lease:
             return False
         self.lease.pass_to(lease)
         self.stop = None
@@ -346,12 +393,14 @@ class DriveGate:
 
 @dataclass(frozen=True)
 class Beat:
-    """A mission heartbeat to send: lease ``lease`` of ``mission``, number ``seq``."""
+    """A mission heartbeat to send: lease ``lease`` of ``mission``, number ``seq``, naming the
+    members' incarnations ``epochs`` ((role, nonce) pairs)."""
 
     mission: str
     lease: int
     seq: int
     live: bool
+    epochs: tuple[tuple[str, bytes], ...] = ()
 
 
 DueKind = Literal["beat", "release", "estop", "status"]
@@ -372,8 +421,9 @@ class Due:
 class MissionBeacon:
     """The coordinator's heartbeats, e-stop re-assertions and status re-publications.
 
-    ``first_lease``: lease ids start above it (the coordinator passes wall-clock milliseconds
-    times 1000, so that a restarted coordinator's ids are above its predecessor's).
+    ``first_lease``: lease ids start above it; each mission's lease is also above the highest
+    its members report (``above`` of :meth:`start`), so that ids grow from coordinator to
+    coordinator without any clock.
     """
 
     def __init__(self, first_lease: int, params: SafetyParams | None = None) -> None:
@@ -393,12 +443,23 @@ class MissionBeacon:
         self.finished = False
         self._status_at = -math.inf
         self._release_left = 0
+        self.epochs: tuple[tuple[str, bytes], ...] = ()
+        self._end_epochs: tuple[tuple[str, bytes], ...] = ()
 
-    def start(self, mission: str, now: float) -> tuple[int, Beat]:
-        """A mission starts: its new lease id and the first heartbeat (send it at once, before
-        the mission's first reference or tick ack). Clears the fleet's stop."""
-        lease = self._next_lease
-        self._next_lease += 1
+    def start(
+        self,
+        mission: str,
+        now: float,
+        above: int = 0,
+        epochs: Iterable[tuple[str, bytes]] = (),
+    ) -> tuple[int, Beat]:
+        """A mission starts: its new lease id (above ``above``, the highest lease its members
+        have seen, and every earlier one here) and the first heartbeat (send it at once, before
+        the mission's first reference or tick ack), naming the members' incarnations
+        ``epochs``. Clears the fleet's stop."""
+        lease = max(self._next_lease, int(above) + 1)
+        self._next_lease = lease + 1
+        self.epochs = tuple(epochs)
         self.mission, self.lease, self.last_lease = mission, lease, lease
         self._seq = 0
         self._end_left = 0
@@ -413,6 +474,7 @@ class MissionBeacon:
         if self.lease:
             self._end_mission, self._end_lease = self.mission, self.lease
             self._end_seq = self._seq
+            self._end_epochs = self.epochs
             self._end_left = self.params.end_beats
         self.mission, self.lease = "", 0
         self._release_left = 0
@@ -427,7 +489,7 @@ class MissionBeacon:
             self._stop_at = -math.inf
 
     def _beat(self, now: float) -> Beat:
-        beat = Beat(self.mission, self.lease, self._seq, True)
+        beat = Beat(self.mission, self.lease, self._seq, True, self.epochs)
         self._seq += 1
         self._schedule(now)
         return beat
@@ -449,7 +511,8 @@ class MissionBeacon:
                 out.append(Due("release", lease=self.lease))
         elif self._end_left and now >= self._next_beat:
             self._end_left -= 1
-            out.append(Due("beat", Beat(self._end_mission, self._end_lease, self._end_seq, False)))
+            end = Beat(self._end_mission, self._end_lease, self._end_seq, False, self._end_epochs)
+            out.append(Due("beat", end))
             self._end_seq += 1
             self._schedule(now)
         if self.stop is not None and now - self._stop_at >= p.estop_repeat:

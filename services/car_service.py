@@ -44,6 +44,7 @@ from services.fleet_link import (
     FleetLink,
     Received,
     add_membership_args,
+    foreign_reason,
     hear_heartbeat,
     member_settings,
     stop_message,
@@ -143,6 +144,7 @@ class CarService:
         self._heartbeats = link.channel(keys.mission_heartbeat(fleet))
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
+        self.agent.gate.bind(self.role, link.epoch)
         link.start()
         self._token = session.liveliness().declare_token(keys.alive_car(fleet, car_id))
 
@@ -197,7 +199,9 @@ class CarService:
 
     def _on_heartbeat(self, rx: Received) -> None:
         with self._cv:
-            heard = hear_heartbeat(self.drops, rx, self.agent.heartbeat, self._notice)
+            heard = hear_heartbeat(
+                self.drops, rx, self.agent.heartbeat, self._notice, self.link.strangers
+            )
             self._cv.notify_all()
         if heard is None:
             return
@@ -227,7 +231,11 @@ class CarService:
             return
         with self._cv:
             was = self.agent.gate.stop is not None
-            released = self.agent.release(m.lease, rx.at)
+            foreign = self.agent.gate.foreign
+            released = self.agent.release(m.lease, rx.at, m.epochs)
+            foreign = self.agent.gate.foreign > foreign
+        if foreign:
+            self.link.strangers.drop(rx.key, foreign_reason(m.lease))
         if released and was:
             self.log.info("emergency stop released for lease %d", m.lease)
 
@@ -365,6 +373,8 @@ class CarService:
                 decode_errors=self.drops.total,
                 commands=self._commands,
                 strangers=self.link.strangers.total,
+                lease_floor=self.agent.gate.lease.highest,
+                wall=time.time(),
             ).encode()
         )
 

@@ -35,6 +35,12 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import EstimatorParams, MissionParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError
+from carpush_common.freshness import (
+    CLOCK_SKEW_WARN,
+    MemberRecord,
+    describe_offsets,
+    describe_twins,
+)
 from carpush_common.lockstep import states_are_current
 from carpush_common.membership import Members
 from carpush_common.mission import Mission, Observation
@@ -105,8 +111,10 @@ class CoordinatorService:
         self.planner = MissionPlanner(scenario, _make_plan)
         self.members = Members(self.n, drivers=real_world)
         self.monitor = MemberMonitor(self.members.token_holders(), self.safety)
-        # lease ids above wall-clock milliseconds: a restarted coordinator's are above its own
+        # each lease above every member's lease floor (record.above): ids grow whatever the
+        # clock says; wall-clock milliseconds only spread them out
         self.beacon = MissionBeacon(int(time.time() * 1000) * 1000, self.safety)
+        self.record = MemberRecord(self.members)
         self.link = FleetLink(session, fleet, "coordinator", secret, self.members, log, self.drops)
         link = self.link
         self.watch = transport.LivelinessWatch(
@@ -169,8 +177,10 @@ class CoordinatorService:
         if keys.car_id_of(self.fleet, rx.key) != m.car or m.car >= self.n:
             self.drops.drop(rx.key, f"car id {m.car} does not match the key")
             return
+        role = rx.role or (f"driver/{m.car}" if self.real_world else "sim")
         with self._cv:
             self._cars[m.car] = m
+            self.record.heard(role, rx.nonce, rx.at, m.lease_floor, m.wall, time.time())
             self._cv.notify_all()
 
     def _on_object(self, rx: Received) -> None:
@@ -192,6 +202,7 @@ class CoordinatorService:
         if m is not None:
             with self._cv:
                 self._clock = m
+                self.record.heard(rx.role or "sim", rx.nonce, rx.at)
                 self._cv.notify_all()
 
     def _hear(self, now: float) -> None:
@@ -202,7 +213,11 @@ class CoordinatorService:
         for rx in self._hb_status.take(now):
             car = keys.car_id_of(self.fleet, rx.key)
             if car is not None:
-                self.monitor.heard(rx.role or f"car/{car}", rx.at)
+                role = rx.role or f"car/{car}"
+                self.monitor.heard(role, rx.at)
+                st = self.drops.decode_payload(msg.CarStatus, rx.key, rx.payload)
+                if st is not None:
+                    self.record.heard(role, rx.nonce, rx.at, st.lease_floor, st.wall, time.time())
         if self._hb_state is not None:
             for rx in self._hb_state.take(now):
                 car = keys.car_id_of(self.fleet, rx.key)
@@ -244,7 +259,7 @@ class CoordinatorService:
             b = due.beat
             self._pub_heartbeat.put(
                 msg.MissionHeartbeat(
-                    mission=b.mission, lease=b.lease, seq=b.seq, live=b.live
+                    mission=b.mission, lease=b.lease, seq=b.seq, live=b.live, epochs=b.epochs
                 ).encode()
             )
         elif due.kind == "release":
@@ -268,6 +283,7 @@ class CoordinatorService:
             t=0.0,
             engaged=False,
             lease=lease,
+            epochs=self.beacon.epochs,
         )
 
     def safety_round(self) -> None:
@@ -277,6 +293,13 @@ class CoordinatorService:
         with self._cv:
             self._hear(now)
             losses = self.monitor.check(now) if self.monitor.watching else []
+            twins = self.record.twins(now) if self.monitor.watching else {}
+            if twins and self._loss is None and self._losses_since is None:
+                # two processes answer as one member (a second `carpush car --id 0`): the
+                # commands of both reach the car; stop it now and name them
+                first = self._loss = f"duplicate_member: {describe_twins(twins)}"
+                self.beacon.engage("coordinator", first, now)
+                self._cv.notify_all()
             if losses and self._loss is None:
                 if self._losses_since is None:
                     # stop every car now; name the failure once the losses of the next
@@ -413,6 +436,27 @@ class CoordinatorService:
         with self._cv:
             return self.monitor.refusal(need, time.monotonic(), heard)
 
+    def _gate_holders(self) -> list[str]:
+        """The members whose drive gate a mission's heartbeats and release must name."""
+        out = ["sim"] + [f"car/{i}" for i in range(self.n)]
+        if self.real_world:
+            out += [f"driver/{i}" for i in range(self.n)]
+        return out
+
+    def _log_clocks(self, offsets: dict[str, float]) -> None:
+        """Report the members' wall clocks against this one's (leases do not use them)."""
+        if not offsets:
+            return
+        self.log.info("member clocks against this coordinator's: %s", describe_offsets(offsets))
+        far = {r: o for r, o in offsets.items() if abs(o) > CLOCK_SKEW_WARN}
+        if far:
+            self.log.warning(
+                "wall clocks differ by more than %.0f s: %s (nothing depends on it: leases use "
+                "monotonic time and sequence numbers)",
+                CLOCK_SKEW_WARN,
+                describe_offsets(far),
+            )
+
     def _publish_status(self, st: msg.MissionStatus) -> None:
         data = st.encode()
         self._last_status = data
@@ -429,6 +473,11 @@ class CoordinatorService:
             time.sleep(self.safety.member_period)
         if missing:
             self._refuse(q, req.mission, missing)
+            return
+        with self._cv:
+            twins = self.record.twins(time.monotonic())
+        if twins:
+            self._refuse(q, req.mission, f"duplicate_member: {describe_twins(twins)}")
             return
         with self._cv:
             got = self._cv.wait_for(lambda: self._states_of_epoch(req.epoch), timeout=2.0)
@@ -462,11 +511,23 @@ class CoordinatorService:
             time.perf_counter() - t0,
             feedback,
         )
+        holders = self._gate_holders()
+        with self._cv:
+            epochs = self.record.epochs(holders)
+            above = self.record.above()
+            offsets = self.record.offsets()
+        unheard = [r for r in holders if r not in dict(epochs)]
+        if self.link.sealed and unheard:
+            # a heartbeat that does not name a member's incarnation moves nothing there
+            self.mission = None
+            self._refuse(q, req.mission, f"no sealed sample yet from: {', '.join(unheard)}")
+            return
+        self._log_clocks(offsets)
         # the new mission's lease: the release of any earlier stop and the first heartbeat go
         # out before the reply, its first reference and its first tick ack
         now = time.monotonic()
         with self._cv:
-            lease, beat = self.beacon.start(req.mission, now)
+            lease, beat = self.beacon.start(req.mission, now, above, epochs)
             lockstep = self._clock is not None and self._clock.mode == "lockstep"
             lost_after = self.safety.lost_after_lockstep if lockstep else self.safety.lost_after
             self.monitor.watch(need, heard, now, lost_after)

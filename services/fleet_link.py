@@ -53,13 +53,15 @@ SAFETY_ENV = "CARPUSH_SAFETY"
 class Received:
     """A sample taken off zenoh: its key, payload, the sender's verified role (None when the
     fleet has no secret, or for a stranger on an open lane), ``stranger`` (its seal failed) and
-    ``at``, the ``time.monotonic()`` it arrived."""
+    ``at``, the ``time.monotonic()`` it arrived; ``nonce``: the sender's incarnation (empty
+    when unverified)."""
 
     key: str
     payload: bytes
     role: str | None
     at: float
     stranger: bool = False
+    nonce: bytes = b""
 
 
 def stop_message(
@@ -103,18 +105,30 @@ class HeardBeat:
 def hear_heartbeat(
     drops: transport.DropCounter,
     rx: Received,
-    heartbeat: Callable[[str, int, bool, float], HeartbeatVerdict],
+    heartbeat: Callable[..., HeartbeatVerdict],
     notice: LapseNotice,
+    strangers: transport.DropCounter | None = None,
 ) -> HeardBeat | None:
     """The MissionHeartbeat in ``rx`` handed to the receiver's lease (``heartbeat``: a
     ``DriveGate``'s, a car agent's or an onboard driver's) at its arrival time; a malformed one is
-    a logged, counted drop (None). Every member that holds a lease hears heartbeats through this."""
+    a logged, counted drop (None), one naming another incarnation of this member is counted in
+    ``strangers`` (captured earlier and replayed). Every member that holds a lease hears
+    heartbeats through this."""
     m = drops.decode_payload(msg.MissionHeartbeat, rx.key, rx.payload)
     if m is None:
         return None
-    verdict = heartbeat(m.mission, m.lease, m.live, rx.at)
+    verdict = heartbeat(m.mission, m.lease, m.live, rx.at, m.epochs)
+    if verdict == "foreign" and strangers is not None:
+        strangers.drop(rx.key, foreign_reason(m.lease))
     again = notice.stale_heartbeat(m.lease, rx.at) if verdict == "stale" else None
     return HeardBeat(m, verdict, again)
+
+
+def foreign_reason(lease: int) -> str:
+    return (
+        f"lease {lease} names another incarnation of this member (captured before this process "
+        "started and replayed, or a coordinator that never heard it)"
+    )
 
 
 class _Lane:
@@ -226,6 +240,12 @@ class FleetLink:
     def sealed(self) -> bool:
         return self._sealer is not None
 
+    @property
+    def epoch(self) -> bytes | None:
+        """This process's incarnation: the random nonce of its seals (None without a secret).
+        A member's drive gate takes only heartbeats and releases that name it."""
+        return self._sealer.nonce if self._sealer is not None else None
+
     # ---------------------------------------------------------------------------------------
     # sending
 
@@ -252,7 +272,7 @@ class FleetLink:
             data = bytes(r.ok.payload.to_bytes())
             verdict = self._verify(key, data, r.ok.attachment, roles)
             if verdict.ok:
-                out.append(Received(key, data, verdict.role, time.monotonic()))
+                out.append(Received(key, data, verdict.role, time.monotonic(), nonce=verdict.nonce))
             else:
                 self.strangers.drop(key, f"reply: {verdict.reason}")
         return out
@@ -324,7 +344,7 @@ class FleetLink:
                 self.strangers.drop(key, verdict.reason)
                 if not lane.open:
                     return
-            self._push(lane, Received(key, data, verdict.role, at, not verdict.ok))
+            self._push(lane, Received(key, data, verdict.role, at, not verdict.ok, verdict.nonce))
 
         return on_sample
 
@@ -434,4 +454,4 @@ class Polled:
                 if not verdict.ok:
                     self.link.strangers.drop(key, verdict.reason)
                     continue
-                out.append(Received(key, data, verdict.role, at))
+                out.append(Received(key, data, verdict.role, at, nonce=verdict.nonce))

@@ -60,6 +60,7 @@ from services.fleet_link import (
     FleetLink,
     Received,
     add_membership_args,
+    foreign_reason,
     hear_heartbeat,
     load_secret,
     safety_from_env,
@@ -128,6 +129,7 @@ class MushrAdapter:
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
         link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
+        self.driver.bind(self.role, link.epoch)
         link.start()
         backend.start(self._on_pose, self._on_speed)
         self._token = session.liveliness().declare_token(keys.alive_driver(fleet, car_id))
@@ -154,7 +156,9 @@ class MushrAdapter:
         self.driver.command(m.speed, m.steer, rx.at)
 
     def _on_heartbeat(self, rx: Received) -> None:
-        heard = hear_heartbeat(self.drops, rx, self.driver.heartbeat, self._notice)
+        heard = hear_heartbeat(
+            self.drops, rx, self.driver.heartbeat, self._notice, self.link.strangers
+        )
         if heard is None:
             return
         heard.log_change(self.log)
@@ -175,7 +179,10 @@ class MushrAdapter:
         if m is None:
             return
         was = self.driver.estopped
-        if self.driver.release_estop(m.lease, rx.at) and was:
+        if not self.driver.release_estop(m.lease, rx.at, m.epochs):
+            if m.epoch_of(self.role) != self.link.epoch and self.link.epoch is not None:
+                self.link.strangers.drop(rx.key, foreign_reason(m.lease))
+        elif was:
             self.log.warning("emergency stop released by %s (lease %d)", m.source, m.lease)
 
     def _on_liveliness(self, service: str, alive: bool) -> None:
@@ -211,7 +218,7 @@ class MushrAdapter:
             if n <= 3 or (n & (n - 1)) == 0:
                 self.log.warning("tick %d: no fresh pose, no state sent (%d so far)", m.tick, n)
             return
-        self._pub_state.put(state.encode())
+        self._pub_state.put(msg.replace(state, wall=time.time()).encode())
         self.states_sent += 1
 
     def _on_pose(self, position: Sequence[float], orientation: Sequence[float]) -> None:

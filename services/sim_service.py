@@ -59,6 +59,7 @@ from services.fleet_link import (
     FleetLink,
     Received,
     add_membership_args,
+    foreign_reason,
     hear_heartbeat,
     member_settings,
     stop_message,
@@ -245,6 +246,7 @@ class SimService:
         self._heartbeats = link.channel(keys.mission_heartbeat(fleet))
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
+        self.drive.bind("sim", link.epoch)
         link.start()
         self._reset_q = session.declare_queryable(
             keys.sim_reset(fleet), zenoh.handlers.FifoChannel(16)
@@ -315,7 +317,9 @@ class SimService:
 
     def _on_heartbeat(self, rx: Received) -> None:
         with self._cv:
-            heard = hear_heartbeat(self.drops, rx, self.drive.heartbeat, self._notice)
+            heard = hear_heartbeat(
+                self.drops, rx, self.drive.heartbeat, self._notice, self.link.strangers
+            )
             self._cv.notify_all()
         if heard is None:
             return
@@ -344,8 +348,12 @@ class SimService:
             return
         with self._cv:
             was = self.drive.stop is not None
-            released = self.drive.release(m.lease, rx.at)
+            foreign = self.drive.foreign
+            released = self.drive.release(m.lease, rx.at, m.epochs)
+            foreign = self.drive.foreign > foreign
             self._cv.notify_all()
+        if foreign:
+            self.link.strangers.drop(rx.key, foreign_reason(m.lease))
         if released and was:
             # every mission starts with one
             self.log.info("emergency stop released by %s: %s", m.source, m.reason)
@@ -412,6 +420,8 @@ class SimService:
         measured = self.sensor.observe(t, np.vstack([poses, obj[None]]))
         speeds = self.sim.car_speeds()  # odometry and the steering set-point: not measured poses
         steer = np.clip(self.sim.car_steering(), -msg.MAX_STEER, msg.MAX_STEER)
+        floor = self.drive.lease.highest
+        wall = time.time()
         for pubs, car_poses in ((self._pub_state, measured), (self._pub_truth, poses)):
             for i in range(self.n):
                 state = msg.CarState(
@@ -421,6 +431,8 @@ class SimService:
                     pose=(float(car_poses[i, 0]), float(car_poses[i, 1]), float(car_poses[i, 2])),
                     speed=float(speeds[i]),
                     steer=float(steer[i]),
+                    lease_floor=floor,
+                    wall=wall,
                 )
                 pubs[i].put(state.encode())
         for pub, o, tw in (

@@ -40,6 +40,7 @@ class Play:
 
     lease: int = 0
     speed: float = 0.3
+    epochs: msg.Epochs = ()  # the adapter's incarnation, which the heartbeats name
 
 
 @pytest.fixture
@@ -56,10 +57,13 @@ def adapter(tmp_path: Path) -> Iterator[tuple[dict[str, FleetLink], Play, list, 
         }
         states: list[tuple[float, msg.CarState]] = []
         stops: list[tuple[float, msg.EmergencyStop, str | None]] = []
-        links["sim"].subscribe(
-            keys.car_state(fleet, 0),
-            lambda rx: states.append((rx.at, msg.CarState.decode(rx.payload))),
-        )
+        play = Play()
+
+        def on_state(rx: Received) -> None:
+            states.append((rx.at, msg.CarState.decode(rx.payload)))
+            play.epochs = (("driver/0", rx.nonce),)  # as the coordinator learns it
+
+        links["sim"].subscribe(keys.car_state(fleet, 0), on_state)
 
         def on_stop(rx: Received) -> None:
             stops.append((rx.at, msg.EmergencyStop.decode(rx.payload), rx.role))
@@ -95,7 +99,6 @@ def adapter(tmp_path: Path) -> Iterator[tuple[dict[str, FleetLink], Play, list, 
             if proc.stdin is not None:
                 proc.stdin.write(secret.hex().encode() + b"\n")
                 proc.stdin.close()
-            play = Play()
             stop = threading.Event()
 
             def loop() -> None:
@@ -107,7 +110,9 @@ def adapter(tmp_path: Path) -> Iterator[tuple[dict[str, FleetLink], Play, list, 
                 }
                 while not stop.wait(0.05):
                     if play.lease:
-                        hb = msg.MissionHeartbeat(mission="m", lease=play.lease, seq=k)
+                        hb = msg.MissionHeartbeat(
+                            mission="m", lease=play.lease, seq=k, epochs=play.epochs
+                        )
                         pub["hb"].put(hb.encode())
                     cmd = msg.CarCommand(car=0, tick=k, speed=play.speed, steer=0.0)
                     pub["cmd"].put(cmd.encode())
@@ -192,7 +197,9 @@ def test_no_car_moves_without_a_live_mission_and_nothing_resumes_after_a_lapse(
     assert "mission m lease lapsed: no heartbeat for" in text
     assert "dropped sample from a stranger" in text  # the stranger's, counted
     # a new mission: the coordinator's release for its lease, then its heartbeat
-    release = msg.EmergencyStop(source="coordinator", reason="go", t=0.0, engaged=False, lease=11)
+    release = msg.EmergencyStop(
+        source="coordinator", reason="go", t=0.0, engaged=False, lease=11, epochs=play.epochs
+    )
     links["coordinator"].publisher(keys.estop_release(fleet)).put(release.encode())
     play.lease = 11
     wait_until(lambda: states[-1][1].speed > 0.25, 5, "the car at speed again")

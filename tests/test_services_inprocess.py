@@ -238,8 +238,14 @@ def car_state(car: int, tick: int, pose: Any | None = None) -> bytes:
     ).encode()
 
 
-def heartbeat(mission: str, lease: int, seq: int, live: bool = True) -> bytes:
-    return msg.MissionHeartbeat(mission=mission, lease=lease, seq=seq, live=live).encode()
+def heartbeat(
+    mission: str, lease: int, seq: int, live: bool = True, epochs: msg.Epochs = ()
+) -> bytes:
+    """A heartbeat as the coordinator sends it, naming the members' incarnations ``epochs``
+    (a member's gate takes only one that names its own: ``link.epoch``)."""
+    return msg.MissionHeartbeat(
+        mission=mission, lease=lease, seq=seq, live=live, epochs=epochs
+    ).encode()
 
 
 # ------------------------------------------------------------------------------------------
@@ -331,6 +337,9 @@ def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bu
         )
         beats = bus.decoded(msg.MissionHeartbeat, keys.mission_heartbeat(FLEET), "coordinator")
         assert beats and all((b.mission, b.lease, b.live) == ("m1", lease, True) for b in beats)
+        # the heartbeats and the release name the incarnation of every member that drives
+        named = {"sim", "car/0", "car/1"}
+        assert all(set(dict(m.epochs)) == named for m in [*beats, *releases])
         for car in (0, 1):
             refs = bus.decoded(msg.SegmentReference, keys.car_reference(FLEET, car), "coordinator")
             assert all(r.mission == "m1" and r.car == car for r in refs)
@@ -430,16 +439,20 @@ def test_car_lapses_a_silent_lease_and_tells_the_fleet(fake_bus: Bus) -> None:
     about lease 7 (its references are dropped; docs/safety.md)."""
     bus = fake_bus
     service = car(bus)
+    epoch = service.link.epoch
+    assert epoch is not None
     seq = [0]
     beating = [True]
 
     def coordinator_round() -> None:
         if beating[0]:
             seq[0] += 1
-            bus.put("coordinator", keys.mission_heartbeat(FLEET), heartbeat("m7", 7, seq[0]))
+            beat = heartbeat("m7", 7, seq[0], epochs=(("car/0", epoch),))
+            bus.put("coordinator", keys.mission_heartbeat(FLEET), beat)
 
     with Player(coordinator_round), running(service, bus):
         wait_until(lambda: service.agent.gate.lease.live, 10, "the lease to be live")
+        assert not service.agent.gate.foreign
         assert not bus.published(keys.estop(FLEET), "car/0")
         beating[0] = False
         wait_until(lambda: bus.published(keys.estop(FLEET), "car/0"), 10, "the car's e-stop")
@@ -506,11 +519,14 @@ def test_sim_steps_on_acked_commands_while_the_lease_is_live_and_stops_on_an_est
     ):
         bus.token(token)
     service = sim(bus)
+    assert service.link.epoch is not None
+    epochs = (("sim", service.link.epoch),)
     seq = [0]
 
     def coordinator_round() -> None:
         seq[0] += 1
-        bus.put("coordinator", keys.mission_heartbeat(FLEET), heartbeat("m1", 5, seq[0]))
+        beat = heartbeat("m1", 5, seq[0], epochs=epochs)
+        bus.put("coordinator", keys.mission_heartbeat(FLEET), beat)
 
     def clocks() -> list[msg.ClockTick]:
         return bus.decoded(msg.ClockTick, keys.clock(FLEET), "sim")
@@ -518,7 +534,9 @@ def test_sim_steps_on_acked_commands_while_the_lease_is_live_and_stops_on_an_est
     def states(car: int) -> list[msg.CarState]:
         return bus.decoded(msg.CarState, keys.car_state(FLEET, car), "sim")
 
-    release = msg.EmergencyStop(source="coordinator", reason="m1", t=0.0, engaged=False, lease=5)
+    release = msg.EmergencyStop(
+        source="coordinator", reason="m1", t=0.0, engaged=False, lease=5, epochs=epochs
+    )
     with Player(coordinator_round), running(service, bus):
         bus.put("coordinator", keys.estop_release(FLEET), release.encode())
         wait_until(lambda: service.drive.may_drive, 10, "the sim to drive")
