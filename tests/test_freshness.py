@@ -202,7 +202,7 @@ def test_of_two_leaders_after_a_partition_the_larger_steps_down() -> None:
 
 
 def test_leader_params_are_checked() -> None:
-    with pytest.raises(ScenarioError, match="leader.timeout"):
+    with pytest.raises(ScenarioError, match=r"leader\.timeout"):
         LeaderParams(period=0.2, timeout=0.3)
-    with pytest.raises(ScenarioError, match="leader.wait"):
+    with pytest.raises(ScenarioError, match=r"leader\.wait"):
         LeaderParams(wait=0.4)
