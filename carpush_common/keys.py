@@ -16,6 +16,7 @@ and a token query never matches data. Strings only: nothing here imports zenoh.
 | ``carpush/<fleet>/estop`` | EmergencyStop (engage) | coordinator, adapters, operator (``carpush estop``) |
 | ``carpush/<fleet>/estop/release`` | EmergencyStop release | coordinator only, when it starts a mission |
 | ``carpush/<fleet>/mission/heartbeat`` | MissionHeartbeat (names the live mission) | coordinator |
+| ``carpush/<fleet>/coordinator/leader`` | LeaderClaim (one coordinator per fleet) | every coordinator |
 | ``carpush/<fleet>/mission`` | MissionRequest (query) / MissionStatus (reply) | coordinator |
 | ``carpush/<fleet>/mission/status`` | MissionStatus (also the reply to a query there) | coordinator |
 | ``carpush/<fleet>/sim/reset`` | ResetRequest (query) / ClockTick of the new state, or Ack refusing (reply) | sim |
@@ -118,6 +119,11 @@ def estop_release(fleet: str) -> str:
 def mission_heartbeat(fleet: str) -> str:
     """The coordinator's heartbeat naming the live mission (the cars' mission lease)."""
     return f"{fleet_root(fleet)}/mission/heartbeat"
+
+
+def coordinator_leader(fleet: str) -> str:
+    """The well-known key every coordinator claims the fleet's lead on (docs/safety.md)."""
+    return f"{fleet_root(fleet)}/coordinator/leader"
 
 
 def mission(fleet: str) -> str:

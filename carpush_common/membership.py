@@ -148,7 +148,13 @@ def allowed(fleet: str, key: str, action: str = "put") -> frozenset[str]:
             return frozenset({"sim"})
         if len(parts) >= 3 and parts[:2] == ["sim", "truth"]:  # a simulator's exact states
             return frozenset({"sim"})
-        if rest in ("clock/ack", "estop/release", "mission/heartbeat", "mission/status"):
+        if rest in (
+            "clock/ack",
+            "estop/release",
+            "mission/heartbeat",
+            "mission/status",
+            "coordinator/leader",
+        ):
             return frozenset({"coordinator"})
         return frozenset()
     rest = "/".join(parts)

@@ -665,6 +665,19 @@ def _epoch_of(epochs: tuple[tuple[str, bytes], ...], role: str) -> bytes | None:
     return None
 
 
+class LeaderClaim(Message, frozen=True):
+    """A coordinator's claim on its fleet (coordinator -> coordinators, every
+    ``LeaderParams.period`` s; carpush_common.freshness.Leadership).
+
+    ``epoch``: the claimant's incarnation (the nonce of its seals). ``leading``: it leads the
+    fleet (else it stands by). ``lease``: the last mission lease it gave (0: none), for the log.
+    """
+
+    epoch: Nonce
+    leading: bool
+    lease: Count = 0
+
+
 class ResetRequest(Message, frozen=True):
     """Reset the simulated world for a trial (query to the sim).
 
@@ -739,6 +752,7 @@ for _cls in (
     TickAck,
     EmergencyStop,
     MissionHeartbeat,
+    LeaderClaim,
     ResetRequest,
     SimStats,
     Ack,

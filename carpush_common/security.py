@@ -101,6 +101,7 @@ def grants(fleet: str, n_cars: int) -> dict[str, Grant]:
                 keys.mission_heartbeat(f),
                 keys.estop(f),
                 keys.estop_release(f),
+                keys.coordinator_leader(f),
             ),
             subscribe=everything,
             serve=(keys.mission(f), keys.mission_status(f)),

@@ -43,10 +43,12 @@ from services import transport
 from services.fleet_link import (
     FleetLink,
     Received,
+    TwinWatch,
     add_membership_args,
     foreign_reason,
     hear_heartbeat,
     member_settings,
+    refuse_a_twin,
     stop_message,
 )
 from services.service_main import serve
@@ -91,6 +93,7 @@ class CarService:
         self.fleet = fleet
         self.id = car_id
         self.role = f"car/{car_id}"
+        refuse_a_twin(session, keys.alive_car(fleet, car_id), self.role)
         self.scenario = scenario
         self.car = scenario.robots.car
         self.params = params
@@ -145,6 +148,7 @@ class CarService:
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
         self.agent.gate.bind(self.role, link.epoch)
+        self.twins = TwinWatch(link, keys.car_status(fleet, car_id), self._on_twin)
         link.start()
         self._token = session.liveliness().declare_token(keys.alive_car(fleet, car_id))
 
@@ -241,6 +245,17 @@ class CarService:
 
     # ---------------------------------------------------------------------------------------
     # the lease, the heartbeat
+
+    def _on_twin(self, nonce: bytes) -> None:
+        """Another process answers as this car: both stop the fleet and say so (the coordinator
+        fails the mission naming them)."""
+        why = f"{self.role} runs twice (incarnations {self.link.epoch_text}, {nonce.hex()[:8]})"
+        with self._cv:
+            self.agent.engage(self.role, why, 0, time.monotonic())
+        self.log.error("%s: stopping the fleet", why)
+        self._pub_estop.put(
+            msg.EmergencyStop(source=self.role, reason=msg.clean_text(why), t=0.0).encode()
+        )
 
     def _report_lapse(self, lapse: Lapse) -> None:
         self.log.warning("%s: commanding zero, references dropped", lapse.describe())

@@ -23,10 +23,12 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -37,7 +39,10 @@ from carpush_common.config import EstimatorParams, MissionParams, Scenario, load
 from carpush_common.errors import CarpushError
 from carpush_common.freshness import (
     CLOCK_SKEW_WARN,
+    LeaderParams,
+    Leadership,
     MemberRecord,
+    Standing,
     describe_offsets,
     describe_twins,
 )
@@ -82,6 +87,7 @@ class CoordinatorService:
         real_world: bool = False,
         secret: bytes | None = None,
         safety: SafetyParams | None = None,
+        leader: LeaderParams | None = None,
     ) -> None:
         self.session = session
         self.fleet = fleet
@@ -143,14 +149,24 @@ class CoordinatorService:
             link.channel(keys.car_state_all(fleet), capacity=32 * self.n) if real_world else None
         )
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
+        # one coordinator per fleet: it answers missions, holds the coordinator's token and
+        # sends anything only while it leads; until then it stands by (and says so)
+        self.epoch = link.epoch or os.urandom(8)
+        self.leadership = Leadership(self.epoch, time.monotonic(), leader or LeaderParams())
+        self._standing = Standing(False)
+        self._claimed_at = -1e9
+        self._pub_claim = link.publisher(keys.coordinator_leader(fleet), priority=URGENT)
+        link.subscribe(keys.coordinator_leader(fleet), self._on_claim, capacity=32)
         link.start()
-        self._mission_q = session.declare_queryable(
-            keys.mission(fleet), zenoh.handlers.FifoChannel(8)
+        self._mission_q: Any = None
+        self._status_q: Any = None
+        self._token: Any = None
+        self.log.info(
+            "coordinator %s: listening %.1f s for a coordinator that leads fleet %s already",
+            self.epoch.hex()[:8],
+            self.leadership.params.wait,
+            fleet,
         )
-        self._status_q = session.declare_queryable(
-            keys.mission_status(fleet), zenoh.handlers.FifoChannel(16)
-        )
-        self._token = session.liveliness().declare_token(keys.alive_coordinator(fleet))
         self._safety_stop = threading.Event()
         self._safety_thread: threading.Thread | None = None
         # heartbeats are withheld once the main loop made no progress for this long (longer
@@ -162,6 +178,68 @@ class CoordinatorService:
 
     # ---------------------------------------------------------------------------------------
     # handlers (the fleet link's worker thread; liveliness on zenoh's)
+
+    def _on_claim(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.LeaderClaim, rx.key, rx.payload)
+        if m is None:
+            return
+        if rx.nonce and m.epoch != rx.nonce:
+            self.drops.drop(rx.key, "a claim naming another incarnation than its seal's")
+            return
+        with self._cv:
+            self.leadership.heard(m.epoch, m.leading, rx.at)
+
+    def _lead(self, now: float) -> None:
+        """Claim the fleet, say whether this coordinator leads; declare or withdraw what only
+        the leader has (the mission queryables, the coordinator's token)."""
+        with self._cv:
+            standing = self.leadership.standing(now)
+            lease = self.beacon.last_lease
+        if now - self._claimed_at >= self.leadership.params.period:
+            self._claimed_at = now
+            claim = msg.LeaderClaim(epoch=self.epoch, leading=standing.leading, lease=lease)
+            self._pub_claim.put(claim.encode())
+        if standing == self._standing:
+            return
+        was, self._standing = self._standing, standing
+        if standing.leading:
+            self.log.info("coordinator %s leads fleet %s", self.epoch.hex()[:8], self.fleet)
+            self._status_q = self.session.declare_queryable(
+                keys.mission_status(self.fleet), zenoh.handlers.FifoChannel(16)
+            )
+            self._mission_q = self.session.declare_queryable(
+                keys.mission(self.fleet), zenoh.handlers.FifoChannel(8)
+            )
+            self._token = self.session.liveliness().declare_token(
+                keys.alive_coordinator(self.fleet)
+            )
+            return
+        self.log.warning(
+            "coordinator %s stands by: %s%s; it answers no mission and sends nothing",
+            self.epoch.hex()[:8],
+            standing.why,
+            f" ({standing.leader.hex()[:8]})" if standing.leader else "",
+        )
+        if was.leading:
+            # two led at once (a partition healed): this one gives up; its mission stops
+            with self._cv:
+                live = self.beacon.lease
+                if self._loss is None and self.mission is not None and not self.mission.finished:
+                    self._loss = (
+                        f"coordinator_conflict: coordinator {standing.leader.hex()[:8]} leads "
+                        f"fleet {self.fleet} too; this one ({self.epoch.hex()[:8]}) stepped down"
+                    )
+                    self._cv.notify_all()
+            if live:
+                self._publish_due(Due("estop", reason="coordinator stepped down", lease=live))
+            for q in (self._mission_q, self._status_q, self._token):
+                if q is not None:
+                    q.undeclare()
+            self._mission_q = self._status_q = self._token = None
+
+    @property
+    def leading(self) -> bool:
+        return self._standing.leading
 
     def _on_liveliness(self, service: str, alive: bool) -> None:
         if service == "coordinator":
@@ -289,6 +367,7 @@ class CoordinatorService:
     def safety_round(self) -> None:
         """One round of the safety thread (every SAFETY_PERIOD s)."""
         now = time.monotonic()
+        self._lead(now)
         first = ""
         with self._cv:
             self._hear(now)
@@ -326,6 +405,8 @@ class CoordinatorService:
                 )
         if stalled:
             dues = [d for d in dues if d.kind != "beat"]
+        if not self.leading:
+            dues = []  # a standby sends nothing (a leader that stepped down: its stop went)
         if first:
             self.log.warning("stopping the fleet: %s", first)
         if reason:
@@ -333,7 +414,8 @@ class CoordinatorService:
         for due in dues:
             self._publish_due(due)
         key = keys.mission_status(self.fleet)
-        while (q := self._status_q.try_recv()) is not None:
+        status_q = self._status_q
+        while status_q is not None and (q := status_q.try_recv()) is not None:
             _, verdict = self.link.verify_query(q, key)
             if not verdict.ok:
                 self.link.refused(key, f"query: {verdict.reason}")
@@ -414,7 +496,8 @@ class CoordinatorService:
 
     def _serve_mission_queries(self) -> None:
         while True:
-            q = self._mission_q.try_recv()
+            mission_q = self._mission_q
+            q = mission_q.try_recv() if mission_q is not None else None
             if q is None:
                 return
             key = keys.mission(self.fleet)
@@ -463,6 +546,9 @@ class CoordinatorService:
         self._pub_status.put(data)
 
     def _start_mission(self, q: zenoh.Query, req: msg.MissionRequest) -> None:
+        if not self.leading:
+            self._refuse(q, req.mission, "standby: another coordinator leads this fleet")
+            return
         if self.mission is not None and not self.mission.finished:
             self._refuse(q, req.mission, f"busy with mission {self.mission.mission_id}")
             return
@@ -704,9 +790,9 @@ class CoordinatorService:
         if self._safety_thread is not None:
             self._safety_thread.join(timeout=2.0)
         self.link.close()
-        self._mission_q.undeclare()
-        self._status_q.undeclare()
-        self._token.undeclare()
+        for q in (self._mission_q, self._status_q, self._token):
+            if q is not None:
+                q.undeclare()
         self.watch.close()
 
 

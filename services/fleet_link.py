@@ -131,6 +131,42 @@ def foreign_reason(lease: int) -> str:
     )
 
 
+TWIN_QUERY_S = 1.0  # s a starting member asks whether its role's token is declared already
+
+
+def refuse_a_twin(session: zenoh.Session, token_key: str, role: str) -> None:
+    """Raise CarpushError when ``role``'s liveliness token ``token_key`` is declared already:
+    another process runs as this member (a second ``carpush car --id 0``), and a second one
+    would mix its commands into the first's and hide its death (zenoh reports a token gone only
+    when the last one goes). Call before declaring the token."""
+    replies = session.liveliness().get(token_key, timeout=TWIN_QUERY_S)
+    if any(r.ok is not None for r in replies):
+        raise CarpushError(
+            f"{role} already runs on this fleet (its liveliness token {token_key} is declared): "
+            "a second one is refused; stop the other first"
+        )
+
+
+class TwinWatch:
+    """Tells a member when another process seals samples as its role on ``key`` (one of its
+    own keys): two processes answer as one member. ``on_twin(nonce)`` runs once per other
+    incarnation, on the link's worker thread. Needs the fleet's secret (no seal, no nonce)."""
+
+    def __init__(self, link: FleetLink, key: str, on_twin: Callable[[bytes], None]) -> None:
+        self._link = link
+        self._on_twin = on_twin
+        self.twins: list[bytes] = []
+        link.subscribe(key, self._on_sample, capacity=16)
+
+    def _on_sample(self, rx: Received) -> None:
+        mine = self._link.epoch
+        if rx.role != self._link.role or not rx.nonce or mine is None or rx.nonce == mine:
+            return
+        if rx.nonce not in self.twins and len(self.twins) < 8:
+            self.twins.append(rx.nonce)
+            self._on_twin(rx.nonce)
+
+
 class _Lane:
     def __init__(
         self,
@@ -239,6 +275,11 @@ class FleetLink:
     @property
     def sealed(self) -> bool:
         return self._sealer is not None
+
+    @property
+    def epoch_text(self) -> str:
+        """The incarnation's first 8 hex digits, for the log ("-" without a secret)."""
+        return self.epoch.hex()[:8] if self.epoch is not None else "-"
 
     @property
     def epoch(self) -> bytes | None:

@@ -59,10 +59,12 @@ from services import transport
 from services.fleet_link import (
     FleetLink,
     Received,
+    TwinWatch,
     add_membership_args,
     foreign_reason,
     hear_heartbeat,
     load_secret,
+    refuse_a_twin,
     safety_from_env,
     stop_message,
 )
@@ -108,6 +110,7 @@ class MushrAdapter:
         self.fleet = fleet
         self.id = car_id
         self.role = f"driver/{car_id}"
+        refuse_a_twin(session, keys.alive_driver(fleet, car_id), self.role)
         self.driver = OnboardDriver(car, params, safety)
         self.backend = backend
         self.log = log
@@ -130,6 +133,7 @@ class MushrAdapter:
         link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
         link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
         self.driver.bind(self.role, link.epoch)
+        self.twins = TwinWatch(link, keys.car_state(fleet, car_id), self._on_twin)
         link.start()
         backend.start(self._on_pose, self._on_speed)
         self._token = session.liveliness().declare_token(keys.alive_driver(fleet, car_id))
@@ -198,6 +202,16 @@ class MushrAdapter:
                 "coordinator lost: zeros on the safety input at %.3f (monotonic) until a release",
                 time.monotonic(),
             )
+
+    def _on_twin(self, nonce: bytes) -> None:
+        """Another process answers as this car's adapter: both hold the car and stop the fleet."""
+        why = f"{self.role} runs twice (incarnations {self.link.epoch_text}, {nonce.hex()[:8]})"
+        self.driver.engage_estop(why, 0, time.monotonic())
+        self._wake.set()
+        self.log.error("%s: zeros on the safety input, stopping the fleet", why)
+        self._pub_estop.put(
+            msg.EmergencyStop(source=self.role, reason=msg.clean_text(why), t=0.0).encode()
+        )
 
     def _tell_lapse(self, lapse: Lapse) -> None:
         self.log.warning("%s: zero speed at %.3f (monotonic)", lapse.describe(), time.monotonic())

@@ -174,6 +174,12 @@ class FakeLiveliness:
     def declare_subscriber(self, key: str, handler: Any, history: bool = False) -> FakeSubscriber:
         return self.session._subscribe(key, handler, liveliness=True, history=history)
 
+    def get(self, key: str, timeout: float = 10.0, **_: Any) -> list[FakeReply]:
+        """A reply for every token declared on ``key`` (a liveliness query)."""
+        with self.session._lock:
+            found = [t.key for t in self.session._tokens if _matches(key, t.key)]
+        return [FakeReply(k, b"", None) for k in found]
+
 
 class FakeSession:
     """The fake session (module docstring). Close it (or use it as a context manager) to stop

@@ -68,6 +68,10 @@ def _examples() -> list[msg.Message]:
         msg.EmergencyStop(source="coordinator", reason="go", t=0.0, engaged=False, lease=7),
         msg.MissionHeartbeat(mission="trial-1", lease=1797409473423001, seq=12),
         msg.MissionHeartbeat(mission="trial-1", lease=3, seq=13, live=False),
+        msg.MissionHeartbeat(
+            mission="trial-1", lease=4, seq=0, epochs=(("sim", b"\x00" * 8), ("car/1", b"ab" * 4))
+        ),
+        msg.LeaderClaim(epoch=b"\x07" * 8, leading=True, lease=4),
         msg.ResetRequest(seed=4, car_poses=np.zeros((2, 3))),
         msg.SimStats(
             mode="lockstep",

@@ -58,6 +58,7 @@ PLAN: dict[str, set[str]] = {
     keys.estop(F): MEMBERS_BUT_RECORDER,
     keys.estop_release(F): {"coordinator"},
     keys.mission_heartbeat(F): {"coordinator"},
+    keys.coordinator_leader(F): {"coordinator"},
     keys.mission_status(F): {"coordinator"},
     # a simulator's exact states (scoring): a real fleet has none, and a simulated one runs on
     # carpush run's per-run credential rather than this access control

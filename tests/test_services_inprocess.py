@@ -24,6 +24,7 @@ import zenoh
 from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import MissionParams, MppiParams, SimParams, load_scenario
+from carpush_common.freshness import LeaderParams
 from carpush_common.lockstep import STOPPED_SPEED
 from carpush_common.membership import SEAL_MAGIC, Sealer
 from carpush_common.mission import initial_car_poses
@@ -252,10 +253,26 @@ def heartbeat(
 # the coordinator
 
 
+# the test's fleet has one coordinator: it need not listen for another for long
+LEADER = LeaderParams(period=0.02, timeout=0.1, wait=0.15)
+
+
 def coordinator(bus: Bus) -> CoordinatorService:
     return CoordinatorService(
-        bus.session, FLEET, SCENARIO, MissionParams(), False, LOG, secret=SECRET, safety=SAFETY
+        bus.session,
+        FLEET,
+        SCENARIO,
+        MissionParams(),
+        False,
+        LOG,
+        secret=SECRET,
+        safety=SAFETY,
+        leader=LEADER,
     )
+
+
+def leads(service: CoordinatorService) -> None:
+    wait_until(lambda: service.leading, 10, "the coordinator to lead")
 
 
 def test_coordinator_refuses_requests_it_cannot_serve_and_says_why(bus: Bus) -> None:
@@ -265,6 +282,7 @@ def test_coordinator_refuses_requests_it_cannot_serve_and_says_why(bus: Bus) -> 
     service = coordinator(bus)
     key = keys.mission(FLEET)
     with running(service, bus):
+        leads(service)
         request = msg.MissionRequest(mission="m-missing").encode()
         (reply,) = bus.query("operator", key, request, 20.0)
         status = msg.MissionStatus.decode(reply)
@@ -321,6 +339,7 @@ def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bu
 
     service = coordinator(bus)
     with Player(fleet_round), running(service, bus):
+        leads(service)
         (reply,) = bus.query("operator", keys.mission(FLEET), msg.MissionRequest("m1").encode(), 30)
         accepted = msg.MissionStatus.decode(reply)
         assert accepted.state == "accepted", accepted.reason
