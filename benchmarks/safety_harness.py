@@ -962,6 +962,13 @@ class CarBench:
             role: FleetLink(self.session, self.name, role, self.secret, Members(2), LOG)
             for role in ("sim", "coordinator")
         }
+        self._epoch = b""  # the car's incarnation, which its heartbeats must name
+
+        def on_status(rx: Received) -> None:
+            self._epoch = rx.nonce
+
+        self._links["coordinator"].subscribe(keys.car_status(self.name, 0), on_status, capacity=4)
+        self._links["coordinator"].start()
         self._thread = threading.Thread(target=self._play, daemon=True)
         watch = transport.LivelinessWatch(self.session, self.name)
         if watch.wait_for(["car/0"], 60.0):
@@ -992,11 +999,9 @@ class CarBench:
         }
         while not self._stop.is_set():
             t = n * 0.05
-            coord.session.put(
-                key["hb"],
-                hb := msg.MissionHeartbeat(mission="bench", lease=1, seq=n).encode(),
-                attachment=coord.seal(key["hb"], hb),
-            )
+            epochs = (("car/0", self._epoch),) if self._epoch else ()
+            hb = msg.MissionHeartbeat(mission="bench", lease=1, seq=n, epochs=epochs).encode()
+            coord.session.put(key["hb"], hb, attachment=coord.seal(key["hb"], hb))
             if n % 20 == 0:
                 data = ref.encode()
                 coord.session.put(key["ref"], data, attachment=coord.seal(key["ref"], data))

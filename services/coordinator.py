@@ -162,7 +162,7 @@ class CoordinatorService:
         self._status_q: Any = None
         self._token: Any = None
         self.log.info(
-            "coordinator %s: listening %.1f s for a coordinator that leads fleet %s already",
+            "coordinator %s: listening %.1f s for another coordinator of fleet %s",
             self.epoch.hex()[:8],
             self.leadership.params.wait,
             fleet,
