@@ -13,8 +13,9 @@ import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
+from carpush_common.errors import CarpushError
 from carpush_common.membership import Members
-from services.fleet_link import FleetLink, Received
+from services.fleet_link import FleetLink, Received, TwinWatch, refuse_a_twin
 from tests.support import wait_until
 
 FLEET = "link-test"
@@ -162,3 +163,49 @@ def test_queries_and_replies_are_sealed_and_checked(
         q.undeclare()
         for x in (sim, operator, stranger):
             x.close()
+
+
+def test_a_twin_is_told_by_its_incarnation_and_a_starting_member_refuses_a_declared_role(
+    hub_and_peer: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    """Two processes sealing as car/0: each one's TwinWatch names the other's incarnation, never
+    its own; a member whose role's token is declared already refuses to start, naming it."""
+    a, b = hub_and_peer
+    first, second = link(a, "car/0"), link(b, "car/0")
+    key = keys.car_status(FLEET, 0)
+    heard: list[bytes] = []
+    TwinWatch(first, key, heard.append)
+    first.start()
+    second.start()
+    token = a.liveliness().declare_token(keys.alive_car(FLEET, 0))
+    try:
+        refuse_a_twin(b, keys.alive_car(FLEET, 1), "car/1")  # nobody runs as car 1
+        refused: list[str] = []
+
+        def refuses() -> bool:  # once the token reached b's side
+            try:
+                refuse_a_twin(b, keys.alive_car(FLEET, 0), "car/0")
+            except CarpushError as err:
+                refused.append(str(err))
+            return bool(refused)
+
+        wait_until(refuses, 10, "car/0's token to be seen")
+        assert "car/0 already runs on this fleet" in refused[0]
+        status = msg.CarStatus(
+            car=0, state="idle", ref_id=-1, tick=0, tracking_error_m=0.0, decode_errors=0,
+            commands=0,
+        ).encode()  # fmt: skip
+        own = first.publisher(key)
+        other = second.publisher(key)
+
+        def told() -> bool:
+            own.put(status)
+            other.put(status)
+            return bool(heard)
+
+        wait_until(told, 10, "the twin named")
+        assert heard == [second.epoch] and second.epoch != first.epoch
+    finally:
+        token.undeclare()
+        first.close()
+        second.close()

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import secrets
+import signal
 import threading
 import time
 from collections.abc import Iterator
@@ -254,7 +255,9 @@ def test_replayed_traffic_moves_nothing_and_releases_nothing_a_stepped_clock_sto
     replay_moves_nothing("running members, latched coordinator", ["mushr0", "mushr1"])
     # 2. no coordinator; every adapter and controller restarted (crashed, then started again;
     # adapter 0's wall clock an hour ahead)
-    stop_process(f.group.procs["coordinator"])
+    coordinator = f.group.procs["coordinator"]  # of the group: SIGINT to it alone
+    coordinator.send_signal(signal.SIGINT)
+    assert coordinator.wait(30) == 0
     wait_until(lambda: "coordinator" not in f.watch.alive(), 10, "the coordinator's token gone")
     for name in ("mushr0", "mushr1", "car0", "car1"):
         f.group.procs[name].kill()
