@@ -158,8 +158,15 @@ class CarAgent:
 
     # inputs ---------------------------------------------------------------------------------
 
-    def heartbeat(self, mission: str, lease: int, live: bool, now: float) -> HeartbeatVerdict:
-        verdict = self.gate.heartbeat(mission, lease, live, now)
+    def heartbeat(
+        self,
+        mission: str,
+        lease: int,
+        live: bool,
+        now: float,
+        epochs: Sequence[tuple[str, bytes]] | None = None,
+    ) -> HeartbeatVerdict:
+        verdict = self.gate.heartbeat(mission, lease, live, now, epochs)
         if verdict == "started":
             self.lapsed = False
             self._wait_past, self._stale_since = -1, None  # reference ids start afresh
@@ -177,8 +184,10 @@ class CarAgent:
     def engage(self, source: str, reason: str, lease: int, now: float) -> EngageVerdict:
         return self.gate.engage(source, reason, lease, now)
 
-    def release(self, lease: int, now: float) -> bool:
-        return self.gate.release(lease, now)
+    def release(
+        self, lease: int, now: float, epochs: Sequence[tuple[str, bytes]] | None = None
+    ) -> bool:
+        return self.gate.release(lease, now, epochs)
 
     def check(self, now: float) -> Lapse | None:
         """The lease's lapse, if it lapsed now: every reference is dropped, the car stops."""

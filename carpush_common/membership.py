@@ -148,7 +148,13 @@ def allowed(fleet: str, key: str, action: str = "put") -> frozenset[str]:
             return frozenset({"sim"})
         if len(parts) >= 3 and parts[:2] == ["sim", "truth"]:  # a simulator's exact states
             return frozenset({"sim"})
-        if rest in ("clock/ack", "estop/release", "mission/heartbeat", "mission/status"):
+        if rest in (
+            "clock/ack",
+            "estop/release",
+            "mission/heartbeat",
+            "mission/status",
+            "coordinator/leader",
+        ):
             return frozenset({"coordinator"})
         return frozenset()
     rest = "/".join(parts)
@@ -229,11 +235,13 @@ class _Window:
 
 @dataclass(frozen=True)
 class Verdict:
-    """What a seal proved: ``role`` (None when unverified: no secret, or refused) and, when
-    refused, ``reason`` (empty when accepted)."""
+    """What a seal proved: ``role`` (None when unverified: no secret, or refused), ``nonce``
+    (the sender's incarnation, empty when unverified) and, when refused, ``reason`` (empty when
+    accepted)."""
 
     role: str | None
     reason: str = ""
+    nonce: bytes = b""
 
     @property
     def ok(self) -> bool:
@@ -301,4 +309,4 @@ class Verifier:
         why = window.accept(seq)
         if why:
             return Verdict(None, f"{role}: seal {seq} {why}")
-        return Verdict(role)
+        return Verdict(role, nonce=nonce)

@@ -120,6 +120,11 @@ Text = Annotated[str, Meta(max_length=MAX_TEXT)]
 Source = Annotated[str, Meta(max_length=64)]
 Ident = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.\-]{1,64}$")]
 RefIds = Annotated[Tuple[RefId, ...], Meta(max_length=MAX_CARS)]
+# a member's incarnation: the random nonce of its seals (membership.NONCE_BYTES), by role
+RoleName = Annotated[str, Meta(pattern=r"^[a-z]{1,16}(/[0-9]{1,3})?$")]
+Nonce = Annotated[bytes, Meta(min_length=8, max_length=8)]
+Epochs = Annotated[Tuple[Tuple[RoleName, Nonce], ...], Meta(max_length=2 * MAX_CARS + 1)]
+WallTime = Annotated[float, _between(0.0, 1.0e11)]  # s since the Unix epoch (0: not given)
 
 
 class _Rows:
@@ -403,7 +408,10 @@ class CarState(Message, frozen=True):
     ``pose``: rear-axle world pose (m, m, rad). ``speed``: signed rear-axle speed along the heading
     (m/s). ``steer``: front steering angle (rad, positive turns left). ``pose_t``: the fleet time
     (s) at which ``pose`` was measured (its stamp; ``t - pose_t`` is its age, which grows while
-    the pose stream is paused or frozen); None (older senders): taken as ``t``.
+    the pose stream is paused or frozen); None (older senders): taken as ``t``. ``lease_floor``:
+    the highest mission lease the sender (a simulator or onboard adapter) has seen, so that a new
+    coordinator starts its leases above it whatever its clock says. ``wall``: the sender's wall
+    clock (s since the Unix epoch) when it sent this, only to report clock differences.
     """
 
     car: CarId
@@ -413,6 +421,8 @@ class CarState(Message, frozen=True):
     speed: Speed
     steer: Steer
     pose_t: MaybeTime = None
+    lease_floor: Count = 0
+    wall: WallTime = 0.0
 
 
 class CarCommand(Message, frozen=True):
@@ -504,6 +514,7 @@ class CarStatus(Message, frozen=True):
 
     Published every ``SafetyParams.member_period`` (0.05 s) from the controller's main loop: it is
     also the car's heartbeat, by which the coordinator tells a hung controller from a live one.
+    ``lease_floor`` and ``wall``: as in :class:`CarState` (the controller's).
     """
 
     car: CarId
@@ -514,6 +525,8 @@ class CarStatus(Message, frozen=True):
     decode_errors: Count
     commands: Count
     strangers: Count = 0
+    lease_floor: Count = 0
+    wall: WallTime = 0.0
 
 
 class MissionRequest(Message, frozen=True):
@@ -609,6 +622,9 @@ class EmergencyStop(Message, frozen=True):
     time (s) it was decided. ``lease``: the mission lease it is about (an engage: the lease that
     failed or lapsed, 0 for the whole fleet whatever runs; a release: the new mission's lease).
     An engage about a lease that has already ended where it arrives is stale and ignored.
+    ``epochs``: a release's members, each with the incarnation (seal nonce) the coordinator heard
+    from it: a member releases only a release that names its own incarnation, so that none
+    captured from the wire releases a member started since (docs/safety.md, freshness).
     """
 
     source: Source
@@ -616,6 +632,11 @@ class EmergencyStop(Message, frozen=True):
     t: Time
     engaged: bool = True
     lease: Count = 0
+    epochs: Epochs = ()
+
+    def epoch_of(self, role: str) -> bytes | None:
+        """The incarnation this message names for ``role`` (None: not named)."""
+        return _epoch_of(self.epochs, role)
 
 
 class MissionHeartbeat(Message, frozen=True):
@@ -627,12 +648,40 @@ class MissionHeartbeat(Message, frozen=True):
     ``live``: false in the few heartbeats that end the lease cleanly when the mission finishes.
     A car, adapter or simulator drives only while it holds a live lease: without a heartbeat
     for ``SafetyParams.lease_timeout`` s the lease lapses there, for good.
+    ``epochs``: the mission's members, each with the incarnation (seal nonce) the coordinator
+    heard from it as the mission started: a member takes only a heartbeat that names its own
+    incarnation, so that none captured from the wire drives a member started since.
     """
 
     mission: Ident
     lease: Lease
     seq: Count
     live: bool = True
+    epochs: Epochs = ()
+
+    def epoch_of(self, role: str) -> bytes | None:
+        """The incarnation this heartbeat names for ``role`` (None: not named)."""
+        return _epoch_of(self.epochs, role)
+
+
+def _epoch_of(epochs: tuple[tuple[str, bytes], ...], role: str) -> bytes | None:
+    for name, nonce in epochs:
+        if name == role:
+            return nonce
+    return None
+
+
+class LeaderClaim(Message, frozen=True):
+    """A coordinator's claim on its fleet (coordinator -> coordinators, every
+    ``LeaderParams.period`` s; carpush_common.freshness.Leadership).
+
+    ``epoch``: the claimant's incarnation (the nonce of its seals). ``leading``: it leads the
+    fleet (else it stands by). ``lease``: the last mission lease it gave (0: none), for the log.
+    """
+
+    epoch: Nonce
+    leading: bool
+    lease: Count = 0
 
 
 class ResetRequest(Message, frozen=True):
@@ -709,6 +758,7 @@ for _cls in (
     TickAck,
     EmergencyStop,
     MissionHeartbeat,
+    LeaderClaim,
     ResetRequest,
     SimStats,
     Ack,

@@ -44,9 +44,12 @@ from services import transport
 from services.fleet_link import (
     FleetLink,
     Received,
+    TwinWatch,
     add_membership_args,
+    foreign_reason,
     hear_heartbeat,
     member_settings,
+    refuse_a_twin,
     stop_message,
 )
 from services.service_main import serve
@@ -91,6 +94,7 @@ class CarService:
         self.fleet = fleet
         self.id = car_id
         self.role = f"car/{car_id}"
+        refuse_a_twin(session, keys.alive_car(fleet, car_id), self.role)
         self.scenario = scenario
         self.car = scenario.robots.car
         self.params = params
@@ -147,6 +151,8 @@ class CarService:
         self._heartbeats = link.channel(keys.mission_heartbeat(fleet))
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
+        self.agent.gate.bind(self.role, link.epoch)
+        self.twins = TwinWatch(link, keys.car_status(fleet, car_id), self._on_twin)
         link.start()
         self._token = session.liveliness().declare_token(keys.alive_car(fleet, car_id))
 
@@ -220,7 +226,9 @@ class CarService:
 
     def _on_heartbeat(self, rx: Received) -> None:
         with self._cv:
-            heard = hear_heartbeat(self.drops, rx, self.agent.heartbeat, self._notice)
+            heard = hear_heartbeat(
+                self.drops, rx, self.agent.heartbeat, self._notice, self.link.strangers
+            )
             self._cv.notify_all()
         if heard is None:
             return
@@ -250,12 +258,27 @@ class CarService:
             return
         with self._cv:
             was = self.agent.gate.stop is not None
-            released = self.agent.release(m.lease, rx.at)
+            foreign = self.agent.gate.foreign
+            released = self.agent.release(m.lease, rx.at, m.epochs)
+            foreign = self.agent.gate.foreign > foreign
+        if foreign:
+            self.link.strangers.drop(rx.key, foreign_reason(m.lease))
         if released and was:
             self.log.info("emergency stop released for lease %d", m.lease)
 
     # ---------------------------------------------------------------------------------------
     # the lease, the heartbeat
+
+    def _on_twin(self, nonce: bytes) -> None:
+        """Another process answers as this car: both stop the fleet and say so (the coordinator
+        fails the mission naming them)."""
+        why = f"{self.role} runs twice (incarnations {self.link.epoch_text}, {nonce.hex()[:8]})"
+        with self._cv:
+            self.agent.engage(self.role, why, 0, time.monotonic())
+        self.log.error("%s: stopping the fleet", why)
+        self._pub_estop.put(
+            msg.EmergencyStop(source=self.role, reason=msg.clean_text(why), t=0.0).encode()
+        )
 
     def _report_lapse(self, lapse: Lapse) -> None:
         self.log.warning("%s: commanding zero, references dropped", lapse.describe())
@@ -395,6 +418,8 @@ class CarService:
                 decode_errors=self.drops.total,
                 commands=self._commands,
                 strangers=self.link.strangers.total,
+                lease_floor=self.agent.gate.lease.highest,
+                wall=time.time(),
             ).encode()
         )
 

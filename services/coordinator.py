@@ -23,10 +23,12 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -36,6 +38,15 @@ from carpush_common import messages as msg
 from carpush_common.config import EstimatorParams, MissionParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError
 from carpush_common.following import FollowCheck
+from carpush_common.freshness import (
+    CLOCK_SKEW_WARN,
+    LeaderParams,
+    Leadership,
+    MemberRecord,
+    Standing,
+    describe_offsets,
+    describe_twins,
+)
 from carpush_common.lockstep import states_are_current
 from carpush_common.membership import Members
 from carpush_common.mission import Mission, Observation
@@ -77,6 +88,7 @@ class CoordinatorService:
         real_world: bool = False,
         secret: bytes | None = None,
         safety: SafetyParams | None = None,
+        leader: LeaderParams | None = None,
     ) -> None:
         self.session = session
         self.fleet = fleet
@@ -110,8 +122,10 @@ class CoordinatorService:
         # real cars can be held by something outside carpush (the joystick's deadman):
         # commanded against measured speed (carpush_common/following.py)
         self.following = FollowCheck(self.n) if real_world else None
-        # lease ids above wall-clock milliseconds: a restarted coordinator's are above its own
+        # each lease above every member's lease floor (record.above): ids grow whatever the
+        # clock says; wall-clock milliseconds only spread them out
         self.beacon = MissionBeacon(int(time.time() * 1000) * 1000, self.safety)
+        self.record = MemberRecord(self.members)
         self.link = FleetLink(session, fleet, "coordinator", secret, self.members, log, self.drops)
         link = self.link
         self.watch = transport.LivelinessWatch(
@@ -142,14 +156,24 @@ class CoordinatorService:
             link.channel(keys.car_state_all(fleet), capacity=32 * self.n) if real_world else None
         )
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
+        # one coordinator per fleet: it answers missions, holds the coordinator's token and
+        # sends anything only while it leads; until then it stands by (and says so)
+        self.epoch = link.epoch or os.urandom(8)
+        self.leadership = Leadership(self.epoch, time.monotonic(), leader or LeaderParams())
+        self._standing = Standing(False)
+        self._claimed_at = -1e9
+        self._pub_claim = link.publisher(keys.coordinator_leader(fleet), priority=URGENT)
+        link.subscribe(keys.coordinator_leader(fleet), self._on_claim, capacity=32)
         link.start()
-        self._mission_q = session.declare_queryable(
-            keys.mission(fleet), zenoh.handlers.FifoChannel(8)
+        self._mission_q: Any = None
+        self._status_q: Any = None
+        self._token: Any = None
+        self.log.info(
+            "coordinator %s: listening %.1f s for another coordinator of fleet %s",
+            self.epoch.hex()[:8],
+            self.leadership.params.wait,
+            fleet,
         )
-        self._status_q = session.declare_queryable(
-            keys.mission_status(fleet), zenoh.handlers.FifoChannel(16)
-        )
-        self._token = session.liveliness().declare_token(keys.alive_coordinator(fleet))
         self._safety_stop = threading.Event()
         self._safety_thread: threading.Thread | None = None
         # heartbeats are withheld once the main loop made no progress for this long (longer
@@ -161,6 +185,68 @@ class CoordinatorService:
 
     # ---------------------------------------------------------------------------------------
     # handlers (the fleet link's worker thread; liveliness on zenoh's)
+
+    def _on_claim(self, rx: Received) -> None:
+        m = self.drops.decode_payload(msg.LeaderClaim, rx.key, rx.payload)
+        if m is None:
+            return
+        if rx.nonce and m.epoch != rx.nonce:
+            self.drops.drop(rx.key, "a claim naming another incarnation than its seal's")
+            return
+        with self._cv:
+            self.leadership.heard(m.epoch, m.leading, rx.at)
+
+    def _lead(self, now: float) -> None:
+        """Claim the fleet, say whether this coordinator leads; declare or withdraw what only
+        the leader has (the mission queryables, the coordinator's token)."""
+        with self._cv:
+            standing = self.leadership.standing(now)
+            lease = self.beacon.last_lease
+        if now - self._claimed_at >= self.leadership.params.period:
+            self._claimed_at = now
+            claim = msg.LeaderClaim(epoch=self.epoch, leading=standing.leading, lease=lease)
+            self._pub_claim.put(claim.encode())
+        if standing == self._standing:
+            return
+        was, self._standing = self._standing, standing
+        if standing.leading:
+            self.log.info("coordinator %s leads fleet %s", self.epoch.hex()[:8], self.fleet)
+            self._status_q = self.session.declare_queryable(
+                keys.mission_status(self.fleet), zenoh.handlers.FifoChannel(16)
+            )
+            self._mission_q = self.session.declare_queryable(
+                keys.mission(self.fleet), zenoh.handlers.FifoChannel(8)
+            )
+            self._token = self.session.liveliness().declare_token(
+                keys.alive_coordinator(self.fleet)
+            )
+            return
+        self.log.warning(
+            "coordinator %s stands by: %s%s; it answers no mission and sends nothing",
+            self.epoch.hex()[:8],
+            standing.why,
+            f" ({standing.leader.hex()[:8]})" if standing.leader else "",
+        )
+        if was.leading:
+            # two led at once (a partition healed): this one gives up; its mission stops
+            with self._cv:
+                live = self.beacon.lease
+                if self._loss is None and self.mission is not None and not self.mission.finished:
+                    self._loss = (
+                        f"coordinator_conflict: coordinator {standing.leader.hex()[:8]} leads "
+                        f"fleet {self.fleet} too; this one ({self.epoch.hex()[:8]}) stepped down"
+                    )
+                    self._cv.notify_all()
+            if live:
+                self._publish_due(Due("estop", reason="coordinator stepped down", lease=live))
+            for q in (self._mission_q, self._status_q, self._token):
+                if q is not None:
+                    q.undeclare()
+            self._mission_q = self._status_q = self._token = None
+
+    @property
+    def leading(self) -> bool:
+        return self._standing.leading
 
     def _on_liveliness(self, service: str, alive: bool) -> None:
         if service == "coordinator":
@@ -176,10 +262,12 @@ class CoordinatorService:
         if keys.car_id_of(self.fleet, rx.key) != m.car or m.car >= self.n:
             self.drops.drop(rx.key, f"car id {m.car} does not match the key")
             return
+        role = rx.role or (f"driver/{m.car}" if self.real_world else "sim")
         with self._cv:
             self._cars[m.car] = m
             if self.following is not None:
                 self.following.measured(m.car, m.speed, rx.at)
+            self.record.heard(role, rx.nonce, rx.at, m.lease_floor, m.wall, time.time())
             self._cv.notify_all()
 
     def _on_command(self, rx: Received) -> None:
@@ -211,6 +299,7 @@ class CoordinatorService:
         if m is not None:
             with self._cv:
                 self._clock = m
+                self.record.heard(rx.role or "sim", rx.nonce, rx.at)
                 self._cv.notify_all()
 
     def _hear(self, now: float) -> None:
@@ -221,7 +310,11 @@ class CoordinatorService:
         for rx in self._hb_status.take(now):
             car = keys.car_id_of(self.fleet, rx.key)
             if car is not None:
-                self.monitor.heard(rx.role or f"car/{car}", rx.at)
+                role = rx.role or f"car/{car}"
+                self.monitor.heard(role, rx.at)
+                st = self.drops.decode_payload(msg.CarStatus, rx.key, rx.payload)
+                if st is not None:
+                    self.record.heard(role, rx.nonce, rx.at, st.lease_floor, st.wall, time.time())
         if self._hb_state is not None:
             for rx in self._hb_state.take(now):
                 car = keys.car_id_of(self.fleet, rx.key)
@@ -263,7 +356,7 @@ class CoordinatorService:
             b = due.beat
             self._pub_heartbeat.put(
                 msg.MissionHeartbeat(
-                    mission=b.mission, lease=b.lease, seq=b.seq, live=b.live
+                    mission=b.mission, lease=b.lease, seq=b.seq, live=b.live, epochs=b.epochs
                 ).encode()
             )
         elif due.kind == "release":
@@ -287,15 +380,24 @@ class CoordinatorService:
             t=0.0,
             engaged=False,
             lease=lease,
+            epochs=self.beacon.epochs,
         )
 
     def safety_round(self) -> None:
         """One round of the safety thread (every SAFETY_PERIOD s)."""
         now = time.monotonic()
+        self._lead(now)
         first = ""
         with self._cv:
             self._hear(now)
             losses = self.monitor.check(now) if self.monitor.watching else []
+            twins = self.record.twins(now) if self.monitor.watching else {}
+            if twins and self._loss is None and self._losses_since is None:
+                # two processes answer as one member (a second `carpush car --id 0`): the
+                # commands of both reach the car; stop it now and name them
+                first = self._loss = f"duplicate_member: {describe_twins(twins)}"
+                self.beacon.engage("coordinator", first, now)
+                self._cv.notify_all()
             if losses and self._loss is None:
                 if self._losses_since is None:
                     # stop every car now; name the failure once the losses of the next
@@ -322,6 +424,8 @@ class CoordinatorService:
                 )
         if stalled:
             dues = [d for d in dues if d.kind != "beat"]
+        if not self.leading:
+            dues = []  # a standby sends nothing (a leader that stepped down: its stop went)
         if first:
             self.log.warning("stopping the fleet: %s", first)
         if reason:
@@ -329,7 +433,8 @@ class CoordinatorService:
         for due in dues:
             self._publish_due(due)
         key = keys.mission_status(self.fleet)
-        while (q := self._status_q.try_recv()) is not None:
+        status_q = self._status_q
+        while status_q is not None and (q := status_q.try_recv()) is not None:
             _, verdict = self.link.verify_query(q, key)
             if not verdict.ok:
                 self.link.refused(key, f"query: {verdict.reason}")
@@ -410,7 +515,8 @@ class CoordinatorService:
 
     def _serve_mission_queries(self) -> None:
         while True:
-            q = self._mission_q.try_recv()
+            mission_q = self._mission_q
+            q = mission_q.try_recv() if mission_q is not None else None
             if q is None:
                 return
             key = keys.mission(self.fleet)
@@ -432,12 +538,36 @@ class CoordinatorService:
         with self._cv:
             return self.monitor.refusal(need, time.monotonic(), heard)
 
+    def _gate_holders(self) -> list[str]:
+        """The members whose drive gate a mission's heartbeats and release must name."""
+        out = ["sim"] + [f"car/{i}" for i in range(self.n)]
+        if self.real_world:
+            out += [f"driver/{i}" for i in range(self.n)]
+        return out
+
+    def _log_clocks(self, offsets: dict[str, float]) -> None:
+        """Report the members' wall clocks against this one's (leases do not use them)."""
+        if not offsets:
+            return
+        self.log.info("member clocks against this coordinator's: %s", describe_offsets(offsets))
+        far = {r: o for r, o in offsets.items() if abs(o) > CLOCK_SKEW_WARN}
+        if far:
+            self.log.warning(
+                "wall clocks differ by more than %.0f s: %s (nothing depends on it: leases use "
+                "monotonic time and sequence numbers)",
+                CLOCK_SKEW_WARN,
+                describe_offsets(far),
+            )
+
     def _publish_status(self, st: msg.MissionStatus) -> None:
         data = st.encode()
         self._last_status = data
         self._pub_status.put(data)
 
     def _start_mission(self, q: zenoh.Query, req: msg.MissionRequest) -> None:
+        if not self.leading:
+            self._refuse(q, req.mission, "standby: another coordinator leads this fleet")
+            return
         if self.mission is not None and not self.mission.finished:
             self._refuse(q, req.mission, f"busy with mission {self.mission.mission_id}")
             return
@@ -448,6 +578,11 @@ class CoordinatorService:
             time.sleep(self.safety.member_period)
         if missing:
             self._refuse(q, req.mission, missing)
+            return
+        with self._cv:
+            twins = self.record.twins(time.monotonic())
+        if twins:
+            self._refuse(q, req.mission, f"duplicate_member: {describe_twins(twins)}")
             return
         with self._cv:
             got = self._cv.wait_for(lambda: self._states_of_epoch(req.epoch), timeout=2.0)
@@ -481,11 +616,23 @@ class CoordinatorService:
             time.perf_counter() - t0,
             feedback,
         )
+        holders = self._gate_holders()
+        with self._cv:
+            epochs = self.record.epochs(holders)
+            above = self.record.above()
+            offsets = self.record.offsets()
+        unheard = [r for r in holders if r not in dict(epochs)]
+        if self.link.sealed and unheard:
+            # a heartbeat that does not name a member's incarnation moves nothing there
+            self.mission = None
+            self._refuse(q, req.mission, f"no sealed sample yet from: {', '.join(unheard)}")
+            return
+        self._log_clocks(offsets)
         # the new mission's lease: the release of any earlier stop and the first heartbeat go
         # out before the reply, its first reference and its first tick ack
         now = time.monotonic()
         with self._cv:
-            lease, beat = self.beacon.start(req.mission, now)
+            lease, beat = self.beacon.start(req.mission, now, above, epochs)
             lockstep = self._clock is not None and self._clock.mode == "lockstep"
             lost_after = self.safety.lost_after_lockstep if lockstep else self.safety.lost_after
             self.monitor.watch(need, heard, now, lost_after)
@@ -686,9 +833,9 @@ class CoordinatorService:
         if self._safety_thread is not None:
             self._safety_thread.join(timeout=2.0)
         self.link.close()
-        self._mission_q.undeclare()
-        self._status_q.undeclare()
-        self._token.undeclare()
+        for q in (self._mission_q, self._status_q, self._token):
+            if q is not None:
+                q.undeclare()
         self.watch.close()
 
 

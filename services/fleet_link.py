@@ -53,13 +53,15 @@ SAFETY_ENV = "CARPUSH_SAFETY"
 class Received:
     """A sample taken off zenoh: its key, payload, the sender's verified role (None when the
     fleet has no secret, or for a stranger on an open lane), ``stranger`` (its seal failed) and
-    ``at``, the ``time.monotonic()`` it arrived."""
+    ``at``, the ``time.monotonic()`` it arrived; ``nonce``: the sender's incarnation (empty
+    when unverified)."""
 
     key: str
     payload: bytes
     role: str | None
     at: float
     stranger: bool = False
+    nonce: bytes = b""
 
 
 def stop_message(
@@ -103,18 +105,66 @@ class HeardBeat:
 def hear_heartbeat(
     drops: transport.DropCounter,
     rx: Received,
-    heartbeat: Callable[[str, int, bool, float], HeartbeatVerdict],
+    heartbeat: Callable[..., HeartbeatVerdict],
     notice: LapseNotice,
+    strangers: transport.DropCounter | None = None,
 ) -> HeardBeat | None:
     """The MissionHeartbeat in ``rx`` handed to the receiver's lease (``heartbeat``: a
     ``DriveGate``'s, a car agent's or an onboard driver's) at its arrival time; a malformed one is
-    a logged, counted drop (None). Every member that holds a lease hears heartbeats through this."""
+    a logged, counted drop (None), one naming another incarnation of this member is counted in
+    ``strangers`` (captured earlier and replayed). Every member that holds a lease hears
+    heartbeats through this."""
     m = drops.decode_payload(msg.MissionHeartbeat, rx.key, rx.payload)
     if m is None:
         return None
-    verdict = heartbeat(m.mission, m.lease, m.live, rx.at)
+    verdict = heartbeat(m.mission, m.lease, m.live, rx.at, m.epochs)
+    if verdict == "foreign" and strangers is not None:
+        strangers.drop(rx.key, foreign_reason(m.lease))
     again = notice.stale_heartbeat(m.lease, rx.at) if verdict == "stale" else None
     return HeardBeat(m, verdict, again)
+
+
+def foreign_reason(lease: int) -> str:
+    return (
+        f"lease {lease} names another incarnation of this member (captured before this process "
+        "started and replayed, or a coordinator that never heard it)"
+    )
+
+
+TWIN_QUERY_S = 1.0  # s a starting member asks whether its role's token is declared already
+
+
+def refuse_a_twin(session: zenoh.Session, token_key: str, role: str) -> None:
+    """Raise CarpushError when ``role``'s liveliness token ``token_key`` is declared already:
+    another process runs as this member (a second ``carpush car --id 0``), and a second one
+    would mix its commands into the first's and hide its death (zenoh reports a token gone only
+    when the last one goes). Call before declaring the token."""
+    replies = session.liveliness().get(token_key, timeout=TWIN_QUERY_S)
+    if any(r.ok is not None for r in replies):
+        raise CarpushError(
+            f"{role} already runs on this fleet (its liveliness token {token_key} is declared): "
+            "a second one is refused; stop the other first"
+        )
+
+
+class TwinWatch:
+    """Tells a member when another process seals samples as its role on ``key`` (one of its
+    own keys): two processes answer as one member. ``on_twin(nonce)`` runs once per other
+    incarnation, on the link's worker thread. Needs the fleet's secret (no seal, no nonce)."""
+
+    def __init__(self, link: FleetLink, key: str, on_twin: Callable[[bytes], None]) -> None:
+        self._link = link
+        self._on_twin = on_twin
+        self.twins: list[bytes] = []
+        link.subscribe(key, self._on_sample, capacity=16)
+
+    def _on_sample(self, rx: Received) -> None:
+        mine = self._link.epoch
+        if rx.role != self._link.role or not rx.nonce or mine is None or rx.nonce == mine:
+            return
+        if rx.nonce not in self.twins and len(self.twins) < 8:
+            self.twins.append(rx.nonce)
+            self._on_twin(rx.nonce)
 
 
 class _Lane:
@@ -226,6 +276,17 @@ class FleetLink:
     def sealed(self) -> bool:
         return self._sealer is not None
 
+    @property
+    def epoch_text(self) -> str:
+        """The incarnation's first 8 hex digits, for the log ("-" without a secret)."""
+        return self.epoch.hex()[:8] if self.epoch is not None else "-"
+
+    @property
+    def epoch(self) -> bytes | None:
+        """This process's incarnation: the random nonce of its seals (None without a secret).
+        A member's drive gate takes only heartbeats and releases that name it."""
+        return self._sealer.nonce if self._sealer is not None else None
+
     # ---------------------------------------------------------------------------------------
     # sending
 
@@ -252,7 +313,7 @@ class FleetLink:
             data = bytes(r.ok.payload.to_bytes())
             verdict = self._verify(key, data, r.ok.attachment, roles)
             if verdict.ok:
-                out.append(Received(key, data, verdict.role, time.monotonic()))
+                out.append(Received(key, data, verdict.role, time.monotonic(), nonce=verdict.nonce))
             else:
                 self.strangers.drop(key, f"reply: {verdict.reason}")
         return out
@@ -324,7 +385,7 @@ class FleetLink:
                 self.strangers.drop(key, verdict.reason)
                 if not lane.open:
                     return
-            self._push(lane, Received(key, data, verdict.role, at, not verdict.ok))
+            self._push(lane, Received(key, data, verdict.role, at, not verdict.ok, verdict.nonce))
 
         return on_sample
 
@@ -434,4 +495,4 @@ class Polled:
                 if not verdict.ok:
                     self.link.strangers.drop(key, verdict.reason)
                     continue
-                out.append(Received(key, data, verdict.role, at))
+                out.append(Received(key, data, verdict.role, at, nonce=verdict.nonce))

@@ -62,9 +62,12 @@ from services import transport
 from services.fleet_link import (
     FleetLink,
     Received,
+    TwinWatch,
     add_membership_args,
+    foreign_reason,
     hear_heartbeat,
     load_secret,
+    refuse_a_twin,
     safety_from_env,
     stop_message,
 )
@@ -111,6 +114,7 @@ class MushrAdapter:
         self.fleet = fleet
         self.id = car_id
         self.role = f"driver/{car_id}"
+        refuse_a_twin(session, keys.alive_driver(fleet, car_id), self.role)
         self.driver = OnboardDriver(car, params, safety)
         self.backend = backend
         self.log = log
@@ -132,6 +136,8 @@ class MushrAdapter:
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
         link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
+        self.driver.bind(self.role, link.epoch)
+        self.twins = TwinWatch(link, keys.car_state(fleet, car_id), self._on_twin)
         link.start()
         backend.start(self._on_pose, self._on_speed)
         self._token = session.liveliness().declare_token(keys.alive_driver(fleet, car_id))
@@ -158,7 +164,9 @@ class MushrAdapter:
         self.driver.command(m.speed, m.steer, rx.at)
 
     def _on_heartbeat(self, rx: Received) -> None:
-        heard = hear_heartbeat(self.drops, rx, self.driver.heartbeat, self._notice)
+        heard = hear_heartbeat(
+            self.drops, rx, self.driver.heartbeat, self._notice, self.link.strangers
+        )
         if heard is None:
             return
         heard.log_change(self.log)
@@ -179,7 +187,10 @@ class MushrAdapter:
         if m is None:
             return
         was = self.driver.estopped
-        if self.driver.release_estop(m.lease, rx.at) and was:
+        if not self.driver.release_estop(m.lease, rx.at, m.epochs):
+            if m.epoch_of(self.role) != self.link.epoch and self.link.epoch is not None:
+                self.link.strangers.drop(rx.key, foreign_reason(m.lease))
+        elif was:
             self.log.warning("emergency stop released by %s (lease %d)", m.source, m.lease)
 
     def _on_liveliness(self, service: str, alive: bool) -> None:
@@ -195,6 +206,16 @@ class MushrAdapter:
                 "coordinator lost: zeros on the safety input at %.3f (monotonic) until a release",
                 time.monotonic(),
             )
+
+    def _on_twin(self, nonce: bytes) -> None:
+        """Another process answers as this car's adapter: both hold the car and stop the fleet."""
+        why = f"{self.role} runs twice (incarnations {self.link.epoch_text}, {nonce.hex()[:8]})"
+        self.driver.engage_estop(why, 0, time.monotonic())
+        self._wake.set()
+        self.log.error("%s: zeros on the safety input, stopping the fleet", why)
+        self._pub_estop.put(
+            msg.EmergencyStop(source=self.role, reason=msg.clean_text(why), t=0.0).encode()
+        )
 
     def _tell_lapse(self, lapse: Lapse) -> None:
         self.log.warning("%s: zero speed at %.3f (monotonic)", lapse.describe(), time.monotonic())
@@ -215,7 +236,7 @@ class MushrAdapter:
             if n <= 3 or (n & (n - 1)) == 0:
                 self.log.warning("tick %d: no pose yet, no state sent (%d so far)", m.tick, n)
             return
-        self._pub_state.put(state.encode())
+        self._pub_state.put(msg.replace(state, wall=time.time()).encode())
         self.states_sent += 1
 
     def _on_pose(self, position: Sequence[float], orientation: Sequence[float]) -> None:

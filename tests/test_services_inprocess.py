@@ -24,6 +24,7 @@ import zenoh
 from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import MissionParams, MppiParams, SimParams, load_scenario
+from carpush_common.freshness import LeaderParams
 from carpush_common.lockstep import STOPPED_SPEED
 from carpush_common.membership import SEAL_MAGIC, Sealer
 from carpush_common.mission import initial_car_poses
@@ -238,18 +239,40 @@ def car_state(car: int, tick: int, pose: Any | None = None) -> bytes:
     ).encode()
 
 
-def heartbeat(mission: str, lease: int, seq: int, live: bool = True) -> bytes:
-    return msg.MissionHeartbeat(mission=mission, lease=lease, seq=seq, live=live).encode()
+def heartbeat(
+    mission: str, lease: int, seq: int, live: bool = True, epochs: msg.Epochs = ()
+) -> bytes:
+    """A heartbeat as the coordinator sends it, naming the members' incarnations ``epochs``
+    (a member's gate takes only one that names its own: ``link.epoch``)."""
+    return msg.MissionHeartbeat(
+        mission=mission, lease=lease, seq=seq, live=live, epochs=epochs
+    ).encode()
 
 
 # ------------------------------------------------------------------------------------------
 # the coordinator
 
 
+# the test's fleet has one coordinator: it need not listen for another for long
+LEADER = LeaderParams(period=0.02, timeout=0.1, wait=0.15)
+
+
 def coordinator(bus: Bus) -> CoordinatorService:
     return CoordinatorService(
-        bus.session, FLEET, SCENARIO, MissionParams(), False, LOG, secret=SECRET, safety=SAFETY
+        bus.session,
+        FLEET,
+        SCENARIO,
+        MissionParams(),
+        False,
+        LOG,
+        secret=SECRET,
+        safety=SAFETY,
+        leader=LEADER,
     )
+
+
+def leads(service: CoordinatorService) -> None:
+    wait_until(lambda: service.leading, 10, "the coordinator to lead")
 
 
 def test_coordinator_refuses_requests_it_cannot_serve_and_says_why(bus: Bus) -> None:
@@ -259,6 +282,7 @@ def test_coordinator_refuses_requests_it_cannot_serve_and_says_why(bus: Bus) -> 
     service = coordinator(bus)
     key = keys.mission(FLEET)
     with running(service, bus):
+        leads(service)
         request = msg.MissionRequest(mission="m-missing").encode()
         (reply,) = bus.query("operator", key, request, 20.0)
         status = msg.MissionStatus.decode(reply)
@@ -315,6 +339,7 @@ def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bu
 
     service = coordinator(bus)
     with Player(fleet_round), running(service, bus):
+        leads(service)
         (reply,) = bus.query("operator", keys.mission(FLEET), msg.MissionRequest("m1").encode(), 30)
         accepted = msg.MissionStatus.decode(reply)
         assert accepted.state == "accepted", accepted.reason
@@ -331,6 +356,9 @@ def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bu
         )
         beats = bus.decoded(msg.MissionHeartbeat, keys.mission_heartbeat(FLEET), "coordinator")
         assert beats and all((b.mission, b.lease, b.live) == ("m1", lease, True) for b in beats)
+        # the heartbeats and the release name the incarnation of every member that drives
+        named = {"sim", "car/0", "car/1"}
+        assert all(set(dict(m.epochs)) == named for m in [*beats, *releases])
         for car in (0, 1):
             refs = bus.decoded(msg.SegmentReference, keys.car_reference(FLEET, car), "coordinator")
             assert all(r.mission == "m1" and r.car == car for r in refs)
@@ -430,16 +458,20 @@ def test_car_lapses_a_silent_lease_and_tells_the_fleet(fake_bus: Bus) -> None:
     about lease 7 (its references are dropped; docs/safety.md)."""
     bus = fake_bus
     service = car(bus)
+    epoch = service.link.epoch
+    assert epoch is not None
     seq = [0]
     beating = [True]
 
     def coordinator_round() -> None:
         if beating[0]:
             seq[0] += 1
-            bus.put("coordinator", keys.mission_heartbeat(FLEET), heartbeat("m7", 7, seq[0]))
+            beat = heartbeat("m7", 7, seq[0], epochs=(("car/0", epoch),))
+            bus.put("coordinator", keys.mission_heartbeat(FLEET), beat)
 
     with Player(coordinator_round), running(service, bus):
         wait_until(lambda: service.agent.gate.lease.live, 10, "the lease to be live")
+        assert not service.agent.gate.foreign
         assert not bus.published(keys.estop(FLEET), "car/0")
         beating[0] = False
         wait_until(lambda: bus.published(keys.estop(FLEET), "car/0"), 10, "the car's e-stop")
@@ -506,11 +538,14 @@ def test_sim_steps_on_acked_commands_while_the_lease_is_live_and_stops_on_an_est
     ):
         bus.token(token)
     service = sim(bus)
+    assert service.link.epoch is not None
+    epochs = (("sim", service.link.epoch),)
     seq = [0]
 
     def coordinator_round() -> None:
         seq[0] += 1
-        bus.put("coordinator", keys.mission_heartbeat(FLEET), heartbeat("m1", 5, seq[0]))
+        beat = heartbeat("m1", 5, seq[0], epochs=epochs)
+        bus.put("coordinator", keys.mission_heartbeat(FLEET), beat)
 
     def clocks() -> list[msg.ClockTick]:
         return bus.decoded(msg.ClockTick, keys.clock(FLEET), "sim")
@@ -518,7 +553,9 @@ def test_sim_steps_on_acked_commands_while_the_lease_is_live_and_stops_on_an_est
     def states(car: int) -> list[msg.CarState]:
         return bus.decoded(msg.CarState, keys.car_state(FLEET, car), "sim")
 
-    release = msg.EmergencyStop(source="coordinator", reason="m1", t=0.0, engaged=False, lease=5)
+    release = msg.EmergencyStop(
+        source="coordinator", reason="m1", t=0.0, engaged=False, lease=5, epochs=epochs
+    )
     with Player(coordinator_round), running(service, bus):
         bus.put("coordinator", keys.estop_release(FLEET), release.encode())
         wait_until(lambda: service.drive.may_drive, 10, "the sim to drive")
