@@ -229,11 +229,13 @@ class _Window:
 
 @dataclass(frozen=True)
 class Verdict:
-    """What a seal proved: ``role`` (None when unverified: no secret, or refused) and, when
-    refused, ``reason`` (empty when accepted)."""
+    """What a seal proved: ``role`` (None when unverified: no secret, or refused), when
+    refused, ``reason`` (empty when accepted), and when accepted the sender's ``incarnation``
+    (its seal's nonce: one per process run of that role)."""
 
     role: str | None
     reason: str = ""
+    incarnation: bytes = b""
 
     @property
     def ok(self) -> bool:
@@ -301,4 +303,4 @@ class Verifier:
         why = window.accept(seq)
         if why:
             return Verdict(None, f"{role}: seal {seq} {why}")
-        return Verdict(role)
+        return Verdict(role, incarnation=nonce)

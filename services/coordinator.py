@@ -35,8 +35,9 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import EstimatorParams, MissionParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError
+from carpush_common.intake import Intake, IntakeParams, TokenBucket
 from carpush_common.lockstep import states_are_current
-from carpush_common.membership import Members
+from carpush_common.membership import Members, Verdict
 from carpush_common.mission import Mission, Observation
 from carpush_common.mission_setup import MissionPlanner, make_repositioner
 from carpush_common.plan import Plan
@@ -55,6 +56,8 @@ STATUS_EVERY = 0.5  # s of sim time between periodic status messages
 SAFETY_PERIOD = 0.01  # s between two rounds of the safety thread
 MEMBER_WAIT = 2.0  # s a mission request waits for every member to be heard before refusing
 URGENT = zenoh.Priority.INTERACTIVE_HIGH  # heartbeats and stops overtake references
+STRANGER_REPLIES = (20.0, 20)  # refusals/s and burst answered to strangers; the rest unanswered
+MAX_REQUEST_BYTES = 4096  # a MissionRequest is about 100 B
 
 
 def _make_plan(scenario: Scenario) -> Plan:
@@ -136,11 +139,18 @@ class CoordinatorService:
         )
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.start()
-        self._mission_q = session.declare_queryable(
-            keys.mission(fleet), zenoh.handlers.FifoChannel(8)
-        )
+        # queries are judged on zenoh's thread and never block it (a full channel would hold
+        # back every sample behind it, the members' heartbeats too): refused at once, or queued
+        # per sender (carpush_common.intake) for the main loop
+        now = time.monotonic()
+        self.intake: Intake[tuple[zenoh.Query, msg.MissionRequest]] = Intake(IntakeParams())
+        self._intake_lock = threading.Lock()
+        self._stranger_replies = TokenBucket(*STRANGER_REPLIES, now)
+        self._status_replies = Intake[None](IntakeParams(rate=20.0, burst=20, queue=1))
+        self.unanswered = 0  # queries left without a reply (a stranger's flood)
+        self._mission_q = session.declare_queryable(keys.mission(fleet), self._on_mission_query)
         self._status_q = session.declare_queryable(
-            keys.mission_status(fleet), zenoh.handlers.FifoChannel(16)
+            keys.mission_status(fleet), self._on_status_query
         )
         self._token = session.liveliness().declare_token(keys.alive_coordinator(fleet))
         self._safety_stop = threading.Event()
@@ -148,6 +158,7 @@ class CoordinatorService:
         # heartbeats are withheld once the main loop made no progress for this long (longer
         # than any planning it does mid-mission): a wedged coordinator lets the leases lapse
         self.main_loop_limit = clcbs_time_limit + 5.0
+        self.member_wait = MEMBER_WAIT
         self._progress = time.monotonic()
         self._withheld = False
         self.late_rounds = 0
@@ -309,15 +320,6 @@ class CoordinatorService:
             self.log.warning("the mission fails: %s", reason)
         for due in dues:
             self._publish_due(due)
-        key = keys.mission_status(self.fleet)
-        while (q := self._status_q.try_recv()) is not None:
-            _, verdict = self.link.verify_query(q, key)
-            if not verdict.ok:
-                self.link.refused(key, f"query: {verdict.reason}")
-                continue
-            self.link.reply(
-                q, key, self._last_status or self._status_msg("failed", "no mission yet").encode()
-            )
 
     def _safety_loop(self) -> None:
         last = time.monotonic()
@@ -389,23 +391,95 @@ class CoordinatorService:
         st = msg.replace(self._status_msg("failed", reason), mission=mission_id)
         self.link.reply(q, keys.mission(self.fleet), st.encode())
 
-    def _serve_mission_queries(self) -> None:
-        while True:
-            q = self._mission_q.try_recv()
-            if q is None:
+    def _sender(self, verdict: Verdict) -> str:
+        """Who sent a verified query: its role and incarnation ("unverified" without a secret:
+        then every sender shares one queue)."""
+        if verdict.role is None:
+            return "unverified"
+        return f"{verdict.role}#{verdict.incarnation.hex()[:8]}"
+
+    def _answer_stranger(self, q: zenoh.Query, key: str, reason: str) -> None:
+        """A stranger's query: counted; answered while the strangers' reply budget lasts."""
+        self.link.refused(key, f"query: {reason}")
+        with self._intake_lock:
+            answer = self._stranger_replies.take(time.monotonic())
+            if not answer:
+                self.unanswered += 1
+        if answer and key == keys.mission(self.fleet):
+            self._reply_refusal(q, "invalid", f"refused: {reason}")
+
+    def _reply_refusal(self, q: zenoh.Query, mission_id: str, reason: str) -> None:
+        st = msg.MissionStatus(
+            mission=mission_id,
+            state="failed",
+            reason=msg.clean_text(reason),
+            segment=-1,
+            n_segments=0,
+            tick=0,
+            t=0.0,
+            object_pose=(0.0, 0.0, 0.0),
+            decode_errors=self.drops.total,
+            strangers=self.link.strangers.total,
+        )
+        self.link.reply(q, keys.mission(self.fleet), st.encode())
+
+    def _on_mission_query(self, q: zenoh.Query) -> None:
+        """zenoh's thread: a mission request refused at once or queued for the main loop."""
+        key = keys.mission(self.fleet)
+        try:
+            if q.payload is not None and len(q.payload) > MAX_REQUEST_BYTES:
+                self._answer_stranger(q, key, f"request above {MAX_REQUEST_BYTES} B")
                 return
-            key = keys.mission(self.fleet)
             payload, verdict = self.link.verify_query(q, key)
             if not verdict.ok:
-                self.link.refused(key, f"mission request: {verdict.reason}")
-                self._refuse(q, "invalid", f"refused: {verdict.reason}")
-                continue
+                self._answer_stranger(q, key, f"mission request: {verdict.reason}")
+                return
             try:
                 req = msg.MissionRequest.decode(payload)
             except CarpushError as err:
                 self.drops.drop(key, str(err))
-                self._refuse(q, "invalid", f"malformed mission request: {err}")
-                continue
+                self._reply_refusal(q, "invalid", f"malformed mission request: {err}")
+                return
+            who = self._sender(verdict)
+            with self._intake_lock:
+                admission = self.intake.offer(who, (q, req), time.monotonic())
+            if not admission.ok:
+                self.log.warning("mission %s refused: %s", req.mission, admission.reason)
+                self._reply_refusal(q, req.mission, admission.reason)
+        except zenoh.ZError as err:  # a closing session
+            self.log.debug("mission query: %s", err)
+
+    def _on_status_query(self, q: zenoh.Query) -> None:
+        """zenoh's thread: the latest status (rate-limited per sender)."""
+        key = keys.mission_status(self.fleet)
+        try:
+            _, verdict = self.link.verify_query(q, key)
+            if not verdict.ok:
+                self._answer_stranger(q, key, verdict.reason)
+                return
+            with self._intake_lock:
+                now = time.monotonic()
+                who = self._sender(verdict)
+                ok = self._status_replies.offer(who, None, now).ok
+                self._status_replies.take()
+            if not ok:
+                self.unanswered += 1
+                return
+            self.link.reply(q, key, self._last_status or self._idle_status())
+        except zenoh.ZError as err:
+            self.log.debug("status query: %s", err)
+
+    def _idle_status(self) -> bytes:
+        """The reply to a status query before this coordinator ran a mission."""
+        return self._status_msg("failed", "no mission yet").encode()
+
+    def _serve_mission_queries(self) -> None:
+        while True:
+            with self._intake_lock:
+                got = self.intake.take()
+            if got is None:
+                return
+            q, req = got[1]
             self._start_mission(q, req)
 
     def _missing(self, need: list[str], heard: list[str]) -> str:
@@ -424,7 +498,7 @@ class CoordinatorService:
             return
         need, heard = self.members.mission_needs()
         # a fleet that just came up: its members' first heartbeats may still be on their way
-        deadline = time.monotonic() + MEMBER_WAIT
+        deadline = time.monotonic() + self.member_wait
         while (missing := self._missing(need, heard)) and time.monotonic() < deadline:
             time.sleep(self.safety.member_period)
         if missing:
@@ -645,6 +719,8 @@ class CoordinatorService:
         self.link.close()
         self._mission_q.undeclare()
         self._status_q.undeclare()
+        with self._intake_lock:
+            self.intake.drain()  # their final replies go as the queries are dropped
         self._token.undeclare()
         self.watch.close()
 

@@ -5,7 +5,7 @@ a service under test takes a :class:`FakeSession` where it takes a session, and 
 The fake is a local bus with zenoh's semantics where the services rely on them: a put reaches
 every subscriber whose key expression intersects the key (the publisher's own session included),
 callbacks run on one delivery thread of the fake (zenoh's threads, not the caller's), a
-``RingChannel`` subscriber keeps the newest samples, a ``FifoChannel`` queryable queues queries,
+``RingChannel`` subscriber keeps the newest samples, a ``FifoChannel`` queryable queues queries (a callback one answers on the querier's thread),
 liveliness tokens reach liveliness subscribers (with history). Every put is recorded
 (:attr:`FakeSession.puts`) for the test to assert on, and the test delivers samples with
 :meth:`FakeSession.put` (sealed as a role with :meth:`FakeSession.put_as`).
@@ -128,9 +128,10 @@ class FakeQuery:
 
 
 class FakeQueryable:
-    def __init__(self, session: FakeSession, key: str) -> None:
+    def __init__(self, session: FakeSession, key: str, handler: Any = None) -> None:
         self.session = session
         self.key = key
+        self.callback = handler if callable(handler) else None  # else a channel: try_recv
         self.queries: queue.Queue[FakeQuery] = queue.Queue()
 
     def try_recv(self) -> FakeQuery | None:
@@ -202,7 +203,7 @@ class FakeSession:
         return self._subscribe(key, handler, liveliness=False, history=False)
 
     def declare_queryable(self, key: str, handler: Any = None, **_: Any) -> FakeQueryable:
-        q = FakeQueryable(self, key)
+        q = FakeQueryable(self, key, handler)
         with self._lock:
             self._queryables.append(q)
         return q
@@ -263,7 +264,10 @@ class FakeSession:
         out = []
         for t in targets:
             fq = FakeQuery(key, None if payload is None else bytes(payload), attachment)
-            t.queries.put(fq)
+            if t.callback is not None:
+                t.callback(fq)  # on the querier's thread, as zenoh's own would run it
+            else:
+                t.queries.put(fq)
             out.append(fq)
         return out
 

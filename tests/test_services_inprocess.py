@@ -277,6 +277,50 @@ def test_coordinator_refuses_requests_it_cannot_serve_and_says_why(bus: Bus) -> 
         assert service.mission is None
 
 
+def test_coordinator_answers_the_operator_during_a_flood_with_the_true_reason(bus: Bus) -> None:
+    """A stranger floods unsealed mission requests and another operator incarnation floods
+    sealed ones: the stranger's are refused on arrival (never queued), the member's beyond its
+    rate are refused saying so, the intake stays within its bound, and the operator's request
+    sent amid the flood is answered with the true reason (the cars are missing)."""
+    bus.token(keys.alive_sim(FLEET))
+    service = coordinator(bus)
+    service.member_wait = 0.2
+    key = keys.mission(FLEET)
+    flooder = Sealer(SECRET, "operator")  # another incarnation of the operator's role
+    flood_replies: list[msg.MissionStatus] = []
+    done = threading.Event()
+
+    def flood() -> None:
+        i = 0
+        while not done.is_set() and i < 3000:
+            i += 1
+            req = msg.MissionRequest(mission=f"flood-{i}").encode()
+            att = flooder.seal(key, req) if i % 2 else None
+            for r in bus.sender.get(key, payload=req, attachment=att, timeout=0.05):
+                if r.ok is not None:
+                    flood_replies.append(msg.MissionStatus.decode(bytes(r.ok.payload.to_bytes())))
+
+    with running(service, bus):
+        thread = threading.Thread(target=flood, daemon=True)
+        thread.start()
+        try:
+            wait_until(lambda: len(flood_replies) >= 50, 30, "the flood to be answered")
+            request = msg.MissionRequest(mission="mine").encode()
+            (reply,) = bus.query("operator", key, request, 20.0)
+        finally:
+            done.set()
+            thread.join(10)
+        status = msg.MissionStatus.decode(reply)
+        assert (status.mission, status.state) == ("mine", "failed")
+        assert status.reason == "missing services: car/0, car/1", status.reason
+        reasons = {r.reason.split(":")[0] for r in flood_replies}
+        assert "refused" in reasons  # the stranger's
+        assert any("rate limited" in r.reason or "waiting" in r.reason for r in flood_replies)
+        params = service.intake.params
+        assert len(service.intake) <= params.queue and service.intake.senders <= 2
+        assert service.intake.admitted < 3000 // 2
+
+
 def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bus: Bus) -> None:
     """Accepted: the release and live heartbeats of its lease go out, then references and tick
     acks naming it; car 1's status stops: within the lockstep loss margin the mission fails
