@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import sys
 import threading
 import time
@@ -39,6 +40,7 @@ from carpush_common.intake import Intake, IntakeParams, TokenBucket
 from carpush_common.lockstep import states_are_current
 from carpush_common.membership import Members, Verdict
 from carpush_common.mission import Mission, Observation
+from carpush_common.mission_record import Transition, aborted_by_restart, utc_text
 from carpush_common.mission_setup import MissionPlanner, make_repositioner
 from carpush_common.plan import Plan
 from carpush_common.safety import Due, Loss, MemberMonitor, MissionBeacon, SafetyParams
@@ -49,6 +51,7 @@ from services.fleet_link import (
     add_membership_args,
     member_settings,
 )
+from services.mission_store import MissionStore, StoreError, default_path
 from services.service_main import serve
 from services.sim_service import add_sensing_args, sensing_from_args
 
@@ -79,6 +82,7 @@ class CoordinatorService:
         real_world: bool = False,
         secret: bytes | None = None,
         safety: SafetyParams | None = None,
+        store: MissionStore | None = None,
     ) -> None:
         self.session = session
         self.fleet = fleet
@@ -148,6 +152,7 @@ class CoordinatorService:
         self._stranger_replies = TokenBucket(*STRANGER_REPLIES, now)
         self._status_replies = Intake[None](IntakeParams(rate=20.0, burst=20, queue=1))
         self.unanswered = 0  # queries left without a reply (a stranger's flood)
+        self.refusals = transport.DropCounter(log, "mission request refused on arrival")
         self._mission_q = session.declare_queryable(keys.mission(fleet), self._on_mission_query)
         self._status_q = session.declare_queryable(
             keys.mission_status(fleet), self._on_status_query
@@ -159,6 +164,20 @@ class CoordinatorService:
         # than any planning it does mid-mission): a wedged coordinator lets the leases lapse
         self.main_loop_limit = clcbs_time_limit + 5.0
         self.member_wait = MEMBER_WAIT
+        # the durable mission record: a mission the previous coordinator left unfinished
+        # failed with it (carpush_common.mission_record)
+        self.store = store
+        self.incarnation = f"pid {os.getpid()} started {utc_text(time.time())}"
+        self.store_errors = 0
+        self._recorded: tuple[str, str] = ("", "")
+        self._prior: Transition | None = None
+        if store is not None:
+            last = store.last()
+            aborted = aborted_by_restart(last, time.time(), self.incarnation)
+            if aborted is not None:
+                log.warning("mission %s: %s", aborted.mission, aborted.reason)
+                self._record(aborted)
+            self._prior = aborted or last
         self._progress = time.monotonic()
         self._withheld = False
         self.late_rounds = 0
@@ -444,7 +463,7 @@ class CoordinatorService:
             with self._intake_lock:
                 admission = self.intake.offer(who, (q, req), time.monotonic())
             if not admission.ok:
-                self.log.warning("mission %s refused: %s", req.mission, admission.reason)
+                self.refusals.drop(who, f"mission {req.mission}: {admission.reason}")
                 self._reply_refusal(q, req.mission, admission.reason)
         except zenoh.ZError as err:  # a closing session
             self.log.debug("mission query: %s", err)
@@ -470,8 +489,26 @@ class CoordinatorService:
             self.log.debug("status query: %s", err)
 
     def _idle_status(self) -> bytes:
-        """The reply to a status query before this coordinator ran a mission."""
-        return self._status_msg("failed", "no mission yet").encode()
+        """The reply to a status query before this coordinator ran a mission: the recorded
+        fate of the fleet's last mission, if any."""
+        prior = self._prior
+        if prior is None or not prior.final:
+            return self._status_msg("failed", "no mission yet").encode()
+        st = self._status_msg(prior.state, prior.reason)  # type: ignore[arg-type]
+        return msg.replace(st, mission=prior.mission).encode()
+
+    def _record(self, t: Transition) -> None:
+        """Append ``t`` to the durable record; a failing write is logged and counted."""
+        if self.store is None:
+            return
+        try:
+            self.store.append(t)
+            self._recorded = (t.mission, t.state)
+        except StoreError as err:
+            self.store_errors += 1
+            n = self.store_errors
+            if n <= 3 or (n & (n - 1)) == 0:
+                self.log.error("mission record not written (#%d): %s", n, err)
 
     def _serve_mission_queries(self) -> None:
         while True:
@@ -491,6 +528,8 @@ class CoordinatorService:
         data = st.encode()
         self._last_status = data
         self._pub_status.put(data)
+        if st.mission != "none" and (st.mission, st.state) != self._recorded:
+            self._record(Transition(st.mission, st.state, st.reason, time.time(), self.incarnation))
 
     def _start_mission(self, q: zenoh.Query, req: msg.MissionRequest) -> None:
         if self.mission is not None and not self.mission.finished:
@@ -723,6 +762,8 @@ class CoordinatorService:
             self.intake.drain()  # their final replies go as the queries are dropped
         self._token.undeclare()
         self.watch.close()
+        if self.store is not None:
+            self.store.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -748,6 +789,14 @@ def main(argv: list[str] | None = None) -> int:
         default="sim",
         help="real: also require every car's onboard adapter (carpush mushr) to be alive",
     )
+    parser.add_argument(
+        "--mission-db",
+        default=None,
+        metavar="PATH",
+        help="the durable mission record (SQLite; default "
+        "$CARPUSH_STATE_DIR/missions-FLEET.sqlite, the directory defaulting to "
+        "$XDG_STATE_HOME/carpush); 'none' keeps no record",
+    )
     add_sensing_args(parser)
     transport.add_transport_args(parser)
     add_membership_args(parser)
@@ -766,6 +815,11 @@ def main(argv: list[str] | None = None) -> int:
         cfg, secret, safety = member_settings(args)
         if args.world == "real":  # real cars: mutual TLS and access control, or --insecure
             transport.require_secure(cfg, "carpush coordinator --world real", args.insecure, log)
+        store = None
+        if args.mission_db != "none":
+            db = Path(args.mission_db) if args.mission_db else default_path(args.fleet)
+            store = MissionStore(db)
+            log.info("mission record: %s", db)
     except CarpushError as err:
         log.error("%s", err)
         return 2
@@ -792,6 +846,7 @@ def main(argv: list[str] | None = None) -> int:
             real_world=args.world == "real",
             secret=secret,
             safety=safety,
+            store=store,
         ),
         finish,
     )

@@ -260,15 +260,13 @@ class Fleet:
             f = open(self.log_dir / log_name(service), "wb")  # noqa: SIM115
             self._files.append(f)
             # fork+exec in C (no Python runs in the child before exec), safe with zenoh open
+            cmd = service_command(
+                service, self.name, self.hub, self.scenario_path, self.options, self.credentials
+            )
+            if service == "coordinator":  # the run's mission record stays with its logs
+                cmd += ["--mission-db", str(self.log_dir / "missions.sqlite")]
             p = subprocess.Popen(
-                service_command(
-                    service,
-                    self.name,
-                    self.hub,
-                    self.scenario_path,
-                    self.options,
-                    self.credentials,
-                ),
+                cmd,
                 stdout=f,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.PIPE,

@@ -11,6 +11,7 @@ bus); those parametrized with ``bus`` run again beside it on real zenoh sessions
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import threading
 from collections.abc import Callable, Iterator
@@ -321,11 +322,10 @@ def test_coordinator_answers_the_operator_during_a_flood_with_the_true_reason(bu
         assert service.intake.admitted < 3000 // 2
 
 
-def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bus: Bus) -> None:
-    """Accepted: the release and live heartbeats of its lease go out, then references and tick
-    acks naming it; car 1's status stops: within the lockstep loss margin the mission fails
-    naming car 1, the coordinator engages the e-stop for that lease and the heartbeats end."""
-    bus = fake_bus
+def standing_fleet(bus: Bus) -> tuple[Callable[[], None], dict[int, bool]]:
+    """The members' tokens on ``bus``, and a round of a lockstep fleet that stands still (each
+    car's status while ``talking[car]``, every state of the tick, then its clock tick) with
+    ``talking``."""
     for token in (keys.alive_sim(FLEET), keys.alive_car(FLEET, 0), keys.alive_car(FLEET, 1)):
         bus.token(token)
     talking = {0: True, 1: True}
@@ -344,7 +344,6 @@ def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bu
                     commands=0,
                 ).encode()
                 bus.put(f"car/{car}", keys.car_status(FLEET, car), status)
-        # a lockstep world that stands still: every state of the tick, then its clock tick
         for car in (0, 1):
             bus.put("sim", keys.car_state(FLEET, car), car_state(car, tick[0]))
         obj = msg.ObjectState(
@@ -357,6 +356,15 @@ def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bu
         # deviation from the plan after about 1.3 s of sim time
         tick[0] = min(tick[0] + 1, 10)
 
+    return fleet_round, talking
+
+
+def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bus: Bus) -> None:
+    """Accepted: the release and live heartbeats of its lease go out, then references and tick
+    acks naming it; car 1's status stops: within the lockstep loss margin the mission fails
+    naming car 1, the coordinator engages the e-stop for that lease and the heartbeats end."""
+    bus = fake_bus
+    fleet_round, talking = standing_fleet(bus)
     service = coordinator(bus)
     with Player(fleet_round), running(service, bus):
         (reply,) = bus.query("operator", keys.mission(FLEET), msg.MissionRequest("m1").encode(), 30)
@@ -592,3 +600,54 @@ def test_sim_steps_on_acked_commands_while_the_lease_is_live_and_stops_on_an_est
             lambda: f"the cars at rest after the e-stop: {clocks()[-1]}, {states(0)[-1]}",
         )
         assert not service.drive.may_drive
+
+
+# ------------------------------------------------------------------------------------------
+# the durable mission record
+
+
+def test_a_restarted_coordinator_reports_the_mission_its_predecessor_left(
+    fake_bus: Bus, tmp_path: Path
+) -> None:
+    """A coordinator that dies mid-mission (closed without failing it, as a SIGKILL leaves
+    it) left the mission's transitions in its record; the next one on the same record fails
+    it "aborted: coordinator restarted at ...", answers a status query with that, and
+    ``carpush mission status`` reads it offline."""
+    from carpush_common.mission_record import FINAL_STATES
+    from services.mission_store import MissionStore
+    from tests.support import carpush
+
+    bus = fake_bus
+    db = tmp_path / "state" / "missions.sqlite"
+    fleet_round, _ = standing_fleet(bus)
+    first = CoordinatorService(
+        bus.session, FLEET, SCENARIO, MissionParams(), False, LOG, secret=SECRET, safety=SAFETY,
+        store=MissionStore(db),
+    )  # fmt: skip
+    with Player(fleet_round), running(first, bus):
+        (reply,) = bus.query("operator", keys.mission(FLEET), msg.MissionRequest("m7").encode(), 30)
+        assert msg.MissionStatus.decode(reply).state == "accepted"
+        with MissionStore(db, readonly=True) as store:
+            wait_until(lambda: store.last() is not None, 10, "the acceptance recorded")
+        first.mission = None  # died without a word (running's close does not fail it)
+    with MissionStore(db, readonly=True) as store:
+        states = [t.state for t in store.history()]
+    assert states[0] == "accepted" and states[-1] not in FINAL_STATES, states
+
+    second = CoordinatorService(
+        bus.session, FLEET, SCENARIO, MissionParams(), False, LOG, secret=SECRET, safety=SAFETY,
+        store=MissionStore(db),
+    )  # fmt: skip
+    with running(second, bus):
+        (reply,) = bus.query("operator", keys.mission_status(FLEET), b"", 10)
+    status = msg.MissionStatus.decode(reply)
+    assert (status.mission, status.state) == ("m7", "failed")
+    assert status.reason.startswith("aborted: coordinator restarted at "), status.reason
+
+    shown = carpush("mission", "status", "--mission-db", str(db), "--json")
+    assert shown.returncode == 0, shown.stderr
+    out = json.loads(shown.stdout)
+    assert (out["mission"], out["state"]) == ("m7", "failed")
+    assert out["reason"] == status.reason
+    assert [t["state"] for t in out["transitions"]] == [*states, "failed"]
+    assert (db.stat().st_mode & 0o777, db.parent.stat().st_mode & 0o777) == (0o600, 0o700)
