@@ -18,7 +18,7 @@ Pure: plain dicts and strings in and out, no zenoh, no files. Three parts:
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -412,6 +412,45 @@ def secure_problems(s: LinkSecurity) -> list[str]:
 
 # ------------------------------------------------------------------------------------------
 # endpoints and credentials
+
+
+def exposure(what: str, path: str, mode: int) -> str:
+    """Why a secret file (a key, the fleet secret, run credentials) of permission bits ``mode``
+    (``st_mode``) is not private: "" when only its owner may read or write it, else the
+    problem and the fix. Group- and world-readable are both refused, as ssh refuses its keys."""
+    if not mode & 0o077:
+        return ""
+    who = (
+        "its group and others"
+        if mode & 0o070 and mode & 0o007
+        else ("its group" if mode & 0o070 else "others")
+    )
+    return f"{what} {path} is open to {who} (mode {mode & 0o777:o}): chmod 600 {path}"
+
+
+RUN_DIR_PREFIX = "carpush-run-"
+
+
+def run_dir_prefix(pid: int, start: int) -> str:
+    """The name prefix of the credential directory of a run by process ``pid`` that started at
+    ``start`` (clock ticks since boot; 0 unknown): what :func:`stale_run_dirs` reads back."""
+    return f"{RUN_DIR_PREFIX}{pid}-{start}-"
+
+
+def stale_run_dirs(names: Iterable[str], started: Callable[[int], int | None]) -> list[str]:
+    """The credential directories among ``names`` whose run is over: ``started(pid)`` is the
+    start time of process ``pid`` now (None: no such process; 0: unknown, then the pid alone
+    decides). A directory of the old unnamed form (no pid) is left alone: its run is unknown."""
+    out = []
+    for name in names:
+        parts = name[len(RUN_DIR_PREFIX) :].split("-") if name.startswith(RUN_DIR_PREFIX) else []
+        if len(parts) < 3 or not parts[0].isdigit() or not parts[1].isdigit():
+            continue
+        pid, start = int(parts[0]), int(parts[1])
+        now = started(pid)
+        if now is None or (now and start and now != start):
+            out.append(name)
+    return out
 
 
 def endpoint_host(endpoint: str) -> str:

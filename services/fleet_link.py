@@ -166,15 +166,24 @@ def member_settings(args: argparse.Namespace) -> tuple[zenoh.Config, bytes | Non
 
 def load_secret(path: str | None) -> bytes | None:
     """The secret named by ``--fleet-secret-file`` (or ``$CARPUSH_FLEET_SECRET_FILE``); None
-    when neither is set. Raises MembershipError for an unreadable or malformed secret."""
+    when neither is set. Raises MembershipError for an unreadable or malformed secret, or a
+    file its group or others may read (``chmod 600``)."""
     import os
     import sys
+
+    from carpush_common.security import exposure
 
     path = path or os.environ.get(SECRET_ENV) or None
     if path is None:
         return None
     try:
-        text = sys.stdin.readline() if path == "-" else Path(path).read_text()
+        if path == "-":
+            text = sys.stdin.readline()
+        else:
+            problem = exposure("the fleet secret", path, os.stat(path).st_mode)
+            if problem:
+                raise MembershipError(problem)
+            text = Path(path).read_text()
     except OSError as err:
         raise MembershipError(f"cannot read the fleet secret {path}: {err}") from None
     return membership.parse_secret(text)

@@ -107,11 +107,9 @@ def load_credentials(path: Path) -> security.Credentials:
         text = path.read_text()
     except OSError as err:
         raise SecurityError(f"cannot read credentials {path}: {err.strerror}") from None
-    if st.st_mode & 0o077:
-        raise SecurityError(
-            f"credentials {path} are readable by others (mode {st.st_mode & 0o777:o}): "
-            f"chmod 600 {path}"
-        )
+    problem = security.exposure("credentials", str(path), st.st_mode)
+    if problem:
+        raise SecurityError(problem)
     try:
         doc = json.loads(text)
     except ValueError as err:
@@ -245,8 +243,8 @@ def _file_problems(s: security.LinkSecurity) -> list[str]:
             problems.append(f"{path} does not exist (or is not a file)")
     for path in s.private_keys():
         p = Path(path)
-        if p.is_file() and p.stat().st_mode & 0o077:
-            problems.append(f"private key {path} is readable by others: chmod 600 {path}")
+        if p.is_file() and (problem := security.exposure("private key", path, p.stat().st_mode)):
+            problems.append(problem)
     return problems
 
 
