@@ -47,9 +47,11 @@ from carpush_common.freshness import (
     describe_offsets,
     describe_twins,
 )
+from carpush_common.intake import Intake, IntakeParams, TokenBucket
 from carpush_common.lockstep import states_are_current
-from carpush_common.membership import Members
+from carpush_common.membership import Members, Verdict
 from carpush_common.mission import Mission, Observation
+from carpush_common.mission_record import Transition, aborted_by_restart, utc_text
 from carpush_common.mission_setup import MissionPlanner, make_repositioner
 from carpush_common.plan import Plan
 from carpush_common.safety import Due, Loss, MemberMonitor, MissionBeacon, SafetyParams
@@ -60,6 +62,7 @@ from services.fleet_link import (
     add_membership_args,
     member_settings,
 )
+from services.mission_store import MissionStore, StoreError, default_path
 from services.service_main import serve
 from services.sim_service import add_sensing_args, sensing_from_args
 
@@ -67,6 +70,8 @@ STATUS_EVERY = 0.5  # s of sim time between periodic status messages
 SAFETY_PERIOD = 0.01  # s between two rounds of the safety thread
 MEMBER_WAIT = 2.0  # s a mission request waits for every member to be heard before refusing
 URGENT = zenoh.Priority.INTERACTIVE_HIGH  # heartbeats and stops overtake references
+STRANGER_REPLIES = (20.0, 20)  # refusals/s and burst answered to strangers; the rest unanswered
+MAX_REQUEST_BYTES = 4096  # a MissionRequest is about 100 B
 
 
 def _make_plan(scenario: Scenario) -> Plan:
@@ -89,6 +94,7 @@ class CoordinatorService:
         secret: bytes | None = None,
         safety: SafetyParams | None = None,
         leader: LeaderParams | None = None,
+        store: MissionStore | None = None,
     ) -> None:
         self.session = session
         self.fleet = fleet
@@ -174,11 +180,36 @@ class CoordinatorService:
             self.leadership.params.wait,
             fleet,
         )
+        # queries are judged on zenoh's thread and never block it (a full channel would hold
+        # back every sample behind it, the members' heartbeats too): refused at once, or queued
+        # per sender (carpush_common.intake) for the main loop
+        now = time.monotonic()
+        self.intake: Intake[tuple[zenoh.Query, msg.MissionRequest]] = Intake(IntakeParams())
+        self._intake_lock = threading.Lock()
+        self._stranger_replies = TokenBucket(*STRANGER_REPLIES, now)
+        self._status_replies = Intake[None](IntakeParams(rate=20.0, burst=20, queue=1))
+        self.unanswered = 0  # queries left without a reply (a stranger's flood)
+        self.refusals = transport.DropCounter(log, "mission request refused on arrival")
         self._safety_stop = threading.Event()
         self._safety_thread: threading.Thread | None = None
         # heartbeats are withheld once the main loop made no progress for this long (longer
         # than any planning it does mid-mission): a wedged coordinator lets the leases lapse
         self.main_loop_limit = clcbs_time_limit + 5.0
+        self.member_wait = MEMBER_WAIT
+        # the durable mission record: a mission the previous coordinator left unfinished
+        # failed with it (carpush_common.mission_record)
+        self.store = store
+        self.incarnation = f"pid {os.getpid()} started {utc_text(time.time())}"
+        self.store_errors = 0
+        self._recorded: tuple[str, str] = ("", "")
+        self._prior: Transition | None = None
+        if store is not None:
+            last = store.last()
+            aborted = aborted_by_restart(last, time.time(), self.incarnation)
+            if aborted is not None:
+                log.warning("mission %s: %s", aborted.mission, aborted.reason)
+                self._record(aborted)
+            self._prior = aborted or last
         self._progress = time.monotonic()
         self._withheld = False
         self.late_rounds = 0
@@ -211,11 +242,12 @@ class CoordinatorService:
         was, self._standing = self._standing, standing
         if standing.leading:
             self.log.info("coordinator %s leads fleet %s", self.epoch.hex()[:8], self.fleet)
+            # queries are judged on zenoh's thread, never blocking it (carpush_common.intake)
             self._status_q = self.session.declare_queryable(
-                keys.mission_status(self.fleet), zenoh.handlers.FifoChannel(16)
+                keys.mission_status(self.fleet), self._on_status_query
             )
             self._mission_q = self.session.declare_queryable(
-                keys.mission(self.fleet), zenoh.handlers.FifoChannel(8)
+                keys.mission(self.fleet), self._on_mission_query
             )
             self._token = self.session.liveliness().declare_token(
                 keys.alive_coordinator(self.fleet)
@@ -432,16 +464,6 @@ class CoordinatorService:
             self.log.warning("the mission fails: %s", reason)
         for due in dues:
             self._publish_due(due)
-        key = keys.mission_status(self.fleet)
-        status_q = self._status_q
-        while status_q is not None and (q := status_q.try_recv()) is not None:
-            _, verdict = self.link.verify_query(q, key)
-            if not verdict.ok:
-                self.link.refused(key, f"query: {verdict.reason}")
-                continue
-            self.link.reply(
-                q, key, self._last_status or self._status_msg("failed", "no mission yet").encode()
-            )
 
     def _safety_loop(self) -> None:
         last = time.monotonic()
@@ -513,24 +535,113 @@ class CoordinatorService:
         st = msg.replace(self._status_msg("failed", reason), mission=mission_id)
         self.link.reply(q, keys.mission(self.fleet), st.encode())
 
-    def _serve_mission_queries(self) -> None:
-        while True:
-            mission_q = self._mission_q
-            q = mission_q.try_recv() if mission_q is not None else None
-            if q is None:
+    def _sender(self, verdict: Verdict) -> str:
+        """Who sent a verified query: its role and incarnation ("unverified" without a secret:
+        then every sender shares one queue)."""
+        if verdict.role is None:
+            return "unverified"
+        return f"{verdict.role}#{verdict.nonce.hex()[:8]}"
+
+    def _answer_stranger(self, q: zenoh.Query, key: str, reason: str) -> None:
+        """A stranger's query: counted; answered while the strangers' reply budget lasts."""
+        self.link.refused(key, f"query: {reason}")
+        with self._intake_lock:
+            answer = self._stranger_replies.take(time.monotonic())
+            if not answer:
+                self.unanswered += 1
+        if answer and key == keys.mission(self.fleet):
+            self._reply_refusal(q, "invalid", f"refused: {reason}")
+
+    def _reply_refusal(self, q: zenoh.Query, mission_id: str, reason: str) -> None:
+        st = msg.MissionStatus(
+            mission=mission_id,
+            state="failed",
+            reason=msg.clean_text(reason),
+            segment=-1,
+            n_segments=0,
+            tick=0,
+            t=0.0,
+            object_pose=(0.0, 0.0, 0.0),
+            decode_errors=self.drops.total,
+            strangers=self.link.strangers.total,
+        )
+        self.link.reply(q, keys.mission(self.fleet), st.encode())
+
+    def _on_mission_query(self, q: zenoh.Query) -> None:
+        """zenoh's thread: a mission request refused at once or queued for the main loop."""
+        key = keys.mission(self.fleet)
+        try:
+            if q.payload is not None and len(q.payload) > MAX_REQUEST_BYTES:
+                self._answer_stranger(q, key, f"request above {MAX_REQUEST_BYTES} B")
                 return
-            key = keys.mission(self.fleet)
             payload, verdict = self.link.verify_query(q, key)
             if not verdict.ok:
-                self.link.refused(key, f"mission request: {verdict.reason}")
-                self._refuse(q, "invalid", f"refused: {verdict.reason}")
-                continue
+                self._answer_stranger(q, key, f"mission request: {verdict.reason}")
+                return
             try:
                 req = msg.MissionRequest.decode(payload)
             except CarpushError as err:
                 self.drops.drop(key, str(err))
-                self._refuse(q, "invalid", f"malformed mission request: {err}")
-                continue
+                self._reply_refusal(q, "invalid", f"malformed mission request: {err}")
+                return
+            who = self._sender(verdict)
+            with self._intake_lock:
+                admission = self.intake.offer(who, (q, req), time.monotonic())
+            if not admission.ok:
+                self.refusals.drop(who, f"mission {req.mission}: {admission.reason}")
+                self._reply_refusal(q, req.mission, admission.reason)
+        except zenoh.ZError as err:  # a closing session
+            self.log.debug("mission query: %s", err)
+
+    def _on_status_query(self, q: zenoh.Query) -> None:
+        """zenoh's thread: the latest status (rate-limited per sender)."""
+        key = keys.mission_status(self.fleet)
+        try:
+            _, verdict = self.link.verify_query(q, key)
+            if not verdict.ok:
+                self._answer_stranger(q, key, verdict.reason)
+                return
+            with self._intake_lock:
+                now = time.monotonic()
+                who = self._sender(verdict)
+                ok = self._status_replies.offer(who, None, now).ok
+                self._status_replies.take()
+            if not ok:
+                self.unanswered += 1
+                return
+            self.link.reply(q, key, self._last_status or self._idle_status())
+        except zenoh.ZError as err:
+            self.log.debug("status query: %s", err)
+
+    def _idle_status(self) -> bytes:
+        """The reply to a status query before this coordinator ran a mission: the recorded
+        fate of the fleet's last mission, if any."""
+        prior = self._prior
+        if prior is None or not prior.final:
+            return self._status_msg("failed", "no mission yet").encode()
+        st = self._status_msg(prior.state, prior.reason)  # type: ignore[arg-type]
+        return msg.replace(st, mission=prior.mission).encode()
+
+    def _record(self, t: Transition) -> None:
+        """Append ``t`` to the durable record; a failing write is logged and counted."""
+        if self.store is None:
+            return
+        try:
+            self.store.append(t)
+            self._recorded = (t.mission, t.state)
+        except StoreError as err:
+            self.store_errors += 1
+            n = self.store_errors
+            if n <= 3 or (n & (n - 1)) == 0:
+                self.log.error("mission record not written (#%d): %s", n, err)
+
+    def _serve_mission_queries(self) -> None:
+        while True:
+            with self._intake_lock:
+                got = self.intake.take()
+            if got is None:
+                return
+            q, req = got[1]
             self._start_mission(q, req)
 
     def _missing(self, need: list[str], heard: list[str]) -> str:
@@ -563,6 +674,8 @@ class CoordinatorService:
         data = st.encode()
         self._last_status = data
         self._pub_status.put(data)
+        if st.mission != "none" and (st.mission, st.state) != self._recorded:
+            self._record(Transition(st.mission, st.state, st.reason, time.time(), self.incarnation))
 
     def _start_mission(self, q: zenoh.Query, req: msg.MissionRequest) -> None:
         if not self.leading:
@@ -573,7 +686,7 @@ class CoordinatorService:
             return
         need, heard = self.members.mission_needs()
         # a fleet that just came up: its members' first heartbeats may still be on their way
-        deadline = time.monotonic() + MEMBER_WAIT
+        deadline = time.monotonic() + self.member_wait
         while (missing := self._missing(need, heard)) and time.monotonic() < deadline:
             time.sleep(self.safety.member_period)
         if missing:
@@ -833,10 +946,16 @@ class CoordinatorService:
         if self._safety_thread is not None:
             self._safety_thread.join(timeout=2.0)
         self.link.close()
-        for q in (self._mission_q, self._status_q, self._token):
+        for q in (self._mission_q, self._status_q):
             if q is not None:
                 q.undeclare()
+        with self._intake_lock:
+            self.intake.drain()  # their final replies go as the queries are dropped
+        if self._token is not None:
+            self._token.undeclare()
         self.watch.close()
+        if self.store is not None:
+            self.store.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -862,6 +981,14 @@ def main(argv: list[str] | None = None) -> int:
         default="sim",
         help="real: also require every car's onboard adapter (carpush mushr) to be alive",
     )
+    parser.add_argument(
+        "--mission-db",
+        default=None,
+        metavar="PATH",
+        help="the durable mission record (SQLite; default "
+        "$CARPUSH_STATE_DIR/missions-FLEET.sqlite, the directory defaulting to "
+        "$XDG_STATE_HOME/carpush); 'none' keeps no record",
+    )
     add_sensing_args(parser)
     transport.add_transport_args(parser)
     add_membership_args(parser)
@@ -880,6 +1007,11 @@ def main(argv: list[str] | None = None) -> int:
         cfg, secret, safety = member_settings(args)
         if args.world == "real":  # real cars: mutual TLS and access control, or --insecure
             transport.require_secure(cfg, "carpush coordinator --world real", args.insecure, log)
+        store = None
+        if args.mission_db != "none":
+            db = Path(args.mission_db) if args.mission_db else default_path(args.fleet)
+            store = MissionStore(db)
+            log.info("mission record: %s", db)
     except CarpushError as err:
         log.error("%s", err)
         return 2
@@ -906,6 +1038,7 @@ def main(argv: list[str] | None = None) -> int:
             real_world=args.world == "real",
             secret=secret,
             safety=safety,
+            store=store,
         ),
         finish,
     )

@@ -53,11 +53,15 @@ def test_documented_planner_and_allocation_defaults_are_the_codes(
     table: str, field: str, quoted: str
 ) -> None:
     default = getattr(OWNERS[table], field)
-    assert _same(quoted, default), f"docs/scenarios.md: [{table}] {field} = {quoted}, code: {default}"
+    assert _same(quoted, default), (
+        f"docs/scenarios.md: [{table}] {field} = {quoted}, code: {default}"
+    )
 
 
 def test_documented_car_fields_are_the_mushr_presets() -> None:
-    paragraph = SCENARIOS_DOC.split("Car fields that `[robots]` may override", 1)[1].split("\n\n", 1)[0]
+    paragraph = SCENARIOS_DOC.split("Car fields that `[robots]` may override", 1)[1].split(
+        "\n\n", 1
+    )[0]
     pairs = re.findall(r"`(\w+)` (-?[0-9]+(?:\.[0-9]+)?)", paragraph)
     assert len(pairs) >= 15
     car = CarModel()
