@@ -116,7 +116,7 @@ def scenario_overlay(
 
 
 def push_caption(
-    title: str, t: float, object_pose: Sequence[float], goal: Sequence[float]
+    title: str, t: float, object_pose: Sequence[float] | NDArray[np.float64], goal: Sequence[float]
 ) -> list[str]:
     """The caption of a push video's frame: its title, the time (s) and the object's distance
     to the goal (m)."""
