@@ -26,7 +26,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "coordinator": ("services.coordinator", "main", "fleet service: missions, plans, references"),
     "router": ("services.router", "main", "a Zenoh router for multi-machine fleets"),
     "estop": ("services.estop_cmd", "main", "engage the fleet's emergency stop (operators)"),
-    "mission": ("services.mission_cmd", "main", "the fleet's missions: status (operators)"),
+    "mission": (
+        "services.mission_cmd",
+        "main",
+        "an operator's missions: start, watch, abort, status",
+    ),
     "zenoh-config": (
         "services.zenoh_config",
         "main",

@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from typing import Any
 
 import zenoh
 
@@ -40,7 +41,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     transport.add_transport_args(parser)
     add_membership_args(parser)
-    args = parser.parse_args(argv)
+    return engage(parser.parse_args(argv))
+
+
+def engage(args: Any) -> int:
+    """Engage the stop of ``args.fleet`` (``args``: the transport and membership flags,
+    ``reason``, ``timeout``); the exit status of the module docstring."""
     if not 0.0 < args.timeout < 3600.0:
         print("carpush estop: --timeout must be in (0, 3600) s", file=sys.stderr)
         return 2

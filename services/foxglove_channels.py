@@ -16,8 +16,9 @@ with schemas Foxglove understands. Topics are fleet-relative, so one layout file
 
 Log time (``log_time_ns``): the fleet's sim time, laid end to end over the trials of a run
 (``t0_ns`` + offset of the trial + sim time ``t``, with 1 s between trials; a trial starts when
-the simulator's clock goes back), so a lockstep run plays at sim speed in Foxglove. The wire
-channels keep their receipt time. No zenoh here: bytes in, bytes out.
+the simulator's clock goes back), so a lockstep run plays at sim speed in Foxglove. The recorder
+logs the wire channels on the same timeline (their receipt time is their publish time). No zenoh
+here: bytes in, bytes out.
 """
 
 from __future__ import annotations

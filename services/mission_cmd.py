@@ -1,11 +1,16 @@
 """``carpush mission COMMAND``: the fleet's missions, for operators.
 
 Commands:
+  start    ask the coordinator for a mission (``--goal X,Y,TH``, ``--watch`` to follow it)
+  watch    follow a mission: a line per leg, distance to goal, each car, the lease
+  abort    the fleet's emergency stop with a reason: every car stops, the mission fails
   status   the last mission's fate: from the coordinator's durable record (offline; the
            default), or ``--live`` from the coordinator itself (a query on mission/status).
 
-Exit status (every command): 0 a mission was found and shown; 1 no mission recorded, no record
-at that path, or no coordinator answered; 2 bad arguments or zenoh settings.
+Exit status: ``status`` 0 a mission was found and shown, 1 no mission recorded, no record at
+that path, or no coordinator answered; ``start``, ``watch`` and ``abort``: see
+:mod:`services.mission_ops` (0 accepted / done / confirmed, 1 refused or nothing heard, 3 the
+watched mission failed); every command 2 for bad arguments or zenoh settings.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ from typing import Any
 
 from carpush_common.errors import CarpushError
 from carpush_common.mission_record import Transition, utc_text
-from services import transport
+from services import mission_ops, transport
 from services.fleet_link import add_membership_args
 
 EXIT_OK, EXIT_NOT_FOUND, EXIT_BAD_INPUT = 0, 1, 2
@@ -49,6 +54,12 @@ def parser() -> argparse.ArgumentParser:
     st.add_argument("--json", action="store_true", help="print JSON instead of text")
     transport.add_transport_args(st)
     add_membership_args(st)
+
+    def common(q: argparse.ArgumentParser) -> None:
+        transport.add_transport_args(q)
+        add_membership_args(q)
+
+    mission_ops.add_commands(sub, common)
     return p
 
 
@@ -124,6 +135,13 @@ def _show(out: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    if args.command in ("start", "watch", "abort"):
+        run = {"start": mission_ops.start, "watch": mission_ops.watch, "abort": mission_ops.abort}
+        try:
+            return run[args.command](args)
+        except CarpushError as err:
+            print(f"carpush mission {args.command}: {err}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     try:
         code, out = _live(args) if args.live else _offline(args)
     except CarpushError as err:

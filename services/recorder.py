@@ -2,14 +2,15 @@
 ``carpush recover``.
 
 A recording keeps the wire bytes: one MCAP channel per key expression, message encoding
-``msgpack`` (schemaless), log time = receipt time (ns since the epoch), so a replay republishes
-exactly what was said, when it was said. Liveliness changes are recorded beside the data on
-channels named after the token, encoding ``json`` (``{"alive": true|false}``).
+``msgpack`` (schemaless), publish time = receipt time (ns since the epoch), so a replay
+republishes exactly what was said, when it was said. Liveliness changes are recorded beside the
+data on channels named after the token, encoding ``json`` (``{"alive": true|false}``).
 
 Beside them every recording carries decoded channels Foxglove can show
-(``services.foxglove_channels``: JSON with JSON schemas per message, ``/scene`` and ``/tf``;
-their log time is the fleet's sim time, trials laid end to end). ``--json`` also adds the
-older schemaless twin of every data channel (``<key>#json``).
+(``services.foxglove_channels``: JSON with JSON schemas per message, ``/scene`` and ``/tf``).
+One timeline per file: every message's log time, the wire's included, is the fleet's sim time,
+trials laid end to end (``--wire-only`` files, without decoding, log receipt time). ``--json``
+also adds the older schemaless twin of every data channel (``<key>#json``).
 
 Crash safety: the writer finishes its chunk and flushes the file every ``FLUSH_EVERY_S``
 seconds, so after a SIGKILL everything up to then is on disk. Such a file lacks its summary and
@@ -120,14 +121,22 @@ class McapRecorder:
         return self._channels[key]
 
     def _write(
-        self, topic: str, encoding: str, data: bytes, t_ns: int, schema: Schema | None = None
+        self,
+        topic: str,
+        encoding: str,
+        data: bytes,
+        t_ns: int,
+        schema: Schema | None = None,
+        received_ns: int | None = None,
     ) -> None:
+        """One message at log time ``t_ns``; its publish time is ``received_ns``, when it was
+        received (wall clock), or ``t_ns``."""
         self._sequence += 1
         self._writer.add_message(
             self._channel(topic, encoding, schema),
             log_time=t_ns,
             data=data,
-            publish_time=t_ns,
+            publish_time=t_ns if received_ns is None else received_ns,
             sequence=self._sequence,
         )
         self.counts["messages"] += 1
@@ -159,10 +168,14 @@ class McapRecorder:
                 continue
             if item is None:
                 return
-            topic, encoding, data, t_ns = item
+            topic, encoding, data, received_ns = item
             self.counts["samples"] += 1
+            # one timeline per file: with decoded channels every message is logged at the
+            # fleet's sim time (the decoding moves it on), its receipt time kept as publish time
+            decoded = self._decode(topic, data) if encoding == "msgpack" else []
+            t_ns = received_ns if self._foxglove is None else self._foxglove.timeline.ns()
             try:
-                self._write(topic, encoding, data, t_ns)
+                self._write(topic, encoding, data, t_ns, received_ns=received_ns)
             except OSError as err:
                 self._write_error(err)
                 continue
@@ -170,12 +183,14 @@ class McapRecorder:
                 self._write_error(OSError(f"{type(err).__name__}: {err}"))
                 continue
             if encoding == "msgpack":
-                self._write_decoded(topic, data, t_ns)
+                self._write_decoded(topic, data, t_ns, decoded)
             if time.monotonic() >= self._next_flush:
                 self._flush()
 
-    def _write_decoded(self, topic: str, data: bytes, t_ns: int) -> None:
-        decoded = [] if self._foxglove is None else self._foxglove.convert_counted(topic, data)
+    def _decode(self, topic: str, data: bytes) -> list[Decoded]:
+        return [] if self._foxglove is None else self._foxglove.convert_counted(topic, data)
+
+    def _write_decoded(self, topic: str, data: bytes, t_ns: int, decoded: list[Decoded]) -> None:
         if self._decoded:
             try:
                 decoded.append(Decoded(topic + JSON_SUFFIX, None, "json", message_json(data), t_ns))
@@ -257,10 +272,20 @@ def record_fleet(
 
 @dataclasses.dataclass(frozen=True)
 class RecordedMessage:
+    """One recorded message: ``log_time_ns`` on the file's one timeline (the fleet's sim time
+    where the file has decoded channels), ``received_ns`` when the recorder received it (wall
+    clock, ns since the epoch; the MCAP publish time)."""
+
     topic: str
     encoding: str
     log_time_ns: int
     data: bytes
+    received_ns: int = 0
+
+    @property
+    def said_ns(self) -> int:
+        """When it was said: its receipt, or its log time in files that kept no receipt."""
+        return self.received_ns or self.log_time_ns
 
 
 @dataclasses.dataclass(frozen=True)
@@ -297,7 +322,11 @@ def _read_complete(stream: BinaryIO) -> Recording:
     messages: list[RecordedMessage] = []
     schemas: dict[str, Schema | None] = {}
     for sc, ch, m in reader.iter_messages(log_time_order=True):
-        messages.append(RecordedMessage(ch.topic, ch.message_encoding, m.log_time, bytes(m.data)))
+        messages.append(
+            RecordedMessage(
+                ch.topic, ch.message_encoding, m.log_time, bytes(m.data), m.publish_time
+            )
+        )
         schemas.setdefault(ch.topic, _schema(sc))
     return Recording(metadata, messages, schemas, truncated=False)
 
@@ -319,7 +348,11 @@ def _read_truncated(stream: BinaryIO, path: Path) -> Recording:
                 ch = channels[record.channel_id]
                 messages.append(
                     RecordedMessage(
-                        ch.topic, ch.message_encoding, record.log_time, bytes(record.data)
+                        ch.topic,
+                        ch.message_encoding,
+                        record.log_time,
+                        bytes(record.data),
+                        record.publish_time,
                     )
                 )
     except Exception as err:  # the end of what was written: a record cut short
@@ -385,20 +418,21 @@ def replay(
     rate: float,
     stop: threading.Event | None = None,
 ) -> int:
-    """Republish the recorded msgpack messages with their recorded spacing divided by ``rate``
-    (``rate <= 0``: as fast as possible). Returns how many were published."""
-    data = [m for m in messages if m.encoding == "msgpack"]
+    """Republish the recorded msgpack messages in the order they were received, with their
+    spacing divided by ``rate`` (``rate <= 0``: as fast as possible). Returns how many were
+    published."""
+    data = sorted((m for m in messages if m.encoding == "msgpack"), key=lambda m: m.said_ns)
     if not data:
         return 0
     publishers: dict[str, zenoh.Publisher] = {}
-    t0_rec, t0_wall = data[0].log_time_ns, time.monotonic()
+    t0_rec, t0_wall = data[0].said_ns, time.monotonic()
     sent = 0
     try:
         for m in data:
             if stop is not None and stop.is_set():
                 break
             if rate > 0:
-                due = t0_wall + (m.log_time_ns - t0_rec) * 1e-9 / rate
+                due = t0_wall + (m.said_ns - t0_rec) * 1e-9 / rate
                 delay = due - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)

@@ -157,6 +157,40 @@ def test_a_recording_carries_a_scene_channel_that_decodes(tmp_path: Path) -> Non
     assert sum(m.topic == keys.object_state("foxrec") for m in rec.messages) == 20
 
 
+def test_an_independent_mcap_reader_sees_one_timeline(tmp_path: Path) -> None:
+    """pybag's own MCAP parser (not the mcap package ours uses) reads every channel, and the
+    wire channels log on the decoded channels' sim timeline, their receipt as publish time."""
+    from pybag.mcap.record_reader import McapRecordReaderFactory
+
+    path = tmp_path / "fox.mcap"
+    _record(path, "onetime", trials=2)
+    ours = load_recording(path)
+    reader = McapRecordReaderFactory.from_file(path)
+    try:
+        channels = {c.id: c for c in reader.get_channels().values()}
+        theirs = list(reader.get_messages(list(channels), None, None, in_log_time_order=True))
+    finally:
+        reader.close()
+    count: dict[str, int] = {}
+    for m in theirs:
+        count[channels[m.channel_id].topic] = count.get(channels[m.channel_id].topic, 0) + 1
+    mine: dict[str, int] = {}
+    for m in ours.messages:
+        mine[m.topic] = mine.get(m.topic, 0) + 1
+    assert count == mine and len(theirs) == len(ours.messages)
+    wire = keys.object_state("onetime")
+    by_topic = lambda topic: [m for m in theirs if channels[m.channel_id].topic == topic]  # noqa: E731
+    wire_times = [m.log_time for m in by_topic(wire)]
+    decoded_times = [m.log_time for m in by_topic("/object/state")]
+    assert wire_times == decoded_times  # one timeline: each state logged at its sim time
+    t0 = decoded_times[0]
+    assert (decoded_times[-1] - t0) * 1e-9 > TRIAL_GAP_S  # two trials laid end to end
+    assert all(m.publish_time > 0 for m in by_topic(wire))  # the receipt is kept
+    assert [m.received_ns for m in ours.messages if m.topic == wire] == [
+        m.publish_time for m in by_topic(wire)
+    ]
+
+
 @pytest.mark.e2e  # seconds on 2 cores: recording and rendering a video (docs/testing.md)
 def test_replay_video_rebuilds_the_recorded_states(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
