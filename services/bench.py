@@ -338,18 +338,19 @@ def write_tables(out: Path, rows: list[dict[str, Any]], sett: dict[str, Any], wa
         for r in rows:
             w.writerow({k: ("" if v is None else v) for k, v in r.items()})
     grid_cols = sett["grid_keys"]
-    head = ["case", *grid_cols, "trials", "success", "mean error (m)", "std error (m)"]
-    head += ["lateral (m)", "lateral s.e. (m)", "along (m)", "path length (m)"]
-    head += ["paper: mean error", "std error", "path length"]
+    # signed beside signed (the paper's figure is the lateral error), the distance apart
+    head = ["case", *grid_cols, "trials", "success", "signed lateral (m)", "lateral s.e. (m)"]
+    head += ["paper: signed error (m)", "paper: s.e. (m)", "along (m)"]
+    head += ["distance to goal (m)", "distance s.e. (m)", "path length (m)", "paper: path length"]
     lines = [
         "# carpush bench: Table I",
         "",
-        "Mean error: mean distance from the object's final centre to the goal's; std error: its "
-        "standard error of the mean; lateral: mean signed offset left of the goal heading, the "
-        "paper's sign convention (compare the paper's mean error with it, and its std error "
-        "with the lateral s.e.); along: mean signed offset along the goal heading; success: "
-        "finished within 0.05 m and 0.1 rad; path length: mean driven length of the object's "
-        "centre. The paper's figures (100 trials per case) are signed errors.",
+        "Signed lateral: mean signed offset of the object's final centre left of the goal "
+        "heading, the paper's sign convention, beside the paper's signed mean error (100 trials "
+        "per case) and its standard error; along: mean signed offset along the goal heading; "
+        "distance to goal: mean unsigned distance from the final centre to the goal's, with its "
+        "standard error of the mean; success: finished within 0.05 m and 0.1 rad; path length: "
+        "mean driven length of the object's centre.",
         "",
         "| " + " | ".join(head) + " |",
         "| " + " | ".join("---" for _ in head) + " |",
@@ -358,14 +359,14 @@ def write_tables(out: Path, rows: list[dict[str, Any]], sett: dict[str, Any], wa
         cells = [r["case"], *(str(r[k]) for k in grid_cols), str(r["trials"])]
         cells += [
             _fmt(r["success_rate"], 2),
-            _fmt(r["mean_error_m"]),
-            _fmt(r["std_error_m"]),
             _fmt(r["mean_lateral_error_m"]),
             _fmt(r["sem_lateral_error_m"]),
-            _fmt(r["mean_along_error_m"]),
-            _fmt(r["path_length_m"], 2),
             _fmt(r["paper_mean_error_m"], 3),
             _fmt(r["paper_std_error_m"]),
+            _fmt(r["mean_along_error_m"]),
+            _fmt(r["mean_error_m"]),
+            _fmt(r["std_error_m"]),
+            _fmt(r["path_length_m"], 2),
             _fmt(r["paper_path_length_m"], 2),
         ]
         lines.append("| " + " | ".join(cells) + " |")

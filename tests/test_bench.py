@@ -104,8 +104,10 @@ def test_table_has_table_i_columns_and_the_papers_figures(tmp_path: Path) -> Non
     rows = bench.table_rows(cells, trials)
     bench.write_tables(tmp_path, rows, bench.settings(_opts(tmp_path)), wall=12.0)
     md = (tmp_path / "table.md").read_text()
-    assert "| case | trials | success | mean error (m) | std error (m)" in md
-    assert "| case1 | 2 | 0.50 | 0.0200 | 0.0100 |" in md  # std error of the mean of 0.01, 0.03
+    # the signed lateral beside the paper's signed figure; the unsigned distance apart
+    assert "| case | trials | success | signed lateral (m) | lateral s.e. (m) | paper: signed" in md
+    assert "| distance to goal (m) | distance s.e. (m) |" in md
+    assert "| 0.0200 | 0.0100 | 4.00 |" in md  # distance: std error of the mean of 0.01, 0.03
     assert "0.004" in md and "0.0016" in md  # the paper's case 1 beside ours
     assert "## Settings" in md and '"noise"' not in md.split("## Settings")[0]
     (row,) = list(csv.DictReader((tmp_path / "table.csv").open()))
