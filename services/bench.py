@@ -118,6 +118,21 @@ class BenchOptions:
 # options
 
 
+def bench_cases(cases: str | None, folder: Path | None) -> tuple[Path, ...]:
+    """The scenario files of ``--cases`` (default 1,2,3,4 without ``--scenarios``) and every
+    ``*.toml`` of the ``--scenarios`` folder, in name order; CarpushError for an empty folder."""
+    text = cases if cases is not None else ("" if folder is not None else "1,2,3,4")
+    out = [case_path(c) for c in text.split(",") if c.strip()]
+    if folder is not None:
+        found = sorted(folder.glob("*.toml"))
+        if not found:
+            raise CarpushError(f"--scenarios {folder}: no scenario files (*.toml) there")
+        out += found
+    if not out:
+        raise CarpushError("no case to run: give --cases or --scenarios")
+    return tuple(out)
+
+
 def case_path(text: str) -> Path:
     """``1`` -> the bundled scenarios/case1.toml; ``obstacles`` -> scenarios/obstacles.toml;
     anything else is a path to a scenario file."""
@@ -575,9 +590,17 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="bench folder (resumed if it exists)")
     p.add_argument(
         "--cases",
-        default="1,2,3,4",
+        default=None,
         help="comma-separated cases: a number N (scenarios/caseN.toml), a bundled scenario name "
-        "or a scenario file",
+        "or a scenario file (default: 1,2,3,4, or none with --scenarios)",
+    )
+    p.add_argument(
+        "--scenarios",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also every scenario file (*.toml) in DIR as a case, e.g. generated ones "
+        "(benchmarks/generate_scenarios.py)",
     )
     p.add_argument("--trials", type=int, default=100, help="trials per case and grid point")
     p.add_argument("--seed", type=int, default=0, help="first trial's seed")
@@ -604,7 +627,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         opts = BenchOptions(
-            cases=tuple(case_path(c) for c in args.cases.split(",") if c.strip()),
+            cases=bench_cases(args.cases, args.scenarios),
             out=args.out,
             trials=args.trials,
             seed=args.seed,

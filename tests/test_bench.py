@@ -190,3 +190,25 @@ def test_bench_on_a_local_ray_instance(tmp_path: Path) -> None:
         assert all(r["final_error_m"] < 0.2 for r in results)
         # two fleets, one per Ray actor: each left its own logs
         assert {p.name for p in (out / "cells" / case / "logs").iterdir()} == {"job0", "job1"}
+
+
+def test_scenarios_from_a_folder_are_cases(tmp_path: Path) -> None:
+    from carpush_common.scenario_gen import unseen_scenario
+    from services.config_cmd import dump_toml
+
+    folder = tmp_path / "unseen"
+    folder.mkdir()
+    for seed in (0, 1):
+        data, scenario = unseen_scenario(seed, 2)
+        assert scenario.robots.count == 2 and "goal" in data["object"]
+        (folder / f"{scenario.name}.toml").write_text(dump_toml(data))
+    assert unseen_scenario(0, 2)[0] == unseen_scenario(0, 2)[0]  # seeded
+    cases = bench.bench_cases(None, folder)  # without --cases: the folder alone
+    assert [c.name for c in cases] == ["unseen-2cars-0.toml", "unseen-2cars-1.toml"]
+    cells = bench.make_cells(_opts(tmp_path, cases=cases))
+    assert {c.case for c in cells} == {"unseen-2cars-0", "unseen-2cars-1"}
+    assert bench.bench_cases("1", folder)[0].name == "case1.toml"  # --cases first, then DIR
+    assert len(bench.bench_cases(None, None)) == 4  # the paper's four
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(CarpushError, match="no scenario files"):
+        bench.bench_cases(None, tmp_path / "empty")
