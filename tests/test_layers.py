@@ -1,0 +1,20 @@
+"""The layer contracts of pyproject.toml ([tool.importlinter]), checked by import-linter on the
+real import graph: the core imports no zenoh and no services; planning, allocation, CL-CBS,
+the controllers and the mission rules import no simulator world and no MuJoCo."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_layer_contracts_hold() -> None:
+    lint = Path(sys.executable).with_name("lint-imports")
+    proc = subprocess.run(
+        [str(lint), "--no-cache"], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "0 broken" in proc.stdout and "KEPT" in proc.stdout
