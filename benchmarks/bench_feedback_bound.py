@@ -19,14 +19,12 @@ import statistics
 import sys
 from pathlib import Path
 
+from benchmarks import inprocess
+from carpush_common.config import load_scenario
+from carpush_common.metrics import GoalError, goal_error
+from carpush_common.mission import FeedbackStability, MissionParams
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import inprocess  # noqa: E402
-
-from carpush_common.config import load_scenario  # noqa: E402
-from carpush_common.metrics import GoalError, goal_error  # noqa: E402
-from carpush_common.mission import FeedbackStability, MissionParams  # noqa: E402
 
 
 def trial(

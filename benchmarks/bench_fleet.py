@@ -25,15 +25,14 @@ from tempfile import TemporaryDirectory
 import numpy as np
 import zenoh
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from carpush_common import keys
+from carpush_common import messages as msg
+from carpush_common.config import load_scenario
+from services import transport
+from services.launcher import Fleet, FleetOptions
+from services.trial import TrialProtocol
 
-from carpush_common import keys  # noqa: E402
-from carpush_common import messages as msg  # noqa: E402
-from carpush_common.config import load_scenario  # noqa: E402
-from services import transport  # noqa: E402
-from services.launcher import Fleet, FleetOptions  # noqa: E402
-from services.trial import TrialProtocol  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 CASE1 = ROOT / "scenarios" / "case1.toml"
 

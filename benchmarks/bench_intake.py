@@ -20,17 +20,15 @@ import threading
 import time
 from pathlib import Path
 
+import zenoh
+
+from benchmarks import safety_harness as h
+from carpush_common import keys
+from carpush_common import messages as msg
+from carpush_common.membership import Sealer
+from services import transport
+
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-import safety_harness as h  # noqa: E402
-import zenoh  # noqa: E402
-
-from carpush_common import keys  # noqa: E402
-from carpush_common import messages as msg  # noqa: E402
-from carpush_common.membership import Sealer  # noqa: E402
-from services import transport  # noqa: E402
 
 
 def flood(fleet: h.SimFleet, total: int, log: Path) -> dict:

@@ -33,14 +33,12 @@ import time
 from pathlib import Path
 from tempfile import TemporaryDirectory
 
+from benchmarks import inprocess
+from carpush_common.config import MppiParams, load_scenario
+from services.executors import FleetSpec, FleetWorker
+from services.launcher import FleetOptions
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import inprocess  # noqa: E402
-
-from carpush_common.config import MppiParams, load_scenario  # noqa: E402
-from services.executors import FleetSpec, FleetWorker  # noqa: E402
-from services.launcher import FleetOptions  # noqa: E402
 
 
 def _cpu_s(pid: int) -> float:

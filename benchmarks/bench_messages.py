@@ -24,7 +24,6 @@ import argparse
 import json
 import math
 import statistics
-import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -33,11 +32,10 @@ from typing import Any
 import msgpack
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from carpush_common import messages as msg
+from carpush_common.errors import DecodeError
 
-from carpush_common import messages as msg  # noqa: E402
-from carpush_common.errors import DecodeError  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 # fields a sender may leave out (older senders, recordings): not "missing" when absent
 OPTIONAL = {

@@ -30,10 +30,7 @@ import tempfile
 from dataclasses import asdict
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import safety_harness as h
-
+from benchmarks import safety_harness as h
 from carpush_common import keys
 
 RATE = 10_000  # samples/s in a flood

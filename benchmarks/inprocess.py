@@ -8,7 +8,6 @@ a fleet or a variant of the mission against this loop share it.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,17 +15,16 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from carpush_common.config import MppiParams, SimParams, TrialNoise, load_scenario  # noqa: E402
-from carpush_common.mission import (  # noqa: E402
+from carpush_common.config import MppiParams, SimParams, TrialNoise, load_scenario
+from carpush_common.mission import (
     Mission,
     MissionParams,
     Observation,
     initial_car_poses,
 )
-from carpush_common.pipeline import make_plan  # noqa: E402
+from carpush_common.pipeline import make_plan
+
+ROOT = Path(__file__).resolve().parents[1]
 
 HOLD_AFTER = 0.5  # s, the car service's hold after a reference ends
 

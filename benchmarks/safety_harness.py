@@ -34,19 +34,17 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+from carpush_common import keys
+from carpush_common import messages as msg
+from carpush_common.config import load_scenario
+from carpush_common.membership import Members
+from carpush_common.mission import initial_car_poses
+from carpush_common.pipeline import make_plan
+from services import transport
+from services.fleet_link import FleetLink, Received
+from services.launcher import Fleet, FleetOptions
 
-from carpush_common import keys  # noqa: E402
-from carpush_common import messages as msg  # noqa: E402
-from carpush_common.config import load_scenario  # noqa: E402
-from carpush_common.membership import Members  # noqa: E402
-from carpush_common.mission import initial_car_poses  # noqa: E402
-from carpush_common.pipeline import make_plan  # noqa: E402
-from services import transport  # noqa: E402
-from services.fleet_link import FleetLink, Received  # noqa: E402
-from services.launcher import Fleet, FleetOptions  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 CASE1 = ROOT / "scenarios" / "case1.toml"
 AT_REST = 0.02  # m/s
