@@ -16,7 +16,7 @@ from carpush_common import messages as msg
 from carpush_common.errors import CarpushError
 from carpush_common.membership import Members
 from services.fleet_link import FleetLink, Received, TwinWatch, refuse_a_twin
-from tests.support import wait_until
+from tests.support import wait_routed, wait_until
 
 FLEET = "link-test"
 LOG = logging.getLogger("test_fleet_link")
@@ -78,7 +78,7 @@ def test_a_full_lane_drops_the_newest_counted_and_spares_the_other_lanes(
     refs = coord.publisher(keys.car_reference(FLEET, 0))
     clock = sim.publisher(keys.clock(FLEET))
     try:
-        time.sleep(0.3)  # discovery (the first samples would otherwise go nowhere)
+        wait_routed(a, b)  # the subscriptions are known to b (else the first samples are lost)
         for k in range(20):
             refs.put(b"ref%d" % k)
         clock.put(b"tick")
@@ -118,7 +118,7 @@ def test_polled_heartbeats_wait_in_zenoh_and_are_dated_the_previous_take(
         for _ in range(20):  # more than the ring holds
             pub.put(hb)
         stranger.publisher(keys.mission_heartbeat(FLEET)).put(hb)
-        time.sleep(0.3)
+        wait_routed(a, b)  # a probe sent after it arrived: so did the stranger's beat (in order)
         got = beats.take(time.monotonic())
         assert 1 <= len(got) <= 8 and all(r.role == "coordinator" and r.at == t0 for r in got)
     finally:
@@ -150,7 +150,7 @@ def test_queries_and_replies_are_sealed_and_checked(
     server.start()
     operator, stranger = link(b, "operator"), link(b, "operator", None)
     try:
-        time.sleep(0.3)
+        wait_routed(a, b)  # b knows a's queryable: a query now reaches it
         (reply,) = operator.query(key, b"", 5.0)
         assert reply.role == "sim" and msg.Ack.decode(reply.payload).ok
         # a stranger's query is refused; and its unsealed reply would be left out

@@ -29,6 +29,7 @@ import zenoh
 from carpush_common import keys
 from carpush_common import messages as msg
 from services import transport
+from tests.support import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 ENTRY_POINTS = ("services.mushr_adapter", "services.mushr_ros")
@@ -189,8 +190,7 @@ def test_world_bridge_runs_on_the_cars_python(version: str) -> None:
                 session.get(keys.sim_reset(fleet), payload=msg.ResetRequest(seed=1).encode())
             )
             n = len(objects)
-            time.sleep(0.3)
-            assert len(objects) > n  # still ticking
+            wait_until(lambda: len(objects) > n, 5.0, "the world ticking on after the reset")
             proc.send_signal(signal.SIGINT)
             out, err = proc.communicate(timeout=20.0)
         finally:
