@@ -30,6 +30,7 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -113,7 +114,7 @@ class Chain:
     tmp: Path
     endpoint: str
     relay: Relay
-    starts: list[tuple[float, float, float]]
+    starts: list[tuple[float, ...]]  # rear axles (m, m, rad)
     names: list[str]
     missions: list[msg.MissionStatus] = field(default_factory=list)
     objects: list[msg.ObjectState] = field(default_factory=list)
@@ -247,10 +248,20 @@ class Chain:
 
         wait_until(moving, 30.0, "both cars pushing at speed")
 
-    def after_fault(self, t_fault: float, settle: float = 2.0) -> dict[str, tuple[float, float]]:
-        """Per car: (time from ``t_fault`` to rest on its odometry, s; distance its car_pose
-        moved after ``t_fault``, m), once ``settle`` s have passed."""
-        time.sleep(max(0.0, t_fault + settle - time.monotonic()))
+    def at_rest(self, since: float, quiet: float = 0.5) -> bool:
+        """Whether every car's odometry has read zero for the last ``quiet`` s after ``since``."""
+        now = time.monotonic()
+        for name in self.names:
+            odom = self.rows("odom", name, after=since)
+            moving = [r for r in odom if abs(r["v"]) >= REST_SPEED]
+            if not odom or now - (moving[-1]["t"] if moving else since) < quiet:
+                return False
+        return True
+
+    def after_fault(self, t_fault: float) -> dict[str, tuple[float, float]]:
+        """Per car, once every car has been at rest for 0.5 s: (time from ``t_fault`` to rest
+        on its odometry, s; distance its car_pose moved after ``t_fault``, m)."""
+        wait_until(lambda: self.at_rest(t_fault), 10.0, "every car at rest after the fault")
         out = {}
         for name in self.names:
             odom = self.rows("odom", name, after=t_fault - 5.0)
@@ -506,6 +517,11 @@ def test_the_deadman_released_on_one_car_stops_the_whole_team(chain: Chain) -> N
         assert t < 1.0 and d < 0.3, figures
 
 
+def joystick_holds(chain: Chain, buttons: list[int]) -> bool:
+    """Whether car0's simulated joystick holds ``buttons`` now (the probe's last change)."""
+    return bool(chain.rows("joy", "car0")[-1]["buttons"] == buttons)
+
+
 def test_the_dry_run_says_when_the_joystick_blocks_navigation(chain: Chain) -> None:
     def dry_run() -> str:
         r = subprocess.run(
@@ -537,7 +553,7 @@ def test_the_dry_run_says_when_the_joystick_blocks_navigation(chain: Chain) -> N
 
     for buttons, verdict in (([], "FAIL  joystick"), ([RB], "PASS  joystick")):
         chain.control({"car0": buttons, "car1": [RB]})
-        wait_until(lambda b=buttons: chain.rows("joy", "car0")[-1]["buttons"] == b, 5.0)
+        wait_until(partial(joystick_holds, chain, buttons), 5.0)
         out = dry_run()
         line = next((x for x in out.splitlines() if "joystick" in x), out)
         assert line.startswith(verdict), out
