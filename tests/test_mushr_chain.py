@@ -229,24 +229,43 @@ class Chain:
         request_mission(self.router, FLEET, f"chain{self.count}", timeout=120.0)
         return time.monotonic()
 
-    def wait_pushing(self, after: float = 1.0) -> None:
-        """Until the mission has pushed for ``after`` s and both cars drive at push speed."""
+    def wait_pushing(self, after: float = 1.0) -> msg.MissionStatus | None:
+        """Until the mission has pushed for ``after`` s and both cars drive at push speed; None
+        then, or the mission's final status when it ended before."""
+
+        def ended() -> msg.MissionStatus | None:
+            return next((m for m in self.missions if m.finished), None)
+
         wait_until(
-            lambda: (
-                any(m.state == "pushing" for m in self.missions)
-                or any(m.finished for m in self.missions)
-            ),
+            lambda: any(m.state == "pushing" for m in self.missions) or ended(),
             120.0,
             lambda: self.missions[-1:],
         )
         t = time.monotonic() + after
 
         def moving() -> bool:
-            assert not any(m.finished for m in self.missions), self.missions[-1]
             last = [self.rows("odom", name, after=time.monotonic() - 0.2) for name in self.names]
-            return time.monotonic() > t and all(r and r[-1]["v"] > 0.2 for r in last)
+            return ended() is not None or (
+                time.monotonic() > t and all(r and r[-1]["v"] > 0.2 for r in last)
+            )
 
         wait_until(moving, 30.0, "both cars pushing at speed")
+        return ended()
+
+    def push(self) -> None:
+        """A fresh case 1 mission, until both cars push at speed. On this shared 2-core machine
+        a process can be starved past the fleet's 0.25 s member and lease timeouts (it then fails
+        the mission, correctly): a mission that ended before the push is tried once more."""
+        reasons = []
+        for attempt in (1, 2):
+            self.fresh_start()
+            self.start_mission()
+            final = self.wait_pushing()
+            if final is None:
+                return
+            reasons.append(final.reason)
+            print(f"mission {final.mission} ended before the push ({final.reason}): try {attempt}")
+        raise AssertionError(f"no mission reached the push: {reasons}")
 
     def at_rest(self, since: float, quiet: float = 0.5) -> bool:
         """Whether every car's odometry has read zero for the last ``quiet`` s after ``since``."""
@@ -434,9 +453,7 @@ FAULTS = ["estop", "coordinator_kill", "adapter_kill", "link_cut"]
 def test_a_fault_mid_push_brings_every_car_to_rest(chain: Chain, fault: str) -> None:
     if fault == "link_cut" and chain.relay.cut_at is not None:
         pytest.skip("the relay was already cut")
-    chain.fresh_start()
-    chain.start_mission()
-    chain.wait_pushing()
+    chain.push()
     t_fault = time.monotonic()
     if fault == "estop":
         r = carpush(
@@ -495,9 +512,7 @@ def test_a_fault_mid_push_brings_every_car_to_rest(chain: Chain, fault: str) -> 
 
 
 def test_the_deadman_released_on_one_car_stops_the_whole_team(chain: Chain) -> None:
-    chain.fresh_start()
-    chain.start_mission()
-    chain.wait_pushing()
+    chain.push()
     t_release = time.monotonic()
     chain.control({"car0": [RB], "car1": []})
     wait_until(lambda: any(m.finished for m in chain.missions), 10.0, lambda: chain.missions[-1:])
