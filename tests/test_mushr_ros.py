@@ -21,9 +21,12 @@ def test_default_topics_are_mushrs_and_follow_the_car_name() -> None:
         cmd="/car/mux/ackermann_cmd_mux/input/navigation",
         safety="/car/mux/ackermann_cmd_mux/input/safety",
         mux_output="/car/mux/ackermann_cmd_mux/output",
+        teleop="/car/mux/ackermann_cmd_mux/input/teleop",
     )
     t = topics("--car-name", "car1")
     assert t.pose == "/car1/car_pose" and t.safety == "/car1/mux/ackermann_cmd_mux/input/safety"
+    assert t.teleop == "/car1/mux/ackermann_cmd_mux/input/teleop"
+    assert topics("--teleop-topic", "").teleop is None  # the dry run then does not watch it
 
 
 def test_topic_flags_override_and_empty_odometry_turns_it_off() -> None:
