@@ -42,6 +42,7 @@ class _Car:
     command_at: float = -math.inf
     measured: float = 0.0
     since: float | None = None  # start of the current disagreement
+    longest: float = 0.0  # the longest disagreement seen (s): the margin to ``hold``
 
 
 class FollowCheck:
@@ -72,8 +73,14 @@ class FollowCheck:
         if abs(cmd) >= p.min_command and along < p.ratio * abs(cmd):
             if c.since is None:
                 c.since = at
+            c.longest = max(c.longest, at - c.since)
         else:
             c.since = None
+
+    def longest(self) -> list[float]:
+        """Per car, the longest disagreement (s) since the last :meth:`reset`, measured between
+        samples (how close a following car came to ``hold``)."""
+        return [c.longest for c in self._cars]
 
     def verdict(self, now: float) -> str | None:
         """``car_not_following: car/I ...`` for the first car not following at ``now``, or

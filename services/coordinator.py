@@ -602,6 +602,13 @@ class CoordinatorService:
             self.beacon.finish(now)
             silences = dict(self.monitor.longest_silence)
             self.monitor.unwatch()
+        if self.following is not None:
+            # how close the cars came to "not following" (the margin: docs/real-cars.md)
+            self.log.info(
+                "longest command disagreements: %s (limit %.2f s)",
+                ", ".join(f"car/{i} {d:.3f} s" for i, d in enumerate(self.following.longest())),
+                self.following.params.hold,
+            )
         if silences:
             # how close the members came to being lost (the margin: docs/safety.md)
             self.log.info(

@@ -53,6 +53,10 @@ def test_start_from_rest_at_the_cars_acceleration_is_not_a_fault() -> None:
         assert check.verdict(t + 0.05) is None, t
         v = min(0.3, v + 2.5 * 0.02)
         t += 0.02
+    # the start disagreed for the state's 0.05 s latency, no longer
+    assert 0.0 < check.longest()[0] <= 0.06
+    check.reset()
+    assert check.longest() == [0.0]
 
 
 def test_the_wrong_way_or_far_too_slow_disagrees_slower_commands_are_not_judged() -> None:

@@ -416,6 +416,10 @@ def test_case1_through_mushrs_chain_finishes_within_5_cm_on_the_graphs_real_topi
         f"box {err * 100:.1f} cm from its goal"
     )
 
+    # how close the following cars came to car_not_following (its 0.2 s window)
+    log = graph.wait_log("coordinator", "longest command disagreements")
+    print(next(x for x in log.splitlines() if "longest command disagreements" in x))
+
     # the adapter against what the running MuSHR nodes publish and subscribe (the master)
     pubs, subs = graph.state()
     types = graph.topic_types()
