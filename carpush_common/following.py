@@ -32,7 +32,7 @@ class FollowParams(ParamSet):
 
     min_command: float = param(0.15, gt=0.0)  # commands slower than this are not judged
     ratio: float = param(0.25, gt=0.0, le=1.0)  # measured below ratio x commanded: disagrees
-    hold: float = param(0.2, gt=0.0)  # disagreement this long: the car does not follow
+    hold: float = param(0.15, gt=0.0)  # disagreement this long: the car does not follow
     command_age: float = param(0.3, gt=0.0)  # an older command counts as none (watchdog: 0.2 s)
 
 

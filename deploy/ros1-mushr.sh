@@ -9,7 +9,7 @@
 #
 #   1. apt-get installs what is missing of the packages the peer's README lists;
 #   2. the workspace ($CARPUSH_MUSHR_WS, default ~/.cache/carpush/mushr-ws) is rebuilt only when
-#      the sources or patches changed (a sha256 of them is kept beside the build);
+#      the sources, the patches or this script changed (a sha256 of them is kept beside the build);
 #   3. it prints the workspace and the setup file to source (`devel/setup.bash`).
 # Needs root (apt) on Debian 12; idempotent. Usage: bash deploy/ros1-mushr.sh
 # Environment: CARPUSH_MUSHR_SRC (the peer folder, default ../shared/peers/mushr),
@@ -53,8 +53,9 @@ fi
 export PATH=/usr/bin:/bin:$PATH
 unset VIRTUAL_ENV PYTHONPATH
 
-want=$(cd "$SRC" && find src patches -type f -print0 | LC_ALL=C sort -z | xargs -0 sha256sum \
-    | sha256sum | cut -d' ' -f1)
+# the sources, the patches and this script (its build steps) decide whether to rebuild
+want=$({ (cd "$SRC" && find src patches -type f -print0 | LC_ALL=C sort -z | xargs -0 sha256sum)
+    sha256sum < "$HERE/deploy/ros1-mushr.sh"; } | sha256sum | cut -d' ' -f1)
 stamp=$WS/.carpush-source-sha256
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && [ -f "$WS/devel/setup.bash" ]; then
     echo "ros1-mushr: up to date (sources unchanged)" >&2
