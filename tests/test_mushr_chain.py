@@ -226,20 +226,31 @@ class Chain:
     def start_mission(self) -> float:
         self.count += 1
         self.missions.clear()
-        request_mission(self.router, FLEET, f"chain{self.count}", timeout=120.0)
+        request_mission(self.router, FLEET, self.current(), timeout=120.0)
         return time.monotonic()
+
+    def current(self) -> str:
+        return f"chain{self.count}"
+
+    def statuses(self) -> list[msg.MissionStatus]:
+        """The current mission's statuses (a finished one's status is re-published: not ours)."""
+        return [m for m in self.missions if m.mission == self.current()]
+
+    def finished(self) -> msg.MissionStatus | None:
+        return next((m for m in self.statuses() if m.finished), None)
+
+    def logs(self) -> str:
+        return "\n".join(f"--- {k}\n{self.graph.log(k)[-1500:]}" for k in self.graph.procs)
 
     def wait_pushing(self, after: float = 1.0) -> msg.MissionStatus | None:
         """Until the mission has pushed for ``after`` s and both cars drive at push speed; None
         then, or the mission's final status when it ended before."""
 
-        def ended() -> msg.MissionStatus | None:
-            return next((m for m in self.missions if m.finished), None)
-
+        ended = self.finished
         wait_until(
-            lambda: any(m.state == "pushing" for m in self.missions) or ended(),
+            lambda: any(m.state == "pushing" for m in self.statuses()) or ended(),
             120.0,
-            lambda: self.missions[-1:],
+            lambda: self.statuses()[-1:],
         )
         t = time.monotonic() + after
 
@@ -405,8 +416,9 @@ def test_case1_through_mushrs_chain_finishes_within_5_cm_on_the_graphs_real_topi
     chain.fresh_start()
     graph = chain.graph
     t0 = chain.start_mission()
-    wait_until(lambda: any(m.finished for m in chain.missions), 240.0, lambda: chain.missions[-1:])
-    final = [m for m in chain.missions if m.finished][-1]
+    wait_until(chain.finished, 240.0, lambda: chain.statuses()[-1:])
+    final = chain.finished()
+    assert final is not None
     assert final.state == "done", (final.state, final.reason)
     goal = load_scenario(SCENARIO).object.goal
     err = math.dist(chain.objects[-1].pose[:2], goal[:2])
@@ -519,9 +531,11 @@ def test_the_deadman_released_on_one_car_stops_the_whole_team(chain: Chain) -> N
     chain.push()
     t_release = time.monotonic()
     chain.control({"car0": [RB], "car1": []})
-    wait_until(lambda: any(m.finished for m in chain.missions), 10.0, lambda: chain.missions[-1:])
-    final = [m for m in chain.missions if m.finished][-1]
+    wait_until(chain.finished, 10.0, lambda: chain.statuses()[-1:])
+    final = chain.finished()
+    assert final is not None
     assert final.state == "failed" and final.reason.startswith("car_not_following: car/1 "), (
+        chain.logs(),
         final.state,
         final.reason,
     )
