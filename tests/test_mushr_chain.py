@@ -30,6 +30,7 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -113,7 +114,7 @@ class Chain:
     tmp: Path
     endpoint: str
     relay: Relay
-    starts: list[tuple[float, float, float]]
+    starts: list[tuple[float, ...]]  # rear axles (m, m, rad)
     names: list[str]
     missions: list[msg.MissionStatus] = field(default_factory=list)
     objects: list[msg.ObjectState] = field(default_factory=list)
@@ -225,32 +226,72 @@ class Chain:
     def start_mission(self) -> float:
         self.count += 1
         self.missions.clear()
-        request_mission(self.router, FLEET, f"chain{self.count}", timeout=120.0)
+        request_mission(self.router, FLEET, self.current(), timeout=120.0)
         return time.monotonic()
 
-    def wait_pushing(self, after: float = 1.0) -> None:
-        """Until the mission has pushed for ``after`` s and both cars drive at push speed."""
+    def current(self) -> str:
+        return f"chain{self.count}"
+
+    def statuses(self) -> list[msg.MissionStatus]:
+        """The current mission's statuses (a finished one's status is re-published: not ours)."""
+        return [m for m in self.missions if m.mission == self.current()]
+
+    def finished(self) -> msg.MissionStatus | None:
+        return next((m for m in self.statuses() if m.finished), None)
+
+    def logs(self) -> str:
+        return "\n".join(f"--- {k}\n{self.graph.log(k)[-1500:]}" for k in self.graph.procs)
+
+    def wait_pushing(self, after: float = 1.0) -> msg.MissionStatus | None:
+        """Until the mission has pushed for ``after`` s and both cars drive at push speed; None
+        then, or the mission's final status when it ended before."""
+
+        ended = self.finished
         wait_until(
-            lambda: (
-                any(m.state == "pushing" for m in self.missions)
-                or any(m.finished for m in self.missions)
-            ),
+            lambda: any(m.state == "pushing" for m in self.statuses()) or ended(),
             120.0,
-            lambda: self.missions[-1:],
+            lambda: self.statuses()[-1:],
         )
         t = time.monotonic() + after
 
         def moving() -> bool:
-            assert not any(m.finished for m in self.missions), self.missions[-1]
             last = [self.rows("odom", name, after=time.monotonic() - 0.2) for name in self.names]
-            return time.monotonic() > t and all(r and r[-1]["v"] > 0.2 for r in last)
+            return ended() is not None or (
+                time.monotonic() > t and all(r and r[-1]["v"] > 0.2 for r in last)
+            )
 
         wait_until(moving, 30.0, "both cars pushing at speed")
+        return ended()
 
-    def after_fault(self, t_fault: float, settle: float = 2.0) -> dict[str, tuple[float, float]]:
-        """Per car: (time from ``t_fault`` to rest on its odometry, s; distance its car_pose
-        moved after ``t_fault``, m), once ``settle`` s have passed."""
-        time.sleep(max(0.0, t_fault + settle - time.monotonic()))
+    def push(self) -> None:
+        """A fresh case 1 mission, until both cars push at speed. On this shared 2-core machine
+        a process can be starved past the fleet's 0.25 s member and lease timeouts (it then fails
+        the mission, correctly): a mission that ended before the push is tried once more."""
+        reasons = []
+        for attempt in (1, 2):
+            self.fresh_start()
+            self.start_mission()
+            final = self.wait_pushing()
+            if final is None:
+                return
+            reasons.append(final.reason)
+            print(f"mission {final.mission} ended before the push ({final.reason}): try {attempt}")
+        raise AssertionError(f"no mission reached the push: {reasons}")
+
+    def at_rest(self, since: float, quiet: float = 0.5) -> bool:
+        """Whether every car's odometry has read zero for the last ``quiet`` s after ``since``."""
+        now = time.monotonic()
+        for name in self.names:
+            odom = self.rows("odom", name, after=since)
+            moving = [r for r in odom if abs(r["v"]) >= REST_SPEED]
+            if not odom or now - (moving[-1]["t"] if moving else since) < quiet:
+                return False
+        return True
+
+    def after_fault(self, t_fault: float) -> dict[str, tuple[float, float]]:
+        """Per car, once every car has been at rest for 0.5 s: (time from ``t_fault`` to rest
+        on its odometry, s; distance its car_pose moved after ``t_fault``, m)."""
+        wait_until(lambda: self.at_rest(t_fault), 10.0, "every car at rest after the fault")
         out = {}
         for name in self.names:
             odom = self.rows("odom", name, after=t_fault - 5.0)
@@ -375,8 +416,9 @@ def test_case1_through_mushrs_chain_finishes_within_5_cm_on_the_graphs_real_topi
     chain.fresh_start()
     graph = chain.graph
     t0 = chain.start_mission()
-    wait_until(lambda: any(m.finished for m in chain.missions), 240.0, lambda: chain.missions[-1:])
-    final = [m for m in chain.missions if m.finished][-1]
+    wait_until(chain.finished, 240.0, lambda: chain.statuses()[-1:])
+    final = chain.finished()
+    assert final is not None
     assert final.state == "done", (final.state, final.reason)
     goal = load_scenario(SCENARIO).object.goal
     err = math.dist(chain.objects[-1].pose[:2], goal[:2])
@@ -385,6 +427,10 @@ def test_case1_through_mushrs_chain_finishes_within_5_cm_on_the_graphs_real_topi
         f"case 1 through MuSHR's chain: done {time.monotonic() - t0:.1f} s after acceptance, "
         f"box {err * 100:.1f} cm from its goal"
     )
+
+    # how close the following cars came to car_not_following (its 0.2 s window)
+    log = graph.wait_log("coordinator", "longest command disagreements")
+    print(next(x for x in log.splitlines() if "longest command disagreements" in x))
 
     # the adapter against what the running MuSHR nodes publish and subscribe (the master)
     pubs, subs = graph.state()
@@ -423,9 +469,7 @@ FAULTS = ["estop", "coordinator_kill", "adapter_kill", "link_cut"]
 def test_a_fault_mid_push_brings_every_car_to_rest(chain: Chain, fault: str) -> None:
     if fault == "link_cut" and chain.relay.cut_at is not None:
         pytest.skip("the relay was already cut")
-    chain.fresh_start()
-    chain.start_mission()
-    chain.wait_pushing()
+    chain.push()
     t_fault = time.monotonic()
     if fault == "estop":
         r = carpush(
@@ -484,14 +528,14 @@ def test_a_fault_mid_push_brings_every_car_to_rest(chain: Chain, fault: str) -> 
 
 
 def test_the_deadman_released_on_one_car_stops_the_whole_team(chain: Chain) -> None:
-    chain.fresh_start()
-    chain.start_mission()
-    chain.wait_pushing()
+    chain.push()
     t_release = time.monotonic()
     chain.control({"car0": [RB], "car1": []})
-    wait_until(lambda: any(m.finished for m in chain.missions), 10.0, lambda: chain.missions[-1:])
-    final = [m for m in chain.missions if m.finished][-1]
+    wait_until(chain.finished, 10.0, lambda: chain.statuses()[-1:])
+    final = chain.finished()
+    assert final is not None
     assert final.state == "failed" and final.reason.startswith("car_not_following: car/1 "), (
+        chain.logs(),
         final.state,
         final.reason,
     )
@@ -504,6 +548,11 @@ def test_the_deadman_released_on_one_car_stops_the_whole_team(chain: Chain) -> N
         f.write(json.dumps({"fault": "deadman", **{k: list(v) for k, v in figures.items()}}) + "\n")
     for t, d in figures.values():
         assert t < 1.0 and d < 0.3, figures
+
+
+def joystick_holds(chain: Chain, buttons: list[int]) -> bool:
+    """Whether car0's simulated joystick holds ``buttons`` now (the probe's last change)."""
+    return bool(chain.rows("joy", "car0")[-1]["buttons"] == buttons)
 
 
 def test_the_dry_run_says_when_the_joystick_blocks_navigation(chain: Chain) -> None:
@@ -537,7 +586,7 @@ def test_the_dry_run_says_when_the_joystick_blocks_navigation(chain: Chain) -> N
 
     for buttons, verdict in (([], "FAIL  joystick"), ([RB], "PASS  joystick")):
         chain.control({"car0": buttons, "car1": [RB]})
-        wait_until(lambda b=buttons: chain.rows("joy", "car0")[-1]["buttons"] == b, 5.0)
+        wait_until(partial(joystick_holds, chain, buttons), 5.0)
         out = dry_run()
         line = next((x for x in out.splitlines() if "joystick" in x), out)
         assert line.startswith(verdict), out
