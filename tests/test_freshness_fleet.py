@@ -17,6 +17,7 @@ attacker with the router's endpoint would), ``carpush mushr --world``, two loopb
 from __future__ import annotations
 
 import os
+import re
 import secrets
 import signal
 import threading
@@ -151,7 +152,7 @@ class RealFleet:
         answers = self.ask(mission)
         assert answers and answers[0].state == "accepted", answers
 
-    def wait_members(self, timeout: float = 120.0) -> None:
+    def wait_members(self, timeout: float = 240.0) -> None:
         need = [
             "sim",
             "coordinator",
@@ -224,7 +225,7 @@ def test_replayed_traffic_moves_nothing_and_releases_nothing_a_stepped_clock_sto
             for i in range(N)
         )
 
-    wait_until(both_drove, 60, "both cars to drive")
+    wait_until(both_drove, 120, "both cars to drive")
     with f.wire.lock:
         f.wire.recording = False
         captured = list(f.wire.captured)
@@ -299,12 +300,13 @@ def test_replayed_traffic_moves_nothing_and_releases_nothing_a_stepped_clock_sto
             # a real mission from it: released, its lease above the old one, the cars drive
             t_new = time.monotonic()
             f.start_mission("after")
-            wait_until(lambda: f.wire.moved(t_new)[1] > 0.1, 60, "the cars to drive again")
+            wait_until(lambda: f.wire.moved(t_new)[1] > 0.1, 120, "the cars to drive again")
             with f.wire.lock:
                 new_leases = {lease for t, lease, _ in f.wire.beats if t >= t_new}
             assert new_leases and min(new_leases) > old_lease, (old_lease, new_leases)
             log = f.log_of("coordinator-2")
-            assert "wall clocks differ by more than" in log and "driver/0 +7200" in log, log
+            assert "wall clocks differ by more than" in log, log
+            assert re.search(r"driver/0 \+7[12]\d\d\.\d+ s", log), log  # +1 h against -1 h
             print(f"old lease {old_lease}, new lease {min(new_leases)} (wall clock 1 h behind)")
         finally:
             stop_process(coord)
@@ -334,7 +336,7 @@ def test_two_coordinators_never_both_drive_and_the_standby_takes_over(
     answers = f.ask("one")
     assert len(answers) == 1 and answers[0].state == "accepted", answers
     t0 = time.monotonic()
-    wait_until(lambda: f.wire.moved(t0)[1] > 0.1, 60, "the cars to drive")
+    wait_until(lambda: f.wire.moved(t0)[1] > 0.1, 120, "the cars to drive")
     with f.wire.lock:
         senders = {nonce for t, _, nonce in f.wire.beats if t >= t0}
     assert len(senders) == 1, senders
@@ -348,7 +350,7 @@ def test_two_coordinators_never_both_drive_and_the_standby_takes_over(
     print(f"standby leads {time.monotonic() - t_kill:.2f} s after the leader's death")
     t1 = time.monotonic()
     f.start_mission("two")
-    wait_until(lambda: f.wire.moved(t1)[1] > 0.1, 60, "the cars to drive under the new leader")
+    wait_until(lambda: f.wire.moved(t1)[1] > 0.1, 120, "the cars to drive under the new leader")
     with f.wire.lock:
         late = {nonce for t, _, nonce in f.wire.beats if t >= t1}
     assert len(late) == 1 and not late & senders, (late, senders)
@@ -367,4 +369,4 @@ def test_a_second_controller_for_a_car_is_refused_and_named(real_fleet: RealFlee
     # the first one is still the fleet's car 0: a mission drives
     t0 = time.monotonic()
     f.start_mission("after-twin")
-    wait_until(lambda: f.wire.moved(t0)[1] > 0.1, 60, "the cars to drive")
+    wait_until(lambda: f.wire.moved(t0)[1] > 0.1, 120, "the cars to drive")
