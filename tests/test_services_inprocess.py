@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -299,6 +300,25 @@ def test_coordinator_refuses_requests_it_cannot_serve_and_says_why(bus: Bus) -> 
         assert status.state == "failed" and "refused" in status.reason
         assert service.link.strangers.total >= 1
         assert service.mission is None
+
+
+def test_of_two_coordinators_one_leads_the_other_stands_by_and_takes_over(bus: Bus) -> None:
+    """Two coordinators on one fleet: exactly one leads (it alone holds the coordinator's token
+    and answers missions); the other stands by and answers nothing; when the leader goes, the
+    standby leads."""
+    first, second = coordinator(bus), coordinator(bus)
+    with running(first, bus), running(second, bus):
+        wait_until(lambda: first.leading or second.leading, 10, "a coordinator to lead")
+        deadline = time.monotonic() + 4 * LEADER.timeout
+        while time.monotonic() < deadline:  # and it stays that way
+            assert first.leading != second.leading
+            time.sleep(LEADER.period)
+        leader, standby = (first, second) if first.leading else (second, first)
+        assert leader._mission_q is not None and standby._mission_q is None
+        assert standby._token is None
+        leader._safety_stop.set()  # the leader's claims stop (as if it hung or was cut off)
+        wait_until(lambda: standby.leading, 10, "the standby to take over")
+        assert standby._mission_q is not None and standby._token is not None
 
 
 def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bus: Bus) -> None:
