@@ -127,8 +127,8 @@ class LeaderParams:
     long after it starts before it may lead (it must hear a leader that is already there)."""
 
     period: float = 0.1
-    timeout: float = 0.5
-    wait: float = 1.0
+    timeout: float = 1.0  # a starved leader's mission lapses after 0.25 s anyway; no flapping
+    wait: float = 1.5
 
     def __post_init__(self) -> None:
         for name in ("period", "timeout", "wait"):

@@ -164,7 +164,7 @@ def test_epochs_on_the_wire_older_messages_still_decode_and_bad_ones_are_refused
 
 
 def test_a_coordinator_leads_after_listening_unless_one_leads_already() -> None:
-    p = LeaderParams()
+    p = LeaderParams(period=0.1, timeout=0.5, wait=1.0)
     a = Leadership(OLD, start=0.0, params=p)
     assert not a.standing(0.5).leading  # still listening
     assert a.standing(p.wait + 0.01).leading
