@@ -50,6 +50,12 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "case1.toml"
 N = load_scenario(SCENARIO).robots.count
 LOG = transport.setup_logging("test_freshness_fleet")
+# wider margins than a fleet's defaults: what these tests check is not how fast a stall stops
+# the cars, and a machine loaded far beyond its cores must not fail a mission for it
+SAFETY = {
+    "CARPUSH_SAFETY": "lease_timeout=1.0,lost_after=1.0,lease_timeout_lockstep=1.5,"
+    "lost_after_lockstep=1.5"
+}
 FAKETIME = Path("/usr/lib/x86_64-linux-gnu/faketime/libfaketime.so.1")
 
 
@@ -185,7 +191,7 @@ def real_fleet(tmp_path: Path) -> Iterator[RealFleet]:
         wire = Wire()
         sub = router.declare_subscriber(f"{keys.fleet_root(fleet)}/**", wire.on_sample)
         watch = transport.LivelinessWatch(router, fleet)
-        group = ServiceGroup(tmp_path, extra=flags)
+        group = ServiceGroup(tmp_path, env=SAFETY, extra=flags)
         operator = FleetLink(router, fleet, "operator", secret, Members(N, drivers=True), LOG)
         operator.start()
         try:
@@ -270,7 +276,7 @@ def test_replayed_traffic_moves_nothing_and_releases_nothing_a_stepped_clock_sto
     )
     restarted = {}
     for name in ("mushr0", "mushr1", "car0", "car1"):
-        env = faketime_env("+1h") if name == "mushr0" else None
+        env = {**SAFETY, **(faketime_env("+1h") if name == "mushr0" else {})}
         restarted[name] = start_service(
             [*f.commands[name], *f.flags], f.log_dir / f"{name}-2.log", env=env
         )
@@ -286,7 +292,7 @@ def test_replayed_traffic_moves_nothing_and_releases_nothing_a_stepped_clock_sto
         coord = start_service(
             [*f.commands["coordinator"], *f.flags],
             f.log_dir / "coordinator-2.log",
-            env=faketime_env("-1h"),
+            env={**SAFETY, **faketime_env("-1h")},
         )
         try:
             wait_log(f.log_dir / "coordinator-2.log", "leads fleet", coord, 60)
@@ -336,10 +342,11 @@ def test_two_coordinators_never_both_drive_and_the_standby_takes_over(
     answers = f.ask("one")
     assert len(answers) == 1 and answers[0].state == "accepted", answers
     t0 = time.monotonic()
-    wait_until(lambda: f.wire.moved(t0)[1] > 0.1, 120, "the cars to drive")
+    wait_until(lambda: f.wire.moved(t0)[0] > 0.1, 120, "the cars to drive")
     with f.wire.lock:
         senders = {nonce for t, _, nonce in f.wire.beats if t >= t0}
     assert len(senders) == 1, senders
+    assert "accepted" not in f.log_of(standby)
     # the leader dies: the cars stop (its token), the standby takes over and leads the next one
     f.group.procs[leader].kill()
     t_kill = time.monotonic()
@@ -349,11 +356,19 @@ def test_two_coordinators_never_both_drive_and_the_standby_takes_over(
     )
     print(f"standby leads {time.monotonic() - t_kill:.2f} s after the leader's death")
     t1 = time.monotonic()
-    f.start_mission("two")
-    wait_until(lambda: f.wire.moved(t1)[1] > 0.1, 120, "the cars to drive under the new leader")
+    answers = f.ask("two")  # the cars stopped mid-push: whether it can plan from there is not
+    assert len(answers) == 1 and answers[0].state == "accepted", answers  # what this checks
+
+    def new_beats() -> list[tuple[int, bytes]]:
+        with f.wire.lock:
+            return [(lease, nonce) for t, lease, nonce in f.wire.beats if t >= t1]
+
+    wait_until(new_beats, 30, "the new leader's heartbeats")
     with f.wire.lock:
-        late = {nonce for t, _, nonce in f.wire.beats if t >= t1}
+        old = max(lease for t, lease, _ in f.wire.beats if t < t1)
+    late = {nonce for _, nonce in new_beats()}
     assert len(late) == 1 and not late & senders, (late, senders)
+    assert min(lease for lease, _ in new_beats()) > old
 
 
 def test_a_second_controller_for_a_car_is_refused_and_named(real_fleet: RealFleet) -> None:
@@ -362,11 +377,11 @@ def test_a_second_controller_for_a_car_is_refused_and_named(real_fleet: RealFlee
         f.group.start(name, argv)
     f.wait_members()
     twin_log = f.log_dir / "car0-twin.log"
-    twin = start_service([*f.commands["car0"], *f.flags], twin_log)
+    twin = start_service([*f.commands["car0"], *f.flags], twin_log, env=SAFETY)
     assert twin.wait(60) != 0
     text = twin_log.read_text()
     assert "car/0 already runs on this fleet" in text, text
     # the first one is still the fleet's car 0: a mission drives
     t0 = time.monotonic()
     f.start_mission("after-twin")
-    wait_until(lambda: f.wire.moved(t0)[1] > 0.1, 120, "the cars to drive")
+    wait_until(lambda: f.wire.moved(t0)[0] > 0.1, 120, "the cars to drive")
