@@ -556,7 +556,8 @@ class CoordinatorService:
         # a fleet that just came up: its members' first heartbeats may still be on their way
         deadline = time.monotonic() + MEMBER_WAIT
         while (missing := self._missing(need, heard)) and time.monotonic() < deadline:
-            time.sleep(self.safety.member_period)
+            with self._cv:  # woken by what arrives (monotonic, not a sleep on the wall clock)
+                self._cv.wait(self.safety.member_period)
         if missing:
             self._refuse(q, req.mission, missing)
             return
