@@ -14,6 +14,7 @@ import contextlib
 import json
 import logging
 import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -272,8 +273,15 @@ def coordinator(bus: Bus) -> CoordinatorService:
     )
 
 
-def leads(service: CoordinatorService) -> None:
+def leads(service: CoordinatorService, bus: Bus) -> None:
+    """Wait until ``service`` leads and its queryables answer on ``bus`` (on real zenoh a new
+    queryable takes a moment to be known to the querying session)."""
     wait_until(lambda: service.leading, 10, "the coordinator to lead")
+    wait_until(
+        lambda: bool(bus.query("operator", keys.mission_status(FLEET), b"", 1.0)),
+        10,
+        "the leader's queryables to answer",
+    )
 
 
 def test_coordinator_refuses_requests_it_cannot_serve_and_says_why(bus: Bus) -> None:
@@ -283,7 +291,7 @@ def test_coordinator_refuses_requests_it_cannot_serve_and_says_why(bus: Bus) -> 
     service = coordinator(bus)
     key = keys.mission(FLEET)
     with running(service, bus):
-        leads(service)
+        leads(service, bus)
         request = msg.MissionRequest(mission="m-missing").encode()
         (reply,) = bus.query("operator", key, request, 20.0)
         status = msg.MissionStatus.decode(reply)
@@ -300,6 +308,25 @@ def test_coordinator_refuses_requests_it_cannot_serve_and_says_why(bus: Bus) -> 
         assert status.state == "failed" and "refused" in status.reason
         assert service.link.strangers.total >= 1
         assert service.mission is None
+
+
+def test_of_two_coordinators_one_leads_the_other_stands_by_and_takes_over(bus: Bus) -> None:
+    """Two coordinators on one fleet: exactly one leads (it alone holds the coordinator's token
+    and answers missions); the other stands by and answers nothing; when the leader goes, the
+    standby leads."""
+    first, second = coordinator(bus), coordinator(bus)
+    with running(first, bus), running(second, bus):
+        wait_until(lambda: first.leading or second.leading, 10, "a coordinator to lead")
+        deadline = time.monotonic() + 4 * LEADER.timeout
+        while time.monotonic() < deadline:  # and it stays that way
+            assert first.leading != second.leading
+            time.sleep(LEADER.period)
+        leader, standby = (first, second) if first.leading else (second, first)
+        assert leader._mission_q is not None and standby._mission_q is None
+        assert standby._token is None
+        leader._safety_stop.set()  # the leader's claims stop (as if it hung or was cut off)
+        wait_until(lambda: standby.leading, 10, "the standby to take over")
+        assert standby._mission_q is not None and standby._token is not None
 
 
 def test_coordinator_answers_the_operator_during_a_flood_with_the_true_reason(bus: Bus) -> None:
@@ -326,6 +353,7 @@ def test_coordinator_answers_the_operator_during_a_flood_with_the_true_reason(bu
                     flood_replies.append(msg.MissionStatus.decode(bytes(r.ok.payload.to_bytes())))
 
     with running(service, bus):
+        leads(service, bus)
         thread = threading.Thread(target=flood, daemon=True)
         thread.start()
         try:
@@ -391,7 +419,7 @@ def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bu
     fleet_round, talking = standing_fleet(bus)
     service = coordinator(bus)
     with Player(fleet_round), running(service, bus):
-        leads(service)
+        leads(service, bus)
         (reply,) = bus.query("operator", keys.mission(FLEET), msg.MissionRequest("m1").encode(), 30)
         accepted = msg.MissionStatus.decode(reply)
         assert accepted.state == "accepted", accepted.reason
@@ -659,9 +687,10 @@ def test_a_restarted_coordinator_reports_the_mission_its_predecessor_left(
     fleet_round, _ = standing_fleet(bus)
     first = CoordinatorService(
         bus.session, FLEET, SCENARIO, MissionParams(), False, LOG, secret=SECRET, safety=SAFETY,
-        store=MissionStore(db),
+        store=MissionStore(db), leader=LEADER,
     )  # fmt: skip
     with Player(fleet_round), running(first, bus):
+        leads(first, bus)
         (reply,) = bus.query("operator", keys.mission(FLEET), msg.MissionRequest("m7").encode(), 30)
         assert msg.MissionStatus.decode(reply).state == "accepted"
         with MissionStore(db, readonly=True) as store:
@@ -673,9 +702,10 @@ def test_a_restarted_coordinator_reports_the_mission_its_predecessor_left(
 
     second = CoordinatorService(
         bus.session, FLEET, SCENARIO, MissionParams(), False, LOG, secret=SECRET, safety=SAFETY,
-        store=MissionStore(db),
+        store=MissionStore(db), leader=LEADER,
     )  # fmt: skip
     with running(second, bus):
+        leads(second, bus)
         (reply,) = bus.query("operator", keys.mission_status(FLEET), b"", 10)
     status = msg.MissionStatus.decode(reply)
     assert (status.mission, status.state) == ("m7", "failed")
