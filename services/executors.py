@@ -90,6 +90,8 @@ class FleetWorker:
         self.foxglove_port: int | None = None  # the live view's port, once serving
         self._stack = contextlib.ExitStack()
         self._protocol: TrialProtocol | None = None
+        self.recorder: Any = None  # the fleet's McapRecorder, when it records
+        self._recording_told = False
 
     def start(self, stop: threading.Event) -> None:
         spec = self.spec
@@ -106,7 +108,7 @@ class FleetWorker:
         if spec.record is not None:
             from services.recorder import record_fleet
 
-            self._stack.enter_context(
+            self.recorder = self._stack.enter_context(
                 record_fleet(session, spec.name, spec.record, dict(spec.metadata))
             )
         if spec.foxglove_port is not None:
@@ -138,6 +140,30 @@ class FleetWorker:
             raise RunError(f"fleet {self.spec.name} is not started")
         result, record = self._protocol.run(seed, stop, progress)
         return TrialOutcome(seed, result, record, self.spec.name)
+
+    def recording_problem(self) -> str:
+        """The recording's write failure, the first time it is asked after it failed ("" else)."""
+        rec = self.recorder
+        if rec is None or rec.failed is None or self._recording_told:
+            return ""
+        self._recording_told = True
+        return (
+            f"the recording {rec.path} failed: {rec.failed}; the fleet runs on, what it "
+            "sends is counted, not recorded"
+        )
+
+    def recording_state(self) -> dict[str, Any] | None:
+        """The recording's account for result.json: path, messages written, write errors and
+        the last one (None when the fleet does not record)."""
+        rec = self.recorder
+        if rec is None:
+            return None
+        return {
+            "path": str(rec.path),
+            "messages": rec.counts["messages"],
+            "write_errors": rec.counts["write_errors"] + rec.counts["flush_errors"],
+            "error": rec.failed,
+        }
 
     def close(self) -> None:
         self._stack.close()

@@ -148,6 +148,8 @@ class McapRecorder:
         except OSError as err:
             self.counts["flush_errors"] += 1
             self.failed = str(err)
+            if self.counts["flush_errors"] == 1 and self.counts["write_errors"] == 0:
+                log.error("cannot write %s: %s; the recording is cut short there", self.path, err)
 
     def _drain(self) -> None:
         while True:
@@ -570,6 +572,16 @@ def record_main(argv: list[str] | None = None) -> int:
     ):
         log.info("recording fleet %s to %s", args.fleet, args.out)
         stop.event.wait(args.duration if args.duration > 0 else None)
+    if rec.failed is not None:
+        errors = rec.counts["write_errors"] + rec.counts["flush_errors"]
+        log.error(
+            "the recording %s failed: %s (%d writes failed; %d messages written before)",
+            args.out,
+            rec.failed,
+            errors,
+            rec.counts["messages"],
+        )
+        return 1
     log.info("wrote %d messages to %s", rec.counts["messages"], args.out)
     return 0
 

@@ -3,10 +3,11 @@ paths (DIR/paths/seed-N.npz) and the paths figure (DIR/paths.png)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -152,10 +153,19 @@ def ensure_writable(folder: Path) -> None:
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write ``data`` as indented JSON, whole or not at all (a temporary file, then a rename)."""
+    """Write ``data`` as indented JSON, whole or not at all (a temporary file, fsync'd, then a
+    rename; on an error, OSError, the temporary file is removed and ``path`` is untouched)."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    tmp.replace(path)
+    try:
+        with open(tmp, "w") as f:
+            f.write(json.dumps(data, indent=2) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        tmp.replace(path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
 
 
 def save_paths(folder: Path, records: list[TrialRecord]) -> None:
@@ -277,12 +287,25 @@ def paths_figure(
 
 def write_run(
     out: Path, scenario: Scenario, result: dict[str, Any], records: list[TrialRecord]
-) -> list[Path]:
-    """DIR/result.json, DIR/paths/seed-N.npz and (with any trial) DIR/paths.png; the paths."""
-    write_json(out / "result.json", result)
-    save_paths(out / "paths", records)
-    wrote = [out / "result.json", out / "paths"]
+) -> tuple[list[Path], list[str]]:
+    """DIR/result.json, DIR/paths/seed-N.npz and (with any trial) DIR/paths.png: the paths
+    written, and what could not be (a full disk, an I/O error: each part is tried on its own,
+    result.json first, so that whatever still fits is written)."""
+    wrote: list[Path] = []
+    errors: list[str] = []
+
+    def attempt(path: Path, write: Callable[[], None]) -> None:
+        try:
+            write()
+            wrote.append(path)
+        except OSError as err:
+            errors.append(f"cannot write {path}: {err.strerror or err}")
+
+    attempt(out / "result.json", lambda: write_json(out / "result.json", result))
+    for rec in records:
+        attempt(
+            out / "paths" / f"seed-{rec.seed}.npz", lambda r=rec: save_paths(out / "paths", [r])
+        )
     if records:
-        draw_figure(scenario, records, out / "paths.png")
-        wrote.append(out / "paths.png")
-    return wrote
+        attempt(out / "paths.png", lambda: draw_figure(scenario, records, out / "paths.png"))
+    return wrote, errors

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import signal
 import sys
@@ -264,7 +265,11 @@ def run(opts: RunOptions) -> int:
         f"{'feedback' if fo.feedback else 'open loop'}); logs in {opts.out / 'logs'}"
     )
 
+    fleets: list[Any] = []
+    keep = TrialKeeper(opts.out / "trials")
+
     def ready(workers: list[Any]) -> None:
+        fleets[:] = workers
         say(f"fleet ready after {time.monotonic() - t_start:.1f} s")
         for w in workers:
             creds = "" if w.credentials is None else f" --credentials {w.credentials.path}"
@@ -283,8 +288,15 @@ def run(opts: RunOptions) -> int:
             for outcome in executor.run(specs, seeds, flag.stop, progress, ready):
                 outcomes[outcome.seed] = outcome
                 progress(outcome.seed, trial_line(outcome.result))
+                # a full disk is told at once, and the trial is kept (in memory at least)
+                for problem in keep.trial(outcome.seed, outcome.result) + recording_problems(
+                    fleets
+                ):
+                    print(f"carpush run: {problem}", file=sys.stderr, flush=True)
         except CarpushError as err:
             executor.errors.append(str(err))
+    for problem in recording_problems(fleets):
+        print(f"carpush run: {problem}", file=sys.stderr, flush=True)
     done = [outcomes[s] for s in seeds if s in outcomes]
     trials = [o.result for o in done]
     result: dict[str, Any] = {
@@ -306,7 +318,16 @@ def run(opts: RunOptions) -> int:
             "heading_rad": fo.tolerance.heading,
         },
     }
-    wrote = report.write_run(opts.out, scenario, result, [o.record for o in done])
+    recording = [w.recording_state() for w in fleets if w.recording_state() is not None]
+    if recording:
+        result["recordings"] = recording
+    wrote, write_errors = report.write_run(opts.out, scenario, result, [o.record for o in done])
+    for e in write_errors:
+        print(f"carpush run: {e}", file=sys.stderr, flush=True)
+    if opts.out / "result.json" not in wrote:
+        # the results must not be lost with the disk: they go to stdout instead
+        print("carpush run: result.json follows on stdout", file=sys.stderr, flush=True)
+        print(json.dumps(result, indent=2), flush=True)
     summ = result["summary"]
     if trials:
         tol = fo.tolerance
@@ -329,9 +350,47 @@ def run(opts: RunOptions) -> int:
         print(f"carpush run: {e}", file=sys.stderr)
     if flag.interrupted:
         return EXIT_INTERRUPTED
-    if executor.errors or not result["complete"]:
+    if executor.errors or not result["complete"] or write_errors or keep.errors:
         return EXIT_ERROR
     return EXIT_OK if all(t["success"] for t in trials) else EXIT_TRIALS_FAILED
+
+
+class TrialKeeper:
+    """Each finished trial's result, written to ``folder``/seed-N.json as it finishes (whole or
+    not at all): what a full disk or a crash of the run leaves of it. A failing write is told
+    once per kind of error (the caller prints it) and counted in ``errors``."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.errors = 0
+        self._told: set[str] = set()
+
+    def trial(self, seed: int, result: dict[str, Any]) -> list[str]:
+        path = self.folder / f"seed-{seed}.json"
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            report.write_json(path, result)
+            return []
+        except OSError as err:
+            self.errors += 1
+            why = err.strerror or str(err)
+            if why in self._told:
+                return []
+            self._told.add(why)
+            return [
+                f"cannot write {path}: {why}; every finished trial's result is kept in memory "
+                "for result.json (stdout if that cannot be written either)"
+            ]
+
+
+def recording_problems(workers: list[Any]) -> list[str]:
+    """The recordings that failed to write since last asked (each said once)."""
+    out = []
+    for w in workers:
+        problem = w.recording_problem()
+        if problem:
+            out.append(problem)
+    return out
 
 
 class Printer:
