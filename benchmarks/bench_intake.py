@@ -5,9 +5,10 @@ processes, real zenoh on 127.0.0.1), then floods the coordinator's ``mission`` q
 refused requests from four threads: two strangers (no seal), another operator incarnation
 (sealed, valid requests: rate-limited) and sealed garbage (malformed). It samples the
 coordinator's RSS as it goes and, amid the flood, the operator (the fleet's own session) resets
-the world and asks for a real mission: the time to its answer and the answer.
+the world and asks for a real mission: the time to its answer (planning included: ``--warm``
+runs the same mission once before the flood, so that its plan is cached) and the answer.
 
-    .venv/bin/python benchmarks/bench_intake.py [--requests 100000] [--json OUT]
+    .venv/bin/python benchmarks/bench_intake.py [--requests 100000] [--warm] [--json OUT]
 """
 
 from __future__ import annotations
@@ -32,8 +33,10 @@ from carpush_common import messages as msg  # noqa: E402
 from carpush_common.membership import Sealer  # noqa: E402
 from services import transport  # noqa: E402
 
+IN_FLIGHT = 32  # queries each flooding thread keeps outstanding
 
-def flood(fleet: h.SimFleet, total: int, log: Path) -> dict:
+
+def flood(fleet: h.SimFleet, total: int, warm: bool) -> dict:
     key = keys.mission(fleet.name)
     pid = fleet.procs["coordinator"].pid
     sent = [0]
@@ -44,30 +47,44 @@ def flood(fleet: h.SimFleet, total: int, log: Path) -> dict:
 
     def sender(kind: str) -> None:
         sealer = Sealer(fleet.fleet.secret, "operator")
+        in_flight = threading.BoundedSemaphore(IN_FLIGHT)
+
+        def on_reply(r: zenoh.Reply) -> None:
+            if r.ok is not None:
+                st = msg.MissionStatus.decode(r.ok.payload.to_bytes())
+                why = st.reason.split(":")[0][:40]
+                with lock:
+                    answered[why] = answered.get(why, 0) + 1
+
         with zenoh.open(transport.build_config(connect=[fleet.hub])) as s:
             i = 0
             while not stop.is_set():
                 with lock:
                     if sent[0] >= total:
-                        return
+                        break
                     sent[0] += 1
                 i += 1
                 if kind == "garbage":
                     payload = b"\xc1" * 64
                 elif kind == "member":  # valid, but its goal is off the arena: refused
-                    payload = msg.MissionRequest(
-                        mission=f"{kind}-{i}", goal=(99.0, 99.0, 0.0)
-                    ).encode()
+                    req = msg.MissionRequest(mission=f"{kind}-{i}", goal=(99.0, 99.0, 0.0))
+                    payload = req.encode()
                 else:
                     payload = msg.MissionRequest(mission=f"{kind}-{i}").encode()
                 att = sealer.seal(key, payload) if kind in ("member", "garbage") else None
-                for r in s.get(key, payload=payload, attachment=att, timeout=2.0):
-                    if r.ok is not None:
-                        st = msg.MissionStatus.decode(r.ok.payload.to_bytes())
-                        why = st.reason.split(":")[0][:40]
-                        with lock:
-                            answered[why] = answered.get(why, 0) + 1
+                in_flight.acquire()
+                handler = zenoh.handlers.Callback(on_reply, in_flight.release)
+                s.get(key, handler, payload=payload, attachment=att, timeout=2.0)
+            for _ in range(IN_FLIGHT):  # every query answered or timed out
+                in_flight.acquire()
 
+    if warm:
+        # the same mission once before the flood: its plan is cached (the planner's first run
+        # costs seconds of imports and search), so the answer below is the intake's latency
+        st = fleet.mission("warm-up", fleet.reset())
+        print(f"warm-up mission {st.state} {st.reason}", flush=True)
+        h.wait_for(lambda: fleet.obs.final("warm-up") is not None, 300, "the warm-up's end")
+        samples[0] = (0, h.rss_mb(pid))
     threads = [
         threading.Thread(target=sender, args=(k,), daemon=True)
         for k in ("stranger", "stranger", "member", "garbage")
@@ -89,7 +106,8 @@ def flood(fleet: h.SimFleet, total: int, log: Path) -> dict:
             epoch = fleet.reset()
             t = time.monotonic()
             st = fleet.mission("operator-amid-flood", epoch)
-            operator = {"answer_s": time.monotonic() - t, "state": st.state, "reason": st.reason}
+            t_answer = time.monotonic() - t
+            operator = {"answer_s": t_answer, "state": st.state, "reason": st.reason}
             print(f"operator's request answered in {operator['answer_s']:.3f} s: {st.state}")
     stop.set()
     samples.append((sent[0], h.rss_mb(pid)))
@@ -109,6 +127,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--requests", type=int, default=100_000)
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument(
+        "--warm", action="store_true", help="run the operator's mission once before the flood"
+    )
     p.add_argument("--logs", type=Path, default=None, help="the fleet's logs (a temporary folder)")
     args = p.parse_args(argv)
     if args.logs is None:
@@ -117,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"logs in {args.logs}")
     fleet = h.SimFleet(args.logs, "intake")
     try:
-        result = flood(fleet, args.requests, args.logs)
+        result = flood(fleet, args.requests, args.warm)
     finally:
         fleet.close()
     print(json.dumps(result, indent=1))
