@@ -101,3 +101,53 @@ def test_a_recording_on_a_full_disk_says_so_and_what_it_wrote_can_be_read() -> N
         # what reached the disk before it filled is readable (complete or cut short)
         got = load_recording(path)
         assert 0 < len(got.messages) < i
+
+
+def test_carpush_run_on_a_disk_that_fills_mid_run_loses_no_finished_trial() -> None:
+    """``carpush run --trials 2`` on a tmpfs that the test fills up as the first trial ends:
+    the run says so at once, finishes, and every finished trial's result is in result.json
+    or, when that cannot be written, on stdout; no traceback."""
+    import signal
+    import sys
+
+    from tests.support import ROOT
+
+    with tiny_disk(64 * 1024) as disk:
+        out = disk / "out"
+        proc = subprocess.Popen(
+            [
+                *(sys.executable, "-m", "services.cli", "run", str(CASE1), "--out", str(out)),
+                *("--trials", "2", "--samples", "256"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            start_new_session=True,
+        )
+        assert proc.stdout is not None and proc.stderr is not None
+        try:
+            lines = []
+            for line in proc.stdout:
+                lines.append(line)
+                if "trial 1/2 (seed" in line and "wall s" in line:
+                    break
+            else:
+                raise AssertionError("the first trial never ended:\n" + "".join(lines))
+            fill(disk)  # the second trial runs on a full disk
+            rest, err = proc.communicate(timeout=600)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(10)
+        stdout = "".join(lines) + rest
+        assert "Traceback" not in err, err
+        assert proc.returncode == 1, (proc.returncode, stdout, err)
+        assert "No space left on device" in err, err
+        if (out / "result.json").exists() and "result.json follows on stdout" not in err:
+            result = json.loads((out / "result.json").read_text())
+        else:
+            assert "result.json follows on stdout" in err, err
+            result = json.loads(stdout[stdout.index("\n{") + 1 : stdout.rindex("}") + 1])
+        assert [t["seed"] for t in result["trials"]] == [0, 1], result["trials"]
+        assert (out / "trials" / "seed-0.json").exists()  # written before the disk filled
