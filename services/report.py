@@ -8,6 +8,7 @@ import json
 import math
 import os
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -303,9 +304,7 @@ def write_run(
 
     attempt(out / "result.json", lambda: write_json(out / "result.json", result))
     for rec in records:
-        attempt(
-            out / "paths" / f"seed-{rec.seed}.npz", lambda r=rec: save_paths(out / "paths", [r])
-        )
+        attempt(out / "paths" / f"seed-{rec.seed}.npz", partial(save_paths, out / "paths", [rec]))
     if records:
         attempt(out / "paths.png", lambda: draw_figure(scenario, records, out / "paths.png"))
     return wrote, errors

@@ -11,6 +11,7 @@ import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -60,13 +61,13 @@ def fill(folder: Path, leave: int = 0) -> None:
 def test_a_full_disk_keeps_what_fits_and_names_what_does_not() -> None:
     scenario = load_scenario(CASE1)
     records = [_record(s, 0.01 * s) for s in range(3)]
-    result = {"trials": [{"seed": r.seed, "success": True} for r in records], "big": "x" * 2000}
+    trials: list[dict[str, Any]] = [{"seed": r.seed, "success": True} for r in records]
+    result: dict[str, Any] = {"trials": trials, "big": "x" * 2000}
     with tiny_disk(256) as disk:
         keeper = TrialKeeper(disk / "trials")
-        assert keeper.trial(0, result["trials"][0]) == []
+        assert keeper.trial(0, trials[0]) == []
         fill(disk, leave=16 * 1024)  # room for result.json, not for the paths and the figure
-        said = [keeper.trial(s, result["trials"][s]) for s in (1, 2)]
-        assert said[0] == [] or "No space left on device" in said[0][0]
+        said = keeper.trial(1, trials[1]) + keeper.trial(2, trials[2])
         wrote, errors = report.write_run(disk, scenario, result, records)
         assert disk / "result.json" in wrote
         assert json.loads((disk / "result.json").read_text()) == result
@@ -79,10 +80,11 @@ def test_a_full_disk_keeps_what_fits_and_names_what_does_not() -> None:
         assert disk / "result.json" not in wrote
         assert any("result.json" in e for e in errors)
         assert json.loads((disk / "result.json").read_text()) == result
-        said = keeper.trial(7, {"seed": 7, "x": "z" * 8000})
-        assert said and "kept in memory" in said[0] and keeper.errors >= 1
-        assert keeper.trial(8, {"seed": 8, "x": "z" * 8000}) == []  # told once
-        assert keeper.errors >= 2
+        said += keeper.trial(7, {"seed": 7, "x": "z" * 8000})
+        said += keeper.trial(8, {"seed": 8, "x": "z" * 8000})
+        # told once, at the first failure; every failure counted
+        assert len(said) == 1 and "No space left on device" in said[0], said
+        assert "kept in memory" in said[0] and keeper.errors >= 2
 
 
 def test_a_recording_on_a_full_disk_says_so_and_what_it_wrote_can_be_read() -> None:
