@@ -33,6 +33,7 @@ from services.sim_service import add_sensing_args
 from services.world_args import add_mismatch_args
 
 EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_TRIALS_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+RECORDING_CHECK = 0.5  # s between two looks at the recordings' write errors
 
 
 @dataclass(frozen=True)
@@ -283,20 +284,31 @@ def run(opts: RunOptions) -> int:
     def progress(seed: int, text: str) -> None:
         say(f"  trial {seeds.index(seed) + 1}/{len(seeds)} (seed {seed}): {text}")
 
+    def tell(problems: list[str]) -> None:
+        for problem in problems:
+            print(f"carpush run: {problem}", file=sys.stderr, flush=True)
+
+    # a recording that fails is told within RECORDING_CHECK s, mid-trial too
+    finished = threading.Event()
+
+    def watch_recordings() -> None:
+        while not finished.wait(RECORDING_CHECK):
+            tell(recording_problems(fleets))
+
+    watch = threading.Thread(target=watch_recordings, name="recording-watch", daemon=True)
+    watch.start()
     with InterruptFlag() as flag:
         try:
             for outcome in executor.run(specs, seeds, flag.stop, progress, ready):
                 outcomes[outcome.seed] = outcome
                 progress(outcome.seed, trial_line(outcome.result))
                 # a full disk is told at once, and the trial is kept (in memory at least)
-                for problem in keep.trial(outcome.seed, outcome.result) + recording_problems(
-                    fleets
-                ):
-                    print(f"carpush run: {problem}", file=sys.stderr, flush=True)
+                tell(keep.trial(outcome.seed, outcome.result))
         except CarpushError as err:
             executor.errors.append(str(err))
-    for problem in recording_problems(fleets):
-        print(f"carpush run: {problem}", file=sys.stderr, flush=True)
+    finished.set()
+    watch.join()
+    tell(recording_problems(fleets))  # a recording that could not be finished
     done = [outcomes[s] for s in seeds if s in outcomes]
     trials = [o.result for o in done]
     result: dict[str, Any] = {

@@ -152,4 +152,8 @@ def test_carpush_run_on_a_disk_that_fills_mid_run_loses_no_finished_trial() -> N
             assert "result.json follows on stdout" in err, err
             result = json.loads(stdout[stdout.index("\n{") + 1 : stdout.rindex("}") + 1])
         assert [t["seed"] for t in result["trials"]] == [0, 1], result["trials"]
+        # the recording on the same disk failed too, and said so
+        assert "the recording" in err and "run.mcap failed" in err, err
+        (rec,) = result["recordings"]
+        assert rec["write_errors"] > 0 and "No space left" in rec["error"], rec
         assert (out / "trials" / "seed-0.json").exists()  # written before the disk filled
