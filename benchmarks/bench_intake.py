@@ -30,6 +30,7 @@ import zenoh  # noqa: E402
 
 from carpush_common import keys  # noqa: E402
 from carpush_common import messages as msg  # noqa: E402
+from carpush_common.errors import CarpushError  # noqa: E402
 from carpush_common.membership import Sealer  # noqa: E402
 from services import transport  # noqa: E402
 
@@ -105,10 +106,15 @@ def flood(fleet: h.SimFleet, total: int, warm: bool) -> dict:
         if not operator and n >= total * 9 // 10:
             epoch = fleet.reset()
             t = time.monotonic()
-            st = fleet.mission("operator-amid-flood", epoch)
-            t_answer = time.monotonic() - t
-            operator = {"answer_s": t_answer, "state": st.state, "reason": st.reason}
-            print(f"operator's request answered in {operator['answer_s']:.3f} s: {st.state}")
+            try:
+                st = fleet.mission("operator-amid-flood", epoch)
+            except CarpushError as err:  # no answer in 60 s: what the flood did before
+                operator = {"answer_s": None, "state": None, "reason": str(err)}
+                print(f"operator's request: {err}", flush=True)
+            else:
+                t_answer = time.monotonic() - t
+                operator = {"answer_s": t_answer, "state": st.state, "reason": st.reason}
+                print(f"operator's request answered in {t_answer:.3f} s: {st.state}", flush=True)
     stop.set()
     samples.append((sent[0], h.rss_mb(pid)))
     # the refused flood alone: from the first tenth (warm) to the operator's mission
