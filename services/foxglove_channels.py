@@ -87,6 +87,8 @@ def _json_type(hint: Any) -> dict[str, Any]:
         return {"type": "integer"}
     if hint is str:
         return {"type": "string"}
+    if hint is bytes:
+        return {"type": "string", "contentEncoding": "base16"}
     if origin in (Union, types.UnionType):
         return {"anyOf": [_json_type(a) for a in typing.get_args(hint)]}
     if hint is type(None):
@@ -127,6 +129,8 @@ def json_schema(cls: type[msg.Message]) -> dict[str, Any]:
 def _plain(v: Any) -> Any:
     if isinstance(v, np.ndarray):
         return v.tolist()
+    if isinstance(v, bytes):  # nonces and incarnations: hex text in JSON
+        return v.hex()
     if isinstance(v, tuple | list):
         return [_plain(x) for x in v]
     return v

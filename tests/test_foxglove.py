@@ -351,3 +351,19 @@ def test_the_shipped_layout_is_current() -> None:
 
     shipped = ROOT / "deploy" / "foxglove" / "carpush-layout.json"
     assert json.loads(shipped.read_text()) == layout(4), "run deploy/foxglove/make_layout.py"
+
+
+def test_every_message_type_becomes_json_that_its_schema_accepts() -> None:
+    """Each example message (tests/test_messages.py: every type, nonces and arrays included)
+    decodes to JSON for Foxglove, and that JSON validates against the type's JSON schema."""
+    from services.foxglove_channels import json_schema, message_json
+    from tests.test_messages import _examples
+
+    for m in _examples():
+        doc = json.loads(message_json(m.encode()))
+        jsonschema.validate(doc, json_schema(type(m)))
+        assert doc["type"] == type(m).__name__
+    claim = json.loads(
+        message_json(msg.LeaderClaim(epoch=b"\x07" * 8, leading=True, lease=4).encode())
+    )
+    assert claim["epoch"] == "07" * 8  # bytes as hex text
