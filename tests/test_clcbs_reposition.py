@@ -87,3 +87,44 @@ def test_non_finite_inputs_are_refused_before_the_search() -> None:
         plan_repositioning(OBJ, SIZE, (), BOUNDS, bad_start, goals, CAR, time_limit=2.0)
     with pytest.raises(ClcbsError, match="object_pose must be finite"):
         plan_repositioning((2.0, math.inf, 0.0), SIZE, (), BOUNDS, starts, goals, CAR)
+
+
+def test_a_start_pressing_into_the_object_backs_off_instead_of_being_refused() -> None:
+    # a measured contact: car 0 turned 0.05 rad on the rear face, its bumper corner 5.5 mm inside
+    # the object (the contact tolerance is 5 mm): it backs off by millimetres, then goes round
+    cfg = mushr_config(CAR)
+    fp = Footprint(cfg.length_front, cfg.length_back, cfg.width)
+    obj_box = np.array([OBJ[0], OBJ[1], OBJ[2], SIZE[0] / 2, SIZE[1] / 2])
+    x, y, th = _contact((-0.05, 0.2), (1.0, 0.0))
+    x0 = x + 0.01 * math.cos(th + 0.05) - 0.01 * math.cos(th)
+    turned = (x0, y, th + 0.05)
+
+    def depth(pose: tuple[float, float, float]) -> float:
+        return -float(box_box_clearance(footprint_boxes(fp, np.array([pose])), obj_box)[0])
+
+    pressing = turned
+    for _ in range(20):  # along x to 5.5 mm deep (the gap is not 1:1 in x for a turned car)
+        pressing = (pressing[0] + 0.5 * (0.0055 - depth(pressing)), y, turned[2])
+    assert depth(pressing) == pytest.approx(0.0055, abs=1e-5)
+    starts = [pressing, _contact((-0.05, -0.2), (1.0, 0.0))]
+    goals = [_contact((0.05, 0.25), (-1.0, 0.0)), _contact((-0.05, -0.2), (1.0, 0.0))]
+    plan = plan_repositioning(OBJ, SIZE, (), BOUNDS, starts, goals, CAR, time_limit=20.0)
+    path = plan.paths[0]
+    assert np.allclose(path.poses[0], pressing) and path.direction[1] == -1.0
+    backed = math.dist(path.poses[0][:2], path.poses[1][:2])
+    assert 0.0 < backed <= 0.003 and path.poses[1][2] == pytest.approx(pressing[2])
+    later = footprint_boxes(fp, path.poses[1:])
+    assert box_box_clearance(later, obj_box).min() > -0.005
+    assert np.allclose(path.poses[-1][:2], goals[0][:2])
+    # every car's path has the extra step: still one step of dt between samples
+    for p in plan.paths:
+        assert np.allclose(np.diff(p.times), plan.dt)
+    assert np.allclose(plan.paths[1].poses[0], plan.paths[1].poses[1])
+
+
+def test_a_start_deep_in_the_object_is_still_refused() -> None:
+    x, y, th = _contact((-0.05, 0.2), (1.0, 0.0))
+    deep = (x + 0.05, y, th)  # bumper 5 cm inside: not a contact to back off from
+    goals = [_contact((0.05, 0.25), (-1.0, 0.0))]
+    with pytest.raises(ClcbsError, match=r"start .* in collision"):
+        plan_repositioning(OBJ, SIZE, (), BOUNDS, [deep], goals, CAR, time_limit=5.0)

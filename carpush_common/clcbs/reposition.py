@@ -10,11 +10,14 @@ straight away by ``standoff`` m, and a car whose goal is a contact pose is plann
 closer to the object than the safety margin (they may touch it, within 5 mm); everything else
 keeps ``safety_margin`` from the object and obstacles. All moves, the straight ones included, are
 part of the conflict-based search, so the cars also avoid each other while backing out and
-driving in.
+driving in. A start that presses into the object by more than the 5 mm (a measured contact pose,
+a car turned a little on its face) first backs straight off by the least millimetres that bring it
+within them (at most 3 cm), one time step of its own before the search's paths.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -34,6 +37,11 @@ from carpush_common.clcbs.model import Instance, obstacles_to_arrays
 from carpush_common.config import CarModel, Obstacle
 from carpush_common.errors import ClcbsError
 from carpush_common.geometry import FloatArray, Pose, wrap_angle
+
+# m: a start pressing into the object beyond the contact tolerance backs off in steps of this,
+# at most this far (a measured contact pose is off by millimetres, not centimetres)
+BACK_OFF_STEP = 0.001
+BACK_OFF_MAX = 0.03
 
 
 @dataclass(frozen=True)
@@ -88,8 +96,9 @@ def plan_repositioning(
     poses ``car_goals`` ``(N, 3)`` around the object at ``object_pose`` (its centre, world) of
     ``object_size`` (body x, body y[, height]) m, among ``obstacles`` within ``bounds``
     (xmin, ymin, xmax, ymax). A start or goal counts as a contact pose when its footprint is
-    within ``safety_margin`` of the object. Raises ``ClcbsError`` ("no_solution", also for
-    non-finite inputs, or "time_limit").
+    within ``safety_margin`` of the object; one pressing into it beyond the contact tolerance
+    backs off first (module docstring: every path then starts with one more step, a wait for the
+    others). Raises ``ClcbsError`` ("no_solution", also for non-finite inputs, or "time_limit").
     """
     config = config if config is not None else mushr_config(car)
     params = params if params is not None else mushr_search_params(time_limit)
@@ -138,6 +147,11 @@ def plan_repositioning(
         names=tuple(f"car{i}" for i in range(starts.shape[0])),
     )
     smap = StaticMap(config, params, b, discs, all_boxes, touchable)
+    # a start pressing into the object deeper than the contact tolerance (a measured pose, a car
+    # turned a little on its face) backs straight off first, as little as it takes
+    backed = [_backed_off(smap, s) for s in instance.starts]
+    if any(d > 0.0 for d, _ in backed):
+        instance = dataclasses.replace(instance, starts=tuple(p for _, p in backed))
     tasks = []
     for s, g in zip(instance.starts, instance.goals, strict=True):
         ss = _back(s, standoff) if not smap.pose_free(s) else None
@@ -146,14 +160,36 @@ def plan_repositioning(
     t0 = time.monotonic()
     sol = solve(instance, config, params, tasks=tasks, time_limit=time_limit)
     dt = config.dt
+    shift = 1 if any(d > 0.0 for d, _ in backed) else 0
     paths = []
-    for p in sol.paths:
+    for p, start in zip(sol.paths, starts, strict=True):
         poses = np.array(p.poses, dtype=float)
+        direction = np.array(p.directions(), dtype=float)
+        if shift:
+            # one more step first: the backing off (or a wait, for a car that needs none)
+            first = np.array([float(start[0]), float(start[1]), wrap_angle(float(start[2]))])
+            moved = not np.allclose(first, poses[0])
+            poses = np.vstack([first, poses])
+            direction = np.concatenate([[0.0, -1.0 if moved else 0.0], direction[1:]])
         paths.append(
             CarTimedPath(
                 times=np.arange(poses.shape[0], dtype=float) * dt,
                 poses=poses,
-                direction=np.array(p.directions(), dtype=float),
+                direction=direction,
             )
         )
     return RepositioningPlan(tuple(paths), dt, sol.cost, time.monotonic() - t0)
+
+
+def _backed_off(smap: StaticMap, start: Pose) -> tuple[float, Pose]:
+    """``(d, pose)``: ``start`` moved ``d`` m straight back, the least multiple of
+    :data:`BACK_OFF_STEP` up to :data:`BACK_OFF_MAX` that leaves it within the contact tolerance
+    of the object; ``(0, start)`` when it already is, or when backing off does not help (the
+    search's start check then says why it refuses)."""
+    if smap.pose_free(start, True):
+        return 0.0, start
+    for k in range(1, round(BACK_OFF_MAX / BACK_OFF_STEP) + 1):
+        pose = _back(start, k * BACK_OFF_STEP)
+        if smap.pose_free(pose, True):
+            return k * BACK_OFF_STEP, pose
+    return 0.0, start
