@@ -64,6 +64,18 @@ class GoalError:
         return self.distance_m <= tolerance.position and abs(self.heading_rad) <= tolerance.heading
 
 
+def off_goal_reason(error: GoalError, tolerance: SuccessTolerance, where: str = "") -> str:
+    """The failure reason of a mission that ended ``error`` off its goal, outside ``tolerance``:
+    ``off_goal: 19.5 cm and +0.012 rad from the goal (along ..., lateral ...; tolerance ...)``;
+    ``where`` (e.g. "on the simulator's truth") follows "from the goal"."""
+    place = f" {where}" if where else ""
+    return (
+        f"off_goal: {100 * error.distance_m:.1f} cm and {error.heading_rad:+.3f} rad from the "
+        f"goal{place} (along {100 * error.along_m:+.1f} cm, lateral {100 * error.lateral_m:+.1f} "
+        f"cm; tolerance {100 * tolerance.position:.1f} cm, {tolerance.heading:.3f} rad)"
+    )
+
+
 def goal_error(final_pose: Sequence[float], goal: Sequence[float]) -> GoalError:
     """The :class:`GoalError` of object pose ``final_pose`` (x, y, theta) against ``goal``.
 

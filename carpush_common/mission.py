@@ -6,7 +6,8 @@ leg, ``repositioning`` between legs: the repositioning planner (CL-CBS) backs th
 drives them to their new contacts and straight in; a car close behind its contact just drives
 straight in), then push (``pushing``: every car's reference is its rear
 axle riding rigidly with the object along the leg's planned path). After the last leg and a
-settling time the mission is ``done``; anything that goes wrong makes it ``failed`` with a reason.
+settling time the mission is ``done`` if the object lies within the goal (success) tolerance; anything
+that goes wrong, a miss included (``off_goal``), makes it ``failed`` with a reason.
 
 Two ways to drive a leg:
 - open loop (the paper): references follow the plan's object poses; the measured object pose is
@@ -61,6 +62,7 @@ from carpush_common.geometry import (
 )
 from carpush_common.mechanics import contacts_face, planned_composite_radius
 from carpush_common.messages import MissionState, Phase, SegmentReference
+from carpush_common.metrics import SuccessTolerance, goal_error, off_goal_reason
 from carpush_common.params import ParamSet, param
 from carpush_common.plan import Contact, Plan, Segment
 
@@ -75,6 +77,7 @@ RepositionFn = Callable[
 # the radius the feedback's curvature is clipped at (MissionParams.feedback_stability)
 FeedbackStability = Literal["composite", "plan"]
 FINISHED: tuple[MissionState, ...] = ("done", "failed")  # nothing happens after these
+SUCCESS = SuccessTolerance()  # the default goal tolerance of a mission (MissionParams)
 MIN_SEGMENT_DURATION = 1e-3  # s; shorter plan segments are skipped
 END_ZONE = 0.5  # m of path left: feedback references finish on the end pose's half-plane
 STOP_CREEP = 0.02  # m/s, the slowest speed a braking push reference asks for before its end
@@ -127,8 +130,11 @@ class MissionParams(ParamSet):
     # on off the bumpers once its floor friction decelerates it less (measured: 0.9 cm past the
     # goal braking at 1.0, a stop from the push speed at once 1.8 cm)
     stop_decel: float = param(0.3, gt=0.0)
-    # m; a push ending farther from the goal fails (goal_missed)
-    goal_tolerance: float = param(0.25, gt=0.0)
+    # the success tolerance (metrics.SuccessTolerance, `carpush run --success-tolerance`): the
+    # mission is done only with the object's measured centre within goal_tolerance m of the goal
+    # and its heading within goal_heading_tolerance rad; otherwise it fails (off_goal)
+    goal_tolerance: float = param(SUCCESS.position, gt=0.0)
+    goal_heading_tolerance: float = param(SUCCESS.heading, gt=0.0, le=math.pi)
     # s a push reference holds its end pose (the cars catch up on it)
     push_hold: float = param(1.0, ge=0.0)
 
@@ -901,15 +907,7 @@ class Mission:
         if obs.t >= end:
             if self._leg == len(self.legs) - 1:
                 if obs.t >= end + p.settle_time:
-                    goal = self.plan.segments[-1].end_pose
-                    miss = math.dist(goal[:2], obs.object_pose[:2])
-                    if miss > p.goal_tolerance:
-                        self.fail(
-                            f"goal_missed: the push ended with the object {miss:.3f} m from "
-                            f"its goal (tolerance {p.goal_tolerance} m)"
-                        )
-                    else:
-                        self.state = "done"
+                    self._judge_goal(obs.object_pose)
                 return []
             self._leg += 1
             self.state = "repositioning"
@@ -929,6 +927,17 @@ class Mission:
             # reference that starts later would hold them back by the lead's worth of path
             return self._pursuit_refs(obs, obs.t)
         return []
+
+    def _judge_goal(self, object_pose: Pose) -> None:
+        """Done when the measured ``object_pose`` lies within the goal tolerance of the plan's
+        end, else failed with the miss as its reason (``off_goal: 19.5 cm, ...``)."""
+        p = self.params
+        err = goal_error(object_pose, self.plan.segments[-1].end_pose)
+        tol = SuccessTolerance(p.goal_tolerance, p.goal_heading_tolerance)
+        if err.within(tol):
+            self.state = "done"
+            return
+        self.fail(off_goal_reason(err, tol))
 
     def _path_error(self, object_pose: Pose) -> float:
         """Lateral distance (m) plus heading error (rad) of the object from the leg's planned path."""

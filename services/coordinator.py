@@ -661,6 +661,19 @@ def main(argv: list[str] | None = None) -> int:
         "--lead-time", type=float, default=None, help="s between a decision and its reference"
     )
     parser.add_argument(
+        "--goal-tolerance",
+        type=float,
+        default=MissionParams().goal_tolerance,
+        help="m: a mission is done only with the object's measured centre this close to the goal "
+        "(else it fails, off_goal; carpush run passes its --success-tolerance)",
+    )
+    parser.add_argument(
+        "--goal-heading-tolerance",
+        type=float,
+        default=MissionParams().goal_heading_tolerance,
+        help="rad: ... and its heading this close (carpush run: --success-heading-tolerance)",
+    )
+    parser.add_argument(
         "--clcbs-time-limit",
         type=float,
         default=30.0,
@@ -684,7 +697,11 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         # the feedback compares the measured object with the formation as it was when measured
         sensing = sensing_from_args(args, scenario)
-        params = MissionParams(object_latency=EstimatorParams.for_sensing(sensing).latency)
+        params = MissionParams(
+            object_latency=EstimatorParams.for_sensing(sensing).latency,
+            goal_tolerance=args.goal_tolerance,
+            goal_heading_tolerance=args.goal_heading_tolerance,
+        )
         if args.lead_time is not None:
             params = dataclasses.replace(params, lead_time=args.lead_time)
         cfg, secret, safety = member_settings(args)

@@ -188,6 +188,9 @@ def service_command(
         return cmd + options.sensing_args() + options.mismatch_args()
     if service == "coordinator":
         cmd = [sys.executable, "-m", "services.coordinator", scen, *common, *options.sensing_args()]
+        # the mission is done only within the tolerance the trials are scored with
+        cmd += ["--goal-tolerance", repr(options.tolerance.position)]
+        cmd += ["--goal-heading-tolerance", repr(options.tolerance.heading)]
         if options.feedback:
             cmd.append("--feedback")
         if options.realtime:

@@ -51,10 +51,18 @@ def trial_result(
     score = metrics.score_trial(final, goal, st.state == "done", tol)
     err = score.error
     driven = np.array([p[1:] for p in rec.object_path]) if rec.object_path else np.zeros((0, 3))
+    reason = st.reason
+    if not score.success and not reason:
+        # the fleet judged "done" on its measured pose; the truth lies outside the tolerance
+        reason = (
+            metrics.off_goal_reason(err, tol, "on the simulator's truth")
+            if st.state == "done"
+            else f"not_finished: the mission ended {st.state!r} without a reason"
+        )
     out: dict[str, Any] = {
         "seed": seed,
         "success": score.success,
-        "reason": st.reason,
+        "reason": reason,
         "final_object_pose": [float(v) for v in final],
         "final_error_m": err.distance_m,
         "lateral_error_m": err.lateral_m,
@@ -106,6 +114,7 @@ def summarise(
         for t in trials
     ]
     signed = metrics.summarise(outcomes, tol).to_dict()
+    apart = outcomes_apart(trials, outcomes, tol)
     n = len(trials)
     if n == 0:
         return {
@@ -116,6 +125,7 @@ def summarise(
             "mean_path_length_m": None,
             "trials": 0,
             **signed,
+            **apart,
         }
     err = np.array([t["final_error_m"] for t in trials])
     lat = np.array([t["lateral_error_m"] for t in trials])
@@ -134,6 +144,51 @@ def summarise(
         "mean_abs_heading_error_rad": float(np.mean([abs(t["heading_error_rad"]) for t in trials])),
         "mean_planned_path_length_m": float(np.mean(planned)) if planned else None,
         **signed,
+        **apart,
+    }
+
+
+# the fields of a group of outcomes_apart: the signed means and standard errors over its trials
+GROUP_FIELDS = (
+    "mean_along_error_m",
+    "sem_along_error_m",
+    "mean_lateral_error_m",
+    "sem_lateral_error_m",
+    "mean_heading_error_rad",
+    "sem_heading_error_rad",
+    "mean_distance_m",
+    "sem_distance_m",
+)
+
+
+def outcomes_apart(
+    trials: list[dict[str, Any]],
+    outcomes: Sequence[metrics.TrialOutcome],
+    tolerance: SuccessTolerance,
+) -> dict[str, Any]:
+    """The summary's finished and failed missions apart (the means over all trials beside them
+    mix the two): how many trials succeeded, finished ("done") and failed, the reasons of the
+    trials that did not succeed by kind (the reason up to its first colon) with their counts, and
+    the signed means over the ``finished`` missions and over the ``successful`` trials only."""
+    finished = [o for o in outcomes if o.finished]
+    successful = [o for o in outcomes if o.success]
+    kinds: dict[str, int] = {}
+    for t, o in zip(trials, outcomes, strict=True):
+        if not o.success:
+            kind = str(t.get("reason") or "unknown").split(":", 1)[0]
+            kinds[kind] = kinds.get(kind, 0) + 1
+
+    def group(subset: Sequence[metrics.TrialOutcome]) -> dict[str, Any]:
+        means = metrics.summarise(subset, tolerance).to_dict()
+        return {"trials": len(subset), **{k: means[k] for k in GROUP_FIELDS}}
+
+    return {
+        "successful_trials": len(successful),
+        "finished_trials": len(finished),
+        "failed_trials": len(outcomes) - len(finished),
+        "failure_reasons": dict(sorted(kinds.items(), key=lambda kv: (-kv[1], kv[0]))),
+        "finished": group(finished),
+        "successful": group(successful),
     }
 
 

@@ -226,7 +226,7 @@ def trial_line(res: dict[str, Any]) -> str:
     if res["success"]:
         verdict = "success"
     elif res.get("mission_finished"):
-        verdict = "MISSED the goal tolerance"
+        verdict = "MISSED the goal tolerance: " + res["reason"]
     else:
         verdict = "FAILED " + res["reason"]
     line = (
@@ -240,6 +240,33 @@ def trial_line(res: dict[str, Any]) -> str:
         answered = missed + stats.get("on_time_commands", 0)
         line += f"; {missed} of {answered} car commands missed their tick"
     return line
+
+
+def summary_lines(summ: dict[str, Any], tol: SuccessTolerance) -> list[str]:
+    """The console's summary of result.json's ``summary``: the finished and failed missions
+    apart, the failure reasons counted, the signed means over the finished missions, and the
+    distance over every trial labelled so."""
+    n = summ["trials"]
+    reasons = ", ".join(f"{k} {v}" for k, v in summ["failure_reasons"].items())
+    lines = [
+        f"{n} trial(s): {summ['successful_trials']} succeeded (within {tol.position} m, "
+        f"{tol.heading} rad), {summ['finished_trials']} missions finished, "
+        f"{summ['failed_trials']} failed" + (f" (not succeeded: {reasons})" if reasons else "")
+    ]
+    fin = summ["finished"]
+    if fin["trials"]:
+        lines.append(
+            f"  over the {fin['trials']} finished mission(s): signed errors along "
+            f"{fin['mean_along_error_m']:+.4f} m (s.e. {fin['sem_along_error_m']:.4f}), lateral "
+            f"{fin['mean_lateral_error_m']:+.4f} m (s.e. {fin['sem_lateral_error_m']:.4f}), "
+            f"heading {fin['mean_heading_error_rad']:+.4f} rad; distance "
+            f"{fin['mean_distance_m']:.4f} m"
+        )
+    if fin["trials"] != n:
+        lines.append(
+            f"  over all {n} trial(s), failed ones included: distance {summ['mean_error_m']:.4f} m"
+        )
+    return lines
 
 
 def run(opts: RunOptions) -> int:
@@ -309,16 +336,8 @@ def run(opts: RunOptions) -> int:
     wrote = report.write_run(opts.out, scenario, result, [o.record for o in done])
     summ = result["summary"]
     if trials:
-        tol = fo.tolerance
-        say(
-            f"{len(trials)} trial(s): success rate {summ['success_rate']:.2f} (within "
-            f"{tol.position} m, {tol.heading} rad; missions finished "
-            f"{summ['mission_finished_rate']:.2f}); signed errors along "
-            f"{summ['mean_along_error_m']:+.4f} m (s.e. {summ['sem_along_error_m']:.4f}), lateral "
-            f"{summ['mean_lateral_error_m']:+.4f} m (s.e. {summ['sem_lateral_error_m']:.4f}), "
-            f"heading {summ['mean_heading_error_rad']:+.4f} rad; distance "
-            f"{summ['mean_error_m']:.4f} m"
-        )
+        for line in summary_lines(summ, fo.tolerance):
+            say(line)
     recordings = [s.record for s in specs if s.record is not None]
     say(
         "wrote "

@@ -16,6 +16,7 @@ from carpush_common.config import MissionParams, Scenario
 from carpush_common.errors import CarpushError, ClcbsError
 from carpush_common.geometry import compose, integrate_twist, inverse, relative
 from carpush_common.messages import MissionState, SegmentReference
+from carpush_common.metrics import SuccessTolerance, goal_error
 from carpush_common.mission import (
     Mission,
     Observation,
@@ -222,9 +223,12 @@ def test_feedback_corrects_a_slipping_object_and_open_loop_does_not() -> None:
         mission = Mission("m3", SCENARIO, plan, _fake_reposition([]), feedback=feedback)
         world = FakeWorld(plan, yaw_bias=0.02)
         states = _run(mission, world)
-        assert states[-1] == "done"
         end = plan.segments[-1].end_pose
         errors[feedback] = abs(relative(end, world.object)[1])
+        # done only within the goal tolerance: open loop, the slip takes the object out of it
+        within = goal_error(world.object, end).within(SuccessTolerance())
+        assert states[-1] == ("done" if within else "failed"), mission.reason
+        assert within == feedback and (within or mission.reason.startswith("off_goal: "))
         if feedback:
             assert mission.replans > 0
     assert errors[False] > 0.015
@@ -316,7 +320,9 @@ def test_u_turn_runs_to_its_end_in_both_modes(feedback: bool) -> None:
     # the path passes behind its own end pose: the end must be decided by progress, not by the
     # end pose's half-plane alone
     plan = _u_turn_plan()
-    mission = Mission("u1", SCENARIO, plan, _fake_reposition([]), feedback=feedback)
+    # open loop the slip takes the object some cm off: judged with a tolerance of that size
+    params = MissionParams() if feedback else MissionParams(goal_tolerance=0.2)
+    mission = Mission("u1", SCENARIO, plan, _fake_reposition([]), params, feedback=feedback)
     world = FakeWorld(plan, yaw_bias=0.01 if feedback else 0.002)
     assert _run(mission, world)[-1] == "done", mission.reason
     end = plan.segments[-1].end_pose
@@ -330,7 +336,33 @@ def test_a_push_that_ends_far_from_the_goal_fails() -> None:
     mission = Mission("m10", SCENARIO, plan, _fake_reposition([]), params)
     world = FakeWorld(plan, stuck_object=True)
     assert _run(mission, world)[-1] == "failed"
-    assert mission.reason.startswith("goal_missed: the push ended with the object 1.500 m")
+    assert mission.reason.startswith("off_goal: 150.0 cm and +0.000 rad from the goal")
+    assert mission.estop_reason == mission.reason
+
+
+def test_done_only_within_the_goal_tolerance_else_off_goal_with_the_miss() -> None:
+    # open loop, a slipping object ends a few cm off: done under a loose tolerance, failed
+    # (off_goal, the miss in the reason) under one tighter than the miss, in position or heading
+    plan = _plan(two_legs=False)
+    loose = MissionParams(goal_tolerance=1.0, goal_heading_tolerance=1.0)
+    mission = Mission("m11", SCENARIO, plan, _fake_reposition([]), loose)
+    world = FakeWorld(plan, yaw_bias=0.02)
+    assert _run(mission, world)[-1] == "done" and mission.reason == ""
+    end = plan.segments[-1].end_pose
+    miss = math.dist(world.object[:2], end[:2])
+    turn = world.object[2] - end[2]
+    assert miss > 0.02 and abs(turn) > 0.02
+    for tight in (
+        MissionParams(goal_tolerance=miss / 2, goal_heading_tolerance=1.0),
+        MissionParams(goal_tolerance=1.0, goal_heading_tolerance=abs(turn) / 2),
+    ):
+        mission = Mission("m12", SCENARIO, plan, _fake_reposition([]), tight)
+        assert _run(mission, FakeWorld(plan, yaw_bias=0.02))[-1] == "failed"
+        assert mission.reason.startswith(f"off_goal: {100 * miss:.1f} cm and {turn:+.3f} rad")
+        assert f"tolerance {100 * tight.goal_tolerance:.1f} cm" in mission.reason
+    # the default is the success tolerance of carpush run (metrics.SuccessTolerance)
+    default = MissionParams()
+    assert (default.goal_tolerance, default.goal_heading_tolerance) == (0.05, 0.1)
 
 
 def test_clcbs_paths_become_signed_speed_references() -> None:
@@ -405,7 +437,9 @@ def test_feedback_on_the_front_face_corrects_a_slipping_object() -> None:
     for feedback in (False, True):
         mission = Mission("f2", SCENARIO, plan, _fake_reposition([]), feedback=feedback)
         world = FakeWorld(plan, yaw_bias=0.02)
-        assert _run(mission, world)[-1] == "done", mission.reason
+        # open loop, the slip takes the object out of the goal tolerance (off_goal)
+        assert _run(mission, world)[-1] == ("done" if feedback else "failed"), mission.reason
+        assert feedback or mission.reason.startswith("off_goal: ")
         errors[feedback] = abs(relative(seg.end_pose, world.object)[1])
     assert errors[False] > 0.015
     assert errors[True] < errors[False] / 3

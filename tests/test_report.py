@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from carpush_common.config import load_scenario
+from carpush_common.config import SuccessTolerance, load_scenario
+from carpush_common.messages import MissionStatus
 from services.figures import GOAL_COLOR, START_COLOR, plt
 from services.recorder import RecordedMessage, recorded_trials
-from services.report import CAR_COLOURS, paths_figure
-from services.run import trial_line
+from services.report import CAR_COLOURS, paths_figure, summarise, trial_result
+from services.run import summary_lines, trial_line
 from services.trial import TrialRecord
 from tests.test_foxglove import CASE1, trial_messages
 
@@ -96,3 +98,57 @@ def test_plan_figure_has_a_legend_a_force_scale_and_cars_only_where_contacts_cha
     assert len(plan.segments) == 3
     assert len(cars) == scenario.robots.count * len(split_legs(plan))  # not once per segment
     plt.close(fig)
+
+
+def _status(state: str, reason: str, pose: tuple[float, float, float]) -> MissionStatus:
+    return MissionStatus(
+        mission="trial-0",
+        state=state,
+        reason=reason,
+        segment=0,
+        n_segments=1,
+        tick=10,
+        t=1.0,
+        object_pose=pose,
+    )
+
+
+def test_every_failed_trial_has_a_reason_and_the_summary_keeps_finished_and_failed_apart() -> None:
+    scenario = load_scenario(CASE1)  # goal (4, 0, 0)
+    tol = SuccessTolerance()
+
+    def trial(state: str, reason: str, truth: tuple[float, float, float]) -> dict:
+        rec = TrialRecord(0)
+        rec.object_path = [(1.0, *truth)]
+        return trial_result(scenario, 0, _status(state, reason, truth), rec, 2.0, None, tol)
+
+    good = trial("done", "", (4.01, 0.0, 0.0))
+    # the fleet measured it within the tolerance, the truth is 6 cm off: failed, with a reason
+    truth_miss = trial("done", "", (4.06, 0.0, 0.0))
+    off = trial("failed", "off_goal: 19.5 cm and +0.000 rad from the goal (...)", (3.805, 0, 0))
+    lost = trial("failed", "contact_lost: car 1 bumper 0.120 m off the object", (2.0, 0.3, 0.2))
+    assert good["success"] and good["reason"] == ""
+    assert not truth_miss["success"] and truth_miss["mission_finished"]
+    assert truth_miss["reason"].startswith("off_goal: 6.0 cm and +0.000 rad from the goal on the")
+    for t in (truth_miss, off, lost):
+        assert t["reason"] and not t["success"]
+    assert trial_line(truth_miss).startswith("MISSED the goal tolerance: off_goal: 6.0 cm")
+
+    summ = summarise([good, truth_miss, off, lost], tol)
+    assert summ["trials"] == 4 and summ["success_rate"] == 0.25
+    assert (summ["successful_trials"], summ["finished_trials"], summ["failed_trials"]) == (1, 2, 2)
+    assert summ["failure_reasons"] == {"off_goal": 2, "contact_lost": 1}
+    # the means over the finished missions are theirs alone (4.01 and 4.06: along +3.5 cm)
+    assert summ["finished"]["trials"] == 2
+    assert summ["finished"]["mean_along_error_m"] == pytest.approx(0.035)
+    assert summ["successful"]["trials"] == 1
+    assert summ["successful"]["mean_distance_m"] == pytest.approx(0.01)
+    # ... beside the older means over every trial, which mix in the failed ones
+    assert summ["mean_error_m"] > 0.5
+    lines = summary_lines(summ, tol)
+    assert lines[0].startswith("4 trial(s): 1 succeeded (within 0.05 m, 0.1 rad), 2 missions")
+    assert "2 failed (not succeeded: off_goal 2, contact_lost 1)" in lines[0]
+    assert "over the 2 finished mission(s)" in lines[1] and "+0.0350 m" in lines[1]
+    assert lines[2].startswith("  over all 4 trial(s), failed ones included")
+    empty = summarise([], tol)
+    assert empty["finished_trials"] == 0 and empty["finished"]["mean_distance_m"] is None
