@@ -55,10 +55,12 @@ def run_trial(
     mppi: MppiParams | None = None,
     max_sim_s: float = 600.0,
     sim_overrides: dict[str, Any] | None = None,
+    car_starts: np.ndarray | None = None,
 ) -> InProcessTrial:
     """Run mission ``trial-<seed>`` of the scenario until it finishes or ``max_sim_s`` of sim
     time has passed (then ``mission.finished`` is False). ``sim_overrides``: SimParams fields
-    (a model mismatch such as ``speed_scale``)."""
+    (a model mismatch such as ``speed_scale``). ``car_starts``: rear-axle start poses (N, 3)
+    (e.g. ``carpush_common.starts.scattered_car_starts``); by default at the first contacts."""
     from carpush_common.car_agent import CarAgent
     from carpush_common.control import CarController
     from carpush_common.mission_setup import make_repositioner
@@ -90,7 +92,7 @@ def run_trial(
     for car in cars:  # the coordinator's mission lease, live for the whole trial
         car.heartbeat(mission_id, 1, True, 0.0)
     wall0 = time.perf_counter()
-    sim.reset(seed, initial_car_poses(plan, car_model))
+    sim.reset(seed, initial_car_poses(plan, car_model) if car_starts is None else car_starts)
     mission = Mission(
         mission_id,
         scenario,

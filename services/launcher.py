@@ -99,7 +99,9 @@ class FleetOptions:
     latency (s); ``samples`` overrides the MPPI sample count. Model mismatch, in the simulator
     only: ``mass_scale``, ``mu_ground_scale``, ``mu_contact_scale`` multiply the object's mass
     and frictions, ``speed_scale`` ("0.8" or "1,0.8") is each car's fraction of its commanded
-    speed. ``tolerance``: the success tolerance the trials are scored with.
+    speed. ``tolerance``: the success tolerance the trials are scored with. ``scatter``: (min,
+    max) m; each trial's cars start at poses drawn from its seed that far from the object
+    (``carpush_common.starts``) instead of at their first contacts.
     """
 
     realtime: bool = False
@@ -116,8 +118,11 @@ class FleetOptions:
     mu_contact_scale: float = 1.0
     speed_scale: str = ""
     tolerance: SuccessTolerance = dataclasses.field(default_factory=SuccessTolerance)
+    scatter: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.scatter is not None and not 0.0 <= self.scatter[0] <= self.scatter[1]:
+            raise CarpushError(f"--scatter: need 0 <= MIN <= MAX m, got {self.scatter}")
         if self.samples is not None and self.samples < 1:
             raise CarpushError(f"--samples must be 1 or more, got {self.samples}")
         if self.sensing is not None and self.sensing not in SENSING_PRESETS:

@@ -29,6 +29,7 @@ from services import report, transport
 from services.executors import FleetSpec, LocalExecutor, TrialOutcome
 from services.launcher import FleetOptions, TrialNoiseSpec
 from services.sim_service import add_sensing_args
+from services.trial import car_starts
 from services.world_args import add_mismatch_args
 
 EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_TRIALS_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -116,8 +117,26 @@ def add_fleet_args(p: argparse.ArgumentParser) -> None:
         metavar="RAD",
         help="... and its heading this close to the goal's",
     )
+    p.add_argument(
+        "--scatter",
+        type=_distance_range,
+        default=None,
+        metavar="MIN,MAX",
+        help="start each trial's cars anywhere around the object: seeded collision-free poses "
+        "MIN-MAX m from it (e.g. 2,3), not at their first contacts; the mission takes them there",
+    )
     add_sensing_args(p)
     add_mismatch_args(p)
+
+
+def _distance_range(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MIN,MAX in m, got {text!r}") from None
+    if not 0.0 <= lo <= hi < float("inf"):
+        raise argparse.ArgumentTypeError(f"need 0 <= MIN <= MAX, got {text!r}")
+    return lo, hi
 
 
 def fleet_options(args: argparse.Namespace) -> FleetOptions:
@@ -138,6 +157,7 @@ def fleet_options(args: argparse.Namespace) -> FleetOptions:
             getattr(args, "success_tolerance", SuccessTolerance().position),
             getattr(args, "success_heading_tolerance", SuccessTolerance().heading),
         ),
+        scatter=getattr(args, "scatter", None),
     )
 
 
@@ -276,6 +296,8 @@ def run(opts: RunOptions) -> int:
         scenario, toml_text = check_scenario(opts.scenario_path)
         report.ensure_writable(opts.out)
         sensing = sensing_of(opts.fleet, scenario)
+        for seed in opts.seeds:  # an arena without room for scattered cars fails here, not later
+            car_starts(scenario, opts.fleet.scatter, seed)
     except CarpushError as err:
         print(f"carpush run: {opts.scenario_path}: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -332,6 +354,7 @@ def run(opts: RunOptions) -> int:
             "position_m": fo.tolerance.position,
             "heading_rad": fo.tolerance.heading,
         },
+        "scatter_m": None if fo.scatter is None else list(fo.scatter),
     }
     wrote = report.write_run(opts.out, scenario, result, [o.record for o in done])
     summ = result["summary"]

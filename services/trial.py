@@ -1,7 +1,7 @@
 """The trial protocol of ``carpush run`` and ``carpush bench``, on one started fleet.
 
 One trial: reset the simulator with the trial's seed (which perturbs the initial poses and the
-frictions), ask the coordinator for the mission, follow the mission status until it has
+frictions; with ``--scatter`` the cars start anywhere around the object, drawn from the seed), ask the coordinator for the mission, follow the mission status until it has
 finished, and keep the driven paths (object and car states) and the planned path on the way.
 Results do not depend on which fleet runs a trial: each trial is reset and seeded on its own.
 """
@@ -19,7 +19,9 @@ import numpy as np
 
 from carpush_common import keys
 from carpush_common import messages as msg
+from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
+from carpush_common.starts import scattered_car_starts
 from services import report, transport
 from services.fleet_link import FleetLink, Received
 from services.launcher import Fleet, RunError
@@ -43,6 +45,17 @@ class TrialRecord:
 
 
 Progress = Callable[[str], None]
+
+
+def car_starts(
+    scenario: Scenario, scatter: tuple[float, float] | None, seed: int
+) -> np.ndarray | None:
+    """The cars' rear-axle start poses (N, 3) of the trial of ``seed``: drawn ``scatter`` (min,
+    max) m from the object (``carpush_common.starts``), or None for the simulator's default (at
+    the first contacts). Raises ScenarioError when the arena has no room for them."""
+    if scatter is None:
+        return None
+    return scattered_car_starts(scenario, seed, scatter)
 
 
 class TrialProtocol:
@@ -114,7 +127,11 @@ class TrialProtocol:
     ) -> tuple[dict[str, object], TrialRecord]:
         """Run the trial of ``seed``; its result.json entry and what was recorded of it."""
         fleet = self.fleet
-        reply = fleet.query(keys.sim_reset(fleet.name), msg.ResetRequest(seed=seed).encode(), 30.0)
+        starts = car_starts(fleet.scenario, fleet.options.scatter, seed)
+        reset = msg.ResetRequest(
+            seed=seed, car_poses=np.zeros((0, 3)) if starts is None else starts
+        )
+        reply = fleet.query(keys.sim_reset(fleet.name), reset.encode(), 30.0)
         if not isinstance(reply, msg.ClockTick):
             reason = reply.reason if isinstance(reply, msg.Ack) else type(reply).__name__
             raise RunError(f"fleet {fleet.name}: reset refused: {reason}")
@@ -148,6 +165,8 @@ class TrialProtocol:
         result = report.trial_result(
             fleet.scenario, seed, final, rec, wall, stats, fleet.options.tolerance
         )
+        if starts is not None:
+            result["car_starts"] = [[float(v) for v in p] for p in starts]
         return result, rec
 
     def _follow(
