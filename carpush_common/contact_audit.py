@@ -144,18 +144,22 @@ class RepositionAudit:
 
 
 def audit_repositioning(
-    scenario: Scenario, messages: Sequence[Message], settle: float = 0.2
+    scenario: Scenario,
+    messages: Sequence[Message],
+    settle: float = 0.2,
+    phases: Sequence[str] = ("reposition",),
 ) -> RepositionAudit:
     """Whether the cars' bodies kept clear of each other and of the object on every tick of the
     repositioning moves in one mission's decoded ``messages``, from the first move's start to the
-    last one's end, less ``settle`` s at both ends."""
+    last one's end, less ``settle`` s at both ends. ``phases``: the references' phases that count
+    as such moves (``("position",)``: the first leg's, from wherever the cars started)."""
     car = scenario.robots.car
     n = scenario.robots.count
     half = car.chassis_width / 2
     body = rectangle(-car.chassis_rear, car.bumper_front, -half, half)
     trimmed = rectangle(-car.chassis_rear, car.bumper_front - 0.01, -half, half)
     obj = centered_rectangle(scenario.object.size[0], scenario.object.size[1])
-    moves = [m for m in messages if isinstance(m, SegmentReference) and m.phase == "reposition"]
+    moves = [m for m in messages if isinstance(m, SegmentReference) and m.phase in phases]
     empty = RepositionAudit(0, [], [], {}, None)
     if not moves:
         return empty

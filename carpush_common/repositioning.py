@@ -24,6 +24,7 @@ No I/O.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 from collections.abc import Sequence
@@ -34,8 +35,10 @@ import numpy as np
 from carpush_common.clcbs import (
     CarTimedPath,
     ClcbsCarConfig,
+    ClcbsSearchParams,
     RepositioningPlan,
     mushr_config,
+    mushr_search_params,
     plan_repositioning,
 )
 from carpush_common.clcbs.reeds_shepp import path_length, reeds_shepp_shortest
@@ -50,6 +53,8 @@ PARKED_SHRINK = 0.015
 SLOT_CLEARANCE = 0.1
 # m: a car whose bumper is this close to a long face, heading into it, rests in a slot there
 SLOT_TOLERANCE = 0.05
+# closed-set cell (m, headings per turn) of the first search for cars arriving from away
+ARRIVAL_CELL = (0.2, 24)
 # (m, rad): a car this close to its goal stays where it is (the mission's straight approach and
 # the push's formation control take up the rest; its position tolerance is 4 cm)
 STAY_TOLERANCE = (0.03, 0.05)
@@ -102,20 +107,22 @@ def repositioning_waves(
     """Which cars move when, from ``starts`` (N, 3) to ``goals`` (N, 3) round the object at
     ``object_pose``.
 
-    One joint CL-CBS problem for teams of up to two cars, and whenever a car starts or ends away
-    from a long face. Otherwise the cars within :data:`STAY_TOLERANCE` of their goal stay, and the
-    others move in waves: when some change face, those outermost first along the object's body
-    y, two per wave (one round each end of the object), the others in the first wave; within one
-    face, two movers together, more one at a time: those moving towards +y from the +y end first,
-    then those moving towards -y from the -y end (each finds its new slot already free: the cars
-    keep their order)."""
+    One joint CL-CBS problem whenever a car ends away from a long face. Otherwise the cars
+    within :data:`STAY_TOLERANCE` of their goal stay, and the others move in waves: when some
+    arrive from away (start off every long face), one car per wave, the outermost goal slots
+    first along the face, then inwards. Else one joint problem for teams of up to two cars;
+    for more, when some change face, those outermost first along the object's body y, two per
+    wave (one round each end of the object), the others in the first wave; within one face, two
+    movers together, more one at a time: those moving towards +y from the +y end first, then
+    those moving towards -y from the -y end (each finds its new slot already free: the cars keep
+    their order)."""
     n = len(starts)
     joint = Waves((tuple(range(n)),), joint=True)
     maybe_from = [_slot(object_pose, object_size, car, p) for p in starts]
     maybe_to = [_slot(object_pose, object_size, car, p) for p in goals]
     slots = [v for v in maybe_from if v is not None]
     ends = [v for v in maybe_to if v is not None]
-    if n <= 2 or len(slots) < n or len(ends) < n:
+    if len(ends) < n:
         return joint
     moving = [
         i
@@ -123,15 +130,19 @@ def repositioning_waves(
         if math.dist(starts[i][:2], goals[i][:2]) > STAY_TOLERANCE[0]
         or abs(math.remainder(float(starts[i][2] - goals[i][2]), 2 * math.pi)) > STAY_TOLERANCE[1]
     ]
+    if len(slots) < n:
+        # cars arriving from away (a mission from wherever they are): all at once, CL-CBS found
+        # no plan within 10 s for three cars 2-3 m away in 7 of 8 seeded draws, for two in 3 of
+        # 10, and two of three at a time none in 2 of 8; so one car per wave, the outermost
+        # slots first, and each later car drives straight in between its parked neighbours
+        order = sorted(moving, key=lambda i: maybe_to[i][1])  # type: ignore[index]
+        return Waves(tuple((i,) for wave in _outermost_pairs(order) for i in wave))
+    if n <= 2:
+        return joint
     changing = [i for i in moving if slots[i][0] != ends[i][0]]
     if changing:
         staying = [i for i in moving if i not in changing]
-        order = sorted(changing, key=lambda i: slots[i][1])
-        waves: list[tuple[int, ...]] = []
-        lo, hi = 0, len(order) - 1
-        while lo <= hi:
-            waves.append((order[lo],) if lo == hi else (order[lo], order[hi]))
-            lo, hi = lo + 1, hi - 1
+        waves = list(_outermost_pairs(sorted(changing, key=lambda i: slots[i][1])))
         waves[0] = tuple(sorted((*waves[0], *staying)))
         return Waves(tuple(waves))
     if len(moving) <= 2:
@@ -139,6 +150,37 @@ def repositioning_waves(
     up = sorted((i for i in moving if ends[i][1] >= slots[i][1]), key=lambda i: -slots[i][1])
     down = sorted((i for i in moving if ends[i][1] < slots[i][1]), key=lambda i: slots[i][1])
     return Waves(tuple((i,) for i in (*up, *down)))
+
+
+def arrival_search_params(time_limit: float) -> ClcbsSearchParams:
+    """CL-CBS's search for cars arriving from away (the first contacts of a mission from
+    wherever the cars are): closed-set cells of 0.2 m and 24 headings first, the usual 0.1 m and
+    36 only when those run out. At the usual cells alone a single car 2-3 m away took 4-12 s to
+    find its way round a 1.2 m object, or ran out of time; at these 0.3-1.5 s, with paths up to a
+    third longer (measured on seeded draws round scenarios/three_cars_turn.toml)."""
+    return dataclasses.replace(
+        mushr_search_params(time_limit),
+        xy_resolution=ARRIVAL_CELL[0],
+        heading_bins=ARRIVAL_CELL[1],
+    )
+
+
+def _arriving(
+    object_pose: Sequence[float], object_size: Sequence[float], car: CarModel, starts: FloatArray
+) -> bool:
+    """True when some car starts away from every long face of the object (not in a slot)."""
+    return any(_slot(object_pose, object_size, car, p) is None for p in starts)
+
+
+def _outermost_pairs(order: Sequence[int]) -> tuple[tuple[int, ...], ...]:
+    """Waves of the cars ``order`` (sorted along the face): its two ends, then the next two
+    inwards, ..., the middle one alone."""
+    waves: list[tuple[int, ...]] = []
+    lo, hi = 0, len(order) - 1
+    while lo <= hi:
+        waves.append((order[lo],) if lo == hi else (order[lo], order[hi]))
+        lo, hi = lo + 1, hi - 1
+    return tuple(waves)
 
 
 def _segment_crosses_box(a: FloatArray, b: FloatArray, hx: float, hy: float) -> bool:
@@ -292,10 +334,11 @@ def plan_team_repositioning(
     """Timed paths for every car from ``starts`` (N, 3) to ``goals`` (N, 3) round the object at
     ``object_pose`` (static).
 
-    For a joint problem (two cars, or cars away from the object) this is one
-    :func:`~carpush_common.clcbs.plan_repositioning` call.
+    For a joint problem (two cars changing slots, or cars bound for somewhere else than a long
+    face) this is one :func:`~carpush_common.clcbs.plan_repositioning` call.
     Otherwise the cars move in the waves of :func:`repositioning_waves`. In a wave its cars back
-    straight out of their slots by :data:`SLOT_CLEARANCE` beyond the car length, CL-CBS
+    straight out of their slots by :data:`SLOT_CLEARANCE` beyond the car length (a car arriving
+    from away starts where it is), CL-CBS
     (``time_limit`` s per wave) takes them from there to the same distance in front of their new
     slots, with the waiting cars as boxes, and they drive straight in: CL-CBS then never has to
     thread a car into a slot between parked neighbours, which took it tens of seconds. Each car's
@@ -307,6 +350,9 @@ def plan_team_repositioning(
     target = np.asarray(goals, dtype=float).reshape(-1, 3)
     n = len(cur)
     waves = repositioning_waves(object_pose, object_size, car, cur, target)
+    params = (
+        arrival_search_params(time_limit) if _arriving(object_pose, object_size, car, cur) else None
+    )
     if waves.joint:
         return plan_repositioning(
             object_pose,
@@ -316,6 +362,7 @@ def plan_team_repositioning(
             cur,
             target,
             car=car,
+            params=params,
             time_limit=time_limit,
         )
     cfg = mushr_config(car)
@@ -346,11 +393,17 @@ def plan_team_repositioning(
 
     for wave in waves.waves:
         ids = list(wave)
-        outs = np.array([_back(cur[i], out_dist) for i in ids])
+        # a car resting in a slot backs straight out of it first; one away from the object
+        # (arriving) starts where it is
+        in_slot = [_slot(object_pose, object_size, car, cur[i]) is not None for i in ids]
+        outs = np.array(
+            [_back(cur[i], out_dist) if in_slot[k] else cur[i] for k, i in enumerate(ids)]
+        )
         ins = np.array([_back(target[i], out_dist) for i in ids])
         end = t
         for k, i in enumerate(ids):
-            end = max(end, drive(i, _straight(cur[i], outs[k], cfg.step, -1.0), t))
+            if in_slot[k]:
+                end = max(end, drive(i, _straight(cur[i], outs[k], cfg.step, -1.0), t))
         hold_all(end)
         t = end
         parked = [_parked_box(cur[i], car) for i in range(n) if i not in ids]
@@ -362,6 +415,7 @@ def plan_team_repositioning(
             outs,
             ins,
             car=car,
+            params=params,
             time_limit=time_limit,
         )
         cost += plan.cost

@@ -29,6 +29,9 @@ from services.launcher import Fleet, RunError
 WALL_MARGIN = 60.0  # s of wall time a trial may take beyond its sim-time budget
 STATUS_QUERY_AFTER = 1.0  # s without a mission status before the launcher asks for it
 SIM_MARGIN = 60.0  # s of sim time a trial may take beyond its planned length at push speed
+# s of sim time more per car when the cars start away from the object (--scatter): CL-CBS took
+# 23-78 s for two or three cars 2-3 m away, one car at a time (carpush_common.repositioning)
+SCATTER_SIM_PER_CAR = 40.0
 
 
 @dataclass
@@ -155,6 +158,9 @@ class TrialProtocol:
             planned_len = report.path_length(rec.planned_path)
             car = fleet.scenario.robots.car
             sim_budget = planned_len / car.push_speed + SIM_MARGIN
+            if fleet.options.scatter is not None:
+                # the cars first come to the object from afar, one after the other
+                sim_budget += fleet.n * SCATTER_SIM_PER_CAR
             wall_budget = (1.5 if fleet.options.realtime else 1.0) * sim_budget + WALL_MARGIN
             final = self._follow(mission_id, wall0 + wall_budget, stop, progress)
         wall = time.monotonic() - wall0

@@ -24,6 +24,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TypeVar
 
+import numpy as np
 import zenoh
 
 from carpush_common import keys
@@ -238,17 +239,20 @@ class ServiceGroup:
 
 
 def real_fleet_commands(
-    scenario_path: Path, role_flags: Callable[[str], list[str]] = lambda role: []
+    scenario_path: Path,
+    role_flags: Callable[[str], list[str]] = lambda role: [],
+    starts: np.ndarray | None = None,
 ) -> dict[str, list[str]]:
     """The ``carpush`` arguments of a "real" fleet of loopback cars for the scenario: ``world``
     (``mushr --world`` with the object standing still at its start), ``coordinator --world real``
-    and, per car i, ``mushr<i>`` (a loopback car at its planned start) and ``car<i>`` (its
-    controller). ``role_flags(role)`` adds each role's own flags (the roles of
-    ``carpush_common.security``: world, coordinator, car<i>-adapter, car<i>-controller)."""
+    and, per car i, ``mushr<i>`` (a loopback car at ``starts[i]``, by default its planned start)
+    and ``car<i>`` (its controller). ``role_flags(role)`` adds each role's own flags (the roles
+    of ``carpush_common.security``: world, coordinator, car<i>-adapter, car<i>-controller)."""
     from carpush_common import security
 
     scenario = load_scenario(scenario_path)
-    starts = initial_car_poses(make_plan(scenario), scenario.robots.car)
+    if starts is None:
+        starts = initial_car_poses(make_plan(scenario), scenario.robots.car)
     obj = ",".join(map(str, scenario.object.start))
     commands = {
         "world": ["mushr", "--world", "--backend", "loopback", f"--object-pose={obj}"],

@@ -48,13 +48,21 @@ def test_waves_of_a_change_of_face_go_outermost_first_one_car_per_end() -> None:
         _, front = slots(count, "front", obj)
         waves = repositioning_waves(obj, size, CAR, rear, front)
         assert not waves.joint and waves.waves == expected
-    # two cars, or cars away from the object: one joint CL-CBS problem
+    # two cars: one joint CL-CBS problem
     size, rear = slots(2, "rear", obj)
     _, front = slots(2, "front", obj)
     assert repositioning_waves(obj, size, CAR, rear, front).joint
+    # cars arriving from away: one at a time, the outermost slots first
     size, rear = slots(3, "rear", obj)
     far = rear + np.array([-2.0, 0.0, 0.0])
-    assert repositioning_waves(obj, size, CAR, far, rear).joint
+    assert repositioning_waves(obj, size, CAR, far, rear).waves == ((0,), (2,), (1,))
+    far2 = slots(2, "rear", obj)[1] + np.array([0.0, 2.5, 1.0])
+    assert repositioning_waves(obj, OBJECTS[2], CAR, far2, slots(2, "rear", obj)[1]).waves == (
+        (0,),
+        (1,),
+    )
+    # ... but bound for somewhere else than a long face: joint
+    assert repositioning_waves(obj, size, CAR, rear, far).joint
 
 
 def test_waves_within_a_face_move_one_car_at_a_time_towards_free_slots() -> None:
@@ -128,3 +136,45 @@ def test_two_cars_change_face_within_the_bound() -> None:
 @pytest.mark.parametrize("count", [3, 4])
 def test_three_and_four_cars_change_face_in_waves_within_the_bound(count: int) -> None:
     check_against_clcbs(count, (-0.4, 0.6, 2.0))
+
+
+@pytest.mark.parametrize(("name", "seed"), [("three_cars_turn", 0), ("obstacles", 0)])
+def test_cars_scattered_2_to_3_m_away_reach_their_first_contacts_one_at_a_time(
+    name: str, seed: int
+) -> None:
+    """A mission's first positioning from wherever the cars are (carpush_common.starts): one car
+    per wave, valid for CL-CBS's own validator (swept collisions with the object, the obstacles,
+    each other and the walls), every car ending at its contact pose."""
+    from pathlib import Path
+
+    from carpush_common.config import load_scenario
+    from carpush_common.mission import split_legs
+    from carpush_common.pipeline import make_plan
+    from carpush_common.starts import scattered_car_starts
+
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / f"{name}.toml")
+    obj, size = scenario.object.start, scenario.object.size
+    leg = split_legs(make_plan(scenario))[0]
+    goals = np.array([c.car_pose(obj, CAR) for c in sorted(leg.contacts, key=lambda c: c.robot)])
+    starts = scattered_car_starts(scenario, seed)
+    waves = repositioning_waves(obj, size, CAR, starts, goals)
+    assert not waves.joint and sorted(w for (w,) in waves.waves) == list(range(len(goals)))
+    plan = plan_team_repositioning(
+        obj, size, scenario.obstacles, scenario.bounds, starts, goals, CAR, time_limit=20.0
+    )
+    for path, s, g in zip(plan.paths, starts, goals, strict=True):
+        assert np.allclose(path.poses[0], s) and np.allclose(path.poses[-1], g)
+    discs, boxes = obstacles_to_arrays(
+        [Obstacle("box", (obj[0], obj[1]), (size[0], size[1]), obj[2]), *scenario.obstacles]
+    )
+    instance = Instance(
+        starts=tuple(tuple(p) for p in starts),
+        goals=tuple(tuple(p) for p in goals),
+        bounds=scenario.bounds,
+        discs=discs,
+        boxes=boxes,
+        touchable=np.array([True] + [False] * (len(boxes) - 1)),
+    )
+    steps = steps_of(plan)
+    violations = validate_paths(instance, mushr_config(CAR), [[tuple(p) for p in s] for s in steps])
+    assert not violations, violations[:3]
