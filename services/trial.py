@@ -162,7 +162,11 @@ class TrialProtocol:
                 # the cars first come to the object from afar, one after the other
                 sim_budget += fleet.n * SCATTER_SIM_PER_CAR
             wall_budget = (1.5 if fleet.options.realtime else 1.0) * sim_budget + WALL_MARGIN
-            final = self._follow(mission_id, wall0 + wall_budget, stop, progress)
+            # lockstep: the sim runs as fast as the machine lets it, so a loaded machine only
+            # slows a trial down; it fails past its sim-time budget, or when sim time stops
+            # advancing for WALL_MARGIN s of wall time
+            lockstep_budget = None if fleet.options.realtime else sim_budget
+            final = self._follow(mission_id, wall0 + wall_budget, stop, progress, lockstep_budget)
         wall = time.monotonic() - wall0
         with self._cv:
             self._record = None
@@ -176,10 +180,19 @@ class TrialProtocol:
         return result, rec
 
     def _follow(
-        self, mission_id: str, deadline: float, stop: threading.Event, progress: Progress
+        self,
+        mission_id: str,
+        deadline: float,
+        stop: threading.Event,
+        progress: Progress,
+        sim_budget: float | None = None,
     ) -> msg.MissionStatus:
+        """The mission's final status. Real time (``sim_budget`` None): RunError past the wall
+        ``deadline``. Lockstep: RunError once its sim time passes ``sim_budget`` s, or when sim
+        time has not advanced for WALL_MARGIN s (the deadline moves on while it advances)."""
         last = ""
         heard = time.monotonic()
+        sim_t = -1.0
         while True:
             if stop.is_set():
                 raise RunError("interrupted")
@@ -205,7 +218,17 @@ class TrialProtocol:
                     last = line
                 if st.finished:
                     return st
+            if sim_budget is not None and st is not None and st.mission == mission_id:
+                if st.t > sim_budget:
+                    raise RunError(
+                        f"fleet {self.fleet.name}: mission {mission_id} did not finish within "
+                        f"{sim_budget:.0f} s of sim time"
+                    )
+                if st.t > sim_t:
+                    sim_t = st.t
+                    deadline = max(deadline, time.monotonic() + WALL_MARGIN)
             if time.monotonic() > deadline:
                 raise RunError(
                     f"fleet {self.fleet.name}: mission {mission_id} did not finish in time"
+                    + (f" (sim time stalled at {sim_t:.1f} s)" if sim_budget is not None else "")
                 )
