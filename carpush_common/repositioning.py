@@ -158,10 +158,12 @@ def arrival_search_params(time_limit: float) -> ClcbsSearchParams:
     36 only when those run out. At the usual cells alone a single car 2-3 m away took 4-12 s to
     find its way round a 1.2 m object, or ran out of time; at these 0.3-1.5 s, with paths up to a
     third longer (measured on seeded draws round scenarios/three_cars_turn.toml)."""
+    # one car per problem: no conflicts to branch on, so its one search may use all the time
     return dataclasses.replace(
         mushr_search_params(time_limit),
         xy_resolution=ARRIVAL_CELL[0],
         heading_bins=ARRIVAL_CELL[1],
+        low_level_time_limit=time_limit,
     )
 
 
