@@ -6,8 +6,8 @@ leg, ``repositioning`` between legs: the repositioning planner (CL-CBS) backs th
 drives them to their new contacts and straight in; a car close behind its contact just drives
 straight in), then push (``pushing``: every car's reference is its rear
 axle riding rigidly with the object along the leg's planned path). After the last leg and a
-settling time the mission is ``done`` if the object lies within the goal (success) tolerance; anything
-that goes wrong, a miss included (``off_goal``), makes it ``failed`` with a reason.
+settling time the mission is ``done`` if the object lies within the goal (success) tolerance;
+anything that goes wrong, a miss included (``off_goal``), makes it ``failed`` with a reason.
 
 Two ways to drive a leg:
 - open loop (the paper): references follow the plan's object poses; the measured object pose is

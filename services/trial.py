@@ -1,8 +1,9 @@
 """The trial protocol of ``carpush run`` and ``carpush bench``, on one started fleet.
 
 One trial: reset the simulator with the trial's seed (which perturbs the initial poses and the
-frictions; with ``--scatter`` the cars start anywhere around the object, drawn from the seed), ask the coordinator for the mission, follow the mission status until it has
-finished, and keep the driven paths (object and car states) and the planned path on the way.
+frictions; with ``--scatter`` the cars start anywhere around the object, drawn from the seed),
+ask the coordinator for the mission, follow the mission status until it has finished, and keep
+the driven paths (object and car states) and the planned path on the way.
 Results do not depend on which fleet runs a trial: each trial is reset and seeded on its own.
 """
 
