@@ -132,9 +132,9 @@ def repositioning_waves(
     ]
     if len(slots) < n:
         # cars arriving from away (a mission from wherever they are): all at once, CL-CBS found
-        # no plan within 10 s for three cars 2-3 m away in 7 of 8 seeded draws, for two in 3 of
-        # 10, and two of three at a time none in 2 of 8; so one car per wave, the outermost
-        # slots first, and each later car drives straight in between its parked neighbours
+        # a plan within 10 s for 1-2 of 10 seeded draws 2-3 m away (benchmarks/bench_anywhere.py,
+        # two and three cars); so one car per wave, the outermost slots first, and each later
+        # car drives straight in between its parked neighbours
         order = sorted(moving, key=lambda i: maybe_to[i][1])  # type: ignore[index]
         return Waves(tuple((i,) for wave in _outermost_pairs(order) for i in wave))
     if n <= 2:
