@@ -131,10 +131,11 @@ def repositioning_waves(
         or abs(math.remainder(float(starts[i][2] - goals[i][2]), 2 * math.pi)) > STAY_TOLERANCE[1]
     ]
     if len(slots) < n:
-        # cars arriving from away (a mission from wherever they are): all at once, CL-CBS found
-        # a plan within 10 s for 1-2 of 10 seeded draws 2-3 m away (benchmarks/bench_anywhere.py,
-        # two and three cars); so one car per wave, the outermost slots first, and each later
-        # car drives straight in between its parked neighbours
+        # cars arriving from away (a mission from wherever they are): one car per wave, the
+        # outermost slots first, each later car straight in between its parked neighbours; it
+        # plans 5-30 times faster than all at once and still plans on a starved machine, where
+        # the joint problem mostly ran out of time (benchmarks/bench_anywhere.py), at 2-4 times
+        # the makespan
         order = sorted(moving, key=lambda i: maybe_to[i][1])  # type: ignore[index]
         return Waves(tuple((i,) for wave in _outermost_pairs(order) for i in wave))
     if n <= 2:
@@ -157,7 +158,7 @@ def arrival_search_params(time_limit: float) -> ClcbsSearchParams:
     wherever the cars are): closed-set cells of 0.2 m and 24 headings first, the usual 0.1 m and
     36 only when those run out. At the usual cells alone a single car 2-3 m away took 4-12 s to
     find its way round a 1.2 m object, or ran out of time; at these 0.3-1.5 s, with paths up to a
-    third longer (measured on seeded draws round scenarios/three_cars_turn.toml)."""
+    third longer (five seeded draws round scenarios/three_cars_turn.toml, a loaded machine)."""
     # one car per problem: no conflicts to branch on, so its one search may use all the time
     return dataclasses.replace(
         mushr_search_params(time_limit),
