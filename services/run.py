@@ -30,6 +30,7 @@ from services import foxglove_layout, report, transport
 from services.executors import FleetSpec, LocalExecutor, TrialOutcome
 from services.launcher import FleetOptions, TrialNoiseSpec
 from services.sim_service import add_sensing_args
+from services.trial import car_starts
 from services.world_args import add_mismatch_args
 
 EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_TRIALS_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -118,8 +119,26 @@ def add_fleet_args(p: argparse.ArgumentParser) -> None:
         metavar="RAD",
         help="... and its heading this close to the goal's",
     )
+    p.add_argument(
+        "--scatter",
+        type=_distance_range,
+        default=None,
+        metavar="MIN,MAX",
+        help="start each trial's cars anywhere around the object: seeded collision-free poses "
+        "MIN-MAX m from it (e.g. 2,3), not at their first contacts; the mission takes them there",
+    )
     add_sensing_args(p)
     add_mismatch_args(p)
+
+
+def _distance_range(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MIN,MAX in m, got {text!r}") from None
+    if not 0.0 <= lo <= hi < float("inf"):
+        raise argparse.ArgumentTypeError(f"need 0 <= MIN <= MAX, got {text!r}")
+    return lo, hi
 
 
 def fleet_options(args: argparse.Namespace) -> FleetOptions:
@@ -140,6 +159,7 @@ def fleet_options(args: argparse.Namespace) -> FleetOptions:
             getattr(args, "success_tolerance", SuccessTolerance().position),
             getattr(args, "success_heading_tolerance", SuccessTolerance().heading),
         ),
+        scatter=getattr(args, "scatter", None),
     )
 
 
@@ -240,7 +260,7 @@ def trial_line(res: dict[str, Any]) -> str:
     if res["success"]:
         verdict = "success"
     elif res.get("mission_finished"):
-        verdict = "MISSED the goal tolerance"
+        verdict = "MISSED the goal tolerance: " + res["reason"]
     else:
         verdict = "FAILED " + res["reason"]
     line = (
@@ -256,6 +276,33 @@ def trial_line(res: dict[str, Any]) -> str:
     return line
 
 
+def summary_lines(summ: dict[str, Any], tol: SuccessTolerance) -> list[str]:
+    """The console's summary of result.json's ``summary``: the finished and failed missions
+    apart, the failure reasons counted, the signed means over the finished missions, and the
+    distance over every trial labelled so."""
+    n = summ["trials"]
+    reasons = ", ".join(f"{k} {v}" for k, v in summ["failure_reasons"].items())
+    lines = [
+        f"{n} trial(s): {summ['successful_trials']} succeeded (within {tol.position} m, "
+        f"{tol.heading} rad), {summ['finished_trials']} missions finished, "
+        f"{summ['failed_trials']} failed" + (f" (not succeeded: {reasons})" if reasons else "")
+    ]
+    fin = summ["finished"]
+    if fin["trials"]:
+        lines.append(
+            f"  over the {fin['trials']} finished mission(s): signed errors along "
+            f"{fin['mean_along_error_m']:+.4f} m (s.e. {_sem(fin['sem_along_error_m'])}), lateral "
+            f"{fin['mean_lateral_error_m']:+.4f} m (s.e. {_sem(fin['sem_lateral_error_m'])}), "
+            f"heading {fin['mean_heading_error_rad']:+.4f} rad; distance "
+            f"{fin['mean_distance_m']:.4f} m"
+        )
+    if fin["trials"] != n:
+        lines.append(
+            f"  over all {n} trial(s), failed ones included: distance {summ['mean_error_m']:.4f} m"
+        )
+    return lines
+
+
 def run(opts: RunOptions) -> int:
     """Run ``opts`` and write its results; the exit status (module docstring of services.cli)."""
     say = Printer(opts.quiet)
@@ -263,6 +310,8 @@ def run(opts: RunOptions) -> int:
         scenario, toml_text = check_scenario(opts.scenario_path)
         report.ensure_writable(opts.out)
         sensing = sensing_of(opts.fleet, scenario)
+        for seed in opts.seeds:  # an arena without room for scattered cars fails here, not later
+            car_starts(scenario, opts.fleet.scatter, seed)
     except CarpushError as err:
         print(f"carpush run: {transport.about_file(opts.scenario_path, err)}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -342,6 +391,7 @@ def run(opts: RunOptions) -> int:
             "position_m": fo.tolerance.position,
             "heading_rad": fo.tolerance.heading,
         },
+        "scatter_m": None if fo.scatter is None else list(fo.scatter),
     }
     recording = [w.recording_state() for w in fleets if w.recording_state() is not None]
     if recording:
@@ -362,16 +412,8 @@ def run(opts: RunOptions) -> int:
             print(f"carpush run: cannot write {layout_path}: {err.strerror}", file=sys.stderr)
     summ = result["summary"]
     if trials:
-        tol = fo.tolerance
-        say(
-            f"{len(trials)} trial(s): success rate {summ['success_rate']:.2f} (within "
-            f"{tol.position} m, {tol.heading} rad; missions finished "
-            f"{summ['mission_finished_rate']:.2f}); signed errors along "
-            f"{summ['mean_along_error_m']:+.4f} m (s.e. {_sem(summ['sem_along_error_m'])}), lateral "
-            f"{summ['mean_lateral_error_m']:+.4f} m (s.e. {_sem(summ['sem_lateral_error_m'])}), "
-            f"heading {summ['mean_heading_error_rad']:+.4f} rad; distance "
-            f"{summ['mean_error_m']:.4f} m"
-        )
+        for line in summary_lines(summ, fo.tolerance):
+            say(line)
     recordings = [s.record for s in specs if s.record is not None]
     if fo.video is not None and fo.video.exists():
         recordings.append(fo.video)

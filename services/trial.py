@@ -1,8 +1,9 @@
 """The trial protocol of ``carpush run`` and ``carpush bench``, on one started fleet.
 
 One trial: reset the simulator with the trial's seed (which perturbs the initial poses and the
-frictions), ask the coordinator for the mission, follow the mission status until it has
-finished, and keep the driven paths (object and car states) and the planned path on the way.
+frictions; with ``--scatter`` the cars start anywhere around the object, drawn from the seed),
+ask the coordinator for the mission, follow the mission status until it has finished, and keep
+the driven paths (object and car states) and the planned path on the way.
 Results do not depend on which fleet runs a trial: each trial is reset and seeded on its own.
 """
 
@@ -19,7 +20,9 @@ import numpy as np
 
 from carpush_common import keys
 from carpush_common import messages as msg
+from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
+from carpush_common.starts import scattered_car_starts
 from services import report, transport
 from services.fleet_link import FleetLink, Received
 from services.launcher import Fleet, RunError
@@ -27,6 +30,9 @@ from services.launcher import Fleet, RunError
 WALL_MARGIN = 60.0  # s of wall time a trial may take beyond its sim-time budget
 STATUS_QUERY_AFTER = 1.0  # s without a mission status before the launcher asks for it
 SIM_MARGIN = 60.0  # s of sim time a trial may take beyond its planned length at push speed
+# s of sim time more per car when the cars start away from the object (--scatter): CL-CBS took
+# 23-78 s for two or three cars 2-3 m away, one car at a time (carpush_common.repositioning)
+SCATTER_SIM_PER_CAR = 40.0
 
 
 @dataclass
@@ -43,6 +49,17 @@ class TrialRecord:
 
 
 Progress = Callable[[str], None]
+
+
+def car_starts(
+    scenario: Scenario, scatter: tuple[float, float] | None, seed: int
+) -> np.ndarray | None:
+    """The cars' rear-axle start poses (N, 3) of the trial of ``seed``: drawn ``scatter`` (min,
+    max) m from the object (``carpush_common.starts``), or None for the simulator's default (at
+    the first contacts). Raises ScenarioError when the arena has no room for them."""
+    if scatter is None:
+        return None
+    return scattered_car_starts(scenario, seed, scatter)
 
 
 class TrialProtocol:
@@ -114,7 +131,11 @@ class TrialProtocol:
     ) -> tuple[dict[str, object], TrialRecord]:
         """Run the trial of ``seed``; its result.json entry and what was recorded of it."""
         fleet = self.fleet
-        reply = fleet.query(keys.sim_reset(fleet.name), msg.ResetRequest(seed=seed).encode(), 30.0)
+        starts = car_starts(fleet.scenario, fleet.options.scatter, seed)
+        reset = msg.ResetRequest(
+            seed=seed, car_poses=np.zeros((0, 3)) if starts is None else starts
+        )
+        reply = fleet.query(keys.sim_reset(fleet.name), reset.encode(), 30.0)
         if not isinstance(reply, msg.ClockTick):
             reason = reply.reason if isinstance(reply, msg.Ack) else type(reply).__name__
             raise RunError(f"fleet {fleet.name}: reset refused: {reason}")
@@ -138,8 +159,15 @@ class TrialProtocol:
             planned_len = report.path_length(rec.planned_path)
             car = fleet.scenario.robots.car
             sim_budget = planned_len / car.push_speed + SIM_MARGIN
+            if fleet.options.scatter is not None:
+                # the cars first come to the object from afar, one after the other
+                sim_budget += fleet.n * SCATTER_SIM_PER_CAR
             wall_budget = (1.5 if fleet.options.realtime else 1.0) * sim_budget + WALL_MARGIN
-            final = self._follow(mission_id, wall0 + wall_budget, stop, progress)
+            # lockstep: the sim runs as fast as the machine lets it, so a loaded machine only
+            # slows a trial down; it fails past its sim-time budget, or when sim time stops
+            # advancing for WALL_MARGIN s of wall time
+            lockstep_budget = None if fleet.options.realtime else sim_budget
+            final = self._follow(mission_id, wall0 + wall_budget, stop, progress, lockstep_budget)
         wall = time.monotonic() - wall0
         with self._cv:
             self._record = None
@@ -148,13 +176,24 @@ class TrialProtocol:
         result = report.trial_result(
             fleet.scenario, seed, final, rec, wall, stats, fleet.options.tolerance
         )
+        if starts is not None:
+            result["car_starts"] = [[float(v) for v in p] for p in starts]
         return result, rec
 
     def _follow(
-        self, mission_id: str, deadline: float, stop: threading.Event, progress: Progress
+        self,
+        mission_id: str,
+        deadline: float,
+        stop: threading.Event,
+        progress: Progress,
+        sim_budget: float | None = None,
     ) -> msg.MissionStatus:
+        """The mission's final status. Real time (``sim_budget`` None): RunError past the wall
+        ``deadline``. Lockstep: RunError once its sim time passes ``sim_budget`` s, or when sim
+        time has not advanced for WALL_MARGIN s (the deadline moves on while it advances)."""
         last = ""
         heard = time.monotonic()
+        sim_t = -1.0
         while True:
             if stop.is_set():
                 raise RunError("interrupted")
@@ -180,7 +219,17 @@ class TrialProtocol:
                     last = line
                 if st.finished:
                     return st
+            if sim_budget is not None and st is not None and st.mission == mission_id:
+                if st.t > sim_budget:
+                    raise RunError(
+                        f"fleet {self.fleet.name}: mission {mission_id} did not finish within "
+                        f"{sim_budget:.0f} s of sim time"
+                    )
+                if st.t > sim_t:
+                    sim_t = st.t
+                    deadline = max(deadline, time.monotonic() + WALL_MARGIN)
             if time.monotonic() > deadline:
                 raise RunError(
                     f"fleet {self.fleet.name}: mission {mission_id} did not finish in time"
+                    + (f" (sim time stalled at {sim_t:.1f} s)" if sim_budget is not None else "")
                 )
