@@ -6,7 +6,10 @@ odometry (the VESC's speed and the steering it commands) is smooth and current b
 (``kinematics.advance``) and corrects it by a fixed fraction of each innovation (a steady-state
 Kalman filter, gains from ``EstimatorParams.for_sensing``), comparing each measurement with the
 estimate of ``latency`` s before, so that the estimate is not left a latency behind
-(delayed-measurement update). :class:`FleetPoseFilter` keeps one per car.
+(delayed-measurement update). A measurement farther from the prediction than
+``innovation_gate`` (plus what the car drove since) is an outlier (a jumped pose, swapped
+identities: the coordinator stops the fleet for those, ``carpush_common.pose_watch``) and
+is not fused. :class:`FleetPoseFilter` keeps one per car.
 
 Times are the fleet's clock (sim time in simulation), poses ``(x, y, theta)`` in m and rad,
 speeds in m/s, steering in rad. Pure: no I/O.
@@ -40,6 +43,11 @@ class EstimatorParams(ParamSet):
     position_gain: float = param(1.0, gt=0.0, le=1.0)
     heading_gain: float = param(1.0, gt=0.0, le=1.0)
     latency: float = param(0.0, ge=0.0, le=5.0)
+    # m: a measurement this far from the odometry's prediction (plus the distance driven since
+    # the last update) is an outlier (a jump, a swapped identity): the prediction stands, and
+    # after ``gate_restart`` outliers in a row the estimate starts again from the measurement
+    innovation_gate: float = param(0.15, gt=0.0)
+    gate_restart: int = param(10, least=1)
 
     @staticmethod
     def for_sensing(
@@ -59,6 +67,8 @@ class EstimatorParams(ParamSet):
             return 1.0 if r <= 0.0 else min(1.0, (math.sqrt(q * q + 4.0 * q * r) - q) / (2.0 * r))
 
         return EstimatorParams(
+            # with the measurements' own spread well inside it (vision: 2 cm per axis)
+            innovation_gate=max(0.15, 8.0 * sensing.position_std),
             position_gain=gain(odometry_position_std, sensing.position_std),
             heading_gain=gain(odometry_heading_std, sensing.heading_std),
             # a sample is latency old when it arrives and held until the next: half a period more
@@ -75,10 +85,13 @@ class CarPoseFilter:
         self._pose: Pose | None = None
         self._t = 0.0
         self._history: deque[tuple[float, Pose]] = deque()
+        self.outliers = 0  # measurements the innovation gate refused
+        self._outlier_run = 0
 
     def reset(self) -> None:
         self._pose = None
         self._history.clear()
+        self._outlier_run = 0
 
     def update(self, t: float, measured: Sequence[float], speed: float, steer: float) -> Pose:
         """The estimate at ``t`` from the pose ``measured`` there and the car's ``speed`` and
@@ -86,14 +99,23 @@ class CarPoseFilter:
         p = self.params
         z = (float(measured[0]), float(measured[1]), float(measured[2]))
         kappa = math.tan(steer) / self.wheelbase
-        if self._pose is None or t < self._t or t - self._t > _RESTART_GAP:
+        restart = self._outlier_run >= p.gate_restart
+        if self._pose is None or t < self._t or t - self._t > _RESTART_GAP or restart:
             # the measurement is latency old: start from it, moved on by the odometry
             self._pose = advance(z, kappa, speed * p.latency)
             self._history.clear()
+            self._outlier_run = 0
         else:
+            driven = abs(speed) * (t - self._t)
             self._pose = advance(self._pose, kappa, speed * (t - self._t))
             past = self._at(t - p.latency, t, self._pose)
             innovation = (z[0] - past[0], z[1] - past[1], wrap_angle(z[2] - past[2]))
+            if math.hypot(innovation[0], innovation[1]) > p.innovation_gate + driven:
+                self.outliers += 1
+                self._outlier_run += 1
+                innovation = (0.0, 0.0, 0.0)
+            else:
+                self._outlier_run = 0
             gain = (p.position_gain, p.position_gain, p.heading_gain)
             correction = tuple(g * d for g, d in zip(gain, innovation, strict=True))
             self._pose = self._shift(self._pose, correction)

@@ -82,9 +82,24 @@ def test_restarts_after_a_gap_and_keeps_one_filter_per_car() -> None:
     bank = FleetPoseFilter(EstimatorParams(position_gain=0.1, heading_gain=0.1), WHEELBASE)
     a = bank.update({0: (0.0, (0.0, 0.0, 0.0), 0.0, 0.0), 1: (0.0, (5.0, 0.0, 0.0), 0.0, 0.0)})
     assert a == {0: (0.0, 0.0, 0.0), 1: (5.0, 0.0, 0.0)}
-    b = bank.update({0: (0.05, (1.0, 0.0, 0.0), 0.0, 0.0)})
-    assert b[0][0] == pytest.approx(0.1)  # a tenth of the innovation
+    b = bank.update({0: (0.05, (0.1, 0.0, 0.0), 0.0, 0.0)})
+    assert b[0][0] == pytest.approx(0.01)  # a tenth of the innovation
     c = bank.update({0: (3.0, (1.0, 0.0, 0.0), 0.0, 0.0)})  # after a 3 s gap: start afresh
     assert c[0] == (1.0, 0.0, 0.0)
     d = bank.update({0: (2.0, (7.0, 0.0, 0.0), 0.0, 0.0)})  # time went back (a new trial)
     assert d[0] == (7.0, 0.0, 0.0)
+
+
+def test_the_innovation_gate_refuses_a_jumped_pose_and_restarts_on_a_lasting_one() -> None:
+    f = CarPoseFilter(EstimatorParams(position_gain=0.5, heading_gain=0.5), WHEELBASE)
+    for k in range(10):  # driving along x at 0.3 m/s, measured exactly
+        f.update(0.05 * k, (0.015 * k, 0.0, 0.0), 0.3, 0.0)
+    est = f.update(0.5, (0.0075 * 20 + 0.0, 0.4, 0.0), 0.3, 0.0)  # 0.4 m sideways: a jump
+    assert f.outliers == 1 and est[1] == pytest.approx(0.0, abs=1e-9)
+    assert est[0] == pytest.approx(0.15, abs=1e-6)  # the odometry's prediction
+    # a measurement that stays there (the estimate was wrong, not the sensor) is taken after
+    # gate_restart outliers in a row
+    for k in range(11, 11 + f.params.gate_restart):
+        est = f.update(0.05 * k, (0.015 * k, 0.4, 0.0), 0.3, 0.0)
+    assert est[1] == pytest.approx(0.4, abs=1e-6)
+    assert f.outliers == f.params.gate_restart
