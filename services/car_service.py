@@ -1,7 +1,8 @@
 """``carpush car --id N SCENARIO.toml``: one car's MPPI controller as a fleet service.
 
-Subscribes to every car's state (its own, and the others' for the formation term), its
-reference, the clock, the coordinator's tick acks, the mission heartbeat and the emergency stop
+Subscribes to every car's state (its own, and the others' for the formation term), the
+object's state (to hold while any of these poses is stale, by its stamp:
+``carpush_common.pose_watch``), its reference, the clock, the coordinator's tick acks, the mission heartbeat and the emergency stop
 and its release; publishes one command per tick and its status every 0.05 s (its heartbeat).
 The policy is :class:`carpush_common.car_agent.CarAgent`:
 
