@@ -248,3 +248,26 @@ def test_simulated_pose_frozen_for_good_fails_the_mission_after_the_limit(tmp_pa
     for states in _truth(out).values():
         rest, moved = _sim_rest(states, 8.0, 18.0)
         assert rest < 0.5 and moved < 0.1, (rest, moved)
+
+
+@pytest.mark.parametrize(
+    ("faults", "reason"),
+    [
+        ("swap_rate = 5.0\nswap_duration = 2.0\n", "pose_swap: car 0 and car 1 swapped"),
+        ("jump_rate = 3.0\njump_size = 0.4\njump_duration = 1.0\n", "pose_jump: "),
+    ],
+)
+def test_simulated_swapped_or_jumping_poses_stop_the_fleet_naming_the_car(
+    tmp_path: Path, faults: str, reason: str
+) -> None:
+    path = _scenario_with(
+        tmp_path, f'preset = "mocap"\nevents_from = 6.0\nevents_until = 6.5\n{faults}'
+    )
+    out = tmp_path / "out"
+    carpush("run", str(path), "--out", str(out), timeout=400)
+    (trial,) = json.loads((out / "result.json").read_text())["trials"]
+    assert trial["success"] is False and trial["reason"].startswith(reason), trial["reason"]
+    print(trial["reason"])
+    for states in _truth(out).values():
+        rest, moved = _sim_rest(states, 6.0, 10.0)
+        assert rest < 1.0 and moved < 0.3, (rest, moved)
