@@ -523,7 +523,7 @@ class Mission:
             else [obs.t if s is None else float(s) for s in obs.car_pose_t]
         )
         object_t = obs.t if obs.object_pose_t is None else obs.object_pose_t
-        fault = self.gate.check(cars, stamps, obs.object_pose, object_t)
+        fault = self.gate.check(cars.tolist(), stamps, obs.object_pose, object_t)
         if fault is not None:
             self.fail(fault.describe())
             return False
