@@ -8,6 +8,7 @@ a fleet or a variant of the mission against this loop share it.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass
@@ -19,7 +20,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from carpush_common.config import MppiParams, SimParams, TrialNoise, load_scenario  # noqa: E402
+from carpush_common.config import (  # noqa: E402
+    CarActuation,
+    MppiParams,
+    SimParams,
+    TrialNoise,
+    load_scenario,
+)
+from carpush_common.drive_adapt import DriveAdapter, DriveAdaptParams  # noqa: E402
 from carpush_common.mission import (  # noqa: E402
     Mission,
     MissionParams,
@@ -29,12 +37,13 @@ from carpush_common.mission import (  # noqa: E402
 from carpush_common.pipeline import make_plan  # noqa: E402
 
 HOLD_AFTER = 0.5  # s, the car service's hold after a reference ends
+LEARNED_DRIVE = DriveAdaptParams()  # the car service's default
 
 
 @dataclass(frozen=True)
 class InProcessTrial:
     """What one in-process trial did. Times in s; ``final_object_pose`` (x m, y m, theta rad) in
-    the world frame; ``control_s`` has one entry per car."""
+    the world frame; ``control_s`` has one entry per car; ``agents`` the cars' agents."""
 
     mission: Mission
     final_object_pose: tuple[float, float, float]
@@ -44,6 +53,7 @@ class InProcessTrial:
     stepping_s: float
     planning_s: float
     control_s: np.ndarray
+    agents: tuple[Any, ...] = ()  # the cars' CarAgents, as they ended
 
 
 def run_trial(
@@ -55,10 +65,14 @@ def run_trial(
     mppi: MppiParams | None = None,
     max_sim_s: float = 600.0,
     sim_overrides: dict[str, Any] | None = None,
+    actuation: CarActuation | None = None,
+    drive: DriveAdaptParams | None = LEARNED_DRIVE,
 ) -> InProcessTrial:
     """Run mission ``trial-<seed>`` of the scenario until it finishes or ``max_sim_s`` of sim
     time has passed (then ``mission.finished`` is False). ``sim_overrides``: SimParams fields
-    (a model mismatch such as ``speed_scale``)."""
+    (a model mismatch such as ``speed_scale``); ``actuation`` replaces the scenario's
+    ``[actuation]`` (real-car departures); ``drive``: the cars' learned drive (None: the model's,
+    as ``carpush car --no-drive-adapt``)."""
     from carpush_common.car_agent import CarAgent
     from carpush_common.control import CarController
     from carpush_common.mission_setup import make_repositioner
@@ -66,6 +80,8 @@ def run_trial(
     from services.launcher import DEFAULT_NOISE
 
     scenario = load_scenario(scenario_path)
+    if actuation is not None:
+        scenario = dataclasses.replace(scenario, actuation=actuation)
     car_model = scenario.robots.car
     mppi = mppi or MppiParams()
     noise = TrialNoise(
@@ -84,6 +100,7 @@ def run_trial(
             mppi.dt,
             HOLD_AFTER,
             push_noise_scale=mppi.push_noise_scale,
+            make_drive=None if drive is None else lambda: DriveAdapter(drive, car_model),
         )
         for i in range(scenario.robots.count)
     ]
@@ -103,7 +120,7 @@ def run_trial(
     stepping = planning = 0.0
     control = np.zeros(len(cars))
     while not mission.finished and sim.time <= max_sim_s:
-        poses, speeds, steer = sim.car_poses(), sim.car_speeds(), sim.car_steering()
+        poses, speeds, steer = sim.car_poses(), sim.odometry(), sim.car_steering()
         obs = Observation(tick, sim.time, poses.copy(), speeds.copy(), tuple(sim.object_pose()))
         t0 = time.perf_counter()
         new_refs = mission.update(obs)
@@ -145,4 +162,5 @@ def run_trial(
         stepping_s=stepping,
         planning_s=planning,
         control_s=control,
+        agents=tuple(cars),
     )

@@ -24,6 +24,7 @@ from typing import Literal, Protocol, get_args
 import numpy as np
 
 from carpush_common.control.reference import TimedReference
+from carpush_common.drive_adapt import DriveAdapter
 from carpush_common.errors import ControlError
 from carpush_common.messages import CarStateName, SegmentReference
 from carpush_common.mission import sample_reference
@@ -121,7 +122,11 @@ class CarDecision:
 class CarAgent:
     """Car ``car_id``'s policy. ``make_controller(seed)`` builds a fresh controller (one per
     mission, seeded from the mission id and the car id); ``dt`` the controller's step (s);
-    ``hold_after`` s of zero speed after a reference ends before the car reports holding."""
+    ``hold_after`` s of zero speed after a reference ends before the car reports holding.
+    ``make_drive()``, when given, builds the car's learned drive for each mission
+    (:class:`~carpush_common.drive_adapt.DriveAdapter`: its speed gain and steering offset
+    estimated from the measured poses, and the start from rest); the controller then plans in
+    the car's actual speed and steering."""
 
     def __init__(
         self,
@@ -132,8 +137,11 @@ class CarAgent:
         params: SafetyParams | None = None,
         capacity: int = 16,
         push_noise_scale: float = 1.0,
+        make_drive: Callable[[], DriveAdapter] | None = None,
     ) -> None:
         self.id = car_id
+        self._make_drive = make_drive
+        self.drive: DriveAdapter | None = None
         self.push_noise_scale = push_noise_scale  # the controller's sampling noise while pushing
         self._make = make_controller
         self.dt = dt
@@ -200,9 +208,12 @@ class CarAgent:
         others: Mapping[int, Sequence[float]],
         mission: str | None = None,
         ref_id: int | None = None,
+        measured: Sequence[float] | None = None,
     ) -> CarDecision:
-        """The command at sim time ``t`` for this car's measured ``pose`` (rear axle, m, m,
-        rad), ``speed`` (m/s) and ``steer`` (rad); ``others`` the other cars' poses by id.
+        """The command at sim time ``t`` for this car's estimated ``pose`` (rear axle, m, m,
+        rad), odometry ``speed`` (m/s) and ``steer`` (rad); ``others`` the other cars' poses by
+        id; ``measured`` the pose as measured, unfiltered (the learned drive compares it with
+        the odometry; default ``pose``).
         Lockstep names the ``mission`` and ``ref_id`` its tick acknowledgement gave (-1: hold
         still); real time (both None) tracks the live mission's newest reference."""
         if self.gate.stop is not None or self.lapsed:
@@ -221,6 +232,7 @@ class CarAgent:
         if ref.mission != self._mission or self._controller is None or t < self._t_last:
             seed = zlib.crc32(f"{ref.mission}/{self.id}".encode())
             self._controller = self._make(seed)
+            self.drive = self._make_drive() if self._make_drive is not None else None
             self._mission = ref.mission
             self._active_ref = -1
         controller = self._controller
@@ -238,16 +250,27 @@ class CarAgent:
             )
             self._active_ref = ref.ref_id
         self._t_last = t
+        drive = self.drive
+        if drive is not None:
+            drive.observe(t, pose if measured is None else measured, speed, steer)
         target, _ = sample_reference(ref.times, ref.poses, ref.speeds, t)
         error = float(np.hypot(target[0] - pose[0], target[1] - pose[1]))
         if t < ref.times[0] - self.dt or t > ref.times[-1] + self.hold_after:
             return self._say(CarDecision(0.0, 0.0, "holding", ref.ref_id, error))
-        x = (pose[0], pose[1], pose[2], speed, steer)
+        v_now, s_now = self.actual(speed, steer)
+        x = (pose[0], pose[1], pose[2], v_now, s_now)
         v, s = (float(u) for u in controller.command(x, t, others))
+        if drive is not None and math.isfinite(v) and math.isfinite(s):
+            v, s = drive.command(v, s, speed, t)
         if not (math.isfinite(v) and math.isfinite(s)):
             # the sim would drop the command as malformed and wait out its timeout every tick
             raise ControlError(f"the controller returned a non-finite command ({v}, {s})")
         return self._say(CarDecision(v, s, "tracking", ref.ref_id, error))
+
+    def actual(self, speed: float, steer: float) -> tuple[float, float]:
+        """The car's actual (speed m/s, steer rad) for its odometry's, through the learned drive
+        (the odometry itself without one)."""
+        return (speed, steer) if self.drive is None else self.drive.actual(speed, steer)
 
     def _say(self, d: CarDecision) -> CarDecision:
         self.state = d.state

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from carpush_common.errors import ScenarioError
+from carpush_common.kinematics import RealDrive
 from carpush_common.params import ParamSet, from_table, number, param, vector
 
 if TYPE_CHECKING:  # the re-exports below, for type checkers ("X as X": re-exported on purpose)
@@ -109,6 +110,60 @@ class CarModel(ParamSet):
 
 
 CAR_PRESETS: dict[str, CarModel] = {"mushr": CarModel()}
+
+
+@dataclass(frozen=True)
+class CarActuation(ParamSet):
+    """How the simulated cars really drive (``[actuation]``; the simulator, the loopback and the
+    stand-in cars only: a real fleet has real cars, and no controller is told these). Every field
+    is off by default (the ideal car of :class:`CarModel`); ``kinematics.RealDrive`` has the
+    model. ``breakaway_speed`` (m/s, actual speed): from rest a car does not move below it (real
+    MuSHRs: about 0.30); ``holding_speed`` (m/s): once moving, it keeps moving down to this (about
+    0.17; at most ``breakaway_speed``); ``throttle_accel`` (m/s^2): the rate the throttle really
+    ramps at (MuSHR's throttle_interpolator measured 5.1; 0: ``robots.max_accel``);
+    ``speed_gain[i]``: car ``i``'s actual over commanded speed (its VESC gain is off: 1.18 is 18 %
+    fast; cars beyond the list drive at 1.0; the odometry carries the same error);
+    ``steer_offset[i]`` (rad): car ``i``'s wheels steer this much left of its servo set-point."""
+
+    breakaway_speed: float = param(0.0, ge=0.0, le=2.0)
+    holding_speed: float = param(0.0, ge=0.0, le=2.0)
+    throttle_accel: float = param(0.0, ge=0.0, le=50.0)
+    speed_gain: tuple[float, ...] = param((), gt=0.0, le=2.0)
+    steer_offset: tuple[float, ...] = param((), ge=-0.2, le=0.2)
+
+    def validate(self) -> None:
+        if self.breakaway_speed > 0.0 and self.holding_speed > self.breakaway_speed:
+            raise ScenarioError(
+                "holding_speed",
+                f"must be <= breakaway_speed ({self.breakaway_speed}), got {self.holding_speed}",
+            )
+
+    @property
+    def enabled(self) -> bool:
+        """True when any car departs from the ideal one."""
+        return bool(
+            self.breakaway_speed
+            or self.holding_speed
+            or self.throttle_accel
+            or any(g != 1.0 for g in self.speed_gain)
+            or any(self.steer_offset)
+        )
+
+    def for_car(self, i: int, speed_scale: float = 1.0) -> RealDrive:
+        """Car ``i``'s drive; ``speed_scale`` multiplies its gain (``SimParams.speed_scale``)."""
+        gain = self.speed_gain[i] if i < len(self.speed_gain) else 1.0
+        offset = self.steer_offset[i] if i < len(self.steer_offset) else 0.0
+        return RealDrive(
+            speed_gain=gain * speed_scale,
+            steer_offset=offset,
+            breakaway_speed=self.breakaway_speed,
+            holding_speed=self.holding_speed if self.breakaway_speed > 0.0 else 0.0,
+            max_accel=self.throttle_accel,
+        )
+
+
+# A MuSHR car as the MuSHR lab measured them (issue 18), with an ideal gain and steering
+REAL_MUSHR = CarActuation(breakaway_speed=0.30, holding_speed=0.17, throttle_accel=5.1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -328,6 +383,8 @@ class Scenario:
     allocation: AllocationParams = field(default_factory=AllocationParams)
     # how the simulated fleet measures poses (the simulator only; a real fleet has real sensors)
     sensing: SensingParams = field(default_factory=lambda: SENSING_PRESETS[DEFAULT_SENSING])
+    # how the simulated cars really drive (the simulator and stand-in cars only)
+    actuation: CarActuation = field(default_factory=CarActuation)
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -346,7 +403,17 @@ class Scenario:
 
 def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
     """Validate a parsed scenario table (see README, "Scenario files") and build a :class:`Scenario`."""
-    allowed = {"name", "object", "robots", "arena", "obstacles", "planner", "allocation", "sensing"}
+    allowed = {
+        "name",
+        "object",
+        "robots",
+        "arena",
+        "obstacles",
+        "planner",
+        "allocation",
+        "sensing",
+        "actuation",
+    }
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ScenarioError(unknown[0], f"unknown section (allowed: {', '.join(sorted(allowed))})")
@@ -408,6 +475,7 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
             "sensing.preset", f"unknown preset {preset!r} (known: {', '.join(SENSING_PRESETS)})"
         )
     sensing = from_table(SensingParams, "sensing", sensing_table, base=SENSING_PRESETS[preset])
+    actuation = from_table(CarActuation, "actuation", data.get("actuation", {}))
     return Scenario(
         name=name,
         object=obj,
@@ -417,6 +485,7 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
         planner=planner,
         allocation=allocation,
         sensing=sensing,
+        actuation=actuation,
     )
 
 

@@ -19,6 +19,17 @@ Actuation (the MuSHR drive, ../shared/reference/mushr.md). A drive command is
 3. :func:`drive_step`: within one step the actual values are held, so the rear axle drives the
    exact arc of curvature ``tan(steer) / wheelbase`` (paper eq. 1).
 
+A real car departs from that model (issue 18; the MuSHR lab's measurements in
+../shared/reference/mushr.md): :class:`RealDrive` describes one car's departures and
+:func:`real_drive_step` drives it, every one off by default. In the order they act: the throttle
+ramps the set-point at the car's own rate (``max_accel``: MuSHR's throttle interpolator, measured
+5.1 m/s^2 where 2.5 is configured); the wheels turn at ``speed_gain`` times the set-point (the
+VESC's speed-to-ERPM gain is off by that factor; the odometry, derived from the ERPM through the
+configured gain, reports the set-point's units, so it carries the same error); static friction
+(:func:`breakaway`): from rest nothing moves below ``breakaway_speed`` (actual m/s), once moving
+the car holds down to ``holding_speed``; the wheels steer ``steer_offset`` rad beyond the servo
+set-point (a mistrimmed servo; the odometry reports the set-point).
+
 A command older than :data:`STALE_COMMAND_TIMEOUT` means zero speed (the MuSHR command mux drops
 an input after 0.2 s; the simulator's real-time watchdog and the onboard adapter use the same).
 The simulator's driver model, the MPPI prediction (torch, through :func:`raise_to_min_speed`),
@@ -32,6 +43,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from carpush_common.se2 import Pose, wrap_angle
@@ -202,3 +214,93 @@ def drive_step(
     v = speed + min(max(v_cmd - speed, -dv), dv)  # rate_limit in pure Python (the onboard path)
     phi = steer + min(max(s_cmd - steer, -ds), ds)
     return advance(pose, math.tan(phi) / car.wheelbase, v * dt), v, phi
+
+
+# --------------------------------------------------------------------------------------------
+# a real car's departures from the model
+
+
+@dataclass(frozen=True)
+class RealDrive:
+    """How one car's drive departs from :class:`DriveLimits` (see the module); the defaults are
+    the ideal car. ``speed_gain``: actual over set-point speed; ``steer_offset`` (rad): added to
+    the servo set-point; ``breakaway_speed`` and ``holding_speed`` (actual m/s, 0: none);
+    ``max_accel`` (m/s^2): the throttle ramp's rate (0: the model's ``max_accel``)."""
+
+    speed_gain: float = 1.0
+    steer_offset: float = 0.0
+    breakaway_speed: float = 0.0
+    holding_speed: float = 0.0
+    max_accel: float = 0.0
+
+
+@dataclass(frozen=True)
+class DriveState:
+    """A real car's actuator state: ``set_speed`` (m/s, the throttle's ramped set-point, in
+    command units: what the odometry reports while the wheels turn), ``steer`` (rad, the servo's
+    set-point, what the odometry reports), ``moving`` (the wheels broke free) and ``speed`` (m/s,
+    the rear axle's actual speed)."""
+
+    set_speed: float = 0.0
+    steer: float = 0.0
+    moving: bool = False
+    speed: float = 0.0
+
+    @property
+    def odometry(self) -> float:
+        """The VESC's speed (m/s): the actual speed through the configured gain, i.e. the
+        set-point while moving and 0 at rest."""
+        return self.set_speed if self.moving else 0.0
+
+
+def breakaway(
+    target: float, moving: bool, breakaway_speed: float, holding_speed: float
+) -> tuple[float, bool]:
+    """Static friction on an actual speed ``target`` (m/s): returns ``(speed, moving)``. From rest
+    (``moving`` False) |target| below ``breakaway_speed`` gives 0; once moving, the car keeps
+    ``target`` down to ``holding_speed`` and stops below it. Identity when both are 0."""
+    if breakaway_speed <= 0.0 and holding_speed <= 0.0:
+        return target, True
+    a = abs(target)
+    now = a > 0.0 and a >= (holding_speed if moving else breakaway_speed)
+    return (target if now else 0.0), now
+
+
+def breakaway_many(
+    target: ArrayLike, moving: ArrayLike, breakaway_speed: ArrayLike, holding_speed: ArrayLike
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Vectorised :func:`breakaway` (arrays broadcast): ``(speeds, moving)``."""
+    import numpy as np
+
+    t = np.asarray(target, dtype=float)
+    a = np.abs(t)
+    was = np.asarray(moving, dtype=bool)
+    b = np.asarray(breakaway_speed, dtype=float)
+    h = np.asarray(holding_speed, dtype=float)
+    now = np.where(was, a >= h, a >= b) & (a > 0.0)
+    now = now | ((b <= 0.0) & (h <= 0.0))
+    return np.where(now, t, 0.0), now
+
+
+def real_drive_step(
+    pose: Sequence[float],
+    state: DriveState,
+    command: tuple[float, float],
+    car: DriveLimits,
+    real: RealDrive,
+    dt: float,
+) -> tuple[Pose, DriveState]:
+    """One step of ``dt`` s of a real car (see the module): the drive's clamp of ``command``
+    (speed, steer), the rate limits (the throttle at ``real.max_accel``), the gain, static
+    friction, the steering offset, then the exact arc. ``RealDrive()`` gives
+    :func:`drive_step`'s motion."""
+    v_cmd, s_cmd = clamp_command(command[0], command[1], car)
+    accel = real.max_accel if real.max_accel > 0.0 else car.max_accel
+    dv, ds = accel * dt, car.max_steer_rate * dt
+    v_set = state.set_speed + min(max(v_cmd - state.set_speed, -dv), dv)
+    phi = state.steer + min(max(s_cmd - state.steer, -ds), ds)
+    v, moving = breakaway(
+        v_set * real.speed_gain, state.moving, real.breakaway_speed, real.holding_speed
+    )
+    kappa = math.tan(phi + real.steer_offset) / car.wheelbase
+    return advance(pose, kappa, v * dt), DriveState(v_set, phi, moving, v)

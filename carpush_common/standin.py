@@ -26,7 +26,13 @@ from dataclasses import dataclass
 
 from carpush_common.config import CarModel
 from carpush_common.errors import CarpushError
-from carpush_common.kinematics import STALE_COMMAND_TIMEOUT, clamp_command, drive_step
+from carpush_common.kinematics import (
+    STALE_COMMAND_TIMEOUT,
+    DriveState,
+    RealDrive,
+    clamp_command,
+    real_drive_step,
+)
 from carpush_common.se2 import Pose, compose, relative
 
 MUX_INPUTS = (("safety", 10), ("teleop", 5), ("navigation", 1), ("default", 0))
@@ -78,10 +84,16 @@ class AckermannMux:
 
 
 class KinematicCar:
-    """A MuSHR car's motion (see the module). ``pose``: rear-axle start pose."""
+    """A MuSHR car's motion (see the module). ``pose``: rear-axle start pose; ``real``: how this
+    car departs from the model (``kinematics.RealDrive``: speed gain, steering offset, breakaway
+    and holding speed, throttle ramp; the ideal car by default)."""
 
     def __init__(
-        self, car: CarModel, pose: Sequence[float] = (0.0, 0.0, 0.0), vesc_min_speed: float = 0.0
+        self,
+        car: CarModel,
+        pose: Sequence[float] = (0.0, 0.0, 0.0),
+        vesc_min_speed: float = 0.0,
+        real: RealDrive | None = None,
     ) -> None:
         if not (math.isfinite(vesc_min_speed) and 0.0 <= vesc_min_speed <= car.max_speed):
             raise CarpushError(f"vesc_min_speed must be in [0, {car.max_speed}] m/s")
@@ -89,9 +101,24 @@ class KinematicCar:
         self.vesc_min_speed = vesc_min_speed
         # the one actuation model (carpush_common.kinematics) with this VESC's minimum speed
         self._drive = dataclasses.replace(car, min_speed=vesc_min_speed)
+        self.real = real if real is not None else RealDrive()
         self.pose: Pose = (float(pose[0]), float(pose[1]), float(pose[2]))
-        self.speed = 0.0  # m/s, signed, rear axle
-        self.steer = 0.0  # rad
+        self.state = DriveState()
+
+    @property
+    def speed(self) -> float:
+        """The rear axle's actual speed (m/s, signed)."""
+        return self.state.speed
+
+    @property
+    def steer(self) -> float:
+        """The servo's steering set-point (rad; the wheels add ``real.steer_offset``)."""
+        return self.state.steer
+
+    @property
+    def odometry(self) -> float:
+        """The speed the VESC reports (m/s): the actual speed through the configured gain."""
+        return self.state.odometry
 
     def drive_target(self, speed: float) -> float:
         """The speed the VESC runs for a commanded ``speed``: within +/-max_speed, and a nonzero
@@ -100,9 +127,10 @@ class KinematicCar:
 
     def step(self, speed: float, steer: float, dt: float) -> None:
         """Drive ``dt`` s toward the commanded ``speed`` (m/s) and ``steer`` (rad)
-        (``kinematics.drive_step``: clamp, rate limits, the exact arc)."""
-        self.pose, self.speed, self.steer = drive_step(
-            self.pose, self.speed, self.steer, (speed, steer), self._drive, dt
+        (``kinematics.real_drive_step``: clamp, rate limits, the car's departures, the exact
+        arc)."""
+        self.pose, self.state = real_drive_step(
+            self.pose, self.state, (speed, steer), self._drive, self.real, dt
         )
 
     def base_link(self, rear_axle_offset: float = -0.158) -> Pose:

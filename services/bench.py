@@ -215,7 +215,7 @@ def settings(opts: BenchOptions) -> dict[str, Any]:
         "feedback": fo.feedback,
         "sensing": fo.sensing,
         "sensing_latency": fo.sensing_latency,
-        "mismatch": {k: list(v) if isinstance(v, tuple) else v for k, v in fo.mismatch().items()},
+        "mismatch": fo.mismatch_record(),
         "success_tolerance": [fo.tolerance.position, fo.tolerance.heading],
         "noise": None if fo.noise is None else fo.noise.as_dict(),
         "samples": fo.samples,

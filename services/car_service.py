@@ -35,6 +35,7 @@ from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.car_agent import CarAgent, CarDecision
 from carpush_common.config import EstimatorParams, MppiParams, Scenario, load_scenario
+from carpush_common.drive_adapt import DriveAdapter, DriveAdaptParams
 from carpush_common.errors import CarpushError, ControlError
 from carpush_common.estimation import FleetPoseFilter
 from carpush_common.membership import Members
@@ -79,6 +80,7 @@ class CarService:
         secret: bytes | None = None,
         safety: SafetyParams | None = None,
         estimator: EstimatorParams | None = None,
+        drive: DriveAdaptParams | None = None,
     ) -> None:
         from carpush_common.control import CarController
 
@@ -107,6 +109,7 @@ class CarService:
             hold_after,
             self.safety,
             push_noise_scale=params.push_noise_scale,
+            make_drive=None if drive is None else lambda: DriveAdapter(drive, self.car),
         )
         self._notice = LapseNotice(self.safety)
         self._triggers: queue.Queue[tuple[msg.ClockMode, int, tuple[int, ...], str]] = queue.Queue(
@@ -321,9 +324,10 @@ class CarService:
         with self._cv:
             state = self._states[self.id]
             now = {i: s for i, s in self._states.items() if s.tick == state.tick}
-            estimates = self._estimator.update(
-                {i: (s.t, s.pose, s.speed, s.steer) for i, s in now.items()}
-            )
+            # this car's odometry through its learned drive (the others' as they report it)
+            odometry = {i: (s.t, s.pose, s.speed, s.steer) for i, s in now.items()}
+            odometry[self.id] = (state.t, state.pose, *self.agent.actual(state.speed, state.steer))
+            estimates = self._estimator.update(odometry)
             others = {i: estimates[i] for i in now if i != self.id}
             try:
                 d = self.agent.decide(
@@ -334,6 +338,7 @@ class CarService:
                     others,
                     mission if lockstep else None,
                     want if lockstep else None,
+                    measured=state.pose,
                 )
             except ControlError as err:
                 # never die on a controller complaint: stop this car, start afresh next tick
@@ -405,6 +410,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--hold-after", type=float, default=0.5, help="s after the reference ends: zero speed"
     )
+    parser.add_argument(
+        "--no-drive-adapt",
+        action="store_true",
+        help="trust the car model: no online speed-gain and steering-offset estimate, no start "
+        "strategy (for comparisons)",
+    )
     add_sensing_args(parser)
     transport.add_transport_args(parser)
     add_membership_args(parser)
@@ -458,6 +469,7 @@ def main(argv: list[str] | None = None) -> int:
             secret,
             safety,
             estimator,
+            None if args.no_drive_adapt else DriveAdaptParams(),
         ),
         summary,
     )

@@ -21,6 +21,7 @@ from carpush_common.config import (
     SimParams,
     load_scenario,
 )
+from carpush_common.drive_adapt import DriveAdaptParams
 from carpush_common.errors import CarpushError
 from services import transport
 from services.launcher import DEFAULT_NOISE
@@ -60,6 +61,8 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         "arena": {"bounds": list(s.bounds)},
         "planner": _plain(s.planner),
         "allocation": _plain(s.allocation),
+        # the simulated cars' real-car departures: all off by default (docs/real-cars.md)
+        "actuation": _plain(s.actuation),
     }
     if s.obstacles:
         out["obstacles"] = [_obstacle(o) for o in s.obstacles]
@@ -100,6 +103,11 @@ def render(s: Scenario) -> str:
     )
     lines += _commented(
         "sim", "simulator (carpush sim --period, --planar-cars)", _plain(SimParams())
+    )
+    lines += _commented(
+        "drive",
+        "car controller's learned drive and start from rest (carpush car --no-drive-adapt: off)",
+        _plain(DriveAdaptParams()),
     )
     lines += _commented(
         "mission", "coordinator (carpush coordinator --lead-time)", _plain(MissionParams())

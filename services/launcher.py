@@ -29,19 +29,25 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
-from carpush_common.config import SENSING_PRESETS, Scenario, SimParams, SuccessTolerance
+from carpush_common.config import (
+    SENSING_PRESETS,
+    CarActuation,
+    Scenario,
+    SimParams,
+    SuccessTolerance,
+)
 from carpush_common.errors import CarpushError
 from carpush_common.membership import Members
 from services import transport
 from services.fleet_link import FleetLink
 from services.run_credentials import RunCredentials
-from services.world_args import Mismatch, parse_mismatch
+from services.world_args import Mismatch, parse_actuation, parse_mismatch, with_actuation
 
 START_TIMEOUT = 90.0  # s for every service to declare its liveliness token
 GRACE = 5.0  # s between SIGINT and SIGKILL at teardown
@@ -99,7 +105,9 @@ class FleetOptions:
     latency (s); ``samples`` overrides the MPPI sample count. Model mismatch, in the simulator
     only: ``mass_scale``, ``mu_ground_scale``, ``mu_contact_scale`` multiply the object's mass
     and frictions, ``speed_scale`` ("0.8" or "1,0.8") is each car's fraction of its commanded
-    speed. ``tolerance``: the success tolerance the trials are scored with.
+    speed; ``breakaway``, ``throttle_accel`` and ``steer_offset`` (the ``--breakaway``,
+    ``--throttle-accel`` and ``--steer-offset`` flags) override the scenario's ``[actuation]``.
+    ``tolerance``: the success tolerance the trials are scored with.
     """
 
     realtime: bool = False
@@ -115,6 +123,9 @@ class FleetOptions:
     mu_ground_scale: float = 1.0
     mu_contact_scale: float = 1.0
     speed_scale: str = ""
+    breakaway: str = ""
+    throttle_accel: float | None = None
+    steer_offset: str = ""
     tolerance: SuccessTolerance = dataclasses.field(default_factory=SuccessTolerance)
 
     def __post_init__(self) -> None:
@@ -125,6 +136,21 @@ class FleetOptions:
                 f"--sensing: unknown preset {self.sensing!r} (known: {', '.join(SENSING_PRESETS)})"
             )
         SimParams(**self.mismatch())  # validates the factors (ScenarioError names the field)
+        with_actuation(CarActuation(), self.actuation())  # and the real-car flags
+
+    def actuation(self) -> dict[str, Any]:
+        """The ``[actuation]`` fields the real-car flags override (the simulator only)."""
+        return parse_actuation(self.breakaway, self.throttle_accel, self.steer_offset)
+
+    def mismatch_record(self) -> dict[str, Any]:
+        """The model-mismatch options as plain data (result.json, bench settings)."""
+        out: dict[str, Any] = {
+            k: list(v) if isinstance(v, tuple) else v for k, v in self.mismatch().items()
+        }
+        out["actuation"] = {
+            k: list(v) if isinstance(v, tuple) else v for k, v in self.actuation().items()
+        }
+        return out
 
     def mismatch(self) -> Mismatch:
         """The SimParams fields of the model-mismatch options."""
@@ -153,6 +179,12 @@ class FleetOptions:
                 out += [flag, repr(value)]
         if self.speed_scale:
             out += ["--speed-scale", self.speed_scale]
+        if self.breakaway:
+            out += ["--breakaway", self.breakaway]
+        if self.throttle_accel is not None:
+            out += ["--throttle-accel", repr(self.throttle_accel)]
+        if self.steer_offset:
+            out += ["--steer-offset", self.steer_offset]
         return out
 
     def replace(self, **changes: object) -> FleetOptions:

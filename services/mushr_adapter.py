@@ -550,7 +550,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.world:
                 backend = StaticPose(args.object_pose or (0.0, 0.0, 0.0))
             else:
-                backend = LoopbackCar(car, args.start, params.rear_axle_offset)
+                real = scenario.actuation.for_car(args.id) if scenario is not None else None
+                backend = LoopbackCar(car, args.start, params.rear_axle_offset, real=real)
         elif args.world:
             backend = make_backend(args.backend, node, Topics(pose=args.object_topic))
         else:

@@ -17,6 +17,7 @@ from collections import deque
 
 from carpush_common.config import CarModel
 from carpush_common.errors import CarpushError
+from carpush_common.kinematics import RealDrive
 from carpush_common.onboard import DriveOutput
 from carpush_common.standin import AckermannMux, KinematicCar
 from services.mushr_ros import Backend, PoseCallback, SpeedCallback
@@ -25,7 +26,9 @@ from services.mushr_ros import Backend, PoseCallback, SpeedCallback
 class LoopbackCar(Backend):
     """The stand-in car stepped every ``dt`` s (rear-axle ``start`` pose). It reports
     ``base_link`` poses (``-rear_axle_offset`` ahead of the rear axle) and its speed, like motion
-    capture and the VESC odometry.
+    capture and the VESC odometry; ``real`` is how it departs from the model (the scenario's
+    ``[actuation]`` for this car: breakaway, gain, steering offset, throttle ramp; the odometry
+    carries the gain error like a real VESC's).
 
     ``applied`` keeps the last few thousand ``(monotonic s, speed, steer, input)`` the mux passed
     on (input "navigation", "safety" or "none") for tests and bench checks.
@@ -40,12 +43,13 @@ class LoopbackCar(Backend):
         rear_axle_offset: float = -0.158,
         dt: float = 0.01,
         vesc_min_speed: float = 0.0,
+        real: RealDrive | None = None,
     ) -> None:
         self.offset = rear_axle_offset
         self.dt = dt
         self._lock = threading.Lock()
         self._mux = AckermannMux()
-        self._car = KinematicCar(car, start, vesc_min_speed)
+        self._car = KinematicCar(car, start, vesc_min_speed, real)
         self.applied: deque[tuple[float, float, float, str]] = deque(maxlen=5000)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -68,6 +72,7 @@ class LoopbackCar(Backend):
             return self._car.pose
 
     def speed(self) -> float:
+        """The actual speed (m/s; the odometry callback gets the VESC's reading)."""
         with self._lock:
             return self._car.speed
 
@@ -80,7 +85,7 @@ class LoopbackCar(Backend):
                 self._car.step(cmd.speed, cmd.steer, self.dt)
                 self.applied.append((now, cmd.speed, cmd.steer, cmd.source))
                 bx, by, th = self._car.base_link(self.offset)
-                v = self._car.speed
+                v = self._car.odometry
             if self._on_pose is not None:
                 self._on_pose((bx, by, 0.0), (0.0, 0.0, math.sin(th / 2), math.cos(th / 2)))
             if self._on_speed is not None:

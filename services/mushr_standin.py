@@ -81,12 +81,17 @@ def run_car(args: argparse.Namespace) -> int:
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
 
-    car_model = load_scenario(args.scenario).robots.car if args.scenario else CarModel()
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    car_model = scenario.robots.car if scenario is not None else CarModel()
+    # drive like car N of the scenario's [actuation] (breakaway, gain, offset...): the ideal car
+    real = None
+    if scenario is not None and args.actuation_of is not None:
+        real = scenario.actuation.for_car(args.actuation_of)
     name = args.name
     rospy.init_node(f"standin_{name}", anonymous=False)
     lock = threading.Lock()
     mux = AckermannMux()
-    car = KinematicCar(car_model, args.start, args.vesc_min_speed)
+    car = KinematicCar(car_model, args.start, args.vesc_min_speed, real)
     prefix = f"/{name}/mux/ackermann_cmd_mux/input/"
 
     def on_input(input_name: str) -> Any:
@@ -119,7 +124,7 @@ def run_car(args: argparse.Namespace) -> int:
                 out = mux.select(now)
                 car.step(out.speed, out.steer, dt)
                 bx, by, th = car.base_link(REAR_AXLE_OFFSET)
-                v, steer = car.speed, car.steer
+                v, steer = car.odometry, car.steer
             stamp = rospy.Time.now()
             if out.source != "none":
                 m = AckermannDriveStamped()
@@ -245,6 +250,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--start", type=_triple, default=(0.0, 0.0, 0.0), metavar="X,Y,TH")
     c.add_argument("--scenario", type=Path, default=None, help="car limits (default MuSHR)")
     c.add_argument("--vesc-min-speed", type=float, default=0.0, metavar="MPS")
+    c.add_argument(
+        "--actuation-of",
+        type=int,
+        default=None,
+        metavar="N",
+        help="drive like car N of the scenario's [actuation] (default: the ideal car)",
+    )
     c.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="physics step")
     c.add_argument("--pose-rate", type=float, default=100.0, metavar="HZ")
     c.add_argument("--odom-rate", type=float, default=50.0, metavar="HZ")

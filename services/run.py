@@ -134,6 +134,9 @@ def fleet_options(args: argparse.Namespace) -> FleetOptions:
         mu_ground_scale=getattr(args, "mu_ground_scale", 1.0),
         mu_contact_scale=getattr(args, "mu_contact_scale", 1.0),
         speed_scale=getattr(args, "speed_scale", ""),
+        breakaway=getattr(args, "breakaway", ""),
+        throttle_accel=getattr(args, "throttle_accel", None),
+        steer_offset=getattr(args, "steer_offset", ""),
         tolerance=SuccessTolerance(
             getattr(args, "success_tolerance", SuccessTolerance().position),
             getattr(args, "success_heading_tolerance", SuccessTolerance().heading),
@@ -300,7 +303,7 @@ def run(opts: RunOptions) -> int:
         "jobs": len(specs),
         "wall_time_s": time.monotonic() - t_start,
         "sensing": dataclasses.asdict(sensing),
-        "mismatch": {k: list(v) if isinstance(v, tuple) else v for k, v in fo.mismatch().items()},
+        "mismatch": fo.mismatch_record(),
         "success_tolerance": {
             "position_m": fo.tolerance.position,
             "heading_rad": fo.tolerance.heading,

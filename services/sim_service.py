@@ -40,6 +40,7 @@ import zenoh
 from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import (
+    CarActuation,
     Scenario,
     SensingParams,
     SimParams,
@@ -64,7 +65,13 @@ from services.fleet_link import (
     stop_message,
 )
 from services.service_main import serve
-from services.world_args import Mismatch, add_mismatch_args, parse_mismatch
+from services.world_args import (
+    Mismatch,
+    add_mismatch_args,
+    parse_actuation,
+    parse_mismatch,
+    with_actuation,
+)
 
 MAX_LATENCIES = 100_000  # command latencies kept for the statistics (the newest)
 
@@ -146,6 +153,12 @@ def mismatch_from_args(args: argparse.Namespace) -> Mismatch:
     return parse_mismatch(
         args.mass_scale, args.mu_ground_scale, args.mu_contact_scale, args.speed_scale
     )
+
+
+def actuation_from_args(args: argparse.Namespace, scenario: Scenario) -> CarActuation:
+    """The scenario's ``[actuation]`` with the real-car flags on top."""
+    overrides = parse_actuation(args.breakaway, args.throttle_accel, args.steer_offset)
+    return with_actuation(scenario.actuation, overrides) if overrides else scenario.actuation
 
 
 def noise_from_args(args: argparse.Namespace) -> TrialNoise:
@@ -410,9 +423,14 @@ class SimService:
         poses = self.sim.car_poses()
         obj = self.sim.object_pose()
         measured = self.sensor.observe(t, np.vstack([poses, obj[None]]))
-        speeds = self.sim.car_speeds()  # odometry and the steering set-point: not measured poses
+        # the fleet gets the VESC's odometry and the steering set-point (a car whose gain is off
+        # reports its speed in command units); the truth keys the actual speed
+        odometry, actual = self.sim.odometry(), self.sim.car_speeds()
         steer = np.clip(self.sim.car_steering(), -msg.MAX_STEER, msg.MAX_STEER)
-        for pubs, car_poses in ((self._pub_state, measured), (self._pub_truth, poses)):
+        for pubs, car_poses, speeds in (
+            (self._pub_state, measured, odometry),
+            (self._pub_truth, poses, actual),
+        ):
             for i in range(self.n):
                 state = msg.CarState(
                     car=i,
@@ -691,6 +709,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = transport.StopFlag().install()
     try:
         scenario = load_scenario(args.scenario)
+        scenario = dataclasses.replace(scenario, actuation=actuation_from_args(args, scenario))
         period = {} if args.period is None else {"control_period": args.period}
         params = SimParams(
             noise=noise_from_args(args),
@@ -704,6 +723,8 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", err)
         return 2
     log.info("sensing: %s", sensing)
+    if scenario.actuation.enabled:
+        log.info("real-car actuation: %s", scenario.actuation)
 
     def summary(service: SimService) -> None:
         st = service.stats()

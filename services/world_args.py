@@ -6,8 +6,9 @@ anything."""
 from __future__ import annotations
 
 import argparse
-from typing import TypedDict
+from typing import Any, TypedDict
 
+from carpush_common.config import CarActuation
 from carpush_common.errors import ScenarioError
 
 
@@ -33,7 +34,30 @@ def add_mismatch_args(parser: argparse.ArgumentParser) -> None:
         default="",
         metavar="K0,K1,..",
         help="per car, the fraction of its commanded speed it really drives (e.g. 0.8: car 0 is "
-        "20 %% slower than modelled)",
+        "20 %% slower than modelled; multiplies the scenario's [actuation] speed_gain)",
+    )
+    g.add_argument(
+        "--breakaway",
+        default="",
+        metavar="SPEED[,HOLD]",
+        help="the cars do not move from rest below SPEED m/s and, once moving, stop below HOLD "
+        "(default SPEED); 'mushr': 0.30,0.17, as measured on real MuSHRs (overrides "
+        "[actuation] breakaway_speed, holding_speed)",
+    )
+    g.add_argument(
+        "--throttle-accel",
+        type=float,
+        default=None,
+        metavar="M/S2",
+        help="the rate the cars' throttle really ramps at (real MuSHRs: 5.1; overrides "
+        "[actuation] throttle_accel)",
+    )
+    g.add_argument(
+        "--steer-offset",
+        default="",
+        metavar="O0,O1,..",
+        help="per car, rad its wheels steer left of the commanded angle (overrides [actuation] "
+        "steer_offset)",
     )
 
 
@@ -55,3 +79,38 @@ def parse_mismatch(
         "mu_contact_scale": mu_contact_scale,
         "speed_scale": speed,
     }
+
+
+def _numbers(flag: str, text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ScenarioError(flag, f"expected comma-separated numbers, got {text!r}") from None
+
+
+def parse_actuation(
+    breakaway: str, throttle_accel: float | None, steer_offset: str
+) -> dict[str, Any]:
+    """The ``[actuation]`` fields the flags override (``CarActuation`` field -> value; empty when
+    none is given). Raises ScenarioError naming the flag; ``CarActuation`` checks the ranges."""
+    out: dict[str, Any] = {}
+    if breakaway.strip():
+        if breakaway.strip().lower() == "mushr":
+            speeds: tuple[float, ...] = (0.30, 0.17)
+        else:
+            speeds = _numbers("--breakaway", breakaway)
+        if len(speeds) not in (1, 2):
+            raise ScenarioError("--breakaway", f"expected SPEED or SPEED,HOLD, got {breakaway!r}")
+        out["breakaway_speed"] = speeds[0]
+        out["holding_speed"] = speeds[-1]
+    if throttle_accel is not None:
+        out["throttle_accel"] = throttle_accel
+    if steer_offset.strip():
+        out["steer_offset"] = _numbers("--steer-offset", steer_offset)
+    return out
+
+
+def with_actuation(base: CarActuation, overrides: dict[str, Any]) -> CarActuation:
+    """``base`` (a scenario's ``[actuation]``) with the flags' ``overrides``, validated."""
+    fields = {f: getattr(base, f) for f in CarActuation.__dataclass_fields__}
+    return CarActuation(**{**fields, **overrides})

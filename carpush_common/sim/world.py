@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from carpush_common.config import CarModel, Scenario, SimParams
 from carpush_common.errors import SimulationError
 from carpush_common.geometry import compose, relative, wrap_angle, wrap_angles
-from carpush_common.kinematics import clamp_commands, rate_limit
+from carpush_common.kinematics import breakaway_many, clamp_commands, rate_limit
 from carpush_common.plan import Contact
 from carpush_common.sim.mjcf import WorldNames, build_model
 
@@ -97,7 +97,9 @@ class Simulator:
     set-point slews at ``max_accel`` and the steering at ``max_steer_rate``; with
     ``latency_steps = k`` a command takes effect k steps after it was given; with
     ``params.speed_scale`` a car drives that fraction of the speed it is commanded (a car slower
-    than modelled). The wheeled drive
+    than modelled); the scenario's ``[actuation]`` (``CarActuation``, off by default) adds the
+    real cars' departures: each car's speed gain (multiplied by ``speed_scale``) and steering
+    offset, breakaway and holding speed, the throttle's own ramp rate. The wheeled drive
     is a velocity servo on the driven wheels' mean speed (``drive_kv``) with an integral term
     (``drive_ki``), like the VESC's speed loop; steering is per-wheel Ackermann. Runs are
     deterministic for a given seed (single-threaded MuJoCo).
@@ -149,7 +151,13 @@ class Simulator:
         scale = np.ones(self.n_cars)
         given = np.asarray(self.params.speed_scale[: self.n_cars], dtype=float)
         scale[: len(given)] = given
-        self._speed_scale = scale  # (N,) actual / commanded speed
+        drives = [scenario.actuation.for_car(i, float(scale[i])) for i in range(self.n_cars)]
+        self._speed_scale = np.array([d.speed_gain for d in drives])  # (N,) actual / set-point
+        self._steer_offset = np.array([d.steer_offset for d in drives])  # (N,) rad
+        self._breakaway = np.array([d.breakaway_speed for d in drives])  # (N,) m/s
+        self._holding = np.array([d.holding_speed for d in drives])  # (N,) m/s
+        self._accel = np.array([d.max_accel or self.car.max_accel for d in drives])  # (N,) m/s^2
+        self._moving = np.zeros(self.n_cars, dtype=bool)  # (N,) the wheels broke free
         self._speed_set = np.zeros(self.n_cars)
         self._steer_set = np.zeros(self.n_cars)
         self._drive_int = np.zeros(self.n_cars)  # m/s, integral correction of the speed loop
@@ -230,6 +238,7 @@ class Simulator:
         d.xfrc_applied[:] = 0.0
         self._speed_set[:] = 0.0
         self._steer_set[:] = 0.0
+        self._moving[:] = False
         self._drive_int[:] = 0.0
         self._pending = deque(np.zeros((self.n_cars, 2)) for _ in range(self.params.latency_steps))
         self._is_reset = True
@@ -306,10 +315,13 @@ class Simulator:
     def _substep(self, speed: FloatArray, steer: FloatArray) -> None:
         dt = self.params.timestep
         car = self.car
-        self._speed_set = rate_limit(self._speed_set, speed, car.max_accel * dt)
+        self._speed_set = rate_limit(self._speed_set, speed, self._accel * dt)
         self._steer_set = rate_limit(self._steer_set, steer, car.max_steer_rate * dt)
         d = self._data
-        v, delta = self._speed_set * self._speed_scale, self._steer_set
+        v, self._moving = breakaway_many(
+            self._speed_set * self._speed_scale, self._moving, self._breakaway, self._holding
+        )
+        delta = self._steer_set + self._steer_offset
         if self._planar:
             th = d.qpos[self._car_qpos + 2]
             d.ctrl[self._act_planar[:, 0]] = v * np.cos(th)
@@ -386,6 +398,13 @@ class Simulator:
         vx = np.array([qv[a] for a in self._car_qvel])
         vy = np.array([qv[a + 1] for a in self._car_qvel])
         speeds: FloatArray = vx * np.cos(th) + vy * np.sin(th)
+        return speeds
+
+    def odometry(self) -> FloatArray:
+        """What each car's VESC reports as its speed (m/s) ``(N,)``: the actual speed through the
+        configured gain, so a car whose gain is off (``[actuation].speed_gain``,
+        ``params.speed_scale``) reports its speed in command units, like a real MuSHR."""
+        speeds: FloatArray = self.car_speeds() / self._speed_scale
         return speeds
 
     def car_steering(self) -> FloatArray:
