@@ -216,6 +216,7 @@ def settings(opts: BenchOptions) -> dict[str, Any]:
         "sensing": fo.sensing,
         "sensing_latency": fo.sensing_latency,
         "mismatch": fo.mismatch_record(),
+        "drive_adapt": fo.drive_adapt,
         "success_tolerance": [fo.tolerance.position, fo.tolerance.heading],
         "noise": None if fo.noise is None else fo.noise.as_dict(),
         "samples": fo.samples,
@@ -238,7 +239,12 @@ def check_settings(out: Path, new: dict[str, Any]) -> None:
         old = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return
-    for key in (*SETTINGS_THAT_MUST_MATCH, "feedback", "sensing", "sensing_latency", "mismatch"):
+    # runs written before the real-car flags: no actuation overrides, the learned drive
+    if isinstance(old.get("mismatch"), dict):
+        old["mismatch"].setdefault("actuation", {})
+    old.setdefault("drive_adapt", True)
+    keys = (*SETTINGS_THAT_MUST_MATCH, "feedback", "sensing", "sensing_latency", "mismatch")
+    for key in (*keys, "drive_adapt"):
         if old.get(key) != new.get(key):
             raise CarpushError(
                 f"{out} holds a bench run with {key} = {old.get(key)!r}, not {new.get(key)!r}: "

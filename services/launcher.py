@@ -107,6 +107,7 @@ class FleetOptions:
     and frictions, ``speed_scale`` ("0.8" or "1,0.8") is each car's fraction of its commanded
     speed; ``breakaway``, ``throttle_accel`` and ``steer_offset`` (the ``--breakaway``,
     ``--throttle-accel`` and ``--steer-offset`` flags) override the scenario's ``[actuation]``.
+    ``drive_adapt`` False starts the cars with ``--no-drive-adapt`` (they trust the car model).
     ``tolerance``: the success tolerance the trials are scored with.
     """
 
@@ -126,6 +127,7 @@ class FleetOptions:
     breakaway: str = ""
     throttle_accel: float | None = None
     steer_offset: str = ""
+    drive_adapt: bool = True
     tolerance: SuccessTolerance = dataclasses.field(default_factory=SuccessTolerance)
 
     def __post_init__(self) -> None:
@@ -230,6 +232,8 @@ def service_command(
     cmd += options.sensing_args()
     if options.samples is not None:
         cmd += ["--samples", str(options.samples)]
+    if not options.drive_adapt:
+        cmd.append("--no-drive-adapt")
     return cmd
 
 

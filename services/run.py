@@ -91,6 +91,12 @@ def add_fleet_args(p: argparse.ArgumentParser) -> None:
         "--feedback", action="store_true", help="close the loop on the object (paper: open loop)"
     )
     p.add_argument("--no-noise", action="store_true", help="no trial perturbations")
+    p.add_argument(
+        "--no-drive-adapt",
+        action="store_true",
+        help="the cars trust the car model: no learned speed gain and steering offset, no start "
+        "strategy (carpush car --no-drive-adapt; for comparisons)",
+    )
     p.add_argument("--samples", type=int, default=None, help="MPPI samples per car")
     p.add_argument(
         "--router",
@@ -137,6 +143,7 @@ def fleet_options(args: argparse.Namespace) -> FleetOptions:
         breakaway=getattr(args, "breakaway", ""),
         throttle_accel=getattr(args, "throttle_accel", None),
         steer_offset=getattr(args, "steer_offset", ""),
+        drive_adapt=not getattr(args, "no_drive_adapt", False),
         tolerance=SuccessTolerance(
             getattr(args, "success_tolerance", SuccessTolerance().position),
             getattr(args, "success_heading_tolerance", SuccessTolerance().heading),
@@ -304,6 +311,7 @@ def run(opts: RunOptions) -> int:
         "wall_time_s": time.monotonic() - t_start,
         "sensing": dataclasses.asdict(sensing),
         "mismatch": fo.mismatch_record(),
+        "drive_adapt": fo.drive_adapt,
         "success_tolerance": {
             "position_m": fo.tolerance.position,
             "heading_rad": fo.tolerance.heading,
