@@ -19,8 +19,8 @@ Actuation (the MuSHR drive, ../shared/reference/mushr.md). A drive command is
 3. :func:`drive_step`: within one step the actual values are held, so the rear axle drives the
    exact arc of curvature ``tan(steer) / wheelbase`` (paper eq. 1).
 
-A real car departs from that model (issue 18; the MuSHR lab's measurements in
-../shared/reference/mushr.md): :class:`RealDrive` describes one car's departures and
+A real car departs from that model (issue 18, from the MuSHR lab's later measurements of its
+cars): :class:`RealDrive` describes one car's departures and
 :func:`real_drive_step` drives it, every one off by default. In the order they act: the throttle
 ramps the set-point at the car's own rate (``max_accel``: MuSHR's throttle interpolator, measured
 5.1 m/s^2 where 2.5 is configured); the wheels turn at ``speed_gain`` times the set-point (the

@@ -265,3 +265,52 @@ def test_paper_case_2_with_real_mushrs_reaches_the_goal_with_feedback() -> None:
     assert abs(e.along_m) < 0.02 and abs(e.lateral_m) < 0.02
     gains = [a.drive.estimator.gain for a in r.agents]
     assert gains == pytest.approx([0.85, 1.0], abs=0.02)
+
+
+def test_the_real_car_flags_reach_the_simulator_and_the_cars_and_the_records(
+    tmp_path: Path,
+) -> None:
+    from carpush_common.errors import CarpushError
+    from services.launcher import FleetOptions, service_command
+    from services.sim_service import actuation_from_args, main
+
+    fo = FleetOptions(
+        breakaway="mushr",
+        throttle_accel=5.1,
+        steer_offset="0,0.02",
+        speed_scale="0.85",
+        drive_adapt=False,
+    )
+    scen = SCENARIOS / "case1.toml"
+    sim = service_command("sim", "f", "tcp/127.0.0.1:1", scen, fo)
+    i = sim.index("--breakaway")
+    assert sim[i : i + 2] == ["--breakaway", "mushr"] and "--throttle-accel" in sim
+    assert sim[sim.index("--steer-offset") + 1] == "0,0.02"
+    car = service_command("car/0", "f", "tcp/127.0.0.1:1", scen, fo)
+    assert "--no-drive-adapt" in car and "--breakaway" not in car
+    assert "--no-drive-adapt" not in service_command("car/0", "f", "h", scen, FleetOptions())
+    record = fo.mismatch_record()
+    assert record["speed_scale"] == [0.85]
+    assert record["actuation"] == {
+        "breakaway_speed": 0.3,
+        "holding_speed": 0.17,
+        "throttle_accel": 5.1,
+        "steer_offset": [0.0, 0.02],
+    }
+    assert FleetOptions().mismatch_record()["actuation"] == {}
+    with pytest.raises(ScenarioError, match="holding_speed"):
+        FleetOptions(breakaway="0.2,0.3")
+    with pytest.raises(CarpushError, match="--breakaway"):
+        FleetOptions(breakaway="fast")
+
+    import argparse
+
+    from services.world_args import add_mismatch_args
+
+    parser = argparse.ArgumentParser()
+    add_mismatch_args(parser)
+    scenario = scenario_from_dict(tomllib.loads(scen.read_text()))
+    args = parser.parse_args(["--breakaway", "0.3,0.17"])
+    assert actuation_from_args(args, scenario).breakaway_speed == 0.3
+    assert actuation_from_args(parser.parse_args([]), scenario) is scenario.actuation
+    assert main([str(scen), "--breakaway", "0.1,0.2", "--connect", "tcp/127.0.0.1:1"]) == 2
