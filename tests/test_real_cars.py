@@ -314,3 +314,30 @@ def test_the_real_car_flags_reach_the_simulator_and_the_cars_and_the_records(
     assert actuation_from_args(args, scenario).breakaway_speed == 0.3
     assert actuation_from_args(parser.parse_args([]), scenario) is scenario.actuation
     assert main([str(scen), "--breakaway", "0.1,0.2", "--connect", "tcp/127.0.0.1:1"]) == 2
+
+
+def test_the_loopback_car_drives_its_departures_and_reports_a_vescs_odometry() -> None:
+    from carpush_common.onboard import DriveOutput
+    from services.mushr_loopback import LoopbackCar
+    from tests.support import wait_until
+
+    car = LoopbackCar(CAR, real=dataclasses.replace(MUSHR, speed_gain=0.8))
+    speeds: list[float] = []
+    car.start(lambda p, q: None, speeds.append)
+    try:
+
+        def stalled() -> bool:
+            car.drive(DriveOutput(0.3, 0.0, "command"))  # 0.24 actual: below the breakaway
+            return len(speeds) > 50  # 0.5 s of odometry
+
+        wait_until(stalled, 5.0, "0.5 s of odometry")
+        assert car.pose()[0] == 0.0 and speeds[-1] == 0.0
+
+        def moving() -> bool:
+            car.drive(DriveOutput(0.5, 0.0, "command"))  # 0.4 actual: breaks free
+            return car.speed() > 0.39
+
+        wait_until(moving, 3.0, "the car breaking free")
+        assert speeds[-1] == pytest.approx(car.speed() / 0.8, abs=0.02)  # the VESC's units
+    finally:
+        car.close()
