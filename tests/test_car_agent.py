@@ -212,3 +212,39 @@ def test_with_the_real_mppi_controller() -> None:
     a.reference(ref(0))
     d = a.decide((0.0, 0.0, 0.0), 0.0, 0.0, 0.1, {})
     assert d.state == "tracking" and math.isfinite(d.speed) and 0.0 < d.speed <= car.max_speed
+
+
+def test_with_a_learned_drive_the_controller_plans_in_actual_units() -> None:
+    """Car 0 drives 80 % of its command and its odometry reports the command (a VESC whose gain
+    is off): the agent learns the gain from the measured poses, hands the controller the actual
+    speed and divides the controller's wanted speed by the gain; from rest it kicks."""
+    from carpush_common.drive_adapt import DriveAdapter, DriveAdaptParams
+
+    made: list[FakeController] = []
+    states: list[Sequence[float]] = []
+
+    def make(seed: int) -> FakeController:
+        made.append(FakeController(seed))
+        original = made[-1].command
+
+        def command(state, t, others=None):  # type: ignore[no-untyped-def]
+            states.append(tuple(state))
+            return original(state, t, others)
+
+        made[-1].command = command  # type: ignore[method-assign]
+        return made[-1]
+
+    car = CarModel()
+    a = CarAgent(0, make, 0.05, 0.5, make_drive=lambda: DriveAdapter(DriveAdaptParams(), car))
+    a.heartbeat("m", 5, True, 0.0)
+    a.reference(ref(0, t0=0.0))
+    d = a.decide((0, 0, 0), 0.0, 0.0, 0.0, {})
+    assert d.speed == pytest.approx(0.4)  # at rest: the kick, 0.4 m/s actual at gain 1
+    x = 0.0
+    for k in range(1, 40):  # moving: 0.3 m/s of odometry, 0.24 m/s of poses
+        x += 0.24 * 0.05
+        d = a.decide((x, 0, 0), 0.3, 0.0, 0.05 * k, {}, measured=(x, 0.0, 0.0))
+    assert a.drive is not None and a.drive.estimator.gain == pytest.approx(0.8, abs=0.01)
+    assert states[-1][3] == pytest.approx(0.24, abs=0.005)  # the controller sees actual speed
+    assert d.speed == pytest.approx(0.3 / 0.8, abs=0.01)  # it wanted 0.3 actual
+    assert a.actual(0.3, 0.0)[0] == pytest.approx(0.24, abs=0.005)
