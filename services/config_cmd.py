@@ -21,6 +21,7 @@ from carpush_common.config import (
     SimParams,
     load_scenario,
 )
+from carpush_common.drive_adapt import DriveAdaptParams
 from carpush_common.errors import CarpushError
 from carpush_common.pipeline import make_plan
 from services import transport
@@ -61,6 +62,8 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         "arena": {"bounds": list(s.bounds)},
         "planner": _plain(s.planner),
         "allocation": _plain(s.allocation),
+        # the simulated cars' real-car departures: all off by default (docs/real-cars.md)
+        "actuation": _plain(s.actuation),
     }
     out["sensing"] = _plain(s.sensing)
     if s.obstacles:
@@ -102,6 +105,11 @@ def render(s: Scenario) -> str:
     )
     lines += _commented(
         "sim", "simulator (carpush sim --period, --planar-cars)", _plain(SimParams())
+    )
+    lines += _commented(
+        "drive",
+        "car controller's learned drive and start from rest (carpush car --no-drive-adapt: off)",
+        _plain(DriveAdaptParams()),
     )
     lines += _commented(
         "mission", "coordinator (carpush coordinator --lead-time)", _plain(MissionParams())

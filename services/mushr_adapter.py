@@ -587,7 +587,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.world:
                 loopback = StaticPose(args.object_pose or (0.0, 0.0, 0.0))
             else:
-                loopback = LoopbackCar(car, args.start, params.rear_axle_offset)
+                real = scenario.actuation.for_car(args.id) if scenario is not None else None
+                loopback = LoopbackCar(car, args.start, params.rear_axle_offset, real=real)
             backend = loopback
             if args.loopback_pose_pause > 0.0:
                 pause = args.loopback_pose_pause
