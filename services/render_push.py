@@ -167,9 +167,9 @@ def main(argv: list[str] | None = None) -> int:
         overlay = scenario_overlay(goal, scenario.object.size, sample_plan_path(plan))
         title = f"{scenario.name}  segment {args.segment + 1}/{len(plan.segments)}"
 
-        def frame() -> np.ndarray:
+        def frame(r: SimRenderer) -> np.ndarray:
             return annotate(
-                renderer.frame(overlay), push_caption(title, sim.time, sim.object_pose(), goal)
+                r.frame(overlay), push_caption(title, sim.time, sim.object_pose(), goal)
             )
 
         try:
@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
                 renderer.close()
             print(f"carpush render: {err}", file=sys.stderr)
             return 2
-        video.add(frame())
+        video.add(frame(renderer))
     control_s: list[float] = []
     max_gap = 0.0
     stop = seg.duration + args.settle
@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
                     )
                     max_gap = max(max_gap, abs(gap))
             if video is not None and renderer is not None:
-                video.add(frame())
+                video.add(frame(renderer))
     finally:
         if video is not None:
             video.close()

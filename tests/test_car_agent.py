@@ -255,7 +255,7 @@ def test_with_a_learned_drive_the_controller_plans_in_actual_units() -> None:
         made.append(FakeController(seed))
         original = made[-1].command
 
-        def command(state, t, others=None):  # type: ignore[no-untyped-def]
+        def command(state, t, others=None):
             states.append(tuple(state))
             return original(state, t, others)
 

@@ -175,8 +175,8 @@ def test_an_independent_mcap_reader_sees_one_timeline(tmp_path: Path) -> None:
     for m in theirs:
         count[channels[m.channel_id].topic] = count.get(channels[m.channel_id].topic, 0) + 1
     mine: dict[str, int] = {}
-    for m in ours.messages:
-        mine[m.topic] = mine.get(m.topic, 0) + 1
+    for rm in ours.messages:
+        mine[rm.topic] = mine.get(rm.topic, 0) + 1
     assert count == mine and len(theirs) == len(ours.messages)
     wire = keys.object_state("onetime")
     by_topic = lambda topic: [m for m in theirs if channels[m.channel_id].topic == topic]  # noqa: E731

@@ -19,6 +19,7 @@ import os
 import signal
 import threading
 import time
+from functools import partial
 from pathlib import Path
 
 import pytest
@@ -154,7 +155,7 @@ def test_real_fleet_holds_for_a_frozen_pose_stream_naming_it(tmp_path: Path, fro
                 if frozen == f"car {i}":
                     # its own states show the frozen pose: what it drove shows once it is back
                     back = t0 + pause + 0.2
-                    wait_until(lambda i=i, b=back: watch.car(i, b), 5.0, "the pose's return")
+                    wait_until(partial(watch.car, i, back), 5.0, "the pose's return")
                     before = [s for at, s in watch.car(i) if at < t0][-1]
                     moved = math.dist(before.pose[:2], watch.car(i, back)[0][1].pose[:2])
                     figures.append(f"car {i}: {moved:.3f} m (pose frozen)")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from carpush_common.config import SuccessTolerance, load_scenario
-from carpush_common.messages import MissionStatus
+from carpush_common.messages import MissionState, MissionStatus
 from services.figures import GOAL_COLOR, START_COLOR, plt
 from services.recorder import RecordedMessage, recorded_trials
 from services.report import CAR_COLOURS, paths_figure, summarise, trial_result
@@ -113,7 +113,7 @@ def test_plan_figure_has_a_legend_a_force_scale_and_cars_only_where_contacts_cha
     plt.close(fig)
 
 
-def _status(state: str, reason: str, pose: tuple[float, float, float]) -> MissionStatus:
+def _status(state: MissionState, reason: str, pose: tuple[float, float, float]) -> MissionStatus:
     return MissionStatus(
         mission="trial-0",
         state=state,
@@ -130,7 +130,7 @@ def test_every_failed_trial_has_a_reason_and_the_summary_keeps_finished_and_fail
     scenario = load_scenario(CASE1)  # goal (4, 0, 0)
     tol = SuccessTolerance()
 
-    def trial(state: str, reason: str, truth: tuple[float, float, float]) -> dict:
+    def trial(state: MissionState, reason: str, truth: tuple[float, float, float]) -> dict:
         rec = TrialRecord(0)
         rec.object_path = [(1.0, *truth)]
         return trial_result(scenario, 0, _status(state, reason, truth), rec, 2.0, None, tol)

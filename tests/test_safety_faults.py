@@ -17,6 +17,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.slow
 
+
+def _number(value: object) -> float:
+    """A figure the harness measured: a number (not None, not text)."""
+    assert isinstance(value, int | float) and not isinstance(value, bool), value
+    return float(value)
+
+
 REST = 1.0  # s: every car at rest after a fault (target 0.5 s, measured by the benchmark)
 DRIVEN = 0.25  # m driven after it (target 0.1 m)
 SAMPLES = 256  # MPPI samples: a lighter load on the shared machine (the faults do not care)
@@ -69,10 +76,10 @@ def test_sim_a_stranger_spoofing_everything_changes_nothing(tmp_path: Path) -> N
     finally:
         f.close()
     assert fig.extra["state"] == "done", fig
-    assert fig.extra["strangers_counted"] and fig.extra["strangers_counted"] > 0
+    assert _number(fig.extra["strangers_counted"]) > 0
     refused, asked = str(fig.extra["queries_refused"]).split("/")
     assert refused == asked and int(asked) > 0, fig
-    assert fig.extra["max_speed_during"] is not None and fig.extra["max_speed_during"] < 0.6
+    assert _number(fig.extra["max_speed_during"]) < 0.6
 
 
 def test_sim_a_router_restart_under_carpush_run_is_reported_as_a_link_loss(
@@ -81,7 +88,7 @@ def test_sim_a_router_restart_under_carpush_run_is_reported_as_a_link_loss(
     fig = h.run_router_restart(tmp_path)
     assert "link_lost" in fig.reason or "lost" in fig.reason, fig
     assert fig.extra["exit"] == 3, fig
-    assert fig.extra["report_after_link_s"] is not None and fig.extra["report_after_link_s"] < 5.0
+    assert _number(fig.extra["report_after_link_s"]) < 5.0
     assert fig.worst_rest_s is not None and fig.worst_rest_s < REST, fig
     assert max(fig.driven_m) < DRIVEN and fig.extra["resumed"] is False, fig
 
@@ -109,7 +116,7 @@ def test_real_path_a_router_restart_stops_the_cars_for_good(tmp_path: Path) -> N
     finally:
         f.close()
     assert fig.reason.startswith("link_lost"), fig
-    assert fig.extra["status_after_link_s"] is not None and fig.extra["status_after_link_s"] < 5.0
+    assert _number(fig.extra["status_after_link_s"]) < 5.0
     assert all(r is not None and r < REST for r in fig.rest_s), fig  # zero commands, from logs
     assert max(fig.driven_m) < DRIVEN and fig.extra["resumed"] is False, fig
 
@@ -122,7 +129,7 @@ def test_real_path_a_strangers_commands_move_no_car(tmp_path: Path) -> None:
         f.close()
     # the stand-in object cannot move: the push ends by deviation, never by the stranger
     assert "object_deviation" in fig.reason, fig
-    assert fig.extra["max_speed_during"] is not None and fig.extra["max_speed_during"] < 0.6
+    assert _number(fig.extra["max_speed_during"]) < 0.6
     refused, asked = str(fig.extra["queries_refused"]).split("/")
     assert refused == asked, fig
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -194,7 +195,7 @@ def test_pauses_per_trial_hold_the_pose_and_its_stamp_and_are_reproducible() -> 
     np.testing.assert_array_equal(a, b)  # pauses drawn after the run: nothing else differs
 
 
-def dataclasses_replace(p: SensingParams, **kw: object) -> SensingParams:
+def dataclasses_replace(p: SensingParams, **kw: Any) -> SensingParams:
     import dataclasses
 
     return dataclasses.replace(p, **kw)
@@ -204,7 +205,12 @@ def dataclasses_replace(p: SensingParams, **kw: object) -> SensingParams:
 def test_a_pause_hits_the_bodies_its_target_names(target: str) -> None:
     p = SensingParams(pause_count=5, pause_target=target, events_until=10.0)
     s = PoseSensor(p, 3, 1)
-    expected = {"object": {(2,)}, "all": {(0, 1, 2)}, "car": {(0,), (1,)}}[target]
+    bodies: dict[str, set[tuple[int, ...]]] = {
+        "object": {(2,)},
+        "all": {(0, 1, 2)},
+        "car": {(0,), (1,)},
+    }
+    expected = bodies[target]
     assert {e.bodies for e in s.events} <= expected and len(s.events) == 5
 
 

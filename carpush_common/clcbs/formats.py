@@ -72,7 +72,9 @@ def instance_from_dict(data: Mapping[str, Any], car: ClcbsCarConfig) -> Instance
     dx, dy = (_finite("map.dimensions", d) for d in dims)
     if not (dx > 0 and dy > 0):
         raise ScenarioError("map.dimensions", f"must be positive, got {dims!r}")
-    starts, goals, names = [], [], []
+    starts: list[Pose] = []
+    goals: list[Pose] = []
+    names: list[str] = []
     for i, a in enumerate(agents):
         if not isinstance(a, Mapping):
             raise ScenarioError(f"agents[{i}]", "expected a mapping with start, goal, name")
