@@ -58,6 +58,9 @@ class SensingEvent:
     offset: tuple[float, float] = (0.0, 0.0)
 
 
+PAUSE_GAP = 2.0  # s a body's stream is back between two of its pauses
+
+
 def draw_events(params: SensingParams, n_bodies: int, seed: int) -> tuple[SensingEvent, ...]:
     """The faults of one trial (see the module docstring), sorted by start; pure in ``seed``."""
     p = params
@@ -72,6 +75,7 @@ def draw_events(params: SensingParams, n_bodies: int, seed: int) -> tuple[Sensin
         n = int(rng.poisson(rate * span)) if rate > 0.0 and span > 0 else 0
         return out + [float(v) for v in rng.uniform(lo, hi, n)]
 
+    pauses: list[SensingEvent] = []
     for t0 in starts(p.pause_rate, p.pause_count):
         duration = float(rng.uniform(p.pause_min, p.pause_max))
         if p.pause_target == "all":
@@ -82,7 +86,17 @@ def draw_events(params: SensingParams, n_bodies: int, seed: int) -> tuple[Sensin
             bodies = (int(rng.integers(n_cars)),)
         else:
             bodies = (int(rng.integers(n_bodies)),)
-        events.append(SensingEvent("pause", t0, t0 + duration, bodies))
+        pauses.append(SensingEvent("pause", t0, t0 + duration, bodies))
+    # a stream that paused comes back before it pauses again: a body's pauses never overlap,
+    # the later one starts PAUSE_GAP s after the earlier ends (two drawn close together would
+    # otherwise add up to one pause longer than any measured)
+    free_from = [-math.inf] * n_bodies
+    for e in sorted(pauses, key=lambda e: e.start):
+        start = max([e.start, *(free_from[b] for b in e.bodies)])
+        end = start + (e.end - e.start)
+        for b in e.bodies:
+            free_from[b] = end + PAUSE_GAP
+        events.append(SensingEvent("pause", start, end, e.bodies))
     for body in range(n_bodies):
         for t0 in starts(p.jump_rate):
             a = float(rng.uniform(-math.pi, math.pi))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Any
 
@@ -252,3 +253,17 @@ def test_fault_parameters_are_checked_naming_the_field() -> None:
         scenario_from_dict({"name": "x", "sensing": {"pause_count": 1.5}})
     sc = scenario_from_dict({"name": "x", "sensing": {"preset": "mocap-lab", "pause_count": 2}})
     assert sc.sensing.pause_count == 2 and sc.sensing.preset == "mocap-lab"
+
+
+def test_a_bodys_pauses_never_overlap() -> None:
+    """Pauses drawn close together on one body come one after the other, the stream back for
+    PAUSE_GAP s between them: none adds up to a pause longer than one drawn."""
+    from carpush_common.sensing import PAUSE_GAP, draw_events
+
+    p = SensingParams(pause_count=4, pause_target="object", events_until=3.0)
+    for seed in range(20):
+        pauses = [e for e in draw_events(p, 3, seed) if e.kind == "pause"]
+        assert len(pauses) == 4
+        for a, b in itertools.pairwise(pauses):
+            assert b.start >= a.end + PAUSE_GAP - 1e-9
+        assert all(p.pause_min <= e.end - e.start <= p.pause_max for e in pauses)
