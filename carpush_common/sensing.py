@@ -87,15 +87,14 @@ def draw_events(params: SensingParams, n_bodies: int, seed: int) -> tuple[Sensin
         else:
             bodies = (int(rng.integers(n_bodies)),)
         pauses.append(SensingEvent("pause", t0, t0 + duration, bodies))
-    # a stream that paused comes back before it pauses again: a body's pauses never overlap,
-    # the later one starts PAUSE_GAP s after the earlier ends (two drawn close together would
-    # otherwise add up to one pause longer than any measured)
-    free_from = [-math.inf] * n_bodies
+    # the motion capture comes back before it pauses again: pauses never overlap, the later one
+    # starts PAUSE_GAP s after the earlier ends (two drawn close together, of one body or of
+    # two, would otherwise make one blackout of the fleet longer than any measured)
+    free_from = -math.inf
     for e in sorted(pauses, key=lambda e: e.start):
-        start = max([e.start, *(free_from[b] for b in e.bodies)])
+        start = max(e.start, free_from)
         end = start + (e.end - e.start)
-        for b in e.bodies:
-            free_from[b] = end + PAUSE_GAP
+        free_from = end + PAUSE_GAP
         events.append(SensingEvent("pause", start, end, e.bodies))
     for body in range(n_bodies):
         for t0 in starts(p.jump_rate):

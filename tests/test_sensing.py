@@ -255,12 +255,13 @@ def test_fault_parameters_are_checked_naming_the_field() -> None:
     assert sc.sensing.pause_count == 2 and sc.sensing.preset == "mocap-lab"
 
 
-def test_a_bodys_pauses_never_overlap() -> None:
-    """Pauses drawn close together on one body come one after the other, the stream back for
-    PAUSE_GAP s between them: none adds up to a pause longer than one drawn."""
+@pytest.mark.parametrize("target", ["object", "any"])
+def test_pauses_never_overlap(target: str) -> None:
+    """Pauses drawn close together (of one body or of several) come one after the other, the
+    stream back for PAUSE_GAP s between them: no blackout longer than one drawn pause."""
     from carpush_common.sensing import PAUSE_GAP, draw_events
 
-    p = SensingParams(pause_count=4, pause_target="object", events_until=3.0)
+    p = SensingParams(pause_count=4, pause_target=target, events_until=3.0)
     for seed in range(20):
         pauses = [e for e in draw_events(p, 3, seed) if e.kind == "pause"]
         assert len(pauses) == 4
