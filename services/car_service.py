@@ -156,7 +156,9 @@ class CarService:
         link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
         link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
         self.agent.gate.bind(self.role, link.epoch)
-        self.twins = TwinWatch(link, keys.car_status(fleet, car_id), self._on_twin)
+        self.twins = TwinWatch(
+            link, keys.car_status(fleet, car_id), self._on_twin, message=msg.CarStatus
+        )
         link.start()
         self._token = session.liveliness().declare_token(keys.alive_car(fleet, car_id))
 

@@ -148,13 +148,22 @@ def refuse_a_twin(session: zenoh.Session, token_key: str, role: str) -> None:
 
 
 class TwinWatch:
-    """Tells a member when another process seals samples as its role on ``key`` (one of its
-    own keys): two processes answer as one member. ``on_twin(nonce)`` runs once per other
-    incarnation, on the link's worker thread. Needs the fleet's secret (no seal, no nonce)."""
+    """Tells a member when another process seals well-formed messages (of type ``message``, by
+    default any) as its role on ``key`` (one of its own keys): two processes answer as one
+    member. ``on_twin(nonce)`` runs once per
+    other incarnation, on the link's worker thread. Needs the fleet's secret (no seal, no
+    nonce). A malformed sample is no twin: the key's own handler counts and drops it."""
 
-    def __init__(self, link: FleetLink, key: str, on_twin: Callable[[bytes], None]) -> None:
+    def __init__(
+        self,
+        link: FleetLink,
+        key: str,
+        on_twin: Callable[[bytes], None],
+        message: type[msg.Message] | None = None,
+    ) -> None:
         self._link = link
         self._on_twin = on_twin
+        self._decode = msg.decode_any if message is None else message.decode
         self.twins: list[bytes] = []
         link.subscribe(key, self._on_sample, capacity=16)
 
@@ -162,7 +171,13 @@ class TwinWatch:
         mine = self._link.epoch
         if rx.role != self._link.role or not rx.nonce or mine is None or rx.nonce == mine:
             return
-        if rx.nonce not in self.twins and len(self.twins) < 8:
+        if rx.nonce in self.twins:
+            return
+        try:
+            self._decode(rx.payload)  # the key's own message type, well formed
+        except CarpushError:
+            return
+        if len(self.twins) < 8:
             self.twins.append(rx.nonce)
             self._on_twin(rx.nonce)
 

@@ -137,7 +137,9 @@ class MushrAdapter:
         link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
         link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
         self.driver.bind(self.role, link.epoch)
-        self.twins = TwinWatch(link, keys.car_state(fleet, car_id), self._on_twin)
+        self.twins = TwinWatch(
+            link, keys.car_state(fleet, car_id), self._on_twin, message=msg.CarState
+        )
         link.start()
         backend.start(self._on_pose, self._on_speed)
         self._token = session.liveliness().declare_token(keys.alive_driver(fleet, car_id))

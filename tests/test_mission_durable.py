@@ -58,6 +58,8 @@ def test_a_killed_coordinators_mission_is_reported_aborted_by_its_successor(
             try:
                 log = wait_log(tmp_path / "second.log", "READY", second, 120)
                 assert "m-killed: aborted: coordinator restarted at" in log
+                # it answers once it leads (it listens for another coordinator first)
+                wait_log(tmp_path / "second.log", "leads fleet", second, 60)
                 live = carpush("mission", "status", "--live", "--json", *net)
             finally:
                 stop_process(second)

@@ -24,6 +24,7 @@ import json
 import math
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import threading
@@ -455,11 +456,13 @@ def test_case1_through_mushrs_chain_finishes_within_5_cm_on_the_graphs_real_topi
         assert pubs[odom] == [f"/{name}/vesc/vesc_to_odom"] and me in subs[odom]
         assert types[odom] == "nav_msgs/Odometry"
         assert {r["frame"] for r in chain.rows("pose", name)} == {"/map"}  # racecar_state's frame
-    # units: during the push, the odometry's speed (m/s) is the commanded speed (m/s)
+    # units: during the push, the odometry's speed (m/s) is the commanded speed (m/s); medians,
+    # since the controller's start kick (0.4 m/s for a moment) is shorter than the throttle ramp
     pushing = [r["v"] for r in chain.rows("odom", "car0", after=t0) if r["v"] > 0.2]
     sent = [c.speed for c in chain.commands if c.car == 0 and c.speed > 0.2]
     assert pushing and sent
-    assert abs(max(pushing) - max(sent)) < 0.05, (max(pushing), max(sent))
+    measured, commanded = statistics.median(pushing), statistics.median(sent)
+    assert abs(measured - commanded) < 0.05, (measured, commanded)
 
 
 FAULTS = ["estop", "coordinator_kill", "adapter_kill", "link_cut"]
