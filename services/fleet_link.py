@@ -342,6 +342,17 @@ class FleetLink:
                 self.strangers.drop(key, f"reply: {verdict.reason}")
         return out
 
+    def query_answered(self, key: str, payload: bytes, timeout: float) -> list[Received]:
+        """:meth:`query`, sent again while nobody answered, until ``timeout`` s: a session just
+        opened (or a queryable just declared) may not be known yet, and then a query reaches
+        nobody and ends at once, so resending it cannot reach anyone twice."""
+        deadline = time.monotonic() + timeout
+        replies = self.query(key, payload, timeout)
+        while not replies and time.monotonic() < deadline - 0.1:
+            time.sleep(0.1)
+            replies = self.query(key, payload, max(0.1, deadline - time.monotonic()))
+        return replies
+
     # ---------------------------------------------------------------------------------------
     # receiving
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -102,14 +101,7 @@ def _live(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
     with zenoh.open(cfg) as session:
         link = FleetLink(session, args.fleet, "operator", secret, Members(msg.MAX_CARS), log)
         try:
-            # a session just opened may query before it has heard of the coordinator's
-            # queryable (then no reply comes at once): ask again until the timeout
-            deadline = time.monotonic() + LIVE_TIMEOUT
-            replies = link.query(keys.mission_status(args.fleet), b"", LIVE_TIMEOUT)
-            while not replies and time.monotonic() < deadline - 0.1:
-                time.sleep(0.1)
-                left = max(0.1, deadline - time.monotonic())
-                replies = link.query(keys.mission_status(args.fleet), b"", left)
+            replies = link.query_answered(keys.mission_status(args.fleet), b"", LIVE_TIMEOUT)
         finally:
             link.close()
     for rx in replies:

@@ -194,14 +194,7 @@ def start(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     with zenoh.open(cfg) as session:
         link = FleetLink(session, args.fleet, "operator", secret, Members(msg.MAX_CARS), log)
         try:
-            # a request that found no coordinator (this session has not heard of its queryable
-            # yet: no reply comes at once) reached nobody, so it is safe to send again
-            deadline = time.monotonic() + START_TIMEOUT
-            replies = link.query(keys.mission(args.fleet), request.encode(), START_TIMEOUT)
-            while not replies and time.monotonic() < deadline - 0.1:
-                time.sleep(0.1)
-                left = max(0.1, deadline - time.monotonic())
-                replies = link.query(keys.mission(args.fleet), request.encode(), left)
+            replies = link.query_answered(keys.mission(args.fleet), request.encode(), START_TIMEOUT)
         finally:
             link.close()
     for rx in replies:

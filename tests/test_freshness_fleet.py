@@ -151,13 +151,8 @@ class RealFleet:
     def ask(self, mission: str, timeout: float = 60.0) -> list[msg.MissionStatus]:
         """Every coordinator's answer to a request for ``mission``."""
         request = msg.MissionRequest(mission=mission).encode()
-        deadline = time.monotonic() + timeout
-        # a coordinator that just took the lead declared its queryable a moment ago: until the
-        # operator's session has heard of it a request finds nobody (no reply at once)
-        replies = self.operator.query(keys.mission(self.fleet), request, timeout)
-        while not replies and time.monotonic() < deadline:
-            time.sleep(0.1)
-            replies = self.operator.query(keys.mission(self.fleet), request, 10.0)
+        # a coordinator that just took the lead declared its queryable a moment ago
+        replies = self.operator.query_answered(keys.mission(self.fleet), request, timeout)
         return [msg.MissionStatus.decode(r.payload) for r in replies]
 
     def start_mission(self, mission: str) -> None:
