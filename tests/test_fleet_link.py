@@ -118,7 +118,7 @@ def test_polled_heartbeats_wait_in_zenoh_and_are_dated_the_previous_take(
         for _ in range(20):  # more than the ring holds
             pub.put(hb)
         stranger.publisher(keys.mission_heartbeat(FLEET)).put(hb)
-        wait_routed(a, b)  # a probe sent after it arrived: so did the stranger's beat (in order)
+        time.sleep(0.3)
         got = beats.take(time.monotonic())
         assert 1 <= len(got) <= 8 and all(r.role == "coordinator" and r.at == t0 for r in got)
     finally:
