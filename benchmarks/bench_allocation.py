@@ -17,9 +17,9 @@ import time
 
 import numpy as np
 
-from carpush_common.allocation import allocate
 from carpush_common.config import ObjectSpec, RobotsSpec, Scenario
-from carpush_common.mechanics import formation_radii
+from carpush_common.planning.allocation import allocate
+from carpush_common.planning.mechanics import formation_radii
 
 
 def team_scenario(count: int, length: float) -> Scenario:

@@ -1,5 +1,5 @@
 """The first positioning of a mission from wherever the cars are: CL-CBS from seeded starts 2-3 m
-from the object (carpush_common.starts) to the first leg's contact poses.
+from the object (carpush_common.planning.starts) to the first leg's contact poses.
 
 For each scenario and seed it plans the team's way in as the coordinator does
 (``repositioning.plan_team_repositioning``: one car at a time for cars arriving from away) and,
@@ -31,10 +31,10 @@ sys.path.insert(0, str(ROOT))
 from carpush_common.clcbs import RepositioningPlan, plan_repositioning  # noqa: E402
 from carpush_common.config import load_scenario  # noqa: E402
 from carpush_common.errors import ClcbsError  # noqa: E402
-from carpush_common.mission import split_legs  # noqa: E402
-from carpush_common.pipeline import make_plan  # noqa: E402
-from carpush_common.repositioning import plan_team_repositioning  # noqa: E402
-from carpush_common.starts import scattered_car_starts  # noqa: E402
+from carpush_common.mission.legs import split_legs  # noqa: E402
+from carpush_common.planning.pipeline import make_plan  # noqa: E402
+from carpush_common.planning.repositioning import plan_team_repositioning  # noqa: E402
+from carpush_common.planning.starts import scattered_car_starts  # noqa: E402
 
 
 def _seeds(text: str) -> list[int]:

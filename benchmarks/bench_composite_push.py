@@ -8,7 +8,7 @@ the composite ``r_min_object`` and, for comparison, at the paper's per-car bound
 its own MPPI controller as in ``carpush run``, with ``carpush run``'s default trial noise for the
 seeds 0..N-1. Part 2 (``--fleet``): ``carpush run --feedback --trials N`` of the bundled team
 scenarios over Zenoh, the bumpers measured from the recording (run.mcap) against the plan's contacts
-(``carpush_common.contact_audit``); ``--audit RUN_DIR...`` audits existing ``carpush run`` outputs.
+(``carpush_common.mission.contact_audit``); ``--audit RUN_DIR...`` audits existing ``carpush run`` outputs.
 
 Printed per row: the outward slip of the bumpers along the face at the end and its largest
 magnitude (m), slip per metre of arc, the largest gap (m) and the longest time any bumper stayed
@@ -44,7 +44,7 @@ def in_process(teams: list[int], seeds: int) -> None:
 
     torch.set_num_threads(1)
     from carpush_common.config import ObjectSpec, RobotsSpec, Scenario, SimParams, TrialNoise
-    from carpush_common.mechanics import team_radii
+    from carpush_common.planning.mechanics import team_radii
     from carpush_common.sim.pushes import arc_segment, push_segment
 
     noise = TrialNoise((0.01, 0.01, 0.02), (0.02, 0.01, 0.03), 0.1, 0.1)  # carpush run's default
@@ -97,7 +97,7 @@ def split_trials(decoded: list) -> dict[str, list]:
     """A recording of several trials as one message list per trial, by mission id: each starts
     at its mission's "accepted" status (states and references before the first belong to no
     trial)."""
-    from carpush_common.messages import MissionStatus
+    from carpush_common.fleet.messages import MissionStatus
 
     trials: dict[str, list] = {}
     current: list | None = None
@@ -112,9 +112,9 @@ def split_trials(decoded: list) -> dict[str, list]:
 def audit_run(out: Path, name: str | None = None) -> None:
     """Print the contact audit of every trial of a ``carpush run`` output folder."""
     from carpush_common.config import load_scenario
-    from carpush_common.contact_audit import audit_contacts
-    from carpush_common.messages import decode_any
-    from carpush_common.pipeline import make_plan
+    from carpush_common.fleet.messages import decode_any
+    from carpush_common.mission.contact_audit import audit_contacts
+    from carpush_common.planning.pipeline import make_plan
     from services.recorder import read_recording
 
     result = json.loads((out / "result.json").read_text())

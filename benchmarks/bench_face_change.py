@@ -27,9 +27,9 @@ from carpush_common.clcbs.model import obstacles_to_arrays
 from carpush_common.config import CarModel, Obstacle, PlannerParams
 from carpush_common.errors import ClcbsError
 from carpush_common.geometry import centered_rectangle, transform_points
-from carpush_common.mechanics import max_lateral_offset, spread_positions
-from carpush_common.plan import Contact
-from carpush_common.repositioning import (
+from carpush_common.planning.mechanics import max_lateral_offset, spread_positions
+from carpush_common.planning.plan import Contact
+from carpush_common.planning.repositioning import (
     plan_team_repositioning,
     repositioning_time_bound,
     steps_of,

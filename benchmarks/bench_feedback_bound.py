@@ -5,7 +5,7 @@ contact's radius of the leg's contacts, on the same seeds, in one process.
 
 Each trial: the paper's case (planned with its pinned per-car bound), the simulator
 (carpush_common.sim, ``carpush run``'s default trial noise for the seed), the coordinator's
-:class:`~carpush_common.mission.Mission` with feedback and CL-CBS positioning, and one MPPI
+:class:`~carpush_common.mission.legs.Mission` with feedback and CL-CBS positioning, and one MPPI
 controller per car in the car service's agent (benchmarks/inprocess.py); the mission sees the
 simulator's exact poses (no sensing model: this isolates the bound). Printed per trial and variant: the mission's end state,
 the signed errors of the final object pose in the goal frame (along, lateral: cm; heading: mrad)
@@ -21,8 +21,8 @@ from pathlib import Path
 
 from benchmarks import inprocess
 from carpush_common.config import load_scenario
-from carpush_common.metrics import GoalError, goal_error
-from carpush_common.mission import FeedbackStability, MissionParams
+from carpush_common.mission.legs import FeedbackStability, MissionParams
+from carpush_common.mission.metrics import GoalError, goal_error
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -25,9 +25,9 @@ from tempfile import TemporaryDirectory
 import numpy as np
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import load_scenario
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
 from services import transport
 from services.launcher import Fleet, FleetOptions
 from services.trial import TrialProtocol

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import zenoh
 
-from carpush_common import keys
+from carpush_common.fleet import keys
 from services import transport
 from services.run_credentials import run_credentials
 

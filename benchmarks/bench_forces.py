@@ -40,8 +40,8 @@ from carpush_common.control import (
     SegmentReference,
     formation_offsets,
 )
-from carpush_common.pipeline import make_plan
-from carpush_common.plan import Contact, Segment
+from carpush_common.planning.pipeline import make_plan
+from carpush_common.planning.plan import Contact, Segment
 from carpush_common.sim import Simulator, car_poses_for_contacts
 
 MODELS = ("ellipsoid", "rectangle")

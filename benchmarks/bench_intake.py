@@ -24,10 +24,10 @@ from pathlib import Path
 import zenoh
 
 from benchmarks import safety_harness as h
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.errors import CarpushError
-from carpush_common.membership import Sealer
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import Sealer
 from services import transport
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -2,8 +2,8 @@
 
 For each seed, one after the other on the same machine state:
 - in process: the simulator (carpush_common.sim), the coordinator's mission state machine
-  (carpush_common.mission.Mission, CL-CBS repositioning included) and every car's controller
-  exactly as the car service runs it (``carpush_common.car_agent.CarAgent`` with a live lease
+  (carpush_common.mission.legs.Mission, CL-CBS repositioning included) and every car's controller
+  exactly as the car service runs it (``carpush_common.control.car_agent.CarAgent`` with a live lease
   around the MPPI controller), stepped in one loop, no zenoh, exact poses;
 - the fleet: the same trial on a running fleet (separate processes, zenoh on 127.0.0.1),
   the way ``carpush run`` and ``carpush bench`` run it (the fleet is started once, before the

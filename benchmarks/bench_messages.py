@@ -32,8 +32,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from carpush_common import messages as msg
 from carpush_common.errors import DecodeError
+from carpush_common.fleet import messages as msg
 
 ROOT = Path(__file__).resolve().parents[1]
 

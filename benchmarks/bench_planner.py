@@ -8,7 +8,7 @@ Plans each given scenario file ``--repeats`` times and reports the median wall t
 expansions and the path length, then does the same for a generated obstacle-rich 10 x 10 m arena
 (seeded random boxes and circles; seeds whose arena has no path are skipped, reported, and the next
 seed is tried). ``--r-min`` is the formation's turning radius r_min_object (m); without it the
-radius comes from ``carpush_common.mechanics.formation_radii`` for scenario files (1.8 m if that
+radius comes from ``carpush_common.planning.mechanics.formation_radii`` for scenario files (1.8 m if that
 is missing) and is 1.8 m for the generated arena.
 """
 
@@ -25,7 +25,7 @@ import numpy as np
 
 from carpush_common.config import ObjectSpec, Obstacle, Scenario, load_scenario
 from carpush_common.errors import PlanningError
-from carpush_common.planner import PathPlan, plan_object_path
+from carpush_common.planning.planner import PathPlan, plan_object_path
 
 DEFAULT_R = 1.8
 
@@ -77,7 +77,7 @@ def radius_for(scenario: Scenario, fixed: float | None) -> float:
     if fixed is not None:
         return fixed
     try:
-        from carpush_common import mechanics
+        from carpush_common.planning import mechanics
 
         fn: Callable[[Scenario], tuple[float, float]] | None = getattr(
             mechanics, "formation_radii", None

@@ -1,5 +1,5 @@
 """Real MuSHRs against the model's cars, in one process (issues 18 and 20): the learned drive
-(carpush_common/drive_adapt.py) against cars that trust the model, on the same seeds.
+(carpush_common/control/drive_adapt.py) against cars that trust the model, on the same seeds.
 
     python benchmarks/bench_real_cars.py [--cases 1,2,3,4] [--seeds 3] [--gains 1.15,0.85]
 
@@ -26,8 +26,8 @@ sys.path.insert(0, str(ROOT))
 import inprocess  # noqa: E402
 
 from carpush_common.config import REAL_MUSHR, load_scenario  # noqa: E402
-from carpush_common.drive_adapt import DriveAdaptParams  # noqa: E402
-from carpush_common.metrics import SuccessTolerance, goal_error  # noqa: E402
+from carpush_common.control.drive_adapt import DriveAdaptParams  # noqa: E402
+from carpush_common.mission.metrics import SuccessTolerance, goal_error  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

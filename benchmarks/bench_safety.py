@@ -31,7 +31,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from benchmarks import safety_harness as h
-from carpush_common import keys
+from carpush_common.fleet import keys
 
 RATE = 10_000  # samples/s in a flood
 FLOOD_S = 5.0

@@ -25,8 +25,8 @@ import time
 
 from carpush_common.config import ObjectSpec, PlannerParams, RobotsSpec, Scenario
 from carpush_common.errors import PlanningError
-from carpush_common.mechanics import team_radii
-from carpush_common.planner import plan_object_path, random_goals
+from carpush_common.planning.mechanics import team_radii
+from carpush_common.planning.planner import plan_object_path, random_goals
 
 SETUPS = {
     "3 cars, 1.2 m, 12 x 12 m": ((0.12, 1.2, 0.1), 2.5, 3, 6.0),

@@ -1,7 +1,7 @@
 """One lockstep trial in one process, no zenoh: the simulator (carpush_common.sim, ``carpush
 run``'s default trial noise for the seed), the coordinator's mission state machine
-(carpush_common.mission.Mission, CL-CBS repositioning included) and every car's controller as
-the car service runs it (``carpush_common.car_agent.CarAgent`` around the MPPI controller, its
+(carpush_common.mission.legs.Mission, CL-CBS repositioning included) and every car's controller as
+the car service runs it (``carpush_common.control.car_agent.CarAgent`` around the MPPI controller, its
 mission lease kept live), stepped in turn on the simulator's exact poses. The benchmarks that set
 a fleet or a variant of the mission against this loop share it.
 """
@@ -23,14 +23,14 @@ from carpush_common.config import (
     TrialNoise,
     load_scenario,
 )
-from carpush_common.drive_adapt import DriveAdapter, DriveAdaptParams
-from carpush_common.mission import (
+from carpush_common.control.drive_adapt import DriveAdapter, DriveAdaptParams
+from carpush_common.mission.legs import (
     Mission,
     MissionParams,
     Observation,
     initial_car_poses,
 )
-from carpush_common.pipeline import make_plan
+from carpush_common.planning.pipeline import make_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -70,12 +70,12 @@ def run_trial(
     """Run mission ``trial-<seed>`` of the scenario until it finishes or ``max_sim_s`` of sim
     time has passed (then ``mission.finished`` is False). ``sim_overrides``: SimParams fields
     (a model mismatch such as ``speed_scale``); ``car_starts``: rear-axle start poses (N, 3)
-    (e.g. ``carpush_common.starts.scattered_car_starts``), by default at the first contacts;
+    (e.g. ``carpush_common.planning.starts.scattered_car_starts``), by default at the first contacts;
     ``actuation`` replaces the scenario's ``[actuation]`` (real-car departures); ``drive``: the
     cars' learned drive (None: the model's, as ``carpush car --no-drive-adapt``)."""
-    from carpush_common.car_agent import CarAgent
     from carpush_common.control import CarController
-    from carpush_common.mission_setup import make_repositioner
+    from carpush_common.control.car_agent import CarAgent
+    from carpush_common.mission.acceptance import make_repositioner
     from carpush_common.sim import Simulator
     from services.launcher import DEFAULT_NOISE
 

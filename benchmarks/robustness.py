@@ -42,7 +42,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from carpush_common.metrics import mean_and_sem
+from carpush_common.mission.metrics import mean_and_sem
 
 ROOT = Path(__file__).resolve().parents[1]
 RETRIES = 2  # runs of a cell again after a failure of the fleet itself

@@ -34,12 +34,12 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import load_scenario
-from carpush_common.membership import Members
-from carpush_common.mission import initial_car_poses
-from carpush_common.pipeline import make_plan
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import Members
+from carpush_common.mission.legs import initial_car_poses
+from carpush_common.planning.pipeline import make_plan
 from services import transport
 from services.fleet_link import FleetLink, Received
 from services.launcher import Fleet, FleetOptions
@@ -491,7 +491,7 @@ def stopped(pid: int) -> Iterator[float]:
 FLOOD_SCRIPT = r"""
 import sys, time, zenoh, json
 from services import transport
-from carpush_common.membership import Sealer
+from carpush_common.fleet.membership import Sealer
 cfg = json.loads(sys.argv[1])
 with zenoh.open(transport.build_config(cfg["mode"], cfg["connect"])) as s:
     pubs = [s.declare_publisher(k) for k in cfg["keys"]]
@@ -503,7 +503,7 @@ with zenoh.open(transport.build_config(cfg["mode"], cfg["connect"])) as s:
     refs = None
     if cfg.get("decreasing_refs"):
         import numpy as np
-        from carpush_common import messages as msg
+        from carpush_common.fleet import messages as msg
         t = np.arange(0.0, 60.0, 0.05)
         def refs(i):
             return msg.SegmentReference(

@@ -25,10 +25,10 @@ from carpush_common.params import ParamSet, from_table, number, param, vector
 
 if TYPE_CHECKING:  # the re-exports below, for type checkers ("X as X": re-exported on purpose)
     from carpush_common.control.params import MppiParams as MppiParams
-    from carpush_common.estimation import EstimatorParams as EstimatorParams
-    from carpush_common.metrics import SuccessTolerance as SuccessTolerance
-    from carpush_common.mission import MissionParams as MissionParams
-    from carpush_common.onboard import OnboardParams as OnboardParams
+    from carpush_common.mission.estimation import EstimatorParams as EstimatorParams
+    from carpush_common.mission.legs import MissionParams as MissionParams
+    from carpush_common.mission.metrics import SuccessTolerance as SuccessTolerance
+    from carpush_common.onboard.driver import OnboardParams as OnboardParams
     from carpush_common.sim.params import SimParams as SimParams
     from carpush_common.sim.params import TrialNoise as TrialNoise
 
@@ -46,10 +46,10 @@ PARAMETER_SETS = {
     "MppiParams": "carpush_common.control.params",
     "SimParams": "carpush_common.sim.params",
     "TrialNoise": "carpush_common.sim.params",
-    "MissionParams": "carpush_common.mission",
-    "OnboardParams": "carpush_common.onboard",
-    "SuccessTolerance": "carpush_common.metrics",
-    "EstimatorParams": "carpush_common.estimation",
+    "MissionParams": "carpush_common.mission.legs",
+    "OnboardParams": "carpush_common.onboard.driver",
+    "SuccessTolerance": "carpush_common.mission.metrics",
+    "EstimatorParams": "carpush_common.mission.estimation",
 }
 
 
@@ -167,7 +167,7 @@ REAL_MUSHR = CarActuation(breakaway_speed=0.30, holding_speed=0.17, throttle_acc
 
 
 # --------------------------------------------------------------------------------------------
-# sensing: how the fleet measures poses (carpush_common/sensing.py)
+# sensing: how the fleet measures poses (carpush_common/sim/sensing.py)
 
 
 PAUSE_TARGETS = ("any", "object", "car", "all")  # which bodies a sensing pause hits

@@ -90,7 +90,7 @@ def unseen_scenario(seed: int, cars: int) -> tuple[dict[str, Any], Scenario]:
     validated :class:`Scenario`. Candidates are drawn until the start is at least
     :data:`MIN_TRAVEL` m from the goal and the object planner finds a path; PlanningError after
     :data:`MAX_DRAWS`."""
-    from carpush_common.pipeline import make_plan
+    from carpush_common.planning.pipeline import make_plan
 
     if cars not in TEAM_ROOMS:
         raise CarpushError(f"teams of {sorted(TEAM_ROOMS)} cars, got {cars}")

@@ -182,7 +182,7 @@ def _bool(key: str, text: str) -> bool:
 
 def make_cells(opts: BenchOptions) -> list[Cell]:
     """Every case at every grid point, each scenario checked (loaded and planned) up front."""
-    from carpush_common.pipeline import make_plan
+    from carpush_common.planning.pipeline import make_plan
     from services.config_cmd import dump_toml
 
     keys = [k for k, _ in opts.grid]
@@ -655,12 +655,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def check_sensing_available() -> None:
-    """--sensing needs the simulator's sensing model (carpush_common.sensing)."""
+    """--sensing needs the simulator's sensing model (carpush_common.sim.sensing)."""
     try:
-        import carpush_common.sensing  # noqa: F401
+        import carpush_common.sim.sensing  # noqa: F401
     except ImportError:
         raise CarpushError(
-            "--sensing: this version of carpush has no sensing model yet (carpush_common.sensing)"
+            "--sensing: this version of carpush has no sensing model yet (carpush_common.sim.sensing)"
         ) from None
 
 

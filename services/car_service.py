@@ -2,9 +2,9 @@
 
 Subscribes to every car's state (its own, and the others' for the formation term), the
 object's state (to hold while any of these poses is stale, by its stamp:
-``carpush_common.pose_watch``), its reference, the clock, the coordinator's tick acks, the mission heartbeat and the emergency stop
+``carpush_common.fleet.pose_watch``), its reference, the clock, the coordinator's tick acks, the mission heartbeat and the emergency stop
 and its release; publishes one command per tick and its status every 0.05 s (its heartbeat).
-The policy is :class:`carpush_common.car_agent.CarAgent`:
+The policy is :class:`carpush_common.control.car_agent.CarAgent`:
 
 - lockstep: it answers tick k after the coordinator's TickAck for k, with the reference the ack
   names (so a reference decided at tick k applies at tick k whatever the delivery order);
@@ -32,16 +32,16 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
-from carpush_common.car_agent import CarAgent, CarDecision
 from carpush_common.config import EstimatorParams, MppiParams, Scenario, load_scenario
-from carpush_common.drive_adapt import DriveAdapter, DriveAdaptParams
+from carpush_common.control.car_agent import CarAgent, CarDecision
+from carpush_common.control.drive_adapt import DriveAdapter, DriveAdaptParams
 from carpush_common.errors import CarpushError, ControlError
-from carpush_common.estimation import FleetPoseFilter
-from carpush_common.membership import Members
-from carpush_common.pose_watch import describe_stale, pose_age, stale_poses
-from carpush_common.safety import Lapse, LapseNotice, SafetyParams
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import Members
+from carpush_common.fleet.pose_watch import describe_stale, pose_age, stale_poses
+from carpush_common.fleet.safety import Lapse, LapseNotice, SafetyParams
+from carpush_common.mission.estimation import FleetPoseFilter
 from services import transport
 from services.fleet_link import (
     FleetLink,

@@ -21,9 +21,9 @@ from carpush_common.config import (
     SimParams,
     load_scenario,
 )
-from carpush_common.drive_adapt import DriveAdaptParams
+from carpush_common.control.drive_adapt import DriveAdaptParams
 from carpush_common.errors import CarpushError
-from carpush_common.pipeline import make_plan
+from carpush_common.planning.pipeline import make_plan
 from services import transport
 from services.launcher import DEFAULT_NOISE
 

@@ -2,12 +2,12 @@
 
 Accepts a mission by a Zenoh query on ``carpush/<fleet>/mission`` (a MissionRequest; the reply
 is a MissionStatus, "accepted" or "failed" with the reason), plans it from the object's measured
-pose (planner and allocation), and runs it with :class:`carpush_common.mission.Mission`: position
+pose (planner and allocation), and runs it with :class:`carpush_common.mission.legs.Mission`: position
 the cars, push, reposition with CL-CBS when the contacts change, done or failed. It streams the
 references to the cars, publishes the mission status, and in lockstep acknowledges every tick
 (the simulator only steps after the ack).
 
-Safety (docs/safety.md, pure rules in :mod:`carpush_common.safety`): while a mission runs a
+Safety (docs/safety.md, pure rules in :mod:`carpush_common.fleet.safety`): while a mission runs a
 second thread sends its heartbeat (20 Hz, naming the mission's lease; every car, adapter and the
 simulator stops within 0.3 s of the last one), re-asserts the fleet's emergency stop every 0.2 s
 once it is engaged, and re-publishes a finished mission's status every 0.5 s (also the reply to
@@ -33,12 +33,12 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import EstimatorParams, MissionParams, Scenario, load_scenario
 from carpush_common.errors import CarpushError
-from carpush_common.following import FollowCheck
-from carpush_common.freshness import (
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.following import FollowCheck
+from carpush_common.fleet.freshness import (
     CLOCK_SKEW_WARN,
     LeaderParams,
     Leadership,
@@ -47,14 +47,14 @@ from carpush_common.freshness import (
     describe_offsets,
     describe_twins,
 )
-from carpush_common.intake import Intake, IntakeParams, TokenBucket
-from carpush_common.lockstep import states_are_current
-from carpush_common.membership import Members, Verdict
-from carpush_common.mission import Mission, Observation
-from carpush_common.mission_record import Transition, aborted_by_restart, utc_text
-from carpush_common.mission_setup import MissionPlanner, make_repositioner
-from carpush_common.plan import Plan
-from carpush_common.safety import Due, Loss, MemberMonitor, MissionBeacon, SafetyParams
+from carpush_common.fleet.intake import Intake, IntakeParams, TokenBucket
+from carpush_common.fleet.membership import Members, Verdict
+from carpush_common.fleet.safety import Due, Loss, MemberMonitor, MissionBeacon, SafetyParams
+from carpush_common.mission.acceptance import MissionPlanner, make_repositioner
+from carpush_common.mission.legs import Mission, Observation
+from carpush_common.mission.record import Transition, aborted_by_restart, utc_text
+from carpush_common.planning.plan import Plan
+from carpush_common.sim.lockstep import states_are_current
 from services import transport
 from services.fleet_link import (
     FleetLink,
@@ -75,7 +75,9 @@ MAX_REQUEST_BYTES = 4096  # a MissionRequest is about 100 B
 
 
 def _make_plan(scenario: Scenario) -> Plan:
-    from carpush_common.pipeline import make_plan  # imported on the first mission: a fast start
+    from carpush_common.planning.pipeline import (
+        make_plan,  # imported on the first mission: a fast start
+    )
 
     return make_plan(scenario)
 
@@ -126,7 +128,7 @@ class CoordinatorService:
         self.members = Members(self.n, drivers=real_world)
         self.monitor = MemberMonitor(self.members.token_holders(), self.safety)
         # real cars can be held by something outside carpush (the joystick's deadman):
-        # commanded against measured speed (carpush_common/following.py)
+        # commanded against measured speed (carpush_common/fleet/following.py)
         self.following = FollowCheck(self.n) if real_world else None
         # each lease above every member's lease floor (record.above): ids grow whatever the
         # clock says; wall-clock milliseconds only spread them out
@@ -182,7 +184,7 @@ class CoordinatorService:
         )
         # queries are judged on zenoh's thread and never block it (a full channel would hold
         # back every sample behind it, the members' heartbeats too): refused at once, or queued
-        # per sender (carpush_common.intake) for the main loop
+        # per sender (carpush_common.fleet.intake) for the main loop
         now = time.monotonic()
         self.intake: Intake[tuple[zenoh.Query, msg.MissionRequest]] = Intake(IntakeParams())
         self._intake_lock = threading.Lock()
@@ -197,7 +199,7 @@ class CoordinatorService:
         self.main_loop_limit = clcbs_time_limit + 5.0
         self.member_wait = MEMBER_WAIT
         # the durable mission record: a mission the previous coordinator left unfinished
-        # failed with it (carpush_common.mission_record)
+        # failed with it (carpush_common.mission.record)
         self.store = store
         self.incarnation = f"pid {os.getpid()} started {utc_text(time.time())}"
         self.store_errors = 0
@@ -242,7 +244,7 @@ class CoordinatorService:
         was, self._standing = self._standing, standing
         if standing.leading:
             self.log.info("coordinator %s leads fleet %s", self.epoch.hex()[:8], self.fleet)
-            # queries are judged on zenoh's thread, never blocking it (carpush_common.intake)
+            # queries are judged on zenoh's thread, never blocking it (carpush_common.fleet.intake)
             self._status_q = self.session.declare_queryable(
                 keys.mission_status(self.fleet), self._on_status_query
             )

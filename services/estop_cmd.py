@@ -21,10 +21,10 @@ from typing import Any
 
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.errors import CarpushError
-from carpush_common.membership import Members
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import Members
 from services import transport
 from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
 

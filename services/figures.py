@@ -23,8 +23,8 @@ from carpush_common.geometry import (
     rectangle,
     transform_points,
 )
-from carpush_common.mission import split_legs
-from carpush_common.plan import Plan, Segment
+from carpush_common.mission.legs import split_legs
+from carpush_common.planning.plan import Plan, Segment
 
 FORCE_ARROW_M = 0.4  # m of arrow for a car's largest pushing force
 START_COLOR = "tab:blue"

@@ -2,7 +2,7 @@
 zenoh's threads (docs/safety.md: membership and bounded resources).
 
 - Sending: every ``put``, query and reply carries the service's seal
-  (:class:`carpush_common.membership.Sealer`) when the fleet has a secret.
+  (:class:`carpush_common.fleet.membership.Sealer`) when the fleet has a secret.
 - Receiving: zenoh's callback thread only checks the seal (a stranger's sample is counted and
   dropped there: one HMAC, a few microseconds) and appends the payload to the subscription's
   *lane*, a queue bounded in samples and bytes (a full lane drops the newest, counted). One worker
@@ -37,12 +37,12 @@ from typing import Any
 
 import zenoh
 
-from carpush_common import membership
-from carpush_common import messages as msg
 from carpush_common.errors import CarpushError, MembershipError
-from carpush_common.membership import Members, Sealer, Verdict, Verifier
-from carpush_common.messages import MAX_PAYLOAD_BYTES
-from carpush_common.safety import HeartbeatVerdict, Lapse, LapseNotice, SafetyParams
+from carpush_common.fleet import membership
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import Members, Sealer, Verdict, Verifier
+from carpush_common.fleet.messages import MAX_PAYLOAD_BYTES
+from carpush_common.fleet.safety import HeartbeatVerdict, Lapse, LapseNotice, SafetyParams
 from services import transport
 
 SECRET_ENV = "CARPUSH_FLEET_SECRET_FILE"
@@ -236,7 +236,7 @@ def load_secret(path: str | None) -> bytes | None:
     import os
     import sys
 
-    from carpush_common.security import exposure
+    from carpush_common.fleet.security import exposure
 
     path = path or os.environ.get(SECRET_ENV) or None
     if path is None:

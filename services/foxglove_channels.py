@@ -37,10 +37,10 @@ from typing import Any, Union
 import msgspec
 import numpy as np
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError, DecodeError
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
 
 log = logging.getLogger("carpush.foxglove")
 SCENE_TOPIC = "/scene"
@@ -288,7 +288,7 @@ class FoxgloveConverter:
         if self._contacts is None:
             self._contacts = []
             if self.scenario is not None:
-                from carpush_common.pipeline import make_plan
+                from carpush_common.planning.pipeline import make_plan
 
                 try:
                     plan = make_plan(self.scenario)

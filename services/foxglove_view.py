@@ -22,9 +22,9 @@ from typing import Any
 
 import zenoh
 
-from carpush_common import keys
 from carpush_common.config import Scenario, load_scenario
 from carpush_common.errors import CarpushError
+from carpush_common.fleet import keys
 from services import transport
 from services.foxglove_channels import FoxgloveConverter, add_scene_args, watch_fleet_traffic
 

@@ -33,8 +33,6 @@ from typing import IO, Any
 
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import (
     SENSING_PRESETS,
     CarActuation,
@@ -43,7 +41,9 @@ from carpush_common.config import (
     SuccessTolerance,
 )
 from carpush_common.errors import CarpushError
-from carpush_common.membership import Members
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import Members
 from services import transport
 from services.fleet_link import FleetLink
 from services.run_credentials import RunCredentials
@@ -110,7 +110,7 @@ class FleetOptions:
     ``drive_adapt`` False starts the cars with ``--no-drive-adapt`` (they trust the car model).
     ``tolerance``: the success tolerance the trials are scored with. ``scatter``: (min, max) m;
     each trial's cars start at poses drawn from its seed that far from the object
-    (``carpush_common.starts``) instead of at their first contacts.
+    (``carpush_common.planning.starts``) instead of at their first contacts.
     """
 
     realtime: bool = False

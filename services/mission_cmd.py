@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from carpush_common.errors import CarpushError
-from carpush_common.mission_record import Transition, utc_text
+from carpush_common.mission.record import Transition, utc_text
 from services import mission_ops, transport
 from services.fleet_link import add_membership_args
 
@@ -90,9 +90,9 @@ def _transition(t: Transition) -> dict[str, Any]:
 def _live(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
     import zenoh
 
-    from carpush_common import keys
-    from carpush_common import messages as msg
-    from carpush_common.membership import Members
+    from carpush_common.fleet import keys
+    from carpush_common.fleet import messages as msg
+    from carpush_common.fleet.membership import Members
     from services.fleet_link import FleetLink, load_secret
 
     cfg = transport.config_from_args(args)

@@ -25,9 +25,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.errors import CarpushError
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
 
 EXIT_OK, EXIT_NOT_FOUND, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 FINAL_STATES = ("done", "failed")
@@ -182,7 +182,7 @@ def _session(args: argparse.Namespace) -> tuple[Any, Any]:
 def start(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     import zenoh
 
-    from carpush_common.membership import Members
+    from carpush_common.fleet.membership import Members
     from services import transport
     from services.fleet_link import FleetLink
 
@@ -218,7 +218,7 @@ def start(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
 def watch(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     import zenoh
 
-    from carpush_common.membership import Members
+    from carpush_common.fleet.membership import Members
     from services import transport
     from services.fleet_link import FleetLink, Received
 

@@ -1,6 +1,6 @@
 """The coordinator's durable mission record: an SQLite file (the standard library's sqlite3).
 
-One table of transitions (carpush_common.mission_record.Transition), appended in order, each
+One table of transitions (carpush_common.mission.record.Transition), appended in order, each
 committed with ``synchronous=FULL`` (fsync'd: a transition the coordinator logged survives a
 crash or a power cut). Readers (``carpush mission status``) open it read-only and may read while
 the coordinator writes (WAL journal).
@@ -21,7 +21,7 @@ import sqlite3
 from pathlib import Path
 
 from carpush_common.errors import CarpushError
-from carpush_common.mission_record import Transition
+from carpush_common.mission.record import Transition
 
 STATE_ENV = "CARPUSH_STATE_DIR"
 SCHEMA = """

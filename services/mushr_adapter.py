@@ -50,14 +50,14 @@ from pathlib import Path
 
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import CarModel, MppiParams, OnboardParams, load_scenario
 from carpush_common.errors import CarpushError, DecodeError
-from carpush_common.membership import Members
-from carpush_common.onboard import DriveOutput, ObjectTracker, OnboardDriver
-from carpush_common.preflight import passed, report
-from carpush_common.safety import Lapse, LapseNotice, SafetyParams, StopReport
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import Members
+from carpush_common.fleet.preflight import passed, report
+from carpush_common.fleet.safety import Lapse, LapseNotice, SafetyParams, StopReport
+from carpush_common.onboard.driver import DriveOutput, ObjectTracker, OnboardDriver
 from services import transport
 from services.fleet_link import (
     FleetLink,

@@ -1,5 +1,5 @@
 """``carpush mushr --id N --check``: the dry run of one car before it may move (the shell around
-:mod:`carpush_common.preflight`). It listens ``--check-seconds`` (2 s) to the car's ROS topics and
+:mod:`carpush_common.fleet.preflight`). It listens ``--check-seconds`` (2 s) to the car's ROS topics and
 the fleet, publishing zeros on the mux's safety input and nothing on navigation, prints one line
 per check and exits 0 when every required check passed, else 1.
 
@@ -15,11 +15,11 @@ from typing import Any
 
 import zenoh
 
-from carpush_common import keys
 from carpush_common.config import CarModel, OnboardParams
 from carpush_common.errors import CarpushError
-from carpush_common.onboard import DriveOutput, OnboardDriver
-from carpush_common.preflight import Check, PreflightObservation, preflight_checks
+from carpush_common.fleet import keys
+from carpush_common.fleet.preflight import Check, PreflightObservation, preflight_checks
+from carpush_common.onboard.driver import DriveOutput, OnboardDriver
 from services.mushr_ros import RosBackend
 
 

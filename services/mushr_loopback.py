@@ -1,7 +1,7 @@
 """``carpush mushr --backend loopback``: an in-process car and a fixed object pose, for tests and
 bench runs without a car or ROS.
 
-:class:`LoopbackCar` runs the stand-in MuSHR car of ``carpush_common.standin`` (the command mux
+:class:`LoopbackCar` runs the stand-in MuSHR car of ``carpush_common.onboard.standin`` (the command mux
 with its four inputs and 0.2 s timeouts, the kinematic car with the car's limits) on its own
 thread; the adapter drives its navigation and safety inputs. :class:`StaticPose` reports one
 fixed pose, standing in for motion capture of the object. Unlike the ROS backends this needs
@@ -18,8 +18,8 @@ from collections import deque
 from carpush_common.config import CarModel
 from carpush_common.errors import CarpushError
 from carpush_common.kinematics import RealDrive
-from carpush_common.onboard import DriveOutput
-from carpush_common.standin import AckermannMux, KinematicCar
+from carpush_common.onboard.driver import DriveOutput
+from carpush_common.onboard.standin import AckermannMux, KinematicCar
 from services.mushr_ros import Backend, PoseCallback, SpeedCallback
 
 

@@ -19,7 +19,7 @@ import threading
 from typing import Any, Callable, Sequence, Tuple
 
 from carpush_common.errors import CarpushError
-from carpush_common.onboard import DriveOutput
+from carpush_common.onboard.driver import DriveOutput
 
 # typing's Callable and Sequence: runtime aliases, Python 3.8 cannot subscript collections.abc
 PoseCallback = Callable[[Sequence[float], Sequence[float]], None]  # position xyz, quaternion xyzw

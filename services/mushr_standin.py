@@ -5,14 +5,14 @@ without hardware.
 ``/car0`` (MuSHR's topics, ../shared/reference/mushr.md): the command mux on
 ``/car0/mux/ackermann_cmd_mux/input/{safety,teleop,navigation,default}`` (priorities 10, 5, 1, 0,
 0.2 s timeouts) forwarding to ``/car0/mux/ackermann_cmd_mux/output``, the kinematic car of
-``carpush_common.standin`` behind it (stepped at ``--rate``, 100 Hz), its ``base_link`` pose on
+``carpush_common.onboard.standin`` behind it (stepped at ``--rate``, 100 Hz), its ``base_link`` pose on
 ``/car0/car_pose`` (``geometry_msgs/PoseStamped``, ``--pose-rate`` 100 Hz, like motion capture)
 and its VESC odometry on ``/car0/vesc/odom`` (``nav_msgs/Odometry``, ``--odom-rate`` 50 Hz).
 ``--vesc-min-speed 0.26`` models the current VESC driver. ``--log FILE`` writes one JSON line per
 step (monotonic time, the mux's input, the car's speed) for timing checks.
 
 ``python -m services.mushr_standin object --size L,W --start=X,Y,TH --cars car0,car1``: the
-pushed box (:class:`carpush_common.standin.StickyObject`) carried by the cars whose bumpers push
+pushed box (:class:`carpush_common.onboard.standin.StickyObject`) carried by the cars whose bumpers push
 it, read from their pose and odometry topics; its centre's pose on ``/mocap/object/pose``.
 
 ``python -m services.mushr_standin dump-bag FILE``: a rosbag's messages as JSON lines, for tests
@@ -36,8 +36,8 @@ from typing import Any
 
 from carpush_common.config import CarModel, load_scenario
 from carpush_common.errors import CarpushError
-from carpush_common.onboard import planar_pose
-from carpush_common.standin import MUX_INPUTS, AckermannMux, KinematicCar, StickyObject
+from carpush_common.onboard.driver import planar_pose
+from carpush_common.onboard.standin import MUX_INPUTS, AckermannMux, KinematicCar, StickyObject
 from services.mushr_ros import MUX_OUTPUT_TOPIC, OBJECT_TOPIC, ODOM_TOPIC, POSE_TOPIC
 
 REAR_AXLE_OFFSET = -0.158  # m, base_link to the rear axle along the heading (racecar-uw-nano)

@@ -12,8 +12,8 @@ from pathlib import Path
 
 from carpush_common.config import load_scenario
 from carpush_common.errors import CarpushError
-from carpush_common.pipeline import make_plan
-from carpush_common.plan import Plan
+from carpush_common.planning.pipeline import make_plan
+from carpush_common.planning.plan import Plan
 from services import transport
 
 EXIT_BAD_INPUT = 2  # as carpush run and carpush render

@@ -42,10 +42,11 @@ from mcap.records import Schema as SchemaRecord
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
-from carpush_common import __version__, keys
+from carpush_common import __version__
 from carpush_common.config import Scenario, scenario_from_dict
 from carpush_common.errors import CarpushError, DecodeError
-from carpush_common.messages import CarState, MissionStatus, ObjectState, decode_any
+from carpush_common.fleet import keys
+from carpush_common.fleet.messages import CarState, MissionStatus, ObjectState, decode_any
 from services import transport
 from services.foxglove_channels import (
     Decoded,

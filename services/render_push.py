@@ -2,7 +2,7 @@
 
     carpush render SCENARIO.toml [--out push.mp4]
 
-Plans the scenario (``carpush_common.pipeline.make_plan``), puts the cars on the chosen segment's
+Plans the scenario (``carpush_common.planning.pipeline.make_plan``), puts the cars on the chosen segment's
 contacts, and drives each car with its own :class:`~carpush_common.control.CarController`
 (reference: its contact riding on the planned object motion; formation: the other cars' poses)
 for the segment's duration plus ``--settle`` seconds, rendering the MuJoCo world offscreen.
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     from carpush_common.control import CarController, SegmentReference, formation_offsets
     from carpush_common.errors import CarpushError
     from carpush_common.geometry import relative
-    from carpush_common.pipeline import make_plan
+    from carpush_common.planning.pipeline import make_plan
     from carpush_common.sim import Simulator, car_poses_for_contacts
 
     try:
@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
 
     renderer = video = None
     if not args.no_video:
-        from carpush_common.mission import sample_plan_path
+        from carpush_common.mission.legs import sample_plan_path
         from carpush_common.sim.render import (
             SimRenderer,
             VideoWriter,

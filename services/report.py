@@ -15,10 +15,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from carpush_common import __version__, metrics
-from carpush_common import messages as msg
+from carpush_common import __version__
 from carpush_common.config import Scenario, SuccessTolerance
 from carpush_common.errors import CarpushError
+from carpush_common.fleet import messages as msg
+from carpush_common.mission import metrics
 
 if TYPE_CHECKING:
     from services.trial import TrialRecord
@@ -45,7 +46,7 @@ def trial_result(
     tolerance: SuccessTolerance | None = None,
 ) -> dict[str, Any]:
     """One entry of result.json's ``trials`` (docs/running.md, "`carpush run`: its output and result.json"), scored by
-    ``carpush_common.metrics`` on the simulator's exact object pose at the tick the mission
+    ``carpush_common.mission.metrics`` on the simulator's exact object pose at the tick the mission
     ended (``rec.object_path`` holds the exact states; the status carries the measured pose)."""
     tol = SuccessTolerance() if tolerance is None else tolerance
     goal = scenario.object.goal
@@ -101,7 +102,7 @@ def summarise(
     trials: list[dict[str, Any]], tolerance: SuccessTolerance | None = None
 ) -> dict[str, Any]:
     """result.json's ``summary`` over ``trials`` (``std_error_m``: standard error of the mean),
-    with the signed goal-frame errors of ``carpush_common.metrics`` beside the older fields."""
+    with the signed goal-frame errors of ``carpush_common.mission.metrics`` beside the older fields."""
     tol = SuccessTolerance() if tolerance is None else tolerance
     outcomes = [
         metrics.TrialOutcome(

@@ -202,7 +202,7 @@ def check_scenario(path: Path) -> tuple[Scenario, str]:
     """The scenario and its text, once it loads and plans (so that an impossible goal fails
     before any fleet starts); raises CarpushError with the loader's or the planner's message."""
     from carpush_common.config import load_scenario
-    from carpush_common.pipeline import make_plan
+    from carpush_common.planning.pipeline import make_plan
 
     scenario = load_scenario(path)
     make_plan(scenario)

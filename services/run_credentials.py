@@ -9,7 +9,7 @@ cannot open a link to any of them, so it can neither publish, subscribe nor quer
 never tells it anything. The directory is removed when the run ends; a run that could not
 (SIGKILL, power) left it named after its process (``carpush-run-<pid>-<start>-...``), and
 the next run removes every such directory of a process that is gone
-(:func:`carpush_common.security.stale_run_dirs`).
+(:func:`carpush_common.fleet.security.stale_run_dirs`).
 
 What it does not stop: a process of the same user that reads the file (or attaches a debugger)
 before the run ends; root. docs/security.md has the threat model and the measured cost.
@@ -27,7 +27,12 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from carpush_common.security import RUN_DIR_PREFIX, Credentials, run_dir_prefix, stale_run_dirs
+from carpush_common.fleet.security import (
+    RUN_DIR_PREFIX,
+    Credentials,
+    run_dir_prefix,
+    stale_run_dirs,
+)
 
 USER = "carpush-run"
 

@@ -17,7 +17,7 @@ stop from anyone or when the coordinator's liveliness token goes away, and only 
 releases it, as it starts a new mission (a reset does not). A lapsed lease is over for good and
 the sim tells the fleet (an e-stop about that lease). After any stop a lockstep sim keeps
 stepping on its own until every car has stopped (for at most 10 s of sim time:
-:class:`carpush_common.lockstep.SettleRule`). Resets and statistics are served as queries
+:class:`carpush_common.sim.lockstep.SettleRule`). Resets and statistics are served as queries
 (``carpush/<fleet>/sim/reset``, ``.../sim/stats``) to members of the fleet only.
 """
 
@@ -37,8 +37,6 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import (
     CarActuation,
     Scenario,
@@ -49,12 +47,14 @@ from carpush_common.config import (
     sensing_preset,
 )
 from carpush_common.errors import CarpushError, DecodeError
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import Members
+from carpush_common.fleet.safety import DriveGate, Lapse, LapseNotice, SafetyParams, StopReport
 from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
-from carpush_common.lockstep import SETTLE_LIMIT_S, CommandGate, SettleRule
-from carpush_common.membership import Members
-from carpush_common.mission import initial_car_poses, sample_plan_path
-from carpush_common.safety import DriveGate, Lapse, LapseNotice, SafetyParams, StopReport
-from carpush_common.sensing import PoseSensor
+from carpush_common.mission.legs import initial_car_poses, sample_plan_path
+from carpush_common.sim.lockstep import SETTLE_LIMIT_S, CommandGate, SettleRule
+from carpush_common.sim.sensing import PoseSensor
 from services import transport
 from services.fleet_link import (
     FleetLink,
@@ -190,7 +190,7 @@ class SimService:
         safety: SafetyParams | None = None,
         sensing: SensingParams | None = None,
     ) -> None:
-        from carpush_common.pipeline import make_plan
+        from carpush_common.planning.pipeline import make_plan
         from carpush_common.sim import Simulator
 
         self.session = session
@@ -204,7 +204,7 @@ class SimService:
         self.log = log
         sensing = scenario.sensing if sensing is None else sensing
         self.sim = Simulator(scenario, params)
-        # what the fleet measures: every car, then the object (carpush_common.sensing)
+        # what the fleet measures: every car, then the object (carpush_common.sim.sensing)
         self.sensor = PoseSensor(sensing, self.n + 1, seed)
         self.period = params.control_period
         plan = make_plan(scenario)

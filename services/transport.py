@@ -38,9 +38,9 @@ from typing import Any, TypeVar
 
 import zenoh
 
-from carpush_common import keys, security
 from carpush_common.errors import CarpushError, DecodeError, SecurityError
-from carpush_common.messages import Message
+from carpush_common.fleet import keys, security
+from carpush_common.fleet.messages import Message
 
 log = logging.getLogger("carpush.transport")
 
@@ -226,7 +226,7 @@ _SECURITY_PATHS = (
 
 
 def link_security(cfg: zenoh.Config) -> security.LinkSecurity:
-    """The settings of ``cfg`` that :func:`carpush_common.security.secure_problems` judges."""
+    """The settings of ``cfg`` that :func:`carpush_common.fleet.security.secure_problems` judges."""
     values: dict[str, Any] = {}
     for path in _SECURITY_PATHS:
         try:
@@ -268,7 +268,7 @@ def require_secure(
     required: bool = True,
 ) -> None:
     """Refuse (SecurityError) to run ``what`` with ``cfg`` unless it is secure (see
-    :func:`carpush_common.security.secure_problems`); with ``insecure`` warn loudly instead.
+    :func:`carpush_common.fleet.security.secure_problems`); with ``insecure`` warn loudly instead.
     With ``required`` false (a service on this machine's loopback only) just log which it is."""
     problems = security_problems(cfg)
     if not problems:

@@ -18,11 +18,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
-from carpush_common.starts import scattered_car_starts
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.planning.starts import scattered_car_starts
 from services import report, transport
 from services.fleet_link import FleetLink, Received
 from services.launcher import Fleet, RunError
@@ -31,7 +31,7 @@ WALL_MARGIN = 60.0  # s of wall time a trial may take beyond its sim-time budget
 STATUS_QUERY_AFTER = 1.0  # s without a mission status before the launcher asks for it
 SIM_MARGIN = 60.0  # s of sim time a trial may take beyond its planned length at push speed
 # s of sim time more per car when the cars start away from the object (--scatter): CL-CBS took
-# 23-78 s for two or three cars 2-3 m away, one car at a time (carpush_common.repositioning)
+# 23-78 s for two or three cars 2-3 m away, one car at a time (carpush_common.planning.repositioning)
 SCATTER_SIM_PER_CAR = 40.0
 
 
@@ -55,7 +55,7 @@ def car_starts(
     scenario: Scenario, scatter: tuple[float, float] | None, seed: int
 ) -> np.ndarray | None:
     """The cars' rear-axle start poses (N, 3) of the trial of ``seed``: drawn ``scatter`` (min,
-    max) m from the object (``carpush_common.starts``), or None for the simulator's default (at
+    max) m from the object (``carpush_common.planning.starts``), or None for the simulator's default (at
     the first contacts). Raises ScenarioError when the arena has no room for them."""
     if scatter is None:
         return None

@@ -5,7 +5,7 @@ control, default deny) and a client configuration for every other role (``coordi
 ``world.json5``, ``recorder.json5``, ``operator.json5``, ``carN-controller.json5``,
 ``carN-adapter.json5``), each naming that role's certificate from ``deploy/make-certs.sh``
 under ``--certs`` (the directory as it is on the machine that runs the role). The rules come
-from :mod:`carpush_common.security`, the keys from :mod:`carpush_common.keys`: regenerate after
+from :mod:`carpush_common.fleet.security`, the keys from :mod:`carpush_common.fleet.keys`: regenerate after
 changing either, or the number of cars. ``--table`` prints the role/permission table
 (docs/security.md) instead. The files hold no secrets (paths only).
 """
@@ -16,8 +16,8 @@ import json
 import sys
 from pathlib import Path
 
-from carpush_common import keys, security
 from carpush_common.errors import CarpushError
+from carpush_common.fleet import keys, security
 from services import transport
 
 HEADER = (

@@ -26,7 +26,7 @@ from typing import Any
 
 import zenoh
 
-from carpush_common.membership import Sealer
+from carpush_common.fleet.membership import Sealer
 
 RING_CAPACITY = 64  # zenoh.handlers.RingChannel does not expose its capacity
 

@@ -20,7 +20,7 @@ import threading
 import zenoh
 
 from carpush_common.config import CarModel, OnboardParams
-from carpush_common.onboard import DriveOutput, ObjectTracker
+from carpush_common.onboard.driver import DriveOutput, ObjectTracker
 from services import transport
 from services.mushr_adapter import MushrAdapter, WorldBridge
 from services.mushr_ros import Backend

@@ -27,11 +27,11 @@ from typing import TypeVar
 import numpy as np
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import load_scenario
-from carpush_common.mission import initial_car_poses
-from carpush_common.pipeline import make_plan
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.mission.legs import initial_car_poses
+from carpush_common.planning.pipeline import make_plan
 from services import transport
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -247,8 +247,8 @@ def real_fleet_commands(
     (``mushr --world`` with the object standing still at its start), ``coordinator --world real``
     and, per car i, ``mushr<i>`` (a loopback car at ``starts[i]``, by default its planned start)
     and ``car<i>`` (its controller). ``role_flags(role)`` adds each role's own flags (the roles
-    of ``carpush_common.security``: world, coordinator, car<i>-adapter, car<i>-controller)."""
-    from carpush_common import security
+    of ``carpush_common.fleet.security``: world, coordinator, car<i>-adapter, car<i>-controller)."""
+    from carpush_common.fleet import security
 
     scenario = load_scenario(scenario_path)
     if starts is None:

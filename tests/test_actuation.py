@@ -12,7 +12,6 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from carpush_common import onboard
 from carpush_common.config import OnboardParams, RobotsSpec, Scenario, SimParams
 from carpush_common.control.dynamics import STOP_FRACTION, BicycleModel
 from carpush_common.kinematics import (
@@ -22,6 +21,7 @@ from carpush_common.kinematics import (
     drive_step,
     raise_to_min_speed,
 )
+from carpush_common.onboard import driver as onboard
 from carpush_common.sim import Simulator
 
 VESC = dataclasses.replace(RobotsSpec().car, min_speed=0.26)
@@ -68,7 +68,7 @@ def test_minimum_speed_raises_and_zero_stays_zero_in_numpy_and_torch() -> None:
 
 def test_the_stale_command_timeout_is_one_constant() -> None:
     assert OnboardParams().command_timeout == STALE_COMMAND_TIMEOUT == 0.2
-    from carpush_common.standin import MUX_TIMEOUT
+    from carpush_common.onboard.standin import MUX_TIMEOUT
 
     assert MUX_TIMEOUT == STALE_COMMAND_TIMEOUT
 

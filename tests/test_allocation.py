@@ -11,14 +11,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from proxsuite import proxqp
 
-from carpush_common.allocation import (
-    Allocation,
-    _context,
-    _min_share,
-    allocate,
-    allocate_segments,
-    contact_wrench,
-)
 from carpush_common.config import (
     AllocationParams,
     ObjectSpec,
@@ -28,7 +20,15 @@ from carpush_common.config import (
 )
 from carpush_common.errors import AllocationError, ScenarioError
 from carpush_common.geometry import integrate_twist
-from carpush_common.mechanics import (
+from carpush_common.planning.allocation import (
+    Allocation,
+    _context,
+    _min_share,
+    allocate,
+    allocate_segments,
+    contact_wrench,
+)
+from carpush_common.planning.mechanics import (
     composite_contact,
     composite_intervals,
     formation_radii,
@@ -37,7 +37,7 @@ from carpush_common.mechanics import (
     object_faces,
     team_radii,
 )
-from carpush_common.plan import Contact, Segment
+from carpush_common.planning.plan import Contact, Segment
 
 SPEED = 0.3
 

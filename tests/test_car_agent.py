@@ -1,4 +1,4 @@
-"""The car controller's policy without a network (carpush_common/car_agent.py): the bounded
+"""The car controller's policy without a network (carpush_common/control/car_agent.py): the bounded
 reference store, the idle/holding/tracking/stopped machine, the lease and the latch. A recording
 fake stands beside the real MPPI controller (last test) to see what the agent asks of it."""
 
@@ -10,11 +10,11 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pytest
 
-from carpush_common.car_agent import CarAgent, ReferenceStore
 from carpush_common.config import CarModel, MppiParams
+from carpush_common.control.car_agent import CarAgent, ReferenceStore
 from carpush_common.control.reference import TimedReference
 from carpush_common.errors import ControlError
-from carpush_common.messages import Phase, SegmentReference
+from carpush_common.fleet.messages import Phase, SegmentReference
 
 
 def ref(
@@ -246,7 +246,7 @@ def test_with_a_learned_drive_the_controller_plans_in_actual_units() -> None:
     """Car 0 drives 80 % of its command and its odometry reports the command (a VESC whose gain
     is off): the agent learns the gain from the measured poses, hands the controller the actual
     speed and divides the controller's wanted speed by the gain; from rest it kicks."""
-    from carpush_common.drive_adapt import DriveAdapter, DriveAdaptParams
+    from carpush_common.control.drive_adapt import DriveAdapter, DriveAdaptParams
 
     made: list[FakeController] = []
     states: list[Sequence[float]] = []

@@ -18,7 +18,7 @@ from carpush_common.clcbs.model import Instance
 from carpush_common.clcbs.validate import reconstruct_motion
 from carpush_common.config import CarModel, Obstacle
 from carpush_common.errors import ClcbsError
-from carpush_common.plan import Contact
+from carpush_common.planning.plan import Contact
 
 CAR = CarModel()
 OBJ = (2.0, 0.0, 0.0)

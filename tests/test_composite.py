@@ -12,10 +12,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from carpush_common.allocation import allocate
 from carpush_common.config import CarModel, ObjectSpec, PlannerParams, RobotsSpec, Scenario
 from carpush_common.errors import AllocationError
-from carpush_common.mechanics import (
+from carpush_common.planning.allocation import allocate
+from carpush_common.planning.mechanics import (
     composite_contact,
     composite_holds,
     composite_intervals,

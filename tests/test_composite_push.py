@@ -8,7 +8,7 @@ the composite bound, with the contacts allocation picks for it. The bounds, per 
 - slip along the face: every bumper middle stays on the face (so at least half of each bumper
   presses on it), and the rotation centre, which rides with the cars, stays in the stable set of
   the composite contact of the bumpers where they actually are
-  (:func:`carpush_common.mechanics.composite_holds`). Measured: the object creeps outwards along
+  (:func:`carpush_common.planning.mechanics.composite_holds`). Measured: the object creeps outwards along
   the bumpers, 2.5-3.1 cm per metre of arc (its inner end towards the centre of the turn, so
   condition F gains margin), 6.6 cm over a quarter turn for 2 cars; allocation leaves room for
   it (``AllocationParams.creep``);
@@ -33,7 +33,7 @@ import pytest
 import torch
 
 from carpush_common.config import ObjectSpec, RobotsSpec, Scenario, SimParams
-from carpush_common.mechanics import team_radii
+from carpush_common.planning.mechanics import team_radii
 from carpush_common.sim.pushes import arc_segment, push_segment
 
 torch.set_num_threads(1)

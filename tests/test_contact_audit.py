@@ -1,4 +1,4 @@
-"""The clearance audit of repositioning moves (carpush_common.contact_audit.audit_repositioning)
+"""The clearance audit of repositioning moves (carpush_common.mission.contact_audit.audit_repositioning)
 on messages made here: it names the ticks where two cars' bodies or a car and the object overlap,
 and only inside the moves' time window."""
 
@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from carpush_common import messages as msg
 from carpush_common.config import load_scenario
-from carpush_common.contact_audit import audit_repositioning
+from carpush_common.fleet import messages as msg
+from carpush_common.mission.contact_audit import audit_repositioning
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = load_scenario(ROOT / "scenarios" / "reposition.toml")

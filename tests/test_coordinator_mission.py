@@ -14,10 +14,9 @@ import pytest
 
 from carpush_common.config import MissionParams, Scenario
 from carpush_common.errors import CarpushError, ClcbsError
+from carpush_common.fleet.messages import MissionState, SegmentReference
 from carpush_common.geometry import compose, integrate_twist, inverse, relative
-from carpush_common.messages import MissionState, SegmentReference
-from carpush_common.metrics import SuccessTolerance, goal_error
-from carpush_common.mission import (
+from carpush_common.mission.legs import (
     Mission,
     Observation,
     initial_car_poses,
@@ -25,7 +24,8 @@ from carpush_common.mission import (
     split_legs,
     straight_reference,
 )
-from carpush_common.plan import Contact, Plan, Segment
+from carpush_common.mission.metrics import SuccessTolerance, goal_error
+from carpush_common.planning.plan import Contact, Plan, Segment
 
 SCENARIO = Scenario(name="fake")
 CAR = SCENARIO.robots.car
@@ -367,7 +367,7 @@ def test_done_only_within_the_goal_tolerance_else_off_goal_with_the_miss() -> No
 
 
 def test_clcbs_paths_become_signed_speed_references() -> None:
-    from carpush_common.mission_setup import clcbs_path_to_reference
+    from carpush_common.mission.acceptance import clcbs_path_to_reference
 
     r = 1.0
     times = np.array([0.0, 0.5, 1.0, 1.5])
@@ -447,7 +447,7 @@ def test_feedback_on_the_front_face_corrects_a_slipping_object() -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# stale and contradicted poses (carpush_common.pose_watch)
+# stale and contradicted poses (carpush_common.fleet.pose_watch)
 
 
 def _push_until(mission: Mission, world: FakeWorld, t: float) -> None:

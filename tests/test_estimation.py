@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from carpush_common.config import SENSING_PRESETS, EstimatorParams
-from carpush_common.estimation import CarPoseFilter, FleetPoseFilter
 from carpush_common.kinematics import advance
-from carpush_common.sensing import PoseSensor
+from carpush_common.mission.estimation import CarPoseFilter, FleetPoseFilter
+from carpush_common.sim.sensing import PoseSensor
 
 WHEELBASE = 0.29
 SPEED, STEER, DT = 0.3, 0.1, 0.05

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from carpush_common.allocation import allocate, allocate_segments, renumber_like
 from carpush_common.config import ObjectSpec, PlannerParams, RobotsSpec, Scenario, load_scenario
 from carpush_common.errors import AllocationError, PlanningError
 from carpush_common.geometry import (
@@ -22,9 +21,10 @@ from carpush_common.geometry import (
     transform_points,
     wrap_angle,
 )
-from carpush_common.mechanics import team_radii
-from carpush_common.plan import Contact, Plan
-from carpush_common.planner import (
+from carpush_common.planning.allocation import allocate, allocate_segments, renumber_like
+from carpush_common.planning.mechanics import team_radii
+from carpush_common.planning.plan import Contact, Plan
+from carpush_common.planning.planner import (
     face_change_cost,
     face_reference,
     footprint_fits,
@@ -231,7 +231,7 @@ def test_front_face_twist_uses_the_front_face() -> None:
 
 
 def test_plan_json_marks_faces_and_changes_and_reads_older_files(tmp_path: Path) -> None:
-    from carpush_common.pipeline import make_plan
+    from carpush_common.planning.pipeline import make_plan
 
     sc = bundled_face_change()
     plan = make_plan(sc)

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from carpush_common.config import load_scenario
+from carpush_common.fleet.messages import SegmentReference
 from carpush_common.geometry import compose, inverse, relative
-from carpush_common.messages import SegmentReference
-from carpush_common.mission import (
+from carpush_common.mission.legs import (
     FeedbackStability,
     Mission,
     MissionParams,
@@ -30,7 +30,7 @@ from carpush_common.mission import (
     split_legs,
     straight_reference,
 )
-from carpush_common.pipeline import make_plan
+from carpush_common.planning.pipeline import make_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted(p.stem for p in (ROOT / "scenarios").glob("*.toml"))

@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import load_scenario
-from carpush_common.membership import ANY_MEMBER, Sealer, allowed
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import ANY_MEMBER, Sealer, allowed
 from services import transport
 from services.launcher import Fleet, FleetOptions
 from services.recorder import driven_paths, read_recording

@@ -13,17 +13,17 @@ import numpy as np
 import pytest
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.clcbs import mushr_config
 from carpush_common.clcbs.collision import Footprint, footprint_boxes
 from carpush_common.config import load_scenario
-from carpush_common.contact_audit import audit_repositioning
-from carpush_common.messages import MissionStatus, SegmentReference, decode_any
-from carpush_common.mission import split_legs
-from carpush_common.pipeline import make_plan
-from carpush_common.plan import Contact
-from carpush_common.starts import distance_to_rectangle, scattered_car_starts
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.messages import MissionStatus, SegmentReference, decode_any
+from carpush_common.mission.contact_audit import audit_repositioning
+from carpush_common.mission.legs import split_legs
+from carpush_common.planning.pipeline import make_plan
+from carpush_common.planning.plan import Contact
+from carpush_common.planning.starts import distance_to_rectangle, scattered_car_starts
 from services import transport
 from services.recorder import read_recording
 from tests.support import ServiceGroup, carpush, real_fleet_commands, request_mission, wait_until

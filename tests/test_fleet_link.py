@@ -11,10 +11,10 @@ import time
 
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.errors import CarpushError
-from carpush_common.membership import Members
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import Members
 from services.fleet_link import FleetLink, Received, TwinWatch, refuse_a_twin
 from tests.support import wait_routed, wait_until
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 
 from carpush_common.config import load_scenario
-from carpush_common.contact_audit import audit_repositioning
-from carpush_common.messages import MissionStatus, SegmentReference, decode_any
-from carpush_common.pipeline import make_plan
+from carpush_common.fleet.messages import MissionStatus, SegmentReference, decode_any
+from carpush_common.mission.contact_audit import audit_repositioning
+from carpush_common.planning.pipeline import make_plan
 from services.recorder import read_recording
 from tests.support import carpush
 

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 
 from carpush_common.config import Scenario, load_scenario
-from carpush_common.messages import SegmentReference, decode_any
-from carpush_common.mission import (
+from carpush_common.fleet.messages import SegmentReference, decode_any
+from carpush_common.mission.legs import (
     MissionParams,
     formation_frame,
     push_curvatures,
     push_radius_limits,
 )
-from carpush_common.pipeline import make_plan
+from carpush_common.planning.pipeline import make_plan
 from services.recorder import read_recording
 from tests.support import carpush
 

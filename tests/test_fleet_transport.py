@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
 from services import transport
 from tests.support import wait_until
 
@@ -101,7 +101,7 @@ def test_killed_process_token_disappears_quickly() -> None:
     code = (
         "import sys, time, zenoh\n"
         "from services import transport\n"
-        "from carpush_common import keys\n"
+        "from carpush_common.fleet import keys\n"
         f"s = zenoh.open(transport.build_config(connect=['tcp/127.0.0.1:{port}']))\n"
         "tok = s.liveliness().declare_token(keys.alive_car('t2', 0))\n"
         "print('READY', flush=True)\n"

@@ -1,4 +1,4 @@
-"""The "car does not follow its commands" rule (carpush_common/following.py): commanded against
+"""The "car does not follow its commands" rule (carpush_common/fleet/following.py): commanded against
 measured speed, on scripted streams of commands and states."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from carpush_common.errors import ScenarioError
-from carpush_common.following import FollowCheck, FollowParams
+from carpush_common.fleet.following import FollowCheck, FollowParams
 
 
 def drive(

@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from carpush_common.allocation import allocate
 from carpush_common.config import AllocationParams, ObjectSpec, Scenario
 from carpush_common.errors import ScenarioError
-from carpush_common.mechanics import (
+from carpush_common.planning.allocation import allocate
+from carpush_common.planning.mechanics import (
     LimitSurface,
     RectangleLimitSurface,
     limit_surface,

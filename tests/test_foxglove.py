@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import load_scenario
-from carpush_common.pipeline import make_plan
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.planning.pipeline import make_plan
 from services.foxglove_channels import (
     TRIAL_GAP_S,
     Decoded,

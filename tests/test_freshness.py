@@ -1,4 +1,4 @@
-"""Freshness rules without a network (carpush_common.freshness, the bound DriveGate, the
+"""Freshness rules without a network (carpush_common.fleet.freshness, the bound DriveGate, the
 beacon's leases): replays name old incarnations, leases grow above the members' floors whatever
 the clock, twins are named, one coordinator leads (docs/safety.md, "Freshness")."""
 
@@ -7,17 +7,17 @@ from __future__ import annotations
 import msgspec
 import pytest
 
-from carpush_common import messages as msg
 from carpush_common.errors import DecodeError, ScenarioError
-from carpush_common.freshness import (
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.freshness import (
     LeaderParams,
     Leadership,
     MemberRecord,
     describe_offsets,
     describe_twins,
 )
-from carpush_common.membership import Members, Sealer, Verifier
-from carpush_common.safety import DriveGate, MissionBeacon
+from carpush_common.fleet.membership import Members, Sealer, Verifier
+from carpush_common.fleet.safety import DriveGate, MissionBeacon
 
 OLD = b"\x01" * 8
 NEW = b"\x02" * 8

@@ -29,10 +29,10 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import load_scenario
-from carpush_common.membership import Members
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import Members
 from services import transport
 from services.fleet_link import FleetLink
 from tests.support import (

@@ -1,4 +1,4 @@
-"""The coordinator's request intake (carpush_common.intake): per-sender token buckets, bounded
+"""The coordinator's request intake (carpush_common.fleet.intake): per-sender token buckets, bounded
 queues, round-robin service, bounded senders; pure, time passed in."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from carpush_common.errors import ScenarioError
-from carpush_common.intake import Intake, IntakeParams, TokenBucket
+from carpush_common.fleet.intake import Intake, IntakeParams, TokenBucket
 
 
 def test_a_bucket_spends_its_burst_then_refills_at_its_rate() -> None:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from carpush_common import keys
 from carpush_common.errors import CarpushError
+from carpush_common.fleet import keys
 
 
 def test_layout() -> None:

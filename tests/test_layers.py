@@ -1,6 +1,7 @@
 """The layer contracts of pyproject.toml ([tool.importlinter]), checked by import-linter on the
-real import graph: the core imports no zenoh and no services; planning, allocation, CL-CBS,
-the controllers and the mission rules import no simulator world and no MuJoCo."""
+real import graph: the core imports no zenoh and no services; the planning and CL-CBS rooms import
+no simulator; the control, mission, fleet and onboard rooms no simulator world and no MuJoCo; the
+fleet and onboard rooms (the car's own Python imports them) no numpy, torch or MuJoCo."""
 
 from __future__ import annotations
 

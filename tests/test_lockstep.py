@@ -1,4 +1,4 @@
-"""The simulator's command gate and settle rule without a network (carpush_common/lockstep.py)."""
+"""The simulator's command gate and settle rule without a network (carpush_common/sim/lockstep.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import pytest
 
 from carpush_common.config import CarModel
 from carpush_common.errors import SimulationError
-from carpush_common.lockstep import CommandGate, SettleRule, states_are_current
+from carpush_common.sim.lockstep import CommandGate, SettleRule, states_are_current
 
 CAR = CarModel()
 

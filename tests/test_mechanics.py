@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from carpush_common.config import CarModel, ObjectSpec, PlannerParams, RobotsSpec, Scenario
 from carpush_common.geometry import integrate_twist
-from carpush_common.mechanics import (
+from carpush_common.planning.mechanics import (
     LimitSurface,
     arc_length,
     arc_radius,

@@ -1,5 +1,5 @@
 """Protocol-level membership without a network: seals, replays, declared roles and who may send
-on which key (carpush_common/membership.py)."""
+on which key (carpush_common/fleet/membership.py)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from carpush_common import keys
 from carpush_common.errors import MembershipError
-from carpush_common.membership import (
+from carpush_common.fleet import keys
+from carpush_common.fleet.membership import (
     ANY_MEMBER,
     Members,
     Sealer,

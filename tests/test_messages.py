@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from carpush_common import messages as msg
 from carpush_common.errors import DecodeError
+from carpush_common.fleet import messages as msg
 
 
 def _reference(k: int = 5) -> msg.SegmentReference:

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from carpush_common import messages as msg
 from carpush_common.config import load_scenario
 from carpush_common.errors import CarpushError
+from carpush_common.fleet import messages as msg
 from services import transport
 from services.mission_ops import MissionView, parse_goal
 from tests.support import ServiceGroup, carpush, real_fleet_commands

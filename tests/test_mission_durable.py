@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from carpush_common import keys
-from carpush_common import messages as msg
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
 from services.mission_store import MissionStore
 from tests.support import carpush, open_hub, start_service, stop_process, wait_log, wait_until
 from tests.test_services_inprocess import CASE1, FLEET, SECRET, Player, ZenohBus, standing_fleet

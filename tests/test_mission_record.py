@@ -1,4 +1,4 @@
-"""The durable mission record: its rules (carpush_common.mission_record, pure) and its SQLite
+"""The durable mission record: its rules (carpush_common.mission.record, pure) and its SQLite
 file (services.mission_store: a real file, no network)."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from carpush_common.mission_record import Transition, aborted_by_restart, utc_text
+from carpush_common.mission.record import Transition, aborted_by_restart, utc_text
 from services.mission_store import MissionStore, StoreError, default_path
 
 

@@ -1,5 +1,5 @@
 """The coordinator's mission setup without a network: where a plan starts, the plan cache,
-CL-CBS paths as references (carpush_common/mission_setup.py), and which members a mission needs
+CL-CBS paths as references (carpush_common/mission/acceptance.py), and which members a mission needs
 (membership.Members.mission_needs, safety.MemberMonitor.refusal)."""
 
 from __future__ import annotations
@@ -11,15 +11,15 @@ import pytest
 
 from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError, PlanningError, ScenarioError
-from carpush_common.membership import Members
-from carpush_common.mission_setup import (
+from carpush_common.fleet.membership import Members
+from carpush_common.fleet.safety import MemberMonitor, SafetyParams
+from carpush_common.mission.acceptance import (
     START_DISTANCE,
     START_HEADING,
     MissionPlanner,
     clcbs_path_to_reference,
 )
-from carpush_common.plan import Plan, Segment
-from carpush_common.safety import MemberMonitor, SafetyParams
+from carpush_common.planning.plan import Plan, Segment
 
 SCENARIO = Scenario(name="fake")
 START = SCENARIO.object.start

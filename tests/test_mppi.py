@@ -18,7 +18,7 @@ from carpush_common.control import (
 )
 from carpush_common.errors import ControlError
 from carpush_common.geometry import compose, integrate_twist, relative
-from carpush_common.plan import Contact, Segment
+from carpush_common.planning.plan import Contact, Segment
 
 torch.set_num_threads(1)
 CAR = CarModel()

@@ -25,7 +25,7 @@ from carpush_common.geometry import (
     relative,
     wrap_angle,
 )
-from carpush_common.plan import Contact, Segment
+from carpush_common.planning.plan import Contact, Segment
 
 CAR = CarModel()
 SIZE_X = 0.1

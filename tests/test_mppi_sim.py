@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-from carpush_common import mechanics
 from carpush_common.config import (
     MppiParams,
     ObjectSpec,
@@ -25,7 +24,8 @@ from carpush_common.control import (
     formation_offsets,
 )
 from carpush_common.geometry import integrate_twist, relative
-from carpush_common.plan import Segment
+from carpush_common.planning import mechanics
+from carpush_common.planning.plan import Segment
 from carpush_common.sim import Simulator, car_poses_for_contacts, rear_face_contacts
 
 torch.set_num_threads(1)

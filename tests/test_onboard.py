@@ -8,17 +8,17 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from carpush_common import messages as msg
 from carpush_common.config import CarModel, OnboardParams
 from carpush_common.errors import DecodeError, ScenarioError
-from carpush_common.onboard import (
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.safety import SafetyParams
+from carpush_common.onboard.driver import (
     ObjectTracker,
     OnboardDriver,
     clamp_command,
     planar_pose,
     yaw_of_quaternion,
 )
-from carpush_common.safety import SafetyParams
 
 MUSHR = CarModel()
 VESC = CarModel(min_speed=0.26)

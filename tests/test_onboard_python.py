@@ -1,8 +1,8 @@
 """The onboard adapter runs on a car's ROS Python: Noetic's 3.8, Humble's 3.10.
 
-- Statically: vermin finds no construct newer than Python 3.8 in the files pyproject.toml lists
-  under ``[tool.ruff.per-file-target-version]`` as "py38" (the same list keeps ruff from asking for
-  newer syntax there).
+- Statically: vermin finds no construct newer than Python 3.8 in the files that pyproject.toml's
+  ``[tool.ruff.per-file-target-version]`` marks "py38" (the same globs keep ruff from asking for
+  newer syntax there): whole rooms of the core, its top-level modules, a few services.
 - Its import closure: importing the entry point and the ROS backends pulls in no numpy, torch,
   mujoco or scipy, and no carpush module outside that list.
 - For real, where this machine has those Pythons (deploy/onboard-pythons.sh makes their onboard
@@ -26,8 +26,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
 from services import transport
 from tests.support import wait_until
 
@@ -37,13 +37,20 @@ HEAVY = ("numpy", "torch", "mujoco", "scipy", "proxsuite", "matplotlib")
 
 
 def py38_files() -> list[str]:
+    """The files that pyproject.toml's py38 globs match (folders of the core, a few services)."""
     table = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["ruff"]
-    return sorted(f for f, v in table["per-file-target-version"].items() if v == "py38")
+    globs = [g for g, v in table["per-file-target-version"].items() if v == "py38"]
+    return sorted({str(p.relative_to(ROOT)) for g in globs for p in ROOT.glob(g)})
+
+
+def test_every_top_level_core_module_is_kept_python_3_8() -> None:
+    top = {str(p.relative_to(ROOT)) for p in (ROOT / "carpush_common").glob("*.py")}
+    assert top <= set(py38_files()), sorted(top - set(py38_files()))
 
 
 def test_onboard_files_need_no_python_newer_than_3_8() -> None:
     files = py38_files()
-    assert "services/mushr_adapter.py" in files and "carpush_common/onboard.py" in files
+    assert "services/mushr_adapter.py" in files and "carpush_common/onboard/driver.py" in files
     vermin = Path(sys.executable).with_name("vermin")
     if not vermin.exists():
         pytest.fail("vermin is missing from .venv: pip install -e '.[dev]'")

@@ -15,7 +15,7 @@ import pytest
 from carpush_common.config import PlannerParams, load_scenario
 from carpush_common.errors import PlanningError
 from carpush_common.geometry import integrate_twist
-from carpush_common.pipeline import make_plan
+from carpush_common.planning.pipeline import make_plan
 from tests.support import carpush
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,7 +98,7 @@ def test_start_at_the_goal_is_a_clear_planning_error(tmp_path: Path) -> None:
 
 def test_core_imports_neither_mujoco_nor_zenoh() -> None:
     code = (
-        "import sys, carpush_common.pipeline, carpush_common.plan, carpush_common.config;"
+        "import sys, carpush_common.planning.pipeline, carpush_common.planning.plan, carpush_common.config;"
         "bad = [m for m in ('mujoco', 'zenoh') if m in sys.modules]; print(bad); sys.exit(bool(bad))"
     )
     proc = subprocess.run(

@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from carpush_common.config import CarModel
-from carpush_common.plan import Contact, Plan, Segment
+from carpush_common.planning.plan import Contact, Plan, Segment
 
 
 def test_round_trip_keeps_every_field() -> None:

@@ -21,7 +21,7 @@ from carpush_common.geometry import (
     transform_points,
     wrap_angle,
 )
-from carpush_common.planner import (
+from carpush_common.planning.planner import (
     PathPlan,
     _Collider,
     formation_footprint,

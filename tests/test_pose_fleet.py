@@ -25,10 +25,10 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import load_scenario
-from carpush_common.messages import decode_any
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.messages import decode_any
 from services import transport
 from services.recorder import read_recording
 from tests.support import (

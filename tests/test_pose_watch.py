@@ -1,4 +1,4 @@
-"""Stale and contradicted poses (carpush_common/pose_watch.py): which poses are stale, and the
+"""Stale and contradicted poses (carpush_common/fleet/pose_watch.py): which poses are stale, and the
 innovation gate that tells a jump or two swapped cars from motion."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from carpush_common.errors import ScenarioError
-from carpush_common.pose_watch import (
+from carpush_common.fleet.pose_watch import (
     PoseGate,
     PoseWatchParams,
     describe_stale,

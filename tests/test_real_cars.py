@@ -1,6 +1,6 @@
 """Real cars are not what the model says (issues 18 and 20): the departures in the one motion model
 (kinematics.RealDrive, the scenario's [actuation]) and the controller's learned drive that copes
-with them (carpush_common/drive_adapt.py)."""
+with them (carpush_common/control/drive_adapt.py)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,12 @@ import numpy as np
 import pytest
 
 from carpush_common.config import REAL_MUSHR, CarActuation, CarModel, scenario_from_dict
-from carpush_common.drive_adapt import DriveAdapter, DriveAdaptParams, DriveEstimator, StartAssist
+from carpush_common.control.drive_adapt import (
+    DriveAdapter,
+    DriveAdaptParams,
+    DriveEstimator,
+    StartAssist,
+)
 from carpush_common.errors import ScenarioError
 from carpush_common.kinematics import (
     DriveState,
@@ -23,7 +28,7 @@ from carpush_common.kinematics import (
     drive_step,
     real_drive_step,
 )
-from carpush_common.standin import KinematicCar
+from carpush_common.onboard.standin import KinematicCar
 from services.world_args import parse_actuation, with_actuation
 
 CAR = CarModel()
@@ -252,7 +257,7 @@ def test_paper_case_2_with_real_mushrs_reaches_the_goal_with_feedback() -> None:
     sys.path.insert(0, str(SCENARIOS.parent / "benchmarks"))
     import inprocess
 
-    from carpush_common.metrics import goal_error
+    from carpush_common.mission.metrics import goal_error
 
     torch.set_num_threads(1)
     act = dataclasses.replace(REAL_MUSHR, speed_gain=(0.85,))
@@ -317,7 +322,7 @@ def test_the_real_car_flags_reach_the_simulator_and_the_cars_and_the_records(
 
 
 def test_the_loopback_car_drives_its_departures_and_reports_a_vescs_odometry() -> None:
-    from carpush_common.onboard import DriveOutput
+    from carpush_common.onboard.driver import DriveOutput
     from services.mushr_loopback import LoopbackCar
     from tests.support import wait_until
 

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from carpush_common import keys
-from carpush_common.messages import CarCommand
+from carpush_common.fleet import keys
+from carpush_common.fleet.messages import CarCommand
 from services import foxglove_channels, transport
 from services.recorder import read_recording, record_fleet, replay, retarget
 from tests.support import carpush, open_hub, open_peer, wait_routed, wait_until

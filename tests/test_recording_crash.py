@@ -16,8 +16,8 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from carpush_common import keys
-from carpush_common import messages as msg
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
 from services import transport
 from services.recorder import load_recording
 from tests.support import carpush

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from carpush_common.config import SuccessTolerance, load_scenario
-from carpush_common.messages import MissionState, MissionStatus
+from carpush_common.fleet.messages import MissionState, MissionStatus
 from services.figures import GOAL_COLOR, START_COLOR, plt
 from services.recorder import RecordedMessage, recorded_trials
 from services.report import CAR_COLOURS, paths_figure, summarise, trial_result
@@ -92,8 +92,8 @@ def test_trial_line_says_missed_commands() -> None:
 
 
 def test_plan_figure_has_a_legend_a_force_scale_and_cars_only_where_contacts_change() -> None:
-    from carpush_common.mission import split_legs
-    from carpush_common.pipeline import make_plan
+    from carpush_common.mission.legs import split_legs
+    from carpush_common.planning.pipeline import make_plan
     from services.figures import draw_arena, draw_plan
 
     scenario = load_scenario(CASE1.with_name("case3.toml"))

@@ -1,4 +1,4 @@
-"""Team repositioning round the object (carpush_common.repositioning): waves, the time bound the
+"""Team repositioning round the object (carpush_common.planning.repositioning): waves, the time bound the
 planner charges for a change of face, and CL-CBS's plans checked by its independent validator."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import pytest
 from carpush_common.clcbs import Instance, mushr_config, validate_paths
 from carpush_common.clcbs.model import obstacles_to_arrays
 from carpush_common.config import CarModel, Obstacle
-from carpush_common.mechanics import max_lateral_offset, spread_positions
-from carpush_common.plan import Contact
-from carpush_common.repositioning import (
+from carpush_common.planning.mechanics import max_lateral_offset, spread_positions
+from carpush_common.planning.plan import Contact
+from carpush_common.planning.repositioning import (
     STAY_TOLERANCE,
     around_object_length,
     face_change_time_bound,
@@ -142,15 +142,15 @@ def test_three_and_four_cars_change_face_in_waves_within_the_bound(count: int) -
 def test_cars_scattered_2_to_3_m_away_reach_their_first_contacts_one_at_a_time(
     name: str, seed: int
 ) -> None:
-    """A mission's first positioning from wherever the cars are (carpush_common.starts): one car
+    """A mission's first positioning from wherever the cars are (carpush_common.planning.starts): one car
     per wave, valid for CL-CBS's own validator (swept collisions with the object, the obstacles,
     each other and the walls), every car ending at its contact pose."""
     from pathlib import Path
 
     from carpush_common.config import load_scenario
-    from carpush_common.mission import split_legs
-    from carpush_common.pipeline import make_plan
-    from carpush_common.starts import scattered_car_starts
+    from carpush_common.mission.legs import split_legs
+    from carpush_common.planning.pipeline import make_plan
+    from carpush_common.planning.starts import scattered_car_starts
 
     scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / f"{name}.toml")
     obj, size = scenario.object.start, scenario.object.size

@@ -28,8 +28,8 @@ import pytest
 import zenoh
 from ros1_graph import RosGraph, ros_graph
 
-from carpush_common import keys
-from carpush_common import messages as msg
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
 from services import transport
 from tests.support import wait_until
 
@@ -220,7 +220,7 @@ def test_adapter_drives_the_standin_car_through_a_real_rosmaster(
 
 COORDINATOR_STAND_IN = """
 import sys, time, zenoh
-from carpush_common import keys
+from carpush_common.fleet import keys
 from services import transport
 cfg = transport.build_config("client", connect=[sys.argv[1]])
 with zenoh.open(cfg) as s:

@@ -18,8 +18,8 @@ import pytest
 import zenoh
 from ros1_graph import ROOT, ROS1_PYTHON, RosGraph, ros_graph
 
-from carpush_common import keys
-from carpush_common import messages as msg
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
 from services import transport
 from tests.support import wait_until
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from carpush_common import keys
+from carpush_common.fleet import keys
 from services import transport
 from services.run_credentials import run_credentials
 
@@ -242,7 +242,7 @@ MESH_MEMBER = """
 import sys, threading
 from pathlib import Path
 import zenoh
-from carpush_common import keys
+from carpush_common.fleet import keys
 from services import transport
 hub, i, n, creds = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), Path(sys.argv[4])
 with zenoh.open(transport.build_config("peer", [hub], [], None, creds)) as s:

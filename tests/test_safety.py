@@ -1,5 +1,5 @@
 """The safety rules without a network: mission lease, drive gate (lease + e-stop latch), the
-coordinator's beacon and member monitor (carpush_common/safety.py). Every time is given."""
+coordinator's beacon and member monitor (carpush_common/fleet/safety.py). Every time is given."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from carpush_common.errors import ScenarioError
-from carpush_common.safety import (
+from carpush_common.fleet.safety import (
     DriveGate,
     GateState,
     LapseNotice,
@@ -400,9 +400,9 @@ def test_a_starved_coordinator_does_not_declare_everyone_lost() -> None:
 def test_the_onboard_safety_modules_parse_as_python_3_8() -> None:
     """The adapter runs on ROS 1 Noetic's Python 3.8: these must not need newer syntax."""
     for rel in (
-        "carpush_common/safety.py",
-        "carpush_common/membership.py",
-        "carpush_common/onboard.py",
+        "carpush_common/fleet/safety.py",
+        "carpush_common/fleet/membership.py",
+        "carpush_common/onboard/driver.py",
         "services/fleet_link.py",
     ):
         src = (ROOT / rel).read_text()

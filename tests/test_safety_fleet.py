@@ -22,9 +22,9 @@ from pathlib import Path
 
 import pytest
 
-from carpush_common import keys
-from carpush_common import messages as msg
-from carpush_common.membership import Members
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import Members
 from services import transport
 from services.fleet_link import FleetLink, Received
 from tests.support import open_hub, wait_until

@@ -1,5 +1,5 @@
 """Secrets handled like keys: group- or world-readable secret files are refused (the rule in
-carpush_common.security, pure; its use on real files), and a run's credential directory left
+carpush_common.fleet.security, pure; its use on real files), and a run's credential directory left
 by a killed run (a real process, SIGKILL) is removed by the next run."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from carpush_common.errors import MembershipError, SecurityError
-from carpush_common.security import exposure, run_dir_prefix, stale_run_dirs
+from carpush_common.fleet.security import exposure, run_dir_prefix, stale_run_dirs
 from services import transport
 from services.fleet_link import load_secret
 from services.run_credentials import run_credentials

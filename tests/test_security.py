@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from carpush_common import keys, security
 from carpush_common.errors import CarpushError
+from carpush_common.fleet import keys, security
 from services import transport
 from services.zenoh_config import main as zenoh_config_main
 from services.zenoh_config import permission_table

@@ -1,6 +1,6 @@
 """Mutual TLS and access control with real zenoh sessions on 127.0.0.1 (multicast off).
 
-Certificates from ``deploy/make-certs.sh``, configurations from ``carpush_common.security``: a
+Certificates from ``deploy/make-certs.sh``, configurations from ``carpush_common.fleet.security``: a
 router with the fleet's access control and one client session per role. Every denial is shown
 against an allowed flow: after the denied messages, the same session makes a round trip through
 the router (the router handles one link's messages in order, so it has then forwarded whatever
@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from carpush_common import keys, security
+from carpush_common.fleet import keys, security
 from services import transport
 from tests.support import wait_until
 

@@ -16,7 +16,7 @@ from carpush_common.config import (
     sensing_preset,
 )
 from carpush_common.errors import ScenarioError
-from carpush_common.sensing import PoseSensor, SensingError
+from carpush_common.sim.sensing import PoseSensor, SensingError
 
 SPEED = 0.3  # m/s along x, the push speed
 
@@ -259,7 +259,7 @@ def test_fault_parameters_are_checked_naming_the_field() -> None:
 def test_pauses_never_overlap(target: str) -> None:
     """Pauses drawn close together (of one body or of several) come one after the other, the
     stream back for PAUSE_GAP s between them: no blackout longer than one drawn pause."""
-    from carpush_common.sensing import PAUSE_GAP, draw_events
+    from carpush_common.sim.sensing import PAUSE_GAP, draw_events
 
     p = SensingParams(pause_count=4, pause_target=target, events_until=3.0)
     for seed in range(20):

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
 from services import transport
 
 ROOT = Path(__file__).resolve().parents[1]

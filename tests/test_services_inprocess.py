@@ -23,15 +23,15 @@ import numpy as np
 import pytest
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
 from carpush_common.config import MissionParams, MppiParams, SimParams, load_scenario
-from carpush_common.freshness import LeaderParams
-from carpush_common.lockstep import STOPPED_SPEED
-from carpush_common.membership import SEAL_MAGIC, Sealer
-from carpush_common.mission import initial_car_poses
-from carpush_common.pipeline import make_plan
-from carpush_common.safety import SafetyParams
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.freshness import LeaderParams
+from carpush_common.fleet.membership import SEAL_MAGIC, Sealer
+from carpush_common.fleet.safety import SafetyParams
+from carpush_common.mission.legs import initial_car_poses
+from carpush_common.planning.pipeline import make_plan
+from carpush_common.sim.lockstep import STOPPED_SPEED
 from services import transport
 from services.car_service import CarService
 from services.coordinator import CoordinatorService
@@ -678,7 +678,7 @@ def test_a_restarted_coordinator_reports_the_mission_its_predecessor_left(
     it) left the mission's transitions in its record; the next one on the same record fails
     it "aborted: coordinator restarted at ...", answers a status query with that, and
     ``carpush mission status`` reads it offline."""
-    from carpush_common.mission_record import FINAL_STATES
+    from carpush_common.mission.record import FINAL_STATES
     from services.mission_store import MissionStore
     from tests.support import carpush
 

@@ -1,5 +1,5 @@
-"""The stand-in MuSHR car's core (carpush_common/standin.py) and the dry run's verdicts
-(carpush_common/preflight.py), without ROS: mux priorities and timeouts, the VESC's speed limits,
+"""The stand-in MuSHR car's core (carpush_common/onboard/standin.py) and the dry run's verdicts
+(carpush_common/fleet/preflight.py), without ROS: mux priorities and timeouts, the VESC's speed limits,
 the car's arc motion, the pushed box, and which observations pass or fail a car."""
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 
 from carpush_common.config import CarModel
 from carpush_common.errors import CarpushError
+from carpush_common.fleet.preflight import PreflightObservation, passed, preflight_checks, report
 from carpush_common.kinematics import advance
-from carpush_common.preflight import PreflightObservation, passed, preflight_checks, report
-from carpush_common.standin import AckermannMux, KinematicCar, StickyObject
+from carpush_common.onboard.standin import AckermannMux, KinematicCar, StickyObject
 
 
 def test_mux_passes_the_highest_live_input_and_times_each_out_after_0_2_s() -> None:

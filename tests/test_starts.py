@@ -1,4 +1,4 @@
-"""Seeded start poses anywhere around the object (carpush_common.starts)."""
+"""Seeded start poses anywhere around the object (carpush_common.planning.starts)."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from carpush_common.clcbs.collision import (
 from carpush_common.clcbs.model import obstacles_to_arrays
 from carpush_common.config import load_scenario
 from carpush_common.errors import ScenarioError
-from carpush_common.starts import distance_to_rectangle, scattered_car_starts
+from carpush_common.planning.starts import distance_to_rectangle, scattered_car_starts
 
 ROOT = Path(__file__).resolve().parents[1]
 

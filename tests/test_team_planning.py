@@ -18,8 +18,8 @@ import pytest
 
 from carpush_common.config import ObjectSpec, RobotsSpec, Scenario
 from carpush_common.errors import PlanningError
-from carpush_common.mechanics import team_radii
-from carpush_common.planner import plan_object_path, random_goals
+from carpush_common.planning.mechanics import team_radii
+from carpush_common.planning.planner import plan_object_path, random_goals
 
 SETUPS = {3: ((0.12, 1.2, 0.1), 2.5, 6.0), 4: ((0.2, 1.8, 0.1), 4.0, 8.0)}
 BUDGET = 3000  # expansions

@@ -7,9 +7,9 @@ from types import SimpleNamespace
 
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
-from carpush_common.membership import Members
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.membership import Members
 from services.trial import TrialProtocol, TrialRecord
 from tests.support import wait_until
 

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import zenoh
 
-from carpush_common import keys
-from carpush_common import messages as msg
+from carpush_common.fleet import keys
+from carpush_common.fleet import messages as msg
 from services import transport
 
 

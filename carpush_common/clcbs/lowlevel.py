@@ -55,10 +55,10 @@ from carpush_common.clcbs.model import (
     TimedPath,
 )
 from carpush_common.clcbs.reeds_shepp import reeds_shepp_shortest
-from carpush_common.dubins import dubins_shortest
 from carpush_common.errors import ScenarioError
 from carpush_common.geometry import FloatArray, Pose, wrap_angle
 from carpush_common.kinematics import advance, advance_many, advance_samples
+from carpush_common.planning.dubins import dubins_shortest
 
 _NO_DISCS = np.zeros((0, 3))
 _NO_BOXES = np.zeros((0, 5))

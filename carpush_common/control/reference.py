@@ -26,7 +26,7 @@ from carpush_common.geometry import (
     relative,
     wrap_angles,
 )
-from carpush_common.plan import Contact, Segment
+from carpush_common.planning.plan import Contact, Segment
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ class TimedReference:
     (headings along the shorter way). Without curvatures they are estimated from the poses
     (``dtheta / ds``, ``ds`` negative where the speed is).
     A single sample is a pose to hold (zero speed). The fields match the wire message
-    ``carpush_common.messages.SegmentReference``.
+    ``carpush_common.fleet.messages.SegmentReference``.
     """
 
     times: FloatArray

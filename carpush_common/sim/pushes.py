@@ -15,14 +15,14 @@ from typing import Any
 
 import numpy as np
 
-from carpush_common.allocation import allocate_segments
 from carpush_common.config import MppiParams, Scenario, SimParams
 from carpush_common.control import CarController, SegmentReference, formation_offsets
 from carpush_common.errors import SimulationError
 from carpush_common.geometry import FloatArray, integrate_twist
-from carpush_common.mechanics import composite_holds, object_faces
-from carpush_common.metrics import longest_run_above
-from carpush_common.plan import Segment
+from carpush_common.mission.metrics import longest_run_above
+from carpush_common.planning.allocation import allocate_segments
+from carpush_common.planning.mechanics import composite_holds, object_faces
+from carpush_common.planning.plan import Segment
 from carpush_common.sim.world import Simulator, car_poses_for_contacts
 
 SETTLE = 0.5  # s at the start while the bumpers settle onto the face, not measured
@@ -32,7 +32,7 @@ def arc_segment(scenario: Scenario, radius: float, sign: float, turn: float) -> 
     """A rear-face arc of the formation's reference point at ``radius`` (m) turning the object by
     ``turn`` rad (left for ``sign`` > 0) from ``scenario.object.start`` at ``car.push_speed``, with
     the contacts and forces allocation picks for it as a one-segment plan
-    (:func:`~carpush_common.allocation.allocate_segments`, ``scenario.planner.stability``)."""
+    (:func:`~carpush_common.planning.allocation.allocate_segments`, ``scenario.planner.stability``)."""
     car = scenario.robots.car
     x_axle = -scenario.object.size[0] / 2 - car.bumper_front
     v = car.push_speed
@@ -58,7 +58,7 @@ class PushTrace:
     m, each bumper middle along its face from its planned contact (the face tangent's
     direction); ``gap`` (K, N) m off the face; ``holds`` (K,) the composite contact of the bumpers
     where they are keeps the rotation centre (which rides with the cars) in its stable set, every
-    bumper middle on the face (:func:`~carpush_common.mechanics.composite_holds`); ``forces``
+    bumper middle on the face (:func:`~carpush_common.planning.mechanics.composite_holds`); ``forces``
     (K, N) N; ``object_final`` the object's pose at the end; ``arc`` (K,) m travelled by the
     formation's reference point so far."""
 

@@ -21,7 +21,7 @@ from carpush_common.config import CarModel, Scenario, SimParams
 from carpush_common.errors import SimulationError
 from carpush_common.geometry import compose, relative, wrap_angle, wrap_angles
 from carpush_common.kinematics import breakaway_many, clamp_commands, rate_limit
-from carpush_common.plan import Contact
+from carpush_common.planning.plan import Contact
 from carpush_common.sim.mjcf import WorldNames, build_model
 
 FloatArray = NDArray[np.float64]

@@ -4,7 +4,7 @@
 centre lies ``distance`` m (a range) from the object's rectangle, at any heading, with the whole
 footprint inside the arena and clear of the object, the obstacles and the other cars by
 ``clearance`` m. The mission then takes the cars from there to their first contacts (CL-CBS,
-carpush_common.mission): nobody places them by hand. The same seed gives the same poses.
+carpush_common.mission.legs): nobody places them by hand. The same seed gives the same poses.
 
 Frames: world poses (m, m, rad); rear-axle poses for cars, the centre for the object. No I/O.
 """

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import time
 
-from carpush_common import allocation, mechanics, planner
 from carpush_common.config import Scenario
 from carpush_common.errors import PlanningError
-from carpush_common.plan import Plan
+from carpush_common.planning import allocation, mechanics, planner
+from carpush_common.planning.plan import Plan
 
 
 def make_plan(scenario: Scenario) -> Plan:

@@ -3,14 +3,14 @@ it stops. ``services/car_service.py`` is its zenoh shell; times ``now`` are ``ti
 seconds, ``t`` simulation time, both given by the caller.
 
 The car drives only while it holds the live mission's lease and its e-stop latch is released
-(:class:`carpush_common.safety.DriveGate`). References belong to one mission: a reference of any
+(:class:`carpush_common.fleet.safety.DriveGate`). References belong to one mission: a reference of any
 mission but the live one is refused, and the lease's end or lapse drops every reference
 (:class:`ReferenceStore`, bounded). Its states (``messages.CAR_STATES``):
 
 - ``stopped``: the e-stop is latched, or the last lease lapsed (until a new mission's lease);
 - ``idle``: no live mission, or no reference of it to track yet;
 - ``holding``: before its reference starts or after it ended (plus ``hold_after``), or while a
-  pose it drives by is stale (``carpush_common.pose_watch``): zero speed. After a stale hold of
+  pose it drives by is stale (``carpush_common.fleet.pose_watch``): zero speed. After a stale hold of
   more than ``PoseWatchParams.resume_hold`` s it drives again only on a newer reference (the
   coordinator re-sends it shifted by the hold: the old one ran on in time meanwhile);
 - ``tracking``: the MPPI controller's command.
@@ -26,19 +26,19 @@ from typing import Literal, Protocol, get_args
 
 import numpy as np
 
+from carpush_common.control.drive_adapt import DriveAdapter
 from carpush_common.control.reference import TimedReference
-from carpush_common.drive_adapt import DriveAdapter
 from carpush_common.errors import ControlError
-from carpush_common.messages import CarStateName, SegmentReference
-from carpush_common.mission import sample_reference
-from carpush_common.pose_watch import PoseWatchParams
-from carpush_common.safety import (
+from carpush_common.fleet.messages import CarStateName, SegmentReference
+from carpush_common.fleet.pose_watch import PoseWatchParams
+from carpush_common.fleet.safety import (
     DriveGate,
     EngageVerdict,
     HeartbeatVerdict,
     Lapse,
     SafetyParams,
 )
+from carpush_common.mission.legs import sample_reference
 
 StoreVerdict = Literal["stored", "not_live", "too_old", "known"]
 STORE_VERDICTS: tuple[StoreVerdict, ...] = get_args(StoreVerdict)
@@ -128,7 +128,7 @@ class CarAgent:
     mission, seeded from the mission id and the car id); ``dt`` the controller's step (s);
     ``hold_after`` s of zero speed after a reference ends before the car reports holding.
     ``make_drive()``, when given, builds the car's learned drive for each mission
-    (:class:`~carpush_common.drive_adapt.DriveAdapter`: its speed gain and steering offset
+    (:class:`~carpush_common.control.drive_adapt.DriveAdapter`: its speed gain and steering offset
     estimated from the measured poses, and the start from rest); the controller then plans in
     the car's actual speed and steering."""
 

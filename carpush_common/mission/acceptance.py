@@ -7,7 +7,7 @@ which plan it reuses, and how CL-CBS's repositioning paths become the cars' refe
   scenario's. The last :data:`PLAN_CACHE` plans are kept by (start, goal), the oldest dropped
   first.
 - :func:`clcbs_path_to_reference` and :func:`make_repositioner`: the repositioning planner a
-  :class:`carpush_common.mission.Mission` calls (CL-CBS, in waves for a change of face).
+  :class:`carpush_common.mission.legs.Mission` calls (CL-CBS, in waves for a change of face).
 
 No I/O, no clock: the coordinator (services/coordinator.py) passes the measured pose in and
 publishes what comes out. World poses (m, m, rad).
@@ -25,8 +25,8 @@ import numpy as np
 from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
 from carpush_common.geometry import FloatArray, Pose, wrap_angle
-from carpush_common.mission import RepositionFn
-from carpush_common.plan import Plan
+from carpush_common.mission.legs import RepositionFn
+from carpush_common.planning.plan import Plan
 
 # the object's measured start within this of the scenario's start (m, rad): plan from the
 # scenario's start; farther: from the measurement
@@ -37,7 +37,7 @@ PLAN_CACHE = 16  # plans kept, by (start, goal)
 
 class MissionPlanner:
     """Plans the missions of one ``scenario`` with ``make`` (scenario -> allocated plan, e.g.
-    :func:`carpush_common.pipeline.make_plan`); see the module docstring."""
+    :func:`carpush_common.planning.pipeline.make_plan`); see the module docstring."""
 
     def __init__(
         self,
@@ -114,8 +114,8 @@ def clcbs_path_to_reference(
 
 def make_repositioner(scenario: Scenario, time_limit: float) -> RepositionFn:
     """The CL-CBS repositioning call the mission uses: one CL-CBS problem within a face, waves of
-    them for a change of face (carpush_common.repositioning; ``time_limit`` s per problem)."""
-    from carpush_common.repositioning import plan_team_repositioning
+    them for a change of face (carpush_common.planning.repositioning; ``time_limit`` s per problem)."""
+    from carpush_common.planning.repositioning import plan_team_repositioning
 
     def reposition(
         object_pose: Pose, starts: FloatArray, goals: FloatArray

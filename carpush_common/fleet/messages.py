@@ -673,7 +673,7 @@ def _epoch_of(epochs: tuple[tuple[str, bytes], ...], role: str) -> bytes | None:
 
 class LeaderClaim(Message, frozen=True):
     """A coordinator's claim on its fleet (coordinator -> coordinators, every
-    ``LeaderParams.period`` s; carpush_common.freshness.Leadership).
+    ``LeaderParams.period`` s; carpush_common.fleet.freshness.Leadership).
 
     ``epoch``: the claimant's incarnation (the nonce of its seals). ``leading``: it leads the
     fleet (else it stands by). ``lease``: the last mission lease it gave (0: none), for the log.

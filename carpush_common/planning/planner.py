@@ -5,7 +5,7 @@ car whose reference point sits at ``(x_axle, 0)`` in the object frame, ``x_axle 
 car.bumper_front``. The search runs over that reference pose ``(x, y, theta)`` (world frame, m and
 rad; theta is also the object's heading) with forward-only primitives: straight, and left and right
 arcs of radius ``r_min_object`` about the reference point. The result is mapped back to object
-poses as :class:`~carpush_common.plan.Segment` objects.
+poses as :class:`~carpush_common.planning.plan.Segment` objects.
 
 Either long face (``PlannerParams.face_changes``): a box is symmetric under a turn by pi, so the
 formation pushing its front face is the rear formation of the object turned by pi
@@ -52,12 +52,12 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from carpush_common.config import PlannerParams, Scenario
-from carpush_common.dubins import DubinsPath, advance, dubins_all, dubins_distance
 from carpush_common.errors import PlanningError
 from carpush_common.geometry import FloatArray, Pose, compose, rectangle, wrap_angle
-from carpush_common.mechanics import max_lateral_offset, spread_positions
-from carpush_common.plan import PUSHED_FACES, FaceChange, Segment
-from carpush_common.repositioning import face_change_time_bound
+from carpush_common.planning.dubins import DubinsPath, advance, dubins_all, dubins_distance
+from carpush_common.planning.mechanics import max_lateral_offset, spread_positions
+from carpush_common.planning.plan import PUSHED_FACES, FaceChange, Segment
+from carpush_common.planning.repositioning import face_change_time_bound
 
 _KINDS = ("straight", "left", "right")
 _FLIP = 3  # node kind: a change of pushed face (rear <-> front) in place
@@ -572,7 +572,7 @@ def _to_segments(
 def face_change_cost(scenario: Scenario) -> tuple[float, float]:
     """``(cost m, estimated duration s)`` the search charges for one change of face:
     ``planner.face_change_weight`` times the lower bound of
-    :func:`carpush_common.repositioning.face_change_time_bound` for the cars spread over the face,
+    :func:`carpush_common.planning.repositioning.face_change_time_bound` for the cars spread over the face,
     as metres of pushing at ``car.push_speed`` that take as long."""
     obj = scenario.object
     car = scenario.robots.car

@@ -7,7 +7,7 @@ Pure: plain dicts and strings in and out, no zenoh, no files. Three parts:
   ``N``, ``carN-controller`` (``carpush car``) and ``carN-adapter`` (``carpush mushr --id N``).
   ``deploy/make-certs.sh`` issues exactly :func:`roles`.
 - **Grants.** :func:`grants` lists, for every role, the key expressions (all from
-  :mod:`carpush_common.keys`) it may publish, subscribe to, serve as a queryable, query, and
+  :mod:`carpush_common.fleet.keys`) it may publish, subscribe to, serve as a queryable, query, and
   declare liveliness tokens on. :func:`access_control` turns them into zenoh's
   ``access_control`` section (default deny) for the router, which enforces it on every client's
   link; :func:`router_config` and :func:`client_config` write the rest (mutual TLS).
@@ -22,8 +22,8 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from carpush_common import keys
 from carpush_common.errors import CarpushError
+from carpush_common.fleet import keys
 
 ROUTER = "router"
 COORDINATOR = "coordinator"

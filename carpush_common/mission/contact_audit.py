@@ -5,7 +5,7 @@ and the clearance of the cars' bodies while they reposition (:func:`audit_reposi
 For every tick inside a leg's pushing window (from its first push reference's start to its last
 one's end, less ``settle`` s at both ends: the bumpers settle onto the face, and the object slides
 on a little when the cars brake into the end of a leg), the contacts are those of the plan
-segment the push references name (the leg's first, see :func:`carpush_common.mission.split_legs`)
+segment the push references name (the leg's first, see :func:`carpush_common.mission.legs.split_legs`)
 and the rotation centre that of the segment the latest mission status names (sent every 0.5 s,
 so it lags a segment boundary by up to that). Pure: no I/O.
 """
@@ -19,6 +19,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from carpush_common.config import Scenario
+from carpush_common.fleet.messages import (
+    CarState,
+    Message,
+    MissionStatus,
+    ObjectState,
+    SegmentReference,
+)
 from carpush_common.geometry import (
     FloatArray,
     centered_rectangle,
@@ -26,23 +33,16 @@ from carpush_common.geometry import (
     rectangle,
     transform_points,
 )
-from carpush_common.mechanics import composite_holds, object_faces
-from carpush_common.messages import (
-    CarState,
-    Message,
-    MissionStatus,
-    ObjectState,
-    SegmentReference,
-)
-from carpush_common.metrics import longest_run_above
-from carpush_common.plan import Plan
+from carpush_common.mission.metrics import longest_run_above
+from carpush_common.planning.mechanics import composite_holds, object_faces
+from carpush_common.planning.plan import Plan
 
 
 @dataclass(frozen=True)
 class ContactAudit:
     """Per audited tick (K ticks, N cars in robot order): ``t`` (K,) s; ``slip`` and ``gap``
-    (K, N) m (:meth:`carpush_common.plan.Contact.bumper_offset`); ``holds`` (K,) bool
-    (:func:`carpush_common.mechanics.composite_holds`); ``dt`` the tick (s)."""
+    (K, N) m (:meth:`carpush_common.planning.plan.Contact.bumper_offset`); ``holds`` (K,) bool
+    (:func:`carpush_common.planning.mechanics.composite_holds`); ``dt`` the tick (s)."""
 
     t: FloatArray
     slip: FloatArray

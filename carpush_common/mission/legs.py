@@ -30,7 +30,7 @@ Two ways to drive a leg:
   It brakes into the leg's end; the contacts are kept (see docs/results.md, "Feedback inside
   the stable-push limits").
 
-Stale and contradicted poses (``carpush_common.pose_watch``): while any pose is older than
+Stale and contradicted poses (``carpush_common.fleet.pose_watch``): while any pose is older than
 ``stale_after`` the mission holds (no new reference, timers frozen, ``reason`` says
 ``holding: object pose stale``); when the poses return it re-sends the references it held on,
 shifted by the hold, or, if the object moved more than ``resume_tolerance`` meanwhile,
@@ -40,7 +40,7 @@ identities, fail it at once (``pose_jump``, ``pose_swap``), naming the car.
 
 In both modes the cars position (and reposition) around the object's *measured* pose. A change
 of pushed face is a leg boundary like any other: the repositioning planner takes the cars round
-the object (the coordinator's plans it in waves, carpush_common.repositioning).
+the object (the coordinator's plans it in waves, carpush_common.planning.repositioning).
 
 Everything is sim time (s) and world poses (m, m, rad). No I/O: :meth:`Mission.update` takes one
 :class:`Observation` per tick and returns the references to send (``messages.SegmentReference``:
@@ -59,6 +59,14 @@ import numpy as np
 
 from carpush_common.config import CarModel, Scenario
 from carpush_common.errors import CarpushError, ScenarioError
+from carpush_common.fleet.messages import MissionState, Phase, SegmentReference
+from carpush_common.fleet.pose_watch import (
+    PoseGate,
+    PoseWatchParams,
+    describe_stale,
+    pose_age,
+    stale_poses,
+)
 from carpush_common.geometry import (
     FloatArray,
     Pose,
@@ -68,18 +76,10 @@ from carpush_common.geometry import (
     relative,
     wrap_angle,
 )
-from carpush_common.mechanics import contacts_face, planned_composite_radius
-from carpush_common.messages import MissionState, Phase, SegmentReference
-from carpush_common.metrics import SuccessTolerance, goal_error, off_goal_reason
+from carpush_common.mission.metrics import SuccessTolerance, goal_error, off_goal_reason
 from carpush_common.params import ParamSet, param
-from carpush_common.plan import Contact, Plan, Segment
-from carpush_common.pose_watch import (
-    PoseGate,
-    PoseWatchParams,
-    describe_stale,
-    pose_age,
-    stale_poses,
-)
+from carpush_common.planning.mechanics import contacts_face, planned_composite_radius
+from carpush_common.planning.plan import Contact, Plan, Segment
 
 # a repositioning planner: (object pose, starts (N, 3), contact goals (N, 3)) -> per car
 # (times (K,) from 0, poses (K, 3) ending at the goal, signed speeds (K,) of the motion from each
@@ -100,7 +100,7 @@ STOP_CREEP = 0.02  # m/s, the slowest speed a braking push reference asks for be
 
 @dataclass(frozen=True)
 class MissionParams(ParamSet):
-    """How the coordinator runs a mission (``carpush_common.mission``). Times in s (sim time),
+    """How the coordinator runs a mission (``carpush_common.mission.legs``). Times in s (sim time),
     lengths in m, angles in rad."""
 
     dt: float = param(0.05, gt=0.0)  # spacing of reference samples

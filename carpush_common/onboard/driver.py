@@ -19,7 +19,7 @@ drive command to publish (:meth:`OnboardDriver.output`):
   release for a new mission (:meth:`~OnboardDriver.release_estop`) or a restart; a command from
   before the release is never driven again.
 
-It also turns the car's measured pose into the fleet's :class:`~carpush_common.messages.CarState`.
+It also turns the car's measured pose into the fleet's :class:`~carpush_common.fleet.messages.CarState`.
 The MuSHR pose topics (particle filter, motion capture) give ``base_link``; the fleet's car pose is
 the rear-axle middle, ``rear_axle_offset`` (-0.158 m) along the heading from it. Non-finite or
 out-of-range inputs (commands, poses, speeds) are rejected and counted, never driven.
@@ -40,20 +40,20 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, get_args
 
-from carpush_common import messages as msg
 from carpush_common.config import CarModel
 from carpush_common.errors import DecodeError, ScenarioError
+from carpush_common.fleet import messages as msg
+from carpush_common.fleet.safety import DriveGate, HeartbeatVerdict, Lapse, SafetyParams
 from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
 from carpush_common.kinematics import clamp_command as clamp_command  # the adapter's, re-exported
 from carpush_common.params import ParamSet, param
-from carpush_common.safety import DriveGate, HeartbeatVerdict, Lapse, SafetyParams
 from carpush_common.se2 import Pose, twist_between, wrap_angle
 
 
 @dataclass(frozen=True)
 class OnboardParams(ParamSet):
     """Parameters of the onboard adapter between the fleet and one real MuSHR car
-    (``carpush_common.onboard``, ``carpush mushr``).
+    (``carpush_common.onboard.driver``, ``carpush mushr``).
 
     ``command_timeout``: s after which the last fleet command is stale and the car gets zero speed
     (0.2 s, like the MuSHR command mux's input timeout). ``output_rate``: Hz at which drive
@@ -63,7 +63,7 @@ class OnboardParams(ParamSet):
     ``pose_timeout``: s after which the last pose is stale: the car is held at zero speed (its
     motion capture paused or froze while car and adapter stay alive). Its state still goes to the
     fleet, stamped with the pose's age (``CarState.pose_t``), so that the fleet holds for a stale
-    pose (``carpush_common.pose_watch``) rather than taking the adapter for lost.
+    pose (``carpush_common.fleet.pose_watch``) rather than taking the adapter for lost.
     """
 
     command_timeout: float = param(STALE_COMMAND_TIMEOUT, ge=0.01, le=5.0)
@@ -422,7 +422,7 @@ class ObjectTracker:
     def state(self, tick: int, t: float, now: float) -> msg.ObjectState | None:
         """The object's state at clock ``tick`` / time ``t``, None before its first pose. A pose
         older than ``pose_timeout`` is still reported, with its stamp ``pose_t`` (``t`` less its
-        age) and zero twist: the fleet judges its age (``carpush_common.pose_watch``)."""
+        age) and zero twist: the fleet judges its age (``carpush_common.fleet.pose_watch``)."""
         with self._lock:
             if not self._history:
                 return None

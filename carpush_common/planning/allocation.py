@@ -13,9 +13,9 @@ Each car i pushes with its flat bumper centred at lateral position ``s_i`` on a 
   component (within ``kinematic_tolerance`` of its speed) and points forward;
 - stability, one of two rules (``stability``): "per_car" (the paper): every car's turning radius
   (its axle's distance from the ICR) is at least the face's stable ``r_min_car``
-  (:func:`carpush_common.mechanics.r_min_car` at the face middle); "composite": the ICR lies in the
+  (:func:`carpush_common.planning.mechanics.r_min_car` at the face middle); "composite": the ICR lies in the
   stable set of the layout's composite contact (from the outermost bumper edge to the other,
-  :func:`carpush_common.mechanics.composite_intervals`), and every car's turning radius is at least
+  :func:`carpush_common.planning.mechanics.composite_intervals`), and every car's turning radius is at least
   its steering limit ``L / tan(max_steer)``;
 - whole bumpers on the face (``corner_margin`` from the corners), neighbouring cars at least
   ``max(bumper_width, chassis_width) + min_gap`` apart (bumper middles), so their bodies do not
@@ -68,7 +68,7 @@ from carpush_common.config import (
 )
 from carpush_common.errors import AllocationError
 from carpush_common.geometry import FloatArray
-from carpush_common.mechanics import (
+from carpush_common.planning.mechanics import (
     Face,
     FaceIntervals,
     composite_intervals,
@@ -77,7 +77,7 @@ from carpush_common.mechanics import (
     object_faces,
     r_min_car,
 )
-from carpush_common.plan import Contact, Segment
+from carpush_common.planning.plan import Contact, Segment
 
 _EPS = 1e-9
 _INF = 1e20
@@ -409,7 +409,7 @@ def allocate(
     ``params`` defaults to ``scenario.allocation``. ``preferred``: the previous segment's contacts;
     kept when feasible and within ``keep_tolerance`` of the optimal cost. ``stability``: "per_car"
     or "composite" (module docstring), default ``scenario.planner.stability``; pass the mode the
-    path was planned with (:class:`~carpush_common.mechanics.FormationRadii`). ``room``: m the
+    path was planned with (:class:`~carpush_common.planning.mechanics.FormationRadii`). ``room``: m the
     bumpers must be able to slide towards -y and +y of the face frame (face tangent) with every
     bumper middle still on the face (:func:`allocate_segments` leaves room for the creep). Raises
     :class:`~carpush_common.errors.AllocationError` whose ``binding`` is one of

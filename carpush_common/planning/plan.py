@@ -17,7 +17,7 @@ from carpush_common.config import CarModel
 from carpush_common.geometry import Pose, compose, relative
 
 SEGMENT_KINDS = ("straight", "left", "right")
-# the long faces the planner pushes from (carpush_common.mechanics.object_faces names)
+# the long faces the planner pushes from (carpush_common.planning.mechanics.object_faces names)
 PUSHED_FACES = ("rear", "front")
 
 
@@ -149,7 +149,7 @@ class FaceChange:
     object (CL-CBS) between segment ``after_segment`` and the next. ``object_pose``: where the
     object waits (world). ``estimated_duration``: the repositioning time (s) the planner charged
     (``planner.face_change_weight`` times the lower bound of
-    :func:`carpush_common.repositioning.face_change_time_bound`)."""
+    :func:`carpush_common.planning.repositioning.face_change_time_bound`)."""
 
     after_segment: int
     object_pose: Pose
@@ -183,7 +183,7 @@ class Plan:
     """The full offline result for a scenario: radii, segments, and how long each stage took.
 
     ``stability``: which bound ``r_min_object`` is ("composite" or "per_car", see
-    :class:`carpush_common.mechanics.FormationRadii`), ``stability_note`` why the composite bound
+    :class:`carpush_common.planning.mechanics.FormationRadii`), ``stability_note`` why the composite bound
     was not used when it was asked for; ``r_min_per_car`` and ``r_min_composite`` (m) both bounds
     (None when unknown). ``face_changes``: the changes of pushed face between segments.
     """

@@ -27,7 +27,7 @@ and a token query never matches data. Strings only: nothing here imports zenoh.
 | ``carpush-alive/<fleet>/driver/<id>`` | liveliness | ``carpush mushr`` on a real car |
 
 The car and object states on ``car/<id>/state`` and ``object/state`` are what the fleet *measures*
-(the simulator passes its exact poses through ``carpush_common.sensing``); the exact ones go to
+(the simulator passes its exact poses through ``carpush_common.sim.sensing``); the exact ones go to
 ``sim/truth/...`` for the launcher and recorder to score with. No controller or coordinator reads
 them.
 

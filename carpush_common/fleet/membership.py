@@ -45,8 +45,8 @@ from collections import OrderedDict
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from carpush_common import keys
 from carpush_common.errors import MembershipError
+from carpush_common.fleet import keys
 
 SEAL_MAGIC = b"CPS1"
 NONCE_BYTES = 8

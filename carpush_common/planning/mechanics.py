@@ -269,7 +269,7 @@ class Face:
 
     ``middle`` (m) is the face's midpoint, ``normal`` its unit inward normal, ``tangent`` the
     normal rotated +90 degrees (the direction of positive lateral position and of
-    :attr:`carpush_common.plan.Contact.f_tangent`); ``length`` (m) its extent along ``tangent``.
+    :attr:`carpush_common.planning.plan.Contact.f_tangent`); ``length`` (m) its extent along ``tangent``.
     """
 
     name: str

@@ -25,7 +25,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from carpush_common.errors import ScenarioError
-from carpush_common.membership import Members
+from carpush_common.fleet.membership import Members
 
 TWIN_WINDOW = 0.5  # s: two incarnations of one role both heard within this are two processes
 NONCES_PER_ROLE = 4  # incarnations remembered per role

@@ -31,7 +31,7 @@ OBJECT = "object"  # the name of the object's pose (cars are "car <i>")
 
 @dataclass(frozen=True)
 class PoseWatchParams(ParamSet):
-    """How the fleet reacts to stale and contradicted poses (``carpush_common.pose_watch``)."""
+    """How the fleet reacts to stale and contradicted poses (``carpush_common.fleet.pose_watch``)."""
 
     # s: a pose this old is stale and every car holds. Above the oldest a healthy stream
     # delivers (vision: 0.05 s latency + a 30 Hz period + a lost sample is about 0.12 s) and
@@ -113,8 +113,9 @@ class PoseGate:
     ) -> GateFault | None:
         """The first contradiction among these measurements (cars ``(N, 3)`` with stamps
         ``(N,)`` s; the object's when given), None when every new one is plausible."""
-        pairs = enumerate(zip(car_poses, car_stamps, strict=True))
-        bodies = [(car_name(i), tuple(p), s) for i, (p, s) in pairs]
+        if len(car_poses) != len(car_stamps):
+            raise ValueError(f"{len(car_poses)} car poses but {len(car_stamps)} stamps")
+        bodies = [(car_name(i), tuple(car_poses[i]), car_stamps[i]) for i in range(len(car_poses))]
         if object_pose is not None and object_stamp is not None:
             bodies.append((OBJECT, tuple(object_pose), object_stamp))
         jumped: dict[str, tuple[float, float, float]] = {}

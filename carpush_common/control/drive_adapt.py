@@ -44,7 +44,7 @@ _RESTART_GAP = 1.0  # s between updates (or time going backwards): the window st
 @dataclass(frozen=True)
 class DriveAdaptParams(ParamSet):
     """How a car's controller learns its own drive and starts from rest
-    (``carpush_common.drive_adapt``).
+    (``carpush_common.control.drive_adapt``).
 
     ``window`` (s): the span compared; ``min_distance`` (m): a window whose odometry travelled
     less says nothing about the gain; ``memory`` (s): the fits' forgetting time constant;

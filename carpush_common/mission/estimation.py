@@ -8,7 +8,7 @@ Kalman filter, gains from ``EstimatorParams.for_sensing``), comparing each measu
 estimate of ``latency`` s before, so that the estimate is not left a latency behind
 (delayed-measurement update). A measurement farther from the prediction than
 ``innovation_gate`` (plus what the car drove since) is an outlier (a jumped pose, swapped
-identities: the coordinator stops the fleet for those, ``carpush_common.pose_watch``) and
+identities: the coordinator stops the fleet for those, ``carpush_common.fleet.pose_watch``) and
 is not fused. :class:`FleetPoseFilter` keeps one per car.
 
 Times are the fleet's clock (sim time in simulation), poses ``(x, y, theta)`` in m and rad,
@@ -34,7 +34,7 @@ _HISTORY_MARGIN = 0.3  # s of estimates kept beyond the latency
 @dataclass(frozen=True)
 class EstimatorParams(ParamSet):
     """A car's pose estimate from its measured poses and its odometry
-    (``carpush_common.estimation``): the pose is predicted along the arc of the measured speed and
+    (``carpush_common.mission.estimation``): the pose is predicted along the arc of the measured speed and
     steering, then corrected by ``position_gain`` / ``heading_gain`` times the innovation (1: take
     the measurement as it is). The innovation compares each measurement with the estimate
     ``latency`` s ago, so a delayed sensor does not leave the car a latency behind.

@@ -1,0 +1,1 @@
+"""Planning: the object's path among obstacles, the stable-pushing mechanics, contacts and forces."""
