@@ -45,6 +45,7 @@ import yaml
 from carpush_common.clcbs.config import BENCHMARK
 from carpush_common.clcbs.formats import load_instance, load_yaml, schedule_from_dict
 from carpush_common.clcbs.validate import path_cost
+from services.clcbs_cli import EXIT_STATUS_NAMES
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO / ".." / "shared" / "data" / "clcbs-benchmark"
@@ -53,14 +54,7 @@ DEFAULT_FOLDERS = [
     "map100by100/agents20/obstacle",
     "map300by300/agents50/obstacle",
 ]
-CARPUSH_STATUS = {
-    0: "solved",
-    1: "bad_input",
-    2: "no_solution",
-    3: "time_limit",
-    4: "budget",
-    5: "exhausted",
-}
+CARPUSH_STATUS = EXIT_STATUS_NAMES
 
 
 def _children_cpu() -> float:

@@ -36,9 +36,11 @@ from carpush_common.clcbs.generate import random_instance
 from carpush_common.clcbs.validate import validate_paths
 from carpush_common.errors import ClcbsError, ScenarioError
 
+# As grep's: 1 is the answer "no" (proved), 2 is trouble with the input (every carpush command's
+# bad-input status). Before 2026-12-21, 1 was bad input and 2 no solution.
 EXIT_SOLVED = 0
-EXIT_BAD_INPUT = 1
-EXIT_NO_SOLUTION = 2
+EXIT_NO_SOLUTION = 1
+EXIT_BAD_INPUT = 2
 EXIT_TIME_LIMIT = 3
 EXIT_BUDGET = 4
 EXIT_EXHAUSTED = 5
@@ -48,6 +50,14 @@ EXIT_FOR_REASON = {
     "budget": EXIT_BUDGET,
     "exhausted": EXIT_EXHAUSTED,
 }
+EXIT_STATUS_NAMES = {EXIT_SOLVED: "solved", EXIT_BAD_INPUT: "bad_input"} | {
+    code: reason for reason, code in EXIT_FOR_REASON.items()
+}
+EXIT_EPILOG = (
+    "exit status: 0 solved, 1 no solution (proved), 2 bad input, 3 time limit reached, 4 another "
+    "search bound reached first (--max-nodes, low-level expansions), 5 search exhausted at its "
+    "resolution (not a proof)"
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -84,7 +94,9 @@ def _car(path: str | None) -> ClcbsCarConfig:
 def clcbs_main(argv: list[str] | None = None) -> int:
     """``carpush clcbs INSTANCE.yaml -o SOLUTION.yaml [--time-limit S] [--batch-size B] [--car C]
     [--weight W] [--focal-weight W]``"""
-    p = _Parser(prog="carpush clcbs", description="Solve a CL-CBS benchmark instance.")
+    p = _Parser(
+        prog="carpush clcbs", description="Solve a CL-CBS benchmark instance.", epilog=EXIT_EPILOG
+    )
     p.add_argument("instance", help="instance YAML (benchmark format)")
     p.add_argument("-o", "--output", required=True, help="solution YAML to write")
     p.add_argument(

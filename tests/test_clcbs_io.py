@@ -223,10 +223,10 @@ def test_cli_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     capsys.readouterr()
     assert check_main([str(inst), str(bad)]) == 1
     assert "agent0 step 1" in capsys.readouterr().out
-    # a goal inside an obstacle: no solution (2), reported at once
+    # a goal inside an obstacle: no solution (1), reported at once
     blocked = {**INSTANCE, "map": {"dimensions": [30, 30], "obstacles": [[25.5, 10.0]]}}
     argv = [str(_write(tmp_path, "b.yaml", blocked)), "-o", str(tmp_path / "x.yaml")]
-    assert clcbs_main(argv) == 2
+    assert clcbs_main(argv) == 1
     assert "goal" in capsys.readouterr().err and not (tmp_path / "x.yaml").exists()
     # a solvable instance with no time to solve it: time limit (3)
     rng = np.random.default_rng(0)
@@ -248,8 +248,8 @@ def test_cli_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert clcbs_main([*argv, "--time-limit", "0.01"]) == 3
     assert "time_limit" in capsys.readouterr().err
     # bad input
-    assert clcbs_main([str(tmp_path / "missing.yaml"), "-o", str(out)]) == 1
-    assert clcbs_main([str(inst)]) == 1  # -o is required
+    assert clcbs_main([str(tmp_path / "missing.yaml"), "-o", str(out)]) == 2
+    assert clcbs_main([str(inst)]) == 2  # -o is required
 
 
 def test_cli_exit_codes_for_other_bounds_and_exhausted_searches(
@@ -286,7 +286,7 @@ def test_cli_unwritable_output_is_bad_input(
 ) -> None:
     inst = _write(tmp_path, "inst.yaml", INSTANCE)
     out = tmp_path / "no-such-dir" / "sol.yaml"
-    assert clcbs_main([str(inst), "-o", str(out), "--time-limit", "20"]) == 1
+    assert clcbs_main([str(inst), "-o", str(out), "--time-limit", "20"]) == 2
     assert "cannot write" in capsys.readouterr().err and not out.exists()
 
 
@@ -317,7 +317,7 @@ def test_cli_map_too_large_for_the_grid_is_bad_input(
 ) -> None:
     huge = {**INSTANCE, "map": {"dimensions": [100_000, 100_000], "obstacles": []}}
     inst = _write(tmp_path, "huge.yaml", huge)
-    assert clcbs_main([str(inst), "-o", str(tmp_path / "s.yaml"), "--time-limit", "5"]) == 1
+    assert clcbs_main([str(inst), "-o", str(tmp_path / "s.yaml"), "--time-limit", "5"]) == 2
     assert "grid cells" in capsys.readouterr().err
 
 
@@ -344,7 +344,9 @@ def test_an_agent_outside_the_map_is_bad_input_for_both_commands(
     agents = [dict(INSTANCE["agents"][0]), *INSTANCE["agents"][1:]]
     agents[0]["goal"] = [35, 10, 0]  # the map is 30 x 30
     inst = _write(tmp_path, "outside.yaml", {**INSTANCE, "agents": agents})
-    assert clcbs_main([str(inst), "-o", str(tmp_path / "s.yaml")]) == 1  # not "no solution" (2)
+    assert (
+        clcbs_main([str(inst), "-o", str(tmp_path / "s.yaml")]) == 2
+    )  # bad input, not "no solution" (1)
     err = capsys.readouterr().err
     assert "agents[0].goal" in err and "outside the map" in err
     solution = _write(tmp_path, "s.yaml", {"schedule": {}})
