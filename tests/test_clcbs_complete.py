@@ -24,8 +24,10 @@ from hypothesis import strategies as st
 from carpush_common.clcbs import BENCHMARK, ClcbsSearchParams, Instance, solve, validate_paths
 from carpush_common.clcbs.cbs import _window, find_conflict
 from carpush_common.clcbs.collision import Footprint, Obstacles, motion_free, swept_cover
-from carpush_common.clcbs.lowlevel import AgentTask, DynamicContext, LowLevelPlanner, StaticMap
+from carpush_common.clcbs.lowlevel import AgentTask, LowLevelPlanner
 from carpush_common.clcbs.model import AvoidConstraint, ForbidConstraint, TimedPath
+from carpush_common.clcbs.moving import DynamicContext
+from carpush_common.clcbs.static_map import StaticMap
 from carpush_common.errors import ClcbsError
 from carpush_common.kinematics import advance
 

@@ -27,8 +27,8 @@ from carpush_common.clcbs.formats import (
     theta_to_yaw,
     yaw_to_theta,
 )
-from carpush_common.clcbs.lowlevel import StaticMap
 from carpush_common.clcbs.model import Instance
+from carpush_common.clcbs.static_map import StaticMap
 from carpush_common.clcbs.validate import reconstruct_motion
 from carpush_common.errors import ScenarioError
 from services.clcbs_cli import check_main, clcbs_main

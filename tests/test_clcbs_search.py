@@ -19,7 +19,9 @@ from carpush_common.clcbs import (
     validate_paths,
 )
 from carpush_common.clcbs.collision import Footprint, Obstacles, footprint_boxes, motion_free
-from carpush_common.clcbs.lowlevel import AgentTask, DynamicContext, LowLevelPlanner, StaticMap
+from carpush_common.clcbs.lowlevel import AgentTask, LowLevelPlanner
+from carpush_common.clcbs.moving import DynamicContext
+from carpush_common.clcbs.static_map import StaticMap
 from carpush_common.errors import ClcbsError
 
 FP = Footprint(2.0, 1.0, 2.0)
@@ -209,7 +211,7 @@ def test_random_solved_instances_pass_the_validator() -> None:
 
 
 def test_closed_set_keys_separate_every_cell_and_merge_within_one() -> None:
-    from carpush_common.clcbs.lowlevel import closed_set_key
+    from carpush_common.clcbs.static_map import closed_set_key
 
     rng = np.random.default_rng(9)
     seen: dict[tuple, tuple] = {}

@@ -55,13 +55,7 @@ from carpush_common.clcbs.collision import (
     motion_free,
 )
 from carpush_common.clcbs.config import ClcbsCarConfig, ClcbsSearchParams
-from carpush_common.clcbs.lowlevel import (
-    AgentTask,
-    DynamicContext,
-    LowLevelPlanner,
-    LowLevelResult,
-    StaticMap,
-)
+from carpush_common.clcbs.lowlevel import AgentTask, LowLevelPlanner, LowLevelResult
 from carpush_common.clcbs.model import (
     ArrivalConstraint,
     AvoidConstraint,
@@ -71,6 +65,8 @@ from carpush_common.clcbs.model import (
     Solution,
     TimedPath,
 )
+from carpush_common.clcbs.moving import DynamicContext
+from carpush_common.clcbs.static_map import StaticMap
 from carpush_common.clcbs.validate import validate_paths
 from carpush_common.errors import CarpushError, ClcbsError
 from carpush_common.kinematics import advance_many

@@ -32,8 +32,9 @@ from carpush_common.clcbs.config import (
     mushr_config,
     mushr_search_params,
 )
-from carpush_common.clcbs.lowlevel import AgentTask, StaticMap
+from carpush_common.clcbs.lowlevel import AgentTask
 from carpush_common.clcbs.model import Instance, obstacles_to_arrays
+from carpush_common.clcbs.static_map import StaticMap
 from carpush_common.config import CarModel, Obstacle
 from carpush_common.errors import ClcbsError
 from carpush_common.geometry import FloatArray, Pose, wrap_angle

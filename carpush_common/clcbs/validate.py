@@ -19,8 +19,8 @@ import numpy as np
 
 from carpush_common.clcbs.collision import Footprint, MotionTuple, Obstacles, motion_overlap
 from carpush_common.clcbs.config import ClcbsCarConfig, step_cost
-from carpush_common.clcbs.lowlevel import CONTACT_TOLERANCE
 from carpush_common.clcbs.model import Instance
+from carpush_common.clcbs.static_map import CONTACT_TOLERANCE
 from carpush_common.geometry import Pose, relative, wrap_angle
 
 

@@ -1,0 +1,98 @@
+"""No function in the core longer than one person holds in their head.
+
+pyproject.toml's ``[tool.carpush.shape]`` sets the limits (lines per function, McCabe complexity)
+and lists the functions still over them, each as ``"path::qualified.name lines=N complexity=C"``
+with its size when it was listed. A new function over a limit fails; so does a listed one that
+grew, or one that is back within the limits (take it off the list: it only shrinks).
+"""
+
+from __future__ import annotations
+
+import ast
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import mccabe
+
+ROOT = Path(__file__).resolve().parents[1]
+CORE = ROOT / "carpush_common"
+
+
+@dataclass(frozen=True)
+class FunctionShape:
+    """One function: ``where`` is ``path::Class.name`` (path relative to the repository)."""
+
+    where: str
+    lines: int
+    complexity: int
+
+
+def _complexities(tree: ast.Module) -> dict[int, int]:
+    """McCabe complexity by the line of each function's ``def``."""
+    visitor = mccabe.PathGraphingAstVisitor()
+    visitor.preorder(tree, visitor)
+    return {graph.lineno: graph.complexity() for graph in visitor.graphs.values()}
+
+
+def function_shapes(path: Path) -> list[FunctionShape]:
+    """Every function and method of one file, nested ones included."""
+    tree = ast.parse(path.read_text())
+    complexity = _complexities(tree)
+    rel = path.relative_to(ROOT).as_posix()
+    shapes: list[FunctionShape] = []
+
+    def visit(node: ast.AST, prefix: str) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.ClassDef):
+                visit(child, f"{prefix}{child.name}.")
+            elif isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef):
+                lines = (child.end_lineno or child.lineno) - child.lineno + 1
+                name = f"{prefix}{child.name}"
+                shapes.append(
+                    FunctionShape(f"{rel}::{name}", lines, complexity.get(child.lineno, 1))
+                )
+                visit(child, f"{name}.")
+            else:
+                visit(child, prefix)
+
+    visit(tree, "")
+    return shapes
+
+
+def _settings() -> tuple[int, int, dict[str, tuple[int, int]]]:
+    table = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["carpush"]["shape"]
+    listed: dict[str, tuple[int, int]] = {}
+    for entry in table["exceptions"]:
+        where, lines, complexity = entry.split()
+        listed[where] = (
+            int(lines.removeprefix("lines=")),
+            int(complexity.removeprefix("complexity=")),
+        )
+    return table["max_lines"], table["max_complexity"], listed
+
+
+def test_function_shapes_are_measured() -> None:
+    shapes = {s.where: s for s in function_shapes(CORE / "geometry.py")}
+    assert shapes, "no function found"
+    assert all(s.lines >= 1 and s.complexity >= 1 for s in shapes.values())
+
+
+def test_no_core_function_over_the_limits_unless_listed() -> None:
+    max_lines, max_complexity, listed = _settings()
+    over: list[str] = []
+    grew: list[str] = []
+    seen: set[str] = set()
+    for path in sorted(CORE.rglob("*.py")):
+        for s in function_shapes(path):
+            if s.lines <= max_lines and s.complexity <= max_complexity:
+                continue
+            seen.add(s.where)
+            if s.where not in listed:
+                over.append(f"{s.where} lines={s.lines} complexity={s.complexity}")
+            elif s.lines > listed[s.where][0] or s.complexity > listed[s.where][1]:
+                grew.append(f"{s.where}: listed at {listed[s.where]}, now {s.lines, s.complexity}")
+    assert not over, f"over {max_lines} lines or complexity {max_complexity}: {over}"
+    assert not grew, f"listed functions grew: {grew}"
+    stale = sorted(set(listed) - seen)
+    assert not stale, f"within the limits now, take them off [tool.carpush.shape]: {stale}"
