@@ -43,8 +43,9 @@ def in_process(teams: list[int], seeds: int) -> None:
     import torch
 
     torch.set_num_threads(1)
-    from carpush_common.config import ObjectSpec, RobotsSpec, Scenario, SimParams, TrialNoise
+    from carpush_common.config import ObjectSpec, RobotsSpec, Scenario
     from carpush_common.planning.mechanics import team_radii
+    from carpush_common.sim.params import SimParams, TrialNoise
     from carpush_common.sim.pushes import arc_segment, push_segment
 
     noise = TrialNoise((0.01, 0.01, 0.02), (0.02, 0.01, 0.03), 0.1, 0.1)  # carpush run's default

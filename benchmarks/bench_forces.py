@@ -34,15 +34,17 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 import torch
 
-from carpush_common.config import MppiParams, Scenario, SimParams, load_scenario
+from carpush_common.config import Scenario, load_scenario
 from carpush_common.control import (
     CarController,
     SegmentReference,
     formation_offsets,
 )
+from carpush_common.control.params import MppiParams
 from carpush_common.planning.pipeline import make_plan
 from carpush_common.planning.plan import Contact, Segment
 from carpush_common.sim import Simulator, car_poses_for_contacts
+from carpush_common.sim.params import SimParams
 
 MODELS = ("ellipsoid", "rectangle")
 ROOT = Path(__file__).resolve().parents[1]

@@ -34,7 +34,8 @@ from pathlib import Path
 from tempfile import TemporaryDirectory
 
 from benchmarks import inprocess
-from carpush_common.config import MppiParams, load_scenario
+from carpush_common.config import load_scenario
+from carpush_common.control.params import MppiParams
 from services.executors import FleetSpec, FleetWorker
 from services.launcher import FleetOptions
 

@@ -26,8 +26,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 import torch
 
-from carpush_common.config import CarModel, MppiParams
+from carpush_common.config import CarModel
 from carpush_common.control import CarController, circle_reference
+from carpush_common.control.params import MppiParams
 from carpush_common.geometry import integrate_twist
 
 

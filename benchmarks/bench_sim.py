@@ -16,8 +16,9 @@ import time
 
 import numpy as np
 
-from carpush_common.config import ObjectSpec, RobotsSpec, Scenario, SimParams
+from carpush_common.config import ObjectSpec, RobotsSpec, Scenario
 from carpush_common.sim import Simulator, car_poses_for_contacts, rear_face_contacts
+from carpush_common.sim.params import SimParams
 
 # Face long enough for four 0.22 m bumpers with gaps.
 _SETUPS = {

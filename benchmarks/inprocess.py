@@ -16,14 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from carpush_common.config import (
-    CarActuation,
-    MppiParams,
-    SimParams,
-    TrialNoise,
-    load_scenario,
-)
+from carpush_common.config import CarActuation, load_scenario
 from carpush_common.control.drive_adapt import DriveAdapter, DriveAdaptParams
+from carpush_common.control.params import MppiParams
 from carpush_common.mission.legs import (
     Mission,
     MissionParams,
@@ -31,6 +26,7 @@ from carpush_common.mission.legs import (
     initial_car_poses,
 )
 from carpush_common.planning.pipeline import make_plan
+from carpush_common.sim.params import SimParams, TrialNoise
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,4 +1,4 @@
-"""Configuration: scenario files (TOML) and the parameter sets of every component.
+"""Configuration: scenario files (TOML), the car presets and the scenario's own sections.
 
 All configuration is frozen dataclasses, validated on construction with errors that name the field
 (:class:`~carpush_common.errors.ScenarioError`). Loading a file is the only I/O here and lives in
@@ -12,52 +12,25 @@ body x = +/-0.05 and pushing broadside moves it along body x.
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, get_args
+from typing import Any, Literal, get_args
 
 from carpush_common.errors import ScenarioError
 from carpush_common.kinematics import RealDrive
 from carpush_common.params import ParamSet, from_table, number, param, vector
-
-if TYPE_CHECKING:  # the re-exports below, for type checkers ("X as X": re-exported on purpose)
-    from carpush_common.control.params import MppiParams as MppiParams
-    from carpush_common.mission.estimation import EstimatorParams as EstimatorParams
-    from carpush_common.mission.legs import MissionParams as MissionParams
-    from carpush_common.mission.metrics import SuccessTolerance as SuccessTolerance
-    from carpush_common.onboard.driver import OnboardParams as OnboardParams
-    from carpush_common.sim.params import SimParams as SimParams
-    from carpush_common.sim.params import TrialNoise as TrialNoise
 
 GRAVITY = 9.81  # m/s^2
 
 
 _number = number  # the name carpush_common/clcbs/config.py imports
 
-# The parameter sets of the components live beside them and are re-exported here, imported at
-# their first use (``from carpush_common.config import MppiParams`` keeps working): most of those
-# modules need numpy, which the onboard adapter's Python does not have. The scenario file's own
-# sections (car, object, team, obstacles, planner, allocation, sensing) stay in this module: the
-# adapter loads scenarios there too.
-PARAMETER_SETS = {
-    "MppiParams": "carpush_common.control.params",
-    "SimParams": "carpush_common.sim.params",
-    "TrialNoise": "carpush_common.sim.params",
-    "MissionParams": "carpush_common.mission.legs",
-    "OnboardParams": "carpush_common.onboard.driver",
-    "SuccessTolerance": "carpush_common.mission.metrics",
-    "EstimatorParams": "carpush_common.mission.estimation",
-}
-
-
-def __getattr__(name: str) -> Any:
-    module = PARAMETER_SETS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)
+# The scenario file's own sections (car, object, team, obstacles, planner, allocation, sensing)
+# live in this module, which the onboard adapter loads too; the components' parameter sets live
+# beside their components and are imported from there (control/params.py, sim/params.py,
+# mission/legs.py, mission/metrics.py, mission/estimation.py, onboard/driver.py).
 
 
 # --------------------------------------------------------------------------------------------

@@ -32,16 +32,17 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from carpush_common.config import EstimatorParams, MppiParams, Scenario, load_scenario
+from carpush_common.config import Scenario, load_scenario
 from carpush_common.control.car_agent import CarAgent, CarDecision
 from carpush_common.control.drive_adapt import DriveAdapter, DriveAdaptParams
+from carpush_common.control.params import MppiParams
 from carpush_common.errors import CarpushError, ControlError
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from carpush_common.fleet.membership import Members
 from carpush_common.fleet.pose_watch import describe_stale, pose_age, stale_poses
 from carpush_common.fleet.safety import Lapse, LapseNotice, SafetyParams
-from carpush_common.mission.estimation import FleetPoseFilter
+from carpush_common.mission.estimation import EstimatorParams, FleetPoseFilter
 from services import transport
 from services.fleet_link import (
     FleetLink,

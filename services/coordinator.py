@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from carpush_common.config import EstimatorParams, MissionParams, Scenario, load_scenario
+from carpush_common.config import Scenario, load_scenario
 from carpush_common.errors import CarpushError
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
@@ -51,7 +51,8 @@ from carpush_common.fleet.intake import Intake, IntakeParams, TokenBucket
 from carpush_common.fleet.membership import Members, Verdict
 from carpush_common.fleet.safety import Due, Loss, MemberMonitor, MissionBeacon, SafetyParams
 from carpush_common.mission.acceptance import MissionPlanner, make_repositioner
-from carpush_common.mission.legs import Mission, Observation
+from carpush_common.mission.estimation import EstimatorParams
+from carpush_common.mission.legs import Mission, MissionParams, Observation
 from carpush_common.mission.record import Transition, aborted_by_restart, utc_text
 from carpush_common.planning.plan import Plan
 from carpush_common.sim.lockstep import states_are_current

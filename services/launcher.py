@@ -33,17 +33,13 @@ from typing import IO, Any
 
 import zenoh
 
-from carpush_common.config import (
-    SENSING_PRESETS,
-    CarActuation,
-    Scenario,
-    SimParams,
-    SuccessTolerance,
-)
+from carpush_common.config import SENSING_PRESETS, CarActuation, Scenario
 from carpush_common.errors import CarpushError
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from carpush_common.fleet.membership import Members
+from carpush_common.mission.metrics import SuccessTolerance
+from carpush_common.sim.params import SimParams
 from services import transport
 from services.fleet_link import FleetLink
 from services.run_credentials import RunCredentials

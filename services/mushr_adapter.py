@@ -50,14 +50,15 @@ from pathlib import Path
 
 import zenoh
 
-from carpush_common.config import CarModel, MppiParams, OnboardParams, load_scenario
+from carpush_common.config import CarModel, load_scenario
+from carpush_common.control.params import MppiParams
 from carpush_common.errors import CarpushError, DecodeError
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from carpush_common.fleet.membership import Members
 from carpush_common.fleet.preflight import passed, report
 from carpush_common.fleet.safety import Lapse, LapseNotice, SafetyParams, StopReport
-from carpush_common.onboard.driver import DriveOutput, ObjectTracker, OnboardDriver
+from carpush_common.onboard.driver import DriveOutput, ObjectTracker, OnboardDriver, OnboardParams
 from services import transport
 from services.fleet_link import (
     FleetLink,

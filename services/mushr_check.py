@@ -15,11 +15,11 @@ from typing import Any
 
 import zenoh
 
-from carpush_common.config import CarModel, OnboardParams
+from carpush_common.config import CarModel
 from carpush_common.errors import CarpushError
 from carpush_common.fleet import keys
 from carpush_common.fleet.preflight import Check, PreflightObservation, preflight_checks
-from carpush_common.onboard.driver import DriveOutput, OnboardDriver
+from carpush_common.onboard.driver import DriveOutput, OnboardDriver, OnboardParams
 from services.mushr_ros import RosBackend
 
 

@@ -82,12 +82,14 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
 
-    from carpush_common.config import MppiParams, SimParams, load_scenario
+    from carpush_common.config import load_scenario
     from carpush_common.control import CarController, SegmentReference, formation_offsets
+    from carpush_common.control.params import MppiParams
     from carpush_common.errors import CarpushError
     from carpush_common.geometry import relative
     from carpush_common.planning.pipeline import make_plan
     from carpush_common.sim import Simulator, car_poses_for_contacts
+    from carpush_common.sim.params import SimParams
 
     try:
         scenario = load_scenario(args.scenario)

@@ -38,8 +38,8 @@ def play(
     """Render the recording's trials (or only trial index ``trial``) to ``video`` and/or play
     them in the viewer; returns the video's path. CarpushError when the recording carries no
     scenario or no states."""
-    from carpush_common.config import SimParams
     from carpush_common.sim import Simulator
+    from carpush_common.sim.params import SimParams
     from carpush_common.sim.render import (
         SimRenderer,
         VideoWriter,

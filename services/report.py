@@ -16,10 +16,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from carpush_common import __version__
-from carpush_common.config import Scenario, SuccessTolerance
+from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
 from carpush_common.fleet import messages as msg
 from carpush_common.mission import metrics
+from carpush_common.mission.metrics import SuccessTolerance
 
 if TYPE_CHECKING:
     from services.trial import TrialRecord

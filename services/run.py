@@ -24,8 +24,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from carpush_common.config import Scenario, SensingParams, SuccessTolerance, sensing_preset
+from carpush_common.config import Scenario, SensingParams, sensing_preset
 from carpush_common.errors import CarpushError
+from carpush_common.mission.metrics import SuccessTolerance
 from services import foxglove_layout, report, transport
 from services.executors import FleetSpec, LocalExecutor, TrialOutcome
 from services.launcher import FleetOptions, TrialNoiseSpec

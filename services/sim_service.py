@@ -41,8 +41,6 @@ from carpush_common.config import (
     CarActuation,
     Scenario,
     SensingParams,
-    SimParams,
-    TrialNoise,
     load_scenario,
     sensing_preset,
 )
@@ -54,6 +52,7 @@ from carpush_common.fleet.safety import DriveGate, Lapse, LapseNotice, SafetyPar
 from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
 from carpush_common.mission.legs import initial_car_poses, sample_plan_path
 from carpush_common.sim.lockstep import SETTLE_LIMIT_S, CommandGate, SettleRule
+from carpush_common.sim.params import SimParams, TrialNoise
 from carpush_common.sim.sensing import PoseSensor
 from services import transport
 from services.fleet_link import (

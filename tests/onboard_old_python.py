@@ -19,8 +19,8 @@ import threading
 
 import zenoh
 
-from carpush_common.config import CarModel, OnboardParams
-from carpush_common.onboard.driver import DriveOutput, ObjectTracker
+from carpush_common.config import CarModel
+from carpush_common.onboard.driver import DriveOutput, ObjectTracker, OnboardParams
 from services import transport
 from services.mushr_adapter import MushrAdapter, WorldBridge
 from services.mushr_ros import Backend

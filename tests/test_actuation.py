@@ -12,7 +12,7 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from carpush_common.config import OnboardParams, RobotsSpec, Scenario, SimParams
+from carpush_common.config import RobotsSpec, Scenario
 from carpush_common.control.dynamics import STOP_FRACTION, BicycleModel
 from carpush_common.kinematics import (
     STALE_COMMAND_TIMEOUT,
@@ -22,7 +22,9 @@ from carpush_common.kinematics import (
     raise_to_min_speed,
 )
 from carpush_common.onboard import driver as onboard
+from carpush_common.onboard.driver import OnboardParams
 from carpush_common.sim import Simulator
+from carpush_common.sim.params import SimParams
 
 VESC = dataclasses.replace(RobotsSpec().car, min_speed=0.26)
 START = np.array([-0.5, -1.5, 0.0])

@@ -10,8 +10,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pytest
 
-from carpush_common.config import CarModel, MppiParams
+from carpush_common.config import CarModel
 from carpush_common.control.car_agent import CarAgent, ReferenceStore
+from carpush_common.control.params import MppiParams
 from carpush_common.control.reference import TimedReference
 from carpush_common.errors import ControlError
 from carpush_common.fleet.messages import Phase, SegmentReference

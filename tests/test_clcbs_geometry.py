@@ -21,7 +21,8 @@ from carpush_common.clcbs.collision import (
     motion_poses,
     swept_cover,
 )
-from carpush_common.clcbs.reeds_shepp import path_end, path_length, reeds_shepp_all
+from carpush_common.curves.dubins import dubins_shortest
+from carpush_common.curves.reeds_shepp import path_end, path_length, reeds_shepp_all
 from carpush_common.geometry import (
     centered_rectangle,
     circle_polygon_overlap,
@@ -30,7 +31,6 @@ from carpush_common.geometry import (
     transform_points,
     wrap_angle,
 )
-from carpush_common.planning.dubins import dubins_shortest
 
 FP = Footprint(front=2.0, back=1.0, width=2.0)
 

@@ -32,8 +32,9 @@ import numpy as np
 import pytest
 import torch
 
-from carpush_common.config import ObjectSpec, RobotsSpec, Scenario, SimParams
+from carpush_common.config import ObjectSpec, RobotsSpec, Scenario
 from carpush_common.planning.mechanics import team_radii
+from carpush_common.sim.params import SimParams
 from carpush_common.sim.pushes import arc_segment, push_segment
 
 torch.set_num_threads(1)

@@ -91,18 +91,25 @@ def test_bundled_scenarios_load(path: Path) -> None:
 def _param_sets() -> list[type]:
     import dataclasses
 
-    from carpush_common import config
+    # the scenario's sections live in config.py, the components' sets beside their components:
+    # every subclass of ParamSet in the core, once every module of the core is imported
+    import importlib
+    import pkgutil
+
+    import carpush_common
     from carpush_common.params import ParamSet
 
-    # the scenario's sections live in config.py, the components' sets beside their components
-    here = [
-        c
-        for c in vars(config).values()
-        if isinstance(c, type) and issubclass(c, ParamSet) and c is not ParamSet
-    ]
-    elsewhere = [getattr(config, name) for name in config.PARAMETER_SETS]
-    assert all(dataclasses.is_dataclass(c) for c in here + elsewhere)
-    return sorted(set(here + elsewhere), key=lambda c: c.__name__)
+    for info in pkgutil.walk_packages(carpush_common.__path__, "carpush_common."):
+        importlib.import_module(info.name)
+
+    def subclasses(c: type) -> list[type]:
+        direct: list[type] = c.__subclasses__()
+        return [s for d in direct for s in (d, *subclasses(d))]
+
+    found = [c for c in subclasses(ParamSet) if c.__module__.startswith("carpush_common.")]
+    assert all(dataclasses.is_dataclass(c) for c in found)
+    assert {"MppiParams", "SimParams", "MissionParams", "CarModel"} <= {c.__name__ for c in found}
+    return sorted(set(found), key=lambda c: c.__name__)
 
 
 @pytest.mark.parametrize("cls", _param_sets(), ids=lambda c: c.__name__)
@@ -120,23 +127,19 @@ def test_every_declared_bound_is_checked_on_construction(cls: type) -> None:
         assert info.value.field.split("[")[0] == f.name, str(info.value)
 
 
-def test_parameter_sets_live_beside_their_components() -> None:
+def test_config_re_exports_no_component_parameter_set() -> None:
+    # each set is imported from its owner: a re-export in config closed import circles
     from carpush_common import config
-    from carpush_common.control.params import MppiParams
-    from carpush_common.sim.params import SimParams
 
-    assert config.MppiParams is MppiParams and config.SimParams is SimParams
-    for name, module in config.PARAMETER_SETS.items():
-        assert getattr(config, name).__module__ == module
-    with pytest.raises(AttributeError):
-        _ = config.NoSuchParams
+    for name in ("MppiParams", "SimParams", "MissionParams", "OnboardParams", "EstimatorParams"):
+        assert not hasattr(config, name), name
 
 
 def test_table_values_are_checked_by_the_annotation_not_the_default() -> None:
     # the loader once took a field's type from its default: a tuple[float, ...] defaulting to ()
     # accepted only empty lists, and a nested parameter set was passed on as a raw dict
-    from carpush_common.config import SimParams, TrialNoise
     from carpush_common.params import from_table
+    from carpush_common.sim.params import SimParams, TrialNoise
 
     sim = from_table(SimParams, "sim", {"speed_scale": [0.8, 1], "noise": {"mu_ground_rel": 0.1}})
     assert sim.speed_scale == (0.8, 1.0)

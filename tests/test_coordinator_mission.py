@@ -12,12 +12,13 @@ import math
 import numpy as np
 import pytest
 
-from carpush_common.config import MissionParams, Scenario
+from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError, ClcbsError
 from carpush_common.fleet.messages import MissionState, SegmentReference
 from carpush_common.geometry import compose, integrate_twist, inverse, relative
 from carpush_common.mission.legs import (
     Mission,
+    MissionParams,
     Observation,
     initial_car_poses,
     sample_reference,

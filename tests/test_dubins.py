@@ -8,15 +8,15 @@ import numpy as np
 import ompl.base as ob
 import pytest
 
-from carpush_common.errors import CarpushError
-from carpush_common.geometry import Pose, wrap_angle
-from carpush_common.planning.dubins import (
+from carpush_common.curves.dubins import (
     WORDS,
     advance,
     dubins_all,
     dubins_distance,
     dubins_shortest,
 )
+from carpush_common.errors import CarpushError
+from carpush_common.geometry import Pose, wrap_angle
 
 
 def _random_pairs(n: int, seed: int) -> list[tuple[Pose, Pose]]:

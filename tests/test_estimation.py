@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from carpush_common.config import SENSING_PRESETS, EstimatorParams
+from carpush_common.config import SENSING_PRESETS
 from carpush_common.kinematics import advance
-from carpush_common.mission.estimation import CarPoseFilter, FleetPoseFilter
+from carpush_common.mission.estimation import CarPoseFilter, EstimatorParams, FleetPoseFilter
 from carpush_common.sim.sensing import PoseSensor
 
 WHEELBASE = 0.29

@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from carpush_common.config import SuccessTolerance
 from carpush_common.errors import ScenarioError
 from carpush_common.geometry import compose
 from carpush_common.mission.metrics import (
+    SuccessTolerance,
     goal_error,
     longest_run_above,
     mean_and_sem,

@@ -9,13 +9,14 @@ import numpy as np
 import pytest
 import torch
 
-from carpush_common.config import CarModel, MppiParams
+from carpush_common.config import CarModel
 from carpush_common.control import (
     CarController,
     SegmentReference,
     circle_reference,
     formation_offsets,
 )
+from carpush_common.control.params import MppiParams
 from carpush_common.errors import ControlError
 from carpush_common.geometry import compose, integrate_twist, relative
 from carpush_common.planning.plan import Contact, Segment

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from carpush_common.config import CarModel, MppiParams
+from carpush_common.config import CarModel
 from carpush_common.control.cost import build_targets, smoothness_cost, tracking_cost
 from carpush_common.control.dynamics import BicycleModel
 from carpush_common.control.mppi import CarController, interpolation_basis
+from carpush_common.control.params import MppiParams
 from carpush_common.control.reference import circle_reference
 from carpush_common.errors import ControlError, ScenarioError
 from carpush_common.geometry import compose, compose_many, integrate_twist, inverse_many

@@ -9,24 +9,19 @@ import numpy as np
 import pytest
 import torch
 
-from carpush_common.config import (
-    MppiParams,
-    ObjectSpec,
-    RobotsSpec,
-    Scenario,
-    SimParams,
-    TrialNoise,
-)
+from carpush_common.config import ObjectSpec, RobotsSpec, Scenario
 from carpush_common.control import (
     CarController,
     SegmentReference,
     circle_reference,
     formation_offsets,
 )
+from carpush_common.control.params import MppiParams
 from carpush_common.geometry import integrate_twist, relative
 from carpush_common.planning import mechanics
 from carpush_common.planning.plan import Segment
 from carpush_common.sim import Simulator, car_poses_for_contacts, rear_face_contacts
+from carpush_common.sim.params import SimParams, TrialNoise
 
 torch.set_num_threads(1)
 

@@ -8,13 +8,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from carpush_common.config import CarModel, OnboardParams
+from carpush_common.config import CarModel
 from carpush_common.errors import DecodeError, ScenarioError
 from carpush_common.fleet import messages as msg
 from carpush_common.fleet.safety import SafetyParams
 from carpush_common.onboard.driver import (
     ObjectTracker,
     OnboardDriver,
+    OnboardParams,
     clamp_command,
     planar_pose,
     yaw_of_quaternion,

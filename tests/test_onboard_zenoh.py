@@ -22,10 +22,10 @@ import msgpack
 import pytest
 import zenoh
 
-from carpush_common.config import CarModel, OnboardParams
+from carpush_common.config import CarModel
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
-from carpush_common.onboard.driver import ObjectTracker
+from carpush_common.onboard.driver import ObjectTracker, OnboardParams
 from services import mushr_adapter, transport
 from services.mushr_adapter import MushrAdapter, WorldBridge
 from services.mushr_loopback import LoopbackCar, StaticPose

@@ -93,8 +93,9 @@ def test_gain_offset_and_throttle_ramp() -> None:
 
 
 def test_the_standin_car_and_the_simulator_drive_the_same_departures() -> None:
-    from carpush_common.config import RobotsSpec, Scenario, SimParams
+    from carpush_common.config import RobotsSpec, Scenario
     from carpush_common.sim import Simulator
+    from carpush_common.sim.params import SimParams
 
     act = CarActuation(
         breakaway_speed=0.3, holding_speed=0.17, speed_gain=(0.85,), steer_offset=(0.04,)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from carpush_common.config import SuccessTolerance, load_scenario
+from carpush_common.config import load_scenario
 from carpush_common.fleet.messages import MissionState, MissionStatus
+from carpush_common.mission.metrics import SuccessTolerance
 from services.figures import GOAL_COLOR, START_COLOR, plt
 from services.recorder import RecordedMessage, recorded_trials
 from services.report import CAR_COLOURS, paths_figure, summarise, trial_result

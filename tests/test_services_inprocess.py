@@ -23,15 +23,17 @@ import numpy as np
 import pytest
 import zenoh
 
-from carpush_common.config import MissionParams, MppiParams, SimParams, load_scenario
+from carpush_common.config import load_scenario
+from carpush_common.control.params import MppiParams
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from carpush_common.fleet.freshness import LeaderParams
 from carpush_common.fleet.membership import SEAL_MAGIC, Sealer
 from carpush_common.fleet.safety import SafetyParams
-from carpush_common.mission.legs import initial_car_poses
+from carpush_common.mission.legs import MissionParams, initial_car_poses
 from carpush_common.planning.pipeline import make_plan
 from carpush_common.sim.lockstep import STOPPED_SPEED
+from carpush_common.sim.params import SimParams
 from services import transport
 from services.car_service import CarService
 from services.coordinator import CoordinatorService

@@ -8,11 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from carpush_common.config import RobotsSpec, Scenario, SimParams, TrialNoise
+from carpush_common.config import RobotsSpec, Scenario
 from carpush_common.errors import ScenarioError, SimulationError
 from carpush_common.geometry import relative
 from carpush_common.sim import Simulator, car_poses_for_contacts, rear_face_contacts
 from carpush_common.sim.mjcf import build_mjcf, support_grid
+from carpush_common.sim.params import SimParams, TrialNoise
 from carpush_common.sim.world import physical_scenario
 
 

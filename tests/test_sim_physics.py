@@ -13,10 +13,11 @@ import math
 import numpy as np
 import pytest
 
-from carpush_common.config import ObjectSpec, RobotsSpec, Scenario, SimParams
+from carpush_common.config import ObjectSpec, RobotsSpec, Scenario
 from carpush_common.geometry import relative, wrap_angle
 from carpush_common.planning.mechanics import LimitSurface, formation_radii, support_mean_distance
 from carpush_common.sim import Simulator, car_poses_for_contacts, rear_face_contacts
+from carpush_common.sim.params import SimParams
 
 _FAR_CAR = [[-0.9, -1.9, 0.0]]  # a lone car parked out of the way
 

@@ -7,9 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from carpush_common.config import Scenario, SimParams
+from carpush_common.config import Scenario
 from carpush_common.errors import SimulationError
 from carpush_common.sim import Simulator, car_poses_for_contacts, rear_face_contacts
+from carpush_common.sim.params import SimParams
 from carpush_common.sim.render import SimRenderer, VideoWriter, record_video, view
 
 _OBJECT_RGB = np.array([0.85, 0.75, 0.55]) * 255  # object_box rgba in mjcf

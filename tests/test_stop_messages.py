@@ -11,10 +11,11 @@ import time
 import pytest
 import zenoh
 
-from carpush_common.config import CarModel, OnboardParams
+from carpush_common.config import CarModel
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from carpush_common.fleet.safety import DriveGate, LapseNotice
+from carpush_common.onboard.driver import OnboardParams
 from services import transport
 from services.fleet_link import Received, hear_heartbeat, stop_message
 from services.mushr_adapter import MushrAdapter

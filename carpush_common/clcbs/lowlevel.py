@@ -42,11 +42,11 @@ from carpush_common.clcbs.model import (
     TimedPath,
 )
 from carpush_common.clcbs.moving import DynamicContext
-from carpush_common.clcbs.reeds_shepp import reeds_shepp_shortest
 from carpush_common.clcbs.static_map import StaticMap, closed_set_key, same_pose, split_motion
+from carpush_common.curves.dubins import dubins_shortest
+from carpush_common.curves.reeds_shepp import reeds_shepp_shortest
 from carpush_common.geometry import Pose, wrap_angle
 from carpush_common.kinematics import advance
-from carpush_common.planning.dubins import dubins_shortest
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 torch is used with float32 and, by the caller, one thread per process (``torch.set_num_threads(1)``).
 The names below are imported at their first use, so that ``carpush_common.control.params`` (the
-controller's parameters, re-exported by ``carpush_common.config``) loads without torch.
+controller's parameters, which the onboard adapter reads) loads without torch.
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from carpush_common.config import MppiParams
+from carpush_common.control.params import MppiParams
 from carpush_common.control.reference import Reference
 from carpush_common.geometry import FloatArray, Pose, compose_many, inverse_many
 

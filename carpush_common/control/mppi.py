@@ -29,7 +29,7 @@ import torch
 from pytorch_mppi import MPPI
 from torch import Tensor
 
-from carpush_common.config import CarModel, MppiParams
+from carpush_common.config import CarModel
 from carpush_common.control.cost import (
     CostTargets,
     build_targets,
@@ -37,6 +37,7 @@ from carpush_common.control.cost import (
     tracking_cost,
 )
 from carpush_common.control.dynamics import SPEED, STATE_DIM, STEER, BicycleModel
+from carpush_common.control.params import MppiParams
 from carpush_common.control.reference import Reference
 from carpush_common.errors import ControlError
 from carpush_common.geometry import Pose

@@ -1,7 +1,6 @@
 """The MPPI controller's parameter set (``carpush_common.control``), beside the controller.
 
-Light on purpose (no torch): ``carpush_common.config`` re-exports it, and the onboard adapter
-reads its defaults on a car's Python 3.8.
+Light on purpose (no torch): the onboard adapter reads its defaults on a car's Python 3.8.
 """
 
 from __future__ import annotations

@@ -52,9 +52,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from carpush_common.config import PlannerParams, Scenario
+from carpush_common.curves.dubins import DubinsPath, advance, dubins_all, dubins_distance
 from carpush_common.errors import PlanningError
 from carpush_common.geometry import FloatArray, Pose, compose, rectangle, wrap_angle
-from carpush_common.planning.dubins import DubinsPath, advance, dubins_all, dubins_distance
 from carpush_common.planning.mechanics import max_lateral_offset, spread_positions
 from carpush_common.planning.plan import PUSHED_FACES, FaceChange, Segment
 from carpush_common.planning.repositioning import face_change_time_bound

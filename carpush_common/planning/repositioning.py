@@ -41,8 +41,8 @@ from carpush_common.clcbs import (
     mushr_search_params,
     plan_repositioning,
 )
-from carpush_common.clcbs.reeds_shepp import path_length, reeds_shepp_shortest
 from carpush_common.config import CarModel, Obstacle
+from carpush_common.curves.reeds_shepp import path_length, reeds_shepp_shortest
 from carpush_common.geometry import FloatArray, Pose, compose, relative
 
 # m taken off each side of a waiting car's box: a neighbour may park 2 cm away (allocation's

@@ -2,8 +2,8 @@
 
 Importing this package picks the headless EGL backend for offscreen rendering when no display is
 available and MUJOCO_GL is unset (MuJoCo reads MUJOCO_GL once, at import). The names below are
-imported at their first use, so that ``carpush_common.sim.params`` (the simulator's parameters,
-re-exported by ``carpush_common.config``) loads without mujoco.
+imported at their first use, so that ``carpush_common.sim.params`` (the simulator's parameters)
+loads without mujoco.
 """
 
 from __future__ import annotations

@@ -51,7 +51,8 @@ from xml.sax.saxutils import quoteattr
 
 import mujoco
 
-from carpush_common.config import GRAVITY, CarModel, Scenario, SimParams
+from carpush_common.config import GRAVITY, CarModel, Scenario
+from carpush_common.sim.params import SimParams
 
 # Car body layout in the rear-axle frame (m); heights relative to the wheel centres.
 _CHASSIS_Z = (-0.01, 0.09)

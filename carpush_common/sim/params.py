@@ -1,6 +1,6 @@
 """The simulator's parameter sets (``carpush_common.sim``): world settings and trial noise.
 
-Imports no mujoco: ``carpush_common.config`` re-exports them for processes that never simulate.
+Imports no mujoco: processes that never simulate (the coordinator, the bench) read them.
 """
 
 from __future__ import annotations

@@ -15,14 +15,16 @@ from typing import Any
 
 import numpy as np
 
-from carpush_common.config import MppiParams, Scenario, SimParams
+from carpush_common.config import Scenario
 from carpush_common.control import CarController, SegmentReference, formation_offsets
+from carpush_common.control.params import MppiParams
 from carpush_common.errors import SimulationError
 from carpush_common.geometry import FloatArray, integrate_twist
 from carpush_common.mission.metrics import longest_run_above
 from carpush_common.planning.allocation import allocate_segments
 from carpush_common.planning.mechanics import composite_holds, object_faces
 from carpush_common.planning.plan import Segment
+from carpush_common.sim.params import SimParams
 from carpush_common.sim.world import Simulator, car_poses_for_contacts
 
 SETTLE = 0.5  # s at the start while the bumpers settle onto the face, not measured

@@ -17,12 +17,13 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from carpush_common.config import CarModel, Scenario, SimParams
+from carpush_common.config import CarModel, Scenario
 from carpush_common.errors import SimulationError
 from carpush_common.geometry import compose, relative, wrap_angle, wrap_angles
 from carpush_common.kinematics import breakaway_many, clamp_commands, rate_limit
 from carpush_common.planning.plan import Contact
 from carpush_common.sim.mjcf import WorldNames, build_model
+from carpush_common.sim.params import SimParams
 
 FloatArray = NDArray[np.float64]
 
