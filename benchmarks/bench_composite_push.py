@@ -116,7 +116,7 @@ def audit_run(out: Path, name: str | None = None) -> None:
     from carpush_common.fleet.messages import decode_any
     from carpush_common.mission.contact_audit import audit_contacts
     from carpush_common.planning.pipeline import make_plan
-    from services.recorder import read_recording
+    from services.recording import read_recording
 
     result = json.loads((out / "result.json").read_text())
     name = name or result["scenario"]

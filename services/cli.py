@@ -48,7 +48,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     ),
     "record": ("services.recorder", "record_main", "record a fleet's traffic to an MCAP file"),
     "replay": (
-        "services.recorder",
+        "services.replay",
         "replay_main",
         "replay an MCAP recording over Zenoh, or --info, --plot, --video, --viewer",
     ),

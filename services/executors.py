@@ -30,10 +30,11 @@ import zenoh
 
 from carpush_common.config import load_scenario
 from carpush_common.errors import CarpushError
+from carpush_common.mission.trial import TrialRecord
 from services import transport
 from services.launcher import Fleet, FleetOptions, RunError
 from services.run_credentials import RunCredentials, run_credentials
-from services.trial import Progress, TrialProtocol, TrialRecord
+from services.trial import Progress, TrialProtocol
 
 log = logging.getLogger("carpush.run")
 

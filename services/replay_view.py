@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from carpush_common.errors import CarpushError
-from services.recorder import Recording, recorded_trials, scenario_of
+from services.recording import Recording, recorded_trials, scenario_of
 
 
 def _frames(rec: Any, n_cars: int) -> list[tuple[float, np.ndarray, tuple[float, float, float]]]:

@@ -1,4 +1,5 @@
-"""What ``carpush run`` writes: the trial entries and summary of result.json, the per-trial
+r"""What ``carpush run`` writes: result.json (its trial entries are
+:class:`carpush_common.mission.trial.TrialResult`\ s; the summary is made here), the per-trial
 paths (DIR/paths/seed-N.npz) and the paths figure (DIR/paths.png)."""
 
 from __future__ import annotations
@@ -11,92 +12,19 @@ import subprocess
 from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from carpush_common import __version__
 from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
-from carpush_common.fleet import messages as msg
 from carpush_common.mission import metrics
 from carpush_common.mission.metrics import SuccessTolerance
-
-if TYPE_CHECKING:
-    from services.trial import TrialRecord
+from carpush_common.mission.trial import TrialRecord
 
 # car colours: none of them the start (blue) or goal (green) outline
 CAR_COLOURS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
-
-
-def path_length(poses: np.ndarray | Sequence[Sequence[float]]) -> float:
-    """Length (m) of the polyline through the (x, y, ...) rows of ``poses``."""
-    p = np.asarray(poses, dtype=float)
-    if len(p) < 2:
-        return 0.0
-    return float(np.sum(np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))))
-
-
-def trial_result(
-    scenario: Scenario,
-    seed: int,
-    st: msg.MissionStatus,
-    rec: TrialRecord,
-    wall: float,
-    stats: msg.SimStats | None,
-    tolerance: SuccessTolerance | None = None,
-) -> dict[str, Any]:
-    """One entry of result.json's ``trials`` (docs/running.md, "`carpush run`: its output and result.json"), scored by
-    ``carpush_common.mission.metrics`` on the simulator's exact object pose at the tick the mission
-    ended (``rec.object_path`` holds the exact states; the status carries the measured pose)."""
-    tol = SuccessTolerance() if tolerance is None else tolerance
-    goal = scenario.object.goal
-    truth = [p for p in rec.object_path if p[0] <= st.t + 1e-9]
-    final = truth[-1][1:] if truth else st.object_pose
-    score = metrics.score_trial(final, goal, st.state == "done", tol)
-    err = score.error
-    driven = np.array([p[1:] for p in rec.object_path]) if rec.object_path else np.zeros((0, 3))
-    reason = st.reason
-    if not score.success and not reason:
-        # the fleet judged "done" on its measured pose; the truth lies outside the tolerance
-        reason = (
-            metrics.off_goal_reason(err, tol, "on the simulator's truth")
-            if st.state == "done"
-            else f"not_finished: the mission ended {st.state!r} without a reason"
-        )
-    out: dict[str, Any] = {
-        "seed": seed,
-        "success": score.success,
-        "reason": reason,
-        "final_object_pose": [float(v) for v in final],
-        "final_error_m": err.distance_m,
-        "lateral_error_m": err.lateral_m,
-        "heading_error_rad": err.heading_rad,
-        "path_length_m": path_length(driven[:, :2]) if len(driven) else 0.0,
-        "sim_time_s": st.t,
-        "wall_time_s": wall,
-        "mission_finished": score.finished,
-        "scored_on": "truth" if truth else "measured",
-        "measured_final_object_pose": [float(v) for v in st.object_pose],
-        "longitudinal_error_m": err.along_m,
-        "planned_path_length_m": path_length(rec.planned_path),
-        "segments": st.n_segments,
-        "replans": st.replans,
-        "decode_errors": st.decode_errors,
-    }
-    if stats is not None:
-        out["sim_stats"] = {
-            "steps": stats.steps,
-            "speed_sim_per_wall": stats.sim_s / stats.wall_s if stats.wall_s > 0 else None,
-            "missed_commands": stats.missed,
-            "on_time_commands": stats.on_time,
-            "stale_car_steps": stats.stale_steps,
-            "latency_p50_ms": stats.latency_p50_ms,
-            "latency_p99_ms": stats.latency_p99_ms,
-            "overruns": stats.overruns,
-            "mu_ground": stats.mu_ground,
-        }
-    return out
 
 
 def summarise(

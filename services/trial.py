@@ -14,7 +14,6 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -22,8 +21,9 @@ from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
+from carpush_common.mission.trial import TrialRecord, path_length, trial_result
 from carpush_common.planning.starts import scattered_car_starts
-from services import report, transport
+from services import transport
 from services.fleet_link import FleetLink, Received
 from services.launcher import Fleet, RunError
 
@@ -33,19 +33,6 @@ SIM_MARGIN = 60.0  # s of sim time a trial may take beyond its planned length at
 # s of sim time more per car when the cars start away from the object (--scatter): CL-CBS took
 # 23-78 s for two or three cars 2-3 m away, one car at a time (carpush_common.planning.repositioning)
 SCATTER_SIM_PER_CAR = 40.0
-
-
-@dataclass
-class TrialRecord:
-    """What the launcher saw of one trial: ``object_path`` rows (t s, x m, y m, theta rad),
-    each car's rear-axle poses (x, y, theta), the planned object path ``(M, 3)`` and the last
-    mission status."""
-
-    seed: int
-    object_path: list[tuple[float, float, float, float]] = field(default_factory=list)
-    car_paths: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)
-    planned_path: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    status: msg.MissionStatus | None = None
 
 
 Progress = Callable[[str], None]
@@ -156,7 +143,7 @@ class TrialProtocol:
         if st.state == "failed":
             final = st
         else:
-            planned_len = report.path_length(rec.planned_path)
+            planned_len = path_length(rec.planned_path)
             car = fleet.scenario.robots.car
             sim_budget = planned_len / car.push_speed + SIM_MARGIN
             if fleet.options.scatter is not None:
@@ -173,12 +160,12 @@ class TrialProtocol:
             self._record = None
         rec.status = final
         stats = fleet.stats()
-        result = report.trial_result(
+        result = trial_result(
             fleet.scenario, seed, final, rec, wall, stats, fleet.options.tolerance
         )
         if starts is not None:
-            result["car_starts"] = [[float(v) for v in p] for p in starts]
-        return result, rec
+            result.car_starts = [[float(v) for v in p] for p in starts]
+        return result.to_dict(), rec
 
     def _follow(
         self,

@@ -17,7 +17,7 @@ import pytest
 
 from carpush_common.config import load_scenario
 from services import report
-from services.recorder import McapRecorder, load_recording
+from services.recording import McapRecorder, load_recording
 from services.run import TrialKeeper
 from tests.test_foxglove import CASE1
 from tests.test_report import _record

@@ -25,7 +25,7 @@ from carpush_common.fleet import messages as msg
 from carpush_common.fleet.membership import ANY_MEMBER, Sealer, allowed
 from services import transport
 from services.launcher import Fleet, FleetOptions
-from services.recorder import driven_paths, read_recording
+from services.recording import driven_paths, read_recording
 from tests.support import wait_until
 
 # whole fleets (coordinator, cars, simulator as processes): the end-to-end tier

@@ -25,7 +25,7 @@ from carpush_common.planning.pipeline import make_plan
 from carpush_common.planning.plan import Contact
 from carpush_common.planning.starts import distance_to_rectangle, scattered_car_starts
 from services import transport
-from services.recorder import read_recording
+from services.recording import read_recording
 from tests.support import ServiceGroup, carpush, real_fleet_commands, request_mission, wait_until
 
 # whole fleets (`carpush run`): the end-to-end tier

@@ -11,7 +11,7 @@ from carpush_common.config import load_scenario
 from carpush_common.fleet.messages import MissionStatus, SegmentReference, decode_any
 from carpush_common.mission.contact_audit import audit_repositioning
 from carpush_common.planning.pipeline import make_plan
-from services.recorder import read_recording
+from services.recording import read_recording
 from tests.support import carpush
 
 # whole fleets (`carpush run`): the end-to-end tier

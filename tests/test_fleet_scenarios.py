@@ -18,7 +18,7 @@ from carpush_common.mission.legs import (
     push_radius_limits,
 )
 from carpush_common.planning.pipeline import make_plan
-from services.recorder import read_recording
+from services.recording import read_recording
 from tests.support import carpush
 
 # whole fleets (`carpush run`): the end-to-end tier

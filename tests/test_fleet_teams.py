@@ -17,7 +17,7 @@ from carpush_common.config import load_scenario
 from carpush_common.fleet.messages import MissionStatus, SegmentReference, decode_any
 from carpush_common.mission.contact_audit import audit_contacts, audit_repositioning
 from carpush_common.planning.pipeline import make_plan
-from services.recorder import read_recording
+from services.recording import read_recording
 from tests.support import carpush
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -25,7 +25,8 @@ from services.foxglove_channels import (
     Schema,
     decode_scene,
 )
-from services.recorder import load_recording, record_fleet
+from services.recorder import record_fleet
+from services.recording import load_recording
 from tests.support import open_hub, open_peer, wait_routed, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -197,7 +198,7 @@ def test_replay_video_rebuilds_the_recorded_states(
 ) -> None:
     import imageio.v2 as imageio
 
-    from services.recorder import replay_main
+    from services.replay import replay_main
 
     path = tmp_path / "two.mcap"
     _record(path, "foxvid", trials=2, steps=8)

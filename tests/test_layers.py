@@ -1,7 +1,8 @@
 """The layer contracts of pyproject.toml ([tool.importlinter]), checked by import-linter on the
 real import graph: the core imports no zenoh and no services; the planning and CL-CBS rooms import
 no simulator; the control, mission, fleet and onboard rooms no simulator world and no MuJoCo; the
-fleet and onboard rooms (the car's own Python imports them) no numpy, torch or MuJoCo."""
+fleet and onboard rooms (the car's own Python imports them) no numpy, torch or MuJoCo; and no
+import circle among the modules and rooms of the core or among the services."""
 
 from __future__ import annotations
 

@@ -30,7 +30,7 @@ from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from carpush_common.fleet.messages import decode_any
 from services import transport
-from services.recorder import read_recording
+from services.recording import read_recording
 from tests.support import (
     ServiceGroup,
     carpush,

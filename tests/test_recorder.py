@@ -15,7 +15,9 @@ import zenoh
 from carpush_common.fleet import keys
 from carpush_common.fleet.messages import CarCommand
 from services import foxglove_channels, transport
-from services.recorder import read_recording, record_fleet, replay, retarget
+from services.recorder import record_fleet
+from services.recording import read_recording
+from services.replay import replay, retarget
 from tests.support import carpush, open_hub, open_peer, wait_routed, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -137,7 +139,7 @@ def test_replay_info_lists_channels(tmp_path: Path) -> None:
 
 
 def test_a_full_disk_is_counted_not_fatal() -> None:
-    from services.recorder import McapRecorder
+    from services.recording import McapRecorder
 
     # /dev/full accepts the open and fails every flushed write with ENOSPC, like a full disk.
     rec = McapRecorder(Path("/dev/full"), {"fleet": "x"})

@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from services import transport
-from services.recorder import load_recording
+from services.recording import load_recording
 from tests.support import carpush
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -182,7 +182,7 @@ def test_sigkill_of_carpush_run_keeps_its_recording(tmp_path: Path) -> None:
 def test_a_file_cut_anywhere_reads_up_to_its_last_flushed_chunk(tmp_path: Path) -> None:
     """In process: the writer's flushed bytes, cut at any point (what a kill leaves), read back
     as the messages of every whole chunk before the cut, in order."""
-    from services.recorder import FLUSH_EVERY_S, McapRecorder
+    from services.recording import FLUSH_EVERY_S, McapRecorder
 
     path = tmp_path / "live.mcap"
     rec = McapRecorder(path, {"fleet": "cut"})
@@ -212,7 +212,7 @@ def test_a_file_cut_anywhere_reads_up_to_its_last_flushed_chunk(tmp_path: Path) 
 
 def test_a_failing_decoded_channel_never_stops_the_wire_recording(tmp_path: Path) -> None:
     from services.foxglove_channels import Decoded, FoxgloveConverter
-    from services.recorder import McapRecorder
+    from services.recording import McapRecorder
 
     class Broken(FoxgloveConverter):
         def convert(self, key: str, data: bytes) -> list[Decoded]:

@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from carpush_common.config import load_scenario
 from carpush_common.fleet.messages import MissionState, MissionStatus
 from carpush_common.mission.metrics import SuccessTolerance
+from carpush_common.mission.trial import TrialRecord, trial_result
 from services.figures import GOAL_COLOR, START_COLOR, plt
-from services.recorder import RecordedMessage, recorded_trials
-from services.report import CAR_COLOURS, paths_figure, summarise, trial_result
+from services.recording import RecordedMessage, recorded_trials
+from services.report import CAR_COLOURS, paths_figure, summarise
 from services.run import summary_lines, trial_line
-from services.trial import TrialRecord
 from tests.test_foxglove import CASE1, trial_messages
 
 
@@ -134,7 +136,9 @@ def test_every_failed_trial_has_a_reason_and_the_summary_keeps_finished_and_fail
     def trial(state: MissionState, reason: str, truth: tuple[float, float, float]) -> dict:
         rec = TrialRecord(0)
         rec.object_path = [(1.0, *truth)]
-        return trial_result(scenario, 0, _status(state, reason, truth), rec, 2.0, None, tol)
+        return trial_result(
+            scenario, 0, _status(state, reason, truth), rec, 2.0, None, tol
+        ).to_dict()
 
     good = trial("done", "", (4.01, 0.0, 0.0))
     # the fleet measured it within the tolerance, the truth is 6 cm off: failed, with a reason
@@ -166,3 +170,32 @@ def test_every_failed_trial_has_a_reason_and_the_summary_keeps_finished_and_fail
     assert lines[2].startswith("  over all 4 trial(s), failed ones included")
     empty = summarise([], tol)
     assert empty["finished_trials"] == 0 and empty["finished"]["mean_distance_m"] is None
+
+
+def test_a_trial_result_keeps_result_json_s_fields_and_reads_back() -> None:
+    import msgspec
+
+    scenario = load_scenario(CASE1)
+    rec = TrialRecord(3)
+    rec.object_path = [(0.0, 0.0, 0.0, 0.0), (1.0, 4.0, 0.01, 0.0)]
+    result = trial_result(scenario, 3, _status("done", "", (4.0, 0.01, 0.0)), rec, 2.0, None)
+    entry = result.to_dict()
+    # the fields result.json has had, in the order it has written them; unset optionals left out
+    assert list(entry)[:10] == [
+        "seed",
+        "success",
+        "reason",
+        "final_object_pose",
+        "final_error_m",
+        "lateral_error_m",
+        "heading_error_rad",
+        "path_length_m",
+        "sim_time_s",
+        "wall_time_s",
+    ]
+    assert "sim_stats" not in entry and "car_starts" not in entry
+    assert entry["lateral_error_m"] == pytest.approx(0.01) and entry["path_length_m"] > 3.9
+    back = type(result).from_dict(json.loads(json.dumps(entry)))
+    assert back == result
+    with pytest.raises(msgspec.ValidationError, match="final_error_m"):
+        type(result).from_dict({k: v for k, v in entry.items() if k != "final_error_m"})

@@ -10,7 +10,8 @@ import zenoh
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from carpush_common.fleet.membership import Members
-from services.trial import TrialProtocol, TrialRecord
+from carpush_common.mission.trial import TrialRecord
+from services.trial import TrialProtocol
 from tests.support import wait_until
 
 
