@@ -1,5 +1,5 @@
 """Fault injection on real fleets: the machinery under benchmarks/bench_safety.py and the slow
-tests in tests/test_safety_faults.py (docs/safety.md).
+tests in tests/fleets/test_safety_faults.py (docs/safety.md).
 
 - :class:`SimFleet`: ``carpush run``'s own fleet (sim, one controller per car, coordinator), real
   processes connected to a hub session on 127.0.0.1 (or to a ``carpush router``).

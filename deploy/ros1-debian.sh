@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# A real ROS 1 graph from Debian's own packages, for the ROS tests (tests/test_ros1*.py) and for a
+# A real ROS 1 graph from Debian's own packages, for the ROS tests (tests/fleets/test_ros1_*.py) and for a
 # Debian base station. Debian bookworm packages ROS 1 (rospy 1.15, the message packages, rosmaster)
 # for its own Python 3.11, /usr/bin/python3; carpush's .venv stays untouched.
 #

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # MuSHR's own ROS 1 car software, built from the unmodified snapshots in ../shared/peers/mushr
 # (relative to the repository root) for the tests that drive carpush through the real chain
-# (tests/test_mushr_chain.py): the ackermann_cmd_mux nodelet, vesc_ackermann's ackermann_to_vesc
+# (tests/fleets/test_mushr_chain.py): the ackermann_cmd_mux nodelet, vesc_ackermann's ackermann_to_vesc
 # and vesc_to_odom, throttle_interpolator.py, racecar_state.py, joy_teleop.py, mushr_sim's fake
 # VESC driver and ackermann_msgs. Nothing of it is copied into carpush: this script copies the
 # sources into a catkin workspace outside the tracked tree, applies the peer's patches (Debian 12

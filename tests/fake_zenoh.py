@@ -11,7 +11,7 @@ liveliness tokens reach liveliness subscribers (with history). Every put is reco
 :meth:`FakeSession.put` (sealed as a role with :meth:`FakeSession.put_as`).
 
 It stands beside real zenoh sessions, never instead of them: each service class is also tested
-with a real session on 127.0.0.1 (tests/test_services_inprocess.py).
+with a real session on 127.0.0.1 (tests/services/test_services_inprocess.py).
 """
 
 from __future__ import annotations

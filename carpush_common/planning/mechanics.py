@@ -655,7 +655,7 @@ def composite_holds(
     on the rear-axle line ``axle_distance`` behind the face: every bumper middle lies on the face
     (at least half of each bumper presses on it) and the ICR is in the stable set of the contact
     from the outermost bumper edge to the other (clipped to the face). The bound on the slip of
-    the bumpers along the face while pushing (tests/test_composite_push.py)."""
+    the bumpers along the face while pushing (tests/sim/test_composite_push.py)."""
     pos = np.asarray(positions, dtype=float)
     if np.any(np.abs(pos) > face.length / 2.0 + _TOL):
         return False

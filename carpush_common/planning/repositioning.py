@@ -15,7 +15,7 @@ repositioning takes the sum of their makespans.
 longest of its cars' lower bounds (the Reeds-Shepp length at the CL-CBS turning radius, and the
 shortest way of its rear-axle point round the object, over the CL-CBS speed, plus the straight
 moves). It is a lower bound on the makespan of the waves CL-CBS plans
-(tests/test_repositioning.py checks it against them; the planner charges
+(tests/planning/test_repositioning.py checks it against them; the planner charges
 ``planner.face_change_weight`` times it).
 
 Frames: world poses (m, m, rad), rear-axle poses for cars, the object's centre for the object.
