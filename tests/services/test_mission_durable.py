@@ -15,8 +15,15 @@ import pytest
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from services.mission_store import MissionStore
+from tests.services.test_services_inprocess import (
+    CASE1,
+    FLEET,
+    SECRET,
+    Player,
+    ZenohBus,
+    standing_fleet,
+)
 from tests.support import carpush, open_hub, start_service, stop_process, wait_log, wait_until
-from tests.services.test_services_inprocess import CASE1, FLEET, SECRET, Player, ZenohBus, standing_fleet
 
 pytestmark = pytest.mark.e2e
 SAFETY_ENV = "lease_timeout=1.0,lease_timeout_lockstep=1.0,lost_after=1.0,lost_after_lockstep=1.5"
