@@ -45,7 +45,7 @@ import yaml
 from carpush_common.clcbs.config import BENCHMARK
 from carpush_common.clcbs.formats import load_instance, load_yaml, schedule_from_dict
 from carpush_common.clcbs.validate import path_cost
-from services.clcbs_cli import EXIT_STATUS_NAMES
+from services.cli.clcbs import EXIT_STATUS_NAMES
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO / ".." / "shared" / "data" / "clcbs-benchmark"

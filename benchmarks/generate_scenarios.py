@@ -16,7 +16,7 @@ from pathlib import Path
 
 from carpush_common.errors import CarpushError
 from carpush_common.scenario_gen import TEAM_ROOMS, unseen_scenario
-from services.config_cmd import dump_toml
+from services.cli.config import dump_toml
 
 
 def main(argv: list[str] | None = None) -> int:

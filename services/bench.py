@@ -183,7 +183,7 @@ def _bool(key: str, text: str) -> bool:
 def make_cells(opts: BenchOptions) -> list[Cell]:
     """Every case at every grid point, each scenario checked (loaded and planned) up front."""
     from carpush_common.planning.pipeline import make_plan
-    from services.config_cmd import dump_toml
+    from services.cli.config import dump_toml
 
     keys = [k for k, _ in opts.grid]
     cells = []

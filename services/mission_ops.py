@@ -1,5 +1,5 @@
 """``carpush mission start | watch | abort``: an operator's mission on any fleet, simulated or
-real, without Python. ``status`` lives in :mod:`services.mission_cmd`.
+real, without Python. ``status`` lives in :mod:`services.cli.mission`.
 
 - ``start``: ask the fleet's coordinator for a mission (the scenario's goal, or ``--goal``);
   ``--watch`` then follows it to its end.
@@ -310,9 +310,3 @@ def _follow(
         changed.wait(min(0.1, max(0.0, next_line - time.monotonic())) or 0.05)
     print("carpush mission watch: interrupted (the mission goes on)", file=sys.stderr)
     return EXIT_INTERRUPTED
-
-
-def abort(args: argparse.Namespace) -> int:
-    from services import estop_cmd
-
-    return estop_cmd.engage(args)

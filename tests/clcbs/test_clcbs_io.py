@@ -31,7 +31,7 @@ from carpush_common.clcbs.model import Instance
 from carpush_common.clcbs.static_map import StaticMap
 from carpush_common.clcbs.validate import reconstruct_motion
 from carpush_common.errors import ScenarioError
-from services.clcbs_cli import check_main, clcbs_main
+from services.cli.clcbs import check_main, clcbs_main
 from tests.support import carpush
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -385,7 +385,7 @@ def test_the_shipped_examples_are_the_generators_and_the_smallest_solves(tmp_pat
 
 
 def test_clcbs_generate_cli(tmp_path: Path) -> None:
-    from services.clcbs_cli import generate_main
+    from services.cli.clcbs import generate_main
 
     out = tmp_path / "i.yaml"
     assert generate_main(["-o", str(out), "--size", "30,30", "--agents", "3", "--seed", "4"]) == 0

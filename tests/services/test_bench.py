@@ -194,7 +194,7 @@ def test_bench_on_a_local_ray_instance(tmp_path: Path) -> None:
 
 def test_scenarios_from_a_folder_are_cases(tmp_path: Path) -> None:
     from carpush_common.scenario_gen import unseen_scenario
-    from services.config_cmd import dump_toml
+    from services.cli.config import dump_toml
 
     folder = tmp_path / "unseen"
     folder.mkdir()

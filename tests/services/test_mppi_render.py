@@ -1,4 +1,4 @@
-"""services/render_push.py: case 1 pushed by two MPPI controllers in one process, rendered."""
+"""services/cli/render.py: case 1 pushed by two MPPI controllers in one process, rendered."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from services.render_push import main
+from services.cli.render import main
 
 ROOT = Path(__file__).resolve().parents[2]
 CASE1 = str(ROOT / "scenarios" / "case1.toml")

@@ -11,10 +11,10 @@ import sys
 
 # name -> (module, function, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
-    "plan": ("services.plan_cmd", "main", "plan a scenario: object path, contacts and forces"),
-    "clcbs": ("services.clcbs_cli", "clcbs_main", "solve a CL-CBS benchmark instance (YAML)"),
-    "clcbs-check": ("services.clcbs_cli", "check_main", "validate a CL-CBS solution file"),
-    "clcbs-generate": ("services.clcbs_cli", "generate_main", "write a seeded CL-CBS instance"),
+    "plan": ("services.cli.plan", "main", "plan a scenario: object path, contacts and forces"),
+    "clcbs": ("services.cli.clcbs", "clcbs_main", "solve a CL-CBS benchmark instance (YAML)"),
+    "clcbs-check": ("services.cli.clcbs", "check_main", "validate a CL-CBS solution file"),
+    "clcbs-generate": ("services.cli.clcbs", "generate_main", "write a seeded CL-CBS instance"),
     "run": ("services.run", "main", "run a simulated push over Zenoh: all services, trials"),
     "bench": (
         "services.bench",
@@ -25,9 +25,9 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "car": ("services.car_service", "main", "fleet service: one car's MPPI controller"),
     "coordinator": ("services.coordinator", "main", "fleet service: missions, plans, references"),
     "router": ("services.router", "main", "a Zenoh router for multi-machine fleets"),
-    "estop": ("services.estop_cmd", "main", "engage the fleet's emergency stop (operators)"),
+    "estop": ("services.cli.estop", "main", "engage the fleet's emergency stop (operators)"),
     "mission": (
-        "services.mission_cmd",
+        "services.cli.mission",
         "main",
         "an operator's missions: start, watch, abort, status",
     ),
@@ -42,7 +42,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
         "onboard adapter for a real MuSHR car (or --world)",
     ),
     "render": (
-        "services.render_push",
+        "services.cli.render",
         "main",
         "render a push to video, all controllers in one process",
     ),
@@ -59,7 +59,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     ),
     "view": ("services.foxglove_view", "main", "live Foxglove WebSocket view of a fleet"),
     "config": (
-        "services.config_cmd",
+        "services.cli.config",
         "main",
         "print a scenario with every default filled in, and every parameter set",
     ),
@@ -97,6 +97,3 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
 
-
-if __name__ == "__main__":
-    sys.exit(main())

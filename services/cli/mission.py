@@ -25,6 +25,7 @@ from typing import Any
 from carpush_common.errors import CarpushError
 from carpush_common.mission.record import Transition, utc_text
 from services import mission_ops, transport
+from services.cli import estop
 from services.fleet_link import add_membership_args
 
 EXIT_OK, EXIT_NOT_FOUND, EXIT_BAD_INPUT = 0, 1, 2
@@ -136,7 +137,7 @@ def _show(out: dict[str, Any]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if args.command in ("start", "watch", "abort"):
-        run = {"start": mission_ops.start, "watch": mission_ops.watch, "abort": mission_ops.abort}
+        run = {"start": mission_ops.start, "watch": mission_ops.watch, "abort": estop.engage}
         try:
             return run[args.command](args)
         except CarpushError as err:
