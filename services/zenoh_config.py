@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from carpush_common.errors import CarpushError
-from carpush_common.fleet import keys, security
+from carpush_common.fleet import keys, security, topology
 from services import transport
 
 HEADER = (
@@ -48,6 +48,33 @@ def permission_table(fleet: str, n_cars: int) -> str:
         rows.append(
             f"| `{role}` | {cell(g.publish)} | {cell(g.subscribe)} | {cell(g.serve)} | "
             f"{cell(g.ask)} | {cell(g.tokens)} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def flow_table() -> str:
+    """The fleet's table (:mod:`carpush_common.fleet.topology`) as Markdown: per key, its
+    message, who sends (or answers) and who receives (or asks); ``N`` is a car's id."""
+
+    def names(items: tuple[str, ...], sim_only: tuple[str, ...]) -> str:
+        shown = [
+            ("any member" if n == topology.ANY_MEMBER else f"`{n.replace(topology.CAR, 'N')}`")
+            + (" (simulated fleets)" if n in sim_only else "")
+            for n in items
+        ]
+        return ", ".join(shown) or "-"
+
+    rows = [
+        "| key | message | sent by (queries: answered by) | subscribed to by (queries: asked by) |",
+        "| --- | --- | --- | --- |",
+    ]
+    for f in topology.FLOWS:
+        key = f.key.replace(topology.CAR, "N")
+        what = f"query `{key}`" if f.query else f"`{key}`"
+        message = f"{f.message or '(empty)'} -> {f.reply}" if f.query else f.message
+        rows.append(
+            f"| {what} | `{message}` | {names(f.senders, f.sim_only)} | "
+            f"{names(f.receivers, f.sim_only)} |"
         )
     return "\n".join(rows) + "\n"
 
@@ -103,10 +130,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--out", type=Path, default=None, help="directory for the json5 files")
     p.add_argument("--table", action="store_true", help="print the role/permission table")
+    p.add_argument(
+        "--flows", action="store_true", help="print the fleet's keys: who sends, who receives"
+    )
     args = p.parse_args(argv)
     try:
         keys.check_fleet(args.fleet)
         security.roles(args.cars)
+        if args.flows:
+            sys.stdout.write(flow_table())
+            return 0
         if args.table:
             sys.stdout.write(permission_table(args.fleet, args.cars))
             return 0

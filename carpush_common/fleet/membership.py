@@ -46,7 +46,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from carpush_common.errors import MembershipError
-from carpush_common.fleet import keys
+from carpush_common.fleet import keys, topology
 
 SEAL_MAGIC = b"CPS1"
 NONCE_BYTES = 8
@@ -56,10 +56,10 @@ MAX_ROLE_BYTES = 32
 REPLAY_WINDOW = 64  # seals of one sender on one key that may arrive out of order
 INCARNATIONS = 8  # sender incarnations (process starts) remembered per role
 KEYS_PER_SENDER = 64  # keys one sender incarnation sends on, remembered per role
-ANY_MEMBER = "*"
+ANY_MEMBER = topology.ANY_MEMBER
 
-SINGLE_ROLES = ("sim", "coordinator", "operator")
-INDEXED_ROLES = ("car", "driver")
+SINGLE_ROLES = tuple(r.name for r in topology.ROLES if r.seals and not r.per_car)
+INDEXED_ROLES = tuple(r.name.split("/")[0] for r in topology.ROLES if r.seals and r.per_car)
 
 
 def parse_secret(text: str) -> bytes:
@@ -127,52 +127,21 @@ class Members:
 
 def allowed(fleet: str, key: str, action: str = "put") -> frozenset[str]:
     """The roles that may ``action`` ("put", "query" or "reply") on data key ``key`` of
-    ``fleet``; {ANY_MEMBER} for the e-stop; empty for a key no role sends on."""
+    ``fleet``; {ANY_MEMBER} for the e-stop; empty for a key no role sends on. Read off the
+    fleet's table (:data:`carpush_common.fleet.topology.FLOWS`): a put flow's senders, a query
+    flow's askers (query) and answerers (reply)."""
+    if action not in ("put", "query", "reply"):
+        raise MembershipError(f"action must be put, query or reply, got {action!r}")
     root = keys.fleet_root(fleet) + "/"
     if not key.startswith(root):
         return frozenset()
-    parts = key[len(root) :].split("/")
-    if action == "put":
-        if len(parts) == 3 and parts[0] == "car" and keys.car_id_of(fleet, key) is not None:
-            car = parts[1]
-            return {
-                "state": frozenset({"sim", f"driver/{car}"}),
-                "cmd": frozenset({f"car/{car}"}),
-                "status": frozenset({f"car/{car}"}),
-                "reference": frozenset({"coordinator"}),
-            }.get(parts[2], frozenset())
-        rest = "/".join(parts)
-        if rest == "estop":
-            return frozenset({ANY_MEMBER})
-        if rest in ("object/state", "clock"):
-            return frozenset({"sim"})
-        if len(parts) >= 3 and parts[:2] == ["sim", "truth"]:  # a simulator's exact states
-            return frozenset({"sim"})
-        if rest in (
-            "clock/ack",
-            "estop/release",
-            "mission/heartbeat",
-            "mission/status",
-            "coordinator/leader",
-        ):
-            return frozenset({"coordinator"})
-        return frozenset()
-    rest = "/".join(parts)
-    if action == "query":
-        if rest in ("sim/reset", "sim/stats"):  # carpush run's launcher, or the coordinator
-            return frozenset({"operator", "coordinator"})
-        return frozenset({"operator"}) if rest in _QUERYABLES else frozenset()
-    if action == "reply":
-        return frozenset({_QUERYABLES[rest]}) if rest in _QUERYABLES else frozenset()
-    raise MembershipError(f"action must be put, query or reply, got {action!r}")
-
-
-_QUERYABLES: dict[str, str] = {
-    "mission": "coordinator",
-    "mission/status": "coordinator",
-    "sim/reset": "sim",
-    "sim/stats": "sim",
-}
+    out: set[str] = set()
+    for flow, car in topology.match(key[len(root) :]):
+        if flow.query != (action != "put"):
+            continue
+        names = flow.receivers if action == "query" else flow.senders
+        out.update(topology.expand(name, car) for name in names)
+    return frozenset(out)
 
 
 def _mac(secret: bytes, key: str, role: bytes, nonce: bytes, seq: int, payload: bytes) -> bytes:

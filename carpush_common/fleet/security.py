@@ -23,36 +23,33 @@ from dataclasses import dataclass
 from typing import Any
 
 from carpush_common.errors import CarpushError
-from carpush_common.fleet import keys
+from carpush_common.fleet import keys, topology
 
-ROUTER = "router"
-COORDINATOR = "coordinator"
-WORLD = "world"
-RECORDER = "recorder"
-OPERATOR = "operator"
-BASE_ROLES = (ROUTER, COORDINATOR, WORLD, RECORDER, OPERATOR)
+ROUTER = topology.ROUTER_CERTIFICATE
+COORDINATOR, WORLD, RECORDER, OPERATOR = (
+    topology.role(name).certificate for name in ("coordinator", "sim", "recorder", "operator")
+)
+BASE_ROLES = (ROUTER, *(r.certificate for r in topology.ROLES if not r.per_car))
 SECURE_PROTOCOLS = ("tls", "quic")  # link protocols whose peers prove a certificate
 ROUTER_PORT = 7447
 
 
 def controller_role(car: int) -> str:
     """The role (certificate common name) of car ``car``'s controller (``carpush car``)."""
-    return f"car{_car_id(car)}-controller"
+    return topology.role("car/{car}").certificate_of(_car_id(car))
 
 
 def adapter_role(car: int) -> str:
     """The role of car ``car``'s onboard adapter (``carpush mushr --id car``)."""
-    return f"car{_car_id(car)}-adapter"
+    return topology.role("driver/{car}").certificate_of(_car_id(car))
 
 
 def roles(n_cars: int) -> list[str]:
     """Every role of a fleet of ``n_cars`` cars, in ``deploy/make-certs.sh``'s order."""
     if isinstance(n_cars, bool) or not isinstance(n_cars, int) or n_cars < 1:
         raise CarpushError(f"a fleet needs at least one car, got {n_cars!r}")
-    out = list(BASE_ROLES)
-    for i in range(n_cars):
-        out += [controller_role(i), adapter_role(i)]
-    return out
+    per_car = [r for r in topology.ROLES if r.per_car]
+    return [*BASE_ROLES, *(r.certificate_of(i) for i in range(n_cars) for r in per_car)]
 
 
 def _car_id(car: int) -> int:
@@ -81,7 +78,12 @@ class Grant:
 
 
 def grants(fleet: str, n_cars: int) -> dict[str, Grant]:
-    """Every role's grant on fleet ``fleet`` of ``n_cars`` cars (the router has none: it enforces).
+    """Every role's grant on fleet ``fleet`` of ``n_cars`` cars (the router has none: it
+    enforces), keyed by certificate name and read off the fleet's table
+    (:mod:`carpush_common.fleet.topology`): a role publishes the put flows it sends (all cars'
+    keys of a per-car flow, or its own car's when it is a car's role), subscribes to those it
+    receives (``car/*``: every car's key at once) or to everything, answers the query flows it
+    serves and asks those it receives; the parts only a simulated fleet has are left out.
 
     The plan (docs/security.md): car N's controller publishes only its command and status, car
     N's adapter only its state; the world bridge the object state and the clock; only the
@@ -89,63 +91,60 @@ def grants(fleet: str, n_cars: int) -> dict[str, Grant]:
     ``sim/reset``) and clock acks; every member but the recorder may engage the e-stop; the
     recorder and the operator only read (the operator may also ask for missions).
     """
-    f = fleet
-    everything = (keys.fleet_all(f),)
-    estop_both = (keys.estop(f), keys.estop_release(f))
-    out: dict[str, Grant] = {
-        COORDINATOR: Grant(
-            publish=(
-                *(keys.car_reference(f, i) for i in range(n_cars)),
-                keys.clock_ack(f),
-                keys.mission_status(f),
-                keys.mission_heartbeat(f),
-                keys.estop(f),
-                keys.estop_release(f),
-                keys.coordinator_leader(f),
-            ),
-            subscribe=everything,
-            serve=(keys.mission(f), keys.mission_status(f)),
-            ask=(keys.sim_reset(f), keys.sim_stats(f)),
-            tokens=(keys.alive_coordinator(f),),
-            watch=True,
-        ),
-        WORLD: Grant(
-            publish=(keys.object_state(f), keys.clock(f), keys.estop(f)),
-            subscribe=(*estop_both, keys.mission_heartbeat(f)),
-            serve=(keys.sim_reset(f), keys.sim_stats(f)),
-            tokens=(keys.alive_sim(f),),
-            watch=True,
-        ),
-        RECORDER: Grant(subscribe=everything, watch=True),
-        OPERATOR: Grant(
-            publish=(keys.estop(f),),
-            subscribe=everything,
-            ask=(keys.mission(f), keys.mission_status(f), keys.sim_stats(f)),
-            watch=True,
-        ),
+    root = keys.fleet_root(fleet)
+    out = {
+        r.certificate: _grant(fleet, root, r, None, n_cars) for r in topology.ROLES if not r.per_car
     }
-    for i in range(n_cars):
-        out[controller_role(i)] = Grant(
-            publish=(keys.car_cmd(f, i), keys.car_status(f, i), keys.estop(f)),
-            subscribe=(
-                keys.car_state_all(f),
-                keys.object_state(f),  # a stale object pose holds the car (pose_watch)
-                keys.car_reference(f, i),
-                keys.clock(f),
-                keys.clock_ack(f),
-                *estop_both,
-                keys.mission_heartbeat(f),
-            ),
-            tokens=(keys.alive_car(f, i),),
-            watch=True,
-        )
-        out[adapter_role(i)] = Grant(
-            publish=(keys.car_state(f, i), keys.estop(f)),
-            subscribe=(keys.car_cmd(f, i), keys.clock(f), *estop_both, keys.mission_heartbeat(f)),
-            tokens=(keys.alive_driver(f, i),),
-            watch=True,
-        )
+    for car in range(n_cars):
+        for r in (r for r in topology.ROLES if r.per_car):
+            out[r.certificate_of(car)] = _grant(fleet, root, r, car, n_cars)
     return out
+
+
+def _flow_keys(
+    root: str, flow: topology.Flow, role: topology.Role, car: int | None, n: int
+) -> list[str]:
+    """The keys of ``flow`` that ``role`` (of car ``car``) sends or receives on."""
+    if not flow.per_car:
+        return [f"{root}/{flow.key}"]
+    if car is not None:
+        return [f"{root}/{flow.key.replace(topology.CAR, str(car))}"]
+    return [f"{root}/{flow.key.replace(topology.CAR, str(i))}" for i in range(n)]
+
+
+def _grant(fleet: str, root: str, r: topology.Role, car: int | None, n: int) -> Grant:
+    publish: list[str] = []
+    subscribe: list[str] = []
+    serve: list[str] = []
+    ask: list[str] = []
+    for flow in topology.FLOWS:
+        if r.name in flow.sim_only:
+            continue
+        sends = r.name in flow.senders or (flow.senders == (topology.ANY_MEMBER,) and r.seals)
+        if flow.query:
+            if sends:
+                serve += _flow_keys(root, flow, r, car, n)
+            if r.name in flow.receivers:
+                ask += _flow_keys(root, flow, r, car, n)
+            continue
+        if sends:
+            publish += _flow_keys(root, flow, r, car, n)
+        if r.reads_all:
+            continue
+        every_car = f"{r.name.split('/')[0]}/{topology.EVERY_CAR}"
+        if r.per_car and every_car in flow.receivers:
+            subscribe.append(f"{root}/{flow.key.replace(topology.CAR, topology.EVERY_CAR)}")
+        elif r.name in flow.receivers:
+            subscribe += _flow_keys(root, flow, r, car, n)
+    token = (f"{keys.alive_root(fleet)}/{topology.expand(r.token, car)}",) if r.token else ()
+    return Grant(
+        publish=tuple(publish),
+        subscribe=(keys.fleet_all(fleet),) if r.reads_all else tuple(subscribe),
+        serve=tuple(serve),
+        ask=tuple(ask),
+        tokens=token,
+        watch=True,
+    )
 
 
 def _rule(

@@ -46,14 +46,14 @@ def test_members_pass_strangers_are_counted_on_zenohs_thread(
 
         wait_until(delivered)
         assert got[0].role == "car/0" and got[0].payload == cmd and not got[0].stranger
-        n = len(got)
         stranger.publisher(keys.car_cmd(FLEET, 0)).put(cmd)  # no seal
         impostor.publisher(keys.car_cmd(FLEET, 0)).put(cmd)  # car 1 on car 0's key
         b.put(keys.car_cmd(FLEET, 0), cmd, attachment=car0.seal(keys.car_cmd(FLEET, 1), cmd))
         wait_until(lambda: sim.strangers.total == 3)
-        pub.put(cmd)
-        wait_until(lambda: len(got) == n + 1)  # the member still gets through
-        assert all(r.role == "car/0" for r in got)
+        later = msg.CarCommand(car=0, tick=2, speed=0.3, steer=0.0).encode()
+        pub.put(later)  # the member still gets through (the first loop's puts may trail in)
+        wait_until(lambda: any(r.payload == later for r in got))
+        assert all(r.role == "car/0" and not r.stranger for r in got)
     finally:
         for x in (sim, car0, stranger, impostor):
             x.close()

@@ -306,17 +306,16 @@ LAYOUT_FILE_SCHEMA: dict[str, Any] = {
 
 
 def _topic_types(cars: int) -> dict[str, type[msg.Message]]:
-    types: dict[str, type[msg.Message]] = {
-        "/object/state": msg.ObjectState,
-        "/mission/status": msg.MissionStatus,
-        "/estop": msg.EmergencyStop,
-    }
-    for i in range(cars):
-        types |= {
-            f"/car/{i}/state": msg.CarState,
-            f"/car/{i}/cmd": msg.CarCommand,
-            f"/car/{i}/status": msg.CarStatus,
-        }
+    """Every decoded channel of a fleet of ``cars`` cars and its message type, read off the
+    fleet's table (one channel per put key, ``/<key>``)."""
+    from carpush_common.fleet import topology
+
+    types: dict[str, type[msg.Message]] = {}
+    for flow in topology.FLOWS:
+        if flow.query:
+            continue
+        for i in range(cars) if flow.per_car else (0,):
+            types[f"/{flow.key.replace(topology.CAR, str(i))}"] = getattr(msg, flow.message)
     return types
 
 

@@ -14,8 +14,8 @@ import zenoh
 from carpush_common.errors import CarpushError
 from carpush_common.fleet import keys, security
 from services import transport
+from services.zenoh_config import flow_table, permission_table
 from services.zenoh_config import main as zenoh_config_main
-from services.zenoh_config import permission_table
 
 F = "lab"
 N = 2
@@ -335,3 +335,8 @@ def test_the_systemd_units_and_onboard_script_name_generated_role_files() -> Non
     roles = set(security.roles(1))
     for name in used:
         assert name.replace("%i", "0").replace("$ID", "0") in roles, name
+
+
+def test_docs_show_the_fleet_s_table() -> None:
+    docs = (ROOT / "docs" / "safety.md").read_text()
+    assert flow_table() in docs, "regenerate: carpush zenoh-config --flows"
