@@ -13,13 +13,13 @@ are the issue's (at rest within 0.5 s, under 0.1 m driven).
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
 import signal
 import threading
 import time
-from functools import partial
 from pathlib import Path
 
 import pytest
@@ -100,6 +100,20 @@ def rest_and_travel(
     return rest, math.dist(first.pose[:2], window[-1][1].pose[:2])
 
 
+def odometry_rest_and_travel(
+    states: list[tuple[float, msg.CarState]], t0: float, t1: float
+) -> tuple[float, float]:
+    """The same for a car whose pose is frozen: from its own odometry (the measured speed its
+    adapter goes on reporting), integrated over the states' arrival times from ``t0``."""
+    window = [(at, s) for at, s in states if t0 <= at <= t1]
+    assert window, "no state in the window"
+    moving = [at for at, s in window if abs(s.speed) > AT_REST]
+    rest = (moving[-1] - t0) if moving else 0.0
+    seq = [(at, s) for at, s in states if at < t0][-1:] + window
+    travel = sum(abs(s.speed) * (b - max(a, t0)) for (a, s), (b, _) in itertools.pairwise(seq))
+    return rest, travel
+
+
 def _real_fleet(tmp_path: Path, fleet: str, pause: dict[str, float]):
     commands = real_fleet_commands(
         SCENARIO, lambda role: ["--insecure"] if role == "coordinator" else []
@@ -153,18 +167,14 @@ def test_real_fleet_holds_for_a_frozen_pose_stream_naming_it(tmp_path: Path, fro
             figures = []
             for i in range(n):
                 if frozen == f"car {i}":
-                    # its own states show the frozen pose: what it drove shows once it is back
-                    back = t0 + pause + 0.2
-                    wait_until(partial(watch.car, i, back), 5.0, "the pose's return")
-                    before = [s for at, s in watch.car(i) if at < t0][-1]
-                    moved = math.dist(before.pose[:2], watch.car(i, back)[0][1].pose[:2])
-                    figures.append(f"car {i}: {moved:.3f} m (pose frozen)")
-                    assert moved < 0.1 + 0.3 * 0.05  # plus one state period of travel
+                    # its states show the frozen pose: how far it went is its odometry's
+                    rest, moved = odometry_rest_and_travel(watch.car(i), t0, t1)
+                    figures.append(f"car {i}: at rest after {rest:.2f} s, {moved:.3f} m (odometry)")
                     assert "drive: pose_stale" in group.log(target)
                 else:
                     rest, moved = rest_and_travel(watch.car(i), t0, t1)
                     figures.append(f"car {i}: at rest after {rest:.2f} s, {moved:.3f} m")
-                    assert rest < 0.5 and moved < 0.1, figures
+                assert rest < 0.5 and moved < 0.1, figures
             print(f"{frozen} pose frozen for {pause} s: " + "; ".join(figures))
             # the poses are back: the cars drive again (into the stand-in object, which cannot
             # move, until the coordinator's deviation monitor stops them), and nobody was lost
@@ -211,12 +221,13 @@ def _sim_rest(states: list[msg.CarState], t0: float, t1: float) -> tuple[float, 
     return (moving[-1] - t0) if moving else 0.0, math.dist(first.pose[:2], window[-1].pose[:2])
 
 
-def test_simulated_object_pose_pause_mid_push_holds_and_the_mission_finishes(
-    tmp_path: Path,
+@pytest.mark.parametrize("target", ["object", "car"])
+def test_simulated_pose_pause_mid_push_holds_and_the_mission_finishes(
+    tmp_path: Path, target: str
 ) -> None:
     path = _scenario_with(
         tmp_path,
-        'preset = "mocap"\npause_count = 1\npause_target = "object"\n'
+        f'preset = "mocap"\npause_count = 1\npause_target = "{target}"\n'
         "pause_min = 3.0\npause_max = 3.0\nevents_from = 8.0\nevents_until = 8.0\n",
     )
     out = tmp_path / "out"
@@ -225,13 +236,13 @@ def test_simulated_object_pose_pause_mid_push_holds_and_the_mission_finishes(
     (trial,) = json.loads((out / "result.json").read_text())["trials"]
     assert trial["success"] is True, trial
     log = (out / "logs" / "job0" / "coordinator.log").read_text()
-    assert "holding: object pose stale" in log and "poses fresh again" in log
+    assert f"holding: {target} " in log and "poses fresh again" in log, log[-3000:]
     figures = []
     for i, states in sorted(_truth(out).items()):
         rest, moved = _sim_rest(states, 8.0, 11.0)
         figures.append(f"car {i}: at rest after {rest:.2f} s, {moved:.3f} m")
         assert rest < 0.5 and moved < 0.1, figures
-    print("object pose paused 8-11 s: " + "; ".join(figures))
+    print(f"{target} pose paused 8-11 s (sim truth): " + "; ".join(figures))
 
 
 def test_simulated_pose_frozen_for_good_fails_the_mission_after_the_limit(tmp_path: Path) -> None:
