@@ -11,30 +11,37 @@ attacker with the router's endpoint would), ``carpush mushr --world``, two loopb
   mission still drives (its lease is above what the members saw), and it reports the offsets.
 - Two coordinators started together: one leads, the other stands by and says so; only one
   answers a mission and only one heartbeats; when the leader is killed the other takes over.
-- A second controller for car 0 is refused and names the first.
+- A second controller for car 0 is refused and names the first, also mid-mission (on
+  ``carpush run``'s simulated fleet): car 0's commands keep coming from the first alone, and
+  its death is still seen.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import secrets
 import signal
+import subprocess
 import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import pytest
 import zenoh
 
+from benchmarks import safety_harness as h
 from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.config import load_scenario
 from carpush_common.membership import Members
 from services import transport
 from services.fleet_link import FleetLink
+from services.launcher import service_command
 from tests.support import (
     ServiceGroup,
     real_fleet_commands,
@@ -386,3 +393,172 @@ def test_a_second_controller_for_a_car_is_refused_and_named(real_fleet: RealFlee
     t0 = time.monotonic()
     f.start_mission("after-twin")
     wait_until(lambda: f.wire.moved(t0)[0] > 0.1, 120, "the cars to drive")
+
+
+def start_member(
+    f: h.SimFleet, service: str, log: Path, env: dict[str, str] | None = None
+) -> subprocess.Popen[bytes]:
+    """Another process for ``service`` ("car/0") of ``carpush run``'s fleet ``f``, as its
+    launcher starts one (the fleet's secret on stdin), in a process group of its own."""
+    cmd = service_command(service, f.name, f.hub, h.CASE1, f.fleet.options)
+    with open(log, "wb") as out:
+        p = subprocess.Popen(
+            cmd,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.PIPE,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+            start_new_session=True,
+        )
+    assert p.stdin is not None
+    p.stdin.write(f.fleet.secret.hex().encode() + b"\n")
+    p.stdin.close()
+    return p
+
+
+def test_a_second_controller_started_mid_mission_is_refused_and_the_first_ones_death_is_seen(
+    tmp_path: Path,
+) -> None:
+    """``carpush run``'s fleet (real time) pushing; a second ``carpush car --id 0`` with the
+    fleet's secret starts: it is refused naming car/0, car 0's commands keep coming from one
+    incarnation and the push goes on; the first controller then killed is lost at once."""
+    f = h.SimFleet(tmp_path, f"twinmid{os.getpid()}", samples=256)
+    cmds: list[tuple[float, bytes]] = []
+    lock = threading.Lock()
+
+    def on_cmd(sample: zenoh.Sample) -> None:
+        att = None if sample.attachment is None else bytes(sample.attachment.to_bytes())
+        with lock:
+            cmds.append((time.monotonic(), seal_nonce(att)))
+
+    sub = f.session.declare_subscriber(keys.car_cmd(f.name, 0), on_cmd)
+    try:
+        t_mission = time.monotonic()
+        f.push("twin-mid", after_s=0.2)
+        twin_log = tmp_path / "car0-twin.log"
+        code = start_member(f, "car/0", twin_log).wait(120)
+        t_refused = time.monotonic()
+        text = twin_log.read_text()
+        assert code != 0 and "car/0 already runs on this fleet" in text, text
+        st = f.obs.mission()
+        assert st is not None and st.state == "pushing", st  # refused mid-mission
+        # the push goes on from the first controller alone
+        wait_until(lambda: f.obs.speed(0) > 0.1, 10, "car 0 still pushing")
+        with lock:
+            senders = {n for t, n in cmds if t >= t_mission}
+        assert len(senders) == 1, senders
+        print(
+            f"twin refused {t_refused - t_mission:.1f} s into the mission, state {st.state}; "
+            f"car/0 commands from {len(senders)} incarnation"
+        )
+        # the first one dies: it is lost (its token goes: the twin declared none)
+        f.procs["car/0"].kill()
+        t_kill = time.monotonic()
+        wait_until(lambda: f.obs.final("twin-mid") is not None, 10, "the mission's end")
+        final = f.obs.final("twin-mid")
+        assert final is not None and final[1].reason.startswith("car_0_lost"), final
+        print(f"car 0 lost: {final[1].reason[:60]} ({final[0] - t_kill:.2f} s after its kill)")
+    finally:
+        sub.undeclare()
+        f.close()
+
+
+def stepped_clock_env(rc: Path) -> dict[str, str]:
+    """A process whose wall clock follows the offset written in ``rc`` ("+1h"), read again
+    every second: a step while it runs (libfaketime; monotonic untouched). Reading it at every
+    reading of the clock (``FAKETIME_NO_CACHE``) starves the process: zenoh stamps every sample."""
+    rc.write_text("+0\n")
+    return {
+        "LD_PRELOAD": str(FAKETIME),
+        "FAKETIME_TIMESTAMP_FILE": str(rc),
+        "FAKETIME_CACHE_DURATION": "1",
+        "FAKETIME_DONT_FAKE_MONOTONIC": "1",
+    }
+
+
+def test_a_wall_clock_stepped_mid_run_on_one_member_stops_nothing_and_starts_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``carpush run``'s fleet (real time); its coordinator and car controller 1 replaced by
+    ones whose wall clocks step while they run. Mid-push the coordinator's clock steps +1 h,
+    then -1 h (from +1 h), then car 1's +1 h and -1 h: the push goes on at speed, no e-stop, to
+    the mission's end; after it, steps move nothing and start no lease; the next one drives."""
+    if not FAKETIME.exists():
+        pytest.skip("libfaketime is not installed (apt-get install faketime)")
+    # every service of the fleet, wider margins still: what is checked is not how fast a stall
+    # stops the cars, and processes under libfaketime stalled 1.5-1.7 s at load 7 on 2 cores,
+    # also with their clocks never stepped (a control run)
+    monkeypatch.setenv(
+        "CARPUSH_SAFETY",
+        "lease_timeout=3.0,lost_after=3.0,lease_timeout_lockstep=3.0,lost_after_lockstep=3.0",
+    )
+    f = h.SimFleet(tmp_path, f"clockstep{os.getpid()}", samples=256)
+    live = transport.LivelinessWatch(f.session, f.name)
+    rcs = {"coordinator": tmp_path / "coordinator.rc", "car/1": tmp_path / "car1.rc"}
+    stepped: dict[str, subprocess.Popen[bytes]] = {}
+    try:
+        for service, rc in rcs.items():
+            old = f.procs[service]
+            old.send_signal(signal.SIGINT)
+            assert old.wait(30) == 0
+            wait_until(partial(lambda s: s not in live.alive(), service), 10, f"{service} gone")
+            log = tmp_path / f"{service.replace('/', '')}-stepped.log"
+            stepped[service] = start_member(f, service, log, stepped_clock_env(rc))
+        assert not live.wait_for(["coordinator", "car/1"], 120), live.alive()
+
+        def top_speed(t0: float, t1: float) -> dict[int, float]:
+            with f.obs.lock:
+                tracks = {i: tr.snapshot() for i, tr in f.obs.tracks.items()}
+            return {
+                i: max((abs(v) for t, v in zip(ts, vs, strict=True) if t0 <= t <= t1), default=0.0)
+                for i, (ts, _, vs) in tracks.items()
+            }
+
+        def step(service: str, offset: str) -> tuple[dict[int, float], int]:
+            """Step ``service``'s clock to ``offset`` (within 1 s: libfaketime's cache); the
+            cars' top speeds in the last 0.5 s of the 2 s after, and the e-stops heard."""
+            rcs[service].write_text(offset + "\n")
+            t0 = time.monotonic()
+            wait_until(lambda: time.monotonic() > t0 + 2.0, 3.0, "2 s after the step")
+            return top_speed(t0 + 1.5, t0 + 2.0), len(f.obs.estops_since(t0))
+
+        f.push("step-1", after_s=0.2)
+        figures = []
+        for service, offset in (
+            ("coordinator", "+1h"),
+            ("coordinator", "-1h"),
+            ("car/1", "+1h"),
+            ("car/1", "-1h"),
+        ):
+            speeds, stops = step(service, offset)
+            st = f.obs.mission()
+            figures.append(
+                f"{service} {offset}: {st.state if st else None}, top speeds {speeds}, "
+                f"{stops} e-stops"
+            )
+            assert st is not None and not st.finished and stops == 0, figures
+            assert all(v > 0.1 for v in speeds.values()), figures
+        wait_until(lambda: f.obs.final("step-1") is not None, 120, "the mission's end")
+        final = f.obs.final("step-1")
+        # ran to its end: done, or (open loop, 256 MPPI samples) short of the goal's tolerance
+        assert final is not None and final[1].reason.split(":")[0] in ("", "off_goal"), final
+        figures.append(f"mission: {final[1].state} {final[1].reason[:50]}")
+        # after it: the cars at rest, and a step starts nothing
+        wait_until(lambda: max(top_speed(time.monotonic() - 0.5, math.inf).values()) < 0.01, 10)
+        for service, offset in (("coordinator", "+1h"), ("car/1", "+0")):
+            speeds, _ = step(service, offset)
+            figures.append(f"after the mission, {service} {offset}: top speeds {speeds}")
+            assert max(speeds.values()) < 0.01, figures
+        log = tmp_path / "coordinator-stepped.log"
+        assert log.read_text().count("has lease") == 1  # no lease started by the steps
+        print("\n".join(figures))
+        # the next mission, from a coordinator an hour ahead and a car controller at +0
+        t_next = time.monotonic()
+        f.push("step-2", after_s=0.2)
+        assert max(top_speed(t_next, math.inf).values()) > 0.1
+        assert log.read_text().count("has lease") == 2, log.read_text()[-3000:]
+    finally:
+        for p in stepped.values():
+            stop_process(p)
+        live.close()
+        f.close()
