@@ -5,10 +5,11 @@ processes, real zenoh on 127.0.0.1), then floods the coordinator's ``mission`` q
 refused requests from four threads: two strangers (no seal), another operator incarnation
 (sealed, valid requests: rate-limited) and sealed garbage (malformed). It samples the
 coordinator's RSS as it goes and, amid the flood, the operator (the fleet's own session) resets
-the world and asks for a real mission: the time to its answer (planning included: ``--warm``
-runs the same mission once before the flood, so that its plan is cached) and the answer.
+the world and asks for a real mission: the time to its answer (planning included: the coordinator warmed its planner up as it
+started; ``--warm`` runs the same mission once before the flood, so that its plan is cached)
+and the answer.
 
-    .venv/bin/python benchmarks/bench_intake.py [--requests 100000] [--warm] [--json OUT]
+    .venv/bin/python -m benchmarks.bench_intake [--requests 100000] [--warm] [--json OUT]
 """
 
 from __future__ import annotations
@@ -78,8 +79,8 @@ def flood(fleet: h.SimFleet, total: int, warm: bool) -> dict:
                 in_flight.acquire()
 
     if warm:
-        # the same mission once before the flood: its plan is cached (the planner's first run
-        # costs seconds of imports and search), so the answer below is the intake's latency
+        # the same mission once before the flood: its plan is cached, so the answer below is
+        # the intake's latency without any search
         st = fleet.mission("warm-up", fleet.reset())
         print(f"warm-up mission {st.state} {st.reason}", flush=True)
         h.wait_for(lambda: fleet.obs.final("warm-up") is not None, 300, "the warm-up's end")
@@ -103,14 +104,14 @@ def flood(fleet: h.SimFleet, total: int, warm: bool) -> dict:
             next_sample += total // 10
         if not operator and n >= total * 9 // 10:
             epoch = fleet.reset()
-            t = time.monotonic()
+            t_ask = time.monotonic()
             try:
                 st = fleet.mission("operator-amid-flood", epoch)
             except CarpushError as err:  # no answer in 60 s: what the flood did before
                 operator = {"answer_s": None, "state": None, "reason": str(err)}
                 print(f"operator's request: {err}", flush=True)
             else:
-                t_answer = time.monotonic() - t
+                t_answer = time.monotonic() - t_ask
                 operator = {"answer_s": t_answer, "state": st.state, "reason": st.reason}
                 print(f"operator's request answered in {t_answer:.3f} s: {st.state}", flush=True)
     stop.set()

@@ -75,7 +75,7 @@ MAX_REQUEST_BYTES = 4096  # a MissionRequest is about 100 B
 
 
 def _make_plan(scenario: Scenario) -> Plan:
-    from carpush_common.pipeline import make_plan  # imported on the first mission: a fast start
+    from carpush_common.pipeline import make_plan  # imported by the warm-up: a fast start
 
     return make_plan(scenario)
 
@@ -123,6 +123,9 @@ class CoordinatorService:
         self._last_status = b""  # the latest status published (the reply on mission/status)
         self.reposition = make_repositioner(scenario, clcbs_time_limit)
         self.planner = MissionPlanner(scenario, _make_plan)
+        # held by the planner's warm-up, then by each mission's planning
+        self._plan_lock = threading.Lock()
+        self.warm_s: float | None = None  # how long the warm-up took (s), once done
         self.members = Members(self.n, drivers=real_world)
         self.monitor = MemberMonitor(self.members.token_holders(), self.safety)
         # real cars can be held by something outside carpush (the joystick's deadman):
@@ -707,7 +710,8 @@ class CoordinatorService:
         t0 = time.perf_counter()
         try:
             # the goal (or the measured start) may lie outside the arena: a ScenarioError here
-            scenario, plan = self.planner.plan(obj.pose, req.goal)
+            with self._plan_lock:
+                scenario, plan = self.planner.plan(obj.pose, req.goal)
             feedback = self.feedback_default if req.feedback is None else req.feedback
             self.mission = Mission(
                 req.mission, scenario, plan, self.reposition, self.params, feedback=feedback
@@ -895,8 +899,23 @@ class CoordinatorService:
         )
         self.mission = None
 
+    def warm_planner(self) -> None:
+        """Plan the scenario's own mission once and throw it away (not cached: a request still
+        plans for real), so that the first request is not also the one that pays for the
+        planner's imports and first run (2.3 s on a loaded machine, against 0.01-0.3 s after:
+        its answer waits for its plan)."""
+        t0 = time.perf_counter()
+        with self._plan_lock:
+            try:
+                _make_plan(self.scenario)
+            except CarpushError as err:  # the request will say so, with its own pose and goal
+                self.log.warning("planner warm-up: the scenario's own mission: %s", err)
+        self.warm_s = time.perf_counter() - t0
+        self.log.info("planner warmed up in %.2f s", self.warm_s)
+
     def run(self, stop: transport.StopFlag) -> None:
         self.start_safety()
+        threading.Thread(target=self.warm_planner, name="plan-warm-up", daemon=True).start()
         print("READY", flush=True)
         while not stop:
             self._progress = time.monotonic()
