@@ -26,9 +26,8 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
 
 import pytest
@@ -496,12 +495,16 @@ def test_a_wall_clock_stepped_mid_run_on_one_member_stops_nothing_and_starts_not
     live = transport.LivelinessWatch(f.session, f.name)
     rcs = {"coordinator": tmp_path / "coordinator.rc", "car/1": tmp_path / "car1.rc"}
     stepped: dict[str, subprocess.Popen[bytes]] = {}
+
+    def token_gone(service: str) -> Callable[[], bool]:
+        return lambda: service not in live.alive()
+
     try:
         for service, rc in rcs.items():
             old = f.procs[service]
             old.send_signal(signal.SIGINT)
             assert old.wait(30) == 0
-            wait_until(partial(lambda s: s not in live.alive(), service), 10, f"{service} gone")
+            wait_until(token_gone(service), 10, f"{service}'s token gone")
             log = tmp_path / f"{service.replace('/', '')}-stepped.log"
             stepped[service] = start_member(f, service, log, stepped_clock_env(rc))
         assert not live.wait_for(["coordinator", "car/1"], 120), live.alive()
