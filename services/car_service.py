@@ -26,6 +26,8 @@ import sys
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +67,23 @@ MAIN_LOOP_STALL = 2 * STATE_WAIT + 0.5
 REFERENCE_LANE_BYTES = 8 * msg.MAX_PAYLOAD_BYTES  # references queued before the agent takes them
 
 
+@dataclass(frozen=True, kw_only=True)
+class CarOptions:
+    """How one car controller service runs (``carpush car``'s flags): ``car_id`` its car,
+    ``params`` its MPPI settings, ``hold_after`` s it holds after its reference ends; the fleet's
+    secret, safety margins, pose estimator and learned drive (None: the model's drive as is)."""
+
+    fleet: str
+    car_id: int
+    scenario: Scenario
+    params: MppiParams
+    hold_after: float
+    secret: bytes | None = None
+    safety: SafetyParams | None = None
+    estimator: EstimatorParams | None = None
+    drive: DriveAdaptParams | None = None
+
+
 class CarService:
     """The controller's zenoh shell around a :class:`CarAgent`; :meth:`run` is the main loop.
 
@@ -74,51 +93,39 @@ class CarService:
     ``lost_after`` s lost) while the main loop shows progress.
     """
 
-    def __init__(
-        self,
-        session: zenoh.Session,
-        fleet: str,
-        car_id: int,
-        scenario: Scenario,
-        params: MppiParams,
-        hold_after: float,
-        log: logging.Logger,
-        secret: bytes | None = None,
-        safety: SafetyParams | None = None,
-        estimator: EstimatorParams | None = None,
-        drive: DriveAdaptParams | None = None,
-    ) -> None:
+    def __init__(self, session: zenoh.Session, options: CarOptions, log: logging.Logger) -> None:
         from carpush_common.control import CarController
 
-        if not 0 <= car_id < scenario.robots.count:
+        self.options = o = options
+        if not 0 <= o.car_id < o.scenario.robots.count:
             raise CarpushError(
-                f"--id {car_id} is not a car of this scenario (0..{scenario.robots.count - 1})"
+                f"--id {o.car_id} is not a car of this scenario (0..{o.scenario.robots.count - 1})"
             )
         self.session = session
-        self.fleet = fleet
-        self.id = car_id
-        self.role = f"car/{car_id}"
-        refuse_a_twin(session, keys.alive_car(fleet, car_id), self.role)
-        self.scenario = scenario
-        self.car = scenario.robots.car
-        self.params = params
-        self.safety = safety if safety is not None else SafetyParams()
+        self.fleet = o.fleet
+        self.id = o.car_id
+        self.role = f"car/{o.car_id}"
+        refuse_a_twin(session, keys.alive_car(o.fleet, o.car_id), self.role)
+        self.scenario = o.scenario
+        self.car = o.scenario.robots.car
+        self.params = o.params
+        self.safety = o.safety if o.safety is not None else SafetyParams()
         self.log = log
         self.drops = transport.DropCounter(log)
         # every car's pose estimate from its measured pose and odometry (own and formation)
-        self._estimator = FleetPoseFilter(estimator or EstimatorParams(), self.car.wheelbase)
+        self._estimator = FleetPoseFilter(o.estimator or EstimatorParams(), self.car.wheelbase)
         self._cv = threading.Condition()
         self._states: dict[int, msg.CarState] = {}
         self._object: msg.ObjectState | None = None
         self._logged_stale: tuple[str, ...] = ()
         self.agent = CarAgent(
-            car_id,
-            lambda seed: CarController(self.car, params, seed=seed),
-            params.dt,
-            hold_after,
+            o.car_id,
+            lambda seed: CarController(self.car, o.params, seed=seed),
+            o.params.dt,
+            o.hold_after,
             self.safety,
-            push_noise_scale=params.push_noise_scale,
-            make_drive=None if drive is None else lambda: DriveAdapter(drive, self.car),
+            push_noise_scale=o.params.push_noise_scale,
+            make_drive=None if o.drive is None else partial(DriveAdapter, o.drive, self.car),
         )
         self._notice = LapseNotice(self.safety)
         self._triggers: queue.Queue[tuple[msg.ClockMode, int, tuple[int, ...], str]] = queue.Queue(
@@ -133,35 +140,35 @@ class CarService:
         self._hb_stop = threading.Event()
         self._hb_thread: threading.Thread | None = None
         self.compute_times: deque[float] = deque(maxlen=20_000)
-        members = Members(scenario.robots.count, drivers=True)
-        self.link = FleetLink(session, fleet, self.role, secret, members, log, self.drops)
+        members = Members(o.scenario.robots.count, drivers=True)
+        self.link = FleetLink(session, o.fleet, self.role, o.secret, members, log, self.drops)
         self._pub_cmd = self.link.publisher(
-            keys.car_cmd(fleet, car_id), congestion_control=zenoh.CongestionControl.BLOCK
+            keys.car_cmd(o.fleet, o.car_id), congestion_control=zenoh.CongestionControl.BLOCK
         )
-        self._pub_status = self.link.publisher(keys.car_status(fleet, car_id))
+        self._pub_status = self.link.publisher(keys.car_status(o.fleet, o.car_id))
         self._pub_estop = self.link.publisher(
-            keys.estop(fleet), congestion_control=zenoh.CongestionControl.BLOCK
+            keys.estop(o.fleet), congestion_control=zenoh.CongestionControl.BLOCK
         )
         link = self.link
-        link.subscribe(keys.car_state_all(fleet), self._on_state, capacity=128)
-        link.subscribe(keys.object_state(fleet), self._on_object, capacity=16)
+        link.subscribe(keys.car_state_all(o.fleet), self._on_state, capacity=128)
+        link.subscribe(keys.object_state(o.fleet), self._on_object, capacity=16)
         link.subscribe(
-            keys.car_reference(fleet, car_id),
+            keys.car_reference(o.fleet, o.car_id),
             self._on_reference,
             capacity=16,
             max_bytes=REFERENCE_LANE_BYTES,
         )
-        link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
-        link.subscribe(keys.clock_ack(fleet), self._on_ack, capacity=64)
-        self._heartbeats = link.channel(keys.mission_heartbeat(fleet))
-        link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
-        link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
+        link.subscribe(keys.clock(o.fleet), self._on_clock, capacity=32)
+        link.subscribe(keys.clock_ack(o.fleet), self._on_ack, capacity=64)
+        self._heartbeats = link.channel(keys.mission_heartbeat(o.fleet))
+        link.subscribe(keys.estop(o.fleet), self._on_estop, capacity=32, open_to_strangers=True)
+        link.subscribe(keys.estop_release(o.fleet), self._on_release, capacity=16)
         self.agent.gate.bind(self.role, link.epoch)
         self.twins = TwinWatch(
-            link, keys.car_status(fleet, car_id), self._on_twin, message=msg.CarStatus
+            link, keys.car_status(o.fleet, o.car_id), self._on_twin, message=msg.CarStatus
         )
         link.start()
-        self._token = session.liveliness().declare_token(keys.alive_car(fleet, car_id))
+        self._token = session.liveliness().declare_token(keys.alive_car(o.fleet, o.car_id))
 
     # ---------------------------------------------------------------------------------------
     # handlers (the fleet link's worker thread; heartbeats: the main loop's beat)
@@ -512,24 +519,23 @@ def main(argv: list[str] | None = None) -> int:
                 service.link.strangers.total,
             )
 
+    options = CarOptions(
+        fleet=args.fleet,
+        car_id=args.id,
+        scenario=scenario,
+        params=params,
+        hold_after=args.hold_after,
+        secret=secret,
+        safety=safety,
+        estimator=estimator,
+        drive=None if args.no_drive_adapt else DriveAdaptParams(),
+    )
     return serve(
         cfg,
         stop,
         log,
         f"car {args.id}",
-        lambda session: CarService(
-            session,
-            args.fleet,
-            args.id,
-            scenario,
-            params,
-            args.hold_after,
-            log,
-            secret,
-            safety,
-            estimator,
-            None if args.no_drive_adapt else DriveAdaptParams(),
-        ),
+        lambda session: CarService(session, options, log),
         summary,
     )
 

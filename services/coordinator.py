@@ -27,6 +27,7 @@ import os
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -81,30 +82,37 @@ def _make_plan(scenario: Scenario) -> Plan:
     return make_plan(scenario)
 
 
+@dataclass(frozen=True, kw_only=True)
+class CoordinatorOptions:
+    """How one coordinator runs (``carpush coordinator``'s flags): its mission parameters,
+    ``feedback`` by default, CL-CBS's time limit (s), ``real_world`` (a real fleet: adapters are
+    members), the fleet's secret, safety margins, leadership timing and durable mission record."""
+
+    fleet: str
+    scenario: Scenario
+    params: MissionParams
+    feedback: bool
+    clcbs_time_limit: float = 10.0
+    real_world: bool = False
+    secret: bytes | None = None
+    safety: SafetyParams | None = None
+    leader: LeaderParams | None = None
+    store: MissionStore | None = None
+
+
 class CoordinatorService:
     def __init__(
-        self,
-        session: zenoh.Session,
-        fleet: str,
-        scenario: Scenario,
-        params: MissionParams,
-        feedback: bool,
-        log: logging.Logger,
-        clcbs_time_limit: float = 10.0,
-        real_world: bool = False,
-        secret: bytes | None = None,
-        safety: SafetyParams | None = None,
-        leader: LeaderParams | None = None,
-        store: MissionStore | None = None,
+        self, session: zenoh.Session, options: CoordinatorOptions, log: logging.Logger
     ) -> None:
+        self.options = o = options
         self.session = session
-        self.fleet = fleet
-        self.scenario = scenario
-        self.n = scenario.robots.count
-        self.params = params
-        self.feedback_default = feedback
-        self.real_world = real_world
-        self.safety = safety if safety is not None else SafetyParams()
+        self.fleet = o.fleet
+        self.scenario = o.scenario
+        self.n = o.scenario.robots.count
+        self.params = o.params
+        self.feedback_default = o.feedback
+        self.real_world = o.real_world
+        self.safety = o.safety if o.safety is not None else SafetyParams()
         self.log = log
         self.drops = transport.DropCounter(log)
         self._cv = threading.Condition()
@@ -122,58 +130,62 @@ class CoordinatorService:
         self._last_holding = ""
         self._planned_sent = False
         self._last_status = b""  # the latest status published (the reply on mission/status)
-        self.reposition = make_repositioner(scenario, clcbs_time_limit)
-        self.planner = MissionPlanner(scenario, _make_plan)
+        self.reposition = make_repositioner(o.scenario, o.clcbs_time_limit)
+        self.planner = MissionPlanner(o.scenario, _make_plan)
         # held by the planner's warm-up, then by each mission's planning
         self._plan_lock = threading.Lock()
         self.warm_s: float | None = None  # how long the warm-up took (s), once done
-        self.members = Members(self.n, drivers=real_world)
+        self.members = Members(self.n, drivers=o.real_world)
         self.monitor = MemberMonitor(self.members.token_holders(), self.safety)
         # real cars can be held by something outside carpush (the joystick's deadman):
         # commanded against measured speed (carpush_common/fleet/following.py)
-        self.following = FollowCheck(self.n) if real_world else None
+        self.following = FollowCheck(self.n) if o.real_world else None
         # each lease above every member's lease floor (record.above): ids grow whatever the
         # clock says; wall-clock milliseconds only spread them out
         self.beacon = MissionBeacon(int(time.time() * 1000) * 1000, self.safety)
         self.record = MemberRecord(self.members)
-        self.link = FleetLink(session, fleet, "coordinator", secret, self.members, log, self.drops)
+        self.link = FleetLink(
+            session, o.fleet, "coordinator", o.secret, self.members, log, self.drops
+        )
         link = self.link
         self.watch = transport.LivelinessWatch(
-            session, fleet, self._on_liveliness, self.members, link.strangers
+            session, o.fleet, self._on_liveliness, self.members, link.strangers
         )
         block = zenoh.CongestionControl.BLOCK
         self._pub_ref = [
-            link.publisher(keys.car_reference(fleet, i), congestion_control=block)
+            link.publisher(keys.car_reference(o.fleet, i), congestion_control=block)
             for i in range(self.n)
         ]
-        self._pub_ack = link.publisher(keys.clock_ack(fleet), congestion_control=block)
-        self._pub_status = link.publisher(keys.mission_status(fleet))
+        self._pub_ack = link.publisher(keys.clock_ack(o.fleet), congestion_control=block)
+        self._pub_status = link.publisher(keys.mission_status(o.fleet))
         self._pub_estop = link.publisher(
-            keys.estop(fleet), congestion_control=block, priority=URGENT
+            keys.estop(o.fleet), congestion_control=block, priority=URGENT
         )
         self._pub_release = link.publisher(
-            keys.estop_release(fleet), congestion_control=block, priority=URGENT
+            keys.estop_release(o.fleet), congestion_control=block, priority=URGENT
         )
-        self._pub_heartbeat = link.publisher(keys.mission_heartbeat(fleet), priority=URGENT)
-        link.subscribe(keys.car_state_all(fleet), self._on_car, capacity=32 * self.n)
-        link.subscribe(keys.object_state(fleet), self._on_object, capacity=32)
+        self._pub_heartbeat = link.publisher(keys.mission_heartbeat(o.fleet), priority=URGENT)
+        link.subscribe(keys.car_state_all(o.fleet), self._on_car, capacity=32 * self.n)
+        link.subscribe(keys.object_state(o.fleet), self._on_object, capacity=32)
         if self.following is not None:
-            link.subscribe(keys.car_cmd_all(fleet), self._on_command, capacity=32 * self.n)
-        link.subscribe(keys.clock(fleet), self._on_clock, capacity=32)
+            link.subscribe(keys.car_cmd_all(o.fleet), self._on_command, capacity=32 * self.n)
+        link.subscribe(keys.clock(o.fleet), self._on_clock, capacity=32)
         # the members' heartbeats, judged by the safety thread (fleet_link: Polled)
-        self._hb_status = link.channel(keys.car_status_all(fleet), capacity=32 * self.n)
+        self._hb_status = link.channel(keys.car_status_all(o.fleet), capacity=32 * self.n)
         self._hb_state = (
-            link.channel(keys.car_state_all(fleet), capacity=32 * self.n) if real_world else None
+            link.channel(keys.car_state_all(o.fleet), capacity=32 * self.n)
+            if o.real_world
+            else None
         )
-        link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
+        link.subscribe(keys.estop(o.fleet), self._on_estop, capacity=32, open_to_strangers=True)
         # one coordinator per fleet: it answers missions, holds the coordinator's token and
         # sends anything only while it leads; until then it stands by (and says so)
         self.epoch = link.epoch or os.urandom(8)
-        self.leadership = Leadership(self.epoch, time.monotonic(), leader or LeaderParams())
+        self.leadership = Leadership(self.epoch, time.monotonic(), o.leader or LeaderParams())
         self._standing = Standing(False)
         self._claimed_at = -1e9
-        self._pub_claim = link.publisher(keys.coordinator_leader(fleet), priority=URGENT)
-        link.subscribe(keys.coordinator_leader(fleet), self._on_claim, capacity=32)
+        self._pub_claim = link.publisher(keys.coordinator_leader(o.fleet), priority=URGENT)
+        link.subscribe(keys.coordinator_leader(o.fleet), self._on_claim, capacity=32)
         link.start()
         self._mission_q: Any = None
         self._status_q: Any = None
@@ -182,7 +194,7 @@ class CoordinatorService:
             "coordinator %s: listening %.1f s for another coordinator of fleet %s",
             self.epoch.hex()[:8],
             self.leadership.params.wait,
-            fleet,
+            o.fleet,
         )
         # queries are judged on zenoh's thread and never block it (a full channel would hold
         # back every sample behind it, the members' heartbeats too): refused at once, or queued
@@ -198,17 +210,17 @@ class CoordinatorService:
         self._safety_thread: threading.Thread | None = None
         # heartbeats are withheld once the main loop made no progress for this long (longer
         # than any planning it does mid-mission): a wedged coordinator lets the leases lapse
-        self.main_loop_limit = clcbs_time_limit + 5.0
+        self.main_loop_limit = o.clcbs_time_limit + 5.0
         self.member_wait = MEMBER_WAIT
         # the durable mission record: a mission the previous coordinator left unfinished
         # failed with it (carpush_common.mission.record)
-        self.store = store
+        self.store = o.store
         self.incarnation = f"pid {os.getpid()} started {utc_text(time.time())}"
         self.store_errors = 0
         self._recorded: tuple[str, str] = ("", "")
         self._prior: Transition | None = None
-        if store is not None:
-            last = store.last()
+        if o.store is not None:
+            last = o.store.last()
             aborted = aborted_by_restart(last, time.time(), self.incarnation)
             if aborted is not None:
                 log.warning("mission %s: %s", aborted.mission, aborted.reason)
@@ -243,8 +255,9 @@ class CoordinatorService:
             self._pub_claim.put(claim.encode())
         if standing == self._standing:
             return
-        was, self._standing = self._standing, standing
+        was = self._standing
         if standing.leading:
+            # `leading` turns true only once the leader's queryables and token are declared
             self.log.info("coordinator %s leads fleet %s", self.epoch.hex()[:8], self.fleet)
             # queries are judged on zenoh's thread, never blocking it (carpush_common.fleet.intake)
             self._status_q = self.session.declare_queryable(
@@ -256,7 +269,9 @@ class CoordinatorService:
             self._token = self.session.liveliness().declare_token(
                 keys.alive_coordinator(self.fleet)
             )
+            self._standing = standing
             return
+        self._standing = standing
         self.log.warning(
             "coordinator %s stands by: %s%s; it answers no mission and sends nothing",
             self.epoch.hex()[:8],
@@ -1067,24 +1082,23 @@ def main(argv: list[str] | None = None) -> int:
             m.fail("coordinator_stopped: the coordinator was shut down mid-mission")
             service._finish_if_needed()
 
+    options = CoordinatorOptions(
+        fleet=args.fleet,
+        scenario=scenario,
+        params=params,
+        feedback=args.feedback,
+        clcbs_time_limit=args.clcbs_time_limit,
+        real_world=args.world == "real",
+        secret=secret,
+        safety=safety,
+        store=store,
+    )
     return serve(
         cfg,
         stop,
         log,
         "the coordinator",
-        lambda session: CoordinatorService(
-            session,
-            args.fleet,
-            scenario,
-            params,
-            args.feedback,
-            log,
-            args.clcbs_time_limit,
-            real_world=args.world == "real",
-            secret=secret,
-            safety=safety,
-            store=store,
-        ),
+        lambda session: CoordinatorService(session, options, log),
         finish,
     )
 

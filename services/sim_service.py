@@ -31,6 +31,7 @@ import sys
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -170,54 +171,61 @@ def noise_from_args(args: argparse.Namespace) -> TrialNoise:
     )
 
 
+@dataclass(frozen=True, kw_only=True)
+class SimOptions:
+    """How one simulator service runs (``carpush sim``'s flags): ``command_timeout`` s a lockstep
+    tick waits for the cars' commands, ``watchdog`` s after which a real-time car's last command
+    is stale, ``seed`` the first trial's, ``video`` a file to render to; the fleet's secret
+    (None: nothing sealed or verified), safety margins and pose sensor model."""
+
+    fleet: str
+    scenario: Scenario
+    params: SimParams
+    realtime: bool
+    command_timeout: float
+    watchdog: float
+    seed: int
+    video: Path | None = None
+    secret: bytes | None = None
+    safety: SafetyParams | None = None
+    sensing: SensingParams | None = None
+
+
 class SimService:
     """The simulator's zenoh shell; :meth:`run` is the main loop."""
 
-    def __init__(
-        self,
-        session: zenoh.Session,
-        fleet: str,
-        scenario: Scenario,
-        params: SimParams,
-        realtime: bool,
-        command_timeout: float,
-        watchdog: float,
-        seed: int,
-        log: logging.Logger,
-        video: Path | None = None,
-        secret: bytes | None = None,
-        safety: SafetyParams | None = None,
-        sensing: SensingParams | None = None,
-    ) -> None:
+    def __init__(self, session: zenoh.Session, options: SimOptions, log: logging.Logger) -> None:
         from carpush_common.planning.pipeline import make_plan
         from carpush_common.sim import Simulator
 
+        self.options = o = options
+        sensing = o.sensing
         self.session = session
-        self.fleet = fleet
-        self.scenario = scenario
-        self.n = scenario.robots.count
-        self.realtime = realtime
-        self.mode: msg.ClockMode = "realtime" if realtime else "lockstep"
-        self.command_timeout = command_timeout
-        self.watchdog = watchdog
+        self.fleet = o.fleet
+        self.scenario = o.scenario
+        self.n = o.scenario.robots.count
+        self.realtime = o.realtime
+        self.mode: msg.ClockMode = "realtime" if o.realtime else "lockstep"
+        self.command_timeout = o.command_timeout
+        self.watchdog = o.watchdog
         self.log = log
-        sensing = scenario.sensing if sensing is None else sensing
-        self.sim = Simulator(scenario, params)
+        sensing = o.scenario.sensing if sensing is None else sensing
+        self.sim = Simulator(o.scenario, o.params)
         # what the fleet measures: every car, then the object (carpush_common.sim.sensing)
-        self.sensor = PoseSensor(sensing, self.n + 1, seed)
-        self.period = params.control_period
-        plan = make_plan(scenario)
-        self.default_poses = initial_car_poses(plan, scenario.robots.car)
+        self.sensor = PoseSensor(sensing, self.n + 1, o.seed)
+        self.period = o.params.control_period
+        plan = make_plan(o.scenario)
+        self.default_poses = initial_car_poses(plan, o.scenario.robots.car)
         self._planned_path = sample_plan_path(plan)  # drawn into the video
         self.drops = transport.DropCounter(log)
-        self.video_path = video
+        self.video_path = o.video
         self._video: Any = None
         self._renderer: Any = None
         self._cv = threading.Condition()
-        self.safety = safety if safety is not None else SafetyParams()
-        self.gate = CommandGate(self.n, scenario.robots.car, watchdog)
+        self.safety = o.safety if o.safety is not None else SafetyParams()
+        self.gate = CommandGate(self.n, o.scenario.robots.car, o.watchdog)
         self.drive = DriveGate(self.safety)
-        self.drive.set_lockstep(not realtime)
+        self.drive.set_lockstep(not o.realtime)
         self.settle = SettleRule()
         self._stop = StopReport()
         self._driving = False
@@ -229,47 +237,47 @@ class SimService:
         self._published_at: dict[int, float] = {}
         self._reset_stats()
         members = Members(self.n)
-        self.link = FleetLink(session, fleet, "sim", secret, members, log, self.drops)
+        self.link = FleetLink(session, o.fleet, "sim", o.secret, members, log, self.drops)
         self.watch = transport.LivelinessWatch(
-            session, fleet, self._on_liveliness, members, self.link.strangers
+            session, o.fleet, self._on_liveliness, members, self.link.strangers
         )
         # lockstep: a state dropped under congestion would make a run depend on timing (the
         # clock tick already blocks); real time: a late state is worth less than the next one
-        states_cc = zenoh.CongestionControl.DROP if realtime else zenoh.CongestionControl.BLOCK
+        states_cc = zenoh.CongestionControl.DROP if o.realtime else zenoh.CongestionControl.BLOCK
         link = self.link
         self._pub_state = [
-            link.publisher(keys.car_state(fleet, i), congestion_control=states_cc)
+            link.publisher(keys.car_state(o.fleet, i), congestion_control=states_cc)
             for i in range(self.n)
         ]
-        self._pub_object = link.publisher(keys.object_state(fleet), congestion_control=states_cc)
+        self._pub_object = link.publisher(keys.object_state(o.fleet), congestion_control=states_cc)
         self._pub_truth = [
-            link.publisher(keys.sim_truth_car(fleet, i), congestion_control=states_cc)
+            link.publisher(keys.sim_truth_car(o.fleet, i), congestion_control=states_cc)
             for i in range(self.n)
         ]
         self._pub_truth_object = link.publisher(
-            keys.sim_truth_object(fleet), congestion_control=states_cc
+            keys.sim_truth_object(o.fleet), congestion_control=states_cc
         )
         self._pub_clock = link.publisher(
-            keys.clock(fleet), congestion_control=zenoh.CongestionControl.BLOCK
+            keys.clock(o.fleet), congestion_control=zenoh.CongestionControl.BLOCK
         )
         self._pub_estop = link.publisher(
-            keys.estop(fleet), congestion_control=zenoh.CongestionControl.BLOCK
+            keys.estop(o.fleet), congestion_control=zenoh.CongestionControl.BLOCK
         )
-        link.subscribe(keys.car_cmd_all(fleet), self._on_command, capacity=16 * self.n)
-        link.subscribe(keys.clock_ack(fleet), self._on_ack, capacity=64)
-        self._heartbeats = link.channel(keys.mission_heartbeat(fleet))
-        link.subscribe(keys.estop(fleet), self._on_estop, capacity=32, open_to_strangers=True)
-        link.subscribe(keys.estop_release(fleet), self._on_release, capacity=16)
+        link.subscribe(keys.car_cmd_all(o.fleet), self._on_command, capacity=16 * self.n)
+        link.subscribe(keys.clock_ack(o.fleet), self._on_ack, capacity=64)
+        self._heartbeats = link.channel(keys.mission_heartbeat(o.fleet))
+        link.subscribe(keys.estop(o.fleet), self._on_estop, capacity=32, open_to_strangers=True)
+        link.subscribe(keys.estop_release(o.fleet), self._on_release, capacity=16)
         self.drive.bind("sim", link.epoch)
         link.start()
         self._reset_q = session.declare_queryable(
-            keys.sim_reset(fleet), zenoh.handlers.FifoChannel(16)
+            keys.sim_reset(o.fleet), zenoh.handlers.FifoChannel(16)
         )
         self._stats_q = session.declare_queryable(
-            keys.sim_stats(fleet), zenoh.handlers.FifoChannel(16)
+            keys.sim_stats(o.fleet), zenoh.handlers.FifoChannel(16)
         )
-        self.reset(seed, self.default_poses)
-        self._token = session.liveliness().declare_token(keys.alive_sim(fleet))
+        self.reset(o.seed, self.default_poses)
+        self._token = session.liveliness().declare_token(keys.alive_sim(o.fleet))
 
     # ---------------------------------------------------------------------------------------
     # handlers (the fleet link's worker thread; liveliness on zenoh's)
@@ -773,26 +781,25 @@ def main(argv: list[str] | None = None) -> int:
             st.latency_p50_ms,
         )
 
+    options = SimOptions(
+        fleet=args.fleet,
+        scenario=scenario,
+        params=params,
+        realtime=args.realtime,
+        command_timeout=args.command_timeout,
+        watchdog=args.watchdog,
+        seed=args.seed,
+        video=args.video,
+        secret=secret,
+        safety=safety,
+        sensing=sensing,
+    )
     return serve(
         cfg,
         stop,
         log,
         "the simulator",
-        lambda session: SimService(
-            session,
-            args.fleet,
-            scenario,
-            params,
-            args.realtime,
-            args.command_timeout,
-            args.watchdog,
-            args.seed,
-            log,
-            args.video,
-            secret,
-            safety,
-            sensing,
-        ),
+        lambda session: SimService(session, options, log),
         summary,
     )
 

@@ -11,6 +11,7 @@ bus); those parametrized with ``bus`` run again beside it on real zenoh sessions
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import threading
@@ -35,9 +36,9 @@ from carpush_common.planning.pipeline import make_plan
 from carpush_common.sim.lockstep import STOPPED_SPEED
 from carpush_common.sim.params import SimParams
 from services import transport
-from services.car_service import CarService
-from services.coordinator import CoordinatorService
-from services.sim_service import SimService
+from services.car_service import CarOptions, CarService
+from services.coordinator import CoordinatorOptions, CoordinatorService
+from services.sim_service import SimOptions, SimService
 from tests.fake_zenoh import FakeSession
 from tests.support import open_hub, open_peer, wait_routed, wait_until
 
@@ -261,18 +262,22 @@ def heartbeat(
 LEADER = LeaderParams(period=0.02, timeout=0.1, wait=0.15)
 
 
-def coordinator(bus: Bus) -> CoordinatorService:
-    return CoordinatorService(
-        bus.session,
-        FLEET,
-        SCENARIO,
-        MissionParams(),
-        False,
-        LOG,
+def coordinator_options(**changes: Any) -> CoordinatorOptions:
+    """The test fleet's coordinator, with ``changes``."""
+    base = CoordinatorOptions(
+        fleet=FLEET,
+        scenario=SCENARIO,
+        params=MissionParams(),
+        feedback=False,
         secret=SECRET,
         safety=SAFETY,
         leader=LEADER,
     )
+    return dataclasses.replace(base, **changes)
+
+
+def coordinator(bus: Bus) -> CoordinatorService:
+    return CoordinatorService(bus.session, coordinator_options(), LOG)
 
 
 def leads(service: CoordinatorService, bus: Bus) -> None:
@@ -479,7 +484,16 @@ def test_coordinator_runs_a_mission_and_fails_it_when_a_car_falls_silent(fake_bu
 
 def car(bus: Bus, car_id: int = 0) -> CarService:
     params = MppiParams(num_samples=32, horizon=10)
-    return CarService(bus.session, FLEET, car_id, SCENARIO, params, 0.5, LOG, SECRET, SAFETY)
+    options = CarOptions(
+        fleet=FLEET,
+        car_id=car_id,
+        scenario=SCENARIO,
+        params=params,
+        hold_after=0.5,
+        secret=SECRET,
+        safety=SAFETY,
+    )
+    return CarService(bus.session, options, LOG)
 
 
 def test_car_answers_an_emergency_stop_at_once_even_from_a_stranger(bus: Bus) -> None:
@@ -567,19 +581,18 @@ def test_car_lapses_a_silent_lease_and_tells_the_fleet(fake_bus: Bus) -> None:
 
 
 def sim(bus: Bus) -> SimService:
-    return SimService(
-        bus.session,
-        FLEET,
-        SCENARIO,
-        SimParams(),
-        False,
-        1.0,
-        0.5,
-        0,
-        LOG,
+    options = SimOptions(
+        fleet=FLEET,
+        scenario=SCENARIO,
+        params=SimParams(),
+        realtime=False,
+        command_timeout=1.0,
+        watchdog=0.5,
+        seed=0,
         secret=SECRET,
         safety=SAFETY,
     )
+    return SimService(bus.session, options, LOG)
 
 
 def test_sim_resets_for_members_only_and_refuses_malformed_requests(bus: Bus) -> None:
@@ -687,10 +700,7 @@ def test_a_restarted_coordinator_reports_the_mission_its_predecessor_left(
     bus = fake_bus
     db = tmp_path / "state" / "missions.sqlite"
     fleet_round, _ = standing_fleet(bus)
-    first = CoordinatorService(
-        bus.session, FLEET, SCENARIO, MissionParams(), False, LOG, secret=SECRET, safety=SAFETY,
-        store=MissionStore(db), leader=LEADER,
-    )  # fmt: skip
+    first = CoordinatorService(bus.session, coordinator_options(store=MissionStore(db)), LOG)
     with Player(fleet_round), running(first, bus):
         leads(first, bus)
         (reply,) = bus.query("operator", keys.mission(FLEET), msg.MissionRequest("m7").encode(), 30)
@@ -702,10 +712,7 @@ def test_a_restarted_coordinator_reports_the_mission_its_predecessor_left(
         states = [t.state for t in store.history()]
     assert states[0] == "accepted" and states[-1] not in FINAL_STATES, states
 
-    second = CoordinatorService(
-        bus.session, FLEET, SCENARIO, MissionParams(), False, LOG, secret=SECRET, safety=SAFETY,
-        store=MissionStore(db), leader=LEADER,
-    )  # fmt: skip
+    second = CoordinatorService(bus.session, coordinator_options(store=MissionStore(db)), LOG)
     with running(second, bus):
         leads(second, bus)
         (reply,) = bus.query("operator", keys.mission_status(FLEET), b"", 10)
