@@ -478,7 +478,7 @@ def _batches(
             else:
                 smap = base
             try:
-                result = _cbs(smap, own, solved, car, params, deadline, stats)
+                result = _HighLevel(smap, own, solved, car, params, deadline, stats).solve()
                 break
             except ClcbsError as err:
                 reason = err.reason
@@ -525,92 +525,123 @@ def _for(c: Constraint, agent: int) -> Constraint:
     return ArrivalConstraint(agent, c.earliest)
 
 
-def _cbs(
-    smap: StaticMap,
-    tasks: Sequence[AgentTask],
-    earlier: Sequence[TimedPath],
-    car: ClcbsCarConfig,
-    params: ClcbsSearchParams,
-    deadline: float,
-    stats: SearchStats,
-) -> list[TimedPath]:
-    fp = smap.fp
-    n = len(tasks)
-    planners = [LowLevelPlanner(smap, t) for t in tasks]
-    finder = ConflictFinder(fp, car.agent_margin, params.collision_tolerance, smap.spacing)
+_Child = tuple[dict[int, Constraint], dict[int, TimedPath]]
+"""A child of a high-level node: the constraint added per car, and that car's new path."""
 
-    def low(i: int, cons: Sequence[Constraint]) -> TimedPath | None:
-        if time.monotonic() > deadline:
-            raise ClcbsError("time_limit", "the time limit was reached")
-        dyn = DynamicContext(
-            fp, cons, earlier, car.agent_margin, params.collision_tolerance, smap.spacing
+
+def _time_limit() -> ClcbsError:
+    return ClcbsError("time_limit", "the time limit was reached")
+
+
+class _HighLevel:
+    """The focal CBS of one batch: ``tasks`` are the batch's cars, ``earlier`` the timed paths
+    of the earlier batches (moving obstacles); ``deadline`` is ``time.monotonic()`` time.
+    Counters go to ``stats``; the high-level node bound is per batch."""
+
+    def __init__(
+        self,
+        smap: StaticMap,
+        tasks: Sequence[AgentTask],
+        earlier: Sequence[TimedPath],
+        car: ClcbsCarConfig,
+        params: ClcbsSearchParams,
+        deadline: float,
+        stats: SearchStats,
+    ) -> None:
+        self.smap = smap
+        self.earlier = earlier
+        self.car = car
+        self.params = params
+        self.deadline = deadline
+        self.stats = stats
+        self.planners = [LowLevelPlanner(smap, t) for t in tasks]
+        self.finder = ConflictFinder(
+            smap.fp, car.agent_margin, params.collision_tolerance, smap.spacing
         )
-        lim = min(deadline, time.monotonic() + params.low_level_time_limit)
-        r: LowLevelResult = planners[i].plan(dyn, lim)
+        self.order = 0  # creation order of the nodes: the last tie-break of the open list
+
+    def low(self, i: int, cons: Sequence[Constraint]) -> TimedPath | None:
+        """Car ``i``'s path under ``cons`` (None: none found), noting which bound cut it."""
+        if time.monotonic() > self.deadline:
+            raise _time_limit()
+        smap, car, params, stats = self.smap, self.car, self.params, self.stats
+        dyn = DynamicContext(
+            smap.fp, cons, self.earlier, car.agent_margin, params.collision_tolerance, smap.spacing
+        )
+        lim = min(self.deadline, time.monotonic() + params.low_level_time_limit)
+        r: LowLevelResult = self.planners[i].plan(dyn, lim)
         stats.low_level_calls += 1
         stats.low_level_expanded += r.expanded
         if r.reason == "time":
-            if time.monotonic() > deadline:
-                raise ClcbsError("time_limit", "the time limit was reached")
+            if time.monotonic() > self.deadline:
+                raise _time_limit()
             stats.budget_hit = stats.budget_hit or "low-level search time"
         elif r.reason == "expansions":
             stats.budget_hit = stats.budget_hit or "low-level expansion"
         return r.path
 
-    paths: list[TimedPath] = []
-    for i in range(n):
-        p = low(i, [])
-        if p is None:
-            raise ClcbsError("exhausted", f"car {i} has no path on its own")
-        paths.append(p)
-    try:
-        conflicts = finder.all_pairs(paths, deadline)
-    except _Timeout:
-        raise ClcbsError("time_limit", "the time limit was reached") from None
-    order = 0
-    root = _Node(sum(p.cost for p in paths), order, paths, [() for _ in range(n)], conflicts)
-    open_ = _FocalOpen(params.focal_weight)
-    open_.push(root)
-    expanded = 0  # this batch's high-level nodes (the bound is per batch)
-    extra = car.constraint_extra_steps
-    while True:
-        lowest = open_.lowest_cost()
-        node = open_.pop()
-        if node is None:
-            break
-        if time.monotonic() > deadline:
-            raise ClcbsError("time_limit", "the time limit was reached")
-        if expanded >= params.high_level_max_nodes:
-            stats.budget_hit = stats.budget_hit or "high-level node"
-            raise ClcbsError("budget", "the high-level node bound was reached")
-        expanded += 1
-        stats.high_level_expanded += 1
-        while True:  # expand `node`; a bypass replaces its paths and expands it again
+    def root(self) -> _Node:
+        """Every car on its own path, without constraints."""
+        paths: list[TimedPath] = []
+        for i in range(len(self.planners)):
+            p = self.low(i, [])
+            if p is None:
+                raise ClcbsError("exhausted", f"car {i} has no path on its own")
+            paths.append(p)
+        try:
+            conflicts = self.finder.all_pairs(paths, self.deadline)
+        except _Timeout:
+            raise _time_limit() from None
+        return _Node(sum(p.cost for p in paths), self.order, paths, [() for _ in paths], conflicts)
+
+    def solve(self) -> list[TimedPath]:
+        """The first conflict-free node's paths, expanding nodes in focal order."""
+        open_ = _FocalOpen(self.params.focal_weight)
+        open_.push(self.root())
+        expanded = 0
+        while True:
+            lowest = open_.lowest_cost()
+            node = open_.pop()
+            if node is None:
+                break
+            if time.monotonic() > self.deadline:
+                raise _time_limit()
+            if expanded >= self.params.high_level_max_nodes:
+                self.stats.budget_hit = self.stats.budget_hit or "high-level node"
+                raise ClcbsError("budget", "the high-level node bound was reached")
+            expanded += 1
+            self.stats.high_level_expanded += 1
+            children = self.children(node)
             if not node.conflicts:
                 # (a bypass may have made the node cheaper than the lowest open cost was)
-                stats.lower_bound += min(node.cost, lowest if lowest is not None else node.cost)
+                self.stats.lower_bound += min(node.cost, node.cost if lowest is None else lowest)
                 return node.paths
+            for cons, new_paths in children:
+                open_.push(self.child(node, cons, new_paths))
+        if self.stats.budget_hit is not None:
+            raise ClcbsError(
+                "budget", f"every branch failed or hit the {self.stats.budget_hit} bound"
+            )
+        raise ClcbsError("exhausted", "every branch failed")
+
+    def children(self, node: _Node) -> list[_Child]:
+        """The children of ``node``'s first conflict that have paths. A bypass is adopted into
+        ``node`` itself (its paths change) and the node is split again; none are returned once
+        ``node`` is conflict-free."""
+        extra = self.car.constraint_extra_steps
+        while node.conflicts:
             k, i, j = node.first_conflict()
             _pi, avoid_i, keep_i = _window(node.paths[i], k, extra)
             _pj, avoid_j, keep_j = _window(node.paths[j], k, extra)
-            children: list[tuple[dict[int, Constraint], dict[int, TimedPath]]] = []
+            children: list[_Child] = []
             bypassed = False
             for a, con in ((i, _for(avoid_j, i)), (j, _for(avoid_i, j))):
-                p = low(a, (*node.constraints[a], con))
+                p = self.low(a, (*node.constraints[a], con))
                 if p is None:
                     continue
-                if params.bypass and p.cost <= node.paths[a].cost + 1e-9:
-                    new_paths = list(node.paths)
-                    new_paths[a] = p
-                    new_conf = finder.update(node.conflicts, new_paths, [a])
-                    if len(new_conf) < node.n_conflicts:
-                        # the path satisfies the node's own constraints too: adopt it
-                        node.paths = new_paths
-                        node.conflicts = new_conf
-                        node.cost = sum(q.cost for q in new_paths)
-                        stats.bypasses += 1
-                        bypassed = True
-                        break
+                if self.bypass(node, a, p):
+                    bypassed = True
+                    break
                 children.append(({a: con}, {a: p}))
             if bypassed:
                 continue
@@ -618,29 +649,44 @@ def _cbs(
             pair = {i: _for(keep_i, i), j: _for(keep_j, j)}
             new: dict[int, TimedPath] = {}
             for a, con in pair.items():
-                p = low(a, (*node.constraints[a], con))
+                p = self.low(a, (*node.constraints[a], con))
                 if p is None:
                     break
                 new[a] = p
             else:
                 children.append((pair, new))
-            for cons, new_paths_of in children:
-                constraints = list(node.constraints)
-                for a, con in cons.items():
-                    constraints[a] = (*constraints[a], con)
-                child_paths = list(node.paths)
-                for a, p in new_paths_of.items():
-                    child_paths[a] = p
-                order += 1
-                child = _Node(
-                    sum(q.cost for q in child_paths),
-                    order,
-                    child_paths,
-                    constraints,
-                    finder.update(node.conflicts, child_paths, list(new_paths_of)),
-                )
-                open_.push(child)
-            break
-    if stats.budget_hit is not None:
-        raise ClcbsError("budget", f"every branch failed or hit the {stats.budget_hit} bound")
-    raise ClcbsError("exhausted", "every branch failed")
+            return children
+        return []
+
+    def bypass(self, node: _Node, a: int, p: TimedPath) -> bool:
+        """Adopt ``p`` as car ``a``'s path in ``node`` when it costs no more and leaves fewer
+        conflicting pairs (it satisfies the node's own constraints too)."""
+        if not (self.params.bypass and p.cost <= node.paths[a].cost + 1e-9):
+            return False
+        new_paths = list(node.paths)
+        new_paths[a] = p
+        new_conf = self.finder.update(node.conflicts, new_paths, [a])
+        if len(new_conf) >= node.n_conflicts:
+            return False
+        node.paths = new_paths
+        node.conflicts = new_conf
+        node.cost = sum(q.cost for q in new_paths)
+        self.stats.bypasses += 1
+        return True
+
+    def child(self, node: _Node, cons: dict[int, Constraint], paths: dict[int, TimedPath]) -> _Node:
+        """``node`` with the constraints ``cons`` added and the paths ``paths`` replaced."""
+        constraints = list(node.constraints)
+        for a, con in cons.items():
+            constraints[a] = (*constraints[a], con)
+        child_paths = list(node.paths)
+        for a, p in paths.items():
+            child_paths[a] = p
+        self.order += 1
+        return _Node(
+            sum(q.cost for q in child_paths),
+            self.order,
+            child_paths,
+            constraints,
+            self.finder.update(node.conflicts, child_paths, list(paths)),
+        )
