@@ -28,7 +28,7 @@ from __future__ import annotations
 import heapq
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -129,6 +129,104 @@ class _Tracker:
             if follows:
                 return False
         return True
+
+
+class _Tree:
+    """The search tree as parallel lists indexed by node: pose (rear axle, m, m, rad), step,
+    cost so far, parent index (-1: the root), the motion that reached it (curvature 1/m,
+    signed length m), direction (1 forward, -1 backwards, 0 none yet), phase (0: still on the
+    departure from a start contact, 1 after) and track (see :class:`_Tracker`)."""
+
+    def __init__(self, start: Pose, phase: int, track: int) -> None:
+        self.poses: list[Pose] = [start]
+        self.times = [0]
+        self.gs = [0.0]
+        self.parents = [-1]
+        self.motions: list[tuple[float, float]] = [(0.0, 0.0)]
+        self.dirs = [0]
+        self.phases = [phase]
+        self.tracks = [track]
+
+    def append(
+        self,
+        parent: int,
+        pose: Pose,
+        t: int,
+        g: float,
+        m: tuple[float, float],
+        d: int,
+        ph: int,
+        track: int,
+    ) -> int:
+        """Add a node that is not for the open list (a step inside a chain); its index."""
+        self.poses.append(pose)
+        self.times.append(t)
+        self.gs.append(g)
+        self.parents.append(parent)
+        self.motions.append(m)
+        self.dirs.append(d)
+        self.phases.append(ph)
+        self.tracks.append(track)
+        return len(self.poses) - 1
+
+
+_AddNode = Callable[[int, Pose, int, float, tuple[float, float], int, int, int, float], None]
+"""``add(parent, pose, step, g, motion, direction, phase, track, h)``: see :func:`_node_adder`."""
+
+
+def _node_adder(
+    tree: _Tree,
+    heap: list[tuple[float, int, int]],
+    closed: set[tuple[int, ...]],
+    res: float,
+    hbins: int,
+    t_cap: int,
+    ready: int,
+    step_floor: float,
+) -> _AddNode:
+    """The function that adds a node to ``tree`` and pushes it on ``heap`` as (g + h, order,
+    index), unless its closed-set cell (``res`` m, ``hbins``, steps capped at ``t_cap``) is
+    closed or was reached as cheaply. Before step ``ready`` (when the goal becomes free for
+    good) ``h`` is raised to the steps that remain times ``step_floor``. A closure over the
+    tree's lists: it runs once per successor, where attribute look-ups would cost."""
+    poses, times, gs, parents = tree.poses, tree.times, tree.gs, tree.parents
+    motions, dirs, phases, tracks = tree.motions, tree.dirs, tree.phases, tree.tracks
+    best: dict[tuple[int, ...], float] = {}
+    counter = 0
+
+    def add(
+        parent: int,
+        pose: Pose,
+        t: int,
+        g: float,
+        m: tuple[float, float],
+        d: int,
+        ph: int,
+        track: int,
+        h: float,
+    ) -> None:
+        nonlocal counter
+        k = closed_set_key(pose, t, ph, res, hbins, t_cap, track)
+        if k in closed:
+            return
+        old = best.get(k)
+        if old is not None and old <= g:
+            return
+        best[k] = g
+        poses.append(pose)
+        times.append(t)
+        gs.append(g)
+        parents.append(parent)
+        motions.append(m)
+        dirs.append(d)
+        phases.append(ph)
+        tracks.append(track)
+        counter += 1
+        if t < ready:  # it cannot park at the goal before `ready`: that many steps remain
+            h = max(h, (ready - t) * step_floor)
+        heapq.heappush(heap, (g + h, counter, len(poses) - 1))
+
+    return add
 
 
 class LowLevelPlanner:
@@ -253,16 +351,18 @@ class LowLevelPlanner:
         res: float,
         hbins: int,
     ) -> LowLevelResult:
+        """One hybrid A* at closed-set resolution ``res`` m and ``hbins`` headings per turn,
+        under the moving obstacles and constraints ``dyn``, until ``deadline``
+        (``time.monotonic()``) or ``max_exp`` expansions; the car may park at its goal from
+        step ``ready`` on."""
         smap, car = self.smap, self.car
         if max_exp <= 0:
             return LowLevelResult(None, "expansions", 0)
         tracker = _Tracker(dyn.forbids)
         horizon = max(dyn.horizon, ready, tracker.last)
-        t_cap = horizon + 1
         radius2 = self.params.analytic_radius**2
         goal = self.search_goal
-        n_prims = len(smap.primitives)
-        wait_idx = n_prims
+        wait_idx = len(smap.primitives)
         wait_cost = car.wait_cost
         # the least cost of one step (analytic steps can be shorter: not admissible there, as
         # the weighted spatial heuristic is not)
@@ -271,55 +371,20 @@ class LowLevelPlanner:
         prim_cost = self._prim_cost
         empty = dyn.empty
         tracking = bool(tracker.forbids)
-
-        # node arrays
-        poses: list[Pose] = [self.task.start]
-        times = [0]
-        gs = [0.0]
-        parents = [-1]
-        motions: list[tuple[float, float]] = [(0.0, 0.0)]
-        dirs = [0]
-        phases = [0 if self.departure else 1]
         start_track = tracker.step(0, self.task.start, 0) if tracking else 0
-        tracks = [start_track]
-        best: dict[tuple[int, ...], float] = {}
+        tree = _Tree(self.task.start, 0 if self.departure else 1, start_track)
+        poses, times, gs, dirs, phases, tracks = (
+            tree.poses,
+            tree.times,
+            tree.gs,
+            tree.dirs,
+            tree.phases,
+            tree.tracks,
+        )
         closed: set[tuple[int, ...]] = set()
-        counter = 0
-        heap: list[tuple[float, int, int]] = []
-
-        def add(
-            parent: int,
-            pose: Pose,
-            t: int,
-            g: float,
-            m: tuple[float, float],
-            d: int,
-            ph: int,
-            track: int,
-            h: float,
-        ) -> None:
-            nonlocal counter
-            k = closed_set_key(pose, t, ph, res, hbins, t_cap, track)
-            if k in closed:
-                return
-            old = best.get(k)
-            if old is not None and old <= g:
-                return
-            best[k] = g
-            poses.append(pose)
-            times.append(t)
-            gs.append(g)
-            parents.append(parent)
-            motions.append(m)
-            dirs.append(d)
-            phases.append(ph)
-            tracks.append(track)
-            counter += 1
-            if t < ready:  # it cannot park at the goal before `ready`: that many steps remain
-                h = max(h, (ready - t) * step_floor)
-            heapq.heappush(heap, (g + h, counter, len(poses) - 1))
-
-        heapq.heappush(heap, (self.heuristic(self.search_start), 0, 0))
+        heap = [(self.heuristic(self.search_start), 0, 0)]
+        t_cap = horizon + 1
+        add = _node_adder(tree, heap, closed, res, hbins, t_cap, ready, step_floor)
         expanded = 0
         while heap:
             _, _, n = heapq.heappop(heap)
@@ -333,38 +398,16 @@ class LowLevelPlanner:
                 return LowLevelResult(None, "expansions", expanded)
             if expanded & 31 == 0 and time.monotonic() > deadline:
                 return LowLevelResult(None, "time", expanded)
-            g = gs[n]
             if ph == 0:
-                # still touching the object at the start: wait, or take the departure moves
-                h0 = self.heuristic(self.search_start)
-                if t < horizon and dyn.free((pose, 0.0, 0.0), t + 1):
-                    tw = tracker.step(tr, pose, t + 1) if tracking else 0
-                    if tw >= 0:
-                        add(n, pose, t + 1, g + wait_cost, (0.0, 0.0), dirs[n], 0, tw, h0)
-                chain = self._chain(pose, t, g, dirs[n], tr, self.departure, dyn, tracker, True)
-                if chain is not None:
-                    parent = n
-                    for q, (cp, ct, cg, cm, cd, ctr) in enumerate(chain):
-                        if q == len(chain) - 1:
-                            add(parent, cp, ct, cg, cm, cd, 1, ctr, self.heuristic(cp))
-                        else:
-                            poses.append(cp)
-                            times.append(ct)
-                            gs.append(cg)
-                            parents.append(parent)
-                            motions.append(cm)
-                            dirs.append(cd)
-                            phases.append(0)
-                            tracks.append(ctr)
-                            parent = len(poses) - 1
+                self._expand_departure(n, tree, add, dyn, tracker, horizon)
                 continue
+            g = gs[n]
             # analytic shot to the goal
             if (pose[0] - goal[0]) ** 2 + (pose[1] - goal[1]) ** 2 <= radius2:
                 found = self._shot(pose, t, g, dirs[n], tr, dyn, tracker, ready)
                 if found is not None:
-                    return LowLevelResult(
-                        self._build(n, found, poses, parents, motions, gs), "ok", expanded
-                    )
+                    path = self._build(n, found, poses, tree.parents, tree.motions, gs)
+                    return LowLevelResult(path, "ok", expanded)
             succ = self._successors(pose)
             if empty:
                 dfree = None
@@ -390,6 +433,32 @@ class LowLevelPlanner:
                 if tw >= 0:
                     add(n, pose, t1, g + wait_cost, (0.0, 0.0), d0, 1, tw, self.heuristic(pose))
         return LowLevelResult(None, "exhausted", expanded)
+
+    def _expand_departure(
+        self,
+        n: int,
+        tree: _Tree,
+        add: _AddNode,
+        dyn: DynamicContext,
+        tracker: _Tracker,
+        horizon: int,
+    ) -> None:
+        """Expand node ``n`` while the car still touches the object at its start: wait there, or
+        drive the whole departure (its inner steps join the tree but not the open list)."""
+        pose, t, g, d, tr = tree.poses[n], tree.times[n], tree.gs[n], tree.dirs[n], tree.tracks[n]
+        h0 = self.heuristic(self.search_start)
+        if t < horizon and dyn.free((pose, 0.0, 0.0), t + 1):
+            tw = tracker.step(tr, pose, t + 1) if tracker.forbids else 0
+            if tw >= 0:
+                add(n, pose, t + 1, g + self.car.wait_cost, (0.0, 0.0), d, 0, tw, h0)
+        chain = self._chain(pose, t, g, d, tr, self.departure, dyn, tracker, True)
+        if not chain:
+            return
+        parent = n
+        for cp, ct, cg, cm, cd, ctr in chain[:-1]:
+            parent = tree.append(parent, cp, ct, cg, cm, cd, 0, ctr)
+        cp, ct, cg, cm, cd, ctr = chain[-1]
+        add(parent, cp, ct, cg, cm, cd, 1, ctr, self.heuristic(cp))
 
     def _chain(
         self,
