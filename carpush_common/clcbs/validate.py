@@ -73,6 +73,16 @@ def _footprint(car: ClcbsCarConfig) -> Footprint:
     return Footprint(car.length_front, car.length_back, car.width)
 
 
+@dataclass(frozen=True)
+class _Tolerances:
+    """What the checks allow: ``pose`` (m and rad) at the start, the goal and as slip, ``turn``
+    (rad) of heading change beyond what a step's length allows, ``depth`` (m) of penetration."""
+
+    pose: float
+    turn: float
+    depth: float
+
+
 def validate_paths(
     instance: Instance,
     car: ClcbsCarConfig,
@@ -99,9 +109,11 @@ def validate_paths(
     """
     fp = _footprint(car)
     r_pos = math.sqrt(2.0) * rounding
-    pose_tol = pose_tol + 2.0 * r_pos
-    turn_tol = 2.0 * r_pos / car.turning_radius + 2.0 * heading_rounding
-    tol = tol + 2.0 * (r_pos + fp.reach * heading_rounding)
+    tols = _Tolerances(
+        pose=pose_tol + 2.0 * r_pos,
+        turn=2.0 * r_pos / car.turning_radius + 2.0 * heading_rounding,
+        depth=tol + 2.0 * (r_pos + fp.reach * heading_rounding),
+    )
     names = instance.names
     out: list[Violation] = []
     if len(paths) != instance.n_agents:
@@ -110,73 +122,111 @@ def validate_paths(
         )
     n = min(len(paths), instance.n_agents)
     motions: list[list[MotionTuple]] = []
-    kmax = 1.0 / car.turning_radius
     for i in range(n):
-        name = names[i]
         ps = [(float(p[0]), float(p[1]), float(p[2])) for p in paths[i]]
         if not ps:
-            out.append(Violation(name, 0, "missing", "empty path"))
+            out.append(Violation(names[i], 0, "missing", "empty path"))
             motions.append([])
             continue
         if times is not None:
             ts = list(times[i])
             if ts != list(range(len(ts))):
                 out.append(
-                    Violation(name, 0, "time", f"steps must be 0, 1, 2, ...; got {ts[:6]}...")
+                    Violation(names[i], 0, "time", f"steps must be 0, 1, 2, ...; got {ts[:6]}...")
                 )
-        for label, p, q, k in (
-            ("start", ps[0], instance.starts[i], 0),
-            ("goal", ps[-1], instance.goals[i], len(ps) - 1),
-        ):
-            err = math.hypot(p[0] - q[0], p[1] - q[1])
-            herr = abs(wrap_angle(p[2] - q[2]))
-            if err > pose_tol or herr > pose_tol:
-                out.append(
-                    Violation(
-                        name,
-                        k,
-                        label,
-                        f"pose {_fmt(p)} is {err:.4f} m / {herr:.4f} rad from {_fmt(q)}",
-                    )
-                )
-        ms: list[MotionTuple] = []
-        for k in range(1, len(ps)):
-            kappa, length, slip = reconstruct_motion(ps[k - 1], ps[k])
-            problems = []
-            if slip > pose_tol:
-                problems.append(f"slides {slip:.4f} off any arc")
-            if abs(kappa * length) > (kmax * (1.0 + 1e-3) + 1e-4) * abs(length) + turn_tol:
-                problems.append(f"radius {1.0 / abs(kappa):.3f} m below {car.turning_radius:.3f} m")
-            if abs(length) > car.step * (1.0 + 1e-3) + pose_tol:
-                problems.append(f"length {abs(length):.4f} m over one step ({car.step:.4f} m)")
-            if length < 0 and not car.allow_reverse:
-                problems.append("drives backwards")
-            if problems:
-                out.append(Violation(name, k, "motion", "; ".join(problems)))
-            ms.append((ps[k - 1], kappa, length))
+        ends = ((0, instance.starts[i], "start"), (len(ps) - 1, instance.goals[i], "goal"))
+        out.extend(_end_violations(names[i], ps, ends, tols))
+        ms, bad = _step_motions(names[i], ps, car, tols)
+        out.extend(bad)
         motions.append(ms)
+    out.extend(_static_violations(instance, car, fp, motions, tols.depth))
+    out.extend(_car_collisions(fp, names, paths, motions, tols.depth))
+    return out
 
-    # static world, swept
+
+def _end_violations(
+    name: str,
+    ps: Sequence[Pose],
+    ends: Sequence[tuple[int, Pose, str]],
+    tols: _Tolerances,
+) -> list[Violation]:
+    """Where pose ``ps[k]`` is farther than ``tols.pose`` (m, rad) from the wanted pose, for each
+    ``(k, wanted, label)`` of ``ends``."""
+    out: list[Violation] = []
+    for k, q, label in ends:
+        p = ps[k]
+        err = math.hypot(p[0] - q[0], p[1] - q[1])
+        herr = abs(wrap_angle(p[2] - q[2]))
+        if err > tols.pose or herr > tols.pose:
+            detail = f"pose {_fmt(p)} is {err:.4f} m / {herr:.4f} rad from {_fmt(q)}"
+            out.append(Violation(name, k, label, detail))
+    return out
+
+
+def _step_motions(
+    name: str, ps: Sequence[Pose], car: ClcbsCarConfig, tols: _Tolerances
+) -> tuple[list[MotionTuple], list[Violation]]:
+    """The motion of each step of ``ps`` (its start pose, curvature 1/m, signed length m) and
+    the steps that no car can drive in one step."""
+    kmax = 1.0 / car.turning_radius
+    ms: list[MotionTuple] = []
+    out: list[Violation] = []
+    for k in range(1, len(ps)):
+        kappa, length, slip = reconstruct_motion(ps[k - 1], ps[k])
+        problems = []
+        if slip > tols.pose:
+            problems.append(f"slides {slip:.4f} off any arc")
+        if abs(kappa * length) > (kmax * (1.0 + 1e-3) + 1e-4) * abs(length) + tols.turn:
+            problems.append(f"radius {1.0 / abs(kappa):.3f} m below {car.turning_radius:.3f} m")
+        if abs(length) > car.step * (1.0 + 1e-3) + tols.pose:
+            problems.append(f"length {abs(length):.4f} m over one step ({car.step:.4f} m)")
+        if length < 0 and not car.allow_reverse:
+            problems.append("drives backwards")
+        if problems:
+            out.append(Violation(name, k, "motion", "; ".join(problems)))
+        ms.append((ps[k - 1], kappa, length))
+    return ms, out
+
+
+def _static_violations(
+    instance: Instance,
+    car: ClcbsCarConfig,
+    fp: Footprint,
+    motions: Sequence[Sequence[MotionTuple]],
+    tol: float,
+) -> list[Violation]:
+    """Every step's swept footprint against the obstacles and bounds (``tol`` m of depth)."""
     tb = instance.touchable
     box_margin = np.where(tb, -CONTACT_TOLERANCE, 0.0) if tb.shape[0] else None
     static = Obstacles(
         instance.discs, instance.boxes, box_margin, (), instance.bounds, car.bounds_mode
     )
-    for i in range(n):
-        for k, m in enumerate(motions[i], start=1):
+    out: list[Violation] = []
+    for i, ms in enumerate(motions):
+        for k, m in enumerate(ms, start=1):
             hit = motion_overlap(fp, m, static, tol=tol)
             if hit is not None:
                 kind = "bounds" if hit.kind == "bounds" else "obstacle"
                 out.append(
                     Violation(
-                        names[i],
+                        instance.names[i],
                         k,
                         kind,
                         f"{hit.kind} {hit.index} penetrated {hit.depth:.4f} m at {hit.tau:.2f} of the step",
                     )
                 )
+    return out
 
-    # cars against each other, parked cars included
+
+def _car_collisions(
+    fp: Footprint,
+    names: Sequence[str],
+    paths: Sequence[Sequence[Pose]],
+    motions: Sequence[Sequence[MotionTuple]],
+    tol: float,
+) -> list[Violation]:
+    """The cars' swept footprints against each other, step by step, parked cars included."""
+    n = len(motions)
     horizon = max(1, max((len(m) for m in motions), default=0))
     reach = fp.reach
 
@@ -188,6 +238,7 @@ def validate_paths(
         return ((float(last[0]), float(last[1]), float(last[2])), 0.0, 0.0)
 
     present = np.array([bool(paths[i]) for i in range(n)])
+    out: list[Violation] = []
     for k in range(1, horizon + 1):
         ms_k = [motion_at(i, k) if present[i] else ((0.0, 0.0, 0.0), 0.0, 0.0) for i in range(n)]
         # two footprints can only meet when their starts are within both lengths and reaches
