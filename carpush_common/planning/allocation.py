@@ -52,7 +52,7 @@ import dataclasses
 import functools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -426,12 +426,28 @@ def allocate(
     ctx = _context(scenario.object, scenario.robots, p)
     tw = np.asarray(twist, dtype=float)
     wrench = ctx.surface.wrench_from_twist(twist)  # validates the twist
-    team = ctx.team
-    car = team.car
-    n_cars = team.count
-    mu = team.mu_contact
-    force = wrench[:2]
+    pushable = _pushable_faces(ctx, _kinematic_faces(ctx, tw, p), wrench)
+    ranking = _rank_layouts(ctx, tw, wrench, pushable, mode, p, room)
+    _raise_unranked(ctx, ranking, tw, wrench, pushable, mode)
+    order = _choices(ctx, ranking, tw, wrench, preferred, p, mode, room)
+    solves = 0
+    for choice in order:
+        J = ctx.jacobian(choice.face.face, choice.positions)
+        x = ctx.solve(J, wrench)
+        solves += 1
+        if x is None or float(np.max(np.abs(J @ x - wrench))) > 1e-7:
+            continue
+        return _result(ctx, choice, x, wrench, ranking.candidates, solves)
+    raise AllocationError(
+        "solver",
+        f"proxsuite found no solution for the {len(order)} best layouts of twist {tuple(tw)}",
+    )
 
+
+def _kinematic_faces(ctx: _Context, tw: FloatArray, p: AllocationParams) -> list[_FaceSlots]:
+    """The faces whose pushing cars all drive along their headings for body twist ``tw``
+    (eq. 6 at the face middle: on a face its lateral part does not depend on the position)."""
+    car = ctx.team.car
     kinematic: list[_FaceSlots] = []
     for slots in ctx.faces:
         mid_v = _axle_velocity(tw, slots.face, np.zeros(1), car.bumper_front)[0]
@@ -445,7 +461,16 @@ def allocate(
             f"no face of the object lets every car drive along its heading for twist {tuple(tw)} "
             "(eq. 6): the ICR must lie on the rear-axle line of the pushing cars",
         )
+    return kinematic
 
+
+def _pushable_faces(
+    ctx: _Context, kinematic: Sequence[_FaceSlots], wrench: FloatArray
+) -> list[tuple[_FaceSlots, float, float]]:
+    """``(slots, f_n, f_t)`` of the faces of ``kinematic`` whose contact can exert the force of
+    ``wrench`` (N, N, N m) inside the friction cone; ``f_n``, ``f_t`` (N) its face components."""
+    mu = ctx.team.mu_contact
+    force = wrench[:2]
     pushable: list[tuple[_FaceSlots, float, float]] = []
     worst_ratio = math.inf
     for slots in kinematic:
@@ -461,42 +486,77 @@ def allocate(
             f"the wrench {tuple(np.round(wrench, 4))} needs |f_t| / f_n = {worst_ratio:.3f} on the "
             f"pushed face, more than mu_contact {mu}; turn wider or raise robots.mu_contact",
         )
+    return pushable
 
-    candidates = 0
-    any_layout = False
-    any_forward = False
-    any_radius = False
-    any_moment = False
-    best_share = math.inf
-    ranked: list[tuple[FloatArray, FloatArray, _FaceSlots, FloatArray]] = []
+
+@dataclass
+class _Ranking:
+    """The feasible layouts of every pushable face, as ``(costs (K,), spreads (K,) m, slots,
+    positions (K, N) m)`` per face, and what the closed-form costs found on the way: for the
+    error message when no layout is feasible."""
+
+    ranked: list[tuple[FloatArray, FloatArray, _FaceSlots, FloatArray]] = field(
+        default_factory=list
+    )
+    candidates: int = 0
+    any_layout: bool = False
+    any_forward: bool = False
+    any_radius: bool = False
+    any_moment: bool = False
+    best_share: float = math.inf
+
+
+def _rank_layouts(
+    ctx: _Context,
+    tw: FloatArray,
+    wrench: FloatArray,
+    pushable: Sequence[tuple[_FaceSlots, float, float]],
+    mode: str,
+    p: AllocationParams,
+    room: tuple[float, float],
+) -> _Ranking:
+    """The closed-form cost of every layout of the ``pushable`` faces for twist ``tw``."""
+    out = _Ranking()
     for slots, f_n, f_t in pushable:
         if len(slots.layouts) == 0:
             continue
-        any_layout = True
+        out.any_layout = True
         fc = _face_costs(ctx, tw, wrench, slots, f_n, f_t, mode, p, room)
-        any_forward |= fc.any_forward
-        any_radius |= fc.any_stable
-        any_moment |= fc.any_moment
-        best_share = min(best_share, fc.best_share)
-        candidates += fc.candidates
+        out.any_forward |= fc.any_forward
+        out.any_radius |= fc.any_stable
+        out.any_moment |= fc.any_moment
+        out.best_share = min(out.best_share, fc.best_share)
+        out.candidates += fc.candidates
         fits = np.isfinite(fc.cost)
         if np.any(fits):
             s = slots.positions[slots.layouts[fits]]
-            ranked.append((fc.cost[fits], s[:, -1] - s[:, 0], slots, s))
+            out.ranked.append((fc.cost[fits], s[:, -1] - s[:, 0], slots, s))
+    return out
 
-    if not any_layout:
+
+def _raise_unranked(
+    ctx: _Context,
+    ranking: _Ranking,
+    tw: FloatArray,
+    wrench: FloatArray,
+    pushable: Sequence[tuple[_FaceSlots, float, float]],
+    mode: str,
+) -> None:
+    """Raise the AllocationError of the first constraint that left no layout, if none is left."""
+    team = ctx.team
+    car = team.car
+    if not ranking.any_layout:
         raise AllocationError(
             "contact_space",
-            f"{n_cars} bumpers of {car.bumper_width} m, {ctx.spacing:.3f} m apart, do not fit on "
-            f"the pushable face of a {scenario.object.size[:2]} m object; use a longer object or "
-            "fewer cars",
+            f"{team.count} bumpers of {car.bumper_width} m, {ctx.spacing:.3f} m apart, do not fit "
+            f"on the pushable face of a {ctx.obj.size[:2]} m object; use a longer object or fewer cars",
         )
-    if not any_forward:
+    if not ranking.any_forward:
         raise AllocationError(
             "kinematics",
             f"for twist {tuple(tw)} some car would have to drive backwards in every contact layout",
         )
-    if not any_radius:
+    if not ranking.any_radius:
         if mode == "composite":
             raise AllocationError(
                 "car_radius",
@@ -510,19 +570,33 @@ def allocate(
             f"twist {tuple(tw)} turns some car tighter than its stable radius {r_need:.3f} m in every "
             "contact layout; plan with a larger radius (r_min_object)",
         )
-    if not any_moment:
+    if not ranking.any_moment:
         raise AllocationError(
             "contact_space",
             f"the moment of wrench {tuple(np.round(wrench, 4))} needs a centre of pressure outside "
             "the positions the bumpers can reach",
         )
-    if not ranked:
+    if not ranking.ranked:
         raise AllocationError(
             "force_limit",
-            f"the best layout needs {best_share:.3f} N from one car, more than max_push_force "
-            f"{team.max_push_force} N; add cars or raise robots.max_push_force",
+            f"the best layout needs {ranking.best_share:.3f} N from one car, more than "
+            f"max_push_force {team.max_push_force} N; add cars or raise robots.max_push_force",
         )
 
+
+def _choices(
+    ctx: _Context,
+    ranking: _Ranking,
+    tw: FloatArray,
+    wrench: FloatArray,
+    preferred: Sequence[Contact] | None,
+    p: AllocationParams,
+    mode: str,
+    room: tuple[float, float],
+) -> list[_Choice]:
+    """The layouts to solve in turn: ``preferred`` first when it is feasible and within
+    ``keep_tolerance`` of the best cost, then the 8 cheapest (ties: the widest spread)."""
+    ranked = ranking.ranked
     costs = np.concatenate([r[0] for r in ranked])
     spreads = np.concatenate([r[1] for r in ranked])
     owner = np.concatenate([np.full(len(r[0]), k) for k, r in enumerate(ranked)])
@@ -539,19 +613,7 @@ def allocate(
     for j in top:
         face_slots, rows = ranked[owner[j]][2], ranked[owner[j]][3]
         order.append(_Choice(face_slots, rows[row[j]], float(costs[j])))
-
-    solves = 0
-    for choice in order:
-        J = ctx.jacobian(choice.face.face, choice.positions)
-        x = ctx.solve(J, wrench)
-        solves += 1
-        if x is None or float(np.max(np.abs(J @ x - wrench))) > 1e-7:
-            continue
-        return _result(ctx, choice, x, wrench, candidates, solves)
-    raise AllocationError(
-        "solver",
-        f"proxsuite found no solution for the {len(order)} best layouts of twist {tuple(tw)}",
-    )
+    return order
 
 
 def _evaluate(
