@@ -351,7 +351,6 @@ def plan_team_repositioning(
     """
     cur = np.asarray(starts, dtype=float).reshape(-1, 3).copy()
     target = np.asarray(goals, dtype=float).reshape(-1, 3)
-    n = len(cur)
     waves = repositioning_waves(object_pose, object_size, car, cur, target)
     params = (
         arrival_search_params(time_limit) if _arriving(object_pose, object_size, car, cur) else None
@@ -369,47 +368,22 @@ def plan_team_repositioning(
             time_limit=time_limit,
         )
     cfg = mushr_config(car)
-    out_dist = car.length + SLOT_CLEARANCE
-    times: list[list[float]] = [[0.0] for _ in range(n)]
-    poses: list[list[FloatArray]] = [[cur[i].copy()] for i in range(n)]
-    dirs: list[list[float]] = [[0.0] for _ in range(n)]
-    t = 0.0
+    timeline = _Timeline(cur, cfg.dt)
     cost = runtime = 0.0
-    dt = cfg.dt
-
-    def hold_all(until: float) -> None:
-        for i in range(n):
-            if times[i][-1] < until - 1e-9:
-                times[i].append(until)
-                poses[i].append(poses[i][-1].copy())
-                dirs[i].append(0.0)
-
-    def drive(i: int, moves: list[tuple[FloatArray, float]], t0: float) -> float:
-        # one CL-CBS time step per move (at most one step long): every time is on the dt grid
-        clock = t0
-        for pose, direction in moves:
-            clock += dt
-            times[i].append(clock)
-            poses[i].append(pose)
-            dirs[i].append(direction)
-        return clock
-
     for wave in waves.waves:
         ids = list(wave)
         # a car resting in a slot backs straight out of it first; one away from the object
         # (arriving) starts where it is
         in_slot = [_slot(object_pose, object_size, car, cur[i]) is not None for i in ids]
+        out_dist = car.length + SLOT_CLEARANCE
         outs = np.array(
             [_back(cur[i], out_dist) if in_slot[k] else cur[i] for k, i in enumerate(ids)]
         )
         ins = np.array([_back(target[i], out_dist) for i in ids])
-        end = t
-        for k, i in enumerate(ids):
-            if in_slot[k]:
-                end = max(end, drive(i, _straight(cur[i], outs[k], cfg.step, -1.0), t))
-        hold_all(end)
-        t = end
-        parked = [_parked_box(cur[i], car) for i in range(n) if i not in ids]
+        timeline.drive_all(
+            {i: _straight(cur[i], outs[k], cfg.step, -1.0) for k, i in enumerate(ids) if in_slot[k]}
+        )
+        parked = [_parked_box(cur[i], car) for i in range(len(cur)) if i not in ids]
         plan = plan_repositioning(
             object_pose,
             object_size,
@@ -423,25 +397,69 @@ def plan_team_repositioning(
         )
         cost += plan.cost
         runtime += plan.runtime
+        timeline.follow(ids, plan)
+        timeline.drive_all(
+            {i: _straight(ins[k], target[i], cfg.step, 1.0) for k, i in enumerate(ids)}
+        )
+        cur[ids] = target[ids]
+    return RepositioningPlan(timeline.paths(), cfg.dt, cost, runtime)
+
+
+class _Timeline:
+    """The cars' repositioning paths as they are put together, wave by wave: per car the times
+    (s from the start), rear-axle poses (m, m, rad, world) and directions (+1, -1, 0 waiting).
+    ``t`` is when the last move so far ends; a car not moving waits in place until then."""
+
+    def __init__(self, starts: FloatArray, dt: float) -> None:
+        n = len(starts)
+        self.dt = dt
+        self.t = 0.0
+        self.times: list[list[float]] = [[0.0] for _ in range(n)]
+        self.poses: list[list[FloatArray]] = [[starts[i].copy()] for i in range(n)]
+        self.dirs: list[list[float]] = [[0.0] for _ in range(n)]
+
+    def hold_all(self, until: float) -> None:
+        """Every car that stopped before ``until`` (s) waits in place until then."""
+        for i in range(len(self.times)):
+            if self.times[i][-1] < until - 1e-9:
+                self.times[i].append(until)
+                self.poses[i].append(self.poses[i][-1].copy())
+                self.dirs[i].append(0.0)
+
+    def drive_all(self, moves: dict[int, list[tuple[FloatArray, float]]]) -> None:
+        """Car ``i`` drives ``moves[i]`` (pose, direction), all from ``t``, one CL-CBS time
+        step per move (each at most one step long), so that every time is on the ``dt`` grid;
+        then every car waits for the last to finish."""
+        end = self.t
+        for i, path in moves.items():
+            clock = self.t
+            for pose, direction in path:
+                clock += self.dt
+                self.times[i].append(clock)
+                self.poses[i].append(pose)
+                self.dirs[i].append(direction)
+            end = max(end, clock)
+        self.hold_all(end)
+        self.t = end
+
+    def follow(self, ids: Sequence[int], plan: RepositioningPlan) -> None:
+        """Car ``ids[k]`` follows ``plan.paths[k]`` from ``t``; then every car waits for the
+        plan's end."""
         for k, i in enumerate(ids):
             p = plan.paths[k]
             for j in range(1, len(p.times)):
-                times[i].append(t + float(p.times[j]))
-                poses[i].append(np.asarray(p.poses[j], dtype=float))
-                dirs[i].append(float(p.direction[j]))
-        t += plan.duration
-        hold_all(t)
-        end = t
-        for k, i in enumerate(ids):
-            end = max(end, drive(i, _straight(ins[k], target[i], cfg.step, 1.0), t))
-            cur[i] = target[i]
-        hold_all(end)
-        t = end
-    paths = tuple(
-        CarTimedPath(np.array(times[i]), np.array(poses[i]).reshape(-1, 3), np.array(dirs[i]))
-        for i in range(n)
-    )
-    return RepositioningPlan(paths, dt, cost, runtime)
+                self.times[i].append(self.t + float(p.times[j]))
+                self.poses[i].append(np.asarray(p.poses[j], dtype=float))
+                self.dirs[i].append(float(p.direction[j]))
+        self.t += plan.duration
+        self.hold_all(self.t)
+
+    def paths(self) -> tuple[CarTimedPath, ...]:
+        """The paths so far, one per car."""
+        return tuple(
+            CarTimedPath(np.array(ts), np.array(ps).reshape(-1, 3), np.array(ds))
+            for ts, ps, ds in zip(self.times, self.poses, self.dirs, strict=True)
+        )
 
 
 def _back(pose: Sequence[float], d: float) -> FloatArray:
