@@ -239,106 +239,19 @@ def build_mjcf(scenario: Scenario, params: SimParams) -> tuple[str, WorldNames]:
 
     Every body starts at the world origin; ``Simulator.reset`` places them.
     """
-    car = scenario.robots.car
     n = scenario.robots.count
-    obj = scenario.object
-    sx, sy, sz = obj.size
-    xmin, ymin, xmax, ymax = scenario.bounds
-    mu_g = obj.mu_ground
-    mu_c = scenario.robots.mu_contact
-
     bodies: list[str] = []
     actuators: list[str] = []
     tendons: list[str] = []
     for i in range(n):
         make = _planar_car if params.planar_cars else _wheeled_car
-        b, a, t = make(i, car, params)
+        b, a, t = make(i, scenario.robots.car, params)
         bodies.append(b)
         actuators.extend(a)
         tendons.extend(t)
-
-    grid = support_grid(sx, sy, params)
-    n_feet = len(grid)
-    foot_mass = _FOOT_MASS_FRACTION * obj.mass / n_feet
-    body_mass = obj.mass - n_feet * foot_mass
-    spring = (body_mass * GRAVITY / n_feet) / _FOOT_DEFLECTION
-    damping = _FOOT_DAMPING_RATIO * 2.0 * math.sqrt(spring * body_mass / n_feet)
-    # Yaw inertia of the whole object is the box's; the feet carry their point-mass share.
-    izz = obj.mass * (sx**2 + sy**2) / 12 - foot_mass * sum(x * x + y * y for x, y in grid)
-    support = "".join(
-        f'<body name="foot{k}" pos="{_vec(x, y, -sz / 2 + _SUPPORT_RADIUS)}">'
-        f'<joint name="foot{k}_z" type="slide" axis="0 0 1" stiffness="{_f(spring)}" '
-        f'damping="{_f(damping)}" springref="{_f(-_FOOT_DEFLECTION)}"/>'
-        f'<geom name="support{k}" type="sphere" size="{_f(_SUPPORT_RADIUS)}" '
-        f'mass="{_f(foot_mass)}" {_NO_COLLIDE} group="3"/></body>'
-        for k, (x, y) in enumerate(grid)
-    )
-    obj_body = f"""
-    <body name="object" pos="0 0 {_f(sz / 2)}">
-      <joint name="object_x" type="slide" axis="1 0 0"/>
-      <joint name="object_y" type="slide" axis="0 1 0"/>
-      <joint name="object_z" type="slide" axis="0 0 1"/>
-      <joint name="object_yaw" type="hinge" axis="0 0 1"/>
-      <inertial pos="0 0 0" mass="{_f(body_mass)}" diaginertia="{_vec(izz, izz, izz)}"/>
-      <geom name="object_box" type="box" size="{_vec(sx / 2, sy / 2, sz / 2)}" mass="0"
-            {_COLLIDE} rgba="0.85 0.75 0.55 1"/>
-      {support}
-    </body>"""
-
-    statics: list[str] = []
-    for k, ob in enumerate(scenario.obstacles):
-        cx, cy = ob.center
-        if ob.kind == "box":
-            statics.append(
-                f'<geom name="obstacle{k}" type="box" pos="{_vec(cx, cy, _OBSTACLE_HEIGHT / 2)}" '
-                f'euler="{_vec(0, 0, ob.yaw)}" '
-                f'size="{_vec(ob.size[0] / 2, ob.size[1] / 2, _OBSTACLE_HEIGHT / 2)}" '
-                f'{_COLLIDE} rgba="0.5 0.5 0.5 1"/>'
-            )
-        else:
-            statics.append(
-                f'<geom name="obstacle{k}" type="cylinder" '
-                f'pos="{_vec(cx, cy, _OBSTACLE_HEIGHT / 2)}" '
-                f'size="{_vec(ob.radius, _OBSTACLE_HEIGHT / 2)}" {_COLLIDE} rgba="0.5 0.5 0.5 1"/>'
-            )
-    if params.walls:
-        w, h = _WALL_THICKNESS, _WALL_HEIGHT
-        cxm, cym = (xmin + xmax) / 2, (ymin + ymax) / 2
-        hx, hy = (xmax - xmin) / 2 + w, (ymax - ymin) / 2 + w
-        for name, pos, size in (
-            ("wall_s", (cxm, ymin - w / 2), (hx, w / 2)),
-            ("wall_n", (cxm, ymax + w / 2), (hx, w / 2)),
-            ("wall_w", (xmin - w / 2, cym), (w / 2, hy)),
-            ("wall_e", (xmax + w / 2, cym), (w / 2, hy)),
-        ):
-            statics.append(
-                f'<geom name="{name}" type="box" pos="{_vec(pos[0], pos[1], h / 2)}" '
-                f'size="{_vec(size[0], size[1], h / 2)}" {_COLLIDE} rgba="0.6 0.6 0.65 1"/>'
-            )
-
-    pairs: list[str] = []
-    support_pairs = []
-    for k in range(len(grid)):
-        support_pairs.append(f"support_floor{k}")
-        pairs.append(
-            f'<pair name="support_floor{k}" geom1="support{k}" geom2="floor" condim="3" '
-            f'solreffriction="{_vec(-0.01, -_SUPPORT_FRICTION_DAMPING)}" '
-            f'friction="{_friction(mu_g)}"/>'
-        )
-    bumper_pairs = []
-    for i in range(n):
-        bumper_pairs.append(f"bumper_object{i}")
-        pairs.append(
-            f'<pair name="bumper_object{i}" geom1="car{i}_bumper" geom2="object_box" condim="3" '
-            f'friction="{_friction(mu_c)}"/>'
-        )
-        if not params.planar_cars:
-            for tag in _WHEELS:
-                pairs.append(
-                    f'<pair geom1="car{i}_wheel_{tag}" geom2="floor" condim="3" solref="0.01 1" '
-                    f'friction="{_friction(params.mu_wheel)}"/>'
-                )
-
+    obj_body, n_feet = _object_body(scenario, params)
+    pairs, bumper_pairs, support_pairs = _contact_pairs(scenario, params, n_feet)
+    xmin, ymin, xmax, ymax = scenario.bounds
     span = max(xmax - xmin, ymax - ymin) + 4.0
     xml = f"""<mujoco model={quoteattr("carpush_" + scenario.name)}>
   <compiler angle="radian" autolimits="true"/>
@@ -359,7 +272,7 @@ def build_mjcf(scenario: Scenario, params: SimParams) -> tuple[str, WorldNames]:
            diffuse="0.4 0.4 0.4" specular="0 0 0" castshadow="false"/>
     <geom name="floor" type="plane" size="{_vec(span, span, 0.1)}"
           pos="{_vec((xmin + xmax) / 2, (ymin + ymax) / 2, 0)}" material="grid" {_NO_COLLIDE}/>
-    {"".join(statics)}
+    {"".join(_static_geoms(scenario, params))}
     {obj_body}
     {"".join(bodies)}
   </worldbody>
@@ -367,19 +280,133 @@ def build_mjcf(scenario: Scenario, params: SimParams) -> tuple[str, WorldNames]:
   <contact>{"".join(pairs)}</contact>
   <actuator>{"".join(actuators)}</actuator>
 </mujoco>"""
-    names = WorldNames(
+    return xml, _world_names(n, params, bumper_pairs, support_pairs)
+
+
+def _object_body(scenario: Scenario, params: SimParams) -> tuple[str, int]:
+    """The object's body XML (slide x, y, z and yaw joints; the box; its support feet on
+    springs, :func:`support_grid`) and the number of feet. The feet carry
+    ``_FOOT_MASS_FRACTION`` of the mass, and their springs sink ``_FOOT_DEFLECTION`` m under
+    the rest of it."""
+    obj = scenario.object
+    sx, sy, sz = obj.size
+    grid = support_grid(sx, sy, params)
+    n_feet = len(grid)
+    foot_mass = _FOOT_MASS_FRACTION * obj.mass / n_feet
+    body_mass = obj.mass - n_feet * foot_mass
+    spring = (body_mass * GRAVITY / n_feet) / _FOOT_DEFLECTION
+    damping = _FOOT_DAMPING_RATIO * 2.0 * math.sqrt(spring * body_mass / n_feet)
+    # Yaw inertia of the whole object is the box's; the feet carry their point-mass share.
+    izz = obj.mass * (sx**2 + sy**2) / 12 - foot_mass * sum(x * x + y * y for x, y in grid)
+    support = "".join(
+        f'<body name="foot{k}" pos="{_vec(x, y, -sz / 2 + _SUPPORT_RADIUS)}">'
+        f'<joint name="foot{k}_z" type="slide" axis="0 0 1" stiffness="{_f(spring)}" '
+        f'damping="{_f(damping)}" springref="{_f(-_FOOT_DEFLECTION)}"/>'
+        f'<geom name="support{k}" type="sphere" size="{_f(_SUPPORT_RADIUS)}" '
+        f'mass="{_f(foot_mass)}" {_NO_COLLIDE} group="3"/></body>'
+        for k, (x, y) in enumerate(grid)
+    )
+    body = f"""
+    <body name="object" pos="0 0 {_f(sz / 2)}">
+      <joint name="object_x" type="slide" axis="1 0 0"/>
+      <joint name="object_y" type="slide" axis="0 1 0"/>
+      <joint name="object_z" type="slide" axis="0 0 1"/>
+      <joint name="object_yaw" type="hinge" axis="0 0 1"/>
+      <inertial pos="0 0 0" mass="{_f(body_mass)}" diaginertia="{_vec(izz, izz, izz)}"/>
+      <geom name="object_box" type="box" size="{_vec(sx / 2, sy / 2, sz / 2)}" mass="0"
+            {_COLLIDE} rgba="0.85 0.75 0.55 1"/>
+      {support}
+    </body>"""
+    return body, n_feet
+
+
+def _static_geoms(scenario: Scenario, params: SimParams) -> list[str]:
+    """Geoms of the obstacles (``_OBSTACLE_HEIGHT`` m tall) and, with ``params.walls``, of the
+    four walls just outside the bounds."""
+    statics: list[str] = []
+    for k, ob in enumerate(scenario.obstacles):
+        cx, cy = ob.center
+        if ob.kind == "box":
+            statics.append(
+                f'<geom name="obstacle{k}" type="box" pos="{_vec(cx, cy, _OBSTACLE_HEIGHT / 2)}" '
+                f'euler="{_vec(0, 0, ob.yaw)}" '
+                f'size="{_vec(ob.size[0] / 2, ob.size[1] / 2, _OBSTACLE_HEIGHT / 2)}" '
+                f'{_COLLIDE} rgba="0.5 0.5 0.5 1"/>'
+            )
+        else:
+            statics.append(
+                f'<geom name="obstacle{k}" type="cylinder" '
+                f'pos="{_vec(cx, cy, _OBSTACLE_HEIGHT / 2)}" '
+                f'size="{_vec(ob.radius, _OBSTACLE_HEIGHT / 2)}" {_COLLIDE} rgba="0.5 0.5 0.5 1"/>'
+            )
+    if params.walls:
+        xmin, ymin, xmax, ymax = scenario.bounds
+        w, h = _WALL_THICKNESS, _WALL_HEIGHT
+        cxm, cym = (xmin + xmax) / 2, (ymin + ymax) / 2
+        hx, hy = (xmax - xmin) / 2 + w, (ymax - ymin) / 2 + w
+        for name, pos, size in (
+            ("wall_s", (cxm, ymin - w / 2), (hx, w / 2)),
+            ("wall_n", (cxm, ymax + w / 2), (hx, w / 2)),
+            ("wall_w", (xmin - w / 2, cym), (w / 2, hy)),
+            ("wall_e", (xmax + w / 2, cym), (w / 2, hy)),
+        ):
+            statics.append(
+                f'<geom name="{name}" type="box" pos="{_vec(pos[0], pos[1], h / 2)}" '
+                f'size="{_vec(size[0], size[1], h / 2)}" {_COLLIDE} rgba="0.6 0.6 0.65 1"/>'
+            )
+    return statics
+
+
+def _contact_pairs(
+    scenario: Scenario, params: SimParams, n_feet: int
+) -> tuple[list[str], list[str], list[str]]:
+    """The explicit contact pairs' XML (support feet - floor at the ground friction, bumpers -
+    object at the contact friction, wheels - floor), and the names of the bumper and the
+    support pairs."""
+    mu_g = scenario.object.mu_ground
+    mu_c = scenario.robots.mu_contact
+    pairs: list[str] = []
+    support_pairs = []
+    for k in range(n_feet):
+        support_pairs.append(f"support_floor{k}")
+        pairs.append(
+            f'<pair name="support_floor{k}" geom1="support{k}" geom2="floor" condim="3" '
+            f'solreffriction="{_vec(-0.01, -_SUPPORT_FRICTION_DAMPING)}" '
+            f'friction="{_friction(mu_g)}"/>'
+        )
+    bumper_pairs = []
+    for i in range(scenario.robots.count):
+        bumper_pairs.append(f"bumper_object{i}")
+        pairs.append(
+            f'<pair name="bumper_object{i}" geom1="car{i}_bumper" geom2="object_box" condim="3" '
+            f'friction="{_friction(mu_c)}"/>'
+        )
+        if not params.planar_cars:
+            for tag in _WHEELS:
+                pairs.append(
+                    f'<pair geom1="car{i}_wheel_{tag}" geom2="floor" condim="3" solref="0.01 1" '
+                    f'friction="{_friction(params.mu_wheel)}"/>'
+                )
+    return pairs, bumper_pairs, support_pairs
+
+
+def _world_names(
+    n: int, params: SimParams, bumper_pairs: list[str], support_pairs: list[str]
+) -> WorldNames:
+    """The names of the bodies, actuators and contact pairs of ``n`` cars."""
+    planar = params.planar_cars
+    return WorldNames(
         car_bodies=tuple(f"car{i}" for i in range(n)),
         steer_actuators=tuple((f"car{i}_steer_l", f"car{i}_steer_r") for i in range(n))
-        if not params.planar_cars
+        if not planar
         else (),
-        drive_actuators=tuple(f"car{i}_drive" for i in range(n)) if not params.planar_cars else (),
+        drive_actuators=tuple(f"car{i}_drive" for i in range(n)) if not planar else (),
         planar_actuators=tuple((f"car{i}_vx", f"car{i}_vy", f"car{i}_wz") for i in range(n))
-        if params.planar_cars
+        if planar
         else (),
         bumper_pairs=tuple(bumper_pairs),
         support_pairs=tuple(support_pairs),
     )
-    return xml, names
 
 
 def build_model(scenario: Scenario, params: SimParams) -> tuple[mujoco.MjModel, WorldNames]:
