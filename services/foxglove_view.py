@@ -10,11 +10,8 @@ dropped and counted, never queued without bound).
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import logging
 import queue
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -22,13 +19,12 @@ from typing import Any
 
 import zenoh
 
-from carpush_common.config import Scenario, load_scenario
+from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
 from carpush_common.fleet import keys
 from services import transport
-from services.foxglove_channels import FoxgloveConverter, add_scene_args, watch_fleet_traffic
+from services.foxglove_channels import FoxgloveConverter
 
-log = logging.getLogger("carpush.view")
 QUEUE_SIZE = 4096  # samples waiting to be decoded, at most
 
 
@@ -116,47 +112,3 @@ def serve_fleet(
         finally:
             with contextlib.suppress(zenoh.ZError):
                 sub.undeclare()
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="carpush view",
-        description="Serve a live Foxglove WebSocket view of a running fleet (carpush run "
-        "prints its fleet's name and endpoint). Open ws://127.0.0.1:PORT in Foxglove.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    parser.add_argument("--port", type=int, default=8765, help="WebSocket port (0: any free)")
-    add_scene_args(parser)
-    transport.add_transport_args(parser)
-    args = parser.parse_args(argv)
-    transport.setup_logging("view")
-    stop = transport.StopFlag().install()
-    try:
-        cfg = transport.config_from_args(args)
-        scenario = load_scenario(args.scenario) if args.scenario is not None else None
-    except CarpushError as err:
-        print(f"carpush view: {err}", file=sys.stderr)
-        return 2
-    with zenoh.open(cfg) as session:
-        try:
-            with serve_fleet(session, args.fleet, args.port, scenario) as view:
-                print(f"serving fleet {args.fleet} on ws://127.0.0.1:{view.port}", flush=True)
-                watch_fleet_traffic(
-                    stop.event, args.duration, lambda: view.received, "view", args.fleet
-                )
-                log.info("sent %d messages", view.counts["sent"])
-        except CarpushError as err:
-            print(f"carpush view: {err}", file=sys.stderr)
-            return 1
-    if view.received == 0 and not args.allow_empty:
-        print(
-            f"carpush view: nothing of fleet {args.fleet!r} arrived (check --fleet and the "
-            "credentials; --allow-empty exits 0 all the same)",
-            file=sys.stderr,
-        )
-        return 1
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -6,28 +6,20 @@ them with :class:`services.recording.McapRecorder` (the file format is described
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
-import logging
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import zenoh
 
-from carpush_common.errors import CarpushError
 from carpush_common.fleet import keys
 from services import transport
 from services.foxglove_channels import (
     FoxgloveConverter,
-    add_scene_args,
-    watch_fleet_traffic,
 )
-from services.recording import McapRecorder, recover, scenario_of
-
-log = logging.getLogger("carpush.recorder")
+from services.recording import McapRecorder, scenario_of
 
 
 @contextlib.contextmanager
@@ -63,100 +55,3 @@ def record_fleet(
             for sub in (data_sub, token_sub):
                 with contextlib.suppress(zenoh.ZError):
                     sub.undeclare()
-
-
-def record_main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="carpush record",
-        description="Record a fleet's traffic to MCAP (carpush run prints its fleet's name). "
-        "The file is flushed every half second: after a crash, `carpush recover` completes it.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    parser.add_argument("--out", type=Path, required=True, help="MCAP file to write")
-    add_scene_args(parser)
-    parser.add_argument(
-        "--json", action="store_true", help="also add schemaless <key>#json twins of every channel"
-    )
-    parser.add_argument(
-        "--wire-only", action="store_true", help="no decoded (Foxglove) channels, wire bytes only"
-    )
-    transport.add_transport_args(parser)
-    args = parser.parse_args(argv)
-    transport.setup_logging("record")
-    stop = transport.StopFlag().install()
-    meta: dict[str, str] = {}
-    try:
-        cfg = transport.config_from_args(args)
-        if args.scenario is not None:
-            from carpush_common.config import load_scenario
-
-            scenario = load_scenario(args.scenario)
-            meta = {"scenario": scenario.name, "scenario_toml": args.scenario.read_text()}
-    except CarpushError as err:
-        print(f"carpush record: {err}", file=sys.stderr)
-        return 2
-    try:
-        out = args.out.open("wb")
-        out.close()
-    except OSError as err:
-        print(f"carpush record: cannot write {args.out}: {err.strerror}", file=sys.stderr)
-        return 2
-    with (
-        zenoh.open(cfg) as session,
-        record_fleet(
-            session,
-            args.fleet,
-            args.out,
-            meta,
-            decoded_json=args.json,
-            foxglove=not args.wire_only,
-        ) as rec,
-    ):
-        log.info("recording fleet %s to %s", args.fleet, args.out)
-        watch_fleet_traffic(
-            stop.event, args.duration, lambda: rec.counts["messages"], "record", args.fleet
-        )
-    if rec.failed is not None:
-        errors = rec.counts["write_errors"] + rec.counts["flush_errors"]
-        log.error(
-            "the recording %s failed: %s (%d writes failed; %d messages written before)",
-            args.out,
-            rec.failed,
-            errors,
-            rec.counts["messages"],
-        )
-        return 1
-    log.info("wrote %d messages to %s", rec.counts["messages"], args.out)
-    if rec.counts["messages"] == 0 and not args.allow_empty:
-        print(
-            f"carpush record: nothing of fleet {args.fleet!r} arrived: {args.out} is empty "
-            "(check --fleet and the credentials; --allow-empty accepts an empty recording)",
-            file=sys.stderr,
-        )
-        return 1
-    return 0
-
-
-def recover_main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="carpush recover",
-        description="Rewrite a recording cut short by a crash (no summary, no footer) as a "
-        "complete MCAP file, keeping everything up to its last whole chunk.",
-    )
-    parser.add_argument("recording", type=Path, help="the damaged MCAP file")
-    parser.add_argument(
-        "--out", type=Path, default=None, help="where to write (default: FILE.recovered.mcap)"
-    )
-    args = parser.parse_args(argv)
-    dst = args.out or args.recording.with_suffix(".recovered.mcap")
-    try:
-        rec = recover(args.recording, dst)
-    except CarpushError as err:  # the recording could not be read: bad input
-        print(f"carpush recover: {err}", file=sys.stderr)
-        return 2
-    except OSError as err:
-        print(f"carpush recover: cannot write {dst}: {err.strerror}", file=sys.stderr)
-        return 1
-    state = "was cut short" if rec.truncated else "was complete"
-    print(f"carpush recover: {args.recording} {state}; wrote {len(rec.messages)} messages to {dst}")
-    return 0

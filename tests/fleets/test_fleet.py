@@ -239,7 +239,7 @@ def test_carpush_run_case1_succeeds_and_writes_result(tmp_path: Path) -> None:
 def _launch_until_pushing(out: Path, *extra: str) -> tuple[subprocess.Popen[str], str]:
     """Start `carpush run` on case 1 in its own process group; return once a push has started."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.run", str(CASE1), "--out", str(out), *extra],
+        [sys.executable, "-m", "services.cli.run", str(CASE1), "--out", str(out), *extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -512,7 +512,7 @@ def test_realtime_consecutive_trials_both_succeed(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "services.run",
+            "services.cli.run",
             str(CASE1),
             "--out",
             str(out),
@@ -556,7 +556,7 @@ def test_client_mode_through_carpush_router(tmp_path: Path) -> None:
             [
                 sys.executable,
                 "-m",
-                "services.run",
+                "services.cli.run",
                 str(CASE1),
                 "--out",
                 str(out),

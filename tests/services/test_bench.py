@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from carpush_common.errors import CarpushError
-from services import bench
+from services.cli import bench
 from services.launcher import FleetOptions
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -17,8 +17,8 @@ import pytest
 
 from carpush_common.config import load_scenario
 from services import report
+from services.cli.run import TrialKeeper
 from services.recording import McapRecorder, load_recording
-from services.run import TrialKeeper
 from tests.services.test_foxglove import CASE1
 from tests.services.test_report import _record
 

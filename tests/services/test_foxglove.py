@@ -198,7 +198,7 @@ def test_replay_video_rebuilds_the_recorded_states(
 ) -> None:
     import imageio.v2 as imageio
 
-    from services.replay import replay_main
+    from services.cli.replay import main as replay_main
 
     path = tmp_path / "two.mcap"
     _record(path, "foxvid", trials=2, steps=8)

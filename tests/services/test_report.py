@@ -11,10 +11,10 @@ from carpush_common.config import load_scenario
 from carpush_common.fleet.messages import MissionState, MissionStatus
 from carpush_common.mission.metrics import SuccessTolerance
 from carpush_common.mission.trial import TrialRecord, trial_result
+from services.cli.run import summary_lines, trial_line
 from services.figures import GOAL_COLOR, START_COLOR, plt
 from services.recording import RecordedMessage, recorded_trials
 from services.report import CAR_COLOURS, paths_figure, summarise
-from services.run import summary_lines, trial_line
 from tests.services.test_foxglove import CASE1, trial_messages
 
 

@@ -67,10 +67,10 @@ def test_run_checks_the_plan_before_starting_a_fleet(
 def test_a_bad_scenario_is_exit_2_for_plan_run_render_and_config(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from services import run
     from services.cli import config as config_cmd
     from services.cli import plan as plan_cmd
     from services.cli import render as render_push
+    from services.cli import run
 
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\n[robots]\ncount = 0\n')

@@ -193,7 +193,7 @@ def _pids_with(tag: str) -> set[int]:
 def test_a_stranger_process_cannot_join_a_carpush_run_fleet(tmp_path: Path) -> None:
     out = tmp_path / "out"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.run", str(CASE1), "--out", str(out), "--no-noise"],
+        [sys.executable, "-m", "services.cli.run", str(CASE1), "--out", str(out), "--no-noise"],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,

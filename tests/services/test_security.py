@@ -14,8 +14,8 @@ import zenoh
 from carpush_common.errors import CarpushError
 from carpush_common.fleet import keys, security
 from services import transport
+from services.cli.zenoh_config import main as zenoh_config_main
 from services.zenoh_config import flow_table, permission_table
-from services.zenoh_config import main as zenoh_config_main
 
 F = "lab"
 N = 2

@@ -41,9 +41,7 @@ from carpush_common import __version__
 from carpush_common.config import Scenario, load_scenario, scenario_from_dict
 from carpush_common.errors import CarpushError
 from services import report, transport
-from services.executors import FleetSpec, LocalExecutor, RayExecutor, TrialOutcome
-from services.launcher import FleetOptions
-from services.run import (
+from services.cli.run import (
     EXIT_BAD_INPUT,
     EXIT_ERROR,
     EXIT_INTERRUPTED,
@@ -54,8 +52,10 @@ from services.run import (
     fleet_options,
     sensing_of,
 )
+from services.executors import FleetSpec, LocalExecutor, RayExecutor, TrialOutcome
+from services.launcher import FleetOptions
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
 # The paper's Table I (100 trials per case): mean error (m), standard error (m), path length (m).
 PAPER_TABLE_I: dict[str, tuple[float, float, float]] = {
