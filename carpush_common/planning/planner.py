@@ -601,6 +601,10 @@ def _pieces_cost(pieces: list[tuple[str, float]], p: PlannerParams, flip_cost: f
     return cost
 
 
+Key = tuple[int, int, int, int]  # closed-set cell: x, y, heading bin, pushed face
+Pieces = list[tuple[str, float]]
+
+
 def plan_object_path(
     scenario: Scenario,
     r_min_object: float,
@@ -620,36 +624,107 @@ def plan_object_path(
     "start_in_collision", "goal_in_collision", "unreachable" or "budget_exhausted"; the search
     stops after ``params.max_expansions`` expansions or ``params.time_limit`` seconds.
     """
-    t0 = time.perf_counter()
-    p = params if params is not None else scenario.planner
-    if not (math.isfinite(r_min_object) and r_min_object > 0.0):
-        raise PlanningError(
-            "unreachable", f"r_min_object must be positive and finite, got {r_min_object}"
-        )
-    radius = r_min_object
-    x_axle = reference_offset(scenario)
-    speed = scenario.robots.car.push_speed
-    start_obj: Pose = tuple(float(v) for v in scenario.object.start)  # type: ignore[assignment]
-    goal_obj: Pose = tuple(float(v) for v in scenario.object.goal)  # type: ignore[assignment]
-    flips_on = p.face_changes
-    faces = (0, 1) if flips_on else (0,)
-    if flips_on:
-        flip_cost, flip_duration = face_change_cost(scenario) if flip is None else flip
-    else:
-        flip_cost, flip_duration = math.inf, 0.0
-    flip_rel = _flip_offset(x_axle)
-    starts = {f: face_reference(start_obj, f, x_axle) for f in faces}
-    goals = {f: face_reference(goal_obj, f, x_axle) for f in faces}
-    col = _Collider(scenario, x_axle, t0 + p.time_limit)
-    room_col = None
-    if flips_on:
-        sx, sy = scenario.object.size[0], scenario.object.size[1]
-        g = p.face_change_room
-        room = rectangle(-sx / 2 - g, sx / 2 + g, -sy / 2 - g, sy / 2 + g)
-        room_col = _Collider(scenario, x_axle, footprint=(room,), broad_phase=False)
+    return _ObjectSearch(scenario, r_min_object, params, flip).run()
 
-    def check_end(name: str, poses: dict[int, Pose]) -> tuple[int, ...]:
+
+class _ObjectSearch:
+    """One hybrid A* search for :func:`plan_object_path`, in named steps: the ends checked, the
+    obstacle-free answer tried, the heuristics built, then batches of nodes popped (goal reached,
+    analytic shots, budget) and expanded by the motion primitives and changes of face. Poses are
+    the formation's reference point (``x_axle`` behind the object's centre), world frame."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        r_min_object: float,
+        params: PlannerParams | None,
+        flip: tuple[float, float] | None,
+    ) -> None:
+        self.t0 = time.perf_counter()
+        self.scenario = scenario
+        self.p = p = params if params is not None else scenario.planner
+        if not (math.isfinite(r_min_object) and r_min_object > 0.0):
+            raise PlanningError(
+                "unreachable", f"r_min_object must be positive and finite, got {r_min_object}"
+            )
+        self.radius = r_min_object
+        self.x_axle = x_axle = reference_offset(scenario)
+        self.speed = scenario.robots.car.push_speed
+        self.start_obj: Pose = tuple(float(v) for v in scenario.object.start)  # type: ignore[assignment]
+        self.goal_obj: Pose = tuple(float(v) for v in scenario.object.goal)  # type: ignore[assignment]
+        self.flips_on = p.face_changes
+        faces = (0, 1) if self.flips_on else (0,)
+        if self.flips_on:
+            self.flip_cost, self.flip_duration = (
+                face_change_cost(scenario) if flip is None else flip
+            )
+        else:
+            self.flip_cost, self.flip_duration = math.inf, 0.0
+        self.flip_rel = _flip_offset(x_axle)
+        self.starts = {f: face_reference(self.start_obj, f, x_axle) for f in faces}
+        self.goals = {f: face_reference(self.goal_obj, f, x_axle) for f in faces}
+        self.col = _Collider(scenario, x_axle, self.t0 + p.time_limit)
+        self.room_col: _Collider | None = None
+        if self.flips_on:
+            sx, sy = scenario.object.size[0], scenario.object.size[1]
+            g = p.face_change_room
+            room = rectangle(-sx / 2 - g, sx / 2 + g, -sy / 2 - g, sy / 2 + g)
+            self.room_col = _Collider(scenario, x_axle, footprint=(room,), broad_phase=False)
+        # Largest distance a footprint point moves between two samples is spacing * (1 + reach/R);
+        # every point of the sweep is within half of that of a sampled footprint.
+        self.spacing = p.collision_step
+        self.margin = self.margin_at(self.spacing)
+        self.unit = np.linspace(0.0, 1.0, 2 * _FINE + 1)
+        self.incumbent: tuple[float, Pieces, int] | None = None
+        self.expansions = 0
+        # the open and closed sets: one entry per node in the lists
+        self.xs: list[float] = []
+        self.ys: list[float] = []
+        self.ths: list[float] = []
+        self.gs: list[float] = []
+        self.parents: list[int] = []
+        self.kinds: list[int] = []
+        self.node_faces: list[int] = []
+        self.best_g: dict[Key, float] = {}
+        self.closed: set[Key] = set()
+        self.heap: list[tuple[float, int]] = []
+        self.blocked_shots: set[tuple[int, int, int, int, int]] = set()
+        self.since_shot = 0
+
+    def run(self) -> PathPlan:
+        start_faces = self.check_end("start", self.starts)
+        goal_faces = self.check_end("goal", self.goals)
+        direct = self.direct_answer(start_faces, goal_faces)
+        if direct is not None:
+            return direct
+        self.build_heuristics(start_faces, goal_faces)
+        for f in start_faces:
+            sx, sy, sth = self.starts[f]
+            h0 = self.heuristic(sx, sy, sth, f)
+            if math.isfinite(h0):
+                self.push(self.cell(sx, sy, sth, f), sx, sy, sth, f, 0.0, h0, -1, -1)
+        while self.heap:
+            batch, found = self.pop_batch()
+            if found is not None:
+                return found
+            if not batch:
+                break
+            self.expand(batch)
+        if self.incumbent is not None:
+            return self.from_incumbent()
+        raise PlanningError(
+            "unreachable",
+            f"the search ran out of poses after {self.expansions} expansions without reaching "
+            "the goal: at the planner's resolution it is enclosed by obstacles or walls for a "
+            "formation of this size and turning radius (a finer planner.xy_resolution or "
+            "heading_bins may help)",
+        )
+
+    # ---- the ends and the obstacle-free answer
+
+    def check_end(self, name: str, poses: dict[int, Pose]) -> tuple[int, ...]:
         """Faces whose formation fits at the start (goal); the first face's error when none."""
+        p, col = self.p, self.col
         ok = []
         first: PlanningError | None = None
         for f, pose in poses.items():
@@ -658,8 +733,8 @@ def plan_object_path(
                 err = PlanningError(
                     "out_of_bounds",
                     f"the formation's footprint at the {name} pose {pose} leaves arena.bounds "
-                    f"{scenario.bounds} shrunk by clearance {p.clearance} m; move the {name} or "
-                    "enlarge the arena",
+                    f"{self.scenario.bounds} shrunk by clearance {p.clearance} m; move the "
+                    f"{name} or enlarge the arena",
                 )
             elif col.hits_obstacle(arr, 0.0)[0]:
                 err = PlanningError(
@@ -681,149 +756,164 @@ def plan_object_path(
             raise first
         return tuple(ok)
 
-    start_faces = check_end("start", starts)
-    goal_faces = check_end("goal", goals)
+    def direct_answer(
+        self, start_faces: tuple[int, ...], goal_faces: tuple[int, ...]
+    ) -> PathPlan | None:
+        """The obstacle-free answer (each face pushing the whole way), when collision-free, is
+        the best path without a change of face; with changes of face it is the incumbent a
+        search must beat, and the answer outright when it costs no more than one change of face.
+        """
+        direct = sorted(
+            (
+                (_pieces_cost(_dubins_pieces(path), self.p, self.flip_cost), f, path)
+                for f in start_faces
+                if f in goal_faces
+                for path in dubins_all(self.starts[f], self.goals[f], self.radius, limit=1)
+            ),
+            key=lambda c: c[0],
+        )
+        if direct and self.shot_free(direct[0][2]):
+            cost0, f0, path0 = direct[0]
+            if not self.flips_on or cost0 <= self.flip_cost:
+                return self.finish(_dubins_pieces(path0), f0, True, True)
+            self.incumbent = (cost0, _dubins_pieces(path0), f0)
+        return None
 
-    # Largest distance a footprint point moves between two samples is spacing * (1 + reach/R);
-    # every point of the sweep is within half of that of a sampled footprint.
-    spacing = p.collision_step
-    margin = p.clearance + 0.5 * spacing * (1.0 + col.reach / radius)
+    # ---- collision checks of whole paths
 
-    # Shots may end by a wall (a goal's footprint need only keep the clearance): samples that
-    # fail at ``margin`` are checked again with the sweep about them sampled _FINE times finer,
-    # and those that fail that, _FINE times finer again (margins shrink towards the clearance).
-    def margin_at(step: float) -> float:
-        return p.clearance + 0.5 * step * (1.0 + col.reach / radius)
+    def margin_at(self, step: float) -> float:
+        """The clearance a sample must keep when samples are ``step`` m apart."""
+        return self.p.clearance + 0.5 * step * (1.0 + self.col.reach / self.radius)
 
-    unit = np.linspace(0.0, 1.0, 2 * _FINE + 1)
-
-    def sweep_free(path: DubinsPath, s: FloatArray, bad: NDArray[np.intp], step: float) -> bool:
-        """The sweep about the flagged samples ``bad`` of ``s`` (spacing ``step``), refined; a
-        flagged sample that itself breaks the clearance ends it at once."""
+    def sweep_free(
+        self, path: DubinsPath, s: FloatArray, bad: NDArray[np.intp], step: float
+    ) -> bool:
+        """Shots may end by a wall (a goal's footprint need only keep the clearance): the sweep
+        about the flagged samples ``bad`` of ``s`` (spacing ``step``) is checked again _FINE
+        times finer, twice (margins shrink towards the clearance); a flagged sample that itself
+        breaks the clearance ends it at once."""
+        col, clearance, unit = self.col, self.p.clearance, self.unit
         for _ in range(_REFINE_LEVELS):
-            if col.collides(path.sample_many(s[bad]), p.clearance).any():
+            if col.collides(path.sample_many(s[bad]), clearance).any():
                 return False
             step /= _FINE
             lo = s[np.maximum(bad - 1, 0)]
             hi = s[np.minimum(bad + 1, len(s) - 1)]
             s = np.unique((lo[:, None] + (hi - lo)[:, None] * unit[None, :]).ravel())
-            bad = np.nonzero(col.collides(path.sample_many(s), margin_at(step)))[0]
+            bad = np.nonzero(col.collides(path.sample_many(s), self.margin_at(step)))[0]
             if bad.size == 0:
                 return True
         return False
 
-    def shot_free(path: DubinsPath) -> bool:
+    def shot_free(self, path: DubinsPath) -> bool:
+        col = self.col
         # cheap screen: coarse samples that the broad phase alone proves in collision
         coarse = path.sample_many(np.arange(0.0, path.length, _SHOT_SCREEN_STEP))
-        if col.classify(coarse, p.clearance)[1].any():
+        if col.classify(coarse, self.p.clearance)[1].any():
             return False
-        n = max(1, math.ceil(path.length / spacing))
+        n = max(1, math.ceil(path.length / self.spacing))
         s = np.linspace(0.0, path.length, n + 1)
         # most blocked shots are blocked early: test a short prefix before the rest
         lo = 0
         for hi in (16, 64, n + 1):
             if hi > lo:
-                bad = np.nonzero(col.collides(path.sample_many(s[lo:hi]), margin))[0] + lo
-                if bad.size and not sweep_free(path, s, bad, spacing):
+                bad = np.nonzero(col.collides(path.sample_many(s[lo:hi]), self.margin))[0] + lo
+                if bad.size and not self.sweep_free(path, s, bad, self.spacing):
                     return False
             lo = max(lo, hi)
         return True
 
-    def finish(
-        pieces: list[tuple[str, float]],
-        start_face: int,
-        expansions: int,
-        analytic: bool,
-        exact_goal: bool,
-    ) -> PathPlan:
+    # ---- answers
+
+    def finish(self, pieces: Pieces, start_face: int, analytic: bool, exact_goal: bool) -> PathPlan:
         segs, changes = _to_segments(
             pieces,
-            start_obj,
+            self.start_obj,
             start_face,
-            goal_obj if exact_goal else None,
-            x_axle,
-            radius,
-            speed,
-            flip_duration,
+            self.goal_obj if exact_goal else None,
+            self.x_axle,
+            self.radius,
+            self.speed,
+            self.flip_duration,
         )
-        return PathPlan(segs, expansions, time.perf_counter() - t0, analytic, radius, changes)
+        return PathPlan(
+            segs, self.expansions, time.perf_counter() - self.t0, analytic, self.radius, changes
+        )
 
-    def dubins_pieces(path: DubinsPath) -> list[tuple[str, float]]:
-        return [(pc.kind, pc.length) for pc in path.pieces(keep_empty=True)]
+    def from_incumbent(self) -> PathPlan:
+        assert self.incumbent is not None
+        return self.finish(self.incumbent[1], self.incumbent[2], True, True)
 
-    # The obstacle-free answer (each face pushing the whole way), when collision-free, is the
-    # best path without a change of face; with changes of face it is the incumbent a search must
-    # beat, and the answer outright when it costs no more than one change of face.
-    direct = sorted(
-        (
-            (_pieces_cost(dubins_pieces(path), p, flip_cost), f, path)
+    def best_of(self, cost: float, pieces: Pieces, face0: int) -> PathPlan:
+        if self.incumbent is not None and self.incumbent[0] < cost:
+            return self.from_incumbent()
+        return self.finish(pieces, face0, True, True)
+
+    def chain(self, node: int) -> tuple[Pieces, int]:
+        """The pieces from the start to ``node`` and the face the path starts on."""
+        lengths = self.prims.lengths
+        out: Pieces = []
+        while self.parents[node] >= 0:
+            k = self.kinds[node]
+            out.append(("flip", 0.0) if k == _FLIP else (_KINDS[k], lengths[k]))
+            node = self.parents[node]
+        out.reverse()
+        return out, self.node_faces[node]
+
+    # ---- the heuristic and the open set
+
+    def build_heuristics(self, start_faces: tuple[int, ...], goal_faces: tuple[int, ...]) -> None:
+        p, radius = self.p, self.radius
+        self.grids = {
+            f: _GridHeuristic(
+                self.col, self.goals[f], p.xy_resolution, p.clearance, radius, p.narrow_penalty
+            )
+            for f in goal_faces
+        }
+        starts, flip_rel = self.starts, self.flip_rel
+        if all(
+            not math.isfinite(
+                self.grids[g](*(compose(starts[f], flip_rel) if g != f else starts[f]))
+            )
             for f in start_faces
-            if f in goal_faces
-            for path in dubins_all(starts[f], goals[f], radius, limit=1)
-        ),
-        key=lambda c: c[0],
-    )
-    incumbent: tuple[float, list[tuple[str, float]], int] | None = None
-    if direct and shot_free(direct[0][2]):
-        cost0, f0, path0 = direct[0]
-        if not flips_on or cost0 <= flip_cost:
-            return finish(dubins_pieces(path0), f0, 0, True, True)
-        incumbent = (cost0, dubins_pieces(path0), f0)
+            for g in goal_faces
+        ):
+            raise PlanningError(
+                "unreachable",
+                "obstacles and arena walls separate the start from the goal: no gap is wide "
+                "enough for even the formation's reference point",
+            )
+        self.res, self.bins = p.xy_resolution, p.heading_bins
+        self.bin_width = 2.0 * math.pi / self.bins
+        self.prims = _primitives(p.step, radius, self.spacing, self.res, self.bin_width)
+        lengths = self.prims.lengths
+        self.costs = (lengths[0], lengths[1] * p.turn_penalty, lengths[2] * p.turn_penalty)
 
-    grids = {
-        f: _GridHeuristic(col, goals[f], p.xy_resolution, p.clearance, radius, p.narrow_penalty)
-        for f in goal_faces
-    }
-    if all(
-        not math.isfinite(grids[g](*(compose(starts[f], flip_rel) if g != f else starts[f])))
-        for f in start_faces
-        for g in goal_faces
-    ):
-        raise PlanningError(
-            "unreachable",
-            "obstacles and arena walls separate the start from the goal: no gap is wide enough "
-            "for even the formation's reference point",
-        )
-
-    res, bins = p.xy_resolution, p.heading_bins
-    bin_width = 2.0 * math.pi / bins
-    prims = _primitives(p.step, radius, spacing, res, bin_width)
-    lengths = prims.lengths
-    costs = (lengths[0], lengths[1] * p.turn_penalty, lengths[2] * p.turn_penalty)
-
-    def cell(x: float, y: float, th: float, f: int) -> tuple[int, int, int, int]:
+    def cell(self, x: float, y: float, th: float, f: int) -> Key:
+        res, bin_width = self.res, self.bin_width
         return (
             math.floor(x / res),
             math.floor(y / res),
-            math.floor((wrap_angle(th) + math.pi) / bin_width) % bins,
+            math.floor((wrap_angle(th) + math.pi) / bin_width) % self.bins,
             f,
         )
 
-    def face_h(x: float, y: float, th: float, f: int) -> float:
-        if f not in grids:
+    def face_h(self, x: float, y: float, th: float, f: int) -> float:
+        grid = self.grids.get(f)
+        if grid is None:
             return math.inf
-        return max(dubins_distance((x, y, th), goals[f], radius), grids[f](x, y, th))
+        return max(dubins_distance((x, y, th), self.goals[f], self.radius), grid(x, y, th))
 
-    def heuristic(x: float, y: float, th: float, f: int) -> float:
-        h = face_h(x, y, th, f)
-        if flips_on:
-            fx, fy, fth = compose((x, y, th), flip_rel)
-            h = min(h, flip_cost + face_h(fx, fy, fth, 1 - f))
+    def heuristic(self, x: float, y: float, th: float, f: int) -> float:
+        h = self.face_h(x, y, th, f)
+        if self.flips_on:
+            fx, fy, fth = compose((x, y, th), self.flip_rel)
+            h = min(h, self.flip_cost + self.face_h(fx, fy, fth, 1 - f))
         return h
 
-    xs: list[float] = []
-    ys: list[float] = []
-    ths: list[float] = []
-    gs: list[float] = []
-    parents: list[int] = []
-    kinds: list[int] = []
-    node_faces: list[int] = []
-    best_g: dict[tuple[int, int, int, int], float] = {}
-    closed: set[tuple[int, int, int, int]] = set()
-    heap: list[tuple[float, int]] = []
-
     def push(
-        key: tuple[int, int, int, int],
+        self,
+        key: Key,
         x: float,
         y: float,
         th: float,
@@ -835,126 +925,146 @@ def plan_object_path(
     ) -> None:
         """Open a node in cell ``key`` reached at cost ``g`` (heuristic ``h``) from ``parent``
         by primitive ``kind`` (-1: a start)."""
-        best_g[key] = g
-        xs.append(x)
-        ys.append(y)
-        ths.append(th)
-        gs.append(g)
-        parents.append(parent)
-        kinds.append(kind)
-        node_faces.append(face)
-        heapq.heappush(heap, (g + p.heuristic_weight * h, len(xs) - 1))
+        self.best_g[key] = g
+        self.xs.append(x)
+        self.ys.append(y)
+        self.ths.append(th)
+        self.gs.append(g)
+        self.parents.append(parent)
+        self.kinds.append(kind)
+        self.node_faces.append(face)
+        heapq.heappush(self.heap, (g + self.p.heuristic_weight * h, len(self.xs) - 1))
 
-    for f in start_faces:
-        sx_, sy_, sth_ = starts[f]
-        h0 = heuristic(sx_, sy_, sth_, f)
-        if math.isfinite(h0):
-            push(cell(sx_, sy_, sth_, f), sx_, sy_, sth_, f, 0.0, h0, -1, -1)
-    expansions = 0
-    since_shot = 0
-    close_range = radius
+    # ---- one batch: pop, then expand
 
-    def chain(node: int) -> tuple[list[tuple[str, float]], int]:
-        out: list[tuple[str, float]] = []
-        while parents[node] >= 0:
-            k = kinds[node]
-            out.append(("flip", 0.0) if k == _FLIP else (_KINDS[k], lengths[k]))
-            node = parents[node]
-        out.reverse()
-        return out, node_faces[node]
-
-    def best_of(cost: float, pieces: list[tuple[str, float]], face0: int) -> PathPlan:
-        if incumbent is not None and incumbent[0] < cost:
-            return finish(incumbent[1], incumbent[2], expansions, True, True)
-        return finish(pieces, face0, expansions, True, True)
-
-    blocked_shots: set[tuple[int, int, int, int, int]] = set()
-    while heap:
-        # Pop the best few nodes and check all their primitives in one vectorised call; the
-        # order within a batch barely matters to hybrid A*, the numpy call overhead does.
+    def pop_batch(self) -> tuple[list[int], PathPlan | None]:
+        """Pop the best few nodes (their primitives are then checked in one vectorised call: the
+        order within a batch barely matters to hybrid A*, the numpy call overhead does); an
+        answer instead when one turns up: the goal reached, a free analytic shot, the incumbent
+        proved good enough or left when the budget runs out."""
+        p, heap = self.p, self.heap
         batch: list[int] = []
         while heap and len(batch) < p.expansion_batch:
             key_f, node = heapq.heappop(heap)
-            x, y, th, g, fc = xs[node], ys[node], ths[node], gs[node], node_faces[node]
-            key = cell(x, y, th, fc)
-            if key in closed or g > best_g.get(key, math.inf) + 1e-12:
+            x, y, th, g, fc = (
+                self.xs[node],
+                self.ys[node],
+                self.ths[node],
+                self.gs[node],
+                self.node_faces[node],
+            )
+            key = self.cell(x, y, th, fc)
+            if key in self.closed or g > self.best_g.get(key, math.inf) + 1e-12:
                 continue
-            if incumbent is not None and key_f >= incumbent[0]:
+            if self.incumbent is not None and key_f >= self.incumbent[0]:
                 # every open node's f is at least this: the incumbent is within the weight
-                return finish(incumbent[1], incumbent[2], expansions, True, True)
-            closed.add(key)
-            if expansions >= p.max_expansions or time.perf_counter() - t0 > p.time_limit:
-                if incumbent is not None:
-                    return finish(incumbent[1], incumbent[2], expansions, True, True)
+                return batch, self.from_incumbent()
+            self.closed.add(key)
+            if self.expansions >= p.max_expansions or time.perf_counter() - self.t0 > p.time_limit:
+                if self.incumbent is not None:
+                    return batch, self.from_incumbent()
                 raise PlanningError(
                     "budget_exhausted",
-                    f"no path after {expansions} expansions in {time.perf_counter() - t0:.2f} s "
-                    f"(max_expansions {p.max_expansions}, time_limit {p.time_limit} s); raise "
-                    "them, raise planner.heuristic_weight or coarsen planner.xy_resolution",
+                    f"no path after {self.expansions} expansions in "
+                    f"{time.perf_counter() - self.t0:.2f} s (max_expansions {p.max_expansions}, "
+                    f"time_limit {p.time_limit} s); raise them, raise planner.heuristic_weight "
+                    "or coarsen planner.xy_resolution",
                 )
-            expansions += 1
-            since_shot += 1
-            goal = goals.get(fc)
-            if goal is not None:
-                dist_goal = math.hypot(goal[0] - x, goal[1] - y)
-                # the tolerances apply to the object's centre, x_axle behind which the search runs
-                obj_err = math.hypot(
-                    goal_obj[0] - (x - x_axle * math.cos(th)),
-                    goal_obj[1] - (y - x_axle * math.sin(th)),
-                )
-                if (
-                    obj_err <= p.goal_tolerance_xy
-                    and abs(wrap_angle(goal[2] - th)) <= p.goal_tolerance_heading
-                ):
-                    pieces, face0 = chain(node)
-                    if incumbent is not None and incumbent[0] < g:
-                        return finish(incumbent[1], incumbent[2], expansions, True, True)
-                    return finish(pieces, face0, expansions, False, False)
-                # shots get more frequent near the goal, where they are likelier to succeed
-                every = max(1, round(p.analytic_every * min(1.0, dist_goal / close_range)))
-                # A blocked shot from one pose is usually blocked from its neighbours too: shoot
-                # once per coarse cell (finer near the goal, where the shot changes faster).
-                near = dist_goal < 0.5 * radius
-                scale = 0.5 if near else 1.0
-                coarse = (
-                    math.floor(x / (_SHOT_CELL * scale)),
-                    math.floor(y / (_SHOT_CELL * scale)),
-                    math.floor((th + math.pi) / (_SHOT_BIN * scale)),
-                    int(near),
-                    fc,
-                )
-                if since_shot >= every and coarse not in blocked_shots:
-                    since_shot = 0
-                    for path in dubins_all((x, y, th), goal, radius, limit=2 if near else 1):
-                        if shot_free(path):
-                            pieces, face0 = chain(node)
-                            shot = dubins_pieces(path)
-                            total = g + _pieces_cost(shot, p, flip_cost)
-                            return best_of(total, pieces + shot, face0)
-                    blocked_shots.add(coarse)
+            self.expansions += 1
+            self.since_shot += 1
+            found = self.near_goal(node, x, y, th, g, fc)
+            if found is not None:
+                return batch, found
             batch.append(node)
-        if not batch:
-            break
+        return batch, None
 
+    def near_goal(
+        self, node: int, x: float, y: float, th: float, g: float, fc: int
+    ) -> PathPlan | None:
+        """The answer through ``node``: it reached the goal within the tolerances, or an
+        analytic shot from it to the goal is free; shots get more frequent near the goal."""
+        goal = self.goals.get(fc)
+        if goal is None:
+            return None
+        p, radius = self.p, self.radius
+        dist_goal = math.hypot(goal[0] - x, goal[1] - y)
+        # the tolerances apply to the object's centre, x_axle behind which the search runs
+        obj_err = math.hypot(
+            self.goal_obj[0] - (x - self.x_axle * math.cos(th)),
+            self.goal_obj[1] - (y - self.x_axle * math.sin(th)),
+        )
+        if (
+            obj_err <= p.goal_tolerance_xy
+            and abs(wrap_angle(goal[2] - th)) <= p.goal_tolerance_heading
+        ):
+            pieces, face0 = self.chain(node)
+            if self.incumbent is not None and self.incumbent[0] < g:
+                return self.from_incumbent()
+            return self.finish(pieces, face0, False, False)
+        every = max(1, round(p.analytic_every * min(1.0, dist_goal / radius)))
+        # A blocked shot from one pose is usually blocked from its neighbours too: shoot once per
+        # coarse cell (finer near the goal, where the shot changes faster).
+        near = dist_goal < 0.5 * radius
+        scale = 0.5 if near else 1.0
+        coarse = (
+            math.floor(x / (_SHOT_CELL * scale)),
+            math.floor(y / (_SHOT_CELL * scale)),
+            math.floor((th + math.pi) / (_SHOT_BIN * scale)),
+            int(near),
+            fc,
+        )
+        if self.since_shot < every or coarse in self.blocked_shots:
+            return None
+        self.since_shot = 0
+        for path in dubins_all((x, y, th), goal, radius, limit=2 if near else 1):
+            if self.shot_free(path):
+                pieces, face0 = self.chain(node)
+                shot = _dubins_pieces(path)
+                total = g + _pieces_cost(shot, p, self.flip_cost)
+                return self.best_of(total, pieces + shot, face0)
+        self.blocked_shots.add(coarse)
+        return None
+
+    def expand(self, batch: list[int]) -> None:
+        """Open the children of ``batch``: the three primitives that keep the margin, and a
+        change of face where the grown footprint is free (not twice in a row, not at a start)."""
+        p, xs, ys, ths, gs, kinds, faces = (
+            self.p,
+            self.xs,
+            self.ys,
+            self.ths,
+            self.gs,
+            self.kinds,
+            self.node_faces,
+        )
         parents_arr = np.array([(xs[n], ys[n], ths[n]) for n in batch])
-        children = _compose_batch(parents_arr, prims.samples)  # (b, 3, n, 3)
-        bad = col.collides(children.reshape(-1, 3), margin).reshape(len(batch), 3, -1).any(axis=2)
+        children = _compose_batch(parents_arr, self.prims.samples)  # (b, 3, n, 3)
+        bad = (
+            self.col.collides(children.reshape(-1, 3), self.margin)
+            .reshape(len(batch), 3, -1)
+            .any(axis=2)
+        )
         ends = children[:, :, -1, :].tolist()
         bad_list: list[list[bool]] = np.asarray(bad).tolist()
         flip_ok: list[bool] = [False] * len(batch)
         flip_to: list[list[float]] = []
-        if room_col is not None:
-            flipped = _compose_batch(parents_arr, np.array([flip_rel]))[:, 0, :]
-            blocked = room_col.collides(parents_arr, p.clearance) | col.collides(flipped, margin)
+        if self.room_col is not None:
+            flipped = _compose_batch(parents_arr, np.array([self.flip_rel]))[:, 0, :]
+            blocked = self.room_col.collides(parents_arr, p.clearance) | self.col.collides(
+                flipped, self.margin
+            )
             can = [kinds[n] not in (_FLIP, -1) for n in batch]
             flip_ok = [
                 bool(c and not b) for c, b in zip(can, np.asarray(blocked).tolist(), strict=True)
             ]
             flip_to = flipped.tolist()
+        closed, best_g, costs = self.closed, self.best_g, self.costs
+        cell, heuristic, push = self.cell, self.heuristic, self.push  # the hot loop's lookups
+        switch_penalty, flip_cost = p.switch_penalty, self.flip_cost
         for bi, node in enumerate(batch):
             g = gs[node]
             parent_kind = kinds[node]
-            fc = node_faces[node]
+            fc = faces[node]
             options: list[tuple[int, float, float, float, int, float]] = []
             for k in range(3):
                 if bad_list[bi][k]:
@@ -962,7 +1072,7 @@ def plan_object_path(
                 cx, cy, cth = ends[bi][k]
                 step_cost = costs[k]
                 if parent_kind not in (-1, k, _FLIP):
-                    step_cost += p.switch_penalty
+                    step_cost += switch_penalty
                 options.append((k, cx, cy, cth, fc, step_cost))
             if flip_ok[bi]:
                 cx, cy, cth = flip_to[bi]
@@ -979,11 +1089,6 @@ def plan_object_path(
                 if math.isfinite(h):
                     push(ckey, cx, cy, cth, cf, cg, h, node, k)
 
-    if incumbent is not None:
-        return finish(incumbent[1], incumbent[2], expansions, True, True)
-    raise PlanningError(
-        "unreachable",
-        f"the search ran out of poses after {expansions} expansions without reaching the goal: "
-        "at the planner's resolution it is enclosed by obstacles or walls for a formation of "
-        "this size and turning radius (a finer planner.xy_resolution or heading_bins may help)",
-    )
+
+def _dubins_pieces(path: DubinsPath) -> Pieces:
+    return [(pc.kind, pc.length) for pc in path.pieces(keep_empty=True)]
