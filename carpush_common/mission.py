@@ -124,6 +124,12 @@ class MissionParams(ParamSet):
     deviation_limit: float = param(0.35, gt=0.0)  # object this far from its planned pose: fail
     contact_gap_limit: float = param(0.1, gt=0.0)  # bumper this far from its face ...
     contact_loss_time: float = param(1.5, ge=0.0)  # ... for this long: fail (contact lost)
+    # a bumper that slides this far along its face from where it sat when the leg's push began
+    # fails the mission (slip), naming the car and how far: a composite contact holds its turns
+    # with 2 cm of placement and creep (planner.composite_margin), and the contact audit of the
+    # default fleet measured slides up to 3 cm (docs/results.md); past 5 cm the contacts the plan
+    # allocated no longer hold and a miss (or worse) follows
+    contact_slip_limit: float = param(0.05, gt=0.0)
     feedback_interval: float = param(0.5, gt=0.0)  # at most one feedback correction per this long
     # correct when lateral (m) + heading (rad) error exceeds this
     feedback_threshold: float = param(0.01, gt=0.0)
@@ -448,6 +454,9 @@ class Mission:
         self._last_feedback = -math.inf
         self._progress = 0  # index along the leg's dense planned path reached so far
         self._gap_since: list[float | None] = [None] * self.n_cars
+        # each bumper's place along its face (m, Contact.bumper_offset) when the leg's push began
+        self._slide_from: list[float | None] = [None] * self.n_cars
+        self.max_slide = 0.0  # m, the largest slide along a face so far (any car, any leg)
         self._t = 0.0
         self.last_object_pose: Pose = plan.segments[0].start_pose
         self.max_deviation = 0.0
@@ -716,6 +725,7 @@ class Mission:
         self._progress = 0
         self._push_t0 = obs.t + self.params.lead_time
         self._gap_since = [None] * self.n_cars
+        self._slide_from = [None] * self.n_cars
         self._push_times = np.zeros(0)
         self._slip = None
         if self.feedback:
@@ -999,6 +1009,8 @@ class Mission:
         end = float(self._push_times[-1])
         if obs.t < end:
             for c in leg.contacts:
+                if self._slid_too_far(c, tuple(cars[c.robot]), obs.object_pose):
+                    return []
                 gap = self._contact_gap(c, tuple(cars[c.robot]), obs.object_pose)
                 if gap > p.contact_gap_limit:
                     since = self._gap_since[c.robot]
@@ -1055,6 +1067,26 @@ class Mission:
         self._progress = j
         _, dy, dth = relative(tuple(path[j]), f)
         return abs(dy) + abs(dth)
+
+    def _slid_too_far(self, contact: Contact, car_pose: Pose, object_pose: Pose) -> bool:
+        """Fail the mission (``slip: car 1 slid 6.2 cm along the face ...``) and return True when
+        the car's bumper has slid more than ``contact_slip_limit`` along its face since the leg's
+        push began (its first pushing tick)."""
+        along, _ = contact.bumper_offset(object_pose, car_pose, self.car)
+        start = self._slide_from[contact.robot]
+        if start is None:
+            self._slide_from[contact.robot] = along
+            return False
+        slide = along - start
+        self.max_slide = max(self.max_slide, abs(slide))
+        limit = self.params.contact_slip_limit
+        if abs(slide) <= limit:
+            return False
+        self.fail(
+            f"slip: car {contact.robot} slid {abs(slide) * 100:.1f} cm along the face "
+            f"(limit {limit * 100:.1f} cm) in leg {self._leg}"
+        )
+        return True
 
     def _contact_gap(self, contact: Contact, car_pose: Pose, object_pose: Pose) -> float:
         """Distance (m) from the car's bumper face to its contact face along the face normal

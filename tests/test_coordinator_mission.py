@@ -8,6 +8,7 @@ bias (a slipping object), with the cars riding rigidly on it.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -85,8 +86,10 @@ class FakeWorld:
         yaw_bias: float = 0.0,
         frozen_car: int | None = None,
         stuck_object: bool = False,
+        slide: tuple[int, float] | None = None,
     ):
         self.stuck_object = stuck_object
+        self.slide = slide  # (car, m/s): that car's bumper slides along the face while pushing
         self.t = 0.0
         self.tick = 0
         self.dt = 0.05
@@ -129,6 +132,9 @@ class FakeWorld:
                     r = self.refs[i]
                     self.cars[i] = sample_reference(r.times, r.poses, r.speeds, t1)[0]
                 elif i != self.frozen_car:
+                    if self.slide is not None and i == self.slide[0]:
+                        x, y, th = self._in_obj[i]
+                        self._in_obj[i] = (x, y + self.slide[1] * self.dt, th)
                     self.cars[i] = compose(self.object, self._in_obj[i])
         else:
             self._in_obj = {}
@@ -243,6 +249,31 @@ def test_frozen_car_loses_contact_and_fails() -> None:
     assert states[-1] == "failed"
     assert mission.reason.startswith("contact_lost: car 1")
     assert mission.estop_reason == mission.reason
+
+
+@pytest.mark.parametrize("feedback", [False, True])
+def test_a_bumper_sliding_along_the_face_fails_with_how_far_it_slid(feedback: bool) -> None:
+    plan = _plan(two_legs=False)
+    params = MissionParams()
+    mission = Mission("m6", SCENARIO, plan, _fake_reposition([]), feedback=feedback)
+    world = FakeWorld(plan, slide=(1, 0.02))  # 2 cm/s along the face: past 5 cm after 2.5 s
+    states = _run(mission, world)
+    assert states[-1] == "failed"
+    pattern = r"slip: car 1 slid (\d+\.\d) cm along the face \(limit 5\.0 cm\) in leg 0"
+    m = re.fullmatch(pattern, mission.reason)
+    assert m, mission.reason
+    assert params.contact_slip_limit < mission.max_slide < params.contact_slip_limit + 0.005
+    assert float(m.group(1)) == pytest.approx(mission.max_slide * 100, abs=0.05)
+    assert mission.estop_reason == mission.reason
+
+
+def test_a_bumper_that_slides_within_the_bound_does_not_fail() -> None:
+    plan = _plan(two_legs=False)
+    mission = Mission("m7", SCENARIO, plan, _fake_reposition([]))
+    world = FakeWorld(plan, slide=(0, 0.005))  # the 1.5 m leg at 0.3 m/s: about 3 cm in all
+    states = _run(mission, world)
+    assert states[-1] == "done", mission.reason
+    assert 0.02 < mission.max_slide < MissionParams().contact_slip_limit
 
 
 def test_object_far_from_plan_fails_with_deviation() -> None:
