@@ -31,6 +31,7 @@ from carpush_common.mission import (
     initial_car_poses,
 )
 from carpush_common.pipeline import make_plan
+from carpush_common.plan import Plan
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,6 +44,7 @@ class InProcessTrial:
     """What one in-process trial did. Times in s; ``final_object_pose`` (x m, y m, theta rad) in
     the world frame; ``control_s`` has one entry per car; ``agents`` the cars' agents."""
 
+    plan: Plan
     mission: Mission
     final_object_pose: tuple[float, float, float]
     sim_s: float
@@ -66,13 +68,15 @@ def run_trial(
     car_starts: np.ndarray | None = None,
     actuation: CarActuation | None = None,
     drive: DriveAdaptParams | None = LEARNED_DRIVE,
+    planner_overrides: dict[str, Any] | None = None,
 ) -> InProcessTrial:
     """Run mission ``trial-<seed>`` of the scenario until it finishes or ``max_sim_s`` of sim
     time has passed (then ``mission.finished`` is False). ``sim_overrides``: SimParams fields
     (a model mismatch such as ``speed_scale``); ``car_starts``: rear-axle start poses (N, 3)
     (e.g. ``carpush_common.starts.scattered_car_starts``), by default at the first contacts;
     ``actuation`` replaces the scenario's ``[actuation]`` (real-car departures); ``drive``: the
-    cars' learned drive (None: the model's, as ``carpush car --no-drive-adapt``)."""
+    cars' learned drive (None: the model's, as ``carpush car --no-drive-adapt``);
+    ``planner_overrides``: PlannerParams fields (e.g. ``turn_headroom``)."""
     from carpush_common.car_agent import CarAgent
     from carpush_common.control import CarController
     from carpush_common.mission_setup import make_repositioner
@@ -82,6 +86,9 @@ def run_trial(
     scenario = load_scenario(scenario_path)
     if actuation is not None:
         scenario = dataclasses.replace(scenario, actuation=actuation)
+    if planner_overrides:
+        planner = dataclasses.replace(scenario.planner, **planner_overrides)
+        scenario = dataclasses.replace(scenario, planner=planner)
     car_model = scenario.robots.car
     mppi = mppi or MppiParams()
     noise = TrialNoise(
@@ -154,6 +161,7 @@ def run_trial(
         tick += 1
     final = sim.object_pose()
     return InProcessTrial(
+        plan=plan,
         mission=mission,
         final_object_pose=(float(final[0]), float(final[1]), float(final[2])),
         sim_s=sim.time,

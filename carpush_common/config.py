@@ -378,6 +378,12 @@ class PlannerParams(ParamSet):
     # R = (R_F + composite_margin) / (1 - creep * composite_creep_turn)
     composite_margin: float = param(0.02, ge=0.0, le=1.0)
     composite_creep_turn: float = param(1.5707963267948966, ge=0.0, le=2.0 * math.pi)
+    # Headroom for the feedback (issue 20): composite turns are planned at (1 + turn_headroom)
+    # times the composite radius (never above the per-car bound), the radius the feedback may
+    # tighten them to, so it has curvature left to pull back an outward slip. Chosen from the
+    # trade-off of path length against final error in docs/results.md; "per_car" plans keep
+    # the paper's radius (their headroom is the gap to the composite radius already).
+    turn_headroom: float = param(0.0, ge=0.0, le=2.0)
     face_changes: bool = True  # search pushes from either long face (a face change is a cusp)
     # m of free floor kept around the object (each side) where the cars change face
     face_change_room: float = param(1.4, ge=0.0)

@@ -727,7 +727,9 @@ class FormationRadii:
     placement and the creep of the turn before (``planner.composite_margin`` and
     ``composite_creep_turn``, ``allocation.creep``), and at least the farthest offset plus the
     steering radius (every car's own radius drivable);
-    inf where it does not exist. ``r_min_object``: the radius the planner uses; ``stability``:
+    inf where it does not exist. ``r_min_object``: the radius the planner uses (under the
+    composite bound ``r_min_composite`` times ``1 + planner.turn_headroom``, at most
+    ``r_min_per_car``: room for the feedback, which may tighten to ``r_min_composite``); ``stability``:
     which bound that is ("composite" or "per_car"); ``note``: why the composite bound is not used
     when it was asked for ("" otherwise).
     """
@@ -776,7 +778,8 @@ def team_radii(scenario: Scenario, stability: StabilityMode | None = None) -> Fo
     elif r_comp >= r_per_car:
         note = f"the composite radius {r_comp:.3f} m is no smaller than the per-car bound"
     else:
-        return FormationRadii(r_car, r_per_car, r_comp, r_comp, "composite")
+        r_plan = min(r_per_car, r_comp * (1.0 + scenario.planner.turn_headroom))
+        return FormationRadii(r_car, r_per_car, r_comp, r_plan, "composite")
     return FormationRadii(r_car, r_per_car, r_comp, r_per_car, "per_car", note)
 
 

@@ -1,0 +1,151 @@
+"""Headroom for the feedback (issue 20): planned path length against final error for a few
+``planner.turn_headroom`` values, on a folder of scenarios, with feedback, in one process per job.
+
+    python benchmarks/generate_scenarios.py --out runs/unseen --cars 2,3,4 --count 20
+    nice -n 5 python -m benchmarks.bench_headroom --scenarios runs/unseen --headroom 0,0.1,0.2 \\
+        --seeds 2 --jobs 2 [--speed-scale 0.7] [--csv runs/headroom.csv]
+
+Each trial is benchmarks/inprocess.py's lockstep loop (the simulator with ``carpush run``'s
+default trial noise for the seed, the coordinator's Mission with feedback and CL-CBS
+positioning, one MPPI car agent per car) on the simulator's exact poses: no sensing model, so
+this isolates the plan's radius. Printed per trial: the mission's end state, the planned length
+(m, the object centre's) and the signed errors of the final object pose in the goal frame; then
+per team size and headroom: planned length relative to headroom 0 on the same scenarios, mean
+final distance, |mean lateral|, worst distance and success (within 5 cm and 0.1 rad, ``done``).
+``--speed-scale K``: car 0 drives K of its commanded speed (a car that lags).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import statistics
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from carpush_common.config import load_scenario
+from carpush_common.errors import CarpushError
+from carpush_common.metrics import SuccessTolerance, goal_error
+
+TOLERANCE = SuccessTolerance()
+
+
+def trial(path: str, seed: int, headroom: float, speed_scale: float) -> dict[str, object]:
+    """One in-process feedback trial of the scenario at ``path`` planned with ``headroom``."""
+    import torch
+
+    from benchmarks import inprocess
+
+    torch.set_num_threads(1)
+    scenario = load_scenario(Path(path))
+    scale = tuple([speed_scale] + [1.0] * (scenario.robots.count - 1))
+    row: dict[str, object] = {
+        "scenario": scenario.name,
+        "cars": scenario.robots.count,
+        "seed": seed,
+        "headroom": headroom,
+        "speed_scale": speed_scale,
+    }
+    try:
+        r = inprocess.run_trial(
+            Path(path),
+            seed,
+            feedback=True,
+            planner_overrides={"turn_headroom": headroom},
+            sim_overrides={"speed_scale": scale} if speed_scale != 1.0 else None,
+        )
+    except CarpushError as e:
+        return row | {"state": "unplanned", "reason": str(e)}
+    e = goal_error(r.final_object_pose, scenario.object.goal)
+    return row | {
+        "state": r.mission.state,
+        "reason": r.mission.reason,
+        "planned_m": r.plan.path_length,
+        "r_plan_m": r.plan.r_min_object,
+        "along_cm": e.along_m * 100,
+        "lateral_cm": e.lateral_m * 100,
+        "heading_mrad": e.heading_rad * 1000,
+        "distance_cm": e.distance_m * 100,
+        "success": r.mission.state == "done" and e.within(TOLERANCE),
+        "wall_s": r.wall_s,
+    }
+
+
+def summary(rows: list[dict[str, object]]) -> list[str]:
+    """Markdown rows: one per team size and headroom."""
+    base = {
+        (r["scenario"], r["seed"]): float(r["planned_m"])  # type: ignore[arg-type]
+        for r in rows
+        if r["headroom"] == 0.0 and "planned_m" in r
+    }
+    out = [
+        "| cars | headroom | trials | planned length vs 0 | mean distance (cm) "
+        "| mean lateral (cm) | worst (cm) | success |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for cars in sorted({int(r["cars"]) for r in rows}):  # type: ignore[call-overload]
+        for h in sorted({float(r["headroom"]) for r in rows}):  # type: ignore[arg-type]
+            cell = [r for r in rows if r["cars"] == cars and r["headroom"] == h]
+            ran = [r for r in cell if "distance_cm" in r]
+            if not ran:
+                continue
+            ratio = [
+                float(r["planned_m"]) / base[(r["scenario"], r["seed"])]  # type: ignore[arg-type]
+                for r in ran
+                if (r["scenario"], r["seed"]) in base
+            ]
+            dist = [float(r["distance_cm"]) for r in ran]  # type: ignore[arg-type]
+            lat = [float(r["lateral_cm"]) for r in ran]  # type: ignore[arg-type]
+            ok = sum(bool(r["success"]) for r in cell)
+            out.append(
+                f"| {cars} | {h:.2f} | {len(cell)} | "
+                f"{statistics.mean(ratio) if ratio else float('nan'):.3f} | "
+                f"{statistics.mean(dist):.2f} | {statistics.mean(lat):+.2f} | {max(dist):.2f} | "
+                f"{ok}/{len(cell)} |"
+            )
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenarios", type=Path, required=True, help="folder of scenario TOML files")
+    ap.add_argument("--headroom", default="0,0.1,0.2", help="planner.turn_headroom values")
+    ap.add_argument("--seeds", type=int, default=2, help="trials per scenario (seeds 0..N-1)")
+    ap.add_argument("--speed-scale", type=float, default=1.0, help="car 0's speed gain")
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--csv", type=Path, default=None, help="write every trial's row here")
+    args = ap.parse_args(argv)
+    files = sorted(args.scenarios.glob("*.toml"))
+    if not files:
+        print(f"bench_headroom: no *.toml in {args.scenarios}", file=sys.stderr)
+        return 2
+    headrooms = [float(v) for v in args.headroom.split(",")]
+    jobs = [
+        (str(f), s, h, args.speed_scale)
+        for f in files
+        for s in range(args.seeds)
+        for h in headrooms
+    ]
+    rows: list[dict[str, object]] = []
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        for row in pool.map(trial, *zip(*jobs, strict=True)):
+            rows.append(row)
+            shown = {k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in row.items()}
+            print(
+                " ".join(f"{k}={v}" for k, v in shown.items() if k != "reason"),
+                row["reason"] or "",
+                flush=True,
+            )
+    if args.csv is not None:
+        keys = sorted({k for r in rows for k in r})
+        with args.csv.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(rows)
+    print("\n".join(summary(rows)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
