@@ -69,6 +69,8 @@ def run_trial(
     actuation: CarActuation | None = None,
     drive: DriveAdaptParams | None = LEARNED_DRIVE,
     planner_overrides: dict[str, Any] | None = None,
+    object_delay: float = 0.0,
+    object_stamped: bool = True,
 ) -> InProcessTrial:
     """Run mission ``trial-<seed>`` of the scenario until it finishes or ``max_sim_s`` of sim
     time has passed (then ``mission.finished`` is False). ``sim_overrides``: SimParams fields
@@ -76,7 +78,11 @@ def run_trial(
     (e.g. ``carpush_common.starts.scattered_car_starts``), by default at the first contacts;
     ``actuation`` replaces the scenario's ``[actuation]`` (real-car departures); ``drive``: the
     cars' learned drive (None: the model's, as ``carpush car --no-drive-adapt``);
-    ``planner_overrides``: PlannerParams fields (e.g. ``turn_headroom``)."""
+    ``planner_overrides``: PlannerParams fields (e.g. ``turn_headroom``); ``object_delay``: the
+    mission sees the object's pose that many s late (a sensor's latency nobody told it of:
+    ``mission_params.object_latency`` stays as given), stamped with its sample time
+    (``object_stamped``, as the fleet's ObjectState.pose_t) or not (then only the mission's
+    assumed latency dates it)."""
     from carpush_common.car_agent import CarAgent
     from carpush_common.control import CarController
     from carpush_common.mission_setup import make_repositioner
@@ -124,11 +130,23 @@ def run_trial(
         feedback=feedback,
     )
     tick = 0
+    late: list[tuple[float, tuple[float, ...]]] = []  # (sim time, object pose) not yet seen
     stepping = planning = 0.0
     control = np.zeros(len(cars))
     while not mission.finished and sim.time <= max_sim_s:
         poses, speeds, steer = sim.car_poses(), sim.odometry(), sim.car_steering()
-        obs = Observation(tick, sim.time, poses.copy(), speeds.copy(), tuple(sim.object_pose()))
+        late.append((sim.time, tuple(float(v) for v in sim.object_pose())))
+        while len(late) > 1 and late[1][0] <= sim.time - object_delay + 1e-9:
+            late.pop(0)
+        seen_t, seen = late[0]
+        obs = Observation(
+            tick,
+            sim.time,
+            poses.copy(),
+            speeds.copy(),
+            seen,
+            object_pose_t=seen_t if object_stamped and object_delay > 0.0 else None,
+        )
         t0 = time.perf_counter()
         new_refs = mission.update(obs)
         planning += time.perf_counter() - t0

@@ -145,7 +145,8 @@ class MissionParams(ParamSet):
     # s, time constant of the filter on the measured slip
     feedback_slip_time: float = param(0.5, gt=0.0)
     # s, how old the object's measured pose is when it arrives (the sensor's latency plus half its
-    # sample period): the feedback compares it with the formation as it was then
+    # sample period): the feedback compares it with the formation as it was then (or as it was
+    # at the pose's stamp, Observation.object_pose_t, where that is older)
     object_latency: float = param(0.0, ge=0.0)
     # m/s^2, push references brake into the end of a leg at this; harder, and the object slides
     # on off the bumpers once its floor friction decelerates it less (measured: 0.9 cm past the
@@ -865,8 +866,12 @@ class Mission:
         feedback corrects, with the measurement noise averaged out. A critically damped g-h
         (alpha-beta) filter with time constant ``feedback_slip_time`` per component: it follows a
         steadily growing slip (an object sliding out of a turn) without lag."""
-        # the measurement is object_latency old: compare it with the formation of that time
-        formation = self._commanded_formation(obs.t - self.params.object_latency)
+        # compare the measurement with the formation of the time it was taken: object_latency
+        # old, or older where its stamp says so (a latency nobody told the coordinator of)
+        age = self.params.object_latency
+        if obs.object_pose_t is not None:
+            age = max(age, obs.t - obs.object_pose_t)
+        formation = self._commanded_formation(obs.t - age)
         if formation is None:
             return
         measured = np.array(relative(formation, obs.object_pose))

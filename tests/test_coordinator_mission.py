@@ -87,7 +87,14 @@ class FakeWorld:
         frozen_car: int | None = None,
         stuck_object: bool = False,
         slide: tuple[int, float] | None = None,
+        object_delay: float = 0.0,
+        stamped: bool = True,
     ):
+        # the object's pose reaches the mission object_delay s late, stamped with its sample
+        # time (stamped) or not
+        self.object_delay = object_delay
+        self.stamped = stamped
+        self._seen: list[tuple[float, tuple]] = []
         self.stuck_object = stuck_object
         self.slide = slide  # (car, m/s): that car's bumper slides along the face while pushing
         self.t = 0.0
@@ -101,8 +108,17 @@ class FakeWorld:
         self._in_obj: dict[int, tuple] = {}
 
     def obs(self) -> Observation:
+        self._seen.append((self.t, tuple(self.object)))
+        while len(self._seen) > 1 and self._seen[1][0] <= self.t - self.object_delay + 1e-9:
+            self._seen.pop(0)
+        t_obj, obj = self._seen[0]
         return Observation(
-            self.tick, self.t, self.cars.copy(), np.zeros(len(self.cars)), self.object
+            self.tick,
+            self.t,
+            self.cars.copy(),
+            np.zeros(len(self.cars)),
+            obj,
+            object_pose_t=t_obj if self.stamped and self.object_delay > 0 else None,
         )
 
     def apply(self, refs: list[SegmentReference]) -> None:
@@ -239,6 +255,23 @@ def test_feedback_corrects_a_slipping_object_and_open_loop_does_not() -> None:
             assert mission.replans > 0
     assert errors[False] > 0.015
     assert errors[True] < errors[False] / 3
+
+
+def test_feedback_dates_a_late_object_pose_by_its_stamp_when_not_told_the_latency() -> None:
+    """The sensor delays the object's pose 0.1 s and the mission assumes 0 (object_latency):
+    stamped poses are compared with the formation of their stamp, so the slipping object ends
+    about as close as with no delay; undated, the late pose reads as a slip that is not there."""
+    plan = _plan(two_legs=False)
+    end = plan.segments[-1].end_pose
+    errors = {}
+    for delay, stamped in ((0.0, True), (0.1, True), (0.1, False)):
+        mission = Mission("m8", SCENARIO, plan, _fake_reposition([]), feedback=True)
+        world = FakeWorld(plan, yaw_bias=0.02, object_delay=delay, stamped=stamped)
+        _run(mission, world)
+        errors[delay, stamped] = goal_error(world.object, end).distance_m
+    # measured: 1.49 cm with no delay, 1.75 stamped, 2.79 undated
+    assert errors[0.1, True] < errors[0.0, True] + 0.004, errors
+    assert errors[0.1, True] < errors[0.1, False] - 0.005, errors
 
 
 def test_frozen_car_loses_contact_and_fails() -> None:

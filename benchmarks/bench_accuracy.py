@@ -1,9 +1,10 @@
-"""Headroom for the feedback (issue 20): planned path length against final error for a few
-``planner.turn_headroom`` values, on a folder of scenarios, with feedback, in one process per job.
+"""Accuracy on scenarios nobody tuned for (issue 20), in process: planned path length against final
+error for a few ``planner.turn_headroom`` values, on a folder of scenarios, with feedback, and
+with imperfect cars, contacts and sensing (a lagging car, slippery bumpers, an unknown latency).
 
     python benchmarks/generate_scenarios.py --out runs/unseen --cars 2,3,4 --count 20
-    nice -n 5 python -m benchmarks.bench_headroom --scenarios runs/unseen --headroom 0,0.1,0.2 \\
-        --seeds 2 --jobs 2 [--speed-scale 0.7] [--csv runs/headroom.csv]
+    nice -n 5 python -m benchmarks.bench_accuracy --scenarios runs/unseen --headroom 0,0.1,0.2 \\
+        --seeds 2 --jobs 2 [--speed-scale 0.7] [--mu-contact-scale 0.5] [--csv runs/headroom.csv]
 
 Each trial is benchmarks/inprocess.py's lockstep loop (the simulator with ``carpush run``'s
 default trial noise for the seed, the coordinator's Mission with feedback and CL-CBS
@@ -12,7 +13,10 @@ this isolates the plan's radius. Printed per trial: the mission's end state, the
 (m, the object centre's) and the signed errors of the final object pose in the goal frame; then
 per team size and headroom: planned length relative to headroom 0 on the same scenarios, mean
 final distance, |mean lateral|, worst distance and success (within 5 cm and 0.1 rad, ``done``).
-``--speed-scale K``: car 0 drives K of its commanded speed (a car that lags).
+``--speed-scale K``: car 0 drives K of its commanded speed (a car that lags);
+``--mu-contact-scale K``: the bumpers' friction in the simulator is K times the planner's;
+``--object-delay S``: the mission sees the object's pose S s late, stamped with its sample time
+(the fleet's ObjectState.pose_t) or, ``--unstamped``, not; it is told no latency either way.
 """
 
 from __future__ import annotations
@@ -31,7 +35,15 @@ from carpush_common.metrics import SuccessTolerance, goal_error
 TOLERANCE = SuccessTolerance()
 
 
-def trial(path: str, seed: int, headroom: float, speed_scale: float) -> dict[str, object]:
+def trial(
+    path: str,
+    seed: int,
+    headroom: float,
+    speed_scale: float,
+    mu_contact_scale: float,
+    object_delay: float = 0.0,
+    stamped: bool = True,
+) -> dict[str, object]:
     """One in-process feedback trial of the scenario at ``path`` planned with ``headroom``."""
     import torch
 
@@ -46,14 +58,22 @@ def trial(path: str, seed: int, headroom: float, speed_scale: float) -> dict[str
         "seed": seed,
         "headroom": headroom,
         "speed_scale": speed_scale,
+        "mu_contact_scale": mu_contact_scale,
+        "object_delay": object_delay,
+        "stamped": stamped,
     }
+    sim: dict[str, object] = {"mu_contact_scale": mu_contact_scale}
+    if speed_scale != 1.0:
+        sim["speed_scale"] = scale
     try:
         r = inprocess.run_trial(
             Path(path),
             seed,
             feedback=True,
             planner_overrides={"turn_headroom": headroom},
-            sim_overrides={"speed_scale": scale} if speed_scale != 1.0 else None,
+            sim_overrides=sim,
+            object_delay=object_delay,
+            object_stamped=stamped,
         )
     except CarpushError as e:
         return row | {"state": "unplanned", "reason": str(e)}
@@ -68,6 +88,7 @@ def trial(path: str, seed: int, headroom: float, speed_scale: float) -> dict[str
         "heading_mrad": e.heading_rad * 1000,
         "distance_cm": e.distance_m * 100,
         "success": r.mission.state == "done" and e.within(TOLERANCE),
+        "max_slide_cm": r.mission.max_slide * 100,
         "wall_s": r.wall_s,
     }
 
@@ -113,16 +134,36 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--headroom", default="0,0.1,0.2", help="planner.turn_headroom values")
     ap.add_argument("--seeds", type=int, default=2, help="trials per scenario (seeds 0..N-1)")
     ap.add_argument("--speed-scale", type=float, default=1.0, help="car 0's speed gain")
+    ap.add_argument(
+        "--mu-contact-scale", type=float, default=1.0, help="the simulator's bumper friction factor"
+    )
+    ap.add_argument(
+        "--object-delay",
+        type=float,
+        default=0.0,
+        help="s the mission sees the object late (it assumes 0: a latency it is not told)",
+    )
+    ap.add_argument(
+        "--unstamped", action="store_true", help="the late poses carry no sample time either"
+    )
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--csv", type=Path, default=None, help="write every trial's row here")
     args = ap.parse_args(argv)
     files = sorted(args.scenarios.glob("*.toml"))
     if not files:
-        print(f"bench_headroom: no *.toml in {args.scenarios}", file=sys.stderr)
+        print(f"bench_accuracy: no *.toml in {args.scenarios}", file=sys.stderr)
         return 2
     headrooms = [float(v) for v in args.headroom.split(",")]
     jobs = [
-        (str(f), s, h, args.speed_scale)
+        (
+            str(f),
+            s,
+            h,
+            args.speed_scale,
+            args.mu_contact_scale,
+            args.object_delay,
+            not args.unstamped,
+        )
         for f in files
         for s in range(args.seeds)
         for h in headrooms
