@@ -130,6 +130,10 @@ class MissionParams(ParamSet):
     # default fleet measured slides up to 3 cm (docs/results.md); past 5 cm the contacts the plan
     # allocated no longer hold and a miss (or worse) follows
     contact_slip_limit: float = param(0.05, gt=0.0)
+    # with feedback, a slide past contact_slip_limit first re-grasps (the repositioning planner
+    # takes the cars back to the leg's contacts on the object as it lies, then the push goes on
+    # from there) up to this many times per mission; then, and open loop at once, it fails
+    max_regrasps: int = param(2, least=0)
     feedback_interval: float = param(0.5, gt=0.0)  # at most one feedback correction per this long
     # correct when lateral (m) + heading (rad) error exceeds this
     feedback_threshold: float = param(0.01, gt=0.0)
@@ -458,6 +462,8 @@ class Mission:
         # each bumper's place along its face (m, Contact.bumper_offset) when the leg's push began
         self._slide_from: list[float | None] = [None] * self.n_cars
         self.max_slide = 0.0  # m, the largest slide along a face so far (any car, any leg)
+        self.regrasps: list[str] = []  # why each re-grasp was made ("car 1 slid 5.2 cm ...")
+        self._regrasping = False  # the push that follows a re-grasp goes on where it was
         self._t = 0.0
         self.last_object_pose: Pose = plan.segments[0].start_pose
         self.max_deviation = 0.0
@@ -723,7 +729,9 @@ class Mission:
 
     def _start_push(self, obs: Observation) -> list[SegmentReference]:
         self.state = "pushing"
-        self._progress = 0
+        if not self._regrasping:
+            self._progress = 0
+        self._regrasping = False
         self._push_t0 = obs.t + self.params.lead_time
         self._gap_since = [None] * self.n_cars
         self._slide_from = [None] * self.n_cars
@@ -1014,8 +1022,9 @@ class Mission:
         end = float(self._push_times[-1])
         if obs.t < end:
             for c in leg.contacts:
-                if self._slid_too_far(c, tuple(cars[c.robot]), obs.object_pose):
-                    return []
+                slide = self._slide(c, tuple(cars[c.robot]), obs.object_pose)
+                if abs(slide) > p.contact_slip_limit:
+                    return self._slid(obs, cars, c.robot, slide)
                 gap = self._contact_gap(c, tuple(cars[c.robot]), obs.object_pose)
                 if gap > p.contact_gap_limit:
                     since = self._gap_since[c.robot]
@@ -1073,25 +1082,41 @@ class Mission:
         _, dy, dth = relative(tuple(path[j]), f)
         return abs(dy) + abs(dth)
 
-    def _slid_too_far(self, contact: Contact, car_pose: Pose, object_pose: Pose) -> bool:
-        """Fail the mission (``slip: car 1 slid 6.2 cm along the face ...``) and return True when
-        the car's bumper has slid more than ``contact_slip_limit`` along its face since the leg's
-        push began (its first pushing tick)."""
+    def _slide(self, contact: Contact, car_pose: Pose, object_pose: Pose) -> float:
+        """How far (m, signed as ``Contact.bumper_offset``) the car's bumper has slid along its
+        face since the push began (its first pushing tick, or the last re-grasp)."""
         along, _ = contact.bumper_offset(object_pose, car_pose, self.car)
         start = self._slide_from[contact.robot]
         if start is None:
             self._slide_from[contact.robot] = along
-            return False
-        slide = along - start
-        self.max_slide = max(self.max_slide, abs(slide))
-        limit = self.params.contact_slip_limit
-        if abs(slide) <= limit:
-            return False
-        self.fail(
-            f"slip: car {contact.robot} slid {abs(slide) * 100:.1f} cm along the face "
-            f"(limit {limit * 100:.1f} cm) in leg {self._leg}"
+            return 0.0
+        self.max_slide = max(self.max_slide, abs(along - start))
+        return along - start
+
+    def _slid(
+        self, obs: Observation, cars: FloatArray, car: int, slide: float
+    ) -> list[SegmentReference]:
+        """Car ``car``'s bumper slid ``slide`` m, past ``contact_slip_limit``: re-grasp (with
+        feedback, ``max_regrasps`` times at most) or fail, naming the car and how far it slid."""
+        p = self.params
+        what = (
+            f"car {car} slid {abs(slide) * 100:.1f} cm along the face "
+            f"(limit {p.contact_slip_limit * 100:.1f} cm) in leg {self._leg}"
         )
-        return True
+        if not self.feedback or len(self.regrasps) >= p.max_regrasps:
+            done = f"; {len(self.regrasps)} re-grasps before" if self.regrasps else ""
+            self.fail(f"slip: {what}{done}")
+            return []
+        self.regrasps.append(what)
+        self.state = "repositioning"
+        self._regrasping = True
+        leg = self.legs[self._leg]
+        targets = np.array([c.car_pose(obs.object_pose, self.car) for c in leg.contacts])
+        self._targets = targets
+        refs = self._planned_reposition(obs, cars, targets, obs.t + p.lead_time, "reposition")
+        self._phase_end = max(float(r.times[-1]) for r in refs)
+        self._phase_started = True
+        return refs
 
     def _contact_gap(self, contact: Contact, car_pose: Pose, object_pose: Pose) -> float:
         """Distance (m) from the car's bumper face to its contact face along the face normal

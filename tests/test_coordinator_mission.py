@@ -87,6 +87,7 @@ class FakeWorld:
         frozen_car: int | None = None,
         stuck_object: bool = False,
         slide: tuple[int, float] | None = None,
+        slide_until: float = math.inf,
         object_delay: float = 0.0,
         stamped: bool = True,
     ):
@@ -96,7 +97,9 @@ class FakeWorld:
         self.stamped = stamped
         self._seen: list[tuple[float, tuple]] = []
         self.stuck_object = stuck_object
-        self.slide = slide  # (car, m/s): that car's bumper slides along the face while pushing
+        # (car, m/s): that car's bumper slides along the face while pushing, until slide_until s
+        self.slide = slide
+        self.slide_until = slide_until
         self.t = 0.0
         self.tick = 0
         self.dt = 0.05
@@ -148,7 +151,7 @@ class FakeWorld:
                     r = self.refs[i]
                     self.cars[i] = sample_reference(r.times, r.poses, r.speeds, t1)[0]
                 elif i != self.frozen_car:
-                    if self.slide is not None and i == self.slide[0]:
+                    if self.slide is not None and i == self.slide[0] and t1 < self.slide_until:
                         x, y, th = self._in_obj[i]
                         self._in_obj[i] = (x, y + self.slide[1] * self.dt, th)
                     self.cars[i] = compose(self.object, self._in_obj[i])
@@ -285,19 +288,42 @@ def test_frozen_car_loses_contact_and_fails() -> None:
 
 
 @pytest.mark.parametrize("feedback", [False, True])
-def test_a_bumper_sliding_along_the_face_fails_with_how_far_it_slid(feedback: bool) -> None:
+def test_a_bumper_that_keeps_sliding_fails_with_how_far_it_slid(feedback: bool) -> None:
+    """Open loop at once; with feedback after max_regrasps re-grasps that each slid again."""
     plan = _plan(two_legs=False)
     params = MissionParams()
-    mission = Mission("m6", SCENARIO, plan, _fake_reposition([]), feedback=feedback)
-    world = FakeWorld(plan, slide=(1, 0.02))  # 2 cm/s along the face: past 5 cm after 2.5 s
+    calls: list = []
+    mission = Mission("m6", SCENARIO, plan, _fake_reposition(calls), feedback=feedback)
+    world = FakeWorld(plan, slide=(1, 0.04))  # 4 cm/s along the face: past 5 cm in 1.3 s
     states = _run(mission, world)
     assert states[-1] == "failed"
+    regrasps = params.max_regrasps if feedback else 0
+    assert len(mission.regrasps) == regrasps and len(calls) == regrasps
     pattern = r"slip: car 1 slid (\d+\.\d) cm along the face \(limit 5\.0 cm\) in leg 0"
+    if feedback:
+        pattern += f"; {regrasps} re-grasps before"
     m = re.fullmatch(pattern, mission.reason)
     assert m, mission.reason
     assert params.contact_slip_limit < mission.max_slide < params.contact_slip_limit + 0.005
     assert float(m.group(1)) == pytest.approx(mission.max_slide * 100, abs=0.05)
     assert mission.estop_reason == mission.reason
+
+
+def test_a_slid_bumper_is_regrasped_and_the_push_goes_on_to_the_goal() -> None:
+    plan = _plan(two_legs=False)
+    calls: list = []
+    mission = Mission("m9", SCENARIO, plan, _fake_reposition(calls), feedback=True)
+    # car 1 slides 2 cm/s for the first 3.5 s (past 5 cm once), then holds
+    world = FakeWorld(plan, slide=(1, 0.02), slide_until=3.5)
+    states = _run(mission, world)
+    assert states == ["positioning", "pushing", "repositioning", "pushing", "done"], mission.reason
+    assert len(mission.regrasps) == 1 and mission.regrasps[0].startswith("car 1 slid 5.")
+    # the re-grasp took the cars back to the leg's contacts on the object as it then lay
+    obj, _, goals = calls[0]
+    leg = split_legs(plan)[0]
+    for c in leg.contacts:
+        assert np.allclose(goals[c.robot], c.car_pose(obj, CAR), atol=1e-9)
+    assert goal_error(world.object, plan.segments[-1].end_pose).distance_m < 0.01
 
 
 def test_a_bumper_that_slides_within_the_bound_does_not_fail() -> None:
