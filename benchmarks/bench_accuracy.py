@@ -89,6 +89,7 @@ def trial(
         "distance_cm": e.distance_m * 100,
         "success": r.mission.state == "done" and e.within(TOLERANCE),
         "max_slide_cm": r.mission.max_slide * 100,
+        "regrasps": len(r.mission.regrasps),
         "wall_s": r.wall_s,
     }
 
