@@ -383,7 +383,7 @@ class PlannerParams(ParamSet):
     # tighten them to, so it has curvature left to pull back an outward slip. Chosen from the
     # trade-off of path length against final error in docs/results.md; "per_car" plans keep
     # the paper's radius (their headroom is the gap to the composite radius already).
-    turn_headroom: float = param(0.0, ge=0.0, le=2.0)
+    turn_headroom: float = param(0.1, ge=0.0, le=2.0)
     face_changes: bool = True  # search pushes from either long face (a face change is a cusp)
     # m of free floor kept around the object (each side) where the cars change face
     face_change_room: float = param(1.4, ge=0.0)

@@ -60,10 +60,13 @@ def test_the_widest_layout_turns_at_the_closed_form_radius(size, count) -> None:
     assert radii.stability == "composite" and radii.note == ""
     # F still holds with the formation shifted by the placement margin plus a quarter turn's creep
     p = sc.planner
-    creep = sc.allocation.creep * p.composite_creep_turn * radii.r_min_object
-    assert radii.r_min_object - creep - p.composite_margin == pytest.approx(expected)
+    creep = sc.allocation.creep * p.composite_creep_turn * radii.r_min_composite
+    assert radii.r_min_composite - creep - p.composite_margin == pytest.approx(expected)
     assert radii.r_min_per_car == pytest.approx(radii.r_min_car + off)
-    assert radii.r_min_object < radii.r_min_per_car
+    assert radii.r_min_composite < radii.r_min_per_car
+    # planned with the feedback's headroom, never above the per-car bound
+    planned = min(radii.r_min_per_car, radii.r_min_composite * (1.0 + p.turn_headroom))
+    assert radii.r_min_object == pytest.approx(planned)
 
 
 def test_the_issues_teams() -> None:
@@ -76,7 +79,7 @@ def test_the_issues_teams() -> None:
         sc = Scenario("t", object=ObjectSpec(size=size), robots=RobotsSpec(count=count))
         radii = team_radii(sc)
         assert radii.r_min_per_car == pytest.approx(per_car, abs=1e-3)
-        assert radii.r_min_object == pytest.approx(composite, abs=1e-3)
+        assert radii.r_min_composite == pytest.approx(composite, abs=1e-3)
         paper = team_radii(sc, "per_car")
         assert paper.stability == "per_car" and paper.r_min_object == pytest.approx(
             per_car, abs=1e-3
@@ -175,6 +178,25 @@ def test_the_composite_bound_falls_back_to_the_per_car_one_where_it_is_not_small
     assert team_radii(paper).note == "" and team_radii(paper).stability == "per_car"
 
 
+def test_composite_turns_are_planned_with_the_feedbacks_headroom() -> None:
+    """planner.turn_headroom widens the planned radius above the composite bound the feedback
+    may tighten to, up to the per-car bound; "per_car" plans keep the paper's radius."""
+    obj = ObjectSpec(size=(0.12, 1.2, 0.1), mass=2.5)
+    for headroom, expected in ((0.0, 1.710), (0.1, 1.881), (0.25, 2.1375), (5.0 / 3.0, 4.034)):
+        sc = Scenario(
+            "h",
+            object=obj,
+            robots=RobotsSpec(count=3),
+            planner=PlannerParams(turn_headroom=headroom),
+        )
+        radii = team_radii(sc)
+        assert radii.stability == "composite"
+        assert radii.r_min_composite == pytest.approx(1.710, abs=1e-3)
+        assert radii.r_min_object == pytest.approx(expected, abs=2e-3)
+        paper = team_radii(sc, "per_car")
+        assert paper.r_min_object == pytest.approx(4.034, abs=1e-3)
+
+
 def test_every_car_can_steer_its_own_arc() -> None:
     """eq. 6: with a weak steering limit the innermost car, not the contact, sets the radius."""
     car = dataclasses.replace(CAR, max_steer=0.2)  # L / tan(0.2) = 1.43 m
@@ -186,7 +208,7 @@ def test_every_car_can_steer_its_own_arc() -> None:
     )
     radii = team_radii(sc)
     offset = 0.6 - car.bumper_width / 2
-    assert radii.r_min_object == pytest.approx(offset + car.min_turning_radius)
+    assert radii.r_min_composite == pytest.approx(offset + car.min_turning_radius)
 
 
 def test_composite_allocation_rejects_a_contact_too_narrow_for_the_turn() -> None:
