@@ -118,6 +118,7 @@ class CoordinatorService:
         self._last_tick = -1
         self._last_status_t = -1e9
         self._last_state = ""
+        self._regrasps_logged = 0  # of the mission's re-grasps, those logged
         self._last_holding = ""
         self._planned_sent = False
         self._last_status = b""  # the latest status published (the reply on mission/status)
@@ -764,6 +765,7 @@ class CoordinatorService:
         self._publish_status(st)
         self._planned_sent = True
         self._last_state = ""
+        self._regrasps_logged = 0
         self._last_holding = ""
         self._last_status_t = -1e9
         with self._cv:
@@ -945,6 +947,9 @@ class CoordinatorService:
             if changed or clock.t - self._last_status_t >= STATUS_EVERY:
                 if m.state != self._last_state:
                     self.log.info("mission %s: %s at t = %.2f s", m.mission_id, m.state, clock.t)
+                for k in range(self._regrasps_logged, len(m.regrasps)):
+                    self.log.warning("re-grasp %d: %s", k + 1, m.regrasps[k])
+                self._regrasps_logged = len(m.regrasps)
                 self._last_state = m.state
                 self._last_status_t = clock.t
                 self._publish_status(self._status_msg())
