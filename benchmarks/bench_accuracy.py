@@ -14,7 +14,8 @@ this isolates the plan's radius. Printed per trial: the mission's end state, the
 per team size and headroom: planned length relative to headroom 0 on the same scenarios, mean
 final distance, |mean lateral|, worst distance and success (within 5 cm and 0.1 rad, ``done``).
 ``--speed-scale K``: car 0 drives K of its commanded speed (a car that lags);
-``--mu-contact-scale K``: the bumpers' friction in the simulator is K times the planner's;
+``--mu-contact-scale K``: the bumpers' friction in the simulator is K times the planner's
+(``--mass-scale``, ``--mu-ground-scale``: the object's mass and floor friction);
 ``--object-delay S``: the mission sees the object's pose S s late, stamped with its sample time
 (the fleet's ObjectState.pose_t) or, ``--unstamped``, not; it is told no latency either way.
 """
@@ -43,6 +44,8 @@ def trial(
     mu_contact_scale: float,
     object_delay: float = 0.0,
     stamped: bool = True,
+    mass_scale: float = 1.0,
+    mu_ground_scale: float = 1.0,
 ) -> dict[str, object]:
     """One in-process feedback trial of the scenario at ``path`` planned with ``headroom``."""
     import torch
@@ -59,10 +62,16 @@ def trial(
         "headroom": headroom,
         "speed_scale": speed_scale,
         "mu_contact_scale": mu_contact_scale,
+        "mass_scale": mass_scale,
+        "mu_ground_scale": mu_ground_scale,
         "object_delay": object_delay,
         "stamped": stamped,
     }
-    sim: dict[str, object] = {"mu_contact_scale": mu_contact_scale}
+    sim: dict[str, object] = {
+        "mu_contact_scale": mu_contact_scale,
+        "object_mass_scale": mass_scale,
+        "mu_ground_scale": mu_ground_scale,
+    }
     if speed_scale != 1.0:
         sim["speed_scale"] = scale
     try:
@@ -138,6 +147,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--mu-contact-scale", type=float, default=1.0, help="the simulator's bumper friction factor"
     )
+    ap.add_argument("--mass-scale", type=float, default=1.0, help="the object's mass factor")
+    ap.add_argument(
+        "--mu-ground-scale", type=float, default=1.0, help="the object's floor friction factor"
+    )
     ap.add_argument(
         "--object-delay",
         type=float,
@@ -164,6 +177,8 @@ def main(argv: list[str] | None = None) -> int:
             args.mu_contact_scale,
             args.object_delay,
             not args.unstamped,
+            args.mass_scale,
+            args.mu_ground_scale,
         )
         for f in files
         for s in range(args.seeds)
