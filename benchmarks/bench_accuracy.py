@@ -84,8 +84,8 @@ def trial(
             object_delay=object_delay,
             object_stamped=stamped,
         )
-    except CarpushError as e:
-        return row | {"state": "unplanned", "reason": str(e)}
+    except CarpushError as err:
+        return row | {"state": "unplanned", "reason": str(err)}
     e = goal_error(r.final_object_pose, scenario.object.goal)
     return row | {
         "state": r.mission.state,

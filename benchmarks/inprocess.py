@@ -24,6 +24,7 @@ from carpush_common.config import (
     load_scenario,
 )
 from carpush_common.drive_adapt import DriveAdapter, DriveAdaptParams
+from carpush_common.geometry import Pose
 from carpush_common.mission import (
     Mission,
     MissionParams,
@@ -130,12 +131,13 @@ def run_trial(
         feedback=feedback,
     )
     tick = 0
-    late: list[tuple[float, tuple[float, ...]]] = []  # (sim time, object pose) not yet seen
+    late: list[tuple[float, Pose]] = []  # (sim time, object pose) not yet seen
     stepping = planning = 0.0
     control = np.zeros(len(cars))
     while not mission.finished and sim.time <= max_sim_s:
         poses, speeds, steer = sim.car_poses(), sim.odometry(), sim.car_steering()
-        late.append((sim.time, tuple(float(v) for v in sim.object_pose())))
+        x, y, th = (float(v) for v in sim.object_pose())
+        late.append((sim.time, (x, y, th)))
         while len(late) > 1 and late[1][0] <= sim.time - object_delay + 1e-9:
             late.pop(0)
         seen_t, seen = late[0]
