@@ -104,7 +104,8 @@ def trial(
 
 
 def summary(rows: list[dict[str, object]]) -> list[str]:
-    """Markdown rows: one per team size and headroom."""
+    """Markdown rows: one per team size and headroom; "failures" counts the failed missions'
+    reasons by kind (``slip``, ``off_goal``, ...)."""
     base = {
         (r["scenario"], r["seed"]): float(r["planned_m"])  # type: ignore[arg-type]
         for r in rows
@@ -112,8 +113,8 @@ def summary(rows: list[dict[str, object]]) -> list[str]:
     }
     out = [
         "| cars | headroom | trials | planned length vs 0 | mean distance (cm) "
-        "| mean lateral (cm) | worst (cm) | success |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| mean lateral (cm) | worst (cm) | success | re-grasps | failures |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for cars in sorted({int(r["cars"]) for r in rows}):  # type: ignore[call-overload]
         for h in sorted({float(r["headroom"]) for r in rows}):  # type: ignore[arg-type]
@@ -129,18 +130,47 @@ def summary(rows: list[dict[str, object]]) -> list[str]:
             dist = [float(r["distance_cm"]) for r in ran]  # type: ignore[arg-type]
             lat = [float(r["lateral_cm"]) for r in ran]  # type: ignore[arg-type]
             ok = sum(bool(r["success"]) for r in cell)
+            regrasps = sum(int(r.get("regrasps", 0)) for r in ran)  # type: ignore[call-overload]
+            kinds: dict[str, int] = {}
+            for r in cell:
+                if r["state"] != "done":
+                    kind = str(r["reason"]).split(":")[0] or str(r["state"])
+                    kinds[kind] = kinds.get(kind, 0) + 1
+            failures = ", ".join(f"{k} {n}" for k, n in sorted(kinds.items())) or "-"
             out.append(
                 f"| {cars} | {h:.2f} | {len(cell)} | "
-                f"{statistics.mean(ratio) if ratio else float('nan'):.3f} | "
+                f"{f'{statistics.mean(ratio):.3f}' if ratio else '-'} | "
                 f"{statistics.mean(dist):.2f} | {statistics.mean(lat):+.2f} | {max(dist):.2f} | "
-                f"{ok}/{len(cell)} |"
+                f"{ok}/{len(cell)} | {regrasps} | {failures} |"
             )
     return out
 
 
+def read_rows(path: Path) -> list[dict[str, object]]:
+    """The rows of a ``--csv`` file, numbers and flags as :func:`trial` gave them."""
+    rows: list[dict[str, object]] = []
+    with path.open(newline="") as f:
+        for raw in csv.DictReader(f):
+            row: dict[str, object] = {}
+            for k, v in raw.items():
+                if v == "" and k != "reason":
+                    continue
+                if v in ("True", "False"):
+                    row[k] = v == "True"
+                elif k in ("cars", "seed", "regrasps"):
+                    row[k] = int(v)
+                else:
+                    try:
+                        row[k] = float(v) if k not in ("scenario", "state", "reason") else v
+                    except ValueError:
+                        row[k] = v
+            rows.append(row)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenarios", type=Path, required=True, help="folder of scenario TOML files")
+    ap.add_argument("--scenarios", type=Path, help="folder of scenario TOML files")
     ap.add_argument("--headroom", default="0,0.1,0.2", help="planner.turn_headroom values")
     ap.add_argument("--seeds", type=int, default=2, help="trials per scenario (seeds 0..N-1)")
     ap.add_argument("--speed-scale", type=float, default=1.0, help="car 0's speed gain")
@@ -161,9 +191,18 @@ def main(argv: list[str] | None = None) -> int:
         "--unstamped", action="store_true", help="the late poses carry no sample time either"
     )
     ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument(
+        "--from-csv",
+        type=Path,
+        default=None,
+        help="print the summary of an earlier --csv, run nothing",
+    )
     ap.add_argument("--csv", type=Path, default=None, help="write every trial's row here")
     args = ap.parse_args(argv)
-    files = sorted(args.scenarios.glob("*.toml"))
+    if args.from_csv is not None:
+        print("\n".join(summary(read_rows(args.from_csv))))
+        return 0
+    files = sorted(args.scenarios.glob("*.toml")) if args.scenarios else []
     if not files:
         print(f"bench_accuracy: no *.toml in {args.scenarios}", file=sys.stderr)
         return 2
