@@ -129,7 +129,7 @@ def summary(rows: list[dict[str, object]]) -> list[str]:
             ]
             dist = [float(r["distance_cm"]) for r in ran]  # type: ignore[arg-type]
             lat = [float(r["lateral_cm"]) for r in ran]  # type: ignore[arg-type]
-            ok = sum(bool(r["success"]) for r in cell)
+            ok = sum(bool(r.get("success", False)) for r in cell)
             regrasps = sum(int(r.get("regrasps", 0)) for r in ran)  # type: ignore[call-overload]
             kinds: dict[str, int] = {}
             for r in cell:
