@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from carpush_common import allocation, mechanics, planner
@@ -18,11 +19,23 @@ def make_plan(scenario: Scenario) -> Plan:
     composite one does not hold; the plan says which). Raises PlanningError when no path exists
     (reason "at_goal" when the start already lies at the goal, since a plan has at least one
     segment) and AllocationError when a segment's twist cannot be realised by the team; both name
-    the cause.
+    the cause. Where no path turns with ``planner.turn_headroom`` (out of budget or unreachable:
+    a tight room) the path is planned at the bare bound, and ``stability_note`` says so.
     """
     t0 = time.perf_counter()
     radii = mechanics.team_radii(scenario)
-    path = planner.plan_object_path(scenario, radii.r_min_object)
+    try:
+        path = planner.plan_object_path(scenario, radii.r_min_object)
+    except PlanningError as err:
+        bare = dataclasses.replace(scenario.planner, turn_headroom=0.0)
+        bare_radii = mechanics.team_radii(dataclasses.replace(scenario, planner=bare))
+        if err.reason not in ("budget_exhausted", "unreachable") or (
+            bare_radii.r_min_object >= radii.r_min_object
+        ):
+            raise
+        path = planner.plan_object_path(scenario, bare_radii.r_min_object)
+        note = f"no path with turn_headroom {scenario.planner.turn_headroom} ({err.reason})"
+        radii = dataclasses.replace(bare_radii, note=f"{bare_radii.note}; {note}".lstrip("; "))
     if not path.segments:
         obj = scenario.object
         raise PlanningError(

@@ -168,6 +168,21 @@ def test_changes_of_face_need_room_round_the_object() -> None:
         plan_object_path(cramped, team_radii(sc).r_min_object)
 
 
+def test_a_room_too_tight_for_the_headroom_is_planned_at_the_bare_bound() -> None:
+    """With turn_headroom 0.2 the small room has no path within 3000 expansions; the plan then
+    turns at the composite bound itself (1.456 m) and says why."""
+    from carpush_common.pipeline import make_plan
+
+    sc = two_cars_in_a_small_room(turn_headroom=0.2, time_limit=60.0)
+    with pytest.raises(PlanningError, match="budget_exhausted"):
+        plan_object_path(sc, team_radii(sc).r_min_object)
+    plan = make_plan(sc)
+    assert plan.stability == "composite"
+    assert plan.r_min_object == pytest.approx(plan.r_min_composite)
+    assert plan.r_min_object == pytest.approx(1.456, abs=1e-3)
+    assert plan.stability_note == "no path with turn_headroom 0.2 (budget_exhausted)"
+
+
 def test_face_change_cost_is_the_weighted_time_bound() -> None:
     sc = two_cars_in_a_small_room()
     cost, duration = face_change_cost(sc)
