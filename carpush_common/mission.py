@@ -8,6 +8,10 @@ straight in), then push (``pushing``: every car's reference is its rear
 axle riding rigidly with the object along the leg's planned path). After the last leg and a
 settling time the mission is ``done`` if the object lies within the goal (success) tolerance;
 anything that goes wrong, a miss included (``off_goal``), makes it ``failed`` with a reason.
+A bumper that slides more than ``contact_slip_limit`` along its face while pushing is an event:
+with feedback the cars re-grasp (the repositioning planner takes them back to the leg's contacts
+on the object as it lies, and the push goes on where it was), at most ``max_regrasps`` times;
+then, and open loop at once, the mission fails (``slip: car 1 slid 5.2 cm along the face ...``).
 
 Two ways to drive a leg:
 - open loop (the paper): references follow the plan's object poses; the measured object pose is
@@ -125,7 +129,7 @@ class MissionParams(ParamSet):
     contact_gap_limit: float = param(0.1, gt=0.0)  # bumper this far from its face ...
     contact_loss_time: float = param(1.5, ge=0.0)  # ... for this long: fail (contact lost)
     # a bumper that slides this far along its face from where it sat when the leg's push began
-    # fails the mission (slip), naming the car and how far: a composite contact holds its turns
+    # re-grasps or fails the mission (slip), naming the car and how far: a composite contact holds its turns
     # with 2 cm of placement and creep (planner.composite_margin), and the contact audit of the
     # default fleet measured slides up to 3 cm (docs/results.md); past 5 cm the contacts the plan
     # allocated no longer hold and a miss (or worse) follows
