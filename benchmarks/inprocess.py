@@ -16,17 +16,23 @@ from typing import Any
 
 import numpy as np
 
-from carpush_common.config import CarActuation, load_scenario
-from carpush_common.control.drive_adapt import DriveAdapter, DriveAdaptParams
-from carpush_common.control.params import MppiParams
-from carpush_common.mission.legs import (
+from carpush_common.config import (
+    CarActuation,
+    MppiParams,
+    SimParams,
+    TrialNoise,
+    load_scenario,
+)
+from carpush_common.drive_adapt import DriveAdapter, DriveAdaptParams
+from carpush_common.geometry import Pose
+from carpush_common.mission import (
     Mission,
     MissionParams,
     Observation,
     initial_car_poses,
 )
-from carpush_common.planning.pipeline import make_plan
-from carpush_common.sim.params import SimParams, TrialNoise
+from carpush_common.pipeline import make_plan
+from carpush_common.plan import Plan
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,6 +45,7 @@ class InProcessTrial:
     """What one in-process trial did. Times in s; ``final_object_pose`` (x m, y m, theta rad) in
     the world frame; ``control_s`` has one entry per car; ``agents`` the cars' agents."""
 
+    plan: Plan
     mission: Mission
     final_object_pose: tuple[float, float, float]
     sim_s: float
@@ -62,13 +69,22 @@ def run_trial(
     car_starts: np.ndarray | None = None,
     actuation: CarActuation | None = None,
     drive: DriveAdaptParams | None = LEARNED_DRIVE,
+    planner_overrides: dict[str, Any] | None = None,
+    object_delay: float = 0.0,
+    object_stamped: bool = True,
 ) -> InProcessTrial:
     """Run mission ``trial-<seed>`` of the scenario until it finishes or ``max_sim_s`` of sim
     time has passed (then ``mission.finished`` is False). ``sim_overrides``: SimParams fields
     (a model mismatch such as ``speed_scale``); ``car_starts``: rear-axle start poses (N, 3)
     (e.g. ``carpush_common.planning.starts.scattered_car_starts``), by default at the first contacts;
     ``actuation`` replaces the scenario's ``[actuation]`` (real-car departures); ``drive``: the
-    cars' learned drive (None: the model's, as ``carpush car --no-drive-adapt``)."""
+    cars' learned drive (None: the model's, as ``carpush car --no-drive-adapt``);
+    ``planner_overrides``: PlannerParams fields (e.g. ``turn_headroom``); ``object_delay``: the
+    mission sees the object's pose that many s late (a sensor's latency nobody told it of:
+    ``mission_params.object_latency`` stays as given), stamped with its sample time
+    (``object_stamped``, as the fleet's ObjectState.pose_t) or not (then only the mission's
+    assumed latency dates it)."""
+    from carpush_common.car_agent import CarAgent
     from carpush_common.control import CarController
     from carpush_common.control.car_agent import CarAgent
     from carpush_common.mission.acceptance import make_repositioner
@@ -78,6 +94,9 @@ def run_trial(
     scenario = load_scenario(scenario_path)
     if actuation is not None:
         scenario = dataclasses.replace(scenario, actuation=actuation)
+    if planner_overrides:
+        planner = dataclasses.replace(scenario.planner, **planner_overrides)
+        scenario = dataclasses.replace(scenario, planner=planner)
     car_model = scenario.robots.car
     mppi = mppi or MppiParams()
     noise = TrialNoise(
@@ -113,11 +132,24 @@ def run_trial(
         feedback=feedback,
     )
     tick = 0
+    late: list[tuple[float, Pose]] = []  # (sim time, object pose) not yet seen
     stepping = planning = 0.0
     control = np.zeros(len(cars))
     while not mission.finished and sim.time <= max_sim_s:
         poses, speeds, steer = sim.car_poses(), sim.odometry(), sim.car_steering()
-        obs = Observation(tick, sim.time, poses.copy(), speeds.copy(), tuple(sim.object_pose()))
+        x, y, th = (float(v) for v in sim.object_pose())
+        late.append((sim.time, (x, y, th)))
+        while len(late) > 1 and late[1][0] <= sim.time - object_delay + 1e-9:
+            late.pop(0)
+        seen_t, seen = late[0]
+        obs = Observation(
+            tick,
+            sim.time,
+            poses.copy(),
+            speeds.copy(),
+            seen,
+            object_pose_t=seen_t if object_stamped and object_delay > 0.0 else None,
+        )
         t0 = time.perf_counter()
         new_refs = mission.update(obs)
         planning += time.perf_counter() - t0
@@ -150,6 +182,7 @@ def run_trial(
         tick += 1
     final = sim.object_pose()
     return InProcessTrial(
+        plan=plan,
         mission=mission,
         final_object_pose=(float(final[0]), float(final[1]), float(final[2])),
         sim_s=sim.time,

@@ -8,6 +8,10 @@ straight in), then push (``pushing``: every car's reference is its rear
 axle riding rigidly with the object along the leg's planned path). After the last leg and a
 settling time the mission is ``done`` if the object lies within the goal (success) tolerance;
 anything that goes wrong, a miss included (``off_goal``), makes it ``failed`` with a reason.
+A bumper that slides more than ``contact_slip_limit`` along its face while pushing is an event:
+with feedback the cars re-grasp (the repositioning planner takes them back to the leg's contacts
+on the object as it lies, and the push goes on where it was), at most ``max_regrasps`` times;
+then, and open loop at once, the mission fails (``slip: car 1 slid 5.2 cm along the face ...``).
 
 Two ways to drive a leg:
 - open loop (the paper): references follow the plan's object poses; the measured object pose is
@@ -124,6 +128,16 @@ class MissionParams(ParamSet):
     deviation_limit: float = param(0.35, gt=0.0)  # object this far from its planned pose: fail
     contact_gap_limit: float = param(0.1, gt=0.0)  # bumper this far from its face ...
     contact_loss_time: float = param(1.5, ge=0.0)  # ... for this long: fail (contact lost)
+    # a bumper that slides this far along its face from where it sat when the leg's push began
+    # re-grasps or fails the mission (slip), naming the car and how far: a composite contact holds its turns
+    # with 2 cm of placement and creep (planner.composite_margin), and the contact audit of the
+    # default fleet measured slides up to 3 cm (docs/results.md); past 5 cm the contacts the plan
+    # allocated no longer hold and a miss (or worse) follows
+    contact_slip_limit: float = param(0.05, gt=0.0)
+    # with feedback, a slide past contact_slip_limit first re-grasps (the repositioning planner
+    # takes the cars back to the leg's contacts on the object as it lies, then the push goes on
+    # from there) up to this many times per mission; then, and open loop at once, it fails
+    max_regrasps: int = param(2, least=0)
     feedback_interval: float = param(0.5, gt=0.0)  # at most one feedback correction per this long
     # correct when lateral (m) + heading (rad) error exceeds this
     feedback_threshold: float = param(0.01, gt=0.0)
@@ -139,7 +153,8 @@ class MissionParams(ParamSet):
     # s, time constant of the filter on the measured slip
     feedback_slip_time: float = param(0.5, gt=0.0)
     # s, how old the object's measured pose is when it arrives (the sensor's latency plus half its
-    # sample period): the feedback compares it with the formation as it was then
+    # sample period): the feedback compares it with the formation as it was then (or as it was
+    # at the pose's stamp, Observation.object_pose_t, where that is older)
     object_latency: float = param(0.0, ge=0.0)
     # m/s^2, push references brake into the end of a leg at this; harder, and the object slides
     # on off the bumpers once its floor friction decelerates it less (measured: 0.9 cm past the
@@ -448,6 +463,11 @@ class Mission:
         self._last_feedback = -math.inf
         self._progress = 0  # index along the leg's dense planned path reached so far
         self._gap_since: list[float | None] = [None] * self.n_cars
+        # each bumper's place along its face (m, Contact.bumper_offset) when the leg's push began
+        self._slide_from: list[float | None] = [None] * self.n_cars
+        self.max_slide = 0.0  # m, the largest slide along a face so far (any car, any leg)
+        self.regrasps: list[str] = []  # why each re-grasp was made ("car 1 slid 5.2 cm ...")
+        self._regrasping = False  # the push that follows a re-grasp goes on where it was
         self._t = 0.0
         self.last_object_pose: Pose = plan.segments[0].start_pose
         self.max_deviation = 0.0
@@ -713,9 +733,12 @@ class Mission:
 
     def _start_push(self, obs: Observation) -> list[SegmentReference]:
         self.state = "pushing"
-        self._progress = 0
+        if not self._regrasping:
+            self._progress = 0
+        self._regrasping = False
         self._push_t0 = obs.t + self.params.lead_time
         self._gap_since = [None] * self.n_cars
+        self._slide_from = [None] * self.n_cars
         self._push_times = np.zeros(0)
         self._slip = None
         if self.feedback:
@@ -855,8 +878,12 @@ class Mission:
         feedback corrects, with the measurement noise averaged out. A critically damped g-h
         (alpha-beta) filter with time constant ``feedback_slip_time`` per component: it follows a
         steadily growing slip (an object sliding out of a turn) without lag."""
-        # the measurement is object_latency old: compare it with the formation of that time
-        formation = self._commanded_formation(obs.t - self.params.object_latency)
+        # compare the measurement with the formation of the time it was taken: object_latency
+        # old, or older where its stamp says so (a latency nobody told the coordinator of)
+        age = self.params.object_latency
+        if obs.object_pose_t is not None:
+            age = max(age, obs.t - obs.object_pose_t)
+        formation = self._commanded_formation(obs.t - age)
         if formation is None:
             return
         measured = np.array(relative(formation, obs.object_pose))
@@ -999,6 +1026,9 @@ class Mission:
         end = float(self._push_times[-1])
         if obs.t < end:
             for c in leg.contacts:
+                slide = self._slide(c, tuple(cars[c.robot]), obs.object_pose)
+                if abs(slide) > p.contact_slip_limit:
+                    return self._slid(obs, cars, c.robot, slide)
                 gap = self._contact_gap(c, tuple(cars[c.robot]), obs.object_pose)
                 if gap > p.contact_gap_limit:
                     since = self._gap_since[c.robot]
@@ -1055,6 +1085,42 @@ class Mission:
         self._progress = j
         _, dy, dth = relative(tuple(path[j]), f)
         return abs(dy) + abs(dth)
+
+    def _slide(self, contact: Contact, car_pose: Pose, object_pose: Pose) -> float:
+        """How far (m, signed as ``Contact.bumper_offset``) the car's bumper has slid along its
+        face since the push began (its first pushing tick, or the last re-grasp)."""
+        along, _ = contact.bumper_offset(object_pose, car_pose, self.car)
+        start = self._slide_from[contact.robot]
+        if start is None:
+            self._slide_from[contact.robot] = along
+            return 0.0
+        self.max_slide = max(self.max_slide, abs(along - start))
+        return along - start
+
+    def _slid(
+        self, obs: Observation, cars: FloatArray, car: int, slide: float
+    ) -> list[SegmentReference]:
+        """Car ``car``'s bumper slid ``slide`` m, past ``contact_slip_limit``: re-grasp (with
+        feedback, ``max_regrasps`` times at most) or fail, naming the car and how far it slid."""
+        p = self.params
+        what = (
+            f"car {car} slid {abs(slide) * 100:.1f} cm along the face "
+            f"(limit {p.contact_slip_limit * 100:.1f} cm) in leg {self._leg}"
+        )
+        if not self.feedback or len(self.regrasps) >= p.max_regrasps:
+            done = f"; {len(self.regrasps)} re-grasps before" if self.regrasps else ""
+            self.fail(f"slip: {what}{done}")
+            return []
+        self.regrasps.append(what)
+        self.state = "repositioning"
+        self._regrasping = True
+        leg = self.legs[self._leg]
+        targets = np.array([c.car_pose(obs.object_pose, self.car) for c in leg.contacts])
+        self._targets = targets
+        refs = self._planned_reposition(obs, cars, targets, obs.t + p.lead_time, "reposition")
+        self._phase_end = max(float(r.times[-1]) for r in refs)
+        self._phase_started = True
+        return refs
 
     def _contact_gap(self, contact: Contact, car_pose: Pose, object_pose: Pose) -> float:
         """Distance (m) from the car's bumper face to its contact face along the face normal

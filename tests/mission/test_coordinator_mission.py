@@ -8,6 +8,7 @@ bias (a slipping object), with the cars riding rigidly on it.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -86,8 +87,20 @@ class FakeWorld:
         yaw_bias: float = 0.0,
         frozen_car: int | None = None,
         stuck_object: bool = False,
+        slide: tuple[int, float] | None = None,
+        slide_until: float = math.inf,
+        object_delay: float = 0.0,
+        stamped: bool = True,
     ):
+        # the object's pose reaches the mission object_delay s late, stamped with its sample
+        # time (stamped) or not
+        self.object_delay = object_delay
+        self.stamped = stamped
+        self._seen: list[tuple[float, tuple]] = []
         self.stuck_object = stuck_object
+        # (car, m/s): that car's bumper slides along the face while pushing, until slide_until s
+        self.slide = slide
+        self.slide_until = slide_until
         self.t = 0.0
         self.tick = 0
         self.dt = 0.05
@@ -99,8 +112,17 @@ class FakeWorld:
         self._in_obj: dict[int, tuple] = {}
 
     def obs(self) -> Observation:
+        self._seen.append((self.t, tuple(self.object)))
+        while len(self._seen) > 1 and self._seen[1][0] <= self.t - self.object_delay + 1e-9:
+            self._seen.pop(0)
+        t_obj, obj = self._seen[0]
         return Observation(
-            self.tick, self.t, self.cars.copy(), np.zeros(len(self.cars)), self.object
+            self.tick,
+            self.t,
+            self.cars.copy(),
+            np.zeros(len(self.cars)),
+            obj,
+            object_pose_t=t_obj if self.stamped and self.object_delay > 0 else None,
         )
 
     def apply(self, refs: list[SegmentReference]) -> None:
@@ -130,6 +152,9 @@ class FakeWorld:
                     r = self.refs[i]
                     self.cars[i] = sample_reference(r.times, r.poses, r.speeds, t1)[0]
                 elif i != self.frozen_car:
+                    if self.slide is not None and i == self.slide[0] and t1 < self.slide_until:
+                        x, y, th = self._in_obj[i]
+                        self._in_obj[i] = (x, y + self.slide[1] * self.dt, th)
                     self.cars[i] = compose(self.object, self._in_obj[i])
         else:
             self._in_obj = {}
@@ -236,6 +261,23 @@ def test_feedback_corrects_a_slipping_object_and_open_loop_does_not() -> None:
     assert errors[True] < errors[False] / 3
 
 
+def test_feedback_dates_a_late_object_pose_by_its_stamp_when_not_told_the_latency() -> None:
+    """The sensor delays the object's pose 0.1 s and the mission assumes 0 (object_latency):
+    stamped poses are compared with the formation of their stamp, so the slipping object ends
+    about as close as with no delay; undated, the late pose reads as a slip that is not there."""
+    plan = _plan(two_legs=False)
+    end = plan.segments[-1].end_pose
+    errors = {}
+    for delay, stamped in ((0.0, True), (0.1, True), (0.1, False)):
+        mission = Mission("m8", SCENARIO, plan, _fake_reposition([]), feedback=True)
+        world = FakeWorld(plan, yaw_bias=0.02, object_delay=delay, stamped=stamped)
+        _run(mission, world)
+        errors[delay, stamped] = goal_error(world.object, end).distance_m
+    # measured: 1.49 cm with no delay, 1.75 stamped, 2.79 undated
+    assert errors[0.1, True] < errors[0.0, True] + 0.004, errors
+    assert errors[0.1, True] < errors[0.1, False] - 0.005, errors
+
+
 def test_frozen_car_loses_contact_and_fails() -> None:
     plan = _plan(two_legs=False)
     mission = Mission("m4", SCENARIO, plan, _fake_reposition([]))
@@ -244,6 +286,54 @@ def test_frozen_car_loses_contact_and_fails() -> None:
     assert states[-1] == "failed"
     assert mission.reason.startswith("contact_lost: car 1")
     assert mission.estop_reason == mission.reason
+
+
+@pytest.mark.parametrize("feedback", [False, True])
+def test_a_bumper_that_keeps_sliding_fails_with_how_far_it_slid(feedback: bool) -> None:
+    """Open loop at once; with feedback after max_regrasps re-grasps that each slid again."""
+    plan = _plan(two_legs=False)
+    params = MissionParams()
+    calls: list = []
+    mission = Mission("m6", SCENARIO, plan, _fake_reposition(calls), feedback=feedback)
+    world = FakeWorld(plan, slide=(1, 0.04))  # 4 cm/s along the face: past 5 cm in 1.3 s
+    states = _run(mission, world)
+    assert states[-1] == "failed"
+    regrasps = params.max_regrasps if feedback else 0
+    assert len(mission.regrasps) == regrasps and len(calls) == regrasps
+    pattern = r"slip: car 1 slid (\d+\.\d) cm along the face \(limit 5\.0 cm\) in leg 0"
+    if feedback:
+        pattern += f"; {regrasps} re-grasps before"
+    m = re.fullmatch(pattern, mission.reason)
+    assert m, mission.reason
+    assert params.contact_slip_limit < mission.max_slide < params.contact_slip_limit + 0.005
+    assert float(m.group(1)) == pytest.approx(mission.max_slide * 100, abs=0.05)
+    assert mission.estop_reason == mission.reason
+
+
+def test_a_slid_bumper_is_regrasped_and_the_push_goes_on_to_the_goal() -> None:
+    plan = _plan(two_legs=False)
+    calls: list = []
+    mission = Mission("m9", SCENARIO, plan, _fake_reposition(calls), feedback=True)
+    # car 1 slides 2 cm/s for the first 3.5 s (past 5 cm once), then holds
+    world = FakeWorld(plan, slide=(1, 0.02), slide_until=3.5)
+    states = _run(mission, world)
+    assert states == ["positioning", "pushing", "repositioning", "pushing", "done"], mission.reason
+    assert len(mission.regrasps) == 1 and mission.regrasps[0].startswith("car 1 slid 5.")
+    # the re-grasp took the cars back to the leg's contacts on the object as it then lay
+    obj, _, goals = calls[0]
+    leg = split_legs(plan)[0]
+    for c in leg.contacts:
+        assert np.allclose(goals[c.robot], c.car_pose(obj, CAR), atol=1e-9)
+    assert goal_error(world.object, plan.segments[-1].end_pose).distance_m < 0.01
+
+
+def test_a_bumper_that_slides_within_the_bound_does_not_fail() -> None:
+    plan = _plan(two_legs=False)
+    mission = Mission("m7", SCENARIO, plan, _fake_reposition([]))
+    world = FakeWorld(plan, slide=(0, 0.005))  # the 1.5 m leg at 0.3 m/s: about 3 cm in all
+    states = _run(mission, world)
+    assert states[-1] == "done", mission.reason
+    assert 0.02 < mission.max_slide < MissionParams().contact_slip_limit
 
 
 def test_object_far_from_plan_fails_with_deviation() -> None:

@@ -156,7 +156,7 @@ def two_cars_in_a_small_room(**planner) -> Scenario:
 def test_changes_of_face_need_room_round_the_object() -> None:
     sc = two_cars_in_a_small_room()
     path = plan_object_path(sc, team_radii(sc).r_min_object)
-    assert len(path.face_changes) == 1
+    assert len(path.face_changes) >= 1  # 1 at the bare composite radius, 2 with the headroom
     check_chain(sc, path.segments, path.face_changes)
     # the cars need face_change_room m of floor round the object to go round it
     fc = path.face_changes[0].object_pose
@@ -166,6 +166,21 @@ def test_changes_of_face_need_room_round_the_object() -> None:
     cramped = two_cars_in_a_small_room(face_change_room=20.0)
     with pytest.raises(PlanningError):
         plan_object_path(cramped, team_radii(sc).r_min_object)
+
+
+def test_a_room_too_tight_for_the_headroom_is_planned_at_the_bare_bound() -> None:
+    """With turn_headroom 0.2 the small room has no path within 3000 expansions; the plan then
+    turns at the composite bound itself (1.456 m) and says why."""
+    from carpush_common.pipeline import make_plan
+
+    sc = two_cars_in_a_small_room(turn_headroom=0.2, time_limit=60.0)
+    with pytest.raises(PlanningError, match="budget_exhausted"):
+        plan_object_path(sc, team_radii(sc).r_min_object)
+    plan = make_plan(sc)
+    assert plan.stability == "composite"
+    assert plan.r_min_object == pytest.approx(plan.r_min_composite)
+    assert plan.r_min_object == pytest.approx(1.456, abs=1e-3)
+    assert plan.stability_note == "no path with turn_headroom 0.2 (budget_exhausted)"
 
 
 def test_face_change_cost_is_the_weighted_time_bound() -> None:
@@ -236,9 +251,9 @@ def test_plan_json_marks_faces_and_changes_and_reads_older_files(tmp_path: Path)
     sc = bundled_face_change()
     plan = make_plan(sc)
     d = json.loads(plan.to_json())
-    assert d["stability"] == "composite" and d["r_min_composite"] == pytest.approx(
-        plan.r_min_object
-    )
+    assert d["stability"] == "composite" and d["r_min_composite"] * (
+        1.0 + sc.planner.turn_headroom
+    ) == pytest.approx(plan.r_min_object)
     assert [s["face"] for s in d["segments"]] == [s.face for s in plan.segments]
     (fc,) = d["face_changes"]
     assert set(fc) == {
