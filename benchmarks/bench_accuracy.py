@@ -31,7 +31,7 @@ from pathlib import Path
 
 from carpush_common.config import load_scenario
 from carpush_common.errors import CarpushError
-from carpush_common.metrics import SuccessTolerance, goal_error
+from carpush_common.mission.metrics import SuccessTolerance, goal_error
 
 TOLERANCE = SuccessTolerance()
 

@@ -16,23 +16,19 @@ from typing import Any
 
 import numpy as np
 
-from carpush_common.config import (
-    CarActuation,
-    MppiParams,
-    SimParams,
-    TrialNoise,
-    load_scenario,
-)
-from carpush_common.drive_adapt import DriveAdapter, DriveAdaptParams
+from carpush_common.config import CarActuation, load_scenario
+from carpush_common.control.drive_adapt import DriveAdapter, DriveAdaptParams
+from carpush_common.control.params import MppiParams
 from carpush_common.geometry import Pose
-from carpush_common.mission import (
+from carpush_common.mission.legs import (
     Mission,
     MissionParams,
     Observation,
     initial_car_poses,
 )
-from carpush_common.pipeline import make_plan
-from carpush_common.plan import Plan
+from carpush_common.planning.pipeline import make_plan
+from carpush_common.planning.plan import Plan
+from carpush_common.sim.params import SimParams, TrialNoise
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -84,7 +80,6 @@ def run_trial(
     ``mission_params.object_latency`` stays as given), stamped with its sample time
     (``object_stamped``, as the fleet's ObjectState.pose_t) or not (then only the mission's
     assumed latency dates it)."""
-    from carpush_common.car_agent import CarAgent
     from carpush_common.control import CarController
     from carpush_common.control.car_agent import CarAgent
     from carpush_common.mission.acceptance import make_repositioner

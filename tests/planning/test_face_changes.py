@@ -171,7 +171,7 @@ def test_changes_of_face_need_room_round_the_object() -> None:
 def test_a_room_too_tight_for_the_headroom_is_planned_at_the_bare_bound() -> None:
     """With turn_headroom 0.2 the small room has no path within 3000 expansions; the plan then
     turns at the composite bound itself (1.456 m) and says why."""
-    from carpush_common.pipeline import make_plan
+    from carpush_common.planning.pipeline import make_plan
 
     sc = two_cars_in_a_small_room(turn_headroom=0.2, time_limit=60.0)
     with pytest.raises(PlanningError, match="budget_exhausted"):
