@@ -11,7 +11,7 @@ import torch
 
 from carpush_common.config import CarModel, MppiParams
 from carpush_common.control.cost import build_targets, smoothness_cost, tracking_cost
-from carpush_common.control.dynamics import BicycleModel
+from carpush_common.control.dynamics import BicycleModel, rollout_planar
 from carpush_common.control.mppi import CarController, interpolation_basis
 from carpush_common.control.reference import circle_reference
 from carpush_common.errors import ControlError, ScenarioError
@@ -181,3 +181,63 @@ def test_minimum_speed_is_modelled_like_the_drive() -> None:
     assert float(model.rollout(torch.zeros(5), creep)[0, -1, 0]) == 0.0
     plain = BicycleModel(CAR, 0.05, rate_limits=False)
     assert float(plain.rollout(torch.zeros(5), creep)[0, -1, 0]) == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize(
+    "car, dt, rate_limits",
+    [
+        (CAR, 0.05, True),
+        (dataclasses.replace(CAR, min_speed=0.2), 0.05, True),
+        (CAR, 0.05, False),
+        (CAR, 0.4, True),  # half a step's turn past the sinc series: the exact sinc
+    ],
+)
+def test_planar_rollout_and_cost_match_the_horizon_ones(
+    car: CarModel, dt: float, rate_limits: bool
+) -> None:
+    params = MppiParams(num_samples=64, horizon=20, dt=dt, model_rate_limits=rate_limits)
+    ctl = CarController(car, params)
+    ref = circle_reference((0.0, 0.0), 1.0, 0.3, 60.0)
+    ctl.set_reference(ref, {1: (0.0, -0.3, 0.0)})
+    ctl.command((1.0, 0.2, 1.5, 0.2, 0.1), 0.0, {1: (1.0, -0.3, 1.6)})
+    wild = ctl.model.clamp_controls(random_controls(32, 20, seed=7))
+    # smooth sequences near the current speed and steering: the limiter's skipped steps
+    drift = torch.cumsum(torch.randn(32, 20, 2, generator=torch.Generator().manual_seed(8)), 1)
+    smooth = ctl.model.clamp_controls(torch.tensor([0.2, 0.1]) + 0.01 * drift)
+    u = torch.cat([wild, smooth])
+    planar = u.permute(2, 1, 0).contiguous()
+    rollout = rollout_planar(ctl.model, ctl._state0, planar, clamped=True)
+    x, y, theta, v, phi = ctl.model.rollout_components(ctl._state0, u, clamped=True)
+    torch.testing.assert_close(rollout.xy[:, 0].T, x, atol=2e-5, rtol=1e-5)
+    torch.testing.assert_close(rollout.xy[:, 1].T, y, atol=2e-5, rtol=1e-5)
+    torch.testing.assert_close(rollout.theta.T, theta, atol=2e-5, rtol=1e-5)
+    torch.testing.assert_close(rollout.speed.T, v)
+    torch.testing.assert_close(rollout.steer.T, phi)
+    cost_planar = ctl._planar_cost(ctl._state0, planar)
+    cost_horizon, _, _ = ctl._mppi._compute_rollout_costs(u)
+    torch.testing.assert_close(cost_planar, cost_horizon, rtol=1e-4, atol=1e-3)
+
+
+@pytest.mark.parametrize("control_cost, steps", [(0.0, 40), (0.5, 5)])
+def test_planar_update_commands_what_the_previous_update_did(
+    control_cost: float, steps: int
+) -> None:
+    """Same seed, same noise draws, same weighting: the planar update and pytorch_mppi's own
+    around the (K, T) rollout agree on every command, float noise apart (a control cost sharpens
+    the weights, and over tens of steps the nominal sequences carry that noise apart)."""
+    params = MppiParams(num_samples=256, control_cost=control_cost)
+    ref = circle_reference((0.0, 0.0), 1.0, 0.3, 60.0)
+    controllers = [CarController(CAR, params, seed=3, planar=p) for p in (True, False)]
+    poses = [tuple(ref.sample(np.array([0.0])).poses[0])] * 2
+    for k in range(steps):
+        t = k * params.dt
+        partner = tuple(ref.sample(np.array([t])).poses[0])
+        commands = []
+        for i, ctl in enumerate(controllers):
+            if k == 0:
+                ctl.set_reference(ref, {1: (0.0, -0.4, 0.0)})
+            commands.append(ctl.command(poses[i], t, {1: partner}))
+        np.testing.assert_allclose(commands[0], commands[1], atol=2e-4)
+        for i, (v, phi) in enumerate(commands):
+            poses[i] = integrate_twist(poses[i], (v, 0.0, v * math.tan(phi) / CAR.wheelbase), 0.05)
+    assert abs(commands[0][0]) > 0.05  # the car drives

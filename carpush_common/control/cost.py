@@ -28,7 +28,8 @@ import torch
 from torch import Tensor
 
 from carpush_common.config import MppiParams
-from carpush_common.control.reference import Reference
+from carpush_common.control.dynamics import PlanarRollout
+from carpush_common.control.reference import Reference, ReferenceSample
 from carpush_common.geometry import FloatArray, Pose, compose_many, inverse_many
 
 
@@ -38,7 +39,9 @@ class CostTargets:
 
     The pose cost at step k is ``pos_weight[k] |p - (cx[k], cy[k])|^2 - hcos[k] cos(theta) -
     hsin[k] sin(theta)`` (+ constant); the speed cost ``speed_weight[k] (v - speed[k])^2``.
-    ``ref_poses`` (T, 3) numpy: the reference alone (for logging and tests).
+    ``ref_poses`` (T, 3) numpy: the reference alone (for logging and tests). ``centre`` (2, T, 1)
+    is (cx, cy) and ``weights`` (7, T) the per-step weights of :func:`rollout_cost_planar`'s
+    features.
     """
 
     pos_weight: Tensor
@@ -49,6 +52,8 @@ class CostTargets:
     speed_weight: Tensor
     speed: Tensor
     ref_poses: np.ndarray
+    centre: Tensor
+    weights: Tensor
 
 
 def build_targets(
@@ -58,12 +63,15 @@ def build_targets(
     formation: Mapping[int, Pose],
     other_poses: Mapping[int, Sequence[float]],
     dtype: torch.dtype = torch.float32,
+    sample: ReferenceSample | None = None,
 ) -> CostTargets:
     """Fold the reference at ``t + (k + 1) dt`` (k < T) and the formation targets of the cars in
-    both ``formation`` and ``other_poses`` (world poses) into :class:`CostTargets`."""
+    both ``formation`` and ``other_poses`` (world poses) into :class:`CostTargets`. ``sample``:
+    the reference already sampled at ``t + k dt``, k = 0..T (else it is sampled here)."""
     steps = params.horizon
-    times: FloatArray = t + params.dt * np.arange(0, steps + 1, dtype=float)
-    sample = reference.sample(times)
+    if sample is None:
+        times: FloatArray = t + params.dt * np.arange(0, steps + 1, dtype=float)
+        sample = reference.sample(times)
     ref0 = sample.poses[0]
     ref = sample.poses[1:]
     scale = np.ones(steps)
@@ -92,6 +100,7 @@ def build_targets(
         cx, cy = sum_x / total, sum_y / total
     else:
         cx, cy = ref[:, 0], ref[:, 1]
+    smooth = 1.0 / (params.dt * params.dt)
     rows = np.stack(
         [
             scale * total,
@@ -101,11 +110,21 @@ def build_targets(
             2.0 * scale * sum_s,
             np.full(steps, params.weight_speed),
             sample.speeds[1:],
+            # the features' weights: squared x, y, speed errors, speed, steering changes; cos, sin
+            scale * total,
+            scale * total,
+            np.full(steps, params.weight_speed),
+            np.full(steps, params.weight_accel * smooth),
+            np.full(steps, params.weight_steer_rate * smooth),
+            -2.0 * scale * sum_c,
+            -2.0 * scale * sum_s,
         ]
     )
     packed = torch.from_numpy(rows.astype(np.float32)).to(dtype)
-    pw, tx, ty, hc, hs, sw, sp = packed.unbind(0)
-    return CostTargets(pw, tx, ty, hc, hs, sw, sp, ref_poses=ref)
+    pw, tx, ty, hc, hs, sw, sp = packed[:7].unbind(0)
+    centre = packed[1:3].unsqueeze(2)
+    weights = packed[7:]
+    return CostTargets(pw, tx, ty, hc, hs, sw, sp, ref_poses=ref, centre=centre, weights=weights)
 
 
 def tracking_cost(
@@ -143,3 +162,20 @@ def smoothness_cost(v: Tensor, phi: Tensor, v0: Tensor, phi0: Tensor, params: Mp
         dv = torch.diff(v, dim=1, prepend=v0.reshape(1, 1).expand(k, 1)).square_().sum(dim=1)
         cost.add_(dv, alpha=params.weight_accel * scale)
     return cost
+
+
+def rollout_cost_planar(rollout: PlanarRollout, targets: CostTargets, params: MppiParams) -> Tensor:
+    """Total cost (K,) of a planar rollout over T steps: :func:`tracking_cost` plus
+    :func:`smoothness_cost`, as one (7 T,) x (7 T, K) product of per-step weights and features
+    (squared x, y and speed errors, squared speed and steering changes, cos and sin of the
+    heading)."""
+    xy, theta = rollout.xy, rollout.theta
+    steps, _, k = xy.shape
+    features = torch.empty(7, steps, k, dtype=xy.dtype)
+    torch.sub(xy.permute(1, 0, 2), targets.centre, out=features[0:2])
+    torch.sub(rollout.speed, targets.speed.unsqueeze(1), out=features[2])
+    features[3:5].copy_(rollout.changes)
+    features[0:5].square_()
+    torch.cos(theta, out=features[5])
+    torch.sin(theta, out=features[6])
+    return targets.weights.view(-1) @ features.view(7 * steps, k)

@@ -19,6 +19,7 @@ Shapes: states ``(K, 5)``, controls ``(K, 2)``, control sequences ``(K, T, 2)``,
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
@@ -63,6 +64,18 @@ class BicycleModel:
         self.u_max = torch.tensor([car.max_speed, car.max_steer], dtype=dtype)
         self.rate = torch.tensor([car.max_accel * dt, car.max_steer_rate * dt], dtype=dtype)
         self._inv_rate = (1.0 / self.rate).view(1, 2, 1)
+        # rad, the largest |half heading change| of one step: at full speed and full steering
+        self.max_half_turn = 0.5 * car.max_speed * self.dt * math.tan(car.max_steer) / car.wheelbase
+        self._sums: dict[int, HorizonSums] = {}
+
+    def horizon_sums(self, steps: int) -> HorizonSums:
+        """The cumulative-sum matrices of :func:`rollout_planar` for ``steps`` steps (cached)."""
+        sums = self._sums.get(steps)
+        if sums is None:
+            lower = torch.tril(torch.ones(steps, steps, dtype=self.dtype))
+            one = torch.ones(1, dtype=self.dtype)
+            sums = self._sums[steps] = HorizonSums(lower * self.dt, lower * 2.0, one)
+        return sums
 
     def clamp_controls(self, u: Tensor) -> Tensor:
         """Controls (..., 2) clamped to the speed and steering limits."""
@@ -156,3 +169,117 @@ class BicycleModel:
     def rollout(self, state: Tensor, u: Tensor) -> Tensor:
         """Trajectories (K, T, 5) of command sequences ``u`` (K, T, 2) from ``state`` (5,) or (K, 5)."""
         return torch.stack(self.rollout_components(state, u), dim=-1)
+
+
+@dataclass(frozen=True)
+class PlanarRollout:
+    """Trajectories of K command sequences over T steps, laid out for the cost's reductions.
+
+    ``xy`` (T, 2, K): world rear-axle position (m) after each step; ``theta`` (T, K): heading
+    (rad) after each step; ``speed`` (T, K) (m/s) and ``steer`` (T, K) (rad): the actual values
+    during each step; ``changes`` (2, T, K): their changes at each step (speed, steering; the
+    first from the starting state), the differences the smoothness cost penalises.
+    """
+
+    xy: Tensor
+    theta: Tensor
+    speed: Tensor
+    steer: Tensor
+    changes: Tensor
+
+
+# Below this bound on |half a step's heading change| h (rad), sinc(h) is 1 - h^2 / 6: the dropped
+# h^4 / 120 is under 6e-8, float32's resolution.
+SINC_SERIES_BOUND = 0.05
+
+
+def rollout_planar(
+    model: BicycleModel, state: Tensor, u: Tensor, clamped: bool = False
+) -> PlanarRollout:
+    """Trajectories of command sequences ``u`` (2, T, K) (speed plane, steering plane) from one
+    ``state`` (5,): the kinematics of :meth:`BicycleModel.rollout_components` in few ops on
+    contiguous planes, for speed on one core. The cumulative sums over the horizon are (T, T)
+    lower-triangular products with the step's constants folded in (torch's cumsum over a leading
+    dim is five times slower). ``clamped``: ``u`` is already within the limits."""
+    if not clamped:
+        u = torch.clamp(u, model.u_min.view(2, 1, 1), model.u_max.view(2, 1, 1))
+    if model.car.min_speed > 0.0:
+        u = torch.stack([model.snap_speed(u[0]), u[1]])
+    _, steps, k = u.shape
+    start = state[SPEED : STEER + 1].reshape(2, 1)
+    if model.rate_limits:
+        actual, changes = _rate_limited(model, start, u)
+    else:
+        actual = u
+        changes = torch.diff(u, dim=1, prepend=start.view(2, 1, 1).expand(2, 1, k))
+    v, phi = actual[0], actual[1]
+    sums = model.horizon_sums(steps)
+    # half the heading change of each step, dt v tan(phi) / (2 L); theta sums twice that
+    half = torch.tan(phi).mul_(v).mul_(0.5 * model.dt * model.inv_wheelbase)
+    theta = (sums.heading @ half).add_(state[THETA])
+    if model.max_half_turn <= SINC_SERIES_BOUND:
+        chord = torch.addcmul(sums.one, half, half, value=-1.0 / 6.0).mul_(v)  # per dt
+    else:
+        chord = torch.sinc(half * (1.0 / math.pi)).mul_(v)
+    mid = torch.sub(theta, half, out=half)
+    arcs = torch.empty(steps, 2, k, dtype=theta.dtype)
+    torch.cos(mid, out=arcs[:, 0])
+    torch.sin(mid, out=arcs[:, 1])
+    arcs.mul_(chord.unsqueeze(1))
+    xy = (sums.position @ arcs.view(steps, 2 * k)).view(steps, 2, k)
+    xy.add_(state[X : Y + 1].view(1, 2, 1))
+    return PlanarRollout(xy, theta, v, phi, changes)
+
+
+@dataclass(frozen=True)
+class HorizonSums:
+    """(T, T) lower-triangular matrices: ``position @ a`` is dt times the cumulative sum of
+    ``a`` (T, n) over its rows, ``heading @ a`` twice it; ``one`` a (1,) one."""
+
+    position: Tensor
+    heading: Tensor
+    one: Tensor
+
+
+def _rate_limited(model: BicycleModel, start: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+    """Actual speed and steering (2, T, K) under commands ``u`` (2, T, K) from ``start`` (2, 1),
+    and their per-step changes (2, T, K).
+
+    The limiter is a recursion over time, but while the actual values are on the commands, a
+    step whose commands all lie within one step's limit of the previous ones keeps them there.
+    So the actual values start as the commands, and only the steps where some sample leaves its
+    commands and those after until every sample is back on them are stepped (with smooth noise a
+    few at the start, not the whole horizon). It runs in units of the per-step limit, in place,
+    so a stepped step is a few ops on one (2, K) slice.
+    """
+    _, steps, k = u.shape
+    rate = model.rate.tolist()
+    actual = torch.empty_like(u)
+    for n in range(2):
+        torch.mul(u[n], 1.0 / rate[n], out=actual[n])
+    first = start.view(2) / model.rate
+    delta = torch.empty_like(u)
+    torch.sub(actual[:, 1:], actual[:, :-1], out=delta[:, 1:])
+    torch.sub(actual[:, 0], first.view(2, 1), out=delta[:, 0])
+    exceeds = delta.abs().amax(dim=(0, 2)).gt_(1.0).tolist()
+    prev = first.view(2, 1).expand(2, k)
+    on_commands = True
+    for i in range(steps):
+        if on_commands:
+            if not exceeds[i]:
+                continue
+            if i > 0:
+                prev = actual[:, i - 1]
+        d = delta[:, i]
+        torch.sub(actual[:, i], prev, out=d)
+        lo, hi = torch.aminmax(d)
+        if float(lo) >= -1.0 and float(hi) <= 1.0:
+            on_commands = True  # every sample within the limit: actual[:, i] is the command
+            continue
+        d.clamp_(-1.0, 1.0)
+        prev = torch.add(prev, d, out=actual[:, i])
+        on_commands = False
+    for n in range(2):
+        actual[n].mul_(rate[n])
+        delta[n].mul_(rate[n])
+    return actual, delta

@@ -12,10 +12,15 @@ torch thread (``torch.set_num_threads(1)``, ``OMP_NUM_THREADS=1``): with torch's
 pool they contend for the cores and miss their deadlines.
 
 The stock pytorch_mppi rollout calls the dynamics and running cost once per horizon step; here
-:class:`HorizonMPPI` overrides the rollout with one call over the whole horizon
-(:meth:`BicycleModel.rollout_components`, :func:`tracking_cost`, :func:`smoothness_cost`), which
-is what makes K = 1024 samples over T = 30 steps fit in a few milliseconds on one core.
-``stock_rollout=True`` keeps pytorch_mppi's own loop with the same model and cost, for comparison.
+:class:`HorizonMPPI` runs the whole update over the horizon at once, with each control and each
+state component a contiguous (T, K) plane (:func:`rollout_planar`, :func:`rollout_cost_planar`):
+the rate limiter steps only where a sample hits a limit, the cumulative sums are triangular
+products, the cost one product of weights and features. That makes K = 1024 samples over T = 30
+steps about 2 ms on one core (docs/results.md). ``planar=False`` keeps the previous (K, T)
+rollout (:meth:`BicycleModel.rollout_components`, :func:`tracking_cost`,
+:func:`smoothness_cost`) inside pytorch_mppi's update, ``stock_rollout=True`` pytorch_mppi's own
+per-step loop with the same model and cost, for comparison. ``torch.compile`` does not pay here:
+compiling the horizon cost took 34 s and ran 3x slower than eager on one CPU thread (measured).
 """
 
 from __future__ import annotations
@@ -33,11 +38,18 @@ from carpush_common.config import CarModel, MppiParams
 from carpush_common.control.cost import (
     CostTargets,
     build_targets,
+    rollout_cost_planar,
     smoothness_cost,
     tracking_cost,
 )
-from carpush_common.control.dynamics import SPEED, STATE_DIM, STEER, BicycleModel
-from carpush_common.control.reference import Reference
+from carpush_common.control.dynamics import (
+    SPEED,
+    STATE_DIM,
+    STEER,
+    BicycleModel,
+    rollout_planar,
+)
+from carpush_common.control.reference import Reference, ReferenceSample
 from carpush_common.errors import ControlError
 from carpush_common.geometry import Pose
 
@@ -70,6 +82,11 @@ class HorizonMPPI(MPPI):  # type: ignore[misc]
     - With ``noise_basis`` (T, n) the perturbations are white noise on n knots, linearly
       interpolated over the horizon: smooth control sequences, as in KMPPI.
     - Its control cost ``lambda U^T Sigma^-1 noise`` is scaled by ``control_cost``.
+    - ``planar_cost(state (nx,), actions (nu, T, K)) -> cost (K,)``, when given, runs the
+      whole update (sampling, bounding, rollout, cost, weighting) on one contiguous (T, K) plane
+      per control, the layout the rollout runs fastest in: the same random draws and sums, float
+      noise apart (``self.noise`` and ``self.perturbed_action`` are then (nu, T, K); the null-action and
+      specific-action samplers are not supported there).
     """
 
     def __init__(
@@ -77,6 +94,7 @@ class HorizonMPPI(MPPI):  # type: ignore[misc]
         *args: Any,
         generator: torch.Generator,
         horizon_cost: HorizonCost | None = None,
+        planar_cost: HorizonCost | None = None,
         noise_basis: Tensor | None = None,
         control_cost: float = 1.0,
         **kwargs: Any,
@@ -84,6 +102,7 @@ class HorizonMPPI(MPPI):  # type: ignore[misc]
         self._generator = generator
         self.noise_scale = 1.0  # factor on the sampled perturbations (see set_reference)
         self._horizon_cost = horizon_cost
+        self._planar_cost = planar_cost
         self._noise_basis = noise_basis
         self._control_cost = control_cost
         super().__init__(*args, **kwargs)
@@ -113,6 +132,61 @@ class HorizonMPPI(MPPI):  # type: ignore[misc]
             return cast(Tensor, z * self._noise_sigma_sqrt_diag + self.noise_mu)
         return cast(Tensor, z @ self._noise_sigma_chol.T + self.noise_mu)
 
+    def _command(self, state: Tensor) -> Tensor:
+        if self._planar_cost is None:
+            return cast(Tensor, super()._command(state))
+        if self.sample_null_action or self.specific_action_sampler is not None or self.M != 1:
+            raise ControlError("planar_cost supports neither action samplers nor M > 1")
+        self.state = torch.as_tensor(state).to(dtype=self.dtype, device=self.d)
+        nominal_all = cast(Tensor, getattr(self, "U"))  # noqa: B009 (pytorch_mppi is untyped)
+        steps, nu = nominal_all.shape
+        z = self._sample_planar(steps)
+        if self._diagonal_sigma:
+            scale = (self._noise_sigma_sqrt_diag * self.noise_scale).tolist()
+        else:
+            z = torch.einsum("ij,jtk->itk", self._noise_sigma_chol * self.noise_scale, z)
+        mu, lo, hi = self.noise_mu.tolist(), self.u_min.tolist(), self.u_max.tolist()
+        actions = torch.empty_like(z)
+        for n in range(nu):
+            zn, nominal = z[n], nominal_all[:, n : n + 1]
+            if self._diagonal_sigma:
+                zn.mul_(scale[n])
+            if mu[n] != 0.0:
+                zn.add_(mu[n])
+            torch.add(zn, nominal, out=actions[n]).clamp_(lo[n], hi[n])
+            torch.sub(actions[n], nominal, out=zn)
+        noise = z
+        self.perturbed_action, self.noise, self.states = actions, noise, None
+        cost = self._planar_cost(self.state, actions)
+        if self._control_cost != 0.0:
+            inv = self._noise_sigma_inv_diag if self._diagonal_sigma else self.noise_sigma_inv
+            weight = nominal_all * (self.lambda_ * self._control_cost)
+            weight = weight * inv if self._diagonal_sigma else weight @ inv.T
+            cost = cost + weight.T.reshape(-1) @ noise.view(nu * steps, -1)
+        self.cost_total = cost
+        # pytorch_mppi's weights exp(-(c - min c) / lambda), normalised: a softmax
+        omega = self.omega = torch.softmax(cost * (-1.0 / self.lambda_), dim=0)
+        self.U = nominal_all + (noise.view(nu * steps, -1) @ omega).view(nu, steps).T
+        action = self.U[: self.u_per_command]
+        return action[0] if self.u_per_command == 1 else action
+
+    def _sample_planar(self, steps: int) -> Tensor:
+        """Unit perturbations (nu, T, K): the draws of :meth:`_sample_noise` for shape (K, T)
+        before its scaling, one plane per control."""
+        basis = self._noise_basis
+        if basis is not None and basis.shape[0] == steps:
+            knots = torch.randn(
+                self.K * self.nu, basis.shape[1], dtype=self.dtype, generator=self._generator
+            )
+            # knot j of sample k, control n is knots[k nu + n, j]; per control (knots, K)
+            per_control = knots.view(self.K, self.nu, -1).permute(1, 2, 0).contiguous()
+            z = torch.empty(self.nu, steps, self.K, dtype=self.dtype)
+            for n in range(self.nu):
+                torch.mm(basis, per_control[n], out=z[n])
+            return z
+        z = torch.randn(self.K, steps, self.nu, dtype=self.dtype, generator=self._generator)
+        return z.permute(2, 1, 0).contiguous()
+
     def _compute_rollout_costs(
         self, perturbed_actions: Tensor
     ) -> tuple[Tensor, Tensor | None, Tensor | None]:
@@ -131,7 +205,9 @@ class CarController:
     nominal control sequence is shifted by the elapsed number of steps. Controls are (speed m/s,
     steering rad) within the car's limits. ``seed`` fixes the sampling noise (deterministic).
     ``stock_rollout`` uses pytorch_mppi's per-step rollout with the same model and cost (slower;
-    for benchmarks and checks).
+    for benchmarks and checks); ``planar`` False keeps pytorch_mppi's update around the
+    horizon-vectorised rollout in (K, T) layout (the previous default; also for benchmarks and
+    checks).
     """
 
     def __init__(
@@ -140,6 +216,7 @@ class CarController:
         params: MppiParams | None = None,
         seed: int = 0,
         stock_rollout: bool = False,
+        planar: bool = True,
     ) -> None:
         self.car = car
         self.params = params if params is not None else MppiParams()
@@ -175,6 +252,7 @@ class CarController:
                 dynamics=self.model.step,
                 running_cost=lambda s, u: torch.zeros(s.shape[0], dtype=DTYPE),
                 horizon_cost=self._horizon_cost,
+                planar_cost=self._planar_cost if planar else None,
                 **common,
             )
         self._u_lo = np.array([-car.max_speed if p.allow_reverse else 0.0, -car.max_steer])
@@ -249,13 +327,14 @@ class CarController:
         if not math.isfinite(t):
             raise ControlError(f"t must be finite, got {t}")
         p = self.params
+        sample = self._sample(t)
         if self._t_last is None:
-            self._seed_nominal(t)
+            self._seed_nominal(sample)
         else:
             elapsed = t - self._t_last
             if elapsed < -1e-9:
                 raise ControlError(f"time went backwards: t = {t} after {self._t_last}")
-            self._shift_nominal(t, round(elapsed / p.dt))
+            self._shift_nominal(sample, round(elapsed / p.dt))
             limit = np.array([self.car.max_accel, self.car.max_steer_rate]) * max(elapsed, 0.0)
             self._actual = self._actual + np.clip(self._u_last - self._actual, -limit, limit)
         if s.shape == (5,):
@@ -267,7 +346,9 @@ class CarController:
             for j, pose in (other_car_poses or {}).items()
             if np.all(np.isfinite(np.asarray(pose, dtype=float)))
         }
-        self._targets = build_targets(p, self._reference, t, self._formation, others, dtype=DTYPE)
+        self._targets = build_targets(
+            p, self._reference, t, self._formation, others, dtype=DTYPE, sample=sample
+        )
         for _ in range(p.iterations):
             self._mppi.command(self._state0, shift_nominal_trajectory=False)
         # float32 limits can round above the float64 ones (0.93 -> 0.9300000072): clip in float64.
@@ -289,11 +370,8 @@ class CarController:
     # ---------------------------------------------------------------------------------------
     # internals
 
-    def _feedforward(self, times: np.ndarray) -> Tensor:
-        """Reference (speed, steer) at ``times`` (n,): speed and atan(L * curvature)."""
-        if self._reference is None:
-            raise ControlError("no reference")
-        sample = self._reference.sample(times)
+    def _feedforward(self, sample: ReferenceSample) -> Tensor:
+        """Reference (speed, steer) (n, 2) of a reference sample: speed and atan(L curvature)."""
         steer = np.clip(
             np.arctan(self.car.wheelbase * sample.curvatures),
             -self.car.max_steer,
@@ -302,18 +380,25 @@ class CarController:
         ff = np.stack([sample.speeds, steer], axis=-1)
         return self.model.clamp_controls(torch.from_numpy(ff.astype(np.float32)))
 
-    def _seed_nominal(self, t: float) -> None:
-        times = t + self.params.dt * np.arange(self.params.horizon)
-        self._mppi.U = self._feedforward(times)
+    def _sample(self, t: float) -> ReferenceSample:
+        """The reference at ``t + k dt``, k = 0..T: what both the nominal controls and the cost
+        targets of a command at ``t`` need (sampled once)."""
+        if self._reference is None:
+            raise ControlError("no reference")
+        return self._reference.sample(t + self.params.dt * np.arange(self.params.horizon + 1))
 
-    def _shift_nominal(self, t: float, steps: int) -> None:
+    def _seed_nominal(self, sample: ReferenceSample) -> None:
+        horizon = self.params.horizon
+        self._mppi.U = self._feedforward(_rows(sample, 0, horizon))
+
+    def _shift_nominal(self, sample: ReferenceSample, steps: int) -> None:
         horizon = self.params.horizon
         if steps <= 0:
             return
         if steps >= horizon:
-            self._seed_nominal(t)
+            self._seed_nominal(sample)
             return
-        tail = self._feedforward(t + self.params.dt * np.arange(horizon - steps, horizon))
+        tail = self._feedforward(_rows(sample, horizon - steps, horizon))
         self._mppi.U = torch.cat([self._mppi.U[steps:], tail], dim=0)
 
     def _horizon_cost(self, state: Tensor, actions: Tensor) -> Tensor:
@@ -325,6 +410,14 @@ class CarController:
         cost = tracking_cost(x, y, theta, v, targets)
         return cost.add_(smoothness_cost(v, phi, state[SPEED], state[STEER], self.params))
 
+    def _planar_cost(self, state: Tensor, actions: Tensor) -> Tensor:
+        """Cost (K,) of command sequences (2, T, K), already clamped."""
+        targets = self._targets
+        if targets is None:
+            raise ControlError("no cost targets")
+        rollout = rollout_planar(self.model, state, actions, clamped=True)
+        return rollout_cost_planar(rollout, targets, self.params)
+
     def _step_cost(self, state: Tensor, u: Tensor, step: int) -> Tensor:
         targets = self._targets
         if targets is None:
@@ -335,3 +428,10 @@ class CarController:
         s = states[0]
         x0 = self._state0
         return smoothness_cost(s[..., SPEED], s[..., STEER], x0[SPEED], x0[STEER], self.params)
+
+
+def _rows(sample: ReferenceSample, start: int, stop: int) -> ReferenceSample:
+    """Samples ``start:stop`` of ``sample``."""
+    return ReferenceSample(
+        sample.poses[start:stop], sample.speeds[start:stop], sample.curvatures[start:stop]
+    )
