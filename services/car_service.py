@@ -173,6 +173,9 @@ class CarService:
         if car != m.car or m.car >= self.scenario.robots.count:
             self.drops.drop(rx.key, f"car id {m.car} does not match the key")
             return
+        if m.wall is not None:  # the sim's wall clock at publishing: one machine, one clock
+            self.link.profile.add("delivery", max(0.0, time.time() - m.wall))
+            self.link.profile.count("states")
         with self._cv:
             self._states[m.car] = m
             self._cv.notify_all()
@@ -356,7 +359,9 @@ class CarService:
         if (mission, tick) == self._last_handled:
             return  # repeated (ticks restart after a reset; the mission tells trials apart)
         t_start = time.perf_counter()
-        if not self._wait_for(lambda: self._states_ready(mode, tick), STATE_WAIT):
+        states_ready = self._wait_for(lambda: self._states_ready(mode, tick), STATE_WAIT)
+        self.link.profile.add("wait states", time.perf_counter() - t_start)
+        if not states_ready:
             own = self._states.get(self.id)
             if own is None or (mode == "lockstep" and own.tick != tick):
                 self.log.warning("tick %d: states did not arrive; skipping", tick)
@@ -370,6 +375,7 @@ class CarService:
         ):
             self.log.warning("tick %d: reference %d did not arrive; holding", tick, want)
             want = -1
+        t_decide = time.perf_counter()
         with self._cv:
             state = self._states[self.id]
             now = {i: s for i, s in self._states.items() if s.tick == state.tick}
@@ -402,13 +408,16 @@ class CarService:
             else:
                 self.log.info("tick %d: poses fresh again", tick)
         self._decision = d
-        compute = time.perf_counter() - t_start
+        t_encode = time.perf_counter()
+        self.link.profile.add("mppi", t_encode - t_decide)
+        compute = t_encode - t_start
         self.compute_times.append(compute)
-        self._pub_cmd.put(
-            msg.CarCommand(
-                car=self.id, tick=tick, speed=d.speed, steer=d.steer, compute_s=compute
-            ).encode()
-        )
+        payload = msg.CarCommand(
+            car=self.id, tick=tick, speed=d.speed, steer=d.steer, compute_s=compute
+        ).encode()
+        self.link.profile.add("encode", time.perf_counter() - t_encode)
+        self._pub_cmd.put(payload)
+        self.link.profile.count("commands")
         self._commands += 1
         self._last_tick = tick
         self._last_status_tick = tick
@@ -436,12 +445,14 @@ class CarService:
         print("READY", flush=True)
         while not stop:
             self.beat()
+            t0 = time.perf_counter()
             try:
                 mode, tick, ref_ids, mission = self._triggers.get(
                     timeout=self.safety.member_period / 2
                 )
             except queue.Empty:
                 continue
+            self.link.profile.add("wait tick", time.perf_counter() - t0)
             if mode == "realtime":
                 # behind: answer only the newest tick
                 while True:

@@ -910,7 +910,10 @@ class CoordinatorService:
             if m.finished:
                 self._finish_if_needed()
                 continue
+            t0 = time.perf_counter()
             clock = self._next_tick(0.05)
+            if clock is not None:
+                self.link.profile.add("wait tick", time.perf_counter() - t0)
             self._handle_lost()
             self._check_following()
             if m.finished:
@@ -918,6 +921,7 @@ class CoordinatorService:
                 continue
             if clock is None:
                 continue
+            t0 = time.perf_counter()
             try:
                 refs = m.update(self._observation(clock))
             except Exception as err:
@@ -926,15 +930,22 @@ class CoordinatorService:
                 self.log.exception("tick %d: the mission update raised", clock.tick)
                 m.fail(f"internal_error: {type(err).__name__}: {err}")
                 refs = []
-            for r in refs:
-                self._pub_ref[r.car].put(r.encode())
+            t1 = time.perf_counter()
+            self.link.profile.add("mission update", t1 - t0)
+            encoded = [(r.car, r.encode()) for r in refs]
+            self.link.profile.add("encode", time.perf_counter() - t1)
+            for car, payload in encoded:
+                self._pub_ref[car].put(payload)
             self._last_tick = clock.tick
             if m.finished:
                 self._finish_if_needed()
                 continue
             if clock.mode == "lockstep":
+                t1 = time.perf_counter()
                 ack = msg.TickAck(tick=clock.tick, ref_ids=tuple(m.ref_ids), mission=m.mission_id)
-                self._pub_ack.put(ack.encode())
+                payload = ack.encode()
+                self.link.profile.add("encode", time.perf_counter() - t1)
+                self._pub_ack.put(payload)
             if m.holding != self._last_holding:
                 if m.holding:
                     self.log.warning("tick %d: holding: %s", clock.tick, m.holding)

@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -43,10 +45,14 @@ from carpush_common.errors import CarpushError, MembershipError
 from carpush_common.membership import Members, Sealer, Verdict, Verifier
 from carpush_common.messages import MAX_PAYLOAD_BYTES
 from carpush_common.safety import HeartbeatVerdict, Lapse, LapseNotice, SafetyParams
+from carpush_common.tick_profile import TickProfile
 from services import transport
 
 SECRET_ENV = "CARPUSH_FLEET_SECRET_FILE"
 SAFETY_ENV = "CARPUSH_SAFETY"
+# a folder: every link writes its service's TickProfile there as <role>.json, 4 times a second
+PROFILE_ENV = "CARPUSH_TICK_PROFILE"
+PROFILE_PERIOD = 0.25  # s
 
 
 @dataclass(frozen=True)
@@ -278,6 +284,9 @@ class FleetLink:
         self.members = members
         self.log = log
         self.drops = drops if drops is not None else transport.DropCounter(log)
+        # where this service's time goes (module docstring of carpush_common.tick_profile)
+        self.profile = TickProfile()
+        self.drops.profile = self.profile
         self.strangers = transport.DropCounter(log, "sample from a stranger")
         self.lane_drops = transport.DropCounter(log, "sample (lane full)")
         self._secret = secret
@@ -315,10 +324,18 @@ class FleetLink:
     # sending
 
     def seal(self, key: str, payload: bytes) -> bytes | None:
-        return self._sealer.seal(key, payload) if self._sealer is not None else None
+        if self._sealer is None:
+            return None
+        t0 = time.perf_counter()
+        att = self._sealer.seal(key, payload)
+        self.profile.add("seal", time.perf_counter() - t0)
+        return att
 
     def put(self, publisher: zenoh.Publisher, key: str, payload: bytes) -> None:
-        publisher.put(payload, attachment=self.seal(key, payload))
+        att = self.seal(key, payload)
+        t0 = time.perf_counter()
+        publisher.put(payload, attachment=att)
+        self.profile.add("put", time.perf_counter() - t0)
 
     def publisher(self, key: str, **qos: Any) -> SealedPublisher:
         return SealedPublisher(self, key, self.session.declare_publisher(key, **qos))
@@ -365,8 +382,11 @@ class FleetLink:
         verifier: Verifier | None = None,
     ) -> Verdict:
         att = None if attachment is None else bytes(attachment.to_bytes())
+        t0 = time.perf_counter()
         with self._verify_lock:
-            return (verifier or self._verifier).verify(key, data, att, roles)
+            verdict = (verifier or self._verifier).verify(key, data, att, roles)
+        self.profile.add("verify", time.perf_counter() - t0)
+        return verdict
 
     def verifier(self) -> Verifier:
         """A verifier of its own (its own replay windows) for a subscription that may see the
@@ -443,6 +463,27 @@ class FleetLink:
         if self._thread is None:
             self._thread = threading.Thread(target=self._work, name="fleet-link", daemon=True)
             self._thread.start()
+            folder = os.environ.get(PROFILE_ENV)
+            if folder:
+                path = Path(folder) / (self.role.replace("/", "-") + ".json")
+                threading.Thread(
+                    target=self._write_profile, args=(path,), name="tick-profile", daemon=True
+                ).start()
+
+    def _write_profile(self, path: Path) -> None:
+        """Write :attr:`profile` to ``path`` every ``PROFILE_PERIOD`` s (atomically), stamped
+        with ``time.monotonic()`` (one clock for every process of the machine)."""
+        tmp = path.with_suffix(".tmp")
+        while not self._closed:
+            snap: dict[str, Any] = dict(self.profile.snapshot(), role=self.role)
+            snap["written"] = time.monotonic()
+            try:
+                tmp.write_text(json.dumps(snap))
+                tmp.replace(path)
+            except OSError as err:
+                self.log.warning("tick profile not written to %s: %s", path, err)
+                return
+            time.sleep(PROFILE_PERIOD)
 
     def _next(self) -> tuple[_Lane, Received] | None:
         with self._cv:
@@ -459,12 +500,16 @@ class FleetLink:
     def _work(self) -> None:
         while (item := self._next()) is not None:
             lane, rx = item
+            t0 = time.perf_counter()
+            # from zenoh's callback to this thread (perf_counter and monotonic share a clock)
+            self.profile.add("handoff", max(0.0, time.monotonic() - rx.at))
             try:
                 lane.handler(rx)
             except CarpushError as err:
                 self.drops.drop(rx.key, str(err))
             except Exception:  # a handler bug must not end the service's reception
                 self.log.exception("handler for %s failed", rx.key)
+            self.profile.add("handlers", time.perf_counter() - t0)
 
     def lanes(self) -> dict[str, tuple[int, int, int]]:
         """Per lane: (samples queued, highest queued, dropped as full)."""
@@ -492,7 +537,7 @@ class SealedPublisher:
         self._pub = publisher
 
     def put(self, payload: bytes) -> None:
-        self._pub.put(payload, attachment=self.link.seal(self.key, payload))
+        self.link.put(self._pub, self.key, payload)
 
     def undeclare(self) -> None:
         with contextlib.suppress(zenoh.ZError):

@@ -459,6 +459,7 @@ class SimService:
         steer = np.clip(self.sim.car_steering(), -msg.MAX_STEER, msg.MAX_STEER)
         floor = self.drive.lease.highest
         wall = time.time()
+        encoding = 0.0
         for pubs, car_poses, speeds, at in (
             (self._pub_state, measured, odometry, stamps),
             (self._pub_truth, poses, actual, None),
@@ -475,25 +476,32 @@ class SimService:
                     lease_floor=floor,
                     wall=wall,
                 )
-                pubs[i].put(state.encode())
+                t0 = time.perf_counter()
+                payload = state.encode()
+                encoding += time.perf_counter() - t0
+                pubs[i].put(payload)
         for pub, o, tw, o_at in (
             (self._pub_object, measured[self.n], self.sensor.twist(self.n), float(stamps[self.n])),
             (self._pub_truth_object, obj, self.sim.object_twist(), None),
         ):
             twist = tuple(float(np.clip(v, -100.0, 100.0)) for v in tw)
-            pub.put(
-                msg.ObjectState(
-                    tick=self.tick,
-                    t=t,
-                    pose=(float(o[0]), float(o[1]), float(o[2])),
-                    twist=(twist[0], twist[1], twist[2]),
-                    pose_t=o_at,
-                ).encode()
-            )
+            t0 = time.perf_counter()
+            payload = msg.ObjectState(
+                tick=self.tick,
+                t=t,
+                pose=(float(o[0]), float(o[1]), float(o[2])),
+                twist=(twist[0], twist[1], twist[2]),
+                pose_t=o_at,
+            ).encode()
+            encoding += time.perf_counter() - t0
+            pub.put(payload)
         with self._cv:
             self._published_at[self.tick] = time.monotonic()
             self._published_at.pop(self.tick - 50, None)
-        self._pub_clock.put(self.clock_msg(t).encode())
+        t0 = time.perf_counter()
+        payload = self.clock_msg(t).encode()
+        self.link.profile.add("encode", encoding + time.perf_counter() - t0)
+        self._pub_clock.put(payload)
 
     def clock_msg(self, t: float | None = None) -> msg.ClockTick:
         return msg.ClockTick(
@@ -531,7 +539,10 @@ class SimService:
             self._stop.stopped(clock, self.sim.car_poses()[:, :2].tolist())
             self._stopped_at = now
         self._driving = driving
+        t0 = time.perf_counter()
         self.sim.step(cmds)
+        self.link.profile.add("sim step", time.perf_counter() - t0)
+        self.link.profile.count("ticks")
         rest = self._stop.step(
             clock + (0.0 if self.realtime else self.period),
             self.sim.car_poses()[:, :2].tolist(),
@@ -658,7 +669,9 @@ class SimService:
                     "cars still moving %.0f s after the stop: no more steps", SETTLE_LIMIT_S
                 )
             if decision == "run" and acked:
+                t0 = time.perf_counter()
                 self._wait_commands()
+                self.link.profile.add("wait commands", time.perf_counter() - t0)
                 self.step(self._commands(lockstep=True))
                 continue
             # idle: nobody runs a mission; re-announce the tick for late joiners
@@ -671,8 +684,11 @@ class SimService:
                 stopped_now = not self.drive.may_drive
                 return stopped_now != was or (not was and self._ack_tick >= self.tick)
 
+            t0 = time.perf_counter()
             with self._cv:
                 self._cv.wait_for(woken, timeout=0.02)
+            if decision == "run":  # a mission runs: the coordinator's ack is what we wait for
+                self.link.profile.add("wait ack", time.perf_counter() - t0)
 
     def _wait_commands(self) -> None:
         deadline = time.monotonic() + self.command_timeout

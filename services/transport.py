@@ -41,6 +41,7 @@ import zenoh
 from carpush_common import keys, security
 from carpush_common.errors import CarpushError, DecodeError, SecurityError
 from carpush_common.messages import Message
+from carpush_common.tick_profile import TickProfile
 
 log = logging.getLogger("carpush.transport")
 
@@ -338,6 +339,7 @@ class DropCounter:
         self._what = what
         self._lock = threading.Lock()
         self._counts: Counter[str] = Counter()
+        self.profile: TickProfile | None = None  # times the decodes when set (FleetLink does)
 
     def decode(self, cls: type[M], sample: zenoh.Sample) -> M | None:
         """The decoded message, or None after logging key and reason and counting the drop."""
@@ -345,11 +347,15 @@ class DropCounter:
 
     def decode_payload(self, cls: type[M], key: str, data: bytes) -> M | None:
         """``decode`` for a payload already taken off its sample."""
+        t0 = time.perf_counter()
         try:
             return cls.decode(data)
         except DecodeError as err:
             self.drop(key, str(err))
             return None
+        finally:
+            if self.profile is not None:
+                self.profile.add("decode", time.perf_counter() - t0)
 
     def drop(self, key: str, reason: str) -> None:
         with self._lock:

@@ -4,18 +4,21 @@ order, polled heartbeats, sealed queries and replies (services/fleet_link.py).""
 
 from __future__ import annotations
 
+import json
 import logging
 import secrets
 import threading
 import time
+from pathlib import Path
 
+import pytest
 import zenoh
 
 from carpush_common import keys
 from carpush_common import messages as msg
 from carpush_common.errors import CarpushError
 from carpush_common.membership import Members
-from services.fleet_link import FleetLink, Received, TwinWatch, refuse_a_twin
+from services.fleet_link import PROFILE_ENV, FleetLink, Received, TwinWatch, refuse_a_twin
 from tests.support import wait_routed, wait_until
 
 FLEET = "link-test"
@@ -209,3 +212,51 @@ def test_a_twin_is_told_by_its_incarnation_and_a_starting_member_refuses_a_decla
         token.undeclare()
         first.close()
         second.close()
+
+
+def test_a_link_writes_where_its_time_goes_when_asked(
+    hub_and_peer: tuple[zenoh.Session, zenoh.Session],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With CARPUSH_TICK_PROFILE set, each link writes its profile (seal and put on the way out,
+    verify, handoff, decode and handlers on the way in) to <role>.json, stamped and refreshed."""
+    monkeypatch.setenv(PROFILE_ENV, str(tmp_path))
+    a, b = hub_and_peer
+    sim = link(a, "sim")
+    got: list[msg.CarCommand] = []
+
+    def handler(rx: Received) -> None:
+        m = sim.drops.decode_payload(msg.CarCommand, rx.key, rx.payload)
+        if m is not None:
+            got.append(m)
+
+    sim.subscribe(keys.car_cmd_all(FLEET), handler)
+    sim.start()
+    car0 = link(b, "car/0")
+    car0.start()
+    pub = car0.publisher(keys.car_cmd(FLEET, 0))
+    cmd = msg.CarCommand(car=0, tick=1, speed=0.3, steer=0.0).encode()
+    try:
+
+        def delivered() -> bool:
+            pub.put(cmd)
+            return bool(got)
+
+        wait_until(delivered)
+        sent = time.monotonic()
+
+        def written(role: str, phases: set[str]) -> bool:
+            path = tmp_path / f"{role}.json"
+            if not path.exists():
+                return False
+            snap = json.loads(path.read_text())
+            return snap["written"] > sent and phases <= set(snap["seconds"])
+
+        wait_until(lambda: written("sim", {"verify", "handoff", "decode", "handlers"}))
+        wait_until(lambda: written("car-0", {"seal", "put"}))
+        snap = json.loads((tmp_path / "sim.json").read_text())
+        assert snap["role"] == "sim" and all(v >= 0.0 for v in snap["seconds"].values())
+    finally:
+        for x in (sim, car0):
+            x.close()
