@@ -108,6 +108,15 @@ class BenchOptions:
             raise CarpushError(
                 "--executor ray needs Ray, an optional extra: .venv/bin/pip install -e '.[ray]'"
             )
+        if (
+            self.executor == "ray"
+            and (self.address or "").startswith("ray://")
+            and importlib.util.find_spec("grpc") is None
+        ):
+            raise CarpushError(
+                "--address ray://... connects through the Ray Client, which needs grpcio: "
+                ".venv/bin/pip install -e '.[ray]' (the extra brings ray[client])"
+            )
 
     @property
     def seeds(self) -> list[int]:

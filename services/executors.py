@@ -290,15 +290,24 @@ class RayExecutor:
         actor_cls: Any = ray.remote(num_cpus=1)(_RayFleet)
         actors: list[Any] = [actor_cls.remote(s) for s in specs]
         try:
-            try:
-                ray.get([a.ready.remote() for a in actors])
-            except Exception as err:
-                self.errors.append(_ray_reason(err))
+            # a fleet that does not start (its node overloaded or gone) is left out; the trials
+            # run on the others, and only with none up is the run over
+            up, reasons = [], []
+            for a, ref in [(a, a.ready.remote()) for a in actors]:
+                try:
+                    ray.get(ref)
+                    up.append(a)
+                except Exception as err:
+                    reasons.append(_ray_reason(err))
+            if not up:
+                self.errors.extend(reasons)
                 stop.set()
                 return
+            for reason in reasons:
+                log.warning("a fleet did not start, the trials run on %d: %s", len(up), reason)
             if on_ready is not None:
-                on_ready(actors)
-            pool = ActorPool(actors)
+                on_ready(up)
+            pool = ActorPool(up)
             results = pool.map_unordered(lambda a, s: a.trial.remote(s), list(seeds))
             while True:
                 if stop.is_set():

@@ -8,12 +8,14 @@ import json
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
 
 from carpush_common.errors import CarpushError
 from services import bench
+from services.executors import FleetSpec, RayExecutor
 from services.launcher import FleetOptions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,6 +65,20 @@ def test_the_ray_executor_without_ray_says_how_to_install_it(
     with pytest.raises(CarpushError, match=r"optional extra: .*pip install -e '\.\[ray\]'"):
         _opts(tmp_path, executor="ray")
     _opts(tmp_path)  # the local executor needs nothing more
+
+
+def test_the_ray_client_address_without_grpc_says_how_to_install_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "grpc" else real(name, *a)
+    )
+    if real("ray") is None:
+        pytest.skip("Ray is not installed here")
+    with pytest.raises(CarpushError, match=r"Ray Client, which needs grpcio: .*'\.\[ray\]'"):
+        _opts(tmp_path, executor="ray", address="ray://127.0.0.1:10001")
+    _opts(tmp_path, executor="ray", address="auto")  # a driver on the head needs no client
 
 
 def test_settings_are_complete_and_portable(tmp_path: Path) -> None:
@@ -190,6 +206,23 @@ def test_bench_on_a_local_ray_instance(tmp_path: Path) -> None:
         assert all(r["final_error_m"] < 0.2 for r in results)
         # two fleets, one per Ray actor: each left its own logs
         assert {p.name for p in (out / "cells" / case / "logs").iterdir()} == {"job0", "job1"}
+
+
+@pytest.mark.slow
+def test_a_ray_fleet_that_does_not_start_leaves_the_trials_to_the_others(tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    scenario = bench.case_path("1").read_text()
+    good = FleetSpec("raygood", scenario, FleetOptions(samples=128), tmp_path / "good")
+    bad = FleetSpec("raybad", "object = [ not a scenario", FleetOptions(), tmp_path / "bad")
+    ex = RayExecutor()
+    try:
+        outcomes = list(ex.run([good, bad], [0, 1], threading.Event(), lambda s, t: None))
+    finally:
+        ex.close()
+    assert not ex.errors
+    assert sorted(o.seed for o in outcomes) == [0, 1]
+    assert {o.fleet for o in outcomes} == {"raygood"}
+    assert all(o.result["final_error_m"] < 0.2 for o in outcomes)
 
 
 def test_scenarios_from_a_folder_are_cases(tmp_path: Path) -> None:
