@@ -353,7 +353,8 @@ class CarController:
             self._mppi.command(self._state0, shift_nominal_trajectory=False)
         # float32 limits can round above the float64 ones (0.93 -> 0.9300000072): clip in float64.
         u = np.clip(np.array(self._mppi.U[0].tolist()), self._u_lo, self._u_hi)
-        u[0] = float(self.model.snap_speed(torch.tensor(u[0])))
+        if self.car.min_speed > 0.0:
+            u[0] = float(self.model.snap_speed(torch.tensor(u[0])))
         self._t_last = t
         self._u_last = u
         return float(u[0]), float(u[1])
