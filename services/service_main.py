@@ -11,6 +11,8 @@ stop; the summary and ``close`` run whatever happened once it was built. Python 
 from __future__ import annotations
 
 import logging
+import os
+import sys
 from typing import Callable, Protocol, TypeVar
 
 import zenoh
@@ -29,6 +31,32 @@ class Service(Protocol):
 
 S = TypeVar("S", bound=Service)
 
+# Python lets a thread that waits for the GIL take it only every switch interval (5 ms by
+# default), and a service passes each sample along threads (zenoh's callback, the link's worker,
+# the main loop), so every handoff could wait that long (docs/results.md "Where a tick goes").
+SWITCH_INTERVAL = 0.0005  # s
+SWITCH_ENV = "CARPUSH_SWITCH_INTERVAL"  # s, another interval (for comparisons)
+
+
+def set_switch_interval(log: logging.Logger) -> float:
+    """Set the GIL switch interval: ``SWITCH_INTERVAL``, or ``$CARPUSH_SWITCH_INTERVAL`` s when
+    that is a positive number (else a warning and the default). Returns the interval set."""
+    interval = SWITCH_INTERVAL
+    text = os.environ.get(SWITCH_ENV)
+    if text:
+        try:
+            value = float(text)
+        except ValueError:
+            value = -1.0
+        if 0.0 < value <= 1.0:
+            interval = value
+        else:
+            log.warning(
+                "%s=%r is not a number of seconds in (0, 1]: %g s", SWITCH_ENV, text, interval
+            )
+    sys.setswitchinterval(interval)
+    return interval
+
 
 def serve(
     cfg: zenoh.Config,
@@ -45,6 +73,7 @@ def serve(
     it is closed. Returns the process's exit code.
     """
     log.info("%s", transport.describe(cfg))
+    set_switch_interval(log)
     with zenoh.open(cfg) as session:
         try:
             service = build(session)

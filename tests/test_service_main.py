@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import logging
+import sys
 
 import pytest
 import zenoh
 
 from carpush_common.errors import CarpushError
-from services import transport
+from services import service_main, transport
 from services.service_main import serve
 
 LOG = logging.getLogger("test.serve")
@@ -81,3 +82,23 @@ def test_a_bug_propagates_after_the_service_is_closed() -> None:
     with pytest.raises(RuntimeError, match="a bug"):
         serve(_cfg(), transport.StopFlag(), LOG, "the toy", build)
     assert built[0].closed == 1
+
+
+def test_services_hand_the_gil_on_sooner_and_a_bad_override_keeps_the_default(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    before = sys.getswitchinterval()
+    log = logging.getLogger("test_switch_interval")
+    try:
+        monkeypatch.delenv(service_main.SWITCH_ENV, raising=False)
+        assert service_main.set_switch_interval(log) == service_main.SWITCH_INTERVAL
+        assert sys.getswitchinterval() == pytest.approx(service_main.SWITCH_INTERVAL)
+        monkeypatch.setenv(service_main.SWITCH_ENV, "0.005")
+        assert service_main.set_switch_interval(log) == 0.005
+        for bad in ("fast", "0", "-1", "nan"):
+            monkeypatch.setenv(service_main.SWITCH_ENV, bad)
+            with caplog.at_level(logging.WARNING):
+                assert service_main.set_switch_interval(log) == service_main.SWITCH_INTERVAL
+            assert service_main.SWITCH_ENV in caplog.text
+    finally:
+        sys.setswitchinterval(before)
