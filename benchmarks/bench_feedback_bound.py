@@ -21,7 +21,8 @@ from pathlib import Path
 
 from benchmarks import inprocess
 from carpush_common.config import load_scenario
-from carpush_common.mission.legs import FeedbackStability, MissionParams
+from carpush_common.mission.feedback import FeedbackStability
+from carpush_common.mission.legs import MissionParams
 from carpush_common.mission.metrics import GoalError, goal_error
 
 ROOT = Path(__file__).resolve().parents[1]

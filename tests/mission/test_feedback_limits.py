@@ -1,6 +1,6 @@
 """Feedback inside the physics: whatever the feedback law makes of a disturbed push, no car's
 reference turns tighter than its limit and the formation's no tighter than the bound of the
-stability notion the feedback uses (``mission.push_radius_limits``): by default the composite
+stability notion the feedback uses (``mission.feedback.push_radius_limits``): by default the composite
 contact's radius of the leg's contacts (every car then within its steering limit, eq. 6), with
 ``feedback_stability = "plan"`` the plan's r_min_object (and r_min_car per car under the paper's
 eq. 2), on every bundled scenario. The references are recorded from the real Mission driving a
@@ -18,14 +18,12 @@ import pytest
 from carpush_common.config import load_scenario
 from carpush_common.fleet.messages import SegmentReference
 from carpush_common.geometry import compose, inverse, relative
+from carpush_common.mission.feedback import FeedbackStability, push_curvatures, push_radius_limits
 from carpush_common.mission.legs import (
-    FeedbackStability,
     Mission,
     MissionParams,
     Observation,
     initial_car_poses,
-    push_curvatures,
-    push_radius_limits,
     sample_reference,
     split_legs,
     straight_reference,
