@@ -8,56 +8,13 @@ grew, or one that is back within the limits (take it off the list: it only shrin
 
 from __future__ import annotations
 
-import ast
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 
-import mccabe
+from benchmarks.code_shape import function_shapes
 
 ROOT = Path(__file__).resolve().parents[1]
 CORE = ROOT / "carpush_common"
-
-
-@dataclass(frozen=True)
-class FunctionShape:
-    """One function: ``where`` is ``path::Class.name`` (path relative to the repository)."""
-
-    where: str
-    lines: int
-    complexity: int
-
-
-def _complexities(tree: ast.Module) -> dict[int, int]:
-    """McCabe complexity by the line of each function's ``def``."""
-    visitor = mccabe.PathGraphingAstVisitor()
-    visitor.preorder(tree, visitor)
-    return {graph.lineno: graph.complexity() for graph in visitor.graphs.values()}
-
-
-def function_shapes(path: Path) -> list[FunctionShape]:
-    """Every function and method of one file, nested ones included."""
-    tree = ast.parse(path.read_text())
-    complexity = _complexities(tree)
-    rel = path.relative_to(ROOT).as_posix()
-    shapes: list[FunctionShape] = []
-
-    def visit(node: ast.AST, prefix: str) -> None:
-        for child in ast.iter_child_nodes(node):
-            if isinstance(child, ast.ClassDef):
-                visit(child, f"{prefix}{child.name}.")
-            elif isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef):
-                lines = (child.end_lineno or child.lineno) - child.lineno + 1
-                name = f"{prefix}{child.name}"
-                shapes.append(
-                    FunctionShape(f"{rel}::{name}", lines, complexity.get(child.lineno, 1))
-                )
-                visit(child, f"{name}.")
-            else:
-                visit(child, prefix)
-
-    visit(tree, "")
-    return shapes
 
 
 def _settings() -> tuple[int, int, dict[str, tuple[int, int]]]:
