@@ -181,7 +181,7 @@ class CarService:
         if car != m.car or m.car >= self.scenario.robots.count:
             self.drops.drop(rx.key, f"car id {m.car} does not match the key")
             return
-        if m.wall is not None:  # the sim's wall clock at publishing: one machine, one clock
+        if m.wall > 0.0:  # the sender stamped its wall clock (0: not); one machine, one clock
             self.link.profile.add("delivery", max(0.0, time.time() - m.wall))
             self.link.profile.count("states")
         with self._cv:
