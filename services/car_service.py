@@ -45,12 +45,12 @@ from carpush_common.fleet.membership import Members
 from carpush_common.fleet.pose_watch import describe_stale, pose_age, stale_poses
 from carpush_common.fleet.safety import Lapse, LapseNotice, SafetyParams
 from carpush_common.mission.estimation import EstimatorParams, FleetPoseFilter
-from services import transport
+from services import flags, transport
+from services.flags import add_membership_args, add_sensing_args
 from services.fleet_link import (
     FleetLink,
     Received,
     TwinWatch,
-    add_membership_args,
     foreign_reason,
     hear_heartbeat,
     member_settings,
@@ -58,7 +58,7 @@ from services.fleet_link import (
     stop_message,
 )
 from services.service_main import serve
-from services.sim_service import add_sensing_args, sensing_from_args
+from services.sim_service import sensing_from_args
 
 STATE_WAIT = 0.5  # s of wall time to wait for this tick's own state or named reference
 # the heartbeat is withheld once the main loop made no progress for this long (a deadlock);
@@ -494,7 +494,7 @@ def main(argv: list[str] | None = None) -> int:
         "strategy (for comparisons)",
     )
     add_sensing_args(parser)
-    transport.add_transport_args(parser)
+    flags.add_transport_args(parser)
     add_membership_args(parser)
     parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)

@@ -57,16 +57,12 @@ from carpush_common.mission.legs import Mission, MissionParams, Observation
 from carpush_common.mission.record import Transition, aborted_by_restart, utc_text
 from carpush_common.planning.plan import Plan
 from carpush_common.sim.lockstep import states_are_current
-from services import transport
-from services.fleet_link import (
-    FleetLink,
-    Received,
-    add_membership_args,
-    member_settings,
-)
+from services import flags, transport
+from services.flags import add_membership_args, add_sensing_args
+from services.fleet_link import FleetLink, Received, member_settings
 from services.mission_store import MissionStore, StoreError, default_path
 from services.service_main import serve
-from services.sim_service import add_sensing_args, sensing_from_args
+from services.sim_service import sensing_from_args
 
 STATUS_EVERY = 0.5  # s of sim time between periodic status messages
 SAFETY_PERIOD = 0.01  # s between two rounds of the safety thread
@@ -1062,9 +1058,9 @@ def main(argv: list[str] | None = None) -> int:
         "$XDG_STATE_HOME/carpush); 'none' keeps no record",
     )
     add_sensing_args(parser)
-    transport.add_transport_args(parser)
+    flags.add_transport_args(parser)
     add_membership_args(parser)
-    transport.add_insecure_arg(parser)
+    flags.add_insecure_arg(parser)
     parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)
     log = transport.setup_logging("coordinator", args.verbose)

@@ -208,17 +208,6 @@ class _Lane:
         self.high_water = 0
 
 
-def add_membership_args(parser: Any) -> None:
-    """``--fleet-secret-file``: the fleet's shared secret (hex), or "-" to read it from stdin."""
-    parser.add_argument(
-        "--fleet-secret-file",
-        default=None,
-        metavar="PATH",
-        help=f"the fleet's shared secret (hex; '-' reads one line from stdin; default "
-        f"${SECRET_ENV}); without one nothing is verified (docs/safety.md)",
-    )
-
-
 def safety_from_env() -> SafetyParams:
     """The fleet's safety periods: the defaults, or ``$CARPUSH_SAFETY`` ("lease_timeout=0.4,
     lost_after=0.4"): it must be the same for every process of a fleet, like carpush.env.

@@ -31,7 +31,6 @@ import types
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Union
 
 import msgspec
@@ -508,26 +507,6 @@ def decode_scene(schema: Schema, data: bytes) -> Mapping[str, Any]:
         return json_format.MessageToDict(cls.FromString(data))
     except Exception as err:  # protobuf's DecodeError and friends
         raise DecodeError(f"{schema.name}: {err}") from None
-
-
-def add_scene_args(parser: Any) -> None:
-    """``--scenario``, ``--duration`` and ``--allow-empty``: the options of the tools that watch
-    a live fleet and draw its scene (``carpush view``, ``carpush record``)."""
-    parser.add_argument(
-        "--allow-empty",
-        action="store_true",
-        help="exit 0 even when nothing of the fleet arrived (default: exit 1, a wrong --fleet "
-        "or missing credentials look like that)",
-    )
-    parser.add_argument(
-        "--scenario",
-        type=Path,
-        default=None,
-        help="the fleet's scenario TOML: adds the arena, obstacles and contacts to the scene",
-    )
-    parser.add_argument(
-        "--duration", type=float, default=0.0, help="stop after S seconds (0: Ctrl-C)"
-    )
 
 
 NOTHING_ARRIVED_WARNING_S = 5.0  # s without a single sample before the watch tools warn

@@ -59,12 +59,12 @@ from carpush_common.fleet.membership import Members
 from carpush_common.fleet.preflight import passed, report
 from carpush_common.fleet.safety import Lapse, LapseNotice, SafetyParams, StopReport
 from carpush_common.onboard.driver import DriveOutput, ObjectTracker, OnboardDriver, OnboardParams
-from services import transport
+from services import flags, transport
+from services.flags import add_membership_args
 from services.fleet_link import (
     FleetLink,
     Received,
     TwinWatch,
-    add_membership_args,
     foreign_reason,
     hear_heartbeat,
     load_secret,
@@ -544,9 +544,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument(
         "--object-pose", type=_triple, default=None, metavar="X,Y,TH", help="loopback object"
     )
-    transport.add_transport_args(p)
+    flags.add_transport_args(p)
     add_membership_args(p)
-    transport.add_insecure_arg(p)
+    flags.add_insecure_arg(p)
     p.add_argument("--verbose", action="store_true", help="log at debug level")
     return p
 

@@ -13,13 +13,13 @@ import sys
 import zenoh
 
 from carpush_common.errors import CarpushError
-from services import transport
+from services import flags, transport
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = transport.cli_parser("carpush router", __doc__, full=True)
-    transport.add_transport_args(parser)
-    transport.add_insecure_arg(parser)
+    flags.add_transport_args(parser)
+    flags.add_insecure_arg(parser)
     parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)
     log = transport.setup_logging("router", args.verbose)

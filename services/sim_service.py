@@ -55,88 +55,20 @@ from carpush_common.mission.legs import initial_car_poses, sample_plan_path
 from carpush_common.sim.lockstep import SETTLE_LIMIT_S, CommandGate, SettleRule
 from carpush_common.sim.params import SimParams, TrialNoise
 from carpush_common.sim.sensing import PoseSensor
-from services import transport
+from services import flags, transport
+from services.flags import add_membership_args, add_noise_args, add_world_args
 from services.fleet_link import (
     FleetLink,
     Received,
-    add_membership_args,
     foreign_reason,
     hear_heartbeat,
     member_settings,
     stop_message,
 )
 from services.service_main import serve
-from services.world_args import (
-    Mismatch,
-    add_mismatch_args,
-    parse_actuation,
-    parse_mismatch,
-    with_actuation,
-)
+from services.world_args import Mismatch, parse_actuation, parse_mismatch, with_actuation
 
 MAX_LATENCIES = 100_000  # command latencies kept for the statistics (the newest)
-
-
-def _triple(text: str) -> tuple[float, float, float]:
-    parts = [float(v) for v in text.split(",")]
-    if len(parts) != 3:
-        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers, got {text!r}")
-    return (parts[0], parts[1], parts[2])
-
-
-def add_noise_args(parser: argparse.ArgumentParser) -> None:
-    g = parser.add_argument_group("trial noise (drawn from the reset seed)")
-    g.add_argument(
-        "--noise-object",
-        type=_triple,
-        default=(0.0, 0.0, 0.0),
-        metavar="DX,DY,DTH",
-        help="std of the object's start pose (m, m, rad)",
-    )
-    g.add_argument(
-        "--noise-car",
-        type=_triple,
-        default=(0.0, 0.0, 0.0),
-        metavar="DX,DY,DTH",
-        help="std of each car's start pose (m, m, rad)",
-    )
-    g.add_argument(
-        "--noise-mu-ground",
-        type=float,
-        default=0.0,
-        metavar="REL",
-        help="object-floor friction varies by up to this fraction",
-    )
-    g.add_argument(
-        "--noise-mu-contact",
-        type=float,
-        default=0.0,
-        metavar="REL",
-        help="bumper-object friction varies by up to this fraction",
-    )
-
-
-def add_sensing_args(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
-    """``--sensing PRESET`` and ``--sensing-latency S`` (the simulator measures with them, the
-    cars tune their pose estimators to them)."""
-    g = parser.add_argument_group("sensing")
-    g.add_argument(
-        "--sensing",
-        default=None,
-        metavar="PRESET",
-        help="how the fleet measures poses: ideal, mocap or vision (default: the scenario's "
-        "[sensing] table, else mocap)",
-    )
-    g.add_argument(
-        "--sensing-latency", type=float, default=None, metavar="S", help="override the latency"
-    )
-    return g
-
-
-def add_world_args(parser: argparse.ArgumentParser) -> None:
-    """Sensing and model-mismatch options (``carpush run`` passes them through)."""
-    add_sensing_args(parser)
-    add_mismatch_args(parser)
 
 
 def sensing_from_args(args: argparse.Namespace, scenario: Scenario) -> SensingParams:
@@ -760,7 +692,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_noise_args(parser)
     add_world_args(parser)
-    transport.add_transport_args(parser)
+    flags.add_transport_args(parser)
     add_membership_args(parser)
     parser.add_argument("--verbose", action="store_true", help="log at debug level")
     args = parser.parse_args(argv)

@@ -61,46 +61,6 @@ GOSSIP_STRATEGY = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 M = TypeVar("M", bound=Message)
 
 
-def add_transport_args(parser: argparse.ArgumentParser) -> None:
-    """The flags every service shares: --fleet, --mode, --connect, --listen, --zenoh-config."""
-    g = parser.add_argument_group("zenoh")
-    g.add_argument("--fleet", default="default", help="fleet name: keys live under carpush/FLEET")
-    g.add_argument("--mode", choices=MODES, default=None, help="zenoh mode (default: peer)")
-    g.add_argument(
-        "--connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    g.add_argument(
-        "--listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to listen on (repeatable; default tcp/127.0.0.1:0 in peer mode)",
-    )
-    g.add_argument("--zenoh-config", type=Path, default=None, help="json5 file of zenoh settings")
-    g.add_argument(
-        "--credentials",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="JSON file {user, password, dictionary_file} for zenoh's user/password "
-        "authentication (carpush run writes one per run; mode 0600)",
-    )
-
-
-def add_insecure_arg(parser: argparse.ArgumentParser) -> None:
-    """``--insecure``: run a real-car service without mutual TLS and access control."""
-    parser.add_argument(
-        "--insecure",
-        action="store_true",
-        help="run without mutual TLS and access control (anyone who reaches the fleet can "
-        "drive the cars); see docs/security.md",
-    )
-
-
 def load_credentials(path: Path) -> security.Credentials:
     """The credentials in ``path``, which must be a regular file readable by its owner only."""
     try:

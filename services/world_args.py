@@ -1,11 +1,10 @@
 """The model-mismatch options of the simulator, which ``carpush run`` and ``carpush bench`` pass
-through: their flags and their parsing into :class:`carpush_common.config.SimParams` fields.
+through: their parsing into :class:`carpush_common.config.SimParams` fields.
 Light on purpose (no simulator import), so that the launcher can check them before it starts
 anything."""
 
 from __future__ import annotations
 
-import argparse
 from typing import Any, TypedDict
 
 from carpush_common.config import CarActuation
@@ -19,46 +18,6 @@ class Mismatch(TypedDict):
     mu_ground_scale: float
     mu_contact_scale: float
     speed_scale: tuple[float, ...]
-
-
-def add_mismatch_args(parser: argparse.ArgumentParser) -> None:
-    """``--mass-scale``, ``--mu-ground-scale``, ``--mu-contact-scale``, ``--speed-scale``."""
-    g = parser.add_argument_group("model mismatch (the simulator only)")
-    g.add_argument("--mass-scale", type=float, default=1.0, help="simulated object mass factor")
-    g.add_argument("--mu-ground-scale", type=float, default=1.0, help="simulated mu_ground factor")
-    g.add_argument(
-        "--mu-contact-scale", type=float, default=1.0, help="simulated mu_contact factor"
-    )
-    g.add_argument(
-        "--speed-scale",
-        default="",
-        metavar="K0,K1,..",
-        help="per car, the fraction of its commanded speed it really drives (e.g. 0.8: car 0 is "
-        "20 %% slower than modelled; multiplies the scenario's [actuation] speed_gain)",
-    )
-    g.add_argument(
-        "--breakaway",
-        default="",
-        metavar="SPEED[,HOLD]",
-        help="the cars do not move from rest below SPEED m/s and, once moving, stop below HOLD "
-        "(default SPEED); 'mushr': 0.30,0.17, as measured on real MuSHRs (overrides "
-        "[actuation] breakaway_speed, holding_speed)",
-    )
-    g.add_argument(
-        "--throttle-accel",
-        type=float,
-        default=None,
-        metavar="M/S2",
-        help="the rate the cars' throttle really ramps at (real MuSHRs: 5.1; overrides "
-        "[actuation] throttle_accel)",
-    )
-    g.add_argument(
-        "--steer-offset",
-        default="",
-        metavar="O0,O1,..",
-        help="per car, rad its wheels steer left of the commanded angle (overrides [actuation] "
-        "steer_offset)",
-    )
 
 
 def parse_mismatch(

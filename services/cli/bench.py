@@ -48,11 +48,11 @@ from services.cli.run import (
     EXIT_OK,
     EXIT_TRIALS_FAILED,
     InterruptFlag,
-    add_fleet_args,
     fleet_options,
     sensing_of,
 )
 from services.executors import FleetSpec, LocalExecutor, RayExecutor, TrialOutcome
+from services.flags import add_fleet_args
 from services.launcher import FleetOptions
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"

@@ -25,8 +25,9 @@ from carpush_common.errors import CarpushError
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from carpush_common.fleet.membership import Members
-from services import transport
-from services.fleet_link import FleetLink, Received, add_membership_args, load_secret
+from services import flags, transport
+from services.flags import add_membership_args
+from services.fleet_link import FleetLink, Received, load_secret
 
 REPEAT = 0.1  # s between two of our stops while waiting for the confirmation
 
@@ -39,7 +40,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--timeout", type=float, default=3.0, help="s to wait for the coordinator to confirm"
     )
-    transport.add_transport_args(parser)
+    flags.add_transport_args(parser)
     add_membership_args(parser)
     return engage(parser.parse_args(argv))
 

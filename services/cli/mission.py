@@ -24,9 +24,9 @@ from typing import Any
 
 from carpush_common.errors import CarpushError
 from carpush_common.mission.record import Transition, utc_text
-from services import mission_ops, transport
+from services import flags, mission_ops, transport
 from services.cli import estop
-from services.fleet_link import add_membership_args
+from services.flags import add_membership_args
 
 EXIT_OK, EXIT_NOT_FOUND, EXIT_BAD_INPUT = 0, 1, 2
 LIVE_TIMEOUT = 3.0  # s a live query waits for the coordinator
@@ -53,11 +53,11 @@ def parser() -> argparse.ArgumentParser:
     st.add_argument("--mission", default=None, help="this mission instead of the last one")
     st.add_argument("--live", action="store_true", help="ask the running coordinator instead")
     st.add_argument("--json", action="store_true", help="print JSON instead of text")
-    transport.add_transport_args(st)
+    flags.add_transport_args(st)
     add_membership_args(st)
 
     def common(q: argparse.ArgumentParser) -> None:
-        transport.add_transport_args(q)
+        flags.add_transport_args(q)
         add_membership_args(q)
 
     mission_ops.add_commands(sub, common)

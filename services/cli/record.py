@@ -10,11 +10,9 @@ from pathlib import Path
 import zenoh
 
 from carpush_common.errors import CarpushError
-from services import transport
-from services.foxglove_channels import (
-    add_scene_args,
-    watch_fleet_traffic,
-)
+from services import flags, transport
+from services.flags import add_scene_args
+from services.foxglove_channels import watch_fleet_traffic
 from services.recorder import record_fleet
 
 log = logging.getLogger("carpush.record")
@@ -35,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--wire-only", action="store_true", help="no decoded (Foxglove) channels, wire bytes only"
     )
-    transport.add_transport_args(parser)
+    flags.add_transport_args(parser)
     args = parser.parse_args(argv)
     transport.setup_logging("record")
     stop = transport.StopFlag().install()

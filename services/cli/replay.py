@@ -11,7 +11,7 @@ import zenoh
 
 from carpush_common.errors import CarpushError
 from carpush_common.fleet import keys
-from services import transport
+from services import flags, transport
 from services.recording import (
     load_recording,
     summary,
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--trial", type=int, default=None, help="--video/--viewer: only trial K")
     parser.add_argument("--to-fleet", default=None, help="republish under this fleet name instead")
-    transport.add_transport_args(parser)
+    flags.add_transport_args(parser)
     args = parser.parse_args(argv)
     try:
         rec = load_recording(args.recording)

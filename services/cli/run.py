@@ -29,10 +29,9 @@ from carpush_common.errors import CarpushError
 from carpush_common.mission.metrics import SuccessTolerance
 from services import foxglove_layout, report, transport
 from services.executors import FleetSpec, LocalExecutor, TrialOutcome
+from services.flags import add_fleet_args
 from services.launcher import FleetOptions, TrialNoiseSpec
-from services.sim_service import add_sensing_args
 from services.trial import car_starts
-from services.world_args import add_mismatch_args
 
 EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_TRIALS_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 RECORDING_CHECK = 0.5  # s between two looks at the recordings' write errors
@@ -86,66 +85,6 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return p
-
-
-def add_fleet_args(p: argparse.ArgumentParser) -> None:
-    """The flags that say how a fleet runs (shared by ``carpush run`` and ``carpush bench``)."""
-    p.add_argument("--realtime", action="store_true", help="real-time mode (20 Hz)")
-    p.add_argument(
-        "--feedback", action="store_true", help="close the loop on the object (paper: open loop)"
-    )
-    p.add_argument("--no-noise", action="store_true", help="no trial perturbations")
-    p.add_argument(
-        "--no-drive-adapt",
-        action="store_true",
-        help="the cars trust the car model: no learned speed gain and steering offset, no start "
-        "strategy (carpush car --no-drive-adapt; for comparisons)",
-    )
-    p.add_argument("--samples", type=int, default=None, help="MPPI samples per car")
-    p.add_argument(
-        "--router",
-        default=None,
-        metavar="ENDPOINT",
-        help="connect everything in client mode to this router (carpush router) instead of "
-        "the launcher's own peer endpoint",
-    )
-    p.add_argument(
-        "--zenoh-config", type=Path, default=None, help="json5 zenoh settings for every process"
-    )
-    p.add_argument(
-        "--success-tolerance",
-        type=float,
-        default=SuccessTolerance().position,
-        metavar="M",
-        help="a trial succeeds when its mission finished with the object this close to the goal",
-    )
-    p.add_argument(
-        "--success-heading-tolerance",
-        type=float,
-        default=SuccessTolerance().heading,
-        metavar="RAD",
-        help="... and its heading this close to the goal's",
-    )
-    p.add_argument(
-        "--scatter",
-        type=_distance_range,
-        default=None,
-        metavar="MIN,MAX",
-        help="start each trial's cars anywhere around the object: seeded collision-free poses "
-        "MIN-MAX m from it (e.g. 2,3), not at their first contacts; the mission takes them there",
-    )
-    add_sensing_args(p)
-    add_mismatch_args(p)
-
-
-def _distance_range(text: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected MIN,MAX in m, got {text!r}") from None
-    if not 0.0 <= lo <= hi < float("inf"):
-        raise argparse.ArgumentTypeError(f"need 0 <= MIN <= MAX, got {text!r}")
-    return lo, hi
 
 
 def fleet_options(args: argparse.Namespace) -> FleetOptions:

@@ -10,8 +10,9 @@ import zenoh
 
 from carpush_common.config import load_scenario
 from carpush_common.errors import CarpushError
-from services import transport
-from services.foxglove_channels import add_scene_args, watch_fleet_traffic
+from services import flags, transport
+from services.flags import add_scene_args
+from services.foxglove_channels import watch_fleet_traffic
 from services.foxglove_view import serve_fleet
 
 log = logging.getLogger("carpush.view")
@@ -26,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--port", type=int, default=8765, help="WebSocket port (0: any free)")
     add_scene_args(parser)
-    transport.add_transport_args(parser)
+    flags.add_transport_args(parser)
     args = parser.parse_args(argv)
     transport.setup_logging("view")
     stop = transport.StopFlag().install()

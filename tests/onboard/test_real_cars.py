@@ -311,7 +311,7 @@ def test_the_real_car_flags_reach_the_simulator_and_the_cars_and_the_records(
 
     import argparse
 
-    from services.world_args import add_mismatch_args
+    from services.flags import add_mismatch_args
 
     parser = argparse.ArgumentParser()
     add_mismatch_args(parser)

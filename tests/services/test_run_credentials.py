@@ -22,7 +22,7 @@ import pytest
 import zenoh
 
 from carpush_common.fleet import keys
-from services import transport
+from services import flags, transport
 from services.run_credentials import run_credentials
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -31,9 +31,9 @@ CASE1 = ROOT / "scenarios" / "case1.toml"
 
 
 def service_args(hub: str, listen: str, credentials: Path | None) -> argparse.Namespace:
-    """The flags a service of the run gets (transport.add_transport_args)."""
+    """The flags a service of the run gets (flags.add_transport_args)."""
     p = argparse.ArgumentParser()
-    transport.add_transport_args(p)
+    flags.add_transport_args(p)
     argv = ["--fleet", "f", "--connect", hub, "--listen", listen]
     if credentials is not None:
         argv += ["--credentials", str(credentials)]
