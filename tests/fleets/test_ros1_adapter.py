@@ -252,7 +252,15 @@ def test_safety_chain_through_ros_over_trials(car_graph: tuple[RosGraph, Fleet, 
         assert steps(log)[-1]["source"] == "navigation"
         t_kill = time.monotonic()
         graph.stop(f"adapter{k}", signal.SIGKILL)
-        wait_until(lambda: float(steps(log)[-1]["v"]) == 0.0, 5.0)
+
+        def stopped_by_the_mux(t_kill: float = t_kill) -> bool:
+            # at rest, and the mux's navigation input timed out (a loaded machine may bring the
+            # car to rest on the adapter's last zeros before the mux's timeout shows)
+            rows = steps(log)
+            none = any(r["source"] == "none" and float(r["t"]) > t_kill for r in rows)
+            return none and float(rows[-1]["v"]) == 0.0
+
+        wait_until(stopped_by_the_mux, 5.0, "the mux to stop the car")
         after = [r for r in steps(log) if float(r["t"]) > t_kill]
         t_none = next(float(r["t"]) for r in after if r["source"] == "none")
         t_rest = next(float(r["t"]) for r in after if float(r["v"]) == 0.0)
