@@ -46,11 +46,14 @@ def trial(
     stamped: bool = True,
     mass_scale: float = 1.0,
     mu_ground_scale: float = 1.0,
+    sensing: str = "exact",
 ) -> dict[str, object]:
-    """One in-process feedback trial of the scenario at ``path`` planned with ``headroom``."""
+    """One in-process feedback trial of the scenario at ``path`` planned with ``headroom``;
+    ``sensing`` "exact" (the simulator's poses) or a preset of ``carpush_common.config``."""
     import torch
 
     from benchmarks import inprocess
+    from carpush_common.config import sensing_preset
 
     torch.set_num_threads(1)
     scenario = load_scenario(Path(path))
@@ -66,6 +69,7 @@ def trial(
         "mu_ground_scale": mu_ground_scale,
         "object_delay": object_delay,
         "stamped": stamped,
+        "sensing": sensing,
     }
     sim: dict[str, object] = {
         "mu_contact_scale": mu_contact_scale,
@@ -83,6 +87,7 @@ def trial(
             sim_overrides=sim,
             object_delay=object_delay,
             object_stamped=stamped,
+            sensing=None if sensing == "exact" else sensing_preset(sensing),
         )
     except CarpushError as err:
         return row | {"state": "unplanned", "reason": str(err)}
@@ -168,9 +173,55 @@ def read_rows(path: Path) -> list[dict[str, object]]:
     return rows
 
 
+_ROW_KEYS = (
+    "scenario", "cars", "seed", "headroom", "speed_scale", "mu_contact_scale", "mass_scale",
+    "mu_ground_scale", "object_delay", "stamped", "sensing", "state", "reason", "planned_m",
+    "r_plan_m", "along_cm", "lateral_cm", "heading_mrad", "distance_cm", "success",
+    "max_slide_cm", "regrasps", "wall_s",
+)  # fmt: skip
+
+
+def _key_of(
+    name: str, seed: int, headroom: float, variant: tuple[object, ...]
+) -> tuple[object, ...]:
+    speed, mu_c, delay, stamped, mass, mu_g, sensing = variant
+    return (name, seed, float(headroom), float(speed), float(mu_c), float(delay), bool(stamped),
+            float(mass), float(mu_g), str(sensing))  # fmt: skip
+
+
+def _key(row: dict[str, object]) -> tuple[object, ...]:
+    """A row's trial: scenario, seed, headroom and the variant it ran (rows of an older csv
+    without a sensing column ran on exact poses)."""
+    v = (row["speed_scale"], row["mu_contact_scale"], row.get("object_delay", 0.0),
+         row.get("stamped", True), row.get("mass_scale", 1.0), row.get("mu_ground_scale", 1.0),
+         row.get("sensing", "exact"))  # fmt: skip
+    return _key_of(str(row["scenario"]), int(row["seed"]), float(row["headroom"]), v)  # type: ignore[call-overload,arg-type]
+
+
+def _append(path: Path, row: dict[str, object]) -> None:
+    """Append ``row`` to the csv at ``path`` (its header first when new)."""
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=_ROW_KEYS, extrasaction="ignore")
+        if new:
+            w.writeheader()
+        w.writerow(row)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenarios", type=Path, help="folder of scenario TOML files")
+    ap.add_argument(
+        "--scenarios",
+        type=Path,
+        nargs="+",
+        default=[],
+        help="scenario TOML files, or folders of them",
+    )
+    ap.add_argument(
+        "--sensing",
+        default="exact",
+        help="exact (the simulator's poses) or a sensing preset (mocap, vision)",
+    )
     ap.add_argument("--headroom", default="0,0.1,0.2", help="planner.turn_headroom values")
     ap.add_argument("--seeds", type=int, default=2, help="trials per scenario (seeds 0..N-1)")
     ap.add_argument("--speed-scale", type=float, default=1.0, help="car 0's speed gain")
@@ -197,48 +248,51 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="print the summary of an earlier --csv, run nothing",
     )
-    ap.add_argument("--csv", type=Path, default=None, help="write every trial's row here")
+    ap.add_argument(
+        "--csv",
+        type=Path,
+        default=None,
+        help="append every trial's row here as it ends; trials already in it are not run again",
+    )
     args = ap.parse_args(argv)
     if args.from_csv is not None:
         print("\n".join(summary(read_rows(args.from_csv))))
         return 0
-    files = sorted(args.scenarios.glob("*.toml")) if args.scenarios else []
+    files = [f for p in args.scenarios for f in (sorted(p.glob("*.toml")) if p.is_dir() else [p])]
     if not files:
-        print(f"bench_accuracy: no *.toml in {args.scenarios}", file=sys.stderr)
+        print(f"bench_accuracy: no scenario files in {args.scenarios}", file=sys.stderr)
         return 2
     headrooms = [float(v) for v in args.headroom.split(",")]
+    variant = (
+        args.speed_scale,
+        args.mu_contact_scale,
+        args.object_delay,
+        not args.unstamped,
+        args.mass_scale,
+        args.mu_ground_scale,
+        args.sensing,
+    )
+    rows = read_rows(args.csv) if args.csv is not None and args.csv.exists() else []
+    done = {_key(r) for r in rows}
     jobs = [
-        (
-            str(f),
-            s,
-            h,
-            args.speed_scale,
-            args.mu_contact_scale,
-            args.object_delay,
-            not args.unstamped,
-            args.mass_scale,
-            args.mu_ground_scale,
-        )
+        (str(f), s, h, *variant)
         for f in files
         for s in range(args.seeds)
         for h in headrooms
+        if _key_of(load_scenario(f).name, s, h, variant) not in done
     ]
-    rows: list[dict[str, object]] = []
+    print(f"bench_accuracy: {len(jobs)} trials to run, {len(rows)} already in {args.csv}")
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        for row in pool.map(trial, *zip(*jobs, strict=True)):
+        for row in pool.map(trial, *zip(*jobs, strict=True)) if jobs else ():
             rows.append(row)
+            if args.csv is not None:
+                _append(args.csv, row)
             shown = {k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in row.items()}
             print(
                 " ".join(f"{k}={v}" for k, v in shown.items() if k != "reason"),
                 row["reason"] or "",
                 flush=True,
             )
-    if args.csv is not None:
-        keys = sorted({k for r in rows for k in r})
-        with args.csv.open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=keys)
-            w.writeheader()
-            w.writerows(rows)
     print("\n".join(summary(rows)))
     return 0
 

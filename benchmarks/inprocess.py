@@ -2,8 +2,10 @@
 run``'s default trial noise for the seed), the coordinator's mission state machine
 (carpush_common.mission.legs.Mission, CL-CBS repositioning included) and every car's controller as
 the car service runs it (``carpush_common.control.car_agent.CarAgent`` around the MPPI controller, its
-mission lease kept live), stepped in turn on the simulator's exact poses. The benchmarks that set
-a fleet or a variant of the mission against this loop share it.
+mission lease kept live), stepped in turn on the simulator's exact poses or, given a sensing model,
+on what the fleet would measure (the sim service's pose sensor, each car's pose filter, the
+coordinator's latency from the sensing). The benchmarks that set a fleet or a variant of the
+mission against this loop share it.
 """
 
 from __future__ import annotations
@@ -16,10 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from carpush_common.config import CarActuation, load_scenario
+from carpush_common.config import CarActuation, SensingParams, load_scenario
 from carpush_common.control.drive_adapt import DriveAdapter, DriveAdaptParams
 from carpush_common.control.params import MppiParams
 from carpush_common.geometry import Pose
+from carpush_common.mission.estimation import EstimatorParams, FleetPoseFilter
 from carpush_common.mission.legs import (
     Mission,
     MissionParams,
@@ -29,6 +32,7 @@ from carpush_common.mission.legs import (
 from carpush_common.planning.pipeline import make_plan
 from carpush_common.planning.plan import Plan
 from carpush_common.sim.params import SimParams, TrialNoise
+from carpush_common.sim.sensing import PoseSensor
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -68,6 +72,7 @@ def run_trial(
     planner_overrides: dict[str, Any] | None = None,
     object_delay: float = 0.0,
     object_stamped: bool = True,
+    sensing: SensingParams | None = None,
 ) -> InProcessTrial:
     """Run mission ``trial-<seed>`` of the scenario until it finishes or ``max_sim_s`` of sim
     time has passed (then ``mission.finished`` is False). ``sim_overrides``: SimParams fields
@@ -79,7 +84,10 @@ def run_trial(
     mission sees the object's pose that many s late (a sensor's latency nobody told it of:
     ``mission_params.object_latency`` stays as given), stamped with its sample time
     (``object_stamped``, as the fleet's ObjectState.pose_t) or not (then only the mission's
-    assumed latency dates it)."""
+    assumed latency dates it); ``sensing``: the fleet's measurements (e.g.
+    ``sensing_preset("mocap")``) instead of the exact poses: the sim service's sensor with the
+    trial's seed, each car's pose filter over its own (learned) odometry and the others', and the
+    mission told the sensor's latency, as the coordinator is (None: exact poses)."""
     from carpush_common.control import CarController
     from carpush_common.control.car_agent import CarAgent
     from carpush_common.mission.acceptance import make_repositioner
@@ -114,6 +122,15 @@ def run_trial(
         )
         for i in range(scenario.robots.count)
     ]
+    sensor = None if sensing is None else PoseSensor(sensing, len(cars) + 1, seed)
+    filters: list[FleetPoseFilter] = []
+    if sensor is not None and sensing is not None:
+        sensor.reset(seed)
+        estimator = EstimatorParams.for_sensing(sensing)
+        filters = [FleetPoseFilter(estimator, car_model.wheelbase) for _ in cars]
+        mission_params = dataclasses.replace(
+            mission_params or MissionParams(), object_latency=estimator.latency
+        )
     for car in cars:  # the coordinator's mission lease, live for the whole trial
         car.heartbeat(mission_id, 1, True, 0.0)
     wall0 = time.perf_counter()
@@ -132,8 +149,18 @@ def run_trial(
     control = np.zeros(len(cars))
     while not mission.finished and sim.time <= max_sim_s:
         poses, speeds, steer = sim.car_poses(), sim.odometry(), sim.car_steering()
-        x, y, th = (float(v) for v in sim.object_pose())
-        late.append((sim.time, (x, y, th)))
+        pose_t: list[float | None] | None = None
+        obj_t = sim.time
+        if sensor is None:
+            x, y, th = (float(v) for v in sim.object_pose())
+        else:
+            measured = sensor.observe(sim.time, np.vstack([poses, sim.object_pose()[None]]))
+            stamps = np.clip(sensor.stamps(), 0.0, sim.time)
+            poses = measured[: len(cars)]
+            pose_t = [float(v) for v in stamps[: len(cars)]]
+            x, y, th = (float(v) for v in measured[len(cars)])
+            obj_t = float(stamps[len(cars)])
+        late.append((obj_t, (x, y, th)))
         while len(late) > 1 and late[1][0] <= sim.time - object_delay + 1e-9:
             late.pop(0)
         seen_t, seen = late[0]
@@ -143,7 +170,10 @@ def run_trial(
             poses.copy(),
             speeds.copy(),
             seen,
-            object_pose_t=seen_t if object_stamped and object_delay > 0.0 else None,
+            car_pose_t=pose_t,
+            object_pose_t=(
+                seen_t if (object_stamped and object_delay > 0.0) or sensor is not None else None
+            ),
         )
         t0 = time.perf_counter()
         new_refs = mission.update(obs)
@@ -155,16 +185,28 @@ def run_trial(
         cmds = np.zeros((len(cars), 2))
         for i, car in enumerate(cars):
             car.heartbeat(mission_id, 1, True, 0.0)
-            others = {j: tuple(poses[j]) for j in range(len(cars)) if j != i}
             t0 = time.perf_counter()
+            own: Pose = (float(poses[i, 0]), float(poses[i, 1]), float(poses[i, 2]))
+            if filters:
+                odometry = {
+                    j: (sim.time, tuple(poses[j]), float(speeds[j]), float(steer[j]))
+                    for j in range(len(cars))
+                }
+                odometry[i] = (sim.time, tuple(poses[i]), *car.actual(speeds[i], steer[i]))
+                estimates = filters[i].update(odometry)
+                own = estimates[i]
+                others = {j: estimates[j] for j in range(len(cars)) if j != i}
+            else:
+                others = {j: tuple(poses[j]) for j in range(len(cars)) if j != i}
             d = car.decide(
-                tuple(float(v) for v in poses[i]),
+                own,
                 float(speeds[i]),
                 float(steer[i]),
                 sim.time,
                 others,
                 mission_id,
                 mission.ref_ids[i],
+                measured=tuple(float(v) for v in poses[i]),
             )
             control[i] += time.perf_counter() - t0
             cmds[i] = (

@@ -1,13 +1,16 @@
 #!/usr/bin/env bash
-# Issue 20's acceptance table: generated scenarios (20 per team size of 2, 3 and 4 cars, plus the
-# paper's four cases), with feedback and motion capture, 5 trials each, through the fleet
-# (carpush bench), and the variants: one car's speed gain 0.7 and 1.3, contact friction x0.5.
+# Accuracy on scenarios nobody tuned for: generated scenarios (COUNT per team size of 2, 3 and 4
+# cars) and the paper's four cases, with feedback and motion capture, TRIALS seeds each, in
+# process (benchmarks/bench_accuracy.py: the fleet's own mission, car agents, pose sensor and pose
+# filters, stepped in one process), nominal and the variants: car 0's speed gain 0.7 and 1.3,
+# the bumpers' friction x0.5.
 #
 #   bash benchmarks/unseen_table.sh [OUT [COUNT [TRIALS [JOBS]]]]
 #
-# OUT defaults to runs/unseen-table; every bench is resumable, so an interrupted run goes on where
-# it stopped. Each OUT/<variant>/table.md is a table; docs/results.md ("Accuracy on scenarios
-# nobody tuned for") says what was run of it and what it measured.
+# OUT defaults to runs/unseen-table; every variant appends to its own csv as trials end, so an
+# interrupted run goes on where it stopped. OUT/<variant>.md holds each variant's table;
+# docs/results.md ("Accuracy on scenarios nobody tuned for") gives what it measured. The same
+# scenarios through the fleet: carpush bench --scenarios OUT/scenarios --feedback.
 set -euo pipefail
 
 out=${1:-runs/unseen-table}
@@ -17,9 +20,18 @@ jobs=${4:-2}
 py=${PYTHON:-.venv/bin/python}
 
 "$py" -m benchmarks.generate_scenarios --out "$out/scenarios" --cars 2,3,4 --count "$count"
-bench=("$py" -m services.cli bench --scenarios "$out/scenarios" --cases 1,2,3,4
-  --trials "$trials" --feedback --jobs "$jobs")
-nice -n 5 "${bench[@]}" --out "$out/nominal"
-nice -n 5 "${bench[@]}" --out "$out/car0-slow" --speed-scale 0.7
-nice -n 5 "${bench[@]}" --out "$out/car0-fast" --speed-scale 1.3
-nice -n 5 "${bench[@]}" --out "$out/contact-half" --mu-contact-scale 0.5
+bench=(nice -n 5 "$py" -m benchmarks.bench_accuracy --headroom 0.1 --seeds "$trials"
+  --sensing mocap --jobs "$jobs")
+paper=(scenarios/case1.toml scenarios/case2.toml scenarios/case3.toml scenarios/case4.toml)
+for variant in nominal car0-slow car0-fast contact-half; do
+  case $variant in
+    nominal) flags=() ;;
+    car0-slow) flags=(--speed-scale 0.7) ;;
+    car0-fast) flags=(--speed-scale 1.3) ;;
+    contact-half) flags=(--mu-contact-scale 0.5) ;;
+  esac
+  "${bench[@]}" "${flags[@]}" --scenarios "$out/scenarios" --csv "$out/$variant.csv" \
+    | tail -n 6 >"$out/$variant.md"
+  "${bench[@]}" "${flags[@]}" --scenarios "${paper[@]}" --csv "$out/$variant-paper.csv" \
+    | tail -n 3 >"$out/$variant-paper.md"
+done

@@ -251,13 +251,9 @@ def test_paper_case_2_with_real_mushrs_reaches_the_goal_with_feedback() -> None:
     """In one process (the simulator, the coordinator's mission, the car agents; exact poses):
     case 2 with breakaway, the throttle ramp and car 0 15 % slow. The learned drive finds the
     gain and the mission ends within 2 cm of the goal on both axes."""
-    import sys
-
     import torch
 
-    sys.path.insert(0, str(SCENARIOS.parent / "benchmarks"))
-    import inprocess
-
+    from benchmarks import inprocess
     from carpush_common.mission.metrics import goal_error
 
     torch.set_num_threads(1)
