@@ -30,8 +30,10 @@ for variant in nominal car0-slow car0-fast contact-half; do
     car0-fast) flags=(--speed-scale 1.3) ;;
     contact-half) flags=(--mu-contact-scale 0.5) ;;
   esac
-  "${bench[@]}" "${flags[@]}" --scenarios "$out/scenarios" --csv "$out/$variant.csv" \
-    | tail -n 6 >"$out/$variant.md"
-  "${bench[@]}" "${flags[@]}" --scenarios "${paper[@]}" --csv "$out/$variant-paper.csv" \
-    | tail -n 3 >"$out/$variant-paper.md"
+  for set in generated paper; do
+    if [ $set = generated ]; then files=("$out/scenarios"); else files=("${paper[@]}"); fi
+    "${bench[@]}" "${flags[@]}" --scenarios "${files[@]}" --csv "$out/$variant-$set.csv" \
+      | tee -a "$out/$variant-$set.log"
+    "$py" -m benchmarks.bench_accuracy --from-csv "$out/$variant-$set.csv" >"$out/$variant-$set.md"
+  done
 done
