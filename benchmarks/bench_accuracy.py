@@ -184,9 +184,9 @@ _ROW_KEYS = (
 def _key_of(
     name: str, seed: int, headroom: float, variant: tuple[object, ...]
 ) -> tuple[object, ...]:
-    speed, mu_c, delay, stamped, mass, mu_g, sensing = variant
-    return (name, seed, float(headroom), float(speed), float(mu_c), float(delay), bool(stamped),
-            float(mass), float(mu_g), str(sensing))  # fmt: skip
+    speed, mu_c, delay, stamped, mass, mu_g, sensing = (str(v) for v in variant)
+    return (name, seed, float(headroom), float(speed), float(mu_c), float(delay), stamped,
+            float(mass), float(mu_g), sensing)  # fmt: skip
 
 
 def _key(row: dict[str, object]) -> tuple[object, ...]:

@@ -103,7 +103,7 @@ def main() -> int:
                 cpu0 = {name: _cpu_s(pid) for name, pid in pids.items()}
                 outcome = worker.trial(seed, threading.Event(), lambda text: None)
                 cpu = {name: _cpu_s(pid) - cpu0[name] for name, pid in pids.items()}
-                res = outcome.result
+                res = outcome.result.to_dict()
                 ticks = res["sim_stats"]["steps"] if "sim_stats" in res else inproc["ticks"]
                 fleet = {
                     "sim_s": res["sim_time_s"],

@@ -88,7 +88,7 @@ def main() -> int:
                 outcome = worker.trial(seed, threading.Event(), lambda text: None)
                 cpu = {name: _cpu_s(pid) - cpu0[name] for name, pid in pids.items()}
                 after = read_profiles(folder, time.monotonic())
-                res = outcome.result
+                res = outcome.result.to_dict()
                 ticks = int(
                     after["sim"]["counts"].get("ticks", 0)
                     - before.get("sim", {}).get("counts", {}).get("ticks", 0)

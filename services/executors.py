@@ -30,7 +30,7 @@ import zenoh
 
 from carpush_common.config import load_scenario
 from carpush_common.errors import CarpushError
-from carpush_common.mission.trial import TrialRecord
+from carpush_common.mission.trial import TrialRecord, TrialResult
 from services import transport
 from services.launcher import Fleet, FleetOptions, RunError
 from services.run_credentials import RunCredentials, run_credentials
@@ -59,7 +59,7 @@ class FleetSpec:
 @dataclass(frozen=True)
 class TrialOutcome:
     seed: int
-    result: dict[str, Any]
+    result: TrialResult
     record: TrialRecord
     fleet: str
 

@@ -21,14 +21,14 @@ from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
 from carpush_common.mission import metrics
 from carpush_common.mission.metrics import SuccessTolerance
-from carpush_common.mission.trial import TrialRecord
+from carpush_common.mission.trial import TrialRecord, TrialResult
 
 # car colours: none of them the start (blue) or goal (green) outline
 CAR_COLOURS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
 
 
 def summarise(
-    trials: list[dict[str, Any]], tolerance: SuccessTolerance | None = None
+    trials: Sequence[TrialResult], tolerance: SuccessTolerance | None = None
 ) -> dict[str, Any]:
     """result.json's ``summary`` over ``trials`` (``std_error_m``: standard error of the mean),
     with the signed goal-frame errors of ``carpush_common.mission.metrics`` beside the older fields."""
@@ -36,13 +36,10 @@ def summarise(
     outcomes = [
         metrics.TrialOutcome(
             metrics.GoalError(
-                t.get("longitudinal_error_m", 0.0),
-                t["lateral_error_m"],
-                t["heading_error_rad"],
-                t["final_error_m"],
+                t.longitudinal_error_m, t.lateral_error_m, t.heading_error_rad, t.final_error_m
             ),
-            bool(t.get("mission_finished", t["success"])),
-            bool(t["success"]),
+            t.mission_finished,
+            t.success,
         )
         for t in trials
     ]
@@ -60,22 +57,22 @@ def summarise(
             **signed,
             **apart,
         }
-    err = np.array([t["final_error_m"] for t in trials])
-    lat = np.array([t["lateral_error_m"] for t in trials])
-    length = np.array([t["path_length_m"] for t in trials])
+    err = np.array([t.final_error_m for t in trials])
+    lat = np.array([t.lateral_error_m for t in trials])
+    length = np.array([t.path_length_m for t in trials])
     # one trial has no standard error (None in result.json, "n/a" on the console)
     sem = float(err.std(ddof=1) / math.sqrt(n)) if n > 1 else None
     lat_sem = float(lat.std(ddof=1) / math.sqrt(n)) if n > 1 else None
-    planned = [t["planned_path_length_m"] for t in trials if "planned_path_length_m" in t]
+    planned = [t.planned_path_length_m for t in trials]
     return {
-        "success_rate": float(np.mean([t["success"] for t in trials])),
+        "success_rate": float(np.mean([t.success for t in trials])),
         "mean_error_m": float(err.mean()),
         "std_error_m": sem,
         "mean_lateral_error_m": float(lat.mean()),
         "mean_path_length_m": float(length.mean()),
         "trials": n,
         "std_lateral_error_m": lat_sem,
-        "mean_abs_heading_error_rad": float(np.mean([abs(t["heading_error_rad"]) for t in trials])),
+        "mean_abs_heading_error_rad": float(np.mean([abs(t.heading_error_rad) for t in trials])),
         "mean_planned_path_length_m": float(np.mean(planned)) if planned else None,
         **signed,
         **apart,
@@ -96,7 +93,7 @@ GROUP_FIELDS = (
 
 
 def outcomes_apart(
-    trials: list[dict[str, Any]],
+    trials: Sequence[TrialResult],
     outcomes: Sequence[metrics.TrialOutcome],
     tolerance: SuccessTolerance,
 ) -> dict[str, Any]:
@@ -109,7 +106,7 @@ def outcomes_apart(
     kinds: dict[str, int] = {}
     for t, o in zip(trials, outcomes, strict=True):
         if not o.success:
-            kind = str(t.get("reason") or "unknown").split(":", 1)[0]
+            kind = (t.reason or "unknown").split(":", 1)[0]
             kinds[kind] = kinds.get(kind, 0) + 1
 
     def group(subset: Sequence[metrics.TrialOutcome]) -> dict[str, Any]:

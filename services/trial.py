@@ -21,7 +21,7 @@ from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
-from carpush_common.mission.trial import TrialRecord, path_length, trial_result
+from carpush_common.mission.trial import TrialRecord, TrialResult, path_length, trial_result
 from carpush_common.planning.starts import scattered_car_starts
 from services import transport
 from services.fleet_link import FleetLink, Received
@@ -115,7 +115,7 @@ class TrialProtocol:
 
     def run(
         self, seed: int, stop: threading.Event, progress: Progress
-    ) -> tuple[dict[str, object], TrialRecord]:
+    ) -> tuple[TrialResult, TrialRecord]:
         """Run the trial of ``seed``; its result.json entry and what was recorded of it."""
         fleet = self.fleet
         starts = car_starts(fleet.scenario, fleet.options.scatter, seed)
@@ -165,7 +165,7 @@ class TrialProtocol:
         )
         if starts is not None:
             result.car_starts = [[float(v) for v in p] for p in starts]
-        return result.to_dict(), rec
+        return result, rec
 
     def _follow(
         self,

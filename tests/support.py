@@ -7,7 +7,8 @@
 - :func:`start_service`, :func:`stop_process`: a service as a subprocess, logging to a file;
   :class:`ServiceGroup`: a whole fleet of them in one process group;
 - :func:`real_fleet_commands`, :func:`request_mission`, :func:`forward_travel`: a "real" fleet of
-  loopback cars, asking it for a mission, how far a car drove.
+  loopback cars, asking it for a mission, how far a car drove;
+- :func:`a_trial_result`: a trial's result.json entry with the fields a test names.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from carpush_common.config import load_scenario
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from carpush_common.mission.legs import initial_car_poses
+from carpush_common.mission.trial import SimStatsSummary, TrialResult
 from carpush_common.planning.pipeline import make_plan
 from services import transport
 
@@ -291,3 +293,35 @@ def forward_travel(first: msg.CarState, last: msg.CarState) -> float:
     """How far (m) a car went from ``first`` to ``last`` along its heading at ``first``."""
     (x0, y0, th0), (x1, y1, _) = first.pose, last.pose
     return (x1 - x0) * math.cos(th0) + (y1 - y0) * math.sin(th0)
+
+
+def a_trial_result(seed: int = 0, success: bool = True, **fields: object) -> TrialResult:
+    """A trial result of ``seed``: a success 1 cm from the goal on a 4 m path unless ``fields``
+    (TrialResult's, ``sim_stats`` as a dict) say otherwise."""
+    stats = fields.pop("sim_stats", None)
+    base: dict[str, object] = {
+        "seed": seed,
+        "success": success,
+        "reason": "" if success else "off_goal: 6.0 cm",
+        "final_object_pose": [4.01, 0.0, 0.0],
+        "final_error_m": 0.01,
+        "lateral_error_m": 0.0,
+        "heading_error_rad": 0.0,
+        "path_length_m": 4.0,
+        "sim_time_s": 14.0,
+        "wall_time_s": 14.1,
+        "mission_finished": success,
+        "scored_on": "truth",
+        "measured_final_object_pose": [4.01, 0.0, 0.0],
+        "longitudinal_error_m": 0.01,
+        "planned_path_length_m": 4.0,
+        "segments": 1,
+        "replans": 0,
+        "decode_errors": 0,
+    }
+    result = TrialResult(**(base | fields))  # type: ignore[arg-type]
+    if isinstance(stats, dict):
+        full: dict[str, object] = {"steps": 280, "speed_sim_per_wall": 1.0, "stale_car_steps": 0,
+                "latency_p50_ms": 0.0, "latency_p99_ms": 0.0, "overruns": 0, "mu_ground": 0.4}  # fmt: skip
+        result.sim_stats = SimStatsSummary(**(full | stats))  # type: ignore[arg-type]
+    return result

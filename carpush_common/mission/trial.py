@@ -83,7 +83,17 @@ class TrialResult(msgspec.Struct, kw_only=True, omit_defaults=True):
 
     @classmethod
     def from_dict(cls, data: Any) -> TrialResult:
-        """A result.json entry read back; raises msgspec.ValidationError naming a bad field."""
+        """A result.json entry read back; raises msgspec.ValidationError naming a bad or missing
+        field. Entries written before ``mission_finished``, ``scored_on`` and
+        ``measured_final_object_pose`` existed read as finished when they succeeded, scored on
+        their only pose, the measured one."""
+        if isinstance(data, dict) and "mission_finished" not in data and "success" in data:
+            data = {
+                "mission_finished": data["success"],
+                "scored_on": "measured",
+                "measured_final_object_pose": data.get("final_object_pose"),
+                **data,
+            }
         return msgspec.convert(data, cls)
 
 

@@ -37,9 +37,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
 from carpush_common import __version__
 from carpush_common.config import Scenario, load_scenario, scenario_from_dict
 from carpush_common.errors import CarpushError
+from carpush_common.mission.trial import TrialResult
 from services import report, transport
 from services.cli.run import (
     EXIT_BAD_INPUT,
@@ -296,15 +299,16 @@ def cell_dir(out: Path, cell: Cell) -> Path:
     return out / "cells" / cell.id
 
 
-def load_done(out: Path, cell: Cell) -> dict[int, dict[str, Any]]:
-    """The trials of ``cell`` already in ``out`` by seed (a damaged file counts as not run)."""
-    done: dict[int, dict[str, Any]] = {}
+def load_done(out: Path, cell: Cell) -> dict[int, TrialResult]:
+    """The trials of ``cell`` already in ``out`` by seed (a damaged file, or one that is not a
+    trial result, counts as not run: its trial runs again)."""
+    done: dict[int, TrialResult] = {}
     for p in sorted((cell_dir(out, cell) / "trials").glob("seed-*.json")):
         try:
-            trial = json.loads(p.read_text())
-            done[int(trial["seed"])] = trial
-        except (OSError, ValueError, KeyError, TypeError):
+            trial = TrialResult.from_dict(json.loads(p.read_text()))
+        except (OSError, ValueError, msgspec.ValidationError):
             continue
+        done[trial.seed] = trial
     return done
 
 
@@ -312,14 +316,14 @@ def save_trial(out: Path, cell: Cell, outcome: TrialOutcome) -> None:
     folder = cell_dir(out, cell)
     (folder / "trials").mkdir(parents=True, exist_ok=True)
     report.save_paths(folder / "paths", [outcome.record])
-    report.write_json(folder / "trials" / f"seed-{outcome.seed}.json", outcome.result)
+    report.write_json(folder / "trials" / f"seed-{outcome.seed}.json", outcome.result.to_dict())
 
 
 # ------------------------------------------------------------------------------------------------
 # the table
 
 
-def table_rows(cells: list[Cell], trials: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+def table_rows(cells: list[Cell], trials: dict[str, list[TrialResult]]) -> list[dict[str, Any]]:
     rows = []
     for cell in cells:
         got = trials.get(cell.id, [])
@@ -339,9 +343,7 @@ def table_rows(cells: list[Cell], trials: dict[str, list[dict[str, Any]]]) -> li
                 "mission_finished_rate": s["mission_finished_rate"],
                 "path_length_m": s["mean_path_length_m"],
                 "planned_length_m": (
-                    sum(t.get("planned_path_length_m", 0.0) for t in got) / len(got)
-                    if got
-                    else None
+                    sum(t.planned_path_length_m for t in got) / len(got) if got else None
                 ),
                 "paper_mean_error_m": paper[0] if paper else None,
                 "paper_std_error_m": paper[1] if paper else None,
@@ -414,7 +416,7 @@ def write_tables(out: Path, rows: list[dict[str, Any]], sett: dict[str, Any], wa
     (out / "table.md").write_text("\n".join(lines))
 
 
-def draw_figures(out: Path, cells: list[Cell], trials: dict[str, list[dict[str, Any]]]) -> None:
+def draw_figures(out: Path, cells: list[Cell], trials: dict[str, list[TrialResult]]) -> None:
     """DIR/paths.png (one panel per cell: planned path, every driven path, start and goal) and
     DIR/errors.png (final and lateral errors of every trial, per cell)."""
     import numpy as np
@@ -433,7 +435,7 @@ def draw_figures(out: Path, cells: list[Cell], trials: dict[str, list[dict[str, 
         folder = cell_dir(out, cell) / "paths"
         planned_drawn = False
         for t in trials[cell.id]:
-            p = folder / f"seed-{t['seed']}.npz"
+            p = folder / f"seed-{t.seed}.npz"
             if not p.is_file():
                 continue
             with np.load(p) as z:
@@ -469,8 +471,8 @@ def draw_figures(out: Path, cells: list[Cell], trials: dict[str, list[dict[str, 
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(max(6.0, 1.2 * len(shown) + 3), 4))
     labels = [c.id for c in shown]
-    err = [[t["final_error_m"] for t in trials[c.id]] for c in shown]
-    lat = [[t["lateral_error_m"] for t in trials[c.id]] for c in shown]
+    err = [[t.final_error_m for t in trials[c.id]] for c in shown]
+    lat = [[t.lateral_error_m for t in trials[c.id]] for c in shown]
     for ax, data, title in ((ax1, err, "final error (m)"), (ax2, lat, "lateral error (m, signed)")):
         ax.boxplot(data, tick_labels=labels, showfliers=False)
         for k, d in enumerate(data, start=1):
@@ -527,7 +529,7 @@ def run_bench(opts: BenchOptions) -> int:
         return EXIT_BAD_INPUT
     report.write_json(opts.out / "settings.json", sett)
     seeds = opts.seeds
-    trials: dict[str, list[dict[str, Any]]] = {c.id: [] for c in cells}
+    trials: dict[str, list[TrialResult]] = {c.id: [] for c in cells}
     pending: dict[str, list[int]] = {}
     for c in cells:
         done = load_done(opts.out, c)
@@ -559,7 +561,7 @@ def run_bench(opts: BenchOptions) -> int:
                 for j in range(jobs)
             ]
             executor.errors.clear()
-            got: dict[int, dict[str, Any]] = {t["seed"]: t for t in trials[cell.id]}
+            got: dict[int, TrialResult] = {t.seed: t for t in trials[cell.id]}
             try:
                 for outcome in executor.run(specs, pending[cell.id], flag.stop, lambda s, t: None):
                     save_trial(opts.out, cell, outcome)
@@ -567,11 +569,11 @@ def run_bench(opts: BenchOptions) -> int:
                     r = outcome.result
                     log.write(
                         f"{time.strftime('%H:%M:%S')} {cell.id} seed {outcome.seed}: "
-                        f"{'success' if r['success'] else 'FAILED ' + r['reason']}, error "
-                        f"{r['final_error_m']:.4f} m, {r['wall_time_s']:.1f} wall s\n"
+                        f"{'success' if r.success else 'FAILED ' + r.reason}, error "
+                        f"{r.final_error_m:.4f} m, {r.wall_time_s:.1f} wall s\n"
                     )
                     log.flush()
-                    bar.update(cell.id, bool(r["success"]))
+                    bar.update(cell.id, r.success)
             except CarpushError as err:
                 executor.errors.append(str(err))
             trials[cell.id] = [got[s] for s in seeds if s in got]
@@ -584,7 +586,7 @@ def run_bench(opts: BenchOptions) -> int:
     write_tables(opts.out, rows, sett, wall)
     draw_figures(opts.out, cells, trials)
     done_n = sum(len(v) for v in trials.values())
-    failed = sum(not t["success"] for v in trials.values() for t in v)
+    failed = sum(not t.success for v in trials.values() for t in v)
     print(
         f"carpush bench: {done_n}/{total} trials ({failed} failed) in {wall:.0f} s; wrote "
         f"{opts.out / 'table.md'}, {opts.out / 'table.csv'}, {opts.out / 'paths.png'}, "

@@ -27,6 +27,7 @@ from typing import Any
 from carpush_common.config import Scenario, SensingParams, sensing_preset
 from carpush_common.errors import CarpushError
 from carpush_common.mission.metrics import SuccessTolerance
+from carpush_common.mission.trial import TrialResult
 from services import foxglove_layout, report, transport
 from services.executors import FleetSpec, LocalExecutor, TrialOutcome
 from services.flags import add_fleet_args
@@ -205,24 +206,23 @@ def _sem(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.4f}"
 
 
-def trial_line(res: dict[str, Any]) -> str:
+def trial_line(res: TrialResult) -> str:
     """One line about a finished trial; missed commands (real time) are said, not only stored."""
-    if res["success"]:
+    if res.success:
         verdict = "success"
-    elif res.get("mission_finished"):
-        verdict = "MISSED the goal tolerance: " + res["reason"]
+    elif res.mission_finished:
+        verdict = "MISSED the goal tolerance: " + res.reason
     else:
-        verdict = "FAILED " + res["reason"]
+        verdict = "FAILED " + res.reason
     line = (
-        f"{verdict}, error {res['final_error_m']:.3f} m, along "
-        f"{res.get('longitudinal_error_m', 0.0):+.3f} m, lateral {res['lateral_error_m']:+.3f} m, "
-        f"{res['sim_time_s']:.1f} sim s in {res['wall_time_s']:.1f} wall s"
+        f"{verdict}, error {res.final_error_m:.3f} m, along "
+        f"{res.longitudinal_error_m:+.3f} m, lateral {res.lateral_error_m:+.3f} m, "
+        f"{res.sim_time_s:.1f} sim s in {res.wall_time_s:.1f} wall s"
     )
-    stats = res.get("sim_stats") or {}
-    missed = stats.get("missed_commands", 0)
-    if missed:
-        answered = missed + stats.get("on_time_commands", 0)
-        line += f"; {missed} of {answered} car commands missed their tick"
+    stats = res.sim_stats
+    if stats is not None and stats.missed_commands:
+        answered = stats.missed_commands + stats.on_time_commands
+        line += f"; {stats.missed_commands} of {answered} car commands missed their tick"
     return line
 
 
@@ -327,7 +327,7 @@ def run(opts: RunOptions) -> int:
         "mode": "realtime" if fo.realtime else "lockstep",
         "feedback": bool(fo.feedback),
         "code": report.code_version(),
-        "trials": trials,
+        "trials": [t.to_dict() for t in trials],
         "summary": report.summarise(trials, fo.tolerance),
         "complete": len(trials) == len(seeds),
         "interrupted": flag.interrupted,
@@ -383,7 +383,7 @@ def run(opts: RunOptions) -> int:
         return EXIT_INTERRUPTED
     if executor.errors or not result["complete"] or write_errors or keep.errors:
         return EXIT_ERROR
-    return EXIT_OK if all(t["success"] for t in trials) else EXIT_TRIALS_FAILED
+    return EXIT_OK if all(t.success for t in trials) else EXIT_TRIALS_FAILED
 
 
 class TrialKeeper:
@@ -396,11 +396,11 @@ class TrialKeeper:
         self.errors = 0
         self._told: set[str] = set()
 
-    def trial(self, seed: int, result: dict[str, Any]) -> list[str]:
+    def trial(self, seed: int, result: TrialResult) -> list[str]:
         path = self.folder / f"seed-{seed}.json"
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
-            report.write_json(path, result)
+            report.write_json(path, result.to_dict())
             return []
         except OSError as err:
             self.errors += 1

@@ -14,9 +14,11 @@ from pathlib import Path
 import pytest
 
 from carpush_common.errors import CarpushError
+from carpush_common.mission.trial import TrialResult
 from services.cli import bench
 from services.executors import FleetSpec, RayExecutor
 from services.launcher import FleetOptions
+from tests.support import a_trial_result
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -100,18 +102,15 @@ def test_resuming_with_other_settings_is_refused(tmp_path: Path) -> None:
         bench.check_settings(tmp_path, other)
 
 
-def _trial(seed: int, err: float, lat: float, ok: bool = True) -> dict[str, object]:
-    return {
-        "seed": seed,
-        "success": ok,
-        "reason": "" if ok else "goal_missed",
-        "final_error_m": err,
-        "lateral_error_m": lat,
-        "heading_error_rad": 0.0,
-        "path_length_m": 4.0,
-        "planned_path_length_m": 4.0,
-        "wall_time_s": 1.0,
-    }
+def _trial(seed: int, err: float, lat: float, ok: bool = True) -> TrialResult:
+    return a_trial_result(
+        seed,
+        ok,
+        reason="" if ok else "goal_missed",
+        final_error_m=err,
+        lateral_error_m=lat,
+        wall_time_s=1.0,
+    )
 
 
 def test_table_has_table_i_columns_and_the_papers_figures(tmp_path: Path) -> None:
@@ -135,9 +134,11 @@ def test_damaged_trial_files_count_as_not_run(tmp_path: Path) -> None:
     (cell,) = bench.make_cells(_opts(tmp_path))
     folder = bench.cell_dir(tmp_path, cell) / "trials"
     folder.mkdir(parents=True)
-    (folder / "seed-0.json").write_text(json.dumps(_trial(0, 0.01, 0.0)))
+    (folder / "seed-0.json").write_text(json.dumps(_trial(0, 0.01, 0.0).to_dict()))
     (folder / "seed-1.json").write_text('{"seed": 1, "succ')  # cut short
-    assert sorted(bench.load_done(tmp_path, cell)) == [0]
+    (folder / "seed-2.json").write_text('{"seed": 2, "success": true}')  # not a trial result
+    done = bench.load_done(tmp_path, cell)
+    assert sorted(done) == [0] and done[0] == _trial(0, 0.01, 0.0)
 
 
 # these tests are about the bench, not the safety margins: two lockstep fleets side by side on
@@ -222,7 +223,7 @@ def test_a_ray_fleet_that_does_not_start_leaves_the_trials_to_the_others(tmp_pat
     assert not ex.errors
     assert sorted(o.seed for o in outcomes) == [0, 1]
     assert {o.fleet for o in outcomes} == {"raygood"}
-    assert all(o.result["final_error_m"] < 0.2 for o in outcomes)
+    assert all(o.result.final_error_m < 0.2 for o in outcomes)
 
 
 def test_scenarios_from_a_folder_are_cases(tmp_path: Path) -> None:

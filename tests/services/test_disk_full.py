@@ -21,6 +21,7 @@ from services.cli.run import TrialKeeper
 from services.recording import McapRecorder, load_recording
 from tests.services.test_foxglove import CASE1
 from tests.services.test_report import _record
+from tests.support import a_trial_result
 
 pytestmark = pytest.mark.e2e  # a real file system filled up, and figures drawn on it
 
@@ -61,8 +62,8 @@ def fill(folder: Path, leave: int = 0) -> None:
 def test_a_full_disk_keeps_what_fits_and_names_what_does_not() -> None:
     scenario = load_scenario(CASE1)
     records = [_record(s, 0.01 * s) for s in range(3)]
-    trials: list[dict[str, Any]] = [{"seed": r.seed, "success": True} for r in records]
-    result: dict[str, Any] = {"trials": trials, "big": "x" * 2000}
+    trials = [a_trial_result(r.seed) for r in records]
+    result: dict[str, Any] = {"trials": [t.to_dict() for t in trials], "big": "x" * 2000}
     with tiny_disk(256) as disk:
         keeper = TrialKeeper(disk / "trials")
         assert keeper.trial(0, trials[0]) == []
@@ -80,8 +81,8 @@ def test_a_full_disk_keeps_what_fits_and_names_what_does_not() -> None:
         assert disk / "result.json" not in wrote
         assert any("result.json" in e for e in errors)
         assert json.loads((disk / "result.json").read_text()) == result
-        said += keeper.trial(7, {"seed": 7, "x": "z" * 8000})
-        said += keeper.trial(8, {"seed": 8, "x": "z" * 8000})
+        said += keeper.trial(7, a_trial_result(7, reason="z" * 8000))
+        said += keeper.trial(8, a_trial_result(8, reason="z" * 8000))
         # told once, at the first failure; every failure counted
         assert len(said) == 1 and "No space left on device" in said[0], said
         assert "kept in memory" in said[0] and keeper.errors >= 2

@@ -13,6 +13,7 @@ import pytest
 from services import executors
 from services.executors import FleetSpec, LocalExecutor, TrialOutcome
 from services.launcher import FleetOptions, RunError
+from tests.support import a_trial_result
 
 STARTS: list[str] = []
 
@@ -31,20 +32,19 @@ class FlakyWorker:
     def trial(self, seed: int, stop: threading.Event, progress: Any) -> TrialOutcome:
         if self.incarnation == 0 and seed == 1:
             raise RunError(f"fleet {self.spec.name}: no answer on sim/reset within 30.0 s")
-        return TrialOutcome(seed, {"seed": seed, "incarnation": self.incarnation}, None, "f")  # type: ignore[arg-type]
+        # the fleet's name says which incarnation ran the trial
+        return TrialOutcome(seed, a_trial_result(seed), None, f"f{self.incarnation}")  # type: ignore[arg-type]
 
     def close(self) -> None:
         self.closed += 1
 
 
-def _run(tmp_path: Path, record: Path | None) -> tuple[list[dict[str, Any]], list[str], list[str]]:
+def _run(tmp_path: Path, record: Path | None) -> tuple[list[TrialOutcome], list[str], list[str]]:
     STARTS.clear()
     spec = FleetSpec("f", "", FleetOptions(), tmp_path, record=record)
     ex = LocalExecutor()
     said: list[str] = []
-    results = [
-        o.result for o in ex.run([spec], [0, 1, 2], threading.Event(), lambda s, t: said.append(t))
-    ]
+    results = list(ex.run([spec], [0, 1, 2], threading.Event(), lambda s, t: said.append(t)))
     return results, said, ex.errors
 
 
@@ -53,8 +53,8 @@ def test_a_fleet_that_stops_answering_is_restarted_and_the_trial_run_again(
 ) -> None:
     monkeypatch.setattr(executors, "FleetWorker", FlakyWorker)
     results, said, errors = _run(tmp_path, None)
-    assert sorted(r["seed"] for r in results) == [0, 1, 2] and not errors
-    assert [r["incarnation"] for r in sorted(results, key=lambda r: r["seed"])] == [0, 1, 1]
+    assert sorted(o.result.seed for o in results) == [0, 1, 2] and not errors
+    assert [o.fleet for o in sorted(results, key=lambda o: o.seed)] == ["f0", "f1", "f1"]
     assert len(STARTS) == 2 and any("restarting it" in t for t in said)
 
 
@@ -64,4 +64,4 @@ def test_a_recording_fleet_is_not_restarted(
     monkeypatch.setattr(executors, "FleetWorker", FlakyWorker)
     results, _, errors = _run(tmp_path, tmp_path / "run.mcap")
     assert len(STARTS) == 1 and errors and "no answer" in errors[0]
-    assert 1 not in [r["seed"] for r in results]
+    assert 1 not in [o.result.seed for o in results]

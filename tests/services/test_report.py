@@ -10,12 +10,13 @@ import pytest
 from carpush_common.config import load_scenario
 from carpush_common.fleet.messages import MissionState, MissionStatus
 from carpush_common.mission.metrics import SuccessTolerance
-from carpush_common.mission.trial import TrialRecord, trial_result
+from carpush_common.mission.trial import TrialRecord, TrialResult, trial_result
 from services.cli.run import summary_lines, trial_line
 from services.figures import GOAL_COLOR, START_COLOR, plt
 from services.recording import RecordedMessage, recorded_trials
 from services.report import CAR_COLOURS, paths_figure, summarise
 from tests.services.test_foxglove import CASE1, trial_messages
+from tests.support import a_trial_result
 
 
 def _record(seed: int, dy: float) -> TrialRecord:
@@ -80,18 +81,11 @@ def test_a_multi_trial_recording_splits_into_its_trials() -> None:
 
 
 def test_trial_line_says_missed_commands() -> None:
-    res = {
-        "success": True,
-        "reason": "",
-        "final_error_m": 0.01,
-        "lateral_error_m": 0.0,
-        "sim_time_s": 14.0,
-        "wall_time_s": 14.1,
-        "sim_stats": {"missed_commands": 3, "on_time_commands": 557},
-    }
+    res = a_trial_result(sim_stats={"missed_commands": 3, "on_time_commands": 557})
     assert "3 of 560 car commands missed their tick" in trial_line(res)
-    res["sim_stats"] = {"missed_commands": 0, "on_time_commands": 560}
+    res = a_trial_result(sim_stats={"missed_commands": 0, "on_time_commands": 560})
     assert "missed" not in trial_line(res)
+    assert "missed" not in trial_line(a_trial_result())
 
 
 def test_plan_figure_has_a_legend_a_force_scale_and_cars_only_where_contacts_change() -> None:
@@ -133,23 +127,21 @@ def test_every_failed_trial_has_a_reason_and_the_summary_keeps_finished_and_fail
     scenario = load_scenario(CASE1)  # goal (4, 0, 0)
     tol = SuccessTolerance()
 
-    def trial(state: MissionState, reason: str, truth: tuple[float, float, float]) -> dict:
+    def trial(state: MissionState, reason: str, truth: tuple[float, float, float]) -> TrialResult:
         rec = TrialRecord(0)
         rec.object_path = [(1.0, *truth)]
-        return trial_result(
-            scenario, 0, _status(state, reason, truth), rec, 2.0, None, tol
-        ).to_dict()
+        return trial_result(scenario, 0, _status(state, reason, truth), rec, 2.0, None, tol)
 
     good = trial("done", "", (4.01, 0.0, 0.0))
     # the fleet measured it within the tolerance, the truth is 6 cm off: failed, with a reason
     truth_miss = trial("done", "", (4.06, 0.0, 0.0))
     off = trial("failed", "off_goal: 19.5 cm and +0.000 rad from the goal (...)", (3.805, 0, 0))
     lost = trial("failed", "contact_lost: car 1 bumper 0.120 m off the object", (2.0, 0.3, 0.2))
-    assert good["success"] and good["reason"] == ""
-    assert not truth_miss["success"] and truth_miss["mission_finished"]
-    assert truth_miss["reason"].startswith("off_goal: 6.0 cm and +0.000 rad from the goal on the")
+    assert good.success and good.reason == ""
+    assert not truth_miss.success and truth_miss.mission_finished
+    assert truth_miss.reason.startswith("off_goal: 6.0 cm and +0.000 rad from the goal on the")
     for t in (truth_miss, off, lost):
-        assert t["reason"] and not t["success"]
+        assert t.reason and not t.success
     assert trial_line(truth_miss).startswith("MISSED the goal tolerance: off_goal: 6.0 cm")
 
     summ = summarise([good, truth_miss, off, lost], tol)
@@ -199,3 +191,13 @@ def test_a_trial_result_keeps_result_json_s_fields_and_reads_back() -> None:
     assert back == result
     with pytest.raises(msgspec.ValidationError, match="final_error_m"):
         type(result).from_dict({k: v for k, v in entry.items() if k != "final_error_m"})
+    # an entry from before mission_finished, scored_on and the measured pose were written
+    older = {
+        k: v
+        for k, v in entry.items()
+        if k not in ("mission_finished", "scored_on", "measured_final_object_pose")
+    }
+    old = type(result).from_dict(older)
+    assert old.mission_finished and old.scored_on == "measured"
+    assert old.measured_final_object_pose == entry["final_object_pose"]
+    assert summarise([old])["finished_trials"] == 1
