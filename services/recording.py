@@ -380,7 +380,7 @@ def driven_paths(messages: list[RecordedMessage]) -> tuple[np.ndarray, dict[int,
     return np.array(obj).reshape(-1, 3), {k: np.array(v) for k, v in sorted(cars.items())}
 
 
-def recorded_trials(messages: list[RecordedMessage]) -> list[Any]:
+def recorded_trials(messages: list[RecordedMessage]) -> list[TrialRecord]:
     """The trials of a recording, in order, as :class:`carpush_common.mission.trial.TrialRecord` objects.
 
     A trial starts where the simulator's clock goes back (a reset). Its ``object_path`` has one
@@ -427,7 +427,7 @@ def recorded_trials(messages: list[RecordedMessage]) -> list[Any]:
     return moving or trials
 
 
-def _moved(rec: Any) -> bool:
+def _moved(rec: TrialRecord) -> bool:
     p = np.array([q[1:3] for q in rec.object_path])
     return len(p) > 1 and float(np.max(np.hypot(*(p - p[0]).T))) > 1e-3
 

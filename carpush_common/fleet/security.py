@@ -101,10 +101,8 @@ def grants(fleet: str, n_cars: int) -> dict[str, Grant]:
     return out
 
 
-def _flow_keys(
-    root: str, flow: topology.Flow, role: topology.Role, car: int | None, n: int
-) -> list[str]:
-    """The keys of ``flow`` that ``role`` (of car ``car``) sends or receives on."""
+def _flow_keys(root: str, flow: topology.Flow, car: int | None, n: int) -> list[str]:
+    """The keys of ``flow`` a role of car ``car`` (None: of none, so every car's) uses."""
     if not flow.per_car:
         return [f"{root}/{flow.key}"]
     if car is not None:
@@ -123,19 +121,19 @@ def _grant(fleet: str, root: str, r: topology.Role, car: int | None, n: int) -> 
         sends = r.name in flow.senders or (flow.senders == (topology.ANY_MEMBER,) and r.seals)
         if flow.query:
             if sends:
-                serve += _flow_keys(root, flow, r, car, n)
+                serve += _flow_keys(root, flow, car, n)
             if r.name in flow.receivers:
-                ask += _flow_keys(root, flow, r, car, n)
+                ask += _flow_keys(root, flow, car, n)
             continue
         if sends:
-            publish += _flow_keys(root, flow, r, car, n)
+            publish += _flow_keys(root, flow, car, n)
         if r.reads_all:
             continue
         every_car = f"{r.name.split('/')[0]}/{topology.EVERY_CAR}"
         if r.per_car and every_car in flow.receivers:
             subscribe.append(f"{root}/{flow.key.replace(topology.CAR, topology.EVERY_CAR)}")
         elif r.name in flow.receivers:
-            subscribe += _flow_keys(root, flow, r, car, n)
+            subscribe += _flow_keys(root, flow, car, n)
     token = (f"{keys.alive_root(fleet)}/{topology.expand(r.token, car)}",) if r.token else ()
     return Grant(
         publish=tuple(publish),

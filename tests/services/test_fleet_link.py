@@ -118,10 +118,14 @@ def test_polled_heartbeats_wait_in_zenoh_and_are_dated_the_previous_take(
         wait_until(beat_delivered)
         t0 = time.monotonic()
         assert beats.take(t0) == []
+        # a plain subscriber beside the ring sees each sample as the session routes it to both
+        seen: list[int] = []
+        counter = a.declare_subscriber(keys.mission_heartbeat(FLEET), lambda s: seen.append(1))
         for _ in range(20):  # more than the ring holds
             pub.put(hb)
         stranger.publisher(keys.mission_heartbeat(FLEET)).put(hb)
-        time.sleep(0.3)
+        wait_until(lambda: len(seen) >= 21, 5, "the 21 heartbeats at the hub")
+        counter.undeclare()
         got = beats.take(time.monotonic())
         assert 1 <= len(got) <= 8 and all(r.role == "coordinator" and r.at == t0 for r in got)
     finally:
