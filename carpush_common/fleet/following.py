@@ -14,7 +14,10 @@ asks for ``|speed| >= min_command`` and the measured speed along the commanded d
 command below ``min_command`` or no fresh command ends the disagreement. A car not following is
 one whose disagreement has lasted ``hold`` seconds: long enough for a car at rest to reach a
 quarter of a commanded 0.3 m/s (2.5 m/s^2: 0.03 s) plus the state's latency (one 0.05 s tick
-and the link), short enough that the team stops within 0.5 s of the car that stopped.
+and the link), short enough that the team stops within 0.5 s of the car that stopped. Until a car
+has first followed a command since the last reset its disagreement may last ``start_hold``
+instead: a start from rest waits on the breakaway, on the first commands through the link, and on
+a loaded machine's scheduling, which once stretched a start past 0.15 s of the coordinator's clock.
 Pure: no clock, no I/O.
 """
 
@@ -33,6 +36,7 @@ class FollowParams(ParamSet):
     min_command: float = param(0.15, gt=0.0)  # commands slower than this are not judged
     ratio: float = param(0.25, gt=0.0, le=1.0)  # measured below ratio x commanded: disagrees
     hold: float = param(0.15, gt=0.0)  # disagreement this long: the car does not follow
+    start_hold: float = param(0.5, gt=0.0)  # the same before the car first followed a command
     command_age: float = param(0.3, gt=0.0)  # an older command counts as none (watchdog: 0.2 s)
 
 
@@ -42,6 +46,7 @@ class _Car:
     command_at: float = -math.inf
     measured: float = 0.0
     since: float | None = None  # start of the current disagreement
+    started: bool = False  # followed a command (at least min_command) since the reset
     longest: float = 0.0  # the longest disagreement seen (s): the margin to ``hold``
 
 
@@ -76,6 +81,7 @@ class FollowCheck:
             c.longest = max(c.longest, at - c.since)
         else:
             c.since = None
+            c.started = c.started or abs(cmd) >= p.min_command
 
     def longest(self) -> list[float]:
         """Per car, the longest disagreement (s) since the last :meth:`reset`, measured between
@@ -86,7 +92,8 @@ class FollowCheck:
         """``car_not_following: car/I ...`` for the first car not following at ``now``, or
         None when every car follows."""
         for i, c in enumerate(self._cars):
-            if c.since is not None and now - c.since >= self.params.hold:
+            hold = self.params.hold if c.started else self.params.start_hold
+            if c.since is not None and now - c.since >= hold:
                 return (
                     f"car_not_following: car/{i} commanded {c.command:.2f} m/s for "
                     f"{now - c.since:.2f} s but measured {c.measured:.2f} m/s (held by something "

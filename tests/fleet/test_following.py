@@ -59,6 +59,19 @@ def test_start_from_rest_at_the_cars_acceleration_is_not_a_fault() -> None:
     assert check.longest() == [0.0]
 
 
+def test_a_car_that_never_started_is_named_after_the_start_hold_then_the_hold() -> None:
+    p = FollowParams()
+    check = FollowCheck(1, p)
+    t = drive(check, 0, 0.3, 0.0, 0.0, p.start_hold - 0.1)  # held from the start
+    assert check.verdict(t) is None and check.longest()[0] > p.hold
+    t = drive(check, 0, 0.3, 0.0, t, p.start_hold + 0.1)
+    assert (check.verdict(t) or "").startswith("car_not_following: car/0 ")
+    check.reset()  # a new mission: it starts, follows, then is held
+    t = drive(check, 0, 0.3, 0.3, 0.0, 1.0)
+    t = drive(check, 0, 0.3, 0.0, t + 0.04, t + p.hold + 0.1)
+    assert check.verdict(t) is not None
+
+
 def test_the_wrong_way_or_far_too_slow_disagrees_slower_commands_are_not_judged() -> None:
     check = FollowCheck(1)
     t = drive(check, 0, 0.3, -0.2, 0.0, 1.0)
