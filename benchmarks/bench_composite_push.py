@@ -28,8 +28,12 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from carpush_common.config import StabilityMode
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -64,10 +68,11 @@ def in_process(teams: list[int], seeds: int) -> None:
             bounds=(-12.0, -12.0, 12.0, 12.0),
         )
         radii = team_radii(base)
-        for bound, radius in (
+        bounds: tuple[tuple[StabilityMode, float], ...] = (
             ("composite", radii.r_min_composite),
             ("per_car", radii.r_min_per_car),
-        ):
+        )
+        for bound, radius in bounds:
             sc = dataclasses.replace(
                 base, planner=dataclasses.replace(base.planner, stability=bound)
             )

@@ -59,8 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    lateral: dict[tuple[int, str], list[float]] = {}
-    variants = ("plan", "composite")
+    lateral: dict[tuple[int, FeedbackStability], list[float]] = {}
+    variants: tuple[FeedbackStability, ...] = ("plan", "composite")
     for case in (int(c) for c in args.cases.split(",")):
         for seed in range(args.seeds):
             for stability in variants:

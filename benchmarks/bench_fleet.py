@@ -56,7 +56,7 @@ def run_mode(realtime: bool, trials: int, logs: Path) -> dict:
                 rows.append((res, st))
                 print(
                     f"  {'realtime' if realtime else 'lockstep'} seed {seed}: "
-                    f"{'ok' if res['success'] else 'FAILED ' + res['reason']}, "
+                    f"{'ok' if res.success else 'FAILED ' + res.reason}, "
                     f"{st.steps} steps, {st.sim_s:.1f} sim s in {st.wall_s:.2f} wall s, "
                     f"missed {st.missed}, latency p50 {st.latency_p50_ms:.2f} ms "
                     f"p99 {st.latency_p99_ms:.2f} ms",
@@ -67,14 +67,14 @@ def run_mode(realtime: bool, trials: int, logs: Path) -> dict:
     steps = sum(st.steps for _, st in rows)
     sim_s = sum(st.sim_s for _, st in rows)
     wall_s = sum(st.wall_s for _, st in rows)
-    e2e_wall = sum(r["wall_time_s"] for r, _ in rows)
-    e2e_sim = sum(r["sim_time_s"] for r, _ in rows)
+    e2e_wall = sum(r.wall_time_s for r, _ in rows)
+    e2e_sim = sum(r.sim_time_s for r, _ in rows)
     answers = sum(st.on_time + st.missed for _, st in rows)
     missed = sum(st.missed for _, st in rows)
     return {
         "mode": "realtime" if realtime else "lockstep",
         "trials": len(rows),
-        "success": sum(r["success"] for r, _ in rows),
+        "success": sum(r.success for r, _ in rows),
         "steps": steps,
         "sim_per_wall_stepping": sim_s / wall_s if wall_s else None,
         "sim_per_wall_end_to_end": e2e_sim / e2e_wall if e2e_wall else None,
@@ -86,7 +86,7 @@ def run_mode(realtime: bool, trials: int, logs: Path) -> dict:
         "latency_p50_ms": float(np.median([st.latency_p50_ms for _, st in rows])),
         "latency_p99_ms": float(max(st.latency_p99_ms for _, st in rows)),
         "latency_max_ms": float(max(st.latency_max_ms for _, st in rows)),
-        "mean_error_m": float(np.mean([r["final_error_m"] for r, _ in rows])),
+        "mean_error_m": float(np.mean([r.final_error_m for r, _ in rows])),
     }
 
 

@@ -25,6 +25,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -36,7 +37,7 @@ FLEET = "bench"
 
 
 @contextmanager
-def tls_credentials() -> Iterator[dict[str, str]]:
+def tls_credentials() -> Iterator[dict[str, str | bool]]:
     """A CA and one certificate for 127.0.0.1/localhost, as per-run certificates would need."""
     with tempfile.TemporaryDirectory() as d:
         p = Path(d)
@@ -164,7 +165,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--peers", type=int, default=5)
     args = ap.parse_args()
-    mechanisms = {
+    mechanisms: dict[str, Callable[[], Any]] = {
         "none": lambda: None,
         "usrpwd": run_credentials,
         "mtls": tls_credentials,
@@ -181,7 +182,7 @@ def main() -> int:
                 setup[name].append(time.perf_counter() - t0)
                 elapsed, t_open, got_in = join(name, cred, args.peers)
             else:
-                with ctx as made:  # type: ignore[attr-defined]
+                with ctx as made:
                     setup[name].append(time.perf_counter() - t0)
                     cred = made.credentials if name == "usrpwd" else made
                     elapsed, t_open, got_in = join(name, cred, args.peers)

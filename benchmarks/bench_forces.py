@@ -34,7 +34,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 import torch
 
-from carpush_common.config import Scenario, load_scenario
+from carpush_common.config import LimitSurfaceModel, Scenario, load_scenario
 from carpush_common.control import (
     CarController,
     SegmentReference,
@@ -46,7 +46,7 @@ from carpush_common.planning.plan import Contact, Segment
 from carpush_common.sim import Simulator, car_poses_for_contacts
 from carpush_common.sim.params import SimParams
 
-MODELS = ("ellipsoid", "rectangle")
+MODELS: tuple[LimitSurfaceModel, ...] = ("ellipsoid", "rectangle")
 ROOT = Path(__file__).resolve().parents[1]
 WARMUP = 1.0  # s after a segment's start before forces count
 TAIL = 0.5  # s before its end

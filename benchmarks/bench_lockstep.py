@@ -32,6 +32,7 @@ import threading
 import time
 from pathlib import Path
 from tempfile import TemporaryDirectory
+from typing import Any
 
 from benchmarks import inprocess
 from carpush_common.config import load_scenario
@@ -48,10 +49,10 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def in_process_trial(scenario_path: Path, seed: int, samples: int | None) -> dict[str, float]:
+def in_process_trial(scenario_path: Path, seed: int, samples: int | None) -> dict[str, Any]:
     """One lockstep trial in this process; sim time, wall time (reset to done), ticks, error."""
-    over = {} if samples is None else {"num_samples": samples}
-    r = inprocess.run_trial(scenario_path, seed, mppi=MppiParams(**over))
+    mppi = MppiParams() if samples is None else MppiParams(num_samples=samples)
+    r = inprocess.run_trial(scenario_path, seed, mppi=mppi)
     if not r.mission.finished:
         raise RuntimeError("in-process trial did not finish")
     goal = load_scenario(scenario_path).object.goal
@@ -138,7 +139,7 @@ def main() -> int:
                     f"{fleet['state']}); fleet/in process {row['ratio']:.2f}; in process per tick: "
                     f"sim {inproc['sim_ms_per_tick']:.1f} ms, mission "
                     f"{inproc['mission_ms_per_tick']:.1f} ms, cars "
-                    + ", ".join(f"{c:.1f}" for c in inproc["car_ms_per_tick"])  # type: ignore[attr-defined]
+                    + ", ".join(f"{c:.1f}" for c in inproc["car_ms_per_tick"])
                     + f" ms; fleet messaging {row['messaging_ms_per_tick']:+.1f} ms per tick; fleet CPU "
                     "per tick: "
                     + ", ".join(f"{k} {v:.1f}" for k, v in row["fleet_cpu_ms_per_tick"].items())

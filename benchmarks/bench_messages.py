@@ -21,6 +21,7 @@ Usage: python benchmarks/bench_messages.py [--rounds 31] [--calls 2000] [--json 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import statistics
@@ -110,7 +111,7 @@ def per_call_us(fn: Callable[[], object], rounds: int, calls: int) -> float:
     return statistics.median(times)
 
 
-def _pack(m: dict[Any, Any]) -> bytes:
+def _pack(m: Any) -> bytes:
     return bytes(msgpack.packb(m, use_bin_type=True))
 
 
@@ -238,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="write the figures here")
     args = ap.parse_args(argv)
 
-    rows = []
+    rows: list[dict[str, Any]] = []
     print(
         f"{'message':<18} {'bytes':>6} {'encode us':>10} {'decode us':>10} {'rejected':>12} {'crashes':>8}"
     )
@@ -250,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         # large messages: fewer calls per round, the same rounds
         calls = max(50, args.calls // max(1, len(data) // 256))
         enc = per_call_us(sample.encode, args.rounds, calls)
-        dec = per_call_us(lambda cls=cls, data=data: cls.decode(data), args.rounds, calls)
+        dec = per_call_us(functools.partial(cls.decode, data), args.rounds, calls)
         accepted, crashes = [], []
         cases = malformed(sample)
         for name, payload in cases:

@@ -23,7 +23,7 @@ import statistics
 import sys
 import time
 
-from carpush_common.config import ObjectSpec, PlannerParams, RobotsSpec, Scenario
+from carpush_common.config import ObjectSpec, PlannerParams, RobotsSpec, Scenario, StabilityMode
 from carpush_common.errors import PlanningError
 from carpush_common.planning.mechanics import team_radii
 from carpush_common.planning.planner import plan_object_path, random_goals
@@ -32,7 +32,7 @@ SETUPS = {
     "3 cars, 1.2 m, 12 x 12 m": ((0.12, 1.2, 0.1), 2.5, 3, 6.0),
     "4 cars, 1.8 m, 16 x 16 m": ((0.2, 1.8, 0.1), 4.0, 4, 8.0),
 }
-VARIANTS = {
+VARIANTS: dict[str, tuple[StabilityMode, bool]] = {
     "before: per-car, forward only": ("per_car", False),
     "per-car, face changes": ("per_car", True),
     "composite, forward only": ("composite", False),
@@ -52,7 +52,11 @@ def team_scenario(
 
 
 def plan_length(
-    scenario: Scenario, goal: tuple[float, float, float], stability: str, flips: bool, limit: float
+    scenario: Scenario,
+    goal: tuple[float, float, float],
+    stability: StabilityMode,
+    flips: bool,
+    limit: float,
 ) -> tuple[float, float, int, float] | None:
     """(length m, plan time s, face changes, their estimated time s), or None when not planned."""
     planner = dataclasses.replace(
@@ -120,13 +124,13 @@ def main(argv: list[str] | None = None) -> int:
             ok = [r for r in rows if r is not None]
             times = sorted(r[1] for r in ok)
             ratios = [r[0] / u for r, u in zip(rows, ref, strict=True) if r is not None and u > 0]
-            flips = [r for r in ok if r[2] > 0]
+            flipped = [r for r in ok if r[2] > 0]
             p95 = times[min(len(times) - 1, int(0.95 * len(times)))] if times else math.nan
             print(
                 f"| {vname} | {len(ok)}/{len(rows)} ({100 * len(ok) / len(rows):.1f} %) | "
                 f"{statistics.median(times) * 1e3 if times else math.nan:.0f} ms | {p95 * 1e3:.0f} ms | "
-                f"{statistics.median(ratios) if ratios else math.nan:.2f} | {len(flips)} | "
-                f"{statistics.median([r[3] for r in flips]) if flips else 0.0:.1f} s |"
+                f"{statistics.median(ratios) if ratios else math.nan:.2f} | {len(flipped)} | "
+                f"{statistics.median([r[3] for r in flipped]) if flipped else 0.0:.1f} s |"
             )
         both = [
             (b[0], a[0], u)
