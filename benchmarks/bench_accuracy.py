@@ -109,8 +109,10 @@ def trial(
 
 
 def summary(rows: list[dict[str, object]]) -> list[str]:
-    """Markdown rows: one per team size and headroom; "failures" counts the failed missions'
-    reasons by kind (``slip``, ``off_goal``, ...)."""
+    """Markdown rows: one per team size and headroom. Distances over every trial that ran, then
+    over the successful ones; "done off the goal": missions that ended ``done`` outside the
+    success tolerance (on the simulator's truth); "failures" counts the failed missions' reasons
+    by kind (``slip``, ``off_goal``, ...)."""
     base = {
         (r["scenario"], r["seed"]): float(r["planned_m"])  # type: ignore[arg-type]
         for r in rows
@@ -118,8 +120,9 @@ def summary(rows: list[dict[str, object]]) -> list[str]:
     }
     out = [
         "| cars | headroom | trials | planned length vs 0 | mean distance (cm) "
-        "| mean lateral (cm) | worst (cm) | success | re-grasps | failures |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| mean lateral (cm) | worst (cm) | mean distance, successful (cm) | success "
+        "| done off the goal | re-grasps | failures |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for cars in sorted({int(r["cars"]) for r in rows}):  # type: ignore[call-overload]
         for h in sorted({float(r["headroom"]) for r in rows}):  # type: ignore[arg-type]
@@ -135,6 +138,8 @@ def summary(rows: list[dict[str, object]]) -> list[str]:
             dist = [float(r["distance_cm"]) for r in ran]  # type: ignore[arg-type]
             lat = [float(r["lateral_cm"]) for r in ran]  # type: ignore[arg-type]
             ok = sum(bool(r.get("success", False)) for r in cell)
+            good = [float(r["distance_cm"]) for r in ran if r.get("success")]  # type: ignore[arg-type]
+            off = sum(r["state"] == "done" and not r.get("success") for r in cell)
             regrasps = sum(int(r.get("regrasps", 0)) for r in ran)  # type: ignore[call-overload]
             kinds: dict[str, int] = {}
             for r in cell:
@@ -146,7 +151,8 @@ def summary(rows: list[dict[str, object]]) -> list[str]:
                 f"| {cars} | {h:.2f} | {len(cell)} | "
                 f"{f'{statistics.mean(ratio):.3f}' if ratio else '-'} | "
                 f"{statistics.mean(dist):.2f} | {statistics.mean(lat):+.2f} | {max(dist):.2f} | "
-                f"{ok}/{len(cell)} | {regrasps} | {failures} |"
+                f"{f'{statistics.mean(good):.2f}' if good else '-'} | {ok}/{len(cell)} | {off} | "
+                f"{regrasps} | {failures} |"
             )
     return out
 
