@@ -6,7 +6,7 @@ pure-pursuit law on its lateral and heading errors (curvature = planned curvatur
 the leg's curvature bound and braking into the path's end. :func:`push_radius_limits` gives that
 bound (the composite contact's stable radius by default), :func:`push_curvatures` what a sent
 reference asks of a car and of the formation. Poses are world ``(x m, y m, theta rad)``, twists
-in the frame named; pure, no I/O. The mission (``carpush_common.mission.legs``) calls it.
+in the frame named; pure, no I/O. A leg's push (``carpush_common.mission.push``) calls it.
 """
 
 from __future__ import annotations
