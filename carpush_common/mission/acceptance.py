@@ -25,7 +25,7 @@ import numpy as np
 from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError
 from carpush_common.geometry import FloatArray, Pose, wrap_angle
-from carpush_common.mission.legs import RepositionFn
+from carpush_common.mission.positioning import RepositionFn
 from carpush_common.planning.plan import Plan
 
 # the object's measured start within this of the scenario's start (m, rad): plan from the

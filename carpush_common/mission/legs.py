@@ -37,7 +37,6 @@ when :attr:`Mission.estop_reason` becomes set. The mission's parameters and obse
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 
@@ -51,7 +50,7 @@ from carpush_common.fleet.pose_watch import (
     pose_age,
     stale_poses,
 )
-from carpush_common.geometry import FloatArray, Pose, compose, relative, wrap_angle
+from carpush_common.geometry import FloatArray, Pose, compose, relative
 from carpush_common.mission.contact_watch import ContactWatch, Lost, Slid
 from carpush_common.mission.feedback import path_curvatures, push_radius_limits
 from carpush_common.mission.metrics import SuccessTolerance, goal_error, off_goal_reason
@@ -64,6 +63,12 @@ from carpush_common.mission.plan_legs import (
     initial_car_poses,
     sample_plan_path,
     split_legs,
+)
+from carpush_common.mission.positioning import (
+    RepositionFn,
+    pose_error,
+    repositioning_paths,
+    straight_approaches,
 )
 from carpush_common.mission.push import CarPath, LegPush, formation_object_pose
 from carpush_common.mission.references import sample_reference, straight_reference
@@ -86,14 +91,6 @@ __all__ = [
     "split_legs",
     "straight_reference",
 ]
-
-# a repositioning planner: (object pose, starts (N, 3), contact goals (N, 3)) -> per car
-# (times (K,) from 0, poses (K, 3) ending at the goal, signed speeds (K,) of the motion from each
-# sample to the next); raises CarpushError when it cannot
-RepositionFn = Callable[
-    [Pose, FloatArray, FloatArray], list[tuple[FloatArray, FloatArray, FloatArray]]
-]
-
 
 FINISHED: tuple[MissionState, ...] = ("done", "failed")  # nothing happens after these
 
@@ -344,59 +341,30 @@ class Mission:
         targets = np.array([c.car_pose(anchor, self.car) for c in leg.contacts])
         self._targets = targets
         phase: Phase = "position" if self._leg == 0 else "reposition"
-        approachable = all(
-            self._approachable(tuple(cars[i]), tuple(targets[i])) for i in range(self.n_cars)
-        )
-        refs: list[SegmentReference] = []
-        if approachable:
-            for i in range(self.n_cars):
-                times, poses, speeds = straight_reference(
-                    tuple(cars[i]), tuple(targets[i]), p.approach_speed, t0, p.dt
-                )
-                refs.append(self._new_ref(i, phase, times, poses, speeds))
+        straight = straight_approaches(cars, targets, p, t0)
+        if straight is not None:
+            refs = [self._new_ref(i, phase, *path) for i, path in enumerate(straight)]
         else:
             refs = self._planned_reposition(obs, cars, targets, t0, phase)
         self._phase_end = max(float(r.times[-1]) for r in refs)
         self._phase_started = True
         return refs
 
-    def _approachable(self, car: Pose, target: Pose) -> bool:
-        """True when ``car`` can reach ``target`` by a straight forward approach."""
-        p = self.params
-        dx, dy, dth = relative(target, car)
-        return (
-            -p.approach_distance_max <= dx <= p.position_tolerance
-            and abs(dy) <= p.approach_lateral_max
-            and abs(dth) <= p.approach_heading_max
-        )
-
     def _planned_reposition(
         self, obs: Observation, cars: FloatArray, targets: FloatArray, t0: float, phase: Phase
     ) -> list[SegmentReference]:
-        """The repositioning planner's paths from the cars' poses to their contact poses (it
-        backs cars out of contact and drives them straight in itself)."""
-        paths = self._reposition(obs.object_pose, cars.copy(), targets.copy())
-        if len(paths) != self.n_cars:
-            raise CarpushError(f"repositioning returned {len(paths)} paths for {self.n_cars} cars")
-        refs = []
-        for i in range(self.n_cars):
-            times, poses, speeds = (np.asarray(a, dtype=float) for a in paths[i])
-            poses = poses.reshape(-1, 3)
-            if len(times) < 1 or len(poses) != len(times) or len(speeds) != len(times):
-                raise CarpushError(f"repositioning path {i} has inconsistent shapes")
-            end = poses[-1]
-            if self._pose_error(tuple(end), tuple(targets[i]))[0] > self.params.position_tolerance:
-                raise CarpushError(f"repositioning path {i} does not end at its contact pose")
-            refs.append(self._new_ref(i, phase, t0 + times - times[0], poses, speeds))
-        return refs
+        """The repositioning planner's paths from the cars' poses to their contact poses, as
+        references numbered car by car (``positioning.repositioning_paths``)."""
+        paths = repositioning_paths(
+            self._reposition, obs.object_pose, cars, targets, self.params, t0
+        )
+        return [self._new_ref(i, phase, *path) for i, path in enumerate(paths)]
 
     def _update_positioning(self, obs: Observation, cars: FloatArray) -> list[SegmentReference]:
         if not self._phase_started:
             return self._start_positioning(obs, cars)
         p = self.params
-        errors = [
-            self._pose_error(tuple(cars[i]), tuple(self._targets[i])) for i in range(self.n_cars)
-        ]
+        errors = [pose_error(tuple(cars[i]), tuple(self._targets[i])) for i in range(self.n_cars)]
         at_goal = all(d <= p.position_tolerance and h <= p.heading_tolerance for d, h in errors)
         near = all(
             d <= 3 * p.position_tolerance and h <= 3 * p.heading_tolerance for d, h in errors
@@ -412,10 +380,6 @@ class Mission:
                 f"contact pose {p.phase_grace:.1f} s after its reference ended"
             )
         return []
-
-    @staticmethod
-    def _pose_error(a: Pose, b: Pose) -> tuple[float, float]:
-        return math.dist(a[:2], b[:2]), abs(wrap_angle(a[2] - b[2]))
 
     # ---------------------------------------------------------------------------------------
     # pushing
