@@ -30,7 +30,7 @@ _number = number  # the name carpush_common/clcbs/config.py imports
 # The scenario file's own sections (car, object, team, obstacles, planner, allocation, sensing)
 # live in this module, which the onboard adapter loads too; the components' parameter sets live
 # beside their components and are imported from there (control/params.py, sim/params.py,
-# mission/legs.py, mission/metrics.py, mission/estimation.py, onboard/driver.py).
+# mission/params.py, mission/metrics.py, mission/estimation.py, onboard/driver.py).
 
 
 # --------------------------------------------------------------------------------------------
