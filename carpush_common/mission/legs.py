@@ -146,8 +146,7 @@ class Mission:
         self._phase_started = False
         self._phase_end = 0.0  # sim time the current phase's references end
         self._targets = np.zeros((self.n_cars, 3))
-        # the current (or last) leg's push; this one, of the first leg at t = 0, has no reference
-        self._push = LegPush(self.legs[0], scenario, self.params, self.radius_limits[0][1], 0.0)
+        self._last_push: LegPush | None = None  # the current (or last) leg's push
         self._contacts = ContactWatch(self.car, self.n_cars, self.params)
         self._regrasping = False  # the push that follows a re-grasp goes on where it was
         self._t = 0.0
@@ -196,6 +195,13 @@ class Mission:
                 return leg.indices[i]
             tau -= seg.duration
         return leg.first
+
+    @property
+    def _push(self) -> LegPush:
+        """The current (or last) leg's push: the mission is only ever pushing after one began."""
+        if self._last_push is None:
+            raise CarpushError("no push has begun")
+        return self._last_push
 
     def fail(self, reason: str) -> None:
         """End the mission as failed; the caller must stop the fleet (``estop_reason``)."""
@@ -391,11 +397,12 @@ class Mission:
         self._regrasping = False
         t0 = obs.t + self.params.lead_time
         r_min = self.radius_limits[self._leg][1]
-        self._push = LegPush(self.legs[self._leg], self.scenario, self.params, r_min, t0, progress)
+        push = LegPush(self.legs[self._leg], self.scenario, self.params, r_min, t0, progress)
+        self._last_push = push
         self._contacts.begin_push()
         if self.feedback:
-            return self._push_refs(self._push.pursuit(obs, t0))
-        return self._push_refs(self._push.open_loop(t0))
+            return self._push_refs(push.pursuit(obs, t0))
+        return self._push_refs(push.open_loop(t0))
 
     def _push_refs(self, paths: list[CarPath]) -> list[SegmentReference]:
         """The push's car paths as references, numbered in order."""
