@@ -25,16 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from carpush_common.clcbs import RepositioningPlan, plan_repositioning
+from carpush_common.config import load_scenario
+from carpush_common.errors import ClcbsError
+from carpush_common.mission.plan_legs import split_legs
+from carpush_common.planning.pipeline import make_plan
+from carpush_common.planning.repositioning import plan_team_repositioning
+from carpush_common.planning.starts import scattered_car_starts
 
-from carpush_common.clcbs import RepositioningPlan, plan_repositioning  # noqa: E402
-from carpush_common.config import load_scenario  # noqa: E402
-from carpush_common.errors import ClcbsError  # noqa: E402
-from carpush_common.mission.legs import split_legs  # noqa: E402
-from carpush_common.planning.pipeline import make_plan  # noqa: E402
-from carpush_common.planning.repositioning import plan_team_repositioning  # noqa: E402
-from carpush_common.planning.starts import scattered_car_starts  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _seeds(text: str) -> list[int]:

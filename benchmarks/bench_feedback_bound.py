@@ -22,8 +22,8 @@ from pathlib import Path
 from benchmarks import inprocess
 from carpush_common.config import load_scenario
 from carpush_common.mission.feedback import FeedbackStability
-from carpush_common.mission.legs import MissionParams
 from carpush_common.mission.metrics import GoalError, goal_error
+from carpush_common.mission.params import MissionParams
 
 ROOT = Path(__file__).resolve().parents[1]
 

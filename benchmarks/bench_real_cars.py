@@ -20,14 +20,12 @@ import statistics
 import sys
 from pathlib import Path
 
+from benchmarks import inprocess
+from carpush_common.config import REAL_MUSHR, load_scenario
+from carpush_common.control.drive_adapt import DriveAdaptParams
+from carpush_common.mission.metrics import SuccessTolerance, goal_error
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import inprocess  # noqa: E402
-
-from carpush_common.config import REAL_MUSHR, load_scenario  # noqa: E402
-from carpush_common.control.drive_adapt import DriveAdaptParams  # noqa: E402
-from carpush_common.mission.metrics import SuccessTolerance, goal_error  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -70,10 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     for (case, gain, variant), values in rows.items():
         along = statistics.mean(v[0] for v in values) * 100
         lateral = statistics.mean(v[1] for v in values) * 100
-        ok = sum(v[2] for v in values)
+        successes = sum(v[2] for v in values)
         print(
             f"| {case} | {gain:.2f} | {variant} | {len(values)} | {along:+.2f} | {lateral:+.2f} "
-            f"| {ok}/{len(values)} |"
+            f"| {successes}/{len(values)} |"
         )
     return 0
 

@@ -23,12 +23,9 @@ from carpush_common.control.drive_adapt import DriveAdapter, DriveAdaptParams
 from carpush_common.control.params import MppiParams
 from carpush_common.geometry import Pose
 from carpush_common.mission.estimation import EstimatorParams, FleetPoseFilter
-from carpush_common.mission.legs import (
-    Mission,
-    MissionParams,
-    Observation,
-    initial_car_poses,
-)
+from carpush_common.mission.legs import Mission
+from carpush_common.mission.params import MissionParams, Observation
+from carpush_common.mission.plan_legs import initial_car_poses
 from carpush_common.planning.pipeline import make_plan
 from carpush_common.planning.plan import Plan
 from carpush_common.sim.params import SimParams, TrialNoise

@@ -38,7 +38,7 @@ from carpush_common.config import load_scenario
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from carpush_common.fleet.membership import Members
-from carpush_common.mission.legs import initial_car_poses
+from carpush_common.mission.plan_legs import initial_car_poses
 from carpush_common.planning.pipeline import make_plan
 from services import transport
 from services.fleet_link import FleetLink, Received

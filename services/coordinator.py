@@ -53,7 +53,8 @@ from carpush_common.fleet.membership import Members, Verdict
 from carpush_common.fleet.safety import Due, Loss, MemberMonitor, MissionBeacon, SafetyParams
 from carpush_common.mission.acceptance import MissionPlanner, make_repositioner
 from carpush_common.mission.estimation import EstimatorParams
-from carpush_common.mission.legs import Mission, MissionParams, Observation
+from carpush_common.mission.legs import Mission
+from carpush_common.mission.params import MissionParams, Observation
 from carpush_common.mission.record import Transition, aborted_by_restart, utc_text
 from carpush_common.planning.plan import Plan
 from carpush_common.sim.lockstep import states_are_current

@@ -23,7 +23,7 @@ from carpush_common.geometry import (
     rectangle,
     transform_points,
 )
-from carpush_common.mission.legs import split_legs
+from carpush_common.mission.plan_legs import split_legs
 from carpush_common.planning.plan import Plan, Segment
 
 FORCE_ARROW_M = 0.4  # m of arrow for a car's largest pushing force

@@ -51,7 +51,7 @@ from carpush_common.fleet import messages as msg
 from carpush_common.fleet.membership import Members
 from carpush_common.fleet.safety import DriveGate, Lapse, LapseNotice, SafetyParams, StopReport
 from carpush_common.kinematics import STALE_COMMAND_TIMEOUT
-from carpush_common.mission.legs import initial_car_poses, sample_plan_path
+from carpush_common.mission.plan_legs import initial_car_poses, sample_plan_path
 from carpush_common.sim.lockstep import SETTLE_LIMIT_S, CommandGate, SettleRule
 from carpush_common.sim.params import SimParams, TrialNoise
 from carpush_common.sim.sensing import PoseSensor

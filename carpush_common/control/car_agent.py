@@ -38,7 +38,7 @@ from carpush_common.fleet.safety import (
     Lapse,
     SafetyParams,
 )
-from carpush_common.mission.legs import sample_reference
+from carpush_common.mission.references import sample_reference
 
 StoreVerdict = Literal["stored", "not_live", "too_old", "known"]
 STORE_VERDICTS: tuple[StoreVerdict, ...] = get_args(StoreVerdict)

@@ -54,13 +54,8 @@ from carpush_common.geometry import FloatArray, Pose, compose, relative
 from carpush_common.mission.contact_watch import ContactWatch, Lost, Slid
 from carpush_common.mission.feedback import path_curvatures, push_radius_limits
 from carpush_common.mission.metrics import SuccessTolerance, goal_error, off_goal_reason
-from carpush_common.mission.params import SUCCESS, MissionParams, Observation
+from carpush_common.mission.params import MissionParams, Observation
 from carpush_common.mission.plan_legs import (
-    MIN_SEGMENT_DURATION,
-    Leg,
-    formation_frame,
-    formation_speed,
-    initial_car_poses,
     sample_plan_path,
     split_legs,
 )
@@ -71,26 +66,7 @@ from carpush_common.mission.positioning import (
     straight_approaches,
 )
 from carpush_common.mission.push import CarPath, LegPush, formation_object_pose
-from carpush_common.mission.references import sample_reference, straight_reference
 from carpush_common.planning.plan import Plan
-
-__all__ = [
-    "FINISHED",
-    "MIN_SEGMENT_DURATION",
-    "SUCCESS",
-    "Leg",
-    "Mission",
-    "MissionParams",
-    "Observation",
-    "RepositionFn",
-    "formation_frame",
-    "formation_speed",
-    "initial_car_poses",
-    "sample_plan_path",
-    "sample_reference",
-    "split_legs",
-    "straight_reference",
-]
 
 FINISHED: tuple[MissionState, ...] = ("done", "failed")  # nothing happens after these
 

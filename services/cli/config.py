@@ -17,7 +17,7 @@ from carpush_common.config import Obstacle, Scenario, load_scenario
 from carpush_common.control.drive_adapt import DriveAdaptParams
 from carpush_common.control.params import MppiParams
 from carpush_common.errors import CarpushError
-from carpush_common.mission.legs import MissionParams
+from carpush_common.mission.params import MissionParams
 from carpush_common.planning.pipeline import make_plan
 from carpush_common.sim.params import SimParams
 from services import transport

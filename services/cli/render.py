@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
 
     renderer = video = None
     if not args.no_video:
-        from carpush_common.mission.legs import sample_plan_path
+        from carpush_common.mission.plan_legs import sample_plan_path
         from carpush_common.sim.render import (
             SimRenderer,
             VideoWriter,

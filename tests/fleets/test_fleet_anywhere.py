@@ -20,7 +20,7 @@ from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
 from carpush_common.fleet.messages import MissionStatus, SegmentReference, decode_any
 from carpush_common.mission.contact_audit import audit_repositioning
-from carpush_common.mission.legs import split_legs
+from carpush_common.mission.plan_legs import split_legs
 from carpush_common.planning.pipeline import make_plan
 from carpush_common.planning.plan import Contact
 from carpush_common.planning.starts import distance_to_rectangle, scattered_car_starts

@@ -12,7 +12,8 @@ import pytest
 from carpush_common.config import Scenario, load_scenario
 from carpush_common.fleet.messages import SegmentReference, decode_any
 from carpush_common.mission.feedback import push_curvatures, push_radius_limits
-from carpush_common.mission.legs import MissionParams, formation_frame
+from carpush_common.mission.params import MissionParams
+from carpush_common.mission.plan_legs import formation_frame
 from carpush_common.planning.pipeline import make_plan
 from services.recording import read_recording
 from tests.support import carpush

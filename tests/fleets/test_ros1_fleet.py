@@ -33,7 +33,7 @@ from ros1_graph import ROOT, ROS1_PYTHON, RosGraph, ros_graph
 from carpush_common.config import load_scenario
 from carpush_common.fleet import keys
 from carpush_common.fleet import messages as msg
-from carpush_common.mission.legs import initial_car_poses
+from carpush_common.mission.plan_legs import initial_car_poses
 from carpush_common.planning.pipeline import make_plan
 from services import transport
 from tests.support import request_mission, wait_until

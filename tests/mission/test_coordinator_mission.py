@@ -17,16 +17,11 @@ from carpush_common.config import Scenario
 from carpush_common.errors import CarpushError, ClcbsError
 from carpush_common.fleet.messages import MissionState, SegmentReference
 from carpush_common.geometry import compose, integrate_twist, inverse, relative
-from carpush_common.mission.legs import (
-    Mission,
-    MissionParams,
-    Observation,
-    initial_car_poses,
-    sample_reference,
-    split_legs,
-    straight_reference,
-)
+from carpush_common.mission.legs import Mission
 from carpush_common.mission.metrics import SuccessTolerance, goal_error
+from carpush_common.mission.params import MissionParams, Observation
+from carpush_common.mission.plan_legs import initial_car_poses, split_legs
+from carpush_common.mission.references import sample_reference, straight_reference
 from carpush_common.planning.plan import Contact, Plan, Segment
 
 SCENARIO = Scenario(name="fake")

@@ -19,15 +19,10 @@ from carpush_common.config import load_scenario
 from carpush_common.fleet.messages import SegmentReference
 from carpush_common.geometry import compose, inverse, relative
 from carpush_common.mission.feedback import FeedbackStability, push_curvatures, push_radius_limits
-from carpush_common.mission.legs import (
-    Mission,
-    MissionParams,
-    Observation,
-    initial_car_poses,
-    sample_reference,
-    split_legs,
-    straight_reference,
-)
+from carpush_common.mission.legs import Mission
+from carpush_common.mission.params import MissionParams, Observation
+from carpush_common.mission.plan_legs import initial_car_poses, split_legs
+from carpush_common.mission.references import sample_reference, straight_reference
 from carpush_common.planning.pipeline import make_plan
 
 ROOT = Path(__file__).resolve().parents[2]

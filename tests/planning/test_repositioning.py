@@ -148,7 +148,7 @@ def test_cars_scattered_2_to_3_m_away_reach_their_first_contacts_one_at_a_time(
     from pathlib import Path
 
     from carpush_common.config import load_scenario
-    from carpush_common.mission.legs import split_legs
+    from carpush_common.mission.plan_legs import split_legs
     from carpush_common.planning.pipeline import make_plan
     from carpush_common.planning.starts import scattered_car_starts
 

@@ -89,7 +89,7 @@ def test_trial_line_says_missed_commands() -> None:
 
 
 def test_plan_figure_has_a_legend_a_force_scale_and_cars_only_where_contacts_change() -> None:
-    from carpush_common.mission.legs import split_legs
+    from carpush_common.mission.plan_legs import split_legs
     from carpush_common.planning.pipeline import make_plan
     from services.figures import draw_arena, draw_plan
 

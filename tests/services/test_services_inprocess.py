@@ -31,7 +31,8 @@ from carpush_common.fleet import messages as msg
 from carpush_common.fleet.freshness import LeaderParams
 from carpush_common.fleet.membership import SEAL_MAGIC, Sealer
 from carpush_common.fleet.safety import SafetyParams
-from carpush_common.mission.legs import MissionParams, initial_car_poses
+from carpush_common.mission.params import MissionParams
+from carpush_common.mission.plan_legs import initial_car_poses
 from carpush_common.planning.pipeline import make_plan
 from carpush_common.sim.lockstep import STOPPED_SPEED
 from carpush_common.sim.params import SimParams
