@@ -40,11 +40,11 @@ def _parameters(args: ast.arguments) -> int:
     return len(names) - (1 if names and names[0] in ("self", "cls") else 0)
 
 
-def function_shapes(path: Path) -> list[FunctionShape]:
-    """Every function and method of one file, nested ones included."""
+def function_shapes(path: Path, root: Path = ROOT) -> list[FunctionShape]:
+    """Every function and method of one file, nested ones included, named from ``root``."""
     tree = ast.parse(path.read_text())
     complexity = _complexities(tree)
-    rel = path.resolve().relative_to(ROOT).as_posix()
+    rel = path.resolve().relative_to(root).as_posix()
     shapes: list[FunctionShape] = []
 
     def visit(node: ast.AST, prefix: str) -> None:
@@ -70,9 +70,9 @@ def function_shapes(path: Path) -> list[FunctionShape]:
     return shapes
 
 
-def class_lines(path: Path) -> dict[str, int]:
-    """Lines of each class of one file, by ``path::Class``."""
-    rel = path.resolve().relative_to(ROOT).as_posix()
+def class_lines(path: Path, root: Path = ROOT) -> dict[str, int]:
+    """Lines of each class of one file, by ``path::Class`` from ``root``."""
+    rel = path.resolve().relative_to(root).as_posix()
     tree = ast.parse(path.read_text())
     return {
         f"{rel}::{n.name}": (n.end_lineno or n.lineno) - n.lineno + 1
@@ -82,14 +82,15 @@ def class_lines(path: Path) -> dict[str, int]:
 
 
 def summary(folder: Path) -> list[str]:
-    """The counts of one folder, as lines to print."""
+    """The counts of one folder (of any checkout: names are from its parent), as lines to print."""
+    root = folder.parent
     files = sorted(folder.rglob("*.py"))
-    shapes = [s for f in files for s in function_shapes(f)]
-    classes = {k: v for f in files for k, v in class_lines(f).items()}
+    shapes = [s for f in files for s in function_shapes(f, root)]
+    classes = {k: v for f in files for k, v in class_lines(f, root).items()}
     sizes = sorted(((len(f.read_text().splitlines()), f) for f in files), reverse=True)
     longest = max(shapes, key=lambda s: s.lines)
     out = [
-        f"{folder.relative_to(ROOT)}: {len(shapes)} functions; over 100 lines "
+        f"{folder.name}: {len(shapes)} functions; over 100 lines "
         f"{sum(s.lines > 100 for s in shapes)}, over complexity 10 "
         f"{sum(s.complexity > 10 for s in shapes)}, over 25 "
         f"{sum(s.complexity > 25 for s in shapes)}, more than 5 parameters "
@@ -97,7 +98,7 @@ def summary(folder: Path) -> list[str]:
         f"  longest function: {longest.where} ({longest.lines} lines)",
     ]
     out += [f"  class {k}: {v} lines" for k, v in sorted(classes.items(), key=lambda c: -c[1])[:3]]
-    out += [f"  file {f.relative_to(ROOT)}: {n} lines" for n, f in sizes[:3]]
+    out += [f"  file {f.relative_to(root)}: {n} lines" for n, f in sizes[:3]]
     return out
 
 
