@@ -153,6 +153,7 @@ class CoordinatorService:
         self.seat = LeaderSeat(self.guard, self.desk, o.leader, self._running)
         self.epoch = self.seat.epoch
         link.start()
+        self.board.recover()
         self.member_wait = MEMBER_WAIT
         self._last_tick = -1
         self._reset_reports()
@@ -197,13 +198,6 @@ class CoordinatorService:
         """Why a mission cannot start now ("" when it can)."""
         with self.heard.cv:
             return self.guard.monitor.refusal(need, time.monotonic(), heard)
-
-    def _gate_holders(self) -> list[str]:
-        """The members whose drive gate a mission's heartbeats and release must name."""
-        out = ["sim"] + [f"car/{i}" for i in range(self.n)]
-        if self.real_world:
-            out += [f"driver/{i}" for i in range(self.n)]
-        return out
 
     def _log_clocks(self, offsets: dict[str, float]) -> None:
         """Report the members' wall clocks against this one's (leases do not use them)."""
@@ -278,7 +272,7 @@ class CoordinatorService:
             time.perf_counter() - t0,
             feedback,
         )
-        holders = self._gate_holders()
+        holders = self.members.gate_holders()
         with self.heard.cv:
             epochs = self.record.epochs(holders)
             above = self.record.above()

@@ -26,7 +26,8 @@ class StatusBoard:
     no durable record).
 
     ``last``: the latest status published (encoded; b"" before any); ``prior``: the record's
-    last transition when this coordinator started (the restart's abort if it made one);
+    last transition when this coordinator started (the restart's abort if it made one; read
+    by :meth:`recover`);
     ``planned_sent``: the mission's planned path went out already (it is sent once)."""
 
     def __init__(self, heard: FleetHeard, store: MissionStore | None) -> None:
@@ -42,13 +43,18 @@ class StatusBoard:
         self.store_errors = 0
         self._recorded: tuple[str, str] = ("", "")
         self.prior: Transition | None = None
-        if store is not None:
-            last = store.last()
-            aborted = aborted_by_restart(last, time.time(), self.incarnation)
-            if aborted is not None:
-                self.log.warning("mission %s: %s", aborted.mission, aborted.reason)
-                self.record(aborted)
-            self.prior = aborted or last
+
+    def recover(self) -> None:
+        """Read the record's last transition into :attr:`prior`; a mission the previous
+        coordinator left unfinished fails now, with it."""
+        if self.store is None:
+            return
+        last = self.store.last()
+        aborted = aborted_by_restart(last, time.time(), self.incarnation)
+        if aborted is not None:
+            self.log.warning("mission %s: %s", aborted.mission, aborted.reason)
+            self.record(aborted)
+        self.prior = aborted or last
 
     def compose(
         self,

@@ -117,6 +117,12 @@ class Members:
             heard += [f"driver/{i}" for i in range(self.n_cars)]
         return ["sim", *heard], heard
 
+    def gate_holders(self) -> list[str]:
+        """The members with a drive gate, which a mission's heartbeats and its stop's release
+        name by incarnation: the simulator, every car controller and (a real fleet) every
+        onboard adapter."""
+        return self.mission_needs()[0]
+
     def token_holders(self) -> list[str]:
         """The members that hold a liveliness token (every declared one but ``operator``)."""
         out = ["sim", "coordinator"] + [f"car/{i}" for i in range(self.n_cars)]
