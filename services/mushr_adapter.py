@@ -47,10 +47,11 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import zenoh
 
-from carpush_common.config import CarModel, load_scenario
+from carpush_common.config import CarModel, Scenario, load_scenario
 from carpush_common.control.params import MppiParams
 from carpush_common.errors import CarpushError, DecodeError
 from carpush_common.fleet import keys
@@ -551,100 +552,117 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.world == (args.id is not None):
-        print(
-            "carpush mushr: give either --id N (a car) or --world (the base station)",
-            file=sys.stderr,
-        )
-        return 2
-    name = "world" if args.world else f"mushr{args.id}"
-    log = transport.setup_logging(name, args.verbose)
-    stop = transport.StopFlag().install()
-    try:
-        scenario = load_scenario(args.scenario) if args.scenario else None
-        car = scenario.robots.car if scenario is not None else CarModel()
-        n_cars = scenario.robots.count if scenario is not None else None
-        secret = load_secret(args.fleet_secret_file)
-        safety = safety_from_env()
-        if args.min_speed is not None:
-            car = dataclasses.replace(car, min_speed=args.min_speed)
-        params = OnboardParams(
-            command_timeout=args.command_timeout,
-            output_rate=args.rate,
-            rear_axle_offset=args.rear_axle_offset,
-            pose_timeout=args.pose_timeout,
-        )
-        cfg = transport.config_from_args(args)
-        # on a lab network: mutual TLS, or --insecure
-        off_machine = transport.talks_off_machine(cfg)
-        transport.require_secure(cfg, f"carpush mushr ({name})", args.insecure, log, off_machine)
-        node = args.node_name or ("carpush_world" if args.world else f"carpush_mushr_{args.id}")
-        backend: Backend
-        if args.backend == "loopback":
-            # imported here: the in-process car needs numpy, the ROS path does not
-            from services.mushr_loopback import LoopbackCar, StaticPose
+class _Setup(NamedTuple):
+    """What ``carpush mushr``'s flags say, checked: the flags, the logger, the zenoh config,
+    the car (its model, min speed applied), the adapter's parameters, the fleet's secret and
+    safety margins, the scenario (None: none given) and its number of cars."""
 
-            loopback: LoopbackCar | StaticPose
-            if args.world:
-                loopback = StaticPose(args.object_pose or (0.0, 0.0, 0.0))
-            else:
-                real = scenario.actuation.for_car(args.id) if scenario is not None else None
-                loopback = LoopbackCar(car, args.start, params.rear_axle_offset, real=real)
-            backend = loopback
-            if args.loopback_pose_pause > 0.0:
-                pause = args.loopback_pose_pause
+    args: argparse.Namespace
+    log: logging.Logger
+    cfg: zenoh.Config
+    car: CarModel
+    params: OnboardParams
+    secret: bytes | None
+    safety: SafetyParams
+    scenario: Scenario | None
 
-                def on_usr1(signum: int, frame: object) -> None:
-                    loopback.pause_poses(pause)
-                    log.warning("loopback: pose feed paused for %.2f s (SIGUSR1)", pause)
 
-                signal.signal(signal.SIGUSR1, on_usr1)
-        elif args.world:
-            backend = make_backend(args.backend, node, Topics(pose=args.object_topic))
-        else:
-            backend = make_backend(args.backend, node, car_topics(args))
-        if args.check and (args.world or args.backend == "loopback"):
-            raise CarpushError("--check is the dry run of a ROS car: --id N --backend ros1|ros2")
-    except CarpushError as err:
-        log.error("%s", err)
-        return 2
-    if args.check:
-        from services.mushr_check import dry_run
-        from services.mushr_ros import RosBackend
+def _setup(args: argparse.Namespace, name: str, log: logging.Logger) -> _Setup:
+    """The checked settings of the car or world bridge ``name``; CarpushError."""
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    car = scenario.robots.car if scenario is not None else CarModel()
+    secret = load_secret(args.fleet_secret_file)
+    safety = safety_from_env()
+    if args.min_speed is not None:
+        car = dataclasses.replace(car, min_speed=args.min_speed)
+    params = OnboardParams(
+        command_timeout=args.command_timeout,
+        output_rate=args.rate,
+        rear_axle_offset=args.rear_axle_offset,
+        pose_timeout=args.pose_timeout,
+    )
+    cfg = transport.config_from_args(args)
+    # on a lab network: mutual TLS, or --insecure
+    off_machine = transport.talks_off_machine(cfg)
+    transport.require_secure(cfg, f"carpush mushr ({name})", args.insecure, log, off_machine)
+    return _Setup(args, log, cfg, car, params, secret, safety, scenario)
 
-        assert isinstance(backend, RosBackend)  # the loopback ones were refused above
-        checks = dry_run(
-            cfg, args.fleet, args.id, car, params, backend, log, window=args.check_seconds
-        )
-        print(report(checks), flush=True)
-        return 0 if passed(checks) else 1
+
+def _backend(s: _Setup) -> Backend:
+    """The car's (or the world's) ROS backend, or the in-process loopback one."""
+    args, log = s.args, s.log
+    node = args.node_name or ("carpush_world" if args.world else f"carpush_mushr_{args.id}")
+    if args.backend != "loopback":
+        topics = Topics(pose=args.object_topic) if args.world else car_topics(args)
+        return make_backend(args.backend, node, topics)
+    # imported here: the in-process car needs numpy, the ROS path does not
+    from services.mushr_loopback import LoopbackCar, StaticPose
+
+    loopback: LoopbackCar | StaticPose
     if args.world:
-        tracker = ObjectTracker(args.object_offset, params.pose_timeout)
+        loopback = StaticPose(args.object_pose or (0.0, 0.0, 0.0))
+    else:
+        real = s.scenario.actuation.for_car(args.id) if s.scenario is not None else None
+        loopback = LoopbackCar(s.car, args.start, s.params.rear_axle_offset, real=real)
+    if args.loopback_pose_pause > 0.0:
+        pause = args.loopback_pose_pause
 
-        def world_summary(world: WorldBridge) -> None:
-            log.info(
-                "%d ticks, %d without an object pose, %d poses rejected, %d malformed dropped",
-                world.tick,
-                world.objects_missing,
-                tracker.rejected,
-                world.drops.total,
-            )
+        def on_usr1(signum: int, frame: object) -> None:
+            loopback.pause_poses(pause)
+            log.warning("loopback: pose feed paused for %.2f s (SIGUSR1)", pause)
 
-        return serve(
-            cfg,
-            stop,
-            log,
-            "the world bridge",
-            owning(
-                backend,
-                lambda session: WorldBridge(
-                    session, args.fleet, args.period, tracker, backend, log, secret, n_cars
-                ),
-            ),
-            world_summary,
+        signal.signal(signal.SIGUSR1, on_usr1)
+    return loopback
+
+
+def _check(s: _Setup, backend: Backend) -> int:
+    """``--check``: the dry run (exit 0 when every required check passed, else 1)."""
+    from services.mushr_check import dry_run
+    from services.mushr_ros import RosBackend
+
+    assert isinstance(backend, RosBackend)  # the loopback ones were refused above
+    args = s.args
+    checks = dry_run(
+        s.cfg, args.fleet, args.id, s.car, s.params, backend, s.log, window=args.check_seconds
+    )
+    print(report(checks), flush=True)
+    return 0 if passed(checks) else 1
+
+
+def _serve_world(s: _Setup, backend: Backend, stop: transport.StopFlag) -> int:
+    """``--world``: the world bridge until ``stop``."""
+    args, log = s.args, s.log
+    n_cars = s.scenario.robots.count if s.scenario is not None else None
+    tracker = ObjectTracker(args.object_offset, s.params.pose_timeout)
+
+    def world_summary(world: WorldBridge) -> None:
+        log.info(
+            "%d ticks, %d without an object pose, %d poses rejected, %d malformed dropped",
+            world.tick,
+            world.objects_missing,
+            tracker.rejected,
+            world.drops.total,
         )
+
+    return serve(
+        s.cfg,
+        stop,
+        log,
+        "the world bridge",
+        owning(
+            backend,
+            lambda session: WorldBridge(
+                session, args.fleet, args.period, tracker, backend, log, s.secret, n_cars
+            ),
+        ),
+        world_summary,
+    )
+
+
+def _serve_car(s: _Setup, backend: Backend, stop: transport.StopFlag) -> int:
+    """``--id N``: car N's adapter until ``stop``."""
+    args, log = s.args, s.log
+    n_cars = s.scenario.robots.count if s.scenario is not None else None
 
     def adapter_summary(adapter: MushrAdapter) -> None:
         c = adapter.driver.counters
@@ -668,18 +686,53 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     return serve(
-        cfg,
+        s.cfg,
         stop,
         log,
         f"car {args.id}'s adapter",
         owning(
             backend,
             lambda session: MushrAdapter(
-                session, args.fleet, args.id, car, params, backend, log, secret, n_cars, safety
+                session,
+                args.fleet,
+                args.id,
+                s.car,
+                s.params,
+                backend,
+                log,
+                s.secret,
+                n_cars,
+                s.safety,
             ),
         ),
         adapter_summary,
     )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.world == (args.id is not None):
+        print(
+            "carpush mushr: give either --id N (a car) or --world (the base station)",
+            file=sys.stderr,
+        )
+        return 2
+    name = "world" if args.world else f"mushr{args.id}"
+    log = transport.setup_logging(name, args.verbose)
+    stop = transport.StopFlag().install()
+    try:
+        setup = _setup(args, name, log)
+        backend = _backend(setup)
+        if args.check and (args.world or args.backend == "loopback"):
+            raise CarpushError("--check is the dry run of a ROS car: --id N --backend ros1|ros2")
+    except CarpushError as err:
+        log.error("%s", err)
+        return 2
+    if args.check:
+        return _check(setup, backend)
+    if args.world:
+        return _serve_world(setup, backend, stop)
+    return _serve_car(setup, backend, stop)
 
 
 def owning(backend: Backend, build: Callable[[zenoh.Session], S]) -> Callable[[zenoh.Session], S]:
