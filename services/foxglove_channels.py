@@ -297,18 +297,11 @@ class FoxgloveConverter:
         return self._contacts
 
     def _scene(self, obj: msg.ObjectState, log_ns: int) -> list[Decoded]:
-        from foxglove.messages import (
-            ArrowPrimitive,
-            CubePrimitive,
-            FrameTransform,
-            FrameTransforms,
-            SceneEntity,
-            SceneUpdate,
-            Vector3,
-        )
+        """The scene (the static entities every STATIC_EVERY_S s of sim time, the object, the
+        cars, the planned contact forces) and the frame transforms at ``obj``'s time."""
+        from foxglove.messages import FrameTransforms, SceneUpdate
 
         stamp = _stamp(log_ns)
-        sc = self.scenario
         entities = []
         if (
             self._static_sent_at is None
@@ -317,22 +310,46 @@ class FoxgloveConverter:
         ):
             self._static_sent_at = obj.t
             entities += self._static_entities(stamp)
+        entities.append(self._object_entity(obj, stamp))
+        entities.append(self._cars_entity(stamp))
+        entities.append(self._forces_entity(obj, stamp))
+        scene = SceneUpdate(entities=entities)
+        return [
+            Decoded(SCENE_TOPIC, self._scene_schema, "protobuf", scene.encode(), log_ns),
+            Decoded(
+                TF_TOPIC,
+                self._tf_schema,
+                "protobuf",
+                FrameTransforms(transforms=self._transforms(obj, stamp)).encode(),
+                log_ns,
+            ),
+        ]
+
+    def _object_entity(self, obj: msg.ObjectState, stamp: Any) -> Any:
+        """The object's box at its measured pose (world frame, resting on the floor)."""
+        from foxglove.messages import CubePrimitive, SceneEntity, Vector3
+
+        sc = self.scenario
         size = sc.object.size if sc is not None else (0.1, 0.8, 0.1)
         x, y, th = obj.pose
-        entities.append(
-            SceneEntity(
-                timestamp=stamp,
-                frame_id=WORLD,
-                id="object",
-                cubes=[
-                    CubePrimitive(
-                        pose=_pose3(x, y, size[2] / 2, th),
-                        size=Vector3(x=size[0], y=size[1], z=size[2]),
-                        color=_colour(0.85, 0.55, 0.2),
-                    )
-                ],
-            )
+        return SceneEntity(
+            timestamp=stamp,
+            frame_id=WORLD,
+            id="object",
+            cubes=[
+                CubePrimitive(
+                    pose=_pose3(x, y, size[2] / 2, th),
+                    size=Vector3(x=size[0], y=size[1], z=size[2]),
+                    color=_colour(0.85, 0.55, 0.2),
+                )
+            ],
         )
+
+    def _cars_entity(self, stamp: Any) -> Any:
+        """Each car's chassis box (bumper included), placed from its rear-axle pose."""
+        from foxglove.messages import CubePrimitive, SceneEntity, Vector3
+
+        sc = self.scenario
         car_cubes = []
         car = sc.robots.car if sc is not None else None
         length = (car.chassis_rear + car.bumper_front) if car is not None else 0.44
@@ -348,7 +365,14 @@ class FoxgloveConverter:
                     color=_colour(*_CAR_RGB[i % len(_CAR_RGB)]),
                 )
             )
-        entities.append(SceneEntity(timestamp=stamp, frame_id=WORLD, id="cars", cubes=car_cubes))
+        return SceneEntity(timestamp=stamp, frame_id=WORLD, id="cars", cubes=car_cubes)
+
+    def _forces_entity(self, obj: msg.ObjectState, stamp: Any) -> Any:
+        """The current segment's planned contact forces as arrows ending at their contact
+        points (FORCE_SCALE m per N), on the object at its measured pose."""
+        from foxglove.messages import ArrowPrimitive, SceneEntity
+
+        x, y, th = obj.pose
         arrows = []
         contacts = self._plan_contacts()
         if 0 <= self._segment < len(contacts):
@@ -375,8 +399,13 @@ class FoxgloveConverter:
                         color=_colour(0.85, 0.1, 0.1),
                     )
                 )
-        entities.append(SceneEntity(timestamp=stamp, frame_id=WORLD, id="forces", arrows=arrows))
-        scene = SceneUpdate(entities=entities)
+        return SceneEntity(timestamp=stamp, frame_id=WORLD, id="forces", arrows=arrows)
+
+    def _transforms(self, obj: msg.ObjectState, stamp: Any) -> list[Any]:
+        """The object's and each car's frame in the world frame."""
+        from foxglove.messages import FrameTransform, Vector3
+
+        x, y, th = obj.pose
         transforms = [
             FrameTransform(
                 timestamp=stamp,
@@ -396,16 +425,7 @@ class FoxgloveConverter:
                     rotation=_quat(cs.pose[2]),
                 )
             )
-        return [
-            Decoded(SCENE_TOPIC, self._scene_schema, "protobuf", scene.encode(), log_ns),
-            Decoded(
-                TF_TOPIC,
-                self._tf_schema,
-                "protobuf",
-                FrameTransforms(transforms=transforms).encode(),
-                log_ns,
-            ),
-        ]
+        return transforms
 
     def _static_entities(self, stamp: Any) -> list[Any]:
         from foxglove.messages import (
