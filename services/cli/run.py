@@ -268,17 +268,93 @@ def run(opts: RunOptions) -> int:
     seeds = opts.seeds
     specs = fleet_specs(opts, toml_text, scenario.name)
     t_start = time.monotonic()
-    outcomes: dict[int, TrialOutcome] = {}
-    executor = LocalExecutor()
     fo = opts.fleet
     say(
         f"starting {len(specs)} fleet(s) of {scenario.robots.count} cars for {scenario.name} "
         f"({'real time' if fo.realtime else 'lockstep'}, "
         f"{'feedback' if fo.feedback else 'open loop'}); logs in {opts.out / 'logs'}"
     )
-
-    fleets: list[Any] = []
     keep = TrialKeeper(opts.out / "trials")
+    ran = _run_trials(opts, specs, keep, say, t_start)
+    done = [ran.outcomes[s] for s in seeds if s in ran.outcomes]
+    trials = [o.result for o in done]
+    result: dict[str, Any] = {
+        "scenario": scenario.name,
+        "mode": "realtime" if fo.realtime else "lockstep",
+        "feedback": bool(fo.feedback),
+        "code": report.code_version(),
+        "trials": [t.to_dict() for t in trials],
+        "summary": report.summarise(trials, fo.tolerance),
+        "complete": len(trials) == len(seeds),
+        "interrupted": ran.interrupted,
+        "errors": ran.errors,
+        "noise": None if fo.noise is None else fo.noise.as_dict(),
+        "jobs": len(specs),
+        "wall_time_s": time.monotonic() - t_start,
+        "sensing": dataclasses.asdict(sensing),
+        "mismatch": fo.mismatch_record(),
+        "drive_adapt": fo.drive_adapt,
+        "success_tolerance": {
+            "position_m": fo.tolerance.position,
+            "heading_rad": fo.tolerance.heading,
+        },
+        "scatter_m": None if fo.scatter is None else list(fo.scatter),
+    }
+    recording = [w.recording_state() for w in ran.fleets if w.recording_state() is not None]
+    if recording:
+        result["recordings"] = recording
+    wrote, write_errors = _write_results(opts, scenario, result, done, specs)
+    summ = result["summary"]
+    if trials:
+        for line in summary_lines(summ, fo.tolerance):
+            say(line)
+    recordings = [s.record for s in specs if s.record is not None]
+    if fo.video is not None and fo.video.exists():
+        recordings.append(fo.video)
+    say(
+        "wrote "
+        + ", ".join(str(p) for p in [*wrote, *recordings])
+        + f"; logs in {opts.out / 'logs'}"
+    )
+    for e in ran.errors:
+        print(f"carpush run: {e}", file=sys.stderr)
+    if ran.interrupted:
+        print(
+            f"carpush run: interrupted after {len(trials)} of {len(seeds)} trials",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+    if ran.errors or not result["complete"] or write_errors or keep.errors:
+        return EXIT_ERROR
+    return EXIT_OK if all(t.success for t in trials) else EXIT_TRIALS_FAILED
+
+
+@dataclass
+class _Ran:
+    """What the trials of a run gave: each finished seed's outcome, the fleets' workers that
+    ran them, whether the operator interrupted the run, and the errors that ended trials."""
+
+    outcomes: dict[int, TrialOutcome]
+    fleets: list[Any]
+    interrupted: bool
+    errors: list[str]
+
+
+def _tell(problems: list[str]) -> None:
+    for problem in problems:
+        print(f"carpush run: {problem}", file=sys.stderr, flush=True)
+
+
+def _run_trials(
+    opts: RunOptions, specs: list[FleetSpec], keep: TrialKeeper, say: Printer, t_start: float
+) -> _Ran:
+    """Run every seed of ``opts`` on the fleets of ``specs`` (``t_start``: when the run began,
+    ``time.monotonic()`` s), each finished trial kept by ``keep`` and told by ``say``; the
+    recordings watched every RECORDING_CHECK s, mid-trial too."""
+    seeds = opts.seeds
+    outcomes: dict[int, TrialOutcome] = {}
+    executor = LocalExecutor()
+    fleets: list[Any] = []
 
     def ready(workers: list[Any]) -> None:
         fleets[:] = workers
@@ -295,16 +371,12 @@ def run(opts: RunOptions) -> int:
     def progress(seed: int, text: str) -> None:
         say(f"  trial {seeds.index(seed) + 1}/{len(seeds)} (seed {seed}): {text}")
 
-    def tell(problems: list[str]) -> None:
-        for problem in problems:
-            print(f"carpush run: {problem}", file=sys.stderr, flush=True)
-
     # a recording that fails is told within RECORDING_CHECK s, mid-trial too
     finished = threading.Event()
 
     def watch_recordings() -> None:
         while not finished.wait(RECORDING_CHECK):
-            tell(recording_problems(fleets))
+            _tell(recording_problems(fleets))
 
     watch = threading.Thread(target=watch_recordings, name="recording-watch", daemon=True)
     watch.start()
@@ -314,39 +386,25 @@ def run(opts: RunOptions) -> int:
                 outcomes[outcome.seed] = outcome
                 progress(outcome.seed, trial_line(outcome.result))
                 # a full disk is told at once, and the trial is kept (in memory at least)
-                tell(keep.trial(outcome.seed, outcome.result))
+                _tell(keep.trial(outcome.seed, outcome.result))
         except CarpushError as err:
             executor.errors.append(str(err))
     finished.set()
     watch.join()
-    tell(recording_problems(fleets))  # a recording that could not be finished
-    done = [outcomes[s] for s in seeds if s in outcomes]
-    trials = [o.result for o in done]
-    result: dict[str, Any] = {
-        "scenario": scenario.name,
-        "mode": "realtime" if fo.realtime else "lockstep",
-        "feedback": bool(fo.feedback),
-        "code": report.code_version(),
-        "trials": [t.to_dict() for t in trials],
-        "summary": report.summarise(trials, fo.tolerance),
-        "complete": len(trials) == len(seeds),
-        "interrupted": flag.interrupted,
-        "errors": executor.errors,
-        "noise": None if fo.noise is None else fo.noise.as_dict(),
-        "jobs": len(specs),
-        "wall_time_s": time.monotonic() - t_start,
-        "sensing": dataclasses.asdict(sensing),
-        "mismatch": fo.mismatch_record(),
-        "drive_adapt": fo.drive_adapt,
-        "success_tolerance": {
-            "position_m": fo.tolerance.position,
-            "heading_rad": fo.tolerance.heading,
-        },
-        "scatter_m": None if fo.scatter is None else list(fo.scatter),
-    }
-    recording = [w.recording_state() for w in fleets if w.recording_state() is not None]
-    if recording:
-        result["recordings"] = recording
+    _tell(recording_problems(fleets))  # a recording that could not be finished
+    return _Ran(outcomes, fleets, flag.interrupted, executor.errors)
+
+
+def _write_results(
+    opts: RunOptions,
+    scenario: Scenario,
+    result: dict[str, Any],
+    done: list[TrialOutcome],
+    specs: list[FleetSpec],
+) -> tuple[list[Path], list[str]]:
+    """Write ``result`` and the ``done`` trials' records under ``opts.out`` (result.json on
+    stdout when it cannot be written), and the Foxglove layout when ``specs`` record; the
+    files written and the errors (told on stderr)."""
     wrote, write_errors = report.write_run(opts.out, scenario, result, [o.record for o in done])
     for e in write_errors:
         print(f"carpush run: {e}", file=sys.stderr, flush=True)
@@ -361,29 +419,7 @@ def run(opts: RunOptions) -> int:
             wrote.append(layout_path)
         except OSError as err:
             print(f"carpush run: cannot write {layout_path}: {err.strerror}", file=sys.stderr)
-    summ = result["summary"]
-    if trials:
-        for line in summary_lines(summ, fo.tolerance):
-            say(line)
-    recordings = [s.record for s in specs if s.record is not None]
-    if fo.video is not None and fo.video.exists():
-        recordings.append(fo.video)
-    say(
-        "wrote "
-        + ", ".join(str(p) for p in [*wrote, *recordings])
-        + f"; logs in {opts.out / 'logs'}"
-    )
-    for e in executor.errors:
-        print(f"carpush run: {e}", file=sys.stderr)
-    if flag.interrupted:
-        print(
-            f"carpush run: interrupted after {len(trials)} of {len(seeds)} trials",
-            file=sys.stderr,
-        )
-        return EXIT_INTERRUPTED
-    if executor.errors or not result["complete"] or write_errors or keep.errors:
-        return EXIT_ERROR
-    return EXIT_OK if all(t.success for t in trials) else EXIT_TRIALS_FAILED
+    return wrote, write_errors
 
 
 class TrialKeeper:
