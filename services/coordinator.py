@@ -28,7 +28,6 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import zenoh
 
@@ -161,20 +160,6 @@ class CoordinatorService:
     @property
     def leading(self) -> bool:
         return self.seat.leading
-
-    # what tests/services/test_services_inprocess.py looks at (the leader's queryable and
-    # token; the safety thread's stop, set to cut a leader's claims off)
-    @property
-    def _mission_q(self) -> Any:
-        return self.seat.mission_queryable
-
-    @property
-    def _token(self) -> Any:
-        return self.seat.token
-
-    @property
-    def _safety_stop(self) -> threading.Event:
-        return self.guard.stopping
 
     def _reset_reports(self) -> None:
         """Nothing of a new mission reported yet: its state, holding, re-grasps and status."""

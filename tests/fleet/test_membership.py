@@ -138,6 +138,15 @@ def test_members_and_roles() -> None:
         "driver/0",
         "driver/1",
     ]
+    # the drive gates a mission's heartbeats name: no coordinator, no operator
+    assert Members(2).gate_holders() == ["sim", "car/0", "car/1"]
+    assert Members(2, drivers=True).gate_holders() == [
+        "sim",
+        "car/0",
+        "car/1",
+        "driver/0",
+        "driver/1",
+    ]
 
 
 def test_secrets_are_hex_of_16_bytes_or_more() -> None:

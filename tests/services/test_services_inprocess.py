@@ -330,11 +330,11 @@ def test_of_two_coordinators_one_leads_the_other_stands_by_and_takes_over(bus: B
             assert first.leading != second.leading
             time.sleep(LEADER.period)
         leader, standby = (first, second) if first.leading else (second, first)
-        assert leader._mission_q is not None and standby._mission_q is None
-        assert standby._token is None
-        leader._safety_stop.set()  # the leader's claims stop (as if it hung or was cut off)
+        assert leader.seat.mission_queryable is not None and standby.seat.mission_queryable is None
+        assert standby.seat.token is None
+        leader.guard.stopping.set()  # the leader's claims stop (as if it hung or was cut off)
         wait_until(lambda: standby.leading, 10, "the standby to take over")
-        assert standby._mission_q is not None and standby._token is not None
+        assert standby.seat.mission_queryable is not None and standby.seat.token is not None
 
 
 def test_coordinator_answers_the_operator_during_a_flood_with_the_true_reason(bus: Bus) -> None:
