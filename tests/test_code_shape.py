@@ -1,4 +1,4 @@
-"""No function in the core longer than one person holds in their head.
+"""No function in the core or the services longer than one person holds in their head.
 
 pyproject.toml's ``[tool.carpush.shape]`` sets the limits (lines per function, McCabe complexity)
 and lists the functions still over them, each as ``"path::qualified.name lines=N complexity=C"``
@@ -15,6 +15,7 @@ from benchmarks.code_shape import function_shapes
 
 ROOT = Path(__file__).resolve().parents[1]
 CORE = ROOT / "carpush_common"
+HELD = (CORE, ROOT / "services")  # the folders the limits hold for
 
 
 def _settings() -> tuple[int, int, dict[str, tuple[int, int]]]:
@@ -35,12 +36,12 @@ def test_function_shapes_are_measured() -> None:
     assert all(s.lines >= 1 and s.complexity >= 1 for s in shapes.values())
 
 
-def test_no_core_function_over_the_limits_unless_listed() -> None:
+def test_no_function_over_the_limits_unless_listed() -> None:
     max_lines, max_complexity, listed = _settings()
     over: list[str] = []
     grew: list[str] = []
     seen: set[str] = set()
-    for path in sorted(CORE.rglob("*.py")):
+    for path in sorted(p for folder in HELD for p in folder.rglob("*.py")):
         for s in function_shapes(path):
             if s.lines <= max_lines and s.complexity <= max_complexity:
                 continue
