@@ -8,7 +8,8 @@
 #   bash benchmarks/unseen_table.sh [OUT [COUNT [TRIALS [JOBS]]]]
 #
 # OUT defaults to runs/unseen-table; every variant appends to its own csv as trials end, so an
-# interrupted run goes on where it stopped. OUT/<variant>.md holds each variant's table;
+# interrupted run goes on where it stopped. OUT/<variant>-generated.md and OUT/<variant>-paper.md
+# hold each variant's tables (bench_accuracy --from-csv of the csv of the same name);
 # docs/results.md ("Accuracy on scenarios nobody tuned for") gives what it measured. The same
 # scenarios through the fleet: carpush bench --scenarios OUT/scenarios --feedback.
 set -euo pipefail
